@@ -1,0 +1,1 @@
+"""HIL bridge: CAN protocol, plant-emulator and controller nodes, runner, CLI."""

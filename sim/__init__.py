@@ -1,0 +1,1 @@
+"""Float reference of the ddmr-hil project: plant, paper controllers, scenarios, metrics, plots."""

@@ -1,0 +1,224 @@
+"""Parameters of the robot, the load, the controllers, the loop rates and the drive.
+
+One frozen, keyword-only dataclass per domain; every field carries its unit in its
+name. Defaults are the paper's Section 4 / Table 1 values where the paper gives one,
+and documented choices where it does not (I1, I2, supply voltage, encoder model).
+`validate()` raises ConfigError naming the field, the value and the allowed range.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+from sim.errors import ConfigError
+
+
+def _check_range(name: str, value: float, lo: float, hi: float, *, lo_open: bool = False) -> None:
+    """Raise ConfigError unless lo <= value <= hi (lo < value if lo_open) and value is finite."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(name, value, f"a number in {'(' if lo_open else '['}{lo}, {hi}]")
+    ok = math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
+    if not ok:
+        raise ConfigError(name, value, f"a finite number in {'(' if lo_open else '['}{lo}, {hi}]")
+
+
+def _validate_ranges(obj: object, prefix: str, ranges: dict[str, tuple[float, float, bool]]) -> None:
+    for f in fields(obj):  # type: ignore[arg-type]
+        lo, hi, lo_open = ranges[f.name]
+        _check_range(f"{prefix}.{f.name}", getattr(obj, f.name), lo, hi, lo_open=lo_open)
+
+
+_ROBOT_RANGES: dict[str, tuple[float, float, bool]] = {
+    "m1_kg": (0.0, 1000.0, True),
+    "mw_kg": (0.0, 100.0, True),
+    "r_m": (0.0, 2.0, True),
+    "b_m": (0.0, 5.0, True),
+    "l_m": (0.0, 5.0, True),
+    "g_mps2": (0.0, 100.0, False),
+    "mu": (0.0, 1.0, False),
+    "M1_nm_per_v": (0.0, 100.0, True),
+    "M2_nms_per_rad": (0.0, 100.0, False),
+    "I1_kgm2": (0.0, 100.0, False),
+    "I2_kgm2": (0.0, 100.0, False),
+}
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotParams:
+    """Robot body, wheels and DC motors (paper Section 2 and 4)."""
+
+    m1_kg: float = 3.6  # robot body mass
+    mw_kg: float = 0.5  # one powered wheel's mass
+    r_m: float = 0.12  # wheel radius
+    b_m: float = 0.166  # half the wheel track (axle midpoint to a wheel)
+    l_m: float = 0.4  # wheelbase used by the friction split (paper's F)
+    g_mps2: float = 9.8
+    mu: float = 0.015  # rolling friction factor [-]
+    M1_nm_per_v: float = 0.64  # motor torque per volt, n2*Ka/(n1*Ra)
+    M2_nms_per_rad: float = 0.96  # back-EMF torque per wheel rad/s, n2*M1*Ke/n1
+    # Not given by the paper. I1: a 3.6 kg body of 0.40 m x 0.33 m, m(a^2+b^2)/12 ~ 0.08.
+    I1_kgm2: float = 0.08  # body moment of inertia about P_o
+    # I2: a 2 kg, 0.2 m x 0.2 m load about its own centroid, ~0.013; scenarios may override.
+    I2_kgm2: float = 0.015  # load moment of inertia about its centroid
+
+
+    def validate(self, prefix: str = "robot") -> None:
+        _validate_ranges(self, prefix, _ROBOT_RANGES)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoadOffset:
+    """The load: its mass and where its centroid sits relative to the axle midpoint P_o."""
+
+    d_m: float = 0.05  # distance from P_o to the centroid
+    alpha_rad: float = math.radians(30.0)  # angle of the offset from the heading
+    ml_kg: float = 2.0  # load mass
+
+    def validate(self, prefix: str = "load") -> None:
+        _check_range(f"{prefix}.d_m", self.d_m, 0.0, 1.0)
+        _check_range(f"{prefix}.alpha_rad", self.alpha_rad, -math.pi, math.pi)
+        _check_range(f"{prefix}.ml_kg", self.ml_kg, 0.0, 1000.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class EsoGains:
+    """Nonlinear ESO (8)-(9), Table 1; the same gains on both channels (v and w)."""
+
+    beta1_per_s: float = 300.0
+    beta2_per_s2: float = 1000.0
+    sigma: float = 0.25
+    delta: float = 0.01
+
+    def validate(self, prefix: str = "gains.eso") -> None:
+        _check_range(f"{prefix}.beta1_per_s", self.beta1_per_s, 0.0, 1e5, lo_open=True)
+        _check_range(f"{prefix}.beta2_per_s2", self.beta2_per_s2, 0.0, 1e7, lo_open=True)
+        _check_range(f"{prefix}.sigma", self.sigma, 0.0, 1.0, lo_open=True)
+        _check_range(f"{prefix}.delta", self.delta, 0.0, 10.0, lo_open=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class KinematicGains:
+    """Backstepping kinematic controller (15), Table 1."""
+
+    k1_per_s: float = 1.5
+    k2_per_m2: float = 5.0
+    k3_per_m: float = 5.0
+
+    def validate(self, prefix: str = "gains.kinematic") -> None:
+        _check_range(f"{prefix}.k1_per_s", self.k1_per_s, 0.0, 1e3, lo_open=True)
+        _check_range(f"{prefix}.k2_per_m2", self.k2_per_m2, 0.0, 1e3, lo_open=True)
+        _check_range(f"{prefix}.k3_per_m", self.k3_per_m, 0.0, 1e3, lo_open=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SmcGains:
+    """Integral sliding-mode dynamics controller (17), Table 1, plus the anti-windup limit."""
+
+    h1: float = 25.0
+    h2_per_s: float = 25.0
+    h3: float = 0.1
+    sigma: float = 0.25
+    delta: float = 0.05
+    # Not in the paper: |integral of fal(eps)| is clamped here and not advanced while the
+    # output saturates (docs/ALGORITHM.md).
+    integral_limit: float = 0.5
+
+    def validate(self, prefix: str = "gains.smc") -> None:
+        _check_range(f"{prefix}.h1", self.h1, 0.0, 1e4, lo_open=True)
+        _check_range(f"{prefix}.h2_per_s", self.h2_per_s, 0.0, 1e4, lo_open=True)
+        _check_range(f"{prefix}.h3", self.h3, 0.0, 1e3)
+        _check_range(f"{prefix}.sigma", self.sigma, 0.0, 1.0, lo_open=True)
+        _check_range(f"{prefix}.delta", self.delta, 0.0, 10.0, lo_open=True)
+        _check_range(f"{prefix}.integral_limit", self.integral_limit, 0.0, 100.0, lo_open=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BaselineGains:
+    """Conventional cascade baseline: per-wheel PI velocity loop (no disturbance estimate)."""
+
+    kp_v_per_radps: float = 1.5
+    ki_v_per_rad: float = 15.0
+
+    def validate(self, prefix: str = "gains.baseline") -> None:
+        _check_range(f"{prefix}.kp_v_per_radps", self.kp_v_per_radps, 0.0, 1e3)
+        _check_range(f"{prefix}.ki_v_per_rad", self.ki_v_per_rad, 0.0, 1e5)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Gains:
+    eso: EsoGains = field(default_factory=EsoGains)
+    kinematic: KinematicGains = field(default_factory=KinematicGains)
+    smc: SmcGains = field(default_factory=SmcGains)
+    baseline: BaselineGains = field(default_factory=BaselineGains)
+
+    def validate(self, prefix: str = "gains") -> None:
+        self.eso.validate(f"{prefix}.eso")
+        self.kinematic.validate(f"{prefix}.kinematic")
+        self.smc.validate(f"{prefix}.smc")
+        self.baseline.validate(f"{prefix}.baseline")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Rates:
+    """Loop rates. The inner rate (ESO + SMC) must be an integer multiple of the outer rate."""
+
+    outer_hz: int = 100  # kinematic controller
+    inner_hz: int = 1000  # ESO + SMC; chosen by `ddmr study rates` (README)
+    plant_substeps: int = 4  # RK4 steps of the plant per inner period
+
+    def validate(self, prefix: str = "rates") -> None:
+        for name, lo, hi in (("outer_hz", 1, 10_000), ("inner_hz", 1, 100_000), ("plant_substeps", 1, 100)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ConfigError(f"{prefix}.{name}", v, f"an integer in [{lo}, {hi}]")
+        if self.inner_hz % self.outer_hz != 0:
+            raise ConfigError(
+                f"{prefix}.inner_hz", self.inner_hz, f"an integer multiple of outer_hz = {self.outer_hz}"
+            )
+
+    @property
+    def inner_dt_s(self) -> float:
+        return 1.0 / self.inner_hz
+
+    @property
+    def outer_dt_s(self) -> float:
+        return 1.0 / self.outer_hz
+
+    @property
+    def inner_per_outer(self) -> int:
+        return self.inner_hz // self.outer_hz
+
+
+@dataclass(frozen=True, kw_only=True)
+class DriveParams:
+    """The motor drive board: supply limit and encoder model (not given by the paper)."""
+
+    supply_v: float = 24.0  # wheel voltages saturate at +/- this
+    # 1024-line magnetic encoder x4 quadrature x 16:1 gearbox = 65536 counts per wheel rev.
+    encoder_cpr: int = 65536
+    # Coulomb friction sign is smoothed as tanh(omega / this) to keep RK4 non-stiff.
+    friction_smoothing_radps: float = 0.01
+
+    def validate(self, prefix: str = "drive") -> None:
+        _check_range(f"{prefix}.supply_v", self.supply_v, 0.0, 1000.0, lo_open=True)
+        v = self.encoder_cpr
+        if isinstance(v, bool) or not isinstance(v, int) or not 16 <= v <= (1 << 22):
+            raise ConfigError(f"{prefix}.encoder_cpr", v, f"an integer in [16, {1 << 22}]")
+        _check_range(
+            f"{prefix}.friction_smoothing_radps", self.friction_smoothing_radps, 0.0, 10.0, lo_open=True
+        )
+
+
+def nominal_b0(robot: RobotParams) -> tuple[float, float]:
+    """The controllers' nominal input gains b0 = (b01, b02) in (m/s^2)/V and (rad/s^2)/V.
+
+    From the *unloaded* robot: b01 = M1 / (r (m1 + 2 mw)), b02 = M1 b / (r (2 mw b^2 + I1)).
+    u1 = u_r + u_l drives v, u2 = u_r - u_l drives w. The paper's b0 = Mc^-1 B0 carries a
+    cos(alpha) factor that does not follow from eq. (3); everything the load changes
+    (mass, inertia, the d sin(alpha) coupling) is left to the ESO as part of f0.
+    """
+    b01 = robot.M1_nm_per_v / (robot.r_m * (robot.m1_kg + 2.0 * robot.mw_kg))
+    j_nom = 2.0 * robot.mw_kg * robot.b_m**2 + robot.I1_kgm2
+    b02 = robot.M1_nm_per_v * robot.b_m / (robot.r_m * j_nom)
+    return b01, b02
