@@ -1,0 +1,231 @@
+"""Receiver side of the E2E protection: classify every received frame, count every reason.
+
+Checks, in order (the first failing one is the frame's reason):
+
+1. NOT_DATA    remote, error or CAN FD frame                     -> rejected
+2. UNKNOWN_ID  extended ID, other node, or a cmd this side does not receive -> rejected
+3. WRONG_DLC   DLC != 8                                          -> rejected
+4. BAD_CRC     byte 0 != CRC-8 over (ID low, ID high, bytes 1..7) -> rejected
+5. counter, per cmd_id, delta = (counter - last accepted) mod 16:
+   - first frame after reset/resync: OK (the receiver syncs on it)
+   - delta 1: OK
+   - delta 0: REPEAT, rejected (a duplicate must never be applied twice)
+   - 2 <= delta <= max_counter_delta: SKIP, *accepted*, delta-1 frames counted lost
+     (the newest command/feedback is still the best one to act on)
+   - delta > max_counter_delta: JUMP, rejected, and the receiver resyncs on it
+     (an old frame arriving late or reordered looks like delta 15, 14, ...; it must not
+     be applied. After a long outage one frame is lost to the resync.)
+
+`classify` never raises: any (id, bytes) pair gets exactly one RxStatus and exactly one
+counter increments. C counterpart: `ddmr_e2e_check()` in the exported ddmr_e2e.c.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+from enum import IntEnum
+from typing import NamedTuple
+
+from hil.protocol.codec import (
+    CONTROLLER_TX_CMDS,
+    DEFAULT_NODE_ID,
+    DRIVE_TX_CMDS,
+    FRAME_DLC,
+    SPEC_BY_CMD,
+    FrameData,
+    Message,
+    frame_id,
+)
+from hil.protocol.crc8 import CRC8_INIT, CRC8_TABLE, CRC8_XOROUT
+from sim.errors import ConfigError
+
+DEFAULT_MAX_COUNTER_DELTA = 7  # accept up to 6 lost frames in a row; reject 8..15 as stale
+
+
+class RxStatus(IntEnum):
+    OK = 0
+    SKIP = 1  # accepted, frames were lost before it
+    REPEAT = 2
+    JUMP = 3
+    BAD_CRC = 4
+    WRONG_DLC = 5
+    UNKNOWN_ID = 6
+    NOT_DATA = 7
+
+
+ACCEPTED_STATUSES = frozenset((RxStatus.OK, RxStatus.SKIP))
+
+
+class RxResult(NamedTuple):
+    status: RxStatus
+    message: Message | None  # the decoded message when accepted, else None
+    lost: int  # frames lost before this one (SKIP only)
+
+    @property
+    def accepted(self) -> bool:
+        return self.message is not None
+
+
+@dataclass(slots=True)
+class RxCounters:
+    """Running totals of one receiver; `received` = the sum of all the per-reason counts."""
+
+    ok: int = 0
+    counter_skip: int = 0
+    counter_repeat: int = 0
+    counter_jump: int = 0
+    bad_crc: int = 0
+    wrong_dlc: int = 0
+    unknown_id: int = 0
+    not_data: int = 0
+    lost_frames: int = 0  # sum of the gaps behind SKIP frames (not a frame count of its own)
+
+    def reset(self) -> None:
+        for name in self.__slots__:
+            setattr(self, name, 0)
+
+    @property
+    def accepted(self) -> int:
+        return self.ok + self.counter_skip
+
+    @property
+    def rejected(self) -> int:
+        return self.counter_repeat + self.counter_jump + self.bad_crc + self.wrong_dlc + self.unknown_id + self.not_data
+
+    @property
+    def received(self) -> int:
+        return self.accepted + self.rejected
+
+    @property
+    def counter_errors(self) -> int:
+        """What DriveStatus.rx_counter_errors / ControllerHeartbeat.fb_counter_errors carry."""
+        return self.counter_skip + self.counter_repeat + self.counter_jump
+
+    def as_dict(self) -> dict[str, int]:
+        d = asdict(self)
+        d.update(accepted=self.accepted, rejected=self.rejected, received=self.received)
+        return d
+
+
+_COUNTER_NAME = {
+    RxStatus.OK: "ok",
+    RxStatus.SKIP: "counter_skip",
+    RxStatus.REPEAT: "counter_repeat",
+    RxStatus.JUMP: "counter_jump",
+    RxStatus.BAD_CRC: "bad_crc",
+    RxStatus.WRONG_DLC: "wrong_dlc",
+    RxStatus.UNKNOWN_ID: "unknown_id",
+    RxStatus.NOT_DATA: "not_data",
+}
+
+_REJECT = {s: RxResult(s, None, 0) for s in RxStatus}
+
+
+class E2EReceiver:
+    """Classifies frames for one node's receive side; one rolling-counter state per cmd_id."""
+
+    __slots__ = ("_decoders", "_last", "counters", "max_counter_delta", "node_id")
+
+    def __init__(
+        self,
+        *,
+        node_id: int = DEFAULT_NODE_ID,
+        cmd_ids: Iterable[int],
+        max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA,
+    ) -> None:
+        if isinstance(max_counter_delta, bool) or not isinstance(max_counter_delta, int) or not 1 <= max_counter_delta <= 15:
+            raise ConfigError("max_counter_delta", max_counter_delta, "an integer in [1, 15]")
+        self.node_id = node_id
+        self.max_counter_delta = max_counter_delta
+        self._decoders = {}
+        for cmd in cmd_ids:
+            if cmd not in SPEC_BY_CMD:
+                raise ConfigError("cmd_ids", cmd, f"known cmd ids {sorted(SPEC_BY_CMD)}")
+            self._decoders[frame_id(node_id, cmd)] = SPEC_BY_CMD[cmd].decode
+        self._last: dict[int, int] = {}
+        self.counters = RxCounters()
+
+    @classmethod
+    def for_controller(cls, *, node_id: int = DEFAULT_NODE_ID, max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA) -> E2EReceiver:
+        """The controller's receiver: the drive's EncoderFeedback and DriveStatus."""
+        return cls(node_id=node_id, cmd_ids=sorted(DRIVE_TX_CMDS), max_counter_delta=max_counter_delta)
+
+    @classmethod
+    def for_drive(cls, *, node_id: int = DEFAULT_NODE_ID, max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA) -> E2EReceiver:
+        """The drive's receiver: WheelVoltageCmd, DriveControl, ControllerHeartbeat."""
+        return cls(node_id=node_id, cmd_ids=sorted(CONTROLLER_TX_CMDS), max_counter_delta=max_counter_delta)
+
+    @classmethod
+    def for_monitor(cls, *, node_id: int = DEFAULT_NODE_ID, max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA) -> E2EReceiver:
+        """A bus monitor / logger: every message of the node, both directions."""
+        return cls(node_id=node_id, cmd_ids=sorted(SPEC_BY_CMD), max_counter_delta=max_counter_delta)
+
+    @property
+    def arbitration_ids(self) -> tuple[int, ...]:
+        return tuple(sorted(self._decoders))
+
+    def reset(self) -> None:
+        """Forget the counter state and zero the counters (a node restart)."""
+        self._last.clear()
+        self.counters.reset()
+
+    def resync(self) -> None:
+        """Forget the counter state only: the next frame of each cmd is accepted as the first
+        (call after a detected timeout, when the gap length is unknown anyway)."""
+        self._last.clear()
+
+    def classify(
+        self,
+        arbitration_id: int,
+        data: FrameData | None,
+        *,
+        is_extended_id: bool = False,
+        is_remote_frame: bool = False,
+        is_error_frame: bool = False,
+        is_fd: bool = False,
+    ) -> RxResult:
+        c = self.counters
+        if is_remote_frame or is_error_frame or is_fd or data is None:
+            c.not_data += 1
+            return _REJECT[RxStatus.NOT_DATA]
+        decoder = None if is_extended_id else self._decoders.get(arbitration_id)
+        if decoder is None:
+            c.unknown_id += 1
+            return _REJECT[RxStatus.UNKNOWN_ID]
+        if len(data) != FRAME_DLC:
+            c.wrong_dlc += 1
+            return _REJECT[RxStatus.WRONG_DLC]
+        table = CRC8_TABLE
+        crc = table[CRC8_INIT ^ (arbitration_id & 0xFF)]
+        crc = table[crc ^ (arbitration_id >> 8)]
+        for i in range(1, 8):
+            crc = table[crc ^ data[i]]
+        if crc ^ CRC8_XOROUT != data[0]:
+            c.bad_crc += 1
+            return _REJECT[RxStatus.BAD_CRC]
+        counter = data[1] & 0xF
+        last = self._last.get(arbitration_id)
+        self._last[arbitration_id] = counter
+        if last is None:
+            c.ok += 1
+            return RxResult(RxStatus.OK, decoder(data), 0)
+        delta = (counter - last) & 0xF
+        if delta == 1:
+            c.ok += 1
+            return RxResult(RxStatus.OK, decoder(data), 0)
+        if delta == 0:
+            c.counter_repeat += 1
+            return _REJECT[RxStatus.REPEAT]
+        if delta <= self.max_counter_delta:
+            c.counter_skip += 1
+            c.lost_frames += delta - 1
+            return RxResult(RxStatus.SKIP, decoder(data), delta - 1)
+        c.counter_jump += 1
+        return _REJECT[RxStatus.JUMP]
+
+
+def counter_name(status: RxStatus) -> str:
+    """The RxCounters field a status increments."""
+    return _COUNTER_NAME[status]
+
