@@ -17,6 +17,7 @@ from sim.errors import DdmrError
 # Order here is the order in `ddmr --help`.
 SUBCOMMANDS: tuple[str, ...] = (
     "sim.cli_sim",
+    "hil.cli.vcan",
 )
 
 
