@@ -1,0 +1,136 @@
+"""`ddmr sim`, `ddmr paper`, `ddmr study rates`: thin argument parsing over sim's library."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim.errors import ConfigError
+from sim.progress import StderrProgress
+
+
+def _out_dir(text: str) -> Path:
+    path = Path(text)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError("--out", text, f"a directory that can be created ({exc.strerror})") from None
+    return path
+
+
+def _jsonable(obj: Any) -> Any:
+    """Replace non-finite floats by None so the output is strict JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    return obj
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from sim.closed_loop import simulate
+    from sim.controllers import make_controller
+    from sim.metrics import compute_metrics
+    from sim.scenario import load_scenario
+
+    if args.duration is not None and not (math.isfinite(args.duration) and 0.01 <= args.duration <= 3600.0):
+        raise ConfigError("--duration", args.duration, "seconds in [0.01, 3600]")
+    sc = load_scenario(args.scenario)
+    ctl = make_controller(args.controller, sc)
+    out = _out_dir(args.out) if args.out is not None else None
+    res = simulate(sc, ctl, duration_s=args.duration, progress=StderrProgress(f"sim {sc.name}/{ctl.name}"))
+    m = compute_metrics(res)
+    summary = _jsonable({**m.to_dict(), "scenario_params": asdict(sc)})
+    if out is not None:
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        np.savez_compressed(out / "timeseries.npz", **res.arrays())
+        from sim.plots import plot_result
+
+        plot_result(res, out)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        settle = f"{m.settling_time_s:.3f} s" if m.settling_time_s is not None else "never"
+        print(
+            f"{sc.name} / {ctl.name}: position RMS {m.rms_position_error_m * 1e3:.3f} mm, "
+            f"max {m.max_position_error_m * 1e3:.3f} mm (t >= {m.window_start_s:g} s), settles {settle}, "
+            f"peak {m.max_abs_voltage_v:.1f} V, wall {m.wall_time_s:.2f} s"
+            + (f"; wrote {out}" if out is not None else "")
+        )
+    return 0
+
+
+def _cmd_paper(args: argparse.Namespace) -> int:
+    from sim.paper import run_paper
+
+    out = _out_dir(args.out)
+    bar = StderrProgress("paper")
+    rep = run_paper(out, progress=lambda lab, f: bar.relabel(f"paper: {lab}")(f))
+    print(rep.markdown)
+    print(f"wrote {', '.join(str(p) for p in rep.files)}", file=sys.stderr)
+    return 0
+
+
+def _cmd_study_rates(args: argparse.Namespace) -> int:
+    from sim.plots import plot_rate_study
+    from sim.scenario import load_scenario
+    from sim.study import ENCODER_CPRS, INNER_RATES_HZ, rate_study, recommend_inner_rate, study_markdown
+
+    out = _out_dir(args.out)
+    sc = load_scenario(args.scenario)
+    rates = tuple(args.inner_hz) if args.inner_hz else INNER_RATES_HZ
+    cprs = tuple(args.cpr) if args.cpr else ENCODER_CPRS
+    for hz in rates:
+        if hz <= 0 or hz % sc.rates.outer_hz:
+            raise ConfigError("--inner-hz", hz, f"a positive multiple of the outer rate {sc.rates.outer_hz} Hz")
+    for c in cprs:
+        if not 16 <= c <= (1 << 22):
+            raise ConfigError("--cpr", c, f"an integer in [16, {1 << 22}]")
+    if args.duration is not None and not (math.isfinite(args.duration) and 0.01 <= args.duration <= 3600.0):
+        raise ConfigError("--duration", args.duration, "seconds in [0.01, 3600]")
+    bar = StderrProgress("study")
+    rows = rate_study(sc, inner_rates_hz=rates, encoder_cprs=cprs, duration_s=args.duration,
+                      progress=lambda lab, f: bar.relabel(f"study: {lab}")(f))
+    ref_cpr = sc.drive.encoder_cpr if sc.drive.encoder_cpr in cprs else max(cprs)
+    rec = recommend_inner_rate(rows, cpr=ref_cpr)
+    md = study_markdown(rows, scenario=sc.name, recommended=rec, cpr=ref_cpr)
+    (out / "rates.md").write_text(md, encoding="utf-8")
+    (out / "rates.json").write_text(json.dumps(_jsonable({"rows": rows, "recommended_inner_hz": rec}), indent=2) + "\n")
+    plot_rate_study(rows, out / "rates.png", cprs=cprs)
+    print(md)
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    from sim.controllers import CONTROLLER_NAMES
+
+    p = subparsers.add_parser("sim", help="simulate one scenario with one float controller")
+    p.add_argument("--scenario", required=True, help="shipped scenario name (e.g. paper-a) or a .toml path")
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default="eso-smc")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="override the scenario's duration [s]")
+    p.add_argument("--out", default=None, metavar="DIR", help="write summary.json, timeseries.npz and PNGs here")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(func=_cmd_sim)
+
+    p = subparsers.add_parser("paper", help="regenerate the paper's Fig. 4 and a metrics table")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.set_defaults(func=_cmd_paper)
+
+    p = subparsers.add_parser("study", help="parameter studies of the float reference")
+    sub = p.add_subparsers(dest="study", required=True, parser_class=type(p))
+    q = sub.add_parser("rates", help="inner-loop rate x encoder CPR sweep (ESO and tracking error)")
+    q.add_argument("--out", required=True, metavar="DIR")
+    q.add_argument("--scenario", default="paper-a")
+    q.add_argument("--inner-hz", type=int, nargs="+", default=None, metavar="HZ")
+    q.add_argument("--cpr", type=int, nargs="+", default=None)
+    q.add_argument("--duration", type=float, default=None, metavar="S")
+    q.set_defaults(func=_cmd_study_rates)

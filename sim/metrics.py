@@ -1,0 +1,97 @@
+"""Tracking metrics from a SimResult (issue 2): pure functions of the arrays, no simulation."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from sim.closed_loop import SimResult
+
+SETTLE_THRESHOLD_M = 0.01  # settling: position error stays below 1 cm from then on
+TRANSIENT_S = 5.0  # "after the transient" window starts here
+
+
+@dataclass(frozen=True, kw_only=True)
+class Metrics:
+    scenario: str
+    controller: str
+    window_start_s: float  # RMS/max figures use t in [window_start_s, window_end_s]
+    window_end_s: float
+    rms_position_error_m: float
+    max_position_error_m: float
+    # first time after which the position error stays below 1 cm; None if it never does
+    settling_time_s: float | None
+    # inner loop: commanded V_p vs the plant's true V, as wheel-rim speed error
+    # sqrt(mean(e_v^2 + b^2 e_w^2)) [m/s], and per channel
+    rms_velocity_error: float
+    rms_v_error_mps: float
+    rms_w_error_radps: float
+    # ESO estimate x2hat vs the plant's true f0 (None for a controller without an ESO)
+    rms_f0_error_v_mps2: float | None
+    rms_f0_error_w_radps2: float | None
+    rms_f0_v_mps2: float  # size of the true f0, for scale
+    rms_f0_w_radps2: float
+    max_abs_voltage_v: float
+    time_saturated_s: float
+    sim_duration_s: float
+    wall_time_s: float
+
+    def to_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if x.size else 0.0
+
+
+def settling_time_s(t_s: np.ndarray, err_m: np.ndarray, threshold_m: float = SETTLE_THRESHOLD_M) -> float | None:
+    """First sample time after which err stays below threshold; None if the last sample is above."""
+    above = np.nonzero(err_m >= threshold_m)[0]
+    if above.size == 0:
+        return float(t_s[0])
+    last = int(above[-1])
+    if last == t_s.size - 1:
+        return None
+    return float(t_s[last + 1])
+
+
+def compute_metrics(
+    result: SimResult, *, window_s: tuple[float, float] | None = None
+) -> Metrics:
+    """Metrics over t >= 5 s (or over window_s = (start, end) if given)."""
+    t = result.t_s
+    dt = result.scenario.rates.inner_dt_s
+    start, end = window_s if window_s is not None else (TRANSIENT_S, math.inf)
+    if start > t[-1]:  # a run shorter than the transient: use all of it
+        start = float(t[0])
+    m = (t >= start - 1e-12) & (t <= end + 1e-12)
+    err = result.position_error_m
+    b = result.scenario.robot.b_m
+    ev = (result.v_cmd_mps - result.v_mps)[m]
+    ew = (result.w_cmd_radps - result.w_radps)[m]
+    has_eso = bool(np.any(result.f0hat_v_mps2 != 0.0) or np.any(result.f0hat_w_radps2 != 0.0))
+    f1 = result.f0_true_v_mps2[m]
+    f2 = result.f0_true_w_radps2[m]
+    u = np.maximum(np.abs(result.u_r_v), np.abs(result.u_l_v))
+    return Metrics(
+        scenario=result.scenario.name,
+        controller=result.controller,
+        window_start_s=float(t[m][0]),
+        window_end_s=float(t[m][-1]),
+        rms_position_error_m=_rms(err[m]),
+        max_position_error_m=float(err[m].max()),
+        settling_time_s=settling_time_s(t, err),
+        rms_velocity_error=float(np.sqrt(np.mean(ev**2 + (b * ew) ** 2))),
+        rms_v_error_mps=_rms(ev),
+        rms_w_error_radps=_rms(ew),
+        rms_f0_error_v_mps2=_rms(result.f0hat_v_mps2[m] - f1) if has_eso else None,
+        rms_f0_error_w_radps2=_rms(result.f0hat_w_radps2[m] - f2) if has_eso else None,
+        rms_f0_v_mps2=_rms(f1),
+        rms_f0_w_radps2=_rms(f2),
+        max_abs_voltage_v=float(u.max()),
+        time_saturated_s=float(np.count_nonzero(result.saturated) * dt),
+        sim_duration_s=float(t.size * dt),
+        wall_time_s=result.wall_time_s,
+    )

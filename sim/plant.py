@@ -1,0 +1,180 @@
+"""The plant's truth: eq. (3) projected with S(q), motor eq. (2), rolling friction (docs/ALGORITHM.md).
+
+State (x, y, theta, v, w, phi_r, phi_l): the tracked point q (the paper's COM point,
+offset d at angle alpha from the axle midpoint P_o), the body velocities V = (v, w) of
+(1) and the wheel angles. With S^T M S = diag(m, J), S^T B = (1/r)[[1, 1],
+[b - d sin a, -b - d sin a]], tau = M1 u - M2 omega_wheel and the paper's friction split
+(f_r, f_l) opposing each wheel's motion (sign smoothed by tanh):
+
+    m vdot = (1/r) [(tau_r - r F_r) + (tau_l - r F_l)]
+    J wdot = (1/r) [(b - d sin a)(tau_r - r F_r) + (-b - d sin a)(tau_l - r F_l)]
+
+with m = m1 + ml + 2 mw and J = 2 mw b^2 + (m1 + ml) d^2 + I1 + I2. The paper's eq. (4)
+(M_c, M_l, C-bar, cos alpha factors) does not follow from (3); it is only the
+controllers' nominal model (sim.params.nominal_b0). Integrated with RK4 in pure-Python
+floats (plant_substeps steps per inner period) under zero-order-hold voltages.
+
+Load step: before `scenario.load_step_s` the robot runs unloaded (ml = 0, d = 0 in
+the dynamics, I2 = 0: its COM is at P_o); at the first RK4 substep at or after that time
+the load's mass, inertia and offset switch in. The pose, V and the wheel angles are
+continuous (the load is lowered on at the robot's velocity; the impulse is ignored). The
+*tracked point* is always the scenario's (d, alpha) point, loaded or not, so the
+reference, the controller's kinematic transform and the position error keep one meaning.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from sim.encoder import counts_from_angle
+from sim.params import nominal_b0
+from sim.scenario import Scenario
+
+
+class PlantState(NamedTuple):
+    x_m: float  # tracked point (COM when loaded)
+    y_m: float
+    theta_rad: float
+    v_mps: float  # body linear velocity (of P_o, as in (1))
+    w_radps: float
+    phi_r_rad: float  # wheel angles
+    phi_l_rad: float
+
+
+class Plant:
+    """Step-by-step plant: `advance(u_r, u_l, duration)` holds the voltages over the interval."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        rb = scenario.robot
+        self.r = rb.r_m
+        self.b = rb.b_m
+        self.M1 = rb.M1_nm_per_v
+        self.M2 = rb.M2_nms_per_rad
+        self.d_geo = scenario.load.d_m  # the tracked point's offset (kinematics S(q))
+        self.a_geo = scenario.load.alpha_rad
+        self.fric_eps = scenario.drive.friction_smoothing_radps
+        self.cpr = scenario.drive.encoder_cpr
+        self.h_default = scenario.rates.inner_dt_s / scenario.rates.plant_substeps
+        self.b01, self.b02 = nominal_b0(rb)
+        dist = scenario.disturbance
+        self.dist_amp = dist.amplitude_nm if dist is not None else 0.0
+        self.dist_om = 2.0 * math.pi * dist.frequency_hz if dist is not None else 0.0
+        self.dist_t0 = dist.start_s if dist is not None else math.inf
+        self.reset()
+
+    # --- parameters that the load changes -------------------------------------------
+
+    def _set_dynamics(self, *, loaded: bool) -> None:
+        rb = self.scenario.robot
+        ld = self.scenario.load
+        ml = ld.ml_kg if loaded else 0.0
+        d = ld.d_m if loaded else 0.0
+        a = ld.alpha_rad if loaded else 0.0
+        i2 = rb.I2_kgm2 if loaded else 0.0
+        self.m = rb.m1_kg + ml + 2.0 * rb.mw_kg
+        self.J = 2.0 * rb.mw_kg * rb.b_m**2 + (rb.m1_kg + ml) * d * d + rb.I1_kgm2 + i2
+        self.dsa = d * math.sin(a)
+        # the paper's rolling friction per wheel [N]
+        base = rb.mu * (rb.m1_kg + ml) * rb.g_mps2 * (rb.l_m - d * math.cos(a)) / (2.0 * rb.b_m * rb.l_m)
+        self.f_r = base * (rb.b_m - d * math.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
+        self.f_l = base * (rb.b_m + d * math.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
+        self.loaded = loaded
+
+    def reset(self) -> None:
+        ini = self.scenario.initial
+        self.x = ini.x_m
+        self.y = ini.y_m
+        self.th = ini.theta_rad
+        self.v = ini.v_mps
+        self.w = ini.w_radps
+        self.phi_r = 0.0
+        self.phi_l = 0.0
+        self.t_s = 0.0
+        self.n_steps = 0
+        self.u_r = 0.0
+        self.u_l = 0.0
+        self.load_step_s = self.scenario.load_step_s
+        self._set_dynamics(loaded=self.load_step_s is None)
+
+    # --- dynamics --------------------------------------------------------------------
+
+    def _accel(self, t: float, v: float, w: float, u_r: float, u_l: float) -> tuple[float, float]:
+        """(vdot, wdot) at time t for body velocities (v, w) and wheel voltages (u_r, u_l)."""
+        r = self.r
+        om_r = (v + self.b * w) / r
+        om_l = (v - self.b * w) / r
+        tq_r = self.M1 * u_r - self.M2 * om_r - r * self.f_r * math.tanh(om_r / self.fric_eps)
+        tq_l = self.M1 * u_l - self.M2 * om_l - r * self.f_l * math.tanh(om_l / self.fric_eps)
+        if t >= self.dist_t0:
+            tau = self.dist_om * (t - self.dist_t0)
+            tq_r -= self.dist_amp * math.sin(tau)
+            tq_l -= self.dist_amp * math.sin(2.0 * tau)
+        vdot = (tq_r + tq_l) / (r * self.m)
+        wdot = ((self.b - self.dsa) * tq_r + (-self.b - self.dsa) * tq_l) / (r * self.J)
+        return vdot, wdot
+
+    def advance(self, u_r_v: float, u_l_v: float, duration_s: float) -> None:
+        """Hold (u_r, u_l) [V] for duration_s, RK4 in steps of at most inner_dt/plant_substeps."""
+        n = max(1, math.ceil(duration_s / self.h_default - 1e-9))
+        h = duration_s / n
+        self.u_r = u_r_v
+        self.u_l = u_l_v
+        b, r, dg, ag = self.b, self.r, self.d_geo, self.a_geo
+        acc = self._accel
+        cos, sin = math.cos, math.sin
+        x, y, th, v, w, pr, pl = self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l
+        t = self.t_s
+        for _ in range(n):
+            if not self.loaded and self.load_step_s is not None and t >= self.load_step_s - 1e-9:
+                self._set_dynamics(loaded=True)
+            a1v, a1w = acc(t, v, w, u_r_v, u_l_v)
+            v2 = v + 0.5 * h * a1v
+            w2 = w + 0.5 * h * a1w
+            a2v, a2w = acc(t + 0.5 * h, v2, w2, u_r_v, u_l_v)
+            v3 = v + 0.5 * h * a2v
+            w3 = w + 0.5 * h * a2w
+            a3v, a3w = acc(t + 0.5 * h, v3, w3, u_r_v, u_l_v)
+            v4 = v + h * a3v
+            w4 = w + h * a3w
+            a4v, a4w = acc(t + h, v4, w4, u_r_v, u_l_v)
+            # pose: qdot = S(q) V, evaluated at the four RK4 stages
+            th2 = th + 0.5 * h * w
+            th3 = th + 0.5 * h * w2
+            th4 = th + h * w3
+            kx = (v * cos(th) - dg * w * sin(th + ag)) + 2.0 * (v2 * cos(th2) - dg * w2 * sin(th2 + ag)) \
+                + 2.0 * (v3 * cos(th3) - dg * w3 * sin(th3 + ag)) + (v4 * cos(th4) - dg * w4 * sin(th4 + ag))
+            ky = (v * sin(th) + dg * w * cos(th + ag)) + 2.0 * (v2 * sin(th2) + dg * w2 * cos(th2 + ag)) \
+                + 2.0 * (v3 * sin(th3) + dg * w3 * cos(th3 + ag)) + (v4 * sin(th4) + dg * w4 * cos(th4 + ag))
+            kv = v + 2.0 * v2 + 2.0 * v3 + v4
+            kw = w + 2.0 * w2 + 2.0 * w3 + w4
+            x += h / 6.0 * kx
+            y += h / 6.0 * ky
+            th += h / 6.0 * kw
+            pr += h / 6.0 * (kv + b * kw) / r
+            pl += h / 6.0 * (kv - b * kw) / r
+            v += h / 6.0 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
+            w += h / 6.0 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
+            self.n_steps += 1
+            t += h
+        self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l = x, y, th, v, w, pr, pl
+        self.t_s = t
+
+    # --- outputs -----------------------------------------------------------------------
+
+    def encoder_counts(self) -> tuple[int, int]:
+        """(right, left) uint24 counts: floor(phi * CPR / 2 pi) wrapped."""
+        return counts_from_angle(self.phi_r, self.cpr), counts_from_angle(self.phi_l, self.cpr)
+
+    @property
+    def state(self) -> PlantState:
+        return PlantState(self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l)
+
+    def f0_true(self) -> tuple[float, float]:
+        """The true lumped disturbance of the nominal model (5): Vdot - b0 (u1, u2), now,
+        with the voltages last applied."""
+        if not self.loaded and self.load_step_s is not None and self.t_s >= self.load_step_s - 1e-9:
+            self._set_dynamics(loaded=True)
+        vdot, wdot = self._accel(self.t_s, self.v, self.w, self.u_r, self.u_l)
+        return vdot - self.b01 * (self.u_r + self.u_l), wdot - self.b02 * (self.u_r - self.u_l)

@@ -1,0 +1,147 @@
+"""PNG figures from SimResult objects (the only module importing matplotlib; Agg backend).
+
+Uses matplotlib.figure.Figure directly (no pyplot global state), so it is safe in tests
+and headless runs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+from matplotlib.figure import Figure  # noqa: E402
+
+from sim.closed_loop import SimResult  # noqa: E402
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def plot_xy(results: Sequence[tuple[str, SimResult]], path: Path, *, title: str) -> Path:
+    """XY paths of one or more runs, each with its reference (dashed)."""
+    fig = Figure(figsize=(6.4, 6.0))
+    ax = fig.add_subplot()
+    for label, r in results:
+        (line,) = ax.plot(r.x_m, r.y_m, lw=1.4, label=f"{label}: robot")
+        ax.plot(r.x_ref_m, r.y_ref_m, "--", lw=1.0, color=line.get_color(), alpha=0.7, label=f"{label}: reference")
+        ax.plot(r.x_m[0], r.y_m[0], "o", color=line.get_color())
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    return _save(fig, path)
+
+
+def plot_errors(results: Sequence[tuple[str, SimResult]], path: Path, *, title: str) -> Path:
+    """Position error (log scale) and heading error vs time."""
+    fig = Figure(figsize=(7.5, 5.5))
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    for label, r in results:
+        ax1.semilogy(r.t_s, r.position_error_m * 1e3 + 1e-6, lw=1.0, label=label)
+        eth = (r.theta_ref_rad - r.theta_rad + 3.141592653589793) % 6.283185307179586 - 3.141592653589793
+        ax2.plot(r.t_s, eth * 57.29577951308232, lw=1.0, label=label)
+    ax1.axhline(10.0, color="k", lw=0.6, ls=":", label="1 cm (settling)")
+    ax1.set_ylabel("position error [mm]")
+    ax2.set_ylabel("heading error [deg]")
+    ax2.set_xlabel("t [s]")
+    for ax in (ax1, ax2):
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    ax1.set_title(title)
+    return _save(fig, path)
+
+
+def plot_velocities(r: SimResult, path: Path) -> Path:
+    """True and measured body velocities against the kinematic commands V_p."""
+    fig = Figure(figsize=(7.5, 5.5))
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    ax1.plot(r.t_s, r.v_meas_mps, lw=0.5, alpha=0.5, label="v measured (counts)")
+    ax1.plot(r.t_s, r.v_mps, lw=1.0, label="v true")
+    ax1.plot(r.t_s, r.v_cmd_mps, lw=1.0, ls="--", label="v_p command")
+    ax2.plot(r.t_s, r.w_meas_radps, lw=0.5, alpha=0.5, label="w measured (counts)")
+    ax2.plot(r.t_s, r.w_radps, lw=1.0, label="w true")
+    ax2.plot(r.t_s, r.w_cmd_radps, lw=1.0, ls="--", label="w_p command")
+    ax1.set_ylabel("v [m/s]")
+    ax2.set_ylabel("w [rad/s]")
+    ax2.set_xlabel("t [s]")
+    for ax in (ax1, ax2):
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    ax1.set_title(f"{r.scenario.name} / {r.controller}: velocities vs commands")
+    return _save(fig, path)
+
+
+def plot_eso(r: SimResult, path: Path) -> Path:
+    """ESO disturbance estimate x2hat vs the plant's true f0, both channels."""
+    fig = Figure(figsize=(7.5, 5.5))
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    ax1.plot(r.t_s, r.f0_true_v_mps2, lw=1.0, label="f0_1 true")
+    ax1.plot(r.t_s, r.f0hat_v_mps2, lw=0.8, ls="--", label="x2hat_1 (ESO)")
+    ax2.plot(r.t_s, r.f0_true_w_radps2, lw=1.0, label="f0_2 true")
+    ax2.plot(r.t_s, r.f0hat_w_radps2, lw=0.8, ls="--", label="x2hat_2 (ESO)")
+    ax1.set_ylabel("f0_1 [m/s^2]")
+    ax2.set_ylabel("f0_2 [rad/s^2]")
+    ax2.set_xlabel("t [s]")
+    for ax in (ax1, ax2):
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    ax1.set_title(f"{r.scenario.name} / {r.controller}: disturbance estimate")
+    return _save(fig, path)
+
+
+def plot_voltages(r: SimResult, path: Path) -> Path:
+    """Applied wheel voltages with the supply limit."""
+    fig = Figure(figsize=(7.5, 4.0))
+    ax = fig.add_subplot()
+    ax.plot(r.t_s, r.u_r_v, lw=0.8, label="u_r")
+    ax.plot(r.t_s, r.u_l_v, lw=0.8, label="u_l")
+    lim = r.scenario.drive.supply_v
+    ax.axhline(lim, color="k", lw=0.6, ls=":")
+    ax.axhline(-lim, color="k", lw=0.6, ls=":", label=f"+/- {lim:g} V supply")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("voltage [V]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(f"{r.scenario.name} / {r.controller}: wheel voltages")
+    return _save(fig, path)
+
+
+def plot_result(r: SimResult, out_dir: Path) -> list[Path]:
+    """The five standard figures of one run."""
+    label = f"{r.scenario.name} / {r.controller}"
+    return [
+        plot_xy([(r.controller, r)], out_dir / "xy.png", title=f"{label}: XY"),
+        plot_errors([(r.controller, r)], out_dir / "errors.png", title=f"{label}: tracking errors"),
+        plot_velocities(r, out_dir / "velocities.png"),
+        plot_eso(r, out_dir / "eso.png"),
+        plot_voltages(r, out_dir / "voltages.png"),
+    ]
+
+
+def plot_rate_study(
+    rows: Sequence[dict[str, float]], path: Path, *, cprs: Sequence[int]
+) -> Path:
+    """Tracking RMS and ESO estimate error vs inner rate, one curve per encoder CPR."""
+    fig = Figure(figsize=(7.5, 6.0))
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    for cpr in cprs:
+        sel = sorted((r for r in rows if r["encoder_cpr"] == cpr), key=lambda r: r["inner_hz"])
+        hz = [r["inner_hz"] for r in sel]
+        ax1.loglog(hz, [r["rms_position_error_m"] * 1e3 for r in sel], "o-", label=f"{cpr} CPR")
+        ax2.loglog(hz, [r["rms_f0_error_v_mps2"] for r in sel], "o-", label=f"{cpr} CPR")
+    ax1.set_ylabel("position RMS, t >= 5 s [mm]")
+    ax2.set_ylabel("ESO f0_1 error RMS [m/s^2]")
+    ax2.set_xlabel("inner (ESO + SMC) rate [Hz]")
+    for ax in (ax1, ax2):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    ax1.set_title("Sampling study (paper-a, eso-smc, outer 100 Hz)")
+    return _save(fig, path)

@@ -1,0 +1,288 @@
+"""Scenarios: one TOML file each in sim/scenarios/, loaded into a frozen `Scenario`.
+
+A file has top-level `name`, `description`, `duration_s` and the sections
+`[load]`, `[initial]`, `[trajectory]` (required), and `[robot]`, `[gains.eso]`,
+`[gains.kinematic]`, `[gains.smc]`, `[gains.baseline]`, `[rates]`, `[drive]`,
+`[load_step]`, `[disturbance]` (optional; a key left out keeps the sim.params default,
+and summary.json records every value used). Angles are in degrees in the file
+(`*_deg`) and radians in the dataclasses. Any unknown key, missing field, wrong type,
+NaN/inf or out-of-range value raises ConfigError naming `file:section.key`, the value
+and the allowed range.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from sim.errors import ConfigError
+from sim.params import (
+    BaselineGains,
+    DriveParams,
+    EsoGains,
+    Gains,
+    KinematicGains,
+    LoadOffset,
+    Rates,
+    RobotParams,
+    SmcGains,
+)
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+TRAJECTORY_KINDS: tuple[str, ...] = ("circle", "line", "figure8")
+DISTURBANCE_KINDS: tuple[str, ...] = ("wheel-torque-sine",)
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrajectorySpec:
+    """The reference robot's start pose and its velocity inputs (sim.reference).
+
+    circle: constant v_mps, w_radps. line: constant v_mps, w = 0. figure8: v_r(t), w_r(t)
+    of a Gerono lemniscate x = A sin(2 pi t/P), y = (A/2) sin(4 pi t/P) (its speed and
+    curvature), started with heading theta0_rad.
+    """
+
+    kind: str
+    x0_m: float
+    y0_m: float
+    theta0_rad: float
+    v_mps: float = 0.0  # circle, line
+    w_radps: float = 0.0  # circle
+    amplitude_m: float = 0.0  # figure8: A
+    period_s: float = 0.0  # figure8: P
+
+
+@dataclass(frozen=True, kw_only=True)
+class InitialState:
+    """The robot's initial COM-point pose and body velocities (paper Section 4)."""
+
+    x_m: float
+    y_m: float
+    theta_rad: float
+    v_mps: float
+    w_radps: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class Disturbance:
+    """Time-varying wheel torque disturbance (the paper's tau_d, which it leaves out).
+
+    From start_s on, tau_d,r = A sin(2 pi f (t - start_s)), tau_d,l = A cos(...) - A
+    (left starts at 0 too): both the v and the w channel see it. It opposes the motor
+    torque in the plant; the controllers never see it.
+    """
+
+    kind: str
+    amplitude_nm: float
+    frequency_hz: float
+    start_s: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    name: str
+    description: str
+    robot: RobotParams
+    load: LoadOffset
+    gains: Gains
+    rates: Rates
+    drive: DriveParams
+    trajectory: TrajectorySpec
+    initial: InitialState
+    duration_s: float
+    # Time at which the load is placed on the moving robot; before it the robot runs
+    # unloaded (sim.plant documents what changes). None: loaded from t = 0.
+    load_step_s: float | None = None
+    disturbance: Disturbance | None = None
+    source: str = ""  # file it was loaded from
+
+
+# --- schema helpers ------------------------------------------------------------------
+
+_NUM = "a finite number"
+
+
+def _join(where: str, key: str) -> str:
+    """Dotted field path: "file.toml:section.key" (top level: "file.toml:key")."""
+    return f"{where}{key}" if where.endswith(":") else f"{where}.{key}"
+
+
+def _get_num(tbl: dict[str, Any], key: str, where: str, lo: float, hi: float) -> float:
+    name = _join(where, key)
+    if key not in tbl:
+        raise ConfigError(name, "<missing>", f"required: {_NUM} in [{lo}, {hi}]")
+    v = tbl[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(name, v, f"{_NUM} in [{lo}, {hi}]")
+    if not math.isfinite(v) or not lo <= v <= hi:
+        raise ConfigError(name, v, f"{_NUM} in [{lo}, {hi}]")
+    return float(v)
+
+
+def _get_str(tbl: dict[str, Any], key: str, where: str, choices: tuple[str, ...] | None = None) -> str:
+    name = _join(where, key)
+    allowed = f"one of {', '.join(choices)}" if choices else "a string"
+    if key not in tbl:
+        raise ConfigError(name, "<missing>", f"required: {allowed}")
+    v = tbl[key]
+    if not isinstance(v, str) or (choices is not None and v not in choices):
+        raise ConfigError(name, v, allowed)
+    return v
+
+
+def _check_keys(tbl: object, allowed: set[str], where: str) -> dict[str, Any]:
+    if not isinstance(tbl, dict):
+        raise ConfigError(where, tbl, "a TOML table")
+    for key in tbl:
+        if key not in allowed:
+            raise ConfigError(_join(where, key), tbl[key], f"no such key; known keys: {', '.join(sorted(allowed))}")
+    return tbl
+
+
+def _dataclass_section(cls: type, tbl: object, where: str) -> Any:
+    """Build a sim.params dataclass from an optional table of overrides, then validate()."""
+    names = {f.name: f for f in fields(cls)}
+    t = _check_keys(tbl, set(names), where)
+    kwargs: dict[str, Any] = {}
+    for key, v in t.items():
+        default = names[key].default
+        if default is MISSING and names[key].default_factory is not MISSING:
+            default = names[key].default_factory()
+        if isinstance(default, int) and not isinstance(default, bool):
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ConfigError(f"{where}.{key}", v, "an integer")
+        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ConfigError(f"{where}.{key}", v, _NUM)
+        else:
+            v = float(v)
+        kwargs[key] = v
+    obj = cls(**kwargs)
+    obj.validate(where)
+    return obj
+
+
+_TOP_KEYS = {
+    "name", "description", "duration_s", "robot", "load", "gains", "rates", "drive",
+    "trajectory", "initial", "load_step", "disturbance",
+}
+
+
+def _parse(doc: dict[str, Any], src: str) -> Scenario:
+    p = f"{src}:"
+    _check_keys(doc, _TOP_KEYS, p)
+    name = _get_str(doc, "name", p)
+    description = _get_str(doc, "description", p)
+    duration = _get_num(doc, "duration_s", p, 0.01, 3600.0)
+    robot = _dataclass_section(RobotParams, doc.get("robot", {}), f"{p}robot")
+    gtbl = _check_keys(doc.get("gains", {}), {"eso", "kinematic", "smc", "baseline"}, f"{p}gains")
+    gains = Gains(
+        eso=_dataclass_section(EsoGains, gtbl.get("eso", {}), f"{p}gains.eso"),
+        kinematic=_dataclass_section(KinematicGains, gtbl.get("kinematic", {}), f"{p}gains.kinematic"),
+        smc=_dataclass_section(SmcGains, gtbl.get("smc", {}), f"{p}gains.smc"),
+        baseline=_dataclass_section(BaselineGains, gtbl.get("baseline", {}), f"{p}gains.baseline"),
+    )
+    rates = _dataclass_section(Rates, doc.get("rates", {}), f"{p}rates")
+    drive = _dataclass_section(DriveParams, doc.get("drive", {}), f"{p}drive")
+
+    if "load" not in doc:
+        raise ConfigError(f"{p}load", "<missing>", "required table with d_m, alpha_deg, ml_kg")
+    w = f"{p}load"
+    lt = _check_keys(doc["load"], {"d_m", "alpha_deg", "ml_kg"}, w)
+    load = LoadOffset(
+        d_m=_get_num(lt, "d_m", w, 0.0, 1.0),
+        alpha_rad=math.radians(_get_num(lt, "alpha_deg", w, -180.0, 180.0)),
+        ml_kg=_get_num(lt, "ml_kg", w, 0.0, 1000.0),
+    )
+
+    if "initial" not in doc:
+        raise ConfigError(f"{p}initial", "<missing>", "required table with x_m, y_m, theta0_deg, v_mps, w_radps")
+    w = f"{p}initial"
+    it = _check_keys(doc["initial"], {"x_m", "y_m", "theta0_deg", "v_mps", "w_radps"}, w)
+    initial = InitialState(
+        x_m=_get_num(it, "x_m", w, -1e4, 1e4),
+        y_m=_get_num(it, "y_m", w, -1e4, 1e4),
+        theta_rad=math.radians(_get_num(it, "theta0_deg", w, -360.0, 360.0)),
+        v_mps=_get_num(it, "v_mps", w, -5.0, 5.0),
+        w_radps=_get_num(it, "w_radps", w, -20.0, 20.0),
+    )
+
+    if "trajectory" not in doc:
+        raise ConfigError(f"{p}trajectory", "<missing>", f"required table with kind in {TRAJECTORY_KINDS}")
+    w = f"{p}trajectory"
+    tt = doc["trajectory"]
+    kind = _get_str(_check_keys(tt, {"kind", "x0_m", "y0_m", "theta0_deg", "v_mps", "w_radps", "amplitude_m", "period_s"}, w), "kind", w, TRAJECTORY_KINDS)
+    per_kind = {
+        "circle": {"kind", "x0_m", "y0_m", "theta0_deg", "v_mps", "w_radps"},
+        "line": {"kind", "x0_m", "y0_m", "theta0_deg", "v_mps"},
+        "figure8": {"kind", "x0_m", "y0_m", "theta0_deg", "amplitude_m", "period_s"},
+    }[kind]
+    _check_keys(tt, per_kind, w)
+    common = {
+        "kind": kind,
+        "x0_m": _get_num(tt, "x0_m", w, -1e4, 1e4),
+        "y0_m": _get_num(tt, "y0_m", w, -1e4, 1e4),
+        "theta0_rad": math.radians(_get_num(tt, "theta0_deg", w, -360.0, 360.0)),
+    }
+    if kind == "circle":
+        traj = TrajectorySpec(**common, v_mps=_get_num(tt, "v_mps", w, 0.01, 5.0),
+                              w_radps=_get_num(tt, "w_radps", w, -20.0, 20.0))
+    elif kind == "line":
+        traj = TrajectorySpec(**common, v_mps=_get_num(tt, "v_mps", w, 0.01, 5.0))
+    else:
+        traj = TrajectorySpec(**common, amplitude_m=_get_num(tt, "amplitude_m", w, 0.1, 100.0),
+                              period_s=_get_num(tt, "period_s", w, 1.0, 3600.0))
+
+    load_step_s = None
+    if "load_step" in doc:
+        w = f"{p}load_step"
+        lst = _check_keys(doc["load_step"], {"t_s"}, w)
+        load_step_s = _get_num(lst, "t_s", w, 0.0, duration)
+
+    disturbance = None
+    if "disturbance" in doc:
+        w = f"{p}disturbance"
+        dt = _check_keys(doc["disturbance"], {"kind", "amplitude_nm", "frequency_hz", "start_s"}, w)
+        disturbance = Disturbance(
+            kind=_get_str(dt, "kind", w, DISTURBANCE_KINDS),
+            amplitude_nm=_get_num(dt, "amplitude_nm", w, 0.0, 100.0),
+            frequency_hz=_get_num(dt, "frequency_hz", w, 0.0, 1000.0),
+            start_s=_get_num(dt, "start_s", w, 0.0, duration),
+        )
+
+    return Scenario(
+        name=name, description=description, robot=robot, load=load, gains=gains,
+        rates=rates, drive=drive, trajectory=traj, initial=initial, duration_s=duration,
+        load_step_s=load_step_s, disturbance=disturbance, source=src,
+    )
+
+
+def list_scenarios() -> list[str]:
+    """Names of the scenarios shipped in sim/scenarios/."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a shipped scenario by name (e.g. "paper-a") or any TOML file by path."""
+    text = str(name_or_path)
+    path = Path(text)
+    if not (text.endswith(".toml") or path.is_file()):
+        if text not in list_scenarios():
+            raise ConfigError("scenario", text, f"one of {', '.join(list_scenarios())} or a path to a .toml file")
+        path = SCENARIO_DIR / f"{text}.toml"
+    if not path.is_file():
+        raise ConfigError("scenario", text, "an existing .toml file")
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(path.name, str(exc), "valid TOML") from None
+    except UnicodeDecodeError:
+        raise ConfigError(path.name, "<binary>", "a UTF-8 TOML file") from None
+    return _parse(doc, path.name)

@@ -1,0 +1,113 @@
+"""The sampling study: inner (ESO + SMC) rate x encoder resolution on one scenario.
+
+The paper's T = 0.01 s with beta1 = 300 puts a forward-Euler ESO at beta1 T = 3, outside
+its stability region (NOTES section 1); this sweep measures where it starts to work and
+how encoder quantisation (velocity from count differences) limits it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from sim.closed_loop import simulate
+from sim.controllers import make_controller
+from sim.metrics import compute_metrics
+from sim.scenario import Scenario
+
+INNER_RATES_HZ: tuple[int, ...] = (100, 200, 500, 1000, 2000)
+ENCODER_CPRS: tuple[int, ...] = (4096, 16384, 65536)
+StudyProgress = Callable[[str, float], None]
+
+
+def _finite(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else x
+
+
+def rate_study(
+    scenario: Scenario,
+    *,
+    inner_rates_hz: Sequence[int] = INNER_RATES_HZ,
+    encoder_cprs: Sequence[int] = ENCODER_CPRS,
+    duration_s: float | None = None,
+    progress: StudyProgress | None = None,
+) -> list[dict[str, float | None]]:
+    """One row of metrics per (inner rate, CPR), eso-smc, outer rate as in the scenario."""
+    rows: list[dict[str, float | None]] = []
+    for hz in inner_rates_hz:
+        for cpr in encoder_cprs:
+            sc = dataclasses.replace(
+                scenario,
+                rates=dataclasses.replace(scenario.rates, inner_hz=hz),
+                drive=dataclasses.replace(scenario.drive, encoder_cpr=cpr),
+            )
+            sc.rates.validate()
+            label = f"inner {hz} Hz, {cpr} CPR"
+            cb = (lambda f, lab=label: progress(lab, f)) if progress is not None else None
+            with np.errstate(all="ignore"):
+                res = simulate(sc, make_controller("eso-smc", sc), duration_s=duration_s, progress=cb)
+                m = compute_metrics(res)
+            rows.append({
+                "inner_hz": hz,
+                "encoder_cpr": cpr,
+                "rms_position_error_m": _finite(m.rms_position_error_m),
+                "max_position_error_m": _finite(m.max_position_error_m),
+                "settling_time_s": _finite(m.settling_time_s),
+                "rms_velocity_error": _finite(m.rms_velocity_error),
+                "rms_f0_error_v_mps2": _finite(m.rms_f0_error_v_mps2),
+                "rms_f0_error_w_radps2": _finite(m.rms_f0_error_w_radps2),
+                "rms_f0_v_mps2": _finite(m.rms_f0_v_mps2),
+                "max_abs_voltage_v": _finite(m.max_abs_voltage_v),
+                "time_saturated_s": m.time_saturated_s,
+                "wall_time_s": m.wall_time_s,
+            })
+    return rows
+
+
+def recommend_inner_rate(rows: Sequence[dict[str, float | None]], *, cpr: int) -> int | None:
+    """Lowest inner rate at this CPR whose position RMS is below 1 mm and within 1.5x of
+    the best of the sweep, and whose ESO error is below 10 % of the true f0's RMS."""
+    sel = [r for r in rows if r["encoder_cpr"] == cpr and r["rms_position_error_m"] is not None]
+    if not sel:
+        return None
+    best = min(float(r["rms_position_error_m"] or math.inf) for r in sel)
+    for r in sorted(sel, key=lambda r: float(r["inner_hz"] or 0)):
+        pos = float(r["rms_position_error_m"] or math.inf)
+        f0e = r["rms_f0_error_v_mps2"]
+        f0 = r["rms_f0_v_mps2"]
+        if pos < 1e-3 and pos <= 1.5 * best and f0e is not None and f0 and f0e < 0.1 * f0:
+            return int(r["inner_hz"] or 0)
+    return None
+
+
+def _fmt(x: float | None, scale: float = 1.0, nd: int = 3) -> str:
+    return "diverged" if x is None else f"{x * scale:.{nd}f}"
+
+
+def study_markdown(rows: Sequence[dict[str, float | None]], *, scenario: str, recommended: int | None, cpr: int) -> str:
+    lines = [
+        f"# Sampling study: {scenario}, eso-smc, outer loop 100 Hz",
+        "",
+        "Metrics over t >= 5 s. ESO error: RMS of x2hat_1 - f0_1 (true f0_1 RMS in brackets).",
+        "",
+        "| inner Hz | CPR | pos RMS [mm] | pos max [mm] | settle [s] | vel err RMS [m/s] | ESO err f0_1 [m/s^2] | ESO err f0_2 [rad/s^2] | peak V |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['inner_hz']} | {r['encoder_cpr']} | {_fmt(r['rms_position_error_m'], 1e3)} | "
+            f"{_fmt(r['max_position_error_m'], 1e3)} | {_fmt(r['settling_time_s'], nd=2) if r['settling_time_s'] is not None else 'never'} | "
+            f"{_fmt(r['rms_velocity_error'], nd=5)} | {_fmt(r['rms_f0_error_v_mps2'])} ({_fmt(r['rms_f0_v_mps2'], nd=2)}) | "
+            f"{_fmt(r['rms_f0_error_w_radps2'])} | {_fmt(r['max_abs_voltage_v'], nd=1)} |"
+        )
+    lines += [
+        "",
+        f"Recommended inner rate at {cpr} CPR: "
+        + (f"**{recommended} Hz** (lowest rate with position RMS < 1 mm, within 1.5x of the best, "
+           "and ESO error < 10 % of the true f0)." if recommended else "none met the criteria."),
+        "",
+    ]
+    return "\n".join(lines)
