@@ -18,6 +18,7 @@ from sim.errors import DdmrError
 SUBCOMMANDS: tuple[str, ...] = (
     "sim.cli_sim",
     "hil.cli.vcan",
+    "hil.cli.protocol",
 )
 
 

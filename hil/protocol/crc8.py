@@ -50,7 +50,7 @@ def crc8(data: Iterable[int], crc: int = CRC8_INIT) -> int:
     return crc ^ CRC8_XOROUT
 
 
-def e2e_crc(data_id: int, data: bytes) -> int:
+def e2e_crc(data_id: int, data: bytes | bytearray | memoryview) -> int:
     """The E2E CRC of a frame: CRC-8 over data_id low byte, data_id high byte, data[1:8].
 
     Profile-1 style with data-ID mode "both bytes": byte 0 of the frame holds the CRC

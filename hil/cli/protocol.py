@@ -1,0 +1,68 @@
+"""`ddmr protocol export|busload`: thin CLI over hil.protocol.export and hil.protocol.busload."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from hil.protocol.busload import busload_table
+from hil.protocol.codec import DEFAULT_NODE_ID
+from hil.protocol.export import export
+from hil.protocol.params import ProtocolParams
+
+
+def _export(args: argparse.Namespace) -> int:
+    paths = export(Path(args.out), node_id=args.node_id)
+    for p in paths:
+        print(p)
+    return 0
+
+
+def _busload(args: argparse.Namespace) -> int:
+    params = ProtocolParams(inner_hz=args.inner_hz, status_hz=args.heartbeat_hz, heartbeat_hz=args.heartbeat_hz)
+    params.validate()
+    rows = busload_table(inner_hz=params.inner_hz, heartbeat_hz=params.status_hz)
+    if args.json:
+        out = {
+            "inner_hz": params.inner_hz,
+            "heartbeat_hz": params.status_hz,
+            "bitrates": [
+                {
+                    "bitrate_bps": r.bitrate_bps,
+                    "frames_per_s": r.load.frames_per_s,
+                    "load_nominal": round(r.load.nominal_fraction, 6),
+                    "load_worst_case": round(r.load.worst_fraction, 6),
+                    "frame_time_worst_us": r.frame_time_worst_us,
+                    "max_inner_hz": r.max_inner_hz,
+                    "max_inner_hz_multiple_of_100": r.max_inner_hz_multiple,
+                }
+                for r in rows
+            ],
+        }
+        json.dump(out, sys.stdout)
+        print()
+        return 0
+    print(f"inner rate {params.inner_hz} Hz (command + feedback), heartbeats {params.status_hz} Hz x 2")
+    for r in rows:
+        print(
+            f"{r.bitrate_bps // 1000:5d} kbit/s: load {100 * r.load.nominal_fraction:5.1f} % nominal, "
+            f"{100 * r.load.worst_fraction:5.1f} % worst-case stuffing; frame {r.frame_time_worst_us:.0f} us; "
+            f"max inner rate {r.max_inner_hz} Hz ({r.max_inner_hz_multiple} Hz as a multiple of 100 Hz)"
+        )
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("protocol", help="CAN protocol: export the DBC, C code and spec; bus load")
+    sub = parser.add_subparsers(dest="protocol_command", required=True)
+    ex = sub.add_parser("export", help="write ddmr.dbc, ddmr.h/.c, ddmr_e2e.h/.c and PROTOCOL.md")
+    ex.add_argument("--out", required=True, help="output directory (created)")
+    ex.add_argument("--node-id", type=int, default=DEFAULT_NODE_ID, help="drive node id 0..63 (default %(default)s)")
+    ex.set_defaults(func=_export)
+    bl = sub.add_parser("busload", help="bus load at 500 kbit/s and 1 Mbit/s, worst-case stuffing")
+    bl.add_argument("--inner-hz", type=int, default=1000, help="command/feedback rate (default %(default)s)")
+    bl.add_argument("--heartbeat-hz", type=int, default=10, help="each heartbeat's rate (default %(default)s)")
+    bl.add_argument("--json", action="store_true", help="print one JSON object")
+    bl.set_defaults(func=_busload)
