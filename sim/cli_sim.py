@@ -52,7 +52,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     summary = _jsonable({**m.to_dict(), "scenario_params": asdict(sc)})
     if out is not None:
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-        np.savez_compressed(out / "timeseries.npz", **res.arrays())
+        np.savez_compressed(out / "timeseries.npz", allow_pickle=False, **res.arrays())
         from sim.plots import plot_result
 
         plot_result(res, out)
@@ -83,7 +83,13 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 def _cmd_study_rates(args: argparse.Namespace) -> int:
     from sim.plots import plot_rate_study
     from sim.scenario import load_scenario
-    from sim.study import ENCODER_CPRS, INNER_RATES_HZ, rate_study, recommend_inner_rate, study_markdown
+    from sim.study import (
+        ENCODER_CPRS,
+        INNER_RATES_HZ,
+        rate_study,
+        recommend_inner_rate,
+        study_markdown,
+    )
 
     out = _out_dir(args.out)
     sc = load_scenario(args.scenario)

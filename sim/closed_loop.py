@@ -8,6 +8,7 @@ The HIL loop runs the same sequence with a CAN bus between controller and plant,
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -16,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.controller_api import Controller
+from sim.errors import SimulationDiverged
 from sim.plant import Plant
 from sim.reference import build_reference
 from sim.scenario import Scenario
@@ -85,7 +87,9 @@ def simulate(
     duration_s: float | None = None,
     progress: ProgressFn | None = None,
 ) -> SimResult:
-    """Run `controller` against the plant of `scenario` for duration_s (default: the scenario's)."""
+    """Run `controller` against the plant of `scenario` for duration_s (default: the scenario's).
+
+    Raises SimulationDiverged if the voltages or the velocities become non-finite."""
     t_wall = time.perf_counter()
     dur = scenario.duration_s if duration_s is None else duration_s
     dt = scenario.rates.inner_dt_s
@@ -113,6 +117,8 @@ def simulate(
         st = plant.state
         c_r, c_l = plant.encoder_counts()
         u_r, u_l = controller.step(c_r, c_l, samples[k])
+        if not math.isfinite(u_r + u_l + st[3] + st[4]):
+            raise SimulationDiverged(k * dt, f"u = ({u_r}, {u_l}) V, V = ({st[3]}, {st[4]})")
         tel = controller.telemetry()
         f1, f2 = plant.f0_true()
         c["x"][k], c["y"][k], c["th"][k], c["v"][k], c["w"][k] = st[0], st[1], st[2], st[3], st[4]

@@ -11,8 +11,8 @@ from typing import TYPE_CHECKING
 
 from sim.controller_api import Controller, RefSample, Telemetry
 from sim.encoder import count_delta
-from sim.eso import EsoChannel
 from sim.errors import ConfigError
+from sim.eso import EsoChannel
 from sim.kinematic import kinematic_law, tracking_errors
 from sim.odometry import Odometry
 from sim.params import nominal_b0

@@ -19,3 +19,12 @@ class ConfigError(DdmrError, ValueError):
         self.value = value
         self.allowed = allowed
         super().__init__(f"{field} = {value!r} is invalid: allowed {allowed}")
+
+
+class SimulationDiverged(DdmrError):
+    """The closed loop blew up (non-finite voltages or state), e.g. an ESO sampled too slowly."""
+
+    def __init__(self, t_s: float, what: str) -> None:
+        self.t_s = t_s
+        self.what = what
+        super().__init__(f"simulation diverged at t = {t_s:.4f} s: {what}")

@@ -12,9 +12,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.figure import Figure
 
-from sim.closed_loop import SimResult  # noqa: E402
+from sim.closed_loop import SimResult
 
 
 def _save(fig: Figure, path: Path) -> Path:
@@ -127,21 +127,24 @@ def plot_result(r: SimResult, out_dir: Path) -> list[Path]:
 
 
 def plot_rate_study(
-    rows: Sequence[dict[str, float]], path: Path, *, cprs: Sequence[int]
+    rows: Sequence[dict[str, float | None]], path: Path, *, cprs: Sequence[int]
 ) -> Path:
     """Tracking RMS and ESO estimate error vs inner rate, one curve per encoder CPR."""
     fig = Figure(figsize=(7.5, 6.0))
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     for cpr in cprs:
-        sel = sorted((r for r in rows if r["encoder_cpr"] == cpr), key=lambda r: r["inner_hz"])
-        hz = [r["inner_hz"] for r in sel]
-        ax1.loglog(hz, [r["rms_position_error_m"] * 1e3 for r in sel], "o-", label=f"{cpr} CPR")
-        ax2.loglog(hz, [r["rms_f0_error_v_mps2"] for r in sel], "o-", label=f"{cpr} CPR")
+        sel = sorted(
+            (r for r in rows if r["encoder_cpr"] == cpr and r.get("rms_position_error_m") is not None),
+            key=lambda r: float(r["inner_hz"] or 0),
+        )
+        hz = [float(r["inner_hz"] or 0) for r in sel]
+        ax1.loglog(hz, [float(r["rms_position_error_m"] or 0) * 1e3 for r in sel], "o-", label=f"{cpr} CPR")
+        ax2.loglog(hz, [float(r["rms_f0_error_v_mps2"] or 0) for r in sel], "o-", label=f"{cpr} CPR")
     ax1.set_ylabel("position RMS, t >= 5 s [mm]")
     ax2.set_ylabel("ESO f0_1 error RMS [m/s^2]")
     ax2.set_xlabel("inner (ESO + SMC) rate [Hz]")
     for ax in (ax1, ax2):
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    ax1.set_title("Sampling study (paper-a, eso-smc, outer 100 Hz)")
+    ax1.set_title("Sampling study (eso-smc, outer 100 Hz; diverged runs omitted)")
     return _save(fig, path)

@@ -67,7 +67,7 @@ class Reference:
         vs, ws = self.v_mps.tolist(), self.w_radps.tolist()
         return [
             RefSample(x_m=a, y_m=b, theta_rad=c, v_mps=d, w_radps=e)
-            for a, b, c, d, e in zip(xs, ys, ths, vs, ws)
+            for a, b, c, d, e in zip(xs, ys, ths, vs, ws, strict=True)
         ]
 
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -154,8 +154,6 @@ def _dataclass_section(cls: type, tbl: object, where: str) -> Any:
     kwargs: dict[str, Any] = {}
     for key, v in t.items():
         default = names[key].default
-        if default is MISSING and names[key].default_factory is not MISSING:
-            default = names[key].default_factory()
         if isinstance(default, int) and not isinstance(default, bool):
             if isinstance(v, bool) or not isinstance(v, int):
                 raise ConfigError(f"{where}.{key}", v, "an integer")
@@ -225,19 +223,19 @@ def _parse(doc: dict[str, Any], src: str) -> Scenario:
         "figure8": {"kind", "x0_m", "y0_m", "theta0_deg", "amplitude_m", "period_s"},
     }[kind]
     _check_keys(tt, per_kind, w)
-    common = {
-        "kind": kind,
-        "x0_m": _get_num(tt, "x0_m", w, -1e4, 1e4),
-        "y0_m": _get_num(tt, "y0_m", w, -1e4, 1e4),
-        "theta0_rad": math.radians(_get_num(tt, "theta0_deg", w, -360.0, 360.0)),
-    }
+    x0 = _get_num(tt, "x0_m", w, -1e4, 1e4)
+    y0 = _get_num(tt, "y0_m", w, -1e4, 1e4)
+    th0 = math.radians(_get_num(tt, "theta0_deg", w, -360.0, 360.0))
     if kind == "circle":
-        traj = TrajectorySpec(**common, v_mps=_get_num(tt, "v_mps", w, 0.01, 5.0),
+        traj = TrajectorySpec(kind=kind, x0_m=x0, y0_m=y0, theta0_rad=th0,
+                              v_mps=_get_num(tt, "v_mps", w, 0.01, 5.0),
                               w_radps=_get_num(tt, "w_radps", w, -20.0, 20.0))
     elif kind == "line":
-        traj = TrajectorySpec(**common, v_mps=_get_num(tt, "v_mps", w, 0.01, 5.0))
+        traj = TrajectorySpec(kind=kind, x0_m=x0, y0_m=y0, theta0_rad=th0,
+                              v_mps=_get_num(tt, "v_mps", w, 0.01, 5.0))
     else:
-        traj = TrajectorySpec(**common, amplitude_m=_get_num(tt, "amplitude_m", w, 0.1, 100.0),
+        traj = TrajectorySpec(kind=kind, x0_m=x0, y0_m=y0, theta0_rad=th0,
+                              amplitude_m=_get_num(tt, "amplitude_m", w, 0.1, 100.0),
                               period_s=_get_num(tt, "period_s", w, 1.0, 3600.0))
 
     load_step_s = None

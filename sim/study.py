@@ -15,6 +15,7 @@ import numpy as np
 
 from sim.closed_loop import simulate
 from sim.controllers import make_controller
+from sim.errors import SimulationDiverged
 from sim.metrics import compute_metrics
 from sim.scenario import Scenario
 
@@ -47,9 +48,15 @@ def rate_study(
             sc.rates.validate()
             label = f"inner {hz} Hz, {cpr} CPR"
             cb = (lambda f, lab=label: progress(lab, f)) if progress is not None else None
-            with np.errstate(all="ignore"):
-                res = simulate(sc, make_controller("eso-smc", sc), duration_s=duration_s, progress=cb)
-                m = compute_metrics(res)
+            try:
+                with np.errstate(all="ignore"):
+                    res = simulate(sc, make_controller("eso-smc", sc), duration_s=duration_s, progress=cb)
+            except SimulationDiverged as exc:
+                if progress is not None:
+                    progress(label, 1.0)
+                rows.append({"inner_hz": hz, "encoder_cpr": cpr, "diverged_at_s": exc.t_s})
+                continue
+            m = compute_metrics(res)
             rows.append({
                 "inner_hz": hz,
                 "encoder_cpr": cpr,
@@ -63,22 +70,28 @@ def rate_study(
                 "max_abs_voltage_v": _finite(m.max_abs_voltage_v),
                 "time_saturated_s": m.time_saturated_s,
                 "wall_time_s": m.wall_time_s,
+                "diverged_at_s": None,
             })
     return rows
 
 
 def recommend_inner_rate(rows: Sequence[dict[str, float | None]], *, cpr: int) -> int | None:
-    """Lowest inner rate at this CPR whose position RMS is below 1 mm and within 1.5x of
-    the best of the sweep, and whose ESO error is below 10 % of the true f0's RMS."""
-    sel = [r for r in rows if r["encoder_cpr"] == cpr and r["rms_position_error_m"] is not None]
+    """Lowest inner rate at this CPR that did not diverge, keeps the position RMS below 1 mm,
+    and whose ESO errors on both channels are within 1.5x of the best rate's.
+
+    The ESO criterion matters more than the position one: the position RMS is flat over a
+    wide range, while the estimate degrades both at low rates (Euler error, beta1 T) and at
+    high ones (velocity from count differences gets noisier as 1/T)."""
+    sel = [r for r in rows if r["encoder_cpr"] == cpr and r.get("rms_position_error_m") is not None]
     if not sel:
         return None
-    best = min(float(r["rms_position_error_m"] or math.inf) for r in sel)
+    best_v = min(float(r["rms_f0_error_v_mps2"] or math.inf) for r in sel)
+    best_w = min(float(r["rms_f0_error_w_radps2"] or math.inf) for r in sel)
     for r in sorted(sel, key=lambda r: float(r["inner_hz"] or 0)):
         pos = float(r["rms_position_error_m"] or math.inf)
-        f0e = r["rms_f0_error_v_mps2"]
-        f0 = r["rms_f0_v_mps2"]
-        if pos < 1e-3 and pos <= 1.5 * best and f0e is not None and f0 and f0e < 0.1 * f0:
+        ev = float(r["rms_f0_error_v_mps2"] or math.inf)
+        ew = float(r["rms_f0_error_w_radps2"] or math.inf)
+        if pos < 1e-3 and ev <= 1.5 * best_v and ew <= 1.5 * best_w:
             return int(r["inner_hz"] or 0)
     return None
 
@@ -97,6 +110,9 @@ def study_markdown(rows: Sequence[dict[str, float | None]], *, scenario: str, re
         "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
+        if r.get("diverged_at_s") is not None:
+            lines.append(f"| {r['inner_hz']} | {r['encoder_cpr']} | diverged at t = {r['diverged_at_s']:.2f} s | | | | | | |")
+            continue
         lines.append(
             f"| {r['inner_hz']} | {r['encoder_cpr']} | {_fmt(r['rms_position_error_m'], 1e3)} | "
             f"{_fmt(r['max_position_error_m'], 1e3)} | {_fmt(r['settling_time_s'], nd=2) if r['settling_time_s'] is not None else 'never'} | "
@@ -106,8 +122,8 @@ def study_markdown(rows: Sequence[dict[str, float | None]], *, scenario: str, re
     lines += [
         "",
         f"Recommended inner rate at {cpr} CPR: "
-        + (f"**{recommended} Hz** (lowest rate with position RMS < 1 mm, within 1.5x of the best, "
-           "and ESO error < 10 % of the true f0)." if recommended else "none met the criteria."),
+        + (f"**{recommended} Hz** (lowest rate with position RMS < 1 mm and both ESO errors within "
+           "1.5x of the sweep's best)." if recommended else "none met the criteria."),
         "",
     ]
     return "\n".join(lines)
