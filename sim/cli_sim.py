@@ -91,7 +91,6 @@ def _cmd_study_rates(args: argparse.Namespace) -> int:
         study_markdown,
     )
 
-    out = _out_dir(args.out)
     sc = load_scenario(args.scenario)
     rates = tuple(args.inner_hz) if args.inner_hz else INNER_RATES_HZ
     cprs = tuple(args.cpr) if args.cpr else ENCODER_CPRS
@@ -103,6 +102,7 @@ def _cmd_study_rates(args: argparse.Namespace) -> int:
             raise ConfigError("--cpr", c, f"an integer in [16, {1 << 22}]")
     if args.duration is not None and not (math.isfinite(args.duration) and 0.01 <= args.duration <= 3600.0):
         raise ConfigError("--duration", args.duration, "seconds in [0.01, 3600]")
+    out = _out_dir(args.out)
     bar = StderrProgress("study")
     rows = rate_study(sc, inner_rates_hz=rates, encoder_cprs=cprs, duration_s=args.duration,
                       progress=lambda lab, f: bar.relabel(f"study: {lab}")(f))

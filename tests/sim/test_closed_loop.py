@@ -1,0 +1,68 @@
+"""Closed loop: convergence on every shipped scenario, paper targets, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim.closed_loop import simulate
+from sim.controllers import make_controller
+from sim.errors import ConfigError
+from sim.metrics import compute_metrics
+from sim.scenario import list_scenarios, load_scenario
+
+
+@pytest.mark.parametrize("name", list_scenarios())
+def test_eso_smc_converges_on_every_shipped_scenario(name: str) -> None:
+    sc = load_scenario(name)
+    res = simulate(sc, make_controller("eso-smc", sc), duration_s=min(sc.duration_s, 12.0))
+    err = res.position_error_m
+    assert err[0] > 0.05 or name == "figure8"  # starts well off the reference
+    tail = res.t_s >= res.t_s[-1] - 1.0
+    assert err[tail].max() < 5e-3
+    assert not res.saturated.any()
+
+
+@pytest.mark.parametrize("name", ["paper-a", "paper-b"])
+def test_paper_targets(name: str) -> None:
+    """Issue 2: position RMS after 5 s < 1 mm, settling (< 1 cm) within 4 s."""
+    sc = load_scenario(name)
+    m = compute_metrics(simulate(sc, make_controller("eso-smc", sc)))
+    assert m.rms_position_error_m < 1e-3
+    assert m.settling_time_s is not None and m.settling_time_s < 4.0
+    assert m.max_abs_voltage_v < sc.drive.supply_v
+
+
+def test_baseline_converges_on_the_paper_circle() -> None:
+    sc = load_scenario("paper-a")
+    m = compute_metrics(simulate(sc, make_controller("baseline", sc), duration_s=10.0))
+    assert m.rms_position_error_m < 2e-3 and m.rms_f0_error_v_mps2 is None
+
+
+def test_eso_helps_under_a_time_varying_disturbance() -> None:
+    sc = load_scenario("disturbance")
+    e = compute_metrics(simulate(sc, make_controller("eso-smc", sc)), window_s=(8.0, 20.0))
+    b = compute_metrics(simulate(sc, make_controller("baseline", sc)), window_s=(8.0, 20.0))
+    assert b.rms_position_error_m > 5 * e.rms_position_error_m
+    assert b.rms_velocity_error > 5 * e.rms_velocity_error
+
+
+def test_eso_estimates_true_f0() -> None:
+    sc = load_scenario("paper-a")
+    m = compute_metrics(simulate(sc, make_controller("eso-smc", sc), duration_s=8.0))
+    assert m.rms_f0_error_v_mps2 is not None and m.rms_f0_error_v_mps2 < 0.1 * m.rms_f0_v_mps2
+
+
+def test_runs_are_bit_identical_and_first_output_is_zero() -> None:
+    sc = load_scenario("load-step")
+    a = simulate(sc, make_controller("eso-smc", sc), duration_s=1.0)
+    b = simulate(sc, make_controller("eso-smc", sc), duration_s=1.0)
+    for x, y in zip(a.io_sequences(), b.io_sequences(), strict=True):
+        assert np.array_equal(x, y)
+    assert a.u_r_v[0] == 0.0 and a.u_l_v[0] == 0.0
+    assert a.enc_r.min() >= 0 and a.enc_r.max() < 1 << 24
+
+
+def test_unknown_controller() -> None:
+    with pytest.raises(ConfigError, match="eso-smc, baseline"):
+        make_controller("pid", load_scenario("paper-a"))

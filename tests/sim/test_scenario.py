@@ -1,0 +1,86 @@
+"""Scenario files: shipped ones load; bad ones name file:field, value and allowed range."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from sim.errors import ConfigError
+from sim.scenario import SCENARIO_DIR, list_scenarios, load_scenario
+
+PAPER_A = (SCENARIO_DIR / "paper-a.toml").read_text()
+
+
+def test_shipped_scenarios() -> None:
+    names = list_scenarios()
+    for required in ("paper-a", "paper-b", "unloaded", "load-step", "figure8", "line", "disturbance"):
+        assert required in names
+    a, b = load_scenario("paper-a"), load_scenario("paper-b")
+    assert (a.load.d_m, a.load.ml_kg) == (0.05, 2.0)
+    assert a.load.alpha_rad == pytest.approx(math.radians(30.0))
+    assert a.initial.theta_rad == pytest.approx(math.radians(15.0))  # "15 rad" read as degrees
+    assert b.load.d_m > a.load.d_m and b.load.alpha_rad < 0
+    assert load_scenario("load-step").load_step_s == 10.0
+
+
+def test_load_by_path(tmp_path: Path) -> None:
+    p = tmp_path / "mine.toml"
+    p.write_text(PAPER_A.replace('name = "paper-a"', 'name = "mine"'))
+    assert load_scenario(p).name == "mine"
+    assert load_scenario(str(p)).source == "mine.toml"
+
+
+def _bad(tmp_path: Path, text: str) -> ConfigError:
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as ei:
+        load_scenario(p)
+    return ei.value
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field", "value_text", "allowed_text"),
+    [
+        ("d_m = 0.05", "d_m = 0.05\nd_mm = 3", "bad.toml:load.d_mm", "3", "known keys"),
+        ("d_m = 0.05", "d_m = 2.5", "bad.toml:load.d_m", "2.5", "[0.0, 1.0]"),
+        ("d_m = 0.05", "d_m = nan", "bad.toml:load.d_m", "nan", "finite"),
+        ("ml_kg = 2.0", "ml_kg = inf", "bad.toml:load.ml_kg", "inf", "finite"),
+        ("ml_kg = 2.0", 'ml_kg = "two"', "bad.toml:load.ml_kg", "'two'", "number"),
+        ("alpha_deg = 30.0", "alpha_deg = 270.0", "bad.toml:load.alpha_deg", "270.0", "[-180.0, 180.0]"),
+        ("alpha_deg = 30.0\n", "", "bad.toml:load.alpha_deg", "<missing>", "required"),
+        ('kind = "circle"', 'kind = "spiral"', "bad.toml:trajectory.kind", "'spiral'", "circle, line, figure8"),
+        ("w_radps = 0.6", "w_radps = 0.6\namplitude_m = 1.0", "bad.toml:trajectory.amplitude_m", "1.0", "known keys"),
+        ("duration_s = 20.0", "duration_s = -1.0", "bad.toml:duration_s", "-1.0", "[0.01, 3600.0]"),
+        ("duration_s = 20.0", "duration_s = 20.0\n[rates]\ninner_hz = 1000.5", "bad.toml:rates.inner_hz", "1000.5", "integer"),
+        ("duration_s = 20.0", "duration_s = 20.0\n[rates]\ninner_hz = 1050", "bad.toml:rates.inner_hz", "1050", "multiple of outer_hz"),
+        ("duration_s = 20.0", "duration_s = 20.0\n[drive]\nsupply_v = -24.0", "bad.toml:drive.supply_v", "-24.0", "(0.0, 1000.0]"),
+        ("duration_s = 20.0", "duration_s = 20.0\n[gains.eso]\nbeta1 = 3.0", "bad.toml:gains.eso.beta1", "3.0", "beta1_per_s"),
+        ("duration_s = 20.0", "duration_s = 20.0\n[load_step]\nt_s = 30.0", "bad.toml:load_step.t_s", "30.0", "[0.0, 20.0]"),
+        ("duration_s = 20.0", "duration_s = 20.0\ncolour = 1", "bad.toml:colour", "1", "known keys"),
+    ],
+)
+def test_bad_file_names_field_value_and_range(
+    tmp_path: Path, old: str, new: str, field: str, value_text: str, allowed_text: str
+) -> None:
+    assert old in PAPER_A
+    err = _bad(tmp_path, PAPER_A.replace(old, new, 1))
+    assert err.field == field
+    msg = str(err)
+    assert field in msg and value_text in msg and allowed_text in msg
+
+
+def test_missing_section_and_syntax_error(tmp_path: Path) -> None:
+    start = PAPER_A.index("[initial]")
+    end = PAPER_A.index("[trajectory]")
+    err = _bad(tmp_path, PAPER_A[:start] + PAPER_A[end:])
+    assert err.field == "bad.toml:initial" and "required" in str(err)
+    err = _bad(tmp_path, "name = \n")
+    assert err.field == "bad.toml" and "valid TOML" in str(err)
+
+
+def test_unknown_scenario_name_lists_the_choices() -> None:
+    with pytest.raises(ConfigError) as ei:
+        load_scenario("paper-z")
+    assert "paper-a" in str(ei.value) and "paper-z" in str(ei.value)
