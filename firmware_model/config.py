@@ -1,0 +1,216 @@
+"""Build-time quantizer: float parameters -> the integer configuration of the firmware.
+
+Floats are allowed here (this runs on the host when the firmware image is built, like a
+generated `fm_config.h`); nothing in here runs per tick. Standard library only: the
+caller passes plain floats (hil.fixed_controller fills them from a sim scenario, b0 from
+sim.params.nominal_b0), so firmware_model never imports sim or numpy.
+
+Every gain and constant has a fixed Q format (firmware_model.qformats); a value that does
+not fit is rejected with FixedConfigError naming the scenario field, its value and the
+range its format can hold. Geometry scales whose magnitude depends on the wheel, the
+encoder and the rate (counts -> m/s, m, turns) and delta^(sigma - 1) are stored as
+normalised mantissas with a shift (`Scale`), so they keep 31 significant bits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from firmware_model import qformats as qf
+from firmware_model.errors import FixedConfigError
+
+_INT32_MAX = (1 << 31) - 1
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class Scale:
+    """value ~= mant 2^(lsh - rsh), mant in [2^30, 2^31) (C: fm_scale_t)."""
+
+    mant: int
+    lsh: int
+    rsh: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class FloatParams:
+    """Everything the controller needs, in SI floats (field names: the scenario's paths)."""
+
+    r_m: float  # robot.r_m
+    b_m: float  # robot.b_m (half track)
+    encoder_cpr: int  # drive.encoder_cpr
+    supply_v: float  # drive.supply_v
+    inner_hz: int  # rates.inner_hz
+    outer_hz: int  # rates.outer_hz
+    d_m: float  # load.d_m
+    alpha_rad: float  # load.alpha_rad
+    k1_per_s: float
+    k2_per_m2: float
+    k3_per_m: float
+    beta1_per_s: float
+    beta2_per_s2: float
+    eso_sigma: float
+    eso_delta: float
+    h1: float
+    h2_per_s: float
+    h3: float
+    smc_sigma: float
+    smc_delta: float
+    integral_limit: float
+    b0_v: float  # nominal b01 [(m/s^2)/V] (sim.params.nominal_b0)
+    b0_w: float  # nominal b02 [(rad/s^2)/V]
+
+
+# Scenario field path of each FloatParams field, for error messages.
+FIELD_PATH: dict[str, str] = {
+    "r_m": "robot.r_m",
+    "b_m": "robot.b_m",
+    "encoder_cpr": "drive.encoder_cpr",
+    "supply_v": "drive.supply_v",
+    "inner_hz": "rates.inner_hz",
+    "outer_hz": "rates.outer_hz",
+    "d_m": "load.d_m",
+    "alpha_rad": "load.alpha_rad",
+    "k1_per_s": "gains.kinematic.k1_per_s",
+    "k2_per_m2": "gains.kinematic.k2_per_m2",
+    "k3_per_m": "gains.kinematic.k3_per_m",
+    "beta1_per_s": "gains.eso.beta1_per_s",
+    "beta2_per_s2": "gains.eso.beta2_per_s2",
+    "eso_sigma": "gains.eso.sigma",
+    "eso_delta": "gains.eso.delta",
+    "h1": "gains.smc.h1",
+    "h2_per_s": "gains.smc.h2_per_s",
+    "h3": "gains.smc.h3",
+    "smc_sigma": "gains.smc.sigma",
+    "smc_delta": "gains.smc.delta",
+    "integral_limit": "gains.smc.integral_limit",
+    "b0_v": "nominal_b0[0] (from robot.*)",
+    "b0_w": "nominal_b0[1] (from robot.*)",
+}
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class FixedConfig:
+    """The integer configuration (C: `const fm_config_t`). Suffixes give the Q format."""
+
+    inner_per_outer: int  # N = inner_hz / outer_hz
+    outer_hz: int
+    kv: Scale  # (dc_r + dc_l) -> v, Q7.24
+    kw: Scale  # (dc_r - dc_l) -> w, Q7.24
+    kds: Scale  # (dc_r + dc_l) -> ds, Q-1.32 m
+    kdth: Scale  # (dc_r - dc_l) -> dth, 2^-48 turn
+    d_q30: int
+    alpha_bam: int  # uint32 binary angle
+    k1_q21: int
+    k2_q21: int
+    k3_q21: int
+    t_q31: int
+    beta1_q16: int
+    beta2t_q21: int  # beta2 * T [1/s]
+    b0v_q24: int
+    b0w_q24: int
+    eso_delta_q24: int
+    eso_dinv: Scale  # delta^(sigma-1) with the Q7.24 -> Q2.29 shift folded in
+    h1_q21: int
+    h2_q21: int
+    h3_q20: int
+    smc_delta_q24: int
+    smc_dinv: Scale
+    ilim_q27: int
+    inv_b0v_q24: int
+    inv_b0w_q24: int
+    supply_q21: int
+
+
+def _reject(name: str, value: object, allowed: str) -> FixedConfigError:
+    return FixedConfigError(FIELD_PATH.get(name, name), value, allowed)
+
+
+def q_from_float(name: str, value: float, frac: int, *, lo: float, hi: float, what: str = "") -> int:
+    """round(value 2^frac) (half up), rejecting values outside [lo, hi] or the int32 word."""
+    fmt_hi = _INT32_MAX / (1 << frac)
+    allowed_hi = min(hi, fmt_hi)
+    label = what or name
+    if not math.isfinite(value) or value < lo or value > allowed_hi:
+        raise _reject(
+            name, value, f"{label} in [{lo:g}, {allowed_hi:.10g}] (Q{31 - frac}.{frac} and the model's support)"
+        )
+    q = math.floor(value * (1 << frac) + 0.5)
+    return min(q, _INT32_MAX)
+
+
+def make_scale(name: str, value: float, *, max_lsh: int = 7, what: str = "") -> Scale:
+    """Normalise value > 0 into mant 2^(lsh - rsh) with mant in [2^30, 2^31)."""
+    label = what or name
+    if not math.isfinite(value) or value <= 0.0:
+        raise _reject(name, value, f"{label} > 0")
+    e = 30 - math.frexp(value)[1] + 1  # value 2^e in [2^30, 2^31)
+    mant = math.floor(math.ldexp(value, e) + 0.5)
+    if mant >= 1 << 31:  # rounding carried out of the range
+        e -= 1
+        mant = math.floor(math.ldexp(value, e) + 0.5)
+    if e > 62 or -e > max_lsh:
+        raise _reject(name, value, f"{label} between 2^-31 and 2^{max_lsh + 31} in its scaled units")
+    return Scale(mant=mant, lsh=max(0, -e), rsh=max(0, e))
+
+
+def quantize_config(p: FloatParams) -> FixedConfig:
+    """Quantise the float parameters; raises FixedConfigError naming the offending field."""
+    for name in ("eso_sigma", "smc_sigma"):
+        if getattr(p, name) != 0.25:
+            raise _reject(name, getattr(p, name), "0.25 (the fixed-point fal implements sigma = 0.25 only)")
+    if p.inner_hz < 2:
+        raise _reject("inner_hz", p.inner_hz, "an integer >= 2 (T = 1/inner_hz is Q0.31)")
+    if p.outer_hz < 1 or p.inner_hz % p.outer_hz:
+        raise _reject("outer_hz", p.outer_hz, f"a positive divisor of inner_hz = {p.inner_hz}")
+    if p.r_m <= 0 or p.b_m <= 0 or p.encoder_cpr < 1:
+        bad = "r_m" if p.r_m <= 0 else "b_m" if p.b_m <= 0 else "encoder_cpr"
+        raise _reject(bad, getattr(p, bad), "> 0")
+    t = 1.0 / p.inner_hz
+    rad_per_count = 2.0 * math.pi / p.encoder_cpr
+    # velocity from counts per tick: v = r rad_per_count inner_hz (dc_r + dc_l) / 2
+    kv = p.r_m * rad_per_count * p.inner_hz / 2.0
+    kw = p.r_m * rad_per_count * p.inner_hz / (2.0 * p.b_m)
+    kds = p.r_m * rad_per_count / 2.0
+    kdth_turn = p.r_m / (2.0 * p.b_m * p.encoder_cpr)
+    for name, v in (("b0_v", p.b0_v), ("b0_w", p.b0_w)):
+        if not math.isfinite(v) or v <= 0:
+            raise _reject(name, v, "> 0")
+    eso_dinv = p.eso_delta ** (p.eso_sigma - 1.0)
+    smc_dinv = p.smc_delta ** (p.smc_sigma - 1.0)
+    alpha_turn = (p.alpha_rad / (2.0 * math.pi)) % 1.0
+    return FixedConfig(
+        inner_per_outer=p.inner_hz // p.outer_hz,
+        outer_hz=p.outer_hz,
+        kv=make_scale("r_m", kv * (1 << qf.FRAC_VEL), what="v per count (r 2pi/CPR inner_hz/2)"),
+        kw=make_scale("b_m", kw * (1 << qf.FRAC_VEL), what="w per count (r 2pi/CPR inner_hz/(2b))"),
+        kds=make_scale("r_m", kds * (1 << qf.FRAC_POS_ACC), what="ds per count (r pi/CPR)"),
+        kdth=make_scale("b_m", kdth_turn * (1 << qf.FRAC_TURN_ACC), what="dtheta per count (r/(2b CPR))"),
+        d_q30=q_from_float("d_m", p.d_m, qf.FRAC_D, lo=0.0, hi=1.0),
+        alpha_bam=math.floor(alpha_turn * (1 << 32) + 0.5) & 0xFFFFFFFF,
+        k1_q21=q_from_float("k1_per_s", p.k1_per_s, qf.FRAC_GAIN, lo=0.0, hi=1e9),
+        k2_q21=q_from_float("k2_per_m2", p.k2_per_m2, qf.FRAC_GAIN, lo=0.0, hi=1e9),
+        k3_q21=q_from_float("k3_per_m", p.k3_per_m, qf.FRAC_GAIN, lo=0.0, hi=1e9),
+        t_q31=q_from_float("inner_hz", t, qf.FRAC_T, lo=0.0, hi=1.0, what="T = 1/inner_hz"),
+        beta1_q16=q_from_float("beta1_per_s", p.beta1_per_s, qf.FRAC_BETA1, lo=0.0, hi=1e9),
+        beta2t_q21=q_from_float(
+            "beta2_per_s2", p.beta2_per_s2 * t, qf.FRAC_GAIN, lo=0.0, hi=1e9, what="beta2 T = beta2/inner_hz"
+        ),
+        b0v_q24=q_from_float("b0_v", p.b0_v, qf.FRAC_B0, lo=0.0, hi=1e9),
+        b0w_q24=q_from_float("b0_w", p.b0_w, qf.FRAC_B0, lo=0.0, hi=1e9),
+        eso_delta_q24=q_from_float("eso_delta", p.eso_delta, qf.FRAC_VEL, lo=1e-4, hi=10.0),
+        eso_dinv=make_scale(
+            "eso_delta", eso_dinv * (1 << (qf.FRAC_FAL - qf.FRAC_VEL)), max_lsh=0, what="delta^(sigma-1)"
+        ),
+        h1_q21=q_from_float("h1", p.h1, qf.FRAC_GAIN, lo=0.0, hi=1e9),
+        h2_q21=q_from_float("h2_per_s", p.h2_per_s, qf.FRAC_GAIN, lo=0.0, hi=1e9),
+        h3_q20=q_from_float("h3", p.h3, qf.FRAC_ACC, lo=0.0, hi=1e9),
+        smc_delta_q24=q_from_float("smc_delta", p.smc_delta, qf.FRAC_VEL, lo=1e-4, hi=10.0),
+        smc_dinv=make_scale(
+            "smc_delta", smc_dinv * (1 << (qf.FRAC_FAL - qf.FRAC_VEL)), max_lsh=0, what="delta^(sigma-1)"
+        ),
+        ilim_q27=q_from_float("integral_limit", p.integral_limit, qf.FRAC_INT, lo=0.0, hi=1e9),
+        inv_b0v_q24=q_from_float("b0_v", 1.0 / p.b0_v, qf.FRAC_B0, lo=0.0, hi=1e9, what="1/b0_v"),
+        inv_b0w_q24=q_from_float("b0_w", 1.0 / p.b0_w, qf.FRAC_B0, lo=0.0, hi=1e9, what="1/b0_w"),
+        supply_q21=q_from_float("supply_v", p.supply_v, qf.FRAC_VOLT, lo=0.0, hi=511.0),
+    )
