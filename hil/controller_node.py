@@ -1,0 +1,397 @@
+"""The controller node: the robot's controller firmware on the bus, talking to a drive.
+
+It runs a `sim.controller_api.Controller` (the fixed-point firmware model by default,
+or the float reference) on each fresh EncoderFeedback frame and answers with one
+WheelVoltageCmd (rolling counter + CRC-8, volts rounded to the wire's 1 mV LSB). It
+knows only the protocol: the same node drives the plant emulator or a real board.
+
+- Start-up: wait for the drive's DriveStatus; FAULT -> CLEAR_FAULT; READY -> ENABLE;
+  the first EncoderFeedback after the drive reports RUNNING is the controller's tick 0.
+- Every received frame goes through the E2E receiver; rejected frames (bad CRC, wrong
+  DLC, foreign ID, repeated or stale counter) are counted and never used.
+- Missing feedback: no fresh EncoderFeedback within `feedback_timeout_s` counts a
+  timeout and HOLDs (re-sends the last voltages, which keeps the drive's watchdog fed);
+  once the feedback has been missing for `safe_stop_after_s` it commands 0 V
+  (SAFE_STOP) until fresh feedback returns. Both show in the ControllerHeartbeat state.
+- Drive FAULT while running (e.g. its watchdog): counted; with `auto_reenable` the node
+  sends the explicit CLEAR_FAULT + ENABLE the drive requires.
+- Latency: the drive echoes the counter of the last command it applied; the time from
+  sending counter c to the first feedback echoing c is the command-to-feedback latency.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import can
+import numpy as np
+
+from hil.protocol.codec import (
+    DEFAULT_NODE_ID,
+    CmdId,
+    ControllerHeartbeat,
+    ControllerState,
+    DriveControl,
+    DriveRequest,
+    DriveState,
+    DriveStatus,
+    EncoderFeedback,
+    RollingCounter,
+    VoltageMode,
+    WheelVoltageCmd,
+    encode_controller_heartbeat,
+    encode_drive_control,
+    encode_wheel_voltage_cmd,
+    frame_id,
+    mv_from_volts,
+)
+from hil.protocol.e2e import DEFAULT_MAX_COUNTER_DELTA, E2EReceiver
+from hil.timing import EchoLatencyTracker, PeriodRecorder, duration_stats
+from sim.controller_api import Controller
+from sim.errors import ConfigError, DdmrError
+from sim.reference import build_reference
+from sim.scenario import Scenario
+
+MODES: tuple[str, ...] = ("lockstep", "realtime")
+CONTROLLER_KINDS: tuple[str, ...] = ("fixed", "float", "baseline")
+
+# One row per controller step k.
+CONTROLLER_COLUMNS: tuple[str, ...] = (
+    "k", "t_rx_s", "enc_r", "enc_l", "u_r_mv", "u_l_mv", "u_r_v", "u_l_v",
+    "v_cmd_mps", "w_cmd_radps", "v_meas_mps", "w_meas_radps", "x_odo_m", "y_odo_m",
+    "theta_odo_rad", "f0hat_v_mps2", "f0hat_w_radps2", "saturated",
+)
+
+
+class DriveUnavailableError(DdmrError):
+    """The drive did not announce itself or would not enable within the start-up timeout."""
+
+
+def make_node_controller(kind: str, scenario: Scenario) -> Controller:
+    """"fixed": the firmware model (hil.fixed_controller); "float": sim's eso-smc;
+    "baseline": sim's PI cascade."""
+    if kind == "fixed":
+        from hil.fixed_controller import FixedPointController
+
+        return FixedPointController(scenario)
+    if kind == "float":
+        from sim.controllers import make_controller
+
+        return make_controller("eso-smc", scenario)
+    if kind == "baseline":
+        from sim.controllers import make_controller
+
+        return make_controller("baseline", scenario)
+    raise ConfigError("controller", kind, f"one of {', '.join(CONTROLLER_KINDS)}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerNodeConfig:
+    mode: str = "lockstep"
+    node_id: int = DEFAULT_NODE_ID
+    n_steps: int = 1000  # controller ticks to run (duration x inner rate)
+    feedback_timeout_s: float = 0.003  # no fresh feedback this long -> timeout, HOLD
+    safe_stop_after_s: float = 0.05  # feedback missing this long -> SAFE_STOP (0 V)
+    heartbeat_period_s: float = 0.1
+    startup_timeout_s: float = 5.0
+    # realtime: a command sent later than this after its feedback arrived is a deadline
+    # miss of the controller (None: one inner period)
+    deadline_s: float | None = None
+    auto_reenable: bool = True
+    max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA
+    install_filters: bool = True
+    record: bool = True
+
+    def validate(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError("controller.mode", self.mode, f"one of {', '.join(MODES)}")
+        if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, int) or not 1 <= self.n_steps <= 100_000_000:
+            raise ConfigError("controller.n_steps", self.n_steps, "an integer in [1, 1e8]")
+        for name, lo, hi in (
+            ("feedback_timeout_s", 1e-4, 60.0), ("safe_stop_after_s", 1e-4, 3600.0),
+            ("heartbeat_period_s", 1e-3, 60.0), ("startup_timeout_s", 0.01, 3600.0),
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+                raise ConfigError(f"controller.{name}", v, f"a number in [{lo}, {hi}]")
+
+
+@dataclass(kw_only=True)
+class ControllerStats:
+    steps: int = 0
+    frames_sent: int = 0
+    frames_received: int = 0
+    send_errors: int = 0
+    fb_timeouts: int = 0
+    holds: int = 0  # HOLD commands re-sent
+    safe_stops: int = 0  # entries into SAFE_STOP
+    deadline_misses: int = 0
+    drive_faults: int = 0  # drive reported FAULT while we were running it
+    reenables: int = 0
+    drive_state: str = "UNKNOWN"
+    end_reason: str = ""
+    rx: dict[str, int] | None = None
+    loop_period: dict[str, float] | None = None
+    latency: dict[str, float] | None = None
+    compute: dict[str, float] | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+class ControllerNode:
+    """Runs `controller` against whatever drive answers on `bus`; `run()` blocks."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        bus: can.BusABC,
+        controller: Controller,
+        config: ControllerNodeConfig | None = None,
+        *,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self.config = config or ControllerNodeConfig()
+        self.config.validate()
+        self.scenario = scenario
+        self.bus = bus
+        self.controller = controller
+        self.clock = clock
+        self.dt_s = scenario.rates.inner_dt_s
+        self.deadline_s = self.config.deadline_s if self.config.deadline_s is not None else self.dt_s
+        nid = self.config.node_id
+        self.id_cmd = frame_id(nid, CmdId.WHEEL_VOLTAGE_CMD)
+        self.id_control = frame_id(nid, CmdId.DRIVE_CONTROL)
+        self.id_hb = frame_id(nid, CmdId.CONTROLLER_HEARTBEAT)
+        self.rx = E2EReceiver.for_controller(node_id=nid, max_counter_delta=self.config.max_counter_delta)
+        if self.config.install_filters:
+            self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in self.rx.arbitration_ids])
+        self.refs = build_reference(scenario, self.config.n_steps).samples()
+        ini = scenario.initial
+        self.pose0 = (ini.x_m, ini.y_m, ini.theta_rad)
+        self.cmd_counter = RollingCounter()
+        self.ctl_counter = RollingCounter()
+        self.hb_counter = RollingCounter()
+        self.stats = ControllerStats()
+        self.rows: list[tuple[float, ...]] = []
+        self.state = ControllerState.INIT
+        self.drive_state: int | None = None
+        self.last_mv = (0, 0)
+        self.last_fb_s = 0.0
+        self.t0_s = 0.0
+        self._next_hb_s = 0.0
+        self._fb_deadline_s = 0.0
+        self._latency = EchoLatencyTracker()
+        self._periods = PeriodRecorder()
+        self._compute_s: list[float] = []
+
+    # --- sending -------------------------------------------------------------------
+
+    def _send(self, arbitration_id: int, data: bytes) -> bool:
+        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            self.stats.send_errors += 1
+            return False
+        self.stats.frames_sent += 1
+        return True
+
+    def send_command(self, mv: tuple[int, int], now_s: float) -> int:
+        c = self.cmd_counter.take()
+        msg = WheelVoltageCmd(c, True, int(VoltageMode.VOLTAGE), mv[0], mv[1])
+        if self._send(self.id_cmd, encode_wheel_voltage_cmd(msg, node_id=self.config.node_id)):
+            self._latency.sent(c, now_s)
+        self.last_mv = mv
+        return c
+
+    def send_request(self, req: DriveRequest) -> None:
+        msg = DriveControl(self.ctl_counter.take(), int(req))
+        self._send(self.id_control, encode_drive_control(msg, node_id=self.config.node_id))
+
+    def send_heartbeat(self, now_s: float) -> None:
+        c = self.rx.counters
+        s = self.stats
+        msg = ControllerHeartbeat(
+            self.hb_counter.take(), int(self.state), s.fb_timeouts & 0xFF, c.bad_crc & 0xFF,
+            c.counter_errors & 0xFF, s.deadline_misses & 0xFF,
+        )
+        self._send(self.id_hb, encode_controller_heartbeat(msg, node_id=self.config.node_id))
+        self._next_hb_s = now_s + self.config.heartbeat_period_s
+
+    # --- receiving -----------------------------------------------------------------
+
+    def _recv(self, deadline_s: float) -> tuple[DriveStatus | EncoderFeedback | None, float]:
+        """Next accepted frame before deadline_s (None on timeout) and its arrival time."""
+        clock = self.clock
+        while True:
+            now = clock()
+            if now >= self._next_hb_s:
+                self.send_heartbeat(now)
+            wait = min(deadline_s, self._next_hb_s) - now
+            if wait <= 0.0 and now >= deadline_s:
+                return None, now
+            msg = self.bus.recv(timeout=max(wait, 0.0))
+            if msg is None:
+                continue
+            t = clock()
+            self.stats.frames_received += 1
+            res = self.rx.classify(
+                msg.arbitration_id, msg.data[: msg.dlc] if msg.data is not None else None,
+                is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame, is_fd=msg.is_fd,
+            )
+            m = res.message
+            if isinstance(m, (DriveStatus, EncoderFeedback)):
+                return m, t
+
+    # --- start-up ------------------------------------------------------------------
+
+    def _startup(self, stop: threading.Event) -> bool:
+        """Bring the drive to RUNNING; True once it is. Feedback before that is ignored."""
+        clock = self.clock
+        t_end = clock() + self.config.startup_timeout_s
+        next_req_s = 0.0  # requests are repeated every 0.1 s until the state changes
+        first_seen = True
+        while not stop.is_set():
+            now = clock()
+            if now >= t_end:
+                state = "no DriveStatus" if self.drive_state is None else DriveState(self.drive_state).name
+                raise DriveUnavailableError(
+                    f"drive did not reach RUNNING within {self.config.startup_timeout_s} s (last state: {state})"
+                )
+            if self.drive_state is not None and now >= next_req_s:
+                if self.drive_state == DriveState.FAULT:
+                    self.send_request(DriveRequest.CLEAR_FAULT)
+                elif self.drive_state == DriveState.READY:
+                    self.send_request(DriveRequest.ENABLE)
+                elif self.drive_state == DriveState.RUNNING:
+                    # left running by someone else: restart it so that t = 0 is ours
+                    self.send_request(DriveRequest.DISABLE)
+                next_req_s = now + 0.1
+            m, _t = self._recv(min(t_end, now + 0.02))
+            if isinstance(m, DriveStatus):
+                prev = self.drive_state
+                self.drive_state = m.state
+                if m.state == DriveState.RUNNING and not first_seen:
+                    return True
+                first_seen = False
+                if prev != m.state:
+                    next_req_s = 0.0
+        return False
+
+    # --- the loop ------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> ControllerStats:
+        """Enable the drive, run n_steps controller ticks, disable it; returns the stats."""
+        try:
+            if not self._startup(stop):
+                self.stats.end_reason = "stopped"
+                return self.finish()
+            self._loop(stop)
+        finally:
+            self._shutdown()
+        return self.finish()
+
+    def _loop(self, stop: threading.Event) -> None:
+        cfg = self.config
+        clock = self.clock
+        self.state = ControllerState.RUNNING
+        now = clock()
+        self.last_fb_s = now
+        self._fb_deadline_s = now + max(cfg.feedback_timeout_s, 0.5 if cfg.mode == "lockstep" else 0.0)
+        n = cfg.n_steps
+        while self.stats.steps < n:
+            if stop.is_set():
+                self.stats.end_reason = "stopped"
+                return
+            m, t = self._recv(self._fb_deadline_s)
+            if m is None:
+                self._on_timeout(t)
+            elif isinstance(m, EncoderFeedback):
+                self._on_feedback(m, t)
+            else:
+                self._on_status(m)
+        self.stats.end_reason = "completed"
+
+    def _on_feedback(self, fb: EncoderFeedback, t_rx: float) -> None:
+        self._latency.echoed(fb.cmd_counter_echo, t_rx)
+        self.last_fb_s = t_rx
+        self.state = ControllerState.RUNNING
+        k = self.stats.steps
+        ctrl = self.controller
+        t_c = self.clock()
+        if k == 0:
+            self.t0_s = t_rx
+            ctrl.reset(pose0=self.pose0, enc_r0=fb.enc_r, enc_l0=fb.enc_l)
+        u_r, u_l = ctrl.step(fb.enc_r, fb.enc_l, self.refs[k])
+        mv = (mv_from_volts(u_r), mv_from_volts(u_l))
+        t_send = self.clock()
+        self.send_command(mv, t_send)
+        self._compute_s.append(t_send - t_c)
+        self._periods.mark(t_send)
+        if self.config.mode == "realtime" and t_send - t_rx > self.deadline_s:
+            self.stats.deadline_misses += 1
+        self.stats.steps = k + 1
+        if self.config.record:
+            tel = ctrl.telemetry()
+            self.rows.append((
+                float(k), t_rx - self.t0_s, float(fb.enc_r), float(fb.enc_l), float(mv[0]), float(mv[1]),
+                u_r, u_l, tel.v_cmd_mps, tel.w_cmd_radps, tel.v_meas_mps, tel.w_meas_radps,
+                tel.x_odo_m, tel.y_odo_m, tel.theta_odo_rad, tel.f0hat_v_mps2, tel.f0hat_w_radps2,
+                float(tel.saturated),
+            ))
+        self._fb_deadline_s = t_rx + self._timeout_s()
+
+    def _timeout_s(self) -> float:
+        # lockstep has no wall-clock rate: only a stalled drive or a lost frame times out
+        return max(self.config.feedback_timeout_s, 0.5) if self.config.mode == "lockstep" else self.config.feedback_timeout_s
+
+    def _on_timeout(self, now_s: float) -> None:
+        s = self.stats
+        s.fb_timeouts += 1
+        self.rx.resync()  # the gap is unknown: take the next good frame as a fresh start
+        if now_s - self.last_fb_s >= self.config.safe_stop_after_s:
+            if self.state != ControllerState.SAFE_STOP:
+                s.safe_stops += 1
+                self.state = ControllerState.SAFE_STOP
+            self.send_command((0, 0), now_s)
+        else:
+            self.state = ControllerState.HOLD
+            s.holds += 1
+            self.send_command(self.last_mv, now_s)
+        self._fb_deadline_s = now_s + self._timeout_s()
+
+    def _on_status(self, st: DriveStatus) -> None:
+        prev = self.drive_state
+        self.drive_state = st.state
+        if st.state == DriveState.FAULT and prev != DriveState.FAULT:
+            self.stats.drive_faults += 1
+            if self.config.auto_reenable:
+                self.send_request(DriveRequest.CLEAR_FAULT)
+        elif st.state == DriveState.READY and self.config.auto_reenable:
+            self.stats.reenables += 1
+            self.send_request(DriveRequest.ENABLE)
+
+    def _shutdown(self) -> None:
+        if self.drive_state == DriveState.RUNNING or self.stats.steps > 0:
+            self.send_request(DriveRequest.DISABLE)
+        self.state = ControllerState.INIT
+        self.send_heartbeat(self.clock())
+
+    def finish(self) -> ControllerStats:
+        s = self.stats
+        s.drive_state = DriveState(self.drive_state).name if self.drive_state is not None else "UNKNOWN"
+        s.rx = self.rx.counters.as_dict()
+        s.loop_period = self._periods.stats().as_dict()
+        s.latency = self._latency.stats().as_dict()
+        s.compute = duration_stats(self._compute_s).as_dict()
+        return s
+
+    def record_arrays(self) -> dict[str, np.ndarray]:
+        data = np.asarray(self.rows, dtype=float).reshape(-1, len(CONTROLLER_COLUMNS))
+        return {name: data[:, i].copy() for i, name in enumerate(CONTROLLER_COLUMNS)}

@@ -1,0 +1,392 @@
+"""The plant emulator node: behaves like the two-wheel DC-motor drive board on the bus.
+
+It receives WheelVoltageCmd / DriveControl / ControllerHeartbeat, checks each frame with
+the E2E receiver (bad CRC, wrong DLC, unknown ID, repeated or stale counter: rejected,
+counted, nothing applied), holds the accepted voltages (zero-order hold), integrates
+the `sim` plant, and sends EncoderFeedback (both wheels' counts at one instant, with the
+counter of the last command applied) and a DriveStatus heartbeat. The controller sees
+exactly what a board would send; nothing on the wire says "emulator".
+
+State machine (codec.DriveState): INIT at power-up, READY once booted; ENABLE -> RUNNING;
+DISABLE -> READY; a watchdog (no accepted WheelVoltageCmd within `watchdog_timeout_s`
+while RUNNING) -> FAULT with the WATCHDOG flag latched and 0 V on both wheels (brake,
+not coast). Only CLEAR_FAULT leaves FAULT (to READY); then ENABLE again.
+
+The emulated run's t = 0 is the first ENABLE: until then the robot stands at the
+scenario's initial state (so a lockstep and a realtime run start alike).
+
+Timing modes:
+- lockstep: every accepted WheelVoltageCmd advances the plant by exactly one inner
+  period T with that command held, then one EncoderFeedback is sent; the first ENABLE
+  is answered with the t = 0 feedback. No wall clock in the physics: deterministic.
+- realtime: a fixed-rate tick every T on the monotonic clock; at each tick the period
+  just ended is integrated piecewise with every command at the instant it arrived
+  (the voltage changes when the frame lands, as a real drive's PWM does), then the
+  counts are sampled and sent. A period in which no fresh command arrived is a
+  deadline miss of the loop (counted); a tick that starts a whole period late is an
+  overrun of the emulator itself (counted separately).
+
+The node talks to any python-can `BusABC` it is given (send/recv), so a fault-injecting
+bus wrapper can sit between it and the real bus.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import can
+import numpy as np
+
+from hil.protocol.codec import (
+    DEFAULT_NODE_ID,
+    CmdId,
+    ControllerHeartbeat,
+    DriveControl,
+    DriveRequest,
+    DriveState,
+    DriveStatus,
+    EncoderFeedback,
+    FaultFlag,
+    RollingCounter,
+    VoltageMode,
+    WheelVoltageCmd,
+    encode_drive_status,
+    encode_encoder_feedback,
+    frame_id,
+    volts_from_mv,
+)
+from hil.protocol.e2e import DEFAULT_MAX_COUNTER_DELTA, E2EReceiver
+from hil.timing import PeriodRecorder, TickClock, duration_stats
+from sim.errors import ConfigError
+from sim.plant import Plant
+from sim.scenario import Scenario
+
+MODES: tuple[str, ...] = ("lockstep", "realtime")
+
+# Columns of the plant's record, one row per sample t_k (sent as EncoderFeedback).
+PLANT_COLUMNS: tuple[str, ...] = (
+    "t_s", "x_m", "y_m", "theta_rad", "v_mps", "w_radps", "enc_r", "enc_l",
+    "f0_true_v_mps2", "f0_true_w_radps2", "u_r_held_mv", "u_l_held_mv", "state",
+)
+# u_*_held_mv: the voltage the drive held at the end of the period that ended at t_k.
+
+
+def drive_voltage_from_mv(u_mv: int, supply_v: float) -> float:
+    """What the drive's H-bridge applies for a commanded mV value: volts, clamped to the supply.
+
+    The in-process reference run (hil.runner) uses this same function, so the HIL and
+    the reference apply bit-identical voltages.
+    """
+    u = volts_from_mv(u_mv)
+    if u > supply_v:
+        return supply_v
+    if u < -supply_v:
+        return -supply_v
+    return u
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlantNodeConfig:
+    """Drive-board settings of the emulator (the physics comes from the scenario)."""
+
+    mode: str = "lockstep"
+    node_id: int = DEFAULT_NODE_ID
+    watchdog_timeout_s: float = 0.1  # no accepted command for this long while RUNNING -> FAULT
+    status_period_s: float = 0.1  # DriveStatus heartbeat, 10 Hz as the DBC says
+    max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA
+    install_filters: bool = True  # kernel-side (socketcan) / python-can filters on own IDs
+    record: bool = True  # keep one row per sample for the run's trajectory
+
+    def validate(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError("plant.mode", self.mode, f"one of {', '.join(MODES)}")
+        for name, lo, hi in (("watchdog_timeout_s", 1e-3, 3600.0), ("status_period_s", 1e-3, 60.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+                raise ConfigError(f"plant.{name}", v, f"a number in [{lo}, {hi}]")
+
+
+@dataclass(kw_only=True)
+class PlantStats:
+    """What the emulator measured; `as_dict()` goes into summary.json."""
+
+    samples: int = 0  # EncoderFeedback frames sent after t = 0 (= plant samples)
+    frames_sent: int = 0
+    frames_received: int = 0
+    send_errors: int = 0
+    commands_applied: int = 0
+    watchdog_trips: int = 0
+    deadline_misses: int = 0  # realtime: periods closed with no fresh command
+    overruns: int = 0  # realtime: ticks started more than one period late
+    final_state: str = "INIT"
+    rx: dict[str, int] | None = None
+    tick_period: dict[str, float] | None = None
+    tick_lateness: dict[str, float] | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+class PlantNode:
+    """The drive board: one instance per run; `run()` blocks until `stop` is set."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        bus: can.BusABC,
+        config: PlantNodeConfig | None = None,
+        *,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self.config = config or PlantNodeConfig()
+        self.config.validate()
+        self.scenario = scenario
+        self.bus = bus
+        self.clock = clock
+        self.dt_s = scenario.rates.inner_dt_s
+        self.supply_v = scenario.drive.supply_v
+        nid = self.config.node_id
+        self.id_status = frame_id(nid, CmdId.DRIVE_STATUS)
+        self.id_feedback = frame_id(nid, CmdId.ENCODER_FEEDBACK)
+        self.id_cmd = frame_id(nid, CmdId.WHEEL_VOLTAGE_CMD)
+        self.id_control = frame_id(nid, CmdId.DRIVE_CONTROL)
+        self.id_ctrl_hb = frame_id(nid, CmdId.CONTROLLER_HEARTBEAT)
+        self.rx = E2EReceiver.for_drive(node_id=nid, max_counter_delta=self.config.max_counter_delta)
+        if self.config.install_filters:
+            self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in self.rx.arbitration_ids])
+        self.plant = Plant(scenario)
+        self.fb_counter = RollingCounter()
+        self.status_counter = RollingCounter()
+        self.stats = PlantStats()
+        self.rows: list[tuple[float, ...]] = []
+        self.state = DriveState.INIT
+        self.fault_flags = 0
+        self.started = False  # physics runs from the first ENABLE on
+        self.u_mv = (0, 0)  # the command held now (what the H-bridge outputs, in mV)
+        self.echo = 0  # counter of the last WheelVoltageCmd applied
+        self.last_cmd_s = 0.0
+        self.controller_state: int | None = None
+        self._next_status_s = 0.0
+        self._fresh_cmd = False
+        self._start_pending = False
+        # realtime: (offset in the current period [s], u_mv) for commands that arrived
+        self._segments: list[tuple[float, tuple[int, int]]] = []
+        self._period_start_s = 0.0
+        self._periods = PeriodRecorder()
+
+    # --- sending -------------------------------------------------------------------
+
+    def _send(self, arbitration_id: int, data: bytes) -> None:
+        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            # a real board drops the frame and goes on; the loop's counters will show it
+            self.stats.send_errors += 1
+            return
+        self.stats.frames_sent += 1
+
+    def send_status(self, now_s: float) -> None:
+        age_ms = min(255, int((now_s - self.last_cmd_s) * 1000.0)) if self.started else 255
+        c = self.rx.counters
+        msg = DriveStatus(
+            self.status_counter.take(), int(self.state), self.fault_flags & 0xFF,
+            c.bad_crc & 0xFF, c.counter_errors & 0xFF, c.wrong_dlc & 0xFF,
+            self.stats.watchdog_trips & 0xFF, max(0, age_ms),
+        )
+        self._send(self.id_status, encode_drive_status(msg, node_id=self.config.node_id))
+        self._next_status_s = now_s + self.config.status_period_s
+
+    def send_feedback(self) -> None:
+        """Sample the counts now and send them (recording the sample after t = 0)."""
+        enc_r, enc_l = self.plant.encoder_counts()
+        if self.started:
+            if self.config.record:
+                p = self.plant
+                f1, f2 = p.f0_true()
+                self.rows.append((
+                    p.t_s, p.x, p.y, p.th, p.v, p.w, float(enc_r), float(enc_l), f1, f2,
+                    float(self.u_mv[0]), float(self.u_mv[1]), float(self.state),
+                ))
+            self.stats.samples += 1
+        msg = EncoderFeedback(self.fb_counter.take(), self.echo, enc_r, enc_l)
+        self._send(self.id_feedback, encode_encoder_feedback(msg, node_id=self.config.node_id))
+
+    # --- state machine ---------------------------------------------------------------
+
+    def boot(self, now_s: float) -> None:
+        """Power-up: INIT, self-test (nothing to test in an emulator), READY; announce it."""
+        self.state = DriveState.INIT
+        self.send_status(now_s)
+        self.state = DriveState.READY
+        self.send_status(now_s)
+
+    def _set_state(self, state: DriveState, now_s: float) -> None:
+        if state != self.state:
+            self.state = state
+            if state != DriveState.RUNNING and self.config.mode == "lockstep":
+                # READY and FAULT output 0 V: brake (realtime: _close_segment does it at
+                # the instant of the change, the period's earlier part keeps the old value)
+                self.u_mv = (0, 0)
+            self.send_status(now_s)
+
+    def _fault(self, flag: FaultFlag, now_s: float) -> None:
+        self.fault_flags |= int(flag)
+        if flag == FaultFlag.WATCHDOG:
+            self.stats.watchdog_trips += 1
+        self._set_state(DriveState.FAULT, now_s)
+
+    def check_watchdog(self, now_s: float) -> None:
+        if self.state == DriveState.RUNNING and now_s - self.last_cmd_s > self.config.watchdog_timeout_s:
+            if self.config.mode == "realtime":
+                self._close_segment(now_s, (0, 0))
+            self._fault(FaultFlag.WATCHDOG, now_s)
+
+    def _on_control(self, req: int, now_s: float) -> None:
+        if req == DriveRequest.ENABLE and self.state == DriveState.READY:
+            self.last_cmd_s = now_s  # the watchdog starts counting at the enable
+            self._set_state(DriveState.RUNNING, now_s)
+            if self.config.mode == "lockstep":
+                self.started = True
+                # the t = 0 feedback (or, after a re-enable, the current counts) opens the loop
+                self.send_feedback()
+            elif not self.started:
+                self._start_pending = True  # t = 0 is the next tick
+        elif req == DriveRequest.DISABLE and self.state == DriveState.RUNNING:
+            if self.config.mode == "realtime":
+                self._close_segment(now_s, (0, 0))
+            self._set_state(DriveState.READY, now_s)
+        elif req == DriveRequest.CLEAR_FAULT and self.state == DriveState.FAULT:
+            self.fault_flags = 0
+            self._set_state(DriveState.READY, now_s)
+
+    def _command_voltage(self, cmd: WheelVoltageCmd) -> tuple[int, int]:
+        if not cmd.enable or cmd.mode != VoltageMode.VOLTAGE:
+            return (0, 0)  # enable = 0 or a reserved mode: brake, but the frame feeds the watchdog
+        return (cmd.u_r_mv, cmd.u_l_mv)
+
+    def handle(self, msg: can.Message, now_s: float) -> None:
+        """Classify one received frame and act on it if it is accepted."""
+        self.stats.frames_received += 1
+        res = self.rx.classify(
+            msg.arbitration_id, msg.data[: msg.dlc] if msg.data is not None else None,
+            is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+            is_error_frame=msg.is_error_frame, is_fd=msg.is_fd,
+        )
+        m = res.message
+        if m is None:
+            return  # rejected: counted by the receiver, nothing from it is used
+        if isinstance(m, WheelVoltageCmd):
+            self.last_cmd_s = now_s
+            running = self.state == DriveState.RUNNING
+            u = self._command_voltage(m) if running else (0, 0)
+            if running:
+                self.echo = m.counter
+                self.stats.commands_applied += 1
+            if self.config.mode == "lockstep":
+                if self.started:
+                    self.u_mv = u
+                    self._advance_held(self.dt_s)
+                    self.send_feedback()
+            elif running:
+                self._close_segment(now_s, u)
+                self._fresh_cmd = True
+        elif isinstance(m, DriveControl):
+            self._on_control(m.request, now_s)
+        elif isinstance(m, ControllerHeartbeat):  # informative only: it does not feed the watchdog
+            self.controller_state = m.state
+
+    # --- physics ---------------------------------------------------------------------
+
+    def _advance_held(self, duration_s: float) -> None:
+        u_r = drive_voltage_from_mv(self.u_mv[0], self.supply_v)
+        u_l = drive_voltage_from_mv(self.u_mv[1], self.supply_v)
+        self.plant.advance(u_r, u_l, duration_s)
+
+    def _close_segment(self, now_s: float, u_new: tuple[int, int]) -> None:
+        """Realtime: the held voltage changes now; note where in the period it changed."""
+        off = min(max(now_s - self._period_start_s, 0.0), self.dt_s)
+        self._segments.append((off, u_new))
+
+    def _integrate_period(self) -> None:
+        """Realtime: integrate the period just ended, piecewise over the voltage changes."""
+        t = 0.0
+        for off, u_new in self._segments:
+            if off > t:
+                self._advance_held(off - t)
+                t = off
+            self.u_mv = u_new
+        if self.dt_s > t:
+            self._advance_held(self.dt_s - t)
+        self._segments.clear()
+
+    # --- loops -----------------------------------------------------------------------
+
+    def _poll(self, deadline_s: float, stop: threading.Event) -> None:
+        """Receive and handle frames until deadline_s (or stop); keeps the heartbeat going."""
+        clock = self.clock
+        while not stop.is_set():
+            now = clock()
+            if now >= self._next_status_s:
+                self.send_status(now)
+            self.check_watchdog(now)
+            wait = min(deadline_s, self._next_status_s) - now
+            if wait <= 0.0 and now >= deadline_s:
+                return
+            msg = self.bus.recv(timeout=max(wait, 0.0))
+            if msg is not None:
+                self.handle(msg, clock())
+
+    def run(self, stop: threading.Event) -> PlantStats:
+        """Boot, then serve the bus until `stop` is set; returns the statistics."""
+        self.boot(self.clock())
+        if self.config.mode == "lockstep":
+            while not stop.is_set():
+                self._poll(self.clock() + 0.05, stop)
+        else:
+            self._run_realtime(stop)
+        return self.finish()
+
+    def _run_realtime(self, stop: threading.Event) -> None:
+        tick = TickClock(self.dt_s)
+        tick.start(self.clock())
+        self._period_start_s = tick.due_s(0)
+        self.send_feedback()
+        while not stop.is_set():
+            due = tick.due_s(tick.k + 1)
+            self._poll(due, stop)
+            if stop.is_set():
+                break
+            now = self.clock()
+            tick.k += 1
+            late = now - due
+            tick.lateness_s.append(late)
+            if late > self.dt_s:
+                tick.overruns += 1
+            self._periods.mark(now)
+            if self.started:
+                if self.state == DriveState.RUNNING and not self._fresh_cmd:
+                    self.stats.deadline_misses += 1
+                self._integrate_period()
+            elif self._start_pending:
+                self.started = True  # this tick is t = 0: its sample is the first one
+                self._segments.clear()
+            self._fresh_cmd = False
+            self._period_start_s = due
+            self.send_feedback()
+        self.stats.overruns = tick.overruns
+        self.stats.tick_lateness = duration_stats(tick.lateness_s).as_dict()
+
+    def finish(self) -> PlantStats:
+        self.stats.final_state = self.state.name
+        self.stats.rx = self.rx.counters.as_dict()
+        self.stats.tick_period = self._periods.stats().as_dict()
+        return self.stats
+
+    def record_arrays(self) -> dict[str, np.ndarray]:
+        data = np.asarray(self.rows, dtype=float).reshape(-1, len(PLANT_COLUMNS))
+        return {name: data[:, i].copy() for i, name in enumerate(PLANT_COLUMNS)}

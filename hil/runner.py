@@ -1,0 +1,508 @@
+"""The HIL runner: connect a controller node and the plant emulator over a CAN bus.
+
+- `--bus virtual`: both nodes in this process, one thread each, each with its own
+  python-can Bus on one in-process virtual channel (a fresh channel name per run).
+- `--bus socketcan --channel vcan0`: each node in its own OS process (`python -m
+  hil.cli.main hil plant|controller ...`), the runner only records the bus and merges
+  what the nodes wrote.
+- `--bus auto`: socketcan when the channel is up, else virtual (the summary says which).
+
+Every run writes bus.log (candump format, from a sniffer bus, like `candump -L`),
+summary.json and trajectory.csv/.npz. The in-process reference (`run_inprocess`) is the
+same per-tick sequence as sim.closed_loop with one difference the wire forces: the
+voltages pass through the protocol's 1 mV quantisation (codec.mv_from_volts and the
+drive's drive_voltage_from_mv) before the plant holds them. `matches_inprocess` is true
+only when the HIL run's encoder and voltage sequences equal the reference's exactly.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from hil.bus import open_bus, resolve_bus_kind
+from hil.controller_node import (
+    CONTROLLER_COLUMNS,
+    CONTROLLER_KINDS,
+    ControllerNode,
+    ControllerNodeConfig,
+    make_node_controller,
+)
+from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig, drive_voltage_from_mv
+from hil.protocol.busload import busload_table
+from hil.protocol.codec import mv_from_volts
+from hil.runlog import LOG_NAME, BusRecorder, TrajectoryLog, write_summary
+from sim.closed_loop import SimResult
+from sim.errors import ConfigError, DdmrError
+from sim.metrics import compute_metrics
+from sim.plant import Plant
+from sim.reference import build_reference
+from sim.scenario import Scenario, load_scenario
+
+MODES: tuple[str, ...] = ("lockstep", "realtime")
+ProgressFn = Callable[[float], None]
+
+
+class NodeProcessError(DdmrError):
+    """A node process (socketcan transport) failed."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class NodeTimeouts:
+    """Watchdog and feedback timeouts; mode defaults from `for_mode`."""
+
+    watchdog_timeout_s: float  # drive: no accepted command -> FAULT
+    feedback_timeout_s: float  # controller: no fresh feedback -> HOLD
+    safe_stop_after_s: float  # controller: feedback missing -> 0 V
+
+    @staticmethod
+    def for_mode(mode: str) -> NodeTimeouts:
+        if mode == "lockstep":
+            # lockstep has no rate: only a stalled node times out (a loaded CI machine,
+            # Python under QEMU is ~13x slower), so these are generous wall-clock limits
+            return NodeTimeouts(watchdog_timeout_s=2.0, feedback_timeout_s=0.5, safe_stop_after_s=1.5)
+        # realtime at the default 1 kHz: HOLD after 3 missed periods, 0 V after 50 ms,
+        # the drive's watchdog (ODrive-like) at 100 ms
+        return NodeTimeouts(watchdog_timeout_s=0.1, feedback_timeout_s=0.003, safe_stop_after_s=0.05)
+
+
+@dataclass(frozen=True, kw_only=True)
+class HilRunConfig:
+    scenario: str | Path = "paper-a"
+    bus: str = "auto"
+    channel: str = "vcan0"
+    mode: str = "lockstep"
+    duration_s: float | None = None  # None: the scenario's
+    controller: str = "fixed"
+    out_dir: Path | None = None  # None: nothing written (no log, no summary)
+    timeouts: NodeTimeouts | None = None  # None: NodeTimeouts.for_mode(mode)
+    inprocess_reference: bool = True
+
+    def validate(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError("mode", self.mode, f"one of {', '.join(MODES)}")
+        if self.controller not in CONTROLLER_KINDS:
+            raise ConfigError("controller", self.controller, f"one of {', '.join(CONTROLLER_KINDS)}")
+        d = self.duration_s
+        if d is not None and (isinstance(d, bool) or not isinstance(d, (int, float)) or not 0.001 <= d <= 3600.0):
+            raise ConfigError("duration", d, "a number of seconds in [0.001, 3600]")
+
+
+@dataclass(frozen=True, kw_only=True)
+class HilResult:
+    summary: dict[str, Any]
+    result: SimResult  # the HIL run as a SimResult (plots and metrics take it)
+    reference: SimResult | None  # the in-process quantised run
+    paths: dict[str, Path] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, kw_only=True)
+class NodeRecords:
+    """What the two nodes produced: per-sample plant rows, per-step controller rows, stats."""
+
+    plant: dict[str, np.ndarray]
+    controller: dict[str, np.ndarray]
+    plant_stats: dict[str, Any]
+    controller_stats: dict[str, Any]
+
+
+# --- the in-process reference ---------------------------------------------------------
+
+
+def run_inprocess(scenario: Scenario, controller_kind: str, n_steps: int) -> NodeRecords:
+    """The HIL sequence without a bus: counts at t_k -> controller -> 1 mV wire
+    quantisation -> drive clamp -> plant holds it over [t_k, t_k + T)."""
+    ctrl = make_node_controller(controller_kind, scenario)
+    plant = Plant(scenario)
+    refs = build_reference(scenario, n_steps).samples()
+    dt = scenario.rates.inner_dt_s
+    supply = scenario.drive.supply_v
+    ini = scenario.initial
+    p_rows: list[tuple[float, ...]] = []
+    c_rows: list[tuple[float, ...]] = []
+    held = (0, 0)
+    for k in range(n_steps):
+        enc_r, enc_l = plant.encoder_counts()
+        f1, f2 = plant.f0_true()
+        p_rows.append((
+            plant.t_s, plant.x, plant.y, plant.th, plant.v, plant.w, float(enc_r), float(enc_l),
+            f1, f2, float(held[0]), float(held[1]), 2.0,
+        ))
+        if k == 0:
+            ctrl.reset(pose0=(ini.x_m, ini.y_m, ini.theta_rad), enc_r0=enc_r, enc_l0=enc_l)
+        u_r, u_l = ctrl.step(enc_r, enc_l, refs[k])
+        mv = (mv_from_volts(u_r), mv_from_volts(u_l))
+        tel = ctrl.telemetry()
+        c_rows.append((
+            float(k), k * dt, float(enc_r), float(enc_l), float(mv[0]), float(mv[1]), u_r, u_l,
+            tel.v_cmd_mps, tel.w_cmd_radps, tel.v_meas_mps, tel.w_meas_radps, tel.x_odo_m,
+            tel.y_odo_m, tel.theta_odo_rad, tel.f0hat_v_mps2, tel.f0hat_w_radps2, float(tel.saturated),
+        ))
+        held = mv
+        plant.advance(drive_voltage_from_mv(mv[0], supply), drive_voltage_from_mv(mv[1], supply), dt)
+    return NodeRecords(
+        plant=_columns(p_rows, PLANT_COLUMNS), controller=_columns(c_rows, CONTROLLER_COLUMNS),
+        plant_stats={}, controller_stats={"steps": n_steps},
+    )
+
+
+def _columns(rows: list[tuple[float, ...]], names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    data = np.asarray(rows, dtype=float).reshape(-1, len(names))
+    return {n: data[:, i].copy() for i, n in enumerate(names)}
+
+
+def to_sim_result(scenario: Scenario, controller_name: str, rec: NodeRecords, n_steps: int, wall_time_s: float) -> SimResult:
+    """Join plant sample j with controller step j (exact in lockstep; in realtime the
+    controller's j-th step answers the j-th feedback it accepted) and the reference."""
+    p, c = rec.plant, rec.controller
+    n = min(n_steps, p["t_s"].size, c["k"].size)
+    if n == 0:
+        raise DdmrError("the HIL run produced no samples (did the drive ever reach RUNNING?)")
+    refs = build_reference(scenario, n)
+    dt = scenario.rates.inner_dt_s
+    f = np.float64
+
+    def col(d: dict[str, np.ndarray], k: str) -> np.ndarray:
+        return np.asarray(d[k][:n], dtype=f)
+
+    return SimResult(
+        scenario=scenario, controller=controller_name, t_s=np.arange(n, dtype=f) * dt,
+        x_m=col(p, "x_m"), y_m=col(p, "y_m"), theta_rad=col(p, "theta_rad"),
+        v_mps=col(p, "v_mps"), w_radps=col(p, "w_radps"),
+        x_ref_m=refs.x_m[:n], y_ref_m=refs.y_m[:n], theta_ref_rad=refs.theta_rad[:n],
+        v_ref_mps=refs.v_mps[:n], w_ref_radps=refs.w_radps[:n],
+        v_cmd_mps=col(c, "v_cmd_mps"), w_cmd_radps=col(c, "w_cmd_radps"),
+        v_meas_mps=col(c, "v_meas_mps"), w_meas_radps=col(c, "w_meas_radps"),
+        x_odo_m=col(c, "x_odo_m"), y_odo_m=col(c, "y_odo_m"), theta_odo_rad=col(c, "theta_odo_rad"),
+        f0hat_v_mps2=col(c, "f0hat_v_mps2"), f0hat_w_radps2=col(c, "f0hat_w_radps2"),
+        enc_r=c["enc_r"][:n].astype(np.int64), enc_l=c["enc_l"][:n].astype(np.int64),
+        u_r_v=c["u_r_mv"][:n] * 0.001, u_l_v=c["u_l_mv"][:n] * 0.001,
+        saturated=c["saturated"][:n] > 0.5,
+        f0_true_v_mps2=col(p, "f0_true_v_mps2"), f0_true_w_radps2=col(p, "f0_true_w_radps2"),
+        wall_time_s=wall_time_s,
+    )
+
+
+def compare_sequences(hil: NodeRecords, ref: NodeRecords, n_steps: int) -> tuple[bool, int | None]:
+    """(identical, first differing step): counts the controller received and mV it sent,
+    and the counts the drive sampled, against the in-process run."""
+    pairs = (
+        (hil.controller, ref.controller, ("enc_r", "enc_l", "u_r_mv", "u_l_mv")),
+        (hil.plant, ref.plant, ("enc_r", "enc_l")),
+    )
+    first: int | None = None
+    for a, b, keys in pairs:
+        for k in keys:
+            x, y = a[k][:n_steps], b[k][:n_steps]
+            if x.size != n_steps:
+                first = min(first, x.size) if first is not None else int(x.size)
+                continue
+            diff = np.nonzero(x != y)[0]
+            if diff.size:
+                first = min(first, int(diff[0])) if first is not None else int(diff[0])
+    return first is None, first
+
+
+# --- transports -----------------------------------------------------------------------
+
+
+def _run_threads(
+    scenario: Scenario, cfg: HilRunConfig, timeouts: NodeTimeouts, n_steps: int, vchannel: str,
+    progress: ProgressFn | None, stop: threading.Event,
+) -> NodeRecords:
+    """Both nodes in this process, each with its own Bus on one virtual channel."""
+    plant_bus, _ = open_bus("virtual", virtual_channel=vchannel)
+    try:
+        ctrl_bus, _ = open_bus("virtual", virtual_channel=vchannel)
+    except BaseException:
+        plant_bus.shutdown()
+        raise
+    try:
+        plant = PlantNode(scenario, plant_bus, PlantNodeConfig(mode=cfg.mode, watchdog_timeout_s=timeouts.watchdog_timeout_s))
+        ctrl = ControllerNode(
+            scenario, ctrl_bus, make_node_controller(cfg.controller, scenario),
+            ControllerNodeConfig(
+                mode=cfg.mode, n_steps=n_steps, feedback_timeout_s=timeouts.feedback_timeout_s,
+                safe_stop_after_s=timeouts.safe_stop_after_s,
+            ),
+        )
+        plant_stop = threading.Event()
+        errors: list[BaseException] = []
+
+        def guarded(fn: Callable[[], object]) -> Callable[[], None]:
+            def body() -> None:
+                try:
+                    fn()
+                except BaseException as exc:  # re-raised in the main thread
+                    errors.append(exc)
+                    stop.set()
+            return body
+
+        t_plant = threading.Thread(target=guarded(lambda: plant.run(plant_stop)), name="hil-plant", daemon=True)
+        t_ctrl = threading.Thread(target=guarded(lambda: ctrl.run(stop)), name="hil-controller", daemon=True)
+        t_plant.start()
+        t_ctrl.start()
+        try:
+            while t_ctrl.is_alive():
+                t_ctrl.join(timeout=0.2)
+                if progress is not None:
+                    progress(min(ctrl.stats.steps / n_steps, 0.999))
+        finally:
+            stop.set()
+            t_ctrl.join(timeout=5.0)
+            time.sleep(0.02)  # let the drive answer the DISABLE before it stops
+            plant_stop.set()
+            t_plant.join(timeout=5.0)
+        if errors:
+            raise errors[0]
+        return NodeRecords(
+            plant=plant.record_arrays(), controller=ctrl.record_arrays(),
+            plant_stats=plant.stats.as_dict(), controller_stats=ctrl.stats.as_dict(),
+        )
+    finally:
+        plant_bus.shutdown()
+        ctrl_bus.shutdown()
+
+
+def node_command(role: str, *, scenario: str, channel: str, mode: str, out_dir: Path, extra: list[str]) -> list[str]:
+    """The command line that runs one node in its own process (socketcan transport)."""
+    return [
+        sys.executable, "-m", "hil.cli.main", "hil", role, "--scenario", scenario,
+        "--bus", "socketcan", "--channel", channel, "--mode", mode,
+        "--record", str(out_dir / f"{role}.npz"), "--stats", str(out_dir / f"{role}_stats.json"),
+        *extra,
+    ]
+
+
+def _run_processes(
+    scenario_arg: str, scenario: Scenario, cfg: HilRunConfig, timeouts: NodeTimeouts, n_steps: int,
+    out_dir: Path, progress: ProgressFn | None, stop: threading.Event,
+) -> NodeRecords:
+    """Each node in its own OS process on SocketCAN; they write their records to out_dir."""
+    dur = n_steps * scenario.rates.inner_dt_s
+    common = ["--watchdog-timeout", repr(timeouts.watchdog_timeout_s)]
+    plant_cmd = node_command("plant", scenario=scenario_arg, channel=cfg.channel, mode=cfg.mode, out_dir=out_dir, extra=common)
+    ctrl_cmd = node_command(
+        "controller", scenario=scenario_arg, channel=cfg.channel, mode=cfg.mode, out_dir=out_dir,
+        extra=[
+            "--duration", repr(dur), "--controller", cfg.controller,
+            "--feedback-timeout", repr(timeouts.feedback_timeout_s),
+            "--safe-stop-after", repr(timeouts.safe_stop_after_s),
+        ],
+    )
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    logs = [open(out_dir / f"{r}.stderr.log", "w", encoding="utf-8") for r in ("plant", "controller")]
+    plant_p = subprocess.Popen(plant_cmd, stdout=subprocess.DEVNULL, stderr=logs[0], env=env)
+    ctrl_p: subprocess.Popen[bytes] | None = None
+    try:
+        ctrl_p = subprocess.Popen(ctrl_cmd, stdout=subprocess.DEVNULL, stderr=logs[1], env=env)
+        t0 = time.monotonic()
+        while ctrl_p.poll() is None:
+            if stop.is_set():
+                ctrl_p.send_signal(signal.SIGINT)
+            time.sleep(0.2)
+            if progress is not None:
+                progress(min((time.monotonic() - t0) / max(dur, 1e-3), 0.999) if cfg.mode == "realtime" else 0.0)
+        time.sleep(0.05)
+        plant_p.send_signal(signal.SIGTERM)
+        plant_p.wait(timeout=10.0)
+    finally:
+        for p in (ctrl_p, plant_p):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+        for f in logs:
+            f.close()
+    if ctrl_p.returncode != 0:
+        err = (out_dir / "controller.stderr.log").read_text(encoding="utf-8", errors="replace").strip()
+        raise NodeProcessError(f"controller process exited with {ctrl_p.returncode}: {err[-2000:]}")
+
+    def load(role: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        with np.load(out_dir / f"{role}.npz") as z:
+            arrays = {k: z[k] for k in z.files}
+        stats = json.loads((out_dir / f"{role}_stats.json").read_text(encoding="utf-8"))
+        return arrays, stats
+
+    pa, ps = load("plant")
+    ca, cs = load("controller")
+    return NodeRecords(plant=pa, controller=ca, plant_stats=ps, controller_stats=cs)
+
+
+# --- the run --------------------------------------------------------------------------
+
+
+def _busload_summary(scenario: Scenario) -> list[dict[str, Any]]:
+    rows = busload_table(inner_hz=float(scenario.rates.inner_hz), outer_hz=scenario.rates.outer_hz)
+    return [
+        {
+            "bitrate_bps": r.bitrate_bps,
+            "frames_per_s": r.load.frames_per_s,
+            "load_nominal": r.load.nominal_fraction,
+            "load_worst_case_stuffing": r.load.worst_fraction,
+            "max_inner_hz": r.max_inner_hz,
+        }
+        for r in rows
+    ]
+
+
+def _stat(d: dict[str, Any] | None, key: str) -> float:
+    return float(d.get(key, 0.0)) if d else 0.0
+
+
+def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: threading.Event | None = None) -> HilResult:
+    """Run one HIL session; writes bus.log, summary.json, trajectory.* when cfg.out_dir is set."""
+    cfg.validate()
+    scenario = load_scenario(cfg.scenario)
+    timeouts = cfg.timeouts or NodeTimeouts.for_mode(cfg.mode)
+    dt = scenario.rates.inner_dt_s
+    dur = scenario.duration_s if cfg.duration_s is None else float(cfg.duration_s)
+    n_steps = max(1, round(dur / dt))
+    kind, why = resolve_bus_kind(cfg.bus, cfg.channel)
+    stop = stop or threading.Event()
+    out_dir = Path(cfg.out_dir) if cfg.out_dir is not None else None
+    if kind == "socketcan" and out_dir is None:
+        raise ConfigError("out", None, "an output directory (the node processes write their records there)")
+    if out_dir is not None:
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError("out", str(out_dir), f"a directory that can be created ({exc.strerror})") from None
+    vchannel = f"ddmr-hil-{uuid.uuid4().hex[:10]}"
+    log_channel = cfg.channel if kind == "socketcan" else "virtual0"
+    paths: dict[str, Path] = {}
+    summary: dict[str, Any] = {
+        "complete": False, "scenario": scenario.name, "scenario_source": scenario.source,
+        "bus": kind, "bus_detail": f"{kind} ({why})", "channel": cfg.channel if kind == "socketcan" else vchannel,
+        "mode": cfg.mode, "controller": cfg.controller, "duration_s": n_steps * dt, "steps_planned": n_steps,
+        "inner_hz": scenario.rates.inner_hz, "outer_hz": scenario.rates.outer_hz,
+        "encoder_cpr": scenario.drive.encoder_cpr, "timeouts": timeouts.__dict__,
+    }
+
+    sniffer: can.BusABC | None = None
+    notifier: can.Notifier | None = None
+    recorder: BusRecorder | None = None
+    t_wall = time.perf_counter()
+    try:
+        if out_dir is not None:
+            sniffer, _ = open_bus(kind, cfg.channel, virtual_channel=vchannel)
+            recorder = BusRecorder(out_dir / LOG_NAME, log_channel=log_channel)
+            paths["log"] = recorder.path
+            notifier = can.Notifier(sniffer, [recorder], timeout=0.05)
+        if kind == "virtual":
+            rec = _run_threads(scenario, cfg, timeouts, n_steps, vchannel, progress, stop)
+        else:
+            assert out_dir is not None
+            rec = _run_processes(str(cfg.scenario), scenario, cfg, timeouts, n_steps, out_dir, progress, stop)
+        wall = time.perf_counter() - t_wall
+        time.sleep(0.05)  # let the sniffer drain the last frames
+    except BaseException:
+        summary["error"] = repr(sys.exc_info()[1])
+        if out_dir is not None:
+            paths["summary"] = write_summary(out_dir, summary)
+        raise
+    finally:
+        if notifier is not None:
+            notifier.stop()
+        if recorder is not None:
+            recorder.stop()
+        if sniffer is not None:
+            sniffer.shutdown()
+    if progress is not None:
+        progress(1.0)
+
+    result = to_sim_result(scenario, cfg.controller, rec, n_steps, wall)
+    metrics = compute_metrics(result)
+    ps, cs = rec.plant_stats, rec.controller_stats
+    prx, crx = ps.get("rx") or {}, cs.get("rx") or {}
+    steps = int(cs.get("steps", 0))
+    summary.update(
+        steps=steps, wall_time_s=wall, cycles_per_s=steps / wall if wall > 0 else 0.0,
+        rms_position_error_m=metrics.rms_position_error_m,
+        max_position_error_m=metrics.max_position_error_m,
+        settling_time_s=metrics.settling_time_s, metrics=metrics.to_dict(),
+        frames_sent=int(ps.get("frames_sent", 0)) + int(cs.get("frames_sent", 0)),
+        frames_received=int(ps.get("frames_received", 0)) + int(cs.get("frames_received", 0)),
+        frames_logged=recorder.frames if recorder is not None else None,
+        crc_errors=int(prx.get("bad_crc", 0)) + int(crx.get("bad_crc", 0)),
+        counter_errors=sum(int(d.get(k, 0)) for d in (prx, crx) for k in ("counter_skip", "counter_repeat", "counter_jump")),
+        dlc_errors=int(prx.get("wrong_dlc", 0)) + int(crx.get("wrong_dlc", 0)),
+        unknown_id_frames=int(prx.get("unknown_id", 0)) + int(crx.get("unknown_id", 0)),
+        timeouts=int(cs.get("fb_timeouts", 0)),
+        safe_stops=int(cs.get("safe_stops", 0)),
+        watchdog_trips=int(ps.get("watchdog_trips", 0)),
+        # the loop's deadline: the command answering feedback k reaches the drive before
+        # t_{k+1} (drive-side count); lockstep has no wall-clock deadline (0)
+        deadline_misses=int(ps.get("deadline_misses", 0)),
+        controller_deadline_misses=int(cs.get("deadline_misses", 0)),
+        plant_overruns=int(ps.get("overruns", 0)),
+        loop_period_p50_us=_stat(cs.get("loop_period"), "p50_us"),
+        loop_period_p99_us=_stat(cs.get("loop_period"), "p99_us"),
+        loop_period_max_us=_stat(cs.get("loop_period"), "max_us"),
+        latency_p50_us=_stat(cs.get("latency"), "p50_us"),
+        latency_p99_us=_stat(cs.get("latency"), "p99_us"),
+        latency_max_us=_stat(cs.get("latency"), "max_us"),
+        plant_tick_lateness_p99_us=_stat(ps.get("tick_lateness"), "p99_us"),
+        busload=_busload_summary(scenario),
+        plant_stats=ps, controller_stats=cs,
+        end_reason=cs.get("end_reason", ""),
+    )
+    reference: SimResult | None = None
+    if cfg.inprocess_reference:
+        ref = run_inprocess(scenario, cfg.controller, n_steps)
+        reference = to_sim_result(scenario, cfg.controller, ref, n_steps, 0.0)
+        summary["inprocess_rms_position_error_m"] = compute_metrics(reference).rms_position_error_m
+        if cfg.mode == "lockstep":
+            same, first = compare_sequences(rec, ref, n_steps)
+            summary["matches_inprocess"] = same and steps == n_steps
+            summary["first_mismatch_step"] = first
+    summary["complete"] = steps == n_steps and summary["end_reason"] == "completed"
+
+    if out_dir is not None:
+        traj = TrajectoryLog(out_dir, list(result.arrays()))
+        arrays = result.arrays()
+        traj.extend(np.column_stack([np.asarray(v, dtype=float) for v in arrays.values()]).tolist())
+        traj.close()
+        paths["trajectory_csv"] = out_dir / "trajectory.csv"
+        paths["trajectory_npz"] = out_dir / "trajectory.npz"
+        summary["paths"] = {k: str(v) for k, v in paths.items()} | {"summary": str(out_dir / "summary.json")}
+        paths["summary"] = write_summary(out_dir, summary)
+    return HilResult(summary=summary, result=result, reference=reference, paths=paths)
+
+
+def with_overrides(cfg: HilRunConfig, **changes: Any) -> HilRunConfig:
+    """A copy of cfg with some fields changed (keyword-only, validated)."""
+    new = replace(cfg, **changes)
+    new.validate()
+    return new
+
+
+def terminate_on_signals(stop: threading.Event) -> Callable[[], None]:
+    """Make SIGTERM set `stop` (the run ends and writes its summary); returns an undo."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    old = signal.getsignal(signal.SIGTERM)
+
+    def handler(signum: int, frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, handler)
+
+    def undo() -> None:
+        with contextlib.suppress(ValueError, TypeError):
+            signal.signal(signal.SIGTERM, old)
+
+    return undo
