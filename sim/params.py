@@ -135,10 +135,17 @@ class SmcGains:
 
 @dataclass(frozen=True, kw_only=True)
 class BaselineGains:
-    """Conventional cascade baseline: per-wheel PI velocity loop (no disturbance estimate)."""
+    """Conventional cascade baseline: per-wheel PI velocity loop (no disturbance estimate).
 
-    kp_v_per_radps: float = 1.5
-    ki_v_per_rad: float = 15.0
+    Tuned by the textbook rule, not to lose: ki/kp = 20 rad/s cancels the wheels'
+    mechanical pole 2 M2 / (m r^2) ~ 20 rad/s (paper-a), kp = 3 V/(rad/s) puts the
+    crossover near kp 2 M1 / (m r^2) ~ 40 rad/s; peak voltage stays comparable to
+    eso-smc's with no saturation on any shipped scenario (softer 1.5/15 was 3x worse on
+    figure8; 6/120 saturates at 24 V there).
+    """
+
+    kp_v_per_radps: float = 3.0
+    ki_v_per_rad: float = 60.0
 
     def validate(self, prefix: str = "gains.baseline") -> None:
         _check_range(f"{prefix}.kp_v_per_radps", self.kp_v_per_radps, 0.0, 1e3)
