@@ -154,15 +154,25 @@ def split_frame_id(arbitration_id: int) -> tuple[int, int]:
 
 
 def mv_from_volts(u_v: float) -> int:
-    """Volts -> int16 mV: round half away from zero, saturate at +/-32767, NaN -> 0.
+    """Volts -> int16 mV: C `round(u_v / 0.001)` (half away from zero), saturated at
+    +/-32767, NaN -> 0.
 
-    Symmetric saturation (never -32768) so that negating a command cannot overflow.
+    Bit-identical to the cantools-generated `ddmr_wheel_voltage_cmd_u_r_encode()` inside
+    the range (that C has no saturation). Symmetric saturation (never -32768) so that
+    negating a command cannot overflow.
     """
     if u_v != u_v:  # NaN
         return 0
-    mv = math.floor(abs(u_v) * 1000.0 + 0.5) if math.isfinite(u_v) else MV_MAX
-    mv = min(mv, MV_MAX)
-    return -mv if u_v < 0 else mv
+    x = u_v / 0.001
+    if x >= MV_MAX:
+        return MV_MAX
+    if x <= -MV_MAX:
+        return -MV_MAX
+    a = abs(x)
+    r = math.floor(a)
+    if a - r >= 0.5:  # exact for |a| < 2^52, so no double rounding as in floor(a + 0.5)
+        r += 1
+    return r if x >= 0 else -r
 
 
 def volts_from_mv(u_mv: int) -> float:

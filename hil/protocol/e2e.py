@@ -12,9 +12,11 @@ Checks, in order (the first failing one is the frame's reason):
    - delta 0: REPEAT, rejected (a duplicate must never be applied twice)
    - 2 <= delta <= max_counter_delta: SKIP, *accepted*, delta-1 frames counted lost
      (the newest command/feedback is still the best one to act on)
-   - delta > max_counter_delta: JUMP, rejected, and the receiver resyncs on it
-     (an old frame arriving late or reordered looks like delta 15, 14, ...; it must not
-     be applied. After a long outage one frame is lost to the resync.)
+   - delta > max_counter_delta: JUMP, rejected (an old frame arriving late or reordered
+     looks like delta 15, 14, ...; it must not be applied). The reference is kept, but
+     the JUMP frame's counter is remembered: a next frame that follows it (delta 1 from
+     the JUMP frame) is OK and resyncs. So after a long outage exactly one frame is lost,
+     and a lone stale frame never moves the reference.
 
 `classify` never raises: any (id, bytes) pair gets exactly one RxStatus and exactly one
 counter increments. C counterpart: `ddmr_e2e_check()` in the exported ddmr_e2e.c.
@@ -22,7 +24,7 @@ counter increments. C counterpart: `ddmr_e2e_check()` in the exported ddmr_e2e.c
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 from enum import IntEnum
 from typing import NamedTuple
@@ -39,6 +41,8 @@ from hil.protocol.codec import (
 )
 from hil.protocol.crc8 import CRC8_INIT, CRC8_TABLE, CRC8_XOROUT
 from sim.errors import ConfigError
+
+Decoder = Callable[[FrameData], Message]
 
 DEFAULT_MAX_COUNTER_DELTA = 7  # accept up to 6 lost frames in a row; reject 8..15 as stale
 
@@ -125,7 +129,7 @@ _REJECT = {s: RxResult(s, None, 0) for s in RxStatus}
 class E2EReceiver:
     """Classifies frames for one node's receive side; one rolling-counter state per cmd_id."""
 
-    __slots__ = ("_decoders", "_last", "counters", "max_counter_delta", "node_id")
+    __slots__ = ("_candidate", "_decoders", "_last", "counters", "max_counter_delta", "node_id")
 
     def __init__(
         self,
@@ -138,12 +142,13 @@ class E2EReceiver:
             raise ConfigError("max_counter_delta", max_counter_delta, "an integer in [1, 15]")
         self.node_id = node_id
         self.max_counter_delta = max_counter_delta
-        self._decoders = {}
+        self._decoders: dict[int, Decoder] = {}
         for cmd in cmd_ids:
             if cmd not in SPEC_BY_CMD:
                 raise ConfigError("cmd_ids", cmd, f"known cmd ids {sorted(SPEC_BY_CMD)}")
             self._decoders[frame_id(node_id, cmd)] = SPEC_BY_CMD[cmd].decode
-        self._last: dict[int, int] = {}
+        self._last: dict[int, int] = {}  # counter of the last accepted frame, per ID
+        self._candidate: dict[int, int] = {}  # counter of the last JUMP frame, per ID
         self.counters = RxCounters()
 
     @classmethod
@@ -168,12 +173,14 @@ class E2EReceiver:
     def reset(self) -> None:
         """Forget the counter state and zero the counters (a node restart)."""
         self._last.clear()
+        self._candidate.clear()
         self.counters.reset()
 
     def resync(self) -> None:
         """Forget the counter state only: the next frame of each cmd is accepted as the first
         (call after a detected timeout, when the gap length is unknown anyway)."""
         self._last.clear()
+        self._candidate.clear()
 
     def classify(
         self,
@@ -206,24 +213,36 @@ class E2EReceiver:
             return _REJECT[RxStatus.BAD_CRC]
         counter = data[1] & 0xF
         last = self._last.get(arbitration_id)
-        self._last[arbitration_id] = counter
         if last is None:
-            c.ok += 1
-            return RxResult(RxStatus.OK, decoder(data), 0)
+            return self._accept(RxStatus.OK, arbitration_id, counter, decoder, data, 0)
         delta = (counter - last) & 0xF
         if delta == 1:
-            c.ok += 1
-            return RxResult(RxStatus.OK, decoder(data), 0)
+            return self._accept(RxStatus.OK, arbitration_id, counter, decoder, data, 0)
         if delta == 0:
             c.counter_repeat += 1
             return _REJECT[RxStatus.REPEAT]
         if delta <= self.max_counter_delta:
-            c.counter_skip += 1
-            c.lost_frames += delta - 1
-            return RxResult(RxStatus.SKIP, decoder(data), delta - 1)
+            return self._accept(RxStatus.SKIP, arbitration_id, counter, decoder, data, delta - 1)
+        # Out of the window. Resync only on a second frame that follows the first
+        # (a real restart of the sender's sequence), never on a lone old frame.
+        if self._candidate.get(arbitration_id) == (counter - 1) & 0xF:
+            return self._accept(RxStatus.OK, arbitration_id, counter, decoder, data, 0)
+        self._candidate[arbitration_id] = counter
         c.counter_jump += 1
         return _REJECT[RxStatus.JUMP]
 
+    def _accept(
+        self, status: RxStatus, arbitration_id: int, counter: int, decoder: Decoder, data: FrameData, lost: int
+    ) -> RxResult:
+        self._last[arbitration_id] = counter
+        self._candidate.pop(arbitration_id, None)
+        c = self.counters
+        if lost:
+            c.counter_skip += 1
+            c.lost_frames += lost
+        else:
+            c.ok += 1
+        return RxResult(status, decoder(data), lost)
 
 def counter_name(status: RxStatus) -> str:
     """The RxCounters field a status increments."""

@@ -1,0 +1,195 @@
+"""The fast codec against hand-built byte vectors and, bit for bit, against cantools."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import cantools
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hil.protocol import DBC_PATH
+from hil.protocol.codec import (
+    DEFAULT_NODE_ID,
+    MESSAGE_SPECS,
+    SPEC_BY_CMD,
+    CmdId,
+    ControllerHeartbeat,
+    DriveControl,
+    DriveStatus,
+    EncoderFeedback,
+    Message,
+    MessageSpec,
+    RollingCounter,
+    WheelVoltageCmd,
+    decode,
+    encode,
+    frame_id,
+    mv_from_volts,
+    split_frame_id,
+    volts_from_mv,
+)
+from hil.protocol.crc8 import crc8
+from sim.errors import ConfigError
+
+DB = cantools.database.load_file(str(DBC_PATH), strict=True)
+FIELD_TO_SIGNAL = {"u_r_mv": "u_r", "u_l_mv": "u_l"}
+
+
+def _signal(field: str) -> str:
+    return FIELD_TO_SIGNAL.get(field, field)
+
+
+VECTORS: list[tuple[str, Message, int, str]] = [
+    ("wvc_typical", WheelVoltageCmd(5, True, 0, 10000, -10000), 1, "15 1027 F0D8 0000"),
+    ("wvc_extremes", WheelVoltageCmd(15, False, 7, 32767, -32768), 1, "EF FF7F 0080 0000"),
+    ("wvc_zero", WheelVoltageCmd(0, False, 0, 0, 0), 1, "00 0000 0000 0000"),
+    ("wvc_node5", WheelVoltageCmd(1, True, 0, -1, 1), 5, "11 FFFF 0100 0000"),
+    ("fb_typical", EncoderFeedback(3, 0xA, 0x123456, 0xFFFFFF), 1, "A3 563412 FFFFFF"),
+    ("fb_one", EncoderFeedback(0, 0, 0, 1), 1, "00 000000 010000"),
+    ("status_fault", DriveStatus(1, 3, 0x01, 2, 3, 4, 5, 255), 1, "31 01 02 03 04 05 FF"),
+    ("status_node63", DriveStatus(15, 2, 0x80, 0, 0, 0, 255, 0), 63, "2F 80 00 00 00 FF 00"),
+    ("ctrl_hb", ControllerHeartbeat(9, 2, 0x10, 0x20, 0x30, 0x40), 1, "29 10 20 30 40 0000"),
+    ("control_clear", DriveControl(4, 3), 1, "34 0000 0000 0000"),
+]
+
+
+@pytest.mark.parametrize(("msg", "node_id", "body_hex"), [v[1:] for v in VECTORS], ids=[v[0] for v in VECTORS])
+def test_byte_vectors(msg: Message, node_id: int, body_hex: str) -> None:
+    body = bytes.fromhex(body_hex.replace(" ", ""))
+    spec = SPEC_BY_CMD[{WheelVoltageCmd: 0x0C, EncoderFeedback: 0x09, DriveStatus: 0x01,
+                        ControllerHeartbeat: 0x03, DriveControl: 0x02}[type(msg)]]
+    arb = (node_id << 5) | spec.cmd_id
+    expected = bytes([crc8(bytes([arb & 0xFF, arb >> 8]) + body)]) + body
+    assert encode(msg, node_id=node_id) == (arb, expected)
+    assert spec.decode(expected) == msg
+    assert decode(arb, expected) == msg
+
+
+def test_dbc_and_codec_describe_the_same_messages() -> None:
+    assert sorted(m.name for m in DB.messages) == sorted(s.name for s in MESSAGE_SPECS)
+    for spec in MESSAGE_SPECS:
+        m = DB.get_message_by_name(spec.name)
+        assert m.frame_id == frame_id(DEFAULT_NODE_ID, spec.cmd_id)
+        assert m.length == 8 and not m.is_extended_frame
+        assert m.senders == [spec.sender]
+        assert [s.name for s in m.signals] == ["crc"] + [_signal(f) for f in spec.type._fields]
+        assert m.get_signal_by_name("crc").start == 0 and m.get_signal_by_name("counter").start == 8
+        assert all(s.byte_order == "little_endian" for s in m.signals)
+    assert DB.get_message_by_name("WheelVoltageCmd").get_signal_by_name("u_r").scale == 0.001
+
+
+def _raw_strategy(spec: MessageSpec) -> st.SearchStrategy[dict[str, int]]:
+    m = DB.get_message_by_name(spec.name)
+    parts = {}
+    for s in m.signals:
+        lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, (1 << s.length) - 1)
+        parts[s.name] = st.integers(lo, hi)
+    return st.fixed_dictionaries(parts)
+
+
+def _to_msg(spec: MessageSpec, raw: dict[str, int]) -> Any:
+    values = [raw[_signal(f)] for f in spec.type._fields]
+    if spec.type is WheelVoltageCmd:
+        values[1] = bool(values[1])
+    return spec.type(*values)
+
+
+@pytest.mark.parametrize("spec", MESSAGE_SPECS, ids=[s.name for s in MESSAGE_SPECS])
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_codec_encode_matches_cantools_decode(spec: MessageSpec, data: st.DataObject) -> None:
+    raw = data.draw(_raw_strategy(spec))
+    msg = _to_msg(spec, raw)
+    arb, frame = encode(msg)
+    got = DB.decode_message(arb, frame, decode_choices=False, scaling=False)
+    for f in spec.type._fields:
+        assert got[_signal(f)] == int(getattr(msg, f)), f
+    assert got["crc"] == frame[0] == crc8(bytes([arb & 0xFF, arb >> 8]) + frame[1:])
+
+
+@pytest.mark.parametrize("spec", MESSAGE_SPECS, ids=[s.name for s in MESSAGE_SPECS])
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_cantools_encode_matches_codec(spec: MessageSpec, data: st.DataObject) -> None:
+    raw = data.draw(_raw_strategy(spec))
+    m = DB.get_message_by_name(spec.name)
+    frame = m.encode(raw, scaling=False, strict=True)
+    msg = spec.decode(frame)
+    assert msg == _to_msg(spec, raw)
+    sealed = spec.encode(msg)
+    assert sealed[1:] == frame[1:]  # everything but the CRC byte (cantools took a random one)
+    assert frame[0] == raw["crc"]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(-32768, 32767), st.integers(-32768, 32767))
+def test_scaled_voltages_match_cantools(u_r: int, u_l: int) -> None:
+    arb, frame = encode(WheelVoltageCmd(0, True, 0, u_r, u_l))
+    got = DB.decode_message(arb, frame, decode_choices=False)
+    assert got["u_r"] == volts_from_mv(u_r) and got["u_l"] == volts_from_mv(u_l)
+
+
+@pytest.mark.parametrize(
+    ("msg", "field"),
+    [
+        (WheelVoltageCmd(16, True, 0, 0, 0), "WheelVoltageCmd.counter"),
+        (WheelVoltageCmd(0, True, 8, 0, 0), "WheelVoltageCmd.mode"),
+        (WheelVoltageCmd(0, True, 0, 32768, 0), "WheelVoltageCmd.u_r_mv"),
+        (WheelVoltageCmd(0, True, 0, 0, -32769), "WheelVoltageCmd.u_l_mv"),
+        (EncoderFeedback(0, 16, 0, 0), "EncoderFeedback.cmd_counter_echo"),
+        (EncoderFeedback(0, 0, 1 << 24, 0), "EncoderFeedback.enc_r"),
+        (EncoderFeedback(0, 0, 0, -1), "EncoderFeedback.enc_l"),
+        (DriveStatus(0, 0, 256, 0, 0, 0, 0, 0), "DriveStatus.fault_flags"),
+        (DriveStatus(0, 16, 0, 0, 0, 0, 0, 0), "DriveStatus.state"),
+        (ControllerHeartbeat(0, 0, 0, 0, 0, -1), "ControllerHeartbeat.deadline_misses"),
+        (DriveControl(-1, 0), "DriveControl.counter"),
+    ],
+)
+def test_encode_rejects_out_of_range_fields(msg: Message, field: str) -> None:
+    with pytest.raises(ConfigError) as exc:
+        encode(msg)
+    assert exc.value.field == field
+
+
+def test_frame_id_layout_and_errors() -> None:
+    assert frame_id(1, CmdId.WHEEL_VOLTAGE_CMD) == 0x02C
+    assert frame_id(63, 31) == 0x7FF
+    assert split_frame_id(0x7FF) == (63, 31) and split_frame_id(0x029) == (1, 9)
+    for bad in ((64, 1), (-1, 1), (1, 32), (True, 1)):
+        with pytest.raises(ConfigError):
+            frame_id(*bad)
+
+
+def test_decode_unknown_cmd_is_none() -> None:
+    assert decode(0x020, bytes(8)) is None  # cmd 0 is unused
+    assert decode(0x03F, bytes(8)) is None
+
+
+@pytest.mark.parametrize(
+    ("u_v", "mv"),
+    [(0.0, 0), (1.0, 1000), (-1.0, -1000), (24.0, 24000), (-24.0, -24000), (0.0004, 0), (-0.0004, 0),
+     (0.0006, 1), (-0.0006, -1), (32.767, 32767), (40.0, 32767), (-40.0, -32767), (-32.768, -32767),
+     (math.inf, 32767), (-math.inf, -32767), (math.nan, 0)],
+)
+def test_mv_from_volts_rounds_and_saturates(u_v: float, mv: int) -> None:
+    assert mv_from_volts(u_v) == mv
+
+
+@settings(max_examples=1000, deadline=None)
+@given(st.floats(-40.0, 40.0, allow_nan=False))
+def test_mv_from_volts_is_nearest_and_odd(u_v: float) -> None:
+    mv = mv_from_volts(u_v)
+    assert mv_from_volts(-u_v) == -mv
+    if abs(u_v) < 32.7:
+        assert abs(mv - u_v * 1000.0) <= 0.5 + 1e-9
+    assert -32767 <= mv <= 32767
+
+
+def test_rolling_counter_wraps_and_resets() -> None:
+    c = RollingCounter()
+    assert [c.take() for _ in range(18)] == [*range(16), 0, 1]
+    c.reset()
+    assert c.take() == 0
