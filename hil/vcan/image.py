@@ -1,7 +1,7 @@
-"""The cached VM image: Debian's kernel (vmlinuz) plus a small initramfs built around it.
+"""The cached VM image: Debian's kernel plus a small initramfs built around it.
 
 First use: `apt-get download` the kernel package that `linux-image-amd64` depends on,
-unpack it with `dpkg-deb -x` in a scratch directory inside the cache, keep vmlinuz and the
+unpack it with `dpkg-deb -x` in a scratch directory inside the cache, keep the kernel and the
 modules the guest needs, write the initramfs (static busybox + modules + /init), delete the
 scratch. Later uses find manifest.json and reuse the files. A lock file serialises
 concurrent builders (two CI jobs starting at once).
@@ -16,10 +16,12 @@ import lzma
 import os
 import re
 import shutil
+import struct
 import subprocess
 import sys
 import tempfile
 import time
+import zlib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -31,7 +33,7 @@ from hil.vcan.guest import init_script
 from hil.vcan.tools import find_static_busybox
 
 # Bump when the initramfs layout or /init changes, so old caches are rebuilt.
-IMAGE_FORMAT = 1
+IMAGE_FORMAT = 2
 KERNEL_METAPACKAGE = "linux-image-amd64"
 MANIFEST = "manifest.json"
 
@@ -60,7 +62,8 @@ class VmImage:
     cache_dir: Path
     kernel_package: str
     kernel_version: str
-    vmlinuz: Path
+    kernel: Path  # vmlinux (PVH entry) when it could be unpacked, else the bzImage
+    boot_protocol: str  # "pvh" or "bzimage"
     initramfs: Path
     modules: tuple[str, ...]  # insmod order
     deb_size_bytes: int  # download size of the kernel package
@@ -102,13 +105,14 @@ def load_image(cache_dir: Path) -> VmImage | None:
         cache_dir=cache_dir,
         kernel_package=meta["kernel_package"],
         kernel_version=meta["kernel_version"],
-        vmlinuz=cache_dir / meta["vmlinuz"],
+        kernel=cache_dir / meta["kernel"],
+        boot_protocol=meta["boot_protocol"],
         initramfs=cache_dir / meta["initramfs"],
         modules=tuple(meta["modules"]),
         deb_size_bytes=int(meta["deb_size_bytes"]),
         build_time_s=float(meta["build_time_s"]),
     )
-    if not (img.vmlinuz.is_file() and img.initramfs.is_file()):
+    if not (img.kernel.is_file() and img.initramfs.is_file()):
         return None
     return img
 
@@ -152,6 +156,52 @@ def _ko_bytes(path: Path) -> bytes:
     if path.name.endswith(".gz"):
         return gzip.decompress(data)
     return data
+
+
+_XZ_MAGIC = b"\xfd7zXZ\x00"
+_GZIP_MAGIC = b"\x1f\x8b\x08"
+_PT_NOTE = 4
+_XEN_ELFNOTE_PHYS32_ENTRY = 18
+
+
+def extract_vmlinux(bzimage: bytes) -> bytes | None:
+    """The ELF kernel inside a bzImage (xz or gzip payload, as the kernel's extract-vmlinux), or None."""
+    for magic, make in (
+        (_XZ_MAGIC, lambda: lzma.LZMADecompressor(format=lzma.FORMAT_XZ)),
+        (_GZIP_MAGIC, lambda: zlib.decompressobj(16 + zlib.MAX_WBITS)),
+    ):
+        start = bzimage.find(magic)
+        while start >= 0:
+            try:
+                out = make().decompress(bzimage[start:])
+            except (lzma.LZMAError, zlib.error):
+                out = b""
+            if out[:4] == b"\x7fELF":
+                return out
+            start = bzimage.find(magic, start + 1)
+    return None
+
+
+def elf_has_pvh_note(elf: bytes) -> bool:
+    """True when a 64-bit ELF carries the Xen PHYS32_ENTRY note QEMU needs to boot it directly."""
+    if elf[:4] != b"\x7fELF" or elf[4] != 2:
+        return False
+    (phoff,) = struct.unpack_from("<Q", elf, 0x20)
+    phentsize, phnum = struct.unpack_from("<HH", elf, 0x36)
+    for i in range(phnum):
+        p_type, _flags, p_offset, _vaddr, _paddr, p_filesz = struct.unpack_from(
+            "<IIQQQQ", elf, phoff + i * phentsize
+        )
+        if p_type != _PT_NOTE:
+            continue
+        off, end = p_offset, p_offset + p_filesz
+        while off + 12 <= end:
+            namesz, descsz, n_type = struct.unpack_from("<III", elf, off)
+            name = elf[off + 12 : off + 12 + namesz].rstrip(b"\0")
+            if name == b"Xen" and n_type == _XEN_ELFNOTE_PHYS32_ENTRY:
+                return True
+            off += 12 + ((namesz + 3) & ~3) + ((descsz + 3) & ~3)
+    return False
 
 
 def build_initramfs(*, busybox: bytes, modules: list[tuple[str, bytes]]) -> bytes:
@@ -242,9 +292,17 @@ def _build_image(cache_dir: Path, progress: Progress) -> VmImage:
         order = kmod.load_order(deps)
         modules = [(name, _ko_bytes(mod_dir / index[name])) for name in order]
         initramfs = build_initramfs(busybox=busybox.read_bytes(), modules=modules)
-        vmlinuz_name = f"vmlinuz-{version}"
         initramfs_name = f"initramfs-{version}.cpio"
-        shutil.copyfile(vmlinuz_src[0], cache_dir / vmlinuz_name)
+        vmlinux = extract_vmlinux(vmlinuz_src[0].read_bytes())
+        if vmlinux is not None and elf_has_pvh_note(vmlinux):
+            # QEMU enters an uncompressed kernel at its PVH entry: no firmware-side kernel
+            # set-up and no decompression under TCG; boot to the command drops from ~6-9 s
+            # to ~3-4 s for ~66 MB more in the cache.
+            kernel_name, boot_protocol = f"vmlinux-{version}", "pvh"
+            (cache_dir / kernel_name).write_bytes(vmlinux)
+        else:
+            kernel_name, boot_protocol = f"vmlinuz-{version}", "bzimage"
+            shutil.copyfile(vmlinuz_src[0], cache_dir / kernel_name)
         (cache_dir / initramfs_name).write_bytes(initramfs)
         (cache_dir / "modules.dep").write_text(kmod.format_modules_dep(index, deps))
     build_s = time.monotonic() - t0
@@ -252,7 +310,8 @@ def _build_image(cache_dir: Path, progress: Progress) -> VmImage:
         "format": IMAGE_FORMAT,
         "kernel_package": package,
         "kernel_version": version,
-        "vmlinuz": vmlinuz_name,
+        "kernel": kernel_name,
+        "boot_protocol": boot_protocol,
         "initramfs": initramfs_name,
         "modules": order,
         "deb_size_bytes": deb_size,

@@ -119,7 +119,7 @@ def qemu_command(
         "-net",
         "none",
         "-kernel",
-        str(image.vmlinuz),
+        str(image.kernel),
         "-initrd",
         str(image.initramfs),
         "-append",
@@ -171,7 +171,9 @@ def run_vm(
             config=config or VmConfig(),
             host_is_root=os.geteuid() == 0,
         )
-        progress(f"booting VM (kernel {image.kernel_version}, TCG, timeout {timeout_s:g} s)")
+        progress(
+            f"booting VM (kernel {image.kernel_version}, {image.boot_protocol} boot, TCG, timeout {timeout_s:g} s)"
+        )
         return _supervise(
             argv, nonce=nonce, timeout_s=timeout_s, out=out, run_dir=run_dir, progress=progress
         )

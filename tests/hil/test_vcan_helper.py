@@ -215,6 +215,37 @@ def test_cpio_rejects_absolute_paths() -> None:
         cpio.newc_archive([cpio.file_entry("/init", b"")])
 
 
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc to link an ELF executable")
+def test_vmlinux_extraction_and_pvh_note(tmp_path: Path) -> None:
+    import gzip
+    import lzma
+
+    from hil.vcan.image import elf_has_pvh_note, extract_vmlinux
+
+    # A linked ELF with the Xen PHYS32_ENTRY note (type 18) that QEMU looks for, and one without.
+    src = tmp_path / "k.c"
+    src.write_text(
+        "struct note { unsigned namesz, descsz, type; char name[4]; unsigned desc; };\n"
+        '__attribute__((section(".note.Xen"), used, aligned(4)))\n'
+        'static const struct note n = {4, 4, 18, "Xen", 0x1000000};\n'
+        "void _start(void) { for (;;) {} }\n"
+    )
+    plain = tmp_path / "p.c"
+    plain.write_text("void _start(void) { for (;;) {} }\n")
+    for c in (src, plain):
+        subprocess.run(
+            ["gcc", "-nostdlib", "-static", "-o", str(c.with_suffix("")), str(c)], check=True
+        )
+    elf = (tmp_path / "k").read_bytes()
+    assert elf_has_pvh_note(elf)
+    assert not elf_has_pvh_note((tmp_path / "p").read_bytes())
+    # A bzImage is set-up code followed by the compressed kernel; a false magic comes first here.
+    setup = b"MZ" + b"\0" * 500 + b"\xfd7zXZ\x00 not a stream" + b"\x1f\x8b\x08 nor this"
+    assert extract_vmlinux(setup + lzma.compress(elf, format=lzma.FORMAT_XZ) + b"\0" * 64) == elf
+    assert extract_vmlinux(setup + gzip.compress(elf) + b"trailer") == elf
+    assert extract_vmlinux(setup) is None
+
+
 # --- guest scripts and console ------------------------------------------------------------
 
 
@@ -342,7 +373,7 @@ def test_qemu_command_uses_tcg_cpu_max_and_shares_root_over_9p(tmp_path: Path) -
 
     img = VmImage(
         cache_dir=tmp_path, kernel_package="linux-image-6.1.0-58-amd64", kernel_version="6.1.0-58-amd64",
-        vmlinuz=tmp_path / "vmlinuz", initramfs=tmp_path / "initramfs.cpio", modules=("can",),
+        kernel=tmp_path / "vmlinux", boot_protocol="pvh", initramfs=tmp_path / "initramfs.cpio", modules=("can",),
         deb_size_bytes=1, build_time_s=1.0,
     )  # fmt: skip
     argv = qemu_command(
