@@ -126,31 +126,38 @@ def _reject(name: str, value: object, allowed: str) -> FixedConfigError:
     return FixedConfigError(FIELD_PATH.get(name, name), value, allowed)
 
 
-def q_from_float(name: str, value: float, frac: int, *, lo: float, hi: float, what: str = "") -> int:
-    """round(value 2^frac) (half up), rejecting values outside [lo, hi] or the int32 word."""
+def q_from_float(
+    name: str, value: float, frac: int, *, lo: float, hi: float, what: str = "", source: float | None = None
+) -> int:
+    """round(value 2^frac) (half up), rejecting values outside [lo, hi] or the int32 word.
+
+    `value` may be derived from the field `name` (e.g. beta2 T); then `source` is the
+    field's own value, reported in the error, and `what` names the derived quantity."""
     fmt_hi = _INT32_MAX / (1 << frac)
     allowed_hi = min(hi, fmt_hi)
-    label = what or name
+    label = f"{what} = {value:.6g}" if what else name
     if not math.isfinite(value) or value < lo or value > allowed_hi:
+        shown = value if source is None else source
         raise _reject(
-            name, value, f"{label} in [{lo:g}, {allowed_hi:.10g}] (Q{31 - frac}.{frac} and the model's support)"
+            name, shown, f"{label} in [{lo:g}, {allowed_hi:.12g}] (Q{31 - frac}.{frac} and the model's support)"
         )
     q = math.floor(value * (1 << frac) + 0.5)
     return min(q, _INT32_MAX)
 
 
-def make_scale(name: str, value: float, *, max_lsh: int = 7, what: str = "") -> Scale:
+def make_scale(name: str, value: float, *, max_lsh: int = 7, what: str = "", source: object = None) -> Scale:
     """Normalise value > 0 into mant 2^(lsh - rsh) with mant in [2^30, 2^31)."""
-    label = what or name
+    label = f"{what} = {value:.6g}" if what else name
+    shown = value if source is None else source
     if not math.isfinite(value) or value <= 0.0:
-        raise _reject(name, value, f"{label} > 0")
+        raise _reject(name, shown, f"{label} > 0")
     e = 30 - math.frexp(value)[1] + 1  # value 2^e in [2^30, 2^31)
     mant = math.floor(math.ldexp(value, e) + 0.5)
     if mant >= 1 << 31:  # rounding carried out of the range
         e -= 1
         mant = math.floor(math.ldexp(value, e) + 0.5)
     if e > 62 or -e > max_lsh:
-        raise _reject(name, value, f"{label} between 2^-31 and 2^{max_lsh + 31} in its scaled units")
+        raise _reject(name, shown, f"{label} between 2^-31 and 2^{max_lsh + 31} in its scaled units")
     return Scale(mant=mant, lsh=max(0, -e), rsh=max(0, e))
 
 
@@ -176,41 +183,49 @@ def quantize_config(p: FloatParams) -> FixedConfig:
     for name, v in (("b0_v", p.b0_v), ("b0_w", p.b0_w)):
         if not math.isfinite(v) or v <= 0:
             raise _reject(name, v, "> 0")
-    eso_dinv = p.eso_delta ** (p.eso_sigma - 1.0)
-    smc_dinv = p.smc_delta ** (p.smc_sigma - 1.0)
+    # delta^(sigma-1) from the *quantised* delta, so both fal branches meet exactly at the
+    # threshold the integer code compares against (continuity to the LSB); the threshold
+    # itself moves by <= 2^-25 from the float's delta.
+    eso_delta_q24 = q_from_float("eso_delta", p.eso_delta, qf.FRAC_VEL, lo=1e-4, hi=10.0)
+    smc_delta_q24 = q_from_float("smc_delta", p.smc_delta, qf.FRAC_VEL, lo=1e-4, hi=10.0)
+    eso_dinv = math.ldexp(eso_delta_q24, -qf.FRAC_VEL) ** (p.eso_sigma - 1.0)
+    smc_dinv = math.ldexp(smc_delta_q24, -qf.FRAC_VEL) ** (p.smc_sigma - 1.0)
     alpha_turn = (p.alpha_rad / (2.0 * math.pi)) % 1.0
     return FixedConfig(
         inner_per_outer=p.inner_hz // p.outer_hz,
         outer_hz=p.outer_hz,
-        kv=make_scale("r_m", kv * (1 << qf.FRAC_VEL), what="v per count (r 2pi/CPR inner_hz/2)"),
-        kw=make_scale("b_m", kw * (1 << qf.FRAC_VEL), what="w per count (r 2pi/CPR inner_hz/(2b))"),
-        kds=make_scale("r_m", kds * (1 << qf.FRAC_POS_ACC), what="ds per count (r pi/CPR)"),
-        kdth=make_scale("b_m", kdth_turn * (1 << qf.FRAC_TURN_ACC), what="dtheta per count (r/(2b CPR))"),
+        kv=make_scale("r_m", kv * (1 << qf.FRAC_VEL), what="v per count (r 2pi/CPR inner_hz/2)", source=p.r_m),
+        kw=make_scale("b_m", kw * (1 << qf.FRAC_VEL), what="w per count (r 2pi/CPR inner_hz/(2b))", source=p.b_m),
+        kds=make_scale("r_m", kds * (1 << qf.FRAC_POS_ACC), what="ds per count (r pi/CPR)", source=p.r_m),
+        kdth=make_scale("b_m", kdth_turn * (1 << qf.FRAC_TURN_ACC), what="dtheta per count (r/(2b CPR))", source=p.b_m),
         d_q30=q_from_float("d_m", p.d_m, qf.FRAC_D, lo=0.0, hi=1.0),
         alpha_bam=math.floor(alpha_turn * (1 << 32) + 0.5) & 0xFFFFFFFF,
         k1_q21=q_from_float("k1_per_s", p.k1_per_s, qf.FRAC_GAIN, lo=0.0, hi=1e9),
         k2_q21=q_from_float("k2_per_m2", p.k2_per_m2, qf.FRAC_GAIN, lo=0.0, hi=1e9),
         k3_q21=q_from_float("k3_per_m", p.k3_per_m, qf.FRAC_GAIN, lo=0.0, hi=1e9),
-        t_q31=q_from_float("inner_hz", t, qf.FRAC_T, lo=0.0, hi=1.0, what="T = 1/inner_hz"),
+        t_q31=q_from_float("inner_hz", t, qf.FRAC_T, lo=0.0, hi=1.0, what="T = 1/inner_hz", source=p.inner_hz),
         beta1_q16=q_from_float("beta1_per_s", p.beta1_per_s, qf.FRAC_BETA1, lo=0.0, hi=1e9),
         beta2t_q21=q_from_float(
-            "beta2_per_s2", p.beta2_per_s2 * t, qf.FRAC_GAIN, lo=0.0, hi=1e9, what="beta2 T = beta2/inner_hz"
+            "beta2_per_s2", p.beta2_per_s2 * t, qf.FRAC_GAIN, lo=0.0, hi=1e9, what="beta2 T = beta2/inner_hz",
+            source=p.beta2_per_s2,
         ),
         b0v_q24=q_from_float("b0_v", p.b0_v, qf.FRAC_B0, lo=0.0, hi=1e9),
         b0w_q24=q_from_float("b0_w", p.b0_w, qf.FRAC_B0, lo=0.0, hi=1e9),
-        eso_delta_q24=q_from_float("eso_delta", p.eso_delta, qf.FRAC_VEL, lo=1e-4, hi=10.0),
+        eso_delta_q24=eso_delta_q24,
         eso_dinv=make_scale(
-            "eso_delta", eso_dinv * (1 << (qf.FRAC_FAL - qf.FRAC_VEL)), max_lsh=0, what="delta^(sigma-1)"
+            "eso_delta", eso_dinv * (1 << (qf.FRAC_FAL - qf.FRAC_VEL)), max_lsh=0, what="delta^(sigma-1)",
+            source=p.eso_delta,
         ),
         h1_q21=q_from_float("h1", p.h1, qf.FRAC_GAIN, lo=0.0, hi=1e9),
         h2_q21=q_from_float("h2_per_s", p.h2_per_s, qf.FRAC_GAIN, lo=0.0, hi=1e9),
         h3_q20=q_from_float("h3", p.h3, qf.FRAC_ACC, lo=0.0, hi=1e9),
-        smc_delta_q24=q_from_float("smc_delta", p.smc_delta, qf.FRAC_VEL, lo=1e-4, hi=10.0),
+        smc_delta_q24=smc_delta_q24,
         smc_dinv=make_scale(
-            "smc_delta", smc_dinv * (1 << (qf.FRAC_FAL - qf.FRAC_VEL)), max_lsh=0, what="delta^(sigma-1)"
+            "smc_delta", smc_dinv * (1 << (qf.FRAC_FAL - qf.FRAC_VEL)), max_lsh=0, what="delta^(sigma-1)",
+            source=p.smc_delta,
         ),
         ilim_q27=q_from_float("integral_limit", p.integral_limit, qf.FRAC_INT, lo=0.0, hi=1e9),
-        inv_b0v_q24=q_from_float("b0_v", 1.0 / p.b0_v, qf.FRAC_B0, lo=0.0, hi=1e9, what="1/b0_v"),
-        inv_b0w_q24=q_from_float("b0_w", 1.0 / p.b0_w, qf.FRAC_B0, lo=0.0, hi=1e9, what="1/b0_w"),
+        inv_b0v_q24=q_from_float("b0_v", 1.0 / p.b0_v, qf.FRAC_B0, lo=0.0, hi=1e9, what="1/b0_v", source=p.b0_v),
+        inv_b0w_q24=q_from_float("b0_w", 1.0 / p.b0_w, qf.FRAC_B0, lo=0.0, hi=1e9, what="1/b0_w", source=p.b0_w),
         supply_q21=q_from_float("supply_v", p.supply_v, qf.FRAC_VOLT, lo=0.0, hi=511.0),
     )
