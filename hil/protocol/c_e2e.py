@@ -55,8 +55,10 @@ typedef enum {{
 
 /** Per-message receive state: call ddmr_e2e_rx_reset() before first use. */
 typedef struct {{
-    uint8_t last_counter;
-    uint8_t synced;
+    uint8_t last_counter;      /* counter of the last accepted frame */
+    uint8_t synced;            /* 0 until the first accepted frame */
+    uint8_t jump_counter;      /* counter of the last JUMP frame */
+    uint8_t jump_valid;        /* 1 when jump_counter is set */
 }} ddmr_e2e_rx_state_t;
 
 /** CRC-8/SAE-J1850 of size bytes; check("123456789") = 0x4B. */
@@ -72,9 +74,10 @@ void ddmr_e2e_rx_reset(ddmr_e2e_rx_state_t *state_p);
 
 /**
  * Check one received frame of a known frame ID (routing by ID is the caller's switch):
- * DLC, then CRC, then the counter delta (0: REPEAT rejected; 1: OK; 2..max_counter_delta:
- * SKIP accepted, *lost_p = delta - 1; larger: JUMP rejected and resynced). The first
- * frame after a reset is OK. lost_p may be NULL. Never reads past dlc bytes.
+ * DLC, then CRC, then the counter delta to the last accepted frame (0: REPEAT rejected;
+ * 1: OK; 2..max_counter_delta: SKIP accepted, *lost_p = delta - 1; larger: JUMP rejected,
+ * unless the frame follows the previous JUMP frame (delta 1 from it): then OK, resynced).
+ * The first frame after a reset is OK. lost_p may be NULL. Never reads past dlc bytes.
  */
 ddmr_rx_status_t ddmr_e2e_check(ddmr_e2e_rx_state_t *state_p,
                                 uint16_t data_id,
@@ -141,6 +144,8 @@ void ddmr_e2e_rx_reset(ddmr_e2e_rx_state_t *state_p)
 {{
     state_p->last_counter = 0u;
     state_p->synced = 0u;
+    state_p->jump_counter = 0u;
+    state_p->jump_valid = 0u;
 }}
 
 ddmr_rx_status_t ddmr_e2e_check(ddmr_e2e_rx_state_t *state_p,
@@ -176,19 +181,25 @@ ddmr_rx_status_t ddmr_e2e_check(ddmr_e2e_rx_state_t *state_p,
         if (delta == 1u) {{
             status = DDMR_RX_OK;
         }} else if (delta == 0u) {{
-            status = DDMR_RX_REPEAT;
+            return DDMR_RX_REPEAT;
         }} else if (delta <= max_counter_delta) {{
             status = DDMR_RX_SKIP;
             if (lost_p != NULL) {{
                 *lost_p = (uint8_t)(delta - 1u);
             }}
+        }} else if ((state_p->jump_valid != 0u) &&
+                   (((uint8_t)(counter - state_p->jump_counter) & 0x0fu) == 1u)) {{
+            status = DDMR_RX_OK;
         }} else {{
-            status = DDMR_RX_JUMP;
+            state_p->jump_counter = counter;
+            state_p->jump_valid = 1u;
+            return DDMR_RX_JUMP;
         }}
     }}
 
     state_p->last_counter = counter;
     state_p->synced = 1u;
+    state_p->jump_valid = 0u;
 
     return status;
 }}

@@ -306,13 +306,14 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None) -> str:
         "best one to act on) | `counter_skip`, plus delta-1 `lost_frames` |"
     )
     add(
-        f"| JUMP | counter delta {DEFAULT_MAX_COUNTER_DELTA + 1} .. 15 | rejected, receiver resyncs on it "
-        "(a late or reordered old frame looks like delta 15, 14, ...) | `counter_jump` |"
+        f"| JUMP | counter delta {DEFAULT_MAX_COUNTER_DELTA + 1} .. 15 | rejected (a late or reordered old "
+        "frame looks like delta 15, 14, ...); the next frame that follows it (delta 1 from the JUMP "
+        "frame) is OK and resyncs, so a restarted sender loses one frame | `counter_jump` |"
     )
     add("")
     add(
-        "The delta is taken against the last CRC-valid frame of the same message (resync on JUMP; "
-        "a REPEAT leaves it unchanged). The SKIP/JUMP boundary `max_counter_delta` is a receiver "
+        "The delta is taken against the last *accepted* frame of the same message: a lone stale, "
+        "repeated or injected frame never moves it. The SKIP/JUMP boundary `max_counter_delta` is a receiver "
         f"setting (default {DEFAULT_MAX_COUNTER_DELTA}). After a detected timeout a receiver may "
         "resync, so the first frame after an outage is accepted whatever its counter."
     )
