@@ -233,10 +233,12 @@ class ControllerNode:
             if now >= self._next_hb_s:
                 self.send_heartbeat(now)
             wait = min(deadline_s, self._next_hb_s) - now
-            if wait <= 0.0 and now >= deadline_s:
-                return None, now
+            # a frame already queued is taken even past the deadline: after a late
+            # wake-up the feedback that did arrive in time must not count as missing
             msg = self.bus.recv(timeout=max(wait, 0.0))
             if msg is None:
+                if now >= deadline_s:
+                    return None, now
                 continue
             t = clock()
             self.stats.frames_received += 1

@@ -10,7 +10,8 @@ exactly what a board would send; nothing on the wire says "emulator".
 State machine (codec.DriveState): INIT at power-up, READY once booted; ENABLE -> RUNNING;
 DISABLE -> READY; a watchdog (no accepted WheelVoltageCmd within `watchdog_timeout_s`
 while RUNNING) -> FAULT with the WATCHDOG flag latched and 0 V on both wheels (brake,
-not coast). Only CLEAR_FAULT leaves FAULT (to READY); then ENABLE again.
+not coast); likewise no ControllerHeartbeat within `controller_lost_timeout_s` ->
+FAULT with CONTROLLER_LOST. Only CLEAR_FAULT leaves FAULT (to READY); then ENABLE again.
 
 The emulated run's t = 0 is the first ENABLE: until then the robot stands at the
 scenario's initial state (so a lockstep and a realtime run start alike).
@@ -60,7 +61,7 @@ from hil.protocol.codec import (
     volts_from_mv,
 )
 from hil.protocol.e2e import DEFAULT_MAX_COUNTER_DELTA, E2EReceiver
-from hil.timing import PeriodRecorder, TickClock, duration_stats
+from hil.timing import PeriodRecorder, duration_stats
 from sim.errors import ConfigError
 from sim.plant import Plant
 from sim.scenario import Scenario
@@ -95,7 +96,10 @@ class PlantNodeConfig:
 
     mode: str = "lockstep"
     node_id: int = DEFAULT_NODE_ID
-    watchdog_timeout_s: float = 0.1  # no accepted command for this long while RUNNING -> FAULT
+    watchdog_timeout_s: float = 0.05  # no accepted command for this long while RUNNING -> FAULT
+    # no accepted ControllerHeartbeat for this long while RUNNING -> FAULT (CONTROLLER_LOST);
+    # None disables it. Defaults: hil.protocol.params.ProtocolParams.
+    controller_lost_timeout_s: float | None = 0.5
     status_period_s: float = 0.1  # DriveStatus heartbeat, 10 Hz as the DBC says
     max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA
     install_filters: bool = True  # kernel-side (socketcan) / python-can filters on own IDs
@@ -108,6 +112,9 @@ class PlantNodeConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
                 raise ConfigError(f"plant.{name}", v, f"a number in [{lo}, {hi}]")
+        v = self.controller_lost_timeout_s
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not 1e-3 <= v <= 3600.0):
+            raise ConfigError("plant.controller_lost_timeout_s", v, "None or a number in [0.001, 3600]")
 
 
 @dataclass(kw_only=True)
@@ -120,6 +127,7 @@ class PlantStats:
     send_errors: int = 0
     commands_applied: int = 0
     watchdog_trips: int = 0
+    controller_lost_trips: int = 0
     deadline_misses: int = 0  # realtime: periods closed with no fresh command
     overruns: int = 0  # realtime: ticks started more than one period late
     final_state: str = "INIT"
@@ -166,9 +174,11 @@ class PlantNode:
         self.state = DriveState.INIT
         self.fault_flags = 0
         self.started = False  # physics runs from the first ENABLE on
+        self.ticks = 0  # realtime: ticks since boot (the drive's clock)
         self.u_mv = (0, 0)  # the command held now (what the H-bridge outputs, in mV)
         self.echo = 0  # counter of the last WheelVoltageCmd applied
         self.last_cmd_s = 0.0
+        self.last_ctrl_hb_s = 0.0
         self.controller_state: int | None = None
         self._next_status_s = 0.0
         self._fresh_cmd = False
@@ -191,7 +201,7 @@ class PlantNode:
         self.stats.frames_sent += 1
 
     def send_status(self, now_s: float) -> None:
-        age_ms = min(255, int((now_s - self.last_cmd_s) * 1000.0)) if self.started else 255
+        age_ms = min(255, int((self._drive_now(now_s) - self.last_cmd_s) * 1000.0)) if self.started else 255
         c = self.rx.counters
         msg = DriveStatus(
             self.status_counter.take(), int(self.state), self.fault_flags & 0xFF,
@@ -238,17 +248,36 @@ class PlantNode:
         self.fault_flags |= int(flag)
         if flag == FaultFlag.WATCHDOG:
             self.stats.watchdog_trips += 1
+        elif flag == FaultFlag.CONTROLLER_LOST:
+            self.stats.controller_lost_trips += 1
         self._set_state(DriveState.FAULT, now_s)
 
+    def _drive_now(self, now_s: float) -> float:
+        """The drive's own clock, which its watchdogs count in: the wall clock in lockstep;
+        in realtime the tick count x T (an emulator stalled by the host OS is a stalled
+        MCU clock, not a controller that went silent)."""
+        return now_s if self.config.mode == "lockstep" else self.ticks * self.dt_s
+
     def check_watchdog(self, now_s: float) -> None:
-        if self.state == DriveState.RUNNING and now_s - self.last_cmd_s > self.config.watchdog_timeout_s:
+        if self.state != DriveState.RUNNING:
+            return
+        flag: FaultFlag | None = None
+        t = self._drive_now(now_s)
+        if t - self.last_cmd_s > self.config.watchdog_timeout_s:
+            flag = FaultFlag.WATCHDOG
+        else:
+            lost = self.config.controller_lost_timeout_s
+            if lost is not None and t - self.last_ctrl_hb_s > lost:
+                flag = FaultFlag.CONTROLLER_LOST
+        if flag is not None:
             if self.config.mode == "realtime":
                 self._close_segment(now_s, (0, 0))
-            self._fault(FaultFlag.WATCHDOG, now_s)
+            self._fault(flag, now_s)
 
     def _on_control(self, req: int, now_s: float) -> None:
         if req == DriveRequest.ENABLE and self.state == DriveState.READY:
-            self.last_cmd_s = now_s  # the watchdog starts counting at the enable
+            self.last_cmd_s = self._drive_now(now_s)  # the watchdogs start counting at the enable
+            self.last_ctrl_hb_s = self.last_cmd_s
             self._set_state(DriveState.RUNNING, now_s)
             if self.config.mode == "lockstep":
                 self.started = True
@@ -281,7 +310,7 @@ class PlantNode:
         if m is None:
             return  # rejected: counted by the receiver, nothing from it is used
         if isinstance(m, WheelVoltageCmd):
-            self.last_cmd_s = now_s
+            self.last_cmd_s = self._drive_now(now_s)
             running = self.state == DriveState.RUNNING
             u = self._command_voltage(m) if running else (0, 0)
             if running:
@@ -299,6 +328,7 @@ class PlantNode:
             self._on_control(m.request, now_s)
         elif isinstance(m, ControllerHeartbeat):  # informative only: it does not feed the watchdog
             self.controller_state = m.state
+            self.last_ctrl_hb_s = self._drive_now(now_s)
 
     # --- physics ---------------------------------------------------------------------
 
@@ -327,7 +357,9 @@ class PlantNode:
     # --- loops -----------------------------------------------------------------------
 
     def _poll(self, deadline_s: float, stop: threading.Event) -> None:
-        """Receive and handle frames until deadline_s (or stop); keeps the heartbeat going."""
+        """Receive and handle frames until deadline_s (or stop); keeps the heartbeat going.
+        Frames already queued are handled even when the deadline has passed (a late
+        wake-up must not hide a command that arrived in time)."""
         clock = self.clock
         while not stop.is_set():
             now = clock()
@@ -335,11 +367,11 @@ class PlantNode:
                 self.send_status(now)
             self.check_watchdog(now)
             wait = min(deadline_s, self._next_status_s) - now
-            if wait <= 0.0 and now >= deadline_s:
-                return
             msg = self.bus.recv(timeout=max(wait, 0.0))
             if msg is not None:
                 self.handle(msg, clock())
+            elif now >= deadline_s:
+                return
 
     def run(self, stop: threading.Event) -> PlantStats:
         """Boot, then serve the bus until `stop` is set; returns the statistics."""
@@ -352,22 +384,27 @@ class PlantNode:
         return self.finish()
 
     def _run_realtime(self, stop: threading.Event) -> None:
-        tick = TickClock(self.dt_s)
-        tick.start(self.clock())
-        self._period_start_s = tick.due_s(0)
+        """Tick every T. A tick more than a period late (the host OS stalled the emulator)
+        is an overrun: the schedule slips instead of racing through the missed ticks, so
+        emulated time pauses with the emulator and every tick still integrates exactly T."""
+        dt = self.dt_s
+        lateness: list[float] = []
+        due = self.clock()
+        self._period_start_s = due
         self.send_feedback()
         while not stop.is_set():
-            due = tick.due_s(tick.k + 1)
+            due += dt
             self._poll(due, stop)
             if stop.is_set():
                 break
             now = self.clock()
-            tick.k += 1
             late = now - due
-            tick.lateness_s.append(late)
-            if late > self.dt_s:
-                tick.overruns += 1
+            lateness.append(late)
+            if late > dt:
+                self.stats.overruns += 1
+                due = now  # slip
             self._periods.mark(now)
+            self.ticks += 1
             if self.started:
                 if self.state == DriveState.RUNNING and not self._fresh_cmd:
                     self.stats.deadline_misses += 1
@@ -377,9 +414,9 @@ class PlantNode:
                 self._segments.clear()
             self._fresh_cmd = False
             self._period_start_s = due
+            self.check_watchdog(now)
             self.send_feedback()
-        self.stats.overruns = tick.overruns
-        self.stats.tick_lateness = duration_stats(tick.lateness_s).as_dict()
+        self.stats.tick_lateness = duration_stats(lateness).as_dict()
 
     def finish(self) -> PlantStats:
         self.stats.final_state = self.state.name

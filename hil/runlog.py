@@ -128,14 +128,14 @@ class TrajectoryLog:
         np.savez(self.out_dir / TRAJECTORY_NPZ, **self.arrays())  # type: ignore[arg-type]
 
 
-def _jsonable(obj: Any) -> Any:
+def jsonable(obj: Any) -> Any:
     """Make numpy scalars, tuples, paths and non-finite floats JSON-safe (NaN -> null)."""
     if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.generic):
-        return _jsonable(obj.item())
+        return jsonable(obj.item())
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     if isinstance(obj, Path):
@@ -148,7 +148,7 @@ def write_summary(out_dir: str | Path, summary: Mapping[str, Any]) -> Path:
     path = Path(out_dir) / SUMMARY_NAME
     tmp = path.with_suffix(".json.tmp")
     with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(_jsonable(summary), f, indent=2, sort_keys=True)
+        json.dump(jsonable(summary), f, indent=2, sort_keys=True)
         f.write("\n")
         f.flush()
         with contextlib.suppress(OSError):

@@ -45,6 +45,7 @@ from hil.controller_node import (
 from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig, drive_voltage_from_mv
 from hil.protocol.busload import busload_table
 from hil.protocol.codec import mv_from_volts
+from hil.protocol.params import ProtocolParams
 from hil.runlog import LOG_NAME, BusRecorder, TrajectoryLog, write_summary
 from sim.closed_loop import SimResult
 from sim.errors import ConfigError, DdmrError
@@ -65,19 +66,28 @@ class NodeProcessError(DdmrError):
 class NodeTimeouts:
     """Watchdog and feedback timeouts; mode defaults from `for_mode`."""
 
-    watchdog_timeout_s: float  # drive: no accepted command -> FAULT
+    watchdog_timeout_s: float  # drive: no accepted command -> FAULT (WATCHDOG)
+    controller_lost_timeout_s: float  # drive: no controller heartbeat -> FAULT (CONTROLLER_LOST)
     feedback_timeout_s: float  # controller: no fresh feedback -> HOLD
     safe_stop_after_s: float  # controller: feedback missing -> 0 V
 
     @staticmethod
-    def for_mode(mode: str) -> NodeTimeouts:
+    def for_mode(mode: str, *, inner_hz: int = 1000) -> NodeTimeouts:
         if mode == "lockstep":
             # lockstep has no rate: only a stalled node times out (a loaded CI machine,
             # Python under QEMU is ~13x slower), so these are generous wall-clock limits
-            return NodeTimeouts(watchdog_timeout_s=2.0, feedback_timeout_s=0.5, safe_stop_after_s=1.5)
-        # realtime at the default 1 kHz: HOLD after 3 missed periods, 0 V after 50 ms,
-        # the drive's watchdog (ODrive-like) at 100 ms
-        return NodeTimeouts(watchdog_timeout_s=0.1, feedback_timeout_s=0.003, safe_stop_after_s=0.05)
+            return NodeTimeouts(
+                watchdog_timeout_s=2.0, controller_lost_timeout_s=5.0,
+                feedback_timeout_s=0.5, safe_stop_after_s=1.5,
+            )
+        # realtime: the protocol's own limits (ProtocolParams: watchdog 50 ms, controller
+        # lost 500 ms); the controller HOLDs after 3 missed periods, commands 0 V after 25 ms
+        p = ProtocolParams()
+        return NodeTimeouts(
+            watchdog_timeout_s=p.watchdog_timeout_ms / 1000.0,
+            controller_lost_timeout_s=p.controller_lost_timeout_ms / 1000.0,
+            feedback_timeout_s=3.0 / inner_hz, safe_stop_after_s=0.025,
+        )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -232,7 +242,10 @@ def _run_threads(
         plant_bus.shutdown()
         raise
     try:
-        plant = PlantNode(scenario, plant_bus, PlantNodeConfig(mode=cfg.mode, watchdog_timeout_s=timeouts.watchdog_timeout_s))
+        plant = PlantNode(scenario, plant_bus, PlantNodeConfig(
+            mode=cfg.mode, watchdog_timeout_s=timeouts.watchdog_timeout_s,
+            controller_lost_timeout_s=timeouts.controller_lost_timeout_s,
+        ))
         ctrl = ControllerNode(
             scenario, ctrl_bus, make_node_controller(cfg.controller, scenario),
             ControllerNodeConfig(
@@ -294,7 +307,10 @@ def _run_processes(
 ) -> NodeRecords:
     """Each node in its own OS process on SocketCAN; they write their records to out_dir."""
     dur = n_steps * scenario.rates.inner_dt_s
-    common = ["--watchdog-timeout", repr(timeouts.watchdog_timeout_s)]
+    common = [
+        "--watchdog-timeout", repr(timeouts.watchdog_timeout_s),
+        "--controller-lost-timeout", repr(timeouts.controller_lost_timeout_s),
+    ]
     plant_cmd = node_command("plant", scenario=scenario_arg, channel=cfg.channel, mode=cfg.mode, out_dir=out_dir, extra=common)
     ctrl_cmd = node_command(
         "controller", scenario=scenario_arg, channel=cfg.channel, mode=cfg.mode, out_dir=out_dir,
@@ -367,7 +383,7 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     """Run one HIL session; writes bus.log, summary.json, trajectory.* when cfg.out_dir is set."""
     cfg.validate()
     scenario = load_scenario(cfg.scenario)
-    timeouts = cfg.timeouts or NodeTimeouts.for_mode(cfg.mode)
+    timeouts = cfg.timeouts or NodeTimeouts.for_mode(cfg.mode, inner_hz=scenario.rates.inner_hz)
     dt = scenario.rates.inner_dt_s
     dur = scenario.duration_s if cfg.duration_s is None else float(cfg.duration_s)
     n_steps = max(1, round(dur / dt))

@@ -7,7 +7,6 @@ here asserts a timing; tests print the figures (COMMON.md: no timing assertions)
 
 from __future__ import annotations
 
-import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -100,52 +99,3 @@ class EchoLatencyTracker:
 
     def stats(self) -> DurationStats:
         return duration_stats(self.latencies_s)
-
-
-class TickClock:
-    """A fixed-rate schedule on the monotonic clock: tick k is due at t0 + k * period.
-
-    `wait_next()` sleeps until the next tick is due (coarse sleep, then a short
-    yield-spin, because time.sleep alone overshoots by ~0.1 ms on Linux) and returns its
-    lateness. Nodes that wait on a bus instead use `due_s(k)` as their recv deadline.
-    A tick that starts more than one period late is an overrun; the schedule does not
-    slip, so a late loop catches up instead of drifting.
-    """
-
-    __slots__ = ("_t0_s", "k", "lateness_s", "overruns", "period_s", "spin_s")
-
-    def __init__(self, period_s: float, *, spin_s: float = 200e-6) -> None:
-        self.period_s = period_s
-        self.spin_s = spin_s
-        self._t0_s = 0.0
-        self.k = 0
-        self.lateness_s: list[float] = []
-        self.overruns = 0
-
-    def start(self, t0_s: float | None = None) -> None:
-        self._t0_s = time.perf_counter() if t0_s is None else t0_s
-        self.k = 0
-        self.lateness_s.clear()
-        self.overruns = 0
-
-    def due_s(self, k: int) -> float:
-        return self._t0_s + k * self.period_s
-
-    def wait_next(self) -> float:
-        """Advance to tick k+1 and wait for it; returns how late [s] the wait returned."""
-        self.k += 1
-        due = self.due_s(self.k)
-        while True:
-            remaining = due - time.perf_counter()
-            if remaining <= 0.0:
-                break
-            # sleep(0) in the spin still releases the GIL: the other node may share it
-            time.sleep(remaining - self.spin_s if remaining > self.spin_s else 0.0)
-        late = time.perf_counter() - due
-        self.lateness_s.append(late)
-        if late > self.period_s:
-            self.overruns += 1
-        return late
-
-    def lateness_stats(self) -> DurationStats:
-        return duration_stats(self.lateness_s)

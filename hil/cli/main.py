@@ -19,6 +19,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "sim.cli_sim",
     "hil.cli.vcan",
     "hil.cli.protocol",
+    "hil.cli.hil",
 )
 
 

@@ -1,0 +1,273 @@
+"""`ddmr hil run|plant|controller`: thin CLI over hil.runner, hil.plant_node, hil.controller_node.
+
+`run` connects both nodes (lockstep or realtime) over the chosen bus and writes bus.log,
+summary.json and the trajectory; `plant` runs the drive emulator alone (against someone's
+own controller), `controller` the controller alone (against a real drive board).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.bus import BUS_KINDS, DEFAULT_CHANNEL, DEFAULT_VIRTUAL_CHANNEL, open_bus, resolve_bus_kind
+from hil.runlog import jsonable
+from sim.errors import ConfigError
+from sim.progress import StderrProgress
+
+MODES = ("lockstep", "realtime")
+CONTROLLERS = ("fixed", "float", "baseline")
+SUMMARY_KEYS: tuple[str, ...] = (
+    "bus", "mode", "scenario", "controller", "steps", "rms_position_error_m", "matches_inprocess",
+    "frames_sent", "frames_received", "crc_errors", "counter_errors", "timeouts", "deadline_misses",
+    "loop_period_p99_us", "latency_p99_us",
+)
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 < v < float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive finite number")
+    return v
+
+
+def default_out_dir(scenario: str, mode: str, controller: str) -> Path:
+    return Path("ddmr-out") / f"hil-{Path(scenario).stem}-{mode}-{controller}"
+
+
+@contextlib.contextmanager
+def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
+    """SIGTERM and SIGINT end a node's run cleanly (its stats and record are still
+    written); the previous handlers come back afterwards. Only the main thread can."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        stop.set()
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def _write_node_outputs(args: argparse.Namespace, arrays: dict[str, np.ndarray], stats: dict[str, Any]) -> None:
+    if args.record is not None:
+        np.savez(args.record, **arrays)  # type: ignore[arg-type]
+    if args.stats is not None:
+        Path(args.stats).write_text(json.dumps(jsonable(stats), indent=2) + "\n", encoding="utf-8")
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    """The few lines `ddmr hil run` prints (also used by `ddmr demo`)."""
+    lines = [
+        f"hil {s['mode']} over {s['bus_detail']}: {s['scenario']}, controller {s['controller']}, "
+        f"{s['steps']}/{s['steps_planned']} steps in {s['wall_time_s']:.2f} s ({s['cycles_per_s']:.0f} cycles/s)",
+        f"  tracking RMS {s['rms_position_error_m'] * 1000:.3f} mm (after 5 s; in-process reference "
+        f"{s.get('inprocess_rms_position_error_m', float('nan')) * 1000:.3f} mm)",
+    ]
+    if s["mode"] == "lockstep":
+        first = s.get("first_mismatch_step")
+        lines.append(
+            f"  matches in-process fixed-wire run: {s.get('matches_inprocess')}"
+            + (f" (first difference at step {first})" if first is not None else "")
+        )
+    lines.append(
+        f"  frames sent {s['frames_sent']}, received {s['frames_received']}, logged {s.get('frames_logged')}; "
+        f"CRC errors {s['crc_errors']}, counter errors {s['counter_errors']}, timeouts {s['timeouts']}, "
+        f"watchdog trips {s['watchdog_trips']}"
+    )
+    lines.append(
+        f"  loop period p50/p99/max {s['loop_period_p50_us']:.0f}/{s['loop_period_p99_us']:.0f}/"
+        f"{s['loop_period_max_us']:.0f} us, command-to-feedback latency p50/p99 "
+        f"{s['latency_p50_us']:.0f}/{s['latency_p99_us']:.0f} us, deadline misses {s['deadline_misses']}"
+        + (f" (emulator overruns {s['plant_overruns']})" if s["mode"] == "realtime" else "")
+    )
+    loads = ", ".join(
+        f"{b['bitrate_bps'] // 1000} kbit/s {100 * b['load_nominal']:.1f} % ({100 * b['load_worst_case_stuffing']:.1f} % worst-case stuffing)"
+        for b in s["busload"]
+    )
+    lines.append(f"  bus load at {s['inner_hz']} Hz: {loads}")
+    if "paths" in s:
+        lines.append(f"  wrote {Path(s['paths']['summary']).parent}/ (bus.log, summary.json, trajectory.csv/.npz)")
+    return "\n".join(lines)
+
+
+# --- ddmr hil run ----------------------------------------------------------------------
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from hil.runner import HilRunConfig, run_hil
+
+    out = Path(args.out) if args.out is not None else default_out_dir(args.scenario, args.mode, args.controller)
+    cfg = HilRunConfig(
+        scenario=args.scenario, bus=args.bus, channel=args.channel, mode=args.mode,
+        duration_s=args.duration, controller=args.controller, out_dir=out,
+    )
+    kind, why = resolve_bus_kind(args.bus, args.channel)
+    print(f"ddmr hil: bus {kind} ({why})", file=sys.stderr)
+    res = run_hil(cfg, progress=StderrProgress(f"hil {args.mode}"))
+    s = res.summary
+    if args.json:
+        json.dump(jsonable(s), sys.stdout, sort_keys=True)
+        print()
+    else:
+        print(format_summary(s))
+    return 0 if s["complete"] else 1
+
+
+# --- ddmr hil plant / controller ------------------------------------------------------------
+
+
+def _open_node_bus(args: argparse.Namespace, role: str) -> Any:
+    bus, desc = open_bus(args.bus, args.channel, virtual_channel=args.virtual_channel)
+    print(f"ddmr hil {role}: {desc}", file=sys.stderr)
+    if desc.startswith("virtual"):
+        print(f"ddmr hil {role}: note: the virtual bus reaches only nodes in this process", file=sys.stderr)
+    return bus
+
+
+def _cmd_plant(args: argparse.Namespace) -> int:
+    from hil.plant_node import PlantNode, PlantNodeConfig
+    from hil.runner import NodeTimeouts
+    from sim.scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    dflt = NodeTimeouts.for_mode(args.mode, inner_hz=sc.rates.inner_hz)
+    lost = dflt.controller_lost_timeout_s if args.controller_lost_timeout is None else args.controller_lost_timeout
+    if lost < 0:
+        raise ConfigError("--controller-lost-timeout", lost, "0 (off) or a positive number of seconds")
+    cfg = PlantNodeConfig(
+        mode=args.mode,
+        watchdog_timeout_s=dflt.watchdog_timeout_s if args.watchdog_timeout is None else args.watchdog_timeout,
+        controller_lost_timeout_s=None if lost == 0 else lost,
+    )
+    cfg.validate()
+    stop = threading.Event()
+    timer = threading.Timer(args.duration, stop.set) if args.duration is not None else None
+    bus = _open_node_bus(args, "plant")
+    try:
+        node = PlantNode(sc, bus, cfg)
+        if timer is not None:
+            timer.start()
+        with _stop_on_signals(stop):
+            stats = node.run(stop)
+    finally:
+        if timer is not None:
+            timer.cancel()
+        bus.shutdown()
+    _write_node_outputs(args, node.record_arrays(), stats.as_dict())
+    print(
+        f"ddmr hil plant: {stats.samples} samples, {stats.commands_applied} commands applied, "
+        f"rx {stats.rx}, watchdog trips {stats.watchdog_trips}, final state {stats.final_state}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _cmd_controller(args: argparse.Namespace) -> int:
+    from hil.controller_node import ControllerNode, ControllerNodeConfig, make_node_controller
+    from hil.runner import NodeTimeouts
+    from sim.scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    dflt = NodeTimeouts.for_mode(args.mode, inner_hz=sc.rates.inner_hz)
+    dur = sc.duration_s if args.duration is None else args.duration
+    cfg = ControllerNodeConfig(
+        mode=args.mode, n_steps=max(1, round(dur * sc.rates.inner_hz)),
+        feedback_timeout_s=args.feedback_timeout if args.feedback_timeout is not None else dflt.feedback_timeout_s,
+        safe_stop_after_s=args.safe_stop_after if args.safe_stop_after is not None else dflt.safe_stop_after_s,
+        startup_timeout_s=args.startup_timeout,
+    )
+    cfg.validate()
+    ctrl = make_node_controller(args.controller, sc)
+    stop = threading.Event()
+    bus = _open_node_bus(args, "controller")
+    try:
+        node = ControllerNode(sc, bus, ctrl, cfg)
+        with _stop_on_signals(stop):
+            stats = node.run(stop)
+    finally:
+        bus.shutdown()
+    _write_node_outputs(args, node.record_arrays(), stats.as_dict())
+    if args.json:
+        json.dump(jsonable(stats.as_dict()), sys.stdout, sort_keys=True)
+        print()
+    else:
+        lat = stats.latency or {}
+        print(
+            f"ddmr hil controller: {stats.steps}/{cfg.n_steps} steps ({stats.end_reason}), "
+            f"feedback timeouts {stats.fb_timeouts}, safe stops {stats.safe_stops}, "
+            f"latency p99 {lat.get('p99_us', 0.0):.0f} us, drive {stats.drive_state}"
+        )
+    return 0 if stats.end_reason == "completed" else 1
+
+
+# --- parsers --------------------------------------------------------------------------
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default="paper-a", metavar="NAME|PATH", help="shipped scenario name or a .toml path")
+    p.add_argument("--bus", choices=BUS_KINDS, default="auto", help="auto: vcan0 if up, else the in-process virtual bus")
+    p.add_argument("--channel", default=DEFAULT_CHANNEL, help="SocketCAN interface (default vcan0)")
+    p.add_argument("--mode", choices=MODES, default="lockstep")
+
+
+def _node_io(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--virtual-channel", default=DEFAULT_VIRTUAL_CHANNEL, help=argparse.SUPPRESS)
+    p.add_argument("--record", default=None, metavar="FILE.npz", help="write this node's per-tick record")
+    p.add_argument("--stats", default=None, metavar="FILE.json", help="write this node's statistics")
+
+
+def register(subparsers: Any) -> None:
+    hil = subparsers.add_parser("hil", help="hardware-in-the-loop over CAN: run, plant, controller", description=__doc__)
+    sub = hil.add_subparsers(dest="hil_command", required=True)
+
+    run = sub.add_parser("run", help="controller node + plant emulator over a CAN bus")
+    _common(run)
+    run.add_argument("--duration", type=_positive, default=None, metavar="S", help="override the scenario's duration")
+    run.add_argument("--controller", choices=CONTROLLERS, default="fixed", help="fixed: firmware model; float: sim eso-smc")
+    run.add_argument("--out", default=None, metavar="DIR", help="output directory (default ddmr-out/hil-SCENARIO-MODE-CONTROLLER)")
+    run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    run.set_defaults(func=_cmd_run)
+
+    plant = sub.add_parser("plant", help="the drive-board emulator alone (serves until SIGINT/SIGTERM)")
+    _common(plant)
+    plant.add_argument(
+        "--watchdog-timeout", type=_positive, default=None, metavar="S",
+        help="no command for S while RUNNING -> FAULT (default: 0.05 realtime, 2 lockstep)",
+    )
+    plant.add_argument(
+        "--controller-lost-timeout", type=float, default=None, metavar="S",
+        help="no controller heartbeat for S -> FAULT; 0 disables (default: 0.5 realtime, 5 lockstep)",
+    )
+    plant.add_argument("--duration", type=_positive, default=None, metavar="S", help="stop after S seconds of wall time")
+    _node_io(plant)
+    plant.set_defaults(func=_cmd_plant)
+
+    ctl = sub.add_parser("controller", help="the controller node alone (against a drive board or emulator)")
+    _common(ctl)
+    ctl.add_argument("--controller", choices=CONTROLLERS, default="fixed")
+    ctl.add_argument("--duration", type=_positive, default=None, metavar="S")
+    ctl.add_argument("--feedback-timeout", type=_positive, default=None, metavar="S")
+    ctl.add_argument("--safe-stop-after", type=_positive, default=None, metavar="S")
+    ctl.add_argument("--startup-timeout", type=_positive, default=5.0, metavar="S")
+    ctl.add_argument("--json", action="store_true")
+    _node_io(ctl)
+    ctl.set_defaults(func=_cmd_controller)
+
