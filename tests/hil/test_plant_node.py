@@ -1,0 +1,261 @@
+"""The plant emulator behaves like a drive board: state machine, E2E rejection, lockstep
+physics, watchdog. The test plays the controller with raw python-can frames on a real
+bus; the same class runs on the in-process virtual bus and (subclass) on SocketCAN vcan0."""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import can
+import pytest
+
+from hil.bus import open_bus, vcan_is_up
+from hil.plant_node import PlantNode, PlantNodeConfig, drive_voltage_from_mv
+from hil.protocol.codec import (
+    CmdId,
+    ControllerHeartbeat,
+    DriveControl,
+    DriveRequest,
+    DriveState,
+    DriveStatus,
+    EncoderFeedback,
+    FaultFlag,
+    WheelVoltageCmd,
+    decode_drive_status,
+    decode_encoder_feedback,
+    encode_controller_heartbeat,
+    encode_drive_control,
+    encode_wheel_voltage_cmd,
+    frame_id,
+)
+from hil.protocol.e2e import E2EReceiver
+from sim.plant import Plant
+from sim.scenario import Scenario, load_scenario
+
+ID_STATUS = frame_id(1, CmdId.DRIVE_STATUS)
+ID_FB = frame_id(1, CmdId.ENCODER_FEEDBACK)
+ID_CMD = frame_id(1, CmdId.WHEEL_VOLTAGE_CMD)
+ID_CTL = frame_id(1, CmdId.DRIVE_CONTROL)
+ID_HB = frame_id(1, CmdId.CONTROLLER_HEARTBEAT)
+
+
+@dataclass
+class Drive:
+    """A running PlantNode and the test's own bus to it."""
+
+    node: PlantNode
+    bus: can.BusABC  # the test's side
+    scenario: Scenario
+    ctl_counter: int = 0
+    cmd_counter: int = 0
+
+    def send_raw(self, arbitration_id: int, data: bytes) -> None:
+        self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+
+    def request(self, req: DriveRequest) -> None:
+        self.send_raw(ID_CTL, encode_drive_control(DriveControl(self.ctl_counter, int(req))))
+        self.ctl_counter = (self.ctl_counter + 1) % 16
+
+    def command(self, u_r_mv: int, u_l_mv: int, *, enable: bool = True) -> int:
+        c = self.cmd_counter
+        self.send_raw(ID_CMD, encode_wheel_voltage_cmd(WheelVoltageCmd(c, enable, 0, u_r_mv, u_l_mv)))
+        self.cmd_counter = (c + 1) % 16
+        return c
+
+    def heartbeat(self, counter: int) -> None:
+        self.send_raw(ID_HB, encode_controller_heartbeat(ControllerHeartbeat(counter, 1, 0, 0, 0, 0)))
+
+    def next_frame(self, arbitration_id: int, timeout_s: float = 2.0) -> can.Message | None:
+        """The next frame with that ID (others skipped), None if none comes in timeout_s."""
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            msg = self.bus.recv(timeout=min(left, 0.05))
+            if msg is not None and msg.arbitration_id == arbitration_id:
+                return msg
+        return None
+
+    def feedback(self, timeout_s: float = 2.0) -> EncoderFeedback | None:
+        msg = self.next_frame(ID_FB, timeout_s)
+        return None if msg is None else decode_encoder_feedback(msg.data)
+
+    def status_until(self, state: DriveState, timeout_s: float = 2.0) -> DriveStatus | None:
+        deadline = time.monotonic() + timeout_s
+        while deadline > time.monotonic():
+            msg = self.next_frame(ID_STATUS, 0.2)
+            if msg is not None:
+                st = decode_drive_status(msg.data)
+                if st.state == state:
+                    return st
+        return None
+
+
+class TestPlantNodeVirtual:
+    bus_kind = "virtual"
+    channel = "vcan0"
+
+    @pytest.fixture
+    def make_drive(self) -> Iterator[object]:
+        started: list[tuple[threading.Thread, threading.Event, can.BusABC, can.BusABC]] = []
+
+        def make(mode: str = "lockstep", **cfg: object) -> Drive:
+            vch = f"ddmr-test-{uuid.uuid4().hex[:10]}"
+            sc = load_scenario("paper-a")
+            test_bus, _ = open_bus(self.bus_kind, self.channel, virtual_channel=vch)
+            node_bus, _ = open_bus(self.bus_kind, self.channel, virtual_channel=vch)
+            # generous defaults so a loaded machine cannot trip them by accident
+            opts: dict[str, object] = {"watchdog_timeout_s": 2.0, "controller_lost_timeout_s": None, **cfg}
+            node = PlantNode(sc, node_bus, PlantNodeConfig(mode=mode, **opts))  # type: ignore[arg-type]
+            stop = threading.Event()
+            th = threading.Thread(target=node.run, args=(stop,), daemon=True)
+            th.start()
+            started.append((th, stop, test_bus, node_bus))
+            return Drive(node=node, bus=test_bus, scenario=sc)
+
+        yield make
+        for th, stop, a, b in started:
+            stop.set()
+            th.join(timeout=5)
+            a.shutdown()
+            b.shutdown()
+
+    def enabled(self, make_drive: object, mode: str = "lockstep", **cfg: object) -> Drive:
+        d: Drive = make_drive(mode, **cfg)  # type: ignore[operator]
+        assert d.status_until(DriveState.READY) is not None
+        d.request(DriveRequest.ENABLE)
+        assert d.status_until(DriveState.RUNNING) is not None
+        return d
+
+    def test_boots_to_ready_and_enables(self, make_drive: object) -> None:
+        d = self.enabled(make_drive)
+        fb = d.feedback()  # lockstep: the t = 0 sample answers the ENABLE
+        assert fb is not None
+        assert (fb.enc_r, fb.enc_l, fb.cmd_counter_echo) == (0, 0, 0)
+
+    def test_lockstep_advances_one_period_per_command(self, make_drive: object) -> None:
+        d = self.enabled(make_drive)
+        assert d.feedback() is not None
+        ref = Plant(d.scenario)
+        dt = d.scenario.rates.inner_dt_s
+        supply = d.scenario.drive.supply_v
+        for k in range(40):
+            mv = (3000 + 37 * k, -1500 + 11 * k)
+            c = d.command(*mv)
+            fb = d.feedback()
+            assert fb is not None, k
+            ref.advance(drive_voltage_from_mv(mv[0], supply), drive_voltage_from_mv(mv[1], supply), dt)
+            assert (fb.enc_r, fb.enc_l) == ref.encoder_counts()
+            assert fb.cmd_counter_echo == c
+        assert d.node.stats.commands_applied == 40
+
+    def test_rejected_frames_are_counted_and_never_applied(self, make_drive: object) -> None:
+        d = self.enabled(make_drive)
+        assert d.feedback() is not None
+        c = d.command(20000, 20000)
+        fb1 = d.feedback()
+        assert fb1 is not None and fb1.cmd_counter_echo == c
+        state_before = d.node.plant.state
+        good = encode_wheel_voltage_cmd(WheelVoltageCmd(d.cmd_counter, True, 0, -24000, 24000))
+        bad_crc = bytes([good[0] ^ 0x01]) + good[1:]
+        d.send_raw(ID_CMD, bad_crc)
+        d.send_raw(ID_CMD, good[:7])  # wrong DLC
+        repeat = encode_wheel_voltage_cmd(WheelVoltageCmd(c, True, 0, -24000, 24000))
+        d.send_raw(ID_CMD, repeat)  # repeated counter
+        stale = encode_wheel_voltage_cmd(WheelVoltageCmd((c - 3) % 16, True, 0, -24000, 24000))
+        d.send_raw(ID_CMD, stale)  # an old frame arriving late: counter jump backwards
+        assert d.feedback(timeout_s=0.5) is None  # nothing was applied, nothing answered
+        assert d.node.plant.state == state_before
+        rx = d.node.rx.counters
+        assert (rx.bad_crc, rx.wrong_dlc, rx.counter_repeat, rx.counter_jump) == (1, 1, 1, 1)
+        # the receiver resynced on the stale frame: the next command in sequence from it is taken
+        d.cmd_counter = (c - 2) % 16
+        c2 = d.command(0, 0)
+        fb2 = d.feedback()
+        assert fb2 is not None and fb2.cmd_counter_echo == c2
+
+    def test_unknown_ids_are_counted_when_unfiltered(self, make_drive: object) -> None:
+        d = self.enabled(make_drive, install_filters=False)
+        assert d.feedback() is not None
+        d.send_raw(0x123, bytes(8))
+        d.send_raw(frame_id(2, CmdId.WHEEL_VOLTAGE_CMD), encode_wheel_voltage_cmd(WheelVoltageCmd(0, True, 0, 1, 1), node_id=2))
+        d.command(100, 100)
+        assert d.feedback() is not None
+        assert d.node.rx.counters.unknown_id == 2
+        assert d.node.stats.commands_applied == 1
+
+    def test_enable_zero_brakes_but_feeds_the_watchdog(self, make_drive: object) -> None:
+        d = self.enabled(make_drive)
+        assert d.feedback() is not None
+        d.command(24000, 24000, enable=False)
+        assert d.feedback() is not None
+        assert d.node.u_mv == (0, 0)
+
+    def test_watchdog_faults_brakes_and_needs_clear_and_enable(self, make_drive: object) -> None:
+        d = self.enabled(make_drive, watchdog_timeout_s=0.05, controller_lost_timeout_s=None)
+        assert d.feedback() is not None
+        d.command(12000, 12000)
+        assert d.feedback() is not None
+        st = d.status_until(DriveState.FAULT)  # no more commands: the watchdog trips
+        assert st is not None
+        assert st.fault_flags & FaultFlag.WATCHDOG
+        assert d.node.stats.watchdog_trips == 1
+        # in FAULT a command is not applied: the wheels get 0 V (brake), the echo stays
+        c_before = d.node.echo
+        d.command(24000, 24000)
+        fb = d.feedback()
+        assert fb is not None and fb.cmd_counter_echo == c_before
+        assert d.node.u_mv == (0, 0)
+        d.request(DriveRequest.ENABLE)  # ignored in FAULT
+        d.request(DriveRequest.CLEAR_FAULT)
+        assert d.status_until(DriveState.READY) is not None
+        d.request(DriveRequest.ENABLE)
+        assert d.status_until(DriveState.RUNNING) is not None
+
+    def test_controller_lost_faults_without_heartbeat(self, make_drive: object) -> None:
+        d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=10.0, controller_lost_timeout_s=0.1)
+        st = d.status_until(DriveState.FAULT)
+        assert st is not None and st.fault_flags & FaultFlag.CONTROLLER_LOST
+
+    def test_realtime_streams_feedback_and_applies_commands(self, make_drive: object) -> None:
+        d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=10.0, controller_lost_timeout_s=None)
+        echoes = set()
+        for _ in range(30):
+            fb = d.feedback()
+            assert fb is not None
+            echoes.add(fb.cmd_counter_echo)
+            d.command(6000, 6000)
+        assert d.node.stats.commands_applied >= 29
+        assert len(echoes) > 1  # the echo follows the commands
+        assert d.node.plant.state.phi_r_rad > 0.0  # 6 V forward moved the wheel
+
+    def test_realtime_watchdog_trips_without_commands(self, make_drive: object) -> None:
+        d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=0.03, controller_lost_timeout_s=None)
+        st = d.status_until(DriveState.FAULT)
+        assert st is not None and st.fault_flags & FaultFlag.WATCHDOG
+
+    def test_status_counts_rx_errors(self, make_drive: object) -> None:
+        d = self.enabled(make_drive)
+        good = encode_wheel_voltage_cmd(WheelVoltageCmd(0, True, 0, 0, 0))
+        for _ in range(3):
+            d.send_raw(ID_CMD, bytes([good[0] ^ 0xFF]) + good[1:])
+        for _ in range(50):
+            msg = d.next_frame(ID_STATUS, 0.5)
+            assert msg is not None
+            st = decode_drive_status(msg.data)
+            if st.rx_crc_errors == 3:
+                break
+        else:
+            pytest.fail("DriveStatus never reported the 3 CRC errors")
+        # every frame the drive sent is well formed for the controller's receiver
+        rx = E2EReceiver.for_controller()
+        assert rx.classify(msg.arbitration_id, msg.data).accepted
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+class TestPlantNodeVcan(TestPlantNodeVirtual):
+    bus_kind = "socketcan"
+    channel = "vcan0"
