@@ -20,6 +20,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "hil.cli.vcan",
     "hil.cli.protocol",
     "hil.cli.hil",
+    "sim.cli_sweep",
 )
 
 

@@ -1,0 +1,651 @@
+"""The closed loop of sim.closed_loop vectorised over N load cases with numpy.
+
+All N cases step together, one numpy operation per scalar operation of the scalar code:
+plant RK4 (sim.plant), reference robot (sim.reference, with each case's own d, alpha),
+encoder counts, and the eso-smc or baseline controller of docs/ALGORITHM.md (steps 1-6,
+multi-rate: outer loop every N_inner ticks). Each case has its own load (d, alpha, m_l);
+everything else (robot, gains, rates, drive, trajectory, initial state, load step,
+disturbance) comes from one base scenario.
+
+The arithmetic is written in the same order as the scalar code, so the two agree bit for
+bit wherever numpy's transcendental functions agree with libm. On this project's
+machines np.sin/np.cos match math.sin/math.cos exactly, but np.tanh (plant friction) and
+np.power (fal's |e|^sigma) differ from libm by one ulp on a few percent of arguments;
+those ulps grow through the closed loop and occasionally flip an encoder floor() by one
+count. tests/sim/test_batch.py measures the resulting disagreement and states the
+tolerance.
+
+Metrics are accumulated while stepping (no N x n_ticks arrays unless `record=True`),
+with the definitions of sim.metrics: position RMS and max over t >= 5 s (the whole run if
+shorter), settling time (< 1 cm from then on), peak |u|, time saturated.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim.controller_api import ENCODER_MODULUS
+from sim.controllers import CONTROLLER_NAMES
+from sim.errors import ConfigError
+from sim.metrics import SETTLE_THRESHOLD_M, TRANSIENT_S
+from sim.params import nominal_b0
+from sim.reference import velocity_profile
+from sim.scenario import Scenario
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+B = NDArray[np.bool_]
+ProgressFn = Callable[[float], None]
+
+_HALF_MODULUS = ENCODER_MODULUS // 2
+MAX_CASES = 1_000_000  # memory bound: ~60 float arrays of N elements are live at once
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoadCases:
+    """N load cases: per-case load offset distance, angle and mass (arrays of equal length)."""
+
+    d_m: F64
+    alpha_rad: F64
+    ml_kg: F64
+
+    @property
+    def n(self) -> int:
+        return int(self.d_m.size)
+
+    def validate(self) -> None:
+        """The ranges of sim.params.LoadOffset, per element; ConfigError names the first bad case."""
+        sizes = {self.d_m.size, self.alpha_rad.size, self.ml_kg.size}
+        if len(sizes) != 1:
+            raise ConfigError("cases", f"lengths {self.d_m.size}/{self.alpha_rad.size}/{self.ml_kg.size}", "equal lengths")
+        n = self.n
+        if not 1 <= n <= MAX_CASES:
+            raise ConfigError("cases.n", n, f"an integer in [1, {MAX_CASES}]")
+        for name, arr, lo, hi in (
+            ("d_m", self.d_m, 0.0, 1.0),
+            ("alpha_rad", self.alpha_rad, -math.pi, math.pi),
+            ("ml_kg", self.ml_kg, 0.0, 1000.0),
+        ):
+            bad = ~(np.isfinite(arr) & (arr >= lo) & (arr <= hi))
+            if np.any(bad):
+                i = int(np.argmax(bad))
+                raise ConfigError(f"cases.{name}[{i}]", float(arr[i]), f"a finite number in [{lo}, {hi}]")
+
+    @staticmethod
+    def from_lists(d_m: list[float], alpha_rad: list[float], ml_kg: list[float]) -> LoadCases:
+        return LoadCases(
+            d_m=np.asarray(d_m, dtype=np.float64),
+            alpha_rad=np.asarray(alpha_rad, dtype=np.float64),
+            ml_kg=np.asarray(ml_kg, dtype=np.float64),
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class BatchTrace:
+    """Per-tick series, shape (n_ticks, N), only when run_batch(record=True)."""
+
+    t_s: F64
+    x_m: F64
+    y_m: F64
+    theta_rad: F64
+    v_mps: F64
+    w_radps: F64
+    x_ref_m: F64
+    y_ref_m: F64
+    enc_r: I64
+    enc_l: I64
+    u_r_v: F64
+    u_l_v: F64
+    saturated: B
+
+    @property
+    def position_error_m(self) -> F64:
+        return np.hypot(self.x_m - self.x_ref_m, self.y_m - self.y_ref_m)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BatchResult:
+    """Per-case metrics (arrays of length N) and the parameters used."""
+
+    scenario: Scenario
+    controller: str
+    cases: LoadCases
+    n_ticks: int
+    dt_s: float
+    window_start_s: float
+    rms_position_error_m: F64  # NaN where the case diverged
+    max_position_error_m: F64
+    settling_time_s: F64  # NaN: never settles (error >= 1 cm at the last tick) or diverged
+    max_abs_voltage_v: F64
+    time_saturated_s: F64
+    diverged: B
+    diverged_at_s: F64  # NaN where it did not diverge
+    wall_time_s: float
+    trace: BatchTrace | None = field(default=None)
+
+    @property
+    def n(self) -> int:
+        return self.cases.n
+
+    @property
+    def robot_steps(self) -> int:
+        return self.n * self.n_ticks
+
+    @property
+    def robot_steps_per_s(self) -> float:
+        return self.robot_steps / self.wall_time_s if self.wall_time_s > 0 else math.inf
+
+
+# --- the vectorised pieces ------------------------------------------------------------
+
+
+def _fal(e: F64, sigma: float, delta: float, lin_gain: float) -> F64:
+    """sim.fal.fal elementwise: e / lin_gain inside |e| <= delta (lin_gain = delta^(1-sigma),
+    computed once with Python's pow as the scalar code does), |e|^sigma sgn(e) outside."""
+    inside = (e >= -delta) & (e <= delta)
+    out = np.power(np.abs(e), sigma)
+    np.negative(out, out=out, where=e < 0.0)
+    return np.where(inside, e / lin_gain, out)
+
+
+def _wrap_pi(a: F64) -> F64:
+    """sim.kinematic.wrap_pi elementwise: to (-pi, pi]."""
+    two_pi = 2.0 * math.pi
+    w = np.fmod(a + math.pi, two_pi)
+    w = np.where(w <= 0.0, w + two_pi, w)
+    return w - math.pi
+
+
+def _counts(phi: F64, cpr: int) -> I64:
+    """sim.encoder.counts_from_angle elementwise: floor(phi * CPR / 2 pi) mod 2^24."""
+    return np.floor(phi * cpr / (2.0 * math.pi)).astype(np.int64) % ENCODER_MODULUS
+
+
+def _delta(now: I64, prev: I64) -> I64:
+    """sim.encoder.count_delta elementwise: signed wrap24 difference."""
+    return (now - prev + _HALF_MODULUS) % ENCODER_MODULUS - _HALF_MODULUS
+
+
+class _BatchPlant:
+    """sim.plant.Plant over N cases (state arrays; RK4 in the same operation order)."""
+
+    def __init__(self, sc: Scenario, cases: LoadCases) -> None:
+        rb = sc.robot
+        self.sc = sc
+        self.cases = cases
+        self.r = rb.r_m
+        self.b = rb.b_m
+        self.M1 = rb.M1_nm_per_v
+        self.M2 = rb.M2_nms_per_rad
+        self.dg = cases.d_m
+        self.ag = cases.alpha_rad
+        self.fric_eps = sc.drive.friction_smoothing_radps
+        self.h_default = sc.rates.inner_dt_s / sc.rates.plant_substeps
+        dist = sc.disturbance
+        self.dist_amp = dist.amplitude_nm if dist is not None else 0.0
+        self.dist_om = 2.0 * math.pi * dist.frequency_hz if dist is not None else 0.0
+        self.dist_t0 = dist.start_s if dist is not None else math.inf
+        n = cases.n
+        ini = sc.initial
+        self.x = np.full(n, ini.x_m)
+        self.y = np.full(n, ini.y_m)
+        self.th = np.full(n, ini.theta_rad)
+        self.v = np.full(n, ini.v_mps)
+        self.w = np.full(n, ini.w_radps)
+        self.pr = np.zeros(n)
+        self.pl = np.zeros(n)
+        self.t_s = 0.0
+        self.load_step_s = sc.load_step_s
+        self._set_dynamics(loaded=self.load_step_s is None)
+
+    def _set_dynamics(self, *, loaded: bool) -> None:
+        rb = self.sc.robot
+        n = self.cases.n
+        zero = np.zeros(n)
+        ml = self.cases.ml_kg if loaded else zero
+        d = self.cases.d_m if loaded else zero
+        a = self.cases.alpha_rad if loaded else zero
+        i2 = rb.I2_kgm2 if loaded else 0.0
+        self.m = rb.m1_kg + ml + 2.0 * rb.mw_kg
+        self.J = 2.0 * rb.mw_kg * rb.b_m**2 + (rb.m1_kg + ml) * d * d + rb.I1_kgm2 + i2
+        self.dsa = d * np.sin(a)
+        base = rb.mu * (rb.m1_kg + ml) * rb.g_mps2 * (rb.l_m - d * np.cos(a)) / (2.0 * rb.b_m * rb.l_m)
+        self.f_r = base * (rb.b_m - d * np.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
+        self.f_l = base * (rb.b_m + d * np.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
+        # r * f * tanh(.) in the scalar code: (r * f) first, as there
+        self.rf_r = self.r * self.f_r
+        self.rf_l = self.r * self.f_l
+        self.rm = self.r * self.m
+        self.rJ = self.r * self.J
+        self.b_minus = self.b - self.dsa
+        self.b_plus = -self.b - self.dsa
+        self.loaded = loaded
+
+    def _accel(self, t: float, v: F64, w: F64, u_r: F64, u_l: F64) -> tuple[F64, F64]:
+        r = self.r
+        om_r = (v + self.b * w) / r
+        om_l = (v - self.b * w) / r
+        tq_r = self.M1 * u_r - self.M2 * om_r - self.rf_r * np.tanh(om_r / self.fric_eps)
+        tq_l = self.M1 * u_l - self.M2 * om_l - self.rf_l * np.tanh(om_l / self.fric_eps)
+        if t >= self.dist_t0:
+            tau = self.dist_om * (t - self.dist_t0)
+            tq_r = tq_r - self.dist_amp * math.sin(tau)
+            tq_l = tq_l - self.dist_amp * math.sin(2.0 * tau)
+        vdot = (tq_r + tq_l) / self.rm
+        wdot = (self.b_minus * tq_r + self.b_plus * tq_l) / self.rJ
+        return vdot, wdot
+
+    def advance(self, u_r: F64, u_l: F64, duration_s: float) -> None:
+        n = max(1, math.ceil(duration_s / self.h_default - 1e-9))
+        h = duration_s / n
+        b, r, dg, ag = self.b, self.r, self.dg, self.ag
+        acc = self._accel
+        cos, sin = np.cos, np.sin
+        x, y, th, v, w, pr, pl = self.x, self.y, self.th, self.v, self.w, self.pr, self.pl
+        t = self.t_s
+        hh = 0.5 * h
+        h6 = h / 6.0
+        for _ in range(n):
+            if not self.loaded and self.load_step_s is not None and t >= self.load_step_s - 1e-9:
+                self._set_dynamics(loaded=True)
+            a1v, a1w = acc(t, v, w, u_r, u_l)
+            v2 = v + hh * a1v
+            w2 = w + hh * a1w
+            a2v, a2w = acc(t + 0.5 * h, v2, w2, u_r, u_l)
+            v3 = v + hh * a2v
+            w3 = w + hh * a2w
+            a3v, a3w = acc(t + 0.5 * h, v3, w3, u_r, u_l)
+            v4 = v + h * a3v
+            w4 = w + h * a3w
+            a4v, a4w = acc(t + h, v4, w4, u_r, u_l)
+            th2 = th + hh * w
+            th3 = th + hh * w2
+            th4 = th + h * w3
+            c1, s1, c2, s2 = cos(th), sin(th), cos(th2), sin(th2)
+            c3, s3, c4, s4 = cos(th3), sin(th3), cos(th4), sin(th4)
+            p1, p2, p3, p4 = th + ag, th2 + ag, th3 + ag, th4 + ag
+            dw1, dw2, dw3, dw4 = dg * w, dg * w2, dg * w3, dg * w4
+            kx = (v * c1 - dw1 * sin(p1)) + 2.0 * (v2 * c2 - dw2 * sin(p2)) \
+                + 2.0 * (v3 * c3 - dw3 * sin(p3)) + (v4 * c4 - dw4 * sin(p4))
+            ky = (v * s1 + dw1 * cos(p1)) + 2.0 * (v2 * s2 + dw2 * cos(p2)) \
+                + 2.0 * (v3 * s3 + dw3 * cos(p3)) + (v4 * s4 + dw4 * cos(p4))
+            kv = v + 2.0 * v2 + 2.0 * v3 + v4
+            kw = w + 2.0 * w2 + 2.0 * w3 + w4
+            x = x + h6 * kx
+            y = y + h6 * ky
+            th = th + h6 * kw
+            pr = pr + h6 * (kv + b * kw) / r
+            pl = pl + h6 * (kv - b * kw) / r
+            v = v + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
+            w = w + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
+            t += h
+        self.x, self.y, self.th, self.v, self.w, self.pr, self.pl = x, y, th, v, w, pr, pl
+        self.t_s = t
+
+
+class _BatchReference:
+    """sim.reference.build_reference advanced one inner period at a time, per case (d, alpha).
+
+    The reference robot depends on (d, alpha) only, not on m_l, so it is integrated once
+    per distinct (d, alpha) pair (a sweep grid repeats each pair n_ml times) and gathered
+    into the N lanes; the arithmetic per pair is unchanged.
+    """
+
+    def __init__(self, sc: Scenario, cases: LoadCases) -> None:
+        spec = sc.trajectory
+        self.vel = velocity_profile(spec)
+        pairs = np.stack([cases.d_m, cases.alpha_rad], axis=1)
+        uniq, inv = np.unique(pairs, axis=0, return_inverse=True)
+        self.index: I64 | None = None if uniq.shape[0] == cases.n else inv.reshape(-1).astype(np.int64)
+        self.d = uniq[:, 0].copy() if self.index is not None else cases.d_m
+        self.al = uniq[:, 1].copy() if self.index is not None else cases.alpha_rad
+        self.dt = sc.rates.inner_dt_s
+        self.sub = sc.rates.plant_substeps
+        self.h = self.dt / self.sub
+        m = self.d.size
+        self._x = np.full(m, spec.x0_m)
+        self._y = np.full(m, spec.y0_m)
+        self._th = np.full(m, spec.theta0_rad)
+        self._gather()
+
+    def _gather(self) -> None:
+        idx = self.index
+        if idx is None:
+            self.x, self.y, self.th = self._x, self._y, self._th
+        else:
+            self.x, self.y, self.th = self._x[idx], self._y[idx], self._th[idx]
+
+    def _qdot(self, th: F64, v: float, w: float) -> tuple[F64, F64]:
+        dw = self.d * w
+        p = th + self.al
+        return v * np.cos(th) - dw * np.sin(p), v * np.sin(th) + dw * np.cos(p)
+
+    def advance(self, k: int) -> None:
+        """From t_k to t_(k+1) (RK4, plant_substeps steps)."""
+        h, vel, qd = self.h, self.vel, self._qdot
+        t0 = k * self.dt
+        x, y, th = self._x, self._y, self._th
+        for j in range(self.sub):
+            t = t0 + j * h
+            v1, w1 = vel(t)
+            v2, w2 = vel(t + 0.5 * h)
+            v4, w4 = vel(t + h)
+            x1, y1 = qd(th, v1, w1)
+            x2, y2 = qd(th + 0.5 * h * w1, v2, w2)
+            x3, y3 = qd(th + 0.5 * h * w2, v2, w2)
+            x4, y4 = qd(th + h * w2, v4, w4)
+            x = x + h / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
+            y = y + h / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
+            th = th + h / 6.0 * (w1 + 4.0 * w2 + w4)
+        self._x, self._y, self._th = x, y, th
+        self._gather()
+
+
+class _BatchController:
+    """sim.controllers (_Cascade + EsoSmcController / BaselineController) over N cases."""
+
+    def __init__(self, sc: Scenario, cases: LoadCases, kind: str) -> None:
+        if kind not in CONTROLLER_NAMES:
+            raise ConfigError("controller", kind, f"one of {', '.join(CONTROLLER_NAMES)}")
+        self.kind = kind
+        rb = sc.robot
+        n = cases.n
+        self.r = rb.r_m
+        self.b = rb.b_m
+        self.d = cases.d_m
+        self.al = cases.alpha_rad
+        self.kin = sc.gains.kinematic
+        self.lim = sc.drive.supply_v
+        self.dt = sc.rates.inner_dt_s
+        self.outer_dt = sc.rates.outer_dt_s
+        self.n_inner = sc.rates.inner_per_outer
+        cpr = sc.drive.encoder_cpr
+        self.rad_per_count = 2.0 * math.pi / cpr
+        self.m_per_count = rb.r_m * 2.0 * math.pi / cpr
+        ini = sc.initial
+        th0 = ini.theta_rad
+        # odometry of the axle midpoint from the COM-point start pose (Odometry.reset)
+        self.xo = ini.x_m - self.d * np.cos(th0 + self.al)
+        self.yo = ini.y_m - self.d * np.sin(th0 + self.al)
+        self.tho = np.full(n, th0)
+        z = np.zeros(n)
+        self.prev_r = np.zeros(n, dtype=np.int64)
+        self.prev_l = np.zeros(n, dtype=np.int64)
+        self.v_p, self.w_p, self.vdot_p, self.wdot_p = z.copy(), z.copy(), z.copy(), z.copy()
+        self.u_r, self.u_l = z.copy(), z.copy()
+        self.sat_prev = np.zeros(n, dtype=np.bool_)
+        # eso-smc state
+        self.b01, self.b02 = nominal_b0(rb)
+        g = sc.gains
+        self.eso = g.eso
+        self.smc = g.smc
+        self.eso_lin = g.eso.delta ** (1.0 - g.eso.sigma)
+        self.smc_lin = g.smc.delta ** (1.0 - g.smc.sigma)
+        self.x1v, self.x2v, self.x1w, self.x2w = z.copy(), z.copy(), z.copy(), z.copy()
+        self.int_v, self.int_w = z.copy(), z.copy()
+        self.eso_started = False
+        # baseline state
+        self.kp = g.baseline.kp_v_per_radps
+        self.ki = g.baseline.ki_v_per_rad
+        self.int_r, self.int_l = z.copy(), z.copy()
+
+    def reset_counts(self, enc_r0: I64, enc_l0: I64) -> None:
+        self.prev_r = enc_r0.copy()
+        self.prev_l = enc_l0.copy()
+
+    def step(self, k: int, enc_r: I64, enc_l: I64, ref: tuple[F64, F64, F64, float, float]) -> tuple[F64, F64]:
+        n = enc_r.size
+        # 1. velocity
+        if k == 0:
+            dc_r = np.zeros(n, dtype=np.int64)
+            dc_l = dc_r
+        else:
+            dc_r = _delta(enc_r, self.prev_r)
+            dc_l = _delta(enc_l, self.prev_l)
+        self.prev_r = enc_r
+        self.prev_l = enc_l
+        om_r = np.asarray(dc_r * self.rad_per_count / self.dt, dtype=np.float64)
+        om_l = np.asarray(dc_l * self.rad_per_count / self.dt, dtype=np.float64)
+        v_meas = self.r * (om_r + om_l) / 2.0
+        w_meas = self.r * (om_r - om_l) / (2.0 * self.b)
+        # 2. odometry (midpoint rule)
+        ds = self.m_per_count * (dc_r + dc_l) / 2.0
+        dth = self.m_per_count * (dc_r - dc_l) / (2.0 * self.b)
+        mid = self.tho + dth / 2.0
+        self.xo = self.xo + ds * np.cos(mid)
+        self.yo = self.yo + ds * np.sin(mid)
+        self.tho = self.tho + dth
+        # 3. outer loop
+        if k % self.n_inner == 0:
+            th = self.tho
+            ph = th + self.al
+            x = self.xo + self.d * np.cos(ph)
+            y = self.yo + self.d * np.sin(ph)
+            xr, yr, thr, v_r, w_r = ref
+            c = np.cos(th)
+            s = np.sin(th)
+            dx = xr - x
+            dy = yr - y
+            e_x = c * dx + s * dy
+            e_y = -s * dx + c * dy
+            e_th = _wrap_pi(thr - th)
+            ex = e_x + self.d * (1.0 - np.cos(e_th))
+            ey = e_y - self.d * np.sin(e_th)
+            kin = self.kin
+            v_new = kin.k1_per_s * ex + v_r * np.cos(e_th)
+            w_new = w_r + kin.k2_per_m2 * v_r * ey + kin.k3_per_m * v_r * np.sin(e_th)
+            if k == 0:
+                self.vdot_p = np.zeros(n)
+                self.wdot_p = np.zeros(n)
+            else:
+                self.vdot_p = (v_new - self.v_p) / self.outer_dt
+                self.wdot_p = (w_new - self.w_p) / self.outer_dt
+            self.v_p = v_new
+            self.w_p = w_new
+        if k == 0:
+            self.u_r = np.zeros(n)
+            self.u_l = np.zeros(n)
+            self.sat_prev = np.zeros(n, dtype=np.bool_)
+            return self.u_r, self.u_l
+        if self.kind == "eso-smc":
+            u_r, u_l = self._eso_smc(v_meas, w_meas)
+        else:
+            u_r, u_l = self._baseline(om_r, om_l)
+        # 6. clamp to the supply
+        lim = self.lim
+        sat = (u_r > lim) | (u_r < -lim) | (u_l > lim) | (u_l < -lim)
+        u_r = np.clip(u_r, -lim, lim)
+        u_l = np.clip(u_l, -lim, lim)
+        self.sat_prev = sat
+        self.u_r = u_r
+        self.u_l = u_l
+        return u_r, u_l
+
+    def _eso_smc(self, v_meas: F64, w_meas: F64) -> tuple[F64, F64]:
+        eg, sg, dt = self.eso, self.smc, self.dt
+        # 4. ESO with the applied voltages of the last period
+        if not self.eso_started:
+            self.x1v = v_meas.copy()
+            self.x1w = w_meas.copy()
+            self.x2v = np.zeros_like(v_meas)
+            self.x2w = np.zeros_like(w_meas)
+            self.eso_started = True
+        else:
+            for ch, x1, u_prev, b0 in (
+                ("v", v_meas, self.u_r + self.u_l, self.b01),
+                ("w", w_meas, self.u_r - self.u_l, self.b02),
+            ):
+                x1hat = getattr(self, f"x1{ch}")
+                x2_old = getattr(self, f"x2{ch}")
+                e1 = x1hat - x1
+                x1hat = x1hat + dt * (x2_old - eg.beta1_per_s * e1 + b0 * u_prev)
+                x2hat = x2_old + dt * (-eg.beta2_per_s2 * _fal(e1, eg.sigma, eg.delta, self.eso_lin))
+                setattr(self, f"x1{ch}", x1hat)
+                setattr(self, f"x2{ch}", x2hat)
+        # 5. integral SMC on the measured velocity
+        sat = self.sat_prev
+        lim = sg.integral_limit
+        u: list[F64] = []
+        for eps, xdot_p, x2hat, b0, name in (
+            (self.v_p - v_meas, self.vdot_p, self.x2v, self.b01, "int_v"),
+            (self.w_p - w_meas, self.wdot_p, self.x2w, self.b02, "int_w"),
+        ):
+            f = _fal(eps, sg.sigma, sg.delta, self.smc_lin)
+            integ = getattr(self, name)
+            integ = np.where(sat, integ, integ + dt * f)
+            integ = np.clip(integ, -lim, lim)
+            setattr(self, name, integ)
+            s = eps + sg.h1 * integ
+            u.append((xdot_p - x2hat + sg.h1 * f + sg.h2_per_s * s + sg.h3 * np.sign(s)) / b0)
+        u1, u2 = u
+        return (u1 + u2) / 2.0, (u1 - u2) / 2.0
+
+    def _baseline(self, om_r: F64, om_l: F64) -> tuple[F64, F64]:
+        e_r = (self.v_p + self.b * self.w_p) / self.r - om_r
+        e_l = (self.v_p - self.b * self.w_p) / self.r - om_l
+        sat = self.sat_prev
+        self.int_r = np.where(sat, self.int_r, self.int_r + self.dt * e_r)
+        self.int_l = np.where(sat, self.int_l, self.int_l + self.dt * e_l)
+        return self.kp * e_r + self.ki * self.int_r, self.kp * e_l + self.ki * self.int_l
+
+    def kill(self, lanes: B) -> None:
+        """Zero the state of diverged lanes so NaN does not reach integer casts."""
+        for name in ("xo", "yo", "tho", "v_p", "w_p", "vdot_p", "wdot_p", "u_r", "u_l",
+                     "x1v", "x2v", "x1w", "x2w", "int_v", "int_w", "int_r", "int_l"):
+            arr = getattr(self, name).copy()
+            arr[lanes] = 0.0
+            setattr(self, name, arr)
+
+
+# --- the loop -----------------------------------------------------------------------
+
+
+def run_batch(
+    scenario: Scenario,
+    cases: LoadCases,
+    *,
+    controller: str = "eso-smc",
+    duration_s: float | None = None,
+    record: bool = False,
+    progress: ProgressFn | None = None,
+) -> BatchResult:
+    """Run all N cases of `cases` on `scenario` (its load replaced per case) in lockstep.
+
+    The tick sequence is sim.closed_loop.simulate's: sample the counts at t_k, step the
+    controller with the reference at t_k, then hold its voltages over [t_k, t_k + T). A
+    case whose voltages or velocities become non-finite is marked diverged (the scalar
+    simulator raises SimulationDiverged) and its lane is frozen; the others go on.
+    """
+    cases.validate()
+    if controller not in CONTROLLER_NAMES:
+        raise ConfigError("controller", controller, f"one of {', '.join(CONTROLLER_NAMES)}")
+    t_wall = time.perf_counter()
+    dur = scenario.duration_s if duration_s is None else duration_s
+    if not (math.isfinite(dur) and dur > 0.0):
+        raise ConfigError("duration_s", dur, "a positive finite number of seconds")
+    dt = scenario.rates.inner_dt_s
+    n_ticks = max(1, round(dur / dt))
+    n = cases.n
+    cpr = scenario.drive.encoder_cpr
+    plant = _BatchPlant(scenario, cases)
+    refs = _BatchReference(scenario, cases)
+    ctl = _BatchController(scenario, cases, controller)
+    enc_r = _counts(plant.pr, cpr)
+    enc_l = _counts(plant.pl, cpr)
+    ctl.reset_counts(enc_r, enc_l)
+
+    # metrics window (sim.metrics.compute_metrics): t >= 5 s, or all of a shorter run
+    t_last = (n_ticks - 1) * dt
+    win_start = TRANSIENT_S if TRANSIENT_S <= t_last else 0.0
+    sum_sq = np.zeros(n)
+    n_win = 0
+    max_err = np.zeros(n)
+    last_above = np.full(n, -1, dtype=np.int64)
+    max_u = np.zeros(n)
+    n_sat = np.zeros(n, dtype=np.int64)
+    diverged = np.zeros(n, dtype=np.bool_)
+    diverged_at = np.full(n, np.nan)
+    tr: dict[str, np.ndarray] = {}
+    if record:
+        for key in ("x", "y", "th", "v", "w", "xr", "yr", "ur", "ul"):
+            tr[key] = np.zeros((n_ticks, n))
+        tr["er"] = np.zeros((n_ticks, n), dtype=np.int64)
+        tr["el"] = np.zeros((n_ticks, n), dtype=np.int64)
+        tr["sat"] = np.zeros((n_ticks, n), dtype=np.bool_)
+
+    every = max(1, n_ticks // 100)
+    vel = refs.vel
+    with np.errstate(invalid="ignore", over="ignore"):
+        for k in range(n_ticks):
+            enc_r = _counts(plant.pr, cpr)
+            enc_l = _counts(plant.pl, cpr)
+            v_r, w_r = vel(k * dt)
+            u_r, u_l = ctl.step(k, enc_r, enc_l, (refs.x, refs.y, refs.th, v_r, w_r))
+            bad = ~np.isfinite(u_r + u_l + plant.v + plant.w)
+            if np.any(bad & ~diverged):
+                new = bad & ~diverged
+                diverged |= new
+                diverged_at[new] = k * dt
+            if np.any(bad):
+                u_r = np.where(bad, 0.0, u_r)
+                u_l = np.where(bad, 0.0, u_l)
+            err = np.hypot(plant.x - refs.x, plant.y - refs.y)
+            if k * dt >= win_start - 1e-12:
+                sum_sq += err * err
+                n_win += 1
+                np.maximum(max_err, err, out=max_err)
+            last_above[err >= SETTLE_THRESHOLD_M] = k
+            np.maximum(max_u, np.maximum(np.abs(u_r), np.abs(u_l)), out=max_u)
+            n_sat += ctl.sat_prev
+            if record:
+                for key, val in (("x", plant.x), ("y", plant.y), ("th", plant.th), ("v", plant.v),
+                                 ("w", plant.w), ("xr", refs.x), ("yr", refs.y), ("ur", u_r),
+                                 ("ul", u_l), ("er", enc_r), ("el", enc_l), ("sat", ctl.sat_prev)):
+                    tr[key][k] = val
+            plant.advance(u_r, u_l, dt)
+            refs.advance(k)
+            if np.any(diverged):
+                _freeze(plant, ctl, diverged)
+            if progress is not None and k % every == 0:
+                progress(k / n_ticks)
+    if progress is not None:
+        progress(1.0)
+
+    rms = np.sqrt(sum_sq / max(1, n_win))
+    settle = np.where(last_above < 0, 0.0, (last_above + 1) * dt)
+    settle = np.where(last_above == n_ticks - 1, np.nan, settle)
+    nan = np.full(n, np.nan)
+    trace = None
+    if record:
+        trace = BatchTrace(
+            t_s=np.arange(n_ticks, dtype=np.float64) * dt, x_m=tr["x"], y_m=tr["y"], theta_rad=tr["th"],
+            v_mps=tr["v"], w_radps=tr["w"], x_ref_m=tr["xr"], y_ref_m=tr["yr"],
+            enc_r=tr["er"], enc_l=tr["el"], u_r_v=tr["ur"], u_l_v=tr["ul"], saturated=tr["sat"],
+        )
+    return BatchResult(
+        scenario=scenario, controller=controller, cases=cases, n_ticks=n_ticks, dt_s=dt,
+        window_start_s=win_start,
+        rms_position_error_m=np.where(diverged, nan, rms),
+        max_position_error_m=np.where(diverged, nan, max_err),
+        settling_time_s=np.where(diverged, nan, settle),
+        max_abs_voltage_v=max_u,
+        time_saturated_s=np.asarray(n_sat * dt, dtype=np.float64),
+        diverged=diverged, diverged_at_s=diverged_at,
+        wall_time_s=time.perf_counter() - t_wall,
+        trace=trace,
+    )
+
+
+def _freeze(plant: _BatchPlant, ctl: _BatchController, lanes: B) -> None:
+    """Reset diverged lanes to a finite rest state (their metrics are reported as NaN)."""
+    for name in ("x", "y", "th", "v", "w", "pr", "pl"):
+        arr = getattr(plant, name).copy()
+        arr[lanes] = 0.0
+        setattr(plant, name, arr)
+    ctl.kill(lanes)

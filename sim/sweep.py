@@ -1,0 +1,247 @@
+"""Robustness map over the load offset (d, alpha, m_l): a grid of cases run by sim.batch.
+
+Grid: `n_per_axis` evenly spaced points on each axis whose range has lo < hi (both ends
+included); an axis with lo == hi is held at that one value. The grid therefore has
+n_per_axis^k cases, k = number of varied axes (3 by default: `--n 5` -> 125 cases).
+Every case runs the base scenario (default paper-a) with its load replaced; all cases of
+one controller step together in one sim.batch.run_batch call.
+
+The result carries per-case metrics shaped (n_d, n_alpha, n_ml); sim.plots_sweep draws
+the heatmaps and `summary()` is what `ddmr sweep --json` prints.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim.batch import BatchResult, LoadCases, run_batch
+from sim.controllers import CONTROLLER_NAMES
+from sim.errors import ConfigError
+from sim.scenario import Scenario, load_scenario
+
+F64 = NDArray[np.float64]
+ProgressFn = Callable[[float], None]
+
+# Allowed ranges: those of sim.params.LoadOffset (alpha in degrees, as in scenario files).
+AXIS_LIMITS: dict[str, tuple[float, float, str]] = {
+    "d_m": (0.0, 1.0, "m"),
+    "alpha_deg": (-180.0, 180.0, "deg"),
+    "ml_kg": (0.0, 1000.0, "kg"),
+}
+AXIS_FLAGS: dict[str, str] = {"d_m": "--d", "alpha_deg": "--alpha", "ml_kg": "--ml"}
+MAX_PER_AXIS = 100
+MAX_CASES = 100_000  # ~1 kB of live numpy state per case in sim.batch: ~100 MB at the limit
+METRICS: tuple[str, ...] = ("rms_position_error_m", "settling_time_s", "time_saturated_s")
+
+
+def parse_range(flag: str, text: str, lo: float, hi: float, unit: str) -> tuple[float, float]:
+    """"A:B" (lo <= A <= B <= hi) or "A" (a fixed value) -> (A, B); ConfigError otherwise."""
+    allowed = f"A:B or A with {lo:g} <= A <= B <= {hi:g} [{unit}]"
+    parts = text.split(":")
+    if len(parts) not in (1, 2):
+        raise ConfigError(flag, text, allowed)
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise ConfigError(flag, text, allowed) from None
+    a, b = vals[0], vals[-1]
+    if not all(math.isfinite(v) and lo <= v <= hi for v in vals) or a > b:
+        raise ConfigError(flag, text, allowed)
+    return a, b
+
+
+@dataclass(frozen=True, kw_only=True)
+class SweepSpec:
+    """What to sweep. Ranges are inclusive (lo, hi) pairs; lo == hi holds the axis fixed."""
+
+    d_m: tuple[float, float] = (0.0, 0.15)
+    alpha_deg: tuple[float, float] = (-90.0, 90.0)
+    ml_kg: tuple[float, float] = (0.0, 5.0)
+    n_per_axis: int = 5
+    controllers: tuple[str, ...] = CONTROLLER_NAMES
+    duration_s: float | None = None  # None: the scenario's
+    scenario: str = "paper-a"
+
+    def validate(self) -> None:
+        for name, (lo, hi, unit) in AXIS_LIMITS.items():
+            a, b = getattr(self, name)
+            if not (math.isfinite(a) and math.isfinite(b) and lo <= a <= b <= hi):
+                raise ConfigError(AXIS_FLAGS[name], f"{a:g}:{b:g}", f"A:B with {lo:g} <= A <= B <= {hi:g} [{unit}]")
+        n = self.n_per_axis
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_PER_AXIS:
+            raise ConfigError("--n", n, f"an integer in [1, {MAX_PER_AXIS}] (grid points per varied axis)")
+        total = self.n_cases
+        if total > MAX_CASES:
+            k = self.n_varied_axes
+            allowed = f"n^{k} <= {MAX_CASES} cases for {k} varied axes, i.e. n <= {int(MAX_CASES ** (1.0 / k) + 1e-9)}"
+            raise ConfigError("--n", n, allowed)
+        if not self.controllers or any(c not in CONTROLLER_NAMES for c in self.controllers):
+            raise ConfigError("--controller", ",".join(self.controllers), f"one of {', '.join(CONTROLLER_NAMES)} or both")
+        if self.duration_s is not None and not (math.isfinite(self.duration_s) and 0.01 <= self.duration_s <= 3600.0):
+            raise ConfigError("--duration", self.duration_s, "seconds in [0.01, 3600]")
+
+    @property
+    def n_varied_axes(self) -> int:
+        return sum(1 for name in AXIS_LIMITS if getattr(self, name)[0] < getattr(self, name)[1])
+
+    @property
+    def n_cases(self) -> int:
+        return int(self.n_per_axis**self.n_varied_axes)
+
+    def axis_values(self, name: str) -> F64:
+        a, b = getattr(self, name)
+        return np.array([a]) if a == b else np.linspace(a, b, self.n_per_axis)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        d, al, ml = (self.axis_values(n).size for n in AXIS_LIMITS)
+        return d, al, ml
+
+    def cases(self) -> LoadCases:
+        """The grid flattened in C order over (d, alpha, m_l)."""
+        d, al, ml = np.meshgrid(
+            self.axis_values("d_m"), self.axis_values("alpha_deg"), self.axis_values("ml_kg"), indexing="ij"
+        )
+        return LoadCases(d_m=d.ravel().copy(), alpha_rad=np.radians(al.ravel()), ml_kg=ml.ravel().copy())
+
+
+@dataclass(frozen=True, kw_only=True)
+class SweepResult:
+    spec: SweepSpec
+    scenario: Scenario
+    duration_s: float
+    results: dict[str, BatchResult]
+    wall_time_s: float
+
+    @property
+    def axes(self) -> dict[str, F64]:
+        return {name: self.spec.axis_values(name) for name in AXIS_LIMITS}
+
+    def grid(self, controller: str, metric: str) -> F64:
+        """A per-case metric shaped (n_d, n_alpha, n_ml); NaN = diverged (or never settles)."""
+        arr: F64 = getattr(self.results[controller], metric)
+        return arr.reshape(self.spec.shape)
+
+    @property
+    def robot_steps(self) -> int:
+        return sum(r.robot_steps for r in self.results.values())
+
+    @property
+    def robot_steps_per_s(self) -> float:
+        sim_wall = sum(r.wall_time_s for r in self.results.values())
+        return self.robot_steps / sim_wall if sim_wall > 0 else math.inf
+
+    def _case(self, i: int) -> dict[str, float]:
+        c = self.results[next(iter(self.results))].cases
+        return {"d_m": float(c.d_m[i]), "alpha_deg": math.degrees(float(c.alpha_rad[i])), "ml_kg": float(c.ml_kg[i])}
+
+    def controller_summary(self, controller: str) -> dict[str, Any]:
+        """Worst case over the map of each metric, where it happens, and counts of failures."""
+        r = self.results[controller]
+        rms = r.rms_position_error_m
+        settle = r.settling_time_s
+        out: dict[str, Any] = {"n_diverged": int(np.count_nonzero(r.diverged))}
+        if np.any(r.diverged):
+            out["rms_position_error_m"] = None  # unbounded: some case diverged
+            out["worst_case"] = self._case(int(np.argmax(r.diverged)))
+        else:
+            i = int(np.argmax(rms))
+            out["rms_position_error_m"] = float(rms[i])
+            out["worst_case"] = self._case(i)
+        finite = rms[np.isfinite(rms)]
+        out["median_rms_position_error_m"] = float(np.median(finite)) if finite.size else None
+        out["best_rms_position_error_m"] = float(finite.min()) if finite.size else None
+        never = ~np.isfinite(settle)
+        out["n_never_settled"] = int(np.count_nonzero(never))
+        out["settling_time_s"] = None if np.any(never) else float(settle.max())  # worst
+        out["time_saturated_s"] = float(r.time_saturated_s.max())  # worst
+        out["n_cases_saturating"] = int(np.count_nonzero(r.time_saturated_s > 0.0))
+        out["max_abs_voltage_v"] = float(r.max_abs_voltage_v.max())
+        out["robot_steps_per_s"] = r.robot_steps_per_s
+        out["wall_time_s"] = r.wall_time_s
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        s = self.spec
+        return {
+            "n": s.n_cases,
+            "n_per_axis": s.n_per_axis,
+            "grid_shape": list(s.shape),
+            "grid": {name: vals.tolist() for name, vals in self.axes.items()},
+            "scenario": self.scenario.name,
+            "duration_s": self.duration_s,
+            "metrics_window_start_s": next(iter(self.results.values())).window_start_s,
+            "robot_steps": self.robot_steps,
+            "robot_steps_per_s": self.robot_steps_per_s,
+            "wall_time_s": self.wall_time_s,
+            "controllers": {c: self.controller_summary(c) for c in self.results},
+        }
+
+    def markdown(self) -> str:
+        """A table of the worst cases per controller (what docs/PERFORMANCE.md shows)."""
+        s = self.spec
+        ax = self.axes
+        lines = [
+            f"Grid: d {s.d_m[0]:g}..{s.d_m[1]:g} m x alpha {s.alpha_deg[0]:g}..{s.alpha_deg[1]:g} deg x "
+            f"m_l {s.ml_kg[0]:g}..{s.ml_kg[1]:g} kg, {s.n_per_axis} points per varied axis = "
+            f"{s.n_cases} cases ({ax['d_m'].size} x {ax['alpha_deg'].size} x {ax['ml_kg'].size}); "
+            f"scenario {self.scenario.name}, {self.duration_s:g} s each; RMS over "
+            f"t >= {next(iter(self.results.values())).window_start_s:g} s.",
+            "",
+            "| controller | worst RMS [mm] | at (d m, alpha deg, m_l kg) | median RMS [mm] | worst settling [s] | never settled | worst time saturated [s] | peak abs u [V] | diverged | robot-steps/s |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
+
+        def mm(v: float | None) -> str:
+            return "diverged" if v is None else f"{v * 1e3:.3f}"
+
+        for c in self.results:
+            cs = self.controller_summary(c)
+            w = cs["worst_case"]
+            st = cs["settling_time_s"]
+            lines.append(
+                f"| {c} | {mm(cs['rms_position_error_m'])} | ({w['d_m']:.3g}, {w['alpha_deg']:.3g}, {w['ml_kg']:.3g}) "
+                f"| {mm(cs['median_rms_position_error_m'])} | {'never' if st is None else f'{st:.2f}'} "
+                f"| {cs['n_never_settled']} | {cs['time_saturated_s']:.3f} | {cs['max_abs_voltage_v']:.1f} "
+                f"| {cs['n_diverged']} | {cs['robot_steps_per_s']:,.0f} |"
+            )
+        return "\n".join(lines) + "\n"
+
+
+def run_sweep(spec: SweepSpec, *, progress: ProgressFn | None = None) -> SweepResult:
+    """Validate `spec`, then run every controller over the whole grid (one batch each)."""
+    spec.validate()
+    sc = load_scenario(spec.scenario)
+    dur = sc.duration_s if spec.duration_s is None else spec.duration_s
+    cases = spec.cases()
+    t0 = time.perf_counter()
+    results: dict[str, BatchResult] = {}
+    n_ctl = len(spec.controllers)
+    for j, ctl in enumerate(spec.controllers):
+
+        def sub(f: float, j: int = j) -> None:
+            # one bar over all controllers; 100 % (the bar's last line) only once, at the end
+            if progress is not None:
+                progress(min((j + f) / n_ctl, 0.999))
+
+        results[ctl] = run_batch(sc, cases, controller=ctl, duration_s=dur, progress=sub if progress else None)
+    if progress is not None:
+        progress(1.0)
+    return SweepResult(spec=spec, scenario=sc, duration_s=dur, results=results, wall_time_s=time.perf_counter() - t0)
+
+
+def save_arrays(result: SweepResult) -> dict[str, np.ndarray]:
+    """Everything per case, for .npz: the grid axes and each controller's metric grids."""
+    out: dict[str, np.ndarray] = {f"axis_{k}": v for k, v in result.axes.items()}
+    for c, r in result.results.items():
+        key = c.replace("-", "_")
+        for m in (*METRICS, "max_position_error_m", "max_abs_voltage_v", "diverged"):
+            out[f"{key}_{m}"] = np.asarray(getattr(r, m)).reshape(result.spec.shape)
+    return out
