@@ -66,6 +66,14 @@ class Status(IntEnum):
     BAD_INPUT = 3  # an encoder count was not a uint24; it was masked to 24 bits
 
 
+# Module-level aliases (C: the enum constants): the step returns these without an
+# attribute lookup on the enum class, which CPython may cache lazily (an allocation).
+_OK = Status.OK
+_SUPPLY_LIMIT = Status.SUPPLY_LIMIT
+_OVERFLOW = Status.OVERFLOW
+_BAD_INPUT = Status.BAD_INPUT
+
+
 class EsoChannel:
     """ESO state of one channel (C: `fm_eso_t`). x1hat Q7.24, x2hat Q11.20; e1, acc, fal
     are the last tick's intermediates (Q7.24, Q11.20, Q2.29)."""
@@ -449,10 +457,10 @@ class FmController:
             self.u_l = 0
             self.saturated = False
             if bad:
-                return Status.BAD_INPUT
+                return _BAD_INPUT
             if d.tick_events:
-                return Status.OVERFLOW
-            return Status.OK
+                return _OVERFLOW
+            return _OK
         # 4. ESO
         if self.eso_started:
             u1_prev = self.u_r + self.u_l
@@ -480,9 +488,9 @@ class FmController:
         self.u_l = q32_clamp(ul, lim)
         self.saturated = sat
         if bad:
-            return Status.BAD_INPUT
+            return _BAD_INPUT
         if d.tick_events:
-            return Status.OVERFLOW
+            return _OVERFLOW
         if sat:
-            return Status.SUPPLY_LIMIT
-        return Status.OK
+            return _SUPPLY_LIMIT
+        return _OK

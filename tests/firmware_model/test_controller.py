@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import math
 import tracemalloc
+from pathlib import Path
 
 import pytest
 from fm_params import PAPER
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import firmware_model
 from firmware_model import qformats as qf
 from firmware_model.config import FixedConfig, quantize_config
 from firmware_model.controller import FmController, Status
@@ -160,8 +162,11 @@ def test_instrumented_matches_plain_and_records_ranges() -> None:
 # ---- allocation -----------------------------------------------------------------
 
 
+FM_DIR = str(Path(firmware_model.__file__).resolve().parent)
+
+
 def _firmware_blocks(snap: tracemalloc.Snapshot) -> int:
-    flt = [tracemalloc.Filter(True, "*firmware_model*")]
+    flt = [tracemalloc.Filter(True, FM_DIR + "/*")]
     return sum(s.count for s in snap.filter_traces(flt).statistics("filename"))
 
 
@@ -182,7 +187,7 @@ def _slot_objects(fm: FmController) -> int:
     n = 0
     for v in objs.values():
         tb = tracemalloc.get_object_traceback(v)
-        if tb is not None and "firmware_model" in tb[0].filename:
+        if tb is not None and tb[0].filename.startswith(FM_DIR + "/"):
             n += 1
     return n
 
