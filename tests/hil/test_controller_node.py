@@ -1,0 +1,233 @@
+"""The controller node against a drive the test plays with raw frames: start-up handshake,
+one sealed command per fresh feedback (bit-identical to the controller run in-process),
+stale and corrupt feedback rejected, HOLD then SAFE_STOP on feedback loss, re-enable
+after a drive FAULT. Virtual bus here; the vcan subclass runs the same on SocketCAN."""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import can
+import pytest
+
+from hil.bus import open_bus, vcan_is_up
+from hil.controller_node import (
+    ControllerNode,
+    ControllerNodeConfig,
+    DriveUnavailableError,
+    make_node_controller,
+)
+from hil.protocol.codec import (
+    CmdId,
+    ControllerState,
+    DriveRequest,
+    DriveState,
+    DriveStatus,
+    EncoderFeedback,
+    WheelVoltageCmd,
+    decode_controller_heartbeat,
+    encode_drive_status,
+    encode_encoder_feedback,
+    frame_id,
+    mv_from_volts,
+)
+from hil.protocol.e2e import E2EReceiver
+from sim.reference import build_reference
+from sim.scenario import Scenario, load_scenario
+
+ID_STATUS = frame_id(1, CmdId.DRIVE_STATUS)
+ID_FB = frame_id(1, CmdId.ENCODER_FEEDBACK)
+ID_HB = frame_id(1, CmdId.CONTROLLER_HEARTBEAT)
+
+
+@dataclass
+class FakeDrive:
+    """The test's side of the bus, pretending to be the drive board."""
+
+    bus: can.BusABC
+    node: ControllerNode
+    thread: threading.Thread
+    rx: E2EReceiver = field(default_factory=E2EReceiver.for_drive)
+    fb_counter: int = 0
+    st_counter: int = 0
+    heartbeats: list[int] = field(default_factory=list)
+    errors: list[BaseException] = field(default_factory=list)
+
+    def status(self, state: DriveState, flags: int = 0) -> None:
+        data = encode_drive_status(DriveStatus(self.st_counter, int(state), flags, 0, 0, 0, 0, 0))
+        self.st_counter = (self.st_counter + 1) % 16
+        self.bus.send(can.Message(arbitration_id=ID_STATUS, data=data, is_extended_id=False))
+
+    def feedback(self, enc_r: int, enc_l: int, echo: int = 0, *, counter: int | None = None) -> None:
+        c = self.fb_counter if counter is None else counter
+        data = encode_encoder_feedback(EncoderFeedback(c, echo, enc_r, enc_l))
+        if counter is None:
+            self.fb_counter = (c + 1) % 16
+        self.bus.send(can.Message(arbitration_id=ID_FB, data=data, is_extended_id=False))
+
+    def send_raw(self, arbitration_id: int, data: bytes) -> None:
+        self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+
+    def next_message(self, timeout_s: float = 2.0) -> object | None:
+        """Next accepted controller frame (decoded); heartbeats are collected, not returned."""
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            msg = self.bus.recv(timeout=min(left, 0.05))
+            if msg is None:
+                continue
+            res = self.rx.classify(msg.arbitration_id, msg.data)
+            assert res.accepted, f"controller sent a frame the drive rejects: {res.status.name}"
+            if msg.arbitration_id == ID_HB:
+                self.heartbeats.append(decode_controller_heartbeat(msg.data).state)
+                continue
+            return res.message
+        return None
+
+    def expect_request(self, req: DriveRequest) -> None:
+        m = self.next_message()
+        assert m is not None and getattr(m, "request", None) == req, m
+
+    def expect_command(self, timeout_s: float = 2.0) -> WheelVoltageCmd:
+        m = self.next_message(timeout_s)
+        assert isinstance(m, WheelVoltageCmd), m
+        return m
+
+
+class TestControllerNodeVirtual:
+    bus_kind = "virtual"
+    channel = "vcan0"
+
+    @pytest.fixture
+    def start(self) -> Iterator[object]:
+        made: list[tuple[FakeDrive, threading.Event, can.BusABC]] = []
+
+        def start(mode: str = "lockstep", n_steps: int = 50, **cfg: object) -> FakeDrive:
+            vch = f"ddmr-test-{uuid.uuid4().hex[:10]}"
+            sc = load_scenario("paper-a")
+            drive_bus, _ = open_bus(self.bus_kind, self.channel, virtual_channel=vch)
+            node_bus, _ = open_bus(self.bus_kind, self.channel, virtual_channel=vch)
+            node = ControllerNode(
+                sc, node_bus, make_node_controller("fixed", sc),
+                ControllerNodeConfig(mode=mode, n_steps=n_steps, **cfg),  # type: ignore[arg-type]
+            )
+            stop = threading.Event()
+            errors: list[BaseException] = []
+
+            def body() -> None:
+                try:
+                    node.run(stop)
+                except Exception as exc:  # asserted by the test that expects it
+                    errors.append(exc)
+
+            th = threading.Thread(target=body, daemon=True)
+            d = FakeDrive(bus=drive_bus, node=node, thread=th, errors=errors)
+            th.start()
+            made.append((d, stop, node_bus))
+            return d
+
+        yield start
+        for d, stop, node_bus in made:
+            stop.set()
+            d.thread.join(timeout=5)
+            if not any(isinstance(e, DriveUnavailableError) for e in d.errors):
+                assert not d.errors, d.errors
+            d.bus.shutdown()
+            node_bus.shutdown()
+
+    def running(self, start: object, **kw: object) -> FakeDrive:
+        d: FakeDrive = start(**kw)  # type: ignore[operator]
+        d.status(DriveState.READY)
+        d.expect_request(DriveRequest.ENABLE)
+        d.status(DriveState.RUNNING)
+        return d
+
+    def test_clears_a_fault_before_enabling(self, start: object) -> None:
+        d: FakeDrive = start()  # type: ignore[operator]
+        d.status(DriveState.FAULT, flags=1)
+        d.expect_request(DriveRequest.CLEAR_FAULT)
+        d.status(DriveState.READY)
+        d.expect_request(DriveRequest.ENABLE)
+
+    def test_one_command_per_feedback_matches_inprocess(self, start: object) -> None:
+        d = self.running(start, n_steps=30)
+        sc: Scenario = d.node.scenario
+        ref_ctrl = make_node_controller("fixed", sc)
+        refs = build_reference(sc, 30).samples()
+        ini = sc.initial
+        ref_ctrl.reset(pose0=(ini.x_m, ini.y_m, ini.theta_rad), enc_r0=0, enc_l0=0)
+        enc = [0, 0]
+        for k in range(30):
+            d.feedback(enc[0], enc[1], echo=(k - 1) % 16 if k else 0)
+            cmd = d.expect_command()
+            u = ref_ctrl.step(enc[0], enc[1], refs[k])
+            assert (cmd.u_r_mv, cmd.u_l_mv) == (mv_from_volts(u[0]), mv_from_volts(u[1])), k
+            assert cmd.counter == k % 16 and cmd.enable
+            enc = [(enc[0] + 40 + k) % (1 << 24), (enc[1] + 35) % (1 << 24)]
+        d.expect_request(DriveRequest.DISABLE)  # n_steps done: the drive is disabled
+        d.thread.join(timeout=5)
+        assert d.node.stats.end_reason == "completed"
+        assert d.node.stats.steps == 30
+
+    def test_stale_and_corrupt_feedback_is_rejected(self, start: object) -> None:
+        d = self.running(start)
+        d.feedback(0, 0)
+        d.expect_command()
+        d.feedback(10, 10, counter=0)  # repeat of counter 0
+        good = encode_encoder_feedback(EncoderFeedback(1, 0, 20, 20))
+        d.send_raw(ID_FB, bytes([good[0] ^ 0x80]) + good[1:])  # bad CRC
+        d.send_raw(ID_FB, good[:6])  # wrong DLC
+        assert d.next_message(timeout_s=0.3) is None  # none of them is answered
+        rx = d.node.rx.counters
+        assert (rx.counter_repeat, rx.bad_crc, rx.wrong_dlc) == (1, 1, 1)
+        assert d.node.stats.steps == 1
+        d.feedback(30, 30)
+        d.expect_command()
+        assert d.node.stats.steps == 2
+
+    def test_feedback_loss_holds_then_stops_safely(self, start: object) -> None:
+        d = self.running(start, mode="realtime", feedback_timeout_s=0.01, safe_stop_after_s=0.08)
+        for k in range(3):
+            d.feedback(100 * k, 90 * k)
+            last = d.expect_command()
+        held = (last.u_r_mv, last.u_l_mv)
+        cmds = [d.expect_command(timeout_s=0.5) for _ in range(15)]  # no feedback any more
+        volts = [(c.u_r_mv, c.u_l_mv) for c in cmds]
+        assert volts[0] == held  # first it holds ...
+        assert volts[-1] == (0, 0)  # ... then commands a safe stop
+        assert d.node.stats.fb_timeouts >= 15
+        assert d.node.stats.safe_stops == 1
+        assert d.node.stats.steps == 3  # no controller step without fresh feedback
+        # the heartbeat says so
+        deadline = time.monotonic() + 1.0
+        while ControllerState.SAFE_STOP not in d.heartbeats and time.monotonic() < deadline:
+            d.next_message(timeout_s=0.1)
+        assert ControllerState.SAFE_STOP in d.heartbeats
+
+    def test_drive_fault_is_counted_and_reenabled(self, start: object) -> None:
+        d = self.running(start)
+        d.feedback(0, 0)
+        d.expect_command()
+        d.status(DriveState.FAULT, flags=1)
+        d.expect_request(DriveRequest.CLEAR_FAULT)
+        d.status(DriveState.READY)
+        d.expect_request(DriveRequest.ENABLE)
+        assert d.node.stats.drive_faults == 1
+        assert d.node.stats.reenables == 1
+
+    def test_gives_up_when_no_drive_answers(self, start: object) -> None:
+        d: FakeDrive = start(startup_timeout_s=0.2)  # type: ignore[operator]
+        d.thread.join(timeout=5)
+        assert [type(e) for e in d.errors] == [DriveUnavailableError]
+        assert "no DriveStatus" in str(d.errors[0])
+        assert d.node.stats.steps == 0
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+class TestControllerNodeVcan(TestControllerNodeVirtual):
+    bus_kind = "socketcan"
+    channel = "vcan0"
