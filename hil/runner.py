@@ -218,10 +218,10 @@ def compare_sequences(hil: NodeRecords, ref: NodeRecords, n_steps: int) -> tuple
     for a, b, keys in pairs:
         for k in keys:
             x, y = a[k][:n_steps], b[k][:n_steps]
-            if x.size != n_steps:
-                first = min(first, x.size) if first is not None else int(x.size)
-                continue
-            diff = np.nonzero(x != y)[0]
+            m = min(x.size, y.size)
+            diff = np.nonzero(x[:m] != y[:m])[0]
+            if m < n_steps:  # a run that stopped early differs where it stopped
+                diff = np.append(diff, m)
             if diff.size:
                 first = min(first, int(diff[0])) if first is not None else int(diff[0])
     return first is None, first

@@ -1,0 +1,131 @@
+"""The HIL runner end to end: lockstep over the bus changes nothing (bit-identical to the
+in-process run with the wire's quantisation), every logged frame decodes with the real
+`cantools decode` and the shipped DBC, the run's files are complete, realtime runs and
+reports its timing. Virtual bus (threads) here; the vcan subclass uses separate processes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.bus import vcan_is_up
+from hil.protocol import DBC_PATH
+from hil.runner import HilRunConfig, compare_sequences, run_hil, run_inprocess
+from sim.closed_loop import simulate
+from sim.controllers import make_controller
+from sim.scenario import load_scenario
+
+REQUIRED_KEYS = (
+    "bus", "mode", "rms_position_error_m", "frames_sent", "frames_received", "crc_errors",
+    "counter_errors", "timeouts", "deadline_misses", "loop_period_p99_us", "latency_p99_us",
+)
+
+
+class TestRunnerVirtual:
+    bus = "virtual"
+
+    def run(self, tmp_path: Path, **kw: object) -> dict[str, object]:
+        cfg = HilRunConfig(bus=self.bus, out_dir=tmp_path, **kw)  # type: ignore[arg-type]
+        return run_hil(cfg).summary
+
+    @pytest.mark.parametrize("scenario", ["paper-a", "paper-b", "figure8"])
+    def test_lockstep_matches_inprocess(self, tmp_path: Path, scenario: str) -> None:
+        s = self.run(tmp_path, scenario=scenario, mode="lockstep", duration_s=1.5)
+        assert s["bus"] == self.bus
+        assert s["steps"] == 1500
+        assert s["matches_inprocess"] is True, s.get("first_mismatch_step")
+        assert s["crc_errors"] == 0 and s["counter_errors"] == 0 and s["timeouts"] == 0
+        assert s["rms_position_error_m"] == s["inprocess_rms_position_error_m"]
+
+    def test_float_controller_lockstep_matches_too(self, tmp_path: Path) -> None:
+        s = self.run(tmp_path, scenario="paper-a", controller="float", duration_s=1.0)
+        assert s["controller"] == "float"
+        assert s["matches_inprocess"] is True
+
+    def test_every_logged_frame_decodes_with_cantools(self, tmp_path: Path) -> None:
+        s = self.run(tmp_path, scenario="paper-a", duration_s=0.5)
+        log = tmp_path / "bus.log"
+        lines = log.read_text().splitlines()
+        assert len(lines) == s["frames_logged"]
+        # commands + feedback for every step, plus status, control and heartbeats
+        assert len(lines) >= 2 * 500 + 3
+        res = subprocess.run(
+            [sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC_PATH)],
+            input=log.read_text(), capture_output=True, text=True, check=True,
+        )
+        decoded = res.stdout.splitlines()
+        assert len(decoded) == len(lines)
+        names = {"WheelVoltageCmd", "EncoderFeedback", "DriveStatus", "DriveControl", "ControllerHeartbeat"}
+        for line in decoded:
+            assert " :: " in line, line
+            assert line.split(" :: ", 1)[1].split("(", 1)[0] in names, line
+        # the decoded voltages are the ones the controller sent
+        traj = np.load(tmp_path / "trajectory.npz")
+        u_logged = [
+            float(line.split("u_r: ", 1)[1].split(" V", 1)[0]) for line in decoded if "WheelVoltageCmd(" in line
+        ]
+        assert np.allclose(u_logged[:500], traj["u_r_v"], atol=5e-7)
+
+    def test_run_writes_summary_and_trajectory(self, tmp_path: Path) -> None:
+        s = self.run(tmp_path, scenario="paper-a", duration_s=0.3)
+        on_disk = json.loads((tmp_path / "summary.json").read_text())
+        for k in (*REQUIRED_KEYS, "matches_inprocess", "busload", "complete"):
+            assert k in on_disk, k
+        assert on_disk["complete"] is True
+        assert on_disk["frames_sent"] == s["frames_sent"]
+        header = (tmp_path / "trajectory.csv").read_text().splitlines()[0].split(",")
+        assert {"t_s", "x_m", "y_m", "x_ref_m", "enc_r", "u_r_v"} <= set(header)
+        traj = np.load(tmp_path / "trajectory.npz")
+        assert traj["t_s"].size == 300
+        loads = {b["bitrate_bps"]: b for b in on_disk["busload"]}
+        assert loads[500_000]["load_worst_case_stuffing"] > loads[1_000_000]["load_worst_case_stuffing"] > 0
+
+    @pytest.mark.slow
+    def test_realtime_runs_and_reports_timing(self, tmp_path: Path) -> None:
+        s = self.run(tmp_path, scenario="paper-a", mode="realtime", duration_s=6.0)
+        assert s["mode"] == "realtime" and s["steps"] == 6000 and s["complete"] is True
+        assert "matches_inprocess" not in s
+        for k in REQUIRED_KEYS[2:]:
+            assert isinstance(s[k], (int, float)), k
+        assert s["loop_period_p99_us"] > 0 and s["latency_p99_us"] > 0
+        ratio = float(s["rms_position_error_m"]) / float(s["inprocess_rms_position_error_m"])  # type: ignore[arg-type]
+        print(
+            f"\nrealtime {self.bus}: RMS {s['rms_position_error_m']} m ({ratio:.2f}x lockstep), "
+            f"deadline misses {s['deadline_misses']}, overruns {s['plant_overruns']}, timeouts {s['timeouts']}, "
+            f"loop p99 {s['loop_period_p99_us']:.0f} us, latency p99 {s['latency_p99_us']:.0f} us"
+        )
+
+
+def test_compare_sequences_finds_a_single_mv_difference() -> None:
+    sc = load_scenario("paper-a")
+    a = run_inprocess(sc, "fixed", 200)
+    b = run_inprocess(sc, "fixed", 200)
+    assert compare_sequences(a, b, 200) == (True, None)
+    b.controller["u_l_mv"][137] += 1
+    assert compare_sequences(a, b, 200) == (False, 137)
+    c = run_inprocess(sc, "fixed", 150)
+    assert compare_sequences(a, c, 200) == (False, 150)
+
+
+def test_inprocess_reference_is_the_closed_loop_plus_quantisation() -> None:
+    """Same sequence as sim.closed_loop: before the 1 mV rounding makes the two runs drift
+    apart, the counts agree exactly and the voltages within half an LSB."""
+    sc = load_scenario("paper-a")
+    ref = run_inprocess(sc, "float", 400)
+    sim = simulate(sc, make_controller("eso-smc", sc), duration_s=0.4)
+    assert np.array_equal(ref.controller["enc_r"][:2], sim.enc_r[:2])
+    assert np.max(np.abs(ref.controller["u_r_mv"][:2] * 1e-3 - sim.u_r_v[:2])) <= 0.5e-3
+    # and it stays close for the whole run (quantisation, not a different loop)
+    err = np.hypot(ref.plant["x_m"] - sim.x_m, ref.plant["y_m"] - sim.y_m)
+    assert err.max() < 1e-3
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+class TestRunnerVcan(TestRunnerVirtual):
+    bus = "socketcan"
