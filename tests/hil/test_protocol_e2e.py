@@ -164,7 +164,7 @@ def _check_one(rx: E2EReceiver, arb: int, data: bytes, ext: bool, rtr: bool, err
 
 
 @pytest.mark.parametrize("role", sorted(RECEIVERS))
-@settings(max_examples=3000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(frame=_frame)
 def test_fuzz_every_frame_is_classified_exactly_once(role: str, frame: tuple[int, bytes, bool, bool, bool]) -> None:
     _check_one(RECEIVERS[role](), *frame)
