@@ -1,0 +1,85 @@
+"""Step cost of the firmware model in CPython: `python -m firmware_model.bench [--steps N]`.
+
+Prints microseconds per inner step (ticks without the kinematic controller) and per outer
+step (ticks with it), median / mean / p99, for a synthetic drive (wheels accelerating,
+turning, counts wrapping) against a moving reference. Standard library only; no asserts.
+Drive B alternates 400-count steps so the velocity errors are large (fal power branches).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+
+from firmware_model.config import FloatParams, quantize_config
+from firmware_model.controller import FmController
+
+PAPER = FloatParams(
+    r_m=0.12, b_m=0.166, encoder_cpr=65536, supply_v=24.0, inner_hz=1000, outer_hz=100,
+    d_m=0.05, alpha_rad=math.radians(30.0), k1_per_s=1.5, k2_per_m2=5.0, k3_per_m=5.0,
+    beta1_per_s=300.0, beta2_per_s2=1000.0, eso_sigma=0.25, eso_delta=0.01, h1=25.0,
+    h2_per_s=25.0, h3=0.1, smc_sigma=0.25, smc_delta=0.05, integral_limit=0.5,
+    b0_v=0.64 / (0.12 * 4.6), b0_w=0.64 * 0.166 / (0.12 * (2 * 0.5 * 0.166**2 + 0.08)),
+)
+
+
+def _track(n: int, jerky: bool) -> list[tuple[int, int]]:
+    out = []
+    pr = (1 << 24) - 3000
+    pl = 5
+    for k in range(n):
+        if jerky:  # alternating big count steps: every velocity error is outside delta
+            pr += 400 if k % 2 else 0
+            pl += 0 if k % 2 else 400
+        else:
+            pr += 30 + (k % 17)
+            pl += 25 + (k % 11)
+        out.append((pr & 0xFFFFFF, pl & 0xFFFFFF))
+    return out
+
+
+def measure(n_steps: int, *, jerky: bool) -> tuple[list[float], list[float]]:
+    """(inner-only tick times, outer tick times) in microseconds."""
+    fm = FmController(quantize_config(PAPER))
+    track = _track(n_steps, jerky)
+    fm.reset(x0_q20=3 << 20, y0_q20=838861, th0_frac48=0, th0_turns=0, enc_r0=track[0][0], enc_l0=track[0][1])
+    inner: list[float] = []
+    outer: list[float] = []
+    clock = time.perf_counter_ns
+    for k, (r, l) in enumerate(track):
+        due = fm.outer_due()
+        if due:
+            fm.set_reference((3 << 20) + 400 * k, 1 << 20, (k * 26000) & 0xFFFFFFFF, 6710886, 10066330)
+        t0 = clock()
+        fm.step(r, l)
+        dt = (clock() - t0) / 1000.0
+        if k >= 100:  # skip start-up ticks
+            (outer if due else inner).append(dt)
+    return inner, outer
+
+
+def _row(label: str, xs: list[float]) -> str:
+    xs_sorted = sorted(xs)
+    p99 = xs_sorted[int(0.99 * (len(xs_sorted) - 1))]
+    return f"| {label} | {len(xs)} | {statistics.median(xs):.1f} | {statistics.fmean(xs):.1f} | {p99:.1f} |"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m firmware_model.bench", description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=20000)
+    args = ap.parse_args(argv)
+    typical = measure(args.steps, jerky=False)
+    worst = measure(args.steps, jerky=True)
+    print("| step | samples | median [us] | mean [us] | p99 [us] |")
+    print("|---|---|---|---|---|")
+    print(_row("inner, drive A (smooth counts)", typical[0]))
+    print(_row("outer, drive A (inner + kinematic law)", typical[1]))
+    print(_row("inner, drive B (alternating 400-count steps)", worst[0]))
+    print(_row("outer, drive B", worst[1]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
