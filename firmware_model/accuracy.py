@@ -79,7 +79,10 @@ def accuracy_rows() -> list[tuple[str, str, str, str, float, float, int]]:
         edges = [0, 1, -1, d, -d, d + 1, -d - 1, d - 1, I32_MAX, -I32_MAX, -(1 << 31)]
         lin = [rng.randint(-d, d) for _ in range(N_RANDOM // 2)]
         xs = edges + lin + r32(-(1 << 31), I32_MAX)
-        w, r, n = _max_err(lambda e, d=d, mant=mant, rsh=rsh: float(q29_fal_q24(e, d, mant, rsh)), ref, xs)
+        def fx(e: int, d: int = d, mant: int = mant, rsh: int = rsh) -> float:
+            return float(q29_fal_q24(e, d, mant, rsh))
+
+        w, r, n = _max_err(fx, ref, xs)
         rows.append((f"q29_fal_q24, delta = {delta} ({name})", "Q7.24 whole int32", "Q2.29", "double fal", w, r, n))
         jump = max(
             abs((q29_fal_q24(s * (d + 1), d, mant, rsh) - q29_fal_q24(s * d, d, mant, rsh)) - (ref(s * (d + 1)) - ref(s * d)))
