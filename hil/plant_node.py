@@ -104,6 +104,7 @@ class PlantNodeConfig:
     max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA
     install_filters: bool = True  # kernel-side (socketcan) / python-can filters on own IDs
     record: bool = True  # keep one row per sample for the run's trajectory
+    exit_on_disable: bool = False  # run() returns after a DISABLE (one session, then exit)
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -187,6 +188,7 @@ class PlantNode:
         self._segments: list[tuple[float, tuple[int, int]]] = []
         self._period_start_s = 0.0
         self._periods = PeriodRecorder()
+        self._stop: threading.Event | None = None
 
     # --- sending -------------------------------------------------------------------
 
@@ -289,6 +291,8 @@ class PlantNode:
             if self.config.mode == "realtime":
                 self._close_segment(now_s, (0, 0))
             self._set_state(DriveState.READY, now_s)
+            if self.config.exit_on_disable and self._stop is not None:
+                self._stop.set()
         elif req == DriveRequest.CLEAR_FAULT and self.state == DriveState.FAULT:
             self.fault_flags = 0
             self._set_state(DriveState.READY, now_s)
@@ -375,6 +379,7 @@ class PlantNode:
 
     def run(self, stop: threading.Event) -> PlantStats:
         """Boot, then serve the bus until `stop` is set; returns the statistics."""
+        self._stop = stop
         self.boot(self.clock())
         if self.config.mode == "lockstep":
             while not stop.is_set():

@@ -303,21 +303,24 @@ def node_command(role: str, *, scenario: str, channel: str, mode: str, out_dir: 
 
 def _run_processes(
     scenario_arg: str, scenario: Scenario, cfg: HilRunConfig, timeouts: NodeTimeouts, n_steps: int,
-    out_dir: Path, progress: ProgressFn | None, stop: threading.Event,
+    out_dir: Path, progress: ProgressFn | None, stop: threading.Event, frames_seen: Callable[[], int],
 ) -> NodeRecords:
     """Each node in its own OS process on SocketCAN; they write their records to out_dir."""
     dur = n_steps * scenario.rates.inner_dt_s
-    common = [
+    plant_extra = [
+        "--exit-on-disable",
         "--watchdog-timeout", repr(timeouts.watchdog_timeout_s),
         "--controller-lost-timeout", repr(timeouts.controller_lost_timeout_s),
     ]
-    plant_cmd = node_command("plant", scenario=scenario_arg, channel=cfg.channel, mode=cfg.mode, out_dir=out_dir, extra=common)
+    plant_cmd = node_command("plant", scenario=scenario_arg, channel=cfg.channel, mode=cfg.mode, out_dir=out_dir, extra=plant_extra)
     ctrl_cmd = node_command(
         "controller", scenario=scenario_arg, channel=cfg.channel, mode=cfg.mode, out_dir=out_dir,
         extra=[
             "--duration", repr(dur), "--controller", cfg.controller,
             "--feedback-timeout", repr(timeouts.feedback_timeout_s),
             "--safe-stop-after", repr(timeouts.safe_stop_after_s),
+            # the drive is a process starting at the same time (Python under QEMU: seconds)
+            "--startup-timeout", "120",
         ],
     )
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -326,16 +329,17 @@ def _run_processes(
     ctrl_p: subprocess.Popen[bytes] | None = None
     try:
         ctrl_p = subprocess.Popen(ctrl_cmd, stdout=subprocess.DEVNULL, stderr=logs[1], env=env)
-        t0 = time.monotonic()
         while ctrl_p.poll() is None:
             if stop.is_set():
                 ctrl_p.send_signal(signal.SIGINT)
             time.sleep(0.2)
-            if progress is not None:
-                progress(min((time.monotonic() - t0) / max(dur, 1e-3), 0.999) if cfg.mode == "realtime" else 0.0)
-        time.sleep(0.05)
-        plant_p.send_signal(signal.SIGTERM)
-        plant_p.wait(timeout=10.0)
+            if progress is not None:  # one command + one feedback per step on the bus
+                progress(min(frames_seen() / (2.0 * n_steps), 0.999))
+        try:  # the controller's DISABLE ends the drive's session (--exit-on-disable)
+            plant_p.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            plant_p.send_signal(signal.SIGTERM)
+            plant_p.wait(timeout=10.0)
     finally:
         for p in (ctrl_p, plant_p):
             if p is not None and p.poll() is None:
@@ -422,7 +426,10 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
             rec = _run_threads(scenario, cfg, timeouts, n_steps, vchannel, progress, stop)
         else:
             assert out_dir is not None
-            rec = _run_processes(str(cfg.scenario), scenario, cfg, timeouts, n_steps, out_dir, progress, stop)
+            rec = _run_processes(
+                str(cfg.scenario), scenario, cfg, timeouts, n_steps, out_dir, progress, stop,
+                frames_seen=lambda: recorder.frames if recorder is not None else 0,
+            )
         wall = time.perf_counter() - t_wall
         time.sleep(0.05)  # let the sniffer drain the last frames
     except BaseException:

@@ -155,7 +155,7 @@ def _cmd_plant(args: argparse.Namespace) -> int:
     cfg = PlantNodeConfig(
         mode=args.mode,
         watchdog_timeout_s=dflt.watchdog_timeout_s if args.watchdog_timeout is None else args.watchdog_timeout,
-        controller_lost_timeout_s=None if lost == 0 else lost,
+        controller_lost_timeout_s=None if lost == 0 else lost, exit_on_disable=args.exit_on_disable,
     )
     cfg.validate()
     stop = threading.Event()
@@ -257,6 +257,7 @@ def register(subparsers: Any) -> None:
         help="no controller heartbeat for S -> FAULT; 0 disables (default: 0.5 realtime, 5 lockstep)",
     )
     plant.add_argument("--duration", type=_positive, default=None, metavar="S", help="stop after S seconds of wall time")
+    plant.add_argument("--exit-on-disable", action="store_true", help="exit after the controller disables the drive")
     _node_io(plant)
     plant.set_defaults(func=_cmd_plant)
 

@@ -28,6 +28,8 @@ REQUIRED_KEYS = (
 
 class TestRunnerVirtual:
     bus = "virtual"
+    lockstep_s = 1.5  # per scenario; the vcan subclass runs where Python may be ~13x slower
+    realtime_s = 6.0
 
     def run(self, tmp_path: Path, **kw: object) -> dict[str, object]:
         cfg = HilRunConfig(bus=self.bus, out_dir=tmp_path, **kw)  # type: ignore[arg-type]
@@ -35,15 +37,15 @@ class TestRunnerVirtual:
 
     @pytest.mark.parametrize("scenario", ["paper-a", "paper-b", "figure8"])
     def test_lockstep_matches_inprocess(self, tmp_path: Path, scenario: str) -> None:
-        s = self.run(tmp_path, scenario=scenario, mode="lockstep", duration_s=1.5)
+        s = self.run(tmp_path, scenario=scenario, mode="lockstep", duration_s=self.lockstep_s)
         assert s["bus"] == self.bus
-        assert s["steps"] == 1500
+        assert s["steps"] == round(self.lockstep_s * 1000)
         assert s["matches_inprocess"] is True, s.get("first_mismatch_step")
         assert s["crc_errors"] == 0 and s["counter_errors"] == 0 and s["timeouts"] == 0
         assert s["rms_position_error_m"] == s["inprocess_rms_position_error_m"]
 
     def test_float_controller_lockstep_matches_too(self, tmp_path: Path) -> None:
-        s = self.run(tmp_path, scenario="paper-a", controller="float", duration_s=1.0)
+        s = self.run(tmp_path, scenario="paper-a", controller="float", duration_s=self.lockstep_s / 2)
         assert s["controller"] == "float"
         assert s["matches_inprocess"] is True
 
@@ -87,8 +89,8 @@ class TestRunnerVirtual:
 
     @pytest.mark.slow
     def test_realtime_runs_and_reports_timing(self, tmp_path: Path) -> None:
-        s = self.run(tmp_path, scenario="paper-a", mode="realtime", duration_s=6.0)
-        assert s["mode"] == "realtime" and s["steps"] == 6000 and s["complete"] is True
+        s = self.run(tmp_path, scenario="paper-a", mode="realtime", duration_s=self.realtime_s)
+        assert s["mode"] == "realtime" and s["steps"] == round(self.realtime_s * 1000) and s["complete"] is True
         assert "matches_inprocess" not in s
         for k in REQUIRED_KEYS[2:]:
             assert isinstance(s[k], (int, float)), k
@@ -129,3 +131,5 @@ def test_inprocess_reference_is_the_closed_loop_plus_quantisation() -> None:
 @pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
 class TestRunnerVcan(TestRunnerVirtual):
     bus = "socketcan"
+    lockstep_s = 0.4
+    realtime_s = 2.0
