@@ -26,8 +26,14 @@ from hil.vcan.console import ConsoleDemux
 from hil.vcan.errors import MissingToolsError, VcanError
 from hil.vcan.guest import begin_marker, check_channel, init_script, kernel_cmdline, run_script
 from hil.vcan.image import build_initramfs, parse_apt_depends
-from hil.vcan.native import NativeVcanStatus, bring_up_native, kernel_has_can
-from hil.vcan.runner import run_native
+from hil.vcan.native import (
+    NativeVcanResult,
+    NativeVcanStatus,
+    bring_up_native,
+    kernel_has_can,
+    native_vcan_available,
+)
+from hil.vcan.runner import run_native, run_with_vcan
 from hil.vcan.tools import elf_is_static, missing_vm_tools, require_vm_tools
 from hil.vcan.vm import (
     EXIT_TIMEOUT,
@@ -518,6 +524,22 @@ def test_native_run_is_killed_after_timeout(capsys: pytest.CaptureFixture[str]) 
         run_native([sys.executable, "-c", "raise SystemExit(3)"], cwd=None, env=None, timeout_s=30)
         == 3
     )
+
+
+@pytest.mark.skipif(
+    not native_vcan_available("vcan0"),
+    reason="vcan0 not up here (runs inside the VM or on a vcan host)",
+)
+def test_native_path_where_vcan0_is_up() -> None:
+    # Inside the VM (or on a host with vcan0 up) the helper must take the native path:
+    # nothing to bring up, and run_with_vcan runs the command directly.
+    assert bring_up_native("vcan0") == NativeVcanResult(
+        status=NativeVcanStatus.UP, message="vcan0 is up (native vcan)"
+    )
+    rc = run_with_vcan(
+        [sys.executable, "-c", "raise SystemExit(5)"], timeout_s=60, progress=lambda _m: None
+    )
+    assert rc == 5
 
 
 # --- the real VM (-m vcanvm) --------------------------------------------------------------
