@@ -21,6 +21,8 @@ SUBCOMMANDS: tuple[str, ...] = (
     "hil.cli.protocol",
     "hil.cli.hil",
     "sim.cli_sweep",
+    "hil.cli.bench",
+    "hil.cli.compare",
 )
 
 

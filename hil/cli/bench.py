@@ -1,0 +1,73 @@
+"""`ddmr bench`: thin argument parsing over hil.bench (figures printed, nothing asserted)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+from sim.progress import StderrProgress
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    return obj
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from hil.bench import REQUIRED_KEYS, BenchConfig, markdown, run_bench
+
+    changes: dict[str, Any] = {"scenario": args.scenario, "vcan_vm": args.vcan_vm}
+    if args.repeats is not None:
+        changes["repeats"] = args.repeats
+    cfg = BenchConfig.quick_config(**changes) if args.quick else BenchConfig(**changes)
+    bar = StderrProgress("bench")
+    rep = run_bench(cfg, progress=lambda label, f: bar.relabel(f"bench: {label}")(f))
+    if args.json:
+        print(json.dumps(_jsonable(rep.as_dict())))
+    elif args.markdown:
+        print(markdown(rep), end="")
+    else:
+        f = rep.figures
+        m = f["machine"]
+        print(f"{m['cpu_model']}, {m['cpu_cores']} cores, load {m['load_average_1_5_15']}; "
+              f"Python {m['python']}, numpy {m['numpy']}" + ("  [--quick]" if cfg.quick else ""))
+        for k in REQUIRED_KEYS:
+            v = f.get(k)
+            print(f"  {k:32s} {'null (' + rep.missing.get(k, '') + ')' if v is None else f'{v:,.3f}'}")
+        for k, v in f.items():
+            if k not in REQUIRED_KEYS and k not in ("machine", "quick"):
+                print(f"  {k:32s} {v if not isinstance(v, float) else f'{v:,.3f}'}")
+        for k, v in rep.missing.items():
+            print(f"  missing {k}: {v}", file=sys.stderr)
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "bench",
+        help="benchmarks: firmware/float step, codec vs cantools, HIL lockstep/realtime, bus load, batch sim",
+        description=(
+            "Measure on this machine (medians over repeats) and print: firmware model and float "
+            "controller step cost, codec vs cantools, HIL lockstep cycles/s (virtual bus; vcan0 when "
+            "native, or in the QEMU VM with --vcan-vm), realtime loop period and deadline misses at "
+            "1x/2x/4x the inner rate, bus load vs classic CAN at 500 kbit/s and 1 Mbit/s, batch "
+            "simulator throughput. A piece that cannot run is reported as null with the reason."
+        ),
+    )
+    p.add_argument("--scenario", default="paper-a", help="scenario for the step/HIL/batch runs (default paper-a)")
+    p.add_argument("--quick", action="store_true", help="short runs and few repeats (seconds, for CI)")
+    p.add_argument("--repeats", type=int, default=None, help="repeats per figure (default 7, --quick 3)")
+    p.add_argument("--vcan-vm", action="store_true",
+                   help="boot the QEMU VM (hil.vcan) for the vcan lockstep figure when vcan0 is not native")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--json", action="store_true", help="print one JSON object")
+    g.add_argument("--markdown", action="store_true", help="print the figures as markdown tables (docs/PERFORMANCE.md)")
+    p.set_defaults(func=_cmd_bench)
