@@ -44,7 +44,7 @@ def _positive(text: str) -> float:
 
 
 def default_out_dir(scenario: str, mode: str, controller: str) -> Path:
-    return Path("ddmr-out") / f"hil-{Path(scenario).stem}-{mode}-{controller}"
+    return Path("out") / f"hil-{Path(scenario).stem}-{mode}-{controller}"
 
 
 @contextlib.contextmanager
@@ -242,7 +242,7 @@ def register(subparsers: Any) -> None:
     _common(run)
     run.add_argument("--duration", type=_positive, default=None, metavar="S", help="override the scenario's duration")
     run.add_argument("--controller", choices=CONTROLLERS, default="fixed", help="fixed: firmware model; float: sim eso-smc")
-    run.add_argument("--out", default=None, metavar="DIR", help="output directory (default ddmr-out/hil-SCENARIO-MODE-CONTROLLER)")
+    run.add_argument("--out", default=None, metavar="DIR", help="output directory (default out/hil-SCENARIO-MODE-CONTROLLER)")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.set_defaults(func=_cmd_run)
 

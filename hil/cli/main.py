@@ -20,6 +20,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "hil.cli.vcan",
     "hil.cli.protocol",
     "hil.cli.hil",
+    "hil.cli.demo",
     "sim.cli_sweep",
     "hil.cli.bench",
     "hil.cli.compare",

@@ -113,3 +113,16 @@ def test_plant_and_controller_commands_talk_to_each_other(tmp_path: Path, capsys
 @pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
 class TestHilRunCliVcan(TestHilRunCliVirtual):
     bus = "socketcan"
+
+
+def test_demo_runs_hil_and_compare(tmp_path: Path) -> None:
+    res = ddmr("demo", "--duration", "0.5", "--out", str(tmp_path), "--json")
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out["hil"]["matches_inprocess"] is True and out["hil"]["mode"] == "lockstep"
+    assert out["compare"]["scenario"] == "paper-a"
+    assert Path(out["compare_report"]).is_file()
+    assert (tmp_path / "hil" / "bus.log").is_file()
+    text = ddmr("demo", "--duration", "0.3", "--out", str(tmp_path / "text"))
+    assert text.returncode == 0, text.stderr
+    assert "matches in-process fixed-wire run: True" in text.stdout and "fixed vs float" in text.stdout
