@@ -1,0 +1,58 @@
+"""hil.compare and `ddmr compare`: short real runs of float vs fixed on the same closed loop."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from hil.cli.main import main
+from hil.compare import CompareResult, compare, report_markdown
+from sim.scenario import load_scenario
+
+REQUIRED_KEYS = {
+    "max_position_deviation_m", "rms_position_deviation_m", "max_voltage_deviation_v",
+    "float_rms_position_error_m", "fixed_rms_position_error_m", "saturation_events", "overflow_events",
+}
+
+
+@pytest.fixture(scope="module")
+def short_compare() -> CompareResult:
+    return compare(load_scenario("figure8"), duration_s=2.0)
+
+
+def test_fixed_stays_within_a_millimetre_of_float(short_compare: CompareResult) -> None:
+    r = short_compare
+    assert r.max_position_deviation_m < 1e-3
+    assert r.overflow_events == 0
+    assert r.position_deviation_m.shape == r.float_run.t_s.shape
+    assert set(r.summary()) >= REQUIRED_KEYS
+    # the deviation is measured, not zero: the two runs really are different controllers
+    assert r.max_position_deviation_m > 0.0
+    assert r.fixed_run.controller == "fixed" and r.float_run.controller == "eso-smc"
+
+
+def test_report_lists_every_signal_and_headroom(short_compare: CompareResult) -> None:
+    md = report_markdown(short_compare)
+    for d in short_compare.deviations:
+        assert f"| {d.name} |" in md
+    assert "| x1hat_v |" in md and "headroom" in md
+    assert all(h.headroom_bits >= 0 or h.name == "e_th" for h in short_compare.headroom)
+
+
+def test_cli_json_and_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "rep"
+    rc = main(["compare", "--scenario", "paper-a", "--duration", "0.5", "--out", str(out), "--json"])
+    assert rc == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert set(obj) >= REQUIRED_KEYS
+    assert obj["max_position_deviation_m"] < 1e-3
+    assert (out / "compare.md").read_text().startswith("# Fixed point vs float: paper-a")
+    for png in ("compare_xy.png", "compare_deviation.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_unknown_scenario_is_a_user_error(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["compare", "--scenario", "no-such-scenario", "--json"]) == 2
+    assert "error" in capsys.readouterr().err
