@@ -90,7 +90,7 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--scenario", default="paper-a", help="base scenario whose load is replaced (default paper-a)")
     p.add_argument("--d", default="0:0.15", metavar="A:B", help="load offset distance range [m] (default 0:0.15)")
-    p.add_argument("--alpha", default="-90:90", metavar="A:B", help="load offset angle range [deg] (default -90:90)")
+    p.add_argument("--alpha", default="-90:90", metavar="A:B", help="load offset angle range [deg] (default -90:90; write a negative start as --alpha=-45:45)")
     p.add_argument("--ml", default="0:5", metavar="A:B", help="load mass range [kg] (default 0:5)")
     p.add_argument("--n", type=int, default=5, help="grid points per varied axis (default 5)")
     p.add_argument("--controller", choices=("eso-smc", "baseline", "both"), default="both")

@@ -89,8 +89,7 @@ def plot_sweep(result: SweepResult, out_dir: Path) -> list[Path]:
                 panels.append(("baseline / eso-smc", q, qn, "magma"))
             for col, (label, data, nrm, cmap_name) in enumerate(panels):
                 ax = fig.add_subplot(len(pairs), ncols, row * ncols + col + 1)
-                cmap = matplotlib.colormaps[cmap_name].copy()
-                cmap.set_bad("lightgrey")
+                cmap = matplotlib.colormaps[cmap_name].with_extremes(bad="lightgrey")
                 mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(data).T, cmap=cmap, norm=nrm, shading="flat")
                 fig.colorbar(mesh, ax=ax)
                 ax.set_xlabel(_LABELS[names[i]])
