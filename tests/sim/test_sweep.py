@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 from pathlib import Path
@@ -73,7 +74,7 @@ def test_sweep_worst_case_matches_the_scalar_simulator() -> None:
     spec = SweepSpec(d_m=(0.0, 0.12), alpha_deg=(-60.0, 60.0), ml_kg=(1.0, 1.0), n_per_axis=2, duration_s=0.4)
     seen: list[float] = []
     res = run_sweep(spec, progress=seen.append)
-    assert seen[-1] == 1.0 and all(a <= b for a, b in zip(seen, seen[1:], strict=False))
+    assert seen[-1] == 1.0 and all(a <= b for a, b in itertools.pairwise(seen))
     s = res.summary()
     assert s["n"] == 4 and s["grid_shape"] == [2, 2, 1]
     assert math.isfinite(s["robot_steps_per_s"]) and s["robot_steps_per_s"] > 0
