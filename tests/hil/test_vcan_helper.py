@@ -601,16 +601,16 @@ def test_vm_runs_python_can_over_real_vcan0_and_propagates_exit_status(
 def test_vm_hung_guest_is_killed_after_timeout(vm_selected: None) -> None:
     from hil.vcan import run_vm
 
-    out = io.BytesIO()
+    out = io.BytesIO()  # 30 s: boot takes 4-10 s on a loaded 2-core host
     res = run_vm(
         ["sh", "-c", "echo started; sleep 600"],
         cwd=ROOT,
         env=guest_environment(os.environ),
-        timeout_s=20,
+        timeout_s=30,
         out=out,
     )
     print(f"boot {res.boot_s} s, killed at {res.total_s:.1f} s")
     assert res.rc == EXIT_TIMEOUT and res.timed_out
     assert out.getvalue() == b"started\n"
-    assert res.failure == "guest killed after the 20 s timeout while the command ran"
+    assert res.failure == "guest killed after the 30 s timeout while the command ran"
     assert res.total_s < 60  # the kill happened (QEMU would otherwise run for 600 s)
