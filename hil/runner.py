@@ -17,7 +17,6 @@ only when the HIL run's encoder and voltage sequences equal the reference's exac
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import signal
@@ -27,7 +26,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -115,7 +114,7 @@ class HilRunConfig:
 @dataclass(frozen=True, kw_only=True)
 class HilResult:
     summary: dict[str, Any]
-    result: SimResult  # the HIL run as a SimResult (plots and metrics take it)
+    result: SimResult | None  # the HIL run as a SimResult (plots, metrics); None if no sample
     reference: SimResult | None  # the in-process quantised run
     paths: dict[str, Path] = field(default_factory=dict)
 
@@ -447,16 +446,18 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     if progress is not None:
         progress(1.0)
 
-    result = to_sim_result(scenario, cfg.controller, rec, n_steps, wall)
-    metrics = compute_metrics(result)
+    n_rows = min(rec.plant["t_s"].size, rec.controller["k"].size)
+    result = to_sim_result(scenario, cfg.controller, rec, n_steps, wall) if n_rows else None
+    metrics = compute_metrics(result) if result is not None else None
     ps, cs = rec.plant_stats, rec.controller_stats
     prx, crx = ps.get("rx") or {}, cs.get("rx") or {}
     steps = int(cs.get("steps", 0))
     summary.update(
         steps=steps, wall_time_s=wall, cycles_per_s=steps / wall if wall > 0 else 0.0,
-        rms_position_error_m=metrics.rms_position_error_m,
-        max_position_error_m=metrics.max_position_error_m,
-        settling_time_s=metrics.settling_time_s, metrics=metrics.to_dict(),
+        rms_position_error_m=metrics.rms_position_error_m if metrics else None,
+        max_position_error_m=metrics.max_position_error_m if metrics else None,
+        settling_time_s=metrics.settling_time_s if metrics else None,
+        metrics=metrics.to_dict() if metrics else None,
         frames_sent=int(ps.get("frames_sent", 0)) + int(cs.get("frames_sent", 0)),
         frames_received=int(ps.get("frames_received", 0)) + int(cs.get("frames_received", 0)),
         frames_logged=recorder.frames if recorder is not None else None,
@@ -495,37 +496,13 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     summary["complete"] = steps == n_steps and summary["end_reason"] == "completed"
 
     if out_dir is not None:
-        traj = TrajectoryLog(out_dir, list(result.arrays()))
-        arrays = result.arrays()
-        traj.extend(np.column_stack([np.asarray(v, dtype=float) for v in arrays.values()]).tolist())
-        traj.close()
-        paths["trajectory_csv"] = out_dir / "trajectory.csv"
-        paths["trajectory_npz"] = out_dir / "trajectory.npz"
+        if result is not None:
+            arrays = result.arrays()
+            traj = TrajectoryLog(out_dir, list(arrays))
+            traj.extend(np.column_stack([np.asarray(v, dtype=float) for v in arrays.values()]).tolist())
+            traj.close()
+            paths["trajectory_csv"] = out_dir / "trajectory.csv"
+            paths["trajectory_npz"] = out_dir / "trajectory.npz"
         summary["paths"] = {k: str(v) for k, v in paths.items()} | {"summary": str(out_dir / "summary.json")}
         paths["summary"] = write_summary(out_dir, summary)
     return HilResult(summary=summary, result=result, reference=reference, paths=paths)
-
-
-def with_overrides(cfg: HilRunConfig, **changes: Any) -> HilRunConfig:
-    """A copy of cfg with some fields changed (keyword-only, validated)."""
-    new = replace(cfg, **changes)
-    new.validate()
-    return new
-
-
-def terminate_on_signals(stop: threading.Event) -> Callable[[], None]:
-    """Make SIGTERM set `stop` (the run ends and writes its summary); returns an undo."""
-    if threading.current_thread() is not threading.main_thread():
-        return lambda: None
-    old = signal.getsignal(signal.SIGTERM)
-
-    def handler(signum: int, frame: object) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, handler)
-
-    def undo() -> None:
-        with contextlib.suppress(ValueError, TypeError):
-            signal.signal(signal.SIGTERM, old)
-
-    return undo

@@ -73,13 +73,17 @@ def _write_node_outputs(args: argparse.Namespace, arrays: dict[str, np.ndarray],
         Path(args.stats).write_text(json.dumps(jsonable(stats), indent=2) + "\n", encoding="utf-8")
 
 
+def _mm(v: object) -> str:
+    return "n/a" if not isinstance(v, (int, float)) else f"{v * 1000:.3f} mm"
+
+
 def format_summary(s: dict[str, Any]) -> str:
     """The few lines `ddmr hil run` prints (also used by `ddmr demo`)."""
     lines = [
         f"hil {s['mode']} over {s['bus_detail']}: {s['scenario']}, controller {s['controller']}, "
         f"{s['steps']}/{s['steps_planned']} steps in {s['wall_time_s']:.2f} s ({s['cycles_per_s']:.0f} cycles/s)",
-        f"  tracking RMS {s['rms_position_error_m'] * 1000:.3f} mm (after 5 s; in-process reference "
-        f"{s.get('inprocess_rms_position_error_m', float('nan')) * 1000:.3f} mm)",
+        f"  tracking RMS {_mm(s.get('rms_position_error_m'))} (after 5 s; in-process reference "
+        f"{_mm(s.get('inprocess_rms_position_error_m'))})",
     ]
     if s["mode"] == "lockstep":
         first = s.get("first_mismatch_step")
@@ -121,7 +125,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     )
     kind, why = resolve_bus_kind(args.bus, args.channel)
     print(f"ddmr hil: bus {kind} ({why})", file=sys.stderr)
-    res = run_hil(cfg, progress=StderrProgress(f"hil {args.mode}"))
+    stop = threading.Event()  # SIGINT/SIGTERM end the run early: summary marked incomplete
+    with _stop_on_signals(stop):
+        res = run_hil(cfg, progress=StderrProgress(f"hil {args.mode}"), stop=stop)
     s = res.summary
     if args.json:
         json.dump(jsonable(s), sys.stdout, sort_keys=True)
