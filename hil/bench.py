@@ -69,13 +69,15 @@ class BenchConfig:
     realtime_duration_s: float = 3.0
     realtime_multipliers: tuple[int, ...] = (1, 2, 4)
     vcan_vm: bool = False  # boot the QEMU VM for the vcan figure when vcan is not native
+    vm_lockstep_duration_s: float = 0.5  # simulated seconds in the VM (~30 cycles/s there)
     batch_runs: tuple[tuple[int, float], ...] = ((1, 1.0), (100, 1.0), (10_000, 0.2))  # (N, duration s)
 
     @staticmethod
     def quick_config(**changes: Any) -> BenchConfig:
         base: dict[str, Any] = dict(
             quick=True, repeats=3, step_ticks=300, codec_calls=2000, lockstep_duration_s=0.3,
-            realtime_duration_s=0.3, batch_runs=((1, 0.05), (100, 0.05), (10_000, 0.01)),
+            realtime_duration_s=0.3, vm_lockstep_duration_s=0.2,
+            batch_runs=((1, 0.05), (100, 0.05), (10_000, 0.01)),
         )
         base.update(changes)
         return BenchConfig(**base)
@@ -344,21 +346,23 @@ def bench_lockstep_vcan(cfg: BenchConfig) -> dict[str, Any]:
                 "pass --vcan-vm to measure it inside the QEMU VM (hil.vcan)"}
     import json
 
-    from hil.vcan import run_with_vcan
+    from hil.vcan import guest_environment, run_vm
 
     repo = Path(__file__).resolve().parent.parent
+    dur = cfg.vm_lockstep_duration_s
     with tempfile.TemporaryDirectory(prefix="ddmr-bench-vm-", dir="/tmp") as tmp:
         cmd = [sys.executable, "-m", "hil.cli.main", "hil", "run", "--bus", "socketcan", "--mode", "lockstep",
-               "--scenario", cfg.scenario, "--duration", f"{cfg.lockstep_duration_s:g}", "--out", tmp]
-        t0 = time.perf_counter()
-        rc = run_with_vcan(cmd, cwd=str(repo), timeout_s=600.0, progress=lambda m: print(m, file=sys.stderr))
-        wall = time.perf_counter() - t0
+               "--scenario", cfg.scenario, "--duration", f"{dur:g}", "--out", tmp]
+        # the guest's console goes to stderr: stdout carries only this command's own output (--json)
+        res = run_vm(cmd, cwd=str(repo), env=guest_environment(os.environ), timeout_s=600.0,
+                     out=sys.stderr.buffer, stdout_is_tty=False, progress=lambda m: print(m, file=sys.stderr))
         summ = Path(tmp) / "summary.json"
-        if rc != 0 or not summ.is_file():
-            return {"label": "unavailable", "reason": f"VM run failed (exit {rc})"}
+        if res.rc != 0 or not summ.is_file():
+            why = res.failure or ("timed out" if res.timed_out else f"exit {res.rc}")
+            return {"label": "unavailable", "reason": f"VM run failed: {why}"}
         s = json.loads(summ.read_text(encoding="utf-8"))
-    return {"label": "VM", "transport": "socketcan vcan0 inside a QEMU TCG guest (Python there is ~13x slower)",
-            "vm_wall_s_including_boot": wall, **_hil_figures(s)}
+    return {"label": "VM", "transport": "socketcan vcan0 inside a QEMU TCG guest (Python there is ~13x slower), one process per node",
+            "vm_boot_s": res.boot_s, "vm_command_s": res.command_s, **_hil_figures(s)}
 
 
 def _rate_scenario(scenario_name: str, inner_hz: int, tmp: Path) -> Path:

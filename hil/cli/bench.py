@@ -6,8 +6,10 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 from typing import Any
 
+from sim.errors import ConfigError
 from sim.progress import StderrProgress
 
 
@@ -28,8 +30,18 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.repeats is not None:
         changes["repeats"] = args.repeats
     cfg = BenchConfig.quick_config(**changes) if args.quick else BenchConfig(**changes)
+    if args.markdown_out is not None and not Path(args.markdown_out).parent.is_dir():
+        # fail before minutes of measuring, not after
+        raise ConfigError("--markdown-out", args.markdown_out, "a file in an existing directory")
     bar = StderrProgress("bench")
     rep = run_bench(cfg, progress=lambda label, f: bar.relabel(f"bench: {label}")(f))
+    if args.markdown_out is not None:
+        path = Path(args.markdown_out)
+        try:
+            path.write_text(markdown(rep), encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError("--markdown-out", args.markdown_out, f"a writable file path ({exc.strerror})") from None
+        print(f"wrote {path}", file=sys.stderr)
     if args.json:
         print(json.dumps(_jsonable(rep.as_dict())))
     elif args.markdown:
@@ -70,4 +82,6 @@ def register(subparsers: Any) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--json", action="store_true", help="print one JSON object")
     g.add_argument("--markdown", action="store_true", help="print the figures as markdown tables (docs/PERFORMANCE.md)")
+    p.add_argument("--markdown-out", default=None, metavar="FILE",
+                   help="also write the markdown tables of this run to FILE")
     p.set_defaults(func=_cmd_bench)

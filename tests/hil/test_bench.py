@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -138,9 +139,18 @@ def test_config_validation() -> None:
         BenchConfig(realtime_duration_s=float("nan")).validate()
 
 
-def test_markdown_output() -> None:
-    rep = run_bench(BenchConfig.quick_config(realtime_multipliers=(1,), batch_runs=((1, 0.01),)))
-    md = markdown(rep)
+def test_markdown_out_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    md_path = tmp_path / "perf.md"
+    assert main(["bench", "--quick", "--markdown", "--markdown-out", str(md_path)]) == 0
+    printed = capsys.readouterr().out
+    md = md_path.read_text(encoding="utf-8")
     for head in ("### Controller step", "### Protocol codec", "### HIL lockstep", "### HIL realtime",
                  "### Bus load", "### Batch float simulator"):
-        assert head in md
+        assert head in md and head in printed
+    assert "**--quick run**" in md
+
+
+def test_markdown_out_unwritable(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "no-such-dir" / "perf.md"
+    assert main(["bench", "--quick", "--json", "--markdown-out", str(bad)]) == 2
+    assert "--markdown-out" in capsys.readouterr().err
