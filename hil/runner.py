@@ -364,6 +364,16 @@ def _run_processes(
 # --- the run --------------------------------------------------------------------------
 
 
+def _drain(recorder: BusRecorder, *, quiet_s: float = 0.15, limit_s: float = 10.0) -> None:
+    """Wait until the sniffer has logged nothing new for quiet_s: the nodes are done, but
+    its notifier thread may still be behind (slow hosts, Python under QEMU)."""
+    t_end = time.monotonic() + limit_s
+    last = -1
+    while recorder.frames != last and time.monotonic() < t_end:
+        last = recorder.frames
+        time.sleep(quiet_s)
+
+
 def _busload_summary(scenario: Scenario) -> list[dict[str, Any]]:
     rows = busload_table(inner_hz=float(scenario.rates.inner_hz), outer_hz=scenario.rates.outer_hz)
     return [
@@ -430,7 +440,8 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
                 frames_seen=lambda: recorder.frames if recorder is not None else 0,
             )
         wall = time.perf_counter() - t_wall
-        time.sleep(0.05)  # let the sniffer drain the last frames
+        if recorder is not None:
+            _drain(recorder)
     except BaseException:
         summary["error"] = repr(sys.exc_info()[1])
         if out_dir is not None:
@@ -461,6 +472,10 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
         frames_sent=int(ps.get("frames_sent", 0)) + int(cs.get("frames_sent", 0)),
         frames_received=int(ps.get("frames_received", 0)) + int(cs.get("frames_received", 0)),
         frames_logged=recorder.frames if recorder is not None else None,
+        frames_not_logged=(
+            int(ps.get("frames_sent", 0)) + int(cs.get("frames_sent", 0)) - recorder.frames
+            if recorder is not None else None
+        ),
         crc_errors=int(prx.get("bad_crc", 0)) + int(crx.get("bad_crc", 0)),
         counter_errors=sum(int(d.get(k, 0)) for d in (prx, crx) for k in ("counter_skip", "counter_repeat", "counter_jump")),
         dlc_errors=int(prx.get("wrong_dlc", 0)) + int(crx.get("wrong_dlc", 0)),

@@ -189,16 +189,19 @@ class TestControllerNodeVirtual:
         assert d.node.stats.steps == 2
 
     def test_feedback_loss_holds_then_stops_safely(self, start: object) -> None:
-        d = self.running(start, mode="realtime", feedback_timeout_s=0.01, safe_stop_after_s=0.08)
+        d = self.running(start, mode="realtime", feedback_timeout_s=0.02, safe_stop_after_s=0.4)
         for k in range(3):
             d.feedback(100 * k, 90 * k)
             last = d.expect_command()
         held = (last.u_r_mv, last.u_l_mv)
-        cmds = [d.expect_command(timeout_s=0.5) for _ in range(15)]  # no feedback any more
-        volts = [(c.u_r_mv, c.u_l_mv) for c in cmds]
-        assert volts[0] == held  # first it holds ...
-        assert volts[-1] == (0, 0)  # ... then commands a safe stop
-        assert d.node.stats.fb_timeouts >= 15
+        volts: list[tuple[int, int]] = []
+        deadline = time.monotonic() + 5.0
+        while (not volts or volts[-1] != (0, 0)) and time.monotonic() < deadline:
+            c = d.expect_command(timeout_s=1.0)  # no feedback any more
+            volts.append((c.u_r_mv, c.u_l_mv))
+        first_zero = volts.index((0, 0))  # ... it commands a safe stop in the end
+        assert first_zero > 0 and set(volts[:first_zero]) == {held}  # holding until then
+        assert d.node.stats.fb_timeouts >= len(volts)
         assert d.node.stats.safe_stops == 1
         assert d.node.stats.steps == 3  # no controller step without fresh feedback
         # the heartbeat says so

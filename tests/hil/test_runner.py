@@ -67,11 +67,13 @@ class TestRunnerVirtual:
             assert " :: " in line, line
             assert line.split(" :: ", 1)[1].split("(", 1)[0] in names, line
         # the decoded voltages are the ones the controller sent
-        traj = np.load(tmp_path / "trajectory.npz")
+        with np.load(tmp_path / "trajectory.npz") as traj:
+            u_sent = traj["u_r_v"]
         u_logged = [
             float(line.split("u_r: ", 1)[1].split(" V", 1)[0]) for line in decoded if "WheelVoltageCmd(" in line
         ]
-        assert np.allclose(u_logged[:500], traj["u_r_v"], atol=5e-7)
+        assert len(u_logged) == 500 and s["frames_logged"] == s["frames_sent"]
+        assert np.allclose(u_logged, u_sent, atol=5e-7)
 
     def test_run_writes_summary_and_trajectory(self, tmp_path: Path) -> None:
         s = self.run(tmp_path, scenario="paper-a", duration_s=0.3)
@@ -82,8 +84,8 @@ class TestRunnerVirtual:
         assert on_disk["frames_sent"] == s["frames_sent"]
         header = (tmp_path / "trajectory.csv").read_text().splitlines()[0].split(",")
         assert {"t_s", "x_m", "y_m", "x_ref_m", "enc_r", "u_r_v"} <= set(header)
-        traj = np.load(tmp_path / "trajectory.npz")
-        assert traj["t_s"].size == 300
+        with np.load(tmp_path / "trajectory.npz") as traj:
+            assert traj["t_s"].size == 300
         loads = {b["bitrate_bps"]: b for b in on_disk["busload"]}
         assert loads[500_000]["load_worst_case_stuffing"] > loads[1_000_000]["load_worst_case_stuffing"] > 0
 
