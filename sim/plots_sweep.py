@@ -100,8 +100,10 @@ def plot_sweep(result: SweepResult, out_dir: Path) -> list[Path]:
                     for a in range(data.shape[0]):
                         for b in range(data.shape[1]):
                             v = data[a, b]
+                            # dark text on the bright end of the colour map, white elsewhere
+                            bright = bool(np.isfinite(v)) and float(nrm(v)) > 0.7
                             ax.text(xs[a], ys[b], "-" if not np.isfinite(v) else f"{v:.3g}",
-                                    ha="center", va="center", fontsize=6, color="white")
+                                    ha="center", va="center", fontsize=6, color="black" if bright else "white")
         fig.suptitle(f"{title}: {result.scenario.name}, {result.spec.n_cases} cases, worst over the hidden axis",
                      fontsize=10)
         fig.tight_layout()
