@@ -50,13 +50,15 @@ from hil.protocol.codec import (
     mv_from_volts,
 )
 from hil.protocol.e2e import DEFAULT_MAX_COUNTER_DELTA, E2EReceiver
+from hil.runlog import TrajectoryLog
 from hil.timing import EchoLatencyTracker, PeriodRecorder, duration_stats
-from sim.controller_api import Controller
+from sim.controller_api import ENCODER_MODULUS, Controller
 from sim.errors import ConfigError, DdmrError
 from sim.reference import build_reference
 from sim.scenario import Scenario
 
 MODES: tuple[str, ...] = ("lockstep", "realtime")
+MAX_CATCH_UP_TICKS = 250  # longer gaps: only the last 250 ticks are re-run (bounded compute)
 CONTROLLER_KINDS: tuple[str, ...] = ("fixed", "float", "baseline")
 
 # One row per controller step k.
@@ -154,6 +156,7 @@ class ControllerNode:
         config: ControllerNodeConfig | None = None,
         *,
         clock: Callable[[], float] = time.perf_counter,
+        sink: TrajectoryLog | None = None,
     ) -> None:
         self.config = config or ControllerNodeConfig()
         self.config.validate()
@@ -161,6 +164,7 @@ class ControllerNode:
         self.bus = bus
         self.controller = controller
         self.clock = clock
+        self.sink = sink  # streams each record row to disk as it is made (flushed)
         self.dt_s = scenario.rates.inner_dt_s
         self.deadline_s = self.config.deadline_s if self.config.deadline_s is not None else self.dt_s
         nid = self.config.node_id
@@ -170,7 +174,9 @@ class ControllerNode:
         self.rx = E2EReceiver.for_controller(node_id=nid, max_counter_delta=self.config.max_counter_delta)
         if self.config.install_filters:
             self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in self.rx.arbitration_ids])
-        self.refs = build_reference(scenario, self.config.n_steps).samples()
+        # indexed by the drive's sample clock (_fb_gap), which runs ahead of the step count
+        # when feedback frames are lost: room for a quarter of them lost
+        self.refs = build_reference(scenario, self.config.n_steps + self.config.n_steps // 4 + 100).samples()
         ini = scenario.initial
         self.pose0 = (ini.x_m, ini.y_m, ini.theta_rad)
         self.cmd_counter = RollingCounter()
@@ -188,6 +194,8 @@ class ControllerNode:
         self._latency = EchoLatencyTracker()
         self._periods = PeriodRecorder()
         self._compute_s: list[float] = []
+        self._k_ref = 0  # drive samples since tick 0: the reference index
+        self._last_fb: EncoderFeedback | None = None
 
     # --- sending -------------------------------------------------------------------
 
@@ -320,17 +328,53 @@ class ControllerNode:
                 self._on_status(m)
         self.stats.end_reason = "completed"
 
+    def _fb_gap(self, fb: EncoderFeedback) -> int:
+        """Drive periods since the last feedback used (1: none lost), from the 4-bit counter
+        (exact for gaps up to 16; a longer outage is under-counted by a multiple of 16: the
+        wall clock cannot tell, since an emulator stalled by the host pauses its clock)."""
+        last = self._last_fb
+        if last is None:
+            return 1
+        return (fb.counter - last.counter) & 0xF or 16
+
+    def _catch_up(self, fb: EncoderFeedback, gap: int) -> None:
+        """Lost feedback frames: run the controller's missed ticks on counts interpolated
+        between the last sample and this one (outputs discarded: those periods are past),
+        so its velocity estimate, integrators and reference index stay on the drive's
+        clock. Without it a gap of n periods reads as n times the speed in one tick and
+        the reference falls n ticks behind for good."""
+        last = self._last_fb
+        assert last is not None
+        m = ENCODER_MODULUS
+        dr = ((fb.enc_r - last.enc_r + m // 2) % m) - m // 2
+        dl = ((fb.enc_l - last.enc_l + m // 2) % m) - m // 2
+        n = min(gap, MAX_CATCH_UP_TICKS)
+        top = len(self.refs) - 1
+        for j in range(1, n):
+            self._k_ref += 1
+            self.controller.step(
+                (last.enc_r + dr * j // n) % m, (last.enc_l + dl * j // n) % m, self.refs[min(self._k_ref, top)]
+            )
+        self._k_ref += gap - n + 1
+
     def _on_feedback(self, fb: EncoderFeedback, t_rx: float) -> None:
         self._latency.echoed(fb.cmd_counter_echo, t_rx)
-        self.last_fb_s = t_rx
-        self.state = ControllerState.RUNNING
         k = self.stats.steps
         ctrl = self.controller
         t_c = self.clock()
         if k == 0:
             self.t0_s = t_rx
             ctrl.reset(pose0=self.pose0, enc_r0=fb.enc_r, enc_l0=fb.enc_l)
-        u_r, u_l = ctrl.step(fb.enc_r, fb.enc_l, self.refs[k])
+        else:
+            gap = self._fb_gap(fb)
+            if gap > 1:
+                self._catch_up(fb, gap)
+            else:
+                self._k_ref += 1
+        self.last_fb_s = t_rx
+        self._last_fb = fb
+        self.state = ControllerState.RUNNING
+        u_r, u_l = ctrl.step(fb.enc_r, fb.enc_l, self.refs[min(self._k_ref, len(self.refs) - 1)])
         mv = (mv_from_volts(u_r), mv_from_volts(u_l))
         t_send = self.clock()
         self.send_command(mv, t_send)
@@ -339,14 +383,18 @@ class ControllerNode:
         if self.config.mode == "realtime" and t_send - t_rx > self.deadline_s:
             self.stats.deadline_misses += 1
         self.stats.steps = k + 1
-        if self.config.record:
+        if self.config.record or self.sink is not None:
             tel = ctrl.telemetry()
-            self.rows.append((
+            row = (
                 float(k), t_rx - self.t0_s, float(fb.enc_r), float(fb.enc_l), float(mv[0]), float(mv[1]),
                 u_r, u_l, tel.v_cmd_mps, tel.w_cmd_radps, tel.v_meas_mps, tel.w_meas_radps,
                 tel.x_odo_m, tel.y_odo_m, tel.theta_odo_rad, tel.f0hat_v_mps2, tel.f0hat_w_radps2,
                 float(tel.saturated),
-            ))
+            )
+            if self.config.record:
+                self.rows.append(row)
+            if self.sink is not None:
+                self.sink.append(row)
         self._fb_deadline_s = t_rx + self._timeout_s()
 
     def _timeout_s(self) -> float:

@@ -1,0 +1,440 @@
+"""`FaultyBus`: a python-can bus wrapper that injects the faults a real CAN bus produces.
+
+It sits between a node and its real bus (virtual or socketcan) and applies, per direction
+(`tx`: what the node sends, `rx`: what it receives), a `DirectionFaults` recipe:
+
+- drop a fraction of frames; burst loss (every matching frame for `burst_s` seconds or
+  `burst_frames` frames, starting at the n-th matching frame: 100 ms of silence);
+- delay + jitter (FIFO order kept: a bus or gateway delays, it does not reorder);
+- duplicate; reorder (a frame is held and delivered after the next one: it arrives stale);
+- corruption: 1 or 2 flipped data bits (CRC-8 catches every one, docs/PROTOCOL.md), or a
+  random multi-bit XOR mask (passes CRC-8 with probability 1/256: measured, not hidden);
+  by default the corrupted copy is followed by the good frame (the wire's retransmission),
+  so the loop goes on and only the receiver's checks stand between the copy and the plant;
+- tx only: send failures (`send()` raises can.CanOperationError with errno ENOBUFS, as
+  python-can's socketcan does when the kernel queue is full) and babbling (frames with
+  foreign IDs sent at `babble_hz`, random DLC 0-8 and data, some extended).
+
+Everything random comes from `random.Random` seeded per direction, so a run with the same
+seed injects the same faults into the same frame sequence. `counts` says what was injected;
+`suspects` holds (id, bytes) of every corrupted copy and every frame delivered stale, so a
+receiver-side tracker (hil.faults.tracking) can count any that was ever accepted.
+
+No threads: delayed frames are released from inside the node's own `send`/`recv` calls
+(`recv` never sleeps past the next release). The wrapper owns the inner bus by default
+(`shutdown()` closes it). Acceptance filters go to the inner bus (kernel-side on socketcan).
+"""
+
+from __future__ import annotations
+
+import errno
+import heapq
+import itertools
+import math
+import random
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import Any
+
+import can
+
+from sim.errors import ConfigError
+
+TX = "tx"
+RX = "rx"
+FrameKey = tuple[int, bytes]  # (arbitration_id, data bytes)
+BABBLE_MAX_PER_CALL = 20  # a node stalled for a while does not emit a thousand frames at once
+REORDER_HOLD_MAX_S = 0.01  # a held frame is released after this even if no frame follows
+
+
+@dataclass(frozen=True, kw_only=True)
+class DirectionFaults:
+    """What to do to the frames of one direction. Probabilities are per matching frame."""
+
+    only_ids: frozenset[int] | None = None  # apply to these arbitration IDs; None: every frame
+    drop_p: float = 0.0
+    delay_s: float = 0.0  # every matching frame is delayed by this ...
+    jitter_s: float = 0.0  # ... plus a uniform [0, jitter_s] extra
+    duplicate_p: float = 0.0
+    reorder_p: float = 0.0  # held and delivered after the next matching frame
+    corrupt_p: float = 0.0
+    # how many distinct data bits one corruption flips, drawn from these; 0: a random
+    # non-zero XOR mask over every data byte (multi-bit)
+    corrupt_bits: tuple[int, ...] = (1,)
+    corrupt_retransmit: bool = True  # the good frame follows its corrupted copy
+    burst_at_frame: int | None = None  # burst loss starts at this matching frame (0-based)
+    burst_s: float = 0.0  # and lasts this long (wall clock) ...
+    burst_frames: int = 0  # ... or this many matching frames (whichever is set; both: either)
+    send_fail_p: float = 0.0  # tx only: send() raises CanOperationError(ENOBUFS)
+    babble_hz: float = 0.0  # tx only: foreign-ID frames per second sent alongside
+
+    def validate(self, prefix: str = "faults") -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            name = f"{prefix}.{f.name}"
+            if f.name == "only_ids":
+                if v is not None and not all(isinstance(i, int) and 0 <= i < (1 << 29) for i in v):
+                    raise ConfigError(name, v, "None or a set of arbitration IDs in [0, 2^29)")
+            elif f.name.endswith("_p"):
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0.0 <= v <= 1.0):
+                    raise ConfigError(name, v, "a probability in [0, 1]")
+            elif f.name in ("delay_s", "jitter_s", "burst_s"):
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0.0 <= v <= 60.0):
+                    raise ConfigError(name, v, "a number of seconds in [0, 60]")
+            elif f.name == "babble_hz":
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0.0 <= v <= 100_000.0):
+                    raise ConfigError(name, v, "a rate in [0, 100000] Hz")
+            elif f.name == "corrupt_bits":
+                if not isinstance(v, tuple) or not v or any(isinstance(b, bool) or b not in (0, 1, 2, 3) for b in v):
+                    raise ConfigError(name, v, "a non-empty tuple of 0 (random mask), 1, 2 or 3")
+            elif f.name in ("burst_at_frame", "burst_frames"):
+                if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
+                    raise ConfigError(name, v, "a non-negative integer" + (" or None" if f.name == "burst_at_frame" else ""))
+
+    @property
+    def has_burst(self) -> bool:
+        return self.burst_at_frame is not None and (self.burst_s > 0.0 or self.burst_frames > 0)
+
+
+@dataclass(slots=True)
+class FaultCounts:
+    """What one direction of a FaultyBus did. `frames` counts matching frames offered."""
+
+    frames: int = 0  # frames the recipe applied to (only_ids)
+    delivered: int = 0  # frames handed on (copies and late frames included)
+    dropped: int = 0
+    burst_dropped: int = 0
+    delayed: int = 0
+    duplicated: int = 0
+    reordered: int = 0
+    corrupted: int = 0  # corrupted copies delivered
+    send_failures: int = 0
+    babbled: int = 0
+    severed: int = 0  # frames swallowed while the node was cut off (sever())
+    burst_start_s: float | None = None
+    burst_end_s: float | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {f: getattr(self, f) for f in self.__slots__}
+
+
+class _Direction:
+    """Per-direction state: the recipe, its RNG, its counters, a held (reordered) frame."""
+
+    __slots__ = ("burst_left", "burst_until_s", "counts", "faults", "held", "held_deadline_s",
+                 "last_release_s", "rng", "seen")
+
+    def __init__(self, faults: DirectionFaults | None, rng: random.Random) -> None:
+        self.faults = faults or DirectionFaults()
+        self.rng = rng
+        self.counts = FaultCounts()
+        self.seen = 0
+        self.burst_until_s: float | None = None
+        self.burst_left = 0
+        self.held: can.Message | None = None
+        self.held_deadline_s = 0.0
+        self.last_release_s = 0.0
+
+
+def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Message:
+    return can.Message(
+        timestamp=msg.timestamp, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+        is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame, is_fd=msg.is_fd,
+        dlc=msg.dlc if data is None else len(data), data=bytes(msg.data) if data is None else bytes(data),
+        channel=msg.channel, check=False,
+    )
+
+
+def key_of(msg: can.Message) -> FrameKey:
+    return (msg.arbitration_id, bytes(msg.data[: msg.dlc]) if msg.data is not None else b"")
+
+
+def corrupt_data(data: bytes, rng: random.Random, bits: int) -> bytes:
+    """`data` with `bits` (1 to 3) distinct bits flipped, or (bits = 0) XORed with a
+    random non-zero mask over all its bytes. Empty data comes back unchanged."""
+    n = len(data) * 8
+    if n == 0:
+        return data
+    v = int.from_bytes(data, "little")
+    if bits == 0:
+        mask = 0
+        while mask == 0:
+            mask = rng.getrandbits(n)
+    else:
+        mask = 0
+        for pos in rng.sample(range(n), min(bits, n)):
+            mask |= 1 << pos
+    return (v ^ mask).to_bytes(len(data), "little")
+
+
+def _babble_frame(rng: random.Random, own_node_ids: frozenset[int]) -> can.Message:
+    """A frame no ddmr receiver of `own_node_ids` accepts: another node's standard ID or
+    an extended ID, random DLC 0-8 and data, now and then a remote frame."""
+    if rng.random() < 0.2:
+        arb, ext = rng.getrandbits(29), True
+    else:
+        while True:
+            arb = rng.getrandbits(11)
+            if (arb >> 5) not in own_node_ids:
+                break
+        ext = False
+    dlc = rng.randrange(9)
+    remote = rng.random() < 0.05
+    data = b"" if remote else rng.randbytes(dlc)
+    return can.Message(arbitration_id=arb, is_extended_id=ext, is_remote_frame=remote, dlc=dlc, data=data, check=False)
+
+
+class FaultyBus(can.BusABC):
+    """Wrap `inner`; inject `tx` faults into what the node sends, `rx` into what it receives."""
+
+    def __init__(
+        self,
+        inner: can.BusABC,
+        *,
+        tx: DirectionFaults | None = None,
+        rx: DirectionFaults | None = None,
+        seed: int | str = 0,
+        own_node_ids: frozenset[int] = frozenset({1}),
+        owns_inner: bool = True,
+        trace_ids: frozenset[int] = frozenset(),
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        for name, f in ((TX, tx), (RX, rx)):
+            if f is not None:
+                f.validate(f"faults.{name}")
+        if rx is not None and (rx.send_fail_p or rx.babble_hz):
+            raise ConfigError("faults.rx", "send_fail_p/babble_hz", "tx-only faults set on the tx side")
+        self.inner = inner
+        self.owns_inner = owns_inner
+        self.clock = clock
+        self.own_node_ids = own_node_ids
+        self._dir = {
+            TX: _Direction(tx, random.Random(f"{seed}-tx")),
+            RX: _Direction(rx, random.Random(f"{seed}-rx")),
+        }
+        self._babble_rng = random.Random(f"{seed}-babble")
+        self._babble_t0: float | None = None
+        self._seq = itertools.count()
+        self._txq: list[tuple[float, int, can.Message]] = []
+        self._rxq: list[tuple[float, int, can.Message]] = []
+        self.suspects: set[FrameKey] = set()  # corrupted copies, frames delivered stale
+        self.severed = False
+        # (t, direction, arbitration_id, data) of delivered frames with these IDs
+        self.trace_ids = trace_ids
+        self.trace: list[tuple[float, str, int, bytes]] = []
+        self.channel_info = f"faulty({getattr(inner, 'channel_info', '?')})"
+        super().__init__(channel=self.channel_info, can_filters=None)
+
+    # --- configuration -------------------------------------------------------------
+
+    @property
+    def tx_counts(self) -> FaultCounts:
+        return self._dir[TX].counts
+
+    @property
+    def rx_counts(self) -> FaultCounts:
+        return self._dir[RX].counts
+
+    def set_faults(self, *, tx: DirectionFaults | None = None, rx: DirectionFaults | None = None) -> None:
+        """Swap a direction's recipe mid-run (counters and RNG carry on)."""
+        for name, f in ((TX, tx), (RX, rx)):
+            if f is not None:
+                f.validate(f"faults.{name}")
+                d = self._dir[name]
+                d.faults, d.seen, d.burst_until_s, d.burst_left = f, 0, None, 0
+
+    def sever(self) -> None:
+        """Cut the node off the bus (a kill, a pulled connector): nothing it sends reaches
+        the bus, nothing reaches it; queued frames are lost."""
+        self.severed = True
+        self._txq.clear()
+        self._rxq.clear()
+        for d in self._dir.values():
+            d.held = None
+
+    def heal(self) -> None:
+        self.severed = False
+
+    def _apply_filters(self, filters: Any) -> None:
+        self.inner.set_filters(filters)  # kernel-side on socketcan
+
+    # --- the fault pipeline --------------------------------------------------------
+
+    def _matches(self, d: _Direction, msg: can.Message) -> bool:
+        ids = d.faults.only_ids
+        return ids is None or msg.arbitration_id in ids
+
+    def _pipeline(self, name: str, msg: can.Message, now: float) -> list[tuple[float, can.Message]]:
+        """The deliveries (release time, frame) one offered frame turns into."""
+        d = self._dir[name]
+        out: list[tuple[float, can.Message]] = []
+        if d.held is not None and now >= d.held_deadline_s:
+            out.append((now, self._release_held(d, stale=False)))
+        if not self._matches(d, msg):
+            out.append((now, msg))
+            return out
+        f, c, rng = d.faults, d.counts, d.rng
+        c.frames += 1
+        index = d.seen
+        d.seen += 1
+        if f.has_burst and f.burst_at_frame is not None and index == f.burst_at_frame:
+            d.burst_until_s = now + f.burst_s if f.burst_s > 0.0 else None
+            d.burst_left = f.burst_frames if f.burst_frames > 0 else -1
+            c.burst_start_s = now
+        if f.has_burst and c.burst_start_s is not None and c.burst_end_s is None:
+            by_time = d.burst_until_s is not None and now < d.burst_until_s
+            by_count = d.burst_left > 0
+            if by_time or by_count:
+                d.burst_left -= 1
+                c.burst_dropped += 1
+                return out
+            c.burst_end_s = now
+        if f.drop_p and rng.random() < f.drop_p:
+            c.dropped += 1
+            return out
+        copies = [msg]
+        if f.corrupt_p and rng.random() < f.corrupt_p and msg.data is not None and msg.dlc > 0:
+            bits = f.corrupt_bits[0] if len(f.corrupt_bits) == 1 else rng.choice(f.corrupt_bits)
+            bad = _copy(msg, corrupt_data(bytes(msg.data[: msg.dlc]), rng, bits))
+            c.corrupted += 1
+            self.suspects.add(key_of(bad))
+            copies = [bad, msg] if f.corrupt_retransmit else [bad]
+        if f.duplicate_p and rng.random() < f.duplicate_p:
+            c.duplicated += 1
+            copies.append(_copy(copies[-1]))
+        release = now
+        if f.delay_s or f.jitter_s:
+            c.delayed += 1
+            release = max(now + f.delay_s + f.jitter_s * rng.random(), d.last_release_s)
+        d.last_release_s = release
+        if d.held is not None:
+            # a newer frame went ahead of the held one, which now follows it: stale
+            copies.append(self._release_held(d, stale=d.held.arbitration_id == msg.arbitration_id))
+        elif f.reorder_p and rng.random() < f.reorder_p:
+            c.reordered += 1
+            d.held = copies.pop()  # the good frame waits for the next one
+            d.held_deadline_s = now + REORDER_HOLD_MAX_S
+        out.extend((release, m) for m in copies)
+        return out
+
+    def _release_held(self, d: _Direction, *, stale: bool) -> can.Message:
+        """The held frame; `stale`: a newer frame of its ID went ahead (a suspect)."""
+        m = d.held
+        assert m is not None
+        d.held = None
+        if stale:
+            self.suspects.add(key_of(m))
+        return m
+
+    # --- service (delayed frames, babble, held frames) ------------------------------
+
+    def _service(self, now: float) -> None:
+        if self.severed:
+            return
+        for name in (TX, RX):
+            d = self._dir[name]
+            if d.held is not None and now >= d.held_deadline_s:
+                q = self._txq if name == TX else self._rxq
+                heapq.heappush(q, (now, next(self._seq), self._release_held(d, stale=False)))
+        while self._txq and self._txq[0][0] <= now:
+            self._inner_send(heapq.heappop(self._txq)[2], now)
+        hz = self._dir[TX].faults.babble_hz
+        if hz > 0.0:
+            if self._babble_t0 is None:
+                self._babble_t0 = now
+            c = self._dir[TX].counts
+            due = int((now - self._babble_t0) * hz) - c.babbled
+            for _ in range(min(due, BABBLE_MAX_PER_CALL)):
+                frame = _babble_frame(self._babble_rng, self.own_node_ids)
+                try:
+                    self.inner.send(frame)
+                except can.CanError:
+                    pass  # a babbler does not care
+                c.babbled += 1
+
+    def _next_event_s(self) -> float | None:
+        ts = [q[0][0] for q in (self._txq, self._rxq) if q]
+        ts += [d.held_deadline_s for d in self._dir.values() if d.held is not None]
+        hz = self._dir[TX].faults.babble_hz
+        if hz > 0.0 and self._babble_t0 is not None:
+            ts.append(self._babble_t0 + (self._dir[TX].counts.babbled + 1) / hz)
+        return min(ts) if ts else None
+
+    def _inner_send(self, msg: can.Message, now: float) -> None:
+        self._dir[TX].counts.delivered += 1
+        if msg.arbitration_id in self.trace_ids:
+            self.trace.append((now, TX, msg.arbitration_id, bytes(msg.data)))
+        try:
+            self.inner.send(msg)
+        except can.CanError:
+            pass  # a frame released late has no sender left to tell; counted as delivered
+
+    # --- BusABC --------------------------------------------------------------------
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        now = self.clock()
+        self._service(now)
+        d = self._dir[TX]
+        if self.severed:
+            d.counts.severed += 1
+            return
+        f = d.faults
+        if f.send_fail_p and self._matches(d, msg) and d.rng.random() < f.send_fail_p:
+            d.counts.send_failures += 1
+            raise can.CanOperationError(
+                f"Failed to transmit: [Errno {errno.ENOBUFS}] No buffer space available (injected)",
+                error_code=errno.ENOBUFS,
+            )
+        for release, m in self._pipeline(TX, msg, now):
+            if release <= now and not self._txq:
+                self._inner_send(m, now)
+            else:
+                heapq.heappush(self._txq, (release, next(self._seq), m))
+
+    def _on_rx(self, msg: can.Message, now: float) -> None:
+        d = self._dir[RX]
+        if self.severed:
+            d.counts.severed += 1
+            return
+        for release, m in self._pipeline(RX, msg, now):
+            heapq.heappush(self._rxq, (release, next(self._seq), m))
+
+    def _pop_rx(self, now: float) -> can.Message:
+        m = heapq.heappop(self._rxq)[2]
+        self._dir[RX].counts.delivered += 1
+        if m.arbitration_id in self.trace_ids:
+            self.trace.append((now, RX, m.arbitration_id, bytes(m.data)))
+        return m
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        clock = self.clock
+        end = None if timeout is None else clock() + timeout
+        while True:
+            now = clock()
+            self._service(now)
+            if self._rxq and self._rxq[0][0] <= now:
+                return self._pop_rx(now)
+            remaining = None if end is None else end - now
+            nxt = self._next_event_s()
+            waits = [w for w in (remaining, None if nxt is None else nxt - now) if w is not None]
+            wait = max(0.0, min(waits)) if waits else None
+            msg = self.inner.recv(timeout=wait)
+            if msg is not None:
+                self._on_rx(msg, clock())
+                continue
+            if remaining is not None and remaining <= 0.0:
+                return None
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.recv(timeout), True  # not reached: recv is overridden
+
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        if self.owns_inner:
+            self.inner.shutdown()
+
+    def counts(self) -> dict[str, dict[str, Any]]:
+        return {TX: self.tx_counts.as_dict(), RX: self.rx_counts.as_dict()}

@@ -1,0 +1,235 @@
+"""One HIL session with faults: plant emulator + controller node, each on its own bus
+behind a FaultyBus, one thread each, with kill / restart of either node mid-run.
+
+The nodes are the real ones (hil.plant_node, hil.controller_node) on real python-can
+buses: `virtual` (in-process) or `socketcan` (each node its own CAN_RAW socket, so the
+acceptance filters are the kernel's). Threads rather than processes so that the matrix
+can sever a node at a chosen step and start a fresh one on the same wire; what a killed
+process looks like on the bus (silence, no goodbye frame) is what `FaultyBus.sever()`
+produces. tests/hil/test_crash_logs.py kills real processes for the on-disk side.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from hil.bus import open_bus
+from hil.controller_node import ControllerNode, ControllerNodeConfig, make_node_controller
+from hil.faults.bus import DirectionFaults, FaultyBus
+from hil.faults.tracking import TrackingReceiver, install_tracking
+from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig
+from hil.protocol.codec import CmdId, frame_id
+from hil.runner import NodeTimeouts
+from sim.errors import DdmrError
+from sim.scenario import Scenario
+
+NODE_ID = 1
+ID_CMD = frame_id(NODE_ID, CmdId.WHEEL_VOLTAGE_CMD)
+ID_FB = frame_id(NODE_ID, CmdId.ENCODER_FEEDBACK)
+ID_STATUS = frame_id(NODE_ID, CmdId.DRIVE_STATUS)
+ID_CONTROL = frame_id(NODE_ID, CmdId.DRIVE_CONTROL)
+ID_CTRL_HB = frame_id(NODE_ID, CmdId.CONTROLLER_HEARTBEAT)
+TRACE_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL})
+
+
+@dataclass(frozen=True, kw_only=True)
+class NodeFaults:
+    tx: DirectionFaults | None = None
+    rx: DirectionFaults | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class SessionConfig:
+    scenario: Scenario
+    mode: str = "lockstep"
+    n_steps: int = 1000
+    bus: str = "virtual"  # resolved kind: "virtual" or "socketcan"
+    channel: str = "vcan0"
+    seed: int = 0
+    plant: NodeFaults = field(default_factory=NodeFaults)
+    controller: NodeFaults = field(default_factory=NodeFaults)
+    install_filters: bool = True
+    auto_reenable: bool = True
+    timeouts: NodeTimeouts | None = None  # None: NodeTimeouts.for_mode(mode)
+    controller_kind: str = "fixed"
+
+
+class _Worker:
+    """A node's thread; exceptions are kept for the session to re-raise."""
+
+    def __init__(self, name: str, fn: Callable[[threading.Event], object]) -> None:
+        self.stop = threading.Event()
+        self.error: BaseException | None = None
+
+        def body() -> None:
+            try:
+                fn(self.stop)
+            except BaseException as exc:
+                self.error = exc
+
+        self.thread = threading.Thread(target=body, name=name, daemon=True)
+        self.thread.start()
+
+    def halt(self, timeout_s: float = 5.0) -> None:
+        self.stop.set()
+        self.thread.join(timeout=timeout_s)
+
+
+class Session:
+    """Use as a context manager: buses are closed on exit whatever happened."""
+
+    def __init__(self, cfg: SessionConfig) -> None:
+        self.cfg = cfg
+        self.timeouts = cfg.timeouts or NodeTimeouts.for_mode(cfg.mode, inner_hz=cfg.scenario.rates.inner_hz)
+        self.vchannel = f"ddmr-faults-{uuid.uuid4().hex[:10]}"
+        self._buses: list[can.BusABC] = []
+        self.plant_bus = self._faulty(cfg.plant, "plant")
+        self.ctrl_bus = self._faulty(cfg.controller, "controller")
+        self.plants: list[PlantNode] = []
+        self.plant_rx: list[TrackingReceiver] = []
+        self.ctrls: list[ControllerNode] = []
+        self.ctrl_rx: list[TrackingReceiver] = []
+        self._plant_w: _Worker | None = None
+        self._ctrl_w: _Worker | None = None
+        self.events: list[tuple[float, str]] = []  # (time, what the session did)
+
+    def _faulty(self, nf: NodeFaults, role: str) -> FaultyBus:
+        inner, _ = open_bus(self.cfg.bus, self.cfg.channel, virtual_channel=self.vchannel)
+        try:
+            fb = FaultyBus(inner, tx=nf.tx, rx=nf.rx, seed=f"{self.cfg.seed}-{role}", trace_ids=TRACE_IDS)
+        except BaseException:
+            inner.shutdown()
+            raise
+        self._buses.append(fb)
+        return fb
+
+    def open_extra_bus(self) -> can.BusABC:
+        """Another bus on the same wire (a sniffer, a babbler); closed with the session."""
+        bus, _ = open_bus(self.cfg.bus, self.cfg.channel, virtual_channel=self.vchannel)
+        self._buses.append(bus)
+        return bus
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for w in (self._ctrl_w, self._plant_w):
+            if w is not None:
+                w.halt()
+        for b in self._buses:
+            b.shutdown()
+        self._buses.clear()
+
+    # --- nodes ---------------------------------------------------------------------
+
+    def start_plant(self, *, keep_physics: bool = True) -> PlantNode:
+        """Start a drive emulator on the plant bus; after a kill, a fresh board (INIT ->
+        READY, counters zero) on the same robot: the physics carries on (keep_physics)."""
+        t = self.timeouts
+        node = PlantNode(self.cfg.scenario, self.plant_bus, PlantNodeConfig(
+            mode=self.cfg.mode, node_id=NODE_ID, watchdog_timeout_s=t.watchdog_timeout_s,
+            controller_lost_timeout_s=t.controller_lost_timeout_s, install_filters=self.cfg.install_filters,
+        ))
+        if keep_physics and self.plants:
+            node.plant = self.plants[-1].plant
+        self.plant_rx.append(install_tracking(node, self.plant_bus.suspects))
+        self.plants.append(node)
+        self.plant_bus.heal()
+        self._plant_w = _Worker("faults-plant", node.run)
+        self.events.append((time.perf_counter(), "plant started"))
+        return node
+
+    def start_controller(self) -> ControllerNode:
+        t = self.timeouts
+        sc = self.cfg.scenario
+        node = ControllerNode(sc, self.ctrl_bus, make_node_controller(self.cfg.controller_kind, sc), ControllerNodeConfig(
+            mode=self.cfg.mode, node_id=NODE_ID, n_steps=self.cfg.n_steps,
+            feedback_timeout_s=t.feedback_timeout_s, safe_stop_after_s=t.safe_stop_after_s,
+            auto_reenable=self.cfg.auto_reenable, install_filters=self.cfg.install_filters,
+        ))
+        self.ctrl_rx.append(install_tracking(node, self.ctrl_bus.suspects))
+        self.ctrls.append(node)
+        self.ctrl_bus.heal()
+        self._ctrl_w = _Worker("faults-controller", node.run)
+        self.events.append((time.perf_counter(), "controller started"))
+        return node
+
+    def kill_plant(self) -> float:
+        """The drive goes silent at once (no goodbye frame); returns the kill time."""
+        t = time.perf_counter()
+        self.plant_bus.sever()
+        if self._plant_w is not None:
+            self._plant_w.halt()
+            self._raise(self._plant_w)
+        self.events.append((t, "plant killed"))
+        return t
+
+    def kill_controller(self) -> float:
+        """The controller goes silent at once: its DISABLE on the way out never reaches the bus."""
+        t = time.perf_counter()
+        self.ctrl_bus.sever()
+        if self._ctrl_w is not None:
+            self._ctrl_w.halt()
+            self._raise(self._ctrl_w)
+        self.events.append((t, "controller killed"))
+        return t
+
+    @property
+    def ctrl(self) -> ControllerNode:
+        return self.ctrls[-1]
+
+    @property
+    def plant(self) -> PlantNode:
+        return self.plants[-1]
+
+    def wait_steps(self, n: int, timeout_s: float = 60.0) -> None:
+        """Block until the current controller has run n steps (or it ended, or timeout)."""
+        t_end = time.perf_counter() + timeout_s
+        while self.ctrl.stats.steps < n:
+            w = self._ctrl_w
+            if w is not None and not w.thread.is_alive():
+                self._raise(w)
+                return
+            if time.perf_counter() > t_end:
+                raise DdmrError(f"fault session: controller stuck at step {self.ctrl.stats.steps} < {n}")
+            time.sleep(0.002)
+
+    def finish(self, timeout_s: float = 120.0) -> None:
+        """Wait for the controller to complete its steps, let the drive see the DISABLE, stop it."""
+        w = self._ctrl_w
+        if w is not None:
+            w.thread.join(timeout=timeout_s)
+            if w.thread.is_alive():
+                w.halt()
+            self._raise(w)
+        time.sleep(0.03)
+        if self._plant_w is not None:
+            self._plant_w.halt()
+            self._raise(self._plant_w)
+
+    @staticmethod
+    def _raise(w: _Worker) -> None:
+        if w.error is not None:
+            raise w.error
+
+    # --- results -------------------------------------------------------------------
+
+    def plant_rows(self) -> dict[str, np.ndarray]:
+        """Every plant sample of every drive instance, in order."""
+        rows = [r for p in self.plants for r in p.rows]
+        data = np.asarray(rows, dtype=float).reshape(-1, len(PLANT_COLUMNS))
+        return {n: data[:, i].copy() for i, n in enumerate(PLANT_COLUMNS)}
+
+    def counts(self) -> dict[str, Any]:
+        return {"plant_bus": self.plant_bus.counts(), "controller_bus": self.ctrl_bus.counts()}
