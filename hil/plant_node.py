@@ -61,6 +61,7 @@ from hil.protocol.codec import (
     volts_from_mv,
 )
 from hil.protocol.e2e import DEFAULT_MAX_COUNTER_DELTA, E2EReceiver
+from hil.runlog import TrajectoryLog
 from hil.timing import PeriodRecorder, duration_stats
 from sim.errors import ConfigError
 from sim.plant import Plant
@@ -150,12 +151,14 @@ class PlantNode:
         config: PlantNodeConfig | None = None,
         *,
         clock: Callable[[], float] = time.perf_counter,
+        sink: TrajectoryLog | None = None,
     ) -> None:
         self.config = config or PlantNodeConfig()
         self.config.validate()
         self.scenario = scenario
         self.bus = bus
         self.clock = clock
+        self.sink = sink  # streams each record row to disk as it is made (flushed)
         self.dt_s = scenario.rates.inner_dt_s
         self.supply_v = scenario.drive.supply_v
         nid = self.config.node_id
@@ -217,13 +220,17 @@ class PlantNode:
         """Sample the counts now and send them (recording the sample after t = 0)."""
         enc_r, enc_l = self.plant.encoder_counts()
         if self.started:
-            if self.config.record:
+            if self.config.record or self.sink is not None:
                 p = self.plant
                 f1, f2 = p.f0_true()
-                self.rows.append((
+                row = (
                     p.t_s, p.x, p.y, p.th, p.v, p.w, float(enc_r), float(enc_l), f1, f2,
                     float(self.u_mv[0]), float(self.u_mv[1]), float(self.state),
-                ))
+                )
+                if self.config.record:
+                    self.rows.append(row)
+                if self.sink is not None:
+                    self.sink.append(row)
             self.stats.samples += 1
         msg = EncoderFeedback(self.fb_counter.take(), self.echo, enc_r, enc_l)
         self._send(self.id_feedback, encode_encoder_feedback(msg, node_id=self.config.node_id))

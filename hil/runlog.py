@@ -5,8 +5,9 @@
   .log -> CanutilsLogWriter, .asc, .blf ...), and the file is flushed at least every
   `flush_every_s`, so a run killed with SIGKILL leaves a log that parses up to the last
   flush.
-- `TrajectoryLog` appends rows to a CSV (flushed the same way) and writes an .npz of
-  the whole run on `close()`.
+- `TrajectoryLog` appends rows to a CSV (flushed every `flush_every_rows` rows) and
+  writes an .npz of the whole run on `close()`; the nodes stream their per-tick records
+  through one each (plant.csv, controller.csv), the runner writes trajectory.csv/.npz.
 - `write_summary` writes summary.json atomically (temp file + rename): a reader sees
   the old or the new file, never half of one. `complete: false` marks an interrupted run.
 """
@@ -28,8 +29,6 @@ import numpy as np
 
 LOG_NAME = "bus.log"
 SUMMARY_NAME = "summary.json"
-TRAJECTORY_CSV = "trajectory.csv"
-TRAJECTORY_NPZ = "trajectory.npz"
 
 
 class BusRecorder(can.Listener):
@@ -95,12 +94,16 @@ class BusRecorder(can.Listener):
 class TrajectoryLog:
     """Rows of named float columns: a CSV written as it goes, an .npz at the end."""
 
-    def __init__(self, out_dir: str | Path, columns: Sequence[str], *, flush_every_rows: int = 500) -> None:
+    def __init__(
+        self, out_dir: str | Path, columns: Sequence[str], *, stem: str = "trajectory", flush_every_rows: int = 500
+    ) -> None:
         self.out_dir = Path(out_dir)
         self.columns = tuple(columns)
         self.flush_every_rows = flush_every_rows
+        self.csv_path = self.out_dir / f"{stem}.csv"
+        self.npz_path = self.out_dir / f"{stem}.npz"
         self._rows: list[tuple[float, ...]] = []
-        self._csv = open(self.out_dir / TRAJECTORY_CSV, "w", encoding="utf-8")
+        self._csv = open(self.csv_path, "w", encoding="utf-8")
         self._csv.write(",".join(self.columns) + "\n")
         self._pending = 0
 
@@ -125,7 +128,7 @@ class TrajectoryLog:
         if self._csv.closed:
             return
         self._csv.close()
-        np.savez(self.out_dir / TRAJECTORY_NPZ, **self.arrays())  # type: ignore[arg-type]
+        np.savez(self.npz_path, **self.arrays())  # type: ignore[arg-type]
 
 
 def jsonable(obj: Any) -> Any:

@@ -231,26 +231,32 @@ def compare_sequences(hil: NodeRecords, ref: NodeRecords, n_steps: int) -> tuple
 
 def _run_threads(
     scenario: Scenario, cfg: HilRunConfig, timeouts: NodeTimeouts, n_steps: int, vchannel: str,
-    progress: ProgressFn | None, stop: threading.Event,
+    progress: ProgressFn | None, stop: threading.Event, out_dir: Path | None,
 ) -> NodeRecords:
-    """Both nodes in this process, each with its own Bus on one virtual channel."""
+    """Both nodes in this process, each with its own Bus on one virtual channel; with an
+    out_dir each streams its record to plant.csv / controller.csv as it goes."""
     plant_bus, _ = open_bus("virtual", virtual_channel=vchannel)
     try:
         ctrl_bus, _ = open_bus("virtual", virtual_channel=vchannel)
     except BaseException:
         plant_bus.shutdown()
         raise
+    sinks: list[TrajectoryLog] = []
     try:
+        if out_dir is not None:
+            sinks = [TrajectoryLog(out_dir, PLANT_COLUMNS, stem="plant"),
+                     TrajectoryLog(out_dir, CONTROLLER_COLUMNS, stem="controller")]
         plant = PlantNode(scenario, plant_bus, PlantNodeConfig(
             mode=cfg.mode, watchdog_timeout_s=timeouts.watchdog_timeout_s,
             controller_lost_timeout_s=timeouts.controller_lost_timeout_s,
-        ))
+        ), sink=sinks[0] if sinks else None)
         ctrl = ControllerNode(
             scenario, ctrl_bus, make_node_controller(cfg.controller, scenario),
             ControllerNodeConfig(
                 mode=cfg.mode, n_steps=n_steps, feedback_timeout_s=timeouts.feedback_timeout_s,
                 safe_stop_after_s=timeouts.safe_stop_after_s,
             ),
+            sink=sinks[1] if sinks else None,
         )
         plant_stop = threading.Event()
         errors: list[BaseException] = []
@@ -286,6 +292,8 @@ def _run_threads(
             plant_stats=plant.stats.as_dict(), controller_stats=ctrl.stats.as_dict(),
         )
     finally:
+        for sink in sinks:
+            sink.close()
         plant_bus.shutdown()
         ctrl_bus.shutdown()
 
@@ -346,7 +354,8 @@ def _run_processes(
                 p.wait()
         for f in logs:
             f.close()
-    if ctrl_p.returncode != 0:
+    stopped = stop.is_set() and (out_dir / "controller_stats.json").is_file()
+    if ctrl_p.returncode != 0 and not stopped:  # a stopped run exits 1: incomplete, not failed
         err = (out_dir / "controller.stderr.log").read_text(encoding="utf-8", errors="replace").strip()
         raise NodeProcessError(f"controller process exited with {ctrl_p.returncode}: {err[-2000:]}")
 
@@ -432,7 +441,7 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
             paths["log"] = recorder.path
             notifier = can.Notifier(sniffer, [recorder], timeout=0.05)
         if kind == "virtual":
-            rec = _run_threads(scenario, cfg, timeouts, n_steps, vchannel, progress, stop)
+            rec = _run_threads(scenario, cfg, timeouts, n_steps, vchannel, progress, stop, out_dir)
         else:
             assert out_dir is not None
             rec = _run_processes(

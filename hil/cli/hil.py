@@ -14,13 +14,12 @@ import signal
 import sys
 import threading
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hil.bus import BUS_KINDS, DEFAULT_CHANNEL, DEFAULT_VIRTUAL_CHANNEL, open_bus, resolve_bus_kind
-from hil.runlog import jsonable
+from hil.runlog import TrajectoryLog, jsonable
 from sim.errors import ConfigError
 from sim.progress import StderrProgress
 
@@ -66,9 +65,22 @@ def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
             signal.signal(sig, h)
 
 
-def _write_node_outputs(args: argparse.Namespace, arrays: dict[str, np.ndarray], stats: dict[str, Any]) -> None:
-    if args.record is not None:
-        np.savez(args.record, **arrays)  # type: ignore[arg-type]
+def _record_sink(args: argparse.Namespace, columns: tuple[str, ...]) -> TrajectoryLog | None:
+    """--record FILE.npz: stream FILE.csv as the node runs, FILE.npz when it ends."""
+    if args.record is None:
+        return None
+    path = Path(args.record)
+    if path.suffix != ".npz":
+        raise ConfigError("--record", args.record, "a path ending in .npz")
+    try:
+        return TrajectoryLog(path.parent, columns, stem=path.stem)
+    except OSError as exc:
+        raise ConfigError("--record", args.record, f"a writable path ({exc.strerror})") from None
+
+
+def _write_node_outputs(args: argparse.Namespace, sink: TrajectoryLog | None, stats: dict[str, Any]) -> None:
+    if sink is not None:
+        sink.close()
     if args.stats is not None:
         Path(args.stats).write_text(json.dumps(jsonable(stats), indent=2) + "\n", encoding="utf-8")
 
@@ -149,7 +161,7 @@ def _open_node_bus(args: argparse.Namespace, role: str) -> Any:
 
 
 def _cmd_plant(args: argparse.Namespace) -> int:
-    from hil.plant_node import PlantNode, PlantNodeConfig
+    from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig
     from hil.runner import NodeTimeouts
     from sim.scenario import load_scenario
 
@@ -166,9 +178,10 @@ def _cmd_plant(args: argparse.Namespace) -> int:
     cfg.validate()
     stop = threading.Event()
     timer = threading.Timer(args.duration, stop.set) if args.duration is not None else None
+    sink = _record_sink(args, PLANT_COLUMNS)
     bus = _open_node_bus(args, "plant")
     try:
-        node = PlantNode(sc, bus, cfg)
+        node = PlantNode(sc, bus, replace(cfg, record=False), sink=sink)
         if timer is not None:
             timer.start()
         with _stop_on_signals(stop):
@@ -177,7 +190,7 @@ def _cmd_plant(args: argparse.Namespace) -> int:
         if timer is not None:
             timer.cancel()
         bus.shutdown()
-    _write_node_outputs(args, node.record_arrays(), stats.as_dict())
+    _write_node_outputs(args, sink, stats.as_dict())
     print(
         f"ddmr hil plant: {stats.samples} samples, {stats.commands_applied} commands applied, "
         f"rx {stats.rx}, watchdog trips {stats.watchdog_trips}, final state {stats.final_state}",
@@ -187,7 +200,12 @@ def _cmd_plant(args: argparse.Namespace) -> int:
 
 
 def _cmd_controller(args: argparse.Namespace) -> int:
-    from hil.controller_node import ControllerNode, ControllerNodeConfig, make_node_controller
+    from hil.controller_node import (
+        CONTROLLER_COLUMNS,
+        ControllerNode,
+        ControllerNodeConfig,
+        make_node_controller,
+    )
     from hil.runner import NodeTimeouts
     from sim.scenario import load_scenario
 
@@ -203,14 +221,15 @@ def _cmd_controller(args: argparse.Namespace) -> int:
     cfg.validate()
     ctrl = make_node_controller(args.controller, sc)
     stop = threading.Event()
+    sink = _record_sink(args, CONTROLLER_COLUMNS)
     bus = _open_node_bus(args, "controller")
     try:
-        node = ControllerNode(sc, bus, ctrl, cfg)
+        node = ControllerNode(sc, bus, ctrl, replace(cfg, record=False), sink=sink)
         with _stop_on_signals(stop):
             stats = node.run(stop)
     finally:
         bus.shutdown()
-    _write_node_outputs(args, node.record_arrays(), stats.as_dict())
+    _write_node_outputs(args, sink, stats.as_dict())
     if args.json:
         json.dump(jsonable(stats.as_dict()), sys.stdout, sort_keys=True)
         print()

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -86,8 +87,24 @@ class TestRunnerVirtual:
         assert {"t_s", "x_m", "y_m", "x_ref_m", "enc_r", "u_r_v"} <= set(header)
         with np.load(tmp_path / "trajectory.npz") as traj:
             assert traj["t_s"].size == 300
+        # the nodes streamed their own records as they ran
+        assert len((tmp_path / "controller.csv").read_text().splitlines()) == 1 + 300
+        assert len((tmp_path / "plant.csv").read_text().splitlines()) >= 1 + 300
         loads = {b["bitrate_bps"]: b for b in on_disk["busload"]}
         assert loads[500_000]["load_worst_case_stuffing"] > loads[1_000_000]["load_worst_case_stuffing"] > 0
+
+    def test_stopped_run_writes_an_incomplete_summary(self, tmp_path: Path) -> None:
+        stop = threading.Event()
+        timer = threading.Timer(1.0, stop.set)
+        timer.start()
+        try:
+            cfg = HilRunConfig(bus=self.bus, out_dir=tmp_path, mode="realtime", duration_s=60.0)
+            s = run_hil(cfg, stop=stop).summary
+        finally:
+            timer.cancel()
+        on_disk = json.loads((tmp_path / "summary.json").read_text())
+        assert on_disk["complete"] is False and s["end_reason"] == "stopped"
+        assert 0 < on_disk["steps"] < on_disk["steps_planned"]
 
     @pytest.mark.slow
     def test_realtime_runs_and_reports_timing(self, tmp_path: Path) -> None:
