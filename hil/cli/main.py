@@ -24,6 +24,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "sim.cli_sweep",
     "hil.cli.bench",
     "hil.cli.compare",
+    "hil.cli.faults",
 )
 
 

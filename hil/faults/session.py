@@ -93,6 +93,9 @@ class Session:
         self._buses: list[can.BusABC] = []
         self.plant_bus = self._faulty(cfg.plant, "plant")
         self.ctrl_bus = self._faulty(cfg.controller, "controller")
+        # one set for both: a frame the plant's bus corrupts on send is checked at the controller
+        self.suspects = self.plant_bus.suspects
+        self.ctrl_bus.suspects = self.suspects
         self.plants: list[PlantNode] = []
         self.plant_rx: list[TrackingReceiver] = []
         self.ctrls: list[ControllerNode] = []
@@ -143,7 +146,7 @@ class Session:
         ))
         if keep_physics and self.plants:
             node.plant = self.plants[-1].plant
-        self.plant_rx.append(install_tracking(node, self.plant_bus.suspects))
+        self.plant_rx.append(install_tracking(node, self.suspects))
         self.plants.append(node)
         self.plant_bus.heal()
         self._plant_w = _Worker("faults-plant", node.run)
@@ -158,7 +161,7 @@ class Session:
             feedback_timeout_s=t.feedback_timeout_s, safe_stop_after_s=t.safe_stop_after_s,
             auto_reenable=self.cfg.auto_reenable, install_filters=self.cfg.install_filters,
         ))
-        self.ctrl_rx.append(install_tracking(node, self.ctrl_bus.suspects))
+        self.ctrl_rx.append(install_tracking(node, self.suspects))
         self.ctrls.append(node)
         self.ctrl_bus.heal()
         self._ctrl_w = _Worker("faults-controller", node.run)

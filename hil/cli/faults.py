@@ -1,0 +1,56 @@
+"""`ddmr faults`: run the fault matrix (thin; see hil.faults.matrix) and write its table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from hil.bus import BUS_KINDS, DEFAULT_CHANNEL
+from hil.runlog import jsonable
+from sim.errors import ConfigError
+from sim.progress import StderrProgress
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    from hil.faults.matrix import CASES, MatrixConfig, report_markdown, run_matrix
+
+    only = tuple(args.only or ())
+    for name in only:
+        if name not in CASES:
+            raise ConfigError("--only", name, f"one of {', '.join(CASES)}")
+    if not 0 <= args.seed < 2**32:
+        raise ConfigError("--seed", args.seed, "an integer in [0, 2^32)")
+    out = Path(args.out) if args.out is not None else Path("out") / "faults"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError("--out", str(out), f"a directory that can be created ({exc.strerror})") from None
+    cfg = MatrixConfig(bus=args.bus, channel=args.channel, quick=args.quick, seed=args.seed, only=only)
+    report = run_matrix(cfg, progress=StderrProgress("faults"))
+    md = report_markdown(report)
+    (out / "faults.md").write_text(md, encoding="utf-8")
+    (out / "faults.json").write_text(json.dumps(jsonable(report), indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    if args.json:
+        print(json.dumps(jsonable(report), sort_keys=True))
+    else:
+        print(md.rstrip())
+        print(f"\nwrote {out}/faults.md and faults.json")
+    return 0 if report["all_passed"] else 1
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "faults", help="run the fault matrix (loss, corruption, outages, restarts, babble, send failures)",
+        description="Inject every fault of docs/FAULTS.md into a HIL session and check its asserted bound. "
+        "Exit 0 only if every bound held.",
+    )
+    p.add_argument("--bus", choices=BUS_KINDS, default="auto", help="auto: vcan0 if up, else the in-process virtual bus")
+    p.add_argument("--channel", default=DEFAULT_CHANNEL, help="SocketCAN interface (default vcan0)")
+    p.add_argument("--out", default=None, metavar="DIR", help="where faults.md / faults.json go (default out/faults)")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.add_argument("--quick", action="store_true", help="shorter runs (1.5 s realtime, 2,000 corrupted frames)")
+    p.add_argument("--seed", type=int, default=6, help="seed of every injected fault (default 6)")
+    p.add_argument("--only", action="append", metavar="NAME", help="run only this case (repeatable)")
+    p.set_defaults(func=_cmd)

@@ -1,0 +1,699 @@
+"""The fault matrix behind `ddmr faults`: every fault the issue names, its detection, the
+reaction, the recovery, and the bound each one asserts (docs/FAULTS.md has the table).
+
+Each case runs the real plant emulator and controller node (hil.faults.session) on a
+real python-can bus with FaultyBus wrappers, then measures from the nodes' own counters,
+the receivers' accepted-frame accounting (TrackingReceiver) and the FaultyBus traces.
+Lockstep wherever the fault allows it (deterministic: the run is compared step for step
+with the in-process reference), realtime where timing is the point (a few seconds each).
+
+The scenario is paper-a's circle with the robot starting *on* the reference, so the
+tracking error measures the faults and not the start-up transient.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hil.bus import resolve_bus_kind
+from hil.faults.bus import RX, TX, DirectionFaults
+from hil.faults.session import (
+    ID_CMD,
+    ID_CONTROL,
+    ID_CTRL_HB,
+    ID_FB,
+    ID_STATUS,
+    NodeFaults,
+    Session,
+    SessionConfig,
+)
+from hil.protocol.codec import (
+    DriveRequest,
+    DriveState,
+    FaultFlag,
+    decode_drive_status,
+    decode_wheel_voltage_cmd,
+)
+from hil.runner import NodeRecords, NodeTimeouts, compare_sequences, run_inprocess
+from sim.reference import build_reference
+from sim.scenario import InitialState, Scenario, load_scenario
+
+ProgressFn = Callable[[float], None]
+ALL_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL, ID_CTRL_HB})
+LOSS_RMS_FACTOR = 2.0  # the issue's bound: tracking RMS within 2x of nominal
+# Scheduling allowance on wall-clock reaction bounds: the controller checks its feedback
+# deadline every feedback_timeout_s (3 ms) and this 2-core host is shared.
+REACTION_SLACK_S = 0.005
+
+
+def fault_scenario(base: str = "paper-a") -> Scenario:
+    """paper-a (circle, 2 kg load at 0.05 m / 30 deg) starting on its reference."""
+    sc = load_scenario(base)
+    tr = sc.trajectory
+    ini = InitialState(x_m=tr.x0_m, y_m=tr.y0_m, theta_rad=tr.theta0_rad, v_mps=tr.v_mps, w_radps=tr.w_radps)
+    return dataclasses.replace(sc, initial=ini, name=f"{sc.name}-on-reference")
+
+
+@dataclass(frozen=True, kw_only=True)
+class MatrixConfig:
+    bus: str = "auto"
+    channel: str = "vcan0"
+    quick: bool = False
+    seed: int = 6
+    only: tuple[str, ...] = ()  # case names; empty: all
+
+    @property
+    def realtime_steps(self) -> int:
+        return 1500 if self.quick else 3000
+
+    @property
+    def corrupt_steps(self) -> int:  # two corrupted frames per step: 10,000 in the full run
+        return 1000 if self.quick else 5000
+
+
+@dataclass(kw_only=True)
+class FaultResult:
+    name: str
+    mode: str
+    fault: str
+    detection: str
+    reaction: str
+    recovery: str
+    bound: str
+    injected: int = 0
+    detected: int = 0
+    applied_bad: int = 0
+    passed: bool = False
+    reaction_time_ms: float | None = None
+    tracking_rms_mm: float | None = None
+    tracking_ratio: float | None = None  # tracking_rms / nominal (realtime)
+    checks: dict[str, bool] = field(default_factory=dict)
+    figures: dict[str, Any] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class _Ctx:
+    cfg: MatrixConfig
+    kind: str
+    scenario: Scenario
+    nominal_rms_m: float = math.nan
+
+
+# --- measurements -----------------------------------------------------------------------
+
+
+def tracking_rms_m(s: Session, scenario: Scenario) -> float:
+    """RMS of the true COM position error against the reference *at the drive's time*,
+    over the samples the controller drove (up to its last step)."""
+    p = s.plant_rows()
+    n = min(p["t_s"].size, s.ctrl._k_ref + 1) if s.ctrls else p["t_s"].size
+    if n == 0:
+        return math.nan
+    dt = scenario.rates.inner_dt_s
+    k = np.rint(p["t_s"][:n] / dt).astype(int)
+    ref = build_reference(scenario, int(k.max()) + 1)
+    e = np.hypot(p["x_m"][:n] - ref.x_m[k], p["y_m"][:n] - ref.y_m[k])
+    return float(np.sqrt(np.mean(e * e)))
+
+
+def _session(ctx: _Ctx, mode: str, n: int, **kw: Any) -> Session:
+    return Session(SessionConfig(
+        scenario=ctx.scenario, mode=mode, n_steps=n, bus=ctx.kind, channel=ctx.cfg.channel,
+        seed=ctx.cfg.seed, **kw,
+    ))
+
+
+def _run_plain(s: Session) -> None:
+    s.start_plant()
+    s.start_controller()
+    s.finish()
+
+
+def _matches_inprocess(s: Session, scenario: Scenario, n: int) -> tuple[bool, int | None]:
+    rec = NodeRecords(plant=s.plant_rows(), controller=s.ctrl.record_arrays(), plant_stats={}, controller_stats={})
+    ref = run_inprocess(scenario, "fixed", n)
+    same, first = compare_sequences(rec, ref, n)
+    return same and s.ctrl.stats.steps == n, first
+
+
+def _rx_sum(s: Session, key: str) -> int:
+    return sum(int(getattr(r.counters, key)) for r in s.plant_rx + s.ctrl_rx)
+
+
+def _applied_bad(s: Session) -> int:
+    return sum(r.applied_bad + r.applied_twice for r in s.plant_rx + s.ctrl_rx)
+
+
+def _tx_trace(bus_trace: list[tuple[float, str, int, bytes]], ident: int, direction: str = TX) -> list[tuple[float, bytes]]:
+    return [(t, d) for t, dr, i, d in bus_trace if i == ident and dr == direction]
+
+
+def _fault_status(s: Session) -> list[tuple[float, Any]]:
+    """(time, DriveStatus) of every FAULT status the drive(s) sent."""
+    out = []
+    for t, data in _tx_trace(s.plant_bus.trace, ID_STATUS):
+        st = decode_drive_status(data)
+        if st.state == DriveState.FAULT:
+            out.append((t, st))
+    return out
+
+
+def _finish_tracking(r: FaultResult, ctx: _Ctx, s: Session) -> None:
+    rms = tracking_rms_m(s, ctx.scenario)
+    r.tracking_rms_mm = rms * 1000.0
+    if r.mode == "realtime" and math.isfinite(ctx.nominal_rms_m) and ctx.nominal_rms_m > 0:
+        r.tracking_ratio = rms / ctx.nominal_rms_m
+
+
+def _node_figures(s: Session) -> dict[str, Any]:
+    c, p = s.ctrl.stats, s.plant.stats
+    return {
+        "controller_steps": c.steps, "controller_end": c.end_reason, "fb_timeouts": c.fb_timeouts,
+        "holds": c.holds, "safe_stops": c.safe_stops, "drive_faults_seen": c.drive_faults,
+        "reenables": c.reenables, "controller_send_errors": c.send_errors,
+        "plant_send_errors": sum(pl.stats.send_errors for pl in s.plants),
+        "watchdog_trips": sum(pl.stats.watchdog_trips for pl in s.plants),
+        "deadline_misses": p.deadline_misses, "plant_overruns": p.overruns,
+        "rx_lost_frames": _rx_sum(s, "lost_frames"), "rx_bad_crc": _rx_sum(s, "bad_crc"),
+        "rx_counter_repeat": _rx_sum(s, "counter_repeat"), "rx_counter_jump": _rx_sum(s, "counter_jump"),
+        "rx_unknown_id": _rx_sum(s, "unknown_id"), "rx_wrong_dlc": _rx_sum(s, "wrong_dlc"),
+        "latency_p99_us": (s.ctrl.finish().latency or {}).get("p99_us"),
+    }
+
+
+# --- the cases --------------------------------------------------------------------------
+
+
+def case_loss(ctx: _Ctx) -> FaultResult:
+    r = FaultResult(
+        name="loss_5pct", mode="realtime", fault="5 % of all frames dropped, both directions",
+        detection="E2E counter skip (lost_frames), feedback timeout; drive: deadline misses",
+        reaction="drive holds the last command (ZOH); controller re-runs the missed ticks on interpolated counts",
+        recovery="next frame", bound=f"tracking RMS <= {LOSS_RMS_FACTOR:g} x nominal realtime",
+    )
+    f = DirectionFaults(drop_p=0.05)
+    with _session(ctx, "realtime", ctx.cfg.realtime_steps, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
+        _run_plain(s)
+        r.injected = s.plant_bus.tx_counts.dropped + s.ctrl_bus.tx_counts.dropped
+        r.detected = _rx_sum(s, "lost_frames") + s.ctrl.stats.fb_timeouts
+        r.applied_bad = _applied_bad(s)
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s)
+        r.checks = {
+            "completed": s.ctrl.stats.end_reason == "completed",
+            "tracking_within_bound": r.tracking_ratio is not None and r.tracking_ratio <= LOSS_RMS_FACTOR,
+            "none_applied_bad": r.applied_bad == 0,
+        }
+    return r
+
+
+def case_delay(ctx: _Ctx) -> FaultResult:
+    r = FaultResult(
+        name="delay_jitter", mode="realtime", fault="every frame delayed 0.2 ms + uniform 0-0.5 ms, both directions",
+        detection="command-to-feedback latency (echo counter), drive deadline misses",
+        reaction="a late command takes effect when it lands (piecewise ZOH)", recovery="none needed",
+        bound=f"tracking RMS <= {LOSS_RMS_FACTOR:g} x nominal realtime",
+    )
+    f = DirectionFaults(delay_s=0.0002, jitter_s=0.0005)
+    with _session(ctx, "realtime", ctx.cfg.realtime_steps, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
+        _run_plain(s)
+        r.injected = s.plant_bus.tx_counts.delayed + s.ctrl_bus.tx_counts.delayed
+        r.detected = s.plant.stats.deadline_misses
+        r.applied_bad = _applied_bad(s)
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s)
+        r.checks = {
+            "completed": s.ctrl.stats.end_reason == "completed",
+            "tracking_within_bound": r.tracking_ratio is not None and r.tracking_ratio <= LOSS_RMS_FACTOR,
+        }
+    return r
+
+
+def case_duplicate(ctx: _Ctx) -> FaultResult:
+    n = 2000
+    r = FaultResult(
+        name="duplicate_20pct", mode="lockstep", fault="20 % of frames sent twice, both directions",
+        detection="E2E counter repeat (delta 0)", reaction="the copy is rejected, never applied twice",
+        recovery="none needed", bound="every copy rejected; run identical to the in-process reference",
+    )
+    f = DirectionFaults(duplicate_p=0.2)
+    with _session(ctx, "lockstep", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
+        _run_plain(s)
+        r.injected = s.plant_bus.tx_counts.duplicated + s.ctrl_bus.tx_counts.duplicated
+        r.detected = _rx_sum(s, "counter_repeat")
+        r.applied_bad = _applied_bad(s)
+        same, first = _matches_inprocess(s, ctx.scenario, n)
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s) | {"first_mismatch_step": first}
+        # the last few duplicates may still be queued when the nodes stop
+        r.checks = {"matches_inprocess": same, "none_applied_twice": r.applied_bad == 0,
+                    "all_detected": r.injected - 4 <= r.detected <= r.injected}
+    return r
+
+
+def case_reorder(ctx: _Ctx) -> FaultResult:
+    r = FaultResult(
+        name="reorder_5pct", mode="realtime", fault="5 % of frames held and delivered after the next one, both directions",
+        detection="E2E: the newer frame is a counter skip, the stale one a counter jump",
+        reaction="the stale frame is rejected", recovery="next frame",
+        bound=f"no stale frame applied; tracking RMS <= {LOSS_RMS_FACTOR:g} x nominal",
+    )
+    f = DirectionFaults(reorder_p=0.05)
+    with _session(ctx, "realtime", ctx.cfg.realtime_steps, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
+        _run_plain(s)
+        r.injected = s.plant_bus.tx_counts.reordered + s.ctrl_bus.tx_counts.reordered
+        r.detected = _rx_sum(s, "counter_jump")
+        r.applied_bad = _applied_bad(s)
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s) | {"stale_frames_delivered": len(s.plant_bus.suspects) + len(s.ctrl_bus.suspects)}
+        r.checks = {
+            "completed": s.ctrl.stats.end_reason == "completed",
+            "none_applied_stale": r.applied_bad == 0,
+            "tracking_within_bound": r.tracking_ratio is not None and r.tracking_ratio <= LOSS_RMS_FACTOR,
+        }
+    return r
+
+
+def _corruption(ctx: _Ctx, *, bits: tuple[int, ...], name: str) -> tuple[Session, int]:
+    n = ctx.cfg.corrupt_steps
+    f = DirectionFaults(corrupt_p=1.0, corrupt_bits=bits, corrupt_retransmit=True)
+    s = _session(ctx, "lockstep", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f))
+    try:
+        _run_plain(s)
+    except BaseException:
+        s.close()
+        raise
+    return s, n
+
+
+def case_bitflip(ctx: _Ctx) -> FaultResult:
+    r = FaultResult(
+        name="bitflip_1_2bit", mode="lockstep",
+        fault="every frame preceded by a copy with 1 or 2 flipped bits, both directions",
+        detection="E2E CRC-8 (bad_crc)", reaction="the copy is rejected; the good frame that follows is used",
+        recovery="none needed", bound="0 applied; every copy detected; run identical to the in-process reference",
+    )
+    s, n = _corruption(ctx, bits=(1, 2), name=r.name)
+    with s:
+        r.injected = s.plant_bus.tx_counts.corrupted + s.ctrl_bus.tx_counts.corrupted
+        r.detected = _rx_sum(s, "bad_crc")
+        r.applied_bad = _applied_bad(s)
+        same, first = _matches_inprocess(s, ctx.scenario, n)
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s) | {"first_mismatch_step": first}
+        r.checks = {"none_applied": r.applied_bad == 0, "matches_inprocess": same,
+                    "all_detected": r.injected - 4 <= r.detected <= r.injected}
+    return r
+
+
+def case_random_corruption(ctx: _Ctx) -> FaultResult:
+    r = FaultResult(
+        name="random_corruption", mode="lockstep",
+        fault="every frame preceded by a copy XORed with a random multi-bit mask, both directions",
+        detection="E2E CRC-8, then the counter window", reaction="rejected copies are not used",
+        recovery="none needed",
+        bound="CRC-8 misses within 5 sigma of the 1/256 design rate; applied_bad reported, not bounded (a known residual)",
+    )
+    s, n = _corruption(ctx, bits=(0,), name=r.name)
+    with s:
+        r.injected = s.plant_bus.tx_counts.corrupted + s.ctrl_bus.tx_counts.corrupted
+        r.detected = _rx_sum(s, "bad_crc") + _rx_sum(s, "counter_repeat") + _rx_sum(s, "counter_jump")
+        crc_missed = r.injected - _rx_sum(s, "bad_crc")
+        r.applied_bad = _applied_bad(s)
+        expected = r.injected / 256.0
+        sigma = math.sqrt(r.injected * (1 / 256) * (255 / 256))
+        same, first = _matches_inprocess(s, ctx.scenario, n)
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s) | {
+            "crc_missed": crc_missed, "crc_missed_expected": expected,
+            "caught_by_counter_after_crc": crc_missed - r.applied_bad, "matches_inprocess": same,
+            "first_mismatch_step": first,
+        }
+        r.checks = {"crc_miss_rate_as_designed": abs(crc_missed - expected) <= 5 * sigma + 4,
+                    "completed": s.ctrl.stats.end_reason == "completed"}
+    return r
+
+
+def case_burst_feedback(ctx: _Ctx) -> FaultResult:
+    t = NodeTimeouts.for_mode("realtime", inner_hz=ctx.scenario.rates.inner_hz)
+    bound_s = t.safe_stop_after_s + t.feedback_timeout_s + REACTION_SLACK_S
+    r = FaultResult(
+        name="feedback_outage_100ms", mode="realtime", fault="no frame from the drive reaches the controller for 100 ms",
+        detection="feedback timeout (3 ms)", reaction="HOLD (re-send last voltages), then SAFE_STOP: 0 V commands",
+        recovery="first fresh feedback: RUNNING again (reference re-aligned by the counter modulo 16)",
+        bound=f"0 V commanded within {bound_s * 1000:.0f} ms of the last feedback; drive watchdog never trips",
+    )
+    at = ctx.cfg.realtime_steps // 3
+    f = DirectionFaults(only_ids=frozenset({ID_FB, ID_STATUS}), burst_at_frame=at, burst_s=0.1)
+    with _session(ctx, "realtime", ctx.cfg.realtime_steps, plant=NodeFaults(tx=f)) as s:
+        _run_plain(s)
+        c = s.plant_bus.tx_counts
+        r.injected = c.burst_dropped
+        r.detected = s.ctrl.stats.fb_timeouts
+        rx_fb = [tt for tt, _ in _tx_trace(s.ctrl_bus.trace, ID_FB, RX)]
+        t0 = c.burst_start_s or 0.0
+        last_fb = max((tt for tt in rx_fb if tt <= t0), default=t0)
+        cmds = [(tt, decode_wheel_voltage_cmd(d)) for tt, d in _tx_trace(s.ctrl_bus.trace, ID_CMD) if tt > last_fb]
+        first_cmd = cmds[0][0] - last_fb if cmds else math.nan
+        zero = next((tt for tt, m in cmds if m.u_r_mv == 0 and m.u_l_mv == 0), math.nan)
+        r.reaction_time_ms = (zero - last_fb) * 1000.0
+        resumed = next((tt for tt in rx_fb if tt > (c.burst_end_s or math.inf)), math.nan)
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s) | {
+            "first_command_after_last_feedback_ms": first_cmd * 1000.0,
+            "safe_stop_after_last_feedback_ms": r.reaction_time_ms,
+            "outage_ms": ((c.burst_end_s or math.nan) - t0) * 1000.0,
+            "feedback_back_after_outage_ms": (resumed - (c.burst_end_s or math.nan)) * 1000.0,
+        }
+        r.checks = {
+            "held_then_safe_stop": s.ctrl.stats.holds > 0 and s.ctrl.stats.safe_stops >= 1,
+            "safe_stop_in_time": r.reaction_time_ms <= bound_s * 1000.0,
+            "drive_watchdog_not_tripped": r.figures["watchdog_trips"] == 0,
+            "completed": s.ctrl.stats.end_reason == "completed",
+        }
+    return r
+
+
+def _watchdog_checks(
+    s: Session, t_kill: float, watchdog_ms: float, window_end_s: float
+) -> tuple[dict[str, bool], dict[str, Any], float]:
+    """After commands stop at t_kill: the first FAULT status's cmd_age (the drive's own
+    clock), the wall time from the last command the drive received, and 0 V in every
+    sample from the first fault until `window_end_s` (no command reached the drive)."""
+    faults = [(tt, st) for tt, st in _fault_status(s) if tt >= t_kill]
+    t_fault = faults[0][0] if faults else math.inf
+    rx_cmds = [tt for tt, _ in _tx_trace(s.plant_bus.trace, ID_CMD, RX) if tt <= t_fault]
+    age_ms = float(faults[0][1].cmd_age_ms) if faults else math.nan
+    wall_ms = (t_fault - rx_cmds[-1]) * 1000.0 if faults and rx_cmds else math.nan
+    # plant sample j was sent as the j-th recorded feedback: map samples to send times
+    rows = s.plant_rows()
+    fb_t = np.array([tt for tt, _ in _tx_trace(s.plant_bus.trace, ID_FB)])
+    n = rows["t_s"].size
+    zero_ok, n_window = False, 0
+    if len(s.plants) == 1 and fb_t.size >= n > 0:
+        t_rows = fb_t[fb_t.size - n:]
+        # the sample at the fault tick still shows the period before it: start one later
+        w = (t_rows > t_fault + 0.0015) & (t_rows < window_end_s)
+        n_window = int(np.count_nonzero(w))
+        zero_ok = n_window > 0 and bool(np.all(rows["u_r_held_mv"][w] == 0) and np.all(rows["u_l_held_mv"][w] == 0))
+    checks = {
+        "watchdog_fault": bool(faults) and bool(faults[0][1].fault_flags & FaultFlag.WATCHDOG),
+        "zeroed_within_watchdog": age_ms <= watchdog_ms + 2.0,  # + the 1 ms tick it is checked on, rounding
+        "zero_volts_while_no_command": zero_ok,
+    }
+    figures = {"cmd_age_at_fault_ms": age_ms, "wall_last_command_to_fault_ms": wall_ms,
+               "zero_volt_samples_checked": n_window, "first_fault_s": t_fault}
+    return checks, figures, age_ms
+
+
+def _reenabled_explicitly(s: Session, after_t: float, plant_index: int = -1) -> bool:
+    """The drive (instance) ran again only after an accepted ENABLE since `after_t`."""
+    ctl = [(tt, req) for tt, req in s.plant_rx[plant_index].controls if tt >= after_t]
+    running = [tt for tt, d in _tx_trace(s.plant_bus.trace, ID_STATUS)
+               if tt >= after_t and decode_drive_status(d).state == DriveState.RUNNING]
+    enables = [tt for tt, req in ctl if req == DriveRequest.ENABLE]
+    return bool(running) and bool(enables) and enables[0] <= running[0]
+
+
+def case_command_stop(ctx: _Ctx) -> FaultResult:
+    t = NodeTimeouts.for_mode("realtime", inner_hz=ctx.scenario.rates.inner_hz)
+    wd_ms = t.watchdog_timeout_s * 1000.0
+    r = FaultResult(
+        name="commands_stop_300ms", mode="realtime", fault="the controller's WheelVoltageCmd frames vanish for 300 ms",
+        detection="drive watchdog (no accepted command for 50 ms of drive time)",
+        reaction="0 V (brake), FAULT with WATCHDOG latched",
+        recovery="explicit CLEAR_FAULT + ENABLE from the controller",
+        bound=f"0 V within {wd_ms:.0f} ms (+2 ms tick) of the last command; RUNNING again only after ENABLE",
+    )
+    at = ctx.cfg.realtime_steps // 3
+    f = DirectionFaults(only_ids=frozenset({ID_CMD}), burst_at_frame=at, burst_s=0.3)
+    with _session(ctx, "realtime", ctx.cfg.realtime_steps, controller=NodeFaults(tx=f)) as s:
+        _run_plain(s)
+        c = s.ctrl_bus.tx_counts
+        t0 = c.burst_start_s or 0.0
+        r.injected = c.burst_dropped
+        r.detected = sum(p.stats.watchdog_trips for p in s.plants)
+        checks, figs, age = _watchdog_checks(s, t0, wd_ms, c.burst_end_s or t0)
+        r.reaction_time_ms = age
+        r.checks = checks | {"reenabled_explicitly": _reenabled_explicitly(s, figs["first_fault_s"]),
+                             "completed": s.ctrl.stats.end_reason == "completed"}
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s) | figs
+    return r
+
+
+def case_babble(ctx: _Ctx, *, filters: bool) -> FaultResult:
+    n = 2000
+    hz = 2000.0
+    r = FaultResult(
+        name="babble_foreign_ids" if filters else "babble_no_filters", mode="lockstep",
+        fault=f"both nodes' buses also carry {hz:g} frames/s each of foreign IDs (other nodes, extended, remote; DLC 0-8)",
+        detection=("acceptance filters (kernel-side on socketcan, python-can's before the node's code on virtual)"
+                   if filters else "E2E unknown_id (filters off)"),
+        reaction="dropped before the node's code" if filters else "counted, never used", recovery="none needed",
+        bound=("the nodes see 0 foreign frames; run identical to the in-process reference" if filters
+               else "every foreign frame classified unknown_id; run identical to the in-process reference"),
+    )
+    f = DirectionFaults(babble_hz=hz)
+    with _session(ctx, "lockstep", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f), install_filters=filters) as s:
+        _run_plain(s)
+        r.injected = s.plant_bus.tx_counts.babbled + s.ctrl_bus.tx_counts.babbled
+        seen = _rx_sum(s, "unknown_id") + _rx_sum(s, "not_data")
+        # frames still queued when the nodes stopped: drain them (classified the same way)
+        left = 0
+        for bus, rx in ((s.plant_bus, s.plant_rx[-1]), (s.ctrl_bus, s.ctrl_rx[-1])):
+            while (m := bus.recv(timeout=0.0)) is not None:
+                res = rx.classify(m.arbitration_id, m.data, is_extended_id=m.is_extended_id,
+                                  is_remote_frame=m.is_remote_frame, is_error_frame=m.is_error_frame)
+                left += not res.accepted
+        r.applied_bad = _applied_bad(s)
+        same, first = _matches_inprocess(s, ctx.scenario, n)
+        r.figures = _node_figures(s) | {"foreign_frames_seen_by_nodes": seen, "drained_after_stop": left,
+                                        "first_mismatch_step": first, "filters": filters, "bus": ctx.kind}
+        # each node receives the other's babble (a bus does not echo a sender's own frames)
+        r.detected = r.injected - seen - left if filters else seen + left
+        r.checks = {"matches_inprocess": same,
+                    ("no_foreign_frame_reached_a_node" if filters else "every_foreign_frame_classified"):
+                        (seen + left == 0) if filters else (r.detected == r.injected)}
+        _finish_tracking(r, ctx, s)
+    return r
+
+
+def case_send_failures(ctx: _Ctx) -> FaultResult:
+    r = FaultResult(
+        name="send_failures_enobufs", mode="realtime",
+        fault="2 % of send() calls raise CanOperationError (ENOBUFS), both nodes",
+        detection="the sender's send_errors counter (== injected); the receiver sees a loss",
+        reaction="frame dropped, loop goes on", recovery="next frame",
+        bound=f"every failure counted; loop completes; tracking RMS <= {LOSS_RMS_FACTOR:g} x nominal",
+    )
+    f = DirectionFaults(send_fail_p=0.02)
+    with _session(ctx, "realtime", ctx.cfg.realtime_steps, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
+        _run_plain(s)
+        r.injected = s.plant_bus.tx_counts.send_failures + s.ctrl_bus.tx_counts.send_failures
+        r.detected = s.ctrl.stats.send_errors + s.plant.stats.send_errors
+        r.applied_bad = _applied_bad(s)
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s)
+        r.checks = {"all_counted": r.detected == r.injected, "completed": s.ctrl.stats.end_reason == "completed",
+                    "tracking_within_bound": r.tracking_ratio is not None and r.tracking_ratio <= LOSS_RMS_FACTOR}
+    return r
+
+
+def case_plant_restart(ctx: _Ctx) -> FaultResult:
+    t = NodeTimeouts.for_mode("realtime", inner_hz=ctx.scenario.rates.inner_hz)
+    bound_s = t.safe_stop_after_s + t.feedback_timeout_s + REACTION_SLACK_S
+    r = FaultResult(
+        name="plant_restart", mode="realtime", fault="drive emulator killed mid-run, a fresh board up 200 ms later",
+        detection="feedback timeout; DriveStatus READY (a rebooted drive) while running",
+        reaction="HOLD, SAFE_STOP (0 V); the new drive outputs 0 V in READY",
+        recovery="the controller sends an explicit ENABLE; the drive runs only after it",
+        bound=f"0 V commanded within {bound_s * 1000:.0f} ms of the last feedback; restart seen; drive RUNNING only after ENABLE",
+    )
+    n = ctx.cfg.realtime_steps
+    with _session(ctx, "realtime", n) as s:
+        s.start_plant()
+        s.start_controller()
+        s.wait_steps(n // 3)
+        t_kill = s.kill_plant()
+        time.sleep(0.2)
+        t_up = time.perf_counter()
+        s.start_plant(keep_physics=True)
+        s.finish()
+        rx_fb = [tt for tt, _ in _tx_trace(s.ctrl_bus.trace, ID_FB, RX)]
+        last_fb = max((tt for tt in rx_fb if tt <= t_kill), default=t_kill)
+        cmds = [(tt, decode_wheel_voltage_cmd(d)) for tt, d in _tx_trace(s.ctrl_bus.trace, ID_CMD) if tt > last_fb]
+        zero = next((tt for tt, m in cmds if m.u_r_mv == 0 and m.u_l_mv == 0), math.nan)
+        r.reaction_time_ms = (zero - last_fb) * 1000.0
+        r.injected = 1
+        r.detected = int(s.ctrl.stats.reenables >= 1)
+        enables = [tt for tt, req in s.plant_rx[-1].controls if req == DriveRequest.ENABLE]
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s) | {
+            "safe_stop_after_last_feedback_ms": r.reaction_time_ms,
+            "restart_to_enable_ms": (enables[0] - t_up) * 1000.0 if enables else None,
+            "new_drive_commands_applied": s.plants[-1].stats.commands_applied,
+        }
+        r.checks = {
+            "safe_stop_in_time": r.reaction_time_ms <= bound_s * 1000.0,
+            "restart_detected": s.ctrl.stats.reenables >= 1,
+            "runs_only_after_enable": _reenabled_explicitly(s, t_up),
+            "new_drive_applied_commands": s.plants[-1].stats.commands_applied > 0,
+            "completed": s.ctrl.stats.end_reason == "completed",
+        }
+    return r
+
+
+def case_controller_restart(ctx: _Ctx) -> FaultResult:
+    t = NodeTimeouts.for_mode("realtime", inner_hz=ctx.scenario.rates.inner_hz)
+    wd_ms = t.watchdog_timeout_s * 1000.0
+    r = FaultResult(
+        name="controller_restart", mode="realtime", fault="controller killed mid-run (no DISABLE), restarted 200 ms later",
+        detection="drive watchdog (50 ms)", reaction="0 V (brake), FAULT (WATCHDOG)",
+        recovery="the new controller sees FAULT: CLEAR_FAULT, then ENABLE (its own tick 0)",
+        bound=f"0 V within {wd_ms:.0f} ms (+2 ms tick) of the last command; RUNNING again only after ENABLE",
+    )
+    n = ctx.cfg.realtime_steps
+    with _session(ctx, "realtime", n) as s:
+        s.start_plant()
+        s.start_controller()
+        s.wait_steps(n // 3)
+        t_kill = s.kill_controller()
+        time.sleep(0.2)
+        t_up = time.perf_counter()
+        s.start_controller()
+        s.finish()
+        enables = [tt for tt, req in s.plant_rx[-1].controls if tt >= t_up and req == DriveRequest.ENABLE]
+        checks, figs, age = _watchdog_checks(s, t_kill, wd_ms, enables[0] if enables else t_up)
+        r.reaction_time_ms = age
+        r.injected = 1
+        r.detected = s.plant.stats.watchdog_trips
+        ctl = [req for tt, req in s.plant_rx[-1].controls if tt >= t_up]
+        r.checks = checks | {
+            "cleared_then_enabled": DriveRequest.CLEAR_FAULT in ctl and DriveRequest.ENABLE in ctl
+            and ctl.index(DriveRequest.CLEAR_FAULT) < ctl.index(DriveRequest.ENABLE),
+            "runs_only_after_enable": _reenabled_explicitly(s, t_up),
+            "new_controller_completed": s.ctrl.stats.end_reason == "completed",
+        }
+        r.figures = _node_figures(s) | figs
+        # the new controller starts its own reference at its tick 0 from the scenario's
+        # start pose: tracking against the first run's reference means nothing here
+    return r
+
+
+CASES: dict[str, Callable[[_Ctx], FaultResult]] = {
+    "loss_5pct": case_loss,
+    "delay_jitter": case_delay,
+    "duplicate_20pct": case_duplicate,
+    "reorder_5pct": case_reorder,
+    "bitflip_1_2bit": case_bitflip,
+    "random_corruption": case_random_corruption,
+    "feedback_outage_100ms": case_burst_feedback,
+    "commands_stop_300ms": case_command_stop,
+    "babble_foreign_ids": lambda c: case_babble(c, filters=True),
+    "babble_no_filters": lambda c: case_babble(c, filters=False),
+    "send_failures_enobufs": case_send_failures,
+    "plant_restart": case_plant_restart,
+    "controller_restart": case_controller_restart,
+}
+
+
+def nominal_rms_m(ctx: _Ctx) -> tuple[float, dict[str, Any]]:
+    """The fault-free realtime run every tracking bound compares with."""
+    with _session(ctx, "realtime", ctx.cfg.realtime_steps) as s:
+        _run_plain(s)
+        rms = tracking_rms_m(s, ctx.scenario)
+        return rms, _node_figures(s)
+
+
+def run_matrix(cfg: MatrixConfig, *, progress: ProgressFn | None = None) -> dict[str, Any]:
+    """Run the (selected) cases; returns the JSON-able report (`faults`, `all_passed`, ...)."""
+    from sim.errors import ConfigError
+
+    names = list(cfg.only) if cfg.only else list(CASES)
+    for nm in names:
+        if nm not in CASES:
+            raise ConfigError("faults.only", nm, f"one of {', '.join(CASES)}")
+    kind, why = resolve_bus_kind(cfg.bus, cfg.channel)
+    ctx = _Ctx(cfg=cfg, kind=kind, scenario=fault_scenario())
+    t_all = time.perf_counter()
+    total = len(names) + 1
+    if progress is not None:
+        progress(0.0)
+    ctx.nominal_rms_m, nominal_figs = nominal_rms_m(ctx)
+    inproc = run_inprocess(ctx.scenario, "fixed", cfg.realtime_steps)
+    p = inproc.plant
+    ref = build_reference(ctx.scenario, cfg.realtime_steps)
+    e = np.hypot(p["x_m"] - ref.x_m[: p["x_m"].size], p["y_m"] - ref.y_m[: p["y_m"].size])
+    results: list[FaultResult] = []
+    for i, nm in enumerate(names, start=1):
+        if progress is not None:
+            progress(i / total)
+        t0 = time.perf_counter()
+        res = CASES[nm](ctx)
+        res.wall_s = time.perf_counter() - t0
+        res.passed = bool(res.checks) and all(res.checks.values())
+        results.append(res)
+    if progress is not None:
+        progress(1.0)
+    return {
+        "all_passed": all(r.passed for r in results),
+        "bus": kind, "bus_detail": f"{kind} ({why})", "quick": cfg.quick, "seed": cfg.seed,
+        "scenario": ctx.scenario.name, "realtime_steps": cfg.realtime_steps, "corrupt_steps": cfg.corrupt_steps,
+        "nominal_realtime_rms_mm": ctx.nominal_rms_m * 1000.0,
+        "nominal_inprocess_rms_mm": float(np.sqrt(np.mean(e * e))) * 1000.0,
+        "nominal_figures": nominal_figs,
+        "wall_s": time.perf_counter() - t_all,
+        "faults": [r.as_dict() for r in results],
+    }
+
+
+# --- report -----------------------------------------------------------------------------
+
+
+def _fmt(v: Any, spec: str = ".2f") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    return format(v, spec) if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v)
+
+
+def report_markdown(report: dict[str, Any]) -> str:
+    """The fault table (fault -> detection -> reaction -> recovery -> bound) with the
+    measured figures of one `run_matrix` report."""
+    lines = [
+        f"# ddmr faults: {'all passed' if report['all_passed'] else 'SOME FAILED'}",
+        "",
+        f"bus {report['bus_detail']}, scenario {report['scenario']}, seed {report['seed']}, "
+        f"{'quick' if report['quick'] else 'full'} run ({report['realtime_steps']} realtime steps, "
+        f"{report['corrupt_steps']} lockstep steps per corruption case), {report['wall_s']:.0f} s. "
+        f"Nominal realtime tracking RMS {report['nominal_realtime_rms_mm']:.3f} mm "
+        f"(in-process {report['nominal_inprocess_rms_mm']:.3f} mm).",
+        "",
+        "| fault | mode | detection | reaction | recovery | asserted bound | injected | detected | applied bad "
+        "| reaction [ms] | tracking RMS [mm] (x nominal) | passed |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for f in report["faults"]:
+        ratio = f" ({f['tracking_ratio']:.2f}x)" if f.get("tracking_ratio") is not None else ""
+        lines.append(
+            f"| **{f['name']}**: {f['fault']} | {f['mode']} | {f['detection']} | {f['reaction']} | {f['recovery']} "
+            f"| {f['bound']} | {f['injected']} | {f['detected']} | {f['applied_bad']} | {_fmt(f['reaction_time_ms'], '.1f')} "
+            f"| {_fmt(f['tracking_rms_mm'], '.3f')}{ratio} | {'yes' if f['passed'] else '**NO**'} |"
+        )
+    lines += ["", "## Checks per fault", ""]
+    for f in report["faults"]:
+        failed = [k for k, v in f["checks"].items() if not v]
+        lines.append(f"- `{f['name']}`: " + ", ".join(f"{k} {'ok' if v else 'FAILED'}" for k, v in f["checks"].items())
+                     + (f" -> failed: {', '.join(failed)}" if failed else ""))
+    return "\n".join(lines) + "\n"
