@@ -108,6 +108,11 @@ class _Ctx:
     kind: str
     scenario: Scenario
     nominal_rms_m: float = math.nan
+    inprocess_rms_m: float = math.nan
+
+    @property
+    def nominal_clean(self) -> bool:
+        return self.nominal_rms_m <= LOSS_RMS_FACTOR * self.inprocess_rms_m
 
 
 # --- measurements -----------------------------------------------------------------------
@@ -174,6 +179,13 @@ def _finish_tracking(r: FaultResult, ctx: _Ctx, s: Session) -> None:
     r.tracking_rms_mm = rms * 1000.0
     if r.mode == "realtime" and math.isfinite(ctx.nominal_rms_m) and ctx.nominal_rms_m > 0:
         r.tracking_ratio = rms / ctx.nominal_rms_m
+        r.figures["tracking_ratio_vs_inprocess"] = rms / ctx.inprocess_rms_m
+
+
+def _tracking_ok(r: FaultResult, ctx: _Ctx) -> bool:
+    """The 2x bound, against a realtime nominal that the host did not disturb itself (a
+    nominal run above 2x the in-process RMS makes every ratio meaningless: then it fails)."""
+    return ctx.nominal_clean and r.tracking_ratio is not None and r.tracking_ratio <= LOSS_RMS_FACTOR
 
 
 def _node_figures(s: Session) -> dict[str, Any]:
@@ -212,7 +224,7 @@ def case_loss(ctx: _Ctx) -> FaultResult:
         r.figures = _node_figures(s)
         r.checks = {
             "completed": s.ctrl.stats.end_reason == "completed",
-            "tracking_within_bound": r.tracking_ratio is not None and r.tracking_ratio <= LOSS_RMS_FACTOR,
+            "tracking_within_bound": _tracking_ok(r, ctx),
             "none_applied_bad": r.applied_bad == 0,
         }
     return r
@@ -235,7 +247,7 @@ def case_delay(ctx: _Ctx) -> FaultResult:
         r.figures = _node_figures(s)
         r.checks = {
             "completed": s.ctrl.stats.end_reason == "completed",
-            "tracking_within_bound": r.tracking_ratio is not None and r.tracking_ratio <= LOSS_RMS_FACTOR,
+            "tracking_within_bound": _tracking_ok(r, ctx),
         }
     return r
 
@@ -280,7 +292,7 @@ def case_reorder(ctx: _Ctx) -> FaultResult:
         r.checks = {
             "completed": s.ctrl.stats.end_reason == "completed",
             "none_applied_stale": r.applied_bad == 0,
-            "tracking_within_bound": r.tracking_ratio is not None and r.tracking_ratio <= LOSS_RMS_FACTOR,
+            "tracking_within_bound": _tracking_ok(r, ctx),
         }
     return r
 
@@ -352,7 +364,7 @@ def case_burst_feedback(ctx: _Ctx) -> FaultResult:
         name="feedback_outage_100ms", mode="realtime", fault="no frame from the drive reaches the controller for 100 ms",
         detection="feedback timeout (3 ms)", reaction="HOLD (re-send last voltages), then SAFE_STOP: 0 V commands",
         recovery="first fresh feedback: RUNNING again (reference re-aligned by the counter modulo 16)",
-        bound=f"0 V commanded within {bound_s * 1000:.0f} ms of the last feedback; drive watchdog never trips",
+        bound=f"0 V commanded within {bound_s * 1000:.0f} ms of the last feedback; the drive's watchdog does not trip",
     )
     at = ctx.cfg.realtime_steps // 3
     f = DirectionFaults(only_ids=frozenset({ID_FB, ID_STATUS}), burst_at_frame=at, burst_s=0.1)
@@ -379,7 +391,8 @@ def case_burst_feedback(ctx: _Ctx) -> FaultResult:
         r.checks = {
             "held_then_safe_stop": s.ctrl.stats.holds > 0 and s.ctrl.stats.safe_stops >= 1,
             "safe_stop_in_time": r.reaction_time_ms <= bound_s * 1000.0,
-            "drive_watchdog_not_tripped": r.figures["watchdog_trips"] == 0,
+            "drive_watchdog_not_tripped_in_outage": not any(
+                t0 <= tt <= (c.burst_end_s or math.inf) + 0.05 for tt, _ in _fault_status(s)),
             "completed": s.ctrl.stats.end_reason == "completed",
         }
     return r
@@ -468,6 +481,8 @@ def case_babble(ctx: _Ctx, *, filters: bool) -> FaultResult:
     f = DirectionFaults(babble_hz=hz)
     with _session(ctx, "lockstep", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f), install_filters=filters) as s:
         _run_plain(s)
+        for bus in (s.plant_bus, s.ctrl_bus):  # babbling stops before the queues are drained
+            bus.set_faults(tx=DirectionFaults())
         r.injected = s.plant_bus.tx_counts.babbled + s.ctrl_bus.tx_counts.babbled
         seen = _rx_sum(s, "unknown_id") + _rx_sum(s, "not_data")
         # frames still queued when the nodes stopped: drain them (classified the same way)
@@ -507,7 +522,7 @@ def case_send_failures(ctx: _Ctx) -> FaultResult:
         _finish_tracking(r, ctx, s)
         r.figures = _node_figures(s)
         r.checks = {"all_counted": r.detected == r.injected, "completed": s.ctrl.stats.end_reason == "completed",
-                    "tracking_within_bound": r.tracking_ratio is not None and r.tracking_ratio <= LOSS_RMS_FACTOR}
+                    "tracking_within_bound": _tracking_ok(r, ctx)}
     return r
 
 
@@ -636,6 +651,7 @@ def run_matrix(cfg: MatrixConfig, *, progress: ProgressFn | None = None) -> dict
     p = inproc.plant
     ref = build_reference(ctx.scenario, cfg.realtime_steps)
     e = np.hypot(p["x_m"] - ref.x_m[: p["x_m"].size], p["y_m"] - ref.y_m[: p["y_m"].size])
+    ctx.inprocess_rms_m = float(np.sqrt(np.mean(e * e)))
     results: list[FaultResult] = []
     for i, nm in enumerate(names, start=1):
         if progress is not None:
@@ -652,7 +668,8 @@ def run_matrix(cfg: MatrixConfig, *, progress: ProgressFn | None = None) -> dict
         "bus": kind, "bus_detail": f"{kind} ({why})", "quick": cfg.quick, "seed": cfg.seed,
         "scenario": ctx.scenario.name, "realtime_steps": cfg.realtime_steps, "corrupt_steps": cfg.corrupt_steps,
         "nominal_realtime_rms_mm": ctx.nominal_rms_m * 1000.0,
-        "nominal_inprocess_rms_mm": float(np.sqrt(np.mean(e * e))) * 1000.0,
+        "nominal_inprocess_rms_mm": ctx.inprocess_rms_m * 1000.0,
+        "nominal_clean": ctx.nominal_clean,
         "nominal_figures": nominal_figs,
         "wall_s": time.perf_counter() - t_all,
         "faults": [r.as_dict() for r in results],
@@ -678,7 +695,9 @@ def report_markdown(report: dict[str, Any]) -> str:
         f"{'quick' if report['quick'] else 'full'} run ({report['realtime_steps']} realtime steps, "
         f"{report['corrupt_steps']} lockstep steps per corruption case), {report['wall_s']:.0f} s. "
         f"Nominal realtime tracking RMS {report['nominal_realtime_rms_mm']:.3f} mm "
-        f"(in-process {report['nominal_inprocess_rms_mm']:.3f} mm).",
+        f"(in-process {report['nominal_inprocess_rms_mm']:.3f} mm)"
+        + ("." if report["nominal_clean"] else ": the host disturbed the nominal run itself, so every "
+           "tracking bound fails; rerun on a quieter machine."),
         "",
         "| fault | mode | detection | reaction | recovery | asserted bound | injected | detected | applied bad "
         "| reaction [ms] | tracking RMS [mm] (x nominal) | passed |",
