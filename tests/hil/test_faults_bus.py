@@ -1,0 +1,238 @@
+"""FaultyBus on real python-can virtual buses: each fault does what it says, counts it,
+and the same seed injects the same faults."""
+
+from __future__ import annotations
+
+import errno
+import time
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from hil.faults.bus import DirectionFaults, FaultyBus, corrupt_data
+from hil.faults.tracking import TrackingReceiver
+from hil.protocol.codec import EncoderFeedback, encode_encoder_feedback
+from hil.protocol.e2e import E2EReceiver
+from sim.errors import ConfigError
+
+FB_ID = 0x029
+
+
+def _fb(k: int) -> can.Message:
+    data = encode_encoder_feedback(EncoderFeedback(k % 16, 0, 1000 + k, 2000 + k))
+    return can.Message(arbitration_id=FB_ID, data=data, is_extended_id=False)
+
+
+@pytest.fixture
+def pair(virtual_channel: str) -> Iterator[tuple[can.BusABC, can.BusABC]]:
+    a = can.Bus(interface="virtual", channel=virtual_channel)
+    b = can.Bus(interface="virtual", channel=virtual_channel)
+    try:
+        yield a, b
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def _drain(bus: can.BusABC, timeout: float = 0.05) -> list[can.Message]:
+    out = []
+    while (m := bus.recv(timeout=timeout)) is not None:
+        out.append(m)
+    return out
+
+
+def _send_all(bus: FaultyBus, n: int) -> None:
+    for k in range(n):
+        bus.send(_fb(k))
+
+
+def test_clean_wrapper_is_transparent(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    a, b = pair
+    with FaultyBus(a, owns_inner=False) as fa:
+        _send_all(fa, 20)
+        got = _drain(b)
+    assert [bytes(m.data) for m in got] == [bytes(_fb(k).data) for k in range(20)]
+    assert fa.tx_counts.frames == fa.tx_counts.delivered == 20
+
+
+def _dropped_indices(seed: int, channel: str) -> list[int]:
+    a = can.Bus(interface="virtual", channel=channel)
+    b = can.Bus(interface="virtual", channel=channel)
+    try:
+        with FaultyBus(a, tx=DirectionFaults(drop_p=0.3), seed=seed, owns_inner=False) as fa:
+            _send_all(fa, 200)
+            got = {m.data[2] | m.data[3] << 8 for m in _drain(b)}
+            assert fa.tx_counts.dropped == 200 - len(got)
+        return [k for k in range(200) if 1000 + k not in got]
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_drop_is_seeded_and_reproducible(virtual_channel: str) -> None:
+    first = _dropped_indices(1, virtual_channel)
+    assert first == _dropped_indices(1, virtual_channel + "x")
+    assert first != _dropped_indices(2, virtual_channel + "y")
+    assert 30 <= len(first) <= 90  # 0.3 of 200, well inside binomial bounds
+
+
+def test_burst_drops_a_run_of_frames(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    a, b = pair
+    with FaultyBus(a, tx=DirectionFaults(burst_at_frame=5, burst_frames=7), owns_inner=False) as fa:
+        _send_all(fa, 20)
+        got = [m.data[2] | m.data[3] << 8 for m in _drain(b)]
+    assert got == [1000 + k for k in range(20) if not 5 <= k < 12]
+    assert fa.tx_counts.burst_dropped == 7
+
+
+def test_burst_by_time_is_silence(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    a, b = pair
+    with FaultyBus(a, tx=DirectionFaults(burst_at_frame=0, burst_s=0.05), owns_inner=False) as fa:
+        t_end = time.perf_counter() + 0.08
+        k = 0
+        while time.perf_counter() < t_end:
+            fa.send(_fb(k))
+            k += 1
+            time.sleep(0.002)
+        c = fa.tx_counts
+        assert c.burst_start_s is not None and c.burst_end_s is not None
+        assert c.burst_end_s - c.burst_start_s >= 0.05
+        assert c.burst_dropped + len(_drain(b)) == k
+        assert c.burst_dropped > 0
+
+
+@pytest.mark.parametrize("bits", [1, 2, 3])
+def test_corrupt_data_flips_exactly_n_bits(bits: int) -> None:
+    import random
+
+    rng = random.Random(bits)
+    for _ in range(200):
+        d = rng.randbytes(8)
+        x = corrupt_data(d, rng, bits)
+        assert bin(int.from_bytes(d, "little") ^ int.from_bytes(x, "little")).count("1") == bits
+    assert corrupt_data(b"", rng, 1) == b""
+    assert corrupt_data(d, rng, 0) != d
+
+
+def test_corrupted_copy_then_good_frame_and_receiver_rejects_it(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    a, b = pair
+    with FaultyBus(a, tx=DirectionFaults(corrupt_p=1.0, corrupt_bits=(1, 2)), owns_inner=False) as fa:
+        _send_all(fa, 50)
+        got = _drain(b)
+    assert len(got) == 100 and fa.tx_counts.corrupted == 50
+    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09, 0x01], max_counter_delta=7, suspects=fa.suspects)
+    for m in got:
+        rx.classify(m.arbitration_id, m.data)
+    assert rx.counters.bad_crc == 50 and rx.counters.ok == 50 and rx.applied_bad == 0
+    assert len(fa.suspects) == 50
+
+
+def test_tracking_counts_a_suspect_that_was_accepted() -> None:
+    """The accounting can fail: a 'suspect' that passes every check is counted."""
+    good = _fb(0)
+    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09], max_counter_delta=7, suspects={(FB_ID, bytes(good.data))})
+    assert rx.classify(FB_ID, good.data).accepted
+    assert rx.applied_bad == 1
+
+
+def test_duplicate_is_rejected_as_a_repeat(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    a, b = pair
+    with FaultyBus(a, tx=DirectionFaults(duplicate_p=1.0), owns_inner=False) as fa:
+        _send_all(fa, 10)
+        got = _drain(b)
+    assert len(got) == 20 and fa.tx_counts.duplicated == 10
+    rx = E2EReceiver.for_controller()
+    for m in got:
+        rx.classify(m.arbitration_id, m.data)
+    assert rx.counters.ok == 10 and rx.counters.counter_repeat == 10
+
+
+def test_reorder_delivers_stale_frame_after_the_next(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    a, b = pair
+    with FaultyBus(a, tx=DirectionFaults(reorder_p=1.0), owns_inner=False) as fa:
+        _send_all(fa, 4)
+        got = [m.data[1] & 0xF for m in _drain(b)]
+    assert got == [1, 0, 3, 2]  # each held frame follows the next one
+    assert fa.tx_counts.reordered == 2 and len(fa.suspects) == 2
+    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09], max_counter_delta=7, suspects=fa.suspects)
+    for k in got:
+        rx.classify(FB_ID, _fb(k).data)
+    # 1 OK, 0 stale (delta 15: jump), 3 skip (2 lost as far as it knows), 2 stale (jump)
+    assert rx.counters.counter_jump == 2 and rx.counters.counter_skip == 1 and rx.applied_bad == 0
+
+
+def test_delay_holds_frames_back_in_order(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    a, b = pair
+    with FaultyBus(a, tx=DirectionFaults(delay_s=0.03, jitter_s=0.01), owns_inner=False) as fa:
+        _send_all(fa, 5)
+        assert b.recv(timeout=0.0) is None  # nothing yet
+        fa.recv(timeout=0.06)  # the wrapper releases delayed frames from inside its own calls
+        got = [m.data[1] & 0xF for m in _drain(b)]
+    assert got == [0, 1, 2, 3, 4] and fa.tx_counts.delayed == 5
+
+
+def test_rx_side_faults_apply_to_received_frames(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    a, b = pair
+    with FaultyBus(b, rx=DirectionFaults(drop_p=1.0, only_ids=frozenset({FB_ID})), owns_inner=False) as fb:
+        a.send(_fb(0))
+        a.send(can.Message(arbitration_id=0x021, data=bytes(8), is_extended_id=False))
+        got = []
+        while (m := fb.recv(timeout=0.05)) is not None:
+            got.append(m.arbitration_id)
+    assert got == [0x021] and fb.rx_counts.dropped == 1 and fb.rx_counts.frames == 1
+
+
+def test_send_failure_raises_enobufs(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    a, b = pair
+    with FaultyBus(a, tx=DirectionFaults(send_fail_p=1.0), owns_inner=False) as fa:
+        with pytest.raises(can.CanOperationError) as ei:
+            fa.send(_fb(0))
+        assert ei.value.error_code == errno.ENOBUFS
+        assert fa.tx_counts.send_failures == 1 and b.recv(timeout=0.02) is None
+
+
+def test_babble_is_foreign_and_filters_drop_it(virtual_channel: str) -> None:
+    a = can.Bus(interface="virtual", channel=virtual_channel)
+    plain = can.Bus(interface="virtual", channel=virtual_channel)
+    filtered = can.Bus(interface="virtual", channel=virtual_channel,
+                       can_filters=[{"can_id": FB_ID, "can_mask": 0x7FF, "extended": False}])
+    try:
+        with FaultyBus(a, tx=DirectionFaults(babble_hz=2000.0), owns_inner=False) as fa:
+            t_end = time.perf_counter() + 0.05
+            while time.perf_counter() < t_end:
+                fa.recv(timeout=0.005)
+            fa.send(_fb(0))
+            n = fa.tx_counts.babbled
+            seen = _drain(plain, 0.02)
+            assert n >= 50 and len(seen) == n + 1
+            assert all(m.is_extended_id or (m.arbitration_id >> 5) != 1 for m in seen if m.arbitration_id != FB_ID)
+            assert [m.arbitration_id for m in _drain(filtered, 0.02)] == [FB_ID]
+    finally:
+        for bus in (a, plain, filtered):
+            bus.shutdown()
+
+
+def test_sever_cuts_the_node_off(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    a, b = pair
+    with FaultyBus(a, owns_inner=False) as fa:
+        fa.sever()
+        fa.send(_fb(0))
+        b.send(_fb(1))
+        assert fa.recv(timeout=0.02) is None and b.recv(timeout=0.02) is None
+        assert fa.tx_counts.severed == 1 and fa.rx_counts.severed == 1
+        fa.heal()
+        fa.send(_fb(2))
+        assert b.recv(timeout=0.05) is not None
+
+
+@pytest.mark.parametrize("field,value", [
+    ("drop_p", 1.5), ("drop_p", float("nan")), ("delay_s", -1.0), ("jitter_s", float("inf")),
+    ("corrupt_bits", (5,)), ("corrupt_bits", ()), ("burst_frames", -1), ("babble_hz", "fast"),
+])
+def test_bad_recipes_name_the_field(field: str, value: object, pair: tuple[can.BusABC, can.BusABC]) -> None:
+    with pytest.raises(ConfigError) as ei:
+        FaultyBus(pair[0], tx=DirectionFaults(**{field: value}), owns_inner=False)  # type: ignore[arg-type]
+    assert ei.value.field == f"faults.tx.{field}"
+    with pytest.raises(ConfigError):
+        FaultyBus(pair[0], rx=DirectionFaults(send_fail_p=0.1), owns_inner=False)

@@ -1,0 +1,114 @@
+"""The fault matrix on the real nodes over a real virtual bus.
+
+Lockstep cases are deterministic: their bounds are asserted in full (including the
+step-for-step match with the in-process reference). Realtime cases are asserted on
+what does not depend on the host's scheduling (who did what, in which order, counts);
+their wall-clock figures are printed, not asserted (tests/ rule: no timing assertions).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hil.faults.matrix import CASES, MatrixConfig, _Ctx, fault_scenario, run_matrix
+from sim.errors import ConfigError
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _ctx() -> _Ctx:
+    return _Ctx(cfg=MatrixConfig(bus="virtual", quick=True), kind="virtual", scenario=fault_scenario(),
+                nominal_rms_m=1e-4, inprocess_rms_m=1e-4)
+
+
+@pytest.mark.parametrize("name", ["duplicate_20pct", "bitflip_1_2bit", "babble_foreign_ids", "babble_no_filters"])
+def test_lockstep_cases_hold_their_bounds(name: str) -> None:
+    r = CASES[name](_ctx())
+    print(name, r.as_dict())
+    assert r.checks and all(r.checks.values()), r.checks
+    assert r.applied_bad == 0 and r.injected > 0
+
+
+def test_bitflips_every_copy_caught_none_applied() -> None:
+    r = CASES["bitflip_1_2bit"](_ctx())
+    assert r.injected >= 2000  # two per step, 1000 quick steps
+    assert r.figures["rx_bad_crc"] == r.detected >= r.injected - 4
+    assert r.figures["first_mismatch_step"] is None
+
+
+def test_random_corruption_is_reported_not_hidden() -> None:
+    r = CASES["random_corruption"](_ctx())
+    f = r.figures
+    assert f["crc_missed"] == r.injected - f["rx_bad_crc"]
+    assert f["caught_by_counter_after_crc"] + r.applied_bad == f["crc_missed"]
+    assert r.checks["crc_miss_rate_as_designed"]
+    # anything applied shows as a departure from the reference run
+    assert (r.applied_bad == 0) or f["matches_inprocess"] is False
+
+
+def test_command_stop_trips_the_watchdog_and_needs_an_explicit_enable() -> None:
+    r = CASES["commands_stop_300ms"](_ctx())
+    print(r.as_dict())
+    for k in ("watchdog_fault", "zero_volts_while_no_command", "reenabled_explicitly", "completed"):
+        assert r.checks[k], k
+    assert r.figures["cmd_age_at_fault_ms"] >= 50  # never before its timeout
+
+
+def test_feedback_outage_holds_then_stops_safely() -> None:
+    r = CASES["feedback_outage_100ms"](_ctx())
+    print(r.as_dict())
+    assert r.checks["held_then_safe_stop"] and r.checks["completed"]
+    assert r.checks["drive_watchdog_not_tripped_in_outage"]
+    assert r.injected > 0 and r.detected > 0
+
+
+def test_plant_restart_is_detected_and_resumes_only_after_enable() -> None:
+    r = CASES["plant_restart"](_ctx())
+    print(r.as_dict())
+    for k in ("restart_detected", "runs_only_after_enable", "new_drive_applied_commands", "completed"):
+        assert r.checks[k], k
+
+
+def test_controller_restart_clears_the_fault_then_enables() -> None:
+    r = CASES["controller_restart"](_ctx())
+    print(r.as_dict())
+    for k in ("watchdog_fault", "zero_volts_while_no_command", "cleared_then_enabled", "runs_only_after_enable",
+              "new_controller_completed"):
+        assert r.checks[k], k
+
+
+def test_send_failures_are_all_counted() -> None:
+    r = CASES["send_failures_enobufs"](_ctx())
+    assert r.checks["all_counted"] and r.checks["completed"] and r.injected > 0
+
+
+def test_unknown_case_is_a_config_error() -> None:
+    with pytest.raises(ConfigError):
+        run_matrix(MatrixConfig(bus="virtual", only=("nope",)))
+
+
+def test_cli_json_has_the_promised_fields(tmp_path: Path) -> None:
+    p = subprocess.run(
+        [sys.executable, "-m", "hil.cli.main", "faults", "--bus", "virtual", "--quick", "--json",
+         "--only", "duplicate_20pct", "--only", "babble_foreign_ids", "--out", str(tmp_path)],
+        cwd=REPO, capture_output=True, text=True, timeout=300,
+    )
+    assert p.returncode in (0, 1), p.stderr
+    rep = json.loads(p.stdout)
+    assert isinstance(rep["all_passed"], bool) and len(rep["faults"]) == 2
+    for f in rep["faults"]:
+        assert {"name", "injected", "detected", "applied_bad", "passed", "reaction_time_ms", "tracking_rms_mm"} <= set(f)
+    assert rep["all_passed"] == all(f["passed"] for f in rep["faults"])
+    assert p.returncode == (0 if rep["all_passed"] else 1)
+    assert (tmp_path / "faults.md").read_text().startswith("# ddmr faults")
+
+
+def test_cli_bad_case_name_exits_2_without_traceback(tmp_path: Path) -> None:
+    p = subprocess.run([sys.executable, "-m", "hil.cli.main", "faults", "--only", "nope", "--out", str(tmp_path)],
+                       cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "--only" in p.stderr and "'nope'" in p.stderr
