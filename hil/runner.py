@@ -33,7 +33,7 @@ from typing import Any
 import can
 import numpy as np
 
-from hil.bus import open_bus, resolve_bus_kind
+from hil.bus import node_filters, open_bus, resolve_bus_kind
 from hil.controller_node import (
     CONTROLLER_COLUMNS,
     CONTROLLER_KINDS,
@@ -436,7 +436,10 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     t_wall = time.perf_counter()
     try:
         if out_dir is not None:
-            sniffer, _ = open_bus(kind, cfg.channel, virtual_channel=vchannel)
+            # the log is the run's node (both directions, every cmd id, so injected frames
+            # show), kernel-filtered: foreign traffic (another robot, a flood) neither costs
+            # this process CPU nor turns frames_not_logged into a meaningless difference
+            sniffer, _ = open_bus(kind, cfg.channel, virtual_channel=vchannel, can_filters=node_filters())
             recorder = BusRecorder(out_dir / LOG_NAME, log_channel=log_channel)
             paths["log"] = recorder.path
             notifier = can.Notifier(sniffer, [recorder], timeout=0.05)
