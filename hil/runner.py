@@ -354,8 +354,13 @@ def _run_processes(
                 p.wait()
         for f in logs:
             f.close()
-    stopped = stop.is_set() and (out_dir / "controller_stats.json").is_file()
-    if ctrl_p.returncode != 0 and not stopped:  # a stopped run exits 1: incomplete, not failed
+    if stop.is_set() and not all((out_dir / f"{r}_stats.json").is_file() for r in ("plant", "controller")):
+        # stopped before a node got going (it died of the signal): an empty, incomplete run
+        return NodeRecords(
+            plant={c: np.zeros(0) for c in PLANT_COLUMNS}, controller={c: np.zeros(0) for c in CONTROLLER_COLUMNS},
+            plant_stats={}, controller_stats={"steps": 0, "end_reason": "stopped"},
+        )
+    if ctrl_p.returncode != 0 and not stop.is_set():  # a stopped run exits 1: incomplete, not failed
         err = (out_dir / "controller.stderr.log").read_text(encoding="utf-8", errors="replace").strip()
         raise NodeProcessError(f"controller process exited with {ctrl_p.returncode}: {err[-2000:]}")
 
@@ -512,12 +517,13 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
         end_reason=cs.get("end_reason", ""),
     )
     reference: SimResult | None = None
-    if cfg.inprocess_reference:
-        ref = run_inprocess(scenario, cfg.controller, n_steps)
-        reference = to_sim_result(scenario, cfg.controller, ref, n_steps, 0.0)
+    n_ref = min(n_steps, steps)  # a stopped run is compared over the steps it made
+    if cfg.inprocess_reference and n_ref > 0:
+        ref = run_inprocess(scenario, cfg.controller, n_ref)
+        reference = to_sim_result(scenario, cfg.controller, ref, n_ref, 0.0)
         summary["inprocess_rms_position_error_m"] = compute_metrics(reference).rms_position_error_m
         if cfg.mode == "lockstep":
-            same, first = compare_sequences(rec, ref, n_steps)
+            same, first = compare_sequences(rec, ref, n_ref)
             summary["matches_inprocess"] = same and steps == n_steps
             summary["first_mismatch_step"] = first
     summary["complete"] = steps == n_steps and summary["end_reason"] == "completed"

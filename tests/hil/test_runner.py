@@ -9,6 +9,7 @@ import json
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -95,13 +96,24 @@ class TestRunnerVirtual:
 
     def test_stopped_run_writes_an_incomplete_summary(self, tmp_path: Path) -> None:
         stop = threading.Event()
-        timer = threading.Timer(1.0, stop.set)
-        timer.start()
+        done = threading.Event()
+
+        def stop_once_running() -> None:  # the controller's streamed record shows progress
+            csv = tmp_path / "controller.csv"
+            while not done.is_set():
+                if csv.is_file() and len(csv.read_text().splitlines()) > 1:
+                    stop.set()
+                    return
+                time.sleep(0.05)
+
+        watcher = threading.Thread(target=stop_once_running, daemon=True)
+        watcher.start()
         try:
-            cfg = HilRunConfig(bus=self.bus, out_dir=tmp_path, mode="realtime", duration_s=60.0)
+            cfg = HilRunConfig(bus=self.bus, out_dir=tmp_path, mode="realtime", duration_s=120.0)
             s = run_hil(cfg, stop=stop).summary
         finally:
-            timer.cancel()
+            done.set()
+            watcher.join(timeout=5)
         on_disk = json.loads((tmp_path / "summary.json").read_text())
         assert on_disk["complete"] is False and s["end_reason"] == "stopped"
         assert 0 < on_disk["steps"] < on_disk["steps_planned"]
