@@ -222,11 +222,14 @@ def test_candump_capture_of_a_lockstep_run_decodes_and_matches_the_run_log(tmp_p
     capture = tmp_path / "candump.log"
     out = tmp_path / "run"
     with candump(capture):
-        res = run_hil(HilRunConfig(scenario="paper-a", bus="socketcan", mode="lockstep", duration_s=LOCKSTEP_S, out_dir=out))
+        # no in-process reference: what is compared here is the capture with the run's own files
+        res = run_hil(HilRunConfig(
+            scenario="paper-a", bus="socketcan", mode="lockstep", duration_s=LOCKSTEP_S, out_dir=out,
+            inprocess_reference=False,
+        ))
     s = res.summary
     n = round(LOCKSTEP_S * 1000)
     assert s["bus"] == "socketcan" and s["complete"] is True and s["steps"] == n
-    assert s["matches_inprocess"] is True
 
     captured = strip_probes(parse_candump(capture.read_text()))
     run_log = (out / "bus.log").read_text()
@@ -239,15 +242,17 @@ def test_candump_capture_of_a_lockstep_run_decodes_and_matches_the_run_log(tmp_p
     # decode candump's own lines, not a rewrite of them: strip only the probe lines
     raw_lines = [ln for ln in capture.read_text().splitlines() if not ln.split()[2].startswith(f"{MARKER_ID:03X}#")]
     assert len(raw_lines) == len(captured)
-    decoded = cantools_decode("\n".join(raw_lines) + "\n")
-    assert len(decoded) == len(captured)
+    # one cantools process for both files (its start-up costs seconds under emulation)
+    both = cantools_decode("\n".join(raw_lines) + "\n" + run_log)
+    assert len(both) == len(captured) + len(logged)
+    decoded, decoded_log = both[: len(captured)], both[len(captured) :]
     names = {m.name for m in cantools.database.load_file(str(DBC_PATH)).messages}  # type: ignore[union-attr]
     for line in decoded:
         assert " :: " in line, line
         assert line.split(" :: ", 1)[1].split("(", 1)[0] in names, line  # no "Unknown frame id", no "Wrong data size"
 
     volts_capture = decoded_volts(decoded)
-    volts_log = decoded_volts(cantools_decode(run_log))
+    volts_log = decoded_volts(decoded_log)
     assert len(volts_capture) == n and volts_capture == volts_log
     with np.load(out / "trajectory.npz") as traj:
         sent = np.column_stack([traj["u_r_v"], traj["u_l_v"]])
@@ -362,7 +367,10 @@ def sample_flood(seconds: float) -> int:
 
 def test_cangen_flood_of_foreign_ids_during_a_realtime_run(tmp_path: Path) -> None:
     n = round(REALTIME_S * 200)
-    cfg = HilRunConfig(scenario=str(VM_SCENARIO), bus="socketcan", mode="realtime", duration_s=REALTIME_S, out_dir=tmp_path)
+    cfg = HilRunConfig(
+        scenario=str(VM_SCENARIO), bus="socketcan", mode="realtime", duration_s=REALTIME_S, out_dir=tmp_path,
+        inprocess_reference=False,  # tracking is not what this test is about
+    )
     watcher, _ = open_bus("socketcan", CHANNEL, can_filters=[{"can_id": ID_CMD, "can_mask": 0x7FF, "extended": False}])
     flood: subprocess.Popen[bytes] | None = None
     try:
