@@ -212,6 +212,8 @@ def _cmd_controller(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     dflt = NodeTimeouts.for_mode(args.mode, inner_hz=sc.rates.inner_hz)
     dur = sc.duration_s if args.duration is None else args.duration
+    if not dur <= 3600.0:  # round(1e308 * inner_hz) would overflow
+        raise ConfigError("--duration", dur, "a number of seconds in (0, 3600]")
     cfg = ControllerNodeConfig(
         mode=args.mode, n_steps=max(1, round(dur * sc.rates.inner_hz)),
         feedback_timeout_s=args.feedback_timeout if args.feedback_timeout is not None else dflt.feedback_timeout_s,
