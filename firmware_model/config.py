@@ -190,6 +190,8 @@ def quantize_config(p: FloatParams) -> FixedConfig:
     smc_delta_q24 = q_from_float("smc_delta", p.smc_delta, qf.FRAC_VEL, lo=1e-4, hi=10.0)
     eso_dinv = math.ldexp(eso_delta_q24, -qf.FRAC_VEL) ** (p.eso_sigma - 1.0)
     smc_dinv = math.ldexp(smc_delta_q24, -qf.FRAC_VEL) ** (p.smc_sigma - 1.0)
+    if not math.isfinite(p.alpha_rad):  # % 1.0 of inf is NaN: would fail in floor() unnamed
+        raise _reject("alpha_rad", p.alpha_rad, "a finite angle [rad]")
     alpha_turn = (p.alpha_rad / (2.0 * math.pi)) % 1.0
     return FixedConfig(
         inner_per_outer=p.inner_hz // p.outer_hz,

@@ -11,10 +11,14 @@ from hil.protocol.busload import busload_table
 from hil.protocol.codec import DEFAULT_NODE_ID
 from hil.protocol.export import export
 from hil.protocol.params import ProtocolParams
+from sim.errors import ConfigError
 
 
 def _export(args: argparse.Namespace) -> int:
-    paths = export(Path(args.out), node_id=args.node_id)
+    try:
+        paths = export(Path(args.out), node_id=args.node_id)
+    except OSError as exc:
+        raise ConfigError("--out", args.out, f"a writable directory ({exc.strerror})") from None
     for p in paths:
         print(p)
     return 0

@@ -8,6 +8,7 @@ kernel); `run` returns the command's status, 124 when the timeout killed it, 125
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -129,8 +130,8 @@ def _run(args: argparse.Namespace) -> int:
 
     cmd = command_from_args(args.cmd)
     timeout_s = DEFAULT_TIMEOUT_S if args.timeout is None else args.timeout
-    if not timeout_s > 0:
-        raise ConfigError("--timeout", args.timeout, "seconds > 0")
+    if not (math.isfinite(timeout_s) and timeout_s > 0):
+        raise ConfigError("--timeout", args.timeout, "a finite number of seconds > 0")
     channels = tuple(check_channel(c) for c in (args.channel or DEFAULT_CHANNELS))
     extra_env = parse_env_options(args.env)
     try:
