@@ -154,14 +154,11 @@ def _dataclass_section(cls: type, tbl: object, where: str) -> Any:
     kwargs: dict[str, Any] = {}
     for key, v in t.items():
         default = names[key].default
-        if isinstance(default, int) and not isinstance(default, bool):
-            if isinstance(v, bool) or not isinstance(v, int):
-                raise ConfigError(f"{where}.{key}", v, "an integer")
-        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ConfigError(f"{where}.{key}", v, _NUM)
-        else:
+        if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
             v = float(v)
         kwargs[key] = v
+    # validate() checks every field's type, finiteness and range, and its message names
+    # the allowed range (wrong types and NaN/inf included), so nothing is rejected here.
     obj = cls(**kwargs)
     obj.validate(where)
     return obj
