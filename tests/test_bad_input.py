@@ -133,18 +133,16 @@ FLOAT_DURATION_CMDS = [
     ["sweep", "--n", "2"],
     ["study", "rates", "--out", "st"],
 ]
-DURATION_CASES: list[Case] = [
-    (cmd + [f"--duration={text}"], ("--duration", shown, "seconds in [0.01, 3600]"))  # = form: argparse reads -inf as a flag
-    for cmd in FLOAT_DURATION_CMDS
-    for text, shown in (("-1", "-1.0"), ("0", "0.0"), ("nan", "nan"), ("inf", "inf"), ("-inf", "-inf"), ("1e308", "1e+308"))
-] + [
-    (cmd + ["--duration", "abc"], ("--duration", "'abc'", "float")) for cmd in FLOAT_DURATION_CMDS
-] + [
-    # hil run/controller parse --duration as a positive finite number in argparse
-    (["hil", sub, f"--duration={text}"], ("--duration", f"'{text}'", "a positive finite number"))
-    for sub in ("run", "controller")
-    for text in ("-1", "0", "nan", "inf", "-inf")
-] + [
+DURATION_CASES: list[Case] = []
+for _cmd in FLOAT_DURATION_CMDS:
+    for _text, _shown in (("-1", "-1.0"), ("0", "0.0"), ("nan", "nan"), ("inf", "inf"), ("-inf", "-inf"), ("1e308", "1e+308")):
+        # the --flag=value form: argparse would read a bare "-inf" as an option
+        DURATION_CASES.append(([*_cmd, f"--duration={_text}"], ("--duration", _shown, "seconds in [0.01, 3600]")))
+    DURATION_CASES.append(([*_cmd, "--duration", "abc"], ("--duration", "'abc'", "float")))
+for _sub in ("run", "controller"):  # hil run/controller: argparse's positive finite number
+    for _text in ("-1", "0", "nan", "inf", "-inf"):
+        DURATION_CASES.append((["hil", _sub, f"--duration={_text}"], ("--duration", f"'{_text}'", "a positive finite number")))
+DURATION_CASES += [
     (["hil", "run", "--duration", "1e308"], ("duration", "1e+308", "[0.001, 3600]")),
     (["hil", "controller", "--duration", "1e308"], ("--duration", "1e+308", "(0, 3600]")),
     (["hil", "run", "--duration", "abc"], ("--duration", "'abc'", "not a number")),
@@ -340,7 +338,7 @@ PAPER_FP: FloatParams = float_params(load_scenario("paper-a"))
 )
 def test_quantizer_rejects_unfit_values_naming_them(name: str, value: float, path: str, allowed_text: str) -> None:
     with pytest.raises(FixedConfigError) as ei:
-        quantize_config(dataclasses.replace(PAPER_FP, **{name: value}))
+        quantize_config(dataclasses.replace(PAPER_FP, **{name: value}))  # type: ignore[arg-type]
     err = ei.value
     assert err.field == path
     msg = str(err)
