@@ -75,13 +75,26 @@ _LINE = re.compile(r"^\((\d+\.\d+)\)\s+(\S+)\s+([0-9A-Fa-f]{3,8})#([0-9A-Fa-f]*)
 _VOLTS = re.compile(r"u_r: (-?[0-9.]+) V, u_l: (-?[0-9.]+) V")
 
 
-def parse_candump(text: str) -> list[tuple[int, bytes]]:
-    """(arbitration id, data) of every line of a candump -L / python-can .log file."""
+def parse_candump_timed(text: str) -> list[tuple[float, int, bytes]]:
+    """(kernel timestamp [s], arbitration id, data) of every line of a candump -L /
+    python-can .log file."""
     out = []
     for line in text.splitlines():
         m = _LINE.match(line)
         assert m is not None, f"not a candump -L line: {line!r}"
-        out.append((int(m.group(3), 16), bytes.fromhex(m.group(4))))
+        out.append((float(m.group(1)), int(m.group(3), 16), bytes.fromhex(m.group(4))))
+    return out
+
+
+def parse_candump(text: str) -> list[tuple[int, bytes]]:
+    """(arbitration id, data) of every line of a candump -L / python-can .log file."""
+    return [(fid, data) for _, fid, data in parse_candump_timed(text)]
+
+
+def by_id(frames: list[tuple[float, int, bytes]]) -> dict[int, list[tuple[float, bytes]]]:
+    out: dict[int, list[tuple[float, bytes]]] = {}
+    for t, fid, data in frames:
+        out.setdefault(fid, []).append((t, data))
     return out
 
 
@@ -129,12 +142,12 @@ def candump(path: Path) -> Iterator[None]:
                 proc.stderr.close()
 
 
-def strip_probes(frames: list[tuple[int, bytes]]) -> list[tuple[int, bytes]]:
+def strip_probes(frames: list[tuple[float, int, bytes]]) -> list[tuple[float, int, bytes]]:
     """Drop the readiness probes, checking they all came before the run's first frame."""
     n = 0
-    while n < len(frames) and frames[n] == (MARKER_ID, b"ddmr-rdy"):
+    while n < len(frames) and frames[n][1:] == (MARKER_ID, b"ddmr-rdy"):
         n += 1
-    assert n >= 1 and (MARKER_ID, b"ddmr-rdy") not in frames[n:]
+    assert n >= 1 and all(f[1] != MARKER_ID for f in frames[n:])
     return frames[n:]
 
 
@@ -221,6 +234,7 @@ def generous_lockstep_timeouts() -> NodeTimeouts:
 def test_candump_capture_of_a_lockstep_run_decodes_and_matches_the_run_log(tmp_path: Path) -> None:
     capture = tmp_path / "candump.log"
     out = tmp_path / "run"
+    t0 = time.perf_counter()
     with candump(capture):
         # no in-process reference: what is compared here is the capture with the run's own files
         res = run_hil(HilRunConfig(
@@ -231,19 +245,30 @@ def test_candump_capture_of_a_lockstep_run_decodes_and_matches_the_run_log(tmp_p
     n = round(LOCKSTEP_S * 1000)
     assert s["bus"] == "socketcan" and s["complete"] is True and s["steps"] == n
 
-    captured = strip_probes(parse_candump(capture.read_text()))
+    captured = strip_probes(parse_candump_timed(capture.read_text()))
     run_log = (out / "bus.log").read_text()
-    logged = parse_candump(run_log)
-    # candump saw exactly what the runner's own sniffer saw, in the same order
+    logged = parse_candump_timed(run_log)
+    # candump saw exactly what the runner's own sniffer saw: the same frames, per ID in the
+    # same order, each with the same kernel receive timestamp (printed to 1 us by both).
+    # Not one global order: SocketCAN delivers a frame to its receivers one after another,
+    # so a node can answer before a later receiver got the frame it answered (seen here:
+    # command k before feedback k in one of the two files, 2 ms apart under TCG).
     assert len(captured) == s["frames_logged"] == s["frames_sent"]
-    assert captured == logged
-    assert sum(1 for fid, _ in captured if fid == ID_CMD) == n
+    cap_ids, log_ids = by_id(captured), by_id(logged)
+    assert sorted(cap_ids) == sorted(log_ids)
+    for fid in cap_ids:
+        assert [d for _, d in cap_ids[fid]] == [d for _, d in log_ids[fid]], hex(fid)
+        dt = np.array([t for t, _ in cap_ids[fid]]) - np.array([t for t, _ in log_ids[fid]])
+        assert np.max(np.abs(dt)) <= 2e-6, (hex(fid), dt)
+    assert len(cap_ids[ID_CMD]) == n
 
     # decode candump's own lines, not a rewrite of them: strip only the probe lines
     raw_lines = [ln for ln in capture.read_text().splitlines() if not ln.split()[2].startswith(f"{MARKER_ID:03X}#")]
     assert len(raw_lines) == len(captured)
     # one cantools process for both files (its start-up costs seconds under emulation)
+    t1 = time.perf_counter()
     both = cantools_decode("\n".join(raw_lines) + "\n" + run_log)
+    t_decode = time.perf_counter() - t1
     assert len(both) == len(captured) + len(logged)
     decoded, decoded_log = both[: len(captured)], both[len(captured) :]
     names = {m.name for m in cantools.database.load_file(str(DBC_PATH)).messages}  # type: ignore[union-attr]
@@ -257,7 +282,10 @@ def test_candump_capture_of_a_lockstep_run_decodes_and_matches_the_run_log(tmp_p
     with np.load(out / "trajectory.npz") as traj:
         sent = np.column_stack([traj["u_r_v"], traj["u_l_v"]])
     assert np.allclose(np.asarray(volts_capture), sent, rtol=0.0, atol=5e-7)
-    print(f"\ncandump captured {len(captured)} frames of a {n}-step lockstep run; all decode; voltages match")
+    print(
+        f"\ncandump captured {len(captured)} frames of a {n}-step lockstep run; all decode; voltages match "
+        f"(candump + run {t1 - t0:.1f} s, run wall {s['wall_time_s']:.1f} s, cantools decode {t_decode:.1f} s)"
+    )
 
 
 # --- cansend: bad CRC, wrong DLC, repeated counter --------------------------------------
@@ -352,10 +380,13 @@ def _proc_can_tx_frames() -> int | None:
 
 
 def sample_flood(seconds: float) -> int:
-    """Frames of FLOOD_ID a fresh raw socket (filtered to that ID) receives in `seconds`."""
+    """Frames of FLOOD_ID a fresh raw socket (filtered to that ID) receives in `seconds`
+    from the first one on (cangen takes a while to start under emulation)."""
     with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as s:
         s.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, struct.pack("=II", FLOOD_ID, 0x7FF | socket.CAN_EFF_FLAG))
         s.bind((CHANNEL,))
+        if not select.select([s], [], [], WAIT_S)[0]:
+            return 0
         n = 0
         t_end = time.monotonic() + seconds
         while (left := t_end - time.monotonic()) > 0:
