@@ -336,9 +336,11 @@ def _run_processes(
     ctrl_p: subprocess.Popen[bytes] | None = None
     try:
         ctrl_p = subprocess.Popen(ctrl_cmd, stdout=subprocess.DEVNULL, stderr=logs[1], env=env)
+        interrupted = False
         while ctrl_p.poll() is None:
-            if stop.is_set():
-                ctrl_p.send_signal(signal.SIGINT)
+            if stop.is_set() and not interrupted:
+                ctrl_p.send_signal(signal.SIGINT)  # once: it ends the run and writes its stats
+                interrupted = True
             time.sleep(0.2)
             if progress is not None:  # one command + one feedback per step on the bus
                 progress(min(frames_seen() / (2.0 * n_steps), 0.999))

@@ -184,13 +184,14 @@ def _cmd_plant(args: argparse.Namespace) -> int:
         node = PlantNode(sc, bus, replace(cfg, record=False), sink=sink)
         if timer is not None:
             timer.start()
-        with _stop_on_signals(stop):
+        with _stop_on_signals(stop):  # also while the outputs are written
             stats = node.run(stop)
+            bus.shutdown()
+            _write_node_outputs(args, sink, stats.as_dict())
     finally:
         if timer is not None:
             timer.cancel()
         bus.shutdown()
-    _write_node_outputs(args, sink, stats.as_dict())
     print(
         f"ddmr hil plant: {stats.samples} samples, {stats.commands_applied} commands applied, "
         f"rx {stats.rx}, watchdog trips {stats.watchdog_trips}, final state {stats.final_state}",
@@ -227,11 +228,12 @@ def _cmd_controller(args: argparse.Namespace) -> int:
     bus = _open_node_bus(args, "controller")
     try:
         node = ControllerNode(sc, bus, ctrl, replace(cfg, record=False), sink=sink)
-        with _stop_on_signals(stop):
+        with _stop_on_signals(stop):  # also while the outputs are written
             stats = node.run(stop)
+            bus.shutdown()
+            _write_node_outputs(args, sink, stats.as_dict())
     finally:
         bus.shutdown()
-    _write_node_outputs(args, sink, stats.as_dict())
     if args.json:
         json.dump(jsonable(stats.as_dict()), sys.stdout, sort_keys=True)
         print()

@@ -109,7 +109,7 @@ class TestRunnerVirtual:
         watcher = threading.Thread(target=stop_once_running, daemon=True)
         watcher.start()
         try:
-            cfg = HilRunConfig(bus=self.bus, out_dir=tmp_path, mode="realtime", duration_s=120.0)
+            cfg = HilRunConfig(bus=self.bus, out_dir=tmp_path, mode="realtime", duration_s=30.0)
             s = run_hil(cfg, stop=stop).summary
         finally:
             done.set()
