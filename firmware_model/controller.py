@@ -42,6 +42,7 @@ from firmware_model.signals import (
     SIG_K3_VR,
     SIG_S,
     SIG_SMC_ACC,
+    SIG_TURNS,
     SIG_V,
     SIG_V_P,
     SIG_VDOT_V,
@@ -438,7 +439,7 @@ class FmController:
             self.x_o += q_mul_rnd(ds, q30_cos(mid), 30)
             self.y_o += q_mul_rnd(ds, q30_sin(mid), 30)
             f = self.th_frac + dth
-            self.turns += f >> 48
+            self.turns = q32_sat(d, SIG_TURNS, self.turns + (f >> 48))  # C int32_t: saturate, never wrap
             self.th_frac = f & MASK48
             self.ds = ds
             self.dth = dth
