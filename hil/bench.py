@@ -91,9 +91,6 @@ class BenchConfig:
                 raise ConfigError(name, v, "seconds in [0.01, 600]")
         if not self.realtime_multipliers or any(m < 1 for m in self.realtime_multipliers):
             raise ConfigError("realtime_multipliers", self.realtime_multipliers, "integers >= 1")
-        from sim.scenario import load_scenario
-
-        load_scenario(self.scenario)  # a bad name is the user's error, not a "missing" section
 
 
 @dataclass(kw_only=True)

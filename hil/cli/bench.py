@@ -30,6 +30,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.repeats is not None:
         changes["repeats"] = args.repeats
     cfg = BenchConfig.quick_config(**changes) if args.quick else BenchConfig(**changes)
+    cfg.validate()
+    from sim.scenario import load_scenario
+
+    load_scenario(args.scenario)  # a typo is the user's error (exit 2), not a "missing" section
     if args.markdown_out is not None and not Path(args.markdown_out).parent.is_dir():
         # fail before minutes of measuring, not after
         raise ConfigError("--markdown-out", args.markdown_out, "a file in an existing directory")
