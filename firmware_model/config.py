@@ -142,7 +142,16 @@ def q_from_float(
             name, shown, f"{label} in [{lo:g}, {allowed_hi:.12g}] (Q{31 - frac}.{frac} and the model's support)"
         )
     q = math.floor(value * (1 << frac) + 0.5)
-    return min(q, _INT32_MAX)
+    q = min(q, _INT32_MAX)
+    # A non-zero value that its format cannot hold to 1 % (e.g. a gain below a few LSB,
+    # which would round to 0) would silently change the controller: reject it too.
+    if value != 0.0 and abs(math.ldexp(q, -frac) - value) > 0.01 * abs(value):
+        shown = value if source is None else source
+        smallest = math.ldexp(50.0, -frac)
+        raise _reject(
+            name, shown, f"{label} = 0 or |{label}| >= {smallest:.3g} (Q{31 - frac}.{frac} holds it to 1 %)"
+        )
+    return q
 
 
 def make_scale(name: str, value: float, *, max_lsh: int = 7, what: str = "", source: object = None) -> Scale:

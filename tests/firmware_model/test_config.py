@@ -67,3 +67,23 @@ def test_rejects_values_outside_their_format(field: str, value: float, path: str
 def test_error_message_names_the_range() -> None:
     with pytest.raises(FixedConfigError, match=r"\[0, 1023\.99999952\] \(Q10\.21"):
         quantize_config(dataclasses.replace(PAPER, k2_per_m2=5000.0))
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "path"),
+    [
+        ("k1_per_s", 1e-12, "gains.kinematic.k1_per_s"),  # rounds to 0 in Q10.21
+        ("h3", 1e-7, "gains.smc.h3"),
+        ("d_m", 1e-11, "load.d_m"),
+    ],
+)
+def test_rejects_values_too_small_for_their_format(field: str, value: float, path: str) -> None:
+    """A non-zero parameter that its format would round to (nearly) zero is an error, not a silent 0."""
+    with pytest.raises(FixedConfigError) as ei:
+        quantize_config(dataclasses.replace(PAPER, **{field: value}))
+    assert ei.value.field == path and "holds it to 1 %" in str(ei.value)
+
+
+def test_zero_stays_representable() -> None:
+    c = quantize_config(dataclasses.replace(PAPER, d_m=0.0, h3=0.0))
+    assert c.d_q30 == 0 and c.h3_q20 == 0
