@@ -192,6 +192,8 @@ def quantize_config(p: FloatParams) -> FixedConfig:
     for name, v in (("b0_v", p.b0_v), ("b0_w", p.b0_w)):
         if not math.isfinite(v) or v <= 0:
             raise _reject(name, v, "> 0")
+        # 1/b0 is the tighter bound on b0 (Q7.24): report it before b0's own resolution.
+        q_from_float(name, 1.0 / v, qf.FRAC_B0, lo=0.0, hi=1e9, what=f"1/{name}", source=v)
     # delta^(sigma-1) from the *quantised* delta, so both fal branches meet exactly at the
     # threshold the integer code compares against (continuity to the LSB); the threshold
     # itself moves by <= 2^-25 from the float's delta.
