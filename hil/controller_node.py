@@ -9,6 +9,21 @@ knows only the protocol: the same node drives the plant emulator or a real board
   the first EncoderFeedback after the drive reports RUNNING is the controller's tick 0.
 - Every received frame goes through the E2E receiver; rejected frames (bad CRC, wrong
   DLC, foreign ID, repeated or stale counter) are counted and never used.
+- Plausibility (above E2E): an accepted EncoderFeedback whose wrap-safe count change on
+  either wheel exceeds `max_counts_per_period` x the drive periods elapsed is a corruption
+  that got past CRC-8 (the wheels cannot turn that fast): it is rejected, counted
+  (`implausible`, `implausible_feedback`) and treated exactly like a lost feedback (no
+  step; the next good frame's counter gap re-runs the missed ticks). The bound is the
+  no-load wheel speed at full supply, omega_max = supply_v M1 / M2 (the motor's torque
+  M1 u - M2 omega is zero there), times `plausibility_margin` (2): 2 x 24 x 0.64 / 0.96 =
+  32 rad/s -> 32 x 65536 / (2 pi) x 1 ms = 333.8 counts per period at the defaults (real
+  wheel speeds on the shipped scenarios stay below ~5 rad/s, ~50 counts per period).
+- Outages longer than the 4-bit counter: realtime, when the drive stayed RUNNING, the
+  elapsed drive periods are the counter gap (exact modulo 16) plus the multiple of 16
+  nearest to the time the node itself watched the outage (timeout checks, each interval
+  capped at 2 x `feedback_timeout_s`, so a host stall of this process, which stalls the
+  emulator's clock too, is not counted). A real drive's clock does not pause; the
+  emulator's does when the host stalls it, and then only while this node stalls as well.
 - Missing feedback: no fresh EncoderFeedback within `feedback_timeout_s` counts a
   timeout and HOLDs (re-sends the last voltages, which keeps the drive's watchdog fed);
   once the feedback has been missing for `safe_stop_after_s` it commands 0 V
@@ -21,6 +36,7 @@ knows only the protocol: the same node drives the plant emulator or a real board
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -69,6 +85,20 @@ CONTROLLER_COLUMNS: tuple[str, ...] = (
 )
 
 
+def max_feedback_counts_per_period(scenario: Scenario, margin: float | None) -> float | None:
+    """The plausibility bound on one wheel's count change per drive period [counts]:
+    margin x omega_max x CPR / (2 pi) x T with omega_max = supply_v M1 / M2, the wheel
+    speed at which the motor's torque M1 u - M2 omega vanishes at full supply (no-load
+    speed). None: no check."""
+    if margin is None:
+        return None
+    r, d = scenario.robot, scenario.drive
+    if r.M2_nms_per_rad <= 0.0:
+        return None  # no back-EMF: no speed bound from the motor model
+    omega_max = d.supply_v * r.M1_nm_per_v / r.M2_nms_per_rad
+    return margin * omega_max * d.encoder_cpr / (2.0 * math.pi) * scenario.rates.inner_dt_s
+
+
 class DriveUnavailableError(DdmrError):
     """The drive did not announce itself or would not enable within the start-up timeout."""
 
@@ -107,10 +137,16 @@ class ControllerNodeConfig:
     max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA
     install_filters: bool = True
     record: bool = True
+    # feedback count changes above this x the no-load wheel speed at supply_v are rejected
+    # as implausible (None: no check)
+    plausibility_margin: float | None = 2.0
 
     def validate(self) -> None:
         if self.mode not in MODES:
             raise ConfigError("controller.mode", self.mode, f"one of {', '.join(MODES)}")
+        pm = self.plausibility_margin
+        if pm is not None and (isinstance(pm, bool) or not isinstance(pm, (int, float)) or not 1.0 <= pm <= 100.0):
+            raise ConfigError("controller.plausibility_margin", pm, "None or a number in [1, 100]")
         if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, int) or not 1 <= self.n_steps <= 100_000_000:
             raise ConfigError("controller.n_steps", self.n_steps, "an integer in [1, 1e8]")
         for name, lo, hi in (
@@ -134,6 +170,9 @@ class ControllerStats:
     deadline_misses: int = 0
     drive_faults: int = 0  # drive reported FAULT while we were running it
     reenables: int = 0
+    implausible_feedback: int = 0  # passed E2E, count jump beyond the physical bound: rejected
+    long_gaps: int = 0  # outages >= 16 periods whose length came from the watched time
+    last_long_gap_periods: int = 0
     drive_state: str = "UNKNOWN"
     end_reason: str = ""
     rx: dict[str, int] | None = None
@@ -171,6 +210,7 @@ class ControllerNode:
         self.id_cmd = frame_id(nid, CmdId.WHEEL_VOLTAGE_CMD)
         self.id_control = frame_id(nid, CmdId.DRIVE_CONTROL)
         self.id_hb = frame_id(nid, CmdId.CONTROLLER_HEARTBEAT)
+        self.id_fb = frame_id(nid, CmdId.ENCODER_FEEDBACK)
         self.rx = E2EReceiver.for_controller(node_id=nid, max_counter_delta=self.config.max_counter_delta)
         if self.config.install_filters:
             self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in self.rx.arbitration_ids])
@@ -196,6 +236,11 @@ class ControllerNode:
         self._compute_s: list[float] = []
         self._k_ref = 0  # drive samples since tick 0: the reference index
         self._last_fb: EncoderFeedback | None = None
+        self.max_counts_per_period = max_feedback_counts_per_period(scenario, self.config.plausibility_margin)
+        # realtime outage length as watched by this node since the last accepted feedback
+        self._watched_s = 0.0
+        self._watch_mark_s = 0.0
+        self._drive_interrupted = False  # READY/FAULT seen since the last accepted feedback
 
     # --- sending -------------------------------------------------------------------
 
@@ -313,6 +358,7 @@ class ControllerNode:
         self.state = ControllerState.RUNNING
         now = clock()
         self.last_fb_s = now
+        self._watch_mark_s = now
         self._fb_deadline_s = now + max(cfg.feedback_timeout_s, 0.5 if cfg.mode == "lockstep" else 0.0)
         n = cfg.n_steps
         while self.stats.steps < n:
@@ -328,14 +374,43 @@ class ControllerNode:
                 self._on_status(m)
         self.stats.end_reason = "completed"
 
-    def _fb_gap(self, fb: EncoderFeedback) -> int:
-        """Drive periods since the last feedback used (1: none lost), from the 4-bit counter
-        (exact for gaps up to 16; a longer outage is under-counted by a multiple of 16: the
-        wall clock cannot tell, since an emulator stalled by the host pauses its clock)."""
+    def _watch(self, now_s: float) -> float:
+        """Outage time watched since the last accepted feedback, up to now_s (each interval
+        between two looks capped at 2 timeouts: a stall of this process is not counted)."""
+        return self._watched_s + min(max(now_s - self._watch_mark_s, 0.0), 2.0 * self.config.feedback_timeout_s)
+
+    def _fb_gap(self, fb: EncoderFeedback, t_rx: float) -> int:
+        """Drive periods since the last feedback used (1: none lost). The 4-bit counter gives
+        d in 1..16, exact modulo 16. Realtime, after an outage this node watched for 16
+        periods or more while the drive stayed RUNNING, the gap is d + 16 j with j picked
+        by the watched time (right while that time is within 8 periods of the drive's).
+        Otherwise d: lockstep has no drive clock; after a drive restart or fault the
+        counter sequence and the emulator's clock started again."""
         last = self._last_fb
         if last is None:
             return 1
-        return (fb.counter - last.counter) & 0xF or 16
+        d = (fb.counter - last.counter) & 0xF or 16
+        if self.config.mode != "realtime" or self._drive_interrupted:
+            return d
+        n_watched = self._watch(t_rx) / self.dt_s
+        if n_watched < 16.0:
+            return d
+        gap = d + 16 * max(0, math.floor((n_watched - d) / 16.0 + 0.5))
+        if gap > 16:
+            self.stats.long_gaps += 1
+            self.stats.last_long_gap_periods = gap
+        return gap
+
+    def _plausible(self, fb: EncoderFeedback, gap: int) -> bool:
+        """Both wheels' count changes within the physical bound for `gap` drive periods."""
+        last = self._last_fb
+        if last is None or self.max_counts_per_period is None:
+            return True
+        m = ENCODER_MODULUS
+        limit = self.max_counts_per_period * gap
+        dr = ((fb.enc_r - last.enc_r + m // 2) % m) - m // 2
+        dl = ((fb.enc_l - last.enc_l + m // 2) % m) - m // 2
+        return abs(dr) <= limit and abs(dl) <= limit
 
     def _catch_up(self, fb: EncoderFeedback, gap: int) -> None:
         """Lost feedback frames: run the controller's missed ticks on counts interpolated
@@ -366,13 +441,24 @@ class ControllerNode:
             self.t0_s = t_rx
             ctrl.reset(pose0=self.pose0, enc_r0=fb.enc_r, enc_l0=fb.enc_l)
         else:
-            gap = self._fb_gap(fb)
+            gap = self._fb_gap(fb, t_rx)
+            if not self._plausible(fb, gap):
+                # a corruption CRC-8 missed: as if it never arrived (the feedback deadline
+                # and the outage watch run on; the next good frame's gap covers it)
+                self.rx.reject_implausible(self.id_fb)
+                self.stats.implausible_feedback += 1
+                if gap > 16:
+                    self.stats.long_gaps -= 1
+                return
             if gap > 1:
                 self._catch_up(fb, gap)
             else:
                 self._k_ref += 1
         self.last_fb_s = t_rx
         self._last_fb = fb
+        self._watched_s = 0.0
+        self._watch_mark_s = t_rx
+        self._drive_interrupted = False
         self.state = ControllerState.RUNNING
         u_r, u_l = ctrl.step(fb.enc_r, fb.enc_l, self.refs[min(self._k_ref, len(self.refs) - 1)])
         mv = (mv_from_volts(u_r), mv_from_volts(u_l))
@@ -404,6 +490,8 @@ class ControllerNode:
     def _on_timeout(self, now_s: float) -> None:
         s = self.stats
         s.fb_timeouts += 1
+        self._watched_s = self._watch(now_s)
+        self._watch_mark_s = now_s
         self.rx.resync()  # the gap is unknown: take the next good frame as a fresh start
         if now_s - self.last_fb_s >= self.config.safe_stop_after_s:
             if self.state != ControllerState.SAFE_STOP:
@@ -419,6 +507,8 @@ class ControllerNode:
     def _on_status(self, st: DriveStatus) -> None:
         prev = self.drive_state
         self.drive_state = st.state
+        if st.state != DriveState.RUNNING:
+            self._drive_interrupted = True
         if st.state == DriveState.FAULT and prev != DriveState.FAULT:
             self.stats.drive_faults += 1
             if self.config.auto_reenable:

@@ -27,12 +27,21 @@ Timing modes:
   deadline miss of the loop (counted); a tick that starts a whole period late is an
   overrun of the emulator itself (counted separately).
 
+Plausibility (above E2E): a WheelVoltageCmd with |u_r| or |u_l| above supply_v x (1 +
+`cmd_margin_frac`) (25.2 V at the defaults) is rejected, not clamped, and counted
+(`implausible`, `implausible_cmds`): a genuine controller saturates at supply_v, so such a
+frame is a corruption that got past CRC-8 (or a controller configured for another supply);
+it is not applied and does not feed the watchdog. Within the margin the H-bridge clamps
+to the supply as before (the margin covers a controller whose nominal supply is a few
+per cent off the drive's).
+
 The node talks to any python-can `BusABC` it is given (send/recv), so a fault-injecting
 bus wrapper can sit between it and the real bus.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -106,10 +115,15 @@ class PlantNodeConfig:
     install_filters: bool = True  # kernel-side (socketcan) / python-can filters on own IDs
     record: bool = True  # keep one row per sample for the run's trajectory
     exit_on_disable: bool = False  # run() returns after a DISABLE (one session, then exit)
+    # |u| above supply_v x (1 + this) is implausible: the frame is rejected (None: clamp all)
+    cmd_margin_frac: float | None = 0.05
 
     def validate(self) -> None:
         if self.mode not in MODES:
             raise ConfigError("plant.mode", self.mode, f"one of {', '.join(MODES)}")
+        v = self.cmd_margin_frac
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 10.0):
+            raise ConfigError("plant.cmd_margin_frac", v, "None or a number in [0, 10]")
         for name, lo, hi in (("watchdog_timeout_s", 1e-3, 3600.0), ("status_period_s", 1e-3, 60.0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
@@ -128,6 +142,7 @@ class PlantStats:
     frames_received: int = 0
     send_errors: int = 0
     commands_applied: int = 0
+    implausible_cmds: int = 0  # passed E2E, |u| beyond the supply margin: rejected
     watchdog_trips: int = 0
     controller_lost_trips: int = 0
     deadline_misses: int = 0  # realtime: periods closed with no fresh command
@@ -161,6 +176,9 @@ class PlantNode:
         self.sink = sink  # streams each record row to disk as it is made (flushed)
         self.dt_s = scenario.rates.inner_dt_s
         self.supply_v = scenario.drive.supply_v
+        m = self.config.cmd_margin_frac
+        # largest plausible |u| [mV]; None: every value is clamped
+        self.max_cmd_mv = None if m is None else math.floor(self.supply_v * (1.0 + m) * 1000.0)
         nid = self.config.node_id
         self.id_status = frame_id(nid, CmdId.DRIVE_STATUS)
         self.id_feedback = frame_id(nid, CmdId.ENCODER_FEEDBACK)
@@ -321,6 +339,11 @@ class PlantNode:
         if m is None:
             return  # rejected: counted by the receiver, nothing from it is used
         if isinstance(m, WheelVoltageCmd):
+            lim = self.max_cmd_mv
+            if lim is not None and (abs(m.u_r_mv) > lim or abs(m.u_l_mv) > lim):
+                self.rx.reject_implausible(self.id_cmd)  # as if it never arrived
+                self.stats.implausible_cmds += 1
+                return
             self.last_cmd_s = self._drive_now(now_s)
             running = self.state == DriveState.RUNNING
             u = self._command_voltage(m) if running else (0, 0)

@@ -499,6 +499,10 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
         counter_errors=sum(int(d.get(k, 0)) for d in (prx, crx) for k in ("counter_skip", "counter_repeat", "counter_jump")),
         dlc_errors=int(prx.get("wrong_dlc", 0)) + int(crx.get("wrong_dlc", 0)),
         unknown_id_frames=int(prx.get("unknown_id", 0)) + int(crx.get("unknown_id", 0)),
+        # passed E2E, rejected by a node's plausibility check (count jump / voltage beyond supply)
+        implausible_frames=int(prx.get("implausible", 0)) + int(crx.get("implausible", 0)),
+        implausible_feedback=int(cs.get("implausible_feedback", 0)),
+        implausible_cmds=int(ps.get("implausible_cmds", 0)),
         timeouts=int(cs.get("fb_timeouts", 0)),
         safe_stops=int(cs.get("safe_stops", 0)),
         watchdog_trips=int(ps.get("watchdog_trips", 0)),

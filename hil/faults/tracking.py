@@ -8,6 +8,11 @@ among the frames it *accepted*, the ones that must never be used:
 - `applied_twice`: a frame identical to the previous accepted frame of its ID (a
   duplicate that got through).
 
+A frame the node takes back with `reject_implausible` (its plausibility check) is not
+applied: its `applied_bad` / `applied_twice` count is undone and it is counted as
+`implausible_bad` (a suspect caught by the check) or `implausible_genuine` (a genuine
+frame rejected: a false alarm, must stay 0).
+
 It also logs the accepted DriveControl requests (time, request), so the matrix can see
 that a drive ran again only after an explicit ENABLE. `install_tracking(node, suspects)`
 swaps it into a PlantNode or ControllerNode (both read `node.rx` on every frame).
@@ -25,7 +30,10 @@ FrameKey = tuple[int, bytes]
 
 
 class TrackingReceiver(E2EReceiver):
-    __slots__ = ("_clock", "_prev", "applied_bad", "applied_twice", "controls", "suspects")
+    __slots__ = (
+        "_clock", "_counted", "_prev", "applied_bad", "applied_twice", "controls", "implausible_bad",
+        "implausible_genuine", "suspects",
+    )
 
     def __init__(
         self,
@@ -41,7 +49,11 @@ class TrackingReceiver(E2EReceiver):
         self.applied_bad = 0
         self.applied_twice = 0
         self.controls: list[tuple[float, int]] = []
+        self.implausible_bad = 0
+        self.implausible_genuine = 0
         self._prev: dict[int, bytes] = {}
+        # (id, counted applied_bad, counted applied_twice, previous bytes) of the last accepted frame
+        self._counted: tuple[int, bool, bool, bytes | None] | None = None
         self._clock = clock
 
     def classify(
@@ -58,16 +70,38 @@ class TrackingReceiver(E2EReceiver):
             arbitration_id, data, is_extended_id=is_extended_id, is_remote_frame=is_remote_frame,
             is_error_frame=is_error_frame, is_fd=is_fd,
         )
+        self._counted = None
         if res.message is not None and data is not None:
             b = bytes(data)
-            if (arbitration_id, b) in self.suspects:
-                self.applied_bad += 1
-            if self._prev.get(arbitration_id) == b:
-                self.applied_twice += 1
+            bad = (arbitration_id, b) in self.suspects
+            prev = self._prev.get(arbitration_id)
+            twice = prev == b
+            self.applied_bad += bad
+            self.applied_twice += twice
             self._prev[arbitration_id] = b
+            self._counted = (arbitration_id, bad, twice, prev)
             if isinstance(res.message, DriveControl):
                 self.controls.append((self._clock(), res.message.request))
         return res
+
+    def reject_implausible(self, arbitration_id: int) -> bool:
+        if not super().reject_implausible(arbitration_id):
+            return False
+        u = self._counted
+        self._counted = None
+        if u is not None and u[0] == arbitration_id:
+            _, bad, twice, prev = u
+            self.applied_bad -= bad
+            self.applied_twice -= twice
+            if prev is None:
+                self._prev.pop(arbitration_id, None)
+            else:
+                self._prev[arbitration_id] = prev
+            if bad:
+                self.implausible_bad += 1
+            else:
+                self.implausible_genuine += 1
+        return True
 
 
 def install_tracking(node: object, suspects: set[FrameKey]) -> TrackingReceiver:

@@ -20,6 +20,13 @@ Checks, in order (the first failing one is the frame's reason):
 
 `classify` never raises: any (id, bytes) pair gets exactly one RxStatus and exactly one
 counter increments. C counterpart: `ddmr_e2e_check()` in the exported ddmr_e2e.c.
+
+Above E2E, a node may find an accepted frame physically impossible (a corruption that got
+past CRC-8: a wheel count jump faster than the motors can turn, a voltage beyond the
+supply). `reject_implausible()` then moves that frame from `ok`/`counter_skip` to
+`implausible` and restores the counter state from before it, as if it had never arrived
+(so the genuine frame that follows is not mistaken for a repeat or a stale one). That is
+the node's check, not part of the wire protocol: RxStatus and the C receiver are unchanged.
 """
 
 from __future__ import annotations
@@ -84,6 +91,8 @@ class RxCounters:
     unknown_id: int = 0
     not_data: int = 0
     lost_frames: int = 0  # sum of the gaps behind SKIP frames (not a frame count of its own)
+    # passed E2E, then rejected by the node's plausibility check (reject_implausible)
+    implausible: int = 0
 
     def reset(self) -> None:
         for name in self.__slots__:
@@ -95,7 +104,10 @@ class RxCounters:
 
     @property
     def rejected(self) -> int:
-        return self.counter_repeat + self.counter_jump + self.bad_crc + self.wrong_dlc + self.unknown_id + self.not_data
+        return (
+            self.counter_repeat + self.counter_jump + self.bad_crc + self.wrong_dlc + self.unknown_id + self.not_data
+            + self.implausible
+        )
 
     @property
     def received(self) -> int:
@@ -129,7 +141,7 @@ _REJECT = {s: RxResult(s, None, 0) for s in RxStatus}
 class E2EReceiver:
     """Classifies frames for one node's receive side; one rolling-counter state per cmd_id."""
 
-    __slots__ = ("_candidate", "_decoders", "_last", "counters", "max_counter_delta", "node_id")
+    __slots__ = ("_candidate", "_decoders", "_last", "_undo", "counters", "max_counter_delta", "node_id")
 
     def __init__(
         self,
@@ -149,6 +161,8 @@ class E2EReceiver:
             self._decoders[frame_id(node_id, cmd)] = SPEC_BY_CMD[cmd].decode
         self._last: dict[int, int] = {}  # counter of the last accepted frame, per ID
         self._candidate: dict[int, int] = {}  # counter of the last JUMP frame, per ID
+        # (id, previous last counter, previous candidate, lost) of the last accepted frame
+        self._undo: tuple[int, int | None, int | None, int] | None = None
         self.counters = RxCounters()
 
     @classmethod
@@ -174,6 +188,7 @@ class E2EReceiver:
         """Forget the counter state and zero the counters (a node restart)."""
         self._last.clear()
         self._candidate.clear()
+        self._undo = None
         self.counters.reset()
 
     def resync(self) -> None:
@@ -181,6 +196,34 @@ class E2EReceiver:
         (call after a detected timeout, when the gap length is unknown anyway)."""
         self._last.clear()
         self._candidate.clear()
+        self._undo = None
+
+    def reject_implausible(self, arbitration_id: int) -> bool:
+        """The frame just accepted for `arbitration_id` failed the node's plausibility check:
+        count it `implausible` instead of `ok`/`counter_skip` and restore the counter state
+        from before it. Only the most recent accepted frame can be taken back (call it right
+        after `classify`); returns False (nothing changed) otherwise."""
+        u = self._undo
+        if u is None or u[0] != arbitration_id:
+            return False
+        self._undo = None
+        _, prev_last, prev_cand, lost = u
+        if prev_last is None:
+            self._last.pop(arbitration_id, None)
+        else:
+            self._last[arbitration_id] = prev_last
+        if prev_cand is None:
+            self._candidate.pop(arbitration_id, None)
+        else:
+            self._candidate[arbitration_id] = prev_cand
+        c = self.counters
+        if lost:
+            c.counter_skip -= 1
+            c.lost_frames -= lost
+        else:
+            c.ok -= 1
+        c.implausible += 1
+        return True
 
     def classify(
         self,
@@ -193,6 +236,7 @@ class E2EReceiver:
         is_fd: bool = False,
     ) -> RxResult:
         c = self.counters
+        self._undo = None  # only the frame classified last can be taken back
         if is_remote_frame or is_error_frame or is_fd or data is None:
             c.not_data += 1
             return _REJECT[RxStatus.NOT_DATA]
@@ -234,6 +278,7 @@ class E2EReceiver:
     def _accept(
         self, status: RxStatus, arbitration_id: int, counter: int, decoder: Decoder, data: FrameData, lost: int
     ) -> RxResult:
+        self._undo = (arbitration_id, self._last.get(arbitration_id), self._candidate.get(arbitration_id), lost)
         self._last[arbitration_id] = counter
         self._candidate.pop(arbitration_id, None)
         c = self.counters
