@@ -160,6 +160,18 @@ def _applied_bad(s: Session) -> int:
     return sum(r.applied_bad + r.applied_twice for r in s.plant_rx + s.ctrl_rx)
 
 
+def _applied_bad_by_name(s: Session) -> dict[str, int]:
+    names = {ID_CMD: "WheelVoltageCmd", ID_FB: "EncoderFeedback", ID_STATUS: "DriveStatus",
+             ID_CONTROL: "DriveControl", ID_CTRL_HB: "ControllerHeartbeat"}
+    out: dict[str, int] = {}
+    for r in s.plant_rx + s.ctrl_rx:
+        for ident, n in r.applied_bad_by_id.items():
+            if n:
+                key = names.get(ident, hex(ident))
+                out[key] = out.get(key, 0) + n
+    return out
+
+
 def _tx_trace(bus_trace: list[tuple[float, str, int, bytes]], ident: int, direction: str = TX) -> list[tuple[float, bytes]]:
     return [(t, d) for t, dr, i, d in bus_trace if i == ident and dr == direction]
 
@@ -172,6 +184,20 @@ def _fault_status(s: Session) -> list[tuple[float, Any]]:
         if st.state == DriveState.FAULT:
             out.append((t, st))
     return out
+
+
+def reference_lag_periods(s: Session, scenario: Scenario) -> int | None:
+    """Drive periods by which the controller's reference index trails the drive's sample
+    clock at its last step (0: aligned): the sample whose counts the last step received."""
+    if len(s.plants) != 1 or not s.ctrl.rows:
+        return None
+    last = s.ctrl.rows[-1]
+    p = s.plant_rows()
+    hit = np.nonzero((p["enc_r"] == last[2]) & (p["enc_l"] == last[3]))[0]
+    if hit.size == 0:
+        return None
+    k_drive = int(np.rint(p["t_s"][hit[-1]] / scenario.rates.inner_dt_s))
+    return k_drive - s.ctrl._k_ref
 
 
 def _finish_tracking(r: FaultResult, ctx: _Ctx, s: Session) -> None:
@@ -200,6 +226,11 @@ def _node_figures(s: Session) -> dict[str, Any]:
         "rx_lost_frames": _rx_sum(s, "lost_frames"), "rx_bad_crc": _rx_sum(s, "bad_crc"),
         "rx_counter_repeat": _rx_sum(s, "counter_repeat"), "rx_counter_jump": _rx_sum(s, "counter_jump"),
         "rx_unknown_id": _rx_sum(s, "unknown_id"), "rx_wrong_dlc": _rx_sum(s, "wrong_dlc"),
+        "rx_implausible": _rx_sum(s, "implausible"),
+        "implausible_feedback": sum(ct.stats.implausible_feedback for ct in s.ctrls),
+        "implausible_cmds": sum(pl.stats.implausible_cmds for pl in s.plants),
+        "implausible_genuine": sum(r.implausible_genuine for r in s.plant_rx + s.ctrl_rx),
+        "long_gaps": c.long_gaps, "last_long_gap_periods": c.last_long_gap_periods,
         "latency_p99_us": (s.ctrl.finish().latency or {}).get("p99_us"),
     }
 
@@ -333,27 +364,47 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="random_corruption", mode="lockstep",
         fault="every frame preceded by a copy XORed with a random multi-bit mask, both directions",
-        detection="E2E CRC-8, then the counter window", reaction="rejected copies are not used",
-        recovery="none needed",
-        bound="CRC-8 misses within 5 sigma of the 1/256 design rate; applied_bad reported, not bounded (a known residual)",
+        detection="E2E CRC-8, the counter window, then the nodes' plausibility checks (feedback count "
+                  "jump > 2x no-load wheel speed per period; |u| > 1.05 x supply)",
+        reaction="rejected copies are not used", recovery="none needed",
+        bound="CRC-8 misses within 5 sigma of 1/256; 0 corrupted EncoderFeedback applied; no genuine frame "
+              f"rejected as implausible; tracking RMS <= {LOSS_RMS_FACTOR:g} x the fault-free in-process run; "
+              "applied_bad (commands, status) reported, not bounded",
     )
     s, n = _corruption(ctx, bits=(0,), name=r.name)
     with s:
         r.injected = s.plant_bus.tx_counts.corrupted + s.ctrl_bus.tx_counts.corrupted
-        r.detected = _rx_sum(s, "bad_crc") + _rx_sum(s, "counter_repeat") + _rx_sum(s, "counter_jump")
+        r.detected = (_rx_sum(s, "bad_crc") + _rx_sum(s, "counter_repeat") + _rx_sum(s, "counter_jump")
+                      + _rx_sum(s, "implausible"))
+        # frames that passed CRC-8: the receivers' non-CRC verdicts on corrupted copies
         crc_missed = r.injected - _rx_sum(s, "bad_crc")
         r.applied_bad = _applied_bad(s)
+        by_name = _applied_bad_by_name(s)
         expected = r.injected / 256.0
         sigma = math.sqrt(r.injected * (1 / 256) * (255 / 256))
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
-        r.figures = _node_figures(s) | {
+        ref = run_inprocess(ctx.scenario, "fixed", n).plant
+        ref_xy = build_reference(ctx.scenario, n)
+        e = np.hypot(ref["x_m"] - ref_xy.x_m[: ref["x_m"].size], ref["y_m"] - ref_xy.y_m[: ref["y_m"].size])
+        clean_rms_mm = float(np.sqrt(np.mean(e * e))) * 1000.0
+        figs = _node_figures(s)
+        r.figures = figs | {
             "crc_missed": crc_missed, "crc_missed_expected": expected,
-            "caught_by_counter_after_crc": crc_missed - r.applied_bad, "matches_inprocess": same,
-            "first_mismatch_step": first,
+            "caught_after_crc": crc_missed - r.applied_bad, "applied_bad_by_message": by_name,
+            "implausible_bad": sum(rx.implausible_bad for rx in s.plant_rx + s.ctrl_rx),
+            "fault_free_inprocess_rms_mm": clean_rms_mm, "matches_inprocess": same, "first_mismatch_step": first,
         }
-        r.checks = {"crc_miss_rate_as_designed": abs(crc_missed - expected) <= 5 * sigma + 4,
-                    "completed": s.ctrl.stats.end_reason == "completed"}
+        # A random corruption that passes CRC-8 *and* moves both 24-bit counts by at most
+        # 334 x 7 counts either way (the largest plausible change over an accepted counter
+        # gap) has probability < (4677 / 2^24)^2 = 8e-8: 0 applied is a bound, not luck.
+        r.checks = {
+            "crc_miss_rate_as_designed": abs(crc_missed - expected) <= 5 * sigma + 4,
+            "no_corrupted_feedback_applied": by_name.get("EncoderFeedback", 0) == 0,
+            "no_genuine_frame_rejected": figs["implausible_genuine"] == 0,
+            "tracking_within_bound": (r.tracking_rms_mm or math.inf) <= LOSS_RMS_FACTOR * clean_rms_mm,
+            "completed": s.ctrl.stats.end_reason == "completed",
+        }
     return r
 
 
@@ -363,8 +414,10 @@ def case_burst_feedback(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="feedback_outage_100ms", mode="realtime", fault="no frame from the drive reaches the controller for 100 ms",
         detection="feedback timeout (3 ms)", reaction="HOLD (re-send last voltages), then SAFE_STOP: 0 V commands",
-        recovery="first fresh feedback: RUNNING again (reference re-aligned by the counter modulo 16)",
-        bound=f"0 V commanded within {bound_s * 1000:.0f} ms of the last feedback; the drive's watchdog does not trip",
+        recovery="first fresh feedback: RUNNING again; elapsed periods = counter gap + the multiple of 16 "
+                 "nearest to the outage time the controller watched",
+        bound=f"0 V commanded within {bound_s * 1000:.0f} ms of the last feedback; the drive's watchdog does not trip; "
+              "reference index within 2 periods of the drive's clock at the end",
     )
     at = ctx.cfg.realtime_steps // 3
     f = DirectionFaults(only_ids=frozenset({ID_FB, ID_STATUS}), burst_at_frame=at, burst_s=0.1)
@@ -387,10 +440,13 @@ def case_burst_feedback(ctx: _Ctx) -> FaultResult:
             "safe_stop_after_last_feedback_ms": r.reaction_time_ms,
             "outage_ms": ((c.burst_end_s or math.nan) - t0) * 1000.0,
             "feedback_back_after_outage_ms": (resumed - (c.burst_end_s or math.nan)) * 1000.0,
+            "reference_lag_periods_at_end": reference_lag_periods(s, ctx.scenario),
         }
+        lag = r.figures["reference_lag_periods_at_end"]
         r.checks = {
             "held_then_safe_stop": s.ctrl.stats.holds > 0 and s.ctrl.stats.safe_stops >= 1,
             "safe_stop_in_time": r.reaction_time_ms <= bound_s * 1000.0,
+            "reference_realigned": lag is not None and abs(lag) <= 2,
             "drive_watchdog_not_tripped_in_outage": not any(
                 t0 <= tt <= (c.burst_end_s or math.inf) + 0.05 for tt, _ in _fault_status(s)),
             "completed": s.ctrl.stats.end_reason == "completed",
@@ -659,6 +715,8 @@ def run_matrix(cfg: MatrixConfig, *, progress: ProgressFn | None = None) -> dict
         t0 = time.perf_counter()
         res = CASES[nm](ctx)
         res.wall_s = time.perf_counter() - t0
+        if "implausible_genuine" in res.figures:  # the plausibility checks never reject a genuine frame
+            res.checks.setdefault("no_genuine_frame_rejected", res.figures["implausible_genuine"] == 0)
         res.passed = bool(res.checks) and all(res.checks.values())
         results.append(res)
     if progress is not None:

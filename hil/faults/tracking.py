@@ -31,7 +31,7 @@ FrameKey = tuple[int, bytes]
 
 class TrackingReceiver(E2EReceiver):
     __slots__ = (
-        "_clock", "_counted", "_prev", "applied_bad", "applied_twice", "controls", "implausible_bad",
+        "_clock", "_counted", "_prev", "applied_bad", "applied_bad_by_id", "applied_twice", "controls", "implausible_bad",
         "implausible_genuine", "suspects",
     )
 
@@ -47,6 +47,7 @@ class TrackingReceiver(E2EReceiver):
         super().__init__(node_id=node_id, cmd_ids=cmd_ids, max_counter_delta=max_counter_delta)
         self.suspects = suspects  # shared with the FaultyBus: it keeps adding to it
         self.applied_bad = 0
+        self.applied_bad_by_id: dict[int, int] = {}  # arbitration ID -> applied_bad frames
         self.applied_twice = 0
         self.controls: list[tuple[float, int]] = []
         self.implausible_bad = 0
@@ -77,6 +78,8 @@ class TrackingReceiver(E2EReceiver):
             prev = self._prev.get(arbitration_id)
             twice = prev == b
             self.applied_bad += bad
+            if bad:
+                self.applied_bad_by_id[arbitration_id] = self.applied_bad_by_id.get(arbitration_id, 0) + 1
             self.applied_twice += twice
             self._prev[arbitration_id] = b
             self._counted = (arbitration_id, bad, twice, prev)
@@ -92,6 +95,8 @@ class TrackingReceiver(E2EReceiver):
         if u is not None and u[0] == arbitration_id:
             _, bad, twice, prev = u
             self.applied_bad -= bad
+            if bad:
+                self.applied_bad_by_id[arbitration_id] -= 1
             self.applied_twice -= twice
             if prev is None:
                 self._prev.pop(arbitration_id, None)
