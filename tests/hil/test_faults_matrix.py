@@ -45,8 +45,12 @@ def test_random_corruption_is_reported_not_hidden() -> None:
     r = CASES["random_corruption"](_ctx())
     f = r.figures
     assert f["crc_missed"] == r.injected - f["rx_bad_crc"]
-    assert f["caught_by_counter_after_crc"] + r.applied_bad == f["crc_missed"]
-    assert r.checks["crc_miss_rate_as_designed"]
+    assert f["caught_after_crc"] + r.applied_bad == f["crc_missed"]
+    assert f["rx_implausible"] == f["implausible_feedback"] + f["implausible_cmds"] == f["implausible_bad"]
+    assert sum(f["applied_bad_by_message"].values()) == r.applied_bad
+    for k in ("crc_miss_rate_as_designed", "no_corrupted_feedback_applied", "no_genuine_frame_rejected",
+              "tracking_within_bound", "completed"):
+        assert r.checks[k], k
     # anything applied shows as a departure from the reference run
     assert (r.applied_bad == 0) or f["matches_inprocess"] is False
 

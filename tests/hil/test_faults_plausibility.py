@@ -1,0 +1,232 @@
+"""Plausibility checks above E2E (issue 6, random corruption): a frame that passes CRC-8
+but is physically impossible is rejected, counted `implausible`, and leaves the counter
+state as if it had never arrived; and the controller's outage length beyond the 4-bit
+counter. The nodes' handlers are driven directly with chosen arrival times (no threads,
+no sleeps): what is asserted is the decision, not the timing."""
+
+from __future__ import annotations
+
+import math
+import uuid
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from hil.bus import open_bus
+from hil.controller_node import (
+    ControllerNode,
+    ControllerNodeConfig,
+    make_node_controller,
+    max_feedback_counts_per_period,
+)
+from hil.faults.tracking import TrackingReceiver
+from hil.plant_node import PlantNode, PlantNodeConfig
+from hil.protocol.codec import (
+    CmdId,
+    DriveRequest,
+    DriveState,
+    DriveStatus,
+    EncoderFeedback,
+    VoltageMode,
+    WheelVoltageCmd,
+    encode_drive_control,
+    encode_encoder_feedback,
+    encode_wheel_voltage_cmd,
+    frame_id,
+)
+from hil.protocol.codec import DriveControl as DriveControlMsg
+from hil.protocol.e2e import E2EReceiver, RxStatus
+from sim.errors import ConfigError
+from sim.scenario import Scenario, load_scenario
+
+ID_FB = frame_id(1, CmdId.ENCODER_FEEDBACK)
+ID_CMD = frame_id(1, CmdId.WHEEL_VOLTAGE_CMD)
+ID_CONTROL = frame_id(1, CmdId.DRIVE_CONTROL)
+
+
+def _fb(counter: int, enc_r: int, enc_l: int) -> bytes:
+    return encode_encoder_feedback(EncoderFeedback(counter, 0, enc_r % (1 << 24), enc_l % (1 << 24)))
+
+
+def _cmd(counter: int, u_r_mv: int, u_l_mv: int) -> bytes:
+    return encode_wheel_voltage_cmd(WheelVoltageCmd(counter, True, int(VoltageMode.VOLTAGE), u_r_mv, u_l_mv))
+
+
+# --- E2E receiver: taking an accepted frame back ---------------------------------------------
+
+
+def test_reject_implausible_restores_the_counter_state() -> None:
+    rx = E2EReceiver.for_controller()
+    assert rx.classify(ID_FB, _fb(3, 0, 0)).status is RxStatus.OK
+    # a corrupted copy with counter 5 (SKIP) is taken back: the genuine 4 is then OK, not stale
+    assert rx.classify(ID_FB, _fb(5, 9_000_000, 1)).status is RxStatus.SKIP
+    assert rx.reject_implausible(ID_FB)
+    assert rx.classify(ID_FB, _fb(4, 10, 10)).status is RxStatus.OK
+    # and a copy with the genuine counter (delta 1) taken back: the genuine one is not a repeat
+    assert rx.classify(ID_FB, _fb(5, 7_000_000, 1)).status is RxStatus.OK
+    assert rx.reject_implausible(ID_FB)
+    assert rx.classify(ID_FB, _fb(5, 20, 20)).status is RxStatus.OK
+    d = rx.counters.as_dict()
+    assert (d["ok"], d["counter_skip"], d["lost_frames"], d["implausible"]) == (3, 0, 0, 2)
+    assert d["received"] == 5 and d["rejected"] == 2 and d["accepted"] == 3
+
+
+def test_only_the_frame_classified_last_can_be_taken_back() -> None:
+    rx = E2EReceiver.for_controller()
+    assert not rx.reject_implausible(ID_FB)  # nothing accepted yet
+    rx.classify(ID_FB, _fb(0, 0, 0))
+    rx.classify(ID_FB, _fb(0, 0, 0))  # REPEAT in between
+    assert not rx.reject_implausible(ID_FB)
+    assert rx.counters.implausible == 0 and rx.counters.ok == 1
+
+
+def test_tracking_receiver_moves_a_caught_suspect_out_of_applied_bad() -> None:
+    bad = _fb(1, 5_000_000, 3)
+    suspects = {(ID_FB, bad)}
+    tr = TrackingReceiver(node_id=1, cmd_ids=[CmdId.ENCODER_FEEDBACK], max_counter_delta=7, suspects=suspects)
+    tr.classify(ID_FB, _fb(0, 0, 0))
+    tr.classify(ID_FB, bad)
+    assert tr.applied_bad == 1
+    assert tr.reject_implausible(ID_FB)
+    assert (tr.applied_bad, tr.implausible_bad, tr.implausible_genuine) == (0, 1, 0)
+    assert tr.applied_bad_by_id[ID_FB] == 0
+    tr.classify(ID_FB, _fb(1, 10, 10))
+    assert tr.reject_implausible(ID_FB)  # a genuine frame taken back is a false alarm, counted as such
+    assert tr.implausible_genuine == 1
+
+
+# --- the bound ---------------------------------------------------------------------------------
+
+
+def test_feedback_bound_is_twice_the_no_load_speed_per_period() -> None:
+    sc = load_scenario("paper-a")
+    omega = sc.drive.supply_v * sc.robot.M1_nm_per_v / sc.robot.M2_nms_per_rad
+    assert omega == pytest.approx(16.0)
+    b = max_feedback_counts_per_period(sc, 2.0)
+    assert b == pytest.approx(2 * 16.0 * 65536 / (2 * math.pi) / 1000.0)
+    assert b == pytest.approx(333.77, abs=0.01)
+    assert max_feedback_counts_per_period(sc, None) is None
+
+
+def test_bad_margins_are_config_errors() -> None:
+    with pytest.raises(ConfigError, match="plausibility_margin"):
+        ControllerNodeConfig(plausibility_margin=0.5).validate()
+    with pytest.raises(ConfigError, match="cmd_margin_frac"):
+        PlantNodeConfig(cmd_margin_frac=-0.1).validate()
+
+
+# --- the nodes ---------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def wire() -> Iterator[tuple[Scenario, can.BusABC, can.BusABC]]:
+    vch = f"ddmr-test-{uuid.uuid4().hex[:10]}"
+    node_bus, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
+    peer, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
+    try:
+        yield load_scenario("paper-a"), node_bus, peer
+    finally:
+        node_bus.shutdown()
+        peer.shutdown()
+
+
+def _controller(sc: Scenario, bus: can.BusABC, mode: str) -> ControllerNode:
+    node = ControllerNode(sc, bus, make_node_controller("fixed", sc), ControllerNodeConfig(mode=mode, n_steps=500))
+    node.state = node.state.RUNNING
+    return node
+
+
+def _deliver(node: ControllerNode, data: bytes, t_s: float) -> bool:
+    """What the node's receive path does with one frame: E2E, then the feedback handler.
+    True when the controller stepped on it."""
+    res = node.rx.classify(ID_FB, data)
+    if not isinstance(res.message, EncoderFeedback):
+        return False
+    before = node.stats.steps
+    node._on_feedback(res.message, t_s)
+    return node.stats.steps == before + 1
+
+
+def test_controller_rejects_a_count_jump_and_takes_the_next_good_frame(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
+    sc, bus, _ = wire
+    node = _controller(sc, bus, "lockstep")
+    assert _deliver(node, _fb(0, 1000, 1000), 0.0)
+    assert not _deliver(node, _fb(1, 1000 + 334, 1000), 0.001)  # 334 > 333.8 counts in one period
+    assert node.stats.implausible_feedback == 1 and node.rx.counters.implausible == 1
+    assert _deliver(node, _fb(1, 1000 + 333, 1000 - 333), 0.001)  # the genuine frame: OK, not a repeat
+    # over a gap of 2 periods (one feedback lost) twice the change is plausible
+    assert _deliver(node, _fb(3, 1333 + 660, 667 - 660), 0.003)
+    assert node._k_ref == 3 and node.stats.steps == 3
+    # wrap-safe: 2^24 - 1 -> 2 is +3 counts
+    node2 = _controller(sc, bus, "lockstep")
+    assert _deliver(node2, _fb(0, (1 << 24) - 1, 5), 0.0)
+    assert _deliver(node2, _fb(1, 2, 5), 0.001)
+    assert node2.stats.implausible_feedback == 0
+
+
+def test_drive_rejects_a_command_beyond_the_supply_margin(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
+    sc, bus, peer = wire
+    node = PlantNode(sc, bus, PlantNodeConfig(mode="lockstep", controller_lost_timeout_s=None))
+    node.boot(0.0)
+    enable = encode_drive_control(DriveControlMsg(0, int(DriveRequest.ENABLE)))
+    node.handle(can.Message(arbitration_id=ID_CONTROL, data=enable, is_extended_id=False), 0.0)
+    assert node.state == DriveState.RUNNING
+    assert node.max_cmd_mv == 25200
+    t_before = node.plant.t_s
+    node.handle(can.Message(arbitration_id=ID_CMD, data=_cmd(0, 25201, 0), is_extended_id=False), 0.001)
+    assert node.stats.implausible_cmds == 1 and node.rx.counters.implausible == 1
+    assert node.stats.commands_applied == 0 and node.plant.t_s == t_before  # not applied, no period
+    assert node.last_cmd_s == 0.0  # and it did not feed the watchdog
+    # the genuine frame with the same counter is applied; within the margin it is clamped
+    node.handle(can.Message(arbitration_id=ID_CMD, data=_cmd(0, 25200, -24500), is_extended_id=False), 0.002)
+    assert node.stats.commands_applied == 1 and node.echo == 0 and node.rx.counters.counter_repeat == 0
+    assert node.u_mv == (25200, -24500)
+    while peer.recv(timeout=0.0) is not None:  # the frames the drive sent (status, feedback)
+        pass
+
+
+def _realtime_outage(node: ControllerNode, outage_periods: int, *, look_every_s: float = 0.003) -> int:
+    """Tick 0 at t = 0, then no feedback for `outage_periods` periods while the node looks
+    every `look_every_s` (its feedback timeouts), then the drive's next sample arrives.
+    Returns the reference index after it."""
+    assert _deliver(node, _fb(0, 0, 0), 0.0)
+    t = look_every_s
+    while t < outage_periods * 0.001:
+        node._on_timeout(t)
+        t += look_every_s
+    counts = 10 * outage_periods  # 10 counts per period: ~1 rad/s, plausible over any gap
+    assert _deliver(node, _fb(outage_periods % 16, counts, counts), outage_periods * 0.001 + 0.0001)
+    return node._k_ref
+
+
+def test_an_outage_longer_than_the_counter_is_sized_by_the_watched_time(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
+    sc, bus, _ = wire
+    for n in (5, 16, 17, 40, 100, 101):
+        node = _controller(sc, bus, "realtime")
+        assert _realtime_outage(node, n) == n, n
+        assert node.stats.long_gaps == (1 if n > 16 else 0)
+    # lockstep has no drive clock: the counter alone (100 -> 4)
+    node = _controller(sc, bus, "lockstep")
+    assert _realtime_outage(node, 100) == 100 % 16
+
+
+def test_a_stall_of_the_node_itself_is_not_counted_as_drive_time(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
+    sc, bus, _ = wire
+    node = _controller(sc, bus, "realtime")
+    assert _deliver(node, _fb(0, 0, 0), 0.0)
+    node._on_timeout(0.030)  # woke 30 ms late: the emulator in the same process slipped too
+    assert _deliver(node, _fb(1, 20, 20), 0.031)
+    assert node._k_ref == 1 and node.stats.long_gaps == 0
+
+
+def test_after_a_drive_restart_the_counter_alone_decides(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
+    sc, bus, _ = wire
+    node = _controller(sc, bus, "realtime")
+    node.drive_state = DriveState.RUNNING
+    assert _deliver(node, _fb(0, 0, 0), 0.0)
+    for i in range(1, 34):
+        node._on_timeout(0.003 * i)
+    node._on_status(DriveStatus(0, int(DriveState.READY), 0, 0, 0, 0, 0, 0))
+    assert _deliver(node, _fb(0, 0, 0), 0.1)  # a fresh board's first sample
+    assert node._k_ref == 16 and node.stats.long_gaps == 0
