@@ -18,12 +18,12 @@ knows only the protocol: the same node drives the plant emulator or a real board
   M1 u - M2 omega is zero there), times `plausibility_margin` (2): 2 x 24 x 0.64 / 0.96 =
   32 rad/s -> 32 x 65536 / (2 pi) x 1 ms = 333.8 counts per period at the defaults (real
   wheel speeds on the shipped scenarios stay below ~5 rad/s, ~50 counts per period).
-- Outages longer than the 4-bit counter: realtime, when the drive stayed RUNNING, the
-  elapsed drive periods are the counter gap (exact modulo 16) plus the multiple of 16
-  nearest to the time the node itself watched the outage (timeout checks, each interval
-  capped at 2 x `feedback_timeout_s`, so a host stall of this process, which stalls the
-  emulator's clock too, is not counted). A real drive's clock does not pause; the
-  emulator's does when the host stalls it, and then only while this node stalls as well.
+- Outages longer than the 4-bit counter: by default the gap is the counter's (exact
+  modulo 16). Opt-in `size_outages_by_watch` (realtime, drive stayed RUNNING): the counter
+  gap plus the multiple of 16 nearest to the time this node watched the outage (timeout
+  checks, each interval capped at 2 x `feedback_timeout_s`). Right for a drive whose clock
+  never pauses; wrong for the emulator when the host stalls it alone (its clock pauses),
+  which on a loaded shared host happens often enough to matter (docs/FAULTS.md).
 - Missing feedback: no fresh EncoderFeedback within `feedback_timeout_s` counts a
   timeout and HOLDs (re-sends the last voltages, which keeps the drive's watchdog fed);
   once the feedback has been missing for `safe_stop_after_s` it commands 0 V
@@ -140,6 +140,8 @@ class ControllerNodeConfig:
     # feedback count changes above this x the no-load wheel speed at supply_v are rejected
     # as implausible (None: no check)
     plausibility_margin: float | None = 2.0
+    # realtime: size outages >= 16 periods by the watched time (see the module docstring)
+    size_outages_by_watch: bool = False
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -382,15 +384,16 @@ class ControllerNode:
     def _fb_gap(self, fb: EncoderFeedback, t_rx: float) -> int:
         """Drive periods since the last feedback used (1: none lost). The 4-bit counter gives
         d in 1..16, exact modulo 16. Realtime, after an outage this node watched for 16
-        periods or more while the drive stayed RUNNING, the gap is d + 16 j with j picked
-        by the watched time (right while that time is within 8 periods of the drive's).
+        periods or more while the drive stayed RUNNING, and with `size_outages_by_watch`,
+        the gap is d + 16 j with j picked by the watched time (right while that time is
+        within 8 periods of the drive's).
         Otherwise d: lockstep has no drive clock; after a drive restart or fault the
         counter sequence and the emulator's clock started again."""
         last = self._last_fb
         if last is None:
             return 1
         d = (fb.counter - last.counter) & 0xF or 16
-        if self.config.mode != "realtime" or self._drive_interrupted:
+        if not self.config.size_outages_by_watch or self.config.mode != "realtime" or self._drive_interrupted:
             return d
         n_watched = self._watch(t_rx) / self.dt_s
         if n_watched < 16.0:

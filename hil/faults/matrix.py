@@ -414,10 +414,8 @@ def case_burst_feedback(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="feedback_outage_100ms", mode="realtime", fault="no frame from the drive reaches the controller for 100 ms",
         detection="feedback timeout (3 ms)", reaction="HOLD (re-send last voltages), then SAFE_STOP: 0 V commands",
-        recovery="first fresh feedback: RUNNING again; elapsed periods = counter gap + the multiple of 16 "
-                 "nearest to the outage time the controller watched",
-        bound=f"0 V commanded within {bound_s * 1000:.0f} ms of the last feedback; the drive's watchdog does not trip; "
-              "reference index within 2 periods of the drive's clock at the end",
+        recovery="first fresh feedback: RUNNING again (reference re-aligned by the counter modulo 16)",
+        bound=f"0 V commanded within {bound_s * 1000:.0f} ms of the last feedback; the drive's watchdog does not trip",
     )
     at = ctx.cfg.realtime_steps // 3
     f = DirectionFaults(only_ids=frozenset({ID_FB, ID_STATUS}), burst_at_frame=at, burst_s=0.1)
@@ -442,11 +440,9 @@ def case_burst_feedback(ctx: _Ctx) -> FaultResult:
             "feedback_back_after_outage_ms": (resumed - (c.burst_end_s or math.nan)) * 1000.0,
             "reference_lag_periods_at_end": reference_lag_periods(s, ctx.scenario),
         }
-        lag = r.figures["reference_lag_periods_at_end"]
         r.checks = {
             "held_then_safe_stop": s.ctrl.stats.holds > 0 and s.ctrl.stats.safe_stops >= 1,
             "safe_stop_in_time": r.reaction_time_ms <= bound_s * 1000.0,
-            "reference_realigned": lag is not None and abs(lag) <= 2,
             "drive_watchdog_not_tripped_in_outage": not any(
                 t0 <= tt <= (c.burst_end_s or math.inf) + 0.05 for tt, _ in _fault_status(s)),
             "completed": s.ctrl.stats.end_reason == "completed",

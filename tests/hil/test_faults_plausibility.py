@@ -131,8 +131,9 @@ def wire() -> Iterator[tuple[Scenario, can.BusABC, can.BusABC]]:
         peer.shutdown()
 
 
-def _controller(sc: Scenario, bus: can.BusABC, mode: str) -> ControllerNode:
-    node = ControllerNode(sc, bus, make_node_controller("fixed", sc), ControllerNodeConfig(mode=mode, n_steps=500))
+def _controller(sc: Scenario, bus: can.BusABC, mode: str, *, watch: bool = True) -> ControllerNode:
+    node = ControllerNode(sc, bus, make_node_controller("fixed", sc), ControllerNodeConfig(
+        mode=mode, n_steps=500, size_outages_by_watch=watch))
     node.state = node.state.RUNNING
     return node
 
@@ -206,8 +207,10 @@ def test_an_outage_longer_than_the_counter_is_sized_by_the_watched_time(wire: tu
         node = _controller(sc, bus, "realtime")
         assert _realtime_outage(node, n) == n, n
         assert node.stats.long_gaps == (1 if n > 16 else 0)
-    # lockstep has no drive clock: the counter alone (100 -> 4)
+    # lockstep has no drive clock, and the default is the counter alone (100 -> 4)
     node = _controller(sc, bus, "lockstep")
+    assert _realtime_outage(node, 100) == 100 % 16
+    node = _controller(sc, bus, "realtime", watch=False)
     assert _realtime_outage(node, 100) == 100 % 16
 
 
