@@ -10,7 +10,8 @@ knows only the protocol: the same node drives the plant emulator or a real board
 - Every received frame goes through the E2E receiver; rejected frames (bad CRC, wrong
   DLC, foreign ID, repeated or stale counter) are counted and never used.
 - Plausibility (above E2E): an accepted EncoderFeedback whose wrap-safe count change on
-  either wheel exceeds `max_counts_per_period` x the drive periods elapsed is a corruption
+  either wheel exceeds `max_counts_per_period` x the drive periods that can have elapsed
+  (the counter gap; realtime at least the wall time since the last one) is a corruption
   that got past CRC-8 (the wheels cannot turn that fast): it is rejected, counted
   (`implausible`, `implausible_feedback`) and treated exactly like a lost feedback (no
   step; the next good frame's counter gap re-runs the missed ticks). The bound is the
@@ -404,13 +405,13 @@ class ControllerNode:
             self.stats.last_long_gap_periods = gap
         return gap
 
-    def _plausible(self, fb: EncoderFeedback, gap: int) -> bool:
-        """Both wheels' count changes within the physical bound for `gap` drive periods."""
+    def _plausible(self, fb: EncoderFeedback, periods: int) -> bool:
+        """Both wheels' count changes within the physical bound for `periods` drive periods."""
         last = self._last_fb
         if last is None or self.max_counts_per_period is None:
             return True
         m = ENCODER_MODULUS
-        limit = self.max_counts_per_period * gap
+        limit = self.max_counts_per_period * periods
         dr = ((fb.enc_r - last.enc_r + m // 2) % m) - m // 2
         dl = ((fb.enc_l - last.enc_l + m // 2) % m) - m // 2
         return abs(dr) <= limit and abs(dl) <= limit
@@ -445,7 +446,13 @@ class ControllerNode:
             ctrl.reset(pose0=self.pose0, enc_r0=fb.enc_r, enc_l0=fb.enc_l)
         else:
             gap = self._fb_gap(fb, t_rx)
-            if not self._plausible(fb, gap):
+            # the bound needs an upper bound on the drive periods elapsed: the counter gap
+            # under-counts outages of 16+ periods; realtime, the drive's clock never runs
+            # ahead of the wall clock (+2 periods for arrival jitter of either frame)
+            periods = gap
+            if self.config.mode == "realtime":
+                periods = max(gap, math.ceil((t_rx - self.last_fb_s) / self.dt_s) + 2)
+            if not self._plausible(fb, periods):
                 # a corruption CRC-8 missed: as if it never arrived (the feedback deadline
                 # and the outage watch run on; the next good frame's gap covers it)
                 self.rx.reject_implausible(self.id_fb)

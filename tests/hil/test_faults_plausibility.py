@@ -214,6 +214,20 @@ def test_an_outage_longer_than_the_counter_is_sized_by_the_watched_time(wire: tu
     assert _realtime_outage(node, 100) == 100 % 16
 
 
+def test_after_a_long_outage_the_bound_follows_the_wall_clock(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
+    """Default sizing (counter only, 100 -> 4 periods): the plausibility bound must still
+    allow 100 periods of motion, or the genuine frame after the outage is a false alarm."""
+    sc, bus, _ = wire
+    node = _controller(sc, bus, "realtime", watch=False)
+    assert _deliver(node, _fb(0, 0, 0), 0.0)
+    for i in range(1, 34):
+        node._on_timeout(0.003 * i)
+    assert _deliver(node, _fb(100 % 16, 200 * 100, 200 * 100), 0.1)  # 200 counts/period > 4 x 333.8 total
+    assert node.stats.implausible_feedback == 0
+    # but not 400 counts per period of the 101 that can have elapsed
+    assert not _deliver(node, _fb(101 % 16, 200 * 100 + 400 * 103, 0), 0.101)
+
+
 def test_a_stall_of_the_node_itself_is_not_counted_as_drive_time(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
     sc, bus, _ = wire
     node = _controller(sc, bus, "realtime")
