@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import threading
 import time
@@ -26,6 +25,8 @@ from typing import Any
 
 import can
 import numpy as np
+
+from sim.jsonutil import jsonable
 
 LOG_NAME = "bus.log"
 SUMMARY_NAME = "summary.json"
@@ -130,20 +131,6 @@ class TrajectoryLog:
         self._csv.close()
         np.savez(self.npz_path, **self.arrays())  # type: ignore[arg-type]
 
-
-def jsonable(obj: Any) -> Any:
-    """Make numpy scalars, tuples, paths and non-finite floats JSON-safe (NaN -> null)."""
-    if isinstance(obj, Mapping):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return jsonable(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
 
 
 def write_summary(out_dir: str | Path, summary: Mapping[str, Any]) -> Path:

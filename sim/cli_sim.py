@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from sim.errors import ConfigError
+from sim.jsonutil import jsonable
 from sim.progress import StderrProgress
 
 
@@ -24,16 +25,6 @@ def _out_dir(text: str) -> Path:
         raise ConfigError("--out", text, f"a directory that can be created ({exc.strerror})") from None
     return path
 
-
-def _jsonable(obj: Any) -> Any:
-    """Replace non-finite floats by None so the output is strict JSON."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    return obj
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
@@ -49,7 +40,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     out = _out_dir(args.out) if args.out is not None else None
     res = simulate(sc, ctl, duration_s=args.duration, progress=StderrProgress(f"sim {sc.name}/{ctl.name}"))
     m = compute_metrics(res)
-    summary = _jsonable({**m.to_dict(), "scenario_params": asdict(sc)})
+    summary = jsonable({**m.to_dict(), "scenario_params": asdict(sc)})
     if out is not None:
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
         np.savez_compressed(out / "timeseries.npz", allow_pickle=False, **res.arrays())
@@ -110,7 +101,7 @@ def _cmd_study_rates(args: argparse.Namespace) -> int:
     rec = recommend_inner_rate(rows, cpr=ref_cpr)
     md = study_markdown(rows, scenario=sc.name, recommended=rec, cpr=ref_cpr)
     (out / "rates.md").write_text(md, encoding="utf-8")
-    (out / "rates.json").write_text(json.dumps(_jsonable({"rows": rows, "recommended_inner_hz": rec}), indent=2) + "\n")
+    (out / "rates.json").write_text(json.dumps(jsonable({"rows": rows, "recommended_inner_hz": rec}), indent=2) + "\n")
     plot_rate_study(rows, out / "rates.png", cprs=cprs)
     print(md)
     return 0

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -12,17 +11,8 @@ from typing import Any
 import numpy as np
 
 from sim.errors import ConfigError
+from sim.jsonutil import jsonable
 from sim.progress import StderrProgress
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    return obj
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -47,7 +37,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             raise ConfigError("--out", args.out, f"a directory that can be created ({exc.strerror})") from None
     bar = StderrProgress(f"sweep {spec.n_cases} cases x {len(ctls)} controller(s)")
     res = run_sweep(spec, progress=bar)
-    summary = _jsonable(res.summary())
+    summary = jsonable(res.summary())
     if out is not None:
         from sim.plots_sweep import plot_sweep
         from sim.sweep import save_arrays

@@ -4,23 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Any
 
 from sim.errors import ConfigError
+from sim.jsonutil import jsonable
 from sim.progress import StderrProgress
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    return obj
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -47,7 +37,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             raise ConfigError("--markdown-out", args.markdown_out, f"a writable file path ({exc.strerror})") from None
         print(f"wrote {path}", file=sys.stderr)
     if args.json:
-        print(json.dumps(_jsonable(rep.as_dict())))
+        print(json.dumps(jsonable(rep.as_dict())))
     elif args.markdown:
         print(markdown(rep), end="")
     else:

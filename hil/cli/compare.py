@@ -9,15 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from sim.errors import ConfigError
+from sim.jsonutil import jsonable
 from sim.progress import StderrProgress
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    return obj
 
 
 def _cmd(args: argparse.Namespace) -> int:
@@ -34,7 +27,7 @@ def _cmd(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise ConfigError("--out", str(out), f"a writable directory ({exc.strerror})") from None
     if args.json:
-        print(json.dumps(_jsonable({**res.summary(), "report": str(written[0])})))
+        print(json.dumps(jsonable({**res.summary(), "report": str(written[0])})))
     else:
         print(report_markdown(res).split("\n## ")[0].rstrip())
         print(f"\nreport: {written[0]}")

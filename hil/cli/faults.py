@@ -8,8 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from hil.bus import BUS_KINDS, DEFAULT_CHANNEL
-from hil.runlog import jsonable
 from sim.errors import ConfigError
+from sim.jsonutil import jsonable
 from sim.progress import StderrProgress
 
 
