@@ -82,11 +82,7 @@ class EsoChannel:
     __slots__ = ("acc", "e1", "fal", "x1hat", "x2hat")
 
     def __init__(self) -> None:
-        self.x1hat = 0
-        self.x2hat = 0
-        self.e1 = 0
-        self.acc = 0
-        self.fal = 0
+        self.reset()
 
     def reset(self) -> None:
         """x1hat = x2hat = 0 (docs/ALGORITHM.md, Reset). C: `void fm_eso_reset(fm_eso_t *)`."""
@@ -104,12 +100,7 @@ class SmcChannel:
     __slots__ = ("acc", "eps", "fal", "integ", "s", "u")
 
     def __init__(self) -> None:
-        self.integ = 0
-        self.eps = 0
-        self.fal = 0
-        self.s = 0
-        self.acc = 0
-        self.u = 0
+        self.reset()
 
     def reset(self) -> None:
         """I = 0. C: `void fm_smc_reset(fm_smc_t *)`."""
