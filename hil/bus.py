@@ -10,9 +10,9 @@ from __future__ import annotations
 import socket
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import can
+import can.typechecking
 
 from hil.protocol.codec import (
     CMD_ID_MAX,
@@ -32,7 +32,7 @@ DEFAULT_VIRTUAL_CHANNEL = "ddmr"  # the in-process bus every node of one process
 _ARPHRD_CAN = 280  # /sys/class/net/<ch>/type of a CAN interface
 _IFF_UP = 0x1
 
-CanFilter = dict[str, Any]  # python-can's {"can_id", "can_mask", "extended"}
+CanFilter = can.typechecking.CanFilter  # python-can's {"can_id", "can_mask", "extended"}
 
 
 class BusUnavailableError(DdmrError):

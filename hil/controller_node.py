@@ -47,6 +47,7 @@ from typing import Any
 import can
 import numpy as np
 
+from hil.bus import controller_filters
 from hil.protocol.codec import (
     DEFAULT_NODE_ID,
     CmdId,
@@ -216,7 +217,7 @@ class ControllerNode:
         self.id_fb = frame_id(nid, CmdId.ENCODER_FEEDBACK)
         self.rx = E2EReceiver.for_controller(node_id=nid, max_counter_delta=self.config.max_counter_delta)
         if self.config.install_filters:
-            self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in self.rx.arbitration_ids])
+            self.bus.set_filters(controller_filters(nid))
         # indexed by the drive's sample clock (_fb_gap), which runs ahead of the step count
         # when feedback frames are lost: room for a quarter of them lost
         self.refs = build_reference(scenario, self.config.n_steps + self.config.n_steps // 4 + 100).samples()

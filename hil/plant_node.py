@@ -51,6 +51,7 @@ from typing import Any
 import can
 import numpy as np
 
+from hil.bus import drive_filters
 from hil.protocol.codec import (
     DEFAULT_NODE_ID,
     CmdId,
@@ -187,7 +188,7 @@ class PlantNode:
         self.id_ctrl_hb = frame_id(nid, CmdId.CONTROLLER_HEARTBEAT)
         self.rx = E2EReceiver.for_drive(node_id=nid, max_counter_delta=self.config.max_counter_delta)
         if self.config.install_filters:
-            self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in self.rx.arbitration_ids])
+            self.bus.set_filters(drive_filters(nid))
         self.plant = Plant(scenario)
         self.fb_counter = RollingCounter()
         self.status_counter = RollingCounter()
