@@ -72,6 +72,7 @@ from hil.runlog import TrajectoryLog
 from hil.timing import EchoLatencyTracker, PeriodRecorder, duration_stats
 from sim.controller_api import ENCODER_MODULUS, Controller
 from sim.errors import ConfigError, DdmrError
+from sim.params import check_int, check_range
 from sim.reference import build_reference
 from sim.scenario import Scenario
 
@@ -148,18 +149,13 @@ class ControllerNodeConfig:
     def validate(self) -> None:
         if self.mode not in MODES:
             raise ConfigError("controller.mode", self.mode, f"one of {', '.join(MODES)}")
-        pm = self.plausibility_margin
-        if pm is not None and (isinstance(pm, bool) or not isinstance(pm, (int, float)) or not 1.0 <= pm <= 100.0):
-            raise ConfigError("controller.plausibility_margin", pm, "None or a number in [1, 100]")
-        if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, int) or not 1 <= self.n_steps <= 100_000_000:
-            raise ConfigError("controller.n_steps", self.n_steps, "an integer in [1, 1e8]")
+        check_range("controller.plausibility_margin", self.plausibility_margin, 1, 100, optional=True)
+        check_int("controller.n_steps", self.n_steps, 1, 100_000_000)
         for name, lo, hi in (
             ("feedback_timeout_s", 1e-4, 60.0), ("safe_stop_after_s", 1e-4, 3600.0),
             ("heartbeat_period_s", 1e-3, 60.0), ("startup_timeout_s", 0.01, 3600.0),
         ):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
-                raise ConfigError(f"controller.{name}", v, f"a number in [{lo}, {hi}]")
+            check_range(f"controller.{name}", getattr(self, name), lo, hi)
 
 
 @dataclass(kw_only=True)

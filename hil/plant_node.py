@@ -74,6 +74,7 @@ from hil.protocol.e2e import DEFAULT_MAX_COUNTER_DELTA, E2EReceiver
 from hil.runlog import TrajectoryLog
 from hil.timing import PeriodRecorder, duration_stats
 from sim.errors import ConfigError
+from sim.params import check_range
 from sim.plant import Plant
 from sim.scenario import Scenario
 
@@ -122,16 +123,10 @@ class PlantNodeConfig:
     def validate(self) -> None:
         if self.mode not in MODES:
             raise ConfigError("plant.mode", self.mode, f"one of {', '.join(MODES)}")
-        v = self.cmd_margin_frac
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 10.0):
-            raise ConfigError("plant.cmd_margin_frac", v, "None or a number in [0, 10]")
+        check_range("plant.cmd_margin_frac", self.cmd_margin_frac, 0, 10, optional=True)
         for name, lo, hi in (("watchdog_timeout_s", 1e-3, 3600.0), ("status_period_s", 1e-3, 60.0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
-                raise ConfigError(f"plant.{name}", v, f"a number in [{lo}, {hi}]")
-        v = self.controller_lost_timeout_s
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not 1e-3 <= v <= 3600.0):
-            raise ConfigError("plant.controller_lost_timeout_s", v, "None or a number in [0.001, 3600]")
+            check_range(f"plant.{name}", getattr(self, name), lo, hi)
+        check_range("plant.controller_lost_timeout_s", self.controller_lost_timeout_s, 1e-3, 3600, optional=True)
 
 
 @dataclass(kw_only=True)

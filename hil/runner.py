@@ -49,6 +49,7 @@ from hil.runlog import LOG_NAME, BusRecorder, TrajectoryLog, write_summary
 from sim.closed_loop import SimResult
 from sim.errors import ConfigError, DdmrError
 from sim.metrics import compute_metrics
+from sim.params import check_range
 from sim.plant import Plant
 from sim.reference import build_reference
 from sim.scenario import Scenario, load_scenario
@@ -106,9 +107,7 @@ class HilRunConfig:
             raise ConfigError("mode", self.mode, f"one of {', '.join(MODES)}")
         if self.controller not in CONTROLLER_KINDS:
             raise ConfigError("controller", self.controller, f"one of {', '.join(CONTROLLER_KINDS)}")
-        d = self.duration_s
-        if d is not None and (isinstance(d, bool) or not isinstance(d, (int, float)) or not 0.001 <= d <= 3600.0):
-            raise ConfigError("duration", d, "a number of seconds in [0.001, 3600]")
+        check_range("duration", self.duration_s, 0.001, 3600, optional=True)
 
 
 @dataclass(frozen=True, kw_only=True)

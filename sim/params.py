@@ -14,19 +14,32 @@ from dataclasses import dataclass, field, fields
 from sim.errors import ConfigError
 
 
-def _check_range(name: str, value: float, lo: float, hi: float, *, lo_open: bool = False) -> None:
-    """Raise ConfigError unless lo <= value <= hi (lo < value if lo_open) and value is finite."""
+def check_range(
+    name: str, value: object, lo: float, hi: float, *, lo_open: bool = False, optional: bool = False
+) -> None:
+    """Raise ConfigError unless value is a finite number with lo <= value <= hi (lo < value if
+    lo_open); None passes when `optional`. The one range check of every parameter class."""
+    if optional and value is None:
+        return
+    none = "None or " if optional else ""
+    bracket = "(" if lo_open else "["
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(name, value, f"a number in {'(' if lo_open else '['}{lo}, {hi}]")
+        raise ConfigError(name, value, f"{none}a number in {bracket}{lo}, {hi}]")
     ok = math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
     if not ok:
-        raise ConfigError(name, value, f"a finite number in {'(' if lo_open else '['}{lo}, {hi}]")
+        raise ConfigError(name, value, f"{none}a finite number in {bracket}{lo}, {hi}]")
+
+
+def check_int(name: str, value: object, lo: int, hi: int) -> None:
+    """Raise ConfigError unless value is an int (not a bool) with lo <= value <= hi."""
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise ConfigError(name, value, f"an integer in [{lo}, {hi}]")
 
 
 def _validate_ranges(obj: object, prefix: str, ranges: dict[str, tuple[float, float, bool]]) -> None:
     for f in fields(obj):  # type: ignore[arg-type]
         lo, hi, lo_open = ranges[f.name]
-        _check_range(f"{prefix}.{f.name}", getattr(obj, f.name), lo, hi, lo_open=lo_open)
+        check_range(f"{prefix}.{f.name}", getattr(obj, f.name), lo, hi, lo_open=lo_open)
 
 
 _ROBOT_RANGES: dict[str, tuple[float, float, bool]] = {
@@ -76,9 +89,9 @@ class LoadOffset:
     ml_kg: float = 2.0  # load mass
 
     def validate(self, prefix: str = "load") -> None:
-        _check_range(f"{prefix}.d_m", self.d_m, 0.0, 1.0)
-        _check_range(f"{prefix}.alpha_rad", self.alpha_rad, -math.pi, math.pi)
-        _check_range(f"{prefix}.ml_kg", self.ml_kg, 0.0, 1000.0)
+        check_range(f"{prefix}.d_m", self.d_m, 0.0, 1.0)
+        check_range(f"{prefix}.alpha_rad", self.alpha_rad, -math.pi, math.pi)
+        check_range(f"{prefix}.ml_kg", self.ml_kg, 0.0, 1000.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -91,10 +104,10 @@ class EsoGains:
     delta: float = 0.01
 
     def validate(self, prefix: str = "gains.eso") -> None:
-        _check_range(f"{prefix}.beta1_per_s", self.beta1_per_s, 0.0, 1e5, lo_open=True)
-        _check_range(f"{prefix}.beta2_per_s2", self.beta2_per_s2, 0.0, 1e7, lo_open=True)
-        _check_range(f"{prefix}.sigma", self.sigma, 0.0, 1.0, lo_open=True)
-        _check_range(f"{prefix}.delta", self.delta, 0.0, 10.0, lo_open=True)
+        check_range(f"{prefix}.beta1_per_s", self.beta1_per_s, 0.0, 1e5, lo_open=True)
+        check_range(f"{prefix}.beta2_per_s2", self.beta2_per_s2, 0.0, 1e7, lo_open=True)
+        check_range(f"{prefix}.sigma", self.sigma, 0.0, 1.0, lo_open=True)
+        check_range(f"{prefix}.delta", self.delta, 0.0, 10.0, lo_open=True)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -106,9 +119,9 @@ class KinematicGains:
     k3_per_m: float = 5.0
 
     def validate(self, prefix: str = "gains.kinematic") -> None:
-        _check_range(f"{prefix}.k1_per_s", self.k1_per_s, 0.0, 1e3, lo_open=True)
-        _check_range(f"{prefix}.k2_per_m2", self.k2_per_m2, 0.0, 1e3, lo_open=True)
-        _check_range(f"{prefix}.k3_per_m", self.k3_per_m, 0.0, 1e3, lo_open=True)
+        check_range(f"{prefix}.k1_per_s", self.k1_per_s, 0.0, 1e3, lo_open=True)
+        check_range(f"{prefix}.k2_per_m2", self.k2_per_m2, 0.0, 1e3, lo_open=True)
+        check_range(f"{prefix}.k3_per_m", self.k3_per_m, 0.0, 1e3, lo_open=True)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -125,12 +138,12 @@ class SmcGains:
     integral_limit: float = 0.5
 
     def validate(self, prefix: str = "gains.smc") -> None:
-        _check_range(f"{prefix}.h1", self.h1, 0.0, 1e4, lo_open=True)
-        _check_range(f"{prefix}.h2_per_s", self.h2_per_s, 0.0, 1e4, lo_open=True)
-        _check_range(f"{prefix}.h3", self.h3, 0.0, 1e3)
-        _check_range(f"{prefix}.sigma", self.sigma, 0.0, 1.0, lo_open=True)
-        _check_range(f"{prefix}.delta", self.delta, 0.0, 10.0, lo_open=True)
-        _check_range(f"{prefix}.integral_limit", self.integral_limit, 0.0, 100.0, lo_open=True)
+        check_range(f"{prefix}.h1", self.h1, 0.0, 1e4, lo_open=True)
+        check_range(f"{prefix}.h2_per_s", self.h2_per_s, 0.0, 1e4, lo_open=True)
+        check_range(f"{prefix}.h3", self.h3, 0.0, 1e3)
+        check_range(f"{prefix}.sigma", self.sigma, 0.0, 1.0, lo_open=True)
+        check_range(f"{prefix}.delta", self.delta, 0.0, 10.0, lo_open=True)
+        check_range(f"{prefix}.integral_limit", self.integral_limit, 0.0, 100.0, lo_open=True)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -148,8 +161,8 @@ class BaselineGains:
     ki_v_per_rad: float = 60.0
 
     def validate(self, prefix: str = "gains.baseline") -> None:
-        _check_range(f"{prefix}.kp_v_per_radps", self.kp_v_per_radps, 0.0, 1e3)
-        _check_range(f"{prefix}.ki_v_per_rad", self.ki_v_per_rad, 0.0, 1e5)
+        check_range(f"{prefix}.kp_v_per_radps", self.kp_v_per_radps, 0.0, 1e3)
+        check_range(f"{prefix}.ki_v_per_rad", self.ki_v_per_rad, 0.0, 1e5)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -208,11 +221,11 @@ class DriveParams:
     friction_smoothing_radps: float = 0.01
 
     def validate(self, prefix: str = "drive") -> None:
-        _check_range(f"{prefix}.supply_v", self.supply_v, 0.0, 1000.0, lo_open=True)
+        check_range(f"{prefix}.supply_v", self.supply_v, 0.0, 1000.0, lo_open=True)
         v = self.encoder_cpr
         if isinstance(v, bool) or not isinstance(v, int) or not 16 <= v <= (1 << 22):
             raise ConfigError(f"{prefix}.encoder_cpr", v, f"an integer in [16, {1 << 22}]")
-        _check_range(
+        check_range(
             f"{prefix}.friction_smoothing_radps", self.friction_smoothing_radps, 0.0, 10.0, lo_open=True
         )
 
