@@ -9,20 +9,11 @@ Drive B alternates 400-count steps so the velocity errors are large (fal power b
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import time
 
-from firmware_model.config import FloatParams, quantize_config
+from firmware_model.config import PAPER_PARAMS, quantize_config
 from firmware_model.controller import FmController
-
-PAPER = FloatParams(
-    r_m=0.12, b_m=0.166, encoder_cpr=65536, supply_v=24.0, inner_hz=1000, outer_hz=100,
-    d_m=0.05, alpha_rad=math.radians(30.0), k1_per_s=1.5, k2_per_m2=5.0, k3_per_m=5.0,
-    beta1_per_s=300.0, beta2_per_s2=1000.0, eso_sigma=0.25, eso_delta=0.01, h1=25.0,
-    h2_per_s=25.0, h3=0.1, smc_sigma=0.25, smc_delta=0.05, integral_limit=0.5,
-    b0_v=0.64 / (0.12 * 4.6), b0_w=0.64 * 0.166 / (0.12 * (2 * 0.5 * 0.166**2 + 0.08)),
-)
 
 
 def _track(n: int, jerky: bool) -> list[tuple[int, int]]:
@@ -42,7 +33,7 @@ def _track(n: int, jerky: bool) -> list[tuple[int, int]]:
 
 def measure(n_steps: int, *, jerky: bool) -> tuple[list[float], list[float]]:
     """(inner-only tick times, outer tick times) in microseconds."""
-    fm = FmController(quantize_config(PAPER))
+    fm = FmController(quantize_config(PAPER_PARAMS))
     track = _track(n_steps, jerky)
     fm.reset(x0_q20=3 << 20, y0_q20=838861, th0_frac48=0, th0_turns=0, enc_r0=track[0][0], enc_l0=track[0][1])
     inner: list[float] = []

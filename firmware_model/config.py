@@ -61,6 +61,17 @@ class FloatParams:
     b0_w: float  # nominal b02 [(rad/s^2)/V]
 
 
+
+# The paper's Section 4 / Table 1 values with the project's choices (docs/ALGORITHM.md), for
+# the step benchmark and the firmware tests, which run without sim (stdlib only).
+PAPER_PARAMS = FloatParams(
+    r_m=0.12, b_m=0.166, encoder_cpr=65536, supply_v=24.0, inner_hz=1000, outer_hz=100,
+    d_m=0.05, alpha_rad=math.radians(30.0), k1_per_s=1.5, k2_per_m2=5.0, k3_per_m=5.0,
+    beta1_per_s=300.0, beta2_per_s2=1000.0, eso_sigma=0.25, eso_delta=0.01, h1=25.0,
+    h2_per_s=25.0, h3=0.1, smc_sigma=0.25, smc_delta=0.05, integral_limit=0.5,
+    b0_v=0.64 / (0.12 * 4.6), b0_w=0.64 * 0.166 / (0.12 * (2 * 0.5 * 0.166**2 + 0.08)),
+)
+
 # Scenario field path of each FloatParams field, for error messages.
 FIELD_PATH: dict[str, str] = {
     "r_m": "robot.r_m",

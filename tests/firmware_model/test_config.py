@@ -6,8 +6,8 @@ import dataclasses
 import math
 
 import pytest
-from fm_params import PAPER
 
+from firmware_model.config import PAPER_PARAMS as PAPER
 from firmware_model.config import make_scale, quantize_config
 from firmware_model.errors import FixedConfigError
 

@@ -7,12 +7,12 @@ import tracemalloc
 from pathlib import Path
 
 import pytest
-from fm_params import PAPER
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import firmware_model
 from firmware_model import qformats as qf
+from firmware_model.config import PAPER_PARAMS as PAPER
 from firmware_model.config import FixedConfig, quantize_config
 from firmware_model.controller import FmController, Status
 from firmware_model.instrument import InstrumentedFmController

@@ -14,11 +14,11 @@ from __future__ import annotations
 from fractions import Fraction
 
 import pytest
-from fm_params import PAPER
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_model import qformats as qf
+from firmware_model.config import PAPER_PARAMS as PAPER
 from firmware_model.config import make_scale, quantize_config
 from firmware_model.controller import FmController, Status
 from firmware_model.qfal import q29_fal_q24
