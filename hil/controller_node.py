@@ -2,13 +2,27 @@
 
 It runs a `sim.controller_api.Controller` (the fixed-point firmware model by default,
 or the float reference) on each fresh EncoderFeedback frame and answers with one
-WheelVoltageCmd (rolling counter + CRC-8, volts rounded to the wire's 1 mV LSB). It
+WheelVoltageCmd (12-bit counter + Profile 5 CRC-16, volts rounded to the wire's 1 mV LSB). It
 knows only the protocol: the same node drives the plant emulator or a real board.
 
 - Start-up: wait for the drive's DriveStatus; FAULT -> CLEAR_FAULT; READY -> ENABLE;
   the first EncoderFeedback after the drive reports RUNNING is the controller's tick 0.
+  A drive on another protocol version is refused (ProtocolVersionError names both).
 - Every received frame goes through the E2E receiver; rejected frames (bad CRC, wrong
-  DLC, foreign ID, repeated or stale counter) are counted and never used.
+  DLC, foreign ID, repeated or stale counter, wrong version) are counted and never used.
+- Wire counts are 16 bit; the node unwraps them by wrap-safe difference into the 24-bit
+  counts the controller takes (sim.controller_api.ENCODER_MODULUS).
+- Drive periods between two feedback frames come from the drive's 12-bit sample count:
+  exact for any outage shorter than 2048 periods (the receiver rejects anything not
+  newer). An outage this node watched for longer (`ambiguous_outage_s`) is sized by the
+  watched time instead (the sample count then only gives it modulo 4096).
+- Drive reboot (a new boot ID in DriveStatus): counted; the first feedback of the new
+  boot re-bases the counts (no plausibility check against the old boot's counts), the
+  reference index advances by the wall time since the last feedback, and the drive,
+  READY after its boot, gets an explicit ENABLE (bound to its new boot ID).
+- Bus-off (an error frame saying so, or ENETDOWN on send): SAFE_STOP until the bus is
+  back; the drive has stopped on its own (watchdog or its own bus-off) and is re-enabled
+  with CLEAR_FAULT then ENABLE.
 - Plausibility (above E2E): an accepted EncoderFeedback whose wrap-safe count change on
   either wheel exceeds `max_counts_per_period` x the drive periods that can have elapsed
   (the counter gap; realtime at least the wall time since the last one) is a corruption
@@ -19,12 +33,6 @@ knows only the protocol: the same node drives the plant emulator or a real board
   M1 u - M2 omega is zero there), times `plausibility_margin` (2): 2 x 24 x 0.64 / 0.96 =
   32 rad/s -> 32 x 65536 / (2 pi) x 1 ms = 333.8 counts per period at the defaults (real
   wheel speeds on the shipped scenarios stay below ~5 rad/s, ~50 counts per period).
-- Outages longer than the 4-bit counter: by default the gap is the counter's (exact
-  modulo 16). Opt-in `size_outages_by_watch` (realtime, drive stayed RUNNING): the counter
-  gap plus the multiple of 16 nearest to the time this node watched the outage (timeout
-  checks, each interval capped at 2 x `feedback_timeout_s`). Right for a drive whose clock
-  never pauses; wrong for the emulator when the host stalls it alone (its clock pauses),
-  which on a loaded shared host happens often enough to matter (docs/FAULTS.md).
 - Missing feedback: no fresh EncoderFeedback within `feedback_timeout_s` counts a
   timeout and HOLDs (re-sends the last voltages, which keeps the drive's watchdog fed);
   once the feedback has been missing for `safe_stop_after_s` it commands 0 V
@@ -37,6 +45,7 @@ knows only the protocol: the same node drives the plant emulator or a real board
 
 from __future__ import annotations
 
+import errno
 import math
 import threading
 import time
@@ -50,10 +59,13 @@ import numpy as np
 from hil.bus import controller_filters
 from hil.protocol.codec import (
     DEFAULT_NODE_ID,
+    PROTOCOL_VERSION,
+    SAMPLE_COUNT_MODULUS,
     CmdId,
     ControllerHeartbeat,
     ControllerState,
     DriveControl,
+    DriveDiagnostics,
     DriveRequest,
     DriveState,
     DriveStatus,
@@ -66,8 +78,11 @@ from hil.protocol.codec import (
     encode_wheel_voltage_cmd,
     frame_id,
     mv_from_volts,
+    new_boot_id,
+    wrap_diff,
 )
-from hil.protocol.e2e import DEFAULT_MAX_COUNTER_DELTA, E2EReceiver
+from hil.protocol.codec import ENCODER_MODULUS as WIRE_ENCODER_MODULUS
+from hil.protocol.e2e import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED, E2EReceiver, RxStatus
 from hil.runlog import TrajectoryLog
 from hil.timing import EchoLatencyTracker, PeriodRecorder, duration_stats
 from sim.controller_api import ENCODER_MODULUS, Controller
@@ -106,6 +121,13 @@ class DriveUnavailableError(DdmrError):
     """The drive did not announce itself or would not enable within the start-up timeout."""
 
 
+class ProtocolVersionError(DriveUnavailableError):
+    """The drive speaks another protocol version: refused, never half-understood."""
+
+# wrong-version announce frames, with no valid DriveStatus, before the controller refuses
+VERSION_REFUSE_FRAMES = 3
+
+
 def make_node_controller(kind: str, scenario: Scenario) -> Controller:
     """"fixed": the firmware model (hil.fixed_controller); "float": sim's eso-smc;
     "baseline": sim's PI cascade."""
@@ -137,14 +159,15 @@ class ControllerNodeConfig:
     # miss of the controller (None: one inner period)
     deadline_s: float | None = None
     auto_reenable: bool = True
-    max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA
     install_filters: bool = True
     record: bool = True
     # feedback count changes above this x the no-load wheel speed at supply_v are rejected
     # as implausible (None: no check)
     plausibility_margin: float | None = 2.0
-    # realtime: size outages >= 16 periods by the watched time (see the module docstring)
-    size_outages_by_watch: bool = False
+    # a feedback outage watched for longer than this is sized by the watched time (the
+    # 12-bit sample count is exact only below 2048 periods); None: 0.9 x 2048 periods
+    ambiguous_outage_s: float | None = None
+    boot_id: int | None = None  # None: drawn at boot (1..255)
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -156,6 +179,9 @@ class ControllerNodeConfig:
             ("heartbeat_period_s", 1e-3, 60.0), ("startup_timeout_s", 0.01, 3600.0),
         ):
             check_range(f"controller.{name}", getattr(self, name), lo, hi)
+        check_range("controller.ambiguous_outage_s", self.ambiguous_outage_s, 1e-3, 3600.0, optional=True)
+        if self.boot_id is not None:
+            check_int("controller.boot_id", self.boot_id, 1, 255)
 
 
 @dataclass(kw_only=True)
@@ -171,8 +197,14 @@ class ControllerStats:
     drive_faults: int = 0  # drive reported FAULT while we were running it
     reenables: int = 0
     implausible_feedback: int = 0  # passed E2E, count jump beyond the physical bound: rejected
-    long_gaps: int = 0  # outages >= 16 periods whose length came from the watched time
+    long_gaps: int = 0  # outages beyond the sample count's range, sized by the watched time
     last_long_gap_periods: int = 0
+    last_gap_periods: int = 0  # drive periods of the last outage (sample count difference)
+    drive_reboots: int = 0  # new drive boot IDs seen
+    bus_off_events: int = 0  # bus-off / error-passive error frames, or ENETDOWN on send
+    bus_restarts: int = 0
+    boot_id: int = 0
+    peer_version: int | None = None  # a foreign protocol version the drive announced
     drive_state: str = "UNKNOWN"
     end_reason: str = ""
     rx: dict[str, int] | None = None
@@ -211,7 +243,12 @@ class ControllerNode:
         self.id_control = frame_id(nid, CmdId.DRIVE_CONTROL)
         self.id_hb = frame_id(nid, CmdId.CONTROLLER_HEARTBEAT)
         self.id_fb = frame_id(nid, CmdId.ENCODER_FEEDBACK)
-        self.rx = E2EReceiver.for_controller(node_id=nid, max_counter_delta=self.config.max_counter_delta)
+        self.id_status = frame_id(nid, CmdId.DRIVE_STATUS)
+        self.boot_id = self.config.boot_id if self.config.boot_id is not None else new_boot_id()
+        self.rx = E2EReceiver.for_controller(node_id=nid)
+        self.rx.boots["Controller"] = self.boot_id
+        cfg_amb = self.config.ambiguous_outage_s
+        self.ambiguous_outage_s = cfg_amb if cfg_amb is not None else 0.9 * (SAMPLE_COUNT_MODULUS // 2) * self.dt_s
         if self.config.install_filters:
             self.bus.set_filters(controller_filters(nid))
         # indexed by the drive's sample clock (_fb_gap), which runs ahead of the step count
@@ -219,10 +256,10 @@ class ControllerNode:
         self.refs = build_reference(scenario, self.config.n_steps + self.config.n_steps // 4 + 100).samples()
         ini = scenario.initial
         self.pose0 = (ini.x_m, ini.y_m, ini.theta_rad)
-        self.cmd_counter = RollingCounter()
-        self.ctl_counter = RollingCounter()
-        self.hb_counter = RollingCounter()
-        self.stats = ControllerStats()
+        self.cmd_counter = RollingCounter(12)
+        self.ctl_counter = RollingCounter(12)
+        self.hb_counter = RollingCounter(8)
+        self.stats = ControllerStats(boot_id=self.boot_id)
         self.rows: list[tuple[float, ...]] = []
         self.state = ControllerState.INIT
         self.drive_state: int | None = None
@@ -241,6 +278,12 @@ class ControllerNode:
         self._watched_s = 0.0
         self._watch_mark_s = 0.0
         self._drive_interrupted = False  # READY/FAULT seen since the last accepted feedback
+        self._fb_ambiguous = False  # the outage outgrew the sample count: size it by time
+        self._rebase = False  # drive rebooted: the next feedback starts new counts
+        self._last_raw = (0, 0)  # wire counts of the last accepted feedback
+        self.bus_off = False
+        self.drive_diag: DriveDiagnostics | None = None
+        self._wrong_version_frames = 0
 
     # --- sending -------------------------------------------------------------------
 
@@ -248,8 +291,10 @@ class ControllerNode:
         msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
         try:
             self.bus.send(msg)
-        except can.CanError:
+        except can.CanError as exc:
             self.stats.send_errors += 1
+            if getattr(exc, "error_code", None) == errno.ENETDOWN:  # SocketCAN: bus-off
+                self._on_bus_off()
             return False
         self.stats.frames_sent += 1
         return True
@@ -258,20 +303,19 @@ class ControllerNode:
         c = self.cmd_counter.take()
         msg = WheelVoltageCmd(c, True, int(VoltageMode.VOLTAGE), mv[0], mv[1])
         if self._send(self.id_cmd, encode_wheel_voltage_cmd(msg, node_id=self.config.node_id)):
-            self._latency.sent(c, now_s)
+            self._latency.sent(c & 0xF, now_s)  # the drive echoes the low 4 bits
         self.last_mv = mv
         return c
 
     def send_request(self, req: DriveRequest) -> None:
-        msg = DriveControl(self.ctl_counter.take(), int(req))
+        msg = DriveControl(self.ctl_counter.take(), int(req), self.boot_id, self.rx.boots.get("Drive", 0))
         self._send(self.id_control, encode_drive_control(msg, node_id=self.config.node_id))
 
     def send_heartbeat(self, now_s: float) -> None:
-        c = self.rx.counters
         s = self.stats
         msg = ControllerHeartbeat(
-            self.hb_counter.take(), int(self.state), s.fb_timeouts & 0xFF, c.bad_crc & 0xFF,
-            c.counter_errors & 0xFF, s.deadline_misses & 0xFF,
+            self.hb_counter.take(), PROTOCOL_VERSION, self.boot_id, int(self.state), s.fb_timeouts & 0xFF,
+            s.deadline_misses & 0xFF,
         )
         self._send(self.id_hb, encode_controller_heartbeat(msg, node_id=self.config.node_id))
         self._next_hb_s = now_s + self.config.heartbeat_period_s
@@ -301,8 +345,50 @@ class ControllerNode:
                 is_error_frame=msg.is_error_frame, is_fd=msg.is_fd,
             )
             m = res.message
-            if isinstance(m, (DriveStatus, EncoderFeedback)):
+            if m is None:
+                if res.status == RxStatus.ERROR_FRAME:
+                    self._on_error_frame(msg)
+                elif res.status == RxStatus.WRONG_VERSION:
+                    self._wrong_version_frames += 1
+                    self.stats.peer_version = self.rx.peer_version.get("Drive")
+                continue
+            if self.bus_off:  # a frame got through: the bus is back
+                self.bus_off = False
+                self.stats.bus_restarts += 1
+            if isinstance(m, DriveStatus) and res.new_session:
+                self._on_drive_reboot()
+            if isinstance(m, DriveDiagnostics):
+                self.drive_diag = m
+            elif isinstance(m, (DriveStatus, EncoderFeedback)):
                 return m, t
+
+    def _on_error_frame(self, msg: can.Message) -> None:
+        a = msg.arbitration_id
+        data = bytes(msg.data or b"")
+        passive = bool(a & CAN_ERR_CRTL) and len(data) > 1 and bool(data[1] & 0x30)
+        if a & CAN_ERR_BUSOFF or passive:
+            self._on_bus_off()
+        elif a & CAN_ERR_RESTARTED and self.bus_off:
+            self.bus_off = False
+            self.stats.bus_restarts += 1
+
+    def _on_bus_off(self) -> None:
+        """Off the bus: nothing this node sends arrives; command 0 V (SAFE_STOP) from here on
+        until the bus is back (the drive stops by itself: its watchdog or its own bus-off)."""
+        if not self.bus_off:
+            self.stats.bus_off_events += 1
+        self.bus_off = True
+        if self.state in (ControllerState.RUNNING, ControllerState.HOLD):
+            self.stats.safe_stops += 1
+            self.state = ControllerState.SAFE_STOP
+        self.last_mv = (0, 0)
+
+    def _on_drive_reboot(self) -> None:
+        """A new drive boot ID: its sample count and counts start again; the receiver has
+        already forgotten the old boot's counters."""
+        self.stats.drive_reboots += 1
+        self._rebase = True
+        self._drive_interrupted = True
 
     # --- start-up ------------------------------------------------------------------
 
@@ -314,7 +400,11 @@ class ControllerNode:
         first_seen = True
         while not stop.is_set():
             now = clock()
+            if self.drive_state is None and self._wrong_version_frames >= VERSION_REFUSE_FRAMES:
+                self._refuse_version()
             if now >= t_end:
+                if self.drive_state is None and self._wrong_version_frames:
+                    self._refuse_version()
                 state = "no DriveStatus" if self.drive_state is None else DriveState(self.drive_state).name
                 raise DriveUnavailableError(
                     f"drive did not reach RUNNING within {self.config.startup_timeout_s} s (last state: {state})"
@@ -338,6 +428,13 @@ class ControllerNode:
                 if prev != m.state:
                     next_req_s = 0.0
         return False
+
+    def _refuse_version(self) -> None:
+        v = self.rx.peer_version.get("Drive")
+        raise ProtocolVersionError(
+            f"drive on node {self.config.node_id} speaks ddmr protocol version {v}; this controller speaks "
+            f"version {PROTOCOL_VERSION}: refused (no frame of it is used)"
+        )
 
     # --- the loop ------------------------------------------------------------------
 
@@ -380,27 +477,38 @@ class ControllerNode:
         return self._watched_s + min(max(now_s - self._watch_mark_s, 0.0), 2.0 * self.config.feedback_timeout_s)
 
     def _fb_gap(self, fb: EncoderFeedback, t_rx: float) -> int:
-        """Drive periods since the last feedback used (1: none lost). The 4-bit counter gives
-        d in 1..16, exact modulo 16. Realtime, after an outage this node watched for 16
-        periods or more while the drive stayed RUNNING, and with `size_outages_by_watch`,
-        the gap is d + 16 j with j picked by the watched time (right while that time is
-        within 8 periods of the drive's).
-        Otherwise d: lockstep has no drive clock; after a drive restart or fault the
-        counter sequence and the emulator's clock started again."""
+        """Drive periods since the last feedback used (1: none lost): the sample count
+        difference, exact below 2048 periods (the receiver accepts nothing else). After an
+        outage that outgrew the sample count (`ambiguous_outage_s`), d + 4096 j with j
+        picked by the watched time; after a drive reboot, the watched time alone."""
         last = self._last_fb
         if last is None:
             return 1
-        d = (fb.counter - last.counter) & 0xF or 16
-        if not self.config.size_outages_by_watch or self.config.mode != "realtime" or self._drive_interrupted:
+        m = SAMPLE_COUNT_MODULUS
+        if self._rebase:
+            return max(1, round((t_rx - self.last_fb_s) / self.dt_s))
+        d = (fb.sample_count - last.sample_count) % m or m
+        if not self._fb_ambiguous:
             return d
-        n_watched = self._watch(t_rx) / self.dt_s
-        if n_watched < 16.0:
-            return d
-        gap = d + 16 * max(0, math.floor((n_watched - d) / 16.0 + 0.5))
-        if gap > 16:
-            self.stats.long_gaps += 1
-            self.stats.last_long_gap_periods = gap
+        n_watched = (t_rx - self.last_fb_s) / self.dt_s
+        gap = d + m * max(0, math.floor((n_watched - d) / m + 0.5))
+        self.stats.long_gaps += 1
+        self.stats.last_long_gap_periods = gap
         return gap
+
+    def _unwrap(self, fb: EncoderFeedback) -> EncoderFeedback:
+        """The feedback with 24-bit counts (wrap-safe difference to the last accepted one)."""
+        last = self._last_fb
+        if last is None:
+            return fb
+        if self._rebase:  # a new boot's counts: continue from the last known position
+            return fb._replace(enc_r=last.enc_r, enc_l=last.enc_l)
+        wm, m = WIRE_ENCODER_MODULUS, ENCODER_MODULUS
+        raw_r, raw_l = self._last_raw
+        return fb._replace(
+            enc_r=(last.enc_r + wrap_diff(fb.enc_r, raw_r, wm)) % m,
+            enc_l=(last.enc_l + wrap_diff(fb.enc_l, raw_l, wm)) % m,
+        )
 
     def _plausible(self, fb: EncoderFeedback, periods: int) -> bool:
         """Both wheels' count changes within the physical bound for `periods` drive periods."""
@@ -433,8 +541,9 @@ class ControllerNode:
             )
         self._k_ref += gap - n + 1
 
-    def _on_feedback(self, fb: EncoderFeedback, t_rx: float) -> None:
-        self._latency.echoed(fb.cmd_counter_echo, t_rx)
+    def _on_feedback(self, fb_wire: EncoderFeedback, t_rx: float) -> None:
+        self._latency.echoed(fb_wire.cmd_counter_echo, t_rx)
+        fb = self._unwrap(fb_wire)
         k = self.stats.steps
         ctrl = self.controller
         t_c = self.clock()
@@ -449,20 +558,24 @@ class ControllerNode:
             periods = gap
             if self.config.mode == "realtime":
                 periods = max(gap, math.ceil((t_rx - self.last_fb_s) / self.dt_s) + 2)
-            if not self._plausible(fb, periods):
-                # a corruption CRC-8 missed: as if it never arrived (the feedback deadline
+            if not self._rebase and not self._plausible(fb, periods):
+                # a corruption the CRC missed: as if it never arrived (the feedback deadline
                 # and the outage watch run on; the next good frame's gap covers it)
                 self.rx.reject_implausible(self.id_fb)
                 self.stats.implausible_feedback += 1
-                if gap > 16:
+                if self._fb_ambiguous:
                     self.stats.long_gaps -= 1
                 return
+            self.stats.last_gap_periods = gap
             if gap > 1:
                 self._catch_up(fb, gap)
             else:
                 self._k_ref += 1
         self.last_fb_s = t_rx
+        self._last_raw = (fb_wire.enc_r, fb_wire.enc_l)  # the next frame unwraps against these
         self._last_fb = fb
+        self._rebase = False
+        self._fb_ambiguous = False
         self._watched_s = 0.0
         self._watch_mark_s = t_rx
         self._drive_interrupted = False
@@ -499,7 +612,12 @@ class ControllerNode:
         s.fb_timeouts += 1
         self._watched_s = self._watch(now_s)
         self._watch_mark_s = now_s
-        self.rx.resync()  # the gap is unknown: take the next good frame as a fresh start
+        if not self._fb_ambiguous and now_s - self.last_fb_s > self.ambiguous_outage_s:
+            # the 12-bit sample count can no longer size this outage: take the next frame as
+            # the first and size the gap by the time watched (never on a shorter outage: a
+            # stale frame after an outage is rejected like any other)
+            self._fb_ambiguous = True
+            self.rx.resync(self.id_fb)
         if now_s - self.last_fb_s >= self.config.safe_stop_after_s:
             if self.state != ControllerState.SAFE_STOP:
                 s.safe_stops += 1

@@ -1,11 +1,21 @@
 """The plant emulator node: behaves like the two-wheel DC-motor drive board on the bus.
 
 It receives WheelVoltageCmd / DriveControl / ControllerHeartbeat, checks each frame with
-the E2E receiver (bad CRC, wrong DLC, unknown ID, repeated or stale counter: rejected,
-counted, nothing applied), holds the accepted voltages (zero-order hold), integrates
-the `sim` plant, and sends EncoderFeedback (both wheels' counts at one instant, with the
-counter of the last command applied) and a DriveStatus heartbeat. The controller sees
-exactly what a board would send; nothing on the wire says "emulator".
+the E2E receiver (bad CRC, wrong DLC, unknown ID, repeated or stale counter, wrong protocol
+version or session: rejected, counted, nothing applied), holds the accepted voltages
+(zero-order hold), integrates the `sim` plant, and sends EncoderFeedback (both wheels'
+counts at one instant, the drive's 12-bit sample count, the low bits of the counter of
+the last command applied) and, at the status rate, DriveStatus (version, boot ID, state,
+faults) and DriveDiagnostics (receive error counters). The controller sees exactly what a
+board would send; nothing on the wire says "emulator".
+
+Boot and sessions (protocol v2): every boot draws a new boot ID (1..255, never the
+previous one) and announces it in DriveStatus before its first EncoderFeedback; the
+sample count restarts at 0. A ControllerHeartbeat with a new controller boot ID while
+RUNNING is a controller that restarted: FAULT with CONTROLLER_REBOOT, 0 V; it must send
+CLEAR_FAULT then ENABLE (DriveControl frames carry both boot IDs: one from before either
+reboot is refused). CAN error frames are counted; bus-off or error-passive -> FAULT with
+BUS_OFF and 0 V at once (CLEAR_FAULT is refused until the bus is back).
 
 State machine (codec.DriveState): INIT at power-up, READY once booted; ENABLE -> RUNNING;
 DISABLE -> READY; a watchdog (no accepted WheelVoltageCmd within `watchdog_timeout_s`
@@ -41,6 +51,7 @@ bus wrapper can sit between it and the real bus.
 
 from __future__ import annotations
 
+import errno
 import math
 import threading
 import time
@@ -59,22 +70,26 @@ from hil.protocol.codec import (
     DriveControl,
     DriveRequest,
     DriveState,
+    PROTOCOL_VERSION,
+    DriveDiagnostics,
     DriveStatus,
     EncoderFeedback,
     FaultFlag,
     RollingCounter,
     VoltageMode,
     WheelVoltageCmd,
+    encode_drive_diagnostics,
     encode_drive_status,
     encode_encoder_feedback,
     frame_id,
+    new_boot_id,
     volts_from_mv,
 )
-from hil.protocol.e2e import DEFAULT_MAX_COUNTER_DELTA, E2EReceiver
+from hil.protocol.e2e import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED, E2EReceiver, RxStatus
 from hil.runlog import TrajectoryLog
 from hil.timing import PeriodRecorder, duration_stats
 from sim.errors import ConfigError
-from sim.params import check_range
+from sim.params import check_int, check_range
 from sim.plant import Plant
 from sim.scenario import Scenario
 
@@ -113,8 +128,8 @@ class PlantNodeConfig:
     # None disables it. Defaults: hil.protocol.params.ProtocolParams.
     controller_lost_timeout_s: float | None = 0.5
     status_period_s: float = 0.1  # DriveStatus heartbeat, 10 Hz as the DBC says
-    max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA
     install_filters: bool = True  # kernel-side (socketcan) / python-can filters on own IDs
+    boot_id: int | None = None  # None: drawn at boot (1..255)
     record: bool = True  # keep one row per sample for the run's trajectory
     exit_on_disable: bool = False  # run() returns after a DISABLE (one session, then exit)
     # |u| above supply_v x (1 + this) is implausible: the frame is rejected (None: clamp all)
@@ -127,6 +142,8 @@ class PlantNodeConfig:
         for name, lo, hi in (("watchdog_timeout_s", 1e-3, 3600.0), ("status_period_s", 1e-3, 60.0)):
             check_range(f"plant.{name}", getattr(self, name), lo, hi)
         check_range("plant.controller_lost_timeout_s", self.controller_lost_timeout_s, 1e-3, 3600, optional=True)
+        if self.boot_id is not None:
+            check_int("plant.boot_id", self.boot_id, 1, 255)
 
 
 @dataclass(kw_only=True)
@@ -141,6 +158,9 @@ class PlantStats:
     implausible_cmds: int = 0  # passed E2E, |u| beyond the supply margin: rejected
     watchdog_trips: int = 0
     controller_lost_trips: int = 0
+    controller_reboots: int = 0  # new controller boot IDs seen (FAULT if it happened while RUNNING)
+    bus_off_events: int = 0  # bus-off / error-passive error frames or ENETDOWN on send
+    boot_id: int = 0
     deadline_misses: int = 0  # realtime: periods closed with no fresh command
     overruns: int = 0  # realtime: ticks started more than one period late
     final_state: str = "INIT"
@@ -181,20 +201,26 @@ class PlantNode:
         self.id_cmd = frame_id(nid, CmdId.WHEEL_VOLTAGE_CMD)
         self.id_control = frame_id(nid, CmdId.DRIVE_CONTROL)
         self.id_ctrl_hb = frame_id(nid, CmdId.CONTROLLER_HEARTBEAT)
-        self.rx = E2EReceiver.for_drive(node_id=nid, max_counter_delta=self.config.max_counter_delta)
+        self.id_diag = frame_id(nid, CmdId.DRIVE_DIAGNOSTICS)
+        self.boot_id = self.config.boot_id if self.config.boot_id is not None else new_boot_id()
+        self.rx = E2EReceiver.for_drive(node_id=nid)
+        self.rx.boots["Drive"] = self.boot_id  # DriveControl must name this boot
         if self.config.install_filters:
             self.bus.set_filters(drive_filters(nid))
         self.plant = Plant(scenario)
-        self.fb_counter = RollingCounter()
-        self.status_counter = RollingCounter()
-        self.stats = PlantStats()
+        self.sample_count = 0  # drive periods since boot (sent mod 4096)
+        self._sent_sample: int | None = None  # the sample count of the last feedback sent
+        self.status_counter = RollingCounter(8)
+        self.diag_counter = RollingCounter(8)
+        self.stats = PlantStats(boot_id=self.boot_id)
+        self.bus_off = False  # bus-off reported and not yet restarted
         self.rows: list[tuple[float, ...]] = []
         self.state = DriveState.INIT
         self.fault_flags = 0
         self.started = False  # physics runs from the first ENABLE on
         self.ticks = 0  # realtime: ticks since boot (the drive's clock)
         self.u_mv = (0, 0)  # the command held now (what the H-bridge outputs, in mV)
-        self.echo = 0  # counter of the last WheelVoltageCmd applied
+        self.echo = 0  # low 4 bits of the counter of the last WheelVoltageCmd applied while RUNNING
         self.last_cmd_s = 0.0
         self.last_ctrl_hb_s = 0.0
         self.controller_state: int | None = None
@@ -213,21 +239,28 @@ class PlantNode:
         msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
         try:
             self.bus.send(msg)
-        except can.CanError:
+        except can.CanError as exc:
             # a real board drops the frame and goes on; the loop's counters will show it
             self.stats.send_errors += 1
+            if getattr(exc, "error_code", None) == errno.ENETDOWN:  # SocketCAN: the interface is bus-off
+                self._on_bus_off(self.clock())
             return
         self.stats.frames_sent += 1
 
     def send_status(self, now_s: float) -> None:
         age_ms = min(255, int((self._drive_now(now_s) - self.last_cmd_s) * 1000.0)) if self.started else 255
         c = self.rx.counters
+        nid = self.config.node_id
         msg = DriveStatus(
-            self.status_counter.take(), int(self.state), self.fault_flags & 0xFF,
-            c.bad_crc & 0xFF, c.counter_errors & 0xFF, c.wrong_dlc & 0xFF,
-            self.stats.watchdog_trips & 0xFF, max(0, age_ms),
+            self.status_counter.take(), PROTOCOL_VERSION, self.boot_id, int(self.state), self.fault_flags & 0xFFF,
+            max(0, age_ms),
         )
-        self._send(self.id_status, encode_drive_status(msg, node_id=self.config.node_id))
+        self._send(self.id_status, encode_drive_status(msg, node_id=nid))
+        diag = DriveDiagnostics(
+            self.diag_counter.take(), c.bad_crc & 0xFF, c.counter_errors & 0xFF, c.wrong_dlc & 0xFF,
+            self.stats.watchdog_trips & 0xFF, c.session_errors & 0xFF,
+        )
+        self._send(self.id_diag, encode_drive_diagnostics(diag, node_id=nid))
         self._next_status_s = now_s + self.config.status_period_s
 
     def send_feedback(self) -> None:
@@ -246,7 +279,9 @@ class PlantNode:
                 if self.sink is not None:
                     self.sink.append(row)
             self.stats.samples += 1
-        msg = EncoderFeedback(self.fb_counter.take(), self.echo, enc_r, enc_l)
+        sc = self.sample_count & 0xFFF
+        self._sent_sample = self.sample_count
+        msg = EncoderFeedback(sc, self.echo, enc_r & 0xFFFF, enc_l & 0xFFFF)
         self._send(self.id_feedback, encode_encoder_feedback(msg, node_id=self.config.node_id))
 
     # --- state machine ---------------------------------------------------------------
@@ -273,7 +308,17 @@ class PlantNode:
             self.stats.watchdog_trips += 1
         elif flag == FaultFlag.CONTROLLER_LOST:
             self.stats.controller_lost_trips += 1
+        if self.config.mode == "realtime" and self.state == DriveState.RUNNING:
+            self._close_segment(now_s, (0, 0))  # 0 V from this instant of the period
         self._set_state(DriveState.FAULT, now_s)
+
+    def _on_bus_off(self, now_s: float) -> None:
+        """The CAN controller is bus-off or error-passive: nothing it hears can be trusted
+        to arrive: 0 V and FAULT at once (not after the watchdog)."""
+        self.stats.bus_off_events += 1
+        self.bus_off = True
+        if self.state != DriveState.FAULT or not self.fault_flags & FaultFlag.BUS_OFF:
+            self._fault(FaultFlag.BUS_OFF, now_s)
 
     def _drive_now(self, now_s: float) -> float:
         """The drive's own clock, which its watchdogs count in: the wall clock in lockstep;
@@ -293,19 +338,23 @@ class PlantNode:
             if lost is not None and t - self.last_ctrl_hb_s > lost:
                 flag = FaultFlag.CONTROLLER_LOST
         if flag is not None:
-            if self.config.mode == "realtime":
-                self._close_segment(now_s, (0, 0))
             self._fault(flag, now_s)
 
     def _on_control(self, req: int, now_s: float) -> None:
         if req == DriveRequest.ENABLE and self.state == DriveState.READY:
-            self.last_cmd_s = self._drive_now(now_s)  # the watchdogs start counting at the enable
+            t = self._drive_now(now_s)
+            if t - self.last_cmd_s > self.config.watchdog_timeout_s:
+                # the command stream was broken for longer than the watchdog allows: its
+                # counter cannot be trusted to continue, sync on the next command
+                self.rx.resync(self.id_cmd)
+            self.last_cmd_s = t  # the watchdogs start counting at the enable
             self.last_ctrl_hb_s = self.last_cmd_s
             self._set_state(DriveState.RUNNING, now_s)
             if self.config.mode == "lockstep":
                 self.started = True
-                # the t = 0 feedback (or, after a re-enable, the current counts) opens the loop
-                self.send_feedback()
+                # the t = 0 feedback opens the loop (after a re-enable, only a sample not sent yet)
+                if self._sent_sample != self.sample_count:
+                    self.send_feedback()
             elif not self.started:
                 self._start_pending = True  # t = 0 is the next tick
         elif req == DriveRequest.DISABLE and self.state == DriveState.RUNNING:
@@ -314,7 +363,7 @@ class PlantNode:
             self._set_state(DriveState.READY, now_s)
             if self.config.exit_on_disable and self._stop is not None:
                 self._stop.set()
-        elif req == DriveRequest.CLEAR_FAULT and self.state == DriveState.FAULT:
+        elif req == DriveRequest.CLEAR_FAULT and self.state == DriveState.FAULT and not self.bus_off:
             self.fault_flags = 0
             self._set_state(DriveState.READY, now_s)
 
@@ -333,7 +382,10 @@ class PlantNode:
         )
         m = res.message
         if m is None:
+            if res.status == RxStatus.ERROR_FRAME:
+                self._on_error_frame(msg, now_s)
             return  # rejected: counted by the receiver, nothing from it is used
+        self.bus_off = False  # a frame got through: the bus is back
         if isinstance(m, WheelVoltageCmd):
             lim = self.max_cmd_mv
             if lim is not None and (abs(m.u_r_mv) > lim or abs(m.u_l_mv) > lim):
@@ -344,21 +396,38 @@ class PlantNode:
             running = self.state == DriveState.RUNNING
             u = self._command_voltage(m) if running else (0, 0)
             if running:
-                self.echo = m.counter
+                self.echo = m.counter & 0xF
                 self.stats.commands_applied += 1
             if self.config.mode == "lockstep":
                 if self.started:
                     self.u_mv = u
                     self._advance_held(self.dt_s)
+                    self.sample_count += 1
                     self.send_feedback()
             elif running:
                 self._close_segment(now_s, u)
                 self._fresh_cmd = True
         elif isinstance(m, DriveControl):
             self._on_control(m.request, now_s)
-        elif isinstance(m, ControllerHeartbeat):  # informative only: it does not feed the watchdog
+        elif isinstance(m, ControllerHeartbeat):  # it does not feed the command watchdog
+            if res.new_session:
+                # the controller restarted: whatever it commanded before is void
+                self.stats.controller_reboots += 1
+                if self.state == DriveState.RUNNING:
+                    self._fault(FaultFlag.CONTROLLER_REBOOT, now_s)
             self.controller_state = m.state
             self.last_ctrl_hb_s = self._drive_now(now_s)
+
+    def _on_error_frame(self, msg: can.Message, now_s: float) -> None:
+        """SocketCAN error frame: bus-off or error-passive -> safe stop; restarted -> the bus
+        is back (CLEAR_FAULT is accepted again)."""
+        a = msg.arbitration_id
+        data = bytes(msg.data or b"")
+        passive = bool(a & CAN_ERR_CRTL) and len(data) > 1 and bool(data[1] & 0x30)
+        if a & CAN_ERR_BUSOFF or passive:
+            self._on_bus_off(now_s)
+        elif a & CAN_ERR_RESTARTED:
+            self.bus_off = False
 
     # --- physics ---------------------------------------------------------------------
 
@@ -436,6 +505,7 @@ class PlantNode:
                 due = now  # slip
             self._periods.mark(now)
             self.ticks += 1
+            self.sample_count += 1
             if self.started:
                 if self.state == DriveState.RUNNING and not self._fresh_cmd:
                     self.stats.deadline_misses += 1

@@ -495,7 +495,7 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
             if recorder is not None else None
         ),
         crc_errors=int(prx.get("bad_crc", 0)) + int(crx.get("bad_crc", 0)),
-        counter_errors=sum(int(d.get(k, 0)) for d in (prx, crx) for k in ("counter_skip", "counter_repeat", "counter_jump")),
+        counter_errors=sum(int(d.get(k, 0)) for d in (prx, crx) for k in ("counter_skip", "counter_repeat", "counter_stale")),
         dlc_errors=int(prx.get("wrong_dlc", 0)) + int(crx.get("wrong_dlc", 0)),
         unknown_id_frames=int(prx.get("unknown_id", 0)) + int(crx.get("unknown_id", 0)),
         # passed E2E, rejected by a node's plausibility check (count jump / voltage beyond supply)

@@ -224,7 +224,7 @@ def _node_figures(s: Session) -> dict[str, Any]:
         "watchdog_trips": sum(pl.stats.watchdog_trips for pl in s.plants),
         "deadline_misses": p.deadline_misses, "plant_overruns": p.overruns,
         "rx_lost_frames": _rx_sum(s, "lost_frames"), "rx_bad_crc": _rx_sum(s, "bad_crc"),
-        "rx_counter_repeat": _rx_sum(s, "counter_repeat"), "rx_counter_jump": _rx_sum(s, "counter_jump"),
+        "rx_counter_repeat": _rx_sum(s, "counter_repeat"), "rx_counter_stale": _rx_sum(s, "counter_stale"),
         "rx_unknown_id": _rx_sum(s, "unknown_id"), "rx_wrong_dlc": _rx_sum(s, "wrong_dlc"),
         "rx_implausible": _rx_sum(s, "implausible"),
         "implausible_feedback": sum(ct.stats.implausible_feedback for ct in s.ctrls),
@@ -316,7 +316,7 @@ def case_reorder(ctx: _Ctx) -> FaultResult:
     with _session(ctx, "realtime", ctx.cfg.realtime_steps, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
         _run_plain(s)
         r.injected = s.plant_bus.tx_counts.reordered + s.ctrl_bus.tx_counts.reordered
-        r.detected = _rx_sum(s, "counter_jump")
+        r.detected = _rx_sum(s, "counter_stale")
         r.applied_bad = _applied_bad(s)
         _finish_tracking(r, ctx, s)
         r.figures = _node_figures(s) | {"stale_frames_delivered": len(s.plant_bus.suspects) + len(s.ctrl_bus.suspects)}
@@ -374,7 +374,7 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
     s, n = _corruption(ctx, bits=(0,), name=r.name)
     with s:
         r.injected = s.plant_bus.tx_counts.corrupted + s.ctrl_bus.tx_counts.corrupted
-        r.detected = (_rx_sum(s, "bad_crc") + _rx_sum(s, "counter_repeat") + _rx_sum(s, "counter_jump")
+        r.detected = (_rx_sum(s, "bad_crc") + _rx_sum(s, "counter_repeat") + _rx_sum(s, "counter_stale")
                       + _rx_sum(s, "implausible"))
         # frames that passed CRC-8: the receivers' non-CRC verdicts on corrupted copies
         crc_missed = r.injected - _rx_sum(s, "bad_crc")

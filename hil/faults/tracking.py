@@ -40,11 +40,10 @@ class TrackingReceiver(E2EReceiver):
         *,
         node_id: int,
         cmd_ids: Iterable[int],
-        max_counter_delta: int,
         suspects: set[FrameKey],
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
-        super().__init__(node_id=node_id, cmd_ids=cmd_ids, max_counter_delta=max_counter_delta)
+        super().__init__(node_id=node_id, cmd_ids=cmd_ids)
         self.suspects = suspects  # shared with the FaultyBus: it keeps adding to it
         self.applied_bad = 0
         self.applied_bad_by_id: dict[int, int] = {}  # arbitration ID -> applied_bad frames
@@ -66,10 +65,11 @@ class TrackingReceiver(E2EReceiver):
         is_remote_frame: bool = False,
         is_error_frame: bool = False,
         is_fd: bool = False,
+        window: int | None = None,
     ) -> RxResult:
         res = super().classify(
             arbitration_id, data, is_extended_id=is_extended_id, is_remote_frame=is_remote_frame,
-            is_error_frame=is_error_frame, is_fd=is_fd,
+            is_error_frame=is_error_frame, is_fd=is_fd, window=window,
         )
         self._counted = None
         if res.message is not None and data is not None:
@@ -114,8 +114,7 @@ def install_tracking(node: object, suspects: set[FrameKey]) -> TrackingReceiver:
     same IDs; the node's acceptance filters stay as installed."""
     old: E2EReceiver = getattr(node, "rx")  # noqa: B009 - PlantNode and ControllerNode alike
     cmd_ids = [a & 0x1F for a in old.arbitration_ids]
-    tr = TrackingReceiver(
-        node_id=old.node_id, cmd_ids=cmd_ids, max_counter_delta=old.max_counter_delta, suspects=suspects
-    )
+    tr = TrackingReceiver(node_id=old.node_id, cmd_ids=cmd_ids, suspects=suspects)
+    tr.boots.update(old.boots)  # the node's own boot ID
     setattr(node, "rx", tr)  # noqa: B010
     return tr

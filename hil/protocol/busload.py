@@ -65,6 +65,7 @@ def protocol_streams(*, inner_hz: float = 1000.0, heartbeat_hz: float = 10.0) ->
         Stream(name="WheelVoltageCmd", rate_hz=inner_hz),
         Stream(name="EncoderFeedback", rate_hz=inner_hz),
         Stream(name="DriveStatus", rate_hz=heartbeat_hz),
+        Stream(name="DriveDiagnostics", rate_hz=heartbeat_hz),
         Stream(name="ControllerHeartbeat", rate_hz=heartbeat_hz),
     )
 

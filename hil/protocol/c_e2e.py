@@ -1,15 +1,22 @@
-"""Hand-written C for the board: CRC-8/SAE-J1850 + E2E protect/check (ddmr_e2e.h / .c).
+"""Hand-written C for the board: CRC-16 (Profile 5) + E2E protect/check (ddmr_e2e.h / .c).
 
-The CRC table is printed from hil.protocol.crc8.CRC8_TABLE and the constants from
+The CRC table is printed from hil.protocol.crc16.CRC16_TABLE and the constants from
 hil.protocol.codec / e2e, so the C and the Python cannot drift apart; tests compile it
 with gcc -Wall -Wextra -Werror and compare it with the Python on random frames.
 """
 
 from __future__ import annotations
 
-from hil.protocol.codec import DEFAULT_NODE_ID, FRAME_DLC, CmdId
-from hil.protocol.crc8 import CRC8_INIT, CRC8_POLY, CRC8_TABLE, CRC8_XOROUT
-from hil.protocol.e2e import DEFAULT_MAX_COUNTER_DELTA, RxStatus
+from hil.protocol.codec import (
+    COUNTER_BITS,
+    DEFAULT_NODE_ID,
+    FRAME_DLC,
+    PROTOCOL_VERSION,
+    SAMPLE_COUNT_BITS,
+    CmdId,
+)
+from hil.protocol.crc16 import CRC16_INIT, CRC16_POLY, CRC16_TABLE
+from hil.protocol.e2e import RxStatus
 
 E2E_HEADER_NAME = "ddmr_e2e.h"
 E2E_SOURCE_NAME = "ddmr_e2e.c"
@@ -17,21 +24,23 @@ E2E_SOURCE_NAME = "ddmr_e2e.c"
 
 def _table_text() -> str:
     rows = []
-    for i in range(0, 256, 12):
-        rows.append("    " + ", ".join(f"0x{v:02x}u" for v in CRC8_TABLE[i : i + 12]) + ",")
+    for i in range(0, 256, 8):
+        rows.append("    " + ", ".join(f"0x{v:04x}u" for v in CRC16_TABLE[i : i + 8]) + ",")
     return "\n".join(rows)
 
 
 def e2e_header() -> str:
     cmds = "\n".join(f"#define DDMR_CMD_{c.name} 0x{int(c):02x}u" for c in CmdId)
+    bits = "\n".join(f"#define DDMR_COUNTER_BITS_{c.name} {COUNTER_BITS[c]}u" for c in CmdId)
     statuses = "\n".join(f"    DDMR_RX_{s.name} = {int(s)}," for s in RxStatus)
     return f"""\
 /**
- * ddmr_e2e.h - E2E protection of the ddmr CAN protocol (hand-written, exported by
- * `ddmr protocol export`). CRC-8/SAE-J1850 (poly 0x{CRC8_POLY:02X}, init 0x{CRC8_INIT:02X},
- * xorout 0x{CRC8_XOROUT:02X}, no reflection) over the data ID (= the 11-bit frame ID, low
- * byte then high byte) and bytes 1..7; byte 0 carries the CRC, byte 1 bits 0-3 the
- * rolling counter. Pack/unpack of the signals is in the cantools-generated ddmr.h.
+ * ddmr_e2e.h - E2E protection of the ddmr CAN protocol, version {PROTOCOL_VERSION} (hand-written,
+ * exported by `ddmr protocol export`). AUTOSAR E2E Profile 5 at offset 0: bytes 0-1 carry
+ * CRC-16/CCITT-FALSE (poly 0x{CRC16_POLY:04X}, init 0x{CRC16_INIT:04X}, xorout 0, no reflection)
+ * over bytes 2..7, then the data ID (= the 11-bit frame ID) low byte, high byte; stored low
+ * byte first. The counter starts at byte 2 bit 0 (12 or 8 bits, per message).
+ * Pack/unpack of the signals is in the cantools-generated ddmr.h.
  */
 
 #ifndef DDMR_E2E_H
@@ -40,13 +49,17 @@ def e2e_header() -> str:
 #include <stddef.h>
 #include <stdint.h>
 
+#define DDMR_PROTOCOL_VERSION {PROTOCOL_VERSION}u
 #define DDMR_FRAME_DLC {FRAME_DLC}u
 #define DDMR_DEFAULT_NODE_ID {DEFAULT_NODE_ID}u
-#define DDMR_DEFAULT_MAX_COUNTER_DELTA {DEFAULT_MAX_COUNTER_DELTA}u
+#define DDMR_SAMPLE_COUNT_BITS {SAMPLE_COUNT_BITS}u
 #define DDMR_FRAME_ID(node_id, cmd_id) \\
     ((uint16_t)((((uint16_t)(node_id) & 0x3fu) << 5) | ((uint16_t)(cmd_id) & 0x1fu)))
 
 {cmds}
+
+/* counter width of each message */
+{bits}
 
 /** Receive classification; the same numbers as hil.protocol.e2e.RxStatus. */
 typedef enum {{
@@ -55,36 +68,51 @@ typedef enum {{
 
 /** Per-message receive state: call ddmr_e2e_rx_reset() before first use. */
 typedef struct {{
-    uint8_t last_counter;      /* counter of the last accepted frame */
-    uint8_t synced;            /* 0 until the first accepted frame */
-    uint8_t jump_counter;      /* counter of the last JUMP frame */
-    uint8_t jump_valid;        /* 1 when jump_counter is set */
+    uint16_t last_counter;     /* counter of the last accepted frame */
+    uint8_t synced;            /* 0 until the first accepted frame (reset, resync, new boot) */
 }} ddmr_e2e_rx_state_t;
 
-/** CRC-8/SAE-J1850 of size bytes; check("123456789") = 0x4B. */
-uint8_t ddmr_crc8(const uint8_t *data_p, size_t size);
+/** CRC-16/CCITT-FALSE of size bytes, starting from crc (0xFFFF for a fresh CRC; a
+ *  previous result to chain). check("123456789") from 0xFFFF = 0x29B1. */
+uint16_t ddmr_crc16(uint16_t crc, const uint8_t *data_p, size_t size);
 
-/** The E2E CRC of an 8-byte frame: over data_id low, data_id high, data_p[1..7]. */
-uint8_t ddmr_e2e_crc(uint16_t data_id, const uint8_t *data_p);
+/** The E2E CRC of an 8-byte frame: over data_p[2..7], data_id low, data_id high. */
+uint16_t ddmr_e2e_crc(uint16_t data_id, const uint8_t *data_p);
 
-/** Seal a packed frame: writes ddmr_e2e_crc() into data_p[0]. */
+/** Seal a packed frame: writes ddmr_e2e_crc() into data_p[0] (low), data_p[1] (high). */
 void ddmr_e2e_protect(uint16_t data_id, uint8_t *data_p);
+
+/** The frame's counter: (data_p[2] | data_p[3] << 8) masked to counter_bits. */
+uint16_t ddmr_e2e_counter(const uint8_t *data_p, uint8_t counter_bits);
 
 void ddmr_e2e_rx_reset(ddmr_e2e_rx_state_t *state_p);
 
 /**
  * Check one received frame of a known frame ID (routing by ID is the caller's switch):
- * DLC, then CRC, then the counter delta to the last accepted frame (0: REPEAT rejected;
- * 1: OK; 2..max_counter_delta: SKIP accepted, *lost_p = delta - 1; larger: JUMP rejected,
- * unless the frame follows the previous JUMP frame (delta 1 from it): then OK, resynced).
- * The first frame after a reset is OK. lost_p may be NULL. Never reads past dlc bytes.
+ * DLC, then CRC, then the counter delta d = (counter - last accepted) mod 2^counter_bits:
+ * d = 0 REPEAT; d = 1 OK; 2 <= d <= window SKIP (accepted, *lost_p = d - 1); else STALE
+ * (not newer than the last accepted frame, or beyond the window). window 0 means the
+ * default 2^(counter_bits - 1) - 1; a larger one is clipped to it. The first frame after
+ * a reset is OK. Nothing resyncs by itself: call ddmr_e2e_rx_reset() where the node
+ * knows why (boot, a new peer boot ID, ENABLE after a broken command stream).
+ * lost_p may be NULL. Never reads past dlc bytes.
  */
 ddmr_rx_status_t ddmr_e2e_check(ddmr_e2e_rx_state_t *state_p,
                                 uint16_t data_id,
                                 const uint8_t *data_p,
                                 uint8_t dlc,
-                                uint8_t max_counter_delta,
-                                uint8_t *lost_p);
+                                uint8_t counter_bits,
+                                uint16_t window,
+                                uint16_t *lost_p);
+
+/**
+ * DriveStatus / ControllerHeartbeat, after ddmr_e2e_crc() matched: byte 3 must be
+ * DDMR_PROTOCOL_VERSION (else WRONG_VERSION, *version_p = the peer's); byte 4 is the
+ * sender's boot ID: when it differs from *boot_p (0: none known yet) *boot_p is updated
+ * and the return is 1 if a boot was known before (the peer rebooted: reset the receive
+ * state of every message from it), else 0. Returns -1 on WRONG_VERSION.
+ */
+int ddmr_e2e_announce(const uint8_t *data_p, uint8_t *boot_p, uint8_t *version_p);
 
 /** Nonzero when the frame may be applied (OK or SKIP). */
 static inline int ddmr_rx_accepted(ddmr_rx_status_t status)
@@ -104,59 +132,66 @@ def e2e_source() -> str:
 
 #include "ddmr_e2e.h"
 
-static const uint8_t ddmr_crc8_table[256] = {{
+static const uint16_t ddmr_crc16_table[256] = {{
 {_table_text()}
 }};
 
-uint8_t ddmr_crc8(const uint8_t *data_p, size_t size)
+uint16_t ddmr_crc16(uint16_t crc, const uint8_t *data_p, size_t size)
 {{
-    uint8_t crc = 0x{CRC8_INIT:02x}u;
     size_t i;
 
     for (i = 0u; i < size; i++) {{
-        crc = ddmr_crc8_table[(uint8_t)(crc ^ data_p[i])];
+        crc = (uint16_t)((uint16_t)(crc << 8) ^ ddmr_crc16_table[(uint8_t)((crc >> 8) ^ data_p[i])]);
     }}
 
-    return (uint8_t)(crc ^ 0x{CRC8_XOROUT:02x}u);
+    return crc;
 }}
 
-uint8_t ddmr_e2e_crc(uint16_t data_id, const uint8_t *data_p)
+uint16_t ddmr_e2e_crc(uint16_t data_id, const uint8_t *data_p)
 {{
-    uint8_t crc = 0x{CRC8_INIT:02x}u;
-    size_t i;
+    uint8_t id_bytes[2];
+    uint16_t crc;
 
-    crc = ddmr_crc8_table[(uint8_t)(crc ^ (uint8_t)(data_id & 0xffu))];
-    crc = ddmr_crc8_table[(uint8_t)(crc ^ (uint8_t)(data_id >> 8))];
+    id_bytes[0] = (uint8_t)(data_id & 0xffu);
+    id_bytes[1] = (uint8_t)(data_id >> 8);
+    crc = ddmr_crc16(0x{CRC16_INIT:04x}u, &data_p[2], DDMR_FRAME_DLC - 2u);
 
-    for (i = 1u; i < DDMR_FRAME_DLC; i++) {{
-        crc = ddmr_crc8_table[(uint8_t)(crc ^ data_p[i])];
-    }}
-
-    return (uint8_t)(crc ^ 0x{CRC8_XOROUT:02x}u);
+    return ddmr_crc16(crc, id_bytes, 2u);
 }}
 
 void ddmr_e2e_protect(uint16_t data_id, uint8_t *data_p)
 {{
-    data_p[0] = ddmr_e2e_crc(data_id, data_p);
+    uint16_t crc = ddmr_e2e_crc(data_id, data_p);
+
+    data_p[0] = (uint8_t)(crc & 0xffu);
+    data_p[1] = (uint8_t)(crc >> 8);
+}}
+
+uint16_t ddmr_e2e_counter(const uint8_t *data_p, uint8_t counter_bits)
+{{
+    uint16_t mask = (uint16_t)((1u << counter_bits) - 1u);
+
+    return (uint16_t)(((uint16_t)data_p[2] | (uint16_t)((uint16_t)data_p[3] << 8)) & mask);
 }}
 
 void ddmr_e2e_rx_reset(ddmr_e2e_rx_state_t *state_p)
 {{
     state_p->last_counter = 0u;
     state_p->synced = 0u;
-    state_p->jump_counter = 0u;
-    state_p->jump_valid = 0u;
 }}
 
 ddmr_rx_status_t ddmr_e2e_check(ddmr_e2e_rx_state_t *state_p,
                                 uint16_t data_id,
                                 const uint8_t *data_p,
                                 uint8_t dlc,
-                                uint8_t max_counter_delta,
-                                uint8_t *lost_p)
+                                uint8_t counter_bits,
+                                uint16_t window,
+                                uint16_t *lost_p)
 {{
-    uint8_t counter;
-    uint8_t delta;
+    uint16_t mask;
+    uint16_t half;
+    uint16_t counter;
+    uint16_t delta;
     ddmr_rx_status_t status;
 
     if (lost_p != NULL) {{
@@ -167,40 +202,58 @@ ddmr_rx_status_t ddmr_e2e_check(ddmr_e2e_rx_state_t *state_p,
         return DDMR_RX_WRONG_DLC;
     }}
 
-    if (ddmr_e2e_crc(data_id, data_p) != data_p[0]) {{
+    if (ddmr_e2e_crc(data_id, data_p) != (uint16_t)((uint16_t)data_p[0] | (uint16_t)((uint16_t)data_p[1] << 8))) {{
         return DDMR_RX_BAD_CRC;
     }}
 
-    counter = (uint8_t)(data_p[1] & 0x0fu);
+    mask = (uint16_t)((1u << counter_bits) - 1u);
+    half = (uint16_t)((1u << (counter_bits - 1u)) - 1u);
+    if ((window == 0u) || (window > half)) {{
+        window = half;
+    }}
+    counter = ddmr_e2e_counter(data_p, counter_bits);
 
     if (state_p->synced == 0u) {{
         status = DDMR_RX_OK;
     }} else {{
-        delta = (uint8_t)((uint8_t)(counter - state_p->last_counter) & 0x0fu);
+        delta = (uint16_t)((uint16_t)(counter - state_p->last_counter) & mask);
 
         if (delta == 1u) {{
             status = DDMR_RX_OK;
         }} else if (delta == 0u) {{
             return DDMR_RX_REPEAT;
-        }} else if (delta <= max_counter_delta) {{
+        }} else if (delta <= window) {{
             status = DDMR_RX_SKIP;
             if (lost_p != NULL) {{
-                *lost_p = (uint8_t)(delta - 1u);
+                *lost_p = (uint16_t)(delta - 1u);
             }}
-        }} else if ((state_p->jump_valid != 0u) &&
-                   (((uint8_t)(counter - state_p->jump_counter) & 0x0fu) == 1u)) {{
-            status = DDMR_RX_OK;
         }} else {{
-            state_p->jump_counter = counter;
-            state_p->jump_valid = 1u;
-            return DDMR_RX_JUMP;
+            return DDMR_RX_STALE;
         }}
     }}
 
     state_p->last_counter = counter;
     state_p->synced = 1u;
-    state_p->jump_valid = 0u;
 
     return status;
+}}
+
+int ddmr_e2e_announce(const uint8_t *data_p, uint8_t *boot_p, uint8_t *version_p)
+{{
+    int rebooted = 0;
+
+    if (data_p[3] != DDMR_PROTOCOL_VERSION) {{
+        if (version_p != NULL) {{
+            *version_p = data_p[3];
+        }}
+        return -1;
+    }}
+
+    if (data_p[4] != *boot_p) {{
+        rebooted = (*boot_p != 0u) ? 1 : 0;
+        *boot_p = data_p[4];
+    }}
+
+    return rebooted;
 }}
 """

@@ -1,20 +1,24 @@
-"""Fast pure-function pack/unpack of every ddmr frame (hot path: int ops, no cantools).
+"""Fast pure-function pack/unpack of every ddmr frame, protocol v2 (hot path: int ops).
 
 The DBC (hil/protocol/ddmr.dbc) is the single source of truth; this module is its
 hand-written twin, checked bit for bit against cantools by tests/hil/test_protocol_codec.py.
-Layout shared by every message (little-endian, DBC @1):
+Layout shared by every message (little-endian, DBC @1), AUTOSAR E2E Profile 5 at offset 0:
 
-    byte 0        CRC-8/SAE-J1850 over (data ID low, data ID high, bytes 1..7)
-    byte 1 b0-3   4-bit rolling counter
-    byte 1 b4-7   message specific
-    bytes 2-7     message specific; bits no signal covers are sent as 0, ignored on receive
+    bytes 0-1     CRC-16/CCITT-FALSE over bytes 2..7, then data ID low, data ID high
+                  (stored low byte first); the data ID is the 11-bit arbitration ID
+    byte 2        counter bits 0-7 (the Profile 5 counter position)
+    byte 3 ...    message specific: the 12-bit counters continue in byte 3 bits 0-3;
+                  bits no signal covers are sent as 0, ignored on receive
 
-IDs are ODrive CANSimple style: arbitration_id = node_id << 5 | cmd_id (11 bit). The
-E2E data ID is the arbitration ID itself, so the CRC also binds a frame to its node.
+IDs are ODrive CANSimple style: arbitration_id = node_id << 5 | cmd_id (11 bit).
+
+Counters: WheelVoltageCmd, DriveControl: 12 bit (+1 per frame sent). EncoderFeedback:
+the drive's own 12-bit sample count (+1 per drive period, in every state, from 0 at boot),
+which is also its E2E counter. DriveStatus, DriveDiagnostics, ControllerHeartbeat: 8 bit.
 
 Messages are NamedTuples of raw integers (the DBC's raw values): voltages in mV, counts
-as uint24. `encode_*` seals (computes the CRC); `decode_*` only unpacks, checking nothing:
-the receive-side checks are hil.protocol.e2e's job.
+as uint16 (wrapping). `encode_*` seals (computes the CRC); `decode_*` only unpacks,
+checking nothing: the receive-side checks are hil.protocol.e2e's job.
 """
 
 from __future__ import annotations
@@ -24,16 +28,21 @@ from collections.abc import Callable
 from enum import IntEnum, IntFlag
 from typing import NamedTuple
 
-from hil.protocol.crc8 import CRC8_INIT, CRC8_TABLE, CRC8_XOROUT
+from hil.protocol.crc16 import CRC16_INIT, CRC16_TABLE
 from sim.errors import ConfigError
 
+PROTOCOL_VERSION = 2  # DriveStatus / ControllerHeartbeat byte 3; a peer on another version is refused
 DEFAULT_NODE_ID = 1  # the node the shipped DBC's frame IDs are written for
 NODE_ID_MAX = 0x3F  # 6 bits
 CMD_ID_MAX = 0x1F  # 5 bits
 FRAME_DLC = 8
-ENCODER_MODULUS = 1 << 24
-COUNTER_MODULUS = 16
+ENCODER_BITS = 16
+ENCODER_MODULUS = 1 << ENCODER_BITS  # wire counts wrap here; receivers unwrap by difference
+SAMPLE_COUNT_BITS = 12
+SAMPLE_COUNT_MODULUS = 1 << SAMPLE_COUNT_BITS
+ECHO_MODULUS = 16  # cmd_counter_echo: the low 4 bits of the applied command's counter
 MV_MAX = 0x7FFF  # int16 mV: +/-32.767 V
+BOOT_ID_MAX = 0xFF  # boot IDs 1..255; 0 is never sent (it means "none known")
 
 FrameData = bytes | bytearray | memoryview  # what python-can and sockets hand us
 
@@ -44,8 +53,21 @@ class CmdId(IntEnum):
     DRIVE_STATUS = 0x01  # heartbeat, like ODrive's 0x001
     DRIVE_CONTROL = 0x02  # enable / disable / clear fault
     CONTROLLER_HEARTBEAT = 0x03
+    DRIVE_DIAGNOSTICS = 0x04  # the drive's receive error counters
     ENCODER_FEEDBACK = 0x09  # like ODrive's Get_Encoder_Estimates
     WHEEL_VOLTAGE_CMD = 0x0C  # like ODrive's Set_Input_Vel slot
+
+
+COUNTER_BITS: dict[int, int] = {
+    CmdId.DRIVE_STATUS: 8,
+    CmdId.DRIVE_CONTROL: 12,
+    CmdId.CONTROLLER_HEARTBEAT: 8,
+    CmdId.DRIVE_DIAGNOSTICS: 8,
+    CmdId.ENCODER_FEEDBACK: SAMPLE_COUNT_BITS,
+    CmdId.WHEEL_VOLTAGE_CMD: 12,
+}
+# messages that carry protocol_version (byte 3) and the sender's boot ID (byte 4)
+ANNOUNCE_CMDS: frozenset[int] = frozenset((CmdId.DRIVE_STATUS, CmdId.CONTROLLER_HEARTBEAT))
 
 
 class DriveState(IntEnum):
@@ -66,7 +88,7 @@ class ControllerState(IntEnum):
     INIT = 0
     RUNNING = 1
     HOLD = 2  # feedback stale: holding the last command
-    SAFE_STOP = 3  # feedback lost beyond its timeout: commanding 0 V
+    SAFE_STOP = 3  # feedback lost beyond its timeout, or the bus is off: commanding 0 V
 
 
 class VoltageMode(IntEnum):
@@ -74,22 +96,24 @@ class VoltageMode(IntEnum):
 
 
 class FaultFlag(IntFlag):
-    """DriveStatus.fault_flags bits; latched until CLEAR_FAULT."""
+    """DriveStatus.fault_flags bits (12 bits); latched until CLEAR_FAULT."""
 
-    WATCHDOG = 0x01
-    CONTROLLER_LOST = 0x02
-    OVERVOLTAGE = 0x04
-    UNDERVOLTAGE = 0x08
-    OVERCURRENT = 0x10
-    OVERTEMP = 0x20
-    ENCODER = 0x40
-    INTERNAL = 0x80
+    WATCHDOG = 0x001
+    CONTROLLER_LOST = 0x002
+    OVERVOLTAGE = 0x004
+    UNDERVOLTAGE = 0x008
+    OVERCURRENT = 0x010
+    OVERTEMP = 0x020
+    ENCODER = 0x040
+    INTERNAL = 0x080
+    BUS_OFF = 0x100  # the drive's CAN controller went bus-off (or error-passive)
+    CONTROLLER_REBOOT = 0x200  # a ControllerHeartbeat announced a new controller boot while RUNNING
 
 
 class WheelVoltageCmd(NamedTuple):
     """Controller -> drive at the inner rate."""
 
-    counter: int  # 0..15
+    counter: int  # 0..4095
     enable: bool
     mode: int  # VoltageMode, 0..7
     u_r_mv: int  # int16, 1 mV / LSB
@@ -99,44 +123,84 @@ class WheelVoltageCmd(NamedTuple):
 class EncoderFeedback(NamedTuple):
     """Drive -> controller at the inner rate."""
 
-    counter: int
-    cmd_counter_echo: int  # counter of the last WheelVoltageCmd applied
-    enc_r: int  # uint24, wraps
+    sample_count: int  # 0..4095: drive periods since boot, mod 4096 (the E2E counter)
+    cmd_counter_echo: int  # low 4 bits of the counter of the last WheelVoltageCmd applied
+    enc_r: int  # uint16, wraps
     enc_l: int
 
 
 class DriveStatus(NamedTuple):
-    """Drive heartbeat (10 Hz). Error counters wrap mod 256."""
+    """Drive heartbeat (10 Hz)."""
+
+    counter: int  # 0..255
+    protocol_version: int
+    drive_boot: int  # 1..255, new at every boot
+    state: int  # DriveState, 0..15
+    fault_flags: int  # FaultFlag bits, 12 bits
+    cmd_age_ms: int  # saturates at 255
+
+
+class DriveDiagnostics(NamedTuple):
+    """Drive receive error counters (10 Hz), each mod 256."""
 
     counter: int
-    state: int  # DriveState, 0..15
-    fault_flags: int  # FaultFlag bits
     rx_crc_errors: int
     rx_counter_errors: int
     rx_dlc_errors: int
     watchdog_trips: int
-    cmd_age_ms: int  # saturates at 255
+    rx_session_errors: int  # wrong version + wrong session
 
 
 class ControllerHeartbeat(NamedTuple):
     """Controller heartbeat (10 Hz). Counters wrap mod 256."""
 
     counter: int
+    protocol_version: int
+    controller_boot: int  # 1..255, new at every boot
     state: int  # ControllerState, 0..15
     fb_timeouts: int
-    fb_crc_errors: int
-    fb_counter_errors: int
     deadline_misses: int
 
 
 class DriveControl(NamedTuple):
-    """Event: a state request to the drive."""
+    """Event: a state request to the drive, bound to both nodes' current boots."""
 
-    counter: int
+    counter: int  # 0..4095
     request: int  # DriveRequest, 0..15
+    controller_boot: int  # the sender's boot ID
+    drive_boot: int  # the drive boot this request is for (from its DriveStatus)
 
 
-Message = WheelVoltageCmd | EncoderFeedback | DriveStatus | ControllerHeartbeat | DriveControl
+Message = WheelVoltageCmd | EncoderFeedback | DriveStatus | DriveDiagnostics | ControllerHeartbeat | DriveControl
+
+# (field, start bit, length, signed) after the 16-bit CRC, as in the DBC
+Layout = tuple[tuple[str, int, int, bool], ...]
+LAYOUTS: dict[int, Layout] = {
+    CmdId.DRIVE_STATUS: (
+        ("counter", 16, 8, False), ("protocol_version", 24, 8, False), ("drive_boot", 32, 8, False),
+        ("state", 40, 4, False), ("fault_flags", 44, 12, False), ("cmd_age_ms", 56, 8, False),
+    ),
+    CmdId.DRIVE_CONTROL: (
+        ("counter", 16, 12, False), ("request", 28, 4, False), ("controller_boot", 32, 8, False),
+        ("drive_boot", 40, 8, False),
+    ),
+    CmdId.CONTROLLER_HEARTBEAT: (
+        ("counter", 16, 8, False), ("protocol_version", 24, 8, False), ("controller_boot", 32, 8, False),
+        ("state", 40, 4, False), ("fb_timeouts", 48, 8, False), ("deadline_misses", 56, 8, False),
+    ),
+    CmdId.DRIVE_DIAGNOSTICS: (
+        ("counter", 16, 8, False), ("rx_crc_errors", 24, 8, False), ("rx_counter_errors", 32, 8, False),
+        ("rx_dlc_errors", 40, 8, False), ("watchdog_trips", 48, 8, False), ("rx_session_errors", 56, 8, False),
+    ),
+    CmdId.ENCODER_FEEDBACK: (
+        ("sample_count", 16, 12, False), ("cmd_counter_echo", 28, 4, False), ("enc_r", 32, 16, False),
+        ("enc_l", 48, 16, False),
+    ),
+    CmdId.WHEEL_VOLTAGE_CMD: (
+        ("counter", 16, 12, False), ("enable", 28, 1, False), ("mode", 29, 3, False), ("u_r_mv", 32, 16, True),
+        ("u_l_mv", 48, 16, True),
+    ),
+}
 
 
 def frame_id(node_id: int, cmd_id: int) -> int:
@@ -179,24 +243,49 @@ def volts_from_mv(u_mv: int) -> float:
     return u_mv * 0.001
 
 
-def _bad(msg: str, field: str, value: object, allowed: str) -> ConfigError:
-    return ConfigError(f"{msg}.{field}", value, allowed)
+def wrap_diff(new: int, old: int, modulus: int) -> int:
+    """The wrap-safe difference new - old of two counts modulo `modulus`, in
+    [-modulus / 2, modulus / 2) (right while the true change is inside that range)."""
+    h = modulus >> 1
+    return ((new - old + h) % modulus) - h
 
 
 def _seal(data_id: int, body: int) -> bytes:
-    """Frame bytes from the 56-bit body (bytes 1..7 as an int), CRC in byte 0."""
-    raw = body.to_bytes(7, "little")
-    table = CRC8_TABLE
-    crc = table[CRC8_INIT ^ (data_id & 0xFF)]
-    crc = table[crc ^ (data_id >> 8)]
+    """Frame bytes from the 48-bit body (bytes 2..7 as an int), Profile 5 CRC in bytes 0-1."""
+    raw = body.to_bytes(6, "little")
+    table = CRC16_TABLE
+    crc = CRC16_INIT
     for byte in raw:
-        crc = table[crc ^ byte]
-    return bytes((crc ^ CRC8_XOROUT,)) + raw
+        crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ byte]
+    crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ (data_id & 0xFF)]
+    crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ (data_id >> 8)]
+    return bytes((crc & 0xFF, crc >> 8)) + raw
 
 
-def _check_u(name: str, field: str, value: int, bits: int) -> None:
-    if not 0 <= value < (1 << bits):
-        raise _bad(name, field, value, f"an integer in [0, {(1 << bits) - 1}]")
+def _pack(name: str, cmd: int, msg: tuple[int, ...], node_id: int) -> bytes:
+    """Generic packing by LAYOUTS with a range check that names the field."""
+    body = 0
+    for (field, start, length, signed), v in zip(LAYOUTS[cmd], msg, strict=True):
+        v = int(v)
+        if signed:
+            lo, hi = -(1 << (length - 1)), (1 << (length - 1)) - 1
+        else:
+            lo, hi = 0, (1 << length) - 1
+        if not lo <= v <= hi:
+            raise ConfigError(f"{name}.{field}", v, f"an integer in [{lo}, {hi}]")
+        body |= (v & ((1 << length) - 1)) << (start - 16)
+    return _seal((node_id << 5) | cmd, body)
+
+
+def _unpack(cmd: int, data: FrameData) -> list[int]:
+    v = int.from_bytes(bytes(data[:8]).ljust(8, b"\0"), "little")
+    out = []
+    for _field, start, length, signed in LAYOUTS[cmd]:
+        x = (v >> start) & ((1 << length) - 1)
+        if signed and x >> (length - 1):
+            x -= 1 << length
+        out.append(x)
+    return out
 
 
 # --- encode (seal) -------------------------------------------------------------------
@@ -204,49 +293,34 @@ def _check_u(name: str, field: str, value: int, bits: int) -> None:
 
 def encode_wheel_voltage_cmd(msg: WheelVoltageCmd, *, node_id: int = DEFAULT_NODE_ID) -> bytes:
     counter, enable, mode, u_r, u_l = msg
-    if not (0 <= counter <= 15 and 0 <= mode <= 7 and -32768 <= u_r <= 32767 and -32768 <= u_l <= 32767):
-        _check_u("WheelVoltageCmd", "counter", counter, 4)
-        _check_u("WheelVoltageCmd", "mode", mode, 3)
-        for f, v in (("u_r_mv", u_r), ("u_l_mv", u_l)):
-            if not -32768 <= v <= 32767:
-                raise _bad("WheelVoltageCmd", f, v, "an integer in [-32768, 32767]")
-    body = counter | (1 << 4 if enable else 0) | (mode << 5) | ((u_r & 0xFFFF) << 8) | ((u_l & 0xFFFF) << 24)
+    if not (0 <= counter <= 0xFFF and 0 <= mode <= 7 and -32768 <= u_r <= 32767 and -32768 <= u_l <= 32767):
+        return _pack("WheelVoltageCmd", CmdId.WHEEL_VOLTAGE_CMD, (counter, int(bool(enable)), mode, u_r, u_l), node_id)
+    body = counter | (1 << 12 if enable else 0) | (mode << 13) | ((u_r & 0xFFFF) << 16) | ((u_l & 0xFFFF) << 32)
     return _seal((node_id << 5) | CmdId.WHEEL_VOLTAGE_CMD, body)
 
 
 def encode_encoder_feedback(msg: EncoderFeedback, *, node_id: int = DEFAULT_NODE_ID) -> bytes:
-    counter, echo, enc_r, enc_l = msg
-    if not (0 <= counter <= 15 and 0 <= echo <= 15 and 0 <= enc_r < ENCODER_MODULUS and 0 <= enc_l < ENCODER_MODULUS):
-        _check_u("EncoderFeedback", "counter", counter, 4)
-        _check_u("EncoderFeedback", "cmd_counter_echo", echo, 4)
-        _check_u("EncoderFeedback", "enc_r", enc_r, 24)
-        _check_u("EncoderFeedback", "enc_l", enc_l, 24)
-    body = counter | (echo << 4) | (enc_r << 8) | (enc_l << 32)
+    sc, echo, enc_r, enc_l = msg
+    if not (0 <= sc <= 0xFFF and 0 <= echo <= 15 and 0 <= enc_r <= 0xFFFF and 0 <= enc_l <= 0xFFFF):
+        return _pack("EncoderFeedback", CmdId.ENCODER_FEEDBACK, msg, node_id)
+    body = sc | (echo << 12) | (enc_r << 16) | (enc_l << 32)
     return _seal((node_id << 5) | CmdId.ENCODER_FEEDBACK, body)
 
 
-def _encode_nibble_bytes(name: str, fields: tuple[str, ...], msg: tuple[int, ...], data_id: int) -> bytes:
-    """Messages laid out as counter (4) | nibble (4) | n bytes (8 each)."""
-    body = 0
-    for i, (f, v) in enumerate(zip(fields, msg, strict=True)):
-        bits = 4 if i < 2 else 8
-        _check_u(name, f, v, bits)
-        body |= v << (4 * i if i < 2 else 8 * (i - 1))
-    return _seal(data_id, body)
-
-
 def encode_drive_status(msg: DriveStatus, *, node_id: int = DEFAULT_NODE_ID) -> bytes:
-    return _encode_nibble_bytes("DriveStatus", DriveStatus._fields, msg, (node_id << 5) | CmdId.DRIVE_STATUS)
+    return _pack("DriveStatus", CmdId.DRIVE_STATUS, msg, node_id)
+
+
+def encode_drive_diagnostics(msg: DriveDiagnostics, *, node_id: int = DEFAULT_NODE_ID) -> bytes:
+    return _pack("DriveDiagnostics", CmdId.DRIVE_DIAGNOSTICS, msg, node_id)
 
 
 def encode_controller_heartbeat(msg: ControllerHeartbeat, *, node_id: int = DEFAULT_NODE_ID) -> bytes:
-    return _encode_nibble_bytes(
-        "ControllerHeartbeat", ControllerHeartbeat._fields, msg, (node_id << 5) | CmdId.CONTROLLER_HEARTBEAT
-    )
+    return _pack("ControllerHeartbeat", CmdId.CONTROLLER_HEARTBEAT, msg, node_id)
 
 
 def encode_drive_control(msg: DriveControl, *, node_id: int = DEFAULT_NODE_ID) -> bytes:
-    return _encode_nibble_bytes("DriveControl", DriveControl._fields, msg, (node_id << 5) | CmdId.DRIVE_CONTROL)
+    return _pack("DriveControl", CmdId.DRIVE_CONTROL, msg, node_id)
 
 
 # --- decode (unpack only) ------------------------------------------------------------
@@ -254,12 +328,12 @@ def encode_drive_control(msg: DriveControl, *, node_id: int = DEFAULT_NODE_ID) -
 
 def decode_wheel_voltage_cmd(data: FrameData) -> WheelVoltageCmd:
     v = int.from_bytes(data[:8], "little")
-    u_r = (v >> 16) & 0xFFFF
-    u_l = (v >> 32) & 0xFFFF
+    u_r = (v >> 32) & 0xFFFF
+    u_l = (v >> 48) & 0xFFFF
     return WheelVoltageCmd(
-        (v >> 8) & 0xF,
-        bool((v >> 12) & 1),
-        (v >> 13) & 0x7,
+        (v >> 16) & 0xFFF,
+        bool((v >> 28) & 1),
+        (v >> 29) & 0x7,
         u_r - 0x10000 if u_r & 0x8000 else u_r,
         u_l - 0x10000 if u_l & 0x8000 else u_l,
     )
@@ -267,22 +341,23 @@ def decode_wheel_voltage_cmd(data: FrameData) -> WheelVoltageCmd:
 
 def decode_encoder_feedback(data: FrameData) -> EncoderFeedback:
     v = int.from_bytes(data[:8], "little")
-    return EncoderFeedback((v >> 8) & 0xF, (v >> 12) & 0xF, (v >> 16) & 0xFFFFFF, (v >> 40) & 0xFFFFFF)
+    return EncoderFeedback((v >> 16) & 0xFFF, (v >> 28) & 0xF, (v >> 32) & 0xFFFF, (v >> 48) & 0xFFFF)
 
 
 def decode_drive_status(data: FrameData) -> DriveStatus:
-    b = bytes(data[:8]).ljust(8, b"\0")
-    return DriveStatus(b[1] & 0xF, b[1] >> 4, b[2], b[3], b[4], b[5], b[6], b[7])
+    return DriveStatus(*_unpack(CmdId.DRIVE_STATUS, data))
+
+
+def decode_drive_diagnostics(data: FrameData) -> DriveDiagnostics:
+    return DriveDiagnostics(*_unpack(CmdId.DRIVE_DIAGNOSTICS, data))
 
 
 def decode_controller_heartbeat(data: FrameData) -> ControllerHeartbeat:
-    b = bytes(data[:8]).ljust(8, b"\0")
-    return ControllerHeartbeat(b[1] & 0xF, b[1] >> 4, b[2], b[3], b[4], b[5])
+    return ControllerHeartbeat(*_unpack(CmdId.CONTROLLER_HEARTBEAT, data))
 
 
 def decode_drive_control(data: FrameData) -> DriveControl:
-    b1 = data[1] if len(data) > 1 else 0
-    return DriveControl(b1 & 0xF, b1 >> 4)
+    return DriveControl(*_unpack(CmdId.DRIVE_CONTROL, data))
 
 
 class MessageSpec(NamedTuple):
@@ -308,6 +383,14 @@ MESSAGE_SPECS: tuple[MessageSpec, ...] = (
         ControllerHeartbeat,
         encode_controller_heartbeat,
         decode_controller_heartbeat,
+    ),
+    MessageSpec(
+        CmdId.DRIVE_DIAGNOSTICS,
+        "DriveDiagnostics",
+        "Drive",
+        DriveDiagnostics,
+        encode_drive_diagnostics,
+        decode_drive_diagnostics,
     ),
     MessageSpec(
         CmdId.ENCODER_FEEDBACK,
@@ -347,11 +430,12 @@ def decode(arbitration_id: int, data: FrameData) -> Message | None:
 
 
 class RollingCounter:
-    """Sender side of the 4-bit E2E counter: `take()` returns 0, 1, ..., 15, 0, ..."""
+    """Sender side of an E2E counter: `take()` returns 0, 1, ..., 2^bits - 1, 0, ..."""
 
-    __slots__ = ("_next",)
+    __slots__ = ("_mask", "_next")
 
-    def __init__(self) -> None:
+    def __init__(self, bits: int = 12) -> None:
+        self._mask = (1 << bits) - 1
         self._next = 0
 
     def reset(self) -> None:
@@ -359,5 +443,17 @@ class RollingCounter:
 
     def take(self) -> int:
         c = self._next
-        self._next = (c + 1) & 0xF
+        self._next = (c + 1) & self._mask
         return c
+
+
+def new_boot_id(previous: int = 0, *, rng_bits: Callable[[int], int] | None = None) -> int:
+    """A boot ID in 1..255 different from `previous` (a board: an NVM boot counter + 1, or
+    a random draw; the emulator draws). 0 is never returned."""
+    import random
+
+    draw = rng_bits or random.getrandbits
+    while True:
+        b = draw(8)
+        if b != 0 and b != previous:
+            return b

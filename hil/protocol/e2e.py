@@ -1,32 +1,42 @@
-"""Receiver side of the E2E protection: classify every received frame, count every reason.
+"""Receiver side of the E2E protection (protocol v2): classify every received frame, count
+every reason.
 
 Checks, in order (the first failing one is the frame's reason):
 
-1. NOT_DATA    remote, error or CAN FD frame                     -> rejected
-2. UNKNOWN_ID  extended ID, other node, or a cmd this side does not receive -> rejected
-3. WRONG_DLC   DLC != 8                                          -> rejected
-4. BAD_CRC     byte 0 != CRC-8 over (ID low, ID high, bytes 1..7) -> rejected
-5. counter, per cmd_id, delta = (counter - last accepted) mod 16:
-   - first frame after reset/resync: OK (the receiver syncs on it)
+1. ERROR_FRAME   a CAN error frame (SocketCAN delivers them with CAN_ERR_FLAG): counted,
+                 its class decoded (bus-off, error-passive, restarted), never data
+2. NOT_DATA      remote or CAN FD frame                          -> rejected
+3. UNKNOWN_ID    extended ID, other node, or a cmd this side does not receive -> rejected
+4. WRONG_DLC     DLC != 8                                        -> rejected
+5. BAD_CRC       bytes 0-1 != the Profile 5 CRC-16               -> rejected
+6. WRONG_VERSION DriveStatus / ControllerHeartbeat whose protocol_version is not 2, or a
+                 protocol-1 frame (its CRC-8 matches)            -> rejected, `peer_version` kept
+7. session       DriveStatus / ControllerHeartbeat carry the sender's boot ID: a new one
+                 (the sender rebooted) resets the counter state of every message from that
+                 sender, and the frame is accepted as the first (`RxResult.new_session`).
+                 DriveControl must name the controller's and the drive's current boot IDs,
+                 else WRONG_SESSION (a request from before a reboot is never obeyed).
+8. counter, per message, delta = (counter - last accepted) mod 2^bits (12 or 8 bits):
+   - first frame after reset/resync/new session: OK (the receiver syncs on it)
    - delta 1: OK
    - delta 0: REPEAT, rejected (a duplicate must never be applied twice)
-   - 2 <= delta <= max_counter_delta: SKIP, *accepted*, delta-1 frames counted lost
-     (the newest command/feedback is still the best one to act on)
-   - delta > max_counter_delta: JUMP, rejected (an old frame arriving late or reordered
-     looks like delta 15, 14, ...; it must not be applied). The reference is kept, but
-     the JUMP frame's counter is remembered: a next frame that follows it (delta 1 from
-     the JUMP frame) is OK and resyncs. So after a long outage exactly one frame is lost,
-     and a lone stale frame never moves the reference.
+   - 2 <= delta <= window: SKIP, *accepted*, delta - 1 frames counted lost
+   - otherwise STALE, rejected: not newer than the last accepted frame (delta in the upper
+     half: a late, reordered or replayed frame, whatever its age within 2^(bits-1) frames)
+     or further ahead than the window. window defaults to 2^(bits-1) - 1 (serial-number
+     arithmetic, RFC 1982); a node may pass a tighter one per frame.
+   A STALE frame never moves the reference, and nothing resynchronises on its own: a
+   stale frame after an outage is rejected too. The node resyncs explicitly (boot, a new
+   peer boot, ENABLE on the drive, an outage longer than the counter can size).
 
 `classify` never raises: any (id, bytes) pair gets exactly one RxStatus and exactly one
-counter increments. C counterpart: `ddmr_e2e_check()` in the exported ddmr_e2e.c.
+counter increments. C counterpart: `ddmr_e2e_check()` in the exported ddmr_e2e.c
+(checks 4, 5 and 8; routing, version and session are the node's switch there).
 
-Above E2E, a node may find an accepted frame physically impossible (a corruption that got
-past CRC-8: a wheel count jump faster than the motors can turn, a voltage beyond the
-supply). `reject_implausible()` then moves that frame from `ok`/`counter_skip` to
-`implausible` and restores the counter state from before it, as if it had never arrived
-(so the genuine frame that follows is not mistaken for a repeat or a stale one). That is
-the node's check, not part of the wire protocol: RxStatus and the C receiver are unchanged.
+Above E2E, a node may find an accepted frame physically impossible (a wheel count jump
+faster than the motors can turn, a voltage beyond the supply). `reject_implausible()`
+then moves that frame from `ok`/`counter_skip` to `implausible` and restores the counter
+state from before it, as if it had never arrived.
 """
 
 from __future__ import annotations
@@ -37,32 +47,45 @@ from enum import IntEnum
 from typing import NamedTuple
 
 from hil.protocol.codec import (
+    ANNOUNCE_CMDS,
     CONTROLLER_TX_CMDS,
+    COUNTER_BITS,
     DEFAULT_NODE_ID,
     DRIVE_TX_CMDS,
     FRAME_DLC,
+    PROTOCOL_VERSION,
     SPEC_BY_CMD,
+    CmdId,
     FrameData,
     Message,
     frame_id,
 )
-from hil.protocol.crc8 import CRC8_INIT, CRC8_TABLE, CRC8_XOROUT
+from hil.protocol.crc8 import e2e_crc as v1_crc8
+from hil.protocol.crc16 import CRC16_INIT, CRC16_TABLE
 from sim.errors import ConfigError
 
 Decoder = Callable[[FrameData], Message]
 
-DEFAULT_MAX_COUNTER_DELTA = 7  # accept up to 6 lost frames in a row; reject 8..15 as stale
+# SocketCAN error classes (linux/can/error.h) in the arbitration ID of an error frame
+CAN_ERR_CRTL = 0x004  # controller problems, detail in data[1]
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_RESTARTED = 0x100
+CAN_ERR_CRTL_RX_PASSIVE = 0x10
+CAN_ERR_CRTL_TX_PASSIVE = 0x20
 
 
 class RxStatus(IntEnum):
     OK = 0
     SKIP = 1  # accepted, frames were lost before it
     REPEAT = 2
-    JUMP = 3
+    STALE = 3  # not newer than the last accepted frame, or beyond the window
     BAD_CRC = 4
     WRONG_DLC = 5
     UNKNOWN_ID = 6
     NOT_DATA = 7
+    WRONG_VERSION = 8
+    WRONG_SESSION = 9
+    ERROR_FRAME = 10
 
 
 ACCEPTED_STATUSES = frozenset((RxStatus.OK, RxStatus.SKIP))
@@ -72,6 +95,7 @@ class RxResult(NamedTuple):
     status: RxStatus
     message: Message | None  # the decoded message when accepted, else None
     lost: int  # frames lost before this one (SKIP only)
+    new_session: bool = False  # an announce frame with a new boot ID of its sender
 
     @property
     def accepted(self) -> bool:
@@ -85,14 +109,22 @@ class RxCounters:
     ok: int = 0
     counter_skip: int = 0
     counter_repeat: int = 0
-    counter_jump: int = 0
+    counter_stale: int = 0
     bad_crc: int = 0
     wrong_dlc: int = 0
     unknown_id: int = 0
     not_data: int = 0
+    wrong_version: int = 0
+    wrong_session: int = 0
+    error_frames: int = 0
     lost_frames: int = 0  # sum of the gaps behind SKIP frames (not a frame count of its own)
     # passed E2E, then rejected by the node's plausibility check (reject_implausible)
     implausible: int = 0
+    # details of error_frames (not frames of their own)
+    bus_off: int = 0
+    error_passive: int = 0
+    bus_restarted: int = 0
+    peer_reboots: int = 0  # new boot IDs seen from a known sender
 
     def reset(self) -> None:
         for name in self.__slots__:
@@ -105,8 +137,8 @@ class RxCounters:
     @property
     def rejected(self) -> int:
         return (
-            self.counter_repeat + self.counter_jump + self.bad_crc + self.wrong_dlc + self.unknown_id + self.not_data
-            + self.implausible
+            self.counter_repeat + self.counter_stale + self.bad_crc + self.wrong_dlc + self.unknown_id + self.not_data
+            + self.wrong_version + self.wrong_session + self.error_frames + self.implausible
         )
 
     @property
@@ -115,8 +147,12 @@ class RxCounters:
 
     @property
     def counter_errors(self) -> int:
-        """What DriveStatus.rx_counter_errors / ControllerHeartbeat.fb_counter_errors carry."""
-        return self.counter_skip + self.counter_repeat + self.counter_jump
+        """What DriveDiagnostics.rx_counter_errors carries."""
+        return self.counter_skip + self.counter_repeat + self.counter_stale
+
+    @property
+    def session_errors(self) -> int:
+        return self.wrong_version + self.wrong_session
 
     def as_dict(self) -> dict[str, int]:
         d = asdict(self)
@@ -128,74 +164,89 @@ _COUNTER_NAME = {
     RxStatus.OK: "ok",
     RxStatus.SKIP: "counter_skip",
     RxStatus.REPEAT: "counter_repeat",
-    RxStatus.JUMP: "counter_jump",
+    RxStatus.STALE: "counter_stale",
     RxStatus.BAD_CRC: "bad_crc",
     RxStatus.WRONG_DLC: "wrong_dlc",
     RxStatus.UNKNOWN_ID: "unknown_id",
     RxStatus.NOT_DATA: "not_data",
+    RxStatus.WRONG_VERSION: "wrong_version",
+    RxStatus.WRONG_SESSION: "wrong_session",
+    RxStatus.ERROR_FRAME: "error_frames",
 }
 
 _REJECT = {s: RxResult(s, None, 0) for s in RxStatus}
 
 
+def default_window(cmd_id: int) -> int:
+    """Largest accepted counter delta by default: 2^(bits-1) - 1 (the newer half)."""
+    return (1 << (COUNTER_BITS[cmd_id] - 1)) - 1
+
+
+class _Route(NamedTuple):
+    decoder: Decoder
+    cmd: int
+    mask: int  # counter mask (2^bits - 1)
+    window: int
+    sender: str
+
+
 class E2EReceiver:
-    """Classifies frames for one node's receive side; one rolling-counter state per cmd_id."""
+    """Classifies frames for one node's receive side; one counter state per message."""
 
-    __slots__ = ("_candidate", "_decoders", "_last", "_undo", "counters", "max_counter_delta", "node_id")
+    __slots__ = ("_last", "_routes", "_undo", "boots", "counters", "node_id", "peer_version")
 
-    def __init__(
-        self,
-        *,
-        node_id: int = DEFAULT_NODE_ID,
-        cmd_ids: Iterable[int],
-        max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA,
-    ) -> None:
-        if isinstance(max_counter_delta, bool) or not isinstance(max_counter_delta, int) or not 1 <= max_counter_delta <= 15:
-            raise ConfigError("max_counter_delta", max_counter_delta, "an integer in [1, 15]")
+    def __init__(self, *, node_id: int = DEFAULT_NODE_ID, cmd_ids: Iterable[int]) -> None:
         self.node_id = node_id
-        self.max_counter_delta = max_counter_delta
-        self._decoders: dict[int, Decoder] = {}
+        self._routes: dict[int, _Route] = {}
         for cmd in cmd_ids:
             if cmd not in SPEC_BY_CMD:
                 raise ConfigError("cmd_ids", cmd, f"known cmd ids {sorted(SPEC_BY_CMD)}")
-            self._decoders[frame_id(node_id, cmd)] = SPEC_BY_CMD[cmd].decode
+            spec = SPEC_BY_CMD[cmd]
+            self._routes[frame_id(node_id, cmd)] = _Route(
+                spec.decode, int(cmd), (1 << COUNTER_BITS[cmd]) - 1, default_window(cmd), spec.sender
+            )
         self._last: dict[int, int] = {}  # counter of the last accepted frame, per ID
-        self._candidate: dict[int, int] = {}  # counter of the last JUMP frame, per ID
-        # (id, previous last counter, previous candidate, lost) of the last accepted frame
-        self._undo: tuple[int, int | None, int | None, int] | None = None
+        self._undo: tuple[int, int | None, int] | None = None
+        # current boot ID per sender ("Drive", "Controller"): learnt from its announce
+        # frames; a node sets its own (the drive: boots["Drive"] = its boot ID)
+        self.boots: dict[str, int] = {}
+        self.peer_version: dict[str, int] = {}  # last foreign version seen per sender
         self.counters = RxCounters()
 
     @classmethod
-    def for_controller(cls, *, node_id: int = DEFAULT_NODE_ID, max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA) -> E2EReceiver:
-        """The controller's receiver: the drive's EncoderFeedback and DriveStatus."""
-        return cls(node_id=node_id, cmd_ids=sorted(DRIVE_TX_CMDS), max_counter_delta=max_counter_delta)
+    def for_controller(cls, *, node_id: int = DEFAULT_NODE_ID) -> E2EReceiver:
+        """The controller's receiver: the drive's EncoderFeedback, DriveStatus, DriveDiagnostics."""
+        return cls(node_id=node_id, cmd_ids=sorted(DRIVE_TX_CMDS))
 
     @classmethod
-    def for_drive(cls, *, node_id: int = DEFAULT_NODE_ID, max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA) -> E2EReceiver:
+    def for_drive(cls, *, node_id: int = DEFAULT_NODE_ID) -> E2EReceiver:
         """The drive's receiver: WheelVoltageCmd, DriveControl, ControllerHeartbeat."""
-        return cls(node_id=node_id, cmd_ids=sorted(CONTROLLER_TX_CMDS), max_counter_delta=max_counter_delta)
+        return cls(node_id=node_id, cmd_ids=sorted(CONTROLLER_TX_CMDS))
 
     @classmethod
-    def for_monitor(cls, *, node_id: int = DEFAULT_NODE_ID, max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA) -> E2EReceiver:
+    def for_monitor(cls, *, node_id: int = DEFAULT_NODE_ID) -> E2EReceiver:
         """A bus monitor / logger: every message of the node, both directions."""
-        return cls(node_id=node_id, cmd_ids=sorted(SPEC_BY_CMD), max_counter_delta=max_counter_delta)
+        return cls(node_id=node_id, cmd_ids=sorted(SPEC_BY_CMD))
 
     @property
     def arbitration_ids(self) -> tuple[int, ...]:
-        return tuple(sorted(self._decoders))
+        return tuple(sorted(self._routes))
 
     def reset(self) -> None:
-        """Forget the counter state and zero the counters (a node restart)."""
+        """Forget the counter and session state and zero the counters (a node restart)."""
         self._last.clear()
-        self._candidate.clear()
         self._undo = None
+        self.boots.clear()
+        self.peer_version.clear()
         self.counters.reset()
 
-    def resync(self) -> None:
-        """Forget the counter state only: the next frame of each cmd is accepted as the first
-        (call after a detected timeout, when the gap length is unknown anyway)."""
-        self._last.clear()
-        self._candidate.clear()
+    def resync(self, arbitration_id: int | None = None) -> None:
+        """Forget the counter state (of one ID, or all): the next accepted frame is taken as
+        the first. Only the node calls this, at a point where it knows why."""
+        if arbitration_id is None:
+            self._last.clear()
+        else:
+            self._last.pop(arbitration_id, None)
         self._undo = None
 
     def reject_implausible(self, arbitration_id: int) -> bool:
@@ -207,15 +258,11 @@ class E2EReceiver:
         if u is None or u[0] != arbitration_id:
             return False
         self._undo = None
-        _, prev_last, prev_cand, lost = u
+        _, prev_last, lost = u
         if prev_last is None:
             self._last.pop(arbitration_id, None)
         else:
             self._last[arbitration_id] = prev_last
-        if prev_cand is None:
-            self._candidate.pop(arbitration_id, None)
-        else:
-            self._candidate[arbitration_id] = prev_cand
         c = self.counters
         if lost:
             c.counter_skip -= 1
@@ -224,6 +271,19 @@ class E2EReceiver:
             c.ok -= 1
         c.implausible += 1
         return True
+
+    def _error_frame(self, arbitration_id: int, data: FrameData | None) -> RxResult:
+        c = self.counters
+        c.error_frames += 1
+        if arbitration_id & CAN_ERR_BUSOFF:
+            c.bus_off += 1
+        if arbitration_id & CAN_ERR_CRTL and data is not None and len(data) > 1 and data[1] & (
+            CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE
+        ):
+            c.error_passive += 1
+        if arbitration_id & CAN_ERR_RESTARTED:
+            c.bus_restarted += 1
+        return _REJECT[RxStatus.ERROR_FRAME]
 
     def classify(
         self,
@@ -234,62 +294,90 @@ class E2EReceiver:
         is_remote_frame: bool = False,
         is_error_frame: bool = False,
         is_fd: bool = False,
+        window: int | None = None,
     ) -> RxResult:
         c = self.counters
         self._undo = None  # only the frame classified last can be taken back
-        if is_remote_frame or is_error_frame or is_fd or data is None:
+        if is_error_frame:
+            return self._error_frame(arbitration_id, data)
+        if is_remote_frame or is_fd or data is None:
             c.not_data += 1
             return _REJECT[RxStatus.NOT_DATA]
-        decoder = None if is_extended_id else self._decoders.get(arbitration_id)
-        if decoder is None:
+        route = None if is_extended_id else self._routes.get(arbitration_id)
+        if route is None:
             c.unknown_id += 1
             return _REJECT[RxStatus.UNKNOWN_ID]
         if len(data) != FRAME_DLC:
             c.wrong_dlc += 1
             return _REJECT[RxStatus.WRONG_DLC]
-        table = CRC8_TABLE
-        crc = table[CRC8_INIT ^ (arbitration_id & 0xFF)]
-        crc = table[crc ^ (arbitration_id >> 8)]
-        for i in range(1, 8):
-            crc = table[crc ^ data[i]]
-        if crc ^ CRC8_XOROUT != data[0]:
+        table = CRC16_TABLE
+        crc = CRC16_INIT
+        for i in range(2, 8):
+            crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ data[i]]
+        crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ (arbitration_id & 0xFF)]
+        crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ (arbitration_id >> 8)]
+        cmd = route.cmd
+        if crc != data[0] | (data[1] << 8):
+            if cmd in ANNOUNCE_CMDS and v1_crc8(arbitration_id, data) == data[0]:
+                # a protocol-1 heartbeat (CRC-8 in byte 0): a peer on another version
+                # (1 in 256 corrupted v2 frames look like this too: nodes refuse a peer
+                # only when no valid v2 announce frame arrives, never on one such frame)
+                self.peer_version[route.sender] = 1
+                c.wrong_version += 1
+                return _REJECT[RxStatus.WRONG_VERSION]
             c.bad_crc += 1
             return _REJECT[RxStatus.BAD_CRC]
-        counter = data[1] & 0xF
+        new_session = False
+        if cmd in ANNOUNCE_CMDS:
+            if data[3] != PROTOCOL_VERSION:
+                self.peer_version[route.sender] = data[3]
+                c.wrong_version += 1
+                return _REJECT[RxStatus.WRONG_VERSION]
+            boot = data[4]
+            known = self.boots.get(route.sender)
+            if known != boot:
+                if known is not None:
+                    new_session = True
+                    c.peer_reboots += 1
+                self.boots[route.sender] = boot
+                for ident, r in self._routes.items():  # everything that sender sent before is old
+                    if r.sender == route.sender:
+                        self._last.pop(ident, None)
+        elif cmd == CmdId.DRIVE_CONTROL:
+            if data[4] != self.boots.get("Controller") or data[5] != self.boots.get("Drive"):
+                c.wrong_session += 1
+                return _REJECT[RxStatus.WRONG_SESSION]
+        counter = (data[2] | (data[3] << 8)) & route.mask
         last = self._last.get(arbitration_id)
         if last is None:
-            return self._accept(RxStatus.OK, arbitration_id, counter, decoder, data, 0)
-        delta = (counter - last) & 0xF
+            return self._accept(RxStatus.OK, arbitration_id, counter, route.decoder, data, 0, new_session)
+        delta = (counter - last) & route.mask
         if delta == 1:
-            return self._accept(RxStatus.OK, arbitration_id, counter, decoder, data, 0)
+            return self._accept(RxStatus.OK, arbitration_id, counter, route.decoder, data, 0, new_session)
         if delta == 0:
             c.counter_repeat += 1
             return _REJECT[RxStatus.REPEAT]
-        if delta <= self.max_counter_delta:
-            return self._accept(RxStatus.SKIP, arbitration_id, counter, decoder, data, delta - 1)
-        # Out of the window. Resync only on a second frame that follows the first
-        # (a real restart of the sender's sequence), never on a lone old frame.
-        if self._candidate.get(arbitration_id) == (counter - 1) & 0xF:
-            return self._accept(RxStatus.OK, arbitration_id, counter, decoder, data, 0)
-        self._candidate[arbitration_id] = counter
-        c.counter_jump += 1
-        return _REJECT[RxStatus.JUMP]
+        w = route.window if window is None else min(window, route.window)
+        if delta <= w:
+            return self._accept(RxStatus.SKIP, arbitration_id, counter, route.decoder, data, delta - 1, new_session)
+        c.counter_stale += 1
+        return _REJECT[RxStatus.STALE]
 
     def _accept(
-        self, status: RxStatus, arbitration_id: int, counter: int, decoder: Decoder, data: FrameData, lost: int
+        self, status: RxStatus, arbitration_id: int, counter: int, decoder: Decoder, data: FrameData, lost: int,
+        new_session: bool,
     ) -> RxResult:
-        self._undo = (arbitration_id, self._last.get(arbitration_id), self._candidate.get(arbitration_id), lost)
+        self._undo = (arbitration_id, self._last.get(arbitration_id), lost)
         self._last[arbitration_id] = counter
-        self._candidate.pop(arbitration_id, None)
         c = self.counters
         if lost:
             c.counter_skip += 1
             c.lost_frames += lost
         else:
             c.ok += 1
-        return RxResult(status, decoder(data), lost)
+        return RxResult(status, decoder(data), lost, new_session)
+
 
 def counter_name(status: RxStatus) -> str:
     """The RxCounters field a status increments."""
     return _COUNTER_NAME[status]
-

@@ -20,8 +20,7 @@ from hil.protocol import DBC_PATH
 from hil.protocol.busload import busload_table, frame_bits
 from hil.protocol.c_e2e import E2E_HEADER_NAME, E2E_SOURCE_NAME, e2e_header, e2e_source
 from hil.protocol.codec import DEFAULT_NODE_ID, NODE_ID_MAX, FaultFlag, frame_id, split_frame_id
-from hil.protocol.crc8 import CRC8_INIT, CRC8_POLY, CRC8_XOROUT, crc8, e2e_crc
-from hil.protocol.e2e import DEFAULT_MAX_COUNTER_DELTA
+from hil.protocol.crc16 import CRC16_INIT, CRC16_POLY, CRC16_XOROUT, crc16, e2e_crc16
 from hil.protocol.params import ProtocolParams
 from sim.errors import ConfigError
 
@@ -162,13 +161,14 @@ def crc_detection() -> CrcDetection:
     """
     did = frame_id(DEFAULT_NODE_ID, 0x0C)
     frame = bytearray(8)
-    frame[0] = e2e_crc(did, frame)
+    c = e2e_crc16(did, frame)
+    frame[0], frame[1] = c & 0xFF, c >> 8
 
     def missed(wire_bits: tuple[int, ...]) -> bool:
         f = bytearray(frame)
         for w in wire_bits:
             f[w // 8] ^= 0x80 >> (w % 8)
-        return e2e_crc(did, f) == f[0]
+        return e2e_crc16(did, f) == f[0] | (f[1] << 8)
 
     counts = {}
     for k in (1, 2, 3):
