@@ -466,6 +466,9 @@ class PlantNode:
                 self.send_status(now)
             self.check_watchdog(now)
             wait = min(deadline_s, self._next_status_s) - now
+            if self.config.mode == "lockstep" and self.state == DriveState.RUNNING:
+                # lockstep's watchdog runs on the wall clock: wake up when it is due
+                wait = min(wait, self.last_cmd_s + self.config.watchdog_timeout_s + 0.0005 - now)
             msg = self.bus.recv(timeout=max(wait, 0.0))
             if msg is not None:
                 self.handle(msg, clock())

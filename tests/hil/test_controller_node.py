@@ -1,7 +1,9 @@
 """The controller node against a drive the test plays with raw frames: start-up handshake,
 one sealed command per fresh feedback (bit-identical to the controller run in-process),
-stale and corrupt feedback rejected, HOLD then SAFE_STOP on feedback loss, re-enable
-after a drive FAULT. Virtual bus here; the vcan subclass runs the same on SocketCAN."""
+stale and corrupt feedback rejected, HOLD then SAFE_STOP on feedback loss (on a clock the
+test advances: deterministic), re-enable after a drive FAULT, a drive reboot, a drive on
+another protocol version refused. Virtual bus here; the vcan subclass runs the same on
+SocketCAN."""
 
 from __future__ import annotations
 
@@ -19,9 +21,11 @@ from hil.controller_node import (
     ControllerNode,
     ControllerNodeConfig,
     DriveUnavailableError,
+    ProtocolVersionError,
     make_node_controller,
 )
 from hil.protocol.codec import (
+    PROTOCOL_VERSION,
     CmdId,
     ControllerState,
     DriveRequest,
@@ -35,6 +39,7 @@ from hil.protocol.codec import (
     frame_id,
     mv_from_volts,
 )
+from hil.protocol.crc8 import e2e_crc as v1_crc8
 from hil.protocol.e2e import E2EReceiver
 from sim.reference import build_reference
 from sim.scenario import Scenario, load_scenario
@@ -42,6 +47,26 @@ from sim.scenario import Scenario, load_scenario
 ID_STATUS = frame_id(1, CmdId.DRIVE_STATUS)
 ID_FB = frame_id(1, CmdId.ENCODER_FEEDBACK)
 ID_HB = frame_id(1, CmdId.CONTROLLER_HEARTBEAT)
+DRIVE_BOOT = 11
+
+
+class FakeClock:
+    """A clock only the test moves: the node's timeouts fire exactly when it says."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def advance(self, dt_s: float) -> None:
+        self.t += dt_s
+
+
+def _drive_rx() -> E2EReceiver:
+    rx = E2EReceiver.for_drive()
+    rx.boots["Drive"] = DRIVE_BOOT
+    return rx
 
 
 @dataclass
@@ -51,22 +76,23 @@ class FakeDrive:
     bus: can.BusABC
     node: ControllerNode
     thread: threading.Thread
-    rx: E2EReceiver = field(default_factory=E2EReceiver.for_drive)
+    rx: E2EReceiver = field(default_factory=_drive_rx)
     fb_counter: int = 0
     st_counter: int = 0
+    boot: int = DRIVE_BOOT
     heartbeats: list[int] = field(default_factory=list)
     errors: list[BaseException] = field(default_factory=list)
 
     def status(self, state: DriveState, flags: int = 0) -> None:
-        data = encode_drive_status(DriveStatus(self.st_counter, int(state), flags, 0, 0, 0, 0, 0))
-        self.st_counter = (self.st_counter + 1) % 16
+        data = encode_drive_status(DriveStatus(self.st_counter, PROTOCOL_VERSION, self.boot, int(state), flags, 0))
+        self.st_counter = (self.st_counter + 1) % 256
         self.bus.send(can.Message(arbitration_id=ID_STATUS, data=data, is_extended_id=False))
 
     def feedback(self, enc_r: int, enc_l: int, echo: int = 0, *, counter: int | None = None) -> None:
         c = self.fb_counter if counter is None else counter
-        data = encode_encoder_feedback(EncoderFeedback(c, echo, enc_r, enc_l))
+        data = encode_encoder_feedback(EncoderFeedback(c, echo, enc_r % 65536, enc_l % 65536))
         if counter is None:
-            self.fb_counter = (c + 1) % 16
+            self.fb_counter = (c + 1) % 4096
         self.bus.send(can.Message(arbitration_id=ID_FB, data=data, is_extended_id=False))
 
     def send_raw(self, arbitration_id: int, data: bytes) -> None:
@@ -105,7 +131,7 @@ class TestControllerNodeVirtual:
     def start(self) -> Iterator[object]:
         made: list[tuple[FakeDrive, threading.Event, can.BusABC]] = []
 
-        def start(mode: str = "lockstep", n_steps: int = 50, **cfg: object) -> FakeDrive:
+        def start(mode: str = "lockstep", n_steps: int = 50, clock: object = time.perf_counter, **cfg: object) -> FakeDrive:
             vch = f"ddmr-test-{uuid.uuid4().hex[:10]}"
             sc = load_scenario("paper-a")
             drive_bus, _ = open_bus(self.bus_kind, self.channel, virtual_channel=vch)
@@ -113,6 +139,7 @@ class TestControllerNodeVirtual:
             node = ControllerNode(
                 sc, node_bus, make_node_controller("fixed", sc),
                 ControllerNodeConfig(mode=mode, n_steps=n_steps, **cfg),  # type: ignore[arg-type]
+                clock=clock,  # type: ignore[arg-type]
             )
             stop = threading.Event()
             errors: list[BaseException] = []
@@ -133,7 +160,7 @@ class TestControllerNodeVirtual:
         for d, stop, node_bus in made:
             stop.set()
             d.thread.join(timeout=5)
-            if not any(isinstance(e, DriveUnavailableError) for e in d.errors):
+            if not all(isinstance(e, DriveUnavailableError) for e in d.errors):
                 assert not d.errors, d.errors
             d.bus.shutdown()
             node_bus.shutdown()
@@ -165,7 +192,7 @@ class TestControllerNodeVirtual:
             cmd = d.expect_command()
             u = ref_ctrl.step(enc[0], enc[1], refs[k])
             assert (cmd.u_r_mv, cmd.u_l_mv) == (mv_from_volts(u[0]), mv_from_volts(u[1])), k
-            assert cmd.counter == k % 16 and cmd.enable
+            assert cmd.counter == k % 4096 and cmd.enable
             enc = [(enc[0] + 40 + k) % (1 << 24), (enc[1] + 35) % (1 << 24)]
         d.expect_request(DriveRequest.DISABLE)  # n_steps done: the drive is disabled
         d.thread.join(timeout=5)
@@ -176,35 +203,38 @@ class TestControllerNodeVirtual:
         d = self.running(start)
         d.feedback(0, 0)
         d.expect_command()
-        d.feedback(10, 10, counter=0)  # repeat of counter 0
+        d.feedback(10, 10, counter=0)  # repeat of sample 0
+        d.feedback(10, 10, counter=4096 - 5)  # a sample from before it (replayed): stale
         good = encode_encoder_feedback(EncoderFeedback(1, 0, 20, 20))
         d.send_raw(ID_FB, bytes([good[0] ^ 0x80]) + good[1:])  # bad CRC
         d.send_raw(ID_FB, good[:6])  # wrong DLC
         assert d.next_message(timeout_s=0.3) is None  # none of them is answered
         rx = d.node.rx.counters
-        assert (rx.counter_repeat, rx.bad_crc, rx.wrong_dlc) == (1, 1, 1)
+        assert (rx.counter_repeat, rx.counter_stale, rx.bad_crc, rx.wrong_dlc) == (1, 1, 1, 1)
         assert d.node.stats.steps == 1
         d.feedback(30, 30)
         d.expect_command()
         assert d.node.stats.steps == 2
 
     def test_feedback_loss_holds_then_stops_safely(self, start: object) -> None:
-        d = self.running(start, mode="realtime", feedback_timeout_s=0.02, safe_stop_after_s=0.4)
-        for k in range(3):
+        clock = FakeClock()
+        d = self.running(start, mode="realtime", feedback_timeout_s=0.02, safe_stop_after_s=0.4, clock=clock)
+        for k in range(3):  # the clock stands still: no timeout can fire in between
             d.feedback(100 * k, 90 * k)
             last = d.expect_command()
         held = (last.u_r_mv, last.u_l_mv)
         volts: list[tuple[int, int]] = []
-        deadline = time.monotonic() + 5.0
-        while (not volts or volts[-1] != (0, 0)) and time.monotonic() < deadline:
-            c = d.expect_command(timeout_s=1.0)  # no feedback any more
+        for _ in range(16):  # 16 x 25 ms: one timeout each; the 16th reaches 0.4 s
+            clock.advance(0.025)
+            c = d.expect_command()  # no feedback any more
             volts.append((c.u_r_mv, c.u_l_mv))
-        first_zero = volts.index((0, 0))  # ... it commands a safe stop in the end
-        assert first_zero > 0 and set(volts[:first_zero]) == {held}  # holding until then
-        assert d.node.stats.fb_timeouts >= len(volts)
+        assert volts[:15] == [held] * 15  # holding ...
+        assert volts[15] == (0, 0)  # ... then a safe stop exactly at safe_stop_after_s
+        assert d.node.stats.fb_timeouts == 16 and d.node.stats.holds == 15
         assert d.node.stats.safe_stops == 1
         assert d.node.stats.steps == 3  # no controller step without fresh feedback
         # the heartbeat says so
+        clock.advance(0.1)
         deadline = time.monotonic() + 1.0
         while ControllerState.SAFE_STOP not in d.heartbeats and time.monotonic() < deadline:
             d.next_message(timeout_s=0.1)
@@ -220,6 +250,40 @@ class TestControllerNodeVirtual:
         d.expect_request(DriveRequest.ENABLE)
         assert d.node.stats.drive_faults == 1
         assert d.node.stats.reenables == 1
+
+    def test_drive_reboot_rebases_counts_and_reenables_the_new_boot(self, start: object) -> None:
+        d = self.running(start)
+        for k in range(3):
+            d.feedback(30000 + 40 * k, 20000 + 40 * k)
+            d.expect_command()
+        d.boot, d.fb_counter, d.st_counter = DRIVE_BOOT + 1, 0, 0  # the drive rebooted
+        d.rx.boots["Drive"] = d.boot
+        d.status(DriveState.READY)
+        d.expect_request(DriveRequest.ENABLE)  # bound to the new boot (the drive's rx checked it)
+        d.status(DriveState.RUNNING)
+        d.feedback(5, 7)  # sample 0 of the new boot, counts from 0: not a count jump
+        d.expect_command()
+        s = d.node.stats
+        assert (s.drive_reboots, s.implausible_feedback, s.steps) == (1, 0, 4)
+        d.feedback(45, 47)
+        d.expect_command()
+        assert d.node._last_fb is not None and d.node._last_fb.enc_r == 30000 + 80 + 40  # continued
+
+    @pytest.mark.parametrize("version", [1, 3])
+    def test_refuses_a_drive_on_another_protocol_version(self, start: object, version: int) -> None:
+        d: FakeDrive = start(startup_timeout_s=5.0)  # type: ignore[operator]
+        for k in range(3):
+            if version == 1:  # a protocol-1 DriveStatus: CRC-8 in byte 0, 4-bit counter, state READY
+                data = bytearray([0, k | 0x10, 0, 0, 0, 0, 0, 255])
+                data[0] = v1_crc8(ID_STATUS, data)
+                d.send_raw(ID_STATUS, bytes(data))
+            else:
+                st = DriveStatus(k, version, DRIVE_BOOT, int(DriveState.READY), 0, 0)
+                d.send_raw(ID_STATUS, encode_drive_status(st))
+        d.thread.join(timeout=5)
+        assert [type(e) for e in d.errors] == [ProtocolVersionError]
+        assert f"version {version}" in str(d.errors[0]) and "version 2" in str(d.errors[0])
+        assert d.node.stats.steps == 0 and d.node.rx.counters.accepted == 0
 
     def test_gives_up_when_no_drive_answers(self, start: object) -> None:
         d: FakeDrive = start(startup_timeout_s=0.2)  # type: ignore[operator]

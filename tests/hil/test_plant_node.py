@@ -1,5 +1,5 @@
 """The plant emulator behaves like a drive board: state machine, E2E rejection, lockstep
-physics, watchdog. The test plays the controller with raw python-can frames on a real
+physics, watchdog (trip time asserted on the drive's own tick clock), boot/session rules. The test plays the controller with raw python-can frames on a real
 bus; the same class runs on the in-process virtual bus and (subclass) on SocketCAN vcan0."""
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from hil.bus import open_bus, vcan_is_up
 from hil.plant_node import PlantNode, PlantNodeConfig, drive_voltage_from_mv
 from hil.protocol.codec import (
     CmdId,
+    PROTOCOL_VERSION,
     ControllerHeartbeat,
     DriveControl,
     DriveRequest,
@@ -25,6 +26,7 @@ from hil.protocol.codec import (
     EncoderFeedback,
     FaultFlag,
     WheelVoltageCmd,
+    decode_drive_diagnostics,
     decode_drive_status,
     decode_encoder_feedback,
     encode_controller_heartbeat,
@@ -41,6 +43,8 @@ ID_FB = frame_id(1, CmdId.ENCODER_FEEDBACK)
 ID_CMD = frame_id(1, CmdId.WHEEL_VOLTAGE_CMD)
 ID_CTL = frame_id(1, CmdId.DRIVE_CONTROL)
 ID_HB = frame_id(1, CmdId.CONTROLLER_HEARTBEAT)
+ID_DIAG = frame_id(1, CmdId.DRIVE_DIAGNOSTICS)
+CONTROLLER_BOOT = 7
 
 
 @dataclass
@@ -52,22 +56,27 @@ class Drive:
     scenario: Scenario
     ctl_counter: int = 0
     cmd_counter: int = 0
+    hb_counter: int = 0
+    boot: int = CONTROLLER_BOOT
 
     def send_raw(self, arbitration_id: int, data: bytes) -> None:
         self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
 
-    def request(self, req: DriveRequest) -> None:
-        self.send_raw(ID_CTL, encode_drive_control(DriveControl(self.ctl_counter, int(req))))
-        self.ctl_counter = (self.ctl_counter + 1) % 16
+    def request(self, req: DriveRequest, *, drive_boot: int | None = None) -> None:
+        b = self.node.boot_id if drive_boot is None else drive_boot
+        self.send_raw(ID_CTL, encode_drive_control(DriveControl(self.ctl_counter, int(req), self.boot, b)))
+        self.ctl_counter = (self.ctl_counter + 1) % 4096
 
     def command(self, u_r_mv: int, u_l_mv: int, *, enable: bool = True) -> int:
         c = self.cmd_counter
         self.send_raw(ID_CMD, encode_wheel_voltage_cmd(WheelVoltageCmd(c, enable, 0, u_r_mv, u_l_mv)))
-        self.cmd_counter = (c + 1) % 16
+        self.cmd_counter = (c + 1) % 4096
         return c
 
-    def heartbeat(self, counter: int) -> None:
-        self.send_raw(ID_HB, encode_controller_heartbeat(ControllerHeartbeat(counter, 1, 0, 0, 0, 0)))
+    def heartbeat(self, *, version: int = PROTOCOL_VERSION) -> None:
+        hb = ControllerHeartbeat(self.hb_counter, version, self.boot, 1, 0, 0)
+        self.send_raw(ID_HB, encode_controller_heartbeat(hb))
+        self.hb_counter = (self.hb_counter + 1) % 256
 
     def next_frame(self, arbitration_id: int, timeout_s: float = 2.0) -> can.Message | None:
         """The next frame with that ID (others skipped), None if none comes in timeout_s."""
@@ -125,6 +134,7 @@ class TestPlantNodeVirtual:
     def enabled(self, make_drive: object, mode: str = "lockstep", **cfg: object) -> Drive:
         d: Drive = make_drive(mode, **cfg)  # type: ignore[operator]
         assert d.status_until(DriveState.READY) is not None
+        d.heartbeat()  # the drive learns this controller's boot ID: requests must name it
         d.request(DriveRequest.ENABLE)
         assert d.status_until(DriveState.RUNNING) is not None
         return d
@@ -147,8 +157,9 @@ class TestPlantNodeVirtual:
             fb = d.feedback()
             assert fb is not None, k
             ref.advance(drive_voltage_from_mv(mv[0], supply), drive_voltage_from_mv(mv[1], supply), dt)
-            assert (fb.enc_r, fb.enc_l) == ref.encoder_counts()
-            assert fb.cmd_counter_echo == c
+            assert (fb.enc_r, fb.enc_l) == tuple(n & 0xFFFF for n in ref.encoder_counts())
+            assert fb.cmd_counter_echo == c & 0xF
+            assert fb.sample_count == k + 1  # one drive period per command
         assert d.node.stats.commands_applied == 40
 
     def test_rejected_frames_are_counted_and_never_applied(self, make_drive: object) -> None:
@@ -156,7 +167,7 @@ class TestPlantNodeVirtual:
         assert d.feedback() is not None
         c = d.command(20000, 20000)
         fb1 = d.feedback()
-        assert fb1 is not None and fb1.cmd_counter_echo == c
+        assert fb1 is not None and fb1.cmd_counter_echo == c & 0xF
         state_before = d.node.plant.state
         good = encode_wheel_voltage_cmd(WheelVoltageCmd(d.cmd_counter, True, 0, -24000, 24000))
         bad_crc = bytes([good[0] ^ 0x01]) + good[1:]
@@ -164,17 +175,18 @@ class TestPlantNodeVirtual:
         d.send_raw(ID_CMD, good[:7])  # wrong DLC
         repeat = encode_wheel_voltage_cmd(WheelVoltageCmd(c, True, 0, -24000, 24000))
         d.send_raw(ID_CMD, repeat)  # repeated counter
-        stale = encode_wheel_voltage_cmd(WheelVoltageCmd((c - 3) % 16, True, 0, -24000, 24000))
-        d.send_raw(ID_CMD, stale)  # an old frame arriving late: counter jump backwards
+        for age in (3, 1000):  # old frames arriving late or replayed: not newer, rejected
+            stale = encode_wheel_voltage_cmd(WheelVoltageCmd((c - age) % 4096, True, 0, -24000, 24000))
+            d.send_raw(ID_CMD, stale)
+            d.send_raw(ID_CMD, stale)  # twice in sequence: v2 never resyncs on stale frames
         assert d.feedback(timeout_s=0.5) is None  # nothing was applied, nothing answered
         assert d.node.plant.state == state_before
         rx = d.node.rx.counters
-        assert (rx.bad_crc, rx.wrong_dlc, rx.counter_repeat, rx.counter_jump) == (1, 1, 1, 1)
-        # the receiver resynced on the stale frame: the next command in sequence from it is taken
-        d.cmd_counter = (c - 2) % 16
+        assert (rx.bad_crc, rx.wrong_dlc, rx.counter_repeat, rx.counter_stale) == (1, 1, 1, 4)
+        # the genuine sequence goes on where it was
         c2 = d.command(0, 0)
         fb2 = d.feedback()
-        assert fb2 is not None and fb2.cmd_counter_echo == c2
+        assert fb2 is not None and fb2.cmd_counter_echo == c2 & 0xF
 
     def test_unknown_ids_are_counted_when_unfiltered(self, make_drive: object) -> None:
         d = self.enabled(make_drive, install_filters=False)
@@ -202,9 +214,11 @@ class TestPlantNodeVirtual:
         assert st is not None
         assert st.fault_flags & FaultFlag.WATCHDOG
         assert d.node.stats.watchdog_trips == 1
-        # in FAULT a command is not applied: the wheels get 0 V (brake), the echo stays
+        # in FAULT a command is not applied: the wheels get 0 V (brake), and the echo stays
+        # (the drive echoes only commands applied while RUNNING; docs/PROTOCOL.md says so)
         c_before = d.node.echo
-        d.command(24000, 24000)
+        c = d.command(24000, 24000)
+        assert c & 0xF != c_before
         fb = d.feedback()
         assert fb is not None and fb.cmd_counter_echo == c_before
         assert d.node.u_mv == (0, 0)
@@ -213,6 +227,94 @@ class TestPlantNodeVirtual:
         assert d.status_until(DriveState.READY) is not None
         d.request(DriveRequest.ENABLE)
         assert d.status_until(DriveState.RUNNING) is not None
+
+    def test_realtime_watchdog_trips_on_time_while_heartbeats_keep_coming(self, make_drive: object) -> None:
+        """Commands stop, heartbeats do not: the watchdog must trip (heartbeats never feed it)
+        and at its timeout on the drive's own clock (ticks x T): the FAULT status's cmd_age
+        is the drive-time since the last accepted command, within one 1 ms tick + the ms
+        rounding of the timeout."""
+        wd_s = 0.05
+        d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=wd_s, controller_lost_timeout_s=0.5)
+        for _ in range(20):
+            assert d.feedback() is not None
+            d.command(3000, 3000)
+        st = None
+        t_end = time.monotonic() + 2.0
+        next_hb = 0.0
+        while st is None and time.monotonic() < t_end:
+            if time.monotonic() >= next_hb:
+                d.heartbeat()
+                next_hb = time.monotonic() + 0.02
+            msg = d.next_frame(ID_STATUS, 0.01)
+            if msg is not None and decode_drive_status(msg.data).state == DriveState.FAULT:
+                st = decode_drive_status(msg.data)
+        assert st is not None, "no FAULT although commands stopped"
+        assert st.fault_flags & FaultFlag.WATCHDOG and not st.fault_flags & FaultFlag.CONTROLLER_LOST
+        assert 50 <= st.cmd_age_ms <= 52, st
+        assert d.node.stats.commands_applied == 20  # every command before the stop, nothing after
+
+    def test_lockstep_watchdog_trips_within_its_timeout_plus_polling(self, make_drive: object) -> None:
+        d = self.enabled(make_drive, watchdog_timeout_s=0.05, controller_lost_timeout_s=None)
+        assert d.feedback() is not None
+        d.command(1000, 1000)
+        assert d.feedback() is not None
+        st = d.status_until(DriveState.FAULT)
+        assert st is not None and st.fault_flags & FaultFlag.WATCHDOG
+        # lockstep's drive clock is the wall clock: the poll wakes at the watchdog deadline
+        assert 50 <= st.cmd_age_ms <= 70, st
+
+    def test_requests_must_name_both_boots(self, make_drive: object) -> None:
+        d: Drive = make_drive()  # type: ignore[operator]
+        assert d.status_until(DriveState.READY) is not None
+        d.request(DriveRequest.ENABLE)  # no heartbeat yet: this controller's boot is unknown
+        d.heartbeat()
+        d.request(DriveRequest.ENABLE, drive_boot=(d.node.boot_id % 255) + 1)  # for another drive boot
+        assert d.status_until(DriveState.RUNNING, timeout_s=0.5) is None
+        assert d.node.rx.counters.wrong_session == 2
+        d.request(DriveRequest.ENABLE)
+        assert d.status_until(DriveState.RUNNING) is not None
+
+    def test_controller_reboot_while_running_faults_and_needs_clear_then_enable(self, make_drive: object) -> None:
+        d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=10.0, controller_lost_timeout_s=None)
+        d.command(3000, 3000)
+        d.boot, d.hb_counter, d.ctl_counter, d.cmd_counter = CONTROLLER_BOOT + 1, 0, 0, 0  # a new controller
+        d.heartbeat()
+        st = d.status_until(DriveState.FAULT)
+        assert st is not None and st.fault_flags & FaultFlag.CONTROLLER_REBOOT
+        assert d.node.stats.controller_reboots == 1
+        d.command(24000, 24000)  # not applied: FAULT
+        d.request(DriveRequest.ENABLE)  # ignored in FAULT
+        d.request(DriveRequest.CLEAR_FAULT)
+        assert d.status_until(DriveState.READY) is not None
+        assert d.node.u_mv == (0, 0)
+        d.request(DriveRequest.ENABLE)
+        assert d.status_until(DriveState.RUNNING) is not None
+
+    def test_other_protocol_version_is_never_obeyed(self, make_drive: object) -> None:
+        d: Drive = make_drive()  # type: ignore[operator]
+        assert d.status_until(DriveState.READY) is not None
+        d.heartbeat(version=3)
+        d.request(DriveRequest.ENABLE)
+        assert d.status_until(DriveState.RUNNING, timeout_s=0.5) is None
+        c = d.node.rx.counters
+        assert c.wrong_version == 1 and c.wrong_session == 1 and d.node.rx.peer_version == {"Controller": 3}
+
+    def test_bus_off_error_frame_stops_at_once_and_recovers_after_restart(self, make_drive: object) -> None:
+        d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=10.0, controller_lost_timeout_s=None,
+                         install_filters=False)
+        d.command(6000, 6000)
+        # what SocketCAN delivers on the node's own socket: CAN_ERR_BUSOFF, later CAN_ERR_RESTARTED
+        d.bus.send(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)))
+        st = d.status_until(DriveState.FAULT)
+        assert st is not None and st.fault_flags & FaultFlag.BUS_OFF
+        assert d.node.bus_off and d.node.u_mv == (0, 0)  # at once: the watchdog is 10 s here
+        d.bus.send(can.Message(arbitration_id=0x100, is_error_frame=True, data=bytes(8)))
+        time.sleep(0.05)
+        assert not d.node.bus_off and d.node.state == DriveState.FAULT  # back, still latched
+        d.request(DriveRequest.CLEAR_FAULT)
+        assert d.status_until(DriveState.READY) is not None
+        c = d.node.rx.counters
+        assert (c.error_frames, c.bus_off, c.bus_restarted) == (2, 1, 1)
 
     def test_controller_lost_faults_without_heartbeat(self, make_drive: object) -> None:
         d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=10.0, controller_lost_timeout_s=0.1)
@@ -236,22 +338,25 @@ class TestPlantNodeVirtual:
         st = d.status_until(DriveState.FAULT)
         assert st is not None and st.fault_flags & FaultFlag.WATCHDOG
 
-    def test_status_counts_rx_errors(self, make_drive: object) -> None:
+    def test_diagnostics_count_rx_errors(self, make_drive: object) -> None:
         d = self.enabled(make_drive)
         good = encode_wheel_voltage_cmd(WheelVoltageCmd(0, True, 0, 0, 0))
         for _ in range(3):
             d.send_raw(ID_CMD, bytes([good[0] ^ 0xFF]) + good[1:])
         for _ in range(50):
-            msg = d.next_frame(ID_STATUS, 0.5)
+            msg = d.next_frame(ID_DIAG, 0.5)
             assert msg is not None
-            st = decode_drive_status(msg.data)
-            if st.rx_crc_errors == 3:
+            diag = decode_drive_diagnostics(msg.data)
+            if diag.rx_crc_errors == 3:
                 break
         else:
-            pytest.fail("DriveStatus never reported the 3 CRC errors")
+            pytest.fail("DriveDiagnostics never reported the 3 CRC errors")
         # every frame the drive sent is well formed for the controller's receiver
         rx = E2EReceiver.for_controller()
+        st = d.next_frame(ID_STATUS, 0.5)
+        assert st is not None and rx.classify(st.arbitration_id, st.data).accepted
         assert rx.classify(msg.arbitration_id, msg.data).accepted
+        assert decode_drive_status(st.data).drive_boot == d.node.boot_id
 
 
 @pytest.mark.vcan
