@@ -199,7 +199,7 @@ class ControllerStats:
     implausible_feedback: int = 0  # passed E2E, count jump beyond the physical bound: rejected
     long_gaps: int = 0  # outages beyond the sample count's range, sized by the watched time
     last_long_gap_periods: int = 0
-    last_gap_periods: int = 0  # drive periods of the last outage (sample count difference)
+    max_gap_periods: int = 0  # longest gap between two accepted feedback frames [drive periods]
     drive_reboots: int = 0  # new drive boot IDs seen
     bus_off_events: int = 0  # bus-off / error-passive error frames, or ENETDOWN on send
     bus_restarts: int = 0
@@ -566,7 +566,7 @@ class ControllerNode:
                 if self._fb_ambiguous:
                     self.stats.long_gaps -= 1
                 return
-            self.stats.last_gap_periods = gap
+            self.stats.max_gap_periods = max(self.stats.max_gap_periods, gap)
             if gap > 1:
                 self._catch_up(fb, gap)
             else:

@@ -56,7 +56,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import can
@@ -161,6 +161,7 @@ class PlantStats:
     controller_reboots: int = 0  # new controller boot IDs seen (FAULT if it happened while RUNNING)
     bus_off_events: int = 0  # bus-off / error-passive error frames or ENETDOWN on send
     boot_id: int = 0
+    fault_log: list[tuple[float, int]] = field(default_factory=list)  # (node clock, fault_flags) per FAULT entry
     deadline_misses: int = 0  # realtime: periods closed with no fresh command
     overruns: int = 0  # realtime: ticks started more than one period late
     final_state: str = "INIT"
@@ -214,6 +215,7 @@ class PlantNode:
         self.diag_counter = RollingCounter(8)
         self.stats = PlantStats(boot_id=self.boot_id)
         self.bus_off = False  # bus-off reported and not yet restarted
+        self._enc0 = (0, 0)  # the counts at boot (what the encoder counters reset to zero at)
         self.rows: list[tuple[float, ...]] = []
         self.state = DriveState.INIT
         self.fault_flags = 0
@@ -264,8 +266,11 @@ class PlantNode:
         self._next_status_s = now_s + self.config.status_period_s
 
     def send_feedback(self) -> None:
-        """Sample the counts now and send them (recording the sample after t = 0)."""
-        enc_r, enc_l = self.plant.encoder_counts()
+        """Sample the counts now and send them (recording the sample after t = 0). The counts
+        start at 0 at boot, as a board's encoder counters do (a rebooted emulator on a robot
+        that already moved reports counts from where it booted)."""
+        raw_r, raw_l = self.plant.encoder_counts()
+        enc_r, enc_l = (raw_r - self._enc0[0]) % (1 << 24), (raw_l - self._enc0[1]) % (1 << 24)
         if self.started:
             if self.config.record or self.sink is not None:
                 p = self.plant
@@ -287,7 +292,9 @@ class PlantNode:
     # --- state machine ---------------------------------------------------------------
 
     def boot(self, now_s: float) -> None:
-        """Power-up: INIT, self-test (nothing to test in an emulator), READY; announce it."""
+        """Power-up: INIT, self-test (nothing to test in an emulator), READY; announce it
+        (DriveStatus with the new boot ID goes out before any EncoderFeedback)."""
+        self._enc0 = self.plant.encoder_counts()
         self.state = DriveState.INIT
         self.send_status(now_s)
         self.state = DriveState.READY
@@ -310,6 +317,8 @@ class PlantNode:
             self.stats.controller_lost_trips += 1
         if self.config.mode == "realtime" and self.state == DriveState.RUNNING:
             self._close_segment(now_s, (0, 0))  # 0 V from this instant of the period
+        if self.state != DriveState.FAULT:
+            self.stats.fault_log.append((now_s, self.fault_flags))
         self._set_state(DriveState.FAULT, now_s)
 
     def _on_bus_off(self, now_s: float) -> None:

@@ -11,9 +11,15 @@ It sits between a node and its real bus (virtual or socketcan) and applies, per 
   random multi-bit XOR mask (passes CRC-8 with probability 1/256: measured, not hidden);
   by default the corrupted copy is followed by the good frame (the wire's retransmission),
   so the loop goes on and only the receiver's checks stand between the copy and the plant;
+- replay: with `replay_p`, a frame is followed by a copy of an older frame of its ID,
+  1 to `replay_age_max` frames old (a recorded frame re-sent: it passes every CRC);
 - tx only: send failures (`send()` raises can.CanOperationError with errno ENOBUFS, as
   python-can's socketcan does when the kernel queue is full) and babbling (frames with
-  foreign IDs sent at `babble_hz`, random DLC 0-8 and data, some extended).
+  foreign IDs sent at `babble_hz`, random DLC 0-8 and data, some extended);
+- tx only: bus-off at the n-th matching frame for `bus_off_s`: what SocketCAN does to a
+  node whose controller went bus-off: an error frame with CAN_ERR_BUSOFF is delivered to
+  it, every send raises CanOperationError (ENETDOWN), nothing reaches it; then an error
+  frame with CAN_ERR_RESTARTED and normal service.
 
 Everything random comes from `random.Random` seeded per direction, so a run with the same
 seed injects the same faults into the same frame sequence. `counts` says what was injected;
@@ -27,6 +33,7 @@ No threads: delayed frames are released from inside the node's own `send`/`recv`
 
 from __future__ import annotations
 
+import collections
 import errno
 import heapq
 import itertools
@@ -39,6 +46,7 @@ from typing import Any
 
 import can
 
+from hil.protocol.e2e import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
 from sim.errors import ConfigError
 
 TX = "tx"
@@ -68,6 +76,10 @@ class DirectionFaults:
     burst_frames: int = 0  # ... or this many matching frames (whichever is set; both: either)
     send_fail_p: float = 0.0  # tx only: send() raises CanOperationError(ENOBUFS)
     babble_hz: float = 0.0  # tx only: foreign-ID frames per second sent alongside
+    replay_p: float = 0.0  # an older frame of the same ID re-sent after this one
+    replay_age_max: int = 1000  # ... 1 to this many frames of that ID old (uniform)
+    bus_off_at_frame: int | None = None  # tx only: the node goes bus-off at this matching frame
+    bus_off_s: float = 0.0  # ... for this long (wall clock)
 
     def validate(self, prefix: str = "faults") -> None:
         for f in fields(self):
@@ -79,7 +91,10 @@ class DirectionFaults:
             elif f.name.endswith("_p"):
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0.0 <= v <= 1.0):
                     raise ConfigError(name, v, "a probability in [0, 1]")
-            elif f.name in ("delay_s", "jitter_s", "burst_s"):
+            elif f.name == "replay_age_max":
+                if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 100_000:
+                    raise ConfigError(name, v, "an integer in [1, 100000]")
+            elif f.name in ("delay_s", "jitter_s", "burst_s", "bus_off_s"):
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0.0 <= v <= 60.0):
                     raise ConfigError(name, v, "a number of seconds in [0, 60]")
             elif f.name == "babble_hz":
@@ -88,9 +103,9 @@ class DirectionFaults:
             elif f.name == "corrupt_bits":
                 if not isinstance(v, tuple) or not v or any(isinstance(b, bool) or b not in (0, 1, 2, 3) for b in v):
                     raise ConfigError(name, v, "a non-empty tuple of 0 (random mask), 1, 2 or 3")
-            elif f.name in ("burst_at_frame", "burst_frames"):
+            elif f.name in ("burst_at_frame", "burst_frames", "bus_off_at_frame"):
                 if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
-                    raise ConfigError(name, v, "a non-negative integer" + (" or None" if f.name == "burst_at_frame" else ""))
+                    raise ConfigError(name, v, "a non-negative integer" + (" or None" if f.name != "burst_frames" else ""))
 
     @property
     def has_burst(self) -> bool:
@@ -112,6 +127,13 @@ class FaultCounts:
     send_failures: int = 0
     babbled: int = 0
     severed: int = 0  # frames swallowed while the node was cut off (sever())
+    replayed: int = 0  # old frames re-sent
+    replay_age_max_seen: int = 0
+    bus_off_dropped: int = 0  # frames lost (either way) while bus-off
+    bus_off_send_errors: int = 0
+    error_frames: int = 0  # error frames delivered to the node (bus-off, restarted)
+    bus_off_start_s: float | None = None
+    bus_off_end_s: float | None = None
     burst_start_s: float | None = None
     burst_end_s: float | None = None
 
@@ -123,7 +145,7 @@ class _Direction:
     """Per-direction state: the recipe, its RNG, its counters, a held (reordered) frame."""
 
     __slots__ = ("burst_left", "burst_until_s", "counts", "faults", "held", "held_deadline_s",
-                 "last_release_s", "rng", "seen")
+                 "history", "last_release_s", "rng", "seen")
 
     def __init__(self, faults: DirectionFaults | None, rng: random.Random) -> None:
         self.faults = faults or DirectionFaults()
@@ -135,6 +157,7 @@ class _Direction:
         self.held: can.Message | None = None
         self.held_deadline_s = 0.0
         self.last_release_s = 0.0
+        self.history: dict[int, collections.deque[can.Message]] = {}  # replay sources per ID
 
 
 def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Message:
@@ -220,6 +243,7 @@ class FaultyBus(can.BusABC):
         self._rxq: list[tuple[float, int, can.Message]] = []
         self.suspects: set[FrameKey] = set()  # corrupted copies, frames delivered stale
         self.severed = False
+        self.bus_off_until_s: float | None = None
         # (t, direction, arbitration_id, data) of delivered frames with these IDs
         self.trace_ids = trace_ids
         self.trace: list[tuple[float, str, int, bytes]] = []
@@ -303,6 +327,16 @@ class FaultyBus(can.BusABC):
         if f.duplicate_p and rng.random() < f.duplicate_p:
             c.duplicated += 1
             copies.append(_copy(copies[-1]))
+        if f.replay_p:
+            hist = d.history.setdefault(msg.arbitration_id, collections.deque(maxlen=f.replay_age_max))
+            if hist and rng.random() < f.replay_p:
+                age = rng.randint(1, len(hist))
+                old = _copy(hist[-age])
+                c.replayed += 1
+                c.replay_age_max_seen = max(c.replay_age_max_seen, age)
+                self.suspects.add(key_of(old))
+                copies.append(old)
+            hist.append(_copy(msg))
         release = now
         if f.delay_s or f.jitter_s:
             c.delayed += 1
@@ -329,9 +363,20 @@ class FaultyBus(can.BusABC):
 
     # --- service (delayed frames, babble, held frames) ------------------------------
 
+    def _error_frame(self, err_class: int, now: float) -> None:
+        """Deliver a SocketCAN error frame (CAN_ERR_FLAG set) to the node."""
+        m = can.Message(arbitration_id=err_class, is_error_frame=True, is_extended_id=False, dlc=8, data=bytes(8),
+                        timestamp=now, check=False)
+        self._dir[TX].counts.error_frames += 1
+        heapq.heappush(self._rxq, (now, next(self._seq), m))
+
     def _service(self, now: float) -> None:
         if self.severed:
             return
+        if self.bus_off_until_s is not None and now >= self.bus_off_until_s:
+            self.bus_off_until_s = None
+            self._dir[TX].counts.bus_off_end_s = now
+            self._error_frame(CAN_ERR_RESTARTED, now)
         for name in (TX, RX):
             d = self._dir[name]
             if d.held is not None and now >= d.held_deadline_s:
@@ -380,6 +425,19 @@ class FaultyBus(can.BusABC):
             d.counts.severed += 1
             return
         f = d.faults
+        if (f.bus_off_at_frame is not None and self.bus_off_until_s is None and d.counts.bus_off_start_s is None
+                and self._matches(d, msg) and d.seen >= f.bus_off_at_frame):
+            self.bus_off_until_s = now + f.bus_off_s
+            d.counts.bus_off_start_s = now
+            self._txq.clear()
+            self._rxq.clear()
+            self._error_frame(CAN_ERR_BUSOFF, now)
+        if self.bus_off_until_s is not None:
+            d.counts.bus_off_send_errors += 1
+            raise can.CanOperationError(
+                f"Failed to transmit: [Errno {errno.ENETDOWN}] Network is down (injected bus-off)",
+                error_code=errno.ENETDOWN,
+            )
         if f.send_fail_p and self._matches(d, msg) and d.rng.random() < f.send_fail_p:
             d.counts.send_failures += 1
             raise can.CanOperationError(
@@ -396,6 +454,9 @@ class FaultyBus(can.BusABC):
         d = self._dir[RX]
         if self.severed:
             d.counts.severed += 1
+            return
+        if self.bus_off_until_s is not None:  # off the bus: it hears nothing
+            self._dir[TX].counts.bus_off_dropped += 1
             return
         for release, m in self._pipeline(RX, msg, now):
             heapq.heappush(self._rxq, (release, next(self._seq), m))

@@ -28,6 +28,7 @@ from hil.faults.session import (
     ID_CMD,
     ID_CONTROL,
     ID_CTRL_HB,
+    ID_DIAG,
     ID_FB,
     ID_STATUS,
     NodeFaults,
@@ -46,7 +47,8 @@ from sim.reference import build_reference
 from sim.scenario import InitialState, Scenario, load_scenario
 
 ProgressFn = Callable[[float], None]
-ALL_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL, ID_CTRL_HB})
+ALL_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL, ID_CTRL_HB, ID_DIAG})
+CRC_RESIDUAL_P = 2.0**-16  # a random corruption passes CRC-16 with this probability
 LOSS_RMS_FACTOR = 2.0  # the issue's bound: tracking RMS within 2x of nominal
 # Scheduling allowance on wall-clock reaction bounds: the controller checks its feedback
 # deadline every feedback_timeout_s (3 ms) and this 2-core host is shared.
@@ -193,7 +195,9 @@ def reference_lag_periods(s: Session, scenario: Scenario) -> int | None:
         return None
     last = s.ctrl.rows[-1]
     p = s.plant_rows()
-    hit = np.nonzero((p["enc_r"] == last[2]) & (p["enc_l"] == last[3]))[0]
+    # the wire carries 16-bit counts; the controller unwrapped them (its rows) from its first frame
+    w = 1 << 16
+    hit = np.nonzero((p["enc_r"] % w == last[2] % w) & (p["enc_l"] % w == last[3] % w))[0]
     if hit.size == 0:
         return None
     k_drive = int(np.rint(p["t_s"][hit[-1]] / scenario.rates.inner_dt_s))
@@ -308,7 +312,7 @@ def case_duplicate(ctx: _Ctx) -> FaultResult:
 def case_reorder(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="reorder_5pct", mode="realtime", fault="5 % of frames held and delivered after the next one, both directions",
-        detection="E2E: the newer frame is a counter skip, the stale one a counter jump",
+        detection="E2E: the newer frame is a counter skip, the old one stale (not newer than the last accepted)",
         reaction="the stale frame is rejected", recovery="next frame",
         bound=f"no stale frame applied; tracking RMS <= {LOSS_RMS_FACTOR:g} x nominal",
     )
@@ -344,7 +348,7 @@ def case_bitflip(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="bitflip_1_2bit", mode="lockstep",
         fault="every frame preceded by a copy with 1 or 2 flipped bits, both directions",
-        detection="E2E CRC-8 (bad_crc)", reaction="the copy is rejected; the good frame that follows is used",
+        detection="E2E CRC-16 (bad_crc)", reaction="the copy is rejected; the good frame that follows is used",
         recovery="none needed", bound="0 applied; every copy detected; run identical to the in-process reference",
     )
     s, n = _corruption(ctx, bits=(1, 2), name=r.name)
@@ -364,24 +368,25 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="random_corruption", mode="lockstep",
         fault="every frame preceded by a copy XORed with a random multi-bit mask, both directions",
-        detection="E2E CRC-8, the counter window, then the nodes' plausibility checks (feedback count "
-                  "jump > 2x no-load wheel speed per period; |u| > 1.05 x supply)",
+        detection="E2E CRC-16 (Profile 5), the counter window, then the nodes' plausibility checks (feedback "
+                  "count jump > 2x no-load wheel speed per period; |u| > 1.05 x supply)",
         reaction="rejected copies are not used", recovery="none needed",
-        bound="CRC-8 misses within 5 sigma of 1/256; 0 corrupted EncoderFeedback applied; no genuine frame "
-              f"rejected as implausible; tracking RMS <= {LOSS_RMS_FACTOR:g} x the fault-free in-process run; "
-              "applied_bad (commands, status) reported, not bounded",
+        bound="0 corrupted frames applied (any message); CRC-16 misses within 5 sigma of 2^-16; no genuine "
+              "frame rejected as implausible; run identical to the in-process reference",
     )
     s, n = _corruption(ctx, bits=(0,), name=r.name)
     with s:
         r.injected = s.plant_bus.tx_counts.corrupted + s.ctrl_bus.tx_counts.corrupted
         r.detected = (_rx_sum(s, "bad_crc") + _rx_sum(s, "counter_repeat") + _rx_sum(s, "counter_stale")
                       + _rx_sum(s, "implausible"))
-        # frames that passed CRC-8: the receivers' non-CRC verdicts on corrupted copies
-        crc_missed = r.injected - _rx_sum(s, "bad_crc")
+        # corrupted copies that reached a receiver, and those the CRC did not catch
+        received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
+        crc_missed = sum(rx.suspects_past_crc for rx in s.plant_rx + s.ctrl_rx)
         r.applied_bad = _applied_bad(s)
         by_name = _applied_bad_by_name(s)
-        expected = r.injected / 256.0
-        sigma = math.sqrt(r.injected * (1 / 256) * (255 / 256))
+        p_crc = CRC_RESIDUAL_P
+        expected = received * p_crc
+        sigma = math.sqrt(received * p_crc * (1 - p_crc))
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
         ref = run_inprocess(ctx.scenario, "fixed", n).plant
@@ -390,35 +395,41 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
         clean_rms_mm = float(np.sqrt(np.mean(e * e))) * 1000.0
         figs = _node_figures(s)
         r.figures = figs | {
-            "crc_missed": crc_missed, "crc_missed_expected": expected,
+            "corrupted_received": received, "crc_missed": crc_missed, "crc_missed_expected": expected,
+            "crc_residual_probability": p_crc,
+            # a random corruption that passes CRC-16 must also land in the counter window
+            # (<= 2047 of 4096) and, for feedback, within the count bound: at most p_crc / 2 per frame
+            "residual_error_probability_per_frame": p_crc * 0.5,
             "caught_after_crc": crc_missed - r.applied_bad, "applied_bad_by_message": by_name,
             "implausible_bad": sum(rx.implausible_bad for rx in s.plant_rx + s.ctrl_rx),
             "fault_free_inprocess_rms_mm": clean_rms_mm, "matches_inprocess": same, "first_mismatch_step": first,
         }
-        # A random corruption that passes CRC-8 *and* moves both 24-bit counts by at most
-        # 334 x 7 counts either way (the largest plausible change over an accepted counter
-        # gap) has probability < (4677 / 2^24)^2 = 8e-8: 0 applied is a bound, not luck.
         r.checks = {
-            "crc_miss_rate_as_designed": abs(crc_missed - expected) <= 5 * sigma + 4,
-            "no_corrupted_feedback_applied": by_name.get("EncoderFeedback", 0) == 0,
+            "none_applied_bad": r.applied_bad == 0,
+            "crc_miss_rate_as_designed": abs(crc_missed - expected) <= 5 * sigma + 1,
             "no_genuine_frame_rejected": figs["implausible_genuine"] == 0,
+            "matches_inprocess": same,
             "tracking_within_bound": (r.tracking_rms_mm or math.inf) <= LOSS_RMS_FACTOR * clean_rms_mm,
             "completed": s.ctrl.stats.end_reason == "completed",
         }
     return r
 
 
-def case_burst_feedback(ctx: _Ctx) -> FaultResult:
+def case_burst_feedback(ctx: _Ctx, outage_ms: int = 100) -> FaultResult:
     t = NodeTimeouts.for_mode("realtime", inner_hz=ctx.scenario.rates.inner_hz)
     bound_s = t.safe_stop_after_s + t.feedback_timeout_s + REACTION_SLACK_S
+    stops = outage_ms / 1000.0 > t.safe_stop_after_s
     r = FaultResult(
-        name="feedback_outage_100ms", mode="realtime", fault="no frame from the drive reaches the controller for 100 ms",
-        detection="feedback timeout (3 ms)", reaction="HOLD (re-send last voltages), then SAFE_STOP: 0 V commands",
-        recovery="first fresh feedback: RUNNING again (reference re-aligned by the counter modulo 16)",
-        bound=f"0 V commanded within {bound_s * 1000:.0f} ms of the last feedback; the drive's watchdog does not trip",
+        name=f"feedback_outage_{outage_ms}ms", mode="realtime",
+        fault=f"no frame from the drive reaches the controller for {outage_ms} ms",
+        detection="feedback timeout (3 ms)",
+        reaction="HOLD (re-send last voltages)" + (", then SAFE_STOP: 0 V commands" if stops else ""),
+        recovery="first fresh feedback: RUNNING again, the reference re-aligned by the drive's sample count",
+        bound=(f"0 V commanded within {bound_s * 1000:.0f} ms of the last feedback; " if stops else "")
+        + "the drive's watchdog does not trip; reference_lag_periods = 0 after recovery",
     )
     at = ctx.cfg.realtime_steps // 3
-    f = DirectionFaults(only_ids=frozenset({ID_FB, ID_STATUS}), burst_at_frame=at, burst_s=0.1)
+    f = DirectionFaults(only_ids=frozenset({ID_FB, ID_STATUS, ID_DIAG}), burst_at_frame=at, burst_s=outage_ms / 1000.0)
     with _session(ctx, "realtime", ctx.cfg.realtime_steps, plant=NodeFaults(tx=f)) as s:
         _run_plain(s)
         c = s.plant_bus.tx_counts
@@ -432,21 +443,27 @@ def case_burst_feedback(ctx: _Ctx) -> FaultResult:
         zero = next((tt for tt, m in cmds if m.u_r_mv == 0 and m.u_l_mv == 0), math.nan)
         r.reaction_time_ms = (zero - last_fb) * 1000.0
         resumed = next((tt for tt in rx_fb if tt > (c.burst_end_s or math.inf)), math.nan)
+        lag = reference_lag_periods(s, ctx.scenario)
         _finish_tracking(r, ctx, s)
         r.figures = _node_figures(s) | {
             "first_command_after_last_feedback_ms": first_cmd * 1000.0,
             "safe_stop_after_last_feedback_ms": r.reaction_time_ms,
             "outage_ms": ((c.burst_end_s or math.nan) - t0) * 1000.0,
             "feedback_back_after_outage_ms": (resumed - (c.burst_end_s or math.nan)) * 1000.0,
-            "reference_lag_periods_at_end": reference_lag_periods(s, ctx.scenario),
+            "reference_lag_periods": lag,
+            "outage_periods_sized": s.ctrl.stats.max_gap_periods,
         }
         r.checks = {
-            "held_then_safe_stop": s.ctrl.stats.holds > 0 and s.ctrl.stats.safe_stops >= 1,
-            "safe_stop_in_time": r.reaction_time_ms <= bound_s * 1000.0,
+            "reference_realigned": lag == 0,
             "drive_watchdog_not_tripped_in_outage": not any(
                 t0 <= tt <= (c.burst_end_s or math.inf) + 0.05 for tt, _ in _fault_status(s)),
             "completed": s.ctrl.stats.end_reason == "completed",
         }
+        if stops:
+            r.checks["held_then_safe_stop"] = s.ctrl.stats.holds > 0 and s.ctrl.stats.safe_stops >= 1
+            r.checks["safe_stop_in_time"] = r.reaction_time_ms <= bound_s * 1000.0
+        else:
+            r.checks["held"] = s.ctrl.stats.holds > 0  # a SAFE_STOP here is the host stalling a node, reported
     return r
 
 
@@ -659,6 +676,174 @@ def case_controller_restart(ctx: _Ctx) -> FaultResult:
     return r
 
 
+def case_replay(ctx: _Ctx) -> FaultResult:
+    n = 2000
+    r = FaultResult(
+        name="replay_old_frames", mode="lockstep",
+        fault="20 % of frames followed by a re-sent copy of a frame of the same ID 1-1000 frames old, both directions",
+        detection="E2E freshness: not newer than the last accepted frame (counter delta in the upper half) -> stale",
+        reaction="every replayed frame is rejected", recovery="none needed",
+        bound="0 replayed frames applied; every replay counted stale or repeat; run identical to the in-process reference",
+    )
+    f = DirectionFaults(replay_p=0.2, replay_age_max=1000)
+    with _session(ctx, "lockstep", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
+        _run_plain(s)
+        r.injected = s.plant_bus.tx_counts.replayed + s.ctrl_bus.tx_counts.replayed
+        r.detected = _rx_sum(s, "counter_stale") + _rx_sum(s, "counter_repeat")
+        r.applied_bad = _applied_bad(s)
+        same, first = _matches_inprocess(s, ctx.scenario, n)
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s) | {
+            "first_mismatch_step": first,
+            "oldest_replay_frames": max(s.plant_bus.tx_counts.replay_age_max_seen, s.ctrl_bus.tx_counts.replay_age_max_seen),
+        }
+        # the last few replays may still be queued when the nodes stop
+        r.checks = {"none_applied": r.applied_bad == 0, "matches_inprocess": same,
+                    "all_detected": r.injected - 4 <= r.detected <= r.injected,
+                    "ages_up_to_1000": r.figures["oldest_replay_frames"] >= 900}
+    return r
+
+
+def _zero_volts_outside_running(s: Session) -> tuple[bool, int]:
+    """Every drive period that began and ended outside RUNNING held 0 V (all drive
+    instances; a row's state is the one at the end of its period, its voltage the one
+    held through it, so the period in which a fault happens may show the voltage before)."""
+    rows = s.plant_rows()
+    off = rows["state"] != float(DriveState.RUNNING)
+    out = off & np.concatenate(([True], off[:-1]))
+    n = int(np.count_nonzero(out))
+    ok = bool(np.all(rows["u_r_held_mv"][out] == 0) and np.all(rows["u_l_held_mv"][out] == 0))
+    return ok, n
+
+
+def case_drive_reboot(ctx: _Ctx) -> FaultResult:
+    r = FaultResult(
+        name="drive_reboot", mode="realtime",
+        fault="the drive reboots mid-run (silent 20 ms, then a new boot: new boot ID, sample count and encoder counts from 0)",
+        detection="DriveStatus with a new drive_boot", reaction="controller re-bases the counts (no plausibility check "
+        "against the old boot), resyncs the feedback counter; the new drive outputs 0 V in READY",
+        recovery="explicit ENABLE bound to the new boot ID", bound="reboot detected; 0 implausible (no false trip); "
+        "drive RUNNING only after ENABLE; 0 V outside RUNNING",
+    )
+    n = ctx.cfg.realtime_steps
+    with _session(ctx, "realtime", n) as s:
+        s.start_plant()
+        s.start_controller()
+        s.wait_steps(n // 3)
+        s.kill_plant()
+        time.sleep(0.02)
+        t_up = time.perf_counter()
+        s.start_plant(keep_physics=True)
+        s.finish()
+        c = s.ctrl.stats
+        zero_ok, n_out = _zero_volts_outside_running(s)
+        r.injected = 1
+        r.detected = c.drive_reboots
+        r.applied_bad = _applied_bad(s)
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s) | {"drive_reboots_seen": c.drive_reboots, "samples_outside_running": n_out,
+                                        "new_boot_id": s.plant.boot_id, "old_boot_id": s.plants[0].boot_id}
+        r.checks = {
+            "reboot_detected": c.drive_reboots == 1,
+            "no_false_plausibility_trip": c.implausible_feedback == 0 and r.figures["implausible_genuine"] == 0,
+            "runs_only_after_enable": _reenabled_explicitly(s, t_up),
+            "zero_volts_outside_running": zero_ok,
+            "new_drive_applied_commands": s.plant.stats.commands_applied > 0,
+            "completed": c.end_reason == "completed",
+        }
+    return r
+
+
+def case_controller_reboot(ctx: _Ctx) -> FaultResult:
+    r = FaultResult(
+        name="controller_reboot", mode="realtime",
+        fault="the controller reboots mid-run and is back within 10 ms (before the drive's watchdog could trip)",
+        detection="ControllerHeartbeat with a new controller_boot while RUNNING",
+        reaction="drive: FAULT with CONTROLLER_REBOOT, 0 V at once", recovery="the new controller: CLEAR_FAULT, then ENABLE",
+        bound="FAULT before the new controller's first command is applied; 0 V outside RUNNING; "
+              "RUNNING again only after CLEAR_FAULT then ENABLE",
+    )
+    n = ctx.cfg.realtime_steps
+    with _session(ctx, "realtime", n) as s:
+        s.start_plant()
+        s.start_controller()
+        s.wait_steps(n // 3)
+        applied_before = s.plant.stats.commands_applied
+        t_kill = s.kill_controller()
+        time.sleep(0.01)
+        t_up = time.perf_counter()
+        s.start_controller()
+        s.finish()
+        p = s.plant.stats
+        faults = [(tt, fl) for tt, fl in p.fault_log if tt >= t_kill]
+        flags = faults[0][1] if faults else 0
+        ctl = [req for tt, req in s.plant_rx[-1].controls if tt >= t_up]
+        zero_ok, n_out = _zero_volts_outside_running(s)
+        enables = [tt for tt, req in s.plant_rx[-1].controls if tt >= t_up and req == DriveRequest.ENABLE]
+        r.injected = 1
+        r.detected = p.controller_reboots
+        r.applied_bad = _applied_bad(s)
+        r.figures = _node_figures(s) | {"fault_flags_after_reboot": flags, "controller_reboots_seen": p.controller_reboots,
+                                        "samples_outside_running": n_out}
+        # commands applied between the kill and the new controller's ENABLE: only the old
+        # controller's, up to the kill (its last frames in flight)
+        r.checks = {
+            "reboot_detected_while_running": bool(flags & (FaultFlag.CONTROLLER_REBOOT | FaultFlag.WATCHDOG))
+            and p.controller_reboots == 1,
+            "faulted_before_new_commands": bool(faults) and (not enables or faults[0][0] < enables[0]),
+            "cleared_then_enabled": DriveRequest.CLEAR_FAULT in ctl and DriveRequest.ENABLE in ctl
+            and ctl.index(DriveRequest.CLEAR_FAULT) < ctl.index(DriveRequest.ENABLE),
+            "runs_only_after_enable": _reenabled_explicitly(s, t_up),
+            "zero_volts_outside_running": zero_ok,
+            "old_commands_applied_before_kill": applied_before > 0,
+            "new_controller_completed": s.ctrl.stats.end_reason == "completed",
+        }
+    return r
+
+
+def case_bus_off(ctx: _Ctx) -> FaultResult:
+    r = FaultResult(
+        name="bus_off", mode="realtime",
+        fault="the drive's CAN controller goes bus-off for 200 ms (SocketCAN: error frame CAN_ERR_BUSOFF, "
+              "sends fail with ENETDOWN, nothing received; then CAN_ERR_RESTARTED)",
+        detection="drive: the bus-off error frame (or ENETDOWN on send); controller: feedback timeout",
+        reaction="drive: FAULT with BUS_OFF, 0 V at once; controller: HOLD, SAFE_STOP",
+        recovery="bus restarted: the controller sees FAULT, sends CLEAR_FAULT then ENABLE",
+        bound="drive FAULT within 2 ms of bus-off; 0 V outside RUNNING; error frames counted; RUNNING again only after ENABLE",
+    )
+    n = ctx.cfg.realtime_steps
+    f = DirectionFaults(only_ids=frozenset({ID_FB}), bus_off_at_frame=n // 3, bus_off_s=0.2)
+    with _session(ctx, "realtime", n, plant=NodeFaults(tx=f)) as s:
+        _run_plain(s)
+        c = s.plant_bus.tx_counts
+        p = s.plant.stats
+        t0 = c.bus_off_start_s or math.nan
+        faults = [(tt, fl) for tt, fl in p.fault_log if tt >= t0 - 0.001]
+        reaction_ms = (faults[0][0] - t0) * 1000.0 if faults else math.nan
+        rxc = s.plant_rx[-1].counters
+        zero_ok, n_out = _zero_volts_outside_running(s)
+        r.reaction_time_ms = reaction_ms
+        r.injected = 1
+        r.detected = p.bus_off_events
+        r.applied_bad = _applied_bad(s)
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s) | {
+            "bus_off_ms": ((c.bus_off_end_s or math.nan) - t0) * 1000.0, "drive_error_frames": rxc.error_frames,
+            "drive_bus_off_frames": rxc.bus_off, "drive_restarted_frames": rxc.bus_restarted,
+            "drive_send_errors_while_off": c.bus_off_send_errors, "frames_lost_while_off": c.bus_off_dropped,
+            "fault_flags": faults[0][1] if faults else None, "samples_outside_running": n_out,
+        }
+        r.checks = {
+            "bus_off_fault_at_once": bool(faults) and bool(faults[0][1] & FaultFlag.BUS_OFF) and reaction_ms <= 2.0,
+            "error_frames_counted": (rxc.error_frames, rxc.bus_off, rxc.bus_restarted) == (2, 1, 1),
+            "controller_safe_stopped": s.ctrl.stats.safe_stops >= 1,
+            "zero_volts_outside_running": zero_ok,
+            "runs_only_after_enable": _reenabled_explicitly(s, c.bus_off_end_s or math.inf),
+            "completed": s.ctrl.stats.end_reason == "completed",
+        }
+    return r
+
+
 CASES: dict[str, Callable[[_Ctx], FaultResult]] = {
     "loss_5pct": case_loss,
     "delay_jitter": case_delay,
@@ -666,13 +851,19 @@ CASES: dict[str, Callable[[_Ctx], FaultResult]] = {
     "reorder_5pct": case_reorder,
     "bitflip_1_2bit": case_bitflip,
     "random_corruption": case_random_corruption,
+    "feedback_outage_20ms": lambda c: case_burst_feedback(c, 20),
     "feedback_outage_100ms": case_burst_feedback,
+    "feedback_outage_500ms": lambda c: case_burst_feedback(c, 500),
+    "replay_old_frames": case_replay,
     "commands_stop_300ms": case_command_stop,
     "babble_foreign_ids": lambda c: case_babble(c, filters=True),
     "babble_no_filters": lambda c: case_babble(c, filters=False),
     "send_failures_enobufs": case_send_failures,
     "plant_restart": case_plant_restart,
     "controller_restart": case_controller_restart,
+    "drive_reboot": case_drive_reboot,
+    "controller_reboot": case_controller_reboot,
+    "bus_off": case_bus_off,
 }
 
 

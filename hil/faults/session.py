@@ -26,7 +26,7 @@ from hil.controller_node import ControllerNode, ControllerNodeConfig, make_node_
 from hil.faults.bus import DirectionFaults, FaultyBus
 from hil.faults.tracking import TrackingReceiver, install_tracking
 from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig
-from hil.protocol.codec import CmdId, frame_id
+from hil.protocol.codec import CmdId, frame_id, new_boot_id
 from hil.runner import NodeTimeouts
 from sim.errors import DdmrError
 from sim.scenario import Scenario
@@ -37,6 +37,7 @@ ID_FB = frame_id(NODE_ID, CmdId.ENCODER_FEEDBACK)
 ID_STATUS = frame_id(NODE_ID, CmdId.DRIVE_STATUS)
 ID_CONTROL = frame_id(NODE_ID, CmdId.DRIVE_CONTROL)
 ID_CTRL_HB = frame_id(NODE_ID, CmdId.CONTROLLER_HEARTBEAT)
+ID_DIAG = frame_id(NODE_ID, CmdId.DRIVE_DIAGNOSTICS)
 TRACE_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL})
 
 
@@ -143,6 +144,7 @@ class Session:
         node = PlantNode(self.cfg.scenario, self.plant_bus, PlantNodeConfig(
             mode=self.cfg.mode, node_id=NODE_ID, watchdog_timeout_s=t.watchdog_timeout_s,
             controller_lost_timeout_s=t.controller_lost_timeout_s, install_filters=self.cfg.install_filters,
+            boot_id=new_boot_id(self.plants[-1].boot_id if self.plants else 0),  # a reboot never repeats the ID
         ))
         if keep_physics and self.plants:
             node.plant = self.plants[-1].plant
@@ -160,6 +162,7 @@ class Session:
             mode=self.cfg.mode, node_id=NODE_ID, n_steps=self.cfg.n_steps,
             feedback_timeout_s=t.feedback_timeout_s, safe_stop_after_s=t.safe_stop_after_s,
             auto_reenable=self.cfg.auto_reenable, install_filters=self.cfg.install_filters,
+            boot_id=new_boot_id(self.ctrls[-1].boot_id if self.ctrls else 0),
         ))
         self.ctrl_rx.append(install_tracking(node, self.suspects))
         self.ctrls.append(node)

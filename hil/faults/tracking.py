@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable, Iterable
 
 from hil.protocol.codec import DriveControl, FrameData
-from hil.protocol.e2e import E2EReceiver, RxResult
+from hil.protocol.e2e import E2EReceiver, RxResult, RxStatus
 
 FrameKey = tuple[int, bytes]
 
@@ -32,7 +32,7 @@ FrameKey = tuple[int, bytes]
 class TrackingReceiver(E2EReceiver):
     __slots__ = (
         "_clock", "_counted", "_prev", "applied_bad", "applied_bad_by_id", "applied_twice", "controls", "implausible_bad",
-        "implausible_genuine", "suspects",
+        "implausible_genuine", "suspects", "suspects_past_crc", "suspects_seen",
     )
 
     def __init__(
@@ -51,6 +51,8 @@ class TrackingReceiver(E2EReceiver):
         self.controls: list[tuple[float, int]] = []
         self.implausible_bad = 0
         self.implausible_genuine = 0
+        self.suspects_seen = 0  # suspect frames (corrupted copies, stale, replays) classified here
+        self.suspects_past_crc = 0  # ... of which the CRC did not catch (other checks had to)
         self._prev: dict[int, bytes] = {}
         # (id, counted applied_bad, counted applied_twice, previous bytes) of the last accepted frame
         self._counted: tuple[int, bool, bool, bytes | None] | None = None
@@ -72,6 +74,9 @@ class TrackingReceiver(E2EReceiver):
             is_error_frame=is_error_frame, is_fd=is_fd, window=window,
         )
         self._counted = None
+        if data is not None and (arbitration_id, bytes(data)) in self.suspects:
+            self.suspects_seen += 1
+            self.suspects_past_crc += res.status not in (RxStatus.BAD_CRC, RxStatus.UNKNOWN_ID, RxStatus.WRONG_DLC)
         if res.message is not None and data is not None:
             b = bytes(data)
             bad = (arbitration_id, b) in self.suspects
