@@ -15,8 +15,13 @@ from sim.errors import ConfigError
 
 
 def _export(args: argparse.Namespace) -> int:
+    scenario = None
+    if args.scenario is not None:
+        from sim.scenario import load_scenario
+
+        scenario = load_scenario(args.scenario)
     try:
-        paths = export(Path(args.out), node_id=args.node_id)
+        paths = export(Path(args.out), node_id=args.node_id, scenario=scenario)
     except OSError as exc:
         raise ConfigError("--out", args.out, f"a writable directory ({exc.strerror})") from None
     for p in paths:
@@ -48,7 +53,7 @@ def _busload(args: argparse.Namespace) -> int:
         json.dump(out, sys.stdout)
         print()
         return 0
-    print(f"inner rate {params.inner_hz} Hz (command + feedback), heartbeats {params.status_hz} Hz x 2")
+    print(f"inner rate {params.inner_hz} Hz (command + feedback), status/diagnostics/heartbeat {params.status_hz} Hz x 3")
     for r in rows:
         print(
             f"{r.bitrate_bps // 1000:5d} kbit/s: load {100 * r.load.nominal_fraction:5.1f} % nominal, "
@@ -64,6 +69,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ex = sub.add_parser("export", help="write ddmr.dbc, ddmr.h/.c, ddmr_e2e.h/.c and PROTOCOL.md")
     ex.add_argument("--out", required=True, help="output directory (created)")
     ex.add_argument("--node-id", type=int, default=DEFAULT_NODE_ID, help="drive node id 0..63 (default %(default)s)")
+    ex.add_argument("--scenario", metavar="NAME|PATH", default=None,
+                    help="stamp this scenario's supply, counts/rev and rates into the DBC and the spec")
     ex.set_defaults(func=_export)
     bl = sub.add_parser("busload", help="bus load at 500 kbit/s and 1 Mbit/s, worst-case stuffing")
     bl.add_argument("--inner-hz", type=int, default=1000, help="command/feedback rate (default %(default)s)")

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from sim.errors import ConfigError
 
 BITRATES_BPS: tuple[int, ...] = (500_000, 1_000_000)
+SLOW_FRAMES = 3  # frames at the heartbeat rate: DriveStatus, DriveDiagnostics, ControllerHeartbeat
 IFS_BITS = 3
 _TAIL_BITS = 1 + 2 + 7 + IFS_BITS  # CRC delimiter, ACK slot + delimiter, EOF, IFS
 
@@ -114,14 +115,15 @@ def max_inner_rate_hz(
     *, bitrate_bps: int, heartbeat_hz: float = 10.0, max_load_fraction: float = 1.0, multiple_of: int = 1
 ) -> int:
     """Highest inner rate [Hz] (a multiple of `multiple_of`) whose worst-case-stuffed traffic
-    (command + feedback at the inner rate, two heartbeats) fits in max_load_fraction of the bus."""
+    (command + feedback at the inner rate, the three 10 Hz frames: DriveStatus,
+    DriveDiagnostics, ControllerHeartbeat) fits in max_load_fraction of the bus."""
     _check_bitrate(bitrate_bps)
     if not 0.0 < max_load_fraction <= 1.0:
         raise ConfigError("max_load_fraction", max_load_fraction, "a number in (0, 1]")
     if isinstance(multiple_of, bool) or not isinstance(multiple_of, int) or multiple_of < 1:
         raise ConfigError("multiple_of", multiple_of, "an integer >= 1")
     bits = frame_bits().worst_bits
-    budget = bitrate_bps * max_load_fraction - 2 * heartbeat_hz * bits
+    budget = bitrate_bps * max_load_fraction - SLOW_FRAMES * heartbeat_hz * bits
     rate = int(budget // (2 * bits))
     return max(0, rate - rate % multiple_of)
 

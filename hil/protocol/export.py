@@ -8,6 +8,7 @@ files and the committed docs/PROTOCOL.md can be compared byte for byte.
 from __future__ import annotations
 
 import itertools
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,8 +20,18 @@ from cantools.database.can.c_source import generate as generate_c_source
 from hil.protocol import DBC_PATH
 from hil.protocol.busload import busload_table, frame_bits
 from hil.protocol.c_e2e import E2E_HEADER_NAME, E2E_SOURCE_NAME, e2e_header, e2e_source
-from hil.protocol.codec import DEFAULT_NODE_ID, NODE_ID_MAX, FaultFlag, frame_id, split_frame_id
-from hil.protocol.crc16 import CRC16_INIT, CRC16_POLY, CRC16_XOROUT, crc16, e2e_crc16
+from hil.protocol.codec import (
+    DEFAULT_NODE_ID,
+    ENCODER_BITS,
+    ENCODER_MODULUS,
+    NODE_ID_MAX,
+    PROTOCOL_VERSION,
+    SAMPLE_COUNT_MODULUS,
+    FaultFlag,
+    frame_id,
+    split_frame_id,
+)
+from hil.protocol.crc16 import CRC16_INIT, CRC16_POLY, CRC16_XOROUT, crc16, e2e_crc16, p05_protect
 from hil.protocol.params import ProtocolParams
 from sim.errors import ConfigError
 
@@ -127,67 +138,57 @@ def _signal_rows(msg: Any) -> list[str]:
 
 @dataclass(frozen=True, kw_only=True)
 class CrcDetection:
-    """Undetected error patterns of the E2E CRC over the 64 frame bits (exhaustive)."""
+    """Undetected error patterns of the E2E CRC-16 over the 64 frame bits (exhaustive)."""
 
-    single_undetected: int
-    single_total: int
-    double_undetected: int
-    double_total: int
-    triple_undetected: int
-    triple_total: int
-    bursts_le7_undetected: int  # bursts in wire order (byte 0 first, MSB first)
-    bursts_le7_total: int
-    bursts_8_undetected: int
-    bursts_8_total: int
+    undetected: dict[int, tuple[int, int]]  # k flipped bits -> (undetected, total), k = 1..4
+    bursts_le16_undetected: int  # bursts in wire order (byte 0 first, MSB first)
+    bursts_le16_total: int
 
 
-def _bursts(length: int) -> list[tuple[int, ...]]:
-    """Every error burst of exactly `length` wire bits: both ends flipped, any bits between."""
-    if length == 1:
-        return [(w,) for w in range(64)]
+def _syndromes() -> list[int]:
+    """Per wire bit w (byte w // 8, bit 7 - w % 8): how flipping it changes (stored CRC
+    XOR computed CRC). The check is affine, so an error pattern goes undetected exactly
+    when the XOR of its bits' syndromes is 0, whatever the frame and data ID."""
+    did = frame_id(DEFAULT_NODE_ID, 0x0C)
+    frame = bytearray(8)
+
+    def residue(f: bytearray) -> int:
+        return e2e_crc16(did, f) ^ (f[0] | (f[1] << 8))
+
+    base = residue(frame)
     out = []
-    for start in range(64 - length + 1):
-        for mid in range(1 << (length - 2)):
-            inner = tuple(start + i for i in range(1, length - 1) if (mid >> (i - 1)) & 1)
-            out.append((start, *inner, start + length - 1))
+    for w in range(64):
+        f = bytearray(frame)
+        f[w // 8] ^= 0x80 >> (w % 8)
+        out.append(residue(f) ^ base)
     return out
 
 
 def crc_detection() -> CrcDetection:
-    """Count every 1-, 2-, 3-bit error and every wire-order burst of length <= 8 the CRC misses.
-
-    The CRC is affine, so the result does not depend on the frame content or data ID.
-    Wire bit w is bit 7 - w % 8 of byte w // 8 (CAN sends byte 0 first, MSB first).
-    """
-    did = frame_id(DEFAULT_NODE_ID, 0x0C)
-    frame = bytearray(8)
-    c = e2e_crc16(did, frame)
-    frame[0], frame[1] = c & 0xFF, c >> 8
-
-    def missed(wire_bits: tuple[int, ...]) -> bool:
-        f = bytearray(frame)
-        for w in wire_bits:
-            f[w // 8] ^= 0x80 >> (w % 8)
-        return e2e_crc16(did, f) == f[0] | (f[1] << 8)
-
-    counts = {}
-    for k in (1, 2, 3):
-        combos = list(itertools.combinations(range(64), k))
-        counts[k] = (sum(missed(c) for c in combos), len(combos))
-    short = [b for length in range(1, 8) for b in _bursts(length)]
-    eight = _bursts(8)
-    return CrcDetection(
-        single_undetected=counts[1][0],
-        single_total=counts[1][1],
-        double_undetected=counts[2][0],
-        double_total=counts[2][1],
-        triple_undetected=counts[3][0],
-        triple_total=counts[3][1],
-        bursts_le7_undetected=sum(missed(b) for b in short),
-        bursts_le7_total=len(short),
-        bursts_8_undetected=sum(missed(b) for b in eight),
-        bursts_8_total=len(eight),
-    )
+    """Count every 1- to 4-bit error and every wire-order burst of length <= 16 the CRC misses."""
+    syn = _syndromes()
+    undetected: dict[int, tuple[int, int]] = {}
+    for k in (1, 2, 3, 4):
+        miss = total = 0
+        for combo in itertools.combinations(syn, k):
+            total += 1
+            x = 0
+            for v in combo:
+                x ^= v
+            miss += x == 0
+        undetected[k] = (miss, total)
+    b_miss = b_total = 0
+    for length in range(1, 17):
+        for start in range(64 - length + 1):
+            ends = syn[start] ^ (syn[start + length - 1] if length > 1 else 0)
+            inner = syn[start + 1 : start + length - 1]
+            # every subset of the inner bits: XOR-closure walk (2^(length-2) values)
+            vals = [ends]
+            for v in inner:
+                vals += [x ^ v for x in vals]
+            b_total += len(vals)
+            b_miss += vals.count(0)
+    return CrcDetection(undetected=undetected, bursts_le16_undetected=b_miss, bursts_le16_total=b_total)
 
 
 def _rate_text(msg: Any) -> str:
@@ -196,15 +197,74 @@ def _rate_text(msg: Any) -> str:
     return "event"
 
 
-def protocol_markdown(db: Any, *, params: ProtocolParams | None = None) -> str:
+@dataclass(frozen=True, kw_only=True)
+class SpecFigures:
+    """The scenario-dependent values the spec and DBC print (defaults: the shipped drive)."""
+
+    source: str  # where they come from, for the text
+    supply_v: float
+    encoder_cpr: int
+    inner_hz: int
+    outer_hz: int
+    cmd_margin_frac: float  # the drive rejects |u| above supply x (1 + this)
+    max_counts_per_period: float | None  # the controller's feedback plausibility bound
+
+
+def spec_figures(scenario: Any | None = None) -> SpecFigures:
+    """From a `sim.scenario.Scenario` (`ddmr protocol export --scenario`), else the defaults."""
+    from hil.controller_node import ControllerNodeConfig, max_feedback_counts_per_period
+    from hil.plant_node import PlantNodeConfig
+    from sim.scenario import load_scenario
+
+    sc = scenario if scenario is not None else load_scenario("paper-a")
+    margin = PlantNodeConfig().cmd_margin_frac or 0.0
+    return SpecFigures(
+        source=f"scenario `{sc.name}`" if scenario is not None else "the shipped drive (scenario `paper-a`)",
+        supply_v=sc.drive.supply_v, encoder_cpr=sc.drive.encoder_cpr, inner_hz=sc.rates.inner_hz,
+        outer_hz=sc.rates.outer_hz, cmd_margin_frac=margin,
+        max_counts_per_period=max_feedback_counts_per_period(sc, ControllerNodeConfig().plausibility_margin),
+    )
+
+
+def stamp_database(db: Any, fig: SpecFigures) -> None:
+    """Write a scenario's figures into the DBC: the voltage signals' range is what the drive
+    accepts (|u| <= supply x (1 + margin)), comments name supply, counts/rev and rates."""
+    lim = math.floor(fig.supply_v * (1.0 + fig.cmd_margin_frac) * 1000.0) / 1000.0
+    cmd = db.get_message_by_name("WheelVoltageCmd")
+    for name in ("u_r", "u_l"):
+        sig = cmd.get_signal_by_name(name)
+        sig.minimum, sig.maximum = -lim, lim
+        sig.comment = (f"{sig.comment} Supply {fig.supply_v:g} V ({fig.source}); |u| > {lim:g} V is rejected "
+                       "as implausible, not clamped.")
+    cmd.comment = f"Wheel voltages, sent at the inner rate ({fig.inner_hz} Hz, {fig.source}). Every accepted frame feeds the drive watchdog."
+    fb = db.get_message_by_name("EncoderFeedback")
+    for name in ("enc_r", "enc_l"):
+        sig = fb.get_signal_by_name(name)
+        sig.comment = f"{sig.comment} {fig.encoder_cpr} counts per wheel revolution ({fig.source})."
+    fb.comment = (f"Both wheels' encoder counts sampled at the same instant with the drive's sample count, "
+                  f"sent every drive period ({fig.inner_hz} Hz, {fig.source}).")
+    period_ms = max(1, round(1000 / fig.inner_hz))
+    for m in (cmd, fb):
+        m.cycle_time = period_ms
+    db.refresh()
+
+
+def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures: SpecFigures | None = None) -> str:
     """The protocol specification (docs/PROTOCOL.md), generated from the DBC."""
+    from hil.controller_node import VERSION_REFUSE_FRAMES, ControllerNodeConfig
+    from hil.runner import NodeTimeouts
+
     p = params or ProtocolParams()
+    fig = figures or spec_figures()
     node_id = int(db.dbc.attributes["DdmrNodeId"].value)
     fb = frame_bits()
     det = crc_detection()
+    t_rt = NodeTimeouts.for_mode("realtime", inner_hz=fig.inner_hz)
+    amb_s = 0.9 * (SAMPLE_COUNT_MODULUS // 2) / fig.inner_hz
+    lim_v = math.floor(fig.supply_v * (1.0 + fig.cmd_margin_frac) * 1000.0) / 1000.0
     L: list[str] = []
     add = L.append
-    add("# ddmr CAN protocol")
+    add("# ddmr CAN protocol, version " + str(PROTOCOL_VERSION))
     add("")
     add("<!-- Generated by `ddmr protocol export` from hil/protocol/ddmr.dbc; do not edit by hand. -->")
     add("")
@@ -214,7 +274,10 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None) -> str:
         "single source of truth; `ddmr.h`/`ddmr.c` are generated from it by cantools "
         "(pack/unpack/encode/decode/range checks), `ddmr_e2e.h`/`ddmr_e2e.c` hold the CRC and "
         "counter check, and `hil/protocol/codec.py` is the Python hot path, tested bit for bit "
-        "against cantools and against the compiled C."
+        "against cantools and against the compiled C. A drive implements every rule in the "
+        "sections *E2E protection*, *Versions and boots* and *Drive state machine*; the values "
+        f"stamped below are those of {fig.source} (`ddmr protocol export --scenario FILE` "
+        "stamps another)."
     )
     add("")
     add("## Frames")
@@ -231,17 +294,37 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None) -> str:
     add("|---|---|---|---|---|---|")
     for msg in sorted(db.messages, key=lambda m: m.frame_id):
         receivers = sorted({r for s in msg.signals for r in s.receivers})
-        purpose = (msg.comment or "").split(". ")[0].rstrip(".").replace("|", "\\|")
+        purpose = (msg.comment or "").split(": ")[0].split(". ")[0].rstrip(".").replace("|", "\\|")
         add(
             f"| 0x{msg.frame_id:03X} | 0x{split_frame_id(msg.frame_id)[1]:02X} | `{msg.name}` "
             f"| {', '.join(msg.senders)} -> {', '.join(receivers)} | {_rate_text(msg)} | {purpose} |"
         )
     add("")
     add(
-        "Rates are the defaults: WheelVoltageCmd and EncoderFeedback run at the controller's inner "
-        f"rate ({p.inner_hz} Hz; `sim.params.Rates.inner_hz`), DriveStatus at {p.status_hz} Hz, "
-        f"ControllerHeartbeat at {p.heartbeat_hz} Hz, DriveControl only when the controller "
-        "requests a state change."
+        "Rates: WheelVoltageCmd and EncoderFeedback run at the controller's inner rate "
+        f"({fig.inner_hz} Hz; the kinematic outer loop runs at {fig.outer_hz} Hz inside the "
+        f"controller), DriveStatus and DriveDiagnostics at {p.status_hz} Hz, ControllerHeartbeat at "
+        f"{p.heartbeat_hz} Hz, DriveControl only when the controller requests a state change."
+    )
+    add("")
+    add("### Bit layout of all frames")
+    add("")
+    add("Bytes 0-1 are the CRC-16 (low byte first) and the counter starts at byte 2 bit 0 in every frame "
+        "(AUTOSAR E2E Profile 5, offset 0). `x[a:b]` = bits a..b of signal x; `-` = reserved, sent as 0.")
+    add("")
+    add("| message | byte 0 | byte 1 | byte 2 | byte 3 | byte 4 | byte 5 | byte 6 | byte 7 |")
+    add("|---|---|---|---|---|---|---|---|---|")
+    for msg in sorted(db.messages, key=lambda m: m.frame_id):
+        cells = [_byte_layout(msg, b).replace("reserved (0)", "-") for b in range(8)]
+        add(f"| `{msg.name}` | " + " | ".join(cells) + " |")
+    add("")
+    add(
+        f"Sign conventions: a positive wheel voltage drives that wheel forward (the robot moves "
+        f"forward when both are positive); encoder counts increase while the wheel turns forward. "
+        f"Counts are {ENCODER_BITS}-bit and wrap: {fig.encoder_cpr} counts per wheel revolution, so "
+        f"a receiver unwraps them by the wrap-safe difference, right while a wheel turns less than "
+        f"{ENCODER_MODULUS // 2} counts ({ENCODER_MODULUS / 2 / fig.encoder_cpr * 360:g} deg) between two "
+        "accepted frames."
     )
     add("")
     for msg in sorted(db.messages, key=lambda m: m.frame_id):
@@ -257,7 +340,7 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None) -> str:
         add("")
         L.extend(_signal_rows(msg))
         add("")
-    add("Fault flags (`DriveStatus.fault_flags`, latched until CLEAR_FAULT):")
+    add("Fault flags (`DriveStatus.fault_flags`, 12 bits, latched until CLEAR_FAULT):")
     add("")
     add("| bit | flag |")
     add("|---|---|")
@@ -266,56 +349,112 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None) -> str:
     add("")
     add("## E2E protection")
     add("")
+    v0 = bytearray(8)
+    p05_protect(v0, 0x1234)
+    v1 = bytearray(8)
+    v1[2] = 1
+    p05_protect(v1, 0x1234)
     add(
-        f"- **CRC**: CRC-8/SAE-J1850 (poly 0x{CRC8_POLY:02X}, init 0x{CRC8_INIT:02X}, xorout "
-        f"0x{CRC8_XOROUT:02X}, no reflection; check(\"123456789\") = 0x{crc8(b'123456789'):02X}) over "
-        "the data ID low byte, data ID high byte, then bytes 1..7; the result goes in byte 0. "
-        "The data ID is the frame's own 11-bit ID, so a frame on the wrong ID (another node, "
-        "another command, a flipped ID bit) fails the check. AUTOSAR E2E profile 1 style "
-        "(data-ID mode \"both bytes\"), not a certified profile-1 implementation."
+        f"- **CRC** (AUTOSAR E2E Profile 5, offset 0): CRC-16/CCITT-FALSE (poly 0x{CRC16_POLY:04X}, init "
+        f"0x{CRC16_INIT:04X}, xorout 0x{CRC16_XOROUT:04X}, no reflection; check(\"123456789\") = "
+        f"0x{crc16(b'123456789'):04X}) over bytes 2..7, then the data ID low byte, then the data ID "
+        "high byte; the result is stored little-endian in bytes 0 (low) and 1 (high). The data ID "
+        "is the frame's own 11-bit ID (high 5 bits 0) and is not sent: a frame on the wrong ID "
+        "(another node, another command, a flipped ID bit) fails the check. Profile 5 test vectors "
+        f"(data ID 0x1234, 8 bytes, all-zero payload): counter 0 -> `{v0.hex(' ')}`, counter 1 -> "
+        f"`{v1.hex(' ')}`."
     )
     add(
-        "- **Counter**: byte 1 bits 0-3, +1 mod 16 per frame sent, one counter per message. "
-        "Reserved bits are sent as 0 and covered by the CRC."
+        "- **Counters**: WheelVoltageCmd and DriveControl 12 bits (+1 mod 4096 per frame sent), "
+        "EncoderFeedback its 12-bit `sample_count`, DriveStatus, DriveDiagnostics and "
+        "ControllerHeartbeat 8 bits; one counter per message and sender, 0 at boot. Reserved bits "
+        "are sent as 0 and covered by the CRC."
     )
+    u = det.undetected
     add(
-        f"- **Detection** (exhaustive over the 64 frame bits): {det.single_undetected} of "
-        f"{det.single_total} single-bit and {det.double_undetected} of {det.double_total} "
-        f"double-bit errors go undetected, and {det.bursts_le7_undetected} of "
-        f"{det.bursts_le7_total} bursts up to 7 wire bits long. Not guaranteed: "
-        f"{det.triple_undetected} of {det.triple_total} triple-bit errors "
-        f"({100 * det.triple_undetected / det.triple_total:.2f} %; this polynomial has Hamming "
-        f"distance 3 at this length) and {det.bursts_8_undetected} of {det.bursts_8_total} "
-        "8-bit bursts (those straddling byte 0 and byte 1: the CRC goes first on the wire but is "
-        "computed last). A random corruption passes with probability 1/256; the counter check "
-        "and the CAN controller's own 15-bit CRC stand behind it."
+        f"- **Detection** (exhaustive over the 64 frame bits): {u[1][0]} of {u[1][1]} single-, {u[2][0]} of "
+        f"{u[2][1]} double- and {u[3][0]} of {u[3][1]} triple-bit errors go undetected; {u[4][0]} of "
+        f"{u[4][1]} 4-bit errors ({100 * u[4][0] / u[4][1]:.3f} %: Hamming distance 4 at this length), "
+        f"and {det.bursts_le16_undetected} of {det.bursts_le16_total} wire-order bursts up to 16 bits. "
+        "A random corruption passes with probability 2^-16 = 1.5e-5 (residual error probability "
+        "of the check); it must then also carry a counter the receiver accepts (at most 2047 of "
+        "4096 values for the 12-bit counters) and pass the plausibility checks below. The CAN "
+        "controller's own 15-bit CRC stands in front of all of it."
     )
     add("")
     add("Every receiver classifies every frame into exactly one class, checked in this order:")
     add("")
     add("| class | condition | frame | counted as |")
     add("|---|---|---|---|")
-    add("| NOT_DATA | remote, error or CAN FD frame | rejected | `not_data` |")
+    add("| ERROR_FRAME | a CAN error frame (SocketCAN CAN_ERR_FLAG); bus-off (class 0x040), error-passive (class 0x004, data[1] & 0x30) and restarted (0x100) are decoded | never data; bus-off/error-passive stop the node (below) | `error_frames` (+ `bus_off`, `error_passive`, `bus_restarted`) |")
+    add("| NOT_DATA | remote or CAN FD frame | rejected | `not_data` |")
     add("| UNKNOWN_ID | extended ID, other node, or a message this side does not receive | rejected | `unknown_id` |")
     add("| WRONG_DLC | DLC != 8 | rejected | `wrong_dlc` |")
-    add("| BAD_CRC | byte 0 != E2E CRC | rejected | `bad_crc` |")
-    add("| OK | first frame since reset/resync, or counter delta 1 | accepted | `ok` |")
+    add("| BAD_CRC | bytes 0-1 != the Profile 5 CRC | rejected | `bad_crc` |")
+    add("| WRONG_VERSION | DriveStatus/ControllerHeartbeat with `protocol_version` != 2, or a protocol-1 frame (its CRC-8/SAE-J1850 in byte 0 matches) | rejected; the peer's version is kept for the refusal message | `wrong_version` |")
+    add("| (new session) | DriveStatus/ControllerHeartbeat with a boot ID other than the sender's known one | the sender rebooted: the counter state of every message from it is reset, this frame is taken as the first | `peer_reboots` |")
+    add("| WRONG_SESSION | DriveControl whose `controller_boot` or `drive_boot` is not the current one | rejected (a request from before either reboot is never obeyed) | `wrong_session` |")
+    add("| OK | first frame since boot/resync/new session, or counter delta 1 | accepted | `ok` |")
     add("| REPEAT | counter delta 0 | rejected (a duplicate is never applied twice) | `counter_repeat` |")
-    add(
-        f"| SKIP | counter delta 2 .. {DEFAULT_MAX_COUNTER_DELTA} | **accepted** (the newest value is the "
-        "best one to act on) | `counter_skip`, plus delta-1 `lost_frames` |"
-    )
-    add(
-        f"| JUMP | counter delta {DEFAULT_MAX_COUNTER_DELTA + 1} .. 15 | rejected (a late or reordered old "
-        "frame looks like delta 15, 14, ...); the next frame that follows it (delta 1 from the JUMP "
-        "frame) is OK and resyncs, so a restarted sender loses one frame | `counter_jump` |"
-    )
+    add("| SKIP | counter delta 2 .. window | **accepted** (the newest value is the best one to act on) | `counter_skip`, plus delta-1 `lost_frames` |")
+    add("| STALE | any other delta | rejected: not newer than the last accepted frame, whatever its age within 2^(bits-1) frames (a late, reordered or replayed frame), or beyond the window | `counter_stale` |")
     add("")
     add(
-        "The delta is taken against the last *accepted* frame of the same message: a lone stale, "
-        "repeated or injected frame never moves it. The SKIP/JUMP boundary `max_counter_delta` is a receiver "
-        f"setting (default {DEFAULT_MAX_COUNTER_DELTA}). After a detected timeout a receiver may "
-        "resync, so the first frame after an outage is accepted whatever its counter."
+        "delta = (counter - counter of the last *accepted* frame of that message) mod 2^bits; the "
+        "window is 2^(bits-1) - 1 (2047 for 12-bit counters, 127 for 8-bit): serial-number "
+        "arithmetic (RFC 1982), so a frame is accepted only if it is newer. A rejected frame never "
+        "moves the reference, and **nothing resynchronises on its own**: a stale frame after an "
+        "outage is rejected like any other. A receiver forgets a message's counter state only at "
+        "(a) its own boot, (b) a new boot ID of the sender (the row above), (c) the drive: the "
+        "WheelVoltageCmd counter when ENABLE arrives after more than the watchdog timeout without "
+        f"an accepted command, (d) the controller: the EncoderFeedback counter after an outage "
+        f"longer than {amb_s * 1000:.0f} ms (0.9 x 2048 periods), whose length the sample count can "
+        "no longer give; that one gap is then sized by the time the controller watched it. "
+        "Residual: within one boot, a replayed frame 2048 or more frames old whose counter lands "
+        "in the window (a new boot ID resets everything) is not caught by the counter."
+    )
+    add("")
+    add("## Versions and boots")
+    add("")
+    add(
+        f"- **Version**: DriveStatus and ControllerHeartbeat carry `protocol_version` = {PROTOCOL_VERSION} "
+        "in byte 3. A node that sees another value (or a protocol-1 heartbeat) rejects the frame and "
+        "never acts on that peer: the controller refuses at start-up with a message naming both "
+        f"versions (after {VERSION_REFUSE_FRAMES} such frames and no valid DriveStatus), the drive "
+        "never learns the controller's boot ID and so refuses its DriveControl."
+    )
+    add(
+        "- **Boot ID**: each node draws a boot ID in 1..255 at every boot, different from its "
+        "previous boot's (an NVM boot counter + 1 skipping 0, or a random draw), and sends it in "
+        "every DriveStatus (`drive_boot`) or ControllerHeartbeat (`controller_boot`). The drive "
+        "sends its first DriveStatus before its first EncoderFeedback. DriveControl names both "
+        "current boot IDs; the controller sends none before it has seen a DriveStatus."
+    )
+    add(
+        "- **Drive reboot** (the controller sees a new `drive_boot`): the sample count and the "
+        "encoder counts restart at 0. The controller resets its counter state, takes the new "
+        "boot's first feedback as continuing from the last known counts (no plausibility check "
+        "against the old boot's counts: no false trip), advances its reference by the wall time "
+        "since the last feedback, and re-enables the drive (READY after boot) with ENABLE for "
+        "the new boot ID."
+    )
+    add(
+        "- **Controller reboot** (the drive sees a new `controller_boot`): if RUNNING, FAULT with "
+        "CONTROLLER_REBOOT and 0 V at once (whatever the old controller commanded is void); the "
+        "new controller must send CLEAR_FAULT, then ENABLE. Voltage is never applied across a "
+        "restart of either node without that explicit sequence."
+    )
+    add("")
+    add("## Sample count and outages")
+    add("")
+    add(
+        "`EncoderFeedback.sample_count` counts the drive's periods since boot (+1 every period in "
+        "every state, mod 4096); the counts in the frame were sampled at the end of that period. "
+        "The controller takes the difference to the last accepted frame as the number of drive "
+        "periods that passed (exact up to 2047 periods, 2.0 s at 1 kHz) and re-runs its missed "
+        "ticks, so its reference stays on the drive's clock through any outage the window accepts "
+        "(the fault matrix's 20, 100 and 500 ms outages end with a reference lag of 0 periods). "
+        "Lockstep emulation: one period per accepted WheelVoltageCmd."
     )
     add("")
     add("## Drive state machine and watchdog")
@@ -325,22 +464,24 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None) -> str:
     add("| INIT | 0 V (brake) | READY | self-test done (the emulator: at once) |")
     add("| READY | 0 V (brake) | RUNNING | DriveControl ENABLE |")
     add("| RUNNING | last accepted WheelVoltageCmd (zero-order hold), clamped to the supply | READY | DriveControl DISABLE |")
-    add("| RUNNING | | FAULT | watchdog expiry, controller lost, or a hardware fault |")
-    add("| FAULT | 0 V (brake) | READY | DriveControl CLEAR_FAULT, once the cause is gone |")
+    add("| RUNNING | | FAULT | watchdog expiry, controller lost, controller reboot, bus-off, or a hardware fault |")
+    add("| FAULT | 0 V (brake) | READY | DriveControl CLEAR_FAULT, once the cause is gone (bus-off: the bus is back) |")
     add("")
     add(
         f"- **Watchdog**: while RUNNING, if no WheelVoltageCmd is *accepted* for "
-        f"`watchdog_timeout_ms` (default {p.watchdog_timeout_ms} ms; a drive setting), the drive sets "
-        "both wheel voltages to zero with the windings shorted (brake, not coast), latches "
-        "WATCHDOG in `fault_flags`, counts `watchdog_trips` and enters FAULT. Rejected frames "
-        "(bad CRC, repeat, jump, ...), DriveControl and ControllerHeartbeat do not feed it."
+        f"`watchdog_timeout_ms` (default {p.watchdog_timeout_ms} ms of the drive's own clock; a drive "
+        "setting), the drive sets both wheel voltages to zero with the windings shorted (brake, "
+        "not coast), latches WATCHDOG, counts `watchdog_trips` and enters FAULT; `cmd_age_ms` in "
+        "that DriveStatus is the drive time since the last accepted command (timeout + at most "
+        "one check period). Rejected frames (bad CRC, repeat, stale, implausible, ...), "
+        "DriveControl and ControllerHeartbeat do not feed it."
     )
     add(
         "- **Re-enable is explicit**: FAULT is left only by DriveControl CLEAR_FAULT (-> READY), "
         "then ENABLE (-> RUNNING). ENABLE in FAULT is ignored. Commands received outside RUNNING "
-        "are accepted (they update `cmd_counter_echo`) but not applied. A restarted drive comes "
-        "up in INIT -> READY, so a controller sees the restart in DriveStatus and must enable "
-        "it again."
+        "pass the E2E checks and keep the counter in step but are not applied, and the drive "
+        "echoes only commands applied while RUNNING: `cmd_counter_echo` keeps the last "
+        "applied one."
     )
     add(
         f"- **Controller lost**: while RUNNING, no ControllerHeartbeat for "
@@ -348,14 +489,50 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None) -> str:
         "CONTROLLER_LOST, FAULT."
     )
     add(
+        "- **Bus-off**: a bus-off or error-passive error frame (or a send failing with ENETDOWN) "
+        "-> BUS_OFF, FAULT and 0 V at once (not after the watchdog); CLEAR_FAULT is refused until "
+        "a restarted error frame or any accepted frame shows the bus is back. The controller, on "
+        "its own bus-off, commands 0 V (SAFE_STOP) until the bus is back, then re-enables."
+    )
+    add(
         "- `enable = 0` in a WheelVoltageCmd commands 0 V (brake) but still feeds the watchdog; "
         "a reserved `mode` (1-7) is treated as `enable = 0`."
     )
     add(
-        "- `EncoderFeedback.cmd_counter_echo` carries the counter of the last WheelVoltageCmd "
-        "accepted before the counts were sampled, so the controller measures command-to-feedback "
-        "latency without clock synchronisation."
+        "- `EncoderFeedback.cmd_counter_echo` carries the low 4 bits of the counter of the last "
+        "WheelVoltageCmd applied while RUNNING before the counts were sampled, so the controller "
+        "measures command-to-feedback latency without clock synchronisation."
     )
+    add("")
+    add("## Plausibility (above E2E)")
+    add("")
+    add(
+        f"- **Drive**: a WheelVoltageCmd with |u_r| or |u_l| above supply x {1 + fig.cmd_margin_frac:g} "
+        f"({fig.supply_v:g} V x {1 + fig.cmd_margin_frac:g} = {lim_v:g} V) is rejected, not clamped: it "
+        "does not feed the watchdog and is counted (`implausible`); within that bound the H-bridge "
+        f"clamps to the {fig.supply_v:g} V supply."
+    )
+    bound = "none" if fig.max_counts_per_period is None else f"{fig.max_counts_per_period:.1f}"
+    add(
+        "- **Controller**: an EncoderFeedback whose wrap-safe count change on either wheel exceeds "
+        f"{bound} counts per drive period elapsed (2 x the no-load wheel speed at full supply, "
+        f"supply x M1 / M2, at {fig.encoder_cpr} counts/rev and {fig.inner_hz} Hz) is rejected "
+        "as implausible and treated as lost (not applied to the controller)."
+    )
+    add("")
+    add("## Timing")
+    add("")
+    add("| what | value | who |")
+    add("|---|---|---|")
+    add(f"| WheelVoltageCmd / EncoderFeedback period | {1000 / fig.inner_hz:g} ms | controller / drive |")
+    add(f"| DriveStatus, DriveDiagnostics, ControllerHeartbeat period | {1000 / p.status_hz:g} ms | both |")
+    add(f"| drive watchdog (no accepted command) | {p.watchdog_timeout_ms} ms | drive |")
+    add(f"| controller lost (no heartbeat) | {p.controller_lost_timeout_ms} ms | drive |")
+    add(f"| feedback timeout -> HOLD (re-send last command) | {t_rt.feedback_timeout_s * 1000:g} ms | controller (realtime) |")
+    add(f"| feedback missing -> SAFE_STOP (0 V commands) | {t_rt.safe_stop_after_s * 1000:g} ms | controller (realtime) |")
+    add(f"| outage beyond the sample count -> sized by time | {amb_s * 1000:.0f} ms | controller |")
+    add(f"| start-up: requests repeated until the state changes | 100 ms | controller |")
+    add(f"| start-up timeout (no RUNNING) | {ControllerNodeConfig().startup_timeout_s:g} s | controller |")
     add("")
     add("## Bus load")
     add("")
@@ -363,15 +540,17 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None) -> str:
         f"An 8-byte standard frame is {fb.nominal_bits} bits including the 3-bit interframe "
         f"space ({fb.nominal_bits - 3} without), and at most {fb.worst_stuff_bits} stuff bits more: "
         f"{fb.worst_bits} bits worst case (Davis et al. 2007: 8s + 47 + floor((34 + 8s - 1)/4)). "
-        f"Traffic: two frames per inner period plus the two heartbeats at {p.status_hz} Hz."
+        f"Traffic: two frames per inner period plus three at {p.status_hz} Hz (DriveStatus, "
+        "DriveDiagnostics, ControllerHeartbeat). Protocol 2 keeps 8-byte frames: the load is that "
+        "of protocol 1 plus the 10 Hz DriveDiagnostics (`ddmr protocol busload`)."
     )
     add("")
     add(
-        f"| bit rate | load at {p.inner_hz} Hz, no stuffing | worst-case stuffing | worst frame time "
+        f"| bit rate | load at {fig.inner_hz} Hz, no stuffing | worst-case stuffing | worst frame time "
         "| command + feedback (lockstep round trip floor) | max inner rate at 100 % load | same, multiple of 100 Hz |"
     )
     add("|---|---|---|---|---|---|---|")
-    for row in busload_table(inner_hz=p.inner_hz, heartbeat_hz=p.status_hz):
+    for row in busload_table(inner_hz=fig.inner_hz, heartbeat_hz=p.status_hz):
         add(
             f"| {row.bitrate_bps // 1000} kbit/s | {100 * row.load.nominal_fraction:.1f} % "
             f"| {100 * row.load.worst_fraction:.1f} % | {row.frame_time_worst_us:.0f} us "
@@ -386,18 +565,22 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None) -> str:
     return "\n".join(L)
 
 
-def export(out_dir: Path, *, node_id: int = DEFAULT_NODE_ID) -> list[Path]:
-    """Write ddmr.dbc, ddmr.h, ddmr.c, ddmr_e2e.h, ddmr_e2e.c and PROTOCOL.md into out_dir."""
+def export(out_dir: Path, *, node_id: int = DEFAULT_NODE_ID, scenario: Any | None = None) -> list[Path]:
+    """Write ddmr.dbc, ddmr.h, ddmr.c, ddmr_e2e.h, ddmr_e2e.c and PROTOCOL.md into out_dir;
+    with a scenario, its supply, counts/rev and rates are stamped into the DBC and the spec."""
     _check_node_id(node_id)
     db = load_database(node_id=node_id)
+    fig = spec_figures(scenario)
+    if scenario is not None:
+        stamp_database(db, fig)
     header, source = c_sources(db)
     files = {
-        DBC_NAME: dbc_text(node_id=node_id),
+        DBC_NAME: dbc_text(node_id=node_id) if scenario is None else str(db.as_dbc_string()),
         C_HEADER_NAME: header,
         C_SOURCE_NAME: source,
         E2E_HEADER_NAME: e2e_header(),
         E2E_SOURCE_NAME: e2e_source(),
-        SPEC_NAME: protocol_markdown(db),
+        SPEC_NAME: protocol_markdown(db, figures=fig),
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []

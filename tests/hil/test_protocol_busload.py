@@ -33,20 +33,20 @@ def test_frame_bits_match_davis_2007(data_bytes: int, extended: bool, nominal: i
 
 def test_bus_load_at_1khz() -> None:
     streams = protocol_streams(inner_hz=1000, heartbeat_hz=10)
-    assert sum(s.rate_hz for s in streams) == 2020
+    assert sum(s.rate_hz for s in streams) == 2030  # 2 x 1000 + 3 x 10 (status, diagnostics, heartbeat)
     at_1m = bus_load(streams, bitrate_bps=1_000_000)
     at_500k = bus_load(streams, bitrate_bps=500_000)
-    assert at_1m.worst_bits_per_s == 2020 * 135 and at_1m.nominal_bits_per_s == 2020 * 111
-    assert at_1m.worst_fraction == pytest.approx(0.2727)
-    assert at_500k.worst_fraction == pytest.approx(0.5454)
-    assert at_500k.nominal_fraction == pytest.approx(0.44844)
+    assert at_1m.worst_bits_per_s == 2030 * 135 and at_1m.nominal_bits_per_s == 2030 * 111
+    assert at_1m.worst_fraction == pytest.approx(0.27405)
+    assert at_500k.worst_fraction == pytest.approx(0.5481)
+    assert at_500k.nominal_fraction == pytest.approx(0.45066)
 
 
 def test_max_inner_rate() -> None:
-    assert max_inner_rate_hz(bitrate_bps=500_000) == 1841  # (500000 - 20*135) / 270
-    assert max_inner_rate_hz(bitrate_bps=1_000_000) == 3693
+    assert max_inner_rate_hz(bitrate_bps=500_000) == 1836  # (500000 - 30*135) / 270
+    assert max_inner_rate_hz(bitrate_bps=1_000_000) == 3688
     assert max_inner_rate_hz(bitrate_bps=1_000_000, multiple_of=100) == 3600
-    assert max_inner_rate_hz(bitrate_bps=500_000, max_load_fraction=0.5) == 915
+    assert max_inner_rate_hz(bitrate_bps=500_000, max_load_fraction=0.5) == 910
     # the rate it returns fits, one more step does not
     for br in (125_000, 250_000, 500_000, 1_000_000):
         r = max_inner_rate_hz(bitrate_bps=br)

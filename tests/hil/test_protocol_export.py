@@ -30,9 +30,10 @@ from hil.protocol.codec import (
     frame_id,
     mv_from_volts,
 )
-from hil.protocol.crc8 import e2e_crc
+from hil.protocol.crc16 import e2e_crc16
 from hil.protocol.e2e import E2EReceiver
 from hil.protocol.export import export
+from sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = Path(__file__).resolve().parent / "golden" / "protocol"
@@ -77,22 +78,53 @@ def test_committed_spec_is_the_generated_one(exported: Path) -> None:
 
 def test_spec_has_every_section_and_figure(exported: Path) -> None:
     text = (exported / "PROTOCOL.md").read_text()
-    for heading in ("## Frames", "## E2E protection", "## Drive state machine and watchdog", "## Bus load"):
+    for heading in ("## Frames", "### Bit layout of all frames", "## E2E protection", "## Versions and boots",
+                    "## Sample count and outages", "## Drive state machine and watchdog", "## Plausibility (above E2E)",
+                    "## Timing", "## Bus load"):
         assert heading in text
     for msg in DB.messages:
         assert f"### {msg.name} (0x{msg.frame_id:03X}" in text
-    assert "| 500 kbit/s | 44.8 % | 54.5 % | 270 us | 540 us | 1841 Hz | 1800 Hz |" in text
-    assert "| 1000 kbit/s | 22.4 % | 27.3 % | 135 us | 270 us | 3693 Hz | 3600 Hz |" in text
-    assert "| 1 | `mode` `enable` `counter` |" in text
+    assert "| 500 kbit/s | 45.1 % | 54.8 % | 270 us | 540 us | 1836 Hz | 1800 Hz |" in text
+    assert "| 1000 kbit/s | 22.5 % | 27.4 % | 135 us | 270 us | 3688 Hz | 3600 Hz |" in text
+    assert "| 3 | `mode` `enable` `counter[11:8]` |" in text
+    # the Profile 5 vectors of the AUTOSAR PRS, computed by the shipped code
+    assert "counter 0 -> `1c ca 00 00 00 00 00 00`, counter 1 -> `cf 8d 01 00 00 00 00 00`" in text
+    assert "check(\"123456789\") = 0x29B1" in text
+    assert "positive wheel voltage drives that wheel forward" in text
+
+
+def test_spec_says_the_echo_is_of_applied_commands_only(exported: Path) -> None:
+    """The drive echoes only commands applied while RUNNING (tests/hil/test_plant_node.py
+    asserts the node does exactly that): the spec must not say otherwise."""
+    text = (exported / "PROTOCOL.md").read_text()
+    assert "echoes only commands applied while RUNNING" in text
+    assert "update `cmd_counter_echo`" not in text and "updates `cmd_counter_echo`" not in text
+
+
+def test_export_with_a_scenario_stamps_its_figures(tmp_path: Path) -> None:
+    import dataclasses
+
+    sc = load_scenario("paper-a")
+    sc = dataclasses.replace(sc, name="stamp-test", drive=dataclasses.replace(sc.drive, supply_v=12.0, encoder_cpr=4096),
+                             rates=dataclasses.replace(sc.rates, inner_hz=500))
+    export(tmp_path, scenario=sc)
+    text = (tmp_path / "PROTOCOL.md").read_text()
+    assert "scenario `stamp-test`" in text and "12 V x 1.05 = 12.6 V" in text and "4096 counts per wheel revolution" in text
+    assert "| WheelVoltageCmd / EncoderFeedback period | 2 ms |" in text
+    db = cantools.database.load_file(str(tmp_path / "ddmr.dbc"), strict=True)
+    u = db.get_message_by_name("WheelVoltageCmd").get_signal_by_name("u_r")
+    assert (u.minimum, u.maximum) == (-12.6, 12.6) and "Supply 12 V" in (u.comment or "")
+    assert db.get_message_by_name("EncoderFeedback").cycle_time == 2
+    assert "4096 counts per wheel revolution" in (db.get_message_by_name("EncoderFeedback").get_signal_by_name("enc_r").comment or "")
 
 
 def test_export_for_another_node_moves_every_id(tmp_path: Path) -> None:
     export(tmp_path, node_id=5)
     db5 = cantools.database.load_file(str(tmp_path / "ddmr.dbc"), strict=True)
     assert sorted(m.frame_id for m in db5.messages) == sorted(frame_id(5, s.cmd_id) for s in MESSAGE_SPECS)
-    arb, data = encode(WheelVoltageCmd(3, True, 0, -1500, 2500), node_id=5)
+    arb, data = encode(WheelVoltageCmd(3000, True, 0, -1500, 2500), node_id=5)
     got = db5.decode_message(arb, data, decode_choices=False, scaling=False)
-    assert (got["counter"], got["u_r"], got["u_l"]) == (3, -1500, 2500)
+    assert (got["counter"], got["u_r"], got["u_l"]) == (3000, -1500, 2500)
     assert "#define DDMR_WHEEL_VOLTAGE_CMD_FRAME_ID (0xacu)" in (tmp_path / "ddmr.h").read_text()
     assert "| 0x0AC | 0x0C | `WheelVoltageCmd`" in (tmp_path / "PROTOCOL.md").read_text()
 
@@ -104,7 +136,7 @@ def test_cantools_decode_cli_decodes_a_python_can_candump_log(tmp_path: Path, ex
     for k in range(50):
         for spec in MESSAGE_SPECS:
             raw = _random_raw(rng, spec)
-            raw["counter"] = k % 16
+            raw["sample_count" if spec.name == "EncoderFeedback" else "counter"] = k % 16
             frames.append(encode(_to_msg(spec, raw)))
     with can.Logger(str(log)) as logger:
         for i, (arb, data) in enumerate(frames):
@@ -223,10 +255,10 @@ int main(void)
             uint16_t id = (uint16_t)strtoul(strtok(NULL, " \\n"), NULL, 10);
             char *hex = strtok(NULL, " \\n");
             uint8_t buf[8];
-            uint8_t lost = 0u;
+            uint16_t lost = 0u;
             int dlc = (hex == NULL || hex[0] == '-') ? 0 : parse_hex(hex, buf, 8);
             ddmr_rx_status_t st = ddmr_e2e_check(&states[slot], id, buf, (uint8_t)dlc,
-                                                 DDMR_DEFAULT_MAX_COUNTER_DELTA, &lost);
+                                                 DDMR_SAMPLE_COUNT_BITS, 0u, &lost);
             printf("%d %u\\n", (int)st, (unsigned)lost);
         }} else if (op == 'V') {{
             double u = strtod(strtok(NULL, " \\n"), NULL);
@@ -302,7 +334,7 @@ def test_c_pack_and_unpack_agree_with_the_python_codec(harness: Path) -> None:
         for _ in range(400):
             raw = _random_raw(rng, spec)
             _arb, frame = encode(_to_msg(spec, raw))
-            raw["crc"] = frame[0]
+            raw["crc"] = frame[0] | (frame[1] << 8)
             lines.append("P " + sn + " " + " ".join(str(raw[s.name]) for s in m.signals))
             expected.append(frame.hex())
             lines.append(f"U {sn} {frame.hex()}")
@@ -314,12 +346,13 @@ def test_c_e2e_crc_agrees_with_python(harness: Path) -> None:
     rng = random.Random(99)
     cases = [(rng.randrange(0x800), rng.randbytes(8)) for _ in range(3000)]
     out = _run(harness, [f"E {i} {d.hex()}" for i, d in cases])
-    assert [int(x) for x in out] == [e2e_crc(i, d) for i, d in cases]
+    assert [int(x) for x in out] == [e2e_crc16(i, d) for i, d in cases]
 
 
 def test_c_e2e_check_classifies_like_python(harness: Path) -> None:
     """The same random stream (valid, repeated, skipped, reordered, corrupted, short frames)
-    through ddmr_e2e_check() and E2EReceiver gives the same status and lost count."""
+    through ddmr_e2e_check() and E2EReceiver gives the same status and lost count, over the
+    12-bit sample count's whole range (replays far back, jumps ahead, wrap-around)."""
     rng = random.Random(5)
     rx = E2EReceiver.for_controller()
     arb = frame_id(1, 0x09)
@@ -327,8 +360,8 @@ def test_c_e2e_check_classifies_like_python(harness: Path) -> None:
     counter = 0
     for _ in range(5000):
         r = rng.random()
-        counter = (counter + (1 if r < 0.6 else rng.randrange(16))) & 0xF
-        data = bytearray(encode(EncoderFeedback(counter, rng.randrange(16), rng.randrange(1 << 24), 0))[1])
+        counter = (counter + (1 if r < 0.6 else rng.choice([0, 2, 5, 2047, 2048, 2049, 4095, rng.randrange(4096)]))) & 0xFFF
+        data = bytearray(encode(EncoderFeedback(counter, rng.randrange(16), rng.randrange(1 << 16), 0))[1])
         if rng.random() < 0.05:
             data[rng.randrange(8)] ^= 1 << rng.randrange(8)
         if rng.random() < 0.03:
@@ -358,7 +391,7 @@ def test_cli_export_and_busload(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert main(["protocol", "busload", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     by_rate = {b["bitrate_bps"]: b for b in out["bitrates"]}
-    assert by_rate[500_000]["load_worst_case"] == pytest.approx(0.5454)
-    assert by_rate[1_000_000]["max_inner_hz"] == 3693
+    assert by_rate[500_000]["load_worst_case"] == pytest.approx(0.5481)
+    assert by_rate[1_000_000]["max_inner_hz"] == 3688
     assert main(["protocol", "export", "--out", str(tmp_path / "y"), "--node-id", "64"]) == 2
     assert "node_id = 64" in capsys.readouterr().err

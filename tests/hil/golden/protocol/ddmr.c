@@ -50,24 +50,8 @@ static inline uint8_t pack_left_shift_u16(
     return (uint8_t)((uint8_t)(value << shift) & mask);
 }
 
-static inline uint8_t pack_left_shift_u32(
-    uint32_t value,
-    uint8_t shift,
-    uint8_t mask)
-{
-    return (uint8_t)((uint8_t)(value << shift) & mask);
-}
-
 static inline uint8_t pack_right_shift_u16(
     uint16_t value,
-    uint8_t shift,
-    uint8_t mask)
-{
-    return (uint8_t)((uint8_t)(value >> shift) & mask);
-}
-
-static inline uint8_t pack_right_shift_u32(
-    uint32_t value,
     uint8_t shift,
     uint8_t mask)
 {
@@ -80,14 +64,6 @@ static inline uint16_t unpack_left_shift_u16(
     uint8_t mask)
 {
     return (uint16_t)((uint16_t)(value & mask) << shift);
-}
-
-static inline uint32_t unpack_left_shift_u32(
-    uint8_t value,
-    uint8_t shift,
-    uint8_t mask)
-{
-    return (uint32_t)((uint32_t)(value & mask) << shift);
 }
 
 static inline uint8_t unpack_right_shift_u8(
@@ -104,14 +80,6 @@ static inline uint16_t unpack_right_shift_u16(
     uint8_t mask)
 {
     return (uint16_t)((uint16_t)(value & mask) >> shift);
-}
-
-static inline uint32_t unpack_right_shift_u32(
-    uint8_t value,
-    uint8_t shift,
-    uint8_t mask)
-{
-    return (uint32_t)((uint32_t)(value & mask) >> shift);
 }
 
 static uint64_t cantools_unsigned_from_double(double value)
@@ -134,14 +102,14 @@ int ddmr_drive_status_pack(
 
     memset(&dst_p[0], 0, 8);
 
-    dst_p[0] |= pack_left_shift_u8(src_p->crc, 0u, 0xffu);
-    dst_p[1] |= pack_left_shift_u8(src_p->counter, 0u, 0x0fu);
-    dst_p[1] |= pack_left_shift_u8(src_p->state, 4u, 0xf0u);
-    dst_p[2] |= pack_left_shift_u8(src_p->fault_flags, 0u, 0xffu);
-    dst_p[3] |= pack_left_shift_u8(src_p->rx_crc_errors, 0u, 0xffu);
-    dst_p[4] |= pack_left_shift_u8(src_p->rx_counter_errors, 0u, 0xffu);
-    dst_p[5] |= pack_left_shift_u8(src_p->rx_dlc_errors, 0u, 0xffu);
-    dst_p[6] |= pack_left_shift_u8(src_p->watchdog_trips, 0u, 0xffu);
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_left_shift_u8(src_p->protocol_version, 0u, 0xffu);
+    dst_p[4] |= pack_left_shift_u8(src_p->drive_boot, 0u, 0xffu);
+    dst_p[5] |= pack_left_shift_u8(src_p->state, 0u, 0x0fu);
+    dst_p[5] |= pack_left_shift_u16(src_p->fault_flags, 4u, 0xf0u);
+    dst_p[6] |= pack_right_shift_u16(src_p->fault_flags, 4u, 0xffu);
     dst_p[7] |= pack_left_shift_u8(src_p->cmd_age_ms, 0u, 0xffu);
 
     return (8);
@@ -156,14 +124,14 @@ int ddmr_drive_status_unpack(
         return (-EINVAL);
     }
 
-    dst_p->crc = unpack_right_shift_u8(src_p[0], 0u, 0xffu);
-    dst_p->counter = unpack_right_shift_u8(src_p[1], 0u, 0x0fu);
-    dst_p->state = unpack_right_shift_u8(src_p[1], 4u, 0xf0u);
-    dst_p->fault_flags = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
-    dst_p->rx_crc_errors = unpack_right_shift_u8(src_p[3], 0u, 0xffu);
-    dst_p->rx_counter_errors = unpack_right_shift_u8(src_p[4], 0u, 0xffu);
-    dst_p->rx_dlc_errors = unpack_right_shift_u8(src_p[5], 0u, 0xffu);
-    dst_p->watchdog_trips = unpack_right_shift_u8(src_p[6], 0u, 0xffu);
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    dst_p->protocol_version = unpack_right_shift_u8(src_p[3], 0u, 0xffu);
+    dst_p->drive_boot = unpack_right_shift_u8(src_p[4], 0u, 0xffu);
+    dst_p->state = unpack_right_shift_u8(src_p[5], 0u, 0x0fu);
+    dst_p->fault_flags = unpack_right_shift_u16(src_p[5], 4u, 0xf0u);
+    dst_p->fault_flags |= unpack_left_shift_u16(src_p[6], 4u, 0xffu);
     dst_p->cmd_age_ms = unpack_right_shift_u8(src_p[7], 0u, 0xffu);
 
     return (0);
@@ -178,17 +146,17 @@ int ddmr_drive_status_init(struct ddmr_drive_status_t *msg_p)
     return 0;
 }
 
-uint8_t ddmr_drive_status_crc_encode(double value)
+uint16_t ddmr_drive_status_crc_encode(double value)
 {
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
 }
 
-double ddmr_drive_status_crc_decode(uint8_t value)
+double ddmr_drive_status_crc_decode(uint16_t value)
 {
     return ((double)value);
 }
 
-bool ddmr_drive_status_crc_is_in_range(uint8_t value)
+bool ddmr_drive_status_crc_is_in_range(uint16_t value)
 {
     (void)value;
 
@@ -197,7 +165,7 @@ bool ddmr_drive_status_crc_is_in_range(uint8_t value)
 
 bool ddmr_drive_status_crc_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 255.0));
+    return ((value >= 0.0) && (value <= 65535.0));
 }
 
 uint8_t ddmr_drive_status_counter_encode(double value)
@@ -212,12 +180,58 @@ double ddmr_drive_status_counter_decode(uint8_t value)
 
 bool ddmr_drive_status_counter_is_in_range(uint8_t value)
 {
-    return (value <= 15u);
+    (void)value;
+
+    return (true);
 }
 
 bool ddmr_drive_status_counter_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 15.0));
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint8_t ddmr_drive_status_protocol_version_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_status_protocol_version_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_status_protocol_version_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_status_protocol_version_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint8_t ddmr_drive_status_drive_boot_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_status_drive_boot_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_status_drive_boot_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_status_drive_boot_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
 }
 
 uint8_t ddmr_drive_status_state_encode(double value)
@@ -240,114 +254,24 @@ bool ddmr_drive_status_state_is_in_phys_range(double value)
     return ((value >= 0.0) && (value <= 15.0));
 }
 
-uint8_t ddmr_drive_status_fault_flags_encode(double value)
+uint16_t ddmr_drive_status_fault_flags_encode(double value)
 {
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
 }
 
-double ddmr_drive_status_fault_flags_decode(uint8_t value)
+double ddmr_drive_status_fault_flags_decode(uint16_t value)
 {
     return ((double)value);
 }
 
-bool ddmr_drive_status_fault_flags_is_in_range(uint8_t value)
+bool ddmr_drive_status_fault_flags_is_in_range(uint16_t value)
 {
-    (void)value;
-
-    return (true);
+    return (value <= 4095u);
 }
 
 bool ddmr_drive_status_fault_flags_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_drive_status_rx_crc_errors_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_status_rx_crc_errors_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
-bool ddmr_drive_status_rx_crc_errors_is_in_range(uint8_t value)
-{
-    (void)value;
-
-    return (true);
-}
-
-bool ddmr_drive_status_rx_crc_errors_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_drive_status_rx_counter_errors_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_status_rx_counter_errors_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
-bool ddmr_drive_status_rx_counter_errors_is_in_range(uint8_t value)
-{
-    (void)value;
-
-    return (true);
-}
-
-bool ddmr_drive_status_rx_counter_errors_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_drive_status_rx_dlc_errors_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_status_rx_dlc_errors_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
-bool ddmr_drive_status_rx_dlc_errors_is_in_range(uint8_t value)
-{
-    (void)value;
-
-    return (true);
-}
-
-bool ddmr_drive_status_rx_dlc_errors_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_drive_status_watchdog_trips_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_status_watchdog_trips_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
-bool ddmr_drive_status_watchdog_trips_is_in_range(uint8_t value)
-{
-    (void)value;
-
-    return (true);
-}
-
-bool ddmr_drive_status_watchdog_trips_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
+    return ((value >= 0.0) && (value <= 4095.0));
 }
 
 uint8_t ddmr_drive_status_cmd_age_ms_encode(double value)
@@ -383,9 +307,13 @@ int ddmr_drive_control_pack(
 
     memset(&dst_p[0], 0, 8);
 
-    dst_p[0] |= pack_left_shift_u8(src_p->crc, 0u, 0xffu);
-    dst_p[1] |= pack_left_shift_u8(src_p->counter, 0u, 0x0fu);
-    dst_p[1] |= pack_left_shift_u8(src_p->request, 4u, 0xf0u);
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u16(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_right_shift_u16(src_p->counter, 8u, 0x0fu);
+    dst_p[3] |= pack_left_shift_u8(src_p->request, 4u, 0xf0u);
+    dst_p[4] |= pack_left_shift_u8(src_p->controller_boot, 0u, 0xffu);
+    dst_p[5] |= pack_left_shift_u8(src_p->drive_boot, 0u, 0xffu);
 
     return (8);
 }
@@ -399,9 +327,13 @@ int ddmr_drive_control_unpack(
         return (-EINVAL);
     }
 
-    dst_p->crc = unpack_right_shift_u8(src_p[0], 0u, 0xffu);
-    dst_p->counter = unpack_right_shift_u8(src_p[1], 0u, 0x0fu);
-    dst_p->request = unpack_right_shift_u8(src_p[1], 4u, 0xf0u);
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u16(src_p[2], 0u, 0xffu);
+    dst_p->counter |= unpack_left_shift_u16(src_p[3], 8u, 0x0fu);
+    dst_p->request = unpack_right_shift_u8(src_p[3], 4u, 0xf0u);
+    dst_p->controller_boot = unpack_right_shift_u8(src_p[4], 0u, 0xffu);
+    dst_p->drive_boot = unpack_right_shift_u8(src_p[5], 0u, 0xffu);
 
     return (0);
 }
@@ -415,17 +347,17 @@ int ddmr_drive_control_init(struct ddmr_drive_control_t *msg_p)
     return 0;
 }
 
-uint8_t ddmr_drive_control_crc_encode(double value)
+uint16_t ddmr_drive_control_crc_encode(double value)
 {
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
 }
 
-double ddmr_drive_control_crc_decode(uint8_t value)
+double ddmr_drive_control_crc_decode(uint16_t value)
 {
     return ((double)value);
 }
 
-bool ddmr_drive_control_crc_is_in_range(uint8_t value)
+bool ddmr_drive_control_crc_is_in_range(uint16_t value)
 {
     (void)value;
 
@@ -434,27 +366,27 @@ bool ddmr_drive_control_crc_is_in_range(uint8_t value)
 
 bool ddmr_drive_control_crc_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 255.0));
+    return ((value >= 0.0) && (value <= 65535.0));
 }
 
-uint8_t ddmr_drive_control_counter_encode(double value)
+uint16_t ddmr_drive_control_counter_encode(double value)
 {
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
 }
 
-double ddmr_drive_control_counter_decode(uint8_t value)
+double ddmr_drive_control_counter_decode(uint16_t value)
 {
     return ((double)value);
 }
 
-bool ddmr_drive_control_counter_is_in_range(uint8_t value)
+bool ddmr_drive_control_counter_is_in_range(uint16_t value)
 {
-    return (value <= 15u);
+    return (value <= 4095u);
 }
 
 bool ddmr_drive_control_counter_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 15.0));
+    return ((value >= 0.0) && (value <= 4095.0));
 }
 
 uint8_t ddmr_drive_control_request_encode(double value)
@@ -477,6 +409,50 @@ bool ddmr_drive_control_request_is_in_phys_range(double value)
     return ((value >= 0.0) && (value <= 15.0));
 }
 
+uint8_t ddmr_drive_control_controller_boot_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_control_controller_boot_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_control_controller_boot_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_control_controller_boot_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint8_t ddmr_drive_control_drive_boot_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_control_drive_boot_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_control_drive_boot_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_control_drive_boot_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
 int ddmr_controller_heartbeat_pack(
     uint8_t *dst_p,
     const struct ddmr_controller_heartbeat_t *src_p,
@@ -488,13 +464,14 @@ int ddmr_controller_heartbeat_pack(
 
     memset(&dst_p[0], 0, 8);
 
-    dst_p[0] |= pack_left_shift_u8(src_p->crc, 0u, 0xffu);
-    dst_p[1] |= pack_left_shift_u8(src_p->counter, 0u, 0x0fu);
-    dst_p[1] |= pack_left_shift_u8(src_p->state, 4u, 0xf0u);
-    dst_p[2] |= pack_left_shift_u8(src_p->fb_timeouts, 0u, 0xffu);
-    dst_p[3] |= pack_left_shift_u8(src_p->fb_crc_errors, 0u, 0xffu);
-    dst_p[4] |= pack_left_shift_u8(src_p->fb_counter_errors, 0u, 0xffu);
-    dst_p[5] |= pack_left_shift_u8(src_p->deadline_misses, 0u, 0xffu);
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_left_shift_u8(src_p->protocol_version, 0u, 0xffu);
+    dst_p[4] |= pack_left_shift_u8(src_p->controller_boot, 0u, 0xffu);
+    dst_p[5] |= pack_left_shift_u8(src_p->state, 0u, 0x0fu);
+    dst_p[6] |= pack_left_shift_u8(src_p->fb_timeouts, 0u, 0xffu);
+    dst_p[7] |= pack_left_shift_u8(src_p->deadline_misses, 0u, 0xffu);
 
     return (8);
 }
@@ -508,13 +485,14 @@ int ddmr_controller_heartbeat_unpack(
         return (-EINVAL);
     }
 
-    dst_p->crc = unpack_right_shift_u8(src_p[0], 0u, 0xffu);
-    dst_p->counter = unpack_right_shift_u8(src_p[1], 0u, 0x0fu);
-    dst_p->state = unpack_right_shift_u8(src_p[1], 4u, 0xf0u);
-    dst_p->fb_timeouts = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
-    dst_p->fb_crc_errors = unpack_right_shift_u8(src_p[3], 0u, 0xffu);
-    dst_p->fb_counter_errors = unpack_right_shift_u8(src_p[4], 0u, 0xffu);
-    dst_p->deadline_misses = unpack_right_shift_u8(src_p[5], 0u, 0xffu);
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    dst_p->protocol_version = unpack_right_shift_u8(src_p[3], 0u, 0xffu);
+    dst_p->controller_boot = unpack_right_shift_u8(src_p[4], 0u, 0xffu);
+    dst_p->state = unpack_right_shift_u8(src_p[5], 0u, 0x0fu);
+    dst_p->fb_timeouts = unpack_right_shift_u8(src_p[6], 0u, 0xffu);
+    dst_p->deadline_misses = unpack_right_shift_u8(src_p[7], 0u, 0xffu);
 
     return (0);
 }
@@ -528,17 +506,17 @@ int ddmr_controller_heartbeat_init(struct ddmr_controller_heartbeat_t *msg_p)
     return 0;
 }
 
-uint8_t ddmr_controller_heartbeat_crc_encode(double value)
+uint16_t ddmr_controller_heartbeat_crc_encode(double value)
 {
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
 }
 
-double ddmr_controller_heartbeat_crc_decode(uint8_t value)
+double ddmr_controller_heartbeat_crc_decode(uint16_t value)
 {
     return ((double)value);
 }
 
-bool ddmr_controller_heartbeat_crc_is_in_range(uint8_t value)
+bool ddmr_controller_heartbeat_crc_is_in_range(uint16_t value)
 {
     (void)value;
 
@@ -547,7 +525,7 @@ bool ddmr_controller_heartbeat_crc_is_in_range(uint8_t value)
 
 bool ddmr_controller_heartbeat_crc_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 255.0));
+    return ((value >= 0.0) && (value <= 65535.0));
 }
 
 uint8_t ddmr_controller_heartbeat_counter_encode(double value)
@@ -562,12 +540,58 @@ double ddmr_controller_heartbeat_counter_decode(uint8_t value)
 
 bool ddmr_controller_heartbeat_counter_is_in_range(uint8_t value)
 {
-    return (value <= 15u);
+    (void)value;
+
+    return (true);
 }
 
 bool ddmr_controller_heartbeat_counter_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 15.0));
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint8_t ddmr_controller_heartbeat_protocol_version_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_controller_heartbeat_protocol_version_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_controller_heartbeat_protocol_version_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_controller_heartbeat_protocol_version_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint8_t ddmr_controller_heartbeat_controller_boot_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_controller_heartbeat_controller_boot_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_controller_heartbeat_controller_boot_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_controller_heartbeat_controller_boot_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
 }
 
 uint8_t ddmr_controller_heartbeat_state_encode(double value)
@@ -612,50 +636,6 @@ bool ddmr_controller_heartbeat_fb_timeouts_is_in_phys_range(double value)
     return ((value >= 0.0) && (value <= 255.0));
 }
 
-uint8_t ddmr_controller_heartbeat_fb_crc_errors_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_controller_heartbeat_fb_crc_errors_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
-bool ddmr_controller_heartbeat_fb_crc_errors_is_in_range(uint8_t value)
-{
-    (void)value;
-
-    return (true);
-}
-
-bool ddmr_controller_heartbeat_fb_crc_errors_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_controller_heartbeat_fb_counter_errors_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_controller_heartbeat_fb_counter_errors_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
-bool ddmr_controller_heartbeat_fb_counter_errors_is_in_range(uint8_t value)
-{
-    (void)value;
-
-    return (true);
-}
-
-bool ddmr_controller_heartbeat_fb_counter_errors_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
 uint8_t ddmr_controller_heartbeat_deadline_misses_encode(double value)
 {
     return (uint8_t)(cantools_unsigned_from_double(round(value)));
@@ -678,6 +658,213 @@ bool ddmr_controller_heartbeat_deadline_misses_is_in_phys_range(double value)
     return ((value >= 0.0) && (value <= 255.0));
 }
 
+int ddmr_drive_diagnostics_pack(
+    uint8_t *dst_p,
+    const struct ddmr_drive_diagnostics_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_left_shift_u8(src_p->rx_crc_errors, 0u, 0xffu);
+    dst_p[4] |= pack_left_shift_u8(src_p->rx_counter_errors, 0u, 0xffu);
+    dst_p[5] |= pack_left_shift_u8(src_p->rx_dlc_errors, 0u, 0xffu);
+    dst_p[6] |= pack_left_shift_u8(src_p->watchdog_trips, 0u, 0xffu);
+    dst_p[7] |= pack_left_shift_u8(src_p->rx_session_errors, 0u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_drive_diagnostics_unpack(
+    struct ddmr_drive_diagnostics_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    dst_p->rx_crc_errors = unpack_right_shift_u8(src_p[3], 0u, 0xffu);
+    dst_p->rx_counter_errors = unpack_right_shift_u8(src_p[4], 0u, 0xffu);
+    dst_p->rx_dlc_errors = unpack_right_shift_u8(src_p[5], 0u, 0xffu);
+    dst_p->watchdog_trips = unpack_right_shift_u8(src_p[6], 0u, 0xffu);
+    dst_p->rx_session_errors = unpack_right_shift_u8(src_p[7], 0u, 0xffu);
+
+    return (0);
+}
+
+int ddmr_drive_diagnostics_init(struct ddmr_drive_diagnostics_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_drive_diagnostics_t));
+
+    return 0;
+}
+
+uint16_t ddmr_drive_diagnostics_crc_encode(double value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_diagnostics_crc_decode(uint16_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_diagnostics_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_diagnostics_crc_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 65535.0));
+}
+
+uint8_t ddmr_drive_diagnostics_counter_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_diagnostics_counter_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_diagnostics_counter_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_diagnostics_counter_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint8_t ddmr_drive_diagnostics_rx_crc_errors_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_diagnostics_rx_crc_errors_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_diagnostics_rx_crc_errors_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_diagnostics_rx_crc_errors_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint8_t ddmr_drive_diagnostics_rx_counter_errors_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_diagnostics_rx_counter_errors_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_diagnostics_rx_counter_errors_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_diagnostics_rx_counter_errors_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint8_t ddmr_drive_diagnostics_rx_dlc_errors_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_diagnostics_rx_dlc_errors_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_diagnostics_rx_dlc_errors_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_diagnostics_rx_dlc_errors_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint8_t ddmr_drive_diagnostics_watchdog_trips_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_diagnostics_watchdog_trips_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_diagnostics_watchdog_trips_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_diagnostics_watchdog_trips_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint8_t ddmr_drive_diagnostics_rx_session_errors_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_diagnostics_rx_session_errors_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_diagnostics_rx_session_errors_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_diagnostics_rx_session_errors_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
 int ddmr_encoder_feedback_pack(
     uint8_t *dst_p,
     const struct ddmr_encoder_feedback_t *src_p,
@@ -689,15 +876,15 @@ int ddmr_encoder_feedback_pack(
 
     memset(&dst_p[0], 0, 8);
 
-    dst_p[0] |= pack_left_shift_u8(src_p->crc, 0u, 0xffu);
-    dst_p[1] |= pack_left_shift_u8(src_p->counter, 0u, 0x0fu);
-    dst_p[1] |= pack_left_shift_u8(src_p->cmd_counter_echo, 4u, 0xf0u);
-    dst_p[2] |= pack_left_shift_u32(src_p->enc_r, 0u, 0xffu);
-    dst_p[3] |= pack_right_shift_u32(src_p->enc_r, 8u, 0xffu);
-    dst_p[4] |= pack_right_shift_u32(src_p->enc_r, 16u, 0xffu);
-    dst_p[5] |= pack_left_shift_u32(src_p->enc_l, 0u, 0xffu);
-    dst_p[6] |= pack_right_shift_u32(src_p->enc_l, 8u, 0xffu);
-    dst_p[7] |= pack_right_shift_u32(src_p->enc_l, 16u, 0xffu);
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u16(src_p->sample_count, 0u, 0xffu);
+    dst_p[3] |= pack_right_shift_u16(src_p->sample_count, 8u, 0x0fu);
+    dst_p[3] |= pack_left_shift_u8(src_p->cmd_counter_echo, 4u, 0xf0u);
+    dst_p[4] |= pack_left_shift_u16(src_p->enc_r, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u16(src_p->enc_r, 8u, 0xffu);
+    dst_p[6] |= pack_left_shift_u16(src_p->enc_l, 0u, 0xffu);
+    dst_p[7] |= pack_right_shift_u16(src_p->enc_l, 8u, 0xffu);
 
     return (8);
 }
@@ -711,15 +898,15 @@ int ddmr_encoder_feedback_unpack(
         return (-EINVAL);
     }
 
-    dst_p->crc = unpack_right_shift_u8(src_p[0], 0u, 0xffu);
-    dst_p->counter = unpack_right_shift_u8(src_p[1], 0u, 0x0fu);
-    dst_p->cmd_counter_echo = unpack_right_shift_u8(src_p[1], 4u, 0xf0u);
-    dst_p->enc_r = unpack_right_shift_u32(src_p[2], 0u, 0xffu);
-    dst_p->enc_r |= unpack_left_shift_u32(src_p[3], 8u, 0xffu);
-    dst_p->enc_r |= unpack_left_shift_u32(src_p[4], 16u, 0xffu);
-    dst_p->enc_l = unpack_right_shift_u32(src_p[5], 0u, 0xffu);
-    dst_p->enc_l |= unpack_left_shift_u32(src_p[6], 8u, 0xffu);
-    dst_p->enc_l |= unpack_left_shift_u32(src_p[7], 16u, 0xffu);
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->sample_count = unpack_right_shift_u16(src_p[2], 0u, 0xffu);
+    dst_p->sample_count |= unpack_left_shift_u16(src_p[3], 8u, 0x0fu);
+    dst_p->cmd_counter_echo = unpack_right_shift_u8(src_p[3], 4u, 0xf0u);
+    dst_p->enc_r = unpack_right_shift_u16(src_p[4], 0u, 0xffu);
+    dst_p->enc_r |= unpack_left_shift_u16(src_p[5], 8u, 0xffu);
+    dst_p->enc_l = unpack_right_shift_u16(src_p[6], 0u, 0xffu);
+    dst_p->enc_l |= unpack_left_shift_u16(src_p[7], 8u, 0xffu);
 
     return (0);
 }
@@ -733,17 +920,17 @@ int ddmr_encoder_feedback_init(struct ddmr_encoder_feedback_t *msg_p)
     return 0;
 }
 
-uint8_t ddmr_encoder_feedback_crc_encode(double value)
+uint16_t ddmr_encoder_feedback_crc_encode(double value)
 {
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
 }
 
-double ddmr_encoder_feedback_crc_decode(uint8_t value)
+double ddmr_encoder_feedback_crc_decode(uint16_t value)
 {
     return ((double)value);
 }
 
-bool ddmr_encoder_feedback_crc_is_in_range(uint8_t value)
+bool ddmr_encoder_feedback_crc_is_in_range(uint16_t value)
 {
     (void)value;
 
@@ -752,27 +939,27 @@ bool ddmr_encoder_feedback_crc_is_in_range(uint8_t value)
 
 bool ddmr_encoder_feedback_crc_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 255.0));
+    return ((value >= 0.0) && (value <= 65535.0));
 }
 
-uint8_t ddmr_encoder_feedback_counter_encode(double value)
+uint16_t ddmr_encoder_feedback_sample_count_encode(double value)
 {
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
 }
 
-double ddmr_encoder_feedback_counter_decode(uint8_t value)
+double ddmr_encoder_feedback_sample_count_decode(uint16_t value)
 {
     return ((double)value);
 }
 
-bool ddmr_encoder_feedback_counter_is_in_range(uint8_t value)
+bool ddmr_encoder_feedback_sample_count_is_in_range(uint16_t value)
 {
-    return (value <= 15u);
+    return (value <= 4095u);
 }
 
-bool ddmr_encoder_feedback_counter_is_in_phys_range(double value)
+bool ddmr_encoder_feedback_sample_count_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 15.0));
+    return ((value >= 0.0) && (value <= 4095.0));
 }
 
 uint8_t ddmr_encoder_feedback_cmd_counter_echo_encode(double value)
@@ -795,44 +982,48 @@ bool ddmr_encoder_feedback_cmd_counter_echo_is_in_phys_range(double value)
     return ((value >= 0.0) && (value <= 15.0));
 }
 
-uint32_t ddmr_encoder_feedback_enc_r_encode(double value)
+uint16_t ddmr_encoder_feedback_enc_r_encode(double value)
 {
-    return (uint32_t)(cantools_unsigned_from_double(round(value)));
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
 }
 
-double ddmr_encoder_feedback_enc_r_decode(uint32_t value)
+double ddmr_encoder_feedback_enc_r_decode(uint16_t value)
 {
     return ((double)value);
 }
 
-bool ddmr_encoder_feedback_enc_r_is_in_range(uint32_t value)
+bool ddmr_encoder_feedback_enc_r_is_in_range(uint16_t value)
 {
-    return (value <= 16777215u);
+    (void)value;
+
+    return (true);
 }
 
 bool ddmr_encoder_feedback_enc_r_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 16777215.0));
+    return ((value >= 0.0) && (value <= 65535.0));
 }
 
-uint32_t ddmr_encoder_feedback_enc_l_encode(double value)
+uint16_t ddmr_encoder_feedback_enc_l_encode(double value)
 {
-    return (uint32_t)(cantools_unsigned_from_double(round(value)));
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
 }
 
-double ddmr_encoder_feedback_enc_l_decode(uint32_t value)
+double ddmr_encoder_feedback_enc_l_decode(uint16_t value)
 {
     return ((double)value);
 }
 
-bool ddmr_encoder_feedback_enc_l_is_in_range(uint32_t value)
+bool ddmr_encoder_feedback_enc_l_is_in_range(uint16_t value)
 {
-    return (value <= 16777215u);
+    (void)value;
+
+    return (true);
 }
 
 bool ddmr_encoder_feedback_enc_l_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 16777215.0));
+    return ((value >= 0.0) && (value <= 65535.0));
 }
 
 int ddmr_wheel_voltage_cmd_pack(
@@ -849,16 +1040,18 @@ int ddmr_wheel_voltage_cmd_pack(
 
     memset(&dst_p[0], 0, 8);
 
-    dst_p[0] |= pack_left_shift_u8(src_p->crc, 0u, 0xffu);
-    dst_p[1] |= pack_left_shift_u8(src_p->counter, 0u, 0x0fu);
-    dst_p[1] |= pack_left_shift_u8(src_p->enable, 4u, 0x10u);
-    dst_p[1] |= pack_left_shift_u8(src_p->mode, 5u, 0xe0u);
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u16(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_right_shift_u16(src_p->counter, 8u, 0x0fu);
+    dst_p[3] |= pack_left_shift_u8(src_p->enable, 4u, 0x10u);
+    dst_p[3] |= pack_left_shift_u8(src_p->mode, 5u, 0xe0u);
     u_r = (uint16_t)src_p->u_r;
-    dst_p[2] |= pack_left_shift_u16(u_r, 0u, 0xffu);
-    dst_p[3] |= pack_right_shift_u16(u_r, 8u, 0xffu);
+    dst_p[4] |= pack_left_shift_u16(u_r, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u16(u_r, 8u, 0xffu);
     u_l = (uint16_t)src_p->u_l;
-    dst_p[4] |= pack_left_shift_u16(u_l, 0u, 0xffu);
-    dst_p[5] |= pack_right_shift_u16(u_l, 8u, 0xffu);
+    dst_p[6] |= pack_left_shift_u16(u_l, 0u, 0xffu);
+    dst_p[7] |= pack_right_shift_u16(u_l, 8u, 0xffu);
 
     return (8);
 }
@@ -875,15 +1068,17 @@ int ddmr_wheel_voltage_cmd_unpack(
         return (-EINVAL);
     }
 
-    dst_p->crc = unpack_right_shift_u8(src_p[0], 0u, 0xffu);
-    dst_p->counter = unpack_right_shift_u8(src_p[1], 0u, 0x0fu);
-    dst_p->enable = unpack_right_shift_u8(src_p[1], 4u, 0x10u);
-    dst_p->mode = unpack_right_shift_u8(src_p[1], 5u, 0xe0u);
-    u_r = unpack_right_shift_u16(src_p[2], 0u, 0xffu);
-    u_r |= unpack_left_shift_u16(src_p[3], 8u, 0xffu);
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u16(src_p[2], 0u, 0xffu);
+    dst_p->counter |= unpack_left_shift_u16(src_p[3], 8u, 0x0fu);
+    dst_p->enable = unpack_right_shift_u8(src_p[3], 4u, 0x10u);
+    dst_p->mode = unpack_right_shift_u8(src_p[3], 5u, 0xe0u);
+    u_r = unpack_right_shift_u16(src_p[4], 0u, 0xffu);
+    u_r |= unpack_left_shift_u16(src_p[5], 8u, 0xffu);
     dst_p->u_r = (int16_t)u_r;
-    u_l = unpack_right_shift_u16(src_p[4], 0u, 0xffu);
-    u_l |= unpack_left_shift_u16(src_p[5], 8u, 0xffu);
+    u_l = unpack_right_shift_u16(src_p[6], 0u, 0xffu);
+    u_l |= unpack_left_shift_u16(src_p[7], 8u, 0xffu);
     dst_p->u_l = (int16_t)u_l;
 
     return (0);
@@ -898,17 +1093,17 @@ int ddmr_wheel_voltage_cmd_init(struct ddmr_wheel_voltage_cmd_t *msg_p)
     return 0;
 }
 
-uint8_t ddmr_wheel_voltage_cmd_crc_encode(double value)
+uint16_t ddmr_wheel_voltage_cmd_crc_encode(double value)
 {
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
 }
 
-double ddmr_wheel_voltage_cmd_crc_decode(uint8_t value)
+double ddmr_wheel_voltage_cmd_crc_decode(uint16_t value)
 {
     return ((double)value);
 }
 
-bool ddmr_wheel_voltage_cmd_crc_is_in_range(uint8_t value)
+bool ddmr_wheel_voltage_cmd_crc_is_in_range(uint16_t value)
 {
     (void)value;
 
@@ -917,27 +1112,27 @@ bool ddmr_wheel_voltage_cmd_crc_is_in_range(uint8_t value)
 
 bool ddmr_wheel_voltage_cmd_crc_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 255.0));
+    return ((value >= 0.0) && (value <= 65535.0));
 }
 
-uint8_t ddmr_wheel_voltage_cmd_counter_encode(double value)
+uint16_t ddmr_wheel_voltage_cmd_counter_encode(double value)
 {
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
 }
 
-double ddmr_wheel_voltage_cmd_counter_decode(uint8_t value)
+double ddmr_wheel_voltage_cmd_counter_decode(uint16_t value)
 {
     return ((double)value);
 }
 
-bool ddmr_wheel_voltage_cmd_counter_is_in_range(uint8_t value)
+bool ddmr_wheel_voltage_cmd_counter_is_in_range(uint16_t value)
 {
-    return (value <= 15u);
+    return (value <= 4095u);
 }
 
 bool ddmr_wheel_voltage_cmd_counter_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 15.0));
+    return ((value >= 0.0) && (value <= 4095.0));
 }
 
 uint8_t ddmr_wheel_voltage_cmd_enable_encode(double value)

@@ -48,6 +48,7 @@ extern "C" {
 #define DDMR_DRIVE_STATUS_FRAME_ID (0x21u)
 #define DDMR_DRIVE_CONTROL_FRAME_ID (0x22u)
 #define DDMR_CONTROLLER_HEARTBEAT_FRAME_ID (0x23u)
+#define DDMR_DRIVE_DIAGNOSTICS_FRAME_ID (0x24u)
 #define DDMR_ENCODER_FEEDBACK_FRAME_ID (0x29u)
 #define DDMR_WHEEL_VOLTAGE_CMD_FRAME_ID (0x2cu)
 
@@ -55,6 +56,7 @@ extern "C" {
 #define DDMR_DRIVE_STATUS_LENGTH (8u)
 #define DDMR_DRIVE_CONTROL_LENGTH (8u)
 #define DDMR_CONTROLLER_HEARTBEAT_LENGTH (8u)
+#define DDMR_DRIVE_DIAGNOSTICS_LENGTH (8u)
 #define DDMR_ENCODER_FEEDBACK_LENGTH (8u)
 #define DDMR_WHEEL_VOLTAGE_CMD_LENGTH (8u)
 
@@ -62,12 +64,14 @@ extern "C" {
 #define DDMR_DRIVE_STATUS_IS_EXTENDED (0)
 #define DDMR_DRIVE_CONTROL_IS_EXTENDED (0)
 #define DDMR_CONTROLLER_HEARTBEAT_IS_EXTENDED (0)
+#define DDMR_DRIVE_DIAGNOSTICS_IS_EXTENDED (0)
 #define DDMR_ENCODER_FEEDBACK_IS_EXTENDED (0)
 #define DDMR_WHEEL_VOLTAGE_CMD_IS_EXTENDED (0)
 
 /* Frame cycle times in milliseconds. */
 #define DDMR_DRIVE_STATUS_CYCLE_TIME_MS (100u)
 #define DDMR_CONTROLLER_HEARTBEAT_CYCLE_TIME_MS (100u)
+#define DDMR_DRIVE_DIAGNOSTICS_CYCLE_TIME_MS (100u)
 #define DDMR_ENCODER_FEEDBACK_CYCLE_TIME_MS (1u)
 #define DDMR_WHEEL_VOLTAGE_CMD_CYCLE_TIME_MS (1u)
 
@@ -93,31 +97,39 @@ extern "C" {
 #define DDMR_DRIVE_STATUS_NAME "DriveStatus"
 #define DDMR_DRIVE_CONTROL_NAME "DriveControl"
 #define DDMR_CONTROLLER_HEARTBEAT_NAME "ControllerHeartbeat"
+#define DDMR_DRIVE_DIAGNOSTICS_NAME "DriveDiagnostics"
 #define DDMR_ENCODER_FEEDBACK_NAME "EncoderFeedback"
 #define DDMR_WHEEL_VOLTAGE_CMD_NAME "WheelVoltageCmd"
 
 /* Signal Names. */
 #define DDMR_DRIVE_STATUS_CRC_NAME "crc"
 #define DDMR_DRIVE_STATUS_COUNTER_NAME "counter"
+#define DDMR_DRIVE_STATUS_PROTOCOL_VERSION_NAME "protocol_version"
+#define DDMR_DRIVE_STATUS_DRIVE_BOOT_NAME "drive_boot"
 #define DDMR_DRIVE_STATUS_STATE_NAME "state"
 #define DDMR_DRIVE_STATUS_FAULT_FLAGS_NAME "fault_flags"
-#define DDMR_DRIVE_STATUS_RX_CRC_ERRORS_NAME "rx_crc_errors"
-#define DDMR_DRIVE_STATUS_RX_COUNTER_ERRORS_NAME "rx_counter_errors"
-#define DDMR_DRIVE_STATUS_RX_DLC_ERRORS_NAME "rx_dlc_errors"
-#define DDMR_DRIVE_STATUS_WATCHDOG_TRIPS_NAME "watchdog_trips"
 #define DDMR_DRIVE_STATUS_CMD_AGE_MS_NAME "cmd_age_ms"
 #define DDMR_DRIVE_CONTROL_CRC_NAME "crc"
 #define DDMR_DRIVE_CONTROL_COUNTER_NAME "counter"
 #define DDMR_DRIVE_CONTROL_REQUEST_NAME "request"
+#define DDMR_DRIVE_CONTROL_CONTROLLER_BOOT_NAME "controller_boot"
+#define DDMR_DRIVE_CONTROL_DRIVE_BOOT_NAME "drive_boot"
 #define DDMR_CONTROLLER_HEARTBEAT_CRC_NAME "crc"
 #define DDMR_CONTROLLER_HEARTBEAT_COUNTER_NAME "counter"
+#define DDMR_CONTROLLER_HEARTBEAT_PROTOCOL_VERSION_NAME "protocol_version"
+#define DDMR_CONTROLLER_HEARTBEAT_CONTROLLER_BOOT_NAME "controller_boot"
 #define DDMR_CONTROLLER_HEARTBEAT_STATE_NAME "state"
 #define DDMR_CONTROLLER_HEARTBEAT_FB_TIMEOUTS_NAME "fb_timeouts"
-#define DDMR_CONTROLLER_HEARTBEAT_FB_CRC_ERRORS_NAME "fb_crc_errors"
-#define DDMR_CONTROLLER_HEARTBEAT_FB_COUNTER_ERRORS_NAME "fb_counter_errors"
 #define DDMR_CONTROLLER_HEARTBEAT_DEADLINE_MISSES_NAME "deadline_misses"
+#define DDMR_DRIVE_DIAGNOSTICS_CRC_NAME "crc"
+#define DDMR_DRIVE_DIAGNOSTICS_COUNTER_NAME "counter"
+#define DDMR_DRIVE_DIAGNOSTICS_RX_CRC_ERRORS_NAME "rx_crc_errors"
+#define DDMR_DRIVE_DIAGNOSTICS_RX_COUNTER_ERRORS_NAME "rx_counter_errors"
+#define DDMR_DRIVE_DIAGNOSTICS_RX_DLC_ERRORS_NAME "rx_dlc_errors"
+#define DDMR_DRIVE_DIAGNOSTICS_WATCHDOG_TRIPS_NAME "watchdog_trips"
+#define DDMR_DRIVE_DIAGNOSTICS_RX_SESSION_ERRORS_NAME "rx_session_errors"
 #define DDMR_ENCODER_FEEDBACK_CRC_NAME "crc"
-#define DDMR_ENCODER_FEEDBACK_COUNTER_NAME "counter"
+#define DDMR_ENCODER_FEEDBACK_SAMPLE_COUNT_NAME "sample_count"
 #define DDMR_ENCODER_FEEDBACK_CMD_COUNTER_ECHO_NAME "cmd_counter_echo"
 #define DDMR_ENCODER_FEEDBACK_ENC_R_NAME "enc_r"
 #define DDMR_ENCODER_FEEDBACK_ENC_L_NAME "enc_l"
@@ -131,28 +143,46 @@ extern "C" {
 /**
  * Signals in message DriveStatus.
  *
- * Drive heartbeat, 10 Hz: state machine, latched fault flags, receive error counters (wrapping mod 256).
+ * Drive heartbeat, 10 Hz: protocol version, boot ID, state machine, latched fault flags, command age.
  *
  * All signal values are as on the CAN bus.
  */
 struct ddmr_drive_status_t {
     /**
-     * CRC-8/SAE-J1850 over data ID (the frame ID, 2 bytes, low first) + bytes 1..7.
+     * Profile 5 CRC-16 over bytes 2..7 + data ID (the frame ID) low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * +1 mod 256 per frame sent.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
      * Offset: 0
      */
-    uint8_t crc;
+    uint8_t counter;
 
     /**
-     * Rolling counter, +1 mod 16 per frame sent.
+     * 2. A receiver refuses any other value.
      *
-     * Range: 0..15 (0..15 -)
+     * Range: 0..255 (0..255 -)
      * Scale: 1
      * Offset: 0
      */
-    uint8_t counter;
+    uint8_t protocol_version;
+
+    /**
+     * Drawn at every drive boot, 1..255, different from the previous boot's; never 0.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t drive_boot;
 
     /**
      * Range: 0..15 (0..15 -)
@@ -162,52 +192,16 @@ struct ddmr_drive_status_t {
     uint8_t state;
 
     /**
-     * Latched until CLEAR_FAULT. Bit 0 WATCHDOG, 1 CONTROLLER_LOST, 2 OVERVOLTAGE, 3 UNDERVOLTAGE, 4 OVERCURRENT, 5 OVERTEMP, 6 ENCODER, 7 INTERNAL.
+     * Latched until CLEAR_FAULT. Bit 0 WATCHDOG, 1 CONTROLLER_LOST, 2 OVERVOLTAGE, 3 UNDERVOLTAGE, 4 OVERCURRENT, 5 OVERTEMP, 6 ENCODER, 7 INTERNAL, 8 BUS_OFF, 9 CONTROLLER_REBOOT.
      *
-     * Range: 0..255 (0..255 -)
+     * Range: 0..4095 (0..4095 -)
      * Scale: 1
      * Offset: 0
      */
-    uint8_t fault_flags;
+    uint16_t fault_flags;
 
     /**
-     * WheelVoltageCmd/DriveControl/ControllerHeartbeat frames rejected for a bad CRC, mod 256.
-     *
-     * Range: 0..255 (0..255 -)
-     * Scale: 1
-     * Offset: 0
-     */
-    uint8_t rx_crc_errors;
-
-    /**
-     * Counter repeats + skips + jumps seen on received frames, mod 256.
-     *
-     * Range: 0..255 (0..255 -)
-     * Scale: 1
-     * Offset: 0
-     */
-    uint8_t rx_counter_errors;
-
-    /**
-     * Frames with one of this node's IDs but DLC != 8, mod 256.
-     *
-     * Range: 0..255 (0..255 -)
-     * Scale: 1
-     * Offset: 0
-     */
-    uint8_t rx_dlc_errors;
-
-    /**
-     * Watchdog expiries since power-up, mod 256.
-     *
-     * Range: 0..255 (0..255 -)
-     * Scale: 1
-     * Offset: 0
-     */
-    uint8_t watchdog_trips;
-
-    /**
-     * Time since the last accepted WheelVoltageCmd, saturating at 255 ms.
+     * Drive time since the last accepted WheelVoltageCmd, saturating at 255 ms.
      *
      * Range: 0..255 (0..255 ms)
      * Scale: 1
@@ -219,28 +213,28 @@ struct ddmr_drive_status_t {
 /**
  * Signals in message DriveControl.
  *
- * Event: state requests. ENABLE READY->RUNNING, DISABLE RUNNING->READY, CLEAR_FAULT FAULT->READY. The only way out of FAULT.
+ * Event: state requests, bound to the current boot of both nodes. ENABLE READY->RUNNING, DISABLE RUNNING->READY, CLEAR_FAULT FAULT->READY. The only way out of FAULT.
  *
  * All signal values are as on the CAN bus.
  */
 struct ddmr_drive_control_t {
     /**
-     * CRC-8/SAE-J1850 over data ID (the frame ID, 2 bytes, low first) + bytes 1..7.
+     * Profile 5 CRC-16 over bytes 2..7 + data ID (the frame ID) low, high; low byte first.
      *
-     * Range: 0..255 (0..255 -)
+     * Range: 0..65535 (0..65535 -)
      * Scale: 1
      * Offset: 0
      */
-    uint8_t crc;
+    uint16_t crc;
 
     /**
-     * Rolling counter, +1 mod 16 per frame sent.
+     * +1 mod 4096 per frame sent.
      *
-     * Range: 0..15 (0..15 -)
+     * Range: 0..4095 (0..4095 -)
      * Scale: 1
      * Offset: 0
      */
-    uint8_t counter;
+    uint16_t counter;
 
     /**
      * Range: 0..15 (0..15 -)
@@ -248,33 +242,69 @@ struct ddmr_drive_control_t {
      * Offset: 0
      */
     uint8_t request;
-};
 
-/**
- * Signals in message ControllerHeartbeat.
- *
- * Controller heartbeat, 10 Hz: controller state and its feedback receive counters (wrapping mod 256). Does not feed the drive watchdog.
- *
- * All signal values are as on the CAN bus.
- */
-struct ddmr_controller_heartbeat_t {
     /**
-     * CRC-8/SAE-J1850 over data ID (the frame ID, 2 bytes, low first) + bytes 1..7.
+     * The sender's boot ID (as in its ControllerHeartbeat).
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
      * Offset: 0
      */
-    uint8_t crc;
+    uint8_t controller_boot;
 
     /**
-     * Rolling counter, +1 mod 16 per frame sent.
+     * The drive boot ID the request is for (from DriveStatus); other values: refused.
      *
-     * Range: 0..15 (0..15 -)
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t drive_boot;
+};
+
+/**
+ * Signals in message ControllerHeartbeat.
+ *
+ * Controller heartbeat, 10 Hz: protocol version, boot ID, controller state and its feedback counters (wrapping mod 256). Does not feed the drive watchdog.
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_controller_heartbeat_t {
+    /**
+     * Profile 5 CRC-16 over bytes 2..7 + data ID (the frame ID) low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * +1 mod 256 per frame sent.
+     *
+     * Range: 0..255 (0..255 -)
      * Scale: 1
      * Offset: 0
      */
     uint8_t counter;
+
+    /**
+     * 2. A receiver refuses any other value.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t protocol_version;
+
+    /**
+     * Drawn at every controller boot, 1..255, different from the previous boot's; never 0.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t controller_boot;
 
     /**
      * Range: 0..15 (0..15 -)
@@ -293,24 +323,6 @@ struct ddmr_controller_heartbeat_t {
     uint8_t fb_timeouts;
 
     /**
-     * Feedback/status frames rejected for a bad CRC, mod 256.
-     *
-     * Range: 0..255 (0..255 -)
-     * Scale: 1
-     * Offset: 0
-     */
-    uint8_t fb_crc_errors;
-
-    /**
-     * Counter repeats + skips + jumps on received frames, mod 256.
-     *
-     * Range: 0..255 (0..255 -)
-     * Scale: 1
-     * Offset: 0
-     */
-    uint8_t fb_counter_errors;
-
-    /**
      * Inner ticks that missed their deadline, mod 256.
      *
      * Range: 0..255 (0..255 -)
@@ -321,33 +333,105 @@ struct ddmr_controller_heartbeat_t {
 };
 
 /**
- * Signals in message EncoderFeedback.
+ * Signals in message DriveDiagnostics.
  *
- * Both wheels' encoder counts sampled at the same instant, uint24 wrapping, sent at the inner rate (default 1000 Hz).
+ * Drive diagnostics, 10 Hz: receive error counters (wrapping mod 256).
  *
  * All signal values are as on the CAN bus.
  */
-struct ddmr_encoder_feedback_t {
+struct ddmr_drive_diagnostics_t {
     /**
-     * CRC-8/SAE-J1850 over data ID (the frame ID, 2 bytes, low first) + bytes 1..7.
+     * Profile 5 CRC-16 over bytes 2..7 + data ID (the frame ID) low, high; low byte first.
      *
-     * Range: 0..255 (0..255 -)
+     * Range: 0..65535 (0..65535 -)
      * Scale: 1
      * Offset: 0
      */
-    uint8_t crc;
+    uint16_t crc;
 
     /**
-     * Rolling counter, +1 mod 16 per frame sent.
+     * +1 mod 256 per frame sent.
      *
-     * Range: 0..15 (0..15 -)
+     * Range: 0..255 (0..255 -)
      * Scale: 1
      * Offset: 0
      */
     uint8_t counter;
 
     /**
-     * Counter of the last WheelVoltageCmd applied before the counts were sampled (0 before any).
+     * Frames rejected for a bad CRC, mod 256.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t rx_crc_errors;
+
+    /**
+     * Counter repeats + skips + stale frames seen on received frames, mod 256.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t rx_counter_errors;
+
+    /**
+     * Frames with one of this node's IDs but DLC != 8, mod 256.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t rx_dlc_errors;
+
+    /**
+     * Watchdog expiries since boot, mod 256.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t watchdog_trips;
+
+    /**
+     * Frames refused for a wrong protocol version or session (boot IDs), mod 256.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t rx_session_errors;
+};
+
+/**
+ * Signals in message EncoderFeedback.
+ *
+ * Both wheels' encoder counts sampled at the same instant with the drive's sample count, sent every drive period (default 1000 Hz).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_encoder_feedback_t {
+    /**
+     * Profile 5 CRC-16 over bytes 2..7 + data ID (the frame ID) low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * Drive periods since boot mod 4096 (+1 every period in every state): the E2E counter, and how many drive periods passed between two frames.
+     *
+     * Range: 0..4095 (0..4095 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t sample_count;
+
+    /**
+     * Low 4 bits of the counter of the last WheelVoltageCmd applied while RUNNING before the counts were sampled (0 before any).
      *
      * Range: 0..15 (0..15 -)
      * Scale: 1
@@ -356,22 +440,22 @@ struct ddmr_encoder_feedback_t {
     uint8_t cmd_counter_echo;
 
     /**
-     * Right wheel counts, wraps 2^24.
+     * Right wheel counts, wraps 2^16; positive = the wheel turning the robot forward.
      *
-     * Range: 0..16777215 (0..16777215 counts)
+     * Range: 0..65535 (0..65535 counts)
      * Scale: 1
      * Offset: 0
      */
-    uint32_t enc_r;
+    uint16_t enc_r;
 
     /**
-     * Left wheel counts, wraps 2^24.
+     * Left wheel counts, wraps 2^16; positive = the wheel turning the robot forward.
      *
-     * Range: 0..16777215 (0..16777215 counts)
+     * Range: 0..65535 (0..65535 counts)
      * Scale: 1
      * Offset: 0
      */
-    uint32_t enc_l;
+    uint16_t enc_l;
 };
 
 /**
@@ -383,22 +467,22 @@ struct ddmr_encoder_feedback_t {
  */
 struct ddmr_wheel_voltage_cmd_t {
     /**
-     * CRC-8/SAE-J1850 over data ID (the frame ID, 2 bytes, low first) + bytes 1..7.
+     * Profile 5 CRC-16 over bytes 2..7 + data ID (the frame ID) low, high; low byte first.
      *
-     * Range: 0..255 (0..255 -)
+     * Range: 0..65535 (0..65535 -)
      * Scale: 1
      * Offset: 0
      */
-    uint8_t crc;
+    uint16_t crc;
 
     /**
-     * Rolling counter, +1 mod 16 per frame sent.
+     * +1 mod 4096 per frame sent.
      *
-     * Range: 0..15 (0..15 -)
+     * Range: 0..4095 (0..4095 -)
      * Scale: 1
      * Offset: 0
      */
-    uint8_t counter;
+    uint16_t counter;
 
     /**
      * 0: the drive outputs 0 V (brake) but the frame still feeds the watchdog.
@@ -419,7 +503,7 @@ struct ddmr_wheel_voltage_cmd_t {
     uint8_t mode;
 
     /**
-     * Right wheel voltage, 1 mV per LSB; the drive clamps to its supply.
+     * Right wheel voltage, 1 mV per LSB; positive drives the wheel forward; the drive clamps to its supply.
      *
      * Range: -32768..32767 (-32.768..32.767 V)
      * Scale: 0.001
@@ -428,7 +512,7 @@ struct ddmr_wheel_voltage_cmd_t {
     int16_t u_r;
 
     /**
-     * Left wheel voltage, 1 mV per LSB; the drive clamps to its supply.
+     * Left wheel voltage, 1 mV per LSB; positive drives the wheel forward; the drive clamps to its supply.
      *
      * Range: -32768..32767 (-32.768..32.767 V)
      * Scale: 0.001
@@ -481,7 +565,7 @@ int ddmr_drive_status_init(struct ddmr_drive_status_t *msg_p);
  *
  * @return Encoded signal.
  */
-uint8_t ddmr_drive_status_crc_encode(double value);
+uint16_t ddmr_drive_status_crc_encode(double value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -490,7 +574,7 @@ uint8_t ddmr_drive_status_crc_encode(double value);
  *
  * @return Decoded signal.
  */
-double ddmr_drive_status_crc_decode(uint8_t value);
+double ddmr_drive_status_crc_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -499,7 +583,7 @@ double ddmr_drive_status_crc_decode(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_drive_status_crc_is_in_range(uint8_t value);
+bool ddmr_drive_status_crc_is_in_range(uint16_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.
@@ -561,6 +645,86 @@ bool ddmr_drive_status_counter_is_in_phys_range(double value);
  *
  * @return Encoded signal.
  */
+uint8_t ddmr_drive_status_protocol_version_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_status_protocol_version_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_status_protocol_version_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_status_protocol_version_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_drive_status_drive_boot_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_status_drive_boot_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_status_drive_boot_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_status_drive_boot_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
 uint8_t ddmr_drive_status_state_encode(double value);
 
 /**
@@ -601,7 +765,7 @@ bool ddmr_drive_status_state_is_in_phys_range(double value);
  *
  * @return Encoded signal.
  */
-uint8_t ddmr_drive_status_fault_flags_encode(double value);
+uint16_t ddmr_drive_status_fault_flags_encode(double value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -610,7 +774,7 @@ uint8_t ddmr_drive_status_fault_flags_encode(double value);
  *
  * @return Decoded signal.
  */
-double ddmr_drive_status_fault_flags_decode(uint8_t value);
+double ddmr_drive_status_fault_flags_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -619,7 +783,7 @@ double ddmr_drive_status_fault_flags_decode(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_drive_status_fault_flags_is_in_range(uint8_t value);
+bool ddmr_drive_status_fault_flags_is_in_range(uint16_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.
@@ -633,166 +797,6 @@ bool ddmr_drive_status_fault_flags_is_in_range(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_status_fault_flags_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_rx_crc_errors_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_rx_crc_errors_decode(uint8_t value);
-
-/**
- * Check that given signal is in allowed range.
- *
- * @param[in] value Signal to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_rx_crc_errors_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_rx_crc_errors_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_rx_counter_errors_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_rx_counter_errors_decode(uint8_t value);
-
-/**
- * Check that given signal is in allowed range.
- *
- * @param[in] value Signal to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_rx_counter_errors_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_rx_counter_errors_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_rx_dlc_errors_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_rx_dlc_errors_decode(uint8_t value);
-
-/**
- * Check that given signal is in allowed range.
- *
- * @param[in] value Signal to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_rx_dlc_errors_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_rx_dlc_errors_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_watchdog_trips_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_watchdog_trips_decode(uint8_t value);
-
-/**
- * Check that given signal is in allowed range.
- *
- * @param[in] value Signal to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_watchdog_trips_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_watchdog_trips_is_in_phys_range(double value);
 
 /**
  * Encode given signal by applying scaling and offset.
@@ -878,7 +882,7 @@ int ddmr_drive_control_init(struct ddmr_drive_control_t *msg_p);
  *
  * @return Encoded signal.
  */
-uint8_t ddmr_drive_control_crc_encode(double value);
+uint16_t ddmr_drive_control_crc_encode(double value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -887,7 +891,7 @@ uint8_t ddmr_drive_control_crc_encode(double value);
  *
  * @return Decoded signal.
  */
-double ddmr_drive_control_crc_decode(uint8_t value);
+double ddmr_drive_control_crc_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -896,7 +900,7 @@ double ddmr_drive_control_crc_decode(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_drive_control_crc_is_in_range(uint8_t value);
+bool ddmr_drive_control_crc_is_in_range(uint16_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.
@@ -918,7 +922,7 @@ bool ddmr_drive_control_crc_is_in_phys_range(double value);
  *
  * @return Encoded signal.
  */
-uint8_t ddmr_drive_control_counter_encode(double value);
+uint16_t ddmr_drive_control_counter_encode(double value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -927,7 +931,7 @@ uint8_t ddmr_drive_control_counter_encode(double value);
  *
  * @return Decoded signal.
  */
-double ddmr_drive_control_counter_decode(uint8_t value);
+double ddmr_drive_control_counter_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -936,7 +940,7 @@ double ddmr_drive_control_counter_decode(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_drive_control_counter_is_in_range(uint8_t value);
+bool ddmr_drive_control_counter_is_in_range(uint16_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.
@@ -992,6 +996,86 @@ bool ddmr_drive_control_request_is_in_range(uint8_t value);
 bool ddmr_drive_control_request_is_in_phys_range(double value);
 
 /**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_drive_control_controller_boot_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_control_controller_boot_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_control_controller_boot_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_control_controller_boot_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_drive_control_drive_boot_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_control_drive_boot_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_control_drive_boot_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_control_drive_boot_is_in_phys_range(double value);
+
+/**
  * Pack message ControllerHeartbeat.
  *
  * @param[out] dst_p Buffer to pack the message into.
@@ -1035,7 +1119,7 @@ int ddmr_controller_heartbeat_init(struct ddmr_controller_heartbeat_t *msg_p);
  *
  * @return Encoded signal.
  */
-uint8_t ddmr_controller_heartbeat_crc_encode(double value);
+uint16_t ddmr_controller_heartbeat_crc_encode(double value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -1044,7 +1128,7 @@ uint8_t ddmr_controller_heartbeat_crc_encode(double value);
  *
  * @return Decoded signal.
  */
-double ddmr_controller_heartbeat_crc_decode(uint8_t value);
+double ddmr_controller_heartbeat_crc_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1053,7 +1137,7 @@ double ddmr_controller_heartbeat_crc_decode(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_controller_heartbeat_crc_is_in_range(uint8_t value);
+bool ddmr_controller_heartbeat_crc_is_in_range(uint16_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.
@@ -1107,6 +1191,86 @@ bool ddmr_controller_heartbeat_counter_is_in_range(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_heartbeat_counter_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_controller_heartbeat_protocol_version_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_controller_heartbeat_protocol_version_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_heartbeat_protocol_version_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_heartbeat_protocol_version_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_controller_heartbeat_controller_boot_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_controller_heartbeat_controller_boot_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_heartbeat_controller_boot_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_heartbeat_controller_boot_is_in_phys_range(double value);
 
 /**
  * Encode given signal by applying scaling and offset.
@@ -1195,86 +1359,6 @@ bool ddmr_controller_heartbeat_fb_timeouts_is_in_phys_range(double value);
  *
  * @return Encoded signal.
  */
-uint8_t ddmr_controller_heartbeat_fb_crc_errors_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_fb_crc_errors_decode(uint8_t value);
-
-/**
- * Check that given signal is in allowed range.
- *
- * @param[in] value Signal to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_fb_crc_errors_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_fb_crc_errors_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_heartbeat_fb_counter_errors_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_fb_counter_errors_decode(uint8_t value);
-
-/**
- * Check that given signal is in allowed range.
- *
- * @param[in] value Signal to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_fb_counter_errors_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_fb_counter_errors_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
 uint8_t ddmr_controller_heartbeat_deadline_misses_encode(double value);
 
 /**
@@ -1307,6 +1391,323 @@ bool ddmr_controller_heartbeat_deadline_misses_is_in_range(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_heartbeat_deadline_misses_is_in_phys_range(double value);
+
+/**
+ * Pack message DriveDiagnostics.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_drive_diagnostics_pack(
+    uint8_t *dst_p,
+    const struct ddmr_drive_diagnostics_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message DriveDiagnostics.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_drive_diagnostics_unpack(
+    struct ddmr_drive_diagnostics_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from DriveDiagnostics.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_drive_diagnostics_init(struct ddmr_drive_diagnostics_t *msg_p);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t ddmr_drive_diagnostics_crc_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_diagnostics_crc_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_diagnostics_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_diagnostics_crc_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_drive_diagnostics_counter_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_diagnostics_counter_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_diagnostics_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_diagnostics_counter_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_drive_diagnostics_rx_crc_errors_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_diagnostics_rx_crc_errors_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_diagnostics_rx_crc_errors_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_diagnostics_rx_crc_errors_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_drive_diagnostics_rx_counter_errors_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_diagnostics_rx_counter_errors_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_diagnostics_rx_counter_errors_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_diagnostics_rx_counter_errors_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_drive_diagnostics_rx_dlc_errors_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_diagnostics_rx_dlc_errors_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_diagnostics_rx_dlc_errors_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_diagnostics_rx_dlc_errors_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_drive_diagnostics_watchdog_trips_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_diagnostics_watchdog_trips_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_diagnostics_watchdog_trips_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_diagnostics_watchdog_trips_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_drive_diagnostics_rx_session_errors_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_diagnostics_rx_session_errors_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_diagnostics_rx_session_errors_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_diagnostics_rx_session_errors_is_in_phys_range(double value);
 
 /**
  * Pack message EncoderFeedback.
@@ -1352,7 +1753,7 @@ int ddmr_encoder_feedback_init(struct ddmr_encoder_feedback_t *msg_p);
  *
  * @return Encoded signal.
  */
-uint8_t ddmr_encoder_feedback_crc_encode(double value);
+uint16_t ddmr_encoder_feedback_crc_encode(double value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -1361,7 +1762,7 @@ uint8_t ddmr_encoder_feedback_crc_encode(double value);
  *
  * @return Decoded signal.
  */
-double ddmr_encoder_feedback_crc_decode(uint8_t value);
+double ddmr_encoder_feedback_crc_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1370,7 +1771,7 @@ double ddmr_encoder_feedback_crc_decode(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_encoder_feedback_crc_is_in_range(uint8_t value);
+bool ddmr_encoder_feedback_crc_is_in_range(uint16_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.
@@ -1392,7 +1793,7 @@ bool ddmr_encoder_feedback_crc_is_in_phys_range(double value);
  *
  * @return Encoded signal.
  */
-uint8_t ddmr_encoder_feedback_counter_encode(double value);
+uint16_t ddmr_encoder_feedback_sample_count_encode(double value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -1401,7 +1802,7 @@ uint8_t ddmr_encoder_feedback_counter_encode(double value);
  *
  * @return Decoded signal.
  */
-double ddmr_encoder_feedback_counter_decode(uint8_t value);
+double ddmr_encoder_feedback_sample_count_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1410,7 +1811,7 @@ double ddmr_encoder_feedback_counter_decode(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_encoder_feedback_counter_is_in_range(uint8_t value);
+bool ddmr_encoder_feedback_sample_count_is_in_range(uint16_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.
@@ -1423,7 +1824,7 @@ bool ddmr_encoder_feedback_counter_is_in_range(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_encoder_feedback_counter_is_in_phys_range(double value);
+bool ddmr_encoder_feedback_sample_count_is_in_phys_range(double value);
 
 /**
  * Encode given signal by applying scaling and offset.
@@ -1472,7 +1873,7 @@ bool ddmr_encoder_feedback_cmd_counter_echo_is_in_phys_range(double value);
  *
  * @return Encoded signal.
  */
-uint32_t ddmr_encoder_feedback_enc_r_encode(double value);
+uint16_t ddmr_encoder_feedback_enc_r_encode(double value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -1481,7 +1882,7 @@ uint32_t ddmr_encoder_feedback_enc_r_encode(double value);
  *
  * @return Decoded signal.
  */
-double ddmr_encoder_feedback_enc_r_decode(uint32_t value);
+double ddmr_encoder_feedback_enc_r_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1490,7 +1891,7 @@ double ddmr_encoder_feedback_enc_r_decode(uint32_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_encoder_feedback_enc_r_is_in_range(uint32_t value);
+bool ddmr_encoder_feedback_enc_r_is_in_range(uint16_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.
@@ -1512,7 +1913,7 @@ bool ddmr_encoder_feedback_enc_r_is_in_phys_range(double value);
  *
  * @return Encoded signal.
  */
-uint32_t ddmr_encoder_feedback_enc_l_encode(double value);
+uint16_t ddmr_encoder_feedback_enc_l_encode(double value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -1521,7 +1922,7 @@ uint32_t ddmr_encoder_feedback_enc_l_encode(double value);
  *
  * @return Decoded signal.
  */
-double ddmr_encoder_feedback_enc_l_decode(uint32_t value);
+double ddmr_encoder_feedback_enc_l_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1530,7 +1931,7 @@ double ddmr_encoder_feedback_enc_l_decode(uint32_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_encoder_feedback_enc_l_is_in_range(uint32_t value);
+bool ddmr_encoder_feedback_enc_l_is_in_range(uint16_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.
@@ -1589,7 +1990,7 @@ int ddmr_wheel_voltage_cmd_init(struct ddmr_wheel_voltage_cmd_t *msg_p);
  *
  * @return Encoded signal.
  */
-uint8_t ddmr_wheel_voltage_cmd_crc_encode(double value);
+uint16_t ddmr_wheel_voltage_cmd_crc_encode(double value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -1598,7 +1999,7 @@ uint8_t ddmr_wheel_voltage_cmd_crc_encode(double value);
  *
  * @return Decoded signal.
  */
-double ddmr_wheel_voltage_cmd_crc_decode(uint8_t value);
+double ddmr_wheel_voltage_cmd_crc_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1607,7 +2008,7 @@ double ddmr_wheel_voltage_cmd_crc_decode(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_wheel_voltage_cmd_crc_is_in_range(uint8_t value);
+bool ddmr_wheel_voltage_cmd_crc_is_in_range(uint16_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.
@@ -1629,7 +2030,7 @@ bool ddmr_wheel_voltage_cmd_crc_is_in_phys_range(double value);
  *
  * @return Encoded signal.
  */
-uint8_t ddmr_wheel_voltage_cmd_counter_encode(double value);
+uint16_t ddmr_wheel_voltage_cmd_counter_encode(double value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -1638,7 +2039,7 @@ uint8_t ddmr_wheel_voltage_cmd_counter_encode(double value);
  *
  * @return Decoded signal.
  */
-double ddmr_wheel_voltage_cmd_counter_decode(uint8_t value);
+double ddmr_wheel_voltage_cmd_counter_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1647,7 +2048,7 @@ double ddmr_wheel_voltage_cmd_counter_decode(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_wheel_voltage_cmd_counter_is_in_range(uint8_t value);
+bool ddmr_wheel_voltage_cmd_counter_is_in_range(uint16_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.

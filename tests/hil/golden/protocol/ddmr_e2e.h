@@ -1,9 +1,10 @@
 /**
- * ddmr_e2e.h - E2E protection of the ddmr CAN protocol (hand-written, exported by
- * `ddmr protocol export`). CRC-8/SAE-J1850 (poly 0x1D, init 0xFF,
- * xorout 0xFF, no reflection) over the data ID (= the 11-bit frame ID, low
- * byte then high byte) and bytes 1..7; byte 0 carries the CRC, byte 1 bits 0-3 the
- * rolling counter. Pack/unpack of the signals is in the cantools-generated ddmr.h.
+ * ddmr_e2e.h - E2E protection of the ddmr CAN protocol, version 2 (hand-written,
+ * exported by `ddmr protocol export`). AUTOSAR E2E Profile 5 at offset 0: bytes 0-1 carry
+ * CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, xorout 0, no reflection)
+ * over bytes 2..7, then the data ID (= the 11-bit frame ID) low byte, high byte; stored low
+ * byte first. The counter starts at byte 2 bit 0 (12 or 8 bits, per message).
+ * Pack/unpack of the signals is in the cantools-generated ddmr.h.
  */
 
 #ifndef DDMR_E2E_H
@@ -12,62 +13,90 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#define DDMR_PROTOCOL_VERSION 2u
 #define DDMR_FRAME_DLC 8u
 #define DDMR_DEFAULT_NODE_ID 1u
-#define DDMR_DEFAULT_MAX_COUNTER_DELTA 7u
+#define DDMR_SAMPLE_COUNT_BITS 12u
 #define DDMR_FRAME_ID(node_id, cmd_id) \
     ((uint16_t)((((uint16_t)(node_id) & 0x3fu) << 5) | ((uint16_t)(cmd_id) & 0x1fu)))
 
 #define DDMR_CMD_DRIVE_STATUS 0x01u
 #define DDMR_CMD_DRIVE_CONTROL 0x02u
 #define DDMR_CMD_CONTROLLER_HEARTBEAT 0x03u
+#define DDMR_CMD_DRIVE_DIAGNOSTICS 0x04u
 #define DDMR_CMD_ENCODER_FEEDBACK 0x09u
 #define DDMR_CMD_WHEEL_VOLTAGE_CMD 0x0cu
+
+/* counter width of each message */
+#define DDMR_COUNTER_BITS_DRIVE_STATUS 8u
+#define DDMR_COUNTER_BITS_DRIVE_CONTROL 12u
+#define DDMR_COUNTER_BITS_CONTROLLER_HEARTBEAT 8u
+#define DDMR_COUNTER_BITS_DRIVE_DIAGNOSTICS 8u
+#define DDMR_COUNTER_BITS_ENCODER_FEEDBACK 12u
+#define DDMR_COUNTER_BITS_WHEEL_VOLTAGE_CMD 12u
 
 /** Receive classification; the same numbers as hil.protocol.e2e.RxStatus. */
 typedef enum {
     DDMR_RX_OK = 0,
     DDMR_RX_SKIP = 1,
     DDMR_RX_REPEAT = 2,
-    DDMR_RX_JUMP = 3,
+    DDMR_RX_STALE = 3,
     DDMR_RX_BAD_CRC = 4,
     DDMR_RX_WRONG_DLC = 5,
     DDMR_RX_UNKNOWN_ID = 6,
     DDMR_RX_NOT_DATA = 7,
+    DDMR_RX_WRONG_VERSION = 8,
+    DDMR_RX_WRONG_SESSION = 9,
+    DDMR_RX_ERROR_FRAME = 10,
 } ddmr_rx_status_t;
 
 /** Per-message receive state: call ddmr_e2e_rx_reset() before first use. */
 typedef struct {
-    uint8_t last_counter;      /* counter of the last accepted frame */
-    uint8_t synced;            /* 0 until the first accepted frame */
-    uint8_t jump_counter;      /* counter of the last JUMP frame */
-    uint8_t jump_valid;        /* 1 when jump_counter is set */
+    uint16_t last_counter;     /* counter of the last accepted frame */
+    uint8_t synced;            /* 0 until the first accepted frame (reset, resync, new boot) */
 } ddmr_e2e_rx_state_t;
 
-/** CRC-8/SAE-J1850 of size bytes; check("123456789") = 0x4B. */
-uint8_t ddmr_crc8(const uint8_t *data_p, size_t size);
+/** CRC-16/CCITT-FALSE of size bytes, starting from crc (0xFFFF for a fresh CRC; a
+ *  previous result to chain). check("123456789") from 0xFFFF = 0x29B1. */
+uint16_t ddmr_crc16(uint16_t crc, const uint8_t *data_p, size_t size);
 
-/** The E2E CRC of an 8-byte frame: over data_id low, data_id high, data_p[1..7]. */
-uint8_t ddmr_e2e_crc(uint16_t data_id, const uint8_t *data_p);
+/** The E2E CRC of an 8-byte frame: over data_p[2..7], data_id low, data_id high. */
+uint16_t ddmr_e2e_crc(uint16_t data_id, const uint8_t *data_p);
 
-/** Seal a packed frame: writes ddmr_e2e_crc() into data_p[0]. */
+/** Seal a packed frame: writes ddmr_e2e_crc() into data_p[0] (low), data_p[1] (high). */
 void ddmr_e2e_protect(uint16_t data_id, uint8_t *data_p);
+
+/** The frame's counter: (data_p[2] | data_p[3] << 8) masked to counter_bits. */
+uint16_t ddmr_e2e_counter(const uint8_t *data_p, uint8_t counter_bits);
 
 void ddmr_e2e_rx_reset(ddmr_e2e_rx_state_t *state_p);
 
 /**
  * Check one received frame of a known frame ID (routing by ID is the caller's switch):
- * DLC, then CRC, then the counter delta to the last accepted frame (0: REPEAT rejected;
- * 1: OK; 2..max_counter_delta: SKIP accepted, *lost_p = delta - 1; larger: JUMP rejected,
- * unless the frame follows the previous JUMP frame (delta 1 from it): then OK, resynced).
- * The first frame after a reset is OK. lost_p may be NULL. Never reads past dlc bytes.
+ * DLC, then CRC, then the counter delta d = (counter - last accepted) mod 2^counter_bits:
+ * d = 0 REPEAT; d = 1 OK; 2 <= d <= window SKIP (accepted, *lost_p = d - 1); else STALE
+ * (not newer than the last accepted frame, or beyond the window). window 0 means the
+ * default 2^(counter_bits - 1) - 1; a larger one is clipped to it. The first frame after
+ * a reset is OK. Nothing resyncs by itself: call ddmr_e2e_rx_reset() where the node
+ * knows why (boot, a new peer boot ID, ENABLE after a broken command stream).
+ * lost_p may be NULL. Never reads past dlc bytes.
  */
 ddmr_rx_status_t ddmr_e2e_check(ddmr_e2e_rx_state_t *state_p,
                                 uint16_t data_id,
                                 const uint8_t *data_p,
                                 uint8_t dlc,
-                                uint8_t max_counter_delta,
-                                uint8_t *lost_p);
+                                uint8_t counter_bits,
+                                uint16_t window,
+                                uint16_t *lost_p);
+
+/**
+ * DriveStatus / ControllerHeartbeat, after ddmr_e2e_crc() matched: byte 3 must be
+ * DDMR_PROTOCOL_VERSION (else WRONG_VERSION, *version_p = the peer's); byte 4 is the
+ * sender's boot ID: when it differs from *boot_p (0: none known yet) *boot_p is updated
+ * and the return is 1 if a boot was known before (the peer rebooted: reset the receive
+ * state of every message from it), else 0. Returns -1 on WRONG_VERSION.
+ */
+int ddmr_e2e_announce(const uint8_t *data_p, uint8_t *boot_p, uint8_t *version_p);
 
 /** Nonzero when the frame may be applied (OK or SKIP). */
 static inline int ddmr_rx_accepted(ddmr_rx_status_t status)
