@@ -336,13 +336,13 @@ class E2EReceiver:
             boot = data[4]
             known = self.boots.get(route.sender)
             if known != boot:
-                if known is not None:
+                self.boots[route.sender] = boot
+                if known is not None:  # the sender rebooted: everything it sent before is old
                     new_session = True
                     c.peer_reboots += 1
-                self.boots[route.sender] = boot
-                for ident, r in self._routes.items():  # everything that sender sent before is old
-                    if r.sender == route.sender:
-                        self._last.pop(ident, None)
+                    for ident, r in self._routes.items():
+                        if r.sender == route.sender:
+                            self._last.pop(ident, None)
         elif cmd == CmdId.DRIVE_CONTROL:
             if data[4] != self.boots.get("Controller") or data[5] != self.boots.get("Drive"):
                 c.wrong_session += 1

@@ -18,6 +18,7 @@ from hil.protocol.codec import (
     CmdId,
     ControllerHeartbeat,
     DriveControl,
+    DriveDiagnostics,
     DriveStatus,
     EncoderFeedback,
     Message,
@@ -30,8 +31,9 @@ from hil.protocol.codec import (
     mv_from_volts,
     split_frame_id,
     volts_from_mv,
+    wrap_diff,
 )
-from hil.protocol.crc8 import crc8
+from hil.protocol.crc16 import crc16
 from sim.errors import ConfigError
 
 DB = cantools.database.load_file(str(DBC_PATH), strict=True)
@@ -42,27 +44,30 @@ def _signal(field: str) -> str:
     return FIELD_TO_SIGNAL.get(field, field)
 
 
+# body = bytes 2..7 (hand-built from the DBC layout); bytes 0-1 are the Profile 5 CRC
 VECTORS: list[tuple[str, Message, int, str]] = [
-    ("wvc_typical", WheelVoltageCmd(5, True, 0, 10000, -10000), 1, "15 1027 F0D8 0000"),
-    ("wvc_extremes", WheelVoltageCmd(15, False, 7, 32767, -32768), 1, "EF FF7F 0080 0000"),
-    ("wvc_zero", WheelVoltageCmd(0, False, 0, 0, 0), 1, "00 0000 0000 0000"),
-    ("wvc_node5", WheelVoltageCmd(1, True, 0, -1, 1), 5, "11 FFFF 0100 0000"),
-    ("fb_typical", EncoderFeedback(3, 0xA, 0x123456, 0xFFFFFF), 1, "A3 563412 FFFFFF"),
-    ("fb_one", EncoderFeedback(0, 0, 0, 1), 1, "00 000000 010000"),
-    ("status_fault", DriveStatus(1, 3, 0x01, 2, 3, 4, 5, 255), 1, "31 01 02 03 04 05 FF"),
-    ("status_node63", DriveStatus(15, 2, 0x80, 0, 0, 0, 255, 0), 63, "2F 80 00 00 00 FF 00"),
-    ("ctrl_hb", ControllerHeartbeat(9, 2, 0x10, 0x20, 0x30, 0x40), 1, "29 10 20 30 40 0000"),
-    ("control_clear", DriveControl(4, 3), 1, "34 0000 0000 0000"),
+    ("wvc_typical", WheelVoltageCmd(5, True, 0, 10000, -10000), 1, "05 10 1027 F0D8"),
+    ("wvc_extremes", WheelVoltageCmd(4095, False, 7, 32767, -32768), 1, "FF EF FF7F 0080"),
+    ("wvc_zero", WheelVoltageCmd(0, False, 0, 0, 0), 1, "00 00 0000 0000"),
+    ("wvc_node5", WheelVoltageCmd(0x321, True, 0, -1, 1), 5, "21 13 FFFF 0100"),
+    ("fb_typical", EncoderFeedback(0xABC, 0xD, 0x1234, 0xFFFF), 1, "BC DA 3412 FFFF"),
+    ("fb_one", EncoderFeedback(0, 0, 0, 1), 1, "00 00 0000 0100"),
+    ("status_fault", DriveStatus(1, 2, 0x5A, 3, 0x201, 255), 1, "01 02 5A 13 20 FF"),
+    ("status_node63", DriveStatus(255, 2, 1, 2, 0xFFF, 0), 63, "FF 02 01 F2 FF 00"),
+    ("diag", DriveDiagnostics(7, 1, 2, 3, 4, 5), 1, "07 01 02 03 04 05"),
+    ("ctrl_hb", ControllerHeartbeat(9, 2, 0x77, 3, 0x30, 0x40), 1, "09 02 77 03 30 40"),
+    ("control_clear", DriveControl(0xFFF, 3, 0x77, 0x5A), 1, "FF 3F 77 5A 0000"),
 ]
 
 
 @pytest.mark.parametrize(("msg", "node_id", "body_hex"), [v[1:] for v in VECTORS], ids=[v[0] for v in VECTORS])
 def test_byte_vectors(msg: Message, node_id: int, body_hex: str) -> None:
     body = bytes.fromhex(body_hex.replace(" ", ""))
-    spec = SPEC_BY_CMD[{WheelVoltageCmd: 0x0C, EncoderFeedback: 0x09, DriveStatus: 0x01,
+    spec = SPEC_BY_CMD[{WheelVoltageCmd: 0x0C, EncoderFeedback: 0x09, DriveStatus: 0x01, DriveDiagnostics: 0x04,
                         ControllerHeartbeat: 0x03, DriveControl: 0x02}[type(msg)]]
     arb = (node_id << 5) | spec.cmd_id
-    expected = bytes([crc8(bytes([arb & 0xFF, arb >> 8]) + body)]) + body
+    c = crc16(body + bytes([arb & 0xFF, arb >> 8]))  # Profile 5: payload, then data ID low, high
+    expected = bytes([c & 0xFF, c >> 8]) + body
     assert encode(msg, node_id=node_id) == (arb, expected)
     assert spec.decode(expected) == msg
     assert decode(arb, expected) == msg
@@ -76,7 +81,9 @@ def test_dbc_and_codec_describe_the_same_messages() -> None:
         assert m.length == 8 and not m.is_extended_frame
         assert m.senders == [spec.sender]
         assert [s.name for s in m.signals] == ["crc"] + [_signal(f) for f in spec.type._fields]
-        assert m.get_signal_by_name("crc").start == 0 and m.get_signal_by_name("counter").start == 8
+        counter = "sample_count" if spec.name == "EncoderFeedback" else "counter"
+        assert m.get_signal_by_name("crc").start == 0 and m.get_signal_by_name("crc").length == 16
+        assert m.get_signal_by_name(counter).start == 16  # byte 2: the Profile 5 counter position
         assert all(s.byte_order == "little_endian" for s in m.signals)
     assert DB.get_message_by_name("WheelVoltageCmd").get_signal_by_name("u_r").scale == 0.001
 
@@ -107,7 +114,7 @@ def test_codec_encode_matches_cantools_decode(spec: MessageSpec, data: st.DataOb
     got = DB.decode_message(arb, frame, decode_choices=False, scaling=False)
     for f in spec.type._fields:
         assert got[_signal(f)] == int(getattr(msg, f)), f
-    assert got["crc"] == frame[0] == crc8(bytes([arb & 0xFF, arb >> 8]) + frame[1:])
+    assert got["crc"] == frame[0] | (frame[1] << 8) == crc16(frame[2:] + bytes([arb & 0xFF, arb >> 8]))
 
 
 @pytest.mark.parametrize("spec", MESSAGE_SPECS, ids=[s.name for s in MESSAGE_SPECS])
@@ -120,8 +127,8 @@ def test_cantools_encode_matches_codec(spec: MessageSpec, data: st.DataObject) -
     msg = spec.decode(frame)
     assert msg == _to_msg(spec, raw)
     sealed = spec.encode(msg)
-    assert sealed[1:] == frame[1:]  # everything but the CRC byte (cantools took a random one)
-    assert frame[0] == raw["crc"]
+    assert sealed[2:] == frame[2:]  # everything but the CRC bytes (cantools took a random one)
+    assert frame[0] | (frame[1] << 8) == raw["crc"]
 
 
 @settings(max_examples=300, deadline=None)
@@ -135,17 +142,21 @@ def test_scaled_voltages_match_cantools(u_r: int, u_l: int) -> None:
 @pytest.mark.parametrize(
     ("msg", "field"),
     [
-        (WheelVoltageCmd(16, True, 0, 0, 0), "WheelVoltageCmd.counter"),
+        (WheelVoltageCmd(4096, True, 0, 0, 0), "WheelVoltageCmd.counter"),
         (WheelVoltageCmd(0, True, 8, 0, 0), "WheelVoltageCmd.mode"),
         (WheelVoltageCmd(0, True, 0, 32768, 0), "WheelVoltageCmd.u_r_mv"),
         (WheelVoltageCmd(0, True, 0, 0, -32769), "WheelVoltageCmd.u_l_mv"),
         (EncoderFeedback(0, 16, 0, 0), "EncoderFeedback.cmd_counter_echo"),
-        (EncoderFeedback(0, 0, 1 << 24, 0), "EncoderFeedback.enc_r"),
+        (EncoderFeedback(4096, 0, 0, 0), "EncoderFeedback.sample_count"),
+        (EncoderFeedback(0, 0, 1 << 16, 0), "EncoderFeedback.enc_r"),
         (EncoderFeedback(0, 0, 0, -1), "EncoderFeedback.enc_l"),
-        (DriveStatus(0, 0, 256, 0, 0, 0, 0, 0), "DriveStatus.fault_flags"),
-        (DriveStatus(0, 16, 0, 0, 0, 0, 0, 0), "DriveStatus.state"),
-        (ControllerHeartbeat(0, 0, 0, 0, 0, -1), "ControllerHeartbeat.deadline_misses"),
-        (DriveControl(-1, 0), "DriveControl.counter"),
+        (DriveStatus(0, 2, 1, 0, 4096, 0), "DriveStatus.fault_flags"),
+        (DriveStatus(0, 2, 1, 16, 0, 0), "DriveStatus.state"),
+        (DriveStatus(0, 256, 1, 0, 0, 0), "DriveStatus.protocol_version"),
+        (DriveDiagnostics(0, 0, 0, 0, 0, 256), "DriveDiagnostics.rx_session_errors"),
+        (ControllerHeartbeat(0, 2, 1, 0, 0, -1), "ControllerHeartbeat.deadline_misses"),
+        (DriveControl(-1, 0, 1, 1), "DriveControl.counter"),
+        (DriveControl(0, 0, 1, 256), "DriveControl.drive_boot"),
     ],
 )
 def test_encode_rejects_out_of_range_fields(msg: Message, field: str) -> None:
@@ -189,7 +200,15 @@ def test_mv_from_volts_is_nearest_and_odd(u_v: float) -> None:
 
 
 def test_rolling_counter_wraps_and_resets() -> None:
-    c = RollingCounter()
+    c = RollingCounter(4)
     assert [c.take() for _ in range(18)] == [*range(16), 0, 1]
     c.reset()
     assert c.take() == 0
+    c12 = RollingCounter(12)
+    assert [c12.take() for _ in range(4098)][-3:] == [4095, 0, 1]
+
+
+@pytest.mark.parametrize(("new", "old", "diff"), [(5, 3, 2), (3, 5, -2), (1, 65535, 2), (65535, 1, -2),
+                                                  (32767, 0, 32767), (32768, 0, -32768)])
+def test_wrap_diff_of_16_bit_counts(new: int, old: int, diff: int) -> None:
+    assert wrap_diff(new, old, 1 << 16) == diff

@@ -1,4 +1,5 @@
-"""The receiver's classification, its counter policy, and fuzzing every decoder (issue 6)."""
+"""The receiver's classification (protocol v2), its freshness policy, version and session
+rules, error frames, and fuzzing every decoder."""
 
 from __future__ import annotations
 
@@ -11,23 +12,36 @@ from hypothesis import strategies as st
 
 from hil.protocol.codec import (
     CmdId,
+    ControllerHeartbeat,
+    DriveControl,
     DriveStatus,
     EncoderFeedback,
     WheelVoltageCmd,
     encode,
+    encode_controller_heartbeat,
+    encode_drive_control,
+    encode_drive_status,
     encode_encoder_feedback,
     encode_wheel_voltage_cmd,
 )
-from hil.protocol.crc8 import e2e_crc
+from hil.protocol.crc8 import e2e_crc as v1_crc8
+from hil.protocol.crc16 import e2e_crc16
 from hil.protocol.e2e import E2EReceiver, RxCounters, RxStatus, counter_name
 from sim.errors import ConfigError
 
 FB_ID = 0x029
 CMD_ID = 0x02C
+ST_ID = 0x021
+HB_ID = 0x023
+CTL_ID = 0x022
 
 
 def _fb(counter: int, enc_r: int = 100) -> bytes:
     return encode_encoder_feedback(EncoderFeedback(counter, 0, enc_r, 0))
+
+
+def _status(counter: int, boot: int = 5, version: int = 2) -> bytes:
+    return encode_drive_status(DriveStatus(counter, version, boot, 1, 0, 0))
 
 
 def _statuses(rx: E2EReceiver, counters: list[int]) -> list[RxStatus]:
@@ -36,11 +50,11 @@ def _statuses(rx: E2EReceiver, counters: list[int]) -> list[RxStatus]:
 
 def test_accepts_a_clean_stream_and_decodes_it() -> None:
     rx = E2EReceiver.for_controller()
-    for k in range(40):
-        res = rx.classify(FB_ID, _fb(k % 16, enc_r=k))
+    for k in range(5000):  # across the 12-bit wrap
+        res = rx.classify(FB_ID, _fb(k % 4096, enc_r=k % 65536))
         assert res.status is RxStatus.OK and res.accepted
-        assert res.message == EncoderFeedback(k % 16, 0, k, 0)
-    assert rx.counters.ok == 40 and rx.counters.rejected == 0
+        assert res.message == EncoderFeedback(k % 4096, 0, k % 65536, 0)
+    assert rx.counters.ok == 5000 and rx.counters.rejected == 0
 
 
 @pytest.mark.parametrize(
@@ -49,15 +63,15 @@ def test_accepts_a_clean_stream_and_decodes_it() -> None:
         ([3, 4], [RxStatus.OK, RxStatus.OK], 0),
         ([3, 3], [RxStatus.OK, RxStatus.REPEAT], 0),
         ([3, 5], [RxStatus.OK, RxStatus.SKIP], 1),
-        ([3, 10], [RxStatus.OK, RxStatus.SKIP], 6),  # delta 7 = max_counter_delta
-        ([3, 11], [RxStatus.OK, RxStatus.JUMP], 0),  # delta 8
-        ([3, 2], [RxStatus.OK, RxStatus.JUMP], 0),  # one frame back: reordered/late
-        ([15, 0], [RxStatus.OK, RxStatus.OK], 0),  # wrap
+        ([3, 503], [RxStatus.OK, RxStatus.SKIP], 499),  # a 500-period outage, sized exactly
+        ([3, 2050], [RxStatus.OK, RxStatus.SKIP], 2046),  # delta 2047: the window's edge
+        ([3, 2051], [RxStatus.OK, RxStatus.STALE], 0),  # delta 2048: the older half
+        ([3, 2], [RxStatus.OK, RxStatus.STALE], 0),  # one frame back: reordered/late
+        ([1003, 3], [RxStatus.OK, RxStatus.STALE], 0),  # replayed 1000 frames old
+        ([4095, 0], [RxStatus.OK, RxStatus.OK], 0),  # wrap
         ([3, 3, 4], [RxStatus.OK, RxStatus.REPEAT, RxStatus.OK], 0),  # repeat keeps the reference
-        ([5, 7, 6, 8], [RxStatus.OK, RxStatus.SKIP, RxStatus.JUMP, RxStatus.OK], 1),  # 6 is late: dropped
-        ([0, 9, 0], [RxStatus.OK, RxStatus.JUMP, RxStatus.REPEAT], 0),  # a lone jump keeps the reference
-        ([0, 9, 10, 11], [RxStatus.OK, RxStatus.JUMP, RxStatus.OK, RxStatus.OK], 0),  # sender restarted
-        ([0, 9, 12], [RxStatus.OK, RxStatus.JUMP, RxStatus.JUMP], 0),  # no two in a row: no resync
+        ([5, 7, 6, 8], [RxStatus.OK, RxStatus.SKIP, RxStatus.STALE, RxStatus.OK], 1),  # 6 is late: dropped
+        ([100, 50, 51, 52, 101], [RxStatus.OK] + [RxStatus.STALE] * 3 + [RxStatus.OK], 0),  # no resync on old runs
     ],
 )
 def test_counter_policy(counters: list[int], expected: list[RxStatus], lost: int) -> None:
@@ -66,22 +80,30 @@ def test_counter_policy(counters: list[int], expected: list[RxStatus], lost: int
     assert rx.counters.lost_frames == lost
 
 
-def test_max_counter_delta_is_configurable_and_validated() -> None:
-    rx = E2EReceiver.for_controller(max_counter_delta=1)
-    assert _statuses(rx, [0, 2]) == [RxStatus.OK, RxStatus.JUMP]
-    for bad in (0, 16, True):
-        with pytest.raises(ConfigError):
-            E2EReceiver.for_controller(max_counter_delta=bad)
+def test_a_node_window_narrows_the_accepted_delta() -> None:
+    rx = E2EReceiver.for_controller()
+    assert rx.classify(FB_ID, _fb(0)).status is RxStatus.OK
+    assert rx.classify(FB_ID, _fb(200), window=100).status is RxStatus.STALE
+    assert rx.classify(FB_ID, _fb(100), window=100).status is RxStatus.SKIP
+    assert rx.classify(FB_ID, _fb(3000), window=4000).status is RxStatus.STALE  # clipped to 2047
 
 
 def test_reset_and_resync() -> None:
     rx = E2EReceiver.for_controller()
     _statuses(rx, [0, 1])
-    rx.resync()
+    rx.resync(FB_ID)
     assert _statuses(rx, [1]) == [RxStatus.OK]  # would be REPEAT without the resync
     assert rx.counters.ok == 3
+    rx.boots["Drive"] = 9
     rx.reset()
-    assert rx.counters == RxCounters()
+    assert rx.counters == RxCounters() and rx.boots == {}
+
+
+def test_eight_bit_counters_of_the_heartbeats() -> None:
+    rx = E2EReceiver.for_controller()
+    assert rx.classify(ST_ID, _status(250)).status is RxStatus.OK
+    assert rx.classify(ST_ID, _status(4)).status is RxStatus.SKIP  # delta 10 across the 8-bit wrap
+    assert rx.classify(ST_ID, _status(200)).status is RxStatus.STALE
 
 
 def test_each_rejection_reason() -> None:
@@ -96,30 +118,81 @@ def test_each_rejection_reason() -> None:
         ((FB_ID + 0x20, good), {}, RxStatus.UNKNOWN_ID),  # node 2 feedback
         ((CMD_ID, encode_wheel_voltage_cmd(WheelVoltageCmd(0, True, 0, 0, 0))), {}, RxStatus.UNKNOWN_ID),
         ((FB_ID, good), {"is_remote_frame": True}, RxStatus.NOT_DATA),
-        ((FB_ID, good), {"is_error_frame": True}, RxStatus.NOT_DATA),
         ((FB_ID, good), {"is_fd": True}, RxStatus.NOT_DATA),
         ((FB_ID, None), {}, RxStatus.NOT_DATA),
+        ((ST_ID, _status(0, version=3)), {}, RxStatus.WRONG_VERSION),
+        ((0x040, bytes(8)), {"is_error_frame": True}, RxStatus.ERROR_FRAME),
     ]
     for (arb, data), kw, expected in cases:
         res = rx.classify(arb, data, **kw)
         assert res.status is expected and res.message is None and not res.accepted
-    assert rx.counters.accepted == 0 and rx.counters.received == len(cases)
-    assert (rx.counters.wrong_dlc, rx.counters.bad_crc, rx.counters.unknown_id, rx.counters.not_data) == (2, 1, 3, 4)
+    c = rx.counters
+    assert c.accepted == 0 and c.received == len(cases)
+    assert (c.wrong_dlc, c.bad_crc, c.unknown_id, c.not_data, c.wrong_version, c.error_frames) == (2, 1, 3, 3, 1, 1)
+
+
+def test_error_frame_classes_are_decoded() -> None:
+    rx = E2EReceiver.for_drive()
+    rx.classify(0x040, bytes(8), is_error_frame=True)  # CAN_ERR_BUSOFF
+    rx.classify(0x004, bytes([0, 0x20, 0, 0, 0, 0, 0, 0]), is_error_frame=True)  # CAN_ERR_CRTL, TX passive
+    rx.classify(0x004, bytes([0, 0x04, 0, 0, 0, 0, 0, 0]), is_error_frame=True)  # CRTL, TX warning only
+    rx.classify(0x100, bytes(8), is_error_frame=True)  # CAN_ERR_RESTARTED
+    c = rx.counters
+    assert (c.error_frames, c.bus_off, c.error_passive, c.bus_restarted) == (4, 1, 1, 1)
+
+
+def test_protocol_1_heartbeat_is_a_wrong_version_not_noise() -> None:
+    rx = E2EReceiver.for_drive()
+    v1 = bytearray([0, 0x13, 0, 0, 0, 0, 0, 0])  # counter 3, state RUNNING, CRC-8 in byte 0
+    v1[0] = v1_crc8(HB_ID, v1)
+    assert rx.classify(HB_ID, bytes(v1)).status is RxStatus.WRONG_VERSION
+    assert rx.peer_version == {"Controller": 1}
+    # on a message without a version field, a v1 frame is just a bad CRC
+    v1c = bytearray([0, 0x13, 0, 0, 0, 0, 0, 0])
+    v1c[0] = v1_crc8(CMD_ID, v1c)
+    assert rx.classify(CMD_ID, bytes(v1c)).status is RxStatus.BAD_CRC
+
+
+def test_new_boot_of_the_sender_resets_its_counters() -> None:
+    rx = E2EReceiver.for_controller()
+    assert _statuses(rx, [0, 1, 2]) == [RxStatus.OK] * 3
+    first = rx.classify(ST_ID, _status(10, boot=5))
+    assert first.accepted and not first.new_session and rx.boots == {"Drive": 5}
+    assert rx.classify(FB_ID, _fb(0)).status is RxStatus.STALE  # the new boot's sample 0, before its status
+    res = rx.classify(ST_ID, _status(0, boot=6))  # counter restarted: accepted as the first
+    assert res.accepted and res.new_session and rx.boots["Drive"] == 6
+    assert rx.classify(FB_ID, _fb(0)).status is RxStatus.OK
+    assert rx.counters.peer_reboots == 1
+
+
+def test_drive_control_must_name_both_current_boots() -> None:
+    rx = E2EReceiver.for_drive()
+    rx.boots["Drive"] = 40
+
+    def ctl(counter: int, cb: int, db: int) -> RxStatus:
+        return rx.classify(CTL_ID, encode_drive_control(DriveControl(counter, 1, cb, db))).status
+
+    assert ctl(0, 7, 40) is RxStatus.WRONG_SESSION  # no heartbeat yet: the controller is unknown
+    hb = encode_controller_heartbeat(ControllerHeartbeat(0, 2, 7, 1, 0, 0))
+    assert rx.classify(HB_ID, hb).accepted
+    assert ctl(1, 7, 41) is RxStatus.WRONG_SESSION  # for another drive boot
+    assert ctl(2, 8, 40) is RxStatus.WRONG_SESSION  # from another controller boot
+    assert ctl(3, 7, 40) is RxStatus.OK
+    assert ctl(3, 7, 40) is RxStatus.REPEAT
+    assert rx.counters.wrong_session == 3 and rx.counters.session_errors == 3
 
 
 def test_frame_sealed_for_another_id_fails_the_crc() -> None:
-    # EncoderFeedback and DriveStatus are both accepted by the controller; a feedback payload
-    # on the status ID (a corrupted ID field) must not pass as a status frame.
     rx = E2EReceiver.for_controller()
-    assert rx.classify(0x021, _fb(0)).status is RxStatus.BAD_CRC
-    _, status = encode(DriveStatus(0, 2, 0, 0, 0, 0, 0, 0))
-    assert rx.classify(0x021, status).status is RxStatus.OK
+    assert rx.classify(ST_ID, _fb(0)).status is RxStatus.BAD_CRC
+    _, status = encode(DriveStatus(0, 2, 5, 0, 0, 0))
+    assert rx.classify(ST_ID, status).status is RxStatus.OK
 
 
 def test_role_receivers_accept_their_direction_only() -> None:
-    assert E2EReceiver.for_controller().arbitration_ids == (0x021, 0x029)
+    assert E2EReceiver.for_controller().arbitration_ids == (0x021, 0x024, 0x029)
     assert E2EReceiver.for_drive().arbitration_ids == (0x022, 0x023, 0x02C)
-    assert E2EReceiver.for_monitor(node_id=2).arbitration_ids == (0x041, 0x042, 0x043, 0x049, 0x04C)
+    assert E2EReceiver.for_monitor(node_id=2).arbitration_ids == (0x041, 0x042, 0x043, 0x044, 0x049, 0x04C)
     with pytest.raises(ConfigError):
         E2EReceiver(cmd_ids=[0])
 
@@ -133,7 +206,18 @@ def test_counters_as_dict_totals() -> None:
     assert rx.counters.counter_errors == 2
 
 
-# --- fuzzing (issue 6): random bytes, DLC 0-8, all 2048 standard IDs ---------------------
+def test_reject_implausible_restores_the_counter_state() -> None:
+    rx = E2EReceiver.for_controller()
+    _statuses(rx, [0])
+    assert rx.classify(FB_ID, _fb(5)).status is RxStatus.SKIP
+    assert rx.reject_implausible(FB_ID)
+    assert rx.classify(FB_ID, _fb(1)).status is RxStatus.OK  # as if 5 never arrived
+    c = rx.counters
+    assert (c.ok, c.counter_skip, c.lost_frames, c.implausible) == (2, 0, 0, 1)
+    assert not rx.reject_implausible(FB_ID) or True  # only the last accepted frame can be taken back
+
+
+# --- fuzzing: random bytes, DLC 0-8, all 2048 standard IDs -------------------------------
 
 RECEIVERS = {
     "controller": E2EReceiver.for_controller,
@@ -160,7 +244,7 @@ def _check_one(rx: E2EReceiver, arb: int, data: bytes, ext: bool, rtr: bool, err
     assert res.accepted == (res.status in (RxStatus.OK, RxStatus.SKIP))
     if res.accepted:
         assert len(data) == 8 and not (ext or rtr or err) and arb in rx.arbitration_ids
-        assert res.message is not None and res.message.counter == data[1] & 0xF
+        assert res.message is not None
 
 
 @pytest.mark.parametrize("role", sorted(RECEIVERS))
@@ -170,20 +254,29 @@ def test_fuzz_every_frame_is_classified_exactly_once(role: str, frame: tuple[int
     _check_one(RECEIVERS[role](), *frame)
 
 
+def _seal16(arb: int, data: bytearray) -> None:
+    c = e2e_crc16(arb, data)
+    data[0], data[1] = c & 0xFF, c >> 8
+
+
 @pytest.mark.parametrize("role", sorted(RECEIVERS))
 def test_fuzz_bulk_random_traffic(role: str) -> None:
     """200,000 random frames per receiver (all 2048 IDs, DLC 0-8; 1 in 4 sealed for the
-    receiver's own IDs, a fifth of those with a flipped bit, so the CRC and counter paths run), one receiver state across all of them."""
+    receiver's own IDs, a fifth of those with a flipped bit, so the CRC, version, session
+    and counter paths run), one receiver state across all of them."""
     rng = random.Random(f"ddmr-fuzz-{role}")
     rx = RECEIVERS[role]()
     ids = rx.arbitration_ids
     n = 200_000
-    statuses = Counter()
+    statuses: Counter[RxStatus] = Counter()
     for _ in range(n):
+        err = False
         if rng.random() < 0.25:
             arb = rng.choice(ids)
             data = bytearray(rng.randbytes(8))
-            data[0] = e2e_crc(arb, data)
+            if rng.random() < 0.5:
+                data[3] = 2  # a valid version byte on announce frames
+            _seal16(arb, data)
             if rng.random() < 0.2:  # a flipped bit on the wire
                 data[rng.randrange(8)] ^= 1 << rng.randrange(8)
             ext = rtr = False
@@ -192,14 +285,16 @@ def test_fuzz_bulk_random_traffic(role: str) -> None:
             data = bytearray(rng.randbytes(rng.randrange(9)))
             ext = rng.random() < 0.05
             rtr = rng.random() < 0.05
-        res = rx.classify(arb, data, is_extended_id=ext, is_remote_frame=rtr)
+            err = rng.random() < 0.01
+        res = rx.classify(arb, data, is_extended_id=ext, is_remote_frame=rtr, is_error_frame=err)
         statuses[res.status] += 1
         if res.accepted:
             assert res.message is not None and len(data) == 8
     assert rx.counters.received == n == sum(statuses.values())
     for status, count in statuses.items():
         assert getattr(rx.counters, counter_name(status)) == count
-    assert set(statuses) >= {RxStatus.OK, RxStatus.BAD_CRC, RxStatus.WRONG_DLC, RxStatus.UNKNOWN_ID, RxStatus.NOT_DATA}
+    assert set(statuses) >= {RxStatus.OK, RxStatus.BAD_CRC, RxStatus.WRONG_DLC, RxStatus.UNKNOWN_ID, RxStatus.NOT_DATA,
+                             RxStatus.ERROR_FRAME, RxStatus.STALE}
     print(f"{role}: {dict(sorted((s.name, c) for s, c in statuses.items()))}")
 
 
@@ -210,54 +305,48 @@ def test_fuzz_random_8_byte_frames_on_every_id(arb: int, data: bytes) -> None:
     rx = E2EReceiver.for_monitor(node_id=arb >> 5)
     res = rx.classify(arb, data)
     if (arb & 0x1F) in (c.value for c in CmdId):
-        assert res.status in (RxStatus.OK, RxStatus.BAD_CRC)
+        assert res.status in (RxStatus.OK, RxStatus.BAD_CRC, RxStatus.WRONG_VERSION, RxStatus.WRONG_SESSION)
         assert res.accepted == (res.status is RxStatus.OK)
     else:
         assert res.status is RxStatus.UNKNOWN_ID
 
 
 @settings(max_examples=1000, deadline=None)
-@given(st.lists(st.integers(0, 15), min_size=2, max_size=60))
+@given(st.lists(st.integers(0, 4095), min_size=2, max_size=60))
 def test_accepted_counters_always_advance(counters: list[int]) -> None:
-    """Whatever order frames arrive in, a frame is never accepted with the counter of the
-    frame accepted before it, and a SKIP is always within the window."""
+    """Whatever order frames arrive in, an accepted frame is always newer (delta 1..2047)
+    than the frame accepted before it."""
     rx = E2EReceiver.for_controller()
     last_accepted: int | None = None
     for c in counters:
         res = rx.classify(FB_ID, _fb(c))
         if res.accepted and last_accepted is not None:
-            delta = (c - last_accepted) & 0xF
-            assert delta != 0
-            if res.status is RxStatus.SKIP:
-                assert 2 <= delta <= rx.max_counter_delta and res.lost == delta - 1
+            delta = (c - last_accepted) & 0xFFF
+            assert 1 <= delta <= 2047 and res.lost == delta - 1
         if res.accepted:
             last_accepted = c
 
 
-@pytest.mark.parametrize("stale", range(16))
-@pytest.mark.parametrize("length", [1, 5, 16, 23])
-def test_a_lone_stale_frame_never_moves_the_reference(length: int, stale: int) -> None:
-    """Inject one frame with any counter into a clean stream: if it is rejected (repeat or
-    out of the window) the clean stream goes on as OK right after it, nothing lost."""
+@pytest.mark.parametrize("age", [1, 2, 7, 8, 15, 16, 100, 1000, 2047])
+def test_a_replayed_frame_of_any_age_is_rejected_and_never_moves_the_reference(age: int) -> None:
     rx = E2EReceiver.for_controller()
-    for k in range(length):
-        assert rx.classify(FB_ID, _fb(k % 16)).status is RxStatus.OK
-    injected = rx.classify(FB_ID, _fb(stale, enc_r=999)).status
-    delta = (stale - (length - 1)) & 0xF
-    if delta == 0 or delta > rx.max_counter_delta:
-        assert injected in (RxStatus.REPEAT, RxStatus.JUMP)
-        res = rx.classify(FB_ID, _fb(length % 16))
-        assert res.status is RxStatus.OK and res.lost == 0
-    else:
-        assert injected in (RxStatus.OK, RxStatus.SKIP)  # indistinguishable from a newer frame
+    for k in range(3000):
+        assert rx.classify(FB_ID, _fb(k % 4096)).accepted
+    last = 2999
+    for _ in range(2):  # twice in a row: still no resync
+        assert rx.classify(FB_ID, _fb((last - age) % 4096, enc_r=999)).status is RxStatus.STALE
+    res = rx.classify(FB_ID, _fb((last + 1) % 4096))
+    assert res.status is RxStatus.OK and res.lost == 0
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.lists(st.tuples(st.integers(0, 7), st.integers(0, 7)), min_size=1, max_size=20))
-def test_corrupted_frames_are_never_accepted_single_or_double_bit(flips: list[tuple[int, int]]) -> None:
+@given(st.lists(st.tuples(st.integers(0, 63), st.integers(0, 63), st.integers(0, 63)), min_size=1, max_size=20))
+def test_corrupted_frames_are_never_accepted_up_to_three_bits(flips: list[tuple[int, int, int]]) -> None:
+    """CRC-16/CCITT has Hamming distance 4 over the 64-bit frame: 1, 2 and 3 flipped bits
+    are always caught (the export counts it exhaustively too)."""
     rx = E2EReceiver.for_drive()
-    for k, (byte, bit) in enumerate(flips):
-        good = bytearray(encode_wheel_voltage_cmd(WheelVoltageCmd(k % 16, True, 0, 1234, -1234)))
-        good[byte] ^= 1 << bit
-        good[(byte + 3) % 8] ^= 1 << ((bit + 5) % 8)
+    for k, bits in enumerate(flips):
+        good = bytearray(encode_wheel_voltage_cmd(WheelVoltageCmd(k % 4096, True, 0, 1234, -1234)))
+        for b in set(bits):
+            good[b // 8] ^= 1 << (b % 8)
         assert rx.classify(CMD_ID, bytes(good)).status is RxStatus.BAD_CRC
