@@ -289,7 +289,7 @@ def bench_codec(cfg: BenchConfig) -> dict[str, Any]:
     cmd_m = db.get_message_by_name("WheelVoltageCmd")
     fb_m = db.get_message_by_name("EncoderFeedback")
     cmd = WheelVoltageCmd(7, True, 0, 12345, -23456)
-    fb = EncoderFeedback(3, 7, 0x123456, 0xABCDEF)
+    fb = EncoderFeedback(3, 7, 0x1234, 0xABCD)
     fb_frame = encode_encoder_feedback(fb)
     raw_cmd = cmd_m.decode(encode_wheel_voltage_cmd(cmd), decode_choices=False, scaling=False)
     calls, rep = cfg.codec_calls, cfg.repeats
@@ -303,7 +303,7 @@ def bench_codec(cfg: BenchConfig) -> dict[str, Any]:
         ),
         "calls_per_repeat": calls,
         "cantools_calls_per_repeat": ctcalls,
-        "note": "fast encode computes the CRC-8 seal; cantools encode packs the raw signals "
+        "note": "fast encode computes the CRC-16 (Profile 5) seal; cantools encode packs the raw signals "
         "only (CRC given), so the encode ratio understates the fast path's advantage",
     }
     out["cantools_over_fast_encode"] = out["cantools_encode_us"] / out["encode_us"]

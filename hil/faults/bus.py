@@ -375,7 +375,11 @@ class FaultyBus(can.BusABC):
             return
         if self.bus_off_until_s is not None and now >= self.bus_off_until_s:
             self.bus_off_until_s = None
-            self._dir[TX].counts.bus_off_end_s = now
+            c = self._dir[TX].counts
+            c.bus_off_end_s = now
+            # whatever reached the wire while this node was off it, it never heard
+            while self.inner.recv(timeout=0.0) is not None:
+                c.bus_off_dropped += 1
             self._error_frame(CAN_ERR_RESTARTED, now)
         for name in (TX, RX):
             d = self._dir[name]

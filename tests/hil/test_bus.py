@@ -61,7 +61,7 @@ class TestBackToBackVirtual:
 
     def test_feedback_round_trip_is_accepted(self) -> None:
         with self._open() as drive, self._open(can_filters=controller_filters()) as ctrl:
-            sent = EncoderFeedback(7, 3, 0xABCDEF, 0x000001)
+            sent = EncoderFeedback(7, 3, 0xABCD, 0x0001)
             drive.send(to_can_message(sent))
             got = ctrl.recv(timeout=TIMEOUT_S)
             assert got is not None
@@ -71,10 +71,10 @@ class TestBackToBackVirtual:
 
     def test_controller_filter_passes_only_its_drive_frames(self) -> None:
         with self._open() as other, self._open(can_filters=controller_filters(node_id=1)) as ctrl:
-            wanted = [to_can_message(EncoderFeedback(0, 0, 1, 2)), to_can_message(DriveStatus(0, 1, 0, 0, 0, 0, 0, 0))]
+            wanted = [to_can_message(EncoderFeedback(0, 0, 1, 2)), to_can_message(DriveStatus(0, 2, 5, 1, 0, 0))]
             unwanted = [
                 to_can_message(WheelVoltageCmd(0, True, 0, 1, 1)),  # the other direction
-                to_can_message(ControllerHeartbeat(0, 1, 0, 0, 0, 0)),
+                to_can_message(ControllerHeartbeat(0, 2, 7, 1, 0, 0)),
                 to_can_message(EncoderFeedback(0, 0, 1, 2), node_id=2),  # another drive
                 can.Message(arbitration_id=0x029, data=bytes(8), is_extended_id=True),  # babbling 29-bit
                 can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False),
@@ -89,9 +89,9 @@ class TestBackToBackVirtual:
             for m in [
                 to_can_message(WheelVoltageCmd(0, True, 0, 1, 1), node_id=3),
                 to_can_message(WheelVoltageCmd(0, True, 0, 1, 1), node_id=1),
-                to_can_message(DriveControl(0, 1), node_id=3),
+                to_can_message(DriveControl(0, 1, 7, 5), node_id=3),
                 to_can_message(EncoderFeedback(0, 0, 1, 2), node_id=3),
-                to_can_message(ControllerHeartbeat(0, 1, 0, 0, 0, 0), node_id=3),
+                to_can_message(ControllerHeartbeat(0, 2, 7, 1, 0, 0), node_id=3),
             ]:
                 other.send(m)
             got = [m.arbitration_id for m in self._drain(drive, timeout_s=0.2)]
@@ -109,13 +109,13 @@ class TestBackToBackVirtual:
             drive_rx, ctrl_rx = E2EReceiver.for_drive(), E2EReceiver.for_controller()
             enc = 0
             for k in range(200):
-                ctrl.send(to_can_message(WheelVoltageCmd(k % 16, True, 0, 100 * k, -100 * k)))
+                ctrl.send(to_can_message(WheelVoltageCmd(k % 4096, True, 0, 100 * k, -100 * k)))
                 cmd_frame = drive.recv(timeout=TIMEOUT_S)
                 assert cmd_frame is not None
                 cmd = classify_message(drive_rx, cmd_frame).message
                 assert isinstance(cmd, WheelVoltageCmd) and cmd.u_r_mv == 100 * k
-                enc = (enc + 40_000) % (1 << 24)  # wraps several times
-                drive.send(to_can_message(EncoderFeedback(k % 16, cmd.counter, enc, (1 << 24) - 1 - enc)))
+                enc = (enc + 20_000) % (1 << 16)  # wraps many times
+                drive.send(to_can_message(EncoderFeedback(k % 4096, cmd.counter & 0xF, enc, (1 << 16) - 1 - enc)))
                 fb_frame = ctrl.recv(timeout=TIMEOUT_S)
                 assert fb_frame is not None
                 fb = classify_message(ctrl_rx, fb_frame).message
@@ -125,7 +125,7 @@ class TestBackToBackVirtual:
 
     def test_sender_does_not_receive_its_own_frames(self) -> None:
         with self._open() as a, self._open() as b:
-            a.send(to_can_message(DriveControl(0, 1)))
+            a.send(to_can_message(DriveControl(0, 1, 7, 5)))
             assert b.recv(timeout=TIMEOUT_S) is not None
             assert a.recv(timeout=0.05) is None
 
@@ -195,8 +195,8 @@ def test_classify_message_flags_remote_and_error_frames() -> None:
     rtr = can.Message(arbitration_id=0x029, is_remote_frame=True, dlc=8, is_extended_id=False)
     err = can.Message(arbitration_id=0x029, is_error_frame=True, is_extended_id=False)
     assert classify_message(rx, rtr).status is RxStatus.NOT_DATA
-    assert classify_message(rx, err).status is RxStatus.NOT_DATA
-    assert rx.counters.not_data == 2
+    assert classify_message(rx, err).status is RxStatus.ERROR_FRAME
+    assert rx.counters.not_data == 1 and rx.counters.error_frames == 1
 
 
 # --- the conftest fixture itself ---------------------------------------------------------

@@ -12,7 +12,7 @@ import pytest
 
 from hil.faults.bus import DirectionFaults, FaultyBus, corrupt_data
 from hil.faults.tracking import TrackingReceiver
-from hil.protocol.codec import EncoderFeedback, encode_encoder_feedback
+from hil.protocol.codec import EncoderFeedback, decode_encoder_feedback, encode_encoder_feedback
 from hil.protocol.e2e import E2EReceiver
 from sim.errors import ConfigError
 
@@ -20,7 +20,7 @@ FB_ID = 0x029
 
 
 def _fb(k: int) -> can.Message:
-    data = encode_encoder_feedback(EncoderFeedback(k % 16, 0, 1000 + k, 2000 + k))
+    data = encode_encoder_feedback(EncoderFeedback(k % 4096, 0, 1000 + k, 2000 + k))
     return can.Message(arbitration_id=FB_ID, data=data, is_extended_id=False)
 
 
@@ -62,7 +62,7 @@ def _dropped_indices(seed: int, channel: str) -> list[int]:
     try:
         with FaultyBus(a, tx=DirectionFaults(drop_p=0.3), seed=seed, owns_inner=False) as fa:
             _send_all(fa, 200)
-            got = {m.data[2] | m.data[3] << 8 for m in _drain(b)}
+            got = {decode_encoder_feedback(m.data).enc_r for m in _drain(b)}
             assert fa.tx_counts.dropped == 200 - len(got)
         return [k for k in range(200) if 1000 + k not in got]
     finally:
@@ -81,7 +81,7 @@ def test_burst_drops_a_run_of_frames(pair: tuple[can.BusABC, can.BusABC]) -> Non
     a, b = pair
     with FaultyBus(a, tx=DirectionFaults(burst_at_frame=5, burst_frames=7), owns_inner=False) as fa:
         _send_all(fa, 20)
-        got = [m.data[2] | m.data[3] << 8 for m in _drain(b)]
+        got = [decode_encoder_feedback(m.data).enc_r for m in _drain(b)]
     assert got == [1000 + k for k in range(20) if not 5 <= k < 12]
     assert fa.tx_counts.burst_dropped == 7
 
@@ -121,7 +121,7 @@ def test_corrupted_copy_then_good_frame_and_receiver_rejects_it(pair: tuple[can.
         _send_all(fa, 50)
         got = _drain(b)
     assert len(got) == 100 and fa.tx_counts.corrupted == 50
-    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09, 0x01], max_counter_delta=7, suspects=fa.suspects)
+    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09, 0x01], suspects=fa.suspects)
     for m in got:
         rx.classify(m.arbitration_id, m.data)
     assert rx.counters.bad_crc == 50 and rx.counters.ok == 50 and rx.applied_bad == 0
@@ -131,7 +131,7 @@ def test_corrupted_copy_then_good_frame_and_receiver_rejects_it(pair: tuple[can.
 def test_tracking_counts_a_suspect_that_was_accepted() -> None:
     """The accounting can fail: a 'suspect' that passes every check is counted."""
     good = _fb(0)
-    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09], max_counter_delta=7, suspects={(FB_ID, bytes(good.data))})
+    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09], suspects={(FB_ID, bytes(good.data))})
     assert rx.classify(FB_ID, good.data).accepted
     assert rx.applied_bad == 1
 
@@ -152,14 +152,14 @@ def test_reorder_delivers_stale_frame_after_the_next(pair: tuple[can.BusABC, can
     a, b = pair
     with FaultyBus(a, tx=DirectionFaults(reorder_p=1.0), owns_inner=False) as fa:
         _send_all(fa, 4)
-        got = [m.data[1] & 0xF for m in _drain(b)]
+        got = [decode_encoder_feedback(m.data).sample_count for m in _drain(b)]
     assert got == [1, 0, 3, 2]  # each held frame follows the next one
     assert fa.tx_counts.reordered == 2 and len(fa.suspects) == 2
-    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09], max_counter_delta=7, suspects=fa.suspects)
+    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09], suspects=fa.suspects)
     for k in got:
         rx.classify(FB_ID, _fb(k).data)
-    # 1 OK, 0 stale (delta 15: jump), 3 skip (2 lost as far as it knows), 2 stale (jump)
-    assert rx.counters.counter_jump == 2 and rx.counters.counter_skip == 1 and rx.applied_bad == 0
+    # 1 OK, 0 stale (delta 4095: older), 3 skip (2 lost as far as it knows), 2 stale (older)
+    assert rx.counters.counter_stale == 2 and rx.counters.counter_skip == 1 and rx.applied_bad == 0
 
 
 def test_delay_holds_frames_back_in_order(pair: tuple[can.BusABC, can.BusABC]) -> None:
@@ -168,7 +168,7 @@ def test_delay_holds_frames_back_in_order(pair: tuple[can.BusABC, can.BusABC]) -
         _send_all(fa, 5)
         assert b.recv(timeout=0.0) is None  # nothing yet
         fa.recv(timeout=0.06)  # the wrapper releases delayed frames from inside its own calls
-        got = [m.data[1] & 0xF for m in _drain(b)]
+        got = [decode_encoder_feedback(m.data).sample_count for m in _drain(b)]
     assert got == [0, 1, 2, 3, 4] and fa.tx_counts.delayed == 5
 
 
@@ -236,3 +236,41 @@ def test_bad_recipes_name_the_field(field: str, value: object, pair: tuple[can.B
     assert ei.value.field == f"faults.tx.{field}"
     with pytest.raises(ConfigError):
         FaultyBus(pair[0], rx=DirectionFaults(send_fail_p=0.1), owns_inner=False)
+
+
+def test_replay_resends_older_frames_of_the_same_id_within_the_age(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    a, b = pair
+    with FaultyBus(a, tx=DirectionFaults(replay_p=0.5, replay_age_max=10), seed=3, owns_inner=False) as fa:
+        _send_all(fa, 100)
+        got = [decode_encoder_feedback(m.data).sample_count for m in _drain(b)]
+    c = fa.tx_counts
+    assert len(got) == 100 + c.replayed and c.replayed > 20 and 1 <= c.replay_age_max_seen <= 10
+    newest = -1
+    for k in got:
+        if k > newest:
+            newest = k
+        else:  # a replay: an older frame, at most 10 behind the newest sent
+            assert 1 <= newest - k <= 10
+    rx = E2EReceiver.for_controller()
+    for k in got:
+        rx.classify(FB_ID, _fb(k).data)
+    assert rx.counters.ok == 100 and rx.counters.counter_stale == c.replayed  # every replay rejected
+
+
+def test_bus_off_fails_sends_delivers_error_frames_and_recovers(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    a, b = pair
+    with FaultyBus(a, tx=DirectionFaults(bus_off_at_frame=3, bus_off_s=0.05), owns_inner=False) as fa:
+        _send_all(fa, 3)
+        with pytest.raises(can.CanOperationError) as exc:
+            fa.send(_fb(3))
+        assert exc.value.error_code == errno.ENETDOWN
+        b.send(_fb(50))  # nothing reaches a node that is off the bus
+        err = fa.recv(timeout=0.01)
+        assert err is not None and err.is_error_frame and err.arbitration_id == 0x040  # CAN_ERR_BUSOFF
+        time.sleep(0.06)
+        back = fa.recv(timeout=0.01)
+        assert back is not None and back.is_error_frame and back.arbitration_id == 0x100  # CAN_ERR_RESTARTED
+        fa.send(_fb(4))
+        got = _drain(b)
+    c = fa.tx_counts
+    assert len(got) == 4 and c.bus_off_send_errors == 1 and c.bus_off_dropped == 1 and c.error_frames == 2

@@ -64,7 +64,8 @@ class TestRunnerVirtual:
         )
         decoded = res.stdout.splitlines()
         assert len(decoded) == len(lines)
-        names = {"WheelVoltageCmd", "EncoderFeedback", "DriveStatus", "DriveControl", "ControllerHeartbeat"}
+        names = {"WheelVoltageCmd", "EncoderFeedback", "DriveStatus", "DriveDiagnostics", "DriveControl",
+                 "ControllerHeartbeat"}
         for line in decoded:
             assert " :: " in line, line
             assert line.split(" :: ", 1)[1].split("(", 1)[0] in names, line
