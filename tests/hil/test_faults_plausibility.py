@@ -1,8 +1,9 @@
-"""Plausibility checks above E2E (issue 6, random corruption): a frame that passes CRC-8
-but is physically impossible is rejected, counted `implausible`, and leaves the counter
-state as if it had never arrived; and the controller's outage length beyond the 4-bit
-counter. The nodes' handlers are driven directly with chosen arrival times (no threads,
-no sleeps): what is asserted is the decision, not the timing."""
+"""Plausibility checks above E2E: a frame that passes the CRC but is physically impossible
+is rejected, counted `implausible`, and leaves the counter state as if it had never
+arrived; and the controller's outage sizing by the drive's sample count (exact below 2048
+periods, by the watched time beyond), and its re-base after a drive reboot. The nodes'
+handlers are driven directly with chosen arrival times (no threads, no sleeps): what is
+asserted is the decision, not the timing."""
 
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ from hil.protocol.codec import (
     VoltageMode,
     WheelVoltageCmd,
     encode_drive_control,
+    encode_drive_status,
     encode_encoder_feedback,
     encode_wheel_voltage_cmd,
     frame_id,
@@ -43,14 +45,19 @@ from sim.scenario import Scenario, load_scenario
 ID_FB = frame_id(1, CmdId.ENCODER_FEEDBACK)
 ID_CMD = frame_id(1, CmdId.WHEEL_VOLTAGE_CMD)
 ID_CONTROL = frame_id(1, CmdId.DRIVE_CONTROL)
+ID_STATUS = frame_id(1, CmdId.DRIVE_STATUS)
 
 
 def _fb(counter: int, enc_r: int, enc_l: int) -> bytes:
-    return encode_encoder_feedback(EncoderFeedback(counter, 0, enc_r % (1 << 24), enc_l % (1 << 24)))
+    return encode_encoder_feedback(EncoderFeedback(counter % 4096, 0, enc_r % (1 << 16), enc_l % (1 << 16)))
 
 
 def _cmd(counter: int, u_r_mv: int, u_l_mv: int) -> bytes:
     return encode_wheel_voltage_cmd(WheelVoltageCmd(counter, True, int(VoltageMode.VOLTAGE), u_r_mv, u_l_mv))
+
+
+def _status(counter: int, boot: int, state: DriveState = DriveState.RUNNING) -> bytes:
+    return encode_drive_status(DriveStatus(counter, 2, boot, int(state), 0, 0))
 
 
 # --- E2E receiver: taking an accepted frame back ---------------------------------------------
@@ -60,11 +67,11 @@ def test_reject_implausible_restores_the_counter_state() -> None:
     rx = E2EReceiver.for_controller()
     assert rx.classify(ID_FB, _fb(3, 0, 0)).status is RxStatus.OK
     # a corrupted copy with counter 5 (SKIP) is taken back: the genuine 4 is then OK, not stale
-    assert rx.classify(ID_FB, _fb(5, 9_000_000, 1)).status is RxStatus.SKIP
+    assert rx.classify(ID_FB, _fb(5, 30_000, 1)).status is RxStatus.SKIP
     assert rx.reject_implausible(ID_FB)
     assert rx.classify(ID_FB, _fb(4, 10, 10)).status is RxStatus.OK
     # and a copy with the genuine counter (delta 1) taken back: the genuine one is not a repeat
-    assert rx.classify(ID_FB, _fb(5, 7_000_000, 1)).status is RxStatus.OK
+    assert rx.classify(ID_FB, _fb(5, 20_000, 1)).status is RxStatus.OK
     assert rx.reject_implausible(ID_FB)
     assert rx.classify(ID_FB, _fb(5, 20, 20)).status is RxStatus.OK
     d = rx.counters.as_dict()
@@ -82,9 +89,9 @@ def test_only_the_frame_classified_last_can_be_taken_back() -> None:
 
 
 def test_tracking_receiver_moves_a_caught_suspect_out_of_applied_bad() -> None:
-    bad = _fb(1, 5_000_000, 3)
+    bad = _fb(1, 25_000, 3)
     suspects = {(ID_FB, bad)}
-    tr = TrackingReceiver(node_id=1, cmd_ids=[CmdId.ENCODER_FEEDBACK], max_counter_delta=7, suspects=suspects)
+    tr = TrackingReceiver(node_id=1, cmd_ids=[CmdId.ENCODER_FEEDBACK], suspects=suspects)
     tr.classify(ID_FB, _fb(0, 0, 0))
     tr.classify(ID_FB, bad)
     assert tr.applied_bad == 1
@@ -131,9 +138,8 @@ def wire() -> Iterator[tuple[Scenario, can.BusABC, can.BusABC]]:
         peer.shutdown()
 
 
-def _controller(sc: Scenario, bus: can.BusABC, mode: str, *, watch: bool = True) -> ControllerNode:
-    node = ControllerNode(sc, bus, make_node_controller("fixed", sc), ControllerNodeConfig(
-        mode=mode, n_steps=500, size_outages_by_watch=watch))
+def _controller(sc: Scenario, bus: can.BusABC, mode: str) -> ControllerNode:
+    node = ControllerNode(sc, bus, make_node_controller("fixed", sc), ControllerNodeConfig(mode=mode, n_steps=500))
     node.state = node.state.RUNNING
     return node
 
@@ -159,18 +165,20 @@ def test_controller_rejects_a_count_jump_and_takes_the_next_good_frame(wire: tup
     # over a gap of 2 periods (one feedback lost) twice the change is plausible
     assert _deliver(node, _fb(3, 1333 + 660, 667 - 660), 0.003)
     assert node._k_ref == 3 and node.stats.steps == 3
-    # wrap-safe: 2^24 - 1 -> 2 is +3 counts
+    # wrap-safe: 2^16 - 1 -> 2 on the wire is +3 counts, unwrapped for the controller
     node2 = _controller(sc, bus, "lockstep")
-    assert _deliver(node2, _fb(0, (1 << 24) - 1, 5), 0.0)
+    assert _deliver(node2, _fb(0, (1 << 16) - 1, 5), 0.0)
     assert _deliver(node2, _fb(1, 2, 5), 0.001)
     assert node2.stats.implausible_feedback == 0
+    assert node2._last_fb is not None and node2._last_fb.enc_r == (1 << 16) + 2
 
 
 def test_drive_rejects_a_command_beyond_the_supply_margin(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
     sc, bus, peer = wire
     node = PlantNode(sc, bus, PlantNodeConfig(mode="lockstep", controller_lost_timeout_s=None))
     node.boot(0.0)
-    enable = encode_drive_control(DriveControlMsg(0, int(DriveRequest.ENABLE)))
+    node.rx.boots["Controller"] = 7  # as learnt from its heartbeat
+    enable = encode_drive_control(DriveControlMsg(0, int(DriveRequest.ENABLE), 7, node.boot_id))
     node.handle(can.Message(arbitration_id=ID_CONTROL, data=enable, is_extended_id=False), 0.0)
     assert node.state == DriveState.RUNNING
     assert node.max_cmd_mv == 25200
@@ -196,36 +204,39 @@ def _realtime_outage(node: ControllerNode, outage_periods: int, *, look_every_s:
     while t < outage_periods * 0.001:
         node._on_timeout(t)
         t += look_every_s
-    counts = 10 * outage_periods  # 10 counts per period: ~1 rad/s, plausible over any gap
-    assert _deliver(node, _fb(outage_periods % 16, counts, counts), outage_periods * 0.001 + 0.0001)
+    counts = 3 * outage_periods  # 3 counts per period: plausible over any gap, wrap-safe below 10,900
+    assert _deliver(node, _fb(outage_periods, counts, counts), outage_periods * 0.001 + 0.0001)
     return node._k_ref
 
 
-def test_an_outage_longer_than_the_counter_is_sized_by_the_watched_time(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])
+def test_an_outage_is_sized_exactly_by_the_sample_count(wire: tuple[Scenario, can.BusABC, can.BusABC], mode: str) -> None:
     sc, bus, _ = wire
-    for n in (5, 16, 17, 40, 100, 101):
-        node = _controller(sc, bus, "realtime")
+    for n in (5, 16, 17, 100, 500, 1800):
+        node = _controller(sc, bus, mode)
         assert _realtime_outage(node, n) == n, n
-        assert node.stats.long_gaps == (1 if n > 16 else 0)
-    # lockstep has no drive clock, and the default is the counter alone (100 -> 4)
-    node = _controller(sc, bus, "lockstep")
-    assert _realtime_outage(node, 100) == 100 % 16
-    node = _controller(sc, bus, "realtime", watch=False)
-    assert _realtime_outage(node, 100) == 100 % 16
+        assert node.stats.long_gaps == 0 and node.stats.max_gap_periods == n
+
+
+def test_an_outage_beyond_the_sample_count_is_sized_by_the_watched_time(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
+    sc, bus, _ = wire
+    for n in (2500, 3000, 5000):
+        node = _controller(sc, bus, "realtime")
+        assert node.ambiguous_outage_s == pytest.approx(0.9 * 2048 * 0.001)
+        assert _realtime_outage(node, n) == n, n
+        assert node.stats.long_gaps == 1 and node.stats.last_long_gap_periods == n
 
 
 def test_after_a_long_outage_the_bound_follows_the_wall_clock(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
-    """Default sizing (counter only, 100 -> 4 periods): the plausibility bound must still
-    allow 100 periods of motion, or the genuine frame after the outage is a false alarm."""
     sc, bus, _ = wire
-    node = _controller(sc, bus, "realtime", watch=False)
+    node = _controller(sc, bus, "realtime")
     assert _deliver(node, _fb(0, 0, 0), 0.0)
     for i in range(1, 34):
         node._on_timeout(0.003 * i)
-    assert _deliver(node, _fb(100 % 16, 200 * 100, 200 * 100), 0.1)  # 200 counts/period > 4 x 333.8 total
+    assert _deliver(node, _fb(100, 200 * 100, 200 * 100), 0.1)  # 200 counts/period over 100 periods
     assert node.stats.implausible_feedback == 0
     # but not 400 counts per period of the 101 that can have elapsed
-    assert not _deliver(node, _fb(101 % 16, 200 * 100 + 400 * 103, 0), 0.101)
+    assert not _deliver(node, _fb(101, 200 * 100 + 400 * 103, 0), 0.101)
 
 
 def test_a_stall_of_the_node_itself_is_not_counted_as_drive_time(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
@@ -237,13 +248,24 @@ def test_a_stall_of_the_node_itself_is_not_counted_as_drive_time(wire: tuple[Sce
     assert node._k_ref == 1 and node.stats.long_gaps == 0
 
 
-def test_after_a_drive_restart_the_counter_alone_decides(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
+def test_after_a_drive_reboot_the_counts_are_rebased_without_a_false_trip(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
     sc, bus, _ = wire
     node = _controller(sc, bus, "realtime")
     node.drive_state = DriveState.RUNNING
-    assert _deliver(node, _fb(0, 0, 0), 0.0)
+    assert node.rx.classify(ID_STATUS, _status(0, boot=5)).accepted
+    assert _deliver(node, _fb(0, 30_000, 20_000), 0.0)
+    assert _deliver(node, _fb(1, 30_010, 20_010), 0.001)
     for i in range(1, 34):
-        node._on_timeout(0.003 * i)
-    node._on_status(DriveStatus(0, int(DriveState.READY), 0, 0, 0, 0, 0, 0))
-    assert _deliver(node, _fb(0, 0, 0), 0.1)  # a fresh board's first sample
-    assert node._k_ref == 16 and node.stats.long_gaps == 0
+        node._on_timeout(0.001 + 0.003 * i)
+    res = node.rx.classify(ID_STATUS, _status(0, boot=6, state=DriveState.READY))
+    assert res.accepted and res.new_session
+    node._on_drive_reboot()
+    node._on_status(res.message)  # type: ignore[arg-type]
+    # a fresh board's first sample: sample count 0, counts from 0 -- a 30,000-count "jump"
+    assert _deliver(node, _fb(0, 0, 0), 0.101)
+    s = node.stats
+    assert (s.drive_reboots, s.implausible_feedback) == (1, 0)
+    assert node._k_ref == 1 + 100  # the reference advanced by the wall time since the last feedback
+    assert node._last_fb is not None and (node._last_fb.enc_r, node._last_fb.enc_l) == (30_010, 20_010)
+    assert _deliver(node, _fb(1, 12, 13), 0.102)  # and the next frame continues from there
+    assert (node._last_fb.enc_r, node._last_fb.enc_l) == (30_022, 20_023)
