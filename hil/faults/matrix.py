@@ -793,7 +793,9 @@ def case_controller_reboot(ctx: _Ctx) -> FaultResult:
             "faulted_before_new_commands": bool(faults) and (not enables or faults[0][0] < enables[0]),
             "cleared_then_enabled": DriveRequest.CLEAR_FAULT in ctl and DriveRequest.ENABLE in ctl
             and ctl.index(DriveRequest.CLEAR_FAULT) < ctl.index(DriveRequest.ENABLE),
-            "runs_only_after_enable": _reenabled_explicitly(s, t_up),
+            # from the fault on (the drive may still report RUNNING between the restart and
+            # the new controller's first heartbeat)
+            "runs_only_after_enable": bool(faults) and _reenabled_explicitly(s, faults[0][0]),
             "zero_volts_outside_running": zero_ok,
             "old_commands_applied_before_kill": applied_before > 0,
             "new_controller_completed": s.ctrl.stats.end_reason == "completed",

@@ -1,9 +1,11 @@
 """The fault matrix on the real nodes over a real virtual bus.
 
 Lockstep cases are deterministic: their bounds are asserted in full (including the
-step-for-step match with the in-process reference). Realtime cases are asserted on
-what does not depend on the host's scheduling (who did what, in which order, counts);
-their wall-clock figures are printed, not asserted (tests/ rule: no timing assertions).
+step-for-step match with the in-process reference). Realtime cases are asserted on who
+did what, in which order, counts, and on the reaction times each case bounds: the drive
+watchdog's trip time on the drive's own tick clock (cmd_age in its FAULT status: 50 ms +
+at most 2 ms), and the controller's safe stop within its bound (feedback timeout + safe
+stop delay + 5 ms of scheduling allowance on this shared host).
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ def _ctx() -> _Ctx:
                 nominal_rms_m=1e-4, inprocess_rms_m=1e-4)
 
 
-@pytest.mark.parametrize("name", ["duplicate_20pct", "bitflip_1_2bit", "babble_foreign_ids", "babble_no_filters"])
+@pytest.mark.parametrize("name", ["duplicate_20pct", "bitflip_1_2bit", "babble_foreign_ids", "babble_no_filters",
+                                  "replay_old_frames", "random_corruption"])
 def test_lockstep_cases_hold_their_bounds(name: str) -> None:
     r = CASES[name](_ctx())
     print(name, r.as_dict())
@@ -44,46 +47,67 @@ def test_bitflips_every_copy_caught_none_applied() -> None:
 def test_random_corruption_is_reported_not_hidden() -> None:
     r = CASES["random_corruption"](_ctx())
     f = r.figures
-    assert f["crc_missed"] == r.injected - f["rx_bad_crc"]
+    assert r.injected >= 2000 and f["corrupted_received"] >= r.injected - 4
+    assert f["rx_bad_crc"] + f["crc_missed"] == f["corrupted_received"]  # every arrived copy: caught by CRC or after
     assert f["caught_after_crc"] + r.applied_bad == f["crc_missed"]
     assert f["rx_implausible"] == f["implausible_feedback"] + f["implausible_cmds"] == f["implausible_bad"]
-    assert sum(f["applied_bad_by_message"].values()) == r.applied_bad
-    for k in ("crc_miss_rate_as_designed", "no_corrupted_feedback_applied", "no_genuine_frame_rejected",
-              "tracking_within_bound", "completed"):
-        assert r.checks[k], k
-    # anything applied shows as a departure from the reference run
-    assert (r.applied_bad == 0) or f["matches_inprocess"] is False
+    assert sum(f["applied_bad_by_message"].values()) == r.applied_bad == 0
+    assert f["crc_residual_probability"] == 2.0**-16
+    assert r.checks["none_applied_bad"] and r.checks["matches_inprocess"] and f["first_mismatch_step"] is None
+
+
+def test_replay_rejects_frames_up_to_1000_periods_old() -> None:
+    r = CASES["replay_old_frames"](_ctx())
+    print(r.as_dict())
+    assert r.injected > 500 and r.applied_bad == 0 and r.figures["oldest_replay_frames"] >= 900
+    assert r.figures["rx_counter_stale"] + r.figures["rx_counter_repeat"] == r.detected
 
 
 def test_command_stop_trips_the_watchdog_and_needs_an_explicit_enable() -> None:
     r = CASES["commands_stop_300ms"](_ctx())
     print(r.as_dict())
-    for k in ("watchdog_fault", "zero_volts_while_no_command", "reenabled_explicitly", "completed"):
+    # heartbeats keep coming, commands do not: the watchdog trips, on time by the drive's clock
+    for k in ("watchdog_fault", "zeroed_within_watchdog", "zero_volts_while_no_command", "reenabled_explicitly",
+              "completed"):
         assert r.checks[k], k
-    assert r.figures["cmd_age_at_fault_ms"] >= 50  # never before its timeout
+    assert 50 <= r.figures["cmd_age_at_fault_ms"] <= 52
 
 
-def test_feedback_outage_holds_then_stops_safely() -> None:
-    r = CASES["feedback_outage_100ms"](_ctx())
+@pytest.mark.parametrize("ms", [20, 100, 500])
+def test_feedback_outage_holds_stops_safely_and_realigns_the_reference(ms: int) -> None:
+    r = CASES[f"feedback_outage_{ms}ms"](_ctx())
     print(r.as_dict())
-    assert r.checks["held_then_safe_stop"] and r.checks["completed"]
-    assert r.checks["drive_watchdog_not_tripped_in_outage"]
+    assert r.checks["completed"] and r.checks["drive_watchdog_not_tripped_in_outage"]
+    assert r.checks["reference_realigned"] and r.figures["reference_lag_periods"] == 0
+    if ms > 25:
+        assert r.checks["held_then_safe_stop"] and r.checks["safe_stop_in_time"]
+    else:
+        assert r.checks["held"]
     assert r.injected > 0 and r.detected > 0
 
 
 def test_plant_restart_is_detected_and_resumes_only_after_enable() -> None:
     r = CASES["plant_restart"](_ctx())
     print(r.as_dict())
-    for k in ("restart_detected", "runs_only_after_enable", "new_drive_applied_commands", "completed"):
+    for k in ("safe_stop_in_time", "restart_detected", "runs_only_after_enable", "new_drive_applied_commands",
+              "completed"):
         assert r.checks[k], k
 
 
 def test_controller_restart_clears_the_fault_then_enables() -> None:
     r = CASES["controller_restart"](_ctx())
     print(r.as_dict())
-    for k in ("watchdog_fault", "zero_volts_while_no_command", "cleared_then_enabled", "runs_only_after_enable",
-              "new_controller_completed"):
+    for k in ("watchdog_fault", "zeroed_within_watchdog", "zero_volts_while_no_command", "cleared_then_enabled",
+              "runs_only_after_enable", "new_controller_completed"):
         assert r.checks[k], k
+
+
+@pytest.mark.parametrize("name", ["drive_reboot", "controller_reboot", "bus_off"])
+def test_reboot_and_bus_off_cases_hold_every_check(name: str) -> None:
+    r = CASES[name](_ctx())
+    print(r.as_dict())
+    assert r.checks and all(r.checks.values()), r.checks
+    assert r.applied_bad == 0
 
 
 def test_send_failures_are_all_counted() -> None:
