@@ -72,3 +72,32 @@ def test_fal_is_odd(delta: float, e: int) -> None:
 def test_fal_int32_min_is_not_negated() -> None:
     d, mant, rsh = _consts(0.01)
     assert q29_fal_q24(INT32_MIN, d, mant, rsh) == -q29_fal_q24(INT32_MAX, d, mant, rsh)
+
+
+# --- the shipped constants, from quantize_config, against an independent computation -------
+
+
+@pytest.mark.parametrize(("which", "delta_paper"), [("eso", 0.01), ("smc", 0.05)])
+def test_config_fal_constants_match_an_independent_computation(which: str, delta_paper: float) -> None:
+    """The delta threshold and delta^(sigma - 1) that `quantize_config` ships (not rebuilt
+    here the way config.py builds them): the threshold is the paper's delta (Table 1:
+    0.01 for the ESO, 0.05 for the SMC) rounded to Q7.24; the scale is that threshold to the
+    power -0.75 times 2^(29 - 24), computed in 50-digit decimal arithmetic. A scale off by
+    any factor (e.g. 0.8) fails both this and the fal it feeds."""
+    from decimal import Decimal, getcontext
+
+    from firmware_model.config import PAPER_PARAMS, quantize_config
+
+    cfg = quantize_config(PAPER_PARAMS)
+    d_q24 = getattr(cfg, f"{which}_delta_q24")
+    sc = getattr(cfg, f"{which}_dinv")
+    assert d_q24 == int(Decimal(delta_paper) * 2**24 + Decimal("0.5"))
+    getcontext().prec = 50
+    exact = (Decimal(d_q24) / Decimal(2**24)) ** Decimal("-0.75") * 32
+    shipped = Decimal(sc.mant) * Decimal(2) ** (sc.lsh - sc.rsh)
+    assert abs(shipped / exact - 1) <= Decimal(2) ** -30, (shipped, exact)
+    # and the fal built from them at the threshold equals delta^0.25 (both branches meet)
+    for e in (d_q24, -d_q24, d_q24 // 3):
+        got = q29_fal_q24(e, d_q24, sc.mant, sc.rsh)
+        want = float(Decimal(e) / Decimal(2**24) * exact / 32 * Decimal(2**29))
+        assert abs(got - want) <= MAX_ERR_LSB + 1e-9, (e, got, want)
