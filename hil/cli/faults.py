@@ -13,8 +13,29 @@ from sim.jsonutil import jsonable
 from sim.progress import StderrProgress
 
 
+def _crc_trials(args: argparse.Namespace) -> int:
+    from hil.faults.crcbench import corruption_trials
+
+    n = args.crc_trials
+    if not 1 <= n <= 100_000_000:
+        raise ConfigError("--crc-trials", n, "an integer in [1, 100000000]")
+    r = corruption_trials(n, seed=args.seed)
+    if args.json:
+        print(json.dumps(jsonable(r.as_dict()), sort_keys=True))
+        return 0
+    print(f"{r.frames} random multi-bit corruptions (seed {r.seed}), spread over the six messages:")
+    print(f"  passed the CRC-16 alone: {r.passed_crc} (expected {r.passed_crc_expected:.2f} = frames x 2^-16)")
+    print(f"  ... and the counter window: {r.accepted_by_e2e}")
+    print(f"  ... and the plausibility checks (would be applied): {r.applied_after_plausibility}")
+    print(f"  per message past the CRC: {r.per_message_passed_crc}")
+    return 0
+
+
 def _cmd(args: argparse.Namespace) -> int:
     from hil.faults.matrix import CASES, MatrixConfig, report_markdown, run_matrix
+
+    if args.crc_trials is not None:
+        return _crc_trials(args)
 
     only = tuple(args.only or ())
     for name in only:
@@ -53,4 +74,6 @@ def register(subparsers: Any) -> None:
     p.add_argument("--quick", action="store_true", help="shorter runs (1.5 s realtime, 2,000 corrupted frames)")
     p.add_argument("--seed", type=int, default=6, help="seed of every injected fault (default 6)")
     p.add_argument("--only", action="append", metavar="NAME", help="run only this case (repeatable)")
+    p.add_argument("--crc-trials", type=int, default=None, metavar="N",
+                   help="instead of the matrix: N random corruptions through the receive checks (a benchmark)")
     p.set_defaults(func=_cmd)

@@ -17,6 +17,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable
+from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -39,8 +40,10 @@ from hil.protocol.codec import (
     DriveRequest,
     DriveState,
     FaultFlag,
+    decode_drive_control,
     decode_drive_status,
     decode_wheel_voltage_cmd,
+    new_boot_id,
 )
 from hil.runner import NodeRecords, NodeTimeouts, compare_sequences, run_inprocess
 from sim.reference import build_reference
@@ -846,6 +849,235 @@ def case_bus_off(ctx: _Ctx) -> FaultResult:
     return r
 
 
+# --- process faults: each node its own OS process, killed with SIGKILL -------------------
+
+
+class _ProcSession:
+    """Both nodes as separate processes (hil.faults.procnode) on a bus that crosses
+    processes: socketcan (vcan0) where the matrix runs on socketcan, else python-can's
+    udp_multicast on a port of its own. A monitor on the same wire records every frame."""
+
+    def __init__(self, ctx: _Ctx, n_steps: int) -> None:
+        import random as _random
+        import tempfile
+        import threading
+
+        from hil.faults.procnode import open_cross_process_bus
+
+        self.ctx = ctx
+        self.n_steps = n_steps
+        self.tmp = Path(tempfile.mkdtemp(prefix="ddmr-proc-"))
+        if ctx.kind == "socketcan":
+            self.bus_spec: dict[str, Any] = {"interface": "socketcan", "channel": ctx.cfg.channel}
+        else:
+            port = _random.Random().randrange(20000, 60000)
+            self.bus_spec = {"interface": "udp_multicast", "channel": "239.74.163.2", "port": port}
+        self.monitor = open_cross_process_bus(self.bus_spec)
+        self.trace: list[tuple[float, int, bytes]] = []
+        self.procs: list[tuple[str, int, Any]] = []  # (role, boot ID, Popen)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._record, daemon=True)
+        self._thread.start()
+
+    def _record(self) -> None:
+        while not self._stop.is_set():
+            m = self.monitor.recv(timeout=0.05)
+            if m is not None and not m.is_error_frame:
+                self.trace.append((time.perf_counter(), m.arbitration_id, bytes(m.data)))
+
+    def start(self, role: str, boot_id: int) -> Any:
+        import json as _json
+        import os
+        import subprocess
+        import sys
+
+        t = NodeTimeouts.for_mode("realtime", inner_hz=self.ctx.scenario.rates.inner_hz)
+        k = len(self.procs)
+        cfg = {
+            "scenario": "paper-a", "on_reference": True, "mode": "realtime", "n_steps": self.n_steps,
+            "watchdog_timeout_s": t.watchdog_timeout_s, "controller_lost_timeout_s": t.controller_lost_timeout_s,
+            "feedback_timeout_s": t.feedback_timeout_s, "safe_stop_after_s": t.safe_stop_after_s,
+            "boot_id": boot_id, "bus": self.bus_spec, "stats_path": str(self.tmp / f"{role}-{k}.json"),
+            "startup_timeout_s": 30.0,
+        }
+        cfg_path = self.tmp / f"{role}-{k}.cfg.json"
+        cfg_path.write_text(_json.dumps(cfg), encoding="utf-8")
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[2])
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        proc = subprocess.Popen([sys.executable, "-m", "hil.faults.procnode", role, str(cfg_path)], env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        self.procs.append((role, boot_id, proc))
+        return proc
+
+    def stats(self, index: int) -> dict[str, Any]:
+        import json as _json
+
+        role = self.procs[index][0]
+        p = self.tmp / f"{role}-{index}.json"
+        return _json.loads(p.read_text(encoding="utf-8")) if p.exists() else {}
+
+    def frames(self, ident: int, after_s: float = -math.inf) -> list[tuple[float, bytes]]:
+        return [(t, d) for t, i, d in list(self.trace) if i == ident and t >= after_s]
+
+    def wait_frames(self, ident: int, n: int, timeout_s: float) -> bool:
+        t_end = time.perf_counter() + timeout_s
+        while time.perf_counter() < t_end:
+            if len(self.frames(ident)) >= n:
+                return True
+            time.sleep(0.01)
+        return False
+
+    def close(self) -> None:
+        import shutil
+        import signal
+
+        for _role, _boot, proc in self.procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(timeout=10)
+                except Exception:
+                    proc.kill()
+                    proc.wait()
+            if proc.stderr is not None:
+                proc.stderr.close()
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.monitor.shutdown()
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+def _proc_common(r: FaultResult, ps: _ProcSession, ctl_index: int) -> None:
+    import signal
+
+    c = ps.stats(ctl_index)
+    r.figures.update({
+        "transport": ps.bus_spec["interface"], "controller_end": c.get("end_reason"),
+        "controller_steps": c.get("steps"), "drive_reboots_seen": c.get("drive_reboots"),
+        "implausible_feedback": c.get("implausible_feedback"), "safe_stops": c.get("safe_stops"),
+        "frames_recorded": len(ps.trace),
+        "exit_codes": [p.returncode for _r, _b, p in ps.procs],
+        "killed_with": int(signal.SIGKILL),
+    })
+
+
+def case_drive_process_kill(ctx: _Ctx) -> FaultResult:
+    import signal
+
+    t = NodeTimeouts.for_mode("realtime", inner_hz=ctx.scenario.rates.inner_hz)
+    bound_s = t.safe_stop_after_s + t.feedback_timeout_s + REACTION_SLACK_S
+    r = FaultResult(
+        name="drive_process_kill", mode="realtime",
+        fault="the drive emulator process is killed with SIGKILL mid-run; a new process (new boot) starts at once",
+        detection="feedback timeout; DriveStatus with a new drive_boot",
+        reaction="HOLD, SAFE_STOP (0 V); the new drive is READY (0 V)",
+        recovery="ENABLE bound to the new boot ID; counts re-based", bound=f"0 V commanded within "
+        f"{bound_s * 1000:.0f} ms of the last feedback; reboot detected, 0 implausible; RUNNING only after ENABLE",
+    )
+    n = ctx.cfg.realtime_steps
+    ps = _ProcSession(ctx, n)
+    try:
+        b1 = new_boot_id()
+        ps.start("plant", b1)
+        if not ps.wait_frames(ID_STATUS, 1, 30.0):
+            raise RuntimeError("drive process never sent a DriveStatus")
+        ctl = ps.start("controller", new_boot_id())
+        ok = ps.wait_frames(ID_CMD, n // 3, 60.0)
+        t_kill = time.perf_counter()
+        ps.procs[0][2].send_signal(signal.SIGKILL)
+        ps.procs[0][2].wait()
+        b2 = new_boot_id(b1)
+        t_up = time.perf_counter()
+        ps.start("plant", b2)
+        ctl.wait(timeout=120)
+        time.sleep(0.05)
+        fb = [tt for tt, _ in ps.frames(ID_FB) if tt <= t_kill]
+        last_fb = fb[-1] if fb else t_kill
+        cmds = [(tt, decode_wheel_voltage_cmd(d)) for tt, d in ps.frames(ID_CMD, last_fb)]
+        zero = next((tt for tt, m in cmds if m.u_r_mv == 0 and m.u_l_mv == 0), math.nan)
+        r.reaction_time_ms = (zero - last_fb) * 1000.0
+        enables = [tt for tt, d in ps.frames(ID_CONTROL, t_kill)
+                   if decode_drive_control(d).request == DriveRequest.ENABLE and decode_drive_control(d).drive_boot == b2]
+        running = [tt for tt, d in ps.frames(ID_STATUS, t_kill)
+                   if decode_drive_status(d).drive_boot == b2 and decode_drive_status(d).state == DriveState.RUNNING]
+        _proc_common(r, ps, 1)
+        c = ps.stats(1)
+        r.injected = 1
+        r.detected = int(c.get("drive_reboots") or 0)
+        r.figures.update({"restart_to_enable_ms": (enables[0] - t_up) * 1000.0 if enables else None,
+                          "safe_stop_after_last_feedback_ms": r.reaction_time_ms})
+        r.checks = {
+            "ran_before_kill": ok,
+            "killed_by_sigkill": ps.procs[0][2].returncode == -signal.SIGKILL,
+            "safe_stop_in_time": r.reaction_time_ms <= bound_s * 1000.0,
+            "reboot_detected": c.get("drive_reboots") == 1,
+            "no_false_plausibility_trip": c.get("implausible_feedback") == 0,
+            "runs_only_after_enable_for_new_boot": bool(enables) and bool(running) and enables[0] <= running[0],
+            "completed": c.get("end_reason") == "completed" and ctl.returncode == 0,
+        }
+    finally:
+        ps.close()
+    return r
+
+
+def case_controller_process_kill(ctx: _Ctx) -> FaultResult:
+    import signal
+
+    wd_ms = NodeTimeouts.for_mode("realtime", inner_hz=ctx.scenario.rates.inner_hz).watchdog_timeout_s * 1000.0
+    r = FaultResult(
+        name="controller_process_kill", mode="realtime",
+        fault="the controller process is killed with SIGKILL mid-run (no DISABLE); a new process starts at once",
+        detection="drive watchdog (50 ms), or the new controller_boot if it is back sooner",
+        reaction="0 V (brake), FAULT", recovery="the new controller: CLEAR_FAULT, then ENABLE",
+        bound=f"FAULT with cmd_age <= {wd_ms + 2:.0f} ms (drive clock); CLEAR_FAULT before ENABLE; RUNNING again only after ENABLE",
+    )
+    n = ctx.cfg.realtime_steps
+    ps = _ProcSession(ctx, n)
+    try:
+        ps.start("plant", new_boot_id())
+        if not ps.wait_frames(ID_STATUS, 1, 30.0):
+            raise RuntimeError("drive process never sent a DriveStatus")
+        c1 = new_boot_id()
+        ctl1 = ps.start("controller", c1)
+        ok = ps.wait_frames(ID_CMD, n // 3, 60.0)
+        t_kill = time.perf_counter()
+        ctl1.send_signal(signal.SIGKILL)
+        ctl1.wait()
+        c2 = new_boot_id(c1)
+        ctl2 = ps.start("controller", c2)
+        ctl2.wait(timeout=120)
+        time.sleep(0.05)
+        faults = [(tt, decode_drive_status(d)) for tt, d in ps.frames(ID_STATUS, t_kill)
+                  if decode_drive_status(d).state == DriveState.FAULT]
+        ctl = [(tt, decode_drive_control(d)) for tt, d in ps.frames(ID_CONTROL, t_kill)]
+        reqs = [m.request for _tt, m in ctl if m.controller_boot == c2]
+        enables = [tt for tt, m in ctl if m.controller_boot == c2 and m.request == DriveRequest.ENABLE]
+        t_fault = faults[0][0] if faults else math.inf
+        running = [tt for tt, d in ps.frames(ID_STATUS, t_fault) if decode_drive_status(d).state == DriveState.RUNNING]
+        _proc_common(r, ps, 2)
+        st = faults[0][1] if faults else None
+        r.reaction_time_ms = float(st.cmd_age_ms) if st is not None else None
+        r.injected = 1
+        r.detected = int(bool(faults))
+        r.figures.update({"fault_flags": st.fault_flags if st is not None else None,
+                          "cmd_age_at_fault_ms": r.reaction_time_ms})
+        watchdog = st is not None and bool(st.fault_flags & FaultFlag.WATCHDOG)
+        r.checks = {
+            "ran_before_kill": ok,
+            "killed_by_sigkill": ctl1.returncode == -signal.SIGKILL,
+            "drive_faulted": st is not None and bool(st.fault_flags & (FaultFlag.WATCHDOG | FaultFlag.CONTROLLER_REBOOT)),
+            "zeroed_within_watchdog": st is not None and (not watchdog or st.cmd_age_ms <= wd_ms + 2.0),
+            "cleared_then_enabled": DriveRequest.CLEAR_FAULT in reqs and DriveRequest.ENABLE in reqs
+            and reqs.index(DriveRequest.CLEAR_FAULT) < reqs.index(DriveRequest.ENABLE),
+            "runs_only_after_enable": bool(enables) and bool(running) and enables[0] <= running[0],
+            "new_controller_completed": ps.stats(2).get("end_reason") == "completed" and ctl2.returncode == 0,
+        }
+    finally:
+        ps.close()
+    return r
+
+
 CASES: dict[str, Callable[[_Ctx], FaultResult]] = {
     "loss_5pct": case_loss,
     "delay_jitter": case_delay,
@@ -866,6 +1098,8 @@ CASES: dict[str, Callable[[_Ctx], FaultResult]] = {
     "drive_reboot": case_drive_reboot,
     "controller_reboot": case_controller_reboot,
     "bus_off": case_bus_off,
+    "drive_process_kill": case_drive_process_kill,
+    "controller_process_kill": case_controller_process_kill,
 }
 
 

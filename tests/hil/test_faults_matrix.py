@@ -140,3 +140,26 @@ def test_cli_bad_case_name_exits_2_without_traceback(tmp_path: Path) -> None:
     p = subprocess.run([sys.executable, "-m", "hil.cli.main", "faults", "--only", "nope", "--out", str(tmp_path)],
                        cwd=REPO, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "Traceback" not in p.stderr and "--only" in p.stderr and "'nope'" in p.stderr
+
+
+def test_crc_trials_count_each_layer() -> None:
+    """The benchmark's accounting on a small run (the 10^5 run is `ddmr faults --crc-trials`)."""
+    from hil.faults.crcbench import corruption_trials
+
+    r = corruption_trials(3000, seed=1)
+    assert r.frames == 3000 and r.passed_crc_expected == pytest.approx(3000 * 2.0**-16)
+    assert r.applied_after_plausibility <= r.accepted_by_e2e <= r.passed_crc == sum(r.per_message_passed_crc.values())
+    assert set(r.per_message_passed_crc) == {"WheelVoltageCmd", "EncoderFeedback", "DriveStatus", "DriveDiagnostics",
+                                             "ControllerHeartbeat", "DriveControl"}
+
+
+@pytest.mark.parametrize("name", ["drive_process_kill", "controller_process_kill"])
+def test_process_kills_are_real_sigkills_and_recover(name: str) -> None:
+    """Both nodes as OS processes on a bus that crosses processes (udp_multicast here,
+    socketcan in the VM); the node is killed with SIGKILL. The wall-clock safe-stop figure
+    of the drive kill is asserted by the thread case (plant_restart); here it is printed."""
+    r = CASES[name](_ctx())
+    print(r.as_dict())
+    timing = {"safe_stop_in_time"}
+    assert all(v for k, v in r.checks.items() if k not in timing), r.checks
+    assert r.checks["killed_by_sigkill"] and -9 in r.figures["exit_codes"]

@@ -526,6 +526,7 @@ def test_native_run_is_killed_after_timeout(capsys: pytest.CaptureFixture[str]) 
     )
 
 
+@pytest.mark.vcan  # so the vcan pass (inside the VM) runs it; the main pass may skip it
 @pytest.mark.skipif(
     not native_vcan_available("vcan0"),
     reason="vcan0 not up here (runs inside the VM or on a vcan host)",

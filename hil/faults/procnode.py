@@ -1,0 +1,68 @@
+"""One node (drive emulator or controller) as its own OS process, for the matrix's
+process faults: `python -m hil.faults.procnode plant|controller CONFIG.json`.
+
+The matrix starts it with subprocess, kills it with SIGKILL (no handler, no goodbye frame,
+no flush: what a crashed board or a pulled plug looks like) and starts a fresh one. The
+bus is a real python-can bus that crosses processes: `socketcan` on vcan0 (native, or in
+the VM via `ddmr vcan run`) or python-can's `udp_multicast` on the host (each session on
+its own port). The config names the scenario, mode, steps, timeouts, boot ID and where
+the node writes its stats (JSON, at a normal exit only).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import can
+
+
+def open_cross_process_bus(spec: dict[str, Any]) -> can.BusABC:
+    """`{"interface": "socketcan", "channel": "vcan0"}` or `{"interface": "udp_multicast",
+    "channel": GROUP, "port": PORT}`."""
+    kw: dict[str, Any] = {"interface": spec["interface"], "channel": spec["channel"]}
+    if spec["interface"] == "udp_multicast":
+        kw["port"] = int(spec["port"])
+    return can.Bus(**kw)
+
+
+def run(role: str, cfg: dict[str, Any]) -> int:
+    from hil.controller_node import ControllerNode, ControllerNodeConfig, make_node_controller
+    from hil.plant_node import PlantNode, PlantNodeConfig
+    from sim.scenario import load_scenario
+
+    sc = load_scenario(cfg["scenario"])
+    if cfg.get("on_reference"):
+        from hil.faults.matrix import fault_scenario
+
+        sc = fault_scenario(cfg["scenario"])
+    bus = open_cross_process_bus(cfg["bus"])
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        if role == "plant":
+            node: Any = PlantNode(sc, bus, PlantNodeConfig(
+                mode=cfg["mode"], watchdog_timeout_s=cfg["watchdog_timeout_s"],
+                controller_lost_timeout_s=cfg["controller_lost_timeout_s"], boot_id=cfg["boot_id"], record=False,
+            ))
+            stats: Any = node.run(stop)
+        else:
+            node = ControllerNode(sc, bus, make_node_controller("fixed", sc), ControllerNodeConfig(
+                mode=cfg["mode"], n_steps=cfg["n_steps"], feedback_timeout_s=cfg["feedback_timeout_s"],
+                safe_stop_after_s=cfg["safe_stop_after_s"], boot_id=cfg["boot_id"], record=False,
+                startup_timeout_s=cfg.get("startup_timeout_s", 10.0),
+            ))
+            stats = node.run(stop)
+        Path(cfg["stats_path"]).write_text(json.dumps(asdict(stats), default=str), encoding="utf-8")
+    finally:
+        bus.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run(sys.argv[1], json.loads(Path(sys.argv[2]).read_text(encoding="utf-8"))))
