@@ -65,13 +65,13 @@ import numpy as np
 from hil.bus import drive_filters
 from hil.protocol.codec import (
     DEFAULT_NODE_ID,
+    PROTOCOL_VERSION,
     CmdId,
     ControllerHeartbeat,
     DriveControl,
+    DriveDiagnostics,
     DriveRequest,
     DriveState,
-    PROTOCOL_VERSION,
-    DriveDiagnostics,
     DriveStatus,
     EncoderFeedback,
     FaultFlag,

@@ -531,7 +531,7 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     add(f"| feedback timeout -> HOLD (re-send last command) | {t_rt.feedback_timeout_s * 1000:g} ms | controller (realtime) |")
     add(f"| feedback missing -> SAFE_STOP (0 V commands) | {t_rt.safe_stop_after_s * 1000:g} ms | controller (realtime) |")
     add(f"| outage beyond the sample count -> sized by time | {amb_s * 1000:.0f} ms | controller |")
-    add(f"| start-up: requests repeated until the state changes | 100 ms | controller |")
+    add("| start-up: requests repeated until the state changes | 100 ms | controller |")
     add(f"| start-up timeout (no RUNNING) | {ControllerNodeConfig().startup_timeout_s:g} s | controller |")
     add("")
     add("## Bus load")

@@ -16,8 +16,8 @@ import pytest
 from hil.bus import open_bus, vcan_is_up
 from hil.plant_node import PlantNode, PlantNodeConfig, drive_voltage_from_mv
 from hil.protocol.codec import (
-    CmdId,
     PROTOCOL_VERSION,
+    CmdId,
     ControllerHeartbeat,
     DriveControl,
     DriveRequest,
