@@ -14,8 +14,10 @@ knows only the protocol: the same node drives the plant emulator or a real board
   counts the controller takes (sim.controller_api.ENCODER_MODULUS).
 - Drive periods between two feedback frames come from the drive's 12-bit sample count:
   exact for any outage shorter than 2048 periods (the receiver rejects anything not
-  newer). An outage this node watched for longer (`ambiguous_outage_s`) is sized by the
-  watched time instead (the sample count then only gives it modulo 4096).
+  newer). A realtime outage this node watched for longer (`ambiguous_outage_s`) is sized
+  by the watched time instead (the sample count then only gives it modulo 4096); lockstep
+  has no drive clock to watch (its drive advances one period per command, so its gaps
+  stay far below 2048).
 - Drive reboot (a new boot ID in DriveStatus): counted; the first feedback of the new
   boot re-bases the counts (no plausibility check against the old boot's counts), the
   reference index advances by the wall time since the last feedback, and the drive,
@@ -612,7 +614,7 @@ class ControllerNode:
         s.fb_timeouts += 1
         self._watched_s = self._watch(now_s)
         self._watch_mark_s = now_s
-        if not self._fb_ambiguous and now_s - self.last_fb_s > self.ambiguous_outage_s:
+        if self.config.mode == "realtime" and not self._fb_ambiguous and now_s - self.last_fb_s > self.ambiguous_outage_s:
             # the 12-bit sample count can no longer size this outage: take the next frame as
             # the first and size the gap by the time watched (never on a shorter outage: a
             # stale frame after an outage is rejected like any other)

@@ -269,3 +269,15 @@ def test_after_a_drive_reboot_the_counts_are_rebased_without_a_false_trip(wire: 
     assert node._last_fb is not None and (node._last_fb.enc_r, node._last_fb.enc_l) == (30_010, 20_010)
     assert _deliver(node, _fb(1, 12, 13), 0.102)  # and the next frame continues from there
     assert (node._last_fb.enc_r, node._last_fb.enc_l) == (30_022, 20_023)
+
+
+def test_lockstep_never_sizes_a_gap_by_the_wall_clock(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
+    """A lockstep drive advances one period per command: a 3 s stall of the host is not
+    3000 drive periods (the matrix's babble case at load 15 hit exactly this)."""
+    sc, bus, _ = wire
+    node = _controller(sc, bus, "lockstep")
+    assert _deliver(node, _fb(0, 0, 0), 0.0)
+    for i in range(1, 7):
+        node._on_timeout(0.5 * i)
+    assert _deliver(node, _fb(6, 30, 30), 3.0)
+    assert node._k_ref == 6 and node.stats.long_gaps == 0
