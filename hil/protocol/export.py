@@ -453,7 +453,7 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "The controller takes the difference to the last accepted frame as the number of drive "
         "periods that passed (exact up to 2047 periods, 2.0 s at 1 kHz) and re-runs its missed "
         "ticks, so its reference stays on the drive's clock through any outage the window accepts "
-        "(the fault matrix's 20, 100 and 500 ms outages end with a reference lag of 0 periods). "
+        "(`ddmr faults`: the 20, 100 and 500 ms outages end with a reference lag of 0 periods). "
         "Lockstep emulation: one period per accepted WheelVoltageCmd."
     )
     add("")
@@ -530,7 +530,7 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     add(f"| controller lost (no heartbeat) | {p.controller_lost_timeout_ms} ms | drive |")
     add(f"| feedback timeout -> HOLD (re-send last command) | {t_rt.feedback_timeout_s * 1000:g} ms | controller (realtime) |")
     add(f"| feedback missing -> SAFE_STOP (0 V commands) | {t_rt.safe_stop_after_s * 1000:g} ms | controller (realtime) |")
-    add(f"| outage beyond the sample count -> sized by time | {amb_s * 1000:.0f} ms | controller |")
+    add(f"| outage beyond the sample count -> sized by time | {amb_s * 1000:.0f} ms | controller (realtime) |")
     add("| start-up: requests repeated until the state changes | 100 ms | controller |")
     add(f"| start-up timeout (no RUNNING) | {ControllerNodeConfig().startup_timeout_s:g} s | controller |")
     add("")
