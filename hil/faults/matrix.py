@@ -3,7 +3,10 @@ reaction, the recovery, and the bound each one asserts (docs/FAULTS.md has the t
 
 Each case runs the real plant emulator and controller node (hil.faults.session) on a
 real python-can bus with FaultyBus wrappers, then measures from the nodes' own counters,
-the receivers' accepted-frame accounting (TrackingReceiver) and the FaultyBus traces.
+the receivers' accepted-frame accounting (TrackingReceiver) and the FaultyBus traces. The
+`*_process_kill` cases run the two nodes as separate OS processes (hil.faults.procnode)
+on a bus that crosses processes and kill one with SIGKILL; they measure from a monitor
+on the same wire and the surviving processes' stats.
 Lockstep wherever the fault allows it (deterministic: the run is compared step for step
 with the in-process reference), realtime where timing is the point (a few seconds each).
 

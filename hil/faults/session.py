@@ -3,10 +3,11 @@ behind a FaultyBus, one thread each, with kill / restart of either node mid-run.
 
 The nodes are the real ones (hil.plant_node, hil.controller_node) on real python-can
 buses: `virtual` (in-process) or `socketcan` (each node its own CAN_RAW socket, so the
-acceptance filters are the kernel's). Threads rather than processes so that the matrix
-can sever a node at a chosen step and start a fresh one on the same wire; what a killed
-process looks like on the bus (silence, no goodbye frame) is what `FaultyBus.sever()`
-produces. tests/hil/test_crash_logs.py kills real processes for the on-disk side.
+acceptance filters are the kernel's). Threads, so that the matrix can sever a node at a
+chosen step, inject faults on its bus and read its state; what a killed node looks like on
+the bus (silence, no goodbye frame) is what `FaultyBus.sever()` produces. The matrix's
+`*_process_kill` cases run the nodes as real processes instead (hil.faults.procnode) and
+kill them with SIGKILL.
 """
 
 from __future__ import annotations

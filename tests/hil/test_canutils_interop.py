@@ -314,7 +314,7 @@ def test_cansend_injected_bad_frames_are_rejected_counted_and_never_applied(tmp_
         while (msg := watcher.recv(timeout=0.5)) is not None:  # commands sent before it stopped
             last = decode_wheel_voltage_cmd(bytes(msg.data))
         last_counter = last.counter
-        nxt = (last_counter + 1) % 16
+        nxt = (last_counter + 1) % 4096
         poison = WheelVoltageCmd(nxt, True, 0, INJECTED_MV, -INJECTED_MV)
         good_next = bytearray(encode_wheel_voltage_cmd(poison))
         bad_crc = bytes([good_next[0] ^ 0x5A]) + bytes(good_next[1:])  # the next counter, a wrong CRC
@@ -338,7 +338,7 @@ def test_cansend_injected_bad_frames_are_rejected_counted_and_never_applied(tmp_
     prx, crx = s["plant_stats"]["rx"], s["controller_stats"]["rx"]
     # each one rejected and counted once, for its own reason
     assert (prx["bad_crc"], prx["wrong_dlc"], prx["counter_repeat"]) == (1, 1, 1)
-    assert prx["counter_jump"] == prx["counter_skip"] == prx["unknown_id"] == prx["not_data"] == 0
+    assert prx["counter_stale"] == prx["counter_skip"] == prx["unknown_id"] == prx["not_data"] == 0
     assert (s["crc_errors"], s["dlc_errors"], s["counter_errors"], s["timeouts"]) == (1, 1, 1, 0)
     assert crx["rejected"] == 0 and s["controller_stats"]["fb_timeouts"] == 0
     assert s["plant_stats"]["commands_applied"] == n  # the controller's n commands, nothing else
@@ -358,9 +358,10 @@ def test_cansend_injected_bad_frames_are_rejected_counted_and_never_applied(tmp_
     where = [as_text.index(injected[k]) for k in ("bad_crc", "wrong_dlc", "repeat")]
     cmd_at = [i for i, (fid, data) in enumerate(frames) if fid == ID_CMD and len(data) == 8]
     assert where == sorted(where) and cmd_at[0] < where[0] and where[-1] < cmd_at[-1]
-    # and the drive reported them itself: its last DriveStatus carries the counts
+    # and the drive reported them itself: its last DriveDiagnostics carries the counts
     db = cantools.database.load_file(str(DBC_PATH))
-    status = db.decode_message(ID_STATUS, [d for fid, d in frames if fid == ID_STATUS][-1], decode_choices=False)  # type: ignore[union-attr]
+    id_diag = frame_id(1, CmdId.DRIVE_DIAGNOSTICS)
+    status = db.decode_message(id_diag, [d for fid, d in frames if fid == id_diag][-1], decode_choices=False)  # type: ignore[union-attr]
     assert (status["rx_crc_errors"], status["rx_dlc_errors"], status["rx_counter_errors"]) == (1, 1, 1)
     assert status["watchdog_trips"] == 0
     print(f"\ninjected {injected} after counter {last_counter}: drive rx {prx}")
@@ -444,7 +445,7 @@ def test_cangen_flood_of_foreign_ids_during_a_realtime_run(tmp_path: Path) -> No
     assert s["frames_received"] == ps["frames_received"] + cs["frames_received"]
     assert prx["received"] == ps["frames_received"] and crx["received"] == cs["frames_received"]
     assert prx["accepted"] <= cs["frames_sent"] and crx["accepted"] <= ps["frames_sent"]
-    assert s["counter_errors"] == sum(d[k] for d in (prx, crx) for k in ("counter_skip", "counter_repeat", "counter_jump"))
+    assert s["counter_errors"] == sum(d[k] for d in (prx, crx) for k in ("counter_skip", "counter_repeat", "counter_stale"))
     assert s["crc_errors"] == s["dlc_errors"] == 0  # the flood is on another ID: nothing corrupt
     assert prx["lost_frames"] >= prx["counter_skip"] and crx["lost_frames"] >= crx["counter_skip"]
     assert s["frames_not_logged"] == s["frames_sent"] - s["frames_logged"]

@@ -29,6 +29,7 @@ from hil.protocol.codec import (
     DRIVE_TX_CMDS,
     CmdId,
     ControllerHeartbeat,
+    DriveDiagnostics,
     DriveStatus,
     EncoderFeedback,
     Message,
@@ -62,11 +63,11 @@ def own_frames(role: str) -> list[can.Message]:
     """One valid frame on each ID the role receives (distinct payloads, in ID order)."""
     msgs: dict[str, list[Message]] = {
         "drive": [WheelVoltageCmd(1, True, 0, 100, -100)],
-        "controller": [EncoderFeedback(1, 0, 10, 20), DriveStatus(1, 1, 0, 0, 0, 0, 0, 0)],
+        "controller": [EncoderFeedback(1, 0, 10, 20), DriveStatus(1, 2, 5, 1, 0, 0), DriveDiagnostics(1, 0, 0, 0, 0, 0)],
     }
     frames = [to_can_message(m) for m in msgs[role]]
     if role == "drive":
-        frames.append(to_can_message(ControllerHeartbeat(1, 1, 0, 0, 0, 0)))
+        frames.append(to_can_message(ControllerHeartbeat(1, 2, 7, 1, 0, 0)))
         frames.append(can.Message(arbitration_id=frame_id(NODE, CmdId.DRIVE_CONTROL), data=bytes(8), is_extended_id=False))
     return sorted(frames, key=lambda m: m.arbitration_id)
 
