@@ -171,7 +171,7 @@ def test_foreign_traffic_is_not_delivered_to_a_filtered_node(
     seen = drain(monitor)
     assert delivered == [_key(m) for m in own]
     assert [_key(m) for m in seen] == [_key(m) for m in seq]  # every foreign frame was on the wire
-    assert len(foreign) == 15  # 2-3 other direction, 5 other node, 4 protocol-free, 3-4 extended
+    assert len(foreign) == 17  # 3 other direction, 6 other node, 4 protocol-free, 4 extended
 
 
 @pytest.mark.parametrize("install_filters", [True, False])
@@ -197,7 +197,7 @@ def test_running_drive_classifies_only_its_own_frames(scenario: Scenario, instal
         for k in range(n_hb):
             for m in foreign:
                 sender.send(m)
-            sender.send(to_can_message(ControllerHeartbeat(k, 1, 0, 0, 0, 0)))
+            sender.send(to_can_message(ControllerHeartbeat(k, 2, 7, 1, 0, 0)))  # protocol 2, boot 7, RUNNING
         expected = 1 + n_hb + (0 if install_filters else n_hb * len(foreign))
         t_end = time.monotonic() + 10 * RECV_TIMEOUT_S
         while node.stats.frames_received < expected and time.monotonic() < t_end:
