@@ -59,6 +59,8 @@ class FloatParams:
     integral_limit: float
     b0_v: float  # nominal b01 [(m/s^2)/V] (sim.params.nominal_b0)
     b0_w: float  # nominal b02 [(rad/s^2)/V]
+    estimator: str = "pll"  # estimator.kind: "pll" or "count-difference"
+    pll_bandwidth_radps: float = 300.0  # estimator.bandwidth_radps
 
 
 
@@ -97,7 +99,11 @@ FIELD_PATH: dict[str, str] = {
     "integral_limit": "gains.smc.integral_limit",
     "b0_v": "nominal_b0[0] (from robot.*)",
     "b0_w": "nominal_b0[1] (from robot.*)",
+    "estimator": "estimator.kind",
+    "pll_bandwidth_radps": "estimator.bandwidth_radps",
 }
+
+ESTIMATOR_KINDS: tuple[str, ...] = ("pll", "count-difference")
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -131,6 +137,12 @@ class FixedConfig:
     inv_b0v_q24: int
     inv_b0w_q24: int
     supply_q21: int
+    # wheel-speed estimator (docs/ALGORITHM.md step 1): PLL on (true) or count difference
+    est_pll: bool
+    pll_a_q30: int  # a = kp T = 2 bw T (<= 1)
+    pll_b_q30: int  # b = ki T^2 = (bw T)^2
+    kv_est: Scale  # (om_r + om_l) Q15.16 counts/tick -> v, Q7.24
+    kw_est: Scale  # (om_r - om_l) Q15.16 counts/tick -> w, Q7.24
 
 
 def _reject(name: str, value: object, allowed: str) -> FixedConfigError:
@@ -215,6 +227,19 @@ def quantize_config(p: FloatParams) -> FixedConfig:
     if not math.isfinite(p.alpha_rad):  # % 1.0 of inf is NaN: would fail in floor() unnamed
         raise _reject("alpha_rad", p.alpha_rad, "a finite angle [rad]")
     alpha_turn = (p.alpha_rad / (2.0 * math.pi)) % 1.0
+    if p.estimator not in ESTIMATOR_KINDS:
+        raise _reject("estimator", p.estimator, f"one of {', '.join(ESTIMATOR_KINDS)}")
+    est_pll = p.estimator == "pll"
+    bw = p.pll_bandwidth_radps
+    bw_hi = p.inner_hz / 2.0
+    if est_pll and not (math.isfinite(bw) and 0.0 < bw <= bw_hi):
+        raise _reject(
+            "pll_bandwidth_radps", bw,
+            f"a number in (0, {bw_hi:g}] rad/s at rates.inner_hz = {p.inner_hz} (forward-Euler limit kp T = 2 bw T <= 1)",
+        )
+    # a = kp T, b = ki T^2 with kp = 2 bw, ki = kp^2 / 4, as sim.velocity computes them
+    pll_a = 2.0 * bw * t if est_pll else 0.0
+    pll_b = (2.0 * bw) * (2.0 * bw) / 4.0 * t * t if est_pll else 0.0
     return FixedConfig(
         inner_per_outer=p.inner_hz // p.outer_hz,
         outer_hz=p.outer_hz,
@@ -252,4 +277,19 @@ def quantize_config(p: FloatParams) -> FixedConfig:
         inv_b0v_q24=q_from_float("b0_v", 1.0 / p.b0_v, qf.FRAC_B0, lo=0.0, hi=1e9, what="1/b0_v", source=p.b0_v),
         inv_b0w_q24=q_from_float("b0_w", 1.0 / p.b0_w, qf.FRAC_B0, lo=0.0, hi=1e9, what="1/b0_w", source=p.b0_w),
         supply_q21=q_from_float("supply_v", p.supply_v, qf.FRAC_VOLT, lo=0.0, hi=511.0),
+        est_pll=est_pll,
+        pll_a_q30=q_from_float(
+            "pll_bandwidth_radps", pll_a, qf.FRAC_PLL_GAIN, lo=0.0, hi=1.0, what="a = 2 bw T", source=bw
+        ),
+        pll_b_q30=q_from_float(
+            "pll_bandwidth_radps", pll_b, qf.FRAC_PLL_GAIN, lo=0.0, hi=1.0, what="b = (bw T)^2", source=bw
+        ),
+        kv_est=make_scale(
+            "r_m", kv * (1 << qf.FRAC_VEL) / (1 << qf.FRAC_PLL), what="v per count/tick (r 2pi/CPR inner_hz/2)",
+            source=p.r_m,
+        ),
+        kw_est=make_scale(
+            "b_m", kw * (1 << qf.FRAC_VEL) / (1 << qf.FRAC_PLL), what="w per count/tick (r 2pi/CPR inner_hz/(2b))",
+            source=p.b_m,
+        ),
     )

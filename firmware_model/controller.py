@@ -19,6 +19,7 @@ from firmware_model.qmath import (
     Diag,
     q32_clamp,
     q32_sat,
+    q32_sat_neg,
     q_mul_rnd,
     q_rshift_rnd,
     q_scale_apply,
@@ -40,6 +41,10 @@ from firmware_model.signals import (
     SIG_EY_T,
     SIG_K2_VR,
     SIG_K3_VR,
+    SIG_OM_DIFF,
+    SIG_OM_SUM,
+    SIG_PLL_OM,
+    SIG_PLL_Q,
     SIG_S,
     SIG_SMC_ACC,
     SIG_TURNS,
@@ -112,6 +117,46 @@ class SmcChannel:
         self.u = 0
 
 
+class PllChannel:
+    """One wheel's speed estimator state (C: `fm_pll_t`): q Q15.16 [counts], the angle
+    estimate minus the centre of the latest count; om Q15.16 [counts/tick], the speed;
+    ticks uint8 (0, 1, then 2: seeding)."""
+
+    __slots__ = ("om", "q", "ticks")
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """At the centre of the current count, at rest, not seeded. C: `void fm_pll_reset(fm_pll_t *)`."""
+        self.q = 0
+        self.om = 0
+        self.ticks = 0
+
+
+def pll_update(ch: PllChannel, cfg: FixedConfig, d: Diag, chan: int, dc: int) -> None:
+    """PLL on the unwrapped wheel angle, one wheel, forward Euler (docs/ALGORITHM.md step 1).
+
+    C: `void fm_pll_update(fm_pll_t *ch, const fm_config_t *cfg, fm_diag_t *d, int chan,
+    int32_t dc)`. dc: the wrap-safe count difference of this tick (int24 range); chan 0 (r)
+    or 1 (l) offsets the signal ids. Tick 0: nothing (om = 0). Tick 1: q := 0, om := dc
+    (seed). Later: q := q - dc + om (predict, re-reference to the new count, dc Q.16 =
+    (int64_t)dc * 65536 in C); e := -q; q += a e; om += b e, with a = kp T, b = ki T^2 in
+    Q1.30 (products rounded half up to Q.16). q and om saturated to int32 (counted);
+    e = -q never negates INT32_MIN.
+    """
+    if ch.ticks < 2:
+        if ch.ticks == 1:
+            ch.q = 0
+            ch.om = q32_sat(d, SIG_PLL_OM + chan, dc << 16)
+        ch.ticks += 1
+        return
+    q = q32_sat(d, SIG_PLL_Q + chan, ch.q - (dc << 16) + ch.om)
+    e = q32_sat_neg(q)
+    ch.q = q32_sat(d, SIG_PLL_Q + chan, q + q_mul_rnd(cfg.pll_a_q30, e, 30))
+    ch.om = q32_sat(d, SIG_PLL_OM + chan, ch.om + q_mul_rnd(cfg.pll_b_q30, e, 30))
+
+
 def eso_update(ch: EsoChannel, cfg: FixedConfig, d: Diag, chan: int, x1: int, u_prev: int, b0: int) -> None:
     """ESO (8)-(9), forward Euler, one channel, from old values.
 
@@ -182,7 +227,8 @@ def smc_update(
 class FmController:
     """The whole firmware state (C: `fm_state_t`) plus its config and diagnostics.
 
-    Units/formats of the slots: counts int32; v_meas, w_meas, v_p, w_p, v_r, w_r Q7.24;
+    Units/formats of the slots: counts int32; pll_r, pll_l the wheel-speed estimators,
+    om_sum, om_diff their sum and difference Q15.16 [counts/tick]; v_meas, w_meas, v_p, w_p, v_r, w_r Q7.24;
     x_o, y_o int64 Q31.32 [m] (axle midpoint); th_frac int64 in [0, 2^48) turn fraction,
     turns int32 (heading = turns + th_frac 2^-48 turns); x_com, y_com, x_r, y_r Q11.20 [m];
     th_r_bam uint32 binary angle; vdot_* Q11.20; u_r, u_l Q10.21 [V].
@@ -207,7 +253,11 @@ class FmController:
         "ey_t",
         "k2_vr",
         "k3_vr",
+        "om_diff",
+        "om_sum",
         "outer_count",
+        "pll_l",
+        "pll_r",
         "prev_l",
         "prev_r",
         "saturated",
@@ -244,6 +294,8 @@ class FmController:
         self.eso_w = EsoChannel()
         self.smc_v = SmcChannel()
         self.smc_w = SmcChannel()
+        self.pll_r = PllChannel()
+        self.pll_l = PllChannel()
         self.reset(x0_q20=0, y0_q20=0, th0_frac48=0, th0_turns=0, enc_r0=0, enc_l0=0)
 
     def reset(self, *, x0_q20: int, y0_q20: int, th0_frac48: int, th0_turns: int, enc_r0: int, enc_l0: int) -> None:
@@ -258,6 +310,10 @@ class FmController:
         self.eso_w.reset()
         self.smc_v.reset()
         self.smc_w.reset()
+        self.pll_r.reset()
+        self.pll_l.reset()
+        self.om_sum = 0
+        self.om_diff = 0
         self.prev_r = enc_r0 & MASK24
         self.prev_l = enc_l0 & MASK24
         self.th_frac = th0_frac48 & MASK48
@@ -389,7 +445,8 @@ class FmController:
         C: `fm_status_t fm_step(fm_state_t *st, uint32_t enc_r, uint32_t enc_l)`.
         Counts are uint24; a wider value is masked and reported as BAD_INPUT. Velocity from
         wrap-safe differences: dc = (enc - prev) mod 2^24 read as int24 (0 on the first
-        tick). Never raises; the status is the most severe condition of the tick.
+        tick), then each wheel's speed estimate: the PLL (pll_update) when cfg.est_pll, else
+        the difference itself. Never raises; the status is the most severe condition of the tick.
         """
         cfg = self.cfg
         d = self.diag
@@ -397,7 +454,7 @@ class FmController:
         bad = (enc_r >> 24) | (enc_l >> 24)  # non-zero for > 2^24 - 1 and for negatives
         enc_r &= MASK24
         enc_l &= MASK24
-        # 1. velocity from count differences
+        # 1. wrap-safe count differences, then the wheel-speed estimate
         if self.started:
             dc_r = (enc_r - self.prev_r) & MASK24
             if dc_r >= HALF24:
@@ -412,10 +469,22 @@ class FmController:
         self.prev_l = enc_l
         dsum = dc_r + dc_l
         ddiff = dc_r - dc_l
-        kv = cfg.kv
-        kw = cfg.kw
-        v = q32_sat(d, SIG_V, q_scale_apply(dsum, kv.mant, kv.lsh, kv.rsh))
-        w = q32_sat(d, SIG_W, q_scale_apply(ddiff, kw.mant, kw.lsh, kw.rsh))
+        if cfg.est_pll:
+            pll_update(self.pll_r, cfg, d, 0, dc_r)
+            pll_update(self.pll_l, cfg, d, 1, dc_l)
+            osum = q32_sat(d, SIG_OM_SUM, self.pll_r.om + self.pll_l.om)
+            odiff = q32_sat(d, SIG_OM_DIFF, self.pll_r.om - self.pll_l.om)
+            self.om_sum = osum
+            self.om_diff = odiff
+            kv = cfg.kv_est
+            kw = cfg.kw_est
+            v = q32_sat(d, SIG_V, q_scale_apply(osum, kv.mant, kv.lsh, kv.rsh))
+            w = q32_sat(d, SIG_W, q_scale_apply(odiff, kw.mant, kw.lsh, kw.rsh))
+        else:
+            kv = cfg.kv
+            kw = cfg.kw
+            v = q32_sat(d, SIG_V, q_scale_apply(dsum, kv.mant, kv.lsh, kv.rsh))
+            w = q32_sat(d, SIG_W, q_scale_apply(ddiff, kw.mant, kw.lsh, kw.rsh))
         self.dc_r = dc_r
         self.dc_l = dc_l
         self.v_meas = v

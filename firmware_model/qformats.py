@@ -21,6 +21,8 @@ FRAC_BETA1 = 16  # Q15.16: beta1
 FRAC_B0 = 24  # Q7.24: b0, 1/b0
 FRAC_T = 31  # Q0.31: T = 1/inner_hz [s]
 FRAC_D = 30  # Q1.30: load offset d [m]
+FRAC_PLL = 16  # Q15.16: PLL angle offset q [counts] and speed om [counts/tick], per wheel
+FRAC_PLL_GAIN = 30  # Q1.30: PLL gains a = kp T, b = ki T^2 (both <= 1)
 MASK24 = (1 << 24) - 1
 HALF24 = 1 << 23
 MOD24 = 1 << 24

@@ -58,6 +58,13 @@ SIGNALS: tuple[tuple[str, str, int, int, str, str], ...] = (
     ("u2", "V", 64, qf.FRAC_VOLT, "smc_w", "u"),
     ("u_r", "V", 32, qf.FRAC_VOLT, "", "u_r"),
     ("u_l", "V", 32, qf.FRAC_VOLT, "", "u_l"),
+    # wheel-speed estimator (PLL; all zero with the count-difference estimator)
+    ("pll_q_r", "count", 32, qf.FRAC_PLL, "pll_r", "q"),
+    ("pll_q_l", "count", 32, qf.FRAC_PLL, "pll_l", "q"),
+    ("pll_om_r", "count/tick", 32, qf.FRAC_PLL, "pll_r", "om"),
+    ("pll_om_l", "count/tick", 32, qf.FRAC_PLL, "pll_l", "om"),
+    ("om_sum", "count/tick", 32, qf.FRAC_PLL, "", "om_sum"),
+    ("om_diff", "count/tick", 32, qf.FRAC_PLL, "", "om_diff"),
 )
 
 _IDS = {s[0]: i for i, s in enumerate(SIGNALS)}
@@ -89,3 +96,7 @@ SIG_X2HAT = _IDS["x2hat_v"]
 SIG_EPS = _IDS["eps_v"]
 SIG_S = _IDS["s_v"]
 SIG_SMC_ACC = _IDS["smc_acc_v"]
+SIG_PLL_Q = _IDS["pll_q_r"]  # channel l = r + 1
+SIG_PLL_OM = _IDS["pll_om_r"]
+SIG_OM_SUM = _IDS["om_sum"]
+SIG_OM_DIFF = _IDS["om_diff"]

@@ -2,8 +2,8 @@
 
 All N cases step together, one numpy operation per scalar operation of the scalar code:
 plant RK4 (sim.plant), reference robot (sim.reference, with each case's own d, alpha),
-encoder counts, and the eso-smc or baseline controller of docs/ALGORITHM.md (steps 1-6,
-multi-rate: outer loop every N_inner ticks). Each case has its own load (d, alpha, m_l);
+encoder counts, the wheel-speed estimator (sim.velocity) and the eso-smc or baseline
+controller of docs/ALGORITHM.md (steps 1-6, multi-rate: outer loop every N_inner ticks). Each case has its own load (d, alpha, m_l);
 everything else (robot, gains, rates, drive, trajectory, initial state, load step,
 disturbance) comes from one base scenario.
 
@@ -123,6 +123,7 @@ class BatchResult:
     max_position_error_m: F64
     settling_time_s: F64  # NaN: never settles (error >= 1 cm at the last tick) or diverged
     max_abs_voltage_v: F64
+    mean_abs_du_v: F64  # chatter: mean |u[k] - u[k-1]| over both wheels and the window's ticks
     time_saturated_s: F64
     diverged: B
     diverged_at_s: F64  # NaN where it did not diverge
@@ -380,6 +381,14 @@ class _BatchController:
         self.v_p, self.w_p, self.vdot_p, self.wdot_p = z.copy(), z.copy(), z.copy(), z.copy()
         self.u_r, self.u_l = z.copy(), z.copy()
         self.sat_prev = np.zeros(n, dtype=np.bool_)
+        # wheel-speed estimator (sim.velocity): PLL state per wheel, or none
+        est = sc.estimator
+        est.validate(inner_hz=sc.rates.inner_hz)
+        self.pll = est.kind == "pll"
+        kp = 2.0 * est.bandwidth_radps
+        self.pll_a = kp * self.dt
+        self.pll_b = kp * kp / 4.0 * self.dt * self.dt
+        self.q_r, self.q_l, self.omc_r, self.omc_l = z.copy(), z.copy(), z.copy(), z.copy()
         # eso-smc state
         self.b01, self.b02 = nominal_b0(rb)
         g = sc.gains
@@ -410,8 +419,27 @@ class _BatchController:
             dc_l = _delta(enc_l, self.prev_l)
         self.prev_r = enc_r
         self.prev_l = enc_l
-        om_r = np.asarray(dc_r * self.rad_per_count / self.dt, dtype=np.float64)
-        om_l = np.asarray(dc_l * self.rad_per_count / self.dt, dtype=np.float64)
+        if self.pll:  # sim.velocity.PllChannel.update, same operation order
+            if k == 1:  # seeded with the first difference
+                self.q_r = np.zeros(n)
+                self.q_l = np.zeros(n)
+                self.omc_r = dc_r.astype(np.float64)
+                self.omc_l = dc_l.astype(np.float64)
+            elif k >= 2:
+                a, b = self.pll_a, self.pll_b
+                q = self.q_r - dc_r + self.omc_r
+                e = -q
+                self.q_r = q + a * e
+                self.omc_r = self.omc_r + b * e
+                q = self.q_l - dc_l + self.omc_l
+                e = -q
+                self.q_l = q + a * e
+                self.omc_l = self.omc_l + b * e
+            om_r = self.omc_r * self.rad_per_count / self.dt
+            om_l = self.omc_l * self.rad_per_count / self.dt
+        else:
+            om_r = np.asarray(dc_r * self.rad_per_count / self.dt, dtype=np.float64)
+            om_l = np.asarray(dc_l * self.rad_per_count / self.dt, dtype=np.float64)
         v_meas = self.r * (om_r + om_l) / 2.0
         w_meas = self.r * (om_r - om_l) / (2.0 * self.b)
         # 2. odometry (midpoint rule)
@@ -517,7 +545,7 @@ class _BatchController:
     def kill(self, lanes: B) -> None:
         """Zero the state of diverged lanes so NaN does not reach integer casts."""
         for name in ("xo", "yo", "tho", "v_p", "w_p", "vdot_p", "wdot_p", "u_r", "u_l",
-                     "x1v", "x2v", "x1w", "x2w", "int_v", "int_w", "int_r", "int_l"):
+                     "q_r", "q_l", "omc_r", "omc_l", "x1v", "x2v", "x1w", "x2w", "int_v", "int_w", "int_r", "int_l"):
             arr = getattr(self, name).copy()
             arr[lanes] = 0.0
             setattr(self, name, arr)
@@ -568,6 +596,10 @@ def run_batch(
     max_err = np.zeros(n)
     last_above = np.full(n, -1, dtype=np.int64)
     max_u = np.zeros(n)
+    sum_du = np.zeros(n)
+    n_du = 0
+    u_prev_r = np.zeros(n)
+    u_prev_l = np.zeros(n)
     n_sat = np.zeros(n, dtype=np.int64)
     diverged = np.zeros(n, dtype=np.bool_)
     diverged_at = np.full(n, np.nan)
@@ -600,6 +632,11 @@ def run_batch(
                 sum_sq += err * err
                 n_win += 1
                 np.maximum(max_err, err, out=max_err)
+                if k >= 1:
+                    sum_du += np.abs(u_r - u_prev_r) + np.abs(u_l - u_prev_l)
+                    n_du += 2
+            u_prev_r = u_r
+            u_prev_l = u_l
             last_above[err >= SETTLE_THRESHOLD_M] = k
             np.maximum(max_u, np.maximum(np.abs(u_r), np.abs(u_l)), out=max_u)
             n_sat += ctl.sat_prev
@@ -635,6 +672,7 @@ def run_batch(
         max_position_error_m=np.where(diverged, nan, max_err),
         settling_time_s=np.where(diverged, nan, settle),
         max_abs_voltage_v=max_u,
+        mean_abs_du_v=np.where(diverged, nan, sum_du / max(1, n_du)),
         time_saturated_s=np.asarray(n_sat * dt, dtype=np.float64),
         diverged=diverged, diverged_at_s=diverged_at,
         wall_time_s=time.perf_counter() - t_wall,

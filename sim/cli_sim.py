@@ -54,7 +54,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         print(
             f"{sc.name} / {ctl.name}: position RMS {m.rms_position_error_m * 1e3:.3f} mm, "
             f"max {m.max_position_error_m * 1e3:.3f} mm (t >= {m.window_start_s:g} s), settles {settle}, "
-            f"peak {m.max_abs_voltage_v:.1f} V, wall {m.wall_time_s:.2f} s"
+            f"peak {m.max_abs_voltage_v:.1f} V, mean |du| {m.mean_abs_du_v:.3f} V, wall {m.wall_time_s:.2f} s"
             + (f"; wrote {out}" if out is not None else "")
         )
     return 0

@@ -17,6 +17,7 @@ from sim.kinematic import kinematic_law, tracking_errors
 from sim.odometry import Odometry
 from sim.params import nominal_b0
 from sim.smc import SmcChannel
+from sim.velocity import make_wheel_estimator
 
 if TYPE_CHECKING:
     from sim.scenario import Scenario
@@ -25,7 +26,7 @@ CONTROLLER_NAMES: tuple[str, ...] = ("eso-smc", "baseline")
 
 
 class _Cascade:
-    """Steps 1-3 (velocity, odometry, outer loop) and 6 (voltages, saturation) of the contract."""
+    """Steps 1-3 (velocity estimate, odometry, outer loop) and 6 (voltages, saturation) of the contract."""
 
     name = "cascade"
 
@@ -44,6 +45,10 @@ class _Cascade:
             r_m=robot.r_m, b_m=robot.b_m, d_m=scenario.load.d_m,
             alpha_rad=scenario.load.alpha_rad, cpr=scenario.drive.encoder_cpr,
         )
+        est = scenario.estimator
+        est.validate(inner_hz=scenario.rates.inner_hz)
+        self.est_r = make_wheel_estimator(est.kind, bandwidth_radps=est.bandwidth_radps, inner_hz=scenario.rates.inner_hz)
+        self.est_l = make_wheel_estimator(est.kind, bandwidth_radps=est.bandwidth_radps, inner_hz=scenario.rates.inner_hz)
         self.prev_r = 0
         self.prev_l = 0
         self.k = 0
@@ -63,6 +68,8 @@ class _Cascade:
         self.prev_r = enc_r0
         self.prev_l = enc_l0
         self.odo.reset(pose0)
+        self.est_r.reset()
+        self.est_l.reset()
         self.k = 0
         self.v_p = self.w_p = self.vdot_p = self.wdot_p = 0.0
         self.u_r = self.u_l = 0.0
@@ -79,7 +86,8 @@ class _Cascade:
 
     def step(self, enc_r: int, enc_l: int, ref: RefSample) -> tuple[float, float]:
         k = self.k
-        # 1. velocity from wrap-safe count differences (0 at k = 0: no difference yet)
+        # 1. wrap-safe count differences (0 at k = 0: no difference yet), then each wheel's
+        # speed estimate from them (sim.velocity), in counts per tick
         if k == 0:
             dc_r = dc_l = 0
         else:
@@ -87,8 +95,8 @@ class _Cascade:
             dc_l = count_delta(enc_l, self.prev_l)
         self.prev_r = enc_r
         self.prev_l = enc_l
-        self.om_r = dc_r * self.rad_per_count / self.dt_s
-        self.om_l = dc_l * self.rad_per_count / self.dt_s
+        self.om_r = self.est_r.update(dc_r) * self.rad_per_count / self.dt_s
+        self.om_l = self.est_l.update(dc_l) * self.rad_per_count / self.dt_s
         self.v_meas = self.r_m * (self.om_r + self.om_l) / 2.0
         self.w_meas = self.r_m * (self.om_r - self.om_l) / (2.0 * self.b_m)
         # 2. odometry

@@ -34,6 +34,8 @@ class Metrics:
     rms_f0_v_mps2: float  # size of the true f0, for scale
     rms_f0_w_radps2: float
     max_abs_voltage_v: float
+    # chatter: mean over both wheels and the window's ticks of |u[k] - u[k-1]| [V]
+    mean_abs_du_v: float
     time_saturated_s: float
     sim_duration_s: float
     wall_time_s: float
@@ -55,6 +57,13 @@ def settling_time_s(t_s: np.ndarray, err_m: np.ndarray, threshold_m: float = SET
     if last == t_s.size - 1:
         return None
     return float(t_s[last + 1])
+
+
+def mean_abs_du_v(u_r_v: np.ndarray, u_l_v: np.ndarray, in_window: np.ndarray) -> float:
+    """Mean over both wheels and the ticks k >= 1 with in_window[k] of |u[k] - u[k-1]| [V]."""
+    w = in_window[1:]
+    steps = np.concatenate([np.abs(np.diff(u_r_v))[w], np.abs(np.diff(u_l_v))[w]])
+    return float(steps.mean()) if steps.size else 0.0
 
 
 def compute_metrics(
@@ -91,6 +100,7 @@ def compute_metrics(
         rms_f0_v_mps2=_rms(f1),
         rms_f0_w_radps2=_rms(f2),
         max_abs_voltage_v=float(u.max()),
+        mean_abs_du_v=mean_abs_du_v(result.u_r_v, result.u_l_v, m),
         time_saturated_s=float(np.count_nonzero(result.saturated) * dt),
         sim_duration_s=float(t.size * dt),
         wall_time_s=result.wall_time_s,

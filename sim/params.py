@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass, field, fields
 
 from sim.errors import ConfigError
+from sim.velocity import ESTIMATOR_KINDS, check_pll_bandwidth, pll_max_bandwidth_radps
 
 
 def check_range(
@@ -228,6 +229,34 @@ class DriveParams:
         check_range(
             f"{prefix}.friction_smoothing_radps", self.friction_smoothing_radps, 0.0, 10.0, lo_open=True
         )
+
+
+@dataclass(frozen=True, kw_only=True)
+class EstimatorParams:
+    """Wheel-speed estimation from the counts (sim.velocity, docs/ALGORITHM.md step 1).
+
+    kind "pll": a tracking loop on the wheel angle, kp = 2 bw, ki = bw^2, bandwidth_radps
+    at most inner_hz / 2 (forward-Euler guard kp T <= 1, checked with the rates).
+    kind "count-difference": the one-tick count difference (bandwidth_radps unused).
+    """
+
+    kind: str = "pll"
+    bandwidth_radps: float = 300.0
+
+    def validate(self, prefix: str = "estimator", *, inner_hz: int | None = None) -> None:
+        if self.kind not in ESTIMATOR_KINDS:
+            raise ConfigError(f"{prefix}.kind", self.kind, f"one of {', '.join(ESTIMATOR_KINDS)}")
+        check_range(f"{prefix}.bandwidth_radps", self.bandwidth_radps, 0.0, 1e5, lo_open=True)
+        if self.kind == "pll" and inner_hz is not None:
+            check_pll_bandwidth(self.bandwidth_radps, inner_hz, f"{prefix}.bandwidth_radps")
+
+    def at_rate(self, inner_hz: int) -> EstimatorParams:
+        """The same estimator with its bandwidth lowered to the guard's inner_hz / 2 where it
+        exceeds it (the studies that vary the inner rate use this and report the value)."""
+        hi = pll_max_bandwidth_radps(inner_hz)
+        if self.kind != "pll" or self.bandwidth_radps <= hi:
+            return self
+        return EstimatorParams(kind=self.kind, bandwidth_radps=hi)
 
 
 def nominal_b0(robot: RobotParams) -> tuple[float, float]:

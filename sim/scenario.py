@@ -3,7 +3,7 @@
 A file has top-level `name`, `description`, `duration_s` and the sections
 `[load]`, `[initial]`, `[trajectory]` (required), and `[robot]`, `[gains.eso]`,
 `[gains.kinematic]`, `[gains.smc]`, `[gains.baseline]`, `[rates]`, `[drive]`,
-`[load_step]`, `[disturbance]` (optional; a key left out keeps the sim.params default,
+`[estimator]`, `[load_step]`, `[disturbance]` (optional; a key left out keeps the sim.params default,
 and summary.json records every value used). Angles are in degrees in the file
 (`*_deg`) and radians in the dataclasses. Any unknown key, missing field, wrong type,
 NaN/inf or out-of-range value raises ConfigError naming `file:section.key`, the value
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,7 @@ from sim.params import (
     BaselineGains,
     DriveParams,
     EsoGains,
+    EstimatorParams,
     Gains,
     KinematicGains,
     LoadOffset,
@@ -103,6 +104,8 @@ class Scenario:
     load_step_s: float | None = None
     disturbance: Disturbance | None = None
     source: str = ""  # file it was loaded from
+    # wheel-speed estimation from the counts, shared by every controller (sim.velocity)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
 
 
 # --- schema helpers ------------------------------------------------------------------
@@ -166,7 +169,7 @@ def _dataclass_section(cls: type, tbl: object, where: str) -> Any:
 
 _TOP_KEYS = {
     "name", "description", "duration_s", "robot", "load", "gains", "rates", "drive",
-    "trajectory", "initial", "load_step", "disturbance",
+    "trajectory", "initial", "load_step", "disturbance", "estimator",
 }
 
 
@@ -186,6 +189,8 @@ def _parse(doc: dict[str, Any], src: str) -> Scenario:
     )
     rates = _dataclass_section(Rates, doc.get("rates", {}), f"{p}rates")
     drive = _dataclass_section(DriveParams, doc.get("drive", {}), f"{p}drive")
+    estimator = _dataclass_section(EstimatorParams, doc.get("estimator", {}), f"{p}estimator")
+    estimator.validate(f"{p}estimator", inner_hz=rates.inner_hz)
 
     if "load" not in doc:
         raise ConfigError(f"{p}load", "<missing>", "required table with d_m, alpha_deg, ml_kg")
@@ -255,7 +260,7 @@ def _parse(doc: dict[str, Any], src: str) -> Scenario:
     return Scenario(
         name=name, description=description, robot=robot, load=load, gains=gains,
         rates=rates, drive=drive, trajectory=traj, initial=initial, duration_s=duration,
-        load_step_s=load_step_s, disturbance=disturbance, source=src,
+        load_step_s=load_step_s, disturbance=disturbance, source=src, estimator=estimator,
     )
 
 

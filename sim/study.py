@@ -44,6 +44,7 @@ def rate_study(
                 scenario,
                 rates=dataclasses.replace(scenario.rates, inner_hz=hz),
                 drive=dataclasses.replace(scenario.drive, encoder_cpr=cpr),
+                estimator=scenario.estimator.at_rate(hz),
             )
             sc.rates.validate()
             label = f"inner {hz} Hz, {cpr} CPR"
@@ -60,6 +61,8 @@ def rate_study(
             rows.append({
                 "inner_hz": hz,
                 "encoder_cpr": cpr,
+                # None: the count-difference estimator (no bandwidth)
+                "estimator_bandwidth_radps": sc.estimator.bandwidth_radps if sc.estimator.kind == "pll" else None,
                 "rms_position_error_m": _finite(m.rms_position_error_m),
                 "max_position_error_m": _finite(m.max_position_error_m),
                 "settling_time_s": _finite(m.settling_time_s),

@@ -11,6 +11,7 @@ encoder and reference words, where every state word must stay inside its declare
 
 from __future__ import annotations
 
+import dataclasses
 from fractions import Fraction
 
 import pytest
@@ -250,7 +251,8 @@ def test_trig_wide_ints_hypothesis(a: int) -> None:
 
 
 def _structs(fm: FmController) -> dict[str, object]:
-    return {"": fm, "eso_v": fm.eso_v, "eso_w": fm.eso_w, "smc_v": fm.smc_v, "smc_w": fm.smc_w}
+    return {"": fm, "eso_v": fm.eso_v, "eso_w": fm.eso_w, "smc_v": fm.smc_v, "smc_w": fm.smc_w,
+            "pll_r": fm.pll_r, "pll_l": fm.pll_l}
 
 
 def assert_state_in_range(fm: FmController) -> None:
@@ -275,8 +277,8 @@ ENC_EDGES = [0, 1, (1 << 23) - 1, 1 << 23, (1 << 23) + 1, (1 << 24) - 1]
 ENC_BAD = [1 << 24, -1, INT32_MIN, INT32_MAX, 1 << 64, -(1 << 64)]
 
 
-def _fm(**reset: int) -> FmController:
-    fm = FmController(quantize_config(PAPER))
+def _fm(estimator: str = "pll", **reset: int) -> FmController:
+    fm = FmController(quantize_config(dataclasses.replace(PAPER, estimator=estimator)))
     kw = {"x0_q20": 0, "y0_q20": 0, "th0_frac48": 0, "th0_turns": 0, "enc_r0": 0, "enc_l0": 0}
     kw.update(reset)
     fm.reset(**kw)
@@ -312,11 +314,12 @@ def test_step_with_extreme_words_keeps_every_word_in_range(
 
 
 def test_full_scale_half_wrap_counts_saturate_v_and_w_and_report_overflow() -> None:
-    """dc = +(2^23 - 1) on the right, -(2^23 - 1) on the left every tick: the largest
-    velocity words an encoder pair can produce; both leave Q7.24 and are saturated."""
+    """Count-difference estimator: dc = +(2^23 - 1) on the right, -(2^23 - 1) on the left
+    every tick: the largest velocity words an encoder pair can produce; both leave Q7.24
+    and are saturated."""
     from firmware_model.signals import SIG_V, SIG_W
 
-    fm = _fm()
+    fm = _fm("count-difference")
     fm.step(0, 0)
     r = l = 0
     statuses = []
@@ -331,12 +334,36 @@ def test_full_scale_half_wrap_counts_saturate_v_and_w_and_report_overflow() -> N
     assert fm.diag.counts[SIG_W] == 30 and fm.diag.counts[SIG_V] == 0
     assert set(statuses) == {Status.OVERFLOW}
     # the same drive straight ahead saturates v instead
-    fm = _fm()
+    fm = _fm("count-difference")
     fm.step(0, 0)
     fm.step((1 << 23) - 1, (1 << 23) - 1)
     assert (fm.v_meas, fm.w_meas) == (INT32_MAX, 0) and fm.diag.counts[SIG_V] == 1
     fm.step(0, 0)  # the same distance backwards
     assert fm.v_meas == INT32_MIN and fm.diag.counts[SIG_V] == 2
+
+
+def test_full_scale_half_wrap_counts_saturate_the_pll_and_report_overflow() -> None:
+    """PLL estimator under the same full-scale differences: the seed (first difference)
+    leaves Q15.16 as a speed and every later tick as an angle offset; both are saturated
+    and counted, every word stays in its C type, and w_meas ends saturated positive with
+    v_meas near 0."""
+    from firmware_model.signals import SIG_PLL_OM, SIG_PLL_Q
+
+    fm = _fm("pll")
+    fm.step(0, 0)
+    r = l = 0
+    statuses = []
+    for _ in range(30):
+        step = (1 << 23) - 1
+        r = (r + step) & qf.MASK24
+        l = (l - step) & qf.MASK24
+        statuses.append(fm.step(r, l))
+        assert_state_in_range(fm)
+    assert fm.diag.counts[SIG_PLL_OM] >= 1 and fm.diag.counts[SIG_PLL_OM + 1] >= 1
+    assert fm.diag.counts[SIG_PLL_Q] >= 29 and fm.diag.counts[SIG_PLL_Q + 1] >= 29
+    assert set(statuses) == {Status.OVERFLOW}
+    assert fm.pll_r.om > 0 > fm.pll_l.om
+    assert fm.w_meas == INT32_MAX and abs(fm.v_meas) < 1 << 20
 
 
 @pytest.mark.parametrize("direction", [1, -1])

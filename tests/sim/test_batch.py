@@ -60,7 +60,8 @@ def _scenario_file(tmp_path: Path, name: str, edit: tuple[str, str] | None) -> P
 
 # paper-a runs past the 5 s metrics window start; load-step's load is placed at 1.0 s
 # (10 s in the file) and disturbance's torque starts at 0.5 s (8 s in the file), so short
-# runs cover both events; figure8 has time-varying v_r, w_r.
+# runs cover both events; figure8 has time-varying v_r, w_r. The default estimator is the
+# PLL; the last two rows run the count difference and a 4096-count encoder.
 @pytest.mark.parametrize("controller", ["eso-smc", "baseline"])
 @pytest.mark.parametrize(
     ("scenario", "duration_s", "edit"),
@@ -69,6 +70,9 @@ def _scenario_file(tmp_path: Path, name: str, edit: tuple[str, str] | None) -> P
         ("load-step", 1.6, ("t_s = 10.0", "t_s = 1.0")),
         ("figure8", 1.0, None),
         ("disturbance", 1.2, ("start_s = 8.0", "start_s = 0.5")),
+        # the count-difference estimator, and the PLL on a coarse encoder
+        ("paper-a", 1.5, ("[load]", '[estimator]\nkind = "count-difference"\n\n[load]')),
+        ("paper-a", 1.5, ("[load]", "[drive]\nencoder_cpr = 4096\n\n[load]")),
     ],
 )
 def test_batch_matches_scalar(
@@ -96,6 +100,7 @@ def test_batch_matches_scalar(
         assert br.rms_position_error_m[i] == pytest.approx(m.rms_position_error_m, rel=REL_TOL)
         assert br.max_position_error_m[i] == pytest.approx(m.max_position_error_m, rel=REL_TOL)
         assert br.max_abs_voltage_v[i] == pytest.approx(m.max_abs_voltage_v, rel=REL_TOL)
+        assert br.mean_abs_du_v[i] == pytest.approx(m.mean_abs_du_v, rel=REL_TOL)
         assert br.time_saturated_s[i] == pytest.approx(m.time_saturated_s, rel=REL_TOL)
         if m.settling_time_s is None:
             assert math.isnan(br.settling_time_s[i])
@@ -103,7 +108,7 @@ def test_batch_matches_scalar(
             assert br.settling_time_s[i] == pytest.approx(m.settling_time_s, rel=REL_TOL)
         assert br.window_start_s == pytest.approx(m.window_start_s)
     assert not br.diverged.any()
-    if scenario == "paper-a" and controller == "eso-smc":
+    if scenario == "paper-a" and controller == "eso-smc" and edit is None:
         # the NOTES reference case settles (< 1 cm) at ~3.4 s; RMS is taken over t >= 5 s
         assert br.window_start_s == 5.0
         assert 2.0 < br.settling_time_s[0] < 5.0

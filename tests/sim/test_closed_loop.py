@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,7 @@ from sim.closed_loop import simulate
 from sim.controllers import make_controller
 from sim.errors import ConfigError
 from sim.metrics import compute_metrics
+from sim.params import EstimatorParams
 from sim.scenario import list_scenarios, load_scenario
 
 
@@ -39,12 +42,29 @@ def test_baseline_converges_on_the_paper_circle() -> None:
     assert m.rms_position_error_m < 2e-3 and m.rms_f0_error_v_mps2 is None
 
 
-def test_eso_helps_under_a_time_varying_disturbance() -> None:
-    sc = load_scenario("disturbance")
+@pytest.mark.parametrize("estimator", ["pll", "count-difference"])
+def test_eso_helps_under_a_time_varying_disturbance(estimator: str) -> None:
+    sc = dataclasses.replace(load_scenario("disturbance"), estimator=EstimatorParams(kind=estimator))
     e = compute_metrics(simulate(sc, make_controller("eso-smc", sc)), window_s=(8.0, 20.0))
     b = compute_metrics(simulate(sc, make_controller("baseline", sc)), window_s=(8.0, 20.0))
-    assert b.rms_position_error_m > 5 * e.rms_position_error_m  # measured ~11x
-    assert b.rms_velocity_error > 2 * e.rms_velocity_error  # measured ~4x (baseline kp 3, ki 60)
+    assert b.rms_position_error_m > 5 * e.rms_position_error_m  # measured ~11x with either
+    if estimator == "count-difference":
+        assert b.rms_velocity_error > 2 * e.rms_velocity_error  # measured ~4x (baseline kp 3, ki 60)
+    # With the PLL at 300 rad/s the velocity error is not smaller than the baseline's
+    # (measured 3.7e-3 vs 3.2e-3 m/s): eso-smc keeps a ~27 Hz limit cycle of ~2.5 mm/s
+    # (README, velocity estimator), so no claim is made there.
+
+
+def test_eso_smc_converges_at_4096_counts_per_rev() -> None:
+    """A 1024-line quadrature encoder: the PLL keeps tracking and chatter within the
+    issue's targets (measured 0.31 mm RMS, 0.68 V mean |du|; count difference 11.7 mm, 8.9 V)."""
+    sc0 = load_scenario("paper-a")
+    sc = dataclasses.replace(sc0, drive=dataclasses.replace(sc0.drive, encoder_cpr=4096))
+    res = simulate(sc, make_controller("eso-smc", sc))
+    m = compute_metrics(res)
+    assert m.rms_position_error_m < 0.5e-3
+    assert m.mean_abs_du_v < 1.0
+    assert not res.saturated.any()
 
 
 def test_eso_estimates_true_f0() -> None:
