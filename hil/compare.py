@@ -102,6 +102,8 @@ class CompareResult:
     rms_voltage_deviation_v: float
     float_rms_position_error_m: float  # sim.metrics window (t >= 5 s)
     fixed_rms_position_error_m: float
+    float_mean_abs_du_v: float  # chatter, sim.metrics window
+    fixed_mean_abs_du_v: float
     saturation_events: int  # fixed run: ticks whose wheel voltage was clamped to the supply
     float_saturation_ticks: int
     overflow_events: int  # fixed run: arithmetic saturations (a value left its Q format)
@@ -122,6 +124,8 @@ class CompareResult:
             "float_rms_position_error_m": self.float_rms_position_error_m,
             "fixed_rms_position_error_m": self.fixed_rms_position_error_m,
             "fixed_over_float_rms_error": ratio,
+            "float_mean_abs_du_v": self.float_mean_abs_du_v,
+            "fixed_mean_abs_du_v": self.fixed_mean_abs_du_v,
             "saturation_events": self.saturation_events,
             "float_saturation_ticks": self.float_saturation_ticks,
             "overflow_events": self.overflow_events,
@@ -208,6 +212,7 @@ def compare(scenario: Scenario, *, duration_s: float | None = None, progress: Pr
         max_position_deviation_m=float(pos.max()), rms_position_deviation_m=_rms(pos),
         max_voltage_deviation_v=float(volt.max()), rms_voltage_deviation_v=_rms(volt),
         float_rms_position_error_m=mf.rms_position_error_m, fixed_rms_position_error_m=mx.rms_position_error_m,
+        float_mean_abs_du_v=mf.mean_abs_du_v, fixed_mean_abs_du_v=mx.mean_abs_du_v,
         saturation_events=int(np.count_nonzero(fixed_run.saturated)),
         float_saturation_ticks=int(np.count_nonzero(float_run.saturated)),
         overflow_events=fx.fm.diag.total, encoder_mismatch_ticks=int(np.count_nonzero(mismatch)),

@@ -486,6 +486,7 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
         rms_position_error_m=metrics.rms_position_error_m if metrics else None,
         max_position_error_m=metrics.max_position_error_m if metrics else None,
         settling_time_s=metrics.settling_time_s if metrics else None,
+        mean_abs_du_v=metrics.mean_abs_du_v if metrics else None,
         metrics=metrics.to_dict() if metrics else None,
         frames_sent=int(ps.get("frames_sent", 0)) + int(cs.get("frames_sent", 0)),
         frames_received=int(ps.get("frames_received", 0)) + int(cs.get("frames_received", 0)),

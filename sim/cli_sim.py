@@ -107,6 +107,60 @@ def _cmd_study_rates(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_study_encoders(args: argparse.Namespace) -> int:
+    import time
+
+    from sim.plots import plot_encoder_study
+    from sim.scenario import load_scenario
+    from sim.study_encoders import (
+        ENCODER_CPRS,
+        INNER_RATES_HZ,
+        PICK_RATE_HZ,
+        SCENARIOS,
+        encoder_study,
+        grid,
+        pick_default,
+        study_markdown,
+    )
+
+    scenarios = tuple(args.scenario) if args.scenario else SCENARIOS
+    outer = {load_scenario(s).rates.outer_hz for s in scenarios}  # also checks each name
+    rates = tuple(args.inner_hz) if args.inner_hz else INNER_RATES_HZ
+    cprs = tuple(args.cpr) if args.cpr else ENCODER_CPRS
+    for hz in rates:
+        if hz <= 0 or any(hz % o for o in outer):
+            raise ConfigError("--inner-hz", hz, f"a positive multiple of the outer rate(s) {sorted(outer)} Hz")
+    for c in cprs:
+        if not 16 <= c <= (1 << 22):
+            raise ConfigError("--cpr", c, f"an integer in [16, {1 << 22}]")
+    if args.duration is not None and not (math.isfinite(args.duration) and 0.01 <= args.duration <= 3600.0):
+        raise ConfigError("--duration", args.duration, "seconds in [0.01, 3600]")
+    for bw in args.pll_bw or ():
+        if not (math.isfinite(bw) and 0.0 < bw <= 1e5):
+            raise ConfigError("--pll-bw", bw, "rad/s in (0, 100000]")
+    if not 1 <= args.jobs <= 64:
+        raise ConfigError("--jobs", args.jobs, "an integer in [1, 64]")
+    out = _out_dir(args.out)
+    cells = grid(scenarios=scenarios, encoder_cprs=cprs, inner_rates_hz=rates,
+                 estimators=tuple(args.estimator) if args.estimator else ("count-difference", "pll"),
+                 controllers=tuple(args.controller) if args.controller else ("eso-smc", "baseline"),
+                 pll_bandwidths_radps=tuple(args.pll_bw) if args.pll_bw else (None,), duration_s=args.duration)
+    bar = StderrProgress("encoders")
+    t0 = time.perf_counter()
+    rows = encoder_study(cells, jobs=args.jobs,
+                         progress=lambda i, n, lab: bar.relabel(f"encoders: {i}/{n} done ({lab})")(i / n))
+    wall = time.perf_counter() - t0
+    chosen, score = pick_default(rows)
+    md = study_markdown(rows, chosen=chosen, score=score, wall_time_s=wall, jobs=args.jobs)
+    (out / "encoders.md").write_text(md, encoding="utf-8")
+    (out / "encoders.json").write_text(json.dumps(jsonable(
+        {"rows": rows, "chosen_estimator": chosen, "score": score, "wall_time_s": wall, "jobs": args.jobs}),
+        indent=2) + "\n", encoding="utf-8")
+    plot_encoder_study(rows, out / "encoders.png", inner_hz=PICK_RATE_HZ if PICK_RATE_HZ in rates else rates[0])
+    print(md)
+    return 0
+
+
 def register(subparsers: Any) -> None:
     from sim.controllers import CONTROLLER_NAMES
 
@@ -131,3 +185,17 @@ def register(subparsers: Any) -> None:
     q.add_argument("--cpr", type=int, nargs="+", default=None)
     q.add_argument("--duration", type=float, default=None, metavar="S")
     q.set_defaults(func=_cmd_study_rates)
+    from sim.velocity import ESTIMATOR_KINDS
+
+    q = sub.add_parser("encoders", help="encoder CPR x inner rate x velocity estimator x controller, picks the estimator")
+    q.add_argument("--out", required=True, metavar="DIR")
+    q.add_argument("--scenario", nargs="+", default=None, help="default: paper-a paper-b figure8")
+    q.add_argument("--cpr", type=int, nargs="+", default=None, help="default: 1024 4096 16384 65536")
+    q.add_argument("--inner-hz", type=int, nargs="+", default=None, metavar="HZ", help="default: 500 1000 2000")
+    q.add_argument("--estimator", nargs="+", choices=ESTIMATOR_KINDS, default=None)
+    q.add_argument("--controller", nargs="+", choices=CONTROLLER_NAMES, default=None)
+    q.add_argument("--duration", type=float, default=None, metavar="S")
+    q.add_argument("--pll-bw", type=float, nargs="+", default=None, metavar="RAD_S",
+                   help="PLL bandwidths to compare (default: the scenario's)")
+    q.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    q.set_defaults(func=_cmd_study_encoders)

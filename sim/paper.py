@@ -50,15 +50,15 @@ def _mm(x: float) -> str:
 
 def _table(metrics: dict[tuple[str, str], Metrics]) -> list[str]:
     lines = [
-        "| scenario | controller | pos RMS [mm] | pos max [mm] | settle [s] | vel err RMS [m/s] | ESO err f0_1 [m/s^2] | peak V | sat [s] | wall [s] |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| scenario | controller | pos RMS [mm] | pos max [mm] | settle [s] | vel err RMS [m/s] | ESO err f0_1 [m/s^2] | peak V | mean abs du [V] | sat [s] | wall [s] |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for (sc, ctl), m in metrics.items():
         settle = f"{m.settling_time_s:.2f}" if m.settling_time_s is not None else "never"
         f0e = f"{m.rms_f0_error_v_mps2:.3f}" if m.rms_f0_error_v_mps2 is not None else "-"
         lines.append(
             f"| {sc} | {ctl} | {_mm(m.rms_position_error_m)} | {_mm(m.max_position_error_m)} | {settle} | "
-            f"{m.rms_velocity_error:.2e} | {f0e} | {m.max_abs_voltage_v:.1f} | {m.time_saturated_s:.3f} | {m.wall_time_s:.2f} |"
+            f"{m.rms_velocity_error:.2e} | {f0e} | {m.max_abs_voltage_v:.1f} | {m.mean_abs_du_v:.3f} | {m.time_saturated_s:.3f} | {m.wall_time_s:.2f} |"
         )
     return lines
 

@@ -98,7 +98,10 @@ def plot_eso(r: SimResult, path: Path) -> Path:
 
 
 def plot_voltages(r: SimResult, path: Path) -> Path:
-    """Applied wheel voltages with the supply limit."""
+    """Applied wheel voltages with the supply limit; the title carries the chatter figure
+    mean |u[k] - u[k-1]| over the metrics window (sim.metrics)."""
+    from sim.metrics import TRANSIENT_S, mean_abs_du_v
+
     fig = Figure(figsize=(7.5, 4.0))
     ax = fig.add_subplot()
     ax.plot(r.t_s, r.u_r_v, lw=0.8, label="u_r")
@@ -110,7 +113,9 @@ def plot_voltages(r: SimResult, path: Path) -> Path:
     ax.set_ylabel("voltage [V]")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
-    ax.set_title(f"{r.scenario.name} / {r.controller}: wheel voltages")
+    t0 = TRANSIENT_S if TRANSIENT_S <= r.t_s[-1] else float(r.t_s[0])
+    du = mean_abs_du_v(r.u_r_v, r.u_l_v, r.t_s >= t0 - 1e-12)
+    ax.set_title(f"{r.scenario.name} / {r.controller}: wheel voltages (mean |du| {du:.3f} V over t >= {t0:g} s)")
     return _save(fig, path)
 
 
@@ -147,4 +152,38 @@ def plot_rate_study(
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     ax1.set_title("Sampling study (eso-smc, outer 100 Hz; diverged runs omitted)")
+    return _save(fig, path)
+
+
+def plot_encoder_study(rows: Sequence[dict[str, object]], path: Path, *, inner_hz: int = 1000) -> Path:
+    """Position RMS and mean |du| vs encoder CPR at one inner rate, per scenario (columns),
+    one curve per (estimator, controller); diverged runs omitted."""
+    scenarios = sorted({str(r["scenario"]) for r in rows})
+    fig = Figure(figsize=(4.0 * max(1, len(scenarios)), 6.5))
+    axes = fig.subplots(2, max(1, len(scenarios)), squeeze=False, sharex=True)
+    combos = sorted({(str(r["variant"]), str(r["controller"])) for r in rows})
+    for j, name in enumerate(scenarios):
+        for est, ctl in combos:
+            sel = sorted(
+                (r for r in rows if r["scenario"] == name and r["variant"] == est and r["controller"] == ctl
+                 and r["inner_hz"] == inner_hz and r.get("rms_position_error_m") is not None),
+                key=lambda r: int(str(r["encoder_cpr"])),
+            )
+            if not sel:
+                continue
+            cpr = [int(str(r["encoder_cpr"])) for r in sel]
+            style = "-" if est.startswith("pll") else "--"
+            mark = "o" if ctl == "eso-smc" else "s"
+            lab = f"{ctl}, {est}"
+            axes[0][j].loglog(cpr, [float(str(r["rms_position_error_m"])) * 1e3 for r in sel], style + mark, label=lab)
+            axes[1][j].loglog(cpr, [float(str(r["mean_abs_du_v"])) for r in sel], style + mark, label=lab)
+        axes[0][j].set_title(f"{name}, inner {inner_hz} Hz")
+        axes[1][j].set_xlabel("encoder counts per wheel revolution")
+        axes[0][j].set_xscale("log", base=2)
+    axes[0][0].set_ylabel("position RMS, t >= 5 s [mm]")
+    axes[1][0].set_ylabel("mean |u[k] - u[k-1]| [V]")
+    for row in axes:
+        for ax in row:
+            ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].legend(fontsize=7)
     return _save(fig, path)

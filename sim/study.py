@@ -71,6 +71,7 @@ def rate_study(
                 "rms_f0_error_w_radps2": _finite(m.rms_f0_error_w_radps2),
                 "rms_f0_v_mps2": _finite(m.rms_f0_v_mps2),
                 "max_abs_voltage_v": _finite(m.max_abs_voltage_v),
+                "mean_abs_du_v": _finite(m.mean_abs_du_v),
                 "time_saturated_s": m.time_saturated_s,
                 "wall_time_s": m.wall_time_s,
                 "diverged_at_s": None,
@@ -109,18 +110,21 @@ def study_markdown(rows: Sequence[dict[str, float | None]], *, scenario: str, re
         "",
         "Metrics over t >= 5 s. ESO error: RMS of x2hat_1 - f0_1 (true f0_1 RMS in brackets).",
         "",
-        "| inner Hz | CPR | pos RMS [mm] | pos max [mm] | settle [s] | vel err RMS [m/s] | ESO err f0_1 [m/s^2] | ESO err f0_2 [rad/s^2] | peak V |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| inner Hz | CPR | pos RMS [mm] | pos max [mm] | settle [s] | vel err RMS [m/s] | ESO err f0_1 [m/s^2] | ESO err f0_2 [rad/s^2] | peak V | mean abs du [V] | PLL bw [rad/s] |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
+        bw_v = r.get("estimator_bandwidth_radps")
+        bw = "-" if bw_v is None else f"{bw_v:g}"
         if r.get("diverged_at_s") is not None:
-            lines.append(f"| {r['inner_hz']} | {r['encoder_cpr']} | diverged at t = {r['diverged_at_s']:.2f} s | | | | | | |")
+            lines.append(f"| {r['inner_hz']} | {r['encoder_cpr']} | diverged at t = {r['diverged_at_s']:.2f} s | | | | | | | | |")
             continue
         lines.append(
             f"| {r['inner_hz']} | {r['encoder_cpr']} | {_fmt(r['rms_position_error_m'], 1e3)} | "
             f"{_fmt(r['max_position_error_m'], 1e3)} | {_fmt(r['settling_time_s'], nd=2) if r['settling_time_s'] is not None else 'never'} | "
             f"{_fmt(r['rms_velocity_error'], nd=5)} | {_fmt(r['rms_f0_error_v_mps2'])} ({_fmt(r['rms_f0_v_mps2'], nd=2)}) | "
-            f"{_fmt(r['rms_f0_error_w_radps2'])} | {_fmt(r['max_abs_voltage_v'], nd=1)} |"
+            f"{_fmt(r['rms_f0_error_w_radps2'])} | {_fmt(r['max_abs_voltage_v'], nd=1)} | "
+            f"{_fmt(r.get('mean_abs_du_v'))} | {bw} |"
         )
     lines += [
         "",

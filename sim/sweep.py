@@ -164,6 +164,9 @@ class SweepResult:
         out["time_saturated_s"] = float(r.time_saturated_s.max())  # worst
         out["n_cases_saturating"] = int(np.count_nonzero(r.time_saturated_s > 0.0))
         out["max_abs_voltage_v"] = float(r.max_abs_voltage_v.max())
+        du = r.mean_abs_du_v[np.isfinite(r.mean_abs_du_v)]
+        out["mean_abs_du_v"] = float(du.max()) if du.size else None  # worst case
+        out["median_mean_abs_du_v"] = float(np.median(du)) if du.size else None
         out["robot_steps_per_s"] = r.robot_steps_per_s
         out["wall_time_s"] = r.wall_time_s
         return out
@@ -195,12 +198,15 @@ class SweepResult:
             f"scenario {self.scenario.name}, {self.duration_s:g} s each; RMS over "
             f"t >= {next(iter(self.results.values())).window_start_s:g} s.",
             "",
-            "| controller | worst RMS [mm] | at (d m, alpha deg, m_l kg) | median RMS [mm] | worst settling [s] | never settled | worst time saturated [s] | peak abs u [V] | diverged | robot-steps/s |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "| controller | worst RMS [mm] | at (d m, alpha deg, m_l kg) | median RMS [mm] | worst settling [s] | never settled | worst time saturated [s] | peak abs u [V] | mean abs du median / worst [V] | diverged | robot-steps/s |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
 
         def mm(v: float | None) -> str:
             return "diverged" if v is None else f"{v * 1e3:.3f}"
+
+        def du(v: float | None) -> str:
+            return "-" if v is None else f"{v:.3f}"
 
         for c in self.results:
             cs = self.controller_summary(c)
@@ -210,7 +216,7 @@ class SweepResult:
                 f"| {c} | {mm(cs['rms_position_error_m'])} | ({w['d_m']:.3g}, {w['alpha_deg']:.3g}, {w['ml_kg']:.3g}) "
                 f"| {mm(cs['median_rms_position_error_m'])} | {'never' if st is None else f'{st:.2f}'} "
                 f"| {cs['n_never_settled']} | {cs['time_saturated_s']:.3f} | {cs['max_abs_voltage_v']:.1f} "
-                f"| {cs['n_diverged']} | {cs['robot_steps_per_s']:,.0f} |"
+                f"| {du(cs['median_mean_abs_du_v'])} / {du(cs['mean_abs_du_v'])} | {cs['n_diverged']} | {cs['robot_steps_per_s']:,.0f} |"
             )
         return "\n".join(lines) + "\n"
 
@@ -242,6 +248,6 @@ def save_arrays(result: SweepResult) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {f"axis_{k}": v for k, v in result.axes.items()}
     for c, r in result.results.items():
         key = c.replace("-", "_")
-        for m in (*METRICS, "max_position_error_m", "max_abs_voltage_v", "diverged"):
+        for m in (*METRICS, "max_position_error_m", "max_abs_voltage_v", "mean_abs_du_v", "diverged"):
             out[f"{key}_{m}"] = np.asarray(getattr(r, m)).reshape(result.spec.shape)
     return out

@@ -26,7 +26,7 @@ from sim.progress import StderrProgress
 MODES = ("lockstep", "realtime")
 CONTROLLERS = ("fixed", "float", "baseline")
 SUMMARY_KEYS: tuple[str, ...] = (
-    "bus", "mode", "scenario", "controller", "steps", "rms_position_error_m", "matches_inprocess",
+    "bus", "mode", "scenario", "controller", "steps", "rms_position_error_m", "mean_abs_du_v", "matches_inprocess",
     "frames_sent", "frames_received", "crc_errors", "counter_errors", "timeouts", "deadline_misses",
     "loop_period_p99_us", "latency_p99_us",
 )
@@ -95,7 +95,8 @@ def format_summary(s: dict[str, Any]) -> str:
         f"hil {s['mode']} over {s['bus_detail']}: {s['scenario']}, controller {s['controller']}, "
         f"{s['steps']}/{s['steps_planned']} steps in {s['wall_time_s']:.2f} s ({s['cycles_per_s']:.0f} cycles/s)",
         f"  tracking RMS {_mm(s.get('rms_position_error_m'))} (after 5 s; in-process reference "
-        f"{_mm(s.get('inprocess_rms_position_error_m'))})",
+        f"{_mm(s.get('inprocess_rms_position_error_m'))})"
+        + (f"; mean |du| {s['mean_abs_du_v']:.3f} V" if s.get("mean_abs_du_v") is not None else ""),
     ]
     if s["mode"] == "lockstep":
         first = s.get("first_mismatch_step")

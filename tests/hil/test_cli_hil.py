@@ -20,7 +20,7 @@ DDMR = [sys.executable, "-m", "hil.cli.main"]
 JSON_KEYS = (
     "bus", "mode", "rms_position_error_m", "frames_sent", "frames_received", "crc_errors",
     "counter_errors", "timeouts", "deadline_misses", "loop_period_p99_us", "latency_p99_us",
-    "matches_inprocess",
+    "matches_inprocess", "mean_abs_du_v",
 )
 
 
@@ -40,6 +40,7 @@ class TestHilRunCliVirtual:
             assert k in out, k
         assert out["bus"] == self.bus and out["mode"] == "lockstep"
         assert out["matches_inprocess"] is True
+        assert out["mean_abs_du_v"] == out["metrics"]["mean_abs_du_v"] > 0.0
         assert f"bus {self.bus}" in res.stderr  # says which bus it chose
         assert (tmp_path / "bus.log").stat().st_size > 0
 
@@ -47,6 +48,7 @@ class TestHilRunCliVirtual:
         res = ddmr("hil", "run", "--bus", self.bus, "--duration", "0.3", "--out", str(tmp_path))
         assert res.returncode == 0, res.stderr
         assert "matches in-process fixed-wire run: True" in res.stdout
+        assert "mean |du|" in res.stdout
         assert "kbit/s" in res.stdout and str(tmp_path) in res.stdout
 
 

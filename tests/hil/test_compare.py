@@ -14,6 +14,7 @@ from sim.scenario import load_scenario
 REQUIRED_KEYS = {
     "max_position_deviation_m", "rms_position_deviation_m", "max_voltage_deviation_v",
     "float_rms_position_error_m", "fixed_rms_position_error_m", "saturation_events", "overflow_events",
+    "float_mean_abs_du_v", "fixed_mean_abs_du_v",
 }
 
 
@@ -31,6 +32,9 @@ def test_fixed_stays_within_a_millimetre_of_float(short_compare: CompareResult) 
     # the deviation is measured, not zero: the two runs really are different controllers
     assert r.max_position_deviation_m > 0.0
     assert r.fixed_run.controller == "fixed" and r.float_run.controller == "eso-smc"
+    # chatter of both, same definition (sim.metrics), and of the same size
+    assert r.float_mean_abs_du_v > 0.0 and r.fixed_mean_abs_du_v > 0.0
+    assert 0.5 < r.fixed_mean_abs_du_v / r.float_mean_abs_du_v < 2.0
 
 
 def test_report_lists_every_signal_and_headroom(short_compare: CompareResult) -> None:

@@ -89,6 +89,7 @@ def test_sweep_worst_case_matches_the_scalar_simulator() -> None:
         )
         m = compute_metrics(simulate(sc, make_controller(ctl, sc), duration_s=0.4))
         assert cs["rms_position_error_m"] == pytest.approx(m.rms_position_error_m, rel=1e-9)
+        assert cs["mean_abs_du_v"] == float(np.max(res.results[ctl].mean_abs_du_v)) > 0.0
     assert "| eso-smc |" in res.markdown()
 
 
