@@ -43,13 +43,13 @@ from hil.controller_node import (
 )
 from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig, drive_voltage_from_mv
 from hil.protocol.busload import busload_table
-from hil.protocol.codec import mv_from_volts
+from hil.protocol.codec import DEFAULT_NODE_ID, NODE_ID_MAX, mv_from_volts
 from hil.protocol.params import ProtocolParams
 from hil.runlog import LOG_NAME, BusRecorder, TrajectoryLog, write_summary
 from sim.closed_loop import SimResult
 from sim.errors import ConfigError, DdmrError
 from sim.metrics import compute_metrics
-from sim.params import check_range
+from sim.params import check_int, check_range
 from sim.plant import Plant
 from sim.reference import build_reference
 from sim.scenario import Scenario, load_scenario
@@ -101,12 +101,17 @@ class HilRunConfig:
     out_dir: Path | None = None  # None: nothing written (no log, no summary)
     timeouts: NodeTimeouts | None = None  # None: NodeTimeouts.for_mode(mode)
     inprocess_reference: bool = True
+    inprocess_controller: str | None = None  # None: the same as controller
+    node_id: int = DEFAULT_NODE_ID  # the drive's CAN node ID (frame ID = node_id << 5 | cmd_id)
 
     def validate(self) -> None:
         if self.mode not in MODES:
             raise ConfigError("mode", self.mode, f"one of {', '.join(MODES)}")
         if self.controller not in CONTROLLER_KINDS:
             raise ConfigError("controller", self.controller, f"one of {', '.join(CONTROLLER_KINDS)}")
+        if self.inprocess_controller is not None and self.inprocess_controller not in CONTROLLER_KINDS:
+            raise ConfigError("inprocess_controller", self.inprocess_controller, f"None or one of {', '.join(CONTROLLER_KINDS)}")
+        check_int("node_id", self.node_id, 0, NODE_ID_MAX)
         check_range("duration", self.duration_s, 0.001, 3600, optional=True)
 
 
@@ -247,13 +252,13 @@ def _run_threads(
                      TrajectoryLog(out_dir, CONTROLLER_COLUMNS, stem="controller")]
         plant = PlantNode(scenario, plant_bus, PlantNodeConfig(
             mode=cfg.mode, watchdog_timeout_s=timeouts.watchdog_timeout_s,
-            controller_lost_timeout_s=timeouts.controller_lost_timeout_s,
+            controller_lost_timeout_s=timeouts.controller_lost_timeout_s, node_id=cfg.node_id,
         ), sink=sinks[0] if sinks else None)
         ctrl = ControllerNode(
             scenario, ctrl_bus, make_node_controller(cfg.controller, scenario),
             ControllerNodeConfig(
                 mode=cfg.mode, n_steps=n_steps, feedback_timeout_s=timeouts.feedback_timeout_s,
-                safe_stop_after_s=timeouts.safe_stop_after_s,
+                safe_stop_after_s=timeouts.safe_stop_after_s, node_id=cfg.node_id,
             ),
             sink=sinks[1] if sinks else None,
         )
@@ -314,7 +319,7 @@ def _run_processes(
     """Each node in its own OS process on SocketCAN; they write their records to out_dir."""
     dur = n_steps * scenario.rates.inner_dt_s
     plant_extra = [
-        "--exit-on-disable",
+        "--exit-on-disable", "--node-id", str(cfg.node_id),
         "--watchdog-timeout", repr(timeouts.watchdog_timeout_s),
         "--controller-lost-timeout", repr(timeouts.controller_lost_timeout_s),
     ]
@@ -322,7 +327,7 @@ def _run_processes(
     ctrl_cmd = node_command(
         "controller", scenario=scenario_arg, channel=cfg.channel, mode=cfg.mode, out_dir=out_dir,
         extra=[
-            "--duration", repr(dur), "--controller", cfg.controller,
+            "--duration", repr(dur), "--controller", cfg.controller, "--node-id", str(cfg.node_id),
             "--feedback-timeout", repr(timeouts.feedback_timeout_s),
             "--safe-stop-after", repr(timeouts.safe_stop_after_s),
             # the drive is a process starting at the same time (Python under QEMU: seconds)
@@ -431,7 +436,7 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     summary: dict[str, Any] = {
         "complete": False, "scenario": scenario.name, "scenario_source": scenario.source,
         "bus": kind, "bus_detail": f"{kind} ({why})", "channel": cfg.channel if kind == "socketcan" else vchannel,
-        "mode": cfg.mode, "controller": cfg.controller, "duration_s": n_steps * dt, "steps_planned": n_steps,
+        "mode": cfg.mode, "controller": cfg.controller, "node_id": cfg.node_id, "duration_s": n_steps * dt, "steps_planned": n_steps,
         "inner_hz": scenario.rates.inner_hz, "outer_hz": scenario.rates.outer_hz,
         "encoder_cpr": scenario.drive.encoder_cpr, "timeouts": timeouts.__dict__,
     }
@@ -445,7 +450,7 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
             # the log is the run's node (both directions, every cmd id, so injected frames
             # show), kernel-filtered: foreign traffic (another robot, a flood) neither costs
             # this process CPU nor turns frames_not_logged into a meaningless difference
-            sniffer, _ = open_bus(kind, cfg.channel, virtual_channel=vchannel, can_filters=node_filters())
+            sniffer, _ = open_bus(kind, cfg.channel, virtual_channel=vchannel, can_filters=node_filters(cfg.node_id))
             recorder = BusRecorder(out_dir / LOG_NAME, log_channel=log_channel)
             paths["log"] = recorder.path
             notifier = can.Notifier(sniffer, [recorder], timeout=0.05)
@@ -524,8 +529,10 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     reference: SimResult | None = None
     n_ref = min(n_steps, steps)  # a stopped run is compared over the steps it made
     if cfg.inprocess_reference and n_ref > 0:
-        ref = run_inprocess(scenario, cfg.controller, n_ref)
-        reference = to_sim_result(scenario, cfg.controller, ref, n_ref, 0.0)
+        ref_kind = cfg.inprocess_controller or cfg.controller
+        summary["inprocess_controller"] = ref_kind
+        ref = run_inprocess(scenario, ref_kind, n_ref)
+        reference = to_sim_result(scenario, ref_kind, ref, n_ref, 0.0)
         summary["inprocess_rms_position_error_m"] = compute_metrics(reference).rms_position_error_m
         if cfg.mode == "lockstep":
             same, first = compare_sequences(rec, ref, n_ref)

@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
+from hil.cli.exitcodes import CHECK_FAILED, OK
 from sim.errors import ConfigError
 from sim.jsonutil import jsonable
 from sim.progress import StderrProgress
@@ -19,6 +21,8 @@ def _cmd(args: argparse.Namespace) -> int:
 
     if args.duration is not None and not (math.isfinite(args.duration) and 0.01 <= args.duration <= 3600.0):
         raise ConfigError("--duration", args.duration, "seconds in [0.01, 3600]")
+    if not (math.isfinite(args.max_position_deviation_mm) and args.max_position_deviation_mm >= 0.0):
+        raise ConfigError("--max-position-deviation-mm", args.max_position_deviation_mm, "a finite number >= 0")
     sc = load_scenario(args.scenario)
     res = compare(sc, duration_s=args.duration, progress=StderrProgress(f"compare {sc.name}"))
     out = Path(args.out) if args.out is not None else Path("out") / f"compare-{sc.name}"
@@ -31,7 +35,16 @@ def _cmd(args: argparse.Namespace) -> int:
     else:
         print(report_markdown(res).split("\n## ")[0].rstrip())
         print(f"\nreport: {written[0]}")
-    return 0
+    summary = res.summary()
+    why = []
+    if summary["overflow_events"]:
+        why.append(f"overflow_events {summary['overflow_events']} (target 0)")
+    dev_mm = 1000.0 * float(summary["max_position_deviation_m"])  # type: ignore[arg-type]
+    if dev_mm > args.max_position_deviation_mm:
+        why.append(f"max_position_deviation {dev_mm:.4f} mm above the target {args.max_position_deviation_mm:g} mm")
+    if why:
+        print(f"ddmr compare: check failed: {'; '.join(why)}", file=sys.stderr)
+    return CHECK_FAILED if why else OK
 
 
 def register(subparsers: Any) -> None:
@@ -44,5 +57,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--scenario", required=True, help="scenario name (sim/scenarios) or path to a .toml")
     p.add_argument("--out", help="report directory (default: out/compare-<scenario>)")
     p.add_argument("--duration", type=float, help="seconds to simulate (default: the scenario's)")
+    p.add_argument(
+        "--max-position-deviation-mm", type=float, default=0.1, metavar="MM",
+        help="target: fixed vs float max position deviation (default %(default)s; exit 1 above it or on an overflow)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object with the headline figures")
     p.set_defaults(func=_cmd)

@@ -19,6 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from hil.bus import BUS_KINDS, DEFAULT_CHANNEL, DEFAULT_VIRTUAL_CHANNEL, open_bus, resolve_bus_kind
+from hil.cli.argtypes import node_id
+from hil.cli.exitcodes import CHECK_FAILED, OK
+from hil.protocol.codec import DEFAULT_NODE_ID
 from hil.runlog import TrajectoryLog, jsonable
 from sim.errors import ConfigError
 from sim.progress import StderrProgress
@@ -134,6 +137,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     cfg = HilRunConfig(
         scenario=args.scenario, bus=args.bus, channel=args.channel, mode=args.mode,
         duration_s=args.duration, controller=args.controller, out_dir=out,
+        inprocess_controller=args.inprocess_controller, node_id=args.node_id,
     )
     kind, why = resolve_bus_kind(args.bus, args.channel)
     print(f"ddmr hil: bus {kind} ({why})", file=sys.stderr)
@@ -146,7 +150,33 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print()
     else:
         print(format_summary(s))
-    return 0 if s["complete"] else 1
+    why = check_failures(s)
+    if why:
+        print(f"ddmr hil run: check failed: {'; '.join(why)}", file=sys.stderr)
+    return CHECK_FAILED if why else OK
+
+
+# the link's error counters: any of them above 0 fails the run's check (deadline misses and
+# plant overruns are timing figures of the host, reported but not counted as link errors)
+ERROR_COUNTERS: tuple[str, ...] = (
+    "crc_errors", "counter_errors", "dlc_errors", "implausible_frames", "timeouts", "safe_stops", "watchdog_trips",
+)
+
+
+def check_failures(s: dict[str, Any]) -> list[str]:
+    """Why a `hil run` summary fails its check (empty: it passed)."""
+    why: list[str] = []
+    if not s.get("complete"):
+        why.append(f"incomplete ({s.get('steps')}/{s.get('steps_planned')} steps, end_reason {s.get('end_reason')!r})")
+    if s.get("matches_inprocess") is False:
+        why.append(
+            f"matches_inprocess false (first difference at step {s.get('first_mismatch_step')} "
+            f"against the in-process {s.get('inprocess_controller')} run)"
+        )
+    errors = [f"{k} {s[k]}" for k in ERROR_COUNTERS if s.get(k)]
+    if errors:
+        why.append("link errors counted: " + ", ".join(errors))
+    return why
 
 
 # --- ddmr hil plant / controller ------------------------------------------------------------
@@ -174,6 +204,7 @@ def _cmd_plant(args: argparse.Namespace) -> int:
         mode=args.mode,
         watchdog_timeout_s=dflt.watchdog_timeout_s if args.watchdog_timeout is None else args.watchdog_timeout,
         controller_lost_timeout_s=None if lost == 0 else lost, exit_on_disable=args.exit_on_disable,
+        node_id=args.node_id,
     )
     cfg.validate()
     stop = threading.Event()
@@ -219,7 +250,7 @@ def _cmd_controller(args: argparse.Namespace) -> int:
         mode=args.mode, n_steps=max(1, round(dur * sc.rates.inner_hz)),
         feedback_timeout_s=args.feedback_timeout if args.feedback_timeout is not None else dflt.feedback_timeout_s,
         safe_stop_after_s=args.safe_stop_after if args.safe_stop_after is not None else dflt.safe_stop_after_s,
-        startup_timeout_s=args.startup_timeout,
+        startup_timeout_s=args.startup_timeout, node_id=args.node_id,
     )
     cfg.validate()
     ctrl = make_node_controller(args.controller, sc)
@@ -255,6 +286,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bus", choices=BUS_KINDS, default="auto", help="auto: vcan0 if up, else the in-process virtual bus")
     p.add_argument("--channel", default=DEFAULT_CHANNEL, help="SocketCAN interface (default vcan0)")
     p.add_argument("--mode", choices=MODES, default="lockstep")
+    p.add_argument("--node-id", type=node_id, default=DEFAULT_NODE_ID, metavar="0..63",
+                   help="the drive's CAN node ID (frame ID = node_id << 5 | cmd_id; default %(default)s)")
 
 
 def _node_io(p: argparse.ArgumentParser) -> None:
@@ -272,6 +305,10 @@ def register(subparsers: Any) -> None:
     run.add_argument("--duration", type=_positive, default=None, metavar="S", help="override the scenario's duration")
     run.add_argument("--controller", choices=CONTROLLERS, default="fixed", help="fixed: firmware model; float: sim eso-smc")
     run.add_argument("--out", default=None, metavar="DIR", help="output directory (default out/hil-SCENARIO-MODE-CONTROLLER)")
+    run.add_argument(
+        "--inprocess-controller", choices=CONTROLLERS, default=None,
+        help="controller of the in-process run that lockstep is checked against (default: --controller)",
+    )
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.set_defaults(func=_cmd_run)
 
