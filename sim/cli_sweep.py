@@ -83,7 +83,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--alpha", default="-90:90", metavar="A:B", help="load offset angle range [deg] (default -90:90; write a negative start as --alpha=-45:45)")
     p.add_argument("--ml", default="0:5", metavar="A:B", help="load mass range [kg] (default 0:5)")
     p.add_argument("--n", type=int, default=5, help="grid points per varied axis (default 5)")
-    p.add_argument("--controller", choices=("eso-smc", "baseline", "both"), default="both")
+    p.add_argument("--controller", choices=("eso-smc", "baseline", "both"), default="both", help="which controller(s) to sweep (default both)")
     p.add_argument("--duration", type=float, default=None, help="seconds per case (default: the scenario's)")
     p.add_argument("--out", default=None, help="write sweep.json, sweep.md, sweep.npz and heatmap PNGs here")
     g = p.add_mutually_exclusive_group()

@@ -85,10 +85,10 @@ def register(subparsers: Any) -> None:
         help="HIL lockstep over CAN (vcan0 or the virtual bus) + fixed-vs-float comparison",
         description=__doc__.splitlines()[0] if __doc__ else None,
     )
-    p.add_argument("--scenario", default=DEMO_SCENARIO, metavar="NAME|PATH")
-    p.add_argument("--bus", choices=BUS_KINDS, default="auto")
-    p.add_argument("--channel", default=DEFAULT_CHANNEL)
-    p.add_argument("--duration", type=_duration, default=DEMO_DURATION_S, metavar="S")
+    p.add_argument("--scenario", default=DEMO_SCENARIO, metavar="NAME|PATH", help="shipped scenario name or a .toml path")
+    p.add_argument("--bus", choices=BUS_KINDS, default="auto", help="auto: vcan0 if up, else the in-process virtual bus")
+    p.add_argument("--channel", default=DEFAULT_CHANNEL, help="SocketCAN interface (default vcan0)")
+    p.add_argument("--duration", type=_duration, default=DEMO_DURATION_S, metavar="S", help="seconds of the HIL run and the comparison")
     p.add_argument("--out", default="out/demo", metavar="DIR", help="output directory (default out/demo)")
     p.add_argument("--json", action="store_true", help="print one JSON object {hil, compare}")
     p.set_defaults(func=_cmd)

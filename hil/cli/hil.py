@@ -285,7 +285,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="paper-a", metavar="NAME|PATH", help="shipped scenario name or a .toml path")
     p.add_argument("--bus", choices=BUS_KINDS, default="auto", help="auto: vcan0 if up, else the in-process virtual bus")
     p.add_argument("--channel", default=DEFAULT_CHANNEL, help="SocketCAN interface (default vcan0)")
-    p.add_argument("--mode", choices=MODES, default="lockstep")
+    p.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep: one step per frame pair; realtime: wall-clock inner rate")
     p.add_argument("--node-id", type=node_id, default=DEFAULT_NODE_ID, metavar="0..63",
                    help="the drive's CAN node ID (frame ID = node_id << 5 | cmd_id; default %(default)s)")
 
@@ -329,12 +329,12 @@ def register(subparsers: Any) -> None:
 
     ctl = sub.add_parser("controller", help="the controller node alone (against a drive board or emulator)")
     _common(ctl)
-    ctl.add_argument("--controller", choices=CONTROLLERS, default="fixed")
-    ctl.add_argument("--duration", type=_positive, default=None, metavar="S")
-    ctl.add_argument("--feedback-timeout", type=_positive, default=None, metavar="S")
-    ctl.add_argument("--safe-stop-after", type=_positive, default=None, metavar="S")
-    ctl.add_argument("--startup-timeout", type=_positive, default=5.0, metavar="S")
-    ctl.add_argument("--json", action="store_true")
+    ctl.add_argument("--controller", choices=CONTROLLERS, default="fixed", help="fixed: firmware model; float: sim eso-smc")
+    ctl.add_argument("--duration", type=_positive, default=None, metavar="S", help="steps to run, in seconds (default: the scenario's)")
+    ctl.add_argument("--feedback-timeout", type=_positive, default=None, metavar="S", help="no feedback for S -> HOLD (default: 3 inner periods realtime, 0.5 lockstep)")
+    ctl.add_argument("--safe-stop-after", type=_positive, default=None, metavar="S", help="HOLD for S -> SAFE_STOP, 0 V commands (default: 0.025 realtime, 1.5 lockstep)")
+    ctl.add_argument("--startup-timeout", type=_positive, default=5.0, metavar="S", help="give up when the drive is not RUNNING after S (default %(default)s)")
+    ctl.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
     _node_io(ctl)
     ctl.set_defaults(func=_cmd_controller)
 

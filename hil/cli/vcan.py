@@ -68,14 +68,14 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     run.set_defaults(func=_run)
 
     status = sub.add_parser("status", help="native vcan availability, VM tools, cache state")
-    status.add_argument("--cache", type=Path, default=None, metavar="DIR")
-    status.add_argument("--channel", default="vcan0")
+    status.add_argument("--cache", type=Path, default=None, metavar="DIR", help="VM image cache to report on")
+    status.add_argument("--channel", default="vcan0", help="interface to look for (default vcan0)")
     status.set_defaults(func=_status)
 
     setup = sub.add_parser(
         "setup", help="apt-get install the VM's packages (root) and build the VM image cache"
     )
-    setup.add_argument("--cache", type=Path, default=None, metavar="DIR")
+    setup.add_argument("--cache", type=Path, default=None, metavar="DIR", help="where to build the VM image cache")
     setup.add_argument("--no-apt", action="store_true", help="only build the image cache")
     setup.set_defaults(func=_setup)
 
