@@ -166,6 +166,7 @@ def machine_info() -> dict[str, Any]:
     import numpy as np
 
     return {
+        "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
         "cpu_model": cpu,
         "cpu_cores": os.cpu_count(),
         "cpu_affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
@@ -522,6 +523,10 @@ def run_bench(cfg: BenchConfig, *, progress: ProgressFn | None = None) -> BenchR
     for k in REQUIRED_KEYS:
         if f.get(k) is None and k not in rep.missing:
             rep.missing[k] = "its section produced no figure (see the section's entry in missing)"
+    try:  # the load the figures ran under, not only the load they started under
+        f["machine"]["load_average_end_1_5_15"] = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        f["machine"]["load_average_end_1_5_15"] = None
     if progress is not None:
         progress("done", 1.0)
     return rep
@@ -545,8 +550,9 @@ def markdown(rep: BenchReport) -> str:
     s = rep.sections
     m = f.get("machine", {})
     L: list[str] = []
-    L.append(f"Machine: {m.get('cpu_model')}, {m.get('cpu_cores')} cores (load average "
-             f"{m.get('load_average_1_5_15')} at start, shared), {m.get('platform')}; Python {m.get('python')}, "
+    L.append(f"Measured {m.get('date_utc')} UTC. Machine: {m.get('cpu_model')}, {m.get('cpu_cores')} cores "
+             f"(load average {m.get('load_average_1_5_15')} at start, {m.get('load_average_end_1_5_15')} at the end; "
+             f"shared with other jobs), {m.get('platform')}; Python {m.get('python')}, "
              f"numpy {m.get('numpy')}, python-can {m.get('python_can')}, cantools {m.get('cantools')}."
              + (" **--quick run** (short runs, few repeats)." if f.get("quick") else ""))
     L.append("")

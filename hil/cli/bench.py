@@ -32,7 +32,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.markdown_out is not None:
         path = Path(args.markdown_out)
         try:
-            path.write_text(markdown(rep), encoding="utf-8")
+            path.write_text(splice_markdown(path, markdown(rep)), encoding="utf-8")
         except OSError as exc:
             raise ConfigError("--markdown-out", args.markdown_out, f"a writable file path ({exc.strerror})") from None
         print(f"wrote {path}", file=sys.stderr)
@@ -56,6 +56,23 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+BEGIN = "<!-- ddmr bench --markdown: begin -->"
+END = "<!-- ddmr bench --markdown: end -->"
+
+
+def splice_markdown(path: Path, md: str) -> str:
+    """The file's text with the block between BEGIN and END replaced by md (docs/PERFORMANCE.md
+    keeps its prose around the generated tables); the whole file is md when it has no markers."""
+    try:
+        old = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return md
+    if BEGIN not in old or END not in old:
+        return md
+    head, rest = old.split(BEGIN, 1)
+    return f"{head}{BEGIN}\n\n{md.strip()}\n\n{END}{rest.split(END, 1)[1]}"
+
+
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "bench",
@@ -77,5 +94,5 @@ def register(subparsers: Any) -> None:
     g.add_argument("--json", action="store_true", help="print one JSON object")
     g.add_argument("--markdown", action="store_true", help="print the figures as markdown tables (docs/PERFORMANCE.md)")
     p.add_argument("--markdown-out", default=None, metavar="FILE",
-                   help="also write the markdown tables of this run to FILE")
+                   help="also write the markdown tables of this run to FILE (into its marked block if it has one)")
     p.set_defaults(func=_cmd_bench)
