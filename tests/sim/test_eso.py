@@ -47,3 +47,19 @@ def test_eso_first_update_only_initialises() -> None:
     assert (eso.x1hat, eso.x2hat, eso.started) == (0.42, 0.0, True)
     eso.update(0.42, 0.0)
     assert eso.x1hat == pytest.approx(0.42)
+
+
+def test_eso_at_100_hz_limit_cycles_on_small_disturbances_and_diverges_on_large_ones() -> None:
+    """The paper's T = 0.01 s gives beta1 T = 3, past forward Euler's limit of 2: inside fal's
+    linear zone the observer is unstable, so it settles into a bounded limit cycle with a
+    disturbance estimate off by a few m/s^2 whatever the disturbance's size, and diverges
+    when the disturbance is large. At 200 Hz (beta1 T = 1.5) the same cases converge."""
+    for amp in (0.01, 1.0):
+        truth, est = _run(lambda t, a=amp: a * math.sin(2 * math.pi * 0.5 * t), t_end=30.0, hz=100)
+        tail = [abs(e - f) for e, f in zip(est[-1000:], truth[-1000:], strict=True)]
+        assert all(math.isfinite(e) for e in est) and max(tail) < 10.0  # bounded
+        assert max(tail) > 1.0  # but not converging: a limit cycle
+        truth, est = _run(lambda t, a=amp: a * math.sin(2 * math.pi * 0.5 * t), t_end=30.0, hz=200)
+        assert max(abs(e - f) for e, f in zip(est[-1000:], truth[-1000:], strict=True)) < 0.05 * amp
+    _, est = _run(lambda t: 100.0 * math.sin(2 * math.pi * 0.5 * t), t_end=30.0, hz=100)
+    assert not all(math.isfinite(e) and abs(e) < 1e6 for e in est)  # diverged
