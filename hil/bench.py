@@ -358,12 +358,14 @@ def bench_lockstep_vcan(cfg: BenchConfig) -> dict[str, Any]:
         res = run_vm(cmd, cwd=str(repo), env=guest_environment(os.environ), timeout_s=600.0,
                      out=sys.stderr.buffer, stdout_is_tty=False, progress=lambda m: print(m, file=sys.stderr))
         summ = Path(tmp) / "summary.json"
-        if res.rc != 0 or not summ.is_file():
+        # exit 1: the run completed its steps but a check failed (e.g. feedback timeouts on a
+        # loaded host); its throughput is still measured, the summary's counters say why
+        if res.rc not in (0, 1) or not summ.is_file():
             why = res.failure or ("timed out" if res.timed_out else f"exit {res.rc}")
             return {"label": "unavailable", "reason": f"VM run failed: {why}"}
         s = json.loads(summ.read_text(encoding="utf-8"))
-    return {"label": "VM", "transport": "socketcan vcan0 inside a QEMU TCG guest (Python there is ~13x slower), one process per node",
-            "vm_boot_s": res.boot_s, "vm_command_s": res.command_s, **_hil_figures(s)}
+    return {"label": "VM", "transport": "socketcan vcan0 inside a QEMU TCG guest (Python there is ~15-20x slower), one process per node",
+            "vm_boot_s": res.boot_s, "vm_command_s": res.command_s, "exit_status": res.rc, **_hil_figures(s)}
 
 
 def _rate_scenario(scenario_name: str, inner_hz: int, tmp: Path) -> Path:

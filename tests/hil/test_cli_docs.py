@@ -200,3 +200,17 @@ def test_node_id_reaches_the_wire(tmp_path: Path) -> None:
     assert res.returncode == 0, res.stderr
     ids = {int(ln.split()[2].split("#")[0], 16) for ln in (tmp_path / "h" / "bus.log").read_text().splitlines()}
     assert ids and {i >> 5 for i in ids} == {63}
+
+
+def _logical_lines(text: str) -> list[str]:
+    joined = re.sub(r"\\\n\s*", " ", text)
+    return [" ".join(ln.split()) for ln in joined.splitlines() if ln.strip() and not ln.strip().startswith("#")]
+
+
+def test_vcan_md_quotes_the_ci_script_as_it_is() -> None:
+    vcan = (ROOT / "docs" / "VCAN.md").read_text(encoding="utf-8")
+    block = re.search(r"## For CI.*?```sh\n(.*?)```", vcan, flags=re.S)
+    assert block, "docs/VCAN.md has no ```sh block under '## For CI'"
+    ci = _logical_lines((ROOT / ".ci" / "run").read_text(encoding="utf-8"))
+    for line in _logical_lines(block.group(1)):
+        assert any(line in c for c in ci), f"docs/VCAN.md quotes `{line}`, which .ci/run does not run"
