@@ -14,5 +14,5 @@ def node_id(text: str) -> int:
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer in [0, {NODE_ID_MAX}]") from None
     if not 0 <= v <= NODE_ID_MAX:
-        raise argparse.ArgumentTypeError(f"{v} is outside [0, {NODE_ID_MAX}]")
+        raise argparse.ArgumentTypeError(f"{v} is not an integer in [0, {NODE_ID_MAX}]")
     return v

@@ -68,7 +68,7 @@ def test_machine_description(quick_json: dict[str, Any]) -> None:
     assert m["cpu_cores"] >= 1
     assert m["python"].count(".") == 2
     assert m["numpy"] and m["cpu_model"]
-    assert machine_info().keys() == m.keys()
+    assert machine_info().keys() | {"load_average_end_1_5_15"} == m.keys()  # the end load is added after the run
 
 
 def test_vcan_is_labelled(quick_json: dict[str, Any]) -> None:
