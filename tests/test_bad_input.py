@@ -192,8 +192,8 @@ FLAG_CASES: list[Case] = [
     # protocol
     (["protocol", "export", "--out", "file/sub"], ("--out", "'file/sub'", "a writable directory")),
     (["protocol", "export", "--out", "file"], ("--out", "'file'", "a writable directory")),
-    (["protocol", "export", "--out", "pe", "--node-id", "64"], ("--node-id", "64", "an integer in [0, 63]")),
-    (["protocol", "export", "--out", "pe", "--node-id", "-1"], ("--node-id", "-1", "an integer in [0, 63]")),
+    (["protocol", "export", "--out", "pe", "--node-id", "64"], ("node_id", "64", "an integer in [0, 63]")),
+    (["protocol", "export", "--out", "pe", "--node-id", "-1"], ("node_id", "-1", "an integer in [0, 63]")),
     (["hil", "run", "--node-id", "64"], ("--node-id", "64", "an integer in [0, 63]")),
     (["hil", "plant", "--node-id", "-1"], ("--node-id", "-1", "an integer in [0, 63]")),
     (["compare", "--scenario", "paper-a", "--max-position-deviation-mm", "nan"], ("--max-position-deviation-mm", "nan", ">= 0")),

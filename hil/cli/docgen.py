@@ -65,7 +65,7 @@ def _option_rows(p: argparse.ArgumentParser) -> list[str]:
     for a in p._actions:
         if isinstance(a, argparse._HelpAction) or a.help == argparse.SUPPRESS:
             continue
-        names = ", ".join(a.option_strings) if a.option_strings else (a.metavar or a.dest)
+        names = ", ".join(a.option_strings) if a.option_strings else (a.metavar if isinstance(a.metavar, str) else a.dest)
         if a.option_strings and a.nargs != 0:
             metavar = a.metavar if isinstance(a.metavar, str) else None
             if a.choices is not None and metavar is None:

@@ -150,10 +150,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print()
     else:
         print(format_summary(s))
-    why = check_failures(s)
-    if why:
-        print(f"ddmr hil run: check failed: {'; '.join(why)}", file=sys.stderr)
-    return CHECK_FAILED if why else OK
+    failed = check_failures(s)
+    if failed:
+        print(f"ddmr hil run: check failed: {'; '.join(failed)}", file=sys.stderr)
+    return CHECK_FAILED if failed else OK
 
 
 # the link's error counters: any of them above 0 fails the run's check (deadline misses and

@@ -7,7 +7,6 @@ import json
 import sys
 from pathlib import Path
 
-from hil.cli.argtypes import node_id
 from hil.protocol.busload import busload_table
 from hil.protocol.codec import DEFAULT_NODE_ID
 from hil.protocol.export import export
@@ -64,7 +63,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sub = parser.add_subparsers(dest="protocol_command", required=True)
     ex = sub.add_parser("export", help="write ddmr.dbc, ddmr.h/.c, ddmr_e2e.h/.c and PROTOCOL.md")
     ex.add_argument("--out", required=True, help="output directory (created)")
-    ex.add_argument("--node-id", type=node_id, default=DEFAULT_NODE_ID, metavar="0..63",
+    # range-checked by export() itself (ConfigError naming node_id: exit 2)
+    ex.add_argument("--node-id", type=int, default=DEFAULT_NODE_ID, metavar="0..63",
                     help="drive node ID the DBC's frame IDs are written for (default %(default)s)")
     ex.set_defaults(func=_export)
     bl = sub.add_parser("busload", help="bus load at 500 kbit/s and 1 Mbit/s, worst-case stuffing")
