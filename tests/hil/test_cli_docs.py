@@ -214,3 +214,22 @@ def test_vcan_md_quotes_the_ci_script_as_it_is() -> None:
     ci = _logical_lines((ROOT / ".ci" / "run").read_text(encoding="utf-8"))
     for line in _logical_lines(block.group(1)):
         assert any(line in c for c in ci), f"docs/VCAN.md quotes `{line}`, which .ci/run does not run"
+
+
+# docs describe the product as it is; history belongs in git. PROTOCOL.md and FAULTS.md are
+# left out here only until their own rewrite lands (their owner removes the exclusion).
+HISTORY_PHRASES = ("today", "this change", "found and fixed", "as of this note", "nobody here", "notes §", "notes section")
+HISTORY_EXEMPT = {"PROTOCOL.md", "FAULTS.md"}
+
+
+def test_docs_carry_no_development_history() -> None:
+    bad = []
+    for doc in DOCS:
+        if doc.name in HISTORY_EXEMPT:
+            continue
+        for n, line in enumerate(doc.read_text(encoding="utf-8").splitlines(), 1):
+            low = line.lower()
+            bad += [f"{doc.name}:{n}: '{p}': {line.strip()}" for p in HISTORY_PHRASES if p in low]
+            if re.search(r"\bNOTES\b", line):
+                bad.append(f"{doc.name}:{n}: names NOTES, a file the repository does not have")
+    assert bad == [], "\n".join(bad)
