@@ -584,7 +584,12 @@ def markdown(rep: BenchReport) -> str:
     if "lockstep_vcan" in s:
         lc = s["lockstep_vcan"]
         if lc.get("cycles_per_s") is not None:
-            L.append(f"| {lc['transport']} | {lc['label']} | {_fmt(lc['cycles_per_s'], '.0f')} | {lc['steps']} |")
+            label = lc["label"]
+            if lc.get("exit_status"):  # completed, but `ddmr hil run` there reported a failed check
+                errs = ", ".join(f"{k} {lc[k]}" for k in ("timeouts", "crc_errors", "counter_errors", "safe_stops",
+                                                          "watchdog_trips") if lc.get(k))
+                label += f" (run's check failed, exit {lc['exit_status']}: {errs or 'see its summary'})"
+            L.append(f"| {lc['transport']} | {label} | {_fmt(lc['cycles_per_s'], '.0f')} | {lc['steps']} |")
         else:
             L.append(f"| socketcan vcan0 | {lc['label']} | n/a: {lc.get('reason')} | |")
     else:
