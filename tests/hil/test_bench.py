@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -154,3 +155,24 @@ def test_markdown_out_unwritable(tmp_path: Path, capsys: pytest.CaptureFixture[s
     bad = tmp_path / "no-such-dir" / "perf.md"
     assert main(["bench", "--quick", "--json", "--markdown-out", str(bad)]) == 2
     assert "--markdown-out" in capsys.readouterr().err
+
+
+def test_markdown_out_replaces_only_the_marked_block(tmp_path: Path) -> None:
+    from hil.cli.bench import BEGIN, END, splice_markdown
+
+    doc = tmp_path / "PERF.md"
+    doc.write_text(f"# intro\n\n{BEGIN}\n\nold tables\n\n{END}\n\n## prose kept\n", encoding="utf-8")
+    out = splice_markdown(doc, "Measured X UTC.\n\n| new |\n")
+    assert out == f"# intro\n\n{BEGIN}\n\nMeasured X UTC.\n\n| new |\n\n{END}\n\n## prose kept\n"
+    assert splice_markdown(tmp_path / "absent.md", "whole\n") == "whole\n"
+    (tmp_path / "plain.md").write_text("no markers\n", encoding="utf-8")
+    assert splice_markdown(tmp_path / "plain.md", "whole\n") == "whole\n"
+
+
+def test_performance_md_block_is_the_bench_output_with_date_and_load() -> None:
+    from hil.cli.bench import BEGIN, END
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "PERFORMANCE.md").read_text(encoding="utf-8")
+    assert text.count(BEGIN) == 1 and text.count(END) == 1
+    block = text.split(BEGIN, 1)[1].split(END, 1)[0].strip()
+    assert re.match(r"Measured \d{4}-\d\d-\d\d \d\d:\d\d UTC\. Machine: .*load average \[.*\] at start, \[.*\] at the end", block)
