@@ -75,7 +75,7 @@ class NodeTimeouts:
     def for_mode(mode: str, *, inner_hz: int = 1000) -> NodeTimeouts:
         if mode == "lockstep":
             # lockstep has no rate: only a stalled node times out (a loaded CI machine,
-            # Python under QEMU is ~13x slower), so these are generous wall-clock limits
+            # Python under QEMU is ~15-20x slower), so these are generous wall-clock limits
             return NodeTimeouts(
                 watchdog_timeout_s=2.0, controller_lost_timeout_s=5.0,
                 feedback_timeout_s=0.5, safe_stop_after_s=1.5,

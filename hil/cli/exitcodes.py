@@ -18,7 +18,8 @@ EXIT_MEANINGS: tuple[tuple[int, str], ...] = (
     (OK, "success: the command ran and every check it makes passed"),
     (CHECK_FAILED, "the command ran but a check failed (per command below); its outputs are still written"),
     (BAD_INPUT, "bad input: an unknown option, a value out of range, a bad scenario file or an unwritable path; "
-                "one line on stderr names the field, the value and the allowed range"),
+                "one `error:` line on stderr names the field, the value and the allowed range (after the usage "
+                "line for an option argparse rejects); never a traceback"),
     (VCAN_TIMEOUT, "`ddmr vcan run` only: the command (or the VM) ran past `--timeout` and was killed"),
     (VCAN_VM_FAILED, "`ddmr vcan run` only: the QEMU VM, its tools or its image could not run the command"),
     (INTERRUPTED, "interrupted by Ctrl-C before the command could end cleanly"),
