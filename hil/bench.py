@@ -166,6 +166,7 @@ def machine_info() -> dict[str, Any]:
     import numpy as np
 
     return {
+        "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
         "cpu_model": cpu,
         "cpu_cores": os.cpu_count(),
         "cpu_affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
@@ -357,12 +358,14 @@ def bench_lockstep_vcan(cfg: BenchConfig) -> dict[str, Any]:
         res = run_vm(cmd, cwd=str(repo), env=guest_environment(os.environ), timeout_s=600.0,
                      out=sys.stderr.buffer, stdout_is_tty=False, progress=lambda m: print(m, file=sys.stderr))
         summ = Path(tmp) / "summary.json"
-        if res.rc != 0 or not summ.is_file():
+        # exit 1: the run completed its steps but a check failed (e.g. feedback timeouts on a
+        # loaded host); its throughput is still measured, the summary's counters say why
+        if res.rc not in (0, 1) or not summ.is_file():
             why = res.failure or ("timed out" if res.timed_out else f"exit {res.rc}")
             return {"label": "unavailable", "reason": f"VM run failed: {why}"}
         s = json.loads(summ.read_text(encoding="utf-8"))
-    return {"label": "VM", "transport": "socketcan vcan0 inside a QEMU TCG guest (Python there is ~13x slower), one process per node",
-            "vm_boot_s": res.boot_s, "vm_command_s": res.command_s, **_hil_figures(s)}
+    return {"label": "VM", "transport": "socketcan vcan0 inside a QEMU TCG guest (Python there is ~15-20x slower), one process per node",
+            "vm_boot_s": res.boot_s, "vm_command_s": res.command_s, "exit_status": res.rc, **_hil_figures(s)}
 
 
 def _rate_scenario(scenario_name: str, inner_hz: int, tmp: Path) -> Path:
@@ -522,6 +525,10 @@ def run_bench(cfg: BenchConfig, *, progress: ProgressFn | None = None) -> BenchR
     for k in REQUIRED_KEYS:
         if f.get(k) is None and k not in rep.missing:
             rep.missing[k] = "its section produced no figure (see the section's entry in missing)"
+    try:  # the load the figures ran under, not only the load they started under
+        f["machine"]["load_average_end_1_5_15"] = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        f["machine"]["load_average_end_1_5_15"] = None
     if progress is not None:
         progress("done", 1.0)
     return rep
@@ -545,8 +552,9 @@ def markdown(rep: BenchReport) -> str:
     s = rep.sections
     m = f.get("machine", {})
     L: list[str] = []
-    L.append(f"Machine: {m.get('cpu_model')}, {m.get('cpu_cores')} cores (load average "
-             f"{m.get('load_average_1_5_15')} at start, shared), {m.get('platform')}; Python {m.get('python')}, "
+    L.append(f"Measured {m.get('date_utc')} UTC. Machine: {m.get('cpu_model')}, {m.get('cpu_cores')} cores "
+             f"(load average {m.get('load_average_1_5_15')} at start, {m.get('load_average_end_1_5_15')} at the end; "
+             f"shared with other jobs), {m.get('platform')}; Python {m.get('python')}, "
              f"numpy {m.get('numpy')}, python-can {m.get('python_can')}, cantools {m.get('cantools')}."
              + (" **--quick run** (short runs, few repeats)." if f.get("quick") else ""))
     L.append("")
@@ -576,7 +584,12 @@ def markdown(rep: BenchReport) -> str:
     if "lockstep_vcan" in s:
         lc = s["lockstep_vcan"]
         if lc.get("cycles_per_s") is not None:
-            L.append(f"| {lc['transport']} | {lc['label']} | {_fmt(lc['cycles_per_s'], '.0f')} | {lc['steps']} |")
+            label = lc["label"]
+            if lc.get("exit_status"):  # completed, but `ddmr hil run` there reported a failed check
+                errs = ", ".join(f"{k} {lc[k]}" for k in ("timeouts", "crc_errors", "counter_errors", "safe_stops",
+                                                          "watchdog_trips") if lc.get(k))
+                label += f" (run's check failed, exit {lc['exit_status']}: {errs or 'see its summary'})"
+            L.append(f"| {lc['transport']} | {label} | {_fmt(lc['cycles_per_s'], '.0f')} | {lc['steps']} |")
         else:
             L.append(f"| socketcan vcan0 | {lc['label']} | n/a: {lc.get('reason')} | |")
     else:

@@ -165,25 +165,25 @@ def register(subparsers: Any) -> None:
     from sim.controllers import CONTROLLER_NAMES
 
     p = subparsers.add_parser("sim", help="simulate one scenario with one float controller")
-    p.add_argument("--scenario", required=True, help="shipped scenario name (e.g. paper-a) or a .toml path")
-    p.add_argument("--controller", choices=CONTROLLER_NAMES, default="eso-smc")
+    p.add_argument("--scenario", required=True, metavar="NAME|PATH", help="shipped scenario name (e.g. paper-a) or a .toml path")
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default="eso-smc", help="eso-smc: the paper's; baseline: PI cascade")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="override the scenario's duration [s]")
     p.add_argument("--out", default=None, metavar="DIR", help="write summary.json, timeseries.npz and PNGs here")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=_cmd_sim)
 
     p = subparsers.add_parser("paper", help="regenerate the paper's Fig. 4 and a metrics table")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR", help="write the Fig. 4 PNGs and paper_metrics.md here")
     p.set_defaults(func=_cmd_paper)
 
     p = subparsers.add_parser("study", help="parameter studies of the float reference")
     sub = p.add_subparsers(dest="study", required=True, parser_class=type(p))
     q = sub.add_parser("rates", help="inner-loop rate x encoder CPR sweep (ESO and tracking error)")
-    q.add_argument("--out", required=True, metavar="DIR")
-    q.add_argument("--scenario", default="paper-a")
-    q.add_argument("--inner-hz", type=int, nargs="+", default=None, metavar="HZ")
-    q.add_argument("--cpr", type=int, nargs="+", default=None)
-    q.add_argument("--duration", type=float, default=None, metavar="S")
+    q.add_argument("--out", required=True, metavar="DIR", help="write rates.md, rates.json and rates.png here")
+    q.add_argument("--scenario", default="paper-a", metavar="NAME|PATH", help="base scenario (default paper-a)")
+    q.add_argument("--inner-hz", type=int, nargs="+", default=None, metavar="HZ", help="inner rates to try (default 100 200 500 1000 2000)")
+    q.add_argument("--cpr", type=int, nargs="+", default=None, help="encoder counts per wheel revolution to try (default 4096 16384 65536)")
+    q.add_argument("--duration", type=float, default=None, metavar="S", help="seconds per run (default: the scenario's)")
     q.set_defaults(func=_cmd_study_rates)
     from sim.velocity import ESTIMATOR_KINDS
 
