@@ -216,10 +216,9 @@ def test_vcan_md_quotes_the_ci_script_as_it_is() -> None:
         assert any(line in c for c in ci), f"docs/VCAN.md quotes `{line}`, which .ci/run does not run"
 
 
-# docs describe the product as it is; history belongs in git. PROTOCOL.md and FAULTS.md are
-# left out here only until their own rewrite lands (their owner removes the exclusion).
+# docs describe the product as it is; history belongs in git.
 HISTORY_PHRASES = ("today", "this change", "found and fixed", "as of this note", "nobody here", "notes §", "notes section")
-HISTORY_EXEMPT = {"PROTOCOL.md", "FAULTS.md"}
+HISTORY_EXEMPT: set[str] = set()
 
 
 def test_docs_carry_no_development_history() -> None:
