@@ -188,13 +188,15 @@ def register(subparsers: Any) -> None:
     from sim.velocity import ESTIMATOR_KINDS
 
     q = sub.add_parser("encoders", help="encoder CPR x inner rate x velocity estimator x controller, picks the estimator")
-    q.add_argument("--out", required=True, metavar="DIR")
+    q.add_argument("--out", required=True, metavar="DIR", help="directory for encoders.md, encoders.json and plots")
     q.add_argument("--scenario", nargs="+", default=None, help="default: paper-a paper-b figure8")
     q.add_argument("--cpr", type=int, nargs="+", default=None, help="default: 1024 4096 16384 65536")
     q.add_argument("--inner-hz", type=int, nargs="+", default=None, metavar="HZ", help="default: 500 1000 2000")
-    q.add_argument("--estimator", nargs="+", choices=ESTIMATOR_KINDS, default=None)
-    q.add_argument("--controller", nargs="+", choices=CONTROLLER_NAMES, default=None)
-    q.add_argument("--duration", type=float, default=None, metavar="S")
+    q.add_argument("--estimator", nargs="+", choices=ESTIMATOR_KINDS, default=None,
+                   help="velocity estimators to compare (default: all)")
+    q.add_argument("--controller", nargs="+", choices=CONTROLLER_NAMES, default=None,
+                   help="controllers to compare (default: all)")
+    q.add_argument("--duration", type=float, default=None, metavar="S", help="seconds per run (default: the scenario's)")
     q.add_argument("--pll-bw", type=float, nargs="+", default=None, metavar="RAD_S",
                    help="PLL bandwidths to compare (default: the scenario's)")
     q.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")

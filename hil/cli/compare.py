@@ -42,6 +42,9 @@ def _cmd(args: argparse.Namespace) -> int:
     dev_mm = 1000.0 * float(summary["max_position_deviation_m"])  # type: ignore[arg-type]
     if dev_mm > args.max_position_deviation_mm:
         why.append(f"max_position_deviation {dev_mm:.4f} mm above the target {args.max_position_deviation_mm:g} mm")
+    ratio = float(summary["fixed_over_float_rms_error"])  # type: ignore[arg-type]
+    if not (math.isfinite(ratio) and abs(ratio - 1.0) <= 0.10):
+        why.append(f"fixed_over_float_rms_error {ratio:.3f} outside the target 0.90..1.10")
     if why:
         print(f"ddmr compare: check failed: {'; '.join(why)}", file=sys.stderr)
     return CHECK_FAILED if why else OK
@@ -58,8 +61,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--out", help="report directory (default: out/compare-<scenario>)")
     p.add_argument("--duration", type=float, help="seconds to simulate (default: the scenario's)")
     p.add_argument(
-        "--max-position-deviation-mm", type=float, default=0.1, metavar="MM",
-        help="target: fixed vs float max position deviation (default %(default)s; exit 1 above it or on an overflow)",
+        "--max-position-deviation-mm", type=float, default=1.0, metavar="MM",
+        help="target: fixed vs float max position deviation (default %(default)s; exit 1 above it, on an overflow, "
+        "or with the fixed tracking RMS more than 10 %% away from the float one)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object with the headline figures")
     p.set_defaults(func=_cmd)

@@ -31,6 +31,7 @@ CHECKS: dict[str, str | None] = {
     "sim": None,
     "paper": None,
     "study rates": None,
+    "study encoders": None,
     "vcan up": "vcan could not be brought up (3: needs root, 4: this kernel has no CAN)",
     "vcan run": "exits with CMD's own status (so 1 is whatever CMD meant by it); 124/125 as above",
     "vcan status": None,
@@ -45,6 +46,7 @@ CHECKS: dict[str, str | None] = {
     "sweep": None,
     "bench": None,
     "compare": "fixed point left its targets: an overflow event, or the max position deviation from "
-               "float above `--max-position-deviation-mm`",
+               "float above `--max-position-deviation-mm` (default 1 mm), or the fixed tracking RMS more "
+               "than 10 % away from the float one",
     "faults": "a fault case failed its asserted bound (`all_passed` false)",
 }
