@@ -1,0 +1,62 @@
+# Builds every variant of the C firmware from the same sources (docs/FIRMWARE.md):
+#   make host    host shared library (ctypes) + trace runners, plain and UBSan+ASan
+#   make m4      Cortex-M4 (QEMU mps2-an386) images: the controller image and the
+#                replay harness (needs $(BUILD)/m4/trace.c, written by `ddmr firmware build`)
+#   make blank   compiles the blank port (the integrator's starting point)
+# `ddmr firmware build` runs all of them. Output goes to $(BUILD), never into the tree.
+BUILD ?= ../build/firmware
+CC ?= gcc
+ARMCC ?= arm-none-eabi-gcc
+
+WARN := -std=c99 -pedantic -Wall -Wextra -Wconversion -Wsign-conversion -Wshadow -Werror
+INC := -Iinclude -Iport/replay
+CORE := src/fm_qsqrt.c src/fm_qfal.c src/fm_qtrig.c src/fm_sin_table.c src/fm_controller.c
+HDRS := $(wildcard include/*.h) port/replay/fm_replay.h
+REPLAY := port/replay/fm_replay.c
+
+HOST := $(BUILD)/host
+M4 := $(BUILD)/m4
+M4FLAGS := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft -O2 -ffreestanding -fno-common \
+	-ffunction-sections -fdata-sections
+M4LINK := -nostdlib -Wl,--gc-sections -Tport/mps2-an386/mps2_an386.ld
+M4PORT := port/mps2-an386/startup.c port/mps2-an386/semihost.c port/mps2-an386/mini_libc.c
+
+.PHONY: all host m4 blank clean
+all: host m4 blank
+
+host: $(HOST)/libfm.so $(HOST)/fm_replay $(HOST)/fm_replay_san
+
+$(HOST)/libfm.so: $(CORE) $(REPLAY) $(HDRS)
+	@mkdir -p $(dir $@)
+	$(CC) $(WARN) $(INC) -O2 -fPIC -shared -o $@ $(CORE) $(REPLAY)
+
+$(HOST)/fm_replay: $(CORE) $(REPLAY) port/host/fm_replay_main.c $(HDRS)
+	@mkdir -p $(dir $@)
+	$(CC) $(WARN) $(INC) -O2 -o $@ $(CORE) $(REPLAY) port/host/fm_replay_main.c
+
+$(HOST)/fm_replay_san: $(CORE) $(REPLAY) port/host/fm_replay_main.c $(HDRS)
+	@mkdir -p $(dir $@)
+	$(CC) $(WARN) $(INC) -O1 -g -fsanitize=undefined,address -fno-sanitize-recover=all \
+		-fno-omit-frame-pointer -o $@ $(CORE) $(REPLAY) port/host/fm_replay_main.c
+
+m4: $(M4)/fm_m4.elf $(M4)/fm_m4_replay.elf
+
+# The controller image: startup, a tick loop, the controller. Its sizes are the report's.
+$(M4)/fm_m4.elf: $(CORE) $(M4PORT) port/mps2-an386/main_controller.c port/mps2-an386/mps2_an386.ld $(HDRS)
+	@mkdir -p $(dir $@)
+	$(ARMCC) $(WARN) $(INC) $(M4FLAGS) $(M4LINK) -o $@ $(CORE) $(M4PORT) port/mps2-an386/main_controller.c -lgcc
+
+# The replay harness: the controller plus a recorded trace; prints through semihosting.
+$(M4)/fm_m4_replay.elf: $(CORE) $(REPLAY) $(M4PORT) port/mps2-an386/main_replay.c $(M4)/trace.c port/mps2-an386/mps2_an386.ld $(HDRS)
+	@mkdir -p $(dir $@)
+	$(ARMCC) $(WARN) $(INC) -Iport/mps2-an386 $(M4FLAGS) $(M4LINK) -o $@ $(CORE) $(REPLAY) $(M4PORT) \
+		port/mps2-an386/main_replay.c $(M4)/trace.c -lgcc
+
+blank: $(BUILD)/blank/fm_blank.o
+
+$(BUILD)/blank/fm_blank.o: port/blank/fm_port_blank.c $(HDRS)
+	@mkdir -p $(dir $@)
+	$(CC) $(WARN) $(INC) -c -o $@ port/blank/fm_port_blank.c
+
+clean:
+	rm -rf $(BUILD)

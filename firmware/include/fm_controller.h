@@ -1,0 +1,184 @@
+/* fm_controller.h: the controller's per-tick sequence of docs/ALGORITHM.md, integer only
+ * (C twin of firmware_model/controller.py; every name mirrors the model's).
+ *
+ * Use: fill an fm_config_t (generated from the float parameters by
+ * firmware_model.config.quantize_config), fm_init() a caller-owned fm_state_t once,
+ * fm_reset() it from the start pose and the current counts, then call fm_tick() once per
+ * inner tick with the counts and the current reference sample. No heap, no floating point,
+ * no static state: several controllers can run side by side.
+ *
+ * Rounding everywhere: half up. Saturation: q32_sat, counted per signal in st->diag. */
+#ifndef FM_CONTROLLER_H
+#define FM_CONTROLLER_H
+
+#include <stdbool.h>
+#include <stdint.h>
+
+#include "fm_qformats.h"
+#include "fm_qmath.h"
+
+/* Result of one step, the most severe condition of the tick. The values equal the
+ * model's Status (firmware_model.controller.Status), so both report the same numbers;
+ * 0 is OK, and the others are conditions, not failures of the call. */
+typedef enum {
+    FM_OK = 0,           /* normal tick */
+    FM_SUPPLY_LIMIT = 1, /* a wheel voltage was clamped to +/- supply (designed behaviour) */
+    FM_OVERFLOW = 2,     /* some signal left its Q format and was saturated (see diag.counts) */
+    FM_BAD_INPUT = 3     /* an encoder count was not a uint24; it was masked to 24 bits */
+} fm_status_t;
+
+/* The integer configuration (Python: firmware_model.config.FixedConfig), field by field. */
+typedef struct {
+    uint32_t inner_per_outer; /* N = inner_hz / outer_hz, >= 1 */
+    int32_t outer_hz;         /* [Hz] */
+    fm_scale_t kv;            /* (dc_r + dc_l) -> v, Q7.24 */
+    fm_scale_t kw;            /* (dc_r - dc_l) -> w, Q7.24 */
+    fm_scale_t kds;           /* (dc_r + dc_l) -> ds, Q-1.32 m */
+    fm_scale_t kdth;          /* (dc_r - dc_l) -> dth, 2^-48 turn */
+    q1_30_t d_q30;            /* load offset d [m], [0, 1] */
+    bam32_t alpha_bam;        /* load angle alpha */
+    q10_21_t k1_q21;
+    q10_21_t k2_q21;
+    q10_21_t k3_q21;
+    q0_31_t t_q31;        /* T [s] */
+    q15_16_t beta1_q16;   /* [1/s] */
+    q10_21_t beta2t_q21;  /* beta2 T [1/s] */
+    int32_t b0v_q24;      /* Q7.24 b01 [(m/s^2)/V] */
+    int32_t b0w_q24;      /* Q7.24 b02 [(rad/s^2)/V] */
+    q7_24_t eso_delta_q24;
+    fm_scale_t eso_dinv;  /* delta^(sigma-1) 2^5 (lsh = 0) */
+    q10_21_t h1_q21;
+    q10_21_t h2_q21;
+    q11_20_t h3_q20;
+    q7_24_t smc_delta_q24;
+    fm_scale_t smc_dinv;
+    q4_27_t ilim_q27;     /* SMC integral limit */
+    int32_t inv_b0v_q24;  /* Q7.24 1/b01 */
+    int32_t inv_b0w_q24;  /* Q7.24 1/b02 */
+    q10_21_t supply_q21;  /* [V], [0, 511] */
+} fm_config_t;
+
+/* ESO state of one channel: x1hat Q7.24, x2hat Q11.20; e1 Q7.24, acc Q11.20, fal Q2.29
+ * are the last tick's intermediates (kept for telemetry and the range counters). */
+typedef struct {
+    q7_24_t x1hat;
+    q11_20_t x2hat;
+    q7_24_t e1;
+    q11_20_t acc;
+    q2_29_t fal;
+} fm_eso_t;
+
+/* Sliding-mode state of one channel: integ Q4.27; eps Q7.24, fal Q2.29, s Q7.24,
+ * acc Q11.20; u int64 Q.21 [V] (unclamped). */
+typedef struct {
+    q4_27_t integ;
+    q7_24_t eps;
+    q2_29_t fal;
+    q7_24_t s;
+    q11_20_t acc;
+    int64_t u;
+} fm_smc_t;
+
+/* The reference sample of one outer tick: COM pose and velocities. */
+typedef struct {
+    q11_20_t x_r;  /* [m] */
+    q11_20_t y_r;  /* [m] */
+    bam32_t th_r;  /* heading */
+    q7_24_t v_r;   /* [m/s] */
+    q7_24_t w_r;   /* [rad/s] */
+} fm_ref_t;
+
+/* The whole firmware state (Python: FmController's slots). Heading = turns + th_frac 2^-48
+ * turns, th_frac in [0, 2^48) between ticks; it is int64 (signed) so that the floor shift
+ * th_frac >> 48 of a negative intermediate gives the turn carry -1. */
+typedef struct {
+    const fm_config_t *cfg;
+    fm_diag_t diag;
+    fm_eso_t eso_v;
+    fm_eso_t eso_w;
+    fm_smc_t smc_v;
+    fm_smc_t smc_w;
+    q31_32_t x_o;      /* axle midpoint [m] */
+    q31_32_t y_o;
+    int64_t th_frac;   /* 2^-48 turn, [0, 2^48) */
+    int64_t dth;       /* last heading increment, 2^-48 turn */
+    int32_t turns;     /* saturates (SIG_TURNS), never wraps */
+    int32_t dc_r;      /* count differences of the last tick */
+    int32_t dc_l;
+    int32_t ds;        /* Q-1.32 [m] */
+    q7_24_t v_meas;
+    q7_24_t w_meas;
+    q11_20_t x_com;
+    q11_20_t y_com;
+    q11_20_t x_r;
+    q11_20_t y_r;
+    q7_24_t v_r;
+    q7_24_t w_r;
+    q11_20_t dx_ref;
+    q11_20_t dy_ref;
+    q7_24_t e_x;
+    q7_24_t e_y;
+    int32_t e_th;      /* signed BAM32 in [-pi, pi) */
+    q7_24_t ex_t;
+    q7_24_t ey_t;
+    q7_24_t k2_vr;
+    q7_24_t k3_vr;
+    q7_24_t v_p;
+    q7_24_t w_p;
+    q11_20_t vdot_v;
+    q11_20_t vdot_w;
+    q10_21_t u_r;      /* output: right wheel voltage [V] */
+    q10_21_t u_l;      /* output: left wheel voltage [V] */
+    uint32_t prev_r;   /* uint24 counts of the last tick */
+    uint32_t prev_l;
+    bam32_t th_bam;    /* heading rounded to BAM32 */
+    bam32_t th_r_bam;
+    uint32_t outer_count; /* inner ticks until the next outer tick */
+    bool vp_valid;
+    bool saturated;
+    bool started;
+    bool eso_started;
+} fm_state_t;
+
+/* Bind a state to its configuration (kept by pointer: cfg must outlive st) and reset it
+ * to the origin with zero counts. */
+void fm_init(fm_state_t *st, const fm_config_t *cfg);
+
+/* Start from the COM pose x0, y0 (Q11.20 [m]), theta0 = th0_turns + th0_frac48 2^-48 turn
+ * (th0_frac48 is taken modulo 2^48) and the current counts (taken modulo 2^24). Odometry
+ * starts at the axle midpoint x_o = x0 - d cos(theta0 + alpha), likewise y_o. */
+void fm_reset(fm_state_t *st, int32_t x0, int32_t y0, int64_t th0_frac48, int32_t th0_turns,
+              uint32_t enc_r0, uint32_t enc_l0);
+
+/* True when the next step is an outer tick (k mod N == 0) and reads the reference. */
+static inline bool fm_outer_due(const fm_state_t *st)
+{
+    return st->outer_count == 0u;
+}
+
+/* Latch the reference sample for the next outer tick: x_r, y_r Q11.20 [m], th_r BAM32,
+ * v_r, w_r Q7.24. */
+void fm_set_reference(fm_state_t *st, int32_t x_r, int32_t y_r, uint32_t th_r, int32_t v_r, int32_t w_r);
+
+/* COM pose from the odometry into st->x_com, y_com (Q11.20) and st->th_bam. */
+void fm_update_com_pose(fm_state_t *st);
+
+/* One inner tick (docs/ALGORITHM.md steps 1-6): uint24 counts in (a wider value is
+ * masked and reported as FM_BAD_INPUT), outputs in st->u_r, st->u_l (Q10.21 [V]). Never
+ * fails; the status is the most severe condition of the tick. */
+fm_status_t fm_step(fm_state_t *st, uint32_t enc_r, uint32_t enc_l);
+
+/* The entry point per tick: latch *ref when an outer tick is due, then fm_step. */
+fm_status_t fm_tick(fm_state_t *st, uint32_t enc_r, uint32_t enc_l, const fm_ref_t *ref);
+
+/* A Q10.21 voltage in millivolts, rounded half up (|u| <= 511 V fits int32). */
+static inline int32_t fm_volt_q21_to_mv(int32_t u_q21)
+{
+    return (int32_t)q_rshift_rnd((int64_t)u_q21 * 1000, FM_FRAC_VOLT);
+}
+
+/* sizeof(fm_state_t) and sizeof(fm_config_t), for bindings that mirror the layout. */
+uint32_t fm_sizeof_state(void);
+uint32_t fm_sizeof_config(void);
+
+#endif /* FM_CONTROLLER_H */

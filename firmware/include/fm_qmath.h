@@ -1,0 +1,153 @@
+/* fm_qmath.h: integer primitives of the controller firmware (C twin of firmware_model/qmath.py).
+ *
+ * Q formats: a Qm.f word is a signed 32-bit int with f fraction bits (value = word 2^-f);
+ * the formats of every signal are in fm_qformats.h and docs/FIXED_POINT.md.
+ *
+ * Rounding (the only rule in the firmware): round half up, (x + 2^(n-1)) >> n on int64_t
+ * with an arithmetic right shift; ties of negative values go towards +infinity.
+ * Saturation: a result that must fit an int32 word goes through q32_sat, which clamps to
+ * [INT32_MIN, INT32_MAX] and counts the event in the diagnostics under a signal id.
+ * Every sum or difference that can leave int32 is formed in int64 first (signed overflow
+ * is undefined in C); nothing here relies on wrap-around of signed types.
+ */
+#ifndef FM_QMATH_H
+#define FM_QMATH_H
+
+#include <stdbool.h>
+#include <stdint.h>
+
+#include "fm_signals.h"
+
+/* Every >> of a negative value below relies on an arithmetic (sign-extending) shift, which
+ * C99 leaves implementation-defined: refuse to build where it is not (C99 has no
+ * _Static_assert; a negative array size is the portable compile-time failure). */
+typedef char fm_assert_asr32[((-1 >> 1) == -1) ? 1 : -1];
+typedef char fm_assert_asr64[(((int64_t)-5 >> 1) == (int64_t)-3) ? 1 : -1];
+
+/* Saturation counters, one per signal id (Python: firmware_model.qmath.Diag). The counts
+ * are uint32 and wrap after 2^32 events (49 days of one event per tick at 1 kHz). */
+typedef struct {
+    uint32_t counts[FM_SIG_COUNT];
+    uint32_t tick_events; /* saturations in the current tick (cleared by fm_step) */
+    uint32_t total;
+} fm_diag_t;
+
+/* A normalised scale constant mant 2^(lsh - rsh), mant in [2^30, 2^31), at most one shift
+ * non-zero (Python: firmware_model.config.Scale). */
+typedef struct {
+    int32_t mant;
+    uint8_t lsh;
+    uint8_t rsh;
+} fm_scale_t;
+
+static inline void fm_diag_count(fm_diag_t *d, uint8_t sig)
+{
+    d->counts[sig]++;
+    d->tick_events++;
+    d->total++;
+}
+
+/* Clamp an int64 to int32, counting a saturation of signal sig. Format unchanged. */
+static inline int32_t q32_sat(fm_diag_t *d, uint8_t sig, int64_t x)
+{
+    if (x > INT32_MAX) {
+        fm_diag_count(d, sig);
+        return INT32_MAX;
+    }
+    if (x < INT32_MIN) {
+        fm_diag_count(d, sig);
+        return INT32_MIN;
+    }
+    return (int32_t)x;
+}
+
+/* Clamp to [-lim, lim] (lim >= 0) for a designed limit (supply, anti-windup), not an
+ * overflow: not counted. x and lim share one Q format. Never returns INT32_MIN. */
+static inline int32_t q32_clamp(int64_t x, int32_t lim)
+{
+    if (x > lim) {
+        return lim;
+    }
+    if (x < -(int64_t)lim) {
+        return -lim;
+    }
+    return (int32_t)x;
+}
+
+/* (x + 2^(n-1)) >> n, n in [1, 62]: Q(a.b) -> Q(a.(b-n)), round half up.
+ * Headroom: the caller guarantees x + 2^(n-1) <= INT64_MAX. */
+static inline int64_t q_rshift_rnd(int64_t x, unsigned n)
+{
+    return (x + ((int64_t)1 << (n - 1u))) >> n;
+}
+
+/* (a b + 2^(n-1)) >> n with the product in int64 (|a b| <= 2^62): Q.fa * Q.fb ->
+ * Q.(fa+fb-n), round half up, not saturated (callers saturate with q32_sat). */
+static inline int64_t q_mul_rnd(int32_t a, int32_t b, unsigned n)
+{
+    return ((int64_t)a * b + ((int64_t)1 << (n - 1u))) >> n;
+}
+
+/* Saturating a + b (same Q format), formed in int64 and clamped, counted under sig. */
+static inline int32_t q32_sat_add(fm_diag_t *d, uint8_t sig, int32_t a, int32_t b)
+{
+    return q32_sat(d, sig, (int64_t)a + b);
+}
+
+/* Saturating a - b (same Q format), formed in int64 and clamped, counted under sig. */
+static inline int32_t q32_sat_sub(fm_diag_t *d, uint8_t sig, int32_t a, int32_t b)
+{
+    return q32_sat(d, sig, (int64_t)a - b);
+}
+
+/* -x, with -INT32_MIN saturated to INT32_MAX (INT32_MIN is never negated). */
+static inline int32_t q32_sat_neg(int32_t x)
+{
+    return x == INT32_MIN ? INT32_MAX : -x;
+}
+
+/* |x|, with |INT32_MIN| saturated to INT32_MAX. */
+static inline int32_t q32_sat_abs(int32_t x)
+{
+    if (x < 0) {
+        return x == INT32_MIN ? INT32_MAX : -x;
+    }
+    return x;
+}
+
+/* Sign of x: -1, 0 or +1 (sgn(0) = 0). */
+static inline int32_t q_sgn(int32_t x)
+{
+    return (int32_t)(x > 0) - (int32_t)(x < 0);
+}
+
+/* x mant 2^(lsh - rsh), round half up on the right shift. Headroom: |x| <= 2^24 (a count
+ * difference) keeps |x mant| <= 2^55 and the left shift (lsh <= 7) inside int64. The left
+ * shift is a multiplication by 2^lsh: shifting a negative int64 left is undefined in C. */
+static inline int64_t q_scale_apply(int32_t x, fm_scale_t k)
+{
+    int64_t p = (int64_t)x * k.mant;
+    if (k.rsh != 0u) {
+        return (p + ((int64_t)1 << (k.rsh - 1u))) >> k.rsh;
+    }
+    return p * ((int64_t)1 << k.lsh);
+}
+
+/* Reinterpret a uint32 bit pattern as int32 (two's complement), without the
+ * implementation-defined out-of-range conversion. */
+static inline int32_t s32_from_u32(uint32_t x)
+{
+    if (x <= (uint32_t)INT32_MAX) {
+        return (int32_t)x;
+    }
+    return -(int32_t)(~x) - 1;
+}
+
+/* The low 32 bits of an int64 as uint32 (Python: & MASK32); conversion to unsigned is
+ * modular in C, so this is defined for negative x too. */
+static inline uint32_t u32_low(int64_t x)
+{
+    return (uint32_t)((uint64_t)x & 0xFFFFFFFFu);
+}
+
+#endif /* FM_QMATH_H */

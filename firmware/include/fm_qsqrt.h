@@ -1,0 +1,21 @@
+/* fm_qsqrt.h: integer square root and the fourth root of fal(., 0.25)
+ * (C twin of firmware_model/qsqrt.py). No division, no tables. */
+#ifndef FM_QSQRT_H
+#define FM_QSQRT_H
+
+#include <stdint.h>
+
+/* floor(sqrt(x)) for any uint64 x, digit by digit (restoring). Format-agnostic: the
+ * square root of Q.2f is Q.f. Rounding: floor. Never saturates (result < 2^32). The
+ * start bit is the highest even power of 4 <= x, found with a count of leading zeros
+ * (CLZ on the Cortex-M4) instead of the model's shifting loop; the result is the same. */
+uint32_t isqrt_u64(uint64_t x);
+
+/* m^(1/4) for a magnitude m in Q7.24 (0 <= m <= INT32_MAX), result in Q2.29.
+ * Normalise by 16^n so that m 16^n lies in [2^60, 2^64) (uint64), a = isqrt(m 16^n) in
+ * [2^30, 2^32), b = sqrt(a 2^32) rounded to nearest (uint64: b*b and a << 32 exceed
+ * 32 bits), result b >> (n - 7) round half up, n in [8, 15]. Error <= ~1 LSB of Q2.29.
+ * Saturation: none needed ((2^31)^(1/4) 2^23 < 2^31). m = 0 returns 0. */
+uint32_t q29_root4_q24(uint32_t m);
+
+#endif /* FM_QSQRT_H */

@@ -1,0 +1,27 @@
+/* fm_replay.h: test harness shared by the host and Cortex-M4 ports (not part of the
+ * controller firmware): configuration from a flat word list, the full state as a flat
+ * list of words in a fixed order, and an FNV-1a 64 digest of that list, so a port can
+ * report "every state word" of a tick in one number. The order is
+ * firmware_model.cbind.STATE_WORDS; the tests compare the two. */
+#ifndef FM_REPLAY_H
+#define FM_REPLAY_H
+
+#include <stdint.h>
+
+#include "fm_controller.h"
+
+#define FM_CONFIG_WORDS 39
+#define FM_STATE_CORE_WORDS 62
+#define FM_STATE_WORDS (FM_STATE_CORE_WORDS + FM_SIG_COUNT + 1)
+
+/* Fill cfg from FM_CONFIG_WORDS words (firmware_model.cbind.config_words order; a scale is
+ * mant, lsh, rsh). */
+void fm_config_from_words(fm_config_t *cfg, const int32_t *w);
+
+/* Write the FM_STATE_WORDS state words of st into out (firmware_model.cbind.STATE_WORDS). */
+void fm_state_words(const fm_state_t *st, int64_t *out);
+
+/* FNV-1a 64 over each word as 8 little-endian bytes. */
+uint64_t fm_words_digest(const int64_t *w, uint32_t n);
+
+#endif /* FM_REPLAY_H */

@@ -1,0 +1,39 @@
+/* sin/cos of a binary angle (see fm_qtrig.h). */
+#include "fm_qtrig.h"
+
+#define NODE_SHIFT 20u /* 2^30 / 2^20 = 1024 intervals per quarter wave */
+#define QUAD_MASK (FM_BAM_QUARTER - 1u)
+
+/* sin of a phase 0 <= ph <= 2^30 (first quadrant), Q1.30 >= 0. Products rounded half up
+ * to Q.40, the sum rounded half up to Q.30; every term in int64. */
+static int32_t q30_sin_quarter(uint32_t ph)
+{
+    uint32_t i = (ph + (1u << (NODE_SHIFT - 1u))) >> NODE_SHIFT; /* nearest node, 0..1024 */
+    int32_t dl = (int32_t)ph - (int32_t)(i << NODE_SHIFT);      /* [-2^19, 2^19] BAM */
+    int64_t s = FM_SIN_Q30[i];
+    int64_t c = FM_SIN_Q30[FM_SIN_NODES - i];
+    int64_t d40 = ((int64_t)dl * FM_PI_Q29 + ((int64_t)1 << 19)) >> 20; /* rad, Q.40 */
+    int64_t sq40 = (d40 * d40 + ((int64_t)1 << 39)) >> 40;               /* d^2, Q.40 */
+    int64_t acc = s * 1024 + ((c * d40 + ((int64_t)1 << 29)) >> 30) - ((s * sq40 + ((int64_t)1 << 30)) >> 31);
+    return (int32_t)((acc + ((int64_t)1 << 9)) >> 10);
+}
+
+int32_t q30_sin(uint32_t a)
+{
+    uint32_t p = a & QUAD_MASK;
+    switch (a >> 30) {
+    case 0u:
+        return q30_sin_quarter(p);
+    case 1u:
+        return q30_sin_quarter(FM_BAM_QUARTER - p);
+    case 2u:
+        return -q30_sin_quarter(p);
+    default:
+        return -q30_sin_quarter(FM_BAM_QUARTER - p);
+    }
+}
+
+int32_t q30_cos(uint32_t a)
+{
+    return q30_sin(a + FM_BAM_QUARTER);
+}
