@@ -26,9 +26,9 @@ all: host m4 blank
 
 host: $(HOST)/libfm.so $(HOST)/fm_replay $(HOST)/fm_replay_san
 
-$(HOST)/libfm.so: $(CORE) $(REPLAY) $(HDRS)
+$(HOST)/libfm.so: $(CORE) $(REPLAY) port/host/fm_host_exports.c $(HDRS)
 	@mkdir -p $(dir $@)
-	$(CC) $(WARN) $(INC) -O2 -fPIC -shared -o $@ $(CORE) $(REPLAY)
+	$(CC) $(WARN) $(INC) -O2 -fPIC -shared -o $@ $(CORE) $(REPLAY) port/host/fm_host_exports.c
 
 $(HOST)/fm_replay: $(CORE) $(REPLAY) port/host/fm_replay_main.c $(HDRS)
 	@mkdir -p $(dir $@)

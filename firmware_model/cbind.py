@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 from pathlib import Path
+from typing import Any
 
 from firmware_model.config import FixedConfig, Scale
 from firmware_model.controller import FmController, Status
@@ -158,13 +159,11 @@ def model_state_words(fm: FmController) -> list[int]:
 
 
 def words_digest(words: list[int]) -> int:
-    """FNV-1a 64 over each word as 8 little-endian two's-complement bytes (fm_words_digest)."""
+    """FNV-1a 64 with one step per word (the word's 64-bit two's complement pattern xored in,
+    then multiplied by the FNV prime), as fm_words_digest."""
     h = 0xCBF29CE484222325
     for w in words:
-        v = w & 0xFFFFFFFFFFFFFFFF
-        for b in range(8):
-            h ^= (v >> (8 * b)) & 0xFF
-            h = (h * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
+        h = ((h ^ (w & 0xFFFFFFFFFFFFFFFF)) * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
     return h
 
 
@@ -238,10 +237,6 @@ class CController:
         self.lib.fm_state_words(self._pst, self._words)
         return list(self._words)
 
-    @property
-    def u_r(self) -> int:
-        return int(self.st.u_r)
-
-    @property
-    def u_l(self) -> int:
-        return int(self.st.u_l)
+    def __getattr__(self, name: str) -> Any:
+        """Any other state field by its model name (u_r, v_meas, eso_v.x2hat, turns, ...)."""
+        return getattr(self.__dict__["st"], name)

@@ -121,12 +121,7 @@ uint64_t fm_words_digest(const int64_t *w, uint32_t n)
     uint64_t h = 0xcbf29ce484222325ull;
     uint32_t i;
     for (i = 0u; i < n; i++) {
-        uint64_t v = (uint64_t)w[i];
-        unsigned b;
-        for (b = 0u; b < 8u; b++) {
-            h ^= (v >> (8u * b)) & 0xFFu;
-            h *= 0x100000001b3ull;
-        }
+        h = (h ^ (uint64_t)w[i]) * 0x100000001b3ull;
     }
     return h;
 }

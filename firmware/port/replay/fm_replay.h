@@ -1,6 +1,6 @@
 /* fm_replay.h: test harness shared by the host and Cortex-M4 ports (not part of the
  * controller firmware): configuration from a flat word list, the full state as a flat
- * list of words in a fixed order, and an FNV-1a 64 digest of that list, so a port can
+ * list of words in a fixed order, and an FNV-1a-style 64-bit digest of that list, so a port can
  * report "every state word" of a tick in one number. The order is
  * firmware_model.cbind.STATE_WORDS; the tests compare the two. */
 #ifndef FM_REPLAY_H
@@ -21,7 +21,7 @@ void fm_config_from_words(fm_config_t *cfg, const int32_t *w);
 /* Write the FM_STATE_WORDS state words of st into out (firmware_model.cbind.STATE_WORDS). */
 void fm_state_words(const fm_state_t *st, int64_t *out);
 
-/* FNV-1a 64 over each word as 8 little-endian bytes. */
+/* FNV-1a 64 with one step per word: h = (h ^ (uint64_t)w) * prime. */
 uint64_t fm_words_digest(const int64_t *w, uint32_t n);
 
 #endif /* FM_REPLAY_H */
