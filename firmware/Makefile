@@ -1,7 +1,8 @@
 # Builds every variant of the C firmware from the same sources (docs/FIRMWARE.md):
 #   make host    host shared library (ctypes) + trace runners, plain and UBSan+ASan
 #   make m4      Cortex-M4 (QEMU mps2-an386) images: the controller image and the
-#                replay harness (needs $(BUILD)/m4/trace.c, written by `ddmr firmware build`)
+#                replay harnesses (need $(BUILD)/m4/trace_replay.c and trace_bench.c, written
+#                by `ddmr firmware build`)
 #   make blank   compiles the blank port (the integrator's starting point)
 # `ddmr firmware build` runs all of them. Output goes to $(BUILD), never into the tree.
 BUILD ?= ../build/firmware
@@ -16,8 +17,10 @@ REPLAY := port/replay/fm_replay.c
 
 HOST := $(BUILD)/host
 M4 := $(BUILD)/m4
+# -fno-tree-loop-distribute-patterns: keeps GCC from turning mini_libc's memset loop into
+# a call to memset itself.
 M4FLAGS := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft -O2 -ffreestanding -fno-common \
-	-ffunction-sections -fdata-sections
+	-ffunction-sections -fdata-sections -fno-tree-loop-distribute-patterns
 M4LINK := -nostdlib -Wl,--gc-sections -Tport/mps2-an386/mps2_an386.ld
 M4PORT := port/mps2-an386/startup.c port/mps2-an386/semihost.c port/mps2-an386/mini_libc.c
 
@@ -39,18 +42,21 @@ $(HOST)/fm_replay_san: $(CORE) $(REPLAY) port/host/fm_replay_main.c $(HDRS)
 	$(CC) $(WARN) $(INC) -O1 -g -fsanitize=undefined,address -fno-sanitize-recover=all \
 		-fno-omit-frame-pointer -o $@ $(CORE) $(REPLAY) port/host/fm_replay_main.c
 
-m4: $(M4)/fm_m4.elf $(M4)/fm_m4_replay.elf
+m4: $(M4)/fm_m4.elf $(M4)/fm_m4_replay.elf $(M4)/fm_m4_bench.elf
 
-# The controller image: startup, a tick loop, the controller. Its sizes are the report's.
-$(M4)/fm_m4.elf: $(CORE) $(M4PORT) port/mps2-an386/main_controller.c port/mps2-an386/mps2_an386.ld $(HDRS)
+# The controller image: startup, a tick loop, the controller and its configuration.
+# Its sizes are the report's.
+$(M4)/fm_m4.elf: $(CORE) $(M4PORT) port/mps2-an386/main_controller.c port/mps2-an386/fm_config_paper.c port/mps2-an386/mps2_an386.ld $(HDRS)
 	@mkdir -p $(dir $@)
-	$(ARMCC) $(WARN) $(INC) $(M4FLAGS) $(M4LINK) -o $@ $(CORE) $(M4PORT) port/mps2-an386/main_controller.c -lgcc
+	$(ARMCC) $(WARN) $(INC) -Iport/mps2-an386 $(M4FLAGS) $(M4LINK) -o $@ $(CORE) $(M4PORT) \
+		port/mps2-an386/main_controller.c port/mps2-an386/fm_config_paper.c -lgcc
 
-# The replay harness: the controller plus a recorded trace; prints through semihosting.
-$(M4)/fm_m4_replay.elf: $(CORE) $(REPLAY) $(M4PORT) port/mps2-an386/main_replay.c $(M4)/trace.c port/mps2-an386/mps2_an386.ld $(HDRS)
+# The replay harness: the controller plus a recorded trace ($(M4)/trace.c, the whole run)
+# or its first ticks ($(M4)/trace_bench.c, for the instruction trace); semihosting output.
+$(M4)/fm_m4_replay.elf $(M4)/fm_m4_bench.elf: $(M4)/fm_m4_%.elf: $(M4)/trace_%.c $(CORE) $(REPLAY) $(M4PORT) port/mps2-an386/main_replay.c port/mps2-an386/mps2_an386.ld $(HDRS)
 	@mkdir -p $(dir $@)
 	$(ARMCC) $(WARN) $(INC) -Iport/mps2-an386 $(M4FLAGS) $(M4LINK) -o $@ $(CORE) $(REPLAY) $(M4PORT) \
-		port/mps2-an386/main_replay.c $(M4)/trace.c -lgcc
+		port/mps2-an386/main_replay.c $< -lgcc
 
 blank: $(BUILD)/blank/fm_blank.o
 

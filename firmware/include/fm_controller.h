@@ -5,7 +5,8 @@
  * firmware_model.config.quantize_config), fm_init() a caller-owned fm_state_t once,
  * fm_reset() it from the start pose and the current counts, then call fm_tick() once per
  * inner tick with the counts and the current reference sample. No heap, no floating point,
- * no static state: several controllers can run side by side.
+ * no static state (several controllers can run side by side), no C library: only the
+ * compiler's own <stdint.h> and <stdbool.h>.
  *
  * Rounding everywhere: half up. Saturation: q32_sat, counted per signal in st->diag. */
 #ifndef FM_CONTROLLER_H
@@ -139,6 +140,15 @@ typedef struct {
     bool started;
     bool eso_started;
 } fm_state_t;
+
+/* x1hat = x2hat = 0 and the intermediates (the model's EsoChannel.reset). */
+void fm_eso_reset(fm_eso_t *ch);
+
+/* I = 0 and the intermediates (the model's SmcChannel.reset). */
+void fm_smc_reset(fm_smc_t *ch);
+
+/* Zero every saturation counter (the model's Diag.reset). */
+void fm_diag_reset(fm_diag_t *d);
 
 /* Bind a state to its configuration (kept by pointer: cfg must outlive st) and reset it
  * to the origin with zero counts. */

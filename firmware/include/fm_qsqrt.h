@@ -5,10 +5,12 @@
 
 #include <stdint.h>
 
-/* floor(sqrt(x)) for any uint64 x, digit by digit (restoring). Format-agnostic: the
- * square root of Q.2f is Q.f. Rounding: floor. Never saturates (result < 2^32). The
- * start bit is the highest even power of 4 <= x, found with a count of leading zeros
- * (CLZ on the Cortex-M4) instead of the model's shifting loop; the result is the same. */
+/* floor(sqrt(x)) for any uint64 x. Format-agnostic: the square root of Q.2f is Q.f.
+ * Rounding: floor (the exact integer square root, the same integer as the model's
+ * digit-by-digit isqrt_u64). Never saturates (result < 2^32). Method, for a 32-bit core
+ * without a 64-bit divider: normalise by an even CLZ shift, a 32-bit Newton square root of
+ * the high word, one Newton step with the 32-bit divider, then an exact +/-1 fix-up with
+ * 32 x 32 -> 64 products. */
 uint32_t isqrt_u64(uint64_t x);
 
 /* m^(1/4) for a magnitude m in Q7.24 (0 <= m <= INT32_MAX), result in Q2.29.

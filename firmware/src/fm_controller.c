@@ -4,8 +4,6 @@
  * before the operation, so the two compute the same integer on every input. */
 #include "fm_controller.h"
 
-#include <string.h>
-
 #include "fm_qfal.h"
 #include "fm_qtrig.h"
 
@@ -59,9 +57,37 @@ static void fm_smc_update(fm_smc_t *ch, const fm_config_t *cfg, fm_diag_t *d, ui
     ch->acc = acc;
 }
 
+void fm_eso_reset(fm_eso_t *ch)
+{
+    ch->x1hat = 0;
+    ch->x2hat = 0;
+    ch->e1 = 0;
+    ch->acc = 0;
+    ch->fal = 0;
+}
+
+void fm_smc_reset(fm_smc_t *ch)
+{
+    ch->integ = 0;
+    ch->eps = 0;
+    ch->fal = 0;
+    ch->s = 0;
+    ch->acc = 0;
+    ch->u = 0;
+}
+
+void fm_diag_reset(fm_diag_t *d)
+{
+    uint32_t i;
+    for (i = 0u; i < (uint32_t)FM_SIG_COUNT; i++) {
+        d->counts[i] = 0u;
+    }
+    d->tick_events = 0u;
+    d->total = 0u;
+}
+
 void fm_init(fm_state_t *st, const fm_config_t *cfg)
 {
-    memset(st, 0, sizeof *st);
     st->cfg = cfg;
     fm_reset(st, 0, 0, 0, 0, 0u, 0u);
 }
@@ -78,11 +104,11 @@ void fm_reset(fm_state_t *st, int32_t x0, int32_t y0, int64_t th0_frac48, int32_
 {
     const fm_config_t *cfg = st->cfg;
     uint32_t ang;
-    memset(&st->diag, 0, sizeof st->diag);
-    memset(&st->eso_v, 0, sizeof st->eso_v);
-    memset(&st->eso_w, 0, sizeof st->eso_w);
-    memset(&st->smc_v, 0, sizeof st->smc_v);
-    memset(&st->smc_w, 0, sizeof st->smc_w);
+    fm_diag_reset(&st->diag);
+    fm_eso_reset(&st->eso_v);
+    fm_eso_reset(&st->eso_w);
+    fm_smc_reset(&st->smc_v);
+    fm_smc_reset(&st->smc_w);
     st->prev_r = enc_r0 & FM_MASK24;
     st->prev_l = enc_l0 & FM_MASK24;
     st->th_frac = (int64_t)((uint64_t)th0_frac48 & FM_MASK48);

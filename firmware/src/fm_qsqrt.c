@@ -26,27 +26,51 @@ static unsigned fm_clz64(uint64_t x)
     return 32u + fm_clz32((uint32_t)x);
 }
 
+/* floor(sqrt(y)) for y in [2^30, 2^32): Newton's iteration with the 32-bit divider, from
+ * 2^16 (>= the root), stopping when it no longer decreases (the classic integer Newton
+ * square root; its fixed point is the floor). */
+static uint32_t isqrt_u32_hi(uint32_t y)
+{
+    uint32_t g = 0x10000u;
+    uint32_t n = (g + y / g) >> 1;
+    while (n < g) {
+        g = n;
+        n = (g + y / g) >> 1;
+    }
+    return g;
+}
+
 uint32_t isqrt_u64(uint64_t x)
 {
-    uint64_t res = 0u;
-    uint64_t bit;
+    unsigned sh;
+    uint64_t xn;
+    uint32_t s;
+    uint64_t rem;
+    uint64_t r;
     if (x == 0u) {
         return 0u;
     }
-    /* The model starts at 2^62 and shifts right by 2 while bit > x: that stops at the
-     * highest even power of two <= x, which the bit index gives directly. */
-    bit = (uint64_t)1 << ((63u - fm_clz64(x)) & ~1u);
-    while (bit != 0u) {
-        uint64_t t = res + bit;
-        if (x >= t) {
-            x -= t;
-            res = (res >> 1) + bit;
-        } else {
-            res >>= 1;
-        }
-        bit >>= 2;
+    /* Normalise by an even shift to xn in [2^62, 2^64): floor(sqrt(x)) =
+     * floor(sqrt(xn)) >> (sh / 2) exactly, and sqrt(xn) lies in [2^31, 2^32). */
+    sh = fm_clz64(x) & ~1u;
+    xn = x << sh;
+    /* One Newton step from s 2^16, s = floor(sqrt(high word)): r = s 2^16 + rem / (s 2^17)
+     * with rem = xn - (s 2^16)^2 < (2s + 1) 2^32, so rem >> 17 fits 32 bits for the
+     * 32-bit divider. The estimate is within a few units of the root; the two loops then
+     * make it the exact floor (r^2 <= xn < (r + 1)^2, products by UMULL). */
+    s = isqrt_u32_hi((uint32_t)(xn >> 32));
+    rem = xn - ((uint64_t)s * s << 32);
+    r = ((uint64_t)s << 16) + (uint32_t)(rem >> 17) / s;
+    if (r > 0xFFFFFFFFu) {
+        r = 0xFFFFFFFFu;
     }
-    return (uint32_t)res;
+    while (r * r > xn) {
+        r--;
+    }
+    while (xn - r * r > 2u * r) { /* xn >= (r + 1)^2 */
+        r++;
+    }
+    return (uint32_t)(r >> (sh >> 1));
 }
 
 uint32_t q29_root4_q24(uint32_t m)

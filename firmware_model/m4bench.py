@@ -1,0 +1,190 @@
+"""Cortex-M4 figures of the C firmware from QEMU mps2-an386 (host side, standard library).
+
+- `run_replay(elf)`: runs a replay image under qemu-system-arm with semihosting; returns
+  the exit status and what the image printed.
+- `tick_costs(elf, inner_per_outer)`: runs the bench replay image once more with QEMU's
+  one-instruction-per-block execution log (`-singlestep -d exec,nochain`), so every executed
+  instruction is one log line with its PC. The harness brackets each tick with
+  fm_bench_begin/fm_bench_end; the lines between the two, minus those of an empty bracket
+  (the calibration pair the harness runs first), are that tick's instructions, counted
+  exactly. Each one is priced with the Cortex-M4 instruction timings (Cortex-M4 TRM,
+  "Processor instruction timings"), zero-wait-state memory, pipeline refill P = 2:
+  data processing 1; MUL/UMULL/SMULL/UMLAL/SMLAL 1; MLA/MLS 2; SDIV/UDIV 12 (their worst
+  case); single loads/stores 2 (no pipelining credit); LDRD/STRD 3; LDM/STM/PUSH/POP 1 + N
+  registers (+ P when PC is loaded); taken branches, BL, BX 1 + P; branches not taken 1.
+  A branch is taken when the next executed PC is not the next instruction.
+- `elf_sizes`, `float_symbols`, `heap_symbols`: from arm-none-eabi-size / -nm.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+QEMU = "qemu-system-arm"
+QEMU_ARGS = ("-M", "mps2-an386", "-nographic", "-semihosting-config", "enable=on,target=native")
+PIPELINE_REFILL = 2
+DIV_CYCLES = 12
+
+_FLOAT_RE = re.compile(r"^(__aeabi_[fd]\w*|__aeabi_\w*2[fd]|__\w*[sd]f\d?|__\w*[sd]f2\w*)$")
+_HEAP_RE = re.compile(r"^(_?malloc|_?free|_?calloc|_?realloc|_sbrk\w*|sbrk|_malloc_r|_free_r|__heap\w*|end)$")
+_LINE_RE = re.compile(r"^\s*([0-9a-f]+):\t([0-9a-f ]+?)\s*\t(\S+)\s*(.*)$")
+_TRACE_RE = re.compile(r"^Trace \d+: 0x[0-9a-f]+ \[[0-9a-f]+/([0-9a-f]+)/")
+
+
+class M4Error(RuntimeError):
+    """QEMU or a binutils tool failed or is missing; the message says which."""
+
+
+def _run(cmd: list[str], *, timeout: float) -> subprocess.CompletedProcess[str]:
+    try:
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+    except FileNotFoundError as exc:
+        raise M4Error(f"{cmd[0]} not found (apt-get install gcc-arm-none-eabi qemu-system-arm)") from exc
+    except subprocess.TimeoutExpired as exc:
+        raise M4Error(f"{' '.join(cmd)} timed out after {timeout} s") from exc
+
+
+def run_replay(elf: Path, *, timeout: float = 120.0) -> tuple[int, str]:
+    res = _run([QEMU, *QEMU_ARGS, "-kernel", str(elf)], timeout=timeout)
+    return res.returncode, res.stdout + res.stderr
+
+
+def elf_sizes(elf: Path) -> dict[str, int]:
+    res = _run(["arm-none-eabi-size", "-B", str(elf)], timeout=30)
+    if res.returncode != 0:
+        raise M4Error(res.stderr.strip())
+    text, data, bss = (int(v) for v in res.stdout.splitlines()[1].split()[:3])
+    return {"text": text, "data": data, "bss": bss}
+
+
+def symbols(elf: Path) -> list[str]:
+    res = _run(["arm-none-eabi-nm", str(elf)], timeout=30)
+    if res.returncode != 0:
+        raise M4Error(res.stderr.strip())
+    return [line.split()[-1] for line in res.stdout.splitlines() if line.strip()]
+
+
+def float_symbols(names: list[str]) -> list[str]:
+    return sorted(n for n in names if _FLOAT_RE.match(n))
+
+
+def heap_symbols(names: list[str]) -> list[str]:
+    return sorted(n for n in names if _HEAP_RE.match(n))
+
+
+@dataclass(frozen=True)
+class Insn:
+    size: int
+    mnemonic: str
+    operands: str
+
+
+def disassemble(elf: Path) -> dict[int, Insn]:
+    res = _run(["arm-none-eabi-objdump", "-d", str(elf)], timeout=60)
+    if res.returncode != 0:
+        raise M4Error(res.stderr.strip())
+    out: dict[int, Insn] = {}
+    for line in res.stdout.splitlines():
+        m = _LINE_RE.match(line)
+        if m and not m.group(3).startswith("."):
+            size = 2 * len(m.group(2).split())
+            out[int(m.group(1), 16)] = Insn(size, m.group(3), m.group(4))
+    return out
+
+
+def _base(mnemonic: str) -> str:
+    """Mnemonic without width suffix, condition and S flag handling kept simple."""
+    return mnemonic.split(".")[0]
+
+
+_CONDS = ("eq", "ne", "cs", "cc", "hs", "lo", "mi", "pl", "vs", "vc", "hi", "ls", "ge", "lt", "gt", "le", "al")
+
+
+def insn_cycles(ins: Insn, taken: bool) -> int:
+    """Cortex-M4 cycles of one executed instruction (see the module docstring)."""
+    m = _base(ins.mnemonic)
+    regs = ins.operands.count(",") + 1 if "{" in ins.operands else 0
+    loads_pc = "pc" in ins.operands.split("}")[0] if "{" in ins.operands else False
+    if m in ("push", "pop", "stmdb", "ldmia", "ldm", "stm", "stmia", "ldmdb") or m.startswith(("ldm", "stm")):
+        return 1 + regs + (PIPELINE_REFILL if loads_pc else 0)
+    if m in ("ldrd", "strd"):
+        return 3
+    if m.startswith(("ldr", "str")):
+        return 2 + (PIPELINE_REFILL if m.startswith("ldr") and ins.operands.startswith("pc") else 0)
+    if m in ("sdiv", "udiv"):
+        return DIV_CYCLES
+    if m in ("mla", "mls"):
+        return 2
+    if m in ("b", "bl", "bx", "blx", "cbz", "cbnz") or (m.startswith("b") and m[1:] in _CONDS):
+        return 1 + PIPELINE_REFILL if taken else 1
+    if taken:  # a data-processing instruction that writes pc
+        return 1 + PIPELINE_REFILL
+    return 1
+
+
+@dataclass(frozen=True, kw_only=True)
+class TickCost:
+    tick: int
+    instructions: int
+    cycles: int
+
+
+def _symbol_address(elf: Path, name: str) -> int:
+    res = _run(["arm-none-eabi-nm", str(elf)], timeout=30)
+    for line in res.stdout.splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[2] == name:
+            return int(parts[0], 16)
+    raise M4Error(f"{elf}: no symbol {name}")
+
+
+def tick_costs(elf: Path, *, timeout: float = 300.0) -> list[TickCost]:
+    """Exact instructions and estimated cycles of every tick of a bench replay image."""
+    begin = _symbol_address(elf, "fm_bench_begin")
+    end = _symbol_address(elf, "fm_bench_end")
+    code = disassemble(elf)
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "exec.log"
+        cmd = [QEMU, *QEMU_ARGS, "-singlestep", "-d", "exec,nochain", "-D", str(log), "-kernel", str(elf)]
+        res = _run(cmd, timeout=timeout)
+        if res.returncode != 0:
+            raise M4Error(f"bench replay exited {res.returncode}: {res.stdout.strip()[-300:]}")
+        pcs: list[int] = []
+        with log.open() as fh:
+            for line in fh:
+                m = _TRACE_RE.match(line)
+                if m:
+                    pcs.append(int(m.group(1), 16))
+    regions: list[tuple[int, int]] = []
+    i = 0
+    n = len(pcs)
+    while i < n:
+        if pcs[i] == begin:
+            j = i + 1
+            while j < n and pcs[j] != end:
+                j += 1
+            regions.append((i, j))
+            i = j
+        i += 1
+    if len(regions) < 2:
+        raise M4Error(f"{elf}: no bracketed ticks in the execution log")
+
+    def cost(a: int, b: int) -> tuple[int, int]:
+        cyc = 0
+        for k in range(a, b):
+            ins = code.get(pcs[k])
+            if ins is None:
+                raise M4Error(f"executed pc 0x{pcs[k]:x} not in the disassembly")
+            cyc += insn_cycles(ins, pcs[k + 1] != pcs[k] + ins.size)
+        return b - a, cyc
+
+    cal_i, cal_c = cost(*regions[0])
+    out = []
+    for t, (a, b) in enumerate(regions[1:]):
+        ni, nc = cost(a, b)
+        out.append(TickCost(tick=t, instructions=ni - cal_i, cycles=nc - cal_c))
+    return out
