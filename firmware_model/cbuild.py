@@ -49,8 +49,8 @@ class Artefacts:
         return self.build_dir / "m4" / "fm_m4_replay.elf"
 
     @property
-    def m4_trace_c(self) -> Path:
-        return self.build_dir / "m4" / "trace.c"
+    def m4_bench_elf(self) -> Path:
+        return self.build_dir / "m4" / "fm_m4_bench.elf"
 
     @property
     def socketcan_node(self) -> Path:
