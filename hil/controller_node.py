@@ -78,7 +78,7 @@ from sim.scenario import Scenario
 
 MODES: tuple[str, ...] = ("lockstep", "realtime")
 MAX_CATCH_UP_TICKS = 250  # longer gaps: only the last 250 ticks are re-run (bounded compute)
-CONTROLLER_KINDS: tuple[str, ...] = ("fixed", "float", "baseline")
+CONTROLLER_KINDS: tuple[str, ...] = ("fixed", "float", "baseline", "c")
 
 # One row per controller step k.
 CONTROLLER_COLUMNS: tuple[str, ...] = (
@@ -108,7 +108,11 @@ class DriveUnavailableError(DdmrError):
 
 def make_node_controller(kind: str, scenario: Scenario) -> Controller:
     """"fixed": the firmware model (hil.fixed_controller); "float": sim's eso-smc;
-    "baseline": sim's PI cascade."""
+    "baseline": sim's PI cascade; "c": the C firmware (hil.c_controller, bit-exact with "fixed")."""
+    if kind == "c":
+        from hil.c_controller import CFirmwareController
+
+        return CFirmwareController(scenario)
     if kind == "fixed":
         from hil.fixed_controller import FixedPointController
 

@@ -524,7 +524,8 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     reference: SimResult | None = None
     n_ref = min(n_steps, steps)  # a stopped run is compared over the steps it made
     if cfg.inprocess_reference and n_ref > 0:
-        ref = run_inprocess(scenario, cfg.controller, n_ref)
+        # The C firmware's reference is the Python model: matching it is the bit-exact claim.
+        ref = run_inprocess(scenario, "fixed" if cfg.controller == "c" else cfg.controller, n_ref)
         reference = to_sim_result(scenario, cfg.controller, ref, n_ref, 0.0)
         summary["inprocess_rms_position_error_m"] = compute_metrics(reference).rms_position_error_m
         if cfg.mode == "lockstep":

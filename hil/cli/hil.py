@@ -24,7 +24,7 @@ from sim.errors import ConfigError
 from sim.progress import StderrProgress
 
 MODES = ("lockstep", "realtime")
-CONTROLLERS = ("fixed", "float", "baseline")
+CONTROLLERS = ("fixed", "float", "baseline", "c")
 SUMMARY_KEYS: tuple[str, ...] = (
     "bus", "mode", "scenario", "controller", "steps", "rms_position_error_m", "matches_inprocess",
     "frames_sent", "frames_received", "crc_errors", "counter_errors", "timeouts", "deadline_misses",
@@ -270,7 +270,7 @@ def register(subparsers: Any) -> None:
     run = sub.add_parser("run", help="controller node + plant emulator over a CAN bus")
     _common(run)
     run.add_argument("--duration", type=_positive, default=None, metavar="S", help="override the scenario's duration")
-    run.add_argument("--controller", choices=CONTROLLERS, default="fixed", help="fixed: firmware model; float: sim eso-smc")
+    run.add_argument("--controller", choices=CONTROLLERS, default="fixed", help="fixed: firmware model; float: sim eso-smc; c: the C firmware (its in-process reference is fixed)")
     run.add_argument("--out", default=None, metavar="DIR", help="output directory (default out/hil-SCENARIO-MODE-CONTROLLER)")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.set_defaults(func=_cmd_run)
