@@ -120,7 +120,8 @@ def eso_update(ch: EsoChannel, cfg: FixedConfig, d: Diag, chan: int, x1: int, u_
     (u_r + u_l or u_r - u_l applied last tick), b0 Q7.24; chan 0 (v) or 1 (w) offsets the
     signal ids. e1 = x1hat - x1; x1hat += T (x2hat - beta1 e1 + b0 u_prev);
     x2hat += -(beta2 T) fal(e1). Products rounded half up; e1, the sum, x1hat, x2hat
-    saturated to int32 (counted).
+    saturated to int32 (counted). C: `x1hat - x1` and the sum are int64 expressions
+    before q32_sat (int32 - int32 can overflow).
     """
     e1 = q32_sat(d, SIG_E1 + chan, ch.x1hat - x1)
     acc = ch.x2hat - q_mul_rnd(cfg.beta1_q16, e1, 20) + q_mul_rnd(b0, u_prev, 25)  # Q.20
@@ -154,7 +155,8 @@ def smc_update(
     (anti-windup, q32_clamp); s = eps + h1 I;
     u = (vdot - x2hat + h1 fal(eps) + h2 s + h3 sgn(s)) / b0, the division being a product
     with the precomputed 1/b0. Rounding half up; eps, s and the sum saturated (counted);
-    u is left in int64 (clamped only as a wheel voltage).
+    u is left in int64 (clamped only as a wheel voltage). C: the integral's sum is an int64
+    local before its clamp, `xp - x1` and the sum are int64 expressions.
     """
     eps = q32_sat(d, SIG_EPS + chan, xp - x1)
     f = q29_fal_q24(eps, cfg.smc_delta_q24, cfg.smc_dinv.mant, cfg.smc_dinv.rsh)
@@ -183,7 +185,7 @@ class FmController:
     """The whole firmware state (C: `fm_state_t`) plus its config and diagnostics.
 
     Units/formats of the slots: counts int32; v_meas, w_meas, v_p, w_p, v_r, w_r Q7.24;
-    x_o, y_o int64 Q31.32 [m] (axle midpoint); th_frac int64 in [0, 2^48) turn fraction,
+    x_o, y_o int64 Q31.32 [m] (axle midpoint); th_frac signed int64 in [0, 2^48) turn fraction,
     turns int32 (heading = turns + th_frac 2^-48 turns); x_com, y_com, x_r, y_r Q11.20 [m];
     th_r_bam uint32 binary angle; vdot_* Q11.20; u_r, u_l Q10.21 [V].
     """
@@ -249,8 +251,12 @@ class FmController:
     def reset(self, *, x0_q20: int, y0_q20: int, th0_frac48: int, th0_turns: int, enc_r0: int, enc_l0: int) -> None:
         """Start from COM pose (x0, y0 Q11.20; theta0 = th0_turns + th0_frac48 2^-48 turn)
         and the current counts (uint24). C: `void fm_reset(fm_state_t *, int32_t x0,
-        int32_t y0, uint64_t th0_frac48, int32_t th0_turns, uint32_t enc_r0, uint32_t enc_l0)`.
-        Odometry starts at the axle midpoint x_o = x0 - d cos(theta0 + alpha), likewise y_o.
+        int32_t y0, int64_t th0_frac48, int32_t th0_turns, uint32_t enc_r0, uint32_t enc_l0)`:
+        th0_frac48 is taken modulo 2^48 and th_frac is a signed int64 (the floor shift
+        `>> 48` of a negative sum in step() must give the turn carry -1, not 65535).
+        Odometry starts at the axle midpoint x_o = x0 - d cos(theta0 + alpha), likewise y_o;
+        `x0_q20 << 12` is `(int64_t)x0 * 4096` in C (x0 may be negative: a left shift of a
+        negative value is undefined).
         """
         cfg = self.cfg
         self.diag.reset()
@@ -342,6 +348,9 @@ class FmController:
         e_th = theta_r - theta as a signed BAM32 in [-pi, pi) (the contract's (-pi, pi]
         differs only at -pi == pi, where sin and cos agree); ex~, ey~, v_p, w_p Q7.24;
         Vdot_p = (V_p,new - V_p,old) outer_hz in Q11.20, 0 on the first outer tick.
+        C widths: `ONE_Q30 - ce` reaches 2^31 when cos e_th = -1 (e_th within ~20,000 BAM of
+        pi), so it is an int64 and the d (1 - cos) product is formed in int64; likewise
+        `c*dx + s*dy`, `x_r - x_com` and `(v_p - v_p_old) * hz` are int64 expressions.
         """
         cfg = self.cfg
         d = self.diag

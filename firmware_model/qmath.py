@@ -3,7 +3,8 @@
 Rounding rule (the only one in the firmware): round half up, i.e. add 2^(n-1) then
 shift right arithmetically by n (`q_rshift_rnd`). For negative values this rounds ties
 towards +infinity (-2.5 -> -2), exactly as C `(x + (1 << (n - 1))) >> n` on int64_t with
-an arithmetic right shift (what GCC/Clang do on every MCU target).
+an arithmetic right shift (what GCC/Clang do on every MCU target; C99 leaves it
+implementation-defined, so firmware/include/fm_qmath.h refuses to compile without it).
 
 Saturation rule: results that must fit an int32 word go through `q32_sat`, which clamps
 to [INT32_MIN, INT32_MAX] and counts the event in a `Diag` struct under a signal id.
@@ -96,7 +97,8 @@ def q_mul_rnd(a: int, b: int, n: int) -> int:
     C: `static inline int64_t q_mul_rnd(int32_t a, int32_t b, unsigned n)`:
     `((int64_t)a * b + (1LL << (n - 1))) >> n`. Formats: Q.fa * Q.fb -> Q.(fa+fb-n).
     No saturation: |a*b| <= 2^62 fits int64; callers saturate with q32_sat where the result
-    must be a 32-bit word.
+    must be a 32-bit word. Both operands must be int32 words: where the model passes a wider
+    Python int (ONE_Q30 - cos, up to 2^31), the C forms the int64 product itself.
     """
     return (a * b + (1 << (n - 1))) >> n
 
@@ -105,7 +107,7 @@ def q32_sat_add(d: Diag, sig: int, a: int, b: int) -> int:
     """Saturating int32 addition a + b (same Q format), counted under `sig`.
 
     C: `static inline int32_t q32_sat_add(fm_diag_t *d, uint8_t sig, int32_t a, int32_t b)`
-    (computed in int64, then clamped). libfixmath's fix16_sadd, without its in-band error value.
+    (computed as `(int64_t)a + b`, then clamped: an int32 sum can overflow, undefined in C). libfixmath's fix16_sadd, without its in-band error value.
     """
     return q32_sat(d, sig, a + b)
 
@@ -113,7 +115,8 @@ def q32_sat_add(d: Diag, sig: int, a: int, b: int) -> int:
 def q32_sat_sub(d: Diag, sig: int, a: int, b: int) -> int:
     """Saturating int32 subtraction a - b (same Q format), counted under `sig`.
 
-    C: `static inline int32_t q32_sat_sub(fm_diag_t *d, uint8_t sig, int32_t a, int32_t b)`.
+    C: `static inline int32_t q32_sat_sub(fm_diag_t *d, uint8_t sig, int32_t a, int32_t b)`,
+    computed as `(int64_t)a - b`, then clamped.
     """
     return q32_sat(d, sig, a - b)
 
@@ -157,7 +160,9 @@ def q_scale_apply(x: int, mant: int, lsh: int, rsh: int) -> int:
 
     C: `static inline int64_t q_scale_apply(int32_t x, fm_scale_t k)` with
     k = {int32_t mant in [2^30, 2^31), uint8_t lsh, uint8_t rsh}, at most one shift non-zero:
-    `rsh ? ((int64_t)x * mant + (1LL << (rsh - 1))) >> rsh : ((int64_t)x * mant) << lsh`.
+    `rsh ? ((int64_t)x * mant + (1LL << (rsh - 1))) >> rsh : ((int64_t)x * mant) * (1LL << lsh)`
+    (a multiplication, not `<< lsh`: x is negative whenever dc_r < dc_l, and shifting a
+    negative int64 left is undefined in C). Headroom: |x| <= 2^24, lsh <= 7.
     Used for geometry scales (counts -> m/s, m, turns) whose magnitude depends on the
     configuration, so they keep 31 significant bits whatever the encoder or wheel size.
     No saturation here; the caller saturates or keeps the int64.
@@ -170,7 +175,9 @@ def q_scale_apply(x: int, mant: int, lsh: int, rsh: int) -> int:
 def s32_from_u32(x: int) -> int:
     """Reinterpret a uint32 bit pattern as int32 (two's complement).
 
-    C: `(int32_t)(uint32_t)x`. Input: any int, reduced modulo 2^32 first.
+    C: `static inline int32_t s32_from_u32(uint32_t x)`: `x <= INT32_MAX ? (int32_t)x :
+    -(int32_t)~x - 1` (a plain `(int32_t)x` of a value above INT32_MAX is
+    implementation-defined). Input: any int, reduced modulo 2^32 first.
     """
     x &= UINT32_MASK
     if x > INT32_MAX:

@@ -10,8 +10,10 @@ from __future__ import annotations
 def isqrt_u64(x: int) -> int:
     """floor(sqrt(x)) for 0 <= x < 2^64, digit by digit (two result bits per iteration pair).
 
-    C: `uint32_t isqrt_u64(uint64_t x)`. Format-agnostic: sqrt of Q.2f is Q.f.
-    Rounding: floor (exact integer square root). Never saturates (result < 2^32).
+    C: `uint32_t isqrt_u64(uint64_t x)`, res and bit uint64 (res + bit exceeds 32 bits).
+    Format-agnostic: sqrt of Q.2f is Q.f. Rounding: floor (exact integer square root).
+    Never saturates (result < 2^32). Any exact method gives the same integer: the C
+    (firmware/src/fm_qsqrt.c) uses a CLZ shift, a 32-bit Newton root and a +/-1 fix-up.
     """
     res = 0
     bit = 1 << 62
@@ -31,7 +33,8 @@ def isqrt_u64(x: int) -> int:
 def q29_root4_q24(m: int) -> int:
     """m^(1/4) for a magnitude m in Q7.24 (0 <= m <= INT32_MAX), result in Q2.29.
 
-    C: `uint32_t q29_root4_q24(uint32_t m)`.
+    C: `uint32_t q29_root4_q24(uint32_t m)`; `m << 4n`, `a << 32`, `b`, `b * b` are uint64
+    (b reaches 2^32 after the rounding step).
     Method (NOTES section 4): normalise by a power of 16 so that m << 4n lies in
     [2^60, 2^64); a = isqrt(m << 4n) = sqrt(m) 2^(2n) in [2^30, 2^32); b = sqrt(a << 32),
     rounded to nearest, = m^(1/4) 2^(n + 16) in [2^31, 2^32]; the result is
