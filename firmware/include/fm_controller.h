@@ -181,10 +181,17 @@ fm_status_t fm_step(fm_state_t *st, uint32_t enc_r, uint32_t enc_l);
 /* The entry point per tick: latch *ref when an outer tick is due, then fm_step. */
 fm_status_t fm_tick(fm_state_t *st, uint32_t enc_r, uint32_t enc_l, const fm_ref_t *ref);
 
-/* A Q10.21 voltage in millivolts, rounded half up (|u| <= 511 V fits int32). */
-static inline int32_t fm_volt_q21_to_mv(int32_t u_q21)
+/* A Q10.21 voltage as the wire's int16 millivolts: u 1000 2^-21 rounded half away from
+ * zero (the protocol's rounding, hil.protocol.codec.mv_from_volts, which gives the same
+ * integer for every Q10.21 word), saturated to +/-32767 (never -32768). */
+static inline int16_t fm_volt_q21_to_mv(int32_t u_q21)
 {
-    return (int32_t)q_rshift_rnd((int64_t)u_q21 * 1000, FM_FRAC_VOLT);
+    int64_t a = u_q21 < 0 ? -(int64_t)u_q21 : (int64_t)u_q21;
+    int64_t mv = (a * 1000 + ((int64_t)1 << (FM_FRAC_VOLT - 1))) >> FM_FRAC_VOLT;
+    if (mv > 32767) {
+        mv = 32767;
+    }
+    return (int16_t)(u_q21 < 0 ? -mv : mv);
 }
 
 /* sizeof(fm_state_t) and sizeof(fm_config_t), for bindings that mirror the layout. */

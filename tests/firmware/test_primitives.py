@@ -214,3 +214,16 @@ def test_sin_cos_every_node_and_quadrant_edge(lib: ctypes.CDLL) -> None:
                 a &= 0xFFFFFFFF
                 assert lib.q30_sin(a) == q30_sin(a), a
                 assert lib.q30_cos(a) == q30_cos(a), a
+
+
+@given(u=st.one_of(I32, st.integers(-(1 << 26), 1 << 26), st.sampled_from([1 << 17, -(1 << 17), 3 << 17])))
+@settings(max_examples=400)
+def test_volt_q21_to_mv_is_the_wire_rounding(x: ctypes.CDLL, u: int) -> None:
+    """The C node's integer mV conversion equals hil's float mv_from_volts (incl. ties such
+    as 2^17 = 62.5 mV and the +/-32767 saturation)."""
+    from firmware_model.boundary import from_q
+    from hil.protocol.codec import mv_from_volts
+
+    x.fmx_volt_q21_to_mv.argtypes = (ctypes.c_int32,)
+    x.fmx_volt_q21_to_mv.restype = ctypes.c_int16
+    assert x.fmx_volt_q21_to_mv(u) == mv_from_volts(from_q(u, 21))

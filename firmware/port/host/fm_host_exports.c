@@ -1,6 +1,7 @@
 /* Host-only exports of the static inline primitives of fm_qmath.h, so the tests can
  * differential-test each one against firmware_model.qmath through ctypes. Not part of the
  * firmware images (the MCU inlines them). */
+#include "fm_controller.h"
 #include "fm_qmath.h"
 
 int32_t fmx_q32_sat(fm_diag_t *d, uint8_t sig, int64_t x);
@@ -14,6 +15,7 @@ int32_t fmx_q32_sat_abs(int32_t x);
 int32_t fmx_q_sgn(int32_t x);
 int64_t fmx_q_scale_apply(int32_t x, int32_t mant, uint8_t lsh, uint8_t rsh);
 int32_t fmx_s32_from_u32(uint32_t x);
+int16_t fmx_volt_q21_to_mv(int32_t u_q21);
 
 int32_t fmx_q32_sat(fm_diag_t *d, uint8_t sig, int64_t x) { return q32_sat(d, sig, x); }
 int32_t fmx_q32_clamp(int64_t x, int32_t lim) { return q32_clamp(x, lim); }
@@ -33,4 +35,9 @@ int64_t fmx_q_scale_apply(int32_t x, int32_t mant, uint8_t lsh, uint8_t rsh)
     k.lsh = lsh;
     k.rsh = rsh;
     return q_scale_apply(x, k);
+}
+
+int16_t fmx_volt_q21_to_mv(int32_t u_q21)
+{
+    return fm_volt_q21_to_mv(u_q21);
 }
