@@ -4,6 +4,7 @@
 #                replay harnesses (need $(BUILD)/m4/trace_replay.c and trace_bench.c, written
 #                by `ddmr firmware build`)
 #   make blank   compiles the blank port (the integrator's starting point)
+#   make socketcan  the Linux SocketCAN controller node (needs PROTO=<dir of `ddmr protocol export`>)
 # `ddmr firmware build` runs all of them. Output goes to $(BUILD), never into the tree.
 BUILD ?= ../build/firmware
 CC ?= gcc
@@ -24,7 +25,7 @@ M4FLAGS := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft -O2 -ffreestanding -fno-comm
 M4LINK := -nostdlib -Wl,--gc-sections -Tport/mps2-an386/mps2_an386.ld
 M4PORT := port/mps2-an386/startup.c port/mps2-an386/semihost.c port/mps2-an386/mini_libc.c
 
-.PHONY: all host m4 blank clean
+.PHONY: all host m4 blank socketcan clean
 all: host m4 blank
 
 host: $(HOST)/libfm.so $(HOST)/fm_replay $(HOST)/fm_replay_san
@@ -57,6 +58,20 @@ $(M4)/fm_m4_replay.elf $(M4)/fm_m4_bench.elf: $(M4)/fm_m4_%.elf: $(M4)/trace_%.c
 	@mkdir -p $(dir $@)
 	$(ARMCC) $(WARN) $(INC) -Iport/mps2-an386 $(M4FLAGS) $(M4LINK) -o $@ $(CORE) $(REPLAY) $(M4PORT) \
 		port/mps2-an386/main_replay.c $< -lgcc
+
+# The SocketCAN controller node: the same sources plus the protocol C that
+# `ddmr protocol export --out $(PROTO)` writes (ddmr.h/.c, ddmr_e2e.h/.c).
+PROTO ?= $(BUILD)/protocol
+socketcan: $(BUILD)/socketcan/fm_can_node
+
+# The generated protocol C is compiled with the warnings cantools' output passes.
+$(BUILD)/socketcan/fm_can_node: $(CORE) $(REPLAY) port/socketcan/fm_can_node.c $(PROTO)/ddmr.c $(PROTO)/ddmr_e2e.c $(HDRS)
+	@mkdir -p $(dir $@)
+	$(CC) $(WARN) $(INC) -I$(PROTO) -O2 -c port/socketcan/fm_can_node.c -o $(BUILD)/socketcan/fm_can_node.o
+	$(CC) -std=c99 -Wall -Werror -I$(PROTO) -O2 -c $(PROTO)/ddmr.c -o $(BUILD)/socketcan/ddmr.o
+	$(CC) -std=c99 -Wall -Werror -I$(PROTO) -O2 -c $(PROTO)/ddmr_e2e.c -o $(BUILD)/socketcan/ddmr_e2e.o
+	$(CC) $(WARN) $(INC) -O2 -o $@ $(BUILD)/socketcan/fm_can_node.o $(BUILD)/socketcan/ddmr.o \
+		$(BUILD)/socketcan/ddmr_e2e.o $(CORE) $(REPLAY) -lm
 
 blank: $(BUILD)/blank/fm_blank.o
 

@@ -105,9 +105,18 @@ class HilRunConfig:
     def validate(self) -> None:
         if self.mode not in MODES:
             raise ConfigError("mode", self.mode, f"one of {', '.join(MODES)}")
-        if self.controller not in CONTROLLER_KINDS:
-            raise ConfigError("controller", self.controller, f"one of {', '.join(CONTROLLER_KINDS)}")
+        if self.controller not in RUN_CONTROLLERS:
+            raise ConfigError("controller", self.controller, f"one of {', '.join(RUN_CONTROLLERS)}")
         check_range("duration", self.duration_s, 0.001, 3600, optional=True)
+
+
+# "c-node": the SocketCAN C controller node (hil.c_node) in place of the Python node process.
+RUN_CONTROLLERS: tuple[str, ...] = (*CONTROLLER_KINDS, "c-node")
+
+
+def inprocess_kind(controller: str) -> str:
+    """The in-process reference's controller: the C firmware's is the Python model."""
+    return "fixed" if controller in ("c", "c-node") else controller
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -329,6 +338,15 @@ def _run_processes(
             "--startup-timeout", "120",
         ],
     )
+    if cfg.controller == "c-node":
+        from hil import c_node
+
+        c_node.write_setup(scenario, n_steps, out_dir / "c_node_setup.txt")
+        ctrl_cmd = c_node.command(
+            c_node.ensure_built(), channel=cfg.channel, mode=cfg.mode, out_dir=out_dir, n_steps=n_steps,
+            extra=["--feedback-timeout", repr(timeouts.feedback_timeout_s),
+                   "--safe-stop-after", repr(timeouts.safe_stop_after_s), "--startup-timeout", "120"],
+        )
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     logs = [open(out_dir / f"{r}.stderr.log", "w", encoding="utf-8") for r in ("plant", "controller")]
     plant_p = subprocess.Popen(plant_cmd, stdout=subprocess.DEVNULL, stderr=logs[0], env=env)
@@ -372,7 +390,12 @@ def _run_processes(
         return arrays, stats
 
     pa, ps = load("plant")
-    ca, cs = load("controller")
+    if cfg.controller == "c-node":
+        from hil import c_node
+
+        ca, cs = c_node.load_records(out_dir)
+    else:
+        ca, cs = load("controller")
     return NodeRecords(plant=pa, controller=ca, plant_stats=ps, controller_stats=cs)
 
 
@@ -416,6 +439,8 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     dur = scenario.duration_s if cfg.duration_s is None else float(cfg.duration_s)
     n_steps = max(1, round(dur / dt))
     kind, why = resolve_bus_kind(cfg.bus, cfg.channel)
+    if kind == "virtual" and cfg.controller == "c-node":
+        raise ConfigError("controller", "c-node", "with --bus socketcan (the C node is a separate process on vcan)")
     stop = stop or threading.Event()
     out_dir = Path(cfg.out_dir) if cfg.out_dir is not None else None
     if kind == "socketcan" and out_dir is None:
@@ -525,7 +550,7 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     n_ref = min(n_steps, steps)  # a stopped run is compared over the steps it made
     if cfg.inprocess_reference and n_ref > 0:
         # The C firmware's reference is the Python model: matching it is the bit-exact claim.
-        ref = run_inprocess(scenario, "fixed" if cfg.controller == "c" else cfg.controller, n_ref)
+        ref = run_inprocess(scenario, inprocess_kind(cfg.controller), n_ref)
         reference = to_sim_result(scenario, cfg.controller, ref, n_ref, 0.0)
         summary["inprocess_rms_position_error_m"] = compute_metrics(reference).rms_position_error_m
         if cfg.mode == "lockstep":

@@ -270,7 +270,11 @@ def register(subparsers: Any) -> None:
     run = sub.add_parser("run", help="controller node + plant emulator over a CAN bus")
     _common(run)
     run.add_argument("--duration", type=_positive, default=None, metavar="S", help="override the scenario's duration")
-    run.add_argument("--controller", choices=CONTROLLERS, default="fixed", help="fixed: firmware model; float: sim eso-smc; c: the C firmware (its in-process reference is fixed)")
+    run.add_argument(
+        "--controller", choices=(*CONTROLLERS, "c-node"), default="fixed",
+        help="fixed: firmware model; float: sim eso-smc; c: the C firmware in the Python node; "
+        "c-node: the SocketCAN C node (--bus socketcan); for c and c-node the in-process reference is fixed",
+    )
     run.add_argument("--out", default=None, metavar="DIR", help="output directory (default out/hil-SCENARIO-MODE-CONTROLLER)")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.set_defaults(func=_cmd_run)
