@@ -11,7 +11,8 @@ def _build(args: argparse.Namespace) -> int:
     from hil.firmware_report import build_all
 
     art = build_all()
-    for p in (art.host_lib, art.host_replay, art.host_replay_san, art.m4_elf, art.m4_replay_elf, art.m4_bench_elf):
+    for p in (art.host_lib, art.host_replay, art.host_replay_san, art.m4_elf, art.m4_replay_elf, art.m4_bench_elf,
+              art.socketcan_node):
         print(p)
     return 0
 

@@ -13,7 +13,7 @@ from hil import c_node
 from hil.bus import vcan_is_up
 from hil.cli.main import main
 from hil.fixed_controller import fixed_config
-from hil.runner import HilRunConfig, run_hil
+from hil.runner import HilRunConfig, NodeTimeouts, run_hil
 from sim.scenario import load_scenario
 
 
@@ -53,8 +53,13 @@ def test_c_node_needs_socketcan(capsys: pytest.CaptureFixture[str]) -> None:
 @pytest.mark.vcan
 @pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
 def test_c_node_over_vcan_matches_model(tmp_path: Path) -> None:
+    # Lockstep timeouts widened for stalls only: under the CI's TCG VM the Python plant
+    # emulator can take > 0.5 s for one step, and a HOLD re-send then shifts the lockstep
+    # sequence (for the Python node too). The comparison itself stays exact.
+    t = NodeTimeouts(watchdog_timeout_s=10.0, controller_lost_timeout_s=20.0, feedback_timeout_s=5.0,
+                     safe_stop_after_s=8.0)
     res = run_hil(HilRunConfig(scenario="paper-a", bus="socketcan", channel="vcan0", mode="lockstep",
-                               duration_s=0.5, controller="c-node", out_dir=tmp_path))
+                               duration_s=0.5, controller="c-node", out_dir=tmp_path, timeouts=t))
     s = res.summary
     assert s["complete"] is True, s.get("end_reason")
     assert s["matches_inprocess"] is True, s.get("first_mismatch_step")

@@ -38,20 +38,25 @@ def _extreme_trace() -> ctrace.Trace:
 
 
 @pytest.fixture(scope="module")
-def traces() -> dict[str, ctrace.Trace]:
-    return {"paper-a": record_closed_loop("paper-a", 20.0), "extreme": _extreme_trace()}
+def traces() -> dict[str, tuple[ctrace.Trace, list[ctrace.TickOut]]]:
+    """Each trace with the model's per-tick outputs (computed once for both variants)."""
+    out = {}
+    for name, tr in (("paper-a", record_closed_loop("paper-a", 20.0)), ("extreme", _extreme_trace())):
+        out[name] = (tr, ctrace.model_outputs(tr))
+    return out
 
 
 @pytest.mark.parametrize("variant", ["plain", "san"])
 @pytest.mark.parametrize("name", ["paper-a", "extreme"])
-def test_trace_runner_bit_exact(art: cbuild.Artefacts, traces: dict[str, ctrace.Trace], variant: str, name: str) -> None:
-    tr = traces[name]
+def test_trace_runner_bit_exact(
+    art: cbuild.Artefacts, traces: dict[str, tuple[ctrace.Trace, list[ctrace.TickOut]]], variant: str, name: str
+) -> None:
+    tr, want = traces[name]
     exe = art.host_replay_san if variant == "san" else art.host_replay
     res = subprocess.run([str(exe)], input=ctrace.render_text(tr), capture_output=True, text=True, check=False)
     assert res.returncode == 0, res.stderr[-2000:]
     assert "runtime error" not in res.stderr and "AddressSanitizer" not in res.stderr
     got = ctrace.parse_runner_output(res.stdout)
-    want = ctrace.model_outputs(tr)
     assert len(got) == len(tr.enc)
     bad = [k for k, (g, w) in enumerate(zip(got, want, strict=True)) if g != w]
     assert bad == [], (bad[:5], got[bad[0]], want[bad[0]])
