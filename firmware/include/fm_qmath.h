@@ -121,14 +121,22 @@ static inline int32_t q_sgn(int32_t x)
     return (int32_t)(x > 0) - (int32_t)(x < 0);
 }
 
-/* x mant 2^(lsh - rsh), round half up on the right shift. Headroom: |x| <= 2^24 (a count
- * difference) keeps |x mant| <= 2^55 and the left shift (lsh <= 7) inside int64. The left
- * shift is a multiplication by 2^lsh: shifting a negative int64 left is undefined in C. */
+/* x mant 2^(lsh - rsh), round half up on the right shift. |x mant| < 2^62 always fits.
+ * The left shift is a multiplication by 2^lsh (shifting a negative int64 left is undefined
+ * in C); a product that would leave int64 (only possible for |x| > 2^24 with lsh > 0) is
+ * clamped to INT64_MIN/MAX, which every caller then saturates to int32 exactly as the
+ * model's unbounded value would be. Count differences (|x| <= 2^24) never reach it. */
 static inline int64_t q_scale_apply(int32_t x, fm_scale_t k)
 {
     int64_t p = (int64_t)x * k.mant;
     if (k.rsh != 0u) {
         return (p + ((int64_t)1 << (k.rsh - 1u))) >> k.rsh;
+    }
+    if (p > (INT64_MAX >> k.lsh)) {
+        return INT64_MAX;
+    }
+    if (p < (INT64_MIN >> k.lsh)) {
+        return INT64_MIN;
     }
     return p * ((int64_t)1 << k.lsh);
 }

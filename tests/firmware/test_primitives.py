@@ -227,3 +227,15 @@ def test_volt_q21_to_mv_is_the_wire_rounding(x: ctypes.CDLL, u: int) -> None:
     x.fmx_volt_q21_to_mv.argtypes = (ctypes.c_int32,)
     x.fmx_volt_q21_to_mv.restype = ctypes.c_int16
     assert x.fmx_volt_q21_to_mv(u) == mv_from_volts(from_q(u, 21))
+
+
+@given(v=I32, mant=st.integers(1 << 30, (1 << 31) - 1), lsh=st.integers(0, 7))
+def test_q_scale_apply_wide_input_saturates_alike(x: ctypes.CDLL, v: int, mant: int, lsh: int) -> None:
+    """Any int32 x with a left shift: where x mant 2^lsh leaves int64 the C clamps to the
+    int64 bound, and after the int32 saturation every caller applies it equals the model."""
+    d = Diag(N_SIGNALS)
+    got = x.fmx_q_scale_apply(v, mant, lsh, 0)
+    want = q_scale_apply(v, mant, lsh, 0)
+    if INT64_MIN <= want <= INT64_MAX:
+        assert got == want
+    assert q32_sat(d, 0, got) == q32_sat(d, 0, want)
