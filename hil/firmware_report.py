@@ -97,6 +97,10 @@ def firmware_report(build_dir: Path | None = None, *, duration_s: float = DURATI
     out["m4_bss_bytes"] = sizes["bss"]
     out["m4_flash_bytes"] = sizes["text"] + sizes["data"]
     out["m4_ram_bytes"] = sizes["data"] + sizes["bss"]
+    # deepest stack below main's frame in the replay (fm_tick and the harness's own calls)
+    stack = int(fields[fields.index("stack") + 1]) if "stack" in fields else -1
+    out["m4_stack_bytes"] = stack
+    out["m4_ram_bytes_with_stack"] = out["m4_ram_bytes"] + max(stack, 0)
     out["m4_float_symbols"] = len(m4bench.float_symbols(names))
     out["m4_heap_symbols"] = len(m4bench.heap_symbols(names))
 

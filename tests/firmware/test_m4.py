@@ -30,6 +30,8 @@ def test_replay_bit_exact(m4art: cbuild.Artefacts) -> None:
     rc, text = m4bench.run_replay(m4art.m4_replay_elf)
     assert rc == 0, text
     assert "ticks 20000 mismatches 0" in text
+    fields = text.split()
+    assert 0 < int(fields[fields.index("stack") + 1]) < 4096 - 64  # measured inside the painted region
 
 
 def test_replay_fails_on_a_wrong_expectation(tmp_path: Path) -> None:
