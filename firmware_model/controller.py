@@ -115,8 +115,8 @@ class SmcChannel:
 def eso_update(ch: EsoChannel, cfg: FixedConfig, d: Diag, chan: int, x1: int, u_prev: int, b0: int) -> None:
     """ESO (8)-(9), forward Euler, one channel, from old values.
 
-    C: `void fm_eso_update(fm_eso_t *ch, const fm_config_t *cfg, fm_diag_t *d, int chan,
-    int32_t x1, int32_t u_prev, int32_t b0)`. x1 Q7.24 measured velocity, u_prev Q10.21
+    C: `static void fm_eso_update(fm_eso_t *ch, const fm_config_t *cfg, fm_diag_t *d,
+    uint8_t chan, int32_t x1, int32_t u_prev, int32_t b0)`. x1 Q7.24 measured velocity, u_prev Q10.21
     (u_r + u_l or u_r - u_l applied last tick), b0 Q7.24; chan 0 (v) or 1 (w) offsets the
     signal ids. e1 = x1hat - x1; x1hat += T (x2hat - beta1 e1 + b0 u_prev);
     x2hat += -(beta2 T) fal(e1). Products rounded half up; e1, the sum, x1hat, x2hat
@@ -148,8 +148,9 @@ def smc_update(
 ) -> None:
     """Integral sliding-mode law (17), one channel; result in ch.u (int64 Q.21 volts).
 
-    C: `void fm_smc_update(fm_smc_t *ch, const fm_config_t *cfg, fm_diag_t *d, int chan,
-    int32_t xp, int32_t x1, int32_t vdot, int32_t x2hat, bool saturated_prev, int32_t inv_b0)`.
+    C: `static void fm_smc_update(fm_smc_t *ch, const fm_config_t *cfg, fm_diag_t *d,
+    uint8_t chan, int32_t xp, int32_t x1, int32_t vdot, int32_t x2hat, bool saturated_prev,
+    int32_t inv_b0)`.
     xp, x1 Q7.24; vdot, x2hat Q11.20; inv_b0 Q7.24 [V/(unit/s^2)].
     eps = xp - x1; unless saturated_prev: I += T fal(eps); I clamped to +/- integral_limit
     (anti-windup, q32_clamp); s = eps + h1 I;
