@@ -135,6 +135,7 @@ def config_words(cfg: FixedConfig) -> list[int]:
         if ctype is FmScaleT:
             w += _scale_words(v)
         else:
+            v = int(v)  # bools (est_pll) as 0/1
             w.append(v - (1 << 32) if v >= 1 << 31 else v)
     return w
 
