@@ -54,6 +54,11 @@ _CONFIG_FIELDS: tuple[tuple[str, type], ...] = (
     ("inv_b0v_q24", c_i32),
     ("inv_b0w_q24", c_i32),
     ("supply_q21", c_i32),
+    ("est_pll", ctypes.c_bool),
+    ("pll_a_q30", c_i32),
+    ("pll_b_q30", c_i32),
+    ("kv_est", FmScaleT),
+    ("kw_est", FmScaleT),
 )
 
 
@@ -78,10 +83,14 @@ class FmSmcT(ctypes.Structure):
 _I32_STATE = (
     "turns", "dc_r", "dc_l", "ds", "v_meas", "w_meas", "x_com", "y_com", "x_r", "y_r", "v_r", "w_r",
     "dx_ref", "dy_ref", "e_x", "e_y", "e_th", "ex_t", "ey_t", "k2_vr", "k3_vr", "v_p", "w_p",
-    "vdot_v", "vdot_w", "u_r", "u_l",
+    "vdot_v", "vdot_w", "u_r", "u_l", "om_sum", "om_diff",
 )
 _U32_STATE = ("prev_r", "prev_l", "th_bam", "th_r_bam", "outer_count")
 _BOOL_STATE = ("vp_valid", "saturated", "started", "eso_started")
+
+
+class FmPllT(ctypes.Structure):
+    _fields_ = (("q", c_i32), ("om", c_i32), ("ticks", ctypes.c_uint8))
 
 
 class FmStateT(ctypes.Structure):
@@ -92,6 +101,8 @@ class FmStateT(ctypes.Structure):
         ("eso_w", FmEsoT),
         ("smc_v", FmSmcT),
         ("smc_w", FmSmcT),
+        ("pll_r", FmPllT),
+        ("pll_l", FmPllT),
         ("x_o", c_i64),
         ("y_o", c_i64),
         ("th_frac", c_i64),
@@ -108,6 +119,7 @@ class FmRefT(ctypes.Structure):
 
 _ESO = ("x1hat", "x2hat", "e1", "acc", "fal")
 _SMC = ("integ", "eps", "fal", "s", "acc", "u")
+_PLL = ("q", "om", "ticks")
 # The flat state word order of firmware/port/replay/fm_replay.c (fm_state_words):
 # (struct, slot) as in firmware_model.signals; struct "" is the controller itself.
 STATE_WORDS: tuple[tuple[str, str], ...] = (
@@ -115,6 +127,8 @@ STATE_WORDS: tuple[tuple[str, str], ...] = (
     *(("eso_w", s) for s in _ESO),
     *(("smc_v", s) for s in _SMC),
     *(("smc_w", s) for s in _SMC),
+    *(("pll_r", s) for s in _PLL),
+    *(("pll_l", s) for s in _PLL),
     *(("", s) for s in ("x_o", "y_o", "th_frac", "dth")),
     *(("", s) for s in _I32_STATE),
     *(("", s) for s in _U32_STATE),

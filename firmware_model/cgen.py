@@ -35,6 +35,8 @@ def render_config_c(cfg: FixedConfig, symbol: str, *, source: str) -> str:
         v = getattr(cfg, name)
         if ctype is FmScaleT:
             lines.append(f"    .{name} = {{ .mant = {v.mant}, .lsh = {v.lsh}u, .rsh = {v.rsh}u }},")
+        elif isinstance(v, bool):
+            lines.append(f"    .{name} = {'true' if v else 'false'},")
         elif name in ("inner_per_outer", "alpha_bam"):
             lines.append(f"    .{name} = {v}u,")
         else:

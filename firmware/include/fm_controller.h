@@ -57,6 +57,11 @@ typedef struct {
     int32_t inv_b0v_q24;  /* Q7.24 1/b01 */
     int32_t inv_b0w_q24;  /* Q7.24 1/b02 */
     q10_21_t supply_q21;  /* [V], [0, 511] */
+    bool est_pll;         /* wheel-speed estimator: PLL (true) or the count difference */
+    q1_30_t pll_a_q30;    /* a = kp T = 2 bw T (<= 1) */
+    q1_30_t pll_b_q30;    /* b = ki T^2 = (bw T)^2 */
+    fm_scale_t kv_est;    /* (om_r + om_l) Q15.16 counts/tick -> v, Q7.24 */
+    fm_scale_t kw_est;    /* (om_r - om_l) Q15.16 counts/tick -> w, Q7.24 */
 } fm_config_t;
 
 /* ESO state of one channel: x1hat Q7.24, x2hat Q11.20; e1 Q7.24, acc Q11.20, fal Q2.29
@@ -80,6 +85,15 @@ typedef struct {
     int64_t u;
 } fm_smc_t;
 
+/* One wheel's speed estimator (PLL on the unwrapped wheel angle): q Q15.16 [counts], the
+ * angle estimate minus the centre of the latest count (bounded: no count, no wrap enters
+ * it); om Q15.16 [counts/tick], the speed; ticks 0, 1, then 2 (seeding). */
+typedef struct {
+    q15_16_t q;
+    q15_16_t om;
+    uint8_t ticks;
+} fm_pll_t;
+
 /* The reference sample of one outer tick: COM pose and velocities. */
 typedef struct {
     q11_20_t x_r;  /* [m] */
@@ -99,6 +113,8 @@ typedef struct {
     fm_eso_t eso_w;
     fm_smc_t smc_v;
     fm_smc_t smc_w;
+    fm_pll_t pll_r;    /* wheel-speed estimators */
+    fm_pll_t pll_l;
     q31_32_t x_o;      /* axle midpoint [m] */
     q31_32_t y_o;
     int64_t th_frac;   /* 2^-48 turn, [0, 2^48) */
@@ -130,6 +146,8 @@ typedef struct {
     q11_20_t vdot_w;
     q10_21_t u_r;      /* output: right wheel voltage [V] */
     q10_21_t u_l;      /* output: left wheel voltage [V] */
+    q15_16_t om_sum;   /* pll_r.om + pll_l.om [counts/tick] (saturated) */
+    q15_16_t om_diff;  /* pll_r.om - pll_l.om */
     uint32_t prev_r;   /* uint24 counts of the last tick */
     uint32_t prev_l;
     bam32_t th_bam;    /* heading rounded to BAM32 */
@@ -146,6 +164,9 @@ void fm_eso_reset(fm_eso_t *ch);
 
 /* I = 0 and the intermediates (the model's SmcChannel.reset). */
 void fm_smc_reset(fm_smc_t *ch);
+
+/* At the centre of the current count, at rest, not seeded (the model's PllChannel.reset). */
+void fm_pll_reset(fm_pll_t *ch);
 
 /* Zero every saturation counter (the model's Diag.reset). */
 void fm_diag_reset(fm_diag_t *d);
@@ -174,8 +195,9 @@ void fm_set_reference(fm_state_t *st, int32_t x_r, int32_t y_r, uint32_t th_r, i
 void fm_update_com_pose(fm_state_t *st);
 
 /* One inner tick (docs/ALGORITHM.md steps 1-6): uint24 counts in (a wider value is
- * masked and reported as FM_BAD_INPUT), outputs in st->u_r, st->u_l (Q10.21 [V]). Never
- * fails; the status is the most severe condition of the tick. */
+ * masked and reported as FM_BAD_INPUT), wrap-safe count differences, the wheel-speed
+ * estimate (PLL when cfg->est_pll, else the difference itself), outputs in st->u_r,
+ * st->u_l (Q10.21 [V]). Never fails; the status is the most severe condition of the tick. */
 fm_status_t fm_step(fm_state_t *st, uint32_t enc_r, uint32_t enc_l);
 
 /* The entry point per tick: latch *ref when an outer tick is due, then fm_step. */

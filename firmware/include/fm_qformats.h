@@ -15,7 +15,7 @@ typedef int32_t q2_29_t;  /* fal outputs */
 typedef int32_t q4_27_t;  /* SMC integral of fal */
 typedef int32_t q10_21_t; /* u_r, u_l, u1, u2 [V], supply; gains k1, k2, k3, h1, h2, beta2 T */
 typedef int32_t q1_30_t;  /* sin, cos; load offset d [m] */
-typedef int32_t q15_16_t; /* beta1 */
+typedef int32_t q15_16_t; /* beta1; PLL q [counts] and om [counts/tick] */
 typedef int32_t q0_31_t;  /* T = 1/inner_hz [s] */
 typedef int64_t q31_32_t; /* int64: odometry accumulators x_o, y_o [m]; per-tick ds (int32, Q-1.32) */
 typedef uint32_t bam32_t; /* binary angle, 2^32 = one turn */
@@ -34,6 +34,8 @@ typedef uint32_t bam32_t; /* binary angle, 2^32 = one turn */
 #define FM_FRAC_B0 24
 #define FM_FRAC_T 31
 #define FM_FRAC_D 30
+#define FM_FRAC_PLL 16      /* Q15.16: PLL angle offset q [counts], speed om [counts/tick] */
+#define FM_FRAC_PLL_GAIN 30 /* Q1.30: PLL gains a = kp T, b = ki T^2 (both <= 1) */
 
 #define FM_MASK24 0x00FFFFFFu
 #define FM_HALF24 0x00800000

@@ -52,7 +52,13 @@ enum fm_sig {
     FM_SIG_U2 = 45, /* V, int64 Q.21 */
     FM_SIG_U_R = 46, /* V, int32 Q.21 */
     FM_SIG_U_L = 47, /* V, int32 Q.21 */
-    FM_SIG_COUNT = 48
+    FM_SIG_PLL_Q_R = 48, /* count, int32 Q.16 */
+    FM_SIG_PLL_Q_L = 49, /* count, int32 Q.16 */
+    FM_SIG_PLL_OM_R = 50, /* count/tick, int32 Q.16 */
+    FM_SIG_PLL_OM_L = 51, /* count/tick, int32 Q.16 */
+    FM_SIG_OM_SUM = 52, /* count/tick, int32 Q.16 */
+    FM_SIG_OM_DIFF = 53, /* count/tick, int32 Q.16 */
+    FM_SIG_COUNT = 54
 };
 
 #endif /* FM_SIGNALS_H */

@@ -9,6 +9,31 @@
 
 #define ONE_Q30 ((int64_t)1 << 30)
 
+/* PLL on the unwrapped wheel angle, one wheel, forward Euler (docs/ALGORITHM.md step 1).
+ * dc: this tick's wrap-safe count difference (int24 range); chan 0 (r) or 1 (l) offsets the
+ * signal ids. Tick 0: nothing (om = 0). Tick 1: q := 0, om := dc (seed). Later:
+ * q := q - dc + om (predict, re-reference to the new count; dc in Q.16 is an int64
+ * product, never a shift of a negative value); e := -q (never negates INT32_MIN);
+ * q += a e; om += b e, a and b Q1.30, products rounded half up to Q.16; q and om
+ * saturated (counted). */
+static void fm_pll_update(fm_pll_t *ch, const fm_config_t *cfg, fm_diag_t *d, uint8_t chan, int32_t dc)
+{
+    int32_t q;
+    int32_t e;
+    if (ch->ticks < 2u) {
+        if (ch->ticks == 1u) {
+            ch->q = 0;
+            ch->om = q32_sat(d, (uint8_t)(FM_SIG_PLL_OM_R + chan), (int64_t)dc * 65536);
+        }
+        ch->ticks++;
+        return;
+    }
+    q = q32_sat(d, (uint8_t)(FM_SIG_PLL_Q_R + chan), (int64_t)ch->q - (int64_t)dc * 65536 + ch->om);
+    e = q32_sat_neg(q);
+    ch->q = q32_sat(d, (uint8_t)(FM_SIG_PLL_Q_R + chan), q + q_mul_rnd(cfg->pll_a_q30, e, 30));
+    ch->om = q32_sat(d, (uint8_t)(FM_SIG_PLL_OM_R + chan), ch->om + q_mul_rnd(cfg->pll_b_q30, e, 30));
+}
+
 /* ESO (8)-(9), forward Euler, one channel, from old values. x1 Q7.24, u_prev Q10.21
  * (|u_prev| <= 2 supply < 2^31), b0 Q7.24; chan 0 (v) or 1 (w) offsets the signal ids.
  * e1 = x1hat - x1; x1hat += T (x2hat - beta1 e1 + b0 u_prev); x2hat += -(beta2 T) fal(e1).
@@ -76,6 +101,13 @@ void fm_smc_reset(fm_smc_t *ch)
     ch->u = 0;
 }
 
+void fm_pll_reset(fm_pll_t *ch)
+{
+    ch->q = 0;
+    ch->om = 0;
+    ch->ticks = 0u;
+}
+
 void fm_diag_reset(fm_diag_t *d)
 {
     uint32_t i;
@@ -109,6 +141,10 @@ void fm_reset(fm_state_t *st, int32_t x0, int32_t y0, int64_t th0_frac48, int32_
     fm_eso_reset(&st->eso_w);
     fm_smc_reset(&st->smc_v);
     fm_smc_reset(&st->smc_w);
+    fm_pll_reset(&st->pll_r);
+    fm_pll_reset(&st->pll_l);
+    st->om_sum = 0;
+    st->om_diff = 0;
     st->prev_r = enc_r0 & FM_MASK24;
     st->prev_l = enc_l0 & FM_MASK24;
     st->th_frac = (int64_t)((uint64_t)th0_frac48 & FM_MASK48);
@@ -264,7 +300,7 @@ fm_status_t fm_step(fm_state_t *st, uint32_t enc_r, uint32_t enc_l)
     d->tick_events = 0u;
     enc_r &= FM_MASK24;
     enc_l &= FM_MASK24;
-    /* 1. velocity from count differences */
+    /* 1. wrap-safe count differences, then the wheel-speed estimate */
     if (st->started) {
         dc_r = fm_count_diff(enc_r, st->prev_r);
         dc_l = fm_count_diff(enc_l, st->prev_l);
@@ -273,8 +309,21 @@ fm_status_t fm_step(fm_state_t *st, uint32_t enc_r, uint32_t enc_l)
     st->prev_l = enc_l;
     dsum = dc_r + dc_l;   /* |.| <= 2^24: no overflow */
     ddiff = dc_r - dc_l;
-    v = q32_sat(d, FM_SIG_V_MEAS, q_scale_apply(dsum, cfg->kv));
-    w = q32_sat(d, FM_SIG_W_MEAS, q_scale_apply(ddiff, cfg->kw));
+    if (cfg->est_pll) {
+        int32_t osum;
+        int32_t odiff;
+        fm_pll_update(&st->pll_r, cfg, d, 0u, dc_r);
+        fm_pll_update(&st->pll_l, cfg, d, 1u, dc_l);
+        osum = q32_sat(d, FM_SIG_OM_SUM, (int64_t)st->pll_r.om + st->pll_l.om);
+        odiff = q32_sat(d, FM_SIG_OM_DIFF, (int64_t)st->pll_r.om - st->pll_l.om);
+        st->om_sum = osum;
+        st->om_diff = odiff;
+        v = q32_sat(d, FM_SIG_V_MEAS, q_scale_apply(osum, cfg->kv_est));
+        w = q32_sat(d, FM_SIG_W_MEAS, q_scale_apply(odiff, cfg->kw_est));
+    } else {
+        v = q32_sat(d, FM_SIG_V_MEAS, q_scale_apply(dsum, cfg->kv));
+        w = q32_sat(d, FM_SIG_W_MEAS, q_scale_apply(ddiff, cfg->kw));
+    }
     st->dc_r = dc_r;
     st->dc_l = dc_l;
     st->v_meas = v;

@@ -27,6 +27,8 @@ CONFIGS: dict[str, FixedConfig] = {
     "paper": quantize_config(PAPER_PARAMS),
     "cpr512": quantize_config(dataclasses.replace(PAPER_PARAMS, encoder_cpr=512)),
     "fast-outer": quantize_config(dataclasses.replace(PAPER_PARAMS, outer_hz=1000, supply_v=500.0)),
+    "count-difference": quantize_config(dataclasses.replace(PAPER_PARAMS, estimator="count-difference")),
+    "pll-fast": quantize_config(dataclasses.replace(PAPER_PARAMS, encoder_cpr=512, pll_bandwidth_radps=500.0)),
 }
 
 tick = st.tuples(

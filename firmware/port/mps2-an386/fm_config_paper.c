@@ -30,4 +30,9 @@ const fm_config_t FM_CONFIG_PAPER = {
     .inv_b0v_q24 = 14470349,
     .inv_b0w_q24 = 2038204,
     .supply_q21 = 50331648,
+    .est_pll = true,
+    .pll_a_q30 = 644245094,
+    .pll_b_q30 = 96636764,
+    .kv_est = { .mant = 1581215356, .lsh = 0u, .rsh = 30u },
+    .kw_est = { .mant = 1190674214, .lsh = 0u, .rsh = 27u },
 };

@@ -39,6 +39,11 @@ void fm_config_from_words(fm_config_t *cfg, const int32_t *w)
     cfg->inv_b0v_q24 = w[36];
     cfg->inv_b0w_q24 = w[37];
     cfg->supply_q21 = w[38];
+    cfg->est_pll = w[39] != 0;
+    cfg->pll_a_q30 = w[40];
+    cfg->pll_b_q30 = w[41];
+    cfg->kv_est = scale_from(&w[42]);
+    cfg->kw_est = scale_from(&w[45]);
 }
 
 static int64_t *put_eso(int64_t *o, const fm_eso_t *e)
@@ -70,6 +75,12 @@ void fm_state_words(const fm_state_t *st, int64_t *out)
     o = put_eso(o, &st->eso_w);
     o = put_smc(o, &st->smc_v);
     o = put_smc(o, &st->smc_w);
+    *o++ = st->pll_r.q;
+    *o++ = st->pll_r.om;
+    *o++ = st->pll_r.ticks;
+    *o++ = st->pll_l.q;
+    *o++ = st->pll_l.om;
+    *o++ = st->pll_l.ticks;
     *o++ = st->x_o;
     *o++ = st->y_o;
     *o++ = st->th_frac;
@@ -101,6 +112,8 @@ void fm_state_words(const fm_state_t *st, int64_t *out)
     *o++ = st->vdot_w;
     *o++ = st->u_r;
     *o++ = st->u_l;
+    *o++ = st->om_sum;
+    *o++ = st->om_diff;
     *o++ = st->prev_r;
     *o++ = st->prev_l;
     *o++ = st->th_bam;

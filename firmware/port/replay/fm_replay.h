@@ -10,8 +10,8 @@
 
 #include "fm_controller.h"
 
-#define FM_CONFIG_WORDS 39
-#define FM_STATE_CORE_WORDS 62
+#define FM_CONFIG_WORDS 48
+#define FM_STATE_CORE_WORDS 70
 #define FM_STATE_WORDS (FM_STATE_CORE_WORDS + FM_SIG_COUNT + 1)
 
 /* Fill cfg from FM_CONFIG_WORDS words (firmware_model.cbind.config_words order; a scale is
