@@ -26,20 +26,19 @@ static unsigned fm_clz64(uint64_t x)
     return 32u + fm_clz32((uint32_t)x);
 }
 
-/* floor(sqrt(y)) for y in [2^30, 2^32): Newton's iteration with the 32-bit divider. The
- * seed is the chord of sqrt over the interval (32768 + (y - 2^30) / 98304, below the root
- * by at most 6 %); one unconditional step lands at or above floor(sqrt(y)) (AM-GM holds
- * for the floored step too), and the classic stop rule (until it no longer decreases)
- * then ends at the floor: two or three divisions instead of five from 2^16. */
+/* floor(sqrt(y)) for y in [2^30, 2^32): two Newton steps on the 32-bit divider, then a
+ * multiply check. The seed is the chord of sqrt over the interval, 32768 + (y - 2^30) /
+ * 98304, at most 6 % below the root. Every floored Newton step lands at or above
+ * floor(sqrt(y)) (AM-GM), the first within 0.2 % (125 units), the second within 0.25 of
+ * the root, i.e. at floor(sqrt(y)) or one above; the loop then steps down to the floor
+ * (g^2 in uint64: g can be 2^16). */
 static uint32_t isqrt_u32_hi(uint32_t y)
 {
     uint32_t g = 32768u + (uint32_t)(((uint64_t)(y - 0x40000000u) * 43691u) >> 32);
-    uint32_t n;
     g = (g + y / g) >> 1;
-    n = (g + y / g) >> 1;
-    while (n < g) {
-        g = n;
-        n = (g + y / g) >> 1;
+    g = (g + y / g) >> 1;
+    while ((uint64_t)g * g > y) {
+        g--;
     }
     return g;
 }

@@ -239,3 +239,14 @@ def test_q_scale_apply_wide_input_saturates_alike(x: ctypes.CDLL, v: int, mant: 
     if INT64_MIN <= want <= INT64_MAX:
         assert got == want
     assert q32_sat(d, 0, got) == q32_sat(d, 0, want)
+
+
+def test_isqrt_high_word_near_every_perfect_square(lib: ctypes.CDLL) -> None:
+    """The 32-bit Newton root of the high word (two steps and a multiply check) at its hard
+    cases: y = k^2 - 1, k^2, k^2 + 1 for every root k of the normalised range."""
+    import math
+
+    for k in range(1 << 15, 1 << 16):
+        for y in (k * k - 1, k * k, k * k + 1):
+            if (1 << 30) <= y < (1 << 32):
+                assert lib.isqrt_u64(y << 32) == math.isqrt(y << 32), y
