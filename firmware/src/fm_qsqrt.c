@@ -43,7 +43,15 @@ static uint32_t isqrt_u32_hi(uint32_t y)
     return g;
 }
 
-uint32_t isqrt_u64(uint64_t x)
+/* GCC: inline the square root into the fourth root (two calls per fal power branch,
+ * up to eight per tick), saving the call and register save/restore. */
+#if defined(__GNUC__)
+#define FM_ALWAYS_INLINE __attribute__((always_inline)) inline
+#else
+#define FM_ALWAYS_INLINE inline
+#endif
+
+static FM_ALWAYS_INLINE uint32_t isqrt_u64_body(uint64_t x)
 {
     unsigned sh;
     uint64_t xn;
@@ -76,6 +84,11 @@ uint32_t isqrt_u64(uint64_t x)
     return (uint32_t)(r >> (sh >> 1));
 }
 
+uint32_t isqrt_u64(uint64_t x)
+{
+    return isqrt_u64_body(x);
+}
+
 uint32_t q29_root4_q24(uint32_t m)
 {
     unsigned n;
@@ -87,9 +100,9 @@ uint32_t q29_root4_q24(uint32_t m)
     }
     /* bit_length(m) = 32 - clz(m); n = (64 - bit_length) / 4, so m 16^n < 2^64. */
     n = (32u + fm_clz32(m)) >> 2;
-    a = isqrt_u64((uint64_t)m << (n << 2));
+    a = isqrt_u64_body((uint64_t)m << (n << 2));
     x = (uint64_t)a << 32;
-    b = isqrt_u64(x);
+    b = isqrt_u64_body(x);
     if (x - b * b > b) { /* x >= (b + 1/2)^2: round to nearest */
         b += 1u;
     }
