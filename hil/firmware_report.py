@@ -42,21 +42,18 @@ def _write_if_changed(path: Path, text: str) -> None:
 
 
 def build_all(build_dir: Path | None = None, *, duration_s: float = DURATION_S) -> cbuild.Artefacts:
-    """Host library, trace runners, blank port, the Cortex-M4 images with a fresh trace, and
-    the SocketCAN controller node."""
+    """Host library, trace runners, blank port, and the Cortex-M4 images with a fresh trace
+    (the SocketCAN node is built apart, by hil.c_node.ensure_built: it also needs the
+    exported protocol C)."""
     try:
         art = cbuild.build(("host", "blank"), build_dir=build_dir)
         tr = record_closed_loop(REPLAY_SCENARIO, duration_s)
         _write_if_changed(art.build_dir / "m4" / "trace_replay.c", cgen.render_trace_c(tr))
         bench = dataclasses.replace(tr, enc=tr.enc[:BENCH_TICKS], refs=tr.refs[:BENCH_TICKS])
         _write_if_changed(art.build_dir / "m4" / "trace_bench.c", cgen.render_trace_c(bench))
-        art = cbuild.build(("m4",), build_dir=build_dir)
+        return cbuild.build(("m4",), build_dir=build_dir)
     except cbuild.FirmwareBuildError as exc:
         raise FirmwareError(str(exc)) from exc
-    from hil.c_node import ensure_built
-
-    ensure_built(build_dir)  # the SocketCAN node, on the exported protocol C
-    return art
 
 
 def _mean(xs: list[int]) -> float:

@@ -8,9 +8,11 @@ from typing import Any
 
 
 def _build(args: argparse.Namespace) -> int:
+    from hil.c_node import ensure_built
     from hil.firmware_report import build_all
 
     art = build_all()
+    ensure_built()  # the SocketCAN controller node, on the protocol C of `ddmr protocol export`
     for p in (art.host_lib, art.host_replay, art.host_replay_san, art.m4_elf, art.m4_replay_elf, art.m4_bench_elf,
               art.socketcan_node):
         print(p)
