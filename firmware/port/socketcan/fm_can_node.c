@@ -1,28 +1,47 @@
 /* Linux SocketCAN controller node: the C firmware on the bus, built from the same sources
- * as every other port, speaking the protocol through the C that `ddmr protocol export`
- * generates (ddmr.h/.c: pack/unpack, ddmr_e2e.h/.c: CRC-8 and the counter check).
+ * as every other port, speaking protocol v2 through the C that `ddmr protocol export`
+ * generates (ddmr.h/.c: pack/unpack; ddmr_e2e.h/.c: Profile 5 CRC-16 with the data ID,
+ * the counter check, the version/boot announce check).
  *
- * It is the C twin of hil.controller_node.ControllerNode for the fault-free and
- * lost-frame paths: start-up (FAULT -> CLEAR_FAULT, READY -> ENABLE, requests repeated
- * every 0.1 s, the first RUNNING status after one seen is tick 0), E2E receive of
- * DriveStatus and EncoderFeedback, the feedback plausibility bound, counter-gap catch-up
- * on lost feedback (interpolated counts, outputs discarded), HOLD / SAFE_STOP on missing
- * feedback, ControllerHeartbeat every 0.1 s, DISABLE at the end. Not implemented: the
- * outage sizing by watched time (opt-in in the Python node) and latency statistics.
+ * It is the C twin of hil.controller_node.ControllerNode:
+ * - start-up: FAULT -> CLEAR_FAULT, READY -> ENABLE (requests repeated every 0.1 s, each
+ *   bound to this node's boot ID and the drive's), the first RUNNING status after one seen
+ *   starts the run, its first feedback is tick 0; a drive on another protocol version (a
+ *   DriveStatus with another protocol_version, or a protocol-1 frame whose CRC-8 matches)
+ *   is refused with a one-line reason once 3 such frames came and no valid DriveStatus;
+ * - receive: DLC, CRC-16, version and boot ID of the announce frames (a new drive boot
+ *   resets the counter state of every drive message), then the counter: repeated or not
+ *   newer frames are rejected whatever their age, nothing resyncs on its own;
+ * - 16-bit wire counts unwrapped by wrap-safe difference into the controller's uint24
+ *   counts; drive periods between two feedback frames from the 12-bit sample count (a
+ *   realtime outage watched for longer than --ambiguous-outage is sized by the time);
+ *   the plausibility bound (a rejected frame is taken back from the receive state, as
+ *   if it never arrived); lost feedback caught up (interpolated counts, outputs
+ *   discarded);
+ * - drive reboot (new boot ID): counts re-based on the new boot's first feedback (no
+ *   plausibility check against the old boot), reference index advanced by the wall time,
+ *   explicit ENABLE for the new boot;
+ * - HOLD / SAFE_STOP on missing feedback, SAFE_STOP on bus-off (error frame or ENETDOWN)
+ *   until a frame gets through again; ControllerHeartbeat (version 2, boot ID) every
+ *   0.1 s; DISABLE at the end.
+ * Not implemented: the command-to-feedback latency and loop-period statistics.
  *
  * The integer configuration, start pose and one reference sample per drive period come
  * from a setup file (hil.c_node.write_setup): the node has no planner and no floats in its
  * control path. Usage:
  *   fm_can_node --channel vcan0 --setup FILE --rows FILE --stats FILE --steps N
  *               [--node-id 1] [--mode lockstep|realtime] [--feedback-timeout S]
- *               [--safe-stop-after S] [--startup-timeout S]
- * Rows: one line per step: k enc_r enc_l u_r_mv u_l_mv u_r u_l (Q10.21) v_p w_p v_meas w_meas
- * (Q7.24) x2hat_v x2hat_w (Q11.20) x_com y_com (Q11.20) turns th_frac saturated.
- * Exit status: 0 completed, 1 stopped early or the drive never ran, 2 bad arguments/setup. */
+ *               [--safe-stop-after S] [--startup-timeout S] [--ambiguous-outage S]
+ *               [--boot-id 1..255]
+ * Rows: one line per step: k enc_r enc_l (uint24) u_r_mv u_l_mv u_r u_l (Q10.21) v_p w_p
+ * v_meas w_meas (Q7.24) x2hat_v x2hat_w (Q11.20) x_com y_com (Q11.20) turns th_frac saturated.
+ * Exit status: 0 completed, 1 stopped early, the drive never ran or was refused, 2 bad
+ * arguments/setup. */
 #define _DEFAULT_SOURCE
 #include <errno.h>
 #include <inttypes.h>
 #include <linux/can.h>
+#include <linux/can/error.h>
 #include <linux/can/raw.h>
 #include <math.h>
 #include <net/if.h>
@@ -42,25 +61,49 @@
 #include "fm_replay.h"
 
 #define MAX_CATCH_UP_TICKS 250
-#define ENC_MOD 16777216
+#define ENC_MOD 16777216L /* the controller's uint24 counts */
+#define WIRE_ENC_MOD 65536L /* EncoderFeedback enc_r/enc_l: 16 bit, wrapping */
+#define SAMPLE_MOD (1L << DDMR_SAMPLE_COUNT_BITS)
+#define VERSION_REFUSE_FRAMES 3u /* wrong-version frames, no valid DriveStatus: refuse */
+
+/* The same names as hil.protocol.e2e.RxCounters (the runner's summary reads them). */
+typedef struct {
+    uint32_t ok, counter_skip, counter_repeat, counter_stale, bad_crc, wrong_dlc, unknown_id, not_data;
+    uint32_t wrong_version, wrong_session, error_frames, lost_frames, implausible;
+    uint32_t bus_off, error_passive, bus_restarted, peer_reboots;
+} rx_counters_t;
 
 typedef struct {
-    uint32_t steps, frames_sent, frames_received, send_errors, fb_timeouts, holds, safe_stops;
-    uint32_t implausible_feedback, drive_faults, reenables;
-    uint32_t rx_received, rx_accepted, rx_bad_crc, rx_wrong_dlc, rx_repeat, rx_skip, rx_jump, rx_lost;
+    uint32_t steps, frames_sent, frames_received, send_errors, fb_timeouts, holds, safe_stops, deadline_misses;
+    uint32_t implausible_feedback, drive_faults, reenables, long_gaps, last_long_gap_periods, max_gap_periods;
+    uint32_t drive_reboots, bus_off_events, bus_restarts;
 } node_stats_t;
+
+enum { CTRL_INIT = 0, CTRL_RUNNING = 1, CTRL_HOLD = 2, CTRL_SAFE_STOP = 3 }; /* ControllerState */
 
 static volatile sig_atomic_t stop_flag = 0;
 static void on_signal(int sig) { (void)sig; stop_flag = 1; }
 
 static int sock = -1;
 static uint8_t node_id = 1u;
+static uint8_t boot_id = 0u;    /* this controller's boot ID, 1..255 */
+static uint8_t drive_boot = 0u; /* the drive's, from DriveStatus (0: none known yet) */
+static int peer_version = -1;   /* a foreign protocol version the drive announced */
+static uint32_t wrong_version_frames = 0u;
 static node_stats_t stats;
-static uint8_t cmd_counter, ctl_counter, hb_counter;
-static uint8_t ctrl_state = 0u; /* ControllerState: INIT 0, RUNNING 1, HOLD 2, SAFE_STOP 3 */
+static rx_counters_t rxc;
+static uint16_t cmd_counter, ctl_counter, hb_counter;
+static int ctrl_state = CTRL_INIT;
 static int drive_state = -1;
+static int bus_off = 0;
+static int rebase = 0;    /* the drive rebooted: its next feedback starts new counts */
+static int ambiguous = 0; /* the outage outgrew the sample count: size it by time */
+static int16_t last_mv[2] = {0, 0};
 static double next_hb_s = 0.0;
-static ddmr_e2e_rx_state_t rx_status, rx_fb;
+static ddmr_e2e_rx_state_t rx_status, rx_fb, rx_diag;
+/* reject_implausible(): the feedback receive state before the last accepted frame */
+static ddmr_e2e_rx_state_t rx_fb_undo;
+static uint16_t rx_fb_undo_lost;
 
 static double now_s(void)
 {
@@ -69,7 +112,20 @@ static double now_s(void)
     return (double)ts.tv_sec + (double)ts.tv_nsec * 1e-9;
 }
 
-static void send_frame(uint16_t id, const uint8_t *data)
+static void on_bus_off(void)
+{
+    /* off the bus: nothing sent arrives; 0 V from here on until a frame gets through (the
+     * drive stops by itself: its watchdog or its own bus-off) */
+    if (!bus_off) stats.bus_off_events++;
+    bus_off = 1;
+    if (ctrl_state == CTRL_RUNNING || ctrl_state == CTRL_HOLD) {
+        stats.safe_stops++;
+        ctrl_state = CTRL_SAFE_STOP;
+    }
+    last_mv[0] = last_mv[1] = 0;
+}
+
+static int send_frame(uint16_t id, const uint8_t *data)
 {
     struct can_frame f;
     memset(&f, 0, sizeof f);
@@ -78,15 +134,17 @@ static void send_frame(uint16_t id, const uint8_t *data)
     memcpy(f.data, data, DDMR_FRAME_DLC);
     if (write(sock, &f, sizeof f) != (ssize_t)sizeof f) {
         stats.send_errors++;
-        return;
+        if (errno == ENETDOWN) on_bus_off(); /* SocketCAN: bus-off */
+        return 0;
     }
     stats.frames_sent++;
+    return 1;
 }
 
-static uint8_t take(uint8_t *c)
+static uint16_t take(uint16_t *c, unsigned bits)
 {
-    uint8_t v = *c;
-    *c = (uint8_t)((v + 1u) & 0xFu);
+    uint16_t v = *c;
+    *c = (uint16_t)((v + 1u) & ((1u << bits) - 1u));
     return v;
 }
 
@@ -96,14 +154,16 @@ static void send_command(int16_t mv_r, int16_t mv_l)
     uint8_t d[8];
     uint16_t id = DDMR_FRAME_ID(node_id, DDMR_CMD_WHEEL_VOLTAGE_CMD);
     memset(&m, 0, sizeof m);
-    m.counter = take(&cmd_counter);
+    m.counter = take(&cmd_counter, DDMR_COUNTER_BITS_WHEEL_VOLTAGE_CMD);
     m.enable = 1u;
-    m.mode = 0u;
+    m.mode = DDMR_WHEEL_VOLTAGE_CMD_MODE_VOLTAGE_CHOICE;
     m.u_r = mv_r;
     m.u_l = mv_l;
     ddmr_wheel_voltage_cmd_pack(d, &m, sizeof d);
     ddmr_e2e_protect(id, d);
-    send_frame(id, d);
+    (void)send_frame(id, d);
+    last_mv[0] = mv_r;
+    last_mv[1] = mv_l;
 }
 
 static void send_request(uint8_t req)
@@ -112,11 +172,13 @@ static void send_request(uint8_t req)
     uint8_t d[8];
     uint16_t id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_CONTROL);
     memset(&m, 0, sizeof m);
-    m.counter = take(&ctl_counter);
+    m.counter = take(&ctl_counter, DDMR_COUNTER_BITS_DRIVE_CONTROL);
     m.request = req;
+    m.controller_boot = boot_id;
+    m.drive_boot = drive_boot; /* bound to the drive's current boot: refused after a reboot */
     ddmr_drive_control_pack(d, &m, sizeof d);
     ddmr_e2e_protect(id, d);
-    send_frame(id, d);
+    (void)send_frame(id, d);
 }
 
 static void send_heartbeat(double t)
@@ -125,16 +187,59 @@ static void send_heartbeat(double t)
     uint8_t d[8];
     uint16_t id = DDMR_FRAME_ID(node_id, DDMR_CMD_CONTROLLER_HEARTBEAT);
     memset(&m, 0, sizeof m);
-    m.counter = take(&hb_counter);
-    m.state = ctrl_state;
-    m.fb_timeouts = (uint8_t)stats.fb_timeouts;
-    m.fb_crc_errors = (uint8_t)stats.rx_bad_crc;
-    m.fb_counter_errors = (uint8_t)(stats.rx_repeat + stats.rx_jump);
-    m.deadline_misses = 0u;
+    m.counter = (uint8_t)take(&hb_counter, DDMR_COUNTER_BITS_CONTROLLER_HEARTBEAT);
+    m.protocol_version = (uint8_t)DDMR_PROTOCOL_VERSION;
+    m.controller_boot = boot_id;
+    m.state = (uint8_t)ctrl_state;
+    m.fb_timeouts = (uint8_t)(stats.fb_timeouts & 0xFFu);
+    m.deadline_misses = (uint8_t)(stats.deadline_misses & 0xFFu);
     ddmr_controller_heartbeat_pack(d, &m, sizeof d);
     ddmr_e2e_protect(id, d);
-    send_frame(id, d);
+    (void)send_frame(id, d);
     next_hb_s = t + 0.1;
+}
+
+/* Protocol 1's E2E CRC (CRC-8/SAE-J1850 over the data ID low, high and bytes 1..7), only
+ * to recognise a peer on version 1 and refuse it by name. */
+static uint8_t v1_crc8(uint16_t data_id, const uint8_t *d)
+{
+    uint8_t buf[9];
+    uint8_t crc = 0xFFu;
+    unsigned i, b;
+    buf[0] = (uint8_t)(data_id & 0xFFu);
+    buf[1] = (uint8_t)(data_id >> 8);
+    memcpy(&buf[2], &d[1], 7u);
+    for (i = 0u; i < sizeof buf; i++) {
+        crc = (uint8_t)(crc ^ buf[i]);
+        for (b = 0u; b < 8u; b++) {
+            crc = (uint8_t)((crc & 0x80u) ? (uint8_t)((uint8_t)(crc << 1) ^ 0x1Du) : (uint8_t)(crc << 1));
+        }
+    }
+    return (uint8_t)(crc ^ 0xFFu);
+}
+
+static void on_error_frame(const struct can_frame *f)
+{
+    canid_t a = f->can_id & CAN_ERR_MASK;
+    int passive = (a & CAN_ERR_CRTL) && f->can_dlc > 1u && (f->data[1] & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE));
+    rxc.error_frames++;
+    if (a & CAN_ERR_BUSOFF) rxc.bus_off++;
+    if (passive) rxc.error_passive++;
+    if (a & CAN_ERR_RESTARTED) rxc.bus_restarted++;
+    if ((a & CAN_ERR_BUSOFF) || passive) {
+        on_bus_off();
+    } else if ((a & CAN_ERR_RESTARTED) && bus_off) {
+        bus_off = 0;
+        stats.bus_restarts++;
+    }
+}
+
+static void on_drive_reboot(void)
+{
+    /* a new drive boot ID: its sample count and counts start again (the receive state of
+     * its messages is already reset) */
+    stats.drive_reboots++;
+    rebase = 1;
 }
 
 typedef struct {
@@ -143,6 +248,123 @@ typedef struct {
     struct ddmr_encoder_feedback_t fb;
     double t;
 } rx_t;
+
+/* hil.protocol.e2e.E2EReceiver.classify for the controller's side: 1 DriveStatus or
+ * 2 EncoderFeedback accepted (unpacked into r), 0 anything else (counted). */
+static int classify(const struct can_frame *f, rx_t *r)
+{
+    uint16_t id_status = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_STATUS);
+    uint16_t id_fb = DDMR_FRAME_ID(node_id, DDMR_CMD_ENCODER_FEEDBACK);
+    uint16_t id_diag = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_DIAGNOSTICS);
+    ddmr_e2e_rx_state_t *state, before;
+    uint8_t bits, version = 0u;
+    uint16_t id, lost = 0u;
+    int new_session = 0;
+    ddmr_rx_status_t res;
+    if (f->can_id & CAN_ERR_FLAG) {
+        on_error_frame(f);
+        return 0;
+    }
+    if (f->can_id & CAN_RTR_FLAG) {
+        rxc.not_data++;
+        return 0;
+    }
+    id = (uint16_t)(f->can_id & CAN_SFF_MASK);
+    if ((f->can_id & CAN_EFF_FLAG) != 0u) {
+        rxc.unknown_id++;
+        return 0;
+    }
+    if (id == id_status) {
+        state = &rx_status;
+        bits = DDMR_COUNTER_BITS_DRIVE_STATUS;
+    } else if (id == id_fb) {
+        state = &rx_fb;
+        bits = DDMR_COUNTER_BITS_ENCODER_FEEDBACK;
+    } else if (id == id_diag) {
+        state = &rx_diag;
+        bits = DDMR_COUNTER_BITS_DRIVE_DIAGNOSTICS;
+    } else {
+        rxc.unknown_id++;
+        return 0;
+    }
+    if (f->can_dlc != DDMR_FRAME_DLC) {
+        rxc.wrong_dlc++;
+        return 0;
+    }
+    if (ddmr_e2e_crc(id, f->data) != (uint16_t)(f->data[0] | (uint16_t)(f->data[1] << 8))) {
+        if (id == id_status && v1_crc8(id, f->data) == f->data[0]) {
+            /* a protocol-1 DriveStatus (1 in 256 corrupted v2 frames look like this too: the
+             * drive is refused only when no valid v2 DriveStatus arrives) */
+            peer_version = 1;
+            rxc.wrong_version++;
+            wrong_version_frames++;
+        } else {
+            rxc.bad_crc++;
+        }
+        return 0;
+    }
+    if (id == id_status) {
+        int a = ddmr_e2e_announce(f->data, &drive_boot, &version);
+        if (a < 0) {
+            peer_version = version;
+            rxc.wrong_version++;
+            wrong_version_frames++;
+            return 0;
+        }
+        if (a > 0) { /* the drive rebooted: everything it sent before is old */
+            new_session = 1;
+            rxc.peer_reboots++;
+            ddmr_e2e_rx_reset(&rx_status);
+            ddmr_e2e_rx_reset(&rx_fb);
+            ddmr_e2e_rx_reset(&rx_diag);
+        }
+    }
+    before = *state;
+    res = ddmr_e2e_check(state, id, f->data, f->can_dlc, bits, 0u, &lost);
+    switch (res) {
+    case DDMR_RX_OK: rxc.ok++; break;
+    case DDMR_RX_SKIP: rxc.counter_skip++; rxc.lost_frames += lost; break;
+    case DDMR_RX_REPEAT: rxc.counter_repeat++; break;
+    case DDMR_RX_STALE: rxc.counter_stale++; break;
+    case DDMR_RX_BAD_CRC: rxc.bad_crc++; break; /* not reached: checked above */
+    case DDMR_RX_WRONG_DLC: rxc.wrong_dlc++; break;
+    default: rxc.unknown_id++; break;
+    }
+    if (!ddmr_rx_accepted(res)) {
+        return 0;
+    }
+    if (bus_off) { /* a frame got through: the bus is back */
+        bus_off = 0;
+        stats.bus_restarts++;
+    }
+    if (id == id_status) {
+        if (new_session) on_drive_reboot();
+        ddmr_drive_status_unpack(&r->st, f->data, f->can_dlc);
+        return 1;
+    }
+    if (id == id_fb) {
+        rx_fb_undo = before;
+        rx_fb_undo_lost = lost;
+        ddmr_encoder_feedback_unpack(&r->fb, f->data, f->can_dlc);
+        return 2;
+    }
+    return 0; /* DriveDiagnostics: checked and counted, not used */
+}
+
+/* The feedback just accepted failed the plausibility check: count it implausible instead
+ * of ok/counter_skip and restore the receive state from before it (E2EReceiver.
+ * reject_implausible). */
+static void reject_implausible_fb(void)
+{
+    rx_fb = rx_fb_undo;
+    if (rx_fb_undo_lost != 0u) {
+        rxc.counter_skip--;
+        rxc.lost_frames -= rx_fb_undo_lost;
+    } else {
+        rxc.ok--;
+    }
+    rxc.implausible++;
+}
 
 /* Next accepted DriveStatus/EncoderFeedback before deadline (kind 0 on timeout); sends
  * the heartbeat when due. A frame already queued is taken even past the deadline. */
@@ -155,11 +377,6 @@ static rx_t recv_until(double deadline)
         double wait;
         struct pollfd p;
         struct can_frame f;
-        ddmr_e2e_rx_state_t *state;
-        ddmr_rx_status_t res;
-        uint8_t lost = 0u;
-        uint16_t id_status = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_STATUS);
-        uint16_t id_fb = DDMR_FRAME_ID(node_id, DDMR_CMD_ENCODER_FEEDBACK);
         int n;
         if (stop_flag) {
             r.t = t;
@@ -184,38 +401,10 @@ static rx_t recv_until(double deadline)
         }
         r.t = now_s();
         stats.frames_received++;
-        if ((f.can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG)) != 0u) {
-            continue;
+        r.kind = classify(&f, &r);
+        if (r.kind != 0) {
+            return r;
         }
-        if (f.can_id == id_status) {
-            state = &rx_status;
-        } else if (f.can_id == id_fb) {
-            state = &rx_fb;
-        } else {
-            continue;
-        }
-        stats.rx_received++;
-        res = ddmr_e2e_check(state, (uint16_t)f.can_id, f.data, f.can_dlc, DDMR_DEFAULT_MAX_COUNTER_DELTA, &lost);
-        switch (res) {
-        case DDMR_RX_BAD_CRC: stats.rx_bad_crc++; break;
-        case DDMR_RX_WRONG_DLC: stats.rx_wrong_dlc++; break;
-        case DDMR_RX_REPEAT: stats.rx_repeat++; break;
-        case DDMR_RX_JUMP: stats.rx_jump++; break;
-        case DDMR_RX_SKIP: stats.rx_skip++; stats.rx_lost += lost; break;
-        default: break;
-        }
-        if (!ddmr_rx_accepted(res)) {
-            continue;
-        }
-        stats.rx_accepted++;
-        if (state == &rx_status) {
-            ddmr_drive_status_unpack(&r.st, f.data, f.can_dlc);
-            r.kind = 1;
-        } else {
-            ddmr_encoder_feedback_unpack(&r.fb, f.data, f.can_dlc);
-            r.kind = 2;
-        }
-        return r;
     }
 }
 
@@ -223,7 +412,8 @@ static int open_can(const char *channel)
 {
     struct ifreq ifr;
     struct sockaddr_can addr;
-    struct can_filter flt[2];
+    struct can_filter flt[3];
+    can_err_mask_t err_mask = CAN_ERR_MASK; /* every error frame: counted, bus-off acted on */
     int s = socket(PF_CAN, SOCK_RAW, CAN_RAW);
     if (s < 0) {
         fprintf(stderr, "fm_can_node: socket(PF_CAN): %s\n", strerror(errno));
@@ -237,10 +427,11 @@ static int open_can(const char *channel)
         return -1;
     }
     flt[0].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_STATUS);
-    flt[0].can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
     flt[1].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_ENCODER_FEEDBACK);
-    flt[1].can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
+    flt[2].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_DIAGNOSTICS);
+    flt[0].can_mask = flt[1].can_mask = flt[2].can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
     setsockopt(s, SOL_CAN_RAW, CAN_RAW_FILTER, flt, sizeof flt);
+    setsockopt(s, SOL_CAN_RAW, CAN_RAW_ERR_FILTER, &err_mask, sizeof err_mask);
     memset(&addr, 0, sizeof addr);
     addr.can_family = AF_CAN;
     addr.can_ifindex = ifr.ifr_ifindex;
@@ -280,7 +471,7 @@ static int load_setup(const char *path)
         cw[i] = (int32_t)v;
     }
     if (fscanf(f, "%lld %lld %lld %lld %lf %lf %ld", &x0, &y0v, &th_frac0, &turns0, &max_counts, &dt_s, &n_refs) != 7
-        || n_refs < 1 || n_refs > 100000000L) {
+        || n_refs < 1 || n_refs > 100000000L || !(dt_s > 0.0)) {
         goto bad;
     }
     refs = malloc((size_t)n_refs * 5u * sizeof *refs);
@@ -315,9 +506,10 @@ static void tick(uint32_t er, uint32_t el, long k_ref)
     (void)fm_tick(&fm, er, el, &r);
 }
 
-static int32_t wrap_diff(uint32_t a, uint32_t b) /* ((a - b + 2^23) mod 2^24) - 2^23 */
+/* ((a - b + mod/2) mod mod) - mod/2 for a power-of-two mod: the wrap-safe difference */
+static long wrap_diff(long a, long b, long mod)
 {
-    return (int32_t)(((a - b + (ENC_MOD / 2)) & (ENC_MOD - 1))) - ENC_MOD / 2;
+    return ((a - b + mod / 2) & (mod - 1)) - mod / 2;
 }
 
 static long floor_div(long a, long b) /* Python's // for b > 0 */
@@ -326,15 +518,289 @@ static long floor_div(long a, long b) /* Python's // for b > 0 */
     return (a % b != 0 && a < 0) ? q - 1 : q;
 }
 
+static const char *drive_state_name(int s)
+{
+    switch (s) {
+    case DDMR_DRIVE_STATUS_STATE_INIT_CHOICE: return "INIT";
+    case DDMR_DRIVE_STATUS_STATE_READY_CHOICE: return "READY";
+    case DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE: return "RUNNING";
+    case DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE: return "FAULT";
+    default: return "UNKNOWN";
+    }
+}
+
+/* The run after start-up (hil.controller_node.ControllerNode._loop). */
+typedef struct {
+    int have_last;
+    long enc_r, enc_l; /* uint24 counts of the last accepted feedback */
+    long raw_r, raw_l; /* its 16-bit wire counts: the next frame unwraps against these */
+    long sample_count;
+    double t_rx;
+} last_fb_t;
+
+static int lockstep;
+static double fb_timeout = 0.003, safe_stop_after = 0.05, ambiguous_outage = -1.0, deadline_s;
+static long k_ref;
+static last_fb_t last;
+static FILE *rows;
+
+static double timeout_s(void)
+{
+    /* lockstep has no wall-clock rate: only a stalled drive or a lost frame times out */
+    return lockstep ? (fb_timeout > 0.5 ? fb_timeout : 0.5) : fb_timeout;
+}
+
+static void on_timeout(double t)
+{
+    stats.fb_timeouts++;
+    if (!lockstep && !ambiguous && t - last.t_rx > ambiguous_outage) {
+        /* the 12-bit sample count can no longer size this outage: take the next frame as
+         * the first and size the gap by the time watched */
+        ambiguous = 1;
+        ddmr_e2e_rx_reset(&rx_fb);
+    }
+    if (t - last.t_rx >= safe_stop_after) {
+        if (ctrl_state != CTRL_SAFE_STOP) stats.safe_stops++;
+        ctrl_state = CTRL_SAFE_STOP;
+        send_command(0, 0);
+    } else {
+        ctrl_state = CTRL_HOLD;
+        stats.holds++;
+        send_command(last_mv[0], last_mv[1]);
+    }
+}
+
+static void on_status(const struct ddmr_drive_status_t *st)
+{
+    int prev = drive_state;
+    drive_state = st->state;
+    if (drive_state == DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE && prev != DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE) {
+        stats.drive_faults++;
+        send_request(DDMR_DRIVE_CONTROL_REQUEST_CLEAR_FAULT_CHOICE);
+    } else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE) {
+        stats.reenables++;
+        send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
+    }
+}
+
+/* Drive periods since the last feedback used (1: none lost): the sample count difference,
+ * exact below 2048 periods (the receiver accepts nothing else); after an outage that
+ * outgrew it, d + 4096 j with j picked by the watched time; after a drive reboot, the
+ * watched time alone. */
+static long fb_gap(const struct ddmr_encoder_feedback_t *fb, double t_rx)
+{
+    long d, gap;
+    double n_watched;
+    if (!last.have_last) return 1;
+    if (rebase) {
+        gap = (long)nearbyint((t_rx - last.t_rx) / dt_s); /* round half to even, as Python */
+        return gap > 1 ? gap : 1;
+    }
+    d = ((long)fb->sample_count - last.sample_count) & (SAMPLE_MOD - 1);
+    if (d == 0) d = SAMPLE_MOD;
+    if (!ambiguous) return d;
+    n_watched = (t_rx - last.t_rx) / dt_s;
+    {
+        double j = floor((n_watched - (double)d) / (double)SAMPLE_MOD + 0.5);
+        gap = d + SAMPLE_MOD * (j > 0.0 ? (long)j : 0L);
+    }
+    stats.long_gaps++;
+    stats.last_long_gap_periods = (uint32_t)gap;
+    return gap;
+}
+
+static void on_feedback(const struct ddmr_encoder_feedback_t *fbw, double t_rx)
+{
+    long k = (long)stats.steps;
+    long er, el;
+    /* 24-bit counts: the wrap-safe 16-bit difference to the last accepted frame; a new
+     * boot's counts continue from the last known position */
+    if (!last.have_last) {
+        er = fbw->enc_r;
+        el = fbw->enc_l;
+    } else if (rebase) {
+        er = last.enc_r;
+        el = last.enc_l;
+    } else {
+        er = (last.enc_r + wrap_diff(fbw->enc_r, last.raw_r, WIRE_ENC_MOD)) & (ENC_MOD - 1);
+        el = (last.enc_l + wrap_diff(fbw->enc_l, last.raw_l, WIRE_ENC_MOD)) & (ENC_MOD - 1);
+    }
+    if (k == 0) {
+        fm_reset(&fm, (int32_t)x0, (int32_t)y0v, th_frac0, (int32_t)turns0, (uint32_t)er, (uint32_t)el);
+    } else {
+        long gap = fb_gap(fbw, t_rx);
+        long periods = gap;
+        long dr = wrap_diff(er, last.enc_r, ENC_MOD);
+        long dl = wrap_diff(el, last.enc_l, ENC_MOD);
+        if (!lockstep) {
+            /* the drive's clock never runs ahead of the wall clock (+2 periods for jitter) */
+            long p2 = (long)ceil((t_rx - last.t_rx) / dt_s) + 2;
+            if (p2 > periods) periods = p2;
+        }
+        if (!rebase && max_counts > 0.0
+            && (fabs((double)dr) > max_counts * (double)periods || fabs((double)dl) > max_counts * (double)periods)) {
+            /* a corruption the CRC missed: as if it never arrived */
+            reject_implausible_fb();
+            stats.implausible_feedback++;
+            if (ambiguous) stats.long_gaps--;
+            return;
+        }
+        if ((uint32_t)gap > stats.max_gap_periods) stats.max_gap_periods = (uint32_t)gap;
+        if (gap > 1) { /* catch-up: missed ticks on interpolated counts, outputs discarded */
+            long n = gap < MAX_CATCH_UP_TICKS ? gap : MAX_CATCH_UP_TICKS;
+            long j;
+            for (j = 1; j < n; j++) {
+                long cr = (last.enc_r + floor_div(dr * j, n)) & (ENC_MOD - 1);
+                long cl = (last.enc_l + floor_div(dl * j, n)) & (ENC_MOD - 1);
+                k_ref++;
+                tick((uint32_t)cr, (uint32_t)cl, k_ref);
+            }
+            k_ref += gap - n + 1;
+        } else {
+            k_ref++;
+        }
+    }
+    last.have_last = 1;
+    last.t_rx = t_rx;
+    last.raw_r = fbw->enc_r;
+    last.raw_l = fbw->enc_l;
+    last.enc_r = er;
+    last.enc_l = el;
+    last.sample_count = fbw->sample_count;
+    rebase = 0;
+    ambiguous = 0;
+    ctrl_state = CTRL_RUNNING;
+    tick((uint32_t)er, (uint32_t)el, k_ref);
+    send_command(fm_volt_q21_to_mv(fm.u_r), fm_volt_q21_to_mv(fm.u_l));
+    if (!lockstep && now_s() - t_rx > deadline_s) stats.deadline_misses++;
+    fm_update_com_pose(&fm); /* the telemetry the Python node logs, as it does */
+    fprintf(rows,
+            "%ld %ld %ld %d %d %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32
+            " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId64 " %d\n",
+            k, er, el, last_mv[0], last_mv[1], fm.u_r, fm.u_l, fm.v_p, fm.w_p, fm.v_meas, fm.w_meas, fm.eso_v.x2hat,
+            fm.eso_w.x2hat, fm.x_com, fm.y_com, fm.turns, fm.th_frac, (int)fm.saturated);
+    stats.steps++;
+}
+
+static int run_loop(long n_steps)
+{
+    double t = now_s(), fb_deadline;
+    ctrl_state = CTRL_RUNNING;
+    last.t_rx = t;
+    fb_deadline = t + (lockstep ? (fb_timeout > 0.5 ? fb_timeout : 0.5) : fb_timeout);
+    while ((long)stats.steps < n_steps) {
+        rx_t m;
+        if (stop_flag) return 0;
+        m = recv_until(fb_deadline);
+        if (m.kind == 0) {
+            if (stop_flag) return 0;
+            on_timeout(m.t);
+            fb_deadline = m.t + timeout_s();
+        } else if (m.kind == 1) {
+            on_status(&m.st);
+        } else {
+            uint32_t before = stats.steps;
+            on_feedback(&m.fb, m.t);
+            if (stats.steps != before) fb_deadline = m.t + timeout_s();
+        }
+    }
+    return 1;
+}
+
+/* Bring the drive to RUNNING: 1 once it is, 0 timeout/stop, -1 refused (another version). */
+static int startup(double startup_timeout)
+{
+    double t_end = now_s() + startup_timeout, next_req = 0.0;
+    int first_seen = 1;
+    while (!stop_flag) {
+        double t = now_s();
+        rx_t m;
+        if (drive_state < 0 && wrong_version_frames >= VERSION_REFUSE_FRAMES) return -1;
+        if (t >= t_end) {
+            if (drive_state < 0 && wrong_version_frames > 0u) return -1;
+            fprintf(stderr, "fm_can_node: drive did not reach RUNNING within %g s (last state: %s)\n",
+                    startup_timeout, drive_state < 0 ? "no DriveStatus" : drive_state_name(drive_state));
+            return 0;
+        }
+        if (drive_state >= 0 && t >= next_req) {
+            if (drive_state == DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE) send_request(DDMR_DRIVE_CONTROL_REQUEST_CLEAR_FAULT_CHOICE);
+            else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE) send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
+            /* left running by someone else: restart it so that t = 0 is ours */
+            else if (drive_state == DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE) send_request(DDMR_DRIVE_CONTROL_REQUEST_DISABLE_CHOICE);
+            next_req = t + 0.1;
+        }
+        m = recv_until(t_end < t + 0.02 ? t_end : t + 0.02);
+        if (m.kind == 1) {
+            int prev = drive_state;
+            drive_state = m.st.state;
+            if (m.st.state == DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE && !first_seen) {
+                return 1;
+            }
+            first_seen = 0;
+            if (prev != drive_state) {
+                next_req = 0.0;
+            }
+        }
+    }
+    return 0;
+}
+
+static uint8_t draw_boot_id(void)
+{
+    /* a board: an NVM boot counter + 1, or a random draw; here pid and clock */
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    return (uint8_t)(1u + ((unsigned long)ts.tv_nsec ^ (unsigned long)getpid() ^ (unsigned long)ts.tv_sec) % 255u);
+}
+
+static void write_stats(const char *path, const char *end_reason)
+{
+    FILE *sf = fopen(path, "w");
+    uint32_t accepted = rxc.ok + rxc.counter_skip;
+    uint32_t rejected = rxc.counter_repeat + rxc.counter_stale + rxc.bad_crc + rxc.wrong_dlc + rxc.unknown_id
+                        + rxc.not_data + rxc.wrong_version + rxc.wrong_session + rxc.error_frames + rxc.implausible;
+    char pv[16];
+    if (sf == NULL) {
+        fprintf(stderr, "fm_can_node: --stats %s: %s\n", path, strerror(errno));
+        return;
+    }
+    if (peer_version < 0) snprintf(pv, sizeof pv, "null");
+    else snprintf(pv, sizeof pv, "%d", peer_version);
+    fprintf(sf,
+            "{\"steps\": %" PRIu32 ", \"frames_sent\": %" PRIu32 ", \"frames_received\": %" PRIu32
+            ", \"send_errors\": %" PRIu32 ", \"fb_timeouts\": %" PRIu32 ", \"holds\": %" PRIu32
+            ", \"safe_stops\": %" PRIu32 ", \"deadline_misses\": %" PRIu32 ", \"drive_faults\": %" PRIu32
+            ", \"reenables\": %" PRIu32 ", \"implausible_feedback\": %" PRIu32 ", \"long_gaps\": %" PRIu32
+            ", \"last_long_gap_periods\": %" PRIu32 ", \"max_gap_periods\": %" PRIu32 ", \"drive_reboots\": %" PRIu32
+            ", \"bus_off_events\": %" PRIu32 ", \"bus_restarts\": %" PRIu32 ", \"boot_id\": %u, \"drive_boot\": %u"
+            ", \"protocol_version\": %u, \"peer_version\": %s, \"drive_state\": \"%s\", \"end_reason\": \"%s\"",
+            stats.steps, stats.frames_sent, stats.frames_received, stats.send_errors, stats.fb_timeouts, stats.holds,
+            stats.safe_stops, stats.deadline_misses, stats.drive_faults, stats.reenables, stats.implausible_feedback,
+            stats.long_gaps, stats.last_long_gap_periods, stats.max_gap_periods, stats.drive_reboots,
+            stats.bus_off_events, stats.bus_restarts, (unsigned)boot_id, (unsigned)drive_boot,
+            (unsigned)DDMR_PROTOCOL_VERSION, pv, drive_state_name(drive_state), end_reason);
+    fprintf(sf,
+            ", \"rx\": {\"ok\": %" PRIu32 ", \"counter_skip\": %" PRIu32 ", \"counter_repeat\": %" PRIu32
+            ", \"counter_stale\": %" PRIu32 ", \"bad_crc\": %" PRIu32 ", \"wrong_dlc\": %" PRIu32
+            ", \"unknown_id\": %" PRIu32 ", \"not_data\": %" PRIu32 ", \"wrong_version\": %" PRIu32
+            ", \"wrong_session\": %" PRIu32 ", \"error_frames\": %" PRIu32 ", \"lost_frames\": %" PRIu32
+            ", \"implausible\": %" PRIu32 ", \"bus_off\": %" PRIu32 ", \"error_passive\": %" PRIu32
+            ", \"bus_restarted\": %" PRIu32 ", \"peer_reboots\": %" PRIu32 ", \"accepted\": %" PRIu32
+            ", \"rejected\": %" PRIu32 ", \"received\": %" PRIu32 "}}\n",
+            rxc.ok, rxc.counter_skip, rxc.counter_repeat, rxc.counter_stale, rxc.bad_crc, rxc.wrong_dlc, rxc.unknown_id,
+            rxc.not_data, rxc.wrong_version, rxc.wrong_session, rxc.error_frames, rxc.lost_frames, rxc.implausible,
+            rxc.bus_off, rxc.error_passive, rxc.bus_restarted, rxc.peer_reboots, accepted, rejected,
+            accepted + rejected);
+    fclose(sf);
+}
+
 int main(int argc, char **argv)
 {
     const char *channel = "vcan0", *setup = NULL, *rows_path = NULL, *stats_path = NULL, *mode = "lockstep";
-    double fb_timeout = 0.003, safe_stop_after = 0.05, startup_timeout = 5.0;
-    long n_steps = 0;
-    int i;
-    FILE *rows;
-    FILE *sf;
-    int ok = 0;
+    double startup_timeout = 5.0;
+    long n_steps = 0, boot_arg = 0;
+    int i, up;
+    const char *end_reason = "stopped";
     for (i = 1; i + 1 < argc; i += 2) {
         const char *a = argv[i], *v = argv[i + 1];
         if (!strcmp(a, "--channel")) channel = v;
@@ -347,6 +813,8 @@ int main(int argc, char **argv)
         else if (!strcmp(a, "--feedback-timeout")) fb_timeout = strtod(v, NULL);
         else if (!strcmp(a, "--safe-stop-after")) safe_stop_after = strtod(v, NULL);
         else if (!strcmp(a, "--startup-timeout")) startup_timeout = strtod(v, NULL);
+        else if (!strcmp(a, "--ambiguous-outage")) ambiguous_outage = strtod(v, NULL);
+        else if (!strcmp(a, "--boot-id")) boot_arg = strtol(v, NULL, 10);
         else {
             fprintf(stderr, "fm_can_node: unknown argument %s\n", a);
             return 2;
@@ -358,173 +826,56 @@ int main(int argc, char **argv)
                         "--mode lockstep|realtime\n");
         return 2;
     }
+    if (boot_arg < 0 || boot_arg > 255) {
+        fprintf(stderr, "fm_can_node: --boot-id %ld: allowed 1..255\n", boot_arg);
+        return 2;
+    }
+    if (!(fb_timeout >= 1e-4 && fb_timeout <= 60.0) || !(safe_stop_after >= 1e-4 && safe_stop_after <= 3600.0)
+        || !(startup_timeout >= 0.01 && startup_timeout <= 3600.0)) {
+        fprintf(stderr, "fm_can_node: --feedback-timeout 1e-4..60, --safe-stop-after 1e-4..3600, "
+                        "--startup-timeout 0.01..3600 s\n");
+        return 2;
+    }
     if (load_setup(setup) != 0) {
         return 2;
     }
+    lockstep = strcmp(mode, "lockstep") == 0;
+    deadline_s = dt_s;
+    if (ambiguous_outage <= 0.0) ambiguous_outage = 0.9 * (double)(SAMPLE_MOD / 2) * dt_s;
+    boot_id = boot_arg != 0 ? (uint8_t)boot_arg : draw_boot_id();
     signal(SIGINT, on_signal);
     signal(SIGTERM, on_signal);
     sock = open_can(channel);
     if (sock < 0) {
+        free(refs);
         return 2;
     }
     rows = fopen(rows_path, "w");
     if (rows == NULL) {
         fprintf(stderr, "fm_can_node: --rows %s: %s\n", rows_path, strerror(errno));
+        free(refs);
         return 2;
     }
     ddmr_e2e_rx_reset(&rx_status);
     ddmr_e2e_rx_reset(&rx_fb);
-    {
-        /* start-up */
-        double t_end = now_s() + startup_timeout, next_req = 0.0;
-        int first_seen = 1, running = 0;
-        while (!stop_flag && !running) {
-            double t = now_s();
-            rx_t m;
-            if (t >= t_end) {
-                fprintf(stderr, "fm_can_node: drive did not reach RUNNING within %g s (last state %d)\n",
-                        startup_timeout, drive_state);
-                break;
-            }
-            if (drive_state >= 0 && t >= next_req) {
-                if (drive_state == DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE) send_request(DDMR_DRIVE_CONTROL_REQUEST_CLEAR_FAULT_CHOICE);
-                else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE) send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
-                else if (drive_state == DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE) send_request(DDMR_DRIVE_CONTROL_REQUEST_DISABLE_CHOICE);
-                next_req = t + 0.1;
-            }
-            m = recv_until(t_end < t + 0.02 ? t_end : t + 0.02);
-            if (m.kind == 1) {
-                int prev = drive_state;
-                drive_state = m.st.state;
-                if (m.st.state == DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE && !first_seen) {
-                    running = 1;
-                }
-                first_seen = 0;
-                if (prev != drive_state) {
-                    next_req = 0.0;
-                }
-            }
-        }
-        if (running) {
-            /* the loop (hil.controller_node.ControllerNode._loop) */
-            int lockstep = strcmp(mode, "lockstep") == 0;
-            double tmo = lockstep ? (fb_timeout > 0.5 ? fb_timeout : 0.5) : fb_timeout;
-            double t = now_s(), last_fb_s = t, fb_deadline = t + tmo;
-            long k_ref = 0;
-            int have_last = 0;
-            struct ddmr_encoder_feedback_t last;
-            int16_t last_mv[2] = {0, 0};
-            memset(&last, 0, sizeof last);
-            ctrl_state = 1u;
-            while ((long)stats.steps < n_steps && !stop_flag) {
-                rx_t m = recv_until(fb_deadline);
-                if (m.kind == 0) {
-                    if (stop_flag) break;
-                    stats.fb_timeouts++;
-                    ddmr_e2e_rx_reset(&rx_status);
-                    ddmr_e2e_rx_reset(&rx_fb);
-                    if (m.t - last_fb_s >= safe_stop_after) {
-                        if (ctrl_state != 3u) stats.safe_stops++;
-                        ctrl_state = 3u;
-                        send_command(0, 0);
-                        last_mv[0] = last_mv[1] = 0;
-                    } else {
-                        ctrl_state = 2u;
-                        stats.holds++;
-                        send_command(last_mv[0], last_mv[1]);
-                    }
-                    fb_deadline = m.t + tmo;
-                } else if (m.kind == 1) {
-                    int prev = drive_state;
-                    drive_state = m.st.state;
-                    if (drive_state == DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE && prev != drive_state) {
-                        stats.drive_faults++;
-                        send_request(DDMR_DRIVE_CONTROL_REQUEST_CLEAR_FAULT_CHOICE);
-                    } else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE) {
-                        stats.reenables++;
-                        send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
-                    }
-                } else {
-                    struct ddmr_encoder_feedback_t *fb = &m.fb;
-                    long k = (long)stats.steps;
-                    if (k == 0) {
-                        fm_reset(&fm, (int32_t)x0, (int32_t)y0v, th_frac0, (int32_t)turns0, fb->enc_r, fb->enc_l);
-                    } else {
-                        long gap = have_last ? (long)((fb->counter - last.counter) & 0xFu) : 1;
-                        long periods;
-                        int32_t dr = wrap_diff(fb->enc_r, last.enc_r);
-                        int32_t dl = wrap_diff(fb->enc_l, last.enc_l);
-                        if (gap == 0) gap = 16;
-                        periods = gap;
-                        if (!lockstep) {
-                            long p2 = (long)ceil((m.t - last_fb_s) / dt_s) + 2;
-                            if (p2 > periods) periods = p2;
-                        }
-                        if (max_counts > 0.0 && (fabs((double)dr) > max_counts * (double)periods
-                                                 || fabs((double)dl) > max_counts * (double)periods)) {
-                            stats.implausible_feedback++;
-                            continue;
-                        }
-                        if (gap > 1) { /* catch-up: missed ticks on interpolated counts */
-                            long n = gap < MAX_CATCH_UP_TICKS ? gap : MAX_CATCH_UP_TICKS;
-                            long j;
-                            for (j = 1; j < n; j++) {
-                                long cr = ((long)last.enc_r + floor_div((long)dr * j, n)) & (ENC_MOD - 1);
-                                long cl = ((long)last.enc_l + floor_div((long)dl * j, n)) & (ENC_MOD - 1);
-                                k_ref++;
-                                tick((uint32_t)cr, (uint32_t)cl, k_ref);
-                            }
-                            k_ref += gap - n + 1;
-                        } else {
-                            k_ref++;
-                        }
-                    }
-                    last_fb_s = m.t;
-                    last = *fb;
-                    have_last = 1;
-                    ctrl_state = 1u;
-                    tick(fb->enc_r, fb->enc_l, k_ref);
-                    last_mv[0] = fm_volt_q21_to_mv(fm.u_r);
-                    last_mv[1] = fm_volt_q21_to_mv(fm.u_l);
-                    send_command(last_mv[0], last_mv[1]);
-                    fm_update_com_pose(&fm); /* the telemetry the Python node logs, as it does */
-                    fprintf(rows,
-                            "%ld %" PRIu32 " %" PRIu32 " %d %d %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32
-                            " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32
-                            " %" PRId64 " %d\n",
-                            k, fb->enc_r, fb->enc_l, last_mv[0], last_mv[1], fm.u_r, fm.u_l, fm.v_p, fm.w_p,
-                            fm.v_meas, fm.w_meas, fm.eso_v.x2hat, fm.eso_w.x2hat, fm.x_com, fm.y_com, fm.turns,
-                            fm.th_frac, (int)fm.saturated);
-                    stats.steps++;
-                    fb_deadline = m.t + tmo;
-                }
-            }
-            ok = (long)stats.steps == n_steps;
-        }
+    ddmr_e2e_rx_reset(&rx_diag);
+    up = startup(startup_timeout);
+    if (up < 0) {
+        fprintf(stderr, "fm_can_node: drive on node %u speaks ddmr protocol version %d; this controller speaks "
+                        "version %u: refused (no frame of it is used)\n",
+                (unsigned)node_id, peer_version, (unsigned)DDMR_PROTOCOL_VERSION);
+        end_reason = "refused_version";
+    } else if (up > 0 && run_loop(n_steps)) {
+        end_reason = "completed";
     }
     if (drive_state == DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE || stats.steps > 0u) {
         send_request(DDMR_DRIVE_CONTROL_REQUEST_DISABLE_CHOICE);
     }
-    ctrl_state = 0u;
+    ctrl_state = CTRL_INIT;
     send_heartbeat(now_s());
     fclose(rows);
-    sf = fopen(stats_path, "w");
-    if (sf != NULL) {
-        fprintf(sf,
-                "{\"steps\": %" PRIu32 ", \"frames_sent\": %" PRIu32 ", \"frames_received\": %" PRIu32
-                ", \"send_errors\": %" PRIu32 ", \"fb_timeouts\": %" PRIu32 ", \"holds\": %" PRIu32
-                ", \"safe_stops\": %" PRIu32 ", \"implausible_feedback\": %" PRIu32 ", \"drive_faults\": %" PRIu32
-                ", \"reenables\": %" PRIu32 ", \"deadline_misses\": 0, \"drive_state\": %d, \"end_reason\": \"%s\""
-                ", \"rx\": {\"received\": %" PRIu32 ", \"accepted\": %" PRIu32 ", \"bad_crc\": %" PRIu32
-                ", \"wrong_dlc\": %" PRIu32 ", \"counter_repeat\": %" PRIu32 ", \"counter_skip\": %" PRIu32
-                ", \"counter_jump\": %" PRIu32 ", \"lost_frames\": %" PRIu32 "}}\n",
-                stats.steps, stats.frames_sent, stats.frames_received, stats.send_errors, stats.fb_timeouts,
-                stats.holds, stats.safe_stops, stats.implausible_feedback, stats.drive_faults, stats.reenables,
-                drive_state, ok ? "completed" : "stopped", stats.rx_received, stats.rx_accepted, stats.rx_bad_crc,
-                stats.rx_wrong_dlc, stats.rx_repeat, stats.rx_skip, stats.rx_jump, stats.rx_lost);
-        fclose(sf);
-    }
+    write_stats(stats_path, end_reason);
     close(sock);
     free(refs);
-    return ok ? 0 : 1;
+    return strcmp(end_reason, "completed") == 0 ? 0 : 1;
 }
