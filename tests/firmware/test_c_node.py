@@ -5,7 +5,10 @@ node refuses the virtual bus with a one-line error."""
 
 from __future__ import annotations
 
+import subprocess
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -18,8 +21,6 @@ from sim.scenario import load_scenario
 
 
 def test_node_builds_and_refuses_bad_arguments(tmp_path: Path) -> None:
-    import subprocess
-
     exe = c_node.ensure_built()
     res = subprocess.run([str(exe), "--steps", "0"], capture_output=True, text=True, check=False)
     assert res.returncode == 2 and "fm_can_node: need --setup" in res.stderr
@@ -63,3 +64,180 @@ def test_c_node_over_vcan_matches_model(tmp_path: Path) -> None:
     s = res.summary
     assert s["complete"] is True, s.get("end_reason")
     assert s["matches_inprocess"] is True, s.get("first_mismatch_step")
+
+
+# --- the v2 frame handling against a scripted drive over vcan0 (in the VM) -------------
+
+BOOT = 42  # the C node's boot ID (--boot-id)
+
+
+class _ScriptedDrive:
+    """A drive played by the test on vcan0: every frame it receives goes through the Python
+    E2E receiver of a drive (CRC-16, counters, sessions), so the C node's frames are checked
+    against the Python protocol too."""
+
+    def __init__(self, boot: int) -> None:
+        import can
+
+        from hil.bus import drive_filters
+        from hil.protocol.e2e import E2EReceiver
+
+        self.bus = can.Bus(interface="socketcan", channel="vcan0", can_filters=drive_filters())
+        self.rx = E2EReceiver.for_drive()
+        self.boot = boot
+        self.rx.boots["Drive"] = boot
+        self.status_counter = 0
+        self.frames: list[Any] = []  # every accepted message from the C node
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+    def send(self, cmd: int, data: bytes) -> None:
+        import can
+
+        from hil.protocol.codec import frame_id
+
+        self.bus.send(can.Message(arbitration_id=frame_id(1, cmd), data=data, is_extended_id=False))
+
+    def status(self, state: int, *, version: int = 2) -> bytes:
+        from hil.protocol.codec import CmdId, DriveStatus, encode_drive_status
+
+        data = encode_drive_status(DriveStatus(self.status_counter, version, self.boot, state, 0, 0))
+        self.status_counter = (self.status_counter + 1) & 0xFF
+        self.send(CmdId.DRIVE_STATUS, data)
+        return data
+
+    def feedback(self, sc: int, enc_r: int, enc_l: int) -> bytes:
+        from hil.protocol.codec import CmdId, EncoderFeedback, encode_encoder_feedback
+
+        data = encode_encoder_feedback(EncoderFeedback(sc, 0, enc_r, enc_l))
+        self.send(CmdId.ENCODER_FEEDBACK, data)
+        return data
+
+    def wait_for(self, pred: Callable[[Any], bool], timeout_s: float, *, every: Callable[[], Any] | None = None) -> Any:
+        """The next accepted message m with pred(m); `every()` is called every 20 ms."""
+        import time
+
+        t_end = time.monotonic() + timeout_s
+        next_s = 0.0
+        while time.monotonic() < t_end:
+            if every is not None and time.monotonic() >= next_s:
+                every()
+                next_s = time.monotonic() + 0.02
+            msg = self.bus.recv(timeout=0.02)
+            if msg is None:
+                continue
+            res = self.rx.classify(msg.arbitration_id, bytes(msg.data[: msg.dlc]))
+            if res.message is not None:
+                self.frames.append(res.message)
+                if pred(res.message):
+                    return res.message
+        raise AssertionError(f"no matching frame from the C node within {timeout_s} s")
+
+
+def _start_node(tmp_path: Path, n_steps: int, *extra: str) -> subprocess.Popen[str]:
+    exe = c_node.ensure_built()
+    c_node.write_setup(load_scenario("paper-a"), n_steps, tmp_path / "c_node_setup.txt")
+    cmd = c_node.command(exe, channel="vcan0", mode="lockstep", out_dir=tmp_path, n_steps=n_steps,
+                         extra=["--boot-id", str(BOOT), "--feedback-timeout", "5", "--safe-stop-after", "8", *extra])
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+def test_c_node_v2_frames_against_scripted_drive(tmp_path: Path) -> None:
+    """16-bit counts unwrapped across the wrap, replayed and repeated feedback rejected,
+    a sample-count gap caught up, a drive reboot re-based with an ENABLE for the new boot."""
+    from hil.protocol.codec import (
+        CmdId,
+        ControllerHeartbeat,
+        DriveControl,
+        DriveRequest,
+        DriveState,
+        WheelVoltageCmd,
+    )
+
+    drive = _ScriptedDrive(boot=7)
+    proc = _start_node(tmp_path, 6, "--startup-timeout", "60")
+    try:
+        def enable_for(boot: int) -> Callable[[Any], bool]:
+            return lambda m: isinstance(m, DriveControl) and m.request == DriveRequest.ENABLE and m.drive_boot == boot
+
+        def is_cmd(m: Any) -> bool:
+            return isinstance(m, WheelVoltageCmd)
+
+        ena = drive.wait_for(enable_for(7), 60.0, every=lambda: drive.status(DriveState.READY))
+        assert isinstance(ena, DriveControl) and ena.controller_boot == BOOT
+        drive.status(DriveState.RUNNING)
+        drive.feedback(0, 65530, 100)
+        drive.wait_for(is_cmd, 10.0)
+        old1 = drive.feedback(1, 65534, 98)
+        drive.wait_for(is_cmd, 10.0)
+        old2 = drive.feedback(2, 2, 96)  # right wheel wraps 2^16
+        drive.wait_for(is_cmd, 10.0)
+        drive.send(CmdId.ENCODER_FEEDBACK, old1)  # replayed (not newer): rejected
+        drive.send(CmdId.ENCODER_FEEDBACK, old2)  # repeated: rejected
+        drive.feedback(5, 10, 90)  # sample counts 3 and 4 lost: a gap of 3 periods
+        drive.wait_for(is_cmd, 10.0)
+        drive.boot, drive.status_counter = 9, 0  # the drive reboots: counts restart at 0
+        drive.rx.boots["Drive"] = 9
+        drive.wait_for(enable_for(9), 10.0, every=lambda: drive.status(DriveState.READY))
+        drive.status(DriveState.RUNNING)
+        drive.feedback(0, 0, 0)  # new boot: re-based, no plausibility trip
+        drive.wait_for(is_cmd, 10.0)
+        drive.feedback(1, 5, 3)
+        drive.wait_for(lambda m: isinstance(m, DriveControl) and m.request == DriveRequest.DISABLE, 10.0)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        drive.close()
+    assert proc.returncode == 0, err
+    hb = [m for m in drive.frames if isinstance(m, ControllerHeartbeat)]
+    assert hb and all(m.protocol_version == 2 and m.controller_boot == BOOT for m in hb)
+    assert drive.rx.counters.wrong_session == 0 and drive.rx.counters.bad_crc == 0
+    cols, stats = c_node.load_records(tmp_path)
+    assert cols["enc_r"].tolist() == [65530, 65534, 65538, 65546, 65546, 65551]
+    assert cols["enc_l"].tolist() == [100, 98, 96, 90, 90, 93]
+    assert stats["rx"]["counter_stale"] == 1 and stats["rx"]["counter_repeat"] == 1
+    assert stats["rx"]["counter_skip"] == 1 and stats["rx"]["lost_frames"] == 2  # sample counts 3, 4
+    assert stats["drive_reboots"] == 1 and stats["rx"]["peer_reboots"] == 1
+    assert stats["implausible_feedback"] == 0 and stats["end_reason"] == "completed"
+    assert stats["drive_boot"] == 9 and stats["reenables"] >= 1
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+@pytest.mark.parametrize("version", [1, 3])
+def test_c_node_refuses_other_protocol_version(tmp_path: Path, version: int) -> None:
+    import json
+
+    from hil.protocol.codec import CmdId, DriveControl, DriveState
+    from hil.protocol.crc8 import e2e_crc
+
+    drive = _ScriptedDrive(boot=7)
+    proc = _start_node(tmp_path, 5, "--startup-timeout", "30")
+
+    def announce() -> None:
+        if version == 1:  # a protocol-1 DriveStatus: CRC-8 in byte 0
+            data = bytearray(8)
+            data[1], data[2] = drive.status_counter & 0xF, int(DriveState.READY)
+            data[0] = e2e_crc(0x21, data)
+            drive.status_counter += 1
+            drive.send(CmdId.DRIVE_STATUS, bytes(data))
+        else:
+            drive.status(DriveState.READY, version=version)
+
+    try:
+        with pytest.raises(AssertionError):  # it never answers with a request
+            drive.wait_for(lambda m: isinstance(m, DriveControl), 2.0, every=announce)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        drive.close()
+    assert proc.returncode == 1
+    assert f"speaks ddmr protocol version {version}; this controller speaks version 2: refused" in err
+    stats = json.loads((tmp_path / "controller_stats.json").read_text(encoding="utf-8"))
+    assert stats["end_reason"] == "refused_version" and stats["peer_version"] == version
+    assert stats["rx"]["wrong_version"] >= 3 and stats["steps"] == 0
