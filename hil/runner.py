@@ -2,10 +2,12 @@
 
 - `--bus virtual`: both nodes in this process, one thread each, each with its own
   python-can Bus on one in-process virtual channel (a fresh channel name per run).
-- `--bus socketcan --channel vcan0`: each node in its own OS process (`python -m
-  hil.cli.main hil plant|controller ...`), the runner only records the bus and merges
-  what the nodes wrote.
-- `--bus auto`: socketcan when the channel is up, else virtual (the summary says which).
+- `--interface socketcan --channel vcan0` (or any other python-can interface): each node
+  in its own OS process (`python -m hil.cli.main hil plant|controller --interface ...`),
+  the runner only records the bus and merges what the nodes wrote. The interface's driver
+  must let several processes open one channel (SocketCAN does).
+- `--bus auto`: socketcan when the channel is up, else virtual (the summary says which
+  interface, channel and bit rate were used).
 
 Every run writes bus.log (candump format, from a sniffer bus, like `candump -L`),
 summary.json and trajectory.csv/.npz. The in-process reference (`run_inprocess`) is the
@@ -33,7 +35,7 @@ from typing import Any
 import can
 import numpy as np
 
-from hil.bus import node_filters, open_bus, resolve_bus_kind
+from hil.bus import BusSpec, check_bitrate, node_filters, open_bus, resolve_bus_kind, socketcan_bitrate
 from hil.controller_node import (
     CONTROLLER_COLUMNS,
     CONTROLLER_KINDS,
@@ -93,8 +95,10 @@ class NodeTimeouts:
 @dataclass(frozen=True, kw_only=True)
 class HilRunConfig:
     scenario: str | Path = "paper-a"
-    bus: str = "auto"
-    channel: str = "vcan0"
+    bus: str = "auto"  # "auto" or a python-can interface name
+    channel: str | None = None  # None: the interface's default (socketcan: vcan0)
+    bitrate: int | None = None  # [bit/s]; None: the interface's (socketcan: set by `ip link`)
+    bus_options: tuple[tuple[str, Any], ...] = ()  # further can.Bus keyword arguments
     mode: str = "lockstep"
     duration_s: float | None = None  # None: the scenario's
     controller: str = "fixed"
@@ -108,6 +112,8 @@ class HilRunConfig:
         if self.controller not in CONTROLLER_KINDS:
             raise ConfigError("controller", self.controller, f"one of {', '.join(CONTROLLER_KINDS)}")
         check_range("duration", self.duration_s, 0.001, 3600, optional=True)
+        if self.bitrate is not None:
+            check_bitrate("bitrate", self.bitrate)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -297,11 +303,11 @@ def _run_threads(
         ctrl_bus.shutdown()
 
 
-def node_command(role: str, *, scenario: str, channel: str, mode: str, out_dir: Path, extra: list[str]) -> list[str]:
-    """The command line that runs one node in its own process (socketcan transport)."""
+def node_command(role: str, *, scenario: str, spec: BusSpec, mode: str, out_dir: Path, extra: list[str]) -> list[str]:
+    """The command line that runs one node in its own process (any non-virtual interface)."""
     return [
         sys.executable, "-m", "hil.cli.main", "hil", role, "--scenario", scenario,
-        "--bus", "socketcan", "--channel", channel, "--mode", mode,
+        *spec.node_args(), "--mode", mode,
         "--record", str(out_dir / f"{role}.npz"), "--stats", str(out_dir / f"{role}_stats.json"),
         *extra,
     ]
@@ -310,17 +316,18 @@ def node_command(role: str, *, scenario: str, channel: str, mode: str, out_dir: 
 def _run_processes(
     scenario_arg: str, scenario: Scenario, cfg: HilRunConfig, timeouts: NodeTimeouts, n_steps: int,
     out_dir: Path, progress: ProgressFn | None, stop: threading.Event, frames_seen: Callable[[], int],
+    spec: BusSpec,
 ) -> NodeRecords:
-    """Each node in its own OS process on SocketCAN; they write their records to out_dir."""
+    """Each node in its own OS process on `spec`'s bus; they write their records to out_dir."""
     dur = n_steps * scenario.rates.inner_dt_s
     plant_extra = [
         "--exit-on-disable",
         "--watchdog-timeout", repr(timeouts.watchdog_timeout_s),
         "--controller-lost-timeout", repr(timeouts.controller_lost_timeout_s),
     ]
-    plant_cmd = node_command("plant", scenario=scenario_arg, channel=cfg.channel, mode=cfg.mode, out_dir=out_dir, extra=plant_extra)
+    plant_cmd = node_command("plant", scenario=scenario_arg, spec=spec, mode=cfg.mode, out_dir=out_dir, extra=plant_extra)
     ctrl_cmd = node_command(
-        "controller", scenario=scenario_arg, channel=cfg.channel, mode=cfg.mode, out_dir=out_dir,
+        "controller", scenario=scenario_arg, spec=spec, mode=cfg.mode, out_dir=out_dir,
         extra=[
             "--duration", repr(dur), "--controller", cfg.controller,
             "--feedback-timeout", repr(timeouts.feedback_timeout_s),
@@ -416,9 +423,13 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     dur = scenario.duration_s if cfg.duration_s is None else float(cfg.duration_s)
     n_steps = max(1, round(dur / dt))
     kind, why = resolve_bus_kind(cfg.bus, cfg.channel)
+    channel = cfg.channel if cfg.channel is not None or kind != "socketcan" else "vcan0"
+    spec = BusSpec(interface=kind, channel=channel, bitrate=cfg.bitrate, options=cfg.bus_options)
+    # what the bus runs at: the one asked for, or what the kernel says (socketcan)
+    bitrate = cfg.bitrate if cfg.bitrate is not None or kind != "socketcan" else socketcan_bitrate(channel or "vcan0")
     stop = stop or threading.Event()
     out_dir = Path(cfg.out_dir) if cfg.out_dir is not None else None
-    if kind == "socketcan" and out_dir is None:
+    if kind != "virtual" and out_dir is None:
         raise ConfigError("out", None, "an output directory (the node processes write their records there)")
     if out_dir is not None:
         try:
@@ -426,11 +437,13 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
         except OSError as exc:
             raise ConfigError("out", str(out_dir), f"a directory that can be created ({exc.strerror})") from None
     vchannel = f"ddmr-hil-{uuid.uuid4().hex[:10]}"
-    log_channel = cfg.channel if kind == "socketcan" else "virtual0"
+    log_channel = str(channel) if kind != "virtual" and channel is not None else f"{kind}0"
     paths: dict[str, Path] = {}
     summary: dict[str, Any] = {
         "complete": False, "scenario": scenario.name, "scenario_source": scenario.source,
-        "bus": kind, "bus_detail": f"{kind} ({why})", "channel": cfg.channel if kind == "socketcan" else vchannel,
+        "bus": kind, "bus_detail": f"{kind} {channel if kind != 'virtual' else vchannel}"
+        + (f" at {bitrate} bit/s" if bitrate is not None else "") + f" ({why})",
+        "interface": kind, "channel": channel if kind != "virtual" else vchannel, "bitrate": bitrate,
         "mode": cfg.mode, "controller": cfg.controller, "duration_s": n_steps * dt, "steps_planned": n_steps,
         "inner_hz": scenario.rates.inner_hz, "outer_hz": scenario.rates.outer_hz,
         "encoder_cpr": scenario.drive.encoder_cpr, "timeouts": timeouts.__dict__,
@@ -445,7 +458,8 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
             # the log is the run's node (both directions, every cmd id, so injected frames
             # show), kernel-filtered: foreign traffic (another robot, a flood) neither costs
             # this process CPU nor turns frames_not_logged into a meaningless difference
-            sniffer, _ = open_bus(kind, cfg.channel, virtual_channel=vchannel, can_filters=node_filters())
+            sniffer, _ = open_bus(kind, channel, bitrate=cfg.bitrate, options=dict(cfg.bus_options),
+                                  virtual_channel=vchannel, can_filters=node_filters())
             recorder = BusRecorder(out_dir / LOG_NAME, log_channel=log_channel)
             paths["log"] = recorder.path
             notifier = can.Notifier(sniffer, [recorder], timeout=0.05)
@@ -455,7 +469,7 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
             assert out_dir is not None
             rec = _run_processes(
                 str(cfg.scenario), scenario, cfg, timeouts, n_steps, out_dir, progress, stop,
-                frames_seen=lambda: recorder.frames if recorder is not None else 0,
+                frames_seen=lambda: recorder.frames if recorder is not None else 0, spec=spec,
             )
         wall = time.perf_counter() - t_wall
         if recorder is not None:

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from hil.bus import BUS_KINDS, DEFAULT_CHANNEL
+from hil.cli.busargs import add_bus_arguments, spec_from_args
 from sim.errors import ConfigError
 from sim.jsonutil import jsonable
 from sim.progress import StderrProgress
@@ -27,7 +27,11 @@ def _cmd(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError("--out", str(out), f"a directory that can be created ({exc.strerror})") from None
-    cfg = MatrixConfig(bus=args.bus, channel=args.channel, quick=args.quick, seed=args.seed, only=only)
+    spec = spec_from_args(args)
+    if spec.options:
+        raise ConfigError("python-can config", dict(spec.options), "interface, channel and bitrate only (ddmr faults)")
+    cfg = MatrixConfig(bus=spec.interface, channel=spec.channel or "vcan0", bitrate=spec.bitrate, quick=args.quick,
+                       seed=args.seed, only=only)
     report = run_matrix(cfg, progress=StderrProgress("faults"))
     md = report_markdown(report)
     (out / "faults.md").write_text(md, encoding="utf-8")
@@ -46,8 +50,7 @@ def register(subparsers: Any) -> None:
         description="Inject every fault of docs/FAULTS.md into a HIL session and check its asserted bound. "
         "Exit 0 only if every bound held.",
     )
-    p.add_argument("--bus", choices=BUS_KINDS, default="auto", help="auto: vcan0 if up, else the in-process virtual bus")
-    p.add_argument("--channel", default=DEFAULT_CHANNEL, help="SocketCAN interface (default vcan0)")
+    add_bus_arguments(p)
     p.add_argument("--out", default=None, metavar="DIR", help="where faults.md / faults.json go (default out/faults)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument("--quick", action="store_true", help="shorter runs (1.5 s realtime, 2,000 corrupted frames)")

@@ -18,7 +18,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from hil.bus import BUS_KINDS, DEFAULT_CHANNEL, DEFAULT_VIRTUAL_CHANNEL, open_bus, resolve_bus_kind
+from hil.bus import DEFAULT_VIRTUAL_CHANNEL, open_spec, resolve_bus_kind
+from hil.cli.busargs import add_bus_arguments, spec_from_args
 from hil.runlog import TrajectoryLog, jsonable
 from sim.errors import ConfigError
 from sim.progress import StderrProgress
@@ -131,12 +132,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from hil.runner import HilRunConfig, run_hil
 
     out = Path(args.out) if args.out is not None else default_out_dir(args.scenario, args.mode, args.controller)
+    spec = spec_from_args(args)
     cfg = HilRunConfig(
-        scenario=args.scenario, bus=args.bus, channel=args.channel, mode=args.mode,
-        duration_s=args.duration, controller=args.controller, out_dir=out,
+        scenario=args.scenario, bus=spec.interface, channel=spec.channel, bitrate=spec.bitrate,
+        bus_options=spec.options, mode=args.mode, duration_s=args.duration, controller=args.controller, out_dir=out,
     )
-    kind, why = resolve_bus_kind(args.bus, args.channel)
-    print(f"ddmr hil: bus {kind} ({why})", file=sys.stderr)
+    kind, why = resolve_bus_kind(spec.interface, spec.channel)
+    print(f"ddmr hil: bus {kind} ({why}; interface from {spec.source})", file=sys.stderr)
     stop = threading.Event()  # SIGINT/SIGTERM end the run early: summary marked incomplete
     with _stop_on_signals(stop):
         res = run_hil(cfg, progress=StderrProgress(f"hil {args.mode}"), stop=stop)
@@ -153,8 +155,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _open_node_bus(args: argparse.Namespace, role: str) -> Any:
-    bus, desc = open_bus(args.bus, args.channel, virtual_channel=args.virtual_channel)
-    print(f"ddmr hil {role}: {desc}", file=sys.stderr)
+    spec = spec_from_args(args)
+    bus, desc = open_spec(spec, virtual_channel=args.virtual_channel)
+    print(f"ddmr hil {role}: {desc}; interface from {spec.source}", file=sys.stderr)
     if desc.startswith("virtual"):
         print(f"ddmr hil {role}: note: the virtual bus reaches only nodes in this process", file=sys.stderr)
     return bus
@@ -252,9 +255,9 @@ def _cmd_controller(args: argparse.Namespace) -> int:
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="paper-a", metavar="NAME|PATH", help="shipped scenario name or a .toml path")
-    p.add_argument("--bus", choices=BUS_KINDS, default="auto", help="auto: vcan0 if up, else the in-process virtual bus")
-    p.add_argument("--channel", default=DEFAULT_CHANNEL, help="SocketCAN interface (default vcan0)")
-    p.add_argument("--mode", choices=MODES, default="lockstep")
+    add_bus_arguments(p)
+    p.add_argument("--mode", choices=MODES, default="lockstep",
+                   help="lockstep: one plant period per command, no wall clock; realtime: the inner rate on the wall clock")
 
 
 def _node_io(p: argparse.ArgumentParser) -> None:

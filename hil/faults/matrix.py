@@ -63,8 +63,9 @@ def fault_scenario(base: str = "paper-a") -> Scenario:
 
 @dataclass(frozen=True, kw_only=True)
 class MatrixConfig:
-    bus: str = "auto"
+    bus: str = "auto"  # "auto" or a python-can interface
     channel: str = "vcan0"
+    bitrate: int | None = None  # [bit/s] for adapters that take one from python-can
     quick: bool = False
     seed: int = 6
     only: tuple[str, ...] = ()  # case names; empty: all
@@ -135,7 +136,7 @@ def tracking_rms_m(s: Session, scenario: Scenario) -> float:
 def _session(ctx: _Ctx, mode: str, n: int, **kw: Any) -> Session:
     return Session(SessionConfig(
         scenario=ctx.scenario, mode=mode, n_steps=n, bus=ctx.kind, channel=ctx.cfg.channel,
-        seed=ctx.cfg.seed, **kw,
+        bitrate=ctx.cfg.bitrate, seed=ctx.cfg.seed, **kw,
     ))
 
 

@@ -51,8 +51,9 @@ class SessionConfig:
     scenario: Scenario
     mode: str = "lockstep"
     n_steps: int = 1000
-    bus: str = "virtual"  # resolved kind: "virtual" or "socketcan"
+    bus: str = "virtual"  # resolved interface: "virtual", "socketcan" or another python-can one
     channel: str = "vcan0"
+    bitrate: int | None = None  # [bit/s] for adapters that take one from python-can
     seed: int = 0
     plant: NodeFaults = field(default_factory=NodeFaults)
     controller: NodeFaults = field(default_factory=NodeFaults)
@@ -105,7 +106,7 @@ class Session:
         self.events: list[tuple[float, str]] = []  # (time, what the session did)
 
     def _faulty(self, nf: NodeFaults, role: str) -> FaultyBus:
-        inner, _ = open_bus(self.cfg.bus, self.cfg.channel, virtual_channel=self.vchannel)
+        inner, _ = open_bus(self.cfg.bus, self.cfg.channel, bitrate=self.cfg.bitrate, virtual_channel=self.vchannel)
         try:
             fb = FaultyBus(inner, tx=nf.tx, rx=nf.rx, seed=f"{self.cfg.seed}-{role}", trace_ids=TRACE_IDS)
         except BaseException:
@@ -116,7 +117,7 @@ class Session:
 
     def open_extra_bus(self) -> can.BusABC:
         """Another bus on the same wire (a sniffer, a babbler); closed with the session."""
-        bus, _ = open_bus(self.cfg.bus, self.cfg.channel, virtual_channel=self.vchannel)
+        bus, _ = open_bus(self.cfg.bus, self.cfg.channel, bitrate=self.cfg.bitrate, virtual_channel=self.vchannel)
         self._buses.append(bus)
         return bus
 

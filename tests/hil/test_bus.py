@@ -181,13 +181,13 @@ def test_auto_uses_vcan0_when_up() -> None:
 def test_socketcan_on_a_missing_channel_raises_a_user_error() -> None:
     with pytest.raises(BusUnavailableError) as exc:
         open_bus("socketcan", "ddmrnope0")
-    assert "ddmrnope0" in str(exc.value) and "--bus virtual" in str(exc.value)
+    assert "ddmrnope0" in str(exc.value) and "--interface virtual" in str(exc.value)
 
 
 def test_unknown_bus_kind_is_a_config_error() -> None:
     with pytest.raises(ConfigError) as exc:
-        open_bus("pcan")
-    assert exc.value.field == "bus"
+        open_bus("nosuchcan")
+    assert exc.value.field == "bus" and "pcan" in str(exc.value)
 
 
 def test_classify_message_flags_remote_and_error_frames() -> None:
