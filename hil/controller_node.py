@@ -177,6 +177,7 @@ class ControllerStats:
     end_reason: str = ""
     rx: dict[str, int] | None = None
     loop_period: dict[str, float] | None = None
+    loop_period_error: dict[str, float] | None = None  # |interval - T| between commands sent
     latency: dict[str, float] | None = None
     compute: dict[str, float] | None = None
 
@@ -274,7 +275,9 @@ class ControllerNode:
             c.counter_errors & 0xFF, s.deadline_misses & 0xFF,
         )
         self._send(self.id_hb, encode_controller_heartbeat(msg, node_id=self.config.node_id))
-        self._next_hb_s = now_s + self.config.heartbeat_period_s
+        # absolute schedule (a late send does not shift the later ones), restarted after a stall
+        period = self.config.heartbeat_period_s
+        self._next_hb_s = self._next_hb_s + period if now_s - self._next_hb_s < period else now_s + period
 
     # --- receiving -----------------------------------------------------------------
 
@@ -535,6 +538,7 @@ class ControllerNode:
         s.drive_state = DriveState(self.drive_state).name if self.drive_state is not None else "UNKNOWN"
         s.rx = self.rx.counters.as_dict()
         s.loop_period = self._periods.stats().as_dict()
+        s.loop_period_error = self._periods.error_stats(self.dt_s).as_dict()
         s.latency = self._latency.stats().as_dict()
         s.compute = duration_stats(self._compute_s).as_dict()
         return s

@@ -42,6 +42,7 @@ bus wrapper can sit between it and the real bus.
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -119,11 +120,14 @@ class PlantNodeConfig:
     exit_on_disable: bool = False  # run() returns after a DISABLE (one session, then exit)
     # |u| above supply_v x (1 + this) is implausible: the frame is rejected (None: clamp all)
     cmd_margin_frac: float | None = 0.05
+    # realtime: the tick's busy-wait tail [s] (hil.timing.RealtimePolicy.spin_s; 0: one timed wait)
+    spin_s: float = 0.0
 
     def validate(self) -> None:
         if self.mode not in MODES:
             raise ConfigError("plant.mode", self.mode, f"one of {', '.join(MODES)}")
         check_range("plant.cmd_margin_frac", self.cmd_margin_frac, 0, 10, optional=True)
+        check_range("plant.spin_s", self.spin_s, 0, 0.01)
         for name, lo, hi in (("watchdog_timeout_s", 1e-3, 3600.0), ("status_period_s", 1e-3, 60.0)):
             check_range(f"plant.{name}", getattr(self, name), lo, hi)
         check_range("plant.controller_lost_timeout_s", self.controller_lost_timeout_s, 1e-3, 3600, optional=True)
@@ -389,19 +393,23 @@ class PlantNode:
     def _poll(self, deadline_s: float, stop: threading.Event) -> None:
         """Receive and handle frames until deadline_s (or stop); keeps the heartbeat going.
         Frames already queued are handled even when the deadline has passed (a late
-        wake-up must not hide a command that arrived in time)."""
+        wake-up must not hide a command that arrived in time). The last `spin_s` before the
+        deadline is a busy-wait (non-blocking polls): a timed wait can wake late, a poll not."""
         clock = self.clock
+        spin = self.config.spin_s
         while not stop.is_set():
             now = clock()
             if now >= self._next_status_s:
                 self.send_status(now)
             self.check_watchdog(now)
-            wait = min(deadline_s, self._next_status_s) - now
+            wait = min(deadline_s - spin, self._next_status_s) - now
             msg = self.bus.recv(timeout=max(wait, 0.0))
             if msg is not None:
                 self.handle(msg, clock())
             elif now >= deadline_s:
                 return
+            elif wait <= 0.0:
+                os.sched_yield()  # in the tail: let other threads (and the GIL) run between polls
 
     def run(self, stop: threading.Event) -> PlantStats:
         """Boot, then serve the bus until `stop` is set; returns the statistics."""

@@ -19,6 +19,7 @@ only when the HIL run's encoder and voltage sequences equal the reference's exac
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -35,7 +36,14 @@ from typing import Any
 import can
 import numpy as np
 
-from hil.bus import BusSpec, check_bitrate, node_filters, open_bus, resolve_bus_kind, socketcan_bitrate
+from hil.bus import (
+    BusSpec,
+    check_bitrate,
+    node_filters,
+    open_bus,
+    resolve_bus_kind,
+    socketcan_bitrate,
+)
 from hil.controller_node import (
     CONTROLLER_COLUMNS,
     CONTROLLER_KINDS,
@@ -48,6 +56,7 @@ from hil.protocol.busload import busload_table
 from hil.protocol.codec import mv_from_volts
 from hil.protocol.params import ProtocolParams
 from hil.runlog import LOG_NAME, BusRecorder, TrajectoryLog, write_summary
+from hil.timing import RealtimePolicy, RealtimeReport, realtime_section
 from sim.closed_loop import SimResult
 from sim.errors import ConfigError, DdmrError
 from sim.metrics import compute_metrics
@@ -105,6 +114,8 @@ class HilRunConfig:
     out_dir: Path | None = None  # None: nothing written (no log, no summary)
     timeouts: NodeTimeouts | None = None  # None: NodeTimeouts.for_mode(mode)
     inprocess_reference: bool = True
+    # realtime mode: how the loops are scheduled (hil.timing; plain() = no tuning)
+    realtime: RealtimePolicy = field(default_factory=RealtimePolicy)
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -253,6 +264,7 @@ def _run_threads(
                      TrajectoryLog(out_dir, CONTROLLER_COLUMNS, stem="controller")]
         plant = PlantNode(scenario, plant_bus, PlantNodeConfig(
             mode=cfg.mode, watchdog_timeout_s=timeouts.watchdog_timeout_s,
+            spin_s=cfg.realtime.spin_s if cfg.mode == "realtime" else 0.0,
             controller_lost_timeout_s=timeouts.controller_lost_timeout_s,
         ), sink=sinks[0] if sinks else None)
         ctrl = ControllerNode(
@@ -303,11 +315,28 @@ def _run_threads(
         ctrl_bus.shutdown()
 
 
-def node_command(role: str, *, scenario: str, spec: BusSpec, mode: str, out_dir: Path, extra: list[str]) -> list[str]:
+def policy_args(policy: RealtimePolicy, role: str) -> list[str]:
+    """The node flags for a realtime policy (the node process applies it to itself). Two
+    processes share no GIL: the drive pins to the first CPU, the controller to the last."""
+    if not policy.tuned:
+        return ["--scheduling", "plain"]
+    args = ["--scheduling", "tuned", "--rt-priority", str(policy.rt_priority or 0)]
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if policy.cpu is not None:
+        args += ["--cpu", str(policy.cpu)]
+    elif policy.pin and len(cpus) > 1:
+        args += ["--cpu", str(cpus[0] if role == "plant" else cpus[-1])]
+    return args
+
+
+def node_command(
+    role: str, *, scenario: str, spec: BusSpec, mode: str, out_dir: Path, extra: list[str],
+    policy: RealtimePolicy | None = None,
+) -> list[str]:
     """The command line that runs one node in its own process (any non-virtual interface)."""
     return [
         sys.executable, "-m", "hil.cli.main", "hil", role, "--scenario", scenario,
-        *spec.node_args(), "--mode", mode,
+        *spec.node_args(), "--mode", mode, *(policy_args(policy, role) if policy is not None else []),
         "--record", str(out_dir / f"{role}.npz"), "--stats", str(out_dir / f"{role}_stats.json"),
         *extra,
     ]
@@ -325,9 +354,10 @@ def _run_processes(
         "--watchdog-timeout", repr(timeouts.watchdog_timeout_s),
         "--controller-lost-timeout", repr(timeouts.controller_lost_timeout_s),
     ]
-    plant_cmd = node_command("plant", scenario=scenario_arg, spec=spec, mode=cfg.mode, out_dir=out_dir, extra=plant_extra)
+    plant_cmd = node_command("plant", scenario=scenario_arg, spec=spec, mode=cfg.mode, out_dir=out_dir,
+                             extra=plant_extra, policy=cfg.realtime)
     ctrl_cmd = node_command(
-        "controller", scenario=scenario_arg, spec=spec, mode=cfg.mode, out_dir=out_dir,
+        "controller", scenario=scenario_arg, spec=spec, mode=cfg.mode, out_dir=out_dir, policy=cfg.realtime,
         extra=[
             "--duration", repr(dur), "--controller", cfg.controller,
             "--feedback-timeout", repr(timeouts.feedback_timeout_s),
@@ -452,8 +482,16 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     sniffer: can.BusABC | None = None
     notifier: can.Notifier | None = None
     recorder: BusRecorder | None = None
+    # realtime in-process: the policy covers this thread and every thread started under it
+    # (the node threads and the sniffer's, which share the GIL with them, inherit the
+    # scheduling class); node processes apply it to themselves (their stats report it)
+    in_process = kind == "virtual"
+    policy = cfg.realtime if cfg.mode == "realtime" and in_process else RealtimePolicy.plain()
+    rt_stack = contextlib.ExitStack()
+    rt: RealtimeReport | None = None
     t_wall = time.perf_counter()
     try:
+        rt = rt_stack.enter_context(realtime_section(policy))
         if out_dir is not None:
             # the log is the run's node (both directions, every cmd id, so injected frames
             # show), kernel-filtered: foreign traffic (another robot, a flood) neither costs
@@ -463,7 +501,7 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
             recorder = BusRecorder(out_dir / LOG_NAME, log_channel=log_channel)
             paths["log"] = recorder.path
             notifier = can.Notifier(sniffer, [recorder], timeout=0.05)
-        if kind == "virtual":
+        if in_process:
             rec = _run_threads(scenario, cfg, timeouts, n_steps, vchannel, progress, stop, out_dir)
         else:
             assert out_dir is not None
@@ -486,6 +524,7 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
             recorder.stop()
         if sniffer is not None:
             sniffer.shutdown()
+        rt_stack.close()
     if progress is not None:
         progress(1.0)
 
@@ -530,7 +569,14 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
         latency_p50_us=_stat(cs.get("latency"), "p50_us"),
         latency_p99_us=_stat(cs.get("latency"), "p99_us"),
         latency_max_us=_stat(cs.get("latency"), "max_us"),
+        # |interval - T| between successive commands: how well the loop holds its period
+        period_error_p50_us=_stat(cs.get("loop_period_error"), "p50_us"),
+        period_error_p99_us=_stat(cs.get("loop_period_error"), "p99_us"),
+        period_error_max_us=_stat(cs.get("loop_period_error"), "max_us"),
+        deadline_miss_pct=100.0 * int(ps.get("deadline_misses", 0)) / steps if steps else None,
         plant_tick_lateness_p99_us=_stat(ps.get("tick_lateness"), "p99_us"),
+        # how the realtime loops were scheduled and what the OS granted (None: lockstep)
+        realtime=(rt.as_dict() if in_process else cs.get("realtime")) if cfg.mode == "realtime" and rt else None,
         busload=_busload_summary(scenario),
         plant_stats=ps, controller_stats=cs,
         end_reason=cs.get("end_reason", ""),

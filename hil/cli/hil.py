@@ -21,6 +21,7 @@ from typing import Any
 from hil.bus import DEFAULT_VIRTUAL_CHANNEL, open_spec, resolve_bus_kind
 from hil.cli.busargs import add_bus_arguments, spec_from_args
 from hil.runlog import TrajectoryLog, jsonable
+from hil.timing import RealtimePolicy, realtime_section
 from sim.errors import ConfigError
 from sim.progress import StderrProgress
 
@@ -136,6 +137,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     cfg = HilRunConfig(
         scenario=args.scenario, bus=spec.interface, channel=spec.channel, bitrate=spec.bitrate,
         bus_options=spec.options, mode=args.mode, duration_s=args.duration, controller=args.controller, out_dir=out,
+        realtime=policy_from_args(args),
     )
     kind, why = resolve_bus_kind(spec.interface, spec.channel)
     print(f"ddmr hil: bus {kind} ({why}; interface from {spec.source})", file=sys.stderr)
@@ -152,6 +154,31 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 # --- ddmr hil plant / controller ------------------------------------------------------------
+
+
+def policy_from_args(args: argparse.Namespace) -> RealtimePolicy:
+    """--scheduling / --rt-priority / --cpu as a RealtimePolicy (realtime mode only)."""
+    if args.scheduling == "plain":
+        return RealtimePolicy.plain()
+    if args.rt_priority is not None and not 0 <= args.rt_priority <= 99:
+        raise ConfigError("--rt-priority", args.rt_priority, "0 (no SCHED_FIFO) or a priority in [1, 99]")
+    pol = RealtimePolicy()
+    if args.rt_priority is not None:
+        pol = replace(pol, rt_priority=args.rt_priority or None)
+    if args.cpu is not None:
+        import os
+
+        allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        if args.cpu not in allowed:
+            raise ConfigError("--cpu", args.cpu, f"one of the CPUs this process may use: {allowed}")
+        pol = replace(pol, cpu=args.cpu)
+    return pol
+
+
+def _node_section(args: argparse.Namespace) -> Any:
+    """The realtime policy around a node's run (realtime mode; lockstep: nothing changes)."""
+    pol = policy_from_args(args) if args.mode == "realtime" else RealtimePolicy.plain()
+    return realtime_section(pol)
 
 
 def _open_node_bus(args: argparse.Namespace, role: str) -> Any:
@@ -173,10 +200,12 @@ def _cmd_plant(args: argparse.Namespace) -> int:
     lost = dflt.controller_lost_timeout_s if args.controller_lost_timeout is None else args.controller_lost_timeout
     if lost < 0:
         raise ConfigError("--controller-lost-timeout", lost, "0 (off) or a positive number of seconds")
+    pol = policy_from_args(args)
     cfg = PlantNodeConfig(
         mode=args.mode,
         watchdog_timeout_s=dflt.watchdog_timeout_s if args.watchdog_timeout is None else args.watchdog_timeout,
         controller_lost_timeout_s=None if lost == 0 else lost, exit_on_disable=args.exit_on_disable,
+        spin_s=pol.spin_s if args.mode == "realtime" else 0.0,
     )
     cfg.validate()
     stop = threading.Event()
@@ -188,13 +217,16 @@ def _cmd_plant(args: argparse.Namespace) -> int:
         if timer is not None:
             timer.start()
         with _stop_on_signals(stop):  # also while the outputs are written
-            stats = node.run(stop)
+            with _node_section(args) as rt:
+                stats = node.run(stop)
             bus.shutdown()
-            _write_node_outputs(args, sink, stats.as_dict())
+            _write_node_outputs(args, sink, stats.as_dict() | {"realtime": rt.as_dict()})
     finally:
         if timer is not None:
             timer.cancel()
         bus.shutdown()
+    if args.mode == "realtime":
+        print(f"ddmr hil plant: realtime {rt.line()}", file=sys.stderr)
     print(
         f"ddmr hil plant: {stats.samples} samples, {stats.commands_applied} commands applied, "
         f"rx {stats.rx}, watchdog trips {stats.watchdog_trips}, final state {stats.final_state}",
@@ -229,16 +261,29 @@ def _cmd_controller(args: argparse.Namespace) -> int:
     stop = threading.Event()
     sink = _record_sink(args, CONTROLLER_COLUMNS)
     bus = _open_node_bus(args, "controller")
+    status = None
     try:
         node = ControllerNode(sc, bus, ctrl, replace(cfg, record=False), sink=sink)
+        if sys.stderr.isatty() and not args.no_status:
+            from hil.nodestatus import StatusLine, StatusPrinter
+
+            # started before the realtime section: the printer stays an ordinary thread
+            status = StatusPrinter(StatusLine(node)).start()
         with _stop_on_signals(stop):  # also while the outputs are written
-            stats = node.run(stop)
+            with _node_section(args) as rt:
+                stats = node.run(stop)
+            if status is not None:
+                status.stop()
             bus.shutdown()
-            _write_node_outputs(args, sink, stats.as_dict())
+            _write_node_outputs(args, sink, stats.as_dict() | {"realtime": rt.as_dict()})
     finally:
+        if status is not None:
+            status.stop()
         bus.shutdown()
+    if args.mode == "realtime":
+        print(f"ddmr hil controller: realtime {rt.line()}", file=sys.stderr)
     if args.json:
-        json.dump(jsonable(stats.as_dict()), sys.stdout, sort_keys=True)
+        json.dump(jsonable(stats.as_dict() | {"realtime": rt.as_dict()}), sys.stdout, sort_keys=True)
         print()
     else:
         lat = stats.latency or {}
@@ -260,6 +305,18 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="lockstep: one plant period per command, no wall clock; realtime: the inner rate on the wall clock")
 
 
+def _scheduling(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("realtime scheduling (--mode realtime)")
+    g.add_argument("--scheduling", choices=("tuned", "plain"), default="tuned",
+                   help="tuned (default): SCHED_FIFO where the OS allows, one CPU, garbage collection "
+                   "paused, a 300 us busy-wait tail before each tick, 1 ms GIL switch interval; "
+                   "plain: none of it (for comparison)")
+    g.add_argument("--rt-priority", type=int, default=None, metavar="P",
+                   help="SCHED_FIFO priority 1-99 (default 10); 0: do not ask for SCHED_FIFO")
+    g.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="pin to CPU N (default: the last CPU this process may use)")
+
+
 def _node_io(p: argparse.ArgumentParser) -> None:
     p.add_argument("--virtual-channel", default=DEFAULT_VIRTUAL_CHANNEL, help=argparse.SUPPRESS)
     p.add_argument("--record", default=None, metavar="FILE.npz", help="write this node's per-tick record")
@@ -272,6 +329,7 @@ def register(subparsers: Any) -> None:
 
     run = sub.add_parser("run", help="controller node + plant emulator over a CAN bus")
     _common(run)
+    _scheduling(run)
     run.add_argument("--duration", type=_positive, default=None, metavar="S", help="override the scenario's duration")
     run.add_argument("--controller", choices=CONTROLLERS, default="fixed", help="fixed: firmware model; float: sim eso-smc")
     run.add_argument("--out", default=None, metavar="DIR", help="output directory (default out/hil-SCENARIO-MODE-CONTROLLER)")
@@ -280,6 +338,7 @@ def register(subparsers: Any) -> None:
 
     plant = sub.add_parser("plant", help="the drive-board emulator alone (serves until SIGINT/SIGTERM)")
     _common(plant)
+    _scheduling(plant)
     plant.add_argument(
         "--watchdog-timeout", type=_positive, default=None, metavar="S",
         help="no command for S while RUNNING -> FAULT (default: 0.05 realtime, 2 lockstep)",
@@ -295,12 +354,15 @@ def register(subparsers: Any) -> None:
 
     ctl = sub.add_parser("controller", help="the controller node alone (against a drive board or emulator)")
     _common(ctl)
+    _scheduling(ctl)
     ctl.add_argument("--controller", choices=CONTROLLERS, default="fixed")
     ctl.add_argument("--duration", type=_positive, default=None, metavar="S")
     ctl.add_argument("--feedback-timeout", type=_positive, default=None, metavar="S")
     ctl.add_argument("--safe-stop-after", type=_positive, default=None, metavar="S")
     ctl.add_argument("--startup-timeout", type=_positive, default=5.0, metavar="S")
-    ctl.add_argument("--json", action="store_true")
+    ctl.add_argument("--json", action="store_true", help="print the node's statistics as one JSON object")
+    ctl.add_argument("--no-status", action="store_true",
+                     help="no live status line (it is drawn on stderr only when stderr is a terminal)")
     _node_io(ctl)
     ctl.set_defaults(func=_cmd_controller)
 
