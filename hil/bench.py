@@ -13,8 +13,10 @@ figure: a piece that is not importable or fails is reported as null with the rea
   cantools on the same DBC, same run;
 - lockstep: HIL control cycles per second over the in-process virtual bus, and over real
   SocketCAN vcan0 natively or (only with vcan_vm=True) inside the QEMU VM of hil.vcan;
-- realtime: HIL loop period p50/p99/max and deadline misses at the default inner rate and
-  at 2x and 4x it (a few seconds each);
+- realtime: HIL loop period p50/p99/max, period error p99 (|interval - T|) and deadline
+  misses at the default inner rate and at 2x it (20 s each), each rate twice in the same
+  run: scheduling "plain" (no tuning: before) and "tuned" (hil.timing.RealtimePolicy:
+  after), and whether the OS granted SCHED_FIFO;
 - busload: bus load of the chosen rates with worst-case bit stuffing at 500 kbit/s and
   1 Mbit/s, and the highest inner rate each bit rate allows (hil.protocol.busload);
 - batch: sim.batch throughput in robot-steps per second for N = 1, 100, 10,000 cases vs the
@@ -66,8 +68,9 @@ class BenchConfig:
     step_ticks: int = 1000  # encoder sequence length replayed by the step benchmarks
     codec_calls: int = 20_000  # calls per repeat in the codec benchmarks
     lockstep_duration_s: float = 2.0
-    realtime_duration_s: float = 3.0
-    realtime_multipliers: tuple[int, ...] = (1, 2, 4)
+    realtime_duration_s: float = 20.0
+    realtime_multipliers: tuple[int, ...] = (1, 2)
+    realtime_schedulings: tuple[str, ...] = ("plain", "tuned")  # before / after
     vcan_vm: bool = False  # boot the QEMU VM for the vcan figure when vcan is not native
     vm_lockstep_duration_s: float = 0.5  # simulated seconds in the VM (~30 cycles/s there)
     batch_runs: tuple[tuple[int, float], ...] = ((1, 1.0), (100, 1.0), (10_000, 0.2))  # (N, duration s)
@@ -91,6 +94,8 @@ class BenchConfig:
                 raise ConfigError(name, v, "seconds in [0.01, 600]")
         if not self.realtime_multipliers or any(m < 1 for m in self.realtime_multipliers):
             raise ConfigError("realtime_multipliers", self.realtime_multipliers, "integers >= 1")
+        if not self.realtime_schedulings or any(s not in ("plain", "tuned") for s in self.realtime_schedulings):
+            raise ConfigError("realtime_schedulings", self.realtime_schedulings, "a tuple of 'plain' and/or 'tuned'")
 
 
 @dataclass(kw_only=True)
@@ -315,7 +320,9 @@ def _hil_figures(summary: dict[str, Any]) -> dict[str, Any]:
     keys = ("steps", "complete", "end_reason", "wall_time_s", "cycles_per_s", "deadline_misses",
             "controller_deadline_misses", "plant_overruns", "timeouts", "safe_stops", "watchdog_trips",
             "loop_period_p50_us", "loop_period_p99_us", "loop_period_max_us", "latency_p50_us",
-            "latency_p99_us", "latency_max_us", "bus", "inner_hz", "crc_errors", "counter_errors")
+            "latency_p99_us", "latency_max_us", "bus", "inner_hz", "crc_errors", "counter_errors",
+            "period_error_p50_us", "period_error_p99_us", "period_error_max_us", "deadline_miss_pct",
+            "plant_tick_lateness_p99_us", "realtime")
     return {k: summary.get(k) for k in keys}
 
 
@@ -385,7 +392,10 @@ def _rate_scenario(scenario_name: str, inner_hz: int, tmp: Path) -> Path:
 
 
 def bench_realtime(cfg: BenchConfig) -> list[dict[str, Any]]:
+    """One realtime run per (rate, scheduling), plain first: before and after on the same
+    machine in the same minute, as close to a fair comparison as a shared machine allows."""
     from hil.runner import HilRunConfig, run_hil
+    from hil.timing import RealtimePolicy
     from sim.scenario import load_scenario
 
     base_hz = load_scenario(cfg.scenario).rates.inner_hz
@@ -394,12 +404,16 @@ def bench_realtime(cfg: BenchConfig) -> list[dict[str, Any]]:
         for mult in cfg.realtime_multipliers:
             hz = base_hz * mult
             path = _rate_scenario(cfg.scenario, hz, Path(tmp))
-            r = run_hil(HilRunConfig(scenario=path, bus="virtual", mode="realtime",
-                                     duration_s=cfg.realtime_duration_s, inprocess_reference=False))
-            row = {"multiplier": mult, "inner_hz": hz, "period_us": 1e6 / hz, **_hil_figures(r.summary)}
-            steps = row.get("steps") or 0
-            row["deadline_miss_pct"] = 100.0 * (row.get("deadline_misses") or 0) / steps if steps else None
-            rows.append(row)
+            for sched in cfg.realtime_schedulings:
+                policy = RealtimePolicy.plain() if sched == "plain" else RealtimePolicy()
+                r = run_hil(HilRunConfig(scenario=path, bus="virtual", mode="realtime", realtime=policy,
+                                         duration_s=cfg.realtime_duration_s, inprocess_reference=False))
+                row = {"multiplier": mult, "inner_hz": hz, "period_us": 1e6 / hz, "scheduling": sched,
+                       **_hil_figures(r.summary)}
+                rt = row.get("realtime") or {}
+                row["rt_priority_granted"] = rt.get("rt_priority_granted")
+                row["sched"] = rt.get("sched")
+                rows.append(row)
     return rows
 
 
@@ -493,9 +507,13 @@ def run_bench(cfg: BenchConfig, *, progress: ProgressFn | None = None) -> BenchR
     rt = run("realtime", lambda: bench_realtime(cfg), 0.45)
     if rt is not None:
         for row in rt:
-            tag = f"{row['multiplier']}x"
-            for k in ("loop_period_p50_us", "loop_period_p99_us", "loop_period_max_us", "deadline_misses"):
+            tag = f"{row['multiplier']}x_{row['scheduling']}"
+            for k in ("loop_period_p50_us", "loop_period_p99_us", "loop_period_max_us", "period_error_p99_us",
+                      "deadline_misses", "deadline_miss_pct"):
                 f[f"realtime_{tag}_{k}"] = row.get(k)
+            if row["scheduling"] == "tuned":
+                f["realtime_rt_priority_granted"] = row.get("rt_priority_granted")
+                f["realtime_sched"] = row.get("sched")
     inner_hz, outer_hz = 1000, 100
     try:
         from sim.scenario import load_scenario
@@ -583,15 +601,18 @@ def markdown(rep: BenchReport) -> str:
         L.append(f"| socketcan vcan0 | missing | n/a ({rep.missing.get('lockstep_vcan')}) | |")
     L.append("")
     if "realtime" in s:
-        L += ["### HIL realtime loop (virtual bus; period measured at the controller, deadline at the drive)", "",
-              "| inner rate | period [us] | p50 [us] | p99 [us] | max [us] | deadline misses | controller misses | plant overruns | steps | complete |",
+        dur = s["realtime"][0].get("steps", 0) / max(s["realtime"][0]["inner_hz"], 1)
+        L += [f"### HIL realtime loop (virtual bus, {dur:g} s per row; period measured at the controller, deadline at the drive)", "",
+              "plain: no tuning (before); tuned: hil.timing.RealtimePolicy (after). Period error = |interval - T|.", "",
+              "| inner rate | scheduling | OS granted | period p50 / p99 / max [us] | period error p99 [us] | deadline misses | controller misses | plant overruns | steps | complete |",
               "|---|---|---|---|---|---|---|---|---|---|"]
         for row in s["realtime"]:
             miss = row.get("deadline_misses")
             pct = row.get("deadline_miss_pct")
-            L.append(f"| {row['inner_hz']} Hz ({row['multiplier']}x) | {row['period_us']:.0f} | {_fmt(row['loop_period_p50_us'], '.0f')} "
-                     f"| {_fmt(row['loop_period_p99_us'], '.0f')} | {_fmt(row['loop_period_max_us'], '.0f')} "
-                     f"| {miss} ({_fmt(pct, '.1f')} %) | {row.get('controller_deadline_misses')} | {row.get('plant_overruns')} "
+            L.append(f"| {row['inner_hz']} Hz | {row['scheduling']} | {row.get('sched')} | {_fmt(row['loop_period_p50_us'], '.0f')} / "
+                     f"{_fmt(row['loop_period_p99_us'], '.0f')} / {_fmt(row['loop_period_max_us'], '.0f')} "
+                     f"| {_fmt(row.get('period_error_p99_us'), '.0f')} "
+                     f"| {miss} ({_fmt(pct, '.2f')} %) | {row.get('controller_deadline_misses')} | {row.get('plant_overruns')} "
                      f"| {row.get('steps')} | {row.get('complete')} |")
         L.append("")
     if "busload" in s:

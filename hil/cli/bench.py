@@ -63,8 +63,9 @@ def register(subparsers: Any) -> None:
         description=(
             "Measure on this machine (medians over repeats) and print: firmware model and float "
             "controller step cost, codec vs cantools, HIL lockstep cycles/s (virtual bus; vcan0 when "
-            "native, or in the QEMU VM with --vcan-vm), realtime loop period and deadline misses at "
-            "1x/2x/4x the inner rate, bus load vs classic CAN at 500 kbit/s and 1 Mbit/s, batch "
+            "native, or in the QEMU VM with --vcan-vm), realtime loop period, period error and deadline "
+            "misses at 1x and 2x the inner rate (20 s each), plain and tuned scheduling in the same run, "
+            "and whether SCHED_FIFO was granted, bus load vs classic CAN at 500 kbit/s and 1 Mbit/s, batch "
             "simulator throughput. A piece that cannot run is reported as null with the reason."
         ),
     )

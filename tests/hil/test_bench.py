@@ -82,16 +82,29 @@ def test_vcan_is_labelled(quick_json: dict[str, Any]) -> None:
         assert _positive(quick_json["lockstep_cycles_per_s_vcan"])
 
 
-def test_realtime_rows_at_1x_2x_4x(quick_json: dict[str, Any]) -> None:
+def test_realtime_rows_at_1x_2x_plain_and_tuned(quick_json: dict[str, Any]) -> None:
     rows = quick_json["sections"]["realtime"]
-    assert [r["multiplier"] for r in rows] == [1, 2, 4]
+    assert [(r["multiplier"], r["scheduling"]) for r in rows] == [(1, "plain"), (1, "tuned"), (2, "plain"), (2, "tuned")]
     base = rows[0]["inner_hz"]
     for r in rows:
         assert r["inner_hz"] == base * r["multiplier"]
         assert r["steps"] > 0
         assert r["loop_period_p50_us"] <= r["loop_period_p99_us"] <= r["loop_period_max_us"]
+        assert 0 <= r["period_error_p50_us"] <= r["period_error_p99_us"] <= r["period_error_max_us"]
         assert isinstance(r["deadline_misses"], int) and r["deadline_misses"] >= 0
-        assert quick_json[f"realtime_{r['multiplier']}x_deadline_misses"] == r["deadline_misses"]
+        assert r["deadline_miss_pct"] == pytest.approx(100.0 * r["deadline_misses"] / r["steps"])
+        tag = f"{r['multiplier']}x_{r['scheduling']}"
+        assert quick_json[f"realtime_{tag}_deadline_misses"] == r["deadline_misses"]
+        # what the OS granted is reported, whichever it was
+        rt = r["realtime"]
+        assert rt["policy"] == r["scheduling"]
+        if r["scheduling"] == "plain":
+            assert not rt["rt_priority_granted"] and not rt["gc_paused"] and rt["spin_us"] == 0
+        else:
+            assert rt["gc_paused"] and rt["spin_us"] > 0
+            assert rt["rt_priority_granted"] == rt["sched"].startswith("SCHED_FIFO")
+            assert rt["rt_priority_granted"] or rt["rt_refused"]
+    assert quick_json["realtime_rt_priority_granted"] == rows[1]["realtime"]["rt_priority_granted"]
 
 
 def test_bus_load_figures_come_from_the_protocol_module(quick_json: dict[str, Any]) -> None:
