@@ -7,22 +7,38 @@ import time
 
 
 class StderrProgress:
-    """Callable(fraction) printing "label  42%" on one stderr line, at most ~5 times a second."""
+    """Callable(fraction) showing "label  42%".
 
-    def __init__(self, label: str) -> None:
+    On a terminal: one line redrawn at most ~5 times a second. Without one (a log file, CI,
+    a VM console): a new line only when the text changed and `quiet_s` passed since the
+    last one, plus the first and the final line, so a long run leaves a few lines that
+    each say something new (never a column of identical "0%").
+    """
+
+    def __init__(self, label: str, *, quiet_s: float = 10.0) -> None:
         self.label = label
+        self.quiet_s = quiet_s
         self._last = 0.0
         self._tty = sys.stderr.isatty()
+        self._last_text: str | None = None
 
     def __call__(self, fraction: float) -> None:
         now = time.monotonic()
-        if fraction < 1.0 and now - self._last < 0.2:
-            return
-        self._last = now
-        end = "\n" if fraction >= 1.0 or not self._tty else ""
-        if not self._tty and fraction < 1.0 and fraction > 0.0:
-            return  # not a terminal: print only start and end lines
-        sys.stderr.write(f"\r{self.label} {fraction * 100:3.0f}%{end}")
+        done = fraction >= 1.0
+        text = f"{self.label} {fraction * 100:3.0f}%"
+        if self._tty:
+            if not done and now - self._last < 0.2:
+                return
+            self._last = now
+            sys.stderr.write(f"\r{text}" + ("\n" if done else ""))
+        else:
+            if text == self._last_text:
+                return
+            if not done and self._last_text is not None and now - self._last < self.quiet_s:
+                return
+            self._last = now
+            sys.stderr.write(text + "\n")
+        self._last_text = text
         sys.stderr.flush()
 
     def relabel(self, label: str) -> StderrProgress:

@@ -25,6 +25,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "hil.cli.bench",
     "hil.cli.compare",
     "hil.cli.faults",
+    "hil.cli.log",
 )
 
 
