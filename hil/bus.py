@@ -350,9 +350,10 @@ def open_bus(
 
 
 def open_spec(spec: BusSpec, **kw: Any) -> tuple[can.BusABC, str]:
-    """`open_bus` for a resolved BusSpec (virtual: its channel is the in-process channel)."""
+    """`open_bus` for a resolved BusSpec (virtual: its channel, when it names one, is the
+    in-process channel, before any `virtual_channel` default the caller passes)."""
     if spec.interface == "virtual" and spec.channel is not None:
-        kw.setdefault("virtual_channel", spec.channel)
+        kw["virtual_channel"] = spec.channel
     return open_bus(spec.interface, spec.channel, bitrate=spec.bitrate, options=dict(spec.options), **kw)
 
 
