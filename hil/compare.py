@@ -6,7 +6,8 @@ with the start pose moved by 1 um. The third run is the floor: with quantised en
 any sub-count difference between two plants shifts count transitions by a tick, which
 moves the voltages by ~1 V for that tick whatever the arithmetic; fixed-vs-float
 deviations at the floor's size are that, not quantisation error.
-Results are plain objects; hil.compare_plots draws them; `write_report` writes markdown.
+Results are plain objects; `report_markdown` formats them; hil.compare_plots draws them
+and writes the report (`write_report`): the plots depend on the result, never the reverse.
 """
 
 from __future__ import annotations
@@ -264,17 +265,3 @@ def report_markdown(r: CompareResult, figures: list[Path] | None = None) -> str:
         lines += ["", "## Figures", ""]
         lines += [f"![{p.stem}]({p.name})" for p in figures]
     return "\n".join(lines) + "\n"
-
-
-def write_report(r: CompareResult, out_dir: Path) -> list[Path]:
-    """compare.md, compare.json-free PNGs (trajectories, deviation vs time) into out_dir."""
-    from hil.compare_plots import plot_deviation, plot_trajectories
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    figs = [
-        plot_trajectories(r, out_dir / "compare_xy.png"),
-        plot_deviation(r, out_dir / "compare_deviation.png"),
-    ]
-    md = out_dir / "compare.md"
-    md.write_text(report_markdown(r, figs), encoding="utf-8")
-    return [md, *figs]

@@ -1,9 +1,9 @@
-"""PNG figures of a hil.compare.CompareResult (the only compare module importing matplotlib)."""
+"""PNG figures of a hil.compare.CompareResult and the report that embeds them (the only
+compare module importing matplotlib; it imports hil.compare, never the reverse)."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -11,8 +11,7 @@ matplotlib.use("Agg")
 import numpy as np
 from matplotlib.figure import Figure
 
-if TYPE_CHECKING:
-    from hil.compare import CompareResult
+from hil.compare import CompareResult, report_markdown
 
 
 def _save(fig: Figure, path: Path) -> Path:
@@ -56,3 +55,15 @@ def plot_deviation(r: CompareResult, path: Path) -> Path:
     ax2.grid(True, alpha=0.3)
     ax1.set_title(f"{r.scenario.name}: fixed-point deviation from the float controller")
     return _save(fig, path)
+
+
+def write_report(r: CompareResult, out_dir: Path) -> list[Path]:
+    """compare.md, compare.json-free PNGs (trajectories, deviation vs time) into out_dir."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    figs = [
+        plot_trajectories(r, out_dir / "compare_xy.png"),
+        plot_deviation(r, out_dir / "compare_deviation.png"),
+    ]
+    md = out_dir / "compare.md"
+    md.write_text(report_markdown(r, figs), encoding="utf-8")
+    return [md, *figs]

@@ -14,7 +14,8 @@ from sim.progress import StderrProgress
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    from hil.compare import compare, report_markdown, write_report
+    from hil.compare import compare, report_markdown
+    from hil.compare_plots import write_report
     from sim.scenario import load_scenario
 
     if args.duration is not None and not (math.isfinite(args.duration) and 0.01 <= args.duration <= 3600.0):

@@ -36,7 +36,8 @@ def _duration(text: str) -> float:
 
 def _cmd(args: argparse.Namespace) -> int:
     from hil.cli.hil import format_summary
-    from hil.compare import compare, write_report
+    from hil.compare import compare
+    from hil.compare_plots import write_report
     from hil.runner import HilRunConfig, run_hil
     from sim.scenario import load_scenario
 
