@@ -241,6 +241,7 @@ def inspect_frames(frames: Iterable[Frame], cfg: InspectConfig | None = None, *,
                                 decode_choices=False)
         col = values[name]
         col["t_s"].append(t)
+        assert isinstance(sig, dict)  # a plain (non-multiplexed) message decodes to a dict
         for k, v in sig.items():
             if k != "crc":
                 col.setdefault(k, []).append(float(v))  # type: ignore[arg-type]

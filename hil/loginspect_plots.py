@@ -27,8 +27,8 @@ def _unwrap_counts(c: np.ndarray) -> np.ndarray:
     """uint24 counts as one continuous signal (wrap-safe differences, summed)."""
     if c.size == 0:
         return c
-    d = np.diff(c.astype(np.int64))
-    d = (d + ENCODER_MODULUS // 2) % ENCODER_MODULUS - ENCODER_MODULUS // 2
+    d: np.ndarray = np.diff(c.astype(np.int64))
+    d = np.mod(d + ENCODER_MODULUS // 2, ENCODER_MODULUS) - ENCODER_MODULUS // 2
     return np.concatenate(([0], np.cumsum(d))).astype(float)
 
 

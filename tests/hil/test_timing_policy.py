@@ -96,3 +96,19 @@ def test_status_line_of_a_running_controller() -> None:
     finally:
         pb.shutdown()
         cb.shutdown()
+
+
+@pytest.mark.parametrize("policy", [RealtimePolicy(), RealtimePolicy.plain()])
+def test_realtime_run_reports_its_policy(policy: RealtimePolicy) -> None:
+    from hil.runner import HilRunConfig, run_hil
+
+    before = (_sched(), os.sched_getaffinity(0), gc.isenabled(), sys.getswitchinterval())
+    s = run_hil(HilRunConfig(bus="virtual", mode="realtime", duration_s=0.3, inprocess_reference=False,
+                             realtime=policy)).summary
+    assert (_sched(), os.sched_getaffinity(0), gc.isenabled(), sys.getswitchinterval()) == before
+    rt = s["realtime"]
+    assert rt["policy"] == ("tuned" if policy.tuned else "plain") and rt["gc_paused"] == policy.tuned
+    assert 0 <= s["period_error_p50_us"] <= s["period_error_p99_us"] <= s["period_error_max_us"]
+    assert s["deadline_miss_pct"] == pytest.approx(100.0 * s["deadline_misses"] / s["steps"])
+    lock = run_hil(HilRunConfig(bus="virtual", mode="lockstep", duration_s=0.05, inprocess_reference=False)).summary
+    assert lock["realtime"] is None  # lockstep has no wall-clock loop to schedule
