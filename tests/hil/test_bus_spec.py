@@ -135,7 +135,7 @@ def _ddmr(args: list[str], *, home: Path, env: dict[str, str] | None = None) -> 
     e = {k: v for k, v in os.environ.items() if k not in ENV_KEYS}
     e.update(HOME=str(home), **(env or {}))
     return subprocess.run([sys.executable, "-m", "hil.cli.main", *args], capture_output=True, text=True,
-                          timeout=180, env=e, cwd=home)
+                          timeout=900, env=e, cwd=home)  # Python under the VM is ~13x slower
 
 
 def test_python_can_config_file_in_home_is_used(tmp_path: Path) -> None:
