@@ -21,7 +21,7 @@ from typing import Any
 from hil.bus import DEFAULT_VIRTUAL_CHANNEL, open_spec, resolve_bus_kind
 from hil.cli.busargs import add_bus_arguments, spec_from_args
 from hil.runlog import TrajectoryLog, jsonable
-from hil.timing import RealtimePolicy, realtime_section
+from hil.timing import RealtimePolicy, RealtimeReport, realtime_section
 from sim.errors import ConfigError
 from sim.progress import StderrProgress
 
@@ -116,6 +116,13 @@ def format_summary(s: dict[str, Any]) -> str:
         f"{s['latency_p50_us']:.0f}/{s['latency_p99_us']:.0f} us, deadline misses {s['deadline_misses']}"
         + (f" (emulator overruns {s['plant_overruns']})" if s["mode"] == "realtime" else "")
     )
+    if s["mode"] == "realtime":
+        rt = s.get("realtime")
+        lines.append(
+            f"  period error p99 {s.get('period_error_p99_us', 0.0):.0f} us, deadline misses "
+            f"{s.get('deadline_miss_pct') or 0.0:.2f} %; scheduling "
+            + (RealtimeReport(**rt).line() if isinstance(rt, dict) else "not reported")
+        )
     loads = ", ".join(
         f"{b['bitrate_bps'] // 1000} kbit/s {100 * b['load_nominal']:.1f} % ({100 * b['load_worst_case_stuffing']:.1f} % worst-case stuffing)"
         for b in s["busload"]
