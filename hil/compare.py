@@ -103,6 +103,8 @@ class CompareResult:
     rms_voltage_deviation_v: float
     float_rms_position_error_m: float  # sim.metrics window (t >= 5 s)
     fixed_rms_position_error_m: float
+    float_mean_abs_du_v: float  # chatter, sim.metrics window
+    fixed_mean_abs_du_v: float
     saturation_events: int  # fixed run: ticks whose wheel voltage was clamped to the supply
     float_saturation_ticks: int
     overflow_events: int  # fixed run: arithmetic saturations (a value left its Q format)
@@ -123,6 +125,8 @@ class CompareResult:
             "float_rms_position_error_m": self.float_rms_position_error_m,
             "fixed_rms_position_error_m": self.fixed_rms_position_error_m,
             "fixed_over_float_rms_error": ratio,
+            "float_mean_abs_du_v": self.float_mean_abs_du_v,
+            "fixed_mean_abs_du_v": self.fixed_mean_abs_du_v,
             "saturation_events": self.saturation_events,
             "float_saturation_ticks": self.float_saturation_ticks,
             "overflow_events": self.overflow_events,
@@ -209,6 +213,7 @@ def compare(scenario: Scenario, *, duration_s: float | None = None, progress: Pr
         max_position_deviation_m=float(pos.max()), rms_position_deviation_m=_rms(pos),
         max_voltage_deviation_v=float(volt.max()), rms_voltage_deviation_v=_rms(volt),
         float_rms_position_error_m=mf.rms_position_error_m, fixed_rms_position_error_m=mx.rms_position_error_m,
+        float_mean_abs_du_v=mf.mean_abs_du_v, fixed_mean_abs_du_v=mx.mean_abs_du_v,
         saturation_events=int(np.count_nonzero(fixed_run.saturated)),
         float_saturation_ticks=int(np.count_nonzero(float_run.saturated)),
         overflow_events=fx.fm.diag.total, encoder_mismatch_ticks=int(np.count_nonzero(mismatch)),
@@ -239,8 +244,9 @@ def report_markdown(r: CompareResult, figures: list[Path] | None = None) -> str:
         f"{r.floor_max_position_deviation_m * 1e3:.4f} mm / {r.floor_max_voltage_deviation_v:.3f} V |",
         "",
         "Voltage deviations of ~1 V on single ticks come from the encoder: once the two plants",
-        "differ by a fraction of a count, count transitions fall one tick apart and the measured",
-        "velocity differs by one count for that tick; the floor run shows the same size.",
+        "differ by a fraction of a count, count transitions fall one tick apart and the velocity",
+        "estimate differs for that tick (by one count with the count difference, by the PLL's",
+        "response to one count with the PLL); the floor run shows the same size.",
         "",
         "## Per-signal deviation (|fixed - float| over the run)",
         "",

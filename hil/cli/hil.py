@@ -19,7 +19,10 @@ from pathlib import Path
 from typing import Any
 
 from hil.bus import DEFAULT_VIRTUAL_CHANNEL, open_spec, resolve_bus_kind
+from hil.cli.argtypes import node_id
 from hil.cli.busargs import add_bus_arguments, spec_from_args
+from hil.cli.exitcodes import CHECK_FAILED, OK
+from hil.protocol.codec import DEFAULT_NODE_ID
 from hil.runlog import TrajectoryLog, jsonable
 from hil.timing import RealtimePolicy, RealtimeReport, realtime_section
 from sim.errors import ConfigError
@@ -28,7 +31,7 @@ from sim.progress import StderrProgress
 MODES = ("lockstep", "realtime")
 CONTROLLERS = ("fixed", "float", "baseline")
 SUMMARY_KEYS: tuple[str, ...] = (
-    "bus", "mode", "scenario", "controller", "steps", "rms_position_error_m", "matches_inprocess",
+    "bus", "mode", "scenario", "controller", "steps", "rms_position_error_m", "mean_abs_du_v", "matches_inprocess",
     "frames_sent", "frames_received", "crc_errors", "counter_errors", "timeouts", "deadline_misses",
     "loop_period_p99_us", "latency_p99_us",
 )
@@ -97,7 +100,8 @@ def format_summary(s: dict[str, Any]) -> str:
         f"hil {s['mode']} over {s['bus_detail']}: {s['scenario']}, controller {s['controller']}, "
         f"{s['steps']}/{s['steps_planned']} steps in {s['wall_time_s']:.2f} s ({s['cycles_per_s']:.0f} cycles/s)",
         f"  tracking RMS {_mm(s.get('rms_position_error_m'))} (after 5 s; in-process reference "
-        f"{_mm(s.get('inprocess_rms_position_error_m'))})",
+        f"{_mm(s.get('inprocess_rms_position_error_m'))})"
+        + (f"; mean |du| {s['mean_abs_du_v']:.3f} V" if s.get("mean_abs_du_v") is not None else ""),
     ]
     if s["mode"] == "lockstep":
         first = s.get("first_mismatch_step")
@@ -145,6 +149,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         scenario=args.scenario, bus=spec.interface, channel=spec.channel, bitrate=spec.bitrate,
         bus_options=spec.options, mode=args.mode, duration_s=args.duration, controller=args.controller, out_dir=out,
         realtime=policy_from_args(args),
+        inprocess_controller=args.inprocess_controller, node_id=args.node_id,
     )
     kind, why = resolve_bus_kind(spec.interface, spec.channel)
     print(f"ddmr hil: bus {kind} ({why}; interface from {spec.source})", file=sys.stderr)
@@ -157,7 +162,33 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print()
     else:
         print(format_summary(s))
-    return 0 if s["complete"] else 1
+    failed = check_failures(s)
+    if failed:
+        print(f"ddmr hil run: check failed: {'; '.join(failed)}", file=sys.stderr)
+    return CHECK_FAILED if failed else OK
+
+
+# the link's error counters: any of them above 0 fails the run's check (deadline misses and
+# plant overruns are timing figures of the host, reported but not counted as link errors)
+ERROR_COUNTERS: tuple[str, ...] = (
+    "crc_errors", "counter_errors", "dlc_errors", "implausible_frames", "timeouts", "safe_stops", "watchdog_trips",
+)
+
+
+def check_failures(s: dict[str, Any]) -> list[str]:
+    """Why a `hil run` summary fails its check (empty: it passed)."""
+    why: list[str] = []
+    if not s.get("complete"):
+        why.append(f"incomplete ({s.get('steps')}/{s.get('steps_planned')} steps, end_reason {s.get('end_reason')!r})")
+    if s.get("matches_inprocess") is False:
+        why.append(
+            f"matches_inprocess false (first difference at step {s.get('first_mismatch_step')} "
+            f"against the in-process {s.get('inprocess_controller')} run)"
+        )
+    errors = [f"{k} {s[k]}" for k in ERROR_COUNTERS if s.get(k)]
+    if errors:
+        why.append("link errors counted: " + ", ".join(errors))
+    return why
 
 
 # --- ddmr hil plant / controller ------------------------------------------------------------
@@ -213,6 +244,7 @@ def _cmd_plant(args: argparse.Namespace) -> int:
         watchdog_timeout_s=dflt.watchdog_timeout_s if args.watchdog_timeout is None else args.watchdog_timeout,
         controller_lost_timeout_s=None if lost == 0 else lost, exit_on_disable=args.exit_on_disable,
         spin_s=pol.spin_s if args.mode == "realtime" else 0.0,
+        node_id=args.node_id,
     )
     cfg.validate()
     stop = threading.Event()
@@ -261,7 +293,7 @@ def _cmd_controller(args: argparse.Namespace) -> int:
         mode=args.mode, n_steps=max(1, round(dur * sc.rates.inner_hz)),
         feedback_timeout_s=args.feedback_timeout if args.feedback_timeout is not None else dflt.feedback_timeout_s,
         safe_stop_after_s=args.safe_stop_after if args.safe_stop_after is not None else dflt.safe_stop_after_s,
-        startup_timeout_s=args.startup_timeout,
+        startup_timeout_s=args.startup_timeout, node_id=args.node_id,
     )
     cfg.validate()
     ctrl = make_node_controller(args.controller, sc)
@@ -310,6 +342,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
     p.add_argument("--mode", choices=MODES, default="lockstep",
                    help="lockstep: one plant period per command, no wall clock; realtime: the inner rate on the wall clock")
+    p.add_argument("--node-id", type=node_id, default=DEFAULT_NODE_ID, metavar="0..63",
+                   help="the drive's CAN node ID (frame ID = node_id << 5 | cmd_id; default %(default)s)")
 
 
 def _scheduling(p: argparse.ArgumentParser) -> None:
@@ -340,6 +374,10 @@ def register(subparsers: Any) -> None:
     run.add_argument("--duration", type=_positive, default=None, metavar="S", help="override the scenario's duration")
     run.add_argument("--controller", choices=CONTROLLERS, default="fixed", help="fixed: firmware model; float: sim eso-smc")
     run.add_argument("--out", default=None, metavar="DIR", help="output directory (default out/hil-SCENARIO-MODE-CONTROLLER)")
+    run.add_argument(
+        "--inprocess-controller", choices=CONTROLLERS, default=None,
+        help="controller of the in-process run that lockstep is checked against (default: --controller)",
+    )
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.set_defaults(func=_cmd_run)
 
@@ -362,12 +400,12 @@ def register(subparsers: Any) -> None:
     ctl = sub.add_parser("controller", help="the controller node alone (against a drive board or emulator)")
     _common(ctl)
     _scheduling(ctl)
-    ctl.add_argument("--controller", choices=CONTROLLERS, default="fixed")
-    ctl.add_argument("--duration", type=_positive, default=None, metavar="S")
-    ctl.add_argument("--feedback-timeout", type=_positive, default=None, metavar="S")
-    ctl.add_argument("--safe-stop-after", type=_positive, default=None, metavar="S")
-    ctl.add_argument("--startup-timeout", type=_positive, default=5.0, metavar="S")
-    ctl.add_argument("--json", action="store_true", help="print the node's statistics as one JSON object")
+    ctl.add_argument("--controller", choices=CONTROLLERS, default="fixed", help="fixed: firmware model; float: sim eso-smc")
+    ctl.add_argument("--duration", type=_positive, default=None, metavar="S", help="steps to run, in seconds (default: the scenario's)")
+    ctl.add_argument("--feedback-timeout", type=_positive, default=None, metavar="S", help="no feedback for S -> HOLD (default: 3 inner periods realtime, 0.5 lockstep)")
+    ctl.add_argument("--safe-stop-after", type=_positive, default=None, metavar="S", help="HOLD for S -> SAFE_STOP, 0 V commands (default: 0.025 realtime, 1.5 lockstep)")
+    ctl.add_argument("--startup-timeout", type=_positive, default=5.0, metavar="S", help="give up when the drive is not RUNNING after S (default %(default)s)")
+    ctl.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
     ctl.add_argument("--no-status", action="store_true",
                      help="no live status line (it is drawn on stderr only when stderr is a terminal)")
     _node_io(ctl)

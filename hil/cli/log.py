@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from hil.cli.exitcodes import CHECK_FAILED, OK
 from sim.errors import ConfigError
 from sim.jsonutil import jsonable
 
@@ -35,7 +36,7 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
         print(format_report(r))
         if out is not None:
             print(f"  wrote {out}/inspect.json" + "".join(f", {Path(p).name}" for p in d["plots"]))
-    return 0 if r.clean else 1
+    return OK if r.clean else CHECK_FAILED
 
 
 def register(subparsers: Any) -> None:
