@@ -46,9 +46,12 @@ def test_a_hil_run_log_is_all_valid(hil_run: tuple[Path, dict[str, Any]]) -> Non
     assert [d["to"] for d in r.drive_transitions] == ["INIT", "READY", "RUNNING", "READY"]
     assert [q["request"] for q in r.requests] == ["ENABLE", "DISABLE"]
     assert r.latency_cmd_to_feedback.count == r.messages["WheelVoltageCmd"]["frames"]
-    # decoded with the DBC: physical volts within the supply, counts as uint24
+    # decoded with the DBC: physical volts within the supply (the controller saturates there)
+    from sim.scenario import load_scenario
+
     v = r.series["WheelVoltageCmd"]
-    assert v["u_r"].size == r.messages["WheelVoltageCmd"]["frames"] and abs(v["u_r"]).max() <= 12.6
+    supply_v = load_scenario("paper-a").drive.supply_v
+    assert v["u_r"].size == r.messages["WheelVoltageCmd"]["frames"] and 0 < abs(v["u_r"]).max() <= supply_v
     assert r.series["EncoderFeedback"]["enc_r"].max() < 1 << 24
 
 
