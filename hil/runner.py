@@ -2,10 +2,12 @@
 
 - `--bus virtual`: both nodes in this process, one thread each, each with its own
   python-can Bus on one in-process virtual channel (a fresh channel name per run).
-- `--bus socketcan --channel vcan0`: each node in its own OS process (`python -m
-  hil.cli.main hil plant|controller ...`), the runner only records the bus and merges
-  what the nodes wrote.
-- `--bus auto`: socketcan when the channel is up, else virtual (the summary says which).
+- `--interface socketcan --channel vcan0` (or any other python-can interface): each node
+  in its own OS process (`python -m hil.cli.main hil plant|controller --interface ...`),
+  the runner only records the bus and merges what the nodes wrote. The interface's driver
+  must let several processes open one channel (SocketCAN does).
+- `--bus auto`: socketcan when the channel is up, else virtual (the summary says which
+  interface, channel and bit rate were used).
 
 Every run writes bus.log (candump format, from a sniffer bus, like `candump -L`),
 summary.json and trajectory.csv/.npz. The in-process reference (`run_inprocess`) is the
@@ -17,6 +19,7 @@ only when the HIL run's encoder and voltage sequences equal the reference's exac
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -33,7 +36,14 @@ from typing import Any
 import can
 import numpy as np
 
-from hil.bus import node_filters, open_bus, resolve_bus_kind
+from hil.bus import (
+    BusSpec,
+    check_bitrate,
+    node_filters,
+    open_bus,
+    resolve_bus_kind,
+    socketcan_bitrate,
+)
 from hil.controller_node import (
     CONTROLLER_COLUMNS,
     CONTROLLER_KINDS,
@@ -46,6 +56,7 @@ from hil.protocol.busload import busload_table
 from hil.protocol.codec import DEFAULT_NODE_ID, NODE_ID_MAX, mv_from_volts
 from hil.protocol.params import ProtocolParams
 from hil.runlog import LOG_NAME, BusRecorder, TrajectoryLog, write_summary
+from hil.timing import RealtimePolicy, RealtimeReport, realtime_section
 from sim.closed_loop import SimResult
 from sim.errors import ConfigError, DdmrError
 from sim.metrics import compute_metrics
@@ -93,14 +104,18 @@ class NodeTimeouts:
 @dataclass(frozen=True, kw_only=True)
 class HilRunConfig:
     scenario: str | Path = "paper-a"
-    bus: str = "auto"
-    channel: str = "vcan0"
+    bus: str = "auto"  # "auto" or a python-can interface name
+    channel: str | None = None  # None: the interface's default (socketcan: vcan0)
+    bitrate: int | None = None  # [bit/s]; None: the interface's (socketcan: set by `ip link`)
+    bus_options: tuple[tuple[str, Any], ...] = ()  # further can.Bus keyword arguments
     mode: str = "lockstep"
     duration_s: float | None = None  # None: the scenario's
     controller: str = "fixed"
     out_dir: Path | None = None  # None: nothing written (no log, no summary)
     timeouts: NodeTimeouts | None = None  # None: NodeTimeouts.for_mode(mode)
     inprocess_reference: bool = True
+    # realtime mode: how the loops are scheduled (hil.timing; plain() = no tuning)
+    realtime: RealtimePolicy = field(default_factory=RealtimePolicy)
     inprocess_controller: str | None = None  # None: the same as controller
     node_id: int = DEFAULT_NODE_ID  # the drive's CAN node ID (frame ID = node_id << 5 | cmd_id)
 
@@ -113,6 +128,8 @@ class HilRunConfig:
             raise ConfigError("inprocess_controller", self.inprocess_controller, f"None or one of {', '.join(CONTROLLER_KINDS)}")
         check_int("node_id", self.node_id, 0, NODE_ID_MAX)
         check_range("duration", self.duration_s, 0.001, 3600, optional=True)
+        if self.bitrate is not None:
+            check_bitrate("bitrate", self.bitrate)
 
 
 # "c-node": the SocketCAN C controller node (hil.c_node) in place of the Python node process.
@@ -261,6 +278,7 @@ def _run_threads(
                      TrajectoryLog(out_dir, CONTROLLER_COLUMNS, stem="controller")]
         plant = PlantNode(scenario, plant_bus, PlantNodeConfig(
             mode=cfg.mode, watchdog_timeout_s=timeouts.watchdog_timeout_s,
+            spin_s=cfg.realtime.spin_s if cfg.mode == "realtime" else 0.0,
             controller_lost_timeout_s=timeouts.controller_lost_timeout_s, node_id=cfg.node_id,
         ), sink=sinks[0] if sinks else None)
         ctrl = ControllerNode(
@@ -311,11 +329,28 @@ def _run_threads(
         ctrl_bus.shutdown()
 
 
-def node_command(role: str, *, scenario: str, channel: str, mode: str, out_dir: Path, extra: list[str]) -> list[str]:
-    """The command line that runs one node in its own process (socketcan transport)."""
+def policy_args(policy: RealtimePolicy, role: str) -> list[str]:
+    """The node flags for a realtime policy (the node process applies it to itself). Two
+    processes share no GIL: the drive pins to the first CPU, the controller to the last."""
+    if not policy.tuned:
+        return ["--scheduling", "plain"]
+    args = ["--scheduling", "tuned", "--rt-priority", str(policy.rt_priority or 0)]
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if policy.cpu is not None:
+        args += ["--cpu", str(policy.cpu)]
+    elif policy.pin and len(cpus) > 1:
+        args += ["--cpu", str(cpus[0] if role == "plant" else cpus[-1])]
+    return args
+
+
+def node_command(
+    role: str, *, scenario: str, spec: BusSpec, mode: str, out_dir: Path, extra: list[str],
+    policy: RealtimePolicy | None = None,
+) -> list[str]:
+    """The command line that runs one node in its own process (any non-virtual interface)."""
     return [
         sys.executable, "-m", "hil.cli.main", "hil", role, "--scenario", scenario,
-        "--bus", "socketcan", "--channel", channel, "--mode", mode,
+        *spec.node_args(), "--mode", mode, *(policy_args(policy, role) if policy is not None else []),
         "--record", str(out_dir / f"{role}.npz"), "--stats", str(out_dir / f"{role}_stats.json"),
         *extra,
     ]
@@ -324,17 +359,19 @@ def node_command(role: str, *, scenario: str, channel: str, mode: str, out_dir: 
 def _run_processes(
     scenario_arg: str, scenario: Scenario, cfg: HilRunConfig, timeouts: NodeTimeouts, n_steps: int,
     out_dir: Path, progress: ProgressFn | None, stop: threading.Event, frames_seen: Callable[[], int],
+    spec: BusSpec,
 ) -> NodeRecords:
-    """Each node in its own OS process on SocketCAN; they write their records to out_dir."""
+    """Each node in its own OS process on `spec`'s bus; they write their records to out_dir."""
     dur = n_steps * scenario.rates.inner_dt_s
     plant_extra = [
         "--exit-on-disable", "--node-id", str(cfg.node_id),
         "--watchdog-timeout", repr(timeouts.watchdog_timeout_s),
         "--controller-lost-timeout", repr(timeouts.controller_lost_timeout_s),
     ]
-    plant_cmd = node_command("plant", scenario=scenario_arg, channel=cfg.channel, mode=cfg.mode, out_dir=out_dir, extra=plant_extra)
+    plant_cmd = node_command("plant", scenario=scenario_arg, spec=spec, mode=cfg.mode, out_dir=out_dir,
+                             extra=plant_extra, policy=cfg.realtime)
     ctrl_cmd = node_command(
-        "controller", scenario=scenario_arg, channel=cfg.channel, mode=cfg.mode, out_dir=out_dir,
+        "controller", scenario=scenario_arg, spec=spec, mode=cfg.mode, out_dir=out_dir, policy=cfg.realtime,
         extra=[
             "--duration", repr(dur), "--controller", cfg.controller, "--node-id", str(cfg.node_id),
             "--feedback-timeout", repr(timeouts.feedback_timeout_s),
@@ -446,9 +483,13 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     kind, why = resolve_bus_kind(cfg.bus, cfg.channel)
     if kind == "virtual" and cfg.controller == "c-node":
         raise ConfigError("controller", "c-node", "with --bus socketcan (the C node is a separate process on vcan)")
+    channel = cfg.channel if cfg.channel is not None or kind != "socketcan" else "vcan0"
+    spec = BusSpec(interface=kind, channel=channel, bitrate=cfg.bitrate, options=cfg.bus_options)
+    # what the bus runs at: the one asked for, or what the kernel says (socketcan)
+    bitrate = cfg.bitrate if cfg.bitrate is not None or kind != "socketcan" else socketcan_bitrate(channel or "vcan0")
     stop = stop or threading.Event()
     out_dir = Path(cfg.out_dir) if cfg.out_dir is not None else None
-    if kind == "socketcan" and out_dir is None:
+    if kind != "virtual" and out_dir is None:
         raise ConfigError("out", None, "an output directory (the node processes write their records there)")
     if out_dir is not None:
         try:
@@ -456,11 +497,13 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
         except OSError as exc:
             raise ConfigError("out", str(out_dir), f"a directory that can be created ({exc.strerror})") from None
     vchannel = f"ddmr-hil-{uuid.uuid4().hex[:10]}"
-    log_channel = cfg.channel if kind == "socketcan" else "virtual0"
+    log_channel = str(channel) if kind != "virtual" and channel is not None else f"{kind}0"
     paths: dict[str, Path] = {}
     summary: dict[str, Any] = {
         "complete": False, "scenario": scenario.name, "scenario_source": scenario.source,
-        "bus": kind, "bus_detail": f"{kind} ({why})", "channel": cfg.channel if kind == "socketcan" else vchannel,
+        "bus": kind, "bus_detail": f"{kind} {channel if kind != 'virtual' else vchannel}"
+        + (f" at {bitrate} bit/s" if bitrate is not None else "") + f" ({why})",
+        "interface": kind, "channel": channel if kind != "virtual" else vchannel, "bitrate": bitrate,
         "mode": cfg.mode, "controller": cfg.controller, "node_id": cfg.node_id, "duration_s": n_steps * dt, "steps_planned": n_steps,
         "inner_hz": scenario.rates.inner_hz, "outer_hz": scenario.rates.outer_hz,
         "encoder_cpr": scenario.drive.encoder_cpr, "timeouts": timeouts.__dict__,
@@ -469,23 +512,32 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     sniffer: can.BusABC | None = None
     notifier: can.Notifier | None = None
     recorder: BusRecorder | None = None
+    # realtime in-process: the policy covers this thread and every thread started under it
+    # (the node threads and the sniffer's, which share the GIL with them, inherit the
+    # scheduling class); node processes apply it to themselves (their stats report it)
+    in_process = kind == "virtual"
+    policy = cfg.realtime if cfg.mode == "realtime" and in_process else RealtimePolicy.plain()
+    rt_stack = contextlib.ExitStack()
+    rt: RealtimeReport | None = None
     t_wall = time.perf_counter()
     try:
+        rt = rt_stack.enter_context(realtime_section(policy))
         if out_dir is not None:
             # the log is the run's node (both directions, every cmd id, so injected frames
             # show), kernel-filtered: foreign traffic (another robot, a flood) neither costs
             # this process CPU nor turns frames_not_logged into a meaningless difference
-            sniffer, _ = open_bus(kind, cfg.channel, virtual_channel=vchannel, can_filters=node_filters(cfg.node_id))
+            sniffer, _ = open_bus(kind, channel, bitrate=cfg.bitrate, options=dict(cfg.bus_options),
+                                  virtual_channel=vchannel, can_filters=node_filters(cfg.node_id))
             recorder = BusRecorder(out_dir / LOG_NAME, log_channel=log_channel)
             paths["log"] = recorder.path
             notifier = can.Notifier(sniffer, [recorder], timeout=0.05)
-        if kind == "virtual":
+        if in_process:
             rec = _run_threads(scenario, cfg, timeouts, n_steps, vchannel, progress, stop, out_dir)
         else:
             assert out_dir is not None
             rec = _run_processes(
                 str(cfg.scenario), scenario, cfg, timeouts, n_steps, out_dir, progress, stop,
-                frames_seen=lambda: recorder.frames if recorder is not None else 0,
+                frames_seen=lambda: recorder.frames if recorder is not None else 0, spec=spec,
             )
         wall = time.perf_counter() - t_wall
         if recorder is not None:
@@ -502,6 +554,7 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
             recorder.stop()
         if sniffer is not None:
             sniffer.shutdown()
+        rt_stack.close()
     if progress is not None:
         progress(1.0)
 
@@ -547,7 +600,14 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
         latency_p50_us=_stat(cs.get("latency"), "p50_us"),
         latency_p99_us=_stat(cs.get("latency"), "p99_us"),
         latency_max_us=_stat(cs.get("latency"), "max_us"),
+        # |interval - T| between successive commands: how well the loop holds its period
+        period_error_p50_us=_stat(cs.get("loop_period_error"), "p50_us"),
+        period_error_p99_us=_stat(cs.get("loop_period_error"), "p99_us"),
+        period_error_max_us=_stat(cs.get("loop_period_error"), "max_us"),
+        deadline_miss_pct=100.0 * int(ps.get("deadline_misses", 0)) / steps if steps else None,
         plant_tick_lateness_p99_us=_stat(ps.get("tick_lateness"), "p99_us"),
+        # how the realtime loops were scheduled and what the OS granted (None: lockstep)
+        realtime=(rt.as_dict() if in_process else cs.get("realtime")) if cfg.mode == "realtime" and rt else None,
         busload=_busload_summary(scenario),
         plant_stats=ps, controller_stats=cs,
         end_reason=cs.get("end_reason", ""),

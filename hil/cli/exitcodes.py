@@ -49,4 +49,5 @@ CHECKS: dict[str, str | None] = {
                "float above `--max-position-deviation-mm` (default 1 mm), or the fixed tracking RMS more "
                "than 10 % away from the float one",
     "faults": "a fault case failed its asserted bound (`all_passed` false)",
+    "log inspect": "a frame of the node failed a check (CRC, DLC, counter) or a message had a cycle-time gap (`clean` false)",
 }

@@ -26,6 +26,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "hil.cli.compare",
     "hil.cli.faults",
     "hil.cli.firmware",
+    "hil.cli.log",
 )
 
 
