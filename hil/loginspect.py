@@ -49,7 +49,7 @@ from hil.protocol.codec import (
     WheelVoltageCmd,
     frame_id,
 )
-from hil.protocol.e2e import DEFAULT_MAX_COUNTER_DELTA, E2EReceiver, RxStatus, counter_name
+from hil.protocol.e2e import E2EReceiver, RxStatus, counter_name
 from hil.protocol.params import ProtocolParams
 from hil.timing import DurationStats, EchoLatencyTracker, duration_stats
 from sim.errors import ConfigError, DdmrError
@@ -66,14 +66,12 @@ class LogReadError(DdmrError):
 @dataclass(frozen=True, kw_only=True)
 class InspectConfig:
     node_id: int = DEFAULT_NODE_ID
-    max_counter_delta: int = DEFAULT_MAX_COUNTER_DELTA
     gap_factor: float = 3.0  # an interval > this x the message's median cycle time is a gap
     # a gap longer than this is an outage [s] (default: the drive's watchdog, 50 ms)
     outage_s: float = ProtocolParams().watchdog_timeout_ms / 1000.0
 
     def validate(self) -> None:
         check_int("--node-id", self.node_id, 0, NODE_ID_MAX)
-        check_int("max_counter_delta", self.max_counter_delta, 1, 15)
         check_range("--gap-factor", self.gap_factor, 1.5, 1000.0)
         check_range("outage_s", self.outage_s, 1e-4, 3600.0)
 
@@ -104,10 +102,10 @@ class LogInspection:
     e2e_errors: int = 0  # bad CRC + wrong DLC
     crc_errors: int = 0
     dlc_errors: int = 0
-    counter_errors: int = 0  # skip + repeat + jump (as the nodes count them)
+    counter_errors: int = 0  # skip + repeat + stale (as the nodes count them)
     counter_skips: int = 0
     counter_repeats: int = 0
-    counter_jumps: int = 0
+    counter_stale: int = 0  # not newer than the last accepted frame (late, reordered, replayed)
     lost_frames: int = 0  # frames missing behind counter skips
     unknown_id_frames: int = 0  # another node's or an unknown message (incl. extended IDs)
     not_data_frames: int = 0  # remote, error or CAN FD frames
@@ -204,7 +202,7 @@ def inspect_frames(frames: Iterable[Frame], cfg: InspectConfig | None = None, *,
     assert isinstance(db, cantools.database.can.Database)
     names = _names()
     node_ids = {frame_id(cfg.node_id, cmd): cmd for cmd in SPEC_BY_CMD}
-    rx = E2EReceiver.for_monitor(node_id=cfg.node_id, max_counter_delta=cfg.max_counter_delta)
+    rx = E2EReceiver.for_monitor(node_id=cfg.node_id)
     res = LogInspection(path=path, node_id=cfg.node_id)
     t0: float | None = None
     t_last = 0.0
@@ -276,7 +274,7 @@ def inspect_frames(frames: Iterable[Frame], cfg: InspectConfig | None = None, *,
     res.valid_frames = c.accepted
     res.crc_errors, res.dlc_errors = c.bad_crc, c.wrong_dlc
     res.e2e_errors = c.bad_crc + c.wrong_dlc
-    res.counter_skips, res.counter_repeats, res.counter_jumps = c.counter_skip, c.counter_repeat, c.counter_jump
+    res.counter_skips, res.counter_repeats, res.counter_stale = c.counter_skip, c.counter_repeat, c.counter_stale
     res.counter_errors = c.counter_errors
     res.lost_frames = c.lost_frames
     res.unknown_id_frames = c.unknown_id
@@ -332,8 +330,8 @@ def format_report(r: LogInspection) -> str:
         f"{r.path}: {r.frames} frames over {r.duration_s:.3f} s; node {r.node_id}: {r.node_frames} frames, "
         f"{r.valid_frames} valid",
         f"  E2E errors {r.e2e_errors} (CRC {r.crc_errors}, DLC {r.dlc_errors}), counter errors {r.counter_errors} "
-        f"(skips {r.counter_skips} with {r.lost_frames} frames lost, repeats {r.counter_repeats}, jumps "
-        f"{r.counter_jumps}), unknown IDs {r.unknown_id_frames}, not data {r.not_data_frames}",
+        f"(skips {r.counter_skips} with {r.lost_frames} frames lost, repeats {r.counter_repeats}, stale "
+        f"{r.counter_stale}), unknown IDs {r.unknown_id_frames}, not data {r.not_data_frames}",
         f"  gaps {r.gap_count} (outages > {1000 * InspectConfig().outage_s:.0f} ms: {r.outages}), "
         f"watchdog trips {r.watchdog_trips}",
     ]

@@ -385,7 +385,7 @@ def _run_processes(
 
         c_node.write_setup(scenario, n_steps, out_dir / "c_node_setup.txt")
         ctrl_cmd = c_node.command(
-            c_node.ensure_built(), channel=cfg.channel, mode=cfg.mode, out_dir=out_dir, n_steps=n_steps,
+            c_node.ensure_built(), channel=spec.channel or "vcan0", mode=cfg.mode, out_dir=out_dir, n_steps=n_steps,
             extra=["--feedback-timeout", repr(timeouts.feedback_timeout_s),
                    "--safe-stop-after", repr(timeouts.safe_stop_after_s), "--startup-timeout", "120"],
         )

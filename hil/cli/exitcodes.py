@@ -48,6 +48,8 @@ CHECKS: dict[str, str | None] = {
     "compare": "fixed point left its targets: an overflow event, or the max position deviation from "
                "float above `--max-position-deviation-mm` (default 1 mm), or the fixed tracking RMS more "
                "than 10 % away from the float one",
+    "firmware build": None,
+    "firmware report": "the C firmware is not bit-exact with `firmware_model` (host or Cortex-M4)",
     "faults": "a fault case failed its asserted bound (`all_passed` false)",
     "log inspect": "a frame of the node failed a check (CRC, DLC, counter) or a message had a cycle-time gap (`clean` false)",
 }

@@ -110,7 +110,7 @@ def test_each_injected_bad_frame_is_found(hil_run: tuple[Path, dict[str, Any]], 
     assert found == want
     assert r.frames == len(out)
     assert (r.crc_errors, r.dlc_errors, r.e2e_errors) == (1, 1, 2)
-    assert (r.counter_skips, r.counter_repeats, r.counter_jumps, r.counter_errors, r.lost_frames) == (2, 1, 0, 3, 2)
+    assert (r.counter_skips, r.counter_repeats, r.counter_stale, r.counter_errors, r.lost_frames) == (2, 1, 0, 3, 2)
     assert r.unknown_id_frames == 2 and r.node_frames == len(out) - 2  # neither foreign frame is node 1's
     assert r.valid_frames == len(good) - 2  # the lost frame and the corrupted one
     assert not r.clean
