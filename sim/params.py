@@ -230,6 +230,37 @@ class DriveParams:
         )
 
 
+@dataclass(frozen=True, kw_only=True)
+class MotorDatasheet:
+    """A wheel's DC motor and gearbox as a datasheet gives them; an alternative to M1/M2.
+
+    Eq. (2) of the paper, tau = M1 u - M2 omega per wheel, with the armature inductance
+    neglected and the gearbox (speed ratio N = motor turns per wheel turn, torque
+    efficiency eta) between motor and wheel: the current is (u - Ke N omega) / Ra, the
+    motor torque Kt times that, the wheel torque eta N times the motor's, so
+    M1 = eta N Kt / Ra and M2 = eta N^2 Kt Ke / Ra (motor_to_m1_m2).
+    """
+
+    torque_constant_nm_per_a: float  # Kt, at the motor shaft
+    back_emf_v_per_radps: float  # Ke, at the motor shaft (V per motor rad/s)
+    winding_resistance_ohm: float  # Ra, terminal to terminal
+    gear_ratio: float  # N: motor turns per wheel turn (1 for a direct drive)
+    gear_efficiency: float = 1.0  # eta: wheel torque / (N x motor torque)
+
+    def validate(self, prefix: str = "motor") -> None:
+        check_range(f"{prefix}.torque_constant_nm_per_a", self.torque_constant_nm_per_a, 0.0, 100.0, lo_open=True)
+        check_range(f"{prefix}.back_emf_v_per_radps", self.back_emf_v_per_radps, 0.0, 100.0, lo_open=True)
+        check_range(f"{prefix}.winding_resistance_ohm", self.winding_resistance_ohm, 0.0, 1000.0, lo_open=True)
+        check_range(f"{prefix}.gear_ratio", self.gear_ratio, 0.0, 10000.0, lo_open=True)
+        check_range(f"{prefix}.gear_efficiency", self.gear_efficiency, 0.0, 1.0, lo_open=True)
+
+
+def motor_to_m1_m2(motor: MotorDatasheet) -> tuple[float, float]:
+    """(M1 [N m/V], M2 [N m s/rad]) of eq. (2) from a datasheet motor (MotorDatasheet)."""
+    m1 = motor.gear_efficiency * motor.gear_ratio * motor.torque_constant_nm_per_a / motor.winding_resistance_ohm
+    return m1, m1 * motor.gear_ratio * motor.back_emf_v_per_radps
+
+
 def nominal_b0(robot: RobotParams) -> tuple[float, float]:
     """The controllers' nominal input gains b0 = (b01, b02) in (m/s^2)/V and (rad/s^2)/V.
 

@@ -12,9 +12,10 @@ and the allowed range.
 
 from __future__ import annotations
 
+import difflib
 import math
 import sys
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -26,9 +27,11 @@ from sim.params import (
     Gains,
     KinematicGains,
     LoadOffset,
+    MotorDatasheet,
     Rates,
     RobotParams,
     SmcGains,
+    motor_to_m1_m2,
 )
 
 if sys.version_info >= (3, 11):
@@ -102,6 +105,8 @@ class Scenario:
     # unloaded (sim.plant documents what changes). None: loaded from t = 0.
     load_step_s: float | None = None
     disturbance: Disturbance | None = None
+    # The datasheet motor robot.M1_nm_per_v / M2_nms_per_rad were converted from (None: given directly).
+    motor: MotorDatasheet | None = None
     source: str = ""  # file it was loaded from
 
 
@@ -138,12 +143,38 @@ def _get_str(tbl: dict[str, Any], key: str, where: str, choices: tuple[str, ...]
     return v
 
 
+def _section_of(where: str) -> str:
+    """The TOML table name of a `where` ("file.toml:gains.eso" -> "gains.eso", top level "")."""
+    return where.split(":", 1)[1] if ":" in where else where
+
+
+def unknown_key_hint(key: str, allowed: set[str], section_name: str) -> str:
+    """The 'allowed ...' text for a key a section does not take: the section it belongs to,
+    if another one takes it, else the nearest known keys ("did you mean"), then the list."""
+    from sim.schema import SECTION_NAMES, sections_of_key
+
+    known = f"known keys here: {', '.join(sorted(allowed))}"
+    homes = [s for s in sections_of_key(key) if s != section_name]
+    if key in SECTION_NAMES:
+        homes = []
+    if homes:
+        here = f"[{section_name}]" if section_name else "the top level"
+        where = " or ".join(f"[{h}]" if h else "the top level" for h in homes)
+        return f"no such key in {here}; {key} belongs in {where}; {known}"
+    nested = [s for s in SECTION_NAMES if s.endswith(f".{key}") and s.rsplit(".", 1)[0] != section_name]
+    if nested:
+        return f"no such table; did you mean [{nested[0]}]? {known}"
+    close = difflib.get_close_matches(key, sorted(allowed), n=3, cutoff=0.6)
+    mean = f"did you mean {' or '.join(close)}? " if close else ""
+    return f"no such key; {mean}{known}"
+
+
 def _check_keys(tbl: object, allowed: set[str], where: str) -> dict[str, Any]:
     if not isinstance(tbl, dict):
         raise ConfigError(where, tbl, "a TOML table")
     for key in tbl:
         if key not in allowed:
-            raise ConfigError(_join(where, key), tbl[key], f"no such key; known keys: {', '.join(sorted(allowed))}")
+            raise ConfigError(_join(where, key), tbl[key], unknown_key_hint(key, allowed, _section_of(where)))
     return tbl
 
 
@@ -151,6 +182,9 @@ def _dataclass_section(cls: type, tbl: object, where: str) -> Any:
     """Build a sim.params dataclass from an optional table of overrides, then validate()."""
     names = {f.name: f for f in fields(cls)}
     t = _check_keys(tbl, set(names), where)
+    for f in fields(cls):
+        if f.name not in t and f.default is MISSING and f.default_factory is MISSING:
+            raise ConfigError(_join(where, f.name), "<missing>", "required in this table (docs/SCENARIOS.md)")
     kwargs: dict[str, Any] = {}
     for key, v in t.items():
         default = names[key].default
@@ -165,7 +199,7 @@ def _dataclass_section(cls: type, tbl: object, where: str) -> Any:
 
 
 _TOP_KEYS = {
-    "name", "description", "duration_s", "robot", "load", "gains", "rates", "drive",
+    "name", "description", "duration_s", "robot", "motor", "load", "gains", "rates", "drive",
     "trajectory", "initial", "load_step", "disturbance",
 }
 
@@ -176,7 +210,17 @@ def _parse(doc: dict[str, Any], src: str) -> Scenario:
     name = _get_str(doc, "name", p)
     description = _get_str(doc, "description", p)
     duration = _get_num(doc, "duration_s", p, 0.01, 3600.0)
-    robot = _dataclass_section(RobotParams, doc.get("robot", {}), f"{p}robot")
+    rtbl = _check_keys(doc.get("robot", {}), {f.name for f in fields(RobotParams)}, f"{p}robot")
+    motor = None
+    if "motor" in doc:
+        motor = _dataclass_section(MotorDatasheet, doc["motor"], f"{p}motor")
+        for key in ("M1_nm_per_v", "M2_nms_per_rad"):
+            if key in rtbl:
+                raise ConfigError(f"{p}robot.{key}", rtbl[key],
+                                  "no value when [motor] is given: give the datasheet motor or M1/M2, not both")
+        m1, m2 = motor_to_m1_m2(motor)
+        rtbl = {**rtbl, "M1_nm_per_v": m1, "M2_nms_per_rad": m2}
+    robot = _dataclass_section(RobotParams, rtbl, f"{p}robot")
     gtbl = _check_keys(doc.get("gains", {}), {"eso", "kinematic", "smc", "baseline"}, f"{p}gains")
     gains = Gains(
         eso=_dataclass_section(EsoGains, gtbl.get("eso", {}), f"{p}gains.eso"),
@@ -255,7 +299,7 @@ def _parse(doc: dict[str, Any], src: str) -> Scenario:
     return Scenario(
         name=name, description=description, robot=robot, load=load, gains=gains,
         rates=rates, drive=drive, trajectory=traj, initial=initial, duration_s=duration,
-        load_step_s=load_step_s, disturbance=disturbance, source=src,
+        load_step_s=load_step_s, disturbance=disturbance, motor=motor, source=src,
     )
 
 

@@ -1,0 +1,329 @@
+"""The scenario file format as data: every section and key with unit, range, default and meaning.
+
+One table (SECTIONS) serves three readers: docs/SCENARIOS.md is generated from it
+(`python -m sim.schema --write docs/SCENARIOS.md`; tests/sim/test_schema.py fails when
+the file and the table differ), `ddmr scenario new` prints a template from it, and
+sim.scenario uses it to say which section a misplaced key belongs to. Defaults of the
+sections backed by a sim.params dataclass are read from the dataclass itself; the test
+checks every range here against the dataclass's validate() and the loader by probing
+both ends, so the table cannot drift from the code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from sim.params import (
+    BaselineGains,
+    DriveParams,
+    EsoGains,
+    KinematicGains,
+    MotorDatasheet,
+    Rates,
+    RobotParams,
+    SmcGains,
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class KeySpec:
+    """One key of a scenario file."""
+
+    key: str
+    unit: str  # "-" for dimensionless, "" for strings
+    lo: float | None = None  # allowed range [lo, hi] ((lo, hi] when lo_open); None: not a number
+    hi: float | None = None
+    lo_open: bool = False
+    integer: bool = False
+    hi_is_duration: bool = False  # hi is the scenario's duration_s
+    choices: tuple[str, ...] = ()
+    required: bool = False
+    kinds: tuple[str, ...] = ()  # trajectory: the kinds that take this key (empty: all)
+    meaning: str = ""
+
+    def range_text(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(f'"{c}"' for c in self.choices)
+        if self.lo is None:
+            return "a string"
+        hi = "duration_s" if self.hi_is_duration else _num(self.hi)
+        if self.integer:
+            return f"integer in [{_num(self.lo)}, {hi}]"
+        return f"{'(' if self.lo_open else '['}{_num(self.lo)}, {hi}]"
+
+
+@dataclass(frozen=True, kw_only=True)
+class SectionSpec:
+    name: str  # "" for the top level, else the TOML table name ("gains.eso")
+    title: str
+    required: bool  # the table must be present
+    keys: tuple[KeySpec, ...]
+    params_class: type | None = None  # defaults come from this dataclass
+    note: str = ""
+
+
+def _num(x: float | None) -> str:
+    if x is None:
+        return ""
+    if isinstance(x, float) and x.is_integer() and abs(x) < 1e15:
+        x = int(x)
+    if isinstance(x, int) and abs(x) >= 10_000 and (x & (x - 1)) == 0:
+        return f"2^{x.bit_length() - 1}"
+    if isinstance(x, int) and abs(x) >= 100_000:
+        return f"{x:.0e}".replace("e+0", "e").replace("e+", "e")
+    return f"{x:g}"
+
+
+K = KeySpec
+
+SECTIONS: tuple[SectionSpec, ...] = (
+    SectionSpec(name="", title="Top level", required=True, keys=(
+        K(key="name", unit="", required=True, meaning="short name; printed in every report"),
+        K(key="description", unit="", required=True, meaning="one line saying what the scenario is"),
+        K(key="duration_s", unit="s", lo=0.01, hi=3600.0, required=True,
+          meaning="simulated time; metrics use t >= 5 s (all of a shorter run)"),
+    )),
+    SectionSpec(name="robot", title="Robot body, wheels and motors", required=False, params_class=RobotParams, keys=(
+        K(key="m1_kg", unit="kg", lo=0.0, hi=1000.0, lo_open=True, meaning="body mass without the wheels and the load (paper m1)"),
+        K(key="mw_kg", unit="kg", lo=0.0, hi=100.0, lo_open=True, meaning="mass of one powered wheel (paper mw)"),
+        K(key="r_m", unit="m", lo=0.0, hi=2.0, lo_open=True, meaning="wheel radius (paper r)"),
+        K(key="b_m", unit="m", lo=0.0, hi=5.0, lo_open=True,
+          meaning="half the wheel track: axle midpoint P_o to one wheel's contact point (paper b)"),
+        K(key="l_m", unit="m", lo=0.0, hi=5.0, lo_open=True, meaning="wheelbase used by the paper's friction split F (paper l)"),
+        K(key="g_mps2", unit="m/s^2", lo=0.0, hi=100.0, meaning="gravity"),
+        K(key="mu", unit="-", lo=0.0, hi=1.0, meaning="rolling friction factor (paper mu)"),
+        K(key="M1_nm_per_v", unit="N m/V", lo=0.0, hi=100.0, lo_open=True,
+          meaning="wheel torque per volt of eq. (2); leave out when [motor] is given"),
+        K(key="M2_nms_per_rad", unit="N m s/rad", lo=0.0, hi=100.0,
+          meaning="back-EMF torque per wheel rad/s of eq. (2); leave out when [motor] is given"),
+        K(key="I1_kgm2", unit="kg m^2", lo=0.0, hi=100.0,
+          meaning="body moment of inertia about P_o (not given by the paper; a box a x c: m1 (a^2 + c^2) / 12)"),
+        K(key="I2_kgm2", unit="kg m^2", lo=0.0, hi=100.0, meaning="load moment of inertia about its own centroid"),
+    ), note="The controllers' nominal model uses the unloaded robot from this table (b0 below)."),
+    SectionSpec(name="motor", title="Datasheet motor (optional; instead of M1/M2)", required=False,
+                params_class=MotorDatasheet, keys=(
+        K(key="torque_constant_nm_per_a", unit="N m/A", lo=0.0, hi=100.0, lo_open=True, required=True,
+          meaning="Kt at the motor shaft"),
+        K(key="back_emf_v_per_radps", unit="V s/rad", lo=0.0, hi=100.0, lo_open=True, required=True,
+          meaning="Ke at the motor shaft (V per motor rad/s; V/krpm divided by 104.7)"),
+        K(key="winding_resistance_ohm", unit="ohm", lo=0.0, hi=1000.0, lo_open=True, required=True,
+          meaning="terminal resistance Ra"),
+        K(key="gear_ratio", unit="-", lo=0.0, hi=10000.0, lo_open=True, required=True,
+          meaning="N: motor turns per wheel turn (1 for a direct drive)"),
+        K(key="gear_efficiency", unit="-", lo=0.0, hi=1.0, lo_open=True,
+          meaning="eta: wheel torque / (N x motor torque); 1 is the paper's ideal gearbox"),
+    ), note=(
+        "Converted per eq. (2) of the paper with the inductance neglected: M1 = eta N Kt / Ra, "
+        "M2 = eta N^2 Kt Ke / Ra. Give either this table or robot.M1_nm_per_v / "
+        "robot.M2_nms_per_rad, never both. Example: the paper's M1 = 0.64, M2 = 0.96 are "
+        "Kt = Ke = 0.05, Ra = 1.25 ohm, N = 16, eta = 1."
+    )),
+    SectionSpec(name="load", title="The off-centre load", required=True, keys=(
+        K(key="d_m", unit="m", lo=0.0, hi=1.0, required=True,
+          meaning="distance from the axle midpoint P_o to the load's centroid (the tracked point)"),
+        K(key="alpha_deg", unit="deg", lo=-180.0, hi=180.0, required=True,
+          meaning="angle of that offset from the heading, counter-clockwise positive (+90: to the left)"),
+        K(key="ml_kg", unit="kg", lo=0.0, hi=1000.0, required=True, meaning="load mass"),
+    )),
+    SectionSpec(name="initial", title="The robot's initial state", required=True, keys=(
+        K(key="x_m", unit="m", lo=-1e4, hi=1e4, required=True, meaning="tracked point (load centroid) x"),
+        K(key="y_m", unit="m", lo=-1e4, hi=1e4, required=True, meaning="tracked point y"),
+        K(key="theta0_deg", unit="deg", lo=-360.0, hi=360.0, required=True,
+          meaning="heading, counter-clockwise from +x"),
+        K(key="v_mps", unit="m/s", lo=-5.0, hi=5.0, required=True, meaning="forward speed of P_o"),
+        K(key="w_radps", unit="rad/s", lo=-20.0, hi=20.0, required=True, meaning="yaw rate, counter-clockwise positive"),
+    )),
+    SectionSpec(name="trajectory", title="The reference trajectory", required=True, keys=(
+        K(key="kind", unit="", choices=("circle", "line", "figure8"), required=True,
+          meaning="circle: constant v, w; line: constant v; figure8: a Gerono lemniscate"),
+        K(key="x0_m", unit="m", lo=-1e4, hi=1e4, required=True, meaning="reference robot's start x (its tracked point)"),
+        K(key="y0_m", unit="m", lo=-1e4, hi=1e4, required=True, meaning="reference robot's start y"),
+        K(key="theta0_deg", unit="deg", lo=-360.0, hi=360.0, required=True,
+          meaning="reference start heading (figure8: rotates the figure; its tangent at t = 0 is 45 deg)"),
+        K(key="v_mps", unit="m/s", lo=0.01, hi=5.0, required=True, kinds=("circle", "line"),
+          meaning="reference forward speed"),
+        K(key="w_radps", unit="rad/s", lo=-20.0, hi=20.0, required=True, kinds=("circle",),
+          meaning="reference yaw rate (radius v / w; positive turns left)"),
+        K(key="amplitude_m", unit="m", lo=0.1, hi=100.0, required=True, kinds=("figure8",),
+          meaning="A: the figure spans 2 A by A"),
+        K(key="period_s", unit="s", lo=1.0, hi=3600.0, required=True, kinds=("figure8",),
+          meaning="time for one figure-eight"),
+    ), note="Each kind takes only its own keys; the reference robot has the scenario's d and alpha."),
+    SectionSpec(name="gains.eso", title="Extended state observer (8)-(9)", required=False, params_class=EsoGains, keys=(
+        K(key="beta1_per_s", unit="1/s", lo=0.0, hi=1e5, lo_open=True, meaning="observer gain on the velocity error"),
+        K(key="beta2_per_s2", unit="1/s^2", lo=0.0, hi=1e7, lo_open=True, meaning="observer gain of the disturbance estimate"),
+        K(key="sigma", unit="-", lo=0.0, hi=1.0, lo_open=True, meaning="fal exponent (0 < sigma < 1; 0.25 is exact in fixed point)"),
+        K(key="delta", unit="m/s", lo=0.0, hi=10.0, lo_open=True, meaning="fal's linear zone half-width"),
+    ), note="Defaults are the paper's Table 1, tuned for the paper's robot; `ddmr tune` retunes them for yours."),
+    SectionSpec(name="gains.kinematic", title="Backstepping kinematic controller (15)", required=False,
+                params_class=KinematicGains, keys=(
+        K(key="k1_per_s", unit="1/s", lo=0.0, hi=1e3, lo_open=True, meaning="along-track error gain"),
+        K(key="k2_per_m2", unit="1/m^2", lo=0.0, hi=1e3, lo_open=True, meaning="cross-track error gain"),
+        K(key="k3_per_m", unit="1/m", lo=0.0, hi=1e3, lo_open=True, meaning="heading error gain"),
+    )),
+    SectionSpec(name="gains.smc", title="Integral sliding-mode controller (17)", required=False, params_class=SmcGains, keys=(
+        K(key="h1", unit="-", lo=0.0, hi=1e4, lo_open=True, meaning="weight of the integral in the sliding variable"),
+        K(key="h2_per_s", unit="1/s", lo=0.0, hi=1e4, lo_open=True, meaning="proportional reaching gain"),
+        K(key="h3", unit="m/s^2", lo=0.0, hi=1e3, meaning="switching gain of sgn(s)"),
+        K(key="sigma", unit="-", lo=0.0, hi=1.0, lo_open=True, meaning="fal exponent"),
+        K(key="delta", unit="m/s", lo=0.0, hi=10.0, lo_open=True, meaning="fal's linear zone half-width"),
+        K(key="integral_limit", unit="m", lo=0.0, hi=100.0, lo_open=True,
+          meaning="anti-windup clamp of the integral of fal(eps) (not in the paper)"),
+    )),
+    SectionSpec(name="gains.baseline", title="Baseline PI wheel-velocity loop", required=False,
+                params_class=BaselineGains, keys=(
+        K(key="kp_v_per_radps", unit="V s/rad", lo=0.0, hi=1e3, meaning="proportional gain per wheel"),
+        K(key="ki_v_per_rad", unit="V/rad", lo=0.0, hi=1e5, meaning="integral gain per wheel"),
+    )),
+    SectionSpec(name="rates", title="Loop rates", required=False, params_class=Rates, keys=(
+        K(key="outer_hz", unit="Hz", lo=1, hi=10_000, integer=True, meaning="kinematic controller rate"),
+        K(key="inner_hz", unit="Hz", lo=1, hi=100_000, integer=True,
+          meaning="ESO + SMC rate, an integer multiple of outer_hz; `ddmr scenario check` says what the encoder calls for"),
+        K(key="plant_substeps", unit="-", lo=1, hi=100, integer=True, meaning="RK4 steps of the simulated plant per inner period"),
+    )),
+    SectionSpec(name="drive", title="Motor drive board", required=False, params_class=DriveParams, keys=(
+        K(key="supply_v", unit="V", lo=0.0, hi=1000.0, lo_open=True,
+          meaning="wheel voltages saturate at +/- this; the drive rejects commands above 1.05 x this"),
+        K(key="encoder_cpr", unit="counts/rev", lo=16, hi=1 << 22, integer=True,
+          meaning="encoder counts per wheel revolution (after quadrature and gearbox)"),
+        K(key="friction_smoothing_radps", unit="rad/s", lo=0.0, hi=10.0, lo_open=True,
+          meaning="simulated Coulomb friction sign is tanh(omega / this)"),
+    )),
+    SectionSpec(name="load_step", title="Load placed on the moving robot (optional)", required=False, keys=(
+        K(key="t_s", unit="s", lo=0.0, hi=0.0, hi_is_duration=True, required=True,
+          meaning="time the load is placed; before it the robot runs unloaded"),
+    )),
+    SectionSpec(name="disturbance", title="Wheel torque disturbance (optional)", required=False, keys=(
+        K(key="kind", unit="", choices=("wheel-torque-sine",), required=True,
+          meaning="tau_r = A sin(2 pi f t'), tau_l = A sin(4 pi f t'), t' = t - start_s, opposing the motors"),
+        K(key="amplitude_nm", unit="N m", lo=0.0, hi=100.0, required=True, meaning="A, at each wheel"),
+        K(key="frequency_hz", unit="Hz", lo=0.0, hi=1000.0, required=True, meaning="f"),
+        K(key="start_s", unit="s", lo=0.0, hi=0.0, hi_is_duration=True, required=True, meaning="t at which it starts"),
+    )),
+)
+
+SECTION_NAMES: tuple[str, ...] = tuple(s.name for s in SECTIONS if s.name)
+ANGLE_KEYS: frozenset[str] = frozenset({"alpha_deg", "theta0_deg"})
+
+
+def section(name: str) -> SectionSpec:
+    for s in SECTIONS:
+        if s.name == name:
+            return s
+    raise KeyError(name)
+
+
+def sections_of_key(key: str) -> list[str]:
+    """The sections (TOML table names, "" for the top level) that take `key`."""
+    return [s.name for s in SECTIONS if any(k.key == key for k in s.keys)]
+
+
+def default_of(sec: SectionSpec, key: KeySpec) -> object:
+    """The dataclass default of a key (None if the key is required or has none)."""
+    if sec.params_class is None:
+        return None
+    for f in dataclasses.fields(sec.params_class):
+        if f.name == key.key and f.default is not dataclasses.MISSING:
+            return f.default
+    return None
+
+
+def _fmt_default(v: object) -> str:
+    if v is None:
+        return "required"
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v)
+
+
+def markdown() -> str:
+    """docs/SCENARIOS.md."""
+    out = [
+        "# Scenario files",
+        "",
+        "<!-- Generated by `python -m sim.schema --write docs/SCENARIOS.md` from sim/schema.py;",
+        "tests/sim/test_schema.py fails if this file, the table or the loader disagree. -->",
+        "",
+        "A scenario is one TOML file: the robot, its load, the controller's gains, the loop",
+        "rates, the drive and the trajectory. `ddmr scenario new [--from NAME] > my.toml` prints",
+        "a template with every key below and its current value; `ddmr scenario check my.toml`",
+        "validates it and prints what the robot can do against what the trajectory demands.",
+        "Every command that takes `--scenario` takes a shipped name (`paper-a`, ...) or a path.",
+        "",
+        "Rules: a key left out of an optional section keeps the default below; a section marked",
+        "required must be present with all its required keys. Angles are degrees in the file",
+        "(`*_deg`). A misspelt key gets a \"did you mean\", a key in the wrong section is told its",
+        "section, and any bad value gets one line naming `file:section.key`, the value and the",
+        "allowed range (exit 2).",
+        "",
+        "## Sign conventions",
+        "",
+        "- World frame: x, y in metres; angles counter-clockwise from +x; yaw rate w > 0 turns left.",
+        "- Positive wheel voltage drives that wheel forward; both wheels positive drive the robot",
+        "  forward. `u_r > u_l` turns it left (counter-clockwise).",
+        "- Each encoder counts up while its wheel turns forward (the direction that moves the",
+        "  robot forward), as a 24-bit wrapping counter; `encoder_cpr` counts per wheel turn.",
+        "- The load's `alpha_deg` is measured from the heading, counter-clockwise positive: 0 puts",
+        "  the load ahead of the axle, +90 to the left, -90 to the right, +/-180 behind.",
+        "- The tracked point is the load's centroid (the paper's COM point), offset d at alpha",
+        "  from the axle midpoint P_o; `initial` and `trajectory` positions are of that point.",
+        "",
+    ]
+    for sec in SECTIONS:
+        head = "Top level keys" if not sec.name else f"`[{sec.name}]` - {sec.title}"
+        req = "required" if sec.required else "optional"
+        out += [f"## {head}", "", f"Section {req}." if sec.name else "All required.", ""]
+        if sec.note:
+            out += [sec.note, ""]
+        kinds_col = any(k.kinds for k in sec.keys)
+        hdr = "| key | unit | range | default | meaning |"
+        sep = "|---|---|---|---|---|"
+        if kinds_col:
+            hdr = "| key | kinds | unit | range | default | meaning |"
+            sep = "|---|---|---|---|---|---|"
+        out += [hdr, sep]
+        for k in sec.keys:
+            dflt = _fmt_default(default_of(sec, k)) if not k.required else "required"
+            unit = k.unit if k.unit else "-"
+            cells = [f"`{k.key}`"]
+            if kinds_col:
+                cells.append(", ".join(k.kinds) if k.kinds else "all")
+            cells += [unit, k.range_text(), dflt, k.meaning]
+            out.append("| " + " | ".join(cells) + " |")
+        out.append("")
+    out += [
+        "## What `ddmr scenario check` derives",
+        "",
+        "- nominal b0 = (b01, b02), the controllers' input gains from the unloaded robot:",
+        "  b01 = M1 / (r (m1 + 2 mw)), b02 = M1 b / (r (2 mw b^2 + I1)).",
+        "- top wheel speed at the supply: the no-load steady state M1 supply_v / M2 [rad/s];",
+        "  top acceleration: the stall torque at the supply on the loaded mass,",
+        "  2 M1 supply_v / (r m) [m/s^2].",
+        "- demand: the reference's wheel speeds (v +/- b w) / r, and the voltage the loaded",
+        "  plant needs to follow it exactly (inverse dynamics of eq. (3) + (2) with friction).",
+        "- feasibility: infeasible when that voltage exceeds the supply, or the demanded",
+        "  wheel speed exceeds the top wheel speed.",
+        "- the inner rate the encoder calls for (sim.feasibility.recommended_inner_hz).",
+        "",
+    ]
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sim.schema", description="write docs/SCENARIOS.md")
+    ap.add_argument("--write", metavar="FILE", default=None, help="write here instead of stdout")
+    args = ap.parse_args(argv)
+    text = markdown()
+    if args.write:
+        Path(args.write).write_text(text, encoding="utf-8")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
