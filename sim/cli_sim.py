@@ -40,7 +40,10 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     out = _out_dir(args.out) if args.out is not None else None
     res = simulate(sc, ctl, duration_s=args.duration, progress=StderrProgress(f"sim {sc.name}/{ctl.name}"))
     m = compute_metrics(res)
-    summary = jsonable({**m.to_dict(), "scenario_params": asdict(sc)})
+    from sim.feasibility import run_warnings
+
+    warnings = run_warnings(sc, t_s=res.t_s, saturated=res.saturated, window_start_s=m.window_start_s)
+    summary = jsonable({**m.to_dict(), "warnings": warnings, "scenario_params": asdict(sc)})
     if out is not None:
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
         np.savez_compressed(out / "timeseries.npz", allow_pickle=False, **res.arrays())
@@ -57,6 +60,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
             f"peak {m.max_abs_voltage_v:.1f} V, wall {m.wall_time_s:.2f} s"
             + (f"; wrote {out}" if out is not None else "")
         )
+        for w in warnings:
+            print(f"warning: {w}")
     return 0
 
 

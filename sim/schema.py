@@ -104,7 +104,7 @@ SECTIONS: tuple[SectionSpec, ...] = (
           meaning="body moment of inertia about P_o (not given by the paper; a box a x c: m1 (a^2 + c^2) / 12)"),
         K(key="I2_kgm2", unit="kg m^2", lo=0.0, hi=100.0, meaning="load moment of inertia about its own centroid"),
     ), note="The controllers' nominal model uses the unloaded robot from this table (b0 below)."),
-    SectionSpec(name="motor", title="Datasheet motor (optional; instead of M1/M2)", required=False,
+    SectionSpec(name="motor", title="Datasheet motor, instead of M1/M2", required=False,
                 params_class=MotorDatasheet, keys=(
         K(key="torque_constant_nm_per_a", unit="N m/A", lo=0.0, hi=100.0, lo_open=True, required=True,
           meaning="Kt at the motor shaft"),
@@ -120,7 +120,7 @@ SECTIONS: tuple[SectionSpec, ...] = (
         "Converted per eq. (2) of the paper with the inductance neglected: M1 = eta N Kt / Ra, "
         "M2 = eta N^2 Kt Ke / Ra. Give either this table or robot.M1_nm_per_v / "
         "robot.M2_nms_per_rad, never both. Example: the paper's M1 = 0.64, M2 = 0.96 are "
-        "Kt = Ke = 0.05, Ra = 1.25 ohm, N = 16, eta = 1."
+        "Kt = Ke = 0.05 (SI units make the two equal), Ra = 2.34375 ohm, N = 30, eta = 1."
     )),
     SectionSpec(name="load", title="The off-centre load", required=True, keys=(
         K(key="d_m", unit="m", lo=0.0, hi=1.0, required=True,

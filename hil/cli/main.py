@@ -8,7 +8,9 @@ printed as one line on stderr with exit code 2, never as a traceback.
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
+import re
 import sys
 from collections.abc import Sequence
 
@@ -17,6 +19,7 @@ from sim.errors import DdmrError
 # Order here is the order in `ddmr --help`.
 SUBCOMMANDS: tuple[str, ...] = (
     "sim.cli_sim",
+    "sim.cli_scenario",
     "hil.cli.vcan",
     "hil.cli.protocol",
     "hil.cli.hil",
@@ -30,6 +33,12 @@ SUBCOMMANDS: tuple[str, ...] = (
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # type: ignore[override]
+        m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+        if m:
+            choices = [c.strip(" '") for c in m.group(2).split(",")]
+            close = difflib.get_close_matches(m.group(1), choices, n=2, cutoff=0.6)
+            if close:
+                message += f"; did you mean {' or '.join(close)}?"
         self.print_usage(sys.stderr)
         self.exit(2, f"{self.prog}: error: {message}\n")
 
@@ -42,9 +51,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _chosen_parser(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.ArgumentParser:
+    """The deepest subcommand parser the arguments selected (e.g. the one of `ddmr hil run`)."""
+    while True:
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs:
+            return parser
+        name = getattr(args, subs[0].dest, None)
+        if name is None or name not in subs[0].choices:
+            return parser
+        parser = subs[0].choices[name]
+
+
+def _unknown_args_message(parser: argparse.ArgumentParser, extras: list[str]) -> str:
+    """argparse's 'unrecognized arguments', plus a "did you mean" for near-miss flags."""
+    flags = sorted({s for a in parser._actions for s in a.option_strings if s.startswith("--")})
+    hints = []
+    for e in extras:
+        if e.startswith("-"):
+            close = difflib.get_close_matches(e.split("=", 1)[0], flags, n=2, cutoff=0.6)
+            if close:
+                hints.append(f"{e}: did you mean {' or '.join(close)}?")
+    return f"unrecognized arguments: {' '.join(extras)}" + (f" ({'; '.join(hints)})" if hints else "")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extras = parser.parse_known_args(argv)
+    if extras:
+        # the subcommand's own usage, not ddmr's (argparse reports extras at the top level)
+        _chosen_parser(parser, args).error(_unknown_args_message(_chosen_parser(parser, args), extras))
     try:
         rc = args.func(args)
     except DdmrError as exc:

@@ -1,0 +1,182 @@
+"""What a scenario's robot can do against what its trajectory demands, before simulating it.
+
+Pure functions of a Scenario (no closed loop): the controllers' nominal b0, the top wheel
+speed and acceleration at the supply, the reference's wheel speeds and the voltage the
+loaded plant needs to follow the reference exactly (inverse dynamics of sim.plant's
+equations), a feasibility verdict, and the inner rate the encoder calls for. Also the
+run-time warnings (time at the voltage limit) that `ddmr sim` and `ddmr hil run` print.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from sim.params import nominal_b0
+from sim.reference import velocity_profile
+from sim.scenario import Scenario
+
+# Candidate inner rates: those of `ddmr study rates` (sim.study.INNER_RATES_HZ) above the
+# 100 Hz where the forward-Euler ESO with Table 1's beta1 diverges.
+CANDIDATE_INNER_HZ: tuple[int, ...] = (200, 500, 1000, 2000)
+# Velocity from one-tick count differences moves in steps of r 2 pi f / CPR at the rim.
+# `ddmr study rates` on paper-a: steps <= 23 mm/s tracked within 0.32 mm, steps >= 37 mm/s
+# were 1.2 mm and worse (README sampling table). 30 mm/s splits the two.
+MAX_COUNT_STEP_MPS = 0.030
+# Forward-Euler ESO: beta1 T must stay well below 2 (its stability limit); 1.5 ran at 200 Hz.
+MAX_BETA1_T = 1.5
+# A feasible trajectory still needs headroom for the controller to correct errors.
+HEADROOM_FRACTION = 0.8
+# Warn when the voltage limit is hit for more than this share of the metrics window.
+SATURATION_WARN_FRACTION = 0.01
+
+
+@dataclass(frozen=True, kw_only=True)
+class Feasibility:
+    scenario: str
+    b0: tuple[float, float]  # (b01 [(m/s^2)/V], b02 [(rad/s^2)/V])
+    supply_v: float
+    top_wheel_speed_radps: float  # no-load steady state at the supply
+    top_speed_mps: float  # that wheel speed at the rim
+    top_accel_mps2: float  # stall torque at the supply on the loaded mass
+    demanded_wheel_speed_radps: float  # max over the run of |v_r +/- b w_r| / r
+    demanded_accel_mps2: float  # max |dv_r/dt|
+    demanded_voltage_v: float  # max |u| of the exact inverse dynamics
+    count_step_mps: float  # rim speed of one count per inner period at the scenario's rate
+    recommended_inner_hz: int
+    feasible: bool
+    warnings: tuple[str, ...]
+
+    def to_dict(self) -> dict[str, object]:
+        d = asdict(self)
+        d["warnings"] = list(self.warnings)
+        d["b0"] = list(self.b0)
+        return d
+
+
+def count_step_mps(sc: Scenario, inner_hz: int) -> float:
+    """The rim speed one encoder count per inner period stands for [m/s]."""
+    return sc.robot.r_m * 2.0 * math.pi * inner_hz / sc.drive.encoder_cpr
+
+
+def recommended_inner_hz(sc: Scenario) -> int:
+    """The scenario's own inner rate if its count step is at most MAX_COUNT_STEP_MPS and its
+    beta1 T at most MAX_BETA1_T; else the highest candidate rate (a multiple of the outer
+    rate) that meets both; the lowest candidate meeting the ESO bound if none meets the
+    count step (the encoder is then too coarse for every candidate).
+
+    On box-12v (8192 counts/rev, r = 0.08 m) this picks 200 Hz, as `ddmr study rates
+    --scenario box-12v --cpr 8192` does (0.74 mm at 200 Hz, 0.91 at 500, 2.34 at 1000)."""
+
+    def ok_eso(f: int) -> bool:
+        return sc.gains.eso.beta1_per_s / f <= MAX_BETA1_T
+
+    own = sc.rates.inner_hz
+    if ok_eso(own) and count_step_mps(sc, own) <= MAX_COUNT_STEP_MPS:
+        return own
+    outer = sc.rates.outer_hz
+    eso = [f for f in CANDIDATE_INNER_HZ if f % outer == 0 and ok_eso(f)]
+    if not eso:
+        return own
+    good = [f for f in eso if count_step_mps(sc, f) <= MAX_COUNT_STEP_MPS]
+    return max(good) if good else min(eso)
+
+
+def demanded_voltages(sc: Scenario, *, dt_s: float = 0.005) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t, u_r, u_l): wheel voltages that make the loaded plant follow the reference's
+    (v_r(t), w_r(t)) exactly: sim.plant's vdot/wdot equations solved for the torques."""
+    rb, ld = sc.robot, sc.load
+    vel = velocity_profile(sc.trajectory)
+    n = max(3, int(round(sc.duration_s / dt_s)) + 1)
+    t = np.linspace(0.0, sc.duration_s, n)
+    vw = np.array([vel(float(x)) for x in t])
+    v, w = vw[:, 0], vw[:, 1]
+    vdot = np.gradient(v, t)
+    wdot = np.gradient(w, t)
+    r, b = rb.r_m, rb.b_m
+    m = rb.m1_kg + ld.ml_kg + 2.0 * rb.mw_kg
+    jj = 2.0 * rb.mw_kg * b * b + (rb.m1_kg + ld.ml_kg) * ld.d_m**2 + rb.I1_kgm2 + rb.I2_kgm2
+    dsa = ld.d_m * math.sin(ld.alpha_rad)
+    # m r vdot = T_r + T_l; J r wdot = (b - dsa) T_r + (-b - dsa) T_l (T: torque net of friction)
+    t_r = ((-b - dsa) * m * r * vdot - jj * r * wdot) / (-2.0 * b)
+    t_l = m * r * vdot - t_r
+    base = rb.mu * (rb.m1_kg + ld.ml_kg) * rb.g_mps2 * (rb.l_m - ld.d_m * math.cos(ld.alpha_rad)) / (2.0 * b * rb.l_m)
+    f_r = base * (b - dsa) + rb.mu * rb.mw_kg * rb.g_mps2
+    f_l = base * (b + dsa) + rb.mu * rb.mw_kg * rb.g_mps2
+    om_r = (v + b * w) / r
+    om_l = (v - b * w) / r
+    u_r = (t_r + r * f_r * np.sign(om_r) + rb.M2_nms_per_rad * om_r) / rb.M1_nm_per_v
+    u_l = (t_l + r * f_l * np.sign(om_l) + rb.M2_nms_per_rad * om_l) / rb.M1_nm_per_v
+    return t, u_r, u_l
+
+
+def analyse(sc: Scenario) -> Feasibility:
+    rb, dr = sc.robot, sc.drive
+    b01, b02 = nominal_b0(rb)
+    m = rb.m1_kg + sc.load.ml_kg + 2.0 * rb.mw_kg
+    top_om = rb.M1_nm_per_v * dr.supply_v / rb.M2_nms_per_rad if rb.M2_nms_per_rad > 0 else math.inf
+    top_acc = 2.0 * rb.M1_nm_per_v * dr.supply_v / (rb.r_m * m)
+    vel = velocity_profile(sc.trajectory)
+    t, u_r, u_l = demanded_voltages(sc)
+    vw = np.array([vel(float(x)) for x in t])
+    om = np.maximum(np.abs(vw[:, 0] + rb.b_m * vw[:, 1]), np.abs(vw[:, 0] - rb.b_m * vw[:, 1])) / rb.r_m
+    dem_om = float(om.max())
+    dem_acc = float(np.abs(np.gradient(vw[:, 0], t)).max())
+    dem_u = float(max(np.abs(u_r).max(), np.abs(u_l).max()))
+    step = count_step_mps(sc, sc.rates.inner_hz)
+    rec = recommended_inner_hz(sc)
+    warnings: list[str] = []
+    feasible = dem_u <= dr.supply_v and dem_om <= top_om
+    if not feasible:
+        warnings.append(
+            f"infeasible trajectory: following it needs {dem_u:.1f} V and {dem_om:.1f} rad/s per wheel; "
+            f"the {dr.supply_v:g} V supply gives at most {top_om:.1f} rad/s"
+        )
+    elif dem_u > HEADROOM_FRACTION * dr.supply_v:
+        warnings.append(
+            f"little headroom: following the trajectory needs {dem_u:.1f} V of the {dr.supply_v:g} V supply "
+            f"(> {HEADROOM_FRACTION:.0%}); transients will hit the voltage limit"
+        )
+    if rec != sc.rates.inner_hz:
+        warnings.append(
+            f"poor encoder/rate pairing: {dr.encoder_cpr} counts/rev at {sc.rates.inner_hz} Hz resolves the rim "
+            f"speed in steps of {step * 1e3:.0f} mm/s (limit {MAX_COUNT_STEP_MPS * 1e3:.0f}; beta1 T = "
+            f"{sc.gains.eso.beta1_per_s / sc.rates.inner_hz:.2f}, limit {MAX_BETA1_T}); "
+            f"rates.inner_hz = {rec} suits this encoder (check with `ddmr study rates --cpr {dr.encoder_cpr}`)"
+        )
+    return Feasibility(
+        scenario=sc.name, b0=(b01, b02), supply_v=dr.supply_v,
+        top_wheel_speed_radps=top_om, top_speed_mps=top_om * rb.r_m, top_accel_mps2=top_acc,
+        demanded_wheel_speed_radps=dem_om, demanded_accel_mps2=dem_acc, demanded_voltage_v=dem_u,
+        count_step_mps=step, recommended_inner_hz=rec, feasible=feasible, warnings=tuple(warnings),
+    )
+
+
+def saturation_warning(time_saturated_s: float, window_s: float, supply_v: float, window_start_s: float) -> str | None:
+    """The warning for time at the voltage limit inside the metrics window, or None."""
+    if window_s <= 0 or time_saturated_s <= SATURATION_WARN_FRACTION * window_s:
+        return None
+    return (
+        f"at the voltage limit (+/-{supply_v:g} V) for {time_saturated_s:.2f} s of the "
+        f"{window_s:.2f} s metrics window (t >= {window_start_s:g} s): the robot cannot follow as commanded"
+    )
+
+
+def time_saturated_in_window_s(t_s: np.ndarray, saturated: np.ndarray, dt_s: float, window_start_s: float) -> float:
+    """Time at the voltage limit at t >= window_start_s (the metrics window) [s]."""
+    m = t_s >= window_start_s - 1e-12
+    return float(np.count_nonzero(np.asarray(saturated)[m]) * dt_s)
+
+
+def run_warnings(sc: Scenario, *, t_s: np.ndarray, saturated: np.ndarray, window_start_s: float) -> list[str]:
+    """The warnings a run prints: the scenario's (analyse) and time at the voltage limit."""
+    dt = sc.rates.inner_dt_s
+    window = float(np.count_nonzero(t_s >= window_start_s - 1e-12) * dt)
+    out = list(analyse(sc).warnings)
+    w = saturation_warning(time_saturated_in_window_s(t_s, saturated, dt, window_start_s), window,
+                           sc.drive.supply_v, window_start_s)
+    if w is not None:
+        out.append(w)
+    return out
