@@ -1,0 +1,137 @@
+"""sim.schema against the code: docs/SCENARIOS.md is current, every key the loader takes is
+documented, and every documented range and default is the one the loader enforces."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+try:
+    import tomllib
+except ImportError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+from sim.errors import ConfigError
+from sim.scenario import _TOP_KEYS, load_scenario
+from sim.schema import SECTIONS, KeySpec, SectionSpec, default_of, markdown
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_docs_file_is_generated_from_the_table() -> None:
+    text = (ROOT / "docs" / "SCENARIOS.md").read_text(encoding="utf-8")
+    assert text == markdown(), "run: python -m sim.schema --write docs/SCENARIOS.md"
+
+
+def test_every_dataclass_field_is_documented_with_its_default() -> None:
+    for sec in SECTIONS:
+        if sec.params_class is None:
+            continue
+        names = [f.name for f in dataclasses.fields(sec.params_class)]
+        assert names == [k.key for k in sec.keys], sec.name
+        for f in dataclasses.fields(sec.params_class):
+            k = next(k for k in sec.keys if k.key == f.name)
+            if f.default is dataclasses.MISSING:
+                assert k.required, f"{sec.name}.{k.key}"
+            else:
+                assert default_of(sec, k) == f.default
+
+
+def test_top_level_tables_are_the_documented_sections() -> None:
+    documented = {k.key for k in SECTIONS[0].keys} | {s.name.split(".")[0] for s in SECTIONS[1:]}
+    assert documented == _TOP_KEYS
+
+
+def _toml_value(v: object) -> str:
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, float) and v.is_integer() and abs(v) < 1e15:
+        return f"{v:.1f}"
+    return repr(v)
+
+
+def _dump(doc: dict[str, Any]) -> str:
+    """A minimal TOML writer for scenario documents (top-level keys, tables, gains.* tables)."""
+    flat = [f"{k} = {_toml_value(v)}" for k, v in doc.items() if not isinstance(v, dict)]
+    tables: list[tuple[str, dict[str, Any]]] = []
+    for k, v in doc.items():
+        if isinstance(v, dict):
+            subs = {sk: sv for sk, sv in v.items() if isinstance(sv, dict)}
+            tables.append((k, {sk: sv for sk, sv in v.items() if not isinstance(sv, dict)}))
+            tables += [(f"{k}.{sk}", sv) for sk, sv in subs.items()]
+    out = flat
+    for name, tbl in tables:
+        out.append(f"[{name}]")
+        out += [f"{k} = {_toml_value(v)}" for k, v in tbl.items()]
+    return "\n".join(out) + "\n"
+
+
+_MOTOR = {"torque_constant_nm_per_a": 0.05, "back_emf_v_per_radps": 0.05,
+          "winding_resistance_ohm": 2.34375, "gear_ratio": 30.0}
+
+
+def _doc_with(sec: SectionSpec, key: KeySpec, value: object) -> str:
+    """figure8 (or paper-a for circle/line keys) with one key set to value."""
+    base = "figure8" if not key.kinds or "figure8" in key.kinds else "paper-a"
+    doc: dict[str, Any] = tomllib.loads((ROOT / "sim" / "scenarios" / f"{base}.toml").read_text())
+    if sec.name == "motor":
+        doc["motor"] = dict(_MOTOR)
+    if sec.name == "disturbance":
+        doc["disturbance"] = {"kind": "wheel-torque-sine", "amplitude_nm": 0.3, "frequency_hz": 0.5, "start_s": 8.0}
+    if sec.name == "":
+        doc[key.key] = value
+        return _dump(doc)
+    tbl = doc
+    for part in sec.name.split("."):
+        tbl = tbl.setdefault(part, {})
+    tbl[key.key] = value
+    return _dump(doc)
+
+
+def _loads(tmp_path: Path, text: str) -> Any:
+    p = tmp_path / "probe.toml"
+    p.write_text(text, encoding="utf-8")
+    return load_scenario(p)
+
+
+def _probe_cases() -> list[tuple[SectionSpec, KeySpec]]:
+    return [(s, k) for s in SECTIONS for k in s.keys if k.lo is not None]
+
+
+@pytest.mark.parametrize(("sec", "key"), _probe_cases(), ids=lambda x: getattr(x, "key", None) or getattr(x, "name", ""))
+def test_documented_range_is_enforced(tmp_path: Path, sec: SectionSpec, key: KeySpec) -> None:
+    assert key.lo is not None
+    hi = 20.0 if key.hi_is_duration else key.hi
+    assert hi is not None
+    lo = key.lo
+    if key.integer:
+        inside: list[object] = [int(lo), int(hi)]
+        outside: list[object] = [int(lo) - 1, int(hi) + 1]
+    else:
+        eps_lo = max(abs(lo), 1.0) * 1e-6
+        eps_hi = max(abs(hi), 1.0) * 1e-6
+        inside = [lo + (eps_lo if key.lo_open else 0.0), hi]
+        outside = [lo if key.lo_open else lo - eps_lo, hi + eps_hi, math.nan]
+    if sec.name == "rates" and key.key in ("outer_hz", "inner_hz"):
+        pytest.skip("outer/inner must also divide each other: checked in test_rates_must_divide")
+    for v in inside:
+        try:
+            _loads(tmp_path, _doc_with(sec, key, v))
+        except ConfigError as exc:  # a datasheet extreme may convert to an M1/M2 out of range
+            assert sec.name == "motor" and exc.field.endswith(("M1_nm_per_v", "M2_nms_per_rad")), exc
+    for v in outside:
+        with pytest.raises(ConfigError) as ei:
+            _loads(tmp_path, _doc_with(sec, key, v))
+        assert key.key in str(ei.value)
+
+
+def test_rates_must_divide(tmp_path: Path) -> None:
+    sec = next(s for s in SECTIONS if s.name == "rates")
+    key = next(k for k in sec.keys if k.key == "inner_hz")
+    with pytest.raises(ConfigError, match="multiple of outer_hz"):
+        _loads(tmp_path, _doc_with(sec, key, 1050))
+    assert _loads(tmp_path, _doc_with(sec, key, 100_000)).rates.inner_hz == 100_000
