@@ -4,8 +4,8 @@ Runs sim.closed_loop.simulate three times on one scenario: the float eso-smc con
 the firmware model (hil.fixed_controller, instrumented), and the float controller again
 with the start pose moved by 1 um. The third run is the floor: with quantised encoders
 any sub-count difference between two plants shifts count transitions by a tick, which
-moves the voltages by ~1 V for that tick whatever the arithmetic; fixed-vs-float
-deviations at the floor's size are that, not quantisation error.
+moves the voltages for that tick whatever the arithmetic; fixed-vs-float deviations
+at the floor's size are that, not quantisation error (the report says which, per run).
 Results are plain objects; hil.compare_plots draws them; `write_report` writes markdown.
 """
 
@@ -133,6 +133,7 @@ class CompareResult:
                 for d in self.deviations
             },
             "min_headroom_bits": min((h.headroom_bits for h in self.headroom if h.headroom_bits >= 0), default=None),
+            "targets": [{"target": t, "pass": ok} for t, ok in compare_targets(self)],
         }
 
 
@@ -215,6 +216,48 @@ def compare(scenario: Scenario, *, duration_s: float | None = None, progress: Pr
     )
 
 
+# Stated targets of the fixed-point model (README, docs/FIXED_POINT.md).
+TARGET_MAX_POSITION_DEVIATION_M = 1e-3
+TARGET_RMS_RATIO = 0.10  # fixed tracking RMS within 10 % of the float's
+FLOOR_FACTOR = 1.5  # a deviation up to this x the floor run's counts as the floor's size
+
+
+def _window_text(r: CompareResult) -> str:
+    """The metrics window the tracking RMS used (sim.metrics: t >= 5 s, all of a shorter run)."""
+    from sim.metrics import TRANSIENT_S
+
+    t_last = float(r.float_run.t_s[-1])
+    return f"t >= {TRANSIENT_S:g} s" if TRANSIENT_S <= t_last else f"t = 0-{t_last:g} s, a run shorter than {TRANSIENT_S:g} s"
+
+
+def compare_targets(r: CompareResult) -> list[tuple[str, bool]]:
+    """Pass/fail against the stated targets, computed from the run."""
+    f, x = r.float_rms_position_error_m, r.fixed_rms_position_error_m
+    ratio = abs(x / f - 1.0) if f > 0 else math.inf
+    return [
+        (f"max position deviation {r.max_position_deviation_m * 1e3:.4f} mm <= "
+         f"{TARGET_MAX_POSITION_DEVIATION_M * 1e3:g} mm", r.max_position_deviation_m <= TARGET_MAX_POSITION_DEVIATION_M),
+        (f"fixed tracking RMS within {TARGET_RMS_RATIO:.0%} of float: {x * 1e3:.4f} vs {f * 1e3:.4f} mm "
+         f"({ratio:.2%})", ratio <= TARGET_RMS_RATIO),
+        (f"no overflow events: {r.overflow_events}", r.overflow_events == 0),
+    ]
+
+
+def _voltage_explanation(r: CompareResult) -> list[str]:
+    """What the voltage deviation is, from this run's own figures (never a fixed number)."""
+    dv, floor = r.max_voltage_deviation_v, r.floor_max_voltage_deviation_v
+    head = (f"The largest wheel-voltage deviation is {dv:.2f} V; the floor run (float against itself, "
+            f"start moved by 1 um) reaches {floor:.2f} V.")
+    if dv <= FLOOR_FACTOR * floor:
+        return [head, "That is the floor's size: once the two plants differ by a fraction of a count, count",
+                "transitions fall a tick apart and the measured velocity, hence the voltage, differs for that",
+                "tick, whatever the arithmetic" + (
+                    f" (with {r.saturation_events} fixed / {r.float_saturation_ticks} float ticks at the "
+                    "supply, a one-tick difference can span the whole supply range)." if r.saturation_events else ".")]
+    return [head, f"That is more than {FLOOR_FACTOR:g}x the floor: count timing alone does not explain it;",
+            "see the per-signal table and the headroom below."]
+
+
 def report_markdown(r: CompareResult, figures: list[Path] | None = None) -> str:
     """The report: headline figures, per-signal deviations, headroom and saturation counts."""
     s = r.summary()
@@ -228,8 +271,8 @@ def report_markdown(r: CompareResult, figures: list[Path] | None = None) -> str:
         f"| max position deviation (fixed vs float) | {r.max_position_deviation_m * 1e3:.4f} mm |",
         f"| RMS position deviation | {r.rms_position_deviation_m * 1e3:.4f} mm |",
         f"| max / RMS wheel-voltage deviation | {r.max_voltage_deviation_v:.3f} V / {r.rms_voltage_deviation_v:.3f} V |",
-        f"| float tracking RMS error (t >= 5 s) | {r.float_rms_position_error_m * 1e3:.4f} mm |",
-        f"| fixed tracking RMS error (t >= 5 s) | {r.fixed_rms_position_error_m * 1e3:.4f} mm |",
+        f"| float tracking RMS error ({_window_text(r)}) | {r.float_rms_position_error_m * 1e3:.4f} mm |",
+        f"| fixed tracking RMS error ({_window_text(r)}) | {r.fixed_rms_position_error_m * 1e3:.4f} mm |",
         f"| fixed / float tracking RMS | {s['fixed_over_float_rms_error']:.5f} |",
         f"| supply saturation ticks (fixed / float) | {r.saturation_events} / {r.float_saturation_ticks} |",
         f"| overflow events (arithmetic saturations) | {r.overflow_events} |",
@@ -237,9 +280,11 @@ def report_markdown(r: CompareResult, figures: list[Path] | None = None) -> str:
         f"| floor: float vs float with x0 + 1 um, max position / voltage deviation | "
         f"{r.floor_max_position_deviation_m * 1e3:.4f} mm / {r.floor_max_voltage_deviation_v:.3f} V |",
         "",
-        "Voltage deviations of ~1 V on single ticks come from the encoder: once the two plants",
-        "differ by a fraction of a count, count transitions fall one tick apart and the measured",
-        "velocity differs by one count for that tick; the floor run shows the same size.",
+        *_voltage_explanation(r),
+        "",
+        "Targets:",
+        "",
+        *[f"- {'PASS' if ok else 'FAIL'}: {text}" for text, ok in compare_targets(r)],
         "",
         "## Per-signal deviation (|fixed - float| over the run)",
         "",

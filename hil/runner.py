@@ -101,6 +101,7 @@ class HilRunConfig:
     out_dir: Path | None = None  # None: nothing written (no log, no summary)
     timeouts: NodeTimeouts | None = None  # None: NodeTimeouts.for_mode(mode)
     inprocess_reference: bool = True
+    plots: bool = True  # with out_dir: xy/errors/voltages/timing PNGs (hil.plots_hil)
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -126,6 +127,8 @@ class NodeRecords:
     controller: dict[str, np.ndarray]
     plant_stats: dict[str, Any]
     controller_stats: dict[str, Any]
+    # command-to-feedback latencies [s] when the controller ran in this process, for plots
+    latency_s: np.ndarray | None = None
 
 
 # --- the in-process reference ---------------------------------------------------------
@@ -289,6 +292,8 @@ def _run_threads(
         return NodeRecords(
             plant=plant.record_arrays(), controller=ctrl.record_arrays(),
             plant_stats=plant.stats.as_dict(), controller_stats=ctrl.stats.as_dict(),
+            # the node keeps its raw latency samples in its EchoLatencyTracker (hil.timing)
+            latency_s=np.asarray(list(ctrl._latency.latencies_s), dtype=float),
         )
     finally:
         for sink in sinks:
@@ -521,6 +526,12 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
         plant_stats=ps, controller_stats=cs,
         end_reason=cs.get("end_reason", ""),
     )
+    from sim.feasibility import analyse, run_warnings
+
+    summary["warnings"] = (
+        run_warnings(scenario, t_s=result.t_s, saturated=result.saturated, window_start_s=metrics.window_start_s)
+        if result is not None and metrics is not None else list(analyse(scenario).warnings)
+    )
     reference: SimResult | None = None
     n_ref = min(n_steps, steps)  # a stopped run is compared over the steps it made
     if cfg.inprocess_reference and n_ref > 0:
@@ -541,6 +552,11 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
             traj.close()
             paths["trajectory_csv"] = out_dir / "trajectory.csv"
             paths["trajectory_npz"] = out_dir / "trajectory.npz"
+        if result is not None and cfg.plots:
+            from hil.plots_hil import plot_hil_run
+
+            paths.update(plot_hil_run(result, reference, out_dir, mode=cfg.mode,
+                                      t_rx_s=rec.controller["t_rx_s"], latency_s=rec.latency_s))
         summary["paths"] = {k: str(v) for k, v in paths.items()} | {"summary": str(out_dir / "summary.json")}
         paths["summary"] = write_summary(out_dir, summary)
     return HilResult(summary=summary, result=result, reference=reference, paths=paths)

@@ -94,7 +94,7 @@ def format_summary(s: dict[str, Any]) -> str:
     lines = [
         f"hil {s['mode']} over {s['bus_detail']}: {s['scenario']}, controller {s['controller']}, "
         f"{s['steps']}/{s['steps_planned']} steps in {s['wall_time_s']:.2f} s ({s['cycles_per_s']:.0f} cycles/s)",
-        f"  tracking RMS {_mm(s.get('rms_position_error_m'))} (after 5 s; in-process reference "
+        f"  tracking RMS {_mm(s.get('rms_position_error_m'))} ({_window(s)}; in-process reference "
         f"{_mm(s.get('inprocess_rms_position_error_m'))})",
     ]
     if s["mode"] == "lockstep":
@@ -119,9 +119,45 @@ def format_summary(s: dict[str, Any]) -> str:
         for b in s["busload"]
     )
     lines.append(f"  bus load at {s['inner_hz']} Hz: {loads}")
+    for text, ok in hil_targets(s):
+        lines.append(f"  {'PASS' if ok else 'FAIL'}: {text}")
+    for w in s.get("warnings") or []:
+        lines.append(f"  warning: {w}")
     if "paths" in s:
-        lines.append(f"  wrote {Path(s['paths']['summary']).parent}/ (bus.log, summary.json, trajectory.csv/.npz)")
+        pngs = " and xy/errors/voltages/timing.png" if "plot_xy" in s["paths"] else ""
+        lines.append(f"  wrote {Path(s['paths']['summary']).parent}/ (bus.log, summary.json, trajectory.csv/.npz{pngs})")
     return "\n".join(lines)
+
+
+# The paper's targets (README): tracking RMS after the transient < 1 mm, settling < 4 s.
+TARGET_RMS_M = 1e-3
+TARGET_SETTLE_S = 4.0
+
+
+def _window(s: dict[str, Any]) -> str:
+    m = s.get("metrics") or {}
+    if "window_start_s" not in m:
+        return "no samples"
+    return f"t = {m['window_start_s']:g}-{m['window_end_s']:g} s"
+
+
+def hil_targets(s: dict[str, Any]) -> list[tuple[str, bool]]:
+    """Pass/fail of a run against the stated targets, computed from its summary."""
+    out: list[tuple[str, bool]] = []
+    rms = s.get("rms_position_error_m")
+    if isinstance(rms, (int, float)):
+        out.append((f"tracking RMS {rms * 1e3:.3f} mm < {TARGET_RMS_M * 1e3:g} mm ({_window(s)})", rms < TARGET_RMS_M))
+    settle = s.get("settling_time_s")
+    m = s.get("metrics") or {}
+    end = m.get("window_end_s")
+    if settle is not None:
+        out.append((f"settles (error < 1 cm from then on) at {settle:.2f} s < {TARGET_SETTLE_S:g} s",
+                    settle < TARGET_SETTLE_S))
+    elif end is not None:
+        out.append((f"settles < {TARGET_SETTLE_S:g} s: never within the {end:g} s run", False))
+    if s.get("mode") == "lockstep" and "matches_inprocess" in s:
+        out.append(("voltage and encoder sequences identical to the in-process run", bool(s["matches_inprocess"])))
+    return out
 
 
 # --- ddmr hil run ----------------------------------------------------------------------

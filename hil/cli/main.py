@@ -20,6 +20,7 @@ from sim.errors import DdmrError
 SUBCOMMANDS: tuple[str, ...] = (
     "sim.cli_sim",
     "sim.cli_scenario",
+    "sim.cli_tune",
     "hil.cli.vcan",
     "hil.cli.protocol",
     "hil.cli.hil",

@@ -56,3 +56,26 @@ def test_cli_json_and_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
 def test_cli_unknown_scenario_is_a_user_error(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["compare", "--scenario", "no-such-scenario", "--json"]) == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_report_texts_are_computed_from_the_run(short_compare: CompareResult) -> None:
+    """The voltage explanation quotes this run's figures, the window is the one used, and
+    each stated target gets a verdict that follows the figures."""
+    r = short_compare
+    md = report_markdown(r)
+    assert "~1 V" not in md
+    assert f"{r.max_voltage_deviation_v:.2f} V" in md and f"{r.floor_max_voltage_deviation_v:.2f} V" in md
+    assert "t >= 5 s" not in md and "t = 0-" in md  # a 2 s run uses all of it
+    assert "- PASS: max position deviation" in md
+    assert "- PASS: no overflow events: 0" in md
+    targets = r.summary()["targets"]
+    assert isinstance(targets, list) and len(targets) == 3 and all(t["pass"] for t in targets)
+
+
+def test_a_saturating_robot_says_so(tmp_path: Path) -> None:
+    from sim.scenario import load_scenario as load
+
+    r = compare(load("box-12v"), duration_s=1.5)
+    md = report_markdown(r)
+    assert r.saturation_events > 0  # its transient hits the 12 V supply
+    assert f"with {r.saturation_events} fixed / {r.float_saturation_ticks} float ticks at the supply" in md

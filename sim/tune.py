@@ -1,0 +1,294 @@
+"""Gain search for one scenario's robot on the batch simulator (`ddmr tune`).
+
+A cross-entropy search in log-gain space: each generation runs `population` candidate
+gain sets as the lanes of one sim.batch.run_batch call (every lane the same robot, load
+and trajectory; the gains are passed to the batch as per-lane arrays, which its numpy
+arithmetic broadcasts, and tests/sim/test_tune.py checks that a lane equals a scalar run
+of its own gains). The elite fraction sets the next generation's mean and spread; the
+best candidate so far is always re-entered.
+
+Cost of a candidate (lower is better), from its lane over the metrics window (t >= 5 s):
+
+    J = rms / rms_start + CHATTER_WEIGHT max(0, du / du_start - 1) + SAT_WEIGHT t_sat / window
+
+rms: position RMS; du: mean |u[k] - u[k-1]| over both wheels (mean_abs_du_v); t_sat: time
+at the voltage limit. A candidate the fixed-point quantizer rejects (the caller's
+`accept`) is never simulated; a diverged lane costs inf. The winner is then scored with
+the scalar simulator on the training trajectory and on two held-out trajectories (a
+circle and a line at the training path's speed) that the search never saw.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any, cast
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim.batch import LoadCases, run_batch
+from sim.closed_loop import SimResult
+from sim.errors import ConfigError
+from sim.feasibility import analyse
+from sim.params import EsoGains, Gains, KinematicGains, SmcGains
+from sim.reference import velocity_profile
+from sim.scenario import InitialState, Scenario, TrajectorySpec
+
+F64 = NDArray[np.float64]
+AcceptFn = Callable[[Scenario], "str | None"]  # None: accepted; else the reason
+ProgressFn = Callable[[str, float], None]
+
+CHATTER_WEIGHT = 2.0
+SAT_WEIGHT = 2.0
+
+
+@dataclass(frozen=True)
+class GainSpec:
+    group: str  # "eso", "kinematic", "smc"
+    name: str
+    lo: float  # search box (log-uniform); inside the schema's allowed range
+    hi: float
+
+
+# The gains searched. sigma stays 0.25 (the fixed-point fal implements only that) and the
+# anti-windup limit stays as given. beta1's upper bound is set per scenario (beta1 T <= 1.5).
+SEARCHED: tuple[GainSpec, ...] = (
+    GainSpec("eso", "beta1_per_s", 10.0, 1e4),
+    GainSpec("eso", "beta2_per_s2", 10.0, 1e6),
+    GainSpec("eso", "delta", 1e-3, 1.0),
+    GainSpec("kinematic", "k1_per_s", 0.1, 20.0),
+    GainSpec("kinematic", "k2_per_m2", 0.1, 100.0),
+    GainSpec("kinematic", "k3_per_m", 0.1, 50.0),
+    GainSpec("smc", "h1", 0.5, 200.0),
+    GainSpec("smc", "h2_per_s", 0.5, 200.0),
+    GainSpec("smc", "h3", 1e-3, 10.0),
+    GainSpec("smc", "delta", 1e-3, 1.0),
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Score:
+    rms_m: float
+    mean_abs_du_v: float
+    time_saturated_s: float  # inside the metrics window
+    window_s: float
+    diverged: bool
+
+
+@dataclass(frozen=True, kw_only=True)
+class HeldOut:
+    name: str
+    scenario: Scenario
+    before: Score
+    after: Score
+
+
+@dataclass(frozen=True, kw_only=True)
+class TuneResult:
+    scenario: Scenario  # as given
+    tuned: Scenario  # same, with the tuned gains
+    before: Score  # start gains, scalar simulator
+    after: Score
+    heldout: tuple[HeldOut, ...]
+    best_cost_per_generation: tuple[float, ...]
+    candidates_run: int
+    rejected_by_quantizer: int
+    wall_time_s: float
+    engine: str  # where the batches ran
+    before_run: SimResult | None = field(default=None, repr=False)  # training path, for plots
+    after_run: SimResult | None = field(default=None, repr=False)
+
+
+def _gains_vector(g: Gains) -> F64:
+    return np.array([getattr(getattr(g, s.group), s.name) for s in SEARCHED], dtype=np.float64)
+
+
+def gains_from_vector(base: Gains, x: Sequence[float]) -> Gains:
+    """base with the SEARCHED gains replaced by x (floats)."""
+    groups: dict[str, dict[str, float]] = {"eso": {}, "kinematic": {}, "smc": {}}
+    for s, v in zip(SEARCHED, x, strict=True):
+        groups[s.group][s.name] = float(v)
+    return replace(
+        base,
+        eso=replace(base.eso, **groups["eso"]),
+        kinematic=replace(base.kinematic, **groups["kinematic"]),
+        smc=replace(base.smc, **groups["smc"]),
+    )
+
+
+def _lane_gains(base: Gains, xs: F64) -> Gains:
+    """Gains whose searched fields are arrays (one element per lane) for run_batch."""
+    groups: dict[str, dict[str, Any]] = {"eso": {}, "kinematic": {}, "smc": {}}
+    for j, s in enumerate(SEARCHED):
+        groups[s.group][s.name] = cast(Any, np.ascontiguousarray(xs[:, j]))
+    return replace(
+        base,
+        eso=EsoGains(**{**vars(base.eso), **groups["eso"]}),
+        kinematic=KinematicGains(**{**vars(base.kinematic), **groups["kinematic"]}),
+        smc=SmcGains(**{**vars(base.smc), **groups["smc"]}),
+    )
+
+
+def score_lanes(sc: Scenario, xs: F64) -> list[Score]:
+    """Run every row of xs (n x len(SEARCHED) gains) as one lane of one batch run."""
+    n = xs.shape[0]
+    ld = sc.load
+    cases = LoadCases.from_lists([ld.d_m] * n, [ld.alpha_rad] * n, [ld.ml_kg] * n)
+    lane_sc = replace(sc, gains=_lane_gains(sc.gains, xs))
+    res = run_batch(lane_sc, cases, record=True)
+    tr = res.trace
+    assert tr is not None
+    win = tr.t_s >= res.window_start_s - 1e-12
+    du = 0.5 * (np.abs(np.diff(tr.u_r_v, axis=0)) + np.abs(np.diff(tr.u_l_v, axis=0)))
+    du_win = du[win[1:]]
+    mean_du = du_win.mean(axis=0) if du_win.size else np.zeros(n)
+    sat = np.count_nonzero(tr.saturated[win], axis=0) * res.dt_s
+    window = float(np.count_nonzero(win) * res.dt_s)
+    return [
+        Score(rms_m=float(res.rms_position_error_m[i]), mean_abs_du_v=float(mean_du[i]),
+              time_saturated_s=float(sat[i]), window_s=window, diverged=bool(res.diverged[i]))
+        for i in range(n)
+    ]
+
+
+def score_scalar(sc: Scenario) -> Score:
+    """The same figures from the scalar float simulator (sim.closed_loop)."""
+    return simulate_scored(sc)[0]
+
+
+def simulate_scored(sc: Scenario) -> tuple[Score, SimResult | None]:
+    """(Score, the run) from the scalar float simulator; (diverged Score, None) if it diverged."""
+    from sim.closed_loop import simulate
+    from sim.controllers import make_controller
+    from sim.errors import SimulationDiverged
+    from sim.metrics import compute_metrics
+
+    try:
+        res = simulate(sc, make_controller("eso-smc", sc))
+    except SimulationDiverged:
+        return Score(rms_m=math.inf, mean_abs_du_v=math.inf, time_saturated_s=math.inf, window_s=0.0,
+                     diverged=True), None
+    m = compute_metrics(res)
+    win = res.t_s >= m.window_start_s - 1e-12
+    du = 0.5 * (np.abs(np.diff(res.u_r_v)) + np.abs(np.diff(res.u_l_v)))
+    dt = sc.rates.inner_dt_s
+    return Score(
+        rms_m=m.rms_position_error_m, mean_abs_du_v=float(du[win[1:]].mean()),
+        time_saturated_s=float(np.count_nonzero(res.saturated[win]) * dt),
+        window_s=float(np.count_nonzero(win) * dt), diverged=False,
+    ), res
+
+
+def cost(s: Score, start: Score) -> float:
+    if s.diverged or not math.isfinite(s.rms_m):
+        return math.inf
+    sat = s.time_saturated_s / s.window_s if s.window_s > 0 else 0.0
+    return (s.rms_m / start.rms_m + CHATTER_WEIGHT * max(0.0, s.mean_abs_du_v / start.mean_abs_du_v - 1.0)
+            + SAT_WEIGHT * sat)
+
+
+def heldout_scenarios(sc: Scenario) -> list[tuple[str, Scenario]]:
+    """A circle and a line at 0.75 x the training path's mean speed (at most half the top
+    speed at the supply), each started 0.2 m to the right of its reference and 15 deg off."""
+    vel = velocity_profile(sc.trajectory)
+    ts = np.linspace(0.0, sc.duration_s, 400)
+    v_mean = float(np.mean([vel(float(t))[0] for t in ts]))
+    top = analyse(sc).top_speed_mps
+    v = float(np.clip(0.75 * v_mean, 0.05, 0.5 * top))
+    radius = 1.0
+    out = []
+    for kind, w in (("circle", v / radius), ("line", 0.0)):
+        traj = TrajectorySpec(kind=kind, x0_m=0.0, y0_m=0.0, theta0_rad=0.0, v_mps=v, w_radps=w)
+        ini = InitialState(x_m=0.0, y_m=-0.2, theta_rad=math.radians(15.0), v_mps=0.0, w_radps=0.0)
+        out.append((f"heldout-{kind}", replace(sc, name=f"{sc.name}-heldout-{kind}", trajectory=traj, initial=ini,
+                                               load_step_s=None, disturbance=None)))
+    return out
+
+
+def _bounds(sc: Scenario) -> tuple[F64, F64]:
+    lo = np.log([s.lo for s in SEARCHED])
+    hi = np.log([s.hi for s in SEARCHED])
+    j = [s.name for s in SEARCHED].index("beta1_per_s")
+    hi[j] = min(hi[j], math.log(1.5 * sc.rates.inner_hz))
+    return lo, hi
+
+
+def tune(
+    sc: Scenario,
+    *,
+    accept: AcceptFn,
+    population: int = 64,
+    generations: int = 8,
+    elite: int = 8,
+    seed: int = 1,
+    progress: ProgressFn | None = None,
+) -> TuneResult:
+    """Search the SEARCHED gains of sc for its own trajectory; see the module docstring."""
+    if not 4 <= population <= 1024:
+        raise ConfigError("--population", population, "an integer in [4, 1024]")
+    if not 1 <= generations <= 100:
+        raise ConfigError("--generations", generations, "an integer in [1, 100]")
+    elite = max(2, min(elite, population // 2))
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    lo, hi = _bounds(sc)
+    x0 = _gains_vector(sc.gains)
+    z0 = np.clip(np.log(np.maximum(x0, 1e-12)), lo, hi)
+    mean, spread = z0.copy(), np.full(z0.size, 0.6)
+    rejected = 0
+    run = 0
+    best_z, best_j = z0.copy(), math.inf
+    start: Score | None = None
+    history: list[float] = []
+
+    def ok(z: F64) -> bool:
+        return accept(replace(sc, gains=gains_from_vector(sc.gains, np.exp(z)))) is None
+
+    reason = accept(sc)
+    if reason is not None:
+        raise ConfigError("scenario gains", sc.name, f"gains the fixed-point quantizer accepts ({reason})")
+    for gen in range(generations):
+        zs = [z0.copy()] if gen == 0 else [best_z.copy()]
+        tries = 0
+        while len(zs) < population and tries < 50 * population:
+            tries += 1
+            z = np.clip(mean + spread * rng.standard_normal(z0.size), lo, hi)
+            if ok(z):
+                zs.append(z)
+            else:
+                rejected += 1
+        zarr = np.array(zs)
+        scores = score_lanes(sc, np.exp(zarr))
+        run += len(zs)
+        if start is None:
+            start = scores[0]
+            if start.diverged or not start.rms_m > 0:
+                raise ConfigError("scenario", sc.name, "a scenario its own gains run without diverging")
+        costs = np.array([cost(s, start) for s in scores])
+        order = np.argsort(costs)
+        if costs[order[0]] < best_j:
+            best_j, best_z = float(costs[order[0]]), zarr[order[0]].copy()
+        history.append(best_j)
+        good = order[:elite]
+        good = good[np.isfinite(costs[good])]
+        if good.size >= 2:
+            mean = zarr[good].mean(axis=0)
+            spread = np.maximum(zarr[good].std(axis=0), 0.03)
+        if progress is not None:
+            progress(f"generation {gen + 1}/{generations}: best J {best_j:.3f}", (gen + 1) / generations)
+    tuned_gains = gains_from_vector(sc.gains, np.exp(best_z))
+    tuned = replace(sc, gains=tuned_gains)
+    (before, before_run), (after, after_run) = simulate_scored(sc), simulate_scored(tuned)
+    held = []
+    for name, h in heldout_scenarios(sc):
+        held.append(HeldOut(name=name, scenario=h, before=score_scalar(h),
+                            after=score_scalar(replace(h, gains=tuned_gains))))
+    return TuneResult(
+        scenario=sc, tuned=tuned, before=before, after=after, heldout=tuple(held),
+        best_cost_per_generation=tuple(history), candidates_run=run, rejected_by_quantizer=rejected,
+        wall_time_s=time.perf_counter() - t0, engine="local (sim.batch.run_batch in this process)",
+        before_run=before_run, after_run=after_run,
+    )
