@@ -67,8 +67,8 @@ def recommended_inner_hz(sc: Scenario) -> int:
     rate) that meets both; the lowest candidate meeting the ESO bound if none meets the
     count step (the encoder is then too coarse for every candidate).
 
-    On box-12v (8192 counts/rev, r = 0.08 m) this picks 200 Hz, as `ddmr study rates
-    --scenario box-12v --cpr 8192` does (0.74 mm at 200 Hz, 0.91 at 500, 2.34 at 1000)."""
+    On examples/box-12v.toml (8192 counts/rev, r = 0.08 m) this picks 200 Hz, as `ddmr study rates
+    --scenario examples/box-12v.toml --cpr 8192` does (0.74 mm at 200 Hz, 0.91 at 500, 2.34 at 1000)."""
 
     def ok_eso(f: int) -> bool:
         return sc.gains.eso.beta1_per_s / f <= MAX_BETA1_T
@@ -89,7 +89,7 @@ def demanded_voltages(sc: Scenario, *, dt_s: float = 0.005) -> tuple[np.ndarray,
     (v_r(t), w_r(t)) exactly: sim.plant's vdot/wdot equations solved for the torques."""
     rb, ld = sc.robot, sc.load
     vel = velocity_profile(sc.trajectory)
-    n = max(3, int(round(sc.duration_s / dt_s)) + 1)
+    n = max(3, round(sc.duration_s / dt_s) + 1)
     t = np.linspace(0.0, sc.duration_s, n)
     vw = np.array([vel(float(x)) for x in t])
     v, w = vw[:, 0], vw[:, 1]

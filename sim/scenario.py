@@ -153,7 +153,7 @@ def unknown_key_hint(key: str, allowed: set[str], section_name: str) -> str:
     if another one takes it, else the nearest known keys ("did you mean"), then the list."""
     from sim.schema import SECTION_NAMES, sections_of_key
 
-    known = f"known keys here: {', '.join(sorted(allowed))}"
+    known = f"known keys: {', '.join(sorted(allowed))}"
     homes = [s for s in sections_of_key(key) if s != section_name]
     if key in SECTION_NAMES:
         homes = []

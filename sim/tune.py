@@ -11,11 +11,13 @@ Cost of a candidate (lower is better), from its lane over the metrics window (t 
 
     J = rms / rms_start + CHATTER_WEIGHT max(0, du / du_start - 1) + SAT_WEIGHT t_sat / window
 
-rms: position RMS; du: mean |u[k] - u[k-1]| over both wheels (mean_abs_du_v); t_sat: time
+rms: position RMS over t >= 2.5 s (earlier than the reported window, so a slow transient
+costs); du: mean |u[k] - u[k-1]| over both wheels (mean_abs_du_v); t_sat: time
 at the voltage limit. A candidate the fixed-point quantizer rejects (the caller's
 `accept`) is never simulated; a diverged lane costs inf. The winner is then scored with
 the scalar simulator on the training trajectory and on two held-out trajectories (a
-circle and a line at the training path's speed) that the search never saw.
+circle and a line at the training path's mean speed, started as the training run starts
+relative to its reference) that the search never saw.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ ProgressFn = Callable[[str, float], None]
 
 CHATTER_WEIGHT = 2.0
 SAT_WEIGHT = 2.0
+SEARCH_WINDOW_START_S = 2.5
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,7 @@ class Score:
     time_saturated_s: float  # inside the metrics window
     window_s: float
     diverged: bool
+    rms_search_m: float = math.nan  # position RMS over t >= SEARCH_WINDOW_START_S (batch lanes only)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -106,7 +110,7 @@ def _gains_vector(g: Gains) -> F64:
     return np.array([getattr(getattr(g, s.group), s.name) for s in SEARCHED], dtype=np.float64)
 
 
-def gains_from_vector(base: Gains, x: Sequence[float]) -> Gains:
+def gains_from_vector(base: Gains, x: Sequence[float] | F64) -> Gains:
     """base with the SEARCHED gains replaced by x (floats)."""
     groups: dict[str, dict[str, float]] = {"eso": {}, "kinematic": {}, "smc": {}}
     for s, v in zip(SEARCHED, x, strict=True):
@@ -142,6 +146,11 @@ def score_lanes(sc: Scenario, xs: F64) -> list[Score]:
     tr = res.trace
     assert tr is not None
     win = tr.t_s >= res.window_start_s - 1e-12
+    # the search's own RMS starts earlier (SEARCH_WINDOW_START_S) so that a candidate cannot
+    # buy a quiet steady state with a slow transient that the 5 s window hides
+    early = tr.t_s >= min(SEARCH_WINDOW_START_S, res.window_start_s) - 1e-12
+    err = tr.position_error_m[early]
+    rms_search = np.sqrt(np.mean(err * err, axis=0))
     du = 0.5 * (np.abs(np.diff(tr.u_r_v, axis=0)) + np.abs(np.diff(tr.u_l_v, axis=0)))
     du_win = du[win[1:]]
     mean_du = du_win.mean(axis=0) if du_win.size else np.zeros(n)
@@ -149,7 +158,8 @@ def score_lanes(sc: Scenario, xs: F64) -> list[Score]:
     window = float(np.count_nonzero(win) * res.dt_s)
     return [
         Score(rms_m=float(res.rms_position_error_m[i]), mean_abs_du_v=float(mean_du[i]),
-              time_saturated_s=float(sat[i]), window_s=window, diverged=bool(res.diverged[i]))
+              time_saturated_s=float(sat[i]), window_s=window, diverged=bool(res.diverged[i]),
+              rms_search_m=float(rms_search[i]))
         for i in range(n)
     ]
 
@@ -186,25 +196,32 @@ def cost(s: Score, start: Score) -> float:
     if s.diverged or not math.isfinite(s.rms_m):
         return math.inf
     sat = s.time_saturated_s / s.window_s if s.window_s > 0 else 0.0
-    return (s.rms_m / start.rms_m + CHATTER_WEIGHT * max(0.0, s.mean_abs_du_v / start.mean_abs_du_v - 1.0)
+    use_search = math.isfinite(s.rms_search_m) and math.isfinite(start.rms_search_m)
+    rms, rms0 = (s.rms_search_m, start.rms_search_m) if use_search else (s.rms_m, start.rms_m)
+    return (rms / rms0 + CHATTER_WEIGHT * max(0.0, s.mean_abs_du_v / start.mean_abs_du_v - 1.0)
             + SAT_WEIGHT * sat)
 
 
 def heldout_scenarios(sc: Scenario) -> list[tuple[str, Scenario]]:
-    """A circle and a line at 0.75 x the training path's mean speed (at most half the top
-    speed at the supply), each started 0.2 m to the right of its reference and 15 deg off."""
+    """A circle (radius 1 m) and a line at the training path's mean speed (at most half the
+    top speed at the supply), each started where the training run starts relative to its
+    reference: the same offset in the reference's frame, heading error and initial velocities."""
     vel = velocity_profile(sc.trajectory)
     ts = np.linspace(0.0, sc.duration_s, 400)
     v_mean = float(np.mean([vel(float(t))[0] for t in ts]))
     top = analyse(sc).top_speed_mps
-    v = float(np.clip(0.75 * v_mean, 0.05, 0.5 * top))
-    radius = 1.0
+    v = float(np.clip(v_mean, 0.05, 0.5 * top))
+    tr, ini = sc.trajectory, sc.initial
+    c, s = math.cos(tr.theta0_rad), math.sin(tr.theta0_rad)
+    dx, dy = ini.x_m - tr.x0_m, ini.y_m - tr.y0_m
+    along, cross = c * dx + s * dy, -s * dx + c * dy
+    start = InitialState(x_m=along, y_m=cross, theta_rad=ini.theta_rad - tr.theta0_rad,
+                         v_mps=ini.v_mps, w_radps=ini.w_radps)
     out = []
-    for kind, w in (("circle", v / radius), ("line", 0.0)):
+    for kind, w in (("circle", v / 1.0), ("line", 0.0)):
         traj = TrajectorySpec(kind=kind, x0_m=0.0, y0_m=0.0, theta0_rad=0.0, v_mps=v, w_radps=w)
-        ini = InitialState(x_m=0.0, y_m=-0.2, theta_rad=math.radians(15.0), v_mps=0.0, w_radps=0.0)
-        out.append((f"heldout-{kind}", replace(sc, name=f"{sc.name}-heldout-{kind}", trajectory=traj, initial=ini,
-                                               load_step_s=None, disturbance=None)))
+        out.append((f"heldout-{kind}", replace(sc, name=f"{sc.name}-heldout-{kind}", trajectory=traj,
+                                               initial=start, load_step_s=None, disturbance=None)))
     return out
 
 

@@ -11,6 +11,8 @@ from hil.cli.main import main
 from hil.compare import CompareResult, compare, report_markdown
 from sim.scenario import load_scenario
 
+BOX = str(Path(__file__).resolve().parents[2] / "examples" / "box-12v.toml")  # the newcomer's robot
+
 REQUIRED_KEYS = {
     "max_position_deviation_m", "rms_position_deviation_m", "max_voltage_deviation_v",
     "float_rms_position_error_m", "fixed_rms_position_error_m", "saturation_events", "overflow_events",
@@ -75,7 +77,7 @@ def test_report_texts_are_computed_from_the_run(short_compare: CompareResult) ->
 def test_a_saturating_robot_says_so(tmp_path: Path) -> None:
     from sim.scenario import load_scenario as load
 
-    r = compare(load("box-12v"), duration_s=1.5)
+    r = compare(load(BOX), duration_s=1.5)
     md = report_markdown(r)
     assert r.saturation_events > 0  # its transient hits the 12 V supply
     assert f"with {r.saturation_events} fixed / {r.float_saturation_ticks} float ticks at the supply" in md

@@ -7,9 +7,11 @@ from pathlib import Path
 from hil.cli.hil import format_summary, hil_targets
 from hil.runner import HilRunConfig, run_hil
 
+BOX = str(Path(__file__).resolve().parents[2] / "examples" / "box-12v.toml")  # the newcomer's robot
+
 
 def test_short_run_writes_plots_and_honest_texts(tmp_path: Path) -> None:
-    res = run_hil(HilRunConfig(scenario="box-12v", bus="virtual", mode="lockstep", duration_s=1.0, out_dir=tmp_path))
+    res = run_hil(HilRunConfig(scenario=BOX, bus="virtual", mode="lockstep", duration_s=1.0, out_dir=tmp_path))
     s = res.summary
     for name in ("xy.png", "errors.png", "voltages.png", "timing.png"):
         assert (tmp_path / name).stat().st_size > 10_000

@@ -12,6 +12,7 @@ import pytest
 from hil.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[2]
+BOX = str(ROOT / "examples" / "box-12v.toml")  # the newcomer's robot (docs/SCENARIOS.md)
 
 
 def _ddmr(*args: str) -> subprocess.CompletedProcess[str]:
@@ -32,19 +33,19 @@ def test_new_then_check(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
 
 
 def test_check_box_12v_text_and_json(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["scenario", "check", "box-12v"]) == 0
+    assert main(["scenario", "check", BOX]) == 0
     text = capsys.readouterr().out
     assert "verdict: feasible" in text
     assert "inner rate for this encoder: 200 Hz" in text
     assert text.count("warning: ") == 2
-    assert main(["scenario", "check", "box-12v", "--json"]) == 0
+    assert main(["scenario", "check", BOX, "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert {"feasible", "warnings", "b0", "top_wheel_speed_radps", "demanded_wheel_speed_radps"} <= set(out)
     assert out["top_wheel_speed_radps"] == pytest.approx(8.0)
 
 
 def test_check_infeasible_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    main(["scenario", "new", "--from", "box-12v"])
+    main(["scenario", "new", "--from", BOX])
     p = tmp_path / "slow.toml"
     p.write_text(capsys.readouterr().out.replace("supply_v = 12.0", "supply_v = 6.0"), encoding="utf-8")
     assert main(["scenario", "check", str(p), "--json"]) == 1
@@ -54,7 +55,7 @@ def test_check_infeasible_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture[
 
 
 def _with(tmp_path: Path, old: str, new: str) -> Path:
-    text = (ROOT / "sim" / "scenarios" / "box-12v.toml").read_text()
+    text = Path(BOX).read_text()
     assert old in text
     p = tmp_path / "bad.toml"
     p.write_text(text.replace(old, new), encoding="utf-8")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,8 @@ from sim.controllers import make_controller
 from sim.feasibility import analyse, demanded_voltages, recommended_inner_hz, run_warnings
 from sim.params import DriveParams, MotorDatasheet, Rates, motor_to_m1_m2
 from sim.scenario import load_scenario
+
+BOX = str(Path(__file__).resolve().parents[2] / "examples" / "box-12v.toml")  # the newcomer's robot
 
 
 def test_paper_motor_from_its_datasheet() -> None:
@@ -25,7 +28,7 @@ def test_paper_motor_from_its_datasheet() -> None:
 
 
 def test_box_12v_loads_the_datasheet_motor() -> None:
-    sc = load_scenario("box-12v")
+    sc = load_scenario(BOX)
     assert sc.motor is not None
     assert (sc.robot.M1_nm_per_v, sc.robot.M2_nms_per_rad) == pytest.approx((0.64, 0.96))
 
@@ -63,14 +66,14 @@ def test_inverse_dynamics_voltage_drives_the_plant_along_the_reference() -> None
 
 
 def test_low_supply_is_infeasible() -> None:
-    sc = load_scenario("box-12v")
+    sc = load_scenario(BOX)
     f = analyse(replace(sc, drive=replace(sc.drive, supply_v=6.0)))
     assert not f.feasible
     assert any(w.startswith("infeasible trajectory") for w in f.warnings)
 
 
 def test_coarse_encoder_at_1khz_warns_and_recommends_200hz() -> None:
-    sc = load_scenario("box-12v")
+    sc = load_scenario(BOX)
     f = analyse(sc)
     assert f.recommended_inner_hz == 200
     assert any(w.startswith("poor encoder/rate pairing") for w in f.warnings)
@@ -82,7 +85,7 @@ def test_coarse_encoder_at_1khz_warns_and_recommends_200hz() -> None:
 
 
 def test_saturation_warning_counts_only_the_metrics_window() -> None:
-    sc = replace(load_scenario("box-12v"), duration_s=8.0)
+    sc = replace(load_scenario(BOX), duration_s=8.0)
     res = simulate(sc, make_controller("eso-smc", sc))
     w_all = run_warnings(sc, t_s=res.t_s, saturated=res.saturated, window_start_s=0.0)
     w_late = run_warnings(sc, t_s=res.t_s, saturated=res.saturated, window_start_s=5.0)
