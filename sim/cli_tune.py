@@ -12,7 +12,7 @@ from sim.errors import ConfigError, DdmrError
 from sim.jsonutil import jsonable
 from sim.progress import StderrProgress
 from sim.scenario import Scenario
-from sim.tune import SEARCHED, Score, TuneResult
+from sim.tune import DEFAULT_GROUPS, GROUPS, SEARCHED, Score, TuneResult
 
 
 def quantizer_accepts(sc: Scenario) -> str | None:
@@ -49,6 +49,8 @@ def report_markdown(res: TuneResult, tuned_path: Path) -> str:
     sc = res.scenario
     rows = [("gains", "start", "tuned")]
     for s in SEARCHED:
+        if s.group not in res.groups:
+            continue
         rows.append((f"gains.{s.group}.{s.name}", f"{getattr(getattr(sc.gains, s.group), s.name):.5g}",
                      f"{getattr(getattr(res.tuned.gains, s.group), s.name):.5g}"))
     lines = [
@@ -58,7 +60,8 @@ def report_markdown(res: TuneResult, tuned_path: Path) -> str:
         f"{len(res.best_cost_per_generation)} generations on the batch simulator ({res.engine}), "
         f"{res.rejected_by_quantizer} samples rejected by the fixed-point quantizer before simulating, "
         f"{res.wall_time_s:.0f} s. Inner rate {sc.rates.inner_hz} Hz, {sc.drive.encoder_cpr} counts/rev, "
-        f"{sc.drive.supply_v:g} V. Figures below from the scalar float simulator, t >= 5 s.",
+        f"{sc.drive.supply_v:g} V. Gains searched: {', '.join(res.groups)} (the others as given). "
+        "Figures below from the scalar float simulator, t >= 5 s.",
         "",
         "| path | RMS start [mm] | RMS tuned [mm] | mean abs du start [V] | tuned [V] | at limit start [s] | tuned [s] |",
         "|---|---:|---:|---:|---:|---:|---:|",
@@ -90,7 +93,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         raise ConfigError("--out", str(out), f"a directory that can be created ({exc.strerror})") from None
     bar = StderrProgress(f"tune {sc.name}")
     res = tune(sc, accept=quantizer_accepts, population=args.population, generations=args.generations,
-               seed=args.seed, progress=lambda lab, f: bar.relabel(f"tune {sc.name}: {lab}")(f))
+               seed=args.seed, groups=tuple(g.strip() for g in args.gains.split(",") if g.strip()), progress=lambda lab, f: bar.relabel(f"tune {sc.name}: {lab}")(f))
     tuned_sc = replace(res.tuned, name=f"{sc.name}-tuned",
                        description=f"{sc.description} (gains from ddmr tune)")
     tuned_path = out / f"{sc.name}-tuned.toml"
@@ -126,7 +129,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--out", default=None, metavar="DIR",
                    help="tuned scenario, tune.md, tune.json and plots (default out/tune/NAME)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    p.add_argument("--population", type=int, default=64, metavar="N", help="candidates per generation (batch lanes)")
-    p.add_argument("--generations", type=int, default=8, metavar="G")
+    p.add_argument("--population", type=int, default=48, metavar="N", help="candidates per generation (batch lanes)")
+    p.add_argument("--generations", type=int, default=6, metavar="G")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--gains", default=",".join(DEFAULT_GROUPS), metavar="GROUPS",
+                   help=f"comma-separated gain groups to search, of {','.join(GROUPS)} (default: %(default)s)")
     p.set_defaults(func=_cmd_tune)

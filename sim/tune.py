@@ -43,6 +43,13 @@ F64 = NDArray[np.float64]
 AcceptFn = Callable[[Scenario], "str | None"]  # None: accepted; else the reason
 ProgressFn = Callable[[str, float], None]
 
+GROUPS: tuple[str, ...] = ("eso", "smc", "kinematic")
+# By default the inner loop only: the kinematic gains shape how fast the robot converges
+# onto a path, which depends on the path; tuned on one path they overfit it (on
+# examples/box-12v.toml the figure-eight-tuned kinematic gains settled 2-5x slower on a
+# held-out line). The inner loop's gains face what is the robot's own: motor, supply and
+# encoder quantisation. `ddmr tune --gains eso,smc,kinematic` searches all three.
+DEFAULT_GROUPS: tuple[str, ...] = ("eso", "smc")
 CHATTER_WEIGHT = 2.0
 SAT_WEIGHT = 2.0
 SEARCH_WINDOW_START_S = 2.5
@@ -102,6 +109,7 @@ class TuneResult:
     rejected_by_quantizer: int
     wall_time_s: float
     engine: str  # where the batches ran
+    groups: tuple[str, ...] = DEFAULT_GROUPS  # the gain groups searched
     before_run: SimResult | None = field(default=None, repr=False)  # training path, for plots
     after_run: SimResult | None = field(default=None, repr=False)
 
@@ -241,9 +249,14 @@ def tune(
     generations: int = 8,
     elite: int = 8,
     seed: int = 1,
+    groups: tuple[str, ...] = DEFAULT_GROUPS,
     progress: ProgressFn | None = None,
 ) -> TuneResult:
-    """Search the SEARCHED gains of sc for its own trajectory; see the module docstring."""
+    """Search the SEARCHED gains of the given groups for sc's own trajectory (the others
+    stay as given); see the module docstring."""
+    bad = [g for g in groups if g not in GROUPS]
+    if bad or not groups:
+        raise ConfigError("--gains", ",".join(groups), f"one or more of {', '.join(GROUPS)}")
     if not 4 <= population <= 1024:
         raise ConfigError("--population", population, "an integer in [4, 1024]")
     if not 1 <= generations <= 100:
@@ -254,31 +267,40 @@ def tune(
     lo, hi = _bounds(sc)
     x0 = _gains_vector(sc.gains)
     z0 = np.clip(np.log(np.maximum(x0, 1e-12)), lo, hi)
-    mean, spread = z0.copy(), np.full(z0.size, 0.6)
+    active = np.array([sp.group in groups for sp in SEARCHED])
+    mean, spread = z0.copy(), np.where(active, 0.6, 0.0)
     rejected = 0
     run = 0
     best_z, best_j = z0.copy(), math.inf
     start: Score | None = None
     history: list[float] = []
 
-    def ok(z: F64) -> bool:
-        return accept(replace(sc, gains=gains_from_vector(sc.gains, np.exp(z)))) is None
+    def to_x(z: F64) -> F64:
+        """Gains of a search point: the searched groups from z, the others exactly as given."""
+        return np.where(active, np.exp(z), x0)
+
+    def ok(x: F64) -> bool:
+        return accept(replace(sc, gains=gains_from_vector(sc.gains, x))) is None
 
     reason = accept(sc)
     if reason is not None:
         raise ConfigError("scenario gains", sc.name, f"gains the fixed-point quantizer accepts ({reason})")
+    best_x = x0.copy()
     for gen in range(generations):
-        zs = [z0.copy()] if gen == 0 else [best_z.copy()]
+        # lane 0: the start gains exactly (generation 0), then the best so far
+        zs, xs = [best_z.copy()], [best_x.copy()]
         tries = 0
         while len(zs) < population and tries < 50 * population:
             tries += 1
             z = np.clip(mean + spread * rng.standard_normal(z0.size), lo, hi)
-            if ok(z):
+            x = to_x(z)
+            if ok(x):
                 zs.append(z)
+                xs.append(x)
             else:
                 rejected += 1
-        zarr = np.array(zs)
-        scores = score_lanes(sc, np.exp(zarr))
+        zarr, xarr = np.array(zs), np.array(xs)
+        scores = score_lanes(sc, xarr)
         run += len(zs)
         if start is None:
             start = scores[0]
@@ -287,16 +309,16 @@ def tune(
         costs = np.array([cost(s, start) for s in scores])
         order = np.argsort(costs)
         if costs[order[0]] < best_j:
-            best_j, best_z = float(costs[order[0]]), zarr[order[0]].copy()
+            best_j, best_z, best_x = float(costs[order[0]]), zarr[order[0]].copy(), xarr[order[0]].copy()
         history.append(best_j)
         good = order[:elite]
         good = good[np.isfinite(costs[good])]
         if good.size >= 2:
             mean = zarr[good].mean(axis=0)
-            spread = np.maximum(zarr[good].std(axis=0), 0.03)
+            spread = np.where(active, np.maximum(zarr[good].std(axis=0), 0.03), 0.0)
         if progress is not None:
             progress(f"generation {gen + 1}/{generations}: best J {best_j:.3f}", (gen + 1) / generations)
-    tuned_gains = gains_from_vector(sc.gains, np.exp(best_z))
+    tuned_gains = gains_from_vector(sc.gains, best_x)
     tuned = replace(sc, gains=tuned_gains)
     (before, before_run), (after, after_run) = simulate_scored(sc), simulate_scored(tuned)
     held = []
@@ -307,5 +329,5 @@ def tune(
         scenario=sc, tuned=tuned, before=before, after=after, heldout=tuple(held),
         best_cost_per_generation=tuple(history), candidates_run=run, rejected_by_quantizer=rejected,
         wall_time_s=time.perf_counter() - t0, engine="local (sim.batch.run_batch in this process)",
-        before_run=before_run, after_run=after_run,
+        before_run=before_run, after_run=after_run, groups=tuple(groups),
     )

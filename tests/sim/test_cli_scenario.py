@@ -95,3 +95,14 @@ def test_bad_flags_print_the_subcommands_usage(args: list[str], usage: str, hint
     assert r.returncode == 2
     assert r.stderr.startswith(usage)
     assert hint in r.stderr
+
+
+def test_sim_prints_and_records_the_warnings(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "--scenario", BOX, "--duration", "6", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert any(w.startswith("poor encoder/rate pairing") for w in out["warnings"])
+    assert main(["sim", "--scenario", BOX, "--duration", "6"]) == 0
+    text = capsys.readouterr().out
+    assert text.count("\nwarning: ") == len(out["warnings"])
+    assert main(["sim", "--scenario", "paper-a", "--duration", "6", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["warnings"] == []

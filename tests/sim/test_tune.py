@@ -57,6 +57,11 @@ def test_search_respects_the_quantizer_and_never_gets_worse(short_box: Scenario)
     untouched = {("smc", "sigma"), ("eso", "sigma"), ("smc", "integral_limit")}
     assert not untouched & {(s.group, s.name) for s in SEARCHED}
     assert res.tuned.gains.smc.sigma == 0.25
+    # by default only the inner loop is searched: the kinematic gains come back exactly as given
+    assert res.groups == ("eso", "smc")
+    assert res.tuned.gains.kinematic == short_box.gains.kinematic
+    assert res.tuned.gains.eso != short_box.gains.eso or res.tuned.gains.smc != short_box.gains.smc or \
+        res.best_cost_per_generation[-1] == res.best_cost_per_generation[0]
 
 
 def test_cli_json_and_files(tmp_path: Path, capsys: pytest.CaptureFixture[str], short_box: Scenario) -> None:
@@ -82,3 +87,8 @@ def test_cli_json_and_files(tmp_path: Path, capsys: pytest.CaptureFixture[str], 
 def test_bad_population_is_a_user_error(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["tune", "--scenario", "paper-a", "--population", "2"]) == 2
     assert "--population = 2" in capsys.readouterr().err
+
+
+def test_bad_gain_group_is_a_user_error(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["tune", "--scenario", "paper-a", "--gains", "eso,kinematc"]) == 2
+    assert "--gains = 'eso,kinematc'" in capsys.readouterr().err
