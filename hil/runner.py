@@ -101,7 +101,7 @@ class HilRunConfig:
     out_dir: Path | None = None  # None: nothing written (no log, no summary)
     timeouts: NodeTimeouts | None = None  # None: NodeTimeouts.for_mode(mode)
     inprocess_reference: bool = True
-    plots: bool = True  # with out_dir: xy/errors/voltages/timing PNGs (hil.plots_hil)
+    plots: bool = False  # with out_dir: xy/errors/voltages/timing PNGs (hil.plots_hil); `ddmr hil run` sets it
 
     def validate(self) -> None:
         if self.mode not in MODES:

@@ -50,7 +50,7 @@ def _cmd(args: argparse.Namespace) -> int:
     hil = run_hil(
         HilRunConfig(
             scenario=args.scenario, bus=args.bus, channel=args.channel, mode="lockstep",
-            duration_s=args.duration, controller="fixed", out_dir=out / "hil",
+            duration_s=args.duration, controller="fixed", out_dir=out / "hil", plots=True,
         ),
         progress=StderrProgress("demo: hil lockstep"),
     )

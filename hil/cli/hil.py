@@ -169,7 +169,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out is not None else default_out_dir(args.scenario, args.mode, args.controller)
     cfg = HilRunConfig(
         scenario=args.scenario, bus=args.bus, channel=args.channel, mode=args.mode,
-        duration_s=args.duration, controller=args.controller, out_dir=out,
+        duration_s=args.duration, controller=args.controller, out_dir=out, plots=not args.no_plots,
     )
     kind, why = resolve_bus_kind(args.bus, args.channel)
     print(f"ddmr hil: bus {kind} ({why})", file=sys.stderr)
@@ -309,6 +309,7 @@ def register(subparsers: Any) -> None:
     run.add_argument("--controller", choices=CONTROLLERS, default="fixed", help="fixed: firmware model; float: sim eso-smc")
     run.add_argument("--out", default=None, metavar="DIR", help="output directory (default out/hil-SCENARIO-MODE-CONTROLLER)")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    run.add_argument("--no-plots", action="store_true", help="skip xy/errors/voltages/timing.png")
     run.set_defaults(func=_cmd_run)
 
     plant = sub.add_parser("plant", help="the drive-board emulator alone (serves until SIGINT/SIGTERM)")

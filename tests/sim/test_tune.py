@@ -13,7 +13,15 @@ import pytest
 from hil.cli.main import main
 from sim.cli_tune import quantizer_accepts
 from sim.scenario import Scenario, load_scenario
-from sim.tune import SEARCHED, _gains_vector, cost, gains_from_vector, score_lanes, score_scalar, tune
+from sim.tune import (
+    SEARCHED,
+    _gains_vector,
+    cost,
+    gains_from_vector,
+    score_lanes,
+    score_scalar,
+    tune,
+)
 
 BOX = str(Path(__file__).resolve().parents[2] / "examples" / "box-12v.toml")
 
