@@ -97,7 +97,13 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     tuned_sc = replace(res.tuned, name=f"{sc.name}-tuned",
                        description=f"{sc.description} (gains from ddmr tune)")
     tuned_path = out / f"{sc.name}-tuned.toml"
-    tuned_path.write_text(scenario_toml(tuned_sc), encoding="utf-8")
+    header = (
+        f"Written by `ddmr tune --scenario {sc.source or sc.name} --gains {','.join(res.groups)} "
+        f"--population {args.population} --generations {args.generations} --seed {args.seed}`:",
+        f"position RMS {res.before.rms_m * 1e3:.3f} -> {res.after.rms_m * 1e3:.3f} mm, mean |du| "
+        f"{res.before.mean_abs_du_v:.3f} -> {res.after.mean_abs_du_v:.3f} V (t >= 5 s; tune.md has the held-out paths).",
+    )
+    tuned_path.write_text(scenario_toml(tuned_sc, header=header), encoding="utf-8")
     md = report_markdown(res, tuned_path)
     (out / "tune.md").write_text(md, encoding="utf-8")
     plot_tune(res, out)

@@ -90,9 +90,10 @@ def _comment(sec: SectionSpec, k: KeySpec) -> str:
     return f"# {k.key}{unit}: {k.meaning}. {k.range_text()}, {tail}{kinds}"
 
 
-def scenario_toml(sc: Scenario) -> str:
-    """The scenario as a commented TOML file with every key of docs/SCENARIOS.md."""
-    lines = [
+def scenario_toml(sc: Scenario, *, header: tuple[str, ...] = ()) -> str:
+    """The scenario as a commented TOML file with every key of docs/SCENARIOS.md; `header`
+    lines go first, as comments."""
+    lines = [f"# {h}" for h in header] + [
         f"# Scenario {sc.name}: every key with its unit, range and meaning (docs/SCENARIOS.md).",
         "# Check it with `ddmr scenario check FILE`; optional sections are commented out.",
         "",
