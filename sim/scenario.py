@@ -1,13 +1,15 @@
 """Scenarios: one TOML file each in sim/scenarios/, loaded into a frozen `Scenario`.
 
 A file has top-level `name`, `description`, `duration_s` and the sections
-`[load]`, `[initial]`, `[trajectory]` (required), and `[robot]`, `[gains.eso]`,
+`[load]`, `[initial]`, `[trajectory]` (required), and `[robot]`, `[motor]` (a datasheet
+motor instead of robot.M1/M2, never both), `[gains.eso]`,
 `[gains.kinematic]`, `[gains.smc]`, `[gains.baseline]`, `[rates]`, `[drive]`,
 `[load_step]`, `[disturbance]` (optional; a key left out keeps the sim.params default,
 and summary.json records every value used). Angles are in degrees in the file
 (`*_deg`) and radians in the dataclasses. Any unknown key, missing field, wrong type,
 NaN/inf or out-of-range value raises ConfigError naming `file:section.key`, the value
-and the allowed range.
+and the allowed range; an unknown key's message names the section that takes it, or the
+nearest known keys. docs/SCENARIOS.md (from sim.schema) documents every key.
 """
 
 from __future__ import annotations
