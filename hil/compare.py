@@ -102,6 +102,8 @@ class CompareResult:
     rms_voltage_deviation_v: float
     float_rms_position_error_m: float  # sim.metrics window (t >= 5 s)
     fixed_rms_position_error_m: float
+    float_mean_abs_du_v: float  # chatter, sim.metrics window
+    fixed_mean_abs_du_v: float
     saturation_events: int  # fixed run: ticks whose wheel voltage was clamped to the supply
     float_saturation_ticks: int
     overflow_events: int  # fixed run: arithmetic saturations (a value left its Q format)
@@ -122,6 +124,8 @@ class CompareResult:
             "float_rms_position_error_m": self.float_rms_position_error_m,
             "fixed_rms_position_error_m": self.fixed_rms_position_error_m,
             "fixed_over_float_rms_error": ratio,
+            "float_mean_abs_du_v": self.float_mean_abs_du_v,
+            "fixed_mean_abs_du_v": self.fixed_mean_abs_du_v,
             "saturation_events": self.saturation_events,
             "float_saturation_ticks": self.float_saturation_ticks,
             "overflow_events": self.overflow_events,
@@ -209,6 +213,7 @@ def compare(scenario: Scenario, *, duration_s: float | None = None, progress: Pr
         max_position_deviation_m=float(pos.max()), rms_position_deviation_m=_rms(pos),
         max_voltage_deviation_v=float(volt.max()), rms_voltage_deviation_v=_rms(volt),
         float_rms_position_error_m=mf.rms_position_error_m, fixed_rms_position_error_m=mx.rms_position_error_m,
+        float_mean_abs_du_v=mf.mean_abs_du_v, fixed_mean_abs_du_v=mx.mean_abs_du_v,
         saturation_events=int(np.count_nonzero(fixed_run.saturated)),
         float_saturation_ticks=int(np.count_nonzero(float_run.saturated)),
         overflow_events=fx.fm.diag.total, encoder_mismatch_ticks=int(np.count_nonzero(mismatch)),
@@ -250,7 +255,7 @@ def _voltage_explanation(r: CompareResult) -> list[str]:
             f"start moved by 1 um) reaches {floor:.2f} V.")
     if dv <= FLOOR_FACTOR * floor:
         return [head, "That is the floor's size: once the two plants differ by a fraction of a count, count",
-                "transitions fall a tick apart and the measured velocity, hence the voltage, differs for that",
+                "transitions fall a tick apart and the velocity estimate, hence the voltage, differs for that",
                 "tick, whatever the arithmetic" + (
                     f" (with {r.saturation_events} fixed / {r.float_saturation_ticks} float ticks at the "
                     "supply, a one-tick difference can span the whole supply range)." if r.saturation_events else ".")]

@@ -136,8 +136,8 @@ def register(subparsers: Any) -> None:
                    help="tuned scenario, tune.md, tune.json and plots (default out/tune/NAME)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--population", type=int, default=48, metavar="N", help="candidates per generation (batch lanes)")
-    p.add_argument("--generations", type=int, default=6, metavar="G")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--generations", type=int, default=6, metavar="G", help="search steps (default %(default)s)")
+    p.add_argument("--seed", type=int, default=1, help="random seed of the search (default %(default)s)")
     p.add_argument("--gains", default=",".join(DEFAULT_GROUPS), metavar="GROUPS",
                    help=f"comma-separated gain groups to search, of {','.join(GROUPS)} (default: %(default)s)")
     p.set_defaults(func=_cmd_tune)

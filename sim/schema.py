@@ -21,6 +21,7 @@ from sim.params import (
     BaselineGains,
     DriveParams,
     EsoGains,
+    EstimatorParams,
     KinematicGains,
     MotorDatasheet,
     Rates,
@@ -195,6 +196,12 @@ SECTIONS: tuple[SectionSpec, ...] = (
         K(key="friction_smoothing_radps", unit="rad/s", lo=0.0, hi=10.0, lo_open=True,
           meaning="simulated Coulomb friction sign is tanh(omega / this)"),
     )),
+    SectionSpec(name="estimator", title="Wheel-speed estimator", required=False, params_class=EstimatorParams, keys=(
+        K(key="kind", unit="", choices=("pll", "count-difference"),
+          meaning="pll: a tracking loop on each wheel angle (kp = 2 bw, ki = bw^2); count-difference: one-tick count differences"),
+        K(key="bandwidth_radps", unit="rad/s", lo=0.0, hi=1e5, lo_open=True,
+          meaning="the PLL's bandwidth bw; at most inner_hz / 2 (forward-Euler guard kp T <= 1); unused by count-difference"),
+    ), note="Both controllers take their wheel speeds from this estimator (docs/ALGORITHM.md step 1)."),
     SectionSpec(name="load_step", title="Load placed on the moving robot (optional)", required=False, keys=(
         K(key="t_s", unit="s", lo=0.0, hi=0.0, hi_is_duration=True, required=True,
           meaning="time the load is placed; before it the robot runs unloaded"),

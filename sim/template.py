@@ -62,6 +62,8 @@ def section_values(sc: Scenario, name: str) -> dict[str, object] | None:
         return dict(vars(sc.rates))
     if name == "drive":
         return dict(vars(sc.drive))
+    if name == "estimator":
+        return dict(vars(sc.estimator))
     if name == "load_step":
         return None if sc.load_step_s is None else {"t_s": sc.load_step_s}
     if name == "disturbance":

@@ -89,6 +89,8 @@ def _doc_with(sec: SectionSpec, key: KeySpec, value: object) -> str:
     for part in sec.name.split("."):
         tbl = tbl.setdefault(part, {})
     tbl[key.key] = value
+    if sec.name == "estimator" and key.key == "bandwidth_radps":
+        tbl["kind"] = "count-difference"  # the PLL's own guard (inner_hz / 2): test_pll_bandwidth_guard
     return _dump(doc)
 
 
@@ -135,3 +137,12 @@ def test_rates_must_divide(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="multiple of outer_hz"):
         _loads(tmp_path, _doc_with(sec, key, 1050))
     assert _loads(tmp_path, _doc_with(sec, key, 100_000)).rates.inner_hz == 100_000
+
+
+def test_pll_bandwidth_guard(tmp_path: Path) -> None:
+    sec = next(s for s in SECTIONS if s.name == "estimator")
+    key = next(k for k in sec.keys if k.key == "bandwidth_radps")
+    doc = _doc_with(sec, key, 500.0).replace('kind = "count-difference"', 'kind = "pll"')
+    assert _loads(tmp_path, doc).estimator.bandwidth_radps == 500.0  # inner 1000 Hz: at most 500
+    with pytest.raises(ConfigError, match="bandwidth_radps"):
+        _loads(tmp_path, doc.replace("bandwidth_radps = 500.0", "bandwidth_radps = 501.0"))
