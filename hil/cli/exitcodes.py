@@ -50,6 +50,7 @@ CHECKS: dict[str, str | None] = {
     "sweep": None,
     "bench": None,
     "compare": "fixed point left its targets: an overflow event, or the max position deviation from "
-               "float above `--max-position-deviation-mm`",
+               "float above `--max-position-deviation-mm` (default 1 mm), or the fixed tracking RMS more "
+               "than 10 % away from the float one",
     "faults": "a fault case failed its asserted bound (`all_passed` false)",
 }

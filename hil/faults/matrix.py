@@ -3,7 +3,10 @@ reaction, the recovery, and the bound each one asserts (docs/FAULTS.md has the t
 
 Each case runs the real plant emulator and controller node (hil.faults.session) on a
 real python-can bus with FaultyBus wrappers, then measures from the nodes' own counters,
-the receivers' accepted-frame accounting (TrackingReceiver) and the FaultyBus traces.
+the receivers' accepted-frame accounting (TrackingReceiver) and the FaultyBus traces. The
+`*_process_kill` cases run the two nodes as separate OS processes (hil.faults.procnode)
+on a bus that crosses processes and kill one with SIGKILL; they measure from a monitor
+on the same wire and the surviving processes' stats.
 Lockstep wherever the fault allows it (deterministic: the run is compared step for step
 with the in-process reference), realtime where timing is the point (a few seconds each).
 
@@ -18,6 +21,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,6 +32,7 @@ from hil.faults.session import (
     ID_CMD,
     ID_CONTROL,
     ID_CTRL_HB,
+    ID_DIAG,
     ID_FB,
     ID_STATUS,
     NodeFaults,
@@ -38,15 +43,18 @@ from hil.protocol.codec import (
     DriveRequest,
     DriveState,
     FaultFlag,
+    decode_drive_control,
     decode_drive_status,
     decode_wheel_voltage_cmd,
+    new_boot_id,
 )
 from hil.runner import NodeRecords, NodeTimeouts, compare_sequences, run_inprocess
 from sim.reference import build_reference
 from sim.scenario import InitialState, Scenario, load_scenario
 
 ProgressFn = Callable[[float], None]
-ALL_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL, ID_CTRL_HB})
+ALL_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL, ID_CTRL_HB, ID_DIAG})
+CRC_RESIDUAL_P = 2.0**-16  # a random corruption passes CRC-16 with this probability
 LOSS_RMS_FACTOR = 2.0  # the issue's bound: tracking RMS within 2x of nominal
 # Scheduling allowance on wall-clock reaction bounds: the controller checks its feedback
 # deadline every feedback_timeout_s (3 ms) and this 2-core host is shared.
@@ -193,7 +201,9 @@ def reference_lag_periods(s: Session, scenario: Scenario) -> int | None:
         return None
     last = s.ctrl.rows[-1]
     p = s.plant_rows()
-    hit = np.nonzero((p["enc_r"] == last[2]) & (p["enc_l"] == last[3]))[0]
+    # the wire carries 16-bit counts; the controller unwrapped them (its rows) from its first frame
+    w = 1 << 16
+    hit = np.nonzero((p["enc_r"] % w == last[2] % w) & (p["enc_l"] % w == last[3] % w))[0]
     if hit.size == 0:
         return None
     k_drive = int(np.rint(p["t_s"][hit[-1]] / scenario.rates.inner_dt_s))
@@ -224,7 +234,7 @@ def _node_figures(s: Session) -> dict[str, Any]:
         "watchdog_trips": sum(pl.stats.watchdog_trips for pl in s.plants),
         "deadline_misses": p.deadline_misses, "plant_overruns": p.overruns,
         "rx_lost_frames": _rx_sum(s, "lost_frames"), "rx_bad_crc": _rx_sum(s, "bad_crc"),
-        "rx_counter_repeat": _rx_sum(s, "counter_repeat"), "rx_counter_jump": _rx_sum(s, "counter_jump"),
+        "rx_counter_repeat": _rx_sum(s, "counter_repeat"), "rx_counter_stale": _rx_sum(s, "counter_stale"),
         "rx_unknown_id": _rx_sum(s, "unknown_id"), "rx_wrong_dlc": _rx_sum(s, "wrong_dlc"),
         "rx_implausible": _rx_sum(s, "implausible"),
         "implausible_feedback": sum(ct.stats.implausible_feedback for ct in s.ctrls),
@@ -308,7 +318,7 @@ def case_duplicate(ctx: _Ctx) -> FaultResult:
 def case_reorder(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="reorder_5pct", mode="realtime", fault="5 % of frames held and delivered after the next one, both directions",
-        detection="E2E: the newer frame is a counter skip, the stale one a counter jump",
+        detection="E2E: the newer frame is a counter skip, the old one stale (not newer than the last accepted)",
         reaction="the stale frame is rejected", recovery="next frame",
         bound=f"no stale frame applied; tracking RMS <= {LOSS_RMS_FACTOR:g} x nominal",
     )
@@ -316,7 +326,7 @@ def case_reorder(ctx: _Ctx) -> FaultResult:
     with _session(ctx, "realtime", ctx.cfg.realtime_steps, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
         _run_plain(s)
         r.injected = s.plant_bus.tx_counts.reordered + s.ctrl_bus.tx_counts.reordered
-        r.detected = _rx_sum(s, "counter_jump")
+        r.detected = _rx_sum(s, "counter_stale")
         r.applied_bad = _applied_bad(s)
         _finish_tracking(r, ctx, s)
         r.figures = _node_figures(s) | {"stale_frames_delivered": len(s.plant_bus.suspects) + len(s.ctrl_bus.suspects)}
@@ -344,7 +354,7 @@ def case_bitflip(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="bitflip_1_2bit", mode="lockstep",
         fault="every frame preceded by a copy with 1 or 2 flipped bits, both directions",
-        detection="E2E CRC-8 (bad_crc)", reaction="the copy is rejected; the good frame that follows is used",
+        detection="E2E CRC-16 (bad_crc)", reaction="the copy is rejected; the good frame that follows is used",
         recovery="none needed", bound="0 applied; every copy detected; run identical to the in-process reference",
     )
     s, n = _corruption(ctx, bits=(1, 2), name=r.name)
@@ -364,24 +374,25 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="random_corruption", mode="lockstep",
         fault="every frame preceded by a copy XORed with a random multi-bit mask, both directions",
-        detection="E2E CRC-8, the counter window, then the nodes' plausibility checks (feedback count "
-                  "jump > 2x no-load wheel speed per period; |u| > 1.05 x supply)",
+        detection="E2E CRC-16 (Profile 5), the counter window, then the nodes' plausibility checks (feedback "
+                  "count jump > 2x no-load wheel speed per period; |u| > 1.05 x supply)",
         reaction="rejected copies are not used", recovery="none needed",
-        bound="CRC-8 misses within 5 sigma of 1/256; 0 corrupted EncoderFeedback applied; no genuine frame "
-              f"rejected as implausible; tracking RMS <= {LOSS_RMS_FACTOR:g} x the fault-free in-process run; "
-              "applied_bad (commands, status) reported, not bounded",
+        bound="0 corrupted frames applied (any message); CRC-16 misses within 5 sigma of 2^-16; no genuine "
+              "frame rejected as implausible; run identical to the in-process reference",
     )
     s, n = _corruption(ctx, bits=(0,), name=r.name)
     with s:
         r.injected = s.plant_bus.tx_counts.corrupted + s.ctrl_bus.tx_counts.corrupted
-        r.detected = (_rx_sum(s, "bad_crc") + _rx_sum(s, "counter_repeat") + _rx_sum(s, "counter_jump")
+        r.detected = (_rx_sum(s, "bad_crc") + _rx_sum(s, "counter_repeat") + _rx_sum(s, "counter_stale")
                       + _rx_sum(s, "implausible"))
-        # frames that passed CRC-8: the receivers' non-CRC verdicts on corrupted copies
-        crc_missed = r.injected - _rx_sum(s, "bad_crc")
+        # corrupted copies that reached a receiver, and those the CRC did not catch
+        received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
+        crc_missed = sum(rx.suspects_past_crc for rx in s.plant_rx + s.ctrl_rx)
         r.applied_bad = _applied_bad(s)
         by_name = _applied_bad_by_name(s)
-        expected = r.injected / 256.0
-        sigma = math.sqrt(r.injected * (1 / 256) * (255 / 256))
+        p_crc = CRC_RESIDUAL_P
+        expected = received * p_crc
+        sigma = math.sqrt(received * p_crc * (1 - p_crc))
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
         ref = run_inprocess(ctx.scenario, "fixed", n).plant
@@ -390,35 +401,41 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
         clean_rms_mm = float(np.sqrt(np.mean(e * e))) * 1000.0
         figs = _node_figures(s)
         r.figures = figs | {
-            "crc_missed": crc_missed, "crc_missed_expected": expected,
+            "corrupted_received": received, "crc_missed": crc_missed, "crc_missed_expected": expected,
+            "crc_residual_probability": p_crc,
+            # a random corruption that passes CRC-16 must also land in the counter window
+            # (<= 2047 of 4096) and, for feedback, within the count bound: at most p_crc / 2 per frame
+            "residual_error_probability_per_frame": p_crc * 0.5,
             "caught_after_crc": crc_missed - r.applied_bad, "applied_bad_by_message": by_name,
             "implausible_bad": sum(rx.implausible_bad for rx in s.plant_rx + s.ctrl_rx),
             "fault_free_inprocess_rms_mm": clean_rms_mm, "matches_inprocess": same, "first_mismatch_step": first,
         }
-        # A random corruption that passes CRC-8 *and* moves both 24-bit counts by at most
-        # 334 x 7 counts either way (the largest plausible change over an accepted counter
-        # gap) has probability < (4677 / 2^24)^2 = 8e-8: 0 applied is a bound, not luck.
         r.checks = {
-            "crc_miss_rate_as_designed": abs(crc_missed - expected) <= 5 * sigma + 4,
-            "no_corrupted_feedback_applied": by_name.get("EncoderFeedback", 0) == 0,
+            "none_applied_bad": r.applied_bad == 0,
+            "crc_miss_rate_as_designed": abs(crc_missed - expected) <= 5 * sigma + 1,
             "no_genuine_frame_rejected": figs["implausible_genuine"] == 0,
+            "matches_inprocess": same,
             "tracking_within_bound": (r.tracking_rms_mm or math.inf) <= LOSS_RMS_FACTOR * clean_rms_mm,
             "completed": s.ctrl.stats.end_reason == "completed",
         }
     return r
 
 
-def case_burst_feedback(ctx: _Ctx) -> FaultResult:
+def case_burst_feedback(ctx: _Ctx, outage_ms: int = 100) -> FaultResult:
     t = NodeTimeouts.for_mode("realtime", inner_hz=ctx.scenario.rates.inner_hz)
     bound_s = t.safe_stop_after_s + t.feedback_timeout_s + REACTION_SLACK_S
+    stops = outage_ms / 1000.0 > t.safe_stop_after_s
     r = FaultResult(
-        name="feedback_outage_100ms", mode="realtime", fault="no frame from the drive reaches the controller for 100 ms",
-        detection="feedback timeout (3 ms)", reaction="HOLD (re-send last voltages), then SAFE_STOP: 0 V commands",
-        recovery="first fresh feedback: RUNNING again (reference re-aligned by the counter modulo 16)",
-        bound=f"0 V commanded within {bound_s * 1000:.0f} ms of the last feedback; the drive's watchdog does not trip",
+        name=f"feedback_outage_{outage_ms}ms", mode="realtime",
+        fault=f"no frame from the drive reaches the controller for {outage_ms} ms",
+        detection="feedback timeout (3 ms)",
+        reaction="HOLD (re-send last voltages)" + (", then SAFE_STOP: 0 V commands" if stops else ""),
+        recovery="first fresh feedback: RUNNING again, the reference re-aligned by the drive's sample count",
+        bound=(f"0 V commanded within {bound_s * 1000:.0f} ms of the last feedback; " if stops else "")
+        + "the drive's watchdog does not trip; reference_lag_periods = 0 after recovery",
     )
     at = ctx.cfg.realtime_steps // 3
-    f = DirectionFaults(only_ids=frozenset({ID_FB, ID_STATUS}), burst_at_frame=at, burst_s=0.1)
+    f = DirectionFaults(only_ids=frozenset({ID_FB, ID_STATUS, ID_DIAG}), burst_at_frame=at, burst_s=outage_ms / 1000.0)
     with _session(ctx, "realtime", ctx.cfg.realtime_steps, plant=NodeFaults(tx=f)) as s:
         _run_plain(s)
         c = s.plant_bus.tx_counts
@@ -432,21 +449,27 @@ def case_burst_feedback(ctx: _Ctx) -> FaultResult:
         zero = next((tt for tt, m in cmds if m.u_r_mv == 0 and m.u_l_mv == 0), math.nan)
         r.reaction_time_ms = (zero - last_fb) * 1000.0
         resumed = next((tt for tt in rx_fb if tt > (c.burst_end_s or math.inf)), math.nan)
+        lag = reference_lag_periods(s, ctx.scenario)
         _finish_tracking(r, ctx, s)
         r.figures = _node_figures(s) | {
             "first_command_after_last_feedback_ms": first_cmd * 1000.0,
             "safe_stop_after_last_feedback_ms": r.reaction_time_ms,
             "outage_ms": ((c.burst_end_s or math.nan) - t0) * 1000.0,
             "feedback_back_after_outage_ms": (resumed - (c.burst_end_s or math.nan)) * 1000.0,
-            "reference_lag_periods_at_end": reference_lag_periods(s, ctx.scenario),
+            "reference_lag_periods": lag,
+            "outage_periods_sized": s.ctrl.stats.max_gap_periods,
         }
         r.checks = {
-            "held_then_safe_stop": s.ctrl.stats.holds > 0 and s.ctrl.stats.safe_stops >= 1,
-            "safe_stop_in_time": r.reaction_time_ms <= bound_s * 1000.0,
+            "reference_realigned": lag == 0,
             "drive_watchdog_not_tripped_in_outage": not any(
                 t0 <= tt <= (c.burst_end_s or math.inf) + 0.05 for tt, _ in _fault_status(s)),
             "completed": s.ctrl.stats.end_reason == "completed",
         }
+        if stops:
+            r.checks["held_then_safe_stop"] = s.ctrl.stats.holds > 0 and s.ctrl.stats.safe_stops >= 1
+            r.checks["safe_stop_in_time"] = r.reaction_time_ms <= bound_s * 1000.0
+        else:
+            r.checks["held"] = s.ctrl.stats.holds > 0  # a SAFE_STOP here is the host stalling a node, reported
     return r
 
 
@@ -659,6 +682,405 @@ def case_controller_restart(ctx: _Ctx) -> FaultResult:
     return r
 
 
+def case_replay(ctx: _Ctx) -> FaultResult:
+    n = 2000
+    r = FaultResult(
+        name="replay_old_frames", mode="lockstep",
+        fault="20 % of frames followed by a re-sent copy of a frame of the same ID 1-1000 frames old, both directions",
+        detection="E2E freshness: not newer than the last accepted frame (counter delta in the upper half) -> stale",
+        reaction="every replayed frame is rejected", recovery="none needed",
+        bound="0 replayed frames applied; every replay counted stale or repeat; run identical to the in-process reference",
+    )
+    f = DirectionFaults(replay_p=0.2, replay_age_max=1000)
+    with _session(ctx, "lockstep", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
+        _run_plain(s)
+        r.injected = s.plant_bus.tx_counts.replayed + s.ctrl_bus.tx_counts.replayed
+        r.detected = _rx_sum(s, "counter_stale") + _rx_sum(s, "counter_repeat")
+        r.applied_bad = _applied_bad(s)
+        same, first = _matches_inprocess(s, ctx.scenario, n)
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s) | {
+            "first_mismatch_step": first,
+            "oldest_replay_frames": max(s.plant_bus.tx_counts.replay_age_max_seen, s.ctrl_bus.tx_counts.replay_age_max_seen),
+        }
+        # the last few replays may still be queued when the nodes stop
+        r.checks = {"none_applied": r.applied_bad == 0, "matches_inprocess": same,
+                    "all_detected": r.injected - 4 <= r.detected <= r.injected,
+                    "ages_up_to_1000": r.figures["oldest_replay_frames"] >= 900}
+    return r
+
+
+def _zero_volts_outside_running(s: Session) -> tuple[bool, int]:
+    """Every drive period that began and ended outside RUNNING held 0 V (all drive
+    instances; a row's state is the one at the end of its period, its voltage the one
+    held through it, so the period in which a fault happens may show the voltage before)."""
+    rows = s.plant_rows()
+    off = rows["state"] != float(DriveState.RUNNING)
+    out = off & np.concatenate(([True], off[:-1]))
+    n = int(np.count_nonzero(out))
+    ok = bool(np.all(rows["u_r_held_mv"][out] == 0) and np.all(rows["u_l_held_mv"][out] == 0))
+    return ok, n
+
+
+def case_drive_reboot(ctx: _Ctx) -> FaultResult:
+    r = FaultResult(
+        name="drive_reboot", mode="realtime",
+        fault="the drive reboots mid-run (silent 20 ms, then a new boot: new boot ID, sample count and encoder counts from 0)",
+        detection="DriveStatus with a new drive_boot", reaction="controller re-bases the counts (no plausibility check "
+        "against the old boot), resyncs the feedback counter; the new drive outputs 0 V in READY",
+        recovery="explicit ENABLE bound to the new boot ID", bound="reboot detected; 0 implausible (no false trip); "
+        "drive RUNNING only after ENABLE; 0 V outside RUNNING",
+    )
+    n = ctx.cfg.realtime_steps
+    with _session(ctx, "realtime", n) as s:
+        s.start_plant()
+        s.start_controller()
+        s.wait_steps(n // 3)
+        s.kill_plant()
+        time.sleep(0.02)
+        t_up = time.perf_counter()
+        s.start_plant(keep_physics=True)
+        s.finish()
+        c = s.ctrl.stats
+        zero_ok, n_out = _zero_volts_outside_running(s)
+        r.injected = 1
+        r.detected = c.drive_reboots
+        r.applied_bad = _applied_bad(s)
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s) | {"drive_reboots_seen": c.drive_reboots, "samples_outside_running": n_out,
+                                        "new_boot_id": s.plant.boot_id, "old_boot_id": s.plants[0].boot_id}
+        r.checks = {
+            "reboot_detected": c.drive_reboots == 1,
+            "no_false_plausibility_trip": c.implausible_feedback == 0 and r.figures["implausible_genuine"] == 0,
+            "runs_only_after_enable": _reenabled_explicitly(s, t_up),
+            "zero_volts_outside_running": zero_ok,
+            "new_drive_applied_commands": s.plant.stats.commands_applied > 0,
+            "completed": c.end_reason == "completed",
+        }
+    return r
+
+
+def case_controller_reboot(ctx: _Ctx) -> FaultResult:
+    r = FaultResult(
+        name="controller_reboot", mode="realtime",
+        fault="the controller reboots mid-run and is back within 10 ms (before the drive's watchdog could trip)",
+        detection="ControllerHeartbeat with a new controller_boot while RUNNING",
+        reaction="drive: FAULT with CONTROLLER_REBOOT, 0 V at once", recovery="the new controller: CLEAR_FAULT, then ENABLE",
+        bound="FAULT before the new controller's first command is applied; 0 V outside RUNNING; "
+              "RUNNING again only after CLEAR_FAULT then ENABLE",
+    )
+    n = ctx.cfg.realtime_steps
+    with _session(ctx, "realtime", n) as s:
+        s.start_plant()
+        s.start_controller()
+        s.wait_steps(n // 3)
+        applied_before = s.plant.stats.commands_applied
+        t_kill = s.kill_controller()
+        time.sleep(0.01)
+        t_up = time.perf_counter()
+        s.start_controller()
+        s.finish()
+        p = s.plant.stats
+        faults = [(tt, fl) for tt, fl in p.fault_log if tt >= t_kill]
+        flags = faults[0][1] if faults else 0
+        ctl = [req for tt, req in s.plant_rx[-1].controls if tt >= t_up]
+        zero_ok, n_out = _zero_volts_outside_running(s)
+        enables = [tt for tt, req in s.plant_rx[-1].controls if tt >= t_up and req == DriveRequest.ENABLE]
+        r.injected = 1
+        r.detected = p.controller_reboots
+        r.applied_bad = _applied_bad(s)
+        r.figures = _node_figures(s) | {"fault_flags_after_reboot": flags, "controller_reboots_seen": p.controller_reboots,
+                                        "samples_outside_running": n_out}
+        # commands applied between the kill and the new controller's ENABLE: only the old
+        # controller's, up to the kill (its last frames in flight)
+        r.checks = {
+            "reboot_detected_while_running": bool(flags & (FaultFlag.CONTROLLER_REBOOT | FaultFlag.WATCHDOG))
+            and p.controller_reboots == 1,
+            "faulted_before_new_commands": bool(faults) and (not enables or faults[0][0] < enables[0]),
+            "cleared_then_enabled": DriveRequest.CLEAR_FAULT in ctl and DriveRequest.ENABLE in ctl
+            and ctl.index(DriveRequest.CLEAR_FAULT) < ctl.index(DriveRequest.ENABLE),
+            # from the fault on (the drive may still report RUNNING between the restart and
+            # the new controller's first heartbeat)
+            "runs_only_after_enable": bool(faults) and _reenabled_explicitly(s, faults[0][0]),
+            "zero_volts_outside_running": zero_ok,
+            "old_commands_applied_before_kill": applied_before > 0,
+            "new_controller_completed": s.ctrl.stats.end_reason == "completed",
+        }
+    return r
+
+
+def case_bus_off(ctx: _Ctx) -> FaultResult:
+    r = FaultResult(
+        name="bus_off", mode="realtime",
+        fault="the drive's CAN controller goes bus-off for 200 ms (SocketCAN: error frame CAN_ERR_BUSOFF, "
+              "sends fail with ENETDOWN, nothing received; then CAN_ERR_RESTARTED)",
+        detection="drive: the bus-off error frame (or ENETDOWN on send); controller: feedback timeout",
+        reaction="drive: FAULT with BUS_OFF, 0 V at once; controller: HOLD, SAFE_STOP",
+        recovery="bus restarted: the controller sees FAULT, sends CLEAR_FAULT then ENABLE",
+        bound="drive FAULT within 2 ms of bus-off; 0 V outside RUNNING; error frames counted; RUNNING again only after ENABLE",
+    )
+    n = ctx.cfg.realtime_steps
+    f = DirectionFaults(only_ids=frozenset({ID_FB}), bus_off_at_frame=n // 3, bus_off_s=0.2)
+    with _session(ctx, "realtime", n, plant=NodeFaults(tx=f)) as s:
+        _run_plain(s)
+        c = s.plant_bus.tx_counts
+        p = s.plant.stats
+        t0 = c.bus_off_start_s or math.nan
+        faults = [(tt, fl) for tt, fl in p.fault_log if tt >= t0 - 0.001]
+        reaction_ms = (faults[0][0] - t0) * 1000.0 if faults else math.nan
+        rxc = s.plant_rx[-1].counters
+        zero_ok, n_out = _zero_volts_outside_running(s)
+        r.reaction_time_ms = reaction_ms
+        r.injected = 1
+        r.detected = p.bus_off_events
+        r.applied_bad = _applied_bad(s)
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s) | {
+            "bus_off_ms": ((c.bus_off_end_s or math.nan) - t0) * 1000.0, "drive_error_frames": rxc.error_frames,
+            "drive_bus_off_frames": rxc.bus_off, "drive_restarted_frames": rxc.bus_restarted,
+            "drive_send_errors_while_off": c.bus_off_send_errors, "frames_lost_while_off": c.bus_off_dropped,
+            "fault_flags": faults[0][1] if faults else None, "samples_outside_running": n_out,
+        }
+        r.checks = {
+            "bus_off_fault_at_once": bool(faults) and bool(faults[0][1] & FaultFlag.BUS_OFF) and reaction_ms <= 2.0,
+            "error_frames_counted": (rxc.error_frames, rxc.bus_off, rxc.bus_restarted) == (2, 1, 1),
+            "controller_safe_stopped": s.ctrl.stats.safe_stops >= 1,
+            "zero_volts_outside_running": zero_ok,
+            "runs_only_after_enable": _reenabled_explicitly(s, c.bus_off_end_s or math.inf),
+            "completed": s.ctrl.stats.end_reason == "completed",
+        }
+    return r
+
+
+# --- process faults: each node its own OS process, killed with SIGKILL -------------------
+
+
+class _ProcSession:
+    """Both nodes as separate processes (hil.faults.procnode) on a bus that crosses
+    processes: socketcan (vcan0) where the matrix runs on socketcan, else python-can's
+    udp_multicast on a port of its own. A monitor on the same wire records every frame."""
+
+    def __init__(self, ctx: _Ctx, n_steps: int) -> None:
+        import random as _random
+        import tempfile
+        import threading
+
+        from hil.faults.procnode import open_cross_process_bus
+
+        self.ctx = ctx
+        self.n_steps = n_steps
+        self.tmp = Path(tempfile.mkdtemp(prefix="ddmr-proc-"))
+        if ctx.kind == "socketcan":
+            self.bus_spec: dict[str, Any] = {"interface": "socketcan", "channel": ctx.cfg.channel}
+        else:
+            port = _random.Random().randrange(20000, 60000)
+            self.bus_spec = {"interface": "udp_multicast", "channel": "239.74.163.2", "port": port}
+        self.monitor = open_cross_process_bus(self.bus_spec)
+        self.trace: list[tuple[float, int, bytes]] = []
+        self.procs: list[tuple[str, int, Any]] = []  # (role, boot ID, Popen)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._record, daemon=True)
+        self._thread.start()
+
+    def _record(self) -> None:
+        while not self._stop.is_set():
+            m = self.monitor.recv(timeout=0.05)
+            if m is not None and not m.is_error_frame:
+                self.trace.append((time.perf_counter(), m.arbitration_id, bytes(m.data)))
+
+    def start(self, role: str, boot_id: int) -> Any:
+        import json as _json
+        import os
+        import subprocess
+        import sys
+
+        t = NodeTimeouts.for_mode("realtime", inner_hz=self.ctx.scenario.rates.inner_hz)
+        k = len(self.procs)
+        cfg = {
+            "scenario": "paper-a", "on_reference": True, "mode": "realtime", "n_steps": self.n_steps,
+            "watchdog_timeout_s": t.watchdog_timeout_s, "controller_lost_timeout_s": t.controller_lost_timeout_s,
+            "feedback_timeout_s": t.feedback_timeout_s, "safe_stop_after_s": t.safe_stop_after_s,
+            "boot_id": boot_id, "bus": self.bus_spec, "stats_path": str(self.tmp / f"{role}-{k}.json"),
+            "startup_timeout_s": 30.0,
+        }
+        cfg_path = self.tmp / f"{role}-{k}.cfg.json"
+        cfg_path.write_text(_json.dumps(cfg), encoding="utf-8")
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[2])
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        proc = subprocess.Popen([sys.executable, "-m", "hil.faults.procnode", role, str(cfg_path)], env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        self.procs.append((role, boot_id, proc))
+        return proc
+
+    def stats(self, index: int) -> dict[str, Any]:
+        import json as _json
+
+        role = self.procs[index][0]
+        p = self.tmp / f"{role}-{index}.json"
+        return _json.loads(p.read_text(encoding="utf-8")) if p.exists() else {}
+
+    def frames(self, ident: int, after_s: float = -math.inf) -> list[tuple[float, bytes]]:
+        return [(t, d) for t, i, d in list(self.trace) if i == ident and t >= after_s]
+
+    def wait_frames(self, ident: int, n: int, timeout_s: float) -> bool:
+        t_end = time.perf_counter() + timeout_s
+        while time.perf_counter() < t_end:
+            if len(self.frames(ident)) >= n:
+                return True
+            time.sleep(0.01)
+        return False
+
+    def close(self) -> None:
+        import shutil
+        import signal
+
+        for _role, _boot, proc in self.procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(timeout=10)
+                except Exception:
+                    proc.kill()
+                    proc.wait()
+            if proc.stderr is not None:
+                proc.stderr.close()
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.monitor.shutdown()
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+def _proc_common(r: FaultResult, ps: _ProcSession, ctl_index: int) -> None:
+    import signal
+
+    c = ps.stats(ctl_index)
+    r.figures.update({
+        "transport": ps.bus_spec["interface"], "controller_end": c.get("end_reason"),
+        "controller_steps": c.get("steps"), "drive_reboots_seen": c.get("drive_reboots"),
+        "implausible_feedback": c.get("implausible_feedback"), "safe_stops": c.get("safe_stops"),
+        "frames_recorded": len(ps.trace),
+        "exit_codes": [p.returncode for _r, _b, p in ps.procs],
+        "killed_with": int(signal.SIGKILL),
+    })
+
+
+def case_drive_process_kill(ctx: _Ctx) -> FaultResult:
+    import signal
+
+    t = NodeTimeouts.for_mode("realtime", inner_hz=ctx.scenario.rates.inner_hz)
+    bound_s = t.safe_stop_after_s + t.feedback_timeout_s + REACTION_SLACK_S
+    r = FaultResult(
+        name="drive_process_kill", mode="realtime",
+        fault="the drive emulator process is killed with SIGKILL mid-run; a new process (new boot) starts at once",
+        detection="feedback timeout; DriveStatus with a new drive_boot",
+        reaction="HOLD, SAFE_STOP (0 V); the new drive is READY (0 V)",
+        recovery="ENABLE bound to the new boot ID; counts re-based", bound=f"0 V commanded within "
+        f"{bound_s * 1000:.0f} ms of the last feedback; reboot detected, 0 implausible; RUNNING only after ENABLE",
+    )
+    n = ctx.cfg.realtime_steps
+    ps = _ProcSession(ctx, n)
+    try:
+        b1 = new_boot_id()
+        ps.start("plant", b1)
+        if not ps.wait_frames(ID_STATUS, 1, 30.0):
+            raise RuntimeError("drive process never sent a DriveStatus")
+        ctl = ps.start("controller", new_boot_id())
+        ok = ps.wait_frames(ID_CMD, n // 3, 60.0)
+        t_kill = time.perf_counter()
+        ps.procs[0][2].send_signal(signal.SIGKILL)
+        ps.procs[0][2].wait()
+        b2 = new_boot_id(b1)
+        t_up = time.perf_counter()
+        ps.start("plant", b2)
+        ctl.wait(timeout=120)
+        time.sleep(0.05)
+        fb = [tt for tt, _ in ps.frames(ID_FB) if tt <= t_kill]
+        last_fb = fb[-1] if fb else t_kill
+        cmds = [(tt, decode_wheel_voltage_cmd(d)) for tt, d in ps.frames(ID_CMD, last_fb)]
+        zero = next((tt for tt, m in cmds if m.u_r_mv == 0 and m.u_l_mv == 0), math.nan)
+        r.reaction_time_ms = (zero - last_fb) * 1000.0
+        enables = [tt for tt, d in ps.frames(ID_CONTROL, t_kill)
+                   if decode_drive_control(d).request == DriveRequest.ENABLE and decode_drive_control(d).drive_boot == b2]
+        running = [tt for tt, d in ps.frames(ID_STATUS, t_kill)
+                   if decode_drive_status(d).drive_boot == b2 and decode_drive_status(d).state == DriveState.RUNNING]
+        _proc_common(r, ps, 1)
+        c = ps.stats(1)
+        r.injected = 1
+        r.detected = int(c.get("drive_reboots") or 0)
+        r.figures.update({"restart_to_enable_ms": (enables[0] - t_up) * 1000.0 if enables else None,
+                          "safe_stop_after_last_feedback_ms": r.reaction_time_ms})
+        r.checks = {
+            "ran_before_kill": ok,
+            "killed_by_sigkill": ps.procs[0][2].returncode == -signal.SIGKILL,
+            "safe_stop_in_time": r.reaction_time_ms <= bound_s * 1000.0,
+            "reboot_detected": c.get("drive_reboots") == 1,
+            "no_false_plausibility_trip": c.get("implausible_feedback") == 0,
+            "runs_only_after_enable_for_new_boot": bool(enables) and bool(running) and enables[0] <= running[0],
+            "completed": c.get("end_reason") == "completed" and ctl.returncode == 0,
+        }
+    finally:
+        ps.close()
+    return r
+
+
+def case_controller_process_kill(ctx: _Ctx) -> FaultResult:
+    import signal
+
+    wd_ms = NodeTimeouts.for_mode("realtime", inner_hz=ctx.scenario.rates.inner_hz).watchdog_timeout_s * 1000.0
+    r = FaultResult(
+        name="controller_process_kill", mode="realtime",
+        fault="the controller process is killed with SIGKILL mid-run (no DISABLE); a new process starts at once",
+        detection="drive watchdog (50 ms), or the new controller_boot if it is back sooner",
+        reaction="0 V (brake), FAULT", recovery="the new controller: CLEAR_FAULT, then ENABLE",
+        bound=f"FAULT with cmd_age <= {wd_ms + 2:.0f} ms (drive clock); CLEAR_FAULT before ENABLE; RUNNING again only after ENABLE",
+    )
+    n = ctx.cfg.realtime_steps
+    ps = _ProcSession(ctx, n)
+    try:
+        ps.start("plant", new_boot_id())
+        if not ps.wait_frames(ID_STATUS, 1, 30.0):
+            raise RuntimeError("drive process never sent a DriveStatus")
+        c1 = new_boot_id()
+        ctl1 = ps.start("controller", c1)
+        ok = ps.wait_frames(ID_CMD, n // 3, 60.0)
+        t_kill = time.perf_counter()
+        ctl1.send_signal(signal.SIGKILL)
+        ctl1.wait()
+        c2 = new_boot_id(c1)
+        ctl2 = ps.start("controller", c2)
+        ctl2.wait(timeout=120)
+        time.sleep(0.05)
+        faults = [(tt, decode_drive_status(d)) for tt, d in ps.frames(ID_STATUS, t_kill)
+                  if decode_drive_status(d).state == DriveState.FAULT]
+        ctl = [(tt, decode_drive_control(d)) for tt, d in ps.frames(ID_CONTROL, t_kill)]
+        reqs = [m.request for _tt, m in ctl if m.controller_boot == c2]
+        enables = [tt for tt, m in ctl if m.controller_boot == c2 and m.request == DriveRequest.ENABLE]
+        t_fault = faults[0][0] if faults else math.inf
+        running = [tt for tt, d in ps.frames(ID_STATUS, t_fault) if decode_drive_status(d).state == DriveState.RUNNING]
+        _proc_common(r, ps, 2)
+        st = faults[0][1] if faults else None
+        r.reaction_time_ms = float(st.cmd_age_ms) if st is not None else None
+        r.injected = 1
+        r.detected = int(bool(faults))
+        r.figures.update({"fault_flags": st.fault_flags if st is not None else None,
+                          "cmd_age_at_fault_ms": r.reaction_time_ms})
+        watchdog = st is not None and bool(st.fault_flags & FaultFlag.WATCHDOG)
+        r.checks = {
+            "ran_before_kill": ok,
+            "killed_by_sigkill": ctl1.returncode == -signal.SIGKILL,
+            "drive_faulted": st is not None and bool(st.fault_flags & (FaultFlag.WATCHDOG | FaultFlag.CONTROLLER_REBOOT)),
+            "zeroed_within_watchdog": st is not None and (not watchdog or st.cmd_age_ms <= wd_ms + 2.0),
+            "cleared_then_enabled": DriveRequest.CLEAR_FAULT in reqs and DriveRequest.ENABLE in reqs
+            and reqs.index(DriveRequest.CLEAR_FAULT) < reqs.index(DriveRequest.ENABLE),
+            "runs_only_after_enable": bool(enables) and bool(running) and enables[0] <= running[0],
+            "new_controller_completed": ps.stats(2).get("end_reason") == "completed" and ctl2.returncode == 0,
+        }
+    finally:
+        ps.close()
+    return r
+
+
 CASES: dict[str, Callable[[_Ctx], FaultResult]] = {
     "loss_5pct": case_loss,
     "delay_jitter": case_delay,
@@ -666,13 +1088,21 @@ CASES: dict[str, Callable[[_Ctx], FaultResult]] = {
     "reorder_5pct": case_reorder,
     "bitflip_1_2bit": case_bitflip,
     "random_corruption": case_random_corruption,
+    "feedback_outage_20ms": lambda c: case_burst_feedback(c, 20),
     "feedback_outage_100ms": case_burst_feedback,
+    "feedback_outage_500ms": lambda c: case_burst_feedback(c, 500),
+    "replay_old_frames": case_replay,
     "commands_stop_300ms": case_command_stop,
     "babble_foreign_ids": lambda c: case_babble(c, filters=True),
     "babble_no_filters": lambda c: case_babble(c, filters=False),
     "send_failures_enobufs": case_send_failures,
     "plant_restart": case_plant_restart,
     "controller_restart": case_controller_restart,
+    "drive_reboot": case_drive_reboot,
+    "controller_reboot": case_controller_reboot,
+    "bus_off": case_bus_off,
+    "drive_process_kill": case_drive_process_kill,
+    "controller_process_kill": case_controller_process_kill,
 }
 
 
