@@ -32,6 +32,10 @@ CHECKS: dict[str, str | None] = {
     "paper": None,
     "study rates": None,
     "study encoders": None,
+    "scenario new": None,
+    "scenario check": "the trajectory is infeasible (`feasible` false: it needs more than the supply's voltage "
+                      "or top wheel speed)",
+    "tune": None,
     "vcan up": "vcan could not be brought up (3: needs root, 4: this kernel has no CAN)",
     "vcan run": "exits with CMD's own status (so 1 is whatever CMD meant by it); 124/125 as above",
     "vcan status": None,

@@ -99,7 +99,7 @@ def format_summary(s: dict[str, Any]) -> str:
     lines = [
         f"hil {s['mode']} over {s['bus_detail']}: {s['scenario']}, controller {s['controller']}, "
         f"{s['steps']}/{s['steps_planned']} steps in {s['wall_time_s']:.2f} s ({s['cycles_per_s']:.0f} cycles/s)",
-        f"  tracking RMS {_mm(s.get('rms_position_error_m'))} (after 5 s; in-process reference "
+        f"  tracking RMS {_mm(s.get('rms_position_error_m'))} ({_window(s)}; in-process reference "
         f"{_mm(s.get('inprocess_rms_position_error_m'))})"
         + (f"; mean |du| {s['mean_abs_du_v']:.3f} V" if s.get("mean_abs_du_v") is not None else ""),
     ]
@@ -132,9 +132,45 @@ def format_summary(s: dict[str, Any]) -> str:
         for b in s["busload"]
     )
     lines.append(f"  bus load at {s['inner_hz']} Hz: {loads}")
+    for text, ok in hil_targets(s):
+        lines.append(f"  {'PASS' if ok else 'FAIL'}: {text}")
+    for w in s.get("warnings") or []:
+        lines.append(f"  warning: {w}")
     if "paths" in s:
-        lines.append(f"  wrote {Path(s['paths']['summary']).parent}/ (bus.log, summary.json, trajectory.csv/.npz)")
+        pngs = " and xy/errors/voltages/timing.png" if "plot_xy" in s["paths"] else ""
+        lines.append(f"  wrote {Path(s['paths']['summary']).parent}/ (bus.log, summary.json, trajectory.csv/.npz{pngs})")
     return "\n".join(lines)
+
+
+# The paper's targets (README): tracking RMS after the transient < 1 mm, settling < 4 s.
+TARGET_RMS_M = 1e-3
+TARGET_SETTLE_S = 4.0
+
+
+def _window(s: dict[str, Any]) -> str:
+    m = s.get("metrics") or {}
+    if "window_start_s" not in m:
+        return "no samples"
+    return f"t = {m['window_start_s']:g}-{m['window_end_s']:g} s"
+
+
+def hil_targets(s: dict[str, Any]) -> list[tuple[str, bool]]:
+    """Pass/fail of a run against the stated targets, computed from its summary."""
+    out: list[tuple[str, bool]] = []
+    rms = s.get("rms_position_error_m")
+    if isinstance(rms, (int, float)):
+        out.append((f"tracking RMS {rms * 1e3:.3f} mm < {TARGET_RMS_M * 1e3:g} mm ({_window(s)})", rms < TARGET_RMS_M))
+    settle = s.get("settling_time_s")
+    m = s.get("metrics") or {}
+    end = m.get("window_end_s")
+    if settle is not None:
+        out.append((f"settles (error < 1 cm from then on) at {settle:.2f} s < {TARGET_SETTLE_S:g} s",
+                    settle < TARGET_SETTLE_S))
+    elif end is not None:
+        out.append((f"settles < {TARGET_SETTLE_S:g} s: never within the {end:g} s run", False))
+    if s.get("mode") == "lockstep" and "matches_inprocess" in s:
+        out.append(("voltage and encoder sequences identical to the in-process run", bool(s["matches_inprocess"])))
+    return out
 
 
 # --- ddmr hil run ----------------------------------------------------------------------
@@ -148,7 +184,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     cfg = HilRunConfig(
         scenario=args.scenario, bus=spec.interface, channel=spec.channel, bitrate=spec.bitrate,
         bus_options=spec.options, mode=args.mode, duration_s=args.duration, controller=args.controller, out_dir=out,
-        realtime=policy_from_args(args),
+        realtime=policy_from_args(args), plots=not args.no_plots,
         inprocess_controller=args.inprocess_controller, node_id=args.node_id,
     )
     kind, why = resolve_bus_kind(spec.interface, spec.channel)
@@ -383,6 +419,7 @@ def register(subparsers: Any) -> None:
         help="controller of the in-process run that lockstep is checked against (default: --controller)",
     )
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    run.add_argument("--no-plots", action="store_true", help="skip xy/errors/voltages/timing.png")
     run.set_defaults(func=_cmd_run)
 
     plant = sub.add_parser("plant", help="the drive-board emulator alone (serves until SIGINT/SIGTERM)")
