@@ -11,7 +11,7 @@ from hil.cli.main import main
 from hil.compare import CompareResult, compare, report_markdown
 from sim.scenario import load_scenario
 
-BOX = str(Path(__file__).resolve().parents[2] / "examples" / "box-12v.toml")  # the newcomer's robot
+BOX = str(Path(__file__).resolve().parents[2] / "sim" / "scenarios" / "examples" / "box-12v.toml")  # the newcomer's robot
 
 REQUIRED_KEYS = {
     "max_position_deviation_m", "rms_position_deviation_m", "max_voltage_deviation_v",

@@ -10,7 +10,7 @@ from hil.cli.hil import format_summary, hil_targets
 from hil.cli.main import main
 from hil.runner import HilRunConfig, run_hil
 
-BOX = str(Path(__file__).resolve().parents[2] / "examples" / "box-12v.toml")  # the newcomer's robot
+BOX = str(Path(__file__).resolve().parents[2] / "sim" / "scenarios" / "examples" / "box-12v.toml")  # the newcomer's robot
 
 
 def test_short_run_writes_plots_and_honest_texts(tmp_path: Path) -> None:

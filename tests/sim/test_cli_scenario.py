@@ -12,7 +12,7 @@ import pytest
 from hil.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[2]
-BOX = str(ROOT / "examples" / "box-12v.toml")  # the newcomer's robot (docs/SCENARIOS.md)
+BOX = str(ROOT / "sim" / "scenarios" / "examples" / "box-12v.toml")  # the newcomer's robot (docs/SCENARIOS.md)
 
 
 def _ddmr(*args: str) -> subprocess.CompletedProcess[str]:

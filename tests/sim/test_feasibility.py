@@ -15,7 +15,7 @@ from sim.feasibility import analyse, demanded_voltages, recommended_inner_hz, ru
 from sim.params import DriveParams, MotorDatasheet, Rates, motor_to_m1_m2
 from sim.scenario import load_scenario
 
-BOX = str(Path(__file__).resolve().parents[2] / "examples" / "box-12v.toml")  # the newcomer's robot
+BOX = str(Path(__file__).resolve().parents[2] / "sim" / "scenarios" / "examples" / "box-12v.toml")  # the newcomer's robot
 
 
 def test_paper_motor_from_its_datasheet() -> None:

@@ -23,7 +23,7 @@ from sim.tune import (
     tune,
 )
 
-BOX = str(Path(__file__).resolve().parents[2] / "examples" / "box-12v.toml")
+BOX = str(Path(__file__).resolve().parents[2] / "sim" / "scenarios" / "examples" / "box-12v.toml")
 
 
 @pytest.fixture(scope="module")
