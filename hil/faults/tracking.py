@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable, Iterable
 
 from hil.protocol.codec import DriveControl, FrameData
-from hil.protocol.e2e import E2EReceiver, RxResult
+from hil.protocol.e2e import E2EReceiver, RxResult, RxStatus
 
 FrameKey = tuple[int, bytes]
 
@@ -32,7 +32,7 @@ FrameKey = tuple[int, bytes]
 class TrackingReceiver(E2EReceiver):
     __slots__ = (
         "_clock", "_counted", "_prev", "applied_bad", "applied_bad_by_id", "applied_twice", "controls", "implausible_bad",
-        "implausible_genuine", "suspects",
+        "implausible_genuine", "suspects", "suspects_past_crc", "suspects_seen",
     )
 
     def __init__(
@@ -40,11 +40,10 @@ class TrackingReceiver(E2EReceiver):
         *,
         node_id: int,
         cmd_ids: Iterable[int],
-        max_counter_delta: int,
         suspects: set[FrameKey],
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
-        super().__init__(node_id=node_id, cmd_ids=cmd_ids, max_counter_delta=max_counter_delta)
+        super().__init__(node_id=node_id, cmd_ids=cmd_ids)
         self.suspects = suspects  # shared with the FaultyBus: it keeps adding to it
         self.applied_bad = 0
         self.applied_bad_by_id: dict[int, int] = {}  # arbitration ID -> applied_bad frames
@@ -52,6 +51,8 @@ class TrackingReceiver(E2EReceiver):
         self.controls: list[tuple[float, int]] = []
         self.implausible_bad = 0
         self.implausible_genuine = 0
+        self.suspects_seen = 0  # suspect frames (corrupted copies, stale, replays) classified here
+        self.suspects_past_crc = 0  # ... of which the CRC did not catch (other checks had to)
         self._prev: dict[int, bytes] = {}
         # (id, counted applied_bad, counted applied_twice, previous bytes) of the last accepted frame
         self._counted: tuple[int, bool, bool, bytes | None] | None = None
@@ -66,12 +67,16 @@ class TrackingReceiver(E2EReceiver):
         is_remote_frame: bool = False,
         is_error_frame: bool = False,
         is_fd: bool = False,
+        window: int | None = None,
     ) -> RxResult:
         res = super().classify(
             arbitration_id, data, is_extended_id=is_extended_id, is_remote_frame=is_remote_frame,
-            is_error_frame=is_error_frame, is_fd=is_fd,
+            is_error_frame=is_error_frame, is_fd=is_fd, window=window,
         )
         self._counted = None
+        if data is not None and (arbitration_id, bytes(data)) in self.suspects:
+            self.suspects_seen += 1
+            self.suspects_past_crc += res.status not in (RxStatus.BAD_CRC, RxStatus.UNKNOWN_ID, RxStatus.WRONG_DLC)
         if res.message is not None and data is not None:
             b = bytes(data)
             bad = (arbitration_id, b) in self.suspects
@@ -114,8 +119,7 @@ def install_tracking(node: object, suspects: set[FrameKey]) -> TrackingReceiver:
     same IDs; the node's acceptance filters stay as installed."""
     old: E2EReceiver = getattr(node, "rx")  # noqa: B009 - PlantNode and ControllerNode alike
     cmd_ids = [a & 0x1F for a in old.arbitration_ids]
-    tr = TrackingReceiver(
-        node_id=old.node_id, cmd_ids=cmd_ids, max_counter_delta=old.max_counter_delta, suspects=suspects
-    )
+    tr = TrackingReceiver(node_id=old.node_id, cmd_ids=cmd_ids, suspects=suspects)
+    tr.boots.update(old.boots)  # the node's own boot ID
     setattr(node, "rx", tr)  # noqa: B010
     return tr

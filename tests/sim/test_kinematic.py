@@ -1,26 +1,64 @@
-"""S(q) satisfies the nonholonomic constraint; Lyapunov function (16) under ideal tracking."""
+"""The plant and the reference robot move along the nonholonomic constraint A(q) S(q) = 0;
+Lyapunov function (16) under ideal tracking."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
+from collections.abc import Callable
+from typing import Any
 
-from hypothesis import given
+import numpy as np
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sim.kinematic import kinematic_law, lyapunov_v2, tracking_errors, wrap_pi
 from sim.params import KinematicGains
+from sim.plant import Plant
+from sim.reference import build_reference
+from sim.scenario import load_scenario
 
 angles = st.floats(-10.0, 10.0)
 
 
-@given(th=angles, al=st.floats(-math.pi, math.pi), d=st.floats(0.0, 1.0), v=st.floats(-2, 2), w=st.floats(-5, 5))
-def test_s_of_q_satisfies_constraint(th: float, al: float, d: float, v: float, w: float) -> None:
-    """A(q) S(q) V = 0 with A = [sin th, -cos th, d cos alpha], S from paper eq. (1)."""
-    phi = th + al
-    qdot = (v * math.cos(th) - d * w * math.sin(phi), v * math.sin(th) + d * w * math.cos(phi), w)
-    a = (math.sin(th), -math.cos(th), d * math.cos(al))
-    assert abs(sum(ai * qi for ai, qi in zip(a, qdot, strict=True))) < 1e-12
+@settings(max_examples=200, deadline=None)
+@given(th=angles, al=st.floats(-math.pi, math.pi), d=st.floats(0.0, 0.5), v=st.floats(-2, 2), w=st.floats(-5, 5))
+def test_plant_pose_rate_satisfies_the_constraint(th: float, al: float, d: float, v: float, w: float) -> None:
+    """The plant's own pose integration (sim.plant.Plant.advance, qdot = S(q) V) over a short
+    step satisfies A(q) qdot = 0, A = [sin th, -cos th, d cos alpha] (paper eq. (1)); a sign
+    or a sin/cos swap in the plant's S(q) breaks it by O(|qdot|)."""
+    sc = load_scenario("paper-a")
+    sc = dataclasses.replace(sc, load=dataclasses.replace(sc.load, d_m=d, alpha_rad=al), load_step_s=None)
+    p = Plant(sc)
+    p.th, p.v, p.w = th, v, w
+    dt = 1e-6
+    x0, y0, th0 = p.x, p.y, p.th
+    p.advance(0.0, 0.0, dt)
+    qdot = ((p.x - x0) / dt, (p.y - y0) / dt, (p.th - th0) / dt)
+    a = (math.sin(th0), -math.cos(th0), d * math.cos(al))
+    residual = abs(sum(ai * qi for ai, qi in zip(a, qdot, strict=True)))
+    # O(dt) terms of the integration only (the body velocities change by accel x dt)
+    assert residual <= 1e-3 * (1.0 + abs(v) + abs(w)), (residual, qdot)
+    # and its COM velocity is S(q) V itself
+    assert math.hypot(qdot[0] - (v * math.cos(th0) - d * w * math.sin(th0 + al)),
+                      qdot[1] - (v * math.sin(th0) + d * w * math.cos(th0 + al))) <= 1e-3 * (1.0 + abs(v) + abs(w))
+
+
+def test_reference_robot_moves_along_the_constraint() -> None:
+    """The reference robot (sim.reference.build_reference, the same S(q) with the load's
+    d and alpha) satisfies A(q_r) qdot_r = 0 between consecutive samples."""
+    sc = load_scenario("paper-a")
+    ref = build_reference(sc, 400)
+    d, al, dt = sc.load.d_m, sc.load.alpha_rad, sc.rates.inner_dt_s
+    assert d > 0 and al != 0
+    worst = 0.0
+    for k in range(1, 400):
+        th = ref.theta_rad[k]
+        qd = ((ref.x_m[k + 1] - ref.x_m[k - 1]) / (2 * dt), (ref.y_m[k + 1] - ref.y_m[k - 1]) / (2 * dt),
+              (ref.theta_rad[k + 1] - ref.theta_rad[k - 1]) / (2 * dt))
+        worst = max(worst, abs(math.sin(th) * qd[0] - math.cos(th) * qd[1] + d * math.cos(al) * qd[2]))
+    assert worst < 1e-5, worst
 
 
 @given(a=st.floats(-100.0, 100.0))
@@ -60,3 +98,82 @@ def test_lyapunov_v2_does_not_increase_under_ideal_velocity_tracking() -> None:
     increases = [b - a for a, b in itertools.pairwise(values)]
     assert max(increases) <= 1e-12 * values[0]
     assert values[-1] < 1e-3 * values[0]  # and it actually converges
+
+
+# --- error system (14) and V2 (16) with the load offset: exact only for alpha = 0 ---------
+
+D_M = 0.05
+Pose = tuple[float, float, float]
+
+
+def _qdot_offset(q: Pose, v: float, w: float, alpha: float) -> Pose:
+    """The COM point's motion, S(q) V with phi = theta + alpha (paper eq. (1))."""
+    th = q[2]
+    phi = th + alpha
+    return v * math.cos(th) - D_M * w * math.sin(phi), v * math.sin(th) + D_M * w * math.cos(phi), w
+
+
+def _along(f: Callable[[Pose, Pose], Any], q: Pose, qr: Pose, dq: Pose, dqr: Pose) -> Any:
+    """Central difference of f(q, q_r) along (dq, dq_r): the time derivative, O(h^2)."""
+    h = 1e-6
+
+    def at(s: float) -> Any:
+        return np.asarray(f(_step(q, dq, s), _step(qr, dqr, s)), dtype=float)
+
+    return (at(h) - at(-h)) / (2 * h)
+
+
+def _step(q: Pose, dq: Pose, s: float) -> Pose:
+    return q[0] + s * dq[0], q[1] + s * dq[1], q[2] + s * dq[2]
+
+
+def _states(n: int, seed: int) -> list[tuple[Pose, Pose, float, float, float, float]]:
+    """Random robot/reference poses near each other and velocities (v, w, v_r, w_r)."""
+    import random
+
+    rng = random.Random(seed)
+    out = []
+    for _ in range(n):
+        q = (rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-math.pi, math.pi))
+        qr = (q[0] + rng.uniform(-0.3, 0.3), q[1] + rng.uniform(-0.3, 0.3), q[2] + rng.uniform(-1.5, 1.5))
+        out.append((q, qr, rng.uniform(-1, 1), rng.uniform(-2, 2), rng.uniform(0.1, 1), rng.uniform(-2, 2)))
+    return out
+
+
+def _residual_14(alpha: float, n: int = 4000) -> float:
+    """Largest |d/dt (ex~, ey~, e_th) - right side of (14)| over random states."""
+    worst = 0.0
+    for q, qr, v, w, v_r, w_r in _states(n, seed=1):
+        e = tracking_errors(q, qr, D_M)
+        fd = _along(lambda a, b: tracking_errors(a, b, D_M), q, qr, _qdot_offset(q, v, w, alpha), _qdot_offset(qr, v_r, w_r, alpha))
+        rhs = (w * e[1] + v_r * math.cos(e[2]) - v, -w * e[0] + v_r * math.sin(e[2]), w_r - w)
+        worst = max(worst, float(np.max(np.abs(fd - np.asarray(rhs)))))
+    return worst
+
+
+def _v2_increasing_states(alpha: float, n: int = 4000) -> int:
+    """States where dV2/dt > 0 with the robot moving exactly at V_p of (15)."""
+    gains = KinematicGains()
+    count = 0
+    for q, qr, _v, _w, v_r, w_r in _states(n, seed=2):
+        vp, wp = kinematic_law(tracking_errors(q, qr, D_M), v_r, w_r, gains)
+        dv = _along(lambda a, b: lyapunov_v2(tracking_errors(a, b, D_M), gains), q, qr,
+                    _qdot_offset(q, vp, wp, alpha), _qdot_offset(qr, v_r, w_r, alpha))
+        count += int(dv > 1e-7)
+    return count
+
+
+def test_error_system_14_is_exact_only_for_alpha_zero() -> None:
+    """Same-kinematics reference robot: (14) holds to finite-difference accuracy at alpha = 0;
+    at alpha = 30 deg terms in d w sin(alpha), d w cos(alpha) remain (README's model section)."""
+    assert _residual_14(0.0) < 1e-6
+    assert _residual_14(math.radians(30.0)) > 0.05
+
+
+def test_v2_is_a_strict_lyapunov_function_only_for_alpha_zero() -> None:
+    """dV2/dt <= 0 in every random state at alpha = 0; at 30 and -60 deg states with
+    dV2/dt > 0 exist, so (16) proves nothing there (the closed loop still converges in
+    simulation: tests/sim/test_closed_loop.py)."""
+    assert _v2_increasing_states(0.0) == 0
+    assert _v2_increasing_states(math.radians(30.0)) > 0
+    assert _v2_increasing_states(math.radians(-60.0)) > 0
