@@ -5,6 +5,8 @@
 #                by `ddmr firmware build`)
 #   make blank   compiles the blank port (the integrator's starting point)
 #   make socketcan  the Linux SocketCAN controller node (needs PROTO=<dir of `ddmr protocol export`>)
+#   make drive   the drive-side protocol kit: host library (plain and UBSan), its blank port and
+#                Cortex-M4 objects (needs PROTO, as socketcan)
 # `ddmr firmware build` runs all of them. Output goes to $(BUILD), never into the tree.
 BUILD ?= ../build/firmware
 CC ?= gcc
@@ -25,7 +27,7 @@ M4FLAGS := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft -O2 -ffreestanding -fno-comm
 M4LINK := -nostdlib -Wl,--gc-sections -Tport/mps2-an386/mps2_an386.ld
 M4PORT := port/mps2-an386/startup.c port/mps2-an386/semihost.c port/mps2-an386/mini_libc.c
 
-.PHONY: all host m4 blank socketcan clean
+.PHONY: all host m4 blank socketcan drive clean
 all: host m4 blank
 
 host: $(HOST)/libfm.so $(HOST)/fm_replay $(HOST)/fm_replay_san
@@ -72,6 +74,36 @@ $(BUILD)/socketcan/fm_can_node: $(CORE) $(REPLAY) port/socketcan/fm_can_node.c $
 	$(CC) -std=c99 -Wall -Werror -I$(PROTO) -O2 -c $(PROTO)/ddmr_e2e.c -o $(BUILD)/socketcan/ddmr_e2e.o
 	$(CC) $(WARN) $(INC) -O2 -o $@ $(BUILD)/socketcan/fm_can_node.o $(BUILD)/socketcan/ddmr.o \
 		$(BUILD)/socketcan/ddmr_e2e.o $(CORE) $(REPLAY) -lm
+
+# The drive-side protocol kit (ddmr_drive.h) with the exported ddmr_e2e.c: the ctypes host
+# library (plain, and UBSan for the tests: ASan cannot be loaded into Python without a
+# preload), the blank port, and the Cortex-M4 objects whose undefined symbols the tests read
+# (no float helper, no heap).
+DRIVE := src/ddmr_drive.c $(PROTO)/ddmr_e2e.c
+DRIVE_HDRS := include/ddmr_drive.h include/ddmr_drive_port.h $(PROTO)/ddmr_e2e.h
+drive: $(HOST)/libddmr_drive.so $(HOST)/libddmr_drive_ubsan.so $(BUILD)/blank/ddmr_drive_blank.o \
+	$(M4)/ddmr_drive.o $(M4)/ddmr_e2e.o
+
+$(HOST)/libddmr_drive.so: $(DRIVE) port/host/ddmr_drive_host.c $(DRIVE_HDRS)
+	@mkdir -p $(dir $@)
+	$(CC) $(WARN) -Iinclude -I$(PROTO) -O2 -fPIC -shared -o $@ $(DRIVE) port/host/ddmr_drive_host.c
+
+$(HOST)/libddmr_drive_ubsan.so: $(DRIVE) port/host/ddmr_drive_host.c $(DRIVE_HDRS)
+	@mkdir -p $(dir $@)
+	$(CC) $(WARN) -Iinclude -I$(PROTO) -O1 -g -fPIC -shared -fsanitize=undefined -fno-sanitize-recover=all \
+		-o $@ $(DRIVE) port/host/ddmr_drive_host.c
+
+$(BUILD)/blank/ddmr_drive_blank.o: port/blank/ddmr_drive_port_blank.c $(DRIVE_HDRS)
+	@mkdir -p $(dir $@)
+	$(CC) $(WARN) -Iinclude -I$(PROTO) -c -o $@ port/blank/ddmr_drive_port_blank.c
+
+$(M4)/ddmr_drive.o: src/ddmr_drive.c $(DRIVE_HDRS)
+	@mkdir -p $(dir $@)
+	$(ARMCC) $(WARN) -Iinclude -I$(PROTO) $(M4FLAGS) -c -o $@ src/ddmr_drive.c
+
+$(M4)/ddmr_e2e.o: $(PROTO)/ddmr_e2e.c $(DRIVE_HDRS)
+	@mkdir -p $(dir $@)
+	$(ARMCC) $(WARN) -I$(PROTO) $(M4FLAGS) -c -o $@ $(PROTO)/ddmr_e2e.c
 
 blank: $(BUILD)/blank/fm_blank.o
 

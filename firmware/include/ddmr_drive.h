@@ -1,0 +1,184 @@
+/* ddmr_drive.h - drive-side protocol kit of the ddmr CAN protocol, version 2: what the motor
+ * board runs on its CAN side. Its specification is the Python plant emulator's protocol
+ * behaviour (hil/plant_node.py, hil/protocol/e2e.py); tests/firmware/test_drive_kit.py feeds
+ * both the same frames and compares every accepted voltage, state, counter and sent byte.
+ *
+ * Receive (ddmr_drive_rx), in the order the Python receiver checks: error frame (counted,
+ * bus-off / error-passive -> FAULT with BUS_OFF, 0 V), remote / FD, unknown ID, DLC != 8,
+ * E2E Profile 5 CRC-16 with the frame ID as data ID (a protocol-1 ControllerHeartbeat, whose
+ * CRC-8 matches, is WRONG_VERSION), ControllerHeartbeat version and controller boot ID (a new
+ * boot resets every receive counter state; while RUNNING it is FAULT with CONTROLLER_REBOOT),
+ * DriveControl bound to both current boot IDs (else WRONG_SESSION), then the counter window
+ * (12 bit for WheelVoltageCmd / DriveControl, 8 bit for ControllerHeartbeat). An accepted
+ * WheelVoltageCmd with |u| > max_cmd_mv is implausible: rejected, counted, its counter
+ * taken back, it does not feed the watchdog.
+ *
+ * States: INIT, READY after boot, ENABLE -> RUNNING, DISABLE -> READY, FAULT from the
+ * command watchdog (no accepted WheelVoltageCmd for more than watchdog_ticks while RUNNING),
+ * the controller-lost timeout (no ControllerHeartbeat), a controller reboot or bus-off;
+ * CLEAR_FAULT -> READY (refused while bus-off). Every state but RUNNING outputs 0 V (brake).
+ *
+ * Transmit: DriveStatus + DriveDiagnostics at boot (INIT, then READY), at every state change
+ * and every status_ticks; EncoderFeedback with the 12-bit sample count once per drive period
+ * (ddmr_drive_period) or, in lockstep emulation, once per accepted command.
+ *
+ * No heap, no floating point, no libc (freestanding <stdint.h>/<stddef.h> only). Not reentrant: call all
+ * functions of one instance from one context (or with the CAN RX interrupt masked).
+ * Ticks: uint32, compared by unsigned difference only (wraparound is harmless).
+ */
+#ifndef DDMR_DRIVE_H
+#define DDMR_DRIVE_H
+
+#include <stdint.h>
+
+#include "ddmr_drive_port.h"
+#include "ddmr_e2e.h"
+
+/* Return codes: 0 OK, negative the reason (the RxStatus numbers, negated). */
+typedef enum {
+    DDMR_DRIVE_OK = 0,                 /* accepted (counter OK or SKIP) / done */
+    DDMR_DRIVE_E_ARG = -1,             /* a NULL pointer or a config value out of range */
+    DDMR_DRIVE_E_REPEAT = -2,          /* counter equal to the last accepted one */
+    DDMR_DRIVE_E_STALE = -3,           /* counter not newer than the last accepted one */
+    DDMR_DRIVE_E_BAD_CRC = -4,         /* CRC-16 mismatch */
+    DDMR_DRIVE_E_WRONG_DLC = -5,       /* dlc != 8 */
+    DDMR_DRIVE_E_UNKNOWN_ID = -6,      /* extended ID, other node, or not a drive-received cmd */
+    DDMR_DRIVE_E_NOT_DATA = -7,        /* remote or CAN FD frame */
+    DDMR_DRIVE_E_WRONG_VERSION = -8,   /* a peer on another protocol version */
+    DDMR_DRIVE_E_WRONG_SESSION = -9,   /* DriveControl for another boot of either node */
+    DDMR_DRIVE_E_ERROR_FRAME = -10,    /* a CAN error frame (counted, acted on) */
+    DDMR_DRIVE_E_IMPLAUSIBLE = -11     /* WheelVoltageCmd beyond the supply margin */
+} ddmr_drive_status_t;
+
+typedef enum {
+    DDMR_DRIVE_INIT = 0,
+    DDMR_DRIVE_READY = 1,
+    DDMR_DRIVE_RUNNING = 2,
+    DDMR_DRIVE_FAULT = 3
+} ddmr_drive_state_t;
+
+/* DriveStatus.fault_flags (12 bits), latched until CLEAR_FAULT. */
+#define DDMR_FAULT_WATCHDOG 0x001u
+#define DDMR_FAULT_CONTROLLER_LOST 0x002u
+#define DDMR_FAULT_BUS_OFF 0x100u
+#define DDMR_FAULT_CONTROLLER_REBOOT 0x200u
+
+/* DriveControl.request */
+#define DDMR_REQ_ENABLE 1u
+#define DDMR_REQ_DISABLE 2u
+#define DDMR_REQ_CLEAR_FAULT 3u
+
+/* SocketCAN error classes in an error frame's id (linux/can/error.h). */
+#define DDMR_CAN_ERR_CRTL 0x004u
+#define DDMR_CAN_ERR_BUSOFF 0x040u
+#define DDMR_CAN_ERR_RESTARTED 0x100u
+
+typedef struct {
+    uint8_t node_id;                /* 0..63 */
+    uint8_t boot_id;                /* 1..255, different from the previous boot's */
+    uint8_t lockstep;               /* 1: emulator lockstep (feedback per accepted command) */
+    uint8_t controller_lost_enabled; /* 0: no ControllerHeartbeat timeout */
+    uint32_t tick_hz;               /* ticks per second of `now` (1..1e6): cmd_age_ms only */
+    uint32_t watchdog_ticks;        /* FAULT when now - last command > this while RUNNING */
+    uint32_t controller_lost_ticks; /* FAULT when now - last heartbeat > this while RUNNING */
+    uint32_t status_ticks;          /* DriveStatus / DriveDiagnostics period (>= 1) */
+    int32_t max_cmd_mv;             /* largest plausible |u| [mV]; negative: no check */
+} ddmr_drive_config_t;
+
+/* Receive counters, one per reason (the fields of hil.protocol.e2e.RxCounters, in order). */
+typedef struct {
+    uint32_t ok;
+    uint32_t counter_skip;
+    uint32_t counter_repeat;
+    uint32_t counter_stale;
+    uint32_t bad_crc;
+    uint32_t wrong_dlc;
+    uint32_t unknown_id;
+    uint32_t not_data;
+    uint32_t wrong_version;
+    uint32_t wrong_session;
+    uint32_t error_frames;
+    uint32_t lost_frames;
+    uint32_t implausible;
+    uint32_t bus_off;
+    uint32_t error_passive;
+    uint32_t bus_restarted;
+    uint32_t peer_reboots;
+} ddmr_drive_rx_counters_t;
+
+/* What the drive counted (hil.plant_node.PlantStats' protocol fields, in order). */
+typedef struct {
+    uint32_t samples;          /* EncoderFeedback frames sent after the first ENABLE */
+    uint32_t frames_sent;
+    uint32_t frames_received;
+    uint32_t send_errors;
+    uint32_t commands_applied; /* WheelVoltageCmd accepted while RUNNING */
+    uint32_t implausible_cmds;
+    uint32_t watchdog_trips;
+    uint32_t controller_lost_trips;
+    uint32_t controller_reboots;
+    uint32_t bus_off_events;
+} ddmr_drive_stats_t;
+
+/* Caller-owned instance: ddmr_drive_init() once, ddmr_drive_boot() at every power-up. */
+typedef struct {
+    ddmr_drive_config_t cfg;
+    ddmr_drive_port_t port;
+    ddmr_drive_rx_counters_t rx;
+    ddmr_drive_stats_t stats;
+    ddmr_e2e_rx_state_t rx_cmd;    /* WheelVoltageCmd counter state */
+    ddmr_e2e_rx_state_t rx_ctrl;   /* DriveControl */
+    ddmr_e2e_rx_state_t rx_hb;     /* ControllerHeartbeat */
+    ddmr_e2e_rx_state_t rx_undo;   /* WheelVoltageCmd state before the last accepted one */
+    uint32_t sample_count;         /* drive periods since boot (sent mod 4096) */
+    uint32_t sent_sample;          /* sample_count of the last EncoderFeedback sent */
+    uint32_t enc0_r;               /* counts latched at boot */
+    uint32_t enc0_l;
+    uint32_t last_cmd_tick;        /* last accepted WheelVoltageCmd (or ENABLE) */
+    uint32_t last_hb_tick;         /* last accepted ControllerHeartbeat (or ENABLE) */
+    uint32_t next_status_tick;
+    uint32_t last_now;             /* tick of the call in progress (for sends that fail) */
+    uint16_t fault_flags;
+    int16_t u_r_mv;                /* the voltage held now (what the H-bridge outputs) */
+    int16_t u_l_mv;
+    uint8_t state;                 /* ddmr_drive_state_t */
+    uint8_t echo;                  /* low 4 bits of the last applied command's counter */
+    uint8_t status_counter;        /* DriveStatus E2E counter (8 bit) */
+    uint8_t diag_counter;          /* DriveDiagnostics E2E counter (8 bit) */
+    uint8_t controller_boot;       /* last ControllerHeartbeat boot ID ... */
+    uint8_t controller_boot_known; /* ... valid once one arrived */
+    uint8_t controller_state;      /* its ControllerState field */
+    uint8_t started;               /* 1 after the first ENABLE (t = 0 of the run) */
+    uint8_t sent_any;              /* 1 once an EncoderFeedback was sent */
+    uint8_t bus_off;               /* bus-off reported and not yet restarted */
+    uint8_t start_pending;         /* ENABLE seen, t = 0 is the next period (not lockstep) */
+} ddmr_drive_t;
+
+/* Check cfg, store it and the port, then ddmr_drive_reset(). */
+ddmr_drive_status_t ddmr_drive_init(ddmr_drive_t *drive_p, const ddmr_drive_config_t *cfg_p,
+                                    const ddmr_drive_port_t *port_p);
+
+/* Power-on state: INIT, all counters and receive states zero, 0 V. Sends nothing. */
+void ddmr_drive_reset(ddmr_drive_t *drive_p);
+
+/* Boot at tick now: latch the encoder counts as zero, announce INIT then READY (two
+ * DriveStatus + DriveDiagnostics pairs with cfg.boot_id). */
+void ddmr_drive_boot(ddmr_drive_t *drive_p, uint32_t now);
+
+/* Classify and act on one received frame at tick now. Returns DDMR_DRIVE_OK when the frame
+ * was accepted (and used), else the rejection reason (it was counted, nothing applied). */
+ddmr_drive_status_t ddmr_drive_rx(ddmr_drive_t *drive_p, const ddmr_frame_t *frame_p, uint32_t now);
+
+/* Housekeeping at tick now (call it at least once per drive period and before rx): the
+ * DriveStatus / DriveDiagnostics heartbeat when due, then the watchdogs. */
+void ddmr_drive_poll(ddmr_drive_t *drive_p, uint32_t now);
+
+/* One drive period ended (a board's inner-rate timer, not used in lockstep): the sample
+ * count advances, the watchdogs are checked, the counts are sampled and sent. */
+void ddmr_drive_period(ddmr_drive_t *drive_p, uint32_t now);
+
+/* The voltage the H-bridge should output now [mV] (0 in every state but RUNNING; the board
+ * clamps it to its supply). */
+void ddmr_drive_voltage(const ddmr_drive_t *drive_p, int16_t *u_r_mv_p, int16_t *u_l_mv_p);
+
+#endif /* DDMR_DRIVE_H */

@@ -1,0 +1,203 @@
+/* Host port of the drive-side protocol kit, for the ctypes binding (hil/c_drive.py): frames
+ * the kit sends are queued here for Python to take; the encoder counts are either set from
+ * Python or read through an optional callback, and the lockstep plant step goes to an
+ * optional callback (the plant emulator's physics). */
+#include <stddef.h>
+#include <string.h>
+
+#include "ddmr_drive.h"
+
+#define HOST_QUEUE 64u
+
+typedef void (*host_read_cb_t)(uint32_t *enc_r_p, uint32_t *enc_l_p);
+typedef void (*host_advance_cb_t)(int32_t u_r_mv, int32_t u_l_mv);
+
+typedef struct {
+    ddmr_drive_t drive;
+    ddmr_frame_t queue[HOST_QUEUE];
+    uint32_t n_queued;
+    uint32_t dropped;   /* frames sent while the queue was full (a test failure) */
+    uint32_t enc_r;
+    uint32_t enc_l;
+    int32_t send_rc;    /* what send() returns (0, or a negative code to inject) */
+    uint32_t n_advance; /* lockstep advance calls */
+    int32_t adv_u_r_mv; /* the last one's voltage */
+    int32_t adv_u_l_mv;
+    host_read_cb_t read_cb;
+    host_advance_cb_t advance_cb;
+} ddmr_host_drive_t;
+
+static int32_t host_send(void *ctx, const ddmr_frame_t *frame_p)
+{
+    ddmr_host_drive_t *h = (ddmr_host_drive_t *)ctx;
+
+    if (h->send_rc < 0) {
+        return h->send_rc;
+    }
+    if (h->n_queued < HOST_QUEUE) {
+        h->queue[h->n_queued] = *frame_p;
+        h->n_queued++;
+    } else {
+        h->dropped++;
+    }
+    return DDMR_PORT_SEND_OK;
+}
+
+static void host_read(void *ctx, uint32_t *enc_r_p, uint32_t *enc_l_p)
+{
+    ddmr_host_drive_t *h = (ddmr_host_drive_t *)ctx;
+
+    if (h->read_cb != NULL) {
+        h->read_cb(enc_r_p, enc_l_p);
+    } else {
+        *enc_r_p = h->enc_r;
+        *enc_l_p = h->enc_l;
+    }
+}
+
+static void host_advance(void *ctx, int16_t u_r_mv, int16_t u_l_mv)
+{
+    ddmr_host_drive_t *h = (ddmr_host_drive_t *)ctx;
+
+    h->n_advance++;
+    h->adv_u_r_mv = u_r_mv;
+    h->adv_u_l_mv = u_l_mv;
+    if (h->advance_cb != NULL) {
+        h->advance_cb(u_r_mv, u_l_mv);
+    }
+}
+
+size_t ddmr_host_drive_size(void);
+int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t boot_id, uint32_t lockstep,
+                             uint32_t tick_hz, uint32_t watchdog_ticks, uint32_t lost_enabled, uint32_t lost_ticks,
+                             uint32_t status_ticks, int32_t max_cmd_mv, host_read_cb_t read_cb,
+                             host_advance_cb_t advance_cb);
+void ddmr_host_drive_set_encoders(ddmr_host_drive_t *h, uint32_t enc_r, uint32_t enc_l);
+void ddmr_host_drive_set_send_rc(ddmr_host_drive_t *h, int32_t rc);
+uint32_t ddmr_host_drive_take(ddmr_host_drive_t *h, uint32_t *ids_p, uint8_t *data_p, uint32_t max);
+int32_t ddmr_host_drive_rx(ddmr_host_drive_t *h, uint32_t id, uint32_t dlc, uint32_t flags, const uint8_t *data_p,
+                           uint32_t now);
+void ddmr_host_drive_boot(ddmr_host_drive_t *h, uint32_t now);
+void ddmr_host_drive_poll(ddmr_host_drive_t *h, uint32_t now);
+void ddmr_host_drive_period(ddmr_host_drive_t *h, uint32_t now);
+void ddmr_host_drive_words(const ddmr_host_drive_t *h, int32_t *out_p);
+void ddmr_host_drive_counters(const ddmr_host_drive_t *h, uint32_t *out_p);
+
+size_t ddmr_host_drive_size(void)
+{
+    return sizeof(ddmr_host_drive_t);
+}
+
+int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t boot_id, uint32_t lockstep,
+                             uint32_t tick_hz, uint32_t watchdog_ticks, uint32_t lost_enabled, uint32_t lost_ticks,
+                             uint32_t status_ticks, int32_t max_cmd_mv, host_read_cb_t read_cb,
+                             host_advance_cb_t advance_cb)
+{
+    ddmr_drive_config_t cfg;
+    ddmr_drive_port_t port;
+
+    memset(h, 0, sizeof(*h));
+    if ((node_id > 0xffu) || (boot_id > 0xffu)) {
+        return DDMR_DRIVE_E_ARG;
+    }
+    h->read_cb = read_cb;
+    h->advance_cb = advance_cb;
+    cfg.node_id = (uint8_t)node_id;
+    cfg.boot_id = (uint8_t)boot_id;
+    cfg.lockstep = (uint8_t)(lockstep != 0u);
+    cfg.controller_lost_enabled = (uint8_t)(lost_enabled != 0u);
+    cfg.tick_hz = tick_hz;
+    cfg.watchdog_ticks = watchdog_ticks;
+    cfg.controller_lost_ticks = lost_ticks;
+    cfg.status_ticks = status_ticks;
+    cfg.max_cmd_mv = max_cmd_mv;
+    port.send = host_send;
+    port.read_encoders = host_read;
+    port.advance = host_advance;
+    port.ctx = h;
+    return (int32_t)ddmr_drive_init(&h->drive, &cfg, &port);
+}
+
+void ddmr_host_drive_set_encoders(ddmr_host_drive_t *h, uint32_t enc_r, uint32_t enc_l)
+{
+    h->enc_r = enc_r;
+    h->enc_l = enc_l;
+}
+
+void ddmr_host_drive_set_send_rc(ddmr_host_drive_t *h, int32_t rc)
+{
+    h->send_rc = rc;
+}
+
+uint32_t ddmr_host_drive_take(ddmr_host_drive_t *h, uint32_t *ids_p, uint8_t *data_p, uint32_t max)
+{
+    uint32_t n = (h->n_queued < max) ? h->n_queued : max;
+    uint32_t i;
+
+    for (i = 0u; i < n; i++) {
+        ids_p[i] = h->queue[i].id;
+        memcpy(&data_p[8u * i], h->queue[i].data, 8u);
+    }
+    h->n_queued = 0u;
+    return n;
+}
+
+int32_t ddmr_host_drive_rx(ddmr_host_drive_t *h, uint32_t id, uint32_t dlc, uint32_t flags, const uint8_t *data_p,
+                           uint32_t now)
+{
+    ddmr_frame_t f;
+
+    memset(&f, 0, sizeof(f));
+    f.id = id;
+    f.dlc = (uint8_t)((dlc > 8u) ? 8u : dlc);
+    f.flags = (uint8_t)flags;
+    memcpy(f.data, data_p, f.dlc);
+    if (dlc > 8u) {
+        /* a longer payload than classic CAN carries (python-can allows it): never DLC 8 */
+        f.dlc = 9u;
+    }
+    return (int32_t)ddmr_drive_rx(&h->drive, &f, now);
+}
+
+void ddmr_host_drive_boot(ddmr_host_drive_t *h, uint32_t now)
+{
+    ddmr_drive_boot(&h->drive, now);
+}
+
+void ddmr_host_drive_poll(ddmr_host_drive_t *h, uint32_t now)
+{
+    ddmr_drive_poll(&h->drive, now);
+}
+
+void ddmr_host_drive_period(ddmr_host_drive_t *h, uint32_t now)
+{
+    ddmr_drive_period(&h->drive, now);
+}
+
+/* state, fault_flags, u_r_mv, u_l_mv, echo, sample_count, started, bus_off, controller_state,
+ * n_advance, adv_u_r_mv, adv_u_l_mv, dropped */
+void ddmr_host_drive_words(const ddmr_host_drive_t *h, int32_t *out_p)
+{
+    const ddmr_drive_t *d = &h->drive;
+
+    out_p[0] = d->state;
+    out_p[1] = d->fault_flags;
+    out_p[2] = d->u_r_mv;
+    out_p[3] = d->u_l_mv;
+    out_p[4] = d->echo;
+    out_p[5] = (int32_t)(d->sample_count & 0x7fffffffu);
+    out_p[6] = d->started;
+    out_p[7] = d->bus_off;
+    out_p[8] = d->controller_state;
+    out_p[9] = (int32_t)h->n_advance;
+    out_p[10] = h->adv_u_r_mv;
+    out_p[11] = h->adv_u_l_mv;
+    out_p[12] = (int32_t)h->dropped;
+}
+
+/* ddmr_drive_rx_counters_t then ddmr_drive_stats_t, field by field (17 + 10 words). */
+void ddmr_host_drive_counters(const ddmr_host_drive_t *h, uint32_t *out_p)
+{
+    memcpy(out_p, &h->drive.rx, sizeof(h->drive.rx));
+    memcpy(&out_p[sizeof(h->drive.rx) / sizeof(uint32_t)], &h->drive.stats, sizeof(h->drive.stats));
+}
