@@ -1,0 +1,488 @@
+"""The drive-side protocol kit in C (firmware/src/ddmr_drive.c) against its specification,
+the plant emulator's protocol logic (hil.plant_node.PlantNode, lockstep): the same scripted
+frame sequences go to both and every sent frame (bytes), state, held voltage, counter and
+statistic must be identical after every step. The kit runs from its UBSan build (any
+undefined behaviour aborts the test process). The clock is a 1024 Hz tick (exact in binary,
+so the emulator's float seconds and the kit's uint32 ticks describe the same instants) that
+starts near 0xFFFFFFF0 and wraps during every sequence."""
+
+from __future__ import annotations
+
+import subprocess
+import uuid
+from collections.abc import Iterator
+from typing import Any
+
+import can
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hil import c_drive
+from hil.bus import open_bus
+from hil.plant_node import PlantNode, PlantNodeConfig
+from hil.protocol.codec import (
+    PROTOCOL_VERSION,
+    CmdId,
+    ControllerHeartbeat,
+    DriveControl,
+    DriveRequest,
+    DriveState,
+    WheelVoltageCmd,
+    encode_controller_heartbeat,
+    encode_drive_control,
+    encode_wheel_voltage_cmd,
+    frame_id,
+)
+from hil.protocol.crc8 import e2e_crc as crc8_v1
+from sim.scenario import load_scenario
+
+TICK_HZ = 1024
+T0 = 0xFFFFFFF0 - 40  # wraps 40 ticks into every sequence
+NODE = 1
+BOOT = 0x5A
+ID_CMD = frame_id(NODE, CmdId.WHEEL_VOLTAGE_CMD)
+ID_CTRL = frame_id(NODE, CmdId.DRIVE_CONTROL)
+ID_HB = frame_id(NODE, CmdId.CONTROLLER_HEARTBEAT)
+CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED = 0x040, 0x004, 0x100
+
+
+@pytest.fixture(scope="module")
+def kit_lib() -> Any:
+    return c_drive.host_library(ubsan=True)
+
+
+class Twin:
+    """A PlantNode (the specification) and a C kit fed the same frames at the same ticks."""
+
+    def __init__(self, lib: Any, **node_cfg: Any) -> None:
+        vch = f"ddmr-kit-{uuid.uuid4().hex[:10]}"
+        self.node_bus, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
+        self.tap, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
+        opts: dict[str, Any] = {
+            "mode": "lockstep", "install_filters": False, "boot_id": BOOT, "watchdog_timeout_s": 0.05,
+            "controller_lost_timeout_s": 0.5, "status_period_s": 0.1, "record": False, **node_cfg,
+        }
+        self.pcfg = PlantNodeConfig(**opts)
+        self.node = PlantNode(load_scenario("paper-a"), self.node_bus, self.pcfg)
+        self.kcfg = c_drive.kit_config_for(
+            watchdog_timeout_s=self.pcfg.watchdog_timeout_s,
+            controller_lost_timeout_s=self.pcfg.controller_lost_timeout_s,
+            status_period_s=self.pcfg.status_period_s, max_cmd_mv=self.node.max_cmd_mv, tick_hz=TICK_HZ,
+            node_id=NODE, boot_id=self.pcfg.boot_id or 0, lockstep=True,
+        )
+        self.kit = c_drive.CDrive(lib, self.kcfg, read_encoders=self.node.plant.encoder_counts)
+        self.tick = T0
+        self.steps = 0
+        self.kit_statuses: list[int] = []
+
+    def close(self) -> None:
+        self.node_bus.shutdown()
+        self.tap.shutdown()
+
+    @property
+    def now_s(self) -> float:
+        return self.tick / TICK_HZ
+
+    def _py_frames(self) -> list[tuple[int, bytes]]:
+        out = []
+        while (m := self.tap.recv(timeout=0)) is not None:
+            out.append((m.arbitration_id, bytes(m.data)))
+        return out
+
+    def _compare(self, what: str) -> None:
+        py = self._py_frames()
+        kit = [(f.arbitration_id, f.data) for f in self.kit.take()]
+        ctx = f"step {self.steps} ({what}) at tick {self.tick:#x}"
+        assert kit == py, f"{ctx}: sent frames differ\n kit {kit}\n py  {py}"
+        n, w = self.node, self.kit.words()
+        assert w["dropped"] == 0, ctx
+        py_words = {
+            "state": int(n.state), "fault_flags": n.fault_flags, "u_r_mv": n.u_mv[0], "u_l_mv": n.u_mv[1],
+            "echo": n.echo, "sample_count": n.sample_count, "started": int(n.started), "bus_off": int(n.bus_off),
+            "controller_state": n.controller_state or 0,
+        }
+        assert {k: w[k] for k in py_words} == py_words, ctx
+        rx = n.rx.counters
+        assert self.kit.rx_counters() == {k: getattr(rx, k) for k in c_drive.RX_COUNTER_NAMES}, ctx
+        s = n.stats
+        assert self.kit.stats() == {k: getattr(s, k) for k in c_drive.STAT_NAMES}, ctx
+        self.steps += 1
+
+    def boot(self) -> None:
+        self.node.boot(self.now_s)
+        self.kit.boot(self.tick)
+        self._compare("boot")
+
+    def wait(self, ticks: int) -> None:
+        """Let time pass with the node's housekeeping running once per tick."""
+        for _ in range(ticks):
+            self.tick += 1
+            self.poll()
+
+    def poll(self) -> None:
+        """hil.plant_node.PlantNode._poll's housekeeping: status when due, watchdogs."""
+        now = self.now_s
+        if now >= self.node._next_status_s:
+            self.node.send_status(now)
+        self.node.check_watchdog(now)
+        self.kit.poll(self.tick)
+        self._compare("poll")
+
+    def rx(self, arb_id: int, data: bytes, *, flags: int = 0, dlc: int | None = None) -> int:
+        self.poll()
+        n = len(data) if dlc is None else dlc
+        msg = can.Message(
+            arbitration_id=arb_id, data=data, dlc=n, is_extended_id=bool(flags & c_drive.FLAG_EXT),
+            is_remote_frame=bool(flags & c_drive.FLAG_RTR), is_error_frame=bool(flags & c_drive.FLAG_ERR),
+            is_fd=bool(flags & c_drive.FLAG_FD), check=False,
+        )
+        before = self.node.rx.counters.as_dict()
+        self.node.handle(msg, self.now_s)
+        rc = self.kit.rx(arb_id, data, self.tick, flags=flags, dlc=n)
+        self.kit_statuses.append(rc)
+        after = self.node.rx.counters.as_dict()
+        # the kit's return code names the reason the emulator counted
+        accepted = after["accepted"] > before["accepted"]
+        assert (rc == 0) == accepted, f"kit returned {rc}, emulator accepted={accepted}"
+        self._compare(f"rx {arb_id:#x} {data.hex()} flags {flags}")
+        return rc
+
+
+class Controller:
+    """Sender side of a controller: its counters and boot ID (frames sealed by hil.protocol)."""
+
+    def __init__(self, boot: int = 0x33) -> None:
+        self.boot = boot
+        self.cmd_counter = 0
+        self.ctrl_counter = 0
+        self.hb_counter = 0
+
+    def cmd(self, u_r: int, u_l: int, *, enable: bool = True, mode: int = 0, counter: int | None = None) -> bytes:
+        c = self.cmd_counter if counter is None else counter
+        if counter is None:
+            self.cmd_counter = (self.cmd_counter + 1) & 0xFFF
+        return encode_wheel_voltage_cmd(WheelVoltageCmd(c, enable, mode, u_r, u_l), node_id=NODE)
+
+    def control(self, req: int, *, drive_boot: int = BOOT, controller_boot: int | None = None) -> bytes:
+        c = self.ctrl_counter
+        self.ctrl_counter = (c + 1) & 0xFFF
+        cb = self.boot if controller_boot is None else controller_boot
+        return encode_drive_control(DriveControl(c, req, cb, drive_boot), node_id=NODE)
+
+    def heartbeat(self, *, version: int = PROTOCOL_VERSION, state: int = 1) -> bytes:
+        c = self.hb_counter
+        self.hb_counter = (c + 1) & 0xFF
+        return encode_controller_heartbeat(ControllerHeartbeat(c, version, self.boot, state, 0, 0), node_id=NODE)
+
+
+@pytest.fixture
+def twin(kit_lib: Any) -> Iterator[Twin]:
+    t = Twin(kit_lib)
+    yield t
+    t.close()
+
+
+def enable(t: Twin, c: Controller) -> None:
+    t.boot()
+    assert t.rx(ID_HB, c.heartbeat()) == 0
+    assert t.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == 0
+    assert t.node.state == DriveState.RUNNING
+
+
+def test_nominal_handshake_and_run(twin: Twin) -> None:
+    c = Controller()
+    enable(twin, c)
+    for k in range(300):  # crosses the uint32 wrap of the tick and several status periods
+        twin.wait(1)
+        assert twin.rx(ID_CMD, c.cmd(1000 + k, -2000 - k)) == 0
+        if k % 50 == 0:
+            assert twin.rx(ID_HB, c.heartbeat()) == 0
+    w = twin.kit.words()
+    assert (w["u_r_mv"], w["u_l_mv"]) == (1299, -2299) and w["n_advance"] == 300
+    assert (w["adv_u_r_mv"], w["adv_u_l_mv"]) == (1299, -2299)
+    assert twin.kit.stats()["samples"] == 301  # the t = 0 feedback and one per command
+    assert T0 < 1 << 32 <= twin.tick  # the kit's uint32 tick wrapped during the run
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.DISABLE)) == 0
+    assert twin.kit.words()["state"] == DriveState.READY and twin.kit.words()["u_r_mv"] == 0
+
+
+def test_every_rejection_class(twin: Twin) -> None:
+    c = Controller()
+    enable(twin, c)
+    good = c.cmd(500, 500)
+    assert twin.rx(ID_CMD, good) == 0
+    assert twin.rx(ID_CMD, good) == -2  # REPEAT
+    bad = bytearray(c.cmd(600, 600))
+    bad[5] ^= 0x10
+    assert twin.rx(ID_CMD, bytes(bad)) == -4  # BAD_CRC (the counter is not consumed)
+    assert twin.rx(ID_CMD, c.cmd(700, 700, counter=(c.cmd_counter - 3) & 0xFFF)) == -3  # STALE (replay)
+    assert twin.rx(ID_CMD, c.cmd(700, 700, counter=(c.cmd_counter + 3000) & 0xFFF)) == -3  # beyond the window
+    assert twin.rx(ID_CMD, c.cmd(800, 800)[:6]) == -5  # WRONG_DLC
+    assert twin.rx(frame_id(2, CmdId.WHEEL_VOLTAGE_CMD), c.cmd(800, 800)) == -6  # other node
+    assert twin.rx(frame_id(NODE, CmdId.DRIVE_STATUS), c.cmd(800, 800)) == -6  # not a drive-received cmd
+    assert twin.rx(ID_CMD, c.cmd(800, 800), flags=c_drive.FLAG_EXT) == -6
+    assert twin.rx(ID_CMD, c.cmd(800, 800), flags=c_drive.FLAG_RTR) == -7  # NOT_DATA
+    assert twin.rx(ID_CMD, c.cmd(800, 800), flags=c_drive.FLAG_FD) == -7
+    lim = twin.node.max_cmd_mv
+    assert lim == twin.kcfg.max_cmd_mv == 25200
+    assert twin.rx(ID_CMD, c.cmd(lim + 1, 0)) == c_drive.E_IMPLAUSIBLE
+    assert twin.rx(ID_CMD, c.cmd(0, -lim - 1)) == c_drive.E_IMPLAUSIBLE
+    # the implausible frames' counters were taken back: this frame is 10 ahead of the last
+    # accepted one (the bad-CRC, six rejected 800 mV and two implausible frames used counters)
+    assert twin.rx(ID_CMD, c.cmd(lim, -lim)) == 0
+    assert twin.kit.rx_counters()["counter_skip"] == 1 and twin.kit.rx_counters()["lost_frames"] == 9
+    assert twin.rx(ID_CMD, c.cmd(100, 100, enable=False)) == 0  # accepted, brakes
+    assert twin.kit.words()["u_r_mv"] == 0
+    assert twin.rx(ID_CMD, c.cmd(100, 100, mode=3)) == 0  # reserved mode: brakes
+    assert twin.kit.words()["u_r_mv"] == 0
+    # sessions: a DriveControl for another drive boot or from another controller boot
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.DISABLE, drive_boot=BOOT ^ 1)) == -9
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.DISABLE, controller_boot=c.boot ^ 1)) == -9
+    assert twin.kit.words()["state"] == DriveState.RUNNING
+    # version: a v3 heartbeat, and a protocol-1 heartbeat (CRC-8 in byte 0)
+    assert twin.rx(ID_HB, c.heartbeat(version=3)) == -8
+    v1 = bytearray(8)
+    v1[1:8] = bytes((1, 1, 0, 0, 0, 0, 0))
+    v1[0] = crc8_v1(ID_HB, bytes(v1))
+    assert twin.rx(ID_HB, bytes(v1)) == -8
+    # error frames: error-passive -> FAULT BUS_OFF, CLEAR_FAULT refused until restarted
+    passive = bytes((0, 0x20, 0, 0, 0, 0, 0, 0))
+    assert twin.rx(CAN_ERR_CRTL, passive, flags=c_drive.FLAG_ERR) == -10
+    assert twin.kit.words()["state"] == DriveState.FAULT and twin.kit.words()["fault_flags"] == 0x100
+    assert twin.rx(CAN_ERR_BUSOFF, bytes(8), flags=c_drive.FLAG_ERR) == -10
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.CLEAR_FAULT)) == 0  # accepted frame: bus is back
+    assert twin.kit.words()["state"] == DriveState.READY
+    assert twin.rx(CAN_ERR_BUSOFF, bytes(8), flags=c_drive.FLAG_ERR) == -10
+    assert twin.rx(CAN_ERR_RESTARTED, bytes(8), flags=c_drive.FLAG_ERR) == -10
+    assert twin.kit.words()["bus_off"] == 0
+    counters = twin.kit.rx_counters()
+    for name in ("counter_repeat", "counter_stale", "bad_crc", "wrong_dlc", "unknown_id", "not_data",
+                 "wrong_version", "wrong_session", "error_frames", "implausible", "bus_off", "error_passive",
+                 "bus_restarted"):
+        assert counters[name] > 0, name
+
+
+@pytest.mark.parametrize("start", [0xFFFFFFF0, 0xFFFFFFF0 - 60, 5])
+def test_watchdog_expiry_brakes_on_time(kit_lib: Any, start: int) -> None:
+    t = Twin(kit_lib)
+    try:
+        t.tick = start
+        c = Controller()
+        enable(t, c)
+        assert t.rx(ID_CMD, c.cmd(3000, 3000)) == 0
+        last = t.tick
+        # heartbeats keep coming, commands do not: they must not feed the command watchdog
+        while t.kit.words()["state"] == DriveState.RUNNING:
+            t.wait(1)
+            if (t.tick - last) % 20 == 0:
+                t.rx(ID_HB, c.heartbeat())
+            assert t.tick - last < 200
+        # trips at the first tick with elapsed * T > 50 ms: 52 ticks of 1/1024 s
+        assert t.tick - last == 52 == t.kcfg.watchdog_ticks + 1
+        w = t.kit.words()
+        assert w["fault_flags"] == 0x001 and (w["u_r_mv"], w["u_l_mv"]) == (0, 0)
+        assert t.kit.stats()["watchdog_trips"] == 1
+        # commands in FAULT are accepted (they feed nothing) but never applied
+        assert t.rx(ID_CMD, c.cmd(3000, 3000)) == 0
+        assert t.kit.words()["u_r_mv"] == 0
+        assert t.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == 0  # refused in FAULT
+        assert t.kit.words()["state"] == DriveState.FAULT
+        assert t.rx(ID_CTRL, c.control(DriveRequest.CLEAR_FAULT)) == 0
+        assert t.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == 0
+        assert t.rx(ID_CMD, c.cmd(-4000, 4000)) == 0
+        assert t.kit.words()["u_l_mv"] == 4000
+    finally:
+        t.close()
+
+
+def test_controller_lost(twin: Twin) -> None:
+    c = Controller()
+    enable(twin, c)
+    for _ in range(600):  # commands keep coming, heartbeats do not
+        twin.wait(1)
+        twin.rx(ID_CMD, c.cmd(10, 10))
+        if twin.kit.words()["state"] != DriveState.RUNNING:
+            break
+    assert twin.kit.words()["fault_flags"] == 0x002
+    assert twin.kit.stats()["controller_lost_trips"] == 1
+
+
+def test_controller_reboot_and_reenable(twin: Twin) -> None:
+    c = Controller(boot=0x10)
+    enable(twin, c)
+    twin.rx(ID_CMD, c.cmd(2000, 2000))
+    c2 = Controller(boot=0x11)  # the controller restarted: its counters start from 0 again
+    assert twin.rx(ID_HB, c2.heartbeat()) == 0
+    w = twin.kit.words()
+    assert w["state"] == DriveState.FAULT and w["fault_flags"] == 0x200 and w["u_r_mv"] == 0
+    assert twin.kit.rx_counters()["peer_reboots"] == 1
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.CLEAR_FAULT)) == -9  # the old session
+    assert twin.rx(ID_CMD, c2.cmd(2000, 2000)) == 0  # accepted, not applied
+    assert twin.kit.words()["u_r_mv"] == 0
+    assert twin.rx(ID_CTRL, c2.control(DriveRequest.ENABLE)) == 0  # refused in FAULT
+    assert twin.kit.words()["state"] == DriveState.FAULT
+    assert twin.rx(ID_CTRL, c2.control(DriveRequest.CLEAR_FAULT)) == 0
+    assert twin.rx(ID_CTRL, c2.control(DriveRequest.ENABLE)) == 0
+    assert twin.rx(ID_CMD, c2.cmd(2100, 2200)) == 0
+    assert twin.kit.words()["u_l_mv"] == 2200
+
+
+def test_drive_reboot(kit_lib: Any) -> None:
+    """A rebooted drive (new boot ID): requests bound to the old boot are refused; the
+    counts restart at 0 and the sample count from 0."""
+    t = Twin(kit_lib)
+    try:
+        c = Controller()
+        enable(t, c)
+        for _ in range(10):
+            t.rx(ID_CMD, c.cmd(5000, 5000))
+    finally:
+        t.close()
+    t2 = Twin(kit_lib, boot_id=BOOT + 1)
+    try:
+        t2.boot()
+        assert t2.rx(ID_HB, c.heartbeat()) == 0
+        assert t2.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == -9  # names the old drive boot
+        assert t2.kit.words()["state"] == DriveState.READY
+        # the controller's counters continue (it did not reboot); the drive syncs on them
+        assert t2.rx(ID_CTRL, c.control(DriveRequest.ENABLE, drive_boot=BOOT + 1)) == 0
+        assert t2.rx(ID_CMD, c.cmd(700, 800)) == 0
+        assert t2.kit.words()["sample_count"] == 1 and t2.kit.words()["u_l_mv"] == 800
+    finally:
+        t2.close()
+
+
+def test_wrong_version_refused(twin: Twin) -> None:
+    c = Controller()
+    twin.boot()
+    for v in (0, 1, 3, 255):
+        assert twin.rx(ID_HB, c.heartbeat(version=v)) == -8
+    # no heartbeat of this version arrived: no DriveControl can name a controller boot
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == -9
+    assert twin.kit.words()["state"] == DriveState.READY
+    assert twin.kit.rx_counters()["wrong_version"] == 4
+
+
+def test_send_errors_and_bus_off_on_send(kit_lib: Any) -> None:
+    """Kit only (the emulator's send errors come from python-can): a failed send is counted,
+    a bus-off send faults at once."""
+    k = c_drive.CDrive(kit_lib, c_drive.DriveKitConfig())
+    k.boot(0)
+    k.take()
+    k.set_send_rc(c_drive.SEND_FAILED)
+    k.poll(200)
+    assert k.stats()["send_errors"] == 2 and k.words()["state"] == DriveState.READY
+    k.set_send_rc(c_drive.SEND_BUS_OFF)
+    k.poll(400)
+    assert k.words()["state"] == DriveState.FAULT and k.words()["fault_flags"] == 0x100
+    assert k.words()["bus_off"] == 1 and k.stats()["bus_off_events"] >= 1
+
+
+def test_realtime_period_watchdog(kit_lib: Any) -> None:
+    """A board: one ddmr_drive_period per 1 ms tick; commands between ticks. Kit only (the
+    emulator's realtime mode integrates on a float clock); trip exactly at 51 ticks after
+    the last command with watchdog_ticks = 50, across the tick wrap."""
+    k = c_drive.CDrive(kit_lib, c_drive.DriveKitConfig(lockstep=False, boot_id=9))
+    c = Controller()
+    now = 0xFFFFFFFF - 20
+    k.boot(now)
+    fb_id = frame_id(1, CmdId.ENCODER_FEEDBACK)
+    assert k.rx(ID_HB, c.heartbeat(), now) == 0
+    assert k.rx(ID_CTRL, c.control(DriveRequest.ENABLE, drive_boot=9), now) == 0
+    k.take()
+    for _ in range(30):
+        now = (now + 1) & 0xFFFFFFFF
+        k.period(now)
+        assert k.rx(ID_CMD, c.cmd(1200, 1300), now) == 0
+    feedback = [f for f in k.take() if f.arbitration_id == fb_id]
+    assert [int.from_bytes(f.data[2:4], "little") & 0xFFF for f in feedback] == list(range(1, 31))
+    assert k.words()["u_r_mv"] == 1200 and k.words()["n_advance"] == 0
+    last = now
+    while k.words()["state"] == DriveState.RUNNING:
+        now = (now + 1) & 0xFFFFFFFF
+        k.period(now)
+    assert (now - last) & 0xFFFFFFFF == 51 and k.words()["u_r_mv"] == 0
+
+
+# --- hypothesis: random frame sequences ----------------------------------------------
+
+_ids = st.sampled_from([ID_CMD, ID_CTRL, ID_HB, frame_id(NODE, CmdId.DRIVE_STATUS), frame_id(2, CmdId.WHEEL_VOLTAGE_CMD)])
+
+
+@st.composite
+def _op(draw: Any) -> tuple[Any, ...]:
+    kind = draw(st.sampled_from(["cmd", "cmd", "cmd", "control", "hb", "corrupt", "raw", "error", "wait"]))
+    if kind == "cmd":
+        return ("cmd", draw(st.integers(-32768, 32767)), draw(st.integers(-32768, 32767)), draw(st.booleans()),
+                draw(st.sampled_from([0, 0, 0, 5])), draw(st.sampled_from([None, None, None, 0, 1, 2, 7, 2048, 4095])))
+    if kind == "control":
+        return ("control", draw(st.integers(0, 15)), draw(st.sampled_from([BOOT, BOOT, BOOT, 0, 1])),
+                draw(st.booleans()))
+    if kind == "hb":
+        return ("hb", draw(st.sampled_from([PROTOCOL_VERSION] * 4 + [1, 3])), draw(st.sampled_from([0x33] * 6 + [0x34, 0])))
+    if kind == "corrupt":
+        return ("corrupt", draw(st.integers(0, 63)), draw(st.integers(1, 255)))
+    if kind == "raw":
+        return ("raw", draw(_ids), draw(st.binary(min_size=0, max_size=8)),
+                draw(st.sampled_from([0, 0, 0, c_drive.FLAG_EXT, c_drive.FLAG_RTR, c_drive.FLAG_FD])))
+    if kind == "error":
+        return ("error", draw(st.sampled_from([CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED, 0x001])),
+                draw(st.binary(min_size=0, max_size=8)))
+    return ("wait", draw(st.integers(0, 80)))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(ops=st.lists(_op(), min_size=1, max_size=60), enable_first=st.booleans())
+def test_random_sequences_match_the_emulator(kit_lib: Any, ops: list[tuple[Any, ...]], enable_first: bool) -> None:
+    t = Twin(kit_lib)
+    try:
+        c = Controller()
+        if enable_first:
+            enable(t, c)
+        else:
+            t.boot()
+        last = c.cmd(0, 0)
+        for op in ops:
+            t.wait(1)
+            if op[0] == "cmd":
+                _, u_r, u_l, en, mode, counter = op
+                last = c.cmd(u_r, u_l, enable=en, mode=mode, counter=counter)
+                t.rx(ID_CMD, last)
+            elif op[0] == "control":
+                _, req, drive_boot, old_ctrl = op
+                t.rx(ID_CTRL, c.control(req, drive_boot=drive_boot, controller_boot=(c.boot ^ 1) if old_ctrl else None))
+            elif op[0] == "hb":
+                _, version, boot = op
+                c.boot = boot
+                t.rx(ID_HB, c.heartbeat(version=version))
+            elif op[0] == "corrupt":
+                _, bit, _x = op
+                bad = bytearray(last)
+                bad[bit // 8] ^= 1 << (bit % 8)
+                t.rx(ID_CMD, bytes(bad))
+            elif op[0] == "raw":
+                _, arb, data, flags = op
+                t.rx(arb, data, flags=flags)
+            elif op[0] == "error":
+                _, cls, data = op
+                t.rx(cls, data, flags=c_drive.FLAG_ERR)
+            else:
+                t.wait(op[1])
+    finally:
+        t.close()
+
+
+def test_m4_objects_have_no_float_or_heap_symbols() -> None:
+    """The kit and the exported E2E C compiled for the Cortex-M4 (soft-float ABI): a float
+    or double operation would appear as an undefined __aeabi_f*/__aeabi_d* helper."""
+    art = c_drive.ensure_built()
+    undefined: set[str] = set()
+    for name in ("ddmr_drive.o", "ddmr_e2e.o"):
+        out = subprocess.run(
+            ["arm-none-eabi-nm", "-u", str(art.build_dir / "m4" / name)], capture_output=True, text=True, check=True
+        ).stdout
+        undefined |= {line.split()[-1] for line in out.splitlines() if line.strip()}
+    bad = {s for s in undefined if s.startswith(("__aeabi_f", "__aeabi_d", "__aeabi_l", "malloc", "free", "calloc"))}
+    assert not bad
+    assert undefined <= {"memcpy", "memset", "ddmr_e2e_check", "ddmr_e2e_crc", "ddmr_e2e_protect", "ddmr_e2e_rx_reset"}
