@@ -103,6 +103,7 @@ class HilRunConfig:
     inprocess_reference: bool = True
     inprocess_controller: str | None = None  # None: the same as controller
     node_id: int = DEFAULT_NODE_ID  # the drive's CAN node ID (frame ID = node_id << 5 | cmd_id)
+    drive: str = "python"  # the emulator's protocol logic: python, or c (the C drive kit, hil.c_drive_node)
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -113,7 +114,14 @@ class HilRunConfig:
             raise ConfigError("inprocess_controller", self.inprocess_controller, f"None or one of {', '.join(CONTROLLER_KINDS)}")
         check_int("node_id", self.node_id, 0, NODE_ID_MAX)
         check_range("duration", self.duration_s, 0.001, 3600, optional=True)
+        if self.drive not in DRIVES:
+            raise ConfigError("drive", self.drive, f"one of {', '.join(DRIVES)}")
+        if self.drive == "c" and self.mode != "lockstep":
+            raise ConfigError("drive", self.drive, "python with --mode realtime (the C drive kit runs lockstep)")
 
+
+# the plant emulator's protocol logic: its own Python, or the C drive-side kit (firmware/)
+DRIVES: tuple[str, ...] = ("python", "c")
 
 # "c-node": the SocketCAN C controller node (hil.c_node) in place of the Python node process.
 RUN_CONTROLLERS: tuple[str, ...] = (*CONTROLLER_KINDS, "c-node")
@@ -259,7 +267,12 @@ def _run_threads(
         if out_dir is not None:
             sinks = [TrajectoryLog(out_dir, PLANT_COLUMNS, stem="plant"),
                      TrajectoryLog(out_dir, CONTROLLER_COLUMNS, stem="controller")]
-        plant = PlantNode(scenario, plant_bus, PlantNodeConfig(
+        plant_cls = PlantNode
+        if cfg.drive == "c":
+            from hil.c_drive_node import CDrivePlantNode
+
+            plant_cls = CDrivePlantNode
+        plant = plant_cls(scenario, plant_bus, PlantNodeConfig(
             mode=cfg.mode, watchdog_timeout_s=timeouts.watchdog_timeout_s,
             controller_lost_timeout_s=timeouts.controller_lost_timeout_s, node_id=cfg.node_id,
         ), sink=sinks[0] if sinks else None)
@@ -444,6 +457,8 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     dur = scenario.duration_s if cfg.duration_s is None else float(cfg.duration_s)
     n_steps = max(1, round(dur / dt))
     kind, why = resolve_bus_kind(cfg.bus, cfg.channel)
+    if kind == "socketcan" and cfg.drive == "c":
+        raise ConfigError("drive", "c", "with --bus virtual (the C drive kit runs inside the in-process emulator)")
     if kind == "virtual" and cfg.controller == "c-node":
         raise ConfigError("controller", "c-node", "with --bus socketcan (the C node is a separate process on vcan)")
     stop = stop or threading.Event()
@@ -461,7 +476,7 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     summary: dict[str, Any] = {
         "complete": False, "scenario": scenario.name, "scenario_source": scenario.source,
         "bus": kind, "bus_detail": f"{kind} ({why})", "channel": cfg.channel if kind == "socketcan" else vchannel,
-        "mode": cfg.mode, "controller": cfg.controller, "node_id": cfg.node_id, "duration_s": n_steps * dt, "steps_planned": n_steps,
+        "mode": cfg.mode, "controller": cfg.controller, "drive": cfg.drive, "node_id": cfg.node_id, "duration_s": n_steps * dt, "steps_planned": n_steps,
         "inner_hz": scenario.rates.inner_hz, "outer_hz": scenario.rates.outer_hz,
         "encoder_cpr": scenario.drive.encoder_cpr, "timeouts": timeouts.__dict__,
     }

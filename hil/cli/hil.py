@@ -138,7 +138,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     cfg = HilRunConfig(
         scenario=args.scenario, bus=args.bus, channel=args.channel, mode=args.mode,
         duration_s=args.duration, controller=args.controller, out_dir=out,
-        inprocess_controller=args.inprocess_controller, node_id=args.node_id,
+        inprocess_controller=args.inprocess_controller, node_id=args.node_id, drive=args.drive,
     )
     kind, why = resolve_bus_kind(args.bus, args.channel)
     print(f"ddmr hil: bus {kind} ({why})", file=sys.stderr)
@@ -313,6 +313,10 @@ def register(subparsers: Any) -> None:
     run.add_argument(
         "--inprocess-controller", choices=CONTROLLERS, default=None,
         help="controller of the in-process run that lockstep is checked against (default: --controller)",
+    )
+    run.add_argument(
+        "--drive", choices=("python", "c"), default="python",
+        help="the plant emulator's protocol logic: python, or c (the C drive-side kit; lockstep, --bus virtual)",
     )
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.set_defaults(func=_cmd_run)
