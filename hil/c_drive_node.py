@@ -11,7 +11,6 @@ kit's clock is the node clock in microseconds, wrapped to uint32.
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable
 

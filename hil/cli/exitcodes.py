@@ -31,6 +31,7 @@ CHECKS: dict[str, str | None] = {
     "sim": None,
     "paper": None,
     "study rates": None,
+    "study encoders": None,
     "vcan up": "vcan could not be brought up (3: needs root, 4: this kernel has no CAN)",
     "vcan run": "exits with CMD's own status (so 1 is whatever CMD meant by it); 124/125 as above",
     "vcan status": None,
@@ -47,4 +48,7 @@ CHECKS: dict[str, str | None] = {
     "compare": "fixed point left its targets: an overflow event, or the max position deviation from "
                "float above `--max-position-deviation-mm`",
     "faults": "a fault case failed its asserted bound (`all_passed` false)",
+    "firmware build": None,
+    "firmware report": "the C is not bit-exact with the model on the host or on the Cortex-M4 "
+                       "(`c_bit_exact` / `m4_bit_exact` false; with --json the status is 0 and the JSON says it)",
 }
