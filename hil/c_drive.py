@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from firmware_model import cbuild
 from sim.errors import DdmrError
@@ -166,7 +166,7 @@ class CDrive:
         self._words = (ctypes.c_int32 * len(WORD_NAMES))()
         self._counts = (ctypes.c_uint32 * (len(RX_COUNTER_NAMES) + len(STAT_NAMES)))()
 
-    def _read_trampoline(self, r: ctypes.Any, l_: ctypes.Any) -> None:  # type: ignore[name-defined]
+    def _read_trampoline(self, r: Any, l_: Any) -> None:
         assert self._read is not None
         enc_r, enc_l = self._read()
         r[0] = enc_r & 0xFFFFFFFF

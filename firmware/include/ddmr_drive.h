@@ -162,7 +162,8 @@ ddmr_drive_status_t ddmr_drive_init(ddmr_drive_t *drive_p, const ddmr_drive_conf
 void ddmr_drive_reset(ddmr_drive_t *drive_p);
 
 /* Boot at tick now: latch the encoder counts as zero, announce INIT then READY (two
- * DriveStatus + DriveDiagnostics pairs with cfg.boot_id). */
+ * DriveStatus + DriveDiagnostics pairs with cfg.boot_id); not in lockstep, then send the
+ * sample-0 EncoderFeedback (the periods count from here). */
 void ddmr_drive_boot(ddmr_drive_t *drive_p, uint32_t now);
 
 /* Classify and act on one received frame at tick now. Returns DDMR_DRIVE_OK when the frame

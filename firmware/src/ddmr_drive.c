@@ -227,6 +227,9 @@ void ddmr_drive_boot(ddmr_drive_t *drive_p, uint32_t now)
     send_status(drive_p, now);
     drive_p->state = (uint8_t)DDMR_DRIVE_READY;
     send_status(drive_p, now);
+    if (drive_p->cfg.lockstep == 0u) {
+        send_feedback(drive_p); /* sample 0: the periods count from here */
+    }
 }
 
 void ddmr_drive_poll(ddmr_drive_t *drive_p, uint32_t now)

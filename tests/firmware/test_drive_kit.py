@@ -8,6 +8,7 @@ starts near 0xFFFFFFF0 and wraps during every sequence."""
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import uuid
 from collections.abc import Iterator
@@ -35,6 +36,7 @@ from hil.protocol.codec import (
     frame_id,
 )
 from hil.protocol.crc8 import e2e_crc as crc8_v1
+from sim.params import Rates
 from sim.scenario import load_scenario
 
 TICK_HZ = 1024
@@ -56,6 +58,7 @@ class Twin:
     """A PlantNode (the specification) and a C kit fed the same frames at the same ticks."""
 
     def __init__(self, lib: Any, **node_cfg: Any) -> None:
+        mode = node_cfg.get("mode", "lockstep")
         vch = f"ddmr-kit-{uuid.uuid4().hex[:10]}"
         self.node_bus, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
         self.tap, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
@@ -64,12 +67,16 @@ class Twin:
             "controller_lost_timeout_s": 0.5, "status_period_s": 0.1, "record": False, **node_cfg,
         }
         self.pcfg = PlantNodeConfig(**opts)
-        self.node = PlantNode(load_scenario("paper-a"), self.node_bus, self.pcfg)
+        sc = load_scenario("paper-a")
+        if mode == "realtime":
+            # a 1024 Hz drive period: the emulator's tick clock (ticks x T) is exact in binary
+            sc = dataclasses.replace(sc, rates=Rates(outer_hz=128, inner_hz=TICK_HZ))
+        self.node = PlantNode(sc, self.node_bus, self.pcfg)
         self.kcfg = c_drive.kit_config_for(
             watchdog_timeout_s=self.pcfg.watchdog_timeout_s,
             controller_lost_timeout_s=self.pcfg.controller_lost_timeout_s,
             status_period_s=self.pcfg.status_period_s, max_cmd_mv=self.node.max_cmd_mv, tick_hz=TICK_HZ,
-            node_id=NODE, boot_id=self.pcfg.boot_id or 0, lockstep=True,
+            node_id=NODE, boot_id=self.pcfg.boot_id or 0, lockstep=mode == "lockstep",
         )
         self.kit = c_drive.CDrive(lib, self.kcfg, read_encoders=self.node.plant.encoder_counts)
         self.tick = T0
@@ -82,6 +89,9 @@ class Twin:
 
     @property
     def now_s(self) -> float:
+        """The emulator's clock: in realtime its drive clock is ticks x T from boot."""
+        if self.node.config.mode == "realtime":
+            return (self.tick - T0) / TICK_HZ
         return self.tick / TICK_HZ
 
     def _py_frames(self) -> list[tuple[int, bytes]]:
@@ -97,8 +107,10 @@ class Twin:
         assert kit == py, f"{ctx}: sent frames differ\n kit {kit}\n py  {py}"
         n, w = self.node, self.kit.words()
         assert w["dropped"] == 0, ctx
+        # realtime: the held voltage changes inside the period (segments), at its end in u_mv
+        u = n._segments[-1][1] if n._segments else n.u_mv
         py_words = {
-            "state": int(n.state), "fault_flags": n.fault_flags, "u_r_mv": n.u_mv[0], "u_l_mv": n.u_mv[1],
+            "state": int(n.state), "fault_flags": n.fault_flags, "u_r_mv": u[0], "u_l_mv": u[1],
             "echo": n.echo, "sample_count": n.sample_count, "started": int(n.started), "bus_off": int(n.bus_off),
             "controller_state": n.controller_state or 0,
         }
@@ -111,8 +123,29 @@ class Twin:
 
     def boot(self) -> None:
         self.node.boot(self.now_s)
+        if self.node.config.mode == "realtime":
+            self.node.send_feedback()  # PlantNode._run_realtime: sample 0 right after boot
         self.kit.boot(self.tick)
         self._compare("boot")
+
+    def period(self) -> None:
+        """One drive period of PlantNode._run_realtime (the tick body, without the host
+        clock's lateness bookkeeping) and ddmr_drive_period, at the same instant."""
+        self.tick += 1
+        n, now = self.node, self.now_s
+        n.ticks += 1
+        n.sample_count += 1
+        if n.started:
+            n._integrate_period()
+        elif n._start_pending:
+            n.started = True
+            n._segments.clear()
+        n._fresh_cmd = False
+        n._period_start_s = now
+        n.check_watchdog(now)
+        n.send_feedback()
+        self.kit.period(self.tick)
+        self._compare("period")
 
     def wait(self, ticks: int) -> None:
         """Let time pass with the node's housekeeping running once per tick."""
@@ -405,6 +438,40 @@ def test_realtime_period_watchdog(kit_lib: Any) -> None:
     assert (now - last) & 0xFFFFFFFF == 51 and k.words()["u_r_mv"] == 0
 
 
+def test_realtime_board_path_matches_the_emulator(kit_lib: Any) -> None:
+    """The board's path (ddmr_drive_period once per drive period, commands in between)
+    against the emulator's realtime tick loop: sample 0 at boot, t = 0 at the first period
+    after ENABLE, the sample count advancing in every state, the watchdog on the tick clock."""
+    t = Twin(kit_lib, mode="realtime")
+    try:
+        c = Controller()
+        t.boot()
+        for _ in range(3):
+            t.period()
+        t.rx(ID_HB, c.heartbeat())
+        t.rx(ID_CTRL, c.control(DriveRequest.ENABLE))
+        for k in range(200):  # wraps the kit's tick
+            t.period()
+            t.rx(ID_CMD, c.cmd(100 * k - 9000, 50 * k))
+            if k % 100 == 0:
+                t.rx(ID_HB, c.heartbeat())
+        w = t.kit.words()
+        assert w["state"] == DriveState.RUNNING and w["sample_count"] == 203 and w["n_advance"] == 0
+        assert t.kit.stats()["samples"] == 200
+        start = t.tick
+        while t.kit.words()["state"] == DriveState.RUNNING:
+            t.period()
+            assert t.tick - start < 200
+        assert t.tick - start == 52 and t.kit.words()["fault_flags"] == 0x001
+        t.rx(ID_CTRL, c.control(DriveRequest.CLEAR_FAULT))
+        t.rx(ID_CTRL, c.control(DriveRequest.ENABLE))
+        t.period()
+        t.rx(ID_CMD, c.cmd(1234, -1234))
+        assert t.kit.words()["u_r_mv"] == 1234
+    finally:
+        t.close()
+
+
 # --- hypothesis: random frame sequences ----------------------------------------------
 
 _ids = st.sampled_from([ID_CMD, ID_CTRL, ID_HB, frame_id(NODE, CmdId.DRIVE_STATUS), frame_id(2, CmdId.WHEEL_VOLTAGE_CMD)])
@@ -432,10 +499,20 @@ def _op(draw: Any) -> tuple[Any, ...]:
     return ("wait", draw(st.integers(0, 80)))
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(ops=st.lists(_op(), min_size=1, max_size=60), enable_first=st.booleans())
-def test_random_sequences_match_the_emulator(kit_lib: Any, ops: list[tuple[Any, ...]], enable_first: bool) -> None:
-    t = Twin(kit_lib)
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(ops=st.lists(_op(), min_size=1, max_size=60), enable_first=st.booleans(), realtime=st.booleans())
+def test_random_sequences_match_the_emulator(
+    kit_lib: Any, ops: list[tuple[Any, ...]], enable_first: bool, realtime: bool
+) -> None:
+    t = Twin(kit_lib, mode="realtime" if realtime else "lockstep")
+
+    def time_passes(ticks: int) -> None:
+        for _ in range(ticks):
+            if realtime:
+                t.period()  # the drive clock is its period count
+            else:
+                t.wait(1)
+
     try:
         c = Controller()
         if enable_first:
@@ -444,7 +521,7 @@ def test_random_sequences_match_the_emulator(kit_lib: Any, ops: list[tuple[Any, 
             t.boot()
         last = c.cmd(0, 0)
         for op in ops:
-            t.wait(1)
+            time_passes(1)
             if op[0] == "cmd":
                 _, u_r, u_l, en, mode, counter = op
                 last = c.cmd(u_r, u_l, enable=en, mode=mode, counter=counter)
@@ -468,7 +545,7 @@ def test_random_sequences_match_the_emulator(kit_lib: Any, ops: list[tuple[Any, 
                 _, cls, data = op
                 t.rx(cls, data, flags=c_drive.FLAG_ERR)
             else:
-                t.wait(op[1])
+                time_passes(op[1])
     finally:
         t.close()
 
