@@ -53,7 +53,8 @@ CHECKS: dict[str, str | None] = {
                "float above `--max-position-deviation-mm` (default 1 mm), or the fixed tracking RMS more "
                "than 10 % away from the float one",
     "firmware build": None,
-    "firmware report": "the C firmware is not bit-exact with `firmware_model` (host or Cortex-M4)",
     "faults": "a fault case failed its asserted bound (`all_passed` false)",
+    "firmware report": "the C is not bit-exact with the model on the host or on the Cortex-M4 "
+                       "(`c_bit_exact` / `m4_bit_exact` false; with --json the status is 0 and the JSON says it)",
     "log inspect": "a frame of the node failed a check (CRC, DLC, counter) or a message had a cycle-time gap (`clean` false)",
 }

@@ -185,7 +185,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         scenario=args.scenario, bus=spec.interface, channel=spec.channel, bitrate=spec.bitrate,
         bus_options=spec.options, mode=args.mode, duration_s=args.duration, controller=args.controller, out_dir=out,
         realtime=policy_from_args(args), plots=not args.no_plots,
-        inprocess_controller=args.inprocess_controller, node_id=args.node_id,
+        inprocess_controller=args.inprocess_controller, node_id=args.node_id, drive=args.drive,
     )
     kind, why = resolve_bus_kind(spec.interface, spec.channel)
     print(f"ddmr hil: bus {kind} ({why}; interface from {spec.source})", file=sys.stderr)
@@ -417,6 +417,10 @@ def register(subparsers: Any) -> None:
     run.add_argument(
         "--inprocess-controller", choices=CONTROLLERS, default=None,
         help="controller of the in-process run that lockstep is checked against (default: --controller)",
+    )
+    run.add_argument(
+        "--drive", choices=("python", "c"), default="python",
+        help="the plant emulator's protocol logic: python, or c (the C drive-side kit; lockstep, --bus virtual)",
     )
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.add_argument("--no-plots", action="store_true", help="skip xy/errors/voltages/timing.png")
