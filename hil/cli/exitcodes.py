@@ -55,6 +55,6 @@ CHECKS: dict[str, str | None] = {
     "firmware build": None,
     "faults": "a fault case failed its asserted bound (`all_passed` false)",
     "firmware report": "the C is not bit-exact with the model on the host or on the Cortex-M4 "
-                       "(`c_bit_exact` / `m4_bit_exact` false; with --json the status is 0 and the JSON says it)",
+                       "(`c_bit_exact` / `m4_bit_exact` false), with or without --json",
     "log inspect": "a frame of the node failed a check (CRC, DLC, counter) or a message had a cycle-time gap (`clean` false)",
 }

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
 
@@ -25,10 +26,14 @@ def _report(args: argparse.Namespace) -> int:
     rep = firmware_report()
     if args.json:
         print(json.dumps(rep))
+    else:
+        for k, v in rep.items():
+            print(f"{k}: {v}")
+    if rep["c_bit_exact"] and rep["m4_bit_exact"]:
         return 0
-    for k, v in rep.items():
-        print(f"{k}: {v}")
-    return 0 if rep["c_bit_exact"] and rep["m4_bit_exact"] else 1
+    print("ddmr firmware report: check failed: the C is not bit-exact with firmware_model "
+          f"(c_bit_exact {rep['c_bit_exact']}, m4_bit_exact {rep['m4_bit_exact']})", file=sys.stderr)
+    return 1
 
 
 def register(subparsers: Any) -> None:
