@@ -4,7 +4,10 @@ All N cases step together, one numpy operation per scalar operation of the scala
 plant RK4 (sim.plant), reference robot (sim.reference, with each case's own d, alpha),
 encoder counts, and the eso-smc or baseline controller of docs/ALGORITHM.md (steps 1-6,
 multi-rate: outer loop every N_inner ticks). Each case has its own load (d, alpha, m_l);
-everything else (robot, gains, rates, drive, trajectory, initial state, load step,
+`CaseParams` optionally gives each case its own plant robot (the true robot; the
+controllers keep the scenario's nominal `robot`), supply, encoder counts/rev, load
+placement time, feedback delay and trajectory speed (the fields of sim.scenario that
+`ddmr montecarlo` varies). Everything else (gains, rates, trajectory kind, initial state,
 disturbance) comes from one base scenario.
 
 The arithmetic is written in the same order as the scalar code, so the two agree bit for
@@ -25,7 +28,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,9 +37,9 @@ from sim.controller_api import ENCODER_MODULUS
 from sim.controllers import CONTROLLER_NAMES
 from sim.errors import ConfigError
 from sim.metrics import SETTLE_THRESHOLD_M, TRANSIENT_S
-from sim.params import nominal_b0
+from sim.params import RobotParams, nominal_b0
 from sim.reference import velocity_profile
-from sim.scenario import Scenario
+from sim.scenario import Scenario, TrajectorySpec
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -84,6 +87,66 @@ class LoadCases:
             alpha_rad=np.asarray(alpha_rad, dtype=np.float64),
             ml_kg=np.asarray(ml_kg, dtype=np.float64),
         )
+
+
+ROBOT_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(RobotParams))
+TRAJECTORY_FIELDS: tuple[str, ...] = ("v_mps", "w_radps", "amplitude_m", "period_s")
+
+
+@dataclass(frozen=True, kw_only=True)
+class CaseParams:
+    """Per-case values beyond the load (each an array of N, or None: the scenario's for all).
+
+    plant_robot: RobotParams field name -> the plant's true value per case (fields left out
+    keep the scenario's true robot). load_step_s: NaN = loaded from t = 0. trajectory:
+    TrajectorySpec numeric field -> per-case value (the kind and start pose stay the
+    scenario's). Each value is used exactly as sim.scenario would hold it, so a case
+    written out as a scenario file replays with the same arithmetic.
+    """
+
+    plant_robot: dict[str, F64] | None = None
+    supply_v: F64 | None = None
+    encoder_cpr: I64 | None = None
+    load_step_s: F64 | None = None
+    feedback_delay_ticks: I64 | None = None
+    trajectory: dict[str, F64] | None = None
+
+    def validate(self, n: int) -> None:
+        arrays: dict[str, np.ndarray] = {}
+        for key, d in (("plant_robot", self.plant_robot), ("trajectory", self.trajectory)):
+            allowed = ROBOT_FIELDS if key == "plant_robot" else TRAJECTORY_FIELDS
+            for name, arr in (d or {}).items():
+                if name not in allowed:
+                    raise ConfigError(f"params.{key}", name, f"one of {', '.join(allowed)}")
+                arrays[f"{key}.{name}"] = arr
+        for name in ("supply_v", "encoder_cpr", "load_step_s", "feedback_delay_ticks"):
+            arr = getattr(self, name)
+            if arr is not None:
+                arrays[name] = arr
+        for name, arr in arrays.items():
+            if np.shape(arr) != (n,):
+                raise ConfigError(f"params.{name}", f"shape {np.shape(arr)}", f"an array of {n} (one per case)")
+            ok = np.isfinite(arr) | np.isnan(arr) if name == "load_step_s" else np.isfinite(arr)
+            if name != "load_step_s" and name != "feedback_delay_ticks" and name != "plant_robot.mu" \
+                    and name != "plant_robot.I2_kgm2" and name != "plant_robot.M2_nms_per_rad":
+                ok = ok & (arr > 0)
+            else:
+                ok = ok & ~(arr < 0)
+            if not np.all(ok):
+                i = int(np.argmin(ok))
+                raise ConfigError(f"params.{name}[{i}]", float(arr[i]), "a finite number > 0 (>= 0 where zero is allowed)")
+
+
+class _RobotLanes:
+    """The plant's robot with each field a float (all cases) or an array (per case)."""
+
+    def __init__(self, base: RobotParams, per_case: dict[str, F64] | None) -> None:
+        for name in ROBOT_FIELDS:
+            v = (per_case or {}).get(name)
+            setattr(self, name, getattr(base, name) if v is None else np.asarray(v, dtype=np.float64))
+
+    def __getattr__(self, name: str) -> F64:  # fields set in __init__; this only types them
+        raise AttributeError(name)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -162,7 +225,7 @@ def _wrap_pi(a: F64) -> F64:
     return w - math.pi
 
 
-def _counts(phi: F64, cpr: int) -> I64:
+def _counts(phi: F64, cpr: I64 | int) -> I64:
     """sim.encoder.counts_from_angle elementwise: floor(phi * CPR / 2 pi) mod 2^24."""
     return np.floor(phi * cpr / (2.0 * math.pi)).astype(np.int64) % ENCODER_MODULUS
 
@@ -175,8 +238,9 @@ def _delta(now: I64, prev: I64) -> I64:
 class _BatchPlant:
     """sim.plant.Plant over N cases (state arrays; RK4 in the same operation order)."""
 
-    def __init__(self, sc: Scenario, cases: LoadCases) -> None:
-        rb = sc.robot
+    def __init__(self, sc: Scenario, cases: LoadCases, params: CaseParams) -> None:
+        rb = _RobotLanes(sc.true_robot, params.plant_robot)
+        self.rb = rb
         self.sc = sc
         self.cases = cases
         self.r = rb.r_m
@@ -201,31 +265,46 @@ class _BatchPlant:
         self.pr = np.zeros(n)
         self.pl = np.zeros(n)
         self.t_s = 0.0
-        self.load_step_s = sc.load_step_s
-        self._set_dynamics(loaded=self.load_step_s is None)
+        if params.load_step_s is not None:
+            self.load_step_s = np.asarray(params.load_step_s, dtype=np.float64)
+        else:
+            self.load_step_s = np.full(n, math.nan if sc.load_step_s is None else sc.load_step_s)
+        # lanes loaded now (NaN step: from t = 0); the others switch at their step time
+        self.loaded_mask = np.isnan(self.load_step_s)
+        self._dyn_loaded = self._dynamics(loaded=True)
+        self.pending = not bool(np.all(self.loaded_mask))
+        self._dyn_unloaded = self._dynamics(loaded=False) if self.pending else self._dyn_loaded
+        self._apply_dynamics()
 
-    def _set_dynamics(self, *, loaded: bool) -> None:
-        rb = self.sc.robot
+    def _apply_dynamics(self) -> None:
+        mask = self.loaded_mask
+        for key, val in self._dyn_loaded.items():
+            setattr(self, key, val if not self.pending else np.where(mask, val, self._dyn_unloaded[key]))
+
+    def _dynamics(self, *, loaded: bool) -> dict[str, F64]:
+        rb = self.rb
         n = self.cases.n
         zero = np.zeros(n)
         ml = self.cases.ml_kg if loaded else zero
         d = self.cases.d_m if loaded else zero
         a = self.cases.alpha_rad if loaded else zero
         i2 = rb.I2_kgm2 if loaded else 0.0
-        self.m = rb.m1_kg + ml + 2.0 * rb.mw_kg
-        self.J = 2.0 * rb.mw_kg * rb.b_m**2 + (rb.m1_kg + ml) * d * d + rb.I1_kgm2 + i2
-        self.dsa = d * np.sin(a)
+        m = rb.m1_kg + ml + 2.0 * rb.mw_kg
+        J = 2.0 * rb.mw_kg * rb.b_m**2 + (rb.m1_kg + ml) * d * d + rb.I1_kgm2 + i2
+        dsa = d * np.sin(a)
         base = rb.mu * (rb.m1_kg + ml) * rb.g_mps2 * (rb.l_m - d * np.cos(a)) / (2.0 * rb.b_m * rb.l_m)
-        self.f_r = base * (rb.b_m - d * np.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
-        self.f_l = base * (rb.b_m + d * np.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
-        # r * f * tanh(.) in the scalar code: (r * f) first, as there
-        self.rf_r = self.r * self.f_r
-        self.rf_l = self.r * self.f_l
-        self.rm = self.r * self.m
-        self.rJ = self.r * self.J
-        self.b_minus = self.b - self.dsa
-        self.b_plus = -self.b - self.dsa
-        self.loaded = loaded
+        f_r = base * (rb.b_m - d * np.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
+        f_l = base * (rb.b_m + d * np.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
+        one = np.ones(n)
+        return {
+            # r * f * tanh(.) in the scalar code: (r * f) first, as there
+            "rf_r": self.r * f_r * one,
+            "rf_l": self.r * f_l * one,
+            "rm": self.r * m * one,
+            "rJ": self.r * J * one,
+            "b_minus": self.b - dsa * one,
+            "b_plus": -self.b - dsa * one,
+        }
 
     def _accel(self, t: float, v: F64, w: F64, u_r: F64, u_l: F64) -> tuple[F64, F64]:
         r = self.r
@@ -252,8 +331,12 @@ class _BatchPlant:
         hh = 0.5 * h
         h6 = h / 6.0
         for _ in range(n):
-            if not self.loaded and self.load_step_s is not None and t >= self.load_step_s - 1e-9:
-                self._set_dynamics(loaded=True)
+            if self.pending:
+                new = ~self.loaded_mask & (t >= self.load_step_s - 1e-9)
+                if np.any(new):
+                    self.loaded_mask = self.loaded_mask | new
+                    self.pending = not bool(np.all(self.loaded_mask))
+                    self._apply_dynamics()
             a1v, a1w = acc(t, v, w, u_r, u_l)
             v2 = v + hh * a1v
             w2 = w + hh * a1w
@@ -297,12 +380,17 @@ class _BatchReference:
     into the N lanes; the arithmetic per pair is unchanged.
     """
 
-    def __init__(self, sc: Scenario, cases: LoadCases) -> None:
+    def __init__(self, sc: Scenario, cases: LoadCases, params: CaseParams) -> None:
         spec = sc.trajectory
-        self.vel = velocity_profile(spec)
-        pairs = np.stack([cases.d_m, cases.alpha_rad], axis=1)
-        uniq, inv = np.unique(pairs, axis=0, return_inverse=True)
-        self.index: I64 | None = None if uniq.shape[0] == cases.n else inv.reshape(-1).astype(np.int64)
+        self.vel: Callable[[float], tuple[F64 | float, F64 | float]]
+        if params.trajectory:
+            self.vel = _velocity_lanes(spec, params.trajectory, cases.n)
+            self.index: I64 | None = None  # each case its own reference robot
+        else:
+            self.vel = velocity_profile(spec)
+            pairs = np.stack([cases.d_m, cases.alpha_rad], axis=1)
+            uniq, inv = np.unique(pairs, axis=0, return_inverse=True)
+            self.index = None if uniq.shape[0] == cases.n else inv.reshape(-1).astype(np.int64)
         self.d = uniq[:, 0].copy() if self.index is not None else cases.d_m
         self.al = uniq[:, 1].copy() if self.index is not None else cases.alpha_rad
         self.dt = sc.rates.inner_dt_s
@@ -321,7 +409,7 @@ class _BatchReference:
         else:
             self.x, self.y, self.th = self._x[idx], self._y[idx], self._th[idx]
 
-    def _qdot(self, th: F64, v: float, w: float) -> tuple[F64, F64]:
+    def _qdot(self, th: F64, v: F64 | float, w: F64 | float) -> tuple[F64, F64]:
         dw = self.d * w
         p = th + self.al
         return v * np.cos(th) - dw * np.sin(p), v * np.sin(th) + dw * np.cos(p)
@@ -347,10 +435,37 @@ class _BatchReference:
         self._gather()
 
 
+def _velocity_lanes(spec: TrajectorySpec, per_case: dict[str, F64], n: int) -> Callable[[float], tuple[F64, F64]]:
+    """sim.reference.velocity_profile with per-case trajectory values, elementwise in the
+    scalar code's operation order (np.cos/np.sin/np.sqrt agree with math's here)."""
+
+    def get(name: str) -> F64:
+        v = per_case.get(name)
+        return np.full(n, getattr(spec, name)) if v is None else np.asarray(v, dtype=np.float64)
+
+    if spec.kind == "circle":
+        v, w = get("v_mps"), get("w_radps")
+        return lambda t: (v, w)
+    if spec.kind == "line":
+        v, z = get("v_mps"), np.zeros(n)
+        return lambda t: (v, z)
+    a, om = get("amplitude_m"), 2.0 * math.pi / get("period_s")
+
+    def fig8(t: float) -> tuple[F64, F64]:
+        dx = a * om * np.cos(om * t)
+        dy = a * om * np.cos(2.0 * om * t)
+        ddx = -a * om * om * np.sin(om * t)
+        ddy = -2.0 * a * om * om * np.sin(2.0 * om * t)
+        sp2 = dx * dx + dy * dy
+        return np.sqrt(sp2), (dx * ddy - dy * ddx) / sp2
+
+    return fig8
+
+
 class _BatchController:
     """sim.controllers (_Cascade + EsoSmcController / BaselineController) over N cases."""
 
-    def __init__(self, sc: Scenario, cases: LoadCases, kind: str) -> None:
+    def __init__(self, sc: Scenario, cases: LoadCases, kind: str, params: CaseParams) -> None:
         if kind not in CONTROLLER_NAMES:
             raise ConfigError("controller", kind, f"one of {', '.join(CONTROLLER_NAMES)}")
         self.kind = kind
@@ -361,11 +476,11 @@ class _BatchController:
         self.d = cases.d_m
         self.al = cases.alpha_rad
         self.kin = sc.gains.kinematic
-        self.lim = sc.drive.supply_v
+        self.lim: F64 | float = sc.drive.supply_v if params.supply_v is None else params.supply_v
         self.dt = sc.rates.inner_dt_s
         self.outer_dt = sc.rates.outer_dt_s
         self.n_inner = sc.rates.inner_per_outer
-        cpr = sc.drive.encoder_cpr
+        cpr: I64 | int = sc.drive.encoder_cpr if params.encoder_cpr is None else params.encoder_cpr
         self.rad_per_count = 2.0 * math.pi / cpr
         self.m_per_count = rb.r_m * 2.0 * math.pi / cpr
         ini = sc.initial
@@ -399,7 +514,7 @@ class _BatchController:
         self.prev_r = enc_r0.copy()
         self.prev_l = enc_l0.copy()
 
-    def step(self, k: int, enc_r: I64, enc_l: I64, ref: tuple[F64, F64, F64, float, float]) -> tuple[F64, F64]:
+    def step(self, k: int, enc_r: I64, enc_l: I64, ref: tuple[F64, F64, F64, F64 | float, F64 | float]) -> tuple[F64, F64]:
         n = enc_r.size
         # 1. velocity
         if k == 0:
@@ -534,6 +649,7 @@ def run_batch(
     duration_s: float | None = None,
     record: bool = False,
     progress: ProgressFn | None = None,
+    params: CaseParams | None = None,
 ) -> BatchResult:
     """Run all N cases of `cases` on `scenario` (its load replaced per case) in lockstep.
 
@@ -543,6 +659,8 @@ def run_batch(
     simulator raises SimulationDiverged) and its lane is frozen; the others go on.
     """
     cases.validate()
+    params = CaseParams() if params is None else params
+    params.validate(cases.n)
     if controller not in CONTROLLER_NAMES:
         raise ConfigError("controller", controller, f"one of {', '.join(CONTROLLER_NAMES)}")
     t_wall = time.perf_counter()
@@ -552,13 +670,24 @@ def run_batch(
     dt = scenario.rates.inner_dt_s
     n_ticks = max(1, round(dur / dt))
     n = cases.n
-    cpr = scenario.drive.encoder_cpr
-    plant = _BatchPlant(scenario, cases)
-    refs = _BatchReference(scenario, cases)
-    ctl = _BatchController(scenario, cases, controller)
+    cpr: I64 | int = scenario.drive.encoder_cpr if params.encoder_cpr is None else params.encoder_cpr
+    plant = _BatchPlant(scenario, cases, params)
+    refs = _BatchReference(scenario, cases, params)
+    ctl = _BatchController(scenario, cases, controller, params)
     enc_r = _counts(plant.pr, cpr)
     enc_l = _counts(plant.pl, cpr)
     ctl.reset_counts(enc_r, enc_l)
+    # feedback delay (sim.plant): the controller gets the counts of tick k - D (of t = 0
+    # before that), from a ring of the last D_max + 1 samples per case
+    delay = params.feedback_delay_ticks
+    if delay is None and scenario.drive.feedback_delay_ticks:
+        delay = np.full(n, scenario.drive.feedback_delay_ticks, dtype=np.int64)
+    ring_r = ring_l = None
+    if delay is not None and np.any(delay > 0):
+        ring_len = int(delay.max()) + 1
+        ring_r = np.repeat(enc_r[None, :], ring_len, axis=0)
+        ring_l = np.repeat(enc_l[None, :], ring_len, axis=0)
+        lanes = np.arange(n)
 
     # metrics window (sim.metrics.compute_metrics): t >= 5 s, or all of a shorter run
     t_last = (n_ticks - 1) * dt
@@ -585,6 +714,12 @@ def run_batch(
         for k in range(n_ticks):
             enc_r = _counts(plant.pr, cpr)
             enc_l = _counts(plant.pl, cpr)
+            if ring_r is not None and ring_l is not None and delay is not None:
+                ring_r[k % ring_len] = enc_r
+                ring_l[k % ring_len] = enc_l
+                slot = np.maximum(k - delay, 0) % ring_len
+                enc_r = ring_r[slot, lanes]
+                enc_l = ring_l[slot, lanes]
             v_r, w_r = vel(k * dt)
             u_r, u_l = ctl.step(k, enc_r, enc_l, (refs.x, refs.y, refs.th, v_r, w_r))
             bad = ~np.isfinite(u_r + u_l + plant.v + plant.w)

@@ -210,6 +210,9 @@ class Rates:
         return self.inner_hz // self.outer_hz
 
 
+MAX_FEEDBACK_DELAY_TICKS = 100
+
+
 @dataclass(frozen=True, kw_only=True)
 class DriveParams:
     """The motor drive board: supply limit and encoder model (not given by the paper)."""
@@ -219,6 +222,10 @@ class DriveParams:
     encoder_cpr: int = 65536
     # Coulomb friction sign is smoothed as tanh(omega / this) to keep RK4 non-stiff.
     friction_smoothing_radps: float = 0.01
+    # Encoder feedback reaches the controller this many inner periods late (the counts it
+    # gets at t_k were sampled at t_(k-D); before t_D, the counts at t = 0). Implemented by
+    # sim.plant, so the scalar loop, the batch and the HIL plant node all see it.
+    feedback_delay_ticks: int = 0
 
     def validate(self, prefix: str = "drive") -> None:
         check_range(f"{prefix}.supply_v", self.supply_v, 0.0, 1000.0, lo_open=True)
@@ -228,6 +235,7 @@ class DriveParams:
         check_range(
             f"{prefix}.friction_smoothing_radps", self.friction_smoothing_radps, 0.0, 10.0, lo_open=True
         )
+        check_int(f"{prefix}.feedback_delay_ticks", self.feedback_delay_ticks, 0, MAX_FEEDBACK_DELAY_TICKS)
 
 
 def nominal_b0(robot: RobotParams) -> tuple[float, float]:

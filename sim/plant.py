@@ -25,6 +25,7 @@ reference, the controller's kinematic transform and the position error keep one 
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import NamedTuple
 
 from sim.encoder import counts_from_angle
@@ -47,7 +48,7 @@ class Plant:
 
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
-        rb = scenario.robot
+        rb = scenario.true_robot
         self.r = rb.r_m
         self.b = rb.b_m
         self.M1 = rb.M1_nm_per_v
@@ -57,7 +58,11 @@ class Plant:
         self.fric_eps = scenario.drive.friction_smoothing_radps
         self.cpr = scenario.drive.encoder_cpr
         self.h_default = scenario.rates.inner_dt_s / scenario.rates.plant_substeps
-        self.b01, self.b02 = nominal_b0(rb)
+        self.b01, self.b02 = nominal_b0(scenario.robot)  # f0 of the controllers' nominal model
+        self.delay_ticks = scenario.drive.feedback_delay_ticks
+        self.delay_s = self.delay_ticks * scenario.rates.inner_dt_s
+        self._hist_tol_s = 1e-6 * scenario.rates.inner_dt_s
+        self._hist: deque[tuple[float, tuple[int, int]]] = deque()
         dist = scenario.disturbance
         self.dist_amp = dist.amplitude_nm if dist is not None else 0.0
         self.dist_om = 2.0 * math.pi * dist.frequency_hz if dist is not None else 0.0
@@ -67,7 +72,7 @@ class Plant:
     # --- parameters that the load changes -------------------------------------------
 
     def _set_dynamics(self, *, loaded: bool) -> None:
-        rb = self.scenario.robot
+        rb = self.scenario.true_robot
         ld = self.scenario.load
         ml = ld.ml_kg if loaded else 0.0
         d = ld.d_m if loaded else 0.0
@@ -97,6 +102,8 @@ class Plant:
         self.u_l = 0.0
         self.load_step_s = self.scenario.load_step_s
         self._set_dynamics(loaded=self.load_step_s is None)
+        self._hist.clear()
+        self._hist.append((0.0, self._counts_now()))
 
     # --- dynamics --------------------------------------------------------------------
 
@@ -160,12 +167,24 @@ class Plant:
             t += h
         self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l = x, y, th, v, w, pr, pl
         self.t_s = t
+        if self.delay_ticks:
+            self._hist.append((t, self._counts_now()))
 
     # --- outputs -----------------------------------------------------------------------
 
-    def encoder_counts(self) -> tuple[int, int]:
-        """(right, left) uint24 counts: floor(phi * CPR / 2 pi) wrapped."""
+    def _counts_now(self) -> tuple[int, int]:
         return counts_from_angle(self.phi_r, self.cpr), counts_from_angle(self.phi_l, self.cpr)
+
+    def encoder_counts(self) -> tuple[int, int]:
+        """(right, left) uint24 counts: floor(phi * CPR / 2 pi) wrapped, as sampled
+        drive.feedback_delay_ticks inner periods ago (the counts at t = 0 before that)."""
+        if not self.delay_ticks:
+            return self._counts_now()
+        target = self.t_s - self.delay_s + self._hist_tol_s
+        hist = self._hist
+        while len(hist) > 1 and hist[1][0] <= target:
+            hist.popleft()
+        return hist[0][1]
 
     @property
     def state(self) -> PlantState:

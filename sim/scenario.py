@@ -3,11 +3,16 @@
 A file has top-level `name`, `description`, `duration_s` and the sections
 `[load]`, `[initial]`, `[trajectory]` (required), and `[robot]`, `[gains.eso]`,
 `[gains.kinematic]`, `[gains.smc]`, `[gains.baseline]`, `[rates]`, `[drive]`,
-`[load_step]`, `[disturbance]` (optional; a key left out keeps the sim.params default,
+`[load_step]`, `[disturbance]`, `[plant_robot]` (optional; a key left out keeps the sim.params default,
 and summary.json records every value used). Angles are in degrees in the file
 (`*_deg`) and radians in the dataclasses. Any unknown key, missing field, wrong type,
 NaN/inf or out-of-range value raises ConfigError naming `file:section.key`, the value
 and the allowed range.
+
+`[plant_robot]` (keys as `[robot]`; a key left out keeps `[robot]`'s value) is the robot
+the plant simulates when it differs from the `[robot]` the controllers are designed for
+(their nominal b0, r, b): a robot whose true parameters are off, as `ddmr montecarlo`
+writes for its worst samples.
 """
 
 from __future__ import annotations
@@ -102,7 +107,14 @@ class Scenario:
     # unloaded (sim.plant documents what changes). None: loaded from t = 0.
     load_step_s: float | None = None
     disturbance: Disturbance | None = None
+    # The plant's true robot when it differs from `robot` (the controllers' model).
+    plant_robot: RobotParams | None = None
     source: str = ""  # file it was loaded from
+
+    @property
+    def true_robot(self) -> RobotParams:
+        """The robot the plant simulates (`plant_robot`, else `robot`)."""
+        return self.robot if self.plant_robot is None else self.plant_robot
 
 
 # --- schema helpers ------------------------------------------------------------------
@@ -166,7 +178,7 @@ def _dataclass_section(cls: type, tbl: object, where: str) -> Any:
 
 _TOP_KEYS = {
     "name", "description", "duration_s", "robot", "load", "gains", "rates", "drive",
-    "trajectory", "initial", "load_step", "disturbance",
+    "trajectory", "initial", "load_step", "disturbance", "plant_robot",
 }
 
 
@@ -177,6 +189,12 @@ def _parse(doc: dict[str, Any], src: str) -> Scenario:
     description = _get_str(doc, "description", p)
     duration = _get_num(doc, "duration_s", p, 0.01, 3600.0)
     robot = _dataclass_section(RobotParams, doc.get("robot", {}), f"{p}robot")
+    plant_robot = None
+    if "plant_robot" in doc:
+        # overrides of [robot]'s values (defaults included), then the same validation
+        base = {f.name: getattr(robot, f.name) for f in fields(RobotParams)}
+        over = _check_keys(doc["plant_robot"], set(base), f"{p}plant_robot")
+        plant_robot = _dataclass_section(RobotParams, {**base, **over}, f"{p}plant_robot")
     gtbl = _check_keys(doc.get("gains", {}), {"eso", "kinematic", "smc", "baseline"}, f"{p}gains")
     gains = Gains(
         eso=_dataclass_section(EsoGains, gtbl.get("eso", {}), f"{p}gains.eso"),
@@ -255,7 +273,7 @@ def _parse(doc: dict[str, Any], src: str) -> Scenario:
     return Scenario(
         name=name, description=description, robot=robot, load=load, gains=gains,
         rates=rates, drive=drive, trajectory=traj, initial=initial, duration_s=duration,
-        load_step_s=load_step_s, disturbance=disturbance, source=src,
+        load_step_s=load_step_s, disturbance=disturbance, plant_robot=plant_robot, source=src,
     )
 
 
