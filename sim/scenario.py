@@ -282,8 +282,8 @@ def list_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a shipped scenario by name (e.g. "paper-a") or any TOML file by path."""
+def scenario_path(name_or_path: str | Path) -> Path:
+    """The file of a shipped scenario name (e.g. "paper-a") or of a .toml path."""
     text = str(name_or_path)
     path = Path(text)
     if not (text.endswith(".toml") or path.is_file()):
@@ -292,10 +292,25 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         path = SCENARIO_DIR / f"{text}.toml"
     if not path.is_file():
         raise ConfigError("scenario", text, "an existing .toml file")
+    return path
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file as a dict; ConfigError (naming the file) if it is not valid UTF-8 TOML."""
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path.name, str(exc), "valid TOML") from None
     except UnicodeDecodeError:
         raise ConfigError(path.name, "<binary>", "a UTF-8 TOML file") from None
-    return _parse(doc, path.name)
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a shipped scenario by name (e.g. "paper-a") or any TOML file by path."""
+    path = scenario_path(name_or_path)
+    return _parse(read_toml(path), path.name)
+
+
+def parse_scenario(doc: dict[str, Any], source: str) -> Scenario:
+    """A scenario from an already-read TOML document (errors name `source`)."""
+    return _parse(doc, source)

@@ -22,6 +22,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "hil.cli.hil",
     "hil.cli.demo",
     "sim.cli_sweep",
+    "hil.cli.montecarlo",
     "hil.cli.bench",
     "hil.cli.compare",
     "hil.cli.faults",

@@ -1,0 +1,1 @@
+"""Monte Carlo robustness: uncertainty specs, sampling, a chunked Dask engine, reports, replay."""
