@@ -36,7 +36,8 @@ def default_workers() -> int:
 class Executor:
     """Context manager: `map(fn, args_list, weights, progress)` -> [fn(*args) ...] in order."""
 
-    def __init__(self, scheduler: str = "local", workers: int | None = None) -> None:
+    def __init__(self, scheduler: str = "local", workers: int | None = None, *, connect_timeout_s: float = 10.0) -> None:
+        self.connect_timeout_s = connect_timeout_s
         self.scheduler = check_scheduler(scheduler)
         if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                     or not 1 <= workers <= MAX_WORKERS):
@@ -61,7 +62,7 @@ class Executor:
             self._client = Client(self._cluster)
         else:
             try:
-                self._client = Client(self.scheduler, timeout=10)
+                self._client = Client(self.scheduler, timeout=self.connect_timeout_s)
             except (OSError, TimeoutError, ValueError) as exc:
                 raise ConfigError("--scheduler", self.scheduler, f"{SCHEDULER_HELP}; connecting failed: {exc}") from None
             self.workers = len(self._client.scheduler_info().get("workers", {}))
