@@ -36,17 +36,27 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise ConfigError("--out", args.out, f"a directory that can be created ({exc.strerror})") from None
     bar = StderrProgress(f"sweep {spec.n_cases} cases x {len(ctls)} controller(s)")
-    res = run_sweep(spec, progress=bar)
+    if args.scheduler == "serial" and args.workers is None and args.chunk is None:
+        res = run_sweep(spec, progress=bar)
+    else:
+        from sim.montecarlo.executor import Executor
+
+        with Executor(args.scheduler, args.workers) as ex:
+            print(f"sweep: {ex.label}", file=sys.stderr)
+            chunk = args.chunk if args.chunk is not None else max(1, -(-spec.n_cases // max(1, ex.workers)))
+            res = run_sweep(spec, progress=bar, executor=ex, chunk=chunk)
     summary = jsonable(res.summary())
     if out is not None:
         from sim.plots_sweep import plot_sweep
-        from sim.sweep import save_arrays
+        from sim.sweep import cases_csv, cases_markdown, save_arrays
 
         (out / "sweep.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
         (out / "sweep.md").write_text(res.markdown(), encoding="utf-8")
+        (out / "sweep_cases.csv").write_text(cases_csv(res), encoding="utf-8")
+        (out / "sweep_cases.md").write_text(cases_markdown(res), encoding="utf-8")
         np.savez_compressed(out / "sweep.npz", allow_pickle=False, **save_arrays(res))
         files = plot_sweep(res, out)
-        print(f"wrote {out / 'sweep.json'}, sweep.md, sweep.npz, {', '.join(p.name for p in files)}", file=sys.stderr)
+        print(f"wrote {out / 'sweep.json'}, sweep.md, sweep_cases.csv, sweep_cases.md, sweep.npz, {', '.join(p.name for p in files)}", file=sys.stderr)
     if args.json:
         print(json.dumps(summary))
     elif args.markdown:
@@ -80,12 +90,17 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--scenario", default="paper-a", help="base scenario whose load is replaced (default paper-a)")
     p.add_argument("--d", default="0:0.15", metavar="A:B", help="load offset distance range [m] (default 0:0.15)")
-    p.add_argument("--alpha", default="-90:90", metavar="A:B", help="load offset angle range [deg] (default -90:90; write a negative start as --alpha=-45:45)")
+    p.add_argument("--alpha", default="-90:90", metavar="A:B", help="load offset angle range [deg] (default -90:90; -180:180 is the whole circle, +180 not repeated)")
     p.add_argument("--ml", default="0:5", metavar="A:B", help="load mass range [kg] (default 0:5)")
     p.add_argument("--n", type=int, default=5, help="grid points per varied axis (default 5)")
     p.add_argument("--controller", choices=("eso-smc", "baseline", "both"), default="both")
     p.add_argument("--duration", type=float, default=None, help="seconds per case (default: the scenario's)")
-    p.add_argument("--out", default=None, help="write sweep.json, sweep.md, sweep.npz and heatmap PNGs here")
+    p.add_argument("--out", default=None, help="write sweep.json, sweep.md, sweep_cases.csv/.md (every case), sweep.npz and heatmap PNGs here")
+    p.add_argument("--scheduler", default="serial",
+                   help="serial (this process, default), local (a Dask LocalCluster) or a Dask scheduler address; "
+                        "the engine of ddmr montecarlo, same figures whichever")
+    p.add_argument("--workers", type=int, default=None, help="local cluster worker processes (default: CPU count)")
+    p.add_argument("--chunk", type=int, default=None, help="cases per task (default: the grid split evenly over the workers)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--json", action="store_true", help="print one JSON object (summary) on stdout")
     g.add_argument("--markdown", action="store_true", help="print the worst-case table as markdown")

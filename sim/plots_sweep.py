@@ -3,7 +3,8 @@
 One PNG per metric (position RMS, settling time, time saturated). Rows: pairs of load
 axes; columns: the controllers (same colour scale, so proposed vs baseline reads at a
 glance) plus, for the RMS, baseline / eso-smc. Each cell is the worst case over the axis
-not shown (max, with "never"/"diverged" counted as worst: grey cells).
+not shown (max, with "never"/"diverged" counted as worst: grey cells). A red star marks
+the base scenario's own load (its position on the two axes shown).
 """
 
 from __future__ import annotations
@@ -95,6 +96,11 @@ def plot_sweep(result: SweepResult, out_dir: Path) -> list[Path]:
                 ax.set_xlabel(_LABELS[names[i]])
                 ax.set_ylabel(_LABELS[names[j]])
                 ax.set_title(label, fontsize=9)
+                own = result.scenario_case
+                ax.plot([own[names[i]]], [own[names[j]]], marker="*", markersize=13, color="red",
+                        markeredgecolor="white", linestyle="none", label=f"{result.scenario.name}'s load")
+                if row == 0 and col == 0:
+                    ax.legend(fontsize=7, loc="upper right")
                 if data.size <= 64:
                     xs, ys = axes_vals[names[i]], axes_vals[names[j]]
                     for a in range(data.shape[0]):

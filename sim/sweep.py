@@ -1,10 +1,14 @@
 """Robustness map over the load offset (d, alpha, m_l): a grid of cases run by sim.batch.
 
 Grid: `n_per_axis` evenly spaced points on each axis whose range has lo < hi (both ends
-included); an axis with lo == hi is held at that one value. The grid therefore has
+included); an axis with lo == hi is held at that one value. alpha is an angle: a range
+spanning the whole circle (-180:180) leaves out its upper end, which is the lower end
+again, so no case runs twice. The grid therefore has
 n_per_axis^k cases, k = number of varied axes (3 by default: `--n 5` -> 125 cases).
-Every case runs the base scenario (default paper-a) with its load replaced; all cases of
-one controller step together in one sim.batch.run_batch call.
+Every case runs the base scenario (default paper-a) with its load replaced; the cases of
+one controller run in chunks through sim.batch.run_batch on a sim.montecarlo.executor
+(in this process by default, or a Dask cluster: the engine of `ddmr montecarlo`); the
+per-case figures do not depend on the chunking (every batch operation is elementwise).
 
 The result carries per-case metrics shaped (n_d, n_alpha, n_ml); sim.plots_sweep draws
 the heatmaps and `summary()` is what `ddmr sweep --json` prints.
@@ -24,6 +28,7 @@ from numpy.typing import NDArray
 from sim.batch import BatchResult, LoadCases, run_batch
 from sim.controllers import CONTROLLER_NAMES
 from sim.errors import ConfigError
+from sim.montecarlo.executor import Executor
 from sim.scenario import Scenario, load_scenario
 
 F64 = NDArray[np.float64]
@@ -97,7 +102,12 @@ class SweepSpec:
 
     def axis_values(self, name: str) -> F64:
         a, b = getattr(self, name)
-        return np.array([a]) if a == b else np.linspace(a, b, self.n_per_axis)
+        if a == b:
+            return np.array([a])
+        if name == "alpha_deg" and b - a >= 360.0:
+            # the whole circle: +180 is -180 again
+            return np.linspace(a, b, self.n_per_axis, endpoint=False)
+        return np.linspace(a, b, self.n_per_axis)
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -138,6 +148,12 @@ class SweepResult:
         sim_wall = sum(r.wall_time_s for r in self.results.values())
         return self.robot_steps / sim_wall if sim_wall > 0 else math.inf
 
+    @property
+    def scenario_case(self) -> dict[str, float]:
+        """The base scenario's own load (marked on the heatmaps)."""
+        ld = self.scenario.load
+        return {"d_m": ld.d_m, "alpha_deg": math.degrees(ld.alpha_rad), "ml_kg": ld.ml_kg}
+
     def _case(self, i: int) -> dict[str, float]:
         c = self.results[next(iter(self.results))].cases
         return {"d_m": float(c.d_m[i]), "alpha_deg": math.degrees(float(c.alpha_rad[i])), "ml_kg": float(c.ml_kg[i])}
@@ -176,6 +192,7 @@ class SweepResult:
             "grid_shape": list(s.shape),
             "grid": {name: vals.tolist() for name, vals in self.axes.items()},
             "scenario": self.scenario.name,
+            "scenario_case": self.scenario_case,
             "duration_s": self.duration_s,
             "metrics_window_start_s": next(iter(self.results.values())).window_start_s,
             "robot_steps": self.robot_steps,
@@ -215,8 +232,28 @@ class SweepResult:
         return "\n".join(lines) + "\n"
 
 
-def run_sweep(spec: SweepSpec, *, progress: ProgressFn | None = None) -> SweepResult:
-    """Validate `spec`, then run every controller over the whole grid (one batch each)."""
+_CASE_FIGURES: tuple[str, ...] = (
+    "rms_position_error_m", "max_position_error_m", "settling_time_s", "max_abs_voltage_v",
+    "time_saturated_s", "diverged", "diverged_at_s",
+)
+
+
+def _sweep_chunk(sc: Scenario, cases: LoadCases, controller: str, duration_s: float) -> dict[str, Any]:
+    r = run_batch(sc, cases, controller=controller, duration_s=duration_s)
+    out: dict[str, Any] = {k: getattr(r, k) for k in _CASE_FIGURES}
+    out.update(n_ticks=r.n_ticks, dt_s=r.dt_s, window_start_s=r.window_start_s, wall_time_s=r.wall_time_s)
+    return out
+
+
+def _slice(c: LoadCases, lo: int, hi: int) -> LoadCases:
+    return LoadCases(d_m=c.d_m[lo:hi].copy(), alpha_rad=c.alpha_rad[lo:hi].copy(), ml_kg=c.ml_kg[lo:hi].copy())
+
+
+def run_sweep(
+    spec: SweepSpec, *, progress: ProgressFn | None = None, executor: Executor | None = None, chunk: int | None = None
+) -> SweepResult:
+    """Validate `spec`, then run every controller over the whole grid: in one batch per
+    controller here, or in chunks of `chunk` cases on `executor` (entered)."""
     spec.validate()
     sc = load_scenario(spec.scenario)
     dur = sc.duration_s if spec.duration_s is None else spec.duration_s
@@ -224,17 +261,83 @@ def run_sweep(spec: SweepSpec, *, progress: ProgressFn | None = None) -> SweepRe
     t0 = time.perf_counter()
     results: dict[str, BatchResult] = {}
     n_ctl = len(spec.controllers)
-    for j, ctl in enumerate(spec.controllers):
+    if executor is None:
+        for j, ctl in enumerate(spec.controllers):
 
-        def sub(f: float, j: int = j) -> None:
-            # one bar over all controllers; 100 % (the bar's last line) only once, at the end
-            if progress is not None:
-                progress(min((j + f) / n_ctl, 0.999))
+            def sub(f: float, j: int = j) -> None:
+                # one bar over all controllers; 100 % (the bar's last line) only once, at the end
+                if progress is not None:
+                    progress(min((j + f) / n_ctl, 0.999))
 
-        results[ctl] = run_batch(sc, cases, controller=ctl, duration_s=dur, progress=sub if progress else None)
+            results[ctl] = run_batch(sc, cases, controller=ctl, duration_s=dur, progress=sub if progress else None)
+    else:
+        size = cases.n if chunk is None else chunk
+        if isinstance(size, bool) or not isinstance(size, int) or not 1 <= size <= MAX_CASES:
+            raise ConfigError("--chunk", size, f"an integer in [1, {MAX_CASES}] (cases per task)")
+        bounds = [(lo, min(lo + size, cases.n)) for lo in range(0, cases.n, size)]
+        jobs = [(ctl, lo, hi) for ctl in spec.controllers for lo, hi in bounds]
+        parts = executor.map(_sweep_chunk, [(sc, _slice(cases, lo, hi), ctl, dur) for ctl, lo, hi in jobs],
+                             weights=[hi - lo for _c, lo, hi in jobs], progress=progress)
+        for ctl in spec.controllers:
+            mine = [p for (c, _lo, _hi), p in zip(jobs, parts, strict=True) if c == ctl]
+            first = mine[0]
+            arrays = {k: np.concatenate([p[k] for p in mine]) for k in _CASE_FIGURES}
+            results[ctl] = BatchResult(
+                scenario=sc, controller=ctl, cases=cases, n_ticks=first["n_ticks"], dt_s=first["dt_s"],
+                window_start_s=first["window_start_s"], wall_time_s=sum(p["wall_time_s"] for p in mine), **arrays,
+            )
     if progress is not None:
         progress(1.0)
     return SweepResult(spec=spec, scenario=sc, duration_s=dur, results=results, wall_time_s=time.perf_counter() - t0)
+
+
+CSV_COLUMNS: tuple[str, ...] = (
+    "rms_position_error_m", "max_position_error_m", "settling_time_s", "max_abs_voltage_v", "time_saturated_s", "diverged",
+)
+
+
+def case_rows(result: SweepResult) -> tuple[list[str], list[list[str]]]:
+    """One row per case: the load (d, alpha deg, m_l) then each controller's figures
+    (empty cell: diverged, or never settles)."""
+    c = result.results[next(iter(result.results))].cases
+    header = ["case", "d_m", "alpha_deg", "ml_kg"]
+    for ctl in result.results:
+        header += [f"{ctl}.{m}" for m in CSV_COLUMNS]
+    rows = []
+    for i in range(c.n):
+        row = [str(i), repr(float(c.d_m[i])), repr(math.degrees(float(c.alpha_rad[i]))), repr(float(c.ml_kg[i]))]
+        for r in result.results.values():
+            for m in CSV_COLUMNS:
+                v = getattr(r, m)[i]
+                if m == "diverged":
+                    row.append("1" if bool(v) else "0")
+                else:
+                    row.append("" if not math.isfinite(float(v)) else repr(float(v)))
+        rows.append(row)
+    return header, rows
+
+
+def cases_csv(result: SweepResult) -> str:
+    header, rows = case_rows(result)
+    return "\n".join(",".join(r) for r in [header, *rows]) + "\n"
+
+
+def cases_markdown(result: SweepResult) -> str:
+    """Every case as a markdown table (RMS in mm; '-': diverged / never settles)."""
+    ctls = list(result.results)
+    c = result.results[ctls[0]].cases
+    head = "| case | d [m] | alpha [deg] | m_l [kg] | " + " | ".join(
+        f"{k} RMS [mm] | {k} settling [s] | {k} saturated [s] | {k} peak abs u [V]" for k in ctls) + " |"
+    lines = [head, "|" + "---|" * (4 + 4 * len(ctls))]
+    for i in range(c.n):
+        cells = [str(i), f"{c.d_m[i]:.4g}", f"{math.degrees(float(c.alpha_rad[i])):.4g}", f"{c.ml_kg[i]:.4g}"]
+        for k in ctls:
+            r = result.results[k]
+            rms, st = float(r.rms_position_error_m[i]), float(r.settling_time_s[i])
+            cells += ["diverged" if r.diverged[i] else f"{rms * 1e3:.3f}", "-" if not math.isfinite(st) else f"{st:.2f}",
+                      f"{r.time_saturated_s[i]:.3f}", f"{r.max_abs_voltage_v[i]:.1f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def save_arrays(result: SweepResult) -> dict[str, np.ndarray]:

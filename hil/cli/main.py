@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 from collections.abc import Sequence
 
@@ -43,9 +44,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d)[0-9.eE+:-]*$")
+
+
+def join_negative_values(argv: Sequence[str]) -> list[str]:
+    """`--alpha -45:45` -> `--alpha=-45:45`: argparse takes a token that starts with '-'
+    and is not a plain number for an option, so a negative range would be "expected one
+    argument". Stops at a bare `--` (what follows is someone else's command line)."""
+    out = list(argv)
+    i = 0
+    while i < len(out) - 1:
+        tok = out[i]
+        if tok == "--":
+            break
+        if tok.startswith("--") and "=" not in tok and _NEGATIVE_VALUE.match(out[i + 1]):
+            out[i : i + 2] = [f"{tok}={out[i + 1]}"]
+        i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
     try:
         rc = args.func(args)
     except DdmrError as exc:

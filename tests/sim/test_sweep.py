@@ -136,3 +136,46 @@ def test_cli_bad_ranges_exit_2(argv: list[str], needle: str, capsys: pytest.Capt
     err = capsys.readouterr().err
     assert needle in err
     assert "Traceback" not in err
+
+
+def test_alpha_is_an_angle_no_duplicate_at_180() -> None:
+    spec = SweepSpec(d_m=(0.05, 0.05), alpha_deg=(-180.0, 180.0), ml_kg=(1.0, 1.0), n_per_axis=4)
+    assert spec.axis_values("alpha_deg").tolist() == [-180.0, -90.0, 0.0, 90.0]
+    assert spec.n_cases == 4
+    half = dataclasses.replace(spec, alpha_deg=(-90.0, 90.0), n_per_axis=3)
+    assert half.axis_values("alpha_deg").tolist() == [-90.0, 0.0, 90.0]  # both ends kept
+
+
+def test_negative_alpha_range_parses_and_cases_are_written(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "sw"
+    rc = main(["sweep", "--d", "0.05", "--alpha", "-45:45", "--ml", "0:2", "--n", "2", "--duration", "0.3",
+               "--controller", "eso-smc", "--out", str(out), "--json"])
+    assert rc == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["grid"]["alpha_deg"] == [-45.0, 45.0]
+    assert s["scenario_case"] == {"d_m": 0.05, "alpha_deg": pytest.approx(30.0), "ml_kg": 2.0}
+    lines = (out / "sweep_cases.csv").read_text().splitlines()
+    assert lines[0].startswith("case,d_m,alpha_deg,ml_kg,eso-smc.rms_position_error_m")
+    assert len(lines) == 1 + 4
+    rows = [ln.split(",") for ln in lines[1:]]
+    assert {float(r[2]) for r in rows} == {-45.0, 45.0}
+    md = (out / "sweep_cases.md").read_text().splitlines()
+    assert len(md) == 2 + 4 and md[0].startswith("| case | d [m] | alpha [deg]")
+    # the CSV's RMS is the JSON's worst case, same digits
+    worst = s["controllers"]["eso-smc"]["rms_position_error_m"]
+    assert max(float(r[4]) for r in rows) == worst
+
+
+def test_sweep_in_chunks_on_the_executor_matches_one_batch() -> None:
+    """Chunked on the montecarlo engine (serial here; tests/sim/montecarlo runs the same
+    Executor.map on a real LocalCluster) gives the one-batch figures bit for bit."""
+    from sim.montecarlo.executor import Executor
+
+    spec = SweepSpec(d_m=(0.0, 0.1), alpha_deg=(-90.0, 90.0), ml_kg=(2.0, 2.0), n_per_axis=3, duration_s=0.3)
+    ref = run_sweep(spec)
+    with Executor("serial") as ex:
+        got = run_sweep(spec, executor=ex, chunk=4)
+    for c in spec.controllers:
+        for m in ("rms_position_error_m", "settling_time_s", "max_abs_voltage_v", "time_saturated_s", "diverged"):
+            a, b = getattr(ref.results[c], m), getattr(got.results[c], m)
+            assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), (c, m)
