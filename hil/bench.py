@@ -18,7 +18,9 @@ figure: a piece that is not importable or fails is reported as null with the rea
 - busload: bus load of the chosen rates with worst-case bit stuffing at 500 kbit/s and
   1 Mbit/s, and the highest inner rate each bit rate allows (hil.protocol.busload);
 - batch: sim.batch throughput in robot-steps per second for N = 1, 100, 10,000 cases vs the
-  scalar simulator (sim.closed_loop.simulate).
+  scalar simulator (sim.closed_loop.simulate);
+- dask: the same chunked batch workload on a LocalCluster of 1 and of 2 worker processes
+  (the engine of `ddmr montecarlo`) and the 2-over-1 speedup.
 
 Timing method: per-call times from time.perf_counter_ns with the timer's own median
 cost subtracted (step benchmarks), or a loop of calls divided by its count (codec);
@@ -71,6 +73,8 @@ class BenchConfig:
     vcan_vm: bool = False  # boot the QEMU VM for the vcan figure when vcan is not native
     vm_lockstep_duration_s: float = 0.5  # simulated seconds in the VM (~30 cycles/s there)
     batch_runs: tuple[tuple[int, float], ...] = ((1, 1.0), (100, 1.0), (10_000, 0.2))  # (N, duration s)
+    # Dask scaling: chunks x cases per chunk x simulated s, on a LocalCluster of 1 then 2 workers
+    dask_chunks: tuple[int, int, float] = (8, 2500, 0.1)
 
     @staticmethod
     def quick_config(**changes: Any) -> BenchConfig:
@@ -78,6 +82,7 @@ class BenchConfig:
             quick=True, repeats=3, step_ticks=300, codec_calls=2000, lockstep_duration_s=0.3,
             realtime_duration_s=0.3, vm_lockstep_duration_s=0.2,
             batch_runs=((1, 0.05), (100, 0.05), (10_000, 0.01)),
+            dask_chunks=(4, 500, 0.02),
         )
         base.update(changes)
         return BenchConfig(**base)
@@ -447,6 +452,39 @@ def bench_batch(cfg: BenchConfig) -> dict[str, Any]:
             "rows": rows}
 
 
+def batch_chunk(scenario: str, n: int, seed: int, duration_s: float) -> int:
+    """One Dask task of the scaling figure: n random load cases through sim.batch; robot-steps."""
+    import numpy as np
+
+    from sim.batch import LoadCases, run_batch
+    from sim.scenario import load_scenario
+
+    rng = np.random.default_rng(seed)
+    cases = LoadCases(d_m=rng.uniform(0.0, 0.15, n), alpha_rad=rng.uniform(-math.pi / 2, math.pi / 2, n),
+                      ml_kg=rng.uniform(0.0, 5.0, n))
+    return run_batch(load_scenario(scenario), cases, controller="eso-smc", duration_s=duration_s).robot_steps
+
+
+def bench_dask(cfg: BenchConfig) -> dict[str, Any]:
+    """The same chunked batch workload on a LocalCluster of 1 and of 2 worker processes
+    (sim.montecarlo.executor, the engine of `ddmr montecarlo`); wall time of the map only,
+    after a warm-up task per worker (imports), so cluster start-up is not counted."""
+    from sim.montecarlo.executor import Executor
+
+    chunks, n, dur = cfg.dask_chunks
+    rows = []
+    for workers in (1, 2):
+        with Executor("local", workers) as ex:
+            ex.map(batch_chunk, [(cfg.scenario, 10, 99, 0.005)] * workers)
+            t0 = time.perf_counter()
+            steps = sum(ex.map(batch_chunk, [(cfg.scenario, n, i, dur) for i in range(chunks)]))
+            wall = time.perf_counter() - t0
+        rows.append({"workers": workers, "chunks": chunks, "cases_per_chunk": n, "duration_s": dur,
+                     "wall_s": wall, "robot_steps_per_s": steps / wall})
+    return {"rows": rows, "speedup_2_over_1": rows[1]["robot_steps_per_s"] / rows[0]["robot_steps_per_s"],
+            "cpu_cores": os.cpu_count()}
+
+
 # --- the whole bench ------------------------------------------------------------------
 
 
@@ -519,6 +557,11 @@ def run_bench(cfg: BenchConfig, *, progress: ProgressFn | None = None) -> BenchR
         f["scalar_sim_robot_steps_per_s"] = bb["scalar_robot_steps_per_s"]
         for row in bb["rows"]:
             f[f"batch_robot_steps_per_s_n{row['n']}"] = row["robot_steps_per_s"]
+    bd = run("dask", lambda: bench_dask(cfg), 0.92)
+    if bd is not None:
+        for row in bd["rows"]:
+            f[f"dask_{row['workers']}_workers_robot_steps_per_s"] = row["robot_steps_per_s"]
+        f["dask_2_over_1_workers_speedup"] = bd["speedup_2_over_1"]
     for k in REQUIRED_KEYS:
         if f.get(k) is None and k not in rep.missing:
             rep.missing[k] = "its section produced no figure (see the section's entry in missing)"
@@ -612,6 +655,16 @@ def markdown(rep: BenchReport) -> str:
         for row in b["rows"]:
             L.append(f"| {row['n']:,} | {row['duration_s']:g} | {row['ticks']} | {row['wall_s']:.2f} | {row['us_per_tick']:,.0f} "
                      f"| {row['robot_steps_per_s']:,.0f} | {row['speedup_vs_scalar']:.2f}x |")
+        L.append("")
+    if "dask" in s:
+        d = s["dask"]
+        L += ["### Batch simulator on Dask (sim.montecarlo.executor, LocalCluster)", "",
+              f"{d['rows'][0]['chunks']} chunks of {d['rows'][0]['cases_per_chunk']:,} cases x "
+              f"{d['rows'][0]['duration_s']:g} s, on {d['cpu_cores']} cores; 2 workers over 1: "
+              f"{d['speedup_2_over_1']:.2f}x.", "",
+              "| workers | wall [s] | robot-steps/s |", "|---|---|---|"]
+        for row in d["rows"]:
+            L.append(f"| {row['workers']} | {row['wall_s']:.2f} | {row['robot_steps_per_s']:,.0f} |")
         L.append("")
     if rep.missing:
         L += ["### Missing", ""] + [f"- {k}: {v}" for k, v in rep.missing.items()] + [""]

@@ -238,6 +238,14 @@ def _delta(now: I64, prev: I64) -> I64:
 class _BatchPlant:
     """sim.plant.Plant over N cases (state arrays; RK4 in the same operation order)."""
 
+    # the dynamics the load changes (set by _apply_dynamics from _dynamics)
+    rf_r: F64
+    rf_l: F64
+    rm: F64
+    rJ: F64
+    b_minus: F64
+    b_plus: F64
+
     def __init__(self, sc: Scenario, cases: LoadCases, params: CaseParams) -> None:
         rb = _RobotLanes(sc.true_robot, params.plant_robot)
         self.rb = rb

@@ -281,10 +281,13 @@ def run_sweep(
         for ctl in spec.controllers:
             mine = [p for (c, _lo, _hi), p in zip(jobs, parts, strict=True) if c == ctl]
             first = mine[0]
-            arrays = {k: np.concatenate([p[k] for p in mine]) for k in _CASE_FIGURES}
+            a = {k: np.concatenate([p[k] for p in mine]) for k in _CASE_FIGURES}
             results[ctl] = BatchResult(
                 scenario=sc, controller=ctl, cases=cases, n_ticks=first["n_ticks"], dt_s=first["dt_s"],
-                window_start_s=first["window_start_s"], wall_time_s=sum(p["wall_time_s"] for p in mine), **arrays,
+                window_start_s=first["window_start_s"], wall_time_s=sum(p["wall_time_s"] for p in mine),
+                rms_position_error_m=a["rms_position_error_m"], max_position_error_m=a["max_position_error_m"],
+                settling_time_s=a["settling_time_s"], max_abs_voltage_v=a["max_abs_voltage_v"],
+                time_saturated_s=a["time_saturated_s"], diverged=a["diverged"], diverged_at_s=a["diverged_at_s"],
             )
     if progress is not None:
         progress(1.0)

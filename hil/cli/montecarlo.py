@@ -147,8 +147,8 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
         (out / "montecarlo.md").write_text(md, encoding="utf-8")
         arrays = {f"sample_{k.replace('.', '_')}": v for k, v in res.samples.values.items()}
         for c in ctls:
-            for k, v in res.figures[c].items():
-                arrays[f"{c.replace('-', '_')}_{k}"] = v
+            for key, v in res.figures[c].items():
+                arrays[f"{c.replace('-', '_')}_{key}"] = v
         np.savez_compressed(out / "montecarlo.npz", allow_pickle=False, **arrays)
         files = plot_montecarlo(res, out)
         print(f"wrote {out / 'montecarlo.json'}, montecarlo.md, montecarlo.npz, "

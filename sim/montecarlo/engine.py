@@ -133,7 +133,8 @@ def run_montecarlo(
     )
     wall = time.perf_counter() - t0
     figs, steps = _merge(parts, controllers)
-    checked, same, bad = 0, None, ()
+    checked, same = 0, None
+    bad: tuple[str, ...] = ()
     if serial_check > 0:
         if serial_check >= n:
             idx = np.arange(n)

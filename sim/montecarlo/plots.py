@@ -40,7 +40,7 @@ def plot_montecarlo(res: McResult, out_dir: Path, *, n_scatter: int = 6) -> list
         use_log = log and lo > 0 and hi / lo > 20.0
         bins = np.geomspace(lo, hi, 40) if use_log else np.linspace(lo, max(hi, lo + 1e-12), 40)
         for c, v in data.items():
-            ax.hist(v[np.isfinite(v)], bins=bins, alpha=0.55, color=_COLORS.get(c), label=c)
+            ax.hist(v[np.isfinite(v)], bins=bins.tolist(), alpha=0.55, color=_COLORS.get(c), label=c)
         if use_log:
             ax.set_xscale("log")
         if limit is not None:

@@ -113,7 +113,7 @@ def controller_summary(res: McResult, ctl: str) -> dict[str, Any]:
     if "mean_abs_du_v" in figs:
         dists["mean_abs_du_v"] = _quantiles(figs["mean_abs_du_v"])
     key = error_key(figs)
-    sens = []
+    sens: list[dict[str, Any]] = []
     for d in res.spec.varied:
         if PARAMS[d.param].kind == "name":
             continue  # a category: reported per choice below

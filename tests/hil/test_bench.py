@@ -117,6 +117,17 @@ def test_batch_throughput_rows(quick_json: dict[str, Any]) -> None:
     assert _positive(quick_json["batch_robot_steps_per_s_n10000"])
 
 
+def test_dask_scaling_rows(quick_json: dict[str, Any]) -> None:
+    """1 and 2 worker processes on a real LocalCluster ran the same chunks (no timing asserted)."""
+    d = quick_json["sections"]["dask"]
+    assert [r["workers"] for r in d["rows"]] == [1, 2]
+    for r in d["rows"]:
+        assert _positive(r["robot_steps_per_s"]) and r["chunks"] == d["rows"][0]["chunks"]
+        assert quick_json[f"dask_{r['workers']}_workers_robot_steps_per_s"] == r["robot_steps_per_s"]
+    assert quick_json["dask_2_over_1_workers_speedup"] == pytest.approx(
+        d["rows"][1]["robot_steps_per_s"] / d["rows"][0]["robot_steps_per_s"])
+
+
 def test_failures_are_reported_not_faked() -> None:
     """With a scenario that does not exist, every scenario-based section fails: their figures
     are null and `missing` says why; the bus load (scenario-free) is still measured."""
