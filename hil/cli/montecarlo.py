@@ -61,7 +61,7 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
     assert spec.sampling in SAMPLING_KINDS
     n = spec.samples if args.samples is None else args.samples
     ctls = ("eso-smc", "baseline") if args.controller == "both" else (args.controller,)
-    check_run_args(n, args.chunk, ctls)
+    check_run_args(n, 1 if args.chunk is None else args.chunk, ctls)
     serial = _count("--serial-check", args.serial_check, allow_all=True)
     n_fixed_worst = _count("--fixed-worst", args.fixed_worst, allow_all=False)
     n_fixed_random = _count("--fixed-random", args.fixed_random, allow_all=False)
@@ -100,7 +100,7 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
                 fname = f"worst/{c}-{rank + 1}-sample{i}.toml"
                 if out is not None:
                     header = (f"ddmr montecarlo --spec {spec.name} --samples {n}: sample {i}, worst {rank + 1} for {c}\n"
-                              f"batch: position RMS {figs['rms_position_error_m'][i]!r} m, diverged {bool(figs['diverged'][i])}\n"
+                              f"batch: position RMS {float(figs['rms_position_error_m'][i])!r} m, diverged {bool(figs['diverged'][i])}\n"
                               f"replay: ddmr sim --scenario {fname} --controller {c}")
                     (out / fname).write_text(dump_toml(d, header=header), encoding="utf-8")
                 rows.append({"sample": i, "file": fname if out is not None else None,
@@ -178,7 +178,6 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
-    from sim.montecarlo.engine import DEFAULT_CHUNK
     from sim.montecarlo.executor import SCHEDULER_HELP
 
     p = subparsers.add_parser(
@@ -196,7 +195,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--controller", choices=("eso-smc", "baseline", "both"), default="both")
     p.add_argument("--scheduler", default="local", help=f"{SCHEDULER_HELP} (default local)")
     p.add_argument("--workers", type=int, default=None, help="local cluster worker processes (default: CPU count)")
-    p.add_argument("--chunk", type=int, default=DEFAULT_CHUNK, help=f"samples per task (default {DEFAULT_CHUNK}); results do not depend on it")
+    p.add_argument("--chunk", type=int, default=None,
+                   help="samples per task (default: two tasks per worker, 100 to 5000); results do not depend on it")
     p.add_argument("--seed", type=int, default=None, help="override the spec's seed")
     p.add_argument("--sampling", choices=("lhs", "random"), default=None, help="override the spec's sampling")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="override the run's duration [s]")

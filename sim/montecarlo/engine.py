@@ -37,8 +37,14 @@ FIGURES: tuple[str, ...] = (
     "time_saturated_s", "diverged", "diverged_at_s",
 )
 OPTIONAL_FIGURES: tuple[str, ...] = ("mean_abs_du_v",)  # when sim.batch provides them
-DEFAULT_CHUNK = 250
 MAX_CHUNK = 100_000
+
+
+def auto_chunk(n: int, workers: int) -> int:
+    """Samples per task when not given: two tasks per worker (load balance) but at least
+    100 (sim.batch's per-tick cost is ~0.5 ms + ~1.6 us per case: small batches waste it)
+    and at most 5000 (memory, progress)."""
+    return max(1, min(n, max(100, min(5000, -(-n // (2 * max(1, workers)))))))
 
 
 def run_chunk(spec: UncertaintySpec, samples: Samples, controllers: tuple[str, ...]) -> dict[str, dict[str, np.ndarray]]:
@@ -115,7 +121,7 @@ def run_montecarlo(
     n: int | None = None,
     controllers: tuple[str, ...] = CONTROLLER_NAMES,
     executor: Executor,
-    chunk: int = DEFAULT_CHUNK,
+    chunk: int | None = None,
     serial_check: int = 0,
     progress: ProgressFn | None = None,
 ) -> McResult:
@@ -123,6 +129,7 @@ def run_montecarlo(
     then re-run `serial_check` of them (a seeded random subset; all if >= n) here as one
     chunk and compare bit for bit."""
     n = spec.samples if n is None else n
+    chunk = auto_chunk(n, executor.workers) if chunk is None else chunk
     check_run_args(n, chunk, controllers)
     samples = draw(spec, n)
     bounds = [(lo, min(lo + chunk, n)) for lo in range(0, n, chunk)]
