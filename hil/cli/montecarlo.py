@@ -174,6 +174,9 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
         if fx:
             print(f"  fixed point over {fx['n_samples']} samples: min headroom {fx['min_headroom_bits']} bits "
                   f"({fx['min_headroom_signal']}), {fx['overflow_events']} overflow events, {fx['rejected']} rejected")
+    if res.identical_to_serial is False:
+        print(f"ddmr montecarlo: the serial re-run differs in {', '.join(res.mismatched_figures)}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -192,7 +195,7 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--spec", default="uncertain-robot", help="shipped spec name or a .toml path (default uncertain-robot)")
     p.add_argument("--samples", type=int, default=None, help="number of samples (default: the spec's)")
-    p.add_argument("--controller", choices=("eso-smc", "baseline", "both"), default="both")
+    p.add_argument("--controller", choices=("eso-smc", "baseline", "both"), default="both", help="controller(s) to run (default both)")
     p.add_argument("--scheduler", default="local", help=f"{SCHEDULER_HELP} (default local)")
     p.add_argument("--workers", type=int, default=None, help="local cluster worker processes (default: CPU count)")
     p.add_argument("--chunk", type=int, default=None,
