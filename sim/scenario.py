@@ -4,12 +4,17 @@ A file has top-level `name`, `description`, `duration_s` and the sections
 `[load]`, `[initial]`, `[trajectory]` (required), and `[robot]`, `[motor]` (a datasheet
 motor instead of robot.M1/M2, never both), `[gains.eso]`,
 `[gains.kinematic]`, `[gains.smc]`, `[gains.baseline]`, `[rates]`, `[drive]`,
-`[estimator]`, `[load_step]`, `[disturbance]` (optional; a key left out keeps the sim.params default,
+`[estimator]`, `[load_step]`, `[disturbance]`, `[plant_robot]` (optional; a key left out keeps the sim.params default,
 and summary.json records every value used). Angles are in degrees in the file
 (`*_deg`) and radians in the dataclasses. Any unknown key, missing field, wrong type,
 NaN/inf or out-of-range value raises ConfigError naming `file:section.key`, the value
 and the allowed range; an unknown key's message names the section that takes it, or the
 nearest known keys. docs/SCENARIOS.md (from sim.schema) documents every key.
+
+`[plant_robot]` (keys as `[robot]`; a key left out keeps `[robot]`'s value) is the robot
+the plant simulates when it differs from the `[robot]` the controllers are designed for
+(their nominal b0, r, b): a robot whose true parameters are off, as `ddmr montecarlo`
+writes for its worst samples.
 """
 
 from __future__ import annotations
@@ -110,9 +115,16 @@ class Scenario:
     disturbance: Disturbance | None = None
     # The datasheet motor robot.M1_nm_per_v / M2_nms_per_rad were converted from (None: given directly).
     motor: MotorDatasheet | None = None
+    # The plant's true robot when it differs from `robot` (the controllers' model).
+    plant_robot: RobotParams | None = None
     source: str = ""  # file it was loaded from
     # wheel-speed estimation from the counts, shared by every controller (sim.velocity)
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
+
+    @property
+    def true_robot(self) -> RobotParams:
+        """The robot the plant simulates (`plant_robot`, else `robot`)."""
+        return self.robot if self.plant_robot is None else self.plant_robot
 
 
 # --- schema helpers ------------------------------------------------------------------
@@ -205,7 +217,7 @@ def _dataclass_section(cls: type, tbl: object, where: str) -> Any:
 
 _TOP_KEYS = {
     "name", "description", "duration_s", "robot", "motor", "load", "gains", "rates", "drive",
-    "trajectory", "initial", "load_step", "disturbance", "estimator",
+    "trajectory", "initial", "load_step", "disturbance", "estimator", "plant_robot",
 }
 
 
@@ -226,6 +238,12 @@ def _parse(doc: dict[str, Any], src: str) -> Scenario:
         m1, m2 = motor_to_m1_m2(motor)
         rtbl = {**rtbl, "M1_nm_per_v": m1, "M2_nms_per_rad": m2}
     robot = _dataclass_section(RobotParams, rtbl, f"{p}robot")
+    plant_robot = None
+    if "plant_robot" in doc:
+        # overrides of [robot]'s values (defaults included), then the same validation
+        base = {f.name: getattr(robot, f.name) for f in fields(RobotParams)}
+        over = _check_keys(doc["plant_robot"], set(base), f"{p}plant_robot")
+        plant_robot = _dataclass_section(RobotParams, {**base, **over}, f"{p}plant_robot")
     gtbl = _check_keys(doc.get("gains", {}), {"eso", "kinematic", "smc", "baseline"}, f"{p}gains")
     gains = Gains(
         eso=_dataclass_section(EsoGains, gtbl.get("eso", {}), f"{p}gains.eso"),
@@ -307,6 +325,7 @@ def _parse(doc: dict[str, Any], src: str) -> Scenario:
         name=name, description=description, robot=robot, load=load, gains=gains,
         rates=rates, drive=drive, trajectory=traj, initial=initial, duration_s=duration,
         load_step_s=load_step_s, disturbance=disturbance, motor=motor, source=src, estimator=estimator,
+        plant_robot=plant_robot,
     )
 
 
@@ -315,8 +334,8 @@ def list_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a shipped scenario by name (e.g. "paper-a") or any TOML file by path."""
+def scenario_path(name_or_path: str | Path) -> Path:
+    """The file of a shipped scenario name (e.g. "paper-a") or of a .toml path."""
     text = str(name_or_path)
     path = Path(text)
     if not (text.endswith(".toml") or path.is_file()):
@@ -325,10 +344,25 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         path = SCENARIO_DIR / f"{text}.toml"
     if not path.is_file():
         raise ConfigError("scenario", text, "an existing .toml file")
+    return path
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file as a dict; ConfigError (naming the file) if it is not valid UTF-8 TOML."""
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path.name, str(exc), "valid TOML") from None
     except UnicodeDecodeError:
         raise ConfigError(path.name, "<binary>", "a UTF-8 TOML file") from None
-    return _parse(doc, path.name)
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a shipped scenario by name (e.g. "paper-a") or any TOML file by path."""
+    path = scenario_path(name_or_path)
+    return _parse(read_toml(path), path.name)
+
+
+def parse_scenario(doc: dict[str, Any], source: str) -> Scenario:
+    """A scenario from an already-read TOML document (errors name `source`)."""
+    return _parse(doc, source)

@@ -26,6 +26,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "hil.cli.hil",
     "hil.cli.demo",
     "sim.cli_sweep",
+    "hil.cli.montecarlo",
     "hil.cli.bench",
     "hil.cli.compare",
     "hil.cli.faults",
@@ -76,11 +77,28 @@ def _unknown_args_message(parser: argparse.ArgumentParser, extras: list[str]) ->
             if close:
                 hints.append(f"{e}: did you mean {' or '.join(close)}?")
     return f"unrecognized arguments: {' '.join(extras)}" + (f" ({'; '.join(hints)})" if hints else "")
+_NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d)[0-9.eE+:-]*$")
+
+
+def join_negative_values(argv: Sequence[str]) -> list[str]:
+    """`--alpha -45:45` -> `--alpha=-45:45`: argparse takes a token that starts with '-'
+    and is not a plain number for an option, so a negative range would be "expected one
+    argument". Stops at a bare `--` (what follows is someone else's command line)."""
+    out = list(argv)
+    i = 0
+    while i < len(out) - 1:
+        tok = out[i]
+        if tok == "--":
+            break
+        if tok.startswith("--") and "=" not in tok and _NEGATIVE_VALUE.match(out[i + 1]):
+            out[i : i + 2] = [f"{tok}={out[i + 1]}"]
+        i += 1
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args, extras = parser.parse_known_args(argv)
+    args, extras = parser.parse_known_args(join_negative_values(sys.argv[1:] if argv is None else argv))
     if extras:
         # the subcommand's own usage, not ddmr's (argparse reports extras at the top level)
         _chosen_parser(parser, args).error(_unknown_args_message(_chosen_parser(parser, args), extras))
