@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sim.params import (
+    MAX_FEEDBACK_DELAY_TICKS,
     BaselineGains,
     DriveParams,
     EsoGains,
@@ -195,6 +196,8 @@ SECTIONS: tuple[SectionSpec, ...] = (
           meaning="encoder counts per wheel revolution (after quadrature and gearbox)"),
         K(key="friction_smoothing_radps", unit="rad/s", lo=0.0, hi=10.0, lo_open=True,
           meaning="simulated Coulomb friction sign is tanh(omega / this)"),
+        K(key="feedback_delay_ticks", unit="ticks", lo=0, hi=MAX_FEEDBACK_DELAY_TICKS, integer=True,
+          meaning="simulated transport delay: the controller sees the counts sampled this many inner ticks ago"),
     )),
     SectionSpec(name="estimator", title="Wheel-speed estimator", required=False, params_class=EstimatorParams, keys=(
         K(key="kind", unit="", choices=("pll", "count-difference"),
@@ -214,6 +217,15 @@ SECTIONS: tuple[SectionSpec, ...] = (
         K(key="start_s", unit="s", lo=0.0, hi=0.0, hi_is_duration=True, required=True, meaning="t at which it starts"),
     )),
 )
+
+_ROBOT = next(s for s in SECTIONS if s.name == "robot")
+SECTIONS = (*SECTIONS, SectionSpec(
+    name="plant_robot", title="The plant's true robot, when it differs from [robot] (optional)", required=False,
+    params_class=RobotParams, keys=_ROBOT.keys,
+    note="Keys as [robot]; a key left out keeps [robot]'s value (the defaults below are [robot]'s defaults). "
+         "The plant simulates this robot while the controllers keep [robot] as their nominal model; "
+         "`ddmr montecarlo` writes it for its worst samples.",
+))
 
 SECTION_NAMES: tuple[str, ...] = tuple(s.name for s in SECTIONS if s.name)
 ANGLE_KEYS: frozenset[str] = frozenset({"alpha_deg", "theta0_deg"})

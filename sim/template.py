@@ -69,6 +69,8 @@ def section_values(sc: Scenario, name: str) -> dict[str, object] | None:
     if name == "disturbance":
         d = sc.disturbance
         return None if d is None else dict(vars(d))
+    if name == "plant_robot":
+        return None if sc.plant_robot is None else dict(vars(sc.plant_robot))
     raise KeyError(name)
 
 
@@ -78,6 +80,8 @@ def _example_values(sc: Scenario, name: str) -> dict[str, object]:
         return dict(vars(PAPER_MOTOR))
     if name == "load_step":
         return {"t_s": round(sc.duration_s / 2.0, 3)}
+    if name == "plant_robot":
+        return dict(vars(sc.robot))
     if name == "disturbance":
         return {"kind": "wheel-torque-sine", "amplitude_nm": 0.3, "frequency_hz": 0.5,
                 "start_s": round(sc.duration_s / 2.0, 3)}
