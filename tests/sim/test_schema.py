@@ -101,7 +101,9 @@ def _loads(tmp_path: Path, text: str) -> Any:
 
 
 def _probe_cases() -> list[tuple[SectionSpec, KeySpec]]:
-    return [(s, k) for s in SECTIONS for k in s.keys if k.lo is not None]
+    # rates.outer_hz / inner_hz must also divide each other: test_rates_must_divide checks them
+    return [(s, k) for s in SECTIONS for k in s.keys
+            if k.lo is not None and not (s.name == "rates" and k.key in ("outer_hz", "inner_hz"))]
 
 
 @pytest.mark.parametrize(("sec", "key"), _probe_cases(), ids=lambda x: getattr(x, "key", None) or getattr(x, "name", ""))
@@ -118,8 +120,6 @@ def test_documented_range_is_enforced(tmp_path: Path, sec: SectionSpec, key: Key
         eps_hi = max(abs(hi), 1.0) * 1e-6
         inside = [lo + (eps_lo if key.lo_open else 0.0), hi]
         outside = [lo if key.lo_open else lo - eps_lo, hi + eps_hi, math.nan]
-    if sec.name == "rates" and key.key in ("outer_hz", "inner_hz"):
-        pytest.skip("outer/inner must also divide each other: checked in test_rates_must_divide")
     for v in inside:
         try:
             _loads(tmp_path, _doc_with(sec, key, v))
