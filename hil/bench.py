@@ -13,12 +13,16 @@ figure: a piece that is not importable or fails is reported as null with the rea
   cantools on the same DBC, same run;
 - lockstep: HIL control cycles per second over the in-process virtual bus, and over real
   SocketCAN vcan0 natively or (only with vcan_vm=True) inside the QEMU VM of hil.vcan;
-- realtime: HIL loop period p50/p99/max and deadline misses at the default inner rate and
-  at 2x and 4x it (a few seconds each);
+- realtime: HIL loop period p50/p99/max, period error p99 (|interval - T|) and deadline
+  misses at the default inner rate and at 2x it (20 s each), each rate twice in the same
+  run: scheduling "plain" (no tuning: before) and "tuned" (hil.timing.RealtimePolicy:
+  after), and whether the OS granted SCHED_FIFO;
 - busload: bus load of the chosen rates with worst-case bit stuffing at 500 kbit/s and
   1 Mbit/s, and the highest inner rate each bit rate allows (hil.protocol.busload);
 - batch: sim.batch throughput in robot-steps per second for N = 1, 100, 10,000 cases vs the
-  scalar simulator (sim.closed_loop.simulate).
+  scalar simulator (sim.closed_loop.simulate);
+- dask: the same chunked batch workload on a LocalCluster of 1 and of 2 worker processes
+  (the engine of `ddmr montecarlo`) and the 2-over-1 speedup.
 
 Timing method: per-call times from time.perf_counter_ns with the timer's own median
 cost subtracted (step benchmarks), or a loop of calls divided by its count (codec);
@@ -66,11 +70,14 @@ class BenchConfig:
     step_ticks: int = 1000  # encoder sequence length replayed by the step benchmarks
     codec_calls: int = 20_000  # calls per repeat in the codec benchmarks
     lockstep_duration_s: float = 2.0
-    realtime_duration_s: float = 3.0
-    realtime_multipliers: tuple[int, ...] = (1, 2, 4)
+    realtime_duration_s: float = 20.0
+    realtime_multipliers: tuple[int, ...] = (1, 2)
+    realtime_schedulings: tuple[str, ...] = ("plain", "tuned")  # before / after
     vcan_vm: bool = False  # boot the QEMU VM for the vcan figure when vcan is not native
     vm_lockstep_duration_s: float = 0.5  # simulated seconds in the VM (~30 cycles/s there)
     batch_runs: tuple[tuple[int, float], ...] = ((1, 1.0), (100, 1.0), (10_000, 0.2))  # (N, duration s)
+    # Dask scaling: chunks x cases per chunk x simulated s, on a LocalCluster of 1 then 2 workers
+    dask_chunks: tuple[int, int, float] = (8, 2500, 0.1)
 
     @staticmethod
     def quick_config(**changes: Any) -> BenchConfig:
@@ -78,6 +85,7 @@ class BenchConfig:
             quick=True, repeats=3, step_ticks=300, codec_calls=2000, lockstep_duration_s=0.3,
             realtime_duration_s=0.3, vm_lockstep_duration_s=0.2,
             batch_runs=((1, 0.05), (100, 0.05), (10_000, 0.01)),
+            dask_chunks=(4, 500, 0.02),
         )
         base.update(changes)
         return BenchConfig(**base)
@@ -91,6 +99,8 @@ class BenchConfig:
                 raise ConfigError(name, v, "seconds in [0.01, 600]")
         if not self.realtime_multipliers or any(m < 1 for m in self.realtime_multipliers):
             raise ConfigError("realtime_multipliers", self.realtime_multipliers, "integers >= 1")
+        if not self.realtime_schedulings or any(s not in ("plain", "tuned") for s in self.realtime_schedulings):
+            raise ConfigError("realtime_schedulings", self.realtime_schedulings, "a tuple of 'plain' and/or 'tuned'")
 
 
 @dataclass(kw_only=True)
@@ -316,7 +326,9 @@ def _hil_figures(summary: dict[str, Any]) -> dict[str, Any]:
     keys = ("steps", "complete", "end_reason", "wall_time_s", "cycles_per_s", "deadline_misses",
             "controller_deadline_misses", "plant_overruns", "timeouts", "safe_stops", "watchdog_trips",
             "loop_period_p50_us", "loop_period_p99_us", "loop_period_max_us", "latency_p50_us",
-            "latency_p99_us", "latency_max_us", "bus", "inner_hz", "crc_errors", "counter_errors")
+            "latency_p99_us", "latency_max_us", "bus", "inner_hz", "crc_errors", "counter_errors",
+            "period_error_p50_us", "period_error_p99_us", "period_error_max_us", "deadline_miss_pct",
+            "plant_tick_lateness_p99_us", "realtime")
     return {k: summary.get(k) for k in keys}
 
 
@@ -388,7 +400,10 @@ def _rate_scenario(scenario_name: str, inner_hz: int, tmp: Path) -> Path:
 
 
 def bench_realtime(cfg: BenchConfig) -> list[dict[str, Any]]:
+    """One realtime run per (rate, scheduling), plain first: before and after on the same
+    machine in the same minute, as close to a fair comparison as a shared machine allows."""
     from hil.runner import HilRunConfig, run_hil
+    from hil.timing import RealtimePolicy
     from sim.scenario import load_scenario
 
     base_hz = load_scenario(cfg.scenario).rates.inner_hz
@@ -397,12 +412,16 @@ def bench_realtime(cfg: BenchConfig) -> list[dict[str, Any]]:
         for mult in cfg.realtime_multipliers:
             hz = base_hz * mult
             path = _rate_scenario(cfg.scenario, hz, Path(tmp))
-            r = run_hil(HilRunConfig(scenario=path, bus="virtual", mode="realtime",
-                                     duration_s=cfg.realtime_duration_s, inprocess_reference=False))
-            row = {"multiplier": mult, "inner_hz": hz, "period_us": 1e6 / hz, **_hil_figures(r.summary)}
-            steps = row.get("steps") or 0
-            row["deadline_miss_pct"] = 100.0 * (row.get("deadline_misses") or 0) / steps if steps else None
-            rows.append(row)
+            for sched in cfg.realtime_schedulings:
+                policy = RealtimePolicy.plain() if sched == "plain" else RealtimePolicy()
+                r = run_hil(HilRunConfig(scenario=path, bus="virtual", mode="realtime", realtime=policy,
+                                         duration_s=cfg.realtime_duration_s, inprocess_reference=False))
+                row = {"multiplier": mult, "inner_hz": hz, "period_us": 1e6 / hz, "scheduling": sched,
+                       **_hil_figures(r.summary)}
+                rt = row.get("realtime") or {}
+                row["rt_priority_granted"] = rt.get("rt_priority_granted")
+                row["sched"] = rt.get("sched")
+                rows.append(row)
     return rows
 
 
@@ -448,6 +467,39 @@ def bench_batch(cfg: BenchConfig) -> dict[str, Any]:
                      "speedup_vs_scalar": br.robot_steps_per_s / scalar})
     return {"scalar_robot_steps_per_s": scalar, "scalar_duration_s": dur_scalar, "controller": "eso-smc",
             "rows": rows}
+
+
+def batch_chunk(scenario: str, n: int, seed: int, duration_s: float) -> int:
+    """One Dask task of the scaling figure: n random load cases through sim.batch; robot-steps."""
+    import numpy as np
+
+    from sim.batch import LoadCases, run_batch
+    from sim.scenario import load_scenario
+
+    rng = np.random.default_rng(seed)
+    cases = LoadCases(d_m=rng.uniform(0.0, 0.15, n), alpha_rad=rng.uniform(-math.pi / 2, math.pi / 2, n),
+                      ml_kg=rng.uniform(0.0, 5.0, n))
+    return run_batch(load_scenario(scenario), cases, controller="eso-smc", duration_s=duration_s).robot_steps
+
+
+def bench_dask(cfg: BenchConfig) -> dict[str, Any]:
+    """The same chunked batch workload on a LocalCluster of 1 and of 2 worker processes
+    (sim.montecarlo.executor, the engine of `ddmr montecarlo`); wall time of the map only,
+    after a warm-up task per worker (imports), so cluster start-up is not counted."""
+    from sim.montecarlo.executor import Executor
+
+    chunks, n, dur = cfg.dask_chunks
+    rows = []
+    for workers in (1, 2):
+        with Executor("local", workers) as ex:
+            ex.map(batch_chunk, [(cfg.scenario, 10, 99, 0.005)] * workers)
+            t0 = time.perf_counter()
+            steps = sum(ex.map(batch_chunk, [(cfg.scenario, n, i, dur) for i in range(chunks)]))
+            wall = time.perf_counter() - t0
+        rows.append({"workers": workers, "chunks": chunks, "cases_per_chunk": n, "duration_s": dur,
+                     "wall_s": wall, "robot_steps_per_s": steps / wall})
+    return {"rows": rows, "speedup_2_over_1": rows[1]["robot_steps_per_s"] / rows[0]["robot_steps_per_s"],
+            "cpu_cores": os.cpu_count()}
 
 
 # --- the whole bench ------------------------------------------------------------------
@@ -496,9 +548,13 @@ def run_bench(cfg: BenchConfig, *, progress: ProgressFn | None = None) -> BenchR
     rt = run("realtime", lambda: bench_realtime(cfg), 0.45)
     if rt is not None:
         for row in rt:
-            tag = f"{row['multiplier']}x"
-            for k in ("loop_period_p50_us", "loop_period_p99_us", "loop_period_max_us", "deadline_misses"):
+            tag = f"{row['multiplier']}x_{row['scheduling']}"
+            for k in ("loop_period_p50_us", "loop_period_p99_us", "loop_period_max_us", "period_error_p99_us",
+                      "deadline_misses", "deadline_miss_pct"):
                 f[f"realtime_{tag}_{k}"] = row.get(k)
+            if row["scheduling"] == "tuned":
+                f["realtime_rt_priority_granted"] = row.get("rt_priority_granted")
+                f["realtime_sched"] = row.get("sched")
     inner_hz, outer_hz = 1000, 100
     try:
         from sim.scenario import load_scenario
@@ -522,6 +578,11 @@ def run_bench(cfg: BenchConfig, *, progress: ProgressFn | None = None) -> BenchR
         f["scalar_sim_robot_steps_per_s"] = bb["scalar_robot_steps_per_s"]
         for row in bb["rows"]:
             f[f"batch_robot_steps_per_s_n{row['n']}"] = row["robot_steps_per_s"]
+    bd = run("dask", lambda: bench_dask(cfg), 0.92)
+    if bd is not None:
+        for row in bd["rows"]:
+            f[f"dask_{row['workers']}_workers_robot_steps_per_s"] = row["robot_steps_per_s"]
+        f["dask_2_over_1_workers_speedup"] = bd["speedup_2_over_1"]
     for k in REQUIRED_KEYS:
         if f.get(k) is None and k not in rep.missing:
             rep.missing[k] = "its section produced no figure (see the section's entry in missing)"
@@ -596,15 +657,18 @@ def markdown(rep: BenchReport) -> str:
         L.append(f"| socketcan vcan0 | missing | n/a ({rep.missing.get('lockstep_vcan')}) | |")
     L.append("")
     if "realtime" in s:
-        L += ["### HIL realtime loop (virtual bus; period measured at the controller, deadline at the drive)", "",
-              "| inner rate | period [us] | p50 [us] | p99 [us] | max [us] | deadline misses | controller misses | plant overruns | steps | complete |",
+        dur = s["realtime"][0].get("steps", 0) / max(s["realtime"][0]["inner_hz"], 1)
+        L += [f"### HIL realtime loop (virtual bus, {dur:g} s per row; period measured at the controller, deadline at the drive)", "",
+              "plain: no tuning (before); tuned: hil.timing.RealtimePolicy (after). Period error = |interval - T|.", "",
+              "| inner rate | scheduling | OS granted | period p50 / p99 / max [us] | period error p99 [us] | deadline misses | controller misses | plant overruns | steps | complete |",
               "|---|---|---|---|---|---|---|---|---|---|"]
         for row in s["realtime"]:
             miss = row.get("deadline_misses")
             pct = row.get("deadline_miss_pct")
-            L.append(f"| {row['inner_hz']} Hz ({row['multiplier']}x) | {row['period_us']:.0f} | {_fmt(row['loop_period_p50_us'], '.0f')} "
-                     f"| {_fmt(row['loop_period_p99_us'], '.0f')} | {_fmt(row['loop_period_max_us'], '.0f')} "
-                     f"| {miss} ({_fmt(pct, '.1f')} %) | {row.get('controller_deadline_misses')} | {row.get('plant_overruns')} "
+            L.append(f"| {row['inner_hz']} Hz | {row['scheduling']} | {row.get('sched')} | {_fmt(row['loop_period_p50_us'], '.0f')} / "
+                     f"{_fmt(row['loop_period_p99_us'], '.0f')} / {_fmt(row['loop_period_max_us'], '.0f')} "
+                     f"| {_fmt(row.get('period_error_p99_us'), '.0f')} "
+                     f"| {miss} ({_fmt(pct, '.2f')} %) | {row.get('controller_deadline_misses')} | {row.get('plant_overruns')} "
                      f"| {row.get('steps')} | {row.get('complete')} |")
         L.append("")
     if "busload" in s:
@@ -625,6 +689,16 @@ def markdown(rep: BenchReport) -> str:
         for row in b["rows"]:
             L.append(f"| {row['n']:,} | {row['duration_s']:g} | {row['ticks']} | {row['wall_s']:.2f} | {row['us_per_tick']:,.0f} "
                      f"| {row['robot_steps_per_s']:,.0f} | {row['speedup_vs_scalar']:.2f}x |")
+        L.append("")
+    if "dask" in s:
+        d = s["dask"]
+        L += ["### Batch simulator on Dask (sim.montecarlo.executor, LocalCluster)", "",
+              f"{d['rows'][0]['chunks']} chunks of {d['rows'][0]['cases_per_chunk']:,} cases x "
+              f"{d['rows'][0]['duration_s']:g} s, on {d['cpu_cores']} cores; 2 workers over 1: "
+              f"{d['speedup_2_over_1']:.2f}x.", "",
+              "| workers | wall [s] | robot-steps/s |", "|---|---|---|"]
+        for row in d["rows"]:
+            L.append(f"| {row['workers']} | {row['wall_s']:.2f} | {row['robot_steps_per_s']:,.0f} |")
         L.append("")
     if rep.missing:
         L += ["### Missing", ""] + [f"- {k}: {v}" for k, v in rep.missing.items()] + [""]

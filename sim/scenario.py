@@ -1,20 +1,28 @@
 """Scenarios: one TOML file each in sim/scenarios/, loaded into a frozen `Scenario`.
 
 A file has top-level `name`, `description`, `duration_s` and the sections
-`[load]`, `[initial]`, `[trajectory]` (required), and `[robot]`, `[gains.eso]`,
+`[load]`, `[initial]`, `[trajectory]` (required), and `[robot]`, `[motor]` (a datasheet
+motor instead of robot.M1/M2, never both), `[gains.eso]`,
 `[gains.kinematic]`, `[gains.smc]`, `[gains.baseline]`, `[rates]`, `[drive]`,
-`[estimator]`, `[load_step]`, `[disturbance]` (optional; a key left out keeps the sim.params default,
+`[estimator]`, `[load_step]`, `[disturbance]`, `[plant_robot]` (optional; a key left out keeps the sim.params default,
 and summary.json records every value used). Angles are in degrees in the file
 (`*_deg`) and radians in the dataclasses. Any unknown key, missing field, wrong type,
 NaN/inf or out-of-range value raises ConfigError naming `file:section.key`, the value
-and the allowed range.
+and the allowed range; an unknown key's message names the section that takes it, or the
+nearest known keys. docs/SCENARIOS.md (from sim.schema) documents every key.
+
+`[plant_robot]` (keys as `[robot]`; a key left out keeps `[robot]`'s value) is the robot
+the plant simulates when it differs from the `[robot]` the controllers are designed for
+(their nominal b0, r, b): a robot whose true parameters are off, as `ddmr montecarlo`
+writes for its worst samples.
 """
 
 from __future__ import annotations
 
+import difflib
 import math
 import sys
-from dataclasses import dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -27,9 +35,11 @@ from sim.params import (
     Gains,
     KinematicGains,
     LoadOffset,
+    MotorDatasheet,
     Rates,
     RobotParams,
     SmcGains,
+    motor_to_m1_m2,
 )
 
 if sys.version_info >= (3, 11):
@@ -103,9 +113,18 @@ class Scenario:
     # unloaded (sim.plant documents what changes). None: loaded from t = 0.
     load_step_s: float | None = None
     disturbance: Disturbance | None = None
+    # The datasheet motor robot.M1_nm_per_v / M2_nms_per_rad were converted from (None: given directly).
+    motor: MotorDatasheet | None = None
+    # The plant's true robot when it differs from `robot` (the controllers' model).
+    plant_robot: RobotParams | None = None
     source: str = ""  # file it was loaded from
     # wheel-speed estimation from the counts, shared by every controller (sim.velocity)
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
+
+    @property
+    def true_robot(self) -> RobotParams:
+        """The robot the plant simulates (`plant_robot`, else `robot`)."""
+        return self.robot if self.plant_robot is None else self.plant_robot
 
 
 # --- schema helpers ------------------------------------------------------------------
@@ -141,12 +160,38 @@ def _get_str(tbl: dict[str, Any], key: str, where: str, choices: tuple[str, ...]
     return v
 
 
+def _section_of(where: str) -> str:
+    """The TOML table name of a `where` ("file.toml:gains.eso" -> "gains.eso", top level "")."""
+    return where.split(":", 1)[1] if ":" in where else where
+
+
+def unknown_key_hint(key: str, allowed: set[str], section_name: str) -> str:
+    """The 'allowed ...' text for a key a section does not take: the section it belongs to,
+    if another one takes it, else the nearest known keys ("did you mean"), then the list."""
+    from sim.schema import SECTION_NAMES, sections_of_key
+
+    known = f"known keys: {', '.join(sorted(allowed))}"
+    homes = [s for s in sections_of_key(key) if s != section_name]
+    if key in SECTION_NAMES:
+        homes = []
+    if homes:
+        here = f"[{section_name}]" if section_name else "the top level"
+        where = " or ".join(f"[{h}]" if h else "the top level" for h in homes)
+        return f"no such key in {here}; {key} belongs in {where}; {known}"
+    nested = [s for s in SECTION_NAMES if s.endswith(f".{key}") and s.rsplit(".", 1)[0] != section_name]
+    if nested:
+        return f"no such table; did you mean [{nested[0]}]? {known}"
+    close = difflib.get_close_matches(key, sorted(allowed), n=3, cutoff=0.6)
+    mean = f"did you mean {' or '.join(close)}? " if close else ""
+    return f"no such key; {mean}{known}"
+
+
 def _check_keys(tbl: object, allowed: set[str], where: str) -> dict[str, Any]:
     if not isinstance(tbl, dict):
         raise ConfigError(where, tbl, "a TOML table")
     for key in tbl:
         if key not in allowed:
-            raise ConfigError(_join(where, key), tbl[key], f"no such key; known keys: {', '.join(sorted(allowed))}")
+            raise ConfigError(_join(where, key), tbl[key], unknown_key_hint(key, allowed, _section_of(where)))
     return tbl
 
 
@@ -154,6 +199,9 @@ def _dataclass_section(cls: type, tbl: object, where: str) -> Any:
     """Build a sim.params dataclass from an optional table of overrides, then validate()."""
     names = {f.name: f for f in fields(cls)}
     t = _check_keys(tbl, set(names), where)
+    for f in fields(cls):
+        if f.name not in t and f.default is MISSING and f.default_factory is MISSING:
+            raise ConfigError(_join(where, f.name), "<missing>", "required in this table (docs/SCENARIOS.md)")
     kwargs: dict[str, Any] = {}
     for key, v in t.items():
         default = names[key].default
@@ -168,8 +216,8 @@ def _dataclass_section(cls: type, tbl: object, where: str) -> Any:
 
 
 _TOP_KEYS = {
-    "name", "description", "duration_s", "robot", "load", "gains", "rates", "drive",
-    "trajectory", "initial", "load_step", "disturbance", "estimator",
+    "name", "description", "duration_s", "robot", "motor", "load", "gains", "rates", "drive",
+    "trajectory", "initial", "load_step", "disturbance", "estimator", "plant_robot",
 }
 
 
@@ -179,7 +227,23 @@ def _parse(doc: dict[str, Any], src: str) -> Scenario:
     name = _get_str(doc, "name", p)
     description = _get_str(doc, "description", p)
     duration = _get_num(doc, "duration_s", p, 0.01, 3600.0)
-    robot = _dataclass_section(RobotParams, doc.get("robot", {}), f"{p}robot")
+    rtbl = _check_keys(doc.get("robot", {}), {f.name for f in fields(RobotParams)}, f"{p}robot")
+    motor = None
+    if "motor" in doc:
+        motor = _dataclass_section(MotorDatasheet, doc["motor"], f"{p}motor")
+        for key in ("M1_nm_per_v", "M2_nms_per_rad"):
+            if key in rtbl:
+                raise ConfigError(f"{p}robot.{key}", rtbl[key],
+                                  "no value when [motor] is given: give the datasheet motor or M1/M2, not both")
+        m1, m2 = motor_to_m1_m2(motor)
+        rtbl = {**rtbl, "M1_nm_per_v": m1, "M2_nms_per_rad": m2}
+    robot = _dataclass_section(RobotParams, rtbl, f"{p}robot")
+    plant_robot = None
+    if "plant_robot" in doc:
+        # overrides of [robot]'s values (defaults included), then the same validation
+        base = {f.name: getattr(robot, f.name) for f in fields(RobotParams)}
+        over = _check_keys(doc["plant_robot"], set(base), f"{p}plant_robot")
+        plant_robot = _dataclass_section(RobotParams, {**base, **over}, f"{p}plant_robot")
     gtbl = _check_keys(doc.get("gains", {}), {"eso", "kinematic", "smc", "baseline"}, f"{p}gains")
     gains = Gains(
         eso=_dataclass_section(EsoGains, gtbl.get("eso", {}), f"{p}gains.eso"),
@@ -260,7 +324,8 @@ def _parse(doc: dict[str, Any], src: str) -> Scenario:
     return Scenario(
         name=name, description=description, robot=robot, load=load, gains=gains,
         rates=rates, drive=drive, trajectory=traj, initial=initial, duration_s=duration,
-        load_step_s=load_step_s, disturbance=disturbance, source=src, estimator=estimator,
+        load_step_s=load_step_s, disturbance=disturbance, motor=motor, source=src, estimator=estimator,
+        plant_robot=plant_robot,
     )
 
 
@@ -269,8 +334,8 @@ def list_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a shipped scenario by name (e.g. "paper-a") or any TOML file by path."""
+def scenario_path(name_or_path: str | Path) -> Path:
+    """The file of a shipped scenario name (e.g. "paper-a") or of a .toml path."""
     text = str(name_or_path)
     path = Path(text)
     if not (text.endswith(".toml") or path.is_file()):
@@ -279,10 +344,25 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         path = SCENARIO_DIR / f"{text}.toml"
     if not path.is_file():
         raise ConfigError("scenario", text, "an existing .toml file")
+    return path
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file as a dict; ConfigError (naming the file) if it is not valid UTF-8 TOML."""
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path.name, str(exc), "valid TOML") from None
     except UnicodeDecodeError:
         raise ConfigError(path.name, "<binary>", "a UTF-8 TOML file") from None
-    return _parse(doc, path.name)
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a shipped scenario by name (e.g. "paper-a") or any TOML file by path."""
+    path = scenario_path(name_or_path)
+    return _parse(read_toml(path), path.name)
+
+
+def parse_scenario(doc: dict[str, Any], source: str) -> Scenario:
+    """A scenario from an already-read TOML document (errors name `source`)."""
+    return _parse(doc, source)

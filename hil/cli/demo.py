@@ -36,7 +36,8 @@ def _duration(text: str) -> float:
 
 def _cmd(args: argparse.Namespace) -> int:
     from hil.cli.hil import format_summary
-    from hil.compare import compare, write_report
+    from hil.compare import compare
+    from hil.compare_plots import write_report
     from hil.runner import HilRunConfig, run_hil
     from sim.scenario import load_scenario
 
@@ -50,7 +51,7 @@ def _cmd(args: argparse.Namespace) -> int:
     hil = run_hil(
         HilRunConfig(
             scenario=args.scenario, bus=args.bus, channel=args.channel, mode="lockstep",
-            duration_s=args.duration, controller="fixed", out_dir=out / "hil",
+            duration_s=args.duration, controller="fixed", out_dir=out / "hil", plots=True,
         ),
         progress=StderrProgress("demo: hil lockstep"),
     )

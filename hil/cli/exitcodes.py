@@ -32,6 +32,10 @@ CHECKS: dict[str, str | None] = {
     "paper": None,
     "study rates": None,
     "study encoders": None,
+    "scenario new": None,
+    "scenario check": "the trajectory is infeasible (`feasible` false: it needs more than the supply's voltage "
+                      "or top wheel speed)",
+    "tune": None,
     "vcan up": "vcan could not be brought up (3: needs root, 4: this kernel has no CAN)",
     "vcan run": "exits with CMD's own status (so 1 is whatever CMD meant by it); 124/125 as above",
     "vcan status": None,
@@ -44,9 +48,14 @@ CHECKS: dict[str, str | None] = {
     "hil controller": "the controller did not complete its steps (`end_reason` is not `completed`)",
     "demo": "the HIL run did not complete or does not match the in-process run",
     "sweep": None,
+    "montecarlo": "the serial re-run of a subset differs from the distributed run (`identical_to_serial` false)",
     "bench": None,
     "compare": "fixed point left its targets: an overflow event, or the max position deviation from "
                "float above `--max-position-deviation-mm` (default 1 mm), or the fixed tracking RMS more "
                "than 10 % away from the float one",
+    "firmware build": None,
     "faults": "a fault case failed its asserted bound (`all_passed` false)",
+    "firmware report": "the C is not bit-exact with the model on the host or on the Cortex-M4 "
+                       "(`c_bit_exact` / `m4_bit_exact` false), with or without --json",
+    "log inspect": "a frame of the node failed a check (CRC, DLC, counter) or a message had a cycle-time gap (`clean` false)",
 }

@@ -18,11 +18,13 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from hil.bus import BUS_KINDS, DEFAULT_CHANNEL, DEFAULT_VIRTUAL_CHANNEL, open_bus, resolve_bus_kind
+from hil.bus import DEFAULT_VIRTUAL_CHANNEL, open_spec, resolve_bus_kind
 from hil.cli.argtypes import node_id
+from hil.cli.busargs import add_bus_arguments, spec_from_args
 from hil.cli.exitcodes import CHECK_FAILED, OK
 from hil.protocol.codec import DEFAULT_NODE_ID
 from hil.runlog import TrajectoryLog, jsonable
+from hil.timing import RealtimePolicy, RealtimeReport, realtime_section
 from sim.errors import ConfigError
 from sim.progress import StderrProgress
 
@@ -97,7 +99,7 @@ def format_summary(s: dict[str, Any]) -> str:
     lines = [
         f"hil {s['mode']} over {s['bus_detail']}: {s['scenario']}, controller {s['controller']}, "
         f"{s['steps']}/{s['steps_planned']} steps in {s['wall_time_s']:.2f} s ({s['cycles_per_s']:.0f} cycles/s)",
-        f"  tracking RMS {_mm(s.get('rms_position_error_m'))} (after 5 s; in-process reference "
+        f"  tracking RMS {_mm(s.get('rms_position_error_m'))} ({_window(s)}; in-process reference "
         f"{_mm(s.get('inprocess_rms_position_error_m'))})"
         + (f"; mean |du| {s['mean_abs_du_v']:.3f} V" if s.get("mean_abs_du_v") is not None else ""),
     ]
@@ -118,14 +120,57 @@ def format_summary(s: dict[str, Any]) -> str:
         f"{s['latency_p50_us']:.0f}/{s['latency_p99_us']:.0f} us, deadline misses {s['deadline_misses']}"
         + (f" (emulator overruns {s['plant_overruns']})" if s["mode"] == "realtime" else "")
     )
+    if s["mode"] == "realtime":
+        rt = s.get("realtime")
+        lines.append(
+            f"  period error p99 {s.get('period_error_p99_us', 0.0):.0f} us, deadline misses "
+            f"{s.get('deadline_miss_pct') or 0.0:.2f} %; scheduling "
+            + (RealtimeReport(**rt).line() if isinstance(rt, dict) else "not reported")
+        )
     loads = ", ".join(
         f"{b['bitrate_bps'] // 1000} kbit/s {100 * b['load_nominal']:.1f} % ({100 * b['load_worst_case_stuffing']:.1f} % worst-case stuffing)"
         for b in s["busload"]
     )
     lines.append(f"  bus load at {s['inner_hz']} Hz: {loads}")
+    for text, ok in hil_targets(s):
+        lines.append(f"  {'PASS' if ok else 'FAIL'}: {text}")
+    for w in s.get("warnings") or []:
+        lines.append(f"  warning: {w}")
     if "paths" in s:
-        lines.append(f"  wrote {Path(s['paths']['summary']).parent}/ (bus.log, summary.json, trajectory.csv/.npz)")
+        pngs = " and xy/errors/voltages/timing.png" if "plot_xy" in s["paths"] else ""
+        lines.append(f"  wrote {Path(s['paths']['summary']).parent}/ (bus.log, summary.json, trajectory.csv/.npz{pngs})")
     return "\n".join(lines)
+
+
+# The paper's targets (README): tracking RMS after the transient < 1 mm, settling < 4 s.
+TARGET_RMS_M = 1e-3
+TARGET_SETTLE_S = 4.0
+
+
+def _window(s: dict[str, Any]) -> str:
+    m = s.get("metrics") or {}
+    if "window_start_s" not in m:
+        return "no samples"
+    return f"t = {m['window_start_s']:g}-{m['window_end_s']:g} s"
+
+
+def hil_targets(s: dict[str, Any]) -> list[tuple[str, bool]]:
+    """Pass/fail of a run against the stated targets, computed from its summary."""
+    out: list[tuple[str, bool]] = []
+    rms = s.get("rms_position_error_m")
+    if isinstance(rms, (int, float)):
+        out.append((f"tracking RMS {rms * 1e3:.3f} mm < {TARGET_RMS_M * 1e3:g} mm ({_window(s)})", rms < TARGET_RMS_M))
+    settle = s.get("settling_time_s")
+    m = s.get("metrics") or {}
+    end = m.get("window_end_s")
+    if settle is not None:
+        out.append((f"settles (error < 1 cm from then on) at {settle:.2f} s < {TARGET_SETTLE_S:g} s",
+                    settle < TARGET_SETTLE_S))
+    elif end is not None:
+        out.append((f"settles < {TARGET_SETTLE_S:g} s: never within the {end:g} s run", False))
+    if s.get("mode") == "lockstep" and "matches_inprocess" in s:
+        out.append(("voltage and encoder sequences identical to the in-process run", bool(s["matches_inprocess"])))
+    return out
 
 
 # --- ddmr hil run ----------------------------------------------------------------------
@@ -135,13 +180,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from hil.runner import HilRunConfig, run_hil
 
     out = Path(args.out) if args.out is not None else default_out_dir(args.scenario, args.mode, args.controller)
+    spec = spec_from_args(args)
     cfg = HilRunConfig(
-        scenario=args.scenario, bus=args.bus, channel=args.channel, mode=args.mode,
-        duration_s=args.duration, controller=args.controller, out_dir=out,
-        inprocess_controller=args.inprocess_controller, node_id=args.node_id,
+        scenario=args.scenario, bus=spec.interface, channel=spec.channel, bitrate=spec.bitrate,
+        bus_options=spec.options, mode=args.mode, duration_s=args.duration, controller=args.controller, out_dir=out,
+        realtime=policy_from_args(args), plots=not args.no_plots,
+        inprocess_controller=args.inprocess_controller, node_id=args.node_id, drive=args.drive,
     )
-    kind, why = resolve_bus_kind(args.bus, args.channel)
-    print(f"ddmr hil: bus {kind} ({why})", file=sys.stderr)
+    kind, why = resolve_bus_kind(spec.interface, spec.channel)
+    print(f"ddmr hil: bus {kind} ({why}; interface from {spec.source})", file=sys.stderr)
     stop = threading.Event()  # SIGINT/SIGTERM end the run early: summary marked incomplete
     with _stop_on_signals(stop):
         res = run_hil(cfg, progress=StderrProgress(f"hil {args.mode}"), stop=stop)
@@ -183,9 +230,35 @@ def check_failures(s: dict[str, Any]) -> list[str]:
 # --- ddmr hil plant / controller ------------------------------------------------------------
 
 
+def policy_from_args(args: argparse.Namespace) -> RealtimePolicy:
+    """--scheduling / --rt-priority / --cpu as a RealtimePolicy (realtime mode only)."""
+    if args.scheduling == "plain":
+        return RealtimePolicy.plain()
+    if args.rt_priority is not None and not 0 <= args.rt_priority <= 99:
+        raise ConfigError("--rt-priority", args.rt_priority, "0 (no SCHED_FIFO) or a priority in [1, 99]")
+    pol = RealtimePolicy()
+    if args.rt_priority is not None:
+        pol = replace(pol, rt_priority=args.rt_priority or None)
+    if args.cpu is not None:
+        import os
+
+        allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        if args.cpu not in allowed:
+            raise ConfigError("--cpu", args.cpu, f"one of the CPUs this process may use: {allowed}")
+        pol = replace(pol, cpu=args.cpu)
+    return pol
+
+
+def _node_section(args: argparse.Namespace) -> Any:
+    """The realtime policy around a node's run (realtime mode; lockstep: nothing changes)."""
+    pol = policy_from_args(args) if args.mode == "realtime" else RealtimePolicy.plain()
+    return realtime_section(pol)
+
+
 def _open_node_bus(args: argparse.Namespace, role: str) -> Any:
-    bus, desc = open_bus(args.bus, args.channel, virtual_channel=args.virtual_channel)
-    print(f"ddmr hil {role}: {desc}", file=sys.stderr)
+    spec = spec_from_args(args)
+    bus, desc = open_spec(spec, virtual_channel=args.virtual_channel)
+    print(f"ddmr hil {role}: {desc}; interface from {spec.source}", file=sys.stderr)
     if desc.startswith("virtual"):
         print(f"ddmr hil {role}: note: the virtual bus reaches only nodes in this process", file=sys.stderr)
     return bus
@@ -201,10 +274,12 @@ def _cmd_plant(args: argparse.Namespace) -> int:
     lost = dflt.controller_lost_timeout_s if args.controller_lost_timeout is None else args.controller_lost_timeout
     if lost < 0:
         raise ConfigError("--controller-lost-timeout", lost, "0 (off) or a positive number of seconds")
+    pol = policy_from_args(args)
     cfg = PlantNodeConfig(
         mode=args.mode,
         watchdog_timeout_s=dflt.watchdog_timeout_s if args.watchdog_timeout is None else args.watchdog_timeout,
         controller_lost_timeout_s=None if lost == 0 else lost, exit_on_disable=args.exit_on_disable,
+        spin_s=pol.spin_s if args.mode == "realtime" else 0.0,
         node_id=args.node_id,
     )
     cfg.validate()
@@ -217,13 +292,16 @@ def _cmd_plant(args: argparse.Namespace) -> int:
         if timer is not None:
             timer.start()
         with _stop_on_signals(stop):  # also while the outputs are written
-            stats = node.run(stop)
+            with _node_section(args) as rt:
+                stats = node.run(stop)
             bus.shutdown()
-            _write_node_outputs(args, sink, stats.as_dict())
+            _write_node_outputs(args, sink, stats.as_dict() | {"realtime": rt.as_dict()})
     finally:
         if timer is not None:
             timer.cancel()
         bus.shutdown()
+    if args.mode == "realtime":
+        print(f"ddmr hil plant: realtime {rt.line()}", file=sys.stderr)
     print(
         f"ddmr hil plant: {stats.samples} samples, {stats.commands_applied} commands applied, "
         f"rx {stats.rx}, watchdog trips {stats.watchdog_trips}, final state {stats.final_state}",
@@ -258,16 +336,29 @@ def _cmd_controller(args: argparse.Namespace) -> int:
     stop = threading.Event()
     sink = _record_sink(args, CONTROLLER_COLUMNS)
     bus = _open_node_bus(args, "controller")
+    status = None
     try:
         node = ControllerNode(sc, bus, ctrl, replace(cfg, record=False), sink=sink)
+        if sys.stderr.isatty() and not args.no_status:
+            from hil.nodestatus import StatusLine, StatusPrinter
+
+            # started before the realtime section: the printer stays an ordinary thread
+            status = StatusPrinter(StatusLine(node)).start()
         with _stop_on_signals(stop):  # also while the outputs are written
-            stats = node.run(stop)
+            with _node_section(args) as rt:
+                stats = node.run(stop)
+            if status is not None:
+                status.stop()
             bus.shutdown()
-            _write_node_outputs(args, sink, stats.as_dict())
+            _write_node_outputs(args, sink, stats.as_dict() | {"realtime": rt.as_dict()})
     finally:
+        if status is not None:
+            status.stop()
         bus.shutdown()
+    if args.mode == "realtime":
+        print(f"ddmr hil controller: realtime {rt.line()}", file=sys.stderr)
     if args.json:
-        json.dump(jsonable(stats.as_dict()), sys.stdout, sort_keys=True)
+        json.dump(jsonable(stats.as_dict() | {"realtime": rt.as_dict()}), sys.stdout, sort_keys=True)
         print()
     else:
         lat = stats.latency or {}
@@ -284,11 +375,23 @@ def _cmd_controller(args: argparse.Namespace) -> int:
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="paper-a", metavar="NAME|PATH", help="shipped scenario name or a .toml path")
-    p.add_argument("--bus", choices=BUS_KINDS, default="auto", help="auto: vcan0 if up, else the in-process virtual bus")
-    p.add_argument("--channel", default=DEFAULT_CHANNEL, help="SocketCAN interface (default vcan0)")
-    p.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep: one step per frame pair; realtime: wall-clock inner rate")
+    add_bus_arguments(p)
+    p.add_argument("--mode", choices=MODES, default="lockstep",
+                   help="lockstep: one plant period per command, no wall clock; realtime: the inner rate on the wall clock")
     p.add_argument("--node-id", type=node_id, default=DEFAULT_NODE_ID, metavar="0..63",
                    help="the drive's CAN node ID (frame ID = node_id << 5 | cmd_id; default %(default)s)")
+
+
+def _scheduling(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("realtime scheduling (--mode realtime)")
+    g.add_argument("--scheduling", choices=("tuned", "plain"), default="tuned",
+                   help="tuned (default): SCHED_FIFO where the OS allows, one CPU, garbage collection "
+                   "paused, a 300 us busy-wait tail before each tick, 1 ms GIL switch interval; "
+                   "plain: none of it (for comparison)")
+    g.add_argument("--rt-priority", type=int, default=None, metavar="P",
+                   help="SCHED_FIFO priority 1-99 (default 10); 0: do not ask for SCHED_FIFO")
+    g.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="pin to CPU N (default: the last CPU this process may use)")
 
 
 def _node_io(p: argparse.ArgumentParser) -> None:
@@ -303,6 +406,7 @@ def register(subparsers: Any) -> None:
 
     run = sub.add_parser("run", help="controller node + plant emulator over a CAN bus")
     _common(run)
+    _scheduling(run)
     run.add_argument("--duration", type=_positive, default=None, metavar="S", help="override the scenario's duration")
     run.add_argument(
         "--controller", choices=(*CONTROLLERS, "c-node"), default="fixed",
@@ -314,11 +418,17 @@ def register(subparsers: Any) -> None:
         "--inprocess-controller", choices=CONTROLLERS, default=None,
         help="controller of the in-process run that lockstep is checked against (default: --controller)",
     )
+    run.add_argument(
+        "--drive", choices=("python", "c"), default="python",
+        help="the plant emulator's protocol logic: python, or c (the C drive-side kit; lockstep, --bus virtual)",
+    )
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    run.add_argument("--no-plots", action="store_true", help="skip xy/errors/voltages/timing.png")
     run.set_defaults(func=_cmd_run)
 
     plant = sub.add_parser("plant", help="the drive-board emulator alone (serves until SIGINT/SIGTERM)")
     _common(plant)
+    _scheduling(plant)
     plant.add_argument(
         "--watchdog-timeout", type=_positive, default=None, metavar="S",
         help="no command for S while RUNNING -> FAULT (default: 0.05 realtime, 2 lockstep)",
@@ -334,12 +444,15 @@ def register(subparsers: Any) -> None:
 
     ctl = sub.add_parser("controller", help="the controller node alone (against a drive board or emulator)")
     _common(ctl)
+    _scheduling(ctl)
     ctl.add_argument("--controller", choices=CONTROLLERS, default="fixed", help="fixed: firmware model; float: sim eso-smc")
     ctl.add_argument("--duration", type=_positive, default=None, metavar="S", help="steps to run, in seconds (default: the scenario's)")
     ctl.add_argument("--feedback-timeout", type=_positive, default=None, metavar="S", help="no feedback for S -> HOLD (default: 3 inner periods realtime, 0.5 lockstep)")
     ctl.add_argument("--safe-stop-after", type=_positive, default=None, metavar="S", help="HOLD for S -> SAFE_STOP, 0 V commands (default: 0.025 realtime, 1.5 lockstep)")
     ctl.add_argument("--startup-timeout", type=_positive, default=5.0, metavar="S", help="give up when the drive is not RUNNING after S (default %(default)s)")
     ctl.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
+    ctl.add_argument("--no-status", action="store_true",
+                     help="no live status line (it is drawn on stderr only when stderr is a terminal)")
     _node_io(ctl)
     ctl.set_defaults(func=_cmd_controller)
 

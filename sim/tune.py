@@ -1,0 +1,333 @@
+"""Gain search for one scenario's robot on the batch simulator (`ddmr tune`).
+
+A cross-entropy search in log-gain space: each generation runs `population` candidate
+gain sets as the lanes of one sim.batch.run_batch call (every lane the same robot, load
+and trajectory; the gains are passed to the batch as per-lane arrays, which its numpy
+arithmetic broadcasts, and tests/sim/test_tune.py checks that a lane equals a scalar run
+of its own gains). The elite fraction sets the next generation's mean and spread; the
+best candidate so far is always re-entered.
+
+Cost of a candidate (lower is better), from its lane over the metrics window (t >= 5 s):
+
+    J = rms / rms_start + CHATTER_WEIGHT max(0, du / du_start - 1) + SAT_WEIGHT t_sat / window
+
+rms: position RMS over t >= 2.5 s (earlier than the reported window, so a slow transient
+costs); du: mean |u[k] - u[k-1]| over both wheels (mean_abs_du_v); t_sat: time
+at the voltage limit. A candidate the fixed-point quantizer rejects (the caller's
+`accept`) is never simulated; a diverged lane costs inf. The winner is then scored with
+the scalar simulator on the training trajectory and on two held-out trajectories (a
+circle and a line at the training path's mean speed, started as the training run starts
+relative to its reference) that the search never saw.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any, cast
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim.batch import LoadCases, run_batch
+from sim.closed_loop import SimResult
+from sim.errors import ConfigError
+from sim.feasibility import analyse
+from sim.params import EsoGains, Gains, KinematicGains, SmcGains
+from sim.reference import velocity_profile
+from sim.scenario import InitialState, Scenario, TrajectorySpec
+
+F64 = NDArray[np.float64]
+AcceptFn = Callable[[Scenario], "str | None"]  # None: accepted; else the reason
+ProgressFn = Callable[[str, float], None]
+
+GROUPS: tuple[str, ...] = ("eso", "smc", "kinematic")
+# By default the inner loop only: the kinematic gains shape how fast the robot converges
+# onto a path, which depends on the path; tuned on one path they overfit it (on
+# sim/scenarios/examples/box-12v.toml the figure-eight-tuned kinematic gains settled 2-5x slower on a
+# held-out line). The inner loop's gains face what is the robot's own: motor, supply and
+# encoder quantisation. `ddmr tune --gains eso,smc,kinematic` searches all three.
+DEFAULT_GROUPS: tuple[str, ...] = ("eso", "smc")
+CHATTER_WEIGHT = 2.0
+SAT_WEIGHT = 2.0
+SEARCH_WINDOW_START_S = 2.5
+
+
+@dataclass(frozen=True)
+class GainSpec:
+    group: str  # "eso", "kinematic", "smc"
+    name: str
+    lo: float  # search box (log-uniform); inside the schema's allowed range
+    hi: float
+
+
+# The gains searched. sigma stays 0.25 (the fixed-point fal implements only that) and the
+# anti-windup limit stays as given. beta1's upper bound is set per scenario (beta1 T <= 1.5).
+SEARCHED: tuple[GainSpec, ...] = (
+    GainSpec("eso", "beta1_per_s", 10.0, 1e4),
+    GainSpec("eso", "beta2_per_s2", 10.0, 1e6),
+    GainSpec("eso", "delta", 1e-3, 1.0),
+    GainSpec("kinematic", "k1_per_s", 0.1, 20.0),
+    GainSpec("kinematic", "k2_per_m2", 0.1, 100.0),
+    GainSpec("kinematic", "k3_per_m", 0.1, 50.0),
+    GainSpec("smc", "h1", 0.5, 200.0),
+    GainSpec("smc", "h2_per_s", 0.5, 200.0),
+    GainSpec("smc", "h3", 1e-3, 10.0),
+    GainSpec("smc", "delta", 1e-3, 1.0),
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Score:
+    rms_m: float
+    mean_abs_du_v: float
+    time_saturated_s: float  # inside the metrics window
+    window_s: float
+    diverged: bool
+    rms_search_m: float = math.nan  # position RMS over t >= SEARCH_WINDOW_START_S (batch lanes only)
+
+
+@dataclass(frozen=True, kw_only=True)
+class HeldOut:
+    name: str
+    scenario: Scenario
+    before: Score
+    after: Score
+
+
+@dataclass(frozen=True, kw_only=True)
+class TuneResult:
+    scenario: Scenario  # as given
+    tuned: Scenario  # same, with the tuned gains
+    before: Score  # start gains, scalar simulator
+    after: Score
+    heldout: tuple[HeldOut, ...]
+    best_cost_per_generation: tuple[float, ...]
+    candidates_run: int
+    rejected_by_quantizer: int
+    wall_time_s: float
+    engine: str  # where the batches ran
+    groups: tuple[str, ...] = DEFAULT_GROUPS  # the gain groups searched
+    before_run: SimResult | None = field(default=None, repr=False)  # training path, for plots
+    after_run: SimResult | None = field(default=None, repr=False)
+
+
+def _gains_vector(g: Gains) -> F64:
+    return np.array([getattr(getattr(g, s.group), s.name) for s in SEARCHED], dtype=np.float64)
+
+
+def gains_from_vector(base: Gains, x: Sequence[float] | F64) -> Gains:
+    """base with the SEARCHED gains replaced by x (floats)."""
+    groups: dict[str, dict[str, float]] = {"eso": {}, "kinematic": {}, "smc": {}}
+    for s, v in zip(SEARCHED, x, strict=True):
+        groups[s.group][s.name] = float(v)
+    return replace(
+        base,
+        eso=replace(base.eso, **groups["eso"]),
+        kinematic=replace(base.kinematic, **groups["kinematic"]),
+        smc=replace(base.smc, **groups["smc"]),
+    )
+
+
+def _lane_gains(base: Gains, xs: F64) -> Gains:
+    """Gains whose searched fields are arrays (one element per lane) for run_batch."""
+    groups: dict[str, dict[str, Any]] = {"eso": {}, "kinematic": {}, "smc": {}}
+    for j, s in enumerate(SEARCHED):
+        groups[s.group][s.name] = cast(Any, np.ascontiguousarray(xs[:, j]))
+    return replace(
+        base,
+        eso=EsoGains(**{**vars(base.eso), **groups["eso"]}),
+        kinematic=KinematicGains(**{**vars(base.kinematic), **groups["kinematic"]}),
+        smc=SmcGains(**{**vars(base.smc), **groups["smc"]}),
+    )
+
+
+def score_lanes(sc: Scenario, xs: F64) -> list[Score]:
+    """Run every row of xs (n x len(SEARCHED) gains) as one lane of one batch run."""
+    n = xs.shape[0]
+    ld = sc.load
+    cases = LoadCases.from_lists([ld.d_m] * n, [ld.alpha_rad] * n, [ld.ml_kg] * n)
+    lane_sc = replace(sc, gains=_lane_gains(sc.gains, xs))
+    res = run_batch(lane_sc, cases, record=True)
+    tr = res.trace
+    assert tr is not None
+    win = tr.t_s >= res.window_start_s - 1e-12
+    # the search's own RMS starts earlier (SEARCH_WINDOW_START_S) so that a candidate cannot
+    # buy a quiet steady state with a slow transient that the 5 s window hides
+    early = tr.t_s >= min(SEARCH_WINDOW_START_S, res.window_start_s) - 1e-12
+    err = tr.position_error_m[early]
+    rms_search = np.sqrt(np.mean(err * err, axis=0))
+    du = 0.5 * (np.abs(np.diff(tr.u_r_v, axis=0)) + np.abs(np.diff(tr.u_l_v, axis=0)))
+    du_win = du[win[1:]]
+    mean_du = du_win.mean(axis=0) if du_win.size else np.zeros(n)
+    sat = np.count_nonzero(tr.saturated[win], axis=0) * res.dt_s
+    window = float(np.count_nonzero(win) * res.dt_s)
+    return [
+        Score(rms_m=float(res.rms_position_error_m[i]), mean_abs_du_v=float(mean_du[i]),
+              time_saturated_s=float(sat[i]), window_s=window, diverged=bool(res.diverged[i]),
+              rms_search_m=float(rms_search[i]))
+        for i in range(n)
+    ]
+
+
+def score_scalar(sc: Scenario) -> Score:
+    """The same figures from the scalar float simulator (sim.closed_loop)."""
+    return simulate_scored(sc)[0]
+
+
+def simulate_scored(sc: Scenario) -> tuple[Score, SimResult | None]:
+    """(Score, the run) from the scalar float simulator; (diverged Score, None) if it diverged."""
+    from sim.closed_loop import simulate
+    from sim.controllers import make_controller
+    from sim.errors import SimulationDiverged
+    from sim.metrics import compute_metrics
+
+    try:
+        res = simulate(sc, make_controller("eso-smc", sc))
+    except SimulationDiverged:
+        return Score(rms_m=math.inf, mean_abs_du_v=math.inf, time_saturated_s=math.inf, window_s=0.0,
+                     diverged=True), None
+    m = compute_metrics(res)
+    win = res.t_s >= m.window_start_s - 1e-12
+    du = 0.5 * (np.abs(np.diff(res.u_r_v)) + np.abs(np.diff(res.u_l_v)))
+    dt = sc.rates.inner_dt_s
+    return Score(
+        rms_m=m.rms_position_error_m, mean_abs_du_v=float(du[win[1:]].mean()),
+        time_saturated_s=float(np.count_nonzero(res.saturated[win]) * dt),
+        window_s=float(np.count_nonzero(win) * dt), diverged=False,
+    ), res
+
+
+def cost(s: Score, start: Score) -> float:
+    if s.diverged or not math.isfinite(s.rms_m):
+        return math.inf
+    sat = s.time_saturated_s / s.window_s if s.window_s > 0 else 0.0
+    use_search = math.isfinite(s.rms_search_m) and math.isfinite(start.rms_search_m)
+    rms, rms0 = (s.rms_search_m, start.rms_search_m) if use_search else (s.rms_m, start.rms_m)
+    return (rms / rms0 + CHATTER_WEIGHT * max(0.0, s.mean_abs_du_v / start.mean_abs_du_v - 1.0)
+            + SAT_WEIGHT * sat)
+
+
+def heldout_scenarios(sc: Scenario) -> list[tuple[str, Scenario]]:
+    """A circle (radius 1 m) and a line at the training path's mean speed (at most half the
+    top speed at the supply), each started where the training run starts relative to its
+    reference: the same offset in the reference's frame, heading error and initial velocities."""
+    vel = velocity_profile(sc.trajectory)
+    ts = np.linspace(0.0, sc.duration_s, 400)
+    v_mean = float(np.mean([vel(float(t))[0] for t in ts]))
+    top = analyse(sc).top_speed_mps
+    v = float(np.clip(v_mean, 0.05, 0.5 * top))
+    tr, ini = sc.trajectory, sc.initial
+    c, s = math.cos(tr.theta0_rad), math.sin(tr.theta0_rad)
+    dx, dy = ini.x_m - tr.x0_m, ini.y_m - tr.y0_m
+    along, cross = c * dx + s * dy, -s * dx + c * dy
+    start = InitialState(x_m=along, y_m=cross, theta_rad=ini.theta_rad - tr.theta0_rad,
+                         v_mps=ini.v_mps, w_radps=ini.w_radps)
+    out = []
+    for kind, w in (("circle", v / 1.0), ("line", 0.0)):
+        traj = TrajectorySpec(kind=kind, x0_m=0.0, y0_m=0.0, theta0_rad=0.0, v_mps=v, w_radps=w)
+        out.append((f"heldout-{kind}", replace(sc, name=f"{sc.name}-heldout-{kind}", trajectory=traj,
+                                               initial=start, load_step_s=None, disturbance=None)))
+    return out
+
+
+def _bounds(sc: Scenario) -> tuple[F64, F64]:
+    lo = np.log([s.lo for s in SEARCHED])
+    hi = np.log([s.hi for s in SEARCHED])
+    j = [s.name for s in SEARCHED].index("beta1_per_s")
+    hi[j] = min(hi[j], math.log(1.5 * sc.rates.inner_hz))
+    return lo, hi
+
+
+def tune(
+    sc: Scenario,
+    *,
+    accept: AcceptFn,
+    population: int = 64,
+    generations: int = 8,
+    elite: int = 8,
+    seed: int = 1,
+    groups: tuple[str, ...] = DEFAULT_GROUPS,
+    progress: ProgressFn | None = None,
+) -> TuneResult:
+    """Search the SEARCHED gains of the given groups for sc's own trajectory (the others
+    stay as given); see the module docstring."""
+    bad = [g for g in groups if g not in GROUPS]
+    if bad or not groups:
+        raise ConfigError("--gains", ",".join(groups), f"one or more of {', '.join(GROUPS)}")
+    if not 4 <= population <= 1024:
+        raise ConfigError("--population", population, "an integer in [4, 1024]")
+    if not 1 <= generations <= 100:
+        raise ConfigError("--generations", generations, "an integer in [1, 100]")
+    elite = max(2, min(elite, population // 2))
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    lo, hi = _bounds(sc)
+    x0 = _gains_vector(sc.gains)
+    z0 = np.clip(np.log(np.maximum(x0, 1e-12)), lo, hi)
+    active = np.array([sp.group in groups for sp in SEARCHED])
+    mean, spread = z0.copy(), np.where(active, 0.6, 0.0)
+    rejected = 0
+    run = 0
+    best_z, best_j = z0.copy(), math.inf
+    start: Score | None = None
+    history: list[float] = []
+
+    def to_x(z: F64) -> F64:
+        """Gains of a search point: the searched groups from z, the others exactly as given."""
+        return np.where(active, np.exp(z), x0)
+
+    def ok(x: F64) -> bool:
+        return accept(replace(sc, gains=gains_from_vector(sc.gains, x))) is None
+
+    reason = accept(sc)
+    if reason is not None:
+        raise ConfigError("scenario gains", sc.name, f"gains the fixed-point quantizer accepts ({reason})")
+    best_x = x0.copy()
+    for gen in range(generations):
+        # lane 0: the start gains exactly (generation 0), then the best so far
+        zs, xs = [best_z.copy()], [best_x.copy()]
+        tries = 0
+        while len(zs) < population and tries < 50 * population:
+            tries += 1
+            z = np.clip(mean + spread * rng.standard_normal(z0.size), lo, hi)
+            x = to_x(z)
+            if ok(x):
+                zs.append(z)
+                xs.append(x)
+            else:
+                rejected += 1
+        zarr, xarr = np.array(zs), np.array(xs)
+        scores = score_lanes(sc, xarr)
+        run += len(zs)
+        if start is None:
+            start = scores[0]
+            if start.diverged or not start.rms_m > 0:
+                raise ConfigError("scenario", sc.name, "a scenario its own gains run without diverging")
+        costs = np.array([cost(s, start) for s in scores])
+        order = np.argsort(costs)
+        if costs[order[0]] < best_j:
+            best_j, best_z, best_x = float(costs[order[0]]), zarr[order[0]].copy(), xarr[order[0]].copy()
+        history.append(best_j)
+        good = order[:elite]
+        good = good[np.isfinite(costs[good])]
+        if good.size >= 2:
+            mean = zarr[good].mean(axis=0)
+            spread = np.where(active, np.maximum(zarr[good].std(axis=0), 0.03), 0.0)
+        if progress is not None:
+            progress(f"generation {gen + 1}/{generations}: best J {best_j:.3f}", (gen + 1) / generations)
+    tuned_gains = gains_from_vector(sc.gains, best_x)
+    tuned = replace(sc, gains=tuned_gains)
+    (before, before_run), (after, after_run) = simulate_scored(sc), simulate_scored(tuned)
+    held = []
+    for name, h in heldout_scenarios(sc):
+        held.append(HeldOut(name=name, scenario=h, before=score_scalar(h),
+                            after=score_scalar(replace(h, gains=tuned_gains))))
+    return TuneResult(
+        scenario=sc, tuned=tuned, before=before, after=after, heldout=tuple(held),
+        best_cost_per_generation=tuple(history), candidates_run=run, rejected_by_quantizer=rejected,
+        wall_time_s=time.perf_counter() - t0, engine="local (sim.batch.run_batch in this process)",
+        before_run=before_run, after_run=after_run, groups=tuple(groups),
+    )
