@@ -196,7 +196,8 @@ static void send_heartbeat(double t)
     ddmr_controller_heartbeat_pack(d, &m, sizeof d);
     ddmr_e2e_protect(id, d);
     (void)send_frame(id, d);
-    next_hb_s = t + 0.1;
+    /* absolute schedule (a late send does not shift the later ones), restarted after a stall */
+    next_hb_s = (t - next_hb_s < 0.1) ? next_hb_s + 0.1 : t + 0.1;
 }
 
 /* Protocol 1's E2E CRC (CRC-8/SAE-J1850 over the data ID low, high and bytes 1..7), only
