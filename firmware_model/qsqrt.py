@@ -35,7 +35,7 @@ def q29_root4_q24(m: int) -> int:
 
     C: `uint32_t q29_root4_q24(uint32_t m)`; `m << 4n`, `a << 32`, `b`, `b * b` are uint64
     (b reaches 2^32 after the rounding step).
-    Method (NOTES section 4): normalise by a power of 16 so that m << 4n lies in
+    Method: normalise by a power of 16 so that m << 4n lies in
     [2^60, 2^64); a = isqrt(m << 4n) = sqrt(m) 2^(2n) in [2^30, 2^32); b = sqrt(a << 32),
     rounded to nearest, = m^(1/4) 2^(n + 16) in [2^31, 2^32]; the result is
     b >> (n - 7) with round half up (n is in [8, 15] for m < 2^31).

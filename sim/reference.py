@@ -1,6 +1,6 @@
 """The reference: a reference robot with the robot's own kinematics S(q_r) (same d, alpha).
 
-Error system (14) is exact only for such a reference (NOTES section 1); a bare unicycle
+Error system (14) is exact only for such a reference (and alpha = 0); a bare unicycle
 point would leave a steady error of about d. Its COM point is integrated with RK4
 (plant_substeps per inner period) from the trajectory's start pose under (v_r(t), w_r(t))
 and sampled once per inner tick.

@@ -1,7 +1,7 @@
 """The sampling study: inner (ESO + SMC) rate x encoder resolution on one scenario.
 
 The paper's T = 0.01 s with beta1 = 300 puts a forward-Euler ESO at beta1 T = 3, outside
-its stability region (NOTES section 1); this sweep measures where it starts to work and
+its stability region; this sweep measures where it starts to work and
 how encoder quantisation (velocity from count differences) limits it.
 """
 

@@ -8,8 +8,7 @@ Classic CAN (ISO 11898-1). Per frame with s data bytes (Davis, Burns, Bril, Lukk
 - worst-case stuff bits: floor((g + 8 s - 1) / 4).
 
 An 8-byte standard frame: 98 stuffable + 13 = 111 bits with the 3-bit IFS (108 without),
-plus at most 24 stuff bits = 135 bits. (NOTES section 3 says "111 before stuffing, ~135
-worst case, plus 3 bits IFS": the 111 and the 135 already include the IFS.)
+plus at most 24 stuff bits = 135 bits. (Both 111 and 135 already include the 3-bit IFS.)
 """
 
 from __future__ import annotations

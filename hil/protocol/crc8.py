@@ -1,6 +1,6 @@
 """CRC-8/SAE-J1850 with a 256-entry table, and the E2E seal over a data ID + payload.
 
-Parameters (NOTES section 3, the AUTOSAR Crc_CalculateCRC8 routine): width 8, poly 0x1D,
+Parameters (the AUTOSAR Crc_CalculateCRC8 routine): width 8, poly 0x1D,
 init 0xFF, no reflection in or out, xorout 0xFF; check("123456789") = 0x4B.
 C counterpart: `uint8_t ddmr_crc8(const uint8_t *data, size_t len)` in the exported
 ddmr_e2e.c, generated from the same table.

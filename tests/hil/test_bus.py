@@ -131,7 +131,7 @@ class TestBackToBackVirtual:
 
 
 @pytest.mark.vcan
-@pytest.mark.skipif(not VCAN_UP, reason="vcan0 is not up (NOTES section 2; `ddmr vcan run -- pytest -m vcan`)")
+@pytest.mark.skipif(not VCAN_UP, reason="vcan0 is not up (`ddmr vcan run -- pytest -m vcan`)")
 class TestBackToBackSocketcan(TestBackToBackVirtual):
     KIND = "socketcan"
 

@@ -19,7 +19,7 @@ from sim.errors import ConfigError
 @pytest.mark.parametrize(
     ("data_bytes", "extended", "nominal", "worst"),
     [
-        (8, False, 111, 135),  # NOTES section 3 (IFS included in both)
+        (8, False, 111, 135),  # IFS included in both
         (0, False, 47, 55),
         (1, False, 55, 65),
         (8, True, 131, 160),

@@ -109,7 +109,7 @@ def test_batch_matches_scalar(
         assert br.window_start_s == pytest.approx(m.window_start_s)
     assert not br.diverged.any()
     if scenario == "paper-a" and controller == "eso-smc" and edit is None:
-        # the NOTES reference case settles (< 1 cm) at ~3.4 s; RMS is taken over t >= 5 s
+        # paper-a settles (< 1 cm) at ~3.4 s; RMS is taken over t >= 5 s
         assert br.window_start_s == 5.0
         assert 2.0 < br.settling_time_s[0] < 5.0
         assert br.rms_position_error_m[0] < 0.01
