@@ -329,6 +329,12 @@ class TestPlantNodeVirtual:
             assert fb is not None
             echoes.add(fb.cmd_counter_echo)
             d.command(6000, 6000)
+        # the drive applies commands on its own thread: give it the periods it needs (a
+        # slow guest) to take the last ones before counting; a command superseded within one
+        # drive period is the one allowed miss
+        deadline = time.monotonic() + 2.0
+        while d.node.stats.commands_applied < 29 and time.monotonic() < deadline:
+            time.sleep(0.005)
         assert d.node.stats.commands_applied >= 29
         assert len(echoes) > 1  # the echo follows the commands
         assert d.node.plant.state.phi_r_rad > 0.0  # 6 V forward moved the wheel
