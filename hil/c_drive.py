@@ -11,8 +11,6 @@ callback too (the plant emulator's physics, hil.c_drive_node).
 from __future__ import annotations
 
 import ctypes
-import shutil
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
@@ -78,17 +76,12 @@ class SentFrame(NamedTuple):
 
 def ensure_built(build_dir: Path | None = None) -> cbuild.Artefacts:
     """Export the protocol C next to the build and `make drive` (only what changed)."""
-    from hil.protocol.export import export
+    from hil.protocol.export import export_if_changed
 
     art = cbuild.artefacts(build_dir)
     proto = art.build_dir / "protocol"
     try:
-        with tempfile.TemporaryDirectory() as tmp:
-            proto.mkdir(parents=True, exist_ok=True)
-            for src in export(Path(tmp)):
-                dst = proto / src.name
-                if not dst.exists() or dst.read_bytes() != src.read_bytes():
-                    shutil.copyfile(src, dst)
+        export_if_changed(proto)
         cbuild.build(("drive", f"PROTO={proto}"), build_dir=build_dir)
     except (OSError, cbuild.FirmwareBuildError) as exc:
         raise DriveKitUnavailable(f"building the drive kit: {exc}") from exc

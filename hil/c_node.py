@@ -11,8 +11,6 @@ the controller columns of hil.controller_node (telemetry converted from its Q fo
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -34,18 +32,12 @@ class CNodeError(DdmrError):
 
 
 def ensure_built(build_dir: Path | None = None) -> Path:
-    from hil.protocol.export import export
+    from hil.protocol.export import export_if_changed
 
     art = cbuild.artefacts(build_dir)
     proto = art.build_dir / "protocol"
     try:
-        with tempfile.TemporaryDirectory() as tmp:
-            # copy only what changed, so make does not rebuild an up-to-date node
-            proto.mkdir(parents=True, exist_ok=True)
-            for src in export(Path(tmp)):
-                dst = proto / src.name
-                if not dst.exists() or dst.read_bytes() != src.read_bytes():
-                    shutil.copyfile(src, dst)
+        export_if_changed(proto)
         cbuild.build(("socketcan", f"PROTO={proto}"), build_dir=build_dir)
     except (OSError, cbuild.FirmwareBuildError) as exc:
         raise CNodeError(f"building the C node: {exc}") from exc

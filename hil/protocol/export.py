@@ -589,3 +589,18 @@ def export(out_dir: Path, *, node_id: int = DEFAULT_NODE_ID, scenario: Any | Non
         path.write_text(text)
         written.append(path)
     return written
+
+
+def export_if_changed(out_dir: Path) -> Path:
+    """`export` into out_dir, rewriting only the files whose bytes changed, so that make
+    does not rebuild C that is up to date (the firmware builds' protocol directory)."""
+    import shutil
+    import tempfile
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        for src in export(Path(tmp)):
+            dst = out_dir / src.name
+            if not dst.exists() or dst.read_bytes() != src.read_bytes():
+                shutil.copyfile(src, dst)
+    return out_dir
