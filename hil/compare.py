@@ -138,7 +138,7 @@ class CompareResult:
                 for d in self.deviations
             },
             "min_headroom_bits": min((h.headroom_bits for h in self.headroom if h.headroom_bits >= 0), default=None),
-            "targets": [{"target": t, "pass": ok} for t, ok in compare_targets(self)],
+            "targets": [{"target": t, "pass": ok} for _, t, ok in compare_targets(self)],
         }
 
 
@@ -236,16 +236,19 @@ def _window_text(r: CompareResult) -> str:
     return f"t >= {TRANSIENT_S:g} s" if TRANSIENT_S <= t_last else f"t = 0-{t_last:g} s, a run shorter than {TRANSIENT_S:g} s"
 
 
-def compare_targets(r: CompareResult) -> list[tuple[str, bool]]:
-    """Pass/fail against the stated targets, computed from the run."""
+def compare_targets(r: CompareResult, *, max_position_deviation_m: float = TARGET_MAX_POSITION_DEVIATION_M
+                    ) -> list[tuple[str, str, bool]]:
+    """Pass/fail against the stated targets, computed from the run: (summary key, text, passed).
+    compare.md prints these, and `ddmr compare` exits 1 on any that fails (its
+    --max-position-deviation-mm replaces the first target)."""
     f, x = r.float_rms_position_error_m, r.fixed_rms_position_error_m
     ratio = abs(x / f - 1.0) if f > 0 else math.inf
     return [
-        (f"max position deviation {r.max_position_deviation_m * 1e3:.4f} mm <= "
-         f"{TARGET_MAX_POSITION_DEVIATION_M * 1e3:g} mm", r.max_position_deviation_m <= TARGET_MAX_POSITION_DEVIATION_M),
-        (f"fixed tracking RMS within {TARGET_RMS_RATIO:.0%} of float: {x * 1e3:.4f} vs {f * 1e3:.4f} mm "
-         f"({ratio:.2%})", ratio <= TARGET_RMS_RATIO),
-        (f"no overflow events: {r.overflow_events}", r.overflow_events == 0),
+        ("max_position_deviation", f"max position deviation {r.max_position_deviation_m * 1e3:.4f} mm <= "
+         f"{max_position_deviation_m * 1e3:g} mm", r.max_position_deviation_m <= max_position_deviation_m),
+        ("fixed_over_float_rms_error", f"fixed tracking RMS within {TARGET_RMS_RATIO:.0%} of float: {x * 1e3:.4f} vs "
+         f"{f * 1e3:.4f} mm ({ratio:.2%})", ratio <= TARGET_RMS_RATIO),
+        ("overflow_events", f"no overflow events: {r.overflow_events}", r.overflow_events == 0),
     ]
 
 
@@ -290,7 +293,7 @@ def report_markdown(r: CompareResult, figures: list[Path] | None = None) -> str:
         "",
         "Targets:",
         "",
-        *[f"- {'PASS' if ok else 'FAIL'}: {text}" for text, ok in compare_targets(r)],
+        *[f"- {'PASS' if ok else 'FAIL'}: {text}" for _, text, ok in compare_targets(r)],
         "",
         "## Per-signal deviation (|fixed - float| over the run)",
         "",

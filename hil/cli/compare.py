@@ -16,7 +16,7 @@ from sim.progress import StderrProgress
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    from hil.compare import compare, report_markdown
+    from hil.compare import compare, compare_targets, report_markdown
     from hil.compare_plots import write_report
     from sim.scenario import load_scenario
 
@@ -36,16 +36,8 @@ def _cmd(args: argparse.Namespace) -> int:
     else:
         print(report_markdown(res).split("\n## ")[0].rstrip())
         print(f"\nreport: {written[0]}")
-    summary = res.summary()
-    why = []
-    if summary["overflow_events"]:
-        why.append(f"overflow_events {summary['overflow_events']} (target 0)")
-    dev_mm = 1000.0 * float(summary["max_position_deviation_m"])  # type: ignore[arg-type]
-    if dev_mm > args.max_position_deviation_mm:
-        why.append(f"max_position_deviation {dev_mm:.4f} mm above the target {args.max_position_deviation_mm:g} mm")
-    ratio = float(summary["fixed_over_float_rms_error"])  # type: ignore[arg-type]
-    if not (math.isfinite(ratio) and abs(ratio - 1.0) <= 0.10):
-        why.append(f"fixed_over_float_rms_error {ratio:.3f} outside the target 0.90..1.10")
+    why = [f"{key}: {text}" for key, text, ok in
+           compare_targets(res, max_position_deviation_m=args.max_position_deviation_mm / 1000.0) if not ok]
     if why:
         print(f"ddmr compare: check failed: {'; '.join(why)}", file=sys.stderr)
     return CHECK_FAILED if why else OK
