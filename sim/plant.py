@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 from sim.encoder import counts_from_angle
 from sim.params import nominal_b0
+from sim.rotation import rotate
 from sim.scenario import Scenario
 
 
@@ -55,6 +56,8 @@ class Plant:
         self.M2 = rb.M2_nms_per_rad
         self.d_geo = scenario.load.d_m  # the tracked point's offset (kinematics S(q))
         self.a_geo = scenario.load.alpha_rad
+        self.cos_a = math.cos(self.a_geo)  # (cos, sin) of alpha: sim.rotation's rotation to theta + alpha
+        self.sin_a = math.sin(self.a_geo)
         self.fric_eps = scenario.drive.friction_smoothing_radps
         self.cpr = scenario.drive.encoder_cpr
         self.h_default = scenario.rates.inner_dt_s / scenario.rates.plant_substeps
@@ -128,7 +131,7 @@ class Plant:
         h = duration_s / n
         self.u_r = u_r_v
         self.u_l = u_l_v
-        b, r, dg, ag = self.b, self.r, self.d_geo, self.a_geo
+        b, r, dg, ca, sa = self.b, self.r, self.d_geo, self.cos_a, self.sin_a
         acc = self._accel
         cos, sin = math.cos, math.sin
         x, y, th, v, w, pr, pl = self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l
@@ -146,14 +149,16 @@ class Plant:
             v4 = v + h * a3v
             w4 = w + h * a3w
             a4v, a4w = acc(t + h, v4, w4, u_r_v, u_l_v)
-            # pose: qdot = S(q) V, evaluated at the four RK4 stages
-            th2 = th + 0.5 * h * w
-            th3 = th + 0.5 * h * w2
-            th4 = th + h * w3
-            kx = (v * cos(th) - dg * w * sin(th + ag)) + 2.0 * (v2 * cos(th2) - dg * w2 * sin(th2 + ag)) \
-                + 2.0 * (v3 * cos(th3) - dg * w3 * sin(th3 + ag)) + (v4 * cos(th4) - dg * w4 * sin(th4 + ag))
-            ky = (v * sin(th) + dg * w * cos(th + ag)) + 2.0 * (v2 * sin(th2) + dg * w2 * cos(th2 + ag)) \
-                + 2.0 * (v3 * sin(th3) + dg * w3 * cos(th3 + ag)) + (v4 * sin(th4) + dg * w4 * cos(th4 + ag))
+            # pose: qdot = S(q) V at the four RK4 stages, headings th + (h/2) w, th + (h/2) w2,
+            # th + h w3 by rotation (sim.rotation), and theta + alpha by rotation by alpha
+            c1, s1 = cos(th), sin(th)
+            c2, s2 = rotate(c1, s1, 0.5 * h * w)
+            c3, s3 = rotate(c1, s1, 0.5 * h * w2)
+            c4, s4 = rotate(c1, s1, h * w3)
+            kx = (v * c1 - dg * w * (s1 * ca + c1 * sa)) + 2.0 * (v2 * c2 - dg * w2 * (s2 * ca + c2 * sa)) \
+                + 2.0 * (v3 * c3 - dg * w3 * (s3 * ca + c3 * sa)) + (v4 * c4 - dg * w4 * (s4 * ca + c4 * sa))
+            ky = (v * s1 + dg * w * (c1 * ca - s1 * sa)) + 2.0 * (v2 * s2 + dg * w2 * (c2 * ca - s2 * sa)) \
+                + 2.0 * (v3 * s3 + dg * w3 * (c3 * ca - s3 * sa)) + (v4 * s4 + dg * w4 * (c4 * ca - s4 * sa))
             kv = v + 2.0 * v2 + 2.0 * v3 + v4
             kw = w + 2.0 * w2 + 2.0 * w3 + w4
             x += h / 6.0 * kx
