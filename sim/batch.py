@@ -193,6 +193,7 @@ class BatchResult:
     diverged_at_s: F64  # NaN where it did not diverge
     wall_time_s: float
     trace: BatchTrace | None = field(default=None)
+    engine: str = "numpy"  # which engine ran: numpy or numba (run_batch's `engine`)
 
     @property
     def n(self) -> int:
@@ -701,6 +702,28 @@ class _BatchController:
             setattr(self, name, arr)
 
 
+# --- engines ------------------------------------------------------------------------
+
+ENGINES: tuple[str, ...] = ("auto", "numpy", "numba")
+
+
+def numba_available() -> bool:
+    from sim import batch_numba
+
+    return batch_numba.AVAILABLE
+
+
+def resolve_engine(engine: str) -> str:
+    """"auto" -> numba when installed (the optional extra `fast`), else numpy."""
+    if engine not in ENGINES:
+        raise ConfigError("engine", engine, f"one of {', '.join(ENGINES)}")
+    if engine == "auto":
+        return "numba" if numba_available() else "numpy"
+    if engine == "numba" and not numba_available():
+        raise ConfigError("engine", engine, "numpy or auto (numba is not installed: pip install 'ddmr-hil[fast]')")
+    return engine
+
+
 # --- the loop -----------------------------------------------------------------------
 
 
@@ -713,6 +736,7 @@ def run_batch(
     record: bool = False,
     progress: ProgressFn | None = None,
     params: CaseParams | None = None,
+    engine: str = "auto",
 ) -> BatchResult:
     """Run all N cases of `cases` on `scenario` (its load replaced per case) in lockstep.
 
@@ -720,12 +744,19 @@ def run_batch(
     controller with the reference at t_k, then hold its voltages over [t_k, t_k + T). A
     case whose voltages or velocities become non-finite is marked diverged (the scalar
     simulator raises SimulationDiverged) and its lane is frozen; the others go on.
+    `engine`: numpy (lockstep array operations), numba (sim.batch_numba, lane by lane;
+    the optional extra `fast`) or auto (numba when installed); the result says which ran.
     """
+    eng = resolve_engine(engine)
     cases.validate()
     params = CaseParams() if params is None else params
     params.validate(cases.n)
     if controller not in CONTROLLER_NAMES:
         raise ConfigError("controller", controller, f"one of {', '.join(CONTROLLER_NAMES)}")
+    if eng == "numba":  # compile or load the kernel once per process, outside the timed run
+        from sim.batch_numba import warm_up
+
+        warm_up()
     t_wall = time.perf_counter()
     dur = scenario.duration_s if duration_s is None else duration_s
     if not (math.isfinite(dur) and dur > 0.0):
@@ -775,54 +806,61 @@ def run_batch(
         tr["el"] = np.zeros((n_ticks, n), dtype=np.int64)
         tr["sat"] = np.zeros((n_ticks, n), dtype=np.bool_)
 
-    every = max(1, n_ticks // 100)
-    vel = refs.vel
-    with np.errstate(invalid="ignore", over="ignore"):
-        for k in range(n_ticks):
-            enc_r = _counts(plant.pr, cpr)
-            enc_l = _counts(plant.pl, cpr)
-            if ring_r is not None and ring_l is not None and delay is not None:
-                ring_r[k % ring_len] = enc_r
-                ring_l[k % ring_len] = enc_l
-                slot = np.maximum(k - delay, 0) % ring_len
-                enc_r = ring_r[slot, lanes]
-                enc_l = ring_l[slot, lanes]
-            v_r, w_r = vel(k * dt)
-            u_r, u_l = ctl.step(k, enc_r, enc_l, (refs.x, refs.y, refs.th, v_r, w_r))
-            bad = ~np.isfinite(u_r + u_l + plant.v + plant.w)
-            if np.any(bad & ~diverged):
-                new = bad & ~diverged
-                diverged |= new
-                diverged_at[new] = k * dt
-            if np.any(bad):
-                u_r = np.where(bad, 0.0, u_r)
-                u_l = np.where(bad, 0.0, u_l)
-            err = np.hypot(plant.x - refs.x, plant.y - refs.y)
-            if k * dt >= win_start - 1e-12:
-                sum_sq += err * err
-                n_win += 1
-                np.maximum(max_err, err, out=max_err)
-                if k >= 1:
-                    sum_du += np.abs(u_r - u_prev_r) + np.abs(u_l - u_prev_l)
-                    n_du += 2
-            u_prev_r = u_r
-            u_prev_l = u_l
-            last_above[err >= SETTLE_THRESHOLD_M] = k
-            np.maximum(max_u, np.maximum(np.abs(u_r), np.abs(u_l)), out=max_u)
-            n_sat += ctl.sat_prev
-            if record:
-                for key, val in (("x", plant.x), ("y", plant.y), ("th", plant.th), ("v", plant.v),
-                                 ("w", plant.w), ("xr", refs.x), ("yr", refs.y), ("ur", u_r),
-                                 ("ul", u_l), ("er", enc_r), ("el", enc_l), ("sat", ctl.sat_prev)):
-                    tr[key][k] = val
-            plant.advance(u_r, u_l, dt)
-            refs.advance(k)
-            if np.any(diverged):
-                _freeze(plant, ctl, diverged)
-            if progress is not None and k % every == 0:
-                progress(k / n_ticks)
-    if progress is not None:
-        progress(1.0)
+    if eng == "numba":
+        acc = _numba_loop(plant, refs, ctl, scenario, params, delay, n_ticks, win_start, record, progress)
+        sum_sq, max_err, last_above, max_u, sum_du, n_sat, diverged, diverged_at, tr = acc
+        k_win = np.arange(n_ticks)[np.arange(n_ticks) * dt >= win_start - 1e-12]
+        n_win = int(k_win.size)
+        n_du = 2 * int(np.count_nonzero(k_win >= 1))
+    else:
+        every = max(1, n_ticks // 100)
+        vel = refs.vel
+        with np.errstate(invalid="ignore", over="ignore"):
+            for k in range(n_ticks):
+                enc_r = _counts(plant.pr, cpr)
+                enc_l = _counts(plant.pl, cpr)
+                if ring_r is not None and ring_l is not None and delay is not None:
+                    ring_r[k % ring_len] = enc_r
+                    ring_l[k % ring_len] = enc_l
+                    slot = np.maximum(k - delay, 0) % ring_len
+                    enc_r = ring_r[slot, lanes]
+                    enc_l = ring_l[slot, lanes]
+                v_r, w_r = vel(k * dt)
+                u_r, u_l = ctl.step(k, enc_r, enc_l, (refs.x, refs.y, refs.th, v_r, w_r))
+                bad = ~np.isfinite(u_r + u_l + plant.v + plant.w)
+                if np.any(bad & ~diverged):
+                    new = bad & ~diverged
+                    diverged |= new
+                    diverged_at[new] = k * dt
+                if np.any(bad):
+                    u_r = np.where(bad, 0.0, u_r)
+                    u_l = np.where(bad, 0.0, u_l)
+                err = np.hypot(plant.x - refs.x, plant.y - refs.y)
+                if k * dt >= win_start - 1e-12:
+                    sum_sq += err * err
+                    n_win += 1
+                    np.maximum(max_err, err, out=max_err)
+                    if k >= 1:
+                        sum_du += np.abs(u_r - u_prev_r) + np.abs(u_l - u_prev_l)
+                        n_du += 2
+                u_prev_r = u_r
+                u_prev_l = u_l
+                last_above[err >= SETTLE_THRESHOLD_M] = k
+                np.maximum(max_u, np.maximum(np.abs(u_r), np.abs(u_l)), out=max_u)
+                n_sat += ctl.sat_prev
+                if record:
+                    for key, val in (("x", plant.x), ("y", plant.y), ("th", plant.th), ("v", plant.v),
+                                     ("w", plant.w), ("xr", refs.x), ("yr", refs.y), ("ur", u_r),
+                                     ("ul", u_l), ("er", enc_r), ("el", enc_l), ("sat", ctl.sat_prev)):
+                        tr[key][k] = val
+                plant.advance(u_r, u_l, dt)
+                refs.advance(k)
+                if np.any(diverged):
+                    _freeze(plant, ctl, diverged)
+                if progress is not None and k % every == 0:
+                    progress(k / n_ticks)
+        if progress is not None:
+            progress(1.0)
 
     rms = np.sqrt(sum_sq / max(1, n_win))
     settle = np.where(last_above < 0, 0.0, (last_above + 1) * dt)
@@ -846,7 +884,7 @@ def run_batch(
         time_saturated_s=np.asarray(n_sat * dt, dtype=np.float64),
         diverged=diverged, diverged_at_s=diverged_at,
         wall_time_s=time.perf_counter() - t_wall,
-        trace=trace,
+        trace=trace, engine=eng,
     )
 
 
@@ -857,3 +895,77 @@ def _freeze(plant: _BatchPlant, ctl: _BatchController, lanes: B) -> None:
         arr[lanes] = 0.0
         setattr(plant, name, arr)
     ctl.kill(lanes)
+
+
+def _numba_loop(
+    plant: _BatchPlant, refs: _BatchReference, ctl: _BatchController, sc: Scenario, params: CaseParams,
+    delay: I64 | None, n_ticks: int, win_start: float, record: bool, progress: ProgressFn | None,
+) -> tuple[F64, F64, I64, F64, F64, I64, B, F64, dict[str, np.ndarray]]:
+    """run_batch's loop on sim.batch_numba: every per-lane value comes from the numpy
+    set-up above, so both engines start from the same bits."""
+    from sim import batch_numba as bn
+
+    n = plant.cases.n
+
+    def lane(v: F64 | float | int) -> F64:
+        return np.broadcast_to(np.asarray(v, dtype=np.float64), (n,))
+
+    spec = sc.trajectory
+    traj = params.trajectory or {}
+    dl, du = plant._dyn_loaded, plant._dyn_unloaded
+    keys = ("rf_r", "rf_l", "rm", "rJ", "b_minus", "b_plus")
+    eg, sg, kin = ctl.eso, ctl.smc, ctl.kin
+    cols: dict[str, F64 | float | int] = {
+        "r": plant.r, "b": plant.b, "M1": plant.M1, "M2": plant.M2, "dg": plant.dg, "ca": plant.ca,
+        "sa": plant.sa, "x0": plant.x, "y0": plant.y, "th0": plant.th, "v0": plant.v, "w0": plant.w,
+        "load_step": plant.load_step_s,
+        **{f"{a}_L": dl[k] for a, k in zip(bn.DYN, keys, strict=True)},
+        **{f"{a}_U": du[k] for a, k in zip(bn.DYN, keys, strict=True)},
+        "rx0": spec.x0_m, "ry0": spec.y0_m, "rth0": spec.theta0_rad,
+        "tv": traj.get("v_mps", spec.v_mps), "tw": traj.get("w_radps", spec.w_radps),
+        "tamp": traj.get("amplitude_m", spec.amplitude_m), "tperiod": traj.get("period_s", spec.period_s),
+        "cr": ctl.r, "cb": ctl.b, "cal": ctl.al, "lim": ctl.lim,
+        "cpr": sc.drive.encoder_cpr if params.encoder_cpr is None else params.encoder_cpr,
+        "rpc": ctl.rad_per_count, "mpc": ctl.m_per_count, "xo0": ctl.xo, "yo0": ctl.yo, "tho0": ctl.tho,
+        "pll_a": ctl.pll_a, "pll_b": ctl.pll_b, "b01": ctl.b01, "b02": ctl.b02,
+        "beta1": eg.beta1_per_s, "beta2": eg.beta2_per_s2, "esig": eg.sigma, "edel": eg.delta,
+        "elin": ctl.eso_lin, "ssig": sg.sigma, "sdel": sg.delta, "slin": ctl.smc_lin,
+        "h1": sg.h1, "h2": sg.h2_per_s, "h3": sg.h3, "ilim": sg.integral_limit,
+        "kp": ctl.kp, "ki": ctl.ki, "k1": kin.k1_per_s, "k2": kin.k2_per_m2, "k3": kin.k3_per_m,
+    }
+    fp = np.empty((n, len(bn.FP)))
+    for j, name in enumerate(bn.FP):
+        fp[:, j] = lane(cols[name])
+    dt = sc.rates.inner_dt_s
+    n_sub = max(1, math.ceil(dt / plant.h_default - 1e-9))
+    h = dt / n_sub
+    gfv = {"dt": dt, "outer_dt": ctl.outer_dt, "h": h, "hh": 0.5 * h, "h6": h / 6.0,
+           "fric_eps": plant.fric_eps, "dist_amp": plant.dist_amp, "dist_om": plant.dist_om,
+           "dist_t0": plant.dist_t0, "ref_h": refs.h, "win_start": win_start}
+    giv = {"n_ticks": n_ticks, "n_sub": n_sub, "ref_sub": refs.sub, "n_inner": ctl.n_inner,
+           "baseline": int(ctl.kind == "baseline"), "pll": int(ctl.pll),
+           "traj": bn.TRAJ_KINDS.index(spec.kind), "record": int(record)}
+    gf = np.array([gfv[k] for k in bn.GF], dtype=np.float64)
+    gi = np.array([giv[k] for k in bn.GI], dtype=np.int64)
+    dly = np.zeros(n, dtype=np.int64) if delay is None else np.ascontiguousarray(delay, dtype=np.int64)
+    ring = np.zeros((2, int(dly.max()) + 1), dtype=np.int64)
+    out_f = np.zeros((5, n))
+    out_i = np.zeros((2, n), dtype=np.int64)
+    diverged = np.zeros(n, dtype=np.bool_)
+    shape = (n_ticks, n) if record else (1, 1)
+    rec_f = np.zeros((9, *shape))
+    rec_i = np.zeros((2, *shape), dtype=np.int64)
+    rec_b = np.zeros(shape, dtype=np.bool_)
+    kern = bn.kernel()
+    block = n if progress is None else max(1, -(-n // 50))
+    for lo in range(0, n, block):
+        hi = min(n, lo + block)
+        kern(lo, hi, fp, dly, gf, gi, out_f, out_i, diverged, ring, rec_f, rec_i, rec_b)
+        if progress is not None:
+            progress(hi / n)
+    tr: dict[str, np.ndarray] = {}
+    if record:
+        for j, key in enumerate(("x", "y", "th", "v", "w", "xr", "yr", "ur", "ul")):
+            tr[key] = rec_f[j]
+        tr["er"], tr["el"], tr["sat"] = rec_i[0], rec_i[1], rec_b
+    return (out_f[0], out_f[1], out_i[0], out_f[2], out_f[3], out_i[1], diverged, out_f[4], tr)
