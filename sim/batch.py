@@ -28,7 +28,8 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -534,7 +535,14 @@ class _BatchController:
         self.sat_prev = np.zeros(n, dtype=np.bool_)
         # wheel-speed estimator (sim.velocity): PLL state per wheel, or none
         est = sc.estimator
-        est.validate(inner_hz=sc.rates.inner_hz)
+        bw = est.bandwidth_radps
+        if isinstance(bw, np.ndarray):  # per lane (sim.tune searches it): check its extremes
+            if np.shape(bw) != (n,):
+                raise ConfigError("estimator.bandwidth_radps", f"shape {np.shape(bw)}", f"a float or an array of {n}")
+            for extreme in (float(np.min(bw)), float(np.max(bw))):
+                replace(est, bandwidth_radps=extreme).validate(inner_hz=sc.rates.inner_hz)
+        else:
+            est.validate(inner_hz=sc.rates.inner_hz)
         self.pll = est.kind == "pll"
         kp = 2.0 * est.bandwidth_radps
         self.pll_a = kp * self.dt
@@ -915,7 +923,7 @@ def _numba_loop(
     dl, du = plant._dyn_loaded, plant._dyn_unloaded
     keys = ("rf_r", "rf_l", "rm", "rJ", "b_minus", "b_plus")
     eg, sg, kin = ctl.eso, ctl.smc, ctl.kin
-    cols: dict[str, F64 | float | int] = {
+    cols: dict[str, Any] = {
         "r": plant.r, "b": plant.b, "M1": plant.M1, "M2": plant.M2, "dg": plant.dg, "ca": plant.ca,
         "sa": plant.sa, "x0": plant.x, "y0": plant.y, "th0": plant.th, "v0": plant.v, "w0": plant.w,
         "load_step": plant.load_step_s,
@@ -958,6 +966,8 @@ def _numba_loop(
     rec_b = np.zeros(shape, dtype=np.bool_)
     kern = bn.kernel()
     block = n if progress is None else max(1, -(-n // 50))
+    if progress is not None:
+        progress(0.0)
     for lo in range(0, n, block):
         hi = min(n, lo + block)
         kern(lo, hi, fp, dly, gf, gi, out_f, out_i, diverged, ring, rec_f, rec_i, rec_b)

@@ -27,7 +27,7 @@ import numpy as np
 try:  # the optional extra: pip install ddmr-hil[fast]
     import numba
 except ImportError:  # pragma: no cover - exercised where numba is absent
-    numba = None
+    numba = None  # type: ignore[assignment]
 
 from sim import rotation as rot
 from sim.controller_api import ENCODER_MODULUS

@@ -9,6 +9,9 @@ all 7 shipped scenarios x 4 load cases x 2 controllers: largest position differe
 1.4e-13 m, voltage 1.4e-13 V, no encoder count ever different (floor() never flipped), so
 1e-9 leaves four orders of magnitude for other numpy/libm builds while still failing on any
 real difference in the model (one flipped count moves the voltages by ~1e-3 V).
+
+Both engines run against the same scalar runs: numpy with the tolerances above, numba
+(sim.batch_numba, libm's tanh and pow as the scalar code) bit for bit.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.batch import LoadCases, run_batch
+from sim.batch import LoadCases, numba_available, run_batch
 from sim.closed_loop import simulate
 from sim.controllers import make_controller
 from sim.errors import ConfigError, SimulationDiverged
@@ -32,6 +35,7 @@ POS_TOL_M = 1e-9
 U_TOL_V = 1e-9
 REL_TOL = 1e-9
 
+ENGINES = ("numpy", "numba") if numba_available() else ("numpy",)
 CASES = [(0.05, math.radians(30.0), 2.0), (0.0, 0.0, 0.0), (0.12, math.radians(-70.0), 5.0)]
 
 
@@ -80,12 +84,26 @@ def test_batch_matches_scalar(
 ) -> None:
     path = _scenario_file(tmp_path, scenario, edit)
     sc = load_scenario(path)
-    br = run_batch(sc, _cases(CASES), controller=controller, duration_s=duration_s, record=True)
+    scalar = [_scalar(path, controller, case, duration_s) for case in CASES]
+    for engine in ENGINES:
+        br = run_batch(sc, _cases(CASES), controller=controller, duration_s=duration_s, record=True, engine=engine)
+        assert br.engine == engine
+        _check_against_scalar(br, scalar, exact=engine == "numba")
+    if scenario == "paper-a" and controller == "eso-smc" and edit is None:
+        # paper-a settles (< 1 cm) at ~3.4 s; RMS is taken over t >= 5 s
+        assert br.window_start_s == 5.0
+        assert 2.0 < br.settling_time_s[0] < 5.0
+        assert br.rms_position_error_m[0] < 0.01
+
+
+def _check_against_scalar(br, scalar, *, exact: bool) -> None:  # type: ignore[no-untyped-def]
     tr = br.trace
     assert tr is not None
-    for i, case in enumerate(CASES):
-        r = _scalar(path, controller, case, duration_s)
+    for i, r in enumerate(scalar):
         m = compute_metrics(r)
+        if exact:
+            for name in ("x_m", "y_m", "theta_rad", "x_ref_m", "y_ref_m", "u_r_v", "u_l_v"):
+                np.testing.assert_array_equal(getattr(tr, name)[:, i], getattr(r, name), err_msg=name)
         assert tr.x_m.shape[0] == r.t_s.size == br.n_ticks
         np.testing.assert_array_equal(tr.enc_r[:, i], r.enc_r)
         np.testing.assert_array_equal(tr.enc_l[:, i], r.enc_l)
@@ -108,11 +126,6 @@ def test_batch_matches_scalar(
             assert br.settling_time_s[i] == pytest.approx(m.settling_time_s, rel=REL_TOL)
         assert br.window_start_s == pytest.approx(m.window_start_s)
     assert not br.diverged.any()
-    if scenario == "paper-a" and controller == "eso-smc" and edit is None:
-        # paper-a settles (< 1 cm) at ~3.4 s; RMS is taken over t >= 5 s
-        assert br.window_start_s == 5.0
-        assert 2.0 < br.settling_time_s[0] < 5.0
-        assert br.rms_position_error_m[0] < 0.01
 
 
 def test_repeated_pairs_share_the_reference_without_changing_results() -> None:
@@ -137,10 +150,11 @@ def test_divergence_is_flagged_at_the_scalar_time(tmp_path: Path) -> None:
     sc = load_scenario(path)
     with pytest.raises(SimulationDiverged) as exc:
         simulate(sc, make_controller("eso-smc", sc), duration_s=1.0)
-    br = run_batch(sc, _cases(CASES[:2]), duration_s=1.0)
-    assert br.diverged.all()
-    assert np.isnan(br.rms_position_error_m).all()
-    assert br.diverged_at_s[0] == pytest.approx(exc.value.t_s)
+    for engine in ENGINES:
+        br = run_batch(sc, _cases(CASES[:2]), duration_s=1.0, engine=engine)
+        assert br.diverged.all()
+        assert np.isnan(br.rms_position_error_m).all()
+        assert br.diverged_at_s[0] == pytest.approx(exc.value.t_s)
 
 
 @pytest.mark.parametrize(

@@ -3,7 +3,7 @@
 Each case's values (true robot, supply, counts/rev, load placement, feedback delay,
 trajectory speed) are written into a scenario file ([plant_robot], [drive], [load_step],
 [trajectory]) and run by sim.closed_loop.simulate; the batch runs all cases at once.
-Tolerances as tests/sim/test_batch.py (and why they are not zero).
+Tolerances as tests/sim/test_batch.py (and why they are not zero); the numba engine bit for bit.
 """
 
 from __future__ import annotations
@@ -14,13 +14,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.batch import CaseParams, LoadCases, run_batch
+from sim.batch import CaseParams, LoadCases, numba_available, run_batch
 from sim.closed_loop import simulate
 from sim.controllers import make_controller
 from sim.errors import ConfigError
 from sim.plant import Plant
 from sim.scenario import load_scenario
 
+ENGINES = ("numpy", "numba") if numba_available() else ("numpy",)
 POS_TOL_M = 1e-9
 U_TOL_V = 1e-9
 
@@ -69,17 +70,23 @@ def test_case_params_match_scalar_files(tmp_path: Path, kind: str, controller: s
         feedback_delay_ticks=np.array(cols[5], dtype=np.int64), trajectory=traj,
     )
     cases = LoadCases.from_lists([0.05] * n, [math.radians(30.0)] * n, [2.0] * n)
-    br = run_batch(base, cases, controller=controller, params=params, record=True)
-    tr = br.trace
-    assert tr is not None
-    for i, f in enumerate(files):
+    scalar = []
+    for f in files:
         sc = load_scenario(f)
-        res = simulate(sc, make_controller(controller, sc))
-        np.testing.assert_array_equal(tr.enc_r[:, i], res.enc_r)
-        np.testing.assert_array_equal(tr.enc_l[:, i], res.enc_l)
-        assert np.max(np.abs(tr.u_r_v[:, i] - res.u_r_v)) <= U_TOL_V
-        assert np.max(np.abs(tr.x_m[:, i] - res.x_m)) <= POS_TOL_M
-        assert np.max(np.abs(tr.y_ref_m[:, i] - res.y_ref_m)) <= POS_TOL_M
+        scalar.append(simulate(sc, make_controller(controller, sc)))
+    for engine in ENGINES:
+        br = run_batch(base, cases, controller=controller, params=params, record=True, engine=engine)
+        tr = br.trace
+        assert tr is not None
+        for i, res in enumerate(scalar):
+            np.testing.assert_array_equal(tr.enc_r[:, i], res.enc_r)
+            np.testing.assert_array_equal(tr.enc_l[:, i], res.enc_l)
+            assert np.max(np.abs(tr.u_r_v[:, i] - res.u_r_v)) <= U_TOL_V
+            assert np.max(np.abs(tr.x_m[:, i] - res.x_m)) <= POS_TOL_M
+            assert np.max(np.abs(tr.y_ref_m[:, i] - res.y_ref_m)) <= POS_TOL_M
+            if engine == "numba":
+                for name in ("u_r_v", "u_l_v", "x_m", "y_m", "x_ref_m", "y_ref_m"):
+                    np.testing.assert_array_equal(getattr(tr, name)[:, i], getattr(res, name), err_msg=name)
 
 
 def test_feedback_delay_shifts_counts(tmp_path: Path) -> None:
