@@ -20,7 +20,8 @@ figure: a piece that is not importable or fails is reported as null with the rea
 - busload: bus load of the chosen rates with worst-case bit stuffing at 500 kbit/s and
   1 Mbit/s, and the highest inner rate each bit rate allows (hil.protocol.busload);
 - batch: sim.batch throughput in robot-steps per second for N = 1, 100, 10,000 cases vs the
-  scalar simulator (sim.closed_loop.simulate);
+  scalar simulator (sim.closed_loop.simulate), on each engine installed (numpy; numba with
+  the extra `fast`, and its kernel's compile and cache-load time);
 - dask: the same chunked batch workload on a LocalCluster of 1 and of 2 worker processes
   (the engine of `ddmr montecarlo`) and the 2-over-1 speedup.
 
@@ -444,9 +445,13 @@ def bench_busload(inner_rates_hz: list[int], outer_hz: int) -> dict[str, Any]:
 
 
 def bench_batch(cfg: BenchConfig) -> dict[str, Any]:
+    """Each batch size on each engine installed (numpy always, numba with the extra `fast`);
+    `rows` are the engine run_batch's engine="auto" picks. The numba kernel's compile time
+    is measured in a fresh process with an empty cache, and its load from that cache in a
+    second one (not in --quick); `numba_first_call_s` is what this process paid."""
     import numpy as np
 
-    from sim.batch import LoadCases, run_batch
+    from sim.batch import LoadCases, numba_available, resolve_engine, run_batch
     from sim.closed_loop import simulate
     from sim.controllers import EsoSmcController
     from sim.scenario import load_scenario
@@ -455,18 +460,50 @@ def bench_batch(cfg: BenchConfig) -> dict[str, Any]:
     dur_scalar = max(d for _, d in cfg.batch_runs)
     res = simulate(sc, EsoSmcController(sc), duration_s=dur_scalar)
     scalar = res.t_s.size / res.wall_time_s
-    rows = []
-    rng = np.random.default_rng(0)
-    for n, dur in cfg.batch_runs:
-        cases = LoadCases(d_m=rng.uniform(0.0, 0.15, n), alpha_rad=rng.uniform(-math.pi / 2, math.pi / 2, n),
-                          ml_kg=rng.uniform(0.0, 5.0, n))
-        br = run_batch(sc, cases, controller="eso-smc", duration_s=dur)
-        rows.append({"n": n, "duration_s": dur, "ticks": br.n_ticks, "wall_s": br.wall_time_s,
-                     "robot_steps_per_s": br.robot_steps_per_s,
-                     "us_per_tick": 1e6 * br.wall_time_s / br.n_ticks,
-                     "speedup_vs_scalar": br.robot_steps_per_s / scalar})
-    return {"scalar_robot_steps_per_s": scalar, "scalar_duration_s": dur_scalar, "controller": "eso-smc",
-            "rows": rows}
+    engines = ("numpy", "numba") if numba_available() else ("numpy",)
+    out: dict[str, Any] = {"scalar_robot_steps_per_s": scalar, "scalar_duration_s": dur_scalar,
+                           "controller": "eso-smc", "engine_auto": resolve_engine("auto"),
+                           "engines_installed": list(engines)}
+    if "numba" in engines:
+        from sim.batch_numba import warm_up
+
+        out["numba_first_call_s"] = warm_up()
+        if not cfg.quick:
+            out.update(numba_compile_times())
+    by_engine: dict[str, list[dict[str, Any]]] = {}
+    for engine in engines:
+        rows = []
+        rng = np.random.default_rng(0)  # the same cases on every engine
+        for n, dur in cfg.batch_runs:
+            cases = LoadCases(d_m=rng.uniform(0.0, 0.15, n), alpha_rad=rng.uniform(-math.pi / 2, math.pi / 2, n),
+                              ml_kg=rng.uniform(0.0, 5.0, n))
+            br = run_batch(sc, cases, controller="eso-smc", duration_s=dur, engine=engine)
+            rows.append({"n": n, "duration_s": dur, "ticks": br.n_ticks, "wall_s": br.wall_time_s,
+                         "robot_steps_per_s": br.robot_steps_per_s,
+                         "us_per_tick": 1e6 * br.wall_time_s / br.n_ticks,
+                         "speedup_vs_scalar": br.robot_steps_per_s / scalar, "engine": engine})
+        by_engine[engine] = rows
+    out["rows"] = by_engine[out["engine_auto"]]
+    out["engines"] = by_engine
+    return out
+
+
+def numba_compile_times() -> dict[str, float]:
+    """sim.batch_numba's kernel compiled in a fresh process into an empty cache directory,
+    then loaded from it by a second process (seconds of warm_up, imports excluded)."""
+    import json
+    import subprocess
+
+    code = "from sim.batch_numba import warm_up; print(warm_up())"
+    root = str(Path(__file__).resolve().parents[1])
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "NUMBA_CACHE_DIR": tmp, "PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", "")}
+        times = []
+        for _ in range(2):
+            done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                  timeout=600, check=True)
+            times.append(float(json.loads(done.stdout.strip().splitlines()[-1])))
+    return {"numba_compile_s": times[0], "numba_cache_load_s": times[1]}
 
 
 def batch_chunk(scenario: str, n: int, seed: int, duration_s: float) -> int:
@@ -578,6 +615,13 @@ def run_bench(cfg: BenchConfig, *, progress: ProgressFn | None = None) -> BenchR
         f["scalar_sim_robot_steps_per_s"] = bb["scalar_robot_steps_per_s"]
         for row in bb["rows"]:
             f[f"batch_robot_steps_per_s_n{row['n']}"] = row["robot_steps_per_s"]
+        f["batch_engine"] = bb["engine_auto"]
+        for engine, rows in bb["engines"].items():
+            for row in rows:
+                f[f"batch_{engine}_robot_steps_per_s_n{row['n']}"] = row["robot_steps_per_s"]
+        for key in ("numba_first_call_s", "numba_compile_s", "numba_cache_load_s"):
+            if key in bb:
+                f[f"batch_{key}"] = bb[key]
     bd = run("dask", lambda: bench_dask(cfg), 0.92)
     if bd is not None:
         for row in bd["rows"]:
@@ -683,12 +727,18 @@ def markdown(rep: BenchReport) -> str:
     if "batch" in s:
         b = s["batch"]
         L += [f"### Batch float simulator (sim.batch, {b['controller']}) vs scalar (sim.closed_loop.simulate)", "",
-              f"Scalar simulator: {b['scalar_robot_steps_per_s']:,.0f} robot-steps/s ({b['scalar_duration_s']:g} s run).", "",
-              "| N cases | simulated s | ticks | wall [s] | us per tick (all N) | robot-steps/s | vs scalar |",
-              "|---|---|---|---|---|---|---|"]
-        for row in b["rows"]:
-            L.append(f"| {row['n']:,} | {row['duration_s']:g} | {row['ticks']} | {row['wall_s']:.2f} | {row['us_per_tick']:,.0f} "
-                     f"| {row['robot_steps_per_s']:,.0f} | {row['speedup_vs_scalar']:.2f}x |")
+              f"Scalar simulator: {b['scalar_robot_steps_per_s']:,.0f} robot-steps/s ({b['scalar_duration_s']:g} s run). "
+              f"Engines installed: {', '.join(b['engines_installed'])}; engine=\"auto\" runs {b['engine_auto']}.", ""]
+        if "numba_first_call_s" in b:
+            comp = (f" Kernel compile in a fresh process, empty cache: {b['numba_compile_s']:.1f} s; load from "
+                    f"that cache: {b['numba_cache_load_s']:.2f} s." if "numba_compile_s" in b else "")
+            L += [f"numba kernel, first call of this process (compile or cache load): {b['numba_first_call_s']:.2f} s.{comp}", ""]
+        L += ["| engine | N cases | simulated s | ticks | wall [s] | us per tick (all N) | robot-steps/s | vs scalar |",
+              "|---|---|---|---|---|---|---|---|"]
+        for engine, rows in b["engines"].items():
+            for row in rows:
+                L.append(f"| {engine} | {row['n']:,} | {row['duration_s']:g} | {row['ticks']} | {row['wall_s']:.2f} "
+                         f"| {row['us_per_tick']:,.0f} | {row['robot_steps_per_s']:,.0f} | {row['speedup_vs_scalar']:.2f}x |")
         L.append("")
     if "dask" in s:
         d = s["dask"]

@@ -107,6 +107,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     md = report_markdown(res, tuned_path)
     (out / "tune.md").write_text(md, encoding="utf-8")
     plot_tune(res, out)
+    from sim.batch import resolve_engine
+
     summary = {
         "scenario": sc.name,
         **_score_dict("before", res.before),
@@ -119,6 +121,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         "rejected_by_quantizer": res.rejected_by_quantizer,
         "best_cost_per_generation": list(res.best_cost_per_generation),
         "engine": res.engine,
+        "batch_engine": resolve_engine("auto"),
         "wall_time_s": res.wall_time_s,
     }
     (out / "tune.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n", encoding="utf-8")

@@ -31,7 +31,7 @@ from typing import Any, cast
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.batch import LoadCases, run_batch
+from sim.batch import LoadCases, resolve_engine, run_batch
 from sim.closed_loop import SimResult
 from sim.errors import ConfigError
 from sim.feasibility import analyse
@@ -328,6 +328,6 @@ def tune(
     return TuneResult(
         scenario=sc, tuned=tuned, before=before, after=after, heldout=tuple(held),
         best_cost_per_generation=tuple(history), candidates_run=run, rejected_by_quantizer=rejected,
-        wall_time_s=time.perf_counter() - t0, engine="local (sim.batch.run_batch in this process)",
+        wall_time_s=time.perf_counter() - t0, engine=f"local (sim.batch.run_batch in this process, batch engine {resolve_engine('auto')})",
         before_run=before_run, after_run=after_run, groups=tuple(groups),
     )

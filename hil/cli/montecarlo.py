@@ -159,8 +159,8 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
         print(md, end="")
     else:
         s = summary
-        print(f"{spec.name}: {n} samples x {len(ctls)} controller(s), {s['duration_s']:g} s each; {s['executor']}; "
-              f"wall {s['wall_time_s']:.1f} s, {s['robot_steps_per_s']:,.0f} robot-steps/s; "
+        print(f"{spec.name}: {n} samples x {len(ctls)} controller(s), {s['duration_s']:g} s each; {s['executor']}, "
+              f"batch engine {s['batch_engine']}; wall {s['wall_time_s']:.1f} s, {s['robot_steps_per_s']:,.0f} robot-steps/s; "
               f"identical_to_serial {s['identical_to_serial']} ({s['serial_checked_samples']} checked)")
         for c, cs in s["controllers"].items():
             fr = cs["failure_rates"]

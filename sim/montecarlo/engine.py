@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.batch import run_batch
+from sim.batch import resolve_engine, run_batch
 from sim.controllers import CONTROLLER_NAMES
 from sim.errors import ConfigError
 from sim.montecarlo.cases import batch_inputs, group_scenario, groups
@@ -40,15 +40,20 @@ OPTIONAL_FIGURES: tuple[str, ...] = ("mean_abs_du_v",)  # when sim.batch provide
 MAX_CHUNK = 100_000
 
 
-def auto_chunk(n: int, workers: int) -> int:
-    """Samples per task when not given: two tasks per worker (load balance) but at least
-    100 (sim.batch's per-tick cost is ~0.5 ms + ~1.6 us per case: small batches waste it)
-    and at most 5000 (memory, progress)."""
-    return max(1, min(n, max(100, min(5000, -(-n // (2 * max(1, workers)))))))
+def auto_chunk(n: int, workers: int, engine: str = "numpy") -> int:
+    """Samples per task when not given. numpy: two tasks per worker (load balance) but at
+    least 100 (its per-tick cost is ~0.5 ms + ~1.6 us per case: small batches waste it) and
+    at most 5000 (memory, progress). numba: no per-tick overhead, so eight tasks per worker
+    (lanes that diverge early or run another trajectory make tasks unequal; more of them
+    keep both workers busy to the end), at least 20."""
+    per_worker, lo = (8, 20) if engine == "numba" else (2, 100)
+    return max(1, min(n, max(lo, min(5000, -(-n // (per_worker * max(1, workers)))))))
 
 
-def run_chunk(spec: UncertaintySpec, samples: Samples, controllers: tuple[str, ...]) -> dict[str, dict[str, np.ndarray]]:
-    """Per-sample figures of one chunk: {controller: {figure: array of samples.n}}."""
+def run_chunk(spec: UncertaintySpec, samples: Samples, controllers: tuple[str, ...],
+              engine: str = "auto") -> dict[str, dict[str, np.ndarray]]:
+    """Per-sample figures of one chunk: {controller: {figure: array of samples.n}}, on the
+    sim.batch engine `engine`."""
     out: dict[str, dict[str, np.ndarray]] = {}
     n = samples.n
     steps = 0
@@ -58,7 +63,7 @@ def run_chunk(spec: UncertaintySpec, samples: Samples, controllers: tuple[str, .
             sc = group_scenario(spec, g)
             vals = {k: v[lanes] for k, v in samples.values.items()}
             cases, params = batch_inputs(spec, sc, vals, lanes.size)
-            res = run_batch(sc, cases, controller=ctl, params=params)
+            res = run_batch(sc, cases, controller=ctl, params=params, engine=engine)
             steps += res.robot_steps
             for name in (*FIGURES, *OPTIONAL_FIGURES):
                 arr = getattr(res, name, None)
@@ -86,6 +91,7 @@ class McResult:
     n_workers: int
     wall_time_s: float
     robot_steps: int
+    batch_engine: str = "numpy"  # the sim.batch engine every chunk ran on
     serial_checked: int = 0
     identical_to_serial: bool | None = None
     mismatched_figures: tuple[str, ...] = ()
@@ -124,18 +130,27 @@ def run_montecarlo(
     chunk: int | None = None,
     serial_check: int = 0,
     progress: ProgressFn | None = None,
+    engine: str = "auto",
 ) -> McResult:
     """Draw n samples (default: the spec's), run them in chunks on `executor` (entered),
     then re-run `serial_check` of them (a seeded random subset; all if >= n) here as one
-    chunk and compare bit for bit."""
+    chunk and compare bit for bit. `engine` (sim.batch's; auto: numba when installed) is
+    resolved here, so every chunk and the serial check run the same one."""
+    engine = resolve_engine(engine)
     n = spec.samples if n is None else n
-    chunk = auto_chunk(n, executor.workers) if chunk is None else chunk
+    chunk = auto_chunk(n, executor.workers, engine) if chunk is None else chunk
     check_run_args(n, chunk, controllers)
     samples = draw(spec, n)
     bounds = [(lo, min(lo + chunk, n)) for lo in range(0, n, chunk)]
+    if engine == "numba":
+        # compile here first (writes numba's cache), then every worker loads it, outside the timing
+        from sim.batch_numba import warm_up
+
+        warm_up()
+        executor.run_on_workers(warm_up)
     t0 = time.perf_counter()
     parts = executor.map(
-        run_chunk, [(spec, samples.slice(lo, hi), controllers) for lo, hi in bounds],
+        run_chunk, [(spec, samples.slice(lo, hi), controllers, engine) for lo, hi in bounds],
         weights=[hi - lo for lo, hi in bounds], progress=progress,
     )
     wall = time.perf_counter() - t0
@@ -148,7 +163,7 @@ def run_montecarlo(
         else:
             idx = np.sort(np.random.default_rng(spec.seed + 1).choice(n, size=serial_check, replace=False))
         sub = Samples(n=idx.size, values={k: v[idx] for k, v in samples.values.items()})
-        ref = run_chunk(spec, sub, controllers)
+        ref = run_chunk(spec, sub, controllers, engine)
         mism = []
         for c in controllers:
             for k, arr in figs[c].items():
@@ -161,6 +176,7 @@ def run_montecarlo(
         spec=spec, samples=samples, controllers=controllers, figures=figs, chunk=chunk,
         n_chunks=len(bounds), executor=executor.label, n_workers=executor.workers, wall_time_s=wall,
         robot_steps=steps, serial_checked=checked, identical_to_serial=same, mismatched_figures=bad,
+        batch_engine=engine,
     )
 
 

@@ -83,6 +83,14 @@ class Executor:
             return f"local Dask cluster, {self.workers} worker processes"
         return f"Dask scheduler {self.scheduler}, {self.workers} workers"
 
+    def run_on_workers(self, fn: Callable[[], Any]) -> None:
+        """fn() once in every worker process (Client.run), or here when serial: one-time set-up
+        (imports, the numba kernel) that must not land inside a timed or balanced map."""
+        if self._client is None:
+            fn()
+        else:
+            self._client.run(fn)
+
     def map(
         self,
         fn: Callable[..., Any],

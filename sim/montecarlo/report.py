@@ -144,6 +144,7 @@ def summary(res: McResult) -> dict[str, Any]:
         "duration_s": spec.run_duration_s,
         "varied_parameters": [d.param for d in spec.varied],
         "executor": res.executor,
+        "batch_engine": res.batch_engine,
         "n_workers": res.n_workers,
         "chunk": res.chunk,
         "n_chunks": res.n_chunks,
@@ -174,7 +175,8 @@ def markdown(res: McResult, s: dict[str, Any] | None = None) -> str:
     s = summary(res) if s is None else s
     lines = [
         f"Spec {s['spec']} ({res.spec.description}); base scenario {s['scenario']}, {s['n_samples']} samples "
-        f"({s['sampling']}, seed {s['seed']}), {s['duration_s']:g} s each; {s['executor']}, "
+        f"({s['sampling']}, seed {s['seed']}), {s['duration_s']:g} s each; {s['executor']} "
+        f"(batch engine {s['batch_engine']}), "
         f"{s['n_chunks']} chunks of <= {s['chunk']}; wall {s['wall_time_s']:.1f} s, "
         f"{s['robot_steps_per_s']:,.0f} robot-steps/s. Identical to serial: {s['identical_to_serial']} "
         f"({s['serial_checked_samples']} samples re-run in one process).",
