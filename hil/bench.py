@@ -78,7 +78,7 @@ class BenchConfig:
     vm_lockstep_duration_s: float = 0.5  # simulated seconds in the VM (~30 cycles/s there)
     batch_runs: tuple[tuple[int, float], ...] = ((1, 1.0), (100, 1.0), (10_000, 0.2))  # (N, duration s)
     # Dask scaling: chunks x cases per chunk x simulated s, on a LocalCluster of 1 then 2 workers
-    dask_chunks: tuple[int, int, float] = (8, 2500, 0.1)
+    dask_chunks: tuple[int, int, float] = (8, 2500, 0.3)
 
     @staticmethod
     def quick_config(**changes: Any) -> BenchConfig:
@@ -523,12 +523,20 @@ def bench_dask(cfg: BenchConfig) -> dict[str, Any]:
     """The same chunked batch workload on a LocalCluster of 1 and of 2 worker processes
     (sim.montecarlo.executor, the engine of `ddmr montecarlo`); wall time of the map only,
     after a warm-up task per worker (imports), so cluster start-up is not counted."""
+    from sim.batch import resolve_engine
     from sim.montecarlo.executor import Executor
 
     chunks, n, dur = cfg.dask_chunks
+    engine = resolve_engine("auto")
+    if engine == "numba":  # compile once here (numba's cache); the workers then load it
+        from sim.batch_numba import warm_up
+
+        warm_up()
     rows = []
     for workers in (1, 2):
         with Executor("local", workers) as ex:
+            if engine == "numba":
+                ex.run_on_workers(warm_up)  # on every worker, not wherever the warm-up tasks land
             ex.map(batch_chunk, [(cfg.scenario, 10, 99, 0.005)] * workers)
             t0 = time.perf_counter()
             steps = sum(ex.map(batch_chunk, [(cfg.scenario, n, i, dur) for i in range(chunks)]))
@@ -536,7 +544,7 @@ def bench_dask(cfg: BenchConfig) -> dict[str, Any]:
         rows.append({"workers": workers, "chunks": chunks, "cases_per_chunk": n, "duration_s": dur,
                      "wall_s": wall, "robot_steps_per_s": steps / wall})
     return {"rows": rows, "speedup_2_over_1": rows[1]["robot_steps_per_s"] / rows[0]["robot_steps_per_s"],
-            "cpu_cores": os.cpu_count()}
+            "cpu_cores": os.cpu_count(), "engine": engine}
 
 
 # --- the whole bench ------------------------------------------------------------------
@@ -744,7 +752,7 @@ def markdown(rep: BenchReport) -> str:
         d = s["dask"]
         L += ["### Batch simulator on Dask (sim.montecarlo.executor, LocalCluster)", "",
               f"{d['rows'][0]['chunks']} chunks of {d['rows'][0]['cases_per_chunk']:,} cases x "
-              f"{d['rows'][0]['duration_s']:g} s, on {d['cpu_cores']} cores; 2 workers over 1: "
+              f"{d['rows'][0]['duration_s']:g} s (batch engine {d['engine']}), on {d['cpu_cores']} cores; 2 workers over 1: "
               f"{d['speedup_2_over_1']:.2f}x.", "",
               "| workers | wall [s] | robot-steps/s |", "|---|---|---|"]
         for row in d["rows"]:

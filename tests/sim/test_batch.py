@@ -194,3 +194,15 @@ def test_throughput_figures_are_positive() -> None:
     progress: list[float] = []
     run_batch(sc, _cases(CASES[:1]), duration_s=0.05, progress=progress.append)
     assert progress[0] == 0.0 and progress[-1] == 1.0
+
+
+def test_engine_auto_falls_back_to_numpy_without_numba(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where the optional extra is not installed: auto runs numpy, numba is a named error."""
+    import sim.batch_numba
+
+    monkeypatch.setattr(sim.batch_numba, "AVAILABLE", False)
+    sc = load_scenario("paper-a")
+    assert run_batch(sc, _cases(CASES[:1]), duration_s=0.01).engine == "numpy"
+    with pytest.raises(ConfigError) as exc:
+        run_batch(sc, _cases(CASES[:1]), duration_s=0.01, engine="numba")
+    assert exc.value.field == "engine" and "fast" in str(exc.value)
