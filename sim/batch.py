@@ -956,7 +956,7 @@ def _numba_loop(
     gf = np.array([gfv[k] for k in bn.GF], dtype=np.float64)
     gi = np.array([giv[k] for k in bn.GI], dtype=np.int64)
     dly = np.zeros(n, dtype=np.int64) if delay is None else np.ascontiguousarray(delay, dtype=np.int64)
-    ring = np.zeros((2, int(dly.max()) + 1), dtype=np.int64)
+    ring = np.zeros((bn.LANE_BLOCK, 2, int(dly.max()) + 1), dtype=np.int64)  # per block lane: delayed counts
     out_f = np.zeros((5, n))
     out_i = np.zeros((2, n), dtype=np.int64)
     diverged = np.zeros(n, dtype=np.bool_)

@@ -59,6 +59,7 @@ TRAJ_KINDS = ("circle", "line", "figure8")
 _KERNEL: Any = None
 COMPILE_S: float | None = None  # seconds the first call of this process took to compile or load
 SETTLE_M = SETTLE_THRESHOLD_M
+LANE_BLOCK = 16  # lanes stepped together, tick by tick: independent dependency chains the CPU overlaps
 
 
 def _inline(fn: Any) -> Any:
@@ -190,7 +191,10 @@ def accel(t: float, v: float, w: float, u_r: float, u_l: float, r: float, b: flo
 
 def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: Any, out_i: Any, diverged: Any,
                ring: Any, rec_f: Any, rec_i: Any, rec_b: Any) -> None:
-    """Lanes lo..hi-1 over all ticks: sim.batch.run_batch's loop, one lane at a time."""
+    """Lanes lo..hi-1 over all ticks: sim.batch.run_batch's loop, in blocks of LANE_BLOCK
+    lanes stepped tick by tick (each lane's arithmetic is the same as alone: lanes only
+    share the loop, so the CPU can overlap one lane's long chain of divisions and libm calls
+    with the next lane's)."""
     dt = gf[G_DT]
     outer_dt = gf[G_ODT]
     h = gf[G_H]
@@ -210,364 +214,440 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     pll = gi[I_PLL] != 0
     traj = gi[I_TRAJ]
     record = gi[I_REC] != 0
-    for i in range(lo, hi):
-        p = fp[i]
-        # --- plant state and parameters
-        r = p[P_R]
-        b = p[P_B]
-        M1 = p[P_M1]
-        M2 = p[P_M2]
-        dg = p[P_DG]
-        ca = p[P_CA]
-        sa = p[P_SA]
-        x = p[P_X0]
-        y = p[P_Y0]
-        th = p[P_TH0]
-        v = p[P_V0]
-        w = p[P_W0]
-        pr = 0.0
-        pl = 0.0
+    B = LANE_BLOCK
+    # per-lane state of one block
+    x = np.empty(B)
+    y = np.empty(B)
+    th = np.empty(B)
+    v = np.empty(B)
+    w = np.empty(B)
+    pr = np.empty(B)
+    pl = np.empty(B)
+    loaded = np.empty(B, dtype=np.bool_)
+    dyn = np.empty((B, 6))
+    rx = np.empty(B)
+    ry = np.empty(B)
+    rth = np.empty(B)
+    xo = np.empty(B)
+    yo = np.empty(B)
+    tho = np.empty(B)
+    v_p = np.empty(B)
+    w_p = np.empty(B)
+    vdot_p = np.empty(B)
+    wdot_p = np.empty(B)
+    cu_r = np.empty(B)
+    cu_l = np.empty(B)
+    sat_prev = np.empty(B, dtype=np.bool_)
+    q_r = np.empty(B)
+    q_l = np.empty(B)
+    omc_r = np.empty(B)
+    omc_l = np.empty(B)
+    x1v = np.empty(B)
+    x2v = np.empty(B)
+    x1w = np.empty(B)
+    x2w = np.empty(B)
+    int_v = np.empty(B)
+    int_w = np.empty(B)
+    int_r = np.empty(B)
+    int_l = np.empty(B)
+    prev_r = np.empty(B, dtype=np.int64)
+    prev_l = np.empty(B, dtype=np.int64)
+    sum_sq = np.empty(B)
+    max_err = np.empty(B)
+    max_u = np.empty(B)
+    sum_du = np.empty(B)
+    u_prev_r = np.empty(B)
+    u_prev_l = np.empty(B)
+    last_above = np.empty(B, dtype=np.int64)
+    n_sat = np.empty(B, dtype=np.int64)
+    div = np.empty(B, dtype=np.bool_)
+    div_at = np.empty(B)
+    u_r = np.empty(B)
+    u_l = np.empty(B)
+    rlen = ring.shape[2]
+    for i0 in range(lo, hi, B):
+        m = min(B, hi - i0)
+        for j in range(m):
+            p = fp[i0 + j]
+            x[j] = p[P_X0]
+            y[j] = p[P_Y0]
+            th[j] = p[P_TH0]
+            v[j] = p[P_V0]
+            w[j] = p[P_W0]
+            pr[j] = 0.0
+            pl[j] = 0.0
+            ls = p[P_LS]
+            loaded[j] = ls != ls  # NaN: loaded from t = 0
+            o = P_DYN_L if loaded[j] else P_DYN_U
+            for q in range(6):
+                dyn[j, q] = p[o + q]
+            rx[j] = p[P_RX0]
+            ry[j] = p[P_RY0]
+            rth[j] = p[P_RTH0]
+            xo[j] = p[P_XO0]
+            yo[j] = p[P_YO0]
+            tho[j] = p[P_THO0]
+            v_p[j] = 0.0
+            w_p[j] = 0.0
+            vdot_p[j] = 0.0
+            wdot_p[j] = 0.0
+            cu_r[j] = 0.0
+            cu_l[j] = 0.0
+            sat_prev[j] = False
+            q_r[j] = 0.0
+            q_l[j] = 0.0
+            omc_r[j] = 0.0
+            omc_l[j] = 0.0
+            x1v[j] = 0.0
+            x2v[j] = 0.0
+            x1w[j] = 0.0
+            x2w[j] = 0.0
+            int_v[j] = 0.0
+            int_w[j] = 0.0
+            int_r[j] = 0.0
+            int_l[j] = 0.0
+            cpr = p[P_CPR]
+            enc_r = counts(0.0, cpr)
+            enc_l = counts(0.0, cpr)
+            prev_r[j] = enc_r
+            prev_l[j] = enc_l
+            for q in range(rlen):
+                ring[j, 0, q] = enc_r
+                ring[j, 1, q] = enc_l
+            sum_sq[j] = 0.0
+            max_err[j] = 0.0
+            max_u[j] = 0.0
+            sum_du[j] = 0.0
+            u_prev_r[j] = 0.0
+            u_prev_l[j] = 0.0
+            last_above[j] = -1
+            n_sat[j] = 0
+            div[j] = False
+            div_at[j] = math.nan
         t_pl = 0.0
-        ls = p[P_LS]
-        loaded = ls != ls  # NaN: loaded from t = 0
-        o = P_DYN_L if loaded else P_DYN_U
-        rf_r, rf_l, rm, rJ, bm, bp = p[o], p[o + 1], p[o + 2], p[o + 3], p[o + 4], p[o + 5]
-        # --- reference
-        rx = p[P_RX0]
-        ry = p[P_RY0]
-        rth = p[P_RTH0]
-        tv, tw, tamp, tper = p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER]
-        # --- controller
-        cr = p[P_CR]
-        cb = p[P_CB]
-        cd = dg
-        cal = p[P_CAL]
-        lim = p[P_LIM]
-        cpr = p[P_CPR]
-        rpc = p[P_RPC]
-        mpc = p[P_MPC]
-        xo = p[P_XO0]
-        yo = p[P_YO0]
-        tho = p[P_THO0]
-        pll_a = p[P_PA]
-        pll_b = p[P_PB]
-        b01 = p[P_B01]
-        b02 = p[P_B02]
-        v_p = 0.0
-        w_p = 0.0
-        vdot_p = 0.0
-        wdot_p = 0.0
-        cu_r = 0.0
-        cu_l = 0.0
-        sat_prev = False
-        q_r = 0.0
-        q_l = 0.0
-        omc_r = 0.0
-        omc_l = 0.0
-        x1v = 0.0
-        x2v = 0.0
-        x1w = 0.0
-        x2w = 0.0
-        int_v = 0.0
-        int_w = 0.0
-        int_r = 0.0
-        int_l = 0.0
-        eso_started = False
-        enc_r = counts(pr, cpr)
-        enc_l = counts(pl, cpr)
-        prev_r = enc_r
-        prev_l = enc_l
-        dly = delay[i]
-        rlen = dly + 1
-        for j in range(rlen):
-            ring[0, j] = enc_r
-            ring[1, j] = enc_l
-        # --- metrics
-        sum_sq = 0.0
-        max_err = 0.0
-        max_u = 0.0
-        sum_du = 0.0
-        u_prev_r = 0.0
-        u_prev_l = 0.0
-        last_above = -1
-        n_sat = 0
-        div = False
-        div_at = math.nan
         for k in range(n_ticks):
-            enc_r = counts(pr, cpr)
-            enc_l = counts(pl, cpr)
-            if dly > 0:
-                ring[0, k % rlen] = enc_r
-                ring[1, k % rlen] = enc_l
-                slot = max(k - dly, 0) % rlen
-                enc_r = ring[0, slot]
-                enc_l = ring[1, slot]
-            v_r, w_r = vel(traj, tv, tw, tamp, tper, k * dt)
-            # ---- controller step (sim.batch._BatchController.step)
-            if k == 0:
-                dc_r = 0
-                dc_l = 0
-            else:
-                dc_r = cdelta(enc_r, prev_r)
-                dc_l = cdelta(enc_l, prev_l)
-            prev_r = enc_r
-            prev_l = enc_l
-            if pll:
-                if k == 1:
-                    q_r = 0.0
-                    q_l = 0.0
-                    omc_r = float(dc_r)
-                    omc_l = float(dc_l)
-                elif k >= 2:
-                    q = q_r - dc_r + omc_r
-                    e = -q
-                    q_r = q + pll_a * e
-                    omc_r = omc_r + pll_b * e
-                    q = q_l - dc_l + omc_l
-                    e = -q
-                    q_l = q + pll_a * e
-                    omc_l = omc_l + pll_b * e
-                om_r = omc_r * rpc / dt
-                om_l = omc_l * rpc / dt
-            else:
-                om_r = dc_r * rpc / dt
-                om_l = dc_l * rpc / dt
-            v_meas = cr * (om_r + om_l) / 2.0
-            w_meas = cr * (om_r - om_l) / (2.0 * cb)
-            ds = mpc * (dc_r + dc_l) / 2.0
-            dth = mpc * (dc_r - dc_l) / (2.0 * cb)
-            mid = tho + dth / 2.0
-            xo = xo + ds * math.cos(mid)
-            yo = yo + ds * math.sin(mid)
-            tho = tho + dth
-            if k % n_inner == 0:
-                cth = tho
-                ph = cth + cal
-                cx = xo + cd * math.cos(ph)
-                cy = yo + cd * math.sin(ph)
-                c = math.cos(cth)
-                s = math.sin(cth)
-                dx = rx - cx
-                dy = ry - cy
-                e_x = c * dx + s * dy
-                e_y = -s * dx + c * dy
-                wr = np.fmod(rth - cth + math.pi, TWO_PI)
-                if wr <= 0.0:
-                    wr = wr + TWO_PI
-                e_th = wr - math.pi
-                ex = e_x + cd * (1.0 - math.cos(e_th))
-                ey = e_y - cd * math.sin(e_th)
-                v_new = p[P_K1] * ex + v_r * math.cos(e_th)
-                w_new = w_r + p[P_K2] * v_r * ey + p[P_K3] * v_r * math.sin(e_th)
+            # ---- counts, controller step (sim.batch._BatchController.step), metrics
+            for j in range(m):
+                i = i0 + j
+                p = fp[i]
+                cpr = p[P_CPR]
+                enc_r = counts(pr[j], cpr)
+                enc_l = counts(pl[j], cpr)
+                dly = delay[i]
+                if dly > 0:
+                    dl1 = dly + 1
+                    ring[j, 0, k % dl1] = enc_r
+                    ring[j, 1, k % dl1] = enc_l
+                    slot = max(k - dly, 0) % dl1
+                    enc_r = ring[j, 0, slot]
+                    enc_l = ring[j, 1, slot]
+                v_r, w_r = vel(traj, p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER], k * dt)
+                rpc = p[P_RPC]
+                cr = p[P_CR]
+                cb = p[P_CB]
+                cd = p[P_DG]
                 if k == 0:
-                    vdot_p = 0.0
-                    wdot_p = 0.0
+                    dc_r = 0
+                    dc_l = 0
                 else:
-                    vdot_p = (v_new - v_p) / outer_dt
-                    wdot_p = (w_new - w_p) / outer_dt
-                v_p = v_new
-                w_p = w_new
-            if k == 0:
-                cu_r = 0.0
-                cu_l = 0.0
-                sat_prev = False
-            else:
-                if not baseline:
-                    if not eso_started:
-                        x1v = v_meas
-                        x1w = w_meas
-                        x2v = 0.0
-                        x2w = 0.0
-                        eso_started = True
+                    dc_r = cdelta(enc_r, prev_r[j])
+                    dc_l = cdelta(enc_l, prev_l[j])
+                prev_r[j] = enc_r
+                prev_l[j] = enc_l
+                if pll:
+                    if k == 1:
+                        q_r[j] = 0.0
+                        q_l[j] = 0.0
+                        omc_r[j] = float(dc_r)
+                        omc_l[j] = float(dc_l)
+                    elif k >= 2:
+                        pll_a = p[P_PA]
+                        pll_b = p[P_PB]
+                        q = q_r[j] - dc_r + omc_r[j]
+                        e = -q
+                        q_r[j] = q + pll_a * e
+                        omc_r[j] = omc_r[j] + pll_b * e
+                        q = q_l[j] - dc_l + omc_l[j]
+                        e = -q
+                        q_l[j] = q + pll_a * e
+                        omc_l[j] = omc_l[j] + pll_b * e
+                    om_r = omc_r[j] * rpc / dt
+                    om_l = omc_l[j] * rpc / dt
+                else:
+                    om_r = dc_r * rpc / dt
+                    om_l = dc_l * rpc / dt
+                v_meas = cr * (om_r + om_l) / 2.0
+                w_meas = cr * (om_r - om_l) / (2.0 * cb)
+                mpc = p[P_MPC]
+                ds = mpc * (dc_r + dc_l) / 2.0
+                dth = mpc * (dc_r - dc_l) / (2.0 * cb)
+                mid = tho[j] + dth / 2.0
+                xo[j] = xo[j] + ds * math.cos(mid)
+                yo[j] = yo[j] + ds * math.sin(mid)
+                tho[j] = tho[j] + dth
+                if k % n_inner == 0:
+                    cth = tho[j]
+                    ph = cth + p[P_CAL]
+                    cx = xo[j] + cd * math.cos(ph)
+                    cy = yo[j] + cd * math.sin(ph)
+                    c = math.cos(cth)
+                    s = math.sin(cth)
+                    dx = rx[j] - cx
+                    dy = ry[j] - cy
+                    e_x = c * dx + s * dy
+                    e_y = -s * dx + c * dy
+                    wr = np.fmod(rth[j] - cth + math.pi, TWO_PI)
+                    if wr <= 0.0:
+                        wr = wr + TWO_PI
+                    e_th = wr - math.pi
+                    ex = e_x + cd * (1.0 - math.cos(e_th))
+                    ey = e_y - cd * math.sin(e_th)
+                    v_new = p[P_K1] * ex + v_r * math.cos(e_th)
+                    w_new = w_r + p[P_K2] * v_r * ey + p[P_K3] * v_r * math.sin(e_th)
+                    if k == 0:
+                        vdot_p[j] = 0.0
+                        wdot_p[j] = 0.0
                     else:
-                        beta1 = p[P_BETA1]
-                        beta2 = p[P_BETA2]
-                        e1 = x1v - v_meas
-                        x1v = x1v + dt * (x2v - beta1 * e1 + b01 * (cu_r + cu_l))
-                        x2v = x2v + dt * (-beta2 * fal(e1, p[P_ESIG], p[P_EDEL], p[P_ELIN]))
-                        e1 = x1w - w_meas
-                        x1w = x1w + dt * (x2w - beta1 * e1 + b02 * (cu_r - cu_l))
-                        x2w = x2w + dt * (-beta2 * fal(e1, p[P_ESIG], p[P_EDEL], p[P_ELIN]))
-                    ssig = p[P_SSIG]
-                    sdel = p[P_SDEL]
-                    slin = p[P_SLIN]
-                    ilim = p[P_ILIM]
-                    h1 = p[P_H1]
-                    h2 = p[P_H2]
-                    h3 = p[P_H3]
-                    eps_v = v_p - v_meas
-                    f = fal(eps_v, ssig, sdel, slin)
-                    if not sat_prev:
-                        int_v = int_v + dt * f
-                    int_v = clip(int_v, -ilim, ilim)
-                    sv = eps_v + h1 * int_v
-                    u1 = (vdot_p - x2v + h1 * f + h2 * sv + h3 * sign(sv)) / b01
-                    eps_w = w_p - w_meas
-                    f = fal(eps_w, ssig, sdel, slin)
-                    if not sat_prev:
-                        int_w = int_w + dt * f
-                    int_w = clip(int_w, -ilim, ilim)
-                    sw = eps_w + h1 * int_w
-                    u2 = (wdot_p - x2w + h1 * f + h2 * sw + h3 * sign(sw)) / b02
-                    ur = (u1 + u2) / 2.0
-                    ul = (u1 - u2) / 2.0
+                        vdot_p[j] = (v_new - v_p[j]) / outer_dt
+                        wdot_p[j] = (w_new - w_p[j]) / outer_dt
+                    v_p[j] = v_new
+                    w_p[j] = w_new
+                if k == 0:
+                    cu_r[j] = 0.0
+                    cu_l[j] = 0.0
+                    sat_prev[j] = False
                 else:
-                    e_r = (v_p + cb * w_p) / cr - om_r
-                    e_l = (v_p - cb * w_p) / cr - om_l
-                    if not sat_prev:
-                        int_r = int_r + dt * e_r
-                        int_l = int_l + dt * e_l
-                    ur = p[P_KP] * e_r + p[P_KI] * int_r
-                    ul = p[P_KP] * e_l + p[P_KI] * int_l
-                sat_prev = (ur > lim) | (ur < -lim) | (ul > lim) | (ul < -lim)
-                cu_r = clip(ur, -lim, lim)
-                cu_l = clip(ul, -lim, lim)
-            u_r = cu_r
-            u_l = cu_l
-            # ---- divergence, metrics (sim.batch.run_batch)
-            if not math.isfinite(u_r + u_l + v + w):
-                if not div:
-                    div = True
-                    div_at = k * dt
-                u_r = 0.0
-                u_l = 0.0
-            err = math.hypot(x - rx, y - ry)
-            if k * dt >= win_start - 1e-12:
-                sum_sq += err * err
-                if max_err == max_err and (err != err or err > max_err):
-                    max_err = err
-                if k >= 1:
-                    sum_du += abs(u_r - u_prev_r) + abs(u_l - u_prev_l)
-            u_prev_r = u_r
-            u_prev_l = u_l
-            if err >= SETTLE_M:
-                last_above = k
-            au = max(abs(u_r), abs(u_l))
-            if au > max_u:
-                max_u = au
-            if sat_prev:
-                n_sat += 1
-            if record:
-                rec_f[0, k, i] = x
-                rec_f[1, k, i] = y
-                rec_f[2, k, i] = th
-                rec_f[3, k, i] = v
-                rec_f[4, k, i] = w
-                rec_f[5, k, i] = rx
-                rec_f[6, k, i] = ry
-                rec_f[7, k, i] = u_r
-                rec_f[8, k, i] = u_l
-                rec_i[0, k, i] = enc_r
-                rec_i[1, k, i] = enc_l
-                rec_b[k, i] = sat_prev
+                    lim = p[P_LIM]
+                    if not baseline:
+                        b01 = p[P_B01]
+                        b02 = p[P_B02]
+                        if k == 1:  # the ESO starts on the first measurement
+                            x1v[j] = v_meas
+                            x1w[j] = w_meas
+                            x2v[j] = 0.0
+                            x2w[j] = 0.0
+                        else:
+                            beta1 = p[P_BETA1]
+                            beta2 = p[P_BETA2]
+                            e1 = x1v[j] - v_meas
+                            x1v[j] = x1v[j] + dt * (x2v[j] - beta1 * e1 + b01 * (cu_r[j] + cu_l[j]))
+                            x2v[j] = x2v[j] + dt * (-beta2 * fal(e1, p[P_ESIG], p[P_EDEL], p[P_ELIN]))
+                            e1 = x1w[j] - w_meas
+                            x1w[j] = x1w[j] + dt * (x2w[j] - beta1 * e1 + b02 * (cu_r[j] - cu_l[j]))
+                            x2w[j] = x2w[j] + dt * (-beta2 * fal(e1, p[P_ESIG], p[P_EDEL], p[P_ELIN]))
+                        ssig = p[P_SSIG]
+                        sdel = p[P_SDEL]
+                        slin = p[P_SLIN]
+                        ilim = p[P_ILIM]
+                        h1 = p[P_H1]
+                        h2 = p[P_H2]
+                        h3 = p[P_H3]
+                        eps_v = v_p[j] - v_meas
+                        f = fal(eps_v, ssig, sdel, slin)
+                        iv = int_v[j]
+                        if not sat_prev[j]:
+                            iv = iv + dt * f
+                        iv = clip(iv, -ilim, ilim)
+                        int_v[j] = iv
+                        sv = eps_v + h1 * iv
+                        u1 = (vdot_p[j] - x2v[j] + h1 * f + h2 * sv + h3 * sign(sv)) / b01
+                        eps_w = w_p[j] - w_meas
+                        f = fal(eps_w, ssig, sdel, slin)
+                        iw = int_w[j]
+                        if not sat_prev[j]:
+                            iw = iw + dt * f
+                        iw = clip(iw, -ilim, ilim)
+                        int_w[j] = iw
+                        sw = eps_w + h1 * iw
+                        u2 = (wdot_p[j] - x2w[j] + h1 * f + h2 * sw + h3 * sign(sw)) / b02
+                        ur = (u1 + u2) / 2.0
+                        ul = (u1 - u2) / 2.0
+                    else:
+                        e_r = (v_p[j] + cb * w_p[j]) / cr - om_r
+                        e_l = (v_p[j] - cb * w_p[j]) / cr - om_l
+                        if not sat_prev[j]:
+                            int_r[j] = int_r[j] + dt * e_r
+                            int_l[j] = int_l[j] + dt * e_l
+                        ur = p[P_KP] * e_r + p[P_KI] * int_r[j]
+                        ul = p[P_KP] * e_l + p[P_KI] * int_l[j]
+                    sat_prev[j] = (ur > lim) | (ur < -lim) | (ul > lim) | (ul < -lim)
+                    cu_r[j] = clip(ur, -lim, lim)
+                    cu_l[j] = clip(ul, -lim, lim)
+                ujr = cu_r[j]
+                ujl = cu_l[j]
+                # ---- divergence, metrics (sim.batch.run_batch)
+                if not math.isfinite(ujr + ujl + v[j] + w[j]):
+                    if not div[j]:
+                        div[j] = True
+                        div_at[j] = k * dt
+                    ujr = 0.0
+                    ujl = 0.0
+                u_r[j] = ujr
+                u_l[j] = ujl
+                err = math.hypot(x[j] - rx[j], y[j] - ry[j])
+                if k * dt >= win_start - 1e-12:
+                    sum_sq[j] += err * err
+                    me = max_err[j]
+                    if me == me and (err != err or err > me):
+                        max_err[j] = err
+                    if k >= 1:
+                        sum_du[j] += abs(ujr - u_prev_r[j]) + abs(ujl - u_prev_l[j])
+                u_prev_r[j] = ujr
+                u_prev_l[j] = ujl
+                if err >= SETTLE_M:
+                    last_above[j] = k
+                au = max(abs(ujr), abs(ujl))
+                if au > max_u[j]:
+                    max_u[j] = au
+                if sat_prev[j]:
+                    n_sat[j] += 1
+                if record:
+                    rec_f[0, k, i] = x[j]
+                    rec_f[1, k, i] = y[j]
+                    rec_f[2, k, i] = th[j]
+                    rec_f[3, k, i] = v[j]
+                    rec_f[4, k, i] = w[j]
+                    rec_f[5, k, i] = rx[j]
+                    rec_f[6, k, i] = ry[j]
+                    rec_f[7, k, i] = ujr
+                    rec_f[8, k, i] = ujl
+                    rec_i[0, k, i] = enc_r
+                    rec_i[1, k, i] = enc_l
+                    rec_b[k, i] = sat_prev[j]
             # ---- plant over [t_k, t_k + T) (sim.batch._BatchPlant.advance)
             for _ in range(n_sub):
-                if not loaded and t_pl >= ls - 1e-9:
-                    loaded = True
-                    o = P_DYN_L
-                    rf_r, rf_l, rm, rJ, bm, bp = p[o], p[o + 1], p[o + 2], p[o + 3], p[o + 4], p[o + 5]
-                a1v, a1w = accel(t_pl, v, w, u_r, u_l, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp, eps, damp, dom, dt0)
-                v2 = v + hh * a1v
-                w2 = w + hh * a1w
-                a2v, a2w = accel(t_pl + 0.5 * h, v2, w2, u_r, u_l, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp,
-                                 eps, damp, dom, dt0)
-                v3 = v + hh * a2v
-                w3 = w + hh * a2w
-                a3v, a3w = accel(t_pl + 0.5 * h, v3, w3, u_r, u_l, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp,
-                                 eps, damp, dom, dt0)
-                v4 = v + h * a3v
-                w4 = w + h * a3w
-                a4v, a4w = accel(t_pl + h, v4, w4, u_r, u_l, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp,
-                                 eps, damp, dom, dt0)
-                c1 = math.cos(th)
-                s1 = math.sin(th)
-                c2, s2 = rotate(c1, s1, hh * w)
-                c3, s3 = rotate(c1, s1, hh * w2)
-                c4, s4 = rotate(c1, s1, h * w3)
-                dw1 = dg * w
-                dw2 = dg * w2
-                dw3 = dg * w3
-                dw4 = dg * w4
-                kx = (v * c1 - dw1 * (s1 * ca + c1 * sa)) + 2.0 * (v2 * c2 - dw2 * (s2 * ca + c2 * sa)) \
-                    + 2.0 * (v3 * c3 - dw3 * (s3 * ca + c3 * sa)) + (v4 * c4 - dw4 * (s4 * ca + c4 * sa))
-                ky = (v * s1 + dw1 * (c1 * ca - s1 * sa)) + 2.0 * (v2 * s2 + dw2 * (c2 * ca - s2 * sa)) \
-                    + 2.0 * (v3 * s3 + dw3 * (c3 * ca - s3 * sa)) + (v4 * s4 + dw4 * (c4 * ca - s4 * sa))
-                kv = v + 2.0 * v2 + 2.0 * v3 + v4
-                kw = w + 2.0 * w2 + 2.0 * w3 + w4
-                x = x + h6 * kx
-                y = y + h6 * ky
-                th = th + h6 * kw
-                pr = pr + h6 * (kv + b * kw) / r
-                pl = pl + h6 * (kv - b * kw) / r
-                v = v + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
-                w = w + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
+                for j in range(m):
+                    p = fp[i0 + j]
+                    if not loaded[j] and t_pl >= p[P_LS] - 1e-9:
+                        loaded[j] = True
+                        for q in range(6):
+                            dyn[j, q] = p[P_DYN_L + q]
+                    r = p[P_R]
+                    b = p[P_B]
+                    M1 = p[P_M1]
+                    M2 = p[P_M2]
+                    dg = p[P_DG]
+                    ca = p[P_CA]
+                    sa = p[P_SA]
+                    rf_r = dyn[j, 0]
+                    rf_l = dyn[j, 1]
+                    rm = dyn[j, 2]
+                    rJ = dyn[j, 3]
+                    bm = dyn[j, 4]
+                    bp = dyn[j, 5]
+                    ur = u_r[j]
+                    ul = u_l[j]
+                    v1 = v[j]
+                    w1 = w[j]
+                    th1 = th[j]
+                    a1v, a1w = accel(t_pl, v1, w1, ur, ul, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp, eps, damp, dom, dt0)
+                    v2 = v1 + hh * a1v
+                    w2 = w1 + hh * a1w
+                    a2v, a2w = accel(t_pl + 0.5 * h, v2, w2, ur, ul, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp,
+                                     eps, damp, dom, dt0)
+                    v3 = v1 + hh * a2v
+                    w3 = w1 + hh * a2w
+                    a3v, a3w = accel(t_pl + 0.5 * h, v3, w3, ur, ul, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp,
+                                     eps, damp, dom, dt0)
+                    v4 = v1 + h * a3v
+                    w4 = w1 + h * a3w
+                    a4v, a4w = accel(t_pl + h, v4, w4, ur, ul, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp,
+                                     eps, damp, dom, dt0)
+                    c1 = math.cos(th1)
+                    s1 = math.sin(th1)
+                    c2, s2 = rotate(c1, s1, hh * w1)
+                    c3, s3 = rotate(c1, s1, hh * w2)
+                    c4, s4 = rotate(c1, s1, h * w3)
+                    dw1 = dg * w1
+                    dw2 = dg * w2
+                    dw3 = dg * w3
+                    dw4 = dg * w4
+                    kx = (v1 * c1 - dw1 * (s1 * ca + c1 * sa)) + 2.0 * (v2 * c2 - dw2 * (s2 * ca + c2 * sa)) \
+                        + 2.0 * (v3 * c3 - dw3 * (s3 * ca + c3 * sa)) + (v4 * c4 - dw4 * (s4 * ca + c4 * sa))
+                    ky = (v1 * s1 + dw1 * (c1 * ca - s1 * sa)) + 2.0 * (v2 * s2 + dw2 * (c2 * ca - s2 * sa)) \
+                        + 2.0 * (v3 * s3 + dw3 * (c3 * ca - s3 * sa)) + (v4 * s4 + dw4 * (c4 * ca - s4 * sa))
+                    kv = v1 + 2.0 * v2 + 2.0 * v3 + v4
+                    kw = w1 + 2.0 * w2 + 2.0 * w3 + w4
+                    x[j] = x[j] + h6 * kx
+                    y[j] = y[j] + h6 * ky
+                    th[j] = th1 + h6 * kw
+                    pr[j] = pr[j] + h6 * (kv + b * kw) / r
+                    pl[j] = pl[j] + h6 * (kv - b * kw) / r
+                    v[j] = v1 + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
+                    w[j] = w1 + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
                 t_pl += h
             # ---- reference over [t_k, t_k + T) (sim.batch._BatchReference.advance)
             t0 = k * dt
             for jj in range(ref_sub):
                 t = t0 + jj * rh
-                v1r, w1r = vel(traj, tv, tw, tamp, tper, t)
-                v2r, w2r = vel(traj, tv, tw, tamp, tper, t + 0.5 * rh)
-                v4r, w4r = vel(traj, tv, tw, tamp, tper, t + rh)
-                c1 = math.cos(rth)
-                s1 = math.sin(rth)
-                c2, s2 = rotate(c1, s1, 0.5 * rh * w1r)
-                c3, s3 = rotate(c1, s1, 0.5 * rh * w2r)
-                c4, s4 = rotate(c1, s1, rh * w2r)
-                dw = dg * w1r
-                x1 = v1r * c1 - dw * (s1 * ca + c1 * sa)
-                y1 = v1r * s1 + dw * (c1 * ca - s1 * sa)
-                dw = dg * w2r
-                x2 = v2r * c2 - dw * (s2 * ca + c2 * sa)
-                y2 = v2r * s2 + dw * (c2 * ca - s2 * sa)
-                x3 = v2r * c3 - dw * (s3 * ca + c3 * sa)
-                y3 = v2r * s3 + dw * (c3 * ca - s3 * sa)
-                dw = dg * w4r
-                x4 = v4r * c4 - dw * (s4 * ca + c4 * sa)
-                y4 = v4r * s4 + dw * (c4 * ca - s4 * sa)
-                rx = rx + rh / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
-                ry = ry + rh / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
-                rth = rth + rh / 6.0 * (w1r + 4.0 * w2r + w4r)
-            if div:  # sim.batch._freeze: a diverged lane rests at zero
-                x = 0.0
-                y = 0.0
-                th = 0.0
-                v = 0.0
-                w = 0.0
-                pr = 0.0
-                pl = 0.0
-                xo = 0.0
-                yo = 0.0
-                tho = 0.0
-                v_p = 0.0
-                w_p = 0.0
-                vdot_p = 0.0
-                wdot_p = 0.0
-                cu_r = 0.0
-                cu_l = 0.0
-                q_r = 0.0
-                q_l = 0.0
-                omc_r = 0.0
-                omc_l = 0.0
-                x1v = 0.0
-                x2v = 0.0
-                x1w = 0.0
-                x2w = 0.0
-                int_v = 0.0
-                int_w = 0.0
-                int_r = 0.0
-                int_l = 0.0
-        out_f[0, i] = sum_sq
-        out_f[1, i] = max_err
-        out_f[2, i] = max_u
-        out_f[3, i] = sum_du
-        out_f[4, i] = div_at
-        out_i[0, i] = last_above
-        out_i[1, i] = n_sat
-        diverged[i] = div
-
-
-
+                for j in range(m):
+                    p = fp[i0 + j]
+                    dg = p[P_DG]
+                    ca = p[P_CA]
+                    sa = p[P_SA]
+                    tv, tw, tamp, tper = p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER]
+                    v1r, w1r = vel(traj, tv, tw, tamp, tper, t)
+                    v2r, w2r = vel(traj, tv, tw, tamp, tper, t + 0.5 * rh)
+                    v4r, w4r = vel(traj, tv, tw, tamp, tper, t + rh)
+                    c1 = math.cos(rth[j])
+                    s1 = math.sin(rth[j])
+                    c2, s2 = rotate(c1, s1, 0.5 * rh * w1r)
+                    c3, s3 = rotate(c1, s1, 0.5 * rh * w2r)
+                    c4, s4 = rotate(c1, s1, rh * w2r)
+                    dw = dg * w1r
+                    x1 = v1r * c1 - dw * (s1 * ca + c1 * sa)
+                    y1 = v1r * s1 + dw * (c1 * ca - s1 * sa)
+                    dw = dg * w2r
+                    x2 = v2r * c2 - dw * (s2 * ca + c2 * sa)
+                    y2 = v2r * s2 + dw * (c2 * ca - s2 * sa)
+                    x3 = v2r * c3 - dw * (s3 * ca + c3 * sa)
+                    y3 = v2r * s3 + dw * (c3 * ca - s3 * sa)
+                    dw = dg * w4r
+                    x4 = v4r * c4 - dw * (s4 * ca + c4 * sa)
+                    y4 = v4r * s4 + dw * (c4 * ca - s4 * sa)
+                    rx[j] = rx[j] + rh / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
+                    ry[j] = ry[j] + rh / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
+                    rth[j] = rth[j] + rh / 6.0 * (w1r + 4.0 * w2r + w4r)
+            for j in range(m):
+                if div[j]:  # sim.batch._freeze: a diverged lane rests at zero
+                    x[j] = 0.0
+                    y[j] = 0.0
+                    th[j] = 0.0
+                    v[j] = 0.0
+                    w[j] = 0.0
+                    pr[j] = 0.0
+                    pl[j] = 0.0
+                    xo[j] = 0.0
+                    yo[j] = 0.0
+                    tho[j] = 0.0
+                    v_p[j] = 0.0
+                    w_p[j] = 0.0
+                    vdot_p[j] = 0.0
+                    wdot_p[j] = 0.0
+                    cu_r[j] = 0.0
+                    cu_l[j] = 0.0
+                    q_r[j] = 0.0
+                    q_l[j] = 0.0
+                    omc_r[j] = 0.0
+                    omc_l[j] = 0.0
+                    x1v[j] = 0.0
+                    x2v[j] = 0.0
+                    x1w[j] = 0.0
+                    x2w[j] = 0.0
+                    int_v[j] = 0.0
+                    int_w[j] = 0.0
+                    int_r[j] = 0.0
+                    int_l[j] = 0.0
+        for j in range(m):
+            i = i0 + j
+            out_f[0, i] = sum_sq[j]
+            out_f[1, i] = max_err[j]
+            out_f[2, i] = max_u[j]
+            out_f[3, i] = sum_du[j]
+            out_f[4, i] = div_at[j]
+            out_i[0, i] = last_above[j]
+            out_i[1, i] = n_sat[j]
+            diverged[i] = div[j]
 
 
 def kernel() -> Any:
@@ -595,7 +675,7 @@ def warm_up() -> float:
         fp = np.ones((n, len(FP)))
         k(0, n, fp, np.zeros(n, dtype=np.int64), np.ones(len(GF)), np.ones(len(GI), dtype=np.int64),
           np.zeros((5, n)), np.zeros((2, n), dtype=np.int64), np.zeros(n, dtype=np.bool_),
-          np.zeros((2, 1), dtype=np.int64), np.zeros((9, 1, 1)), np.zeros((2, 1, 1), dtype=np.int64),
+          np.zeros((LANE_BLOCK, 2, 1), dtype=np.int64), np.zeros((9, 1, 1)), np.zeros((2, 1, 1), dtype=np.int64),
           np.zeros((1, 1), dtype=np.bool_))
         COMPILE_S = time.perf_counter() - t0
     return COMPILE_S
