@@ -264,8 +264,8 @@ class _BatchPlant:
     # the dynamics the load changes (set by _apply_dynamics from _dynamics)
     rf_r: F64
     rf_l: F64
-    rm: F64
-    rJ: F64
+    inv_rm: F64
+    inv_rJ: F64
     b_minus: F64
     b_plus: F64
 
@@ -283,6 +283,8 @@ class _BatchPlant:
         self.ca = np.cos(self.ag)
         self.sa = np.sin(self.ag)
         self.fric_eps = sc.drive.friction_smoothing_radps
+        self.inv_r = 1.0 / self.r
+        self.inv_eps = 1.0 / self.fric_eps
         self.h_default = sc.rates.inner_dt_s / sc.rates.plant_substeps
         dist = sc.disturbance
         self.dist_amp = dist.amplitude_nm if dist is not None else 0.0
@@ -333,30 +335,31 @@ class _BatchPlant:
             # r * f * tanh(.) in the scalar code: (r * f) first, as there
             "rf_r": self.r * f_r * one,
             "rf_l": self.r * f_l * one,
-            "rm": self.r * m * one,
-            "rJ": self.r * J * one,
+            # 1 / (r m), 1 / (r J): sim.plant multiplies by these reciprocals
+            "inv_rm": 1.0 / (self.r * m * one),
+            "inv_rJ": 1.0 / (self.r * J * one),
             "b_minus": self.b - dsa * one,
             "b_plus": -self.b - dsa * one,
         }
 
     def _accel(self, t: float, v: F64, w: F64, u_r: F64, u_l: F64) -> tuple[F64, F64]:
-        r = self.r
-        om_r = (v + self.b * w) / r
-        om_l = (v - self.b * w) / r
-        tq_r = self.M1 * u_r - self.M2 * om_r - self.rf_r * np.tanh(om_r / self.fric_eps)
-        tq_l = self.M1 * u_l - self.M2 * om_l - self.rf_l * np.tanh(om_l / self.fric_eps)
+        inv_r = self.inv_r
+        om_r = (v + self.b * w) * inv_r
+        om_l = (v - self.b * w) * inv_r
+        tq_r = self.M1 * u_r - self.M2 * om_r - self.rf_r * np.tanh(om_r * self.inv_eps)
+        tq_l = self.M1 * u_l - self.M2 * om_l - self.rf_l * np.tanh(om_l * self.inv_eps)
         if t >= self.dist_t0:
             tau = self.dist_om * (t - self.dist_t0)
             tq_r = tq_r - self.dist_amp * math.sin(tau)
             tq_l = tq_l - self.dist_amp * math.sin(2.0 * tau)
-        vdot = (tq_r + tq_l) / self.rm
-        wdot = (self.b_minus * tq_r + self.b_plus * tq_l) / self.rJ
+        vdot = (tq_r + tq_l) * self.inv_rm
+        wdot = (self.b_minus * tq_r + self.b_plus * tq_l) * self.inv_rJ
         return vdot, wdot
 
     def advance(self, u_r: F64, u_l: F64, duration_s: float) -> None:
         n = max(1, math.ceil(duration_s / self.h_default - 1e-9))
         h = duration_s / n
-        b, r, dg, ca, sa = self.b, self.r, self.dg, self.ca, self.sa
+        b, inv_r, dg, ca, sa = self.b, self.inv_r, self.dg, self.ca, self.sa
         acc = self._accel
         x, y, th, v, w, pr, pl = self.x, self.y, self.th, self.v, self.w, self.pr, self.pl
         t = self.t_s
@@ -393,8 +396,8 @@ class _BatchPlant:
             x = x + h6 * kx
             y = y + h6 * ky
             th = th + h6 * kw
-            pr = pr + h6 * (kv + b * kw) / r
-            pl = pl + h6 * (kv - b * kw) / r
+            pr = pr + h6 * (kv + b * kw) * inv_r
+            pl = pl + h6 * (kv - b * kw) * inv_r
             v = v + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
             w = w + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
             t += h
@@ -921,10 +924,10 @@ def _numba_loop(
     spec = sc.trajectory
     traj = params.trajectory or {}
     dl, du = plant._dyn_loaded, plant._dyn_unloaded
-    keys = ("rf_r", "rf_l", "rm", "rJ", "b_minus", "b_plus")
+    keys = ("rf_r", "rf_l", "inv_rm", "inv_rJ", "b_minus", "b_plus")
     eg, sg, kin = ctl.eso, ctl.smc, ctl.kin
     cols: dict[str, Any] = {
-        "r": plant.r, "b": plant.b, "M1": plant.M1, "M2": plant.M2, "dg": plant.dg, "ca": plant.ca,
+        "inv_r": plant.inv_r, "b": plant.b, "M1": plant.M1, "M2": plant.M2, "dg": plant.dg, "ca": plant.ca,
         "sa": plant.sa, "x0": plant.x, "y0": plant.y, "th0": plant.th, "v0": plant.v, "w0": plant.w,
         "load_step": plant.load_step_s,
         **{f"{a}_L": dl[k] for a, k in zip(bn.DYN, keys, strict=True)},
@@ -948,7 +951,7 @@ def _numba_loop(
     n_sub = max(1, math.ceil(dt / plant.h_default - 1e-9))
     h = dt / n_sub
     gfv = {"dt": dt, "outer_dt": ctl.outer_dt, "h": h, "hh": 0.5 * h, "h6": h / 6.0,
-           "fric_eps": plant.fric_eps, "dist_amp": plant.dist_amp, "dist_om": plant.dist_om,
+           "inv_eps": plant.inv_eps, "dist_amp": plant.dist_amp, "dist_om": plant.dist_om,
            "dist_t0": plant.dist_t0, "ref_h": refs.h, "win_start": win_start}
     giv = {"n_ticks": n_ticks, "n_sub": n_sub, "ref_sub": refs.sub, "n_inner": ctl.n_inner,
            "baseline": int(ctl.kind == "baseline"), "pll": int(ctl.pll),

@@ -38,9 +38,9 @@ AVAILABLE = numba is not None
 # per-lane float parameters: columns of `fp` (N x len(FP))
 FP: tuple[str, ...] = (
     # plant (true robot)
-    "r", "b", "M1", "M2", "dg", "ca", "sa", "x0", "y0", "th0", "v0", "w0", "load_step",
-    "rf_r_L", "rf_l_L", "rm_L", "rJ_L", "bm_L", "bp_L",
-    "rf_r_U", "rf_l_U", "rm_U", "rJ_U", "bm_U", "bp_U",
+    "inv_r", "b", "M1", "M2", "dg", "ca", "sa", "x0", "y0", "th0", "v0", "w0", "load_step",
+    "rf_r_L", "rf_l_L", "irm_L", "irJ_L", "bm_L", "bp_L",
+    "rf_r_U", "rf_l_U", "irm_U", "irJ_U", "bm_U", "bp_U",
     # reference robot and trajectory
     "rx0", "ry0", "rth0", "tv", "tw", "tamp", "tperiod",
     # controller (nominal robot, gains, estimator)
@@ -48,9 +48,9 @@ FP: tuple[str, ...] = (
     "b01", "b02", "beta1", "beta2", "esig", "edel", "elin", "ssig", "sdel", "slin",
     "h1", "h2", "h3", "ilim", "kp", "ki", "k1", "k2", "k3",
 )
-DYN = ("rf_r", "rf_l", "rm", "rJ", "bm", "bp")  # the load-dependent dynamics, _L loaded, _U unloaded
+DYN = ("rf_r", "rf_l", "irm", "irJ", "bm", "bp")  # irm = 1 / (r m), irJ = 1 / (r J)  # the load-dependent dynamics, _L loaded, _U unloaded
 # scalar floats of `gf`
-GF: tuple[str, ...] = ("dt", "outer_dt", "h", "hh", "h6", "fric_eps", "dist_amp", "dist_om", "dist_t0",
+GF: tuple[str, ...] = ("dt", "outer_dt", "h", "hh", "h6", "inv_eps", "dist_amp", "dist_om", "dist_t0",
                        "ref_h", "win_start")
 # scalar ints of `gi`
 GI: tuple[str, ...] = ("n_ticks", "n_sub", "ref_sub", "n_inner", "baseline", "pll", "traj", "record")
@@ -78,7 +78,7 @@ gx = {name: i for i, name in enumerate(GF)}
 gix = {name: i for i, name in enumerate(GI)}
 # column indices (numba freezes module globals as compile-time constants)
 (P_R, P_B, P_M1, P_M2, P_DG, P_CA, P_SA, P_X0, P_Y0, P_TH0, P_V0, P_W0, P_LS) = (
-    ix[k] for k in ("r", "b", "M1", "M2", "dg", "ca", "sa", "x0", "y0", "th0", "v0", "w0", "load_step"))
+    ix[k] for k in ("inv_r", "b", "M1", "M2", "dg", "ca", "sa", "x0", "y0", "th0", "v0", "w0", "load_step"))
 P_DYN_L = ix["rf_r_L"]
 P_DYN_U = ix["rf_r_U"]
 (P_RX0, P_RY0, P_RTH0, P_TV, P_TW, P_TAMP, P_TPER) = (
@@ -176,18 +176,18 @@ def vel(kind: int, v: float, w: float, a: float, period: float, t: float) -> tup
 
 
 @_inline
-def accel(t: float, v: float, w: float, u_r: float, u_l: float, r: float, b: float, M1: float, M2: float,
-          rf_r: float, rf_l: float, rm: float, rJ: float, bm: float, bp: float, eps: float, damp: float,
+def accel(t: float, v: float, w: float, u_r: float, u_l: float, inv_r: float, b: float, M1: float, M2: float,
+          rf_r: float, rf_l: float, irm: float, irJ: float, bm: float, bp: float, inv_eps: float, damp: float,
           dom: float, dt0: float) -> tuple[float, float]:
-    om_r = (v + b * w) / r
-    om_l = (v - b * w) / r
-    tq_r = M1 * u_r - M2 * om_r - rf_r * tanh(om_r / eps)
-    tq_l = M1 * u_l - M2 * om_l - rf_l * tanh(om_l / eps)
+    om_r = (v + b * w) * inv_r
+    om_l = (v - b * w) * inv_r
+    tq_r = M1 * u_r - M2 * om_r - rf_r * tanh(om_r * inv_eps)
+    tq_l = M1 * u_l - M2 * om_l - rf_l * tanh(om_l * inv_eps)
     if t >= dt0:
         tau = dom * (t - dt0)
         tq_r = tq_r - damp * math.sin(tau)
         tq_l = tq_l - damp * math.sin(2.0 * tau)
-    return (tq_r + tq_l) / rm, (bm * tq_r + bp * tq_l) / rJ
+    return (tq_r + tq_l) * irm, (bm * tq_r + bp * tq_l) * irJ
 
 def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: Any, out_i: Any, diverged: Any,
                ring: Any, rec_f: Any, rec_i: Any, rec_b: Any) -> None:
@@ -200,7 +200,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     h = gf[G_H]
     hh = gf[G_HH]
     h6 = gf[G_H6]
-    eps = gf[G_EPS]
+    eps = gf[G_EPS]  # 1 / friction_smoothing_radps
     damp = gf[G_DAMP]
     dom = gf[G_DOM]
     dt0 = gf[G_DT0]
@@ -522,7 +522,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         loaded[j] = True
                         for q in range(6):
                             dyn[j, q] = p[P_DYN_L + q]
-                    r = p[P_R]
+                    r = p[P_R]  # 1 / r
                     b = p[P_B]
                     M1 = p[P_M1]
                     M2 = p[P_M2]
@@ -571,8 +571,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     x[j] = x[j] + h6 * kx
                     y[j] = y[j] + h6 * ky
                     th[j] = th1 + h6 * kw
-                    pr[j] = pr[j] + h6 * (kv + b * kw) / r
-                    pl[j] = pl[j] + h6 * (kv - b * kw) / r
+                    pr[j] = pr[j] + h6 * (kv + b * kw) * r
+                    pl[j] = pl[j] + h6 * (kv - b * kw) * r
                     v[j] = v1 + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
                     w[j] = w1 + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
                 t_pl += h
