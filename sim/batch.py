@@ -34,7 +34,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sim import rotation as rot
 from sim.controller_api import ENCODER_MODULUS
 from sim.controllers import CONTROLLER_NAMES
 from sim.errors import ConfigError
@@ -239,33 +238,14 @@ def _delta(now: I64, prev: I64) -> I64:
     return (now - prev + _HALF_MODULUS) % ENCODER_MODULUS - _HALF_MODULUS
 
 
-def _small_cos_sin(d: F64) -> tuple[F64, F64]:
-    """sim.rotation.small_cos_sin elementwise (the series; libm cos/sin on the rare lanes
-    beyond SMALL_ANGLE_RAD, computed on those lanes only)."""
-    z = d * d
-    cd = 1.0 + z * (rot.C2 + z * (rot.C4 + z * (rot.C6 + z * (rot.C8 + z * rot.C10))))
-    sd = d + d * z * (rot.S3 + z * (rot.S5 + z * (rot.S7 + z * rot.S9)))
-    big = np.abs(d) > rot.SMALL_ANGLE_RAD
-    if np.any(big):
-        cd[big] = np.cos(d[big])
-        sd[big] = np.sin(d[big])
-    return cd, sd
-
-
-def _rotate(c: F64, s: F64, d: F64) -> tuple[F64, F64]:
-    """sim.rotation.rotate elementwise."""
-    cd, sd = _small_cos_sin(d)
-    return c * cd - s * sd, s * cd + c * sd
-
-
 class _BatchPlant:
     """sim.plant.Plant over N cases (state arrays; RK4 in the same operation order)."""
 
     # the dynamics the load changes (set by _apply_dynamics from _dynamics)
     rf_r: F64
     rf_l: F64
-    inv_rm: F64
-    inv_rJ: F64
+    rm: F64
+    rJ: F64
     b_minus: F64
     b_plus: F64
 
@@ -280,11 +260,7 @@ class _BatchPlant:
         self.M2 = rb.M2_nms_per_rad
         self.dg = cases.d_m
         self.ag = cases.alpha_rad
-        self.ca = np.cos(self.ag)
-        self.sa = np.sin(self.ag)
         self.fric_eps = sc.drive.friction_smoothing_radps
-        self.inv_r = 1.0 / self.r
-        self.inv_eps = 1.0 / self.fric_eps
         self.h_default = sc.rates.inner_dt_s / sc.rates.plant_substeps
         dist = sc.disturbance
         self.dist_amp = dist.amplitude_nm if dist is not None else 0.0
@@ -335,32 +311,32 @@ class _BatchPlant:
             # r * f * tanh(.) in the scalar code: (r * f) first, as there
             "rf_r": self.r * f_r * one,
             "rf_l": self.r * f_l * one,
-            # 1 / (r m), 1 / (r J): sim.plant multiplies by these reciprocals
-            "inv_rm": 1.0 / (self.r * m * one),
-            "inv_rJ": 1.0 / (self.r * J * one),
+            "rm": self.r * m * one,
+            "rJ": self.r * J * one,
             "b_minus": self.b - dsa * one,
             "b_plus": -self.b - dsa * one,
         }
 
     def _accel(self, t: float, v: F64, w: F64, u_r: F64, u_l: F64) -> tuple[F64, F64]:
-        inv_r = self.inv_r
-        om_r = (v + self.b * w) * inv_r
-        om_l = (v - self.b * w) * inv_r
-        tq_r = self.M1 * u_r - self.M2 * om_r - self.rf_r * np.tanh(om_r * self.inv_eps)
-        tq_l = self.M1 * u_l - self.M2 * om_l - self.rf_l * np.tanh(om_l * self.inv_eps)
+        r = self.r
+        om_r = (v + self.b * w) / r
+        om_l = (v - self.b * w) / r
+        tq_r = self.M1 * u_r - self.M2 * om_r - self.rf_r * np.tanh(om_r / self.fric_eps)
+        tq_l = self.M1 * u_l - self.M2 * om_l - self.rf_l * np.tanh(om_l / self.fric_eps)
         if t >= self.dist_t0:
             tau = self.dist_om * (t - self.dist_t0)
             tq_r = tq_r - self.dist_amp * math.sin(tau)
             tq_l = tq_l - self.dist_amp * math.sin(2.0 * tau)
-        vdot = (tq_r + tq_l) * self.inv_rm
-        wdot = (self.b_minus * tq_r + self.b_plus * tq_l) * self.inv_rJ
+        vdot = (tq_r + tq_l) / self.rm
+        wdot = (self.b_minus * tq_r + self.b_plus * tq_l) / self.rJ
         return vdot, wdot
 
     def advance(self, u_r: F64, u_l: F64, duration_s: float) -> None:
         n = max(1, math.ceil(duration_s / self.h_default - 1e-9))
         h = duration_s / n
-        b, inv_r, dg, ca, sa = self.b, self.inv_r, self.dg, self.ca, self.sa
+        b, r, dg, ag = self.b, self.r, self.dg, self.ag
         acc = self._accel
+        cos, sin = np.cos, np.sin
         x, y, th, v, w, pr, pl = self.x, self.y, self.th, self.v, self.w, self.pr, self.pl
         t = self.t_s
         hh = 0.5 * h
@@ -382,22 +358,24 @@ class _BatchPlant:
             v4 = v + h * a3v
             w4 = w + h * a3w
             a4v, a4w = acc(t + h, v4, w4, u_r, u_l)
-            c1, s1 = np.cos(th), np.sin(th)
-            c2, s2 = _rotate(c1, s1, hh * w)
-            c3, s3 = _rotate(c1, s1, hh * w2)
-            c4, s4 = _rotate(c1, s1, h * w3)
+            th2 = th + hh * w
+            th3 = th + hh * w2
+            th4 = th + h * w3
+            c1, s1, c2, s2 = cos(th), sin(th), cos(th2), sin(th2)
+            c3, s3, c4, s4 = cos(th3), sin(th3), cos(th4), sin(th4)
+            p1, p2, p3, p4 = th + ag, th2 + ag, th3 + ag, th4 + ag
             dw1, dw2, dw3, dw4 = dg * w, dg * w2, dg * w3, dg * w4
-            kx = (v * c1 - dw1 * (s1 * ca + c1 * sa)) + 2.0 * (v2 * c2 - dw2 * (s2 * ca + c2 * sa)) \
-                + 2.0 * (v3 * c3 - dw3 * (s3 * ca + c3 * sa)) + (v4 * c4 - dw4 * (s4 * ca + c4 * sa))
-            ky = (v * s1 + dw1 * (c1 * ca - s1 * sa)) + 2.0 * (v2 * s2 + dw2 * (c2 * ca - s2 * sa)) \
-                + 2.0 * (v3 * s3 + dw3 * (c3 * ca - s3 * sa)) + (v4 * s4 + dw4 * (c4 * ca - s4 * sa))
+            kx = (v * c1 - dw1 * sin(p1)) + 2.0 * (v2 * c2 - dw2 * sin(p2)) \
+                + 2.0 * (v3 * c3 - dw3 * sin(p3)) + (v4 * c4 - dw4 * sin(p4))
+            ky = (v * s1 + dw1 * cos(p1)) + 2.0 * (v2 * s2 + dw2 * cos(p2)) \
+                + 2.0 * (v3 * s3 + dw3 * cos(p3)) + (v4 * s4 + dw4 * cos(p4))
             kv = v + 2.0 * v2 + 2.0 * v3 + v4
             kw = w + 2.0 * w2 + 2.0 * w3 + w4
             x = x + h6 * kx
             y = y + h6 * ky
             th = th + h6 * kw
-            pr = pr + h6 * (kv + b * kw) * inv_r
-            pl = pl + h6 * (kv - b * kw) * inv_r
+            pr = pr + h6 * (kv + b * kw) / r
+            pl = pl + h6 * (kv - b * kw) / r
             v = v + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
             w = w + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
             t += h
@@ -429,8 +407,6 @@ class _BatchReference:
         self.dt = sc.rates.inner_dt_s
         self.sub = sc.rates.plant_substeps
         self.h = self.dt / self.sub
-        self.ca = np.cos(self.al)
-        self.sa = np.sin(self.al)
         m = self.d.size
         self._x = np.full(m, spec.x0_m)
         self._y = np.full(m, spec.y0_m)
@@ -444,10 +420,10 @@ class _BatchReference:
         else:
             self.x, self.y, self.th = self._x[idx], self._y[idx], self._th[idx]
 
-    def _qdot(self, c: F64, s: F64, v: F64 | float, w: F64 | float) -> tuple[F64, F64]:
+    def _qdot(self, th: F64, v: F64 | float, w: F64 | float) -> tuple[F64, F64]:
         dw = self.d * w
-        ca, sa = self.ca, self.sa
-        return v * c - dw * (s * ca + c * sa), v * s + dw * (c * ca - s * sa)
+        p = th + self.al
+        return v * np.cos(th) - dw * np.sin(p), v * np.sin(th) + dw * np.cos(p)
 
     def advance(self, k: int) -> None:
         """From t_k to t_(k+1) (RK4, plant_substeps steps)."""
@@ -459,21 +435,15 @@ class _BatchReference:
             v1, w1 = vel(t)
             v2, w2 = vel(t + 0.5 * h)
             v4, w4 = vel(t + h)
-            c1, s1 = np.cos(th), np.sin(th)
-            x1, y1 = qd(c1, s1, v1, w1)
-            x2, y2 = qd(*_rotate(c1, s1, _lanes(0.5 * h * w1, th)), v2, w2)
-            x3, y3 = qd(*_rotate(c1, s1, _lanes(0.5 * h * w2, th)), v2, w2)
-            x4, y4 = qd(*_rotate(c1, s1, _lanes(h * w2, th)), v4, w4)
+            x1, y1 = qd(th, v1, w1)
+            x2, y2 = qd(th + 0.5 * h * w1, v2, w2)
+            x3, y3 = qd(th + 0.5 * h * w2, v2, w2)
+            x4, y4 = qd(th + h * w2, v4, w4)
             x = x + h / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
             y = y + h / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
             th = th + h / 6.0 * (w1 + 4.0 * w2 + w4)
         self._x, self._y, self._th = x, y, th
         self._gather()
-
-
-def _lanes(a: F64 | float, like: F64) -> F64:
-    """A per-lane array of a (a float when the trajectory is the same for every lane)."""
-    return a if isinstance(a, np.ndarray) else np.full(like.shape, a)
 
 
 def _velocity_lanes(spec: TrajectorySpec, per_case: dict[str, F64], n: int) -> Callable[[float], tuple[F64, F64]]:
@@ -924,11 +894,10 @@ def _numba_loop(
     spec = sc.trajectory
     traj = params.trajectory or {}
     dl, du = plant._dyn_loaded, plant._dyn_unloaded
-    keys = ("rf_r", "rf_l", "inv_rm", "inv_rJ", "b_minus", "b_plus")
+    keys = ("rf_r", "rf_l", "rm", "rJ", "b_minus", "b_plus")
     eg, sg, kin = ctl.eso, ctl.smc, ctl.kin
     cols: dict[str, Any] = {
-        "inv_r": plant.inv_r, "b": plant.b, "M1": plant.M1, "M2": plant.M2, "dg": plant.dg, "ca": plant.ca,
-        "sa": plant.sa, "x0": plant.x, "y0": plant.y, "th0": plant.th, "v0": plant.v, "w0": plant.w,
+        "r": plant.r, "b": plant.b, "M1": plant.M1, "M2": plant.M2, "dg": plant.dg, "ag": plant.ag, "x0": plant.x, "y0": plant.y, "th0": plant.th, "v0": plant.v, "w0": plant.w,
         "load_step": plant.load_step_s,
         **{f"{a}_L": dl[k] for a, k in zip(bn.DYN, keys, strict=True)},
         **{f"{a}_U": du[k] for a, k in zip(bn.DYN, keys, strict=True)},
@@ -951,7 +920,7 @@ def _numba_loop(
     n_sub = max(1, math.ceil(dt / plant.h_default - 1e-9))
     h = dt / n_sub
     gfv = {"dt": dt, "outer_dt": ctl.outer_dt, "h": h, "hh": 0.5 * h, "h6": h / 6.0,
-           "inv_eps": plant.inv_eps, "dist_amp": plant.dist_amp, "dist_om": plant.dist_om,
+           "fric_eps": plant.fric_eps, "dist_amp": plant.dist_amp, "dist_om": plant.dist_om,
            "dist_t0": plant.dist_t0, "ref_h": refs.h, "win_start": win_start}
     giv = {"n_ticks": n_ticks, "n_sub": n_sub, "ref_sub": refs.sub, "n_inner": ctl.n_inner,
            "baseline": int(ctl.kind == "baseline"), "pll": int(ctl.pll),

@@ -29,7 +29,6 @@ try:  # the optional extra: pip install ddmr-hil[fast]
 except ImportError:  # pragma: no cover - exercised where numba is absent
     numba = None  # type: ignore[assignment]
 
-from sim import rotation as rot
 from sim.controller_api import ENCODER_MODULUS
 from sim.metrics import SETTLE_THRESHOLD_M
 
@@ -38,9 +37,9 @@ AVAILABLE = numba is not None
 # per-lane float parameters: columns of `fp` (N x len(FP))
 FP: tuple[str, ...] = (
     # plant (true robot)
-    "inv_r", "b", "M1", "M2", "dg", "ca", "sa", "x0", "y0", "th0", "v0", "w0", "load_step",
-    "rf_r_L", "rf_l_L", "irm_L", "irJ_L", "bm_L", "bp_L",
-    "rf_r_U", "rf_l_U", "irm_U", "irJ_U", "bm_U", "bp_U",
+    "r", "b", "M1", "M2", "dg", "ag", "x0", "y0", "th0", "v0", "w0", "load_step",
+    "rf_r_L", "rf_l_L", "rm_L", "rJ_L", "bm_L", "bp_L",
+    "rf_r_U", "rf_l_U", "rm_U", "rJ_U", "bm_U", "bp_U",
     # reference robot and trajectory
     "rx0", "ry0", "rth0", "tv", "tw", "tamp", "tperiod",
     # controller (nominal robot, gains, estimator)
@@ -48,9 +47,9 @@ FP: tuple[str, ...] = (
     "b01", "b02", "beta1", "beta2", "esig", "edel", "elin", "ssig", "sdel", "slin",
     "h1", "h2", "h3", "ilim", "kp", "ki", "k1", "k2", "k3",
 )
-DYN = ("rf_r", "rf_l", "irm", "irJ", "bm", "bp")  # irm = 1 / (r m), irJ = 1 / (r J)  # the load-dependent dynamics, _L loaded, _U unloaded
+DYN = ("rf_r", "rf_l", "rm", "rJ", "bm", "bp")  # rm = r m, rJ = r J  # the load-dependent dynamics, _L loaded, _U unloaded
 # scalar floats of `gf`
-GF: tuple[str, ...] = ("dt", "outer_dt", "h", "hh", "h6", "inv_eps", "dist_amp", "dist_om", "dist_t0",
+GF: tuple[str, ...] = ("dt", "outer_dt", "h", "hh", "h6", "fric_eps", "dist_amp", "dist_om", "dist_t0",
                        "ref_h", "win_start")
 # scalar ints of `gi`
 GI: tuple[str, ...] = ("n_ticks", "n_sub", "ref_sub", "n_inner", "baseline", "pll", "traj", "record")
@@ -70,15 +69,12 @@ def _inline(fn: Any) -> Any:
 MOD = ENCODER_MODULUS
 HALF = ENCODER_MODULUS // 2
 TWO_PI = 2.0 * math.pi
-SMALL = rot.SMALL_ANGLE_RAD
-S3, S5, S7, S9 = rot.S3, rot.S5, rot.S7, rot.S9
-C2, C4, C6, C8, C10 = rot.C2, rot.C4, rot.C6, rot.C8, rot.C10
 ix = {name: i for i, name in enumerate(FP)}
 gx = {name: i for i, name in enumerate(GF)}
 gix = {name: i for i, name in enumerate(GI)}
 # column indices (numba freezes module globals as compile-time constants)
-(P_R, P_B, P_M1, P_M2, P_DG, P_CA, P_SA, P_X0, P_Y0, P_TH0, P_V0, P_W0, P_LS) = (
-    ix[k] for k in ("inv_r", "b", "M1", "M2", "dg", "ca", "sa", "x0", "y0", "th0", "v0", "w0", "load_step"))
+(P_R, P_B, P_M1, P_M2, P_DG, P_AG, P_X0, P_Y0, P_TH0, P_V0, P_W0, P_LS) = (
+    ix[k] for k in ("r", "b", "M1", "M2", "dg", "ag", "x0", "y0", "th0", "v0", "w0", "load_step"))
 P_DYN_L = ix["rf_r_L"]
 P_DYN_U = ix["rf_r_U"]
 (P_RX0, P_RY0, P_RTH0, P_TV, P_TW, P_TAMP, P_TPER) = (
@@ -95,18 +91,10 @@ P_DYN_U = ix["rf_r_U"]
 
 
 @_inline
-def small_cos_sin(d: float) -> tuple[float, float]:  # sim.rotation.small_cos_sin
-    if abs(d) <= SMALL:
-        z = d * d
-        return (1.0 + z * (C2 + z * (C4 + z * (C6 + z * (C8 + z * C10)))),
-                d + d * z * (S3 + z * (S5 + z * (S7 + z * S9))))
-    return math.cos(d), math.sin(d)
-
-
-@_inline
-def rotate(c: float, s: float, d: float) -> tuple[float, float]:
-    cd, sd = small_cos_sin(d)
-    return c * cd - s * sd, s * cd + c * sd
+def qdot(th: float, v: float, w: float, d: float, al: float) -> tuple[float, float]:  # sim.batch._BatchReference._qdot
+    dw = d * w
+    p = th + al
+    return v * math.cos(th) - dw * math.sin(p), v * math.sin(th) + dw * math.cos(p)
 
 
 @_inline
@@ -176,18 +164,18 @@ def vel(kind: int, v: float, w: float, a: float, period: float, t: float) -> tup
 
 
 @_inline
-def accel(t: float, v: float, w: float, u_r: float, u_l: float, inv_r: float, b: float, M1: float, M2: float,
-          rf_r: float, rf_l: float, irm: float, irJ: float, bm: float, bp: float, inv_eps: float, damp: float,
+def accel(t: float, v: float, w: float, u_r: float, u_l: float, r: float, b: float, M1: float, M2: float,
+          rf_r: float, rf_l: float, rm: float, rJ: float, bm: float, bp: float, eps: float, damp: float,
           dom: float, dt0: float) -> tuple[float, float]:
-    om_r = (v + b * w) * inv_r
-    om_l = (v - b * w) * inv_r
-    tq_r = M1 * u_r - M2 * om_r - rf_r * tanh(om_r * inv_eps)
-    tq_l = M1 * u_l - M2 * om_l - rf_l * tanh(om_l * inv_eps)
+    om_r = (v + b * w) / r
+    om_l = (v - b * w) / r
+    tq_r = M1 * u_r - M2 * om_r - rf_r * tanh(om_r / eps)
+    tq_l = M1 * u_l - M2 * om_l - rf_l * tanh(om_l / eps)
     if t >= dt0:
         tau = dom * (t - dt0)
         tq_r = tq_r - damp * math.sin(tau)
         tq_l = tq_l - damp * math.sin(2.0 * tau)
-    return (tq_r + tq_l) * irm, (bm * tq_r + bp * tq_l) * irJ
+    return (tq_r + tq_l) / rm, (bm * tq_r + bp * tq_l) / rJ
 
 def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: Any, out_i: Any, diverged: Any,
                ring: Any, rec_f: Any, rec_i: Any, rec_b: Any) -> None:
@@ -200,7 +188,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     h = gf[G_H]
     hh = gf[G_HH]
     h6 = gf[G_H6]
-    eps = gf[G_EPS]  # 1 / friction_smoothing_radps
+    eps = gf[G_EPS]
     damp = gf[G_DAMP]
     dom = gf[G_DOM]
     dt0 = gf[G_DT0]
@@ -522,13 +510,12 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         loaded[j] = True
                         for q in range(6):
                             dyn[j, q] = p[P_DYN_L + q]
-                    r = p[P_R]  # 1 / r
+                    r = p[P_R]
                     b = p[P_B]
                     M1 = p[P_M1]
                     M2 = p[P_M2]
                     dg = p[P_DG]
-                    ca = p[P_CA]
-                    sa = p[P_SA]
+                    ag = p[P_AG]
                     rf_r = dyn[j, 0]
                     rf_l = dyn[j, 1]
                     rm = dyn[j, 2]
@@ -553,26 +540,27 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     w4 = w1 + h * a3w
                     a4v, a4w = accel(t_pl + h, v4, w4, ur, ul, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp,
                                      eps, damp, dom, dt0)
-                    c1 = math.cos(th1)
-                    s1 = math.sin(th1)
-                    c2, s2 = rotate(c1, s1, hh * w1)
-                    c3, s3 = rotate(c1, s1, hh * w2)
-                    c4, s4 = rotate(c1, s1, h * w3)
+                    th2 = th1 + hh * w1
+                    th3 = th1 + hh * w2
+                    th4 = th1 + h * w3
+                    c1, s1, c2, s2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
+                    c3, s3, c4, s4 = math.cos(th3), math.sin(th3), math.cos(th4), math.sin(th4)
+                    p1, p2, p3, p4 = th1 + ag, th2 + ag, th3 + ag, th4 + ag
                     dw1 = dg * w1
                     dw2 = dg * w2
                     dw3 = dg * w3
                     dw4 = dg * w4
-                    kx = (v1 * c1 - dw1 * (s1 * ca + c1 * sa)) + 2.0 * (v2 * c2 - dw2 * (s2 * ca + c2 * sa)) \
-                        + 2.0 * (v3 * c3 - dw3 * (s3 * ca + c3 * sa)) + (v4 * c4 - dw4 * (s4 * ca + c4 * sa))
-                    ky = (v1 * s1 + dw1 * (c1 * ca - s1 * sa)) + 2.0 * (v2 * s2 + dw2 * (c2 * ca - s2 * sa)) \
-                        + 2.0 * (v3 * s3 + dw3 * (c3 * ca - s3 * sa)) + (v4 * s4 + dw4 * (c4 * ca - s4 * sa))
+                    kx = (v1 * c1 - dw1 * math.sin(p1)) + 2.0 * (v2 * c2 - dw2 * math.sin(p2)) \
+                        + 2.0 * (v3 * c3 - dw3 * math.sin(p3)) + (v4 * c4 - dw4 * math.sin(p4))
+                    ky = (v1 * s1 + dw1 * math.cos(p1)) + 2.0 * (v2 * s2 + dw2 * math.cos(p2)) \
+                        + 2.0 * (v3 * s3 + dw3 * math.cos(p3)) + (v4 * s4 + dw4 * math.cos(p4))
                     kv = v1 + 2.0 * v2 + 2.0 * v3 + v4
                     kw = w1 + 2.0 * w2 + 2.0 * w3 + w4
                     x[j] = x[j] + h6 * kx
                     y[j] = y[j] + h6 * ky
                     th[j] = th1 + h6 * kw
-                    pr[j] = pr[j] + h6 * (kv + b * kw) * r
-                    pl[j] = pl[j] + h6 * (kv - b * kw) * r
+                    pr[j] = pr[j] + h6 * (kv + b * kw) / r
+                    pl[j] = pl[j] + h6 * (kv - b * kw) / r
                     v[j] = v1 + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
                     w[j] = w1 + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
                 t_pl += h
@@ -583,28 +571,16 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                 for j in range(m):
                     p = fp[i0 + j]
                     dg = p[P_DG]
-                    ca = p[P_CA]
-                    sa = p[P_SA]
+                    ag = p[P_AG]
                     tv, tw, tamp, tper = p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER]
                     v1r, w1r = vel(traj, tv, tw, tamp, tper, t)
                     v2r, w2r = vel(traj, tv, tw, tamp, tper, t + 0.5 * rh)
                     v4r, w4r = vel(traj, tv, tw, tamp, tper, t + rh)
-                    c1 = math.cos(rth[j])
-                    s1 = math.sin(rth[j])
-                    c2, s2 = rotate(c1, s1, 0.5 * rh * w1r)
-                    c3, s3 = rotate(c1, s1, 0.5 * rh * w2r)
-                    c4, s4 = rotate(c1, s1, rh * w2r)
-                    dw = dg * w1r
-                    x1 = v1r * c1 - dw * (s1 * ca + c1 * sa)
-                    y1 = v1r * s1 + dw * (c1 * ca - s1 * sa)
-                    dw = dg * w2r
-                    x2 = v2r * c2 - dw * (s2 * ca + c2 * sa)
-                    y2 = v2r * s2 + dw * (c2 * ca - s2 * sa)
-                    x3 = v2r * c3 - dw * (s3 * ca + c3 * sa)
-                    y3 = v2r * s3 + dw * (c3 * ca - s3 * sa)
-                    dw = dg * w4r
-                    x4 = v4r * c4 - dw * (s4 * ca + c4 * sa)
-                    y4 = v4r * s4 + dw * (c4 * ca - s4 * sa)
+                    th1 = rth[j]
+                    x1, y1 = qdot(th1, v1r, w1r, dg, ag)
+                    x2, y2 = qdot(th1 + 0.5 * rh * w1r, v2r, w2r, dg, ag)
+                    x3, y3 = qdot(th1 + 0.5 * rh * w2r, v2r, w2r, dg, ag)
+                    x4, y4 = qdot(th1 + rh * w2r, v4r, w4r, dg, ag)
                     rx[j] = rx[j] + rh / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
                     ry[j] = ry[j] + rh / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
                     rth[j] = rth[j] + rh / 6.0 * (w1r + 4.0 * w2r + w4r)

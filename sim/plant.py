@@ -30,7 +30,6 @@ from typing import NamedTuple
 
 from sim.encoder import counts_from_angle
 from sim.params import nominal_b0
-from sim.rotation import rotate
 from sim.scenario import Scenario
 
 
@@ -56,11 +55,7 @@ class Plant:
         self.M2 = rb.M2_nms_per_rad
         self.d_geo = scenario.load.d_m  # the tracked point's offset (kinematics S(q))
         self.a_geo = scenario.load.alpha_rad
-        self.cos_a = math.cos(self.a_geo)  # (cos, sin) of alpha: sim.rotation's rotation to theta + alpha
-        self.sin_a = math.sin(self.a_geo)
         self.fric_eps = scenario.drive.friction_smoothing_radps
-        self.inv_r = 1.0 / self.r
-        self.inv_eps = 1.0 / self.fric_eps
         self.cpr = scenario.drive.encoder_cpr
         self.h_default = scenario.rates.inner_dt_s / scenario.rates.plant_substeps
         self.b01, self.b02 = nominal_b0(scenario.robot)  # f0 of the controllers' nominal model
@@ -85,9 +80,6 @@ class Plant:
         i2 = rb.I2_kgm2 if loaded else 0.0
         self.m = rb.m1_kg + ml + 2.0 * rb.mw_kg
         self.J = 2.0 * rb.mw_kg * rb.b_m**2 + (rb.m1_kg + ml) * d * d + rb.I1_kgm2 + i2
-        # reciprocals, so each RK4 stage multiplies instead of dividing (as sim.batch does)
-        self.inv_rm = 1.0 / (self.r * self.m)
-        self.inv_rJ = 1.0 / (self.r * self.J)
         self.dsa = d * math.sin(a)
         # the paper's rolling friction per wheel [N]
         base = rb.mu * (rb.m1_kg + ml) * rb.g_mps2 * (rb.l_m - d * math.cos(a)) / (2.0 * rb.b_m * rb.l_m)
@@ -118,16 +110,16 @@ class Plant:
     def _accel(self, t: float, v: float, w: float, u_r: float, u_l: float) -> tuple[float, float]:
         """(vdot, wdot) at time t for body velocities (v, w) and wheel voltages (u_r, u_l)."""
         r = self.r
-        om_r = (v + self.b * w) * self.inv_r
-        om_l = (v - self.b * w) * self.inv_r
-        tq_r = self.M1 * u_r - self.M2 * om_r - r * self.f_r * math.tanh(om_r * self.inv_eps)
-        tq_l = self.M1 * u_l - self.M2 * om_l - r * self.f_l * math.tanh(om_l * self.inv_eps)
+        om_r = (v + self.b * w) / r
+        om_l = (v - self.b * w) / r
+        tq_r = self.M1 * u_r - self.M2 * om_r - r * self.f_r * math.tanh(om_r / self.fric_eps)
+        tq_l = self.M1 * u_l - self.M2 * om_l - r * self.f_l * math.tanh(om_l / self.fric_eps)
         if t >= self.dist_t0:
             tau = self.dist_om * (t - self.dist_t0)
             tq_r -= self.dist_amp * math.sin(tau)
             tq_l -= self.dist_amp * math.sin(2.0 * tau)
-        vdot = (tq_r + tq_l) * self.inv_rm
-        wdot = ((self.b - self.dsa) * tq_r + (-self.b - self.dsa) * tq_l) * self.inv_rJ
+        vdot = (tq_r + tq_l) / (r * self.m)
+        wdot = ((self.b - self.dsa) * tq_r + (-self.b - self.dsa) * tq_l) / (r * self.J)
         return vdot, wdot
 
     def advance(self, u_r_v: float, u_l_v: float, duration_s: float) -> None:
@@ -136,7 +128,7 @@ class Plant:
         h = duration_s / n
         self.u_r = u_r_v
         self.u_l = u_l_v
-        b, inv_r, dg, ca, sa = self.b, self.inv_r, self.d_geo, self.cos_a, self.sin_a
+        b, r, dg, ag = self.b, self.r, self.d_geo, self.a_geo
         acc = self._accel
         cos, sin = math.cos, math.sin
         x, y, th, v, w, pr, pl = self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l
@@ -154,23 +146,21 @@ class Plant:
             v4 = v + h * a3v
             w4 = w + h * a3w
             a4v, a4w = acc(t + h, v4, w4, u_r_v, u_l_v)
-            # pose: qdot = S(q) V at the four RK4 stages, headings th + (h/2) w, th + (h/2) w2,
-            # th + h w3 by rotation (sim.rotation), and theta + alpha by rotation by alpha
-            c1, s1 = cos(th), sin(th)
-            c2, s2 = rotate(c1, s1, 0.5 * h * w)
-            c3, s3 = rotate(c1, s1, 0.5 * h * w2)
-            c4, s4 = rotate(c1, s1, h * w3)
-            kx = (v * c1 - dg * w * (s1 * ca + c1 * sa)) + 2.0 * (v2 * c2 - dg * w2 * (s2 * ca + c2 * sa)) \
-                + 2.0 * (v3 * c3 - dg * w3 * (s3 * ca + c3 * sa)) + (v4 * c4 - dg * w4 * (s4 * ca + c4 * sa))
-            ky = (v * s1 + dg * w * (c1 * ca - s1 * sa)) + 2.0 * (v2 * s2 + dg * w2 * (c2 * ca - s2 * sa)) \
-                + 2.0 * (v3 * s3 + dg * w3 * (c3 * ca - s3 * sa)) + (v4 * s4 + dg * w4 * (c4 * ca - s4 * sa))
+            # pose: qdot = S(q) V, evaluated at the four RK4 stages
+            th2 = th + 0.5 * h * w
+            th3 = th + 0.5 * h * w2
+            th4 = th + h * w3
+            kx = (v * cos(th) - dg * w * sin(th + ag)) + 2.0 * (v2 * cos(th2) - dg * w2 * sin(th2 + ag)) \
+                + 2.0 * (v3 * cos(th3) - dg * w3 * sin(th3 + ag)) + (v4 * cos(th4) - dg * w4 * sin(th4 + ag))
+            ky = (v * sin(th) + dg * w * cos(th + ag)) + 2.0 * (v2 * sin(th2) + dg * w2 * cos(th2 + ag)) \
+                + 2.0 * (v3 * sin(th3) + dg * w3 * cos(th3 + ag)) + (v4 * sin(th4) + dg * w4 * cos(th4 + ag))
             kv = v + 2.0 * v2 + 2.0 * v3 + v4
             kw = w + 2.0 * w2 + 2.0 * w3 + w4
             x += h / 6.0 * kx
             y += h / 6.0 * ky
             th += h / 6.0 * kw
-            pr += h / 6.0 * (kv + b * kw) * inv_r
-            pl += h / 6.0 * (kv - b * kw) * inv_r
+            pr += h / 6.0 * (kv + b * kw) / r
+            pl += h / 6.0 * (kv - b * kw) / r
             v += h / 6.0 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
             w += h / 6.0 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
             self.n_steps += 1
