@@ -924,7 +924,8 @@ def _numba_loop(
            "dist_t0": plant.dist_t0, "ref_h": refs.h, "win_start": win_start}
     giv = {"n_ticks": n_ticks, "n_sub": n_sub, "ref_sub": refs.sub, "n_inner": ctl.n_inner,
            "baseline": int(ctl.kind == "baseline"), "pll": int(ctl.pll),
-           "traj": bn.TRAJ_KINDS.index(spec.kind), "record": int(record)}
+           "traj": bn.TRAJ_KINDS.index(spec.kind), "record": int(record),
+           "shared": int(not params.trajectory)}  # every lane the same trajectory: one reference heading
     gf = np.array([gfv[k] for k in bn.GF], dtype=np.float64)
     gi = np.array([giv[k] for k in bn.GI], dtype=np.int64)
     dly = np.zeros(n, dtype=np.int64) if delay is None else np.ascontiguousarray(delay, dtype=np.int64)

@@ -52,7 +52,7 @@ DYN = ("rf_r", "rf_l", "rm", "rJ", "bm", "bp")  # rm = r m, rJ = r J  # the load
 GF: tuple[str, ...] = ("dt", "outer_dt", "h", "hh", "h6", "fric_eps", "dist_amp", "dist_om", "dist_t0",
                        "ref_h", "win_start")
 # scalar ints of `gi`
-GI: tuple[str, ...] = ("n_ticks", "n_sub", "ref_sub", "n_inner", "baseline", "pll", "traj", "record")
+GI: tuple[str, ...] = ("n_ticks", "n_sub", "ref_sub", "n_inner", "baseline", "pll", "traj", "record", "shared")
 TRAJ_KINDS = ("circle", "line", "figure8")
 
 _KERNEL: Any = None
@@ -86,7 +86,7 @@ P_DYN_U = ix["rf_r_U"]
 (P_H1, P_H2, P_H3, P_ILIM, P_KP, P_KI, P_K1, P_K2, P_K3) = (
     ix[k] for k in ("h1", "h2", "h3", "ilim", "kp", "ki", "k1", "k2", "k3"))
 (G_DT, G_ODT, G_H, G_HH, G_H6, G_EPS, G_DAMP, G_DOM, G_DT0, G_RH, G_WIN) = (gx[k] for k in GF)
-(I_NT, I_NSUB, I_RSUB, I_NIN, I_BASE, I_PLL, I_TRAJ, I_REC) = (gix[k] for k in GI)
+(I_NT, I_NSUB, I_RSUB, I_NIN, I_BASE, I_PLL, I_TRAJ, I_REC, I_SHARED) = (gix[k] for k in GI)
 
 
 
@@ -95,6 +95,14 @@ def qdot(th: float, v: float, w: float, d: float, al: float) -> tuple[float, flo
     dw = d * w
     p = th + al
     return v * math.cos(th) - dw * math.sin(p), v * math.sin(th) + dw * math.cos(p)
+
+
+@_inline
+def qdot_cs(c: float, s: float, th: float, v: float, w: float, d: float, al: float) -> tuple[float, float]:
+    """qdot with (cos th, sin th) given: the same operations, the same bits."""
+    dw = d * w
+    p = th + al
+    return v * c - dw * math.sin(p), v * s + dw * math.cos(p)
 
 
 @_inline
@@ -202,6 +210,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     pll = gi[I_PLL] != 0
     traj = gi[I_TRAJ]
     record = gi[I_REC] != 0
+    shared = gi[I_SHARED] != 0
     B = LANE_BLOCK
     # per-lane state of one block
     x = np.empty(B)
@@ -252,6 +261,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     div_at = np.empty(B)
     u_r = np.empty(B)
     u_l = np.empty(B)
+    sth = np.empty(4)  # shared trajectory: the reference's four stage headings and their cos, sin
+    scs = np.empty((4, 2))
     rlen = ring.shape[2]
     for i0 in range(lo, hi, B):
         m = min(B, hi - i0)
@@ -568,6 +579,32 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             t0 = k * dt
             for jj in range(ref_sub):
                 t = t0 + jj * rh
+                if shared:  # one trajectory for all lanes: one heading, its cos/sin computed once
+                    p = fp[i0]
+                    tv, tw, tamp, tper = p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER]
+                    v1r, w1r = vel(traj, tv, tw, tamp, tper, t)
+                    v2r, w2r = vel(traj, tv, tw, tamp, tper, t + 0.5 * rh)
+                    v4r, w4r = vel(traj, tv, tw, tamp, tper, t + rh)
+                    th1 = rth[0]
+                    sth[0] = th1
+                    sth[1] = th1 + 0.5 * rh * w1r
+                    sth[2] = th1 + 0.5 * rh * w2r
+                    sth[3] = th1 + rh * w2r
+                    for q in range(4):
+                        scs[q, 0] = math.cos(sth[q])
+                        scs[q, 1] = math.sin(sth[q])
+                    for j in range(m):
+                        p = fp[i0 + j]
+                        dg = p[P_DG]
+                        ag = p[P_AG]
+                        x1, y1 = qdot_cs(scs[0, 0], scs[0, 1], sth[0], v1r, w1r, dg, ag)
+                        x2, y2 = qdot_cs(scs[1, 0], scs[1, 1], sth[1], v2r, w2r, dg, ag)
+                        x3, y3 = qdot_cs(scs[2, 0], scs[2, 1], sth[2], v2r, w2r, dg, ag)
+                        x4, y4 = qdot_cs(scs[3, 0], scs[3, 1], sth[3], v4r, w4r, dg, ag)
+                        rx[j] = rx[j] + rh / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
+                        ry[j] = ry[j] + rh / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
+                        rth[j] = rth[j] + rh / 6.0 * (w1r + 4.0 * w2r + w4r)
+                    continue
                 for j in range(m):
                     p = fp[i0 + j]
                     dg = p[P_DG]
