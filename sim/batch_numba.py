@@ -1,11 +1,10 @@
-"""The numba engine of sim.batch: one compiled loop per lane over all ticks (optional extra `fast`).
+"""The numba engine of sim.batch: one compiled loop over all ticks (optional extra `fast`).
 
 sim.batch sets a run up (the same _BatchPlant / _BatchReference / _BatchController
 construction, so every derived constant is computed by the same numpy code) and hands
-the per-lane values to `run_lanes`, which runs lane by lane, tick by tick, every
-operation in the numpy path's order (no fastmath: no reassociation, no fused
-multiply-add). Lanes are independent, so running them one after another instead of in
-lockstep changes no bit.
+the per-lane values to `_run_lanes`, which steps blocks of LANE_BLOCK lanes tick by tick,
+every operation in the numpy path's order (no fastmath: no reassociation, no fused
+multiply-add). Lanes are independent, so how they are grouped changes no bit.
 
 Where the two engines differ: numpy's tanh and power (SIMD implementations) differ from
 libm's by an ulp on some arguments; this engine calls libm, as the scalar simulator
