@@ -1,0 +1,693 @@
+"""The numba engine of sim.batch: one compiled loop over all ticks (optional extra `fast`).
+
+sim.batch sets a run up (the same _BatchPlant / _BatchReference / _BatchController
+construction, so every derived constant is computed by the same numpy code) and hands
+the per-lane values to `_run_lanes`, which steps blocks of LANE_BLOCK lanes tick by tick,
+every operation in the numpy path's order (no fastmath: no reassociation, no fused
+multiply-add). Lanes are independent, so how they are grouped changes no bit.
+
+Where the two engines differ: numpy's tanh and power (SIMD implementations) differ from
+libm's by an ulp on some arguments; this engine calls libm, as the scalar simulator
+does. cos, sin, sqrt, hypot, fmod, floor and the arithmetic agree bit for bit.
+tests/sim/test_batch_numba.py states what that means for encoder counts and traces.
+
+Compilation (~seconds) happens once per process, cached on disk (numba's cache=True:
+beside this file, or in the user's cache directory when the install is read-only).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+try:  # the optional extra: pip install ddmr-hil[fast]
+    import numba
+except ImportError:  # pragma: no cover - exercised where numba is absent
+    numba = None  # type: ignore[assignment]
+
+from sim.controller_api import ENCODER_MODULUS
+from sim.metrics import SETTLE_THRESHOLD_M
+
+AVAILABLE = numba is not None
+
+# per-lane float parameters: columns of `fp` (N x len(FP))
+FP: tuple[str, ...] = (
+    # plant (true robot)
+    "r", "b", "M1", "M2", "dg", "ag", "x0", "y0", "th0", "v0", "w0", "load_step",
+    "rf_r_L", "rf_l_L", "rm_L", "rJ_L", "bm_L", "bp_L",
+    "rf_r_U", "rf_l_U", "rm_U", "rJ_U", "bm_U", "bp_U",
+    # reference robot and trajectory
+    "rx0", "ry0", "rth0", "tv", "tw", "tamp", "tperiod",
+    # controller (nominal robot, gains, estimator)
+    "cr", "cb", "cal", "lim", "cpr", "rpc", "mpc", "xo0", "yo0", "tho0", "pll_a", "pll_b",
+    "b01", "b02", "beta1", "beta2", "esig", "edel", "elin", "ssig", "sdel", "slin",
+    "h1", "h2", "h3", "ilim", "kp", "ki", "k1", "k2", "k3",
+)
+DYN = ("rf_r", "rf_l", "rm", "rJ", "bm", "bp")  # rm = r m, rJ = r J  # the load-dependent dynamics, _L loaded, _U unloaded
+# scalar floats of `gf`
+GF: tuple[str, ...] = ("dt", "outer_dt", "h", "hh", "h6", "fric_eps", "dist_amp", "dist_om", "dist_t0",
+                       "ref_h", "win_start")
+# scalar ints of `gi`
+GI: tuple[str, ...] = ("n_ticks", "n_sub", "ref_sub", "n_inner", "baseline", "pll", "traj", "record", "shared")
+TRAJ_KINDS = ("circle", "line", "figure8")
+
+_KERNEL: Any = None
+COMPILE_S: float | None = None  # seconds the first call of this process took to compile or load
+SETTLE_M = SETTLE_THRESHOLD_M
+LANE_BLOCK = 16  # lanes stepped together, tick by tick: independent dependency chains the CPU overlaps
+
+
+def _inline(fn: Any) -> Any:
+    """numba.njit(inline="always") for the kernel's helpers (plain functions without numba)."""
+    return numba.njit(inline="always")(fn) if numba is not None else fn
+
+
+MOD = ENCODER_MODULUS
+HALF = ENCODER_MODULUS // 2
+TWO_PI = 2.0 * math.pi
+ix = {name: i for i, name in enumerate(FP)}
+gx = {name: i for i, name in enumerate(GF)}
+gix = {name: i for i, name in enumerate(GI)}
+# column indices (numba freezes module globals as compile-time constants)
+(P_R, P_B, P_M1, P_M2, P_DG, P_AG, P_X0, P_Y0, P_TH0, P_V0, P_W0, P_LS) = (
+    ix[k] for k in ("r", "b", "M1", "M2", "dg", "ag", "x0", "y0", "th0", "v0", "w0", "load_step"))
+P_DYN_L = ix["rf_r_L"]
+P_DYN_U = ix["rf_r_U"]
+(P_RX0, P_RY0, P_RTH0, P_TV, P_TW, P_TAMP, P_TPER) = (
+    ix[k] for k in ("rx0", "ry0", "rth0", "tv", "tw", "tamp", "tperiod"))
+(P_CR, P_CB, P_CAL, P_LIM, P_CPR, P_RPC, P_MPC, P_XO0, P_YO0, P_THO0, P_PA, P_PB) = (
+    ix[k] for k in ("cr", "cb", "cal", "lim", "cpr", "rpc", "mpc", "xo0", "yo0", "tho0", "pll_a", "pll_b"))
+(P_B01, P_B02, P_BETA1, P_BETA2, P_ESIG, P_EDEL, P_ELIN, P_SSIG, P_SDEL, P_SLIN) = (
+    ix[k] for k in ("b01", "b02", "beta1", "beta2", "esig", "edel", "elin", "ssig", "sdel", "slin"))
+(P_H1, P_H2, P_H3, P_ILIM, P_KP, P_KI, P_K1, P_K2, P_K3) = (
+    ix[k] for k in ("h1", "h2", "h3", "ilim", "kp", "ki", "k1", "k2", "k3"))
+(G_DT, G_ODT, G_H, G_HH, G_H6, G_EPS, G_DAMP, G_DOM, G_DT0, G_RH, G_WIN) = (gx[k] for k in GF)
+(I_NT, I_NSUB, I_RSUB, I_NIN, I_BASE, I_PLL, I_TRAJ, I_REC, I_SHARED) = (gix[k] for k in GI)
+
+
+
+@_inline
+def qdot(th: float, v: float, w: float, d: float, al: float) -> tuple[float, float]:  # sim.batch._BatchReference._qdot
+    dw = d * w
+    p = th + al
+    return v * math.cos(th) - dw * math.sin(p), v * math.sin(th) + dw * math.cos(p)
+
+
+@_inline
+def qdot_cs(c: float, s: float, th: float, v: float, w: float, d: float, al: float) -> tuple[float, float]:
+    """qdot with (cos th, sin th) given: the same operations, the same bits."""
+    dw = d * w
+    p = th + al
+    return v * c - dw * math.sin(p), v * s + dw * math.cos(p)
+
+
+@_inline
+def tanh(x: float) -> float:
+    # libm's tanh is exactly +-1.0 for |x| >= 22 (the correctly rounded value; glibc
+    # and musl return the constant there): skip the call on most friction evaluations
+    if abs(x) >= 22.0:
+        return math.copysign(1.0, x)
+    return math.tanh(x)
+
+
+@_inline
+def fal(e: float, sigma: float, delta: float, lin: float) -> float:  # sim.batch._fal
+    if e >= -delta and e <= delta:
+        return e / lin
+    out = abs(e) ** sigma
+    if e < 0.0:
+        out = -out
+    return out
+
+
+@_inline
+def sign(x: float) -> float:  # np.sign
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return x  # 0.0, -0.0 or NaN
+
+
+@_inline
+def clip(x: float, lo: float, hi: float) -> float:  # np.clip (NaN stays NaN)
+    if x > hi:
+        return hi
+    if x < lo:
+        return lo
+    return x
+
+
+@_inline
+def counts(phi: float, cpr: float) -> int:  # sim.batch._counts
+    c = np.int64(np.floor(phi * cpr / TWO_PI)) % MOD
+    return c + MOD if c < 0 else c
+
+
+@_inline
+def cdelta(now: int, prev: int) -> int:  # sim.batch._delta
+    d = (now - prev + HALF) % MOD
+    if d < 0:
+        d += MOD
+    return d - HALF
+
+
+@_inline
+def vel(kind: int, v: float, w: float, a: float, period: float, t: float) -> tuple[float, float]:  # sim.reference.velocity_profile / batch._velocity_lanes
+    if kind == 0:
+        return v, w
+    if kind == 1:
+        return v, 0.0
+    om = TWO_PI / period
+    dx = a * om * math.cos(om * t)
+    dy = a * om * math.cos(2.0 * om * t)
+    ddx = -a * om * om * math.sin(om * t)
+    ddy = -2.0 * a * om * om * math.sin(2.0 * om * t)
+    sp2 = dx * dx + dy * dy
+    return math.sqrt(sp2), (dx * ddy - dy * ddx) / sp2
+
+
+@_inline
+def accel(t: float, v: float, w: float, u_r: float, u_l: float, r: float, b: float, M1: float, M2: float,
+          rf_r: float, rf_l: float, rm: float, rJ: float, bm: float, bp: float, eps: float, damp: float,
+          dom: float, dt0: float) -> tuple[float, float]:
+    om_r = (v + b * w) / r
+    om_l = (v - b * w) / r
+    tq_r = M1 * u_r - M2 * om_r - rf_r * tanh(om_r / eps)
+    tq_l = M1 * u_l - M2 * om_l - rf_l * tanh(om_l / eps)
+    if t >= dt0:
+        tau = dom * (t - dt0)
+        tq_r = tq_r - damp * math.sin(tau)
+        tq_l = tq_l - damp * math.sin(2.0 * tau)
+    return (tq_r + tq_l) / rm, (bm * tq_r + bp * tq_l) / rJ
+
+def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: Any, out_i: Any, diverged: Any,
+               ring: Any, rec_f: Any, rec_i: Any, rec_b: Any) -> None:
+    """Lanes lo..hi-1 over all ticks: sim.batch.run_batch's loop, in blocks of LANE_BLOCK
+    lanes stepped tick by tick (each lane's arithmetic is the same as alone: lanes only
+    share the loop, so the CPU can overlap one lane's long chain of divisions and libm calls
+    with the next lane's)."""
+    dt = gf[G_DT]
+    outer_dt = gf[G_ODT]
+    h = gf[G_H]
+    hh = gf[G_HH]
+    h6 = gf[G_H6]
+    eps = gf[G_EPS]
+    damp = gf[G_DAMP]
+    dom = gf[G_DOM]
+    dt0 = gf[G_DT0]
+    rh = gf[G_RH]
+    win_start = gf[G_WIN]
+    n_ticks = gi[I_NT]
+    n_sub = gi[I_NSUB]
+    ref_sub = gi[I_RSUB]
+    n_inner = gi[I_NIN]
+    baseline = gi[I_BASE] != 0
+    pll = gi[I_PLL] != 0
+    traj = gi[I_TRAJ]
+    record = gi[I_REC] != 0
+    shared = gi[I_SHARED] != 0
+    B = LANE_BLOCK
+    # per-lane state of one block
+    x = np.empty(B)
+    y = np.empty(B)
+    th = np.empty(B)
+    v = np.empty(B)
+    w = np.empty(B)
+    pr = np.empty(B)
+    pl = np.empty(B)
+    loaded = np.empty(B, dtype=np.bool_)
+    dyn = np.empty((B, 6))
+    rx = np.empty(B)
+    ry = np.empty(B)
+    rth = np.empty(B)
+    xo = np.empty(B)
+    yo = np.empty(B)
+    tho = np.empty(B)
+    v_p = np.empty(B)
+    w_p = np.empty(B)
+    vdot_p = np.empty(B)
+    wdot_p = np.empty(B)
+    cu_r = np.empty(B)
+    cu_l = np.empty(B)
+    sat_prev = np.empty(B, dtype=np.bool_)
+    q_r = np.empty(B)
+    q_l = np.empty(B)
+    omc_r = np.empty(B)
+    omc_l = np.empty(B)
+    x1v = np.empty(B)
+    x2v = np.empty(B)
+    x1w = np.empty(B)
+    x2w = np.empty(B)
+    int_v = np.empty(B)
+    int_w = np.empty(B)
+    int_r = np.empty(B)
+    int_l = np.empty(B)
+    prev_r = np.empty(B, dtype=np.int64)
+    prev_l = np.empty(B, dtype=np.int64)
+    sum_sq = np.empty(B)
+    max_err = np.empty(B)
+    max_u = np.empty(B)
+    sum_du = np.empty(B)
+    u_prev_r = np.empty(B)
+    u_prev_l = np.empty(B)
+    last_above = np.empty(B, dtype=np.int64)
+    n_sat = np.empty(B, dtype=np.int64)
+    div = np.empty(B, dtype=np.bool_)
+    div_at = np.empty(B)
+    u_r = np.empty(B)
+    u_l = np.empty(B)
+    sth = np.empty(4)  # shared trajectory: the reference's four stage headings and their cos, sin
+    scs = np.empty((4, 2))
+    rlen = ring.shape[2]
+    for i0 in range(lo, hi, B):
+        m = min(B, hi - i0)
+        for j in range(m):
+            p = fp[i0 + j]
+            x[j] = p[P_X0]
+            y[j] = p[P_Y0]
+            th[j] = p[P_TH0]
+            v[j] = p[P_V0]
+            w[j] = p[P_W0]
+            pr[j] = 0.0
+            pl[j] = 0.0
+            ls = p[P_LS]
+            loaded[j] = ls != ls  # NaN: loaded from t = 0
+            o = P_DYN_L if loaded[j] else P_DYN_U
+            for q in range(6):
+                dyn[j, q] = p[o + q]
+            rx[j] = p[P_RX0]
+            ry[j] = p[P_RY0]
+            rth[j] = p[P_RTH0]
+            xo[j] = p[P_XO0]
+            yo[j] = p[P_YO0]
+            tho[j] = p[P_THO0]
+            v_p[j] = 0.0
+            w_p[j] = 0.0
+            vdot_p[j] = 0.0
+            wdot_p[j] = 0.0
+            cu_r[j] = 0.0
+            cu_l[j] = 0.0
+            sat_prev[j] = False
+            q_r[j] = 0.0
+            q_l[j] = 0.0
+            omc_r[j] = 0.0
+            omc_l[j] = 0.0
+            x1v[j] = 0.0
+            x2v[j] = 0.0
+            x1w[j] = 0.0
+            x2w[j] = 0.0
+            int_v[j] = 0.0
+            int_w[j] = 0.0
+            int_r[j] = 0.0
+            int_l[j] = 0.0
+            cpr = p[P_CPR]
+            enc_r = counts(0.0, cpr)
+            enc_l = counts(0.0, cpr)
+            prev_r[j] = enc_r
+            prev_l[j] = enc_l
+            for q in range(rlen):
+                ring[j, 0, q] = enc_r
+                ring[j, 1, q] = enc_l
+            sum_sq[j] = 0.0
+            max_err[j] = 0.0
+            max_u[j] = 0.0
+            sum_du[j] = 0.0
+            u_prev_r[j] = 0.0
+            u_prev_l[j] = 0.0
+            last_above[j] = -1
+            n_sat[j] = 0
+            div[j] = False
+            div_at[j] = math.nan
+        t_pl = 0.0
+        for k in range(n_ticks):
+            # ---- counts, controller step (sim.batch._BatchController.step), metrics
+            for j in range(m):
+                i = i0 + j
+                p = fp[i]
+                cpr = p[P_CPR]
+                enc_r = counts(pr[j], cpr)
+                enc_l = counts(pl[j], cpr)
+                dly = delay[i]
+                if dly > 0:
+                    dl1 = dly + 1
+                    ring[j, 0, k % dl1] = enc_r
+                    ring[j, 1, k % dl1] = enc_l
+                    slot = max(k - dly, 0) % dl1
+                    enc_r = ring[j, 0, slot]
+                    enc_l = ring[j, 1, slot]
+                v_r, w_r = vel(traj, p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER], k * dt)
+                rpc = p[P_RPC]
+                cr = p[P_CR]
+                cb = p[P_CB]
+                cd = p[P_DG]
+                if k == 0:
+                    dc_r = 0
+                    dc_l = 0
+                else:
+                    dc_r = cdelta(enc_r, prev_r[j])
+                    dc_l = cdelta(enc_l, prev_l[j])
+                prev_r[j] = enc_r
+                prev_l[j] = enc_l
+                if pll:
+                    if k == 1:
+                        q_r[j] = 0.0
+                        q_l[j] = 0.0
+                        omc_r[j] = float(dc_r)
+                        omc_l[j] = float(dc_l)
+                    elif k >= 2:
+                        pll_a = p[P_PA]
+                        pll_b = p[P_PB]
+                        q = q_r[j] - dc_r + omc_r[j]
+                        e = -q
+                        q_r[j] = q + pll_a * e
+                        omc_r[j] = omc_r[j] + pll_b * e
+                        q = q_l[j] - dc_l + omc_l[j]
+                        e = -q
+                        q_l[j] = q + pll_a * e
+                        omc_l[j] = omc_l[j] + pll_b * e
+                    om_r = omc_r[j] * rpc / dt
+                    om_l = omc_l[j] * rpc / dt
+                else:
+                    om_r = dc_r * rpc / dt
+                    om_l = dc_l * rpc / dt
+                v_meas = cr * (om_r + om_l) / 2.0
+                w_meas = cr * (om_r - om_l) / (2.0 * cb)
+                mpc = p[P_MPC]
+                ds = mpc * (dc_r + dc_l) / 2.0
+                dth = mpc * (dc_r - dc_l) / (2.0 * cb)
+                mid = tho[j] + dth / 2.0
+                xo[j] = xo[j] + ds * math.cos(mid)
+                yo[j] = yo[j] + ds * math.sin(mid)
+                tho[j] = tho[j] + dth
+                if k % n_inner == 0:
+                    cth = tho[j]
+                    ph = cth + p[P_CAL]
+                    cx = xo[j] + cd * math.cos(ph)
+                    cy = yo[j] + cd * math.sin(ph)
+                    c = math.cos(cth)
+                    s = math.sin(cth)
+                    dx = rx[j] - cx
+                    dy = ry[j] - cy
+                    e_x = c * dx + s * dy
+                    e_y = -s * dx + c * dy
+                    wr = np.fmod(rth[j] - cth + math.pi, TWO_PI)
+                    if wr <= 0.0:
+                        wr = wr + TWO_PI
+                    e_th = wr - math.pi
+                    ex = e_x + cd * (1.0 - math.cos(e_th))
+                    ey = e_y - cd * math.sin(e_th)
+                    v_new = p[P_K1] * ex + v_r * math.cos(e_th)
+                    w_new = w_r + p[P_K2] * v_r * ey + p[P_K3] * v_r * math.sin(e_th)
+                    if k == 0:
+                        vdot_p[j] = 0.0
+                        wdot_p[j] = 0.0
+                    else:
+                        vdot_p[j] = (v_new - v_p[j]) / outer_dt
+                        wdot_p[j] = (w_new - w_p[j]) / outer_dt
+                    v_p[j] = v_new
+                    w_p[j] = w_new
+                if k == 0:
+                    cu_r[j] = 0.0
+                    cu_l[j] = 0.0
+                    sat_prev[j] = False
+                else:
+                    lim = p[P_LIM]
+                    if not baseline:
+                        b01 = p[P_B01]
+                        b02 = p[P_B02]
+                        if k == 1:  # the ESO starts on the first measurement
+                            x1v[j] = v_meas
+                            x1w[j] = w_meas
+                            x2v[j] = 0.0
+                            x2w[j] = 0.0
+                        else:
+                            beta1 = p[P_BETA1]
+                            beta2 = p[P_BETA2]
+                            e1 = x1v[j] - v_meas
+                            x1v[j] = x1v[j] + dt * (x2v[j] - beta1 * e1 + b01 * (cu_r[j] + cu_l[j]))
+                            x2v[j] = x2v[j] + dt * (-beta2 * fal(e1, p[P_ESIG], p[P_EDEL], p[P_ELIN]))
+                            e1 = x1w[j] - w_meas
+                            x1w[j] = x1w[j] + dt * (x2w[j] - beta1 * e1 + b02 * (cu_r[j] - cu_l[j]))
+                            x2w[j] = x2w[j] + dt * (-beta2 * fal(e1, p[P_ESIG], p[P_EDEL], p[P_ELIN]))
+                        ssig = p[P_SSIG]
+                        sdel = p[P_SDEL]
+                        slin = p[P_SLIN]
+                        ilim = p[P_ILIM]
+                        h1 = p[P_H1]
+                        h2 = p[P_H2]
+                        h3 = p[P_H3]
+                        eps_v = v_p[j] - v_meas
+                        f = fal(eps_v, ssig, sdel, slin)
+                        iv = int_v[j]
+                        if not sat_prev[j]:
+                            iv = iv + dt * f
+                        iv = clip(iv, -ilim, ilim)
+                        int_v[j] = iv
+                        sv = eps_v + h1 * iv
+                        u1 = (vdot_p[j] - x2v[j] + h1 * f + h2 * sv + h3 * sign(sv)) / b01
+                        eps_w = w_p[j] - w_meas
+                        f = fal(eps_w, ssig, sdel, slin)
+                        iw = int_w[j]
+                        if not sat_prev[j]:
+                            iw = iw + dt * f
+                        iw = clip(iw, -ilim, ilim)
+                        int_w[j] = iw
+                        sw = eps_w + h1 * iw
+                        u2 = (wdot_p[j] - x2w[j] + h1 * f + h2 * sw + h3 * sign(sw)) / b02
+                        ur = (u1 + u2) / 2.0
+                        ul = (u1 - u2) / 2.0
+                    else:
+                        e_r = (v_p[j] + cb * w_p[j]) / cr - om_r
+                        e_l = (v_p[j] - cb * w_p[j]) / cr - om_l
+                        if not sat_prev[j]:
+                            int_r[j] = int_r[j] + dt * e_r
+                            int_l[j] = int_l[j] + dt * e_l
+                        ur = p[P_KP] * e_r + p[P_KI] * int_r[j]
+                        ul = p[P_KP] * e_l + p[P_KI] * int_l[j]
+                    sat_prev[j] = (ur > lim) | (ur < -lim) | (ul > lim) | (ul < -lim)
+                    cu_r[j] = clip(ur, -lim, lim)
+                    cu_l[j] = clip(ul, -lim, lim)
+                ujr = cu_r[j]
+                ujl = cu_l[j]
+                # ---- divergence, metrics (sim.batch.run_batch)
+                if not math.isfinite(ujr + ujl + v[j] + w[j]):
+                    if not div[j]:
+                        div[j] = True
+                        div_at[j] = k * dt
+                    ujr = 0.0
+                    ujl = 0.0
+                u_r[j] = ujr
+                u_l[j] = ujl
+                err = math.hypot(x[j] - rx[j], y[j] - ry[j])
+                if k * dt >= win_start - 1e-12:
+                    sum_sq[j] += err * err
+                    me = max_err[j]
+                    if me == me and (err != err or err > me):
+                        max_err[j] = err
+                    if k >= 1:
+                        sum_du[j] += abs(ujr - u_prev_r[j]) + abs(ujl - u_prev_l[j])
+                u_prev_r[j] = ujr
+                u_prev_l[j] = ujl
+                if err >= SETTLE_M:
+                    last_above[j] = k
+                au = max(abs(ujr), abs(ujl))
+                if au > max_u[j]:
+                    max_u[j] = au
+                if sat_prev[j]:
+                    n_sat[j] += 1
+                if record:
+                    rec_f[0, k, i] = x[j]
+                    rec_f[1, k, i] = y[j]
+                    rec_f[2, k, i] = th[j]
+                    rec_f[3, k, i] = v[j]
+                    rec_f[4, k, i] = w[j]
+                    rec_f[5, k, i] = rx[j]
+                    rec_f[6, k, i] = ry[j]
+                    rec_f[7, k, i] = ujr
+                    rec_f[8, k, i] = ujl
+                    rec_i[0, k, i] = enc_r
+                    rec_i[1, k, i] = enc_l
+                    rec_b[k, i] = sat_prev[j]
+            # ---- plant over [t_k, t_k + T) (sim.batch._BatchPlant.advance)
+            for _ in range(n_sub):
+                for j in range(m):
+                    p = fp[i0 + j]
+                    if not loaded[j] and t_pl >= p[P_LS] - 1e-9:
+                        loaded[j] = True
+                        for q in range(6):
+                            dyn[j, q] = p[P_DYN_L + q]
+                    r = p[P_R]
+                    b = p[P_B]
+                    M1 = p[P_M1]
+                    M2 = p[P_M2]
+                    dg = p[P_DG]
+                    ag = p[P_AG]
+                    rf_r = dyn[j, 0]
+                    rf_l = dyn[j, 1]
+                    rm = dyn[j, 2]
+                    rJ = dyn[j, 3]
+                    bm = dyn[j, 4]
+                    bp = dyn[j, 5]
+                    ur = u_r[j]
+                    ul = u_l[j]
+                    v1 = v[j]
+                    w1 = w[j]
+                    th1 = th[j]
+                    a1v, a1w = accel(t_pl, v1, w1, ur, ul, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp, eps, damp, dom, dt0)
+                    v2 = v1 + hh * a1v
+                    w2 = w1 + hh * a1w
+                    a2v, a2w = accel(t_pl + 0.5 * h, v2, w2, ur, ul, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp,
+                                     eps, damp, dom, dt0)
+                    v3 = v1 + hh * a2v
+                    w3 = w1 + hh * a2w
+                    a3v, a3w = accel(t_pl + 0.5 * h, v3, w3, ur, ul, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp,
+                                     eps, damp, dom, dt0)
+                    v4 = v1 + h * a3v
+                    w4 = w1 + h * a3w
+                    a4v, a4w = accel(t_pl + h, v4, w4, ur, ul, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp,
+                                     eps, damp, dom, dt0)
+                    th2 = th1 + hh * w1
+                    th3 = th1 + hh * w2
+                    th4 = th1 + h * w3
+                    c1, s1, c2, s2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
+                    c3, s3, c4, s4 = math.cos(th3), math.sin(th3), math.cos(th4), math.sin(th4)
+                    p1, p2, p3, p4 = th1 + ag, th2 + ag, th3 + ag, th4 + ag
+                    dw1 = dg * w1
+                    dw2 = dg * w2
+                    dw3 = dg * w3
+                    dw4 = dg * w4
+                    kx = (v1 * c1 - dw1 * math.sin(p1)) + 2.0 * (v2 * c2 - dw2 * math.sin(p2)) \
+                        + 2.0 * (v3 * c3 - dw3 * math.sin(p3)) + (v4 * c4 - dw4 * math.sin(p4))
+                    ky = (v1 * s1 + dw1 * math.cos(p1)) + 2.0 * (v2 * s2 + dw2 * math.cos(p2)) \
+                        + 2.0 * (v3 * s3 + dw3 * math.cos(p3)) + (v4 * s4 + dw4 * math.cos(p4))
+                    kv = v1 + 2.0 * v2 + 2.0 * v3 + v4
+                    kw = w1 + 2.0 * w2 + 2.0 * w3 + w4
+                    x[j] = x[j] + h6 * kx
+                    y[j] = y[j] + h6 * ky
+                    th[j] = th1 + h6 * kw
+                    pr[j] = pr[j] + h6 * (kv + b * kw) / r
+                    pl[j] = pl[j] + h6 * (kv - b * kw) / r
+                    v[j] = v1 + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
+                    w[j] = w1 + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
+                t_pl += h
+            # ---- reference over [t_k, t_k + T) (sim.batch._BatchReference.advance)
+            t0 = k * dt
+            for jj in range(ref_sub):
+                t = t0 + jj * rh
+                if shared:  # one trajectory for all lanes: one heading, its cos/sin computed once
+                    p = fp[i0]
+                    tv, tw, tamp, tper = p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER]
+                    v1r, w1r = vel(traj, tv, tw, tamp, tper, t)
+                    v2r, w2r = vel(traj, tv, tw, tamp, tper, t + 0.5 * rh)
+                    v4r, w4r = vel(traj, tv, tw, tamp, tper, t + rh)
+                    th1 = rth[0]
+                    sth[0] = th1
+                    sth[1] = th1 + 0.5 * rh * w1r
+                    sth[2] = th1 + 0.5 * rh * w2r
+                    sth[3] = th1 + rh * w2r
+                    for q in range(4):
+                        scs[q, 0] = math.cos(sth[q])
+                        scs[q, 1] = math.sin(sth[q])
+                    for j in range(m):
+                        p = fp[i0 + j]
+                        dg = p[P_DG]
+                        ag = p[P_AG]
+                        x1, y1 = qdot_cs(scs[0, 0], scs[0, 1], sth[0], v1r, w1r, dg, ag)
+                        x2, y2 = qdot_cs(scs[1, 0], scs[1, 1], sth[1], v2r, w2r, dg, ag)
+                        x3, y3 = qdot_cs(scs[2, 0], scs[2, 1], sth[2], v2r, w2r, dg, ag)
+                        x4, y4 = qdot_cs(scs[3, 0], scs[3, 1], sth[3], v4r, w4r, dg, ag)
+                        rx[j] = rx[j] + rh / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
+                        ry[j] = ry[j] + rh / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
+                        rth[j] = rth[j] + rh / 6.0 * (w1r + 4.0 * w2r + w4r)
+                    continue
+                for j in range(m):
+                    p = fp[i0 + j]
+                    dg = p[P_DG]
+                    ag = p[P_AG]
+                    tv, tw, tamp, tper = p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER]
+                    v1r, w1r = vel(traj, tv, tw, tamp, tper, t)
+                    v2r, w2r = vel(traj, tv, tw, tamp, tper, t + 0.5 * rh)
+                    v4r, w4r = vel(traj, tv, tw, tamp, tper, t + rh)
+                    th1 = rth[j]
+                    x1, y1 = qdot(th1, v1r, w1r, dg, ag)
+                    x2, y2 = qdot(th1 + 0.5 * rh * w1r, v2r, w2r, dg, ag)
+                    x3, y3 = qdot(th1 + 0.5 * rh * w2r, v2r, w2r, dg, ag)
+                    x4, y4 = qdot(th1 + rh * w2r, v4r, w4r, dg, ag)
+                    rx[j] = rx[j] + rh / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
+                    ry[j] = ry[j] + rh / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
+                    rth[j] = rth[j] + rh / 6.0 * (w1r + 4.0 * w2r + w4r)
+            for j in range(m):
+                if div[j]:  # sim.batch._freeze: a diverged lane rests at zero
+                    x[j] = 0.0
+                    y[j] = 0.0
+                    th[j] = 0.0
+                    v[j] = 0.0
+                    w[j] = 0.0
+                    pr[j] = 0.0
+                    pl[j] = 0.0
+                    xo[j] = 0.0
+                    yo[j] = 0.0
+                    tho[j] = 0.0
+                    v_p[j] = 0.0
+                    w_p[j] = 0.0
+                    vdot_p[j] = 0.0
+                    wdot_p[j] = 0.0
+                    cu_r[j] = 0.0
+                    cu_l[j] = 0.0
+                    q_r[j] = 0.0
+                    q_l[j] = 0.0
+                    omc_r[j] = 0.0
+                    omc_l[j] = 0.0
+                    x1v[j] = 0.0
+                    x2v[j] = 0.0
+                    x1w[j] = 0.0
+                    x2w[j] = 0.0
+                    int_v[j] = 0.0
+                    int_w[j] = 0.0
+                    int_r[j] = 0.0
+                    int_l[j] = 0.0
+        for j in range(m):
+            i = i0 + j
+            out_f[0, i] = sum_sq[j]
+            out_f[1, i] = max_err[j]
+            out_f[2, i] = max_u[j]
+            out_f[3, i] = sum_du[j]
+            out_f[4, i] = div_at[j]
+            out_i[0, i] = last_above[j]
+            out_i[1, i] = n_sat[j]
+            diverged[i] = div[j]
+
+
+def kernel() -> Any:
+    """The compiled kernel (compiled, or loaded from numba's cache, on first use)."""
+    global _KERNEL
+    if _KERNEL is None:
+        if numba is None:
+            raise ImportError("numba is not installed (pip install ddmr-hil[fast])")
+        src = _run_lanes
+        try:
+            _KERNEL = numba.njit(cache=True, nogil=True)(src)
+        except RuntimeError:  # no writable cache location at all: compile per process
+            _KERNEL = numba.njit(nogil=True)(src)
+    return _KERNEL
+
+
+def warm_up() -> float:
+    """Compile (or load from cache) with a one-lane, one-tick call; seconds taken (once per
+    process; later calls return the first figure)."""
+    global COMPILE_S
+    if COMPILE_S is None:
+        t0 = time.perf_counter()
+        k = kernel()
+        n = 1
+        fp = np.ones((n, len(FP)))
+        k(0, n, fp, np.zeros(n, dtype=np.int64), np.ones(len(GF)), np.ones(len(GI), dtype=np.int64),
+          np.zeros((5, n)), np.zeros((2, n), dtype=np.int64), np.zeros(n, dtype=np.bool_),
+          np.zeros((LANE_BLOCK, 2, 1), dtype=np.int64), np.zeros((9, 1, 1)), np.zeros((2, 1, 1), dtype=np.int64),
+          np.zeros((1, 1), dtype=np.bool_))
+        COMPILE_S = time.perf_counter() - t0
+    return COMPILE_S
