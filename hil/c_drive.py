@@ -5,7 +5,8 @@ CRC-16 and counter window from ddmr_e2e.c) into the build directory and runs `ma
 `CDrive` is one kit instance behind the host port (firmware/port/host/ddmr_drive_host.c):
 frames the kit sends are queued there and taken with `take()`; the encoder counts are set
 with `set_encoders()` or read through a callback, and in lockstep the plant step is a
-callback too (the plant emulator's physics, hil.c_drive_node).
+callback too (the plant emulator's physics, hil.c_drive_node). Time is the `now` each call
+is handed, or, after `use_monotonic()`, the port's own CLOCK_MONOTONIC.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ _QUEUE = 64
 
 ReadCb = ctypes.CFUNCTYPE(None, ctypes.POINTER(ctypes.c_uint32), ctypes.POINTER(ctypes.c_uint32))
 AdvanceCb = ctypes.CFUNCTYPE(None, ctypes.c_int32, ctypes.c_int32)
+SendCb = ctypes.CFUNCTYPE(ctypes.c_int32, ctypes.c_uint32, ctypes.POINTER(ctypes.c_uint8))
 
 
 class DriveKitUnavailable(DdmrError):
@@ -101,6 +103,12 @@ def load_library(path: Path) -> ctypes.CDLL:
     lib.ddmr_host_drive_init.restype = i32
     lib.ddmr_host_drive_set_encoders.argtypes = (vp, u32, u32)
     lib.ddmr_host_drive_set_encoders.restype = None
+    lib.ddmr_host_drive_use_monotonic.argtypes = (vp, u32)
+    lib.ddmr_host_drive_use_monotonic.restype = None
+    lib.ddmr_host_drive_set_send_cb.argtypes = (vp, SendCb)
+    lib.ddmr_host_drive_set_send_cb.restype = None
+    lib.ddmr_host_drive_now.argtypes = (vp,)
+    lib.ddmr_host_drive_now.restype = u32
     lib.ddmr_host_drive_set_send_rc.argtypes = (vp, i32)
     lib.ddmr_host_drive_set_send_rc.restype = None
     lib.ddmr_host_drive_take.argtypes = (vp, ctypes.POINTER(u32), ctypes.POINTER(ctypes.c_uint8), u32)
@@ -171,6 +179,25 @@ class CDrive:
 
     def set_encoders(self, enc_r: int, enc_l: int) -> None:
         self.lib.ddmr_host_drive_set_encoders(self._h, enc_r & 0xFFFFFFFF, enc_l & 0xFFFFFFFF)
+
+    def use_monotonic(self, on: bool = True) -> None:
+        """Run the kit on the host port's clock (CLOCK_MONOTONIC at tick_hz, read through
+        the port's `now`): every call then ignores the `now` it is handed."""
+        self.lib.ddmr_host_drive_use_monotonic(self._h, int(on))
+
+    def send_through(self, send: Callable[[int, bytes], int]) -> None:
+        """Hand every frame the kit sends to `send(id, data)` at once (instead of queuing
+        it for `take()`); what it returns (0, SEND_FAILED, SEND_BUS_OFF) is the port's
+        send() result, so the kit counts the failures and reacts to bus-off itself."""
+        def tramp(ident: int, data: Any) -> int:
+            return send(int(ident), ctypes.string_at(data, 8))
+
+        self._send_cb = SendCb(tramp)  # kept alive as long as the kit
+        self.lib.ddmr_host_drive_set_send_cb(self._h, self._send_cb)
+
+    def now(self) -> int:
+        """The host port's clock [ticks of tick_hz, wrapping at 2^32]."""
+        return int(self.lib.ddmr_host_drive_now(self._h))
 
     def set_send_rc(self, rc: int) -> None:
         self.lib.ddmr_host_drive_set_send_rc(self._h, rc)

@@ -1,29 +1,45 @@
 """The plant emulator with the drive-side protocol kit in C (hil.c_drive) as its protocol
-logic: `ddmr hil run --drive c`.
+logic: `ddmr hil run --drive c`, in lockstep or realtime.
 
 `CDrivePlantNode` keeps hil.plant_node.PlantNode's physics (the `sim` plant, the encoder
 counts, the record) and its bus loop, and hands every received frame, every housekeeping
-call and every lockstep plant step to the C kit: what is accepted, which voltage is held,
-the state machine, the watchdogs and every byte sent are the C's. Lockstep only (the kit's
-realtime path, ddmr_drive_period, is exercised by tests/firmware/test_drive_kit.py). The
-kit's clock is the node clock in microseconds, wrapped to uint32.
+call, every drive period and every lockstep plant step to the C kit: what is accepted,
+which voltage is held, the state machine, the watchdogs and every byte sent are the C's.
+The kit sends through the host port straight onto the node's bus, so a failed send (ENOBUFS,
+ENETDOWN while bus-off) is the kit's to count and react to.
+
+Clocks: in lockstep the kit's `now` is the node clock in microseconds (wrapped to uint32),
+handed in by every call. In realtime the kit runs on the host port's own monotonic clock
+(CLOCK_MONOTONIC in microseconds, read through the port's `now`, as a board reads its
+timer), and the node's loop is the board's period timer: every inner period it integrates
+the physics of the period just ended, piecewise over the instants the kit's held voltage
+changed, then calls the kit's period (sample, watchdogs, EncoderFeedback). The watchdogs
+therefore count wall time: a host stall of the emulator longer than the watchdog trips it,
+where the Python emulator (whose drive clock is its tick count) would not; the loop's own
+lateness is counted as `overruns` and `tick_lateness` as for the Python emulator.
 """
 
 from __future__ import annotations
 
+import errno
+import threading
 import time
 from collections.abc import Callable
 
 import can
 
 from hil import c_drive
+from hil.faults.tracking import TrackingReceiver
 from hil.plant_node import PlantNode, PlantNodeConfig, PlantStats, drive_voltage_from_mv
-from hil.protocol.codec import CmdId, DriveState, frame_id
+from hil.protocol.codec import CmdId, DriveState, decode_drive_control, frame_id
+from hil.protocol.e2e import E2EReceiver, RxCounters, RxStatus
 from hil.runlog import TrajectoryLog
-from sim.errors import ConfigError
+from hil.timing import duration_stats
 from sim.scenario import Scenario
 
-TICK_HZ = 1_000_000  # the kit's `now`: microseconds of the node clock
+TICK_HZ = 1_000_000  # the kit's `now`: microseconds
+# the kit's rejection codes (ddmr_drive_status_t) are -RxStatus
+_REJECTED = {-int(st): st for st in RxStatus if st not in (RxStatus.OK, RxStatus.SKIP)}
 
 
 class CDrivePlantNode(PlantNode):
@@ -39,21 +55,40 @@ class CDrivePlantNode(PlantNode):
         sink: TrajectoryLog | None = None,
     ) -> None:
         super().__init__(scenario, bus, config, clock=clock, sink=sink)
-        if self.config.mode != "lockstep":
-            raise ConfigError("plant.mode", self.config.mode, "lockstep (the C drive kit runs lockstep only)")
         cfg = self.config
+        self.lockstep = cfg.mode == "lockstep"
         self.kit_config = c_drive.kit_config_for(
             watchdog_timeout_s=cfg.watchdog_timeout_s, controller_lost_timeout_s=cfg.controller_lost_timeout_s,
             status_period_s=cfg.status_period_s, max_cmd_mv=self.max_cmd_mv, tick_hz=TICK_HZ,
-            node_id=cfg.node_id, boot_id=self.boot_id, lockstep=True,
+            node_id=cfg.node_id, boot_id=self.boot_id, lockstep=self.lockstep,
         )
         self.kit = c_drive.CDrive(
-            c_drive.host_library(), self.kit_config, read_encoders=self.plant.encoder_counts, advance=self._kit_advance
+            c_drive.host_library(), self.kit_config, read_encoders=self.plant.encoder_counts,
+            advance=self._kit_advance if self.lockstep else None,
         )
+        self.kit.send_through(self._kit_send)
+        if not self.lockstep:
+            self.kit.use_monotonic()
         self._id_cmd = frame_id(cfg.node_id, CmdId.WHEEL_VOLTAGE_CMD)
+        self._id_control = frame_id(cfg.node_id, CmdId.DRIVE_CONTROL)
+        self._tracker: TrackingReceiver | None = None
+        self._kit_u = (0, 0)  # realtime: the kit's held voltage as last seen
+        self._applied = 0  # the kit's commands_applied as last seen
 
     def _tick(self, now_s: float) -> int:
+        """The kit's `now` in lockstep (in realtime the port's clock is used instead)."""
         return int(now_s * TICK_HZ) & 0xFFFFFFFF
+
+    def _kit_send(self, arbitration_id: int, data: bytes) -> int:
+        """The host port's send(): onto the bus now; the result is the kit's to handle."""
+        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
+        try:
+            self.bus.send(msg)
+        except can.CanError as exc:
+            if getattr(exc, "error_code", None) == errno.ENETDOWN:  # SocketCAN: the interface is bus-off
+                return c_drive.SEND_BUS_OFF
+            return c_drive.SEND_FAILED
+        return 0
 
     def _kit_advance(self, u_r_mv: int, u_l_mv: int) -> None:
         """The kit's lockstep plant step: one inner period holding its voltage (clamped by
@@ -64,10 +99,8 @@ class CDrivePlantNode(PlantNode):
         )
 
     def _after_kit(self, now_s: float) -> None:
-        """Send what the kit queued, mirror its state for the loop and the record."""
+        """Mirror the kit's state for the loop and the record (the kit sent its frames)."""
         samples_before = self.stats.samples
-        for f in self.kit.take():
-            self._send(f.arbitration_id, f.data)
         w = self.kit.words()
         state = DriveState(w["state"])
         if state == DriveState.FAULT and self.state != DriveState.FAULT:
@@ -75,10 +108,18 @@ class CDrivePlantNode(PlantNode):
         was_running = self.state == DriveState.RUNNING
         self.state = state
         self.fault_flags = w["fault_flags"]
-        self.u_mv = (w["u_r_mv"], w["u_l_mv"])
+        u = (w["u_r_mv"], w["u_l_mv"])
+        if self.lockstep:
+            self.u_mv = u
+        elif u != self._kit_u:
+            self._close_segment(now_s, u)  # the H-bridge output changes at this instant
+            self._kit_u = u
         self.started = bool(w["started"])
         self.sample_count = w["sample_count"]
         ks = self.kit.stats()
+        if ks["commands_applied"] != self._applied:
+            self._applied = ks["commands_applied"]
+            self._fresh_cmd = True
         self.stats.samples = ks["samples"]
         for _ in range(self.stats.samples - samples_before):
             self._record_row()
@@ -103,7 +144,7 @@ class CDrivePlantNode(PlantNode):
 
     def boot(self, now_s: float) -> None:
         self._enc0 = self.plant.encoder_counts()
-        self.kit.boot(self._tick(now_s))
+        self.kit.boot(self._tick(now_s))  # realtime: also the sample-0 EncoderFeedback
         self._after_kit(now_s)
         self._next_status_s = now_s
 
@@ -126,22 +167,74 @@ class CDrivePlantNode(PlantNode):
         rc = self.kit.rx(msg.arbitration_id, data, self._tick(now_s), flags=flags, dlc=msg.dlc)
         if rc == 0 and msg.arbitration_id == self._id_cmd and not msg.is_extended_id:
             self.last_cmd_s = now_s
+        if self._tracker is not None:
+            self._observe(msg, data, rc)
         self._after_kit(now_s)
+
+    def _observe(self, msg: can.Message, data: bytes, rc: int) -> None:
+        """Report the kit's verdict on one frame to the fault harness's accounting."""
+        assert self._tracker is not None
+        tr = self._tracker
+        if rc == 0 or rc == c_drive.E_IMPLAUSIBLE:
+            message: object = True  # accepted by E2E (the accounting needs only DriveControl decoded)
+            if msg.arbitration_id == self._id_control:
+                message = decode_drive_control(data)
+            tr.observe(msg.arbitration_id, data, RxStatus.OK, message)
+            if rc == c_drive.E_IMPLAUSIBLE:
+                tr.observe_implausible(msg.arbitration_id)
+        else:
+            tr.observe(msg.arbitration_id, data, _REJECTED.get(rc, RxStatus.NOT_DATA), None)
+
+    # --- realtime: the node loop is the board's period timer -------------------------
+
+    def _run_realtime(self, stop: threading.Event) -> None:
+        dt = self.dt_s
+        lateness: list[float] = []
+        due = self.clock()
+        self._period_start_s = due
+        while not stop.is_set():
+            due += dt
+            self._poll(due, stop)
+            if stop.is_set():
+                break
+            now = self.clock()
+            late = now - due
+            lateness.append(late)
+            if late > dt:
+                self.stats.overruns += 1
+                due = now  # slip, as the Python emulator does
+            self._periods.mark(now)
+            self.ticks += 1
+            if self.started:
+                if self.state == DriveState.RUNNING and not self._fresh_cmd:
+                    self.stats.deadline_misses += 1
+                self._integrate_period()
+            else:
+                self._segments.clear()  # before t = 0 the robot stands still (as in PlantNode)
+            self._fresh_cmd = False
+            self._period_start_s = due
+            self.kit.period(0)  # the kit samples the counts of the period just integrated and sends them
+            self._after_kit(now)
+        self.stats.tick_lateness = duration_stats(lateness).as_dict()
+
+    # --- what a fault harness reads (hil.faults.session.DriveNode) ------------------
+
+    def track_rx(self, tracker: E2EReceiver) -> None:
+        """Account every verdict of the kit with `tracker` (it classifies nothing itself)."""
+        assert isinstance(tracker, TrackingReceiver)
+        self._tracker = tracker
+
+    def rx_counters(self) -> RxCounters:
+        """The kit's receive counters."""
+        rx = self.kit.rx_counters()
+        return RxCounters(**rx)
 
     def finish(self) -> PlantStats:
         st = super().finish()
         ks = self.kit.stats()
-        # the kit's counts; frames_sent / send_errors stay the bus's (the kit's host port
-        # queues, this node sends)
         for name in c_drive.STAT_NAMES:
-            if name not in ("frames_sent", "send_errors"):
-                setattr(st, name, ks[name])
-        rx = self.kit.rx_counters()
-        accepted = rx["ok"] + rx["counter_skip"]
-        rejected = sum(rx[k] for k in (
-            "counter_repeat", "counter_stale", "bad_crc", "wrong_dlc", "unknown_id", "not_data", "wrong_version",
-            "wrong_session", "error_frames", "implausible",
-        ))
-        st.rx = {**rx, "accepted": accepted, "rejected": rejected, "received": accepted + rejected}
+            setattr(st, name, ks[name])
+        rc = self.rx_counters()
+        st.rx = {**rc.as_dict(), "accepted": rc.accepted, "rejected": rc.rejected, "received": rc.received}
         st.final_state = self.state.name
         return st

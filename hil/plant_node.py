@@ -86,7 +86,7 @@ from hil.protocol.codec import (
     new_boot_id,
     volts_from_mv,
 )
-from hil.protocol.e2e import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED, E2EReceiver, RxStatus
+from hil.protocol.e2e import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED, E2EReceiver, RxCounters, RxStatus
 from hil.runlog import TrajectoryLog
 from hil.timing import PeriodRecorder, duration_stats
 from sim.errors import ConfigError
@@ -538,6 +538,15 @@ class PlantNode:
             self.check_watchdog(now)
             self.send_feedback()
         self.stats.tick_lateness = duration_stats(lateness).as_dict()
+
+    # --- what a fault harness reads (hil.faults.session.DriveNode) ------------------
+
+    def track_rx(self, tracker: E2EReceiver) -> None:
+        """Classify with `tracker` (an E2EReceiver for the same IDs that also accounts)."""
+        self.rx = tracker
+
+    def rx_counters(self) -> RxCounters:
+        return self.rx.counters
 
     def finish(self) -> PlantStats:
         self.stats.final_state = self.state.name

@@ -134,8 +134,6 @@ class HilRunConfig:
             check_bitrate("bitrate", self.bitrate)
         if self.drive not in DRIVES:
             raise ConfigError("drive", self.drive, f"one of {', '.join(DRIVES)}")
-        if self.drive == "c" and self.mode != "lockstep":
-            raise ConfigError("drive", self.drive, "python with --mode realtime (the C drive kit runs lockstep)")
 
 
 # the plant emulator's protocol logic: its own Python, or the C drive-side kit (firmware/)
@@ -382,7 +380,7 @@ def _run_processes(
     """Each node in its own OS process on `spec`'s bus; they write their records to out_dir."""
     dur = n_steps * scenario.rates.inner_dt_s
     plant_extra = [
-        "--exit-on-disable", "--node-id", str(cfg.node_id),
+        "--exit-on-disable", "--node-id", str(cfg.node_id), "--drive", cfg.drive,
         "--watchdog-timeout", repr(timeouts.watchdog_timeout_s),
         "--controller-lost-timeout", repr(timeouts.controller_lost_timeout_s),
     ]
@@ -499,8 +497,6 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     dur = scenario.duration_s if cfg.duration_s is None else float(cfg.duration_s)
     n_steps = max(1, round(dur / dt))
     kind, why = resolve_bus_kind(cfg.bus, cfg.channel)
-    if kind == "socketcan" and cfg.drive == "c":
-        raise ConfigError("drive", "c", "with --bus virtual (the C drive kit runs inside the in-process emulator)")
     if kind == "virtual" and cfg.controller == "c-node":
         raise ConfigError("controller", "c-node", "with --bus socketcan (the C node is a separate process on vcan)")
     channel = cfg.channel if cfg.channel is not None or kind != "socketcan" else "vcan0"

@@ -178,6 +178,10 @@ void ddmr_drive_poll(ddmr_drive_t *drive_p, uint32_t now);
  * count advances, the watchdogs are checked, the counts are sampled and sent. */
 void ddmr_drive_period(ddmr_drive_t *drive_p, uint32_t now);
 
+/* The board's tick read through the port (port.now), or the `now` of the last call when
+ * the port has no clock. */
+uint32_t ddmr_drive_now(const ddmr_drive_t *drive_p);
+
 /* The voltage the H-bridge should output now [mV] (0 in every state but RUNNING; the board
  * clamps it to its supply). */
 void ddmr_drive_voltage(const ddmr_drive_t *drive_p, int16_t *u_r_mv_p, int16_t *u_l_mv_p);

@@ -1,10 +1,11 @@
 /* ddmr_drive_port.h - the porting interface of the drive-side protocol kit (ddmr_drive.h).
  *
- * The board integrator fills in one ddmr_drive_port_t: how to send a CAN frame and how to
- * latch the two encoder counters. Time is not read through the port: every kit call that
- * needs it is handed `now`, a monotonic uint32 tick of the board's timer (its rate is the
- * config's tick_hz). Ticks are only ever compared by unsigned difference (now - then), so
- * the counter may wrap freely (lwIP sys_now style).
+ * The board integrator fills in one ddmr_drive_port_t: how to send a CAN frame, how to
+ * latch the two encoder counters and how to read the board's monotonic tick. Every kit call
+ * that needs time is handed `now`, that tick (its rate is the config's tick_hz): a caller
+ * reads it once with ddmr_drive_now() and hands the same value to poll and rx, so one
+ * event sees one instant. Ticks are only ever compared by unsigned difference (now - then),
+ * so the counter may wrap freely (lwIP sys_now style).
  */
 #ifndef DDMR_DRIVE_PORT_H
 #define DDMR_DRIVE_PORT_H
@@ -40,6 +41,10 @@ typedef struct {
     /* Lockstep emulation only (NULL on a board): advance the emulated plant by one drive
      * period holding u_r_mv / u_l_mv, before the kit samples the counts of that period. */
     void (*advance)(void *ctx, int16_t u_r_mv, int16_t u_l_mv);
+    /* The board's free-running monotonic tick at cfg.tick_hz (SysTick count, a timer's CNT,
+     * CLOCK_MONOTONIC on a host), wrapping at 2^32. NULL: the caller passes `now` from its
+     * own clock (ddmr_drive_now() then returns the last one handed in). */
+    uint32_t (*now)(void *ctx);
     void *ctx; /* handed back to every call */
 } ddmr_drive_port_t;
 

@@ -253,6 +253,14 @@ void ddmr_drive_period(ddmr_drive_t *drive_p, uint32_t now)
     send_feedback(drive_p);
 }
 
+uint32_t ddmr_drive_now(const ddmr_drive_t *drive_p)
+{
+    if (drive_p->port.now != NULL) {
+        return drive_p->port.now(drive_p->port.ctx);
+    }
+    return drive_p->last_now;
+}
+
 void ddmr_drive_voltage(const ddmr_drive_t *drive_p, int16_t *u_r_mv_p, int16_t *u_l_mv_p)
 {
     *u_r_mv_p = drive_p->u_r_mv;

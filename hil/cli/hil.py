@@ -288,7 +288,12 @@ def _cmd_plant(args: argparse.Namespace) -> int:
     sink = _record_sink(args, PLANT_COLUMNS)
     bus = _open_node_bus(args, "plant")
     try:
-        node = PlantNode(sc, bus, replace(cfg, record=False), sink=sink)
+        plant_cls = PlantNode
+        if args.drive == "c":
+            from hil.c_drive_node import CDrivePlantNode
+
+            plant_cls = CDrivePlantNode
+        node = plant_cls(sc, bus, replace(cfg, record=False), sink=sink)
         if timer is not None:
             timer.start()
         with _stop_on_signals(stop):  # also while the outputs are written
@@ -420,7 +425,7 @@ def register(subparsers: Any) -> None:
     )
     run.add_argument(
         "--drive", choices=("python", "c"), default="python",
-        help="the plant emulator's protocol logic: python, or c (the C drive-side kit; lockstep, --bus virtual)",
+        help="the plant emulator's protocol logic: python, or c (the C drive-side kit, hil.c_drive_node)",
     )
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.add_argument("--no-plots", action="store_true", help="skip xy/errors/voltages/timing.png")
@@ -439,6 +444,10 @@ def register(subparsers: Any) -> None:
     )
     plant.add_argument("--duration", type=_positive, default=None, metavar="S", help="stop after S seconds of wall time")
     plant.add_argument("--exit-on-disable", action="store_true", help="exit after the controller disables the drive")
+    plant.add_argument(
+        "--drive", choices=("python", "c"), default="python",
+        help="the emulator's protocol logic: python, or c (the C drive-side kit, hil.c_drive_node)",
+    )
     _node_io(plant)
     plant.set_defaults(func=_cmd_plant)
 

@@ -73,11 +73,17 @@ class TrackingReceiver(E2EReceiver):
             arbitration_id, data, is_extended_id=is_extended_id, is_remote_frame=is_remote_frame,
             is_error_frame=is_error_frame, is_fd=is_fd, window=window,
         )
+        self.observe(arbitration_id, data, res.status, res.message)
+        return res
+
+    def observe(self, arbitration_id: int, data: FrameData | None, status: RxStatus, message: object | None) -> None:
+        """Account one frame some receiver classified (this one, or a node's own, e.g. the
+        C drive kit's): `message` is the decoded message when it was accepted, else None."""
         self._counted = None
         if data is not None and (arbitration_id, bytes(data)) in self.suspects:
             self.suspects_seen += 1
-            self.suspects_past_crc += res.status not in (RxStatus.BAD_CRC, RxStatus.UNKNOWN_ID, RxStatus.WRONG_DLC)
-        if res.message is not None and data is not None:
+            self.suspects_past_crc += status not in (RxStatus.BAD_CRC, RxStatus.UNKNOWN_ID, RxStatus.WRONG_DLC)
+        if message is not None and data is not None:
             b = bytes(data)
             bad = (arbitration_id, b) in self.suspects
             prev = self._prev.get(arbitration_id)
@@ -88,13 +94,18 @@ class TrackingReceiver(E2EReceiver):
             self.applied_twice += twice
             self._prev[arbitration_id] = b
             self._counted = (arbitration_id, bad, twice, prev)
-            if isinstance(res.message, DriveControl):
-                self.controls.append((self._clock(), res.message.request))
-        return res
+            if isinstance(message, DriveControl):
+                self.controls.append((self._clock(), message.request))
 
     def reject_implausible(self, arbitration_id: int) -> bool:
         if not super().reject_implausible(arbitration_id):
             return False
+        self.observe_implausible(arbitration_id)
+        return True
+
+    def observe_implausible(self, arbitration_id: int) -> None:
+        """The frame just observed as accepted failed the node's plausibility check: undo
+        its applied_bad / applied_twice and count it as implausible_bad or _genuine."""
         u = self._counted
         self._counted = None
         if u is not None and u[0] == arbitration_id:
@@ -111,15 +122,26 @@ class TrackingReceiver(E2EReceiver):
                 self.implausible_bad += 1
             else:
                 self.implausible_genuine += 1
-        return True
 
 
-def install_tracking(node: object, suspects: set[FrameKey]) -> TrackingReceiver:
-    """Replace `node.rx` (an E2EReceiver, untouched so far) by a TrackingReceiver for the
-    same IDs; the node's acceptance filters stay as installed."""
-    old: E2EReceiver = getattr(node, "rx")  # noqa: B009 - PlantNode and ControllerNode alike
+def tracking_for(old: E2EReceiver, suspects: set[FrameKey]) -> TrackingReceiver:
+    """A TrackingReceiver for the same IDs and boot IDs as `old`."""
     cmd_ids = [a & 0x1F for a in old.arbitration_ids]
     tr = TrackingReceiver(node_id=old.node_id, cmd_ids=cmd_ids, suspects=suspects)
     tr.boots.update(old.boots)  # the node's own boot ID
-    setattr(node, "rx", tr)  # noqa: B010
+    return tr
+
+
+def install_tracking(node: object, suspects: set[FrameKey]) -> TrackingReceiver:
+    """Give a node a TrackingReceiver: a drive node through its `track_rx` (hil.faults.session.
+    DriveNode: the Python emulator classifies with it, the C kit reports its verdicts to it),
+    a ControllerNode by replacing `node.rx` (an E2EReceiver, untouched so far). The node's
+    acceptance filters stay as installed."""
+    old: E2EReceiver = getattr(node, "rx")  # noqa: B009 - PlantNode and ControllerNode alike
+    tr = tracking_for(old, suspects)
+    track = getattr(node, "track_rx", None)
+    if track is not None:
+        track(tr)
+    else:
+        setattr(node, "rx", tr)  # noqa: B010
     return tr

@@ -1,5 +1,5 @@
 /* Blank port of the drive-side protocol kit (ddmr_drive.h): the board integrator's starting
- * point. It compiles as is; fill in the two board functions, call board_can_rx() from the
+ * point. It compiles as is; fill in the three board functions, call board_can_rx() from the
  * CAN receive path, board_period() from the drive's period timer (the inner rate) and
  * ddmr_drive_poll() from the main loop. */
 #include "ddmr_drive.h"
@@ -24,8 +24,9 @@ static void board_read_encoders(void *ctx, uint32_t *enc_r_p, uint32_t *enc_l_p)
 }
 
 /* Board: the 1 kHz tick counter (SysTick interrupt count, or a free-running timer). */
-static uint32_t board_now(void)
+static uint32_t board_now(void *ctx)
 {
+    (void)ctx;
     return 0u;
 }
 
@@ -52,15 +53,16 @@ void board_drive_start(uint8_t boot_id)
     port.send = board_send;
     port.read_encoders = board_read_encoders;
     port.advance = NULL;
+    port.now = board_now;
     port.ctx = NULL;
     if (ddmr_drive_init(&drive, &cfg, &port) == DDMR_DRIVE_OK) {
-        ddmr_drive_boot(&drive, board_now());
+        ddmr_drive_boot(&drive, ddmr_drive_now(&drive));
     }
 }
 
 void board_can_rx(const ddmr_frame_t *frame_p)
 {
-    uint32_t now = board_now();
+    uint32_t now = ddmr_drive_now(&drive);
 
     ddmr_drive_poll(&drive, now);
     (void)ddmr_drive_rx(&drive, frame_p, now);
@@ -72,7 +74,7 @@ void board_period(void)
     int16_t u_r_mv;
     int16_t u_l_mv;
 
-    ddmr_drive_period(&drive, board_now());
+    ddmr_drive_period(&drive, ddmr_drive_now(&drive));
     ddmr_drive_voltage(&drive, &u_r_mv, &u_l_mv);
     (void)u_r_mv;
     (void)u_l_mv;

@@ -1,9 +1,18 @@
 /* Host port of the drive-side protocol kit, for the ctypes binding (hil/c_drive.py): frames
- * the kit sends are queued here for Python to take; the encoder counts are either set from
+ * the kit sends are queued here for Python to take, or handed at once to a send callback
+ * (a python-can bus) whose result the kit sees; the encoder counts are either set from
  * Python or read through an optional callback, and the lockstep plant step goes to an
- * optional callback (the plant emulator's physics). */
+ * optional callback (the plant emulator's physics).
+ *
+ * Time: by default every call takes `now` from the caller (lockstep and the tests drive the
+ * clock). With ddmr_host_drive_use_monotonic() the port's clock is CLOCK_MONOTONIC scaled to
+ * cfg.tick_hz, read through port.now, and the calls ignore the `now` handed in: the kit then
+ * runs on a wall clock of its own, as on a board. */
+#define _POSIX_C_SOURCE 199309L /* clock_gettime */
+
 #include <stddef.h>
 #include <string.h>
+#include <time.h>
 
 #include "ddmr_drive.h"
 
@@ -11,6 +20,8 @@
 
 typedef void (*host_read_cb_t)(uint32_t *enc_r_p, uint32_t *enc_l_p);
 typedef void (*host_advance_cb_t)(int32_t u_r_mv, int32_t u_l_mv);
+/* Send one frame now (id, 8 data bytes); returns a DDMR_PORT_SEND_* code. */
+typedef int32_t (*host_send_cb_t)(uint32_t id, const uint8_t *data_p);
 
 typedef struct {
     ddmr_drive_t drive;
@@ -25,7 +36,34 @@ typedef struct {
     int32_t adv_u_l_mv;
     host_read_cb_t read_cb;
     host_advance_cb_t advance_cb;
+    host_send_cb_t send_cb; /* NULL: frames are queued for ddmr_host_drive_take() */
+    uint32_t monotonic; /* 1: the calls read port.now (CLOCK_MONOTONIC), not their argument */
 } ddmr_host_drive_t;
+
+/* CLOCK_MONOTONIC in ticks of tick_hz, wrapping at 2^32 (tick_hz <= 1e6, so microseconds x
+ * tick_hz fits uint64 for half a million years of uptime). */
+static uint32_t monotonic_ticks(uint32_t tick_hz)
+{
+    struct timespec ts;
+    uint64_t us;
+
+    (void)clock_gettime(CLOCK_MONOTONIC, &ts);
+    us = ((uint64_t)ts.tv_sec * 1000000u) + ((uint64_t)ts.tv_nsec / 1000u);
+    return (uint32_t)(us * tick_hz / 1000000u);
+}
+
+static uint32_t host_now(void *ctx)
+{
+    const ddmr_host_drive_t *h = (const ddmr_host_drive_t *)ctx;
+
+    return monotonic_ticks(h->drive.cfg.tick_hz);
+}
+
+/* The tick a call runs at: the caller's, or the port's clock. */
+static uint32_t host_tick(const ddmr_host_drive_t *h, uint32_t now)
+{
+    return (h->monotonic != 0u) ? ddmr_drive_now(&h->drive) : now;
+}
 
 static int32_t host_send(void *ctx, const ddmr_frame_t *frame_p)
 {
@@ -33,6 +71,10 @@ static int32_t host_send(void *ctx, const ddmr_frame_t *frame_p)
 
     if (h->send_rc < 0) {
         return h->send_rc;
+    }
+    if (h->send_cb != NULL) {
+        /* the bus's own verdict reaches the kit: it counts failures and goes bus-off itself */
+        return h->send_cb(frame_p->id, frame_p->data);
     }
     if (h->n_queued < HOST_QUEUE) {
         h->queue[h->n_queued] = *frame_p;
@@ -73,6 +115,9 @@ int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t bo
                              uint32_t status_ticks, int32_t max_cmd_mv, host_read_cb_t read_cb,
                              host_advance_cb_t advance_cb);
 void ddmr_host_drive_set_encoders(ddmr_host_drive_t *h, uint32_t enc_r, uint32_t enc_l);
+void ddmr_host_drive_use_monotonic(ddmr_host_drive_t *h, uint32_t on);
+void ddmr_host_drive_set_send_cb(ddmr_host_drive_t *h, host_send_cb_t send_cb);
+uint32_t ddmr_host_drive_now(const ddmr_host_drive_t *h);
 void ddmr_host_drive_set_send_rc(ddmr_host_drive_t *h, int32_t rc);
 uint32_t ddmr_host_drive_take(ddmr_host_drive_t *h, uint32_t *ids_p, uint8_t *data_p, uint32_t max);
 int32_t ddmr_host_drive_rx(ddmr_host_drive_t *h, uint32_t id, uint32_t dlc, uint32_t flags, const uint8_t *data_p,
@@ -114,6 +159,7 @@ int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t bo
     port.send = host_send;
     port.read_encoders = host_read;
     port.advance = host_advance;
+    port.now = host_now;
     port.ctx = h;
     return (int32_t)ddmr_drive_init(&h->drive, &cfg, &port);
 }
@@ -122,6 +168,22 @@ void ddmr_host_drive_set_encoders(ddmr_host_drive_t *h, uint32_t enc_r, uint32_t
 {
     h->enc_r = enc_r;
     h->enc_l = enc_l;
+}
+
+void ddmr_host_drive_use_monotonic(ddmr_host_drive_t *h, uint32_t on)
+{
+    h->monotonic = (on != 0u) ? 1u : 0u;
+}
+
+void ddmr_host_drive_set_send_cb(ddmr_host_drive_t *h, host_send_cb_t send_cb)
+{
+    h->send_cb = send_cb;
+}
+
+/* The port's clock (CLOCK_MONOTONIC at tick_hz), whichever clock the calls use. */
+uint32_t ddmr_host_drive_now(const ddmr_host_drive_t *h)
+{
+    return monotonic_ticks(h->drive.cfg.tick_hz);
 }
 
 void ddmr_host_drive_set_send_rc(ddmr_host_drive_t *h, int32_t rc)
@@ -156,22 +218,22 @@ int32_t ddmr_host_drive_rx(ddmr_host_drive_t *h, uint32_t id, uint32_t dlc, uint
         /* a longer payload than classic CAN carries (python-can allows it): never DLC 8 */
         f.dlc = 9u;
     }
-    return (int32_t)ddmr_drive_rx(&h->drive, &f, now);
+    return (int32_t)ddmr_drive_rx(&h->drive, &f, host_tick(h, now));
 }
 
 void ddmr_host_drive_boot(ddmr_host_drive_t *h, uint32_t now)
 {
-    ddmr_drive_boot(&h->drive, now);
+    ddmr_drive_boot(&h->drive, host_tick(h, now));
 }
 
 void ddmr_host_drive_poll(ddmr_host_drive_t *h, uint32_t now)
 {
-    ddmr_drive_poll(&h->drive, now);
+    ddmr_drive_poll(&h->drive, host_tick(h, now));
 }
 
 void ddmr_host_drive_period(ddmr_host_drive_t *h, uint32_t now)
 {
-    ddmr_drive_period(&h->drive, now);
+    ddmr_drive_period(&h->drive, host_tick(h, now));
 }
 
 /* state, fault_flags, u_r_mv, u_l_mv, echo, sample_count, started, bus_off, controller_state,
