@@ -221,6 +221,13 @@ class CDrive:
         raw = bytes(self._data)
         return [SentFrame(int(self._ids[i]), raw[8 * i : 8 * i + 8]) for i in range(n)]
 
+    def snapshot(self) -> tuple[Any, Any]:
+        """The raw word and counter arrays (WORD_NAMES; RX_COUNTER_NAMES then STAT_NAMES),
+        refreshed: the node's per-call mirror, without building dicts."""
+        self.lib.ddmr_host_drive_words(self._h, self._words)
+        self.lib.ddmr_host_drive_counters(self._h, self._counts)
+        return self._words, self._counts
+
     def words(self) -> dict[str, int]:
         self.lib.ddmr_host_drive_words(self._h, self._words)
         return dict(zip(WORD_NAMES, self._words, strict=True))

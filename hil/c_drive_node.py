@@ -38,6 +38,11 @@ from hil.timing import duration_stats
 from sim.scenario import Scenario
 
 TICK_HZ = 1_000_000  # the kit's `now`: microseconds
+_W_STATE, _W_FAULT_FLAGS, _W_U_R, _W_U_L, _W_STARTED, _W_SAMPLE_COUNT = (
+    c_drive.WORD_NAMES.index(n) for n in ("state", "fault_flags", "u_r_mv", "u_l_mv", "started", "sample_count")
+)
+_N_RX = len(c_drive.RX_COUNTER_NAMES)
+_C_APPLIED = _N_RX + c_drive.STAT_NAMES.index("commands_applied")
 # the kit's rejection codes (ddmr_drive_status_t) are -RxStatus
 _REJECTED = {-int(st): st for st in RxStatus if st not in (RxStatus.OK, RxStatus.SKIP)}
 
@@ -63,7 +68,8 @@ class CDrivePlantNode(PlantNode):
             node_id=cfg.node_id, boot_id=self.boot_id, lockstep=self.lockstep,
         )
         self.kit = c_drive.CDrive(
-            c_drive.host_library(), self.kit_config, read_encoders=self.plant.encoder_counts,
+            # through self.plant: a restarted board may be handed the robot's running physics
+            c_drive.host_library(), self.kit_config, read_encoders=lambda: self.plant.encoder_counts(),
             advance=self._kit_advance if self.lockstep else None,
         )
         self.kit.send_through(self._kit_send)
@@ -101,26 +107,28 @@ class CDrivePlantNode(PlantNode):
     def _after_kit(self, now_s: float) -> None:
         """Mirror the kit's state for the loop and the record (the kit sent its frames)."""
         samples_before = self.stats.samples
-        w = self.kit.words()
-        state = DriveState(w["state"])
+        w, counts = self.kit.snapshot()  # raw arrays: this runs on every poll of the loop
+        state = DriveState(w[_W_STATE])
         if state == DriveState.FAULT and self.state != DriveState.FAULT:
-            self.stats.fault_log.append((now_s, w["fault_flags"]))
+            self.stats.fault_log.append((now_s, w[_W_FAULT_FLAGS]))
         was_running = self.state == DriveState.RUNNING
         self.state = state
-        self.fault_flags = w["fault_flags"]
-        u = (w["u_r_mv"], w["u_l_mv"])
+        self.fault_flags = w[_W_FAULT_FLAGS]
+        u = (w[_W_U_R], w[_W_U_L])
         if self.lockstep:
             self.u_mv = u
         elif u != self._kit_u:
             self._close_segment(now_s, u)  # the H-bridge output changes at this instant
             self._kit_u = u
-        self.started = bool(w["started"])
-        self.sample_count = w["sample_count"]
-        ks = self.kit.stats()
-        if ks["commands_applied"] != self._applied:
-            self._applied = ks["commands_applied"]
+        self.started = bool(w[_W_STARTED])
+        self.sample_count = w[_W_SAMPLE_COUNT]
+        applied = counts[_C_APPLIED]
+        if applied != self._applied:
+            self._applied = applied
             self._fresh_cmd = True
-        self.stats.samples = ks["samples"]
+        st = self.stats
+        for i, name in enumerate(c_drive.STAT_NAMES, start=_N_RX):  # live: a harness reads them mid-run
+            setattr(st, name, counts[i])
         for _ in range(self.stats.samples - samples_before):
             self._record_row()
         if was_running and state == DriveState.READY and self.config.exit_on_disable and self._stop is not None:
@@ -164,14 +172,17 @@ class CDrivePlantNode(PlantNode):
             | (c_drive.FLAG_ERR if msg.is_error_frame else 0) | (c_drive.FLAG_FD if msg.is_fd else 0)
         )
         data = bytes(msg.data or b"")[: msg.dlc]
+        # the accounting's view on arrival, before the kit acts on the frame (and the peer answers)
+        t_rx = time.perf_counter()
+        suspect = self._tracker is not None and (msg.arbitration_id, data) in self._tracker.suspects
         rc = self.kit.rx(msg.arbitration_id, data, self._tick(now_s), flags=flags, dlc=msg.dlc)
         if rc == 0 and msg.arbitration_id == self._id_cmd and not msg.is_extended_id:
             self.last_cmd_s = now_s
         if self._tracker is not None:
-            self._observe(msg, data, rc)
+            self._observe(msg, data, rc, t_rx, suspect)
         self._after_kit(now_s)
 
-    def _observe(self, msg: can.Message, data: bytes, rc: int) -> None:
+    def _observe(self, msg: can.Message, data: bytes, rc: int, t_rx: float, suspect: bool) -> None:
         """Report the kit's verdict on one frame to the fault harness's accounting."""
         assert self._tracker is not None
         tr = self._tracker
@@ -179,11 +190,11 @@ class CDrivePlantNode(PlantNode):
             message: object = True  # accepted by E2E (the accounting needs only DriveControl decoded)
             if msg.arbitration_id == self._id_control:
                 message = decode_drive_control(data)
-            tr.observe(msg.arbitration_id, data, RxStatus.OK, message)
+            tr.observe(msg.arbitration_id, data, RxStatus.OK, message, at_s=t_rx, suspect=suspect)
             if rc == c_drive.E_IMPLAUSIBLE:
                 tr.observe_implausible(msg.arbitration_id)
         else:
-            tr.observe(msg.arbitration_id, data, _REJECTED.get(rc, RxStatus.NOT_DATA), None)
+            tr.observe(msg.arbitration_id, data, _REJECTED.get(rc, RxStatus.NOT_DATA), None, suspect=suspect)
 
     # --- realtime: the node loop is the board's period timer -------------------------
 

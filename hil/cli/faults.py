@@ -52,7 +52,7 @@ def _cmd(args: argparse.Namespace) -> int:
     if spec.options:
         raise ConfigError("python-can config", dict(spec.options), "interface, channel and bitrate only (ddmr faults)")
     cfg = MatrixConfig(bus=spec.interface, channel=spec.channel or "vcan0", bitrate=spec.bitrate, quick=args.quick,
-                       seed=args.seed, only=only)
+                       seed=args.seed, only=only, drive=args.drive)
     report = run_matrix(cfg, progress=StderrProgress("faults"))
     md = report_markdown(report)
     (out / "faults.md").write_text(md, encoding="utf-8")
@@ -77,6 +77,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--quick", action="store_true", help="shorter runs (1.5 s realtime, 2,000 corrupted frames)")
     p.add_argument("--seed", type=int, default=6, help="seed of every injected fault (default 6)")
     p.add_argument("--only", action="append", metavar="NAME", help="run only this case (repeatable)")
+    p.add_argument("--drive", choices=("python", "c"), default="python",
+                   help="the drive under test: the emulator's Python protocol logic, or c (the C drive-side kit "
+                        "behind the same emulator physics; default %(default)s)")
     p.add_argument("--crc-trials", type=int, default=None, metavar="N",
                    help="instead of the matrix: N random corruptions through the receive checks (a benchmark)")
     p.set_defaults(func=_cmd)

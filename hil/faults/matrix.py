@@ -29,6 +29,7 @@ import numpy as np
 from hil.bus import resolve_bus_kind
 from hil.faults.bus import RX, TX, DirectionFaults
 from hil.faults.session import (
+    DRIVES,
     ID_CMD,
     ID_CONTROL,
     ID_CTRL_HB,
@@ -77,6 +78,7 @@ class MatrixConfig:
     quick: bool = False
     seed: int = 6
     only: tuple[str, ...] = ()  # case names; empty: all
+    drive: str = "python"  # hil.faults.session.DRIVES: the drive node's protocol logic
 
     @property
     def realtime_steps(self) -> int:
@@ -144,7 +146,7 @@ def tracking_rms_m(s: Session, scenario: Scenario) -> float:
 def _session(ctx: _Ctx, mode: str, n: int, **kw: Any) -> Session:
     return Session(SessionConfig(
         scenario=ctx.scenario, mode=mode, n_steps=n, bus=ctx.kind, channel=ctx.cfg.channel,
-        bitrate=ctx.cfg.bitrate, seed=ctx.cfg.seed, **kw,
+        bitrate=ctx.cfg.bitrate, seed=ctx.cfg.seed, drive=ctx.cfg.drive, **kw,
     ))
 
 
@@ -162,7 +164,8 @@ def _matches_inprocess(s: Session, scenario: Scenario, n: int) -> tuple[bool, in
 
 
 def _rx_sum(s: Session, key: str) -> int:
-    return sum(int(getattr(r.counters, key)) for r in s.plant_rx + s.ctrl_rx)
+    counters = [p.rx_counters() for p in s.plants] + [r.counters for r in s.ctrl_rx]
+    return sum(int(getattr(c, key)) for c in counters)
 
 
 def _applied_bad(s: Session) -> int:
@@ -563,11 +566,14 @@ def case_babble(ctx: _Ctx, *, filters: bool) -> FaultResult:
         seen = _rx_sum(s, "unknown_id") + _rx_sum(s, "not_data")
         # frames still queued when the nodes stopped: drain them (classified the same way)
         left = 0
-        for bus, rx in ((s.plant_bus, s.plant_rx[-1]), (s.ctrl_bus, s.ctrl_rx[-1])):
-            while (m := bus.recv(timeout=0.0)) is not None:
-                res = rx.classify(m.arbitration_id, m.data, is_extended_id=m.is_extended_id,
-                                  is_remote_frame=m.is_remote_frame, is_error_frame=m.is_error_frame)
-                left += not res.accepted
+        while (m := s.plant_bus.recv(timeout=0.0)) is not None:  # through the drive's own receive path
+            before = s.plant.rx_counters().accepted
+            s.plant.handle(m, time.perf_counter())
+            left += s.plant.rx_counters().accepted == before
+        while (m := s.ctrl_bus.recv(timeout=0.0)) is not None:
+            res = s.ctrl_rx[-1].classify(m.arbitration_id, m.data, is_extended_id=m.is_extended_id,
+                                         is_remote_frame=m.is_remote_frame, is_error_frame=m.is_error_frame)
+            left += not res.accepted
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         r.figures = _node_figures(s) | {"foreign_frames_seen_by_nodes": seen, "drained_after_stop": left,
@@ -829,7 +835,7 @@ def case_bus_off(ctx: _Ctx) -> FaultResult:
         t0 = c.bus_off_start_s or math.nan
         faults = [(tt, fl) for tt, fl in p.fault_log if tt >= t0 - 0.001]
         reaction_ms = (faults[0][0] - t0) * 1000.0 if faults else math.nan
-        rxc = s.plant_rx[-1].counters
+        rxc = s.plant.rx_counters()
         zero_ok, n_out = _zero_volts_outside_running(s)
         r.reaction_time_ms = reaction_ms
         r.injected = 1
@@ -902,7 +908,7 @@ class _ProcSession:
             "watchdog_timeout_s": t.watchdog_timeout_s, "controller_lost_timeout_s": t.controller_lost_timeout_s,
             "feedback_timeout_s": t.feedback_timeout_s, "safe_stop_after_s": t.safe_stop_after_s,
             "boot_id": boot_id, "bus": self.bus_spec, "stats_path": str(self.tmp / f"{role}-{k}.json"),
-            "startup_timeout_s": 30.0,
+            "startup_timeout_s": 30.0, "drive": self.ctx.cfg.drive,
         }
         cfg_path = self.tmp / f"{role}-{k}.cfg.json"
         cfg_path.write_text(_json.dumps(cfg), encoding="utf-8")
@@ -1119,6 +1125,8 @@ def run_matrix(cfg: MatrixConfig, *, progress: ProgressFn | None = None) -> dict
     """Run the (selected) cases; returns the JSON-able report (`faults`, `all_passed`, ...)."""
     from sim.errors import ConfigError
 
+    if cfg.drive not in DRIVES:
+        raise ConfigError("faults.drive", cfg.drive, f"one of {', '.join(DRIVES)}")
     names = list(cfg.only) if cfg.only else list(CASES)
     for nm in names:
         if nm not in CASES:
@@ -1150,7 +1158,7 @@ def run_matrix(cfg: MatrixConfig, *, progress: ProgressFn | None = None) -> dict
         progress(1.0)
     return {
         "all_passed": all(r.passed for r in results),
-        "bus": kind, "bus_detail": f"{kind} ({why})", "quick": cfg.quick, "seed": cfg.seed,
+        "bus": kind, "bus_detail": f"{kind} ({why})", "quick": cfg.quick, "seed": cfg.seed, "drive": cfg.drive,
         "scenario": ctx.scenario.name, "realtime_steps": cfg.realtime_steps, "corrupt_steps": cfg.corrupt_steps,
         "nominal_realtime_rms_mm": ctx.nominal_rms_m * 1000.0,
         "nominal_inprocess_rms_mm": ctx.inprocess_rms_m * 1000.0,
@@ -1176,7 +1184,8 @@ def report_markdown(report: dict[str, Any]) -> str:
     lines = [
         f"# ddmr faults: {'all passed' if report['all_passed'] else 'SOME FAILED'}",
         "",
-        f"bus {report['bus_detail']}, scenario {report['scenario']}, seed {report['seed']}, "
+        f"drive {report.get('drive', 'python')}, bus {report['bus_detail']}, scenario {report['scenario']}, "
+        f"seed {report['seed']}, "
         f"{'quick' if report['quick'] else 'full'} run ({report['realtime_steps']} realtime steps, "
         f"{report['corrupt_steps']} lockstep steps per corruption case), {report['wall_s']:.0f} s. "
         f"Nominal realtime tracking RMS {report['nominal_realtime_rms_mm']:.3f} mm "

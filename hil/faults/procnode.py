@@ -46,7 +46,12 @@ def run(role: str, cfg: dict[str, Any]) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
         if role == "plant":
-            node: Any = PlantNode(sc, bus, PlantNodeConfig(
+            cls: Any = PlantNode
+            if cfg.get("drive") == "c":  # the C drive-side kit behind the same physics
+                from hil.c_drive_node import CDrivePlantNode
+
+                cls = CDrivePlantNode
+            node: Any = cls(sc, bus, PlantNodeConfig(
                 mode=cfg["mode"], watchdog_timeout_s=cfg["watchdog_timeout_s"],
                 controller_lost_timeout_s=cfg["controller_lost_timeout_s"], boot_id=cfg["boot_id"], record=False,
             ))

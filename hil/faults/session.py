@@ -17,7 +17,7 @@ import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import can
 import numpy as np
@@ -26,8 +26,9 @@ from hil.bus import open_bus
 from hil.controller_node import ControllerNode, ControllerNodeConfig, make_node_controller
 from hil.faults.bus import DirectionFaults, FaultyBus
 from hil.faults.tracking import TrackingReceiver, install_tracking
-from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig
-from hil.protocol.codec import CmdId, frame_id, new_boot_id
+from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig, PlantStats
+from hil.protocol.codec import CmdId, DriveState, frame_id, new_boot_id
+from hil.protocol.e2e import E2EReceiver, RxCounters
 from hil.runner import NodeTimeouts
 from sim.errors import DdmrError
 from sim.scenario import Scenario
@@ -40,6 +41,32 @@ ID_CONTROL = frame_id(NODE_ID, CmdId.DRIVE_CONTROL)
 ID_CTRL_HB = frame_id(NODE_ID, CmdId.CONTROLLER_HEARTBEAT)
 ID_DIAG = frame_id(NODE_ID, CmdId.DRIVE_DIAGNOSTICS)
 TRACE_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL})
+
+
+# the drive under test: the Python emulator's protocol logic, or the C drive-side kit
+DRIVES: tuple[str, ...] = ("python", "c")
+
+
+class DriveNode(Protocol):
+    """What the matrix reads of a drive node (hil.plant_node.PlantNode and
+    hil.c_drive_node.CDrivePlantNode): its counters (`stats`, `rx_counters()`), its state
+    and boot ID, its FAULT entries (`stats.fault_log`: node-clock time and flags, stamped
+    when the drive's own clock tripped), its record, and the physics a restarted board
+    inherits (`plant`). `track_rx` hands it the harness's accounting receiver."""
+
+    boot_id: int
+    state: DriveState
+    stats: PlantStats
+    rows: list[tuple[float, ...]]
+    plant: Any
+
+    def run(self, stop: threading.Event) -> PlantStats: ...
+
+    def handle(self, msg: can.Message, now_s: float) -> None: ...
+
+    def track_rx(self, tracker: E2EReceiver) -> None: ...
+
+    def rx_counters(self) -> RxCounters: ...
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -63,6 +90,7 @@ class SessionConfig:
     auto_reenable: bool = True
     timeouts: NodeTimeouts | None = None  # None: NodeTimeouts.for_mode(mode)
     controller_kind: str = "fixed"
+    drive: str = "python"  # DRIVES
 
 
 class _Worker:
@@ -99,7 +127,7 @@ class Session:
         # one set for both: a frame the plant's bus corrupts on send is checked at the controller
         self.suspects = self.plant_bus.suspects
         self.ctrl_bus.suspects = self.suspects
-        self.plants: list[PlantNode] = []
+        self.plants: list[DriveNode] = []
         self.plant_rx: list[TrackingReceiver] = []
         self.ctrls: list[ControllerNode] = []
         self.ctrl_rx: list[TrackingReceiver] = []
@@ -139,11 +167,17 @@ class Session:
 
     # --- nodes ---------------------------------------------------------------------
 
-    def start_plant(self, *, keep_physics: bool = True) -> PlantNode:
-        """Start a drive emulator on the plant bus; after a kill, a fresh board (INIT ->
-        READY, counters zero) on the same robot: the physics carries on (keep_physics)."""
+    def start_plant(self, *, keep_physics: bool = True) -> DriveNode:
+        """Start a drive emulator (cfg.drive's protocol logic) on the plant bus; after a
+        kill, a fresh board (INIT -> READY, counters zero) on the same robot: the physics
+        carries on (keep_physics)."""
         t = self.timeouts
-        node = PlantNode(self.cfg.scenario, self.plant_bus, PlantNodeConfig(
+        cls: type[PlantNode] = PlantNode
+        if self.cfg.drive == "c":
+            from hil.c_drive_node import CDrivePlantNode
+
+            cls = CDrivePlantNode
+        node = cls(self.cfg.scenario, self.plant_bus, PlantNodeConfig(
             mode=self.cfg.mode, node_id=NODE_ID, watchdog_timeout_s=t.watchdog_timeout_s,
             controller_lost_timeout_s=t.controller_lost_timeout_s, install_filters=self.cfg.install_filters,
             boot_id=new_boot_id(self.plants[-1].boot_id if self.plants else 0),  # a reboot never repeats the ID
@@ -198,7 +232,7 @@ class Session:
         return self.ctrls[-1]
 
     @property
-    def plant(self) -> PlantNode:
+    def plant(self) -> DriveNode:
         return self.plants[-1]
 
     def wait_steps(self, n: int, timeout_s: float = 60.0) -> None:

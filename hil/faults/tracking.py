@@ -76,16 +76,24 @@ class TrackingReceiver(E2EReceiver):
         self.observe(arbitration_id, data, res.status, res.message)
         return res
 
-    def observe(self, arbitration_id: int, data: FrameData | None, status: RxStatus, message: object | None) -> None:
+    def observe(
+        self, arbitration_id: int, data: FrameData | None, status: RxStatus, message: object | None,
+        *, at_s: float | None = None, suspect: bool | None = None,
+    ) -> None:
         """Account one frame some receiver classified (this one, or a node's own, e.g. the
-        C drive kit's): `message` is the decoded message when it was accepted, else None."""
+        C drive kit's): `message` is the decoded message when it was accepted, else None;
+        `at_s` the perf_counter time it arrived and `suspect` whether it was among the
+        suspects then (None: now; a node that acts before it reports must take both on
+        arrival, as a frame turns suspect once the bus replays a copy of it)."""
         self._counted = None
-        if data is not None and (arbitration_id, bytes(data)) in self.suspects:
+        if suspect is None:
+            suspect = data is not None and (arbitration_id, bytes(data)) in self.suspects
+        if suspect:
             self.suspects_seen += 1
             self.suspects_past_crc += status not in (RxStatus.BAD_CRC, RxStatus.UNKNOWN_ID, RxStatus.WRONG_DLC)
         if message is not None and data is not None:
             b = bytes(data)
-            bad = (arbitration_id, b) in self.suspects
+            bad = suspect
             prev = self._prev.get(arbitration_id)
             twice = prev == b
             self.applied_bad += bad
@@ -95,7 +103,7 @@ class TrackingReceiver(E2EReceiver):
             self._prev[arbitration_id] = b
             self._counted = (arbitration_id, bad, twice, prev)
             if isinstance(message, DriveControl):
-                self.controls.append((self._clock(), message.request))
+                self.controls.append((self._clock() if at_s is None else at_s, message.request))
 
     def reject_implausible(self, arbitration_id: int) -> bool:
         if not super().reject_implausible(arbitration_id):

@@ -33,9 +33,23 @@ def test_hil_run_drive_c_matches_inprocess_and_the_python_drive() -> None:
         np.testing.assert_array_equal(getattr(a, col), getattr(b, col), err_msg=col)
 
 
-def test_drive_c_is_lockstep_only() -> None:
-    with pytest.raises(ConfigError, match="drive"):
-        run_hil(HilRunConfig(scenario="paper-a", bus="virtual", mode="realtime", duration_s=0.1, drive="c"))
+def test_hil_run_drive_c_realtime_on_the_kits_own_clock() -> None:
+    """Realtime: the kit runs on the host port's CLOCK_MONOTONIC, the node loop is its period
+    timer; the run completes with every command applied and tracks as the in-process run."""
+    r = run_hil(HilRunConfig(scenario="paper-a", bus="virtual", mode="realtime", duration_s=1.0, drive="c"))
+    s = r.summary
+    assert s["drive"] == "c" and s["mode"] == "realtime" and s["complete"] is True, s.get("end_reason")
+    ps = s["plant_stats"]
+    assert ps["watchdog_trips"] == 0 and ps["fault_log"] == [] and ps["final_state"] == "READY"
+    assert ps["rx"]["rejected"] == 0 and ps["send_errors"] == 0
+    # one sample per period from t = 0, each command applied once (the kit's counts)
+    assert ps["commands_applied"] == s["steps"] == 1000
+    assert ps["samples"] >= 1000 and ps["tick_period"]["count"] >= 1000
+    # paper-a starts off its reference: the realtime loop follows the in-process run's error
+    assert abs(s["rms_position_error_m"] - s["inprocess_rms_position_error_m"]) < 0.1 * s["inprocess_rms_position_error_m"]
+
+
+def test_drive_name_checked() -> None:
     with pytest.raises(ConfigError, match="drive"):
         HilRunConfig(drive="rust").validate()
 

@@ -24,7 +24,10 @@
  * - HOLD / SAFE_STOP on missing feedback, SAFE_STOP on bus-off (error frame or ENETDOWN)
  *   until a frame gets through again; ControllerHeartbeat (version 2, boot ID) every
  *   0.1 s; DISABLE at the end.
- * Not implemented: the command-to-feedback latency and loop-period statistics.
+ * - timing on CLOCK_MONOTONIC, under the Python node's names: `loop_period` (between the
+ *   commands of two steps) and `loop_period_error` (|that - T|), `compute` (feedback
+ *   received -> its command sent) and `latency` (a command sent -> the first feedback
+ *   echoing its counter), each count/mean/p50/p99/max in microseconds.
  *
  * The integer configuration, start pose and one reference sample per drive period come
  * from a setup file (hil.c_node.write_setup): the node has no planner and no floats in its
@@ -105,6 +108,64 @@ static ddmr_e2e_rx_state_t rx_status, rx_fb, rx_diag;
 static ddmr_e2e_rx_state_t rx_fb_undo;
 static uint16_t rx_fb_undo_lost;
 
+/* Durations [s] of one kind, kept for the stats file (capacity fixed at start-up). */
+typedef struct {
+    double *v;
+    size_t n, cap;
+} samples_t;
+
+static samples_t period_samples, compute_samples, latency_samples;
+static double cmd_sent_s[16]; /* by the low 4 bits of a command's counter (the drive echoes them); < 0: none */
+static double last_step_send_s = -1.0;
+
+static int samples_init(samples_t *sm, size_t cap)
+{
+    sm->v = (double *)malloc(cap * sizeof(double));
+    sm->n = 0u;
+    sm->cap = sm->v != NULL ? cap : 0u;
+    return sm->v != NULL ? 0 : -1;
+}
+
+static void samples_add(samples_t *sm, double x)
+{
+    if (sm->n < sm->cap) sm->v[sm->n++] = x;
+}
+
+static int cmp_double(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+/* numpy.percentile's default (linear between the closest ranks) of a sorted array */
+static double percentile_sorted(const double *a, size_t n, double p)
+{
+    double idx = p / 100.0 * (double)(n - 1u);
+    size_t lo = (size_t)floor(idx);
+    size_t hi = lo + 1u < n ? lo + 1u : n - 1u;
+    return a[lo] + (a[hi] - a[lo]) * (idx - (double)lo);
+}
+
+/* hil.timing.duration_stats: "name": {count, mean_us, p50_us, p99_us, max_us}; with
+ * minus >= 0 the stats of |x - minus| instead (the period error). Sorts in place. */
+static void write_duration_stats(FILE *f, const char *name, samples_t *sm, double minus)
+{
+    double sum = 0.0, mx = 0.0, p50 = 0.0, p99 = 0.0;
+    size_t i;
+    if (minus >= 0.0) {
+        for (i = 0; i < sm->n; i++) sm->v[i] = fabs(sm->v[i] - minus);
+    }
+    if (sm->n > 0u) {
+        qsort(sm->v, sm->n, sizeof(double), cmp_double);
+        for (i = 0; i < sm->n; i++) sum += sm->v[i];
+        mx = sm->v[sm->n - 1u];
+        p50 = percentile_sorted(sm->v, sm->n, 50.0);
+        p99 = percentile_sorted(sm->v, sm->n, 99.0);
+    }
+    fprintf(f, ", \"%s\": {\"count\": %zu, \"mean_us\": %.3f, \"p50_us\": %.3f, \"p99_us\": %.3f, \"max_us\": %.3f}",
+            name, sm->n, sm->n > 0u ? sum / (double)sm->n * 1e6 : 0.0, p50 * 1e6, p99 * 1e6, mx * 1e6);
+}
+
 static double now_s(void)
 {
     struct timespec ts;
@@ -161,7 +222,9 @@ static void send_command(int16_t mv_r, int16_t mv_l)
     m.u_l = mv_l;
     ddmr_wheel_voltage_cmd_pack(d, &m, sizeof d);
     ddmr_e2e_protect(id, d);
-    (void)send_frame(id, d);
+    if (send_frame(id, d)) {
+        cmd_sent_s[m.counter & 0xFu] = now_s(); /* the drive echoes the low 4 bits */
+    }
     last_mv[0] = mv_r;
     last_mv[1] = mv_l;
 }
@@ -614,6 +677,14 @@ static void on_feedback(const struct ddmr_encoder_feedback_t *fbw, double t_rx)
 {
     long k = (long)stats.steps;
     long er, el;
+    double t_send;
+    {   /* the first feedback echoing a command's counter closes its latency (matched once) */
+        double t_sent = cmd_sent_s[fbw->cmd_counter_echo & 0xFu];
+        if (t_sent >= 0.0) {
+            samples_add(&latency_samples, t_rx - t_sent);
+            cmd_sent_s[fbw->cmd_counter_echo & 0xFu] = -1.0;
+        }
+    }
     /* 24-bit counts: the wrap-safe 16-bit difference to the last accepted frame; a new
      * boot's counts continue from the last known position */
     if (!last.have_last) {
@@ -673,7 +744,11 @@ static void on_feedback(const struct ddmr_encoder_feedback_t *fbw, double t_rx)
     ctrl_state = CTRL_RUNNING;
     tick((uint32_t)er, (uint32_t)el, k_ref);
     send_command(fm_volt_q21_to_mv(fm.u_r), fm_volt_q21_to_mv(fm.u_l));
-    if (!lockstep && now_s() - t_rx > deadline_s) stats.deadline_misses++;
+    t_send = now_s();
+    samples_add(&compute_samples, t_send - t_rx);
+    if (last_step_send_s >= 0.0) samples_add(&period_samples, t_send - last_step_send_s);
+    last_step_send_s = t_send;
+    if (!lockstep && t_send - t_rx > deadline_s) stats.deadline_misses++;
     fm_update_com_pose(&fm); /* the telemetry the Python node logs, as it does */
     fprintf(rows,
             "%ld %ld %ld %d %d %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32
@@ -787,11 +862,17 @@ static void write_stats(const char *path, const char *end_reason)
             ", \"wrong_session\": %" PRIu32 ", \"error_frames\": %" PRIu32 ", \"lost_frames\": %" PRIu32
             ", \"implausible\": %" PRIu32 ", \"bus_off\": %" PRIu32 ", \"error_passive\": %" PRIu32
             ", \"bus_restarted\": %" PRIu32 ", \"peer_reboots\": %" PRIu32 ", \"accepted\": %" PRIu32
-            ", \"rejected\": %" PRIu32 ", \"received\": %" PRIu32 "}}\n",
+            ", \"rejected\": %" PRIu32 ", \"received\": %" PRIu32 "}",
             rxc.ok, rxc.counter_skip, rxc.counter_repeat, rxc.counter_stale, rxc.bad_crc, rxc.wrong_dlc, rxc.unknown_id,
             rxc.not_data, rxc.wrong_version, rxc.wrong_session, rxc.error_frames, rxc.lost_frames, rxc.implausible,
             rxc.bus_off, rxc.error_passive, rxc.bus_restarted, rxc.peer_reboots, accepted, rejected,
             accepted + rejected);
+    /* the period stats first: the period error below overwrites their samples */
+    write_duration_stats(sf, "loop_period", &period_samples, -1.0);
+    write_duration_stats(sf, "loop_period_error", &period_samples, dt_s);
+    write_duration_stats(sf, "compute", &compute_samples, -1.0);
+    write_duration_stats(sf, "latency", &latency_samples, -1.0);
+    fprintf(sf, "}\n");
     fclose(sf);
 }
 
@@ -842,6 +923,14 @@ int main(int argc, char **argv)
     }
     lockstep = strcmp(mode, "lockstep") == 0;
     deadline_s = dt_s;
+    for (i = 0; i < 16; i++) cmd_sent_s[i] = -1.0;
+    /* one period and one compute sample per step; commands also go out while holding */
+    if (samples_init(&period_samples, (size_t)n_steps) != 0 || samples_init(&compute_samples, (size_t)n_steps) != 0
+        || samples_init(&latency_samples, 2u * (size_t)n_steps + 1000u) != 0) {
+        fprintf(stderr, "fm_can_node: --steps %ld: no memory for the timing statistics\n", n_steps);
+        free(refs);
+        return 2;
+    }
     if (ambiguous_outage <= 0.0) ambiguous_outage = 0.9 * (double)(SAMPLE_MOD / 2) * dt_s;
     boot_id = boot_arg != 0 ? (uint8_t)boot_arg : draw_boot_id();
     signal(SIGINT, on_signal);
@@ -878,5 +967,8 @@ int main(int argc, char **argv)
     write_stats(stats_path, end_reason);
     close(sock);
     free(refs);
+    free(period_samples.v);
+    free(compute_samples.v);
+    free(latency_samples.v);
     return strcmp(end_reason, "completed") == 0 ? 0 : 1;
 }
