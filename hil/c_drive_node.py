@@ -163,8 +163,13 @@ class CDrivePlantNode(PlantNode):
         self._next_status_s = now_s + 0.001
 
     def check_watchdog(self, now_s: float) -> None:
-        self.kit.poll(self._tick(now_s))
-        self._after_kit(now_s)
+        """Lockstep: the kit's housekeeping now (the loop wakes when the watchdog is due).
+        Realtime: nothing here; the kit is polled every 1 ms by send_status and at every
+        period, as a board's main loop and timer do (a poll per loop turn costs ~10 us of
+        ctypes on a host, far more under emulation)."""
+        if self.lockstep:
+            self.kit.poll(self._tick(now_s))
+            self._after_kit(now_s)
 
     def handle(self, msg: can.Message, now_s: float) -> None:
         flags = (
@@ -224,6 +229,7 @@ class CDrivePlantNode(PlantNode):
                 self._segments.clear()  # before t = 0 the robot stands still (as in PlantNode)
             self._fresh_cmd = False
             self._period_start_s = due
+            self.kit.poll(0)  # housekeeping first, as ddmr_drive_period is called after the main loop's poll
             self.kit.period(0)  # the kit samples the counts of the period just integrated and sends them
             self._after_kit(now)
         self.stats.tick_lateness = duration_stats(lateness).as_dict()

@@ -86,7 +86,14 @@ from hil.protocol.codec import (
     new_boot_id,
     volts_from_mv,
 )
-from hil.protocol.e2e import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED, E2EReceiver, RxCounters, RxStatus
+from hil.protocol.e2e import (
+    CAN_ERR_BUSOFF,
+    CAN_ERR_CRTL,
+    CAN_ERR_RESTARTED,
+    E2EReceiver,
+    RxCounters,
+    RxStatus,
+)
 from hil.runlog import TrajectoryLog
 from hil.timing import PeriodRecorder, duration_stats
 from sim.errors import ConfigError

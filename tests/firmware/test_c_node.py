@@ -64,6 +64,42 @@ def test_c_node_over_vcan_matches_model(tmp_path: Path) -> None:
     s = res.summary
     assert s["complete"] is True, s.get("end_reason")
     assert s["matches_inprocess"] is True, s.get("first_mismatch_step")
+    # the node's own timing statistics (CLOCK_MONOTONIC in C), under the Python node's names
+    cs = s["controller_stats"]
+    assert cs["compute"]["count"] == cs["steps"] == 500 and cs["loop_period"]["count"] == 499
+    assert cs["loop_period_error"]["count"] == 499 and 0 < cs["latency"]["count"] <= 500
+    for key in ("compute", "loop_period", "latency"):
+        st = cs[key]
+        assert 0 < st["p50_us"] <= st["p99_us"] <= st["max_us"], (key, st)
+    assert s["latency_p50_us"] == cs["latency"]["p50_us"] and s["loop_period_p50_us"] == cs["loop_period"]["p50_us"]
+
+
+VM_SCENARIO = Path(__file__).resolve().parents[1] / "hil" / "data" / "vm-200hz.toml"
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+def test_c_node_realtime_over_vcan(tmp_path: Path) -> None:
+    """Realtime at 200 Hz (vm-200hz: a rate Python under the VM's emulation can keep; at
+    1 kHz the Python emulator misses hundreds of its own ticks there). The C node completes
+    every step; its timing statistics are on the drive period; every HOLD it made is owed
+    to a period the emulator itself started late (its overruns, counted); the tracking is
+    the in-process run's."""
+    res = run_hil(HilRunConfig(scenario=str(VM_SCENARIO), bus="socketcan", channel="vcan0", mode="realtime",
+                               duration_s=0.5, controller="c-node", out_dir=tmp_path))
+    s = res.summary
+    cs, ps = s["controller_stats"], s["plant_stats"]
+    print({k: v for k, v in s.items() if not isinstance(v, (dict, list))})
+    assert s["complete"] is True and cs["end_reason"] == "completed", s.get("end_reason")
+    assert cs["steps"] == 100 and cs["compute"]["count"] == 100 and cs["loop_period"]["count"] == 99
+    assert cs["latency"]["count"] > 0 and s["latency_p50_us"] > 0
+    # the loop runs on the drive's 5 ms period: the median interval between steps is it
+    assert 2500 < cs["loop_period"]["p50_us"] < 10000, cs["loop_period"]
+    assert cs["safe_stops"] == 0 and ps["watchdog_trips"] == 0 and ps["fault_log"] == []
+    assert cs["fb_timeouts"] <= ps["overruns"], (cs["fb_timeouts"], ps["overruns"], ps["tick_lateness"])
+    assert ps["rx"]["rejected"] == 0
+    inproc = s["inprocess_rms_position_error_m"]
+    assert abs(s["rms_position_error_m"] - inproc) < 0.1 * inproc, (s["rms_position_error_m"], inproc)
 
 
 # --- the v2 frame handling against a scripted drive over vcan0 (in the VM) -------------

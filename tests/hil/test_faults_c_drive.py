@@ -18,7 +18,15 @@ from pathlib import Path
 import pytest
 
 from hil.c_drive_node import CDrivePlantNode
-from hil.faults.matrix import CASES, MatrixConfig, _Ctx, _run_plain, _session, fault_scenario, run_matrix
+from hil.faults.matrix import (
+    CASES,
+    MatrixConfig,
+    _Ctx,
+    _run_plain,
+    _session,
+    fault_scenario,
+    run_matrix,
+)
 from sim.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]
