@@ -14,9 +14,12 @@ handed in by every call. In realtime the kit runs on the host port's own monoton
 timer), and the node's loop is the board's period timer: every inner period it integrates
 the physics of the period just ended, piecewise over the instants the kit's held voltage
 changed, then calls the kit's period (sample, watchdogs, EncoderFeedback). The watchdogs
-therefore count wall time: a host stall of the emulator longer than the watchdog trips it,
-where the Python emulator (whose drive clock is its tick count) would not; the loop's own
-lateness is counted as `overruns` and `tick_lateness` as for the Python emulator.
+therefore count wall time, as on a board. Before each housekeeping call the node hands the
+kit every frame already queued (a board's receive interrupt would have taken them on time),
+so a host stall of the emulator does not trip the watchdog on commands that did arrive; a
+stall with no command queued does, where the Python emulator (whose drive clock is its tick
+count) would not. The loop's own lateness is counted as `overruns` and `tick_lateness` as
+for the Python emulator.
 """
 
 from __future__ import annotations
@@ -156,8 +159,18 @@ class CDrivePlantNode(PlantNode):
         self._after_kit(now_s)
         self._next_status_s = now_s
 
+    def _drain(self) -> None:
+        """Realtime: hand the kit every frame already queued before its housekeeping. On a
+        board the receive interrupt has taken each frame when it arrived; an emulator the
+        host stalled finds them queued, and polling first would trip the watchdog on
+        commands that did arrive in time."""
+        while (msg := self.bus.recv(timeout=0.0)) is not None:
+            self.handle(msg, self.clock())
+
     def send_status(self, now_s: float) -> None:
         """The loop's housekeeping call: the kit decides whether a status is due."""
+        if not self.lockstep:
+            self._drain()
         self.kit.poll(self._tick(now_s))
         self._after_kit(now_s)
         self._next_status_s = now_s + 0.001
@@ -229,6 +242,7 @@ class CDrivePlantNode(PlantNode):
                 self._segments.clear()  # before t = 0 the robot stands still (as in PlantNode)
             self._fresh_cmd = False
             self._period_start_s = due
+            self._drain()
             self.kit.poll(0)  # housekeeping first, as ddmr_drive_period is called after the main loop's poll
             self.kit.period(0)  # the kit samples the counts of the period just integrated and sends them
             self._after_kit(now)

@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.bus import vcan_is_up
 from hil.cli.main import main
 from hil.runner import HilRunConfig, run_hil
 from sim.errors import ConfigError
@@ -61,25 +60,3 @@ def test_cli_drive_c(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     s = json.loads(capsys.readouterr().out)
     assert s["drive"] == "c" and s["matches_inprocess"] is True
 
-
-VM_SCENARIO = Path(__file__).resolve().parents[1] / "hil" / "data" / "vm-200hz.toml"
-
-
-@pytest.mark.vcan
-@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
-def test_drive_c_realtime_over_vcan(tmp_path: Path) -> None:
-    """The C kit as the drive process (`ddmr hil plant --drive c`) against the Python
-    controller process over real vcan0, realtime at 200 Hz (vm-200hz, a rate Python under
-    the VM's emulation can keep): the run completes, the kit applies the commands on its
-    own monotonic clock without a watchdog trip, and the tracking is the in-process run's."""
-    res = run_hil(HilRunConfig(scenario=str(VM_SCENARIO), bus="socketcan", channel="vcan0", mode="realtime",
-                               duration_s=0.5, drive="c", out_dir=tmp_path))
-    s = res.summary
-    ps, cs = s["plant_stats"], s["controller_stats"]
-    print({k: v for k, v in s.items() if not isinstance(v, (dict, list))})
-    assert s["drive"] == "c" and s["complete"] is True and cs["end_reason"] == "completed", s.get("end_reason")
-    assert cs["steps"] == 100 and ps["samples"] >= 100 and ps["commands_applied"] >= 100
-    assert ps["rx"]["rejected"] == 0 and ps["send_errors"] == 0
-    assert ps["watchdog_trips"] == 0 and ps["fault_log"] == [] and ps["final_state"] == "READY"
-    inproc = s["inprocess_rms_position_error_m"]
-    assert abs(s["rms_position_error_m"] - inproc) < 0.1 * inproc, (s["rms_position_error_m"], inproc)

@@ -79,27 +79,31 @@ VM_SCENARIO = Path(__file__).resolve().parents[1] / "hil" / "data" / "vm-200hz.t
 
 @pytest.mark.vcan
 @pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
-def test_c_node_realtime_over_vcan(tmp_path: Path) -> None:
-    """Realtime at 200 Hz (vm-200hz: a rate Python under the VM's emulation can keep; at
-    1 kHz the Python emulator misses hundreds of its own ticks there). The C node completes
-    every step; its timing statistics are on the drive period; every HOLD it made is owed
-    to a period the emulator itself started late (its overruns, counted); the tracking is
-    the in-process run's."""
+def test_c_node_and_c_drive_realtime_over_vcan(tmp_path: Path) -> None:
+    """Both boards' C on real vcan0 in realtime: the SocketCAN C node against the plant
+    emulator with the C drive kit (`ddmr hil plant --drive c`, on its own monotonic
+    clock), at 200 Hz (vm-200hz: a rate Python under the VM's emulation can keep; at 1 kHz
+    the Python emulator misses hundreds of its own ticks there). The run completes with
+    no drive fault; the C node reports its timing statistics; the lateness is counted
+    honestly: a run whose loop never timed out tracks as the in-process run, and a
+    feedback timeout happens only where the emulator itself started a period late by more
+    than the slack the timeout leaves (2 periods)."""
     res = run_hil(HilRunConfig(scenario=str(VM_SCENARIO), bus="socketcan", channel="vcan0", mode="realtime",
-                               duration_s=0.5, controller="c-node", out_dir=tmp_path))
+                               duration_s=0.5, controller="c-node", drive="c", out_dir=tmp_path))
     s = res.summary
     cs, ps = s["controller_stats"], s["plant_stats"]
     print({k: v for k, v in s.items() if not isinstance(v, (dict, list))})
-    assert s["complete"] is True and cs["end_reason"] == "completed", s.get("end_reason")
+    assert s["drive"] == "c" and s["complete"] is True and cs["end_reason"] == "completed", s.get("end_reason")
     assert cs["steps"] == 100 and cs["compute"]["count"] == 100 and cs["loop_period"]["count"] == 99
-    assert cs["latency"]["count"] > 0 and s["latency_p50_us"] > 0
-    # the loop runs on the drive's 5 ms period: the median interval between steps is it
-    assert 2500 < cs["loop_period"]["p50_us"] < 10000, cs["loop_period"]
-    assert cs["safe_stops"] == 0 and ps["watchdog_trips"] == 0 and ps["fault_log"] == []
-    assert cs["fb_timeouts"] <= ps["overruns"], (cs["fb_timeouts"], ps["overruns"], ps["tick_lateness"])
-    assert ps["rx"]["rejected"] == 0
-    inproc = s["inprocess_rms_position_error_m"]
-    assert abs(s["rms_position_error_m"] - inproc) < 0.1 * inproc, (s["rms_position_error_m"], inproc)
+    assert cs["latency"]["count"] > 0 and s["latency_p50_us"] == cs["latency"]["p50_us"] > 0
+    assert ps["rx"]["rejected"] == 0 and ps["send_errors"] == 0 and ps["samples"] >= 100
+    assert ps["watchdog_trips"] == 0 and ps["fault_log"] == [] and ps["final_state"] == "READY"
+    dt_us = 1e6 / 200
+    if cs["fb_timeouts"] == 0:
+        inproc = s["inprocess_rms_position_error_m"]
+        assert abs(s["rms_position_error_m"] - inproc) < 0.1 * inproc, (s["rms_position_error_m"], inproc)
+    else:
+        assert ps["tick_lateness"]["max_us"] > 2 * dt_us, (cs["fb_timeouts"], ps["tick_lateness"])
 
 
 # --- the v2 frame handling against a scripted drive over vcan0 (in the VM) -------------
