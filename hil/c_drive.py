@@ -107,6 +107,8 @@ def load_library(path: Path) -> ctypes.CDLL:
     lib.ddmr_host_drive_use_monotonic.restype = None
     lib.ddmr_host_drive_set_send_cb.argtypes = (vp, SendCb)
     lib.ddmr_host_drive_set_send_cb.restype = None
+    lib.ddmr_host_drive_hold_clock.argtypes = (vp, u32)
+    lib.ddmr_host_drive_hold_clock.restype = None
     lib.ddmr_host_drive_now.argtypes = (vp,)
     lib.ddmr_host_drive_now.restype = u32
     lib.ddmr_host_drive_set_send_rc.argtypes = (vp, i32)
@@ -194,6 +196,10 @@ class CDrive:
 
         self._send_cb = SendCb(tramp)  # kept alive as long as the kit
         self.lib.ddmr_host_drive_set_send_cb(self._h, self._send_cb)
+
+    def hold_clock(self, ticks: int) -> None:
+        """The port's clock stands still for `ticks` (an emulator the host stalled)."""
+        self.lib.ddmr_host_drive_hold_clock(self._h, ticks & 0xFFFFFFFF)
 
     def now(self) -> int:
         """The host port's clock [ticks of tick_hz, wrapping at 2^32]."""

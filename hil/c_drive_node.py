@@ -14,12 +14,13 @@ handed in by every call. In realtime the kit runs on the host port's own monoton
 timer), and the node's loop is the board's period timer: every inner period it integrates
 the physics of the period just ended, piecewise over the instants the kit's held voltage
 changed, then calls the kit's period (sample, watchdogs, EncoderFeedback). The watchdogs
-therefore count wall time, as on a board. Before each housekeeping call the node hands the
-kit every frame already queued (a board's receive interrupt would have taken them on time),
-so a host stall of the emulator does not trip the watchdog on commands that did arrive; a
-stall with no command queued does, where the Python emulator (whose drive clock is its tick
-count) would not. The loop's own lateness is counted as `overruns` and `tick_lateness` as
-for the Python emulator.
+therefore count wall time, as on a board, with two allowances for the host stalling the
+emulator (an MCU's timer and receive interrupt would not have stalled): before each
+housekeeping call the node hands the kit every frame already queued, and a gap between two
+kit calls longer than 2 periods + 1 ms holds the kit's clock for the excess (counted,
+`clock_holds` / `clock_held_s`), as the Python emulator's drive clock (its tick count)
+pauses with it. The loop's own lateness is counted as `overruns` and `tick_lateness` as for
+the Python emulator.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import errno
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import can
 
@@ -48,6 +50,14 @@ _N_RX = len(c_drive.RX_COUNTER_NAMES)
 _C_APPLIED = _N_RX + c_drive.STAT_NAMES.index("commands_applied")
 # the kit's rejection codes (ddmr_drive_status_t) are -RxStatus
 _REJECTED = {-int(st): st for st in RxStatus if st not in (RxStatus.OK, RxStatus.SKIP)}
+
+
+@dataclass(kw_only=True)
+class CDriveStats(PlantStats):
+    """PlantStats plus the realtime clock holds (the host stalled the emulator)."""
+
+    clock_holds: int = 0  # gaps between kit calls longer than the stall threshold
+    clock_held_s: float = 0.0  # time taken off the kit's clock for them
 
 
 class CDrivePlantNode(PlantNode):
@@ -80,6 +90,11 @@ class CDrivePlantNode(PlantNode):
             self.kit.use_monotonic()
         self._id_cmd = frame_id(cfg.node_id, CmdId.WHEEL_VOLTAGE_CMD)
         self._id_control = frame_id(cfg.node_id, CmdId.DRIVE_CONTROL)
+        self.stats = CDriveStats(boot_id=self.boot_id)
+        # realtime: a gap between kit calls longer than this is the host stalling the
+        # emulator (the loop calls the kit at least every 1 ms and every period)
+        self._stall_s = 2.0 * self.dt_s + 0.001
+        self._last_call_s: float | None = None
         self._tracker: TrackingReceiver | None = None
         self._kit_u = (0, 0)  # realtime: the kit's held voltage as last seen
         self._applied = 0  # the kit's commands_applied as last seen
@@ -159,6 +174,19 @@ class CDrivePlantNode(PlantNode):
         self._after_kit(now_s)
         self._next_status_s = now_s
 
+    def _watch_stall(self, now_s: float) -> None:
+        """Realtime: hold the kit's clock for a host stall of the emulator (beyond the
+        threshold), as an MCU's timer stands still with the MCU; the Python emulator's
+        drive clock (its tick count) pauses likewise. Counted in the stats."""
+        last = self._last_call_s
+        self._last_call_s = now_s
+        if last is not None and now_s - last > self._stall_s:
+            held = now_s - last - self._stall_s
+            self.kit.hold_clock(int(held * TICK_HZ))
+            assert isinstance(self.stats, CDriveStats)
+            self.stats.clock_holds += 1
+            self.stats.clock_held_s += held
+
     def _drain(self) -> None:
         """Realtime: hand the kit every frame already queued before its housekeeping. On a
         board the receive interrupt has taken each frame when it arrived; an emulator the
@@ -170,6 +198,7 @@ class CDrivePlantNode(PlantNode):
     def send_status(self, now_s: float) -> None:
         """The loop's housekeeping call: the kit decides whether a status is due."""
         if not self.lockstep:
+            self._watch_stall(now_s)
             self._drain()
         self.kit.poll(self._tick(now_s))
         self._after_kit(now_s)
@@ -192,6 +221,8 @@ class CDrivePlantNode(PlantNode):
         data = bytes(msg.data or b"")[: msg.dlc]
         # the accounting's view on arrival, before the kit acts on the frame (and the peer answers)
         t_rx = time.perf_counter()
+        if not self.lockstep:
+            self._watch_stall(now_s)
         suspect = self._tracker is not None and (msg.arbitration_id, data) in self._tracker.suspects
         rc = self.kit.rx(msg.arbitration_id, data, self._tick(now_s), flags=flags, dlc=msg.dlc)
         if rc == 0 and msg.arbitration_id == self._id_cmd and not msg.is_extended_id:
@@ -242,6 +273,7 @@ class CDrivePlantNode(PlantNode):
                 self._segments.clear()  # before t = 0 the robot stands still (as in PlantNode)
             self._fresh_cmd = False
             self._period_start_s = due
+            self._watch_stall(now)
             self._drain()
             self.kit.poll(0)  # housekeeping first, as ddmr_drive_period is called after the main loop's poll
             self.kit.period(0)  # the kit samples the counts of the period just integrated and sends them

@@ -42,8 +42,10 @@ def test_hil_run_drive_c_realtime_on_the_kits_own_clock() -> None:
     ps = s["plant_stats"]
     assert ps["watchdog_trips"] == 0 and ps["fault_log"] == [] and ps["final_state"] == "READY"
     assert ps["rx"]["rejected"] == 0 and ps["send_errors"] == 0
-    # one sample per period from t = 0, each command applied once (the kit's counts)
-    assert ps["commands_applied"] == s["steps"] == 1000
+    # one sample per period from t = 0, each command applied once (the kit's counts): one per
+    # step, plus the one a controller re-sends at each feedback timeout (HOLD) on a busy host
+    cs = s["controller_stats"]
+    assert s["steps"] == 1000 and ps["commands_applied"] == s["steps"] + cs["fb_timeouts"], (ps, cs)
     assert ps["samples"] >= 1000 and ps["tick_period"]["count"] >= 1000
     # paper-a starts off its reference: the realtime loop follows the in-process run's error
     assert abs(s["rms_position_error_m"] - s["inprocess_rms_position_error_m"]) < 0.1 * s["inprocess_rms_position_error_m"]

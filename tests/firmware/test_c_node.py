@@ -97,7 +97,9 @@ def test_c_node_and_c_drive_realtime_over_vcan(tmp_path: Path) -> None:
     assert cs["steps"] == 100 and cs["compute"]["count"] == 100 and cs["loop_period"]["count"] == 99
     assert cs["latency"]["count"] > 0 and s["latency_p50_us"] == cs["latency"]["p50_us"] > 0
     assert ps["rx"]["rejected"] == 0 and ps["send_errors"] == 0 and ps["samples"] >= 100
-    assert ps["watchdog_trips"] == 0 and ps["fault_log"] == [] and ps["final_state"] == "READY"
+    # the kit's watchdog on its own clock, held only for the host's stalls of the emulator
+    assert ps["watchdog_trips"] == 0 and ps["fault_log"] == [] and ps["final_state"] == "READY", ps
+    print("clock holds", ps["clock_holds"], "held", ps["clock_held_s"], "s; tick lateness", ps["tick_lateness"])
     dt_us = 1e6 / 200
     if cs["fb_timeouts"] == 0:
         inproc = s["inprocess_rms_position_error_m"]

@@ -7,7 +7,9 @@
  * Time: by default every call takes `now` from the caller (lockstep and the tests drive the
  * clock). With ddmr_host_drive_use_monotonic() the port's clock is CLOCK_MONOTONIC scaled to
  * cfg.tick_hz, read through port.now, and the calls ignore the `now` handed in: the kit then
- * runs on a wall clock of its own, as on a board. */
+ * runs on a wall clock of its own, as on a board. An emulator that finds itself stalled by
+ * the host holds that clock for the stall (ddmr_host_drive_hold_clock), as an MCU's timer
+ * would have stood still with it. */
 #define _POSIX_C_SOURCE 199309L /* clock_gettime */
 
 #include <stddef.h>
@@ -38,6 +40,7 @@ typedef struct {
     host_advance_cb_t advance_cb;
     host_send_cb_t send_cb; /* NULL: frames are queued for ddmr_host_drive_take() */
     uint32_t monotonic; /* 1: the calls read port.now (CLOCK_MONOTONIC), not their argument */
+    uint32_t held;      /* ticks taken off CLOCK_MONOTONIC: the time an emulator was stalled */
 } ddmr_host_drive_t;
 
 /* CLOCK_MONOTONIC in ticks of tick_hz, wrapping at 2^32 (tick_hz <= 1e6, so microseconds x
@@ -56,7 +59,7 @@ static uint32_t host_now(void *ctx)
 {
     const ddmr_host_drive_t *h = (const ddmr_host_drive_t *)ctx;
 
-    return monotonic_ticks(h->drive.cfg.tick_hz);
+    return (uint32_t)(monotonic_ticks(h->drive.cfg.tick_hz) - h->held);
 }
 
 /* The tick a call runs at: the caller's, or the port's clock. */
@@ -117,6 +120,7 @@ int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t bo
 void ddmr_host_drive_set_encoders(ddmr_host_drive_t *h, uint32_t enc_r, uint32_t enc_l);
 void ddmr_host_drive_use_monotonic(ddmr_host_drive_t *h, uint32_t on);
 void ddmr_host_drive_set_send_cb(ddmr_host_drive_t *h, host_send_cb_t send_cb);
+void ddmr_host_drive_hold_clock(ddmr_host_drive_t *h, uint32_t ticks);
 uint32_t ddmr_host_drive_now(const ddmr_host_drive_t *h);
 void ddmr_host_drive_set_send_rc(ddmr_host_drive_t *h, int32_t rc);
 uint32_t ddmr_host_drive_take(ddmr_host_drive_t *h, uint32_t *ids_p, uint8_t *data_p, uint32_t max);
@@ -180,10 +184,18 @@ void ddmr_host_drive_set_send_cb(ddmr_host_drive_t *h, host_send_cb_t send_cb)
     h->send_cb = send_cb;
 }
 
-/* The port's clock (CLOCK_MONOTONIC at tick_hz), whichever clock the calls use. */
+/* An emulator the host stalled: its board clock stood still for `ticks` (the port's clock
+ * runs that much behind CLOCK_MONOTONIC from now on). */
+void ddmr_host_drive_hold_clock(ddmr_host_drive_t *h, uint32_t ticks)
+{
+    h->held = h->held + ticks;
+}
+
+/* The port's clock (CLOCK_MONOTONIC at tick_hz, less the held ticks), whichever clock the
+ * calls use. */
 uint32_t ddmr_host_drive_now(const ddmr_host_drive_t *h)
 {
-    return monotonic_ticks(h->drive.cfg.tick_hz);
+    return (uint32_t)(monotonic_ticks(h->drive.cfg.tick_hz) - h->held);
 }
 
 void ddmr_host_drive_set_send_rc(ddmr_host_drive_t *h, int32_t rc)
