@@ -1,8 +1,8 @@
 """One HIL session with faults: plant emulator + controller node, each on its own bus
 behind a FaultyBus, one thread each, with kill / restart of either node mid-run.
 
-The nodes are the real ones (hil.plant_node, hil.controller_node) on real python-can
-buses: `virtual` (in-process) or `socketcan` (each node its own CAN_RAW socket, so the
+The nodes are the real ones (hil.plant_node, or with `drive="c"` the C drive-side kit behind
+the same emulator, hil.c_drive_node; hil.controller_node) on real python-can buses: `virtual` (in-process) or `socketcan` (each node its own CAN_RAW socket, so the
 acceptance filters are the kernel's). Threads, so that the matrix can sever a node at a
 chosen step, inject faults on its bus and read its state; what a killed node looks like on
 the bus (silence, no goodbye frame) is what `FaultyBus.sever()` produces. The matrix's
