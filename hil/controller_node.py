@@ -352,6 +352,7 @@ class ControllerNode:
                 msg.arbitration_id, msg.data[: msg.dlc] if msg.data is not None else None,
                 is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
                 is_error_frame=msg.is_error_frame, is_fd=msg.is_fd,
+                now_ticks=int(t // self.dt_s),  # the freshness time bound: own clock, in periods
             )
             m = res.message
             if m is None:

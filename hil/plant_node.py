@@ -392,6 +392,9 @@ class PlantNode:
             msg.arbitration_id, msg.data[: msg.dlc] if msg.data is not None else None,
             is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
             is_error_frame=msg.is_error_frame, is_fd=msg.is_fd,
+            # the freshness time bound counts in the drive's own periods (realtime: its
+            # tick; lockstep: one per accepted command, the emulated clock)
+            now_ticks=self.sample_count,
         )
         m = res.message
         if m is None:

@@ -28,6 +28,14 @@ Checks, in order (the first failing one is the frame's reason):
    A STALE frame never moves the reference, and nothing resynchronises on its own: a
    stale frame after an outage is rejected too. The node resyncs explicitly (boot, a new
    peer boot, ENABLE on the drive, an outage longer than the counter can size).
+9. freshness in time, on the periodic streams (TIMED_CMDS: WheelVoltageCmd at the drive,
+   EncoderFeedback at the controller) when the node passes its own clock (`now_ticks`,
+   whole nominal periods of that stream on the receiver's monotonic clock): the window
+   is further capped at the ticks elapsed since the last accepted frame of the ID plus
+   FRESHNESS_SLACK_PERIODS (`freshness_window`). A sender cannot have sent more frames
+   than that, so a frame old enough for its 12-bit counter to wrap round into the window
+   (2048 frames or more) is STALE too, unless it arrives in the narrow band the slack
+   and the time since the last accepted frame leave open (docs/PROTOCOL.md).
 
 `classify` never raises: any (id, bytes) pair gets exactly one RxStatus and exactly one
 counter increments. C counterpart: `ddmr_e2e_check()` in the exported ddmr_e2e.c
@@ -72,6 +80,30 @@ CAN_ERR_BUSOFF = 0x040
 CAN_ERR_RESTARTED = 0x100
 CAN_ERR_CRTL_RX_PASSIVE = 0x10
 CAN_ERR_CRTL_TX_PASSIVE = 0x20
+
+
+# WheelVoltageCmd and EncoderFeedback: one frame per inner period of the sender; the
+# receive side may bound their counter delta by the time elapsed (check 9)
+TIMED_CMDS = frozenset((CmdId.WHEEL_VOLTAGE_CMD, CmdId.ENCODER_FEEDBACK))
+
+# Slack of the time bound [periods]. The receiver counts elapsed time in whole ticks of
+# its own clock, which can read up to 1 period less than the time between the two frames'
+# arrivals (tick phase); and the last accepted frame may have been sent up to 1 period
+# late (a fixed-rate sender's tick lateness: a loop later than that counts an overrun and
+# slips instead) and received up to 1 period late (the receiver's stamp: its deadline).
+# 1 + 1 + 1 = 3. Clock rate differences add under 0.01 period over the 2047 the window
+# spans at 100 ppm.
+FRESHNESS_SLACK_PERIODS = 3
+
+
+def freshness_window(elapsed_ticks: int, counter_bits: int) -> int:
+    """Largest accepted counter delta for a frame `elapsed_ticks` nominal periods (on the
+    receiver's clock) after the last accepted one: elapsed + FRESHNESS_SLACK_PERIODS, at
+    most 2^(bits-1) - 1. C: `uint16_t ddmr_e2e_fresh_window(uint32_t elapsed_ticks,
+    uint8_t counter_bits)` (ddmr_e2e.c). elapsed_ticks is a modulo-2^32 tick difference in
+    C; negative values (a clock that went back) are taken as 0."""
+    half = (1 << (counter_bits - 1)) - 1
+    return min(max(elapsed_ticks, 0) + FRESHNESS_SLACK_PERIODS, half)
 
 
 class RxStatus(IntEnum):
@@ -188,12 +220,14 @@ class _Route(NamedTuple):
     mask: int  # counter mask (2^bits - 1)
     window: int
     sender: str
+    timed: bool  # check 9 applies when the node passes now_ticks
+    bits: int
 
 
 class E2EReceiver:
     """Classifies frames for one node's receive side; one counter state per message."""
 
-    __slots__ = ("_last", "_routes", "_undo", "boots", "counters", "node_id", "peer_version")
+    __slots__ = ("_last", "_routes", "_tick", "_undo", "boots", "counters", "node_id", "peer_version")
 
     def __init__(self, *, node_id: int = DEFAULT_NODE_ID, cmd_ids: Iterable[int]) -> None:
         self.node_id = node_id
@@ -203,10 +237,13 @@ class E2EReceiver:
                 raise ConfigError("cmd_ids", cmd, f"known cmd ids {sorted(SPEC_BY_CMD)}")
             spec = SPEC_BY_CMD[cmd]
             self._routes[frame_id(node_id, cmd)] = _Route(
-                spec.decode, int(cmd), (1 << COUNTER_BITS[cmd]) - 1, default_window(cmd), spec.sender
+                spec.decode, int(cmd), (1 << COUNTER_BITS[cmd]) - 1, default_window(cmd), spec.sender,
+                cmd in TIMED_CMDS, COUNTER_BITS[cmd],
             )
         self._last: dict[int, int] = {}  # counter of the last accepted frame, per ID
-        self._undo: tuple[int, int | None, int] | None = None
+        self._tick: dict[int, int] = {}  # receiver tick of the last accepted frame (timed IDs)
+        # (ID, counter and tick before the last accepted frame, its lost count)
+        self._undo: tuple[int, int | None, int | None, int] | None = None
         # current boot ID per sender ("Drive", "Controller"): learnt from its announce
         # frames; a node sets its own (the drive: boots["Drive"] = its boot ID)
         self.boots: dict[str, int] = {}
@@ -235,6 +272,7 @@ class E2EReceiver:
     def reset(self) -> None:
         """Forget the counter and session state and zero the counters (a node restart)."""
         self._last.clear()
+        self._tick.clear()
         self._undo = None
         self.boots.clear()
         self.peer_version.clear()
@@ -245,8 +283,10 @@ class E2EReceiver:
         the first. Only the node calls this, at a point where it knows why."""
         if arbitration_id is None:
             self._last.clear()
+            self._tick.clear()
         else:
             self._last.pop(arbitration_id, None)
+            self._tick.pop(arbitration_id, None)
         self._undo = None
 
     def reject_implausible(self, arbitration_id: int) -> bool:
@@ -258,11 +298,15 @@ class E2EReceiver:
         if u is None or u[0] != arbitration_id:
             return False
         self._undo = None
-        _, prev_last, lost = u
+        _, prev_last, prev_tick, lost = u
         if prev_last is None:
             self._last.pop(arbitration_id, None)
         else:
             self._last[arbitration_id] = prev_last
+        if prev_tick is None:
+            self._tick.pop(arbitration_id, None)
+        else:
+            self._tick[arbitration_id] = prev_tick
         c = self.counters
         if lost:
             c.counter_skip -= 1
@@ -295,7 +339,11 @@ class E2EReceiver:
         is_error_frame: bool = False,
         is_fd: bool = False,
         window: int | None = None,
+        now_ticks: int | None = None,
     ) -> RxResult:
+        """Classify one frame. `window` caps the counter window for this frame; `now_ticks`
+        is the receiver's own clock in whole nominal periods (drive: its period count;
+        controller: monotonic time // inner period), which check 9 needs."""
         c = self.counters
         self._undo = None  # only the frame classified last can be taken back
         if is_error_frame:
@@ -343,32 +391,41 @@ class E2EReceiver:
                     for ident, r in self._routes.items():
                         if r.sender == route.sender:
                             self._last.pop(ident, None)
+                            self._tick.pop(ident, None)
         elif cmd == CmdId.DRIVE_CONTROL:
             if data[4] != self.boots.get("Controller") or data[5] != self.boots.get("Drive"):
                 c.wrong_session += 1
                 return _REJECT[RxStatus.WRONG_SESSION]
         counter = (data[2] | (data[3] << 8)) & route.mask
+        tick = now_ticks if route.timed else None
         last = self._last.get(arbitration_id)
         if last is None:
-            return self._accept(RxStatus.OK, arbitration_id, counter, route.decoder, data, 0, new_session)
+            return self._accept(RxStatus.OK, arbitration_id, counter, tick, route.decoder, data, 0, new_session)
         delta = (counter - last) & route.mask
         if delta == 1:
-            return self._accept(RxStatus.OK, arbitration_id, counter, route.decoder, data, 0, new_session)
+            return self._accept(RxStatus.OK, arbitration_id, counter, tick, route.decoder, data, 0, new_session)
         if delta == 0:
             c.counter_repeat += 1
             return _REJECT[RxStatus.REPEAT]
         w = route.window if window is None else min(window, route.window)
+        t_last = self._tick.get(arbitration_id)
+        if tick is not None and t_last is not None:
+            w = min(w, freshness_window(tick - t_last, route.bits))
         if delta <= w:
-            return self._accept(RxStatus.SKIP, arbitration_id, counter, route.decoder, data, delta - 1, new_session)
+            return self._accept(RxStatus.SKIP, arbitration_id, counter, tick, route.decoder, data, delta - 1, new_session)
         c.counter_stale += 1
         return _REJECT[RxStatus.STALE]
 
     def _accept(
-        self, status: RxStatus, arbitration_id: int, counter: int, decoder: Decoder, data: FrameData, lost: int,
-        new_session: bool,
+        self, status: RxStatus, arbitration_id: int, counter: int, tick: int | None, decoder: Decoder,
+        data: FrameData, lost: int, new_session: bool,
     ) -> RxResult:
-        self._undo = (arbitration_id, self._last.get(arbitration_id), lost)
+        self._undo = (arbitration_id, self._last.get(arbitration_id), self._tick.get(arbitration_id), lost)
         self._last[arbitration_id] = counter
+        if tick is not None:
+            self._tick[arbitration_id] = tick
+        else:  # accepted without a clock: no time bound against it
+            self._tick.pop(arbitration_id, None)
         c = self.counters
         if lost:
             c.counter_skip += 1
