@@ -466,7 +466,13 @@ ddmr_drive_status_t ddmr_drive_rx(ddmr_drive_t *drive_p, const ddmr_frame_t *fra
         bits = (uint8_t)DDMR_COUNTER_BITS_WHEEL_VOLTAGE_CMD;
         d->rx_undo = d->rx_cmd;
     }
-    s = ddmr_e2e_check(st, (uint16_t)frame_p->id, b, frame_p->dlc, bits, 0u, &lost);
+    if (cmd == DDMR_CMD_DRIVE_CONTROL) {
+        s = ddmr_e2e_check(st, (uint16_t)frame_p->id, b, frame_p->dlc, bits, 0u, &lost);
+    } else {
+        /* the freshness time bound counts in the drive's own periods: sample_count
+         * (one per period; in lockstep emulation one per accepted command) */
+        s = ddmr_e2e_check_fresh(st, (uint16_t)frame_p->id, b, frame_p->dlc, bits, d->sample_count, &lost);
+    }
     if (count_window(d, s, lost) == 0) {
         return from_rx(s);
     }

@@ -12,7 +12,8 @@ It sits between a node and its real bus (virtual or socketcan) and applies, per 
   by default the corrupted copy is followed by the good frame (the wire's retransmission),
   so the loop goes on and only the receiver's checks stand between the copy and the plant;
 - replay: with `replay_p`, a frame is followed by a copy of an older frame of its ID,
-  1 to `replay_age_max` frames old (a recorded frame re-sent: it passes every CRC);
+  1 to `replay_age_max` frames old (a recorded frame re-sent: it passes every CRC), ages
+  in the `replay_wrap_band` frames below each multiple of 4096 left out;
 - tx only: send failures (`send()` raises can.CanOperationError with errno ENOBUFS, as
   python-can's socketcan does when the kernel queue is full) and babbling (frames with
   foreign IDs sent at `babble_hz`, random DLC 0-8 and data, some extended);
@@ -78,6 +79,9 @@ class DirectionFaults:
     babble_hz: float = 0.0  # tx only: foreign-ID frames per second sent alongside
     replay_p: float = 0.0  # an older frame of the same ID re-sent after this one
     replay_age_max: int = 1000  # ... 1 to this many frames of that ID old (uniform)
+    # ages within this many frames below a multiple of 4096 are not drawn: the residual
+    # band of the 12-bit counters' freshness time bound (docs/PROTOCOL.md), 0: any age
+    replay_wrap_band: int = 0
     bus_off_at_frame: int | None = None  # tx only: the node goes bus-off at this matching frame
     bus_off_s: float = 0.0  # ... for this long (wall clock)
 
@@ -91,6 +95,9 @@ class DirectionFaults:
             elif f.name.endswith("_p"):
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0.0 <= v <= 1.0):
                     raise ConfigError(name, v, "a probability in [0, 1]")
+            elif f.name == "replay_wrap_band":
+                if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 64:
+                    raise ConfigError(name, v, "an integer in [0, 64]")
             elif f.name == "replay_age_max":
                 if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 100_000:
                     raise ConfigError(name, v, "an integer in [1, 100000]")
@@ -129,6 +136,7 @@ class FaultCounts:
     severed: int = 0  # frames swallowed while the node was cut off (sever())
     replayed: int = 0  # old frames re-sent
     replay_age_max_seen: int = 0
+    replayed_wrapped: int = 0  # ... 2048 or more frames old (a 12-bit counter wraps into its window)
     bus_off_dropped: int = 0  # frames lost (either way) while bus-off
     bus_off_send_errors: int = 0
     error_frames: int = 0  # error frames delivered to the node (bus-off, restarted)
@@ -331,9 +339,12 @@ class FaultyBus(can.BusABC):
             hist = d.history.setdefault(msg.arbitration_id, collections.deque(maxlen=f.replay_age_max))
             if hist and rng.random() < f.replay_p:
                 age = rng.randint(1, len(hist))
+                while f.replay_wrap_band and age % 4096 >= 4096 - f.replay_wrap_band:
+                    age = rng.randint(1, len(hist))
                 old = _copy(hist[-age])
                 c.replayed += 1
                 c.replay_age_max_seen = max(c.replay_age_max_seen, age)
+                c.replayed_wrapped += age >= 2048
                 self.suspects.add(key_of(old))
                 copies.append(old)
             hist.append(_copy(msg))

@@ -48,6 +48,7 @@ from hil.protocol.codec import (
     decode_wheel_voltage_cmd,
     new_boot_id,
 )
+from hil.protocol.e2e import FRESHNESS_SLACK_PERIODS
 from hil.runner import NodeRecords, NodeTimeouts, compare_sequences, run_inprocess
 from sim.reference import build_reference
 from sim.scenario import InitialState, Scenario, load_scenario
@@ -118,6 +119,8 @@ class _Ctx:
     scenario: Scenario
     nominal_rms_m: float = math.nan
     inprocess_rms_m: float = math.nan
+    # what the process cases' nodes load (a shipped name or a TOML path; fault_scenario of it)
+    scenario_source: str = "paper-a"
 
     @property
     def nominal_clean(self) -> bool:
@@ -684,30 +687,39 @@ def case_controller_restart(ctx: _Ctx) -> FaultResult:
 
 
 def case_replay(ctx: _Ctx) -> FaultResult:
-    n = 2000
+    # a history longer than the 12-bit counter's range: replays 2048-4095 frames old look
+    # newer by counter alone, older ones wrap round again; the time bound rejects them
+    n = 6000 if ctx.cfg.quick else 12000
+    age_max = 5000 if ctx.cfg.quick else 10000
+    band = FRESHNESS_SLACK_PERIODS + 1
     r = FaultResult(
         name="replay_old_frames", mode="lockstep",
-        fault="20 % of frames followed by a re-sent copy of a frame of the same ID 1-1000 frames old, both directions",
-        detection="E2E freshness: not newer than the last accepted frame (counter delta in the upper half) -> stale",
+        fault=f"10 % of frames followed by a re-sent copy of a frame of the same ID 1-{age_max} frames old, both "
+        f"directions (ages in the {band} frames below each multiple of 4096, the stated residual, left out)",
+        detection="E2E freshness: not newer than the last accepted frame -> stale; 2048+ frames old: further ahead "
+        "than the receiver's periods since the last accepted frame + 3 -> stale",
         reaction="every replayed frame is rejected", recovery="none needed",
         bound="0 replayed frames applied; every replay counted stale or repeat; run identical to the in-process reference",
     )
-    f = DirectionFaults(replay_p=0.2, replay_age_max=1000)
+    f = DirectionFaults(replay_p=0.1, replay_age_max=age_max, replay_wrap_band=band)
     with _session(ctx, "lockstep", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
         _run_plain(s)
-        r.injected = s.plant_bus.tx_counts.replayed + s.ctrl_bus.tx_counts.replayed
+        pc, cc = s.plant_bus.tx_counts, s.ctrl_bus.tx_counts
+        r.injected = pc.replayed + cc.replayed
         r.detected = _rx_sum(s, "counter_stale") + _rx_sum(s, "counter_repeat")
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
         r.figures = _node_figures(s) | {
             "first_mismatch_step": first,
-            "oldest_replay_frames": max(s.plant_bus.tx_counts.replay_age_max_seen, s.ctrl_bus.tx_counts.replay_age_max_seen),
+            "oldest_replay_frames": max(pc.replay_age_max_seen, cc.replay_age_max_seen),
+            "replays_2048_plus": pc.replayed_wrapped + cc.replayed_wrapped,
         }
         # the last few replays may still be queued when the nodes stop
         r.checks = {"none_applied": r.applied_bad == 0, "matches_inprocess": same,
                     "all_detected": r.injected - 4 <= r.detected <= r.injected,
-                    "ages_up_to_1000": r.figures["oldest_replay_frames"] >= 900}
+                    f"ages_up_to_{age_max}": r.figures["oldest_replay_frames"] >= 0.9 * age_max,
+                    "wrapped_ages_injected": r.figures["replays_2048_plus"] >= 100}
     return r
 
 
@@ -898,7 +910,7 @@ class _ProcSession:
         t = NodeTimeouts.for_mode("realtime", inner_hz=self.ctx.scenario.rates.inner_hz)
         k = len(self.procs)
         cfg = {
-            "scenario": "paper-a", "on_reference": True, "mode": "realtime", "n_steps": self.n_steps,
+            "scenario": self.ctx.scenario_source, "on_reference": True, "mode": "realtime", "n_steps": self.n_steps,
             "watchdog_timeout_s": t.watchdog_timeout_s, "controller_lost_timeout_s": t.controller_lost_timeout_s,
             "feedback_timeout_s": t.feedback_timeout_s, "safe_stop_after_s": t.safe_stop_after_s,
             "boot_id": boot_id, "bus": self.bus_spec, "stats_path": str(self.tmp / f"{role}-{k}.json"),

@@ -68,10 +68,11 @@ class TrackingReceiver(E2EReceiver):
         is_error_frame: bool = False,
         is_fd: bool = False,
         window: int | None = None,
+        now_ticks: int | None = None,
     ) -> RxResult:
         res = super().classify(
             arbitration_id, data, is_extended_id=is_extended_id, is_remote_frame=is_remote_frame,
-            is_error_frame=is_error_frame, is_fd=is_fd, window=window,
+            is_error_frame=is_error_frame, is_fd=is_fd, window=window, now_ticks=now_ticks,
         )
         self._counted = None
         if data is not None and (arbitration_id, bytes(data)) in self.suspects:

@@ -16,7 +16,7 @@ from hil.protocol.codec import (
     CmdId,
 )
 from hil.protocol.crc16 import CRC16_INIT, CRC16_POLY, CRC16_TABLE
-from hil.protocol.e2e import RxStatus
+from hil.protocol.e2e import FRESHNESS_SLACK_PERIODS, RxStatus
 
 E2E_HEADER_NAME = "ddmr_e2e.h"
 E2E_SOURCE_NAME = "ddmr_e2e.c"
@@ -66,10 +66,16 @@ typedef enum {{
 {statuses}
 }} ddmr_rx_status_t;
 
+/** Slack of the freshness time bound [periods]: 1 for the receiver's whole-tick count, 1 for
+ *  the last accepted frame sent late (the sender's tick lateness), 1 for it received late. */
+#define DDMR_FRESHNESS_SLACK_PERIODS {FRESHNESS_SLACK_PERIODS}u
+
 /** Per-message receive state: call ddmr_e2e_rx_reset() before first use. */
 typedef struct {{
+    uint32_t last_tick;        /* receiver tick of the last accepted frame (ddmr_e2e_check_fresh) */
     uint16_t last_counter;     /* counter of the last accepted frame */
     uint8_t synced;            /* 0 until the first accepted frame (reset, resync, new boot) */
+    uint8_t timed;             /* 1: last_tick is valid */
 }} ddmr_e2e_rx_state_t;
 
 /** CRC-16/CCITT-FALSE of size bytes, starting from crc (0xFFFF for a fresh CRC; a
@@ -104,6 +110,30 @@ ddmr_rx_status_t ddmr_e2e_check(ddmr_e2e_rx_state_t *state_p,
                                 uint8_t counter_bits,
                                 uint16_t window,
                                 uint16_t *lost_p);
+
+/**
+ * The freshness time bound of a periodic stream (WheelVoltageCmd, EncoderFeedback): the
+ * largest counter delta a frame may have elapsed_ticks nominal periods (receiver's clock,
+ * a modulo-2^32 difference) after the last accepted one: elapsed_ticks +
+ * DDMR_FRESHNESS_SLACK_PERIODS, at most 2^(counter_bits - 1) - 1. Python:
+ * hil.protocol.e2e.freshness_window.
+ */
+uint16_t ddmr_e2e_fresh_window(uint32_t elapsed_ticks, uint8_t counter_bits);
+
+/**
+ * ddmr_e2e_check() with the freshness time bound: the window is
+ * ddmr_e2e_fresh_window(now_tick - tick of the last accepted frame) once a frame was
+ * accepted through this function; an accepted frame records now_tick. A frame old enough
+ * for its counter to wrap round into the window is STALE unless it lands within the
+ * periods elapsed plus the slack.
+ */
+ddmr_rx_status_t ddmr_e2e_check_fresh(ddmr_e2e_rx_state_t *state_p,
+                                      uint16_t data_id,
+                                      const uint8_t *data_p,
+                                      uint8_t dlc,
+                                      uint8_t counter_bits,
+                                      uint32_t now_tick,
+                                      uint16_t *lost_p);
 
 /**
  * DriveStatus / ControllerHeartbeat, after ddmr_e2e_crc() matched: byte 3 must be
@@ -176,8 +206,10 @@ uint16_t ddmr_e2e_counter(const uint8_t *data_p, uint8_t counter_bits)
 
 void ddmr_e2e_rx_reset(ddmr_e2e_rx_state_t *state_p)
 {{
+    state_p->last_tick = 0u;
     state_p->last_counter = 0u;
     state_p->synced = 0u;
+    state_p->timed = 0u;
 }}
 
 ddmr_rx_status_t ddmr_e2e_check(ddmr_e2e_rx_state_t *state_p,
@@ -234,6 +266,44 @@ ddmr_rx_status_t ddmr_e2e_check(ddmr_e2e_rx_state_t *state_p,
 
     state_p->last_counter = counter;
     state_p->synced = 1u;
+
+    return status;
+}}
+
+uint16_t ddmr_e2e_fresh_window(uint32_t elapsed_ticks, uint8_t counter_bits)
+{{
+    uint32_t half = (1u << (counter_bits - 1u)) - 1u;
+    uint32_t w = half;
+
+    if (elapsed_ticks < half) {{
+        w = elapsed_ticks + DDMR_FRESHNESS_SLACK_PERIODS;
+        if (w > half) {{
+            w = half;
+        }}
+    }}
+
+    return (uint16_t)w;
+}}
+
+ddmr_rx_status_t ddmr_e2e_check_fresh(ddmr_e2e_rx_state_t *state_p,
+                                      uint16_t data_id,
+                                      const uint8_t *data_p,
+                                      uint8_t dlc,
+                                      uint8_t counter_bits,
+                                      uint32_t now_tick,
+                                      uint16_t *lost_p)
+{{
+    uint16_t window = 0u;
+    ddmr_rx_status_t status;
+
+    if ((state_p->synced != 0u) && (state_p->timed != 0u)) {{
+        window = ddmr_e2e_fresh_window((uint32_t)(now_tick - state_p->last_tick), counter_bits);
+    }}
+    status = ddmr_e2e_check(state_p, data_id, data_p, dlc, counter_bits, window, lost_p);
+    if (ddmr_rx_accepted(status) != 0) {{
+        state_p->last_tick = now_tick;
+        state_p->timed = 1u;
+    }}
 
     return status;
 }}

@@ -246,25 +246,29 @@ def test_every_rejection_class(twin: Twin) -> None:
     good = c.cmd(500, 500)
     assert twin.rx(ID_CMD, good) == 0
     assert twin.rx(ID_CMD, good) == -2  # REPEAT
-    bad = bytearray(c.cmd(600, 600))
+    # the frames rejected before the counter check carry the next counter without using it
+    nxt = c.cmd_counter
+    bad = bytearray(c.cmd(600, 600, counter=nxt))
     bad[5] ^= 0x10
     assert twin.rx(ID_CMD, bytes(bad)) == -4  # BAD_CRC (the counter is not consumed)
-    assert twin.rx(ID_CMD, c.cmd(700, 700, counter=(c.cmd_counter - 3) & 0xFFF)) == -3  # STALE (replay)
-    assert twin.rx(ID_CMD, c.cmd(700, 700, counter=(c.cmd_counter + 3000) & 0xFFF)) == -3  # beyond the window
-    assert twin.rx(ID_CMD, c.cmd(800, 800)[:6]) == -5  # WRONG_DLC
-    assert twin.rx(frame_id(2, CmdId.WHEEL_VOLTAGE_CMD), c.cmd(800, 800)) == -6  # other node
-    assert twin.rx(frame_id(NODE, CmdId.DRIVE_STATUS), c.cmd(800, 800)) == -6  # not a drive-received cmd
-    assert twin.rx(ID_CMD, c.cmd(800, 800), flags=c_drive.FLAG_EXT) == -6
-    assert twin.rx(ID_CMD, c.cmd(800, 800), flags=c_drive.FLAG_RTR) == -7  # NOT_DATA
-    assert twin.rx(ID_CMD, c.cmd(800, 800), flags=c_drive.FLAG_FD) == -7
+    assert twin.rx(ID_CMD, c.cmd(700, 700, counter=(nxt - 3) & 0xFFF)) == -3  # STALE (replay)
+    assert twin.rx(ID_CMD, c.cmd(700, 700, counter=(nxt + 3000) & 0xFFF)) == -3  # beyond the window
+    assert twin.rx(ID_CMD, c.cmd(700, 700, counter=(nxt + 10) & 0xFFF)) == -3  # beyond the time bound
+    assert twin.rx(ID_CMD, c.cmd(800, 800, counter=nxt)[:6]) == -5  # WRONG_DLC
+    assert twin.rx(frame_id(2, CmdId.WHEEL_VOLTAGE_CMD), c.cmd(800, 800, counter=nxt)) == -6  # other node
+    assert twin.rx(frame_id(NODE, CmdId.DRIVE_STATUS), c.cmd(800, 800, counter=nxt)) == -6  # not drive-received
+    assert twin.rx(ID_CMD, c.cmd(800, 800, counter=nxt), flags=c_drive.FLAG_EXT) == -6
+    assert twin.rx(ID_CMD, c.cmd(800, 800, counter=nxt), flags=c_drive.FLAG_RTR) == -7  # NOT_DATA
+    assert twin.rx(ID_CMD, c.cmd(800, 800, counter=nxt), flags=c_drive.FLAG_FD) == -7
     lim = twin.node.max_cmd_mv
     assert lim == twin.kcfg.max_cmd_mv == 25200
     assert twin.rx(ID_CMD, c.cmd(lim + 1, 0)) == c_drive.E_IMPLAUSIBLE
     assert twin.rx(ID_CMD, c.cmd(0, -lim - 1)) == c_drive.E_IMPLAUSIBLE
-    # the implausible frames' counters were taken back: this frame is 10 ahead of the last
-    # accepted one (the bad-CRC, six rejected 800 mV and two implausible frames used counters)
+    # the implausible frames' counters were taken back: this frame is 3 ahead of the last
+    # accepted one (the two implausible frames used counters), within the time bound
+    # (1 drive period since it, lockstep, + 3)
     assert twin.rx(ID_CMD, c.cmd(lim, -lim)) == 0
-    assert twin.kit.rx_counters()["counter_skip"] == 1 and twin.kit.rx_counters()["lost_frames"] == 9
+    assert twin.kit.rx_counters()["counter_skip"] == 1 and twin.kit.rx_counters()["lost_frames"] == 2
     assert twin.rx(ID_CMD, c.cmd(100, 100, enable=False)) == 0  # accepted, brakes
     assert twin.kit.words()["u_r_mv"] == 0
     assert twin.rx(ID_CMD, c.cmd(100, 100, mode=3)) == 0  # reserved mode: brakes
@@ -438,6 +442,74 @@ def test_realtime_period_watchdog(kit_lib: Any) -> None:
     assert (now - last) & 0xFFFFFFFF == 51 and k.words()["u_r_mv"] == 0
 
 
+def test_freshness_time_bound_realtime(kit_lib: Any) -> None:
+    """Both implementations bound a command's counter delta by the drive periods since the
+    last accepted one + 3: a replay whose 12-bit counter wraps round to look 1,096 (or 4)
+    ahead one period after the last command is STALE; a genuine gap of e periods (an outage
+    shorter than the watchdog) is accepted; one period after a command delta 4 is, 5 is not."""
+    t = Twin(kit_lib, mode="realtime")
+    try:
+        c = Controller()
+        t.boot()
+        t.rx(ID_HB, c.heartbeat())
+        assert t.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == 0
+        sent: list[bytes] = []
+        for k in range(3100):  # commands 0..3099, one per period: beyond the counter's half range
+            t.period()
+            sent.append(c.cmd(k % 500, -(k % 700)))
+            assert t.rx(ID_CMD, sent[-1]) == 0
+            if k % 90 == 0:
+                t.rx(ID_HB, c.heartbeat())
+        assert t.kit.rx_counters()["counter_stale"] == 0
+        t.period()
+        # sent[-1 - a] is a frames old; a in [2049, 4095] wraps to look 4096 - a ahead
+        for age in (3000, 2100):  # counter 99: 1,096 ahead; counter 999: 1,996 ahead
+            old = sent[-1 - age]
+            delta = (int.from_bytes(old[2:4], "little") - (c.cmd_counter - 1)) & 0xFFF
+            assert delta == 4096 - age  # inside the plain window: only the time bound rejects it
+            assert t.rx(ID_CMD, old) == -3
+        assert t.kit.rx_counters()["counter_stale"] == 2
+        # a genuine outage of 20 periods: the next command is 21 ahead, allowed 21 + 3
+        for _ in range(20):
+            t.period()
+            c.cmd(0, 0)  # sent, lost
+        t.period()
+        assert t.rx(ID_CMD, c.cmd(10, 10)) == 0
+        assert t.kit.rx_counters()["counter_skip"] == 1 and t.kit.rx_counters()["lost_frames"] == 20
+        # elapsed 1 period: delta 4 accepted (1 + 3), delta 5 not
+        t.period()
+        c.cmd(0, 0)
+        c.cmd(0, 0)
+        c.cmd(0, 0)
+        assert t.rx(ID_CMD, c.cmd(20, 20)) == 0
+        t.period()
+        for _ in range(4):
+            c.cmd(0, 0)
+        assert t.rx(ID_CMD, c.cmd(30, 30)) == -3
+    finally:
+        t.close()
+
+
+def test_freshness_time_bound_lockstep(twin: Twin) -> None:
+    """Lockstep emulation: one drive period per accepted command, so a wrapped replay right
+    after a command (1 period) is STALE, a gap of 4 (3 lost commands) is not."""
+    c = Controller()
+    enable(twin, c)
+    sent = []
+    for k in range(2100):
+        twin.wait(1)
+        sent.append(c.cmd(k % 300, 0))
+        assert twin.rx(ID_CMD, sent[-1]) == 0
+        if k % 90 == 0:
+            assert twin.rx(ID_HB, c.heartbeat()) == 0
+    assert twin.rx(ID_CMD, sent[-2053]) == -3  # 2053 old: looks 2043 ahead
+    assert twin.rx(ID_CMD, sent[-4]) == -3  # 4 old: behind (not newer)
+    for _ in range(3):
+        c.cmd(0, 0)
+    assert twin.rx(ID_CMD, c.cmd(5, 5)) == 0
+    assert twin.kit.rx_counters()["lost_frames"] == 3
+
+
 def test_realtime_board_path_matches_the_emulator(kit_lib: Any) -> None:
     """The board's path (ddmr_drive_period once per drive period, commands in between)
     against the emulator's realtime tick loop: sample 0 at boot, t = 0 at the first period
@@ -562,4 +634,5 @@ def test_m4_objects_have_no_float_or_heap_symbols() -> None:
         undefined |= {line.split()[-1] for line in out.splitlines() if line.strip()}
     bad = {s for s in undefined if s.startswith(("__aeabi_f", "__aeabi_d", "__aeabi_l", "malloc", "free", "calloc"))}
     assert not bad
-    assert undefined <= {"memcpy", "memset", "ddmr_e2e_check", "ddmr_e2e_crc", "ddmr_e2e_protect", "ddmr_e2e_rx_reset"}
+    assert undefined <= {"memcpy", "memset", "ddmr_e2e_check", "ddmr_e2e_check_fresh", "ddmr_e2e_crc", "ddmr_e2e_protect",
+                         "ddmr_e2e_rx_reset"}

@@ -250,8 +250,11 @@ typedef struct {
     double t;
 } rx_t;
 
+static uint32_t period_tick(double t);
+
 /* hil.protocol.e2e.E2EReceiver.classify for the controller's side: 1 DriveStatus or
- * 2 EncoderFeedback accepted (unpacked into r), 0 anything else (counted). */
+ * 2 EncoderFeedback accepted (unpacked into r), 0 anything else (counted). r->t is the
+ * arrival time: EncoderFeedback's freshness time bound counts in its periods. */
 static int classify(const struct can_frame *f, rx_t *r)
 {
     uint16_t id_status = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_STATUS);
@@ -321,7 +324,11 @@ static int classify(const struct can_frame *f, rx_t *r)
         }
     }
     before = *state;
-    res = ddmr_e2e_check(state, id, f->data, f->can_dlc, bits, 0u, &lost);
+    if (id == id_fb) {
+        res = ddmr_e2e_check_fresh(state, id, f->data, f->can_dlc, bits, period_tick(r->t), &lost);
+    } else {
+        res = ddmr_e2e_check(state, id, f->data, f->can_dlc, bits, 0u, &lost);
+    }
     switch (res) {
     case DDMR_RX_OK: rxc.ok++; break;
     case DDMR_RX_SKIP: rxc.counter_skip++; rxc.lost_frames += lost; break;
@@ -453,6 +460,12 @@ static int32_t *refs;
 static long n_refs;
 static long long x0, y0v, th_frac0, turns0;
 static double max_counts, dt_s;
+
+/* This node's clock in whole inner periods (Python: int(t // dt_s)), modulo 2^32. */
+static uint32_t period_tick(double t)
+{
+    return (uint32_t)(uint64_t)floor(t / dt_s);
+}
 
 static int load_setup(const char *path)
 {

@@ -79,8 +79,10 @@ uint16_t ddmr_e2e_counter(const uint8_t *data_p, uint8_t counter_bits)
 
 void ddmr_e2e_rx_reset(ddmr_e2e_rx_state_t *state_p)
 {
+    state_p->last_tick = 0u;
     state_p->last_counter = 0u;
     state_p->synced = 0u;
+    state_p->timed = 0u;
 }
 
 ddmr_rx_status_t ddmr_e2e_check(ddmr_e2e_rx_state_t *state_p,
@@ -137,6 +139,44 @@ ddmr_rx_status_t ddmr_e2e_check(ddmr_e2e_rx_state_t *state_p,
 
     state_p->last_counter = counter;
     state_p->synced = 1u;
+
+    return status;
+}
+
+uint16_t ddmr_e2e_fresh_window(uint32_t elapsed_ticks, uint8_t counter_bits)
+{
+    uint32_t half = (1u << (counter_bits - 1u)) - 1u;
+    uint32_t w = half;
+
+    if (elapsed_ticks < half) {
+        w = elapsed_ticks + DDMR_FRESHNESS_SLACK_PERIODS;
+        if (w > half) {
+            w = half;
+        }
+    }
+
+    return (uint16_t)w;
+}
+
+ddmr_rx_status_t ddmr_e2e_check_fresh(ddmr_e2e_rx_state_t *state_p,
+                                      uint16_t data_id,
+                                      const uint8_t *data_p,
+                                      uint8_t dlc,
+                                      uint8_t counter_bits,
+                                      uint32_t now_tick,
+                                      uint16_t *lost_p)
+{
+    uint16_t window = 0u;
+    ddmr_rx_status_t status;
+
+    if ((state_p->synced != 0u) && (state_p->timed != 0u)) {
+        window = ddmr_e2e_fresh_window((uint32_t)(now_tick - state_p->last_tick), counter_bits);
+    }
+    status = ddmr_e2e_check(state_p, data_id, data_p, dlc, counter_bits, window, lost_p);
+    if (ddmr_rx_accepted(status) != 0) {
+        state_p->last_tick = now_tick;
+        state_p->timed = 1u;
+    }
 
     return status;
 }

@@ -50,10 +50,16 @@ typedef enum {
     DDMR_RX_ERROR_FRAME = 10,
 } ddmr_rx_status_t;
 
+/** Slack of the freshness time bound [periods]: 1 for the receiver's whole-tick count, 1 for
+ *  the last accepted frame sent late (the sender's tick lateness), 1 for it received late. */
+#define DDMR_FRESHNESS_SLACK_PERIODS 3u
+
 /** Per-message receive state: call ddmr_e2e_rx_reset() before first use. */
 typedef struct {
+    uint32_t last_tick;        /* receiver tick of the last accepted frame (ddmr_e2e_check_fresh) */
     uint16_t last_counter;     /* counter of the last accepted frame */
     uint8_t synced;            /* 0 until the first accepted frame (reset, resync, new boot) */
+    uint8_t timed;             /* 1: last_tick is valid */
 } ddmr_e2e_rx_state_t;
 
 /** CRC-16/CCITT-FALSE of size bytes, starting from crc (0xFFFF for a fresh CRC; a
@@ -88,6 +94,30 @@ ddmr_rx_status_t ddmr_e2e_check(ddmr_e2e_rx_state_t *state_p,
                                 uint8_t counter_bits,
                                 uint16_t window,
                                 uint16_t *lost_p);
+
+/**
+ * The freshness time bound of a periodic stream (WheelVoltageCmd, EncoderFeedback): the
+ * largest counter delta a frame may have elapsed_ticks nominal periods (receiver's clock,
+ * a modulo-2^32 difference) after the last accepted one: elapsed_ticks +
+ * DDMR_FRESHNESS_SLACK_PERIODS, at most 2^(counter_bits - 1) - 1. Python:
+ * hil.protocol.e2e.freshness_window.
+ */
+uint16_t ddmr_e2e_fresh_window(uint32_t elapsed_ticks, uint8_t counter_bits);
+
+/**
+ * ddmr_e2e_check() with the freshness time bound: the window is
+ * ddmr_e2e_fresh_window(now_tick - tick of the last accepted frame) once a frame was
+ * accepted through this function; an accepted frame records now_tick. A frame old enough
+ * for its counter to wrap round into the window is STALE unless it lands within the
+ * periods elapsed plus the slack.
+ */
+ddmr_rx_status_t ddmr_e2e_check_fresh(ddmr_e2e_rx_state_t *state_p,
+                                      uint16_t data_id,
+                                      const uint8_t *data_p,
+                                      uint8_t dlc,
+                                      uint8_t counter_bits,
+                                      uint32_t now_tick,
+                                      uint16_t *lost_p);
 
 /**
  * DriveStatus / ControllerHeartbeat, after ddmr_e2e_crc() matched: byte 3 must be

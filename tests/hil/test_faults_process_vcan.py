@@ -1,0 +1,41 @@
+"""The matrix's process-kill cases over real SocketCAN vcan0: each node its own OS process
+(hil.faults.procnode), one of them SIGKILLed mid-run and a fresh one started.
+
+Marked vcan: skipped where vcan0 is down; CI runs it inside the vcan VM (`ddmr vcan run --
+python -m pytest -m vcan`). Under QEMU's emulation Python runs ~13x slower than on the host,
+so the nodes run the 200 Hz variant of the fault scenario (tests/hil/data/vm-200hz.toml,
+paper-a at 200 Hz, started on its reference) with the matrix's quick length (1,500 steps);
+the bounds asserted are the matrix's own, derived from that scenario's timeouts.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hil.bus import vcan_is_up
+from hil.faults.matrix import CASES, MatrixConfig, _Ctx, fault_scenario
+
+pytestmark = [
+    pytest.mark.vcan,
+    pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up (`ddmr vcan run -- python -m pytest -m vcan`)"),
+]
+
+VM_SCENARIO = Path(__file__).resolve().parent / "data" / "vm-200hz.toml"
+
+
+def _ctx() -> _Ctx:
+    return _Ctx(cfg=MatrixConfig(bus="socketcan", channel="vcan0", quick=True), kind="socketcan",
+                scenario=fault_scenario(str(VM_SCENARIO)), scenario_source=str(VM_SCENARIO))
+
+
+@pytest.mark.parametrize("name", ["drive_process_kill", "controller_process_kill"])
+def test_process_kill_over_vcan(name: str) -> None:
+    r = CASES[name](_ctx())
+    print(name, r.as_dict())
+    f = r.figures
+    assert f["transport"] == "socketcan"
+    assert f["killed_with"] == 9 and -9 in f["exit_codes"]
+    assert r.checks and all(r.checks.values()), r.checks
+    assert r.injected == r.detected == 1
