@@ -60,6 +60,9 @@ LOSS_RMS_FACTOR = 2.0  # the issue's bound: tracking RMS within 2x of nominal
 # Scheduling allowance on wall-clock reaction bounds: the controller checks its feedback
 # deadline every feedback_timeout_s (3 ms) and this 2-core host is shared.
 REACTION_SLACK_S = 0.005
+# Longest wait for a node process to come up and run (Python under QEMU emulation, where
+# the vcan VM runs these cases, starts ~13x slower than on the host and shares 2 CPUs)
+PROC_WAIT_S = 180.0
 
 
 def fault_scenario(base: str = "paper-a") -> Scenario:
@@ -889,7 +892,10 @@ class _ProcSession:
             port = _random.Random().randrange(20000, 60000)
             self.bus_spec = {"interface": "udp_multicast", "channel": "239.74.163.2", "port": port}
         self.monitor = open_cross_process_bus(self.bus_spec)
-        self.trace: list[tuple[float, int, bytes]] = []
+        # (monitor's perf_counter at recv, arbitration ID, data, the kernel's receive
+        # timestamp): reaction times use the kernel's, which a starved monitor thread
+        # (Python under emulation) cannot delay
+        self.trace: list[tuple[float, int, bytes, float]] = []
         self.procs: list[tuple[str, int, Any]] = []  # (role, boot ID, Popen)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._record, daemon=True)
@@ -899,7 +905,7 @@ class _ProcSession:
         while not self._stop.is_set():
             m = self.monitor.recv(timeout=0.05)
             if m is not None and not m.is_error_frame:
-                self.trace.append((time.perf_counter(), m.arbitration_id, bytes(m.data)))
+                self.trace.append((time.perf_counter(), m.arbitration_id, bytes(m.data), m.timestamp))
 
     def start(self, role: str, boot_id: int) -> Any:
         import json as _json
@@ -914,7 +920,7 @@ class _ProcSession:
             "watchdog_timeout_s": t.watchdog_timeout_s, "controller_lost_timeout_s": t.controller_lost_timeout_s,
             "feedback_timeout_s": t.feedback_timeout_s, "safe_stop_after_s": t.safe_stop_after_s,
             "boot_id": boot_id, "bus": self.bus_spec, "stats_path": str(self.tmp / f"{role}-{k}.json"),
-            "startup_timeout_s": 30.0,
+            "startup_timeout_s": PROC_WAIT_S,
         }
         cfg_path = self.tmp / f"{role}-{k}.cfg.json"
         cfg_path.write_text(_json.dumps(cfg), encoding="utf-8")
@@ -934,7 +940,11 @@ class _ProcSession:
         return _json.loads(p.read_text(encoding="utf-8")) if p.exists() else {}
 
     def frames(self, ident: int, after_s: float = -math.inf) -> list[tuple[float, bytes]]:
-        return [(t, d) for t, i, d in list(self.trace) if i == ident and t >= after_s]
+        return [(t, d) for t, i, d, _ts in list(self.trace) if i == ident and t >= after_s]
+
+    def wire_frames(self, ident: int) -> list[tuple[float, float, bytes]]:
+        """(monitor time, kernel receive timestamp, data) of every frame of `ident`."""
+        return [(t, ts, d) for t, i, d, ts in list(self.trace) if i == ident]
 
     def wait_frames(self, ident: int, n: int, timeout_s: float) -> bool:
         t_end = time.perf_counter() + timeout_s
@@ -996,23 +1006,23 @@ def case_drive_process_kill(ctx: _Ctx) -> FaultResult:
     try:
         b1 = new_boot_id()
         ps.start("plant", b1)
-        if not ps.wait_frames(ID_STATUS, 1, 30.0):
+        if not ps.wait_frames(ID_STATUS, 1, PROC_WAIT_S):
             raise RuntimeError("drive process never sent a DriveStatus")
         ctl = ps.start("controller", new_boot_id())
-        ok = ps.wait_frames(ID_CMD, n // 3, 60.0)
+        ok = ps.wait_frames(ID_CMD, n // 3, PROC_WAIT_S)
         t_kill = time.perf_counter()
         ps.procs[0][2].send_signal(signal.SIGKILL)
         ps.procs[0][2].wait()
         b2 = new_boot_id(b1)
         t_up = time.perf_counter()
         ps.start("plant", b2)
-        ctl.wait(timeout=120)
+        ctl.wait(timeout=PROC_WAIT_S)
         time.sleep(0.05)
-        fb = [tt for tt, _ in ps.frames(ID_FB) if tt <= t_kill]
-        last_fb = fb[-1] if fb else t_kill
-        cmds = [(tt, decode_wheel_voltage_cmd(d)) for tt, d in ps.frames(ID_CMD, last_fb)]
-        zero = next((tt for tt, m in cmds if m.u_r_mv == 0 and m.u_l_mv == 0), math.nan)
-        r.reaction_time_ms = (zero - last_fb) * 1000.0
+        fb = [ts for tt, ts, _ in ps.wire_frames(ID_FB) if tt <= t_kill]
+        last_fb = fb[-1] if fb else math.nan
+        cmds = [(ts, decode_wheel_voltage_cmd(d)) for _tt, ts, d in ps.wire_frames(ID_CMD) if ts >= last_fb]
+        zero = next((ts for ts, m in cmds if m.u_r_mv == 0 and m.u_l_mv == 0), math.nan)
+        r.reaction_time_ms = (zero - last_fb) * 1000.0  # on the kernel's receive timestamps
         enables = [tt for tt, d in ps.frames(ID_CONTROL, t_kill)
                    if decode_drive_control(d).request == DriveRequest.ENABLE and decode_drive_control(d).drive_boot == b2]
         running = [tt for tt, d in ps.frames(ID_STATUS, t_kill)
@@ -1052,17 +1062,17 @@ def case_controller_process_kill(ctx: _Ctx) -> FaultResult:
     ps = _ProcSession(ctx, n)
     try:
         ps.start("plant", new_boot_id())
-        if not ps.wait_frames(ID_STATUS, 1, 30.0):
+        if not ps.wait_frames(ID_STATUS, 1, PROC_WAIT_S):
             raise RuntimeError("drive process never sent a DriveStatus")
         c1 = new_boot_id()
         ctl1 = ps.start("controller", c1)
-        ok = ps.wait_frames(ID_CMD, n // 3, 60.0)
+        ok = ps.wait_frames(ID_CMD, n // 3, PROC_WAIT_S)
         t_kill = time.perf_counter()
         ctl1.send_signal(signal.SIGKILL)
         ctl1.wait()
         c2 = new_boot_id(c1)
         ctl2 = ps.start("controller", c2)
-        ctl2.wait(timeout=120)
+        ctl2.wait(timeout=PROC_WAIT_S)
         time.sleep(0.05)
         faults = [(tt, decode_drive_status(d)) for tt, d in ps.frames(ID_STATUS, t_kill)
                   if decode_drive_status(d).state == DriveState.FAULT]

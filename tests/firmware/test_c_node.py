@@ -147,7 +147,8 @@ def _start_node(tmp_path: Path, n_steps: int, *extra: str) -> subprocess.Popen[s
 @pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
 def test_c_node_v2_frames_against_scripted_drive(tmp_path: Path) -> None:
     """16-bit counts unwrapped across the wrap, replayed and repeated feedback rejected,
-    a sample-count gap caught up, a drive reboot re-based with an ENABLE for the new boot."""
+    a sample-count gap caught up, a frame beyond the freshness time bound rejected, a drive
+    reboot re-based with an ENABLE for the new boot."""
     from hil.protocol.codec import (
         CmdId,
         ControllerHeartbeat,
@@ -179,6 +180,9 @@ def test_c_node_v2_frames_against_scripted_drive(tmp_path: Path) -> None:
         drive.send(CmdId.ENCODER_FEEDBACK, old2)  # repeated: rejected
         drive.feedback(5, 10, 90)  # sample counts 3 and 4 lost: a gap of 3 periods
         drive.wait_for(is_cmd, 10.0)
+        # 1,096 ahead a few ms after the last one (what a replay 3,000 frames old looks
+        # like): inside the counter window, beyond the time bound: stale
+        drive.feedback(5 + 1096, 10, 90)
         drive.boot, drive.status_counter = 9, 0  # the drive reboots: counts restart at 0
         drive.rx.boots["Drive"] = 9
         drive.wait_for(enable_for(9), 10.0, every=lambda: drive.status(DriveState.READY))
@@ -199,7 +203,7 @@ def test_c_node_v2_frames_against_scripted_drive(tmp_path: Path) -> None:
     cols, stats = c_node.load_records(tmp_path)
     assert cols["enc_r"].tolist() == [65530, 65534, 65538, 65546, 65546, 65551]
     assert cols["enc_l"].tolist() == [100, 98, 96, 90, 90, 93]
-    assert stats["rx"]["counter_stale"] == 1 and stats["rx"]["counter_repeat"] == 1
+    assert stats["rx"]["counter_stale"] == 2 and stats["rx"]["counter_repeat"] == 1
     assert stats["rx"]["counter_skip"] == 1 and stats["rx"]["lost_frames"] == 2  # sample counts 3, 4
     assert stats["drive_reboots"] == 1 and stats["rx"]["peer_reboots"] == 1
     assert stats["implausible_feedback"] == 0 and stats["end_reason"] == "completed"

@@ -240,6 +240,32 @@ class TestControllerNodeVirtual:
             d.next_message(timeout_s=0.1)
         assert ControllerState.SAFE_STOP in d.heartbeats
 
+    def test_freshness_time_bound_on_feedback(self, start: object) -> None:
+        """The feedback counter (the drive's sample count) may be at most the controller's
+        periods since the last accepted feedback + 3 ahead: 1,096 ahead 1 ms later (a
+        replay 3,000 frames old looks so) is stale; after a 100 ms outage, 100 ahead is
+        accepted (exact re-sync: the reference advances 100 periods), 60 ahead 50 ms
+        after that is stale."""
+        clock = FakeClock()
+        d = self.running(start, mode="realtime", feedback_timeout_s=0.5, safe_stop_after_s=1.0, clock=clock)
+        for k in range(3):
+            clock.advance(0.001)
+            d.feedback(10 * k, 10 * k)
+            d.expect_command()
+        clock.advance(0.001)
+        d.feedback(30, 30, counter=2 + 1096)  # inside the plain window (<= 2047)
+        assert d.next_message(timeout_s=0.3) is None
+        assert d.node.rx.counters.counter_stale == 1 and d.node.stats.steps == 3
+        clock.advance(0.1)  # no feedback for 100 ms (below the 0.5 s timeout: no HOLD)
+        d.feedback(40, 40, counter=2 + 100)
+        d.expect_command()
+        assert d.node.stats.steps == 4 and d.node.stats.max_gap_periods == 100
+        assert d.node._k_ref == 2 + 100  # the reference advanced by the drive's 100 periods
+        clock.advance(0.05)
+        d.feedback(50, 50, counter=102 + 60)
+        assert d.next_message(timeout_s=0.3) is None
+        assert d.node.rx.counters.counter_stale == 2 and d.node.stats.steps == 4
+
     def test_drive_fault_is_counted_and_reenabled(self, start: object) -> None:
         d = self.running(start)
         d.feedback(0, 0)
