@@ -397,7 +397,7 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     add("| OK | first frame since boot/resync/new session, or counter delta 1 | accepted | `ok` |")
     add("| REPEAT | counter delta 0 | rejected (a duplicate is never applied twice) | `counter_repeat` |")
     add("| SKIP | counter delta 2 .. window | **accepted** (the newest value is the best one to act on) | `counter_skip`, plus delta-1 `lost_frames` |")
-    add("| STALE | any other delta | rejected: not newer than the last accepted frame, whatever its age within 2^(bits-1) frames (a late, reordered or replayed frame), or beyond the window | `counter_stale` |")
+    add("| STALE | any other delta | rejected: not newer than the last accepted frame, whatever its age within 2^(bits-1) frames (a late, reordered or replayed frame), or beyond the window, or (WheelVoltageCmd at the drive, EncoderFeedback at the controller) further ahead than the time since the last accepted frame allows (below) | `counter_stale` |")
     add("")
     add(
         "delta = (counter - counter of the last *accepted* frame of that message) mod 2^bits; the "
@@ -410,8 +410,30 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         f"an accepted command, (d) the controller: the EncoderFeedback counter after an outage "
         f"longer than {amb_s * 1000:.0f} ms (0.9 x 2048 periods), whose length the sample count can "
         "no longer give; that one gap is then sized by the time the controller watched it. "
-        "Residual: within one boot, a replayed frame 2048 or more frames old whose counter lands "
-        "in the window (a new boot ID resets everything) is not caught by the counter."
+        "A new boot ID resets everything."
+    )
+    add("")
+    add(
+        "**Freshness in time.** WheelVoltageCmd and EncoderFeedback are sent once per inner period, "
+        "so their receivers also cap the window at e + 3, where e is the number of whole periods "
+        "on the receiver's own monotonic clock since the last accepted frame of that message (the "
+        "drive: its period count, which in lockstep emulation advances once per accepted command; "
+        "the controller: its monotonic time // T). A sender cannot have sent more frames than that. "
+        "The slack of 3 periods: 1 because e counts whole ticks of the receiver's clock, 1 for the last "
+        "accepted frame sent up to a period late (a fixed-rate sender later than that counts an "
+        "overrun and slips its schedule), 1 for it received up to a period late; clock rate "
+        "differences add under 0.01 period over 2047 periods at 100 ppm. So a frame old enough for "
+        "its 12-bit counter to wrap round into the window is STALE: a copy 3,000 frames old arriving "
+        "1 ms after the last accepted frame looks 1,096 ahead, against at most 4 allowed. An outage "
+        "of e periods still re-syncs exactly: the next frame is about e ahead, inside e + 3 (the "
+        "sample count then gives the controller the periods that passed). An outage longer than the "
+        "counter can size is re-synchronised explicitly, as (c) and (d) above say, never guessed. "
+        "Residual: a replayed frame whose age is within e + 3 frames below a multiple of 4096 "
+        "(4092 to 4095, 8188 to 8191, ... frames old for a copy re-sent within a period of the last "
+        "accepted frame) lands inside the bound and is not caught by the counter; DriveControl, "
+        "whose requests are bound to both boot IDs, and the 10 Hz DriveStatus, DriveDiagnostics "
+        "and ControllerHeartbeat keep the plain window. C: `ddmr_e2e_check_fresh()` and "
+        "`ddmr_e2e_fresh_window()` in ddmr_e2e.c; Python: `E2EReceiver.classify(..., now_ticks=)`."
     )
     add("")
     add("## Versions and boots")
