@@ -1051,12 +1051,15 @@ def case_controller_process_kill(ctx: _Ctx) -> FaultResult:
     import signal
 
     wd_ms = NodeTimeouts.for_mode("realtime", inner_hz=ctx.scenario.rates.inner_hz).watchdog_timeout_s * 1000.0
+    # the drive checks its watchdog once per period and cmd_age is whole ms: + 1 period + 1
+    # (52 ms at 1 kHz, as the thread-level cases)
+    limit_ms = wd_ms + 1000.0 / ctx.scenario.rates.inner_hz + 1.0
     r = FaultResult(
         name="controller_process_kill", mode="realtime",
         fault="the controller process is killed with SIGKILL mid-run (no DISABLE); a new process starts at once",
         detection="drive watchdog (50 ms), or the new controller_boot if it is back sooner",
         reaction="0 V (brake), FAULT", recovery="the new controller: CLEAR_FAULT, then ENABLE",
-        bound=f"FAULT with cmd_age <= {wd_ms + 2:.0f} ms (drive clock); CLEAR_FAULT before ENABLE; RUNNING again only after ENABLE",
+        bound=f"FAULT with cmd_age <= {limit_ms:.0f} ms (drive clock); CLEAR_FAULT before ENABLE; RUNNING again only after ENABLE",
     )
     n = ctx.cfg.realtime_steps
     ps = _ProcSession(ctx, n)
@@ -1093,7 +1096,7 @@ def case_controller_process_kill(ctx: _Ctx) -> FaultResult:
             "ran_before_kill": ok,
             "killed_by_sigkill": ctl1.returncode == -signal.SIGKILL,
             "drive_faulted": st is not None and bool(st.fault_flags & (FaultFlag.WATCHDOG | FaultFlag.CONTROLLER_REBOOT)),
-            "zeroed_within_watchdog": st is not None and (not watchdog or st.cmd_age_ms <= wd_ms + 2.0),
+            "zeroed_within_watchdog": st is not None and (not watchdog or st.cmd_age_ms <= limit_ms),
             "cleared_then_enabled": DriveRequest.CLEAR_FAULT in reqs and DriveRequest.ENABLE in reqs
             and reqs.index(DriveRequest.CLEAR_FAULT) < reqs.index(DriveRequest.ENABLE),
             "runs_only_after_enable": bool(enables) and bool(running) and enables[0] <= running[0],

@@ -56,10 +56,13 @@ def test_random_corruption_is_reported_not_hidden() -> None:
     assert r.checks["none_applied_bad"] and r.checks["matches_inprocess"] and f["first_mismatch_step"] is None
 
 
-def test_replay_rejects_frames_up_to_1000_periods_old() -> None:
+def test_replay_rejects_frames_older_than_the_counter_range() -> None:
+    """Quick: 6,000 lockstep steps, replays up to 5,000 frames old: those 2048+ old look
+    newer to the 12-bit counter alone; the freshness time bound rejects them too."""
     r = CASES["replay_old_frames"](_ctx())
     print(r.as_dict())
-    assert r.injected > 500 and r.applied_bad == 0 and r.figures["oldest_replay_frames"] >= 900
+    assert r.injected > 500 and r.applied_bad == 0 and r.figures["oldest_replay_frames"] >= 4500
+    assert r.figures["replays_2048_plus"] >= 100
     assert r.figures["rx_counter_stale"] + r.figures["rx_counter_repeat"] == r.detected
 
 

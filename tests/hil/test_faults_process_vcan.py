@@ -3,8 +3,8 @@
 
 Marked vcan: skipped where vcan0 is down; CI runs it inside the vcan VM (`ddmr vcan run --
 python -m pytest -m vcan`). Under QEMU's emulation Python runs ~13x slower than on the host,
-so the nodes run the 200 Hz variant of the fault scenario (tests/hil/data/vm-200hz.toml,
-paper-a at 200 Hz, started on its reference) with the matrix's quick length (1,500 steps);
+so the nodes run the 100 Hz variant of the fault scenario (tests/hil/data/vm-100hz.toml,
+paper-a at 100 Hz, started on its reference) with the matrix's quick length (1,500 steps);
 the bounds asserted are the matrix's own, derived from that scenario's timeouts.
 """
 
@@ -22,7 +22,7 @@ pytestmark = [
     pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up (`ddmr vcan run -- python -m pytest -m vcan`)"),
 ]
 
-VM_SCENARIO = Path(__file__).resolve().parent / "data" / "vm-200hz.toml"
+VM_SCENARIO = Path(__file__).resolve().parent / "data" / "vm-100hz.toml"
 
 
 def _ctx() -> _Ctx:
