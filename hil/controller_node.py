@@ -10,6 +10,9 @@ knows only the protocol: the same node drives the plant emulator or a real board
   A drive on another protocol version is refused (ProtocolVersionError names both).
 - Every received frame goes through the E2E receiver; rejected frames (bad CRC, wrong
   DLC, foreign ID, repeated or stale counter, wrong version) are counted and never used.
+  EncoderFeedback more periods ahead than this node's clock has counted since the last
+  accepted one (+ 3) is stale too (the freshness time bound: an old frame whose 12-bit
+  count wrapped round into the window).
 - Wire counts are 16 bit; the node unwraps them by wrap-safe difference into the 24-bit
   counts the controller takes (sim.controller_api.ENCODER_MODULUS).
 - Drive periods between two feedback frames come from the drive's 12-bit sample count:

@@ -2,7 +2,9 @@
 
 It receives WheelVoltageCmd / DriveControl / ControllerHeartbeat, checks each frame with
 the E2E receiver (bad CRC, wrong DLC, unknown ID, repeated or stale counter, wrong protocol
-version or session: rejected, counted, nothing applied), holds the accepted voltages
+version or session: rejected, counted, nothing applied; a WheelVoltageCmd further ahead
+than the drive periods since the last accepted one + 3 is stale too: the freshness time
+bound, counted on the drive's sample count), holds the accepted voltages
 (zero-order hold), integrates the `sim` plant, and sends EncoderFeedback (both wheels'
 counts at one instant, the drive's 12-bit sample count, the low bits of the counter of
 the last command applied) and, at the status rate, DriveStatus (version, boot ID, state,

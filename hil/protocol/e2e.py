@@ -39,7 +39,8 @@ Checks, in order (the first failing one is the frame's reason):
 
 `classify` never raises: any (id, bytes) pair gets exactly one RxStatus and exactly one
 counter increments. C counterpart: `ddmr_e2e_check()` in the exported ddmr_e2e.c
-(checks 4, 5 and 8; routing, version and session are the node's switch there).
+(checks 4, 5 and 8; routing, version and session are the node's switch there), and
+`ddmr_e2e_check_fresh()` with check 9.
 
 Above E2E, a node may find an accepted frame physically impossible (a wheel count jump
 faster than the motors can turn, a voltage beyond the supply). `reject_implausible()`

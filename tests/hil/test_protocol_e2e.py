@@ -26,7 +26,7 @@ from hil.protocol.codec import (
 )
 from hil.protocol.crc8 import e2e_crc as v1_crc8
 from hil.protocol.crc16 import e2e_crc16
-from hil.protocol.e2e import E2EReceiver, RxCounters, RxStatus, counter_name
+from hil.protocol.e2e import FRESHNESS_SLACK_PERIODS, E2EReceiver, RxCounters, RxStatus, counter_name, freshness_window
 from sim.errors import ConfigError
 
 FB_ID = 0x029
@@ -350,3 +350,47 @@ def test_corrupted_frames_are_never_accepted_up_to_three_bits(flips: list[tuple[
         for b in set(bits):
             good[b // 8] ^= 1 << (b % 8)
         assert rx.classify(CMD_ID, bytes(good)).status is RxStatus.BAD_CRC
+
+
+# --- check 9: the freshness time bound --------------------------------------------------
+
+
+def test_freshness_window_is_elapsed_plus_slack_up_to_half_the_range() -> None:
+    assert FRESHNESS_SLACK_PERIODS == 3
+    assert [freshness_window(e, 12) for e in (-5, 0, 1, 100, 2044, 2045, 10**6)] == [3, 3, 4, 103, 2047, 2047, 2047]
+    assert freshness_window(200, 8) == 127
+
+
+def test_time_bound_rejects_a_wrapped_replay_and_passes_any_sizable_outage() -> None:
+    rx = E2EReceiver.for_controller()
+    for k in range(3100):  # one frame per tick: the clock and the counter advance together
+        assert rx.classify(FB_ID, _fb(k % 4096), now_ticks=10_000 + k).status is RxStatus.OK
+    now = 10_000 + 3099  # the tick of the last accepted frame
+    # one tick later, the frame sent 3,000 frames ago looks 1,096 ahead (plain window: 2047)
+    old = _fb((3099 - 3000) % 4096)
+    assert rx.classify(FB_ID, old, now_ticks=now + 1).status is RxStatus.STALE
+    # an outage of e ticks: e ahead is accepted (exact re-sync), as is e + 3, not e + 4
+    for e in (20, 100, 500, 2000):
+        last = rx._last[FB_ID]
+        assert rx.classify(FB_ID, _fb((last + e + 4) % 4096), now_ticks=now + e).status is RxStatus.STALE
+        res = rx.classify(FB_ID, _fb((last + e) % 4096), now_ticks=now + e)
+        assert res.status is RxStatus.SKIP and res.lost == e - 1
+        now += e
+    last = rx._last[FB_ID]
+    assert rx.classify(FB_ID, _fb((last + 4) % 4096), now_ticks=now + 1).status is RxStatus.SKIP
+
+
+def test_time_bound_state_follows_implausible_resync_and_reboot() -> None:
+    rx = E2EReceiver.for_controller()
+    rx.classify(ST_ID, _status(0))
+    assert rx.classify(FB_ID, _fb(0), now_ticks=0).accepted
+    assert rx.classify(FB_ID, _fb(3), now_ticks=50).accepted  # elapsed 50: 3 ahead is fine
+    assert rx.reject_implausible(FB_ID)  # back to (counter 0, tick 0)
+    assert rx.classify(FB_ID, _fb(50), now_ticks=50).status is RxStatus.SKIP  # 50 <= 50 + 3
+    assert rx.classify(FB_ID, _fb(60), now_ticks=51).status is RxStatus.STALE  # 10 > 1 + 3
+    rx.resync(FB_ID)  # forgets the counter and the tick: the next frame is the first
+    assert rx.classify(FB_ID, _fb(2000), now_ticks=52).status is RxStatus.OK
+    rx.classify(ST_ID, _status(1, boot=6))  # the drive rebooted: its counters and ticks forgotten
+    assert rx.classify(FB_ID, _fb(1000), now_ticks=53).status is RxStatus.OK
+    # DriveStatus has no time bound (8 bit, 10 Hz): 100 ahead at the same tick is a skip
+    assert rx.classify(ST_ID, _status(101, boot=6), now_ticks=53).status is RxStatus.SKIP
