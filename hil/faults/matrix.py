@@ -124,6 +124,7 @@ class _Ctx:
     inprocess_rms_m: float = math.nan
     # what the process cases' nodes load (a shipped name or a TOML path; fault_scenario of it)
     scenario_source: str = "paper-a"
+    proc_steps: int | None = None  # controller steps of the process cases (None: realtime_steps)
 
     @property
     def nominal_clean(self) -> bool:
@@ -1001,7 +1002,7 @@ def case_drive_process_kill(ctx: _Ctx) -> FaultResult:
         recovery="ENABLE bound to the new boot ID; counts re-based", bound=f"0 V commanded within "
         f"{bound_s * 1000:.0f} ms of the last feedback; reboot detected, 0 implausible; RUNNING only after ENABLE",
     )
-    n = ctx.cfg.realtime_steps
+    n = ctx.proc_steps or ctx.cfg.realtime_steps
     ps = _ProcSession(ctx, n)
     try:
         b1 = new_boot_id()
@@ -1061,7 +1062,7 @@ def case_controller_process_kill(ctx: _Ctx) -> FaultResult:
         reaction="0 V (brake), FAULT", recovery="the new controller: CLEAR_FAULT, then ENABLE",
         bound=f"FAULT with cmd_age <= {limit_ms:.0f} ms (drive clock); CLEAR_FAULT before ENABLE; RUNNING again only after ENABLE",
     )
-    n = ctx.cfg.realtime_steps
+    n = ctx.proc_steps or ctx.cfg.realtime_steps
     ps = _ProcSession(ctx, n)
     try:
         ps.start("plant", new_boot_id())

@@ -26,7 +26,14 @@ from hil.protocol.codec import (
 )
 from hil.protocol.crc8 import e2e_crc as v1_crc8
 from hil.protocol.crc16 import e2e_crc16
-from hil.protocol.e2e import FRESHNESS_SLACK_PERIODS, E2EReceiver, RxCounters, RxStatus, counter_name, freshness_window
+from hil.protocol.e2e import (
+    FRESHNESS_SLACK_PERIODS,
+    E2EReceiver,
+    RxCounters,
+    RxStatus,
+    counter_name,
+    freshness_window,
+)
 from sim.errors import ConfigError
 
 FB_ID = 0x029
