@@ -8,8 +8,9 @@ paper-a at 100 Hz, started on its reference) for 400 steps (4 s, the kill after 
 the bounds asserted are the matrix's own, derived from that scenario's timeouts, except
 one: the controller's wall-clock safe-stop reaction. The matrix allows 5 ms of scheduling
 (REACTION_SLACK_S) on top of the timeouts on the host; here that allowance is scaled by
-the emulation's slowdown (13x, docs/VCAN.md): 65 ms. Measured in the VM: 76 ms from the
-last feedback to the first 0 V command against the host bound of 60 ms at 100 Hz.
+the emulation's slowdown (13x, docs/VCAN.md): 65 ms, so 120 ms at 100 Hz against the host
+bound of 60 ms. Measured in the VM: 36 ms (400 steps); 76 ms in a 1,500-step run, where the
+controller process fell behind its own feedback stream (docs/FAULTS.md).
 """
 
 from __future__ import annotations
