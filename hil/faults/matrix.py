@@ -28,6 +28,7 @@ import numpy as np
 
 from hil.bus import resolve_bus_kind
 from hil.faults.bus import RX, TX, DirectionFaults
+from hil.faults.scenario import fault_scenario
 from hil.faults.session import (
     ID_CMD,
     ID_CONTROL,
@@ -51,7 +52,7 @@ from hil.protocol.codec import (
 from hil.protocol.e2e import FRESHNESS_SLACK_PERIODS
 from hil.runner import NodeRecords, NodeTimeouts, compare_sequences, run_inprocess
 from sim.reference import build_reference
-from sim.scenario import InitialState, Scenario, load_scenario
+from sim.scenario import Scenario
 
 ProgressFn = Callable[[float], None]
 ALL_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL, ID_CTRL_HB, ID_DIAG})
@@ -63,14 +64,6 @@ REACTION_SLACK_S = 0.005
 # Longest wait for a node process to come up and run (Python under QEMU emulation, where
 # the vcan VM runs these cases, starts ~13x slower than on the host and shares 2 CPUs)
 PROC_WAIT_S = 180.0
-
-
-def fault_scenario(base: str = "paper-a") -> Scenario:
-    """paper-a (circle, 2 kg load at 0.05 m / 30 deg) starting on its reference."""
-    sc = load_scenario(base)
-    tr = sc.trajectory
-    ini = InitialState(x_m=tr.x0_m, y_m=tr.y0_m, theta_rad=tr.theta0_rad, v_mps=tr.v_mps, w_radps=tr.w_radps)
-    return dataclasses.replace(sc, initial=ini, name=f"{sc.name}-on-reference")
 
 
 @dataclass(frozen=True, kw_only=True)

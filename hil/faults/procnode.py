@@ -38,7 +38,7 @@ def run(role: str, cfg: dict[str, Any]) -> int:
 
     sc = load_scenario(cfg["scenario"])
     if cfg.get("on_reference"):
-        from hil.faults.matrix import fault_scenario
+        from hil.faults.scenario import fault_scenario
 
         sc = fault_scenario(cfg["scenario"])
     bus = open_cross_process_bus(cfg["bus"])
