@@ -28,6 +28,7 @@ import numpy as np
 
 from hil.bus import resolve_bus_kind
 from hil.faults.bus import RX, TX, DirectionFaults
+from hil.faults.scenario import fault_scenario
 from hil.faults.session import (
     DRIVES,
     ID_CMD,
@@ -49,9 +50,10 @@ from hil.protocol.codec import (
     decode_wheel_voltage_cmd,
     new_boot_id,
 )
+from hil.protocol.e2e import FRESHNESS_SLACK_PERIODS
 from hil.runner import NodeRecords, NodeTimeouts, compare_sequences, run_inprocess
 from sim.reference import build_reference
-from sim.scenario import InitialState, Scenario, load_scenario
+from sim.scenario import Scenario
 
 ProgressFn = Callable[[float], None]
 ALL_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL, ID_CTRL_HB, ID_DIAG})
@@ -60,14 +62,9 @@ LOSS_RMS_FACTOR = 2.0  # the issue's bound: tracking RMS within 2x of nominal
 # Scheduling allowance on wall-clock reaction bounds: the controller checks its feedback
 # deadline every feedback_timeout_s (3 ms) and this 2-core host is shared.
 REACTION_SLACK_S = 0.005
-
-
-def fault_scenario(base: str = "paper-a") -> Scenario:
-    """paper-a (circle, 2 kg load at 0.05 m / 30 deg) starting on its reference."""
-    sc = load_scenario(base)
-    tr = sc.trajectory
-    ini = InitialState(x_m=tr.x0_m, y_m=tr.y0_m, theta_rad=tr.theta0_rad, v_mps=tr.v_mps, w_radps=tr.w_radps)
-    return dataclasses.replace(sc, initial=ini, name=f"{sc.name}-on-reference")
+# Longest wait for a node process to come up and run (Python under QEMU emulation, where
+# the vcan VM runs these cases, starts ~13x slower than on the host and shares 2 CPUs)
+PROC_WAIT_S = 180.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -120,6 +117,9 @@ class _Ctx:
     scenario: Scenario
     nominal_rms_m: float = math.nan
     inprocess_rms_m: float = math.nan
+    # what the process cases' nodes load (a shipped name or a TOML path; fault_scenario of it)
+    scenario_source: str = "paper-a"
+    proc_steps: int | None = None  # controller steps of the process cases (None: realtime_steps)
 
     @property
     def nominal_clean(self) -> bool:
@@ -690,30 +690,39 @@ def case_controller_restart(ctx: _Ctx) -> FaultResult:
 
 
 def case_replay(ctx: _Ctx) -> FaultResult:
-    n = 2000
+    # a history longer than the 12-bit counter's range: replays 2048-4095 frames old look
+    # newer by counter alone, older ones wrap round again; the time bound rejects them
+    n = 6000 if ctx.cfg.quick else 12000
+    age_max = 5000 if ctx.cfg.quick else 10000
+    band = FRESHNESS_SLACK_PERIODS + 1
     r = FaultResult(
         name="replay_old_frames", mode="lockstep",
-        fault="20 % of frames followed by a re-sent copy of a frame of the same ID 1-1000 frames old, both directions",
-        detection="E2E freshness: not newer than the last accepted frame (counter delta in the upper half) -> stale",
+        fault=f"10 % of frames followed by a re-sent copy of a frame of the same ID 1-{age_max} frames old, both "
+        f"directions (ages in the {band} frames below each multiple of 4096, the stated residual, left out)",
+        detection="E2E freshness: not newer than the last accepted frame -> stale; 2048+ frames old: further ahead "
+        "than the receiver's periods since the last accepted frame + 3 -> stale",
         reaction="every replayed frame is rejected", recovery="none needed",
         bound="0 replayed frames applied; every replay counted stale or repeat; run identical to the in-process reference",
     )
-    f = DirectionFaults(replay_p=0.2, replay_age_max=1000)
+    f = DirectionFaults(replay_p=0.1, replay_age_max=age_max, replay_wrap_band=band)
     with _session(ctx, "lockstep", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
         _run_plain(s)
-        r.injected = s.plant_bus.tx_counts.replayed + s.ctrl_bus.tx_counts.replayed
+        pc, cc = s.plant_bus.tx_counts, s.ctrl_bus.tx_counts
+        r.injected = pc.replayed + cc.replayed
         r.detected = _rx_sum(s, "counter_stale") + _rx_sum(s, "counter_repeat")
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
         r.figures = _node_figures(s) | {
             "first_mismatch_step": first,
-            "oldest_replay_frames": max(s.plant_bus.tx_counts.replay_age_max_seen, s.ctrl_bus.tx_counts.replay_age_max_seen),
+            "oldest_replay_frames": max(pc.replay_age_max_seen, cc.replay_age_max_seen),
+            "replays_2048_plus": pc.replayed_wrapped + cc.replayed_wrapped,
         }
         # the last few replays may still be queued when the nodes stop
         r.checks = {"none_applied": r.applied_bad == 0, "matches_inprocess": same,
                     "all_detected": r.injected - 4 <= r.detected <= r.injected,
-                    "ages_up_to_1000": r.figures["oldest_replay_frames"] >= 900}
+                    f"ages_up_to_{age_max}": r.figures["oldest_replay_frames"] >= 0.9 * age_max,
+                    "wrapped_ages_injected": r.figures["replays_2048_plus"] >= 100}
     return r
 
 
@@ -883,7 +892,10 @@ class _ProcSession:
             port = _random.Random().randrange(20000, 60000)
             self.bus_spec = {"interface": "udp_multicast", "channel": "239.74.163.2", "port": port}
         self.monitor = open_cross_process_bus(self.bus_spec)
-        self.trace: list[tuple[float, int, bytes]] = []
+        # (monitor's perf_counter at recv, arbitration ID, data, the kernel's receive
+        # timestamp): reaction times use the kernel's, which a starved monitor thread
+        # (Python under emulation) cannot delay
+        self.trace: list[tuple[float, int, bytes, float]] = []
         self.procs: list[tuple[str, int, Any]] = []  # (role, boot ID, Popen)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._record, daemon=True)
@@ -893,7 +905,7 @@ class _ProcSession:
         while not self._stop.is_set():
             m = self.monitor.recv(timeout=0.05)
             if m is not None and not m.is_error_frame:
-                self.trace.append((time.perf_counter(), m.arbitration_id, bytes(m.data)))
+                self.trace.append((time.perf_counter(), m.arbitration_id, bytes(m.data), m.timestamp))
 
     def start(self, role: str, boot_id: int) -> Any:
         import json as _json
@@ -904,11 +916,11 @@ class _ProcSession:
         t = NodeTimeouts.for_mode("realtime", inner_hz=self.ctx.scenario.rates.inner_hz)
         k = len(self.procs)
         cfg = {
-            "scenario": "paper-a", "on_reference": True, "mode": "realtime", "n_steps": self.n_steps,
+            "scenario": self.ctx.scenario_source, "on_reference": True, "mode": "realtime", "n_steps": self.n_steps,
             "watchdog_timeout_s": t.watchdog_timeout_s, "controller_lost_timeout_s": t.controller_lost_timeout_s,
             "feedback_timeout_s": t.feedback_timeout_s, "safe_stop_after_s": t.safe_stop_after_s,
             "boot_id": boot_id, "bus": self.bus_spec, "stats_path": str(self.tmp / f"{role}-{k}.json"),
-            "startup_timeout_s": 30.0, "drive": self.ctx.cfg.drive,
+            "startup_timeout_s": PROC_WAIT_S, "drive": self.ctx.cfg.drive,
         }
         cfg_path = self.tmp / f"{role}-{k}.cfg.json"
         cfg_path.write_text(_json.dumps(cfg), encoding="utf-8")
@@ -928,7 +940,11 @@ class _ProcSession:
         return _json.loads(p.read_text(encoding="utf-8")) if p.exists() else {}
 
     def frames(self, ident: int, after_s: float = -math.inf) -> list[tuple[float, bytes]]:
-        return [(t, d) for t, i, d in list(self.trace) if i == ident and t >= after_s]
+        return [(t, d) for t, i, d, _ts in list(self.trace) if i == ident and t >= after_s]
+
+    def wire_frames(self, ident: int) -> list[tuple[float, float, bytes]]:
+        """(monitor time, kernel receive timestamp, data) of every frame of `ident`."""
+        return [(t, ts, d) for t, i, d, ts in list(self.trace) if i == ident]
 
     def wait_frames(self, ident: int, n: int, timeout_s: float) -> bool:
         t_end = time.perf_counter() + timeout_s
@@ -985,28 +1001,28 @@ def case_drive_process_kill(ctx: _Ctx) -> FaultResult:
         recovery="ENABLE bound to the new boot ID; counts re-based", bound=f"0 V commanded within "
         f"{bound_s * 1000:.0f} ms of the last feedback; reboot detected, 0 implausible; RUNNING only after ENABLE",
     )
-    n = ctx.cfg.realtime_steps
+    n = ctx.proc_steps or ctx.cfg.realtime_steps
     ps = _ProcSession(ctx, n)
     try:
         b1 = new_boot_id()
         ps.start("plant", b1)
-        if not ps.wait_frames(ID_STATUS, 1, 30.0):
+        if not ps.wait_frames(ID_STATUS, 1, PROC_WAIT_S):
             raise RuntimeError("drive process never sent a DriveStatus")
         ctl = ps.start("controller", new_boot_id())
-        ok = ps.wait_frames(ID_CMD, n // 3, 60.0)
+        ok = ps.wait_frames(ID_CMD, n // 3, PROC_WAIT_S)
         t_kill = time.perf_counter()
         ps.procs[0][2].send_signal(signal.SIGKILL)
         ps.procs[0][2].wait()
         b2 = new_boot_id(b1)
         t_up = time.perf_counter()
         ps.start("plant", b2)
-        ctl.wait(timeout=120)
+        ctl.wait(timeout=PROC_WAIT_S)
         time.sleep(0.05)
-        fb = [tt for tt, _ in ps.frames(ID_FB) if tt <= t_kill]
-        last_fb = fb[-1] if fb else t_kill
-        cmds = [(tt, decode_wheel_voltage_cmd(d)) for tt, d in ps.frames(ID_CMD, last_fb)]
-        zero = next((tt for tt, m in cmds if m.u_r_mv == 0 and m.u_l_mv == 0), math.nan)
-        r.reaction_time_ms = (zero - last_fb) * 1000.0
+        fb = [ts for tt, ts, _ in ps.wire_frames(ID_FB) if tt <= t_kill]
+        last_fb = fb[-1] if fb else math.nan
+        cmds = [(ts, decode_wheel_voltage_cmd(d)) for _tt, ts, d in ps.wire_frames(ID_CMD) if ts >= last_fb]
+        zero = next((ts for ts, m in cmds if m.u_r_mv == 0 and m.u_l_mv == 0), math.nan)
+        r.reaction_time_ms = (zero - last_fb) * 1000.0  # on the kernel's receive timestamps
         enables = [tt for tt, d in ps.frames(ID_CONTROL, t_kill)
                    if decode_drive_control(d).request == DriveRequest.ENABLE and decode_drive_control(d).drive_boot == b2]
         running = [tt for tt, d in ps.frames(ID_STATUS, t_kill)
@@ -1035,28 +1051,31 @@ def case_controller_process_kill(ctx: _Ctx) -> FaultResult:
     import signal
 
     wd_ms = NodeTimeouts.for_mode("realtime", inner_hz=ctx.scenario.rates.inner_hz).watchdog_timeout_s * 1000.0
+    # the drive checks its watchdog once per period and cmd_age is whole ms: + 1 period + 1
+    # (52 ms at 1 kHz, as the thread-level cases)
+    limit_ms = wd_ms + 1000.0 / ctx.scenario.rates.inner_hz + 1.0
     r = FaultResult(
         name="controller_process_kill", mode="realtime",
         fault="the controller process is killed with SIGKILL mid-run (no DISABLE); a new process starts at once",
         detection="drive watchdog (50 ms), or the new controller_boot if it is back sooner",
         reaction="0 V (brake), FAULT", recovery="the new controller: CLEAR_FAULT, then ENABLE",
-        bound=f"FAULT with cmd_age <= {wd_ms + 2:.0f} ms (drive clock); CLEAR_FAULT before ENABLE; RUNNING again only after ENABLE",
+        bound=f"FAULT with cmd_age <= {limit_ms:.0f} ms (drive clock); CLEAR_FAULT before ENABLE; RUNNING again only after ENABLE",
     )
-    n = ctx.cfg.realtime_steps
+    n = ctx.proc_steps or ctx.cfg.realtime_steps
     ps = _ProcSession(ctx, n)
     try:
         ps.start("plant", new_boot_id())
-        if not ps.wait_frames(ID_STATUS, 1, 30.0):
+        if not ps.wait_frames(ID_STATUS, 1, PROC_WAIT_S):
             raise RuntimeError("drive process never sent a DriveStatus")
         c1 = new_boot_id()
         ctl1 = ps.start("controller", c1)
-        ok = ps.wait_frames(ID_CMD, n // 3, 60.0)
+        ok = ps.wait_frames(ID_CMD, n // 3, PROC_WAIT_S)
         t_kill = time.perf_counter()
         ctl1.send_signal(signal.SIGKILL)
         ctl1.wait()
         c2 = new_boot_id(c1)
         ctl2 = ps.start("controller", c2)
-        ctl2.wait(timeout=120)
+        ctl2.wait(timeout=PROC_WAIT_S)
         time.sleep(0.05)
         faults = [(tt, decode_drive_status(d)) for tt, d in ps.frames(ID_STATUS, t_kill)
                   if decode_drive_status(d).state == DriveState.FAULT]
@@ -1077,7 +1096,7 @@ def case_controller_process_kill(ctx: _Ctx) -> FaultResult:
             "ran_before_kill": ok,
             "killed_by_sigkill": ctl1.returncode == -signal.SIGKILL,
             "drive_faulted": st is not None and bool(st.fault_flags & (FaultFlag.WATCHDOG | FaultFlag.CONTROLLER_REBOOT)),
-            "zeroed_within_watchdog": st is not None and (not watchdog or st.cmd_age_ms <= wd_ms + 2.0),
+            "zeroed_within_watchdog": st is not None and (not watchdog or st.cmd_age_ms <= limit_ms),
             "cleared_then_enabled": DriveRequest.CLEAR_FAULT in reqs and DriveRequest.ENABLE in reqs
             and reqs.index(DriveRequest.CLEAR_FAULT) < reqs.index(DriveRequest.ENABLE),
             "runs_only_after_enable": bool(enables) and bool(running) and enables[0] <= running[0],
