@@ -190,7 +190,7 @@ vcan = pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up (`ddm
 @vcan
 def test_socketcan_vcan0_via_interface_flag(tmp_path: Path) -> None:
     p = _ddmr(["hil", "run", "--interface", "socketcan", "--channel", "vcan0", "--duration", "0.05", "--json",
-               "--out", str(tmp_path / "o")], home=tmp_path)
+               "--no-plots", "--out", str(tmp_path / "o")], home=tmp_path)
     assert p.returncode == 0, p.stderr
     s = json.loads(p.stdout)
     assert (s["interface"], s["channel"], s["bitrate"], s["complete"]) == ("socketcan", "vcan0", None, True)

@@ -30,10 +30,11 @@ def ddmr(*args: str) -> subprocess.CompletedProcess[str]:
 
 class TestHilRunCliVirtual:
     bus = "virtual"
+    flags: tuple[str, ...] = ()
 
     def test_run_json_has_the_promised_fields(self, tmp_path: Path) -> None:
         res = ddmr("hil", "run", "--scenario", "paper-b", "--bus", self.bus, "--duration", "0.5",
-                   "--out", str(tmp_path), "--json")
+                   "--out", str(tmp_path), "--json", *self.flags)
         assert res.returncode == 0, res.stderr
         out = json.loads(res.stdout)
         for k in JSON_KEYS:
@@ -45,7 +46,7 @@ class TestHilRunCliVirtual:
         assert (tmp_path / "bus.log").stat().st_size > 0
 
     def test_run_text_summary(self, tmp_path: Path) -> None:
-        res = ddmr("hil", "run", "--bus", self.bus, "--duration", "0.3", "--out", str(tmp_path))
+        res = ddmr("hil", "run", "--bus", self.bus, "--duration", "0.3", "--out", str(tmp_path), *self.flags)
         assert res.returncode == 0, res.stderr
         assert "matches in-process fixed-wire run: True" in res.stdout
         assert "mean |du|" in res.stdout
@@ -115,6 +116,9 @@ def test_plant_and_controller_commands_talk_to_each_other(tmp_path: Path, capsys
 @pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
 class TestHilRunCliVcan(TestHilRunCliVirtual):
     bus = "socketcan"
+    # the PNGs do not depend on the bus (tests/hil/test_plots_hil.py); matplotlib under the
+    # VM's emulation costs ~20 s a run
+    flags = ("--no-plots",)
 
 
 def test_demo_runs_hil_and_compare(tmp_path: Path) -> None:
