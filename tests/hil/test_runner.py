@@ -42,7 +42,10 @@ class TestRunnerVirtual:
         s = self.run(tmp_path, scenario=scenario, mode="lockstep", duration_s=self.lockstep_s)
         assert s["bus"] == self.bus
         assert s["steps"] == round(self.lockstep_s * 1000)
-        assert s["matches_inprocess"] is True, s.get("first_mismatch_step")
+        why = {k: s.get(k) for k in ("first_mismatch_step", "crc_errors", "counter_errors", "timeouts", "end_reason",
+                                     "implausible_frames", "safe_stops", "watchdog_trips", "plant_overruns",
+                                     "controller_stats", "plant_stats")}
+        assert s["matches_inprocess"] is True, why
         assert s["crc_errors"] == 0 and s["counter_errors"] == 0 and s["timeouts"] == 0
         assert s["rms_position_error_m"] == s["inprocess_rms_position_error_m"]
 
