@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -506,9 +506,12 @@ class _BatchController:
         self.sat_prev = np.zeros(n, dtype=np.bool_)
         # wheel-speed estimator (sim.velocity): PLL state per wheel, or none
         est = sc.estimator
-        est.validate(inner_hz=sc.rates.inner_hz)
+        # the bandwidth is a float, or one per lane (ddmr tune searches it): each value checked
+        bw = np.asarray(est.bandwidth_radps, dtype=np.float64)
+        for bw_i in np.unique(bw):
+            replace(est, bandwidth_radps=float(bw_i)).validate(inner_hz=sc.rates.inner_hz)
         self.pll = est.kind == "pll"
-        kp = 2.0 * est.bandwidth_radps
+        kp = 2.0 * bw
         self.pll_a = kp * self.dt
         self.pll_b = kp * kp / 4.0 * self.dt * self.dt
         self.q_r, self.q_l, self.omc_r, self.omc_l = z.copy(), z.copy(), z.copy(), z.copy()

@@ -12,7 +12,7 @@ from sim.errors import ConfigError, DdmrError
 from sim.jsonutil import jsonable
 from sim.progress import StderrProgress
 from sim.scenario import Scenario
-from sim.tune import DEFAULT_GROUPS, GROUPS, SEARCHED, Score, TuneResult
+from sim.tune import DEFAULT_GROUPS, GROUPS, SEARCHED, Score, TuneResult, field_value
 
 
 def quantizer_accepts(sc: Scenario) -> str | None:
@@ -51,8 +51,8 @@ def report_markdown(res: TuneResult, tuned_path: Path) -> str:
     for s in SEARCHED:
         if s.group not in res.groups:
             continue
-        rows.append((f"gains.{s.group}.{s.name}", f"{getattr(getattr(sc.gains, s.group), s.name):.5g}",
-                     f"{getattr(getattr(res.tuned.gains, s.group), s.name):.5g}"))
+        key = f"estimator.{s.name}" if s.group == "estimator" else f"gains.{s.group}.{s.name}"
+        rows.append((key, f"{field_value(sc, s):.5g}", f"{field_value(res.tuned, s):.5g}"))
     lines = [
         f"# Gain tuning: {sc.name}",
         "",
@@ -93,7 +93,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         raise ConfigError("--out", str(out), f"a directory that can be created ({exc.strerror})") from None
     bar = StderrProgress(f"tune {sc.name}")
     res = tune(sc, accept=quantizer_accepts, population=args.population, generations=args.generations,
-               seed=args.seed, groups=tuple(g.strip() for g in args.gains.split(",") if g.strip()), progress=lambda lab, f: bar.relabel(f"tune {sc.name}: {lab}")(f))
+               seed=args.seed, groups=None if args.gains is None else tuple(g.strip() for g in args.gains.split(",") if g.strip()),
+               progress=lambda lab, f: bar.relabel(f"tune {sc.name}: {lab}")(f))
     tuned_sc = replace(res.tuned, name=f"{sc.name}-tuned",
                        description=f"{sc.description} (gains from ddmr tune)")
     tuned_path = out / f"{sc.name}-tuned.toml"
@@ -138,6 +139,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--population", type=int, default=48, metavar="N", help="candidates per generation (batch lanes)")
     p.add_argument("--generations", type=int, default=6, metavar="G", help="search steps (default %(default)s)")
     p.add_argument("--seed", type=int, default=1, help="random seed of the search (default %(default)s)")
-    p.add_argument("--gains", default=",".join(DEFAULT_GROUPS), metavar="GROUPS",
-                   help=f"comma-separated gain groups to search, of {','.join(GROUPS)} (default: %(default)s)")
+    p.add_argument("--gains", default=None, metavar="GROUPS",
+                   help=f"comma-separated gain groups to search, of {','.join(GROUPS)} (default: "
+                   f"{','.join(DEFAULT_GROUPS)}, plus estimator (the PLL bandwidth) when the scenario's estimator is the PLL)")
     p.set_defaults(func=_cmd_tune)

@@ -35,20 +35,23 @@ from sim.batch import LoadCases, run_batch
 from sim.closed_loop import SimResult
 from sim.errors import ConfigError
 from sim.feasibility import analyse
-from sim.params import EsoGains, Gains, KinematicGains, SmcGains
+from sim.params import EsoGains, EstimatorParams, KinematicGains, SmcGains
 from sim.reference import velocity_profile
 from sim.scenario import InitialState, Scenario, TrajectorySpec
+from sim.velocity import pll_max_bandwidth_radps
 
 F64 = NDArray[np.float64]
 AcceptFn = Callable[[Scenario], "str | None"]  # None: accepted; else the reason
 ProgressFn = Callable[[str, float], None]
 
-GROUPS: tuple[str, ...] = ("eso", "smc", "kinematic")
+GROUPS: tuple[str, ...] = ("eso", "smc", "kinematic", "estimator")
 # By default the inner loop only: the kinematic gains shape how fast the robot converges
 # onto a path, which depends on the path; tuned on one path they overfit it (on
 # sim/scenarios/examples/box-12v.toml the figure-eight-tuned kinematic gains settled 2-5x slower on a
 # held-out line). The inner loop's gains face what is the robot's own: motor, supply and
-# encoder quantisation. `ddmr tune --gains eso,smc,kinematic` searches all three.
+# encoder quantisation, and so does the wheel-speed estimator that turns the counts into
+# the speeds they act on: with the PLL (default_groups) its bandwidth is searched with them.
+# `ddmr tune --gains eso,smc,kinematic` searches the kinematic gains too.
 DEFAULT_GROUPS: tuple[str, ...] = ("eso", "smc")
 CHATTER_WEIGHT = 2.0
 SAT_WEIGHT = 2.0
@@ -57,14 +60,15 @@ SEARCH_WINDOW_START_S = 2.5
 
 @dataclass(frozen=True)
 class GainSpec:
-    group: str  # "eso", "kinematic", "smc"
+    group: str  # "eso", "kinematic", "smc" (fields of sc.gains.<group>), "estimator" (of sc.estimator)
     name: str
     lo: float  # search box (log-uniform); inside the schema's allowed range
     hi: float
 
 
 # The gains searched. sigma stays 0.25 (the fixed-point fal implements only that) and the
-# anti-windup limit stays as given. beta1's upper bound is set per scenario (beta1 T <= 1.5).
+# anti-windup limit stays as given. beta1's upper bound is set per scenario (beta1 T <= 1.5),
+# and so is the PLL bandwidth's: the forward-Euler guard bw <= inner_hz / 2 (sim.velocity).
 SEARCHED: tuple[GainSpec, ...] = (
     GainSpec("eso", "beta1_per_s", 10.0, 1e4),
     GainSpec("eso", "beta2_per_s2", 10.0, 1e6),
@@ -76,7 +80,14 @@ SEARCHED: tuple[GainSpec, ...] = (
     GainSpec("smc", "h2_per_s", 0.5, 200.0),
     GainSpec("smc", "h3", 1e-3, 10.0),
     GainSpec("smc", "delta", 1e-3, 1.0),
+    GainSpec("estimator", "bandwidth_radps", 30.0, 1e5),
 )
+
+
+def default_groups(sc: Scenario) -> tuple[str, ...]:
+    """DEFAULT_GROUPS, plus "estimator" when sc's wheel-speed estimator is the PLL (the
+    count difference has no gain)."""
+    return DEFAULT_GROUPS + (("estimator",) if sc.estimator.kind == "pll" else ())
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -109,39 +120,46 @@ class TuneResult:
     rejected_by_quantizer: int
     wall_time_s: float
     engine: str  # where the batches ran
-    groups: tuple[str, ...] = DEFAULT_GROUPS  # the gain groups searched
+    groups: tuple[str, ...] = DEFAULT_GROUPS  # the gain groups searched (default_groups(scenario) by default)
     before_run: SimResult | None = field(default=None, repr=False)  # training path, for plots
     after_run: SimResult | None = field(default=None, repr=False)
 
 
-def _gains_vector(g: Gains) -> F64:
-    return np.array([getattr(getattr(g, s.group), s.name) for s in SEARCHED], dtype=np.float64)
+def field_value(sc: Scenario, spec: GainSpec) -> Any:
+    """The value of one SEARCHED gain in sc."""
+    owner = sc.estimator if spec.group == "estimator" else getattr(sc.gains, spec.group)
+    return getattr(owner, spec.name)
 
 
-def gains_from_vector(base: Gains, x: Sequence[float] | F64) -> Gains:
-    """base with the SEARCHED gains replaced by x (floats)."""
-    groups: dict[str, dict[str, float]] = {"eso": {}, "kinematic": {}, "smc": {}}
-    for s, v in zip(SEARCHED, x, strict=True):
-        groups[s.group][s.name] = float(v)
-    return replace(
-        base,
-        eso=replace(base.eso, **groups["eso"]),
-        kinematic=replace(base.kinematic, **groups["kinematic"]),
-        smc=replace(base.smc, **groups["smc"]),
+def search_vector(sc: Scenario) -> F64:
+    """The SEARCHED gains of sc, in SEARCHED's order."""
+    return np.array([field_value(sc, s) for s in SEARCHED], dtype=np.float64)
+
+
+def _with_fields(sc: Scenario, values: Sequence[Any]) -> Scenario:
+    groups: dict[str, dict[str, Any]] = {g: {} for g in GROUPS}
+    for s, v in zip(SEARCHED, values, strict=True):
+        groups[s.group][s.name] = v
+    g = sc.gains
+    # rebuilt with the constructors (not dataclasses.replace) so that per-lane arrays pass
+    gains = replace(
+        g,
+        eso=EsoGains(**{**vars(g.eso), **groups["eso"]}),
+        kinematic=KinematicGains(**{**vars(g.kinematic), **groups["kinematic"]}),
+        smc=SmcGains(**{**vars(g.smc), **groups["smc"]}),
     )
+    est = EstimatorParams(**{**vars(sc.estimator), **groups["estimator"]})
+    return replace(sc, gains=gains, estimator=est)
 
 
-def _lane_gains(base: Gains, xs: F64) -> Gains:
-    """Gains whose searched fields are arrays (one element per lane) for run_batch."""
-    groups: dict[str, dict[str, Any]] = {"eso": {}, "kinematic": {}, "smc": {}}
-    for j, s in enumerate(SEARCHED):
-        groups[s.group][s.name] = cast(Any, np.ascontiguousarray(xs[:, j]))
-    return replace(
-        base,
-        eso=EsoGains(**{**vars(base.eso), **groups["eso"]}),
-        kinematic=KinematicGains(**{**vars(base.kinematic), **groups["kinematic"]}),
-        smc=SmcGains(**{**vars(base.smc), **groups["smc"]}),
-    )
+def with_vector(sc: Scenario, x: Sequence[float] | F64) -> Scenario:
+    """sc with the SEARCHED gains replaced by x (floats)."""
+    return _with_fields(sc, [float(v) for v in x])
+
+
+def _lane_scenario(sc: Scenario, xs: F64) -> Scenario:
+    """sc whose searched fields are arrays (one element per lane) for run_batch."""
+    return _with_fields(sc, [cast(Any, np.ascontiguousarray(xs[:, j])) for j in range(len(SEARCHED))])
 
 
 def score_lanes(sc: Scenario, xs: F64) -> list[Score]:
@@ -149,7 +167,7 @@ def score_lanes(sc: Scenario, xs: F64) -> list[Score]:
     n = xs.shape[0]
     ld = sc.load
     cases = LoadCases.from_lists([ld.d_m] * n, [ld.alpha_rad] * n, [ld.ml_kg] * n)
-    lane_sc = replace(sc, gains=_lane_gains(sc.gains, xs))
+    lane_sc = _lane_scenario(sc, xs)
     res = run_batch(lane_sc, cases, record=True)
     tr = res.trace
     assert tr is not None
@@ -233,11 +251,15 @@ def heldout_scenarios(sc: Scenario) -> list[tuple[str, Scenario]]:
     return out
 
 
-def _bounds(sc: Scenario) -> tuple[F64, F64]:
-    lo = np.log([s.lo for s in SEARCHED])
-    hi = np.log([s.hi for s in SEARCHED])
-    j = [s.name for s in SEARCHED].index("beta1_per_s")
-    hi[j] = min(hi[j], math.log(1.5 * sc.rates.inner_hz))
+def bounds(sc: Scenario) -> tuple[F64, F64]:
+    """(lo, hi) of every SEARCHED gain for sc (the search box, with the per-scenario limits)."""
+    lo = np.array([s.lo for s in SEARCHED], dtype=np.float64)
+    hi = np.array([s.hi for s in SEARCHED], dtype=np.float64)
+    names = [(s.group, s.name) for s in SEARCHED]
+    j = names.index(("eso", "beta1_per_s"))
+    hi[j] = min(hi[j], 1.5 * sc.rates.inner_hz)
+    j = names.index(("estimator", "bandwidth_radps"))
+    hi[j] = min(hi[j], pll_max_bandwidth_radps(sc.rates.inner_hz))
     return lo, hi
 
 
@@ -249,14 +271,18 @@ def tune(
     generations: int = 8,
     elite: int = 8,
     seed: int = 1,
-    groups: tuple[str, ...] = DEFAULT_GROUPS,
+    groups: tuple[str, ...] | None = None,
     progress: ProgressFn | None = None,
 ) -> TuneResult:
-    """Search the SEARCHED gains of the given groups for sc's own trajectory (the others
-    stay as given); see the module docstring."""
+    """Search the SEARCHED gains of the given groups (default_groups(sc) if None) for sc's
+    own trajectory (the others stay as given); see the module docstring."""
+    groups = default_groups(sc) if groups is None else groups
     bad = [g for g in groups if g not in GROUPS]
     if bad or not groups:
         raise ConfigError("--gains", ",".join(groups), f"one or more of {', '.join(GROUPS)}")
+    if "estimator" in groups and sc.estimator.kind != "pll":
+        raise ConfigError("--gains", ",".join(groups),
+                          f"groups without estimator: estimator.kind = '{sc.estimator.kind}' has no gain to search")
     if not 4 <= population <= 1024:
         raise ConfigError("--population", population, "an integer in [4, 1024]")
     if not 1 <= generations <= 100:
@@ -264,8 +290,9 @@ def tune(
     elite = max(2, min(elite, population // 2))
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    lo, hi = _bounds(sc)
-    x0 = _gains_vector(sc.gains)
+    x_lo, x_hi = bounds(sc)
+    lo, hi = np.log(x_lo), np.log(x_hi)
+    x0 = search_vector(sc)
     z0 = np.clip(np.log(np.maximum(x0, 1e-12)), lo, hi)
     active = np.array([sp.group in groups for sp in SEARCHED])
     mean, spread = z0.copy(), np.where(active, 0.6, 0.0)
@@ -276,11 +303,12 @@ def tune(
     history: list[float] = []
 
     def to_x(z: F64) -> F64:
-        """Gains of a search point: the searched groups from z, the others exactly as given."""
-        return np.where(active, np.exp(z), x0)
+        """Gains of a search point: the searched groups from z, the others exactly as given
+        (clipped in x too: exp(log(hi)) can exceed hi by an ulp, and the guards are inclusive)."""
+        return np.where(active, np.clip(np.exp(z), x_lo, x_hi), x0)
 
     def ok(x: F64) -> bool:
-        return accept(replace(sc, gains=gains_from_vector(sc.gains, x))) is None
+        return accept(with_vector(sc, x)) is None
 
     reason = accept(sc)
     if reason is not None:
@@ -318,13 +346,12 @@ def tune(
             spread = np.where(active, np.maximum(zarr[good].std(axis=0), 0.03), 0.0)
         if progress is not None:
             progress(f"generation {gen + 1}/{generations}: best J {best_j:.3f}", (gen + 1) / generations)
-    tuned_gains = gains_from_vector(sc.gains, best_x)
-    tuned = replace(sc, gains=tuned_gains)
+    tuned = with_vector(sc, best_x)
     (before, before_run), (after, after_run) = simulate_scored(sc), simulate_scored(tuned)
     held = []
     for name, h in heldout_scenarios(sc):
         held.append(HeldOut(name=name, scenario=h, before=score_scalar(h),
-                            after=score_scalar(replace(h, gains=tuned_gains))))
+                            after=score_scalar(replace(h, gains=tuned.gains, estimator=tuned.estimator))))
     return TuneResult(
         scenario=sc, tuned=tuned, before=before, after=after, heldout=tuple(held),
         best_cost_per_generation=tuple(history), candidates_run=run, rejected_by_quantizer=rejected,

@@ -12,15 +12,23 @@ import pytest
 
 from hil.cli.main import main
 from sim.cli_tune import quantizer_accepts
+from sim.batch import LoadCases, run_batch
+from sim.closed_loop import simulate
+from sim.controllers import make_controller
+from sim.errors import ConfigError
+from sim.params import EstimatorParams, Rates
 from sim.scenario import Scenario, load_scenario
 from sim.tune import (
     SEARCHED,
-    _gains_vector,
+    _lane_scenario,
+    bounds,
     cost,
-    gains_from_vector,
+    default_groups,
     score_lanes,
     score_scalar,
+    search_vector,
     tune,
+    with_vector,
 )
 
 BOX = str(Path(__file__).resolve().parents[2] / "sim" / "scenarios" / "examples" / "box-12v.toml")
@@ -31,17 +39,94 @@ def short_box() -> Scenario:
     return replace(load_scenario(BOX), duration_s=6.0)
 
 
+@pytest.fixture(scope="module")
+def short_pll_box() -> Scenario:
+    """The same robot with the default estimator, the PLL (box-12v.toml runs count differences)."""
+    sc = replace(load_scenario(BOX), duration_s=6.0, estimator=EstimatorParams())
+    assert sc.estimator.kind == "pll"
+    return sc
+
+
+BW = SEARCHED.index(next(s for s in SEARCHED if s.group == "estimator"))
+
+
 def test_each_lane_is_a_scalar_run_of_its_own_gains(short_box: Scenario) -> None:
-    x0 = _gains_vector(short_box.gains)
+    x0 = search_vector(short_box)
     xs = np.array([x0, x0 * 1.3, x0 * 0.7])
     lanes = score_lanes(short_box, xs)
     for i in range(3):
-        ref = score_scalar(replace(short_box, gains=gains_from_vector(short_box.gains, xs[i])))
+        ref = score_scalar(with_vector(short_box, xs[i]))
         # batch vs scalar: numpy's tanh/power differ from libm by an ulp (tests/sim/test_batch.py)
         assert lanes[i].rms_m == pytest.approx(ref.rms_m, rel=1e-6)
         assert lanes[i].mean_abs_du_v == pytest.approx(ref.mean_abs_du_v, rel=1e-6)
         assert lanes[i].time_saturated_s == pytest.approx(ref.time_saturated_s, abs=2e-3)
     assert lanes[1].rms_m != lanes[0].rms_m  # the lanes really ran different gains
+
+
+def test_the_pll_bandwidth_reaches_each_lane(short_pll_box: Scenario) -> None:
+    """Lanes that differ only in the PLL bandwidth: each lane's trace is the scalar run of
+    its own bandwidth, and the traces differ."""
+    sc = replace(short_pll_box, duration_s=1.5)
+    x0 = search_vector(sc)
+    assert x0[BW] == 300.0
+    xs = np.repeat(x0[None, :], 3, axis=0)
+    xs[1, BW], xs[2, BW] = 120.0, 500.0
+    n = xs.shape[0]
+    ld = sc.load
+    res = run_batch(_lane_scenario(sc, xs), LoadCases.from_lists([ld.d_m] * n, [ld.alpha_rad] * n, [ld.ml_kg] * n),
+                    record=True)
+    tr = res.trace
+    assert tr is not None
+    for i in range(n):
+        one = with_vector(sc, xs[i])
+        assert one.estimator.bandwidth_radps == xs[i, BW] and one.gains == sc.gains
+        r = simulate(one, make_controller("eso-smc", one))
+        np.testing.assert_array_equal(tr.enc_r[:, i], r.enc_r)
+        np.testing.assert_allclose(tr.u_r_v[:, i], r.u_r_v, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(tr.u_l_v[:, i], r.u_l_v, rtol=0, atol=1e-9)
+    for i in (1, 2):
+        assert np.max(np.abs(tr.u_r_v[:, i] - tr.u_r_v[:, 0])) > 1e-3
+
+
+def test_a_lane_bandwidth_past_the_guard_is_refused(short_pll_box: Scenario) -> None:
+    xs = search_vector(short_pll_box)[None, :].repeat(2, axis=0)
+    xs[1, BW] = 501.0  # inner 1 kHz: bw <= 500 rad/s
+    with pytest.raises(ConfigError, match="estimator.bandwidth_radps"):
+        score_lanes(short_pll_box, xs)
+
+
+def test_the_search_keeps_the_pll_guard(short_pll_box: Scenario) -> None:
+    """At 500 Hz the guard is bw <= 250 rad/s: the search box ends there, and every candidate
+    offered to the quantizer (and so every one simulated) is inside it."""
+    sc = replace(short_pll_box, rates=Rates(inner_hz=500, outer_hz=100),
+                 estimator=EstimatorParams(bandwidth_radps=200.0))
+    assert default_groups(sc) == ("eso", "smc", "estimator")
+    assert bounds(sc)[1][BW] == 250.0
+    seen: list[float] = []
+
+    def accept(c: Scenario) -> str | None:
+        seen.append(c.estimator.bandwidth_radps)
+        return quantizer_accepts(c)
+
+    res = tune(sc, accept=accept, population=8, generations=2, seed=5, groups=("estimator",))
+    assert res.groups == ("estimator",)
+    assert len(set(seen)) > 5 and max(seen) <= 250.0 and min(seen) >= 30.0
+    assert res.tuned.gains == sc.gains and res.tuned.estimator.bandwidth_radps <= 250.0
+    assert quantizer_accepts(res.tuned) is None
+
+
+def test_a_short_pll_tune_improves_its_own_objective(short_pll_box: Scenario) -> None:
+    res = tune(short_pll_box, accept=quantizer_accepts, population=8, generations=2, seed=1)
+    assert res.groups == ("eso", "smc", "estimator")
+    start = score_lanes(short_pll_box, search_vector(short_pll_box)[None, :])[0]
+    assert res.best_cost_per_generation[-1] < cost(start, start)
+    assert search_vector(res.tuned)[BW] != 300.0 or res.tuned.gains != short_pll_box.gains
+
+
+def test_estimator_group_needs_the_pll(short_box: Scenario) -> None:
+    assert short_box.estimator.kind == "count-difference" and default_groups(short_box) == ("eso", "smc")
+    with pytest.raises(ConfigError, match="--gains"):
+        tune(short_box, accept=quantizer_accepts, population=4, generations=1, groups=("eso", "estimator"))
 
 
 def test_search_respects_the_quantizer_and_never_gets_worse(short_box: Scenario) -> None:
