@@ -12,7 +12,7 @@ from sim.errors import ConfigError, DdmrError
 from sim.jsonutil import jsonable
 from sim.progress import StderrProgress
 from sim.scenario import Scenario
-from sim.tune import DEFAULT_GROUPS, GROUPS, SEARCHED, Score, TuneResult, field_value
+from sim.tune import DEFAULT_GROUPS, GROUPS, SEARCHED, GainSpec, Score, TuneResult, field_value
 
 
 def quantizer_accepts(sc: Scenario) -> str | None:
@@ -24,6 +24,11 @@ def quantizer_accepts(sc: Scenario) -> str | None:
     except DdmrError as exc:
         return str(exc)
     return None
+
+
+def _gain_key(s: GainSpec) -> str:
+    """The scenario file's key of a searched gain."""
+    return f"estimator.{s.name}" if s.group == "estimator" else f"gains.{s.group}.{s.name}"
 
 
 def _score_dict(prefix: str, s: Score) -> dict[str, Any]:
@@ -45,14 +50,17 @@ def verdicts(res: TuneResult) -> list[tuple[str, bool]]:
     return out
 
 
+def _validation_text(res: TuneResult) -> str:
+    return ", ".join(f"{v.scenario.trajectory.kind} {v.scenario.duration_s:g} s" for v in res.validation)
+
+
 def report_markdown(res: TuneResult, tuned_path: Path) -> str:
     sc = res.scenario
     rows = [("gains", "start", "tuned")]
     for s in SEARCHED:
         if s.group not in res.groups:
             continue
-        key = f"estimator.{s.name}" if s.group == "estimator" else f"gains.{s.group}.{s.name}"
-        rows.append((key, f"{field_value(sc, s):.5g}", f"{field_value(res.tuned, s):.5g}"))
+        rows.append((_gain_key(s), f"{field_value(sc, s):.5g}", f"{field_value(res.tuned, s):.5g}"))
     lines = [
         f"# Gain tuning: {sc.name}",
         "",
@@ -67,10 +75,14 @@ def report_markdown(res: TuneResult, tuned_path: Path) -> str:
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for name, b, a in [("training: " + sc.trajectory.kind, res.before, res.after)] + [
-        (h.name + ": " + h.scenario.trajectory.kind, h.before, h.after) for h in res.heldout
+        (h.name + ": " + h.scenario.trajectory.kind, h.before, h.after) for h in res.validation + res.heldout
     ]:
         lines.append(f"| {name} | {b.rms_m * 1e3:.3f} | {a.rms_m * 1e3:.3f} | {b.mean_abs_du_v:.3f} | "
                      f"{a.mean_abs_du_v:.3f} | {b.time_saturated_s:.2f} | {a.time_saturated_s:.2f} |")
+    if res.validation:
+        lines += ["", f"The search scored the validation paths ({_validation_text(res)}) besides the training path: a "
+                  "candidate pays for tracking them worse or chattering more than the start gains. The held-out "
+                  "paths it never ran."]
     lines += ["", "Targets:", ""]
     lines += [f"- {'PASS' if ok else 'FAIL'}: {text}" for text, ok in verdicts(res)]
     lines += ["", "| gain | start | tuned |", "|---|---:|---:|"]
@@ -94,13 +106,14 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     bar = StderrProgress(f"tune {sc.name}")
     res = tune(sc, accept=quantizer_accepts, population=args.population, generations=args.generations,
                seed=args.seed, groups=None if args.gains is None else tuple(g.strip() for g in args.gains.split(",") if g.strip()),
-               progress=lambda lab, f: bar.relabel(f"tune {sc.name}: {lab}")(f))
+               validation=args.validation, progress=lambda lab, f: bar.relabel(f"tune {sc.name}: {lab}")(f))
     tuned_sc = replace(res.tuned, name=f"{sc.name}-tuned",
                        description=f"{sc.description} (gains from ddmr tune)")
     tuned_path = out / f"{sc.name}-tuned.toml"
     header = (
         f"Written by `ddmr tune --scenario {sc.source or sc.name} --gains {','.join(res.groups)} "
-        f"--population {args.population} --generations {args.generations} --seed {args.seed}`:",
+        f"--population {args.population} --generations {args.generations} --seed {args.seed}"
+        f"{'' if args.validation else ' --no-validation'}`:",
         f"position RMS {res.before.rms_m * 1e3:.3f} -> {res.after.rms_m * 1e3:.3f} mm, mean |du| "
         f"{res.before.mean_abs_du_v:.3f} -> {res.after.mean_abs_du_v:.3f} V (t >= 5 s; tune.md has the held-out paths).",
     )
@@ -115,7 +128,12 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         "tuned_scenario": str(tuned_path),
         "heldout": [{"name": h.name, "trajectory": h.scenario.trajectory.kind,
                      **_score_dict("before", h.before), **_score_dict("after", h.after)} for h in res.heldout],
+        "validation": [{"name": h.name, "trajectory": h.scenario.trajectory.kind, "duration_s": h.scenario.duration_s,
+                        **_score_dict("before", h.before), **_score_dict("after", h.after)} for h in res.validation],
         "targets": [{"target": t, "pass": ok} for t, ok in verdicts(res)],
+        "gain_groups": list(res.groups),
+        "gains": [{"gain": _gain_key(s), "start": field_value(sc, s), "tuned": field_value(res.tuned, s)}
+                  for s in SEARCHED if s.group in res.groups],
         "candidates_run": res.candidates_run,
         "rejected_by_quantizer": res.rejected_by_quantizer,
         "best_cost_per_generation": list(res.best_cost_per_generation),
@@ -142,4 +160,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--gains", default=None, metavar="GROUPS",
                    help=f"comma-separated gain groups to search, of {','.join(GROUPS)} (default: "
                    f"{','.join(DEFAULT_GROUPS)}, plus estimator (the PLL bandwidth) when the scenario's estimator is the PLL)")
+    p.add_argument("--validation", action=argparse.BooleanOptionalAction, default=True,
+                   help="score every candidate on two validation paths (a circle and a line, unlike the held-out "
+                   "ones) besides the training path (default: on)")
     p.set_defaults(func=_cmd_tune)

@@ -1,23 +1,30 @@
 """Gain search for one scenario's robot on the batch simulator (`ddmr tune`).
 
 A cross-entropy search in log-gain space: each generation runs `population` candidate
-gain sets as the lanes of one sim.batch.run_batch call (every lane the same robot, load
-and trajectory; the gains are passed to the batch as per-lane arrays, which its numpy
-arithmetic broadcasts, and tests/sim/test_tune.py checks that a lane equals a scalar run
-of its own gains). The elite fraction sets the next generation's mean and spread; the
+gain sets as the lanes of one sim.batch.run_batch call per path (the training path, then
+each validation path; every lane the same robot and load; the gains, and the PLL bandwidth,
+are passed to the batch as per-lane arrays, which its numpy arithmetic broadcasts, and
+tests/sim/test_tune.py checks that a lane equals a scalar run of its own gains). The elite fraction sets the next generation's mean and spread; the
 best candidate so far is always re-entered.
 
-Cost of a candidate (lower is better), from its lane over the metrics window (t >= 5 s):
+Cost of a candidate (lower is better), from its lanes:
 
-    J = rms / rms_start + CHATTER_WEIGHT max(0, du / du_start - 1) + SAT_WEIGHT t_sat / window
+    J = r_train + P_train + sum over the validation paths of (VALIDATION_WEIGHT max(0, r_p - 1) + P_p)
+    r = max(rms / rms_start, rms_early / rms_early_start)
+    P = CHATTER_WEIGHT max(0, du / du_start - 1) + SAT_WEIGHT t_sat / window
 
-rms: position RMS over t >= 2.5 s (earlier than the reported window, so a slow transient
-costs); du: mean |u[k] - u[k-1]| over both wheels (mean_abs_du_v); t_sat: time
-at the voltage limit. A candidate the fixed-point quantizer rejects (the caller's
-`accept`) is never simulated; a diverged lane costs inf. The winner is then scored with
-the scalar simulator on the training trajectory and on two held-out trajectories (a
-circle and a line at the training path's mean speed, started as the training run starts
-relative to its reference) that the search never saw.
+rms: position RMS over the metrics window (t >= 5 s), the target's own figure; rms_early:
+the same over t >= 2.5 s (SEARCH_WINDOW_START_S), so that a slow transient cannot hide
+before the window opens; du: mean |u[k] - u[k-1]| over both wheels (mean_abs_du_v); t_sat:
+time at the voltage limit in the window; every ratio against the start gains on the same
+path. The validation paths (validation_scenarios: a circle turning the other way and a
+slower line) cost nothing while a candidate tracks them no worse and chatters no more than
+the start gains: tracking the training path better is the objective, the others are
+constraints. A candidate the fixed-point quantizer rejects (the caller's `accept`) is never
+simulated; a diverged lane costs inf. The winner is then scored with the scalar simulator
+on the training trajectory and on two held-out trajectories (a circle and a line at the
+training path's mean speed, started as the training run starts relative to its
+reference) that the search never ran.
 """
 
 from __future__ import annotations
@@ -56,6 +63,8 @@ DEFAULT_GROUPS: tuple[str, ...] = ("eso", "smc")
 CHATTER_WEIGHT = 2.0
 SAT_WEIGHT = 2.0
 SEARCH_WINDOW_START_S = 2.5
+VALIDATION_WEIGHT = 4.0
+VALIDATION_DURATION_S = 12.0
 
 
 @dataclass(frozen=True)
@@ -101,7 +110,9 @@ class Score:
 
 
 @dataclass(frozen=True, kw_only=True)
-class HeldOut:
+class PathScores:
+    """Start and tuned gains on one other path (held-out or validation), scalar simulator."""
+
     name: str
     scenario: Scenario
     before: Score
@@ -114,13 +125,14 @@ class TuneResult:
     tuned: Scenario  # same, with the tuned gains
     before: Score  # start gains, scalar simulator
     after: Score
-    heldout: tuple[HeldOut, ...]
+    heldout: tuple[PathScores, ...]
     best_cost_per_generation: tuple[float, ...]
     candidates_run: int
     rejected_by_quantizer: int
     wall_time_s: float
     engine: str  # where the batches ran
     groups: tuple[str, ...] = DEFAULT_GROUPS  # the gain groups searched (default_groups(scenario) by default)
+    validation: tuple[PathScores, ...] = ()  # the paths the search scored besides training (validation_scenarios)
     before_run: SimResult | None = field(default=None, repr=False)  # training path, for plots
     after_run: SimResult | None = field(default=None, repr=False)
 
@@ -218,37 +230,82 @@ def simulate_scored(sc: Scenario) -> tuple[Score, SimResult | None]:
     ), res
 
 
-def cost(s: Score, start: Score) -> float:
+def rms_ratio(s: Score, start: Score) -> float:
+    """s's tracking RMS relative to start's: the worse of the metrics window's ratio and the
+    search window's (t >= SEARCH_WINDOW_START_S, when both Scores have it). The window's
+    ratio is the target's own figure; the earlier one keeps a slow transient from hiding
+    before the window opens. (The earlier window alone let the search buy a faster
+    transient with a worse steady state: on box-12v with the PLL, J 0.58 while the
+    window's RMS rose 0.685 -> 0.765 mm.)"""
     if s.diverged or not math.isfinite(s.rms_m):
         return math.inf
+    r = s.rms_m / start.rms_m
+    if math.isfinite(s.rms_search_m) and math.isfinite(start.rms_search_m):
+        r = max(r, s.rms_search_m / start.rms_search_m)
+    return r
+
+
+def penalties(s: Score, start: Score) -> float:
+    """Chatter above start's and time at the voltage limit, weighted."""
     sat = s.time_saturated_s / s.window_s if s.window_s > 0 else 0.0
-    use_search = math.isfinite(s.rms_search_m) and math.isfinite(start.rms_search_m)
-    rms, rms0 = (s.rms_search_m, start.rms_search_m) if use_search else (s.rms_m, start.rms_m)
-    return (rms / rms0 + CHATTER_WEIGHT * max(0.0, s.mean_abs_du_v / start.mean_abs_du_v - 1.0)
-            + SAT_WEIGHT * sat)
+    return CHATTER_WEIGHT * max(0.0, s.mean_abs_du_v / start.mean_abs_du_v - 1.0) + SAT_WEIGHT * sat
 
 
-def heldout_scenarios(sc: Scenario) -> list[tuple[str, Scenario]]:
-    """A circle (radius 1 m) and a line at the training path's mean speed (at most half the
-    top speed at the supply), each started where the training run starts relative to its
-    reference: the same offset in the reference's frame, heading error and initial velocities."""
+def cost(s: Score, start: Score) -> float:
+    """The training path's cost: RMS ratio plus penalties (module docstring)."""
+    r = rms_ratio(s, start)
+    return r if not math.isfinite(r) else r + penalties(s, start)
+
+
+def validation_cost(s: Score, start: Score) -> float:
+    """A validation path's cost: nothing while it tracks no worse than with the start gains
+    and chatters no more, then VALIDATION_WEIGHT per unit of RMS ratio above 1."""
+    r = rms_ratio(s, start)
+    return r if not math.isfinite(r) else VALIDATION_WEIGHT * max(0.0, r - 1.0) + penalties(s, start)
+
+
+def _path_speed_mps(sc: Scenario) -> float:
+    """The training path's mean speed, at most half the top speed at the supply."""
     vel = velocity_profile(sc.trajectory)
     ts = np.linspace(0.0, sc.duration_s, 400)
     v_mean = float(np.mean([vel(float(t))[0] for t in ts]))
     top = analyse(sc).top_speed_mps
-    v = float(np.clip(v_mean, 0.05, 0.5 * top))
+    return float(np.clip(v_mean, 0.05, 0.5 * top))
+
+
+def _steady_path(sc: Scenario, name: str, kind: str, v_mps: float, w_radps: float, duration_s: float) -> Scenario:
+    """sc on a circle or line from the origin, started where the training run starts
+    relative to its reference: the same offset in the reference's frame, heading error and
+    initial velocities."""
     tr, ini = sc.trajectory, sc.initial
     c, s = math.cos(tr.theta0_rad), math.sin(tr.theta0_rad)
     dx, dy = ini.x_m - tr.x0_m, ini.y_m - tr.y0_m
     along, cross = c * dx + s * dy, -s * dx + c * dy
     start = InitialState(x_m=along, y_m=cross, theta_rad=ini.theta_rad - tr.theta0_rad,
                          v_mps=ini.v_mps, w_radps=ini.w_radps)
-    out = []
-    for kind, w in (("circle", v / 1.0), ("line", 0.0)):
-        traj = TrajectorySpec(kind=kind, x0_m=0.0, y0_m=0.0, theta0_rad=0.0, v_mps=v, w_radps=w)
-        out.append((f"heldout-{kind}", replace(sc, name=f"{sc.name}-heldout-{kind}", trajectory=traj,
-                                               initial=start, load_step_s=None, disturbance=None)))
-    return out
+    traj = TrajectorySpec(kind=kind, x0_m=0.0, y0_m=0.0, theta0_rad=0.0, v_mps=v_mps, w_radps=w_radps)
+    return replace(sc, name=f"{sc.name}-{name}", trajectory=traj, initial=start, load_step_s=None,
+                   disturbance=None, duration_s=duration_s)
+
+
+def heldout_scenarios(sc: Scenario) -> list[tuple[str, Scenario]]:
+    """A circle (radius 1 m, turning left) and a line at the training path's mean speed
+    (_path_speed_mps), as long as the training run, started as it starts (_steady_path).
+    The search never runs them."""
+    v = _path_speed_mps(sc)
+    return [(f"heldout-{kind}", _steady_path(sc, f"heldout-{kind}", kind, v, w, sc.duration_s))
+            for kind, w in (("circle", v / 1.0), ("line", 0.0))]
+
+
+def validation_scenarios(sc: Scenario) -> list[tuple[str, Scenario]]:
+    """The paths the search scores besides the training one, unlike the held-out paths: a
+    circle of radius 2 m turning right (the load's side matters: it sits off-centre) at the
+    training path's mean speed, and a line at 0.6 of it, VALIDATION_DURATION_S long (or the
+    training run's duration if shorter)."""
+    v = _path_speed_mps(sc)
+    dur = min(sc.duration_s, VALIDATION_DURATION_S)
+    return [("validation-circle", _steady_path(sc, "validation-circle", "circle", v, -v / 2.0, dur)),
+            ("validation-line", _steady_path(sc, "validation-line", "line", 0.6 * v, 0.0, dur))]
 
 
 def bounds(sc: Scenario) -> tuple[F64, F64]:
@@ -272,6 +329,7 @@ def tune(
     elite: int = 8,
     seed: int = 1,
     groups: tuple[str, ...] | None = None,
+    validation: bool = True,
     progress: ProgressFn | None = None,
 ) -> TuneResult:
     """Search the SEARCHED gains of the given groups (default_groups(sc) if None) for sc's
@@ -301,6 +359,8 @@ def tune(
     best_z, best_j = z0.copy(), math.inf
     start: Score | None = None
     history: list[float] = []
+    val_paths = validation_scenarios(sc) if validation else []
+    val_start: list[Score | None] = [None] * len(val_paths)
 
     def to_x(z: F64) -> F64:
         """Gains of a search point: the searched groups from z, the others exactly as given
@@ -335,6 +395,20 @@ def tune(
             if start.diverged or not start.rms_m > 0:
                 raise ConfigError("scenario", sc.name, "a scenario its own gains run without diverging")
         costs = np.array([cost(s, start) for s in scores])
+        for j, (name, vsc) in enumerate(val_paths):
+            # only the lanes still in the running: a diverged training lane is out anyway
+            live = np.flatnonzero(np.isfinite(costs))
+            if live.size == 0:
+                break
+            vscores = score_lanes(vsc, xarr[live])
+            if val_start[j] is None:
+                s0 = vscores[0]  # lane 0 of generation 0: the start gains
+                if s0.diverged or not s0.rms_m > 0:
+                    raise ConfigError("scenario", sc.name, f"a scenario its own gains run without diverging on {name}")
+                val_start[j] = s0
+            ref = val_start[j]
+            assert ref is not None
+            costs[live] += np.array([validation_cost(v, ref) for v in vscores])
         order = np.argsort(costs)
         if costs[order[0]] < best_j:
             best_j, best_z, best_x = float(costs[order[0]]), zarr[order[0]].copy(), xarr[order[0]].copy()
@@ -348,13 +422,17 @@ def tune(
             progress(f"generation {gen + 1}/{generations}: best J {best_j:.3f}", (gen + 1) / generations)
     tuned = with_vector(sc, best_x)
     (before, before_run), (after, after_run) = simulate_scored(sc), simulate_scored(tuned)
-    held = []
-    for name, h in heldout_scenarios(sc):
-        held.append(HeldOut(name=name, scenario=h, before=score_scalar(h),
-                            after=score_scalar(replace(h, gains=tuned.gains, estimator=tuned.estimator))))
+
+    def other(name: str, h: Scenario) -> PathScores:
+        return PathScores(name=name, scenario=h, before=score_scalar(h),
+                          after=score_scalar(replace(h, gains=tuned.gains, estimator=tuned.estimator)))
+
+    held = [other(name, h) for name, h in heldout_scenarios(sc)]
+    val = [other(name, h) for name, h in val_paths]
     return TuneResult(
         scenario=sc, tuned=tuned, before=before, after=after, heldout=tuple(held),
         best_cost_per_generation=tuple(history), candidates_run=run, rejected_by_quantizer=rejected,
         wall_time_s=time.perf_counter() - t0, engine="local (sim.batch.run_batch in this process)",
         before_run=before_run, after_run=after_run, groups=tuple(groups),
+        validation=tuple(val),
     )

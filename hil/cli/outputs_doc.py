@@ -144,6 +144,19 @@ def collect(work: Path, progress: Callable[[str], None] = lambda _s: None) -> di
     add("sweep-npz", _npz(d / "sweep.npz"))
     add("sweep-files", _files(d))
 
+    progress("tune")
+    from dataclasses import replace
+
+    from sim.scenario import load_scenario
+    from sim.template import scenario_toml
+
+    src = work / "tune-paper-a.toml"  # ddmr tune has no --duration: a short copy of paper-a
+    src.write_text(scenario_toml(replace(load_scenario("paper-a"), duration_s=0.3)), encoding="utf-8")
+    d = work / "tune"
+    _, out = _ddmr(["tune", "--scenario", str(src), "--population", "4", "--generations", "1", "--out", str(d), "--json"])
+    add("tune-summary", flatten(json.loads(out)) | flatten(_json(d / "tune.json")))
+    add("tune-files", _files(d))
+
     progress("protocol")
     _, out = _ddmr(["protocol", "busload", "--json"])
     add("busload-json", flatten(json.loads(out)))

@@ -27,7 +27,11 @@ from sim.tune import (
     score_lanes,
     score_scalar,
     search_vector,
+    Score,
+    heldout_scenarios,
     tune,
+    validation_cost,
+    validation_scenarios,
     with_vector,
 )
 
@@ -108,8 +112,8 @@ def test_the_search_keeps_the_pll_guard(short_pll_box: Scenario) -> None:
         seen.append(c.estimator.bandwidth_radps)
         return quantizer_accepts(c)
 
-    res = tune(sc, accept=accept, population=8, generations=2, seed=5, groups=("estimator",))
-    assert res.groups == ("estimator",)
+    res = tune(sc, accept=accept, population=8, generations=2, seed=5, groups=("estimator",), validation=False)
+    assert res.groups == ("estimator",) and res.validation == ()
     assert len(set(seen)) > 5 and max(seen) <= 250.0 and min(seen) >= 30.0
     assert res.tuned.gains == sc.gains and res.tuned.estimator.bandwidth_radps <= 250.0
     assert quantizer_accepts(res.tuned) is None
@@ -118,9 +122,38 @@ def test_the_search_keeps_the_pll_guard(short_pll_box: Scenario) -> None:
 def test_a_short_pll_tune_improves_its_own_objective(short_pll_box: Scenario) -> None:
     res = tune(short_pll_box, accept=quantizer_accepts, population=8, generations=2, seed=1)
     assert res.groups == ("eso", "smc", "estimator")
+    assert [v.name for v in res.validation] == ["validation-circle", "validation-line"]
     start = score_lanes(short_pll_box, search_vector(short_pll_box)[None, :])[0]
     assert res.best_cost_per_generation[-1] < cost(start, start)
     assert search_vector(res.tuned)[BW] != 300.0 or res.tuned.gains != short_pll_box.gains
+
+
+def _score(rms: float, du: float, *, early: float = float("nan")) -> Score:
+    return Score(rms_m=rms, mean_abs_du_v=du, time_saturated_s=0.0, window_s=10.0, diverged=False, rms_search_m=early)
+
+
+def test_costs_follow_the_targets() -> None:
+    start = _score(1e-3, 0.2, early=2e-3)
+    assert cost(start, start) == 1.0 and validation_cost(start, start) == 0.0
+    # the training cost is the worse of the window's ratio and the earlier window's:
+    # a faster transient does not buy a worse steady state, nor the reverse
+    assert cost(_score(1.2e-3, 0.2, early=1e-3), start) == pytest.approx(1.2)
+    assert cost(_score(0.5e-3, 0.2, early=3e-3), start) == pytest.approx(1.5)
+    # a validation path costs nothing while it is no worse, then VALIDATION_WEIGHT per unit
+    assert validation_cost(_score(0.5e-3, 0.1, early=1e-3), start) == 0.0
+    assert validation_cost(_score(1.5e-3, 0.2, early=2e-3), start) == pytest.approx(2.0)
+    assert validation_cost(_score(1e-3, 0.3, early=2e-3), start) == pytest.approx(1.0)  # chatter 1.5x: 2 x 0.5
+    diverged = Score(rms_m=float("inf"), mean_abs_du_v=0.0, time_saturated_s=0.0, window_s=0.0, diverged=True)
+    assert cost(diverged, start) == float("inf") and validation_cost(diverged, start) == float("inf")
+
+
+def test_validation_paths_are_not_the_held_out_ones(short_pll_box: Scenario) -> None:
+    val = validation_scenarios(short_pll_box)
+    held = heldout_scenarios(short_pll_box)
+    assert [n for n, _ in val] == ["validation-circle", "validation-line"]
+    assert {v.trajectory for _, v in val}.isdisjoint({h.trajectory for _, h in held})
+    for _, v in val:
+        assert v.initial == held[0][1].initial and v.robot == short_pll_box.robot
 
 
 def test_estimator_group_needs_the_pll(short_box: Scenario) -> None:
@@ -169,6 +202,9 @@ def test_cli_json_and_files(tmp_path: Path, capsys: pytest.CaptureFixture[str], 
     for key in ("rms_before_m", "rms_after_m", "mean_abs_du_before_v", "mean_abs_du_after_v", "tuned_scenario"):
         assert key in s
     assert len(s["heldout"]) == 2 and {"rms_before_m", "rms_after_m"} <= set(s["heldout"][0])
+    assert [v["name"] for v in s["validation"]] == ["validation-circle", "validation-line"]
+    assert s["gain_groups"] == ["eso", "smc"]  # box-12v.toml runs count differences: no estimator gain
+    assert [g["gain"] for g in s["gains"]][-1] == "gains.smc.delta"
     tuned = load_scenario(s["tuned_scenario"])
     assert tuned.name == "box-12v-tuned" and tuned.robot == short_box.robot
     for f in ("tune.md", "tune.json", "xy.png", "errors.png", "voltages.png", "convergence.png"):
