@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from hil.cli.main import main
-from sim.cli_tune import quantizer_accepts
 from sim.batch import LoadCases, run_batch
+from sim.cli_tune import quantizer_accepts
 from sim.closed_loop import simulate
 from sim.controllers import make_controller
 from sim.errors import ConfigError
@@ -20,15 +20,15 @@ from sim.params import EstimatorParams, Rates
 from sim.scenario import Scenario, load_scenario
 from sim.tune import (
     SEARCHED,
+    Score,
     _lane_scenario,
     bounds,
     cost,
     default_groups,
+    heldout_scenarios,
     score_lanes,
     score_scalar,
     search_vector,
-    Score,
-    heldout_scenarios,
     tune,
     validation_cost,
     validation_scenarios,
@@ -95,7 +95,7 @@ def test_the_pll_bandwidth_reaches_each_lane(short_pll_box: Scenario) -> None:
 def test_a_lane_bandwidth_past_the_guard_is_refused(short_pll_box: Scenario) -> None:
     xs = search_vector(short_pll_box)[None, :].repeat(2, axis=0)
     xs[1, BW] = 501.0  # inner 1 kHz: bw <= 500 rad/s
-    with pytest.raises(ConfigError, match="estimator.bandwidth_radps"):
+    with pytest.raises(ConfigError, match=r"estimator\.bandwidth_radps"):
         score_lanes(short_pll_box, xs)
 
 
