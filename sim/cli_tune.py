@@ -155,12 +155,12 @@ def register(subparsers: Any) -> None:
                    help="tuned scenario, tune.md, tune.json and plots (default out/tune/NAME)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--population", type=int, default=48, metavar="N", help="candidates per generation (batch lanes)")
-    p.add_argument("--generations", type=int, default=6, metavar="G", help="search steps (default %(default)s)")
+    p.add_argument("--generations", type=int, default=10, metavar="G", help="search steps (default %(default)s)")
     p.add_argument("--seed", type=int, default=1, help="random seed of the search (default %(default)s)")
     p.add_argument("--gains", default=None, metavar="GROUPS",
                    help=f"comma-separated gain groups to search, of {','.join(GROUPS)} (default: "
                    f"{','.join(DEFAULT_GROUPS)}, plus estimator (the PLL bandwidth) when the scenario's estimator is the PLL)")
     p.add_argument("--validation", action=argparse.BooleanOptionalAction, default=True,
                    help="score every candidate on two validation paths (a circle and a line, unlike the held-out "
-                   "ones) besides the training path (default: on)")
+                   "ones) besides the training path, so that the gains, the kinematic ones above all, do not overfit it (default: on)")
     p.set_defaults(func=_cmd_tune)

@@ -52,14 +52,15 @@ AcceptFn = Callable[[Scenario], "str | None"]  # None: accepted; else the reason
 ProgressFn = Callable[[str, float], None]
 
 GROUPS: tuple[str, ...] = ("eso", "smc", "kinematic", "estimator")
-# By default the inner loop only: the kinematic gains shape how fast the robot converges
-# onto a path, which depends on the path; tuned on one path they overfit it (on
-# sim/scenarios/examples/box-12v.toml the figure-eight-tuned kinematic gains settled 2-5x slower on a
-# held-out line). The inner loop's gains face what is the robot's own: motor, supply and
-# encoder quantisation, and so does the wheel-speed estimator that turns the counts into
-# the speeds they act on: with the PLL (default_groups) its bandwidth is searched with them.
-# `ddmr tune --gains eso,smc,kinematic` searches the kinematic gains too.
-DEFAULT_GROUPS: tuple[str, ...] = ("eso", "smc")
+# All the controller's gains by default. The kinematic gains shape how fast the robot
+# converges onto a path, and that depends on the path: searched on the training path alone
+# they overfit it (on sim/scenarios/examples/box-12v.toml the figure-eight-tuned kinematic
+# gains converged 2-5x slower onto a held-out line), which is what the validation paths in
+# the cost guard against. They are also what the tracking RMS from 5 s mostly measures
+# there: the tail of the convergence from the start offset (box-12v with the PLL, Table 1
+# gains: RMS 1.55 mm over 5-7.5 s, 0.1-0.2 mm after 10 s), which the inner loop's gains
+# alone reduced 1.6x. With the PLL (default_groups) its bandwidth is searched too.
+DEFAULT_GROUPS: tuple[str, ...] = ("eso", "smc", "kinematic")
 CHATTER_WEIGHT = 2.0
 SAT_WEIGHT = 2.0
 SEARCH_WINDOW_START_S = 2.5
@@ -325,7 +326,7 @@ def tune(
     *,
     accept: AcceptFn,
     population: int = 64,
-    generations: int = 8,
+    generations: int = 10,
     elite: int = 8,
     seed: int = 1,
     groups: tuple[str, ...] | None = None,

@@ -104,7 +104,7 @@ def test_the_search_keeps_the_pll_guard(short_pll_box: Scenario) -> None:
     offered to the quantizer (and so every one simulated) is inside it."""
     sc = replace(short_pll_box, rates=Rates(inner_hz=500, outer_hz=100),
                  estimator=EstimatorParams(bandwidth_radps=200.0))
-    assert default_groups(sc) == ("eso", "smc", "estimator")
+    assert default_groups(sc) == ("eso", "smc", "kinematic", "estimator")
     assert bounds(sc)[1][BW] == 250.0
     seen: list[float] = []
 
@@ -121,7 +121,7 @@ def test_the_search_keeps_the_pll_guard(short_pll_box: Scenario) -> None:
 
 def test_a_short_pll_tune_improves_its_own_objective(short_pll_box: Scenario) -> None:
     res = tune(short_pll_box, accept=quantizer_accepts, population=8, generations=2, seed=1)
-    assert res.groups == ("eso", "smc", "estimator")
+    assert res.groups == ("eso", "smc", "kinematic", "estimator")
     assert [v.name for v in res.validation] == ["validation-circle", "validation-line"]
     start = score_lanes(short_pll_box, search_vector(short_pll_box)[None, :])[0]
     assert res.best_cost_per_generation[-1] < cost(start, start)
@@ -157,7 +157,7 @@ def test_validation_paths_are_not_the_held_out_ones(short_pll_box: Scenario) -> 
 
 
 def test_estimator_group_needs_the_pll(short_box: Scenario) -> None:
-    assert short_box.estimator.kind == "count-difference" and default_groups(short_box) == ("eso", "smc")
+    assert short_box.estimator.kind == "count-difference" and default_groups(short_box) == ("eso", "smc", "kinematic")
     with pytest.raises(ConfigError, match="--gains"):
         tune(short_box, accept=quantizer_accepts, population=4, generations=1, groups=("eso", "estimator"))
 
@@ -171,7 +171,7 @@ def test_search_respects_the_quantizer_and_never_gets_worse(short_box: Scenario)
             return "beta1 too large for this test"
         return quantizer_accepts(sc)
 
-    res = tune(short_box, accept=accept, population=8, generations=2, seed=3)
+    res = tune(short_box, accept=accept, population=8, generations=2, seed=3, groups=("eso", "smc"))
     assert res.tuned.gains.eso.beta1_per_s <= 400.0
     assert quantizer_accepts(res.tuned) is None
     assert res.rejected_by_quantizer > 0 and len(seen) > res.candidates_run
@@ -183,7 +183,7 @@ def test_search_respects_the_quantizer_and_never_gets_worse(short_box: Scenario)
     untouched = {("smc", "sigma"), ("eso", "sigma"), ("smc", "integral_limit")}
     assert not untouched & {(s.group, s.name) for s in SEARCHED}
     assert res.tuned.gains.smc.sigma == 0.25
-    # by default only the inner loop is searched: the kinematic gains come back exactly as given
+    # the groups not searched come back exactly as given
     assert res.groups == ("eso", "smc")
     assert res.tuned.gains.kinematic == short_box.gains.kinematic
     assert res.tuned.gains.eso != short_box.gains.eso or res.tuned.gains.smc != short_box.gains.smc or \
@@ -203,8 +203,8 @@ def test_cli_json_and_files(tmp_path: Path, capsys: pytest.CaptureFixture[str], 
         assert key in s
     assert len(s["heldout"]) == 2 and {"rms_before_m", "rms_after_m"} <= set(s["heldout"][0])
     assert [v["name"] for v in s["validation"]] == ["validation-circle", "validation-line"]
-    assert s["gain_groups"] == ["eso", "smc"]  # box-12v.toml runs count differences: no estimator gain
-    assert [g["gain"] for g in s["gains"]][-1] == "gains.smc.delta"
+    assert s["gain_groups"] == ["eso", "smc", "kinematic"]  # box-12v.toml runs count differences: no estimator gain
+    assert {g["gain"] for g in s["gains"]} == {f"gains.{p.group}.{p.name}" for p in SEARCHED if p.group != "estimator"}
     tuned = load_scenario(s["tuned_scenario"])
     assert tuned.name == "box-12v-tuned" and tuned.robot == short_box.robot
     for f in ("tune.md", "tune.json", "xy.png", "errors.png", "voltages.png", "convergence.png"):
