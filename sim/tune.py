@@ -17,8 +17,8 @@ rms: position RMS over the metrics window (t >= 5 s), the target's own figure; r
 the same over t >= 2.5 s (SEARCH_WINDOW_START_S), so that a slow transient cannot hide
 before the window opens; du: mean |u[k] - u[k-1]| over both wheels (mean_abs_du_v); t_sat:
 time at the voltage limit in the window; every ratio against the start gains on the same
-path. The validation paths (validation_scenarios: a circle turning the other way and a
-slower line) cost nothing while a candidate tracks them no worse and chatters no more than
+path. The validation paths (validation_scenarios: a tighter circle turning the other way
+and a slower line) cost nothing while a candidate tracks them no worse and chatters no more than
 the start gains: tracking the training path better is the objective, the others are
 constraints. A candidate the fixed-point quantizer rejects (the caller's `accept`) is never
 simulated; a diverged lane costs inf. The winner is then scored with the scalar simulator
@@ -65,7 +65,7 @@ CHATTER_WEIGHT = 2.0
 SAT_WEIGHT = 2.0
 SEARCH_WINDOW_START_S = 2.5
 VALIDATION_WEIGHT = 4.0
-VALIDATION_DURATION_S = 12.0
+VALIDATION_DURATION_S = 20.0
 
 
 @dataclass(frozen=True)
@@ -300,12 +300,15 @@ def heldout_scenarios(sc: Scenario) -> list[tuple[str, Scenario]]:
 
 def validation_scenarios(sc: Scenario) -> list[tuple[str, Scenario]]:
     """The paths the search scores besides the training one, unlike the held-out paths: a
-    circle of radius 2 m turning right (the load's side matters: it sits off-centre) at the
-    training path's mean speed, and a line at 0.6 of it, VALIDATION_DURATION_S long (or the
-    training run's duration if shorter)."""
+    circle of radius 0.8 m turning right (the load's side matters: it sits off-centre) at the
+    training path's mean speed, and a line at 0.6 of it, as long as the training run (at most
+    VALIDATION_DURATION_S): the RMS from 5 s of a short run is mostly the convergence tail,
+    and it is the whole run's window that the held-out paths are judged on. (A first choice,
+    a 2 m circle and 12 s, let gains through that converged more slowly onto 1 m circles:
+    box-12v with the PLL, held-out circle 0.065 -> 0.344 mm.)"""
     v = _path_speed_mps(sc)
     dur = min(sc.duration_s, VALIDATION_DURATION_S)
-    return [("validation-circle", _steady_path(sc, "validation-circle", "circle", v, -v / 2.0, dur)),
+    return [("validation-circle", _steady_path(sc, "validation-circle", "circle", v, -v / 0.8, dur)),
             ("validation-line", _steady_path(sc, "validation-line", "line", 0.6 * v, 0.0, dur))]
 
 
