@@ -120,9 +120,10 @@ def test_the_search_keeps_the_pll_guard(short_pll_box: Scenario) -> None:
 
 
 def test_a_short_pll_tune_improves_its_own_objective(short_pll_box: Scenario) -> None:
-    res = tune(short_pll_box, accept=quantizer_accepts, population=8, generations=2, seed=1)
-    assert res.groups == ("eso", "smc", "kinematic", "estimator")
-    assert [v.name for v in res.validation] == ["validation-circle", "validation-line"]
+    # the objective here is the training path's cost alone (the validation paths' constraints
+    # need a longer search than a test's to pay off; test_cli_json_and_files runs them)
+    res = tune(short_pll_box, accept=quantizer_accepts, population=8, generations=2, seed=1, validation=False)
+    assert res.groups == ("eso", "smc", "kinematic", "estimator") and res.validation == ()
     start = score_lanes(short_pll_box, search_vector(short_pll_box)[None, :])[0]
     assert res.best_cost_per_generation[-1] < cost(start, start)
     assert search_vector(res.tuned)[BW] != 300.0 or res.tuned.gains != short_pll_box.gains
