@@ -517,7 +517,7 @@ class _BatchController:
         else:
             est.validate(inner_hz=sc.rates.inner_hz)
         self.pll = est.kind == "pll"
-        kp = 2.0 * est.bandwidth_radps
+        kp = 2.0 * bw
         self.pll_a = kp * self.dt
         self.pll_b = kp * kp / 4.0 * self.dt * self.dt
         self.q_r, self.q_l, self.omc_r, self.omc_l = z.copy(), z.copy(), z.copy(), z.copy()
