@@ -56,7 +56,7 @@ from hil.protocol.busload import busload_table
 from hil.protocol.codec import DEFAULT_NODE_ID, NODE_ID_MAX, mv_from_volts
 from hil.protocol.params import ProtocolParams
 from hil.runlog import LOG_NAME, BusRecorder, TrajectoryLog, write_summary
-from hil.timing import RealtimePolicy, RealtimeReport, realtime_section
+from hil.timing import RealtimePolicy, RealtimeReport, gc_frozen, realtime_section
 from sim.closed_loop import SimResult
 from sim.errors import ConfigError, DdmrError
 from sim.metrics import compute_metrics
@@ -538,6 +538,9 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     t_wall = time.perf_counter()
     try:
         rt = rt_stack.enter_context(realtime_section(policy))
+        if in_process and cfg.mode == "lockstep":
+            # lockstep's nodes time out on a wall clock: no full collection over the host
+            rt_stack.enter_context(gc_frozen())
         if out_dir is not None:
             # the log is the run's node (both directions, every cmd id, so injected frames
             # show), kernel-filtered: foreign traffic (another robot, a flood) neither costs

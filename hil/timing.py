@@ -179,6 +179,20 @@ class RealtimeReport:
 
 
 @contextlib.contextmanager
+def gc_frozen() -> Iterator[None]:
+    """Collect once, then freeze what exists out of the block's collections (collection
+    stays on for what the block allocates). For lockstep runs: they have no rate, but their
+    nodes time out on a wall clock, and a full collection over a large host process (a test
+    session, ~300k objects: 150-280 ms measured) must not become a feedback timeout."""
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
+@contextlib.contextmanager
 def realtime_section(policy: RealtimePolicy) -> Iterator[RealtimeReport]:
     """Apply `policy` to the calling thread (and so to every thread it starts: Linux threads
     inherit the scheduling policy and affinity) for the duration of the block; everything is

@@ -12,6 +12,7 @@ kill them with SIGKILL.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 import uuid
@@ -30,6 +31,7 @@ from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig, PlantStats
 from hil.protocol.codec import CmdId, DriveState, frame_id, new_boot_id
 from hil.protocol.e2e import E2EReceiver, RxCounters
 from hil.runner import NodeTimeouts
+from hil.timing import gc_frozen
 from sim.errors import DdmrError
 from sim.scenario import Scenario
 
@@ -134,6 +136,7 @@ class Session:
         self._plant_w: _Worker | None = None
         self._ctrl_w: _Worker | None = None
         self.events: list[tuple[float, str]] = []  # (time, what the session did)
+        self._gc = contextlib.ExitStack()
 
     def _faulty(self, nf: NodeFaults, role: str) -> FaultyBus:
         inner, _ = open_bus(self.cfg.bus, self.cfg.channel, bitrate=self.cfg.bitrate, virtual_channel=self.vchannel)
@@ -152,6 +155,9 @@ class Session:
         return bus
 
     def __enter__(self) -> Session:
+        if self.cfg.mode == "lockstep":  # its nodes time out on a wall clock (hil.timing.gc_frozen)
+            self._gc = contextlib.ExitStack()
+            self._gc.enter_context(gc_frozen())
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -164,6 +170,7 @@ class Session:
         for b in self._buses:
             b.shutdown()
         self._buses.clear()
+        self._gc.close()
 
     # --- nodes ---------------------------------------------------------------------
 
