@@ -26,7 +26,6 @@ the Python emulator.
 from __future__ import annotations
 
 import errno
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -39,7 +38,6 @@ from hil.plant_node import PlantNode, PlantNodeConfig, PlantStats, drive_voltage
 from hil.protocol.codec import CmdId, DriveState, decode_drive_control, frame_id
 from hil.protocol.e2e import E2EReceiver, RxCounters, RxStatus
 from hil.runlog import TrajectoryLog
-from hil.timing import duration_stats
 from sim.scenario import Scenario
 
 TICK_HZ = 1_000_000  # the kit's `now`: microseconds
@@ -247,38 +245,24 @@ class CDrivePlantNode(PlantNode):
 
     # --- realtime: the node loop is the board's period timer -------------------------
 
-    def _run_realtime(self, stop: threading.Event) -> None:
-        dt = self.dt_s
-        lateness: list[float] = []
-        due = self.clock()
-        self._period_start_s = due
-        while not stop.is_set():
-            due += dt
-            self._poll(due, stop)
-            if stop.is_set():
-                break
-            now = self.clock()
-            late = now - due
-            lateness.append(late)
-            if late > dt:
-                self.stats.overruns += 1
-                due = now  # slip, as the Python emulator does
-            self._periods.mark(now)
-            self.ticks += 1
-            if self.started:
-                if self.state == DriveState.RUNNING and not self._fresh_cmd:
-                    self.stats.deadline_misses += 1
-                self._integrate_period()
-            else:
-                self._segments.clear()  # before t = 0 the robot stands still (as in PlantNode)
-            self._fresh_cmd = False
-            self._period_start_s = due
-            self._watch_stall(now)
-            self._drain()
-            self.kit.poll(0)  # housekeeping first, as ddmr_drive_period is called after the main loop's poll
-            self.kit.period(0)  # the kit samples the counts of the period just integrated and sends them
-            self._after_kit(now)
-        self.stats.tick_lateness = duration_stats(lateness).as_dict()
+    def _realtime_begin(self) -> None:
+        pass  # the kit sends its first feedback at its first period
+
+    def _period_elapsed(self, due_s: float, now_s: float) -> None:
+        """PlantNode's realtime loop times the ticks; here the kit samples, watches and sends."""
+        if self.started:
+            if self.state == DriveState.RUNNING and not self._fresh_cmd:
+                self.stats.deadline_misses += 1
+            self._integrate_period()
+        else:
+            self._segments.clear()  # before t = 0 the robot stands still (as in PlantNode)
+        self._fresh_cmd = False
+        self._period_start_s = due_s
+        self._watch_stall(now_s)
+        self._drain()
+        self.kit.poll(0)  # housekeeping first, as ddmr_drive_period is called after the main loop's poll
+        self.kit.period(0)  # the kit samples the counts of the period just integrated and sends them
+        self._after_kit(now_s)
 
     # --- what a fault harness reads (hil.faults.session.DriveNode) ------------------
 

@@ -518,12 +518,13 @@ class PlantNode:
     def _run_realtime(self, stop: threading.Event) -> None:
         """Tick every T. A tick more than a period late (the host OS stalled the emulator)
         is an overrun: the schedule slips instead of racing through the missed ticks, so
-        emulated time pauses with the emulator and every tick still integrates exactly T."""
+        emulated time pauses with the emulator and every tick still integrates exactly T.
+        What a tick does is `_period_elapsed` (the C kit's node overrides it)."""
         dt = self.dt_s
         lateness: list[float] = []
         due = self.clock()
         self._period_start_s = due
-        self.send_feedback()
+        self._realtime_begin()
         while not stop.is_set():
             due += dt
             self._poll(due, stop)
@@ -537,19 +538,27 @@ class PlantNode:
                 due = now  # slip
             self._periods.mark(now)
             self.ticks += 1
-            self.sample_count += 1
-            if self.started:
-                if self.state == DriveState.RUNNING and not self._fresh_cmd:
-                    self.stats.deadline_misses += 1
-                self._integrate_period()
-            elif self._start_pending:
-                self.started = True  # this tick is t = 0: its sample is the first one
-                self._segments.clear()
-            self._fresh_cmd = False
-            self._period_start_s = due
-            self.check_watchdog(now)
-            self.send_feedback()
+            self._period_elapsed(due, now)
         self.stats.tick_lateness = duration_stats(lateness).as_dict()
+
+    def _realtime_begin(self) -> None:
+        self.send_feedback()
+
+    def _period_elapsed(self, due_s: float, now_s: float) -> None:
+        """One realtime tick at `due_s` (observed at `now_s`): the period just ended is
+        integrated, then the drive samples, checks its watchdog and sends feedback."""
+        self.sample_count += 1
+        if self.started:
+            if self.state == DriveState.RUNNING and not self._fresh_cmd:
+                self.stats.deadline_misses += 1
+            self._integrate_period()
+        elif self._start_pending:
+            self.started = True  # this tick is t = 0: its sample is the first one
+            self._segments.clear()
+        self._fresh_cmd = False
+        self._period_start_s = due_s
+        self.check_watchdog(now_s)
+        self.send_feedback()
 
     # --- what a fault harness reads (hil.faults.session.DriveNode) ------------------
 
