@@ -124,26 +124,18 @@ class Twin:
     def boot(self) -> None:
         self.node.boot(self.now_s)
         if self.node.config.mode == "realtime":
-            self.node.send_feedback()  # PlantNode._run_realtime: sample 0 right after boot
+            self.node._realtime_begin()  # PlantNode._run_realtime: sample 0 right after boot
         self.kit.boot(self.tick)
         self._compare("boot")
 
     def period(self) -> None:
-        """One drive period of PlantNode._run_realtime (the tick body, without the host
-        clock's lateness bookkeeping) and ddmr_drive_period, at the same instant."""
+        """One drive period of PlantNode._run_realtime (its tick body, _period_elapsed,
+        without the host clock's lateness bookkeeping) and ddmr_drive_period, at the same
+        instant."""
         self.tick += 1
         n, now = self.node, self.now_s
         n.ticks += 1
-        n.sample_count += 1
-        if n.started:
-            n._integrate_period()
-        elif n._start_pending:
-            n.started = True
-            n._segments.clear()
-        n._fresh_cmd = False
-        n._period_start_s = now
-        n.check_watchdog(now)
-        n.send_feedback()
+        n._period_elapsed(now, now)
         self.kit.period(self.tick)
         self._compare("period")
 
