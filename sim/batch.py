@@ -40,6 +40,7 @@ from sim.errors import ConfigError
 from sim.metrics import SETTLE_THRESHOLD_M, TRANSIENT_S
 from sim.params import RobotParams, nominal_b0
 from sim.reference import velocity_profile
+from sim.rotation import C2, C4, C6, ROT_MAX_RAD, S3, S5, S7, rotate
 from sim.scenario import Scenario, TrajectorySpec
 
 F64 = NDArray[np.float64]
@@ -238,14 +239,34 @@ def _delta(now: I64, prev: I64) -> I64:
     return (now - prev + _HALF_MODULUS) % ENCODER_MODULUS - _HALF_MODULUS
 
 
+def _rotate(c: F64, s: F64, a: F64 | float, th_a: F64) -> tuple[F64, F64]:
+    """sim.rotation.rotate over lanes, the same operations: (cos, sin) of th_a = th + a."""
+    if np.ndim(a) == 0:  # one angle for all lanes (a shared trajectory's w)
+        if abs(a) <= ROT_MAX_RAD:
+            ca, sa = rotate(1.0, 0.0, float(a), 0.0)  # c = 1, s = 0: (ca, sa) exactly
+            return c * ca - s * sa, s * ca + c * sa
+        return np.cos(th_a), np.sin(th_a)
+    a = np.asarray(a)
+    a2 = a * a
+    ca = 1.0 - a2 * (C2 - a2 * (C4 - a2 * C6))
+    sa = a * (1.0 - a2 * (S3 - a2 * (S5 - a2 * S7)))
+    rc = c * ca - s * sa
+    rs = s * ca + c * sa
+    big = ~(np.abs(a) <= ROT_MAX_RAD)
+    if big.any():
+        rc[big] = np.cos(th_a[big])
+        rs[big] = np.sin(th_a[big])
+    return rc, rs
+
+
 class _BatchPlant:
     """sim.plant.Plant over N cases (state arrays; RK4 in the same operation order)."""
 
     # the dynamics the load changes (set by _apply_dynamics from _dynamics)
     rf_r: F64
     rf_l: F64
-    rm: F64
-    rJ: F64
+    inv_rm: F64
+    inv_rJ: F64
     b_minus: F64
     b_plus: F64
 
@@ -260,7 +281,11 @@ class _BatchPlant:
         self.M2 = rb.M2_nms_per_rad
         self.dg = cases.d_m
         self.ag = cases.alpha_rad
+        self.dsg = cases.d_m * np.sin(cases.alpha_rad)  # S(q)'s offset, expanded as in sim.plant
+        self.dcg = cases.d_m * np.cos(cases.alpha_rad)
         self.fric_eps = sc.drive.friction_smoothing_radps
+        self.inv_r = 1.0 / self.r  # sim.plant's reciprocals
+        self.inv_eps = 1.0 / self.fric_eps
         self.h_default = sc.rates.inner_dt_s / sc.rates.plant_substeps
         dist = sc.disturbance
         self.dist_amp = dist.amplitude_nm if dist is not None else 0.0
@@ -311,30 +336,30 @@ class _BatchPlant:
             # r * f * tanh(.) in the scalar code: (r * f) first, as there
             "rf_r": self.r * f_r * one,
             "rf_l": self.r * f_l * one,
-            "rm": self.r * m * one,
-            "rJ": self.r * J * one,
+            "inv_rm": 1.0 / (self.r * m * one),
+            "inv_rJ": 1.0 / (self.r * J * one),
             "b_minus": self.b - dsa * one,
             "b_plus": -self.b - dsa * one,
         }
 
     def _accel(self, t: float, v: F64, w: F64, u_r: F64, u_l: F64) -> tuple[F64, F64]:
         r = self.r
-        om_r = (v + self.b * w) / r
-        om_l = (v - self.b * w) / r
-        tq_r = self.M1 * u_r - self.M2 * om_r - self.rf_r * np.tanh(om_r / self.fric_eps)
-        tq_l = self.M1 * u_l - self.M2 * om_l - self.rf_l * np.tanh(om_l / self.fric_eps)
+        om_r = (v + self.b * w) * self.inv_r
+        om_l = (v - self.b * w) * self.inv_r
+        tq_r = self.M1 * u_r - self.M2 * om_r - self.rf_r * np.tanh(om_r * self.inv_eps)
+        tq_l = self.M1 * u_l - self.M2 * om_l - self.rf_l * np.tanh(om_l * self.inv_eps)
         if t >= self.dist_t0:
             tau = self.dist_om * (t - self.dist_t0)
             tq_r = tq_r - self.dist_amp * math.sin(tau)
             tq_l = tq_l - self.dist_amp * math.sin(2.0 * tau)
-        vdot = (tq_r + tq_l) / self.rm
-        wdot = (self.b_minus * tq_r + self.b_plus * tq_l) / self.rJ
+        vdot = (tq_r + tq_l) * self.inv_rm
+        wdot = (self.b_minus * tq_r + self.b_plus * tq_l) * self.inv_rJ
         return vdot, wdot
 
     def advance(self, u_r: F64, u_l: F64, duration_s: float) -> None:
         n = max(1, math.ceil(duration_s / self.h_default - 1e-9))
         h = duration_s / n
-        b, r, dg, ag = self.b, self.r, self.dg, self.ag
+        b, ir, dsg, dcg = self.b, self.inv_r, self.dsg, self.dcg
         acc = self._accel
         cos, sin = np.cos, np.sin
         x, y, th, v, w, pr, pl = self.x, self.y, self.th, self.v, self.w, self.pr, self.pl
@@ -361,21 +386,22 @@ class _BatchPlant:
             th2 = th + hh * w
             th3 = th + hh * w2
             th4 = th + h * w3
-            c1, s1, c2, s2 = cos(th), sin(th), cos(th2), sin(th2)
-            c3, s3, c4, s4 = cos(th3), sin(th3), cos(th4), sin(th4)
-            p1, p2, p3, p4 = th + ag, th2 + ag, th3 + ag, th4 + ag
-            dw1, dw2, dw3, dw4 = dg * w, dg * w2, dg * w3, dg * w4
-            kx = (v * c1 - dw1 * sin(p1)) + 2.0 * (v2 * c2 - dw2 * sin(p2)) \
-                + 2.0 * (v3 * c3 - dw3 * sin(p3)) + (v4 * c4 - dw4 * sin(p4))
-            ky = (v * s1 + dw1 * cos(p1)) + 2.0 * (v2 * s2 + dw2 * cos(p2)) \
-                + 2.0 * (v3 * s3 + dw3 * cos(p3)) + (v4 * s4 + dw4 * cos(p4))
+            c1, s1 = cos(th), sin(th)
+            c2, s2 = _rotate(c1, s1, hh * w, th2)
+            c3, s3 = _rotate(c1, s1, hh * w2, th3)
+            c4, s4 = _rotate(c1, s1, h * w3, th4)
+            q1, q2, q3, q4 = v - dsg * w, v2 - dsg * w2, v3 - dsg * w3, v4 - dsg * w4
+            kx = (q1 * c1 - dcg * w * s1) + 2.0 * (q2 * c2 - dcg * w2 * s2) \
+                + 2.0 * (q3 * c3 - dcg * w3 * s3) + (q4 * c4 - dcg * w4 * s4)
+            ky = (q1 * s1 + dcg * w * c1) + 2.0 * (q2 * s2 + dcg * w2 * c2) \
+                + 2.0 * (q3 * s3 + dcg * w3 * c3) + (q4 * s4 + dcg * w4 * c4)
             kv = v + 2.0 * v2 + 2.0 * v3 + v4
             kw = w + 2.0 * w2 + 2.0 * w3 + w4
             x = x + h6 * kx
             y = y + h6 * ky
             th = th + h6 * kw
-            pr = pr + h6 * (kv + b * kw) / r
-            pl = pl + h6 * (kv - b * kw) / r
+            pr = pr + h6 * (kv + b * kw) * ir
+            pl = pl + h6 * (kv - b * kw) * ir
             v = v + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
             w = w + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
             t += h
@@ -404,6 +430,8 @@ class _BatchReference:
             self.index = None if uniq.shape[0] == cases.n else inv.reshape(-1).astype(np.int64)
         self.d = uniq[:, 0].copy() if self.index is not None else cases.d_m
         self.al = uniq[:, 1].copy() if self.index is not None else cases.alpha_rad
+        self.dsa = self.d * np.sin(self.al)  # S(q)'s offset, expanded as in sim.reference
+        self.dca = self.d * np.cos(self.al)
         self.dt = sc.rates.inner_dt_s
         self.sub = sc.rates.plant_substeps
         self.h = self.dt / self.sub
@@ -420,10 +448,9 @@ class _BatchReference:
         else:
             self.x, self.y, self.th = self._x[idx], self._y[idx], self._th[idx]
 
-    def _qdot(self, th: F64, v: F64 | float, w: F64 | float) -> tuple[F64, F64]:
-        dw = self.d * w
-        p = th + self.al
-        return v * np.cos(th) - dw * np.sin(p), v * np.sin(th) + dw * np.cos(p)
+    def _qdot(self, c: F64, s: F64, v: F64 | float, w: F64 | float) -> tuple[F64, F64]:
+        q = v - self.dsa * w
+        return q * c - self.dca * w * s, q * s + self.dca * w * c
 
     def advance(self, k: int) -> None:
         """From t_k to t_(k+1) (RK4, plant_substeps steps)."""
@@ -435,10 +462,14 @@ class _BatchReference:
             v1, w1 = vel(t)
             v2, w2 = vel(t + 0.5 * h)
             v4, w4 = vel(t + h)
-            x1, y1 = qd(th, v1, w1)
-            x2, y2 = qd(th + 0.5 * h * w1, v2, w2)
-            x3, y3 = qd(th + 0.5 * h * w2, v2, w2)
-            x4, y4 = qd(th + h * w2, v4, w4)
+            c1, s1 = np.cos(th), np.sin(th)
+            x1, y1 = qd(c1, s1, v1, w1)
+            c2, s2 = _rotate(c1, s1, 0.5 * h * w1, th + 0.5 * h * w1)
+            x2, y2 = qd(c2, s2, v2, w2)
+            c3, s3 = _rotate(c1, s1, 0.5 * h * w2, th + 0.5 * h * w2)
+            x3, y3 = qd(c3, s3, v2, w2)
+            c4, s4 = _rotate(c1, s1, h * w2, th + h * w2)
+            x4, y4 = qd(c4, s4, v4, w4)
             x = x + h / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
             y = y + h / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
             th = th + h / 6.0 * (w1 + 4.0 * w2 + w4)
@@ -894,10 +925,11 @@ def _numba_loop(
     spec = sc.trajectory
     traj = params.trajectory or {}
     dl, du = plant._dyn_loaded, plant._dyn_unloaded
-    keys = ("rf_r", "rf_l", "rm", "rJ", "b_minus", "b_plus")
+    keys = ("rf_r", "rf_l", "inv_rm", "inv_rJ", "b_minus", "b_plus")
     eg, sg, kin = ctl.eso, ctl.smc, ctl.kin
     cols: dict[str, Any] = {
-        "r": plant.r, "b": plant.b, "M1": plant.M1, "M2": plant.M2, "dg": plant.dg, "ag": plant.ag, "x0": plant.x, "y0": plant.y, "th0": plant.th, "v0": plant.v, "w0": plant.w,
+        "r": plant.r, "ir": plant.inv_r, "b": plant.b, "M1": plant.M1, "M2": plant.M2, "dg": plant.dg, "ag": plant.ag,
+        "dsg": plant.dsg, "dcg": plant.dcg, "x0": plant.x, "y0": plant.y, "th0": plant.th, "v0": plant.v, "w0": plant.w,
         "load_step": plant.load_step_s,
         **{f"{a}_L": dl[k] for a, k in zip(bn.DYN, keys, strict=True)},
         **{f"{a}_U": du[k] for a, k in zip(bn.DYN, keys, strict=True)},
@@ -920,7 +952,7 @@ def _numba_loop(
     n_sub = max(1, math.ceil(dt / plant.h_default - 1e-9))
     h = dt / n_sub
     gfv = {"dt": dt, "outer_dt": ctl.outer_dt, "h": h, "hh": 0.5 * h, "h6": h / 6.0,
-           "fric_eps": plant.fric_eps, "dist_amp": plant.dist_amp, "dist_om": plant.dist_om,
+           "inv_eps": plant.inv_eps, "dist_amp": plant.dist_amp, "dist_om": plant.dist_om,
            "dist_t0": plant.dist_t0, "ref_h": refs.h, "win_start": win_start}
     giv = {"n_ticks": n_ticks, "n_sub": n_sub, "ref_sub": refs.sub, "n_inner": ctl.n_inner,
            "baseline": int(ctl.kind == "baseline"), "pll": int(ctl.pll),

@@ -30,15 +30,16 @@ except ImportError:  # pragma: no cover - exercised where numba is absent
 
 from sim.controller_api import ENCODER_MODULUS
 from sim.metrics import SETTLE_THRESHOLD_M
+from sim.rotation import C2, C4, C6, ROT_MAX_RAD, S3, S5, S7
 
 AVAILABLE = numba is not None
 
 # per-lane float parameters: columns of `fp` (N x len(FP))
 FP: tuple[str, ...] = (
     # plant (true robot)
-    "r", "b", "M1", "M2", "dg", "ag", "x0", "y0", "th0", "v0", "w0", "load_step",
-    "rf_r_L", "rf_l_L", "rm_L", "rJ_L", "bm_L", "bp_L",
-    "rf_r_U", "rf_l_U", "rm_U", "rJ_U", "bm_U", "bp_U",
+    "r", "ir", "b", "M1", "M2", "dg", "ag", "dsg", "dcg", "x0", "y0", "th0", "v0", "w0", "load_step",
+    "rf_r_L", "rf_l_L", "irm_L", "irJ_L", "bm_L", "bp_L",
+    "rf_r_U", "rf_l_U", "irm_U", "irJ_U", "bm_U", "bp_U",
     # reference robot and trajectory
     "rx0", "ry0", "rth0", "tv", "tw", "tamp", "tperiod",
     # controller (nominal robot, gains, estimator)
@@ -46,9 +47,9 @@ FP: tuple[str, ...] = (
     "b01", "b02", "beta1", "beta2", "esig", "edel", "elin", "ssig", "sdel", "slin",
     "h1", "h2", "h3", "ilim", "kp", "ki", "k1", "k2", "k3",
 )
-DYN = ("rf_r", "rf_l", "rm", "rJ", "bm", "bp")  # rm = r m, rJ = r J  # the load-dependent dynamics, _L loaded, _U unloaded
+DYN = ("rf_r", "rf_l", "irm", "irJ", "bm", "bp")  # the load-dependent dynamics (irm = 1/(r m), irJ = 1/(r J)), _L loaded, _U unloaded
 # scalar floats of `gf`
-GF: tuple[str, ...] = ("dt", "outer_dt", "h", "hh", "h6", "fric_eps", "dist_amp", "dist_om", "dist_t0",
+GF: tuple[str, ...] = ("dt", "outer_dt", "h", "hh", "h6", "inv_eps", "dist_amp", "dist_om", "dist_t0",
                        "ref_h", "win_start")
 # scalar ints of `gi`
 GI: tuple[str, ...] = ("n_ticks", "n_sub", "ref_sub", "n_inner", "baseline", "pll", "traj", "record", "shared")
@@ -72,8 +73,8 @@ ix = {name: i for i, name in enumerate(FP)}
 gx = {name: i for i, name in enumerate(GF)}
 gix = {name: i for i, name in enumerate(GI)}
 # column indices (numba freezes module globals as compile-time constants)
-(P_R, P_B, P_M1, P_M2, P_DG, P_AG, P_X0, P_Y0, P_TH0, P_V0, P_W0, P_LS) = (
-    ix[k] for k in ("r", "b", "M1", "M2", "dg", "ag", "x0", "y0", "th0", "v0", "w0", "load_step"))
+(P_R, P_IR, P_B, P_M1, P_M2, P_DG, P_AG, P_DSG, P_DCG, P_X0, P_Y0, P_TH0, P_V0, P_W0, P_LS) = (
+    ix[k] for k in ("r", "ir", "b", "M1", "M2", "dg", "ag", "dsg", "dcg", "x0", "y0", "th0", "v0", "w0", "load_step"))
 P_DYN_L = ix["rf_r_L"]
 P_DYN_U = ix["rf_r_U"]
 (P_RX0, P_RY0, P_RTH0, P_TV, P_TW, P_TAMP, P_TPER) = (
@@ -90,18 +91,20 @@ P_DYN_U = ix["rf_r_U"]
 
 
 @_inline
-def qdot(th: float, v: float, w: float, d: float, al: float) -> tuple[float, float]:  # sim.batch._BatchReference._qdot
-    dw = d * w
-    p = th + al
-    return v * math.cos(th) - dw * math.sin(p), v * math.sin(th) + dw * math.cos(p)
+def qdot_cs(c: float, s: float, v: float, w: float, dsa: float, dca: float) -> tuple[float, float]:
+    """sim.batch._BatchReference._qdot: S(q) V from the heading's (cos, sin)."""
+    q = v - dsa * w
+    return q * c - dca * w * s, q * s + dca * w * c
 
 
 @_inline
-def qdot_cs(c: float, s: float, th: float, v: float, w: float, d: float, al: float) -> tuple[float, float]:
-    """qdot with (cos th, sin th) given: the same operations, the same bits."""
-    dw = d * w
-    p = th + al
-    return v * c - dw * math.sin(p), v * s + dw * math.cos(p)
+def rotate(c: float, s: float, a: float, th_a: float) -> tuple[float, float]:  # sim.rotation.rotate
+    if abs(a) <= ROT_MAX_RAD:
+        a2 = a * a
+        ca = 1.0 - a2 * (C2 - a2 * (C4 - a2 * C6))
+        sa = a * (1.0 - a2 * (S3 - a2 * (S5 - a2 * S7)))
+        return c * ca - s * sa, s * ca + c * sa
+    return math.cos(th_a), math.sin(th_a)
 
 
 @_inline
@@ -171,18 +174,18 @@ def vel(kind: int, v: float, w: float, a: float, period: float, t: float) -> tup
 
 
 @_inline
-def accel(t: float, v: float, w: float, u_r: float, u_l: float, r: float, b: float, M1: float, M2: float,
-          rf_r: float, rf_l: float, rm: float, rJ: float, bm: float, bp: float, eps: float, damp: float,
+def accel(t: float, v: float, w: float, u_r: float, u_l: float, ir: float, b: float, M1: float, M2: float,
+          rf_r: float, rf_l: float, irm: float, irJ: float, bm: float, bp: float, ieps: float, damp: float,
           dom: float, dt0: float) -> tuple[float, float]:
-    om_r = (v + b * w) / r
-    om_l = (v - b * w) / r
-    tq_r = M1 * u_r - M2 * om_r - rf_r * tanh(om_r / eps)
-    tq_l = M1 * u_l - M2 * om_l - rf_l * tanh(om_l / eps)
+    om_r = (v + b * w) * ir
+    om_l = (v - b * w) * ir
+    tq_r = M1 * u_r - M2 * om_r - rf_r * tanh(om_r * ieps)
+    tq_l = M1 * u_l - M2 * om_l - rf_l * tanh(om_l * ieps)
     if t >= dt0:
         tau = dom * (t - dt0)
         tq_r = tq_r - damp * math.sin(tau)
         tq_l = tq_l - damp * math.sin(2.0 * tau)
-    return (tq_r + tq_l) / rm, (bm * tq_r + bp * tq_l) / rJ
+    return (tq_r + tq_l) * irm, (bm * tq_r + bp * tq_l) * irJ
 
 def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: Any, out_i: Any, diverged: Any,
                ring: Any, rec_f: Any, rec_i: Any, rec_b: Any) -> None:
@@ -195,7 +198,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     h = gf[G_H]
     hh = gf[G_HH]
     h6 = gf[G_H6]
-    eps = gf[G_EPS]
+    ieps = gf[G_EPS]
     damp = gf[G_DAMP]
     dom = gf[G_DOM]
     dt0 = gf[G_DT0]
@@ -260,8 +263,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     div_at = np.empty(B)
     u_r = np.empty(B)
     u_l = np.empty(B)
-    sth = np.empty(4)  # shared trajectory: the reference's four stage headings and their cos, sin
-    scs = np.empty((4, 2))
+    scs = np.empty((4, 2))  # shared trajectory: (cos, sin) of the reference's four stage headings
     rlen = ring.shape[2]
     for i0 in range(lo, hi, B):
         m = min(B, hi - i0)
@@ -520,16 +522,16 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         loaded[j] = True
                         for q in range(6):
                             dyn[j, q] = p[P_DYN_L + q]
-                    r = p[P_R]
+                    ir = p[P_IR]
                     b = p[P_B]
                     M1 = p[P_M1]
                     M2 = p[P_M2]
-                    dg = p[P_DG]
-                    ag = p[P_AG]
+                    dsg = p[P_DSG]
+                    dcg = p[P_DCG]
                     rf_r = dyn[j, 0]
                     rf_l = dyn[j, 1]
-                    rm = dyn[j, 2]
-                    rJ = dyn[j, 3]
+                    irm = dyn[j, 2]
+                    irJ = dyn[j, 3]
                     bm = dyn[j, 4]
                     bp = dyn[j, 5]
                     ur = u_r[j]
@@ -537,40 +539,38 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     v1 = v[j]
                     w1 = w[j]
                     th1 = th[j]
-                    a1v, a1w = accel(t_pl, v1, w1, ur, ul, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp, eps, damp, dom, dt0)
+                    a1v, a1w = accel(t_pl, v1, w1, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp, ieps, damp, dom, dt0)
                     v2 = v1 + hh * a1v
                     w2 = w1 + hh * a1w
-                    a2v, a2w = accel(t_pl + 0.5 * h, v2, w2, ur, ul, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp,
-                                     eps, damp, dom, dt0)
+                    a2v, a2w = accel(t_pl + 0.5 * h, v2, w2, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp,
+                                     ieps, damp, dom, dt0)
                     v3 = v1 + hh * a2v
                     w3 = w1 + hh * a2w
-                    a3v, a3w = accel(t_pl + 0.5 * h, v3, w3, ur, ul, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp,
-                                     eps, damp, dom, dt0)
+                    a3v, a3w = accel(t_pl + 0.5 * h, v3, w3, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp,
+                                     ieps, damp, dom, dt0)
                     v4 = v1 + h * a3v
                     w4 = w1 + h * a3w
-                    a4v, a4w = accel(t_pl + h, v4, w4, ur, ul, r, b, M1, M2, rf_r, rf_l, rm, rJ, bm, bp,
-                                     eps, damp, dom, dt0)
+                    a4v, a4w = accel(t_pl + h, v4, w4, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp,
+                                     ieps, damp, dom, dt0)
                     th2 = th1 + hh * w1
                     th3 = th1 + hh * w2
                     th4 = th1 + h * w3
-                    c1, s1, c2, s2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
-                    c3, s3, c4, s4 = math.cos(th3), math.sin(th3), math.cos(th4), math.sin(th4)
-                    p1, p2, p3, p4 = th1 + ag, th2 + ag, th3 + ag, th4 + ag
-                    dw1 = dg * w1
-                    dw2 = dg * w2
-                    dw3 = dg * w3
-                    dw4 = dg * w4
-                    kx = (v1 * c1 - dw1 * math.sin(p1)) + 2.0 * (v2 * c2 - dw2 * math.sin(p2)) \
-                        + 2.0 * (v3 * c3 - dw3 * math.sin(p3)) + (v4 * c4 - dw4 * math.sin(p4))
-                    ky = (v1 * s1 + dw1 * math.cos(p1)) + 2.0 * (v2 * s2 + dw2 * math.cos(p2)) \
-                        + 2.0 * (v3 * s3 + dw3 * math.cos(p3)) + (v4 * s4 + dw4 * math.cos(p4))
+                    c1, s1 = math.cos(th1), math.sin(th1)
+                    c2, s2 = rotate(c1, s1, hh * w1, th2)
+                    c3, s3 = rotate(c1, s1, hh * w2, th3)
+                    c4, s4 = rotate(c1, s1, h * w3, th4)
+                    q1, q2, q3, q4 = v1 - dsg * w1, v2 - dsg * w2, v3 - dsg * w3, v4 - dsg * w4
+                    kx = (q1 * c1 - dcg * w1 * s1) + 2.0 * (q2 * c2 - dcg * w2 * s2) \
+                        + 2.0 * (q3 * c3 - dcg * w3 * s3) + (q4 * c4 - dcg * w4 * s4)
+                    ky = (q1 * s1 + dcg * w1 * c1) + 2.0 * (q2 * s2 + dcg * w2 * c2) \
+                        + 2.0 * (q3 * s3 + dcg * w3 * c3) + (q4 * s4 + dcg * w4 * c4)
                     kv = v1 + 2.0 * v2 + 2.0 * v3 + v4
                     kw = w1 + 2.0 * w2 + 2.0 * w3 + w4
                     x[j] = x[j] + h6 * kx
                     y[j] = y[j] + h6 * ky
                     th[j] = th1 + h6 * kw
-                    pr[j] = pr[j] + h6 * (kv + b * kw) / r
-                    pl[j] = pl[j] + h6 * (kv - b * kw) / r
+                    pr[j] = pr[j] + h6 * (kv + b * kw) * ir
+                    pl[j] = pl[j] + h6 * (kv - b * kw) * ir
                     v[j] = v1 + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
                     w[j] = w1 + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
                 t_pl += h
@@ -585,38 +585,43 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     v2r, w2r = vel(traj, tv, tw, tamp, tper, t + 0.5 * rh)
                     v4r, w4r = vel(traj, tv, tw, tamp, tper, t + rh)
                     th1 = rth[0]
-                    sth[0] = th1
-                    sth[1] = th1 + 0.5 * rh * w1r
-                    sth[2] = th1 + 0.5 * rh * w2r
-                    sth[3] = th1 + rh * w2r
-                    for q in range(4):
-                        scs[q, 0] = math.cos(sth[q])
-                        scs[q, 1] = math.sin(sth[q])
+                    c1 = math.cos(th1)
+                    s1 = math.sin(th1)
+                    scs[0, 0] = c1
+                    scs[0, 1] = s1
+                    scs[1, 0], scs[1, 1] = rotate(c1, s1, 0.5 * rh * w1r, th1 + 0.5 * rh * w1r)
+                    scs[2, 0], scs[2, 1] = rotate(c1, s1, 0.5 * rh * w2r, th1 + 0.5 * rh * w2r)
+                    scs[3, 0], scs[3, 1] = rotate(c1, s1, rh * w2r, th1 + rh * w2r)
                     for j in range(m):
                         p = fp[i0 + j]
-                        dg = p[P_DG]
-                        ag = p[P_AG]
-                        x1, y1 = qdot_cs(scs[0, 0], scs[0, 1], sth[0], v1r, w1r, dg, ag)
-                        x2, y2 = qdot_cs(scs[1, 0], scs[1, 1], sth[1], v2r, w2r, dg, ag)
-                        x3, y3 = qdot_cs(scs[2, 0], scs[2, 1], sth[2], v2r, w2r, dg, ag)
-                        x4, y4 = qdot_cs(scs[3, 0], scs[3, 1], sth[3], v4r, w4r, dg, ag)
+                        dsa = p[P_DSG]
+                        dca = p[P_DCG]
+                        x1, y1 = qdot_cs(scs[0, 0], scs[0, 1], v1r, w1r, dsa, dca)
+                        x2, y2 = qdot_cs(scs[1, 0], scs[1, 1], v2r, w2r, dsa, dca)
+                        x3, y3 = qdot_cs(scs[2, 0], scs[2, 1], v2r, w2r, dsa, dca)
+                        x4, y4 = qdot_cs(scs[3, 0], scs[3, 1], v4r, w4r, dsa, dca)
                         rx[j] = rx[j] + rh / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
                         ry[j] = ry[j] + rh / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
                         rth[j] = rth[j] + rh / 6.0 * (w1r + 4.0 * w2r + w4r)
                     continue
                 for j in range(m):
                     p = fp[i0 + j]
-                    dg = p[P_DG]
-                    ag = p[P_AG]
+                    dsa = p[P_DSG]
+                    dca = p[P_DCG]
                     tv, tw, tamp, tper = p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER]
                     v1r, w1r = vel(traj, tv, tw, tamp, tper, t)
                     v2r, w2r = vel(traj, tv, tw, tamp, tper, t + 0.5 * rh)
                     v4r, w4r = vel(traj, tv, tw, tamp, tper, t + rh)
                     th1 = rth[j]
-                    x1, y1 = qdot(th1, v1r, w1r, dg, ag)
-                    x2, y2 = qdot(th1 + 0.5 * rh * w1r, v2r, w2r, dg, ag)
-                    x3, y3 = qdot(th1 + 0.5 * rh * w2r, v2r, w2r, dg, ag)
-                    x4, y4 = qdot(th1 + rh * w2r, v4r, w4r, dg, ag)
+                    c1 = math.cos(th1)
+                    s1 = math.sin(th1)
+                    x1, y1 = qdot_cs(c1, s1, v1r, w1r, dsa, dca)
+                    c2, s2 = rotate(c1, s1, 0.5 * rh * w1r, th1 + 0.5 * rh * w1r)
+                    x2, y2 = qdot_cs(c2, s2, v2r, w2r, dsa, dca)
+                    c3, s3 = rotate(c1, s1, 0.5 * rh * w2r, th1 + 0.5 * rh * w2r)
+                    x3, y3 = qdot_cs(c3, s3, v2r, w2r, dsa, dca)
+                    c4, s4 = rotate(c1, s1, rh * w2r, th1 + rh * w2r)
+                    x4, y4 = qdot_cs(c4, s4, v4r, w4r, dsa, dca)
                     rx[j] = rx[j] + rh / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
                     ry[j] = ry[j] + rh / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
                     rth[j] = rth[j] + rh / 6.0 * (w1r + 4.0 * w2r + w4r)

@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 from sim.encoder import counts_from_angle
 from sim.params import nominal_b0
+from sim.rotation import rotate
 from sim.scenario import Scenario
 
 
@@ -55,7 +56,12 @@ class Plant:
         self.M2 = rb.M2_nms_per_rad
         self.d_geo = scenario.load.d_m  # the tracked point's offset (kinematics S(q))
         self.a_geo = scenario.load.alpha_rad
+        self.dsa_geo = self.d_geo * math.sin(self.a_geo)  # S(q)'s offset, expanded
+        self.dca_geo = self.d_geo * math.cos(self.a_geo)
         self.fric_eps = scenario.drive.friction_smoothing_radps
+        # reciprocals: the RK4 stages multiply (a division costs ~4x a multiply, 26 per substep)
+        self.inv_r = 1.0 / self.r
+        self.inv_eps = 1.0 / self.fric_eps
         self.cpr = scenario.drive.encoder_cpr
         self.h_default = scenario.rates.inner_dt_s / scenario.rates.plant_substeps
         self.b01, self.b02 = nominal_b0(scenario.robot)  # f0 of the controllers' nominal model
@@ -81,6 +87,8 @@ class Plant:
         self.m = rb.m1_kg + ml + 2.0 * rb.mw_kg
         self.J = 2.0 * rb.mw_kg * rb.b_m**2 + (rb.m1_kg + ml) * d * d + rb.I1_kgm2 + i2
         self.dsa = d * math.sin(a)
+        self.inv_rm = 1.0 / (self.r * self.m)
+        self.inv_rJ = 1.0 / (self.r * self.J)
         # the paper's rolling friction per wheel [N]
         base = rb.mu * (rb.m1_kg + ml) * rb.g_mps2 * (rb.l_m - d * math.cos(a)) / (2.0 * rb.b_m * rb.l_m)
         self.f_r = base * (rb.b_m - d * math.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
@@ -110,16 +118,16 @@ class Plant:
     def _accel(self, t: float, v: float, w: float, u_r: float, u_l: float) -> tuple[float, float]:
         """(vdot, wdot) at time t for body velocities (v, w) and wheel voltages (u_r, u_l)."""
         r = self.r
-        om_r = (v + self.b * w) / r
-        om_l = (v - self.b * w) / r
-        tq_r = self.M1 * u_r - self.M2 * om_r - r * self.f_r * math.tanh(om_r / self.fric_eps)
-        tq_l = self.M1 * u_l - self.M2 * om_l - r * self.f_l * math.tanh(om_l / self.fric_eps)
+        om_r = (v + self.b * w) * self.inv_r
+        om_l = (v - self.b * w) * self.inv_r
+        tq_r = self.M1 * u_r - self.M2 * om_r - r * self.f_r * math.tanh(om_r * self.inv_eps)
+        tq_l = self.M1 * u_l - self.M2 * om_l - r * self.f_l * math.tanh(om_l * self.inv_eps)
         if t >= self.dist_t0:
             tau = self.dist_om * (t - self.dist_t0)
             tq_r -= self.dist_amp * math.sin(tau)
             tq_l -= self.dist_amp * math.sin(2.0 * tau)
-        vdot = (tq_r + tq_l) / (r * self.m)
-        wdot = ((self.b - self.dsa) * tq_r + (-self.b - self.dsa) * tq_l) / (r * self.J)
+        vdot = (tq_r + tq_l) * self.inv_rm
+        wdot = ((self.b - self.dsa) * tq_r + (-self.b - self.dsa) * tq_l) * self.inv_rJ
         return vdot, wdot
 
     def advance(self, u_r_v: float, u_l_v: float, duration_s: float) -> None:
@@ -128,9 +136,9 @@ class Plant:
         h = duration_s / n
         self.u_r = u_r_v
         self.u_l = u_l_v
-        b, r, dg, ag = self.b, self.r, self.d_geo, self.a_geo
+        b, ir, dsg, dcg = self.b, self.inv_r, self.dsa_geo, self.dca_geo
         acc = self._accel
-        cos, sin = math.cos, math.sin
+        cos, sin, rot = math.cos, math.sin, rotate
         x, y, th, v, w, pr, pl = self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l
         t = self.t_s
         for _ in range(n):
@@ -146,21 +154,28 @@ class Plant:
             v4 = v + h * a3v
             w4 = w + h * a3w
             a4v, a4w = acc(t + h, v4, w4, u_r_v, u_l_v)
-            # pose: qdot = S(q) V, evaluated at the four RK4 stages
+            # pose: qdot = S(q) V at the four RK4 stages, with sin(th + a) and cos(th + a)
+            # expanded (d sin a, d cos a per robot) so each stage needs only (cos, sin) of
+            # its heading, rotated from the first (sim.rotation)
             th2 = th + 0.5 * h * w
             th3 = th + 0.5 * h * w2
             th4 = th + h * w3
-            kx = (v * cos(th) - dg * w * sin(th + ag)) + 2.0 * (v2 * cos(th2) - dg * w2 * sin(th2 + ag)) \
-                + 2.0 * (v3 * cos(th3) - dg * w3 * sin(th3 + ag)) + (v4 * cos(th4) - dg * w4 * sin(th4 + ag))
-            ky = (v * sin(th) + dg * w * cos(th + ag)) + 2.0 * (v2 * sin(th2) + dg * w2 * cos(th2 + ag)) \
-                + 2.0 * (v3 * sin(th3) + dg * w3 * cos(th3 + ag)) + (v4 * sin(th4) + dg * w4 * cos(th4 + ag))
+            c1, s1 = cos(th), sin(th)
+            c2, s2 = rot(c1, s1, 0.5 * h * w, th2)
+            c3, s3 = rot(c1, s1, 0.5 * h * w2, th3)
+            c4, s4 = rot(c1, s1, h * w3, th4)
+            q1, q2, q3, q4 = v - dsg * w, v2 - dsg * w2, v3 - dsg * w3, v4 - dsg * w4
+            kx = (q1 * c1 - dcg * w * s1) + 2.0 * (q2 * c2 - dcg * w2 * s2) \
+                + 2.0 * (q3 * c3 - dcg * w3 * s3) + (q4 * c4 - dcg * w4 * s4)
+            ky = (q1 * s1 + dcg * w * c1) + 2.0 * (q2 * s2 + dcg * w2 * c2) \
+                + 2.0 * (q3 * s3 + dcg * w3 * c3) + (q4 * s4 + dcg * w4 * c4)
             kv = v + 2.0 * v2 + 2.0 * v3 + v4
             kw = w + 2.0 * w2 + 2.0 * w3 + w4
             x += h / 6.0 * kx
             y += h / 6.0 * ky
             th += h / 6.0 * kw
-            pr += h / 6.0 * (kv + b * kw) / r
-            pl += h / 6.0 * (kv - b * kw) / r
+            pr += h / 6.0 * (kv + b * kw) * ir
+            pl += h / 6.0 * (kv - b * kw) * ir
             v += h / 6.0 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
             w += h / 6.0 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
             self.n_steps += 1
