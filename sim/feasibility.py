@@ -22,8 +22,8 @@ from sim.scenario import Scenario
 # 100 Hz where the forward-Euler ESO with Table 1's beta1 diverges.
 CANDIDATE_INNER_HZ: tuple[int, ...] = (200, 500, 1000, 2000)
 # Velocity from one-tick count differences moves in steps of r 2 pi f / CPR at the rim.
-# `ddmr study rates` on paper-a: steps <= 23 mm/s tracked within 0.32 mm, steps >= 37 mm/s
-# were 1.2 mm and worse (README sampling table). 30 mm/s splits the two.
+# `ddmr study rates` on paper-a with [estimator] kind = "count-difference": steps <= 23 mm/s
+# tracked within 0.32 mm, steps >= 37 mm/s were 1.2 mm and worse. 30 mm/s splits the two.
 MAX_COUNT_STEP_MPS = 0.030
 # Forward-Euler ESO: beta1 T must stay well below 2 (its stability limit); 1.5 ran at 200 Hz.
 MAX_BETA1_T = 1.5
