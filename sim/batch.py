@@ -242,17 +242,18 @@ def _delta(now: I64, prev: I64) -> I64:
 def _rotate(c: F64, s: F64, a: F64 | float, th_a: F64) -> tuple[F64, F64]:
     """sim.rotation.rotate over lanes, the same operations: (cos, sin) of th_a = th + a."""
     if np.ndim(a) == 0:  # one angle for all lanes (a shared trajectory's w)
-        if abs(a) <= ROT_MAX_RAD:
-            ca, sa = rotate(1.0, 0.0, float(a), 0.0)  # c = 1, s = 0: (ca, sa) exactly
-            return c * ca - s * sa, s * ca + c * sa
+        a0 = float(a)
+        if abs(a0) <= ROT_MAX_RAD:
+            c0, s0 = rotate(1.0, 0.0, a0, 0.0)  # c = 1, s = 0: (ca, sa) exactly
+            return c * c0 - s * s0, s * c0 + c * s0
         return np.cos(th_a), np.sin(th_a)
-    a = np.asarray(a)
-    a2 = a * a
+    av = np.asarray(a)
+    a2 = av * av
     ca = 1.0 - a2 * (C2 - a2 * (C4 - a2 * C6))
-    sa = a * (1.0 - a2 * (S3 - a2 * (S5 - a2 * S7)))
+    sa = av * (1.0 - a2 * (S3 - a2 * (S5 - a2 * S7)))
     rc = c * ca - s * sa
     rs = s * ca + c * sa
-    big = ~(np.abs(a) <= ROT_MAX_RAD)
+    big = ~(np.abs(av) <= ROT_MAX_RAD)
     if big.any():
         rc[big] = np.cos(th_a[big])
         rs[big] = np.sin(th_a[big])
@@ -343,7 +344,6 @@ class _BatchPlant:
         }
 
     def _accel(self, t: float, v: F64, w: F64, u_r: F64, u_l: F64) -> tuple[F64, F64]:
-        r = self.r
         om_r = (v + self.b * w) * self.inv_r
         om_l = (v - self.b * w) * self.inv_r
         tq_r = self.M1 * u_r - self.M2 * om_r - self.rf_r * np.tanh(om_r * self.inv_eps)
