@@ -40,7 +40,7 @@ from sim.errors import ConfigError
 from sim.metrics import SETTLE_THRESHOLD_M, TRANSIENT_S
 from sim.params import RobotParams, nominal_b0
 from sim.reference import velocity_profile
-from sim.rotation import C2, C4, C6, ROT_MAX_RAD, S3, S5, S7, rotate
+from sim.rk4 import C2, C4, C6, ROT_MAX_RAD, S3, S5, S7, plant_substep, reference_substep, rotate
 from sim.scenario import Scenario, TrajectorySpec
 
 F64 = NDArray[np.float64]
@@ -240,7 +240,7 @@ def _delta(now: I64, prev: I64) -> I64:
 
 
 def _rotate(c: F64, s: F64, a: F64 | float, th_a: F64) -> tuple[F64, F64]:
-    """sim.rotation.rotate over lanes, the same operations: (cos, sin) of th_a = th + a."""
+    """sim.rk4.rotate over lanes, the same operations: (cos, sin) of th_a = th + a."""
     if np.ndim(a) == 0:  # one angle for all lanes (a shared trajectory's w)
         a0 = float(a)
         if abs(a0) <= ROT_MAX_RAD:
@@ -364,8 +364,6 @@ class _BatchPlant:
         cos, sin = np.cos, np.sin
         x, y, th, v, w, pr, pl = self.x, self.y, self.th, self.v, self.w, self.pr, self.pl
         t = self.t_s
-        hh = 0.5 * h
-        h6 = h / 6.0
         for _ in range(n):
             if self.pending:
                 new = ~self.loaded_mask & (t >= self.load_step_s - 1e-9)
@@ -373,37 +371,8 @@ class _BatchPlant:
                     self.loaded_mask = self.loaded_mask | new
                     self.pending = not bool(np.all(self.loaded_mask))
                     self._apply_dynamics()
-            a1v, a1w = acc(t, v, w, u_r, u_l)
-            v2 = v + hh * a1v
-            w2 = w + hh * a1w
-            a2v, a2w = acc(t + 0.5 * h, v2, w2, u_r, u_l)
-            v3 = v + hh * a2v
-            w3 = w + hh * a2w
-            a3v, a3w = acc(t + 0.5 * h, v3, w3, u_r, u_l)
-            v4 = v + h * a3v
-            w4 = w + h * a3w
-            a4v, a4w = acc(t + h, v4, w4, u_r, u_l)
-            th2 = th + hh * w
-            th3 = th + hh * w2
-            th4 = th + h * w3
-            c1, s1 = cos(th), sin(th)
-            c2, s2 = _rotate(c1, s1, hh * w, th2)
-            c3, s3 = _rotate(c1, s1, hh * w2, th3)
-            c4, s4 = _rotate(c1, s1, h * w3, th4)
-            q1, q2, q3, q4 = v - dsg * w, v2 - dsg * w2, v3 - dsg * w3, v4 - dsg * w4
-            kx = (q1 * c1 - dcg * w * s1) + 2.0 * (q2 * c2 - dcg * w2 * s2) \
-                + 2.0 * (q3 * c3 - dcg * w3 * s3) + (q4 * c4 - dcg * w4 * s4)
-            ky = (q1 * s1 + dcg * w * c1) + 2.0 * (q2 * s2 + dcg * w2 * c2) \
-                + 2.0 * (q3 * s3 + dcg * w3 * c3) + (q4 * s4 + dcg * w4 * c4)
-            kv = v + 2.0 * v2 + 2.0 * v3 + v4
-            kw = w + 2.0 * w2 + 2.0 * w3 + w4
-            x = x + h6 * kx
-            y = y + h6 * ky
-            th = th + h6 * kw
-            pr = pr + h6 * (kv + b * kw) * ir
-            pl = pl + h6 * (kv - b * kw) * ir
-            v = v + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
-            w = w + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
+            x, y, th, v, w, pr, pl = plant_substep(x, y, th, v, w, pr, pl, t, h, acc, u_r, u_l, b, ir, dsg, dcg,
+                                                   cos, sin, _rotate)
             t += h
         self.x, self.y, self.th, self.v, self.w, self.pr, self.pl = x, y, th, v, w, pr, pl
         self.t_s = t
@@ -448,13 +417,9 @@ class _BatchReference:
         else:
             self.x, self.y, self.th = self._x[idx], self._y[idx], self._th[idx]
 
-    def _qdot(self, c: F64, s: F64, v: F64 | float, w: F64 | float) -> tuple[F64, F64]:
-        q = v - self.dsa * w
-        return q * c - self.dca * w * s, q * s + self.dca * w * c
-
     def advance(self, k: int) -> None:
         """From t_k to t_(k+1) (RK4, plant_substeps steps)."""
-        h, vel, qd = self.h, self.vel, self._qdot
+        h, vel = self.h, self.vel
         t0 = k * self.dt
         x, y, th = self._x, self._y, self._th
         for j in range(self.sub):
@@ -462,17 +427,7 @@ class _BatchReference:
             v1, w1 = vel(t)
             v2, w2 = vel(t + 0.5 * h)
             v4, w4 = vel(t + h)
-            c1, s1 = np.cos(th), np.sin(th)
-            x1, y1 = qd(c1, s1, v1, w1)
-            c2, s2 = _rotate(c1, s1, 0.5 * h * w1, th + 0.5 * h * w1)
-            x2, y2 = qd(c2, s2, v2, w2)
-            c3, s3 = _rotate(c1, s1, 0.5 * h * w2, th + 0.5 * h * w2)
-            x3, y3 = qd(c3, s3, v2, w2)
-            c4, s4 = _rotate(c1, s1, h * w2, th + h * w2)
-            x4, y4 = qd(c4, s4, v4, w4)
-            x = x + h / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
-            y = y + h / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
-            th = th + h / 6.0 * (w1 + 4.0 * w2 + w4)
+            x, y, th = reference_substep(x, y, th, v1, w1, v2, w2, v4, w4, h, self.dsa, self.dca, np.cos, np.sin, _rotate)
         self._x, self._y, self._th = x, y, th
         self._gather()
 

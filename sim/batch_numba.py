@@ -28,9 +28,9 @@ try:  # the optional extra: pip install ddmr-hil[fast]
 except ImportError:  # pragma: no cover - exercised where numba is absent
     numba = None  # type: ignore[assignment]
 
+from sim import rk4
 from sim.controller_api import ENCODER_MODULUS
 from sim.metrics import SETTLE_THRESHOLD_M
-from sim.rotation import C2, C4, C6, ROT_MAX_RAD, S3, S5, S7
 
 AVAILABLE = numba is not None
 
@@ -90,21 +90,8 @@ P_DYN_U = ix["rf_r_U"]
 
 
 
-@_inline
-def qdot_cs(c: float, s: float, v: float, w: float, dsa: float, dca: float) -> tuple[float, float]:
-    """sim.batch._BatchReference._qdot: S(q) V from the heading's (cos, sin)."""
-    q = v - dsa * w
-    return q * c - dca * w * s, q * s + dca * w * c
-
-
-@_inline
-def rotate(c: float, s: float, a: float, th_a: float) -> tuple[float, float]:  # sim.rotation.rotate
-    if abs(a) <= ROT_MAX_RAD:
-        a2 = a * a
-        ca = 1.0 - a2 * (C2 - a2 * (C4 - a2 * C6))
-        sa = a * (1.0 - a2 * (S3 - a2 * (S5 - a2 * S7)))
-        return c * ca - s * sa, s * ca + c * sa
-    return math.cos(th_a), math.sin(th_a)
+qdot = _inline(rk4.qdot)  # S(q) V from the heading's (cos, sin)
+rotate = _inline(rk4.rotate)  # a stage heading's (cos, sin) from the first's
 
 
 @_inline
@@ -552,22 +539,19 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     w4 = w1 + h * a3w
                     a4v, a4w = accel(t_pl + h, v4, w4, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp,
                                      ieps, damp, dom, dt0)
-                    th2 = th1 + hh * w1
-                    th3 = th1 + hh * w2
-                    th4 = th1 + h * w3
+                    # sim.rk4.plant_substep's pose, operation for operation
                     c1, s1 = math.cos(th1), math.sin(th1)
-                    c2, s2 = rotate(c1, s1, hh * w1, th2)
-                    c3, s3 = rotate(c1, s1, hh * w2, th3)
-                    c4, s4 = rotate(c1, s1, h * w3, th4)
-                    q1, q2, q3, q4 = v1 - dsg * w1, v2 - dsg * w2, v3 - dsg * w3, v4 - dsg * w4
-                    kx = (q1 * c1 - dcg * w1 * s1) + 2.0 * (q2 * c2 - dcg * w2 * s2) \
-                        + 2.0 * (q3 * c3 - dcg * w3 * s3) + (q4 * c4 - dcg * w4 * s4)
-                    ky = (q1 * s1 + dcg * w1 * c1) + 2.0 * (q2 * s2 + dcg * w2 * c2) \
-                        + 2.0 * (q3 * s3 + dcg * w3 * c3) + (q4 * s4 + dcg * w4 * c4)
+                    c2, s2 = rotate(c1, s1, hh * w1, th1 + hh * w1)
+                    c3, s3 = rotate(c1, s1, hh * w2, th1 + hh * w2)
+                    c4, s4 = rotate(c1, s1, h * w3, th1 + h * w3)
+                    x1, y1 = qdot(c1, s1, v1, w1, dsg, dcg)
+                    x2, y2 = qdot(c2, s2, v2, w2, dsg, dcg)
+                    x3, y3 = qdot(c3, s3, v3, w3, dsg, dcg)
+                    x4, y4 = qdot(c4, s4, v4, w4, dsg, dcg)
                     kv = v1 + 2.0 * v2 + 2.0 * v3 + v4
                     kw = w1 + 2.0 * w2 + 2.0 * w3 + w4
-                    x[j] = x[j] + h6 * kx
-                    y[j] = y[j] + h6 * ky
+                    x[j] = x[j] + h6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
+                    y[j] = y[j] + h6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
                     th[j] = th1 + h6 * kw
                     pr[j] = pr[j] + h6 * (kv + b * kw) * ir
                     pl[j] = pl[j] + h6 * (kv - b * kw) * ir
@@ -596,10 +580,10 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         p = fp[i0 + j]
                         dsa = p[P_DSG]
                         dca = p[P_DCG]
-                        x1, y1 = qdot_cs(scs[0, 0], scs[0, 1], v1r, w1r, dsa, dca)
-                        x2, y2 = qdot_cs(scs[1, 0], scs[1, 1], v2r, w2r, dsa, dca)
-                        x3, y3 = qdot_cs(scs[2, 0], scs[2, 1], v2r, w2r, dsa, dca)
-                        x4, y4 = qdot_cs(scs[3, 0], scs[3, 1], v4r, w4r, dsa, dca)
+                        x1, y1 = qdot(scs[0, 0], scs[0, 1], v1r, w1r, dsa, dca)
+                        x2, y2 = qdot(scs[1, 0], scs[1, 1], v2r, w2r, dsa, dca)
+                        x3, y3 = qdot(scs[2, 0], scs[2, 1], v2r, w2r, dsa, dca)
+                        x4, y4 = qdot(scs[3, 0], scs[3, 1], v4r, w4r, dsa, dca)
                         rx[j] = rx[j] + rh / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
                         ry[j] = ry[j] + rh / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
                         rth[j] = rth[j] + rh / 6.0 * (w1r + 4.0 * w2r + w4r)
@@ -615,13 +599,13 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     th1 = rth[j]
                     c1 = math.cos(th1)
                     s1 = math.sin(th1)
-                    x1, y1 = qdot_cs(c1, s1, v1r, w1r, dsa, dca)
+                    x1, y1 = qdot(c1, s1, v1r, w1r, dsa, dca)
                     c2, s2 = rotate(c1, s1, 0.5 * rh * w1r, th1 + 0.5 * rh * w1r)
-                    x2, y2 = qdot_cs(c2, s2, v2r, w2r, dsa, dca)
+                    x2, y2 = qdot(c2, s2, v2r, w2r, dsa, dca)
                     c3, s3 = rotate(c1, s1, 0.5 * rh * w2r, th1 + 0.5 * rh * w2r)
-                    x3, y3 = qdot_cs(c3, s3, v2r, w2r, dsa, dca)
+                    x3, y3 = qdot(c3, s3, v2r, w2r, dsa, dca)
                     c4, s4 = rotate(c1, s1, rh * w2r, th1 + rh * w2r)
-                    x4, y4 = qdot_cs(c4, s4, v4r, w4r, dsa, dca)
+                    x4, y4 = qdot(c4, s4, v4r, w4r, dsa, dca)
                     rx[j] = rx[j] + rh / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
                     ry[j] = ry[j] + rh / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
                     rth[j] = rth[j] + rh / 6.0 * (w1r + 4.0 * w2r + w4r)

@@ -12,7 +12,7 @@ offset d at angle alpha from the axle midpoint P_o), the body velocities V = (v,
 with m = m1 + ml + 2 mw and J = 2 mw b^2 + (m1 + ml) d^2 + I1 + I2. The paper's eq. (4)
 (M_c, M_l, C-bar, cos alpha factors) does not follow from (3); it is only the
 controllers' nominal model (sim.params.nominal_b0). Integrated with RK4 in pure-Python
-floats (plant_substeps steps per inner period) under zero-order-hold voltages.
+floats (plant_substeps steps per inner period, sim.rk4) under zero-order-hold voltages.
 
 Load step: before `scenario.load_step_s` the robot runs unloaded (ml = 0, d = 0 in
 the dynamics, I2 = 0: its COM is at P_o); at the first RK4 substep at or after that time
@@ -30,7 +30,7 @@ from typing import NamedTuple
 
 from sim.encoder import counts_from_angle
 from sim.params import nominal_b0
-from sim.rotation import rotate
+from sim.rk4 import plant_substep, rotate
 from sim.scenario import Scenario
 
 
@@ -138,46 +138,13 @@ class Plant:
         self.u_l = u_l_v
         b, ir, dsg, dcg = self.b, self.inv_r, self.dsa_geo, self.dca_geo
         acc = self._accel
-        cos, sin, rot = math.cos, math.sin, rotate
+        cos, sin, rot, step = math.cos, math.sin, rotate, plant_substep
         x, y, th, v, w, pr, pl = self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l
         t = self.t_s
         for _ in range(n):
             if not self.loaded and self.load_step_s is not None and t >= self.load_step_s - 1e-9:
                 self._set_dynamics(loaded=True)
-            a1v, a1w = acc(t, v, w, u_r_v, u_l_v)
-            v2 = v + 0.5 * h * a1v
-            w2 = w + 0.5 * h * a1w
-            a2v, a2w = acc(t + 0.5 * h, v2, w2, u_r_v, u_l_v)
-            v3 = v + 0.5 * h * a2v
-            w3 = w + 0.5 * h * a2w
-            a3v, a3w = acc(t + 0.5 * h, v3, w3, u_r_v, u_l_v)
-            v4 = v + h * a3v
-            w4 = w + h * a3w
-            a4v, a4w = acc(t + h, v4, w4, u_r_v, u_l_v)
-            # pose: qdot = S(q) V at the four RK4 stages, with sin(th + a) and cos(th + a)
-            # expanded (d sin a, d cos a per robot) so each stage needs only (cos, sin) of
-            # its heading, rotated from the first (sim.rotation)
-            th2 = th + 0.5 * h * w
-            th3 = th + 0.5 * h * w2
-            th4 = th + h * w3
-            c1, s1 = cos(th), sin(th)
-            c2, s2 = rot(c1, s1, 0.5 * h * w, th2)
-            c3, s3 = rot(c1, s1, 0.5 * h * w2, th3)
-            c4, s4 = rot(c1, s1, h * w3, th4)
-            q1, q2, q3, q4 = v - dsg * w, v2 - dsg * w2, v3 - dsg * w3, v4 - dsg * w4
-            kx = (q1 * c1 - dcg * w * s1) + 2.0 * (q2 * c2 - dcg * w2 * s2) \
-                + 2.0 * (q3 * c3 - dcg * w3 * s3) + (q4 * c4 - dcg * w4 * s4)
-            ky = (q1 * s1 + dcg * w * c1) + 2.0 * (q2 * s2 + dcg * w2 * c2) \
-                + 2.0 * (q3 * s3 + dcg * w3 * c3) + (q4 * s4 + dcg * w4 * c4)
-            kv = v + 2.0 * v2 + 2.0 * v3 + v4
-            kw = w + 2.0 * w2 + 2.0 * w3 + w4
-            x += h / 6.0 * kx
-            y += h / 6.0 * ky
-            th += h / 6.0 * kw
-            pr += h / 6.0 * (kv + b * kw) * ir
-            pl += h / 6.0 * (kv - b * kw) * ir
-            v += h / 6.0 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
-            w += h / 6.0 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
+            x, y, th, v, w, pr, pl = step(x, y, th, v, w, pr, pl, t, h, acc, u_r_v, u_l_v, b, ir, dsg, dcg, cos, sin, rot)
             self.n_steps += 1
             t += h
         self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l = x, y, th, v, w, pr, pl

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.controller_api import RefSample
-from sim.rotation import rotate
+from sim.rk4 import reference_substep, rotate
 from sim.scenario import Scenario, TrajectorySpec
 
 VelocityFn = Callable[[float], tuple[float, float]]
@@ -80,12 +80,8 @@ def build_reference(scenario: Scenario, n_ticks: int) -> Reference:
     dt = scenario.rates.inner_dt_s
     sub = scenario.rates.plant_substeps
     h = dt / sub
-    dsa, dca = d * math.sin(al), d * math.cos(al)  # S(q)'s offset, expanded as in sim.plant
+    dsa, dca = d * math.sin(al), d * math.cos(al)  # S(q)'s offset, expanded (sim.rk4.qdot)
     cos, sin = math.cos, math.sin
-
-    def qdot(c: float, s: float, v: float, w: float) -> tuple[float, float]:
-        q = v - dsa * w
-        return q * c - dca * w * s, q * s + dca * w * c
 
     # (x0, y0, theta0) is the reference robot's COM-point pose at t = 0
     x, y, th = spec.x0_m, spec.y0_m, spec.theta0_rad
@@ -105,17 +101,7 @@ def build_reference(scenario: Scenario, n_ticks: int) -> Reference:
             v1, w1 = vel(t)
             v2, w2 = vel(t + 0.5 * h)
             v4, w4 = vel(t + h)
-            c1, s1 = cos(th), sin(th)
-            x1, y1 = qdot(c1, s1, v1, w1)
-            c2, s2 = rotate(c1, s1, 0.5 * h * w1, th + 0.5 * h * w1)
-            x2, y2 = qdot(c2, s2, v2, w2)
-            c3, s3 = rotate(c1, s1, 0.5 * h * w2, th + 0.5 * h * w2)
-            x3, y3 = qdot(c3, s3, v2, w2)
-            c4, s4 = rotate(c1, s1, h * w2, th + h * w2)
-            x4, y4 = qdot(c4, s4, v4, w4)
-            x += h / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
-            y += h / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
-            th += h / 6.0 * (w1 + 4.0 * w2 + w4)
+            x, y, th = reference_substep(x, y, th, v1, w1, v2, w2, v4, w4, h, dsa, dca, cos, sin, rotate)
     return Reference(
         t_s=np.arange(n_ticks + 1, dtype=np.float64) * dt,
         x_m=np.asarray(xs), y_m=np.asarray(ys), theta_rad=np.asarray(ths),

@@ -1,4 +1,4 @@
-"""sim.rotation: the RK4 stage headings' (cos, sin) by rotation, against libm."""
+"""sim.rk4.rotate: the RK4 stage headings' (cos, sin) by rotation, against libm."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sim.rotation import ROT_MAX_RAD, rotate
+from sim.rk4 import ROT_MAX_RAD, rotate
 
 
 def _ulps(a: float, b: float) -> float:
