@@ -54,12 +54,14 @@ ProgressFn = Callable[[str, float], None]
 GROUPS: tuple[str, ...] = ("eso", "smc", "kinematic", "estimator")
 # All the controller's gains by default. The kinematic gains shape how fast the robot
 # converges onto a path, and that depends on the path: searched on the training path alone
-# they overfit it (on sim/scenarios/examples/box-12v.toml the figure-eight-tuned kinematic
-# gains converged 2-5x slower onto a held-out line), which is what the validation paths in
-# the cost guard against. They are also what the tracking RMS from 5 s mostly measures
-# there: the tail of the convergence from the start offset (box-12v with the PLL, Table 1
-# gains: RMS 1.55 mm over 5-7.5 s, 0.1-0.2 mm after 10 s), which the inner loop's gains
-# alone reduced 1.6x. With the PLL (default_groups) its bandwidth is searched too.
+# they could overfit it, which is what the validation paths in the cost are there to guard
+# against (on sim/scenarios/examples/box-12v.toml they did not need it: `--no-validation`
+# tracked both held-out paths better than the default search, README "Your own robot").
+# They are also what the tracking RMS from 5 s mostly measures there: the tail of the
+# convergence from the start offset (box-12v with the PLL, Table 1 gains: RMS 1.55 mm over
+# 5-7.5 s, 0.11-0.23 mm per 2.5 s after 10 s), which the inner loop's gains alone
+# (`--gains eso,smc,estimator`) reduced 1.6x. With the PLL (default_groups) its bandwidth
+# is searched too.
 DEFAULT_GROUPS: tuple[str, ...] = ("eso", "smc", "kinematic")
 CHATTER_WEIGHT = 2.0
 SAT_WEIGHT = 2.0
@@ -305,7 +307,7 @@ def validation_scenarios(sc: Scenario) -> list[tuple[str, Scenario]]:
     VALIDATION_DURATION_S): the RMS from 5 s of a short run is mostly the convergence tail,
     and it is the whole run's window that the held-out paths are judged on. (A first choice,
     a 2 m circle and 12 s, let gains through that converged more slowly onto 1 m circles:
-    box-12v with the PLL, held-out circle 0.065 -> 0.344 mm.)"""
+    box-12v with the PLL, held-out circle 0.065 -> 0.343 mm.)"""
     v = _path_speed_mps(sc)
     dur = min(sc.duration_s, VALIDATION_DURATION_S)
     return [("validation-circle", _steady_path(sc, "validation-circle", "circle", v, -v / 0.8, dur)),
