@@ -79,6 +79,7 @@ class BenchConfig:
     batch_runs: tuple[tuple[int, float], ...] = ((1, 1.0), (100, 1.0), (10_000, 0.2))  # (N, duration s)
     # Dask scaling: chunks x cases per chunk x simulated s, on a LocalCluster of 1 then 2 workers
     dask_chunks: tuple[int, int, float] = (8, 2500, 0.3)
+    dask_rounds: int = 3  # timed maps per worker count, alternating 1 and 2 workers; the fastest counts
 
     @staticmethod
     def quick_config(**changes: Any) -> BenchConfig:
@@ -86,7 +87,7 @@ class BenchConfig:
             quick=True, repeats=3, step_ticks=300, codec_calls=2000, lockstep_duration_s=0.3,
             realtime_duration_s=0.3, vm_lockstep_duration_s=0.2,
             batch_runs=((1, 0.05), (100, 0.05), (10_000, 0.01)),
-            dask_chunks=(4, 500, 0.02),
+            dask_chunks=(4, 500, 0.02), dask_rounds=1,
         )
         base.update(changes)
         return BenchConfig(**base)
@@ -94,6 +95,8 @@ class BenchConfig:
     def validate(self) -> None:
         if isinstance(self.repeats, bool) or not isinstance(self.repeats, int) or not 1 <= self.repeats <= 1000:
             raise ConfigError("repeats", self.repeats, "an integer in [1, 1000]")
+        if isinstance(self.dask_rounds, bool) or not isinstance(self.dask_rounds, int) or not 1 <= self.dask_rounds <= 20:
+            raise ConfigError("dask_rounds", self.dask_rounds, "an integer in [1, 20]")
         for name in ("lockstep_duration_s", "realtime_duration_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.01 <= v <= 600.0):
@@ -522,7 +525,13 @@ def batch_chunk(scenario: str, n: int, seed: int, duration_s: float) -> int:
 def bench_dask(cfg: BenchConfig) -> dict[str, Any]:
     """The same chunked batch workload on a LocalCluster of 1 and of 2 worker processes
     (sim.montecarlo.executor, the engine of `ddmr montecarlo`); wall time of the map only,
-    after a warm-up task per worker (imports), so cluster start-up is not counted."""
+    after a warm-up task per worker (imports), so cluster start-up is not counted. Both
+    clusters stay up and the timed maps alternate, 1 worker then 2, dask_rounds times: on a
+    shared machine the other tenants' load drifts within seconds (single maps gave 1.5x to
+    2.4x here), and alternating exposes both counts to the same drift; each count's fastest
+    map is its figure (as timeit takes the minimum), every map's wall time is kept."""
+    from contextlib import ExitStack
+
     from sim.batch import resolve_engine
     from sim.montecarlo.executor import Executor
 
@@ -532,18 +541,24 @@ def bench_dask(cfg: BenchConfig) -> dict[str, Any]:
         from sim.batch_numba import warm_up
 
         warm_up()
-    rows = []
-    for workers in (1, 2):
-        with Executor("local", workers) as ex:
+    walls: dict[int, list[float]] = {1: [], 2: []}
+    steps = 0
+    with ExitStack() as stack:
+        exs = {w: stack.enter_context(Executor("local", w)) for w in (1, 2)}
+        for w, ex in exs.items():
             if engine == "numba":
                 ex.run_on_workers(warm_up)  # on every worker, not wherever the warm-up tasks land
-            ex.map(batch_chunk, [(cfg.scenario, 10, 99, 0.005)] * workers)
-            t0 = time.perf_counter()
-            steps = sum(ex.map(batch_chunk, [(cfg.scenario, n, i, dur) for i in range(chunks)]))
-            wall = time.perf_counter() - t0
-        rows.append({"workers": workers, "chunks": chunks, "cases_per_chunk": n, "duration_s": dur,
-                     "wall_s": wall, "robot_steps_per_s": steps / wall})
-    return {"rows": rows, "speedup_2_over_1": rows[1]["robot_steps_per_s"] / rows[0]["robot_steps_per_s"],
+            ex.map(batch_chunk, [(cfg.scenario, 10, 99, 0.005)] * w)
+        for _ in range(cfg.dask_rounds):
+            for w, ex in exs.items():
+                t0 = time.perf_counter()
+                steps = sum(ex.map(batch_chunk, [(cfg.scenario, n, i, dur) for i in range(chunks)]))
+                walls[w].append(time.perf_counter() - t0)
+    rows: list[dict[str, Any]] = [
+        {"workers": w, "chunks": chunks, "cases_per_chunk": n, "duration_s": dur, "rounds": cfg.dask_rounds,
+         "walls_s": walls[w], "wall_s": min(walls[w]), "robot_steps_per_s": steps / min(walls[w])} for w in (1, 2)]
+    speedup = float(rows[1]["robot_steps_per_s"]) / float(rows[0]["robot_steps_per_s"])
+    return {"rows": rows, "speedup_2_over_1": speedup,
             "cpu_cores": os.cpu_count(), "engine": engine}
 
 
@@ -752,11 +767,13 @@ def markdown(rep: BenchReport) -> str:
         d = s["dask"]
         L += ["### Batch simulator on Dask (sim.montecarlo.executor, LocalCluster)", "",
               f"{d['rows'][0]['chunks']} chunks of {d['rows'][0]['cases_per_chunk']:,} cases x "
-              f"{d['rows'][0]['duration_s']:g} s (batch engine {d['engine']}), on {d['cpu_cores']} cores; 2 workers over 1: "
-              f"{d['speedup_2_over_1']:.2f}x.", "",
-              "| workers | wall [s] | robot-steps/s |", "|---|---|---|"]
+              f"{d['rows'][0]['duration_s']:g} s (batch engine {d['engine']}), on {d['cpu_cores']} cores, "
+              f"{d['rows'][0]['rounds']} timed maps per worker count alternating 1 and 2 workers, the fastest "
+              f"counted; 2 workers over 1: {d['speedup_2_over_1']:.2f}x.", "",
+              "| workers | wall, fastest [s] | every map's wall [s] | robot-steps/s |", "|---|---|---|---|"]
         for row in d["rows"]:
-            L.append(f"| {row['workers']} | {row['wall_s']:.2f} | {row['robot_steps_per_s']:,.0f} |")
+            L.append(f"| {row['workers']} | {row['wall_s']:.2f} | {', '.join(f'{x:.2f}' for x in row['walls_s'])} "
+                     f"| {row['robot_steps_per_s']:,.0f} |")
         L.append("")
     if rep.missing:
         L += ["### Missing", ""] + [f"- {k}: {v}" for k, v in rep.missing.items()] + [""]

@@ -80,9 +80,9 @@ def report_markdown(res: TuneResult, tuned_path: Path) -> str:
         lines.append(f"| {name} | {b.rms_m * 1e3:.3f} | {a.rms_m * 1e3:.3f} | {b.mean_abs_du_v:.3f} | "
                      f"{a.mean_abs_du_v:.3f} | {b.time_saturated_s:.2f} | {a.time_saturated_s:.2f} |")
     if res.validation:
-        lines += ["", f"The search scored the validation paths ({_validation_text(res)}) besides the training path: a "
-                  "candidate pays for tracking them worse or chattering more than the start gains. The held-out "
-                  "paths it never ran."]
+        lines += ["", f"From generation {res.warm_generations + 1} on, the search scored the validation paths "
+                  f"({_validation_text(res)}) besides the training path: a candidate pays for tracking them worse "
+                  "or chattering more than the start gains. The held-out paths it never ran."]
     lines += ["", "Targets:", ""]
     lines += [f"- {'PASS' if ok else 'FAIL'}: {text}" for text, ok in verdicts(res)]
     lines += ["", "| gain | start | tuned |", "|---|---:|---:|"]
@@ -139,6 +139,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         "candidates_run": res.candidates_run,
         "rejected_by_quantizer": res.rejected_by_quantizer,
         "best_cost_per_generation": list(res.best_cost_per_generation),
+        "warm_generations": res.warm_generations,
         "engine": res.engine,
         "batch_engine": resolve_engine("auto"),
         "wall_time_s": res.wall_time_s,
@@ -164,6 +165,8 @@ def register(subparsers: Any) -> None:
                    help=f"comma-separated gain groups to search, of {','.join(GROUPS)} (default: "
                    f"{','.join(DEFAULT_GROUPS)}, plus estimator (the PLL bandwidth) when the scenario's estimator is the PLL)")
     p.add_argument("--validation", action=argparse.BooleanOptionalAction, default=True,
-                   help="score every candidate on two validation paths (a circle and a line, unlike the held-out "
-                   "ones) besides the training path, so that the gains, the kinematic ones above all, do not overfit it (default: on)")
+                   help="from the second half of the generations on, score every candidate on two validation paths "
+                   "(a circle and a line, unlike the held-out ones) besides the training path: it pays for tracking them "
+                   "worse or chattering more than the start gains, so the gains, the kinematic ones above all, are not "
+                   "fitted to one path alone (default: on)")
     p.set_defaults(func=_cmd_tune)

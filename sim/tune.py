@@ -20,7 +20,9 @@ time at the voltage limit in the window; every ratio against the start gains on 
 path. The validation paths (validation_scenarios: a tighter circle turning the other way
 and a slower line) cost nothing while a candidate tracks them no worse and chatters no more than
 the start gains: tracking the training path better is the objective, the others are
-constraints. A candidate the fixed-point quantizer rejects (the caller's `accept`) is never
+constraints, from the second half of the generations on (WARM_FRACTION: the first half
+scores the training path alone, so the search is not held at the start gains by the
+constraints before it has moved). A candidate the fixed-point quantizer rejects (the caller's `accept`) is never
 simulated; a diverged lane costs inf. The winner is then scored with the scalar simulator
 on the training trajectory and on two held-out trajectories (a circle and a line at the
 training path's mean speed, started as the training run starts relative to its
@@ -55,8 +57,9 @@ GROUPS: tuple[str, ...] = ("eso", "smc", "kinematic", "estimator")
 # All the controller's gains by default. The kinematic gains shape how fast the robot
 # converges onto a path, and that depends on the path: searched on the training path alone
 # they could overfit it, which is what the validation paths in the cost are there to guard
-# against (on sim/scenarios/examples/box-12v.toml they did not need it: `--no-validation`
-# tracked both held-out paths better than the default search, README "Your own robot").
+# against (on sim/scenarios/examples/box-12v.toml the search without them, `--no-validation`,
+# tracks the held-out paths about as well: better with the PLL, worse with count
+# differences, README "Your own robot").
 # They are also what the tracking RMS from 5 s mostly measures there: the tail of the
 # convergence from the start offset (box-12v with the PLL, Table 1 gains: RMS 1.55 mm over
 # 5-7.5 s, 0.11-0.23 mm per 2.5 s after 10 s), which the inner loop's gains alone
@@ -68,6 +71,14 @@ SAT_WEIGHT = 2.0
 SEARCH_WINDOW_START_S = 2.5
 VALIDATION_WEIGHT = 4.0
 VALIDATION_DURATION_S = 20.0
+# The search's first half scores the training path alone. With the validation paths in the
+# cost from generation 0, a step that tracks the training path better but a validation path
+# a little worse pays VALIDATION_WEIGHT for it, the elite stays near the start gains and
+# the search stalls: on box-12v (PLL) it ended at J 0.26 with candidates of J 0.16 (under
+# that same cost) in reach, the gains a training-only search finds. Warmed up on the
+# training path, the second half starts from those and keeps the validation paths as
+# constraints.
+WARM_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -136,6 +147,7 @@ class TuneResult:
     engine: str  # where the batches ran
     groups: tuple[str, ...] = DEFAULT_GROUPS  # the gain groups searched (default_groups(scenario) by default)
     validation: tuple[PathScores, ...] = ()  # the paths the search scored besides training (validation_scenarios)
+    warm_generations: int = 0  # generations that scored the training path alone before the validation paths
     before_run: SimResult | None = field(default=None, repr=False)  # training path, for plots
     after_run: SimResult | None = field(default=None, repr=False)
 
@@ -336,10 +348,13 @@ def tune(
     seed: int = 1,
     groups: tuple[str, ...] | None = None,
     validation: bool = True,
+    warm_generations: int | None = None,
     progress: ProgressFn | None = None,
 ) -> TuneResult:
     """Search the SEARCHED gains of the given groups (default_groups(sc) if None) for sc's
-    own trajectory (the others stay as given); see the module docstring."""
+    own trajectory (the others stay as given); see the module docstring. With validation,
+    the first warm_generations (default: half of them, WARM_FRACTION) score the training
+    path alone and the rest add the validation paths' costs."""
     groups = default_groups(sc) if groups is None else groups
     bad = [g for g in groups if g not in GROUPS]
     if bad or not groups:
@@ -352,6 +367,10 @@ def tune(
     if not 1 <= generations <= 100:
         raise ConfigError("--generations", generations, "an integer in [1, 100]")
     elite = max(2, min(elite, population // 2))
+    if warm_generations is None:
+        warm_generations = int(generations * WARM_FRACTION) if validation else 0
+    if not 0 <= warm_generations < generations:
+        raise ConfigError("warm_generations", warm_generations, f"an integer in [0, {generations - 1}] (generations - 1)")
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     x_lo, x_hi = bounds(sc)
@@ -381,6 +400,8 @@ def tune(
         raise ConfigError("scenario gains", sc.name, f"gains the fixed-point quantizer accepts ({reason})")
     best_x = x0.copy()
     for gen in range(generations):
+        if gen == warm_generations and gen > 0 and val_paths:
+            best_j = math.inf  # J changes meaning here: the best so far is re-scored with the validation paths
         # lane 0: the start gains exactly (generation 0), then the best so far
         zs, xs = [best_z.copy()], [best_x.copy()]
         tries = 0
@@ -401,19 +422,19 @@ def tune(
             if start.diverged or not start.rms_m > 0:
                 raise ConfigError("scenario", sc.name, "a scenario its own gains run without diverging")
         costs = np.array([cost(s, start) for s in scores])
-        for j, (name, vsc) in enumerate(val_paths):
+        for j, (name, vsc) in enumerate(val_paths if gen >= warm_generations else []):
             # only the lanes still in the running: a diverged training lane is out anyway
             live = np.flatnonzero(np.isfinite(costs))
             if live.size == 0:
                 break
-            vscores = score_lanes(vsc, xarr[live])
             if val_start[j] is None:
-                s0 = vscores[0]  # lane 0 of generation 0: the start gains
+                s0 = score_lanes(vsc, x0[None, :])[0]  # the start gains on this path
                 if s0.diverged or not s0.rms_m > 0:
                     raise ConfigError("scenario", sc.name, f"a scenario its own gains run without diverging on {name}")
                 val_start[j] = s0
             ref = val_start[j]
             assert ref is not None
+            vscores = score_lanes(vsc, xarr[live])
             costs[live] += np.array([validation_cost(v, ref) for v in vscores])
         order = np.argsort(costs)
         if costs[order[0]] < best_j:
@@ -440,5 +461,5 @@ def tune(
         best_cost_per_generation=tuple(history), candidates_run=run, rejected_by_quantizer=rejected,
         wall_time_s=time.perf_counter() - t0, engine=f"local (sim.batch.run_batch in this process, batch engine {resolve_engine('auto')})",
         before_run=before_run, after_run=after_run, groups=tuple(groups),
-        validation=tuple(val),
+        validation=tuple(val), warm_generations=warm_generations if val_paths else 0,
     )

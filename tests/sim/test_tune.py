@@ -176,7 +176,9 @@ def test_search_respects_the_quantizer_and_never_gets_worse(short_box: Scenario)
     assert res.tuned.gains.eso.beta1_per_s <= 400.0
     assert quantizer_accepts(res.tuned) is None
     assert res.rejected_by_quantizer > 0 and len(seen) > res.candidates_run
-    assert list(res.best_cost_per_generation) == sorted(res.best_cost_per_generation, reverse=True)
+    # generation 0 scores the training path alone (the warm-up half), generation 1 adds the
+    # validation paths: J is never worse within a phase and only its own phase's J is compared
+    assert res.warm_generations == 1 and len(res.best_cost_per_generation) == 2
     assert cost(res.after, res.before) <= cost(res.before, res.before) + 1e-9
     assert [h.name for h in res.heldout] == ["heldout-circle", "heldout-line"]
     for h in res.heldout:
@@ -189,6 +191,23 @@ def test_search_respects_the_quantizer_and_never_gets_worse(short_box: Scenario)
     assert res.tuned.gains.kinematic == short_box.gains.kinematic
     assert res.tuned.gains.eso != short_box.gains.eso or res.tuned.gains.smc != short_box.gains.smc or \
         res.best_cost_per_generation[-1] == res.best_cost_per_generation[0]
+
+
+def test_warm_up_then_validation(short_pll_box: Scenario) -> None:
+    res = tune(short_pll_box, accept=quantizer_accepts, population=6, generations=4, seed=2)
+    assert res.warm_generations == 2 and len(res.validation) == 2
+    hist = list(res.best_cost_per_generation)
+    assert hist[:2] == sorted(hist[:2], reverse=True) and hist[2:] == sorted(hist[2:], reverse=True)
+    # from the switch on J carries the validation costs (>= 0 each) on top of the training cost
+    assert hist[2] >= cost(res.after, res.before) - 1e-9 or not np.isfinite(hist[2])
+    off = tune(short_pll_box, accept=quantizer_accepts, population=6, generations=2, seed=2, validation=False)
+    assert off.warm_generations == 0 and off.validation == ()
+
+
+@pytest.mark.parametrize("warm", [-1, 4, 9])
+def test_bad_warm_generations_is_a_user_error(short_box: Scenario, warm: int) -> None:
+    with pytest.raises(ConfigError, match="warm_generations"):
+        tune(short_box, accept=quantizer_accepts, population=4, generations=4, warm_generations=warm)
 
 
 def test_cli_json_and_files(tmp_path: Path, capsys: pytest.CaptureFixture[str], short_box: Scenario) -> None:
@@ -204,6 +223,7 @@ def test_cli_json_and_files(tmp_path: Path, capsys: pytest.CaptureFixture[str], 
         assert key in s
     assert len(s["heldout"]) == 2 and {"rms_before_m", "rms_after_m"} <= set(s["heldout"][0])
     assert [v["name"] for v in s["validation"]] == ["validation-circle", "validation-line"]
+    assert s["warm_generations"] == 0  # one generation: no warm-up half
     assert s["gain_groups"] == ["eso", "smc", "kinematic"]  # box-12v.toml runs count differences: no estimator gain
     assert {g["gain"] for g in s["gains"]} == {f"gains.{p.group}.{p.name}" for p in SEARCHED if p.group != "estimator"}
     tuned = load_scenario(s["tuned_scenario"])
