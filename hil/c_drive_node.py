@@ -255,7 +255,11 @@ class CDrivePlantNode(PlantNode):
                 self.stats.deadline_misses += 1
             self._integrate_period()
         else:
-            self._segments.clear()  # before t = 0 the robot stands still (as in PlantNode)
+            # before t = 0 the robot stands still (as in PlantNode); the next period starts
+            # with the voltage the kit holds now (a command accepted since the ENABLE: the
+            # mirror _kit_u already has it, so no later segment would bring it in)
+            self._segments.clear()
+            self.u_mv = self._kit_u
         self._fresh_cmd = False
         self._period_start_s = due_s
         self._watch_stall(now_s)

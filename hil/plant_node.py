@@ -554,6 +554,10 @@ class PlantNode:
             self._integrate_period()
         elif self._start_pending:
             self.started = True  # this tick is t = 0: its sample is the first one
+            # before t = 0 the robot stands still; from t = 0 on the H-bridge outputs what the
+            # drive holds now (a command accepted since the ENABLE, as after a drive reboot)
+            if self._segments:
+                self.u_mv = self._segments[-1][1]
             self._segments.clear()
         self._fresh_cmd = False
         self._period_start_s = due_s

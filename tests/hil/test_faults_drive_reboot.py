@@ -1,0 +1,98 @@
+"""A drive that reboots mid-run (`ddmr faults`' drive_reboot), with either drive (the Python
+emulator's protocol logic or the C drive kit behind the same physics), realtime on a real
+virtual bus.
+
+After a reboot the controller is already running: it answers the new drive's READY
+feedback with commands, so a command can be accepted between the ENABLE and the drive's
+next period (its t = 0). That command is the voltage the drive holds from t = 0 on; the
+physics must integrate it, not the 0 V of before the ENABLE (the C kit's node once kept
+0 V until the kit's voltage changed: a saturated controller repeating one command then
+stopped the robot for good).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+
+import pytest
+
+import can
+from hil.bus import open_bus
+from hil.plant_node import PlantNode, PlantNodeConfig
+from hil.protocol.codec import (
+    PROTOCOL_VERSION,
+    CmdId,
+    ControllerHeartbeat,
+    DriveControl,
+    DriveRequest,
+    DriveState,
+    VoltageMode,
+    WheelVoltageCmd,
+    encode_controller_heartbeat,
+    encode_drive_control,
+    encode_wheel_voltage_cmd,
+    frame_id,
+)
+from sim.scenario import load_scenario
+
+DRIVE_BOOT = 5
+CONTROLLER_BOOT = 7
+
+
+def _drive_cls(drive: str) -> type[PlantNode]:
+    if drive == "c":
+        from hil.c_drive_node import CDrivePlantNode
+
+        return CDrivePlantNode
+    return PlantNode
+
+
+def _send(bus: can.BusABC, cmd: CmdId, data: bytes) -> None:
+    bus.send(can.Message(arbitration_id=frame_id(1, cmd), data=data, is_extended_id=False))
+
+
+@pytest.mark.parametrize("drive", ["python", "c"])
+def test_a_command_accepted_before_t0_is_held_from_t0(drive: str) -> None:
+    """Heartbeat, ENABLE and one 6 V command are queued before the drive's first period
+    (deterministic: the node handles queued frames before its first tick); no further
+    command comes (the watchdog is generous). Every period from t = 0 on holds 6 V and the
+    robot, at rest before, moves."""
+    sc = load_scenario("paper-a")
+    vch = f"ddmr-test-{uuid.uuid4().hex[:10]}"
+    test_bus, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
+    node_bus, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
+    stop = threading.Event()
+    th: threading.Thread | None = None
+    try:
+        node = _drive_cls(drive)(sc, node_bus, PlantNodeConfig(
+            mode="realtime", boot_id=DRIVE_BOOT, watchdog_timeout_s=5.0, controller_lost_timeout_s=None,
+        ))
+        _send(test_bus, CmdId.CONTROLLER_HEARTBEAT, encode_controller_heartbeat(
+            ControllerHeartbeat(0, PROTOCOL_VERSION, CONTROLLER_BOOT, 1, 0, 0)))
+        _send(test_bus, CmdId.DRIVE_CONTROL, encode_drive_control(
+            DriveControl(0, int(DriveRequest.ENABLE), CONTROLLER_BOOT, DRIVE_BOOT)))
+        _send(test_bus, CmdId.WHEEL_VOLTAGE_CMD, encode_wheel_voltage_cmd(
+            WheelVoltageCmd(0, True, int(VoltageMode.VOLTAGE), 6000, 6000)))
+        th = threading.Thread(target=node.run, args=(stop,), daemon=True)
+        th.start()
+        deadline = time.monotonic() + 10.0
+        while len(node.rows) < 30 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        stop.set()
+        th.join(timeout=5.0)
+        rows = node.record_arrays()
+        assert node.stats.commands_applied == 1
+        assert rows["t_s"].size >= 30
+        assert rows["state"][0] == float(DriveState.RUNNING)
+        # the voltage held through each period (the row of t_k: the period ending at t_k)
+        assert set(rows["u_r_held_mv"][1:].tolist()) == {6000.0}, rows["u_r_held_mv"][:10]
+        assert set(rows["u_l_held_mv"][1:].tolist()) == {6000.0}, rows["u_l_held_mv"][:10]
+        assert rows["v_mps"][-1] > 0.0 and rows["enc_r"][-1] > 0.0
+    finally:
+        stop.set()
+        if th is not None:
+            th.join(timeout=5.0)
+        test_bus.shutdown()
+        node_bus.shutdown()
