@@ -16,9 +16,9 @@ import threading
 import time
 import uuid
 
+import can
 import pytest
 
-import can
 from hil.bus import open_bus
 from hil.plant_node import PlantNode, PlantNodeConfig
 from hil.protocol.codec import (
