@@ -21,10 +21,11 @@ knows only the protocol: the same node drives the plant emulator or a real board
   by the watched time instead (the sample count then only gives it modulo 4096); lockstep
   has no drive clock to watch (its drive advances one period per command, so its gaps
   stay far below 2048).
-- Drive reboot (a new boot ID in DriveStatus): counted; the first feedback of the new
-  boot re-bases the counts (no plausibility check against the old boot's counts), the
-  reference index advances by the wall time since the last feedback, and the drive,
-  READY after its boot, gets an explicit ENABLE (bound to its new boot ID).
+- Drive reboot (a new boot ID in DriveStatus): counted; a ControllerHeartbeat goes out at
+  once (the new boot refuses DriveControl until it knows this node's boot ID); the first
+  feedback of the new boot re-bases the counts (no plausibility check against the old
+  boot's counts), the reference index advances by the wall time since the last feedback,
+  and the drive, READY after its boot, gets an explicit ENABLE (bound to its new boot ID).
 - Bus-off (an error frame saying so, or ENETDOWN on send): SAFE_STOP until the bus is
   back; the drive has stopped on its own (watchdog or its own bus-off) and is re-enabled
   with CLEAR_FAULT then ENABLE.
@@ -398,10 +399,15 @@ class ControllerNode:
 
     def _on_drive_reboot(self) -> None:
         """A new drive boot ID: its sample count and counts start again; the receiver has
-        already forgotten the old boot's counters."""
+        already forgotten the old boot's counters. The new boot knows no controller boot ID
+        until a ControllerHeartbeat names it (it refuses DriveControl until then): one goes
+        out at once, so that the ENABLE for the new boot's READY is not refused."""
         self.stats.drive_reboots += 1
         self._rebase = True
         self._drive_interrupted = True
+        now = self.clock()
+        self._next_hb_s = now  # the schedule restarts here
+        self.send_heartbeat(now)
 
     # --- start-up ------------------------------------------------------------------
 

@@ -744,15 +744,16 @@ def case_drive_reboot(ctx: _Ctx) -> FaultResult:
         fault="the drive reboots mid-run (silent 20 ms, then a new boot: new boot ID, sample count and encoder counts from 0)",
         detection="DriveStatus with a new drive_boot", reaction="controller re-bases the counts (no plausibility check "
         "against the old boot), resyncs the feedback counter; the new drive outputs 0 V in READY",
-        recovery="explicit ENABLE bound to the new boot ID", bound="reboot detected; 0 implausible (no false trip); "
-        "drive RUNNING only after ENABLE; 0 V outside RUNNING",
+        recovery="explicit ENABLE bound to the new boot ID (after a ControllerHeartbeat: the new boot refuses "
+        "DriveControl until it knows the controller's boot ID)", bound="reboot detected; 0 implausible (no false trip); "
+        "drive RUNNING only after ENABLE, enabled by the first one; 0 V outside RUNNING",
     )
     n = ctx.cfg.realtime_steps
     with _session(ctx, "realtime", n) as s:
         s.start_plant()
         s.start_controller()
         s.wait_steps(n // 3)
-        s.kill_plant()
+        t_kill = s.kill_plant()
         time.sleep(0.02)
         t_up = time.perf_counter()
         s.start_plant(keep_physics=True)
@@ -763,12 +764,20 @@ def case_drive_reboot(ctx: _Ctx) -> FaultResult:
         r.detected = c.drive_reboots
         r.applied_bad = _applied_bad(s)
         _finish_tracking(r, ctx, s)
+        # the controller's view: last frame of the old boot to the first of the new one
+        rx = [tt for tt, dr, i, _ in s.ctrl_bus.trace if dr == RX and i in (ID_FB, ID_STATUS)]
+        last_old = max((tt for tt in rx if tt <= t_kill), default=math.nan)
+        first_new = min((tt for tt in rx if tt >= t_up), default=math.nan)
+        refused = s.plant.rx_counters().wrong_session
         r.figures = _node_figures(s) | {"drive_reboots_seen": c.drive_reboots, "samples_outside_running": n_out,
-                                        "new_boot_id": s.plant.boot_id, "old_boot_id": s.plants[0].boot_id}
+                                        "new_boot_id": s.plant.boot_id, "old_boot_id": s.plants[0].boot_id,
+                                        "silent_ms": (first_new - last_old) * 1000.0,
+                                        "new_drive_requests_refused": refused}
         r.checks = {
             "reboot_detected": c.drive_reboots == 1,
             "no_false_plausibility_trip": c.implausible_feedback == 0 and r.figures["implausible_genuine"] == 0,
             "runs_only_after_enable": _reenabled_explicitly(s, t_up),
+            "enabled_by_the_first_enable": c.reenables == 1 and refused == 0,
             "zero_volts_outside_running": zero_ok,
             "new_drive_applied_commands": s.plant.stats.commands_applied > 0,
             "completed": c.end_reason == "completed",

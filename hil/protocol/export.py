@@ -454,7 +454,10 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     )
     add(
         "- **Drive reboot** (the controller sees a new `drive_boot`): the sample count and the "
-        "encoder counts restart at 0. The controller resets its counter state, takes the new "
+        "encoder counts restart at 0. The controller resets its counter state, sends a "
+        "ControllerHeartbeat at once (the new boot learns the controller's boot ID only from "
+        "one and refuses DriveControl until then: an ENABLE before it is WRONG_SESSION and the "
+        "drive stays READY until the next DriveStatus, up to 100 ms), takes the new "
         "boot's first feedback as continuing from the last known counts (no plausibility check "
         "against the old boot's counts: no false trip), advances its reference by the wall time "
         "since the last feedback, and re-enables the drive (READY after boot) with ENABLE for "

@@ -227,7 +227,11 @@ def test_c_node_v2_frames_against_scripted_drive(tmp_path: Path) -> None:
         drive.feedback(5 + 1096, 10, 90)
         drive.boot, drive.status_counter = 9, 0  # the drive reboots: counts restart at 0
         drive.rx.boots["Drive"] = 9
+        n_before = len(drive.frames)
         drive.wait_for(enable_for(9), 10.0, every=lambda: drive.status(DriveState.READY))
+        # a heartbeat came before that ENABLE: a new boot refuses DriveControl until it knows
+        # the controller's boot ID (the next scheduled heartbeat is up to 100 ms away)
+        assert any(isinstance(m, ControllerHeartbeat) for m in drive.frames[n_before:-1]), drive.frames[n_before:]
         drive.status(DriveState.RUNNING)
         drive.feedback(0, 0, 0)  # new boot: re-based, no plausibility trip
         drive.wait_for(is_cmd, 10.0)

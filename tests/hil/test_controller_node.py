@@ -284,8 +284,12 @@ class TestControllerNodeVirtual:
             d.expect_command()
         d.boot, d.fb_counter, d.st_counter = DRIVE_BOOT + 1, 0, 0  # the drive rebooted
         d.rx.boots["Drive"] = d.boot
+        n_hb = len(d.heartbeats)
         d.status(DriveState.READY)
         d.expect_request(DriveRequest.ENABLE)  # bound to the new boot (the drive's rx checked it)
+        # a heartbeat went out before it: the new boot refuses DriveControl until it knows
+        # the controller's boot ID (the next scheduled heartbeat is up to 100 ms away)
+        assert len(d.heartbeats) > n_hb
         d.status(DriveState.RUNNING)
         d.feedback(5, 7)  # sample 0 of the new boot, counts from 0: not a count jump
         d.expect_command()

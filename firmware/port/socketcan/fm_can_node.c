@@ -18,9 +18,10 @@
  *   the plausibility bound (a rejected frame is taken back from the receive state, as
  *   if it never arrived); lost feedback caught up (interpolated counts, outputs
  *   discarded);
- * - drive reboot (new boot ID): counts re-based on the new boot's first feedback (no
- *   plausibility check against the old boot), reference index advanced by the wall time,
- *   explicit ENABLE for the new boot;
+ * - drive reboot (new boot ID): a ControllerHeartbeat at once (the new boot refuses
+ *   DriveControl until it knows this node's boot ID), counts re-based on the new boot's
+ *   first feedback (no plausibility check against the old boot), reference index advanced
+ *   by the wall time, explicit ENABLE for the new boot;
  * - HOLD / SAFE_STOP on missing feedback, SAFE_STOP on bus-off (error frame or ENETDOWN)
  *   until a frame gets through again; ControllerHeartbeat (version 2, boot ID) every
  *   0.1 s; DISABLE at the end.
@@ -301,9 +302,14 @@ static void on_error_frame(const struct can_frame *f)
 static void on_drive_reboot(void)
 {
     /* a new drive boot ID: its sample count and counts start again (the receive state of
-     * its messages is already reset) */
+     * its messages is already reset). The new boot knows no controller boot ID until a
+     * ControllerHeartbeat names it (it refuses DriveControl until then): one goes out at
+     * once, so that the ENABLE for its READY is not refused; the schedule restarts here. */
+    double t = now_s();
     stats.drive_reboots++;
     rebase = 1;
+    next_hb_s = t;
+    send_heartbeat(t);
 }
 
 typedef struct {
