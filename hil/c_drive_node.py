@@ -170,6 +170,8 @@ class CDrivePlantNode(PlantNode):
         self._enc0 = self.plant.encoder_counts()
         self.kit.boot(self._tick(now_s))  # realtime: also the sample-0 EncoderFeedback
         self._after_kit(now_s)
+        if self._physics_on and not self.lockstep:
+            self._record_row()  # its sample, on a robot that already moves (as PlantNode records it)
         self._next_status_s = now_s
 
     def _watch_stall(self, now_s: float) -> None:
@@ -250,8 +252,8 @@ class CDrivePlantNode(PlantNode):
 
     def _period_elapsed(self, due_s: float, now_s: float) -> None:
         """PlantNode's realtime loop times the ticks; here the kit samples, watches and sends."""
-        if self.started:
-            if self.state == DriveState.RUNNING and not self._fresh_cmd:
+        if self.started or self._physics_on:
+            if self.started and self.state == DriveState.RUNNING and not self._fresh_cmd:
                 self.stats.deadline_misses += 1
             self._integrate_period()
         else:
@@ -267,6 +269,8 @@ class CDrivePlantNode(PlantNode):
         self.kit.poll(0)  # housekeeping first, as ddmr_drive_period is called after the main loop's poll
         self.kit.period(0)  # the kit samples the counts of the period just integrated and sends them
         self._after_kit(now_s)
+        if self._physics_on and not self.started:
+            self._record_row()  # a period of the moving robot before the kit's t = 0 (PlantNode records it too)
 
     # --- what a fault harness reads (hil.faults.session.DriveNode) ------------------
 

@@ -26,7 +26,10 @@ not coast); likewise no ControllerHeartbeat within `controller_lost_timeout_s` -
 FAULT with CONTROLLER_LOST. Only CLEAR_FAULT leaves FAULT (to READY); then ENABLE again.
 
 The emulated run's t = 0 is the first ENABLE: until then the robot stands at the
-scenario's initial state (so a lockstep and a realtime run start alike).
+scenario's initial state (so a lockstep and a realtime run start alike). A board booted
+on a robot that already moves (a drive restarted or rebooted mid-run, `inherit_physics`)
+does not stop its time: realtime, the outage is integrated at 0 V and the physics runs
+from the boot on.
 
 Timing modes:
 - lockstep: every accepted WheelVoltageCmd advances the plant by exactly one inner
@@ -60,7 +63,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import can
 import numpy as np
@@ -186,6 +189,18 @@ class PlantStats:
         return dict(self.__dict__)
 
 
+class PhysicsSource(Protocol):
+    """What PlantNode.inherit_physics reads of the drive node it replaces."""
+
+    plant: Plant
+
+    @property
+    def physics_running(self) -> bool: ...
+
+    @property
+    def physics_until_s(self) -> float: ...
+
+
 class PlantNode:
     """The drive board: one instance per run; `run()` blocks until `stop` is set."""
 
@@ -233,6 +248,10 @@ class PlantNode:
         self.state = DriveState.INIT
         self.fault_flags = 0
         self.started = False  # physics runs from the first ENABLE on
+        # realtime, a board booted on a robot that already moves (inherit_physics): its
+        # physics runs from the boot on (0 V until RUNNING), not from its first ENABLE
+        self._physics_on = False
+        self._resume_from_s: float | None = None  # clock time up to which the robot was integrated
         self.ticks = 0  # realtime: ticks since boot (the drive's clock)
         self.u_mv = (0, 0)  # the command held now (what the H-bridge outputs, in mV)
         self.echo = 0  # low 4 bits of the counter of the last WheelVoltageCmd applied while RUNNING
@@ -284,7 +303,7 @@ class PlantNode:
         that already moved reports counts from where it booted)."""
         raw_r, raw_l = self.plant.encoder_counts()
         enc_r, enc_l = (raw_r - self._enc0[0]) % (1 << 24), (raw_l - self._enc0[1]) % (1 << 24)
-        if self.started:
+        if self.started or self._physics_on:
             if self.config.record or self.sink is not None:
                 p = self.plant
                 f1, f2 = p.f0_true()
@@ -296,6 +315,7 @@ class PlantNode:
                     self.rows.append(row)
                 if self.sink is not None:
                     self.sink.append(row)
+        if self.started:
             self.stats.samples += 1
         sc = self.sample_count & 0xFFF
         self._sent_sample = self.sample_count
@@ -504,9 +524,43 @@ class PlantNode:
             elif wait <= 0.0:
                 os.sched_yield()  # in the tail: let other threads (and the GIL) run between polls
 
+    def inherit_physics(self, prev: PhysicsSource) -> None:
+        """Take over the robot of `prev` (a drive that was killed or rebooted mid-run: a
+        fresh board on the same robot). Realtime, if prev's physics was running, the
+        robot's time does not stop for the drive's outage: at boot this node integrates the
+        time since prev's last period at 0 V (no drive: nothing drives the wheels; the
+        brake every state but RUNNING holds) and runs the physics from its boot on (0 V
+        until RUNNING), recording every period. The counts of the new boot start at 0
+        there, after the outage: what the robot moved meanwhile no count shows."""
+        self.plant = prev.plant
+        if self.config.mode == "realtime" and prev.physics_running:
+            self._physics_on = True
+            self._resume_from_s = prev.physics_until_s
+
+    @property
+    def physics_running(self) -> bool:
+        """The robot's physics is integrated by this node (realtime: every period)."""
+        return self.started or self._physics_on
+
+    @property
+    def physics_until_s(self) -> float:
+        """Realtime: the clock time up to which this node integrated the physics (the end
+        of its last period)."""
+        return self._period_start_s
+
+    def _integrate_outage(self) -> None:
+        """The time since the previous drive's last period, at 0 V (inherit_physics)."""
+        if self._resume_from_s is not None:
+            gap = self.clock() - self._resume_from_s
+            if gap > 0.0:
+                self.u_mv = (0, 0)
+                self._advance_held(gap)
+            self._resume_from_s = None
+
     def run(self, stop: threading.Event) -> PlantStats:
         """Boot, then serve the bus until `stop` is set; returns the statistics."""
         self._stop = stop
+        self._integrate_outage()  # before the boot: the new boot's counts start after it
         self.boot(self.clock())
         if self.config.mode == "lockstep":
             while not stop.is_set():
@@ -548,17 +602,18 @@ class PlantNode:
         """One realtime tick at `due_s` (observed at `now_s`): the period just ended is
         integrated, then the drive samples, checks its watchdog and sends feedback."""
         self.sample_count += 1
-        if self.started:
-            if self.state == DriveState.RUNNING and not self._fresh_cmd:
+        if self.started or self._physics_on:
+            if self.started and self.state == DriveState.RUNNING and not self._fresh_cmd:
                 self.stats.deadline_misses += 1
             self._integrate_period()
         elif self._start_pending:
-            self.started = True  # this tick is t = 0: its sample is the first one
             # before t = 0 the robot stands still; from t = 0 on the H-bridge outputs what the
             # drive holds now (a command accepted since the ENABLE, as after a drive reboot)
             if self._segments:
                 self.u_mv = self._segments[-1][1]
             self._segments.clear()
+        if self._start_pending and not self.started:
+            self.started = True  # this tick is t = 0: its sample is the first one
         self._fresh_cmd = False
         self._period_start_s = due_s
         self.check_watchdog(now_s)

@@ -54,7 +54,8 @@ class DriveNode(Protocol):
     hil.c_drive_node.CDrivePlantNode): its counters (`stats`, `rx_counters()`), its state
     and boot ID, its FAULT entries (`stats.fault_log`: node-clock time and flags, stamped
     when the drive's own clock tripped), its record, and the physics a restarted board
-    inherits (`plant`). `track_rx` hands it the harness's accounting receiver."""
+    inherits (`plant`, handed over by `inherit_physics`). `track_rx` hands it the harness's
+    accounting receiver."""
 
     boot_id: int
     state: DriveState
@@ -67,6 +68,14 @@ class DriveNode(Protocol):
     def handle(self, msg: can.Message, now_s: float) -> None: ...
 
     def track_rx(self, tracker: E2EReceiver) -> None: ...
+
+    def inherit_physics(self, prev: Any) -> None: ...
+
+    @property
+    def physics_running(self) -> bool: ...
+
+    @property
+    def physics_until_s(self) -> float: ...
 
     def rx_counters(self) -> RxCounters: ...
 
@@ -177,7 +186,8 @@ class Session:
     def start_plant(self, *, keep_physics: bool = True) -> DriveNode:
         """Start a drive emulator (cfg.drive's protocol logic) on the plant bus; after a
         kill, a fresh board (INIT -> READY, counters zero) on the same robot: the physics
-        carries on (keep_physics)."""
+        carries on (keep_physics; realtime, through the outage at 0 V and from the new
+        boot on, PlantNode.inherit_physics)."""
         t = self.timeouts
         cls: type[PlantNode] = PlantNode
         if self.cfg.drive == "c":
@@ -190,7 +200,7 @@ class Session:
             boot_id=new_boot_id(self.plants[-1].boot_id if self.plants else 0),  # a reboot never repeats the ID
         ))
         if keep_physics and self.plants:
-            node.plant = self.plants[-1].plant
+            node.inherit_physics(self.plants[-1])  # realtime: the robot's time runs through the outage
         self.plant_rx.append(install_tracking(node, self.suspects))
         self.plants.append(node)
         self.plant_bus.heal()

@@ -8,6 +8,10 @@ next period (its t = 0). That command is the voltage the drive holds from t = 0 
 physics must integrate it, not the 0 V of before the ENABLE (the C kit's node once kept
 0 V until the kit's voltage changed: a saturated controller repeating one command then
 stopped the robot for good).
+
+The rebooted board is handed the robot's physics, and the robot's time does not stop for
+the outage (it once did: the robot stood frozen mid-motion until the new boot's ENABLE and
+then went on at its old speed, while the controller's reference ran on with the clock).
 """
 
 from __future__ import annotations
@@ -95,4 +99,56 @@ def test_a_command_accepted_before_t0_is_held_from_t0(drive: str) -> None:
         if th is not None:
             th.join(timeout=5.0)
         test_bus.shutdown()
+        node_bus.shutdown()
+
+
+@pytest.mark.parametrize("drive", ["python", "c"])
+def test_a_board_booted_on_a_moving_robot_does_not_stop_its_time(drive: str) -> None:
+    """A drive restarted or rebooted mid-run gets the robot's physics (inherit_physics):
+    the robot's time runs through the outage (integrated at 0 V before the new boot) and
+    on from the boot (READY: 0 V, every period recorded); the new boot's counts start at 0
+    after the outage. The previous drive here: the Python emulator, its physics running up
+    to 30 ms ago, the robot at 0.4 m/s (the fault matrix's scenario, on its reference)."""
+    from hil.faults.scenario import fault_scenario
+
+    sc = fault_scenario()
+    vch = f"ddmr-test-{uuid.uuid4().hex[:10]}"
+    old_bus, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
+    node_bus, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
+    stop = threading.Event()
+    th: threading.Thread | None = None
+    try:
+        cfg = PlantNodeConfig(mode="realtime", boot_id=DRIVE_BOOT, watchdog_timeout_s=5.0, controller_lost_timeout_s=None)
+        prev = PlantNode(sc, old_bus, cfg)
+        prev.started = True
+        prev._period_start_s = time.perf_counter() - 0.030
+        t_prev, v_prev = prev.plant.t_s, prev.plant.v
+        node = _drive_cls(drive)(sc, node_bus, cfg)
+        node.inherit_physics(prev)
+        t0 = time.perf_counter()
+        th = threading.Thread(target=node.run, args=(stop,), daemon=True)
+        th.start()
+        deadline = time.monotonic() + 10.0
+        while len(node.rows) < 40 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        stop.set()
+        th.join(timeout=5.0)
+        rows = node.record_arrays()
+        assert node.plant is prev.plant and rows["t_s"].size >= 40
+        # the first row is the boot's sample: the outage (>= 30 ms) already integrated,
+        # counts from 0 there; the drive stays READY (nobody enables it): 0 V, braking
+        assert rows["t_s"][0] - t_prev >= 0.030 - 1e-9
+        assert (rows["enc_r"][0], rows["enc_l"][0]) == (0.0, 0.0)
+        assert set(rows["state"].tolist()) == {float(DriveState.READY)}
+        assert set(rows["u_r_held_mv"].tolist()) == {0.0} and set(rows["u_l_held_mv"].tolist()) == {0.0}
+        assert 0.0 <= rows["v_mps"][-1] < rows["v_mps"][0] < v_prev
+        # the robot's time kept up with the clock (less any host stall: the emulator's
+        # schedule slips, its time pauses with it)
+        assert rows["t_s"][-1] - t_prev <= time.perf_counter() - t0 + 0.030 + 0.002
+        assert node.stats.samples == 0  # its run has not started (no ENABLE)
+    finally:
+        stop.set()
+        if th is not None:
+            th.join(timeout=5.0)
+        old_bus.shutdown()
         node_bus.shutdown()
