@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from hil.bus import resolve_bus_kind
+from hil.controller_node import CONTROLLER_COLUMNS
 from hil.faults.bus import RX, TX, DirectionFaults
 from hil.faults.scenario import fault_scenario
 from hil.faults.session import (
@@ -41,6 +42,7 @@ from hil.faults.session import (
     Session,
     SessionConfig,
 )
+from hil.plant_node import PLANT_COLUMNS
 from hil.protocol.codec import (
     DriveRequest,
     DriveState,
@@ -143,6 +145,27 @@ def tracking_rms_m(s: Session, scenario: Scenario) -> float:
     return float(np.sqrt(np.mean(e * e)))
 
 
+def odometry_error(s: Session) -> tuple[float, float] | None:
+    """The controller's odometry at its last step against the true pose of the sample that
+    step received (found by its wire counts in the last drive's record): (position [m],
+    heading [rad]). After a drive outage it shows the motion no count of the new boot
+    gave. None if the sample is not found."""
+    if not s.ctrl.rows:
+        return None
+    rows = np.asarray(s.plant.rows, dtype=float).reshape(-1, len(PLANT_COLUMNS))
+    p = {n: rows[:, i] for i, n in enumerate(PLANT_COLUMNS)}
+    raw_r, raw_l = s.ctrl._last_raw
+    w = 1 << 16
+    hit = np.nonzero((p["enc_r"] % w == raw_r) & (p["enc_l"] % w == raw_l))[0]
+    if hit.size == 0:
+        return None
+    j = int(hit[-1])
+    last = s.ctrl.rows[-1]
+    x, y, th = (last[CONTROLLER_COLUMNS.index(n)] for n in ("x_odo_m", "y_odo_m", "theta_odo_rad"))
+    dth = math.remainder(th - p["theta_rad"][j], 2.0 * math.pi)
+    return math.hypot(x - p["x_m"][j], y - p["y_m"][j]), dth
+
+
 def _session(ctx: _Ctx, mode: str, n: int, **kw: Any) -> Session:
     return Session(SessionConfig(
         scenario=ctx.scenario, mode=mode, n_steps=n, bus=ctx.kind, channel=ctx.cfg.channel,
@@ -226,6 +249,12 @@ def _tracking_ok(r: FaultResult, ctx: _Ctx) -> bool:
     """The 2x bound, against a realtime nominal that the host did not disturb itself (a
     nominal run above 2x the in-process RMS makes every ratio meaningless: then it fails)."""
     return ctx.nominal_clean and r.tracking_ratio is not None and r.tracking_ratio <= LOSS_RMS_FACTOR
+
+
+def _odometry_figures(s: Session) -> dict[str, Any]:
+    e = odometry_error(s)
+    return {"odometry_error_mm": None if e is None else e[0] * 1000.0,
+            "odometry_heading_error_mrad": None if e is None else e[1] * 1000.0}
 
 
 def _node_figures(s: Session) -> dict[str, Any]:
@@ -641,7 +670,7 @@ def case_plant_restart(ctx: _Ctx) -> FaultResult:
             "safe_stop_after_last_feedback_ms": r.reaction_time_ms,
             "restart_to_enable_ms": (enables[0] - t_up) * 1000.0 if enables else None,
             "new_drive_commands_applied": s.plants[-1].stats.commands_applied,
-        }
+        } | _odometry_figures(s)
         r.checks = {
             "safe_stop_in_time": r.reaction_time_ms <= bound_s * 1000.0,
             "restart_detected": s.ctrl.stats.reenables >= 1,
@@ -741,7 +770,8 @@ def _zero_volts_outside_running(s: Session) -> tuple[bool, int]:
 def case_drive_reboot(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="drive_reboot", mode="realtime",
-        fault="the drive reboots mid-run (silent 20 ms, then a new boot: new boot ID, sample count and encoder counts from 0)",
+        fault="the drive reboots mid-run (silent 20 ms plus its kill and boot, figure silent_ms; then a new boot: new "
+        "boot ID, sample count and encoder counts from 0)",
         detection="DriveStatus with a new drive_boot", reaction="controller re-bases the counts (no plausibility check "
         "against the old boot), resyncs the feedback counter; the new drive outputs 0 V in READY",
         recovery="explicit ENABLE bound to the new boot ID (after a ControllerHeartbeat: the new boot refuses "
@@ -772,7 +802,7 @@ def case_drive_reboot(ctx: _Ctx) -> FaultResult:
         r.figures = _node_figures(s) | {"drive_reboots_seen": c.drive_reboots, "samples_outside_running": n_out,
                                         "new_boot_id": s.plant.boot_id, "old_boot_id": s.plants[0].boot_id,
                                         "silent_ms": (first_new - last_old) * 1000.0,
-                                        "new_drive_requests_refused": refused}
+                                        "new_drive_requests_refused": refused} | _odometry_figures(s)
         r.checks = {
             "reboot_detected": c.drive_reboots == 1,
             "no_false_plausibility_trip": c.implausible_feedback == 0 and r.figures["implausible_genuine"] == 0,

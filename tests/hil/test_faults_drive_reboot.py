@@ -152,3 +152,22 @@ def test_a_board_booted_on_a_moving_robot_does_not_stop_its_time(drive: str) -> 
             th.join(timeout=5.0)
         old_bus.shutdown()
         node_bus.shutdown()
+
+
+@pytest.mark.parametrize("drive", ["python", "c"])
+def test_drive_reboot_case_recovers_with_either_drive(drive: str) -> None:
+    """The matrix case end to end: every check holds (the first ENABLE after the reboot is
+    accepted: the controller's heartbeat went first), the robot tracks again (a robot left
+    braked by the new drive reads ~330 mm here), and the odometry error the outage leaves
+    (the motion in it, in no count) is reported."""
+    from hil.faults.matrix import CASES, MatrixConfig, _Ctx, fault_scenario
+
+    ctx = _Ctx(cfg=MatrixConfig(bus="virtual", quick=True, drive=drive), kind="virtual", scenario=fault_scenario(),
+               nominal_rms_m=1e-4, inprocess_rms_m=1e-4)
+    r = CASES["drive_reboot"](ctx)
+    print(r.as_dict())
+    assert r.checks and all(r.checks.values()), r.checks
+    f = r.figures
+    assert f["reenables"] == 1 and f["new_drive_requests_refused"] == 0 and f["silent_ms"] >= 20.0
+    assert r.tracking_rms_mm is not None and r.tracking_rms_mm < 50.0
+    assert f["odometry_error_mm"] is not None and f["odometry_heading_error_mrad"] is not None
