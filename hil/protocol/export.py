@@ -456,12 +456,13 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "- **Drive reboot** (the controller sees a new `drive_boot`): the sample count and the "
         "encoder counts restart at 0. The controller resets its counter state, sends a "
         "ControllerHeartbeat at once (the new boot learns the controller's boot ID only from "
-        "one and refuses DriveControl until then: an ENABLE before it is WRONG_SESSION and the "
-        "drive stays READY until the next DriveStatus, up to 100 ms), takes the new "
+        "one and refuses DriveControl until then: an ENABLE before it is refused WRONG_SESSION, "
+        "and one re-sent on the next DriveStatus leaves the drive READY up to 100 ms), takes the new "
         "boot's first feedback as continuing from the last known counts (no plausibility check "
         "against the old boot's counts: no false trip), advances its reference by the wall time "
         "since the last feedback, and re-enables the drive (READY after boot) with ENABLE for "
-        "the new boot ID."
+        "the new boot ID. What the wheels turned between the old boot's last sample and the new "
+        "boot is in no frame: the controller's odometry misses it for good."
     )
     add(
         "- **Controller reboot** (the drive sees a new `controller_boot`): if RUNNING, FAULT with "
