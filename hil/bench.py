@@ -77,6 +77,9 @@ class BenchConfig:
     vcan_vm: bool = False  # boot the QEMU VM for the vcan figure when vcan is not native
     vm_lockstep_duration_s: float = 0.5  # simulated seconds in the VM (~30 cycles/s there)
     batch_runs: tuple[tuple[int, float], ...] = ((1, 1.0), (100, 1.0), (10_000, 0.2))  # (N, duration s)
+    # runs per (engine, N); the fastest counts: one run of N = 10,000 lasts ~1 s, and on this
+    # shared VM single runs of the same code landed 30 % apart within minutes
+    batch_repeats: int = 3
     # Dask scaling: chunks x cases per chunk x simulated s, on a LocalCluster of 1 then 2 workers
     dask_chunks: tuple[int, int, float] = (8, 2500, 0.3)
     dask_rounds: int = 3  # timed maps per worker count, alternating 1 and 2 workers; the fastest counts
@@ -86,7 +89,7 @@ class BenchConfig:
         base: dict[str, Any] = dict(
             quick=True, repeats=3, step_ticks=300, codec_calls=2000, lockstep_duration_s=0.3,
             realtime_duration_s=0.3, vm_lockstep_duration_s=0.2,
-            batch_runs=((1, 0.05), (100, 0.05), (10_000, 0.01)),
+            batch_runs=((1, 0.05), (100, 0.05), (10_000, 0.01)), batch_repeats=1,
             dask_chunks=(4, 500, 0.02), dask_rounds=1,
         )
         base.update(changes)
@@ -95,6 +98,8 @@ class BenchConfig:
     def validate(self) -> None:
         if isinstance(self.repeats, bool) or not isinstance(self.repeats, int) or not 1 <= self.repeats <= 1000:
             raise ConfigError("repeats", self.repeats, "an integer in [1, 1000]")
+        if isinstance(self.batch_repeats, bool) or not isinstance(self.batch_repeats, int) or not 1 <= self.batch_repeats <= 20:
+            raise ConfigError("batch_repeats", self.batch_repeats, "an integer in [1, 20]")
         if isinstance(self.dask_rounds, bool) or not isinstance(self.dask_rounds, int) or not 1 <= self.dask_rounds <= 20:
             raise ConfigError("dask_rounds", self.dask_rounds, "an integer in [1, 20]")
         for name in ("lockstep_duration_s", "realtime_duration_s"):
@@ -480,11 +485,15 @@ def bench_batch(cfg: BenchConfig) -> dict[str, Any]:
         for n, dur in cfg.batch_runs:
             cases = LoadCases(d_m=rng.uniform(0.0, 0.15, n), alpha_rad=rng.uniform(-math.pi / 2, math.pi / 2, n),
                               ml_kg=rng.uniform(0.0, 5.0, n))
-            br = run_batch(sc, cases, controller="eso-smc", duration_s=dur, engine=engine)
-            rows.append({"n": n, "duration_s": dur, "ticks": br.n_ticks, "wall_s": br.wall_time_s,
-                         "robot_steps_per_s": br.robot_steps_per_s,
-                         "us_per_tick": 1e6 * br.wall_time_s / br.n_ticks,
-                         "speedup_vs_scalar": br.robot_steps_per_s / scalar, "engine": engine})
+            walls = []
+            for _ in range(cfg.batch_repeats):
+                br = run_batch(sc, cases, controller="eso-smc", duration_s=dur, engine=engine)
+                walls.append(br.wall_time_s)
+            wall = min(walls)
+            rate = br.robot_steps / wall
+            rows.append({"n": n, "duration_s": dur, "ticks": br.n_ticks, "wall_s": wall, "walls_s": walls,
+                         "robot_steps_per_s": rate, "us_per_tick": 1e6 * wall / br.n_ticks,
+                         "speedup_vs_scalar": rate / scalar, "engine": engine})
         by_engine[engine] = rows
     out["rows"] = by_engine[out["engine_auto"]]
     out["engines"] = by_engine
@@ -756,7 +765,9 @@ def markdown(rep: BenchReport) -> str:
             comp = (f" Kernel compile in a fresh process, empty cache: {b['numba_compile_s']:.1f} s; load from "
                     f"that cache: {b['numba_cache_load_s']:.2f} s." if "numba_compile_s" in b else "")
             L += [f"numba kernel, first call of this process (compile or cache load): {b['numba_first_call_s']:.2f} s.{comp}", ""]
-        L += ["| engine | N cases | simulated s | ticks | wall [s] | us per tick (all N) | robot-steps/s | vs scalar |",
+        reps = len(next(iter(b["engines"].values()))[0].get("walls_s", [0]))
+        L += [f"Each row: the fastest of {reps} run(s) (every run's wall time is in the JSON, `walls_s`).", "",
+              "| engine | N cases | simulated s | ticks | wall [s] | us per tick (all N) | robot-steps/s | vs scalar |",
               "|---|---|---|---|---|---|---|---|"]
         for engine, rows in b["engines"].items():
             for row in rows:
