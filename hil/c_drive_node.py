@@ -252,18 +252,7 @@ class CDrivePlantNode(PlantNode):
 
     def _period_elapsed(self, due_s: float, now_s: float) -> None:
         """PlantNode's realtime loop times the ticks; here the kit samples, watches and sends."""
-        if self.started or self._physics_on:
-            if self.started and self.state == DriveState.RUNNING and not self._fresh_cmd:
-                self.stats.deadline_misses += 1
-            self._integrate_period()
-        else:
-            # before t = 0 the robot stands still (as in PlantNode); the next period starts
-            # with the voltage the kit holds now (a command accepted since the ENABLE: the
-            # mirror _kit_u already has it, so no later segment would bring it in)
-            self._segments.clear()
-            self.u_mv = self._kit_u
-        self._fresh_cmd = False
-        self._period_start_s = due_s
+        self._close_period(due_s)  # the kit's voltage changes are its segments (_after_kit)
         self._watch_stall(now_s)
         self._drain()
         self.kit.poll(0)  # housekeeping first, as ddmr_drive_period is called after the main loop's poll

@@ -602,22 +602,27 @@ class PlantNode:
         """One realtime tick at `due_s` (observed at `now_s`): the period just ended is
         integrated, then the drive samples, checks its watchdog and sends feedback."""
         self.sample_count += 1
+        self._close_period(due_s)
+        if self._start_pending and not self.started:
+            self.started = True  # this tick is t = 0: its sample is the first one
+        self.check_watchdog(now_s)
+        self.send_feedback()
+
+    def _close_period(self, due_s: float) -> None:
+        """Realtime, both drives: the period ending at `due_s`. While the physics runs it is
+        integrated (a RUNNING period without a fresh command is a deadline miss); before t = 0
+        the robot stands still, and from t = 0 on the H-bridge outputs the last voltage the
+        drive set (a command accepted since the ENABLE, as after a drive reboot)."""
         if self.started or self._physics_on:
             if self.started and self.state == DriveState.RUNNING and not self._fresh_cmd:
                 self.stats.deadline_misses += 1
             self._integrate_period()
-        elif self._start_pending:
-            # before t = 0 the robot stands still; from t = 0 on the H-bridge outputs what the
-            # drive holds now (a command accepted since the ENABLE, as after a drive reboot)
+        else:
             if self._segments:
                 self.u_mv = self._segments[-1][1]
             self._segments.clear()
-        if self._start_pending and not self.started:
-            self.started = True  # this tick is t = 0: its sample is the first one
         self._fresh_cmd = False
         self._period_start_s = due_s
-        self.check_watchdog(now_s)
-        self.send_feedback()
 
     # --- what a fault harness reads (hil.faults.session.DriveNode) ------------------
 
