@@ -96,12 +96,10 @@ class BenchConfig:
         return BenchConfig(**base)
 
     def validate(self) -> None:
-        if isinstance(self.repeats, bool) or not isinstance(self.repeats, int) or not 1 <= self.repeats <= 1000:
-            raise ConfigError("repeats", self.repeats, "an integer in [1, 1000]")
-        if isinstance(self.batch_repeats, bool) or not isinstance(self.batch_repeats, int) or not 1 <= self.batch_repeats <= 20:
-            raise ConfigError("batch_repeats", self.batch_repeats, "an integer in [1, 20]")
-        if isinstance(self.dask_rounds, bool) or not isinstance(self.dask_rounds, int) or not 1 <= self.dask_rounds <= 20:
-            raise ConfigError("dask_rounds", self.dask_rounds, "an integer in [1, 20]")
+        for name, hi in (("repeats", 1000), ("batch_repeats", 20), ("dask_rounds", 20)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= hi:
+                raise ConfigError(name, v, f"an integer in [1, {hi}]")
         for name in ("lockstep_duration_s", "realtime_duration_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.01 <= v <= 600.0):

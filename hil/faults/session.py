@@ -165,7 +165,6 @@ class Session:
 
     def __enter__(self) -> Session:
         if self.cfg.mode == "lockstep":  # its nodes time out on a wall clock (hil.timing.gc_frozen)
-            self._gc = contextlib.ExitStack()
             self._gc.enter_context(gc_frozen())
         return self
 
