@@ -10,7 +10,7 @@ as such rather than dropped. Pure function of its arguments, so it runs on Dask 
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypedDict
 
 from firmware_model.signals import SIGNALS
 from hil.fixed_controller import FixedPointController
@@ -39,15 +39,25 @@ def fixed_point_sample(doc: dict[str, Any], source: str) -> dict[str, Any]:
     }
 
 
+class SignalSummary(TypedDict):
+    """One signal's row of the aggregate: typed, so the sort key's arithmetic is checked."""
+
+    name: str
+    min_headroom_bits: int | None  # least headroom over the samples; None: wraps by design
+    worst_sample: int | None  # the sample that had it
+    saturations: int  # summed over the samples
+
+
 def aggregate(samples: list[int], results: list[dict[str, Any]], *, n_worst: int, n_random: int) -> dict[str, Any]:
     """Per signal: the least headroom over the samples (and which sample), total saturations."""
     ok = [(s, r) for s, r in zip(samples, results, strict=True) if "rejected" not in r]
-    signals = []
+    signals: list[SignalSummary] = []
     for i, sig in enumerate(SIGNALS):
-        rows = [(r["headroom_bits"][i], s) for s, r in ok if r["headroom_bits"][i] >= 0]
+        rows: list[tuple[int, int]] = [(int(r["headroom_bits"][i]), s) for s, r in ok
+                                       if r["headroom_bits"][i] >= 0]
         hb, ws = min(rows) if rows else (None, None)
-        signals.append({"name": sig[0], "min_headroom_bits": hb, "worst_sample": ws,
-                        "saturations": sum(r["saturations"][i] for _s, r in ok)})
+        signals.append(SignalSummary(name=sig[0], min_headroom_bits=hb, worst_sample=ws,
+                                     saturations=sum(int(r["saturations"][i]) for _s, r in ok)))
     signals.sort(key=lambda x: (x["min_headroom_bits"] is None, x["min_headroom_bits"] or 0, -x["saturations"]))
     least = next((x for x in signals if x["min_headroom_bits"] is not None), None)
     return {
