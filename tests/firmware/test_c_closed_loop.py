@@ -3,9 +3,14 @@ paper scenario (every output millivolt word, status and state word, every tick).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
-from hil.c_controller import lockstep_closed_loop
+from hil.c_controller import LockstepController, lockstep_closed_loop
+from sim.closed_loop import simulate
+from sim.controller_api import RefSample
+from sim.scenario import Scenario, load_scenario
 
 
 @pytest.mark.parametrize("scenario", ["paper-a", "paper-b", "figure8"])
@@ -13,3 +18,37 @@ def test_closed_loop_bit_exact(scenario: str) -> None:
     lc = lockstep_closed_loop(scenario, 20.0)
     assert lc.ticks == 20000
     assert lc.mismatched_ticks == 0, lc.first_mismatch
+
+
+STALLED = Path(__file__).resolve().parents[1] / "data" / "stalled-drive.toml"
+
+
+class _RecordingLockstep(LockstepController):
+    """The lockstep pair, recording the C's two SMC integrals (Q4.27) after every tick."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        super().__init__(scenario)
+        self.c_integrals: list[tuple[int, int]] = []
+
+    def step(self, enc_r: int, enc_l: int, ref: RefSample) -> tuple[float, float]:
+        u = super().step(enc_r, enc_l, ref)
+        fm = self.c.fm
+        self.c_integrals.append((fm.smc_v.integ, fm.smc_w.integ))  # type: ignore[attr-defined]
+        return u
+
+
+def test_closed_loop_bit_exact_with_the_integrals_at_their_clamp() -> None:
+    """No shipped scenario reaches the SMC integral's clamp; tests/data/stalled-drive.toml
+    (the plant's motor at 1 % torque) holds both integrals there from tick ~600: the C's
+    own integral reaches +limit, stays, never passes it, and every word matches the model."""
+    sc = load_scenario(STALLED)
+    lc = _RecordingLockstep(sc)
+    simulate(sc, lc)
+    lim = lc.c.config.ilim_q27
+    assert lc.ticks == 1000
+    assert lc.mismatched_ticks == 0, lc.first_mismatch
+    for ch in (0, 1):
+        seq = [r[ch] for r in lc.c_integrals]
+        assert max(abs(i) for i in seq) == lim
+        first = seq.index(lim)
+        assert all(i == lim for i in seq[first:]) and len(seq) - first > 300

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tracemalloc
 from pathlib import Path
@@ -16,6 +17,7 @@ from firmware_model.config import PAPER_PARAMS as PAPER
 from firmware_model.config import FixedConfig, quantize_config
 from firmware_model.controller import FmController, Status
 from firmware_model.instrument import InstrumentedFmController
+from firmware_model.qmath import q_mul_rnd
 from firmware_model.signals import SIGNALS
 
 
@@ -115,6 +117,36 @@ def test_supply_saturation_reported_and_freezes_integral() -> None:
     integ = fm.smc_v.integ
     fm.step(0, 0)
     assert fm.smc_v.integ == integ  # anti-windup: not advanced while the previous output saturated
+
+
+def test_blocked_wheels_drive_both_integrals_into_their_clamp_and_no_further() -> None:
+    """Counts frozen (both wheels blocked) under a reference that asks for v < 0, w > 0: the
+    errors persist, so I_v falls to -limit and I_w rises to +limit (the shipped scenarios
+    peak at 0.011-0.024 against 0.5). A 511 V supply (the format's ceiling) keeps the
+    voltages unsaturated for 118 (v) and 199 (w) ticks at the clamp, so it is the clamp
+    that holds I there, not only the saturation freeze; s is built from the clamped value."""
+    cfg = quantize_config(dataclasses.replace(PAPER, supply_v=511.0))
+    lim = cfg.ilim_q27
+    assert lim == round(PAPER.integral_limit * 2**qf.FRAC_INT)
+    fm = FmController(cfg)
+    fm.reset(x0_q20=3 << 20, y0_q20=1 << 20, th0_frac48=0, th0_turns=0, enc_r0=0, enc_l0=0)
+    rows = []
+    for _ in range(1500):
+        if fm.outer_due():  # the reference stays on the robot: only its speeds ask for motion
+            fm.set_reference(3 << 20, 1 << 20, 0, -(3 << 24) // 10, 1 << 23)  # -0.3 m/s, 0.5 rad/s
+        sat_prev = fm.saturated
+        status = fm.step(0, 0)
+        assert fm.diag.total == 0
+        for sign, ch in ((-1, fm.smc_v), (1, fm.smc_w)):
+            assert abs(ch.integ) <= lim
+            if ch.integ == sign * lim:
+                assert ch.s == ch.eps + q_mul_rnd(cfg.h1_q21, sign * lim, 24)
+        rows.append((fm.smc_v.integ, fm.smc_w.integ, sat_prev, status))
+    for col, sign in ((0, -1), (1, 1)):
+        first = next(k for k, r in enumerate(rows) if r[col] == sign * lim)
+        assert all(r[col] == sign * lim for r in rows[first:])  # reached, then held
+        assert sum(1 for r in rows[first:] if not r[2]) >= 100  # unsaturated at the clamp
+    assert rows[-1][3] == Status.SUPPLY_LIMIT
 
 
 @settings(max_examples=60, deadline=None)

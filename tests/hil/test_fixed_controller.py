@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from firmware_model.qformats import FRAC_INT
 from hil.fixed_controller import FixedPointController, fixed_config
 from sim.closed_loop import simulate
-from sim.controllers import make_controller
+from sim.controller_api import RefSample
+from sim.controllers import EsoSmcController, make_controller
 from sim.errors import ConfigError
-from sim.scenario import load_scenario
+from sim.scenario import Scenario, load_scenario
 
 
 def test_closed_loop_tracks_the_float_within_a_millimetre() -> None:
@@ -70,3 +73,46 @@ def test_telemetry_and_status_counts() -> None:
     t = fx.telemetry()
     assert abs(t.x_odo_m - 3.0) < 0.5 and abs(t.theta_odo_rad) < 1.5
     assert sum(fx.status_counts) == 500
+
+
+STALLED = Path(__file__).resolve().parents[1] / "data" / "stalled-drive.toml"
+
+
+def _integrals(ctl: FixedPointController | EsoSmcController,
+               sc: Scenario) -> list[tuple[float, float]]:
+    """Both SMC integrals after every tick of a closed-loop run of `sc`."""
+    rows: list[tuple[float, float]] = []
+    step = ctl.step
+
+    def recording_step(enc_r: int, enc_l: int, ref: RefSample) -> tuple[float, float]:
+        u = step(enc_r, enc_l, ref)
+        if isinstance(ctl, FixedPointController):
+            rows.append((ctl.fm.smc_v.integ / 2**FRAC_INT, ctl.fm.smc_w.integ / 2**FRAC_INT))
+        else:
+            rows.append((ctl.smc_v.integral, ctl.smc_w.integral))
+        return u
+
+    ctl.step = recording_step  # type: ignore[method-assign]
+    simulate(sc, ctl)
+    return rows
+
+
+def test_stalled_drive_clamps_the_integrals_as_the_float_does() -> None:
+    """tests/data/stalled-drive.toml (the plant's motor at 1 % torque) drives both SMC
+    integrals into their clamp: the model's integral reaches exactly +limit (Q4.27), never
+    passes it, and agrees with the float controller's tick by tick."""
+    sc = load_scenario(STALLED)
+    lim = sc.gains.smc.integral_limit
+    fx = FixedPointController(sc)
+    fixed = _integrals(fx, sc)
+    flt = _integrals(EsoSmcController(sc), sc)
+    assert fx.fm.diag.total == 0
+    assert fx.config.ilim_q27 == lim * 2**FRAC_INT
+    for ch in (0, 1):
+        seq = [r[ch] for r in fixed]
+        assert max(abs(i) for i in seq) == lim
+        first = seq.index(lim)
+        assert all(i == lim for i in seq[first:])  # held there to the end of the run
+        assert len(seq) - first > 300
+        assert max(abs(a[ch] - b[ch]) for a, b in zip(fixed, flt, strict=True)) < 1e-4
+        assert [r[ch] == lim for r in flt] == [i == lim for i in seq]

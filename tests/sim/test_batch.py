@@ -31,6 +31,7 @@ from sim.metrics import compute_metrics
 from sim.params import LoadOffset
 from sim.scenario import SCENARIO_DIR, load_scenario
 
+STALLED = Path(__file__).resolve().parents[1] / "data" / "stalled-drive.toml"
 POS_TOL_M = 1e-9
 U_TOL_V = 1e-9
 REL_TOL = 1e-9
@@ -126,6 +127,24 @@ def _check_against_scalar(br, scalar, *, exact: bool) -> None:  # type: ignore[n
             assert br.settling_time_s[i] == pytest.approx(m.settling_time_s, rel=REL_TOL)
         assert br.window_start_s == pytest.approx(m.window_start_s)
     assert not br.diverged.any()
+
+
+def test_batch_matches_scalar_with_the_smc_integrals_at_their_clamp() -> None:
+    """tests/data/stalled-drive.toml (the plant's motor at 1 % torque) drives both SMC
+    integrals into their anti-windup clamp, which no shipped scenario reaches; without the
+    clamp in an engine its voltages leave the scalar run's by volts within ~0.2 s."""
+    sc0 = load_scenario(STALLED)
+    scalar = []
+    for d, a, ml in CASES:
+        sc = dataclasses.replace(sc0, load=LoadOffset(d_m=d, alpha_rad=a, ml_kg=ml))
+        ctl = make_controller("eso-smc", sc)
+        scalar.append(simulate(sc, ctl))
+        lim = sc.gains.smc.integral_limit
+        assert (ctl.smc_v.integral, ctl.smc_w.integral) == (lim, lim)  # type: ignore[attr-defined]
+    for engine in ENGINES:
+        br = run_batch(sc0, _cases(CASES), record=True, engine=engine)
+        assert br.engine == engine
+        _check_against_scalar(br, scalar, exact=engine == "numba")
 
 
 def test_repeated_pairs_share_the_reference_without_changing_results() -> None:
