@@ -204,6 +204,23 @@ def test_warm_up_then_validation(short_pll_box: Scenario) -> None:
     assert off.warm_generations == 0 and off.validation == ()
 
 
+def test_after_the_warm_up_the_cost_carries_the_validation_paths(short_pll_box: Scenario) -> None:
+    """The best J of the last generation is the winner's training cost plus its validation
+    paths' costs, recomputed here from batch runs of the start and the winning gains on each
+    path (lanes are independent, so the figures are the search's own). Seed 1's winner
+    tracks the training path better and both validation paths worse than the start gains
+    (validation costs ~1.0 and ~4.9), so a search that dropped them would record J ~0.77."""
+    res = tune(short_pll_box, accept=quantizer_accepts, population=6, generations=4, seed=1)
+    assert res.warm_generations == 2
+    xs = np.array([search_vector(short_pll_box), search_vector(res.tuned)])
+    start, best = score_lanes(short_pll_box, xs)
+    j_train = cost(best, start)
+    j_val = [validation_cost(b, s0)
+             for s0, b in (score_lanes(v, xs) for _n, v in validation_scenarios(short_pll_box))]
+    assert len(j_val) == 2 and min(j_val) > 0.5  # the premise: the winner pays on both paths
+    assert res.best_cost_per_generation[-1] == pytest.approx(j_train + sum(j_val), rel=1e-12)
+
+
 @pytest.mark.parametrize("warm", [-1, 4, 9])
 def test_bad_warm_generations_is_a_user_error(short_box: Scenario, warm: int) -> None:
     with pytest.raises(ConfigError, match="warm_generations"):
