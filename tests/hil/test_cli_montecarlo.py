@@ -62,3 +62,29 @@ def test_montecarlo_bad_arguments_exit_2_with_one_line(args: list[str], field: s
     err = capsys.readouterr().err
     assert rc == 2
     assert err.count("\n") == 1 and field in err and "Traceback" not in err
+
+
+def test_montecarlo_seed_option_replaces_the_spec_seed(capsys: pytest.CaptureFixture[str]) -> None:
+    """--seed draws the samples from that seed, not the spec's: every sample's values (all
+    four are listed as worst cases) are the draw of the spec with the given seed, and they
+    differ from the spec seed's draw."""
+    import dataclasses
+
+    from sim.montecarlo.sampling import draw
+    from sim.montecarlo.spec import load_spec
+
+    spec = load_spec("motor-supply")
+    seed = spec.seed + 10
+    n = 4
+    rc = main(["montecarlo", "--spec", "motor-supply", "--samples", str(n), "--duration", "0.05",
+               "--scheduler", "serial", "--controller", "eso-smc", "--seed", str(seed), "--worst", str(n),
+               "--fixed-worst", "0", "--fixed-random", "0", "--serial-check", "0", "--json"])
+    assert rc == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["seed"] == seed
+    given, own = draw(dataclasses.replace(spec, seed=seed), n), draw(spec, n)
+    rows = {w["sample"]: w["values"] for w in s["worst"]["eso-smc"]}
+    assert sorted(rows) == list(range(n))
+    for i, values in rows.items():
+        assert values == given.row(i)
+        assert values != own.row(i)
