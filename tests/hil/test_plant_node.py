@@ -299,6 +299,46 @@ class TestPlantNodeVirtual:
         c = d.node.rx.counters
         assert c.wrong_version == 1 and c.wrong_session == 1 and d.node.rx.peer_version == {"Controller": 3}
 
+    def test_older_protocol_version_is_refused(self, make_drive: object) -> None:
+        """A controller one version behind (a v2-format heartbeat whose version byte is
+        PROTOCOL_VERSION - 1) is refused like a newer one: its boot ID is not learnt, so its
+        ENABLE names an unknown controller and the drive stays READY; the same controller on
+        the current version is then obeyed (the refusal was the version, nothing else)."""
+        old = PROTOCOL_VERSION - 1
+        d: Drive = make_drive()  # type: ignore[operator]
+        assert d.status_until(DriveState.READY) is not None
+        d.heartbeat(version=old)
+        d.request(DriveRequest.ENABLE)
+        assert d.status_until(DriveState.RUNNING, timeout_s=0.5) is None
+        c = d.node.rx.counters
+        assert (c.wrong_version, c.wrong_session) == (1, 1)
+        assert d.node.rx.peer_version == {"Controller": old}
+        assert d.node.state == DriveState.READY
+        d.heartbeat()
+        d.request(DriveRequest.ENABLE)
+        assert d.status_until(DriveState.RUNNING) is not None
+
+    def test_clear_fault_leaves_the_drive_ready_not_running(self, make_drive: object) -> None:
+        """CLEAR_FAULT takes FAULT to READY only: a command after it (the drive handles
+        frames in order, and its feedback comes after) gets 0 V and no echo, and only an
+        ENABLE makes the drive run again."""
+        d = self.enabled(make_drive, watchdog_timeout_s=0.05, controller_lost_timeout_s=None)
+        assert d.feedback() is not None
+        d.command(6000, 6000)
+        assert d.feedback() is not None
+        assert d.status_until(DriveState.FAULT) is not None  # no more commands: watchdog
+        applied = d.node.stats.commands_applied
+        echo = d.node.echo
+        d.request(DriveRequest.CLEAR_FAULT)
+        assert d.status_until(DriveState.READY) is not None
+        c = d.command(24000, 24000)
+        fb = d.feedback()
+        assert fb is not None and fb.cmd_counter_echo == echo != c & 0xF
+        assert d.node.u_mv == (0, 0) and d.node.stats.commands_applied == applied
+        assert d.node.state == DriveState.READY
+        d.request(DriveRequest.ENABLE)
+        assert d.status_until(DriveState.RUNNING) is not None
+
     def test_bus_off_error_frame_stops_at_once_and_recovers_after_restart(self, make_drive: object) -> None:
         d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=10.0, controller_lost_timeout_s=None,
                          install_filters=False)
