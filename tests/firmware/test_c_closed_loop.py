@@ -3,6 +3,7 @@ paper scenario (every output millivolt word, status and state word, every tick).
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -37,18 +38,22 @@ class _RecordingLockstep(LockstepController):
         return u
 
 
-def test_closed_loop_bit_exact_with_the_integrals_at_their_clamp() -> None:
+@pytest.mark.parametrize("w_sign", [1, -1])
+def test_closed_loop_bit_exact_with_the_integrals_at_their_clamp(w_sign: int) -> None:
     """No shipped scenario reaches the SMC integral's clamp; tests/data/stalled-drive.toml
-    (the plant's motor at 1 % torque) holds both integrals there from tick ~600: the C's
-    own integral reaches +limit, stays, never passes it, and every word matches the model."""
+    (the plant's motor at 1 % torque) holds both integrals there from tick ~600 (I_w at
+    -limit when its circle turns right): the C's own integrals reach the clamp, stay,
+    never pass it, and every word matches the model's."""
     sc = load_scenario(STALLED)
+    sc = dataclasses.replace(
+        sc, trajectory=dataclasses.replace(sc.trajectory, w_radps=w_sign * sc.trajectory.w_radps))
     lc = _RecordingLockstep(sc)
     simulate(sc, lc)
     lim = lc.c.config.ilim_q27
     assert lc.ticks == 1000
     assert lc.mismatched_ticks == 0, lc.first_mismatch
-    for ch in (0, 1):
+    for ch, sign in ((0, 1), (1, w_sign)):
         seq = [r[ch] for r in lc.c_integrals]
         assert max(abs(i) for i in seq) == lim
-        first = seq.index(lim)
-        assert all(i == lim for i in seq[first:]) and len(seq) - first > 300
+        first = seq.index(sign * lim)
+        assert all(i == sign * lim for i in seq[first:]) and len(seq) - first > 300

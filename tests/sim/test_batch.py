@@ -129,18 +129,23 @@ def _check_against_scalar(br, scalar, *, exact: bool) -> None:  # type: ignore[n
     assert not br.diverged.any()
 
 
-def test_batch_matches_scalar_with_the_smc_integrals_at_their_clamp() -> None:
+@pytest.mark.parametrize("w_sign", [1.0, -1.0])
+def test_batch_matches_scalar_with_the_smc_integrals_at_their_clamp(w_sign: float) -> None:
     """tests/data/stalled-drive.toml (the plant's motor at 1 % torque) drives both SMC
-    integrals into their anti-windup clamp, which no shipped scenario reaches; without the
-    clamp in an engine its voltages leave the scalar run's by volts within ~0.2 s."""
+    integrals into their anti-windup clamp, which no shipped scenario reaches: I_v to
+    +limit, I_w to +limit on its left-turning circle and to -limit turning right. Without
+    the clamp in an engine, its voltages leave the scalar run's (numba without I_v's
+    clamp: 391 of 1000 ticks off, by up to 4.9 mV, against the 1e-9 V tolerance)."""
     sc0 = load_scenario(STALLED)
+    sc0 = dataclasses.replace(sc0, trajectory=dataclasses.replace(
+        sc0.trajectory, w_radps=w_sign * sc0.trajectory.w_radps))
     scalar = []
     for d, a, ml in CASES:
         sc = dataclasses.replace(sc0, load=LoadOffset(d_m=d, alpha_rad=a, ml_kg=ml))
         ctl = make_controller("eso-smc", sc)
         scalar.append(simulate(sc, ctl))
         lim = sc.gains.smc.integral_limit
-        assert (ctl.smc_v.integral, ctl.smc_w.integral) == (lim, lim)  # type: ignore[attr-defined]
+        assert (ctl.smc_v.integral, ctl.smc_w.integral) == (lim, w_sign * lim)  # type: ignore[attr-defined]
     for engine in ENGINES:
         br = run_batch(sc0, _cases(CASES), record=True, engine=engine)
         assert br.engine == engine
