@@ -912,24 +912,26 @@ def case_bus_off(ctx: _Ctx) -> FaultResult:
 
 class _ProcSession:
     """Both nodes as separate processes (hil.faults.procnode) on a bus that crosses
-    processes: socketcan (vcan0) where the matrix runs on socketcan, else python-can's
-    udp_multicast on a port of its own. A monitor on the same wire records every frame."""
+    processes: socketcan (vcan0) where the matrix runs on socketcan, else the session's own
+    Unix-socket hub (hil.unixbus: on the host only, never a network). A monitor on the same
+    wire records every frame."""
 
     def __init__(self, ctx: _Ctx, n_steps: int) -> None:
-        import random as _random
         import tempfile
         import threading
 
         from hil.faults.procnode import open_cross_process_bus
+        from hil.unixbus import HubThread, default_path
 
         self.ctx = ctx
         self.n_steps = n_steps
         self.tmp = Path(tempfile.mkdtemp(prefix="ddmr-proc-"))
+        self.hub: HubThread | None = None
         if ctx.kind == "socketcan":
             self.bus_spec: dict[str, Any] = {"interface": "socketcan", "channel": ctx.cfg.channel}
-        else:
-            port = _random.Random().randrange(20000, 60000)
-            self.bus_spec = {"interface": "udp_multicast", "channel": "239.74.163.2", "port": port}
+        else:  # this process outlives the killed nodes, so it keeps the hub
+            self.hub = HubThread(default_path(self.tmp))
+            self.bus_spec = {"interface": "unix_hub", "channel": self.hub.path}
         self.monitor = open_cross_process_bus(self.bus_spec)
         # (monitor's perf_counter at recv, arbitration ID, data, the kernel's receive
         # timestamp): reaction times use the kernel's, which a starved monitor thread
@@ -1010,6 +1012,8 @@ class _ProcSession:
         self._stop.set()
         self._thread.join(timeout=2)
         self.monitor.shutdown()
+        if self.hub is not None:
+            self.hub.close()
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 
@@ -1025,6 +1029,8 @@ def _proc_common(r: FaultResult, ps: _ProcSession, ctl_index: int) -> None:
         "exit_codes": [p.returncode for _r, _b, p in ps.procs],
         "killed_with": int(signal.SIGKILL),
     })
+    if ps.hub is not None:  # frames the hub could not hand to a node that did not read
+        r.figures["hub_dropped_full"] = ps.hub.stats.dropped_full
 
 
 def case_drive_process_kill(ctx: _Ctx) -> FaultResult:

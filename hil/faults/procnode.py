@@ -4,8 +4,8 @@ process faults: `python -m hil.faults.procnode plant|controller CONFIG.json`.
 The matrix starts it with subprocess, kills it with SIGKILL (no handler, no goodbye frame,
 no flush: what a crashed board or a pulled plug looks like) and starts a fresh one. The
 bus is a real python-can bus that crosses processes: `socketcan` on vcan0 (native, or in
-the VM via `ddmr vcan run`) or python-can's `udp_multicast` on the host (each session on
-its own port). The config names the scenario, mode, steps, timeouts, boot ID and where
+the VM via `ddmr vcan run`) or, on the host, the Unix-socket hub of hil.unixbus (the
+session runs the hub; frames never reach a network). The config names the scenario, mode, steps, timeouts, boot ID and where
 the node writes its stats (JSON, at a normal exit only).
 """
 
@@ -23,12 +23,15 @@ import can
 
 
 def open_cross_process_bus(spec: dict[str, Any]) -> can.BusABC:
-    """`{"interface": "socketcan", "channel": "vcan0"}` or `{"interface": "udp_multicast",
-    "channel": GROUP, "port": PORT}`."""
-    kw: dict[str, Any] = {"interface": spec["interface"], "channel": spec["channel"]}
-    if spec["interface"] == "udp_multicast":
-        kw["port"] = int(spec["port"])
-    return can.Bus(**kw)
+    """`{"interface": "socketcan", "channel": "vcan0"}` or `{"interface": "unix_hub",
+    "channel": SOCKET_PATH}`: buses that cannot leave the host."""
+    if spec["interface"] == "unix_hub":
+        from hil.unixbus import UnixHubBus
+
+        return UnixHubBus(spec["channel"])
+    if spec["interface"] != "socketcan":
+        raise ValueError(f"cross-process bus {spec['interface']!r}: socketcan or unix_hub")
+    return can.Bus(interface="socketcan", channel=spec["channel"])
 
 
 def run(role: str, cfg: dict[str, Any]) -> int:
