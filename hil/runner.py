@@ -57,6 +57,9 @@ from hil.protocol.codec import DEFAULT_NODE_ID, NODE_ID_MAX, mv_from_volts
 from hil.protocol.params import ProtocolParams
 from hil.runlog import LOG_NAME, BusRecorder, TrajectoryLog, write_summary
 from hil.timing import RealtimePolicy, RealtimeReport, gc_frozen, realtime_section
+from hil.unixbus import INTERFACE as UNIX_HUB
+from hil.unixbus import HubThread, hub_listening
+from hil.unixbus import default_path as default_hub_path
 from sim.closed_loop import SimResult
 from sim.errors import ConfigError, DdmrError
 from sim.metrics import compute_metrics
@@ -500,9 +503,6 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     if kind == "virtual" and cfg.controller == "c-node":
         raise ConfigError("controller", "c-node", "with --bus socketcan (the C node is a separate process on vcan)")
     channel = cfg.channel if cfg.channel is not None or kind != "socketcan" else "vcan0"
-    spec = BusSpec(interface=kind, channel=channel, bitrate=cfg.bitrate, options=cfg.bus_options)
-    # what the bus runs at: the one asked for, or what the kernel says (socketcan)
-    bitrate = cfg.bitrate if cfg.bitrate is not None or kind != "socketcan" else socketcan_bitrate(channel or "vcan0")
     stop = stop or threading.Event()
     out_dir = Path(cfg.out_dir) if cfg.out_dir is not None else None
     if kind != "virtual" and out_dir is None:
@@ -512,6 +512,18 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
             out_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ConfigError("out", str(out_dir), f"a directory that can be created ({exc.strerror})") from None
+    hub: HubThread | None = None
+    if kind == UNIX_HUB:  # both nodes are processes on the host: this one keeps their hub
+        assert out_dir is not None
+        channel = channel if channel is not None else default_hub_path(out_dir)
+        if not hub_listening(channel):
+            hub = HubThread(channel)
+            why = "host-only Unix-socket hub of this run"
+        else:
+            why = "host-only Unix-socket hub already running"
+    spec = BusSpec(interface=kind, channel=channel, bitrate=cfg.bitrate, options=cfg.bus_options)
+    # what the bus runs at: the one asked for, or what the kernel says (socketcan)
+    bitrate = cfg.bitrate if cfg.bitrate is not None or kind != "socketcan" else socketcan_bitrate(channel or "vcan0")
     vchannel = f"ddmr-hil-{uuid.uuid4().hex[:10]}"
     log_channel = str(channel) if kind != "virtual" and channel is not None else f"{kind}0"
     paths: dict[str, Path] = {}
@@ -573,6 +585,8 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
             recorder.stop()
         if sniffer is not None:
             sniffer.shutdown()
+        if hub is not None:
+            hub.close()
         rt_stack.close()
     if progress is not None:
         progress(1.0)

@@ -19,8 +19,9 @@ CAN semantics kept:
 - a client that dies (SIGKILL included) is noticed by its socket closing and dropped; the
   bus goes on for the others;
 - a client that does not read (a stopped process) is never waited for: when its socket
-  buffer is full the hub drops the frame for that client alone and counts it, as a CAN
-  controller's receive FIFO overflows.
+  buffer is full the hub drops the frame for that client alone and counts it
+  (`HubStats.dropped_full`), as a CAN controller's receive FIFO overflows; a sender that
+  outruns a reader by more than a socket buffer overflows it the same way, as on vcan.
 
 Packets (one per SOCK_SEQPACKET datagram, little-endian): kind (1 byte: 'F' a frame,
 'H' the hello a client sends first), then for 'F' the hub's timestamp [s] (float64,
@@ -49,6 +50,8 @@ from typing import Any
 
 import can
 
+from sim.errors import DdmrError
+
 INTERFACE = "unix_hub"  # the python-can interface name (entry point in pyproject.toml)
 _HDR = struct.Struct("<cdIBB")  # kind, timestamp [s], arbitration ID, length, flags
 _HELLO = struct.Struct("<cB")
@@ -58,8 +61,9 @@ _MAX_PACKET = _HDR.size + 64
 SUN_PATH_MAX = 107  # bytes of sockaddr_un.sun_path, less the terminating NUL (Linux)
 
 
-class HubError(can.CanInitializationError):
-    """A hub cannot be started or reached at the given path."""
+class HubError(can.CanInitializationError, DdmrError):
+    """A hub cannot be started or reached at the given path (python-can's init error for
+    python-can users; the CLI prints it, exit 2)."""
 
 
 def pack_frame(msg: can.Message, timestamp_s: float = 0.0) -> bytes:
@@ -295,6 +299,8 @@ class UnixHubBus(can.BusABC):
             packet = self._sock.recv(_MAX_PACKET, socket.MSG_DONTWAIT)
         except (BlockingIOError, InterruptedError):
             return None, False
+        except ConnectionResetError:
+            packet = b""
         except (OSError, ValueError) as exc:
             raise can.CanOperationError(f"unix_hub {self._path}: {_why(exc)}") from None
         if not packet:
@@ -327,6 +333,18 @@ class UnixHubBus(can.BusABC):
     @staticmethod
     def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
         return []
+
+
+def hub_listening(path: str | os.PathLike[str]) -> bool:
+    """Whether a hub accepts connections at `path` now."""
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    try:
+        probe.connect(os.fspath(path))
+        return True
+    except OSError:
+        return False
+    finally:
+        probe.close()
 
 
 def default_path(directory: str | os.PathLike[str]) -> str:

@@ -22,7 +22,31 @@ def test_readme_first_screen_has_two_commands() -> None:
     assert "pytest" in cmds[1]
 
 
+def _ci_lines() -> list[str]:
+    return [ln.strip() for ln in (ROOT / ".ci/run").read_text().splitlines()]
+
+
 def test_ci_runs_readme_test_command() -> None:
-    test_cmd = _readme_commands()[1]
-    ci_lines = [ln.strip() for ln in (ROOT / ".ci/run").read_text().splitlines()]
-    assert test_cmd in ci_lines
+    """CI runs the README's install as it is, and its test command inside the
+    loopback-only namespace (`lo_only`): the same command, with no network."""
+    install, sep, tests = _readme_commands()[1].rpartition(" && ")
+    assert sep and "pip install" in install and "pytest" in tests
+    ci = _ci_lines()
+    assert install in ci
+    assert f"lo_only {tests}" in ci
+    assert ci.index(install) < ci.index(f"lo_only {tests}")
+
+
+def test_every_ci_test_pass_is_in_the_namespace() -> None:
+    ci = _ci_lines()
+    assert any(ln.startswith("lo_only()") and "unshare -n" in ln and "ip link set lo up" in ln for ln in ci)
+    passes = [ln for ln in ci if not ln.startswith("#") and re.search(r"\bpytest\b", ln)
+              and "PYTEST_ADDOPTS" not in ln]
+    assert passes, "no pytest pass found in .ci/run"
+    outside = [ln for ln in passes if not ln.startswith("lo_only ")]
+    assert not outside, f"pytest passes outside the loopback-only namespace: {outside}"
+
+
+def test_readme_says_the_tests_need_no_network() -> None:
+    text = (ROOT / "README.md").read_text()
+    assert "need no network" in text or "needs no network" in text

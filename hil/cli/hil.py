@@ -1,8 +1,10 @@
-"""`ddmr hil run|plant|controller`: thin CLI over hil.runner, hil.plant_node, hil.controller_node.
+"""`ddmr hil run|plant|controller|hub`: thin CLI over hil.runner, hil.plant_node,
+hil.controller_node, hil.unixbus.
 
 `run` connects both nodes (lockstep or realtime) over the chosen bus and writes bus.log,
 summary.json and the trajectory; `plant` runs the drive emulator alone (against someone's
-own controller), `controller` the controller alone (against a real drive board).
+own controller), `controller` the controller alone (against a real drive board); `hub`
+serves the host-only Unix-socket bus (`--interface unix_hub`) for nodes started by hand.
 """
 
 from __future__ import annotations
@@ -378,6 +380,25 @@ def _cmd_controller(args: argparse.Namespace) -> int:
 # --- parsers --------------------------------------------------------------------------
 
 
+def _cmd_hub(args: argparse.Namespace) -> int:
+    from hil.unixbus import HubThread
+
+    stop = threading.Event()
+    with _stop_on_signals(stop), HubThread(args.channel) as hub:
+        print(f"ddmr hil hub: serving {hub.path} (--interface unix_hub --channel {hub.path}); "
+              "SIGINT/SIGTERM stops it", file=sys.stderr)
+        stop.wait(args.duration)
+    st = hub.stats
+    line = {"channel": hub.path, "clients_seen": st.clients_seen, "frames_in": st.frames_in,
+            "deliveries": st.deliveries, "dropped_full": st.dropped_full, "bad_packets": st.bad_packets}
+    if args.json:
+        json.dump(line, sys.stdout, sort_keys=True)
+        print()
+    else:
+        print(", ".join(f"{k} {v}" for k, v in line.items()))
+    return OK
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="paper-a", metavar="NAME|PATH", help="shipped scenario name or a .toml path")
     add_bus_arguments(p)
@@ -406,7 +427,7 @@ def _node_io(p: argparse.ArgumentParser) -> None:
 
 
 def register(subparsers: Any) -> None:
-    hil = subparsers.add_parser("hil", help="hardware-in-the-loop over CAN: run, plant, controller", description=__doc__)
+    hil = subparsers.add_parser("hil", help="hardware-in-the-loop over CAN: run, plant, controller, hub", description=__doc__)
     sub = hil.add_subparsers(dest="hil_command", required=True)
 
     run = sub.add_parser("run", help="controller node + plant emulator over a CAN bus")
@@ -464,4 +485,11 @@ def register(subparsers: Any) -> None:
                      help="no live status line (it is drawn on stderr only when stderr is a terminal)")
     _node_io(ctl)
     ctl.set_defaults(func=_cmd_controller)
+
+    hub = sub.add_parser("hub", help="serve the host-only cross-process bus (--interface unix_hub) until SIGINT/SIGTERM")
+    hub.add_argument("--channel", required=True, metavar="PATH",
+                     help="the hub's Unix socket file; nodes open it with --interface unix_hub --channel PATH")
+    hub.add_argument("--duration", type=_positive, default=None, metavar="S", help="stop after S seconds of wall time")
+    hub.add_argument("--json", action="store_true", help="print the hub's counts as one JSON object at exit")
+    hub.set_defaults(func=_cmd_hub)
 
