@@ -45,6 +45,7 @@ CHECKS: dict[str, str | None] = {
     "hil run": "the run did not complete, a lockstep run's `matches_inprocess` is false, or link errors "
                "were counted (CRC, counter, DLC, implausible frames, feedback timeouts, safe stops, watchdog trips)",
     "hil plant": None,
+    "hil hub": None,
     "hil controller": "the controller did not complete its steps (`end_reason` is not `completed`)",
     "demo": "the HIL run did not complete or does not match the in-process run",
     "sweep": None,
