@@ -11,6 +11,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -20,7 +21,7 @@ from hil.unixbus import INTERFACE, HubError, HubThread, UnixHubBus, pack_frame, 
 
 
 @pytest.fixture
-def hub(tmp_path: Path):  # noqa: ANN201
+def hub(tmp_path: Path) -> Iterator[HubThread]:
     with HubThread(tmp_path / "bus.sock") as h:
         yield h
 
@@ -238,7 +239,7 @@ def test_nodes_started_by_hand_meet_on_a_hub_started_by_hand(tmp_path: Path) -> 
 
 def test_hub_cli_refuses_a_bad_path_in_one_line(tmp_path: Path) -> None:
     p = _ddmr(["hil", "hub", "--channel", str(tmp_path / ("x" * 200))])
-    out, err = p.communicate(timeout=60)
+    _out, err = p.communicate(timeout=60)
     assert p.returncode == 2 and "Traceback" not in err
     assert "a Unix socket path of 1 to 107 bytes" in err
 
