@@ -28,19 +28,8 @@ import sitecustomize as netguard  # noqa: E402  (the guard; its folder was just 
 netguard.install()
 
 
-def guard_log_size() -> int:
-    return os.path.getsize(_LOG)
-
-
-def guard_refusals_since(offset: int) -> list[str]:
-    with open(_LOG, encoding="utf-8") as f:
-        f.seek(offset)
-        return [line.rstrip("\n") for line in f if line.strip()]
-
-
-def guard_forget() -> None:
-    """For the guard's own tests: the refusals they caused on purpose are not failures."""
-    open(_LOG, "w", encoding="utf-8").close()
+guard_log_size = netguard.log_size
+guard_refusals_since = netguard.refusals_since
 
 
 _checked = [0]  # log offset up to which refusals were reported

@@ -10,7 +10,7 @@ import sys
 
 import can
 import pytest
-from conftest import guard_forget, guard_log_size, guard_refusals_since, netguard
+import sitecustomize as netguard  # tests/netguard, put on the path by tests/conftest.py
 
 
 @pytest.mark.parametrize(("event", "family", "address", "allowed"), [
@@ -39,35 +39,35 @@ def test_verdict(event: str, family: int, address: object, allowed: bool) -> Non
 
 
 def test_refuses_a_real_socket_in_this_process_and_logs_it() -> None:
-    offset = guard_log_size()
+    offset = netguard.log_size()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         with pytest.raises(netguard.NetworkGuardError, match="only loopback"):
             s.bind(("0.0.0.0", 0))
         s.bind(("127.0.0.1", 0))  # loopback still works
-    refused = guard_refusals_since(offset)
-    guard_forget()
+    refused = netguard.refusals_since(offset)
+    netguard.forget()
     assert len(refused) == 1 and "socket.bind to ('0.0.0.0', 0)" in refused[0]
 
 
 def test_udp_multicast_bus_is_refused() -> None:
     """The bus that used to carry the process-kill cases: its set-up never gets a socket
     onto the host's interface."""
-    offset = guard_log_size()
+    offset = netguard.log_size()
     with pytest.raises(Exception):  # noqa: B017  (python-can wraps the OSError its own way)
         can.Bus(interface="udp_multicast", channel="239.74.163.2", port=43113)
-    refused = guard_refusals_since(offset)
-    guard_forget()
+    refused = netguard.refusals_since(offset)
+    netguard.forget()
     assert refused, "udp_multicast set up a socket the guard did not see"
 
 
 def test_child_processes_carry_the_guard() -> None:
-    offset = guard_log_size()
+    offset = netguard.log_size()
     code = ("import socket\n"
             "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)\n"
             "try:\n    s.connect(('192.0.2.1', 9))\nexcept OSError as e:\n    print(type(e).__name__)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    refused = guard_refusals_since(offset)
-    guard_forget()
+    refused = netguard.refusals_since(offset)
+    netguard.forget()
     assert out.stdout.strip() == "NetworkGuardError", out.stderr
     assert len(refused) == 1 and "192.0.2.1" in refused[0]
 

@@ -78,6 +78,27 @@ def _hook(event: str, args: tuple[object, ...]) -> None:
     raise NetworkGuardError(why)
 
 
+def log_size() -> int:
+    path = os.environ.get(ENV_LOG)
+    return os.path.getsize(path) if path and os.path.exists(path) else 0
+
+
+def refusals_since(offset: int) -> list[str]:
+    path = os.environ.get(ENV_LOG)
+    if not path or not os.path.exists(path):
+        return []
+    with open(path, encoding="utf-8") as f:
+        f.seek(offset)
+        return [line.rstrip("\n") for line in f if line.strip()]
+
+
+def forget() -> None:
+    """For the guard's own tests: the refusals they caused on purpose are not failures."""
+    path = os.environ.get(ENV_LOG)
+    if path:
+        open(path, "w", encoding="utf-8").close()
+
+
 def install() -> None:
     if not getattr(sys, "_ddmr_net_guard", False):
         sys.addaudithook(_hook)
