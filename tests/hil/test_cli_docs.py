@@ -146,7 +146,9 @@ def test_readme_cli_table_shows_required_options_bare_and_optional_ones_brackete
 def _ddmr(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "hil.cli.main", *args], cwd=cwd, capture_output=True, text=True, timeout=300,
-        env={**__import__("os").environ, "PYTHONPATH": str(ROOT)},
+        # the repo first, and whatever was there (the network guard's folder) kept
+        env={**__import__("os").environ,
+             "PYTHONPATH": __import__("os").pathsep.join([str(ROOT), __import__("os").environ.get("PYTHONPATH", "")])},
     )
 
 
