@@ -24,10 +24,6 @@ def _readme_commands() -> list[str]:
     return [b.strip() for b in blocks]
 
 
-def _lines(text: str) -> list[str]:
-    return [ln.strip() for ln in text.splitlines() if ln.strip()]
-
-
 def test_readme_first_screen_has_two_commands() -> None:
     cmds = _readme_commands()
     assert len(cmds) == 2, cmds
@@ -35,27 +31,46 @@ def test_readme_first_screen_has_two_commands() -> None:
     assert "pytest" in cmds[1]
 
 
+def _ci_lines() -> list[str]:
+    return [ln.strip() for ln in (ROOT / ".ci/run").read_text().splitlines()]
+
+
 def test_ci_runs_readme_test_command() -> None:
-    """Every line of the README's test block is a line of .ci/run, in the same order (one
-    line today: the install and the pytest run joined by &&)."""
-    test_lines = _lines(_readme_commands()[1])
-    ci_lines = _lines((ROOT / ".ci/run").read_text())
-    assert test_lines
-    missing = [ln for ln in test_lines if ln not in ci_lines]
-    assert not missing, f"README test command lines not in .ci/run: {missing}"
-    at = [ci_lines.index(ln) for ln in test_lines]
-    assert at == sorted(at)
+    """CI runs the README's install as it is, and its test command inside the
+    loopback-only namespace (`lo_only`): the same command, with no network."""
+    install, sep, tests = _readme_commands()[1].rpartition(" && ")
+    assert sep and "pip install" in install and "pytest" in tests
+    ci = _ci_lines()
+    assert install in ci
+    assert f"lo_only {tests}" in ci
+    assert ci.index(install) < ci.index(f"lo_only {tests}")
+
+
+def test_every_ci_test_pass_is_in_the_namespace() -> None:
+    ci = _ci_lines()
+    assert any(ln.startswith("lo_only()") and "unshare -n" in ln and "ip link set lo up" in ln for ln in ci)
+    passes = [ln for ln in ci if not ln.startswith("#") and re.search(r"\bpytest\b", ln)
+              and "PYTEST_ADDOPTS" not in ln]
+    assert passes, "no pytest pass found in .ci/run"
+    outside = [ln for ln in passes if not ln.startswith("lo_only ")]
+    assert not outside, f"pytest passes outside the loopback-only namespace: {outside}"
+
+
+def test_readme_says_the_tests_need_no_network() -> None:
+    text = (ROOT / "README.md").read_text()
+    assert "need no network" in text or "needs no network" in text
 
 
 def test_readme_test_command_installs_with_the_constraints() -> None:
-    installs = [ln for ln in _lines(_readme_commands()[1]) if "pip install" in ln]
-    assert installs and all("-c constraints.txt" in ln for ln in installs), installs
+    install = _readme_commands()[1].rpartition(" && ")[0]
+    assert "pip install" in install and "-c constraints.txt" in install, install
 
 
 def _pins() -> dict[str, str]:
     pins: dict[str, str] = {}
-    for ln in _lines((ROOT / "constraints.txt").read_text()):
-        if ln.startswith("#"):
+    for ln in (ROOT / "constraints.txt").read_text().splitlines():
+        ln = ln.strip()
+        if not ln or ln.startswith("#"):
             continue
         m = re.fullmatch(r"([A-Za-z0-9][A-Za-z0-9._-]*)==([0-9][A-Za-z0-9.+!-]*)", ln)
         assert m, f"constraints.txt: {ln!r} is not name==version"
