@@ -1,9 +1,18 @@
-"""The README's test command is the one .ci/run calls."""
+"""The README's test command is the one .ci/run calls, and it installs the pinned versions."""
 
 from __future__ import annotations
 
 import re
+import sys
 from pathlib import Path
+
+from packaging.requirements import Requirement
+from packaging.utils import canonicalize_name
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,3 +59,41 @@ def test_every_ci_test_pass_is_in_the_namespace() -> None:
 def test_readme_says_the_tests_need_no_network() -> None:
     text = (ROOT / "README.md").read_text()
     assert "need no network" in text or "needs no network" in text
+
+
+def test_readme_test_command_installs_with_the_constraints() -> None:
+    install = _readme_commands()[1].rpartition(" && ")[0]
+    assert "pip install" in install and "-c constraints.txt" in install, install
+
+
+def _pins() -> dict[str, str]:
+    pins: dict[str, str] = {}
+    for ln in (ROOT / "constraints.txt").read_text().splitlines():
+        ln = ln.strip()
+        if not ln or ln.startswith("#"):
+            continue
+        m = re.fullmatch(r"([A-Za-z0-9][A-Za-z0-9._-]*)==([0-9][A-Za-z0-9.+!-]*)", ln)
+        assert m, f"constraints.txt: {ln!r} is not name==version"
+        name = canonicalize_name(m[1])
+        assert name not in pins, f"constraints.txt: {name} pinned twice"
+        pins[name] = m[2]
+    return pins
+
+
+def test_every_dependency_pyproject_names_is_pinned() -> None:
+    """Each requirement of the package and of its `test` and `fast` extras that applies on
+    this Python has an exact pin (the closure below them is pinned too, by the freeze the
+    file's header describes; this catches a dependency added without one)."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    reqs = [*project["dependencies"], *project["optional-dependencies"]["test"],
+            *project["optional-dependencies"]["fast"]]
+    pins = _pins()
+    for text in reqs:
+        req = Requirement(text)
+        if req.marker is not None and not req.marker.evaluate():
+            continue
+        name = canonicalize_name(req.name)
+        assert name in pins, f"{req.name} (pyproject.toml) has no pin in constraints.txt"
+        assert req.specifier.contains(pins[name], prereleases=True), (req, pins[name])
+    for tool in ("mypy", "ruff", "cantools", "python-can", "numpy", "numba", "llvmlite"):
+        assert tool in pins  # the ones whose verdicts and outputs the tests compare (header)
