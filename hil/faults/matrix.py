@@ -16,7 +16,9 @@ tracking error measures the faults and not the start-up transient.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
+import itertools
 import math
 import time
 from collections.abc import Callable
@@ -28,7 +30,7 @@ import numpy as np
 
 from hil.bus import resolve_bus_kind
 from hil.controller_node import CONTROLLER_COLUMNS
-from hil.faults.bus import RX, TX, DirectionFaults
+from hil.faults.bus import RX, TX, DirectionFaults, key_of
 from hil.faults.scenario import fault_scenario
 from hil.faults.session import (
     DRIVES,
@@ -42,6 +44,7 @@ from hil.faults.session import (
     Session,
     SessionConfig,
 )
+from hil.faults.stall import StallPlan
 from hil.plant_node import PLANT_COLUMNS
 from hil.protocol.codec import (
     DriveRequest,
@@ -371,6 +374,19 @@ def case_reorder(ctx: _Ctx) -> FaultResult:
     return r
 
 
+def _unread_suspects(s: Session) -> int:
+    """Suspect frames (corrupted copies) still queued, never read, on the nodes' buses once
+    both nodes stopped: sent after their receiver's last look (at the end of a lockstep run
+    the controller's DISABLE and last heartbeat, the drive's last status frames; how many
+    depends on how fast the host wound the nodes down). Drained and counted here, so that the
+    copies the receivers classified plus these make up every copy injected, exactly."""
+    n = 0
+    for bus in (s.plant_bus, s.ctrl_bus):
+        while (m := bus.inner.recv(timeout=0.0)) is not None:
+            n += key_of(m) in s.suspects
+    return n
+
+
 def _corruption(ctx: _Ctx, *, bits: tuple[int, ...], name: str) -> tuple[Session, int]:
     n = ctx.cfg.corrupt_steps
     f = DirectionFaults(corrupt_p=1.0, corrupt_bits=bits, corrupt_retransmit=True)
@@ -388,18 +404,25 @@ def case_bitflip(ctx: _Ctx) -> FaultResult:
         name="bitflip_1_2bit", mode="lockstep",
         fault="every frame preceded by a copy with 1 or 2 flipped bits, both directions",
         detection="E2E CRC-16 (bad_crc)", reaction="the copy is rejected; the good frame that follows is used",
-        recovery="none needed", bound="0 applied; every copy detected; run identical to the in-process reference",
+        recovery="none needed",
+        bound="0 applied; every copy that reached a receiver detected (the rest still queued, unread, when the "
+              "nodes stopped); run identical to the in-process reference",
     )
     s, n = _corruption(ctx, bits=(1, 2), name=r.name)
     with s:
         r.injected = s.plant_bus.tx_counts.corrupted + s.ctrl_bus.tx_counts.corrupted
         r.detected = _rx_sum(s, "bad_crc")
+        received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
+        unread = _unread_suspects(s)
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
-        r.figures = _node_figures(s) | {"first_mismatch_step": first}
+        r.figures = _node_figures(s) | {"first_mismatch_step": first, "corrupted_received": received,
+                                        "corrupted_unread_at_stop": unread}
+        # the count of copies in flight at the stop follows the host's speed; the verdict must not:
+        # every copy is either classified (and caught) or provably never read
         r.checks = {"none_applied": r.applied_bad == 0, "matches_inprocess": same,
-                    "all_detected": r.injected - 4 <= r.detected <= r.injected}
+                    "all_detected": r.detected == received and received + unread == r.injected}
     return r
 
 
@@ -420,6 +443,7 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
                       + _rx_sum(s, "implausible"))
         # corrupted copies that reached a receiver, and those the CRC did not catch
         received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
+        unread = _unread_suspects(s)
         crc_missed = sum(rx.suspects_past_crc for rx in s.plant_rx + s.ctrl_rx)
         r.applied_bad = _applied_bad(s)
         by_name = _applied_bad_by_name(s)
@@ -434,7 +458,8 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
         clean_rms_mm = float(np.sqrt(np.mean(e * e))) * 1000.0
         figs = _node_figures(s)
         r.figures = figs | {
-            "corrupted_received": received, "crc_missed": crc_missed, "crc_missed_expected": expected,
+            "corrupted_received": received, "corrupted_unread_at_stop": unread,
+            "crc_missed": crc_missed, "crc_missed_expected": expected,
             "crc_residual_probability": p_crc,
             # a random corruption that passes CRC-16 must also land in the counter window
             # (<= 2047 of 4096) and, for feedback, within the count bound: at most p_crc / 2 per frame
@@ -445,6 +470,7 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
         }
         r.checks = {
             "none_applied_bad": r.applied_bad == 0,
+            "every_copy_accounted": received + unread == r.injected,
             "crc_miss_rate_as_designed": abs(crc_missed - expected) <= 5 * sigma + 1,
             "no_genuine_frame_rejected": figs["implausible_genuine"] == 0,
             "matches_inprocess": same,
@@ -1146,6 +1172,194 @@ def case_controller_process_kill(ctx: _Ctx) -> FaultResult:
     return r
 
 
+# --- host stalls ------------------------------------------------------------------------
+
+HOST_STALLS_MS: tuple[int, ...] = (2, 10, 50)  # the issue's three stalls, into each node
+# a controller stall past the drive watchdog by 25 periods: the trip the protocol makes
+# certain (a 50 ms stall sits on the 50 ms watchdog itself, docs/FAULTS.md)
+CONTROLLER_STALL_BEYOND_MS = 75
+
+
+def _stall_schedule() -> list[tuple[str, int]]:
+    out: list[tuple[str, int]] = []
+    for ms in HOST_STALLS_MS:
+        out += [("controller", ms), ("plant", ms)]
+    return [*out, ("controller", CONTROLLER_STALL_BEYOND_MS)]
+
+
+def _stall_snapshot(s: Session) -> dict[str, Any]:
+    c = s.ctrl.stats
+    plants = s.plants
+    return {
+        "t": time.perf_counter(), "steps": c.steps, "fb_timeouts": c.fb_timeouts, "holds": c.holds,
+        "safe_stops": c.safe_stops, "drive_faults_seen": c.drive_faults, "reenables": c.reenables,
+        "watchdog_trips": sum(p.stats.watchdog_trips for p in plants),
+        "drive_deadline_misses": sum(p.stats.deadline_misses for p in plants),
+        "plant_overruns": sum(p.stats.overruns for p in plants),
+        "drive_clock_holds": sum(int(getattr(p.stats, "clock_holds", 0)) for p in plants),
+    }
+
+
+def _max_gap_ms(times: list[float], t0: float, t1: float, asleep: tuple[float, float] | None = None) -> float:
+    """Longest interval between consecutive frames (times sorted) that ends in [t0, t1);
+    `asleep`: less the part of it the receiving node itself slept through (it was not looking)."""
+    def awake(a: float, b: float) -> float:
+        if asleep is None:
+            return b - a
+        return b - a - max(0.0, min(b, asleep[1]) - max(a, asleep[0]))
+
+    gaps = [awake(a, b) for a, b in itertools.pairwise(times) if t0 <= b < t1]
+    return max(gaps, default=math.nan) * 1000.0
+
+
+def _max_gap_ticks(times: list[float], ticks: list[float], t0: float, t1: float) -> int:
+    """Longest interval between consecutive frames (times, sorted) ending in [t0, t1), counted
+    in the drive's own periods: its EncoderFeedback sends (`ticks`, sorted) within it. Both
+    drives send one per period; a period the host delayed by more than one is one period."""
+    best = 0
+    for a, b in itertools.pairwise(times):
+        if t0 <= b < t1:
+            best = max(best, bisect.bisect_left(ticks, b) - bisect.bisect_right(ticks, a))
+    return best
+
+
+def _stall_windows(s: Session, snaps: list[tuple[str, int, dict[str, Any]]], wd_ms: float) -> list[dict[str, Any]]:
+    """Per stall: what each node counted from its start to the next stall's (or the run's end),
+    the gaps the other node saw, the FAULT statuses, and the controller's first 0 V command."""
+    end = _stall_snapshot(s) | {"t": math.inf}
+    rx_fb = [tt for tt, _ in _tx_trace(s.ctrl_bus.trace, ID_FB, RX)]
+    rx_cmd = [tt for tt, _ in _tx_trace(s.plant_bus.trace, ID_CMD, RX)]
+    tx_fb = [tt for tt, _ in _tx_trace(s.plant_bus.trace, ID_FB)]
+    cmds = [(tt, decode_wheel_voltage_cmd(d)) for tt, d in _tx_trace(s.ctrl_bus.trace, ID_CMD)]
+    faults = _fault_status(s)
+    stalls = sorted((r for b in s.stallers.values() for r in b.stalls), key=lambda r: r.start_s)
+    out = []
+    for i, (role, ms, a) in enumerate(snaps):
+        b = snaps[i + 1][2] if i + 1 < len(snaps) else end
+        t0, t1 = a["t"], b["t"]
+        w: dict[str, Any] = {"node": role, "stall_ms": ms}
+        rec = next((r for r in stalls if abs(r.start_s - t0) < 0.005), None)
+        w["actual_ms"] = rec.actual_s * 1000.0 if rec is not None else math.nan
+        for k in ("steps", "fb_timeouts", "holds", "safe_stops", "drive_faults_seen", "reenables", "watchdog_trips",
+                  "drive_deadline_misses", "plant_overruns", "drive_clock_holds"):
+            w[k] = b[k] - a[k]
+        w["controller_max_feedback_gap_ms"] = _max_gap_ms(rx_fb, t0, t1)
+        # the gap the controller watched awake (its own stall taken out: it was not waiting)
+        own = (rec.start_s, rec.end_s) if rec is not None and role == "controller" else None
+        w["controller_max_feedback_gap_awake_ms"] = _max_gap_ms(rx_fb, t0, t1, own)
+        w["drive_max_command_gap_ms"] = _max_gap_ms(rx_cmd, t0, t1)
+        w["drive_max_command_gap_periods"] = _max_gap_ticks(rx_cmd, tx_fb, t0, t1)
+        fw = [(tt, st) for tt, st in faults if t0 <= tt < t1]
+        w["faults"] = len(fw)
+        w["fault_flags"] = fw[0][1].fault_flags if fw else 0
+        w["cmd_age_at_fault_ms"] = float(fw[0][1].cmd_age_ms) if fw else math.nan
+        w["first_fault_s"] = fw[0][0] if fw else math.nan
+        last_fb = max((tt for tt in rx_fb if tt <= t0 + 0.0005), default=t0)
+        zero = next((tt for tt, m in cmds if tt > last_fb and tt < t1 and m.u_r_mv == 0 and m.u_l_mv == 0), math.nan)
+        w["zero_volts_after_last_feedback_ms"] = (zero - last_fb) * 1000.0
+        out.append(w)
+    return out
+
+
+def _stall_bound_ok(s: Session, w: dict[str, Any], t: NodeTimeouts) -> dict[str, bool]:
+    """The bounds docs/FAULTS.md states for one stall, judged on the stall each node actually
+    saw: the injected one plus whatever the host added (the gaps of the window). An undisturbed
+    host gives the bands of the table; a loaded one may lengthen a gap, and then the protocol's
+    rule for the longer gap is what must have happened, never anything else."""
+    fb_ms, stop_ms = t.feedback_timeout_s * 1000.0, t.safe_stop_after_s * 1000.0
+    wd_ms, wd_periods = t.watchdog_timeout_s * 1000.0, round(t.watchdog_timeout_s * s.cfg.scenario.rates.inner_hz)
+    ms, faulted = w["stall_ms"], w["faults"] > 0
+    fb_gap, cmd_gap, cmd_periods = w["controller_max_feedback_gap_ms"], w["drive_max_command_gap_ms"], w["drive_max_command_gap_periods"]
+    slack_ms = 1.0  # the peer sees the stall between two of its frame arrivals: one period of phase
+    out: dict[str, bool] = {}
+    # a FAULT only as the watchdog's, only after 50 ms without a command on the drive's clock
+    # (which never runs ahead of the wall clock), never early by its own cmd_age (how late is the
+    # drive's check period on its clock, a figure: commands_stop_300ms bounds it), and left
+    # only through CLEAR_FAULT + ENABLE
+    out["fault_only_by_watchdog"] = not faulted or (
+        bool(w["fault_flags"] & FaultFlag.WATCHDOG) and cmd_gap >= wd_ms and w["cmd_age_at_fault_ms"] >= wd_ms
+        and _reenabled_explicitly(s, w["first_fault_s"]))
+    # a SAFE_STOP only after the controller, awake, went 25 ms without feedback
+    out["safe_stop_only_after_25ms"] = w["safe_stops"] == 0 or w["controller_max_feedback_gap_awake_ms"] >= stop_ms
+    if w["node"] == "plant":
+        out["seen_by_controller"] = fb_gap >= ms - slack_ms
+        # the drive's clock stands still with it: its watchdog cannot trip, it stays RUNNING,
+        # the controller needs no re-enable
+        out["drive_clock_stood_still"] = not faulted and w["watchdog_trips"] == 0 and w["reenables"] == 0
+        if ms > fb_ms:
+            out["held"] = w["holds"] >= 1
+        if ms >= stop_ms:
+            out["safe_stop_in_time"] = w["safe_stops"] >= 1 and (
+                w["zero_volts_after_last_feedback_ms"] <= stop_ms + fb_ms + REACTION_SLACK_S * 1000.0)
+    else:
+        out["seen_by_drive"] = cmd_gap >= ms - slack_ms
+        # past the watchdog on the drive's own clock (+ the tick it is checked on): it tripped
+        if cmd_periods >= wd_periods + 2:
+            out["watchdog_tripped"] = faulted
+    return out
+
+
+def case_host_stall(ctx: _Ctx) -> FaultResult:
+    t = NodeTimeouts.for_mode("realtime", inner_hz=ctx.scenario.rates.inner_hz)
+    wd_ms = t.watchdog_timeout_s * 1000.0
+    r = FaultResult(
+        name="host_stall", mode="realtime",
+        fault="the host stalls one node's loop (a blocking sleep after its period's frame): 2, 10 and 50 ms of "
+              f"the controller and of the drive, then {CONTROLLER_STALL_BEYOND_MS} ms of the controller; the same "
+              "stalls in lockstep",
+        detection="drive: deadline misses, its watchdog (50 ms of drive time); controller: feedback timeout (3 ms)",
+        reaction="drive stalled: its clock stands still with it (no watchdog trip); controller HOLDs, SAFE_STOP "
+                 "after 25 ms. Controller stalled: the drive holds the last command (ZOH), FAULT + 0 V past 50 ms",
+        recovery="drive stalled: the first fresh feedback (no re-enable: the drive stayed RUNNING); controller "
+                 "stalled past the watchdog: CLEAR_FAULT then ENABLE",
+        bound="2 ms (either node) and 10 ms (controller): no FAULT, no SAFE_STOP; 10 ms drive: HOLD, no SAFE_STOP; "
+              "50 ms drive: SAFE_STOP <= 33 ms after the last feedback, no FAULT, no re-enable; 50 ms controller "
+              f"(= the watchdog): no FAULT, or a WATCHDOG FAULT as below; {CONTROLLER_STALL_BEYOND_MS} ms controller: "
+              "WATCHDOG FAULT (cmd_age >= 50 ms: never early), RUNNING again only after ENABLE; judged on the gaps "
+              "each node saw (a loaded host lengthens them: then the rule for the longer gap); lockstep: run "
+              "identical to the in-process reference",
+    )
+    n = ctx.cfg.realtime_steps
+    sched = _stall_schedule()
+    spacing = n // (len(sched) + 1)
+    at = {role: [(k + 1) * spacing for k, (rl, _) in enumerate(sched) if rl == role] for role in ("controller", "plant")}
+    ms_of = {role: [ms for rl, ms in sched if rl == role] for role in ("controller", "plant")}
+    plans = {role: StallPlan(ident=ID_CMD if role == "controller" else ID_FB, at_frames=tuple(at[role]),
+                             stall_s=tuple(m / 1000.0 for m in ms_of[role])) for role in at}
+    snaps: list[tuple[str, int, dict[str, Any]]] = []
+    with _session(ctx, "realtime", n, plant_stall=plans["plant"], controller_stall=plans["controller"]) as s:
+        s.on_stall = lambda role, _frame, stall_s: snaps.append((role, round(stall_s * 1000.0), _stall_snapshot(s)))
+        _run_plain(s)
+        wins = _stall_windows(s, snaps, wd_ms)
+        r.injected = sum(len(b.stalls) for b in s.stallers.values())
+        # noticed by the other node: a feedback timeout, a drive deadline miss or watchdog trip
+        r.detected = sum(1 for w in wins if w["fb_timeouts"] or w["drive_deadline_misses"] or w["watchdog_trips"])
+        r.applied_bad = _applied_bad(s)
+        d50 = next((w for w in wins if w["node"] == "plant" and w["stall_ms"] == 50), None)
+        r.reaction_time_ms = d50["zero_volts_after_last_feedback_ms"] if d50 else None
+        _finish_tracking(r, ctx, s)
+        r.figures = _node_figures(s) | {"stalls": wins}
+        r.checks = {"all_stalls_injected": r.injected == len(sched) and len(wins) == len(sched),
+                    "completed": s.ctrl.stats.end_reason == "completed", "none_applied_bad": r.applied_bad == 0}
+        for w in wins:
+            who = "drive" if w["node"] == "plant" else "controller"
+            w["checks"] = _stall_bound_ok(s, w, t)
+            r.checks[f"{who}_{w['stall_ms']}ms_bound"] = all(w["checks"].values())
+        c50 = next((w for w in wins if w["node"] == "controller" and w["stall_ms"] == 50), None)
+        r.figures["controller_50ms_tripped_watchdog"] = bool(c50 and c50["faults"])
+    # lockstep: no wall clock in the loop below its generous timeouts: the same stalls change nothing
+    nl = 1000
+    lplans = {role: StallPlan(ident=p.ident, at_frames=tuple((k + 1) * (nl // 8) for k in range(len(p.at_frames))),
+                              stall_s=p.stall_s) for role, p in plans.items()}
+    with _session(ctx, "lockstep", nl, plant_stall=lplans["plant"], controller_stall=lplans["controller"]) as s:
+        _run_plain(s)
+        same, first = _matches_inprocess(s, ctx.scenario, nl)
+        r.figures["lockstep_stalls"] = sum(len(b.stalls) for b in s.stallers.values())
+        r.figures["lockstep_first_mismatch_step"] = first
+        r.checks["lockstep_identical_to_inprocess"] = same and r.figures["lockstep_stalls"] == len(sched)
+    return r
+
+
 CASES: dict[str, Callable[[_Ctx], FaultResult]] = {
     "loss_5pct": case_loss,
     "delay_jitter": case_delay,
@@ -1168,6 +1382,7 @@ CASES: dict[str, Callable[[_Ctx], FaultResult]] = {
     "bus_off": case_bus_off,
     "drive_process_kill": case_drive_process_kill,
     "controller_process_kill": case_controller_process_kill,
+    "host_stall": case_host_stall,
 }
 
 

@@ -26,6 +26,7 @@ import numpy as np
 from hil.bus import open_bus
 from hil.controller_node import ControllerNode, ControllerNodeConfig, make_node_controller
 from hil.faults.bus import DirectionFaults, FaultyBus
+from hil.faults.stall import StallingBus, StallPlan
 from hil.faults.tracking import TrackingReceiver, install_tracking
 from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig, PlantStats
 from hil.protocol.codec import CmdId, DriveState, frame_id, new_boot_id
@@ -102,6 +103,9 @@ class SessionConfig:
     timeouts: NodeTimeouts | None = None  # None: NodeTimeouts.for_mode(mode)
     controller_kind: str = "fixed"
     drive: str = "python"  # DRIVES
+    # host stalls: a blocking sleep in that node's own loop (hil.faults.stall)
+    plant_stall: StallPlan | None = None
+    controller_stall: StallPlan | None = None
 
 
 class _Worker:
@@ -145,6 +149,10 @@ class Session:
         self._plant_w: _Worker | None = None
         self._ctrl_w: _Worker | None = None
         self.events: list[tuple[float, str]] = []  # (time, what the session did)
+        # host stalls: the wrapper each stalled node talks through (kept across restarts), and
+        # a hook called in the stalled node's thread just before it sleeps (role, frame, s)
+        self.stallers: dict[str, StallingBus] = {}
+        self.on_stall: Callable[[str, int, float], None] | None = None
         self._gc = contextlib.ExitStack()
 
     def _faulty(self, nf: NodeFaults, role: str) -> FaultyBus:
@@ -156,6 +164,19 @@ class Session:
             raise
         self._buses.append(fb)
         return fb
+
+    def _node_bus(self, role: str, bus: FaultyBus, plan: StallPlan | None) -> can.BusABC:
+        """The bus the node talks to: its FaultyBus, behind a StallingBus if it is to stall."""
+        if plan is None:
+            return bus
+        if role not in self.stallers:
+            def hook(frame: int, stall_s: float) -> None:
+                if self.on_stall is not None:
+                    self.on_stall(role, frame, stall_s)
+
+            self.stallers[role] = StallingBus(bus, plan, on_stall=hook)
+            self._buses.append(self.stallers[role])  # closed with the session (the FaultyBus too)
+        return self.stallers[role]
 
     def open_extra_bus(self) -> can.BusABC:
         """Another bus on the same wire (a sniffer, a babbler); closed with the session."""
@@ -193,7 +214,7 @@ class Session:
             from hil.c_drive_node import CDrivePlantNode
 
             cls = CDrivePlantNode
-        node = cls(self.cfg.scenario, self.plant_bus, PlantNodeConfig(
+        node = cls(self.cfg.scenario, self._node_bus("plant", self.plant_bus, self.cfg.plant_stall), PlantNodeConfig(
             mode=self.cfg.mode, node_id=NODE_ID, watchdog_timeout_s=t.watchdog_timeout_s,
             controller_lost_timeout_s=t.controller_lost_timeout_s, install_filters=self.cfg.install_filters,
             boot_id=new_boot_id(self.plants[-1].boot_id if self.plants else 0),  # a reboot never repeats the ID
@@ -210,7 +231,8 @@ class Session:
     def start_controller(self) -> ControllerNode:
         t = self.timeouts
         sc = self.cfg.scenario
-        node = ControllerNode(sc, self.ctrl_bus, make_node_controller(self.cfg.controller_kind, sc), ControllerNodeConfig(
+        bus = self._node_bus("controller", self.ctrl_bus, self.cfg.controller_stall)
+        node = ControllerNode(sc, bus, make_node_controller(self.cfg.controller_kind, sc), ControllerNodeConfig(
             mode=self.cfg.mode, node_id=NODE_ID, n_steps=self.cfg.n_steps,
             feedback_timeout_s=t.feedback_timeout_s, safe_stop_after_s=t.safe_stop_after_s,
             auto_reenable=self.cfg.auto_reenable, install_filters=self.cfg.install_filters,

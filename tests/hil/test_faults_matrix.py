@@ -40,14 +40,19 @@ def test_lockstep_cases_hold_their_bounds(name: str) -> None:
 def test_bitflips_every_copy_caught_none_applied() -> None:
     r = CASES["bitflip_1_2bit"](_ctx())
     assert r.injected >= 2000  # two per step, 1000 quick steps
-    assert r.figures["rx_bad_crc"] == r.detected >= r.injected - 4
+    f = r.figures
+    # every copy: caught at a receiver, or still queued unread when the nodes stopped (how
+    # many of those follows the host's speed; the sum does not)
+    assert f["rx_bad_crc"] == r.detected == f["corrupted_received"]
+    assert f["corrupted_received"] + f["corrupted_unread_at_stop"] == r.injected
     assert r.figures["first_mismatch_step"] is None
 
 
 def test_random_corruption_is_reported_not_hidden() -> None:
     r = CASES["random_corruption"](_ctx())
     f = r.figures
-    assert r.injected >= 2000 and f["corrupted_received"] >= r.injected - 4
+    assert r.injected >= 2000 and f["corrupted_received"] + f["corrupted_unread_at_stop"] == r.injected
+    assert r.checks["every_copy_accounted"]
     assert f["rx_bad_crc"] + f["crc_missed"] == f["corrupted_received"]  # every arrived copy: caught by CRC or after
     assert f["caught_after_crc"] + r.applied_bad == f["crc_missed"]
     assert f["rx_implausible"] == f["implausible_feedback"] + f["implausible_cmds"] == f["implausible_bad"]
