@@ -33,6 +33,7 @@ def test_hil_run_drive_c_matches_inprocess_and_the_python_drive() -> None:
         np.testing.assert_array_equal(getattr(a, col), getattr(b, col), err_msg=col)
 
 
+@pytest.mark.realtime
 def test_hil_run_drive_c_realtime_on_the_kits_own_clock() -> None:
     """Realtime: the kit runs on the host port's CLOCK_MONOTONIC, the node loop is its period
     timer; the run completes with every command applied and tracks as the in-process run."""

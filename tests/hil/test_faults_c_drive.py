@@ -57,6 +57,7 @@ def test_lockstep_cases_hold_their_bounds_with_the_c_drive(name: str) -> None:
     assert r.applied_bad == 0 and r.injected > 0
 
 
+@pytest.mark.realtime
 def test_command_stop_trips_the_c_watchdog_and_needs_an_explicit_enable() -> None:
     r = CASES["commands_stop_300ms"](_ctx())
     print(r.as_dict())
@@ -67,6 +68,7 @@ def test_command_stop_trips_the_c_watchdog_and_needs_an_explicit_enable() -> Non
     assert 50 <= r.figures["cmd_age_at_fault_ms"] <= 52
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("name", ["controller_reboot", "bus_off", "drive_reboot"])
 def test_reboot_and_bus_off_hold_every_check_with_the_c_drive(name: str) -> None:
     r = CASES[name](_ctx())
@@ -75,6 +77,7 @@ def test_reboot_and_bus_off_hold_every_check_with_the_c_drive(name: str) -> None
     assert r.applied_bad == 0
 
 
+@pytest.mark.realtime
 def test_send_failures_are_counted_by_the_kit() -> None:
     r = CASES["send_failures_enobufs"](_ctx())
     print(r.as_dict())
@@ -98,3 +101,25 @@ def test_cli_drive_c_json(tmp_path: Path) -> None:
     assert rep["drive"] == "c" and len(rep["faults"]) == 1
     assert rep["all_passed"] == all(f["passed"] for f in rep["faults"])
     assert "drive c" in (tmp_path / "faults.md").read_text()
+
+
+@pytest.mark.realtime
+def test_host_stalls_hold_their_bounds_with_the_c_drive() -> None:
+    """2, 10 and 50 ms stalls of each node's loop and 75 ms of the controller: every bound of
+    docs/FAULTS.md, judged on the gaps each node saw (a loaded host only lengthens them)."""
+    r = CASES["host_stall"](_ctx())
+    print(r.as_dict())
+    assert r.checks and all(r.checks.values()), r.checks
+    wins = r.figures["stalls"]
+    assert [(w["node"], w["stall_ms"]) for w in wins] == [
+        ("controller", 2), ("plant", 2), ("controller", 10), ("plant", 10), ("controller", 50), ("plant", 50),
+        ("controller", 75)]
+    for w in wins:
+        assert w["actual_ms"] >= w["stall_ms"]  # a sleep never returns early
+        assert all(w["checks"].values()), w
+    d50 = wins[5]
+    assert d50["safe_stops"] >= 1 and d50["faults"] == 0 and d50["reenables"] == 0
+    for w in wins:  # a stalled drive's clock stands still with it: never a watchdog trip
+        if w["node"] == "plant":
+            assert w["watchdog_trips"] == 0 and w["faults"] == 0
+    assert r.figures["lockstep_first_mismatch_step"] is None and r.figures["lockstep_stalls"] == 7

@@ -57,6 +57,7 @@ def _send(bus: can.BusABC, cmd: CmdId, data: bytes) -> None:
     bus.send(can.Message(arbitration_id=frame_id(1, cmd), data=data, is_extended_id=False))
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("drive", ["python", "c"])
 def test_a_command_accepted_before_t0_is_held_from_t0(drive: str) -> None:
     """Heartbeat, ENABLE and one 6 V command are queued before the drive's first period
@@ -102,6 +103,7 @@ def test_a_command_accepted_before_t0_is_held_from_t0(drive: str) -> None:
         node_bus.shutdown()
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("drive", ["python", "c"])
 def test_a_board_booted_on_a_moving_robot_does_not_stop_its_time(drive: str) -> None:
     """A drive restarted or rebooted mid-run gets the robot's physics (inherit_physics):
@@ -154,6 +156,7 @@ def test_a_board_booted_on_a_moving_robot_does_not_stop_its_time(drive: str) -> 
         node_bus.shutdown()
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("drive", ["python", "c"])
 def test_drive_reboot_case_recovers_with_either_drive(drive: str) -> None:
     """The matrix case end to end: every check holds (the first ENABLE after the reboot is

@@ -71,6 +71,7 @@ def test_replay_rejects_frames_older_than_the_counter_range() -> None:
     assert r.figures["rx_counter_stale"] + r.figures["rx_counter_repeat"] == r.detected
 
 
+@pytest.mark.realtime
 def test_command_stop_trips_the_watchdog_and_needs_an_explicit_enable() -> None:
     r = CASES["commands_stop_300ms"](_ctx())
     print(r.as_dict())
@@ -81,6 +82,7 @@ def test_command_stop_trips_the_watchdog_and_needs_an_explicit_enable() -> None:
     assert 50 <= r.figures["cmd_age_at_fault_ms"] <= 52
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("ms", [20, 100, 500])
 def test_feedback_outage_holds_stops_safely_and_realigns_the_reference(ms: int) -> None:
     r = CASES[f"feedback_outage_{ms}ms"](_ctx())
@@ -94,6 +96,7 @@ def test_feedback_outage_holds_stops_safely_and_realigns_the_reference(ms: int) 
     assert r.injected > 0 and r.detected > 0
 
 
+@pytest.mark.realtime
 def test_plant_restart_is_detected_and_resumes_only_after_enable() -> None:
     r = CASES["plant_restart"](_ctx())
     print(r.as_dict())
@@ -102,6 +105,7 @@ def test_plant_restart_is_detected_and_resumes_only_after_enable() -> None:
         assert r.checks[k], k
 
 
+@pytest.mark.realtime
 def test_controller_restart_clears_the_fault_then_enables() -> None:
     r = CASES["controller_restart"](_ctx())
     print(r.as_dict())
@@ -110,6 +114,7 @@ def test_controller_restart_clears_the_fault_then_enables() -> None:
         assert r.checks[k], k
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("name", ["drive_reboot", "controller_reboot", "bus_off"])
 def test_reboot_and_bus_off_cases_hold_every_check(name: str) -> None:
     r = CASES[name](_ctx())
@@ -118,6 +123,7 @@ def test_reboot_and_bus_off_cases_hold_every_check(name: str) -> None:
     assert r.applied_bad == 0
 
 
+@pytest.mark.realtime
 def test_send_failures_are_all_counted() -> None:
     r = CASES["send_failures_enobufs"](_ctx())
     assert r.checks["all_counted"] and r.checks["completed"] and r.injected > 0
@@ -161,6 +167,7 @@ def test_crc_trials_count_each_layer() -> None:
                                              "ControllerHeartbeat", "DriveControl"}
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("name", ["drive_process_kill", "controller_process_kill"])
 def test_process_kills_are_real_sigkills_and_recover(name: str) -> None:
     """Both nodes as OS processes on a bus that crosses processes (udp_multicast here,
@@ -171,3 +178,25 @@ def test_process_kills_are_real_sigkills_and_recover(name: str) -> None:
     timing = {"safe_stop_in_time"}
     assert all(v for k, v in r.checks.items() if k not in timing), r.checks
     assert r.checks["killed_by_sigkill"] and -9 in r.figures["exit_codes"]
+
+
+@pytest.mark.realtime
+def test_host_stalls_hold_their_bounds() -> None:
+    """2, 10 and 50 ms stalls of each node's loop and 75 ms of the controller: every bound of
+    docs/FAULTS.md, judged on the gaps each node saw (a loaded host only lengthens them)."""
+    r = CASES["host_stall"](_ctx())
+    print(r.as_dict())
+    assert r.checks and all(r.checks.values()), r.checks
+    wins = r.figures["stalls"]
+    assert [(w["node"], w["stall_ms"]) for w in wins] == [
+        ("controller", 2), ("plant", 2), ("controller", 10), ("plant", 10), ("controller", 50), ("plant", 50),
+        ("controller", 75)]
+    for w in wins:
+        assert w["actual_ms"] >= w["stall_ms"]  # a sleep never returns early
+        assert all(w["checks"].values()), w
+    d50 = wins[5]
+    assert d50["safe_stops"] >= 1 and d50["faults"] == 0 and d50["reenables"] == 0
+    for w in wins:  # a stalled drive's clock stands still with it: never a watchdog trip
+        if w["node"] == "plant":
+            assert w["watchdog_trips"] == 0 and w["faults"] == 0
+    assert r.figures["lockstep_first_mismatch_step"] is None and r.figures["lockstep_stalls"] == 7

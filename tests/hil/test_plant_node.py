@@ -228,6 +228,7 @@ class TestPlantNodeVirtual:
         d.request(DriveRequest.ENABLE)
         assert d.status_until(DriveState.RUNNING) is not None
 
+    @pytest.mark.realtime
     def test_realtime_watchdog_trips_on_time_while_heartbeats_keep_coming(self, make_drive: object) -> None:
         """Commands stop, heartbeats do not: the watchdog must trip (heartbeats never feed it)
         and at its timeout on the drive's own clock (ticks x T): the FAULT status's cmd_age
@@ -274,6 +275,7 @@ class TestPlantNodeVirtual:
         d.request(DriveRequest.ENABLE)
         assert d.status_until(DriveState.RUNNING) is not None
 
+    @pytest.mark.realtime
     def test_controller_reboot_while_running_faults_and_needs_clear_then_enable(self, make_drive: object) -> None:
         d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=10.0, controller_lost_timeout_s=None)
         d.command(3000, 3000)
@@ -299,6 +301,7 @@ class TestPlantNodeVirtual:
         c = d.node.rx.counters
         assert c.wrong_version == 1 and c.wrong_session == 1 and d.node.rx.peer_version == {"Controller": 3}
 
+    @pytest.mark.realtime
     def test_bus_off_error_frame_stops_at_once_and_recovers_after_restart(self, make_drive: object) -> None:
         d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=10.0, controller_lost_timeout_s=None,
                          install_filters=False)
@@ -316,11 +319,13 @@ class TestPlantNodeVirtual:
         c = d.node.rx.counters
         assert (c.error_frames, c.bus_off, c.bus_restarted) == (2, 1, 1)
 
+    @pytest.mark.realtime
     def test_controller_lost_faults_without_heartbeat(self, make_drive: object) -> None:
         d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=10.0, controller_lost_timeout_s=0.1)
         st = d.status_until(DriveState.FAULT)
         assert st is not None and st.fault_flags & FaultFlag.CONTROLLER_LOST
 
+    @pytest.mark.realtime
     def test_realtime_streams_feedback_and_applies_commands(self, make_drive: object) -> None:
         d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=10.0, controller_lost_timeout_s=None)
         echoes = set()
@@ -339,6 +344,7 @@ class TestPlantNodeVirtual:
         assert len(echoes) > 1  # the echo follows the commands
         assert d.node.plant.state.phi_r_rad > 0.0  # 6 V forward moved the wheel
 
+    @pytest.mark.realtime
     def test_realtime_watchdog_trips_without_commands(self, make_drive: object) -> None:
         d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=0.03, controller_lost_timeout_s=None)
         st = d.status_until(DriveState.FAULT)

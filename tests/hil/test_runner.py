@@ -98,6 +98,7 @@ class TestRunnerVirtual:
         loads = {b["bitrate_bps"]: b for b in on_disk["busload"]}
         assert loads[500_000]["load_worst_case_stuffing"] > loads[1_000_000]["load_worst_case_stuffing"] > 0
 
+    @pytest.mark.realtime
     def test_stopped_run_writes_an_incomplete_summary(self, tmp_path: Path) -> None:
         stop = threading.Event()
         done = threading.Event()
@@ -122,6 +123,7 @@ class TestRunnerVirtual:
         assert on_disk["complete"] is False and s["end_reason"] == "stopped"
         assert 0 < on_disk["steps"] < on_disk["steps_planned"]
 
+    @pytest.mark.realtime
     @pytest.mark.slow
     def test_realtime_runs_and_reports_timing(self, tmp_path: Path) -> None:
         s = self.run(tmp_path, scenario="paper-a", mode="realtime", duration_s=self.realtime_s)

@@ -98,6 +98,7 @@ def test_status_line_of_a_running_controller() -> None:
         cb.shutdown()
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("policy", [RealtimePolicy(), RealtimePolicy.plain()])
 def test_realtime_run_reports_its_policy(policy: RealtimePolicy) -> None:
     from hil.runner import HilRunConfig, run_hil
