@@ -445,6 +445,8 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
         received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
         unread = _unread_suspects(s)
         crc_missed = sum(rx.suspects_past_crc for rx in s.plant_rx + s.ctrl_rx)
+        # caught by the CRC-16 but counted wrong_version (byte 0 a protocol-1 CRC-8 by chance)
+        crc_as_version = sum(rx.suspects_crc_as_version for rx in s.plant_rx + s.ctrl_rx)
         r.applied_bad = _applied_bad(s)
         by_name = _applied_bad_by_name(s)
         p_crc = CRC_RESIDUAL_P
@@ -459,7 +461,7 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
         figs = _node_figures(s)
         r.figures = figs | {
             "corrupted_received": received, "corrupted_unread_at_stop": unread,
-            "crc_missed": crc_missed, "crc_missed_expected": expected,
+            "crc_missed": crc_missed, "crc_missed_expected": expected, "crc_caught_as_wrong_version": crc_as_version,
             "crc_residual_probability": p_crc,
             # a random corruption that passes CRC-16 must also land in the counter window
             # (<= 2047 of 4096) and, for feedback, within the count bound: at most p_crc / 2 per frame

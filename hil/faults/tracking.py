@@ -24,15 +24,29 @@ import time
 from collections.abc import Callable, Iterable
 
 from hil.protocol.codec import DriveControl, FrameData
+from hil.protocol.crc8 import e2e_crc as v1_crc8
 from hil.protocol.e2e import E2EReceiver, RxResult, RxStatus
 
 FrameKey = tuple[int, bytes]
 
 
+def _past_crc(arbitration_id: int, data: FrameData | None, status: RxStatus) -> bool:
+    """Did a classified frame get past the CRC-16? Every status after the CRC check but one:
+    WRONG_VERSION is also what an announce frame that failed the CRC-16 gets when its byte 0
+    happens to be a protocol-1 CRC-8 of it (1 in 256 corrupted announce frames; docs/PROTOCOL.md),
+    a CRC failure, not a miss. Counting those as misses made the residual-error check depend on
+    how many 10 Hz announce frames a run had, i.e. on how slow the host ran it."""
+    if status in (RxStatus.BAD_CRC, RxStatus.UNKNOWN_ID, RxStatus.WRONG_DLC):
+        return False
+    if status == RxStatus.WRONG_VERSION and data is not None and len(data) >= 1:
+        return v1_crc8(arbitration_id, data) != data[0]
+    return True
+
+
 class TrackingReceiver(E2EReceiver):
     __slots__ = (
         "_clock", "_counted", "_prev", "applied_bad", "applied_bad_by_id", "applied_twice", "controls", "implausible_bad",
-        "implausible_genuine", "suspects", "suspects_past_crc", "suspects_seen",
+        "implausible_genuine", "suspects", "suspects_crc_as_version", "suspects_past_crc", "suspects_seen",
     )
 
     def __init__(
@@ -53,6 +67,7 @@ class TrackingReceiver(E2EReceiver):
         self.implausible_genuine = 0
         self.suspects_seen = 0  # suspect frames (corrupted copies, stale, replays) classified here
         self.suspects_past_crc = 0  # ... of which the CRC did not catch (other checks had to)
+        self.suspects_crc_as_version = 0  # ... caught by the CRC, counted as a protocol-1 peer (_past_crc)
         self._prev: dict[int, bytes] = {}
         # (id, counted applied_bad, counted applied_twice, previous bytes) of the last accepted frame
         self._counted: tuple[int, bool, bool, bytes | None] | None = None
@@ -91,7 +106,9 @@ class TrackingReceiver(E2EReceiver):
             suspect = data is not None and (arbitration_id, bytes(data)) in self.suspects
         if suspect:
             self.suspects_seen += 1
-            self.suspects_past_crc += status not in (RxStatus.BAD_CRC, RxStatus.UNKNOWN_ID, RxStatus.WRONG_DLC)
+            past = _past_crc(arbitration_id, data, status)
+            self.suspects_past_crc += past
+            self.suspects_crc_as_version += not past and status == RxStatus.WRONG_VERSION
         if message is not None and data is not None:
             b = bytes(data)
             bad = suspect

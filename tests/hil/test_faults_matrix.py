@@ -54,7 +54,9 @@ def test_random_corruption_is_reported_not_hidden() -> None:
     f = r.figures
     assert r.injected >= 2000 and f["corrupted_received"] + f["corrupted_unread_at_stop"] == r.injected
     assert r.checks["every_copy_accounted"]
-    assert f["rx_bad_crc"] + f["crc_missed"] == f["corrupted_received"]  # every arrived copy: caught by CRC or after
+    # every arrived copy: caught by the CRC (counted bad_crc, or wrong_version when byte 0 happens
+    # to be a protocol-1 CRC-8 of an announce frame) or after it
+    assert f["rx_bad_crc"] + f["crc_caught_as_wrong_version"] + f["crc_missed"] == f["corrupted_received"]
     assert f["caught_after_crc"] + r.applied_bad == f["crc_missed"]
     assert f["rx_implausible"] == f["implausible_feedback"] + f["implausible_cmds"] == f["implausible_bad"]
     assert sum(f["applied_bad_by_message"].values()) == r.applied_bad == 0
