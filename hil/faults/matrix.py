@@ -1349,9 +1349,13 @@ def case_host_stall(ctx: _Ctx) -> FaultResult:
         for w in wins:
             who = "drive" if w["node"] == "plant" else "controller"
             w["checks"] = _stall_bound_ok(s, w, t)
+            # whether the drive's own clock counted enough of the gap to make a trip certain (a
+            # loaded host slows the emulated drive's clock: then the trip band is not exercised)
+            w["watchdog_trip_required"] = "watchdog_tripped" in w["checks"]
             r.checks[f"{who}_{w['stall_ms']}ms_bound"] = all(w["checks"].values())
         c50 = next((w for w in wins if w["node"] == "controller" and w["stall_ms"] == 50), None)
         r.figures["controller_50ms_tripped_watchdog"] = bool(c50 and c50["faults"])
+        r.figures["watchdog_trips_required"] = sum(w["watchdog_trip_required"] for w in wins)
     # lockstep: no wall clock in the loop below its generous timeouts: the same stalls change nothing
     nl = 1000
     lplans = {role: StallPlan(ident=p.ident, at_frames=tuple((k + 1) * (nl // 8) for k in range(len(p.at_frames))),
