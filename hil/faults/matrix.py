@@ -1232,6 +1232,7 @@ def _stall_windows(s: Session, snaps: list[tuple[str, int, dict[str, Any]]], wd_
     rx_fb = [tt for tt, _ in _tx_trace(s.ctrl_bus.trace, ID_FB, RX)]
     rx_cmd = [tt for tt, _ in _tx_trace(s.plant_bus.trace, ID_CMD, RX)]
     tx_fb = [tt for tt, _ in _tx_trace(s.plant_bus.trace, ID_FB)]
+    tx_cmd = [tt for tt, _ in _tx_trace(s.ctrl_bus.trace, ID_CMD)]
     cmds = [(tt, decode_wheel_voltage_cmd(d)) for tt, d in _tx_trace(s.ctrl_bus.trace, ID_CMD)]
     faults = _fault_status(s)
     stalls = sorted((r for b in s.stallers.values() for r in b.stalls), key=lambda r: r.start_s)
@@ -1251,6 +1252,8 @@ def _stall_windows(s: Session, snaps: list[tuple[str, int, dict[str, Any]]], wd_
         w["controller_max_feedback_gap_awake_ms"] = _max_gap_ms(rx_fb, t0, t1, own)
         w["drive_max_command_gap_ms"] = _max_gap_ms(rx_cmd, t0, t1)
         w["drive_max_command_gap_periods"] = _max_gap_ticks(rx_cmd, tx_fb, t0, t1)
+        # the stalled node's own periodic frames: none went out while it slept
+        w["own_max_send_gap_ms"] = _max_gap_ms(tx_fb if role == "plant" else tx_cmd, t0, t1)
         fw = [(tt, st) for tt, st in faults if t0 <= tt < t1]
         w["faults"] = len(fw)
         w["fault_flags"] = fw[0][1].fault_flags if fw else 0
@@ -1271,9 +1274,12 @@ def _stall_bound_ok(s: Session, w: dict[str, Any], t: NodeTimeouts) -> dict[str,
     fb_ms, stop_ms = t.feedback_timeout_s * 1000.0, t.safe_stop_after_s * 1000.0
     wd_ms, wd_periods = t.watchdog_timeout_s * 1000.0, round(t.watchdog_timeout_s * s.cfg.scenario.rates.inner_hz)
     ms, faulted = w["stall_ms"], w["faults"] > 0
-    fb_gap, cmd_gap, cmd_periods = w["controller_max_feedback_gap_ms"], w["drive_max_command_gap_ms"], w["drive_max_command_gap_periods"]
-    slack_ms = 1.0  # the peer sees the stall between two of its frame arrivals: one period of phase
+    cmd_gap, cmd_periods = w["drive_max_command_gap_ms"], w["drive_max_command_gap_periods"]
     out: dict[str, bool] = {}
+    # the stall sat in the node's loop: no frame of its period went out while it slept (a
+    # sleep never returns early; what the peer then saw can be shorter by its own lateness
+    # in taking the frame before the stall, so it is not checked against the stall)
+    out["stalled_in_its_loop"] = w["own_max_send_gap_ms"] >= ms
     # a FAULT only as the watchdog's, only after 50 ms without a command on the drive's clock
     # (which never runs ahead of the wall clock), never early by its own cmd_age (how late is the
     # drive's check period on its clock, a figure: commands_stop_300ms bounds it), and left
@@ -1284,7 +1290,6 @@ def _stall_bound_ok(s: Session, w: dict[str, Any], t: NodeTimeouts) -> dict[str,
     # a SAFE_STOP only after the controller, awake, went 25 ms without feedback
     out["safe_stop_only_after_25ms"] = w["safe_stops"] == 0 or w["controller_max_feedback_gap_awake_ms"] >= stop_ms
     if w["node"] == "plant":
-        out["seen_by_controller"] = fb_gap >= ms - slack_ms
         # the drive's clock stands still with it: its watchdog cannot trip, it stays RUNNING,
         # the controller needs no re-enable
         out["drive_clock_stood_still"] = not faulted and w["watchdog_trips"] == 0 and w["reenables"] == 0
@@ -1296,7 +1301,6 @@ def _stall_bound_ok(s: Session, w: dict[str, Any], t: NodeTimeouts) -> dict[str,
             # `zero_volts_after_last_feedback_ms`, 33 ms on an undisturbed host)
             out["safe_stop_not_early"] = w["safe_stops"] >= 1 and w["zero_volts_after_last_feedback_ms"] >= stop_ms
     else:
-        out["seen_by_drive"] = cmd_gap >= ms - slack_ms
         # past the watchdog on the drive's own clock (+ the tick it is checked on): it tripped
         if cmd_periods >= wd_periods + 2:
             out["watchdog_tripped"] = faulted
