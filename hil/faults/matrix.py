@@ -1225,7 +1225,7 @@ def _max_gap_ticks(times: list[float], ticks: list[float], t0: float, t1: float)
     return best
 
 
-def _stall_windows(s: Session, snaps: list[tuple[str, int, dict[str, Any]]], wd_ms: float) -> list[dict[str, Any]]:
+def _stall_windows(s: Session, snaps: list[tuple[str, int, dict[str, Any]]]) -> list[dict[str, Any]]:
     """Per stall: what each node counted from its start to the next stall's (or the run's end),
     the gaps the other node saw, the FAULT statuses, and the controller's first 0 V command."""
     end = _stall_snapshot(s) | {"t": math.inf}
@@ -1309,7 +1309,6 @@ def _stall_bound_ok(s: Session, w: dict[str, Any], t: NodeTimeouts) -> dict[str,
 
 def case_host_stall(ctx: _Ctx) -> FaultResult:
     t = NodeTimeouts.for_mode("realtime", inner_hz=ctx.scenario.rates.inner_hz)
-    wd_ms = t.watchdog_timeout_s * 1000.0
     r = FaultResult(
         name="host_stall", mode="realtime",
         fault="the host stalls one node's loop (a blocking sleep after its period's frame): 2, 10 and 50 ms of "
@@ -1321,7 +1320,7 @@ def case_host_stall(ctx: _Ctx) -> FaultResult:
         recovery="drive stalled: the first fresh feedback (no re-enable: the drive stayed RUNNING); controller "
                  "stalled past the watchdog: CLEAR_FAULT then ENABLE",
         bound="2 ms (either node) and 10 ms (controller): no FAULT, no SAFE_STOP; 10 ms drive: HOLD, no SAFE_STOP; "
-              "50 ms drive: SAFE_STOP (0 V from 25 ms after the last feedback: 25.3-27.6 ms idle, a figure), no "
+              "50 ms drive: SAFE_STOP (0 V not before 25 ms after the last feedback; how much later: a figure), no "
               "FAULT, no re-enable; 50 ms controller "
               f"(= the watchdog): no FAULT, or a WATCHDOG FAULT as below; {CONTROLLER_STALL_BEYOND_MS} ms controller: "
               "WATCHDOG FAULT (cmd_age >= 50 ms: never early), RUNNING again only after ENABLE; judged on the gaps "
@@ -1339,7 +1338,7 @@ def case_host_stall(ctx: _Ctx) -> FaultResult:
     with _session(ctx, "realtime", n, plant_stall=plans["plant"], controller_stall=plans["controller"]) as s:
         s.on_stall = lambda role, _frame, stall_s: snaps.append((role, round(stall_s * 1000.0), _stall_snapshot(s)))
         _run_plain(s)
-        wins = _stall_windows(s, snaps, wd_ms)
+        wins = _stall_windows(s, snaps)
         r.injected = sum(len(b.stalls) for b in s.stallers.values())
         # noticed by the other node: a feedback timeout, a drive deadline miss or watchdog trip
         r.detected = sum(1 for w in wins if w["fb_timeouts"] or w["drive_deadline_misses"] or w["watchdog_trips"])

@@ -73,7 +73,7 @@ class StallRecord:
 
 
 class StallingBus(can.BusABC):
-    """`inner` with `plan`'s stalls in the sending node's thread. `on_stall(record_so_far)`
+    """`inner` with `plan`'s stalls in the sending node's thread. `on_stall(frame, stall_s)`
     is called in that thread just before it sleeps (the case takes its snapshot there);
     `stalls` lists what happened."""
 
