@@ -110,25 +110,3 @@ def test_cli_drive_c_json(tmp_path: Path) -> None:
     assert rep["drive"] == "c" and len(rep["faults"]) == 1
     assert rep["all_passed"] == all(f["passed"] for f in rep["faults"])
     assert "drive c" in (tmp_path / "faults.md").read_text()
-
-
-@pytest.mark.realtime
-def test_host_stalls_hold_their_bounds_with_the_c_drive() -> None:
-    """2, 10 and 50 ms stalls of each node's loop and 75 ms of the controller: every bound of
-    docs/FAULTS.md, judged on the gaps each node saw (a loaded host only lengthens them)."""
-    r = CASES["host_stall"](_ctx())
-    print(r.as_dict())
-    assert r.checks and all(r.checks.values()), r.checks
-    wins = r.figures["stalls"]
-    assert [(w["node"], w["stall_ms"]) for w in wins] == [
-        ("controller", 2), ("plant", 2), ("controller", 10), ("plant", 10), ("controller", 50), ("plant", 50),
-        ("controller", 75)]
-    for w in wins:
-        assert w["actual_ms"] >= w["stall_ms"]  # a sleep never returns early
-        assert all(w["checks"].values()), w
-    d50 = wins[5]
-    assert d50["safe_stops"] >= 1 and d50["faults"] == 0 and d50["reenables"] == 0
-    for w in wins:  # a stalled drive's clock stands still with it: never a watchdog trip
-        if w["node"] == "plant":
-            assert w["watchdog_trips"] == 0 and w["faults"] == 0
-    assert r.figures["lockstep_first_mismatch_step"] is None and r.figures["lockstep_stalls"] == 7

@@ -24,8 +24,8 @@ from sim.errors import ConfigError
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _ctx() -> _Ctx:
-    return _Ctx(cfg=MatrixConfig(bus="virtual", quick=True), kind="virtual", scenario=fault_scenario(),
+def _ctx(drive: str = "python") -> _Ctx:
+    return _Ctx(cfg=MatrixConfig(bus="virtual", quick=True, drive=drive), kind="virtual", scenario=fault_scenario(),
                 nominal_rms_m=1e-4, inprocess_rms_m=1e-4)
 
 
@@ -196,10 +196,12 @@ def test_process_kills_are_real_sigkills_and_recover(name: str) -> None:
 
 
 @pytest.mark.realtime
-def test_host_stalls_hold_their_bounds() -> None:
+@pytest.mark.parametrize("drive", ["python", "c"])
+def test_host_stalls_hold_their_bounds(drive: str) -> None:
     """2, 10 and 50 ms stalls of each node's loop and 75 ms of the controller: every bound of
-    docs/FAULTS.md, judged on the gaps each node saw (a loaded host only lengthens them)."""
-    r = CASES["host_stall"](_ctx())
+    docs/FAULTS.md, judged on the gaps each node saw (a loaded host only lengthens them);
+    with the Python drive and with the C drive-side kit."""
+    r = CASES["host_stall"](_ctx(drive))
     print(r.as_dict())
     assert r.checks and all(r.checks.values()), r.checks
     wins = r.figures["stalls"]
