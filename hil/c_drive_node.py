@@ -223,7 +223,7 @@ class CDrivePlantNode(PlantNode):
         t_rx = time.perf_counter()
         if not self.lockstep:
             self._watch_stall(now_s)
-        suspect = self._tracker is not None and (msg.arbitration_id, data) in self._tracker.suspects
+        suspect = self._tracker is not None and self._tracker.is_suspect(msg.arbitration_id, data)
         rc = self.kit.rx(msg.arbitration_id, data, self._tick(now_s), flags=flags, dlc=msg.dlc)
         if rc == 0 and msg.arbitration_id == self._id_cmd and not msg.is_extended_id:
             self.last_cmd_s = now_s

@@ -12,7 +12,9 @@ knows only the protocol: the same node drives the plant emulator or a real board
   DLC, foreign ID, repeated or stale counter, wrong version) are counted and never used.
   EncoderFeedback more periods ahead than this node's clock has counted since the last
   accepted one (+ 3) is stale too (the freshness time bound: an old frame whose 12-bit
-  count wrapped round into the window).
+  count wrapped round into the window). The clock: realtime, monotonic time in inner
+  periods; lockstep, the WheelVoltageCmd frames sent (the drive advances one period per
+  accepted command there), so a slow host cannot widen the window.
 - Wire counts are 16 bit; the node unwraps them by wrap-safe difference into the 24-bit
   counts the controller takes (sim.controller_api.ENCODER_MODULUS).
 - Drive periods between two feedback frames come from the drive's 12-bit sample count:
@@ -268,6 +270,10 @@ class ControllerNode:
         ini = scenario.initial
         self.pose0 = (ini.x_m, ini.y_m, ini.theta_rad)
         self.cmd_counter = RollingCounter(12)
+        # WheelVoltageCmd frames taken since start: the lockstep freshness clock (a lockstep
+        # drive advances one period per command it accepts, so it cannot have sent more
+        # feedback periods than this has counted; the host's speed does not enter it)
+        self.cmds_taken = 0
         self.ctl_counter = RollingCounter(12)
         self.hb_counter = RollingCounter(8)
         self.stats = ControllerStats(boot_id=self.boot_id)
@@ -312,6 +318,7 @@ class ControllerNode:
 
     def send_command(self, mv: tuple[int, int], now_s: float) -> int:
         c = self.cmd_counter.take()
+        self.cmds_taken += 1
         msg = WheelVoltageCmd(c, True, int(VoltageMode.VOLTAGE), mv[0], mv[1])
         if self._send(self.id_cmd, encode_wheel_voltage_cmd(msg, node_id=self.config.node_id)):
             self._latency.sent(c & 0xF, now_s)  # the drive echoes the low 4 bits
@@ -356,7 +363,7 @@ class ControllerNode:
                 msg.arbitration_id, msg.data[: msg.dlc] if msg.data is not None else None,
                 is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
                 is_error_frame=msg.is_error_frame, is_fd=msg.is_fd,
-                now_ticks=int(t // self.dt_s),  # the freshness time bound: own clock, in periods
+                now_ticks=self._freshness_ticks(t),
             )
             m = res.message
             if m is None:
@@ -375,6 +382,13 @@ class ControllerNode:
                 self.drive_diag = m
             elif isinstance(m, (DriveStatus, EncoderFeedback)):
                 return m, t
+
+    def _freshness_ticks(self, t_s: float) -> int:
+        """This node's clock for the freshness time bound, in drive periods: realtime, the
+        monotonic time in inner periods; lockstep, the commands sent (its drive's period
+        clock runs on accepted commands, not on time, so a wall clock a slow host stretches
+        would widen the window: at 5 x slower, replays 4090-4091 frames old were applied)."""
+        return self.cmds_taken if self.config.mode == "lockstep" else int(t_s // self.dt_s)
 
     def _on_error_frame(self, msg: can.Message) -> None:
         a = msg.arbitration_id

@@ -26,6 +26,10 @@ Everything random comes from `random.Random` seeded per direction, so a run with
 seed injects the same faults into the same frame sequence. `counts` says what was injected;
 `suspects` holds (id, bytes) of every corrupted copy and every frame delivered stale, so a
 receiver-side tracker (hil.faults.tracking) can count any that was ever accepted.
+`replayed` holds (id, bytes) of every re-sent old frame: those bytes went out once before
+as the genuine frame, which a receiver gets first (the bus keeps send order), so only a
+later arrival of them is the replay (the genuine frame may well be read after its copy was
+sent: a receiver that lags its queue).
 
 No threads: delayed frames are released from inside the node's own `send`/`recv` calls
 (`recv` never sleeps past the next release). The wrapper owns the inner bus by default
@@ -250,6 +254,7 @@ class FaultyBus(can.BusABC):
         self._txq: list[tuple[float, int, can.Message]] = []
         self._rxq: list[tuple[float, int, can.Message]] = []
         self.suspects: set[FrameKey] = set()  # corrupted copies, frames delivered stale
+        self.replayed: set[FrameKey] = set()  # re-sent old frames (bad from their 2nd arrival on)
         self.severed = False
         self.bus_off_until_s: float | None = None
         # (t, direction, arbitration_id, data) of delivered frames with these IDs
@@ -345,7 +350,7 @@ class FaultyBus(can.BusABC):
                 c.replayed += 1
                 c.replay_age_max_seen = max(c.replay_age_max_seen, age)
                 c.replayed_wrapped += age >= 2048
-                self.suspects.add(key_of(old))
+                self.replayed.add(key_of(old))
                 copies.append(old)
             hist.append(_copy(msg))
         release = now

@@ -31,8 +31,8 @@ FrameKey = tuple[int, bytes]
 
 class TrackingReceiver(E2EReceiver):
     __slots__ = (
-        "_clock", "_counted", "_prev", "applied_bad", "applied_bad_by_id", "applied_twice", "controls", "implausible_bad",
-        "implausible_genuine", "suspects", "suspects_past_crc", "suspects_seen",
+        "_arrived", "_clock", "_counted", "_prev", "applied_bad", "applied_bad_by_id", "applied_twice", "controls", "implausible_bad",
+        "implausible_genuine", "replayed", "suspects", "suspects_past_crc", "suspects_seen",
     )
 
     def __init__(
@@ -41,10 +41,13 @@ class TrackingReceiver(E2EReceiver):
         node_id: int,
         cmd_ids: Iterable[int],
         suspects: set[FrameKey],
+        replayed: set[FrameKey] | None = None,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         super().__init__(node_id=node_id, cmd_ids=cmd_ids)
         self.suspects = suspects  # shared with the FaultyBus: it keeps adding to it
+        self.replayed = replayed if replayed is not None else set()  # likewise
+        self._arrived: set[FrameKey] = set()  # every (id, bytes) that arrived here
         self.applied_bad = 0
         self.applied_bad_by_id: dict[int, int] = {}  # arbitration ID -> applied_bad frames
         self.applied_twice = 0
@@ -77,18 +80,29 @@ class TrackingReceiver(E2EReceiver):
         self.observe(arbitration_id, data, res.status, res.message)
         return res
 
+    def is_suspect(self, arbitration_id: int, data: FrameData | None) -> bool:
+        """Whether the frame arriving now is a suspect (call once per arrival: it records
+        the arrival): a corrupted or stale copy, or replayed bytes that arrived before."""
+        if data is None:
+            return False
+        key = (arbitration_id, bytes(data))
+        if key in self.suspects:
+            return True
+        again = key in self._arrived
+        self._arrived.add(key)
+        return again and key in self.replayed
+
     def observe(
         self, arbitration_id: int, data: FrameData | None, status: RxStatus, message: object | None,
         *, at_s: float | None = None, suspect: bool | None = None,
     ) -> None:
         """Account one frame some receiver classified (this one, or a node's own, e.g. the
         C drive kit's): `message` is the decoded message when it was accepted, else None;
-        `at_s` the perf_counter time it arrived and `suspect` whether it was among the
-        suspects then (None: now; a node that acts before it reports must take both on
-        arrival, as a frame turns suspect once the bus replays a copy of it)."""
+        `at_s` the perf_counter time it arrived and `suspect` its `is_suspect` on arrival
+        (None: taken now; a node that acts before it reports must take both on arrival)."""
         self._counted = None
         if suspect is None:
-            suspect = data is not None and (arbitration_id, bytes(data)) in self.suspects
+            suspect = self.is_suspect(arbitration_id, data)
         if suspect:
             self.suspects_seen += 1
             self.suspects_past_crc += status not in (RxStatus.BAD_CRC, RxStatus.UNKNOWN_ID, RxStatus.WRONG_DLC)
@@ -133,21 +147,25 @@ class TrackingReceiver(E2EReceiver):
                 self.implausible_genuine += 1
 
 
-def tracking_for(old: E2EReceiver, suspects: set[FrameKey]) -> TrackingReceiver:
+def tracking_for(
+    old: E2EReceiver, suspects: set[FrameKey], replayed: set[FrameKey] | None = None,
+) -> TrackingReceiver:
     """A TrackingReceiver for the same IDs and boot IDs as `old`."""
     cmd_ids = [a & 0x1F for a in old.arbitration_ids]
-    tr = TrackingReceiver(node_id=old.node_id, cmd_ids=cmd_ids, suspects=suspects)
+    tr = TrackingReceiver(node_id=old.node_id, cmd_ids=cmd_ids, suspects=suspects, replayed=replayed)
     tr.boots.update(old.boots)  # the node's own boot ID
     return tr
 
 
-def install_tracking(node: object, suspects: set[FrameKey]) -> TrackingReceiver:
+def install_tracking(
+    node: object, suspects: set[FrameKey], replayed: set[FrameKey] | None = None,
+) -> TrackingReceiver:
     """Give a node a TrackingReceiver: a drive node through its `track_rx` (hil.faults.session.
     DriveNode: the Python emulator classifies with it, the C kit reports its verdicts to it),
     a ControllerNode by replacing `node.rx` (an E2EReceiver, untouched so far). The node's
     acceptance filters stay as installed."""
     old: E2EReceiver = getattr(node, "rx")  # noqa: B009 - PlantNode and ControllerNode alike
-    tr = tracking_for(old, suspects)
+    tr = tracking_for(old, suspects, replayed)
     track = getattr(node, "track_rx", None)
     if track is not None:
         track(tr)

@@ -266,6 +266,25 @@ class TestControllerNodeVirtual:
         assert d.next_message(timeout_s=0.3) is None
         assert d.node.rx.counters.counter_stale == 2 and d.node.stats.steps == 4
 
+    def test_lockstep_freshness_bound_counts_commands_not_time(self, start: object) -> None:
+        """Lockstep, the drive advances one period per command it accepts, so the time bound
+        counts the commands this node sent: 6 ahead after 1 command (what a replay 4,091
+        frames old looks like) is stale however much time passed (a slow host: the bound on
+        the wall clock, as it was, accepted it and the replay moved the reference); after
+        3 more commands it would be the drive's own 4th period and is accepted."""
+        clock = FakeClock()
+        d = self.running(start, mode="lockstep", clock=clock)
+        for k in range(3):
+            d.feedback(10 * k, 10 * k)
+            d.expect_command()
+        clock.advance(0.2)  # the host stalled 200 periods (below the lockstep 0.5 s timeout)
+        d.feedback(30, 30, counter=2 + 6)
+        assert d.next_message(timeout_s=0.3) is None
+        assert d.node.rx.counters.counter_stale == 1 and d.node.stats.steps == 3
+        d.feedback(30, 30, counter=2 + 4)  # 1 command since the last accepted one, + 3: accepted
+        d.expect_command()
+        assert d.node.stats.steps == 4 and d.node.rx.counters.counter_skip == 1
+
     def test_drive_fault_is_counted_and_reenabled(self, start: object) -> None:
         d = self.running(start)
         d.feedback(0, 0)

@@ -257,6 +257,27 @@ def test_replay_resends_older_frames_of_the_same_id_within_the_age(pair: tuple[c
     assert rx.counters.ok == 100 and rx.counters.counter_stale == c.replayed  # every replay rejected
 
 
+def test_tracking_counts_a_replay_from_its_second_arrival_not_the_genuine_frame(
+    pair: tuple[can.BusABC, can.BusABC],
+) -> None:
+    """A receiver that reads its queue only after the bus re-sent copies (all 100 sends done
+    first) still takes every genuine frame as genuine; a replay that gets accepted (here:
+    after a resync) is counted."""
+    a, b = pair
+    with FaultyBus(a, tx=DirectionFaults(replay_p=0.5, replay_age_max=10), seed=3, owns_inner=False) as fa:
+        _send_all(fa, 100)
+        got = _drain(b)
+    assert fa.replayed and not fa.suspects  # replays are their own kind of suspect
+    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09], suspects=fa.suspects, replayed=fa.replayed)
+    for m in got:
+        rx.classify(m.arbitration_id, m.data)
+    # the set alone would call each genuine frame with a replayed copy applied_bad
+    assert rx.counters.ok == 100 and rx.applied_bad == 0 and rx.suspects_seen == fa.tx_counts.replayed
+    ident, data = next(iter(fa.replayed))
+    rx.resync(ident)
+    assert rx.classify(ident, data).accepted and rx.applied_bad == 1
+
+
 def test_bus_off_fails_sends_delivers_error_frames_and_recovers(pair: tuple[can.BusABC, can.BusABC]) -> None:
     a, b = pair
     with FaultyBus(a, tx=DirectionFaults(bus_off_at_frame=3, bus_off_s=0.05), owns_inner=False) as fa:

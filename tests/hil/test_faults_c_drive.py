@@ -57,6 +57,17 @@ def test_lockstep_cases_hold_their_bounds_with_the_c_drive(name: str) -> None:
     assert r.applied_bad == 0 and r.injected > 0
 
 
+@pytest.mark.slow
+def test_replay_full_length_holds_every_check_with_the_c_drive() -> None:
+    """The full case (12,000 steps, ~15 s) at seed 7, as tests/hil/test_faults_matrix.py."""
+    ctx = _Ctx(cfg=MatrixConfig(bus="virtual", seed=7, drive="c"), kind="virtual", scenario=fault_scenario(),
+               nominal_rms_m=1e-4, inprocess_rms_m=1e-4)
+    r = CASES["replay_old_frames"](ctx)
+    print(r.as_dict())
+    assert r.checks and all(r.checks.values()), r.checks
+    assert r.applied_bad == 0 and r.injected > 2000 and r.figures["oldest_replay_frames"] >= 9000
+
+
 def test_command_stop_trips_the_c_watchdog_and_needs_an_explicit_enable() -> None:
     r = CASES["commands_stop_300ms"](_ctx())
     print(r.as_dict())

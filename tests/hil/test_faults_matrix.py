@@ -66,6 +66,23 @@ def test_replay_rejects_frames_older_than_the_counter_range() -> None:
     assert r.figures["rx_counter_stale"] + r.figures["rx_counter_repeat"] == r.detected
 
 
+def _full_ctx(seed: int, drive: str = "python") -> _Ctx:
+    return _Ctx(cfg=MatrixConfig(bus="virtual", seed=seed, drive=drive), kind="virtual", scenario=fault_scenario(),
+                nominal_rms_m=1e-4, inprocess_rms_m=1e-4)
+
+
+@pytest.mark.slow
+def test_replay_full_length_holds_every_check() -> None:
+    """The full case (12,000 steps, replays up to 10,000 frames old, ~15 s) at seed 7, one
+    that applied a 'replay' before: a genuine frame read after the bus had re-sent a copy
+    of it was taken for the replay; and the controller counted its lockstep freshness
+    window on the wall clock, which a slow host stretches (so the verdict hung on load)."""
+    r = CASES["replay_old_frames"](_full_ctx(7))
+    print(r.as_dict())
+    assert r.checks and all(r.checks.values()), r.checks
+    assert r.applied_bad == 0 and r.injected > 2000 and r.figures["oldest_replay_frames"] >= 9000
+
+
 def test_command_stop_trips_the_watchdog_and_needs_an_explicit_enable() -> None:
     r = CASES["commands_stop_300ms"](_ctx())
     print(r.as_dict())

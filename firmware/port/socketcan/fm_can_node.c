@@ -97,6 +97,10 @@ static uint32_t wrong_version_frames = 0u;
 static node_stats_t stats;
 static rx_counters_t rxc;
 static uint16_t cmd_counter, ctl_counter, hb_counter;
+/* WheelVoltageCmd frames taken since start: the lockstep freshness clock (the drive
+ * advances one period per accepted command there; Python: ControllerNode.cmds_taken) */
+static uint32_t cmds_taken;
+static int lockstep;
 static int ctrl_state = CTRL_INIT;
 static int drive_state = -1;
 static int bus_off = 0;
@@ -217,6 +221,7 @@ static void send_command(int16_t mv_r, int16_t mv_l)
     uint16_t id = DDMR_FRAME_ID(node_id, DDMR_CMD_WHEEL_VOLTAGE_CMD);
     memset(&m, 0, sizeof m);
     m.counter = take(&cmd_counter, DDMR_COUNTER_BITS_WHEEL_VOLTAGE_CMD);
+    cmds_taken++;
     m.enable = 1u;
     m.mode = DDMR_WHEEL_VOLTAGE_CMD_MODE_VOLTAGE_CHOICE;
     m.u_r = mv_r;
@@ -530,9 +535,14 @@ static long n_refs;
 static long long x0, y0v, th_frac0, turns0;
 static double max_counts, dt_s;
 
-/* This node's clock in whole inner periods (Python: int(t // dt_s)), modulo 2^32. */
+/* This node's clock for the freshness time bound, modulo 2^32 (Python:
+ * ControllerNode._freshness_ticks): realtime, whole inner periods of t; lockstep, the
+ * commands sent, which a slow host cannot stretch (the drive's clock runs on them). */
 static uint32_t period_tick(double t)
 {
+    if (lockstep) {
+        return cmds_taken;
+    }
     return (uint32_t)(uint64_t)floor(t / dt_s);
 }
 
@@ -621,7 +631,6 @@ typedef struct {
     double t_rx;
 } last_fb_t;
 
-static int lockstep;
 static double fb_timeout = 0.003, safe_stop_after = 0.05, ambiguous_outage = -1.0, deadline_s;
 static long k_ref;
 static last_fb_t last;
