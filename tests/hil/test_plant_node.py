@@ -188,6 +188,25 @@ class TestPlantNodeVirtual:
         fb2 = d.feedback()
         assert fb2 is not None and fb2.cmd_counter_echo == c2 & 0xF
 
+    def test_freshness_time_bound_rejects_wrapped_replays(self, make_drive: object) -> None:
+        """The drive's own rule, with no C twin needed: a command older than 2048 frames
+        looks newer to the 12-bit counter alone (3,000 old: 1,096 ahead; 4,090 old: 6
+        ahead), but the drive has run 1 period since the last accepted command, so at most
+        1 + 3 ahead is accepted. Without the time bound both would be applied."""
+        d = self.enabled(make_drive)
+        assert d.feedback() is not None
+        c = d.command(1000, 1000)
+        assert d.feedback() is not None
+        for age in (3000, 4090):
+            d.send_raw(ID_CMD, encode_wheel_voltage_cmd(WheelVoltageCmd((c - age) % 4096, True, 0, -24000, 24000)))
+        assert d.feedback(timeout_s=0.5) is None  # neither applied, neither answered
+        assert d.node.rx.counters.counter_stale == 2 and d.node.stats.commands_applied == 1
+        d.cmd_counter = (c + 4) % 4096  # 3 genuine commands lost: 4 ahead, inside 1 + 3
+        c2 = d.command(0, 0)
+        fb = d.feedback()
+        assert fb is not None and fb.cmd_counter_echo == c2 & 0xF
+        assert d.node.rx.counters.counter_skip == 1 and d.node.rx.counters.lost_frames == 3
+
     def test_unknown_ids_are_counted_when_unfiltered(self, make_drive: object) -> None:
         d = self.enabled(make_drive, install_filters=False)
         assert d.feedback() is not None
