@@ -13,7 +13,9 @@ It sits between a node and its real bus (virtual or socketcan) and applies, per 
   so the loop goes on and only the receiver's checks stand between the copy and the plant;
 - replay: with `replay_p`, a frame is followed by a copy of an older frame of its ID,
   1 to `replay_age_max` frames old (a recorded frame re-sent: it passes every CRC), ages
-  in the `replay_wrap_band` frames below each multiple of 4096 left out;
+  in the `replay_wrap_band` frames below each multiple of 4096 left out, and for the IDs in
+  `replay_8bit_ids` the ages that are 129-255 above a multiple of 256 (the window of an
+  8-bit counter takes those for newer);
 - tx only: send failures (`send()` raises can.CanOperationError with errno ENOBUFS, as
   python-can's socketcan does when the kernel queue is full) and babbling (frames with
   foreign IDs sent at `babble_hz`, random DLC 0-8 and data, some extended);
@@ -86,6 +88,9 @@ class DirectionFaults:
     # ages within this many frames below a multiple of 4096 are not drawn: the residual
     # band of the 12-bit counters' freshness time bound (docs/PROTOCOL.md), 0: any age
     replay_wrap_band: int = 0
+    # IDs with an 8-bit E2E counter and the plain window (protocol 2's 10 Hz frames): ages
+    # whose residue mod 256 is 129-255 are not drawn for them (they look 1-127 ahead)
+    replay_8bit_ids: frozenset[int] | None = None
     bus_off_at_frame: int | None = None  # tx only: the node goes bus-off at this matching frame
     bus_off_s: float = 0.0  # ... for this long (wall clock)
 
@@ -93,7 +98,7 @@ class DirectionFaults:
         for f in fields(self):
             v = getattr(self, f.name)
             name = f"{prefix}.{f.name}"
-            if f.name == "only_ids":
+            if f.name in ("only_ids", "replay_8bit_ids"):
                 if v is not None and not all(isinstance(i, int) and 0 <= i < (1 << 29) for i in v):
                     raise ConfigError(name, v, "None or a set of arbitration IDs in [0, 2^29)")
             elif f.name.endswith("_p"):
@@ -141,6 +146,8 @@ class FaultCounts:
     replayed: int = 0  # old frames re-sent
     replay_age_max_seen: int = 0
     replayed_wrapped: int = 0  # ... 2048 or more frames old (a 12-bit counter wraps into its window)
+    replayed_8bit: int = 0  # ... of replay_8bit_ids
+    replay_8bit_age_max_seen: int = 0
     bus_off_dropped: int = 0  # frames lost (either way) while bus-off
     bus_off_send_errors: int = 0
     error_frames: int = 0  # error frames delivered to the node (bus-off, restarted)
@@ -343,13 +350,17 @@ class FaultyBus(can.BusABC):
         if f.replay_p:
             hist = d.history.setdefault(msg.arbitration_id, collections.deque(maxlen=f.replay_age_max))
             if hist and rng.random() < f.replay_p:
+                short = f.replay_8bit_ids is not None and msg.arbitration_id in f.replay_8bit_ids
                 age = rng.randint(1, len(hist))
-                while f.replay_wrap_band and age % 4096 >= 4096 - f.replay_wrap_band:
+                while (f.replay_wrap_band and age % 4096 >= 4096 - f.replay_wrap_band) or (short and age % 256 > 128):
                     age = rng.randint(1, len(hist))
                 old = _copy(hist[-age])
                 c.replayed += 1
                 c.replay_age_max_seen = max(c.replay_age_max_seen, age)
                 c.replayed_wrapped += age >= 2048
+                if short:
+                    c.replayed_8bit += 1
+                    c.replay_8bit_age_max_seen = max(c.replay_8bit_age_max_seen, age)
                 self.replayed.add(key_of(old))
                 copies.append(old)
             hist.append(_copy(msg))

@@ -727,13 +727,20 @@ def case_replay(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="replay_old_frames", mode="lockstep",
         fault=f"10 % of frames followed by a re-sent copy of a frame of the same ID 1-{age_max} frames old, both "
-        f"directions (ages in the {band} frames below each multiple of 4096, the stated residual, left out)",
+        f"directions (ages in the {band} frames below each multiple of 4096, and for the 8-bit-counter 10 Hz frames "
+        "ages 129-255 above a multiple of 256: the stated residuals of protocol 2, left out)",
         detection="E2E freshness: not newer than the last accepted frame -> stale; 2048+ frames old: further ahead "
-        "than the receiver's periods since the last accepted frame + 3 -> stale",
+        "than the receiver's periods since the last accepted frame + 3 -> stale (lockstep: drive periods and "
+        "controller commands, not the wall clock)",
         reaction="every replayed frame is rejected", recovery="none needed",
         bound="0 replayed frames applied; every replay counted stale or repeat; run identical to the in-process reference",
     )
-    f = DirectionFaults(replay_p=0.1, replay_age_max=age_max, replay_wrap_band=band)
+    # the 10 Hz frames run on the wall clock even in lockstep: a slow host sends more of
+    # them per run, and their 8-bit window takes a replay 129-255 (mod 256) frames old
+    # for newer (applied at seeds 2 and 3 when a loaded run took 20-25 s), so those ages
+    # are left out rather than the verdict left to the host's speed
+    short = frozenset((ID_STATUS, ID_CTRL_HB, ID_DIAG))  # codec.COUNTER_BITS: the 8-bit ones
+    f = DirectionFaults(replay_p=0.1, replay_age_max=age_max, replay_wrap_band=band, replay_8bit_ids=short)
     with _session(ctx, "lockstep", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
         _run_plain(s)
         pc, cc = s.plant_bus.tx_counts, s.ctrl_bus.tx_counts
@@ -746,6 +753,8 @@ def case_replay(ctx: _Ctx) -> FaultResult:
             "first_mismatch_step": first,
             "oldest_replay_frames": max(pc.replay_age_max_seen, cc.replay_age_max_seen),
             "replays_2048_plus": pc.replayed_wrapped + cc.replayed_wrapped,
+            "replays_8bit_ids": pc.replayed_8bit + cc.replayed_8bit,
+            "oldest_replay_8bit_ids": max(pc.replay_8bit_age_max_seen, cc.replay_8bit_age_max_seen),
         }
         # the last few replays may still be queued when the nodes stop
         r.checks = {"none_applied": r.applied_bad == 0, "matches_inprocess": same,

@@ -435,7 +435,10 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "(4092 to 4095, 8188 to 8191, ... frames old for a copy re-sent within a period of the last "
         "accepted frame) lands inside the bound and is not caught by the counter; DriveControl, "
         "whose requests are bound to both boot IDs, and the 10 Hz DriveStatus, DriveDiagnostics "
-        "and ControllerHeartbeat keep the plain window. C: `ddmr_e2e_check_fresh()` and "
+        "and ControllerHeartbeat keep the plain window, with its residual: a replay of one of the "
+        "10 Hz frames 129 to 255 frames (mod 256) old (13 to 25.5 s at 10 Hz) looks 1 to 127 ahead "
+        "and is accepted, and so is a DriveControl 2,049 to 4,095 (mod 4096) requests old within "
+        "the same two boots. C: `ddmr_e2e_check_fresh()` and "
         "`ddmr_e2e_fresh_window()` in ddmr_e2e.c; Python: `E2EReceiver.classify(..., now_ticks=)`."
     )
     add("")

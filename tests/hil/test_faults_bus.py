@@ -12,7 +12,14 @@ import pytest
 
 from hil.faults.bus import DirectionFaults, FaultyBus, corrupt_data
 from hil.faults.tracking import TrackingReceiver
-from hil.protocol.codec import EncoderFeedback, decode_encoder_feedback, encode_encoder_feedback
+from hil.protocol.codec import (
+    PROTOCOL_VERSION,
+    ControllerHeartbeat,
+    EncoderFeedback,
+    decode_encoder_feedback,
+    encode_controller_heartbeat,
+    encode_encoder_feedback,
+)
 from hil.protocol.e2e import E2EReceiver
 from sim.errors import ConfigError
 
@@ -229,6 +236,7 @@ def test_sever_cuts_the_node_off(pair: tuple[can.BusABC, can.BusABC]) -> None:
 @pytest.mark.parametrize("field,value", [
     ("drop_p", 1.5), ("drop_p", float("nan")), ("delay_s", -1.0), ("jitter_s", float("inf")),
     ("corrupt_bits", (5,)), ("corrupt_bits", ()), ("burst_frames", -1), ("babble_hz", "fast"),
+    ("replay_8bit_ids", frozenset({-1})),
 ])
 def test_bad_recipes_name_the_field(field: str, value: object, pair: tuple[can.BusABC, can.BusABC]) -> None:
     with pytest.raises(ConfigError) as ei:
@@ -276,6 +284,40 @@ def test_tracking_counts_a_replay_from_its_second_arrival_not_the_genuine_frame(
     ident, data = next(iter(fa.replayed))
     rx.resync(ident)
     assert rx.classify(ident, data).accepted and rx.applied_bad == 1
+
+
+HB_ID = 0x023  # ControllerHeartbeat of node 1: an 8-bit counter
+
+
+def _replayed_heartbeats(pair: tuple[can.BusABC, can.BusABC], short: frozenset[int] | None) -> E2EReceiver:
+    a, b = pair
+    f = DirectionFaults(replay_p=0.3, replay_age_max=700, replay_8bit_ids=short)
+    rx = E2EReceiver.for_drive()
+    with FaultyBus(a, tx=f, seed=5, owns_inner=False) as fa:
+        for k in range(800):
+            data = encode_controller_heartbeat(ControllerHeartbeat(k % 256, PROTOCOL_VERSION, 7, 1, 0, 0))
+            fa.send(can.Message(arbitration_id=HB_ID, data=data, is_extended_id=False))
+            for m in _drain(b, timeout=0.0):
+                rx.classify(m.arbitration_id, m.data)
+        c = fa.tx_counts
+        assert c.replayed > 150 and c.replay_age_max_seen > 600
+        if short is not None:
+            assert c.replayed_8bit == c.replayed and c.replay_8bit_age_max_seen == c.replay_age_max_seen
+    return rx
+
+
+def test_replays_of_8bit_counter_ids_leave_out_the_ages_protocol_2_takes_for_newer(
+    pair: tuple[can.BusABC, can.BusABC],
+) -> None:
+    """Protocol 2's stated residual for its 8-bit counters (the 10 Hz frames): a replay
+    129-255 frames (mod 256) old looks 1-127 ahead, inside the plain window, and is
+    accepted; `replay_8bit_ids` leaves exactly those ages out and every other replay,
+    up to 700 frames old, is rejected."""
+    rx = _replayed_heartbeats(pair, None)
+    assert rx.counters.counter_skip > 0  # the residual is real: some were accepted
+    rx = _replayed_heartbeats(pair, frozenset({HB_ID}))
+    assert rx.counters.ok == 800 and rx.counters.counter_skip == 0
+    assert rx.counters.counter_stale + rx.counters.counter_repeat > 150
 
 
 def test_bus_off_fails_sends_delivers_error_frames_and_recovers(pair: tuple[can.BusABC, can.BusABC]) -> None:
