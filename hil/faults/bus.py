@@ -28,10 +28,12 @@ Everything random comes from `random.Random` seeded per direction, so a run with
 seed injects the same faults into the same frame sequence. `counts` says what was injected;
 `suspects` holds (id, bytes) of every corrupted copy and every frame delivered stale, so a
 receiver-side tracker (hil.faults.tracking) can count any that was ever accepted.
-`replayed` holds (id, bytes) of every re-sent old frame: those bytes went out once before
-as the genuine frame, which a receiver gets first (the bus keeps send order), so only a
-later arrival of them is the replay (the genuine frame may well be read after its copy was
-sent: a receiver that lags its queue).
+`replay_log` says, for each (id, bytes) a replay recipe sent, which of its sends in send
+order were replayed copies (True) and which the genuine frame (False): the same bytes can
+go out as a replay before the receiver has read the genuine frame (a receiver that lags
+its queue), and an 8-bit counter that wraps with unchanged content makes a genuine frame
+byte-identical to an older one; a receiver gets the sends of one ID in send order, so the
+n-th arrival of those bytes is the n-th send (hil.faults.tracking).
 
 No threads: delayed frames are released from inside the node's own `send`/`recv` calls
 (`recv` never sleeps past the next release). The wrapper owns the inner bus by default
@@ -261,7 +263,7 @@ class FaultyBus(can.BusABC):
         self._txq: list[tuple[float, int, can.Message]] = []
         self._rxq: list[tuple[float, int, can.Message]] = []
         self.suspects: set[FrameKey] = set()  # corrupted copies, frames delivered stale
-        self.replayed: set[FrameKey] = set()  # re-sent old frames (bad from their 2nd arrival on)
+        self.replay_log: dict[FrameKey, list[bool]] = {}  # per bytes: replayed copy? per send
         self.severed = False
         self.bus_off_until_s: float | None = None
         # (t, direction, arbitration_id, data) of delivered frames with these IDs
@@ -361,8 +363,10 @@ class FaultyBus(can.BusABC):
                 if short:
                     c.replayed_8bit += 1
                     c.replay_8bit_age_max_seen = max(c.replay_8bit_age_max_seen, age)
-                self.replayed.add(key_of(old))
                 copies.append(old)
+            # in send order: these copies leave now, in this order (no delay in a replay recipe)
+            for m in copies:
+                self.replay_log.setdefault(key_of(m), []).append(m is not msg)
             hist.append(_copy(msg))
         release = now
         if f.delay_s or f.jitter_s:

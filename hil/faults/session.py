@@ -138,8 +138,8 @@ class Session:
         # one set for both: a frame the plant's bus corrupts on send is checked at the controller
         self.suspects = self.plant_bus.suspects
         self.ctrl_bus.suspects = self.suspects
-        self.replayed = self.plant_bus.replayed
-        self.ctrl_bus.replayed = self.replayed
+        self.replay_log = self.plant_bus.replay_log
+        self.ctrl_bus.replay_log = self.replay_log
         self.plants: list[DriveNode] = []
         self.plant_rx: list[TrackingReceiver] = []
         self.ctrls: list[ControllerNode] = []
@@ -202,7 +202,7 @@ class Session:
         ))
         if keep_physics and self.plants:
             node.inherit_physics(self.plants[-1])  # realtime: the robot's time runs through the outage
-        self.plant_rx.append(install_tracking(node, self.suspects, self.replayed))
+        self.plant_rx.append(install_tracking(node, self.suspects, self.replay_log))
         self.plants.append(node)
         self.plant_bus.heal()
         self._plant_w = _Worker("faults-plant", node.run)
@@ -218,7 +218,7 @@ class Session:
             auto_reenable=self.cfg.auto_reenable, install_filters=self.cfg.install_filters,
             boot_id=new_boot_id(self.ctrls[-1].boot_id if self.ctrls else 0),
         ))
-        self.ctrl_rx.append(install_tracking(node, self.suspects, self.replayed))
+        self.ctrl_rx.append(install_tracking(node, self.suspects, self.replay_log))
         self.ctrls.append(node)
         self.ctrl_bus.heal()
         self._ctrl_w = _Worker("faults-controller", node.run)

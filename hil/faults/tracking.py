@@ -4,7 +4,12 @@
 among the frames it *accepted*, the ones that must never be used:
 
 - `applied_bad`: frames whose (id, bytes) is among a FaultyBus's `suspects` (corrupted
-  copies, frames delivered stale after a newer one);
+  copies, frames delivered stale after a newer one), or whose arrival is a replayed copy
+  by the FaultyBus's `replay_log` (the n-th arrival of some bytes here is the n-th send of
+  them: the bus keeps the send order of an ID). Deciding replays by the bytes alone, as
+  this did, took a genuine frame the receiver read after the bus had already re-sent a
+  copy of it (the 1 "applied" replay at seeds 6-8 of the full replay case), and a genuine
+  8-bit-counter frame repeating the bytes of a replayed one 256 frames older;
 - `applied_twice`: a frame identical to the previous accepted frame of its ID (a
   duplicate that got through).
 
@@ -32,7 +37,7 @@ FrameKey = tuple[int, bytes]
 class TrackingReceiver(E2EReceiver):
     __slots__ = (
         "_arrived", "_clock", "_counted", "_prev", "applied_bad", "applied_bad_by_id", "applied_twice", "controls", "implausible_bad",
-        "implausible_genuine", "replayed", "suspects", "suspects_past_crc", "suspects_seen",
+        "implausible_genuine", "replay_log", "suspects", "suspects_past_crc", "suspects_seen",
     )
 
     def __init__(
@@ -41,13 +46,13 @@ class TrackingReceiver(E2EReceiver):
         node_id: int,
         cmd_ids: Iterable[int],
         suspects: set[FrameKey],
-        replayed: set[FrameKey] | None = None,
+        replay_log: dict[FrameKey, list[bool]] | None = None,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         super().__init__(node_id=node_id, cmd_ids=cmd_ids)
         self.suspects = suspects  # shared with the FaultyBus: it keeps adding to it
-        self.replayed = replayed if replayed is not None else set()  # likewise
-        self._arrived: set[FrameKey] = set()  # every (id, bytes) that arrived here
+        self.replay_log = replay_log if replay_log is not None else {}  # likewise
+        self._arrived: dict[FrameKey, int] = {}  # arrivals here per (id, bytes) of the log
         self.applied_bad = 0
         self.applied_bad_by_id: dict[int, int] = {}  # arbitration ID -> applied_bad frames
         self.applied_twice = 0
@@ -82,15 +87,20 @@ class TrackingReceiver(E2EReceiver):
 
     def is_suspect(self, arbitration_id: int, data: FrameData | None) -> bool:
         """Whether the frame arriving now is a suspect (call once per arrival: it records
-        the arrival): a corrupted or stale copy, or replayed bytes that arrived before."""
+        the arrival): a corrupted or stale copy, or a replayed copy by the replay log.
+        Assumes this receiver gets every send of the logged bytes (a replay recipe with no
+        loss before it, as the replay case has)."""
         if data is None:
             return False
         key = (arbitration_id, bytes(data))
         if key in self.suspects:
             return True
-        again = key in self._arrived
-        self._arrived.add(key)
-        return again and key in self.replayed
+        log = self.replay_log.get(key)
+        if log is None:
+            return False
+        n = self._arrived.get(key, 0)
+        self._arrived[key] = n + 1
+        return n < len(log) and log[n]
 
     def observe(
         self, arbitration_id: int, data: FrameData | None, status: RxStatus, message: object | None,
@@ -148,24 +158,24 @@ class TrackingReceiver(E2EReceiver):
 
 
 def tracking_for(
-    old: E2EReceiver, suspects: set[FrameKey], replayed: set[FrameKey] | None = None,
+    old: E2EReceiver, suspects: set[FrameKey], replay_log: dict[FrameKey, list[bool]] | None = None,
 ) -> TrackingReceiver:
     """A TrackingReceiver for the same IDs and boot IDs as `old`."""
     cmd_ids = [a & 0x1F for a in old.arbitration_ids]
-    tr = TrackingReceiver(node_id=old.node_id, cmd_ids=cmd_ids, suspects=suspects, replayed=replayed)
+    tr = TrackingReceiver(node_id=old.node_id, cmd_ids=cmd_ids, suspects=suspects, replay_log=replay_log)
     tr.boots.update(old.boots)  # the node's own boot ID
     return tr
 
 
 def install_tracking(
-    node: object, suspects: set[FrameKey], replayed: set[FrameKey] | None = None,
+    node: object, suspects: set[FrameKey], replay_log: dict[FrameKey, list[bool]] | None = None,
 ) -> TrackingReceiver:
     """Give a node a TrackingReceiver: a drive node through its `track_rx` (hil.faults.session.
     DriveNode: the Python emulator classifies with it, the C kit reports its verdicts to it),
     a ControllerNode by replacing `node.rx` (an E2EReceiver, untouched so far). The node's
     acceptance filters stay as installed."""
     old: E2EReceiver = getattr(node, "rx")  # noqa: B009 - PlantNode and ControllerNode alike
-    tr = tracking_for(old, suspects, replayed)
+    tr = tracking_for(old, suspects, replay_log)
     track = getattr(node, "track_rx", None)
     if track is not None:
         track(tr)

@@ -265,25 +265,36 @@ def test_replay_resends_older_frames_of_the_same_id_within_the_age(pair: tuple[c
     assert rx.counters.ok == 100 and rx.counters.counter_stale == c.replayed  # every replay rejected
 
 
-def test_tracking_counts_a_replay_from_its_second_arrival_not_the_genuine_frame(
-    pair: tuple[can.BusABC, can.BusABC],
-) -> None:
+def test_tracking_counts_replayed_copies_not_the_genuine_frames(pair: tuple[can.BusABC, can.BusABC]) -> None:
     """A receiver that reads its queue only after the bus re-sent copies (all 100 sends done
-    first) still takes every genuine frame as genuine; a replay that gets accepted (here:
-    after a resync) is counted."""
+    first) still takes every genuine frame as genuine; a replayed copy that gets accepted
+    (here: after a resync) is counted."""
     a, b = pair
     with FaultyBus(a, tx=DirectionFaults(replay_p=0.5, replay_age_max=10), seed=3, owns_inner=False) as fa:
         _send_all(fa, 100)
         got = _drain(b)
-    assert fa.replayed and not fa.suspects  # replays are their own kind of suspect
-    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09], suspects=fa.suspects, replayed=fa.replayed)
+    log = fa.replay_log
+    assert not fa.suspects and sum(map(sum, log.values())) == fa.tx_counts.replayed
+    assert all(not sends[0] for sends in log.values())  # the genuine frame leaves first
+    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09], suspects=fa.suspects, replay_log=log)
     for m in got:
         rx.classify(m.arbitration_id, m.data)
-    # the set alone would call each genuine frame with a replayed copy applied_bad
+    # the bytes alone would call each genuine frame with a replayed copy applied_bad
     assert rx.counters.ok == 100 and rx.applied_bad == 0 and rx.suspects_seen == fa.tx_counts.replayed
-    ident, data = next(iter(fa.replayed))
-    rx.resync(ident)
-    assert rx.classify(ident, data).accepted and rx.applied_bad == 1
+    ident, data = next(k for k, sends in log.items() if len(sends) == 2)
+    rx2 = TrackingReceiver(node_id=1, cmd_ids=[0x09], suspects=set(), replay_log=log)
+    assert rx2.classify(ident, data).accepted and rx2.applied_bad == 0  # 1st arrival: the genuine one
+    rx2.resync(ident)
+    assert rx2.classify(ident, data).accepted and rx2.applied_bad == 1  # 2nd: the replayed copy
+
+
+def test_tracking_tells_a_genuine_repeat_of_bytes_from_a_replay() -> None:
+    """An 8-bit counter wraps: a genuine frame 256 sends later can repeat the bytes of a
+    replayed one. By the send log its arrival is genuine, the replayed copy's is not."""
+    key = (0x023, bytes(range(8)))
+    log = {key: [False, True, False]}  # genuine, its replayed copy, the genuine repeat
+    rx = TrackingReceiver(node_id=1, cmd_ids=[0x03], suspects=set(), replay_log=log)
+    assert [rx.is_suspect(*key) for _ in range(3)] == [False, True, False]
 
 
 HB_ID = 0x023  # ControllerHeartbeat of node 1: an 8-bit counter

@@ -83,6 +83,34 @@ def test_replay_full_length_holds_every_check() -> None:
     assert r.applied_bad == 0 and r.injected > 2000 and r.figures["oldest_replay_frames"] >= 9000
 
 
+@pytest.mark.parametrize("drive", ["python", "c"])
+def test_replay_verdict_does_not_depend_on_host_speed(drive: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Quick replay case with the controller's clock running 8 x fast: what a host 8 x
+    slower looks like to it (its wall-clock schedules and timeouts stretched; lockstep
+    steps the same), the same verdict. Its heartbeats then come 8 x as often and wrap their
+    8-bit counter within the run. An end-to-end check: the single causes are pinned by
+    test_controller_node (lockstep freshness on commands, not time) and test_faults_bus
+    (the 8-bit residual left out; the replay log's genuine repeats)."""
+    import time
+
+    from hil.controller_node import ControllerNode
+
+    t0 = time.perf_counter()
+    init = ControllerNode.__init__
+
+    def fast_clock_init(self: ControllerNode, *a: object, **k: object) -> None:
+        init(self, *a, **k)  # type: ignore[arg-type]
+        self.clock = lambda: t0 + (time.perf_counter() - t0) * 8.0
+
+    monkeypatch.setattr(ControllerNode, "__init__", fast_clock_init)
+    ctx = _Ctx(cfg=MatrixConfig(bus="virtual", quick=True, drive=drive), kind="virtual", scenario=fault_scenario(),
+               nominal_rms_m=1e-4, inprocess_rms_m=1e-4)
+    r = CASES["replay_old_frames"](ctx)
+    print(r.as_dict())
+    assert r.checks and all(r.checks.values()), r.checks
+    assert r.applied_bad == 0 and r.figures["replays_8bit_ids"] > 0
+
+
 def test_command_stop_trips_the_watchdog_and_needs_an_explicit_enable() -> None:
     r = CASES["commands_stop_300ms"](_ctx())
     print(r.as_dict())
