@@ -13,7 +13,9 @@ It sits between a node and its real bus (virtual or socketcan) and applies, per 
   so the loop goes on and only the receiver's checks stand between the copy and the plant;
 - replay: with `replay_p`, a frame is followed by a copy of an older frame of its ID,
   1 to `replay_age_max` frames old (a recorded frame re-sent: it passes every CRC), ages
-  in the `replay_wrap_band` frames below each multiple of 4096 left out;
+  in the `replay_wrap_band` frames below each multiple of 4096 left out, and for the IDs in
+  `replay_8bit_ids` the ages that are 129-255 above a multiple of 256 (the window of an
+  8-bit counter takes those for newer);
 - tx only: send failures (`send()` raises can.CanOperationError with errno ENOBUFS, as
   python-can's socketcan does when the kernel queue is full) and babbling (frames with
   foreign IDs sent at `babble_hz`, random DLC 0-8 and data, some extended);
@@ -26,6 +28,12 @@ Everything random comes from `random.Random` seeded per direction, so a run with
 seed injects the same faults into the same frame sequence. `counts` says what was injected;
 `suspects` holds (id, bytes) of every corrupted copy and every frame delivered stale, so a
 receiver-side tracker (hil.faults.tracking) can count any that was ever accepted.
+`replay_log` says, for each (id, bytes) a replay recipe sent, which of its sends in send
+order were replayed copies (True) and which the genuine frame (False): the same bytes can
+go out as a replay before the receiver has read the genuine frame (a receiver that lags
+its queue), and an 8-bit counter that wraps with unchanged content makes a genuine frame
+byte-identical to an older one; a receiver gets the sends of one ID in send order, so the
+n-th arrival of those bytes is the n-th send (hil.faults.tracking).
 
 No threads: delayed frames are released from inside the node's own `send`/`recv` calls
 (`recv` never sleeps past the next release). The wrapper owns the inner bus by default
@@ -82,6 +90,9 @@ class DirectionFaults:
     # ages within this many frames below a multiple of 4096 are not drawn: the residual
     # band of the 12-bit counters' freshness time bound (docs/PROTOCOL.md), 0: any age
     replay_wrap_band: int = 0
+    # IDs with an 8-bit E2E counter and the plain window (protocol 2's 10 Hz frames): ages
+    # whose residue mod 256 is 129-255 are not drawn for them (they look 1-127 ahead)
+    replay_8bit_ids: frozenset[int] | None = None
     bus_off_at_frame: int | None = None  # tx only: the node goes bus-off at this matching frame
     bus_off_s: float = 0.0  # ... for this long (wall clock)
 
@@ -89,7 +100,7 @@ class DirectionFaults:
         for f in fields(self):
             v = getattr(self, f.name)
             name = f"{prefix}.{f.name}"
-            if f.name == "only_ids":
+            if f.name in ("only_ids", "replay_8bit_ids"):
                 if v is not None and not all(isinstance(i, int) and 0 <= i < (1 << 29) for i in v):
                     raise ConfigError(name, v, "None or a set of arbitration IDs in [0, 2^29)")
             elif f.name.endswith("_p"):
@@ -137,6 +148,8 @@ class FaultCounts:
     replayed: int = 0  # old frames re-sent
     replay_age_max_seen: int = 0
     replayed_wrapped: int = 0  # ... 2048 or more frames old (a 12-bit counter wraps into its window)
+    replayed_8bit: int = 0  # ... of replay_8bit_ids
+    replay_8bit_age_max_seen: int = 0
     bus_off_dropped: int = 0  # frames lost (either way) while bus-off
     bus_off_send_errors: int = 0
     error_frames: int = 0  # error frames delivered to the node (bus-off, restarted)
@@ -250,6 +263,7 @@ class FaultyBus(can.BusABC):
         self._txq: list[tuple[float, int, can.Message]] = []
         self._rxq: list[tuple[float, int, can.Message]] = []
         self.suspects: set[FrameKey] = set()  # corrupted copies, frames delivered stale
+        self.replay_log: dict[FrameKey, list[bool]] = {}  # per bytes: replayed copy? per send
         self.severed = False
         self.bus_off_until_s: float | None = None
         # (t, direction, arbitration_id, data) of delivered frames with these IDs
@@ -338,15 +352,21 @@ class FaultyBus(can.BusABC):
         if f.replay_p:
             hist = d.history.setdefault(msg.arbitration_id, collections.deque(maxlen=f.replay_age_max))
             if hist and rng.random() < f.replay_p:
+                short = f.replay_8bit_ids is not None and msg.arbitration_id in f.replay_8bit_ids
                 age = rng.randint(1, len(hist))
-                while f.replay_wrap_band and age % 4096 >= 4096 - f.replay_wrap_band:
+                while (f.replay_wrap_band and age % 4096 >= 4096 - f.replay_wrap_band) or (short and age % 256 > 128):
                     age = rng.randint(1, len(hist))
                 old = _copy(hist[-age])
                 c.replayed += 1
                 c.replay_age_max_seen = max(c.replay_age_max_seen, age)
                 c.replayed_wrapped += age >= 2048
-                self.suspects.add(key_of(old))
+                if short:
+                    c.replayed_8bit += 1
+                    c.replay_8bit_age_max_seen = max(c.replay_8bit_age_max_seen, age)
                 copies.append(old)
+            # in send order: these copies leave now, in this order (no delay in a replay recipe)
+            for m in copies:
+                self.replay_log.setdefault(key_of(m), []).append(m is not msg)
             hist.append(_copy(msg))
         release = now
         if f.delay_s or f.jitter_s:

@@ -4,7 +4,12 @@
 among the frames it *accepted*, the ones that must never be used:
 
 - `applied_bad`: frames whose (id, bytes) is among a FaultyBus's `suspects` (corrupted
-  copies, frames delivered stale after a newer one);
+  copies, frames delivered stale after a newer one), or whose arrival is a replayed copy
+  by the FaultyBus's `replay_log` (the n-th arrival of some bytes here is the n-th send of
+  them: the bus keeps the send order of an ID). Deciding replays by the bytes alone, as
+  this did, took a genuine frame the receiver read after the bus had already re-sent a
+  copy of it (the 1 "applied" replay at seeds 6-8 of the full replay case), and a genuine
+  8-bit-counter frame repeating the bytes of a replayed one 256 frames older;
 - `applied_twice`: a frame identical to the previous accepted frame of its ID (a
   duplicate that got through).
 
@@ -45,8 +50,9 @@ def _past_crc(arbitration_id: int, data: FrameData | None, status: RxStatus) -> 
 
 class TrackingReceiver(E2EReceiver):
     __slots__ = (
-        "_clock", "_counted", "_prev", "applied_bad", "applied_bad_by_id", "applied_twice", "controls", "implausible_bad",
-        "implausible_genuine", "suspects", "suspects_crc_as_version", "suspects_past_crc", "suspects_seen",
+        "_arrived", "_clock", "_counted", "_prev", "applied_bad", "applied_bad_by_id", "applied_twice", "controls",
+        "implausible_bad", "implausible_genuine", "replay_log", "suspects", "suspects_crc_as_version",
+        "suspects_past_crc", "suspects_seen",
     )
 
     def __init__(
@@ -55,10 +61,13 @@ class TrackingReceiver(E2EReceiver):
         node_id: int,
         cmd_ids: Iterable[int],
         suspects: set[FrameKey],
+        replay_log: dict[FrameKey, list[bool]] | None = None,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         super().__init__(node_id=node_id, cmd_ids=cmd_ids)
         self.suspects = suspects  # shared with the FaultyBus: it keeps adding to it
+        self.replay_log = replay_log if replay_log is not None else {}  # likewise
+        self._arrived: dict[FrameKey, int] = {}  # arrivals here per (id, bytes) of the log
         self.applied_bad = 0
         self.applied_bad_by_id: dict[int, int] = {}  # arbitration ID -> applied_bad frames
         self.applied_twice = 0
@@ -92,18 +101,34 @@ class TrackingReceiver(E2EReceiver):
         self.observe(arbitration_id, data, res.status, res.message)
         return res
 
+    def is_suspect(self, arbitration_id: int, data: FrameData | None) -> bool:
+        """Whether the frame arriving now is a suspect (call once per arrival: it records
+        the arrival): a corrupted or stale copy, or a replayed copy by the replay log.
+        Assumes this receiver gets every send of the logged bytes (a replay recipe with no
+        loss before it, as the replay case has)."""
+        if data is None:
+            return False
+        key = (arbitration_id, bytes(data))
+        if key in self.suspects:
+            return True
+        log = self.replay_log.get(key)
+        if log is None:
+            return False
+        n = self._arrived.get(key, 0)
+        self._arrived[key] = n + 1
+        return n < len(log) and log[n]
+
     def observe(
         self, arbitration_id: int, data: FrameData | None, status: RxStatus, message: object | None,
         *, at_s: float | None = None, suspect: bool | None = None,
     ) -> None:
         """Account one frame some receiver classified (this one, or a node's own, e.g. the
         C drive kit's): `message` is the decoded message when it was accepted, else None;
-        `at_s` the perf_counter time it arrived and `suspect` whether it was among the
-        suspects then (None: now; a node that acts before it reports must take both on
-        arrival, as a frame turns suspect once the bus replays a copy of it)."""
+        `at_s` the perf_counter time it arrived and `suspect` its `is_suspect` on arrival
+        (None: taken now; a node that acts before it reports must take both on arrival)."""
         self._counted = None
         if suspect is None:
-            suspect = data is not None and (arbitration_id, bytes(data)) in self.suspects
+            suspect = self.is_suspect(arbitration_id, data)
         if suspect:
             self.suspects_seen += 1
             past = _past_crc(arbitration_id, data, status)
@@ -150,21 +175,25 @@ class TrackingReceiver(E2EReceiver):
                 self.implausible_genuine += 1
 
 
-def tracking_for(old: E2EReceiver, suspects: set[FrameKey]) -> TrackingReceiver:
+def tracking_for(
+    old: E2EReceiver, suspects: set[FrameKey], replay_log: dict[FrameKey, list[bool]] | None = None,
+) -> TrackingReceiver:
     """A TrackingReceiver for the same IDs and boot IDs as `old`."""
     cmd_ids = [a & 0x1F for a in old.arbitration_ids]
-    tr = TrackingReceiver(node_id=old.node_id, cmd_ids=cmd_ids, suspects=suspects)
+    tr = TrackingReceiver(node_id=old.node_id, cmd_ids=cmd_ids, suspects=suspects, replay_log=replay_log)
     tr.boots.update(old.boots)  # the node's own boot ID
     return tr
 
 
-def install_tracking(node: object, suspects: set[FrameKey]) -> TrackingReceiver:
+def install_tracking(
+    node: object, suspects: set[FrameKey], replay_log: dict[FrameKey, list[bool]] | None = None,
+) -> TrackingReceiver:
     """Give a node a TrackingReceiver: a drive node through its `track_rx` (hil.faults.session.
     DriveNode: the Python emulator classifies with it, the C kit reports its verdicts to it),
     a ControllerNode by replacing `node.rx` (an E2EReceiver, untouched so far). The node's
     acceptance filters stay as installed."""
     old: E2EReceiver = getattr(node, "rx")  # noqa: B009 - PlantNode and ControllerNode alike
-    tr = tracking_for(old, suspects)
+    tr = tracking_for(old, suspects, replay_log)
     track = getattr(node, "track_rx", None)
     if track is not None:
         track(tr)
