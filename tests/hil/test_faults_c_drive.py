@@ -27,7 +27,6 @@ from hil.faults.matrix import (
     fault_scenario,
     run_matrix,
 )
-from hil.protocol.codec import FaultFlag
 from sim.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]
@@ -67,23 +66,6 @@ def test_command_stop_trips_the_c_watchdog_and_needs_an_explicit_enable() -> Non
         assert r.checks[k], (k, r.checks)
     # the kit's watchdog on its own (monotonic) clock: cmd_age of its FAULT status
     assert 50 <= r.figures["cmd_age_at_fault_ms"] <= 52
-
-
-@pytest.mark.realtime
-@pytest.mark.parametrize("name", ["controller_reboot", "bus_off", "drive_reboot"])
-def test_reboot_and_bus_off_hold_every_check_with_the_c_drive(name: str) -> None:
-    r = CASES[name](_ctx())
-    print(r.as_dict())
-    # bus_off_fault_at_once also bounds the wall time to the FAULT (2 ms): the host's scheduling
-    # of the drive thread, a figure here (reaction_time_ms); what must hold is that the FAULT
-    # came from the bus-off itself (BUS_OFF latched, not the watchdog's WATCHDOG later)
-    timed = {"bus_off_fault_at_once"}
-    assert r.checks and all(v for k, v in r.checks.items() if k not in timed), r.checks
-    if name == "bus_off":
-        flags = r.figures["fault_flags"]
-        assert flags is not None and flags & FaultFlag.BUS_OFF and not flags & FaultFlag.WATCHDOG, flags
-        print("bus-off to FAULT [ms]:", r.reaction_time_ms)
-    assert r.applied_bad == 0
 
 
 @pytest.mark.realtime

@@ -166,9 +166,10 @@ def test_controller_restart_clears_the_fault_then_enables() -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.parametrize("drive", ["python", "c"])
 @pytest.mark.parametrize("name", ["drive_reboot", "controller_reboot", "bus_off"])
-def test_reboot_and_bus_off_cases_hold_every_check(name: str) -> None:
-    r = CASES[name](_ctx())
+def test_reboot_and_bus_off_cases_hold_every_check(name: str, drive: str) -> None:
+    r = CASES[name](_ctx(drive))
     print(r.as_dict())
     # bus_off_fault_at_once also bounds the wall time to the FAULT (2 ms): the host's scheduling
     # of the drive thread, a figure here (reaction_time_ms); what must hold is that the FAULT
