@@ -24,12 +24,18 @@ It sits between a node and its real bus (virtual or socketcan) and applies, per 
   it, every send raises CanOperationError (ENETDOWN), nothing reaches it; then an error
   frame with CAN_ERR_RESTARTED and normal service.
 
-Everything random comes from `random.Random` seeded per direction, so a run with the same
-seed injects the same faults into the same frame sequence. `counts` says what was injected;
+Everything random comes from `random.Random` streams seeded from the session seed, one per
+direction and arbitration ID (`stream_seed`): the n-th frame of an ID gets the same fault
+decisions for the same seed whatever else went over the bus. One stream per direction, as
+this had, interleaved the 10 Hz frames (DriveStatus, DriveDiagnostics, ControllerHeartbeat:
+sent on the wall clock even in lockstep) with the inner-rate ones, so a slow host, sending
+more of them per step, changed which commands and feedback frames of a lockstep case were
+faulted. `decisions` logs, per (direction, ID), what each matching frame got (`Decision`). `counts` says what was injected;
 `suspects` holds (id, bytes) of every corrupted copy and every frame delivered stale, so a
 receiver-side tracker (hil.faults.tracking) can count any that was ever accepted.
-`replay_log` says, for each (id, bytes) a replay recipe sent, which of its sends in send
-order were replayed copies (True) and which the genuine frame (False): the same bytes can
+`replay_log` says, for each (id, bytes) a replay or duplicate recipe sent, which of its sends
+in send order were copies (replayed or duplicated: True) and which the genuine frame (False),
+so a receiver can tell which arrival of identical bytes was the copy: the same bytes can
 go out as a replay before the receiver has read the genuine frame (a receiver that lags
 its queue), and an 8-bit counter that wraps with unchanged content makes a genuine frame
 byte-identical to an older one; a receiver gets the sends of one ID in send order, so the
@@ -162,15 +168,38 @@ class FaultCounts:
         return {f: getattr(self, f) for f in self.__slots__}
 
 
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """What the fault pipeline did to one matching frame (FaultyBus.decisions). `send_failed`
+    ends the record (nothing else was drawn); `burst` means dropped by a burst (no draw)."""
+
+    send_failed: bool = False
+    burst: bool = False
+    dropped: bool = False
+    corrupt_mask: int = 0  # XOR mask of the corrupted copy over the data bytes (little-endian); 0: none
+    duplicated: bool = False
+    replay_age: int = 0  # frames of its ID the replayed copy is old; 0: none
+    delay_s: float = 0.0  # delay + jitter drawn
+    reordered: bool = False
+
+
+def stream_seed(seed: int | str, direction: str, arbitration_id: int, is_extended_id: bool) -> str:
+    """The seed of one direction's random stream for one arbitration ID."""
+    return f"{seed}-{direction}-{'x' if is_extended_id else 's'}{arbitration_id:x}"
+
+
 class _Direction:
-    """Per-direction state: the recipe, its RNG, its counters, a held (reordered) frame."""
+    """Per-direction state: the recipe, its RNG streams (one per ID), its counters, a held
+    (reordered) frame."""
 
     __slots__ = ("burst_left", "burst_until_s", "counts", "faults", "held", "held_deadline_s",
-                 "history", "last_release_s", "rng", "seen")
+                 "history", "last_release_s", "name", "rngs", "seed", "seen")
 
-    def __init__(self, faults: DirectionFaults | None, rng: random.Random) -> None:
+    def __init__(self, faults: DirectionFaults | None, seed: int | str, name: str) -> None:
         self.faults = faults or DirectionFaults()
-        self.rng = rng
+        self.seed = seed
+        self.name = name
+        self.rngs: dict[tuple[bool, int], random.Random] = {}
         self.counts = FaultCounts()
         self.seen = 0
         self.burst_until_s: float | None = None
@@ -179,6 +208,14 @@ class _Direction:
         self.held_deadline_s = 0.0
         self.last_release_s = 0.0
         self.history: dict[int, collections.deque[can.Message]] = {}  # replay sources per ID
+
+    def rng(self, msg: can.Message) -> random.Random:
+        """The random stream of `msg`'s arbitration ID in this direction."""
+        key = (bool(msg.is_extended_id), msg.arbitration_id)
+        r = self.rngs.get(key)
+        if r is None:
+            r = self.rngs[key] = random.Random(stream_seed(self.seed, self.name, key[1], key[0]))
+        return r
 
 
 def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Message:
@@ -253,10 +290,7 @@ class FaultyBus(can.BusABC):
         self.owns_inner = owns_inner
         self.clock = clock
         self.own_node_ids = own_node_ids
-        self._dir = {
-            TX: _Direction(tx, random.Random(f"{seed}-tx")),
-            RX: _Direction(rx, random.Random(f"{seed}-rx")),
-        }
+        self._dir = {TX: _Direction(tx, seed, TX), RX: _Direction(rx, seed, RX)}
         self._babble_rng = random.Random(f"{seed}-babble")
         self._babble_t0: float | None = None
         self._seq = itertools.count()
@@ -264,6 +298,8 @@ class FaultyBus(can.BusABC):
         self._rxq: list[tuple[float, int, can.Message]] = []
         self.suspects: set[FrameKey] = set()  # corrupted copies, frames delivered stale
         self.replay_log: dict[FrameKey, list[bool]] = {}  # per bytes: replayed copy? per send
+        # per (direction, arbitration ID): what each matching frame got, in its stream's order
+        self.decisions: dict[tuple[str, int], list[Decision]] = {}
         self.severed = False
         self.bus_off_until_s: float | None = None
         # (t, direction, arbitration_id, data) of delivered frames with these IDs
@@ -320,7 +356,7 @@ class FaultyBus(can.BusABC):
         if not self._matches(d, msg):
             out.append((now, msg))
             return out
-        f, c, rng = d.faults, d.counts, d.rng
+        f, c, rng = d.faults, d.counts, d.rng(msg)
         c.frames += 1
         index = d.seen
         d.seen += 1
@@ -334,21 +370,28 @@ class FaultyBus(can.BusABC):
             if by_time or by_count:
                 d.burst_left -= 1
                 c.burst_dropped += 1
+                self._decided(name, msg, Decision(burst=True))
                 return out
             c.burst_end_s = now
         if f.drop_p and rng.random() < f.drop_p:
             c.dropped += 1
+            self._decided(name, msg, Decision(dropped=True))
             return out
         copies = [msg]
+        mask = 0
         if f.corrupt_p and rng.random() < f.corrupt_p and msg.data is not None and msg.dlc > 0:
             bits = f.corrupt_bits[0] if len(f.corrupt_bits) == 1 else rng.choice(f.corrupt_bits)
-            bad = _copy(msg, corrupt_data(bytes(msg.data[: msg.dlc]), rng, bits))
+            good = bytes(msg.data[: msg.dlc])
+            bad = _copy(msg, corrupt_data(good, rng, bits))
+            mask = int.from_bytes(good, "little") ^ int.from_bytes(bytes(bad.data), "little")
             c.corrupted += 1
             self.suspects.add(key_of(bad))
             copies = [bad, msg] if f.corrupt_retransmit else [bad]
-        if f.duplicate_p and rng.random() < f.duplicate_p:
+        duplicated = bool(f.duplicate_p) and rng.random() < f.duplicate_p
+        if duplicated:
             c.duplicated += 1
             copies.append(_copy(copies[-1]))
+        age = 0
         if f.replay_p:
             hist = d.history.setdefault(msg.arbitration_id, collections.deque(maxlen=f.replay_age_max))
             if hist and rng.random() < f.replay_p:
@@ -364,24 +407,36 @@ class FaultyBus(can.BusABC):
                     c.replayed_8bit += 1
                     c.replay_8bit_age_max_seen = max(c.replay_8bit_age_max_seen, age)
                 copies.append(old)
+            hist.append(_copy(msg))
+        if f.replay_p:
             # in send order: these copies leave now, in this order (no delay in a replay recipe)
             for m in copies:
                 self.replay_log.setdefault(key_of(m), []).append(m is not msg)
-            hist.append(_copy(msg))
         release = now
+        delay_s = 0.0
         if f.delay_s or f.jitter_s:
             c.delayed += 1
-            release = max(now + f.delay_s + f.jitter_s * rng.random(), d.last_release_s)
+            delay_s = f.delay_s + f.jitter_s * rng.random()
+            release = max(now + delay_s, d.last_release_s)
         d.last_release_s = release
+        # drawn whether or not a frame is held, so that this ID's stream does not depend on
+        # what the other IDs left held
+        reorder = bool(f.reorder_p) and rng.random() < f.reorder_p
         if d.held is not None:
             # a newer frame went ahead of the held one, which now follows it: stale
             copies.append(self._release_held(d, stale=d.held.arbitration_id == msg.arbitration_id))
-        elif f.reorder_p and rng.random() < f.reorder_p:
+            reorder = False
+        elif reorder:
             c.reordered += 1
             d.held = copies.pop()  # the good frame waits for the next one
             d.held_deadline_s = now + REORDER_HOLD_MAX_S
+        self._decided(name, msg, Decision(corrupt_mask=mask, duplicated=duplicated, replay_age=age,
+                                          delay_s=delay_s, reordered=reorder))
         out.extend((release, m) for m in copies)
         return out
+
+    def _decided(self, name: str, msg: can.Message, decision: Decision) -> None:
+        self.decisions.setdefault((name, msg.arbitration_id), []).append(decision)
 
     def _release_held(self, d: _Direction, *, stale: bool) -> can.Message:
         """The held frame; `stale`: a newer frame of its ID went ahead (a suspect)."""
@@ -473,8 +528,9 @@ class FaultyBus(can.BusABC):
                 f"Failed to transmit: [Errno {errno.ENETDOWN}] Network is down (injected bus-off)",
                 error_code=errno.ENETDOWN,
             )
-        if f.send_fail_p and self._matches(d, msg) and d.rng.random() < f.send_fail_p:
+        if f.send_fail_p and self._matches(d, msg) and d.rng(msg).random() < f.send_fail_p:
             d.counts.send_failures += 1
+            self._decided(TX, msg, Decision(send_failed=True))
             raise can.CanOperationError(
                 f"Failed to transmit: [Errno {errno.ENOBUFS}] No buffer space available (injected)",
                 error_code=errno.ENOBUFS,

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
+import hashlib
 import itertools
 import math
 import time
@@ -30,7 +31,7 @@ import numpy as np
 
 from hil.bus import resolve_bus_kind
 from hil.controller_node import CONTROLLER_COLUMNS
-from hil.faults.bus import RX, TX, DirectionFaults, key_of
+from hil.faults.bus import RX, TX, Decision, DirectionFaults, key_of
 from hil.faults.scenario import fault_scenario
 from hil.faults.session import (
     DRIVES,
@@ -55,7 +56,7 @@ from hil.protocol.codec import (
     decode_wheel_voltage_cmd,
     new_boot_id,
 )
-from hil.protocol.e2e import FRESHNESS_SLACK_PERIODS
+from hil.protocol.e2e import FRESHNESS_SLACK_PERIODS, RxStatus
 from hil.runner import NodeRecords, NodeTimeouts, compare_sequences, run_inprocess
 from sim.reference import build_reference
 from sim.scenario import Scenario
@@ -210,6 +211,37 @@ def _applied_bad_by_name(s: Session) -> dict[str, int]:
     return out
 
 
+MESSAGE_NAMES = {ID_CMD: "WheelVoltageCmd", ID_FB: "EncoderFeedback", ID_CONTROL: "DriveControl",
+                 ID_STATUS: "DriveStatus", ID_CTRL_HB: "ControllerHeartbeat", ID_DIAG: "DriveDiagnostics"}
+# sent once per lockstep step (or at its start and end): a lockstep case's counts of these are
+# a function of the seed alone; the 10 Hz ones follow the wall clock (more on a slower host)
+INNER_RATE_IDS = frozenset({ID_CMD, ID_FB, ID_CONTROL})
+
+
+def _decisions(s: Session, ident: int) -> list[Decision]:
+    """The fault decisions of every frame of `ident` its sender's FaultyBus offered (each ID
+    has one sender), in send order."""
+    return s.plant_bus.decisions.get((TX, ident), []) + s.ctrl_bus.decisions.get((TX, ident), [])
+
+
+def _by_message(s: Session, injected: Callable[[Decision], bool], detected: tuple[RxStatus, ...]) -> dict[str, Any]:
+    """Per message: frames offered, faults injected (`injected` of their decisions), frames the
+    receivers classified with a `detected` status, suspects classified, and a digest of the
+    per-frame decisions (equal digests: the same fault on every frame of that message)."""
+    out: dict[str, Any] = {}
+    for ident, name in MESSAGE_NAMES.items():
+        dec = _decisions(s, ident)
+        out[name] = {
+            "inner_rate": ident in INNER_RATE_IDS,
+            "frames": len(dec),
+            "injected": sum(map(injected, dec)),
+            "detected": sum(rx.status_by_id.get((ident, st), 0) for rx in s.plant_rx + s.ctrl_rx for st in detected),
+            "received": sum(rx.suspects_by_id.get(ident, 0) for rx in s.plant_rx + s.ctrl_rx),
+            "decisions_sha256": hashlib.sha256(repr(dec).encode()).hexdigest()[:16],
+        }
+    return out
+
+
 def _tx_trace(bus_trace: list[tuple[float, str, int, bytes]], ident: int, direction: str = TX) -> list[tuple[float, bytes]]:
     return [(t, d) for t, dr, i, d in bus_trace if i == ident and dr == direction]
 
@@ -344,7 +376,8 @@ def case_duplicate(ctx: _Ctx) -> FaultResult:
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
-        r.figures = _node_figures(s) | {"first_mismatch_step": first}
+        r.figures = _node_figures(s) | {"first_mismatch_step": first, "by_message": _by_message(
+            s, lambda d: d.duplicated, (RxStatus.REPEAT,))}
         # the last few duplicates may still be queued when the nodes stop
         r.checks = {"matches_inprocess": same, "none_applied_twice": r.applied_bad == 0,
                     "all_detected": r.injected - 4 <= r.detected <= r.injected}
@@ -411,14 +444,21 @@ def case_bitflip(ctx: _Ctx) -> FaultResult:
     s, n = _corruption(ctx, bits=(1, 2), name=r.name)
     with s:
         r.injected = s.plant_bus.tx_counts.corrupted + s.ctrl_bus.tx_counts.corrupted
-        r.detected = _rx_sum(s, "bad_crc")
+        # caught by the CRC-16 but counted wrong_version: an announce frame's copy whose byte 0
+        # happens to be its protocol-1 CRC-8 (1 in 256; tracking._past_crc). Left out, this made
+        # the check fail now and then on a slow host, which sends more heartbeats per step
+        crc_as_version = sum(rx.suspects_crc_as_version for rx in s.plant_rx + s.ctrl_rx)
+        r.detected = _rx_sum(s, "bad_crc") + crc_as_version
         received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
         unread = _unread_suspects(s)
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
         r.figures = _node_figures(s) | {"first_mismatch_step": first, "corrupted_received": received,
-                                        "corrupted_unread_at_stop": unread}
+                                        "corrupted_unread_at_stop": unread,
+                                        "crc_caught_as_wrong_version": crc_as_version,
+                                        "by_message": _by_message(s, lambda d: d.corrupt_mask != 0,
+                                                                  (RxStatus.BAD_CRC,))}
         # the count of copies in flight at the stop follows the host's speed; the verdict must not:
         # every copy is either classified (and caught) or provably never read
         r.checks = {"none_applied": r.applied_bad == 0, "matches_inprocess": same,
@@ -783,6 +823,7 @@ def case_replay(ctx: _Ctx) -> FaultResult:
             "replays_2048_plus": pc.replayed_wrapped + cc.replayed_wrapped,
             "replays_8bit_ids": pc.replayed_8bit + cc.replayed_8bit,
             "oldest_replay_8bit_ids": max(pc.replay_8bit_age_max_seen, cc.replay_8bit_age_max_seen),
+            "by_message": _by_message(s, lambda d: d.replay_age > 0, (RxStatus.STALE, RxStatus.REPEAT)),
         }
         # the last few replays may still be queued when the nodes stop
         r.checks = {"none_applied": r.applied_bad == 0, "matches_inprocess": same,

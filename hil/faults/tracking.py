@@ -51,8 +51,8 @@ def _past_crc(arbitration_id: int, data: FrameData | None, status: RxStatus) -> 
 class TrackingReceiver(E2EReceiver):
     __slots__ = (
         "_arrived", "_clock", "_counted", "_prev", "applied_bad", "applied_bad_by_id", "applied_twice", "controls",
-        "implausible_bad", "implausible_genuine", "replay_log", "suspects", "suspects_crc_as_version",
-        "suspects_past_crc", "suspects_seen",
+        "implausible_bad", "implausible_genuine", "replay_log", "status_by_id", "suspects", "suspects_by_id",
+        "suspects_crc_as_version", "suspects_past_crc", "suspects_seen",
     )
 
     def __init__(
@@ -74,7 +74,10 @@ class TrackingReceiver(E2EReceiver):
         self.controls: list[tuple[float, int]] = []
         self.implausible_bad = 0
         self.implausible_genuine = 0
-        self.suspects_seen = 0  # suspect frames (corrupted copies, stale, replays) classified here
+        self.suspects_seen = 0  # suspect frames (corrupted copies, stale, replays, duplicates) classified here
+        self.suspects_by_id: dict[int, int] = {}  # ... per arbitration ID
+        # (arbitration ID, status) -> frames classified here: the per-message view of the counters
+        self.status_by_id: dict[tuple[int, RxStatus], int] = {}
         self.suspects_past_crc = 0  # ... of which the CRC did not catch (other checks had to)
         self.suspects_crc_as_version = 0  # ... caught by the CRC, counted as a protocol-1 peer (_past_crc)
         self._prev: dict[int, bytes] = {}
@@ -103,9 +106,9 @@ class TrackingReceiver(E2EReceiver):
 
     def is_suspect(self, arbitration_id: int, data: FrameData | None) -> bool:
         """Whether the frame arriving now is a suspect (call once per arrival: it records
-        the arrival): a corrupted or stale copy, or a replayed copy by the replay log.
-        Assumes this receiver gets every send of the logged bytes (a replay recipe with no
-        loss before it, as the replay case has)."""
+        the arrival): a corrupted or stale copy, or a replayed or duplicated copy by the
+        replay log. Assumes this receiver gets every send of the logged bytes (a replay or
+        duplicate recipe with no loss before it, as those cases have)."""
         if data is None:
             return False
         key = (arbitration_id, bytes(data))
@@ -129,8 +132,11 @@ class TrackingReceiver(E2EReceiver):
         self._counted = None
         if suspect is None:
             suspect = self.is_suspect(arbitration_id, data)
+        sk = (arbitration_id, status)
+        self.status_by_id[sk] = self.status_by_id.get(sk, 0) + 1
         if suspect:
             self.suspects_seen += 1
+            self.suspects_by_id[arbitration_id] = self.suspects_by_id.get(arbitration_id, 0) + 1
             past = _past_crc(arbitration_id, data, status)
             self.suspects_past_crc += past
             self.suspects_crc_as_version += not past and status == RxStatus.WRONG_VERSION

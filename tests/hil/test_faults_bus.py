@@ -10,7 +10,7 @@ from collections.abc import Iterator
 import can
 import pytest
 
-from hil.faults.bus import DirectionFaults, FaultyBus, corrupt_data
+from hil.faults.bus import Decision, DirectionFaults, FaultyBus, corrupt_data
 from hil.faults.tracking import TrackingReceiver
 from hil.protocol.codec import (
     PROTOCOL_VERSION,
@@ -82,6 +82,31 @@ def test_drop_is_seeded_and_reproducible(virtual_channel: str) -> None:
     assert first == _dropped_indices(1, virtual_channel + "x")
     assert first != _dropped_indices(2, virtual_channel + "y")
     assert 30 <= len(first) <= 90  # 0.3 of 200, well inside binomial bounds
+
+
+def _fb_decisions(virtual_channel: str, others_every: int) -> list[Decision]:
+    """Fault decisions of 300 feedback frames with a heartbeat sent after every
+    `others_every`-th one (0: none): what a 10 Hz frame does among inner-rate ones."""
+    a = can.Bus(interface="virtual", channel=virtual_channel)
+    try:
+        f = DirectionFaults(drop_p=0.1, duplicate_p=0.2, corrupt_p=0.1, corrupt_bits=(1, 2), jitter_s=0.0)
+        with FaultyBus(a, tx=f, seed=4, owns_inner=False) as fa:
+            for k in range(300):
+                fa.send(_fb(k))
+                if others_every and k % others_every == 0:
+                    fa.send(can.Message(arbitration_id=0x02C, data=bytes([k % 256]) * 8, is_extended_id=False))
+            assert len(fa.decisions[("tx", FB_ID)]) == 300
+            return list(fa.decisions[("tx", FB_ID)])
+    finally:
+        a.shutdown()
+
+
+def test_each_id_has_its_own_random_stream(virtual_channel: str) -> None:
+    """The n-th frame of an ID gets the same faults whatever other IDs went between (a slow
+    host sends more 10 Hz frames per lockstep step): one stream per direction and ID."""
+    alone = _fb_decisions(virtual_channel, 0)
+    assert alone == _fb_decisions(virtual_channel + "a", 3) == _fb_decisions(virtual_channel + "b", 1)
+    assert any(d.dropped for d in alone) and any(d.duplicated for d in alone) and any(d.corrupt_mask for d in alone)
 
 
 def test_burst_drops_a_run_of_frames(pair: tuple[can.BusABC, can.BusABC]) -> None:

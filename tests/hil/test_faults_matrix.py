@@ -14,6 +14,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -44,7 +45,9 @@ def test_bitflips_every_copy_caught_none_applied() -> None:
     f = r.figures
     # every copy: caught at a receiver, or still queued unread when the nodes stopped (how
     # many of those follows the host's speed; the sum does not)
-    assert f["rx_bad_crc"] == r.detected == f["corrupted_received"]
+    # caught by the CRC-16: counted bad_crc, or wrong_version for an announce frame's copy whose
+    # byte 0 happens to be its protocol-1 CRC-8 (1 in 256: a slow host sends more of them)
+    assert f["rx_bad_crc"] + f["crc_caught_as_wrong_version"] == r.detected == f["corrupted_received"]
     assert f["corrupted_received"] + f["corrupted_unread_at_stop"] == r.injected
     assert r.figures["first_mismatch_step"] is None
 
@@ -116,6 +119,64 @@ def test_replay_verdict_does_not_depend_on_host_speed(drive: str, monkeypatch: p
     print(r.as_dict())
     assert r.checks and all(r.checks.values()), r.checks
     assert r.applied_bad == 0 and r.figures["replays_8bit_ids"] > 0
+
+
+def _run_capturing(name: str, drive: str, monkeypatch: pytest.MonkeyPatch, clock_x: float) -> tuple[Any, Any]:
+    """Run lockstep case `name` with the controller's wall clock running `clock_x` times fast
+    (a host that much slower, as it looks to the controller); return it and its session."""
+    import time
+
+    import hil.faults.matrix as matrix
+    from hil.controller_node import ControllerNode
+
+    sessions: list[Any] = []
+    make = matrix._session
+
+    def capture(*a: Any, **k: Any) -> Any:
+        sessions.append(make(*a, **k))
+        return sessions[-1]
+
+    with monkeypatch.context() as m:
+        m.setattr(matrix, "_session", capture)
+        if clock_x != 1.0:
+            t0 = time.perf_counter()
+            init = ControllerNode.__init__
+
+            def fast_clock_init(self: ControllerNode, *a: object, **k: object) -> None:
+                init(self, *a, **k)  # type: ignore[arg-type]
+                self.clock = lambda: t0 + (time.perf_counter() - t0) * clock_x
+
+            m.setattr(ControllerNode, "__init__", fast_clock_init)
+        r = CASES[name](_ctx(drive))
+    assert len(sessions) == 1
+    return r, sessions[0]
+
+
+@pytest.mark.parametrize(("name", "drive"), [("duplicate_20pct", "python"), ("bitflip_1_2bit", "c"),
+                                             ("replay_old_frames", "python")])
+def test_lockstep_fault_pattern_depends_on_the_seed_alone(name: str, drive: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The same lockstep case and seed, the second time with the controller's clock 8 x fast:
+    its 10 Hz heartbeats then come 8 x as often; the commands, feedback frames and drive
+    controls get the same fault, frame by frame, and the same counts. With one random stream
+    per direction (as before), every extra heartbeat shifted the faults of every later frame."""
+    from hil.faults.bus import TX
+    from hil.faults.matrix import INNER_RATE_IDS, MESSAGE_NAMES
+
+    plain, s1 = _run_capturing(name, drive, monkeypatch, 1.0)
+    slow, s2 = _run_capturing(name, drive, monkeypatch, 8.0)
+    print(name, drive, {k: (plain.figures["by_message"][k], slow.figures["by_message"][k])
+                        for k in plain.figures["by_message"]})
+    assert all(plain.checks.values()), plain.checks
+    assert all(slow.checks.values()), slow.checks
+    hb1, hb2 = (x.figures["by_message"]["ControllerHeartbeat"]["frames"] for x in (plain, slow))
+    assert hb2 > 2 * hb1  # the stretch took effect: many more 10 Hz frames in the same steps
+    for ident in INNER_RATE_IDS:
+        nm = MESSAGE_NAMES[ident]
+        for bus1, bus2 in ((s1.plant_bus, s2.plant_bus), (s1.ctrl_bus, s2.ctrl_bus)):
+            assert bus1.decisions.get((TX, ident), []) == bus2.decisions.get((TX, ident), []), nm
+        a, b = plain.figures["by_message"][nm], slow.figures["by_message"][nm]
+        assert a == b, (nm, a, b)
+    assert sum(plain.figures["by_message"][MESSAGE_NAMES[i]]["injected"] for i in INNER_RATE_IDS) > 100
 
 
 @pytest.mark.realtime
