@@ -408,8 +408,10 @@ class FaultyBus(can.BusABC):
                     c.replay_8bit_age_max_seen = max(c.replay_8bit_age_max_seen, age)
                 copies.append(old)
             hist.append(_copy(msg))
-        if f.replay_p:
-            # in send order: these copies leave now, in this order (no delay in a replay recipe)
+        if f.replay_p or f.duplicate_p:
+            # in send order: these copies leave now, in this order (no delay in these recipes);
+            # a duplicate is logged like a replay, so that a receiver can tell which arrival of
+            # the two identical frames was the copy (and the matrix count every copy exactly)
             for m in copies:
                 self.replay_log.setdefault(key_of(m), []).append(m is not msg)
         release = now

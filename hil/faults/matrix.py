@@ -224,10 +224,12 @@ def _decisions(s: Session, ident: int) -> list[Decision]:
     return s.plant_bus.decisions.get((TX, ident), []) + s.ctrl_bus.decisions.get((TX, ident), [])
 
 
-def _by_message(s: Session, injected: Callable[[Decision], bool], detected: tuple[RxStatus, ...]) -> dict[str, Any]:
+def _by_message(s: Session, injected: Callable[[Decision], bool], detected: tuple[RxStatus, ...],
+                unread: dict[int, int] | None = None) -> dict[str, Any]:
     """Per message: frames offered, faults injected (`injected` of their decisions), frames the
-    receivers classified with a `detected` status, suspects classified, and a digest of the
-    per-frame decisions (equal digests: the same fault on every frame of that message)."""
+    receivers classified with a `detected` status, suspects classified and (`unread`, from
+    _unread_suspects) left unread at the stop, and a digest of the per-frame decisions (equal
+    digests: the same fault on every frame of that message)."""
     out: dict[str, Any] = {}
     for ident, name in MESSAGE_NAMES.items():
         dec = _decisions(s, ident)
@@ -237,6 +239,7 @@ def _by_message(s: Session, injected: Callable[[Decision], bool], detected: tupl
             "injected": sum(map(injected, dec)),
             "detected": sum(rx.status_by_id.get((ident, st), 0) for rx in s.plant_rx + s.ctrl_rx for st in detected),
             "received": sum(rx.suspects_by_id.get(ident, 0) for rx in s.plant_rx + s.ctrl_rx),
+            "unread_at_stop": (unread or {}).get(ident, 0),
             "decisions_sha256": hashlib.sha256(repr(dec).encode()).hexdigest()[:16],
         }
     return out
@@ -366,21 +369,30 @@ def case_duplicate(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="duplicate_20pct", mode="lockstep", fault="20 % of frames sent twice, both directions",
         detection="E2E counter repeat (delta 0)", reaction="the copy is rejected, never applied twice",
-        recovery="none needed", bound="every copy rejected; run identical to the in-process reference",
+        recovery="none needed",
+        bound="every copy that reached a receiver rejected as a repeat, the rest still queued, unread, when the "
+              "nodes stopped (received + unread = injected, exactly); none applied; run identical to the "
+              "in-process reference",
     )
     f = DirectionFaults(duplicate_p=0.2)
     with _session(ctx, "lockstep", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
         _run_plain(s)
         r.injected = s.plant_bus.tx_counts.duplicated + s.ctrl_bus.tx_counts.duplicated
         r.detected = _rx_sum(s, "counter_repeat")
+        # copies that reached a receiver (told from the genuine frame by the replay log)
+        received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
+        unread_by_id = _unread_suspects(s)
+        unread = sum(unread_by_id.values())
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
-        r.figures = _node_figures(s) | {"first_mismatch_step": first, "by_message": _by_message(
-            s, lambda d: d.duplicated, (RxStatus.REPEAT,))}
-        # the last few duplicates may still be queued when the nodes stop
+        r.figures = _node_figures(s) | {
+            "first_mismatch_step": first, "duplicates_received": received, "duplicates_unread_at_stop": unread,
+            "by_message": _by_message(s, lambda d: d.duplicated, (RxStatus.REPEAT,), unread_by_id)}
+        # how many copies are still queued at the stop follows the host's speed; the verdict must
+        # not: every copy is either classified (and rejected) or provably never read
         r.checks = {"matches_inprocess": same, "none_applied_twice": r.applied_bad == 0,
-                    "all_detected": r.injected - 4 <= r.detected <= r.injected}
+                    "all_detected": r.detected == received and received + unread == r.injected}
     return r
 
 
@@ -407,17 +419,23 @@ def case_reorder(ctx: _Ctx) -> FaultResult:
     return r
 
 
-def _unread_suspects(s: Session) -> int:
-    """Suspect frames (corrupted copies) still queued, never read, on the nodes' buses once
-    both nodes stopped: sent after their receiver's last look (at the end of a lockstep run
-    the controller's DISABLE and last heartbeat, the drive's last status frames; how many
-    depends on how fast the host wound the nodes down). Drained and counted here, so that the
-    copies the receivers classified plus these make up every copy injected, exactly."""
-    n = 0
-    for bus in (s.plant_bus, s.ctrl_bus):
+def _unread_suspects(s: Session) -> dict[int, int]:
+    """Suspect frames (corrupted copies, replayed or duplicated copies) still queued, never
+    read, on the nodes' buses once both nodes stopped, per arbitration ID: sent after their
+    receiver's last look (at the end of a lockstep run the controller's DISABLE and last
+    heartbeat, the drive's last status and feedback frames; how many depends on how fast the
+    host wound the nodes down). Drained here through each bus's receiver's `is_suspect` (the
+    n-th arrival of some bytes is their n-th send: the replay log tells a copy from the
+    genuine frame), so that the copies the receivers classified plus these make up every copy
+    injected, exactly."""
+    out: dict[int, int] = {}
+    # a node's bus carries what the other node sent: the drive's receiver reads the plant bus
+    for bus, rxs in ((s.plant_bus, s.plant_rx), (s.ctrl_bus, s.ctrl_rx)):
         while (m := bus.inner.recv(timeout=0.0)) is not None:
-            n += key_of(m) in s.suspects
-    return n
+            ident, data = key_of(m)
+            if (rxs[-1].is_suspect(ident, data) if rxs else (ident, data) in s.suspects):
+                out[ident] = out.get(ident, 0) + 1
+    return out
 
 
 def _corruption(ctx: _Ctx, *, bits: tuple[int, ...], name: str) -> tuple[Session, int]:
@@ -450,7 +468,8 @@ def case_bitflip(ctx: _Ctx) -> FaultResult:
         crc_as_version = sum(rx.suspects_crc_as_version for rx in s.plant_rx + s.ctrl_rx)
         r.detected = _rx_sum(s, "bad_crc") + crc_as_version
         received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
-        unread = _unread_suspects(s)
+        unread_by_id = _unread_suspects(s)
+        unread = sum(unread_by_id.values())
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
@@ -458,7 +477,7 @@ def case_bitflip(ctx: _Ctx) -> FaultResult:
                                         "corrupted_unread_at_stop": unread,
                                         "crc_caught_as_wrong_version": crc_as_version,
                                         "by_message": _by_message(s, lambda d: d.corrupt_mask != 0,
-                                                                  (RxStatus.BAD_CRC,))}
+                                                                  (RxStatus.BAD_CRC,), unread_by_id)}
         # the count of copies in flight at the stop follows the host's speed; the verdict must not:
         # every copy is either classified (and caught) or provably never read
         r.checks = {"none_applied": r.applied_bad == 0, "matches_inprocess": same,
@@ -483,7 +502,8 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
                       + _rx_sum(s, "implausible"))
         # corrupted copies that reached a receiver, and those the CRC did not catch
         received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
-        unread = _unread_suspects(s)
+        unread_by_id = _unread_suspects(s)
+        unread = sum(unread_by_id.values())
         crc_missed = sum(rx.suspects_past_crc for rx in s.plant_rx + s.ctrl_rx)
         # caught by the CRC-16 but counted wrong_version (byte 0 a protocol-1 CRC-8 by chance)
         crc_as_version = sum(rx.suspects_crc_as_version for rx in s.plant_rx + s.ctrl_rx)
@@ -801,7 +821,9 @@ def case_replay(ctx: _Ctx) -> FaultResult:
         "than the receiver's periods since the last accepted frame + 3 -> stale (lockstep: drive periods and "
         "controller commands, not the wall clock)",
         reaction="every replayed frame is rejected", recovery="none needed",
-        bound="0 replayed frames applied; every replay counted stale or repeat; run identical to the in-process reference",
+        bound="0 replayed frames applied; every replay that reached a receiver counted stale or repeat, the rest "
+              "still queued, unread, when the nodes stopped (received + unread = injected, exactly); run identical "
+              "to the in-process reference",
     )
     # the 10 Hz frames run on the wall clock even in lockstep: a slow host sends more of
     # them per run, and their 8-bit window takes a replay 129-255 (mod 256) frames old
@@ -814,6 +836,9 @@ def case_replay(ctx: _Ctx) -> FaultResult:
         pc, cc = s.plant_bus.tx_counts, s.ctrl_bus.tx_counts
         r.injected = pc.replayed + cc.replayed
         r.detected = _rx_sum(s, "counter_stale") + _rx_sum(s, "counter_repeat")
+        received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
+        unread_by_id = _unread_suspects(s)
+        unread = sum(unread_by_id.values())
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
@@ -823,11 +848,14 @@ def case_replay(ctx: _Ctx) -> FaultResult:
             "replays_2048_plus": pc.replayed_wrapped + cc.replayed_wrapped,
             "replays_8bit_ids": pc.replayed_8bit + cc.replayed_8bit,
             "oldest_replay_8bit_ids": max(pc.replay_8bit_age_max_seen, cc.replay_8bit_age_max_seen),
-            "by_message": _by_message(s, lambda d: d.replay_age > 0, (RxStatus.STALE, RxStatus.REPEAT)),
+            "replays_received": received, "replays_unread_at_stop": unread,
+            "by_message": _by_message(s, lambda d: d.replay_age > 0, (RxStatus.STALE, RxStatus.REPEAT),
+                                      unread_by_id),
         }
-        # the last few replays may still be queued when the nodes stop
+        # every replay is either classified (and rejected) or provably never read: how many are
+        # still queued at the stop follows the host's speed, the verdict does not
         r.checks = {"none_applied": r.applied_bad == 0, "matches_inprocess": same,
-                    "all_detected": r.injected - 4 <= r.detected <= r.injected,
+                    "all_detected": r.detected == received and received + unread == r.injected,
                     f"ages_up_to_{age_max}": r.figures["oldest_replay_frames"] >= 0.9 * age_max,
                     "wrapped_ages_injected": r.figures["replays_2048_plus"] >= 100}
     return r

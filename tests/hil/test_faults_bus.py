@@ -313,6 +313,29 @@ def test_tracking_counts_replayed_copies_not_the_genuine_frames(pair: tuple[can.
     assert rx2.classify(ident, data).accepted and rx2.applied_bad == 1  # 2nd: the replayed copy
 
 
+def test_duplicates_are_logged_so_each_copy_is_told_from_its_frame(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    """A duplicate is byte-identical to its frame: the send log says which arrival is the
+    copy, so a receiver counts every copy it classified (suspects_seen) and none of the
+    genuine frames, and an accepted copy (here: after a resync) is counted applied."""
+    a, b = pair
+    with FaultyBus(a, tx=DirectionFaults(duplicate_p=0.3), seed=2, owns_inner=False) as fa:
+        _send_all(fa, 100)
+        got = _drain(b)
+    c, log = fa.tx_counts, fa.replay_log
+    assert len(got) == 100 + c.duplicated and c.duplicated > 10
+    assert sum(map(sum, log.values())) == c.duplicated and all(s == [False, True] for s in log.values() if len(s) > 1)
+    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09], suspects=fa.suspects, replay_log=log)
+    for m in got:
+        rx.classify(m.arbitration_id, m.data)
+    assert rx.counters.ok == 100 and rx.counters.counter_repeat == rx.suspects_seen == c.duplicated
+    assert rx.applied_bad == rx.applied_twice == 0
+    ident, data = next(k for k, sends in log.items() if len(sends) == 2)
+    rx2 = TrackingReceiver(node_id=1, cmd_ids=[0x09], suspects=set(), replay_log=log)
+    assert rx2.classify(ident, data).accepted and rx2.applied_bad == 0  # 1st arrival: the frame
+    rx2.resync(ident)
+    assert rx2.classify(ident, data).accepted and rx2.applied_bad == 1  # 2nd: its copy
+
+
 def test_tracking_tells_a_genuine_repeat_of_bytes_from_a_replay() -> None:
     """An 8-bit counter wraps: a genuine frame 256 sends later can repeat the bytes of a
     replayed one. By the send log its arrival is genuine, the replayed copy's is not."""

@@ -52,6 +52,21 @@ def test_bitflips_every_copy_caught_none_applied() -> None:
     assert r.figures["first_mismatch_step"] is None
 
 
+def test_duplicates_every_copy_rejected_or_unread_exactly() -> None:
+    """Every duplicate: classified at a receiver (and rejected as a repeat), or still queued
+    unread when the nodes stopped (how many of those follows the host's speed; the sum does
+    not). No allowance for copies 'in flight'."""
+    r = CASES["duplicate_20pct"](_ctx())
+    f = r.figures
+    assert r.injected > 500 and r.applied_bad == 0
+    assert f["rx_counter_repeat"] == r.detected == f["duplicates_received"]
+    assert f["duplicates_received"] + f["duplicates_unread_at_stop"] == r.injected
+    by = f["by_message"]
+    assert sum(m["received"] + m["unread_at_stop"] for m in by.values()) == r.injected
+    assert all(m["injected"] == m["received"] + m["unread_at_stop"] for m in by.values()), by
+    assert f["first_mismatch_step"] is None
+
+
 def test_random_corruption_is_reported_not_hidden() -> None:
     r = CASES["random_corruption"](_ctx())
     f = r.figures
@@ -75,6 +90,9 @@ def test_replay_rejects_frames_older_than_the_counter_range() -> None:
     assert r.injected > 500 and r.applied_bad == 0 and r.figures["oldest_replay_frames"] >= 4500
     assert r.figures["replays_2048_plus"] >= 100
     assert r.figures["rx_counter_stale"] + r.figures["rx_counter_repeat"] == r.detected
+    # every replay classified (and rejected) or still unread at the stop: exactly, no allowance
+    assert r.detected == r.figures["replays_received"]
+    assert r.figures["replays_received"] + r.figures["replays_unread_at_stop"] == r.injected
 
 
 def _full_ctx(seed: int, drive: str = "python") -> _Ctx:
