@@ -456,8 +456,9 @@ def case_bitflip(ctx: _Ctx) -> FaultResult:
         fault="every frame preceded by a copy with 1 or 2 flipped bits, both directions",
         detection="E2E CRC-16 (bad_crc)", reaction="the copy is rejected; the good frame that follows is used",
         recovery="none needed",
-        bound="0 applied; every copy that reached a receiver detected (the rest still queued, unread, when the "
-              "nodes stopped); run identical to the in-process reference",
+        bound="0 applied; every copy that reached a receiver caught by the CRC-16, the rest still queued, unread, "
+              "when the nodes stopped (received + unread = injected, exactly); run identical to the in-process "
+              "reference",
     )
     s, n = _corruption(ctx, bits=(1, 2), name=r.name)
     with s:
