@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
+import hashlib
 import itertools
 import math
 import time
@@ -30,7 +31,7 @@ import numpy as np
 
 from hil.bus import resolve_bus_kind
 from hil.controller_node import CONTROLLER_COLUMNS
-from hil.faults.bus import RX, TX, DirectionFaults, key_of
+from hil.faults.bus import RX, TX, Decision, DirectionFaults, key_of
 from hil.faults.scenario import fault_scenario
 from hil.faults.session import (
     DRIVES,
@@ -55,7 +56,7 @@ from hil.protocol.codec import (
     decode_wheel_voltage_cmd,
     new_boot_id,
 )
-from hil.protocol.e2e import FRESHNESS_SLACK_PERIODS
+from hil.protocol.e2e import FRESHNESS_SLACK_PERIODS, RxStatus
 from hil.runner import NodeRecords, NodeTimeouts, compare_sequences, run_inprocess
 from sim.reference import build_reference
 from sim.scenario import Scenario
@@ -210,6 +211,40 @@ def _applied_bad_by_name(s: Session) -> dict[str, int]:
     return out
 
 
+MESSAGE_NAMES = {ID_CMD: "WheelVoltageCmd", ID_FB: "EncoderFeedback", ID_CONTROL: "DriveControl",
+                 ID_STATUS: "DriveStatus", ID_CTRL_HB: "ControllerHeartbeat", ID_DIAG: "DriveDiagnostics"}
+# sent once per lockstep step (or at its start and end): a lockstep case's counts of these are
+# a function of the seed alone; the 10 Hz ones follow the wall clock (more on a slower host)
+INNER_RATE_IDS = frozenset({ID_CMD, ID_FB, ID_CONTROL})
+
+
+def _decisions(s: Session, ident: int) -> list[Decision]:
+    """The fault decisions of every frame of `ident` its sender's FaultyBus offered (each ID
+    has one sender), in send order."""
+    return s.plant_bus.decisions.get((TX, ident), []) + s.ctrl_bus.decisions.get((TX, ident), [])
+
+
+def _by_message(s: Session, injected: Callable[[Decision], bool], detected: tuple[RxStatus, ...],
+                unread: dict[int, int] | None = None) -> dict[str, Any]:
+    """Per message: frames offered, faults injected (`injected` of their decisions), frames the
+    receivers classified with a `detected` status, suspects classified and (`unread`, from
+    _unread_suspects) left unread at the stop, and a digest of the per-frame decisions (equal
+    digests: the same fault on every frame of that message)."""
+    out: dict[str, Any] = {}
+    for ident, name in MESSAGE_NAMES.items():
+        dec = _decisions(s, ident)
+        out[name] = {
+            "inner_rate": ident in INNER_RATE_IDS,
+            "frames": len(dec),
+            "injected": sum(map(injected, dec)),
+            "detected": sum(rx.status_by_id.get((ident, st), 0) for rx in s.plant_rx + s.ctrl_rx for st in detected),
+            "received": sum(rx.suspects_by_id.get(ident, 0) for rx in s.plant_rx + s.ctrl_rx),
+            "unread_at_stop": (unread or {}).get(ident, 0),
+            "decisions_sha256": hashlib.sha256(repr(dec).encode()).hexdigest()[:16],
+        }
+    return out
+
+
 def _tx_trace(bus_trace: list[tuple[float, str, int, bytes]], ident: int, direction: str = TX) -> list[tuple[float, bytes]]:
     return [(t, d) for t, dr, i, d in bus_trace if i == ident and dr == direction]
 
@@ -334,20 +369,30 @@ def case_duplicate(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="duplicate_20pct", mode="lockstep", fault="20 % of frames sent twice, both directions",
         detection="E2E counter repeat (delta 0)", reaction="the copy is rejected, never applied twice",
-        recovery="none needed", bound="every copy rejected; run identical to the in-process reference",
+        recovery="none needed",
+        bound="every copy that reached a receiver rejected as a repeat, the rest still queued, unread, when the "
+              "nodes stopped (received + unread = injected, exactly); none applied; run identical to the "
+              "in-process reference",
     )
     f = DirectionFaults(duplicate_p=0.2)
     with _session(ctx, "lockstep", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
         _run_plain(s)
         r.injected = s.plant_bus.tx_counts.duplicated + s.ctrl_bus.tx_counts.duplicated
         r.detected = _rx_sum(s, "counter_repeat")
+        # copies that reached a receiver (told from the genuine frame by the replay log)
+        received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
+        unread_by_id = _unread_suspects(s)
+        unread = sum(unread_by_id.values())
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
-        r.figures = _node_figures(s) | {"first_mismatch_step": first}
-        # the last few duplicates may still be queued when the nodes stop
+        r.figures = _node_figures(s) | {
+            "first_mismatch_step": first, "duplicates_received": received, "duplicates_unread_at_stop": unread,
+            "by_message": _by_message(s, lambda d: d.duplicated, (RxStatus.REPEAT,), unread_by_id)}
+        # how many copies are still queued at the stop follows the host's speed; the verdict must
+        # not: every copy is either classified (and rejected) or provably never read
         r.checks = {"matches_inprocess": same, "none_applied_twice": r.applied_bad == 0,
-                    "all_detected": r.injected - 4 <= r.detected <= r.injected}
+                    "all_detected": r.detected == received and received + unread == r.injected}
     return r
 
 
@@ -374,17 +419,23 @@ def case_reorder(ctx: _Ctx) -> FaultResult:
     return r
 
 
-def _unread_suspects(s: Session) -> int:
-    """Suspect frames (corrupted copies) still queued, never read, on the nodes' buses once
-    both nodes stopped: sent after their receiver's last look (at the end of a lockstep run
-    the controller's DISABLE and last heartbeat, the drive's last status frames; how many
-    depends on how fast the host wound the nodes down). Drained and counted here, so that the
-    copies the receivers classified plus these make up every copy injected, exactly."""
-    n = 0
-    for bus in (s.plant_bus, s.ctrl_bus):
+def _unread_suspects(s: Session) -> dict[int, int]:
+    """Suspect frames (corrupted copies, replayed or duplicated copies) still queued, never
+    read, on the nodes' buses once both nodes stopped, per arbitration ID: sent after their
+    receiver's last look (at the end of a lockstep run the controller's DISABLE and last
+    heartbeat, the drive's last status and feedback frames; how many depends on how fast the
+    host wound the nodes down). Drained here through each bus's receiver's `is_suspect` (the
+    n-th arrival of some bytes is their n-th send: the replay log tells a copy from the
+    genuine frame), so that the copies the receivers classified plus these make up every copy
+    injected, exactly."""
+    out: dict[int, int] = {}
+    # a node's bus carries what the other node sent: the drive's receiver reads the plant bus
+    for bus, rxs in ((s.plant_bus, s.plant_rx), (s.ctrl_bus, s.ctrl_rx)):
         while (m := bus.inner.recv(timeout=0.0)) is not None:
-            n += key_of(m) in s.suspects
-    return n
+            ident, data = key_of(m)
+            if (rxs[-1].is_suspect(ident, data) if rxs else (ident, data) in s.suspects):
+                out[ident] = out.get(ident, 0) + 1
+    return out
 
 
 def _corruption(ctx: _Ctx, *, bits: tuple[int, ...], name: str) -> tuple[Session, int]:
@@ -405,20 +456,29 @@ def case_bitflip(ctx: _Ctx) -> FaultResult:
         fault="every frame preceded by a copy with 1 or 2 flipped bits, both directions",
         detection="E2E CRC-16 (bad_crc)", reaction="the copy is rejected; the good frame that follows is used",
         recovery="none needed",
-        bound="0 applied; every copy that reached a receiver detected (the rest still queued, unread, when the "
-              "nodes stopped); run identical to the in-process reference",
+        bound="0 applied; every copy that reached a receiver caught by the CRC-16, the rest still queued, unread, "
+              "when the nodes stopped (received + unread = injected, exactly); run identical to the in-process "
+              "reference",
     )
     s, n = _corruption(ctx, bits=(1, 2), name=r.name)
     with s:
         r.injected = s.plant_bus.tx_counts.corrupted + s.ctrl_bus.tx_counts.corrupted
-        r.detected = _rx_sum(s, "bad_crc")
+        # caught by the CRC-16 but counted wrong_version: an announce frame's copy whose byte 0
+        # happens to be its protocol-1 CRC-8 (1 in 256; tracking._past_crc). Left out, this made
+        # the check fail now and then on a slow host, which sends more heartbeats per step
+        crc_as_version = sum(rx.suspects_crc_as_version for rx in s.plant_rx + s.ctrl_rx)
+        r.detected = _rx_sum(s, "bad_crc") + crc_as_version
         received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
-        unread = _unread_suspects(s)
+        unread_by_id = _unread_suspects(s)
+        unread = sum(unread_by_id.values())
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
         r.figures = _node_figures(s) | {"first_mismatch_step": first, "corrupted_received": received,
-                                        "corrupted_unread_at_stop": unread}
+                                        "corrupted_unread_at_stop": unread,
+                                        "crc_caught_as_wrong_version": crc_as_version,
+                                        "by_message": _by_message(s, lambda d: d.corrupt_mask != 0,
+                                                                  (RxStatus.BAD_CRC,), unread_by_id)}
         # the count of copies in flight at the stop follows the host's speed; the verdict must not:
         # every copy is either classified (and caught) or provably never read
         r.checks = {"none_applied": r.applied_bad == 0, "matches_inprocess": same,
@@ -443,7 +503,8 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
                       + _rx_sum(s, "implausible"))
         # corrupted copies that reached a receiver, and those the CRC did not catch
         received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
-        unread = _unread_suspects(s)
+        unread_by_id = _unread_suspects(s)
+        unread = sum(unread_by_id.values())
         crc_missed = sum(rx.suspects_past_crc for rx in s.plant_rx + s.ctrl_rx)
         # caught by the CRC-16 but counted wrong_version (byte 0 a protocol-1 CRC-8 by chance)
         crc_as_version = sum(rx.suspects_crc_as_version for rx in s.plant_rx + s.ctrl_rx)
@@ -761,7 +822,9 @@ def case_replay(ctx: _Ctx) -> FaultResult:
         "than the receiver's periods since the last accepted frame + 3 -> stale (lockstep: drive periods and "
         "controller commands, not the wall clock)",
         reaction="every replayed frame is rejected", recovery="none needed",
-        bound="0 replayed frames applied; every replay counted stale or repeat; run identical to the in-process reference",
+        bound="0 replayed frames applied; every replay that reached a receiver counted stale or repeat, the rest "
+              "still queued, unread, when the nodes stopped (received + unread = injected, exactly); run identical "
+              "to the in-process reference",
     )
     # the 10 Hz frames run on the wall clock even in lockstep: a slow host sends more of
     # them per run, and their 8-bit window takes a replay 129-255 (mod 256) frames old
@@ -774,6 +837,9 @@ def case_replay(ctx: _Ctx) -> FaultResult:
         pc, cc = s.plant_bus.tx_counts, s.ctrl_bus.tx_counts
         r.injected = pc.replayed + cc.replayed
         r.detected = _rx_sum(s, "counter_stale") + _rx_sum(s, "counter_repeat")
+        received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
+        unread_by_id = _unread_suspects(s)
+        unread = sum(unread_by_id.values())
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
@@ -783,10 +849,14 @@ def case_replay(ctx: _Ctx) -> FaultResult:
             "replays_2048_plus": pc.replayed_wrapped + cc.replayed_wrapped,
             "replays_8bit_ids": pc.replayed_8bit + cc.replayed_8bit,
             "oldest_replay_8bit_ids": max(pc.replay_8bit_age_max_seen, cc.replay_8bit_age_max_seen),
+            "replays_received": received, "replays_unread_at_stop": unread,
+            "by_message": _by_message(s, lambda d: d.replay_age > 0, (RxStatus.STALE, RxStatus.REPEAT),
+                                      unread_by_id),
         }
-        # the last few replays may still be queued when the nodes stop
+        # every replay is either classified (and rejected) or provably never read: how many are
+        # still queued at the stop follows the host's speed, the verdict does not
         r.checks = {"none_applied": r.applied_bad == 0, "matches_inprocess": same,
-                    "all_detected": r.injected - 4 <= r.detected <= r.injected,
+                    "all_detected": r.detected == received and received + unread == r.injected,
                     f"ages_up_to_{age_max}": r.figures["oldest_replay_frames"] >= 0.9 * age_max,
                     "wrapped_ages_injected": r.figures["replays_2048_plus"] >= 100}
     return r
