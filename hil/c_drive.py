@@ -251,15 +251,18 @@ def kit_config_for(
     *, watchdog_timeout_s: float, controller_lost_timeout_s: float | None, status_period_s: float,
     max_cmd_mv: int | None, tick_hz: int, node_id: int, boot_id: int, lockstep: bool,
 ) -> DriveKitConfig:
-    """The kit configuration that behaves as a PlantNodeConfig on a `tick_hz` clock: the
-    emulator trips when elapsed * T > timeout, the kit when elapsed ticks > floor(timeout *
-    tick_hz); the status goes out when elapsed * T >= period, in the kit after ceil(period *
-    tick_hz) ticks. (Exact when T is a power of two; tests use 1024 Hz.)"""
+    """The kit configuration that behaves as a PlantNodeConfig on a `tick_hz` clock: both
+    trip when the elapsed ticks exceed hil.timing.timeout_ticks(timeout, tick_hz) (the
+    emulator counts its own ticks the same way); the status goes out when elapsed * T >=
+    period, in the kit after ceil(period * tick_hz) ticks. (Exact when T is a power of two;
+    tests use 1024 Hz.)"""
     import math
 
-    lost = None if controller_lost_timeout_s is None else math.floor(controller_lost_timeout_s * tick_hz)
+    from hil.timing import timeout_ticks
+
+    lost = None if controller_lost_timeout_s is None else timeout_ticks(controller_lost_timeout_s, tick_hz)
     return DriveKitConfig(
         node_id=node_id, boot_id=boot_id, lockstep=lockstep, tick_hz=tick_hz,
-        watchdog_ticks=math.floor(watchdog_timeout_s * tick_hz), controller_lost_ticks=lost,
+        watchdog_ticks=timeout_ticks(watchdog_timeout_s, tick_hz), controller_lost_ticks=lost,
         status_ticks=max(1, math.ceil(status_period_s * tick_hz)), max_cmd_mv=max_cmd_mv,
     )

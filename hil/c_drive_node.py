@@ -226,7 +226,7 @@ class CDrivePlantNode(PlantNode):
         suspect = self._tracker is not None and self._tracker.is_suspect(msg.arbitration_id, data)
         rc = self.kit.rx(msg.arbitration_id, data, self._tick(now_s), flags=flags, dlc=msg.dlc)
         if rc == 0 and msg.arbitration_id == self._id_cmd and not msg.is_extended_id:
-            self.last_cmd_s = now_s
+            self.last_cmd_tick = self._drive_ticks(now_s)  # lockstep: when _poll wakes for the watchdog
         if self._tracker is not None:
             self._observe(msg, data, rc, t_rx, suspect)
         self._after_kit(now_s)

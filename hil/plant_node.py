@@ -20,8 +20,9 @@ reboot is refused). CAN error frames are counted; bus-off or error-passive -> FA
 BUS_OFF and 0 V at once (CLEAR_FAULT is refused until the bus is back).
 
 State machine (codec.DriveState): INIT at power-up, READY once booted; ENABLE -> RUNNING;
-DISABLE -> READY; a watchdog (no accepted WheelVoltageCmd within `watchdog_timeout_s`
-while RUNNING) -> FAULT with the WATCHDOG flag latched and 0 V on both wheels (brake,
+DISABLE -> READY; a watchdog (no accepted WheelVoltageCmd for more than
+`watchdog_timeout_s` while RUNNING, counted in whole ticks of the drive's clock exactly as
+the C kit counts them: see `_drive_ticks`) -> FAULT with the WATCHDOG flag latched and 0 V on both wheels (brake,
 not coast); likewise no ControllerHeartbeat within `controller_lost_timeout_s` ->
 FAULT with CONTROLLER_LOST. Only CLEAR_FAULT leaves FAULT (to READY); then ENABLE again.
 
@@ -100,13 +101,15 @@ from hil.protocol.e2e import (
     RxStatus,
 )
 from hil.runlog import TrajectoryLog
-from hil.timing import PeriodRecorder, duration_stats
+from hil.timing import PeriodRecorder, duration_stats, timeout_ticks
 from sim.errors import ConfigError
 from sim.params import check_int, check_range
 from sim.plant import Plant
 from sim.scenario import Scenario
 
 MODES: tuple[str, ...] = ("lockstep", "realtime")
+# lockstep: the drive clock counts microseconds of the node clock (the C node's kit `now` too)
+LOCKSTEP_TICK_HZ = 1_000_000
 
 # Columns of the plant's record, one row per sample t_k (sent as EncoderFeedback).
 PLANT_COLUMNS: tuple[str, ...] = (
@@ -220,6 +223,11 @@ class PlantNode:
         self.clock = clock
         self.sink = sink  # streams each record row to disk as it is made (flushed)
         self.dt_s = scenario.rates.inner_dt_s
+        # the drive's own clock in whole ticks (see _drive_ticks) and its timeouts in them
+        self.tick_hz = LOCKSTEP_TICK_HZ if self.config.mode == "lockstep" else scenario.rates.inner_hz
+        self.watchdog_ticks = timeout_ticks(self.config.watchdog_timeout_s, self.tick_hz)
+        lost = self.config.controller_lost_timeout_s
+        self.controller_lost_ticks = None if lost is None else timeout_ticks(lost, self.tick_hz)
         self.supply_v = scenario.drive.supply_v
         m = self.config.cmd_margin_frac
         # largest plausible |u| [mV]; None: every value is clamped
@@ -255,8 +263,8 @@ class PlantNode:
         self.ticks = 0  # realtime: ticks since boot (the drive's clock)
         self.u_mv = (0, 0)  # the command held now (what the H-bridge outputs, in mV)
         self.echo = 0  # low 4 bits of the counter of the last WheelVoltageCmd applied while RUNNING
-        self.last_cmd_s = 0.0
-        self.last_ctrl_hb_s = 0.0
+        self.last_cmd_tick = 0  # drive clock (ticks) of the last accepted command (or ENABLE)
+        self.last_ctrl_hb_tick = 0  # likewise of the last accepted ControllerHeartbeat
         self.controller_state: int | None = None
         self._next_status_s = 0.0
         self._fresh_cmd = False
@@ -282,7 +290,9 @@ class PlantNode:
         self.stats.frames_sent += 1
 
     def send_status(self, now_s: float) -> None:
-        age_ms = min(255, int((self._drive_now(now_s) - self.last_cmd_s) * 1000.0)) if self.started else 255
+        # whole ms of drive time, floored and saturated as the C kit sends it
+        age = self._drive_ticks(now_s) - self.last_cmd_tick
+        age_ms = min(255, age * 1000 // self.tick_hz) if self.started else 255
         c = self.rx.counters
         nid = self.config.node_id
         msg = DriveStatus(
@@ -362,35 +372,39 @@ class PlantNode:
         if self.state != DriveState.FAULT or not self.fault_flags & FaultFlag.BUS_OFF:
             self._fault(FaultFlag.BUS_OFF, now_s)
 
-    def _drive_now(self, now_s: float) -> float:
-        """The drive's own clock, which its watchdogs count in: the wall clock in lockstep;
-        in realtime the tick count x T (an emulator stalled by the host OS is a stalled
-        MCU clock, not a controller that went silent)."""
-        return now_s if self.config.mode == "lockstep" else self.ticks * self.dt_s
+    def _drive_ticks(self, now_s: float) -> int:
+        """The drive's own clock in whole ticks, which its watchdogs count in, as the C kit
+        counts its `now`: in lockstep the wall clock in microseconds (the C node hands its kit
+        the same value); in realtime the drive periods since boot (an emulator stalled by
+        the host OS is a stalled MCU clock, not a controller that went silent). Integers, so
+        the trip does not depend on how ticks x T rounds (a float clock tripped after 50 or
+        51 periods depending on the tick it started at)."""
+        return int(now_s * LOCKSTEP_TICK_HZ) if self.config.mode == "lockstep" else self.ticks
 
     def check_watchdog(self, now_s: float) -> None:
         if self.state != DriveState.RUNNING:
             return
         flag: FaultFlag | None = None
-        t = self._drive_now(now_s)
-        if t - self.last_cmd_s > self.config.watchdog_timeout_s:
+        t = self._drive_ticks(now_s)
+        # the kit's elapsed_gt: more than the timeout's ticks since the last accepted frame
+        if t - self.last_cmd_tick > self.watchdog_ticks:
             flag = FaultFlag.WATCHDOG
         else:
-            lost = self.config.controller_lost_timeout_s
-            if lost is not None and t - self.last_ctrl_hb_s > lost:
+            lost = self.controller_lost_ticks
+            if lost is not None and t - self.last_ctrl_hb_tick > lost:
                 flag = FaultFlag.CONTROLLER_LOST
         if flag is not None:
             self._fault(flag, now_s)
 
     def _on_control(self, req: int, now_s: float) -> None:
         if req == DriveRequest.ENABLE and self.state == DriveState.READY:
-            t = self._drive_now(now_s)
-            if t - self.last_cmd_s > self.config.watchdog_timeout_s:
+            t = self._drive_ticks(now_s)
+            if t - self.last_cmd_tick > self.watchdog_ticks:
                 # the command stream was broken for longer than the watchdog allows: its
                 # counter cannot be trusted to continue, sync on the next command
                 self.rx.resync(self.id_cmd)
-            self.last_cmd_s = t  # the watchdogs start counting at the enable
-            self.last_ctrl_hb_s = self.last_cmd_s
+            self.last_cmd_tick = t  # the watchdogs start counting at the enable
+            self.last_ctrl_hb_tick = t
             self._set_state(DriveState.RUNNING, now_s)
             if self.config.mode == "lockstep":
                 self.started = True
@@ -437,7 +451,7 @@ class PlantNode:
                 self.rx.reject_implausible(self.id_cmd)  # as if it never arrived
                 self.stats.implausible_cmds += 1
                 return
-            self.last_cmd_s = self._drive_now(now_s)
+            self.last_cmd_tick = self._drive_ticks(now_s)
             running = self.state == DriveState.RUNNING
             u = self._command_voltage(m) if running else (0, 0)
             if running:
@@ -461,7 +475,7 @@ class PlantNode:
                 if self.state == DriveState.RUNNING:
                     self._fault(FaultFlag.CONTROLLER_REBOOT, now_s)
             self.controller_state = m.state
-            self.last_ctrl_hb_s = self._drive_now(now_s)
+            self.last_ctrl_hb_tick = self._drive_ticks(now_s)
 
     def _on_error_frame(self, msg: can.Message, now_s: float) -> None:
         """SocketCAN error frame: bus-off or error-passive -> safe stop; restarted -> the bus
@@ -515,7 +529,8 @@ class PlantNode:
             wait = min(deadline_s - spin, self._next_status_s) - now
             if self.config.mode == "lockstep" and self.state == DriveState.RUNNING:
                 # lockstep's watchdog runs on the wall clock: wake up when it is due
-                wait = min(wait, self.last_cmd_s + self.config.watchdog_timeout_s + 0.0005 - now)
+                due_s = (self.last_cmd_tick + self.watchdog_ticks + 1) / LOCKSTEP_TICK_HZ
+                wait = min(wait, due_s + 0.0005 - now)
             msg = self.bus.recv(timeout=max(wait, 0.0))
             if msg is not None:
                 self.handle(msg, clock())

@@ -499,14 +499,20 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     add("| RUNNING | | FAULT | watchdog expiry, controller lost, controller reboot, bus-off, or a hardware fault |")
     add("| FAULT | 0 V (brake) | READY | DriveControl CLEAR_FAULT, once the cause is gone (bus-off: the bus is back) |")
     add("")
+    wd_periods = p.watchdog_timeout_ms * p.inner_hz // 1000  # the timeout in whole period ticks
     add(
-        f"- **Watchdog**: while RUNNING, if no WheelVoltageCmd is *accepted* for "
+        f"- **Watchdog**: while RUNNING, if no WheelVoltageCmd is *accepted* for more than "
         f"`watchdog_timeout_ms` (default {p.watchdog_timeout_ms} ms of the drive's own clock; a drive "
         "setting), the drive sets both wheel voltages to zero with the windings shorted (brake, "
-        "not coast), latches WATCHDOG, counts `watchdog_trips` and enters FAULT; `cmd_age_ms` in "
-        "that DriveStatus is the drive time since the last accepted command (timeout + at most "
-        "one check period). Rejected frames (bad CRC, repeat, stale, implausible, ...), "
-        "DriveControl and ControllerHeartbeat do not feed it."
+        "not coast), latches WATCHDOG, counts `watchdog_trips` and enters FAULT. The drive counts "
+        "in whole ticks of its clock: it trips at the first check at which the ticks since the "
+        "last accepted command exceed floor(timeout x tick rate); checked once per "
+        f"{1000 / p.inner_hz:g} ms period tick, that is never after {wd_periods} periods without a "
+        f"command and always at the next one ({wd_periods + 1} periods). "
+        "`cmd_age_ms` in that DriveStatus is the drive time since the last accepted command, "
+        "floored to whole ms (timeout + at most one check period: "
+        f"{(wd_periods + 1) * 1000 // p.inner_hz} ms at the period tick). Rejected frames (bad CRC, repeat, stale, "
+        "implausible, ...), DriveControl and ControllerHeartbeat do not feed it."
     )
     add(
         "- **Re-enable is explicit**: FAULT is left only by DriveControl CLEAR_FAULT (-> READY), "

@@ -30,12 +30,14 @@ from hil.protocol.codec import (
     DriveRequest,
     DriveState,
     WheelVoltageCmd,
+    decode_drive_status,
     encode_controller_heartbeat,
     encode_drive_control,
     encode_wheel_voltage_cmd,
     frame_id,
 )
 from hil.protocol.crc8 import e2e_crc as crc8_v1
+from hil.protocol.params import ProtocolParams
 from sim.params import Rates
 from sim.scenario import load_scenario
 
@@ -409,9 +411,10 @@ def test_send_errors_and_bus_off_on_send(kit_lib: Any) -> None:
 
 
 def test_realtime_period_watchdog(kit_lib: Any) -> None:
-    """A board: one ddmr_drive_period per 1 ms tick; commands between ticks. Kit only (the
-    emulator's realtime mode integrates on a float clock); trip exactly at 51 ticks after
-    the last command with watchdog_ticks = 50, across the tick wrap."""
+    """A board: one ddmr_drive_period per 1 ms tick; commands between ticks, kit only
+    (the emulator's side of the boundary: test_watchdog_trips_after_exactly_the_documented_
+    periods_as_the_emulator); trip exactly at 51 ticks after the last command with
+    watchdog_ticks = 50, across the tick wrap."""
     k = c_drive.CDrive(kit_lib, c_drive.DriveKitConfig(lockstep=False, boot_id=9))
     c = Controller()
     now = 0xFFFFFFFF - 20
@@ -432,6 +435,50 @@ def test_realtime_period_watchdog(kit_lib: Any) -> None:
         now = (now + 1) & 0xFFFFFFFF
         k.period(now)
     assert (now - last) & 0xFFFFFFFF == 51 and k.words()["u_r_mv"] == 0
+
+
+def test_watchdog_trips_after_exactly_the_documented_periods_as_the_emulator(kit_lib: Any) -> None:
+    """The kit's half of tests/hil/test_plant_node.py's boundary test, on the same rule
+    (docs/PROTOCOL.md: no command accepted for *more than* the timeout, in whole ticks) at
+    the 1 kHz period tick of a board: never after N = 50 periods without a command, always
+    at the N + 1-th, cmd_age N + 1 ms in the FAULT status, 0 V; across the tick wrap."""
+    p = ProtocolParams()
+    n = p.watchdog_timeout_ms * p.inner_hz // 1000
+    cfg = c_drive.kit_config_for(
+        watchdog_timeout_s=p.watchdog_timeout_ms / 1000, controller_lost_timeout_s=None, status_period_s=0.1,
+        max_cmd_mv=25200, tick_hz=p.inner_hz, node_id=NODE, boot_id=9, lockstep=False,
+    )
+    assert cfg.watchdog_ticks == n
+    k = c_drive.CDrive(kit_lib, cfg)
+    c = Controller()
+    now = 0xFFFFFFFF - 300  # wraps during the trials
+    status_id = frame_id(NODE, CmdId.DRIVE_STATUS)
+    k.boot(now)
+    assert k.rx(ID_HB, c.heartbeat(), now) == 0
+    assert k.rx(ID_CTRL, c.control(DriveRequest.ENABLE, drive_boot=9), now) == 0
+    for trial in range(12):
+        for _ in range(trial % 5 + 1):
+            now = (now + 1) & 0xFFFFFFFF
+            k.period(now)
+            assert k.rx(ID_CMD, c.cmd(1000, 1000), now) == 0
+        k.take()
+        for i in range(1, n + 1):
+            now = (now + 1) & 0xFFFFFFFF
+            k.poll(now)
+            k.period(now)
+            assert k.words()["state"] == DriveState.RUNNING, (trial, i)
+        now = (now + 1) & 0xFFFFFFFF
+        k.poll(now)  # the N + 1-th period without a command: housekeeping first, as a board
+        k.period(now)
+        w = k.words()
+        assert w["state"] == DriveState.FAULT and w["fault_flags"] == 0x001 and (w["u_r_mv"], w["u_l_mv"]) == (0, 0)
+        faults = [decode_drive_status(f.data) for f in k.take() if f.arbitration_id == status_id]
+        assert [st.cmd_age_ms for st in faults if st.state == DriveState.FAULT] == [n + 1], faults
+        assert k.stats()["watchdog_trips"] == trial + 1
+        assert k.rx(ID_CTRL, c.control(DriveRequest.CLEAR_FAULT, drive_boot=9), now) == 0
+        assert k.rx(ID_CTRL, c.control(DriveRequest.ENABLE, drive_boot=9), now) == 0
+        assert k.words()["state"] == DriveState.RUNNING
+    assert now < 0x1000  # the trials crossed the wrap
 
 
 def test_freshness_time_bound_realtime(kit_lib: Any) -> None:

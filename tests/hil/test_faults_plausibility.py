@@ -186,7 +186,7 @@ def test_drive_rejects_a_command_beyond_the_supply_margin(wire: tuple[Scenario, 
     node.handle(can.Message(arbitration_id=ID_CMD, data=_cmd(0, 25201, 0), is_extended_id=False), 0.001)
     assert node.stats.implausible_cmds == 1 and node.rx.counters.implausible == 1
     assert node.stats.commands_applied == 0 and node.plant.t_s == t_before  # not applied, no period
-    assert node.last_cmd_s == 0.0  # and it did not feed the watchdog
+    assert node.last_cmd_tick == 0  # and it did not feed the watchdog
     # the genuine frame with the same counter is applied; within the margin it is clamped
     node.handle(can.Message(arbitration_id=ID_CMD, data=_cmd(0, 25200, -24500), is_extended_id=False), 0.002)
     assert node.stats.commands_applied == 1 and node.echo == 0 and node.rx.counters.counter_repeat == 0

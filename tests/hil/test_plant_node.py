@@ -35,6 +35,7 @@ from hil.protocol.codec import (
     frame_id,
 )
 from hil.protocol.e2e import E2EReceiver
+from hil.protocol.params import ProtocolParams
 from sim.plant import Plant
 from sim.scenario import Scenario, load_scenario
 
@@ -428,6 +429,77 @@ class TestPlantNodeVirtual:
         assert st is not None and rx.classify(st.arbitration_id, st.data).accepted
         assert rx.classify(msg.arbitration_id, msg.data).accepted
         assert decode_drive_status(st.data).drive_boot == d.node.boot_id
+
+
+def _float_clock_tripped_at_n(k: int, n: int, dt_s: float) -> bool:
+    """Whether the float drive clock this emulator had (ticks x T, compared in seconds)
+    counted n periods after tick k as more than n x T."""
+    return (k + n) * dt_s - k * dt_s > n * dt_s
+
+
+def test_watchdog_trips_after_exactly_the_documented_periods_at_any_tick() -> None:
+    """docs/PROTOCOL.md: the drive faults when no command was accepted for *more than* the
+    watchdog timeout, counted in whole ticks of its clock (the C kit's elapsed > ticks;
+    tests/firmware/test_drive_kit.py pins the kit to the same boundary). At the 1 kHz
+    period tick: never after N = 50 periods without a command, always at the N + 1-th, with
+    cmd_age N + 1 ms, whatever tick the silence starts at. The float clock this replaced
+    tripped after N periods at ~40 % of the start ticks; the trials cover both kinds."""
+    p = ProtocolParams()
+    sc = load_scenario("paper-a")
+    assert sc.rates.inner_hz == p.inner_hz
+    n = p.watchdog_timeout_ms * p.inner_hz // 1000
+    dt = sc.rates.inner_dt_s
+    vch = f"ddmr-wd-{uuid.uuid4().hex[:10]}"
+    bus, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
+    tap, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
+    try:
+        cfg = PlantNodeConfig(mode="realtime", watchdog_timeout_s=p.watchdog_timeout_ms / 1000,
+                              controller_lost_timeout_s=None, install_filters=False, record=False, boot_id=9)
+        node = PlantNode(sc, bus, cfg)
+        d = Drive(node=node, bus=tap, scenario=sc)
+
+        def deliver() -> None:  # what the test sent, handed to the node at its drive time
+            while (m := bus.recv(timeout=0.0)) is not None:
+                node.handle(m, node.ticks * dt)
+
+        def period() -> None:  # PlantNode._run_realtime's tick body, without the host clock
+            node.ticks += 1
+            node._period_elapsed(node.ticks * dt, node.ticks * dt)
+
+        node.boot(0.0)
+        d.heartbeat()
+        d.request(DriveRequest.ENABLE)
+        deliver()
+        assert node.state == DriveState.RUNNING
+        kinds = set()
+        for trial in range(40):
+            for _ in range(trial % 13 + 1):  # commands every period: the silence starts at varied ticks
+                period()
+                d.command(1000, 1000)
+                deliver()
+            k = node.ticks
+            kinds.add(_float_clock_tripped_at_n(k, n, dt))
+            for i in range(1, n + 1):
+                period()
+                assert node.state == DriveState.RUNNING, (k, i)
+            while tap.recv(timeout=0.0) is not None:
+                pass
+            period()  # the N + 1-th period without a command
+            assert node.state == DriveState.FAULT and node.fault_flags == FaultFlag.WATCHDOG, k
+            # 0 V from the trip's instant on (realtime: the held voltage changes inside the period)
+            held = node._segments[-1][1] if node._segments else node.u_mv
+            assert held == (0, 0) and node.stats.watchdog_trips == trial + 1
+            sent = [decode_drive_status(m.data) for m in iter(lambda: tap.recv(timeout=0.0), None)
+                    if m.arbitration_id == ID_STATUS]
+            assert [st.cmd_age_ms for st in sent if st.state == DriveState.FAULT] == [n + 1], (k, sent)
+            d.request(DriveRequest.CLEAR_FAULT)
+            d.request(DriveRequest.ENABLE)
+            deliver()
+            assert node.state == DriveState.RUNNING
+        assert kinds == {True, False}  # start ticks where the float clock tripped early, and not
+    finally:
+        bus.shutdown()
+        tap.shutdown()
 
 
 @pytest.mark.vcan
