@@ -3,9 +3,9 @@
 Lockstep cases are deterministic: their bounds are asserted in full (including the
 step-for-step match with the in-process reference). Realtime cases are asserted on who
 did what, in which order, counts, and on the reaction times each case bounds: the drive
-watchdog's trip time on the drive's own tick clock (cmd_age in its FAULT status: 50 ms +
-at most 2 ms), and the controller's safe stop within its bound (feedback timeout + safe
-stop delay + 5 ms of scheduling allowance on this shared host).
+watchdog's trip time on the drive's own tick clock (cmd_age in its FAULT status: exactly
+51 ms, the first period past the 50 ms timeout), and the controller's safe stop within its
+bound (feedback timeout + safe stop delay + 5 ms of scheduling allowance on this shared host).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import pytest
 
 from hil.faults.matrix import CASES, MatrixConfig, _Ctx, fault_scenario, run_matrix
 from hil.protocol.codec import FaultFlag
+from hil.protocol.params import ProtocolParams
 from sim.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]
@@ -122,11 +123,17 @@ def test_replay_verdict_does_not_depend_on_host_speed(drive: str, monkeypatch: p
 def test_command_stop_trips_the_watchdog_and_needs_an_explicit_enable() -> None:
     r = CASES["commands_stop_300ms"](_ctx())
     print(r.as_dict())
-    # heartbeats keep coming, commands do not: the watchdog trips, on time by the drive's clock
+    # heartbeats keep coming, commands do not: the watchdog trips, on time by the drive's
+    # clock. The Python drive's clock is its period count (it stands still with the host, see
+    # docs/HIL.md), so the trip is exact under any load: the first period with more than the
+    # timeout's periods since the last accepted command (docs/PROTOCOL.md), cmd_age 51 ms.
+    # The C kit's twin (tests/hil/test_faults_c_drive.py) runs on the host's clock: never early.
     for k in ("watchdog_fault", "zeroed_within_watchdog", "zero_volts_while_no_command", "reenabled_explicitly",
               "completed"):
         assert r.checks[k], k
-    assert 50 <= r.figures["cmd_age_at_fault_ms"] <= 52
+    p = ProtocolParams()
+    assert r.figures["cmd_age_at_fault_ms"] == p.watchdog_timeout_ms * p.inner_hz // 1000 + 1, r.figures
+    print("wall time last command -> FAULT [ms]:", r.figures["wall_last_command_to_fault_ms"])
 
 
 @pytest.mark.realtime

@@ -251,9 +251,9 @@ class TestPlantNodeVirtual:
     @pytest.mark.realtime
     def test_realtime_watchdog_trips_on_time_while_heartbeats_keep_coming(self, make_drive: object) -> None:
         """Commands stop, heartbeats do not: the watchdog must trip (heartbeats never feed it)
-        and at its timeout on the drive's own clock (ticks x T): the FAULT status's cmd_age
-        is the drive-time since the last accepted command, within one 1 ms tick + the ms
-        rounding of the timeout."""
+        and at its timeout on the drive's own clock (its period count, which stands still
+        with a stalled host): the FAULT status's cmd_age is the drive time since the last
+        accepted command, the first period past the timeout (51 ms) under any host load."""
         wd_s = 0.05
         d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=wd_s, controller_lost_timeout_s=0.5)
         for _ in range(20):
@@ -271,7 +271,7 @@ class TestPlantNodeVirtual:
                 st = decode_drive_status(msg.data)
         assert st is not None, "no FAULT although commands stopped"
         assert st.fault_flags & FaultFlag.WATCHDOG and not st.fault_flags & FaultFlag.CONTROLLER_LOST
-        assert 50 <= st.cmd_age_ms <= 52, st
+        assert st.cmd_age_ms == round(wd_s * 1000) + 1, st
         assert d.node.stats.commands_applied == 20  # every command before the stop, nothing after
 
     def test_lockstep_watchdog_trips_within_its_timeout_plus_polling(self, make_drive: object) -> None:
