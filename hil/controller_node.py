@@ -49,6 +49,15 @@ knows only the protocol: the same node drives the plant emulator or a real board
   sends the explicit CLEAR_FAULT + ENABLE the drive requires.
 - Latency: the drive echoes the counter of the last command it applied; the time from
   sending counter c to the first feedback echoing c is the command-to-feedback latency.
+- Deadline misses (realtime): a step whose command left more than `deadline_s` (one
+  period) after its feedback arrived, or whose start came more than `deadline_s` after its
+  feedback was due, the loop having been away from the bus meanwhile (busy or stalled by the
+  host): a feedback taken from the queue is due on the drive's schedule (the last step that
+  started on time + its sample periods since) and cannot have arrived before the bus was last
+  seen empty. After a stall of S the node steps through the queued feedback at once (the
+  documented catch-up) and counts every one of those steps that started late: at least
+  floor(S / T) - 2 of them. A feedback the loop was waiting for when it came starts on time,
+  however late the drive sent it.
 """
 
 from __future__ import annotations
@@ -301,6 +310,10 @@ class ControllerNode:
         self.bus_off = False
         self.drive_diag: DriveDiagnostics | None = None
         self._wrong_version_frames = 0
+        # realtime deadline misses of the loop itself (see the module docstring)
+        self._idle_s = -math.inf  # the bus last seen empty with the loop waiting on it
+        self._queued = False  # the frame _recv returned was already queued when the loop looked
+        self._due_s = 0.0  # when the last step's feedback was due on the drive's schedule
 
     # --- sending -------------------------------------------------------------------
 
@@ -352,12 +365,19 @@ class ControllerNode:
             wait = min(deadline_s, self._next_hb_s) - now
             # a frame already queued is taken even past the deadline: after a late
             # wake-up the feedback that did arrive in time must not count as missing
-            msg = self.bus.recv(timeout=max(wait, 0.0))
+            msg = self.bus.recv(timeout=0.0)
+            queued = msg is not None  # it waited for the loop (the deadline-miss accounting)
+            if msg is None:
+                self._idle_s = now  # empty after `now`: what comes next arrived after it
+                if wait > 0.0:
+                    msg = self.bus.recv(timeout=wait)
             if msg is None:
                 if now >= deadline_s:
                     return None, now
+                self._idle_s = clock()  # empty for the whole wait
                 continue
             t = clock()
+            self._queued = queued
             self.stats.frames_received += 1
             res = self.rx.classify(
                 msg.arbitration_id, msg.data[: msg.dlc] if msg.data is not None else None,
@@ -580,8 +600,10 @@ class ControllerNode:
         k = self.stats.steps
         ctrl = self.controller
         t_c = self.clock()
+        late_start = False
         if k == 0:
             self.t0_s = t_rx
+            self._due_s = t_rx
             ctrl.reset(pose0=self.pose0, enc_r0=fb.enc_r, enc_l0=fb.enc_l)
         else:
             gap = self._fb_gap(fb, t_rx)
@@ -600,6 +622,7 @@ class ControllerNode:
                     self.stats.long_gaps -= 1
                 return
             self.stats.max_gap_periods = max(self.stats.max_gap_periods, gap)
+            late_start = self._late_start(gap, t_rx, t_c)
             if gap > 1:
                 self._catch_up(fb, gap)
             else:
@@ -619,7 +642,7 @@ class ControllerNode:
         self.send_command(mv, t_send)
         self._compute_s.append(t_send - t_c)
         self._periods.mark(t_send)
-        if self.config.mode == "realtime" and t_send - t_rx > self.deadline_s:
+        if self.config.mode == "realtime" and (late_start or t_send - t_rx > self.deadline_s):
             self.stats.deadline_misses += 1
         self.stats.steps = k + 1
         if self.config.record or self.sink is not None:
@@ -635,6 +658,21 @@ class ControllerNode:
             if self.sink is not None:
                 self.sink.append(row)
         self._fb_deadline_s = t_rx + self._timeout_s()
+
+    def _late_start(self, gap: int, t_rx: float, t_start: float) -> bool:
+        """Realtime: whether this step's start came more than `deadline_s` after its feedback
+        was due, the feedback having waited in the queue for the loop (the loop was away:
+        busy or stalled by the host). Due: the last step's due time + the sample periods
+        since, but never before the bus was last seen empty. A step that was not late
+        re-anchors the schedule at its arrival (the drive's clock is the drive's)."""
+        if self.config.mode != "realtime":
+            return False
+        due = self._due_s + gap * self.dt_s
+        if self._queued and t_start - max(due, self._idle_s) > self.deadline_s:
+            self._due_s = due  # the next queued ones are due a period later each
+            return True
+        self._due_s = t_rx
+        return False
 
     def _timeout_s(self) -> float:
         # lockstep has no wall-clock rate: only a stalled drive or a lost frame times out

@@ -10,7 +10,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import can
@@ -24,6 +24,7 @@ from hil.controller_node import (
     ProtocolVersionError,
     make_node_controller,
 )
+from hil.faults.stall import StallingBus, StallPlan
 from hil.protocol.codec import (
     PROTOCOL_VERSION,
     CmdId,
@@ -47,6 +48,7 @@ from sim.scenario import Scenario, load_scenario
 ID_STATUS = frame_id(1, CmdId.DRIVE_STATUS)
 ID_FB = frame_id(1, CmdId.ENCODER_FEEDBACK)
 ID_HB = frame_id(1, CmdId.CONTROLLER_HEARTBEAT)
+ID_CMD = frame_id(1, CmdId.WHEEL_VOLTAGE_CMD)
 DRIVE_BOOT = 11
 
 
@@ -129,15 +131,17 @@ class TestControllerNodeVirtual:
 
     @pytest.fixture
     def start(self) -> Iterator[object]:
-        made: list[tuple[FakeDrive, threading.Event, can.BusABC]] = []
+        made: list[tuple[FakeDrive, threading.Event, can.BusABC, can.BusABC]] = []
 
-        def start(mode: str = "lockstep", n_steps: int = 50, clock: object = time.perf_counter, **cfg: object) -> FakeDrive:
+        def start(mode: str = "lockstep", n_steps: int = 50, clock: object = time.perf_counter,
+                  wrap: Callable[[can.BusABC], can.BusABC] | None = None, **cfg: object) -> FakeDrive:
             vch = f"ddmr-test-{uuid.uuid4().hex[:10]}"
             sc = load_scenario("paper-a")
             drive_bus, _ = open_bus(self.bus_kind, self.channel, virtual_channel=vch)
             node_bus, _ = open_bus(self.bus_kind, self.channel, virtual_channel=vch)
+            used = node_bus if wrap is None else wrap(node_bus)  # a wrapper does not own node_bus
             node = ControllerNode(
-                sc, node_bus, make_node_controller("fixed", sc),
+                sc, used, make_node_controller("fixed", sc),
                 ControllerNodeConfig(mode=mode, n_steps=n_steps, **cfg),  # type: ignore[arg-type]
                 clock=clock,  # type: ignore[arg-type]
             )
@@ -153,16 +157,18 @@ class TestControllerNodeVirtual:
             th = threading.Thread(target=body, daemon=True)
             d = FakeDrive(bus=drive_bus, node=node, thread=th, errors=errors)
             th.start()
-            made.append((d, stop, node_bus))
+            made.append((d, stop, node_bus, used))
             return d
 
         yield start
-        for d, stop, node_bus in made:
+        for d, stop, node_bus, used in made:
             stop.set()
             d.thread.join(timeout=5)
             if not all(isinstance(e, DriveUnavailableError) for e in d.errors):
                 assert not d.errors, d.errors
             d.bus.shutdown()
+            if used is not node_bus:
+                used.shutdown()
             node_bus.shutdown()
 
     def running(self, start: object, **kw: object) -> FakeDrive:
@@ -239,6 +245,51 @@ class TestControllerNodeVirtual:
         while ControllerState.SAFE_STOP not in d.heartbeats and time.monotonic() < deadline:
             d.next_message(timeout_s=0.1)
         assert ControllerState.SAFE_STOP in d.heartbeats
+
+    def test_a_stall_of_its_own_loop_counts_its_late_periods_as_deadline_misses(self, start: object) -> None:
+        """docs/HIL.md: a step that started more than a period after its feedback was due is
+        a deadline miss. The node's loop blocks right after its 5th command (a stall in the
+        loop, as hil/faults/stall.py injects one) while the drive goes on sending one feedback
+        per period for M = 50 periods (on a clock the test advances: deterministic); woken, the
+        node steps through the queued feedback at once (the documented catch-up: one command
+        each). Feedback j of the stall was due j periods in and its step starts at M: late by
+        M - j periods, so at least M - 2 misses (M - 1 if float rounding puts the j = M - 1
+        step a hair past one period) and none before. A feedback the drive sends late while
+        the node waits for it is not the node's miss."""
+        clock = FakeClock()
+        stalled, go = threading.Event(), threading.Event()
+        errors: list[str] = []
+
+        def hold(frame: int, stall_s: float) -> None:  # the node's own thread, before its sleep
+            stalled.set()
+            if not go.wait(10.0):
+                errors.append("the test never ended the stall")
+
+        plan = StallPlan(ident=ID_CMD, at_frames=(5,), stall_s=(0.001,))
+        d = self.running(start, mode="realtime", n_steps=200, feedback_timeout_s=0.5, safe_stop_after_s=1.0,
+                         clock=clock, wrap=lambda b: StallingBus(b, plan, on_stall=hold))
+        dt = d.node.dt_s
+        for k in range(5):
+            clock.advance(dt)
+            d.feedback(10 * k, 10 * k)
+            d.expect_command()
+        assert stalled.wait(5.0)
+        assert d.node.stats.deadline_misses == 0  # on time so far
+        m = 50
+        for j in range(m):  # the drive runs on while the node's loop stands still
+            clock.advance(dt)
+            d.feedback(10 * (5 + j), 10 * (5 + j))
+        go.set()
+        for _ in range(m):
+            d.expect_command()
+        assert not errors, errors
+        assert d.node.stats.steps == 5 + m  # one step and one command per queued feedback
+        assert m - 2 <= d.node.stats.deadline_misses <= m - 1, d.node.stats.deadline_misses
+        misses = d.node.stats.deadline_misses
+        clock.advance(0.0025)  # the drive sends 1.5 periods late while the node waits for it
+        d.feedback(10 * (5 + m), 10 * (5 + m))
+        d.expect_command()
+        assert d.node.stats.deadline_misses == misses and d.node.stats.fb_timeouts == 0
 
     def test_freshness_time_bound_on_feedback(self, start: object) -> None:
         """The feedback counter (the drive's sample count) may be at most the controller's
