@@ -35,6 +35,7 @@ from hil.protocol.codec import (
     frame_id,
 )
 from hil.protocol.e2e import E2EReceiver
+from hil.protocol.params import ProtocolParams
 from sim.plant import Plant
 from sim.scenario import Scenario, load_scenario
 
@@ -250,9 +251,9 @@ class TestPlantNodeVirtual:
     @pytest.mark.realtime
     def test_realtime_watchdog_trips_on_time_while_heartbeats_keep_coming(self, make_drive: object) -> None:
         """Commands stop, heartbeats do not: the watchdog must trip (heartbeats never feed it)
-        and at its timeout on the drive's own clock (ticks x T): the FAULT status's cmd_age
-        is the drive-time since the last accepted command, within one 1 ms tick + the ms
-        rounding of the timeout."""
+        and at its timeout on the drive's own clock (its period count, which stands still
+        with a stalled host): the FAULT status's cmd_age is the drive time since the last
+        accepted command, the first period past the timeout (51 ms) under any host load."""
         wd_s = 0.05
         d = self.enabled(make_drive, mode="realtime", watchdog_timeout_s=wd_s, controller_lost_timeout_s=0.5)
         for _ in range(20):
@@ -270,7 +271,7 @@ class TestPlantNodeVirtual:
                 st = decode_drive_status(msg.data)
         assert st is not None, "no FAULT although commands stopped"
         assert st.fault_flags & FaultFlag.WATCHDOG and not st.fault_flags & FaultFlag.CONTROLLER_LOST
-        assert 50 <= st.cmd_age_ms <= 52, st
+        assert st.cmd_age_ms == round(wd_s * 1000) + 1, st
         assert d.node.stats.commands_applied == 20  # every command before the stop, nothing after
 
     def test_lockstep_watchdog_trips_within_its_timeout_plus_polling(self, make_drive: object) -> None:
@@ -280,8 +281,11 @@ class TestPlantNodeVirtual:
         assert d.feedback() is not None
         st = d.status_until(DriveState.FAULT)
         assert st is not None and st.fault_flags & FaultFlag.WATCHDOG
-        # lockstep's drive clock is the wall clock: the poll wakes at the watchdog deadline
-        assert 50 <= st.cmd_age_ms <= 70, st
+        # lockstep's drive clock is the wall clock (in us, as the C node's): the poll wakes at
+        # the watchdog deadline, but how late the host lets it run is not the drive's rule; the
+        # trip is never early (more than 50 ms: cmd_age >= 50), the lateness a figure
+        assert st.cmd_age_ms >= 50, st
+        print("lockstep watchdog: cmd_age at FAULT [ms]:", st.cmd_age_ms)
 
     def test_requests_must_name_both_boots(self, make_drive: object) -> None:
         d: Drive = make_drive()  # type: ignore[operator]
@@ -428,6 +432,77 @@ class TestPlantNodeVirtual:
         assert st is not None and rx.classify(st.arbitration_id, st.data).accepted
         assert rx.classify(msg.arbitration_id, msg.data).accepted
         assert decode_drive_status(st.data).drive_boot == d.node.boot_id
+
+
+def _float_clock_tripped_at_n(k: int, n: int, dt_s: float) -> bool:
+    """Whether the float drive clock this emulator had (ticks x T, compared in seconds)
+    counted n periods after tick k as more than n x T."""
+    return (k + n) * dt_s - k * dt_s > n * dt_s
+
+
+def test_watchdog_trips_after_exactly_the_documented_periods_at_any_tick() -> None:
+    """docs/PROTOCOL.md: the drive faults when no command was accepted for *more than* the
+    watchdog timeout, counted in whole ticks of its clock (the C kit's elapsed > ticks;
+    tests/firmware/test_drive_kit.py pins the kit to the same boundary). At the 1 kHz
+    period tick: never after N = 50 periods without a command, always at the N + 1-th, with
+    cmd_age N + 1 ms, whatever tick the silence starts at. The float clock this replaced
+    tripped after N periods at ~40 % of the start ticks; the trials cover both kinds."""
+    p = ProtocolParams()
+    sc = load_scenario("paper-a")
+    assert sc.rates.inner_hz == p.inner_hz
+    n = p.watchdog_timeout_ms * p.inner_hz // 1000
+    dt = sc.rates.inner_dt_s
+    vch = f"ddmr-wd-{uuid.uuid4().hex[:10]}"
+    bus, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
+    tap, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
+    try:
+        cfg = PlantNodeConfig(mode="realtime", watchdog_timeout_s=p.watchdog_timeout_ms / 1000,
+                              controller_lost_timeout_s=None, install_filters=False, record=False, boot_id=9)
+        node = PlantNode(sc, bus, cfg)
+        d = Drive(node=node, bus=tap, scenario=sc)
+
+        def deliver() -> None:  # what the test sent, handed to the node at its drive time
+            while (m := bus.recv(timeout=0.0)) is not None:
+                node.handle(m, node.ticks * dt)
+
+        def period() -> None:  # PlantNode._run_realtime's tick body, without the host clock
+            node.ticks += 1
+            node._period_elapsed(node.ticks * dt, node.ticks * dt)
+
+        node.boot(0.0)
+        d.heartbeat()
+        d.request(DriveRequest.ENABLE)
+        deliver()
+        assert node.state == DriveState.RUNNING
+        kinds = set()
+        for trial in range(40):
+            for _ in range(trial % 13 + 1):  # commands every period: the silence starts at varied ticks
+                period()
+                d.command(1000, 1000)
+                deliver()
+            k = node.ticks
+            kinds.add(_float_clock_tripped_at_n(k, n, dt))
+            for i in range(1, n + 1):
+                period()
+                assert node.state == DriveState.RUNNING, (k, i)
+            while tap.recv(timeout=0.0) is not None:
+                pass
+            period()  # the N + 1-th period without a command
+            assert node.state == DriveState.FAULT and node.fault_flags == FaultFlag.WATCHDOG, k
+            # 0 V from the trip's instant on (realtime: the held voltage changes inside the period)
+            held = node._segments[-1][1] if node._segments else node.u_mv
+            assert held == (0, 0) and node.stats.watchdog_trips == trial + 1
+            sent = [decode_drive_status(m.data) for m in iter(lambda: tap.recv(timeout=0.0), None)
+                    if m.arbitration_id == ID_STATUS]
+            assert [st.cmd_age_ms for st in sent if st.state == DriveState.FAULT] == [n + 1], (k, sent)
+            d.request(DriveRequest.CLEAR_FAULT)
+            d.request(DriveRequest.ENABLE)
+            deliver()
+            assert node.state == DriveState.RUNNING
+        assert kinds == {True, False}  # start ticks where the float clock tripped early, and not
+    finally:
+        bus.shutdown()
+        tap.shutdown()
 
 
 @pytest.mark.vcan
