@@ -52,7 +52,7 @@ def test_every_ci_test_pass_is_in_the_namespace() -> None:
     passes = [ln for ln in ci if not ln.startswith("#") and re.search(r"\bpytest\b", ln)
               and "PYTEST_ADDOPTS" not in ln]
     assert passes, "no pytest pass found in .ci/run"
-    outside = [ln for ln in passes if not ln.startswith("lo_only ")]
+    outside = [ln for ln in passes if not ln.startswith(("lo_only ", "if lo_only "))]
     assert not outside, f"pytest passes outside the loopback-only namespace: {outside}"
 
 

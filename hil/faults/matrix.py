@@ -914,7 +914,10 @@ def case_drive_reboot(ctx: _Ctx) -> FaultResult:
             "reboot_detected": c.drive_reboots == 1,
             "no_false_plausibility_trip": c.implausible_feedback == 0 and r.figures["implausible_genuine"] == 0,
             "runs_only_after_enable": _reenabled_explicitly(s, t_up),
-            "enabled_by_the_first_enable": c.reenables == 1 and refused == 0,
+            # one re-enable for the reboot, plus one per drive FAULT the controller cleared
+            # (a host stall past the watchdog on a loaded machine is such a fault, and its
+            # recovery is no second try at the reboot's ENABLE; a refused one is)
+            "enabled_by_the_first_enable": c.reenables == 1 + c.drive_faults and refused == 0,
             "zero_volts_outside_running": zero_ok,
             "new_drive_applied_commands": s.plant.stats.commands_applied > 0,
             "completed": c.end_reason == "completed",

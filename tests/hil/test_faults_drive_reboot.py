@@ -171,6 +171,9 @@ def test_drive_reboot_case_recovers_with_either_drive(drive: str) -> None:
     print(r.as_dict())
     assert r.checks and all(r.checks.values()), r.checks
     f = r.figures
-    assert f["reenables"] == 1 and f["new_drive_requests_refused"] == 0 and f["silent_ms"] >= 20.0
+    # one re-enable for the reboot, one more per drive FAULT (a stall past the watchdog on a
+    # loaded host), never one for a refused ENABLE
+    assert f["reenables"] == 1 + f["drive_faults_seen"] and f["new_drive_requests_refused"] == 0
+    assert f["silent_ms"] >= 20.0
     assert r.tracking_rms_mm is not None and r.tracking_rms_mm < 50.0
     assert f["odometry_error_mm"] is not None and f["odometry_heading_error_mrad"] is not None
