@@ -380,9 +380,7 @@ def case_duplicate(ctx: _Ctx) -> FaultResult:
         r.injected = s.plant_bus.tx_counts.duplicated + s.ctrl_bus.tx_counts.duplicated
         r.detected = _rx_sum(s, "counter_repeat")
         # copies that reached a receiver (told from the genuine frame by the replay log)
-        received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
-        unread_by_id = _unread_suspects(s)
-        unread = sum(unread_by_id.values())
+        received, unread_by_id, unread = _copies_at_stop(s)
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
@@ -438,6 +436,19 @@ def _unread_suspects(s: Session) -> dict[int, int]:
     return out
 
 
+def _tracked_sum(s: Session, key: str) -> int:
+    """A TrackingReceiver count summed over every receiver of the session."""
+    return sum(int(getattr(rx, key)) for rx in s.plant_rx + s.ctrl_rx)
+
+
+def _copies_at_stop(s: Session) -> tuple[int, dict[int, int], int]:
+    """(copies the receivers classified, unread suspects per ID, their sum), read in that
+    order: the drain of _unread_suspects comes after the receivers' own count."""
+    received = _tracked_sum(s, "suspects_seen")
+    unread_by_id = _unread_suspects(s)
+    return received, unread_by_id, sum(unread_by_id.values())
+
+
 def _corruption(ctx: _Ctx, *, bits: tuple[int, ...], name: str) -> tuple[Session, int]:
     n = ctx.cfg.corrupt_steps
     f = DirectionFaults(corrupt_p=1.0, corrupt_bits=bits, corrupt_retransmit=True)
@@ -466,11 +477,9 @@ def case_bitflip(ctx: _Ctx) -> FaultResult:
         # caught by the CRC-16 but counted wrong_version: an announce frame's copy whose byte 0
         # happens to be its protocol-1 CRC-8 (1 in 256; tracking._past_crc). Left out, this made
         # the check fail now and then on a slow host, which sends more heartbeats per step
-        crc_as_version = sum(rx.suspects_crc_as_version for rx in s.plant_rx + s.ctrl_rx)
+        crc_as_version = _tracked_sum(s, "suspects_crc_as_version")
         r.detected = _rx_sum(s, "bad_crc") + crc_as_version
-        received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
-        unread_by_id = _unread_suspects(s)
-        unread = sum(unread_by_id.values())
+        received, unread_by_id, unread = _copies_at_stop(s)
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
@@ -502,12 +511,10 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
         r.detected = (_rx_sum(s, "bad_crc") + _rx_sum(s, "counter_repeat") + _rx_sum(s, "counter_stale")
                       + _rx_sum(s, "implausible"))
         # corrupted copies that reached a receiver, and those the CRC did not catch
-        received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
-        unread_by_id = _unread_suspects(s)
-        unread = sum(unread_by_id.values())
-        crc_missed = sum(rx.suspects_past_crc for rx in s.plant_rx + s.ctrl_rx)
+        received, _by_id, unread = _copies_at_stop(s)
+        crc_missed = _tracked_sum(s, "suspects_past_crc")
         # caught by the CRC-16 but counted wrong_version (byte 0 a protocol-1 CRC-8 by chance)
-        crc_as_version = sum(rx.suspects_crc_as_version for rx in s.plant_rx + s.ctrl_rx)
+        crc_as_version = _tracked_sum(s, "suspects_crc_as_version")
         r.applied_bad = _applied_bad(s)
         by_name = _applied_bad_by_name(s)
         p_crc = CRC_RESIDUAL_P
@@ -528,7 +535,7 @@ def case_random_corruption(ctx: _Ctx) -> FaultResult:
             # (<= 2047 of 4096) and, for feedback, within the count bound: at most p_crc / 2 per frame
             "residual_error_probability_per_frame": p_crc * 0.5,
             "caught_after_crc": crc_missed - r.applied_bad, "applied_bad_by_message": by_name,
-            "implausible_bad": sum(rx.implausible_bad for rx in s.plant_rx + s.ctrl_rx),
+            "implausible_bad": _tracked_sum(s, "implausible_bad"),
             "fault_free_inprocess_rms_mm": clean_rms_mm, "matches_inprocess": same, "first_mismatch_step": first,
         }
         r.checks = {
@@ -837,9 +844,7 @@ def case_replay(ctx: _Ctx) -> FaultResult:
         pc, cc = s.plant_bus.tx_counts, s.ctrl_bus.tx_counts
         r.injected = pc.replayed + cc.replayed
         r.detected = _rx_sum(s, "counter_stale") + _rx_sum(s, "counter_repeat")
-        received = sum(rx.suspects_seen for rx in s.plant_rx + s.ctrl_rx)
-        unread_by_id = _unread_suspects(s)
-        unread = sum(unread_by_id.values())
+        received, unread_by_id, unread = _copies_at_stop(s)
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
