@@ -54,6 +54,7 @@ from sim.errors import DdmrError
 
 INTERFACE = "unix_hub"  # the python-can interface name (entry point in pyproject.toml)
 _HDR = struct.Struct("<cdIBB")  # kind, timestamp [s], arbitration ID, length, flags
+_STAMP = struct.Struct("<d")  # the timestamp field, after the kind byte
 _HELLO = struct.Struct("<cB")
 _F_EXT, _F_RTR, _F_ERR, _F_FD, _F_BRS, _F_ESI = 1, 2, 4, 8, 16, 32
 _H_OWN = 1
@@ -220,7 +221,7 @@ class UnixHub:
             self.stats.bad_packets += 1
             return
         self.stats.frames_in += 1
-        out = packet[:1] + struct.pack("<d", time.time()) + packet[9:]
+        out = packet[:1] + _STAMP.pack(time.time()) + packet[1 + _STAMP.size:]
         for ofd, other in list(self._clients.items()):
             if other is c and not c.own:
                 continue
