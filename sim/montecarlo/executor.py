@@ -57,7 +57,7 @@ class Executor:
         if self.scheduler == "local":
             self._cluster = LocalCluster(
                 n_workers=self.workers, threads_per_worker=1, processes=True,
-                dashboard_address=None, silence_logs=logging.ERROR,
+                host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR,  # loopback only
             )
             self._client = Client(self._cluster)
         else:

@@ -316,7 +316,7 @@ def test_crc_trials_count_each_layer() -> None:
 @pytest.mark.realtime
 @pytest.mark.parametrize("name", ["drive_process_kill", "controller_process_kill"])
 def test_process_kills_are_real_sigkills_and_recover(name: str) -> None:
-    """Both nodes as OS processes on a bus that crosses processes (udp_multicast here,
+    """Both nodes as OS processes on a bus that crosses processes (the unix_hub here,
     socketcan in the VM); the node is killed with SIGKILL. The wall-clock safe-stop figure
     of the drive kill is asserted by the thread case (plant_restart); here it is printed."""
     r = CASES[name](_ctx())

@@ -10,7 +10,7 @@ watchdog on its own tick clock included), except one: the controller's wall-cloc
 reaction after the drive's kill. In the VM, whose virtual CPUs share the host with other
 jobs, it measured 36, 59, 76 and 439 ms in four runs at 100 Hz (562 ms at 200 Hz, 929 ms at
 1 kHz) against the host bound of 60 ms at 100 Hz: a property of the emulation, not of
-the node (the same bound holds over udp_multicast on the host:
+the node (the same bound holds over the Unix-socket hub on the host:
 tests/hil/test_faults_matrix.py). Here it is printed, and asserted only to exist (a 0 V
 command after the last feedback).
 """
