@@ -78,3 +78,25 @@ def p05_protect(data: bytearray, data_id: int, *, offset: int = 0) -> None:
     c = p05_crc(data_id, data, offset=offset)
     data[offset] = c & 0xFF
     data[offset + 1] = c >> 8
+
+
+def fv_bytes(n: int, s_sender: int, s_receiver: int) -> bytes:
+    """The freshness value appended to the CRC data (protocol 3): n, the sender's session,
+    the receiver's session as the sender knows it, each uint32 little-endian (12 bytes)."""
+    return (
+        (n & 0xFFFF_FFFF) | (s_sender & 0xFFFF_FFFF) << 32 | (s_receiver & 0xFFFF_FFFF) << 64
+    ).to_bytes(12, "little")
+
+
+def e2e_crc_v3(data_id: int, data: bytes | bytearray | memoryview, n: int, s_sender: int, s_receiver: int) -> int:
+    """The protocol-3 CRC of an 8-byte ddmr frame: CRC-16/CCITT-FALSE over bytes 2..7, the
+    freshness value (`fv_bytes`), then data ID low and high. C: `ddmr_e2e_crc()`."""
+    table = CRC16_TABLE
+    crc = CRC16_INIT
+    for i in range(2, 8):
+        crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ data[i]]
+    for b in fv_bytes(n, s_sender, s_receiver):
+        crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ b]
+    crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ (data_id & 0xFF)]
+    crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ ((data_id >> 8) & 0xFF)]
+    return crc
