@@ -1,46 +1,62 @@
-"""Receiver side of the E2E protection (protocol v2): classify every received frame, count
-every reason.
+"""Both sides of the E2E protection (protocol v3): seal every sent frame with the freshness
+value, classify every received frame, count every reason.
 
-Checks, in order (the first failing one is the frame's reason):
+Sessions. Every node has a 32-bit session S, strictly greater at every boot (and renewal),
+and learns its peer's from the peer's session frames (DriveSession, ControllerSession). A
+data frame's CRC covers bytes 2..7, its 32-bit count n (the wire counter is n's low 12 or 8
+bits), the sender's S and the receiver's S as the sender knows it, so (sender, n, S_sender,
+S_receiver) never repeats and a recorded frame is never valid again. n restarts at 0 for
+every message whenever a node's pair (own S, peer S) changes ("pair change").
+
+Session frames (n = 0 in the CRC) fold the receiver's S as the sender has learnt it since
+its own boot, or the S of a hello it answers, or 0 (a "hello"). A receiver:
+  - folded with its own S: byte 3 != 3 -> WRONG_VERSION; S equal to the known one: a
+    refresh (accepted); smaller: STALE; greater: learnt (pair change; `new_session` if a
+    session was known), accepted, `reply` (answer with one session frame at once);
+  - a hello: S greater than the known one -> the known one is dropped (`new_session`, the
+    peer rebooted; pair change) and the hello is answered (`reply`, folded with its S);
+    not greater: STALE;
+  - else a protocol-1/2 frame with another version (its old CRC matches) -> WRONG_VERSION,
+    else BAD_CRC.
+A node learns a peer S only from a frame folded with its own current S (sent after it
+booted), so an old session frame replayed to a freshly booted node teaches it nothing.
+
+Data frames, checks in order (the first failing one is the frame's reason):
 
 1. ERROR_FRAME   a CAN error frame (SocketCAN delivers them with CAN_ERR_FLAG): counted,
                  its class decoded (bus-off, error-passive, restarted), never data
 2. NOT_DATA      remote or CAN FD frame                          -> rejected
 3. UNKNOWN_ID    extended ID, other node, or a cmd this side does not receive -> rejected
 4. WRONG_DLC     DLC != 8                                        -> rejected
-5. BAD_CRC       bytes 0-1 != the Profile 5 CRC-16               -> rejected
-6. WRONG_VERSION DriveStatus / ControllerHeartbeat whose protocol_version is not 2, or a
-                 protocol-1 frame (its CRC-8 matches)            -> rejected, `peer_version` kept
-7. session       DriveStatus / ControllerHeartbeat carry the sender's boot ID: a new one
-                 (the sender rebooted) resets the counter state of every message from that
-                 sender, and the frame is accepted as the first (`RxResult.new_session`).
-                 DriveControl must name the controller's and the drive's current boot IDs,
-                 else WRONG_SESSION (a request from before a reboot is never obeyed).
-8. counter, per message, delta = (counter - last accepted) mod 2^bits (12 or 8 bits):
-   - first frame after reset/resync/new session: OK (the receiver syncs on it)
-   - delta 1: OK
-   - delta 0: REPEAT, rejected (a duplicate must never be applied twice)
-   - 2 <= delta <= window: SKIP, *accepted*, delta - 1 frames counted lost
-   - otherwise STALE, rejected: not newer than the last accepted frame (delta in the upper
-     half: a late, reordered or replayed frame, whatever its age within 2^(bits-1) frames)
-     or further ahead than the window. window defaults to 2^(bits-1) - 1 (serial-number
-     arithmetic, RFC 1982); a node may pass a tighter one per frame.
-   A STALE frame never moves the reference, and nothing resynchronises on its own: a
-   stale frame after an outage is rejected too. The node resyncs explicitly (boot, a new
-   peer boot, ENABLE on the drive, an outage longer than the counter can size).
-9. freshness in time, on the periodic streams (TIMED_CMDS: WheelVoltageCmd at the drive,
+5. WRONG_SESSION no peer session known yet (nothing from the peer can be checked); a
+                 heartbeat of a protocol-1/2 peer is WRONG_VERSION instead
+6. candidate n'  delta = (counter - L) mod 2^bits from the n L of the last accepted frame
+                 (-1 after a pair change): n' = L (delta 0), L + delta (1 <= delta <=
+                 window), else the newest older n with those bits
+7. BAD_CRC       the CRC with (n', S_peer, S_own) fails: corruption, or a frame of another
+                 session or older than one counter range (a heartbeat whose protocol-1/2
+                 CRC matches with another version: WRONG_VERSION, `peer_version` kept)
+8. WRONG_VERSION DriveStatus / ControllerHeartbeat whose protocol_version is not 3
+9. counter       delta 0: REPEAT (a duplicate is never applied twice); delta beyond the
+                 window: STALE (a late, reordered or replayed frame of the same pair);
+                 2 <= delta <= window: SKIP, *accepted*, delta - 1 frames counted lost;
+                 delta 1: OK. window defaults to 2^(bits-1) - 1 (serial-number
+                 arithmetic, RFC 1982); a node may pass a tighter one per frame.
+   Freshness in time, on the periodic streams (TIMED_CMDS: WheelVoltageCmd at the drive,
    EncoderFeedback at the controller) when the node passes its own clock (`now_ticks`,
-   whole nominal periods of that stream on the receiver's monotonic clock): the window
-   is further capped at the ticks elapsed since the last accepted frame of the ID plus
-   FRESHNESS_SLACK_PERIODS (`freshness_window`). A sender cannot have sent more frames
-   than that, so a frame old enough for its 12-bit counter to wrap round into the window
-   (2048 frames or more) is STALE too, unless it arrives in the narrow band the slack
-   and the time since the last accepted frame leave open (docs/PROTOCOL.md).
+   whole nominal periods of that stream on the receiver's monotonic clock): the window is
+   further capped at the ticks elapsed since the last accepted frame of the ID plus
+   FRESHNESS_SLACK_PERIODS (`freshness_window`). A STALE frame never moves the reference;
+   a stream resyncs only with a pair change or `resync_to` (the drive on ENABLE, to the n
+   the DriveControl names).
 
 `classify` never raises: any (id, bytes) pair gets exactly one RxStatus and exactly one
-counter increments. C counterpart: `ddmr_e2e_check()` in the exported ddmr_e2e.c
-(checks 4, 5 and 8; routing, version and session are the node's switch there), and
-`ddmr_e2e_check_fresh()` with check 9.
+counter increments. C counterpart: `ddmr_e2e_check()` / `ddmr_e2e_check_fresh()` and the
+session-frame helpers in the exported ddmr_e2e.c.
+
+A bus monitor (`for_monitor`) learns both sessions from the session frames it can verify
+and restarts every stream when either changes; a log that starts in the middle of a pair
+cannot be checked (its data frames count BAD_CRC).
 
 Above E2E, a node may find an accepted frame physically impossible (a wheel count jump
 faster than the motors can turn, a voltage beyond the supply). `reject_implausible()`
@@ -56,21 +72,26 @@ from enum import IntEnum
 from typing import NamedTuple
 
 from hil.protocol.codec import (
-    ANNOUNCE_CMDS,
     CONTROLLER_TX_CMDS,
     COUNTER_BITS,
     DEFAULT_NODE_ID,
     DRIVE_TX_CMDS,
     FRAME_DLC,
+    HEARTBEAT_CMDS,
     PROTOCOL_VERSION,
+    SESSION_CMDS,
+    SESSION_MAX,
     SPEC_BY_CMD,
     CmdId,
+    ControllerSession,
+    DriveSession,
     FrameData,
+    Freshness,
     Message,
     frame_id,
 )
 from hil.protocol.crc8 import e2e_crc as v1_crc8
-from hil.protocol.crc16 import CRC16_INIT, CRC16_TABLE
+from hil.protocol.crc16 import CRC16_INIT, CRC16_TABLE, e2e_crc16, fv_bytes
 from sim.errors import ConfigError
 
 Decoder = Callable[[FrameData], Message]
@@ -128,7 +149,11 @@ class RxResult(NamedTuple):
     status: RxStatus
     message: Message | None  # the decoded message when accepted, else None
     lost: int  # frames lost before this one (SKIP only)
-    new_session: bool = False  # an announce frame with a new boot ID of its sender
+    # a session frame replaced or dropped the peer's known session (it rebooted or renewed)
+    new_session: bool = False
+    n: int | None = None  # the full freshness count of an accepted data frame
+    reply: bool = False  # a session frame that changed the session state: answer at once
+    pair_changed: bool = False  # this frame changed the pair: every stream restarts at n 0
 
     @property
     def accepted(self) -> bool:
@@ -157,7 +182,7 @@ class RxCounters:
     bus_off: int = 0
     error_passive: int = 0
     bus_restarted: int = 0
-    peer_reboots: int = 0  # new boot IDs seen from a known sender
+    peer_reboots: int = 0  # known peer sessions replaced or dropped (a reboot or renewal)
 
     def reset(self) -> None:
         for name in self.__slots__:
@@ -221,17 +246,40 @@ class _Route(NamedTuple):
     mask: int  # counter mask (2^bits - 1)
     window: int
     sender: str
-    timed: bool  # check 9 applies when the node passes now_ticks
+    timed: bool  # the time bound applies when the node passes now_ticks
     bits: int
+    receiver: str  # the other node ("Drive" <-> "Controller")
+
+
+_OTHER = {"Drive": "Controller", "Controller": "Drive"}
+
+
+def _crc_fv(data: FrameData, data_id: int, fv: bytes) -> int:
+    table = CRC16_TABLE
+    crc = CRC16_INIT
+    for i in range(2, 8):
+        crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ data[i]]
+    for b in fv:
+        crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ b]
+    crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ (data_id & 0xFF)]
+    return ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ (data_id >> 8)]
 
 
 class E2EReceiver:
-    """Classifies frames for one node's receive side; one counter state per message."""
+    """One node's E2E state: its own session, the peer's as learnt, the send counts n per
+    message and one receive reference per message. `role` is the node ("Drive" or
+    "Controller"); None for a bus monitor, which learns both sessions."""
 
-    __slots__ = ("_last", "_routes", "_tick", "_undo", "boots", "counters", "node_id", "peer_version")
+    __slots__ = (
+        "_last", "_routes", "_tick", "_undo", "counters", "hello_from", "node_id", "peer_version", "role",
+        "sessions", "tx_n",
+    )
 
-    def __init__(self, *, node_id: int = DEFAULT_NODE_ID, cmd_ids: Iterable[int]) -> None:
+    def __init__(self, *, node_id: int = DEFAULT_NODE_ID, cmd_ids: Iterable[int], role: str | None = None) -> None:
+        if role is not None and role not in _OTHER:
+            raise ConfigError("role", role, "'Drive', 'Controller' or None (a monitor)")
         self.node_id = node_id
+        self.role = role
         self._routes: dict[int, _Route] = {}
         for cmd in cmd_ids:
             if cmd not in SPEC_BY_CMD:
@@ -239,27 +287,37 @@ class E2EReceiver:
             spec = SPEC_BY_CMD[cmd]
             self._routes[frame_id(node_id, cmd)] = _Route(
                 spec.decode, int(cmd), (1 << COUNTER_BITS[cmd]) - 1, default_window(cmd), spec.sender,
-                cmd in TIMED_CMDS, COUNTER_BITS[cmd],
+                cmd in TIMED_CMDS, COUNTER_BITS[cmd], _OTHER[spec.sender],
             )
-        self._last: dict[int, int] = {}  # counter of the last accepted frame, per ID
+        self._last: dict[int, int] = {}  # n of the last accepted frame per ID (absent: -1)
         self._tick: dict[int, int] = {}  # receiver tick of the last accepted frame (timed IDs)
-        # (ID, counter and tick before the last accepted frame, its lost count)
+        # (ID, n and tick before the last accepted frame, its lost count)
         self._undo: tuple[int, int | None, int | None, int] | None = None
-        # current boot ID per sender ("Drive", "Controller"): learnt from its announce
-        # frames; a node sets its own (the drive: boots["Drive"] = its boot ID)
-        self.boots: dict[str, int] = {}
+        # session per node ("Drive", "Controller"), 0: none known. A node sets its own
+        # (`set_own_session`) and learns the peer's; a monitor learns both.
+        self.sessions: dict[str, int] = {"Drive": 0, "Controller": 0}
+        self.hello_from = 0  # S of a peer hello to answer with one session frame
+        self.tx_n: dict[int, int] = {}  # cmd -> n of the next frame this node sends
         self.peer_version: dict[str, int] = {}  # last foreign version seen per sender
         self.counters = RxCounters()
 
     @classmethod
-    def for_controller(cls, *, node_id: int = DEFAULT_NODE_ID) -> E2EReceiver:
-        """The controller's receiver: the drive's EncoderFeedback, DriveStatus, DriveDiagnostics."""
-        return cls(node_id=node_id, cmd_ids=sorted(DRIVE_TX_CMDS))
+    def for_controller(cls, *, node_id: int = DEFAULT_NODE_ID, session: int = 0) -> E2EReceiver:
+        """The controller's side: receives the drive's EncoderFeedback, DriveStatus,
+        DriveDiagnostics and DriveSession."""
+        rx = cls(node_id=node_id, cmd_ids=sorted(DRIVE_TX_CMDS), role="Controller")
+        if session:
+            rx.set_own_session(session)
+        return rx
 
     @classmethod
-    def for_drive(cls, *, node_id: int = DEFAULT_NODE_ID) -> E2EReceiver:
-        """The drive's receiver: WheelVoltageCmd, DriveControl, ControllerHeartbeat."""
-        return cls(node_id=node_id, cmd_ids=sorted(CONTROLLER_TX_CMDS))
+    def for_drive(cls, *, node_id: int = DEFAULT_NODE_ID, session: int = 0) -> E2EReceiver:
+        """The drive's side: receives WheelVoltageCmd, DriveControl, ControllerHeartbeat and
+        ControllerSession."""
+        rx = cls(node_id=node_id, cmd_ids=sorted(CONTROLLER_TX_CMDS), role="Drive")
+        if session:
+            rx.set_own_session(session)
+        return rx
 
     @classmethod
     def for_monitor(cls, *, node_id: int = DEFAULT_NODE_ID) -> E2EReceiver:
@@ -270,25 +328,91 @@ class E2EReceiver:
     def arbitration_ids(self) -> tuple[int, ...]:
         return tuple(sorted(self._routes))
 
-    def reset(self) -> None:
-        """Forget the counter and session state and zero the counters (a node restart)."""
+    # --- sessions ------------------------------------------------------------------------
+
+    @property
+    def own_s(self) -> int:
+        return self.sessions[self.role] if self.role else 0
+
+    @property
+    def peer_s(self) -> int:
+        return self.sessions[_OTHER[self.role]] if self.role else 0
+
+    def set_own_session(self, session: int) -> None:
+        """The node's session at its boot (1..2^32 - 1); a pair change."""
+        if self.role is None:
+            raise ConfigError("role", None, "a node's receiver (for_drive / for_controller)")
+        if isinstance(session, bool) or not isinstance(session, int) or not 1 <= session <= SESSION_MAX:
+            raise ConfigError("session", session, f"an integer in [1, {SESSION_MAX}]")
+        self.sessions[self.role] = session
+        self._pair_changed()
+
+    def renew(self, session: int) -> None:
+        """A new own session without a reboot (the controller after an outage longer than the
+        counters can size): strictly greater than the current one; every stream restarts."""
+        if session <= self.own_s:
+            raise ConfigError("session", session, f"an integer greater than the current {self.own_s}")
+        self.set_own_session(session)
+
+    def _pair_changed(self) -> None:
+        self.tx_n.clear()
         self._last.clear()
         self._tick.clear()
         self._undo = None
-        self.boots.clear()
+
+    def take_n(self, cmd: int) -> int | None:
+        """n for the next frame of `cmd` this node sends (and count it), or None while no
+        peer session is known (nothing the peer could check: send nothing)."""
+        if not self.peer_s:
+            return None
+        n = self.tx_n.get(cmd, 0)
+        self.tx_n[cmd] = n + 1
+        return n
+
+    def next_n(self, cmd: int) -> int:
+        """n the next frame of `cmd` will carry (what DriveControl.cmd_next names)."""
+        return self.tx_n.get(cmd, 0)
+
+    def fv(self, n: int) -> Freshness:
+        """The freshness value of a data frame with count n this node sends."""
+        return (n, self.own_s, self.peer_s)
+
+    def session_fv(self, *, reply: bool = False) -> Freshness:
+        """The freshness value of this node's session frame; `reply`: the one answer to a
+        pending hello (sending it clears the hello). A known peer session always wins over a
+        pending hello (an old hello replayed to this node must not poison the answer)."""
+        fold = self.peer_s or (self.hello_from if reply else 0)
+        if reply:
+            self.hello_from = 0
+        return (0, self.own_s, fold)
+
+    def session_message(self, counter: int, *, reply: bool = False) -> tuple[DriveSession | ControllerSession, Freshness]:
+        """This node's session frame (message and freshness value to encode it with)."""
+        cls = DriveSession if self.role == "Drive" else ControllerSession
+        return cls(counter & 0xFF, PROTOCOL_VERSION, self.own_s), self.session_fv(reply=reply)
+
+    def reset(self) -> None:
+        """Forget every session, counter and send count and zero the counters (a node
+        restart; the node sets its new session after)."""
+        self._pair_changed()
+        self.sessions = {"Drive": 0, "Controller": 0}
+        self.hello_from = 0
         self.peer_version.clear()
         self.counters.reset()
 
-    def resync(self, arbitration_id: int | None = None) -> None:
-        """Forget the counter state (of one ID, or all): the next accepted frame is taken as
-        the first. Only the node calls this, at a point where it knows why."""
-        if arbitration_id is None:
-            self._last.clear()
-            self._tick.clear()
-        else:
-            self._last.pop(arbitration_id, None)
-            self._tick.pop(arbitration_id, None)
+    def resync_to(self, arbitration_id: int, n_next: int) -> bool:
+        """Resync one received stream to the n its sender names for its next frame (the
+        drive: DriveControl ENABLE carries the next WheelVoltageCmd's n). Never backwards:
+        False (nothing changed) unless n_next - 1 is beyond the last accepted n. The time
+        bound restarts with the next accepted frame."""
+        if arbitration_id not in self._routes or not 0 <= n_next <= SESSION_MAX:
+            return False
+        if n_next - 1 <= self._last.get(arbitration_id, -1):
+            return False
+        self._last[arbitration_id] = n_next - 1
+        self._tick.pop(arbitration_id, None)
         self._undo = None
+        return True
 
     def reject_implausible(self, arbitration_id: int) -> bool:
         """The frame just accepted for `arbitration_id` failed the node's plausibility check:
@@ -330,6 +454,23 @@ class E2EReceiver:
             c.bus_restarted += 1
         return _REJECT[RxStatus.ERROR_FRAME]
 
+    def _old_version(self, route: _Route, arbitration_id: int, data: FrameData) -> RxResult | None:
+        """A frame of a protocol-1/2 peer (its old CRC matches and byte 3 is not 3, or the
+        protocol-1 CRC-8 of a heartbeat): WRONG_VERSION, else None. (1 in 256 corrupted
+        frames pass the CRC-8 too: nodes refuse a peer only when no valid frame of this
+        version arrives, never on one such frame.)"""
+        if route.cmd in HEARTBEAT_CMDS or route.cmd in SESSION_CMDS:
+            if e2e_crc16(arbitration_id, data) == data[0] | data[1] << 8 and data[3] != PROTOCOL_VERSION:
+                version = data[3]
+            elif route.cmd in HEARTBEAT_CMDS and v1_crc8(arbitration_id, data) == data[0]:
+                version = 1
+            else:
+                return None
+            self.peer_version[route.sender] = version
+            self.counters.wrong_version += 1
+            return _REJECT[RxStatus.WRONG_VERSION]
+        return None
+
     def classify(
         self,
         arbitration_id: int,
@@ -344,7 +485,7 @@ class E2EReceiver:
     ) -> RxResult:
         """Classify one frame. `window` caps the counter window for this frame; `now_ticks`
         is the receiver's own clock in whole nominal periods (drive: its period count;
-        controller: monotonic time // inner period), which check 9 needs."""
+        controller: monotonic time // inner period), which the time bound needs."""
         c = self.counters
         self._undo = None  # only the frame classified last can be taken back
         if is_error_frame:
@@ -359,81 +500,109 @@ class E2EReceiver:
         if len(data) != FRAME_DLC:
             c.wrong_dlc += 1
             return _REJECT[RxStatus.WRONG_DLC]
-        table = CRC16_TABLE
-        crc = CRC16_INIT
-        for i in range(2, 8):
-            crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ data[i]]
-        crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ (arbitration_id & 0xFF)]
-        crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ (arbitration_id >> 8)]
-        cmd = route.cmd
-        if crc != data[0] | (data[1] << 8):
-            if cmd in ANNOUNCE_CMDS and v1_crc8(arbitration_id, data) == data[0]:
-                # a protocol-1 heartbeat (CRC-8 in byte 0): a peer on another version
-                # (1 in 256 corrupted v2 frames look like this too: nodes refuse a peer
-                # only when no valid v2 announce frame arrives, never on one such frame)
-                self.peer_version[route.sender] = 1
-                c.wrong_version += 1
-                return _REJECT[RxStatus.WRONG_VERSION]
-            c.bad_crc += 1
-            return _REJECT[RxStatus.BAD_CRC]
-        new_session = False
-        if cmd in ANNOUNCE_CMDS:
-            if data[3] != PROTOCOL_VERSION:
-                self.peer_version[route.sender] = data[3]
-                c.wrong_version += 1
-                return _REJECT[RxStatus.WRONG_VERSION]
-            boot = data[4]
-            known = self.boots.get(route.sender)
-            if known != boot:
-                self.boots[route.sender] = boot
-                if known is not None:  # the sender rebooted: everything it sent before is old
-                    new_session = True
-                    c.peer_reboots += 1
-                    for ident, r in self._routes.items():
-                        if r.sender == route.sender:
-                            self._last.pop(ident, None)
-                            self._tick.pop(ident, None)
-        elif cmd == CmdId.DRIVE_CONTROL:
-            if data[4] != self.boots.get("Controller") or data[5] != self.boots.get("Drive"):
-                c.wrong_session += 1
-                return _REJECT[RxStatus.WRONG_SESSION]
+        if route.cmd in SESSION_CMDS:
+            return self._session_frame(route, arbitration_id, data)
+        s_tx = self.sessions[route.sender]
+        s_rx = self.sessions[route.receiver]
+        if not s_tx or (self.role is None and not s_rx):
+            return self._old_version(route, arbitration_id, data) or self._count_reject(RxStatus.WRONG_SESSION)
         counter = (data[2] | (data[3] << 8)) & route.mask
-        tick = now_ticks if route.timed else None
-        last = self._last.get(arbitration_id)
-        if last is None:
-            return self._accept(RxStatus.OK, arbitration_id, counter, tick, route.decoder, data, 0, new_session)
+        last = self._last.get(arbitration_id, -1)
         delta = (counter - last) & route.mask
-        if delta == 1:
-            return self._accept(RxStatus.OK, arbitration_id, counter, tick, route.decoder, data, 0, new_session)
-        if delta == 0:
-            c.counter_repeat += 1
-            return _REJECT[RxStatus.REPEAT]
         w = route.window if window is None else min(window, route.window)
+        tick = now_ticks if route.timed else None
         t_last = self._tick.get(arbitration_id)
         if tick is not None and t_last is not None:
             w = min(w, freshness_window(tick - t_last, route.bits))
-        if delta <= w:
-            return self._accept(RxStatus.SKIP, arbitration_id, counter, tick, route.decoder, data, delta - 1, new_session)
-        c.counter_stale += 1
-        return _REJECT[RxStatus.STALE]
-
-    def _accept(
-        self, status: RxStatus, arbitration_id: int, counter: int, tick: int | None, decoder: Decoder,
-        data: FrameData, lost: int, new_session: bool,
-    ) -> RxResult:
-        self._undo = (arbitration_id, self._last.get(arbitration_id), self._tick.get(arbitration_id), lost)
-        self._last[arbitration_id] = counter
+        if delta == 0:
+            cand = last
+        elif delta <= w:
+            cand = last + delta
+        else:
+            cand = last - ((last - counter) & route.mask)  # the newest older n with these bits
+        if cand < 0 or _crc_fv(data, arbitration_id, fv_bytes(cand, s_tx, s_rx)) != data[0] | data[1] << 8:
+            return self._old_version(route, arbitration_id, data) or self._count_reject(RxStatus.BAD_CRC)
+        if route.cmd in HEARTBEAT_CMDS and data[3] != PROTOCOL_VERSION:
+            self.peer_version[route.sender] = data[3]
+            return self._count_reject(RxStatus.WRONG_VERSION)
+        if delta == 0:
+            return self._count_reject(RxStatus.REPEAT)
+        if delta > w:
+            return self._count_reject(RxStatus.STALE)
+        self._undo = (arbitration_id, self._last.get(arbitration_id), self._tick.get(arbitration_id), delta - 1)
+        self._last[arbitration_id] = cand
         if tick is not None:
             self._tick[arbitration_id] = tick
         else:  # accepted without a clock: no time bound against it
             self._tick.pop(arbitration_id, None)
-        c = self.counters
-        if lost:
+        if delta > 1:
             c.counter_skip += 1
-            c.lost_frames += lost
-        else:
-            c.ok += 1
-        return RxResult(status, decoder(data), lost, new_session)
+            c.lost_frames += delta - 1
+            return RxResult(RxStatus.SKIP, route.decoder(data), delta - 1, n=cand)
+        c.ok += 1
+        return RxResult(RxStatus.OK, route.decoder(data), 0, n=cand)
+
+    def _count_reject(self, status: RxStatus) -> RxResult:
+        setattr(self.counters, _COUNTER_NAME[status], getattr(self.counters, _COUNTER_NAME[status]) + 1)
+        return _REJECT[status]
+
+    def _session_frame(self, route: _Route, arbitration_id: int, data: FrameData) -> RxResult:
+        got = data[0] | data[1] << 8
+        s = data[4] | data[5] << 8 | data[6] << 16 | data[7] << 24
+        sender = route.sender
+        known = self.sessions[sender]
+        mine = self.sessions[route.receiver]
+        if self.role is None:
+            return self._monitor_session(route, arbitration_id, data, got, s, known, mine)
+        folded = mine != 0 and _crc_fv(data, arbitration_id, fv_bytes(0, s, mine)) == got
+        if not folded and _crc_fv(data, arbitration_id, fv_bytes(0, s, 0)) != got:
+            return self._old_version(route, arbitration_id, data) or self._count_reject(RxStatus.BAD_CRC)
+        if data[3] != PROTOCOL_VERSION:
+            self.peer_version[sender] = data[3]
+            return self._count_reject(RxStatus.WRONG_VERSION)
+        if s == 0 or (s < known) or (s == known and not folded):
+            return self._count_reject(RxStatus.STALE)
+        c = self.counters
+        c.ok += 1
+        msg = route.decoder(data)
+        if s == known:  # folded, equal: a refresh
+            return RxResult(RxStatus.OK, msg, 0)
+        dropped = known != 0
+        if dropped:
+            c.peer_reboots += 1
+        if folded:  # learnt: the peer answered a frame of ours sent since our boot
+            self.sessions[sender] = s
+            self.hello_from = 0
+        else:  # a hello: the peer rebooted (or has not learnt us yet)
+            self.sessions[sender] = 0
+            self.hello_from = s
+        if dropped or folded:
+            self._pair_changed()
+        return RxResult(RxStatus.OK, msg, 0, new_session=dropped, reply=True, pair_changed=dropped or folded)
+
+    def _monitor_session(
+        self, route: _Route, arbitration_id: int, data: FrameData, got: int, s: int, known: int, other: int
+    ) -> RxResult:
+        """A monitor takes a session frame it can verify (folded with the other node's known
+        session, or a hello) and restarts every stream when a session changes."""
+        ok = (other != 0 and _crc_fv(data, arbitration_id, fv_bytes(0, s, other)) == got) or (
+            _crc_fv(data, arbitration_id, fv_bytes(0, s, 0)) == got
+        )
+        if not ok:
+            return self._old_version(route, arbitration_id, data) or self._count_reject(RxStatus.BAD_CRC)
+        if data[3] != PROTOCOL_VERSION:
+            self.peer_version[route.sender] = data[3]
+            return self._count_reject(RxStatus.WRONG_VERSION)
+        if s == 0 or s < known:
+            return self._count_reject(RxStatus.STALE)
+        self.counters.ok += 1
+        if s == known:
+            return RxResult(RxStatus.OK, route.decoder(data), 0)
+        self.sessions[route.sender] = s
+        if known:
+            self.counters.peer_reboots += 1
+        self._pair_changed()
+        return RxResult(RxStatus.OK, route.decoder(data), 0, new_session=known != 0, pair_changed=True)
 
 
 def counter_name(status: RxStatus) -> str:
