@@ -2,10 +2,12 @@
 
 It runs a `sim.controller_api.Controller` (the fixed-point firmware model by default,
 or the float reference) on each fresh EncoderFeedback frame and answers with one
-WheelVoltageCmd (12-bit counter + Profile 5 CRC-16, volts rounded to the wire's 1 mV LSB). It
+WheelVoltageCmd (12-bit counter + CRC-16 over the freshness value, volts rounded to the wire's 1 mV LSB). It
 knows only the protocol: the same node drives the plant emulator or a real board.
 
-- Start-up: wait for the drive's DriveStatus; FAULT -> CLEAR_FAULT; READY -> ENABLE;
+- Start-up: the session handshake (ControllerSession / DriveSession, hil.protocol.e2e: no
+  frame but the session frame goes out before the drive's session is known), then wait for
+  the drive's DriveStatus; FAULT -> CLEAR_FAULT; READY -> ENABLE;
   the first EncoderFeedback after the drive reports RUNNING is the controller's tick 0.
   A drive on another protocol version is refused (ProtocolVersionError names both).
 - Every received frame goes through the E2E receiver; rejected frames (bad CRC, wrong
@@ -20,14 +22,16 @@ knows only the protocol: the same node drives the plant emulator or a real board
 - Drive periods between two feedback frames come from the drive's 12-bit sample count:
   exact for any outage shorter than 2048 periods (the receiver rejects anything not
   newer). A realtime outage this node watched for longer (`ambiguous_outage_s`) is sized
-  by the watched time instead (the sample count then only gives it modulo 4096); lockstep
-  has no drive clock to watch (its drive advances one period per command, so its gaps
-  stay far below 2048).
-- Drive reboot (a new boot ID in DriveStatus): counted; a ControllerHeartbeat goes out at
-  once (the new boot refuses DriveControl until it knows this node's boot ID); the first
-  feedback of the new boot re-bases the counts (no plausibility check against the old
-  boot's counts), the reference index advances by the wall time since the last feedback,
-  and the drive, READY after its boot, gets an explicit ENABLE (bound to its new boot ID).
+  by the watched time instead: the node renews its session (S + 1), which restarts every
+  stream of both nodes at n 0 (the drive takes it as a controller reboot: FAULT with
+  CONTROLLER_REBOOT if RUNNING, then CLEAR_FAULT + ENABLE), and sizes the gap to the first
+  feedback of the new pair by the watched time; lockstep has no drive clock to watch (its
+  drive advances one period per command, so its gaps stay far below 2048).
+- Drive reboot (a DriveSession hello with a greater session): counted; answered at once
+  with a ControllerSession folded with it (the handshake); the first feedback of the new
+  pair re-bases the counts (no plausibility check against the old boot's counts), the
+  reference index advances by the wall time since the last feedback, and the drive, READY
+  after its boot, gets an explicit ENABLE.
 - Bus-off (an error frame saying so, or ENETDOWN on send): SAFE_STOP until the bus is
   back; the drive has stopped on its own (watchdog or its own bus-off) and is re-enabled
   with CLEAR_FAULT then ENABLE.
@@ -78,12 +82,15 @@ from hil.protocol.codec import (
     DEFAULT_NODE_ID,
     PROTOCOL_VERSION,
     SAMPLE_COUNT_MODULUS,
+    SESSION_MAX,
     CmdId,
     ControllerHeartbeat,
+    ControllerSession,
     ControllerState,
     DriveControl,
     DriveDiagnostics,
     DriveRequest,
+    DriveSession,
     DriveState,
     DriveStatus,
     EncoderFeedback,
@@ -91,11 +98,12 @@ from hil.protocol.codec import (
     VoltageMode,
     WheelVoltageCmd,
     encode_controller_heartbeat,
+    encode_controller_session,
     encode_drive_control,
     encode_wheel_voltage_cmd,
     frame_id,
     mv_from_volts,
-    new_boot_id,
+    new_session,
     wrap_diff,
 )
 from hil.protocol.codec import ENCODER_MODULUS as WIRE_ENCODER_MODULUS
@@ -188,7 +196,7 @@ class ControllerNodeConfig:
     # a feedback outage watched for longer than this is sized by the watched time (the
     # 12-bit sample count is exact only below 2048 periods); None: 0.9 x 2048 periods
     ambiguous_outage_s: float | None = None
-    boot_id: int | None = None  # None: drawn at boot (1..255)
+    session: int | None = None  # None: drawn at boot (codec.new_session)
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -201,8 +209,8 @@ class ControllerNodeConfig:
         ):
             check_range(f"controller.{name}", getattr(self, name), lo, hi)
         check_range("controller.ambiguous_outage_s", self.ambiguous_outage_s, 1e-3, 3600.0, optional=True)
-        if self.boot_id is not None:
-            check_int("controller.boot_id", self.boot_id, 1, 255)
+        if self.session is not None:
+            check_int("controller.session", self.session, 1, SESSION_MAX)
 
 
 @dataclass(kw_only=True)
@@ -221,10 +229,11 @@ class ControllerStats:
     long_gaps: int = 0  # outages beyond the sample count's range, sized by the watched time
     last_long_gap_periods: int = 0
     max_gap_periods: int = 0  # longest gap between two accepted feedback frames [drive periods]
-    drive_reboots: int = 0  # new drive boot IDs seen
+    drive_reboots: int = 0  # new drive sessions seen (a drive reboot)
+    session_renewals: int = 0  # own session renewed after a feedback outage the counters cannot size
     bus_off_events: int = 0  # bus-off / error-passive error frames, or ENETDOWN on send
     bus_restarts: int = 0
-    boot_id: int = 0
+    session: int = 0
     peer_version: int | None = None  # a foreign protocol version the drive announced
     drive_state: str = "UNKNOWN"
     end_reason: str = ""
@@ -266,9 +275,9 @@ class ControllerNode:
         self.id_hb = frame_id(nid, CmdId.CONTROLLER_HEARTBEAT)
         self.id_fb = frame_id(nid, CmdId.ENCODER_FEEDBACK)
         self.id_status = frame_id(nid, CmdId.DRIVE_STATUS)
-        self.boot_id = self.config.boot_id if self.config.boot_id is not None else new_boot_id()
-        self.rx = E2EReceiver.for_controller(node_id=nid)
-        self.rx.boots["Controller"] = self.boot_id
+        self.id_session = frame_id(nid, CmdId.CONTROLLER_SESSION)
+        self.session = self.config.session if self.config.session is not None else new_session()
+        self.rx = E2EReceiver.for_controller(node_id=nid, session=self.session)
         cfg_amb = self.config.ambiguous_outage_s
         self.ambiguous_outage_s = cfg_amb if cfg_amb is not None else 0.9 * (SAMPLE_COUNT_MODULUS // 2) * self.dt_s
         if self.config.install_filters:
@@ -278,14 +287,12 @@ class ControllerNode:
         self.refs = build_reference(scenario, self.config.n_steps + self.config.n_steps // 4 + 100).samples()
         ini = scenario.initial
         self.pose0 = (ini.x_m, ini.y_m, ini.theta_rad)
-        self.cmd_counter = RollingCounter(12)
         # WheelVoltageCmd frames taken since start: the lockstep freshness clock (a lockstep
         # drive advances one period per command it accepts, so it cannot have sent more
         # feedback periods than this has counted; the host's speed does not enter it)
         self.cmds_taken = 0
-        self.ctl_counter = RollingCounter(12)
-        self.hb_counter = RollingCounter(8)
-        self.stats = ControllerStats(boot_id=self.boot_id)
+        self.session_counter = RollingCounter(8)
+        self.stats = ControllerStats(session=self.session)
         self.rows: list[tuple[float, ...]] = []
         self.state = ControllerState.INIT
         self.drive_state: int | None = None
@@ -329,26 +336,42 @@ class ControllerNode:
         self.stats.frames_sent += 1
         return True
 
-    def send_command(self, mv: tuple[int, int], now_s: float) -> int:
-        c = self.cmd_counter.take()
+    def send_command(self, mv: tuple[int, int], now_s: float) -> None:
         self.cmds_taken += 1
-        msg = WheelVoltageCmd(c, True, int(VoltageMode.VOLTAGE), mv[0], mv[1])
-        if self._send(self.id_cmd, encode_wheel_voltage_cmd(msg, node_id=self.config.node_id)):
-            self._latency.sent(c & 0xF, now_s)  # the drive echoes the low 4 bits
         self.last_mv = mv
-        return c
+        n = self.rx.take_n(CmdId.WHEEL_VOLTAGE_CMD)
+        if n is None:
+            return  # no drive session known (a drive rebooting): nothing it could check
+        c = n & 0xFFF
+        msg = WheelVoltageCmd(c, True, int(VoltageMode.VOLTAGE), mv[0], mv[1])
+        if self._send(self.id_cmd, encode_wheel_voltage_cmd(msg, node_id=self.config.node_id, fv=self.rx.fv(n))):
+            self._latency.sent(c & 0xF, now_s)  # the drive echoes the low 4 bits
 
     def send_request(self, req: DriveRequest) -> None:
-        msg = DriveControl(self.ctl_counter.take(), int(req), self.boot_id, self.rx.boots.get("Drive", 0))
-        self._send(self.id_control, encode_drive_control(msg, node_id=self.config.node_id))
+        rx = self.rx
+        n = rx.take_n(CmdId.DRIVE_CONTROL)
+        if n is None:
+            return
+        msg = DriveControl(n & 0xFFF, int(req), rx.next_n(CmdId.WHEEL_VOLTAGE_CMD))
+        self._send(self.id_control, encode_drive_control(msg, node_id=self.config.node_id, fv=rx.fv(n)))
+
+    def send_session(self, *, reply: bool = False) -> None:
+        """ControllerSession: at boot and renewal, with every heartbeat, once in answer."""
+        msg, fv = self.rx.session_message(self.session_counter.take(), reply=reply)
+        assert isinstance(msg, ControllerSession)
+        self._send(self.id_session, encode_controller_session(msg, node_id=self.config.node_id, fv=fv))
 
     def send_heartbeat(self, now_s: float) -> None:
+        """ControllerSession, then ControllerHeartbeat (once the drive's session is known)."""
         s = self.stats
-        msg = ControllerHeartbeat(
-            self.hb_counter.take(), PROTOCOL_VERSION, self.boot_id, int(self.state), s.fb_timeouts & 0xFF,
-            s.deadline_misses & 0xFF,
-        )
-        self._send(self.id_hb, encode_controller_heartbeat(msg, node_id=self.config.node_id))
+        self.send_session()
+        n = self.rx.take_n(CmdId.CONTROLLER_HEARTBEAT)
+        if n is not None:
+            msg = ControllerHeartbeat(
+                n & 0xFF, PROTOCOL_VERSION, self.session & 0xFF, int(self.state), s.fb_timeouts & 0xFF,
+                s.deadline_misses & 0xFF,
+            )
+            self._send(self.id_hb, encode_controller_heartbeat(msg, node_id=self.config.node_id, fv=self.rx.fv(n)))
         # absolute schedule (a late send does not shift the later ones), restarted after a stall
         period = self.config.heartbeat_period_s
         self._next_hb_s = self._next_hb_s + period if now_s - self._next_hb_s < period else now_s + period
@@ -396,9 +419,12 @@ class ControllerNode:
             if self.bus_off:  # a frame got through: the bus is back
                 self.bus_off = False
                 self.stats.bus_restarts += 1
-            if isinstance(m, DriveStatus) and res.new_session:
-                self._on_drive_reboot()
-            if isinstance(m, DriveDiagnostics):
+            if isinstance(m, DriveSession):
+                if res.new_session:
+                    self._on_drive_reboot()
+                if res.reply:
+                    self.send_session(reply=True)
+            elif isinstance(m, DriveDiagnostics):
                 self.drive_diag = m
             elif isinstance(m, (DriveStatus, EncoderFeedback)):
                 return m, t
@@ -432,16 +458,12 @@ class ControllerNode:
         self.last_mv = (0, 0)
 
     def _on_drive_reboot(self) -> None:
-        """A new drive boot ID: its sample count and counts start again; the receiver has
-        already forgotten the old boot's counters. The new boot knows no controller boot ID
-        until a ControllerHeartbeat names it (it refuses DriveControl until then): one goes
-        out at once, so that the ENABLE for the new boot's READY is not refused."""
+        """A new drive session (its hello): its sample count and counts start again; the
+        receiver has already dropped the old session and every stream of it. The answer to
+        the hello (the caller sends it) completes the handshake."""
         self.stats.drive_reboots += 1
         self._rebase = True
         self._drive_interrupted = True
-        now = self.clock()
-        self._next_hb_s = now  # the schedule restarts here
-        self.send_heartbeat(now)
 
     # --- start-up ------------------------------------------------------------------
 
@@ -540,11 +562,10 @@ class ControllerNode:
         m = SAMPLE_COUNT_MODULUS
         if self._rebase:
             return max(1, round((t_rx - self.last_fb_s) / self.dt_s))
-        d = (fb.sample_count - last.sample_count) % m or m
         if not self._fb_ambiguous:
-            return d
-        n_watched = (t_rx - self.last_fb_s) / self.dt_s
-        gap = d + m * max(0, math.floor((n_watched - d) / m + 0.5))
+            return (fb.sample_count - last.sample_count) % m or m
+        # a renewed session: the new pair's sample count starts anew, the time tells the gap
+        gap = max(1, round((t_rx - self.last_fb_s) / self.dt_s))
         self.stats.long_gaps += 1
         self.stats.last_long_gap_periods = gap
         return gap
@@ -684,11 +705,15 @@ class ControllerNode:
         self._watched_s = self._watch(now_s)
         self._watch_mark_s = now_s
         if self.config.mode == "realtime" and not self._fb_ambiguous and now_s - self.last_fb_s > self.ambiguous_outage_s:
-            # the 12-bit sample count can no longer size this outage: take the next frame as
-            # the first and size the gap by the time watched (never on a shorter outage: a
-            # stale frame after an outage is rejected like any other)
+            # the 12-bit sample count can no longer size this outage: renew the session (both
+            # nodes restart every stream at n 0) and size the gap by the time watched (never
+            # on a shorter outage: a stale frame after an outage is rejected like any other)
             self._fb_ambiguous = True
-            self.rx.resync(self.id_fb)
+            self.session += 1
+            self.rx.renew(self.session)
+            self.stats.session_renewals += 1
+            self.stats.session = self.session
+            self.send_session()
         if now_s - self.last_fb_s >= self.config.safe_stop_after_s:
             if self.state != ControllerState.SAFE_STOP:
                 s.safe_stops += 1

@@ -7,16 +7,18 @@ than the drive periods since the last accepted one + 3 is stale too: the freshne
 bound, counted on the drive's sample count), holds the accepted voltages
 (zero-order hold), integrates the `sim` plant, and sends EncoderFeedback (both wheels'
 counts at one instant, the drive's 12-bit sample count, the low bits of the counter of
-the last command applied) and, at the status rate, DriveStatus (version, boot ID, state,
-faults) and DriveDiagnostics (receive error counters). The controller sees exactly what a
+the last command applied) and, at the status rate, DriveSession (its session),
+DriveStatus (version, state, faults) and DriveDiagnostics (receive error counters). The controller sees exactly what a
 board would send; nothing on the wire says "emulator".
 
-Boot and sessions (protocol v2): every boot draws a new boot ID (1..255, never the
-previous one) and announces it in DriveStatus before its first EncoderFeedback; the
-sample count restarts at 0. A ControllerHeartbeat with a new controller boot ID while
-RUNNING is a controller that restarted: FAULT with CONTROLLER_REBOOT, 0 V; it must send
-CLEAR_FAULT then ENABLE (DriveControl frames carry both boot IDs: one from before either
-reboot is refused). CAN error frames are counted; bus-off or error-passive -> FAULT with
+Boot and sessions (protocol v3, hil.protocol.e2e): every boot takes a session strictly
+greater than the previous boot's and announces it in DriveSession; the drive sends no other
+frame until it has learnt the controller's session (the handshake), and every stream's
+count n, the feedback's sample count included, starts at 0 when its pair of sessions
+changes. A new controller session (a controller reboot or renewal) while RUNNING: FAULT
+with CONTROLLER_REBOOT, 0 V; it must send CLEAR_FAULT then ENABLE (every frame's CRC binds
+it to both sessions: one from before either reboot fails it). An ENABLE resyncs the command
+stream to the n it names (`cmd_next`), never backwards. CAN error frames are counted; bus-off or error-passive -> FAULT with
 BUS_OFF and 0 V at once (CLEAR_FAULT is refused until the bus is back).
 
 State machine (codec.DriveState): INIT at power-up, READY once booted; ENABLE -> RUNNING;
@@ -73,11 +75,14 @@ from hil.bus import drive_filters
 from hil.protocol.codec import (
     DEFAULT_NODE_ID,
     PROTOCOL_VERSION,
+    SESSION_MAX,
     CmdId,
     ControllerHeartbeat,
+    ControllerSession,
     DriveControl,
     DriveDiagnostics,
     DriveRequest,
+    DriveSession,
     DriveState,
     DriveStatus,
     EncoderFeedback,
@@ -86,10 +91,11 @@ from hil.protocol.codec import (
     VoltageMode,
     WheelVoltageCmd,
     encode_drive_diagnostics,
+    encode_drive_session,
     encode_drive_status,
     encode_encoder_feedback,
     frame_id,
-    new_boot_id,
+    new_session,
     volts_from_mv,
 )
 from hil.protocol.e2e import (
@@ -145,7 +151,7 @@ class PlantNodeConfig:
     controller_lost_timeout_s: float | None = 0.5
     status_period_s: float = 0.1  # DriveStatus heartbeat, 10 Hz as the DBC says
     install_filters: bool = True  # kernel-side (socketcan) / python-can filters on own IDs
-    boot_id: int | None = None  # None: drawn at boot (1..255)
+    session: int | None = None  # None: drawn at boot (codec.new_session)
     record: bool = True  # keep one row per sample for the run's trajectory
     exit_on_disable: bool = False  # run() returns after a DISABLE (one session, then exit)
     # |u| above supply_v x (1 + this) is implausible: the frame is rejected (None: clamp all)
@@ -161,8 +167,8 @@ class PlantNodeConfig:
         for name, lo, hi in (("watchdog_timeout_s", 1e-3, 3600.0), ("status_period_s", 1e-3, 60.0)):
             check_range(f"plant.{name}", getattr(self, name), lo, hi)
         check_range("plant.controller_lost_timeout_s", self.controller_lost_timeout_s, 1e-3, 3600, optional=True)
-        if self.boot_id is not None:
-            check_int("plant.boot_id", self.boot_id, 1, 255)
+        if self.session is not None:
+            check_int("plant.session", self.session, 1, SESSION_MAX)
 
 
 @dataclass(kw_only=True)
@@ -177,9 +183,9 @@ class PlantStats:
     implausible_cmds: int = 0  # passed E2E, |u| beyond the supply margin: rejected
     watchdog_trips: int = 0
     controller_lost_trips: int = 0
-    controller_reboots: int = 0  # new controller boot IDs seen (FAULT if it happened while RUNNING)
+    controller_reboots: int = 0  # new controller sessions seen (FAULT if it happened while RUNNING)
     bus_off_events: int = 0  # bus-off / error-passive error frames or ENETDOWN on send
-    boot_id: int = 0
+    session: int = 0
     fault_log: list[tuple[float, int]] = field(default_factory=list)  # (node clock, fault_flags) per FAULT entry
     deadline_misses: int = 0  # realtime: periods closed with no fresh command
     overruns: int = 0  # realtime: ticks started more than one period late
@@ -239,17 +245,17 @@ class PlantNode:
         self.id_control = frame_id(nid, CmdId.DRIVE_CONTROL)
         self.id_ctrl_hb = frame_id(nid, CmdId.CONTROLLER_HEARTBEAT)
         self.id_diag = frame_id(nid, CmdId.DRIVE_DIAGNOSTICS)
-        self.boot_id = self.config.boot_id if self.config.boot_id is not None else new_boot_id()
-        self.rx = E2EReceiver.for_drive(node_id=nid)
-        self.rx.boots["Drive"] = self.boot_id  # DriveControl must name this boot
+        self.id_session = frame_id(nid, CmdId.DRIVE_SESSION)
+        self.session = self.config.session if self.config.session is not None else new_session()
+        self.rx = E2EReceiver.for_drive(node_id=nid, session=self.session)
         if self.config.install_filters:
             self.bus.set_filters(drive_filters(nid))
         self.plant = Plant(scenario)
-        self.sample_count = 0  # drive periods since boot (sent mod 4096)
+        self.sample_count = 0  # drive periods since boot
+        self._pair_base = 0  # sample_count when the current session pair began (feedback n = the difference)
         self._sent_sample: int | None = None  # the sample count of the last feedback sent
-        self.status_counter = RollingCounter(8)
-        self.diag_counter = RollingCounter(8)
-        self.stats = PlantStats(boot_id=self.boot_id)
+        self.session_counter = RollingCounter(8)
+        self.stats = PlantStats(session=self.session)
         self.bus_off = False  # bus-off reported and not yet restarted
         self._enc0 = (0, 0)  # the counts at boot (what the encoder counters reset to zero at)
         self.rows: list[tuple[float, ...]] = []
@@ -289,23 +295,39 @@ class PlantNode:
             return
         self.stats.frames_sent += 1
 
-    def send_status(self, now_s: float) -> None:
+    def send_session(self, *, reply: bool = False) -> None:
+        """DriveSession: at boot, at the status rate and once in answer (`reply`)."""
+        msg, fv = self.rx.session_message(self.session_counter.take(), reply=reply)
+        assert isinstance(msg, DriveSession)
+        self._send(self.id_session, encode_drive_session(msg, node_id=self.config.node_id, fv=fv))
+
+    def send_status(self, now_s: float, *, periodic: bool = False) -> None:
+        """DriveStatus + DriveDiagnostics (at a state change, and with `periodic` the
+        DriveSession before them); neither goes out before a controller session is known."""
+        if periodic:
+            self.send_session()
+            self._next_status_s = now_s + self.config.status_period_s
+        rx = self.rx
+        n = rx.take_n(CmdId.DRIVE_STATUS)
+        if n is None:
+            return
         # whole ms of drive time, floored and saturated as the C kit sends it
         age = self._drive_ticks(now_s) - self.last_cmd_tick
         age_ms = min(255, age * 1000 // self.tick_hz) if self.started else 255
-        c = self.rx.counters
+        c = rx.counters
         nid = self.config.node_id
         msg = DriveStatus(
-            self.status_counter.take(), PROTOCOL_VERSION, self.boot_id, int(self.state), self.fault_flags & 0xFFF,
+            n & 0xFF, PROTOCOL_VERSION, self.session & 0xFF, int(self.state), self.fault_flags & 0xFFF,
             max(0, age_ms),
         )
-        self._send(self.id_status, encode_drive_status(msg, node_id=nid))
+        self._send(self.id_status, encode_drive_status(msg, node_id=nid, fv=rx.fv(n)))
+        n = rx.take_n(CmdId.DRIVE_DIAGNOSTICS)
+        assert n is not None
         diag = DriveDiagnostics(
-            self.diag_counter.take(), c.bad_crc & 0xFF, c.counter_errors & 0xFF, c.wrong_dlc & 0xFF,
+            n & 0xFF, c.bad_crc & 0xFF, c.counter_errors & 0xFF, c.wrong_dlc & 0xFF,
             self.stats.watchdog_trips & 0xFF, c.session_errors & 0xFF,
         )
-        self._send(self.id_diag, encode_drive_diagnostics(diag, node_id=nid))
-        self._next_status_s = now_s + self.config.status_period_s
+        self._send(self.id_diag, encode_drive_diagnostics(diag, node_id=nid, fv=rx.fv(n)))
 
     def send_feedback(self) -> None:
         """Sample the counts now and send them (recording the sample after t = 0). The counts
@@ -327,19 +349,21 @@ class PlantNode:
                     self.sink.append(row)
         if self.started:
             self.stats.samples += 1
-        sc = self.sample_count & 0xFFF
         self._sent_sample = self.sample_count
-        msg = EncoderFeedback(sc, self.echo, enc_r & 0xFFFF, enc_l & 0xFFFF)
-        self._send(self.id_feedback, encode_encoder_feedback(msg, node_id=self.config.node_id))
+        if not self.rx.peer_s:
+            return  # no controller session known: nothing it could check
+        n = self.sample_count - self._pair_base
+        msg = EncoderFeedback(n & 0xFFF, self.echo, enc_r & 0xFFFF, enc_l & 0xFFFF)
+        self._send(self.id_feedback, encode_encoder_feedback(msg, node_id=self.config.node_id, fv=self.rx.fv(n)))
 
     # --- state machine ---------------------------------------------------------------
 
     def boot(self, now_s: float) -> None:
-        """Power-up: INIT, self-test (nothing to test in an emulator), READY; announce it
-        (DriveStatus with the new boot ID goes out before any EncoderFeedback)."""
+        """Power-up: INIT, self-test (nothing to test in an emulator), READY; announce the
+        session (a hello: DriveSession before any other frame)."""
         self._enc0 = self.plant.encoder_counts()
         self.state = DriveState.INIT
-        self.send_status(now_s)
+        self.send_status(now_s, periodic=True)
         self.state = DriveState.READY
         self.send_status(now_s)
 
@@ -396,13 +420,12 @@ class PlantNode:
         if flag is not None:
             self._fault(flag, now_s)
 
-    def _on_control(self, req: int, now_s: float) -> None:
+    def _on_control(self, req: int, cmd_next: int, now_s: float) -> None:
         if req == DriveRequest.ENABLE and self.state == DriveState.READY:
             t = self._drive_ticks(now_s)
-            if t - self.last_cmd_tick > self.watchdog_ticks:
-                # the command stream was broken for longer than the watchdog allows: its
-                # counter cannot be trusted to continue, sync on the next command
-                self.rx.resync(self.id_cmd)
+            # the command stream continues at the n the ENABLE names (after an outage its
+            # counter bits alone could not say where): never backwards
+            self.rx.resync_to(self.id_cmd, cmd_next)
             self.last_cmd_tick = t  # the watchdogs start counting at the enable
             self.last_ctrl_hb_tick = t
             self._set_state(DriveState.RUNNING, now_s)
@@ -467,13 +490,18 @@ class PlantNode:
                 self._close_segment(now_s, u)
                 self._fresh_cmd = True
         elif isinstance(m, DriveControl):
-            self._on_control(m.request, now_s)
-        elif isinstance(m, ControllerHeartbeat):  # it does not feed the command watchdog
+            self._on_control(m.request, m.cmd_next, now_s)
+        elif isinstance(m, ControllerSession):
+            if res.pair_changed:  # every stream, the feedback's sample count too, restarts at 0
+                self._pair_base = self.sample_count
             if res.new_session:
-                # the controller restarted: whatever it commanded before is void
+                # the controller restarted (or renewed): whatever it commanded before is void
                 self.stats.controller_reboots += 1
                 if self.state == DriveState.RUNNING:
                     self._fault(FaultFlag.CONTROLLER_REBOOT, now_s)
+            if res.reply:
+                self.send_session(reply=True)
+        elif isinstance(m, ControllerHeartbeat):  # it does not feed the command watchdog
             self.controller_state = m.state
             self.last_ctrl_hb_tick = self._drive_ticks(now_s)
 
@@ -524,7 +552,7 @@ class PlantNode:
         while not stop.is_set():
             now = clock()
             if now >= self._next_status_s:
-                self.send_status(now)
+                self.send_status(now, periodic=True)
             self.check_watchdog(now)
             wait = min(deadline_s - spin, self._next_status_s) - now
             if self.config.mode == "lockstep" and self.state == DriveState.RUNNING:
