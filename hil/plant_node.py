@@ -252,7 +252,9 @@ class PlantNode:
             self.bus.set_filters(drive_filters(nid))
         self.plant = Plant(scenario)
         self.sample_count = 0  # drive periods since boot
-        self._pair_base = 0  # sample_count when the current session pair began (feedback n = the difference)
+        # sample_count of the current pair's first feedback (its n is the difference); None:
+        # the pair has sent none yet
+        self._pair_base: int | None = None
         self._sent_sample: int | None = None  # the sample count of the last feedback sent
         self.session_counter = RollingCounter(8)
         self.stats = PlantStats(session=self.session)
@@ -352,6 +354,8 @@ class PlantNode:
         self._sent_sample = self.sample_count
         if not self.rx.peer_s:
             return  # no controller session known: nothing it could check
+        if self._pair_base is None:
+            self._pair_base = self.sample_count
         n = self.sample_count - self._pair_base
         msg = EncoderFeedback(n & 0xFFF, self.echo, enc_r & 0xFFFF, enc_l & 0xFFFF)
         self._send(self.id_feedback, encode_encoder_feedback(msg, node_id=self.config.node_id, fv=self.rx.fv(n)))
@@ -493,7 +497,7 @@ class PlantNode:
             self._on_control(m.request, m.cmd_next, now_s)
         elif isinstance(m, ControllerSession):
             if res.pair_changed:  # every stream, the feedback's sample count too, restarts at 0
-                self._pair_base = self.sample_count
+                self._pair_base = None
             if res.new_session:
                 # the controller restarted (or renewed): whatever it commanded before is void
                 self.stats.controller_reboots += 1
