@@ -15,7 +15,11 @@ It sits between a node and its real bus (virtual or socketcan) and applies, per 
   1 to `replay_age_max` frames old (a recorded frame re-sent: it passes every CRC), ages
   in the `replay_wrap_band` frames below each multiple of 4096 left out, and for the IDs in
   `replay_8bit_ids` the ages that are 129-255 above a multiple of 256 (the window of an
-  8-bit counter takes those for newer);
+  8-bit counter takes those for newer); with `replay_band_p` an age is drawn from exactly
+  those bands instead (12-bit: the 4 below and each multiple of 4096; 8-bit: 129-256
+  above each multiple of 256), where protocol 2's freshness had its residual. The history
+  outlives node restarts (`mark_reboot`), so a frame recorded before a reboot of either
+  node can be replayed after it (`replayed_across_reboot`);
 - tx only: send failures (`send()` raises can.CanOperationError with errno ENOBUFS, as
   python-can's socketcan does when the kernel queue is full) and babbling (frames with
   foreign IDs sent at `babble_hz`, random DLC 0-8 and data, some extended);
@@ -61,6 +65,7 @@ from typing import Any
 
 import can
 
+from hil.protocol.codec import COUNTER_BITS
 from hil.protocol.e2e import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
 from sim.errors import ConfigError
 
@@ -99,6 +104,9 @@ class DirectionFaults:
     # IDs with an 8-bit E2E counter and the plain window (protocol 2's 10 Hz frames): ages
     # whose residue mod 256 is 129-255 are not drawn for them (they look 1-127 ahead)
     replay_8bit_ids: frozenset[int] | None = None
+    # probability that a replay's age is drawn from protocol 2's residual bands (see the
+    # module docstring) when the history reaches one
+    replay_band_p: float = 0.0
     bus_off_at_frame: int | None = None  # tx only: the node goes bus-off at this matching frame
     bus_off_s: float = 0.0  # ... for this long (wall clock)
 
@@ -136,6 +144,29 @@ class DirectionFaults:
         return self.burst_at_frame is not None and (self.burst_s > 0.0 or self.burst_frames > 0)
 
 
+# protocol 2's freshness residual (docs/PROTOCOL.md of version 2): a 12-bit stream's replay
+# 4092-4096 frames old (mod 4096) fell inside the time bound's slack; an 8-bit stream's
+# 129-256 old (mod 256) looked newer to the plain window
+BAND_12BIT = 4
+
+
+def in_former_band(bits: int, age: int) -> bool:
+    """Whether a replay `age` frames old lies in protocol 2's residual band for a stream with
+    `bits`-bit counters."""
+    if bits >= 12:
+        r = age % 4096
+        return r == 0 or r >= 4096 - BAND_12BIT
+    r = age % 256
+    return r == 0 or r > 128
+
+
+def former_bands(bits: int, history: int) -> list[int]:
+    """Every age 1..history in protocol 2's residual band (empty when the history is shorter)."""
+    if bits >= 12:
+        return [a for m in range(4096, history + 1, 4096) for a in range(m - BAND_12BIT, m + 1)]
+    return [a for a in range(129, history + 1) if in_former_band(bits, a)]
+
+
 @dataclass(slots=True)
 class FaultCounts:
     """What one direction of a FaultyBus did. `frames` counts matching frames offered."""
@@ -156,6 +187,8 @@ class FaultCounts:
     replayed_wrapped: int = 0  # ... 2048 or more frames old (a 12-bit counter wraps into its window)
     replayed_8bit: int = 0  # ... of replay_8bit_ids
     replay_8bit_age_max_seen: int = 0
+    replayed_former_band: int = 0  # ... with an age in protocol 2's residual bands
+    replayed_across_reboot: int = 0  # ... recorded before the latest reboot of either node
     bus_off_dropped: int = 0  # frames lost (either way) while bus-off
     bus_off_send_errors: int = 0
     error_frames: int = 0  # error frames delivered to the node (bus-off, restarted)
@@ -207,7 +240,8 @@ class _Direction:
         self.held: can.Message | None = None
         self.held_deadline_s = 0.0
         self.last_release_s = 0.0
-        self.history: dict[int, collections.deque[can.Message]] = {}  # replay sources per ID
+        # replay sources per ID: (reboot epoch when sent, frame)
+        self.history: dict[int, collections.deque[tuple[int, can.Message]]] = {}
 
     def rng(self, msg: can.Message) -> random.Random:
         """The random stream of `msg`'s arbitration ID in this direction."""
@@ -301,6 +335,7 @@ class FaultyBus(can.BusABC):
         # per (direction, arbitration ID): what each matching frame got, in its stream's order
         self.decisions: dict[tuple[str, int], list[Decision]] = {}
         self.severed = False
+        self.epoch = 0  # node reboots seen (mark_reboot): the replay history's reboot stamp
         self.bus_off_until_s: float | None = None
         # (t, direction, arbitration_id, data) of delivered frames with these IDs
         self.trace_ids = trace_ids
@@ -337,6 +372,11 @@ class FaultyBus(can.BusABC):
 
     def heal(self) -> None:
         self.severed = False
+
+    def mark_reboot(self) -> None:
+        """A node on the bus (this one or its peer) rebooted: frames recorded so far are from
+        before it (`replayed_across_reboot` counts their replays)."""
+        self.epoch += 1
 
     def _apply_filters(self, filters: Any) -> None:
         self.inner.set_filters(filters)  # kernel-side on socketcan
@@ -396,18 +436,28 @@ class FaultyBus(can.BusABC):
             hist = d.history.setdefault(msg.arbitration_id, collections.deque(maxlen=f.replay_age_max))
             if hist and rng.random() < f.replay_p:
                 short = f.replay_8bit_ids is not None and msg.arbitration_id in f.replay_8bit_ids
-                age = rng.randint(1, len(hist))
-                while (f.replay_wrap_band and age % 4096 >= 4096 - f.replay_wrap_band) or (short and age % 256 > 128):
+                bits = COUNTER_BITS.get(msg.arbitration_id & 0x1F, 12)
+                band = former_bands(bits, len(hist))
+                if f.replay_band_p and band and rng.random() < f.replay_band_p:
+                    age = band[rng.randrange(len(band))]
+                else:
                     age = rng.randint(1, len(hist))
-                old = _copy(hist[-age])
+                    while (f.replay_wrap_band and age % 4096 >= 4096 - f.replay_wrap_band) or (
+                        short and age % 256 > 128
+                    ):
+                        age = rng.randint(1, len(hist))
+                epoch, src = hist[-age]
+                old = _copy(src)
                 c.replayed += 1
+                c.replayed_former_band += in_former_band(bits, age)
+                c.replayed_across_reboot += epoch < self.epoch
                 c.replay_age_max_seen = max(c.replay_age_max_seen, age)
                 c.replayed_wrapped += age >= 2048
                 if short:
                     c.replayed_8bit += 1
                     c.replay_8bit_age_max_seen = max(c.replay_8bit_age_max_seen, age)
                 copies.append(old)
-            hist.append(_copy(msg))
+            hist.append((self.epoch, _copy(msg)))
         if f.replay_p or f.duplicate_p:
             # in send order: these copies leave now, in this order (no delay in these recipes);
             # a duplicate is logged like a replay, so that a receiver can tell which arrival of

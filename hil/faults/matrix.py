@@ -38,9 +38,12 @@ from hil.faults.session import (
     ID_CMD,
     ID_CONTROL,
     ID_CTRL_HB,
+    ID_CTRL_SESSION,
     ID_DIAG,
+    ID_DRIVE_SESSION,
     ID_FB,
     ID_STATUS,
+    NODE_ID,
     NodeFaults,
     Session,
     SessionConfig,
@@ -51,18 +54,17 @@ from hil.protocol.codec import (
     DriveRequest,
     DriveState,
     FaultFlag,
-    decode_drive_control,
     decode_drive_status,
     decode_wheel_voltage_cmd,
-    new_boot_id,
+    new_session,
 )
-from hil.protocol.e2e import FRESHNESS_SLACK_PERIODS, RxStatus
+from hil.protocol.e2e import FRESHNESS_SLACK_PERIODS, E2EReceiver, RxStatus
 from hil.runner import NodeRecords, NodeTimeouts, compare_sequences, run_inprocess
 from sim.reference import build_reference
 from sim.scenario import Scenario
 
 ProgressFn = Callable[[float], None]
-ALL_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL, ID_CTRL_HB, ID_DIAG})
+ALL_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL, ID_CTRL_HB, ID_DIAG, ID_DRIVE_SESSION, ID_CTRL_SESSION})
 CRC_RESIDUAL_P = 2.0**-16  # a random corruption passes CRC-16 with this probability
 LOSS_RMS_FACTOR = 2.0  # the issue's bound: tracking RMS within 2x of nominal
 # Scheduling allowance on wall-clock reaction bounds: the controller checks its feedback
@@ -912,7 +914,7 @@ def case_drive_reboot(ctx: _Ctx) -> FaultResult:
         first_new = min((tt for tt in rx if tt >= t_up), default=math.nan)
         refused = s.plant.rx_counters().wrong_session
         r.figures = _node_figures(s) | {"drive_reboots_seen": c.drive_reboots, "samples_outside_running": n_out,
-                                        "new_boot_id": s.plant.boot_id, "old_boot_id": s.plants[0].boot_id,
+                                        "new_session": s.plant.session, "old_session": s.plants[0].session,
                                         "silent_ms": (first_new - last_old) * 1000.0,
                                         "new_drive_requests_refused": refused} | _odometry_figures(s)
         r.checks = {
@@ -1063,7 +1065,7 @@ class _ProcSession:
             if m is not None and not m.is_error_frame:
                 self.trace.append((time.perf_counter(), m.arbitration_id, bytes(m.data), m.timestamp))
 
-    def start(self, role: str, boot_id: int) -> Any:
+    def start(self, role: str, session: int) -> Any:
         import json as _json
         import os
         import subprocess
@@ -1075,7 +1077,7 @@ class _ProcSession:
             "scenario": self.ctx.scenario_source, "on_reference": True, "mode": "realtime", "n_steps": self.n_steps,
             "watchdog_timeout_s": t.watchdog_timeout_s, "controller_lost_timeout_s": t.controller_lost_timeout_s,
             "feedback_timeout_s": t.feedback_timeout_s, "safe_stop_after_s": t.safe_stop_after_s,
-            "boot_id": boot_id, "bus": self.bus_spec, "stats_path": str(self.tmp / f"{role}-{k}.json"),
+            "session": session, "bus": self.bus_spec, "stats_path": str(self.tmp / f"{role}-{k}.json"),
             "startup_timeout_s": PROC_WAIT_S, "drive": self.ctx.cfg.drive,
         }
         cfg_path = self.tmp / f"{role}-{k}.cfg.json"
@@ -1085,7 +1087,7 @@ class _ProcSession:
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         proc = subprocess.Popen([sys.executable, "-m", "hil.faults.procnode", role, str(cfg_path)], env=env,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        self.procs.append((role, boot_id, proc))
+        self.procs.append((role, session, proc))
         return proc
 
     def stats(self, index: int) -> dict[str, Any]:
@@ -1094,6 +1096,18 @@ class _ProcSession:
         role = self.procs[index][0]
         p = self.tmp / f"{role}-{index}.json"
         return _json.loads(p.read_text(encoding="utf-8")) if p.exists() else {}
+
+    def verified(self, ident: int, after_s: float = -math.inf) -> list[tuple[float, int, int, Any]]:
+        """(time, drive session, controller session, message) of every frame of `ident` from
+        `after_s` on that a bus monitor following both sessions from the start accepts: the
+        CRC binds each to the sessions it names."""
+        rx = E2EReceiver.for_monitor(node_id=NODE_ID)
+        out = []
+        for t, i, d, _ts in list(self.trace):
+            res = rx.classify(i, d)
+            if res.message is not None and i == ident and t >= after_s:
+                out.append((t, rx.sessions["Drive"], rx.sessions["Controller"], res.message))
+        return out
 
     def frames(self, ident: int, after_s: float = -math.inf) -> list[tuple[float, bytes]]:
         return [(t, d) for t, i, d, _ts in list(self.trace) if i == ident and t >= after_s]
@@ -1156,24 +1170,24 @@ def case_drive_process_kill(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="drive_process_kill", mode="realtime",
         fault="the drive emulator process is killed with SIGKILL mid-run; a new process (new boot) starts at once",
-        detection="feedback timeout; DriveStatus with a new drive_boot",
+        detection="feedback timeout; a DriveSession hello with a greater session",
         reaction="HOLD, SAFE_STOP (0 V); the new drive is READY (0 V)",
-        recovery="ENABLE bound to the new boot ID; counts re-based", bound=f"0 V commanded within "
+        recovery="the session handshake, then ENABLE (its CRC binds it to the new drive session); counts re-based", bound=f"0 V commanded within "
         f"{bound_s * 1000:.0f} ms of the last feedback; reboot detected, 0 implausible; RUNNING only after ENABLE",
     )
     n = ctx.proc_steps or ctx.cfg.realtime_steps
     ps = _ProcSession(ctx, n)
     try:
-        b1 = new_boot_id()
+        b1 = new_session()
         ps.start("plant", b1)
-        if not ps.wait_frames(ID_STATUS, 1, PROC_WAIT_S):
-            raise RuntimeError("drive process never sent a DriveStatus")
-        ctl = ps.start("controller", new_boot_id())
+        if not ps.wait_frames(ID_DRIVE_SESSION, 1, PROC_WAIT_S):
+            raise RuntimeError("drive process never sent a DriveSession")
+        ctl = ps.start("controller", new_session())
         ok = ps.wait_frames(ID_CMD, n // 3, PROC_WAIT_S)
         t_kill = time.perf_counter()
         ps.procs[0][2].send_signal(signal.SIGKILL)
         ps.procs[0][2].wait()
-        b2 = new_boot_id(b1)
+        b2 = new_session(b1 + 0xFFFF)
         t_up = time.perf_counter()
         ps.start("plant", b2)
         ctl.wait(timeout=PROC_WAIT_S)
@@ -1183,10 +1197,9 @@ def case_drive_process_kill(ctx: _Ctx) -> FaultResult:
         cmds = [(ts, decode_wheel_voltage_cmd(d)) for _tt, ts, d in ps.wire_frames(ID_CMD) if ts >= last_fb]
         zero = next((ts for ts, m in cmds if m.u_r_mv == 0 and m.u_l_mv == 0), math.nan)
         r.reaction_time_ms = (zero - last_fb) * 1000.0  # on the kernel's receive timestamps
-        enables = [tt for tt, d in ps.frames(ID_CONTROL, t_kill)
-                   if decode_drive_control(d).request == DriveRequest.ENABLE and decode_drive_control(d).drive_boot == b2]
-        running = [tt for tt, d in ps.frames(ID_STATUS, t_kill)
-                   if decode_drive_status(d).drive_boot == b2 and decode_drive_status(d).state == DriveState.RUNNING]
+        enables = [tt for tt, sd, _sc, m in ps.verified(ID_CONTROL, t_kill)
+                   if m.request == DriveRequest.ENABLE and sd == b2]
+        running = [tt for tt, sd, _sc, m in ps.verified(ID_STATUS, t_kill) if sd == b2 and m.state == DriveState.RUNNING]
         _proc_common(r, ps, 1)
         c = ps.stats(1)
         r.injected = 1
@@ -1217,31 +1230,31 @@ def case_controller_process_kill(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="controller_process_kill", mode="realtime",
         fault="the controller process is killed with SIGKILL mid-run (no DISABLE); a new process starts at once",
-        detection="drive watchdog (50 ms), or the new controller_boot if it is back sooner",
+        detection="drive watchdog (50 ms), or the new controller's session hello if it is back sooner",
         reaction="0 V (brake), FAULT", recovery="the new controller: CLEAR_FAULT, then ENABLE",
         bound=f"FAULT with cmd_age <= {limit_ms:.0f} ms (drive clock); CLEAR_FAULT before ENABLE; RUNNING again only after ENABLE",
     )
     n = ctx.proc_steps or ctx.cfg.realtime_steps
     ps = _ProcSession(ctx, n)
     try:
-        ps.start("plant", new_boot_id())
-        if not ps.wait_frames(ID_STATUS, 1, PROC_WAIT_S):
-            raise RuntimeError("drive process never sent a DriveStatus")
-        c1 = new_boot_id()
+        ps.start("plant", new_session())
+        if not ps.wait_frames(ID_DRIVE_SESSION, 1, PROC_WAIT_S):
+            raise RuntimeError("drive process never sent a DriveSession")
+        c1 = new_session()
         ctl1 = ps.start("controller", c1)
         ok = ps.wait_frames(ID_CMD, n // 3, PROC_WAIT_S)
         t_kill = time.perf_counter()
         ctl1.send_signal(signal.SIGKILL)
         ctl1.wait()
-        c2 = new_boot_id(c1)
+        c2 = new_session(c1 + 0xFFFF)
         ctl2 = ps.start("controller", c2)
         ctl2.wait(timeout=PROC_WAIT_S)
         time.sleep(0.05)
         faults = [(tt, decode_drive_status(d)) for tt, d in ps.frames(ID_STATUS, t_kill)
                   if decode_drive_status(d).state == DriveState.FAULT]
-        ctl = [(tt, decode_drive_control(d)) for tt, d in ps.frames(ID_CONTROL, t_kill)]
-        reqs = [m.request for _tt, m in ctl if m.controller_boot == c2]
-        enables = [tt for tt, m in ctl if m.controller_boot == c2 and m.request == DriveRequest.ENABLE]
+        ctl = [(tt, sc, m) for tt, _sd, sc, m in ps.verified(ID_CONTROL, t_kill)]
+        reqs = [m.request for _tt, sc, m in ctl if sc == c2]
+        enables = [tt for tt, sc, m in ctl if sc == c2 and m.request == DriveRequest.ENABLE]
         t_fault = faults[0][0] if faults else math.inf
         running = [tt for tt, d in ps.frames(ID_STATUS, t_fault) if decode_drive_status(d).state == DriveState.RUNNING]
         _proc_common(r, ps, 2)

@@ -5,7 +5,7 @@ The matrix starts it with subprocess, kills it with SIGKILL (no handler, no good
 no flush: what a crashed board or a pulled plug looks like) and starts a fresh one. The
 bus is a real python-can bus that crosses processes: `socketcan` on vcan0 (native, or in
 the VM via `ddmr vcan run`) or, on the host, the Unix-socket hub of hil.unixbus (the
-session runs the hub; frames never reach a network). The config names the scenario, mode, steps, timeouts, boot ID and where
+session runs the hub; frames never reach a network). The config names the scenario, mode, steps, timeouts, session and where
 the node writes its stats (JSON, at a normal exit only).
 """
 
@@ -56,13 +56,13 @@ def run(role: str, cfg: dict[str, Any]) -> int:
                 cls = CDrivePlantNode
             node: Any = cls(sc, bus, PlantNodeConfig(
                 mode=cfg["mode"], watchdog_timeout_s=cfg["watchdog_timeout_s"],
-                controller_lost_timeout_s=cfg["controller_lost_timeout_s"], boot_id=cfg["boot_id"], record=False,
+                controller_lost_timeout_s=cfg["controller_lost_timeout_s"], session=cfg["session"], record=False,
             ))
             stats: Any = node.run(stop)
         else:
             node = ControllerNode(sc, bus, make_node_controller("fixed", sc), ControllerNodeConfig(
                 mode=cfg["mode"], n_steps=cfg["n_steps"], feedback_timeout_s=cfg["feedback_timeout_s"],
-                safe_stop_after_s=cfg["safe_stop_after_s"], boot_id=cfg["boot_id"], record=False,
+                safe_stop_after_s=cfg["safe_stop_after_s"], session=cfg["session"], record=False,
                 startup_timeout_s=cfg.get("startup_timeout_s", 10.0),
             ))
             stats = node.run(stop)

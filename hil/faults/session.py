@@ -29,7 +29,7 @@ from hil.faults.bus import DirectionFaults, FaultyBus
 from hil.faults.stall import StallingBus, StallPlan
 from hil.faults.tracking import TrackingReceiver, install_tracking
 from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig, PlantStats
-from hil.protocol.codec import CmdId, DriveState, frame_id, new_boot_id
+from hil.protocol.codec import CmdId, DriveState, frame_id, new_session
 from hil.protocol.e2e import E2EReceiver, RxCounters
 from hil.runner import NodeTimeouts
 from hil.timing import gc_frozen
@@ -43,6 +43,8 @@ ID_STATUS = frame_id(NODE_ID, CmdId.DRIVE_STATUS)
 ID_CONTROL = frame_id(NODE_ID, CmdId.DRIVE_CONTROL)
 ID_CTRL_HB = frame_id(NODE_ID, CmdId.CONTROLLER_HEARTBEAT)
 ID_DIAG = frame_id(NODE_ID, CmdId.DRIVE_DIAGNOSTICS)
+ID_DRIVE_SESSION = frame_id(NODE_ID, CmdId.DRIVE_SESSION)
+ID_CTRL_SESSION = frame_id(NODE_ID, CmdId.CONTROLLER_SESSION)
 TRACE_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL})
 
 
@@ -53,12 +55,12 @@ DRIVES: tuple[str, ...] = ("python", "c")
 class DriveNode(Protocol):
     """What the matrix reads of a drive node (hil.plant_node.PlantNode and
     hil.c_drive_node.CDrivePlantNode): its counters (`stats`, `rx_counters()`), its state
-    and boot ID, its FAULT entries (`stats.fault_log`: node-clock time and flags, stamped
+    and session, its FAULT entries (`stats.fault_log`: node-clock time and flags, stamped
     when the drive's own clock tripped), its record, and the physics a restarted board
     inherits (`plant`, handed over by `inherit_physics`). `track_rx` hands it the harness's
     accounting receiver."""
 
-    boot_id: int
+    session: int
     state: DriveState
     stats: PlantStats
     rows: list[tuple[float, ...]]
@@ -145,6 +147,8 @@ class Session:
         self.replay_log = self.plant_bus.replay_log
         self.ctrl_bus.replay_log = self.replay_log
         self.plants: list[DriveNode] = []
+        self._sessions: dict[str, int] = {}  # role -> the session of its latest boot
+        self._last_session = 0
         self.plant_rx: list[TrackingReceiver] = []
         self.ctrls: list[ControllerNode] = []
         self.ctrl_rx: list[TrackingReceiver] = []
@@ -205,6 +209,20 @@ class Session:
 
     # --- nodes ---------------------------------------------------------------------
 
+    def next_session(self, role: str) -> int:
+        """A session for the next boot of `role`: strictly greater than every one this Session
+        handed out, by at least 2^16 (a controller renews its own by + 1; a reboot after
+        renewals must still be greater). Every boot after the first of either node is a
+        reboot for the replay history of both buses (FaultyBus.mark_reboot)."""
+        prev = self._sessions.get(role, 0)
+        s = new_session(max(prev, self._last_session) + 0xFFFF)
+        if prev:
+            self.plant_bus.mark_reboot()
+            self.ctrl_bus.mark_reboot()
+        self._sessions[role] = s
+        self._last_session = s
+        return s
+
     def start_plant(self, *, keep_physics: bool = True) -> DriveNode:
         """Start a drive emulator (cfg.drive's protocol logic) on the plant bus; after a
         kill, a fresh board (INIT -> READY, counters zero) on the same robot: the physics
@@ -219,7 +237,7 @@ class Session:
         node = cls(self.cfg.scenario, self._node_bus("plant", self.plant_bus, self.cfg.plant_stall), PlantNodeConfig(
             mode=self.cfg.mode, node_id=NODE_ID, watchdog_timeout_s=t.watchdog_timeout_s,
             controller_lost_timeout_s=t.controller_lost_timeout_s, install_filters=self.cfg.install_filters,
-            boot_id=new_boot_id(self.plants[-1].boot_id if self.plants else 0),  # a reboot never repeats the ID
+            session=self.next_session("plant"),  # a reboot's session is strictly greater
         ))
         if keep_physics and self.plants:
             node.inherit_physics(self.plants[-1])  # realtime: the robot's time runs through the outage
@@ -238,7 +256,7 @@ class Session:
             mode=self.cfg.mode, node_id=NODE_ID, n_steps=self.cfg.n_steps,
             feedback_timeout_s=t.feedback_timeout_s, safe_stop_after_s=t.safe_stop_after_s,
             auto_reenable=self.cfg.auto_reenable, install_filters=self.cfg.install_filters,
-            boot_id=new_boot_id(self.ctrls[-1].boot_id if self.ctrls else 0),
+            session=self.next_session("controller"),
         ))
         self.ctrl_rx.append(install_tracking(node, self.suspects, self.replay_log))
         self.ctrls.append(node)

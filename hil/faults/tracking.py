@@ -28,8 +28,9 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable
 
-from hil.protocol.codec import DriveControl, FrameData
+from hil.protocol.codec import ControllerSession, DriveControl, DriveSession, FrameData
 from hil.protocol.crc8 import e2e_crc as v1_crc8
+from hil.protocol.crc16 import e2e_crc16
 from hil.protocol.e2e import E2EReceiver, RxResult, RxStatus
 
 FrameKey = tuple[int, bytes]
@@ -43,8 +44,10 @@ def _past_crc(arbitration_id: int, data: FrameData | None, status: RxStatus) -> 
     how many 10 Hz announce frames a run had, i.e. on how slow the host ran it."""
     if status in (RxStatus.BAD_CRC, RxStatus.UNKNOWN_ID, RxStatus.WRONG_DLC):
         return False
-    if status == RxStatus.WRONG_VERSION and data is not None and len(data) >= 1:
-        return v1_crc8(arbitration_id, data) != data[0]
+    if status == RxStatus.WRONG_VERSION and data is not None and len(data) >= 8:
+        # WRONG_VERSION comes after a failed CRC-16 when an old version's CRC matches: the
+        # protocol-1 CRC-8 (1 in 256 corrupted frames) or protocol 2's Profile 5 CRC-16
+        return v1_crc8(arbitration_id, data) != data[0] and e2e_crc16(arbitration_id, data) != data[0] | data[1] << 8
     return True
 
 
@@ -63,8 +66,9 @@ class TrackingReceiver(E2EReceiver):
         suspects: set[FrameKey],
         replay_log: dict[FrameKey, list[bool]] | None = None,
         clock: Callable[[], float] = time.perf_counter,
+        role: str | None = None,
     ) -> None:
-        super().__init__(node_id=node_id, cmd_ids=cmd_ids)
+        super().__init__(node_id=node_id, cmd_ids=cmd_ids, role=role)
         self.suspects = suspects  # shared with the FaultyBus: it keeps adding to it
         self.replay_log = replay_log if replay_log is not None else {}  # likewise
         self._arrived: dict[FrameKey, int] = {}  # arrivals here per (id, bytes) of the log
@@ -140,7 +144,10 @@ class TrackingReceiver(E2EReceiver):
             past = _past_crc(arbitration_id, data, status)
             self.suspects_past_crc += past
             self.suspects_crc_as_version += not past and status == RxStatus.WRONG_VERSION
-        if message is not None and data is not None:
+        if message is not None and data is not None and not isinstance(message, (DriveSession, ControllerSession)):
+            # a session frame the receiver took changes no output: a replayed one is either a
+            # refresh of what the node knows or an old hello it answers (harmless); one that
+            # taught a node a wrong session would stop its data, which every case's checks see
             b = bytes(data)
             bad = suspect
             prev = self._prev.get(arbitration_id)
@@ -184,10 +191,13 @@ class TrackingReceiver(E2EReceiver):
 def tracking_for(
     old: E2EReceiver, suspects: set[FrameKey], replay_log: dict[FrameKey, list[bool]] | None = None,
 ) -> TrackingReceiver:
-    """A TrackingReceiver for the same IDs and boot IDs as `old`."""
+    """A TrackingReceiver for the same IDs, role and sessions as `old` (a node's receiver
+    before its first frame: its own session)."""
     cmd_ids = [a & 0x1F for a in old.arbitration_ids]
-    tr = TrackingReceiver(node_id=old.node_id, cmd_ids=cmd_ids, suspects=suspects, replay_log=replay_log)
-    tr.boots.update(old.boots)  # the node's own boot ID
+    tr = TrackingReceiver(
+        node_id=old.node_id, cmd_ids=cmd_ids, suspects=suspects, replay_log=replay_log, role=old.role,
+    )
+    tr.sessions = dict(old.sessions)
     return tr
 
 
