@@ -58,7 +58,7 @@ from hil.protocol.codec import (
     decode_wheel_voltage_cmd,
     new_session,
 )
-from hil.protocol.e2e import FRESHNESS_SLACK_PERIODS, E2EReceiver, RxStatus
+from hil.protocol.e2e import E2EReceiver, RxStatus
 from hil.runner import NodeRecords, NodeTimeouts, compare_sequences, run_inprocess
 from sim.reference import build_reference
 from sim.scenario import Scenario
@@ -817,35 +817,33 @@ def case_controller_restart(ctx: _Ctx) -> FaultResult:
 
 
 def case_replay(ctx: _Ctx) -> FaultResult:
-    # a history longer than the 12-bit counter's range: replays 2048-4095 frames old look
-    # newer by counter alone, older ones wrap round again; the time bound rejects them
+    # a history longer than the 12-bit counter's range, with ages drawn from protocol 2's
+    # residual bands too (4092-4096 mod 4096; 129-256 mod 256 on the 8-bit streams); then a
+    # realtime phase with a drive and a controller reboot, the replay history kept across
+    # both, so that frames recorded before either reboot are replayed after it
     n = 6000 if ctx.cfg.quick else 12000
     age_max = 5000 if ctx.cfg.quick else 10000
-    band = FRESHNESS_SLACK_PERIODS + 1
     r = FaultResult(
         name="replay_old_frames", mode="lockstep",
         fault=f"10 % of frames followed by a re-sent copy of a frame of the same ID 1-{age_max} frames old, both "
-        f"directions (ages in the {band} frames below each multiple of 4096, and for the 8-bit-counter 10 Hz frames "
-        "ages 129-255 above a multiple of 256: the stated residuals of protocol 2, left out)",
-        detection="E2E freshness: not newer than the last accepted frame -> stale; 2048+ frames old: further ahead "
-        "than the receiver's periods since the last accepted frame + 3 -> stale (lockstep: drive periods and "
-        "controller commands, not the wall clock)",
+        "directions, 5 % of those with ages in protocol 2's residual bands (4092-4096 mod 4096; 129-256 mod 256 on "
+        "the 8-bit-counter frames); then, realtime, the same with a drive reboot and a controller reboot mid-run and "
+        "the replay history kept across both",
+        detection="E2E freshness (protocol 3): a replay of the same session pair is a repeat or stale frame; one "
+        "older than a counter range or from before a reboot of either node fails the CRC over the freshness value "
+        "(bad CRC)",
         reaction="every replayed frame is rejected", recovery="none needed",
-        bound="0 replayed frames applied; every replay that reached a receiver counted stale or repeat, the rest "
-              "still queued, unread, when the nodes stopped (received + unread = injected, exactly); run identical "
-              "to the in-process reference",
+        bound="0 replayed frames applied in either phase; lockstep: every replay that reached a receiver counted "
+              "stale, repeat or bad CRC, the rest still queued, unread, when the nodes stopped (received + unread = "
+              "injected, exactly), run identical to the in-process reference; replays in the former band and "
+              "across a reboot both injected",
     )
-    # the 10 Hz frames run on the wall clock even in lockstep: a slow host sends more of
-    # them per run, and their 8-bit window takes a replay 129-255 (mod 256) frames old
-    # for newer (applied at seeds 2 and 3 when a loaded run took 20-25 s), so those ages
-    # are left out rather than the verdict left to the host's speed
-    short = frozenset((ID_STATUS, ID_CTRL_HB, ID_DIAG))  # codec.COUNTER_BITS: the 8-bit ones
-    f = DirectionFaults(replay_p=0.1, replay_age_max=age_max, replay_wrap_band=band, replay_8bit_ids=short)
+    f = DirectionFaults(replay_p=0.1, replay_age_max=age_max, replay_band_p=0.05)
     with _session(ctx, "lockstep", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
         _run_plain(s)
         pc, cc = s.plant_bus.tx_counts, s.ctrl_bus.tx_counts
         r.injected = pc.replayed + cc.replayed
-        r.detected = _rx_sum(s, "counter_stale") + _rx_sum(s, "counter_repeat")
+        r.detected = _rx_sum(s, "counter_stale") + _rx_sum(s, "counter_repeat") + _rx_sum(s, "bad_crc")
         received, unread_by_id, unread = _copies_at_stop(s)
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
@@ -854,19 +852,61 @@ def case_replay(ctx: _Ctx) -> FaultResult:
             "first_mismatch_step": first,
             "oldest_replay_frames": max(pc.replay_age_max_seen, cc.replay_age_max_seen),
             "replays_2048_plus": pc.replayed_wrapped + cc.replayed_wrapped,
+            "replays_in_former_band": pc.replayed_former_band + cc.replayed_former_band,
             "replays_8bit_ids": pc.replayed_8bit + cc.replayed_8bit,
-            "oldest_replay_8bit_ids": max(pc.replay_8bit_age_max_seen, cc.replay_8bit_age_max_seen),
             "replays_received": received, "replays_unread_at_stop": unread,
-            "by_message": _by_message(s, lambda d: d.replay_age > 0, (RxStatus.STALE, RxStatus.REPEAT),
-                                      unread_by_id),
+            "by_message": _by_message(s, lambda d: d.replay_age > 0,
+                                      (RxStatus.STALE, RxStatus.REPEAT, RxStatus.BAD_CRC), unread_by_id),
         }
-        # every replay is either classified (and rejected) or provably never read: how many are
-        # still queued at the stop follows the host's speed, the verdict does not
-        r.checks = {"none_applied": r.applied_bad == 0, "matches_inprocess": same,
-                    "all_detected": r.detected == received and received + unread == r.injected,
-                    f"ages_up_to_{age_max}": r.figures["oldest_replay_frames"] >= 0.9 * age_max,
-                    "wrapped_ages_injected": r.figures["replays_2048_plus"] >= 100}
+        lockstep_ok = r.applied_bad == 0
+        all_detected = r.detected == received and received + unread == r.injected
+    reboot = _replay_across_reboots(ctx, f)
+    r.injected += reboot["replays_injected"]
+    r.applied_bad += reboot["replays_applied"]
+    r.figures["replays_across_reboot"] = reboot["replays_across_reboot"]
+    r.figures["reboot_phase"] = reboot
+    # every replay is either classified (and rejected) or provably never read: how many are
+    # still queued at the stop follows the host's speed, the verdict does not
+    r.checks = {"none_applied": lockstep_ok and reboot["replays_applied"] == 0, "matches_inprocess": same,
+                "all_detected": all_detected,
+                f"ages_up_to_{age_max}": r.figures["oldest_replay_frames"] >= 0.9 * age_max,
+                "wrapped_ages_injected": r.figures["replays_2048_plus"] >= 100,
+                "former_band_injected": r.figures["replays_in_former_band"] > 0,
+                "across_reboot_injected": reboot["replays_across_reboot"] > 0,
+                "reboots_detected": reboot["drive_reboots_seen"] == 1 and reboot["controller_reboots_seen"] >= 1,
+                "reboot_phase_completed": reboot["controller_end"] == "completed"}
     return r
+
+
+def _replay_across_reboots(ctx: _Ctx, f: DirectionFaults) -> dict[str, Any]:
+    """The replay recipe `f` in realtime through a drive reboot and a controller reboot (the
+    FaultyBus histories outlive both): what was replayed, across a reboot, and applied."""
+    n = ctx.cfg.realtime_steps
+    with _session(ctx, "realtime", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
+        s.start_plant()
+        s.start_controller()
+        s.wait_steps(n // 3)
+        s.kill_plant()
+        time.sleep(0.02)
+        s.start_plant(keep_physics=True)
+        s.wait_steps(2 * n // 3)
+        s.kill_controller()
+        time.sleep(0.01)
+        s.start_controller()
+        s.finish()
+        pc, cc = s.plant_bus.tx_counts, s.ctrl_bus.tx_counts
+        return {
+            "replays_injected": pc.replayed + cc.replayed,
+            "replays_across_reboot": pc.replayed_across_reboot + cc.replayed_across_reboot,
+            "replays_in_former_band": pc.replayed_former_band + cc.replayed_former_band,
+            "replays_received": _tracked_sum(s, "suspects_seen"),
+            "replays_applied": _applied_bad(s),
+            "bad_crc": _rx_sum(s, "bad_crc"), "counter_stale": _rx_sum(s, "counter_stale"),
+            "counter_repeat": _rx_sum(s, "counter_repeat"),
+            "drive_reboots_seen": sum(c.stats.drive_reboots for c in s.ctrls),
+            "controller_reboots_seen": sum(p.stats.controller_reboots for p in s.plants),
+            "controller_end": s.ctrl.stats.end_reason,
+        }
 
 
 def _zero_volts_outside_running(s: Session) -> tuple[bool, int]:
