@@ -38,6 +38,7 @@ from hil.protocol.codec import (
     CONTROLLER_TX_CMDS,
     DEFAULT_NODE_ID,
     DRIVE_TX_CMDS,
+    Freshness,
     Message,
     encode,
     frame_id,
@@ -390,9 +391,10 @@ def node_filters(node_id: int = DEFAULT_NODE_ID) -> list[CanFilter]:
 # --- can.Message <-> protocol --------------------------------------------------------
 
 
-def to_can_message(msg: Message, *, node_id: int = DEFAULT_NODE_ID) -> can.Message:
-    """A python-can frame (standard ID, DLC 8) carrying the sealed message."""
-    arbitration_id, data = encode(msg, node_id=node_id)
+def to_can_message(msg: Message, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> can.Message:
+    """A python-can frame (standard ID, DLC 8) carrying the message sealed with the
+    freshness value `fv` (codec.encode's default without it: outside any session pair)."""
+    arbitration_id, data = encode(msg, node_id=node_id, fv=fv)
     return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
 
 
