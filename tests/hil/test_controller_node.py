@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import can
 import pytest
+from v3peer import Sent, V3Peer, v2_sealed
 
 from hil.bus import open_bus, vcan_is_up
 from hil.controller_node import (
@@ -29,19 +30,19 @@ from hil.protocol.codec import (
     PROTOCOL_VERSION,
     CmdId,
     ControllerState,
+    DriveControl,
     DriveRequest,
     DriveState,
     DriveStatus,
     EncoderFeedback,
     WheelVoltageCmd,
     decode_controller_heartbeat,
-    encode_drive_status,
-    encode_encoder_feedback,
+    encode,
     frame_id,
     mv_from_volts,
 )
 from hil.protocol.crc8 import e2e_crc as v1_crc8
-from hil.protocol.e2e import E2EReceiver
+from hil.protocol.crc16 import e2e_crc_v3
 from sim.reference import build_reference
 from sim.scenario import Scenario, load_scenario
 
@@ -49,7 +50,11 @@ ID_STATUS = frame_id(1, CmdId.DRIVE_STATUS)
 ID_FB = frame_id(1, CmdId.ENCODER_FEEDBACK)
 ID_HB = frame_id(1, CmdId.CONTROLLER_HEARTBEAT)
 ID_CMD = frame_id(1, CmdId.WHEEL_VOLTAGE_CMD)
-DRIVE_BOOT = 11
+ID_CTL = frame_id(1, CmdId.DRIVE_CONTROL)
+ID_DSESSION = frame_id(1, CmdId.DRIVE_SESSION)
+ID_CSESSION = frame_id(1, CmdId.CONTROLLER_SESSION)
+DRIVE_SESSION = 11_000
+CONTROLLER_SESSION = 900_000
 
 
 class FakeClock:
@@ -65,49 +70,42 @@ class FakeClock:
         self.t += dt_s
 
 
-def _drive_rx() -> E2EReceiver:
-    rx = E2EReceiver.for_drive()
-    rx.boots["Drive"] = DRIVE_BOOT
-    return rx
-
-
 @dataclass
 class FakeDrive:
-    """The test's side of the bus, pretending to be the drive board."""
+    """The test's side of the bus, pretending to be the drive board (its v3 node state in
+    `peer`: tests/hil/v3peer.py)."""
 
     bus: can.BusABC
     node: ControllerNode
     thread: threading.Thread
-    rx: E2EReceiver = field(default_factory=_drive_rx)
-    fb_counter: int = 0
-    st_counter: int = 0
-    boot: int = DRIVE_BOOT
+    peer: V3Peer
     heartbeats: list[int] = field(default_factory=list)
     errors: list[BaseException] = field(default_factory=list)
+    sent: list[Sent] = field(default_factory=list)  # every feedback the test sealed and sent
 
     def status(self, state: DriveState, flags: int = 0) -> None:
-        data = encode_drive_status(DriveStatus(self.st_counter, PROTOCOL_VERSION, self.boot, int(state), flags, 0))
-        self.st_counter = (self.st_counter + 1) % 256
-        self.bus.send(can.Message(arbitration_id=ID_STATUS, data=data, is_extended_id=False))
+        self.peer.send(DriveStatus(0, PROTOCOL_VERSION, self.peer.session & 0xFF, int(state), flags, 0))
 
-    def feedback(self, enc_r: int, enc_l: int, echo: int = 0, *, counter: int | None = None) -> None:
-        c = self.fb_counter if counter is None else counter
-        data = encode_encoder_feedback(EncoderFeedback(c, echo, enc_r % 65536, enc_l % 65536))
-        if counter is None:
-            self.fb_counter = (c + 1) % 4096
-        self.bus.send(can.Message(arbitration_id=ID_FB, data=data, is_extended_id=False))
+    def feedback(self, enc_r: int, enc_l: int, echo: int = 0, *, n: int | None = None) -> Sent:
+        """EncoderFeedback at the drive's next sample n (or at `n`, not counted)."""
+        s = self.peer.send(EncoderFeedback(0, echo, enc_r % 65536, enc_l % 65536), n=n)
+        self.sent.append(s)
+        return s
 
     def send_raw(self, arbitration_id: int, data: bytes) -> None:
         self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
 
     def next_message(self, timeout_s: float = 2.0) -> object | None:
-        """Next accepted controller frame (decoded); heartbeats are collected, not returned."""
+        """Next accepted controller data frame (decoded); heartbeats are collected, session
+        frames answered, neither returned."""
         deadline = time.monotonic() + timeout_s
         while (left := deadline - time.monotonic()) > 0:
-            msg = self.bus.recv(timeout=min(left, 0.05))
-            if msg is None:
+            got = self.peer.recv(min(left, 0.05))
+            if got is None:
                 continue
-            res = self.rx.classify(msg.arbitration_id, msg.data)
+            msg, res = got
+            if msg.arbitration_id == ID_CSESSION:
+                continue
             assert res.accepted, f"controller sent a frame the drive rejects: {res.status.name}"
             if msg.arbitration_id == ID_HB:
                 self.heartbeats.append(decode_controller_heartbeat(msg.data).state)
@@ -115,9 +113,10 @@ class FakeDrive:
             return res.message
         return None
 
-    def expect_request(self, req: DriveRequest) -> None:
+    def expect_request(self, req: DriveRequest) -> DriveControl:
         m = self.next_message()
-        assert m is not None and getattr(m, "request", None) == req, m
+        assert isinstance(m, DriveControl) and m.request == req, m
+        return m
 
     def expect_command(self, timeout_s: float = 2.0) -> WheelVoltageCmd:
         m = self.next_message(timeout_s)
@@ -142,7 +141,7 @@ class TestControllerNodeVirtual:
             used = node_bus if wrap is None else wrap(node_bus)  # a wrapper does not own node_bus
             node = ControllerNode(
                 sc, used, make_node_controller("fixed", sc),
-                ControllerNodeConfig(mode=mode, n_steps=n_steps, **cfg),  # type: ignore[arg-type]
+                ControllerNodeConfig(mode=mode, n_steps=n_steps, **{"session": CONTROLLER_SESSION, **cfg}),  # type: ignore[arg-type]
                 clock=clock,  # type: ignore[arg-type]
             )
             stop = threading.Event()
@@ -155,7 +154,8 @@ class TestControllerNodeVirtual:
                     errors.append(exc)
 
             th = threading.Thread(target=body, daemon=True)
-            d = FakeDrive(bus=drive_bus, node=node, thread=th, errors=errors)
+            d = FakeDrive(bus=drive_bus, node=node, thread=th, errors=errors,
+                          peer=V3Peer(drive_bus, "Drive", DRIVE_SESSION))
             th.start()
             made.append((d, stop, node_bus, used))
             return d
@@ -173,6 +173,7 @@ class TestControllerNodeVirtual:
 
     def running(self, start: object, **kw: object) -> FakeDrive:
         d: FakeDrive = start(**kw)  # type: ignore[operator]
+        d.peer.handshake()
         d.status(DriveState.READY)
         d.expect_request(DriveRequest.ENABLE)
         d.status(DriveState.RUNNING)
@@ -180,6 +181,7 @@ class TestControllerNodeVirtual:
 
     def test_clears_a_fault_before_enabling(self, start: object) -> None:
         d: FakeDrive = start()  # type: ignore[operator]
+        d.peer.handshake()
         d.status(DriveState.FAULT, flags=1)
         d.expect_request(DriveRequest.CLEAR_FAULT)
         d.status(DriveState.READY)
@@ -207,20 +209,21 @@ class TestControllerNodeVirtual:
 
     def test_stale_and_corrupt_feedback_is_rejected(self, start: object) -> None:
         d = self.running(start)
-        d.feedback(0, 0)
-        d.expect_command()
-        d.feedback(10, 10, counter=0)  # repeat of sample 0
-        d.feedback(10, 10, counter=4096 - 5)  # a sample from before it (replayed): stale
-        good = encode_encoder_feedback(EncoderFeedback(1, 0, 20, 20))
+        for k in range(6):
+            d.feedback(k, k)
+            d.expect_command()
+        d.feedback(10, 10, n=5)  # repeat of sample 5
+        d.feedback(10, 10, n=0)  # a sample from before it (replayed): stale
+        good = d.peer.seal(EncoderFeedback(0, 0, 20, 20), n=6).data
         d.send_raw(ID_FB, bytes([good[0] ^ 0x80]) + good[1:])  # bad CRC
         d.send_raw(ID_FB, good[:6])  # wrong DLC
         assert d.next_message(timeout_s=0.3) is None  # none of them is answered
         rx = d.node.rx.counters
         assert (rx.counter_repeat, rx.counter_stale, rx.bad_crc, rx.wrong_dlc) == (1, 1, 1, 1)
-        assert d.node.stats.steps == 1
+        assert d.node.stats.steps == 6
         d.feedback(30, 30)
         d.expect_command()
-        assert d.node.stats.steps == 2
+        assert d.node.stats.steps == 7
 
     def test_feedback_loss_holds_then_stops_safely(self, start: object) -> None:
         clock = FakeClock()
@@ -292,11 +295,13 @@ class TestControllerNodeVirtual:
         assert d.node.stats.deadline_misses == misses and d.node.stats.fb_timeouts == 0
 
     def test_freshness_time_bound_on_feedback(self, start: object) -> None:
-        """The feedback counter (the drive's sample count) may be at most the controller's
-        periods since the last accepted feedback + 3 ahead: 1,096 ahead 1 ms later (a
-        replay 3,000 frames old looks so) is stale; after a 100 ms outage, 100 ahead is
-        accepted (exact re-sync: the reference advances 100 periods), 60 ahead 50 ms
-        after that is stale."""
+        """The feedback counter (the drive's sample count) is taken as at most the
+        controller's periods since the last accepted feedback + 3 ahead: a frame at n 1,096
+        ahead 1 ms later (the drive cannot have sent it yet) is read as the older n those bits
+        name, whose CRC it fails (BAD_CRC; without the bound it would be accepted, and a
+        replay 3,000 frames old that shows the same bits: STALE, test_plant_node's rule);
+        after a 100 ms outage, 100 ahead is accepted (exact re-sync: the reference advances
+        100 periods), 60 ahead 50 ms after that is not."""
         clock = FakeClock()
         d = self.running(start, mode="realtime", feedback_timeout_s=0.5, safe_stop_after_s=1.0, clock=clock)
         for k in range(3):
@@ -304,35 +309,36 @@ class TestControllerNodeVirtual:
             d.feedback(10 * k, 10 * k)
             d.expect_command()
         clock.advance(0.001)
-        d.feedback(30, 30, counter=2 + 1096)  # inside the plain window (<= 2047)
+        d.feedback(30, 30, n=2 + 1096)  # inside the plain window (<= 2047)
         assert d.next_message(timeout_s=0.3) is None
-        assert d.node.rx.counters.counter_stale == 1 and d.node.stats.steps == 3
+        assert d.node.rx.counters.bad_crc == 1 and d.node.stats.steps == 3
         clock.advance(0.1)  # no feedback for 100 ms (below the 0.5 s timeout: no HOLD)
-        d.feedback(40, 40, counter=2 + 100)
+        d.feedback(40, 40, n=2 + 100)
         d.expect_command()
         assert d.node.stats.steps == 4 and d.node.stats.max_gap_periods == 100
         assert d.node._k_ref == 2 + 100  # the reference advanced by the drive's 100 periods
         clock.advance(0.05)
-        d.feedback(50, 50, counter=102 + 60)
+        d.feedback(50, 50, n=102 + 60)
         assert d.next_message(timeout_s=0.3) is None
-        assert d.node.rx.counters.counter_stale == 2 and d.node.stats.steps == 4
+        assert d.node.rx.counters.bad_crc == 2 and d.node.stats.steps == 4
 
     def test_lockstep_freshness_bound_counts_commands_not_time(self, start: object) -> None:
         """Lockstep, the drive advances one period per command it accepts, so the time bound
-        counts the commands this node sent: 6 ahead after 1 command (what a replay 4,091
-        frames old looks like) is stale however much time passed (a slow host: the bound on
-        the wall clock, as it was, accepted it and the replay moved the reference); after
-        3 more commands it would be the drive's own 4th period and is accepted."""
+        counts the commands this node sent: a frame 6 ahead after 1 command (one the drive
+        cannot have sent yet; a replay 4,091 frames old shows the same counter bits) is not
+        taken however much time passed: read as the older n, it fails the CRC (a slow host:
+        the bound on the wall clock, as it was, accepted such a frame and it moved the
+        reference); 4 ahead, the drive's own 4th period after 3 lost frames, is accepted."""
         clock = FakeClock()
         d = self.running(start, mode="lockstep", clock=clock)
         for k in range(3):
             d.feedback(10 * k, 10 * k)
             d.expect_command()
         clock.advance(0.2)  # the host stalled 200 periods (below the lockstep 0.5 s timeout)
-        d.feedback(30, 30, counter=2 + 6)
+        d.feedback(30, 30, n=2 + 6)
         assert d.next_message(timeout_s=0.3) is None
-        assert d.node.rx.counters.counter_stale == 1 and d.node.stats.steps == 3
-        d.feedback(30, 30, counter=2 + 4)  # 1 command since the last accepted one, + 3: accepted
+        assert d.node.rx.counters.bad_crc == 1 and d.node.stats.steps == 3
+        d.feedback(30, 30, n=2 + 4)  # 1 command since the last accepted one, + 3: accepted
         d.expect_command()
         assert d.node.stats.steps == 4 and d.node.rx.counters.counter_skip == 1
 
@@ -352,15 +358,19 @@ class TestControllerNodeVirtual:
         for k in range(3):
             d.feedback(30000 + 40 * k, 20000 + 40 * k)
             d.expect_command()
-        d.boot, d.fb_counter, d.st_counter = DRIVE_BOOT + 1, 0, 0  # the drive rebooted
-        d.rx.boots["Drive"] = d.boot
-        n_hb = len(d.heartbeats)
+        old = list(d.sent)
+        d.peer.reboot(DRIVE_SESSION + 1)  # the drive rebooted: its hello, a greater session
+        # the controller answers the hello at once (its ControllerSession folded with the new
+        # session: the handshake), and the new boot answers that
+        d.peer.wait_for_peer(CONTROLLER_SESSION)
         d.status(DriveState.READY)
-        d.expect_request(DriveRequest.ENABLE)  # bound to the new boot (the drive's rx checked it)
-        # a heartbeat went out before it: the new boot refuses DriveControl until it knows
-        # the controller's boot ID (the next scheduled heartbeat is up to 100 ms away)
-        assert len(d.heartbeats) > n_hb
+        ctl = d.expect_request(DriveRequest.ENABLE)  # bound to the new pair (the drive's rx checked it)
+        assert ctl.cmd_next == 0  # the new pair's commands start at n 0
+        assert d.node.stats.drive_reboots == 1 and d.node.rx.peer_s == DRIVE_SESSION + 1
         d.status(DriveState.RUNNING)
+        for s in old:  # the old boot's feedback, replayed: bound to its session, never used
+            d.send_raw(s.arbitration_id, s.data)
+        assert d.next_message(timeout_s=0.3) is None and d.node.rx.counters.bad_crc == len(old)
         d.feedback(5, 7)  # sample 0 of the new boot, counts from 0: not a count jump
         d.expect_command()
         s = d.node.stats
@@ -369,21 +379,91 @@ class TestControllerNodeVirtual:
         d.expect_command()
         assert d.node._last_fb is not None and d.node._last_fb.enc_r == 30000 + 80 + 40  # continued
 
-    @pytest.mark.parametrize("version", [1, 3])
+    @pytest.mark.parametrize("version", [1, 2, 4])
     def test_refuses_a_drive_on_another_protocol_version(self, start: object, version: int) -> None:
+        """Protocol 1 (CRC-8) and 2 (Profile 5 CRC, boot IDs) drives announce their version
+        in DriveStatus; a newer one in its session frame (hello, CRC right): refused after 3
+        such frames with no valid DriveStatus, naming both versions."""
         d: FakeDrive = start(startup_timeout_s=5.0)  # type: ignore[operator]
         for k in range(3):
             if version == 1:  # a protocol-1 DriveStatus: CRC-8 in byte 0, 4-bit counter, state READY
                 data = bytearray([0, k | 0x10, 0, 0, 0, 0, 0, 255])
                 data[0] = v1_crc8(ID_STATUS, data)
                 d.send_raw(ID_STATUS, bytes(data))
+            elif version == 2:
+                aid, data = encode(DriveStatus(k, version, 11, int(DriveState.READY), 0, 0))
+                d.send_raw(aid, v2_sealed(aid, data))
             else:
-                st = DriveStatus(k, version, DRIVE_BOOT, int(DriveState.READY), 0, 0)
-                d.send_raw(ID_STATUS, encode_drive_status(st))
+                d.send_raw(ID_DSESSION, d.peer.session_frame(version=version))
         d.thread.join(timeout=5)
         assert [type(e) for e in d.errors] == [ProtocolVersionError]
-        assert f"version {version}" in str(d.errors[0]) and "version 2" in str(d.errors[0])
+        assert f"version {version}" in str(d.errors[0]) and f"version {PROTOCOL_VERSION}" in str(d.errors[0])
         assert d.node.stats.steps == 0 and d.node.rx.counters.accepted == 0
+        assert d.node.rx.counters.wrong_version == 3 and d.node.rx.peer_s == 0
+
+    def test_sends_no_data_frame_before_the_handshake(self, start: object) -> None:
+        """Until it knows a drive session the controller sends its ControllerSession hello
+        (folded with 0) with every heartbeat period and nothing else: no heartbeat, no request,
+        no command; the handshake made, its heartbeats (and, for a READY drive, ENABLE) follow."""
+        d: FakeDrive = start()  # type: ignore[operator]
+        seen: list[can.Message] = []
+        t_end = time.monotonic() + 0.35
+        while (left := t_end - time.monotonic()) > 0:
+            msg = d.bus.recv(timeout=left)
+            if msg is not None:
+                seen.append(msg)
+        assert len(seen) >= 2, seen
+        assert {m.arbitration_id for m in seen} == {ID_CSESSION}
+        for m in seen:
+            assert int.from_bytes(m.data[4:8], "little") == CONTROLLER_SESSION and m.data[3] == PROTOCOL_VERSION
+            assert e2e_crc_v3(ID_CSESSION, m.data, 0, CONTROLLER_SESSION, 0) == m.data[0] | m.data[1] << 8
+        assert d.node.rx.peer_s == 0 and d.node.stats.frames_received == 0
+        d.peer.handshake()
+        d.status(DriveState.READY)
+        d.expect_request(DriveRequest.ENABLE)
+        deadline = time.monotonic() + 1.0
+        while not d.heartbeats and time.monotonic() < deadline:
+            d.next_message(timeout_s=0.1)
+        assert d.heartbeats  # accepted by the drive's receiver (next_message asserts it)
+        assert d.node.rx.peer_s == DRIVE_SESSION
+
+    def test_renews_its_session_after_an_outage_beyond_ambiguous_outage_s(self, start: object) -> None:
+        """Realtime, feedback missing for longer than `ambiguous_outage_s` (the sample count
+        could not size the gap): the controller renews its session once (S + 1, announced at
+        once, folded with the drive's: the drive learns it as a new controller session), every
+        stream restarts at n 0 (its next command is n 0 of the new pair), the old pair's
+        feedback is void, and the gap to the new pair's first feedback is sized by time."""
+        clock = FakeClock()
+        d = self.running(start, mode="realtime", feedback_timeout_s=0.02, safe_stop_after_s=0.05,
+                         ambiguous_outage_s=0.1, clock=clock)
+        dt = d.node.dt_s
+        for k in range(3):
+            clock.advance(dt)
+            d.feedback(100 * k, 90 * k)
+            d.expect_command()
+        t_last = clock.t
+        old = list(d.sent)
+        first_new: WheelVoltageCmd | None = None
+        for _ in range(6):  # 6 x 25 ms: one timeout each, past 0.1 s from the 4th/5th on
+            clock.advance(0.025)
+            c = d.expect_command()
+            if first_new is None and d.peer.rx.peer_s != CONTROLLER_SESSION:
+                first_new = c
+        assert first_new is not None, "no session renewal after the outage"
+        assert first_new.counter == 0  # the new pair's first command (accepted: next_message)
+        s = d.node.stats
+        assert s.session_renewals == 1 and d.node.session == s.session == CONTROLLER_SESSION + 1
+        assert d.peer.rx.peer_s == CONTROLLER_SESSION + 1 and d.peer.rx.counters.peer_reboots == 1
+        for f in old:  # the old pair's feedback: bound to the old session
+            d.send_raw(f.arbitration_id, f.data)
+        assert d.next_message(timeout_s=0.3) is None
+        assert d.node.rx.counters.bad_crc == len(old) and s.steps == 3
+        clock.advance(dt)
+        fb = d.feedback(500, 450)  # the drive's first feedback of the new pair
+        assert fb.n == 0
+        d.expect_command()
+        assert s.steps == 4 and s.long_gaps == 1
+        assert s.last_long_gap_periods == round((clock.t - t_last) / dt)
 
     def test_gives_up_when_no_drive_answers(self, start: object) -> None:
         d: FakeDrive = start(startup_timeout_s=0.2)  # type: ignore[operator]
