@@ -473,6 +473,97 @@ class TestControllerNodeVirtual:
         assert d.node.stats.steps == 0
 
 
+class FeedbackGap(can.BusABC):
+    """The controller's bus with every EncoderFeedback dropped on receive while `dropping` is
+    set (an outage of the drive -> controller direction; the other frames get through)."""
+
+    def __init__(self, inner: can.BusABC) -> None:
+        self.inner = inner
+        self.dropping = threading.Event()
+        self.dropped = 0
+        super().__init__(channel="feedback-gap", can_filters=None)
+
+    def _apply_filters(self, filters: object) -> None:
+        self.inner.set_filters(filters)  # type: ignore[arg-type]
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.inner.send(msg, timeout)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        msg = self.inner.recv(timeout)
+        if msg is not None and msg.arbitration_id == ID_FB and self.dropping.is_set():
+            self.dropped += 1
+            return None  # the node's loop looks again until its own deadline
+        return msg
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.recv(timeout), True
+
+    def shutdown(self) -> None:
+        super().shutdown()  # the inner bus is the test's to close
+
+
+@pytest.mark.realtime
+def test_a_long_feedback_outage_renews_the_session_and_the_drive_takes_it_as_a_controller_reboot() -> None:
+    """Both nodes, realtime: the controller hears no feedback for 0.4 s (longer than its
+    `ambiguous_outage_s`, 0.15 s here) while its commands and heartbeats keep reaching the
+    drive. It renews its session once; the RUNNING drive takes the new controller session as
+    a reboot (FAULT with CONTROLLER_REBOOT), the controller clears and re-enables it, sizes the
+    gap by time (one long gap) and completes its run. The drive's own watchdogs are set wide
+    here, so that nothing but the renewal can fault it on a loaded host."""
+    from hil.plant_node import PlantNode, PlantNodeConfig
+    from hil.protocol.codec import FaultFlag
+
+    vch = f"ddmr-renew-{uuid.uuid4().hex[:10]}"
+    sc = load_scenario("paper-a")
+    drive_bus, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
+    ctrl_bus, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
+    gap = FeedbackGap(ctrl_bus)
+    stop = threading.Event()
+    try:
+        plant = PlantNode(sc, drive_bus, PlantNodeConfig(
+            mode="realtime", watchdog_timeout_s=1.0, controller_lost_timeout_s=None, record=False, session=DRIVE_SESSION,
+        ))
+        ctrl = ControllerNode(sc, gap, make_node_controller("fixed", sc), ControllerNodeConfig(
+            mode="realtime", n_steps=1200, ambiguous_outage_s=0.15, record=False, session=CONTROLLER_SESSION,
+        ))
+        errors: list[BaseException] = []
+
+        def run_ctrl() -> None:
+            try:
+                ctrl.run(stop)
+            except Exception as exc:
+                errors.append(exc)
+
+        th_p = threading.Thread(target=plant.run, args=(stop,), daemon=True)
+        th_c = threading.Thread(target=run_ctrl, daemon=True)
+        th_p.start()
+        th_c.start()
+        deadline = time.monotonic() + 20.0
+        while ctrl.stats.steps < 300 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert ctrl.stats.steps >= 300, (ctrl.stats.steps, errors)
+        gap.dropping.set()
+        time.sleep(0.4)
+        gap.dropping.clear()
+        th_c.join(timeout=30.0)
+        assert not th_c.is_alive() and not errors, errors
+    finally:
+        stop.set()
+        for th in (th_p, th_c):
+            th.join(timeout=5.0)
+        gap.shutdown()
+        ctrl_bus.shutdown()
+        drive_bus.shutdown()
+    cs, ps = ctrl.stats, plant.stats
+    assert gap.dropped > 0 and cs.end_reason == "completed"
+    assert cs.session_renewals == 1 and ctrl.session == cs.session == CONTROLLER_SESSION + 1
+    assert ps.controller_reboots == 1 and plant.rx.peer_s == CONTROLLER_SESSION + 1
+    assert [f for _, f in ps.fault_log] == [int(FaultFlag.CONTROLLER_REBOOT)], ps.fault_log
+    assert cs.drive_faults == 1 and cs.reenables >= 1 and cs.drive_reboots == 0
+    assert cs.long_gaps == 1 and cs.last_long_gap_periods >= 0.35 / sc.rates.inner_dt_s, cs.last_long_gap_periods
+
+
 @pytest.mark.vcan
 @pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
 class TestControllerNodeVcan(TestControllerNodeVirtual):
