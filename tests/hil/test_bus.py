@@ -11,6 +11,7 @@ from pathlib import Path
 
 import can
 import pytest
+from v3peer import V3Peer, make_pair
 
 from hil.bus import (
     BusUnavailableError,
@@ -26,8 +27,12 @@ from hil.bus import (
     vcan_status,
 )
 from hil.protocol.codec import (
+    PROTOCOL_VERSION,
+    CmdId,
     ControllerHeartbeat,
+    ControllerSession,
     DriveControl,
+    DriveSession,
     DriveStatus,
     EncoderFeedback,
     WheelVoltageCmd,
@@ -61,20 +66,32 @@ class TestBackToBackVirtual:
 
     def test_feedback_round_trip_is_accepted(self) -> None:
         with self._open() as drive, self._open(can_filters=controller_filters()) as ctrl:
-            sent = EncoderFeedback(7, 3, 0xABCD, 0x0001)
-            drive.send(to_can_message(sent))
+            d, c = V3Peer(drive, "Drive", 5), V3Peer(ctrl, "Controller", 7)
+            make_pair(d, c)  # the session frames pass the controller's filters too
+            n = d.rx.take_n(CmdId.ENCODER_FEEDBACK)
+            assert n == 0
+            sent = EncoderFeedback(n, 3, 0xABCD, 0x0001)
+            drive.send(to_can_message(sent, fv=d.rx.fv(n)))
             got = ctrl.recv(timeout=TIMEOUT_S)
             assert got is not None
             assert got.arbitration_id == 0x029 and not got.is_extended_id and got.dlc == 8
-            res = classify_message(E2EReceiver.for_controller(), got)
-            assert res.status is RxStatus.OK and res.message == sent
+            res = classify_message(c.rx, got)
+            assert res.status is RxStatus.OK and res.message == sent and res.n == 0
+            # the same bytes to a controller of another session: its CRC fails there
+            other = V3Peer(ctrl, "Controller", 8)
+            other.rx.sessions["Drive"] = 5
+            assert classify_message(other.rx, got).status is RxStatus.BAD_CRC
 
     def test_controller_filter_passes_only_its_drive_frames(self) -> None:
         with self._open() as other, self._open(can_filters=controller_filters(node_id=1)) as ctrl:
-            wanted = [to_can_message(EncoderFeedback(0, 0, 1, 2)), to_can_message(DriveStatus(0, 2, 5, 1, 0, 0))]
+            wanted = [
+                to_can_message(EncoderFeedback(0, 0, 1, 2)), to_can_message(DriveStatus(0, PROTOCOL_VERSION, 5, 1, 0, 0)),
+                to_can_message(DriveSession(0, PROTOCOL_VERSION, 5)),
+            ]
             unwanted = [
                 to_can_message(WheelVoltageCmd(0, True, 0, 1, 1)),  # the other direction
-                to_can_message(ControllerHeartbeat(0, 2, 7, 1, 0, 0)),
+                to_can_message(ControllerHeartbeat(0, PROTOCOL_VERSION, 7, 1, 0, 0)),
+                to_can_message(ControllerSession(0, PROTOCOL_VERSION, 7)),
                 to_can_message(EncoderFeedback(0, 0, 1, 2), node_id=2),  # another drive
                 can.Message(arbitration_id=0x029, data=bytes(8), is_extended_id=True),  # babbling 29-bit
                 can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False),
@@ -82,20 +99,22 @@ class TestBackToBackVirtual:
             for m in unwanted[:2] + wanted[:1] + unwanted[2:] + wanted[1:]:
                 other.send(m)
             got = self._drain(ctrl, timeout_s=0.2)
-            assert [(m.arbitration_id, m.is_extended_id) for m in got] == [(0x029, False), (0x021, False)]
+            assert [(m.arbitration_id, m.is_extended_id) for m in got] == [(0x029, False), (0x021, False), (0x025, False)]
 
     def test_drive_filter_passes_only_commands_to_it(self) -> None:
         with self._open() as other, self._open(can_filters=drive_filters(node_id=3)) as drive:
             for m in [
                 to_can_message(WheelVoltageCmd(0, True, 0, 1, 1), node_id=3),
                 to_can_message(WheelVoltageCmd(0, True, 0, 1, 1), node_id=1),
-                to_can_message(DriveControl(0, 1, 7, 5), node_id=3),
+                to_can_message(DriveControl(0, 1, 5), node_id=3),
                 to_can_message(EncoderFeedback(0, 0, 1, 2), node_id=3),
-                to_can_message(ControllerHeartbeat(0, 2, 7, 1, 0, 0), node_id=3),
+                to_can_message(DriveSession(0, PROTOCOL_VERSION, 5), node_id=3),
+                to_can_message(ControllerHeartbeat(0, PROTOCOL_VERSION, 7, 1, 0, 0), node_id=3),
+                to_can_message(ControllerSession(0, PROTOCOL_VERSION, 7), node_id=3),
             ]:
                 other.send(m)
             got = [m.arbitration_id for m in self._drain(drive, timeout_s=0.2)]
-            assert got == [frame_id(3, 0x0C), frame_id(3, 0x02), frame_id(3, 0x03)]
+            assert got == [frame_id(3, 0x0C), frame_id(3, 0x02), frame_id(3, 0x03), frame_id(3, 0x06)]
 
     def test_monitor_filter_sees_both_directions_of_one_node(self) -> None:
         with self._open() as a, self._open(can_filters=node_filters(node_id=1)) as mon:
@@ -106,26 +125,34 @@ class TestBackToBackVirtual:
 
     def test_lockstep_exchange_of_200_periods_has_no_errors(self) -> None:
         with self._open(can_filters=drive_filters()) as drive, self._open(can_filters=controller_filters()) as ctrl:
-            drive_rx, ctrl_rx = E2EReceiver.for_drive(), E2EReceiver.for_controller()
+            dp, cp = V3Peer(drive, "Drive", 50), V3Peer(ctrl, "Controller", 70)
+            make_pair(dp, cp)
+            drive_rx, ctrl_rx = dp.rx, cp.rx
+            ok0 = (drive_rx.counters.ok, ctrl_rx.counters.ok)  # the session frames
             enc = 0
             for k in range(200):
-                ctrl.send(to_can_message(WheelVoltageCmd(k % 4096, True, 0, 100 * k, -100 * k)))
+                n = ctrl_rx.take_n(CmdId.WHEEL_VOLTAGE_CMD)
+                assert n == k
+                ctrl.send(to_can_message(WheelVoltageCmd(k % 4096, True, 0, 100 * k, -100 * k), fv=ctrl_rx.fv(k)))
                 cmd_frame = drive.recv(timeout=TIMEOUT_S)
                 assert cmd_frame is not None
                 cmd = classify_message(drive_rx, cmd_frame).message
                 assert isinstance(cmd, WheelVoltageCmd) and cmd.u_r_mv == 100 * k
                 enc = (enc + 20_000) % (1 << 16)  # wraps many times
-                drive.send(to_can_message(EncoderFeedback(k % 4096, cmd.counter & 0xF, enc, (1 << 16) - 1 - enc)))
+                fb_n = drive_rx.take_n(CmdId.ENCODER_FEEDBACK)
+                assert fb_n == k
+                fb_msg = EncoderFeedback(k % 4096, cmd.counter & 0xF, enc, (1 << 16) - 1 - enc)
+                drive.send(to_can_message(fb_msg, fv=drive_rx.fv(k)))
                 fb_frame = ctrl.recv(timeout=TIMEOUT_S)
                 assert fb_frame is not None
                 fb = classify_message(ctrl_rx, fb_frame).message
                 assert isinstance(fb, EncoderFeedback) and fb.cmd_counter_echo == k % 16 and fb.enc_r == enc
-            assert drive_rx.counters.ok == ctrl_rx.counters.ok == 200
+            assert (drive_rx.counters.ok - ok0[0], ctrl_rx.counters.ok - ok0[1]) == (200, 200)
             assert drive_rx.counters.rejected == ctrl_rx.counters.rejected == 0
 
     def test_sender_does_not_receive_its_own_frames(self) -> None:
         with self._open() as a, self._open() as b:
-            a.send(to_can_message(DriveControl(0, 1, 7, 5)))
+            a.send(to_can_message(DriveControl(0, 1, 5)))
             assert b.recv(timeout=TIMEOUT_S) is not None
             assert a.recv(timeout=0.05) is None
 

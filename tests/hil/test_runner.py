@@ -59,7 +59,7 @@ class TestRunnerVirtual:
         log = tmp_path / "bus.log"
         lines = log.read_text().splitlines()
         assert len(lines) == s["frames_logged"]
-        # commands + feedback for every step, plus status, control and heartbeats
+        # commands + feedback for every step, plus sessions, status, control and heartbeats
         assert len(lines) >= 2 * 500 + 3
         res = subprocess.run(
             [sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC_PATH)],
@@ -68,10 +68,14 @@ class TestRunnerVirtual:
         decoded = res.stdout.splitlines()
         assert len(decoded) == len(lines)
         names = {"WheelVoltageCmd", "EncoderFeedback", "DriveStatus", "DriveDiagnostics", "DriveControl",
-                 "ControllerHeartbeat"}
+                 "ControllerHeartbeat", "DriveSession", "ControllerSession"}
+        seen = set()
         for line in decoded:
             assert " :: " in line, line
-            assert line.split(" :: ", 1)[1].split("(", 1)[0] in names, line
+            name = line.split(" :: ", 1)[1].split("(", 1)[0]
+            assert name in names, line
+            seen.add(name)
+        assert seen == names  # both nodes' session frames (the handshake, then 10 Hz) among them
         # the decoded voltages are the ones the controller sent
         with np.load(tmp_path / "trajectory.npz") as traj:
             u_sent = traj["u_r_v"]

@@ -147,3 +147,14 @@ class V3Peer:
             left = deadline - time.monotonic()
             assert left > 0, f"no session handshake with the peer (known: {self.rx.peer_s}, wanted: {session})"
             self.recv(min(left, 0.05))
+
+
+def make_pair(a: V3Peer, b: V3Peer, *, timeout_s: float = 2.0) -> None:
+    """The session handshake between two test peers in one thread (a's hello, b's answer,
+    a's answer): each knows the other's session after it."""
+    a.send_session()
+    deadline = time.monotonic() + timeout_s
+    while not (a.rx.peer_s and b.rx.peer_s):
+        assert time.monotonic() < deadline, "no session handshake between the two peers"
+        b.recv(0.01)
+        a.recv(0.01)
