@@ -65,6 +65,8 @@ DATA_DIR = Path(__file__).resolve().parent / "data"
 VM_SCENARIO = DATA_DIR / "vm-200hz.toml"  # paper-a at a 200 Hz inner rate
 ID_CMD = frame_id(1, CmdId.WHEEL_VOLTAGE_CMD)
 ID_STATUS = frame_id(1, CmdId.DRIVE_STATUS)
+ID_DSESSION = frame_id(1, CmdId.DRIVE_SESSION)
+ID_CSESSION = frame_id(1, CmdId.CONTROLLER_SESSION)
 FLOOD_ID = frame_id(2, CmdId.WHEEL_VOLTAGE_CMD)  # another robot's drive command: foreign here
 INJECTED_MV = 12_345  # +/-12.345 V: a value the controller never commands in these runs
 LOCKSTEP_S = 0.1  # paper-a at 1 kHz: 100 steps (~10 s of run under emulation)
@@ -179,15 +181,27 @@ class RunInThread:
         return self.result
 
 
-def wait_for_commands(watcher: can.BusABC, run: RunInThread, n: int) -> list[WheelVoltageCmd]:
-    """The first n WheelVoltageCmd frames of the run, as the watcher bus saw them."""
+def note_session(msg: can.Message, sessions: dict[int, int] | None) -> None:
+    """The session a DriveSession / ControllerSession frame announces, by its ID."""
+    if sessions is not None and msg.arbitration_id in (ID_DSESSION, ID_CSESSION) and msg.dlc == 8:
+        sessions[msg.arbitration_id] = int.from_bytes(bytes(msg.data[4:8]), "little")
+
+
+def wait_for_commands(
+    watcher: can.BusABC, run: RunInThread, n: int, sessions: dict[int, int] | None = None
+) -> list[WheelVoltageCmd]:
+    """The first n WheelVoltageCmd frames of the run, as the watcher bus saw them (and the
+    sessions the session frames on it announced, into `sessions`)."""
     got: list[WheelVoltageCmd] = []
     t_end = time.monotonic() + WAIT_S
     while len(got) < n:
         assert run.alive() or run.error is None, run.error
         assert time.monotonic() < t_end, f"saw {len(got)} of {n} commands"
         msg = watcher.recv(timeout=0.5)
-        if msg is not None and msg.arbitration_id == ID_CMD and msg.dlc == 8:
+        if msg is None:
+            continue
+        note_session(msg, sessions)
+        if msg.arbitration_id == ID_CMD and msg.dlc == 8:
             got.append(decode_wheel_voltage_cmd(bytes(msg.data)))
     return got
 
@@ -297,14 +311,17 @@ def test_cansend_injected_bad_frames_are_rejected_counted_and_never_applied(tmp_
         scenario="paper-a", bus="socketcan", mode="lockstep", duration_s=LOCKSTEP_S, out_dir=tmp_path,
         timeouts=generous_lockstep_timeouts(),
     )
-    watcher, _ = open_bus("socketcan", CHANNEL, can_filters=[{"can_id": ID_CMD, "can_mask": 0x7FF, "extended": False}])
+    watcher, _ = open_bus("socketcan", CHANNEL, can_filters=[
+        {"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in (ID_CMD, ID_DSESSION, ID_CSESSION)
+    ])
+    sessions: dict[int, int] = {}
     pid: int | None = None
     stopped = False
     injected: dict[str, str] = {}
     try:
         run = RunInThread(cfg)
         pid = find_node_pid(tmp_path, "controller")
-        last = wait_for_commands(watcher, run, 5)[-1]  # the loop is running
+        last = wait_for_commands(watcher, run, 5, sessions)[-1]  # the loop is running
         # Pause the controller so the stale counter is deterministic: while it is stopped
         # no new command follows, so the drive's last accepted counter is the last one on
         # the bus and a frame with that counter is a REPEAT (delta 0), never a SKIP.
@@ -312,16 +329,23 @@ def test_cansend_injected_bad_frames_are_rejected_counted_and_never_applied(tmp_
         stopped = True
         wait_stopped(pid)
         while (msg := watcher.recv(timeout=0.5)) is not None:  # commands sent before it stopped
-            last = decode_wheel_voltage_cmd(bytes(msg.data))
+            note_session(msg, sessions)
+            if msg.arbitration_id == ID_CMD:
+                last = decode_wheel_voltage_cmd(bytes(msg.data))
         last_counter = last.counter
+        # protocol v3: a frame the drive can check is sealed with its n and both sessions (a
+        # 100-step run never wraps the 12-bit counter: n is the counter)
+        sc, sd = sessions[ID_CSESSION], sessions[ID_DSESSION]
         nxt = (last_counter + 1) % 4096
         poison = WheelVoltageCmd(nxt, True, 0, INJECTED_MV, -INJECTED_MV)
-        good_next = bytearray(encode_wheel_voltage_cmd(poison))
+        good_next = bytearray(encode_wheel_voltage_cmd(poison, fv=(nxt, sc, sd)))
         bad_crc = bytes([good_next[0] ^ 0x5A]) + bytes(good_next[1:])  # the next counter, a wrong CRC
         injected["bad_crc"] = cansend(ID_CMD, bad_crc)
         injected["wrong_dlc"] = cansend(ID_CMD, bytes(good_next[:7]))  # 7 bytes
-        repeat = encode_wheel_voltage_cmd(WheelVoltageCmd(last_counter, True, 0, INJECTED_MV, -INJECTED_MV))
-        injected["repeat"] = cansend(ID_CMD, repeat)  # valid CRC, counter of the last applied command
+        repeat = encode_wheel_voltage_cmd(
+            WheelVoltageCmd(last_counter, True, 0, INJECTED_MV, -INJECTED_MV), fv=(last_counter, sc, sd)
+        )
+        injected["repeat"] = cansend(ID_CMD, repeat)  # valid CRC, n of the last applied command
         time.sleep(0.5)  # let the drive take them while the controller is still paused
         os.kill(pid, signal.SIGCONT)
         stopped = False

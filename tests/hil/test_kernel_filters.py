@@ -19,6 +19,7 @@ from collections.abc import Iterator
 
 import can
 import pytest
+from v3peer import V3Peer
 
 from hil.bus import open_bus, to_can_message, vcan_is_up
 from hil.controller_node import ControllerNode, ControllerNodeConfig, make_node_controller
@@ -27,9 +28,12 @@ from hil.protocol.codec import (
     CONTROLLER_TX_CMDS,
     DEFAULT_NODE_ID,
     DRIVE_TX_CMDS,
+    PROTOCOL_VERSION,
     CmdId,
     ControllerHeartbeat,
+    ControllerSession,
     DriveDiagnostics,
+    DriveSession,
     DriveStatus,
     EncoderFeedback,
     Message,
@@ -61,13 +65,17 @@ def _own_ids(role: str) -> list[int]:
 
 def own_frames(role: str) -> list[can.Message]:
     """One valid frame on each ID the role receives (distinct payloads, in ID order)."""
+    v = PROTOCOL_VERSION
     msgs: dict[str, list[Message]] = {
-        "drive": [WheelVoltageCmd(1, True, 0, 100, -100)],
-        "controller": [EncoderFeedback(1, 0, 10, 20), DriveStatus(1, 2, 5, 1, 0, 0), DriveDiagnostics(1, 0, 0, 0, 0, 0)],
+        "drive": [WheelVoltageCmd(1, True, 0, 100, -100), ControllerSession(1, v, 7)],
+        "controller": [
+            EncoderFeedback(1, 0, 10, 20), DriveStatus(1, v, 5, 1, 0, 0), DriveDiagnostics(1, 0, 0, 0, 0, 0),
+            DriveSession(1, v, 5),
+        ],
     }
     frames = [to_can_message(m) for m in msgs[role]]
     if role == "drive":
-        frames.append(to_can_message(ControllerHeartbeat(1, 2, 7, 1, 0, 0)))
+        frames.append(to_can_message(ControllerHeartbeat(1, v, 7, 1, 0, 0)))
         frames.append(can.Message(arbitration_id=frame_id(NODE, CmdId.DRIVE_CONTROL), data=bytes(8), is_extended_id=False))
     return sorted(frames, key=lambda m: m.arbitration_id)
 
@@ -171,7 +179,7 @@ def test_foreign_traffic_is_not_delivered_to_a_filtered_node(
     seen = drain(monitor)
     assert delivered == [_key(m) for m in own]
     assert [_key(m) for m in seen] == [_key(m) for m in seq]  # every foreign frame was on the wire
-    assert len(foreign) == 17  # 3 other direction, 6 other node, 4 protocol-free, 4 extended
+    assert len(foreign) == 21  # 4 other direction, 8 other node, 4 protocol-free, 5 extended
 
 
 @pytest.mark.parametrize("install_filters", [True, False])
@@ -190,6 +198,14 @@ def test_running_drive_classifies_only_its_own_frames(scenario: Scenario, instal
         ))
         t = threading.Thread(target=node.run, args=(stop,), daemon=True)
         t.start()
+        peer = V3Peer(sender, "Controller", 7)
+        peer.handshake(timeout_s=10 * RECV_TIMEOUT_S)  # the drive takes no data frame before it
+        t_end = time.monotonic() + 10 * RECV_TIMEOUT_S
+        while node.rx.peer_s != 7 and time.monotonic() < t_end:
+            time.sleep(0.01)
+        time.sleep(0.3)  # the handshake's last answers handled
+        base = node.stats.frames_received
+        ok0 = node.rx.counters.ok
         foreign = foreign_frames("drive")
         n_hb = 5
         remote = can.Message(arbitration_id=frame_id(NODE, CmdId.WHEEL_VOLTAGE_CMD), is_remote_frame=True, dlc=8, is_extended_id=False)
@@ -197,8 +213,8 @@ def test_running_drive_classifies_only_its_own_frames(scenario: Scenario, instal
         for k in range(n_hb):
             for m in foreign:
                 sender.send(m)
-            sender.send(to_can_message(ControllerHeartbeat(k, 2, 7, 1, 0, 0)))  # protocol 2, boot 7, RUNNING
-        expected = 1 + n_hb + (0 if install_filters else n_hb * len(foreign))
+            peer.send(ControllerHeartbeat(k, PROTOCOL_VERSION, 7, 1, 0, 0))  # sealed for the pair, RUNNING
+        expected = base + 1 + n_hb + (0 if install_filters else n_hb * len(foreign))
         t_end = time.monotonic() + 10 * RECV_TIMEOUT_S
         while node.stats.frames_received < expected and time.monotonic() < t_end:
             time.sleep(0.05)
@@ -210,6 +226,6 @@ def test_running_drive_classifies_only_its_own_frames(scenario: Scenario, instal
         sender.shutdown()
     rx = node.rx.counters
     assert node.stats.frames_received == expected == rx.received
-    assert rx.ok == n_hb and rx.not_data == 1 and node.controller_state == 1
+    assert rx.ok == ok0 + n_hb and rx.not_data == 1 and node.controller_state == 1
     assert rx.unknown_id == (0 if install_filters else n_hb * len(foreign))
     assert rx.bad_crc == rx.wrong_dlc == rx.counter_errors == 0
