@@ -843,8 +843,18 @@ def case_replay(ctx: _Ctx) -> FaultResult:
         _run_plain(s)
         pc, cc = s.plant_bus.tx_counts, s.ctrl_bus.tx_counts
         r.injected = pc.replayed + cc.replayed
-        r.detected = _rx_sum(s, "counter_stale") + _rx_sum(s, "counter_repeat") + _rx_sum(s, "bad_crc")
         received, unread_by_id, unread = _copies_at_stop(s)
+        # session frames apart: one replayed within its session is a refresh that changes
+        # nothing (an announce's freshness is its session growing), taken without being
+        # applied; the tracker never counts them applied, the figures show how many came
+        rxs = s.plant_rx + s.ctrl_rx
+        sess_ids = (ID_DRIVE_SESSION, ID_CTRL_SESSION)
+        sess_injected = sum(len([d for d in b.decisions.get((TX, i), []) if d.replay_age > 0])
+                            for b in (s.plant_bus, s.ctrl_bus) for i in sess_ids)
+        sess_received = sum(rx.suspects_by_id.get(i, 0) for rx in rxs for i in sess_ids)
+        sess_unread = sum(unread_by_id.get(i, 0) for i in sess_ids)
+        rejected = (RxStatus.STALE, RxStatus.REPEAT, RxStatus.BAD_CRC)
+        r.detected = sum(k for rx in rxs for (i, st), k in rx.status_by_id.items() if st in rejected and i not in sess_ids)
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
@@ -855,11 +865,13 @@ def case_replay(ctx: _Ctx) -> FaultResult:
             "replays_in_former_band": pc.replayed_former_band + cc.replayed_former_band,
             "replays_8bit_ids": pc.replayed_8bit + cc.replayed_8bit,
             "replays_received": received, "replays_unread_at_stop": unread,
+            "session_frame_replays": sess_injected, "session_frame_replays_received": sess_received,
             "by_message": _by_message(s, lambda d: d.replay_age > 0,
                                       (RxStatus.STALE, RxStatus.REPEAT, RxStatus.BAD_CRC), unread_by_id),
         }
         lockstep_ok = r.applied_bad == 0
-        all_detected = r.detected == received and received + unread == r.injected
+        all_detected = (r.detected == received - sess_received
+                        and received - sess_received + unread - sess_unread == r.injected - sess_injected)
     reboot = _replay_across_reboots(ctx, f)
     r.injected += reboot["replays_injected"]
     r.applied_bad += reboot["replays_applied"]
