@@ -380,19 +380,22 @@ def case_duplicate(ctx: _Ctx) -> FaultResult:
     with _session(ctx, "lockstep", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
         _run_plain(s)
         r.injected = s.plant_bus.tx_counts.duplicated + s.ctrl_bus.tx_counts.duplicated
-        r.detected = _rx_sum(s, "counter_repeat")
+        r.detected = _data_rejections(s, (RxStatus.REPEAT,))
         # copies that reached a receiver (told from the genuine frame by the replay log)
         received, unread_by_id, unread = _copies_at_stop(s)
+        s_inj, s_got, s_unread = _session_frame_copies(s, lambda d: d.duplicated, unread_by_id)
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
         r.figures = _node_figures(s) | {
             "first_mismatch_step": first, "duplicates_received": received, "duplicates_unread_at_stop": unread,
+            "session_frame_duplicates": s_inj, "session_frame_duplicates_received": s_got,
             "by_message": _by_message(s, lambda d: d.duplicated, (RxStatus.REPEAT,), unread_by_id)}
         # how many copies are still queued at the stop follows the host's speed; the verdict must
         # not: every copy is either classified (and rejected) or provably never read
         r.checks = {"matches_inprocess": same, "none_applied_twice": r.applied_bad == 0,
-                    "all_detected": r.detected == received and received + unread == r.injected}
+                    "all_detected": r.detected == received - s_got
+                    and received - s_got + unread - s_unread == r.injected - s_inj}
     return r
 
 
@@ -441,6 +444,29 @@ def _unread_suspects(s: Session) -> dict[int, int]:
 def _tracked_sum(s: Session, key: str) -> int:
     """A TrackingReceiver count summed over every receiver of the session."""
     return sum(int(getattr(rx, key)) for rx in s.plant_rx + s.ctrl_rx)
+
+
+SESSION_IDS = (ID_DRIVE_SESSION, ID_CTRL_SESSION)
+
+
+def _session_frame_copies(
+    s: Session, injected: Callable[[Decision], bool], unread_by_id: dict[int, int],
+) -> tuple[int, int, int]:
+    """(injected, classified, unread at the stop) copies of the session frames. They are
+    counted apart: a copy of a session frame within its session is a refresh that changes
+    nothing (an announce's freshness is its session growing), taken without being applied;
+    the tracker never counts one applied."""
+    inj = sum(len([d for d in b.decisions.get((TX, i), []) if injected(d)])
+              for b in (s.plant_bus, s.ctrl_bus) for i in SESSION_IDS)
+    got = sum(rx.suspects_by_id.get(i, 0) for rx in s.plant_rx + s.ctrl_rx for i in SESSION_IDS)
+    return inj, got, sum(unread_by_id.get(i, 0) for i in SESSION_IDS)
+
+
+def _data_rejections(s: Session, statuses: tuple[RxStatus, ...]) -> int:
+    """Frames of the data messages (not the session frames) the receivers classified with one
+    of `statuses`."""
+    return sum(k for rx in s.plant_rx + s.ctrl_rx for (i, st), k in rx.status_by_id.items()
+               if st in statuses and i not in SESSION_IDS)
 
 
 def _copies_at_stop(s: Session) -> tuple[int, dict[int, int], int]:
@@ -844,17 +870,9 @@ def case_replay(ctx: _Ctx) -> FaultResult:
         pc, cc = s.plant_bus.tx_counts, s.ctrl_bus.tx_counts
         r.injected = pc.replayed + cc.replayed
         received, unread_by_id, unread = _copies_at_stop(s)
-        # session frames apart: one replayed within its session is a refresh that changes
-        # nothing (an announce's freshness is its session growing), taken without being
-        # applied; the tracker never counts them applied, the figures show how many came
-        rxs = s.plant_rx + s.ctrl_rx
-        sess_ids = (ID_DRIVE_SESSION, ID_CTRL_SESSION)
-        sess_injected = sum(len([d for d in b.decisions.get((TX, i), []) if d.replay_age > 0])
-                            for b in (s.plant_bus, s.ctrl_bus) for i in sess_ids)
-        sess_received = sum(rx.suspects_by_id.get(i, 0) for rx in rxs for i in sess_ids)
-        sess_unread = sum(unread_by_id.get(i, 0) for i in sess_ids)
-        rejected = (RxStatus.STALE, RxStatus.REPEAT, RxStatus.BAD_CRC)
-        r.detected = sum(k for rx in rxs for (i, st), k in rx.status_by_id.items() if st in rejected and i not in sess_ids)
+        # the session frames apart (_session_frame_copies)
+        sess_injected, sess_received, sess_unread = _session_frame_copies(s, lambda d: d.replay_age > 0, unread_by_id)
+        r.detected = _data_rejections(s, (RxStatus.STALE, RxStatus.REPEAT, RxStatus.BAD_CRC))
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
@@ -937,11 +955,12 @@ def case_drive_reboot(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="drive_reboot", mode="realtime",
         fault="the drive reboots mid-run (silent 20 ms plus its kill and boot, figure silent_ms; then a new boot: new "
-        "boot ID, sample count and encoder counts from 0)",
-        detection="DriveStatus with a new drive_boot", reaction="controller re-bases the counts (no plausibility check "
-        "against the old boot), resyncs the feedback counter; the new drive outputs 0 V in READY",
-        recovery="explicit ENABLE bound to the new boot ID (after a ControllerHeartbeat: the new boot refuses "
-        "DriveControl until it knows the controller's boot ID)", bound="reboot detected; 0 implausible (no false trip); "
+        "session, sample count and encoder counts from 0)",
+        detection="a DriveSession hello with a greater session", reaction="controller drops the old drive session "
+        "(every frame of it fails the CRC from now), answers the hello, re-bases the counts on the new pair's first "
+        "feedback (no plausibility check against the old boot); the new drive outputs 0 V in READY",
+        recovery="explicit ENABLE after the handshake (the new drive sends and accepts nothing before it: every "
+        "frame's CRC binds it to both sessions)", bound="reboot detected; 0 implausible (no false trip); "
         "drive RUNNING only after ENABLE, enabled by the first one; 0 V outside RUNNING",
     )
     n = ctx.cfg.realtime_steps
@@ -964,7 +983,10 @@ def case_drive_reboot(ctx: _Ctx) -> FaultResult:
         rx = [tt for tt, dr, i, _ in s.ctrl_bus.trace if dr == RX and i in (ID_FB, ID_STATUS)]
         last_old = max((tt for tt in rx if tt <= t_kill), default=math.nan)
         first_new = min((tt for tt in rx if tt >= t_up), default=math.nan)
-        refused = s.plant.rx_counters().wrong_session
+        # DriveControl frames the new drive refused (before the handshake, every frame of the
+        # controller is refused: nothing it could check; requests must come after it)
+        refused = sum(k for (i, st), k in s.plant_rx[-1].status_by_id.items()
+                      if i == ID_CONTROL and st in (RxStatus.WRONG_SESSION, RxStatus.BAD_CRC))
         r.figures = _node_figures(s) | {"drive_reboots_seen": c.drive_reboots, "samples_outside_running": n_out,
                                         "new_session": s.plant.session, "old_session": s.plants[0].session,
                                         "silent_ms": (first_new - last_old) * 1000.0,
@@ -988,7 +1010,7 @@ def case_controller_reboot(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="controller_reboot", mode="realtime",
         fault="the controller reboots mid-run and is back within 10 ms (before the drive's watchdog could trip)",
-        detection="ControllerHeartbeat with a new controller_boot while RUNNING",
+        detection="a ControllerSession hello with a greater session while RUNNING",
         reaction="drive: FAULT with CONTROLLER_REBOOT, 0 V at once", recovery="the new controller: CLEAR_FAULT, then ENABLE",
         bound="FAULT before the new controller's first command is applied; 0 V outside RUNNING; "
               "RUNNING again only after CLEAR_FAULT then ENABLE",
@@ -1106,7 +1128,7 @@ class _ProcSession:
         # timestamp): reaction times use the kernel's, which a starved monitor thread
         # (Python under emulation) cannot delay
         self.trace: list[tuple[float, int, bytes, float]] = []
-        self.procs: list[tuple[str, int, Any]] = []  # (role, boot ID, Popen)
+        self.procs: list[tuple[str, int, Any]] = []  # (role, session, Popen)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._record, daemon=True)
         self._thread.start()
@@ -1180,7 +1202,7 @@ class _ProcSession:
         import shutil
         import signal
 
-        for _role, _boot, proc in self.procs:
+        for _role, _session, proc in self.procs:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
                 try:
