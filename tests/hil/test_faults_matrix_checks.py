@@ -33,7 +33,7 @@ def _status(t: float, state: DriveState, direction: str = TX) -> tuple[float, st
     """One DriveStatus frame in a FaultyBus trace (time, direction, id, data); fields not
     named here are 0, so the helper does not depend on the frame's other contents."""
     fields: dict[str, Any] = dict.fromkeys(DriveStatus._fields, 0)
-    fields |= {"protocol_version": PROTOCOL_VERSION, "drive_boot": 1, "state": int(state)}
+    fields |= {"protocol_version": PROTOCOL_VERSION, "session_low": 1, "state": int(state)}
     return (t, direction, ID_STATUS, encode_drive_status(DriveStatus(**fields)))
 
 

@@ -24,15 +24,17 @@ from hil.controller_node import (
 from hil.faults.tracking import TrackingReceiver
 from hil.plant_node import PlantNode, PlantNodeConfig
 from hil.protocol.codec import (
+    PROTOCOL_VERSION,
     CmdId,
     DriveRequest,
+    DriveSession,
     DriveState,
     DriveStatus,
     EncoderFeedback,
     VoltageMode,
     WheelVoltageCmd,
     encode_drive_control,
-    encode_drive_status,
+    encode_drive_session,
     encode_encoder_feedback,
     encode_wheel_voltage_cmd,
     frame_id,
@@ -46,41 +48,55 @@ ID_FB = frame_id(1, CmdId.ENCODER_FEEDBACK)
 ID_CMD = frame_id(1, CmdId.WHEEL_VOLTAGE_CMD)
 ID_CONTROL = frame_id(1, CmdId.DRIVE_CONTROL)
 ID_STATUS = frame_id(1, CmdId.DRIVE_STATUS)
+ID_DRIVE_SESSION = frame_id(1, CmdId.DRIVE_SESSION)
+S_DRIVE, S_CONTROLLER = 5, 7  # the sessions of the pair these frames are sealed for
 
 
-def _fb(counter: int, enc_r: int, enc_l: int) -> bytes:
-    return encode_encoder_feedback(EncoderFeedback(counter % 4096, 0, enc_r % (1 << 16), enc_l % (1 << 16)))
+def _fb(counter: int, enc_r: int, enc_l: int, *, s_drive: int = S_DRIVE, s_controller: int = S_CONTROLLER) -> bytes:
+    """EncoderFeedback with n = counter (the first 4096 of a pair) of the pair given."""
+    return encode_encoder_feedback(
+        EncoderFeedback(counter % 4096, 0, enc_r % (1 << 16), enc_l % (1 << 16)), fv=(counter, s_drive, s_controller)
+    )
 
 
 def _cmd(counter: int, u_r_mv: int, u_l_mv: int) -> bytes:
-    return encode_wheel_voltage_cmd(WheelVoltageCmd(counter, True, int(VoltageMode.VOLTAGE), u_r_mv, u_l_mv))
+    return encode_wheel_voltage_cmd(
+        WheelVoltageCmd(counter, True, int(VoltageMode.VOLTAGE), u_r_mv, u_l_mv), fv=(counter, S_CONTROLLER, S_DRIVE)
+    )
 
 
-def _status(counter: int, boot: int, state: DriveState = DriveState.RUNNING) -> bytes:
-    return encode_drive_status(DriveStatus(counter, 2, boot, int(state), 0, 0))
+def _drive_hello(session: int) -> bytes:
+    """A rebooted drive's first DriveSession: its new session, folded with 0."""
+    return encode_drive_session(DriveSession(0, PROTOCOL_VERSION, session))
+
+
+def _controller_rx() -> E2EReceiver:
+    rx = E2EReceiver.for_controller(session=S_CONTROLLER)
+    rx.sessions["Drive"] = S_DRIVE  # as learnt in the handshake
+    return rx
 
 
 # --- E2E receiver: taking an accepted frame back ---------------------------------------------
 
 
 def test_reject_implausible_restores_the_counter_state() -> None:
-    rx = E2EReceiver.for_controller()
-    assert rx.classify(ID_FB, _fb(3, 0, 0)).status is RxStatus.OK
-    # a corrupted copy with counter 5 (SKIP) is taken back: the genuine 4 is then OK, not stale
-    assert rx.classify(ID_FB, _fb(5, 30_000, 1)).status is RxStatus.SKIP
+    rx = _controller_rx()
+    assert rx.classify(ID_FB, _fb(0, 0, 0)).status is RxStatus.OK
+    # a corrupted copy with counter 2 (SKIP) is taken back: the genuine 1 is then OK, not stale
+    assert rx.classify(ID_FB, _fb(2, 30_000, 1)).status is RxStatus.SKIP
     assert rx.reject_implausible(ID_FB)
-    assert rx.classify(ID_FB, _fb(4, 10, 10)).status is RxStatus.OK
+    assert rx.classify(ID_FB, _fb(1, 10, 10)).status is RxStatus.OK
     # and a copy with the genuine counter (delta 1) taken back: the genuine one is not a repeat
-    assert rx.classify(ID_FB, _fb(5, 20_000, 1)).status is RxStatus.OK
+    assert rx.classify(ID_FB, _fb(2, 20_000, 1)).status is RxStatus.OK
     assert rx.reject_implausible(ID_FB)
-    assert rx.classify(ID_FB, _fb(5, 20, 20)).status is RxStatus.OK
+    assert rx.classify(ID_FB, _fb(2, 20, 20)).status is RxStatus.OK
     d = rx.counters.as_dict()
     assert (d["ok"], d["counter_skip"], d["lost_frames"], d["implausible"]) == (3, 0, 0, 2)
     assert d["received"] == 5 and d["rejected"] == 2 and d["accepted"] == 3
 
 
 def test_only_the_frame_classified_last_can_be_taken_back() -> None:
-    rx = E2EReceiver.for_controller()
+    rx = _controller_rx()
     assert not rx.reject_implausible(ID_FB)  # nothing accepted yet
     rx.classify(ID_FB, _fb(0, 0, 0))
     rx.classify(ID_FB, _fb(0, 0, 0))  # REPEAT in between
@@ -91,7 +107,8 @@ def test_only_the_frame_classified_last_can_be_taken_back() -> None:
 def test_tracking_receiver_moves_a_caught_suspect_out_of_applied_bad() -> None:
     bad = _fb(1, 25_000, 3)
     suspects = {(ID_FB, bad)}
-    tr = TrackingReceiver(node_id=1, cmd_ids=[CmdId.ENCODER_FEEDBACK], suspects=suspects)
+    tr = TrackingReceiver(node_id=1, cmd_ids=[CmdId.ENCODER_FEEDBACK], suspects=suspects, role="Controller")
+    tr.sessions.update(Drive=S_DRIVE, Controller=S_CONTROLLER)
     tr.classify(ID_FB, _fb(0, 0, 0))
     tr.classify(ID_FB, bad)
     assert tr.applied_bad == 1
@@ -139,7 +156,10 @@ def wire() -> Iterator[tuple[Scenario, can.BusABC, can.BusABC]]:
 
 
 def _controller(sc: Scenario, bus: can.BusABC, mode: str) -> ControllerNode:
-    node = ControllerNode(sc, bus, make_node_controller("fixed", sc), ControllerNodeConfig(mode=mode, n_steps=500))
+    node = ControllerNode(
+        sc, bus, make_node_controller("fixed", sc), ControllerNodeConfig(mode=mode, n_steps=500, session=S_CONTROLLER)
+    )
+    node.rx.sessions["Drive"] = S_DRIVE  # as learnt in the handshake
     node.state = node.state.RUNNING
     return node
 
@@ -175,10 +195,10 @@ def test_controller_rejects_a_count_jump_and_takes_the_next_good_frame(wire: tup
 
 def test_drive_rejects_a_command_beyond_the_supply_margin(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
     sc, bus, peer = wire
-    node = PlantNode(sc, bus, PlantNodeConfig(mode="lockstep", controller_lost_timeout_s=None))
+    node = PlantNode(sc, bus, PlantNodeConfig(mode="lockstep", controller_lost_timeout_s=None, session=S_DRIVE))
     node.boot(0.0)
-    node.rx.boots["Controller"] = 7  # as learnt from its heartbeat
-    enable = encode_drive_control(DriveControlMsg(0, int(DriveRequest.ENABLE), 7, node.boot_id))
+    node.rx.sessions["Controller"] = S_CONTROLLER  # as learnt in the handshake
+    enable = encode_drive_control(DriveControlMsg(0, int(DriveRequest.ENABLE), 0), fv=(0, S_CONTROLLER, S_DRIVE))
     node.handle(can.Message(arbitration_id=ID_CONTROL, data=enable, is_extended_id=False), 0.0)
     assert node.state == DriveState.RUNNING
     assert node.max_cmd_mv == 25200
@@ -205,7 +225,14 @@ def _realtime_outage(node: ControllerNode, outage_periods: int, *, look_every_s:
         node._on_timeout(t)
         t += look_every_s
     counts = 3 * outage_periods  # 3 counts per period: plausible over any gap, wrap-safe below 10,900
-    assert _deliver(node, _fb(outage_periods, counts, counts), outage_periods * 0.001 + 0.0001)
+    t_s = outage_periods * 0.001 + 0.0001
+    if node.stats.session_renewals:
+        # the controller renewed its session: the drive's streams restart at n 0 for the new pair,
+        # and a frame of the old pair fails the CRC
+        assert node.rx.classify(ID_FB, _fb(outage_periods, counts, counts)).status is RxStatus.BAD_CRC
+        assert _deliver(node, _fb(0, counts, counts, s_controller=node.rx.own_s), t_s)
+    else:
+        assert _deliver(node, _fb(outage_periods, counts, counts), t_s)
     return node._k_ref
 
 
@@ -216,6 +243,7 @@ def test_an_outage_is_sized_exactly_by_the_sample_count(wire: tuple[Scenario, ca
         node = _controller(sc, bus, mode)
         assert _realtime_outage(node, n) == n, n
         assert node.stats.long_gaps == 0 and node.stats.max_gap_periods == n
+        assert node.stats.session_renewals == 0
 
 
 def test_an_outage_beyond_the_sample_count_is_sized_by_the_watched_time(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
@@ -225,6 +253,7 @@ def test_an_outage_beyond_the_sample_count_is_sized_by_the_watched_time(wire: tu
         assert node.ambiguous_outage_s == pytest.approx(0.9 * 2048 * 0.001)
         assert _realtime_outage(node, n) == n, n
         assert node.stats.long_gaps == 1 and node.stats.last_long_gap_periods == n
+        assert node.stats.session_renewals == 1 and node.rx.own_s == S_CONTROLLER + 1
 
 
 def test_after_a_long_outage_the_bound_follows_the_wall_clock(wire: tuple[Scenario, can.BusABC, can.BusABC]) -> None:
@@ -252,22 +281,25 @@ def test_after_a_drive_reboot_the_counts_are_rebased_without_a_false_trip(wire: 
     sc, bus, _ = wire
     node = _controller(sc, bus, "realtime")
     node.drive_state = DriveState.RUNNING
-    assert node.rx.classify(ID_STATUS, _status(0, boot=5)).accepted
     assert _deliver(node, _fb(0, 30_000, 20_000), 0.0)
     assert _deliver(node, _fb(1, 30_010, 20_010), 0.001)
     for i in range(1, 34):
         node._on_timeout(0.001 + 0.003 * i)
-    res = node.rx.classify(ID_STATUS, _status(0, boot=6, state=DriveState.READY))
-    assert res.accepted and res.new_session
+    res = node.rx.classify(ID_DRIVE_SESSION, _drive_hello(S_DRIVE + 1))
+    assert res.accepted and res.new_session and res.reply and node.rx.peer_s == 0
     node._on_drive_reboot()
-    node._on_status(res.message)  # type: ignore[arg-type]
+    # the handshake's end: the new drive's answer to the controller's reply, folded with it
+    answer = encode_drive_session(DriveSession(1, PROTOCOL_VERSION, S_DRIVE + 1), fv=(0, S_DRIVE + 1, S_CONTROLLER))
+    assert node.rx.classify(ID_DRIVE_SESSION, answer).pair_changed and node.rx.peer_s == S_DRIVE + 1
+    assert node.rx.classify(ID_FB, _fb(2, 30_020, 20_020)).status is RxStatus.BAD_CRC  # the old boot's
+    node._on_status(DriveStatus(0, PROTOCOL_VERSION, S_DRIVE + 1, int(DriveState.READY), 0, 0))
     # a fresh board's first sample: sample count 0, counts from 0 -- a 30,000-count "jump"
-    assert _deliver(node, _fb(0, 0, 0), 0.101)
+    assert _deliver(node, _fb(0, 0, 0, s_drive=S_DRIVE + 1), 0.101)
     s = node.stats
     assert (s.drive_reboots, s.implausible_feedback) == (1, 0)
     assert node._k_ref == 1 + 100  # the reference advanced by the wall time since the last feedback
     assert node._last_fb is not None and (node._last_fb.enc_r, node._last_fb.enc_l) == (30_010, 20_010)
-    assert _deliver(node, _fb(1, 12, 13), 0.102)  # and the next frame continues from there
+    assert _deliver(node, _fb(1, 12, 13, s_drive=S_DRIVE + 1), 0.102)  # and the next frame continues from there
     assert (node._last_fb.enc_r, node._last_fb.enc_l) == (30_022, 20_023)
 
 
