@@ -414,6 +414,14 @@ class E2EReceiver:
         self._undo = None
         return True
 
+    def forget(self, arbitration_id: int) -> None:
+        """Forget one stream's reference (n -1, no time bound): its next frame of the current
+        pair is judged as if the stream had just begun. For monitors and tests; a node
+        resyncs with `resync_to`, or with a pair change."""
+        self._last.pop(arbitration_id, None)
+        self._tick.pop(arbitration_id, None)
+        self._undo = None
+
     def reject_implausible(self, arbitration_id: int) -> bool:
         """The frame just accepted for `arbitration_id` failed the node's plausibility check:
         count it `implausible` instead of `ok`/`counter_skip` and restore the counter state

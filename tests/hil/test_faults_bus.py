@@ -6,6 +6,7 @@ from __future__ import annotations
 import errno
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import can
 import pytest
@@ -24,11 +25,25 @@ from hil.protocol.e2e import E2EReceiver
 from sim.errors import ConfigError
 
 FB_ID = 0x029
+S_DRIVE, S_CONTROLLER = 5, 7  # the session pair the frames are sealed for
 
 
 def _fb(k: int) -> can.Message:
-    data = encode_encoder_feedback(EncoderFeedback(k % 4096, 0, 1000 + k, 2000 + k))
+    data = encode_encoder_feedback(EncoderFeedback(k % 4096, 0, 1000 + k, 2000 + k), fv=(k, S_DRIVE, S_CONTROLLER))
     return can.Message(arbitration_id=FB_ID, data=data, is_extended_id=False)
+
+
+def _ctrl_rx() -> E2EReceiver:
+    rx = E2EReceiver.for_controller(session=S_CONTROLLER)
+    rx.sessions["Drive"] = S_DRIVE  # as learnt in the handshake
+    return rx
+
+
+def _tracking(cmd_ids: list[int], **kw: Any) -> TrackingReceiver:
+    """A controller-side TrackingReceiver that knows the pair."""
+    rx = TrackingReceiver(node_id=1, cmd_ids=cmd_ids, role="Controller", **kw)
+    rx.sessions.update(Drive=S_DRIVE, Controller=S_CONTROLLER)
+    return rx
 
 
 @pytest.fixture
@@ -153,7 +168,7 @@ def test_corrupted_copy_then_good_frame_and_receiver_rejects_it(pair: tuple[can.
         _send_all(fa, 50)
         got = _drain(b)
     assert len(got) == 100 and fa.tx_counts.corrupted == 50
-    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09, 0x01], suspects=fa.suspects)
+    rx = _tracking([0x09, 0x01], suspects=fa.suspects)
     for m in got:
         rx.classify(m.arbitration_id, m.data)
     assert rx.counters.bad_crc == 50 and rx.counters.ok == 50 and rx.applied_bad == 0
@@ -163,7 +178,7 @@ def test_corrupted_copy_then_good_frame_and_receiver_rejects_it(pair: tuple[can.
 def test_tracking_counts_a_suspect_that_was_accepted() -> None:
     """The accounting can fail: a 'suspect' that passes every check is counted."""
     good = _fb(0)
-    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09], suspects={(FB_ID, bytes(good.data))})
+    rx = _tracking([0x09], suspects={(FB_ID, bytes(good.data))})
     assert rx.classify(FB_ID, good.data).accepted
     assert rx.applied_bad == 1
 
@@ -174,7 +189,7 @@ def test_duplicate_is_rejected_as_a_repeat(pair: tuple[can.BusABC, can.BusABC]) 
         _send_all(fa, 10)
         got = _drain(b)
     assert len(got) == 20 and fa.tx_counts.duplicated == 10
-    rx = E2EReceiver.for_controller()
+    rx = _ctrl_rx()
     for m in got:
         rx.classify(m.arbitration_id, m.data)
     assert rx.counters.ok == 10 and rx.counters.counter_repeat == 10
@@ -187,11 +202,11 @@ def test_reorder_delivers_stale_frame_after_the_next(pair: tuple[can.BusABC, can
         got = [decode_encoder_feedback(m.data).sample_count for m in _drain(b)]
     assert got == [1, 0, 3, 2]  # each held frame follows the next one
     assert fa.tx_counts.reordered == 2 and len(fa.suspects) == 2
-    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09], suspects=fa.suspects)
+    rx = _tracking([0x09], suspects=fa.suspects)
     for k in got:
         rx.classify(FB_ID, _fb(k).data)
-    # 1 OK, 0 stale (delta 4095: older), 3 skip (2 lost as far as it knows), 2 stale (older)
-    assert rx.counters.counter_stale == 2 and rx.counters.counter_skip == 1 and rx.applied_bad == 0
+    # 1 skip (n 0 lost as far as it knows), 0 stale (delta 4095: older), 3 skip, 2 stale (older)
+    assert rx.counters.counter_stale == 2 and rx.counters.counter_skip == 2 and rx.applied_bad == 0
 
 
 def test_delay_holds_frames_back_in_order(pair: tuple[can.BusABC, can.BusABC]) -> None:
@@ -284,7 +299,7 @@ def test_replay_resends_older_frames_of_the_same_id_within_the_age(pair: tuple[c
             newest = k
         else:  # a replay: an older frame, at most 10 behind the newest sent
             assert 1 <= newest - k <= 10
-    rx = E2EReceiver.for_controller()
+    rx = _ctrl_rx()
     for k in got:
         rx.classify(FB_ID, _fb(k).data)
     assert rx.counters.ok == 100 and rx.counters.counter_stale == c.replayed  # every replay rejected
@@ -293,7 +308,7 @@ def test_replay_resends_older_frames_of_the_same_id_within_the_age(pair: tuple[c
 def test_tracking_counts_replayed_copies_not_the_genuine_frames(pair: tuple[can.BusABC, can.BusABC]) -> None:
     """A receiver that reads its queue only after the bus re-sent copies (all 100 sends done
     first) still takes every genuine frame as genuine; a replayed copy that gets accepted
-    (here: after a resync) is counted."""
+    (here: after the stream was forgotten) is counted."""
     a, b = pair
     with FaultyBus(a, tx=DirectionFaults(replay_p=0.5, replay_age_max=10), seed=3, owns_inner=False) as fa:
         _send_all(fa, 100)
@@ -301,22 +316,22 @@ def test_tracking_counts_replayed_copies_not_the_genuine_frames(pair: tuple[can.
     log = fa.replay_log
     assert not fa.suspects and sum(map(sum, log.values())) == fa.tx_counts.replayed
     assert all(not sends[0] for sends in log.values())  # the genuine frame leaves first
-    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09], suspects=fa.suspects, replay_log=log)
+    rx = _tracking([0x09], suspects=fa.suspects, replay_log=log)
     for m in got:
         rx.classify(m.arbitration_id, m.data)
     # the bytes alone would call each genuine frame with a replayed copy applied_bad
     assert rx.counters.ok == 100 and rx.applied_bad == 0 and rx.suspects_seen == fa.tx_counts.replayed
     ident, data = next(k for k, sends in log.items() if len(sends) == 2)
-    rx2 = TrackingReceiver(node_id=1, cmd_ids=[0x09], suspects=set(), replay_log=log)
+    rx2 = _tracking([0x09], suspects=set(), replay_log=log)
     assert rx2.classify(ident, data).accepted and rx2.applied_bad == 0  # 1st arrival: the genuine one
-    rx2.resync(ident)
+    rx2.forget(ident)
     assert rx2.classify(ident, data).accepted and rx2.applied_bad == 1  # 2nd: the replayed copy
 
 
 def test_duplicates_are_logged_so_each_copy_is_told_from_its_frame(pair: tuple[can.BusABC, can.BusABC]) -> None:
     """A duplicate is byte-identical to its frame: the send log says which arrival is the
     copy, so a receiver counts every copy it classified (suspects_seen) and none of the
-    genuine frames, and an accepted copy (here: after a resync) is counted applied."""
+    genuine frames, and an accepted copy (here: after the stream was forgotten) is counted applied."""
     a, b = pair
     with FaultyBus(a, tx=DirectionFaults(duplicate_p=0.3), seed=2, owns_inner=False) as fa:
         _send_all(fa, 100)
@@ -324,15 +339,15 @@ def test_duplicates_are_logged_so_each_copy_is_told_from_its_frame(pair: tuple[c
     c, log = fa.tx_counts, fa.replay_log
     assert len(got) == 100 + c.duplicated and c.duplicated > 10
     assert sum(map(sum, log.values())) == c.duplicated and all(s == [False, True] for s in log.values() if len(s) > 1)
-    rx = TrackingReceiver(node_id=1, cmd_ids=[0x09], suspects=fa.suspects, replay_log=log)
+    rx = _tracking([0x09], suspects=fa.suspects, replay_log=log)
     for m in got:
         rx.classify(m.arbitration_id, m.data)
     assert rx.counters.ok == 100 and rx.counters.counter_repeat == rx.suspects_seen == c.duplicated
     assert rx.applied_bad == rx.applied_twice == 0
     ident, data = next(k for k, sends in log.items() if len(sends) == 2)
-    rx2 = TrackingReceiver(node_id=1, cmd_ids=[0x09], suspects=set(), replay_log=log)
+    rx2 = _tracking([0x09], suspects=set(), replay_log=log)
     assert rx2.classify(ident, data).accepted and rx2.applied_bad == 0  # 1st arrival: the frame
-    rx2.resync(ident)
+    rx2.forget(ident)
     assert rx2.classify(ident, data).accepted and rx2.applied_bad == 1  # 2nd: its copy
 
 
@@ -348,35 +363,52 @@ def test_tracking_tells_a_genuine_repeat_of_bytes_from_a_replay() -> None:
 HB_ID = 0x023  # ControllerHeartbeat of node 1: an 8-bit counter
 
 
-def _replayed_heartbeats(pair: tuple[can.BusABC, can.BusABC], short: frozenset[int] | None) -> E2EReceiver:
+def _replayed_heartbeats(pair: tuple[can.BusABC, can.BusABC], f: DirectionFaults) -> tuple[E2EReceiver, Any]:
     a, b = pair
-    f = DirectionFaults(replay_p=0.3, replay_age_max=700, replay_8bit_ids=short)
-    rx = E2EReceiver.for_drive()
+    rx = E2EReceiver.for_drive(session=S_DRIVE)
+    rx.sessions["Controller"] = S_CONTROLLER
     with FaultyBus(a, tx=f, seed=5, owns_inner=False) as fa:
         for k in range(800):
-            data = encode_controller_heartbeat(ControllerHeartbeat(k % 256, PROTOCOL_VERSION, 7, 1, 0, 0))
+            data = encode_controller_heartbeat(
+                ControllerHeartbeat(k % 256, PROTOCOL_VERSION, 7, 1, 0, 0), fv=(k, S_CONTROLLER, S_DRIVE)
+            )
             fa.send(can.Message(arbitration_id=HB_ID, data=data, is_extended_id=False))
             for m in _drain(b, timeout=0.0):
                 rx.classify(m.arbitration_id, m.data)
+        for m in _drain(b):  # the last copies
+            rx.classify(m.arbitration_id, m.data)
         c = fa.tx_counts
         assert c.replayed > 150 and c.replay_age_max_seen > 600
-        if short is not None:
-            assert c.replayed_8bit == c.replayed and c.replay_8bit_age_max_seen == c.replay_age_max_seen
-    return rx
+    return rx, c
 
 
-def test_replays_of_8bit_counter_ids_leave_out_the_ages_protocol_2_takes_for_newer(
+def test_replays_of_8bit_counter_ids_in_protocol_2s_residual_band_are_rejected(
     pair: tuple[can.BusABC, can.BusABC],
 ) -> None:
-    """Protocol 2's stated residual for its 8-bit counters (the 10 Hz frames): a replay
-    129-255 frames (mod 256) old looks 1-127 ahead, inside the plain window, and is
-    accepted; `replay_8bit_ids` leaves exactly those ages out and every other replay,
-    up to 700 frames old, is rejected."""
-    rx = _replayed_heartbeats(pair, None)
-    assert rx.counters.counter_skip > 0  # the residual is real: some were accepted
-    rx = _replayed_heartbeats(pair, frozenset({HB_ID}))
+    """Protocol 2's residual for its 8-bit counters (the 10 Hz frames): a replay 129-255
+    frames (mod 256) old looked 1-127 ahead and was accepted. Protocol 3's CRC covers the
+    full count n: every replay up to 700 frames old is rejected, those ages included
+    (`replay_band_p` draws them on purpose; `replay_8bit_ids` can still leave them out)."""
+    rx, c = _replayed_heartbeats(pair, DirectionFaults(replay_p=0.3, replay_age_max=700, replay_band_p=0.5))
+    assert c.replayed_former_band > 50
     assert rx.counters.ok == 800 and rx.counters.counter_skip == 0
-    assert rx.counters.counter_stale + rx.counters.counter_repeat > 150
+    d = rx.counters
+    assert d.counter_stale + d.counter_repeat + d.bad_crc == c.replayed and d.bad_crc > 0
+    rx, c = _replayed_heartbeats(pair, DirectionFaults(replay_p=0.3, replay_age_max=700, replay_8bit_ids=frozenset({HB_ID})))
+    assert c.replayed_8bit == c.replayed and c.replayed_former_band == 0
+    assert rx.counters.ok == 800 and rx.counters.counter_stale + rx.counters.counter_repeat == c.replayed
+
+
+def test_replay_history_outlives_a_reboot_mark(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    """Frames sent before `mark_reboot` and replayed after it are counted across the reboot."""
+    a, b = pair
+    with FaultyBus(a, tx=DirectionFaults(replay_p=1.0, replay_age_max=100), seed=1, owns_inner=False) as fa:
+        _send_all(fa, 10)
+        assert fa.tx_counts.replayed_across_reboot == 0
+        fa.mark_reboot()
+        fa.send(_fb(10))
+        _drain(b, timeout=0.0)
+    assert fa.tx_counts.replayed_across_reboot == 1
 
 
 def test_bus_off_fails_sends_delivers_error_frames_and_recovers(pair: tuple[can.BusABC, can.BusABC]) -> None:

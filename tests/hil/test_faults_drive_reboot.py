@@ -29,20 +29,22 @@ from hil.protocol.codec import (
     PROTOCOL_VERSION,
     CmdId,
     ControllerHeartbeat,
+    ControllerSession,
     DriveControl,
     DriveRequest,
     DriveState,
     VoltageMode,
     WheelVoltageCmd,
     encode_controller_heartbeat,
+    encode_controller_session,
     encode_drive_control,
     encode_wheel_voltage_cmd,
     frame_id,
 )
 from sim.scenario import load_scenario
 
-DRIVE_BOOT = 5
-CONTROLLER_BOOT = 7
+DRIVE_SESSION = 5
+CONTROLLER_SESSION = 7
 
 
 def _drive_cls(drive: str) -> type[PlantNode]:
@@ -60,7 +62,8 @@ def _send(bus: can.BusABC, cmd: CmdId, data: bytes) -> None:
 @pytest.mark.realtime
 @pytest.mark.parametrize("drive", ["python", "c"])
 def test_a_command_accepted_before_t0_is_held_from_t0(drive: str) -> None:
-    """Heartbeat, ENABLE and one 6 V command are queued before the drive's first period
+    """The controller's session (folded with the drive's, as the answer to its hello),
+    heartbeat, ENABLE and one 6 V command are queued before the drive's first period
     (deterministic: the node handles queued frames before its first tick); no further
     command comes (the watchdog is generous). Every period from t = 0 on holds 6 V and the
     robot, at rest before, moves."""
@@ -72,14 +75,17 @@ def test_a_command_accepted_before_t0_is_held_from_t0(drive: str) -> None:
     th: threading.Thread | None = None
     try:
         node = _drive_cls(drive)(sc, node_bus, PlantNodeConfig(
-            mode="realtime", boot_id=DRIVE_BOOT, watchdog_timeout_s=5.0, controller_lost_timeout_s=None,
+            mode="realtime", session=DRIVE_SESSION, watchdog_timeout_s=5.0, controller_lost_timeout_s=None,
         ))
+        fv = (0, CONTROLLER_SESSION, DRIVE_SESSION)
+        _send(test_bus, CmdId.CONTROLLER_SESSION, encode_controller_session(
+            ControllerSession(0, PROTOCOL_VERSION, CONTROLLER_SESSION), fv=fv))
         _send(test_bus, CmdId.CONTROLLER_HEARTBEAT, encode_controller_heartbeat(
-            ControllerHeartbeat(0, PROTOCOL_VERSION, CONTROLLER_BOOT, 1, 0, 0)))
+            ControllerHeartbeat(0, PROTOCOL_VERSION, CONTROLLER_SESSION & 0xFF, 1, 0, 0), fv=fv))
         _send(test_bus, CmdId.DRIVE_CONTROL, encode_drive_control(
-            DriveControl(0, int(DriveRequest.ENABLE), CONTROLLER_BOOT, DRIVE_BOOT)))
+            DriveControl(0, int(DriveRequest.ENABLE), 0), fv=fv))
         _send(test_bus, CmdId.WHEEL_VOLTAGE_CMD, encode_wheel_voltage_cmd(
-            WheelVoltageCmd(0, True, int(VoltageMode.VOLTAGE), 6000, 6000)))
+            WheelVoltageCmd(0, True, int(VoltageMode.VOLTAGE), 6000, 6000), fv=fv))
         th = threading.Thread(target=node.run, args=(stop,), daemon=True)
         th.start()
         deadline = time.monotonic() + 10.0
@@ -120,7 +126,7 @@ def test_a_board_booted_on_a_moving_robot_does_not_stop_its_time(drive: str) -> 
     stop = threading.Event()
     th: threading.Thread | None = None
     try:
-        cfg = PlantNodeConfig(mode="realtime", boot_id=DRIVE_BOOT, watchdog_timeout_s=5.0, controller_lost_timeout_s=None)
+        cfg = PlantNodeConfig(mode="realtime", session=DRIVE_SESSION, watchdog_timeout_s=5.0, controller_lost_timeout_s=None)
         prev = PlantNode(sc, old_bus, cfg)
         prev.started = True
         prev._period_start_s = time.perf_counter() - 0.030
