@@ -375,10 +375,10 @@ def _replayed_heartbeats(pair: tuple[can.BusABC, can.BusABC], f: DirectionFaults
             fa.send(can.Message(arbitration_id=HB_ID, data=data, is_extended_id=False))
             for m in _drain(b, timeout=0.0):
                 rx.classify(m.arbitration_id, m.data)
-        for m in _drain(b):  # the last copies
-            rx.classify(m.arbitration_id, m.data)
         c = fa.tx_counts
         assert c.replayed > 150 and c.replay_age_max_seen > 600
+    for m in _drain(b):  # the last copies
+        rx.classify(m.arbitration_id, m.data)
     return rx, c
 
 
@@ -393,7 +393,9 @@ def test_replays_of_8bit_counter_ids_in_protocol_2s_residual_band_are_rejected(
     assert c.replayed_former_band > 50
     assert rx.counters.ok == 800 and rx.counters.counter_skip == 0
     d = rx.counters
-    assert d.counter_stale + d.counter_repeat + d.bad_crc == c.replayed and d.bad_crc > 0
+    # rejected, mostly stale or bad CRC (1 in 256 of the bad-CRC ones happens to match the
+    # protocol-1 CRC-8 of a heartbeat: wrong version, docs/PROTOCOL.md)
+    assert d.rejected == c.replayed and d.bad_crc > 0 and d.counter_stale > 0
     rx, c = _replayed_heartbeats(pair, DirectionFaults(replay_p=0.3, replay_age_max=700, replay_8bit_ids=frozenset({HB_ID})))
     assert c.replayed_8bit == c.replayed and c.replayed_former_band == 0
     assert rx.counters.ok == 800 and rx.counters.counter_stale + rx.counters.counter_repeat == c.replayed
