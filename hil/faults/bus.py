@@ -16,7 +16,7 @@ It sits between a node and its real bus (virtual or socketcan) and applies, per 
   in the `replay_wrap_band` frames below each multiple of 4096 left out, and for the IDs in
   `replay_8bit_ids` the ages that are 129-255 above a multiple of 256 (the window of an
   8-bit counter takes those for newer); with `replay_band_p` an age is drawn from exactly
-  those bands instead (12-bit: the 4 below and each multiple of 4096; 8-bit: 129-256
+  those bands instead (12-bit: the 4 below and each multiple of 4096; 8-bit: 129-255
   above each multiple of 256), where protocol 2's freshness had its residual. The history
   outlives node restarts (`mark_reboot`), so a frame recorded before a reboot of either
   node can be replayed after it (`replayed_across_reboot`);
@@ -145,8 +145,9 @@ class DirectionFaults:
 
 
 # protocol 2's freshness residual (docs/PROTOCOL.md of version 2): a 12-bit stream's replay
-# 4092-4096 frames old (mod 4096) fell inside the time bound's slack; an 8-bit stream's
-# 129-256 old (mod 256) looked newer to the plain window
+# 4092-4095 frames old (mod 4096) fell inside the time bound's slack, and exact multiples of
+# 4096 were told only by the counter (a repeat); an 8-bit stream's 129-255 old (mod 256)
+# looked newer to the plain window
 BAND_12BIT = 4
 
 
@@ -156,8 +157,7 @@ def in_former_band(bits: int, age: int) -> bool:
     if bits >= 12:
         r = age % 4096
         return r == 0 or r >= 4096 - BAND_12BIT
-    r = age % 256
-    return r == 0 or r > 128
+    return age % 256 > 128
 
 
 def former_bands(bits: int, history: int) -> list[int]:

@@ -844,7 +844,7 @@ def case_controller_restart(ctx: _Ctx) -> FaultResult:
 
 def case_replay(ctx: _Ctx) -> FaultResult:
     # a history longer than the 12-bit counter's range, with ages drawn from protocol 2's
-    # residual bands too (4092-4096 mod 4096; 129-256 mod 256 on the 8-bit streams); then a
+    # residual bands too (4092-4096 mod 4096; 129-255 mod 256 on the 8-bit streams); then a
     # realtime phase with a drive and a controller reboot, the replay history kept across
     # both, so that frames recorded before either reboot are replayed after it
     n = 6000 if ctx.cfg.quick else 12000
@@ -852,7 +852,7 @@ def case_replay(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="replay_old_frames", mode="lockstep",
         fault=f"10 % of frames followed by a re-sent copy of a frame of the same ID 1-{age_max} frames old, both "
-        "directions, 5 % of those with ages in protocol 2's residual bands (4092-4096 mod 4096; 129-256 mod 256 on "
+        "directions, 5 % of those with ages in protocol 2's residual bands (4092-4096 mod 4096; 129-255 mod 256 on "
         "the 8-bit-counter frames); then, realtime, the same with a drive reboot and a controller reboot mid-run and "
         "the replay history kept across both",
         detection="E2E freshness (protocol 3): a replay of the same session pair is a repeat or stale frame; one "
