@@ -398,7 +398,7 @@ def test_replays_of_8bit_counter_ids_in_protocol_2s_residual_band_are_rejected(
     assert d.rejected == c.replayed and d.bad_crc > 0 and d.counter_stale > 0
     rx, c = _replayed_heartbeats(pair, DirectionFaults(replay_p=0.3, replay_age_max=700, replay_8bit_ids=frozenset({HB_ID})))
     assert c.replayed_8bit == c.replayed and c.replayed_former_band == 0
-    assert rx.counters.ok == 800 and rx.counters.counter_stale + rx.counters.counter_repeat == c.replayed
+    assert rx.counters.ok == 800 and rx.counters.rejected == c.replayed
 
 
 def test_replay_history_outlives_a_reboot_mark(pair: tuple[can.BusABC, can.BusABC]) -> None:
