@@ -83,17 +83,24 @@ def test_random_corruption_is_reported_not_hidden() -> None:
     assert r.checks["none_applied_bad"] and r.checks["matches_inprocess"] and f["first_mismatch_step"] is None
 
 
-def test_replay_rejects_frames_older_than_the_counter_range() -> None:
-    """Quick: 6,000 lockstep steps, replays up to 5,000 frames old: those 2048+ old look
-    newer to the 12-bit counter alone; the freshness time bound rejects them too."""
+def test_replay_rejects_frames_of_any_age_and_across_reboots() -> None:
+    """Quick: 6,000 lockstep steps, replays up to 5,000 frames old, ages in protocol 2's
+    residual bands among them; then realtime through a drive and a controller reboot with
+    the replay history kept: every replayed data frame rejected (stale, repeat, or bad CRC:
+    the CRC covers the full count and both sessions), none applied."""
     r = CASES["replay_old_frames"](_ctx())
     print(r.as_dict())
-    assert r.injected > 500 and r.applied_bad == 0 and r.figures["oldest_replay_frames"] >= 4500
-    assert r.figures["replays_2048_plus"] >= 100
-    assert r.figures["rx_counter_stale"] + r.figures["rx_counter_repeat"] == r.detected
-    # every replay classified (and rejected) or still unread at the stop: exactly, no allowance
-    assert r.detected == r.figures["replays_received"]
-    assert r.figures["replays_received"] + r.figures["replays_unread_at_stop"] == r.injected
+    f = r.figures
+    assert r.injected > 500 and r.applied_bad == 0 and f["oldest_replay_frames"] >= 4500
+    assert f["replays_2048_plus"] >= 100 and f["replays_in_former_band"] > 0 and f["replays_across_reboot"] > 0
+    assert "left out" not in r.fault
+    # lockstep: every replay of a data frame classified (and rejected) or still unread at the stop,
+    # exactly, no allowance (the session frames counted apart: a replayed refresh changes nothing)
+    data_received = f["replays_received"] - f["session_frame_replays_received"]
+    assert r.detected == data_received > 0
+    assert r.checks["all_detected"] and r.checks["none_applied"], r.checks
+    rb = f["reboot_phase"]
+    assert rb["replays_applied"] == 0 and rb["replays_received"] > 0 and rb["drive_reboots_seen"] == 1
 
 
 def _full_ctx(seed: int, drive: str = "python") -> _Ctx:
@@ -121,7 +128,7 @@ def test_replay_verdict_does_not_depend_on_host_speed(drive: str, monkeypatch: p
     steps the same), the same verdict. Its heartbeats then come 8 x as often and wrap their
     8-bit counter within the run. An end-to-end check: the single causes are pinned by
     test_controller_node (lockstep freshness on commands, not time) and test_faults_bus
-    (the 8-bit residual left out; the replay log's genuine repeats)."""
+    (the 8-bit residual rejected; the replay log's genuine repeats)."""
     import time
 
     from hil.controller_node import ControllerNode
@@ -137,7 +144,7 @@ def test_replay_verdict_does_not_depend_on_host_speed(drive: str, monkeypatch: p
     r = CASES["replay_old_frames"](_ctx(drive))
     print(r.as_dict())
     assert r.checks and all(r.checks.values()), r.checks
-    assert r.applied_bad == 0 and r.figures["replays_8bit_ids"] > 0
+    assert r.applied_bad == 0 and r.figures["by_message"]["ControllerHeartbeat"]["received"] > 0
 
 
 def _run_capturing(name: str, drive: str, monkeypatch: pytest.MonkeyPatch, clock_x: float) -> tuple[Any, Any]:
@@ -167,7 +174,7 @@ def _run_capturing(name: str, drive: str, monkeypatch: pytest.MonkeyPatch, clock
 
             m.setattr(ControllerNode, "__init__", fast_clock_init)
         r = CASES[name](_ctx(drive))
-    assert len(sessions) == 1
+    assert len(sessions) >= 1  # the replay case's realtime reboot phase comes after its lockstep one
     return r, sessions[0]
 
 
