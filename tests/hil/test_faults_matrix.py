@@ -60,10 +60,13 @@ def test_duplicates_every_copy_rejected_or_unread_exactly() -> None:
     r = CASES["duplicate_20pct"](_ctx())
     f = r.figures
     assert r.injected > 500 and r.applied_bad == 0
-    assert f["rx_counter_repeat"] == r.detected == f["duplicates_received"]
-    assert f["duplicates_received"] + f["duplicates_unread_at_stop"] == r.injected
+    # the session frames' copies counted apart (within its session a copy is a refresh that
+    # changes nothing); every data frame's copy is a repeat
+    data_received = f["duplicates_received"] - f["session_frame_duplicates_received"]
+    assert f["rx_counter_repeat"] == r.detected == data_received > 0
+    assert r.checks["all_detected"] and f["session_frame_duplicates"] > 0
     by = f["by_message"]
-    assert sum(m["received"] + m["unread_at_stop"] for m in by.values()) == r.injected
+    assert sum(m["received"] + m["unread_at_stop"] for m in by.values()) == r.injected - f["session_frame_duplicates"]
     assert all(m["injected"] == m["received"] + m["unread_at_stop"] for m in by.values()), by
     assert f["first_mismatch_step"] is None
 
