@@ -271,8 +271,8 @@ class E2EReceiver:
     "Controller"); None for a bus monitor, which learns both sessions."""
 
     __slots__ = (
-        "_last", "_routes", "_tick", "_undo", "counters", "hello_from", "node_id", "peer_version", "role",
-        "sessions", "tx_n",
+        "_last", "_routes", "_tick", "_undo", "counters", "hello_from", "node_id", "peer_floor", "peer_version",
+        "role", "sessions", "tx_n",
     )
 
     def __init__(self, *, node_id: int = DEFAULT_NODE_ID, cmd_ids: Iterable[int], role: str | None = None) -> None:
@@ -297,6 +297,9 @@ class E2EReceiver:
         # (`set_own_session`) and learns the peer's; a monitor learns both.
         self.sessions: dict[str, int] = {"Drive": 0, "Controller": 0}
         self.hello_from = 0  # S of a peer hello to answer with one session frame
+        # the greatest peer session any accepted session frame named since this node's boot:
+        # nothing older is learnt again (a peer that rebooted said so with a greater one)
+        self.peer_floor = 0
         self.tx_n: dict[int, int] = {}  # cmd -> n of the next frame this node sends
         self.peer_version: dict[str, int] = {}  # last foreign version seen per sender
         self.counters = RxCounters()
@@ -397,6 +400,7 @@ class E2EReceiver:
         self._pair_changed()
         self.sessions = {"Drive": 0, "Controller": 0}
         self.hello_from = 0
+        self.peer_floor = 0
         self.peer_version.clear()
         self.counters.reset()
 
@@ -568,8 +572,12 @@ class E2EReceiver:
         if data[3] != PROTOCOL_VERSION:
             self.peer_version[sender] = data[3]
             return self._count_reject(RxStatus.WRONG_VERSION)
-        if s == 0 or (s < known) or (s == known and not folded):
+        if s == 0 or s < known or (s == known and not folded) or s < self.peer_floor:
+            # an older session of the peer (replayed: after its hello with a greater one, a
+            # frame it folded with ours before it rebooted still passes the CRC), or its hello
+            # again once it is known
             return self._count_reject(RxStatus.STALE)
+        self.peer_floor = s
         c = self.counters
         c.ok += 1
         msg = route.decoder(data)
