@@ -1,0 +1,48 @@
+"""Session-frame regressions found by the fault matrix (hil.protocol.e2e)."""
+
+from __future__ import annotations
+
+from hil.protocol import codec
+from hil.protocol.e2e import E2EReceiver, RxStatus
+
+
+def _session_frame(node: E2EReceiver, *, reply: bool = False) -> tuple[int, bytes]:
+    msg, fv = node.session_message(0, reply=reply)
+    return codec.encode(msg, fv=fv)
+
+
+def _paired(drive_s: int, controller: E2EReceiver) -> E2EReceiver:
+    drive = E2EReceiver.for_drive(session=drive_s)
+    assert controller.classify(*_session_frame(drive)).reply  # its hello
+    assert drive.classify(*_session_frame(controller, reply=True)).pair_changed  # learnt
+    assert controller.classify(*_session_frame(drive, reply=True)).pair_changed  # learnt
+    assert controller.peer_s == drive_s and drive.peer_s == controller.own_s
+    return drive
+
+
+def test_an_old_session_folded_with_ours_is_not_learnt_after_the_peers_hello() -> None:
+    """Between a rebooted drive's hello (the old session dropped) and its answer, a replayed
+    frame the old drive folded with the controller's session passes the CRC; it must not be
+    learnt (replay case, seed 5: two drive reboots counted for one)."""
+    ctrl = E2EReceiver.for_controller(session=200)
+    d1 = _paired(100, ctrl)
+    recorded = _session_frame(d1)  # folded with 200
+    assert ctrl.classify(*recorded).status is RxStatus.OK  # a refresh while d1 lives
+    d2 = E2EReceiver.for_drive(session=300)
+    res = ctrl.classify(*_session_frame(d2))
+    assert res.new_session and ctrl.peer_s == 0 and ctrl.peer_floor == 300
+    assert ctrl.classify(*recorded).status is RxStatus.STALE and ctrl.peer_s == 0
+    assert d2.classify(*_session_frame(ctrl, reply=True)).pair_changed
+    res = ctrl.classify(*_session_frame(d2, reply=True))
+    assert res.pair_changed and not res.new_session and ctrl.peer_s == 300
+    assert ctrl.counters.peer_reboots == 1
+
+
+def test_without_the_floor_check_the_old_session_would_pass_the_crc() -> None:
+    """The test above can fail: the recorded frame does pass the CRC folded with 200."""
+    ctrl = E2EReceiver.for_controller(session=200)
+    d1 = _paired(100, ctrl)
+    recorded = _session_frame(d1)
+    fresh = E2EReceiver.for_controller(session=200)  # knows no drive, no floor
+    res = fresh.classify(*recorded)
+    assert res.status is RxStatus.OK and fresh.peer_s == 100
