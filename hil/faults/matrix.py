@@ -380,19 +380,22 @@ def case_duplicate(ctx: _Ctx) -> FaultResult:
     with _session(ctx, "lockstep", n, plant=NodeFaults(tx=f), controller=NodeFaults(tx=f)) as s:
         _run_plain(s)
         r.injected = s.plant_bus.tx_counts.duplicated + s.ctrl_bus.tx_counts.duplicated
-        r.detected = _rx_sum(s, "counter_repeat")
+        r.detected = _data_rejections(s, (RxStatus.REPEAT,))
         # copies that reached a receiver (told from the genuine frame by the replay log)
         received, unread_by_id, unread = _copies_at_stop(s)
+        s_inj, s_got, s_unread = _session_frame_copies(s, lambda d: d.duplicated, unread_by_id)
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
         r.figures = _node_figures(s) | {
             "first_mismatch_step": first, "duplicates_received": received, "duplicates_unread_at_stop": unread,
+            "session_frame_duplicates": s_inj, "session_frame_duplicates_received": s_got,
             "by_message": _by_message(s, lambda d: d.duplicated, (RxStatus.REPEAT,), unread_by_id)}
         # how many copies are still queued at the stop follows the host's speed; the verdict must
         # not: every copy is either classified (and rejected) or provably never read
         r.checks = {"matches_inprocess": same, "none_applied_twice": r.applied_bad == 0,
-                    "all_detected": r.detected == received and received + unread == r.injected}
+                    "all_detected": r.detected == received - s_got
+                    and received - s_got + unread - s_unread == r.injected - s_inj}
     return r
 
 
@@ -441,6 +444,29 @@ def _unread_suspects(s: Session) -> dict[int, int]:
 def _tracked_sum(s: Session, key: str) -> int:
     """A TrackingReceiver count summed over every receiver of the session."""
     return sum(int(getattr(rx, key)) for rx in s.plant_rx + s.ctrl_rx)
+
+
+SESSION_IDS = (ID_DRIVE_SESSION, ID_CTRL_SESSION)
+
+
+def _session_frame_copies(
+    s: Session, injected: Callable[[Decision], bool], unread_by_id: dict[int, int],
+) -> tuple[int, int, int]:
+    """(injected, classified, unread at the stop) copies of the session frames. They are
+    counted apart: a copy of a session frame within its session is a refresh that changes
+    nothing (an announce's freshness is its session growing), taken without being applied;
+    the tracker never counts one applied."""
+    inj = sum(len([d for d in b.decisions.get((TX, i), []) if injected(d)])
+              for b in (s.plant_bus, s.ctrl_bus) for i in SESSION_IDS)
+    got = sum(rx.suspects_by_id.get(i, 0) for rx in s.plant_rx + s.ctrl_rx for i in SESSION_IDS)
+    return inj, got, sum(unread_by_id.get(i, 0) for i in SESSION_IDS)
+
+
+def _data_rejections(s: Session, statuses: tuple[RxStatus, ...]) -> int:
+    """Frames of the data messages (not the session frames) the receivers classified with one
+    of `statuses`."""
+    return sum(k for rx in s.plant_rx + s.ctrl_rx for (i, st), k in rx.status_by_id.items()
+               if st in statuses and i not in SESSION_IDS)
 
 
 def _copies_at_stop(s: Session) -> tuple[int, dict[int, int], int]:
@@ -818,7 +844,7 @@ def case_controller_restart(ctx: _Ctx) -> FaultResult:
 
 def case_replay(ctx: _Ctx) -> FaultResult:
     # a history longer than the 12-bit counter's range, with ages drawn from protocol 2's
-    # residual bands too (4092-4096 mod 4096; 129-256 mod 256 on the 8-bit streams); then a
+    # residual bands too (4092-4096 mod 4096; 129-255 mod 256 on the 8-bit streams); then a
     # realtime phase with a drive and a controller reboot, the replay history kept across
     # both, so that frames recorded before either reboot are replayed after it
     n = 6000 if ctx.cfg.quick else 12000
@@ -826,7 +852,7 @@ def case_replay(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="replay_old_frames", mode="lockstep",
         fault=f"10 % of frames followed by a re-sent copy of a frame of the same ID 1-{age_max} frames old, both "
-        "directions, 5 % of those with ages in protocol 2's residual bands (4092-4096 mod 4096; 129-256 mod 256 on "
+        "directions, 5 % of those with ages in protocol 2's residual bands (4092-4096 mod 4096; 129-255 mod 256 on "
         "the 8-bit-counter frames); then, realtime, the same with a drive reboot and a controller reboot mid-run and "
         "the replay history kept across both",
         detection="E2E freshness (protocol 3): a replay of the same session pair is a repeat or stale frame; one "
@@ -843,8 +869,10 @@ def case_replay(ctx: _Ctx) -> FaultResult:
         _run_plain(s)
         pc, cc = s.plant_bus.tx_counts, s.ctrl_bus.tx_counts
         r.injected = pc.replayed + cc.replayed
-        r.detected = _rx_sum(s, "counter_stale") + _rx_sum(s, "counter_repeat") + _rx_sum(s, "bad_crc")
         received, unread_by_id, unread = _copies_at_stop(s)
+        # the session frames apart (_session_frame_copies)
+        sess_injected, sess_received, sess_unread = _session_frame_copies(s, lambda d: d.replay_age > 0, unread_by_id)
+        r.detected = _data_rejections(s, (RxStatus.STALE, RxStatus.REPEAT, RxStatus.BAD_CRC))
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
@@ -855,11 +883,13 @@ def case_replay(ctx: _Ctx) -> FaultResult:
             "replays_in_former_band": pc.replayed_former_band + cc.replayed_former_band,
             "replays_8bit_ids": pc.replayed_8bit + cc.replayed_8bit,
             "replays_received": received, "replays_unread_at_stop": unread,
+            "session_frame_replays": sess_injected, "session_frame_replays_received": sess_received,
             "by_message": _by_message(s, lambda d: d.replay_age > 0,
                                       (RxStatus.STALE, RxStatus.REPEAT, RxStatus.BAD_CRC), unread_by_id),
         }
         lockstep_ok = r.applied_bad == 0
-        all_detected = r.detected == received and received + unread == r.injected
+        all_detected = (r.detected == received - sess_received
+                        and received - sess_received + unread - sess_unread == r.injected - sess_injected)
     reboot = _replay_across_reboots(ctx, f)
     r.injected += reboot["replays_injected"]
     r.applied_bad += reboot["replays_applied"]
@@ -925,11 +955,12 @@ def case_drive_reboot(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="drive_reboot", mode="realtime",
         fault="the drive reboots mid-run (silent 20 ms plus its kill and boot, figure silent_ms; then a new boot: new "
-        "boot ID, sample count and encoder counts from 0)",
-        detection="DriveStatus with a new drive_boot", reaction="controller re-bases the counts (no plausibility check "
-        "against the old boot), resyncs the feedback counter; the new drive outputs 0 V in READY",
-        recovery="explicit ENABLE bound to the new boot ID (after a ControllerHeartbeat: the new boot refuses "
-        "DriveControl until it knows the controller's boot ID)", bound="reboot detected; 0 implausible (no false trip); "
+        "session, sample count and encoder counts from 0)",
+        detection="a DriveSession hello with a greater session", reaction="controller drops the old drive session "
+        "(every frame of it fails the CRC from now), answers the hello, re-bases the counts on the new pair's first "
+        "feedback (no plausibility check against the old boot); the new drive outputs 0 V in READY",
+        recovery="explicit ENABLE after the handshake (the new drive sends and accepts nothing before it: every "
+        "frame's CRC binds it to both sessions)", bound="reboot detected; 0 implausible (no false trip); "
         "drive RUNNING only after ENABLE, enabled by the first one; 0 V outside RUNNING",
     )
     n = ctx.cfg.realtime_steps
@@ -952,7 +983,10 @@ def case_drive_reboot(ctx: _Ctx) -> FaultResult:
         rx = [tt for tt, dr, i, _ in s.ctrl_bus.trace if dr == RX and i in (ID_FB, ID_STATUS)]
         last_old = max((tt for tt in rx if tt <= t_kill), default=math.nan)
         first_new = min((tt for tt in rx if tt >= t_up), default=math.nan)
-        refused = s.plant.rx_counters().wrong_session
+        # DriveControl frames the new drive refused (before the handshake, every frame of the
+        # controller is refused: nothing it could check; requests must come after it)
+        refused = sum(k for (i, st), k in s.plant_rx[-1].status_by_id.items()
+                      if i == ID_CONTROL and st in (RxStatus.WRONG_SESSION, RxStatus.BAD_CRC))
         r.figures = _node_figures(s) | {"drive_reboots_seen": c.drive_reboots, "samples_outside_running": n_out,
                                         "new_session": s.plant.session, "old_session": s.plants[0].session,
                                         "silent_ms": (first_new - last_old) * 1000.0,
@@ -976,7 +1010,7 @@ def case_controller_reboot(ctx: _Ctx) -> FaultResult:
     r = FaultResult(
         name="controller_reboot", mode="realtime",
         fault="the controller reboots mid-run and is back within 10 ms (before the drive's watchdog could trip)",
-        detection="ControllerHeartbeat with a new controller_boot while RUNNING",
+        detection="a ControllerSession hello with a greater session while RUNNING",
         reaction="drive: FAULT with CONTROLLER_REBOOT, 0 V at once", recovery="the new controller: CLEAR_FAULT, then ENABLE",
         bound="FAULT before the new controller's first command is applied; 0 V outside RUNNING; "
               "RUNNING again only after CLEAR_FAULT then ENABLE",
@@ -1094,7 +1128,7 @@ class _ProcSession:
         # timestamp): reaction times use the kernel's, which a starved monitor thread
         # (Python under emulation) cannot delay
         self.trace: list[tuple[float, int, bytes, float]] = []
-        self.procs: list[tuple[str, int, Any]] = []  # (role, boot ID, Popen)
+        self.procs: list[tuple[str, int, Any]] = []  # (role, session, Popen)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._record, daemon=True)
         self._thread.start()
@@ -1168,7 +1202,7 @@ class _ProcSession:
         import shutil
         import signal
 
-        for _role, _boot, proc in self.procs:
+        for _role, _session, proc in self.procs:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
                 try:
