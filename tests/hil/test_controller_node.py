@@ -82,6 +82,8 @@ class FakeDrive:
     heartbeats: list[int] = field(default_factory=list)
     errors: list[BaseException] = field(default_factory=list)
     sent: list[Sent] = field(default_factory=list)  # every feedback the test sealed and sent
+    vch: str = ""  # the virtual channel (a second node on the same bus)
+    stop: threading.Event = field(default_factory=threading.Event)
 
     def status(self, state: DriveState, flags: int = 0) -> None:
         self.peer.send(DriveStatus(0, PROTOCOL_VERSION, self.peer.session & 0xFF, int(state), flags, 0))
@@ -155,7 +157,7 @@ class TestControllerNodeVirtual:
 
             th = threading.Thread(target=body, daemon=True)
             d = FakeDrive(bus=drive_bus, node=node, thread=th, errors=errors,
-                          peer=V3Peer(drive_bus, "Drive", DRIVE_SESSION))
+                          peer=V3Peer(drive_bus, "Drive", DRIVE_SESSION), vch=vch, stop=stop)
             th.start()
             made.append((d, stop, node_bus, used))
             return d
@@ -378,6 +380,48 @@ class TestControllerNodeVirtual:
         d.feedback(45, 47)
         d.expect_command()
         assert d.node._last_fb is not None and d.node._last_fb.enc_r == 30000 + 80 + 40  # continued
+
+    def test_feedback_from_before_a_controller_reboot_is_never_used_after_it(self, start: object) -> None:
+        """The controller reboots (a new node, a greater session) on the same bus; the drive
+        learns it from the new boot's hello. The feedback the drive sent to the old boot,
+        replayed to the new one, fails its CRC (bound to the old controller session): no step
+        is made from it; the drive's own feedback of the new pair is used."""
+        d = self.running(start)
+        for k in range(3):
+            d.feedback(10 * k, 10 * k)
+            d.expect_command()
+        old = list(d.sent)
+        d.stop.set()  # the old controller boot ends (its DISABLE and heartbeat go out)
+        d.thread.join(timeout=5)
+        sc = d.node.scenario
+        bus2, _ = open_bus(self.bus_kind, self.channel, virtual_channel=d.vch)
+        node2 = ControllerNode(sc, bus2, make_node_controller("fixed", sc), ControllerNodeConfig(
+            n_steps=50, session=CONTROLLER_SESSION + 1,
+        ))
+        stop2 = threading.Event()
+        th2 = threading.Thread(target=node2.run, args=(stop2,), daemon=True)
+        th2.start()
+        try:
+            d.peer.wait_for_peer(CONTROLLER_SESSION + 1)  # its hello, greater: a controller reboot
+            assert d.peer.rx.counters.peer_reboots == 1
+            d.status(DriveState.READY)
+            t_end = time.monotonic() + 2.0
+            while not (isinstance(m := d.next_message(0.1), DriveControl) and m.request == DriveRequest.ENABLE):
+                assert time.monotonic() < t_end, "the new controller boot never sent ENABLE"
+            d.status(DriveState.RUNNING)
+            for f in old:
+                d.send_raw(f.arbitration_id, f.data)
+            time.sleep(0.3)
+            assert node2.stats.steps == 0 and node2.rx.counters.bad_crc == len(old)
+            d.feedback(40, 40)  # the new pair's first feedback: n 0
+            t_end = time.monotonic() + 2.0
+            while not isinstance(d.next_message(0.1), WheelVoltageCmd):
+                assert time.monotonic() < t_end, "the new controller boot never stepped"
+            assert node2.stats.steps == 1
+        finally:
+            stop2.set()
+            th2.join(timeout=5)
+            bus2.shutdown()
 
     @pytest.mark.parametrize("version", [1, 2, 4])
     def test_refuses_a_drive_on_another_protocol_version(self, start: object, version: int) -> None:
