@@ -328,10 +328,14 @@ def test_cansend_injected_bad_frames_are_rejected_counted_and_never_applied(tmp_
         os.kill(pid, signal.SIGSTOP)
         stopped = True
         wait_stopped(pid)
-        while (msg := watcher.recv(timeout=0.5)) is not None:  # commands sent before it stopped
+        # the commands sent before it stopped (until none for 0.5 s: the drive's session
+        # frames go on at 10 Hz meanwhile)
+        quiet_until = time.monotonic() + 0.5
+        while (left := quiet_until - time.monotonic()) > 0 and (msg := watcher.recv(timeout=left)) is not None:
             note_session(msg, sessions)
             if msg.arbitration_id == ID_CMD:
                 last = decode_wheel_voltage_cmd(bytes(msg.data))
+                quiet_until = time.monotonic() + 0.5
         last_counter = last.counter
         # protocol v3: a frame the drive can check is sealed with its n and both sessions (a
         # 100-step run never wraps the 12-bit counter: n is the counter)
