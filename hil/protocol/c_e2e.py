@@ -146,8 +146,7 @@ uint8_t ddmr_e2e_crc8_v1(uint16_t data_id, const uint8_t *data_p);
 
 /** A frame that failed the protocol-3 CRC: the older version it speaks, or 0. It passes the
  *  protocol-2 CRC with byte 3 != DDMR_PROTOCOL_VERSION -> byte 3; else, with heartbeat != 0
- *  (DriveStatus, ControllerHeartbeat), the protocol-1 CRC-8 in byte 0 with byte 3 !=
- *  DDMR_PROTOCOL_VERSION -> 1. (1 in 256 corrupted frames pass a CRC-8 by chance: a node
+ *  (DriveStatus, ControllerHeartbeat), the protocol-1 CRC-8 in byte 0 -> 1. (1 in 256 corrupted frames pass a CRC-8 by chance: a node
  *  refuses a peer only when no valid frame arrives, never on one such frame.) */
 uint8_t ddmr_e2e_old_version(uint16_t data_id, const uint8_t *data_p, int heartbeat);
 
@@ -167,7 +166,8 @@ int ddmr_e2e_rx_resync_to(ddmr_e2e_rx_state_t *state_p, uint32_t n_next);
 
 /**
  * Check one received data frame of a known frame ID (routing by ID is the caller's switch):
- * DLC; no peer session known (session_p->peer == 0) -> WRONG_SESSION; the candidate n' from
+ * DLC; no peer session known (session_p->peer == 0) -> WRONG_SESSION (with
+ * DDMR_E2E_VERSIONED: WRONG_VERSION if ddmr_e2e_old_version() names one); the candidate n' from
  * the counter c, L = the last accepted n (-1 none), delta = (c - L) mod 2^counter_bits:
  * n' = L (delta 0), L + delta (1 <= delta <= window), else the newest older n with those
  * bits, L - ((L - c) mod 2^counter_bits); n' < 0 or the CRC with (n', peer S, own S) fails
@@ -230,7 +230,7 @@ int ddmr_e2e_session_renew(ddmr_e2e_session_t *session_p);
 /**
  * A received session frame of the peer (s = bytes 4..7):
  * 1. the CRC with (0, s, own) passes (folded with our session): byte 3 != version ->
- *    WRONG_VERSION; s == peer -> OK (a refresh, nothing changes); s < peer -> STALE;
+ *    WRONG_VERSION; s == peer != 0 -> OK (a refresh, nothing changes); s <= peer or s 0 -> STALE;
  *    s > peer -> learn: NEW if a peer was known, peer := s, hello_from := 0, PAIR, REPLY; OK.
  * 2. else the CRC with (0, s, 0) passes (a hello: the peer knows no session of ours):
  *    byte 3 != version -> WRONG_VERSION; s > peer -> if a peer was known: NEW, peer := 0,
@@ -376,10 +376,7 @@ uint8_t ddmr_e2e_crc8_v1(uint16_t data_id, const uint8_t *data_p)
 
 uint8_t ddmr_e2e_old_version(uint16_t data_id, const uint8_t *data_p, int heartbeat)
 {{
-    if (data_p[3] == DDMR_PROTOCOL_VERSION) {{
-        return 0u;
-    }}
-    if (ddmr_e2e_crc_v2(data_id, data_p) == frame_crc(data_p)) {{
+    if ((data_p[3] != DDMR_PROTOCOL_VERSION) && (ddmr_e2e_crc_v2(data_id, data_p) == frame_crc(data_p))) {{
         return data_p[3];
     }}
     if ((heartbeat != 0) && (ddmr_e2e_crc8_v1(data_id, data_p) == data_p[0])) {{
@@ -463,7 +460,9 @@ ddmr_rx_status_t ddmr_e2e_check(ddmr_e2e_rx_state_t *state_p,
         return DDMR_RX_WRONG_DLC;
     }}
     if (session_p->peer == 0u) {{
-        return DDMR_RX_WRONG_SESSION;
+        /* nothing from the peer can be checked; a protocol-1/2 heartbeat is told apart */
+        return (bad_crc(data_id, data_p, opts, info_p) == DDMR_RX_WRONG_VERSION) ? DDMR_RX_WRONG_VERSION
+                                                                               : DDMR_RX_WRONG_SESSION;
     }}
 
     mask = (uint16_t)((1u << counter_bits) - 1u);
@@ -600,10 +599,10 @@ ddmr_rx_status_t ddmr_e2e_session_rx(ddmr_e2e_session_t *session_p,
             }}
             return DDMR_RX_WRONG_VERSION;
         }}
-        if (s == session_p->peer) {{
+        if ((s == session_p->peer) && (s != 0u)) {{
             return DDMR_RX_OK; /* a refresh */
         }}
-        if (s < session_p->peer) {{
+        if (s <= session_p->peer) {{ /* s 0 is no session */
             return DDMR_RX_STALE; /* an older session of the peer, replayed */
         }}
         *events_p = (uint8_t)(DDMR_SESSION_PAIR | DDMR_SESSION_REPLY

@@ -30,7 +30,7 @@ from hil.protocol.codec import (
     frame_id,
     mv_from_volts,
 )
-from hil.protocol.crc16 import e2e_crc16
+from hil.protocol.crc16 import e2e_crc_v3
 from hil.protocol.e2e import E2EReceiver
 from hil.protocol.export import export
 from sim.scenario import load_scenario
@@ -247,19 +247,28 @@ int main(void)
             if (message(op, name, v, buf) != 0) {{ printf("ERR\\n"); }}
         }} else if (op == 'E') {{
             uint16_t id = (uint16_t)strtoul(strtok(NULL, " \\n"), NULL, 10);
+            uint32_t n = (uint32_t)strtoul(strtok(NULL, " \\n"), NULL, 10);
+            uint32_t s_tx = (uint32_t)strtoul(strtok(NULL, " \\n"), NULL, 10);
+            uint32_t s_rx = (uint32_t)strtoul(strtok(NULL, " \\n"), NULL, 10);
             uint8_t buf[8];
             parse_hex(strtok(NULL, " \\n"), buf, 8);
-            printf("%u\\n", (unsigned)ddmr_e2e_crc(id, buf));
+            printf("%u\\n", (unsigned)ddmr_e2e_crc(id, buf, n, s_tx, s_rx));
         }} else if (op == 'K') {{
             int slot = atoi(strtok(NULL, " \\n"));
             uint16_t id = (uint16_t)strtoul(strtok(NULL, " \\n"), NULL, 10);
-            char *hex = strtok(NULL, " \\n");
+            ddmr_e2e_session_t sess;
+            char *hex;
             uint8_t buf[8];
-            uint16_t lost = 0u;
-            int dlc = (hex == NULL || hex[0] == '-') ? 0 : parse_hex(hex, buf, 8);
-            ddmr_rx_status_t st = ddmr_e2e_check(&states[slot], id, buf, (uint8_t)dlc,
-                                                 DDMR_SAMPLE_COUNT_BITS, 0u, &lost);
-            printf("%d %u\\n", (int)st, (unsigned)lost);
+            ddmr_e2e_rx_info_t info;
+            int dlc;
+            ddmr_rx_status_t st;
+            sess.own = (uint32_t)strtoul(strtok(NULL, " \\n"), NULL, 10);
+            sess.peer = (uint32_t)strtoul(strtok(NULL, " \\n"), NULL, 10);
+            sess.hello_from = 0u;
+            hex = strtok(NULL, " \\n");
+            dlc = (hex == NULL || hex[0] == '-') ? 0 : parse_hex(hex, buf, 8);
+            st = ddmr_e2e_check(&states[slot], &sess, id, buf, (uint8_t)dlc, DDMR_SAMPLE_COUNT_BITS, 0u, 0u, &info);
+            printf("%d %u %lu\\n", (int)st, (unsigned)info.lost, ddmr_rx_accepted(st) ? (unsigned long)info.n : 0ul);
         }} else if (op == 'V') {{
             double u = strtod(strtok(NULL, " \\n"), NULL);
             printf("%d\\n", (int)ddmr_wheel_voltage_cmd_u_r_encode(u));
@@ -344,32 +353,44 @@ def test_c_pack_and_unpack_agree_with_the_python_codec(harness: Path) -> None:
 
 def test_c_e2e_crc_agrees_with_python(harness: Path) -> None:
     rng = random.Random(99)
-    cases = [(rng.randrange(0x800), rng.randbytes(8)) for _ in range(3000)]
-    out = _run(harness, [f"E {i} {d.hex()}" for i, d in cases])
-    assert [int(x) for x in out] == [e2e_crc16(i, d) for i, d in cases]
+    cases = [(rng.randrange(0x800), rng.getrandbits(32), rng.getrandbits(32), rng.getrandbits(32), rng.randbytes(8))
+             for _ in range(3000)]
+    out = _run(harness, [f"E {i} {n} {a} {b} {d.hex()}" for i, n, a, b, d in cases])
+    assert [int(x) for x in out] == [e2e_crc_v3(i, d, n, a, b) for i, n, a, b, d in cases]
 
 
 def test_c_e2e_check_classifies_like_python(harness: Path) -> None:
-    """The same random stream (valid, repeated, skipped, reordered, corrupted, short frames)
-    through ddmr_e2e_check() and E2EReceiver gives the same status and lost count, over the
-    12-bit sample count's whole range (replays far back, jumps ahead, wrap-around)."""
+    """The same random stream (valid, repeated, skipped, reordered, corrupted, short frames,
+    replays of any age) through ddmr_e2e_check() and E2EReceiver gives the same status, lost
+    count and reconstructed n, over many wraps of the 12-bit sample count."""
     rng = random.Random(5)
-    rx = E2EReceiver.for_controller()
+    s_drive, s_ctrl = 0x0102_0304, 0xA0B0_C0D0
+    rx = E2EReceiver.for_controller(session=s_ctrl)
+    rx.sessions["Drive"] = s_drive  # as learnt from the drive's session frame
     arb = frame_id(1, 0x09)
     lines, expected = [], []
-    counter = 0
+    n = 0
+    sent: list[bytes] = []
     for _ in range(5000):
         r = rng.random()
-        counter = (counter + (1 if r < 0.6 else rng.choice([0, 2, 5, 2047, 2048, 2049, 4095, rng.randrange(4096)]))) & 0xFFF
-        data = bytearray(encode(EncoderFeedback(counter, rng.randrange(16), rng.randrange(1 << 16), 0))[1])
+        # steps inside the window (a jump beyond it cannot be told from a replay: the stream
+        # would be refused from then on, until a resync)
+        n += 1 if r < 0.6 else rng.choice([0, 2, 5, 300, 2046, 2047, rng.randrange(2048)])
+        data = bytearray(encode(EncoderFeedback(n & 0xFFF, rng.randrange(16), rng.randrange(1 << 16), 0),
+                                fv=(n, s_drive, s_ctrl))[1])
+        sent.append(bytes(data))
+        if rng.random() < 0.1:  # a replay of any age, or a recent one (STALE / REPEAT)
+            data = bytearray(rng.choice(sent) if rng.random() < 0.5 else rng.choice(sent[-20:]))
         if rng.random() < 0.05:
             data[rng.randrange(8)] ^= 1 << rng.randrange(8)
         if rng.random() < 0.03:
             data = data[: rng.randrange(8)]
         res = rx.classify(arb, bytes(data))
-        lines.append(f"K 0 {arb} {data.hex() if data else '-'}")
-        expected.append(f"{int(res.status)} {res.lost}")
+        lines.append(f"K 0 {arb} {s_ctrl} {s_drive} {data.hex() if data else '-'}")
+        expected.append(f"{int(res.status)} {res.lost} {res.n if res.n is not None else 0}")
     assert _run(harness, lines) == expected
+    statuses = {int(x.split()[0]) for x in expected}
+    assert {0, 1, 2, 3, 4, 5} <= statuses, statuses
 
 
 def test_c_voltage_encode_rounds_like_mv_from_volts(harness: Path) -> None:

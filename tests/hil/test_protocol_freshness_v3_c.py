@@ -11,7 +11,6 @@ import ctypes
 import random
 import shutil
 import subprocess
-from pathlib import Path
 
 import pytest
 
@@ -63,6 +62,7 @@ def lib(tmp_path_factory: pytest.TempPathFactory) -> ctypes.CDLL:
     lib.ddmr_e2e_old_version.argtypes = [u16, u8p, ctypes.c_int]
     lib.ddmr_e2e_old_version.restype = u8
     lib.ddmr_e2e_seal.argtypes = [sp, u16, u8p, u8, u32]
+    lib.ddmr_e2e_protect.argtypes = [u16, u8p, u32, u32, u32]
     lib.ddmr_e2e_check.argtypes = [rxp, sp, u16, u8p, u8, u8, u16, u8, ip]
     lib.ddmr_e2e_check_fresh.argtypes = [rxp, sp, u16, u8p, u8, u8, u32, u8, ip]
     lib.ddmr_e2e_rx_resync_to.argtypes = [rxp, u32]
@@ -89,15 +89,11 @@ SPEC_VECTORS = [
 
 @pytest.mark.parametrize(("args", "want"), SPEC_VECTORS)
 def test_crc_spec_vectors(lib: ctypes.CDLL, args: tuple[int, int, int, int], want: str) -> None:
-    data = bytearray(8)
-    lib.ddmr_e2e_protect(args[0], _buf(data), *args[1:])  # default argtypes: ints, pointer
     buf = _buf(bytes(8))
-    lib.ddmr_e2e_protect(ctypes.c_uint16(args[0]), buf, ctypes.c_uint32(args[1]), ctypes.c_uint32(args[2]),
-                         ctypes.c_uint32(args[3]))
+    lib.ddmr_e2e_protect(args[0], buf, *args[1:])
     assert bytes(buf[:2]).hex() == want
     crc = lib.ddmr_e2e_crc(args[0], _buf(bytes(8)), *args[1:])
-    assert f"{crc & 0xFF:02x}{crc >> 8:02x}" == want == f"{v3_crc(args[0], bytes(8), *args[1:]) & 0xFF:02x}" + \
-        f"{v3_crc(args[0], bytes(8), *args[1:]) >> 8:02x}"
+    assert crc == v3_crc(args[0], bytes(8), *args[1:]) == int.from_bytes(bytes.fromhex(want), "little")
 
 
 def test_crcs_match_python(lib: ctypes.CDLL) -> None:
@@ -125,11 +121,12 @@ def test_old_versions_are_told_apart(lib: ctypes.CDLL) -> None:
         body[3] = 3  # a v2 CRC over a frame that says 3: not an old peer
         v2 = e2e_crc16(ident, body)
         body[0], body[1] = v2 & 0xFF, v2 >> 8
-        assert lib.ddmr_e2e_old_version(ident, _buf(body), 1) == 0
-        body[3] = 1
+        assert lib.ddmr_e2e_old_version(ident, _buf(body), 1) == (1 if v1_crc8(ident, body) == body[0] else 0)
+        assert lib.ddmr_e2e_old_version(ident, _buf(body), 0) == 0
+        body[3] = rng.choice((1, 3))  # a protocol-1 frame: byte 3 is any payload byte
+        body[1] ^= 0x55
         body[0] = v1_crc8(ident, body)
-        body[1] ^= 0x55  # no v2 CRC by chance (checked below)
-        if e2e_crc16(ident, body) == body[0] | body[1] << 8:
+        if e2e_crc16(ident, body) == body[0] | body[1] << 8:  # a v2 CRC by chance
             continue
         assert lib.ddmr_e2e_old_version(ident, _buf(body), 1) == 1
         assert lib.ddmr_e2e_old_version(ident, _buf(body), 0) == 0
@@ -322,9 +319,8 @@ def test_resync_to_never_goes_backwards(lib: ctypes.CDLL) -> None:
 def test_fresh_window_matches_python_and_bounds_the_check(lib: ctypes.CDLL) -> None:
     for bits in (8, 12):
         for e in [*range(0, 300), 2040, 2044, 2045, 2046, 2047, 5000, 0x7FFFFFFF, 0xFFFFFFFF]:
-            want = freshness_window(e if e < 0x80000000 else e, bits)
+            want = freshness_window(e, bits)
             assert lib.ddmr_e2e_fresh_window(e, bits) == want, (bits, e)
-    # a genuine frame 10 ahead arriving 2 ticks after the last accepted: STALE (beyond 2 + 3)
     rx, sess, info = _Rx(), _Session(7, 9, 0), _Info()
 
     def frame(n: int) -> ctypes.Array[ctypes.c_uint8]:
@@ -340,6 +336,11 @@ def test_fresh_window_matches_python_and_bounds_the_check(lib: ctypes.CDLL) -> N
 
     t0 = 0xFFFFFFFE  # the tick wraps
     assert chk(0, t0) == RxStatus.OK
-    assert chk(10, t0 + 2) == RxStatus.STALE
+    # 10 ahead 2 ticks later is beyond 2 + 3: the candidate is the older n with those bits,
+    # which the CRC refuses (n' < 0 here)
+    assert chk(10, t0 + 2) == RxStatus.BAD_CRC
     assert chk(5, t0 + 2) == RxStatus.SKIP and info.lost == 4 and info.n == 5
     assert chk(5 + 2047, t0 + 2 + 5000) == RxStatus.SKIP and info.n == 2052
+    assert chk(2052 + 10, t0 + 2 + 5000 + 2) == RxStatus.BAD_CRC  # the same, now with n' = 2062 - 4096 + ...
+    assert chk(2050, t0 + 2 + 5000 + 3) == RxStatus.STALE  # a genuine late frame of the pair
+    assert chk(2052, t0 + 2 + 5000 + 3) == RxStatus.REPEAT
