@@ -62,7 +62,7 @@ class DriveKitConfig:
     """ddmr_drive_config_t (ticks of the board's `now`)."""
 
     node_id: int = 1
-    boot_id: int = 1  # 1..255
+    session: int = 1  # 1..2^32 - 1, strictly greater at every boot (0: refused by the kit)
     lockstep: bool = True
     tick_hz: int = 1000  # ticks per second of `now`
     watchdog_ticks: int = 50  # FAULT when now - last command > this while RUNNING
@@ -158,7 +158,7 @@ class CDrive:
         c = config
         lost = c.controller_lost_ticks
         rc = lib.ddmr_host_drive_init(
-            self._h, c.node_id, c.boot_id, int(c.lockstep), c.tick_hz, c.watchdog_ticks, int(lost is not None),
+            self._h, c.node_id, c.session, int(c.lockstep), c.tick_hz, c.watchdog_ticks, int(lost is not None),
             0 if lost is None else lost, c.status_ticks, -1 if c.max_cmd_mv is None else c.max_cmd_mv,
             self._read_cb, self._adv_cb,
         )
@@ -249,7 +249,7 @@ class CDrive:
 
 def kit_config_for(
     *, watchdog_timeout_s: float, controller_lost_timeout_s: float | None, status_period_s: float,
-    max_cmd_mv: int | None, tick_hz: int, node_id: int, boot_id: int, lockstep: bool,
+    max_cmd_mv: int | None, tick_hz: int, node_id: int, session: int, lockstep: bool,
 ) -> DriveKitConfig:
     """The kit configuration that behaves as a PlantNodeConfig on a `tick_hz` clock: both
     trip when the elapsed ticks exceed hil.timing.timeout_ticks(timeout, tick_hz) (the
@@ -262,7 +262,7 @@ def kit_config_for(
 
     lost = None if controller_lost_timeout_s is None else timeout_ticks(controller_lost_timeout_s, tick_hz)
     return DriveKitConfig(
-        node_id=node_id, boot_id=boot_id, lockstep=lockstep, tick_hz=tick_hz,
+        node_id=node_id, session=session, lockstep=lockstep, tick_hz=tick_hz,
         watchdog_ticks=timeout_ticks(watchdog_timeout_s, tick_hz), controller_lost_ticks=lost,
         status_ticks=max(1, math.ceil(status_period_s * tick_hz)), max_cmd_mv=max_cmd_mv,
     )

@@ -76,7 +76,7 @@ class CDrivePlantNode(PlantNode):
         self.kit_config = c_drive.kit_config_for(
             watchdog_timeout_s=cfg.watchdog_timeout_s, controller_lost_timeout_s=cfg.controller_lost_timeout_s,
             status_period_s=cfg.status_period_s, max_cmd_mv=self.max_cmd_mv, tick_hz=TICK_HZ,
-            node_id=cfg.node_id, boot_id=self.boot_id, lockstep=self.lockstep,
+            node_id=cfg.node_id, session=self.session, lockstep=self.lockstep,
         )
         self.kit = c_drive.CDrive(
             # through self.plant: a restarted board may be handed the robot's running physics
@@ -88,7 +88,7 @@ class CDrivePlantNode(PlantNode):
             self.kit.use_monotonic()
         self._id_cmd = frame_id(cfg.node_id, CmdId.WHEEL_VOLTAGE_CMD)
         self._id_control = frame_id(cfg.node_id, CmdId.DRIVE_CONTROL)
-        self.stats = CDriveStats(boot_id=self.boot_id)
+        self.stats = CDriveStats(session=self.session)
         # realtime: a gap between kit calls longer than this is the host stalling the
         # emulator (the loop calls the kit at least every 1 ms and every period)
         self._stall_s = 2.0 * self.dt_s + 0.001
@@ -195,7 +195,7 @@ class CDrivePlantNode(PlantNode):
         while (msg := self.bus.recv(timeout=0.0)) is not None:
             self.handle(msg, self.clock())
 
-    def send_status(self, now_s: float) -> None:
+    def send_status(self, now_s: float, *, periodic: bool = False) -> None:
         """The loop's housekeeping call: the kit decides whether a status is due."""
         if not self.lockstep:
             self._watch_stall(now_s)

@@ -1,30 +1,47 @@
-/* ddmr_drive.h - drive-side protocol kit of the ddmr CAN protocol, version 2: what the motor
+/* ddmr_drive.h - drive-side protocol kit of the ddmr CAN protocol, version 3: what the motor
  * board runs on its CAN side. Its specification is the Python plant emulator's protocol
  * behaviour (hil/plant_node.py, hil/protocol/e2e.py); tests/firmware/test_drive_kit.py feeds
  * both the same frames and compares every accepted voltage, state, counter and sent byte.
  *
+ * Sessions (docs/PROTOCOL.md): cfg.session is this boot's 32-bit session, strictly greater
+ * than every earlier boot's (a board: an NVM counter + 1, written before the first frame).
+ * The drive learns the controller's session from its ControllerSession frames and sends no
+ * data frame (EncoderFeedback, DriveStatus, DriveDiagnostics) until it knows one. Every CRC
+ * covers bytes 2..7, the frame's 32-bit count n (its low bits are the wire counter), the
+ * sender's session and the receiver's: a frame from another session, from before a reboot
+ * of either node or older than one counter range fails the CRC. n restarts at 0 for every
+ * stream when the pair (own session, the controller's) changes; the feedback's sample count
+ * is its n (drive periods since the pair's first feedback).
+ *
  * Receive (ddmr_drive_rx), in the order the Python receiver checks: error frame (counted,
- * bus-off / error-passive -> FAULT with BUS_OFF, 0 V), remote / FD, unknown ID, DLC != 8,
- * E2E Profile 5 CRC-16 with the frame ID as data ID (a protocol-1 ControllerHeartbeat, whose
- * CRC-8 matches, is WRONG_VERSION), ControllerHeartbeat version and controller boot ID (a new
- * boot resets every receive counter state; while RUNNING it is FAULT with CONTROLLER_REBOOT),
- * DriveControl bound to both current boot IDs (else WRONG_SESSION), then the counter window
- * (12 bit for WheelVoltageCmd / DriveControl, 8 bit for ControllerHeartbeat). An accepted
- * WheelVoltageCmd with |u| > max_cmd_mv is implausible: rejected, counted, its counter
- * taken back, it does not feed the watchdog.
+ * bus-off / error-passive -> FAULT with BUS_OFF, 0 V), remote / FD, unknown ID, DLC != 8;
+ * ControllerSession: the session rules (ddmr_e2e_session_rx: learn, hello, refresh, stale;
+ * a new controller session while RUNNING is FAULT with CONTROLLER_REBOOT; a frame that
+ * changed the session state is answered by one DriveSession at once); data frames: no
+ * controller session known -> WRONG_SESSION, then the candidate n from the counter and the
+ * CRC with it (BAD_CRC; a protocol-1/2 ControllerHeartbeat, whose old CRC matches, is
+ * WRONG_VERSION, and so is a version-3 one whose byte 3 is not 3), then REPEAT / STALE / OK /
+ * SKIP (window 2047 for WheelVoltageCmd / DriveControl, further capped for WheelVoltageCmd by
+ * the periods since the last accepted one + 3; 127 for ControllerHeartbeat). An accepted
+ * WheelVoltageCmd with |u| > max_cmd_mv is implausible: rejected, counted, its receive
+ * state taken back, it does not feed the watchdog. An accepted DriveControl ENABLE resyncs
+ * the WheelVoltageCmd stream to the cmd_next it carries, never backwards.
  *
  * States: INIT, READY after boot, ENABLE -> RUNNING, DISABLE -> READY, FAULT from the
  * command watchdog (no accepted WheelVoltageCmd for more than watchdog_ticks while RUNNING),
- * the controller-lost timeout (no ControllerHeartbeat), a controller reboot or bus-off;
+ * the controller-lost timeout (no ControllerHeartbeat), a new controller session or bus-off;
  * CLEAR_FAULT -> READY (refused while bus-off). Every state but RUNNING outputs 0 V (brake).
  *
- * Transmit: DriveStatus + DriveDiagnostics at boot (INIT, then READY), at every state change
- * and every status_ticks; EncoderFeedback with the 12-bit sample count once per drive period
- * (ddmr_drive_period) or, in lockstep emulation, once per accepted command.
+ * Transmit: DriveSession at boot (the boot's first frame), every status_ticks and once in
+ * answer; DriveStatus + DriveDiagnostics every status_ticks (after the DriveSession) and at
+ * every state change; EncoderFeedback once per drive period (ddmr_drive_period) or, in
+ * lockstep emulation, once per accepted command; the data frames only with a controller
+ * session known.
  *
- * No heap, no floating point, no libc (freestanding <stdint.h>/<stddef.h> only). Not reentrant: call all
- * functions of one instance from one context (or with the CAN RX interrupt masked).
- * Ticks: uint32, compared by unsigned difference only (wraparound is harmless).
+ * No heap, no floating point, no 64-bit arithmetic, no libc (freestanding <stdint.h>/<stddef.h>
+ * only). Not reentrant: call all functions of one instance from one context (or with the
+ * CAN RX interrupt masked). Ticks: uint32, compared by unsigned difference only
+ * (wraparound is harmless).
  */
 #ifndef DDMR_DRIVE_H
 #define DDMR_DRIVE_H
@@ -39,13 +56,13 @@ typedef enum {
     DDMR_DRIVE_OK = 0,                 /* accepted (counter OK or SKIP) / done */
     DDMR_DRIVE_E_ARG = -1,             /* a NULL pointer or a config value out of range */
     DDMR_DRIVE_E_REPEAT = -2,          /* counter equal to the last accepted one */
-    DDMR_DRIVE_E_STALE = -3,           /* counter not newer than the last accepted one */
-    DDMR_DRIVE_E_BAD_CRC = -4,         /* CRC-16 mismatch */
+    DDMR_DRIVE_E_STALE = -3,           /* older than the last accepted one, or a stale session frame */
+    DDMR_DRIVE_E_BAD_CRC = -4,         /* CRC-16 mismatch (corrupt, another session, too old) */
     DDMR_DRIVE_E_WRONG_DLC = -5,       /* dlc != 8 */
     DDMR_DRIVE_E_UNKNOWN_ID = -6,      /* extended ID, other node, or not a drive-received cmd */
     DDMR_DRIVE_E_NOT_DATA = -7,        /* remote or CAN FD frame */
     DDMR_DRIVE_E_WRONG_VERSION = -8,   /* a peer on another protocol version */
-    DDMR_DRIVE_E_WRONG_SESSION = -9,   /* DriveControl for another boot of either node */
+    DDMR_DRIVE_E_WRONG_SESSION = -9,   /* a data frame before any controller session is known */
     DDMR_DRIVE_E_ERROR_FRAME = -10,    /* a CAN error frame (counted, acted on) */
     DDMR_DRIVE_E_IMPLAUSIBLE = -11     /* WheelVoltageCmd beyond the supply margin */
 } ddmr_drive_status_t;
@@ -75,9 +92,9 @@ typedef enum {
 
 typedef struct {
     uint8_t node_id;                /* 0..63 */
-    uint8_t boot_id;                /* 1..255, different from the previous boot's */
     uint8_t lockstep;               /* 1: emulator lockstep (feedback per accepted command) */
     uint8_t controller_lost_enabled; /* 0: no ControllerHeartbeat timeout */
+    uint32_t session;               /* 1..2^32-1, strictly greater than every earlier boot's */
     uint32_t tick_hz;               /* ticks per second of `now` (1..1e6): cmd_age_ms only */
     uint32_t watchdog_ticks;        /* FAULT when now - last command > this while RUNNING */
     uint32_t controller_lost_ticks; /* FAULT when now - last heartbeat > this while RUNNING */
@@ -126,11 +143,15 @@ typedef struct {
     ddmr_drive_port_t port;
     ddmr_drive_rx_counters_t rx;
     ddmr_drive_stats_t stats;
-    ddmr_e2e_rx_state_t rx_cmd;    /* WheelVoltageCmd counter state */
+    ddmr_e2e_session_t sess;       /* own session, the controller's as learnt, a pending hello */
+    ddmr_e2e_rx_state_t rx_cmd;    /* WheelVoltageCmd receive state */
     ddmr_e2e_rx_state_t rx_ctrl;   /* DriveControl */
     ddmr_e2e_rx_state_t rx_hb;     /* ControllerHeartbeat */
     ddmr_e2e_rx_state_t rx_undo;   /* WheelVoltageCmd state before the last accepted one */
-    uint32_t sample_count;         /* drive periods since boot (sent mod 4096) */
+    uint32_t status_n;             /* n of the next DriveStatus (since the pair began) */
+    uint32_t diag_n;               /* n of the next DriveDiagnostics */
+    uint32_t pair_base;            /* sample_count of the pair's first feedback (its n 0) ... */
+    uint32_t sample_count;         /* drive periods since boot */
     uint32_t sent_sample;          /* sample_count of the last EncoderFeedback sent */
     uint32_t enc0_r;               /* counts latched at boot */
     uint32_t enc0_l;
@@ -143,10 +164,8 @@ typedef struct {
     int16_t u_l_mv;
     uint8_t state;                 /* ddmr_drive_state_t */
     uint8_t echo;                  /* low 4 bits of the last applied command's counter */
-    uint8_t status_counter;        /* DriveStatus E2E counter (8 bit) */
-    uint8_t diag_counter;          /* DriveDiagnostics E2E counter (8 bit) */
-    uint8_t controller_boot;       /* last ControllerHeartbeat boot ID ... */
-    uint8_t controller_boot_known; /* ... valid once one arrived */
+    uint8_t pair_base_valid;       /* ... valid once the pair sent one */
+    uint8_t session_counter;       /* DriveSession counter (8 bit, never checked) */
     uint8_t controller_state;      /* its ControllerState field */
     uint8_t started;               /* 1 after the first ENABLE (t = 0 of the run) */
     uint8_t sent_any;              /* 1 once an EncoderFeedback was sent */
@@ -161,9 +180,10 @@ ddmr_drive_status_t ddmr_drive_init(ddmr_drive_t *drive_p, const ddmr_drive_conf
 /* Power-on state: INIT, all counters and receive states zero, 0 V. Sends nothing. */
 void ddmr_drive_reset(ddmr_drive_t *drive_p);
 
-/* Boot at tick now: latch the encoder counts as zero, announce INIT then READY (two
- * DriveStatus + DriveDiagnostics pairs with cfg.boot_id); not in lockstep, then send the
- * sample-0 EncoderFeedback (the periods count from here). */
+/* Boot at tick now: latch the encoder counts as zero, send the DriveSession (a hello: the
+ * boot's first frame), INIT then READY (their DriveStatus + DriveDiagnostics go out only once
+ * a controller session is known: not at a cold boot); not in lockstep, then the sample-0
+ * EncoderFeedback (the periods count from here; sent only with a controller session known). */
 void ddmr_drive_boot(ddmr_drive_t *drive_p, uint32_t now);
 
 /* Classify and act on one received frame at tick now. Returns DDMR_DRIVE_OK when the frame
@@ -171,7 +191,7 @@ void ddmr_drive_boot(ddmr_drive_t *drive_p, uint32_t now);
 ddmr_drive_status_t ddmr_drive_rx(ddmr_drive_t *drive_p, const ddmr_frame_t *frame_p, uint32_t now);
 
 /* Housekeeping at tick now (call it at least once per drive period and before rx): the
- * DriveStatus / DriveDiagnostics heartbeat when due, then the watchdogs. */
+ * DriveSession + DriveStatus / DriveDiagnostics heartbeat when due, then the watchdogs. */
 void ddmr_drive_poll(ddmr_drive_t *drive_p, uint32_t now);
 
 /* One drive period ended (a board's inner-rate timer, not used in lockstep): the sample

@@ -1,6 +1,8 @@
-/* ddmr_drive.c - see ddmr_drive.h. The CRC-16 and the counter window are the exported
- * protocol C (ddmr_e2e.c, `ddmr protocol export`); routing, version, session, plausibility
- * and the state machine are here. Frame layouts: docs/PROTOCOL.md (DBC @1, little-endian). */
+/* ddmr_drive.c - see ddmr_drive.h. The CRC-16 with the freshness value, the receive state
+ * per stream, the candidate reconstruction of n, the session-frame rules and the old-version
+ * checks are the exported protocol C (ddmr_e2e.c, `ddmr protocol export`); routing, what is
+ * sent when, plausibility and the state machine are here. Frame layouts: docs/PROTOCOL.md
+ * (DBC @1, little-endian). */
 #include "ddmr_drive.h"
 
 #define ID_CMD(d, cmd) ((uint32_t)DDMR_FRAME_ID((d)->cfg.node_id, (cmd)))
@@ -10,38 +12,10 @@ static void counter_bump(uint32_t *c_p)
     *c_p = *c_p + 1u; /* uint32 wraps, as a board's counters do */
 }
 
-/* CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF) over data ID low, high, data[1..7]:
- * protocol 1's E2E check, only to tell a version-1 heartbeat from a corrupted frame. */
-static uint8_t crc8_v1(uint32_t data_id, const uint8_t *data_p)
-{
-    uint8_t bytes[9];
-    uint8_t crc = 0xffu;
-    uint32_t i;
-    uint32_t b;
-
-    bytes[0] = (uint8_t)(data_id & 0xffu);
-    bytes[1] = (uint8_t)((data_id >> 8) & 0xffu);
-    for (i = 1u; i < 8u; i++) {
-        bytes[i + 1u] = data_p[i];
-    }
-    for (i = 0u; i < 9u; i++) {
-        crc = (uint8_t)(crc ^ bytes[i]);
-        for (b = 0u; b < 8u; b++) {
-            if ((crc & 0x80u) != 0u) {
-                crc = (uint8_t)((uint32_t)((uint32_t)crc << 1) ^ 0x1du);
-            } else {
-                crc = (uint8_t)((uint32_t)crc << 1);
-            }
-        }
-    }
-    return (uint8_t)(crc ^ 0xffu);
-}
-
-
-
 static void go_bus_off(ddmr_drive_t *d, uint32_t now);
 
-static void send_frame(ddmr_drive_t *d, uint8_t cmd, uint8_t *data_p)
+/* Send a frame whose bytes 2..7 and CRC are set (data_p[0..7]). */
+static void send_raw(ddmr_drive_t *d, uint8_t cmd, const uint8_t *data_p)
 {
     ddmr_frame_t f;
     int32_t rc;
@@ -50,7 +24,6 @@ static void send_frame(ddmr_drive_t *d, uint8_t cmd, uint8_t *data_p)
     f.id = ID_CMD(d, cmd);
     f.dlc = 8u;
     f.flags = 0u;
-    ddmr_e2e_protect((uint16_t)f.id, data_p);
     for (i = 0u; i < 8u; i++) {
         f.data[i] = data_p[i];
     }
@@ -66,13 +39,44 @@ static void send_frame(ddmr_drive_t *d, uint8_t cmd, uint8_t *data_p)
     counter_bump(&d->stats.frames_sent);
 }
 
+/* A data frame with count n (its low bits go into the counter field): sealed with the
+ * freshness value (n, own session, the controller's). Only called with a peer known. */
+static void send_data(ddmr_drive_t *d, uint8_t cmd, uint8_t *data_p, uint8_t counter_bits, uint32_t n)
+{
+    ddmr_e2e_seal(&d->sess, (uint16_t)ID_CMD(d, cmd), data_p, counter_bits, n);
+    send_raw(d, cmd, data_p);
+}
+
+/* DriveSession: at boot, every status period and once in answer (reply). */
+static void send_session(ddmr_drive_t *d, int reply)
+{
+    uint8_t b[8];
+
+    ddmr_e2e_session_frame(&d->sess, (uint16_t)ID_CMD(d, DDMR_CMD_DRIVE_SESSION), d->session_counter, reply, b);
+    d->session_counter = (uint8_t)(d->session_counter + 1u);
+    send_raw(d, (uint8_t)DDMR_CMD_DRIVE_SESSION, b);
+}
+
+/* The pair (own session, the controller's) changed: every stream restarts at n 0. */
+static void pair_changed(ddmr_drive_t *d)
+{
+    ddmr_e2e_rx_reset(&d->rx_cmd);
+    ddmr_e2e_rx_reset(&d->rx_ctrl);
+    ddmr_e2e_rx_reset(&d->rx_hb);
+    d->status_n = 0u;
+    d->diag_n = 0u;
+    d->pair_base_valid = 0u;
+}
+
 /* (now - then) > limit by unsigned difference: wrap-safe. */
 static int elapsed_gt(uint32_t now, uint32_t then, uint32_t limit)
 {
     return ((uint32_t)(now - then) > limit) ? 1 : 0;
 }
 
-static void send_status(ddmr_drive_t *d, uint32_t now)
+/* DriveStatus + DriveDiagnostics (a state change; periodic != 0: the status period, with
+ * the DriveSession before them). Neither goes out before a controller session is known. */
+static void send_status(ddmr_drive_t *d, uint32_t now, int periodic)
 {
     uint8_t b[8];
     uint32_t age_ms = 255u;
@@ -80,6 +84,13 @@ static void send_status(ddmr_drive_t *d, uint32_t now)
     uint32_t counter_errors = c->counter_skip + c->counter_repeat + c->counter_stale;
     uint32_t session_errors = c->wrong_version + c->wrong_session;
 
+    if (periodic != 0) {
+        send_session(d, 0);
+        d->next_status_tick = now + d->cfg.status_ticks;
+    }
+    if (d->sess.peer == 0u) {
+        return;
+    }
     if (d->started != 0u) {
         uint32_t diff = (uint32_t)(now - d->last_cmd_tick);
         /* floor(diff * 1000 / tick_hz) saturated at 255; diff is clipped first so that
@@ -93,24 +104,23 @@ static void send_status(ddmr_drive_t *d, uint32_t now)
             age_ms = 255u;
         }
     }
-    b[2] = d->status_counter;
-    d->status_counter = (uint8_t)(d->status_counter + 1u);
+    b[2] = 0u;
     b[3] = (uint8_t)DDMR_PROTOCOL_VERSION;
-    b[4] = d->cfg.boot_id;
+    b[4] = (uint8_t)(d->cfg.session & 0xffu); /* informational */
     b[5] = (uint8_t)((d->state & 0x0fu) | (uint8_t)((d->fault_flags & 0x0fu) << 4));
     b[6] = (uint8_t)((d->fault_flags >> 4) & 0xffu);
     b[7] = (uint8_t)age_ms;
-    send_frame(d, (uint8_t)DDMR_CMD_DRIVE_STATUS, b);
+    send_data(d, (uint8_t)DDMR_CMD_DRIVE_STATUS, b, (uint8_t)DDMR_COUNTER_BITS_DRIVE_STATUS, d->status_n);
+    d->status_n = d->status_n + 1u;
 
-    b[2] = d->diag_counter;
-    d->diag_counter = (uint8_t)(d->diag_counter + 1u);
+    b[2] = 0u;
     b[3] = (uint8_t)(c->bad_crc & 0xffu);
     b[4] = (uint8_t)(counter_errors & 0xffu);
     b[5] = (uint8_t)(c->wrong_dlc & 0xffu);
     b[6] = (uint8_t)(d->stats.watchdog_trips & 0xffu);
     b[7] = (uint8_t)(session_errors & 0xffu);
-    send_frame(d, (uint8_t)DDMR_CMD_DRIVE_DIAGNOSTICS, b);
-    d->next_status_tick = now + d->cfg.status_ticks;
+    send_data(d, (uint8_t)DDMR_CMD_DRIVE_DIAGNOSTICS, b, (uint8_t)DDMR_COUNTER_BITS_DRIVE_DIAGNOSTICS, d->diag_n);
+    d->diag_n = d->diag_n + 1u;
 }
 
 static void send_feedback(ddmr_drive_t *d)
@@ -120,7 +130,7 @@ static void send_feedback(ddmr_drive_t *d)
     uint32_t raw_l = 0u;
     uint32_t enc_r;
     uint32_t enc_l;
-    uint32_t sc = d->sample_count & 0xfffu;
+    uint32_t n;
 
     d->port.read_encoders(d->port.ctx, &raw_r, &raw_l);
     enc_r = (uint32_t)(raw_r - d->enc0_r) & 0xffffu;
@@ -130,13 +140,21 @@ static void send_feedback(ddmr_drive_t *d)
     }
     d->sent_sample = d->sample_count;
     d->sent_any = 1u;
-    b[2] = (uint8_t)(sc & 0xffu);
-    b[3] = (uint8_t)((sc >> 8) | (uint32_t)((uint32_t)(d->echo & 0x0fu) << 4));
+    if (d->sess.peer == 0u) {
+        return; /* no controller session known: nothing it could check */
+    }
+    if (d->pair_base_valid == 0u) {
+        d->pair_base = d->sample_count; /* the pair's first feedback carries n 0 */
+        d->pair_base_valid = 1u;
+    }
+    n = d->sample_count - d->pair_base;
+    b[2] = 0u;
+    b[3] = (uint8_t)((uint32_t)(d->echo & 0x0fu) << 4);
     b[4] = (uint8_t)(enc_r & 0xffu);
     b[5] = (uint8_t)(enc_r >> 8);
     b[6] = (uint8_t)(enc_l & 0xffu);
     b[7] = (uint8_t)(enc_l >> 8);
-    send_frame(d, (uint8_t)DDMR_CMD_ENCODER_FEEDBACK, b);
+    send_data(d, (uint8_t)DDMR_CMD_ENCODER_FEEDBACK, b, (uint8_t)DDMR_COUNTER_BITS_ENCODER_FEEDBACK, n);
 }
 
 static void set_state(ddmr_drive_t *d, uint8_t state, uint32_t now)
@@ -147,7 +165,7 @@ static void set_state(ddmr_drive_t *d, uint8_t state, uint32_t now)
             d->u_r_mv = 0; /* READY and FAULT output 0 V: brake, not coast */
             d->u_l_mv = 0;
         }
-        send_status(d, now);
+        send_status(d, now, 0);
     }
 }
 
@@ -191,7 +209,7 @@ ddmr_drive_status_t ddmr_drive_init(ddmr_drive_t *drive_p, const ddmr_drive_conf
         || (port_p->read_encoders == NULL)) {
         return DDMR_DRIVE_E_ARG;
     }
-    if ((cfg_p->node_id > 0x3fu) || (cfg_p->boot_id == 0u) || (cfg_p->tick_hz == 0u)
+    if ((cfg_p->node_id > 0x3fu) || (cfg_p->session == 0u) || (cfg_p->tick_hz == 0u)
         || (cfg_p->tick_hz > 1000000u) || (cfg_p->status_ticks == 0u)
         || (cfg_p->watchdog_ticks >= 0x80000000u) || (cfg_p->controller_lost_ticks >= 0x80000000u)
         || (cfg_p->status_ticks >= 0x80000000u)) {
@@ -213,9 +231,8 @@ void ddmr_drive_reset(ddmr_drive_t *drive_p)
     *drive_p = zero_drive;
     drive_p->cfg = cfg;
     drive_p->port = port;
-    ddmr_e2e_rx_reset(&drive_p->rx_cmd);
-    ddmr_e2e_rx_reset(&drive_p->rx_ctrl);
-    ddmr_e2e_rx_reset(&drive_p->rx_hb);
+    ddmr_e2e_session_init(&drive_p->sess, cfg.session);
+    pair_changed(drive_p);
     drive_p->state = (uint8_t)DDMR_DRIVE_INIT;
 }
 
@@ -224,9 +241,9 @@ void ddmr_drive_boot(ddmr_drive_t *drive_p, uint32_t now)
     drive_p->last_now = now;
     drive_p->port.read_encoders(drive_p->port.ctx, &drive_p->enc0_r, &drive_p->enc0_l);
     drive_p->state = (uint8_t)DDMR_DRIVE_INIT;
-    send_status(drive_p, now);
+    send_status(drive_p, now, 1); /* the DriveSession (a hello) is the boot's first frame */
     drive_p->state = (uint8_t)DDMR_DRIVE_READY;
-    send_status(drive_p, now);
+    send_status(drive_p, now, 0);
     if (drive_p->cfg.lockstep == 0u) {
         send_feedback(drive_p); /* sample 0: the periods count from here */
     }
@@ -237,7 +254,7 @@ void ddmr_drive_poll(ddmr_drive_t *drive_p, uint32_t now)
     drive_p->last_now = now;
     /* due when now >= next (serial-number comparison: next - now in the upper half or 0) */
     if ((uint32_t)(now - drive_p->next_status_tick) < 0x80000000u) {
-        send_status(drive_p, now);
+        send_status(drive_p, now, 1);
     }
     check_watchdog(drive_p, now);
 }
@@ -267,14 +284,12 @@ void ddmr_drive_voltage(const ddmr_drive_t *drive_p, int16_t *u_r_mv_p, int16_t 
     *u_l_mv_p = drive_p->u_l_mv;
 }
 
-static void on_control(ddmr_drive_t *d, uint8_t req, uint32_t now)
+static void on_control(ddmr_drive_t *d, uint8_t req, uint32_t cmd_next, uint32_t now)
 {
     if ((req == DDMR_REQ_ENABLE) && (d->state == (uint8_t)DDMR_DRIVE_READY)) {
-        if (elapsed_gt(now, d->last_cmd_tick, d->cfg.watchdog_ticks) != 0) {
-            /* the command stream was broken for longer than the watchdog allows: its
-             * counter cannot be trusted to continue, sync on the next command */
-            ddmr_e2e_rx_reset(&d->rx_cmd);
-        }
+        /* the command stream continues at the n the ENABLE names (after an outage its
+         * counter bits alone could not say where): never backwards */
+        (void)ddmr_e2e_rx_resync_to(&d->rx_cmd, cmd_next);
         d->last_cmd_tick = now; /* the watchdogs start counting at the enable */
         d->last_hb_tick = now;
         set_state(d, (uint8_t)DDMR_DRIVE_RUNNING, now);
@@ -300,24 +315,69 @@ static ddmr_drive_status_t from_rx(ddmr_rx_status_t s)
     return (ddmr_drive_status_t)(-(int)s);
 }
 
-/* Count one counter-window result; returns nonzero when accepted. */
-static int count_window(ddmr_drive_t *d, ddmr_rx_status_t s, uint16_t lost)
+/* Count one E2E result of a frame past routing and DLC; returns nonzero when accepted. */
+static int count_rx(ddmr_drive_t *d, ddmr_rx_status_t s, uint16_t lost)
 {
-    if (s == DDMR_RX_OK) {
+    switch (s) {
+    case DDMR_RX_OK:
         counter_bump(&d->rx.ok);
         return 1;
-    }
-    if (s == DDMR_RX_SKIP) {
+    case DDMR_RX_SKIP:
         counter_bump(&d->rx.counter_skip);
         d->rx.lost_frames += lost;
         return 1;
-    }
-    if (s == DDMR_RX_REPEAT) {
+    case DDMR_RX_REPEAT:
         counter_bump(&d->rx.counter_repeat);
-    } else {
+        break;
+    case DDMR_RX_STALE:
         counter_bump(&d->rx.counter_stale);
+        break;
+    case DDMR_RX_WRONG_VERSION:
+        counter_bump(&d->rx.wrong_version);
+        break;
+    case DDMR_RX_WRONG_SESSION:
+        counter_bump(&d->rx.wrong_session);
+        break;
+    case DDMR_RX_WRONG_DLC:
+        counter_bump(&d->rx.wrong_dlc);
+        break;
+    default:
+        counter_bump(&d->rx.bad_crc);
+        break;
     }
     return 0;
+}
+
+/* A ControllerSession: the session rules of ddmr_e2e_session_rx(), then what they mean for
+ * the drive (a new controller session while RUNNING is a controller that restarted or
+ * renewed: FAULT with CONTROLLER_REBOOT) and the reply. */
+static ddmr_drive_status_t on_session(ddmr_drive_t *d, const ddmr_frame_t *f, uint32_t now)
+{
+    uint8_t events = 0u;
+    uint8_t version = 0u;
+    ddmr_rx_status_t s = ddmr_e2e_session_rx(&d->sess, (uint16_t)f->id, f->data, f->dlc, &events, &version);
+
+    if (count_rx(d, s, 0u) == 0) {
+        return from_rx(s);
+    }
+    if ((events & DDMR_SESSION_NEW) != 0u) {
+        counter_bump(&d->rx.peer_reboots);
+    }
+    if ((events & DDMR_SESSION_PAIR) != 0u) {
+        pair_changed(d);
+    }
+    d->bus_off = 0u; /* a frame got through: the bus is back */
+    if ((events & DDMR_SESSION_NEW) != 0u) {
+        /* whatever the controller commanded before is void */
+        counter_bump(&d->stats.controller_reboots);
+        if (d->state == (uint8_t)DDMR_DRIVE_RUNNING) {
+            fault(d, (uint16_t)DDMR_FAULT_CONTROLLER_REBOOT, now);
+        }
+    }
+    if ((events & DDMR_SESSION_REPLY) != 0u) {
+        send_session(d, 1);
+    }
+    return DDMR_DRIVE_OK;
 }
 
 static ddmr_drive_status_t on_error_frame(ddmr_drive_t *d, const ddmr_frame_t *f, uint32_t now)
@@ -383,11 +443,8 @@ ddmr_drive_status_t ddmr_drive_rx(ddmr_drive_t *drive_p, const ddmr_frame_t *fra
     ddmr_drive_t *d = drive_p;
     const uint8_t *b;
     uint32_t cmd;
-    ddmr_e2e_rx_state_t *st;
-    uint8_t bits;
     ddmr_rx_status_t s;
-    uint16_t lost = 0u;
-    uint16_t crc;
+    ddmr_e2e_rx_info_t info;
 
     if ((d == NULL) || (frame_p == NULL)) {
         return DDMR_DRIVE_E_ARG;
@@ -405,7 +462,7 @@ ddmr_drive_status_t ddmr_drive_rx(ddmr_drive_t *drive_p, const ddmr_frame_t *fra
     if (((frame_p->flags & DDMR_FRAME_FLAG_EXT) != 0u) || (frame_p->id > 0x7ffu)
         || ((frame_p->id >> 5) != d->cfg.node_id)
         || ((cmd != DDMR_CMD_WHEEL_VOLTAGE_CMD) && (cmd != DDMR_CMD_DRIVE_CONTROL)
-            && (cmd != DDMR_CMD_CONTROLLER_HEARTBEAT))) {
+            && (cmd != DDMR_CMD_CONTROLLER_HEARTBEAT) && (cmd != DDMR_CMD_CONTROLLER_SESSION))) {
         counter_bump(&d->rx.unknown_id);
         return DDMR_DRIVE_E_UNKNOWN_ID;
     }
@@ -414,81 +471,43 @@ ddmr_drive_status_t ddmr_drive_rx(ddmr_drive_t *drive_p, const ddmr_frame_t *fra
         return DDMR_DRIVE_E_WRONG_DLC;
     }
     b = frame_p->data;
-    crc = ddmr_e2e_crc((uint16_t)frame_p->id, b);
-    if (crc != (uint16_t)(b[0] | (uint16_t)((uint16_t)b[1] << 8))) {
-        if ((cmd == DDMR_CMD_CONTROLLER_HEARTBEAT) && (crc8_v1(frame_p->id, b) == b[0])) {
-            /* a protocol-1 heartbeat: a peer on another version (1 in 256 corrupted v2
-             * frames look like this too; the controller side decides from many) */
-            counter_bump(&d->rx.wrong_version);
-            return DDMR_DRIVE_E_WRONG_VERSION;
-        }
-        counter_bump(&d->rx.bad_crc);
-        return DDMR_DRIVE_E_BAD_CRC;
+    if (cmd == DDMR_CMD_CONTROLLER_SESSION) {
+        return on_session(d, frame_p, now);
     }
 
     if (cmd == DDMR_CMD_CONTROLLER_HEARTBEAT) {
-        int new_session = 0;
-
-        if (b[3] != DDMR_PROTOCOL_VERSION) {
-            counter_bump(&d->rx.wrong_version);
-            return DDMR_DRIVE_E_WRONG_VERSION;
-        }
-        if ((d->controller_boot_known == 0u) || (d->controller_boot != b[4])) {
-            if (d->controller_boot_known != 0u) {
-                /* the controller rebooted: everything it sent before is old */
-                new_session = 1;
-                counter_bump(&d->rx.peer_reboots);
-                ddmr_e2e_rx_reset(&d->rx_cmd);
-                ddmr_e2e_rx_reset(&d->rx_ctrl);
-                ddmr_e2e_rx_reset(&d->rx_hb);
-            }
-            d->controller_boot = b[4];
-            d->controller_boot_known = 1u;
-        }
-        s = ddmr_e2e_check(&d->rx_hb, (uint16_t)frame_p->id, b, frame_p->dlc,
-                           (uint8_t)DDMR_COUNTER_BITS_CONTROLLER_HEARTBEAT, 0u, &lost);
-        if (count_window(d, s, lost) == 0) {
+        s = ddmr_e2e_check(&d->rx_hb, &d->sess, (uint16_t)frame_p->id, b, frame_p->dlc,
+                           (uint8_t)DDMR_COUNTER_BITS_CONTROLLER_HEARTBEAT, 0u, DDMR_E2E_VERSIONED, &info);
+        if (count_rx(d, s, info.lost) == 0) {
             return from_rx(s);
         }
         d->bus_off = 0u; /* a frame got through: the bus is back */
-        if (new_session) {
-            counter_bump(&d->stats.controller_reboots);
-            if (d->state == (uint8_t)DDMR_DRIVE_RUNNING) {
-                fault(d, (uint16_t)DDMR_FAULT_CONTROLLER_REBOOT, now);
-            }
-        }
         d->controller_state = (uint8_t)(b[5] & 0x0fu);
         d->last_hb_tick = now; /* it does not feed the command watchdog */
         return DDMR_DRIVE_OK;
     }
 
     if (cmd == DDMR_CMD_DRIVE_CONTROL) {
-        if ((d->controller_boot_known == 0u) || (b[4] != d->controller_boot) || (b[5] != d->cfg.boot_id)) {
-            counter_bump(&d->rx.wrong_session);
-            return DDMR_DRIVE_E_WRONG_SESSION;
+        s = ddmr_e2e_check(&d->rx_ctrl, &d->sess, (uint16_t)frame_p->id, b, frame_p->dlc,
+                           (uint8_t)DDMR_COUNTER_BITS_DRIVE_CONTROL, 0u, 0u, &info);
+        if (count_rx(d, s, info.lost) == 0) {
+            return from_rx(s);
         }
-        st = &d->rx_ctrl;
-        bits = (uint8_t)DDMR_COUNTER_BITS_DRIVE_CONTROL;
-    } else {
-        st = &d->rx_cmd;
-        bits = (uint8_t)DDMR_COUNTER_BITS_WHEEL_VOLTAGE_CMD;
-        d->rx_undo = d->rx_cmd;
+        d->bus_off = 0u;
+        on_control(d, (uint8_t)(b[3] >> 4),
+                   (uint32_t)b[4] | ((uint32_t)b[5] << 8) | ((uint32_t)b[6] << 16) | ((uint32_t)b[7] << 24), now);
+        return DDMR_DRIVE_OK;
     }
-    if (cmd == DDMR_CMD_DRIVE_CONTROL) {
-        s = ddmr_e2e_check(st, (uint16_t)frame_p->id, b, frame_p->dlc, bits, 0u, &lost);
-    } else {
-        /* the freshness time bound counts in the drive's own periods: sample_count
-         * (one per period; in lockstep emulation one per accepted command) */
-        s = ddmr_e2e_check_fresh(st, (uint16_t)frame_p->id, b, frame_p->dlc, bits, d->sample_count, &lost);
-    }
-    if (count_window(d, s, lost) == 0) {
+
+    /* WheelVoltageCmd: the freshness time bound counts in the drive's own periods:
+     * sample_count (one per period; in lockstep emulation one per accepted command) */
+    d->rx_undo = d->rx_cmd;
+    s = ddmr_e2e_check_fresh(&d->rx_cmd, &d->sess, (uint16_t)frame_p->id, b, frame_p->dlc,
+                             (uint8_t)DDMR_COUNTER_BITS_WHEEL_VOLTAGE_CMD, d->sample_count, 0u, &info);
+    if (count_rx(d, s, info.lost) == 0) {
         return from_rx(s);
     }
     d->bus_off = 0u;
-    if (cmd == DDMR_CMD_DRIVE_CONTROL) {
-        on_control(d, (uint8_t)(b[3] >> 4), now);
-        return DDMR_DRIVE_OK;
-    }
     if (d->cfg.max_cmd_mv >= 0) {
         int16_t u_r = (int16_t)(uint16_t)(b[4] | (uint16_t)((uint16_t)b[5] << 8));
         int16_t u_l = (int16_t)(uint16_t)(b[6] | (uint16_t)((uint16_t)b[7] << 8));
@@ -498,7 +517,7 @@ ddmr_drive_status_t ddmr_drive_rx(ddmr_drive_t *drive_p, const ddmr_frame_t *fra
             d->rx_cmd = d->rx_undo;
             if (s == DDMR_RX_SKIP) {
                 d->rx.counter_skip -= 1u;
-                d->rx.lost_frames -= lost;
+                d->rx.lost_frames -= info.lost;
             } else {
                 d->rx.ok -= 1u;
             }

@@ -31,12 +31,15 @@ from hil.protocol.codec import (
     DriveState,
     WheelVoltageCmd,
     decode_drive_status,
+    encode,
     encode_controller_heartbeat,
     encode_drive_control,
     encode_wheel_voltage_cmd,
     frame_id,
 )
 from hil.protocol.crc8 import e2e_crc as crc8_v1
+from hil.protocol.crc16 import e2e_crc16
+from hil.protocol.e2e import E2EReceiver
 from hil.protocol.params import ProtocolParams
 from sim.params import Rates
 from sim.scenario import load_scenario
@@ -44,10 +47,12 @@ from sim.scenario import load_scenario
 TICK_HZ = 1024
 T0 = 0xFFFFFFF0 - 40  # wraps 40 ticks into every sequence
 NODE = 1
-BOOT = 0x5A
+SESSION = 0x5A00_0001  # the drive's
 ID_CMD = frame_id(NODE, CmdId.WHEEL_VOLTAGE_CMD)
 ID_CTRL = frame_id(NODE, CmdId.DRIVE_CONTROL)
 ID_HB = frame_id(NODE, CmdId.CONTROLLER_HEARTBEAT)
+ID_CSESS = frame_id(NODE, CmdId.CONTROLLER_SESSION)
+ID_DSESS = frame_id(NODE, CmdId.DRIVE_SESSION)
 CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED = 0x040, 0x004, 0x100
 
 
@@ -65,7 +70,7 @@ class Twin:
         self.node_bus, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
         self.tap, _ = open_bus("virtual", "vcan0", virtual_channel=vch)
         opts: dict[str, Any] = {
-            "mode": "lockstep", "install_filters": False, "boot_id": BOOT, "watchdog_timeout_s": 0.05,
+            "mode": "lockstep", "install_filters": False, "session": SESSION, "watchdog_timeout_s": 0.05,
             "controller_lost_timeout_s": 0.5, "status_period_s": 0.1, "record": False, **node_cfg,
         }
         self.pcfg = PlantNodeConfig(**opts)
@@ -78,12 +83,14 @@ class Twin:
             watchdog_timeout_s=self.pcfg.watchdog_timeout_s,
             controller_lost_timeout_s=self.pcfg.controller_lost_timeout_s,
             status_period_s=self.pcfg.status_period_s, max_cmd_mv=self.node.max_cmd_mv, tick_hz=TICK_HZ,
-            node_id=NODE, boot_id=self.pcfg.boot_id or 0, lockstep=mode == "lockstep",
+            node_id=NODE, session=self.pcfg.session or 0, lockstep=mode == "lockstep",
         )
         self.kit = c_drive.CDrive(lib, self.kcfg, read_encoders=self.node.plant.encoder_counts)
         self.tick = T0
         self.steps = 0
         self.kit_statuses: list[int] = []
+        # the controller that hears what the drive sends (the handshake's other half)
+        self.listener: Controller | None = None
 
     def close(self) -> None:
         self.node_bus.shutdown()
@@ -107,6 +114,9 @@ class Twin:
         kit = [(f.arbitration_id, f.data) for f in self.kit.take()]
         ctx = f"step {self.steps} ({what}) at tick {self.tick:#x}"
         assert kit == py, f"{ctx}: sent frames differ\n kit {kit}\n py  {py}"
+        if self.listener is not None:
+            for arb, data in py:
+                self.listener.hear(arb, data)
         n, w = self.node, self.kit.words()
         assert w["dropped"] == 0, ctx
         # realtime: the held voltage changes inside the period (segments), at its end in u_mv
@@ -151,7 +161,7 @@ class Twin:
         """hil.plant_node.PlantNode._poll's housekeeping: status when due, watchdogs."""
         now = self.now_s
         if now >= self.node._next_status_s:
-            self.node.send_status(now)
+            self.node.send_status(now, periodic=True)
         self.node.check_watchdog(now)
         self.kit.poll(self.tick)
         self._compare("poll")
@@ -177,30 +187,91 @@ class Twin:
 
 
 class Controller:
-    """Sender side of a controller: its counters and boot ID (frames sealed by hil.protocol)."""
+    """Sender side of a controller (hil.protocol's E2E state: its session, the drive's as it
+    learns it from the frames the Twin hands it, the counts n per message)."""
 
-    def __init__(self, boot: int = 0x33) -> None:
-        self.boot = boot
-        self.cmd_counter = 0
-        self.ctrl_counter = 0
-        self.hb_counter = 0
+    def __init__(self, session: int = 0x3300_0000) -> None:
+        self.e2e = E2EReceiver.for_controller(node_id=NODE, session=session)
+        self.session_counter = 0
+        self.reply_due = False  # a drive frame asked for one session frame at once
 
-    def cmd(self, u_r: int, u_l: int, *, enable: bool = True, mode: int = 0, counter: int | None = None) -> bytes:
-        c = self.cmd_counter if counter is None else counter
-        if counter is None:
-            self.cmd_counter = (self.cmd_counter + 1) & 0xFFF
-        return encode_wheel_voltage_cmd(WheelVoltageCmd(c, enable, mode, u_r, u_l), node_id=NODE)
+    @property
+    def session(self) -> int:
+        return self.e2e.own_s
 
-    def control(self, req: int, *, drive_boot: int = BOOT, controller_boot: int | None = None) -> bytes:
-        c = self.ctrl_counter
-        self.ctrl_counter = (c + 1) & 0xFFF
-        cb = self.boot if controller_boot is None else controller_boot
-        return encode_drive_control(DriveControl(c, req, cb, drive_boot), node_id=NODE)
+    def hear(self, arb: int, data: bytes) -> None:
+        res = self.e2e.classify(arb, data)
+        if res.reply:
+            self.reply_due = True
+
+    def session_frame(self, *, reply: bool | None = None) -> bytes:
+        r = self.reply_due if reply is None else reply
+        self.reply_due = False
+        msg, fv = self.e2e.session_message(self.session_counter, reply=r)
+        self.session_counter = (self.session_counter + 1) & 0xFF
+        return encode(msg, node_id=NODE, fv=fv)[1]
+
+    def take(self, cmd: int, n: int | None) -> int:
+        """n for the next frame of cmd (an explicit n: that one, nothing consumed). Before
+        the drive's session is known the frame is sealed with receiver session 0 (what the
+        drive must refuse: WRONG_SESSION)."""
+        if n is not None:
+            return n
+        got = self.e2e.take_n(cmd)
+        return self.e2e.next_n(cmd) if got is None else got
+
+    @property
+    def cmd_next(self) -> int:
+        return self.e2e.next_n(CmdId.WHEEL_VOLTAGE_CMD)
+
+    def cmd(self, u_r: int, u_l: int, *, enable: bool = True, mode: int = 0, n: int | None = None) -> bytes:
+        n = self.take(CmdId.WHEEL_VOLTAGE_CMD, n)
+        return encode_wheel_voltage_cmd(WheelVoltageCmd(n & 0xFFF, enable, mode, u_r, u_l), node_id=NODE,
+                                        fv=self.e2e.fv(n))
+
+    def control(self, req: int, *, cmd_next: int | None = None) -> bytes:
+        n = self.take(CmdId.DRIVE_CONTROL, None)
+        nxt = self.cmd_next if cmd_next is None else cmd_next
+        return encode_drive_control(DriveControl(n & 0xFFF, req, nxt), node_id=NODE, fv=self.e2e.fv(n))
 
     def heartbeat(self, *, version: int = PROTOCOL_VERSION, state: int = 1) -> bytes:
-        c = self.hb_counter
-        self.hb_counter = (c + 1) & 0xFF
-        return encode_controller_heartbeat(ControllerHeartbeat(c, version, self.boot, state, 0, 0), node_id=NODE)
+        n = self.take(CmdId.CONTROLLER_HEARTBEAT, None)
+        msg = ControllerHeartbeat(n & 0xFF, version, self.session & 0xFF, state, 0, 0)
+        return encode_controller_heartbeat(msg, node_id=NODE, fv=self.e2e.fv(n))
+
+    def handshake(self, t: Twin, *, strict: bool = True) -> None:
+        """Session frames to the drive until both know each other (from cold: the drive's
+        hello, this node's reply, the drive's reply, this node's refresh)."""
+        t.listener = self
+        for _ in range(4):
+            if self.e2e.peer_s == t.node.session and t.node.rx.peer_s == self.session and not self.reply_due:
+                return
+            rc = t.rx(ID_CSESS, self.session_frame())
+            assert rc == 0 or not strict, rc
+        assert not strict, "no handshake"
+
+    def kit_handshake(self, k: c_drive.CDrive, now: int) -> None:
+        """The same with a kit alone (its sent frames taken from the host port's queue)."""
+        for _ in range(4):
+            for f in k.take():
+                self.hear(f.arbitration_id, f.data)
+            if not self.reply_due and self.e2e.peer_s:
+                return
+            assert k.rx(ID_CSESS, self.session_frame(), now) == 0
+        raise AssertionError("no handshake")
+
+
+def old_heartbeat(version: int, payload: bytes = bytes(5)) -> bytes:
+    """A ControllerHeartbeat of a protocol-1 (CRC-8 in byte 0) or -2 (Profile 5 CRC) peer."""
+    raw = bytearray(8)
+    raw[2], raw[3] = 1, version
+    raw[4:] = payload[:4].ljust(4, b"\0")
+    if version == 1:
+        raw[0] = crc8_v1(ID_HB, raw)
+    else:
+        crc = e2e_crc16(ID_HB, raw)
+        raw[0], raw[1] = crc & 0xFF, crc >> 8
+    return bytes(raw)
 
 
 @pytest.fixture
@@ -211,7 +282,9 @@ def twin(kit_lib: Any) -> Iterator[Twin]:
 
 
 def enable(t: Twin, c: Controller) -> None:
+    t.listener = c
     t.boot()
+    c.handshake(t)
     assert t.rx(ID_HB, c.heartbeat()) == 0
     assert t.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == 0
     assert t.node.state == DriveState.RUNNING
@@ -237,23 +310,30 @@ def test_nominal_handshake_and_run(twin: Twin) -> None:
 def test_every_rejection_class(twin: Twin) -> None:
     c = Controller()
     enable(twin, c)
+    for _ in range(5):
+        twin.wait(1)
+        assert twin.rx(ID_CMD, c.cmd(400, 400)) == 0
     good = c.cmd(500, 500)
     assert twin.rx(ID_CMD, good) == 0
     assert twin.rx(ID_CMD, good) == -2  # REPEAT
-    # the frames rejected before the counter check carry the next counter without using it
-    nxt = c.cmd_counter
-    bad = bytearray(c.cmd(600, 600, counter=nxt))
+    # the frames rejected here carry an n of their own without using the sender's count
+    nxt = c.cmd_next
+    bad = bytearray(c.cmd(600, 600, n=nxt))
     bad[5] ^= 0x10
-    assert twin.rx(ID_CMD, bytes(bad)) == -4  # BAD_CRC (the counter is not consumed)
-    assert twin.rx(ID_CMD, c.cmd(700, 700, counter=(nxt - 3) & 0xFFF)) == -3  # STALE (replay)
-    assert twin.rx(ID_CMD, c.cmd(700, 700, counter=(nxt + 3000) & 0xFFF)) == -3  # beyond the window
-    assert twin.rx(ID_CMD, c.cmd(700, 700, counter=(nxt + 10) & 0xFFF)) == -3  # beyond the time bound
-    assert twin.rx(ID_CMD, c.cmd(800, 800, counter=nxt)[:6]) == -5  # WRONG_DLC
-    assert twin.rx(frame_id(2, CmdId.WHEEL_VOLTAGE_CMD), c.cmd(800, 800, counter=nxt)) == -6  # other node
-    assert twin.rx(frame_id(NODE, CmdId.DRIVE_STATUS), c.cmd(800, 800, counter=nxt)) == -6  # not drive-received
-    assert twin.rx(ID_CMD, c.cmd(800, 800, counter=nxt), flags=c_drive.FLAG_EXT) == -6
-    assert twin.rx(ID_CMD, c.cmd(800, 800, counter=nxt), flags=c_drive.FLAG_RTR) == -7  # NOT_DATA
-    assert twin.rx(ID_CMD, c.cmd(800, 800, counter=nxt), flags=c_drive.FLAG_FD) == -7
+    assert twin.rx(ID_CMD, bytes(bad)) == -4  # BAD_CRC
+    assert twin.rx(ID_CMD, c.cmd(700, 700, n=nxt - 3)) == -3  # STALE: a genuine late frame
+    # beyond the window or the time bound (1 period + 3): the candidate n is the older one
+    # with those bits, which the CRC refuses
+    assert twin.rx(ID_CMD, c.cmd(700, 700, n=nxt + 3000)) == -4
+    assert twin.rx(ID_CMD, c.cmd(700, 700, n=nxt + 10)) == -4
+    assert twin.rx(ID_CMD, c.cmd(700, 700, n=nxt + 4096)) == -4  # the next frame's bits, 4096 on
+    assert twin.rx(ID_CMD, c.cmd(800, 800, n=nxt)[:6]) == -5  # WRONG_DLC
+    assert twin.rx(frame_id(2, CmdId.WHEEL_VOLTAGE_CMD), c.cmd(800, 800, n=nxt)) == -6  # other node
+    assert twin.rx(frame_id(NODE, CmdId.DRIVE_STATUS), c.cmd(800, 800, n=nxt)) == -6  # not drive-received
+    assert twin.rx(ID_DSESS, c.cmd(800, 800, n=nxt)) == -6
+    assert twin.rx(ID_CMD, c.cmd(800, 800, n=nxt), flags=c_drive.FLAG_EXT) == -6
+    assert twin.rx(ID_CMD, c.cmd(800, 800, n=nxt), flags=c_drive.FLAG_RTR) == -7  # NOT_DATA
+    assert twin.rx(ID_CMD, c.cmd(800, 800, n=nxt), flags=c_drive.FLAG_FD) == -7
     lim = twin.node.max_cmd_mv
     assert lim == twin.kcfg.max_cmd_mv == 25200
     assert twin.rx(ID_CMD, c.cmd(lim + 1, 0)) == c_drive.E_IMPLAUSIBLE
@@ -267,16 +347,18 @@ def test_every_rejection_class(twin: Twin) -> None:
     assert twin.kit.words()["u_r_mv"] == 0
     assert twin.rx(ID_CMD, c.cmd(100, 100, mode=3)) == 0  # reserved mode: brakes
     assert twin.kit.words()["u_r_mv"] == 0
-    # sessions: a DriveControl for another drive boot or from another controller boot
-    assert twin.rx(ID_CTRL, c.control(DriveRequest.DISABLE, drive_boot=BOOT ^ 1)) == -9
-    assert twin.rx(ID_CTRL, c.control(DriveRequest.DISABLE, controller_boot=c.boot ^ 1)) == -9
+    # sessions: a DriveControl sealed for another drive session or by another controller
+    # session fails the CRC (the CRC binds every frame to both sessions)
+    n = c.e2e.next_n(CmdId.DRIVE_CONTROL)
+    for fv in ((n, c.session, SESSION + 1), (n, c.session - 1, SESSION)):
+        frame = encode_drive_control(DriveControl(n & 0xFFF, DriveRequest.DISABLE, c.cmd_next), node_id=NODE, fv=fv)
+        assert twin.rx(ID_CTRL, frame) == -4
     assert twin.kit.words()["state"] == DriveState.RUNNING
-    # version: a v3 heartbeat, and a protocol-1 heartbeat (CRC-8 in byte 0)
-    assert twin.rx(ID_HB, c.heartbeat(version=3)) == -8
-    v1 = bytearray(8)
-    v1[1:8] = bytes((1, 1, 0, 0, 0, 0, 0))
-    v1[0] = crc8_v1(ID_HB, bytes(v1))
-    assert twin.rx(ID_HB, bytes(v1)) == -8
+    # version: a version-2 byte under the v3 CRC, a protocol-2 heartbeat (Profile 5 CRC) and a
+    # protocol-1 one (CRC-8 in byte 0)
+    assert twin.rx(ID_HB, c.heartbeat(version=2)) == -8
+    assert twin.rx(ID_HB, old_heartbeat(2)) == -8
+    assert twin.rx(ID_HB, old_heartbeat(1)) == -8
     # error frames: error-passive -> FAULT BUS_OFF, CLEAR_FAULT refused until restarted
     passive = bytes((0, 0x20, 0, 0, 0, 0, 0, 0))
     assert twin.rx(CAN_ERR_CRTL, passive, flags=c_drive.FLAG_ERR) == -10
@@ -289,8 +371,7 @@ def test_every_rejection_class(twin: Twin) -> None:
     assert twin.kit.words()["bus_off"] == 0
     counters = twin.kit.rx_counters()
     for name in ("counter_repeat", "counter_stale", "bad_crc", "wrong_dlc", "unknown_id", "not_data",
-                 "wrong_version", "wrong_session", "error_frames", "implausible", "bus_off", "error_passive",
-                 "bus_restarted"):
+                 "wrong_version", "error_frames", "implausible", "bus_off", "error_passive", "bus_restarted"):
         assert counters[name] > 0, name
 
 
@@ -340,15 +421,21 @@ def test_controller_lost(twin: Twin) -> None:
 
 
 def test_controller_reboot_and_reenable(twin: Twin) -> None:
-    c = Controller(boot=0x10)
+    c = Controller(session=0x1000)
     enable(twin, c)
-    twin.rx(ID_CMD, c.cmd(2000, 2000))
-    c2 = Controller(boot=0x11)  # the controller restarted: its counters start from 0 again
-    assert twin.rx(ID_HB, c2.heartbeat()) == 0
+    assert twin.rx(ID_CMD, c.cmd(2000, 2000)) == 0
+    old = [c.control(DriveRequest.CLEAR_FAULT), c.cmd(2000, 2000)]
+    c2 = Controller(session=0x1001)  # the controller restarted: a greater session, a hello
+    twin.listener = c2
+    assert twin.rx(ID_CSESS, c2.session_frame()) == 0
     w = twin.kit.words()
     assert w["state"] == DriveState.FAULT and w["fault_flags"] == 0x200 and w["u_r_mv"] == 0
-    assert twin.kit.rx_counters()["peer_reboots"] == 1
-    assert twin.rx(ID_CTRL, c.control(DriveRequest.CLEAR_FAULT)) == -9  # the old session
+    assert twin.kit.rx_counters()["peer_reboots"] == 1 and twin.kit.stats()["controller_reboots"] == 1
+    assert twin.node.rx.peer_s == 0  # the old session dropped: nothing of it is accepted
+    assert twin.rx(ID_CTRL, old[0]) == -9
+    c2.handshake(twin)
+    assert twin.rx(ID_CTRL, old[0]) == -4  # the old session's frames fail the CRC
+    assert twin.rx(ID_CMD, old[1]) == -4
     assert twin.rx(ID_CMD, c2.cmd(2000, 2000)) == 0  # accepted, not applied
     assert twin.kit.words()["u_r_mv"] == 0
     assert twin.rx(ID_CTRL, c2.control(DriveRequest.ENABLE)) == 0  # refused in FAULT
@@ -359,40 +446,116 @@ def test_controller_reboot_and_reenable(twin: Twin) -> None:
     assert twin.kit.words()["u_l_mv"] == 2200
 
 
+def test_controller_renewal_is_a_new_session(twin: Twin) -> None:
+    """The controller renews its session (S + 1, after a feedback outage its counters cannot
+    size): the drive learns it by rule 1 (folded with the drive's session), counts it as a
+    new controller session, FAULT with CONTROLLER_REBOOT while RUNNING, every stream from n 0."""
+    c = Controller()
+    enable(twin, c)
+    for _ in range(5):
+        assert twin.rx(ID_CMD, c.cmd(1500, 1500)) == 0
+    before = c.cmd(1500, 1500)
+    c.e2e.renew(c.session + 1)
+    assert twin.rx(ID_CSESS, c.session_frame()) == 0
+    w = twin.kit.words()
+    assert w["state"] == DriveState.FAULT and w["fault_flags"] == 0x200
+    assert twin.node.rx.peer_s == c.session and twin.kit.stats()["controller_reboots"] == 1
+    assert twin.rx(ID_CMD, before) == -4  # recorded under the old pair
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.CLEAR_FAULT)) == 0
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == 0
+    assert twin.rx(ID_CMD, c.cmd(1600, 1700)) == 0 and twin.kit.words()["u_l_mv"] == 1700
+
+
+def test_enable_resyncs_the_command_stream_to_cmd_next(twin: Twin) -> None:
+    """After a command outage longer than the window the drive's reference is too old for
+    the counter bits to say where the stream is: the ENABLE's cmd_next moves it there, never
+    backwards (an ENABLE naming an older n changes nothing)."""
+    c = Controller()
+    enable(twin, c)
+    assert twin.rx(ID_CMD, c.cmd(100, 100)) == 0
+    twin.wait(60)  # the watchdog trips
+    assert twin.kit.words()["state"] == DriveState.FAULT
+    for _ in range(5000):  # sent, never arrived
+        c.cmd(0, 0)
+    late = c.cmd(1, 1)
+    assert twin.rx(ID_CMD, late) == -4  # 5001 ahead: not in the window
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.CLEAR_FAULT)) == 0
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.ENABLE, cmd_next=3)) == 0  # backwards: no resync
+    assert twin.kit.words()["state"] == DriveState.RUNNING
+    assert twin.rx(ID_CMD, c.cmd(200, 300, n=c.cmd_next)) == -4
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.DISABLE)) == 0
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == 0  # names the next n
+    assert twin.rx(ID_CMD, c.cmd(200, 300)) == 0 and twin.kit.words()["u_l_mv"] == 300
+    assert twin.rx(ID_CMD, late) == -3  # now behind the reference: a late frame of the pair
+
+
 def test_drive_reboot(kit_lib: Any) -> None:
-    """A rebooted drive (new boot ID): requests bound to the old boot are refused; the
-    counts restart at 0 and the sample count from 0."""
+    """A rebooted drive (a greater session, its hello): the controller drops the old one,
+    answers, the frames of the old pair fail the CRC; every stream and the sample count
+    restart at n 0."""
     t = Twin(kit_lib)
     try:
         c = Controller()
         enable(t, c)
         for _ in range(10):
             t.rx(ID_CMD, c.cmd(5000, 5000))
+        recorded = [c.control(DriveRequest.ENABLE), c.cmd(5000, 5000)]
     finally:
         t.close()
-    t2 = Twin(kit_lib, boot_id=BOOT + 1)
+    t2 = Twin(kit_lib, session=SESSION + 1)
     try:
-        t2.boot()
-        assert t2.rx(ID_HB, c.heartbeat()) == 0
-        assert t2.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == -9  # names the old drive boot
+        t2.listener = c
+        t2.boot()  # its hello: the controller drops the old drive session and answers
+        assert c.e2e.peer_s == 0 and c.reply_due
+        assert t2.rx(ID_CTRL, recorded[0]) == -9  # no controller session known yet
+        c.handshake(t2)
+        assert t2.rx(ID_CTRL, recorded[0]) == -4 and t2.rx(ID_CMD, recorded[1]) == -4
         assert t2.kit.words()["state"] == DriveState.READY
-        # the controller's counters continue (it did not reboot); the drive syncs on them
-        assert t2.rx(ID_CTRL, c.control(DriveRequest.ENABLE, drive_boot=BOOT + 1)) == 0
+        assert t2.rx(ID_HB, c.heartbeat()) == 0
+        assert t2.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == 0
         assert t2.rx(ID_CMD, c.cmd(700, 800)) == 0
         assert t2.kit.words()["sample_count"] == 1 and t2.kit.words()["u_l_mv"] == 800
     finally:
         t2.close()
 
 
-def test_wrong_version_refused(twin: Twin) -> None:
+def test_wrong_version_and_no_session(twin: Twin) -> None:
     c = Controller()
+    twin.listener = c
     twin.boot()
-    for v in (0, 1, 3, 255):
+    # nothing from the controller can be checked before its session is known
+    assert twin.rx(ID_CMD, c.cmd(1, 1)) == -9 and twin.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == -9
+    # except an older protocol's heartbeat, told by its old CRC
+    assert twin.rx(ID_HB, old_heartbeat(2)) == -8 and twin.rx(ID_HB, old_heartbeat(1)) == -8
+    # a session frame of another version: the v3 CRC with byte 3 != 3, or the Profile 5 CRC
+    bad = bytearray(c.session_frame(reply=False))
+    bad[3] = 2
+    crc = e2e_crc16(ID_CSESS, bad)
+    bad[0], bad[1] = crc & 0xFF, crc >> 8
+    assert twin.rx(ID_CSESS, bytes(bad)) == -8
+    c.handshake(twin)
+    for v in (0, 1, 2, 255):
         assert twin.rx(ID_HB, c.heartbeat(version=v)) == -8
-    # no heartbeat of this version arrived: no DriveControl can name a controller boot
-    assert twin.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == -9
     assert twin.kit.words()["state"] == DriveState.READY
-    assert twin.kit.rx_counters()["wrong_version"] == 4
+    assert twin.kit.rx_counters()["wrong_version"] == 7 and twin.kit.rx_counters()["wrong_session"] == 2
+
+
+def test_session_frames_replayed_and_stale(twin: Twin) -> None:
+    """Old session frames teach the drive nothing: a hello not greater than the known session
+    and a folded frame of a smaller one are STALE; a frame folded with an old drive session
+    fails the CRC; a refresh changes nothing and asks for no reply."""
+    c = Controller(session=0x2000)
+    recorded_hello = c.session_frame(reply=False)
+    enable(twin, c)
+    assert twin.rx(ID_CSESS, recorded_hello) == -3
+    assert twin.rx(ID_CSESS, c.session_frame(reply=False)) == 0  # a refresh
+    assert twin.node.rx.peer_s == c.session
+    c_old = Controller(session=0x1FFF)
+    c_old.e2e.sessions["Drive"] = SESSION
+    assert twin.rx(ID_CSESS, c_old.session_frame(reply=False)) == -3  # folded, smaller
+    c_old.e2e.sessions["Drive"] = SESSION - 1
+    assert twin.rx(ID_CSESS, c_old.session_frame(reply=False)) == -4  # folded with another drive session
+    assert twin.kit.words()["state"] == DriveState.RUNNING
 
 
 def test_send_errors_and_bus_off_on_send(kit_lib: Any) -> None:
@@ -402,8 +565,8 @@ def test_send_errors_and_bus_off_on_send(kit_lib: Any) -> None:
     k.boot(0)
     k.take()
     k.set_send_rc(c_drive.SEND_FAILED)
-    k.poll(200)
-    assert k.stats()["send_errors"] == 2 and k.words()["state"] == DriveState.READY
+    k.poll(200)  # the status period: only the DriveSession goes out before a handshake
+    assert k.stats()["send_errors"] == 1 and k.words()["state"] == DriveState.READY
     k.set_send_rc(c_drive.SEND_BUS_OFF)
     k.poll(400)
     assert k.words()["state"] == DriveState.FAULT and k.words()["fault_flags"] == 0x100
@@ -415,20 +578,22 @@ def test_realtime_period_watchdog(kit_lib: Any) -> None:
     (the emulator's side of the boundary: test_watchdog_trips_after_exactly_the_documented_
     periods_as_the_emulator); trip exactly at 51 ticks after the last command with
     watchdog_ticks = 50, across the tick wrap."""
-    k = c_drive.CDrive(kit_lib, c_drive.DriveKitConfig(lockstep=False, boot_id=9))
+    k = c_drive.CDrive(kit_lib, c_drive.DriveKitConfig(lockstep=False, session=9))
     c = Controller()
     now = 0xFFFFFFFF - 20
     k.boot(now)
     fb_id = frame_id(1, CmdId.ENCODER_FEEDBACK)
+    c.kit_handshake(k, now)
     assert k.rx(ID_HB, c.heartbeat(), now) == 0
-    assert k.rx(ID_CTRL, c.control(DriveRequest.ENABLE, drive_boot=9), now) == 0
+    assert k.rx(ID_CTRL, c.control(DriveRequest.ENABLE), now) == 0
     k.take()
     for _ in range(30):
         now = (now + 1) & 0xFFFFFFFF
         k.period(now)
         assert k.rx(ID_CMD, c.cmd(1200, 1300), now) == 0
     feedback = [f for f in k.take() if f.arbitration_id == fb_id]
-    assert [int.from_bytes(f.data[2:4], "little") & 0xFFF for f in feedback] == list(range(1, 31))
+    # the pair's first feedback (the first period after the handshake) carries n 0
+    assert [int.from_bytes(f.data[2:4], "little") & 0xFFF for f in feedback] == list(range(30))
     assert k.words()["u_r_mv"] == 1200 and k.words()["n_advance"] == 0
     last = now
     while k.words()["state"] == DriveState.RUNNING:
@@ -446,7 +611,7 @@ def test_watchdog_trips_after_exactly_the_documented_periods_as_the_emulator(kit
     n = p.watchdog_timeout_ms * p.inner_hz // 1000
     cfg = c_drive.kit_config_for(
         watchdog_timeout_s=p.watchdog_timeout_ms / 1000, controller_lost_timeout_s=None, status_period_s=0.1,
-        max_cmd_mv=25200, tick_hz=p.inner_hz, node_id=NODE, boot_id=9, lockstep=False,
+        max_cmd_mv=25200, tick_hz=p.inner_hz, node_id=NODE, session=9, lockstep=False,
     )
     assert cfg.watchdog_ticks == n
     k = c_drive.CDrive(kit_lib, cfg)
@@ -454,8 +619,9 @@ def test_watchdog_trips_after_exactly_the_documented_periods_as_the_emulator(kit
     now = 0xFFFFFFFF - 300  # wraps during the trials
     status_id = frame_id(NODE, CmdId.DRIVE_STATUS)
     k.boot(now)
+    c.kit_handshake(k, now)
     assert k.rx(ID_HB, c.heartbeat(), now) == 0
-    assert k.rx(ID_CTRL, c.control(DriveRequest.ENABLE, drive_boot=9), now) == 0
+    assert k.rx(ID_CTRL, c.control(DriveRequest.ENABLE), now) == 0
     for trial in range(12):
         for _ in range(trial % 5 + 1):
             now = (now + 1) & 0xFFFFFFFF
@@ -475,21 +641,24 @@ def test_watchdog_trips_after_exactly_the_documented_periods_as_the_emulator(kit
         faults = [decode_drive_status(f.data) for f in k.take() if f.arbitration_id == status_id]
         assert [st.cmd_age_ms for st in faults if st.state == DriveState.FAULT] == [n + 1], faults
         assert k.stats()["watchdog_trips"] == trial + 1
-        assert k.rx(ID_CTRL, c.control(DriveRequest.CLEAR_FAULT, drive_boot=9), now) == 0
-        assert k.rx(ID_CTRL, c.control(DriveRequest.ENABLE, drive_boot=9), now) == 0
+        assert k.rx(ID_CTRL, c.control(DriveRequest.CLEAR_FAULT), now) == 0
+        assert k.rx(ID_CTRL, c.control(DriveRequest.ENABLE), now) == 0
         assert k.words()["state"] == DriveState.RUNNING
     assert now < 0x1000  # the trials crossed the wrap
 
 
 def test_freshness_time_bound_realtime(kit_lib: Any) -> None:
     """Both implementations bound a command's counter delta by the drive periods since the
-    last accepted one + 3: a replay whose 12-bit counter wraps round to look 1,096 (or 4)
-    ahead one period after the last command is STALE; a genuine gap of e periods (an outage
-    shorter than the watchdog) is accepted; one period after a command delta 4 is, 5 is not."""
+    last accepted one + 3: a replay whose 12-bit counter wraps round to look 1,096 ahead one
+    period after the last command is taken for the older n it is and STALE; a genuine gap of
+    e periods (an outage shorter than the watchdog) is accepted; one period after a command
+    delta 4 is, 5 is not (its candidate is the older n with those bits: BAD_CRC)."""
     t = Twin(kit_lib, mode="realtime")
     try:
         c = Controller()
+        t.listener = c
         t.boot()
+        c.handshake(t)
         t.rx(ID_HB, c.heartbeat())
         assert t.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == 0
         sent: list[bytes] = []
@@ -504,7 +673,7 @@ def test_freshness_time_bound_realtime(kit_lib: Any) -> None:
         # sent[-1 - a] is a frames old; a in [2049, 4095] wraps to look 4096 - a ahead
         for age in (3000, 2100):  # counter 99: 1,096 ahead; counter 999: 1,996 ahead
             old = sent[-1 - age]
-            delta = (int.from_bytes(old[2:4], "little") - (c.cmd_counter - 1)) & 0xFFF
+            delta = (int.from_bytes(old[2:4], "little") - (c.cmd_next - 1)) & 0xFFF
             assert delta == 4096 - age  # inside the plain window: only the time bound rejects it
             assert t.rx(ID_CMD, old) == -3
         assert t.kit.rx_counters()["counter_stale"] == 2
@@ -524,7 +693,7 @@ def test_freshness_time_bound_realtime(kit_lib: Any) -> None:
         t.period()
         for _ in range(4):
             c.cmd(0, 0)
-        assert t.rx(ID_CMD, c.cmd(30, 30)) == -3
+        assert t.rx(ID_CMD, c.cmd(30, 30)) == -4
     finally:
         t.close()
 
@@ -556,9 +725,11 @@ def test_realtime_board_path_matches_the_emulator(kit_lib: Any) -> None:
     t = Twin(kit_lib, mode="realtime")
     try:
         c = Controller()
+        t.listener = c
         t.boot()
         for _ in range(3):
             t.period()
+        c.handshake(t)
         t.rx(ID_HB, c.heartbeat())
         t.rx(ID_CTRL, c.control(DriveRequest.ENABLE))
         for k in range(200):  # wraps the kit's tick
@@ -585,22 +756,30 @@ def test_realtime_board_path_matches_the_emulator(kit_lib: Any) -> None:
 
 # --- hypothesis: random frame sequences ----------------------------------------------
 
-_ids = st.sampled_from([ID_CMD, ID_CTRL, ID_HB, frame_id(NODE, CmdId.DRIVE_STATUS), frame_id(2, CmdId.WHEEL_VOLTAGE_CMD)])
+_ids = st.sampled_from([ID_CMD, ID_CTRL, ID_HB, ID_CSESS, frame_id(NODE, CmdId.DRIVE_STATUS),
+                        frame_id(2, CmdId.WHEEL_VOLTAGE_CMD)])
+# n of a command relative to the controller's next one: None the next (consumed), <= 0 an
+# earlier n (a late frame or a replay of its n), > 0 a jump ahead (the frames between lost)
+_n_offsets = st.sampled_from([None, None, None, None, 0, -1, -3, -2049, 2, 7, 2046, 2048, 4095, 4096])
 
 
 @st.composite
 def _op(draw: Any) -> tuple[Any, ...]:
-    kind = draw(st.sampled_from(["cmd", "cmd", "cmd", "control", "hb", "corrupt", "raw", "error", "wait"]))
+    kind = draw(st.sampled_from(["cmd", "cmd", "cmd", "control", "hb", "session", "replay", "corrupt", "raw",
+                                 "error", "wait"]))
     if kind == "cmd":
         return ("cmd", draw(st.integers(-32768, 32767)), draw(st.integers(-32768, 32767)), draw(st.booleans()),
-                draw(st.sampled_from([0, 0, 0, 5])), draw(st.sampled_from([None, None, None, 0, 1, 2, 7, 2048, 4095])))
+                draw(st.sampled_from([0, 0, 0, 5])), draw(_n_offsets))
     if kind == "control":
-        return ("control", draw(st.integers(0, 15)), draw(st.sampled_from([BOOT, BOOT, BOOT, 0, 1])),
-                draw(st.booleans()))
+        return ("control", draw(st.integers(0, 15)), draw(st.sampled_from([0, 0, 0, -5, 3, 5000])))
     if kind == "hb":
-        return ("hb", draw(st.sampled_from([PROTOCOL_VERSION] * 4 + [1, 3])), draw(st.sampled_from([0x33] * 6 + [0x34, 0])))
+        return ("hb", draw(st.sampled_from([PROTOCOL_VERSION] * 4 + [0, 2, -1, -2])))
+    if kind == "session":
+        return ("session", draw(st.sampled_from(["periodic", "periodic", "handshake", "reboot", "renew", "hello"])))
+    if kind == "replay":
+        return ("replay", draw(st.integers(0, 10_000)))
     if kind == "corrupt":
-        return ("corrupt", draw(st.integers(0, 63)), draw(st.integers(1, 255)))
+        return ("corrupt", draw(st.integers(0, 63)))
     if kind == "raw":
         return ("raw", draw(_ids), draw(st.binary(min_size=0, max_size=8)),
                 draw(st.sampled_from([0, 0, 0, c_drive.FLAG_EXT, c_drive.FLAG_RTR, c_drive.FLAG_FD])))
@@ -615,7 +794,12 @@ def _op(draw: Any) -> tuple[Any, ...]:
 def test_random_sequences_match_the_emulator(
     kit_lib: Any, ops: list[tuple[Any, ...]], enable_first: bool, realtime: bool
 ) -> None:
+    """Random traffic to both drives, every step compared (Twin): commands with any n, requests
+    with any cmd_next, heartbeats of any version, session frames (periodic, a handshake, a
+    rebooted controller's hello, a renewal, an old hello), replays of any earlier frame,
+    corruption, raw frames, error frames, time passing."""
     t = Twin(kit_lib, mode="realtime" if realtime else "lockstep")
+    sent: list[tuple[int, bytes]] = []
 
     def time_passes(ticks: int) -> None:
         for _ in range(ticks):
@@ -624,31 +808,56 @@ def test_random_sequences_match_the_emulator(
             else:
                 t.wait(1)
 
+    def to_drive(arb: int, data: bytes, flags: int = 0) -> None:
+        sent.append((arb, data))
+        t.rx(arb, data, flags=flags)
+
     try:
         c = Controller()
+        first_hello = c.session_frame(reply=False)
         if enable_first:
             enable(t, c)
         else:
+            t.listener = c
             t.boot()
         last = c.cmd(0, 0)
         for op in ops:
             time_passes(1)
             if op[0] == "cmd":
-                _, u_r, u_l, en, mode, counter = op
-                last = c.cmd(u_r, u_l, enable=en, mode=mode, counter=counter)
-                t.rx(ID_CMD, last)
+                _, u_r, u_l, en, mode, off = op
+                n = None
+                if off is not None:
+                    n = max(0, c.cmd_next + off)
+                    if off > 0:  # the frames between were sent and lost
+                        c.e2e.tx_n[CmdId.WHEEL_VOLTAGE_CMD] = n + 1
+                last = c.cmd(u_r, u_l, enable=en, mode=mode, n=n)
+                to_drive(ID_CMD, last)
             elif op[0] == "control":
-                _, req, drive_boot, old_ctrl = op
-                t.rx(ID_CTRL, c.control(req, drive_boot=drive_boot, controller_boot=(c.boot ^ 1) if old_ctrl else None))
+                _, req, off = op
+                to_drive(ID_CTRL, c.control(req, cmd_next=max(0, c.cmd_next + off)))
             elif op[0] == "hb":
-                _, version, boot = op
-                c.boot = boot
-                t.rx(ID_HB, c.heartbeat(version=version))
+                version = op[1]
+                to_drive(ID_HB, old_heartbeat(-version) if version < 0 else c.heartbeat(version=version))
+            elif op[0] == "session":
+                what = op[1]
+                if what == "reboot":
+                    c = Controller(session=c.session + 1 + len(sent))
+                    t.listener = c
+                elif what == "renew":
+                    c.e2e.renew(c.session + 1)
+                if what == "handshake":
+                    c.handshake(t, strict=False)
+                elif what == "hello":
+                    to_drive(ID_CSESS, first_hello)
+                else:
+                    to_drive(ID_CSESS, c.session_frame())
+            elif op[0] == "replay":
+                if sent:
+                    to_drive(*sent[op[1] % len(sent)])
             elif op[0] == "corrupt":
-                _, bit, _x = op
                 bad = bytearray(last)
-                bad[bit // 8] ^= 1 << (bit % 8)
-                t.rx(ID_CMD, bytes(bad))
+                bad[op[1] // 8] ^= 1 << (op[1] % 8)
+                to_drive(ID_CMD, bytes(bad))
             elif op[0] == "raw":
                 _, arb, data, flags = op
                 t.rx(arb, data, flags=flags)
@@ -673,5 +882,6 @@ def test_m4_objects_have_no_float_or_heap_symbols() -> None:
         undefined |= {line.split()[-1] for line in out.splitlines() if line.strip()}
     bad = {s for s in undefined if s.startswith(("__aeabi_f", "__aeabi_d", "__aeabi_l", "malloc", "free", "calloc"))}
     assert not bad
-    assert undefined <= {"memcpy", "memset", "ddmr_e2e_check", "ddmr_e2e_check_fresh", "ddmr_e2e_crc", "ddmr_e2e_protect",
-                         "ddmr_e2e_rx_reset"}
+    assert undefined <= {"memcpy", "memset", "ddmr_e2e_check", "ddmr_e2e_check_fresh", "ddmr_e2e_seal",
+                         "ddmr_e2e_rx_reset", "ddmr_e2e_rx_resync_to", "ddmr_e2e_session_init", "ddmr_e2e_session_rx",
+                         "ddmr_e2e_session_frame"}

@@ -30,19 +30,21 @@ static uint32_t board_now(void *ctx)
     return 0u;
 }
 
-void board_drive_start(uint8_t boot_id);
+void board_drive_start(uint32_t session);
 void board_can_rx(const ddmr_frame_t *frame_p);
 void board_period(void);
 
-/* boot_id: an NVM boot counter + 1 (1..255, skipping 0). Watchdog 50 ms, controller lost
- * 500 ms, status 100 ms at a 1 kHz tick; |u| up to supply x 1.05 (24 V supply here). */
-void board_drive_start(uint8_t boot_id)
+/* session: an NVM counter + 1, written back to the NVM before this call (before the first
+ * frame), so that every boot's session is strictly greater than every earlier one's
+ * (1..2^32-1; 0 is refused). Watchdog 50 ms, controller lost 500 ms, status 100 ms at a
+ * 1 kHz tick; |u| up to supply x 1.05 (24 V supply here). */
+void board_drive_start(uint32_t session)
 {
     ddmr_drive_config_t cfg;
     ddmr_drive_port_t port;
 
     cfg.node_id = 1u;
-    cfg.boot_id = boot_id;
+    cfg.session = session;
     cfg.lockstep = 0u;
     cfg.controller_lost_enabled = 1u;
     cfg.tick_hz = 1000u;

@@ -113,7 +113,7 @@ static void host_advance(void *ctx, int16_t u_r_mv, int16_t u_l_mv)
 }
 
 size_t ddmr_host_drive_size(void);
-int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t boot_id, uint32_t lockstep,
+int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t session, uint32_t lockstep,
                              uint32_t tick_hz, uint32_t watchdog_ticks, uint32_t lost_enabled, uint32_t lost_ticks,
                              uint32_t status_ticks, int32_t max_cmd_mv, host_read_cb_t read_cb,
                              host_advance_cb_t advance_cb);
@@ -137,7 +137,7 @@ size_t ddmr_host_drive_size(void)
     return sizeof(ddmr_host_drive_t);
 }
 
-int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t boot_id, uint32_t lockstep,
+int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t session, uint32_t lockstep,
                              uint32_t tick_hz, uint32_t watchdog_ticks, uint32_t lost_enabled, uint32_t lost_ticks,
                              uint32_t status_ticks, int32_t max_cmd_mv, host_read_cb_t read_cb,
                              host_advance_cb_t advance_cb)
@@ -146,13 +146,13 @@ int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t bo
     ddmr_drive_port_t port;
 
     memset(h, 0, sizeof(*h));
-    if ((node_id > 0xffu) || (boot_id > 0xffu)) {
+    if (node_id > 0xffu) {
         return DDMR_DRIVE_E_ARG;
     }
     h->read_cb = read_cb;
     h->advance_cb = advance_cb;
     cfg.node_id = (uint8_t)node_id;
-    cfg.boot_id = (uint8_t)boot_id;
+    cfg.session = session;
     cfg.lockstep = (uint8_t)(lockstep != 0u);
     cfg.controller_lost_enabled = (uint8_t)(lost_enabled != 0u);
     cfg.tick_hz = tick_hz;
