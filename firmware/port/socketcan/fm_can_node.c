@@ -1,29 +1,39 @@
 /* Linux SocketCAN controller node: the C firmware on the bus, built from the same sources
- * as every other port, speaking protocol v2 through the C that `ddmr protocol export`
- * generates (ddmr.h/.c: pack/unpack; ddmr_e2e.h/.c: Profile 5 CRC-16 with the data ID,
- * the counter check, the version/boot announce check).
+ * as every other port, speaking protocol v3 through the C that `ddmr protocol export`
+ * generates (ddmr.h/.c: pack/unpack; ddmr_e2e.h/.c: the CRC-16 over the freshness value
+ * (n, both sessions), the receive state per stream, the session-frame rules).
  *
  * It is the C twin of hil.controller_node.ControllerNode:
- * - start-up: FAULT -> CLEAR_FAULT, READY -> ENABLE (requests repeated every 0.1 s, each
- *   bound to this node's boot ID and the drive's), the first RUNNING status after one seen
- *   starts the run, its first feedback is tick 0; a drive on another protocol version (a
- *   DriveStatus with another protocol_version, or a protocol-1 frame whose CRC-8 matches)
- *   is refused with a one-line reason once 3 such frames came and no valid DriveStatus;
- * - receive: DLC, CRC-16, version and boot ID of the announce frames (a new drive boot
- *   resets the counter state of every drive message), then the counter: repeated or not
- *   newer frames are rejected whatever their age, nothing resyncs on its own;
+ * - sessions: --session (default: the wall clock in 100 ms units since 2026-01-01 UTC, as
+ *   hil.protocol.codec.new_session draws it); a ControllerSession with every heartbeat
+ *   (the first one at start: a hello) and once in answer to a DriveSession that changed
+ *   the session state; no other frame goes out before the drive's session is known; every
+ *   stream counts n from 0 per pair of sessions;
+ * - start-up: FAULT -> CLEAR_FAULT, READY -> ENABLE (requests repeated every 0.1 s; each
+ *   DriveControl names the next WheelVoltageCmd's n, cmd_next), the first RUNNING status
+ *   after one seen starts the run, its first feedback is tick 0; a drive on another
+ *   protocol version (its frames pass the protocol-2 CRC with another protocol_version, or a
+ *   protocol-1 DriveStatus's CRC-8 matches) is refused with a one-line reason once 3 such
+ *   frames came and no valid DriveStatus;
+ * - receive: DLC, the session rules for DriveSession, then for data frames no drive session
+ *   -> WRONG_SESSION, the candidate n and the CRC with it (a frame of another session or
+ *   older than one counter range fails it), the version byte of DriveStatus, then the
+ *   counter: repeated or not newer frames are rejected, nothing resyncs on its own;
  * - 16-bit wire counts unwrapped by wrap-safe difference into the controller's uint24
  *   counts; drive periods between two feedback frames from the 12-bit sample count (a
  *   realtime outage watched for longer than --ambiguous-outage is sized by the time);
  *   the plausibility bound (a rejected frame is taken back from the receive state, as
  *   if it never arrived); lost feedback caught up (interpolated counts, outputs
  *   discarded);
- * - drive reboot (new boot ID): a ControllerHeartbeat at once (the new boot refuses
- *   DriveControl until it knows this node's boot ID), counts re-based on the new boot's
- *   first feedback (no plausibility check against the old boot), reference index advanced
- *   by the wall time, explicit ENABLE for the new boot;
+ * - drive reboot (a DriveSession hello with a greater session): answered at once (the
+ *   handshake), counts re-based on the new pair's first feedback (no plausibility check
+ *   against the old boot), reference index advanced by the wall time, explicit ENABLE;
+ * - a realtime feedback outage longer than --ambiguous-outage: the session is renewed (own
+ *   S + 1, a ControllerSession at once): every stream of both nodes restarts at n 0, the
+ *   drive takes it as a controller reboot (FAULT, then CLEAR_FAULT + ENABLE), the gap to
+ *   the new pair's first feedback is sized by the time;
  * - HOLD / SAFE_STOP on missing feedback, SAFE_STOP on bus-off (error frame or ENETDOWN)
- *   until a frame gets through again; ControllerHeartbeat (version 2, boot ID) every
+ *   until a frame gets through again; ControllerSession + ControllerHeartbeat every
  *   0.1 s; DISABLE at the end.
  * - timing on CLOCK_MONOTONIC, under the Python node's names: `loop_period` (between the
  *   commands of two steps) and `loop_period_error` (|that - T|), `compute` (feedback
@@ -36,7 +46,7 @@
  *   fm_can_node --channel vcan0 --setup FILE --rows FILE --stats FILE --steps N
  *               [--node-id 1] [--mode lockstep|realtime] [--feedback-timeout S]
  *               [--safe-stop-after S] [--startup-timeout S] [--ambiguous-outage S]
- *               [--boot-id 1..255]
+ *               [--session 1..4294967295]
  * Rows: one line per step: k enc_r enc_l (uint24) u_r_mv u_l_mv u_r u_l (Q10.21) v_p w_p
  * v_meas w_meas (Q7.24) x2hat_v x2hat_w (Q11.20) x_com y_com (Q11.20) turns th_frac saturated.
  * Exit status: 0 completed, 1 stopped early, the drive never ran or was refused, 2 bad
@@ -80,7 +90,7 @@ typedef struct {
 typedef struct {
     uint32_t steps, frames_sent, frames_received, send_errors, fb_timeouts, holds, safe_stops, deadline_misses;
     uint32_t implausible_feedback, drive_faults, reenables, long_gaps, last_long_gap_periods, max_gap_periods;
-    uint32_t drive_reboots, bus_off_events, bus_restarts;
+    uint32_t drive_reboots, session_renewals, bus_off_events, bus_restarts;
 } node_stats_t;
 
 enum { CTRL_INIT = 0, CTRL_RUNNING = 1, CTRL_HOLD = 2, CTRL_SAFE_STOP = 3 }; /* ControllerState */
@@ -90,13 +100,15 @@ static void on_signal(int sig) { (void)sig; stop_flag = 1; }
 
 static int sock = -1;
 static uint8_t node_id = 1u;
-static uint8_t boot_id = 0u;    /* this controller's boot ID, 1..255 */
-static uint8_t drive_boot = 0u; /* the drive's, from DriveStatus (0: none known yet) */
+/* own session, the drive's as learnt (0: none), a pending hello */
+static ddmr_e2e_session_t sess;
 static int peer_version = -1;   /* a foreign protocol version the drive announced */
 static uint32_t wrong_version_frames = 0u;
 static node_stats_t stats;
 static rx_counters_t rxc;
-static uint16_t cmd_counter, ctl_counter, hb_counter;
+/* n of the next frame of each message (since the pair began), the session frame's counter */
+static uint32_t cmd_n, ctl_n, hb_n;
+static uint8_t session_counter;
 /* WheelVoltageCmd frames taken since start: the lockstep freshness clock (the drive
  * advances one period per accepted command there; Python: ControllerNode.cmds_taken) */
 static uint32_t cmds_taken;
@@ -105,7 +117,7 @@ static int ctrl_state = CTRL_INIT;
 static int drive_state = -1;
 static int bus_off = 0;
 static int rebase = 0;    /* the drive rebooted: its next feedback starts new counts */
-static int ambiguous = 0; /* the outage outgrew the sample count: size it by time */
+static int ambiguous = 0; /* the outage outgrew the sample count: renewed, size it by time */
 static int16_t last_mv[2] = {0, 0};
 static double next_hb_s = 0.0;
 static ddmr_e2e_rx_state_t rx_status, rx_fb, rx_diag;
@@ -207,11 +219,22 @@ static int send_frame(uint16_t id, const uint8_t *data)
     return 1;
 }
 
-static uint16_t take(uint16_t *c, unsigned bits)
+/* The pair (own session, the drive's) changed: every stream restarts at n 0. */
+static void pair_changed(void)
 {
-    uint16_t v = *c;
-    *c = (uint16_t)((v + 1u) & ((1u << bits) - 1u));
-    return v;
+    ddmr_e2e_rx_reset(&rx_status);
+    ddmr_e2e_rx_reset(&rx_fb);
+    ddmr_e2e_rx_reset(&rx_diag);
+    cmd_n = ctl_n = hb_n = 0u;
+}
+
+static void send_session(int reply)
+{
+    uint8_t d[8];
+    uint16_t id = DDMR_FRAME_ID(node_id, DDMR_CMD_CONTROLLER_SESSION);
+    ddmr_e2e_session_frame(&sess, id, session_counter, reply, d);
+    session_counter = (uint8_t)(session_counter + 1u);
+    (void)send_frame(id, d);
 }
 
 static void send_command(int16_t mv_r, int16_t mv_l)
@@ -219,20 +242,25 @@ static void send_command(int16_t mv_r, int16_t mv_l)
     struct ddmr_wheel_voltage_cmd_t m;
     uint8_t d[8];
     uint16_t id = DDMR_FRAME_ID(node_id, DDMR_CMD_WHEEL_VOLTAGE_CMD);
-    memset(&m, 0, sizeof m);
-    m.counter = take(&cmd_counter, DDMR_COUNTER_BITS_WHEEL_VOLTAGE_CMD);
+    uint32_t n;
     cmds_taken++;
+    last_mv[0] = mv_r;
+    last_mv[1] = mv_l;
+    if (sess.peer == 0u) {
+        return; /* no drive session known (a drive rebooting): nothing it could check */
+    }
+    n = cmd_n++;
+    memset(&m, 0, sizeof m);
+    m.counter = (uint16_t)(n & 0xFFFu);
     m.enable = 1u;
     m.mode = DDMR_WHEEL_VOLTAGE_CMD_MODE_VOLTAGE_CHOICE;
     m.u_r = mv_r;
     m.u_l = mv_l;
     ddmr_wheel_voltage_cmd_pack(d, &m, sizeof d);
-    ddmr_e2e_protect(id, d);
+    ddmr_e2e_protect(id, d, n, sess.own, sess.peer);
     if (send_frame(id, d)) {
         cmd_sent_s[m.counter & 0xFu] = now_s(); /* the drive echoes the low 4 bits */
     }
-    last_mv[0] = mv_r;
-    last_mv[1] = mv_l;
 }
 
 static void send_request(uint8_t req)
@@ -240,13 +268,17 @@ static void send_request(uint8_t req)
     struct ddmr_drive_control_t m;
     uint8_t d[8];
     uint16_t id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_CONTROL);
+    uint32_t n;
+    if (sess.peer == 0u) {
+        return;
+    }
+    n = ctl_n++;
     memset(&m, 0, sizeof m);
-    m.counter = take(&ctl_counter, DDMR_COUNTER_BITS_DRIVE_CONTROL);
+    m.counter = (uint16_t)(n & 0xFFFu);
     m.request = req;
-    m.controller_boot = boot_id;
-    m.drive_boot = drive_boot; /* bound to the drive's current boot: refused after a reboot */
+    m.cmd_next = cmd_n; /* an ENABLE resyncs the drive's command stream to it */
     ddmr_drive_control_pack(d, &m, sizeof d);
-    ddmr_e2e_protect(id, d);
+    ddmr_e2e_protect(id, d, n, sess.own, sess.peer);
     (void)send_frame(id, d);
 }
 
@@ -255,37 +287,22 @@ static void send_heartbeat(double t)
     struct ddmr_controller_heartbeat_t m;
     uint8_t d[8];
     uint16_t id = DDMR_FRAME_ID(node_id, DDMR_CMD_CONTROLLER_HEARTBEAT);
-    memset(&m, 0, sizeof m);
-    m.counter = (uint8_t)take(&hb_counter, DDMR_COUNTER_BITS_CONTROLLER_HEARTBEAT);
-    m.protocol_version = (uint8_t)DDMR_PROTOCOL_VERSION;
-    m.controller_boot = boot_id;
-    m.state = (uint8_t)ctrl_state;
-    m.fb_timeouts = (uint8_t)(stats.fb_timeouts & 0xFFu);
-    m.deadline_misses = (uint8_t)(stats.deadline_misses & 0xFFu);
-    ddmr_controller_heartbeat_pack(d, &m, sizeof d);
-    ddmr_e2e_protect(id, d);
-    (void)send_frame(id, d);
+    send_session(0);
+    if (sess.peer != 0u) {
+        uint32_t n = hb_n++;
+        memset(&m, 0, sizeof m);
+        m.counter = (uint8_t)(n & 0xFFu);
+        m.protocol_version = (uint8_t)DDMR_PROTOCOL_VERSION;
+        m.session_low = (uint8_t)(sess.own & 0xFFu);
+        m.state = (uint8_t)ctrl_state;
+        m.fb_timeouts = (uint8_t)(stats.fb_timeouts & 0xFFu);
+        m.deadline_misses = (uint8_t)(stats.deadline_misses & 0xFFu);
+        ddmr_controller_heartbeat_pack(d, &m, sizeof d);
+        ddmr_e2e_protect(id, d, n, sess.own, sess.peer);
+        (void)send_frame(id, d);
+    }
     /* absolute schedule (a late send does not shift the later ones), restarted after a stall */
     next_hb_s = (t - next_hb_s < 0.1) ? next_hb_s + 0.1 : t + 0.1;
-}
-
-/* Protocol 1's E2E CRC (CRC-8/SAE-J1850 over the data ID low, high and bytes 1..7), only
- * to recognise a peer on version 1 and refuse it by name. */
-static uint8_t v1_crc8(uint16_t data_id, const uint8_t *d)
-{
-    uint8_t buf[9];
-    uint8_t crc = 0xFFu;
-    unsigned i, b;
-    buf[0] = (uint8_t)(data_id & 0xFFu);
-    buf[1] = (uint8_t)(data_id >> 8);
-    memcpy(&buf[2], &d[1], 7u);
-    for (i = 0u; i < sizeof buf; i++) {
-        crc = (uint8_t)(crc ^ buf[i]);
-        for (b = 0u; b < 8u; b++) {
-            crc = (uint8_t)((crc & 0x80u) ? (uint8_t)((uint8_t)(crc << 1) ^ 0x1Du) : (uint8_t)(crc << 1));
-        }
-    }
-    return (uint8_t)(crc ^ 0xFFu);
 }
 
 static void on_error_frame(const struct can_frame *f)
@@ -306,15 +323,11 @@ static void on_error_frame(const struct can_frame *f)
 
 static void on_drive_reboot(void)
 {
-    /* a new drive boot ID: its sample count and counts start again (the receive state of
-     * its messages is already reset). The new boot knows no controller boot ID until a
-     * ControllerHeartbeat names it (it refuses DriveControl until then): one goes out at
-     * once, so that the ENABLE for its READY is not refused; the schedule restarts here. */
-    double t = now_s();
+    /* a new drive session (its hello): its sample count and counts start again (the old
+     * session and every stream of it are dropped already); the answer to the hello (the
+     * caller sends it) completes the handshake */
     stats.drive_reboots++;
     rebase = 1;
-    next_hb_s = t;
-    send_heartbeat(t);
 }
 
 typedef struct {
@@ -326,18 +339,43 @@ typedef struct {
 
 static uint32_t period_tick(double t);
 
+/* Count one E2E result (past routing); 1 when accepted. */
+static int count_rx(ddmr_rx_status_t res, uint16_t lost, uint8_t version)
+{
+    switch (res) {
+    case DDMR_RX_OK: rxc.ok++; return 1;
+    case DDMR_RX_SKIP: rxc.counter_skip++; rxc.lost_frames += lost; return 1;
+    case DDMR_RX_REPEAT: rxc.counter_repeat++; break;
+    case DDMR_RX_STALE: rxc.counter_stale++; break;
+    case DDMR_RX_BAD_CRC: rxc.bad_crc++; break;
+    case DDMR_RX_WRONG_DLC: rxc.wrong_dlc++; break;
+    case DDMR_RX_WRONG_SESSION: rxc.wrong_session++; break;
+    case DDMR_RX_WRONG_VERSION:
+        /* (1 in 256 corrupted frames pass a protocol-1 CRC-8 too: the drive is refused
+         * only when no valid DriveStatus arrives) */
+        rxc.wrong_version++;
+        peer_version = version;
+        wrong_version_frames++;
+        break;
+    default: rxc.unknown_id++; break;
+    }
+    return 0;
+}
+
 /* hil.protocol.e2e.E2EReceiver.classify for the controller's side: 1 DriveStatus or
- * 2 EncoderFeedback accepted (unpacked into r), 0 anything else (counted). r->t is the
- * arrival time: EncoderFeedback's freshness time bound counts in its periods. */
+ * 2 EncoderFeedback accepted (unpacked into r), 0 anything else (counted; a DriveSession
+ * acted on). r->t is the arrival time: EncoderFeedback's freshness time bound counts in its
+ * periods. */
 static int classify(const struct can_frame *f, rx_t *r)
 {
     uint16_t id_status = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_STATUS);
     uint16_t id_fb = DDMR_FRAME_ID(node_id, DDMR_CMD_ENCODER_FEEDBACK);
     uint16_t id_diag = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_DIAGNOSTICS);
+    uint16_t id_session = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_SESSION);
     ddmr_e2e_rx_state_t *state, before;
-    uint8_t bits, version = 0u;
-    uint16_t id, lost = 0u;
-    int new_session = 0;
+    ddmr_e2e_rx_info_t info;
+    uint8_t bits;
+    uint16_t id;
     ddmr_rx_status_t res;
     if (f->can_id & CAN_ERR_FLAG) {
         on_error_frame(f);
@@ -361,6 +399,9 @@ static int classify(const struct can_frame *f, rx_t *r)
     } else if (id == id_diag) {
         state = &rx_diag;
         bits = DDMR_COUNTER_BITS_DRIVE_DIAGNOSTICS;
+    } else if (id == id_session) {
+        state = NULL;
+        bits = DDMR_COUNTER_BITS_DRIVE_SESSION;
     } else {
         rxc.unknown_id++;
         return 0;
@@ -369,50 +410,30 @@ static int classify(const struct can_frame *f, rx_t *r)
         rxc.wrong_dlc++;
         return 0;
     }
-    if (ddmr_e2e_crc(id, f->data) != (uint16_t)(f->data[0] | (uint16_t)(f->data[1] << 8))) {
-        if (id == id_status && v1_crc8(id, f->data) == f->data[0]) {
-            /* a protocol-1 DriveStatus (1 in 256 corrupted v2 frames look like this too: the
-             * drive is refused only when no valid v2 DriveStatus arrives) */
-            peer_version = 1;
-            rxc.wrong_version++;
-            wrong_version_frames++;
-        } else {
-            rxc.bad_crc++;
-        }
-        return 0;
-    }
-    if (id == id_status) {
-        int a = ddmr_e2e_announce(f->data, &drive_boot, &version);
-        if (a < 0) {
-            peer_version = version;
-            rxc.wrong_version++;
-            wrong_version_frames++;
+    if (state == NULL) { /* DriveSession */
+        uint8_t events = 0u, version = 0u;
+        res = ddmr_e2e_session_rx(&sess, id, f->data, f->can_dlc, &events, &version);
+        if (!count_rx(res, 0u, version)) {
             return 0;
         }
-        if (a > 0) { /* the drive rebooted: everything it sent before is old */
-            new_session = 1;
-            rxc.peer_reboots++;
-            ddmr_e2e_rx_reset(&rx_status);
-            ddmr_e2e_rx_reset(&rx_fb);
-            ddmr_e2e_rx_reset(&rx_diag);
+        if (events & DDMR_SESSION_NEW) rxc.peer_reboots++;
+        if (events & DDMR_SESSION_PAIR) pair_changed();
+        if (bus_off) { /* a frame got through: the bus is back */
+            bus_off = 0;
+            stats.bus_restarts++;
         }
+        if (events & DDMR_SESSION_NEW) on_drive_reboot();
+        if (events & DDMR_SESSION_REPLY) send_session(1);
+        return 0;
     }
     before = *state;
     if (id == id_fb) {
-        res = ddmr_e2e_check_fresh(state, id, f->data, f->can_dlc, bits, period_tick(r->t), &lost);
+        res = ddmr_e2e_check_fresh(state, &sess, id, f->data, f->can_dlc, bits, period_tick(r->t), 0u, &info);
     } else {
-        res = ddmr_e2e_check(state, id, f->data, f->can_dlc, bits, 0u, &lost);
+        res = ddmr_e2e_check(state, &sess, id, f->data, f->can_dlc, bits, 0u,
+                             id == id_status ? DDMR_E2E_VERSIONED : 0u, &info);
     }
-    switch (res) {
-    case DDMR_RX_OK: rxc.ok++; break;
-    case DDMR_RX_SKIP: rxc.counter_skip++; rxc.lost_frames += lost; break;
-    case DDMR_RX_REPEAT: rxc.counter_repeat++; break;
-    case DDMR_RX_STALE: rxc.counter_stale++; break;
-    case DDMR_RX_BAD_CRC: rxc.bad_crc++; break; /* not reached: checked above */
-    case DDMR_RX_WRONG_DLC: rxc.wrong_dlc++; break;
-    default: rxc.unknown_id++; break;
-    }
-    if (!ddmr_rx_accepted(res)) {
+    if (!count_rx(res, info.lost, info.peer_version)) {
         return 0;
     }
     if (bus_off) { /* a frame got through: the bus is back */
@@ -420,13 +441,12 @@ static int classify(const struct can_frame *f, rx_t *r)
         stats.bus_restarts++;
     }
     if (id == id_status) {
-        if (new_session) on_drive_reboot();
         ddmr_drive_status_unpack(&r->st, f->data, f->can_dlc);
         return 1;
     }
     if (id == id_fb) {
         rx_fb_undo = before;
-        rx_fb_undo_lost = lost;
+        rx_fb_undo_lost = info.lost;
         ddmr_encoder_feedback_unpack(&r->fb, f->data, f->can_dlc);
         return 2;
     }
@@ -494,7 +514,7 @@ static int open_can(const char *channel)
 {
     struct ifreq ifr;
     struct sockaddr_can addr;
-    struct can_filter flt[3];
+    struct can_filter flt[4];
     can_err_mask_t err_mask = CAN_ERR_MASK; /* every error frame: counted, bus-off acted on */
     int s = socket(PF_CAN, SOCK_RAW, CAN_RAW);
     if (s < 0) {
@@ -511,7 +531,8 @@ static int open_can(const char *channel)
     flt[0].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_STATUS);
     flt[1].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_ENCODER_FEEDBACK);
     flt[2].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_DIAGNOSTICS);
-    flt[0].can_mask = flt[1].can_mask = flt[2].can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
+    flt[3].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_SESSION);
+    flt[0].can_mask = flt[1].can_mask = flt[2].can_mask = flt[3].can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
     setsockopt(s, SOL_CAN_RAW, CAN_RAW_FILTER, flt, sizeof flt);
     setsockopt(s, SOL_CAN_RAW, CAN_RAW_ERR_FILTER, &err_mask, sizeof err_mask);
     memset(&addr, 0, sizeof addr);
@@ -646,10 +667,15 @@ static void on_timeout(double t)
 {
     stats.fb_timeouts++;
     if (!lockstep && !ambiguous && t - last.t_rx > ambiguous_outage) {
-        /* the 12-bit sample count can no longer size this outage: take the next frame as
-         * the first and size the gap by the time watched */
+        /* the 12-bit sample count can no longer size this outage: renew the session (both
+         * nodes restart every stream at n 0) and size the gap by the time watched (never on
+         * a shorter outage: a stale frame after an outage is rejected like any other) */
         ambiguous = 1;
-        ddmr_e2e_rx_reset(&rx_fb);
+        if (ddmr_e2e_session_renew(&sess) == 0) {
+            pair_changed();
+            stats.session_renewals++;
+        }
+        send_session(0);
     }
     if (t - last.t_rx >= safe_stop_after) {
         if (ctrl_state != CTRL_SAFE_STOP) stats.safe_stops++;
@@ -676,25 +702,19 @@ static void on_status(const struct ddmr_drive_status_t *st)
 }
 
 /* Drive periods since the last feedback used (1: none lost): the sample count difference,
- * exact below 2048 periods (the receiver accepts nothing else); after an outage that
- * outgrew it, d + 4096 j with j picked by the watched time; after a drive reboot, the
- * watched time alone. */
+ * exact below 2048 periods (the receiver accepts nothing else); after a drive reboot, or
+ * after an outage that outgrew it (the session renewed: the new pair's sample count starts
+ * anew), the watched time. */
 static long fb_gap(const struct ddmr_encoder_feedback_t *fb, double t_rx)
 {
     long d, gap;
-    double n_watched;
     if (!last.have_last) return 1;
-    if (rebase) {
-        gap = (long)nearbyint((t_rx - last.t_rx) / dt_s); /* round half to even, as Python */
-        return gap > 1 ? gap : 1;
-    }
-    d = ((long)fb->sample_count - last.sample_count) & (SAMPLE_MOD - 1);
-    if (d == 0) d = SAMPLE_MOD;
-    if (!ambiguous) return d;
-    n_watched = (t_rx - last.t_rx) / dt_s;
-    {
-        double j = floor((n_watched - (double)d) / (double)SAMPLE_MOD + 0.5);
-        gap = d + SAMPLE_MOD * (j > 0.0 ? (long)j : 0L);
+    gap = (long)nearbyint((t_rx - last.t_rx) / dt_s); /* round half to even, as Python */
+    if (gap < 1) gap = 1;
+    if (rebase) return gap;
+    if (!ambiguous) {
+        d = ((long)fb->sample_count - last.sample_count) & (SAMPLE_MOD - 1);
+        return d == 0 ? SAMPLE_MOD : d;
     }
     stats.long_gaps++;
     stats.last_long_gap_periods = (uint32_t)gap;
@@ -849,12 +869,18 @@ static int startup(double startup_timeout)
     return 0;
 }
 
-static uint8_t draw_boot_id(void)
+/* A session for a node with no counter of its own: the wall clock in 100 ms units since
+ * 2026-01-01 UTC (hil.protocol.codec.new_session; a board: its NVM counter + 1). 0: the
+ * clock is outside 2026..2039. */
+static uint32_t draw_session(void)
 {
-    /* a board: an NVM boot counter + 1, or a random draw; here pid and clock */
     struct timespec ts;
+    double units;
     clock_gettime(CLOCK_REALTIME, &ts);
-    return (uint8_t)(1u + ((unsigned long)ts.tv_nsec ^ (unsigned long)getpid() ^ (unsigned long)ts.tv_sec) % 255u);
+    units = floor(((double)ts.tv_sec - 1767225600.0 + (double)ts.tv_nsec * 1e-9) * 10.0);
+    if (units < 1.0) return 1u;
+    if (units > 4294967295.0) return 0u;
+    return (uint32_t)units;
 }
 
 static void write_stats(const char *path, const char *end_reason)
@@ -876,12 +902,13 @@ static void write_stats(const char *path, const char *end_reason)
             ", \"safe_stops\": %" PRIu32 ", \"deadline_misses\": %" PRIu32 ", \"drive_faults\": %" PRIu32
             ", \"reenables\": %" PRIu32 ", \"implausible_feedback\": %" PRIu32 ", \"long_gaps\": %" PRIu32
             ", \"last_long_gap_periods\": %" PRIu32 ", \"max_gap_periods\": %" PRIu32 ", \"drive_reboots\": %" PRIu32
-            ", \"bus_off_events\": %" PRIu32 ", \"bus_restarts\": %" PRIu32 ", \"boot_id\": %u, \"drive_boot\": %u"
+            ", \"session_renewals\": %" PRIu32 ", \"bus_off_events\": %" PRIu32 ", \"bus_restarts\": %" PRIu32
+            ", \"session\": %" PRIu32 ", \"drive_session\": %" PRIu32
             ", \"protocol_version\": %u, \"peer_version\": %s, \"drive_state\": \"%s\", \"end_reason\": \"%s\"",
             stats.steps, stats.frames_sent, stats.frames_received, stats.send_errors, stats.fb_timeouts, stats.holds,
             stats.safe_stops, stats.deadline_misses, stats.drive_faults, stats.reenables, stats.implausible_feedback,
             stats.long_gaps, stats.last_long_gap_periods, stats.max_gap_periods, stats.drive_reboots,
-            stats.bus_off_events, stats.bus_restarts, (unsigned)boot_id, (unsigned)drive_boot,
+            stats.session_renewals, stats.bus_off_events, stats.bus_restarts, sess.own, sess.peer,
             (unsigned)DDMR_PROTOCOL_VERSION, pv, drive_state_name(drive_state), end_reason);
     fprintf(sf,
             ", \"rx\": {\"ok\": %" PRIu32 ", \"counter_skip\": %" PRIu32 ", \"counter_repeat\": %" PRIu32
@@ -908,7 +935,9 @@ int main(int argc, char **argv)
 {
     const char *channel = "vcan0", *setup = NULL, *rows_path = NULL, *stats_path = NULL, *mode = "lockstep";
     double startup_timeout = 5.0;
-    long n_steps = 0, boot_arg = 0;
+    long n_steps = 0;
+    long long session_arg = 0;
+    uint32_t own_session;
     int i, up;
     const char *end_reason = "stopped";
     for (i = 1; i + 1 < argc; i += 2) {
@@ -924,7 +953,7 @@ int main(int argc, char **argv)
         else if (!strcmp(a, "--safe-stop-after")) safe_stop_after = strtod(v, NULL);
         else if (!strcmp(a, "--startup-timeout")) startup_timeout = strtod(v, NULL);
         else if (!strcmp(a, "--ambiguous-outage")) ambiguous_outage = strtod(v, NULL);
-        else if (!strcmp(a, "--boot-id")) boot_arg = strtol(v, NULL, 10);
+        else if (!strcmp(a, "--session")) session_arg = strtoll(v, NULL, 10);
         else {
             fprintf(stderr, "fm_can_node: unknown argument %s\n", a);
             return 2;
@@ -936,8 +965,8 @@ int main(int argc, char **argv)
                         "--mode lockstep|realtime\n");
         return 2;
     }
-    if (boot_arg < 0 || boot_arg > 255) {
-        fprintf(stderr, "fm_can_node: --boot-id %ld: allowed 1..255\n", boot_arg);
+    if (session_arg < 0 || session_arg > 4294967295LL) {
+        fprintf(stderr, "fm_can_node: --session %lld: allowed 1..4294967295\n", session_arg);
         return 2;
     }
     if (!(fb_timeout >= 1e-4 && fb_timeout <= 60.0) || !(safe_stop_after >= 1e-4 && safe_stop_after <= 3600.0)
@@ -960,7 +989,13 @@ int main(int argc, char **argv)
         return 2;
     }
     if (ambiguous_outage <= 0.0) ambiguous_outage = 0.9 * (double)(SAMPLE_MOD / 2) * dt_s;
-    boot_id = boot_arg != 0 ? (uint8_t)boot_arg : draw_boot_id();
+    own_session = session_arg != 0 ? (uint32_t)session_arg : draw_session();
+    if (own_session == 0u) {
+        fprintf(stderr, "fm_can_node: no --session given and the clock is outside 2026..2039\n");
+        free(refs);
+        return 2;
+    }
+    ddmr_e2e_session_init(&sess, own_session);
     signal(SIGINT, on_signal);
     signal(SIGTERM, on_signal);
     sock = open_can(channel);
@@ -974,9 +1009,7 @@ int main(int argc, char **argv)
         free(refs);
         return 2;
     }
-    ddmr_e2e_rx_reset(&rx_status);
-    ddmr_e2e_rx_reset(&rx_fb);
-    ddmr_e2e_rx_reset(&rx_diag);
+    pair_changed();
     up = startup(startup_timeout);
     if (up < 0) {
         fprintf(stderr, "fm_can_node: drive on node %u speaks ddmr protocol version %d; this controller speaks "
