@@ -108,28 +108,35 @@ def test_c_node_and_c_drive_realtime_over_vcan(tmp_path: Path) -> None:
         assert ps["tick_lateness"]["max_us"] > 2 * dt_us, (cs["fb_timeouts"], ps["tick_lateness"])
 
 
-# --- the v2 frame handling against a scripted drive over vcan0 (in the VM) -------------
+# --- the v3 frame handling against a scripted drive over vcan0 (in the VM) -------------
 
-BOOT = 42  # the C node's boot ID (--boot-id)
+SESSION = 42  # the C node's session (--session)
 
 
 class _ScriptedDrive:
-    """A drive played by the test on vcan0: every frame it receives goes through the Python
-    E2E receiver of a drive (CRC-16, counters, sessions), so the C node's frames are checked
-    against the Python protocol too."""
+    """A drive played by the test on vcan0 with the Python E2E state of a drive (its session,
+    the controller's as learnt, the counts n): every frame it receives goes through that
+    receiver (CRC over the freshness value, counters, session rules), so the C node's frames
+    are checked against the Python protocol too; a session frame that asks for an answer
+    gets one at once, as the plant emulator sends it."""
 
-    def __init__(self, boot: int) -> None:
+    def __init__(self, session: int) -> None:
         import can
 
         from hil.bus import drive_filters
-        from hil.protocol.e2e import E2EReceiver
 
         self.bus = can.Bus(interface="socketcan", channel="vcan0", can_filters=drive_filters())
-        self.rx = E2EReceiver.for_drive()
-        self.boot = boot
-        self.rx.boots["Drive"] = boot
-        self.status_counter = 0
+        self.session_counter = 0
         self.frames: list[Any] = []  # every accepted message from the C node
+        self.rejected: list[tuple[int, bytes, Any]] = []  # (id, data, status) of the others
+        self.reboot(session)
+
+    def reboot(self, session: int) -> None:
+        """A new boot: a greater session, nothing known of the controller, then its hello."""
+        from hil.protocol.e2e import E2EReceiver
+
+        self.rx = E2EReceiver.for_drive(session=session)
+        self.announce()
 
     def close(self) -> None:
         self.bus.shutdown()
@@ -141,18 +148,34 @@ class _ScriptedDrive:
 
         self.bus.send(can.Message(arbitration_id=frame_id(1, cmd), data=data, is_extended_id=False))
 
-    def status(self, state: int, *, version: int = 2) -> bytes:
-        from hil.protocol.codec import CmdId, DriveStatus, encode_drive_status
+    def announce(self, *, reply: bool = False) -> None:
+        from hil.protocol.codec import CmdId, encode
 
-        data = encode_drive_status(DriveStatus(self.status_counter, version, self.boot, state, 0, 0))
-        self.status_counter = (self.status_counter + 1) & 0xFF
+        msg, fv = self.rx.session_message(self.session_counter, reply=reply)
+        self.session_counter = (self.session_counter + 1) & 0xFF
+        self.send(CmdId.DRIVE_SESSION, encode(msg, fv=fv)[1])
+
+    def status(self, state: int) -> bytes | None:
+        """DriveStatus (nothing before the controller's session is known)."""
+        from hil.protocol.codec import PROTOCOL_VERSION, CmdId, DriveStatus, encode_drive_status
+
+        n = self.rx.take_n(CmdId.DRIVE_STATUS)
+        if n is None:
+            return None
+        data = encode_drive_status(DriveStatus(n & 0xFF, PROTOCOL_VERSION, self.rx.own_s & 0xFF, state, 0, 0),
+                                   fv=self.rx.fv(n))
         self.send(CmdId.DRIVE_STATUS, data)
         return data
 
-    def feedback(self, sc: int, enc_r: int, enc_l: int) -> bytes:
+    def heartbeat(self, state: int) -> None:
+        """The status period: DriveSession, then DriveStatus."""
+        self.announce()
+        self.status(state)
+
+    def feedback(self, n: int, enc_r: int, enc_l: int) -> bytes:
         from hil.protocol.codec import CmdId, EncoderFeedback, encode_encoder_feedback
 
-        data = encode_encoder_feedback(EncoderFeedback(sc, 0, enc_r, enc_l))
+        data = encode_encoder_feedback(EncoderFeedback(n & 0xFFF, 0, enc_r, enc_l), fv=self.rx.fv(n))
         self.send(CmdId.ENCODER_FEEDBACK, data)
         return data
 
@@ -169,48 +192,68 @@ class _ScriptedDrive:
             msg = self.bus.recv(timeout=0.02)
             if msg is None:
                 continue
-            res = self.rx.classify(msg.arbitration_id, bytes(msg.data[: msg.dlc]))
-            if res.message is not None:
-                self.frames.append(res.message)
-                if pred(res.message):
-                    return res.message
+            data = bytes(msg.data[: msg.dlc])
+            res = self.rx.classify(msg.arbitration_id, data)
+            if res.message is None:
+                self.rejected.append((msg.arbitration_id, data, res.status))
+                continue
+            self.frames.append((res.message, res))
+            if res.reply:
+                self.announce(reply=True)
+            if pred(res.message):
+                return res.message
         raise AssertionError(f"no matching frame from the C node within {timeout_s} s")
 
 
-def _start_node(tmp_path: Path, n_steps: int, *extra: str) -> subprocess.Popen[str]:
+def _sealed_for(arb: int, data: bytes, s_sender: int, s_receiver: int) -> bool:
+    """The frame's CRC verifies with some n (of its counter bits, below 2^16) and these sessions."""
+    from hil.protocol.codec import COUNTER_BITS
+    from hil.protocol.crc16 import e2e_crc_v3
+
+    bits = COUNTER_BITS[arb & 0x1F]
+    c = (data[2] | data[3] << 8) & ((1 << bits) - 1)
+    crc = data[0] | data[1] << 8
+    return any(e2e_crc_v3(arb, data, n, s_sender, s_receiver) == crc for n in range(c, 1 << 16, 1 << bits))
+
+
+def _start_node(tmp_path: Path, n_steps: int, *extra: str, mode: str = "lockstep") -> subprocess.Popen[str]:
     exe = c_node.ensure_built()
     c_node.write_setup(load_scenario("paper-a"), n_steps, tmp_path / "c_node_setup.txt")
-    cmd = c_node.command(exe, channel="vcan0", mode="lockstep", out_dir=tmp_path, n_steps=n_steps,
-                         extra=["--boot-id", str(BOOT), "--feedback-timeout", "5", "--safe-stop-after", "8", *extra])
+    cmd = c_node.command(exe, channel="vcan0", mode=mode, out_dir=tmp_path, n_steps=n_steps,
+                         extra=["--session", str(SESSION), "--feedback-timeout", "5", "--safe-stop-after", "8", *extra])
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
 @pytest.mark.vcan
 @pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
-def test_c_node_v2_frames_against_scripted_drive(tmp_path: Path) -> None:
-    """16-bit counts unwrapped across the wrap, replayed and repeated feedback rejected,
-    a sample-count gap caught up, a frame beyond the freshness time bound rejected, a drive
-    reboot re-based with an ENABLE for the new boot."""
+def test_c_node_v3_frames_against_scripted_drive(tmp_path: Path) -> None:
+    """The session handshake, 16-bit counts unwrapped across the wrap, replayed and repeated
+    feedback rejected, a sample-count gap caught up, a frame beyond the freshness time bound
+    rejected (its candidate n fails the CRC), a drive reboot (its hello) answered and
+    re-based with an ENABLE naming the new pair's cmd_next."""
     from hil.protocol.codec import (
         CmdId,
         ControllerHeartbeat,
+        ControllerSession,
         DriveControl,
         DriveRequest,
         DriveState,
         WheelVoltageCmd,
     )
+    from hil.protocol.e2e import RxStatus
 
-    drive = _ScriptedDrive(boot=7)
+    drive = _ScriptedDrive(session=7)
     proc = _start_node(tmp_path, 6, "--startup-timeout", "60")
     try:
-        def enable_for(boot: int) -> Callable[[Any], bool]:
-            return lambda m: isinstance(m, DriveControl) and m.request == DriveRequest.ENABLE and m.drive_boot == boot
+        def is_enable(m: Any) -> bool:
+            return isinstance(m, DriveControl) and m.request == DriveRequest.ENABLE
 
         def is_cmd(m: Any) -> bool:
             return isinstance(m, WheelVoltageCmd)
 
-        ena = drive.wait_for(enable_for(7), 60.0, every=lambda: drive.status(DriveState.READY))
-        assert isinstance(ena, DriveControl) and ena.controller_boot == BOOT
+        ena = drive.wait_for(is_enable, 60.0, every=lambda: drive.heartbeat(DriveState.READY))
+        assert isinstance(ena, DriveControl) and ena.cmd_next == 0
+        assert drive.rx.peer_s == SESSION
         drive.status(DriveState.RUNNING)
         drive.feedback(0, 65530, 100)
         drive.wait_for(is_cmd, 10.0)
@@ -218,20 +261,21 @@ def test_c_node_v2_frames_against_scripted_drive(tmp_path: Path) -> None:
         drive.wait_for(is_cmd, 10.0)
         old2 = drive.feedback(2, 2, 96)  # right wheel wraps 2^16
         drive.wait_for(is_cmd, 10.0)
-        drive.send(CmdId.ENCODER_FEEDBACK, old1)  # replayed (not newer): rejected
-        drive.send(CmdId.ENCODER_FEEDBACK, old2)  # repeated: rejected
-        drive.feedback(5, 10, 90)  # sample counts 3 and 4 lost: a gap of 3 periods
+        drive.send(CmdId.ENCODER_FEEDBACK, old1)  # a late frame of the pair: STALE
+        drive.send(CmdId.ENCODER_FEEDBACK, old2)  # repeated: REPEAT
+        drive.feedback(5, 10, 90)  # n 3 and 4 lost: a gap of 3 periods
         drive.wait_for(is_cmd, 10.0)
         # 1,096 ahead a few ms after the last one (what a replay 3,000 frames old looks
-        # like): inside the counter window, beyond the time bound: stale
+        # like): inside the counter window, beyond the time bound: its candidate is the
+        # older n with those bits, which the CRC refuses
         drive.feedback(5 + 1096, 10, 90)
-        drive.boot, drive.status_counter = 9, 0  # the drive reboots: counts restart at 0
-        drive.rx.boots["Drive"] = 9
-        n_before = len(drive.frames)
-        drive.wait_for(enable_for(9), 10.0, every=lambda: drive.status(DriveState.READY))
-        # a heartbeat came before that ENABLE: a new boot refuses DriveControl until it knows
-        # the controller's boot ID (the next scheduled heartbeat is up to 100 ms away)
-        assert any(isinstance(m, ControllerHeartbeat) for m in drive.frames[n_before:-1]), drive.frames[n_before:]
+        pre_reboot = len(drive.frames)
+        drive.reboot(9)  # the drive reboots: its hello; every stream restarts at n 0
+        ena2 = drive.wait_for(is_enable, 10.0, every=lambda: drive.heartbeat(DriveState.READY))
+        assert isinstance(ena2, DriveControl) and ena2.cmd_next == 0
+        # the C node answered the hello with a ControllerSession before anything else
+        after = [m for m, _ in drive.frames[pre_reboot:]]
+        assert isinstance(after[0], ControllerSession) and after[0].session == SESSION, after
         drive.status(DriveState.RUNNING)
         drive.feedback(0, 0, 0)  # new boot: re-based, no plausibility trip
         drive.wait_for(is_cmd, 10.0)
@@ -243,40 +287,108 @@ def test_c_node_v2_frames_against_scripted_drive(tmp_path: Path) -> None:
             proc.kill()
         drive.close()
     assert proc.returncode == 0, err
-    hb = [m for m in drive.frames if isinstance(m, ControllerHeartbeat)]
-    assert hb and all(m.protocol_version == 2 and m.controller_boot == BOOT for m in hb)
-    assert drive.rx.counters.wrong_session == 0 and drive.rx.counters.bad_crc == 0
+    hb = [m for m, _ in drive.frames if isinstance(m, ControllerHeartbeat)]
+    assert hb and all(m.protocol_version == 3 and m.session_low == SESSION for m in hb)
+    # what the drives refused: only frames the C node sealed for the first drive session,
+    # in flight at the reboot (a heartbeat, a HOLD command)
+    for arb, data, status in drive.rejected:
+        assert status in (RxStatus.BAD_CRC, RxStatus.WRONG_SESSION), status
+        assert _sealed_for(arb, data, SESSION, 7), (hex(arb), data.hex(), status)
     cols, stats = c_node.load_records(tmp_path)
     assert cols["enc_r"].tolist() == [65530, 65534, 65538, 65546, 65546, 65551]
     assert cols["enc_l"].tolist() == [100, 98, 96, 90, 90, 93]
-    assert stats["rx"]["counter_stale"] == 2 and stats["rx"]["counter_repeat"] == 1
-    assert stats["rx"]["counter_skip"] == 1 and stats["rx"]["lost_frames"] == 2  # sample counts 3, 4
+    assert stats["rx"]["counter_stale"] == 1 and stats["rx"]["counter_repeat"] == 1
+    assert stats["rx"]["bad_crc"] == 1  # the one beyond the time bound
+    assert stats["rx"]["counter_skip"] == 1 and stats["rx"]["lost_frames"] == 2  # n 3, 4
     assert stats["drive_reboots"] == 1 and stats["rx"]["peer_reboots"] == 1
     assert stats["implausible_feedback"] == 0 and stats["end_reason"] == "completed"
-    assert stats["drive_boot"] == 9 and stats["reenables"] >= 1
+    assert stats["session"] == SESSION and stats["drive_session"] == 9 and stats["reenables"] >= 1
+    assert stats["session_renewals"] == 0
 
 
 @pytest.mark.vcan
 @pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
-@pytest.mark.parametrize("version", [1, 3])
+def test_c_node_renews_its_session_after_an_outage_the_counter_cannot_size(tmp_path: Path) -> None:
+    """Realtime: a feedback outage longer than --ambiguous-outage: the C node renews its
+    session (S + 1, a ControllerSession folded with the drive's at once), the drive learns it
+    as a new controller session (FAULT), the node clears and re-enables it (cmd_next 0 of the
+    new pair) and sizes the gap to the new pair's first feedback by the time."""
+    import time
+
+    from hil.protocol.codec import (
+        ControllerSession,
+        DriveControl,
+        DriveRequest,
+        DriveState,
+        WheelVoltageCmd,
+    )
+
+    drive = _ScriptedDrive(session=7)
+    proc = _start_node(tmp_path, 4, "--startup-timeout", "60", "--feedback-timeout", "0.2", "--ambiguous-outage",
+                       "1.0", "--safe-stop-after", "30", mode="realtime")
+    try:
+        def req(r: int) -> Callable[[Any], bool]:
+            return lambda m: isinstance(m, DriveControl) and m.request == r
+
+        drive.wait_for(req(DriveRequest.ENABLE), 60.0, every=lambda: drive.heartbeat(DriveState.READY))
+        drive.status(DriveState.RUNNING)
+        drive.feedback(0, 100, 100)
+        drive.wait_for(lambda m: isinstance(m, WheelVoltageCmd), 10.0)
+        drive.feedback(1, 101, 101)
+        drive.wait_for(lambda m: isinstance(m, WheelVoltageCmd), 10.0)
+        t_out = time.monotonic()
+        renewed = drive.wait_for(lambda m: isinstance(m, ControllerSession) and m.session == SESSION + 1, 30.0)
+        assert time.monotonic() - t_out >= 1.0 and isinstance(renewed, ControllerSession)
+        res = drive.frames[-1][1]
+        assert res.new_session and drive.rx.peer_s == SESSION + 1
+        drive.wait_for(req(DriveRequest.CLEAR_FAULT), 10.0, every=lambda: drive.heartbeat(DriveState.FAULT))
+        ena = drive.wait_for(req(DriveRequest.ENABLE), 10.0, every=lambda: drive.heartbeat(DriveState.READY))
+        assert isinstance(ena, DriveControl) and ena.cmd_next == 0
+        drive.status(DriveState.RUNNING)
+        drive.feedback(0, 102, 102)  # the new pair's first feedback
+        drive.wait_for(lambda m: isinstance(m, WheelVoltageCmd), 10.0)
+        drive.feedback(1, 103, 103)
+        drive.wait_for(req(DriveRequest.DISABLE), 10.0)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        drive.close()
+    assert proc.returncode == 0, err
+    _, stats = c_node.load_records(tmp_path)
+    assert stats["session_renewals"] == 1 and stats["session"] == SESSION + 1 and stats["long_gaps"] == 1
+    assert stats["last_long_gap_periods"] > 1000  # over 1 s at 1 kHz, by the watched time
+    assert stats["drive_faults"] >= 1 and stats["end_reason"] == "completed"
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+@pytest.mark.parametrize("version", [1, 2])
 def test_c_node_refuses_other_protocol_version(tmp_path: Path, version: int) -> None:
+    """A drive on protocol 1 (CRC-8 in byte 0) or 2 (Profile 5 CRC, no sessions): its
+    DriveStatus is told by the old CRC, the node refuses it by name and sends nothing but
+    its session frames and heartbeats."""
     import json
 
     from hil.protocol.codec import CmdId, DriveControl, DriveState
     from hil.protocol.crc8 import e2e_crc
+    from hil.protocol.crc16 import e2e_crc16
 
-    drive = _ScriptedDrive(boot=7)
+    drive = _ScriptedDrive(session=7)
     proc = _start_node(tmp_path, 5, "--startup-timeout", "30")
+    counter = [0]
 
     def announce() -> None:
+        data = bytearray(8)
         if version == 1:  # a protocol-1 DriveStatus: CRC-8 in byte 0
-            data = bytearray(8)
-            data[1], data[2] = drive.status_counter & 0xF, int(DriveState.READY)
+            data[1], data[2] = counter[0] & 0xF, int(DriveState.READY)
             data[0] = e2e_crc(0x21, data)
-            drive.status_counter += 1
-            drive.send(CmdId.DRIVE_STATUS, bytes(data))
-        else:
-            drive.status(DriveState.READY, version=version)
+        else:  # a protocol-2 DriveStatus: version 2 in byte 3, the Profile 5 CRC
+            data[2], data[3], data[4], data[5] = counter[0] & 0xFF, 2, 7, int(DriveState.READY)
+            crc = e2e_crc16(0x21, data)
+            data[0], data[1] = crc & 0xFF, crc >> 8
+        counter[0] += 1
+        drive.send(CmdId.DRIVE_STATUS, bytes(data))
 
     try:
         with pytest.raises(AssertionError):  # it never answers with a request
@@ -287,7 +399,7 @@ def test_c_node_refuses_other_protocol_version(tmp_path: Path, version: int) -> 
             proc.kill()
         drive.close()
     assert proc.returncode == 1
-    assert f"speaks ddmr protocol version {version}; this controller speaks version 2: refused" in err
+    assert f"speaks ddmr protocol version {version}; this controller speaks version 3: refused" in err
     stats = json.loads((tmp_path / "controller_stats.json").read_text(encoding="utf-8"))
     assert stats["end_reason"] == "refused_version" and stats["peer_version"] == version
     assert stats["rx"]["wrong_version"] >= 3 and stats["steps"] == 0
