@@ -35,7 +35,7 @@ import can
 from hil import c_drive
 from hil.faults.tracking import TrackingReceiver
 from hil.plant_node import PlantNode, PlantNodeConfig, PlantStats, drive_voltage_from_mv
-from hil.protocol.codec import CmdId, DriveState, decode_drive_control, frame_id
+from hil.protocol.codec import CmdId, DriveState, decode_controller_session, decode_drive_control, frame_id
 from hil.protocol.e2e import E2EReceiver, RxCounters, RxStatus
 from hil.runlog import TrajectoryLog
 from sim.scenario import Scenario
@@ -88,6 +88,7 @@ class CDrivePlantNode(PlantNode):
             self.kit.use_monotonic()
         self._id_cmd = frame_id(cfg.node_id, CmdId.WHEEL_VOLTAGE_CMD)
         self._id_control = frame_id(cfg.node_id, CmdId.DRIVE_CONTROL)
+        self._id_session = frame_id(cfg.node_id, CmdId.CONTROLLER_SESSION)
         self.stats = CDriveStats(session=self.session)
         # realtime: a gap between kit calls longer than this is the host stalling the
         # emulator (the loop calls the kit at least every 1 ms and every period)
@@ -236,9 +237,13 @@ class CDrivePlantNode(PlantNode):
         assert self._tracker is not None
         tr = self._tracker
         if rc == 0 or rc == c_drive.E_IMPLAUSIBLE:
-            message: object = True  # accepted by E2E (the accounting needs only DriveControl decoded)
+            # accepted by E2E (the accounting needs DriveControl decoded, and a session frame
+            # told apart: it changes no output, a replayed one is a refresh or an old hello)
+            message: object = True
             if msg.arbitration_id == self._id_control:
                 message = decode_drive_control(data)
+            elif msg.arbitration_id == self._id_session:
+                message = decode_controller_session(data)
             tr.observe(msg.arbitration_id, data, RxStatus.OK, message, at_s=t_rx, suspect=suspect)
             if rc == c_drive.E_IMPLAUSIBLE:
                 tr.observe_implausible(msg.arbitration_id)
