@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from firmware_model import cbuild
-from sim.errors import DdmrError
+from sim.errors import ConfigError, DdmrError
 
 # ddmr_frame_t.flags
 FLAG_EXT = 0x01
@@ -147,6 +147,9 @@ class CDrive:
         read_encoders: Callable[[], tuple[int, int]] | None = None,
         advance: Callable[[int, int], None] | None = None,
     ) -> None:
+        if isinstance(config.session, bool) or not isinstance(config.session, int) or not 1 <= config.session <= 0xFFFFFFFF:
+            # the kit refuses 0 too; a larger value would be cut to 32 bits by ctypes
+            raise ConfigError("drive_kit.session", config.session, "an integer in [1, 4294967295]")
         self.lib = lib
         self.config = config
         self._buf = ctypes.create_string_buffer(int(lib.ddmr_host_drive_size()))

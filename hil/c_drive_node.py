@@ -35,7 +35,13 @@ import can
 from hil import c_drive
 from hil.faults.tracking import TrackingReceiver
 from hil.plant_node import PlantNode, PlantNodeConfig, PlantStats, drive_voltage_from_mv
-from hil.protocol.codec import CmdId, DriveState, decode_controller_session, decode_drive_control, frame_id
+from hil.protocol.codec import (
+    CmdId,
+    DriveState,
+    decode_controller_session,
+    decode_drive_control,
+    frame_id,
+)
 from hil.protocol.e2e import E2EReceiver, RxCounters, RxStatus
 from hil.runlog import TrajectoryLog
 from sim.scenario import Scenario

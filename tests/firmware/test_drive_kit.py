@@ -8,6 +8,7 @@ starts near 0xFFFFFFF0 and wraps during every sequence."""
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import subprocess
 import uuid
@@ -556,6 +557,23 @@ def test_session_frames_replayed_and_stale(twin: Twin) -> None:
     c_old.e2e.sessions["Drive"] = SESSION - 1
     assert twin.rx(ID_CSESS, c_old.session_frame(reply=False)) == -4  # folded with another drive session
     assert twin.kit.words()["state"] == DriveState.RUNNING
+
+
+def test_session_is_checked(kit_lib: Any) -> None:
+    """cfg.session 0 is refused by the kit itself; out of 32 bits by the binding, naming it."""
+    from sim.errors import ConfigError
+
+    for bad in (0, -1, 1 << 32):
+        with pytest.raises(ConfigError, match=r"drive_kit\.session"):
+            c_drive.CDrive(kit_lib, c_drive.DriveKitConfig(session=bad))
+    h = ctypes.create_string_buffer(int(kit_lib.ddmr_host_drive_size()))
+    rc = kit_lib.ddmr_host_drive_init(ctypes.cast(h, ctypes.c_void_p), 1, 0, 1, 1000, 50, 1, 500, 100, 25200,
+                                      c_drive.ReadCb(), c_drive.AdvanceCb())
+    assert rc == c_drive.E_ARG  # ddmr_drive_init: session 0 is an init error
+    k = c_drive.CDrive(kit_lib, c_drive.DriveKitConfig(session=0xFFFFFFFF))
+    k.boot(0)
+    (f,) = k.take()  # a cold boot sends its DriveSession only, the full 32-bit session in it
+    assert f.arbitration_id == ID_DSESS and f.data[4:8] == b"\xff\xff\xff\xff" and f.data[3] == 3
 
 
 def test_send_errors_and_bus_off_on_send(kit_lib: Any) -> None:
