@@ -101,6 +101,7 @@ typedef struct {{
     uint32_t own;              /* own S, 1..2^32-1, strictly greater at every boot and renewal */
     uint32_t peer;             /* the peer's S, learnt from a session frame folded with own (0: none) */
     uint32_t hello_from;       /* S of a hello to answer with the reply (0: none) */
+    uint32_t peer_floor;       /* the greatest peer S any accepted session frame named since boot */
 }} ddmr_e2e_session_t;
 
 /** What ddmr_e2e_check() reports besides its status (any pointer to it may be NULL). */
@@ -230,12 +231,16 @@ int ddmr_e2e_session_renew(ddmr_e2e_session_t *session_p);
 /**
  * A received session frame of the peer (s = bytes 4..7):
  * 1. the CRC with (0, s, own) passes (folded with our session): byte 3 != version ->
- *    WRONG_VERSION; s == peer != 0 -> OK (a refresh, nothing changes); s <= peer or s 0 -> STALE;
- *    s > peer -> learn: NEW if a peer was known, peer := s, hello_from := 0, PAIR, REPLY; OK.
+ *    WRONG_VERSION; s below peer_floor -> STALE; s == peer != 0 -> OK (a refresh, nothing
+ *    changes); s <= peer or s 0 -> STALE; s > peer -> learn: NEW if a peer was known,
+ *    peer := s, hello_from := 0, PAIR, REPLY; OK.
  * 2. else the CRC with (0, s, 0) passes (a hello: the peer knows no session of ours):
- *    byte 3 != version -> WRONG_VERSION; s > peer -> if a peer was known: NEW, peer := 0,
- *    PAIR; hello_from := s, REPLY; OK; else STALE.
+ *    byte 3 != version -> WRONG_VERSION; s below peer_floor -> STALE; s > peer -> if a peer
+ *    was known: NEW, peer := 0, PAIR; hello_from := s, REPLY; OK; else STALE.
  * 3. else WRONG_VERSION if ddmr_e2e_old_version(..., 0) names one, else BAD_CRC.
+ * An accepted one sets peer_floor := s: nothing older is learnt again (after the peer's
+ * hello with a greater session, a frame it folded with ours before it rebooted still passes
+ * the CRC; replayed between the hello and the answer it would be learnt).
  * *events_p gets the DDMR_SESSION_* bits (0 unless OK); *version_p (may be NULL) the peer's
  * version on WRONG_VERSION. The session's counter (byte 2) is never checked: the session's
  * monotonicity is the freshness of a session frame.
@@ -562,6 +567,7 @@ void ddmr_e2e_session_init(ddmr_e2e_session_t *session_p, uint32_t own)
     session_p->own = own;
     session_p->peer = 0u;
     session_p->hello_from = 0u;
+    session_p->peer_floor = 0u;
 }}
 
 int ddmr_e2e_session_renew(ddmr_e2e_session_t *session_p)
@@ -599,12 +605,17 @@ ddmr_rx_status_t ddmr_e2e_session_rx(ddmr_e2e_session_t *session_p,
             }}
             return DDMR_RX_WRONG_VERSION;
         }}
+        if (s < session_p->peer_floor) {{
+            return DDMR_RX_STALE; /* older than a session the peer named since our boot */
+        }}
         if ((s == session_p->peer) && (s != 0u)) {{
+            session_p->peer_floor = s;
             return DDMR_RX_OK; /* a refresh */
         }}
         if (s <= session_p->peer) {{ /* s 0 is no session */
             return DDMR_RX_STALE; /* an older session of the peer, replayed */
         }}
+        session_p->peer_floor = s;
         *events_p = (uint8_t)(DDMR_SESSION_PAIR | DDMR_SESSION_REPLY
                               | ((session_p->peer != 0u) ? DDMR_SESSION_NEW : 0u));
         session_p->peer = s;
@@ -619,9 +630,10 @@ ddmr_rx_status_t ddmr_e2e_session_rx(ddmr_e2e_session_t *session_p,
             }}
             return DDMR_RX_WRONG_VERSION;
         }}
-        if (s <= session_p->peer) {{
+        if ((s <= session_p->peer) || (s < session_p->peer_floor)) {{
             return DDMR_RX_STALE;
         }}
+        session_p->peer_floor = s;
         if (session_p->peer != 0u) {{ /* the peer rebooted: its earlier session is over */
             *events_p = (uint8_t)(DDMR_SESSION_NEW | DDMR_SESSION_PAIR);
             session_p->peer = 0u;

@@ -45,7 +45,8 @@ class _Rx(ctypes.Structure):
 
 
 class _Session(ctypes.Structure):
-    _fields_ = [("own", ctypes.c_uint32), ("peer", ctypes.c_uint32), ("hello_from", ctypes.c_uint32)]
+    _fields_ = [("own", ctypes.c_uint32), ("peer", ctypes.c_uint32), ("hello_from", ctypes.c_uint32),
+                ("peer_floor", ctypes.c_uint32)]
 
 
 class _Info(ctypes.Structure):
@@ -176,7 +177,8 @@ def test_c_classifies_like_the_python_receiver(lib: ctypes.CDLL, role: str) -> N
         cc = c.classify(ident, data, tick)
         ev = (EV_NEW if py.new_session else 0) | (EV_REPLY if py.reply else 0) | (EV_PAIR if py.pair_changed else 0)
         assert (int(py.status), py.n, py.lost, ev) == cc, (ident, data.hex(), py, cc)
-        assert (c.sess.own, c.sess.peer, c.sess.hello_from) == (rx.own_s, rx.peer_s, rx.hello_from)
+        assert (c.sess.own, c.sess.peer, c.sess.hello_from, c.sess.peer_floor) == (
+            rx.own_s, rx.peer_s, rx.hello_from, rx.peer_floor)
         seen[py.status.name] = seen.get(py.status.name, 0) + 1
         if py.new_session:
             seen["new_session"] = seen.get("new_session", 0) + 1
@@ -261,3 +263,35 @@ def test_c_classifies_like_the_python_receiver(lib: ctypes.CDLL, role: str) -> N
     for must in ("OK", "SKIP", "REPEAT", "STALE", "BAD_CRC", "WRONG_DLC", "WRONG_VERSION", "WRONG_SESSION",
                  "new_session"):
         assert seen.get(must, 0) > 0, (must, seen)
+
+
+def test_a_replayed_old_session_is_never_learnt_again(lib: ctypes.CDLL) -> None:
+    """The drive reboots (its hello with a greater session drops the old one); a frame the old
+    drive folded with the controller's session, replayed before the new drive's answer, still
+    passes the CRC: both receivers refuse it as STALE (peer_floor), and learn the new session."""
+    ctrl = E2EReceiver.for_controller(node_id=NODE, session=500)
+    c = CReceiver(lib, DRIVE_TX_CMDS, 500)
+    old = E2EReceiver.for_drive(node_id=NODE, session=100)
+
+    def frame(rx: E2EReceiver, *, reply: bool = False) -> tuple[int, bytes]:
+        msg, fv = rx.session_message(0, reply=reply)
+        return encode(msg, node_id=NODE, fv=fv)
+
+    def both(arb: int, data: bytes) -> RxStatus:
+        py = ctrl.classify(arb, data)
+        st, _n, _lost, ev = c.classify(arb, data, 0)
+        assert int(py.status) == st and bool(ev & EV_NEW) == py.new_session
+        assert (c.sess.peer, c.sess.hello_from, c.sess.peer_floor) == (ctrl.peer_s, ctrl.hello_from, ctrl.peer_floor)
+        return py.status
+
+    assert both(*frame(old)) == RxStatus.OK  # hello
+    arb, data = frame(ctrl, reply=True)
+    old.classify(arb, data)
+    folded_old = frame(old, reply=True)
+    assert both(*folded_old) == RxStatus.OK and ctrl.peer_s == 100
+    new = E2EReceiver.for_drive(node_id=NODE, session=200)
+    assert both(*frame(new)) == RxStatus.OK and ctrl.peer_s == 0  # the reboot's hello
+    assert both(*folded_old) == RxStatus.STALE and ctrl.peer_s == 0  # replayed: not learnt
+    arb, data = frame(ctrl, reply=True)
+    new.classify(arb, data)
+    assert both(*frame(new, reply=True)) == RxStatus.OK and ctrl.peer_s == c.sess.peer == 200

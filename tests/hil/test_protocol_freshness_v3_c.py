@@ -32,7 +32,8 @@ class _Rx(ctypes.Structure):
 
 
 class _Session(ctypes.Structure):
-    _fields_ = [("own", ctypes.c_uint32), ("peer", ctypes.c_uint32), ("hello_from", ctypes.c_uint32)]
+    _fields_ = [("own", ctypes.c_uint32), ("peer", ctypes.c_uint32), ("hello_from", ctypes.c_uint32),
+                ("peer_floor", ctypes.c_uint32)]
 
 
 class _Info(ctypes.Structure):

@@ -343,6 +343,7 @@ void ddmr_e2e_session_init(ddmr_e2e_session_t *session_p, uint32_t own)
     session_p->own = own;
     session_p->peer = 0u;
     session_p->hello_from = 0u;
+    session_p->peer_floor = 0u;
 }
 
 int ddmr_e2e_session_renew(ddmr_e2e_session_t *session_p)
@@ -380,12 +381,17 @@ ddmr_rx_status_t ddmr_e2e_session_rx(ddmr_e2e_session_t *session_p,
             }
             return DDMR_RX_WRONG_VERSION;
         }
+        if (s < session_p->peer_floor) {
+            return DDMR_RX_STALE; /* older than a session the peer named since our boot */
+        }
         if ((s == session_p->peer) && (s != 0u)) {
+            session_p->peer_floor = s;
             return DDMR_RX_OK; /* a refresh */
         }
         if (s <= session_p->peer) { /* s 0 is no session */
             return DDMR_RX_STALE; /* an older session of the peer, replayed */
         }
+        session_p->peer_floor = s;
         *events_p = (uint8_t)(DDMR_SESSION_PAIR | DDMR_SESSION_REPLY
                               | ((session_p->peer != 0u) ? DDMR_SESSION_NEW : 0u));
         session_p->peer = s;
@@ -400,9 +406,10 @@ ddmr_rx_status_t ddmr_e2e_session_rx(ddmr_e2e_session_t *session_p,
             }
             return DDMR_RX_WRONG_VERSION;
         }
-        if (s <= session_p->peer) {
+        if ((s <= session_p->peer) || (s < session_p->peer_floor)) {
             return DDMR_RX_STALE;
         }
+        session_p->peer_floor = s;
         if (session_p->peer != 0u) { /* the peer rebooted: its earlier session is over */
             *events_p = (uint8_t)(DDMR_SESSION_NEW | DDMR_SESSION_PAIR);
             session_p->peer = 0u;
