@@ -316,12 +316,15 @@ def test_c_node_renews_its_session_after_an_outage_the_counter_cannot_size(tmp_p
     import time
 
     from hil.protocol.codec import (
+        CmdId,
         ControllerSession,
         DriveControl,
         DriveRequest,
         DriveState,
         WheelVoltageCmd,
+        frame_id,
     )
+    from hil.protocol.e2e import RxStatus
 
     drive = _ScriptedDrive(session=7)
     proc = _start_node(tmp_path, 4, "--startup-timeout", "60", "--feedback-timeout", "0.2", "--ambiguous-outage",
@@ -343,10 +346,15 @@ def test_c_node_renews_its_session_after_an_outage_the_counter_cannot_size(tmp_p
         assert res.new_session and drive.rx.peer_s == SESSION + 1
         drive.wait_for(req(DriveRequest.CLEAR_FAULT), 10.0, every=lambda: drive.heartbeat(DriveState.FAULT))
         ena = drive.wait_for(req(DriveRequest.ENABLE), 10.0, every=lambda: drive.heartbeat(DriveState.READY))
-        assert isinstance(ena, DriveControl) and ena.cmd_next == 0
+        # cmd_next names the n of the node's next command in the new pair (HOLD commands may
+        # have gone out before it): resynced to it as the drive does, that command is OK
+        assert isinstance(ena, DriveControl)
+        drive.rx.resync_to(frame_id(1, CmdId.WHEEL_VOLTAGE_CMD), ena.cmd_next)
         drive.status(DriveState.RUNNING)
         drive.feedback(0, 102, 102)  # the new pair's first feedback
         drive.wait_for(lambda m: isinstance(m, WheelVoltageCmd), 10.0)
+        first = drive.frames[-1][1]
+        assert first.n == ena.cmd_next and first.status == RxStatus.OK, (first, ena)
         drive.feedback(1, 103, 103)
         drive.wait_for(req(DriveRequest.DISABLE), 10.0)
         _, err = proc.communicate(timeout=30)
