@@ -1,8 +1,10 @@
-"""The fast codec against hand-built byte vectors and, bit for bit, against cantools."""
+"""The fast codec against hand-built byte vectors and, bit for bit, against cantools; sealing
+with the protocol-3 freshness value."""
 
 from __future__ import annotations
 
 import math
+import random
 from typing import Any
 
 import cantools
@@ -17,8 +19,10 @@ from hil.protocol.codec import (
     SPEC_BY_CMD,
     CmdId,
     ControllerHeartbeat,
+    ControllerSession,
     DriveControl,
     DriveDiagnostics,
+    DriveSession,
     DriveStatus,
     EncoderFeedback,
     Message,
@@ -33,7 +37,7 @@ from hil.protocol.codec import (
     volts_from_mv,
     wrap_diff,
 )
-from hil.protocol.crc16 import crc16
+from hil.protocol.crc16 import crc16, e2e_crc_v3, fv_bytes
 from sim.errors import ConfigError
 
 DB = cantools.database.load_file(str(DBC_PATH), strict=True)
@@ -44,7 +48,9 @@ def _signal(field: str) -> str:
     return FIELD_TO_SIGNAL.get(field, field)
 
 
-# body = bytes 2..7 (hand-built from the DBC layout); bytes 0-1 are the Profile 5 CRC
+# body = bytes 2..7 (hand-built from the DBC layout); bytes 0-1 the CRC over the body, the
+# default freshness value (n = the counter, both sessions 0; session frames: n 0, their own
+# session, fold 0: a hello) and the data ID
 VECTORS: list[tuple[str, Message, int, str]] = [
     ("wvc_typical", WheelVoltageCmd(5, True, 0, 10000, -10000), 1, "05 10 1027 F0D8"),
     ("wvc_extremes", WheelVoltageCmd(4095, False, 7, 32767, -32768), 1, "FF EF FF7F 0080"),
@@ -52,25 +58,73 @@ VECTORS: list[tuple[str, Message, int, str]] = [
     ("wvc_node5", WheelVoltageCmd(0x321, True, 0, -1, 1), 5, "21 13 FFFF 0100"),
     ("fb_typical", EncoderFeedback(0xABC, 0xD, 0x1234, 0xFFFF), 1, "BC DA 3412 FFFF"),
     ("fb_one", EncoderFeedback(0, 0, 0, 1), 1, "00 00 0000 0100"),
-    ("status_fault", DriveStatus(1, 2, 0x5A, 3, 0x201, 255), 1, "01 02 5A 13 20 FF"),
-    ("status_node63", DriveStatus(255, 2, 1, 2, 0xFFF, 0), 63, "FF 02 01 F2 FF 00"),
+    ("status_fault", DriveStatus(1, 3, 0x5A, 3, 0x201, 255), 1, "01 03 5A 13 20 FF"),
+    ("status_node63", DriveStatus(255, 3, 1, 2, 0xFFF, 0), 63, "FF 03 01 F2 FF 00"),
     ("diag", DriveDiagnostics(7, 1, 2, 3, 4, 5), 1, "07 01 02 03 04 05"),
-    ("ctrl_hb", ControllerHeartbeat(9, 2, 0x77, 3, 0x30, 0x40), 1, "09 02 77 03 30 40"),
-    ("control_clear", DriveControl(0xFFF, 3, 0x77, 0x5A), 1, "FF 3F 77 5A 0000"),
+    ("ctrl_hb", ControllerHeartbeat(9, 3, 0x77, 3, 0x30, 0x40), 1, "09 03 77 03 30 40"),
+    ("control_clear", DriveControl(0xFFF, 3, 0x12345678), 1, "FF 3F 78563412"),
+    ("control_enable", DriveControl(1, 1, 0xFFFF_FFFF), 1, "01 10 FFFFFFFF"),
+    ("drive_session", DriveSession(0x42, 3, 0x0A0B0C0D), 1, "42 03 0D0C0B0A"),
+    ("controller_session", ControllerSession(0xFF, 3, 1), 1, "FF 03 01000000"),
 ]
+CMD_OF = {WheelVoltageCmd: 0x0C, EncoderFeedback: 0x09, DriveStatus: 0x01, DriveDiagnostics: 0x04,
+          ControllerHeartbeat: 0x03, DriveControl: 0x02, DriveSession: 0x05, ControllerSession: 0x06}
+
+
+def _default_fv(msg: Message) -> tuple[int, int, int]:
+    if isinstance(msg, DriveSession | ControllerSession):
+        return (0, msg.session, 0)
+    return (int(msg[0]), 0, 0)
 
 
 @pytest.mark.parametrize(("msg", "node_id", "body_hex"), [v[1:] for v in VECTORS], ids=[v[0] for v in VECTORS])
 def test_byte_vectors(msg: Message, node_id: int, body_hex: str) -> None:
     body = bytes.fromhex(body_hex.replace(" ", ""))
-    spec = SPEC_BY_CMD[{WheelVoltageCmd: 0x0C, EncoderFeedback: 0x09, DriveStatus: 0x01, DriveDiagnostics: 0x04,
-                        ControllerHeartbeat: 0x03, DriveControl: 0x02}[type(msg)]]
+    spec = SPEC_BY_CMD[CMD_OF[type(msg)]]
     arb = (node_id << 5) | spec.cmd_id
-    c = crc16(body + bytes([arb & 0xFF, arb >> 8]))  # Profile 5: payload, then data ID low, high
+    c = crc16(body + fv_bytes(*_default_fv(msg)) + bytes([arb & 0xFF, arb >> 8]))
     expected = bytes([c & 0xFF, c >> 8]) + body
     assert encode(msg, node_id=node_id) == (arb, expected)
     assert spec.decode(expected) == msg
     assert decode(arb, expected) == msg
+
+
+@pytest.mark.parametrize("spec", MESSAGE_SPECS, ids=[s.name for s in MESSAGE_SPECS])
+def test_sealing_with_a_freshness_value(spec: MessageSpec) -> None:
+    """`fv` = (n, sender session, receiver session) goes into the CRC and nowhere else: the
+    body is the same, the CRC is e2e_crc_v3 of it, and every field of fv changes it."""
+    rng = random.Random(spec.name)
+    for _ in range(50):
+        raw = {s.name: 0 for s in DB.get_message_by_name(spec.name).signals}
+        msg = _to_msg(spec, raw | _random_fields(spec, rng))
+        n, s_tx, s_rx = rng.getrandbits(32), rng.randrange(1, 1 << 32), rng.randrange(1 << 32)
+        arb, frame = encode(msg, fv=(n, s_tx, s_rx))
+        _, plain = encode(msg)
+        assert frame[2:] == plain[2:]
+        assert frame[0] | frame[1] << 8 == e2e_crc_v3(arb, frame, n, s_tx, s_rx)
+        for other in ((n ^ 1 << 20, s_tx, s_rx), (n, s_tx ^ 1, s_rx), (n, s_tx, s_rx ^ 1)):
+            assert encode(msg, fv=other)[1][:2] != frame[:2]
+
+
+def _random_fields(spec: MessageSpec, rng: random.Random) -> dict[str, int]:
+    out = {}
+    for s in DB.get_message_by_name(spec.name).signals:
+        if s.name != "crc":
+            lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, (1 << s.length) - 1)
+            out[s.name] = rng.randint(lo, hi)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("fv", "field"),
+    [((1 << 32, 1, 1), "WheelVoltageCmd.fv.n"), ((-1, 1, 1), "WheelVoltageCmd.fv.n"),
+     ((0, 1 << 32, 1), "WheelVoltageCmd.fv.s_sender"), ((0, 1, -1), "WheelVoltageCmd.fv.s_receiver"),
+     ((0, True, 1), "WheelVoltageCmd.fv.s_sender")],
+)
+def test_a_freshness_value_out_of_range_names_its_field(fv: tuple[int, int, int], field: str) -> None:
+    with pytest.raises(ConfigError) as exc:
+        encode(WheelVoltageCmd(0, True, 0, 0, 0), fv=fv)
+    assert exc.value.field == field
 
 
 def test_dbc_and_codec_describe_the_same_messages() -> None:
@@ -114,7 +168,7 @@ def test_codec_encode_matches_cantools_decode(spec: MessageSpec, data: st.DataOb
     got = DB.decode_message(arb, frame, decode_choices=False, scaling=False)
     for f in spec.type._fields:
         assert got[_signal(f)] == int(getattr(msg, f)), f
-    assert got["crc"] == frame[0] | (frame[1] << 8) == crc16(frame[2:] + bytes([arb & 0xFF, arb >> 8]))
+    assert got["crc"] == frame[0] | (frame[1] << 8) == e2e_crc_v3(arb, frame, *_default_fv(msg))
 
 
 @pytest.mark.parametrize("spec", MESSAGE_SPECS, ids=[s.name for s in MESSAGE_SPECS])
@@ -150,13 +204,18 @@ def test_scaled_voltages_match_cantools(u_r: int, u_l: int) -> None:
         (EncoderFeedback(4096, 0, 0, 0), "EncoderFeedback.sample_count"),
         (EncoderFeedback(0, 0, 1 << 16, 0), "EncoderFeedback.enc_r"),
         (EncoderFeedback(0, 0, 0, -1), "EncoderFeedback.enc_l"),
-        (DriveStatus(0, 2, 1, 0, 4096, 0), "DriveStatus.fault_flags"),
-        (DriveStatus(0, 2, 1, 16, 0, 0), "DriveStatus.state"),
+        (DriveStatus(0, 3, 1, 0, 4096, 0), "DriveStatus.fault_flags"),
+        (DriveStatus(0, 3, 1, 16, 0, 0), "DriveStatus.state"),
+        (DriveStatus(0, 3, 256, 0, 0, 0), "DriveStatus.session_low"),
         (DriveStatus(0, 256, 1, 0, 0, 0), "DriveStatus.protocol_version"),
         (DriveDiagnostics(0, 0, 0, 0, 0, 256), "DriveDiagnostics.rx_session_errors"),
-        (ControllerHeartbeat(0, 2, 1, 0, 0, -1), "ControllerHeartbeat.deadline_misses"),
-        (DriveControl(-1, 0, 1, 1), "DriveControl.counter"),
-        (DriveControl(0, 0, 1, 256), "DriveControl.drive_boot"),
+        (ControllerHeartbeat(0, 3, 1, 0, 0, -1), "ControllerHeartbeat.deadline_misses"),
+        (DriveControl(-1, 0, 1), "DriveControl.counter"),
+        (DriveControl(0, 16, 1), "DriveControl.request"),
+        (DriveControl(0, 0, 1 << 32), "DriveControl.cmd_next"),
+        (DriveSession(256, 3, 1), "DriveSession.counter"),
+        (DriveSession(0, 3, 1 << 32), "DriveSession.session"),
+        (ControllerSession(0, 3, -1), "ControllerSession.session"),
     ],
 )
 def test_encode_rejects_out_of_range_fields(msg: Message, field: str) -> None:
