@@ -42,6 +42,7 @@ CHECKS: dict[str, str | None] = {
     "vcan setup": None,
     "protocol export": None,
     "protocol busload": None,
+    "protocol freshness-bound": None,
     "hil run": "the run did not complete, a lockstep run's `matches_inprocess` is false, or link errors "
                "were counted (CRC, counter, DLC, implausible frames, feedback timeouts, safe stops, watchdog trips)",
     "hil plant": None,

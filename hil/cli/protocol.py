@@ -1,4 +1,5 @@
-"""`ddmr protocol export|busload`: thin CLI over hil.protocol.export and hil.protocol.busload."""
+"""`ddmr protocol export|busload|freshness-bound`: thin CLI over hil.protocol.export,
+hil.protocol.busload and hil.protocol.freshness."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from pathlib import Path
 from hil.protocol.busload import busload_table
 from hil.protocol.codec import DEFAULT_NODE_ID
 from hil.protocol.export import export
+from hil.protocol.freshness import duration_text, freshness_bound
 from hil.protocol.params import ProtocolParams
 from sim.errors import ConfigError
 
@@ -63,8 +65,31 @@ def _busload(args: argparse.Namespace) -> int:
     return 0
 
 
+def _freshness_bound(args: argparse.Namespace) -> int:
+    b = freshness_bound(measure_frames=args.measure_frames, seed=args.seed)
+    if args.json:
+        json.dump(b.as_dict(), sys.stdout)
+        print()
+        return 0
+    print("same session (the CRC over n; exact over every difference of n above the wire bits):")
+    for s in b.in_session:
+        print(f"  {s.counter_bits:2d}-bit streams: {s.passing} of {s.differences} differences pass; none of fewer than "
+              f"{s.min_wraps} wraps: every replay younger than {s.certain_below_frames} frames "
+              f"({duration_text(s.certain_below_s)} at {s.rate_hz:g} Hz) is rejected; older in-window ones pass with "
+              f"probability {s.residual_per_frame:.2e} per frame")
+    print("across a reboot with the session + 1 (first colliding n ^ n'; no collision while both counts are below):")
+    for c in b.cross_reboot:
+        print(f"  {c.counter_bits:2d}-bit streams, {c.rebooted:8s} rebooted: n ^ n' >= {c.min_xor}; certain below "
+              f"{c.certain_below_frames} frames ({duration_text(c.certain_below_s)} at {c.rate_hz:g} Hz)")
+    m = b.measurement
+    if m is not None:
+        print(f"measured: {m.frames} genuine frames, {m.in_window_replays} in-window replays of ages {m.min_age}.."
+              f"{m.max_age} (seed {m.seed}), {m.accepted} accepted")
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("protocol", help="CAN protocol: export the DBC, C code and spec; bus load")
+    parser = subparsers.add_parser("protocol", help="CAN protocol: export the DBC, C code and spec; bus load; freshness bound")
     sub = parser.add_subparsers(dest="protocol_command", required=True)
     ex = sub.add_parser("export", help="write ddmr.dbc, ddmr.h/.c, ddmr_e2e.h/.c and PROTOCOL.md")
     ex.add_argument("--out", required=True, help="output directory (created)")
@@ -79,3 +104,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     bl.add_argument("--heartbeat-hz", type=int, default=10, help="each heartbeat's rate (default %(default)s)")
     bl.add_argument("--json", action="store_true", help="print one JSON object")
     bl.set_defaults(func=_busload)
+    fb = sub.add_parser("freshness-bound",
+                        help="the replay bounds of the freshness proof in PROTOCOL.md, computed exactly")
+    fb.add_argument("--json", action="store_true", help="print one JSON object")
+    fb.add_argument("--measure-frames", type=int, default=0, metavar="N",
+                    help="also replay one old frame (age 2049..20000) after each of N genuine WheelVoltageCmd "
+                         "frames through the drive's receiver and count those accepted (default 0: off; "
+                         "400000 takes about 10 s)")
+    fb.add_argument("--seed", type=int, default=1, help="seed of --measure-frames (default %(default)s)")
+    fb.set_defaults(func=_freshness_bound)
