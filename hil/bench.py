@@ -746,7 +746,7 @@ def markdown(rep: BenchReport) -> str:
                      f"| {row.get('steps')} | {row.get('complete')} |")
         L.append("")
     if "busload" in s:
-        L += ["### Bus load (command + feedback at the inner rate, two 10 Hz heartbeats; 8-byte standard frames)", "",
+        L += ["### Bus load (command + feedback at the inner rate, the five 10 Hz frames: status, diagnostics, heartbeat, two session frames; 8-byte standard frames)", "",
               "| inner rate | bit rate | frames/s | load nominal | load worst-case stuffing | highest inner rate (100 % worst case) | same, multiple of outer |",
               "|---|---|---|---|---|---|---|"]
         for row in s["busload"]["rows"]:

@@ -55,7 +55,7 @@ def _busload(args: argparse.Namespace) -> int:
         json.dump(out, sys.stdout)
         print()
         return 0
-    print(f"inner rate {params.inner_hz} Hz (command + feedback), status/diagnostics/heartbeat {params.status_hz} Hz x 3")
+    print(f"inner rate {params.inner_hz} Hz (command + feedback), status, diagnostics, heartbeat and the two session frames {params.status_hz} Hz x 5")
     for r in rows:
         print(
             f"{r.bitrate_bps // 1000:5d} kbit/s: load {100 * r.load.nominal_fraction:5.1f} % nominal, "

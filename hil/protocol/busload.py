@@ -19,7 +19,10 @@ from dataclasses import dataclass
 from sim.errors import ConfigError
 
 BITRATES_BPS: tuple[int, ...] = (500_000, 1_000_000)
-SLOW_FRAMES = 3  # frames at the heartbeat rate: DriveStatus, DriveDiagnostics, ControllerHeartbeat
+# frames at the heartbeat rate: DriveStatus, DriveDiagnostics, ControllerHeartbeat and the two
+# session frames (DriveSession, ControllerSession; their few extra frames at a boot, a
+# renewal and in answer are events and left out)
+SLOW_FRAMES = 5
 IFS_BITS = 3
 _TAIL_BITS = 1 + 2 + 7 + IFS_BITS  # CRC delimiter, ACK slot + delimiter, EOF, IFS
 
@@ -59,14 +62,16 @@ class Stream:
 
 
 def protocol_streams(*, inner_hz: float = 1000.0, heartbeat_hz: float = 10.0) -> tuple[Stream, ...]:
-    """The ddmr protocol's periodic traffic for one drive node (DriveControl is a rare event
-    and left out)."""
+    """The ddmr protocol's periodic traffic for one drive node (DriveControl and the session
+    frames' answers are rare events and left out)."""
     return (
         Stream(name="WheelVoltageCmd", rate_hz=inner_hz),
         Stream(name="EncoderFeedback", rate_hz=inner_hz),
         Stream(name="DriveStatus", rate_hz=heartbeat_hz),
         Stream(name="DriveDiagnostics", rate_hz=heartbeat_hz),
         Stream(name="ControllerHeartbeat", rate_hz=heartbeat_hz),
+        Stream(name="DriveSession", rate_hz=heartbeat_hz),
+        Stream(name="ControllerSession", rate_hz=heartbeat_hz),
     )
 
 
@@ -114,8 +119,9 @@ def max_inner_rate_hz(
     *, bitrate_bps: int, heartbeat_hz: float = 10.0, max_load_fraction: float = 1.0, multiple_of: int = 1
 ) -> int:
     """Highest inner rate [Hz] (a multiple of `multiple_of`) whose worst-case-stuffed traffic
-    (command + feedback at the inner rate, the three 10 Hz frames: DriveStatus,
-    DriveDiagnostics, ControllerHeartbeat) fits in max_load_fraction of the bus."""
+    (command + feedback at the inner rate, the five 10 Hz frames: DriveStatus,
+    DriveDiagnostics, ControllerHeartbeat, DriveSession, ControllerSession) fits in
+    max_load_fraction of the bus."""
     _check_bitrate(bitrate_bps)
     if not 0.0 < max_load_fraction <= 1.0:
         raise ConfigError("max_load_fraction", max_load_fraction, "a number in (0, 1]")

@@ -391,7 +391,7 @@ def test_cli_export_and_busload(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert main(["protocol", "busload", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     by_rate = {b["bitrate_bps"]: b for b in out["bitrates"]}
-    assert by_rate[500_000]["load_worst_case"] == pytest.approx(0.5481)
-    assert by_rate[1_000_000]["max_inner_hz"] == 3688
+    assert by_rate[500_000]["load_worst_case"] == pytest.approx(0.5535)
+    assert by_rate[1_000_000]["max_inner_hz"] == 3678
     assert main(["protocol", "export", "--out", str(tmp_path / "y"), "--node-id", "64"]) == 2
     assert "node_id = 64" in capsys.readouterr().err
