@@ -18,7 +18,7 @@ import cantools
 from cantools.database.can.c_source import generate as generate_c_source
 
 from hil.protocol import DBC_PATH
-from hil.protocol.busload import busload_table, frame_bits
+from hil.protocol.busload import SLOW_FRAMES, busload_table, frame_bits
 from hil.protocol.c_e2e import E2E_HEADER_NAME, E2E_SOURCE_NAME, e2e_header, e2e_source
 from hil.protocol.codec import (
     DEFAULT_NODE_ID,
@@ -31,7 +31,16 @@ from hil.protocol.codec import (
     frame_id,
     split_frame_id,
 )
-from hil.protocol.crc16 import CRC16_INIT, CRC16_POLY, CRC16_XOROUT, crc16, e2e_crc16, p05_protect
+from hil.protocol.crc16 import (
+    CRC16_INIT,
+    CRC16_POLY,
+    CRC16_XOROUT,
+    crc16,
+    e2e_crc16,
+    e2e_crc_v3,
+    p05_protect,
+)
+from hil.protocol.freshness import duration_text, freshness_bound
 from hil.protocol.params import ProtocolParams
 from sim.errors import ConfigError
 
@@ -275,7 +284,7 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "(pack/unpack/encode/decode/range checks), `ddmr_e2e.h`/`ddmr_e2e.c` hold the CRC and "
         "counter check, and `hil/protocol/codec.py` is the Python hot path, tested bit for bit "
         "against cantools and against the compiled C. A drive implements every rule in the "
-        "sections *E2E protection*, *Versions and boots* and *Drive state machine*; the values "
+        "sections *E2E protection*, *Versions and sessions* and *Drive state machine*; the values "
         f"stamped below are those of {fig.source} (`ddmr protocol export --scenario FILE` "
         "stamps another)."
     )
@@ -304,13 +313,15 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "Rates: WheelVoltageCmd and EncoderFeedback run at the controller's inner rate "
         f"({fig.inner_hz} Hz; the kinematic outer loop runs at {fig.outer_hz} Hz inside the "
         f"controller), DriveStatus and DriveDiagnostics at {p.status_hz} Hz, ControllerHeartbeat at "
-        f"{p.heartbeat_hz} Hz, DriveControl only when the controller requests a state change."
+        f"{p.heartbeat_hz} Hz, DriveSession and ControllerSession at {p.status_hz} Hz (and once at boot and in "
+        "answer, *Versions and sessions*), DriveControl only when the controller requests a state change."
     )
     add("")
     add("### Bit layout of all frames")
     add("")
     add("Bytes 0-1 are the CRC-16 (low byte first) and the counter starts at byte 2 bit 0 in every frame "
-        "(AUTOSAR E2E Profile 5, offset 0). `x[a:b]` = bits a..b of signal x; `-` = reserved, sent as 0.")
+        "(the AUTOSAR E2E Profile 5 layout, offset 0; the CRC also covers a freshness value that is not "
+        "sent, *E2E protection*). `x[a:b]` = bits a..b of signal x; `-` = reserved, sent as 0.")
     add("")
     add("| message | byte 0 | byte 1 | byte 2 | byte 3 | byte 4 | byte 5 | byte 6 | byte 7 |")
     add("|---|---|---|---|---|---|---|---|---|")
@@ -354,21 +365,36 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     v1 = bytearray(8)
     v1[2] = 1
     p05_protect(v1, 0x1234)
+    vectors = []
+    for did, n, s_tx, s_rx in ((0x1234, 0, 0, 0), (0x1234, 1, 0, 0), (0x02C, 0, 1, 2), (0x02C, 4096, 1, 2),
+                               (0x02C, 0, 2, 2), (0x02C, 0, 1, 3)):
+        c = e2e_crc_v3(did, bytes(8), n, s_tx, s_rx)
+        vectors.append(f"0x{did:04X}, n {n}, S_sender {s_tx}, S_receiver {s_rx} -> `{c & 0xFF:02x} {c >> 8:02x}`")
     add(
-        f"- **CRC** (AUTOSAR E2E Profile 5, offset 0): CRC-16/CCITT-FALSE (poly 0x{CRC16_POLY:04X}, init "
-        f"0x{CRC16_INIT:04X}, xorout 0x{CRC16_XOROUT:04X}, no reflection; check(\"123456789\") = "
-        f"0x{crc16(b'123456789'):04X}) over bytes 2..7, then the data ID low byte, then the data ID "
-        "high byte; the result is stored little-endian in bytes 0 (low) and 1 (high). The data ID "
-        "is the frame's own 11-bit ID (high 5 bits 0) and is not sent: a frame on the wrong ID "
-        "(another node, another command, a flipped ID bit) fails the check. Profile 5 test vectors "
-        f"(data ID 0x1234, 8 bytes, all-zero payload): counter 0 -> `{v0.hex(' ')}`, counter 1 -> "
-        f"`{v1.hex(' ')}`."
+        f"- **CRC** (the AUTOSAR E2E Profile 5 layout with a freshness value appended, so not Profile 5 "
+        f"itself): CRC-16/CCITT-FALSE (poly 0x{CRC16_POLY:04X}, init 0x{CRC16_INIT:04X}, xorout "
+        f"0x{CRC16_XOROUT:04X}, no reflection; check(\"123456789\") = 0x{crc16(b'123456789'):04X}) over bytes "
+        "2..7, then the freshness value: the frame's count n, the sender's session S_sender and the "
+        "receiver's session as the sender knows it, S_receiver (uint32 little-endian each, 12 bytes), "
+        "then the data ID low byte, then the data ID high byte; the result is stored little-endian in "
+        "bytes 0 (low) and 1 (high). The data ID is the frame's own 11-bit ID (high 5 bits 0); neither "
+        "it nor the freshness value is sent: a frame on the wrong ID (another node, another command, a "
+        "flipped ID bit), of another session pair or with another n fails the check. Session frames "
+        "take n = 0 and the fold as S_receiver (*Versions and sessions*). Test vectors (data ID, 8 "
+        "zero bytes, n, S_sender, S_receiver -> bytes 0 1): " + "; ".join(vectors) + ". The protocol-2 "
+        "CRC (Profile 5 proper: bytes 2..7, then the data ID) is kept only to recognise a protocol-2 "
+        "peer (WRONG_VERSION); the AUTOSAR PRS Profile 5 vectors (data ID 0x1234, all-zero payload) "
+        f"hold for it: counter 0 -> `{v0.hex(' ')}`, counter 1 -> `{v1.hex(' ')}`."
     )
     add(
-        "- **Counters**: WheelVoltageCmd and DriveControl 12 bits (+1 mod 4096 per frame sent), "
-        "EncoderFeedback its 12-bit `sample_count`, DriveStatus, DriveDiagnostics and "
-        "ControllerHeartbeat 8 bits; one counter per message and sender, 0 at boot. Reserved bits "
-        "are sent as 0 and covered by the CRC."
+        "- **Freshness count n**: a node counts the frames it sends of each data message since its "
+        "session pair (own session, peer session) last changed: n = 0, 1, 2, ... (32 bits; every pair "
+        "change restarts every n at 0). The counter on the wire is n's low bits: WheelVoltageCmd and "
+        "DriveControl 12 bits, EncoderFeedback its 12-bit `sample_count` (n = the drive's periods since "
+        "the pair began, +1 every period whether or not a frame went out), DriveStatus, DriveDiagnostics "
+        "and ControllerHeartbeat 8 bits. The 8-bit counter of the session frames is +1 per frame and "
+        "not checked (a session only grows: that is a session frame's freshness). Reserved bits are "
+        "sent as 0 and covered by the CRC."
     )
     u = det.undetected
     add(
@@ -390,27 +416,33 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     add("| NOT_DATA | remote or CAN FD frame | rejected | `not_data` |")
     add("| UNKNOWN_ID | extended ID, other node, or a message this side does not receive | rejected | `unknown_id` |")
     add("| WRONG_DLC | DLC != 8 | rejected | `wrong_dlc` |")
-    add("| BAD_CRC | bytes 0-1 != the Profile 5 CRC | rejected | `bad_crc` |")
-    add("| WRONG_VERSION | DriveStatus/ControllerHeartbeat with `protocol_version` != 2, or a protocol-1 frame (its CRC-8/SAE-J1850 in byte 0 matches) | rejected; the peer's version is kept for the refusal message | `wrong_version` |")
-    add("| (new session) | DriveStatus/ControllerHeartbeat with a boot ID other than the sender's known one | the sender rebooted: the counter state of every message from it is reset, this frame is taken as the first | `peer_reboots` |")
-    add("| WRONG_SESSION | DriveControl whose `controller_boot` or `drive_boot` is not the current one | rejected (a request from before either reboot is never obeyed) | `wrong_session` |")
-    add("| OK | first frame since boot/resync/new session, or counter delta 1 | accepted | `ok` |")
+    add("| (session frame) | DriveSession / ControllerSession | the rules of *Versions and sessions*: a refresh or a learnt or dropped session is accepted, an older session STALE, another version WRONG_VERSION, else BAD_CRC | `ok`, `counter_stale`, `wrong_version`, `bad_crc` (+ `peer_reboots` for a known session replaced or dropped) |")
+    add("| WRONG_SESSION | a data frame while no session of its sender is known | rejected (nothing to check it with; a protocol-1/2 heartbeat: WRONG_VERSION) | `wrong_session` |")
+    add("| BAD_CRC | bytes 0-1 != the CRC with the candidate n' (below), the sender's known session and the receiver's own | rejected: corruption, a frame of another session pair (from before a reboot of either node), one a counter range or more old, or one from further ahead than the window | `bad_crc` |")
+    add(f"| WRONG_VERSION | DriveStatus/ControllerHeartbeat whose CRC passes with `protocol_version` != {PROTOCOL_VERSION}, or whose protocol-2 CRC (Profile 5) or protocol-1 CRC-8/SAE-J1850 (byte 0) matches with another version | rejected; the peer's version is kept for the refusal message | `wrong_version` |")
+    add("| OK | counter delta 1 (the first frame of a pair: n 0) | accepted | `ok` |")
     add("| REPEAT | counter delta 0 | rejected (a duplicate is never applied twice) | `counter_repeat` |")
     add("| SKIP | counter delta 2 .. window | **accepted** (the newest value is the best one to act on) | `counter_skip`, plus delta-1 `lost_frames` |")
-    add("| STALE | any other delta | rejected: not newer than the last accepted frame, whatever its age within 2^(bits-1) frames (a late, reordered or replayed frame), or beyond the window, or (WheelVoltageCmd at the drive, EncoderFeedback at the controller) further ahead than the time since the last accepted frame allows (below) | `counter_stale` |")
+    add("| STALE | any other delta, the CRC passing with the older n | rejected: not newer than the last accepted frame (a late, reordered or replayed frame of the same pair up to 2^(bits-1) frames old) | `counter_stale` |")
     add("")
     add(
-        "delta = (counter - counter of the last *accepted* frame of that message) mod 2^bits; the "
-        "window is 2^(bits-1) - 1 (2047 for 12-bit counters, 127 for 8-bit): serial-number "
-        "arithmetic (RFC 1982), so a frame is accepted only if it is newer. A rejected frame never "
-        "moves the reference, and **nothing resynchronises on its own**: a stale frame after an "
-        "outage is rejected like any other. A receiver forgets a message's counter state only at "
-        "(a) its own boot, (b) a new boot ID of the sender (the row above), (c) the drive: the "
-        "WheelVoltageCmd counter when ENABLE arrives after more than the watchdog timeout without "
-        f"an accepted command, (d) the controller: the EncoderFeedback counter after an outage "
-        f"longer than {amb_s * 1000:.0f} ms (0.9 x 2048 periods), whose length the sample count can "
-        "no longer give; that one gap is then sized by the time the controller watched it. "
-        "A new boot ID resets everything."
+        "delta = (counter - L) mod 2^bits, L the n of the last *accepted* frame of that message (-1 "
+        "after a pair change); the window w is 2^(bits-1) - 1 (2047 for 12-bit counters, 127 for "
+        "8-bit: serial-number arithmetic, RFC 1982), narrowed on the periodic streams by the time "
+        "bound below. The candidate n' = L if delta = 0, L + delta if 1 <= delta <= w, else the "
+        "newest older n with those counter bits, L - ((L - counter) mod 2^bits); the CRC is checked "
+        "with n'. So a genuine late or duplicate frame of the same pair is STALE or REPEAT (n' is its "
+        "n), while a replay a counter range or more old, a frame of another pair and one from "
+        "further ahead than the window all carry another n and fail the CRC. An accepted frame's n' "
+        "is its full n. A rejected frame never moves the reference, and **nothing resynchronises "
+        "on its own**: a stale frame after an outage is rejected like any other. A receiver forgets "
+        "a message's counter state only at (a) a pair change (its own boot or renewal, a new or "
+        "dropped peer session), (b) the drive: the WheelVoltageCmd stream, resynced to the "
+        "`cmd_next` of an accepted DriveControl ENABLE (never backwards), (c) the controller: after "
+        f"an EncoderFeedback outage longer than {amb_s * 1000:.0f} ms (0.9 x 2048 periods), whose "
+        "length the sample count can no longer give, it renews its session: a pair change for both "
+        "nodes (*Versions and sessions*); that one gap is then sized by the time the controller "
+        "watched it."
     )
     add("")
     add(
@@ -425,63 +457,184 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "The slack of 3 periods: 1 because e counts whole ticks of the receiver's clock, 1 for the last "
         "accepted frame sent up to a period late (a fixed-rate sender later than that counts an "
         "overrun and slips its schedule), 1 for it received up to a period late; clock rate "
-        "differences add under 0.01 period over 2047 periods at 100 ppm. So a frame old enough for "
-        "its 12-bit counter to wrap round into the window is STALE: a copy 3,000 frames old arriving "
-        "1 ms after the last accepted frame looks 1,096 ahead, against at most 4 allowed. An outage "
-        "of e periods still re-syncs exactly: the next frame is about e ahead, inside e + 3 (the "
-        "sample count then gives the controller the periods that passed). An outage longer than the "
-        "counter can size is re-synchronised explicitly, as (c) and (d) above say, never guessed. "
-        "Residual: a replayed frame whose age is within e + 3 frames below a multiple of 4096 "
-        "(4092 to 4095, 8188 to 8191, ... frames old for a copy re-sent within a period of the last "
-        "accepted frame) lands inside the bound and is not caught by the counter; DriveControl, "
-        "whose requests are bound to both boot IDs, and the 10 Hz DriveStatus, DriveDiagnostics "
-        "and ControllerHeartbeat keep the plain window, with its residual: a replay of one of the "
-        "10 Hz frames 129 to 255 frames (mod 256) old (13 to 25.5 s at 10 Hz) looks 1 to 127 ahead "
-        "and is accepted, and so is a DriveControl 2,049 to 4,095 (mod 4096) requests old within "
-        "the same two boots. C: `ddmr_e2e_check_fresh()` and "
+        "differences add under 0.01 period over 2047 periods at 100 ppm. So a copy 3,000 frames old "
+        "arriving 1 ms after the last accepted frame looks 1,096 ahead, against at most 4 allowed: its "
+        "candidate is an older n and its CRC fails. An outage of e periods still re-syncs exactly: "
+        "the next frame is about e ahead, inside e + 3 (the sample count then gives the controller "
+        "the periods that passed). An outage longer than the counter can size is re-synchronised "
+        "explicitly, as (b) and (c) above say, never guessed. C: `ddmr_e2e_check_fresh()` and "
         "`ddmr_e2e_fresh_window()` in ddmr_e2e.c; Python: `E2EReceiver.classify(..., now_ticks=)`."
     )
     add("")
-    add("## Versions and boots")
+    fr = freshness_bound(params=p)
+    s12, s8 = fr.in_session
+    cross = {(c.counter_bits, c.rebooted): c for c in fr.cross_reboot}
+
+    def _cross(bits: int) -> str:
+        parts = [f"{cross[(bits, w)].min_xor:,} ({w} rebooted)" for w in ("sender", "receiver", "both")]
+        return ", ".join(parts)
+
+    def _certain(bits: int) -> str:
+        parts = []
+        for w in ("sender", "receiver", "both"):
+            c = cross[(bits, w)]
+            parts.append(f"{c.certain_below_frames:,} frames ({duration_text(c.certain_below_s)} at "
+                         f"{c.rate_hz:g} Hz; {w})")
+        return ", ".join(parts)
+
+    add(
+        "**Freshness proof** (`ddmr protocol freshness-bound` computes every figure here). Every node "
+        "has a 32-bit session S, strictly greater at every boot and renewal, and counts the frames n "
+        "it sends of each message since its pair last changed; the CRC covers n, S_sender and "
+        "S_receiver, the wire only n's low 12 (8) bits. No two frames a node ever sends share (n, "
+        "S_sender, S_receiver), so a recorded frame differs from the frame the receiver expects in its "
+        "freshness value. The CRC is affine in its data: a recorded frame passes with the candidate "
+        "n' iff the CRC's linear part maps the difference of the two freshness values to 0, whatever "
+        "the payload and the data ID. Exactly, over every difference (the kernel of that linear map):"
+    )
     add("")
     add(
-        f"- **Version**: DriveStatus and ControllerHeartbeat carry `protocol_version` = {PROTOCOL_VERSION} "
-        "in byte 3. A node that sees another value (or a protocol-1 heartbeat) rejects the frame and "
-        "never acts on that peer: the controller refuses at start-up with a message naming both "
-        f"versions (after {VERSION_REFUSE_FRAMES} such frames and no valid DriveStatus), the drive "
-        "never learns the controller's boot ID and so refuses its DriveControl."
+        f"- same pair, 12-bit streams: {s12.passing:,} of {s12.differences:,} differences of n above "
+        f"the wire bits pass, and none is x ^ (x + m) for fewer than {s12.min_wraps:,} wraps m: every "
+        f"replay younger than {s12.certain_below_frames:,} frames ({duration_text(s12.certain_below_s)} "
+        f"at {s12.rate_hz:g} Hz) is rejected with certainty, whatever its age within that;"
     )
     add(
-        "- **Boot ID**: each node draws a boot ID in 1..255 at every boot, different from its "
-        "previous boot's (an NVM boot counter + 1 skipping 0, or a random draw), and sends it in "
-        "every DriveStatus (`drive_boot`) or ControllerHeartbeat (`controller_boot`). The drive "
-        "sends its first DriveStatus before its first EncoderFeedback. DriveControl names both "
-        "current boot IDs; the controller sends none before it has seen a DriveStatus."
+        f"- same pair, 8-bit streams: {s8.passing:,} of {s8.differences:,} pass, none below "
+        f"{s8.min_wraps:,} wraps: every replay younger than {s8.certain_below_frames:,} frames "
+        f"({duration_text(s8.certain_below_s)} at {s8.rate_hz:g} Hz) is rejected with certainty;"
     )
     add(
-        "- **Drive reboot** (the controller sees a new `drive_boot`): the sample count and the "
-        "encoder counts restart at 0. The controller resets its counter state, sends a "
-        "ControllerHeartbeat at once (the new boot learns the controller's boot ID only from "
-        "one and refuses DriveControl until then: an ENABLE before it is refused WRONG_SESSION, "
-        "and one re-sent on the next DriveStatus leaves the drive READY up to 100 ms), takes the new "
-        "boot's first feedback as continuing from the last known counts (no plausibility check "
-        "against the old boot's counts: no false trip), advances its reference by the wall time "
-        "since the last feedback, and re-enables the drive (READY after boot) with ENABLE for "
-        "the new boot ID. What the wheels turned between the old boot's last sample and the new "
-        "boot is in no frame: the controller's odometry misses it for good."
+        "- across a reboot of one node, or of both, with each rebooted session + 1 (a board's NVM "
+        "counter: S ^ (S + 1) = 2^j - 1), "
+        f"the smallest n ^ n' that can collide is {_cross(12)} on the 12-bit streams and {_cross(8)} "
+        "on the 8-bit ones, so a frame recorded before the reboot is rejected with certainty while "
+        f"both counts are below {_certain(12)} on the 12-bit streams and {_certain(8)} on the 8-bit "
+        "ones;"
     )
     add(
-        "- **Controller reboot** (the drive sees a new `controller_boot`): if RUNNING, FAULT with "
-        "CONTROLLER_REBOOT and 0 V at once (whatever the old controller commanded is void); the "
-        "new controller must send CLEAR_FAULT, then ENABLE. Voltage is never applied across a "
-        "restart of either node without that explicit sequence."
+        "- beyond those counts, and between sessions further apart (the emulators' wall-clock "
+        "sessions, the fault layer's, several reboots), a replay whose counter lands in the window "
+        f"passes with probability {s12.residual_per_frame:.1e} (12-bit) or {s8.residual_per_frame:.1e} "
+        "(8-bit) per frame: the CRC-16 residual, about 2^-16. Outside the window rejection stays "
+        "certain (counter and time bound). `--measure-frames N` replays old frames (ages 2049 to "
+        "20000) through the drive's receiver and counts the accepted ones."
+    )
+    add("")
+    add("## Versions and sessions")
+    add("")
+    add(
+        f"- **Version**: DriveStatus, ControllerHeartbeat and both session frames carry "
+        f"`protocol_version` = {PROTOCOL_VERSION} in byte 3. A node that sees another value (a frame "
+        "whose CRC passes with another version, or a heartbeat whose protocol-2 CRC or protocol-1 "
+        "CRC-8 matches) rejects the frame and never acts on that peer: the controller refuses at "
+        "start-up with a message naming both versions (after "
+        f"{VERSION_REFUSE_FRAMES} such frames and no valid DriveStatus), the drive never learns the "
+        "controller's session and so checks none of its frames."
+    )
+    add(
+        "- **Session**: each node has a session S in 1..2^32 - 1, strictly greater at every boot than "
+        "at its previous boot: a board, an NVM counter + 1 written before the first frame; an emulator "
+        "started by hand, the wall clock in 100 ms units since 2026-01-01 UTC (13.6 years of them), "
+        "strictly greater than any session the process drew before (a node's `session` setting "
+        "overrides it; the fault layer hands out strictly increasing ones across node restarts). "
+        "Byte 4 of DriveStatus and ControllerHeartbeat is S & 0xFF (`session_low`, informational, "
+        "not checked); the session frames carry all 32 bits."
+    )
+    add(
+        "- **Session frames**: each node sends its DriveSession / ControllerSession (bytes 4..7 = its "
+        "own S) at boot (its first frame), every 100 ms in every state, and once at once in answer to "
+        "a session frame that changed its session state. The CRC (n = 0) folds, as S_receiver, the "
+        "peer's session as the sender has learnt it since its own boot; else, in the answer to a "
+        "hello, that hello's session (sending the answer clears it); else 0: a *hello*. A known peer "
+        "session always wins over a pending hello (an old hello replayed to a node must not poison "
+        "its answer). A receiver takes a session frame with session s from its peer as follows:"
+    )
+    add(
+        "  1. its CRC passes folded with the receiver's own S: another version -> WRONG_VERSION; s "
+        "equal to the known peer session -> a refresh (accepted, nothing changes); smaller -> STALE; "
+        "greater -> learnt: a pair change (a new session if one was known), accepted, answered at "
+        "once;"
+    )
+    add(
+        "  2. else its CRC passes folded with 0 (a hello: the peer knows no session of ours): another "
+        "version -> WRONG_VERSION; s greater than the known peer session -> the known one is dropped "
+        "if there was one (the peer rebooted: a pair change, a new session), the hello is answered "
+        "at once folded with s; not greater -> STALE;"
+    )
+    add(
+        "  3. else WRONG_VERSION if its protocol-2 CRC matches with another version, else BAD_CRC."
+    )
+    add(
+        "- **Handshake**: a node learns a peer session only from a frame folded with its own current "
+        "S, that is one sent after its boot, so an old session frame replayed to a freshly booted node "
+        "teaches it nothing (a replayed hello gets one answer folded with a dead session, which the "
+        "real peer refuses; a replayed folded frame fails its CRC). A node sends **no data frame "
+        "while it knows no peer session** (the drive no EncoderFeedback, DriveStatus or "
+        "DriveDiagnostics; the controller no WheelVoltageCmd, DriveControl or ControllerHeartbeat): "
+        "there is nothing the peer could check. Its state machine runs as before. Cold start: 4 "
+        "session frames (a hello, its answer, the learnt answer, a refresh), then data."
+    )
+    add(
+        "- **Pair change**: the node's own session or the peer's as known changes (a peer session "
+        "dropped to none included): every n it sends restarts at 0, every receive reference at -1, "
+        "the time bound of the timed stream is forgotten."
+    )
+    add(
+        "- **Drive reboot** (the controller sees a hello with a greater drive session): the controller "
+        "drops the old session and answers with its session frame folded with the new one; the drive "
+        "learns the controller from it, and once both know each other the new pair's data flows "
+        "from n = 0 (sample count 0, encoder counts from 0). The controller takes the new pair's "
+        "first feedback as continuing from the last known counts (no plausibility check against the "
+        "old boot's counts: no false trip), advances its reference by the wall time since the last "
+        "feedback, and re-enables the drive (READY after boot) with an explicit ENABLE. What the "
+        "wheels turned between the old boot's last sample and the new boot is in no frame: the "
+        "controller's odometry misses it for good."
+    )
+    add(
+        "- **Controller reboot** (the drive sees a new controller session, from a hello or a folded "
+        "frame with a greater one): if RUNNING, FAULT with CONTROLLER_REBOOT and 0 V at once "
+        "(whatever the old controller commanded is void); the new controller must send CLEAR_FAULT, "
+        "then ENABLE. Voltage is never applied across a restart of either node without that "
+        "explicit sequence."
+    )
+    add(
+        f"- **Controller session renewal**: after an EncoderFeedback outage longer than {amb_s * 1000:.0f} ms "
+        "(0.9 x 2048 periods at the inner rate: longer than the 12-bit sample count can size) the "
+        "controller renews its session, S := S + 1 (strictly greater; the peer's is kept), which is "
+        "a pair change, and sends its session frame at once. The drive learns it by rule 1 (folded "
+        "with its session, greater) as a new controller session: FAULT with CONTROLLER_REBOOT if "
+        "RUNNING, and the controller then clears and enables as after any drive fault. After a "
+        "1.8 s feedback outage the controller is in SAFE_STOP anyway; the gap is sized by the time "
+        "it watched."
+    )
+    add(
+        "- **DriveControl** carries `cmd_next`, the n of the next WheelVoltageCmd the controller "
+        "will send. On an accepted ENABLE the drive resyncs its command stream to it: if cmd_next - 1 "
+        "is beyond the n of the last accepted command, that reference becomes cmd_next - 1 and the "
+        "stream's time bound is forgotten; never backwards (an older ENABLE replayed within the pair "
+        "moves nothing). So after a command outage longer than the 12-bit counter can size, the "
+        "next command is accepted again once the controller re-enables. DriveControl names no boot "
+        "IDs: its CRC binds it to both current sessions, so a request from before a reboot of "
+        "either node fails its CRC."
+    )
+    add(
+        "- **Bus monitors and logs** (`ddmr log inspect`, `E2EReceiver.for_monitor`): a monitor "
+        "learns both sessions from the session frames it can verify (folded with the other node's "
+        "known session, or a hello), restarts every stream at n 0 when either session changes, and "
+        "checks every data frame with the n', S_sender and S_receiver it knows. **A log that starts "
+        "mid-pair cannot be checked**: its session frames fold a session the monitor never saw "
+        "(BAD_CRC) and its data frames have no session to be checked with (WRONG_SESSION), until a "
+        "node boots within the log (its hello starts a handshake the monitor sees). Start recording "
+        "before the nodes boot."
     )
     add("")
     add("## Sample count and outages")
     add("")
     add(
-        "`EncoderFeedback.sample_count` counts the drive's periods since boot (+1 every period in "
-        "every state, mod 4096); the counts in the frame were sampled at the end of that period. "
+        "`EncoderFeedback.sample_count` is n mod 4096, n = the drive's periods since the current pair "
+        "began (+1 every period in every state; the first feedback of a pair carries 0); the counts "
+        "in the frame were sampled at the end of that period. "
         "The controller takes the difference to the last accepted frame as the number of drive "
         "periods that passed (exact up to 2047 periods, 2.0 s at 1 kHz) and re-runs its missed "
         "ticks, so its reference stays on the drive's clock through any outage the window accepts "
@@ -568,7 +721,8 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     add(f"| controller lost (no heartbeat) | {p.controller_lost_timeout_ms} ms | drive |")
     add(f"| feedback timeout -> HOLD (re-send last command) | {t_rt.feedback_timeout_s * 1000:g} ms | controller (realtime) |")
     add(f"| feedback missing -> SAFE_STOP (0 V commands) | {t_rt.safe_stop_after_s * 1000:g} ms | controller (realtime) |")
-    add(f"| outage beyond the sample count -> sized by time | {amb_s * 1000:.0f} ms | controller (realtime) |")
+    add(f"| outage beyond the sample count -> session renewed, gap sized by time | {amb_s * 1000:.0f} ms | controller (realtime) |")
+    add(f"| session frame (DriveSession, ControllerSession) period | {1000 / p.status_hz:g} ms | both |")
     add("| start-up: requests repeated until the state changes | 100 ms | controller |")
     add(f"| start-up timeout (no RUNNING) | {ControllerNodeConfig().startup_timeout_s:g} s | controller |")
     add("")
@@ -578,9 +732,10 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         f"An 8-byte standard frame is {fb.nominal_bits} bits including the 3-bit interframe "
         f"space ({fb.nominal_bits - 3} without), and at most {fb.worst_stuff_bits} stuff bits more: "
         f"{fb.worst_bits} bits worst case (Davis et al. 2007: 8s + 47 + floor((34 + 8s - 1)/4)). "
-        f"Traffic: two frames per inner period plus three at {p.status_hz} Hz (DriveStatus, "
-        "DriveDiagnostics, ControllerHeartbeat). Protocol 2 keeps 8-byte frames: the load is that "
-        "of protocol 1 plus the 10 Hz DriveDiagnostics (`ddmr protocol busload`)."
+        f"Traffic: two frames per inner period plus {SLOW_FRAMES} at {p.status_hz} Hz (DriveStatus, "
+        "DriveDiagnostics, ControllerHeartbeat, DriveSession, ControllerSession; the session frames' "
+        "few answers at a boot or renewal are left out). Protocol 3 keeps 8-byte frames: the load is "
+        "that of protocol 2 plus the two 10 Hz session frames (`ddmr protocol busload`)."
     )
     add("")
     add(

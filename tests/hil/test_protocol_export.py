@@ -78,17 +78,22 @@ def test_committed_spec_is_the_generated_one(exported: Path) -> None:
 
 def test_spec_has_every_section_and_figure(exported: Path) -> None:
     text = (exported / "PROTOCOL.md").read_text()
-    for heading in ("## Frames", "### Bit layout of all frames", "## E2E protection", "## Versions and boots",
+    for heading in ("## Frames", "### Bit layout of all frames", "## E2E protection", "## Versions and sessions",
                     "## Sample count and outages", "## Drive state machine and watchdog", "## Plausibility (above E2E)",
                     "## Timing", "## Bus load"):
         assert heading in text
     for msg in DB.messages:
         assert f"### {msg.name} (0x{msg.frame_id:03X}" in text
-    assert "| 500 kbit/s | 45.1 % | 54.8 % | 270 us | 540 us | 1836 Hz | 1800 Hz |" in text
-    assert "| 1000 kbit/s | 22.5 % | 27.4 % | 135 us | 270 us | 3688 Hz | 3600 Hz |" in text
+    assert "| 500 kbit/s | 45.5 % | 55.4 % | 270 us | 540 us | 1826 Hz | 1800 Hz |" in text
+    assert "| 1000 kbit/s | 22.8 % | 27.7 % | 135 us | 270 us | 3678 Hz | 3600 Hz |" in text
     assert "| 3 | `mode` `enable` `counter[11:8]` |" in text
-    # the Profile 5 vectors of the AUTOSAR PRS, computed by the shipped code
+    # the protocol-3 vectors, and the Profile 5 vectors of the AUTOSAR PRS for the protocol-2 CRC,
+    # computed by the shipped code
+    assert "0x1234, n 0, S_sender 0, S_receiver 0 -> `9a 0d`" in text
+    assert "0x002C, n 4096, S_sender 1, S_receiver 2 -> `82 47`" in text
+    assert "0x002C, n 0, S_sender 1, S_receiver 3 -> `96 14`" in text
     assert "counter 0 -> `1c ca 00 00 00 00 00 00`, counter 1 -> `cf 8d 01 00 00 00 00 00`" in text
+    assert "Profile 5 layout with a freshness value appended, so not Profile 5" in text
     assert "check(\"123456789\") = 0x29B1" in text
     assert "positive wheel voltage drives that wheel forward" in text
 

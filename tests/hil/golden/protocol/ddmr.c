@@ -50,8 +50,24 @@ static inline uint8_t pack_left_shift_u16(
     return (uint8_t)((uint8_t)(value << shift) & mask);
 }
 
+static inline uint8_t pack_left_shift_u32(
+    uint32_t value,
+    uint8_t shift,
+    uint8_t mask)
+{
+    return (uint8_t)((uint8_t)(value << shift) & mask);
+}
+
 static inline uint8_t pack_right_shift_u16(
     uint16_t value,
+    uint8_t shift,
+    uint8_t mask)
+{
+    return (uint8_t)((uint8_t)(value >> shift) & mask);
+}
+
+static inline uint8_t pack_right_shift_u32(
+    uint32_t value,
     uint8_t shift,
     uint8_t mask)
 {
@@ -64,6 +80,14 @@ static inline uint16_t unpack_left_shift_u16(
     uint8_t mask)
 {
     return (uint16_t)((uint16_t)(value & mask) << shift);
+}
+
+static inline uint32_t unpack_left_shift_u32(
+    uint8_t value,
+    uint8_t shift,
+    uint8_t mask)
+{
+    return (uint32_t)((uint32_t)(value & mask) << shift);
 }
 
 static inline uint8_t unpack_right_shift_u8(
@@ -80,6 +104,14 @@ static inline uint16_t unpack_right_shift_u16(
     uint8_t mask)
 {
     return (uint16_t)((uint16_t)(value & mask) >> shift);
+}
+
+static inline uint32_t unpack_right_shift_u32(
+    uint8_t value,
+    uint8_t shift,
+    uint8_t mask)
+{
+    return (uint32_t)((uint32_t)(value & mask) >> shift);
 }
 
 static uint64_t cantools_unsigned_from_double(double value)
@@ -106,7 +138,7 @@ int ddmr_drive_status_pack(
     dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
     dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
     dst_p[3] |= pack_left_shift_u8(src_p->protocol_version, 0u, 0xffu);
-    dst_p[4] |= pack_left_shift_u8(src_p->drive_boot, 0u, 0xffu);
+    dst_p[4] |= pack_left_shift_u8(src_p->session_low, 0u, 0xffu);
     dst_p[5] |= pack_left_shift_u8(src_p->state, 0u, 0x0fu);
     dst_p[5] |= pack_left_shift_u16(src_p->fault_flags, 4u, 0xf0u);
     dst_p[6] |= pack_right_shift_u16(src_p->fault_flags, 4u, 0xffu);
@@ -128,7 +160,7 @@ int ddmr_drive_status_unpack(
     dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
     dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
     dst_p->protocol_version = unpack_right_shift_u8(src_p[3], 0u, 0xffu);
-    dst_p->drive_boot = unpack_right_shift_u8(src_p[4], 0u, 0xffu);
+    dst_p->session_low = unpack_right_shift_u8(src_p[4], 0u, 0xffu);
     dst_p->state = unpack_right_shift_u8(src_p[5], 0u, 0x0fu);
     dst_p->fault_flags = unpack_right_shift_u16(src_p[5], 4u, 0xf0u);
     dst_p->fault_flags |= unpack_left_shift_u16(src_p[6], 4u, 0xffu);
@@ -212,24 +244,24 @@ bool ddmr_drive_status_protocol_version_is_in_phys_range(double value)
     return ((value >= 0.0) && (value <= 255.0));
 }
 
-uint8_t ddmr_drive_status_drive_boot_encode(double value)
+uint8_t ddmr_drive_status_session_low_encode(double value)
 {
     return (uint8_t)(cantools_unsigned_from_double(round(value)));
 }
 
-double ddmr_drive_status_drive_boot_decode(uint8_t value)
+double ddmr_drive_status_session_low_decode(uint8_t value)
 {
     return ((double)value);
 }
 
-bool ddmr_drive_status_drive_boot_is_in_range(uint8_t value)
+bool ddmr_drive_status_session_low_is_in_range(uint8_t value)
 {
     (void)value;
 
     return (true);
 }
 
-bool ddmr_drive_status_drive_boot_is_in_phys_range(double value)
+bool ddmr_drive_status_session_low_is_in_phys_range(double value)
 {
     return ((value >= 0.0) && (value <= 255.0));
 }
@@ -312,8 +344,10 @@ int ddmr_drive_control_pack(
     dst_p[2] |= pack_left_shift_u16(src_p->counter, 0u, 0xffu);
     dst_p[3] |= pack_right_shift_u16(src_p->counter, 8u, 0x0fu);
     dst_p[3] |= pack_left_shift_u8(src_p->request, 4u, 0xf0u);
-    dst_p[4] |= pack_left_shift_u8(src_p->controller_boot, 0u, 0xffu);
-    dst_p[5] |= pack_left_shift_u8(src_p->drive_boot, 0u, 0xffu);
+    dst_p[4] |= pack_left_shift_u32(src_p->cmd_next, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u32(src_p->cmd_next, 8u, 0xffu);
+    dst_p[6] |= pack_right_shift_u32(src_p->cmd_next, 16u, 0xffu);
+    dst_p[7] |= pack_right_shift_u32(src_p->cmd_next, 24u, 0xffu);
 
     return (8);
 }
@@ -332,8 +366,10 @@ int ddmr_drive_control_unpack(
     dst_p->counter = unpack_right_shift_u16(src_p[2], 0u, 0xffu);
     dst_p->counter |= unpack_left_shift_u16(src_p[3], 8u, 0x0fu);
     dst_p->request = unpack_right_shift_u8(src_p[3], 4u, 0xf0u);
-    dst_p->controller_boot = unpack_right_shift_u8(src_p[4], 0u, 0xffu);
-    dst_p->drive_boot = unpack_right_shift_u8(src_p[5], 0u, 0xffu);
+    dst_p->cmd_next = unpack_right_shift_u32(src_p[4], 0u, 0xffu);
+    dst_p->cmd_next |= unpack_left_shift_u32(src_p[5], 8u, 0xffu);
+    dst_p->cmd_next |= unpack_left_shift_u32(src_p[6], 16u, 0xffu);
+    dst_p->cmd_next |= unpack_left_shift_u32(src_p[7], 24u, 0xffu);
 
     return (0);
 }
@@ -409,48 +445,26 @@ bool ddmr_drive_control_request_is_in_phys_range(double value)
     return ((value >= 0.0) && (value <= 15.0));
 }
 
-uint8_t ddmr_drive_control_controller_boot_encode(double value)
+uint32_t ddmr_drive_control_cmd_next_encode(double value)
 {
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+    return (uint32_t)(cantools_unsigned_from_double(round(value)));
 }
 
-double ddmr_drive_control_controller_boot_decode(uint8_t value)
+double ddmr_drive_control_cmd_next_decode(uint32_t value)
 {
     return ((double)value);
 }
 
-bool ddmr_drive_control_controller_boot_is_in_range(uint8_t value)
+bool ddmr_drive_control_cmd_next_is_in_range(uint32_t value)
 {
     (void)value;
 
     return (true);
 }
 
-bool ddmr_drive_control_controller_boot_is_in_phys_range(double value)
+bool ddmr_drive_control_cmd_next_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_drive_control_drive_boot_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_control_drive_boot_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
-bool ddmr_drive_control_drive_boot_is_in_range(uint8_t value)
-{
-    (void)value;
-
-    return (true);
-}
-
-bool ddmr_drive_control_drive_boot_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
+    return ((value >= 0.0) && (value <= 4294967295.0));
 }
 
 int ddmr_controller_heartbeat_pack(
@@ -468,7 +482,7 @@ int ddmr_controller_heartbeat_pack(
     dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
     dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
     dst_p[3] |= pack_left_shift_u8(src_p->protocol_version, 0u, 0xffu);
-    dst_p[4] |= pack_left_shift_u8(src_p->controller_boot, 0u, 0xffu);
+    dst_p[4] |= pack_left_shift_u8(src_p->session_low, 0u, 0xffu);
     dst_p[5] |= pack_left_shift_u8(src_p->state, 0u, 0x0fu);
     dst_p[6] |= pack_left_shift_u8(src_p->fb_timeouts, 0u, 0xffu);
     dst_p[7] |= pack_left_shift_u8(src_p->deadline_misses, 0u, 0xffu);
@@ -489,7 +503,7 @@ int ddmr_controller_heartbeat_unpack(
     dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
     dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
     dst_p->protocol_version = unpack_right_shift_u8(src_p[3], 0u, 0xffu);
-    dst_p->controller_boot = unpack_right_shift_u8(src_p[4], 0u, 0xffu);
+    dst_p->session_low = unpack_right_shift_u8(src_p[4], 0u, 0xffu);
     dst_p->state = unpack_right_shift_u8(src_p[5], 0u, 0x0fu);
     dst_p->fb_timeouts = unpack_right_shift_u8(src_p[6], 0u, 0xffu);
     dst_p->deadline_misses = unpack_right_shift_u8(src_p[7], 0u, 0xffu);
@@ -572,24 +586,24 @@ bool ddmr_controller_heartbeat_protocol_version_is_in_phys_range(double value)
     return ((value >= 0.0) && (value <= 255.0));
 }
 
-uint8_t ddmr_controller_heartbeat_controller_boot_encode(double value)
+uint8_t ddmr_controller_heartbeat_session_low_encode(double value)
 {
     return (uint8_t)(cantools_unsigned_from_double(round(value)));
 }
 
-double ddmr_controller_heartbeat_controller_boot_decode(uint8_t value)
+double ddmr_controller_heartbeat_session_low_decode(uint8_t value)
 {
     return ((double)value);
 }
 
-bool ddmr_controller_heartbeat_controller_boot_is_in_range(uint8_t value)
+bool ddmr_controller_heartbeat_session_low_is_in_range(uint8_t value)
 {
     (void)value;
 
     return (true);
 }
 
-bool ddmr_controller_heartbeat_controller_boot_is_in_phys_range(double value)
+bool ddmr_controller_heartbeat_session_low_is_in_phys_range(double value)
 {
     return ((value >= 0.0) && (value <= 255.0));
 }
@@ -863,6 +877,288 @@ bool ddmr_drive_diagnostics_rx_session_errors_is_in_range(uint8_t value)
 bool ddmr_drive_diagnostics_rx_session_errors_is_in_phys_range(double value)
 {
     return ((value >= 0.0) && (value <= 255.0));
+}
+
+int ddmr_drive_session_pack(
+    uint8_t *dst_p,
+    const struct ddmr_drive_session_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_left_shift_u8(src_p->protocol_version, 0u, 0xffu);
+    dst_p[4] |= pack_left_shift_u32(src_p->session, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u32(src_p->session, 8u, 0xffu);
+    dst_p[6] |= pack_right_shift_u32(src_p->session, 16u, 0xffu);
+    dst_p[7] |= pack_right_shift_u32(src_p->session, 24u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_drive_session_unpack(
+    struct ddmr_drive_session_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    dst_p->protocol_version = unpack_right_shift_u8(src_p[3], 0u, 0xffu);
+    dst_p->session = unpack_right_shift_u32(src_p[4], 0u, 0xffu);
+    dst_p->session |= unpack_left_shift_u32(src_p[5], 8u, 0xffu);
+    dst_p->session |= unpack_left_shift_u32(src_p[6], 16u, 0xffu);
+    dst_p->session |= unpack_left_shift_u32(src_p[7], 24u, 0xffu);
+
+    return (0);
+}
+
+int ddmr_drive_session_init(struct ddmr_drive_session_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_drive_session_t));
+
+    return 0;
+}
+
+uint16_t ddmr_drive_session_crc_encode(double value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_session_crc_decode(uint16_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_session_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_session_crc_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 65535.0));
+}
+
+uint8_t ddmr_drive_session_counter_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_session_counter_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_session_counter_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_session_counter_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint8_t ddmr_drive_session_protocol_version_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_session_protocol_version_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_session_protocol_version_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_session_protocol_version_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint32_t ddmr_drive_session_session_encode(double value)
+{
+    return (uint32_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_session_session_decode(uint32_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_session_session_is_in_range(uint32_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_session_session_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 4294967295.0));
+}
+
+int ddmr_controller_session_pack(
+    uint8_t *dst_p,
+    const struct ddmr_controller_session_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_left_shift_u8(src_p->protocol_version, 0u, 0xffu);
+    dst_p[4] |= pack_left_shift_u32(src_p->session, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u32(src_p->session, 8u, 0xffu);
+    dst_p[6] |= pack_right_shift_u32(src_p->session, 16u, 0xffu);
+    dst_p[7] |= pack_right_shift_u32(src_p->session, 24u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_controller_session_unpack(
+    struct ddmr_controller_session_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    dst_p->protocol_version = unpack_right_shift_u8(src_p[3], 0u, 0xffu);
+    dst_p->session = unpack_right_shift_u32(src_p[4], 0u, 0xffu);
+    dst_p->session |= unpack_left_shift_u32(src_p[5], 8u, 0xffu);
+    dst_p->session |= unpack_left_shift_u32(src_p[6], 16u, 0xffu);
+    dst_p->session |= unpack_left_shift_u32(src_p[7], 24u, 0xffu);
+
+    return (0);
+}
+
+int ddmr_controller_session_init(struct ddmr_controller_session_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_controller_session_t));
+
+    return 0;
+}
+
+uint16_t ddmr_controller_session_crc_encode(double value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_controller_session_crc_decode(uint16_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_controller_session_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_controller_session_crc_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 65535.0));
+}
+
+uint8_t ddmr_controller_session_counter_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_controller_session_counter_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_controller_session_counter_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_controller_session_counter_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint8_t ddmr_controller_session_protocol_version_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_controller_session_protocol_version_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_controller_session_protocol_version_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_controller_session_protocol_version_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+uint32_t ddmr_controller_session_session_encode(double value)
+{
+    return (uint32_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_controller_session_session_decode(uint32_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_controller_session_session_is_in_range(uint32_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_controller_session_session_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 4294967295.0));
 }
 
 int ddmr_encoder_feedback_pack(

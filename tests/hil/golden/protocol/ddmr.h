@@ -49,6 +49,8 @@ extern "C" {
 #define DDMR_DRIVE_CONTROL_FRAME_ID (0x22u)
 #define DDMR_CONTROLLER_HEARTBEAT_FRAME_ID (0x23u)
 #define DDMR_DRIVE_DIAGNOSTICS_FRAME_ID (0x24u)
+#define DDMR_DRIVE_SESSION_FRAME_ID (0x25u)
+#define DDMR_CONTROLLER_SESSION_FRAME_ID (0x26u)
 #define DDMR_ENCODER_FEEDBACK_FRAME_ID (0x29u)
 #define DDMR_WHEEL_VOLTAGE_CMD_FRAME_ID (0x2cu)
 
@@ -57,6 +59,8 @@ extern "C" {
 #define DDMR_DRIVE_CONTROL_LENGTH (8u)
 #define DDMR_CONTROLLER_HEARTBEAT_LENGTH (8u)
 #define DDMR_DRIVE_DIAGNOSTICS_LENGTH (8u)
+#define DDMR_DRIVE_SESSION_LENGTH (8u)
+#define DDMR_CONTROLLER_SESSION_LENGTH (8u)
 #define DDMR_ENCODER_FEEDBACK_LENGTH (8u)
 #define DDMR_WHEEL_VOLTAGE_CMD_LENGTH (8u)
 
@@ -65,6 +69,8 @@ extern "C" {
 #define DDMR_DRIVE_CONTROL_IS_EXTENDED (0)
 #define DDMR_CONTROLLER_HEARTBEAT_IS_EXTENDED (0)
 #define DDMR_DRIVE_DIAGNOSTICS_IS_EXTENDED (0)
+#define DDMR_DRIVE_SESSION_IS_EXTENDED (0)
+#define DDMR_CONTROLLER_SESSION_IS_EXTENDED (0)
 #define DDMR_ENCODER_FEEDBACK_IS_EXTENDED (0)
 #define DDMR_WHEEL_VOLTAGE_CMD_IS_EXTENDED (0)
 
@@ -72,6 +78,8 @@ extern "C" {
 #define DDMR_DRIVE_STATUS_CYCLE_TIME_MS (100u)
 #define DDMR_CONTROLLER_HEARTBEAT_CYCLE_TIME_MS (100u)
 #define DDMR_DRIVE_DIAGNOSTICS_CYCLE_TIME_MS (100u)
+#define DDMR_DRIVE_SESSION_CYCLE_TIME_MS (100u)
+#define DDMR_CONTROLLER_SESSION_CYCLE_TIME_MS (100u)
 #define DDMR_ENCODER_FEEDBACK_CYCLE_TIME_MS (1u)
 #define DDMR_WHEEL_VOLTAGE_CMD_CYCLE_TIME_MS (1u)
 
@@ -98,6 +106,8 @@ extern "C" {
 #define DDMR_DRIVE_CONTROL_NAME "DriveControl"
 #define DDMR_CONTROLLER_HEARTBEAT_NAME "ControllerHeartbeat"
 #define DDMR_DRIVE_DIAGNOSTICS_NAME "DriveDiagnostics"
+#define DDMR_DRIVE_SESSION_NAME "DriveSession"
+#define DDMR_CONTROLLER_SESSION_NAME "ControllerSession"
 #define DDMR_ENCODER_FEEDBACK_NAME "EncoderFeedback"
 #define DDMR_WHEEL_VOLTAGE_CMD_NAME "WheelVoltageCmd"
 
@@ -105,19 +115,18 @@ extern "C" {
 #define DDMR_DRIVE_STATUS_CRC_NAME "crc"
 #define DDMR_DRIVE_STATUS_COUNTER_NAME "counter"
 #define DDMR_DRIVE_STATUS_PROTOCOL_VERSION_NAME "protocol_version"
-#define DDMR_DRIVE_STATUS_DRIVE_BOOT_NAME "drive_boot"
+#define DDMR_DRIVE_STATUS_SESSION_LOW_NAME "session_low"
 #define DDMR_DRIVE_STATUS_STATE_NAME "state"
 #define DDMR_DRIVE_STATUS_FAULT_FLAGS_NAME "fault_flags"
 #define DDMR_DRIVE_STATUS_CMD_AGE_MS_NAME "cmd_age_ms"
 #define DDMR_DRIVE_CONTROL_CRC_NAME "crc"
 #define DDMR_DRIVE_CONTROL_COUNTER_NAME "counter"
 #define DDMR_DRIVE_CONTROL_REQUEST_NAME "request"
-#define DDMR_DRIVE_CONTROL_CONTROLLER_BOOT_NAME "controller_boot"
-#define DDMR_DRIVE_CONTROL_DRIVE_BOOT_NAME "drive_boot"
+#define DDMR_DRIVE_CONTROL_CMD_NEXT_NAME "cmd_next"
 #define DDMR_CONTROLLER_HEARTBEAT_CRC_NAME "crc"
 #define DDMR_CONTROLLER_HEARTBEAT_COUNTER_NAME "counter"
 #define DDMR_CONTROLLER_HEARTBEAT_PROTOCOL_VERSION_NAME "protocol_version"
-#define DDMR_CONTROLLER_HEARTBEAT_CONTROLLER_BOOT_NAME "controller_boot"
+#define DDMR_CONTROLLER_HEARTBEAT_SESSION_LOW_NAME "session_low"
 #define DDMR_CONTROLLER_HEARTBEAT_STATE_NAME "state"
 #define DDMR_CONTROLLER_HEARTBEAT_FB_TIMEOUTS_NAME "fb_timeouts"
 #define DDMR_CONTROLLER_HEARTBEAT_DEADLINE_MISSES_NAME "deadline_misses"
@@ -128,6 +137,14 @@ extern "C" {
 #define DDMR_DRIVE_DIAGNOSTICS_RX_DLC_ERRORS_NAME "rx_dlc_errors"
 #define DDMR_DRIVE_DIAGNOSTICS_WATCHDOG_TRIPS_NAME "watchdog_trips"
 #define DDMR_DRIVE_DIAGNOSTICS_RX_SESSION_ERRORS_NAME "rx_session_errors"
+#define DDMR_DRIVE_SESSION_CRC_NAME "crc"
+#define DDMR_DRIVE_SESSION_COUNTER_NAME "counter"
+#define DDMR_DRIVE_SESSION_PROTOCOL_VERSION_NAME "protocol_version"
+#define DDMR_DRIVE_SESSION_SESSION_NAME "session"
+#define DDMR_CONTROLLER_SESSION_CRC_NAME "crc"
+#define DDMR_CONTROLLER_SESSION_COUNTER_NAME "counter"
+#define DDMR_CONTROLLER_SESSION_PROTOCOL_VERSION_NAME "protocol_version"
+#define DDMR_CONTROLLER_SESSION_SESSION_NAME "session"
 #define DDMR_ENCODER_FEEDBACK_CRC_NAME "crc"
 #define DDMR_ENCODER_FEEDBACK_SAMPLE_COUNT_NAME "sample_count"
 #define DDMR_ENCODER_FEEDBACK_CMD_COUNTER_ECHO_NAME "cmd_counter_echo"
@@ -143,13 +160,13 @@ extern "C" {
 /**
  * Signals in message DriveStatus.
  *
- * Drive heartbeat, 10 Hz: protocol version, boot ID, state machine, latched fault flags, command age.
+ * Drive heartbeat, 10 Hz: protocol version, session low byte, state machine, latched fault flags, command age.
  *
  * All signal values are as on the CAN bus.
  */
 struct ddmr_drive_status_t {
     /**
-     * Profile 5 CRC-16 over bytes 2..7 + data ID (the frame ID) low, high; low byte first.
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the drive's session, the controller's session as the drive knows it (4 bytes LE each), data ID low, high; low byte first.
      *
      * Range: 0..65535 (0..65535 -)
      * Scale: 1
@@ -158,7 +175,7 @@ struct ddmr_drive_status_t {
     uint16_t crc;
 
     /**
-     * +1 mod 256 per frame sent.
+     * n mod 256: +1 per frame sent, from 0 when the drive's session pair changes.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
@@ -167,7 +184,7 @@ struct ddmr_drive_status_t {
     uint8_t counter;
 
     /**
-     * 2. A receiver refuses any other value.
+     * 3. A receiver refuses any other value.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
@@ -176,13 +193,13 @@ struct ddmr_drive_status_t {
     uint8_t protocol_version;
 
     /**
-     * Drawn at every drive boot, 1..255, different from the previous boot's; never 0.
+     * The drive session's low 8 bits (informational; the session frame carries all 32).
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
      * Offset: 0
      */
-    uint8_t drive_boot;
+    uint8_t session_low;
 
     /**
      * Range: 0..15 (0..15 -)
@@ -213,13 +230,13 @@ struct ddmr_drive_status_t {
 /**
  * Signals in message DriveControl.
  *
- * Event: state requests, bound to the current boot of both nodes. ENABLE READY->RUNNING, DISABLE RUNNING->READY, CLEAR_FAULT FAULT->READY. The only way out of FAULT.
+ * Event: state requests, bound to both nodes' current sessions by the CRC. ENABLE READY->RUNNING, DISABLE RUNNING->READY, CLEAR_FAULT FAULT->READY. The only way out of FAULT.
  *
  * All signal values are as on the CAN bus.
  */
 struct ddmr_drive_control_t {
     /**
-     * Profile 5 CRC-16 over bytes 2..7 + data ID (the frame ID) low, high; low byte first.
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the controller's session, the drive's session as the controller knows it (4 bytes LE each), data ID low, high; low byte first.
      *
      * Range: 0..65535 (0..65535 -)
      * Scale: 1
@@ -228,7 +245,7 @@ struct ddmr_drive_control_t {
     uint16_t crc;
 
     /**
-     * +1 mod 4096 per frame sent.
+     * n mod 4096: +1 per frame sent, from 0 when the controller's session pair changes.
      *
      * Range: 0..4095 (0..4095 -)
      * Scale: 1
@@ -244,34 +261,25 @@ struct ddmr_drive_control_t {
     uint8_t request;
 
     /**
-     * The sender's boot ID (as in its ControllerHeartbeat).
+     * The freshness count n of the next WheelVoltageCmd; the drive resyncs its command stream to it on an accepted ENABLE, never backwards.
      *
-     * Range: 0..255 (0..255 -)
+     * Range: 0..4294967295 (0..4294967295 -)
      * Scale: 1
      * Offset: 0
      */
-    uint8_t controller_boot;
-
-    /**
-     * The drive boot ID the request is for (from DriveStatus); other values: refused.
-     *
-     * Range: 0..255 (0..255 -)
-     * Scale: 1
-     * Offset: 0
-     */
-    uint8_t drive_boot;
+    uint32_t cmd_next;
 };
 
 /**
  * Signals in message ControllerHeartbeat.
  *
- * Controller heartbeat, 10 Hz: protocol version, boot ID, controller state and its feedback counters (wrapping mod 256). Does not feed the drive watchdog.
+ * Controller heartbeat, 10 Hz: protocol version, session low byte, controller state and its feedback counters (wrapping mod 256). Does not feed the drive watchdog.
  *
  * All signal values are as on the CAN bus.
  */
 struct ddmr_controller_heartbeat_t {
     /**
-     * Profile 5 CRC-16 over bytes 2..7 + data ID (the frame ID) low, high; low byte first.
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the controller's session, the drive's session as the controller knows it (4 bytes LE each), data ID low, high; low byte first.
      *
      * Range: 0..65535 (0..65535 -)
      * Scale: 1
@@ -280,7 +288,7 @@ struct ddmr_controller_heartbeat_t {
     uint16_t crc;
 
     /**
-     * +1 mod 256 per frame sent.
+     * n mod 256: +1 per frame sent, from 0 when the controller's session pair changes.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
@@ -289,7 +297,7 @@ struct ddmr_controller_heartbeat_t {
     uint8_t counter;
 
     /**
-     * 2. A receiver refuses any other value.
+     * 3. A receiver refuses any other value.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
@@ -298,13 +306,13 @@ struct ddmr_controller_heartbeat_t {
     uint8_t protocol_version;
 
     /**
-     * Drawn at every controller boot, 1..255, different from the previous boot's; never 0.
+     * The controller session's low 8 bits (informational).
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
      * Offset: 0
      */
-    uint8_t controller_boot;
+    uint8_t session_low;
 
     /**
      * Range: 0..15 (0..15 -)
@@ -341,7 +349,7 @@ struct ddmr_controller_heartbeat_t {
  */
 struct ddmr_drive_diagnostics_t {
     /**
-     * Profile 5 CRC-16 over bytes 2..7 + data ID (the frame ID) low, high; low byte first.
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the drive's session, the controller's session as the drive knows it (4 bytes LE each), data ID low, high; low byte first.
      *
      * Range: 0..65535 (0..65535 -)
      * Scale: 1
@@ -350,7 +358,7 @@ struct ddmr_drive_diagnostics_t {
     uint16_t crc;
 
     /**
-     * +1 mod 256 per frame sent.
+     * n mod 256: +1 per frame sent, from 0 when the drive's session pair changes.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
@@ -395,13 +403,103 @@ struct ddmr_drive_diagnostics_t {
     uint8_t watchdog_trips;
 
     /**
-     * Frames refused for a wrong protocol version or session (boot IDs), mod 256.
+     * Frames refused for a wrong protocol version or sent before a session was known, mod 256.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
      * Offset: 0
      */
     uint8_t rx_session_errors;
+};
+
+/**
+ * Signals in message DriveSession.
+ *
+ * Drive session announce: at boot, 10 Hz, and at once in answer to a ControllerSession that changed the drive's session state. Its CRC (n = 0) folds the controller's session as the drive has learnt it since its boot, or the session of the hello it answers, or 0 (a hello).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_drive_session_t {
+    /**
+     * CRC-16 over bytes 2..7, n = 0, the drive's session, the fold (the controller's session as the drive knows it, or 0), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * +1 mod 256 per frame sent (not checked: a session only grows, which is an announce's freshness).
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * 3. A receiver refuses any other value.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t protocol_version;
+
+    /**
+     * The drive's session: strictly greater at every boot (a board: an NVM counter + 1, written before the first frame). Never 0.
+     *
+     * Range: 0..4294967295 (0..4294967295 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint32_t session;
+};
+
+/**
+ * Signals in message ControllerSession.
+ *
+ * Controller session announce: at boot and renewal, 10 Hz, and at once in answer to a DriveSession that changed the controller's session state. Its CRC (n = 0) folds the drive's session as the controller has learnt it since its boot, or the session of the hello it answers, or 0 (a hello).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_controller_session_t {
+    /**
+     * CRC-16 over bytes 2..7, n = 0, the controller's session, the fold (the drive's session as the controller knows it, or 0), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * +1 mod 256 per frame sent (not checked).
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * 3. A receiver refuses any other value.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t protocol_version;
+
+    /**
+     * The controller's session: strictly greater at every boot and renewal. Never 0.
+     *
+     * Range: 0..4294967295 (0..4294967295 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint32_t session;
 };
 
 /**
@@ -413,7 +511,7 @@ struct ddmr_drive_diagnostics_t {
  */
 struct ddmr_encoder_feedback_t {
     /**
-     * Profile 5 CRC-16 over bytes 2..7 + data ID (the frame ID) low, high; low byte first.
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the drive's session, the controller's session as the drive knows it (4 bytes LE each), data ID low, high; low byte first.
      *
      * Range: 0..65535 (0..65535 -)
      * Scale: 1
@@ -422,7 +520,7 @@ struct ddmr_encoder_feedback_t {
     uint16_t crc;
 
     /**
-     * Drive periods since boot mod 4096 (+1 every period in every state): the E2E counter, and how many drive periods passed between two frames.
+     * n mod 4096, n = drive periods since the drive's session pair began (+1 every period in every state): the E2E counter, and how many drive periods passed between two frames.
      *
      * Range: 0..4095 (0..4095 -)
      * Scale: 1
@@ -467,7 +565,7 @@ struct ddmr_encoder_feedback_t {
  */
 struct ddmr_wheel_voltage_cmd_t {
     /**
-     * Profile 5 CRC-16 over bytes 2..7 + data ID (the frame ID) low, high; low byte first.
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the controller's session, the drive's session as the controller knows it (4 bytes LE each), data ID low, high; low byte first.
      *
      * Range: 0..65535 (0..65535 -)
      * Scale: 1
@@ -476,7 +574,7 @@ struct ddmr_wheel_voltage_cmd_t {
     uint16_t crc;
 
     /**
-     * +1 mod 4096 per frame sent.
+     * n mod 4096: +1 per frame sent, from 0 when the controller's session pair changes.
      *
      * Range: 0..4095 (0..4095 -)
      * Scale: 1
@@ -685,7 +783,7 @@ bool ddmr_drive_status_protocol_version_is_in_phys_range(double value);
  *
  * @return Encoded signal.
  */
-uint8_t ddmr_drive_status_drive_boot_encode(double value);
+uint8_t ddmr_drive_status_session_low_encode(double value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -694,7 +792,7 @@ uint8_t ddmr_drive_status_drive_boot_encode(double value);
  *
  * @return Decoded signal.
  */
-double ddmr_drive_status_drive_boot_decode(uint8_t value);
+double ddmr_drive_status_session_low_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -703,7 +801,7 @@ double ddmr_drive_status_drive_boot_decode(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_drive_status_drive_boot_is_in_range(uint8_t value);
+bool ddmr_drive_status_session_low_is_in_range(uint8_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.
@@ -716,7 +814,7 @@ bool ddmr_drive_status_drive_boot_is_in_range(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_drive_status_drive_boot_is_in_phys_range(double value);
+bool ddmr_drive_status_session_low_is_in_phys_range(double value);
 
 /**
  * Encode given signal by applying scaling and offset.
@@ -1002,7 +1100,7 @@ bool ddmr_drive_control_request_is_in_phys_range(double value);
  *
  * @return Encoded signal.
  */
-uint8_t ddmr_drive_control_controller_boot_encode(double value);
+uint32_t ddmr_drive_control_cmd_next_encode(double value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -1011,7 +1109,7 @@ uint8_t ddmr_drive_control_controller_boot_encode(double value);
  *
  * @return Decoded signal.
  */
-double ddmr_drive_control_controller_boot_decode(uint8_t value);
+double ddmr_drive_control_cmd_next_decode(uint32_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1020,7 +1118,7 @@ double ddmr_drive_control_controller_boot_decode(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_drive_control_controller_boot_is_in_range(uint8_t value);
+bool ddmr_drive_control_cmd_next_is_in_range(uint32_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.
@@ -1033,47 +1131,7 @@ bool ddmr_drive_control_controller_boot_is_in_range(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_drive_control_controller_boot_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_control_drive_boot_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_control_drive_boot_decode(uint8_t value);
-
-/**
- * Check that given signal is in allowed range.
- *
- * @param[in] value Signal to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_control_drive_boot_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_control_drive_boot_is_in_phys_range(double value);
+bool ddmr_drive_control_cmd_next_is_in_phys_range(double value);
 
 /**
  * Pack message ControllerHeartbeat.
@@ -1239,7 +1297,7 @@ bool ddmr_controller_heartbeat_protocol_version_is_in_phys_range(double value);
  *
  * @return Encoded signal.
  */
-uint8_t ddmr_controller_heartbeat_controller_boot_encode(double value);
+uint8_t ddmr_controller_heartbeat_session_low_encode(double value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -1248,7 +1306,7 @@ uint8_t ddmr_controller_heartbeat_controller_boot_encode(double value);
  *
  * @return Decoded signal.
  */
-double ddmr_controller_heartbeat_controller_boot_decode(uint8_t value);
+double ddmr_controller_heartbeat_session_low_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1257,7 +1315,7 @@ double ddmr_controller_heartbeat_controller_boot_decode(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_controller_heartbeat_controller_boot_is_in_range(uint8_t value);
+bool ddmr_controller_heartbeat_session_low_is_in_range(uint8_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.
@@ -1270,7 +1328,7 @@ bool ddmr_controller_heartbeat_controller_boot_is_in_range(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool ddmr_controller_heartbeat_controller_boot_is_in_phys_range(double value);
+bool ddmr_controller_heartbeat_session_low_is_in_phys_range(double value);
 
 /**
  * Encode given signal by applying scaling and offset.
@@ -1708,6 +1766,400 @@ bool ddmr_drive_diagnostics_rx_session_errors_is_in_range(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_diagnostics_rx_session_errors_is_in_phys_range(double value);
+
+/**
+ * Pack message DriveSession.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_drive_session_pack(
+    uint8_t *dst_p,
+    const struct ddmr_drive_session_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message DriveSession.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_drive_session_unpack(
+    struct ddmr_drive_session_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from DriveSession.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_drive_session_init(struct ddmr_drive_session_t *msg_p);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t ddmr_drive_session_crc_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_session_crc_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_session_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_session_crc_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_drive_session_counter_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_session_counter_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_session_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_session_counter_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_drive_session_protocol_version_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_session_protocol_version_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_session_protocol_version_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_session_protocol_version_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint32_t ddmr_drive_session_session_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_session_session_decode(uint32_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_session_session_is_in_range(uint32_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_session_session_is_in_phys_range(double value);
+
+/**
+ * Pack message ControllerSession.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_controller_session_pack(
+    uint8_t *dst_p,
+    const struct ddmr_controller_session_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message ControllerSession.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_controller_session_unpack(
+    struct ddmr_controller_session_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from ControllerSession.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_controller_session_init(struct ddmr_controller_session_t *msg_p);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t ddmr_controller_session_crc_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_controller_session_crc_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_session_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_session_crc_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_controller_session_counter_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_controller_session_counter_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_session_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_session_counter_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_controller_session_protocol_version_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_controller_session_protocol_version_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_session_protocol_version_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_session_protocol_version_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint32_t ddmr_controller_session_session_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_controller_session_session_decode(uint32_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_session_session_is_in_range(uint32_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_session_session_is_in_phys_range(double value);
 
 /**
  * Pack message EncoderFeedback.
