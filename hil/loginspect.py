@@ -4,9 +4,17 @@ Reads what `candump -L` writes and what python-can's loggers write (`can.LogRead
 suffix: .log candump, .asc, .blf, .csv, .trc), then for one node's frames:
 
 - every frame goes through the protocol's own receive checks (hil.protocol.e2e's monitor
-  receiver, the same code the nodes run): CRC, DLC, unknown ID, and the rolling counter
-  per message (repeat, jump, skip with the number of frames lost); each frame that fails
-  is listed with its index, time, ID and reason;
+  receiver, the same code the nodes run): CRC, DLC, unknown ID, version, and the rolling
+  counter per message (repeat, jump, skip with the number of frames lost); each frame that
+  fails is listed with its index, time, ID and reason;
+- protocol 3 sessions: the monitor learns both nodes' sessions from the session frames it
+  can verify (DriveSession / ControllerSession folded with the other node's known session,
+  or a hello) and checks every data frame's CRC with the freshness value (n, the sender's
+  session, the receiver's); every session change (a boot, a renewal) is listed and restarts
+  every stream. **A log that starts mid-pair cannot be CRC-checked**: its session frames
+  fold a session the log never showed (BAD_CRC) and its data frames have no session to be
+  checked with (WRONG_SESSION, counted `unchecked_frames`) until a node boots within the
+  log; record from before the nodes boot;
 - accepted frames are decoded with the DBC (cantools) into physical signals;
 - per message: count, cycle time p50/p99/max, and gaps (an interval longer than
   `gap_factor` x the message's median cycle time) with the ones longer than the drive's
@@ -109,6 +117,12 @@ class LogInspection:
     lost_frames: int = 0  # frames missing behind counter skips
     unknown_id_frames: int = 0  # another node's or an unknown message (incl. extended IDs)
     not_data_frames: int = 0  # remote, error or CAN FD frames
+    # data frames seen while the monitor knew no session pair (WRONG_SESSION): a log that
+    # starts mid-pair cannot be CRC-checked until a node boots within it
+    unchecked_frames: int = 0
+    wrong_version_frames: int = 0  # a peer on another protocol version (or 1 in 256 heartbeats of an unchecked log)
+    sessions: dict[str, int] = field(default_factory=dict)  # the last session learnt per node (0: none)
+    session_changes: list[dict[str, Any]] = field(default_factory=list)  # {t_s, node, session} per change
     duration_s: float = 0.0
     findings: list[dict[str, Any]] = field(default_factory=list)  # each frame failing a check (first MAX_LISTED)
     gaps: list[dict[str, Any]] = field(default_factory=list)  # first MAX_LISTED
@@ -220,8 +234,13 @@ def inspect_frames(frames: Iterable[Frame], cfg: InspectConfig | None = None, *,
         t = fr.t_s - t0
         t_last = t
         cmd = node_ids.get(fr.arbitration_id) if not fr.is_extended_id else None
+        known = dict(rx.sessions)
         r = rx.classify(fr.arbitration_id, fr.data, is_extended_id=fr.is_extended_id,
                         is_remote_frame=fr.is_remote_frame, is_error_frame=fr.is_error_frame, is_fd=fr.is_fd)
+        if rx.sessions != known:
+            for node, sess in rx.sessions.items():
+                if sess != known[node] and len(res.session_changes) < MAX_LISTED:
+                    res.session_changes.append({"t_s": t, "node": node, "session": sess})
         if cmd is not None:
             res.node_frames += 1
             times[names[cmd]].append(t)
@@ -279,6 +298,9 @@ def inspect_frames(frames: Iterable[Frame], cfg: InspectConfig | None = None, *,
     res.lost_frames = c.lost_frames
     res.unknown_id_frames = c.unknown_id
     res.not_data_frames = c.not_data
+    res.unchecked_frames = c.wrong_session
+    res.wrong_version_frames = c.wrong_version
+    res.sessions = dict(rx.sessions)
     res.duration_s = t_last
     res.latency_cmd_to_feedback = echo.stats()
     res.latency_feedback_to_cmd = duration_stats(fb_to_cmd)
@@ -334,7 +356,12 @@ def format_report(r: LogInspection) -> str:
         f"{r.counter_stale}), unknown IDs {r.unknown_id_frames}, not data {r.not_data_frames}",
         f"  gaps {r.gap_count} (outages > {1000 * InspectConfig().outage_s:.0f} ms: {r.outages}), "
         f"watchdog trips {r.watchdog_trips}",
+        f"  sessions: drive {r.sessions.get('Drive', 0)}, controller {r.sessions.get('Controller', 0)} "
+        f"({len(r.session_changes)} changes), wrong version {r.wrong_version_frames}",
     ]
+    if r.unchecked_frames:
+        L.append(f"  {r.unchecked_frames} data frames could not be CRC-checked (no session pair known: the log starts "
+                 "mid-pair; record from before the nodes boot)")
     for name, m in r.messages.items():
         cy = m["cycle"]
         L.append(f"  {name:20s} {m['frames']:7d} frames, cycle p50/p99/max {cy['p50_us']:.0f}/{cy['p99_us']:.0f}/"

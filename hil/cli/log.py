@@ -47,8 +47,10 @@ def register(subparsers: Any) -> None:
         "inspect", help="check, decode and time every frame of a CAN log",
         description=(
             "Read a CAN log (what `candump -L` writes, or python-can's .log/.asc/.blf/.csv/.trc; a HIL run's "
-            "bus.log) and, for one node: check every frame with the protocol's E2E receiver (CRC, DLC, "
-            "unknown ID, rolling counter: repeats, jumps, skips and the frames lost), decode the accepted "
+            "bus.log) and, for one node: check every frame with the protocol's E2E receiver (both sessions "
+            "learnt from the session frames, CRC over the freshness value, DLC, unknown ID, rolling counter: "
+            "repeats, jumps, skips and the frames lost; a log that starts mid-pair cannot be CRC-checked: "
+            "record from before the nodes boot), decode the accepted "
             "ones with the DBC, find gaps and outages per message, cycle-time and latency statistics, "
             "drive and controller state transitions (watchdog trips) and DriveControl requests. "
             "Exit 0 when every frame of the node is valid with no counter or cycle-time gap, 1 when "

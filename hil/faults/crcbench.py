@@ -1,11 +1,14 @@
-"""Residual errors of the v2 E2E check under random corruption, measured on many frames.
+"""Residual errors of the protocol-3 E2E check under random corruption, measured on many frames.
 
-`corruption_trials(n)` takes genuine frames of every message in mid-stream (each receiver
-has just accepted the frame before), XORs each with a random non-zero 64-bit mask (the
-random_corruption fault), and counts what got through each layer: the CRC-16 alone, then
-the counter window (the frame must also look newer), then the nodes' plausibility checks
-(feedback count jump, command voltage). No nodes, no bus: the receive path only, so 10^5
-frames take seconds. `ddmr faults --crc-trials N` prints it (a benchmark, not a CI test).
+`corruption_trials(n)` takes genuine frames of every message in mid-stream (a bus monitor
+that knows both sessions has just accepted the frame before, n = k - 1), XORs each with a
+random non-zero 64-bit mask (the random_corruption fault), and counts what got through
+each layer: the CRC-16 alone (over the frame, the freshness value with the candidate n'
+the receiver takes from the corrupted counter bits, and the data ID; a session frame:
+with n 0 and either fold a monitor checks), then the receiver (the counter window, the
+version, the session rules), then the nodes' plausibility checks (feedback count jump,
+command voltage). No nodes, no bus: the receive path only, so 10^5 frames take seconds.
+`ddmr faults --crc-trials N` prints it (a benchmark, not a CI test).
 """
 
 from __future__ import annotations
@@ -16,21 +19,26 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from hil.protocol.codec import (
+    COUNTER_BITS,
     MESSAGE_SPECS,
     PROTOCOL_VERSION,
+    SESSION_CMDS,
     ControllerHeartbeat,
+    ControllerSession,
     DriveControl,
     DriveDiagnostics,
+    DriveSession,
     DriveStatus,
     EncoderFeedback,
     WheelVoltageCmd,
     encode,
     wrap_diff,
 )
-from hil.protocol.crc16 import e2e_crc16
-from hil.protocol.e2e import E2EReceiver
+from hil.protocol.crc16 import e2e_crc_v3
+from hil.protocol.e2e import E2EReceiver, default_window
 
 P_CRC = 2.0**-16
+S_DRIVE, S_CTRL = 5, 7  # the pair the monitor knows
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -54,36 +62,69 @@ def _genuine(name: str, k: int, rng: random.Random) -> Any:
     if name == "EncoderFeedback":
         return EncoderFeedback(c12, k % 16, (100 * k) % 65536, (90 * k) % 65536)
     if name == "DriveStatus":
-        return DriveStatus(c8, PROTOCOL_VERSION, 5, 2, 0, 1)
+        return DriveStatus(c8, PROTOCOL_VERSION, S_DRIVE, 2, 0, 1)
     if name == "DriveDiagnostics":
         return DriveDiagnostics(c8, 0, 0, 0, 0, 0)
     if name == "ControllerHeartbeat":
-        return ControllerHeartbeat(c8, PROTOCOL_VERSION, 7, 1, 0, 0)
-    return DriveControl(c12, 1, 7, 5)
+        return ControllerHeartbeat(c8, PROTOCOL_VERSION, S_CTRL, 1, 0, 0)
+    if name == "DriveSession":
+        return DriveSession(c8, PROTOCOL_VERSION, S_DRIVE)
+    if name == "ControllerSession":
+        return ControllerSession(c8, PROTOCOL_VERSION, S_CTRL)
+    return DriveControl(c12, 1, k)
+
+
+def _fv(cmd: int, sender: str, n: int) -> tuple[int, int, int]:
+    """The freshness value a genuine frame of the pair carries (session frames: n 0, folded
+    with the peer's session, as after the handshake)."""
+    s_tx, s_rx = (S_DRIVE, S_CTRL) if sender == "Drive" else (S_CTRL, S_DRIVE)
+    return (0, s_tx, s_rx) if cmd in SESSION_CMDS else (n, s_tx, s_rx)
+
+
+def _crc_passes(arb: int, cmd: int, sender: str, bad: bytes, last_n: int) -> bool:
+    """Whether the corrupted frame passes the CRC-16 the monitor checks it with: a data frame
+    with the candidate n' its counter bits give (from last_n, the default window), a session
+    frame with its session field, n 0 and either fold (the other node's session, or 0)."""
+    got = bad[0] | bad[1] << 8
+    s_tx, s_rx = (S_DRIVE, S_CTRL) if sender == "Drive" else (S_CTRL, S_DRIVE)
+    if cmd in SESSION_CMDS:
+        s = int.from_bytes(bad[4:8], "little")
+        return any(e2e_crc_v3(arb, bad, 0, s, fold) == got for fold in (s_rx, 0))
+    mask = (1 << COUNTER_BITS[cmd]) - 1
+    counter = (bad[2] | bad[3] << 8) & mask
+    delta = (counter - last_n) & mask
+    if delta == 0:
+        cand = last_n
+    elif delta <= default_window(cmd):
+        cand = last_n + delta
+    else:
+        cand = last_n - ((last_n - counter) & mask)
+    return cand >= 0 and e2e_crc_v3(arb, bad, cand, s_tx, s_rx) == got
 
 
 def corruption_trials(n: int, *, seed: int = 11, supply_v: float = 24.0, max_counts_per_period: float = 333.8) -> CorruptionTrials:
-    """n random multi-bit corruptions spread over the six messages (see the module doc)."""
+    """n random multi-bit corruptions spread over every message (see the module doc)."""
     rng = random.Random(seed)
-    names = [s.name for s in MESSAGE_SPECS]
-    passed: dict[str, int] = {nm: 0 for nm in names}
+    specs = list(MESSAGE_SPECS)
+    passed: dict[str, int] = {s.name: 0 for s in specs}
     accepted = applied = 0
     lim_mv = math.floor(supply_v * 1.05 * 1000.0)
     for i in range(n):
-        name = names[i % len(names)]
+        spec = specs[i % len(specs)]
+        name, cmd = spec.name, int(spec.cmd_id)
         k = 1000 + rng.randrange(2000)
         rx = E2EReceiver.for_monitor()
-        rx.boots.update({"Drive": 5, "Controller": 7})
+        rx.sessions.update({"Drive": S_DRIVE, "Controller": S_CTRL})  # as after a handshake it saw
         before = _genuine(name, k - 1, rng)
-        prev_arb, prev = encode(before)
+        prev_arb, prev = encode(before, fv=_fv(cmd, spec.sender, k - 1))
+        rx.resync_to(prev_arb, k - 1)  # the stream is at n k - 2: the frame before is the next
         rx.classify(prev_arb, prev)  # the frame before: the receiver is in mid-stream
-        arb, data = encode(_genuine(name, k, rng))
+        arb, data = encode(_genuine(name, k, rng), fv=_fv(cmd, spec.sender, k))
         mask = 0
         while mask == 0:
             mask = rng.getrandbits(64)
         bad = (int.from_bytes(data, "little") ^ mask).to_bytes(8, "little")
-        crc_ok = (bad[0] | (bad[1] << 8)) == _crc(arb, bad)
-        if not crc_ok:
+        if not _crc_passes(arb, cmd, spec.sender, bad, k - 1):
             continue
         passed[name] += 1
         res = rx.classify(arb, bad)
@@ -102,7 +143,3 @@ def corruption_trials(n: int, *, seed: int = 11, supply_v: float = 24.0, max_cou
         frames=n, passed_crc=sum(passed.values()), passed_crc_expected=n * P_CRC, accepted_by_e2e=accepted,
         applied_after_plausibility=applied, per_message_passed_crc=passed, seed=seed,
     )
-
-
-def _crc(arb: int, data: bytes) -> int:
-    return e2e_crc16(arb, data)

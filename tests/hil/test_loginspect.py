@@ -42,8 +42,12 @@ def test_a_hil_run_log_is_all_valid(hil_run: tuple[Path, dict[str, Any]]) -> Non
     assert (r.e2e_errors, r.counter_errors, r.unknown_id_frames, r.not_data_frames, r.lost_frames) == (0, 0, 0, 0, 0)
     assert r.findings == []
     assert r.messages["EncoderFeedback"]["frames"] == r.messages["WheelVoltageCmd"]["frames"] + 1  # t = 0 feedback
-    # the drive's session as the log shows it, and the controller's handshake
-    assert [d["to"] for d in r.drive_transitions] == ["INIT", "READY", "RUNNING", "READY"]
+    # the drive's state as the log shows it (no DriveStatus before the handshake: the first is
+    # READY), and the controller's requests
+    assert [d["to"] for d in r.drive_transitions] == ["READY", "RUNNING", "READY"]
+    # both sessions learnt from the handshake at the start; every data frame checked with them
+    assert r.sessions["Drive"] > 0 and r.sessions["Controller"] > 0 and r.unchecked_frames == 0
+    assert sorted(c["node"] for c in r.session_changes) == ["Controller", "Drive"]
     assert [q["request"] for q in r.requests] == ["ENABLE", "DISABLE"]
     assert r.latency_cmd_to_feedback.count == r.messages["WheelVoltageCmd"]["frames"]
     # decoded with the DBC: physical volts within the supply (the controller saturates there)
@@ -82,7 +86,7 @@ def test_each_injected_bad_frame_is_found(hil_run: tuple[Path, dict[str, Any]], 
     out: list[can.Message] = []
     want: dict[int, str] = {}  # index in the new log -> status
     for i, m in enumerate(good):
-        if i == fb[40]:  # one flipped data bit: CRC-8 catches it
+        if i == fb[40]:  # one flipped data bit: the CRC-16 catches it
             flipped = bytearray(m.data)
             flipped[4] ^= 0x10
             want[len(out)] = "BAD_CRC"
@@ -114,6 +118,22 @@ def test_each_injected_bad_frame_is_found(hil_run: tuple[Path, dict[str, Any]], 
     assert r.unknown_id_frames == 2 and r.node_frames == len(out) - 2  # neither foreign frame is node 1's
     assert r.valid_frames == len(good) - 2  # the lost frame and the corrupted one
     assert not r.clean
+
+
+def test_a_log_that_starts_mid_pair_cannot_be_checked(hil_run: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+    """The same run's log without its first 100 frames (the handshake): no session is ever
+    learnt, so no data frame is checked, and the report says why."""
+    from hil.loginspect import format_report
+
+    log, _ = hil_run
+    frames = _frames(log)[100:]
+    r = inspect_log(_write(frames, tmp_path / "mid.log"))
+    assert r.valid_frames == 0 and r.sessions == {"Drive": 0, "Controller": 0} and r.session_changes == []
+    data = sum(1 for m in frames if m.arbitration_id & 0x1F not in (CmdId.DRIVE_SESSION, CmdId.CONTROLLER_SESSION))
+    assert r.unchecked_frames + r.wrong_version_frames == data and r.unchecked_frames > 0
+    assert r.crc_errors == len(frames) - data  # the session frames fold a session never seen
+    assert not r.clean
+    assert "could not be CRC-checked" in format_report(r) and "mid-pair" in format_report(r)
 
 
 def test_a_gap_and_an_outage_are_found(hil_run: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
