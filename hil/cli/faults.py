@@ -23,8 +23,8 @@ def _crc_trials(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(jsonable(r.as_dict()), sort_keys=True))
         return 0
-    print(f"{r.frames} random multi-bit corruptions (seed {r.seed}), spread over the six messages:")
-    print(f"  passed the CRC-16 alone: {r.passed_crc} (expected {r.passed_crc_expected:.2f} = frames x 2^-16)")
+    print(f"{r.frames} random multi-bit corruptions (seed {r.seed}), spread over every message:")
+    print(f"  passed the CRC-16 alone: {r.passed_crc} (expected {r.passed_crc_expected:.2f}: 2^-16 per CRC checked, two folds for a session frame)")
     print(f"  ... and the counter window: {r.accepted_by_e2e}")
     print(f"  ... and the plausibility checks (would be applied): {r.applied_after_plausibility}")
     print(f"  per message past the CRC: {r.per_message_passed_crc}")

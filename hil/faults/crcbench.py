@@ -45,7 +45,7 @@ S_DRIVE, S_CTRL = 5, 7  # the pair the monitor knows
 class CorruptionTrials:
     frames: int
     passed_crc: int  # the CRC-16 alone let these through
-    passed_crc_expected: float  # frames x 2^-16
+    passed_crc_expected: float  # 2^-16 per CRC a frame is checked against (a session frame: 2 folds)
     accepted_by_e2e: int  # ... and the counter window took them (newer than the last)
     applied_after_plausibility: int  # ... and the node's plausibility check too
     per_message_passed_crc: dict[str, int]
@@ -108,11 +108,13 @@ def corruption_trials(n: int, *, seed: int = 11, supply_v: float = 24.0, max_cou
     specs = list(MESSAGE_SPECS)
     passed: dict[str, int] = {s.name: 0 for s in specs}
     accepted = applied = 0
+    expected = 0.0
     lim_mv = math.floor(supply_v * 1.05 * 1000.0)
     for i in range(n):
         spec = specs[i % len(specs)]
         name, cmd = spec.name, int(spec.cmd_id)
         k = 1000 + rng.randrange(2000)
+        expected += P_CRC * (2 if cmd in SESSION_CMDS else 1)
         rx = E2EReceiver.for_monitor()
         rx.sessions.update({"Drive": S_DRIVE, "Controller": S_CTRL})  # as after a handshake it saw
         before = _genuine(name, k - 1, rng)
@@ -140,6 +142,6 @@ def corruption_trials(n: int, *, seed: int = 11, supply_v: float = 24.0, max_cou
             continue
         applied += 1
     return CorruptionTrials(
-        frames=n, passed_crc=sum(passed.values()), passed_crc_expected=n * P_CRC, accepted_by_e2e=accepted,
+        frames=n, passed_crc=sum(passed.values()), passed_crc_expected=expected, accepted_by_e2e=accepted,
         applied_after_plausibility=applied, per_message_passed_crc=passed, seed=seed,
     )
