@@ -552,7 +552,8 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     )
     add(
         "  1. its CRC passes folded with the receiver's own S: another version -> WRONG_VERSION; s "
-        "equal to the known peer session -> a refresh (accepted, nothing changes); smaller -> STALE; "
+        "equal to the known peer session -> a refresh (accepted, nothing changes); smaller than it, "
+        "or than the greatest peer session the receiver has accepted since its boot -> STALE; "
         "greater -> learnt: a pair change (a new session if one was known), accepted, answered at "
         "once;"
     )
@@ -560,7 +561,8 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "  2. else its CRC passes folded with 0 (a hello: the peer knows no session of ours): another "
         "version -> WRONG_VERSION; s greater than the known peer session -> the known one is dropped "
         "if there was one (the peer rebooted: a pair change, a new session), the hello is answered "
-        "at once folded with s; not greater -> STALE;"
+        "at once folded with s; not greater, or below the greatest peer session accepted since the "
+        "receiver's boot -> STALE;"
     )
     add(
         "  3. else WRONG_VERSION if its protocol-2 CRC matches with another version, else BAD_CRC."
@@ -569,7 +571,10 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "- **Handshake**: a node learns a peer session only from a frame folded with its own current "
         "S, that is one sent after its boot, so an old session frame replayed to a freshly booted node "
         "teaches it nothing (a replayed hello gets one answer folded with a dead session, which the "
-        "real peer refuses; a replayed folded frame fails its CRC). A node sends **no data frame "
+        "real peer refuses; a replayed folded frame fails its CRC), and a node never learns a peer "
+        "session older than the greatest it has accepted since its boot (a frame the peer folded with "
+        "the node's session before the peer rebooted still passes the CRC; replayed between the "
+        "rebooted peer's hello and its answer it would otherwise be learnt). A node sends **no data frame "
         "while it knows no peer session** (the drive no EncoderFeedback, DriveStatus or "
         "DriveDiagnostics; the controller no WheelVoltageCmd, DriveControl or ControllerHeartbeat): "
         "there is nothing the peer could check. Its state machine runs as before. Cold start: 4 "
