@@ -11,7 +11,8 @@ suffix: .log candump, .asc, .blf, .csv, .trc), then for one node's frames:
   can verify (DriveSession / ControllerSession folded with the other node's known session,
   or a hello) and checks every data frame's CRC with the freshness value (n, the sender's
   session, the receiver's); every session change (a boot, a renewal) is listed and restarts
-  every stream. **A log that starts mid-pair cannot be CRC-checked**: its session frames
+  every stream (frames the other node sent under the old pair before it saw the change
+  count BAD_CRC, as at the node). **A log that starts mid-pair cannot be CRC-checked**: its session frames
   fold a session the log never showed (BAD_CRC) and its data frames have no session to be
   checked with (WRONG_SESSION, counted `unchecked_frames`) until a node boots within the
   log; record from before the nodes boot;
