@@ -581,6 +581,13 @@ def test_a_monitor_that_saw_the_handshake_checks_every_frame_across_a_reboot_and
     results = [mon.classify(arb, f) for arb, f in log]
     assert all(r.accepted for r in results), Counter(r.status.name for r in results)
     assert mon.sessions == {"Drive": 31, "Controller": 41} and mon.counters.peer_reboots == 2
+    # a command the controller sent under the old pair after the drive's hello went out (it
+    # had not read it yet) fails its CRC at the monitor, as it does at the new drive
+    d3 = E2EReceiver.for_drive(session=32)
+    hello = _session_frame(d3)
+    late = _send(c, CmdId.WHEEL_VOLTAGE_CMD)
+    assert mon.classify(*hello).new_session and mon.classify(*late).status is RxStatus.BAD_CRC
+    assert d3.classify(*late).status is RxStatus.WRONG_SESSION
     # a log that starts mid-pair cannot be checked: its session frames fold a session the
     # monitor never saw (BAD_CRC), so it learns none and no data frame can be checked
     # (WRONG_SESSION; a heartbeat whose CRC-8 matches by chance, 1 in 256: WRONG_VERSION)
