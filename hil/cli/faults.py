@@ -28,6 +28,7 @@ def _crc_trials(args: argparse.Namespace) -> int:
     print(f"  ... and the counter window: {r.accepted_by_e2e}")
     print(f"  ... and the plausibility checks (would be applied): {r.applied_after_plausibility}")
     print(f"  per message past the CRC: {r.per_message_passed_crc}")
+    print(f"  per message accepted by the receiver: {r.per_message_accepted}")
     return 0
 
 

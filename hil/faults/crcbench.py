@@ -49,6 +49,10 @@ class CorruptionTrials:
     accepted_by_e2e: int  # ... and the counter window took them (newer than the last)
     applied_after_plausibility: int  # ... and the node's plausibility check too
     per_message_passed_crc: dict[str, int]
+    # accepted by the receiver, per message (a session frame accepted with a corrupted, greater
+    # session is learnt: the safe stop of a controller reboot, and a link that stays refused
+    # until the receiver reboots)
+    per_message_accepted: dict[str, int]
     seed: int
 
     def as_dict(self) -> dict[str, Any]:
@@ -107,6 +111,7 @@ def corruption_trials(n: int, *, seed: int = 11, supply_v: float = 24.0, max_cou
     rng = random.Random(seed)
     specs = list(MESSAGE_SPECS)
     passed: dict[str, int] = {s.name: 0 for s in specs}
+    taken: dict[str, int] = {s.name: 0 for s in specs}
     accepted = applied = 0
     expected = 0.0
     lim_mv = math.floor(supply_v * 1.05 * 1000.0)
@@ -133,6 +138,7 @@ def corruption_trials(n: int, *, seed: int = 11, supply_v: float = 24.0, max_cou
         if res.message is None:
             continue
         accepted += 1
+        taken[name] += 1
         m = res.message
         if isinstance(m, EncoderFeedback) and isinstance(before, EncoderFeedback):
             lim = max_counts_per_period * (res.lost + 1)  # the controller's bound over the gap
@@ -143,5 +149,5 @@ def corruption_trials(n: int, *, seed: int = 11, supply_v: float = 24.0, max_cou
         applied += 1
     return CorruptionTrials(
         frames=n, passed_crc=sum(passed.values()), passed_crc_expected=expected, accepted_by_e2e=accepted,
-        applied_after_plausibility=applied, per_message_passed_crc=passed, seed=seed,
+        applied_after_plausibility=applied, per_message_passed_crc=passed, per_message_accepted=taken, seed=seed,
     )

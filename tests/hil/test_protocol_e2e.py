@@ -582,7 +582,7 @@ def test_a_monitor_that_saw_the_handshake_checks_every_frame_across_a_reboot_and
     assert all(r.accepted for r in results), Counter(r.status.name for r in results)
     assert mon.sessions == {"Drive": 31, "Controller": 41} and mon.counters.peer_reboots == 2
     # a command the controller sent under the old pair after the drive's hello went out (it
-    # had not read it yet) fails its CRC at the monitor, as it does at the new drive
+    # had not read it yet) fails its CRC at the monitor; the new drive knows no controller yet
     d3 = E2EReceiver.for_drive(session=32)
     hello = _session_frame(d3)
     late = _send(c, CmdId.WHEEL_VOLTAGE_CMD)
