@@ -578,7 +578,12 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "while it knows no peer session** (the drive no EncoderFeedback, DriveStatus or "
         "DriveDiagnostics; the controller no WheelVoltageCmd, DriveControl or ControllerHeartbeat): "
         "there is nothing the peer could check. Its state machine runs as before. Cold start: 4 "
-        "session frames (a hello, its answer, the learnt answer, a refresh), then data."
+        "session frames (a hello, its answer, the learnt answer, a refresh), then data. Residual: "
+        "a corrupted session frame that still passes the CRC-16 (2^-16 of corrupted frames, behind "
+        "CAN's own CRC-15) and names a greater session is learnt like a real one: the receiver "
+        "treats it as a peer reboot (the drive: FAULT with CONTROLLER_REBOOT, 0 V) and then refuses "
+        "the real peer, whose sessions are smaller, until the receiver itself reboots (safe, not "
+        "available; `ddmr faults --crc-trials N` counts such acceptances per message)."
     )
     add(
         "- **Pair change**: the node's own session or the peer's as known changes (a peer session "

@@ -18,6 +18,7 @@ from hil.protocol.codec import (
     PROTOCOL_VERSION,
     CmdId,
     ControllerHeartbeat,
+    ControllerSession,
     DriveControl,
     DriveStatus,
     EncoderFeedback,
@@ -781,3 +782,17 @@ def test_time_bound_state_follows_implausible_resync_and_pair_change() -> None:
     assert c.classify(ST_ID, st0, now_ticks=53).status is RxStatus.OK
     st100 = _frame_n(CmdId.DRIVE_STATUS, 100, S_DRIVE + 1, S_CTRL)
     assert c.classify(ST_ID, st100, now_ticks=53).status is RxStatus.SKIP
+
+
+def test_residual_a_corrupted_greater_session_that_passes_the_crc_is_learnt() -> None:
+    """The residual docs/PROTOCOL.md states: a session frame whose corruption still passes the
+    CRC-16 (2^-16) and names a greater session is taken as a peer reboot, and the real peer,
+    whose sessions are smaller (a refresh, a renewal, even a reboot), is refused after it."""
+    d, c = _pair(1000, 2000)
+    bogus = encode(ControllerSession(0, PROTOCOL_VERSION, 0x7FFF_0000), fv=(0, 0x7FFF_0000, 1000))
+    res = d.classify(*bogus)
+    assert res.accepted and res.new_session and d.peer_s == 0x7FFF_0000
+    assert d.classify(*_session_frame(c)).status is RxStatus.STALE
+    c.renew(2001)
+    assert d.classify(*_session_frame(c)).status is RxStatus.STALE
+    assert d.classify(*_session_frame(E2EReceiver.for_controller(session=2002))).status is RxStatus.STALE
