@@ -579,8 +579,9 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "DriveDiagnostics; the controller no WheelVoltageCmd, DriveControl or ControllerHeartbeat): "
         "there is nothing the peer could check. Its state machine runs as before. Cold start: 4 "
         "session frames (a hello, its answer, the learnt answer, a refresh), then data. Residual: "
-        "a corrupted session frame that still passes the CRC-16 (2^-16 of corrupted frames, behind "
-        "CAN's own CRC-15) and names a greater session is learnt like a real one: the receiver "
+        "a corrupted session frame that still passes the CRC-16 (at most 2^-16 of corrupted frames, "
+        "behind CAN's own CRC-15; a random corruption must also leave byte 3 at the version) and "
+        "names a greater session is learnt like a real one: the receiver "
         "treats it as a peer reboot (the drive: FAULT with CONTROLLER_REBOOT, 0 V) and then refuses "
         "the real peer, whose sessions are smaller, until the receiver itself reboots (safe, not "
         "available; `ddmr faults --crc-trials N` counts such acceptances per message)."
@@ -626,7 +627,10 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "moves nothing). So after a command outage longer than the 12-bit counter can size, the "
         "next command is accepted again once the controller re-enables. DriveControl names no boot "
         "IDs: its CRC binds it to both current sessions, so a request from before a reboot of "
-        "either node fails its CRC."
+        "either node fails its CRC. Residual: a corrupted ENABLE that still passes the CRC-16 "
+        "(2^-16) with a `cmd_next` far ahead moves the command stream there, and, never backwards, "
+        "the real commands then fail their CRC (watchdog FAULT, 0 V) until the pair changes (a "
+        "reboot of either node or a controller session renewal): safe, not available."
     )
     add(
         "- **Bus monitors and logs** (`ddmr log inspect`, `E2EReceiver.for_monitor`): a monitor "

@@ -796,3 +796,17 @@ def test_residual_a_corrupted_greater_session_that_passes_the_crc_is_learnt() ->
     c.renew(2001)
     assert d.classify(*_session_frame(c)).status is RxStatus.STALE
     assert d.classify(*_session_frame(E2EReceiver.for_controller(session=2002))).status is RxStatus.STALE
+
+
+def test_residual_a_corrupted_enable_far_ahead_blocks_the_commands_until_the_pair_changes() -> None:
+    """The other residual docs/PROTOCOL.md states: resync_to never goes back, so an ENABLE that
+    passed the CRC by chance with a cmd_next far ahead leaves the real commands failing their
+    CRC; a real ENABLE does not undo it, a pair change does."""
+    d, c = _pair(1000, 2000)
+    _stream(c, d, CmdId.WHEEL_VOLTAGE_CMD, 10, [])
+    assert d.resync_to(CMD_ID, 3_000_000_000)  # what such a corrupted ENABLE names
+    assert d.classify(*_send(c, CmdId.WHEEL_VOLTAGE_CMD)).status is RxStatus.BAD_CRC
+    assert not d.resync_to(CMD_ID, c.next_n(CmdId.WHEEL_VOLTAGE_CMD))
+    c.renew(2001)
+    _handshake(c, d)
+    assert d.classify(*_send(c, CmdId.WHEEL_VOLTAGE_CMD)).status is RxStatus.OK
