@@ -201,6 +201,9 @@ FLAG_CASES: list[Case] = [
     (["protocol", "busload", "--inner-hz", "0"], ("protocol.inner_hz", "= 0", "an integer in [1, 10000]")),
     (["protocol", "busload", "--inner-hz", "99999999"], ("protocol.inner_hz", "99999999", "[1, 10000]")),
     (["protocol", "busload", "--heartbeat-hz", "-3"], ("protocol.status_hz", "-3", "an integer in [1, 1000]")),
+    (["protocol", "freshness-bound", "--measure-frames", "-1"], ("--measure-frames", "-1", "an integer in [0, 10000000]")),
+    (["protocol", "freshness-bound", "--measure-frames", "99999999"], ("--measure-frames", "99999999", "[0, 10000000]")),
+    (["protocol", "freshness-bound", "--measure-frames", "x"], ("--measure-frames", "'x'", "int")),
     # faults (checked before the matrix runs)
     (["faults", "--seed", "-1"], ("--seed", "-1", "an integer in [0, 2^32)")),
     (["faults", "--seed", str(2**32)], ("--seed", str(2**32), "an integer in [0, 2^32)")),
