@@ -2,8 +2,9 @@
 
 Parameters (the AUTOSAR Crc_CalculateCRC8 routine): width 8, poly 0x1D,
 init 0xFF, no reflection in or out, xorout 0xFF; check("123456789") = 0x4B.
-C counterpart: `uint8_t ddmr_crc8(const uint8_t *data, size_t len)` in the exported
-ddmr_e2e.c, generated from the same table.
+Protocol 1's E2E CRC, kept only to tell a protocol-1 peer (WRONG_VERSION). C counterpart:
+`uint8_t ddmr_e2e_crc8_v1(uint16_t data_id, const uint8_t *data_p)` in the exported
+ddmr_e2e.c, its table printed from CRC8_TABLE.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ def e2e_crc(data_id: int, data: bytes | bytearray | memoryview) -> int:
     Profile-1 style with data-ID mode "both bytes": byte 0 of the frame holds the CRC
     and is not itself covered. `data_id` is the 11-bit arbitration ID, so a frame that
     reaches the wrong node or carries the wrong command ID fails the check.
-    C counterpart: `uint8_t ddmr_e2e_crc(uint16_t data_id, const uint8_t data[8])`.
+    C counterpart: `uint8_t ddmr_e2e_crc8_v1(uint16_t data_id, const uint8_t *data_p)`.
     """
     table = CRC8_TABLE
     crc = table[CRC8_INIT ^ (data_id & 0xFF)]
