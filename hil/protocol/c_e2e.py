@@ -11,7 +11,7 @@ session-frame rules (learn, hello, refresh, stale) and the send fold; the protoc
 The tables are printed from hil.protocol.crc16.CRC16_TABLE / crc8.CRC8_TABLE and the
 constants from hil.protocol.codec / e2e, so the C and the Python cannot drift apart;
 tests compile it with gcc -Wall -Wextra -Werror and compare it with the Python
-(tests/hil/test_protocol_export.py, tests/hil/test_protocol_freshness_v3_c.py).
+(tests/hil/test_protocol_export.py, tests/hil/test_protocol_e2e_c.py).
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """The exported C E2E core (ddmr_e2e.c) against hil.protocol.e2e.E2EReceiver, the Python
-reference of protocol 3, bit for bit, on both receive sides: the same frames (genuine, lost,
+reference of protocol 3, and the binding spec's CRC vectors, bit for bit, on both receive sides: the same frames (genuine, lost,
 replayed from any earlier point including other sessions, corrupted, short, protocol-1/2
 heartbeats) through E2EReceiver.classify and ddmr_e2e_check / _check_fresh /
 _session_rx give the same status, reconstructed n, lost count, session events and learnt
@@ -31,12 +31,13 @@ from hil.protocol.codec import (
     frame_id,
 )
 from hil.protocol.crc8 import e2e_crc as v1_crc8
-from hil.protocol.crc16 import e2e_crc16
-from hil.protocol.e2e import TIMED_CMDS, E2EReceiver, RxStatus
+from hil.protocol.crc16 import e2e_crc16, e2e_crc_v3
+from hil.protocol.e2e import TIMED_CMDS, E2EReceiver, RxStatus, freshness_window
 
 EV_NEW, EV_REPLY, EV_PAIR = 0x01, 0x02, 0x04
 VERSIONED = 0x01
 NODE = 1
+CMD, ST = frame_id(NODE, CmdId.WHEEL_VOLTAGE_CMD), frame_id(NODE, CmdId.DRIVE_STATUS)
 
 
 class _Rx(ctypes.Structure):
@@ -73,6 +74,17 @@ def lib(tmp_path_factory: pytest.TempPathFactory) -> ctypes.CDLL:
     lib.ddmr_e2e_session_rx.argtypes = [sp, u16, u8p, u8, u8p, u8p]
     lib.ddmr_e2e_session_frame.argtypes = [sp, u16, u8, ctypes.c_int, u8p]
     lib.ddmr_e2e_seal.argtypes = [sp, u16, u8p, u8, u32]
+    lib.ddmr_e2e_protect.argtypes = [u16, u8p, u32, u32, u32]
+    lib.ddmr_e2e_crc.argtypes = [u16, u8p, u32, u32, u32]
+    lib.ddmr_e2e_crc.restype = u16
+    lib.ddmr_e2e_crc_v2.argtypes = [u16, u8p]
+    lib.ddmr_e2e_crc_v2.restype = u16
+    lib.ddmr_e2e_crc8_v1.argtypes = [u16, u8p]
+    lib.ddmr_e2e_crc8_v1.restype = u8
+    lib.ddmr_e2e_old_version.argtypes = [u16, u8p, ctypes.c_int]
+    lib.ddmr_e2e_old_version.restype = u8
+    lib.ddmr_e2e_fresh_window.argtypes = [u32, u8]
+    lib.ddmr_e2e_fresh_window.restype = u16
     return lib
 
 
@@ -295,3 +307,170 @@ def test_a_replayed_old_session_is_never_learnt_again(lib: ctypes.CDLL) -> None:
     arb, data = frame(ctrl, reply=True)
     new.classify(arb, data)
     assert both(*frame(new, reply=True)) == RxStatus.OK and ctrl.peer_s == c.sess.peer == 200
+
+
+# the binding spec's vectors: (data_id, n, S_sender, S_receiver) -> bytes 0, 1 over 8 zero bytes
+SPEC_VECTORS = [
+    ((0x1234, 0, 0, 0), "9a0d"), ((0x1234, 1, 0, 0), "fb76"), ((0x02C, 0, 1, 2), "3651"),
+    ((0x02C, 4096, 1, 2), "8247"), ((0x02C, 0, 2, 2), "f9e0"), ((0x02C, 0, 1, 3), "9614"),
+]
+
+
+@pytest.mark.parametrize(("args", "want"), SPEC_VECTORS)
+def test_crc_spec_vectors(lib: ctypes.CDLL, args: tuple[int, int, int, int], want: str) -> None:
+    buf = _buf(bytes(8))
+    lib.ddmr_e2e_protect(args[0], buf, *args[1:])
+    assert bytes(buf[:2]).hex() == want
+    crc = lib.ddmr_e2e_crc(args[0], _buf(bytes(8)), *args[1:])
+    assert crc == e2e_crc_v3(args[0], bytes(8), *args[1:]) == int.from_bytes(bytes.fromhex(want), "little")
+
+
+def test_crcs_match_python(lib: ctypes.CDLL) -> None:
+    rng = random.Random(5)
+    for _ in range(3000):
+        data = bytes(rng.getrandbits(8) for _ in range(8))
+        ident = rng.getrandbits(11)
+        args = (rng.getrandbits(32), rng.getrandbits(32), rng.getrandbits(32))
+        assert lib.ddmr_e2e_crc(ident, _buf(data), *args) == e2e_crc_v3(ident, data, *args)
+        assert lib.ddmr_e2e_crc_v2(ident, _buf(data)) == e2e_crc16(ident, data)
+        assert lib.ddmr_e2e_crc8_v1(ident, _buf(data)) == v1_crc8(ident, data)
+
+
+def test_old_versions_are_told_apart(lib: ctypes.CDLL) -> None:
+    """A frame that fails the v3 CRC is WRONG_VERSION only if it passes the v2 CRC (or, for a
+    heartbeat, the v1 CRC-8) and byte 3 is not 3."""
+    rng = random.Random(3)
+    for _ in range(500):
+        ident = rng.getrandbits(11)
+        body = bytearray(rng.getrandbits(8) for _ in range(8))
+        body[3] = 2
+        v2 = e2e_crc16(ident, body)
+        body[0], body[1] = v2 & 0xFF, v2 >> 8
+        assert lib.ddmr_e2e_old_version(ident, _buf(body), 0) == 2
+        body[3] = 3  # a v2 CRC over a frame that says 3: not an old peer
+        v2 = e2e_crc16(ident, body)
+        body[0], body[1] = v2 & 0xFF, v2 >> 8
+        assert lib.ddmr_e2e_old_version(ident, _buf(body), 1) == (1 if v1_crc8(ident, body) == body[0] else 0)
+        assert lib.ddmr_e2e_old_version(ident, _buf(body), 0) == 0
+        body[3] = rng.choice((1, 3))  # a protocol-1 frame: byte 3 is any payload byte
+        body[1] ^= 0x55
+        body[0] = v1_crc8(ident, body)
+        if e2e_crc16(ident, body) == body[0] | body[1] << 8:  # a v2 CRC by chance
+            continue
+        assert lib.ddmr_e2e_old_version(ident, _buf(body), 1) == 1
+        assert lib.ddmr_e2e_old_version(ident, _buf(body), 0) == 0
+
+
+def test_seal_matches_the_python_sender(lib: ctypes.CDLL) -> None:
+    """ddmr_e2e_seal (n's low bits into the counter field, the CRC with (n, own, peer)) gives
+    the bytes hil.protocol.codec encodes with that freshness value."""
+    rng = random.Random(8)
+    own, peer = 0xDEADBEEF, 0x01020304
+    sess = _Session(own, peer, 0)
+    for _ in range(3000):
+        cmd = rng.choice((CmdId.WHEEL_VOLTAGE_CMD, CmdId.DRIVE_STATUS, CmdId.ENCODER_FEEDBACK))
+        n = rng.getrandbits(32) if rng.random() < 0.3 else rng.randrange(10_000)
+        arb, want = encode(_random_message(rng, cmd, n), node_id=NODE, fv=(n, own, peer))
+        buf = _buf(b"\0\0" + want[2:])
+        buf[2] ^= rng.getrandbits(8)  # whatever the counter bits held before: seal writes them
+        if COUNTER_BITS[cmd] == 12:
+            buf[3] ^= rng.getrandbits(4)
+        lib.ddmr_e2e_seal(ctypes.byref(sess), arb, buf, COUNTER_BITS[cmd], n)
+        assert bytes(buf) == want
+
+
+def test_check_before_any_peer_session_is_wrong_session_and_dlc_first(lib: ctypes.CDLL) -> None:
+    rx, sess, info = _Rx(), _Session(5, 0, 0), _Info()
+    f = bytes(8)
+    assert lib.ddmr_e2e_check(ctypes.byref(rx), ctypes.byref(sess), CMD, _buf(f), 8, 12, 0, 0,
+                              ctypes.byref(info)) == RxStatus.WRONG_SESSION
+    assert lib.ddmr_e2e_check(ctypes.byref(rx), ctypes.byref(sess), CMD, _buf(f), 7, 12, 0, 0,
+                              ctypes.byref(info)) == RxStatus.WRONG_DLC
+    assert rx.synced == 0
+
+
+def _hb(n: int, version: int, s_sender: int, s_receiver: int) -> bytes:
+    raw = bytearray(8)
+    raw[2], raw[3] = n & 0xFF, version
+    crc = e2e_crc_v3(ST, raw, n, s_sender, s_receiver)
+    raw[0], raw[1] = crc & 0xFF, crc >> 8
+    return bytes(raw)
+
+
+def test_versioned_frames(lib: ctypes.CDLL) -> None:
+    """A heartbeat whose v3 CRC passes with byte 3 != 3 is WRONG_VERSION and moves nothing; a v2
+    heartbeat (Profile 5 CRC, version 2) is WRONG_VERSION with peer_version 2, a v1 one (CRC-8)
+    with 1; unversioned, the same frames are BAD_CRC."""
+    rx, sess, info = _Rx(), _Session(7, 9, 0), _Info()
+
+    def chk(f: bytes, opts: int = VERSIONED) -> int:
+        return int(lib.ddmr_e2e_check(ctypes.byref(rx), ctypes.byref(sess), ST, _buf(f), 8, 8, 0, opts,
+                                      ctypes.byref(info)))
+
+    assert chk(_hb(0, 2, 9, 7)) == RxStatus.WRONG_VERSION and info.peer_version == 2 and rx.synced == 0
+    assert chk(_hb(0, 3, 9, 7)) == RxStatus.OK and info.n == 0
+    v2 = bytearray(8)
+    v2[2], v2[3] = 1, 2
+    crc = e2e_crc16(ST, v2)
+    v2[0], v2[1] = crc & 0xFF, crc >> 8
+    assert chk(bytes(v2)) == RxStatus.WRONG_VERSION and info.peer_version == 2
+    assert chk(bytes(v2), 0) == RxStatus.BAD_CRC
+    v1 = bytearray(8)
+    v1[2], v1[3], v1[1] = 1, 1, 0x77
+    v1[0] = v1_crc8(ST, v1)
+    assert chk(bytes(v1)) == RxStatus.WRONG_VERSION and info.peer_version == 1
+    assert chk(_hb(1, 3, 9, 7)) == RxStatus.OK and info.n == 1 and rx.last_n == 1
+
+
+def test_resync_to_never_goes_backwards(lib: ctypes.CDLL) -> None:
+    rx = _Rx()
+    assert lib.ddmr_e2e_rx_resync_to(ctypes.byref(rx), 0) == 0 and rx.synced == 0
+    assert lib.ddmr_e2e_rx_resync_to(ctypes.byref(rx), 1) == 1 and (rx.synced, rx.last_n) == (1, 0)
+    rx.timed, rx.last_n = 1, 5000
+    assert lib.ddmr_e2e_rx_resync_to(ctypes.byref(rx), 5001) == 0 and rx.last_n == 5000 and rx.timed == 1
+    assert lib.ddmr_e2e_rx_resync_to(ctypes.byref(rx), 4000) == 0 and rx.last_n == 5000
+    assert lib.ddmr_e2e_rx_resync_to(ctypes.byref(rx), 9000) == 1 and (rx.last_n, rx.timed) == (8999, 0)
+    rx.last_n = 0xFFFFFFF0
+    assert lib.ddmr_e2e_rx_resync_to(ctypes.byref(rx), 0xFFFFFFFF) == 1 and rx.last_n == 0xFFFFFFFE
+    # after a resync the next frame with n = n_next is OK, one behind it REPEAT
+    sess, info = _Session(7, 9, 0), _Info()
+    rx = _Rx()
+    lib.ddmr_e2e_rx_resync_to(ctypes.byref(rx), 70000)
+    raw = bytearray(8)
+    for n, want in ((69999, RxStatus.REPEAT), (70000, RxStatus.OK), (70000 + 4096, RxStatus.BAD_CRC)):
+        raw[2], raw[3] = n & 0xFF, (n >> 8) & 0x0F
+        crc = e2e_crc_v3(CMD, raw, n, 9, 7)
+        raw[0], raw[1] = crc & 0xFF, crc >> 8
+        st = lib.ddmr_e2e_check(ctypes.byref(rx), ctypes.byref(sess), CMD, _buf(bytes(raw)), 8, 12, 0, 0,
+                                ctypes.byref(info))
+        assert st == want, n
+
+
+def test_fresh_window_matches_python_and_bounds_the_check(lib: ctypes.CDLL) -> None:
+    for bits in (8, 12):
+        for e in [*range(0, 300), 2040, 2044, 2045, 2046, 2047, 5000, 0x7FFFFFFF, 0xFFFFFFFF]:
+            want = freshness_window(e, bits)
+            assert lib.ddmr_e2e_fresh_window(e, bits) == want, (bits, e)
+    rx, sess, info = _Rx(), _Session(7, 9, 0), _Info()
+
+    def frame(n: int) -> ctypes.Array[ctypes.c_uint8]:
+        raw = bytearray(8)
+        raw[2], raw[3] = n & 0xFF, (n >> 8) & 0x0F
+        crc = e2e_crc_v3(CMD, raw, n, 9, 7)
+        raw[0], raw[1] = crc & 0xFF, crc >> 8
+        return _buf(bytes(raw))
+
+    def chk(n: int, tick: int) -> int:
+        return int(lib.ddmr_e2e_check_fresh(ctypes.byref(rx), ctypes.byref(sess), CMD, frame(n), 8, 12,
+                                            tick & 0xFFFFFFFF, 0, ctypes.byref(info)))
+
+    t0 = 0xFFFFFFFE  # the tick wraps
+    assert chk(0, t0) == RxStatus.OK
+    # 10 ahead 2 ticks later is beyond 2 + 3: the candidate is the older n with those bits,
+    # which the CRC refuses (n' < 0 here)
+    assert chk(10, t0 + 2) == RxStatus.BAD_CRC
+    assert chk(5, t0 + 2) == RxStatus.SKIP and info.lost == 4 and info.n == 5
+    assert chk(5 + 2047, t0 + 2 + 5000) == RxStatus.SKIP and info.n == 2052
+    assert chk(2052 + 10, t0 + 2 + 5000 + 2) == RxStatus.BAD_CRC  # the same, now with n' = 2062 - 4096 + ...
+    assert chk(2050, t0 + 2 + 5000 + 3) == RxStatus.STALE  # a genuine late frame of the pair
+    assert chk(2052, t0 + 2 + 5000 + 3) == RxStatus.REPEAT
