@@ -281,6 +281,9 @@ def test_c_node_v3_frames_against_scripted_drive(tmp_path: Path) -> None:
         drive.wait_for(is_cmd, 10.0)
         drive.feedback(1, 5, 3)
         drive.wait_for(lambda m: isinstance(m, DriveControl) and m.request == DriveRequest.DISABLE, 10.0)
+        # the heartbeat the node sends at its end (a run may be over before its 100 ms
+        # schedule sends one)
+        drive.wait_for(lambda m: isinstance(m, ControllerHeartbeat), 10.0)
         _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
