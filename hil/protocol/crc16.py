@@ -1,4 +1,5 @@
-"""CRC-16/CCITT-FALSE with a 256-entry table, and the AUTOSAR E2E Profile 5 seal.
+"""CRC-16/CCITT-FALSE with a 256-entry table, the AUTOSAR E2E Profile 5 seal (protocol 2,
+kept to tell a protocol-2 peer) and protocol 3's CRC with the freshness value appended.
 
 CRC parameters (AUTOSAR Crc_CalculateCRC16, the CRC of E2E Profile 5): width 16, poly
 0x1021, init 0xFFFF, no reflection in or out, xorout 0x0000; check("123456789") = 0x29B1.
@@ -9,8 +10,8 @@ computed over bytes 2..7 of the frame, then the data ID's low byte, then its hig
 byte 2 holds the Profile 5 counter. The PRS examples (data ID 0x1234, all-zero payload:
 counter 0 -> 1C CA, counter 1 -> CF 8D; 16-byte frame with the header at offset 8 ->
 28 91 / FB D6) are the tests (tests/hil/test_protocol_crc16.py).
-C counterpart: `uint16_t ddmr_crc16(uint16_t crc, const uint8_t *data, size_t len)` and
-`uint16_t ddmr_e2e_crc(uint16_t data_id, const uint8_t data[8])` in ddmr_e2e.c.
+C counterpart: `uint16_t ddmr_crc16(uint16_t crc, const uint8_t *data, size_t len)`,
+`ddmr_e2e_crc_v2()` (Profile 5) and `ddmr_e2e_crc()` (protocol 3) in ddmr_e2e.c.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ def p05_crc(data_id: int, data: bytes | bytearray | memoryview, *, offset: int =
 
 def e2e_crc16(data_id: int, data: bytes | bytearray | memoryview) -> int:
     """The E2E CRC of an 8-byte ddmr frame (Profile 5, offset 0): over bytes 2..7, then the
-    data ID low and high byte. C counterpart: `ddmr_e2e_crc()`."""
+    data ID low and high byte (protocol 2). C counterpart: `ddmr_e2e_crc_v2()`."""
     table = CRC16_TABLE
     crc = CRC16_INIT
     for i in range(2, 8):
