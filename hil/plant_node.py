@@ -505,6 +505,10 @@ class PlantNode:
                     self._fault(FaultFlag.CONTROLLER_REBOOT, now_s)
             if res.reply:
                 self.send_session(reply=True)
+            if res.pair_changed and self.rx.peer_s:
+                # the handshake is complete: the state at once, not at the next status period
+                # (the controller enables on it: a rebooted board was waiting up to 100 ms)
+                self.send_status(now_s)
         elif isinstance(m, ControllerHeartbeat):  # it does not feed the command watchdog
             self.controller_state = m.state
             self.last_ctrl_hb_tick = self._drive_ticks(now_s)

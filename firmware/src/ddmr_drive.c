@@ -377,6 +377,10 @@ static ddmr_drive_status_t on_session(ddmr_drive_t *d, const ddmr_frame_t *f, ui
     if ((events & DDMR_SESSION_REPLY) != 0u) {
         send_session(d, 1);
     }
+    if (((events & DDMR_SESSION_PAIR) != 0u) && (d->sess.peer != 0u)) {
+        /* the handshake is complete: the state at once, not at the next status period */
+        send_status(d, now, 0);
+    }
     return DDMR_DRIVE_OK;
 }
 
