@@ -51,11 +51,11 @@ def _lin(n: int = 0, s_sender: int = 0, s_receiver: int = 0) -> int:
     return e2e_crc_v3(_DID, _ZERO, n, s_sender, s_receiver) ^ e2e_crc_v3(_DID, _ZERO, 0, 0, 0)
 
 
-def _kernel_basis(columns: list[int]) -> list[int]:
-    """A basis of {x : XOR of columns[i] over the bits i of x == 0}, reduced so that each
-    vector's top bit is set in no other (reduced echelon form by top bit)."""
-    pivots: dict[int, tuple[int, int]] = {}  # pivot bit of the image -> (image, combination)
-    basis: list[int] = []
+def _eliminate(columns: list[int]) -> tuple[dict[int, tuple[int, int]], list[int]]:
+    """Gaussian elimination over GF(2) of the columns: (pivot bit of the image -> (image,
+    combination of columns)), and the combinations whose image is 0 (the kernel)."""
+    pivots: dict[int, tuple[int, int]] = {}
+    kernel: list[int] = []
     for i, col in enumerate(columns):
         img, comb = col, 1 << i
         for bit in sorted(pivots, reverse=True):
@@ -65,8 +65,14 @@ def _kernel_basis(columns: list[int]) -> list[int]:
         if img:
             pivots[img.bit_length() - 1] = (img, comb)
         else:
-            basis.append(comb)
-    return _reduce(basis)
+            kernel.append(comb)
+    return pivots, kernel
+
+
+def _kernel_basis(columns: list[int]) -> list[int]:
+    """A basis of {x : XOR of columns[i] over the bits i of x == 0}, reduced so that each
+    vector's top bit is set in no other (reduced echelon form by top bit)."""
+    return _reduce(_eliminate(columns)[1])
 
 
 def _reduce(basis: list[int]) -> list[int]:
@@ -91,15 +97,7 @@ def _span(basis: list[int]) -> list[int]:
 
 def _solve(columns: list[int], target: int) -> int | None:
     """Some x with XOR of columns over the bits of x == target, or None."""
-    pivots: dict[int, tuple[int, int]] = {}
-    for i, col in enumerate(columns):
-        img, comb = col, 1 << i
-        for bit in sorted(pivots, reverse=True):
-            if img >> bit & 1:
-                img ^= pivots[bit][0]
-                comb ^= pivots[bit][1]
-        if img:
-            pivots[img.bit_length() - 1] = (img, comb)
+    pivots = _eliminate(columns)[0]
     x = 0
     for bit in sorted(pivots, reverse=True):
         if target >> bit & 1:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import can
 import pytest
-from v3peer import Sent, V3Peer, v2_sealed
+from v3peer import Sent, V3Peer, frames_for, v2_sealed
 
 from hil.bus import open_bus, vcan_is_up
 from hil.controller_node import (
@@ -450,12 +450,7 @@ class TestControllerNodeVirtual:
         (folded with 0) with every heartbeat period and nothing else: no heartbeat, no request,
         no command; the handshake made, its heartbeats (and, for a READY drive, ENABLE) follow."""
         d: FakeDrive = start()  # type: ignore[operator]
-        seen: list[can.Message] = []
-        t_end = time.monotonic() + 0.35
-        while (left := t_end - time.monotonic()) > 0:
-            msg = d.bus.recv(timeout=left)
-            if msg is not None:
-                seen.append(msg)
+        seen = frames_for(d.bus, 0.35)
         assert len(seen) >= 2, seen
         assert {m.arbitration_id for m in seen} == {ID_CSESSION}
         for m in seen:

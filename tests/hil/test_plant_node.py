@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import can
 import pytest
-from v3peer import Sent, V3Peer, v2_sealed
+from v3peer import Sent, V3Peer, frames_for, v2_sealed
 
 from hil.bus import open_bus, vcan_is_up
 from hil.plant_node import PlantNode, PlantNodeConfig, drive_voltage_from_mv
@@ -189,12 +189,7 @@ class TestPlantNodeVirtual:
         """Until it knows a controller session the drive sends its DriveSession hello (folded
         with 0: it knows no controller) at boot and every status period, nothing else."""
         d: Drive = make_drive()  # type: ignore[operator]
-        seen: list[can.Message] = []
-        t_end = time.monotonic() + 0.35
-        while (left := t_end - time.monotonic()) > 0:
-            msg = d.bus.recv(timeout=left)
-            if msg is not None:
-                seen.append(msg)
+        seen = frames_for(d.bus, 0.35)
         assert len(seen) >= 2, seen  # the boot's and at least one periodic one
         assert {m.arbitration_id for m in seen} == {ID_DSESSION}
         for m in seen:

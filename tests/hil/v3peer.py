@@ -38,6 +38,17 @@ class Sent(NamedTuple):
     data: bytes
 
 
+def frames_for(bus: can.BusABC, seconds: float) -> list[can.Message]:
+    """Every frame `bus` receives for `seconds` of the monotonic clock, raw (no checks)."""
+    seen: list[can.Message] = []
+    t_end = time.monotonic() + seconds
+    while (left := t_end - time.monotonic()) > 0:
+        msg = bus.recv(timeout=left)
+        if msg is not None:
+            seen.append(msg)
+    return seen
+
+
 def v2_sealed(arbitration_id: int, data: bytes) -> bytes:
     """The frame with its CRC replaced by protocol 2's (Profile 5: bytes 2..7 + data ID):
     what a node one version behind sends."""
