@@ -377,8 +377,11 @@ class E2EReceiver:
         return self.tx_n.get(cmd, 0)
 
     def fv(self, n: int) -> Freshness:
-        """The freshness value of a data frame with count n this node sends."""
-        return (n, self.own_s, self.peer_s)
+        """The freshness value of a data frame with count n this node sends. n is taken mod
+        2^32, as the C's uint32 takes it: a pair longer than 2^32 frames of one message
+        (49.7 days at 1 kHz) goes on, but its freshness values repeat from there
+        (docs/PROTOCOL.md states the limit)."""
+        return (n & 0xFFFF_FFFF, self.own_s, self.peer_s)
 
     def session_fv(self, *, reply: bool = False) -> Freshness:
         """The freshness value of this node's session frame; `reply`: the one answer to a

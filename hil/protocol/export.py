@@ -391,10 +391,14 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "session pair (own session, peer session) last changed: n = 0, 1, 2, ... (32 bits; every pair "
         "change restarts every n at 0). The counter on the wire is n's low bits: WheelVoltageCmd and "
         "DriveControl 12 bits, EncoderFeedback its 12-bit `sample_count` (n = the drive's periods since "
-        "the pair began, +1 every period whether or not a frame went out), DriveStatus, DriveDiagnostics "
-        "and ControllerHeartbeat 8 bits. The 8-bit counter of the session frames is +1 per frame and "
-        "not checked (a session only grows: that is a session frame's freshness). Reserved bits are "
-        "sent as 0 and covered by the CRC."
+        "the pair's first feedback, which carries n = 0; +1 every period whether or not a frame went "
+        "out), DriveStatus, DriveDiagnostics and ControllerHeartbeat 8 bits. The 8-bit counter of the "
+        "session frames is +1 per frame and not checked (a session only grows: that is a session "
+        "frame's freshness). Reserved bits are sent as 0 and covered by the CRC. Limit: n is taken "
+        "mod 2^32, so a pair that lasts longer than 2^32 frames of one message (49.7 days at 1 kHz "
+        "without a reboot or renewal of either node) goes on, but its freshness values repeat from "
+        "there and the certainty bound below no longer holds for it; nothing renews a session on "
+        "its own before that."
     )
     u = det.undetected
     add(

@@ -46,3 +46,19 @@ def test_without_the_floor_check_the_old_session_would_pass_the_crc() -> None:
     fresh = E2EReceiver.for_controller(session=200)  # knows no drive, no floor
     res = fresh.classify(*recorded)
     assert res.status is RxStatus.OK and fresh.peer_s == 100
+
+
+def test_a_pair_longer_than_2_to_the_32_frames_goes_on() -> None:
+    """n is 32 bits on the CRC: past 2^32 frames of one message the sender takes it mod 2^32
+    (as the C's uint32 does) and the receiver, which counts on, still accepts the stream."""
+    ctrl = E2EReceiver.for_controller(session=200)
+    drive = _paired(100, ctrl)
+    ident = codec.frame_id(1, codec.CmdId.WHEEL_VOLTAGE_CMD)
+    drive._last[ident] = 0xFFFF_FFFF - 3  # as after 2^32 - 3 commands of this pair
+    ctrl.tx_n[codec.CmdId.WHEEL_VOLTAGE_CMD] = 0xFFFF_FFFF - 2
+    for k in range(6):
+        n = ctrl.take_n(codec.CmdId.WHEEL_VOLTAGE_CMD)
+        assert n is not None
+        frame = codec.encode_wheel_voltage_cmd(codec.WheelVoltageCmd(n & 0xFFF, True, 0, k, 0), fv=ctrl.fv(n))
+        res = drive.classify(ident, frame)
+        assert res.status is RxStatus.OK and res.n == n, (k, res)
