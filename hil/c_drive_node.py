@@ -168,6 +168,7 @@ class CDrivePlantNode(PlantNode):
                float(self.u_mv[0]), float(self.u_mv[1]), float(self.state))
         if self.config.record:
             self.rows.append(row)
+            self.row_times.append(self.clock())
         if self.sink is not None:
             self.sink.append(row)
 

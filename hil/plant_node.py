@@ -261,6 +261,9 @@ class PlantNode:
         self.bus_off = False  # bus-off reported and not yet restarted
         self._enc0 = (0, 0)  # the counts at boot (what the encoder counters reset to zero at)
         self.rows: list[tuple[float, ...]] = []
+        # the node clock when each row was recorded (what a harness maps rows to its events
+        # by: a row need not go out as a frame, e.g. before a new controller's handshake)
+        self.row_times: list[float] = []
         self.state = DriveState.INIT
         self.fault_flags = 0
         self.started = False  # physics runs from the first ENABLE on
@@ -347,6 +350,7 @@ class PlantNode:
                 )
                 if self.config.record:
                     self.rows.append(row)
+                    self.row_times.append(self.clock())
                 if self.sink is not None:
                     self.sink.append(row)
         if self.started:

@@ -641,13 +641,13 @@ def _watchdog_checks(
     rx_cmds = [tt for tt, _ in _tx_trace(s.plant_bus.trace, ID_CMD, RX) if tt <= t_fault]
     age_ms = float(faults[0][1].cmd_age_ms) if faults else math.nan
     wall_ms = (t_fault - rx_cmds[-1]) * 1000.0 if faults and rx_cmds else math.nan
-    # plant sample j was sent as the j-th recorded feedback: map samples to send times
+    # each plant sample at the time the drive recorded it (not by the feedback frames: a
+    # sample recorded while the drive knows no controller session goes out as no frame)
     rows = s.plant_rows()
-    fb_t = np.array([tt for tt, _ in _tx_trace(s.plant_bus.trace, ID_FB)])
     n = rows["t_s"].size
     zero_ok, n_window = False, 0
-    if len(s.plants) == 1 and fb_t.size >= n > 0:
-        t_rows = fb_t[fb_t.size - n:]
+    if len(s.plants) == 1 and len(s.plant.row_times) == n > 0:
+        t_rows = np.asarray(s.plant.row_times)
         # the sample at the fault tick still shows the period before it: start one later
         w = (t_rows > t_fault + 0.0015) & (t_rows < window_end_s)
         n_window = int(np.count_nonzero(w))

@@ -64,6 +64,7 @@ class DriveNode(Protocol):
     state: DriveState
     stats: PlantStats
     rows: list[tuple[float, ...]]
+    row_times: list[float]  # the node clock (perf_counter) when each row was recorded
     plant: Any
 
     def run(self, stop: threading.Event) -> PlantStats: ...

@@ -150,10 +150,22 @@ def test_a_board_booted_on_a_moving_robot_does_not_stop_its_time(drive: str) -> 
         assert set(rows["state"].tolist()) == {float(DriveState.READY)}
         assert set(rows["u_r_held_mv"].tolist()) == {0.0} and set(rows["u_l_held_mv"].tolist()) == {0.0}
         assert 0.0 <= rows["v_mps"][-1] < rows["v_mps"][0] < v_prev
-        # the robot's time kept up with the clock (less any host stall: the emulator's
-        # schedule slips, its time pauses with it)
-        assert rows["t_s"][-1] - t_prev <= time.perf_counter() - t0 + 0.030 + 0.002
+        # the robot's time kept up with the clock since the previous drive's last period (less
+        # any host stall: the emulator's schedule slips, its time pauses with it); the clock
+        # from there, not from after the new node was made: making the C kit's node checks its
+        # build, which can take most of a second on a loaded host, and the robot's time runs
+        # through that too
+        assert rows["t_s"][-1] - t_prev <= time.perf_counter() - prev._period_start_s + 0.002
         assert node.stats.samples == 0  # its run has not started (no ENABLE)
+        # every row carries the time it was recorded, though none went out as a frame (no
+        # controller session known: no feedback); the fault matrix maps rows by these times
+        times = node.row_times
+        assert len(times) == rows["t_s"].size
+        assert t0 <= times[0] and times == sorted(times)
+        fb_ids = set()
+        while (m := old_bus.recv(timeout=0.0)) is not None:
+            fb_ids.add(m.arbitration_id)
+        assert 0x029 not in fb_ids  # no EncoderFeedback before a handshake
     finally:
         stop.set()
         if th is not None:
