@@ -15,7 +15,8 @@ its own boot, or the S of a hello it answers, or 0 (a "hello"). A receiver:
     session was known), accepted, `reply` (answer with one session frame at once);
   - a hello: S greater than the known one -> the known one is dropped (`new_session`, the
     peer rebooted; pair change) and the hello is answered (`reply`, folded with its S);
-    not greater: STALE;
+    equal: taken, nothing changes (the peer sent it before it learnt this node's session,
+    crossing its answer); smaller: STALE;
   - else a protocol-1/2 frame with another version (its old CRC matches) -> WRONG_VERSION,
     else BAD_CRC.
 A node learns a peer S only from a frame folded with its own current S (sent after it
@@ -575,16 +576,17 @@ class E2EReceiver:
         if data[3] != PROTOCOL_VERSION:
             self.peer_version[sender] = data[3]
             return self._count_reject(RxStatus.WRONG_VERSION)
-        if s == 0 or s < known or (s == known and not folded) or s < self.peer_floor:
+        if s == 0 or s < known or s < self.peer_floor:
             # an older session of the peer (replayed: after its hello with a greater one, a
-            # frame it folded with ours before it rebooted still passes the CRC), or its hello
-            # again once it is known
+            # frame it folded with ours before it rebooted still passes the CRC)
             return self._count_reject(RxStatus.STALE)
         self.peer_floor = s
         c = self.counters
         c.ok += 1
         msg = route.decoder(data)
-        if s == known:  # folded, equal: a refresh
+        if s == known:
+            # folded: a refresh; a hello: one the peer sent before it learnt this node's
+            # session, crossing its answer (both nodes booting at once): nothing changes
             return RxResult(RxStatus.OK, msg, 0)
         dropped = known != 0
         if dropped:

@@ -565,8 +565,9 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "  2. else its CRC passes folded with 0 (a hello: the peer knows no session of ours): another "
         "version -> WRONG_VERSION; s greater than the known peer session -> the known one is dropped "
         "if there was one (the peer rebooted: a pair change, a new session), the hello is answered "
-        "at once folded with s; not greater, or below the greatest peer session accepted since the "
-        "receiver's boot -> STALE;"
+        "at once folded with s; equal to the known one -> accepted, nothing changes (the peer sent it "
+        "before it learnt this node's session, crossing its answer when both boot at once); smaller, "
+        "or below the greatest peer session accepted since the receiver's boot -> STALE;"
     )
     add(
         "  3. else WRONG_VERSION if its protocol-2 CRC matches with another version, else BAD_CRC."

@@ -542,13 +542,14 @@ def test_wrong_version_and_no_session(twin: Twin) -> None:
 
 
 def test_session_frames_replayed_and_stale(twin: Twin) -> None:
-    """Old session frames teach the drive nothing: a hello not greater than the known session
-    and a folded frame of a smaller one are STALE; a frame folded with an old drive session
-    fails the CRC; a refresh changes nothing and asks for no reply."""
+    """Old session frames teach the drive nothing: a hello of the known session is taken and
+    changes nothing (as a refresh: no reply), a folded frame of a smaller one is STALE; a frame
+    folded with an old drive session fails the CRC."""
     c = Controller(session=0x2000)
     recorded_hello = c.session_frame(reply=False)
     enable(twin, c)
-    assert twin.rx(ID_CSESS, recorded_hello) == -3
+    assert twin.rx(ID_CSESS, recorded_hello) == 0  # its hello again: nothing changes
+    assert twin.node.rx.peer_s == c.session and twin.node.rx.hello_from == 0
     assert twin.rx(ID_CSESS, c.session_frame(reply=False)) == 0  # a refresh
     assert twin.node.rx.peer_s == c.session
     c_old = Controller(session=0x1FFF)

@@ -176,8 +176,12 @@ def test_session_frame_rules_refresh_stale_hello_and_version() -> None:
     assert c.peer_s == S_DRIVE + 1
     assert c.classify(*old).status is RxStatus.STALE  # an older session of the drive
     assert c.peer_s == S_DRIVE + 1
-    # a hello not greater than the known session: ignored (a replayed one)
-    assert c.classify(*_session_frame(E2EReceiver.for_drive(session=S_DRIVE + 1))).status is RxStatus.STALE
+    # a hello of the known session (sent before the drive learnt the controller, crossing its
+    # answer; or replayed): taken, nothing changes, no answer; one of an older session: stale
+    res = c.classify(*_session_frame(E2EReceiver.for_drive(session=S_DRIVE + 1)))
+    assert res.status is RxStatus.OK and not (res.reply or res.pair_changed or res.new_session)
+    assert c.peer_s == S_DRIVE + 1 and c.hello_from == 0
+    assert c.classify(*_session_frame(E2EReceiver.for_drive(session=S_DRIVE))).status is RxStatus.STALE
     # another protocol version with a passing CRC
     bad = bytearray(_session_frame(d2)[1])
     bad[3] = 2

@@ -62,3 +62,19 @@ def test_a_pair_longer_than_2_to_the_32_frames_goes_on() -> None:
         frame = codec.encode_wheel_voltage_cmd(codec.WheelVoltageCmd(n & 0xFFF, True, 0, k, 0), fv=ctrl.fv(n))
         res = drive.classify(ident, frame)
         assert res.status is RxStatus.OK and res.n == n, (k, res)
+
+
+def test_a_hello_crossing_the_answer_at_a_cold_start_is_no_error() -> None:
+    """Both nodes boot at once: the drive answers the controller's hello, then its periodic
+    frame (still a hello: it has not learnt the controller yet) crosses the controller's
+    answer. The controller, which has learnt the drive by then, takes that hello as nothing
+    new: no counter error on a clean start (counted stale, it failed a vcan run's checks)."""
+    ctrl = E2EReceiver.for_controller(session=200)
+    drive = E2EReceiver.for_drive(session=100)
+    assert drive.classify(*_session_frame(ctrl)).reply  # the controller's hello
+    answer = _session_frame(drive, reply=True)  # folded with 200
+    late_hello = _session_frame(drive)  # periodic, before the drive learnt 200: folded with 0
+    assert ctrl.classify(*answer).pair_changed and ctrl.peer_s == 100
+    res = ctrl.classify(*late_hello)
+    assert res.status is RxStatus.OK and not res.reply and ctrl.peer_s == 100
+    assert ctrl.counters.counter_errors == 0 and ctrl.counters.rejected == 0

@@ -406,10 +406,13 @@ ddmr_rx_status_t ddmr_e2e_session_rx(ddmr_e2e_session_t *session_p,
             }
             return DDMR_RX_WRONG_VERSION;
         }
-        if ((s <= session_p->peer) || (s < session_p->peer_floor)) {
+        if ((s == 0u) || (s < session_p->peer) || (s < session_p->peer_floor)) {
             return DDMR_RX_STALE;
         }
         session_p->peer_floor = s;
+        if (s == session_p->peer) {
+            return DDMR_RX_OK; /* sent before the peer learnt ours, crossing its answer: nothing changes */
+        }
         if (session_p->peer != 0u) { /* the peer rebooted: its earlier session is over */
             *events_p = (uint8_t)(DDMR_SESSION_NEW | DDMR_SESSION_PAIR);
             session_p->peer = 0u;

@@ -214,7 +214,8 @@ int ddmr_e2e_session_renew(ddmr_e2e_session_t *session_p);
  *    peer := s, hello_from := 0, PAIR, REPLY; OK.
  * 2. else the CRC with (0, s, 0) passes (a hello: the peer knows no session of ours):
  *    byte 3 != version -> WRONG_VERSION; s below peer_floor -> STALE; s > peer -> if a peer
- *    was known: NEW, peer := 0, PAIR; hello_from := s, REPLY; OK; else STALE.
+ *    was known: NEW, peer := 0, PAIR; hello_from := s, REPLY; OK; s == peer != 0 -> OK,
+ *    nothing changes (sent before the peer learnt ours, crossing its answer); else STALE.
  * 3. else WRONG_VERSION if ddmr_e2e_old_version(..., 0) names one, else BAD_CRC.
  * An accepted one sets peer_floor := s: nothing older is learnt again (after the peer's
  * hello with a greater session, a frame it folded with ours before it rebooted still passes
