@@ -437,7 +437,7 @@ class FaultyBus(can.BusABC):
             if hist and rng.random() < f.replay_p:
                 short = f.replay_8bit_ids is not None and msg.arbitration_id in f.replay_8bit_ids
                 bits = COUNTER_BITS.get(msg.arbitration_id & 0x1F, 12)
-                band = former_bands(bits, len(hist))
+                band = former_bands(bits, len(hist)) if f.replay_band_p else []
                 if f.replay_band_p and band and rng.random() < f.replay_band_p:
                     age = band[rng.randrange(len(band))]
                 else:

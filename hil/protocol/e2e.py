@@ -92,7 +92,7 @@ from hil.protocol.codec import (
     frame_id,
 )
 from hil.protocol.crc8 import e2e_crc as v1_crc8
-from hil.protocol.crc16 import CRC16_INIT, CRC16_TABLE, e2e_crc16, fv_bytes
+from hil.protocol.crc16 import e2e_crc16, e2e_crc_v3
 from sim.errors import ConfigError
 
 Decoder = Callable[[FrameData], Message]
@@ -253,17 +253,6 @@ class _Route(NamedTuple):
 
 
 _OTHER = {"Drive": "Controller", "Controller": "Drive"}
-
-
-def _crc_fv(data: FrameData, data_id: int, fv: bytes) -> int:
-    table = CRC16_TABLE
-    crc = CRC16_INIT
-    for i in range(2, 8):
-        crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ data[i]]
-    for b in fv:
-        crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ b]
-    crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ (data_id & 0xFF)]
-    return ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ (data_id >> 8)]
 
 
 class E2EReceiver:
@@ -536,7 +525,7 @@ class E2EReceiver:
             cand = last + delta
         else:
             cand = last - ((last - counter) & route.mask)  # the newest older n with these bits
-        if cand < 0 or _crc_fv(data, arbitration_id, fv_bytes(cand, s_tx, s_rx)) != data[0] | data[1] << 8:
+        if cand < 0 or e2e_crc_v3(arbitration_id, data, cand, s_tx, s_rx) != data[0] | data[1] << 8:
             return self._old_version(route, arbitration_id, data) or self._count_reject(RxStatus.BAD_CRC)
         if route.cmd in HEARTBEAT_CMDS and data[3] != PROTOCOL_VERSION:
             self.peer_version[route.sender] = data[3]
@@ -570,8 +559,8 @@ class E2EReceiver:
         mine = self.sessions[route.receiver]
         if self.role is None:
             return self._monitor_session(route, arbitration_id, data, got, s, known, mine)
-        folded = mine != 0 and _crc_fv(data, arbitration_id, fv_bytes(0, s, mine)) == got
-        if not folded and _crc_fv(data, arbitration_id, fv_bytes(0, s, 0)) != got:
+        folded = mine != 0 and e2e_crc_v3(arbitration_id, data, 0, s, mine) == got
+        if not folded and e2e_crc_v3(arbitration_id, data, 0, s, 0) != got:
             return self._old_version(route, arbitration_id, data) or self._count_reject(RxStatus.BAD_CRC)
         if data[3] != PROTOCOL_VERSION:
             self.peer_version[sender] = data[3]
@@ -606,8 +595,8 @@ class E2EReceiver:
     ) -> RxResult:
         """A monitor takes a session frame it can verify (folded with the other node's known
         session, or a hello) and restarts every stream when a session changes."""
-        ok = (other != 0 and _crc_fv(data, arbitration_id, fv_bytes(0, s, other)) == got) or (
-            _crc_fv(data, arbitration_id, fv_bytes(0, s, 0)) == got
+        ok = (other != 0 and e2e_crc_v3(arbitration_id, data, 0, s, other) == got) or (
+            e2e_crc_v3(arbitration_id, data, 0, s, 0) == got
         )
         if not ok:
             return self._old_version(route, arbitration_id, data) or self._count_reject(RxStatus.BAD_CRC)
