@@ -408,20 +408,36 @@ def _proc_can_tx_frames() -> int | None:
     return int(m.group(1)) if m else None
 
 
+_SO_TIMESTAMPNS = 35  # Linux asm-generic/socket.h; Python does not export it
+_SO_RCVBUFFORCE = 33
+
+
 def sample_flood(seconds: float) -> int:
-    """Frames of FLOOD_ID a fresh raw socket (filtered to that ID) receives in `seconds`
-    from the first one on (cangen takes a while to start under emulation)."""
+    """Frames of FLOOD_ID that reached a fresh raw socket (filtered to that ID) within
+    `seconds` of the first one, by the kernel's receive timestamps: the count does not
+    depend on when this process gets the CPU (under TCG the nodes and cangen starve it;
+    a wall-clock window here counted 21 frames of a full-rate flood)."""
     with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as s:
         s.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, struct.pack("=II", FLOOD_ID, 0x7FF | socket.CAN_EFF_FLAG))
+        s.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        try:  # room for the whole window even if this process sleeps through it
+            s.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, 16 << 20)
+        except PermissionError:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 16 << 20)
         s.bind((CHANNEL,))
-        if not select.select([s], [], [], WAIT_S)[0]:
-            return 0
+        t_first: float | None = None
         n = 0
-        t_end = time.monotonic() + seconds
-        while (left := t_end - time.monotonic()) > 0:
-            if select.select([s], [], [], left)[0]:
-                s.recv(16)
-                n += 1
+        while select.select([s], [], [], WAIT_S)[0]:
+            _, anc, _, _ = s.recvmsg(16, socket.CMSG_SPACE(16))
+            stamps = [struct.unpack("@qq", d[:16]) for lvl, typ, d in anc
+                      if lvl == socket.SOL_SOCKET and typ == _SO_TIMESTAMPNS]
+            assert stamps, "no kernel receive timestamp on a CAN frame"
+            t = stamps[0][0] + stamps[0][1] * 1e-9
+            if t_first is None:
+                t_first = t
+            if t - t_first >= seconds:
+                break
+            n += 1
         return n
 
 
