@@ -1,6 +1,6 @@
 """Accuracy of the fixed-point functions against double references, and the format table.
 
-`python -m firmware_model.accuracy` prints both markdown tables; with `--write PATH` it
+`python -m cli.twin_accuracy` prints both markdown tables; with `--write PATH` it
 replaces the blocks between `<!-- formats:begin/end -->` and `<!-- accuracy:begin/end -->`
 in PATH (docs/FIXED_POINT.md). Host-side (floats, math, random with a fixed seed).
 Inputs: curated edges (0, +/-1 LSB, format limits, delta +/- 1 LSB, quadrant points)
@@ -9,12 +9,10 @@ plus uniform random samples over each function's whole input domain.
 
 from __future__ import annotations
 
-import argparse
 import math
 import random
 import re
 from collections.abc import Callable, Iterable
-from pathlib import Path
 
 from firmware_model import qformats as qf
 from firmware_model.config import make_scale
@@ -146,30 +144,8 @@ def format_table() -> str:
     return "\n".join(lines)
 
 
-def _replace_block(text: str, tag: str, body: str) -> str:
+def replace_block(text: str, tag: str, body: str) -> str:
     pat = re.compile(rf"(<!-- {tag}:begin -->\n).*?(<!-- {tag}:end -->)", re.S)
     if not pat.search(text):
         raise SystemExit(f"no <!-- {tag}:begin --> ... <!-- {tag}:end --> block")
     return pat.sub(lambda m: m.group(1) + body + "\n" + m.group(2), text)
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m firmware_model.accuracy", description=__doc__.splitlines()[0])
-    ap.add_argument("--write", type=Path, help="update the tables in this markdown file")
-    args = ap.parse_args(argv)
-    acc = accuracy_table()
-    fmt = format_table()
-    if args.write:
-        text = args.write.read_text()
-        text = _replace_block(text, "formats", fmt)
-        text = _replace_block(text, "accuracy", acc)
-        args.write.write_text(text)
-        print(f"updated {args.write}")
-    print(fmt)
-    print()
-    print(acc)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,4 +1,4 @@
-"""Step cost of the firmware model in CPython: `python -m firmware_model.bench [--steps N]`.
+"""Step cost of the firmware model in CPython: `python -m cli.twin_bench [--steps N]`.
 
 Prints microseconds per inner step (ticks without the kinematic controller) and per outer
 step (ticks with it), median / mean / p99, for a synthetic drive (wheels accelerating,
@@ -8,7 +8,6 @@ Drive B alternates 400-count steps so the velocity errors are large (fal power b
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
 
@@ -51,26 +50,7 @@ def measure(n_steps: int, *, jerky: bool) -> tuple[list[float], list[float]]:
     return inner, outer
 
 
-def _row(label: str, xs: list[float]) -> str:
+def table_row(label: str, xs: list[float]) -> str:
     xs_sorted = sorted(xs)
     p99 = xs_sorted[int(0.99 * (len(xs_sorted) - 1))]
     return f"| {label} | {len(xs)} | {statistics.median(xs):.1f} | {statistics.fmean(xs):.1f} | {p99:.1f} |"
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m firmware_model.bench", description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=20000)
-    args = ap.parse_args(argv)
-    typical = measure(args.steps, jerky=False)
-    worst = measure(args.steps, jerky=True)
-    print("| step | samples | median [us] | mean [us] | p99 [us] |")
-    print("|---|---|---|---|---|")
-    print(_row("inner, drive A (smooth counts)", typical[0]))
-    print(_row("outer, drive A (inner + kinematic law)", typical[1]))
-    print(_row("inner, drive B (alternating 400-count steps)", worst[0]))
-    print(_row("outer, drive B", worst[1]))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

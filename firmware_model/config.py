@@ -2,7 +2,7 @@
 
 Floats are allowed here (this runs on the host when the firmware image is built, like a
 generated `fm_config.h`); nothing in here runs per tick. Standard library only: the
-caller passes plain floats (hil.fixed_controller fills them from a sim scenario, b0 from
+caller passes plain floats (firmware.fixed_controller fills them from a sim scenario, b0 from
 sim.params.nominal_b0), so firmware_model never imports sim or numpy.
 
 Every gain and constant has a fixed Q format (firmware_model.qformats); a value that does

@@ -1,7 +1,7 @@
 """The firmware model's own exception (build time only; step functions never raise).
 
 FixedConfigError derives from ValueError and carries (field, value, allowed) exactly like
-sim.errors.ConfigError, so hil can re-raise it as a ConfigError without parsing text;
+common.errors.ConfigError, so hil can re-raise it as a ConfigError without parsing text;
 firmware_model itself never imports sim.
 """
 

@@ -1,6 +1,6 @@
 """The bus adapter: open a python-can bus on any python-can interface (SocketCAN, PCAN,
 Kvaser, slcan, Vector, gs_usb, the in-process virtual bus, ...), acceptance filters for
-each node, and the glue between can.Message and hil.protocol.
+each node, and the glue between can.Message and protocol.
 
 Which bus: `resolve_bus_spec` turns the command line (`--bus`, `--interface`, `--channel`,
 `--bitrate`) into a `BusSpec`. With no interface flag it honours python-can's own
@@ -12,7 +12,7 @@ the configuration (channel, bit rate, other bus options) apply only when it name
 interface as the one chosen, or none. Everything that was used is in the spec, so a
 summary can say which interface, channel and bit rate a run had.
 
-Frame packing stays in hil.protocol (pure functions); this is the only module of the
+Frame packing stays in protocol (pure functions); this is the only module of the
 protocol layer that touches python-can or sockets.
 """
 
@@ -33,7 +33,8 @@ from typing import Any
 import can
 import can.typechecking
 
-from hil.protocol.codec import (
+from common.errors import ConfigError, DdmrError
+from protocol.codec import (
     CMD_ID_MAX,
     CONTROLLER_TX_CMDS,
     DEFAULT_NODE_ID,
@@ -43,8 +44,7 @@ from hil.protocol.codec import (
     encode,
     frame_id,
 )
-from hil.protocol.e2e import E2EReceiver, RxResult
-from sim.errors import ConfigError, DdmrError
+from protocol.e2e import E2EReceiver, RxResult
 
 BUS_KINDS: tuple[str, ...] = ("auto", "virtual", "socketcan")  # the `--bus` shorthands
 INTERFACES: tuple[str, ...] = tuple(sorted(can.VALID_INTERFACES))  # what `--interface` takes

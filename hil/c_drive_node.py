@@ -1,4 +1,4 @@
-"""The plant emulator with the drive-side protocol kit in C (hil.c_drive) as its protocol
+"""The plant emulator with the drive-side protocol kit in C (firmware.c_drive) as its protocol
 logic: `ddmr hil run --drive c`, in lockstep or realtime.
 
 `CDrivePlantNode` keeps hil.plant_node.PlantNode's physics (the `sim` plant, the encoder
@@ -32,18 +32,18 @@ from dataclasses import dataclass
 
 import can
 
-from hil import c_drive
+from firmware import c_drive
 from hil.faults.tracking import TrackingReceiver
 from hil.plant_node import PlantNode, PlantNodeConfig, PlantStats, drive_voltage_from_mv
-from hil.protocol.codec import (
+from hil.runlog import TrajectoryLog
+from protocol.codec import (
     CmdId,
     DriveState,
     decode_controller_session,
     decode_drive_control,
     frame_id,
 )
-from hil.protocol.e2e import E2EReceiver, RxCounters, RxStatus
-from hil.runlog import TrajectoryLog
+from protocol.e2e import E2EReceiver, RxCounters, RxStatus
 from sim.scenario import Scenario
 
 TICK_HZ = 1_000_000  # the kit's `now`: microseconds

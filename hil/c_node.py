@@ -1,10 +1,10 @@
 """The SocketCAN C controller node (firmware/port/socketcan/fm_can_node.c) as a runner node.
 
-`ensure_built()` exports the protocol C (`hil.protocol.export`, what `ddmr protocol export`
+`ensure_built()` exports the protocol C (`protocol.export`, what `ddmr protocol export`
 writes) into the build directory and builds the node from the firmware sources with it.
 `write_setup()` writes what the node cannot compute itself without floats: the integer
 configuration, the start pose and one quantised reference sample per drive period (the
-same conversion as hil.fixed_controller). `load_records()` turns its per-step rows into
+same conversion as firmware.fixed_controller). `load_records()` turns its per-step rows into
 the controller columns of hil.controller_node (telemetry converted from its Q formats).
 """
 
@@ -16,13 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from firmware_model import cbuild
+from common.errors import DdmrError
+from firmware import cbuild
+from firmware.cbind import config_words
+from firmware.fixed_controller import fixed_config
 from firmware_model import qformats as qf
 from firmware_model.boundary import angle_to_bam, angle_to_turns48, from_q, to_q32, turns48_to_angle
-from firmware_model.cbind import config_words
-from hil.controller_node import CONTROLLER_COLUMNS, max_feedback_counts_per_period
-from hil.fixed_controller import fixed_config
-from sim.errors import DdmrError
+from hil.controller_node import CONTROLLER_COLUMNS
+from protocol.params import max_feedback_counts_per_period
 from sim.reference import build_reference
 from sim.scenario import Scenario
 
@@ -32,16 +33,10 @@ class CNodeError(DdmrError):
 
 
 def ensure_built(build_dir: Path | None = None) -> Path:
-    from hil.protocol.export import export_if_changed
-
-    art = cbuild.artefacts(build_dir)
-    proto = art.build_dir / "protocol"
     try:
-        export_if_changed(proto)
-        cbuild.build(("socketcan", f"PROTO={proto}"), build_dir=build_dir)
+        return cbuild.build_with_protocol("socketcan", build_dir=build_dir).socketcan_node
     except (OSError, cbuild.FirmwareBuildError) as exc:
         raise CNodeError(f"building the C node: {exc}") from exc
-    return art.socketcan_node
 
 
 def write_setup(scenario: Scenario, n_steps: int, path: Path) -> None:

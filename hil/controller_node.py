@@ -5,7 +5,7 @@ or the float reference) on each fresh EncoderFeedback frame and answers with one
 WheelVoltageCmd (12-bit counter + CRC-16 over the freshness value, volts rounded to the wire's 1 mV LSB). It
 knows only the protocol: the same node drives the plant emulator or a real board.
 
-- Start-up: the session handshake (ControllerSession / DriveSession, hil.protocol.e2e: no
+- Start-up: the session handshake (ControllerSession / DriveSession, protocol.e2e: no
   frame but the session frame goes out before the drive's session is known), then wait for
   the drive's DriveStatus; FAULT -> CLEAR_FAULT; READY -> ENABLE;
   the first EncoderFeedback after the drive reports RUNNING is the controller's tick 0.
@@ -77,8 +77,11 @@ from typing import Any
 import can
 import numpy as np
 
+from common.errors import ConfigError, DdmrError
 from hil.bus import controller_filters
-from hil.protocol.codec import (
+from hil.runlog import TrajectoryLog
+from hil.timing import EchoLatencyTracker, PeriodRecorder, duration_stats
+from protocol.codec import (
     DEFAULT_NODE_ID,
     PROTOCOL_VERSION,
     SAMPLE_COUNT_MODULUS,
@@ -106,12 +109,16 @@ from hil.protocol.codec import (
     new_session,
     wrap_diff,
 )
-from hil.protocol.codec import ENCODER_MODULUS as WIRE_ENCODER_MODULUS
-from hil.protocol.e2e import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED, E2EReceiver, RxStatus
-from hil.runlog import TrajectoryLog
-from hil.timing import EchoLatencyTracker, PeriodRecorder, duration_stats
+from protocol.codec import ENCODER_MODULUS as WIRE_ENCODER_MODULUS
+from protocol.e2e import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED, E2EReceiver, RxStatus
+from protocol.params import (
+    FEEDBACK_PLAUSIBILITY_MARGIN,
+    STARTUP_TIMEOUT_S,
+    VERSION_REFUSE_FRAMES,
+    NodeTimeouts,
+    max_feedback_counts_per_period,
+)
 from sim.controller_api import ENCODER_MODULUS, Controller
-from sim.errors import ConfigError, DdmrError
 from sim.params import check_int, check_range
 from sim.reference import build_reference
 from sim.scenario import Scenario
@@ -128,20 +135,6 @@ CONTROLLER_COLUMNS: tuple[str, ...] = (
 )
 
 
-def max_feedback_counts_per_period(scenario: Scenario, margin: float | None) -> float | None:
-    """The plausibility bound on one wheel's count change per drive period [counts]:
-    margin x omega_max x CPR / (2 pi) x T with omega_max = supply_v M1 / M2, the wheel
-    speed at which the motor's torque M1 u - M2 omega vanishes at full supply (no-load
-    speed). None: no check."""
-    if margin is None:
-        return None
-    r, d = scenario.robot, scenario.drive
-    if r.M2_nms_per_rad <= 0.0:
-        return None  # no back-EMF: no speed bound from the motor model
-    omega_max = d.supply_v * r.M1_nm_per_v / r.M2_nms_per_rad
-    return margin * omega_max * d.encoder_cpr / (2.0 * math.pi) * scenario.rates.inner_dt_s
-
-
 class DriveUnavailableError(DdmrError):
     """The drive did not announce itself or would not enable within the start-up timeout."""
 
@@ -149,19 +142,17 @@ class DriveUnavailableError(DdmrError):
 class ProtocolVersionError(DriveUnavailableError):
     """The drive speaks another protocol version: refused, never half-understood."""
 
-# wrong-version announce frames, with no valid DriveStatus, before the controller refuses
-VERSION_REFUSE_FRAMES = 3
 
 
 def make_node_controller(kind: str, scenario: Scenario) -> Controller:
-    """"fixed": the firmware model (hil.fixed_controller); "float": sim's eso-smc;
-    "baseline": sim's PI cascade; "c": the C firmware (hil.c_controller, bit-exact with "fixed")."""
+    """"fixed": the firmware model (firmware.fixed_controller); "float": sim's eso-smc;
+    "baseline": sim's PI cascade; "c": the C firmware (firmware.c_controller, bit-exact with "fixed")."""
     if kind == "c":
-        from hil.c_controller import CFirmwareController
+        from firmware.c_controller import CFirmwareController
 
         return CFirmwareController(scenario)
     if kind == "fixed":
-        from hil.fixed_controller import FixedPointController
+        from firmware.fixed_controller import FixedPointController
 
         return FixedPointController(scenario)
     if kind == "float":
@@ -180,10 +171,11 @@ class ControllerNodeConfig:
     mode: str = "lockstep"
     node_id: int = DEFAULT_NODE_ID
     n_steps: int = 1000  # controller ticks to run (duration x inner rate)
-    feedback_timeout_s: float = 0.003  # no fresh feedback this long -> timeout, HOLD
+    # no fresh feedback this long -> timeout, HOLD; default: the protocol's (3 periods at 1 kHz)
+    feedback_timeout_s: float = NodeTimeouts.for_mode("realtime").feedback_timeout_s
     safe_stop_after_s: float = 0.05  # feedback missing this long -> SAFE_STOP (0 V)
     heartbeat_period_s: float = 0.1
-    startup_timeout_s: float = 5.0
+    startup_timeout_s: float = STARTUP_TIMEOUT_S
     # realtime: a command sent later than this after its feedback arrived is a deadline
     # miss of the controller (None: one inner period)
     deadline_s: float | None = None
@@ -192,7 +184,7 @@ class ControllerNodeConfig:
     record: bool = True
     # feedback count changes above this x the no-load wheel speed at supply_v are rejected
     # as implausible (None: no check)
-    plausibility_margin: float | None = 2.0
+    plausibility_margin: float | None = FEEDBACK_PLAUSIBILITY_MARGIN
     # a feedback outage watched for longer than this is sized by the watched time (the
     # 12-bit sample count is exact only below 2048 periods); None: 0.9 x 2048 periods
     ambiguous_outage_s: float | None = None

@@ -16,7 +16,7 @@ import time
 from typing import TextIO
 
 from hil.controller_node import ControllerNode
-from hil.protocol.codec import ControllerState, DriveState, volts_from_mv
+from protocol.codec import ControllerState, DriveState, volts_from_mv
 
 
 class StatusLine:

@@ -11,7 +11,7 @@ the last command applied) and, at the status rate, DriveSession (its session),
 DriveStatus (version, state, faults) and DriveDiagnostics (receive error counters). The controller sees exactly what a
 board would send; nothing on the wire says "emulator".
 
-Boot and sessions (protocol v3, hil.protocol.e2e): every boot takes a session strictly
+Boot and sessions (protocol v3, protocol.e2e): every boot takes a session strictly
 greater than the previous boot's and announces it in DriveSession; the drive sends no other
 frame until it has learnt the controller's session (the handshake), and every stream's
 count n, the feedback's sample count included, starts at 0 when its pair of sessions
@@ -71,8 +71,11 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
+from common.errors import ConfigError
 from hil.bus import drive_filters
-from hil.protocol.codec import (
+from hil.runlog import TrajectoryLog
+from hil.timing import PeriodRecorder, duration_stats
+from protocol.codec import (
     DEFAULT_NODE_ID,
     PROTOCOL_VERSION,
     SESSION_MAX,
@@ -98,7 +101,7 @@ from hil.protocol.codec import (
     new_session,
     volts_from_mv,
 )
-from hil.protocol.e2e import (
+from protocol.e2e import (
     CAN_ERR_BUSOFF,
     CAN_ERR_CRTL,
     CAN_ERR_RESTARTED,
@@ -106,9 +109,7 @@ from hil.protocol.e2e import (
     RxCounters,
     RxStatus,
 )
-from hil.runlog import TrajectoryLog
-from hil.timing import PeriodRecorder, duration_stats, timeout_ticks
-from sim.errors import ConfigError
+from protocol.params import DRIVE_CMD_MARGIN_FRAC, NodeTimeouts, timeout_ticks
 from sim.params import check_int, check_range
 from sim.plant import Plant
 from sim.scenario import Scenario
@@ -139,23 +140,27 @@ def drive_voltage_from_mv(u_mv: int, supply_v: float) -> float:
     return u
 
 
+_REALTIME = NodeTimeouts.for_mode("realtime")  # the protocol's limits at 1 kHz
+
+
 @dataclass(frozen=True, kw_only=True)
 class PlantNodeConfig:
     """Drive-board settings of the emulator (the physics comes from the scenario)."""
 
     mode: str = "lockstep"
     node_id: int = DEFAULT_NODE_ID
-    watchdog_timeout_s: float = 0.05  # no accepted command for this long while RUNNING -> FAULT
+    # no accepted command for this long while RUNNING -> FAULT; default: the protocol's
+    watchdog_timeout_s: float = _REALTIME.watchdog_timeout_s
     # no accepted ControllerHeartbeat for this long while RUNNING -> FAULT (CONTROLLER_LOST);
-    # None disables it. Defaults: hil.protocol.params.ProtocolParams.
-    controller_lost_timeout_s: float | None = 0.5
+    # None disables it. Default: the protocol's
+    controller_lost_timeout_s: float | None = _REALTIME.controller_lost_timeout_s
     status_period_s: float = 0.1  # DriveStatus heartbeat, 10 Hz as the DBC says
     install_filters: bool = True  # kernel-side (socketcan) / python-can filters on own IDs
     session: int | None = None  # None: drawn at boot (codec.new_session)
     record: bool = True  # keep one row per sample for the run's trajectory
     exit_on_disable: bool = False  # run() returns after a DISABLE (one session, then exit)
     # |u| above supply_v x (1 + this) is implausible: the frame is rejected (None: clamp all)
-    cmd_margin_frac: float | None = 0.05
+    cmd_margin_frac: float | None = DRIVE_CMD_MARGIN_FRAC
     # realtime: the tick's busy-wait tail [s] (hil.timing.RealtimePolicy.spin_s; 0: one timed wait)
     spin_s: float = 0.0
 

@@ -26,7 +26,7 @@ from typing import Any
 import can
 import numpy as np
 
-from sim.jsonutil import jsonable
+from common.jsonutil import jsonable
 
 LOG_NAME = "bus.log"
 SUMMARY_NAME = "summary.json"

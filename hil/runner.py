@@ -3,7 +3,7 @@
 - `--bus virtual`: both nodes in this process, one thread each, each with its own
   python-can Bus on one in-process virtual channel (a fresh channel name per run).
 - `--interface socketcan --channel vcan0` (or any other python-can interface): each node
-  in its own OS process (`python -m hil.cli.main hil plant|controller --interface ...`),
+  in its own OS process (`python -m cli.main hil plant|controller --interface ...`),
   the runner only records the bus and merges what the nodes wrote. The interface's driver
   must let several processes open one channel (SocketCAN does).
 - `--bus auto`: socketcan when the channel is up, else virtual (the summary says which
@@ -36,6 +36,7 @@ from typing import Any
 import can
 import numpy as np
 
+from common.errors import ConfigError, DdmrError
 from hil.bus import (
     BusSpec,
     check_bitrate,
@@ -52,16 +53,15 @@ from hil.controller_node import (
     make_node_controller,
 )
 from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig, drive_voltage_from_mv
-from hil.protocol.busload import busload_table
-from hil.protocol.codec import DEFAULT_NODE_ID, NODE_ID_MAX, mv_from_volts
-from hil.protocol.params import ProtocolParams
 from hil.runlog import LOG_NAME, BusRecorder, TrajectoryLog, write_summary
 from hil.timing import RealtimePolicy, RealtimeReport, gc_frozen, realtime_section
 from hil.unixbus import INTERFACE as UNIX_HUB
 from hil.unixbus import HubThread, hub_listening
 from hil.unixbus import default_path as default_hub_path
+from protocol.busload import busload_table
+from protocol.codec import DEFAULT_NODE_ID, NODE_ID_MAX, mv_from_volts
+from protocol.params import NodeTimeouts
 from sim.closed_loop import SimResult
-from sim.errors import ConfigError, DdmrError
 from sim.metrics import compute_metrics
 from sim.params import check_int, check_range
 from sim.plant import Plant
@@ -74,34 +74,6 @@ ProgressFn = Callable[[float], None]
 
 class NodeProcessError(DdmrError):
     """A node process (socketcan transport) failed."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class NodeTimeouts:
-    """Watchdog and feedback timeouts; mode defaults from `for_mode`."""
-
-    watchdog_timeout_s: float  # drive: no accepted command -> FAULT (WATCHDOG)
-    controller_lost_timeout_s: float  # drive: no controller heartbeat -> FAULT (CONTROLLER_LOST)
-    feedback_timeout_s: float  # controller: no fresh feedback -> HOLD
-    safe_stop_after_s: float  # controller: feedback missing -> 0 V
-
-    @staticmethod
-    def for_mode(mode: str, *, inner_hz: int = 1000) -> NodeTimeouts:
-        if mode == "lockstep":
-            # lockstep has no rate: only a stalled node times out (a loaded CI machine,
-            # Python under QEMU is ~15-20x slower), so these are generous wall-clock limits
-            return NodeTimeouts(
-                watchdog_timeout_s=2.0, controller_lost_timeout_s=5.0,
-                feedback_timeout_s=0.5, safe_stop_after_s=1.5,
-            )
-        # realtime: the protocol's own limits (ProtocolParams: watchdog 50 ms, controller
-        # lost 500 ms); the controller HOLDs after 3 missed periods, commands 0 V after 25 ms
-        p = ProtocolParams()
-        return NodeTimeouts(
-            watchdog_timeout_s=p.watchdog_timeout_ms / 1000.0,
-            controller_lost_timeout_s=p.controller_lost_timeout_ms / 1000.0,
-            feedback_timeout_s=3.0 / inner_hz, safe_stop_after_s=0.025,
-        )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -368,7 +340,7 @@ def node_command(
 ) -> list[str]:
     """The command line that runs one node in its own process (any non-virtual interface)."""
     return [
-        sys.executable, "-m", "hil.cli.main", "hil", role, "--scenario", scenario,
+        sys.executable, "-m", "cli.main", "hil", role, "--scenario", scenario,
         *spec.node_args(), "--mode", mode, *(policy_args(policy, role) if policy is not None else []),
         "--record", str(out_dir / f"{role}.npz"), "--stats", str(out_dir / f"{role}_stats.json"),
         *extra,

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import math
 import os
 import sys
 from collections.abc import Callable, Iterator
@@ -48,17 +47,6 @@ class DurationStats:
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
-
-
-def timeout_ticks(timeout_s: float, tick_hz: int) -> int:
-    """A drive timeout in whole ticks of its clock: a watchdog trips when the ticks elapsed
-    since the last accepted frame exceed this (the C kit's `elapsed > watchdog_ticks`, the
-    Python emulator's likewise). floor(timeout x rate), with the float product's last-bit
-    error taken off first (0.05 x 1000 must be 50, not 49 or 50.000000000000007 rounding
-    either way)."""
-    x = timeout_s * tick_hz
-    n = round(x)
-    return n if abs(x - n) <= 1e-9 * max(1.0, abs(x)) else math.floor(x)
 
 
 def duration_stats(durations_s: list[float] | np.ndarray) -> DurationStats:

@@ -50,7 +50,7 @@ from typing import Any
 
 import can
 
-from sim.errors import DdmrError
+from common.errors import DdmrError
 
 INTERFACE = "unix_hub"  # the python-can interface name (entry point in pyproject.toml)
 _HDR = struct.Struct("<cdIBB")  # kind, timestamp [s], arbitration ID, length, flags

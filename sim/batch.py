@@ -34,9 +34,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from common.errors import ConfigError
 from sim.controller_api import ENCODER_MODULUS
 from sim.controllers import CONTROLLER_NAMES
-from sim.errors import ConfigError
 from sim.metrics import SETTLE_THRESHOLD_M, TRANSIENT_S
 from sim.params import RobotParams, nominal_b0
 from sim.reference import velocity_profile
@@ -495,7 +495,7 @@ class _BatchController:
         # wheel-speed estimator (sim.velocity): PLL state per wheel, or none
         est = sc.estimator
         bw = est.bandwidth_radps
-        if isinstance(bw, np.ndarray):  # per lane (sim.tune searches it): check its extremes
+        if isinstance(bw, np.ndarray):  # per lane (studies.tune searches it): check its extremes
             if np.shape(bw) != (n,):
                 raise ConfigError("estimator.bandwidth_radps", f"shape {np.shape(bw)}", f"a float or an array of {n}")
             for extreme in (float(np.min(bw)), float(np.max(bw))):

@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from common.errors import SimulationDiverged
 from sim.controller_api import Controller
-from sim.errors import SimulationDiverged
 from sim.plant import Plant
 from sim.reference import build_reference
 from sim.scenario import Scenario

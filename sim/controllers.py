@@ -9,9 +9,9 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+from common.errors import ConfigError
 from sim.controller_api import Controller, RefSample, Telemetry
 from sim.encoder import count_delta
-from sim.errors import ConfigError
 from sim.eso import EsoChannel
 from sim.kinematic import kinematic_law, tracking_errors
 from sim.odometry import Odometry

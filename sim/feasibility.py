@@ -18,7 +18,7 @@ from sim.params import nominal_b0
 from sim.reference import velocity_profile
 from sim.scenario import Scenario
 
-# Candidate inner rates: those of `ddmr study rates` (sim.study.INNER_RATES_HZ) above the
+# Candidate inner rates: those of `ddmr study rates` (studies.study.INNER_RATES_HZ) above the
 # 100 Hz where the forward-Euler ESO with Table 1's beta1 diverges.
 CANDIDATE_INNER_HZ: tuple[int, ...] = (200, 500, 1000, 2000)
 # Velocity from one-tick count differences moves in steps of r 2 pi f / CPR at the rim.

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
-from sim.errors import ConfigError
+from common.errors import ConfigError
 from sim.velocity import ESTIMATOR_KINDS, check_pll_bandwidth, pll_max_bandwidth_radps
 
 

@@ -26,7 +26,7 @@ from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from sim.errors import ConfigError
+from common.errors import ConfigError
 from sim.params import (
     BaselineGains,
     DriveParams,

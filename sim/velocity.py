@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 
-from sim.errors import ConfigError
+from common.errors import ConfigError
 
 ESTIMATOR_KINDS: tuple[str, ...] = ("pll", "count-difference")
 

@@ -1,12 +1,17 @@
-"""Session-wide: the network guard (tests/netguard/sitecustomize.py).
+"""Session-wide fixtures: the network guard, the bus-leak check, the C firmware built once.
 
-Every test runs with an audit hook that refuses IP traffic to anything but loopback, in
+The network guard (tests/netguard/sitecustomize.py): every test runs with an audit hook that refuses IP traffic to anything but loopback, in
 this process and, through PYTHONPATH, in every Python process it starts; a refusal
 anywhere fails the test that caused it (read from the shared log after each test).
+
+The bus-leak check (tests/busleak.py): every test fails that leaves a python-can bus open.
+
+`art`, `lib`: the C firmware built once per session (real gcc, real make) and loaded.
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 import sys
 import tempfile
@@ -14,6 +19,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+from firmware import cbind, cbuild
 
 _GUARD_DIR = Path(__file__).resolve().parent / "netguard"
 _fd, _LOG = tempfile.mkstemp(prefix="ddmr-netguard-", suffix=".log")
@@ -24,6 +31,7 @@ os.environ["PYTHONPATH"] = os.pathsep.join(
 )
 sys.path.insert(0, str(_GUARD_DIR))
 import sitecustomize as netguard  # noqa: E402  (the guard; its folder was just put on the path)
+from busleak import no_bus_left_open, virtual_channel  # noqa: E402, F401  (fixtures for every test)
 
 netguard.install()
 
@@ -68,3 +76,14 @@ def pytest_unconfigure(config: pytest.Config) -> None:
         os.unlink(_LOG)
     except OSError:
         pass
+
+
+
+@pytest.fixture(scope="session")
+def art() -> cbuild.Artefacts:
+    return cbuild.build(("host",))
+
+
+@pytest.fixture(scope="session")
+def lib(art: cbuild.Artefacts) -> ctypes.CDLL:
+    return cbind.load_library(art.host_lib)

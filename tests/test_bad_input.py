@@ -1,6 +1,6 @@
 """Bad input everywhere (issue 6): scenario files, CLI arguments, the fixed-point quantizer.
 
-Every case runs the real `ddmr` CLI in a subprocess (`python -m hil.cli.main`) and asserts
+Every case runs the real `ddmr` CLI in a subprocess (`python -m cli.main`) and asserts
 exit code 2, no traceback, nothing on stdout, and exactly one `error:` line on stderr that
 names the field, the value and the allowed range. Each case is picked to fail at
 validation, before any simulation or bus run starts, so the table stays fast.
@@ -18,10 +18,10 @@ from pathlib import Path
 
 import pytest
 
+from common.errors import ConfigError
+from firmware.fixed_controller import fixed_config, float_params
 from firmware_model.config import FloatParams, quantize_config
 from firmware_model.errors import FixedConfigError
-from hil.fixed_controller import fixed_config, float_params
-from sim.errors import ConfigError
 from sim.scenario import SCENARIO_DIR, load_scenario
 
 PAPER_A = (SCENARIO_DIR / "paper-a.toml").read_text()
@@ -75,7 +75,7 @@ def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def ddmr(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "hil.cli.main", *args], cwd=cwd, capture_output=True, text=True, timeout=120
+        [sys.executable, "-m", "cli.main", *args], cwd=cwd, capture_output=True, text=True, timeout=120
     )
 
 

@@ -1,6 +1,6 @@
 /* ddmr_drive.h - drive-side protocol kit of the ddmr CAN protocol, version 3: what the motor
  * board runs on its CAN side. Its specification is the Python plant emulator's protocol
- * behaviour (hil/plant_node.py, hil/protocol/e2e.py); tests/firmware/test_drive_kit.py feeds
+ * behaviour (hil/plant_node.py, protocol/e2e.py); tests/firmware/test_drive_kit.py feeds
  * both the same frames and compares every accepted voltage, state, counter and sent byte.
  *
  * Sessions (docs/PROTOCOL.md): cfg.session is this boot's 32-bit session, strictly greater
@@ -102,7 +102,7 @@ typedef struct {
     int32_t max_cmd_mv;             /* largest plausible |u| [mV]; negative: no check */
 } ddmr_drive_config_t;
 
-/* Receive counters, one per reason (the fields of hil.protocol.e2e.RxCounters, in order). */
+/* Receive counters, one per reason (the fields of protocol.e2e.RxCounters, in order). */
 typedef struct {
     uint32_t ok;
     uint32_t counter_skip;

@@ -204,7 +204,7 @@ fm_status_t fm_step(fm_state_t *st, uint32_t enc_r, uint32_t enc_l);
 fm_status_t fm_tick(fm_state_t *st, uint32_t enc_r, uint32_t enc_l, const fm_ref_t *ref);
 
 /* A Q10.21 voltage as the wire's int16 millivolts: u 1000 2^-21 rounded half away from
- * zero (the protocol's rounding, hil.protocol.codec.mv_from_volts, which gives the same
+ * zero (the protocol's rounding, protocol.codec.mv_from_volts, which gives the same
  * integer for every Q10.21 word), saturated to +/-32767 (never -32768). */
 static inline int16_t fm_volt_q21_to_mv(int32_t u_q21)
 {

@@ -65,9 +65,9 @@ from typing import Any
 
 import can
 
-from hil.protocol.codec import COUNTER_BITS
-from hil.protocol.e2e import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
-from sim.errors import ConfigError
+from common.errors import ConfigError
+from protocol.codec import COUNTER_BITS
+from protocol.e2e import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
 
 TX = "tx"
 RX = "rx"

@@ -18,7 +18,7 @@ import random
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from hil.protocol.codec import (
+from protocol.codec import (
     COUNTER_BITS,
     MESSAGE_SPECS,
     PROTOCOL_VERSION,
@@ -34,8 +34,8 @@ from hil.protocol.codec import (
     encode,
     wrap_diff,
 )
-from hil.protocol.crc16 import e2e_crc_v3
-from hil.protocol.e2e import E2EReceiver, default_window
+from protocol.crc16 import e2e_crc_v3
+from protocol.e2e import E2EReceiver, default_window
 
 P_CRC = 2.0**-16
 S_DRIVE, S_CTRL = 5, 7  # the pair the monitor knows

@@ -50,7 +50,8 @@ from hil.faults.session import (
 )
 from hil.faults.stall import StallPlan
 from hil.plant_node import PLANT_COLUMNS
-from hil.protocol.codec import (
+from hil.runner import NodeRecords, compare_sequences, run_inprocess
+from protocol.codec import (
     DriveRequest,
     DriveState,
     FaultFlag,
@@ -58,8 +59,8 @@ from hil.protocol.codec import (
     decode_wheel_voltage_cmd,
     new_session,
 )
-from hil.protocol.e2e import E2EReceiver, RxStatus
-from hil.runner import NodeRecords, NodeTimeouts, compare_sequences, run_inprocess
+from protocol.e2e import E2EReceiver, RxStatus
+from protocol.params import NodeTimeouts
 from sim.reference import build_reference
 from sim.scenario import Scenario
 
@@ -1588,7 +1589,7 @@ def nominal_rms_m(ctx: _Ctx) -> tuple[float, dict[str, Any]]:
 
 def run_matrix(cfg: MatrixConfig, *, progress: ProgressFn | None = None) -> dict[str, Any]:
     """Run the (selected) cases; returns the JSON-able report (`faults`, `all_passed`, ...)."""
-    from sim.errors import ConfigError
+    from common.errors import ConfigError
 
     if cfg.drive not in DRIVES:
         raise ConfigError("faults.drive", cfg.drive, f"one of {', '.join(DRIVES)}")

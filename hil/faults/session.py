@@ -23,17 +23,17 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
+from common.errors import DdmrError
 from hil.bus import open_bus
 from hil.controller_node import ControllerNode, ControllerNodeConfig, make_node_controller
 from hil.faults.bus import DirectionFaults, FaultyBus
 from hil.faults.stall import StallingBus, StallPlan
 from hil.faults.tracking import TrackingReceiver, install_tracking
 from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig, PlantStats
-from hil.protocol.codec import CmdId, DriveState, frame_id, new_session
-from hil.protocol.e2e import E2EReceiver, RxCounters
-from hil.runner import NodeTimeouts
 from hil.timing import gc_frozen
-from sim.errors import DdmrError
+from protocol.codec import CmdId, DriveState, frame_id, new_session
+from protocol.e2e import E2EReceiver, RxCounters
+from protocol.params import NodeTimeouts
 from sim.scenario import Scenario
 
 NODE_ID = 1
@@ -184,12 +184,6 @@ class Session:
             self.stallers[role] = StallingBus(bus, plan, on_stall=hook)
             self._buses.append(self.stallers[role])  # closed with the session (the FaultyBus too)
         return self.stallers[role]
-
-    def open_extra_bus(self) -> can.BusABC:
-        """Another bus on the same wire (a sniffer, a babbler); closed with the session."""
-        bus, _ = open_bus(self.cfg.bus, self.cfg.channel, bitrate=self.cfg.bitrate, virtual_channel=self.vchannel)
-        self._buses.append(bus)
-        return bus
 
     def __enter__(self) -> Session:
         if self.cfg.mode == "lockstep":  # its nodes time out on a wall clock (hil.timing.gc_frozen)

@@ -28,7 +28,7 @@ from typing import Any
 
 import can
 
-from sim.errors import ConfigError
+from common.errors import ConfigError
 
 MAX_STALL_S = 10.0
 

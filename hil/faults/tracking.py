@@ -28,10 +28,10 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable
 
-from hil.protocol.codec import ControllerSession, DriveControl, DriveSession, FrameData
-from hil.protocol.crc8 import e2e_crc as v1_crc8
-from hil.protocol.crc16 import e2e_crc16
-from hil.protocol.e2e import E2EReceiver, RxResult, RxStatus
+from protocol.codec import ControllerSession, DriveControl, DriveSession, FrameData
+from protocol.crc8 import e2e_crc as v1_crc8
+from protocol.crc16 import e2e_crc16
+from protocol.e2e import E2EReceiver, RxResult, RxStatus
 
 FrameKey = tuple[int, bytes]
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sim.errors import DdmrError
+from common.errors import DdmrError
 
 
 class VcanError(DdmrError):

@@ -42,7 +42,7 @@ def fail_marker_prefix() -> str:
 
 def check_channel(name: str) -> str:
     """A Linux interface name usable unquoted in shell and on the kernel command line."""
-    from sim.errors import ConfigError
+    from common.errors import ConfigError
 
     if not _SAFE_CHANNEL.match(name):
         raise ConfigError(

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.c_controller import LockstepController, lockstep_closed_loop
+from firmware.c_controller import LockstepController, lockstep_closed_loop
 from sim.closed_loop import simulate
 from sim.controller_api import RefSample
 from sim.scenario import Scenario, load_scenario

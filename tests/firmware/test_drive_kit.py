@@ -20,10 +20,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hil import c_drive
+from firmware import c_drive
 from hil.bus import open_bus
 from hil.plant_node import PlantNode, PlantNodeConfig
-from hil.protocol.codec import (
+from protocol.codec import (
     PROTOCOL_VERSION,
     CmdId,
     ControllerHeartbeat,
@@ -38,10 +38,10 @@ from hil.protocol.codec import (
     encode_wheel_voltage_cmd,
     frame_id,
 )
-from hil.protocol.crc8 import e2e_crc as crc8_v1
-from hil.protocol.crc16 import e2e_crc16
-from hil.protocol.e2e import E2EReceiver
-from hil.protocol.params import ProtocolParams
+from protocol.crc8 import e2e_crc as crc8_v1
+from protocol.crc16 import e2e_crc16
+from protocol.e2e import E2EReceiver
+from protocol.params import ProtocolParams
 from sim.params import Rates
 from sim.scenario import load_scenario
 
@@ -188,7 +188,7 @@ class Twin:
 
 
 class Controller:
-    """Sender side of a controller (hil.protocol's E2E state: its session, the drive's as it
+    """Sender side of a controller (protocol's E2E state: its session, the drive's as it
     learns it from the frames the Twin hands it, the counts n per message)."""
 
     def __init__(self, session: int = 0x3300_0000) -> None:
@@ -562,7 +562,7 @@ def test_session_frames_replayed_and_stale(twin: Twin) -> None:
 
 def test_session_is_checked(kit_lib: Any) -> None:
     """cfg.session 0 is refused by the kit itself; out of 32 bits by the binding, naming it."""
-    from sim.errors import ConfigError
+    from common.errors import ConfigError
 
     for bad in (0, -1, 1 << 32):
         with pytest.raises(ConfigError, match=r"drive_kit\.session"):

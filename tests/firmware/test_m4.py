@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from firmware_model import cbuild, cgen, m4bench
-from hil.c_controller import record_closed_loop
-from hil.firmware_report import build_all, firmware_report
+from firmware import cbuild, cgen, m4bench
+from firmware.c_controller import record_closed_loop
+from verify.firmware_report import build_all, firmware_report
 
 pytestmark = pytest.mark.skipif(
     shutil.which("arm-none-eabi-gcc") is None or shutil.which("qemu-system-arm") is None,

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_model import cbind
+from firmware import cbind
 from firmware_model.config import PAPER_PARAMS, quantize_config
 from firmware_model.qfal import q29_fal_q24
 from firmware_model.qmath import (
@@ -222,7 +222,7 @@ def test_volt_q21_to_mv_is_the_wire_rounding(x: ctypes.CDLL, u: int) -> None:
     """The C node's integer mV conversion equals hil's float mv_from_volts (incl. ties such
     as 2^17 = 62.5 mV and the +/-32767 saturation)."""
     from firmware_model.boundary import from_q
-    from hil.protocol.codec import mv_from_volts
+    from protocol.codec import mv_from_volts
 
     x.fmx_volt_q21_to_mv.argtypes = (ctypes.c_int32,)
     x.fmx_volt_q21_to_mv.restype = ctypes.c_int16

@@ -10,9 +10,9 @@ import subprocess
 
 import pytest
 
-from firmware_model import cbuild, ctrace
+from firmware import cbuild, ctrace
+from firmware.c_controller import record_closed_loop
 from firmware_model.config import PAPER_PARAMS, quantize_config
-from hil.c_controller import record_closed_loop
 
 
 def _extreme_trace() -> ctrace.Trace:

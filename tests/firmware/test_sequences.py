@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from firmware_model import cbind
+from firmware import cbind
 from firmware_model.config import PAPER_PARAMS, FixedConfig, quantize_config
 from firmware_model.controller import FmController
 

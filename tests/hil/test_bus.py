@@ -13,6 +13,7 @@ import can
 import pytest
 from v3peer import V3Peer, make_pair
 
+from common.errors import ConfigError
 from hil.bus import (
     BusUnavailableError,
     bus_kind,
@@ -26,7 +27,7 @@ from hil.bus import (
     vcan_is_up,
     vcan_status,
 )
-from hil.protocol.codec import (
+from protocol.codec import (
     PROTOCOL_VERSION,
     CmdId,
     ControllerHeartbeat,
@@ -38,8 +39,7 @@ from hil.protocol.codec import (
     WheelVoltageCmd,
     frame_id,
 )
-from hil.protocol.e2e import E2EReceiver, RxStatus
-from sim.errors import ConfigError
+from protocol.e2e import E2EReceiver, RxStatus
 
 VCAN_UP = vcan_is_up("vcan0")
 TIMEOUT_S = 1.0
@@ -246,7 +246,8 @@ def test_closes_its_bus():
 
 
 def test_conftest_fails_tests_that_leave_a_bus_open(tmp_path: Path) -> None:
-    shutil.copyfile(Path(__file__).with_name("conftest.py"), tmp_path / "conftest.py")
+    shutil.copyfile(Path(__file__).resolve().parents[1] / "busleak.py", tmp_path / "busleak.py")
+    (tmp_path / "conftest.py").write_text("from busleak import no_bus_left_open, virtual_channel  # noqa: F401\n")
     (tmp_path / "test_leaky.py").write_text(_LEAKY)
     res = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-o", "addopts=", str(tmp_path)],

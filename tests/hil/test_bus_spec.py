@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from common.errors import ConfigError
 from hil.bus import (
     BusSpec,
     BusUnavailableError,
@@ -26,7 +27,6 @@ from hil.bus import (
     socketcan_advice,
     vcan_is_up,
 )
-from sim.errors import ConfigError
 
 NO_FILES: list[str] = []
 ENV_KEYS = ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG")
@@ -134,7 +134,7 @@ def test_real_interface_advice_is_ip_link_not_vcan() -> None:
 def _ddmr(args: list[str], *, home: Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     e = {k: v for k, v in os.environ.items() if k not in ENV_KEYS}
     e.update(HOME=str(home), **(env or {}))
-    return subprocess.run([sys.executable, "-m", "hil.cli.main", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "cli.main", *args], capture_output=True, text=True,
                           timeout=900, env=e, cwd=home)  # Python under the VM is ~13x slower
 
 

@@ -41,15 +41,16 @@ import numpy as np
 import pytest
 
 from hil.bus import open_bus, vcan_is_up
-from hil.protocol import DBC_PATH
-from hil.protocol.codec import (
+from hil.runner import HilResult, HilRunConfig, run_hil
+from protocol import DBC_PATH
+from protocol.codec import (
     CmdId,
     WheelVoltageCmd,
     decode_wheel_voltage_cmd,
     encode_wheel_voltage_cmd,
     frame_id,
 )
-from hil.runner import HilResult, HilRunConfig, NodeTimeouts, run_hil
+from protocol.params import NodeTimeouts
 
 CAN_UTILS = ("candump", "cansend", "cangen")
 pytestmark = [

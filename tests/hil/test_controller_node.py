@@ -26,7 +26,7 @@ from hil.controller_node import (
     make_node_controller,
 )
 from hil.faults.stall import StallingBus, StallPlan
-from hil.protocol.codec import (
+from protocol.codec import (
     PROTOCOL_VERSION,
     CmdId,
     ControllerState,
@@ -41,8 +41,8 @@ from hil.protocol.codec import (
     frame_id,
     mv_from_volts,
 )
-from hil.protocol.crc8 import e2e_crc as v1_crc8
-from hil.protocol.crc16 import e2e_crc_v3
+from protocol.crc8 import e2e_crc as v1_crc8
+from protocol.crc16 import e2e_crc_v3
 from sim.reference import build_reference
 from sim.scenario import Scenario, load_scenario
 
@@ -551,7 +551,7 @@ def test_a_long_feedback_outage_renews_the_session_and_the_drive_takes_it_as_a_c
     gap by time (one long gap) and completes its run. The drive's own watchdogs are set wide
     here, so that nothing but the renewal can fault it on a loaded host."""
     from hil.plant_node import PlantNode, PlantNodeConfig
-    from hil.protocol.codec import FaultFlag
+    from protocol.codec import FaultFlag
 
     vch = f"ddmr-renew-{uuid.uuid4().hex[:10]}"
     sc = load_scenario("paper-a")

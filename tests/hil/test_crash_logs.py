@@ -27,7 +27,7 @@ def _start(out: Path) -> subprocess.Popen[bytes]:
     """A long lockstep run on the in-process virtual bus (20 s of robot time, ~5 s+ of wall)."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen(
-        [sys.executable, "-m", "hil.cli.main", "hil", "run", "--bus", "virtual", "--scenario", "paper-a",
+        [sys.executable, "-m", "cli.main", "hil", "run", "--bus", "virtual", "--scenario", "paper-a",
          "--duration", "60", "--out", str(out)],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
     )

@@ -11,9 +11,10 @@ from typing import Any
 import can
 import pytest
 
+from common.errors import ConfigError
 from hil.faults.bus import Decision, DirectionFaults, FaultyBus, corrupt_data
 from hil.faults.tracking import TrackingReceiver
-from hil.protocol.codec import (
+from protocol.codec import (
     PROTOCOL_VERSION,
     ControllerHeartbeat,
     EncoderFeedback,
@@ -21,8 +22,7 @@ from hil.protocol.codec import (
     encode_controller_heartbeat,
     encode_encoder_feedback,
 )
-from hil.protocol.e2e import E2EReceiver
-from sim.errors import ConfigError
+from protocol.e2e import E2EReceiver
 
 FB_ID = 0x029
 S_DRIVE, S_CONTROLLER = 5, 7  # the session pair the frames are sealed for

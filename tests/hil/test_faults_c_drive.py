@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from common.errors import ConfigError
 from hil.c_drive_node import CDrivePlantNode
 from hil.faults.matrix import (
     CASES,
@@ -27,8 +28,7 @@ from hil.faults.matrix import (
     fault_scenario,
     run_matrix,
 )
-from hil.protocol.params import ProtocolParams
-from sim.errors import ConfigError
+from protocol.params import ProtocolParams
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -94,7 +94,7 @@ def test_unknown_drive_is_a_config_error() -> None:
 
 def test_cli_drive_c_json(tmp_path: Path) -> None:
     p = subprocess.run(
-        [sys.executable, "-m", "hil.cli.main", "faults", "--drive", "c", "--bus", "virtual", "--quick", "--json",
+        [sys.executable, "-m", "cli.main", "faults", "--drive", "c", "--bus", "virtual", "--quick", "--json",
          "--only", "duplicate_20pct", "--out", str(tmp_path)],
         cwd=REPO, capture_output=True, text=True, timeout=300,
     )

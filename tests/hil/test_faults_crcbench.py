@@ -8,8 +8,8 @@ import random
 import pytest
 
 from hil.faults.crcbench import S_CTRL, S_DRIVE, _crc_passes, _fv, _genuine, corruption_trials
-from hil.protocol.codec import MESSAGE_SPECS, encode
-from hil.protocol.e2e import E2EReceiver, RxStatus
+from protocol.codec import MESSAGE_SPECS, encode
+from protocol.e2e import E2EReceiver, RxStatus
 
 
 @pytest.mark.parametrize("spec", MESSAGE_SPECS, ids=[s.name for s in MESSAGE_SPECS])

@@ -25,7 +25,7 @@ import pytest
 
 from hil.bus import open_bus
 from hil.plant_node import PlantNode, PlantNodeConfig
-from hil.protocol.codec import (
+from protocol.codec import (
     PROTOCOL_VERSION,
     CmdId,
     ControllerHeartbeat,

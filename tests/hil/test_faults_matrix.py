@@ -18,10 +18,10 @@ from typing import Any
 
 import pytest
 
+from common.errors import ConfigError
 from hil.faults.matrix import CASES, MatrixConfig, _Ctx, fault_scenario, run_matrix
-from hil.protocol.codec import FaultFlag
-from hil.protocol.params import ProtocolParams
-from sim.errors import ConfigError
+from protocol.codec import FaultFlag
+from protocol.params import ProtocolParams
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -292,7 +292,7 @@ def test_unknown_case_is_a_config_error() -> None:
 
 def test_cli_json_has_the_promised_fields(tmp_path: Path) -> None:
     p = subprocess.run(
-        [sys.executable, "-m", "hil.cli.main", "faults", "--bus", "virtual", "--quick", "--json",
+        [sys.executable, "-m", "cli.main", "faults", "--bus", "virtual", "--quick", "--json",
          "--only", "duplicate_20pct", "--only", "babble_foreign_ids", "--out", str(tmp_path)],
         cwd=REPO, capture_output=True, text=True, timeout=300,
     )
@@ -307,7 +307,7 @@ def test_cli_json_has_the_promised_fields(tmp_path: Path) -> None:
 
 
 def test_cli_bad_case_name_exits_2_without_traceback(tmp_path: Path) -> None:
-    p = subprocess.run([sys.executable, "-m", "hil.cli.main", "faults", "--only", "nope", "--out", str(tmp_path)],
+    p = subprocess.run([sys.executable, "-m", "cli.main", "faults", "--only", "nope", "--out", str(tmp_path)],
                        cwd=REPO, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "Traceback" not in p.stderr and "--only" in p.stderr and "'nope'" in p.stderr
 

@@ -17,7 +17,7 @@ import pytest
 from hil.faults.bus import RX, TX
 from hil.faults.matrix import _reenabled_explicitly
 from hil.faults.session import ID_STATUS
-from hil.protocol.codec import (
+from protocol.codec import (
     PROTOCOL_VERSION,
     DriveRequest,
     DriveState,

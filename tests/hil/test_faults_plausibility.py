@@ -14,6 +14,7 @@ from collections.abc import Iterator
 import can
 import pytest
 
+from common.errors import ConfigError
 from hil.bus import open_bus
 from hil.controller_node import (
     ControllerNode,
@@ -23,7 +24,7 @@ from hil.controller_node import (
 )
 from hil.faults.tracking import TrackingReceiver
 from hil.plant_node import PlantNode, PlantNodeConfig
-from hil.protocol.codec import (
+from protocol.codec import (
     PROTOCOL_VERSION,
     CmdId,
     DriveRequest,
@@ -39,9 +40,8 @@ from hil.protocol.codec import (
     encode_wheel_voltage_cmd,
     frame_id,
 )
-from hil.protocol.codec import DriveControl as DriveControlMsg
-from hil.protocol.e2e import E2EReceiver, RxStatus
-from sim.errors import ConfigError
+from protocol.codec import DriveControl as DriveControlMsg
+from protocol.e2e import E2EReceiver, RxStatus
 from sim.scenario import Scenario, load_scenario
 
 ID_FB = frame_id(1, CmdId.ENCODER_FEEDBACK)

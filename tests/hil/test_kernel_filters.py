@@ -24,7 +24,7 @@ from v3peer import V3Peer
 from hil.bus import open_bus, to_can_message, vcan_is_up
 from hil.controller_node import ControllerNode, ControllerNodeConfig, make_node_controller
 from hil.plant_node import PlantNode, PlantNodeConfig
-from hil.protocol.codec import (
+from protocol.codec import (
     CONTROLLER_TX_CMDS,
     DEFAULT_NODE_ID,
     DRIVE_TX_CMDS,

@@ -20,7 +20,7 @@ from v3peer import Sent, V3Peer, frames_for, v2_sealed
 
 from hil.bus import open_bus, vcan_is_up
 from hil.plant_node import PlantNode, PlantNodeConfig, drive_voltage_from_mv
-from hil.protocol.codec import (
+from protocol.codec import (
     PROTOCOL_VERSION,
     CmdId,
     ControllerHeartbeat,
@@ -38,8 +38,8 @@ from hil.protocol.codec import (
     encode,
     frame_id,
 )
-from hil.protocol.crc16 import e2e_crc_v3
-from hil.protocol.params import ProtocolParams
+from protocol.crc16 import e2e_crc_v3
+from protocol.params import ProtocolParams
 from sim.plant import Plant
 from sim.scenario import Scenario, load_scenario
 

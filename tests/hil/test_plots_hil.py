@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from hil.cli.hil import format_summary, hil_targets
-from hil.cli.main import main
+from cli.hil import format_summary, hil_targets
+from cli.main import main
 from hil.runner import HilRunConfig, run_hil
 
 BOX = str(Path(__file__).resolve().parents[2] / "sim" / "scenarios" / "examples" / "box-12v.toml")  # the newcomer's robot

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from hil.bus import vcan_is_up
-from hil.protocol import DBC_PATH
 from hil.runner import HilRunConfig, compare_sequences, run_hil, run_inprocess
+from protocol import DBC_PATH
 from sim.closed_loop import simulate
 from sim.controllers import make_controller
 from sim.scenario import load_scenario

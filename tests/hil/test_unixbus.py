@@ -202,7 +202,7 @@ def test_the_hub_going_away_is_an_error_not_silence(tmp_path: Path) -> None:
 
 
 def _ddmr(args: list[str], **kw: object) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "hil.cli.main", *args], text=True,
+    return subprocess.Popen([sys.executable, "-m", "cli.main", *args], text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kw)  # type: ignore[call-overload]
 
 

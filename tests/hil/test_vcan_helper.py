@@ -20,7 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from hil.cli import vcan as cli_vcan
+from cli import vcan as cli_vcan
+from common.errors import ConfigError
 from hil.vcan import cpio, kmod
 from hil.vcan.console import ConsoleDemux
 from hil.vcan.errors import MissingToolsError, VcanError
@@ -43,7 +44,6 @@ from hil.vcan.vm import (
     guest_environment,
     qemu_command,
 )
-from sim.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -1,7 +1,7 @@
 """A test's own protocol-v3 node (tests/hil): the E2E side of a controller or a drive for a
 test that plays one node with raw python-can frames against the real other node.
 
-It keeps the E2E state the spec gives a node (hil.protocol.e2e.E2EReceiver of its role, with
+It keeps the E2E state the spec gives a node (protocol.e2e.E2EReceiver of its role, with
 a session) and does what a node does with it: a hello at `handshake()`, one answer to every
 session frame that returns `reply`, data frames sealed with their 32-bit n and both sessions
 (`send`, which takes n from the receiver; `seal(..., n=...)` builds a frame at any n without
@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 
 import can
 
-from hil.protocol.codec import (
+from protocol.codec import (
     COUNTER_BITS,
     DEFAULT_NODE_ID,
     SPEC_BY_TYPE,
@@ -28,8 +28,8 @@ from hil.protocol.codec import (
     encode,
     frame_id,
 )
-from hil.protocol.crc16 import e2e_crc16
-from hil.protocol.e2e import E2EReceiver, RxResult
+from protocol.crc16 import e2e_crc16
+from protocol.e2e import E2EReceiver, RxResult
 
 
 class Sent(NamedTuple):

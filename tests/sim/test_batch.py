@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.errors import ConfigError, SimulationDiverged
 from sim.batch import LoadCases, numba_available, run_batch
 from sim.closed_loop import simulate
 from sim.controllers import make_controller
-from sim.errors import ConfigError, SimulationDiverged
 from sim.metrics import compute_metrics
 from sim.params import LoadOffset
 from sim.scenario import SCENARIO_DIR, load_scenario

@@ -18,8 +18,8 @@ import math
 import numpy as np
 import pytest
 
+from common.errors import ConfigError
 from sim.batch import CaseParams, LoadCases, numba_available, resolve_engine, run_batch
-from sim.errors import ConfigError
 from sim.params import EstimatorParams
 from sim.scenario import Scenario, load_scenario
 
@@ -99,7 +99,7 @@ def test_engines_agree_on_divergence() -> None:
 
 
 def test_per_lane_gains_and_pll_bandwidth_are_per_lane_runs() -> None:
-    """Gains and the PLL bandwidth as per-lane arrays (how sim.tune searches them): each
+    """Gains and the PLL bandwidth as per-lane arrays (how studies.tune searches them): each
     lane equals a one-lane run with its own scalar values, bit for bit, in both engines."""
     sc = load_scenario("paper-a")
     bw = np.array([150.0, 300.0, 450.0])

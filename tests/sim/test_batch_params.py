@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.errors import ConfigError
 from sim.batch import CaseParams, LoadCases, numba_available, run_batch
 from sim.closed_loop import simulate
 from sim.controllers import make_controller
-from sim.errors import ConfigError
 from sim.plant import Plant
 from sim.scenario import load_scenario
 

@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
+from common.errors import ConfigError
 from sim.closed_loop import simulate
 from sim.controllers import make_controller
-from sim.errors import ConfigError
 from sim.metrics import compute_metrics
 from sim.params import EstimatorParams
 from sim.scenario import list_scenarios, load_scenario

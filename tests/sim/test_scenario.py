@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.errors import ConfigError
+from common.errors import ConfigError
 from sim.scenario import SCENARIO_DIR, list_scenarios, load_scenario
 
 PAPER_A = (SCENARIO_DIR / "paper-a.toml").read_text()

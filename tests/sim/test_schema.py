@@ -15,7 +15,7 @@ try:
 except ImportError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
-from sim.errors import ConfigError
+from common.errors import ConfigError
 from sim.scenario import _TOP_KEYS, load_scenario
 from sim.schema import SECTIONS, KeySpec, SectionSpec, default_of, markdown
 
@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_docs_file_is_generated_from_the_table() -> None:
     text = (ROOT / "docs" / "SCENARIOS.md").read_text(encoding="utf-8")
-    assert text == markdown(), "run: python -m sim.schema --write docs/SCENARIOS.md"
+    assert text == markdown(), "run: python -m cli.schema_doc --write docs/SCENARIOS.md"
 
 
 def test_every_dataclass_field_is_documented_with_its_default() -> None:

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.errors import ConfigError
 from sim.controller_api import ENCODER_MODULUS
 from sim.encoder import count_delta, counts_from_angle
-from sim.errors import ConfigError
 from sim.scenario import SCENARIO_DIR, load_scenario
 from sim.velocity import CountDifference, PllChannel, make_wheel_estimator
 

@@ -1,7 +1,7 @@
 /* Blank port of the controller firmware: the integrator's starting point. It compiles as
  * is; fill in the three board functions and call fm_port_tick() from the inner-rate timer
  * interrupt (1 kHz with the paper's rates). Replace FM_CONFIG_PAPER by the configuration
- * generated for the robot (firmware_model.cgen.render_config_c). */
+ * generated for the robot (firmware.cgen.render_config_c). */
 #include "fm_controller.h"
 
 /* Board: latch both encoder counters (uint24, as the CAN EncoderFeedback carries them). */

@@ -1,4 +1,4 @@
-/* Host port of the drive-side protocol kit, for the ctypes binding (hil/c_drive.py): frames
+/* Host port of the drive-side protocol kit, for the ctypes binding (firmware/c_drive.py): frames
  * the kit sends are queued here for Python to take, or handed at once to a send callback
  * (a python-can bus) whose result the kit sees; the encoder counts are either set from
  * Python or read through an optional callback, and the lockstep plant step goes to an

@@ -1,5 +1,5 @@
 /* The recorded trace the replay harness runs (generated into the build directory by
- * firmware_model.cgen.render_trace_c: configuration, reset, per-tick counts, one
+ * firmware.cgen.render_trace_c: configuration, reset, per-tick counts, one
  * reference per outer tick, and the model's per-tick outputs and state digests). */
 #ifndef FM_TRACE_H
 #define FM_TRACE_H

@@ -2,7 +2,7 @@
  * controller firmware): configuration from a flat word list, the full state as a flat
  * list of words in a fixed order, and an FNV-1a-style 64-bit digest of that list, so a port can
  * report "every state word" of a tick in one number. The order is
- * firmware_model.cbind.STATE_WORDS; the tests compare the two. */
+ * firmware.cbind.STATE_WORDS; the tests compare the two. */
 #ifndef FM_REPLAY_H
 #define FM_REPLAY_H
 
@@ -14,11 +14,11 @@
 #define FM_STATE_CORE_WORDS 70
 #define FM_STATE_WORDS (FM_STATE_CORE_WORDS + FM_SIG_COUNT + 1)
 
-/* Fill cfg from FM_CONFIG_WORDS words (firmware_model.cbind.config_words order; a scale is
+/* Fill cfg from FM_CONFIG_WORDS words (firmware.cbind.config_words order; a scale is
  * mant, lsh, rsh). */
 void fm_config_from_words(fm_config_t *cfg, const int32_t *w);
 
-/* Write the FM_STATE_WORDS state words of st into out (firmware_model.cbind.STATE_WORDS). */
+/* Write the FM_STATE_WORDS state words of st into out (firmware.cbind.STATE_WORDS). */
 void fm_state_words(const fm_state_t *st, int64_t *out);
 
 /* FNV-1a 64 with one step per word: h = (h ^ (uint64_t)w) * prime. */

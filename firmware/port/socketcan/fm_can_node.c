@@ -5,7 +5,7 @@
  *
  * It is the C twin of hil.controller_node.ControllerNode:
  * - sessions: --session (default: the wall clock in 100 ms units since 2026-01-01 UTC, as
- *   hil.protocol.codec.new_session draws it); a ControllerSession with every heartbeat
+ *   protocol.codec.new_session draws it); a ControllerSession with every heartbeat
  *   (the first one at start: a hello) and once in answer to a DriveSession that changed
  *   the session state; no other frame goes out before the drive's session is known; every
  *   stream counts n from 0 per pair of sessions;
@@ -80,7 +80,7 @@
 #define SAMPLE_MOD (1L << DDMR_SAMPLE_COUNT_BITS)
 #define VERSION_REFUSE_FRAMES 3u /* wrong-version frames, no valid DriveStatus: refuse */
 
-/* The same names as hil.protocol.e2e.RxCounters (the runner's summary reads them). */
+/* The same names as protocol.e2e.RxCounters (the runner's summary reads them). */
 typedef struct {
     uint32_t ok, counter_skip, counter_repeat, counter_stale, bad_crc, wrong_dlc, unknown_id, not_data;
     uint32_t wrong_version, wrong_session, error_frames, lost_frames, implausible;
@@ -362,7 +362,7 @@ static int count_rx(ddmr_rx_status_t res, uint16_t lost, uint8_t version)
     return 0;
 }
 
-/* hil.protocol.e2e.E2EReceiver.classify for the controller's side: 1 DriveStatus or
+/* protocol.e2e.E2EReceiver.classify for the controller's side: 1 DriveStatus or
  * 2 EncoderFeedback accepted (unpacked into r), 0 anything else (counted; a DriveSession
  * acted on). r->t is the arrival time: EncoderFeedback's freshness time bound counts in its
  * periods. */
@@ -870,7 +870,7 @@ static int startup(double startup_timeout)
 }
 
 /* A session for a node with no counter of its own: the wall clock in 100 ms units since
- * 2026-01-01 UTC (hil.protocol.codec.new_session; a board: its NVM counter + 1). 0: the
+ * 2026-01-01 UTC (protocol.codec.new_session; a board: its NVM counter + 1). 0: the
  * clock is outside 2026..2039. */
 static uint32_t draw_session(void)
 {

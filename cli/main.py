@@ -1,0 +1,117 @@
+"""`ddmr` entry point: dispatches to one subcommand module each.
+
+Each module in SUBCOMMANDS exposes `register(subparsers)`, which adds its parser and
+sets `func` (args -> exit code). Errors meant for users (common.errors.DdmrError) are
+printed as one line on stderr with exit code 2, never as a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import importlib
+import re
+import sys
+from collections.abc import Sequence
+
+from common.errors import DdmrError
+
+# Order here is the order in `ddmr --help`.
+SUBCOMMANDS: tuple[str, ...] = (
+    "cli.sim",
+    "cli.scenario",
+    "cli.tune",
+    "cli.vcan",
+    "cli.protocol",
+    "cli.hil",
+    "cli.demo",
+    "cli.sweep",
+    "cli.montecarlo",
+    "cli.bench",
+    "cli.compare",
+    "cli.faults",
+    "cli.firmware",
+    "cli.log",
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+        if m:
+            choices = [c.strip(" '") for c in m.group(2).split(",")]
+            close = difflib.get_close_matches(m.group(1), choices, n=2, cutoff=0.6)
+            if close:
+                message += f"; did you mean {' or '.join(close)}?"
+        self.print_usage(sys.stderr)
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="ddmr", description=__doc__.splitlines()[0] if __doc__ else None)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name in SUBCOMMANDS:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def _chosen_parser(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.ArgumentParser:
+    """The deepest subcommand parser the arguments selected (e.g. the one of `ddmr hil run`)."""
+    while True:
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs:
+            return parser
+        name = getattr(args, subs[0].dest, None)
+        if name is None or name not in subs[0].choices:
+            return parser
+        parser = subs[0].choices[name]
+
+
+def _unknown_args_message(parser: argparse.ArgumentParser, extras: list[str]) -> str:
+    """argparse's 'unrecognized arguments', plus a "did you mean" for near-miss flags."""
+    flags = sorted({s for a in parser._actions for s in a.option_strings if s.startswith("--")})
+    hints = []
+    for e in extras:
+        if e.startswith("-"):
+            close = difflib.get_close_matches(e.split("=", 1)[0], flags, n=2, cutoff=0.6)
+            if close:
+                hints.append(f"{e}: did you mean {' or '.join(close)}?")
+    return f"unrecognized arguments: {' '.join(extras)}" + (f" ({'; '.join(hints)})" if hints else "")
+_NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d)[0-9.eE+:-]*$")
+
+
+def join_negative_values(argv: Sequence[str]) -> list[str]:
+    """`--alpha -45:45` -> `--alpha=-45:45`: argparse takes a token that starts with '-'
+    and is not a plain number for an option, so a negative range would be "expected one
+    argument". Stops at a bare `--` (what follows is someone else's command line)."""
+    out = list(argv)
+    i = 0
+    while i < len(out) - 1:
+        tok = out[i]
+        if tok == "--":
+            break
+        if tok.startswith("--") and "=" not in tok and _NEGATIVE_VALUE.match(out[i + 1]):
+            out[i : i + 2] = [f"{tok}={out[i + 1]}"]
+        i += 1
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args, extras = parser.parse_known_args(join_negative_values(sys.argv[1:] if argv is None else argv))
+    if extras:
+        # the subcommand's own usage, not ddmr's (argparse reports extras at the top level)
+        _chosen_parser(parser, args).error(_unknown_args_message(_chosen_parser(parser, args), extras))
+    try:
+        rc = args.func(args)
+    except DdmrError as exc:
+        print(f"ddmr {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"ddmr {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

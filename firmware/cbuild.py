@@ -1,0 +1,87 @@
+"""Build driver of the C firmware (firmware/): runs its Makefile, standard library only.
+
+`build(targets)` runs `make -C firmware BUILD=<dir> <targets>` and returns the artefact
+paths; a missing toolchain or a failing compile raises FirmwareBuildError with the
+compiler's own message (the CLI prints it as one line, exit 2). Host artefacts are
+rebuilt only when a source is newer (make's rule), so the tests call `build` freely.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+FIRMWARE_DIR = Path(__file__).resolve().parent  # this package is the C tree
+DEFAULT_BUILD_DIR = REPO / "build" / "firmware"
+
+
+class FirmwareBuildError(RuntimeError):
+    """make or a compiler failed (or is missing); the message is the tool's own output."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Artefacts:
+    """Paths of the built files (some may not exist if their target was not built)."""
+
+    build_dir: Path
+
+    @property
+    def host_lib(self) -> Path:
+        return self.build_dir / "host" / "libfm.so"
+
+    @property
+    def host_replay(self) -> Path:
+        return self.build_dir / "host" / "fm_replay"
+
+    @property
+    def host_replay_san(self) -> Path:
+        return self.build_dir / "host" / "fm_replay_san"
+
+    @property
+    def m4_elf(self) -> Path:
+        return self.build_dir / "m4" / "fm_m4.elf"
+
+    @property
+    def m4_replay_elf(self) -> Path:
+        return self.build_dir / "m4" / "fm_m4_replay.elf"
+
+    @property
+    def m4_bench_elf(self) -> Path:
+        return self.build_dir / "m4" / "fm_m4_bench.elf"
+
+    @property
+    def socketcan_node(self) -> Path:
+        return self.build_dir / "socketcan" / "fm_can_node"
+
+
+def artefacts(build_dir: Path | None = None) -> Artefacts:
+    return Artefacts(build_dir=(build_dir or DEFAULT_BUILD_DIR).resolve())
+
+
+def build_with_protocol(target: str, *, build_dir: Path | None = None) -> Artefacts:
+    """Export the protocol C next to the build (only the files that changed, so make
+    rebuilds nothing up to date) and make `target` against it (the drive kit, the C
+    controller node). Raises OSError or FirmwareBuildError."""
+    from protocol.export import export_if_changed
+
+    art = artefacts(build_dir)
+    proto = art.build_dir / "protocol"
+    export_if_changed(proto)
+    build((target, f"PROTO={proto}"), build_dir=build_dir)
+    return art
+
+
+def build(targets: tuple[str, ...] = ("host",), *, build_dir: Path | None = None) -> Artefacts:
+    """Run the firmware Makefile for `targets` (host, m4, blank, socketcan, all)."""
+    art = artefacts(build_dir)
+    if shutil.which("make") is None:
+        raise FirmwareBuildError("make not found (apt-get install make)")
+    cmd = ["make", "--no-print-directory", "-C", str(FIRMWARE_DIR), f"BUILD={art.build_dir}", *targets]
+    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        tail = (res.stderr.strip() or res.stdout.strip()).splitlines()[-12:]
+        raise FirmwareBuildError(f"{' '.join(cmd)} failed: " + " | ".join(tail))
+    return art

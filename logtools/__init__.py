@@ -1,0 +1,1 @@
+"""Tools over recorded bus logs: the log inspector (inspect) and its plots."""

@@ -1,0 +1,380 @@
+"""`ddmr log inspect`: what a CAN log says about a run, from this project or a real board.
+
+Reads what `candump -L` writes and what python-can's loggers write (`can.LogReader` by
+suffix: .log candump, .asc, .blf, .csv, .trc), then for one node's frames:
+
+- every frame goes through the protocol's own receive checks (protocol.e2e's monitor
+  receiver, the same code the nodes run): CRC, DLC, unknown ID, version, and the rolling
+  counter per message (repeat, jump, skip with the number of frames lost); each frame that
+  fails is listed with its index, time, ID and reason;
+- protocol 3 sessions: the monitor learns both nodes' sessions from the session frames it
+  can verify (DriveSession / ControllerSession folded with the other node's known session,
+  or a hello) and checks every data frame's CRC with the freshness value (n, the sender's
+  session, the receiver's); every session change (a boot, a renewal) is listed and restarts
+  every stream (frames the other node sent under the old pair before it saw the change
+  count BAD_CRC, as at the node). **A log that starts mid-pair cannot be CRC-checked**: its session frames
+  fold a session the log never showed (BAD_CRC) and its data frames have no session to be
+  checked with (WRONG_SESSION, counted `unchecked_frames`) until a node boots within the
+  log; record from before the nodes boot;
+- accepted frames are decoded with the DBC (cantools) into physical signals;
+- per message: count, cycle time p50/p99/max, and gaps (an interval longer than
+  `gap_factor` x the message's median cycle time) with the ones longer than the drive's
+  watchdog counted as outages;
+- command-to-feedback latency (the drive echoes the counter of the command it applied:
+  hil.timing.EchoLatencyTracker) and feedback-to-command latency (the controller's
+  response time);
+- drive state transitions (with fault flags: a watchdog trip is a transition to FAULT
+  with the WATCHDOG flag), controller state transitions, and every DriveControl request.
+
+The result object (`LogInspection`) carries the figures and the decoded series;
+logtools.plots draws it. Nothing here plots or prints.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from common.errors import ConfigError, DdmrError
+from hil.timing import DurationStats, EchoLatencyTracker, duration_stats
+from protocol import DBC_PATH
+from protocol.codec import (
+    CMD_ID_MAX,
+    DEFAULT_NODE_ID,
+    NODE_ID_MAX,
+    SPEC_BY_CMD,
+    ControllerHeartbeat,
+    ControllerState,
+    DriveControl,
+    DriveRequest,
+    DriveState,
+    DriveStatus,
+    EncoderFeedback,
+    FaultFlag,
+    WheelVoltageCmd,
+    frame_id,
+)
+from protocol.e2e import E2EReceiver, RxStatus, counter_name
+from protocol.params import ProtocolParams
+from sim.params import check_int, check_range
+
+READ_SUFFIXES: tuple[str, ...] = (".log", ".asc", ".blf", ".csv", ".trc")
+MAX_LISTED = 1000  # failing frames / gaps listed one by one in the JSON (all are counted)
+
+
+class LogReadError(DdmrError):
+    """The file is not a CAN log this tool can read."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class InspectConfig:
+    node_id: int = DEFAULT_NODE_ID
+    gap_factor: float = 3.0  # an interval > this x the message's median cycle time is a gap
+    # a gap longer than this is an outage [s] (default: the drive's watchdog, 50 ms)
+    outage_s: float = ProtocolParams().watchdog_timeout_ms / 1000.0
+
+    def validate(self) -> None:
+        check_int("--node-id", self.node_id, 0, NODE_ID_MAX)
+        check_range("--gap-factor", self.gap_factor, 1.5, 1000.0)
+        check_range("outage_s", self.outage_s, 1e-4, 3600.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Frame:
+    """One logged frame, as read (timestamp in the log's own clock)."""
+
+    t_s: float
+    arbitration_id: int
+    data: bytes
+    dlc: int
+    is_extended_id: bool = False
+    is_remote_frame: bool = False
+    is_error_frame: bool = False
+    is_fd: bool = False
+
+
+@dataclass(kw_only=True)
+class LogInspection:
+    """Everything `ddmr log inspect` reports; `as_dict()` is its JSON."""
+
+    path: str
+    node_id: int
+    frames: int = 0  # every frame in the log
+    node_frames: int = 0  # frames with one of this node's IDs (standard 11-bit)
+    valid_frames: int = 0  # accepted by the receive checks (counter skips included: the frame is good)
+    e2e_errors: int = 0  # bad CRC + wrong DLC
+    crc_errors: int = 0
+    dlc_errors: int = 0
+    counter_errors: int = 0  # skip + repeat + stale (as the nodes count them)
+    counter_skips: int = 0
+    counter_repeats: int = 0
+    counter_stale: int = 0  # not newer than the last accepted frame (late, reordered, replayed)
+    lost_frames: int = 0  # frames missing behind counter skips
+    unknown_id_frames: int = 0  # another node's or an unknown message (incl. extended IDs)
+    not_data_frames: int = 0  # remote, error or CAN FD frames
+    # data frames seen while the monitor knew no session pair (WRONG_SESSION): a log that
+    # starts mid-pair cannot be CRC-checked until a node boots within it
+    unchecked_frames: int = 0
+    wrong_version_frames: int = 0  # a peer on another protocol version (or 1 in 256 heartbeats of an unchecked log)
+    sessions: dict[str, int] = field(default_factory=dict)  # the last session learnt per node (0: none)
+    session_changes: list[dict[str, Any]] = field(default_factory=list)  # {t_s, node, session} per change
+    duration_s: float = 0.0
+    findings: list[dict[str, Any]] = field(default_factory=list)  # each frame failing a check (first MAX_LISTED)
+    gaps: list[dict[str, Any]] = field(default_factory=list)  # first MAX_LISTED
+    gap_count: int = 0
+    outages: int = 0
+    messages: dict[str, dict[str, Any]] = field(default_factory=dict)  # per DBC message name
+    latency_cmd_to_feedback: DurationStats = field(default_factory=DurationStats)
+    latency_feedback_to_cmd: DurationStats = field(default_factory=DurationStats)
+    drive_transitions: list[dict[str, Any]] = field(default_factory=list)
+    controller_transitions: list[dict[str, Any]] = field(default_factory=list)
+    requests: list[dict[str, Any]] = field(default_factory=list)
+    watchdog_trips: int = 0
+    # decoded signals of the accepted frames, per message name: {"t_s": [...], signal: [...]}
+    series: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    cycle_times_s: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def clean(self) -> bool:
+        """Every frame of the node valid, no counter gap, no cycle-time gap."""
+        return self.valid_frames == self.node_frames and self.counter_errors == 0 and self.gap_count == 0
+
+    def as_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in self.__dict__.items():
+            if k in ("series", "cycle_times_s"):
+                continue
+            out[k] = v.as_dict() if isinstance(v, DurationStats) else v
+        out["clean"] = self.clean
+        return out
+
+
+# --- reading ------------------------------------------------------------------------
+
+
+def read_frames(path: str | Path) -> list[Frame]:
+    """Every frame of a candump -L / python-can log, in file order."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError("FILE", str(path), "an existing log file (candump -L .log, .asc, .blf, .csv, .trc)")
+    suffix = p.suffix.lower()
+    if suffix not in READ_SUFFIXES:
+        raise ConfigError("FILE", str(path), f"a log file ending in one of {', '.join(READ_SUFFIXES)}")
+    if suffix == ".log":
+        _check_candump_l(p)
+    frames: list[Frame] = []
+    try:
+        reader = can.LogReader(str(p))
+        with reader:
+            for msg in reader:
+                data = bytes(msg.data[: msg.dlc]) if msg.data is not None else b""
+                frames.append(Frame(
+                    t_s=float(msg.timestamp), arbitration_id=int(msg.arbitration_id), data=data, dlc=int(msg.dlc),
+                    is_extended_id=bool(msg.is_extended_id), is_remote_frame=bool(msg.is_remote_frame),
+                    is_error_frame=bool(msg.is_error_frame), is_fd=bool(msg.is_fd),
+                ))
+    except (ValueError, IndexError, KeyError, OSError, EOFError) as exc:
+        where = f" after frame {len(frames)}" if frames else ""
+        raise LogReadError(f"{path}: cannot read it as a {suffix} CAN log{where}: {' '.join(str(exc).split())[:200]}") from None
+    return frames
+
+
+def _check_candump_l(p: Path) -> None:
+    """candump without -L prints '  can0  029   [8]  ...' which python-can cannot read: say so."""
+    with open(p, encoding="utf-8", errors="replace") as f:
+        for n, line in enumerate(f, start=1):
+            s = line.strip()
+            if not s or s.startswith("#"):
+                continue
+            if not s.startswith("("):
+                raise LogReadError(
+                    f"{p}: line {n} is not candump -L format '(timestamp) interface id#data': "
+                    f"{s[:60]!r}; record with `candump -L can0 > run.log`"
+                )
+            return
+
+
+# --- inspection ---------------------------------------------------------------------
+
+
+def _names() -> dict[int, str]:
+    return {cmd: spec.name for cmd, spec in SPEC_BY_CMD.items()}
+
+
+def inspect_frames(frames: Iterable[Frame], cfg: InspectConfig | None = None, *, path: str = "") -> LogInspection:
+    """Run the checks and statistics of the module docstring over `frames`."""
+    import cantools
+
+    cfg = cfg or InspectConfig()
+    cfg.validate()
+    db = cantools.database.load_file(str(DBC_PATH), strict=True)
+    assert isinstance(db, cantools.database.can.Database)
+    names = _names()
+    node_ids = {frame_id(cfg.node_id, cmd): cmd for cmd in SPEC_BY_CMD}
+    rx = E2EReceiver.for_monitor(node_id=cfg.node_id)
+    res = LogInspection(path=path, node_id=cfg.node_id)
+    t0: float | None = None
+    t_last = 0.0
+    times: dict[str, list[float]] = {n: [] for n in names.values()}
+    values: dict[str, dict[str, list[float]]] = {n: {"t_s": []} for n in names.values()}
+    echo = EchoLatencyTracker()
+    fb_to_cmd: list[float] = []
+    pending_fb: float | None = None
+    drive_state: tuple[int, int] | None = None
+    ctrl_state: int | None = None
+    for i, fr in enumerate(frames):
+        res.frames += 1
+        if t0 is None:
+            t0 = fr.t_s
+        t = fr.t_s - t0
+        t_last = t
+        cmd = node_ids.get(fr.arbitration_id) if not fr.is_extended_id else None
+        known = dict(rx.sessions)
+        r = rx.classify(fr.arbitration_id, fr.data, is_extended_id=fr.is_extended_id,
+                        is_remote_frame=fr.is_remote_frame, is_error_frame=fr.is_error_frame, is_fd=fr.is_fd)
+        if rx.sessions != known:
+            for node, sess in rx.sessions.items():
+                if sess != known[node] and len(res.session_changes) < MAX_LISTED:
+                    res.session_changes.append({"t_s": t, "node": node, "session": sess})
+        if cmd is not None:
+            res.node_frames += 1
+            times[names[cmd]].append(t)
+        if r.status not in (RxStatus.OK,):
+            if len(res.findings) < MAX_LISTED:
+                res.findings.append({
+                    "index": i, "t_s": t, "id": f"0x{fr.arbitration_id:03X}", "message": names.get(cmd, "") if cmd is not None else "",
+                    "status": r.status.name, "counter": counter_name(r.status), "lost": r.lost, "data": fr.data.hex(),
+                })
+        m = r.message
+        if m is None:
+            continue
+        name = names[fr.arbitration_id & CMD_ID_MAX]
+        sig = db.decode_message(frame_id(DEFAULT_NODE_ID, fr.arbitration_id & CMD_ID_MAX), fr.data,
+                                decode_choices=False)
+        col = values[name]
+        col["t_s"].append(t)
+        assert isinstance(sig, dict)  # a plain (non-multiplexed) message decodes to a dict
+        for k, v in sig.items():
+            if k != "crc":
+                col.setdefault(k, []).append(float(v))  # type: ignore[arg-type]
+        if isinstance(m, WheelVoltageCmd):
+            echo.sent(m.counter, t)
+            if pending_fb is not None:
+                fb_to_cmd.append(t - pending_fb)
+                pending_fb = None
+        elif isinstance(m, EncoderFeedback):
+            echo.echoed(m.cmd_counter_echo, t)
+            pending_fb = t
+        elif isinstance(m, DriveStatus):
+            now = (m.state, m.fault_flags)
+            if drive_state is None or now[0] != drive_state[0]:
+                res.drive_transitions.append({
+                    "t_s": t, "from": _enum_name(DriveState, drive_state[0]) if drive_state else None,
+                    "to": _enum_name(DriveState, m.state), "fault_flags": _flags(m.fault_flags),
+                })
+                if m.state == DriveState.FAULT and m.fault_flags & FaultFlag.WATCHDOG:
+                    res.watchdog_trips += 1
+            drive_state = now
+        elif isinstance(m, ControllerHeartbeat):
+            if ctrl_state is None or m.state != ctrl_state:
+                res.controller_transitions.append({
+                    "t_s": t, "from": _enum_name(ControllerState, ctrl_state) if ctrl_state is not None else None,
+                    "to": _enum_name(ControllerState, m.state),
+                })
+            ctrl_state = m.state
+        elif isinstance(m, DriveControl):
+            res.requests.append({"t_s": t, "request": _enum_name(DriveRequest, m.request)})
+    c = rx.counters
+    res.valid_frames = c.accepted
+    res.crc_errors, res.dlc_errors = c.bad_crc, c.wrong_dlc
+    res.e2e_errors = c.bad_crc + c.wrong_dlc
+    res.counter_skips, res.counter_repeats, res.counter_stale = c.counter_skip, c.counter_repeat, c.counter_stale
+    res.counter_errors = c.counter_errors
+    res.lost_frames = c.lost_frames
+    res.unknown_id_frames = c.unknown_id
+    res.not_data_frames = c.not_data
+    res.unchecked_frames = c.wrong_session
+    res.wrong_version_frames = c.wrong_version
+    res.sessions = dict(rx.sessions)
+    res.duration_s = t_last
+    res.latency_cmd_to_feedback = echo.stats()
+    res.latency_feedback_to_cmd = duration_stats(fb_to_cmd)
+    for name, ts in times.items():
+        if not ts:
+            continue
+        iv = np.diff(np.asarray(ts))
+        res.cycle_times_s[name] = iv
+        st = duration_stats(iv)
+        med = float(np.median(iv)) if iv.size else math.nan
+        entry: dict[str, Any] = {"frames": len(ts), "valid_frames": len(values[name]["t_s"]), "cycle": st.as_dict(),
+                                 "gaps": 0, "outages": 0}
+        if iv.size >= 2 and med > 0:
+            for j in np.nonzero(iv > cfg.gap_factor * med)[0]:
+                dur = float(iv[j])
+                outage = dur > cfg.outage_s
+                entry["gaps"] += 1
+                entry["outages"] += int(outage)
+                res.gap_count += 1
+                res.outages += int(outage)
+                if len(res.gaps) < MAX_LISTED:
+                    res.gaps.append({"message": name, "t_s": float(ts[j]), "duration_s": dur,
+                                     "periods_missed": max(0, round(dur / med) - 1), "outage": outage})
+        res.messages[name] = entry
+    res.gaps.sort(key=lambda g: g["t_s"])
+    res.series = {n: {k: np.asarray(v, dtype=float) for k, v in col.items()} for n, col in values.items() if col["t_s"]}
+    return res
+
+
+def _enum_name(enum: Any, v: int) -> str:
+    try:
+        return str(enum(v).name)
+    except ValueError:
+        return f"UNKNOWN({v})"
+
+
+def _flags(v: int) -> list[str]:
+    return [f.name or str(int(f)) for f in FaultFlag if v & f]
+
+
+def inspect_log(path: str | Path, cfg: InspectConfig | None = None) -> LogInspection:
+    """Read `path` and inspect it (`ddmr log inspect FILE`)."""
+    return inspect_frames(read_frames(path), cfg, path=str(path))
+
+
+def format_report(r: LogInspection) -> str:
+    """The few lines `ddmr log inspect` prints."""
+    L = [
+        f"{r.path}: {r.frames} frames over {r.duration_s:.3f} s; node {r.node_id}: {r.node_frames} frames, "
+        f"{r.valid_frames} valid",
+        f"  E2E errors {r.e2e_errors} (CRC {r.crc_errors}, DLC {r.dlc_errors}), counter errors {r.counter_errors} "
+        f"(skips {r.counter_skips} with {r.lost_frames} frames lost, repeats {r.counter_repeats}, stale "
+        f"{r.counter_stale}), unknown IDs {r.unknown_id_frames}, not data {r.not_data_frames}",
+        f"  gaps {r.gap_count} (outages > {1000 * InspectConfig().outage_s:.0f} ms: {r.outages}), "
+        f"watchdog trips {r.watchdog_trips}",
+        f"  sessions: drive {r.sessions.get('Drive', 0)}, controller {r.sessions.get('Controller', 0)} "
+        f"({len(r.session_changes)} changes), wrong version {r.wrong_version_frames}",
+    ]
+    if r.unchecked_frames:
+        L.append(f"  {r.unchecked_frames} data frames could not be CRC-checked (no session pair known: the log starts "
+                 "mid-pair; record from before the nodes boot)")
+    for name, m in r.messages.items():
+        cy = m["cycle"]
+        L.append(f"  {name:20s} {m['frames']:7d} frames, cycle p50/p99/max {cy['p50_us']:.0f}/{cy['p99_us']:.0f}/"
+                 f"{cy['max_us']:.0f} us, gaps {m['gaps']}")
+    a, b = r.latency_cmd_to_feedback, r.latency_feedback_to_cmd
+    L.append(f"  latency command->feedback p50/p99/max {a.p50_us:.0f}/{a.p99_us:.0f}/{a.max_us:.0f} us, "
+             f"feedback->command {b.p50_us:.0f}/{b.p99_us:.0f}/{b.max_us:.0f} us")
+    if r.drive_transitions:
+        L.append("  drive: " + ", ".join(f"{d['to']}@{d['t_s']:.3f}s" + (f"{d['fault_flags']}" if d["fault_flags"] else "")
+                                        for d in r.drive_transitions[:12]) + (" ..." if len(r.drive_transitions) > 12 else ""))
+    for f in r.findings[:10]:
+        L.append(f"  frame {f['index']} at {f['t_s']:.6f} s id {f['id']} {f['message']}: {f['status']}")
+    if len(r.findings) > 10:
+        L.append(f"  ... {len(r.findings) - 10} more failing frames (--json lists up to {MAX_LISTED})")
+    return "\n".join(L)

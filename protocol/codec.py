@@ -1,0 +1,559 @@
+"""Fast pure-function pack/unpack of every ddmr frame, protocol v3 (hot path: int ops).
+
+The DBC (protocol/ddmr.dbc) is the single source of truth; this module is its
+hand-written twin, checked bit for bit against cantools by tests/protocol/test_codec.py.
+Layout shared by every message (little-endian, DBC @1), the AUTOSAR E2E Profile 5 layout at
+offset 0 with a freshness value appended to the CRC data:
+
+    bytes 0-1     CRC-16/CCITT-FALSE over bytes 2..7, then the freshness value: the
+                  frame's 32-bit count n, the sender's session, the receiver's session as
+                  the sender knows it (4 bytes LE each), then data ID low, data ID high
+                  (stored low byte first); the data ID is the 11-bit arbitration ID
+    byte 2        counter bits 0-7 (n's low bits, the Profile 5 counter position)
+    byte 3 ...    message specific: the 12-bit counters continue in byte 3 bits 0-3;
+                  bits no signal covers are sent as 0, ignored on receive
+
+IDs are ODrive CANSimple style: arbitration_id = node_id << 5 | cmd_id (11 bit).
+
+Counters are the low bits of n, the sender's count of that message since its session pair
+(own session, peer session) last changed: WheelVoltageCmd, DriveControl: 12 bit (+1 per
+frame sent). EncoderFeedback: the drive's sample count (+1 per drive period, in every state,
+from 0 when its pair began), also its E2E counter. DriveStatus, DriveDiagnostics,
+ControllerHeartbeat: 8 bit. DriveSession / ControllerSession announce the sessions; their
+8-bit counter is not checked and their CRC takes n = 0 (protocol.e2e).
+
+Messages are NamedTuples of raw integers (the DBC's raw values): voltages in mV, counts
+as uint16 (wrapping). `encode_*` seals (computes the CRC with the freshness value `fv` =
+(n, sender session, receiver session), by default (counter, 0, 0)); `decode_*` only unpacks,
+checking nothing: the receive-side checks are protocol.e2e's job.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from enum import IntEnum, IntFlag
+from typing import NamedTuple
+
+from common.errors import ConfigError
+from protocol.crc16 import CRC16_INIT, CRC16_TABLE, fv_bytes
+
+PROTOCOL_VERSION = 3  # byte 3 of DriveStatus, ControllerHeartbeat and the session frames; a peer on another version is refused
+DEFAULT_NODE_ID = 1  # the node the shipped DBC's frame IDs are written for
+NODE_ID_MAX = 0x3F  # 6 bits
+CMD_ID_MAX = 0x1F  # 5 bits
+FRAME_DLC = 8
+ENCODER_BITS = 16
+ENCODER_MODULUS = 1 << ENCODER_BITS  # wire counts wrap here; receivers unwrap by difference
+SAMPLE_COUNT_BITS = 12
+SAMPLE_COUNT_MODULUS = 1 << SAMPLE_COUNT_BITS
+ECHO_MODULUS = 16  # cmd_counter_echo: the low 4 bits of the applied command's counter
+MV_MAX = 0x7FFF  # int16 mV: +/-32.767 V
+SESSION_MAX = 0xFFFF_FFFF  # sessions 1..2^32 - 1; 0 means "none known"
+N_MAX = 0xFFFF_FFFF  # the freshness count n is 32 bits
+
+FrameData = bytes | bytearray | memoryview  # what python-can and sockets hand us
+
+
+class CmdId(IntEnum):
+    """cmd_id field (low 5 bits of the arbitration ID); numbers follow ODrive where it has one."""
+
+    DRIVE_STATUS = 0x01  # heartbeat, like ODrive's 0x001
+    DRIVE_CONTROL = 0x02  # enable / disable / clear fault
+    CONTROLLER_HEARTBEAT = 0x03
+    DRIVE_DIAGNOSTICS = 0x04  # the drive's receive error counters
+    DRIVE_SESSION = 0x05  # the drive's session announce
+    CONTROLLER_SESSION = 0x06  # the controller's session announce
+    ENCODER_FEEDBACK = 0x09  # like ODrive's Get_Encoder_Estimates
+    WHEEL_VOLTAGE_CMD = 0x0C  # like ODrive's Set_Input_Vel slot
+
+
+COUNTER_BITS: dict[int, int] = {
+    CmdId.DRIVE_STATUS: 8,
+    CmdId.DRIVE_CONTROL: 12,
+    CmdId.CONTROLLER_HEARTBEAT: 8,
+    CmdId.DRIVE_DIAGNOSTICS: 8,
+    CmdId.DRIVE_SESSION: 8,
+    CmdId.CONTROLLER_SESSION: 8,
+    CmdId.ENCODER_FEEDBACK: SAMPLE_COUNT_BITS,
+    CmdId.WHEEL_VOLTAGE_CMD: 12,
+}
+# the session announce frames (counter, protocol_version, session; CRC with n = 0)
+SESSION_CMDS: frozenset[int] = frozenset((CmdId.DRIVE_SESSION, CmdId.CONTROLLER_SESSION))
+# data messages that carry protocol_version in byte 3 (the heartbeats; a v1/v2 peer's
+# heartbeat is told by its old CRC)
+HEARTBEAT_CMDS: frozenset[int] = frozenset((CmdId.DRIVE_STATUS, CmdId.CONTROLLER_HEARTBEAT))
+
+
+class DriveState(IntEnum):
+    INIT = 0
+    READY = 1
+    RUNNING = 2
+    FAULT = 3
+
+
+class DriveRequest(IntEnum):
+    NONE = 0
+    ENABLE = 1  # READY -> RUNNING
+    DISABLE = 2  # RUNNING -> READY
+    CLEAR_FAULT = 3  # FAULT -> READY
+
+
+class ControllerState(IntEnum):
+    INIT = 0
+    RUNNING = 1
+    HOLD = 2  # feedback stale: holding the last command
+    SAFE_STOP = 3  # feedback lost beyond its timeout, or the bus is off: commanding 0 V
+
+
+class VoltageMode(IntEnum):
+    VOLTAGE = 0  # 1-7 reserved: the drive treats them as enable = 0
+
+
+class FaultFlag(IntFlag):
+    """DriveStatus.fault_flags bits (12 bits); latched until CLEAR_FAULT."""
+
+    WATCHDOG = 0x001
+    CONTROLLER_LOST = 0x002
+    OVERVOLTAGE = 0x004
+    UNDERVOLTAGE = 0x008
+    OVERCURRENT = 0x010
+    OVERTEMP = 0x020
+    ENCODER = 0x040
+    INTERNAL = 0x080
+    BUS_OFF = 0x100  # the drive's CAN controller went bus-off (or error-passive)
+    CONTROLLER_REBOOT = 0x200  # a new controller session (reboot or renewal) while RUNNING
+
+
+class WheelVoltageCmd(NamedTuple):
+    """Controller -> drive at the inner rate."""
+
+    counter: int  # 0..4095
+    enable: bool
+    mode: int  # VoltageMode, 0..7
+    u_r_mv: int  # int16, 1 mV / LSB
+    u_l_mv: int
+
+
+class EncoderFeedback(NamedTuple):
+    """Drive -> controller at the inner rate."""
+
+    sample_count: int  # 0..4095: drive periods since the pair began, mod 4096 (the E2E counter)
+    cmd_counter_echo: int  # low 4 bits of the counter of the last WheelVoltageCmd applied
+    enc_r: int  # uint16, wraps
+    enc_l: int
+
+
+class DriveStatus(NamedTuple):
+    """Drive heartbeat (10 Hz)."""
+
+    counter: int  # 0..255
+    protocol_version: int
+    session_low: int  # the drive session's low 8 bits (informational)
+    state: int  # DriveState, 0..15
+    fault_flags: int  # FaultFlag bits, 12 bits
+    cmd_age_ms: int  # saturates at 255
+
+
+class DriveDiagnostics(NamedTuple):
+    """Drive receive error counters (10 Hz), each mod 256."""
+
+    counter: int
+    rx_crc_errors: int
+    rx_counter_errors: int
+    rx_dlc_errors: int
+    watchdog_trips: int
+    rx_session_errors: int  # wrong version + wrong session
+
+
+class ControllerHeartbeat(NamedTuple):
+    """Controller heartbeat (10 Hz). Counters wrap mod 256."""
+
+    counter: int
+    protocol_version: int
+    session_low: int  # the controller session's low 8 bits (informational)
+    state: int  # ControllerState, 0..15
+    fb_timeouts: int
+    deadline_misses: int
+
+
+class DriveControl(NamedTuple):
+    """Event: a state request to the drive, bound to both nodes' sessions by its CRC."""
+
+    counter: int  # 0..4095
+    request: int  # DriveRequest, 0..15
+    cmd_next: int  # uint32: n of the next WheelVoltageCmd (the drive resyncs to it on ENABLE)
+
+
+class DriveSession(NamedTuple):
+    """Drive -> controller: the drive's session (at boot, 10 Hz, and in answer)."""
+
+    counter: int  # 0..255, not checked
+    protocol_version: int
+    session: int  # uint32, 1..2^32 - 1
+
+
+class ControllerSession(NamedTuple):
+    """Controller -> drive: the controller's session (at boot and renewal, 10 Hz, in answer)."""
+
+    counter: int
+    protocol_version: int
+    session: int
+
+
+Message = (
+    WheelVoltageCmd | EncoderFeedback | DriveStatus | DriveDiagnostics | ControllerHeartbeat | DriveControl
+    | DriveSession | ControllerSession
+)
+# (n, sender session, receiver session as the sender knows it): the freshness value
+Freshness = tuple[int, int, int]
+
+# (field, start bit, length, signed) after the 16-bit CRC, as in the DBC
+Layout = tuple[tuple[str, int, int, bool], ...]
+LAYOUTS: dict[int, Layout] = {
+    CmdId.DRIVE_STATUS: (
+        ("counter", 16, 8, False), ("protocol_version", 24, 8, False), ("session_low", 32, 8, False),
+        ("state", 40, 4, False), ("fault_flags", 44, 12, False), ("cmd_age_ms", 56, 8, False),
+    ),
+    CmdId.DRIVE_CONTROL: (
+        ("counter", 16, 12, False), ("request", 28, 4, False), ("cmd_next", 32, 32, False),
+    ),
+    CmdId.DRIVE_SESSION: (("counter", 16, 8, False), ("protocol_version", 24, 8, False), ("session", 32, 32, False)),
+    CmdId.CONTROLLER_SESSION: (
+        ("counter", 16, 8, False), ("protocol_version", 24, 8, False), ("session", 32, 32, False),
+    ),
+    CmdId.CONTROLLER_HEARTBEAT: (
+        ("counter", 16, 8, False), ("protocol_version", 24, 8, False), ("session_low", 32, 8, False),
+        ("state", 40, 4, False), ("fb_timeouts", 48, 8, False), ("deadline_misses", 56, 8, False),
+    ),
+    CmdId.DRIVE_DIAGNOSTICS: (
+        ("counter", 16, 8, False), ("rx_crc_errors", 24, 8, False), ("rx_counter_errors", 32, 8, False),
+        ("rx_dlc_errors", 40, 8, False), ("watchdog_trips", 48, 8, False), ("rx_session_errors", 56, 8, False),
+    ),
+    CmdId.ENCODER_FEEDBACK: (
+        ("sample_count", 16, 12, False), ("cmd_counter_echo", 28, 4, False), ("enc_r", 32, 16, False),
+        ("enc_l", 48, 16, False),
+    ),
+    CmdId.WHEEL_VOLTAGE_CMD: (
+        ("counter", 16, 12, False), ("enable", 28, 1, False), ("mode", 29, 3, False), ("u_r_mv", 32, 16, True),
+        ("u_l_mv", 48, 16, True),
+    ),
+}
+
+
+def frame_id(node_id: int, cmd_id: int) -> int:
+    """11-bit arbitration ID = node_id << 5 | cmd_id (raises ConfigError when out of range)."""
+    if isinstance(node_id, bool) or not isinstance(node_id, int) or not 0 <= node_id <= NODE_ID_MAX:
+        raise ConfigError("node_id", node_id, f"an integer in [0, {NODE_ID_MAX}]")
+    if isinstance(cmd_id, bool) or not isinstance(cmd_id, int) or not 0 <= cmd_id <= CMD_ID_MAX:
+        raise ConfigError("cmd_id", cmd_id, f"an integer in [0, {CMD_ID_MAX}]")
+    return (node_id << 5) | cmd_id
+
+
+def split_frame_id(arbitration_id: int) -> tuple[int, int]:
+    """(node_id, cmd_id) of an 11-bit arbitration ID."""
+    return (arbitration_id >> 5) & NODE_ID_MAX, arbitration_id & CMD_ID_MAX
+
+
+def mv_from_volts(u_v: float) -> int:
+    """Volts -> int16 mV: C `round(u_v / 0.001)` (half away from zero), saturated at
+    +/-32767, NaN -> 0.
+
+    Bit-identical to the cantools-generated `ddmr_wheel_voltage_cmd_u_r_encode()` inside
+    the range (that C has no saturation). Symmetric saturation (never -32768) so that
+    negating a command cannot overflow.
+    """
+    if u_v != u_v:  # NaN
+        return 0
+    x = u_v / 0.001
+    if x >= MV_MAX:
+        return MV_MAX
+    if x <= -MV_MAX:
+        return -MV_MAX
+    a = abs(x)
+    r = math.floor(a)
+    if a - r >= 0.5:  # exact for |a| < 2^52, so no double rounding as in floor(a + 0.5)
+        r += 1
+    return r if x >= 0 else -r
+
+
+def volts_from_mv(u_mv: int) -> float:
+    return u_mv * 0.001
+
+
+def wrap_diff(new: int, old: int, modulus: int) -> int:
+    """The wrap-safe difference new - old of two counts modulo `modulus`, in
+    [-modulus / 2, modulus / 2) (right while the true change is inside that range)."""
+    h = modulus >> 1
+    return ((new - old + h) % modulus) - h
+
+
+def _seal(data_id: int, body: int, fv: Freshness) -> bytes:
+    """Frame bytes from the 48-bit body (bytes 2..7 as an int), the CRC in bytes 0-1 over the
+    body, the freshness value and the data ID."""
+    raw = body.to_bytes(6, "little")
+    table = CRC16_TABLE
+    crc = CRC16_INIT
+    for byte in raw + fv_bytes(*fv):
+        crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ byte]
+    crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ (data_id & 0xFF)]
+    crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ (data_id >> 8)]
+    return bytes((crc & 0xFF, crc >> 8)) + raw
+
+
+def _fv(name: str, msg: tuple[int, ...], fv: Freshness | None) -> Freshness:
+    """The freshness value to seal with: `fv`, checked, or (counter, 0, 0) (a frame outside
+    any session pair: the codec and cantools round trips)."""
+    if fv is None:
+        return (int(msg[0]), 0, 0)
+    n, s_tx, s_rx = fv
+    for field, v, hi in (("n", n, N_MAX), ("s_sender", s_tx, SESSION_MAX), ("s_receiver", s_rx, SESSION_MAX)):
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= hi:
+            raise ConfigError(f"{name}.fv.{field}", v, f"an integer in [0, {hi}]")
+    return fv
+
+
+def _pack(name: str, cmd: int, msg: tuple[int, ...], node_id: int, fv: Freshness | None) -> bytes:
+    """Generic packing by LAYOUTS with a range check that names the field."""
+    body = 0
+    for (field, start, length, signed), v in zip(LAYOUTS[cmd], msg, strict=True):
+        v = int(v)
+        if signed:
+            lo, hi = -(1 << (length - 1)), (1 << (length - 1)) - 1
+        else:
+            lo, hi = 0, (1 << length) - 1
+        if not lo <= v <= hi:
+            raise ConfigError(f"{name}.{field}", v, f"an integer in [{lo}, {hi}]")
+        body |= (v & ((1 << length) - 1)) << (start - 16)
+    return _seal((node_id << 5) | cmd, body, _fv(name, msg, fv))
+
+
+def _unpack(cmd: int, data: FrameData) -> list[int]:
+    v = int.from_bytes(bytes(data[:8]).ljust(8, b"\0"), "little")
+    out = []
+    for _field, start, length, signed in LAYOUTS[cmd]:
+        x = (v >> start) & ((1 << length) - 1)
+        if signed and x >> (length - 1):
+            x -= 1 << length
+        out.append(x)
+    return out
+
+
+# --- encode (seal) -------------------------------------------------------------------
+
+
+def encode_wheel_voltage_cmd(
+    msg: WheelVoltageCmd, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None
+) -> bytes:
+    counter, enable, mode, u_r, u_l = msg
+    if not (0 <= counter <= 0xFFF and 0 <= mode <= 7 and -32768 <= u_r <= 32767 and -32768 <= u_l <= 32767):
+        return _pack(
+            "WheelVoltageCmd", CmdId.WHEEL_VOLTAGE_CMD, (counter, int(bool(enable)), mode, u_r, u_l), node_id, fv
+        )
+    body = counter | (1 << 12 if enable else 0) | (mode << 13) | ((u_r & 0xFFFF) << 16) | ((u_l & 0xFFFF) << 32)
+    return _seal((node_id << 5) | CmdId.WHEEL_VOLTAGE_CMD, body, _fv("WheelVoltageCmd", msg, fv))
+
+
+def encode_encoder_feedback(
+    msg: EncoderFeedback, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None
+) -> bytes:
+    sc, echo, enc_r, enc_l = msg
+    if not (0 <= sc <= 0xFFF and 0 <= echo <= 15 and 0 <= enc_r <= 0xFFFF and 0 <= enc_l <= 0xFFFF):
+        return _pack("EncoderFeedback", CmdId.ENCODER_FEEDBACK, msg, node_id, fv)
+    body = sc | (echo << 12) | (enc_r << 16) | (enc_l << 32)
+    return _seal((node_id << 5) | CmdId.ENCODER_FEEDBACK, body, _fv("EncoderFeedback", msg, fv))
+
+
+def encode_drive_status(msg: DriveStatus, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> bytes:
+    return _pack("DriveStatus", CmdId.DRIVE_STATUS, msg, node_id, fv)
+
+
+def encode_drive_diagnostics(
+    msg: DriveDiagnostics, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None
+) -> bytes:
+    return _pack("DriveDiagnostics", CmdId.DRIVE_DIAGNOSTICS, msg, node_id, fv)
+
+
+def encode_controller_heartbeat(
+    msg: ControllerHeartbeat, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None
+) -> bytes:
+    return _pack("ControllerHeartbeat", CmdId.CONTROLLER_HEARTBEAT, msg, node_id, fv)
+
+
+def encode_drive_control(msg: DriveControl, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> bytes:
+    return _pack("DriveControl", CmdId.DRIVE_CONTROL, msg, node_id, fv)
+
+
+def encode_drive_session(msg: DriveSession, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> bytes:
+    """`fv` = (0, the drive's session, the fold); None: (0, msg.session, 0), a hello."""
+    return _pack("DriveSession", CmdId.DRIVE_SESSION, msg, node_id, (0, msg.session, 0) if fv is None else fv)
+
+
+def encode_controller_session(
+    msg: ControllerSession, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None
+) -> bytes:
+    return _pack("ControllerSession", CmdId.CONTROLLER_SESSION, msg, node_id, (0, msg.session, 0) if fv is None else fv)
+
+
+# --- decode (unpack only) ------------------------------------------------------------
+
+
+def decode_wheel_voltage_cmd(data: FrameData) -> WheelVoltageCmd:
+    v = int.from_bytes(data[:8], "little")
+    u_r = (v >> 32) & 0xFFFF
+    u_l = (v >> 48) & 0xFFFF
+    return WheelVoltageCmd(
+        (v >> 16) & 0xFFF,
+        bool((v >> 28) & 1),
+        (v >> 29) & 0x7,
+        u_r - 0x10000 if u_r & 0x8000 else u_r,
+        u_l - 0x10000 if u_l & 0x8000 else u_l,
+    )
+
+
+def decode_encoder_feedback(data: FrameData) -> EncoderFeedback:
+    v = int.from_bytes(data[:8], "little")
+    return EncoderFeedback((v >> 16) & 0xFFF, (v >> 28) & 0xF, (v >> 32) & 0xFFFF, (v >> 48) & 0xFFFF)
+
+
+def decode_drive_status(data: FrameData) -> DriveStatus:
+    return DriveStatus(*_unpack(CmdId.DRIVE_STATUS, data))
+
+
+def decode_drive_diagnostics(data: FrameData) -> DriveDiagnostics:
+    return DriveDiagnostics(*_unpack(CmdId.DRIVE_DIAGNOSTICS, data))
+
+
+def decode_controller_heartbeat(data: FrameData) -> ControllerHeartbeat:
+    return ControllerHeartbeat(*_unpack(CmdId.CONTROLLER_HEARTBEAT, data))
+
+
+def decode_drive_control(data: FrameData) -> DriveControl:
+    return DriveControl(*_unpack(CmdId.DRIVE_CONTROL, data))
+
+
+def decode_drive_session(data: FrameData) -> DriveSession:
+    return DriveSession(*_unpack(CmdId.DRIVE_SESSION, data))
+
+
+def decode_controller_session(data: FrameData) -> ControllerSession:
+    return ControllerSession(*_unpack(CmdId.CONTROLLER_SESSION, data))
+
+
+class MessageSpec(NamedTuple):
+    """What the rest of hil needs to know about one message, keyed by cmd_id."""
+
+    cmd_id: CmdId
+    name: str  # the DBC message name
+    sender: str  # "Controller" or "Drive" (DBC node names)
+    type: type
+    encode: Callable[..., bytes]
+    decode: Callable[[FrameData], Message]
+
+
+MESSAGE_SPECS: tuple[MessageSpec, ...] = (
+    MessageSpec(CmdId.DRIVE_STATUS, "DriveStatus", "Drive", DriveStatus, encode_drive_status, decode_drive_status),
+    MessageSpec(
+        CmdId.DRIVE_CONTROL, "DriveControl", "Controller", DriveControl, encode_drive_control, decode_drive_control
+    ),
+    MessageSpec(
+        CmdId.CONTROLLER_HEARTBEAT,
+        "ControllerHeartbeat",
+        "Controller",
+        ControllerHeartbeat,
+        encode_controller_heartbeat,
+        decode_controller_heartbeat,
+    ),
+    MessageSpec(
+        CmdId.DRIVE_DIAGNOSTICS,
+        "DriveDiagnostics",
+        "Drive",
+        DriveDiagnostics,
+        encode_drive_diagnostics,
+        decode_drive_diagnostics,
+    ),
+    MessageSpec(
+        CmdId.DRIVE_SESSION, "DriveSession", "Drive", DriveSession, encode_drive_session, decode_drive_session
+    ),
+    MessageSpec(
+        CmdId.CONTROLLER_SESSION,
+        "ControllerSession",
+        "Controller",
+        ControllerSession,
+        encode_controller_session,
+        decode_controller_session,
+    ),
+    MessageSpec(
+        CmdId.ENCODER_FEEDBACK,
+        "EncoderFeedback",
+        "Drive",
+        EncoderFeedback,
+        encode_encoder_feedback,
+        decode_encoder_feedback,
+    ),
+    MessageSpec(
+        CmdId.WHEEL_VOLTAGE_CMD,
+        "WheelVoltageCmd",
+        "Controller",
+        WheelVoltageCmd,
+        encode_wheel_voltage_cmd,
+        decode_wheel_voltage_cmd,
+    ),
+)
+SPEC_BY_CMD: dict[int, MessageSpec] = {s.cmd_id: s for s in MESSAGE_SPECS}
+SPEC_BY_TYPE: dict[type, MessageSpec] = {s.type: s for s in MESSAGE_SPECS}
+DRIVE_TX_CMDS: frozenset[int] = frozenset(s.cmd_id for s in MESSAGE_SPECS if s.sender == "Drive")
+CONTROLLER_TX_CMDS: frozenset[int] = frozenset(s.cmd_id for s in MESSAGE_SPECS if s.sender == "Controller")
+
+
+def encode(msg: Message, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> tuple[int, bytes]:
+    """(arbitration_id, sealed 8 data bytes) of any message (dispatch on its type)."""
+    spec = SPEC_BY_TYPE.get(type(msg))
+    if spec is None:
+        raise ConfigError("message", type(msg).__name__, f"one of {[s.name for s in MESSAGE_SPECS]}")
+    return frame_id(node_id, spec.cmd_id), spec.encode(msg, node_id=node_id, fv=fv)
+
+
+def decode(arbitration_id: int, data: FrameData) -> Message | None:
+    """Unpack by cmd_id (any node), or None for an unknown cmd_id. Checks nothing else."""
+    spec = SPEC_BY_CMD.get(arbitration_id & CMD_ID_MAX)
+    return None if spec is None else spec.decode(data)
+
+
+class RollingCounter:
+    """Sender side of an E2E counter: `take()` returns 0, 1, ..., 2^bits - 1, 0, ..."""
+
+    __slots__ = ("_mask", "_next")
+
+    def __init__(self, bits: int = 12) -> None:
+        self._mask = (1 << bits) - 1
+        self._next = 0
+
+    def reset(self) -> None:
+        self._next = 0
+
+    def take(self) -> int:
+        c = self._next
+        self._next = (c + 1) & self._mask
+        return c
+
+
+# sessions drawn from the wall clock count 100 ms units from here (2^32 of them: 13.6 years)
+SESSION_EPOCH_S = 1_767_225_600.0  # 2026-01-01T00:00:00Z
+_last_session_drawn = 0
+
+
+def new_session(previous: int = 0, *, now_s: float | None = None) -> int:
+    """A session for a node that keeps no counter of its own (an emulator started by hand):
+    the wall clock in 100 ms units since 2026-01-01 UTC, strictly greater than `previous`
+    and than every session this process drew before (a board: its NVM counter + 1, written
+    before the first frame). Raises ConfigError past 2^32 - 1 (the year 2039)."""
+    global _last_session_drawn
+    import time
+
+    t = time.time() if now_s is None else now_s
+    s = max(int((t - SESSION_EPOCH_S) * 10.0), previous + 1, _last_session_drawn + 1, 1)
+    if s > SESSION_MAX:
+        raise ConfigError("session", s, f"an integer in [1, {SESSION_MAX}] (the clock is past 2039)")
+    _last_session_drawn = s
+    return s

@@ -1,0 +1,417 @@
+"""The SocketCAN C controller node against the Python plant emulator over real vcan0
+(`ddmr hil run --controller c-node`): matches_inprocess true against the Python model.
+Off vcan (every host run here) the setup file and the record loader are checked, and the
+node refuses the virtual bus with a one-line error."""
+
+from __future__ import annotations
+
+import subprocess
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from cli.main import main
+from firmware.fixed_controller import fixed_config
+from hil import c_node
+from hil.bus import vcan_is_up
+from hil.runner import HilRunConfig, run_hil
+from protocol.params import NodeTimeouts
+from sim.scenario import load_scenario
+
+
+def test_node_builds_and_refuses_bad_arguments(tmp_path: Path) -> None:
+    exe = c_node.ensure_built()
+    res = subprocess.run([str(exe), "--steps", "0"], capture_output=True, text=True, check=False)
+    assert res.returncode == 2 and "fm_can_node: need --setup" in res.stderr
+    bad = tmp_path / "setup.txt"
+    bad.write_text("1 2 3\n")
+    res = subprocess.run(
+        [str(exe), "--setup", str(bad), "--rows", str(tmp_path / "r"), "--stats", str(tmp_path / "s"), "--steps", "5"],
+        capture_output=True, text=True, check=False,
+    )
+    assert res.returncode == 2 and "malformed" in res.stderr
+
+
+def test_setup_file_words(tmp_path: Path) -> None:
+    sc = load_scenario("paper-a")
+    path = tmp_path / "setup.txt"
+    c_node.write_setup(sc, 100, path)
+    lines = path.read_text().splitlines()
+    from firmware.cbind import config_words
+
+    assert lines[0].split() == [str(w) for w in config_words(fixed_config(sc))]
+    head = lines[1].split()
+    assert int(head[-1]) == len(lines) - 2 >= 100 + 25 + 100  # room for lost frames, as the Python node
+    assert all(len(line.split()) == 5 for line in lines[2:])
+
+
+def test_c_node_needs_socketcan(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["hil", "run", "--controller", "c-node", "--bus", "virtual", "--duration", "0.1"]) == 2
+    assert "c-node" in capsys.readouterr().err
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+def test_c_node_over_vcan_matches_model(tmp_path: Path) -> None:
+    # Lockstep timeouts widened for stalls only: under the CI's TCG VM the Python plant
+    # emulator can take > 0.5 s for one step, and a HOLD re-send then shifts the lockstep
+    # sequence (for the Python node too). The comparison itself stays exact.
+    t = NodeTimeouts(watchdog_timeout_s=10.0, controller_lost_timeout_s=20.0, feedback_timeout_s=5.0,
+                     safe_stop_after_s=8.0)
+    res = run_hil(HilRunConfig(scenario="paper-a", bus="socketcan", channel="vcan0", mode="lockstep",
+                               duration_s=0.5, controller="c-node", out_dir=tmp_path, timeouts=t))
+    s = res.summary
+    assert s["complete"] is True, s.get("end_reason")
+    assert s["matches_inprocess"] is True, s.get("first_mismatch_step")
+    # the node's own timing statistics (CLOCK_MONOTONIC in C), under the Python node's names
+    cs = s["controller_stats"]
+    assert cs["compute"]["count"] == cs["steps"] == 500 and cs["loop_period"]["count"] == 499
+    assert cs["loop_period_error"]["count"] == 499 and 0 < cs["latency"]["count"] <= 500
+    for key in ("compute", "loop_period", "latency"):
+        st = cs[key]
+        assert 0 < st["p50_us"] <= st["p99_us"] <= st["max_us"], (key, st)
+    assert s["latency_p50_us"] == cs["latency"]["p50_us"] and s["loop_period_p50_us"] == cs["loop_period"]["p50_us"]
+
+
+VM_SCENARIO = Path(__file__).resolve().parents[1] / "hil" / "data" / "vm-200hz.toml"
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+def test_c_node_and_c_drive_realtime_over_vcan(tmp_path: Path) -> None:
+    """Both boards' C on real vcan0 in realtime: the SocketCAN C node against the plant
+    emulator with the C drive kit (`ddmr hil plant --drive c`, on its own monotonic
+    clock), at 200 Hz (vm-200hz: a rate Python under the VM's emulation can keep; at 1 kHz
+    the Python emulator misses hundreds of its own ticks there). The run completes with
+    no drive fault; the C node reports its timing statistics; the lateness is counted
+    honestly: a run whose loop never timed out tracks as the in-process run, and a
+    feedback timeout happens only where the emulator itself started a period late by more
+    than the slack the timeout leaves (2 periods)."""
+    res = run_hil(HilRunConfig(scenario=str(VM_SCENARIO), bus="socketcan", channel="vcan0", mode="realtime",
+                               duration_s=0.5, controller="c-node", drive="c", out_dir=tmp_path))
+    s = res.summary
+    cs, ps = s["controller_stats"], s["plant_stats"]
+    print({k: v for k, v in s.items() if not isinstance(v, (dict, list))})
+    assert s["drive"] == "c" and s["complete"] is True and cs["end_reason"] == "completed", s.get("end_reason")
+    assert cs["steps"] == 100 and cs["compute"]["count"] == 100 and cs["loop_period"]["count"] == 99
+    assert cs["latency"]["count"] > 0 and s["latency_p50_us"] == cs["latency"]["p50_us"] > 0
+    assert ps["rx"]["rejected"] == 0 and ps["send_errors"] == 0 and ps["samples"] >= 100
+    # the kit's watchdog on its own clock, held only for the host's stalls of the emulator
+    assert ps["watchdog_trips"] == 0 and ps["fault_log"] == [] and ps["final_state"] == "READY", ps
+    print("clock holds", ps["clock_holds"], "held", ps["clock_held_s"], "s; tick lateness", ps["tick_lateness"])
+    dt_us = 1e6 / 200
+    if cs["fb_timeouts"] == 0:
+        inproc = s["inprocess_rms_position_error_m"]
+        assert abs(s["rms_position_error_m"] - inproc) < 0.1 * inproc, (s["rms_position_error_m"], inproc)
+    else:
+        assert ps["tick_lateness"]["max_us"] > 2 * dt_us, (cs["fb_timeouts"], ps["tick_lateness"])
+
+
+# --- the v3 frame handling against a scripted drive over vcan0 (in the VM) -------------
+
+SESSION = 42  # the C node's session (--session)
+
+
+class _ScriptedDrive:
+    """A drive played by the test on vcan0 with the Python E2E state of a drive (its session,
+    the controller's as learnt, the counts n): every frame it receives goes through that
+    receiver (CRC over the freshness value, counters, session rules), so the C node's frames
+    are checked against the Python protocol too; a session frame that asks for an answer
+    gets one at once, as the plant emulator sends it."""
+
+    def __init__(self, session: int) -> None:
+        import can
+
+        from hil.bus import drive_filters
+
+        self.bus = can.Bus(interface="socketcan", channel="vcan0", can_filters=drive_filters())
+        self.session_counter = 0
+        self.frames: list[Any] = []  # every accepted message from the C node
+        self.rejected: list[tuple[int, bytes, Any]] = []  # (id, data, status) of the others
+        self.reboot(session)
+
+    def reboot(self, session: int) -> None:
+        """A new boot: a greater session, nothing known of the controller, then its hello."""
+        from protocol.e2e import E2EReceiver
+
+        self.rx = E2EReceiver.for_drive(session=session)
+        self.announce()
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+    def send(self, cmd: int, data: bytes) -> None:
+        import can
+
+        from protocol.codec import frame_id
+
+        self.bus.send(can.Message(arbitration_id=frame_id(1, cmd), data=data, is_extended_id=False))
+
+    def announce(self, *, reply: bool = False) -> None:
+        from protocol.codec import CmdId, encode
+
+        msg, fv = self.rx.session_message(self.session_counter, reply=reply)
+        self.session_counter = (self.session_counter + 1) & 0xFF
+        self.send(CmdId.DRIVE_SESSION, encode(msg, fv=fv)[1])
+
+    def status(self, state: int) -> bytes | None:
+        """DriveStatus (nothing before the controller's session is known)."""
+        from protocol.codec import PROTOCOL_VERSION, CmdId, DriveStatus, encode_drive_status
+
+        n = self.rx.take_n(CmdId.DRIVE_STATUS)
+        if n is None:
+            return None
+        data = encode_drive_status(DriveStatus(n & 0xFF, PROTOCOL_VERSION, self.rx.own_s & 0xFF, state, 0, 0),
+                                   fv=self.rx.fv(n))
+        self.send(CmdId.DRIVE_STATUS, data)
+        return data
+
+    def heartbeat(self, state: int) -> None:
+        """The status period: DriveSession, then DriveStatus."""
+        self.announce()
+        self.status(state)
+
+    def feedback(self, n: int, enc_r: int, enc_l: int) -> bytes:
+        from protocol.codec import CmdId, EncoderFeedback, encode_encoder_feedback
+
+        data = encode_encoder_feedback(EncoderFeedback(n & 0xFFF, 0, enc_r, enc_l), fv=self.rx.fv(n))
+        self.send(CmdId.ENCODER_FEEDBACK, data)
+        return data
+
+    def wait_for(self, pred: Callable[[Any], bool], timeout_s: float, *, every: Callable[[], Any] | None = None) -> Any:
+        """The next accepted message m with pred(m); `every()` is called every 20 ms."""
+        import time
+
+        t_end = time.monotonic() + timeout_s
+        next_s = 0.0
+        while time.monotonic() < t_end:
+            if every is not None and time.monotonic() >= next_s:
+                every()
+                next_s = time.monotonic() + 0.02
+            msg = self.bus.recv(timeout=0.02)
+            if msg is None:
+                continue
+            data = bytes(msg.data[: msg.dlc])
+            res = self.rx.classify(msg.arbitration_id, data)
+            if res.message is None:
+                self.rejected.append((msg.arbitration_id, data, res.status))
+                continue
+            self.frames.append((res.message, res))
+            if res.reply:
+                self.announce(reply=True)
+            if pred(res.message):
+                return res.message
+        raise AssertionError(f"no matching frame from the C node within {timeout_s} s")
+
+
+def _sealed_for(arb: int, data: bytes, s_sender: int, s_receiver: int) -> bool:
+    """The frame's CRC verifies with some n (of its counter bits, below 2^16) and these sessions."""
+    from protocol.codec import COUNTER_BITS
+    from protocol.crc16 import e2e_crc_v3
+
+    bits = COUNTER_BITS[arb & 0x1F]
+    c = (data[2] | data[3] << 8) & ((1 << bits) - 1)
+    crc = data[0] | data[1] << 8
+    return any(e2e_crc_v3(arb, data, n, s_sender, s_receiver) == crc for n in range(c, 1 << 16, 1 << bits))
+
+
+def _start_node(tmp_path: Path, n_steps: int, *extra: str, mode: str = "lockstep") -> subprocess.Popen[str]:
+    exe = c_node.ensure_built()
+    c_node.write_setup(load_scenario("paper-a"), n_steps, tmp_path / "c_node_setup.txt")
+    cmd = c_node.command(exe, channel="vcan0", mode=mode, out_dir=tmp_path, n_steps=n_steps,
+                         extra=["--session", str(SESSION), "--feedback-timeout", "5", "--safe-stop-after", "8", *extra])
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+def test_c_node_v3_frames_against_scripted_drive(tmp_path: Path) -> None:
+    """The session handshake, 16-bit counts unwrapped across the wrap, replayed and repeated
+    feedback rejected, a sample-count gap caught up, a frame beyond the freshness time bound
+    rejected (its candidate n fails the CRC), a drive reboot (its hello) answered and
+    re-based with an ENABLE naming the new pair's cmd_next."""
+    from protocol.codec import (
+        CmdId,
+        ControllerHeartbeat,
+        ControllerSession,
+        DriveControl,
+        DriveRequest,
+        DriveState,
+        WheelVoltageCmd,
+    )
+    from protocol.e2e import RxStatus
+
+    drive = _ScriptedDrive(session=7)
+    proc = _start_node(tmp_path, 6, "--startup-timeout", "60")
+    try:
+        def is_enable(m: Any) -> bool:
+            return isinstance(m, DriveControl) and m.request == DriveRequest.ENABLE
+
+        def is_cmd(m: Any) -> bool:
+            return isinstance(m, WheelVoltageCmd)
+
+        ena = drive.wait_for(is_enable, 60.0, every=lambda: drive.heartbeat(DriveState.READY))
+        assert isinstance(ena, DriveControl) and ena.cmd_next == 0
+        assert drive.rx.peer_s == SESSION
+        drive.status(DriveState.RUNNING)
+        drive.feedback(0, 65530, 100)
+        drive.wait_for(is_cmd, 10.0)
+        old1 = drive.feedback(1, 65534, 98)
+        drive.wait_for(is_cmd, 10.0)
+        old2 = drive.feedback(2, 2, 96)  # right wheel wraps 2^16
+        drive.wait_for(is_cmd, 10.0)
+        drive.send(CmdId.ENCODER_FEEDBACK, old1)  # a late frame of the pair: STALE
+        drive.send(CmdId.ENCODER_FEEDBACK, old2)  # repeated: REPEAT
+        drive.feedback(5, 10, 90)  # n 3 and 4 lost: a gap of 3 periods
+        drive.wait_for(is_cmd, 10.0)
+        # 1,096 ahead a few ms after the last one (what a replay 3,000 frames old looks
+        # like): inside the counter window, beyond the time bound: its candidate is the
+        # older n with those bits, which the CRC refuses
+        drive.feedback(5 + 1096, 10, 90)
+        pre_reboot = len(drive.frames)
+        drive.reboot(9)  # the drive reboots: its hello; every stream restarts at n 0
+        ena2 = drive.wait_for(is_enable, 10.0, every=lambda: drive.heartbeat(DriveState.READY))
+        assert isinstance(ena2, DriveControl) and ena2.cmd_next == 0
+        # the C node answered the hello with a ControllerSession before anything else
+        after = [m for m, _ in drive.frames[pre_reboot:]]
+        assert isinstance(after[0], ControllerSession) and after[0].session == SESSION, after
+        drive.status(DriveState.RUNNING)
+        drive.feedback(0, 0, 0)  # new boot: re-based, no plausibility trip
+        drive.wait_for(is_cmd, 10.0)
+        drive.feedback(1, 5, 3)
+        drive.wait_for(lambda m: isinstance(m, DriveControl) and m.request == DriveRequest.DISABLE, 10.0)
+        # the heartbeat the node sends at its end (a run may be over before its 100 ms
+        # schedule sends one)
+        drive.wait_for(lambda m: isinstance(m, ControllerHeartbeat), 10.0)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        drive.close()
+    assert proc.returncode == 0, err
+    hb = [m for m, _ in drive.frames if isinstance(m, ControllerHeartbeat)]
+    assert hb and all(m.protocol_version == 3 and m.session_low == SESSION for m in hb)
+    # what the drives refused: only frames the C node sealed for the first drive session,
+    # in flight at the reboot (a heartbeat, a HOLD command)
+    for arb, data, status in drive.rejected:
+        assert status in (RxStatus.BAD_CRC, RxStatus.WRONG_SESSION), status
+        assert _sealed_for(arb, data, SESSION, 7), (hex(arb), data.hex(), status)
+    cols, stats = c_node.load_records(tmp_path)
+    assert cols["enc_r"].tolist() == [65530, 65534, 65538, 65546, 65546, 65551]
+    assert cols["enc_l"].tolist() == [100, 98, 96, 90, 90, 93]
+    assert stats["rx"]["counter_stale"] == 1 and stats["rx"]["counter_repeat"] == 1
+    assert stats["rx"]["bad_crc"] == 1  # the one beyond the time bound
+    assert stats["rx"]["counter_skip"] == 1 and stats["rx"]["lost_frames"] == 2  # n 3, 4
+    assert stats["drive_reboots"] == 1 and stats["rx"]["peer_reboots"] == 1
+    assert stats["implausible_feedback"] == 0 and stats["end_reason"] == "completed"
+    assert stats["session"] == SESSION and stats["drive_session"] == 9 and stats["reenables"] >= 1
+    assert stats["session_renewals"] == 0
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+def test_c_node_renews_its_session_after_an_outage_the_counter_cannot_size(tmp_path: Path) -> None:
+    """Realtime: a feedback outage longer than --ambiguous-outage: the C node renews its
+    session (S + 1, a ControllerSession folded with the drive's at once), the drive learns it
+    as a new controller session (FAULT), the node clears and re-enables it (cmd_next 0 of the
+    new pair) and sizes the gap to the new pair's first feedback by the time."""
+    import time
+
+    from protocol.codec import (
+        CmdId,
+        ControllerSession,
+        DriveControl,
+        DriveRequest,
+        DriveState,
+        WheelVoltageCmd,
+        frame_id,
+    )
+    from protocol.e2e import RxStatus
+
+    drive = _ScriptedDrive(session=7)
+    proc = _start_node(tmp_path, 4, "--startup-timeout", "60", "--feedback-timeout", "0.2", "--ambiguous-outage",
+                       "1.0", "--safe-stop-after", "30", mode="realtime")
+    try:
+        def req(r: int) -> Callable[[Any], bool]:
+            return lambda m: isinstance(m, DriveControl) and m.request == r
+
+        drive.wait_for(req(DriveRequest.ENABLE), 60.0, every=lambda: drive.heartbeat(DriveState.READY))
+        drive.status(DriveState.RUNNING)
+        drive.feedback(0, 100, 100)
+        drive.wait_for(lambda m: isinstance(m, WheelVoltageCmd), 10.0)
+        drive.feedback(1, 101, 101)
+        drive.wait_for(lambda m: isinstance(m, WheelVoltageCmd), 10.0)
+        t_out = time.monotonic()
+        renewed = drive.wait_for(lambda m: isinstance(m, ControllerSession) and m.session == SESSION + 1, 30.0)
+        assert time.monotonic() - t_out >= 1.0 and isinstance(renewed, ControllerSession)
+        res = drive.frames[-1][1]
+        assert res.new_session and drive.rx.peer_s == SESSION + 1
+        drive.wait_for(req(DriveRequest.CLEAR_FAULT), 10.0, every=lambda: drive.heartbeat(DriveState.FAULT))
+        ena = drive.wait_for(req(DriveRequest.ENABLE), 10.0, every=lambda: drive.heartbeat(DriveState.READY))
+        # cmd_next names the n of the node's next command in the new pair (HOLD commands may
+        # have gone out before it): resynced to it as the drive does, that command is OK
+        assert isinstance(ena, DriveControl)
+        drive.rx.resync_to(frame_id(1, CmdId.WHEEL_VOLTAGE_CMD), ena.cmd_next)
+        drive.status(DriveState.RUNNING)
+        drive.feedback(0, 102, 102)  # the new pair's first feedback
+        drive.wait_for(lambda m: isinstance(m, WheelVoltageCmd), 10.0)
+        first = drive.frames[-1][1]
+        assert first.n == ena.cmd_next and first.status == RxStatus.OK, (first, ena)
+        drive.feedback(1, 103, 103)
+        drive.wait_for(req(DriveRequest.DISABLE), 10.0)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        drive.close()
+    assert proc.returncode == 0, err
+    _, stats = c_node.load_records(tmp_path)
+    assert stats["session_renewals"] == 1 and stats["session"] == SESSION + 1 and stats["long_gaps"] == 1
+    assert stats["last_long_gap_periods"] > 1000  # over 1 s at 1 kHz, by the watched time
+    assert stats["drive_faults"] >= 1 and stats["end_reason"] == "completed"
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+@pytest.mark.parametrize("version", [1, 2])
+def test_c_node_refuses_other_protocol_version(tmp_path: Path, version: int) -> None:
+    """A drive on protocol 1 (CRC-8 in byte 0) or 2 (Profile 5 CRC, no sessions): its
+    DriveStatus is told by the old CRC, the node refuses it by name and sends nothing but
+    its session frames and heartbeats."""
+    import json
+
+    from protocol.codec import CmdId, DriveControl, DriveState
+    from protocol.crc8 import e2e_crc
+    from protocol.crc16 import e2e_crc16
+
+    drive = _ScriptedDrive(session=7)
+    proc = _start_node(tmp_path, 5, "--startup-timeout", "30")
+    counter = [0]
+
+    def announce() -> None:
+        data = bytearray(8)
+        if version == 1:  # a protocol-1 DriveStatus: CRC-8 in byte 0
+            data[1], data[2] = counter[0] & 0xF, int(DriveState.READY)
+            data[0] = e2e_crc(0x21, data)
+        else:  # a protocol-2 DriveStatus: version 2 in byte 3, the Profile 5 CRC
+            data[2], data[3], data[4], data[5] = counter[0] & 0xFF, 2, 7, int(DriveState.READY)
+            crc = e2e_crc16(0x21, data)
+            data[0], data[1] = crc & 0xFF, crc >> 8
+        counter[0] += 1
+        drive.send(CmdId.DRIVE_STATUS, bytes(data))
+
+    try:
+        with pytest.raises(AssertionError):  # it never answers with a request
+            drive.wait_for(lambda m: isinstance(m, DriveControl), 2.0, every=announce)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        drive.close()
+    assert proc.returncode == 1
+    assert f"speaks ddmr protocol version {version}; this controller speaks version 3: refused" in err
+    stats = json.loads((tmp_path / "controller_stats.json").read_text(encoding="utf-8"))
+    assert stats["end_reason"] == "refused_version" and stats["peer_version"] == version
+    assert stats["rx"]["wrong_version"] >= 3 and stats["steps"] == 0

@@ -1,0 +1,128 @@
+"""`ddmr firmware build|report`: builds every C firmware variant and measures it.
+
+`build_all` compiles the host library and trace runners, the blank port, then records the
+firmware model's 20 s closed loop on paper-a as an integer trace and compiles it into the
+Cortex-M4 replay images (the whole run, and its first BENCH_TICKS ticks for the
+instruction trace). `firmware_report` runs the checks and returns the figures:
+- c_*: the C firmware (host) and firmware_model side by side over 20 s closed loops of
+  paper-a, paper-b and figure8, every output and state word compared every tick;
+- m4_bit_exact: the Cortex-M4 ELF in QEMU mps2-an386 replays the recorded trace and
+  compares every tick's outputs, status and state digest with the model's;
+- m4 sizes and symbols of the controller image (fm_m4.elf);
+- m4 instructions (exact, from QEMU's execution log) and estimated cycles
+  (firmware.m4bench: Cortex-M4 instruction timings) per tick over the bench window,
+  worst tick and mean, and the share of a 168 MHz core at the scenario's rates.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from common.errors import DdmrError
+from firmware import cbuild, cgen, m4bench
+from firmware.c_controller import lockstep_closed_loop, record_closed_loop
+
+SCENARIOS = ("paper-a", "paper-b", "figure8")
+REPLAY_SCENARIO = "paper-a"
+DURATION_S = 20.0
+BENCH_TICKS = 300
+CORE_HZ = 168_000_000
+
+
+class FirmwareError(DdmrError):
+    """Building or running the C firmware failed (the tool's message follows)."""
+
+
+def _write_if_changed(path: Path, text: str) -> None:
+    if not path.exists() or path.read_text() != text:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+
+
+def build_all(build_dir: Path | None = None, *, duration_s: float = DURATION_S) -> cbuild.Artefacts:
+    """Host library, trace runners, blank port, and the Cortex-M4 images with a fresh trace
+    (the SocketCAN node is built apart, by hil.c_node.ensure_built: it also needs the
+    exported protocol C)."""
+    try:
+        art = cbuild.build(("host", "blank"), build_dir=build_dir)
+        tr = record_closed_loop(REPLAY_SCENARIO, duration_s)
+        _write_if_changed(art.build_dir / "m4" / "trace_replay.c", cgen.render_trace_c(tr))
+        bench = dataclasses.replace(tr, enc=tr.enc[:BENCH_TICKS], refs=tr.refs[:BENCH_TICKS])
+        _write_if_changed(art.build_dir / "m4" / "trace_bench.c", cgen.render_trace_c(bench))
+        return cbuild.build(("m4",), build_dir=build_dir)
+    except cbuild.FirmwareBuildError as exc:
+        raise FirmwareError(str(exc)) from exc
+
+
+def _mean(xs: list[int]) -> float:
+    return sum(xs) / len(xs)
+
+
+def firmware_report(build_dir: Path | None = None, *, duration_s: float = DURATION_S) -> dict[str, Any]:
+    """Every figure of `ddmr firmware report` (closed loops and the replay of duration_s)."""
+    art = build_all(build_dir, duration_s=duration_s)
+    out: dict[str, Any] = {}
+    ticks = mismatched = 0
+    for name in SCENARIOS:
+        lc = lockstep_closed_loop(name, duration_s)
+        ticks += lc.ticks
+        mismatched += lc.mismatched_ticks
+    out["c_scenarios"] = list(SCENARIOS)
+    out["c_ticks_compared"] = ticks
+    out["c_mismatched_ticks"] = mismatched
+    out["c_bit_exact"] = mismatched == 0 and ticks > 0
+    from sim.scenario import load_scenario
+
+    try:
+        rc, text = m4bench.run_replay(art.m4_replay_elf)
+        fields = text.split()
+        n_m4 = int(fields[fields.index("ticks") + 1]) if "ticks" in fields else 0
+        bad_m4 = int(fields[fields.index("mismatches") + 1]) if "mismatches" in fields else -1
+        out["m4_replay_scenario"] = REPLAY_SCENARIO
+        out["m4_ticks_compared"] = n_m4
+        out["m4_mismatched_ticks"] = bad_m4
+        out["m4_bit_exact"] = rc == 0 and bad_m4 == 0 and n_m4 == round(duration_s * load_scenario(REPLAY_SCENARIO).rates.inner_hz)
+        sizes = m4bench.elf_sizes(art.m4_elf)
+        names = m4bench.symbols(art.m4_elf)
+        costs = m4bench.tick_costs(art.m4_bench_elf)
+    except m4bench.M4Error as exc:
+        raise FirmwareError(str(exc)) from exc
+    out["m4_text_bytes"] = sizes["text"]
+    out["m4_data_bytes"] = sizes["data"]
+    out["m4_bss_bytes"] = sizes["bss"]
+    out["m4_flash_bytes"] = sizes["text"] + sizes["data"]
+    out["m4_ram_bytes"] = sizes["data"] + sizes["bss"]
+    # deepest stack below main's frame in the replay (fm_tick and the harness's own calls)
+    stack = int(fields[fields.index("stack") + 1]) if "stack" in fields else -1
+    out["m4_stack_bytes"] = stack
+    out["m4_ram_bytes_with_stack"] = out["m4_ram_bytes"] + max(stack, 0)
+    out["m4_float_symbols"] = len(m4bench.float_symbols(names))
+    out["m4_heap_symbols"] = len(m4bench.heap_symbols(names))
+
+    rates = load_scenario(REPLAY_SCENARIO).rates
+    n = rates.inner_hz // rates.outer_hz
+    # Ticks 0 and 1 are the start (no velocity yet, ESO initialisation): left out.
+    inner = [c for c in costs if c.tick >= 2 and c.tick % n]
+    outer = [c for c in costs if c.tick >= 2 and c.tick % n == 0]
+    ii = [c.instructions for c in inner]
+    ic = [c.cycles for c in inner]
+    oi = [c.instructions for c in outer]
+    oc = [c.cycles for c in outer]
+    out["m4_bench_ticks"] = len(inner) + len(outer)
+    out["m4_inner_step_instructions"] = max(ii)
+    out["m4_inner_step_instructions_mean"] = round(_mean(ii), 1)
+    out["m4_inner_step_cycles_est"] = max(ic)
+    out["m4_inner_step_cycles_est_mean"] = round(_mean(ic), 1)
+    # The outer step is what an outer tick adds to an inner tick (the kinematic law).
+    out["m4_outer_tick_instructions"] = max(oi)
+    out["m4_outer_tick_cycles_est"] = max(oc)
+    out["m4_outer_step_instructions"] = round(_mean(oi) - _mean(ii), 1)
+    out["m4_outer_step_cycles_est"] = round(_mean(oc) - _mean(ic), 1)
+    inner_per_s = rates.inner_hz - rates.outer_hz
+    out["inner_hz"] = rates.inner_hz
+    out["outer_hz"] = rates.outer_hz
+    out["m4_cpu_share_168mhz"] = round((_mean(ic) * inner_per_s + _mean(oc) * rates.outer_hz) / CORE_HZ, 5)
+    out["m4_cpu_share_168mhz_worst"] = round((max(ic) * inner_per_s + max(oc) * rates.outer_hz) / CORE_HZ, 5)
+    return out
