@@ -59,5 +59,5 @@ CHECKS: dict[str, str | None] = {
     "faults": "a fault case failed its asserted bound (`all_passed` false)",
     "firmware report": "the C is not bit-exact with the model on the host or on the Cortex-M4 "
                        "(`c_bit_exact` / `m4_bit_exact` false), with or without --json",
-    "log inspect": "a frame of the node failed a check (CRC, DLC, counter) or a message had a cycle-time gap (`clean` false)",
+    "log inspect": "a frame of the node failed a check (CRC, DLC, counter) or a message had a cycle-time gap (`clean` false; `reasons` says which, one line each)",
 }

@@ -97,7 +97,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ex.add_argument("--node-id", type=int, default=DEFAULT_NODE_ID, metavar="0..63",
                     help="drive node ID the DBC's frame IDs are written for (default %(default)s)")
     ex.add_argument("--scenario", metavar="NAME|PATH", default=None,
-                    help="stamp this scenario's supply, counts/rev and rates into the DBC and the spec")
+                    help="stamp this scenario's supply, counts/rev and rates into the spec (the DBC takes only its inner period)")
     ex.set_defaults(func=_export)
     bl = sub.add_parser("busload", help="bus load at 500 kbit/s and 1 Mbit/s, worst-case stuffing")
     bl.add_argument("--inner-hz", type=int, default=1000, help="command/feedback rate (default %(default)s)")

@@ -101,8 +101,10 @@ def load_library(path: Path) -> ctypes.CDLL:
     lib.ddmr_host_drive_use_monotonic.restype = None
     lib.ddmr_host_drive_set_send_cb.argtypes = (vp, SendCb)
     lib.ddmr_host_drive_set_send_cb.restype = None
-    lib.ddmr_host_drive_hold_clock.argtypes = (vp, u32)
-    lib.ddmr_host_drive_hold_clock.restype = None
+    lib.ddmr_host_drive_set_stall_hold.argtypes = (vp, u32)
+    lib.ddmr_host_drive_set_stall_hold.restype = None
+    lib.ddmr_host_drive_holds.argtypes = (vp, ctypes.POINTER(u32), ctypes.POINTER(u32))
+    lib.ddmr_host_drive_holds.restype = None
     lib.ddmr_host_drive_now.argtypes = (vp,)
     lib.ddmr_host_drive_now.restype = u32
     lib.ddmr_host_drive_set_send_rc.argtypes = (vp, i32)
@@ -194,9 +196,17 @@ class CDrive:
         self._send_cb = SendCb(tramp)  # kept alive as long as the kit
         self.lib.ddmr_host_drive_set_send_cb(self._h, self._send_cb)
 
-    def hold_clock(self, ticks: int) -> None:
-        """The port's clock stands still for `ticks` (an emulator the host stalled)."""
-        self.lib.ddmr_host_drive_hold_clock(self._h, ticks & 0xFFFFFFFF)
+    def set_stall_hold(self, ticks: int) -> None:
+        """Every read of the port's clock that finds more than `ticks` since the read before
+        holds the clock for the excess (the host stalled the emulator; an MCU's timer would
+        have stood still with it): the kit's clock never runs backwards. 0: off."""
+        self.lib.ddmr_host_drive_set_stall_hold(self._h, ticks & 0xFFFFFFFF)
+
+    def holds(self) -> tuple[int, int]:
+        """(how often the port's clock was held, the ticks taken off it in all)."""
+        n, held = ctypes.c_uint32(0), ctypes.c_uint32(0)
+        self.lib.ddmr_host_drive_holds(self._h, ctypes.byref(n), ctypes.byref(held))
+        return int(n.value), int(held.value)
 
     def now(self) -> int:
         """The host port's clock [ticks of tick_hz, wrapping at 2^32]."""

@@ -17,9 +17,9 @@ changed, then calls the kit's period (sample, watchdogs, EncoderFeedback). The w
 therefore count wall time, as on a board, with two allowances for the host stalling the
 emulator (an MCU's timer and receive interrupt would not have stalled): before each
 housekeeping call the node hands the kit every frame already queued, and a gap between two
-kit calls longer than 2 periods + 1 ms holds the kit's clock for the excess (counted,
-`clock_holds` / `clock_held_s`), as the Python emulator's drive clock (its tick count)
-pauses with it. The loop's own lateness is counted as `overruns` and `tick_lateness` as for
+reads of the kit's clock longer than 2 periods + 1 ms holds that clock for the excess (the
+host port does it at the read, so the clock never runs backwards; counted, `clock_holds` /
+`clock_held_s`), as the Python emulator's drive clock (its tick count) pauses with it. The loop's own lateness is counted as `overruns` and `tick_lateness` as for
 the Python emulator.
 """
 
@@ -60,7 +60,7 @@ _REJECTED = {-int(st): st for st in RxStatus if st not in (RxStatus.OK, RxStatus
 class CDriveStats(PlantStats):
     """PlantStats plus the realtime clock holds (the host stalled the emulator)."""
 
-    clock_holds: int = 0  # gaps between kit calls longer than the stall threshold
+    clock_holds: int = 0  # gaps between reads of the kit's clock longer than the stall threshold
     clock_held_s: float = 0.0  # time taken off the kit's clock for them
 
 
@@ -92,14 +92,14 @@ class CDrivePlantNode(PlantNode):
         self.kit.send_through(self._kit_send)
         if not self.lockstep:
             self.kit.use_monotonic()
+            # a gap between two reads of the kit's clock longer than this is the host
+            # stalling the emulator (the loop calls the kit at least every 1 ms and every
+            # period): the port holds the clock for the excess
+            self.kit.set_stall_hold(round((2.0 * self.dt_s + 0.001) * TICK_HZ))
         self._id_cmd = frame_id(cfg.node_id, CmdId.WHEEL_VOLTAGE_CMD)
         self._id_control = frame_id(cfg.node_id, CmdId.DRIVE_CONTROL)
         self._id_session = frame_id(cfg.node_id, CmdId.CONTROLLER_SESSION)
         self.stats = CDriveStats(session=self.session)
-        # realtime: a gap between kit calls longer than this is the host stalling the
-        # emulator (the loop calls the kit at least every 1 ms and every period)
-        self._stall_s = 2.0 * self.dt_s + 0.001
-        self._last_call_s: float | None = None
         self._tracker: TrackingReceiver | None = None
         self._kit_u = (0, 0)  # realtime: the kit's held voltage as last seen
         self._applied = 0  # the kit's commands_applied as last seen
@@ -182,19 +182,6 @@ class CDrivePlantNode(PlantNode):
             self._record_row()  # its sample, on a robot that already moves (as PlantNode records it)
         self._next_status_s = now_s
 
-    def _watch_stall(self, now_s: float) -> None:
-        """Realtime: hold the kit's clock for a host stall of the emulator (beyond the
-        threshold), as an MCU's timer stands still with the MCU; the Python emulator's
-        drive clock (its tick count) pauses likewise. Counted in the stats."""
-        last = self._last_call_s
-        self._last_call_s = now_s
-        if last is not None and now_s - last > self._stall_s:
-            held = now_s - last - self._stall_s
-            self.kit.hold_clock(int(held * TICK_HZ))
-            assert isinstance(self.stats, CDriveStats)
-            self.stats.clock_holds += 1
-            self.stats.clock_held_s += held
-
     def _drain(self) -> None:
         """Realtime: hand the kit every frame already queued before its housekeeping. On a
         board the receive interrupt has taken each frame when it arrived; an emulator the
@@ -206,7 +193,6 @@ class CDrivePlantNode(PlantNode):
     def send_status(self, now_s: float, *, periodic: bool = False) -> None:
         """The loop's housekeeping call: the kit decides whether a status is due."""
         if not self.lockstep:
-            self._watch_stall(now_s)
             self._drain()
         self.kit.poll(self._tick(now_s))
         self._after_kit(now_s)
@@ -229,8 +215,6 @@ class CDrivePlantNode(PlantNode):
         data = bytes(msg.data or b"")[: msg.dlc]
         # the accounting's view on arrival, before the kit acts on the frame (and the peer answers)
         t_rx = time.perf_counter()
-        if not self.lockstep:
-            self._watch_stall(now_s)
         suspect = self._tracker is not None and self._tracker.is_suspect(msg.arbitration_id, data)
         rc = self.kit.rx(msg.arbitration_id, data, self._tick(now_s), flags=flags, dlc=msg.dlc)
         if rc == 0 and msg.arbitration_id == self._id_cmd and not msg.is_extended_id:
@@ -265,11 +249,11 @@ class CDrivePlantNode(PlantNode):
     def _period_elapsed(self, due_s: float, now_s: float) -> None:
         """PlantNode's realtime loop times the ticks; here the kit samples, watches and sends."""
         self._close_period(due_s)  # the kit's voltage changes are its segments (_after_kit)
-        self._watch_stall(now_s)
         self._drain()
         self.kit.poll(0)  # housekeeping first, as ddmr_drive_period is called after the main loop's poll
         self.kit.period(0)  # the kit samples the counts of the period just integrated and sends them
         self._after_kit(now_s)
+        self._read_holds()
         if self._physics_on and not self.started:
             self._record_row()  # a period of the moving robot before the kit's t = 0 (PlantNode records it too)
 
@@ -285,7 +269,15 @@ class CDrivePlantNode(PlantNode):
         rx = self.kit.rx_counters()
         return RxCounters(**rx)
 
+    def _read_holds(self) -> None:
+        """The port's clock holds into the stats (read every period: the fault harness
+        snapshots the stats around each stall)."""
+        assert isinstance(self.stats, CDriveStats)
+        holds, held = self.kit.holds()
+        self.stats.clock_holds, self.stats.clock_held_s = holds, held / TICK_HZ
+
     def finish(self) -> PlantStats:
+        self._read_holds()
         st = super().finish()
         ks = self.kit.stats()
         for name in c_drive.STAT_NAMES:

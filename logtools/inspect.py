@@ -143,7 +143,26 @@ class LogInspection:
     @property
     def clean(self) -> bool:
         """Every frame of the node valid, no counter gap, no cycle-time gap."""
-        return self.valid_frames == self.node_frames and self.counter_errors == 0 and self.gap_count == 0
+        return not self.reasons
+
+    @property
+    def reasons(self) -> list[str]:
+        """Why the log is not clean, one line per failed check, each naming where its
+        evidence is listed (`findings`, `gaps`); empty when clean."""
+        out = []
+        bad = self.node_frames - self.valid_frames
+        if bad:
+            out.append(f"{bad} of the node's {self.node_frames} frames failed the receive checks "
+                       f"(CRC {self.crc_errors}, DLC {self.dlc_errors}, counter repeats/stale "
+                       f"{self.counter_repeats + self.counter_stale}, unchecked {self.unchecked_frames}, "
+                       f"wrong version {self.wrong_version_frames}): see findings")
+        if self.counter_skips:
+            out.append(f"{self.counter_skips} counter skips with {self.lost_frames} frames lost: see findings")
+        if self.gap_count:
+            out.append(f"{self.gap_count} cycle-time gaps (an interval over --gap-factor x its message's median "
+                       f"period; {self.outages} of them outages): see gaps (a lockstep run has no fixed period: "
+                       "gaps there are expected)")
+        return out
 
     def as_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -152,6 +171,7 @@ class LogInspection:
                 continue
             out[k] = v.as_dict() if isinstance(v, DurationStats) else v
         out["clean"] = self.clean
+        out["reasons"] = self.reasons
         return out
 
 
@@ -373,6 +393,7 @@ def format_report(r: LogInspection) -> str:
     if r.drive_transitions:
         L.append("  drive: " + ", ".join(f"{d['to']}@{d['t_s']:.3f}s" + (f"{d['fault_flags']}" if d["fault_flags"] else "")
                                         for d in r.drive_transitions[:12]) + (" ..." if len(r.drive_transitions) > 12 else ""))
+    L += [f"  not clean: {why}" for why in r.reasons]
     for f in r.findings[:10]:
         L.append(f"  frame {f['index']} at {f['t_s']:.6f} s id {f['id']} {f['message']}: {f['status']}")
     if len(r.findings) > 10:

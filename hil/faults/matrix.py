@@ -873,12 +873,18 @@ def case_replay(ctx: _Ctx) -> FaultResult:
         received, unread_by_id, unread = _copies_at_stop(s)
         # the session frames apart (_session_frame_copies)
         sess_injected, sess_received, sess_unread = _session_frame_copies(s, lambda d: d.replay_age > 0, unread_by_id)
-        r.detected = _data_rejections(s, (RxStatus.STALE, RxStatus.REPEAT, RxStatus.BAD_CRC))
+        # as in the corruption cases: a heartbeat copy the CRC-16 caught whose byte 0 happens
+        # to be its protocol-1 CRC-8 (1 in 256) is counted wrong_version, rejected all the same
+        # (one such in a 8 x fast-clock run failed this check)
+        crc_as_version = sum(k for rx in s.plant_rx + s.ctrl_rx
+                             for i, k in rx.suspects_crc_as_version_by_id.items() if i not in SESSION_IDS)
+        r.detected = _data_rejections(s, (RxStatus.STALE, RxStatus.REPEAT, RxStatus.BAD_CRC)) + crc_as_version
         r.applied_bad = _applied_bad(s)
         same, first = _matches_inprocess(s, ctx.scenario, n)
         _finish_tracking(r, ctx, s)
         r.figures = _node_figures(s) | {
             "first_mismatch_step": first,
+            "crc_caught_as_wrong_version": crc_as_version,
             "oldest_replay_frames": max(pc.replay_age_max_seen, cc.replay_age_max_seen),
             "replays_2048_plus": pc.replayed_wrapped + cc.replayed_wrapped,
             "replays_in_former_band": pc.replayed_former_band + cc.replayed_former_band,

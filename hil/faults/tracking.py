@@ -55,7 +55,7 @@ class TrackingReceiver(E2EReceiver):
     __slots__ = (
         "_arrived", "_clock", "_counted", "_prev", "applied_bad", "applied_bad_by_id", "applied_twice", "controls",
         "implausible_bad", "implausible_genuine", "replay_log", "status_by_id", "suspects", "suspects_by_id",
-        "suspects_crc_as_version", "suspects_past_crc", "suspects_seen",
+        "suspects_crc_as_version", "suspects_crc_as_version_by_id", "suspects_past_crc", "suspects_seen",
     )
 
     def __init__(
@@ -84,6 +84,7 @@ class TrackingReceiver(E2EReceiver):
         self.status_by_id: dict[tuple[int, RxStatus], int] = {}
         self.suspects_past_crc = 0  # ... of which the CRC did not catch (other checks had to)
         self.suspects_crc_as_version = 0  # ... caught by the CRC, counted as a protocol-1 peer (_past_crc)
+        self.suspects_crc_as_version_by_id: dict[int, int] = {}  # ... per arbitration ID
         self._prev: dict[int, bytes] = {}
         # (id, counted applied_bad, counted applied_twice, previous bytes) of the last accepted frame
         self._counted: tuple[int, bool, bool, bytes | None] | None = None
@@ -143,7 +144,10 @@ class TrackingReceiver(E2EReceiver):
             self.suspects_by_id[arbitration_id] = self.suspects_by_id.get(arbitration_id, 0) + 1
             past = _past_crc(arbitration_id, data, status)
             self.suspects_past_crc += past
-            self.suspects_crc_as_version += not past and status == RxStatus.WRONG_VERSION
+            if not past and status == RxStatus.WRONG_VERSION:
+                self.suspects_crc_as_version += 1
+                d = self.suspects_crc_as_version_by_id
+                d[arbitration_id] = d.get(arbitration_id, 0) + 1
         if message is not None and data is not None and not isinstance(message, (DriveSession, ControllerSession)):
             # a session frame the receiver took changes no output: a replayed one is either a
             # refresh of what the node knows or an old hello it answers (harmless); one that

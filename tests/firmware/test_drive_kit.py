@@ -621,6 +621,29 @@ def test_realtime_period_watchdog(kit_lib: Any) -> None:
     assert (now - last) & 0xFFFFFFFF == 51 and k.words()["u_r_mv"] == 0
 
 
+def test_the_port_clock_holds_host_stalls_and_never_runs_backwards(kit_lib: Any) -> None:
+    """Realtime on the host port's CLOCK_MONOTONIC with the stall hold of the C drive node
+    (3 ms): between any two reads the clock advances by 0 to 3 ms whatever the host did in
+    between (sleeps of up to 60 ms here, any preemption on a loaded machine), and a gap over
+    3 ms is held and counted. A hold measured outside the port, around the calls, set the
+    clock back behind an accepted command under a CPU hog (the watchdog tripped at once)."""
+    import time
+
+    k = c_drive.CDrive(kit_lib, c_drive.DriveKitConfig(lockstep=False, session=9, tick_hz=1_000_000))
+    k.use_monotonic()
+    k.set_stall_hold(3000)
+    prev = k.now()
+    steps = []
+    for pause_s in (0.0, 0.001, 0.0, 0.01, 0.06, 0.0, 0.002, 0.03, 0.0):
+        time.sleep(pause_s)
+        now = k.now()
+        steps.append((now - prev) & 0xFFFFFFFF)
+        prev = now
+    assert all(0 <= d <= 3000 for d in steps), steps
+    holds, held = k.holds()
+    assert holds >= 3 and held >= (0.01 + 0.06 + 0.03 - 3 * 0.003) * 1e6, (holds, held)
+
+
 def test_watchdog_trips_after_exactly_the_documented_periods_as_the_emulator(kit_lib: Any) -> None:
     """The kit's half of tests/hil/test_plant_node.py's boundary test, on the same rule
     (docs/PROTOCOL.md: no command accepted for *more than* the timeout, in whole ticks) at

@@ -150,6 +150,12 @@ def test_a_gap_and_an_outage_are_found(hil_run: tuple[Path, dict[str, Any]], tmp
     assert [(g["periods_missed"], g["outage"]) for g in r.gaps] == [(5, False), (80, True)]
     assert (r.gap_count, r.outages) == (2, 1)
     assert r.messages["EncoderFeedback"]["cycle"]["p50_us"] == pytest.approx(1000.0)
+    # the verdict names every failed check: the frames (no session frame in this cut, so
+    # none could be CRC-checked) and the gaps, which no finding lists
+    assert not r.clean and r.as_dict()["reasons"] == r.reasons
+    assert len(r.reasons) == 2 and "unchecked 200" in r.reasons[0] and r.reasons[0].endswith("see findings")
+    assert r.reasons[1] == ("2 cycle-time gaps (an interval over --gap-factor x its message's median period; "
+                            "1 of them outages): see gaps (a lockstep run has no fixed period: gaps there are expected)")
 
 
 def test_candump_l_text_is_read(tmp_path: Path, hil_run: tuple[Path, dict[str, Any]]) -> None:
@@ -172,8 +178,10 @@ def test_cli_json_and_plots(hil_run: tuple[Path, dict[str, Any]], tmp_path: Path
     for name in ("voltages.png", "counts.png", "cycle_times.png", "inspect.json"):
         assert (tmp_path / "insp" / name).stat().st_size > 1000
     assert json.loads((tmp_path / "insp" / "inspect.json").read_text())["frames"] == d["frames"]
-    # lockstep has no fixed cycle time: exit 1 when it counts gaps, 0 when clean
+    # lockstep has no fixed cycle time: exit 1 when it counts gaps, 0 when clean; never
+    # a bare "not clean"
     assert p.returncode == (0 if d["clean"] else 1)
+    assert d["clean"] == (d["reasons"] == [])
 
 
 @pytest.mark.parametrize("content,suffix,needle", [

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import shutil
 import subprocess
 import sys
@@ -106,7 +107,7 @@ def test_spec_says_the_echo_is_of_applied_commands_only(exported: Path) -> None:
     assert "update `cmd_counter_echo`" not in text and "updates `cmd_counter_echo`" not in text
 
 
-def test_export_with_a_scenario_stamps_its_figures(tmp_path: Path) -> None:
+def test_export_with_a_scenario_stamps_its_figures_into_the_spec_only(tmp_path: Path) -> None:
     import dataclasses
 
     sc = load_scenario("paper-a")
@@ -116,11 +117,21 @@ def test_export_with_a_scenario_stamps_its_figures(tmp_path: Path) -> None:
     text = (tmp_path / "PROTOCOL.md").read_text()
     assert "scenario `stamp-test`" in text and "12 V x 1.05 = 12.6 V" in text and "4096 counts per wheel revolution" in text
     assert "| WheelVoltageCmd / EncoderFeedback period | 2 ms |" in text
+    # the DBC is the shipped one (line endings, signal order, ranges, comments) but for the
+    # fast messages' period: it is not generated from the scenario, so it names none
+    shipped = (ROOT / "protocol/ddmr.dbc").read_bytes()
+    got = (tmp_path / "ddmr.dbc").read_bytes()
+    assert b"\r\n" not in got and b"stamp-test" not in got
+    diff = [(a, b) for a, b in zip(shipped.splitlines(), got.splitlines(), strict=True) if a != b]
+    assert diff == [(b'BA_ "GenMsgCycleTime" BO_ 41 1;', b'BA_ "GenMsgCycleTime" BO_ 41 2;'),
+                    (b'BA_ "GenMsgCycleTime" BO_ 44 1;', b'BA_ "GenMsgCycleTime" BO_ 44 2;')]
     db = cantools.database.load_file(str(tmp_path / "ddmr.dbc"), strict=True)
     u = db.get_message_by_name("WheelVoltageCmd").get_signal_by_name("u_r")
-    assert (u.minimum, u.maximum) == (-12.6, 12.6) and "Supply 12 V" in (u.comment or "")
+    assert (u.minimum, u.maximum) == (-32.768, 32.767)
     assert db.get_message_by_name("EncoderFeedback").cycle_time == 2
-    assert "4096 counts per wheel revolution" in (db.get_message_by_name("EncoderFeedback").get_signal_by_name("enc_r").comment or "")
+    # the same scenario's figures for the shipped drive: the same DBC byte for byte
+    export(tmp_path / "a", scenario=load_scenario("paper-a"))
+    assert (tmp_path / "a" / "ddmr.dbc").read_bytes() == shipped
 
 
 def test_the_shipped_figures_are_scenario_paper_a() -> None:
@@ -156,6 +167,12 @@ def test_export_for_another_node_moves_every_id(tmp_path: Path) -> None:
     assert (got["counter"], got["u_r"], got["u_l"]) == (3000, -1500, 2500)
     assert "#define DDMR_WHEEL_VOLTAGE_CMD_FRAME_ID (0xacu)" in (tmp_path / "ddmr.h").read_text()
     assert "| 0x0AC | 0x0C | `WheelVoltageCmd`" in (tmp_path / "PROTOCOL.md").read_text()
+    # only the IDs and the node attribute moved: the file is the shipped one otherwise
+    shipped = (ROOT / "protocol/ddmr.dbc").read_text().splitlines()
+    got = (tmp_path / "ddmr.dbc").read_text().splitlines()
+    assert len(got) == len(shipped)
+    changed = [b for a, b in zip(shipped, got, strict=True) if a != b]
+    assert changed and all(re.search(r"\b(BO_|SG_|VAL_) (1[6-9][0-9])\b", b) or b == 'BA_ "DdmrNodeId" 5;' for b in changed), changed
 
 
 def test_cantools_decode_cli_decodes_a_python_can_candump_log(tmp_path: Path, exported: Path) -> None:
@@ -445,3 +462,32 @@ def test_cli_export_and_busload(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert by_rate[1_000_000]["max_inner_hz"] == 3678
     assert main(["protocol", "export", "--out", str(tmp_path / "y"), "--node-id", "64"]) == 2
     assert "node_id = 64" in capsys.readouterr().err
+
+
+def test_bringup_counter_table_names_only_fields_that_exist() -> None:
+    """docs/BRINGUP.md section 7: every counter it places in a message is a signal of that
+    message in the DBC, and every controller stat is a field of the controller's stats."""
+    import dataclasses
+    import re as _re
+
+    from hil.controller_node import ControllerStats
+    from protocol.e2e import RxCounters
+
+    text = (ROOT / "docs" / "BRINGUP.md").read_text(encoding="utf-8")
+    table = text.split("## 7. What each counter means", 1)[1].split("\n## ", 1)[0]
+    stats = {f.name for f in dataclasses.fields(ControllerStats)}
+    rx = set(RxCounters.__slots__)
+    checked = 0
+    for line in table.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) < 2 or not cells[1].startswith("`"):
+            continue
+        where, names = cells[0], _re.findall(r"`([a-z_.]+)`", cells[1])
+        for name in names:
+            checked += 1
+            if where == "controller stats":
+                ok = name.removeprefix("rx.") in rx if name.startswith("rx.") else name in stats
+            else:
+                ok = name in {s.name for s in DB.get_message_by_name(where).signals}
+            assert ok, f"BRINGUP.md section 7: `{name}` is not in {where}"
+    assert checked >= 15

@@ -7,9 +7,14 @@
  * Time: by default every call takes `now` from the caller (lockstep and the tests drive the
  * clock). With ddmr_host_drive_use_monotonic() the port's clock is CLOCK_MONOTONIC scaled to
  * cfg.tick_hz, read through port.now, and the calls ignore the `now` handed in: the kit then
- * runs on a wall clock of its own, as on a board. An emulator that finds itself stalled by
- * the host holds that clock for the stall (ddmr_host_drive_hold_clock), as an MCU's timer
- * would have stood still with it. */
+ * runs on a wall clock of its own, as on a board. The host stalling the emulator must not
+ * show on that clock (an MCU's timer would have stood still with the MCU): with
+ * ddmr_host_drive_set_stall_hold() every read of the clock that finds more than the given
+ * ticks since the read before holds the clock for the excess, so the kit's clock never
+ * runs backwards and never jumps by more than that. The gap is measured between the port's own reads: a hold measured by the caller
+ * around its calls could overshoot by a preemption between its timestamp and the kit's read,
+ * and set the kit's clock back behind a command it had just accepted (the kit's watchdog
+ * then tripped at once, its command age saturated at 255 ms). */
 #define _POSIX_C_SOURCE 199309L /* clock_gettime */
 
 #include <stddef.h>
@@ -41,6 +46,10 @@ typedef struct {
     host_send_cb_t send_cb; /* NULL: frames are queued for ddmr_host_drive_take() */
     uint32_t monotonic; /* 1: the calls read port.now (CLOCK_MONOTONIC), not their argument */
     uint32_t held;      /* ticks taken off CLOCK_MONOTONIC: the time an emulator was stalled */
+    uint32_t stall_ticks; /* 0: no automatic hold; else a gap between two reads above this is held */
+    uint32_t last_raw;    /* CLOCK_MONOTONIC ticks at the last read (stall_ticks != 0) */
+    uint32_t have_raw;
+    uint32_t holds;       /* reads that held the clock */
 } ddmr_host_drive_t;
 
 /* CLOCK_MONOTONIC in ticks of tick_hz, wrapping at 2^32 (tick_hz <= 1e6, so microseconds x
@@ -55,11 +64,26 @@ static uint32_t monotonic_ticks(uint32_t tick_hz)
     return (uint32_t)(us * tick_hz / 1000000u);
 }
 
+static uint32_t host_clock(ddmr_host_drive_t *h)
+{
+    uint32_t raw = monotonic_ticks(h->drive.cfg.tick_hz);
+
+    if (h->stall_ticks != 0u) {
+        uint32_t gap = raw - h->last_raw;
+
+        if ((h->have_raw != 0u) && (gap > h->stall_ticks) && (gap < 0x80000000u)) {
+            h->held = h->held + (gap - h->stall_ticks);
+            h->holds = h->holds + 1u;
+        }
+        h->last_raw = raw;
+        h->have_raw = 1u;
+    }
+    return (uint32_t)(raw - h->held);
+}
+
 static uint32_t host_now(void *ctx)
 {
-    const ddmr_host_drive_t *h = (const ddmr_host_drive_t *)ctx;
-
-    return (uint32_t)(monotonic_ticks(h->drive.cfg.tick_hz) - h->held);
+    return host_clock((ddmr_host_drive_t *)ctx);
 }
 
 /* The tick a call runs at: the caller's, or the port's clock. */
@@ -120,8 +144,9 @@ int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t se
 void ddmr_host_drive_set_encoders(ddmr_host_drive_t *h, uint32_t enc_r, uint32_t enc_l);
 void ddmr_host_drive_use_monotonic(ddmr_host_drive_t *h, uint32_t on);
 void ddmr_host_drive_set_send_cb(ddmr_host_drive_t *h, host_send_cb_t send_cb);
-void ddmr_host_drive_hold_clock(ddmr_host_drive_t *h, uint32_t ticks);
-uint32_t ddmr_host_drive_now(const ddmr_host_drive_t *h);
+uint32_t ddmr_host_drive_now(ddmr_host_drive_t *h);
+void ddmr_host_drive_set_stall_hold(ddmr_host_drive_t *h, uint32_t ticks);
+void ddmr_host_drive_holds(const ddmr_host_drive_t *h, uint32_t *holds_p, uint32_t *held_p);
 void ddmr_host_drive_set_send_rc(ddmr_host_drive_t *h, int32_t rc);
 uint32_t ddmr_host_drive_take(ddmr_host_drive_t *h, uint32_t *ids_p, uint8_t *data_p, uint32_t max);
 int32_t ddmr_host_drive_rx(ddmr_host_drive_t *h, uint32_t id, uint32_t dlc, uint32_t flags, const uint8_t *data_p,
@@ -184,18 +209,25 @@ void ddmr_host_drive_set_send_cb(ddmr_host_drive_t *h, host_send_cb_t send_cb)
     h->send_cb = send_cb;
 }
 
-/* An emulator the host stalled: its board clock stood still for `ticks` (the port's clock
- * runs that much behind CLOCK_MONOTONIC from now on). */
-void ddmr_host_drive_hold_clock(ddmr_host_drive_t *h, uint32_t ticks)
+/* The port's clock (CLOCK_MONOTONIC at tick_hz, less the held ticks), whichever clock the
+ * calls use; a read like the kit's own (it may hold the clock). */
+uint32_t ddmr_host_drive_now(ddmr_host_drive_t *h)
 {
-    h->held = h->held + ticks;
+    return host_clock(h);
 }
 
-/* The port's clock (CLOCK_MONOTONIC at tick_hz, less the held ticks), whichever clock the
- * calls use. */
-uint32_t ddmr_host_drive_now(const ddmr_host_drive_t *h)
+/* Hold the clock for every gap between two of its reads longer than `ticks` (0: off). */
+void ddmr_host_drive_set_stall_hold(ddmr_host_drive_t *h, uint32_t ticks)
 {
-    return (uint32_t)(monotonic_ticks(h->drive.cfg.tick_hz) - h->held);
+    h->stall_ticks = ticks;
+    h->have_raw = 0u;
+}
+
+/* How often the clock was held, and by how many ticks in all. */
+void ddmr_host_drive_holds(const ddmr_host_drive_t *h, uint32_t *holds_p, uint32_t *held_p)
+{
+    *holds_p = h->holds;
+    *held_p = h->held;
 }
 
 void ddmr_host_drive_set_send_rc(ddmr_host_drive_t *h, int32_t rc)
