@@ -110,7 +110,7 @@ from protocol.codec import (
     wrap_diff,
 )
 from protocol.codec import ENCODER_MODULUS as WIRE_ENCODER_MODULUS
-from protocol.e2e import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED, E2EReceiver, RxStatus
+from protocol.e2e import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, E2EReceiver, RxStatus
 from protocol.params import (
     FEEDBACK_PLAUSIBILITY_MARGIN,
     STARTUP_TIMEOUT_S,
@@ -429,10 +429,10 @@ class ControllerNode:
         return self.cmds_taken if self.config.mode == "lockstep" else int(t_s // self.dt_s)
 
     def _on_error_frame(self, msg: can.Message) -> None:
+        """Bus-off -> SAFE_STOP until restarted; error-passive is counted (the receiver's
+        `error_passive`), not acted on: the node still sends and receives."""
         a = msg.arbitration_id
-        data = bytes(msg.data or b"")
-        passive = bool(a & CAN_ERR_CRTL) and len(data) > 1 and bool(data[1] & 0x30)
-        if a & CAN_ERR_BUSOFF or passive:
+        if a & CAN_ERR_BUSOFF:
             self._on_bus_off()
         elif a & CAN_ERR_RESTARTED and self.bus_off:
             self.bus_off = False

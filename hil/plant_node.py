@@ -18,8 +18,8 @@ count n, the feedback's sample count included, starts at 0 when its pair of sess
 changes. A new controller session (a controller reboot or renewal) while RUNNING: FAULT
 with CONTROLLER_REBOOT, 0 V; it must send CLEAR_FAULT then ENABLE (every frame's CRC binds
 it to both sessions: one from before either reboot fails it). An ENABLE resyncs the command
-stream to the n it names (`cmd_next`), never backwards. CAN error frames are counted; bus-off or error-passive -> FAULT with
-BUS_OFF and 0 V at once (CLEAR_FAULT is refused until the bus is back).
+stream to the n it names (`cmd_next`), never backwards. CAN error frames are counted; bus-off -> FAULT with BUS_OFF and 0 V at
+once (CLEAR_FAULT is refused until the bus is back); error-passive is counted only.
 
 State machine (codec.DriveState): INIT at power-up, READY once booted; ENABLE -> RUNNING;
 DISABLE -> READY; a watchdog (no accepted WheelVoltageCmd for more than
@@ -103,7 +103,6 @@ from protocol.codec import (
 )
 from protocol.e2e import (
     CAN_ERR_BUSOFF,
-    CAN_ERR_CRTL,
     CAN_ERR_RESTARTED,
     E2EReceiver,
     RxCounters,
@@ -523,12 +522,12 @@ class PlantNode:
             self.last_ctrl_hb_tick = self._drive_ticks(now_s)
 
     def _on_error_frame(self, msg: can.Message, now_s: float) -> None:
-        """SocketCAN error frame: bus-off or error-passive -> safe stop; restarted -> the bus
-        is back (CLEAR_FAULT is accepted again)."""
+        """SocketCAN error frame: bus-off -> safe stop; restarted -> the bus is back
+        (CLEAR_FAULT is accepted again). Error-passive is not bus-off: the controller still
+        sends and receives (with passive error flags), so it is counted (the receiver's
+        `error_passive`), not acted on."""
         a = msg.arbitration_id
-        data = bytes(msg.data or b"")
-        passive = bool(a & CAN_ERR_CRTL) and len(data) > 1 and bool(data[1] & 0x30)
-        if a & CAN_ERR_BUSOFF or passive:
+        if a & CAN_ERR_BUSOFF:
             self._on_bus_off(now_s)
         elif a & CAN_ERR_RESTARTED:
             self.bus_off = False

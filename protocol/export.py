@@ -22,13 +22,13 @@ from protocol import DBC_PATH
 from protocol.busload import SLOW_FRAMES, busload_table, frame_bits
 from protocol.c_e2e import E2E_HEADER_NAME, E2E_SOURCE_NAME, e2e_header, e2e_source
 from protocol.codec import (
-    CmdId,
     DEFAULT_NODE_ID,
     ENCODER_BITS,
     ENCODER_MODULUS,
     NODE_ID_MAX,
     PROTOCOL_VERSION,
     SAMPLE_COUNT_MODULUS,
+    CmdId,
     FaultFlag,
     frame_id,
     split_frame_id,
@@ -424,7 +424,7 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     add("")
     add("| class | condition | frame | counted as |")
     add("|---|---|---|---|")
-    add("| ERROR_FRAME | a CAN error frame (SocketCAN CAN_ERR_FLAG); bus-off (class 0x040), error-passive (class 0x004, data[1] & 0x30) and restarted (0x100) are decoded | never data; bus-off/error-passive stop the node (below) | `error_frames` (+ `bus_off`, `error_passive`, `bus_restarted`) |")
+    add("| ERROR_FRAME | a CAN error frame (SocketCAN CAN_ERR_FLAG); bus-off (class 0x040), error-passive (class 0x004, data[1] & 0x30) and restarted (0x100) are decoded | never data; bus-off stops the node (below), error-passive is counted only | `error_frames` (+ `bus_off`, `error_passive`, `bus_restarted`) |")
     add("| NOT_DATA | remote or CAN FD frame | rejected | `not_data` |")
     add("| UNKNOWN_ID | extended ID, other node, or a message this side does not receive | rejected | `unknown_id` |")
     add("| WRONG_DLC | DLC != 8 | rejected | `wrong_dlc` |")
@@ -709,10 +709,12 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "CONTROLLER_LOST, FAULT."
     )
     add(
-        "- **Bus-off**: a bus-off or error-passive error frame (or a send failing with ENETDOWN) "
+        "- **Bus-off**: a bus-off error frame (or a send failing with ENETDOWN) "
         "-> BUS_OFF, FAULT and 0 V at once (not after the watchdog); CLEAR_FAULT is refused until "
         "a restarted error frame or any accepted frame shows the bus is back. The controller, on "
-        "its own bus-off, commands 0 V (SAFE_STOP) until the bus is back, then re-enables."
+        "its own bus-off, commands 0 V (SAFE_STOP) until the bus is back, then re-enables. "
+        "Error-passive (the CAN controller's error counter above 127) is not bus-off: the node "
+        "still sends and receives, so both nodes count it (`error_passive`) and go on."
     )
     add(
         "- `enable = 0` in a WheelVoltageCmd commands 0 V (brake) but still feeds the watchdog; "

@@ -14,7 +14,8 @@
  * is its n (drive periods since the pair's first feedback).
  *
  * Receive (ddmr_drive_rx), in the order the Python receiver checks: error frame (counted,
- * bus-off / error-passive -> FAULT with BUS_OFF, 0 V), remote / FD, unknown ID, DLC != 8;
+ * bus-off -> FAULT with BUS_OFF, 0 V; error-passive is counted only: the controller still
+ * sends and receives), remote / FD, unknown ID, DLC != 8;
  * ControllerSession: the session rules (ddmr_e2e_session_rx: learn, hello, refresh, stale;
  * a new controller session while RUNNING is FAULT with CONTROLLER_REBOOT; a frame that
  * changed the session state is answered by one DriveSession at once); data frames: no
@@ -38,10 +39,22 @@
  * lockstep emulation, once per accepted command; the data frames only with a controller
  * session known.
  *
+ * Contexts (the one model; docs/FIRMWARE.md "Contexts" and port/blank/ddmr_drive_port_blank.c
+ * say the same): the kit is not reentrant, so every ddmr_drive_* call of one instance runs in
+ * one context, the drive's period-timer interrupt at the inner rate. The CAN receive
+ * interrupt, at a higher priority, calls nothing of the kit: it copies each frame from the
+ * controller's FIFO into a single-producer single-consumer ring (a frame never waits for the
+ * period). Each period the timer interrupt, in this order: reads the tick once
+ * (ddmr_drive_now), hands every frame in the ring to ddmr_drive_rx, calls ddmr_drive_poll
+ * (status, watchdogs) and ddmr_drive_period (sample, watchdogs, EncoderFeedback), and writes
+ * ddmr_drive_voltage to the H-bridge. The main loop calls nothing of the kit. The ring needs
+ * room for one period's frames at the worst (at 1 kHz: 1 WheelVoltageCmd, a DriveControl,
+ * a ControllerHeartbeat and a ControllerSession; 8 entries leave margin); a full ring drops
+ * the new frame and counts it, and the receive checks see a counter skip. This is the order
+ * the emulator calls the kit in (hil/c_drive_node.py) and the tests check.
+ *
  * No heap, no floating point, no 64-bit arithmetic, no libc (freestanding <stdint.h>/<stddef.h>
- * only). Not reentrant: call all functions of one instance from one context (or with the
- * CAN RX interrupt masked). Ticks: uint32, compared by unsigned difference only
- * (wraparound is harmless).
+ * only). Ticks: uint32, compared by unsigned difference only (wraparound is harmless).
  */
 #ifndef DDMR_DRIVE_H
 #define DDMR_DRIVE_H

@@ -399,7 +399,8 @@ static ddmr_drive_status_t on_error_frame(ddmr_drive_t *d, const ddmr_frame_t *f
     if ((a & DDMR_CAN_ERR_RESTARTED) != 0u) {
         counter_bump(&d->rx.bus_restarted);
     }
-    if (((a & DDMR_CAN_ERR_BUSOFF) != 0u) || passive) {
+    /* error-passive is not bus-off: the controller still sends and receives (counted only) */
+    if ((a & DDMR_CAN_ERR_BUSOFF) != 0u) {
         go_bus_off(d, now);
     } else if ((a & DDMR_CAN_ERR_RESTARTED) != 0u) {
         d->bus_off = 0u;

@@ -360,11 +360,13 @@ def test_every_rejection_class(twin: Twin) -> None:
     assert twin.rx(ID_HB, c.heartbeat(version=2)) == -8
     assert twin.rx(ID_HB, old_heartbeat(2)) == -8
     assert twin.rx(ID_HB, old_heartbeat(1)) == -8
-    # error frames: error-passive -> FAULT BUS_OFF, CLEAR_FAULT refused until restarted
-    passive = bytes((0, 0x20, 0, 0, 0, 0, 0, 0))
-    assert twin.rx(CAN_ERR_CRTL, passive, flags=c_drive.FLAG_ERR) == -10
-    assert twin.kit.words()["state"] == DriveState.FAULT and twin.kit.words()["fault_flags"] == 0x100
+    # error frames: error-passive (TX and RX) is counted, not bus-off: still RUNNING
+    for passive in (bytes((0, 0x20, 0, 0, 0, 0, 0, 0)), bytes((0, 0x10, 0, 0, 0, 0, 0, 0))):
+        assert twin.rx(CAN_ERR_CRTL, passive, flags=c_drive.FLAG_ERR) == -10
+        assert twin.kit.words()["state"] == DriveState.RUNNING and twin.kit.words()["fault_flags"] == 0
+    # bus-off -> FAULT BUS_OFF, CLEAR_FAULT refused until the bus is back
     assert twin.rx(CAN_ERR_BUSOFF, bytes(8), flags=c_drive.FLAG_ERR) == -10
+    assert twin.kit.words()["state"] == DriveState.FAULT and twin.kit.words()["fault_flags"] == 0x100
     assert twin.rx(ID_CTRL, c.control(DriveRequest.CLEAR_FAULT)) == 0  # accepted frame: bus is back
     assert twin.kit.words()["state"] == DriveState.READY
     assert twin.rx(CAN_ERR_BUSOFF, bytes(8), flags=c_drive.FLAG_ERR) == -10

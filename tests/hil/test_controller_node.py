@@ -608,3 +608,26 @@ def test_a_long_feedback_outage_renews_the_session_and_the_drive_takes_it_as_a_c
 class TestControllerNodeVcan(TestControllerNodeVirtual):
     bus_kind = "socketcan"
     channel = "vcan0"
+
+
+def test_error_passive_is_counted_and_bus_off_safe_stops(virtual_channel: str) -> None:
+    """What SocketCAN delivers on the node's socket: error-passive (CAN_ERR_CRTL, data[1]
+    TX/RX passive) is not bus-off, the node still sends: counted, the loop goes on; bus-off
+    commands 0 V (SAFE_STOP) until CAN_ERR_RESTARTED."""
+    sc = load_scenario("paper-a")
+    bus, _ = open_bus("virtual", "vcan0", virtual_channel=virtual_channel)
+    try:
+        node = ControllerNode(sc, bus, make_node_controller("fixed", sc), ControllerNodeConfig(n_steps=10))
+        node.state = ControllerState.RUNNING
+        for passive in (0x10, 0x20):
+            msg = can.Message(arbitration_id=0x004, is_error_frame=True, data=bytes((0, passive, 0, 0, 0, 0, 0, 0)))
+            node.rx.classify(msg.arbitration_id, msg.data, is_error_frame=True)
+            node._on_error_frame(msg)
+            assert node.state == ControllerState.RUNNING and not node.bus_off
+        assert node.rx.counters.error_passive == 2 and node.stats.safe_stops == 0
+        node._on_error_frame(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)))
+        assert node.state == ControllerState.SAFE_STOP and node.bus_off and node.last_mv == (0, 0)
+        node._on_error_frame(can.Message(arbitration_id=0x100, is_error_frame=True, data=bytes(8)))
+        assert not node.bus_off and node.stats.bus_restarts == 1
+    finally:
+        bus.shutdown()

@@ -1,10 +1,30 @@
 /* Blank port of the drive-side protocol kit (ddmr_drive.h): the board integrator's starting
- * point. It compiles as is; fill in the three board functions, call board_can_rx() from the
- * CAN receive path, board_period() from the drive's period timer (the inner rate) and
- * ddmr_drive_poll() from the main loop. */
+ * point. It compiles as is; fill in the three board functions and call, in the contexts
+ * ddmr_drive.h ("Contexts") defines:
+ * - board_can_rx_isr() from the CAN receive interrupt, once per frame taken from the FIFO
+ *   (it only copies the frame into the ring: no kit call);
+ * - board_period_isr() from the drive's period-timer interrupt at the inner rate, at a
+ *   lower priority than the CAN receive interrupt (every kit call happens here);
+ * - board_drive_start() once from main before the timer starts. The main loop calls nothing
+ *   of the kit. */
 #include "ddmr_drive.h"
 
+/* A compiler barrier: the ring's entry is written before its index is published, and read
+ * after it is seen (on one Cortex-M core that is enough; another compiler: its barrier
+ * intrinsic, e.g. CMSIS __COMPILER_BARRIER()). */
+#if defined(__GNUC__)
+#define BOARD_BARRIER() __asm__ volatile("" ::: "memory")
+#else
+#define BOARD_BARRIER()
+#endif
+
+#define BOARD_RX_RING 8u /* a power of two; room for a period's frames with margin */
+
 static ddmr_drive_t drive;
+static ddmr_frame_t rx_ring[BOARD_RX_RING];
+static volatile uint32_t rx_head; /* written by the CAN receive interrupt only */
+static volatile uint32_t rx_tail; /* written by the period interrupt only */
+static volatile uint32_t rx_dropped; /* frames the full ring could not take */
 
 /* Board: queue one frame in a CAN transmit mailbox; DDMR_PORT_SEND_BUS_OFF when the
  * controller is bus-off, DDMR_PORT_SEND_FAILED when no mailbox is free. */
@@ -31,8 +51,8 @@ static uint32_t board_now(void *ctx)
 }
 
 void board_drive_start(uint32_t session);
-void board_can_rx(const ddmr_frame_t *frame_p);
-void board_period(void);
+void board_can_rx_isr(const ddmr_frame_t *frame_p);
+void board_period_isr(void);
 
 /* session: an NVM counter + 1, written back to the NVM before this call (before the first
  * frame), so that every boot's session is strictly greater than every earlier one's
@@ -62,22 +82,42 @@ void board_drive_start(uint32_t session)
     }
 }
 
-void board_can_rx(const ddmr_frame_t *frame_p)
+/* CAN receive interrupt: one frame into the ring, nothing else. */
+void board_can_rx_isr(const ddmr_frame_t *frame_p)
 {
-    uint32_t now = ddmr_drive_now(&drive);
+    uint32_t head = rx_head;
 
-    ddmr_drive_poll(&drive, now);
-    (void)ddmr_drive_rx(&drive, frame_p, now);
+    if ((uint32_t)(head - rx_tail) >= BOARD_RX_RING) {
+        rx_dropped = rx_dropped + 1u; /* the receive checks then see a counter skip */
+        return;
+    }
+    rx_ring[head & (BOARD_RX_RING - 1u)] = *frame_p;
+    BOARD_BARRIER();
+    rx_head = head + 1u;
 }
 
-/* Board: then write the voltages to the H-bridge PWM (clamped to the supply). */
-void board_period(void)
+/* Period-timer interrupt, every inner period: the frames received since the last period,
+ * housekeeping, the period, then the voltages to the H-bridge PWM (clamped to the supply). */
+void board_period_isr(void)
 {
+    uint32_t now = ddmr_drive_now(&drive);
+    uint32_t tail = rx_tail;
     int16_t u_r_mv;
     int16_t u_l_mv;
 
-    ddmr_drive_period(&drive, ddmr_drive_now(&drive));
+    while (tail != rx_head) {
+        ddmr_frame_t frame;
+
+        BOARD_BARRIER();
+        frame = rx_ring[tail & (BOARD_RX_RING - 1u)];
+        BOARD_BARRIER();
+        tail = tail + 1u;
+        rx_tail = tail;
+        (void)ddmr_drive_rx(&drive, &frame, now);
+    }
+    ddmr_drive_poll(&drive, now);
+    ddmr_drive_period(&drive, now);
     ddmr_drive_voltage(&drive, &u_r_mv, &u_l_mv);
-    (void)u_r_mv;
+    (void)u_r_mv; /* Board: write u_r_mv / u_l_mv to the PWM compare registers */
     (void)u_l_mv;
 }

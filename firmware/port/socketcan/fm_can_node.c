@@ -313,7 +313,7 @@ static void on_error_frame(const struct can_frame *f)
     if (a & CAN_ERR_BUSOFF) rxc.bus_off++;
     if (passive) rxc.error_passive++;
     if (a & CAN_ERR_RESTARTED) rxc.bus_restarted++;
-    if ((a & CAN_ERR_BUSOFF) || passive) {
+    if (a & CAN_ERR_BUSOFF) { /* error-passive is not bus-off: counted only */
         on_bus_off();
     } else if ((a & CAN_ERR_RESTARTED) && bus_off) {
         bus_off = 0;
