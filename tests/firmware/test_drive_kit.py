@@ -13,6 +13,7 @@ import dataclasses
 import subprocess
 import uuid
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import can
@@ -929,3 +930,19 @@ def test_m4_objects_have_no_float_or_heap_symbols() -> None:
     assert undefined <= {"memcpy", "memset", "ddmr_e2e_check", "ddmr_e2e_check_fresh", "ddmr_e2e_seal",
                          "ddmr_e2e_rx_reset", "ddmr_e2e_rx_resync_to", "ddmr_e2e_session_init", "ddmr_e2e_session_rx",
                          "ddmr_e2e_session_frame"}
+
+
+def test_the_docs_quote_the_kits_m4_size() -> None:
+    """README and docs/FIRMWARE.md quote `arm-none-eabi-size` of the kit's and the E2E C's
+    Cortex-M4 objects: a change that moves them must move the figures too."""
+    art = c_drive.ensure_built()
+    text = {}
+    for name in ("ddmr_drive.o", "ddmr_e2e.o"):
+        out = subprocess.run(["arm-none-eabi-size", str(art.build_dir / "m4" / name)],
+                             capture_output=True, text=True, check=True).stdout
+        text[name] = f"{int(out.splitlines()[1].split()[0]):,}"
+    root = Path(__file__).resolve().parents[2]
+    readme = (root / "README.md").read_text(encoding="utf-8")
+    firmware_md = (root / "docs" / "FIRMWARE.md").read_text(encoding="utf-8")
+    assert f"{text['ddmr_drive.o']} bytes of Cortex-M4 text plus {text['ddmr_e2e.o']} for the E2E C" in readme, text
+    assert f"is {text['ddmr_drive.o']} bytes of text and the E2E C {text['ddmr_e2e.o']}" in " ".join(firmware_md.split()), text
