@@ -44,7 +44,7 @@ STAT_NAMES: tuple[str, ...] = (
 )
 WORD_NAMES: tuple[str, ...] = (
     "state", "fault_flags", "u_r_mv", "u_l_mv", "echo", "sample_count", "started", "bus_off", "controller_state",
-    "n_advance", "adv_u_r_mv", "adv_u_l_mv", "dropped",
+    "n_advance", "adv_u_r_mv", "adv_u_l_mv", "dropped", "can_state",
 )
 _QUEUE = 64
 
@@ -101,6 +101,12 @@ def load_library(path: Path) -> ctypes.CDLL:
     lib.ddmr_host_drive_use_monotonic.restype = None
     lib.ddmr_host_drive_set_send_cb.argtypes = (vp, SendCb)
     lib.ddmr_host_drive_set_send_cb.restype = None
+    lib.ddmr_host_drive_set_self_test.argtypes = (vp, u32)
+    lib.ddmr_host_drive_set_self_test.restype = None
+    lib.ddmr_host_drive_power_ok.argtypes = (vp, u32)
+    lib.ddmr_host_drive_power_ok.restype = None
+    lib.ddmr_host_drive_can_status.argtypes = (vp, u32, u32, u32, u32)
+    lib.ddmr_host_drive_can_status.restype = None
     lib.ddmr_host_drive_set_stall_hold.argtypes = (vp, u32)
     lib.ddmr_host_drive_set_stall_hold.restype = None
     lib.ddmr_host_drive_holds.argtypes = (vp, ctypes.POINTER(u32), ctypes.POINTER(u32))
@@ -195,6 +201,19 @@ class CDrive:
 
         self._send_cb = SendCb(tramp)  # kept alive as long as the kit
         self.lib.ddmr_host_drive_set_send_cb(self._h, self._send_cb)
+
+    def set_self_test(self, on: bool = True) -> None:
+        """Boot into the self-test (cfg.self_test): INIT until `power_ok` (before `boot`)."""
+        self.lib.ddmr_host_drive_set_self_test(self._h, int(on))
+
+    def power_ok(self, now: int) -> None:
+        """The board's self-test passed: INIT -> READY (after a boot with the self-test)."""
+        self.lib.ddmr_host_drive_power_ok(self._h, now & 0xFFFFFFFF)
+
+    def can_status(self, can_state: int, tec: int, rec: int, now: int) -> None:
+        """The CAN controller's state from its status register (CanState), with its error
+        counters."""
+        self.lib.ddmr_host_drive_can_status(self._h, can_state, tec, rec, now & 0xFFFFFFFF)
 
     def set_stall_hold(self, ticks: int) -> None:
         """Every read of the port's clock that finds more than `ticks` since the read before

@@ -90,6 +90,8 @@ class CDrivePlantNode(PlantNode):
             advance=self._kit_advance if self.lockstep else None,
         )
         self.kit.send_through(self._kit_send)
+        if cfg.self_test:
+            self.kit.set_self_test()
         if not self.lockstep:
             self.kit.use_monotonic()
             # a gap between two reads of the kit's clock longer than this is the host
@@ -189,6 +191,14 @@ class CDrivePlantNode(PlantNode):
         commands that did arrive in time."""
         while (msg := self.bus.recv(timeout=0.0)) is not None:
             self.handle(msg, self.clock())
+
+    def power_ok(self, now_s: float) -> None:
+        self.kit.power_ok(self._tick(now_s))
+        self._after_kit(now_s)
+
+    def can_status(self, can_state: int, now_s: float) -> None:
+        self.kit.can_status(can_state, 0, 0, self._tick(now_s))
+        self._after_kit(now_s)
 
     def send_status(self, now_s: float, *, periodic: bool = False) -> None:
         """The loop's housekeeping call: the kit decides whether a status is due."""

@@ -104,6 +104,7 @@ from protocol.codec import (
 from protocol.e2e import (
     CAN_ERR_BUSOFF,
     CAN_ERR_RESTARTED,
+    CanState,
     E2EReceiver,
     RxCounters,
     RxStatus,
@@ -162,6 +163,9 @@ class PlantNodeConfig:
     cmd_margin_frac: float | None = DRIVE_CMD_MARGIN_FRAC
     # realtime: the tick's busy-wait tail [s] (hil.timing.RealtimePolicy.spin_s; 0: one timed wait)
     spin_s: float = 0.0
+    # the board's boot self-test: True stays INIT after boot until power_ok() (the C kit's
+    # cfg.self_test)
+    self_test: bool = False
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -263,6 +267,8 @@ class PlantNode:
         self.session_counter = RollingCounter(8)
         self.stats = PlantStats(session=self.session)
         self.bus_off = False  # bus-off reported and not yet restarted
+        self._power_pending = False  # booted with self_test: INIT until power_ok()
+        self.can_state = CanState.ERROR_ACTIVE  # as last reported by can_status()
         self._enc0 = (0, 0)  # the counts at boot (what the encoder counters reset to zero at)
         self.rows: list[tuple[float, ...]] = []
         # the node clock when each row was recorded (what a harness maps rows to its events
@@ -376,8 +382,39 @@ class PlantNode:
         self._enc0 = self.plant.encoder_counts()
         self.state = DriveState.INIT
         self.send_status(now_s, periodic=True)
+        if self.config.self_test:
+            self._power_pending = True  # INIT until the board's self-test passes
+            return
         self.state = DriveState.READY
         self.send_status(now_s)
+
+    def power_ok(self, now_s: float) -> None:
+        """The board's boot self-test passed: INIT -> READY (only after a boot with
+        self_test, once), as the C kit's ddmr_drive_power_ok."""
+        if self._power_pending and self.state == DriveState.INIT:
+            self._power_pending = False
+            self._set_state(DriveState.READY, now_s)
+
+    def can_status(self, can_state: int, now_s: float) -> None:
+        """The CAN controller's state from its status register, as the C kit's
+        ddmr_drive_can_status: bus-off -> FAULT with BUS_OFF at once; back on the bus
+        (error-active or -passive) -> bus_restarted, CLEAR_FAULT accepted again; entering
+        error-passive is counted and changes nothing else. Counted on changes only."""
+        if can_state not in CanState._value2member_map_:
+            return  # not a state: ignored
+        was, self.can_state = self.can_state, CanState(can_state)
+        if self.can_state == was:
+            return
+        c = self.rx.counters
+        if self.can_state == CanState.BUS_OFF:
+            c.bus_off += 1
+            self._on_bus_off(now_s)
+            return
+        if self.can_state == CanState.ERROR_PASSIVE:
+            c.error_passive += 1
+        if was == CanState.BUS_OFF:
+            c.bus_restarted += 1
+            self.bus_off = False
 
     def _set_state(self, state: DriveState, now_s: float) -> None:
         if state != self.state:
@@ -401,8 +438,8 @@ class PlantNode:
         self._set_state(DriveState.FAULT, now_s)
 
     def _on_bus_off(self, now_s: float) -> None:
-        """The CAN controller is bus-off or error-passive: nothing it hears can be trusted
-        to arrive: 0 V and FAULT at once (not after the watchdog)."""
+        """The CAN controller is bus-off: nothing it sends arrives, nothing more is heard:
+        0 V and FAULT at once (not after the watchdog)."""
         self.stats.bus_off_events += 1
         self.bus_off = True
         if self.state != DriveState.FAULT or not self.fault_flags & FaultFlag.BUS_OFF:

@@ -105,6 +105,15 @@ CAN_ERR_CRTL_RX_PASSIVE = 0x10
 CAN_ERR_CRTL_TX_PASSIVE = 0x20
 
 
+class CanState(IntEnum):
+    """A CAN controller's error state as its status register reports it (FDCAN PSR.EP/BO,
+    bxCAN ESR.EPVF/BOFF; the C kit's ddmr_can_state_t)."""
+
+    ERROR_ACTIVE = 0
+    ERROR_PASSIVE = 1  # an error counter above 127: it still sends and receives
+    BUS_OFF = 2  # it has left the bus
+
+
 # WheelVoltageCmd and EncoderFeedback: one frame per inner period of the sender; the
 # receive side may bound their counter delta by the time elapsed (check 9)
 TIMED_CMDS = frozenset((CmdId.WHEEL_VOLTAGE_CMD, CmdId.ENCODER_FEEDBACK))

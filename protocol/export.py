@@ -675,7 +675,7 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     add("")
     add("| state | wheel output | leaves to | on |")
     add("|---|---|---|---|")
-    add("| INIT | 0 V (brake) | READY | self-test done (the emulator: at once) |")
+    add("| INIT | 0 V (brake) | READY | the board's boot self-test passed (its power stage is good; the C kit: `cfg.self_test` and `ddmr_drive_power_ok`, the emulator: at once unless `self_test`); it talks meanwhile (session frames, DriveStatus INIT) and takes no ENABLE, the controller waits for READY up to its start-up timeout |")
     add("| READY | 0 V (brake) | RUNNING | DriveControl ENABLE |")
     add("| RUNNING | last accepted WheelVoltageCmd (zero-order hold), clamped to the supply | READY | DriveControl DISABLE |")
     add("| RUNNING | | FAULT | watchdog expiry, controller lost, controller reboot, bus-off, or a hardware fault |")

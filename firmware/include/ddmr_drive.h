@@ -28,7 +28,7 @@
  * state taken back, it does not feed the watchdog. An accepted DriveControl ENABLE resyncs
  * the WheelVoltageCmd stream to the cmd_next it carries, never backwards.
  *
- * States: INIT, READY after boot, ENABLE -> RUNNING, DISABLE -> READY, FAULT from the
+ * States: INIT, READY after boot (with cfg.self_test: after ddmr_drive_power_ok), ENABLE -> RUNNING, DISABLE -> READY, FAULT from the
  * command watchdog (no accepted WheelVoltageCmd for more than watchdog_ticks while RUNNING),
  * the controller-lost timeout (no ControllerHeartbeat), a new controller session or bus-off;
  * CLEAR_FAULT -> READY (refused while bus-off). Every state but RUNNING outputs 0 V (brake).
@@ -45,7 +45,9 @@
  * interrupt, at a higher priority, calls nothing of the kit: it copies each frame from the
  * controller's FIFO into a single-producer single-consumer ring (a frame never waits for the
  * period). Each period the timer interrupt, in this order: reads the tick once
- * (ddmr_drive_now), hands every frame in the ring to ddmr_drive_rx, calls ddmr_drive_poll
+ * (ddmr_drive_now), while INIT calls ddmr_drive_power_ok once the board's self-test passed
+ * (cfg.self_test), reports the CAN controller's status register (ddmr_drive_can_status),
+ * hands every frame in the ring to ddmr_drive_rx, calls ddmr_drive_poll
  * (status, watchdogs) and ddmr_drive_period (sample, watchdogs, EncoderFeedback), and writes
  * ddmr_drive_voltage to the H-bridge. The main loop calls nothing of the kit. The ring needs
  * room for one period's frames at the worst (at 1 kHz: 1 WheelVoltageCmd, a DriveControl,
@@ -113,7 +115,17 @@ typedef struct {
     uint32_t controller_lost_ticks; /* FAULT when now - last heartbeat > this while RUNNING */
     uint32_t status_ticks;          /* DriveStatus / DriveDiagnostics period (>= 1) */
     int32_t max_cmd_mv;             /* largest plausible |u| [mV]; negative: no check */
+    uint8_t self_test;              /* 1: boot stays INIT until ddmr_drive_power_ok() */
 } ddmr_drive_config_t;
+
+/* The CAN controller's error state, as its status register reports it (FDCAN PSR.EP/BO,
+ * bxCAN ESR.EPVF/BOFF): error-active, error-passive (an error counter above 127: it still
+ * sends and receives) or bus-off (it has left the bus). */
+typedef enum {
+    DDMR_CAN_ERROR_ACTIVE = 0,
+    DDMR_CAN_ERROR_PASSIVE = 1,
+    DDMR_CAN_BUS_OFF = 2
+} ddmr_can_state_t;
 
 /* Receive counters, one per reason (the fields of protocol.e2e.RxCounters, in order). */
 typedef struct {
@@ -184,6 +196,10 @@ typedef struct {
     uint8_t sent_any;              /* 1 once an EncoderFeedback was sent */
     uint8_t bus_off;               /* bus-off reported and not yet restarted */
     uint8_t start_pending;         /* ENABLE seen, t = 0 is the next period (not lockstep) */
+    uint8_t power_pending;         /* booted with self_test: INIT until ddmr_drive_power_ok() */
+    uint8_t can_state;             /* ddmr_can_state_t, as last reported by ddmr_drive_can_status */
+    uint8_t can_tec;               /* the CAN controller's error counters as last reported */
+    uint8_t can_rec;
 } ddmr_drive_t;
 
 /* Check cfg, store it and the port, then ddmr_drive_reset(). */
@@ -196,8 +212,24 @@ void ddmr_drive_reset(ddmr_drive_t *drive_p);
 /* Boot at tick now: latch the encoder counts as zero, send the DriveSession (a hello: the
  * boot's first frame), INIT then READY (their DriveStatus + DriveDiagnostics go out only once
  * a controller session is known: not at a cold boot); not in lockstep, then the sample-0
- * EncoderFeedback (the periods count from here; sent only with a controller session known). */
+ * EncoderFeedback (the periods count from here; sent only with a controller session known).
+ * With cfg.self_test the drive stays INIT (it talks, the controller sees INIT, ENABLE is
+ * refused) until ddmr_drive_power_ok(). */
 void ddmr_drive_boot(ddmr_drive_t *drive_p, uint32_t now);
+
+/* The board's boot self-test passed (the power stage is good: supply in range, gate driver
+ * ready, no short): INIT -> READY, its DriveStatus at once. Only after a boot with
+ * cfg.self_test, once; otherwise nothing. Call it from the period context. */
+void ddmr_drive_power_ok(ddmr_drive_t *drive_p, uint32_t now);
+
+/* The CAN controller's state from its status register (call it from the period context,
+ * e.g. every period, with the transmit and receive error counters): bus-off -> FAULT with
+ * BUS_OFF and 0 V at once, CLEAR_FAULT refused until a later call reports the controller
+ * back on the bus (error-active or error-passive, counted as bus_restarted); entering
+ * error-passive is counted (error_passive) and changes nothing else: the node still sends
+ * and receives. Counted on changes of state, not per call. The SocketCAN error frames that
+ * ddmr_drive_rx takes do the same for a Linux board. */
+void ddmr_drive_can_status(ddmr_drive_t *drive_p, uint8_t can_state, uint8_t tec, uint8_t rec, uint32_t now);
 
 /* Classify and act on one received frame at tick now. Returns DDMR_DRIVE_OK when the frame
  * was accepted (and used), else the rejection reason (it was counted, nothing applied). */

@@ -212,7 +212,7 @@ ddmr_drive_status_t ddmr_drive_init(ddmr_drive_t *drive_p, const ddmr_drive_conf
     if ((cfg_p->node_id > 0x3fu) || (cfg_p->session == 0u) || (cfg_p->tick_hz == 0u)
         || (cfg_p->tick_hz > 1000000u) || (cfg_p->status_ticks == 0u)
         || (cfg_p->watchdog_ticks >= 0x80000000u) || (cfg_p->controller_lost_ticks >= 0x80000000u)
-        || (cfg_p->status_ticks >= 0x80000000u)) {
+        || (cfg_p->status_ticks >= 0x80000000u) || (cfg_p->self_test > 1u)) {
         return DDMR_DRIVE_E_ARG;
     }
     drive_p->cfg = *cfg_p;
@@ -242,10 +242,51 @@ void ddmr_drive_boot(ddmr_drive_t *drive_p, uint32_t now)
     drive_p->port.read_encoders(drive_p->port.ctx, &drive_p->enc0_r, &drive_p->enc0_l);
     drive_p->state = (uint8_t)DDMR_DRIVE_INIT;
     send_status(drive_p, now, 1); /* the DriveSession (a hello) is the boot's first frame */
-    drive_p->state = (uint8_t)DDMR_DRIVE_READY;
-    send_status(drive_p, now, 0);
+    if (drive_p->cfg.self_test != 0u) {
+        drive_p->power_pending = 1u; /* INIT until the board's self-test passes */
+    } else {
+        drive_p->state = (uint8_t)DDMR_DRIVE_READY;
+        send_status(drive_p, now, 0);
+    }
     if (drive_p->cfg.lockstep == 0u) {
         send_feedback(drive_p); /* sample 0: the periods count from here */
+    }
+}
+
+void ddmr_drive_power_ok(ddmr_drive_t *drive_p, uint32_t now)
+{
+    drive_p->last_now = now;
+    if ((drive_p->power_pending != 0u) && (drive_p->state == (uint8_t)DDMR_DRIVE_INIT)) {
+        drive_p->power_pending = 0u;
+        set_state(drive_p, (uint8_t)DDMR_DRIVE_READY, now);
+    }
+}
+
+void ddmr_drive_can_status(ddmr_drive_t *drive_p, uint8_t can_state, uint8_t tec, uint8_t rec, uint32_t now)
+{
+    uint8_t was = drive_p->can_state;
+
+    drive_p->last_now = now;
+    drive_p->can_tec = tec;
+    drive_p->can_rec = rec;
+    if (can_state > (uint8_t)DDMR_CAN_BUS_OFF) {
+        return; /* not a state: ignored */
+    }
+    drive_p->can_state = can_state;
+    if (can_state == was) {
+        return;
+    }
+    if (can_state == (uint8_t)DDMR_CAN_BUS_OFF) {
+        counter_bump(&drive_p->rx.bus_off);
+        go_bus_off(drive_p, now);
+        return;
+    }
+    if (can_state == (uint8_t)DDMR_CAN_ERROR_PASSIVE) {
+        counter_bump(&drive_p->rx.error_passive);
+    }
+    if (was == (uint8_t)DDMR_CAN_BUS_OFF) {
+        counter_bump(&drive_p->rx.bus_restarted);
+        drive_p->bus_off = 0u; /* back on the bus: CLEAR_FAULT is accepted again */
     }
 }
 

@@ -31,6 +31,7 @@ from protocol.codec import (
     DriveControl,
     DriveRequest,
     DriveState,
+    FaultFlag,
     WheelVoltageCmd,
     decode_drive_status,
     encode,
@@ -307,6 +308,65 @@ def test_nominal_handshake_and_run(twin: Twin) -> None:
     assert T0 < 1 << 32 <= twin.tick  # the kit's uint32 tick wrapped during the run
     assert twin.rx(ID_CTRL, c.control(DriveRequest.DISABLE)) == 0
     assert twin.kit.words()["state"] == DriveState.READY and twin.kit.words()["u_r_mv"] == 0
+
+
+def test_boot_self_test_holds_init_until_power_ok(kit_lib: Any) -> None:
+    """cfg.self_test / PlantNodeConfig.self_test: the drive boots and talks (session frames,
+    DriveStatus INIT once the handshake is done) but stays INIT, refusing ENABLE, until the
+    board's self-test passes; then READY at once, and ENABLE works. Python and C alike."""
+    t = Twin(kit_lib, self_test=True)
+    try:
+        t.kit.set_self_test()
+        c = Controller()
+        t.listener = c
+        t.boot()
+        c.handshake(t)
+        assert t.node.state == DriveState.INIT
+        assert t.rx(ID_HB, c.heartbeat()) == 0
+        assert t.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == 0  # accepted, not acted on
+        t.wait(5)
+        assert t.node.state == DriveState.INIT and t.kit.words()["state"] == DriveState.INIT
+        t.node.power_ok(t.now_s)
+        t.kit.power_ok(t.tick)
+        t._compare("power ok")  # the READY DriveStatus went out at once, the same bytes
+        assert t.node.state == DriveState.READY
+        t.node.power_ok(t.now_s)  # once only: nothing more
+        t.kit.power_ok(t.tick)
+        t._compare("power ok again")
+        assert t.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == 0
+        assert t.node.state == DriveState.RUNNING
+    finally:
+        t.close()
+
+
+def test_can_status_from_the_controller_register(twin: Twin) -> None:
+    """ddmr_drive_can_status (a board's FDCAN/bxCAN status register): error-passive is
+    counted and changes nothing; bus-off faults at once and CLEAR_FAULT is refused until the
+    controller is back on the bus; counted on changes, not per call. Python and C alike."""
+    from protocol.e2e import CanState
+
+    c = Controller()
+    enable(twin, c)
+
+    def status(state: CanState) -> None:
+        twin.node.can_status(state, twin.now_s)
+        twin.kit.can_status(state, 130, 5, twin.tick)
+        twin._compare(f"can status {state.name}")
+
+    for _ in range(3):  # reported every period: counted once
+        status(CanState.ERROR_PASSIVE)
+    assert twin.node.state == DriveState.RUNNING and twin.node.rx.counters.error_passive == 1
+    status(CanState.BUS_OFF)
+    assert twin.node.state == DriveState.FAULT and twin.node.fault_flags == FaultFlag.BUS_OFF
+    status(CanState.BUS_OFF)
+    assert twin.node.stats.bus_off_events == 1
+    status(CanState.ERROR_ACTIVE)
+    assert not twin.node.bus_off and twin.node.rx.counters.bus_restarted == 1
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.CLEAR_FAULT)) == 0
+    assert twin.node.state == DriveState.READY
+    twin.node.can_status(7, twin.now_s)  # not a state: ignored by both
+    twin.kit.can_status(7, 0, 0, twin.tick)
+    twin._compare("can status 7")
 
 
 def test_every_rejection_class(twin: Twin) -> None:

@@ -43,6 +43,21 @@ static void board_read_encoders(void *ctx, uint32_t *enc_r_p, uint32_t *enc_l_p)
     *enc_l_p = 0u;
 }
 
+/* Board: the power stage's self-test (supply in range, gate driver ready, no short). */
+static int board_power_stage_ok(void)
+{
+    return 1;
+}
+
+/* Board: the CAN controller's state and error counters from its status register (FDCAN
+ * PSR.BO / PSR.EP and ECR.TEC / ECR.REC; bxCAN ESR.BOFF / ESR.EPVF, TEC, REC). */
+static uint8_t board_can_state(uint8_t *tec_p, uint8_t *rec_p)
+{
+    *tec_p = 0u;
+    *rec_p = 0u;
+    return (uint8_t)DDMR_CAN_ERROR_ACTIVE;
+}
+
 /* Board: the 1 kHz tick counter (SysTick interrupt count, or a free-running timer). */
 static uint32_t board_now(void *ctx)
 {
@@ -72,6 +87,7 @@ void board_drive_start(uint32_t session)
     cfg.controller_lost_ticks = 500u;
     cfg.status_ticks = 100u;
     cfg.max_cmd_mv = 25200;
+    cfg.self_test = 1u; /* INIT until board_power_stage_ok() (board_period_isr asks it) */
     port.send = board_send;
     port.read_encoders = board_read_encoders;
     port.advance = NULL;
@@ -102,8 +118,16 @@ void board_period_isr(void)
 {
     uint32_t now = ddmr_drive_now(&drive);
     uint32_t tail = rx_tail;
+    uint8_t tec;
+    uint8_t rec;
+    uint8_t can_state = board_can_state(&tec, &rec);
     int16_t u_r_mv;
     int16_t u_l_mv;
+
+    if ((drive.state == (uint8_t)DDMR_DRIVE_INIT) && (board_power_stage_ok() != 0)) {
+        ddmr_drive_power_ok(&drive, now);
+    }
+    ddmr_drive_can_status(&drive, can_state, tec, rec, now);
 
     while (tail != rx_head) {
         ddmr_frame_t frame;

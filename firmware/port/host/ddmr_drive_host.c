@@ -152,6 +152,9 @@ uint32_t ddmr_host_drive_take(ddmr_host_drive_t *h, uint32_t *ids_p, uint8_t *da
 int32_t ddmr_host_drive_rx(ddmr_host_drive_t *h, uint32_t id, uint32_t dlc, uint32_t flags, const uint8_t *data_p,
                            uint32_t now);
 void ddmr_host_drive_boot(ddmr_host_drive_t *h, uint32_t now);
+void ddmr_host_drive_set_self_test(ddmr_host_drive_t *h, uint32_t on);
+void ddmr_host_drive_power_ok(ddmr_host_drive_t *h, uint32_t now);
+void ddmr_host_drive_can_status(ddmr_host_drive_t *h, uint32_t can_state, uint32_t tec, uint32_t rec, uint32_t now);
 void ddmr_host_drive_poll(ddmr_host_drive_t *h, uint32_t now);
 void ddmr_host_drive_period(ddmr_host_drive_t *h, uint32_t now);
 void ddmr_host_drive_words(const ddmr_host_drive_t *h, int32_t *out_p);
@@ -185,6 +188,7 @@ int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t se
     cfg.controller_lost_ticks = lost_ticks;
     cfg.status_ticks = status_ticks;
     cfg.max_cmd_mv = max_cmd_mv;
+    cfg.self_test = 0u; /* ddmr_host_drive_set_self_test() before the boot */
     port.send = host_send;
     port.read_encoders = host_read;
     port.advance = host_advance;
@@ -270,6 +274,23 @@ void ddmr_host_drive_boot(ddmr_host_drive_t *h, uint32_t now)
     ddmr_drive_boot(&h->drive, host_tick(h, now));
 }
 
+/* Boot into the self-test (cfg.self_test): INIT until ddmr_host_drive_power_ok(). */
+void ddmr_host_drive_set_self_test(ddmr_host_drive_t *h, uint32_t on)
+{
+    h->drive.cfg.self_test = (uint8_t)(on != 0u);
+}
+
+void ddmr_host_drive_power_ok(ddmr_host_drive_t *h, uint32_t now)
+{
+    ddmr_drive_power_ok(&h->drive, host_tick(h, now));
+}
+
+void ddmr_host_drive_can_status(ddmr_host_drive_t *h, uint32_t can_state, uint32_t tec, uint32_t rec, uint32_t now)
+{
+    ddmr_drive_can_status(&h->drive, (uint8_t)(can_state & 0xffu), (uint8_t)(tec > 255u ? 255u : tec),
+                          (uint8_t)(rec > 255u ? 255u : rec), host_tick(h, now));
+}
+
 void ddmr_host_drive_poll(ddmr_host_drive_t *h, uint32_t now)
 {
     ddmr_drive_poll(&h->drive, host_tick(h, now));
@@ -299,6 +320,7 @@ void ddmr_host_drive_words(const ddmr_host_drive_t *h, int32_t *out_p)
     out_p[10] = h->adv_u_r_mv;
     out_p[11] = h->adv_u_l_mv;
     out_p[12] = (int32_t)h->dropped;
+    out_p[13] = d->can_state;
 }
 
 /* ddmr_drive_rx_counters_t then ddmr_drive_stats_t, field by field (17 + 10 words). */
