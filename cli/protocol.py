@@ -22,13 +22,47 @@ def _export(args: argparse.Namespace) -> int:
         from sim.scenario import load_scenario
 
         scenario = load_scenario(args.scenario)
+    out = Path(args.out)
+    from protocol.bittiming import bit_timing_header
+
+    bit_timing_header(args.bitrate, field="--bitrate")  # a rate no board clock divides: exit 2, nothing written
     try:
-        paths = export(Path(args.out), node_id=args.node_id, scenario=scenario)
+        paths = export(out, node_id=args.node_id, scenario=scenario, bitrate_bps=args.bitrate)
+        paths += _copy_drive_kit(out)
     except OSError as exc:
         raise ConfigError("--out", args.out, f"a writable directory ({exc.strerror})") from None
     for p in paths:
         print(p)
     return 0
+
+
+# what a motor board takes besides the protocol files: the drive kit and its blank port
+# (firmware/), so that the whole bundle comes from one export
+DRIVE_KIT_FILES = ("include/ddmr_drive.h", "include/ddmr_drive_port.h", "src/ddmr_drive.c",
+                   "port/blank/ddmr_drive_port_blank.c")
+
+
+def _copy_drive_kit(out: Path) -> list[Path]:
+    import shutil
+
+    from firmware.cbuild import FIRMWARE_DIR
+
+    copied = []
+    for rel in DRIVE_KIT_FILES:
+        dst = out / Path(rel).name
+        shutil.copyfile(FIRMWARE_DIR / rel, dst)
+        copied.append(dst)
+    return copied
+
+
+def _bitrate(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 10_000 <= v <= 1_000_000:
+        raise argparse.ArgumentTypeError(f"{v} is outside [10000, 1000000] bit/s")
+    return v
 
 
 def _busload(args: argparse.Namespace) -> int:
@@ -91,13 +125,18 @@ def _freshness_bound(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("protocol", help="CAN protocol: export the DBC, C code and spec; bus load; freshness bound")
     sub = parser.add_subparsers(dest="protocol_command", required=True)
-    ex = sub.add_parser("export", help="write ddmr.dbc, ddmr.h/.c, ddmr_e2e.h/.c and PROTOCOL.md")
+    ex = sub.add_parser("export", help="write what a motor board takes: ddmr.dbc, ddmr.h/.c, ddmr_e2e.h/.c, "
+                                       "PROTOCOL.md, ddmr_bit_timing.h and the drive kit (ddmr_drive.h/.c, "
+                                       "ddmr_drive_port.h, the blank port)")
     ex.add_argument("--out", required=True, help="output directory (created)")
     # range-checked by export() itself (ConfigError naming node_id: exit 2)
     ex.add_argument("--node-id", type=int, default=DEFAULT_NODE_ID, metavar="0..63",
                     help="drive node ID the DBC's frame IDs are written for (default %(default)s)")
     ex.add_argument("--scenario", metavar="NAME|PATH", default=None,
                     help="stamp this scenario's supply, counts/rev and rates into the spec (the DBC takes only its inner period)")
+    ex.add_argument("--bitrate", type=_bitrate, default=ProtocolParams().bitrate_bps, metavar="BPS",
+                    help="bit rate ddmr_bit_timing.h is written for: prescaler and segments for a "
+                         "170 MHz FDCAN and a 42 MHz bxCAN clock (default %(default)s)")
     ex.set_defaults(func=_export)
     bl = sub.add_parser("busload", help="bus load at 500 kbit/s and 1 Mbit/s, worst-case stuffing")
     bl.add_argument("--inner-hz", type=int, default=1000, help="command/feedback rate (default %(default)s)")

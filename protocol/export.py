@@ -19,6 +19,7 @@ from cantools.database.can.c_source import generate as generate_c_source
 
 from common.errors import ConfigError
 from protocol import DBC_PATH
+from protocol.bittiming import BIT_TIMING_HEADER_NAME, bit_timing_header
 from protocol.busload import SLOW_FRAMES, busload_table, frame_bits
 from protocol.c_e2e import E2E_HEADER_NAME, E2E_SOURCE_NAME, e2e_header, e2e_source
 from protocol.codec import (
@@ -789,10 +790,12 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     return "\n".join(L)
 
 
-def export(out_dir: Path, *, node_id: int = DEFAULT_NODE_ID, scenario: Any | None = None) -> list[Path]:
-    """Write ddmr.dbc, ddmr.h, ddmr.c, ddmr_e2e.h, ddmr_e2e.c and PROTOCOL.md into out_dir;
-    with a scenario, its supply, counts/rev and rates are stamped into the spec, and the
-    DBC's two fast messages take its inner period (nothing else of the DBC changes)."""
+def export(out_dir: Path, *, node_id: int = DEFAULT_NODE_ID, scenario: Any | None = None,
+           bitrate_bps: int | None = None) -> list[Path]:
+    """Write ddmr.dbc, ddmr.h, ddmr.c, ddmr_e2e.h, ddmr_e2e.c, PROTOCOL.md and
+    ddmr_bit_timing.h (for `bitrate_bps`, default the protocol's) into out_dir; with a
+    scenario, its supply, counts/rev and rates are stamped into the spec, and the DBC's two
+    fast messages take its inner period (nothing else of the DBC changes)."""
     _check_node_id(node_id)
     fig = spec_figures(scenario)
     # the DBC is not generated from the scenario: only the period of its fast messages
@@ -807,6 +810,7 @@ def export(out_dir: Path, *, node_id: int = DEFAULT_NODE_ID, scenario: Any | Non
         E2E_HEADER_NAME: e2e_header(),
         E2E_SOURCE_NAME: e2e_source(),
         SPEC_NAME: protocol_markdown(db, figures=fig),
+        BIT_TIMING_HEADER_NAME: bit_timing_header(ProtocolParams().bitrate_bps if bitrate_bps is None else bitrate_bps),
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
