@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from cli.argtypes import in_range
 from common.errors import ConfigError
 from common.jsonutil import jsonable
 from common.progress import StderrProgress
@@ -22,16 +23,6 @@ from hil.bus import BUS_KINDS, DEFAULT_CHANNEL, resolve_bus_kind
 
 DEMO_SCENARIO = "paper-a"
 DEMO_DURATION_S = 8.0  # past the 5 s transient the metrics skip; ~2 s of wall time on the virtual bus
-
-
-def _duration(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.01 <= v <= 3600.0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be seconds in [0.01, 3600]")
-    return v
 
 
 def _cmd(args: argparse.Namespace) -> int:
@@ -89,7 +80,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--scenario", default=DEMO_SCENARIO, metavar="NAME|PATH", help="shipped scenario name or a .toml path")
     p.add_argument("--bus", choices=BUS_KINDS, default="auto", help="auto: vcan0 if up, else the in-process virtual bus")
     p.add_argument("--channel", default=DEFAULT_CHANNEL, help="SocketCAN interface (default vcan0)")
-    p.add_argument("--duration", type=_duration, default=DEMO_DURATION_S, metavar="S", help="seconds of the HIL run and the comparison")
+    p.add_argument("--duration", type=in_range(0.01, 3600.0, unit="seconds"), default=DEMO_DURATION_S, metavar="S", help="seconds of the HIL run and the comparison")
     p.add_argument("--out", default="out/demo", metavar="DIR", help="output directory (default out/demo)")
     p.add_argument("--json", action="store_true", help="print one JSON object {hil, compare}")
     p.set_defaults(func=_cmd)

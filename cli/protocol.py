@@ -8,6 +8,7 @@ import json
 import sys
 from pathlib import Path
 
+from cli.argtypes import in_range
 from common.errors import ConfigError
 from protocol.busload import busload_table
 from protocol.codec import DEFAULT_NODE_ID
@@ -53,16 +54,6 @@ def _copy_drive_kit(out: Path) -> list[Path]:
         shutil.copyfile(FIRMWARE_DIR / rel, dst)
         copied.append(dst)
     return copied
-
-
-def _bitrate(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 10_000 <= v <= 1_000_000:
-        raise argparse.ArgumentTypeError(f"{v} is outside [10000, 1000000] bit/s")
-    return v
 
 
 def _busload(args: argparse.Namespace) -> int:
@@ -134,7 +125,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="drive node ID the DBC's frame IDs are written for (default %(default)s)")
     ex.add_argument("--scenario", metavar="NAME|PATH", default=None,
                     help="stamp this scenario's supply, counts/rev and rates into the spec (the DBC takes only its inner period)")
-    ex.add_argument("--bitrate", type=_bitrate, default=ProtocolParams().bitrate_bps, metavar="BPS",
+    ex.add_argument("--bitrate", type=in_range(10_000, 1_000_000, unit="bit/s", integer=True), default=ProtocolParams().bitrate_bps, metavar="BPS",
                     help="bit rate ddmr_bit_timing.h is written for: prescaler and segments for a "
                          "170 MHz FDCAN and a 42 MHz bxCAN clock (default %(default)s)")
     ex.set_defaults(func=_export)
