@@ -12,6 +12,7 @@ is handed, or, after `use_monotonic()`, the port's own CLOCK_MONOTONIC.
 from __future__ import annotations
 
 import ctypes
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
@@ -20,6 +21,7 @@ from typing import Any, NamedTuple
 
 from common.errors import ConfigError, DdmrError
 from firmware import cbuild
+from protocol.params import timeout_ticks
 
 # ddmr_frame_t.flags
 FLAG_EXT = 0x01
@@ -69,6 +71,7 @@ class DriveKitConfig:
     controller_lost_ticks: int | None = 500  # None: no heartbeat timeout
     status_ticks: int = 100
     max_cmd_mv: int | None = 25200  # None: no plausibility check
+    self_test: bool = False  # boot stays INIT until power_ok()
 
 
 class SentFrame(NamedTuple):
@@ -169,6 +172,8 @@ class CDrive:
         )
         if rc != 0:
             raise DriveKitUnavailable(f"ddmr_drive_init refused the configuration {config} (status {rc})")
+        if c.self_test:  # not among the host init's arguments: set before the boot
+            lib.ddmr_host_drive_set_self_test(self._h, 1)
         self._ids = (ctypes.c_uint32 * _QUEUE)()
         self._data = (ctypes.c_uint8 * (8 * _QUEUE))()
         self._words = (ctypes.c_int32 * len(WORD_NAMES))()
@@ -201,10 +206,6 @@ class CDrive:
 
         self._send_cb = SendCb(tramp)  # kept alive as long as the kit
         self.lib.ddmr_host_drive_set_send_cb(self._h, self._send_cb)
-
-    def set_self_test(self, on: bool = True) -> None:
-        """Boot into the self-test (cfg.self_test): INIT until `power_ok` (before `boot`)."""
-        self.lib.ddmr_host_drive_set_self_test(self._h, int(on))
 
     def power_ok(self, now: int) -> None:
         """The board's self-test passed: INIT -> READY (after a boot with the self-test)."""
@@ -275,20 +276,16 @@ class CDrive:
 
 def kit_config_for(
     *, watchdog_timeout_s: float, controller_lost_timeout_s: float | None, status_period_s: float,
-    max_cmd_mv: int | None, tick_hz: int, node_id: int, session: int, lockstep: bool,
+    max_cmd_mv: int | None, tick_hz: int, node_id: int, session: int, lockstep: bool, self_test: bool = False,
 ) -> DriveKitConfig:
     """The kit configuration that behaves as a PlantNodeConfig on a `tick_hz` clock: both
-    trip when the elapsed ticks exceed hil.timing.timeout_ticks(timeout, tick_hz) (the
+    trip when the elapsed ticks exceed protocol.params.timeout_ticks(timeout, tick_hz) (the
     emulator counts its own ticks the same way); the status goes out when elapsed * T >=
     period, in the kit after ceil(period * tick_hz) ticks. (Exact when T is a power of two;
     tests use 1024 Hz.)"""
-    import math
-
-    from protocol.params import timeout_ticks
-
     lost = None if controller_lost_timeout_s is None else timeout_ticks(controller_lost_timeout_s, tick_hz)
     return DriveKitConfig(
         node_id=node_id, session=session, lockstep=lockstep, tick_hz=tick_hz,
         watchdog_ticks=timeout_ticks(watchdog_timeout_s, tick_hz), controller_lost_ticks=lost,
-        status_ticks=max(1, math.ceil(status_period_s * tick_hz)), max_cmd_mv=max_cmd_mv,
+        status_ticks=max(1, math.ceil(status_period_s * tick_hz)), max_cmd_mv=max_cmd_mv, self_test=self_test,
     )

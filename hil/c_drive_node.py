@@ -82,7 +82,7 @@ class CDrivePlantNode(PlantNode):
         self.kit_config = c_drive.kit_config_for(
             watchdog_timeout_s=cfg.watchdog_timeout_s, controller_lost_timeout_s=cfg.controller_lost_timeout_s,
             status_period_s=cfg.status_period_s, max_cmd_mv=self.max_cmd_mv, tick_hz=TICK_HZ,
-            node_id=cfg.node_id, session=self.session, lockstep=self.lockstep,
+            node_id=cfg.node_id, session=self.session, lockstep=self.lockstep, self_test=cfg.self_test,
         )
         self.kit = c_drive.CDrive(
             # through self.plant: a restarted board may be handed the robot's running physics
@@ -90,8 +90,6 @@ class CDrivePlantNode(PlantNode):
             advance=self._kit_advance if self.lockstep else None,
         )
         self.kit.send_through(self._kit_send)
-        if cfg.self_test:
-            self.kit.set_self_test()
         if not self.lockstep:
             self.kit.use_monotonic()
             # a gap between two reads of the kit's clock longer than this is the host

@@ -55,7 +55,7 @@ class TrackingReceiver(E2EReceiver):
     __slots__ = (
         "_arrived", "_clock", "_counted", "_prev", "applied_bad", "applied_bad_by_id", "applied_twice", "controls",
         "implausible_bad", "implausible_genuine", "replay_log", "status_by_id", "suspects", "suspects_by_id",
-        "suspects_crc_as_version", "suspects_crc_as_version_by_id", "suspects_past_crc", "suspects_seen",
+        "suspects_crc_as_version_by_id", "suspects_past_crc", "suspects_seen",
     )
 
     def __init__(
@@ -83,8 +83,8 @@ class TrackingReceiver(E2EReceiver):
         # (arbitration ID, status) -> frames classified here: the per-message view of the counters
         self.status_by_id: dict[tuple[int, RxStatus], int] = {}
         self.suspects_past_crc = 0  # ... of which the CRC did not catch (other checks had to)
-        self.suspects_crc_as_version = 0  # ... caught by the CRC, counted as a protocol-1 peer (_past_crc)
-        self.suspects_crc_as_version_by_id: dict[int, int] = {}  # ... per arbitration ID
+        # ... caught by the CRC, counted as a protocol-1 peer (_past_crc), per arbitration ID
+        self.suspects_crc_as_version_by_id: dict[int, int] = {}
         self._prev: dict[int, bytes] = {}
         # (id, counted applied_bad, counted applied_twice, previous bytes) of the last accepted frame
         self._counted: tuple[int, bool, bool, bytes | None] | None = None
@@ -108,6 +108,11 @@ class TrackingReceiver(E2EReceiver):
         )
         self.observe(arbitration_id, data, res.status, res.message)
         return res
+
+    @property
+    def suspects_crc_as_version(self) -> int:
+        """Suspects the CRC caught but counted as a protocol-1 peer, all IDs."""
+        return sum(self.suspects_crc_as_version_by_id.values())
 
     def is_suspect(self, arbitration_id: int, data: FrameData | None) -> bool:
         """Whether the frame arriving now is a suspect (call once per arrival: it records
@@ -145,7 +150,6 @@ class TrackingReceiver(E2EReceiver):
             past = _past_crc(arbitration_id, data, status)
             self.suspects_past_crc += past
             if not past and status == RxStatus.WRONG_VERSION:
-                self.suspects_crc_as_version += 1
                 d = self.suspects_crc_as_version_by_id
                 d[arbitration_id] = d.get(arbitration_id, 0) + 1
         if message is not None and data is not None and not isinstance(message, (DriveSession, ControllerSession)):

@@ -86,7 +86,7 @@ class Twin:
             watchdog_timeout_s=self.pcfg.watchdog_timeout_s,
             controller_lost_timeout_s=self.pcfg.controller_lost_timeout_s,
             status_period_s=self.pcfg.status_period_s, max_cmd_mv=self.node.max_cmd_mv, tick_hz=TICK_HZ,
-            node_id=NODE, session=self.pcfg.session or 0, lockstep=mode == "lockstep",
+            node_id=NODE, session=self.pcfg.session or 0, lockstep=mode == "lockstep", self_test=self.pcfg.self_test,
         )
         self.kit = c_drive.CDrive(lib, self.kcfg, read_encoders=self.node.plant.encoder_counts)
         self.tick = T0
@@ -127,7 +127,7 @@ class Twin:
         py_words = {
             "state": int(n.state), "fault_flags": n.fault_flags, "u_r_mv": u[0], "u_l_mv": u[1],
             "echo": n.echo, "sample_count": n.sample_count, "started": int(n.started), "bus_off": int(n.bus_off),
-            "controller_state": n.controller_state or 0,
+            "controller_state": n.controller_state or 0, "can_state": int(n.can_state),
         }
         assert {k: w[k] for k in py_words} == py_words, ctx
         rx = n.rx.counters
@@ -316,7 +316,6 @@ def test_boot_self_test_holds_init_until_power_ok(kit_lib: Any) -> None:
     board's self-test passes; then READY at once, and ENABLE works. Python and C alike."""
     t = Twin(kit_lib, self_test=True)
     try:
-        t.kit.set_self_test()
         c = Controller()
         t.listener = c
         t.boot()
