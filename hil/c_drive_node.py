@@ -37,8 +37,10 @@ from hil.faults.tracking import TrackingReceiver
 from hil.plant_node import PlantNode, PlantNodeConfig, PlantStats, drive_voltage_from_mv
 from hil.runlog import TrajectoryLog
 from protocol.codec import (
+    ClearRefusal,
     CmdId,
     DriveState,
+    check_fault_causes,
     decode_controller_session,
     decode_drive_control,
     frame_id,
@@ -47,8 +49,9 @@ from protocol.e2e import E2EReceiver, RxCounters, RxStatus
 from sim.scenario import Scenario
 
 TICK_HZ = 1_000_000  # the kit's `now`: microseconds
-_W_STATE, _W_FAULT_FLAGS, _W_U_R, _W_U_L, _W_STARTED, _W_SAMPLE_COUNT = (
-    c_drive.WORD_NAMES.index(n) for n in ("state", "fault_flags", "u_r_mv", "u_l_mv", "started", "sample_count")
+_W_STATE, _W_FAULT_FLAGS, _W_U_R, _W_U_L, _W_STARTED, _W_SAMPLE_COUNT, _W_CAUSES, _W_REFUSAL = (
+    c_drive.WORD_NAMES.index(n)
+    for n in ("state", "fault_flags", "u_r_mv", "u_l_mv", "started", "sample_count", "fault_causes", "clear_refusal")
 )
 _N_RX = len(c_drive.RX_COUNTER_NAMES)
 _C_APPLIED = _N_RX + c_drive.STAT_NAMES.index("commands_applied")
@@ -137,6 +140,8 @@ class CDrivePlantNode(PlantNode):
         was_running = self.state == DriveState.RUNNING
         self.state = state
         self.fault_flags = w[_W_FAULT_FLAGS]
+        self.fault_causes = w[_W_CAUSES]
+        self.clear_refusal = ClearRefusal(w[_W_REFUSAL])
         u = (w[_W_U_R], w[_W_U_L])
         if self.lockstep:
             self.u_mv = u
@@ -196,6 +201,10 @@ class CDrivePlantNode(PlantNode):
 
     def can_status(self, can_state: int, now_s: float) -> None:
         self.kit.can_status(can_state, 0, 0, self._tick(now_s))
+        self._after_kit(now_s)
+
+    def board_faults(self, causes: int, now_s: float) -> None:
+        self.kit.board_faults(check_fault_causes(causes), self._tick(now_s))
         self._after_kit(now_s)
 
     def send_status(self, now_s: float, *, periodic: bool = False) -> None:

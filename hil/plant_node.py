@@ -77,8 +77,10 @@ from hil.runlog import TrajectoryLog
 from hil.timing import PeriodRecorder, duration_stats
 from protocol.codec import (
     DEFAULT_NODE_ID,
+    HARDWARE_FAULTS,
     PROTOCOL_VERSION,
     SESSION_MAX,
+    ClearRefusal,
     CmdId,
     ControllerHeartbeat,
     ControllerSession,
@@ -93,6 +95,7 @@ from protocol.codec import (
     RollingCounter,
     VoltageMode,
     WheelVoltageCmd,
+    check_fault_causes,
     encode_drive_diagnostics,
     encode_drive_session,
     encode_drive_status,
@@ -192,7 +195,9 @@ class PlantStats:
     watchdog_trips: int = 0
     controller_lost_trips: int = 0
     controller_reboots: int = 0  # new controller sessions seen (FAULT if it happened while RUNNING)
-    bus_off_events: int = 0  # bus-off / error-passive error frames or ENETDOWN on send
+    bus_off_events: int = 0  # bus-off error frames or ENETDOWN on send
+    hardware_faults: int = 0  # hardware fault causes newly reported by the board (board_faults)
+    clear_refusals: int = 0  # CLEAR_FAULT / OPERATOR_CLEAR requests refused (DriveStatus.clear_refusal)
     session: int = 0
     fault_log: list[tuple[float, int]] = field(default_factory=list)  # (node clock, fault_flags) per FAULT entry
     deadline_misses: int = 0  # realtime: periods closed with no fresh command
@@ -276,6 +281,10 @@ class PlantNode:
         self.row_times: list[float] = []
         self.state = DriveState.INIT
         self.fault_flags = 0
+        self.fault_causes = 0  # hardware fault causes present, as the board last reported them
+        # what set_fault_causes() asked for from another thread (applied by the node's loop)
+        self.fault_causes_request = 0
+        self.clear_refusal = ClearRefusal.NONE  # why the last clear request was refused
         self.started = False  # physics runs from the first ENABLE on
         # realtime, a board booted on a robot that already moves (inherit_physics): its
         # physics runs from the boot on (0 V until RUNNING), not from its first ENABLE
@@ -332,8 +341,8 @@ class PlantNode:
         c = rx.counters
         nid = self.config.node_id
         msg = DriveStatus(
-            n & 0xFF, PROTOCOL_VERSION, self.session & 0xFF, int(self.state), self.fault_flags & 0xFFF,
-            max(0, age_ms),
+            n & 0xFF, PROTOCOL_VERSION, self.session & 0xFF, int(self.state), self.fault_flags & 0x3FF,
+            max(0, age_ms), int(self.clear_refusal),
         )
         self._send(self.id_status, encode_drive_status(msg, node_id=nid, fv=rx.fv(n)))
         n = rx.take_n(CmdId.DRIVE_DIAGNOSTICS)
@@ -425,17 +434,38 @@ class PlantNode:
                 self.u_mv = (0, 0)
             self.send_status(now_s)
 
-    def _fault(self, flag: FaultFlag, now_s: float) -> None:
+    def _fault(self, flag: int, now_s: float) -> None:
+        was = self.fault_flags
         self.fault_flags |= int(flag)
         if flag == FaultFlag.WATCHDOG:
             self.stats.watchdog_trips += 1
         elif flag == FaultFlag.CONTROLLER_LOST:
             self.stats.controller_lost_trips += 1
+        if self.state == DriveState.FAULT and self.fault_flags != was:
+            self.send_status(now_s)  # already FAULT: the new flag goes out at once all the same
         if self.config.mode == "realtime" and self.state == DriveState.RUNNING:
             self._close_segment(now_s, (0, 0))  # 0 V from this instant of the period
         if self.state != DriveState.FAULT:
             self.stats.fault_log.append((now_s, self.fault_flags))
         self._set_state(DriveState.FAULT, now_s)
+
+    def board_faults(self, causes: int, now_s: float) -> None:
+        """The hardware fault causes present now, as the C kit's ddmr_drive_board_faults: a
+        cause not present at the last call latches its flag and faults the drive (0 V and a
+        DriveStatus at once, from any state); a cause that goes away clears nothing (only
+        OPERATOR_CLEAR does, and not while a cause is present). Call it from the node's own
+        thread; set_fault_causes() is the way in from another one."""
+        causes = check_fault_causes(causes)
+        rising = causes & ~self.fault_causes
+        self.fault_causes = causes
+        if rising:
+            self.stats.hardware_faults += 1
+            self._fault(rising, now_s)
+
+    def set_fault_causes(self, causes: int) -> None:
+        """Thread-safe: the board's fault monitor now reports `causes` (FaultFlag hardware
+        bits); the node applies it in its own loop (board_faults) at its next turn."""
+        self.fault_causes_request = check_fault_causes(causes)
 
     def _on_bus_off(self, now_s: float) -> None:
         """The CAN controller is bus-off: nothing it sends arrives, nothing more is heard:
@@ -491,9 +521,23 @@ class PlantNode:
             self._set_state(DriveState.READY, now_s)
             if self.config.exit_on_disable and self._stop is not None:
                 self._stop.set()
-        elif req == DriveRequest.CLEAR_FAULT and self.state == DriveState.FAULT and not self.bus_off:
-            self.fault_flags = 0
-            self._set_state(DriveState.READY, now_s)
+        elif req in (DriveRequest.CLEAR_FAULT, DriveRequest.OPERATOR_CLEAR) and self.state == DriveState.FAULT:
+            hardware = self.fault_flags & HARDWARE_FAULTS
+            why = ClearRefusal.NONE
+            if self.bus_off:
+                why = ClearRefusal.BUS_OFF
+            elif self.fault_causes and (req == DriveRequest.OPERATOR_CLEAR or hardware):
+                why = ClearRefusal.CAUSE_PRESENT
+            elif req == DriveRequest.CLEAR_FAULT and hardware:
+                why = ClearRefusal.OPERATOR_CLEAR_REQUIRED
+            if why != ClearRefusal.NONE:
+                self.clear_refusal = why
+                self.stats.clear_refusals += 1
+                self.send_status(now_s)  # the refusal and its reason at once
+            else:
+                self.fault_flags = 0
+                self.clear_refusal = ClearRefusal.NONE
+                self._set_state(DriveState.INIT if self._power_pending else DriveState.READY, now_s)
 
     def _command_voltage(self, cmd: WheelVoltageCmd) -> tuple[int, int]:
         if not cmd.enable or cmd.mode != VoltageMode.VOLTAGE:
@@ -604,6 +648,8 @@ class PlantNode:
         spin = self.config.spin_s
         while not stop.is_set():
             now = clock()
+            if self.fault_causes_request != self.fault_causes:
+                self.board_faults(self.fault_causes_request, now)
             if now >= self._next_status_s:
                 self.send_status(now, periodic=True)
             self.check_watchdog(now)

@@ -1,4 +1,4 @@
-"""Fast pure-function pack/unpack of every ddmr frame, protocol v3 (hot path: int ops).
+"""Fast pure-function pack/unpack of every ddmr frame, protocol v4 (hot path: int ops).
 
 The DBC (protocol/ddmr.dbc) is the single source of truth; this module is its
 hand-written twin, checked bit for bit against cantools by tests/protocol/test_codec.py.
@@ -38,7 +38,7 @@ from typing import NamedTuple
 from common.errors import ConfigError
 from protocol.crc16 import CRC16_INIT, CRC16_TABLE, fv_bytes
 
-PROTOCOL_VERSION = 3  # byte 3 of DriveStatus, ControllerHeartbeat and the session frames; a peer on another version is refused
+PROTOCOL_VERSION = 4  # byte 3 of DriveStatus, ControllerHeartbeat and the session frames; a peer on another version is refused
 DEFAULT_NODE_ID = 1  # the node the shipped DBC's frame IDs are written for
 NODE_ID_MAX = 0x3F  # 6 bits
 CMD_ID_MAX = 0x1F  # 5 bits
@@ -96,7 +96,17 @@ class DriveRequest(IntEnum):
     NONE = 0
     ENABLE = 1  # READY -> RUNNING
     DISABLE = 2  # RUNNING -> READY
-    CLEAR_FAULT = 3  # FAULT -> READY
+    CLEAR_FAULT = 3  # FAULT -> READY: communication faults only (refused while a hardware fault is latched)
+    OPERATOR_CLEAR = 4  # FAULT -> READY, hardware faults too (refused while a cause is present); never automatic
+
+
+class ClearRefusal(IntEnum):
+    """DriveStatus.clear_refusal: why the drive refused the last clear request (0 after a clear)."""
+
+    NONE = 0
+    BUS_OFF = 1  # its CAN controller is still bus-off
+    CAUSE_PRESENT = 2  # a hardware fault's cause still holds (the board still reports it)
+    OPERATOR_CLEAR_REQUIRED = 3  # a bare CLEAR_FAULT while a hardware fault is latched
 
 
 class ControllerState(IntEnum):
@@ -111,7 +121,11 @@ class VoltageMode(IntEnum):
 
 
 class FaultFlag(IntFlag):
-    """DriveStatus.fault_flags bits (12 bits); latched until CLEAR_FAULT."""
+    """DriveStatus.fault_flags bits (10 bits), latched. Two classes: communication faults
+    (WATCHDOG, CONTROLLER_LOST, BUS_OFF, CONTROLLER_REBOOT) clear with CLEAR_FAULT, which a
+    controller may send on its own within its retry limit; hardware faults (HARDWARE_FAULTS)
+    the board raises with its cause (ddmr_drive_board_faults) clear only with OPERATOR_CLEAR
+    once the cause is gone."""
 
     WATCHDOG = 0x001
     CONTROLLER_LOST = 0x002
@@ -121,8 +135,28 @@ class FaultFlag(IntFlag):
     OVERTEMP = 0x020
     ENCODER = 0x040
     INTERNAL = 0x080
-    BUS_OFF = 0x100  # the drive's CAN controller went bus-off (or error-passive)
+    BUS_OFF = 0x100  # the drive's CAN controller went bus-off (error-passive is only counted)
     CONTROLLER_REBOOT = 0x200  # a new controller session (reboot or renewal) while RUNNING
+
+
+FAULT_FLAG_BITS = 10
+HARDWARE_FAULTS = (
+    FaultFlag.OVERVOLTAGE | FaultFlag.UNDERVOLTAGE | FaultFlag.OVERCURRENT | FaultFlag.OVERTEMP
+    | FaultFlag.ENCODER | FaultFlag.INTERNAL
+)  # 0x0FC: latched until OPERATOR_CLEAR with the cause gone
+COMMUNICATION_FAULTS = FaultFlag.WATCHDOG | FaultFlag.CONTROLLER_LOST | FaultFlag.BUS_OFF | FaultFlag.CONTROLLER_REBOOT
+
+
+def check_fault_causes(causes: object) -> int:
+    """The hardware fault causes a board reports (ddmr_drive_board_faults): an int of
+    HARDWARE_FAULTS bits, else ConfigError naming the allowed bits."""
+    if isinstance(causes, bool) or not isinstance(causes, int) or causes & ~int(HARDWARE_FAULTS) or causes < 0:
+        raise ConfigError(
+            "fault_causes", causes,
+            f"an integer of hardware fault bits (a subset of {int(HARDWARE_FAULTS):#05x}: "
+            + ", ".join(str(f.name) for f in FaultFlag if f & HARDWARE_FAULTS) + ")",
+        )
+    return int(causes)
 
 
 class WheelVoltageCmd(NamedTuple):
@@ -151,8 +185,9 @@ class DriveStatus(NamedTuple):
     protocol_version: int
     session_low: int  # the drive session's low 8 bits (informational)
     state: int  # DriveState, 0..15
-    fault_flags: int  # FaultFlag bits, 12 bits
+    fault_flags: int  # FaultFlag bits, 10 bits
     cmd_age_ms: int  # saturates at 255
+    clear_refusal: int = 0  # ClearRefusal, 2 bits: why the last clear request was refused
 
 
 class DriveDiagnostics(NamedTuple):
@@ -213,7 +248,8 @@ Layout = tuple[tuple[str, int, int, bool], ...]
 LAYOUTS: dict[int, Layout] = {
     CmdId.DRIVE_STATUS: (
         ("counter", 16, 8, False), ("protocol_version", 24, 8, False), ("session_low", 32, 8, False),
-        ("state", 40, 4, False), ("fault_flags", 44, 12, False), ("cmd_age_ms", 56, 8, False),
+        ("state", 40, 4, False), ("fault_flags", 44, 10, False), ("cmd_age_ms", 56, 8, False),
+        ("clear_refusal", 54, 2, False),
     ),
     CmdId.DRIVE_CONTROL: (
         ("counter", 16, 12, False), ("request", 28, 4, False), ("cmd_next", 32, 32, False),

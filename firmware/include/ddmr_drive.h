@@ -1,4 +1,4 @@
-/* ddmr_drive.h - drive-side protocol kit of the ddmr CAN protocol, version 3: what the motor
+/* ddmr_drive.h - drive-side protocol kit of the ddmr CAN protocol, version 4: what the motor
  * board runs on its CAN side. Its specification is the Python plant emulator's protocol
  * behaviour (hil/plant_node.py, protocol/e2e.py); tests/firmware/test_drive_kit.py feeds
  * both the same frames and compares every accepted voltage, state, counter and sent byte.
@@ -28,10 +28,18 @@
  * state taken back, it does not feed the watchdog. An accepted DriveControl ENABLE resyncs
  * the WheelVoltageCmd stream to the cmd_next it carries, never backwards.
  *
- * States: INIT, READY after boot (with cfg.self_test: after ddmr_drive_power_ok), ENABLE -> RUNNING, DISABLE -> READY, FAULT from the
- * command watchdog (no accepted WheelVoltageCmd for more than watchdog_ticks while RUNNING),
- * the controller-lost timeout (no ControllerHeartbeat), a new controller session or bus-off;
- * CLEAR_FAULT -> READY (refused while bus-off). Every state but RUNNING outputs 0 V (brake).
+ * States: INIT, READY after boot (with cfg.self_test: after ddmr_drive_power_ok), ENABLE ->
+ * RUNNING, DISABLE -> READY. FAULT, from any state, on a communication fault (the command
+ * watchdog: no accepted WheelVoltageCmd for more than watchdog_ticks while RUNNING; the
+ * controller-lost timeout: no ControllerHeartbeat; a new controller session while RUNNING;
+ * bus-off) or a hardware fault the board reports (ddmr_drive_board_faults: a cause newly
+ * present). Flags are latched. CLEAR_FAULT -> READY clears communication faults only: refused
+ * while bus-off (BUS_OFF) or while a hardware fault is latched (CAUSE_PRESENT while its cause
+ * holds, else OPERATOR_CLEAR_REQUIRED). OPERATOR_CLEAR, an operator's explicit request that a
+ * controller never sends on its own, clears every flag: refused while bus-off or while any
+ * hardware cause is present. A refusal latches its reason in DriveStatus.clear_refusal and
+ * sends a DriveStatus at once; an accepted clear sets it back to NONE. Every state but
+ * RUNNING outputs 0 V (brake).
  *
  * Transmit: DriveSession at boot (the boot's first frame), every status_ticks and once in
  * answer; DriveStatus + DriveDiagnostics every status_ticks (after the DriveSession) and at
@@ -46,9 +54,9 @@
  * controller's FIFO into a single-producer single-consumer ring (a frame never waits for the
  * period). Each period the timer interrupt, in this order: reads the tick once
  * (ddmr_drive_now), while INIT calls ddmr_drive_power_ok once the board's self-test passed
- * (cfg.self_test), reports the CAN controller's status register (ddmr_drive_can_status),
- * hands every frame in the ring to ddmr_drive_rx, calls ddmr_drive_poll
- * (status, watchdogs) and ddmr_drive_period (sample, watchdogs, EncoderFeedback), and writes
+ * (cfg.self_test), reports the CAN controller's status register (ddmr_drive_can_status)
+ * and the hardware fault causes present (ddmr_drive_board_faults), hands every frame in
+ * the ring to ddmr_drive_rx, calls ddmr_drive_poll (status, watchdogs) and ddmr_drive_period (sample, watchdogs, EncoderFeedback), and writes
  * ddmr_drive_voltage to the H-bridge. The main loop calls nothing of the kit. The ring needs
  * room for one period's frames at the worst (at 1 kHz: 1 WheelVoltageCmd, a DriveControl,
  * a ControllerHeartbeat and a ControllerSession; 8 entries leave margin); a full ring drops
@@ -89,16 +97,32 @@ typedef enum {
     DDMR_DRIVE_FAULT = 3
 } ddmr_drive_state_t;
 
-/* DriveStatus.fault_flags (12 bits), latched until CLEAR_FAULT. */
+/* DriveStatus.fault_flags (10 bits), latched. Communication faults (CLEAR_FAULT clears them): */
 #define DDMR_FAULT_WATCHDOG 0x001u
 #define DDMR_FAULT_CONTROLLER_LOST 0x002u
 #define DDMR_FAULT_BUS_OFF 0x100u
 #define DDMR_FAULT_CONTROLLER_REBOOT 0x200u
+/* Hardware faults, raised by the board with their cause (ddmr_drive_board_faults); only
+ * OPERATOR_CLEAR clears them, once the cause is gone: */
+#define DDMR_FAULT_OVERVOLTAGE 0x004u
+#define DDMR_FAULT_UNDERVOLTAGE 0x008u
+#define DDMR_FAULT_OVERCURRENT 0x010u
+#define DDMR_FAULT_OVERTEMP 0x020u
+#define DDMR_FAULT_ENCODER 0x040u
+#define DDMR_FAULT_INTERNAL 0x080u
+#define DDMR_FAULT_HARDWARE_MASK 0x0fcu
+
+/* DriveStatus.clear_refusal: why the last clear request was refused. */
+#define DDMR_REFUSAL_NONE 0u
+#define DDMR_REFUSAL_BUS_OFF 1u
+#define DDMR_REFUSAL_CAUSE_PRESENT 2u
+#define DDMR_REFUSAL_OPERATOR_CLEAR_REQUIRED 3u
 
 /* DriveControl.request */
 #define DDMR_REQ_ENABLE 1u
 #define DDMR_REQ_DISABLE 2u
 #define DDMR_REQ_CLEAR_FAULT 3u
+#define DDMR_REQ_OPERATOR_CLEAR 4u
 
 /* SocketCAN error classes in an error frame's id (linux/can/error.h). */
 #define DDMR_CAN_ERR_CRTL 0x004u
@@ -160,6 +184,8 @@ typedef struct {
     uint32_t controller_lost_trips;
     uint32_t controller_reboots;
     uint32_t bus_off_events;
+    uint32_t hardware_faults;  /* causes newly reported by ddmr_drive_board_faults */
+    uint32_t clear_refusals;   /* CLEAR_FAULT / OPERATOR_CLEAR requests refused */
 } ddmr_drive_stats_t;
 
 /* Caller-owned instance: ddmr_drive_init() once, ddmr_drive_boot() at every power-up. */
@@ -185,6 +211,7 @@ typedef struct {
     uint32_t next_status_tick;
     uint32_t last_now;             /* tick of the call in progress (for sends that fail) */
     uint16_t fault_flags;
+    uint16_t fault_causes;         /* hardware fault causes present, as last reported */
     int16_t u_r_mv;                /* the voltage held now (what the H-bridge outputs) */
     int16_t u_l_mv;
     uint8_t state;                 /* ddmr_drive_state_t */
@@ -200,6 +227,7 @@ typedef struct {
     uint8_t can_state;             /* ddmr_can_state_t, as last reported by ddmr_drive_can_status */
     uint8_t can_tec;               /* the CAN controller's error counters as last reported */
     uint8_t can_rec;
+    uint8_t clear_refusal;         /* DDMR_REFUSAL_*: why the last clear request was refused */
 } ddmr_drive_t;
 
 /* Check cfg, store it and the port, then ddmr_drive_reset(). */
@@ -230,6 +258,14 @@ void ddmr_drive_power_ok(ddmr_drive_t *drive_p, uint32_t now);
  * and receives. Counted on changes of state, not per call. The SocketCAN error frames that
  * ddmr_drive_rx takes do the same for a Linux board. */
 void ddmr_drive_can_status(ddmr_drive_t *drive_p, uint8_t can_state, uint8_t tec, uint8_t rec, uint32_t now);
+
+/* The hardware fault causes present now (DDMR_FAULT_* hardware bits, e.g. the overcurrent
+ * comparator, the temperature limit; call it from the period context, e.g. every period):
+ * a cause not present at the last call latches its flag and faults the drive (0 V and a
+ * DriveStatus at once, from any state); while a cause is present OPERATOR_CLEAR is refused
+ * (CAUSE_PRESENT). A cause that goes away clears nothing: the flag stays latched until an
+ * OPERATOR_CLEAR. Bits outside DDMR_FAULT_HARDWARE_MASK: DDMR_DRIVE_E_ARG, nothing changed. */
+ddmr_drive_status_t ddmr_drive_board_faults(ddmr_drive_t *drive_p, uint16_t causes, uint32_t now);
 
 /* Classify and act on one received frame at tick now. Returns DDMR_DRIVE_OK when the frame
  * was accepted (and used), else the rejection reason (it was counted, nothing applied). */

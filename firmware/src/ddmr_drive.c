@@ -108,7 +108,7 @@ static void send_status(ddmr_drive_t *d, uint32_t now, int periodic)
     b[3] = (uint8_t)DDMR_PROTOCOL_VERSION;
     b[4] = (uint8_t)(d->cfg.session & 0xffu); /* informational */
     b[5] = (uint8_t)((d->state & 0x0fu) | (uint8_t)((d->fault_flags & 0x0fu) << 4));
-    b[6] = (uint8_t)((d->fault_flags >> 4) & 0xffu);
+    b[6] = (uint8_t)(((d->fault_flags >> 4) & 0x3fu) | (uint32_t)((uint32_t)(d->clear_refusal & 0x03u) << 6));
     b[7] = (uint8_t)age_ms;
     send_data(d, (uint8_t)DDMR_CMD_DRIVE_STATUS, b, (uint8_t)DDMR_COUNTER_BITS_DRIVE_STATUS, d->status_n);
     d->status_n = d->status_n + 1u;
@@ -171,11 +171,16 @@ static void set_state(ddmr_drive_t *d, uint8_t state, uint32_t now)
 
 static void fault(ddmr_drive_t *d, uint16_t flag, uint32_t now)
 {
+    uint16_t was = d->fault_flags;
+
     d->fault_flags = (uint16_t)(d->fault_flags | flag);
     if (flag == DDMR_FAULT_WATCHDOG) {
         counter_bump(&d->stats.watchdog_trips);
     } else if (flag == DDMR_FAULT_CONTROLLER_LOST) {
         counter_bump(&d->stats.controller_lost_trips);
+    }
+    if ((d->state == (uint8_t)DDMR_DRIVE_FAULT) && (d->fault_flags != was)) {
+        send_status(d, now, 0); /* already FAULT: the new flag goes out at once all the same */
     }
     set_state(d, (uint8_t)DDMR_DRIVE_FAULT, now);
 }
@@ -345,10 +350,47 @@ static void on_control(ddmr_drive_t *d, uint8_t req, uint32_t cmd_next, uint32_t
         }
     } else if ((req == DDMR_REQ_DISABLE) && (d->state == (uint8_t)DDMR_DRIVE_RUNNING)) {
         set_state(d, (uint8_t)DDMR_DRIVE_READY, now);
-    } else if ((req == DDMR_REQ_CLEAR_FAULT) && (d->state == (uint8_t)DDMR_DRIVE_FAULT) && (d->bus_off == 0u)) {
-        d->fault_flags = 0u;
-        set_state(d, (uint8_t)DDMR_DRIVE_READY, now);
+    } else if (((req == DDMR_REQ_CLEAR_FAULT) || (req == DDMR_REQ_OPERATOR_CLEAR))
+               && (d->state == (uint8_t)DDMR_DRIVE_FAULT)) {
+        uint8_t why = (uint8_t)DDMR_REFUSAL_NONE;
+
+        if (d->bus_off != 0u) {
+            why = (uint8_t)DDMR_REFUSAL_BUS_OFF;
+        } else if ((d->fault_causes != 0u)
+                   && ((req == DDMR_REQ_OPERATOR_CLEAR) || ((d->fault_flags & DDMR_FAULT_HARDWARE_MASK) != 0u))) {
+            why = (uint8_t)DDMR_REFUSAL_CAUSE_PRESENT;
+        } else if ((req == DDMR_REQ_CLEAR_FAULT) && ((d->fault_flags & DDMR_FAULT_HARDWARE_MASK) != 0u)) {
+            why = (uint8_t)DDMR_REFUSAL_OPERATOR_CLEAR_REQUIRED;
+        } else {
+            /* nothing holds the fault */
+        }
+        if (why != (uint8_t)DDMR_REFUSAL_NONE) {
+            d->clear_refusal = why;
+            counter_bump(&d->stats.clear_refusals);
+            send_status(d, now, 0); /* the refusal and its reason at once */
+        } else {
+            d->fault_flags = 0u;
+            d->clear_refusal = (uint8_t)DDMR_REFUSAL_NONE;
+            set_state(d, (uint8_t)((d->power_pending != 0u) ? DDMR_DRIVE_INIT : DDMR_DRIVE_READY), now);
+        }
     }
+}
+
+ddmr_drive_status_t ddmr_drive_board_faults(ddmr_drive_t *drive_p, uint16_t causes, uint32_t now)
+{
+    uint16_t rising;
+
+    if ((causes & (uint16_t)~DDMR_FAULT_HARDWARE_MASK) != 0u) {
+        return DDMR_DRIVE_E_ARG;
+    }
+    drive_p->last_now = now;
+    rising = (uint16_t)(causes & (uint16_t)~drive_p->fault_causes);
+    drive_p->fault_causes = causes;
+    if (rising != 0u) {
+        counter_bump(&drive_p->stats.hardware_faults);
+        fault(drive_p, rising, now);
+    }
+    return DDMR_DRIVE_OK;
 }
 
 static ddmr_drive_status_t from_rx(ddmr_rx_status_t s)

@@ -56,6 +56,7 @@ ID_CTRL = frame_id(NODE, CmdId.DRIVE_CONTROL)
 ID_HB = frame_id(NODE, CmdId.CONTROLLER_HEARTBEAT)
 ID_CSESS = frame_id(NODE, CmdId.CONTROLLER_SESSION)
 ID_DSESS = frame_id(NODE, CmdId.DRIVE_SESSION)
+ID_STATUS = frame_id(NODE, CmdId.DRIVE_STATUS)
 CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED = 0x040, 0x004, 0x100
 
 
@@ -94,6 +95,7 @@ class Twin:
         self.kit_statuses: list[int] = []
         # the controller that hears what the drive sends (the handshake's other half)
         self.listener: Controller | None = None
+        self.last_status = b""  # the last DriveStatus both sent
 
     def close(self) -> None:
         self.node_bus.shutdown()
@@ -117,6 +119,9 @@ class Twin:
         kit = [(f.arbitration_id, f.data) for f in self.kit.take()]
         ctx = f"step {self.steps} ({what}) at tick {self.tick:#x}"
         assert kit == py, f"{ctx}: sent frames differ\n kit {kit}\n py  {py}"
+        for arb, data in py:
+            if arb == ID_STATUS:
+                self.last_status = data
         if self.listener is not None:
             for arb, data in py:
                 self.listener.hear(arb, data)
@@ -128,6 +133,7 @@ class Twin:
             "state": int(n.state), "fault_flags": n.fault_flags, "u_r_mv": u[0], "u_l_mv": u[1],
             "echo": n.echo, "sample_count": n.sample_count, "started": int(n.started), "bus_off": int(n.bus_off),
             "controller_state": n.controller_state or 0, "can_state": int(n.can_state),
+            "fault_causes": n.fault_causes, "clear_refusal": int(n.clear_refusal),
         }
         assert {k: w[k] for k in py_words} == py_words, ctx
         rx = n.rx.counters
@@ -366,6 +372,84 @@ def test_can_status_from_the_controller_register(twin: Twin) -> None:
     twin.node.can_status(7, twin.now_s)  # not a state: ignored by both
     twin.kit.can_status(7, 0, 0, twin.tick)
     twin._compare("can status 7")
+
+
+def test_hardware_fault_latches_until_an_operator_clear_with_the_cause_gone(twin: Twin) -> None:
+    """ddmr_drive_board_faults / PlantNode.board_faults: a hardware cause faults the drive at
+    once (0 V) from any state; a bare CLEAR_FAULT is refused while it is latched (CAUSE_PRESENT
+    while the cause holds, then OPERATOR_CLEAR_REQUIRED), OPERATOR_CLEAR while the cause holds
+    (CAUSE_PRESENT), each refusal a DriveStatus at once with its reason; OPERATOR_CLEAR with
+    the cause gone clears it. A new cause while FAULT goes out at once. Python and C alike,
+    byte for byte."""
+    from protocol.codec import ClearRefusal, decode_drive_status
+
+    c = Controller()
+    enable(twin, c)
+    assert twin.rx(ID_CMD, c.cmd(3000, 3000)) == 0
+    assert twin.node.u_mv == (3000, 3000)
+
+    def causes(bits: int) -> None:
+        twin.node.board_faults(bits, twin.now_s)
+        assert twin.kit.board_faults(bits, twin.tick) == 0
+        twin._compare(f"causes {bits:#x}")
+
+    def last_status() -> tuple[int, int, int]:
+        st = decode_drive_status(twin.last_status)
+        return st.state, st.fault_flags, st.clear_refusal
+
+    def request(req: DriveRequest) -> None:
+        assert twin.rx(ID_CTRL, c.control(req)) == 0
+
+    causes(FaultFlag.OVERCURRENT)
+    assert last_status() == (DriveState.FAULT, FaultFlag.OVERCURRENT, ClearRefusal.NONE)
+    assert twin.node.u_mv == (0, 0) and twin.kit.words()["u_r_mv"] == 0
+    assert twin.rx(ID_CMD, c.cmd(3000, 3000)) == 0 and twin.node.u_mv == (0, 0)  # accepted, not applied
+    causes(FaultFlag.OVERCURRENT)  # reported every period: one fault
+    request(DriveRequest.CLEAR_FAULT)
+    assert last_status() == (DriveState.FAULT, FaultFlag.OVERCURRENT, ClearRefusal.CAUSE_PRESENT)
+    request(DriveRequest.OPERATOR_CLEAR)
+    assert last_status() == (DriveState.FAULT, FaultFlag.OVERCURRENT, ClearRefusal.CAUSE_PRESENT)
+    causes(FaultFlag.OVERCURRENT | FaultFlag.OVERTEMP)  # a second cause: its flag at once
+    assert last_status() == (DriveState.FAULT, FaultFlag.OVERCURRENT | FaultFlag.OVERTEMP, ClearRefusal.CAUSE_PRESENT)
+    causes(0)  # the causes went away: nothing clears by itself
+    assert twin.node.state == DriveState.FAULT
+    request(DriveRequest.CLEAR_FAULT)
+    assert last_status()[2] == ClearRefusal.OPERATOR_CLEAR_REQUIRED
+    request(DriveRequest.ENABLE)  # no way out of FAULT but a clear
+    assert twin.node.state == DriveState.FAULT
+    request(DriveRequest.OPERATOR_CLEAR)
+    assert last_status() == (DriveState.READY, 0, ClearRefusal.NONE)
+    assert (twin.node.stats.hardware_faults, twin.node.stats.clear_refusals) == (2, 3)
+    request(DriveRequest.ENABLE)
+    assert twin.node.state == DriveState.RUNNING
+    # a cause while READY faults too; the other bits are refused, naming the allowed ones
+    request(DriveRequest.DISABLE)
+    causes(FaultFlag.UNDERVOLTAGE)
+    assert twin.node.state == DriveState.FAULT
+    from common.errors import ConfigError
+
+    for bad in (FaultFlag.WATCHDOG, FaultFlag.BUS_OFF, 0x400, -1, True):
+        with pytest.raises(ConfigError, match="fault_causes"):
+            twin.node.board_faults(bad, twin.now_s)
+        if isinstance(bad, int) and not isinstance(bad, bool) and bad >= 0:
+            assert twin.kit.board_faults(bad, twin.tick) == c_drive.E_ARG
+    twin._compare("bad causes: nothing changed")
+
+
+def test_a_communication_fault_clears_with_a_bare_clear_fault(twin: Twin) -> None:
+    """The watchdog (a communication fault) clears with CLEAR_FAULT, which a controller may
+    send on its own; so does OPERATOR_CLEAR. Python and C alike."""
+    from protocol.codec import ClearRefusal
+
+    c = Controller()
+    enable(twin, c)
+    for req in (DriveRequest.CLEAR_FAULT, DriveRequest.OPERATOR_CLEAR):
+        twin.wait(60)  # no command: the watchdog trips
+        assert twin.node.state == DriveState.FAULT and twin.node.fault_flags == FaultFlag.WATCHDOG
+        assert twin.rx(ID_CTRL, c.control(req)) == 0
+        assert twin.node.state == DriveState.READY and twin.node.clear_refusal == ClearRefusal.NONE
+        assert twin.rx(ID_CTRL, c.control(DriveRequest.ENABLE)) == 0
+    assert twin.node.stats.clear_refusals == 0
 
 
 def test_every_rejection_class(twin: Twin) -> None:
@@ -636,7 +720,7 @@ def test_session_is_checked(kit_lib: Any) -> None:
     k = c_drive.CDrive(kit_lib, c_drive.DriveKitConfig(session=0xFFFFFFFF))
     k.boot(0)
     (f,) = k.take()  # a cold boot sends its DriveSession only, the full 32-bit session in it
-    assert f.arbitration_id == ID_DSESS and f.data[4:8] == b"\xff\xff\xff\xff" and f.data[3] == 3
+    assert f.arbitration_id == ID_DSESS and f.data[4:8] == b"\xff\xff\xff\xff" and f.data[3] == PROTOCOL_VERSION
 
 
 def test_send_errors_and_bus_off_on_send(kit_lib: Any) -> None:
@@ -869,8 +953,10 @@ _n_offsets = st.sampled_from([None, None, None, None, 0, -1, -3, -2049, 2, 7, 20
 
 @st.composite
 def _op(draw: Any) -> tuple[Any, ...]:
-    kind = draw(st.sampled_from(["cmd", "cmd", "cmd", "control", "hb", "session", "replay", "corrupt", "raw",
-                                 "error", "wait"]))
+    kind = draw(st.sampled_from(["cmd", "cmd", "cmd", "control", "control", "hb", "session", "replay", "corrupt",
+                                 "raw", "error", "causes", "wait"]))
+    if kind == "causes":  # the board's fault monitor: hardware causes come and go
+        return ("causes", draw(st.sampled_from([0, 0, 0x010, 0x020, 0x030, 0x008])))
     if kind == "cmd":
         return ("cmd", draw(st.integers(-32768, 32767)), draw(st.integers(-32768, 32767)), draw(st.booleans()),
                 draw(st.sampled_from([0, 0, 0, 5])), draw(_n_offsets))
@@ -901,7 +987,7 @@ def test_random_sequences_match_the_emulator(
     """Random traffic to both drives, every step compared (Twin): commands with any n, requests
     with any cmd_next, heartbeats of any version, session frames (periodic, a handshake, a
     rebooted controller's hello, a renewal, an old hello), replays of any earlier frame,
-    corruption, raw frames, error frames, time passing."""
+    corruption, raw frames, error frames, hardware fault causes coming and going, time passing."""
     t = Twin(kit_lib, mode="realtime" if realtime else "lockstep")
     sent: list[tuple[int, bytes]] = []
 
@@ -968,6 +1054,10 @@ def test_random_sequences_match_the_emulator(
             elif op[0] == "error":
                 _, cls, data = op
                 t.rx(cls, data, flags=c_drive.FLAG_ERR)
+            elif op[0] == "causes":
+                t.node.board_faults(op[1], t.now_s)
+                assert t.kit.board_faults(op[1], t.tick) == 0
+                t._compare(f"causes {op[1]:#x}")
             else:
                 time_passes(op[1])
     finally:

@@ -24,6 +24,7 @@ from protocol.codec import (
     DRIVE_TX_CMDS,
     HEARTBEAT_CMDS,
     LAYOUTS,
+    PROTOCOL_VERSION,
     SESSION_CMDS,
     SPEC_BY_CMD,
     CmdId,
@@ -337,8 +338,8 @@ def test_crcs_match_python(lib: ctypes.CDLL) -> None:
 
 
 def test_old_versions_are_told_apart(lib: ctypes.CDLL) -> None:
-    """A frame that fails the v3 CRC is WRONG_VERSION only if it passes the v2 CRC (or, for a
-    heartbeat, the v1 CRC-8) and byte 3 is not 3."""
+    """A frame that fails the current CRC is WRONG_VERSION only if it passes the v2 CRC (or,
+    for a heartbeat, the v1 CRC-8) and byte 3 is not the current version."""
     rng = random.Random(3)
     for _ in range(500):
         ident = rng.getrandbits(11)
@@ -347,12 +348,12 @@ def test_old_versions_are_told_apart(lib: ctypes.CDLL) -> None:
         v2 = e2e_crc16(ident, body)
         body[0], body[1] = v2 & 0xFF, v2 >> 8
         assert lib.ddmr_e2e_old_version(ident, _buf(body), 0) == 2
-        body[3] = 3  # a v2 CRC over a frame that says 3: not an old peer
+        body[3] = PROTOCOL_VERSION  # a v2 CRC over a frame that says the current version: not an old peer
         v2 = e2e_crc16(ident, body)
         body[0], body[1] = v2 & 0xFF, v2 >> 8
         assert lib.ddmr_e2e_old_version(ident, _buf(body), 1) == (1 if v1_crc8(ident, body) == body[0] else 0)
         assert lib.ddmr_e2e_old_version(ident, _buf(body), 0) == 0
-        body[3] = rng.choice((1, 3))  # a protocol-1 frame: byte 3 is any payload byte
+        body[3] = rng.choice((1, PROTOCOL_VERSION))  # a protocol-1 frame: byte 3 is any payload byte
         body[1] ^= 0x55
         body[0] = v1_crc8(ident, body)
         if e2e_crc16(ident, body) == body[0] | body[1] << 8:  # a v2 CRC by chance
@@ -398,7 +399,7 @@ def _hb(n: int, version: int, s_sender: int, s_receiver: int) -> bytes:
 
 
 def test_versioned_frames(lib: ctypes.CDLL) -> None:
-    """A heartbeat whose v3 CRC passes with byte 3 != 3 is WRONG_VERSION and moves nothing; a v2
+    """A heartbeat whose current CRC passes with byte 3 != PROTOCOL_VERSION is WRONG_VERSION and moves nothing; a v2
     heartbeat (Profile 5 CRC, version 2) is WRONG_VERSION with peer_version 2, a v1 one (CRC-8)
     with 1; unversioned, the same frames are BAD_CRC."""
     rx, sess, info = _Rx(), _Session(7, 9, 0), _Info()
@@ -408,7 +409,7 @@ def test_versioned_frames(lib: ctypes.CDLL) -> None:
                                       ctypes.byref(info)))
 
     assert chk(_hb(0, 2, 9, 7)) == RxStatus.WRONG_VERSION and info.peer_version == 2 and rx.synced == 0
-    assert chk(_hb(0, 3, 9, 7)) == RxStatus.OK and info.n == 0
+    assert chk(_hb(0, PROTOCOL_VERSION, 9, 7)) == RxStatus.OK and info.n == 0
     v2 = bytearray(8)
     v2[2], v2[3] = 1, 2
     crc = e2e_crc16(ST, v2)
@@ -419,7 +420,7 @@ def test_versioned_frames(lib: ctypes.CDLL) -> None:
     v1[2], v1[3], v1[1] = 1, 1, 0x77
     v1[0] = v1_crc8(ST, v1)
     assert chk(bytes(v1)) == RxStatus.WRONG_VERSION and info.peer_version == 1
-    assert chk(_hb(1, 3, 9, 7)) == RxStatus.OK and info.n == 1 and rx.last_n == 1
+    assert chk(_hb(1, PROTOCOL_VERSION, 9, 7)) == RxStatus.OK and info.n == 1 and rx.last_n == 1
 
 
 def test_resync_to_never_goes_backwards(lib: ctypes.CDLL) -> None:

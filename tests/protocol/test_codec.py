@@ -16,6 +16,7 @@ from common.errors import ConfigError
 from protocol import DBC_PATH
 from protocol.codec import (
     DEFAULT_NODE_ID,
+    LAYOUTS,
     MESSAGE_SPECS,
     SPEC_BY_CMD,
     CmdId,
@@ -58,8 +59,8 @@ VECTORS: list[tuple[str, Message, int, str]] = [
     ("wvc_node5", WheelVoltageCmd(0x321, True, 0, -1, 1), 5, "21 13 FFFF 0100"),
     ("fb_typical", EncoderFeedback(0xABC, 0xD, 0x1234, 0xFFFF), 1, "BC DA 3412 FFFF"),
     ("fb_one", EncoderFeedback(0, 0, 0, 1), 1, "00 00 0000 0100"),
-    ("status_fault", DriveStatus(1, 3, 0x5A, 3, 0x201, 255), 1, "01 03 5A 13 20 FF"),
-    ("status_node63", DriveStatus(255, 3, 1, 2, 0xFFF, 0), 63, "FF 03 01 F2 FF 00"),
+    ("status_fault", DriveStatus(1, 4, 0x5A, 3, 0x201, 255, 2), 1, "01 04 5A 13 A0 FF"),
+    ("status_node63", DriveStatus(255, 4, 1, 2, 0x3FF, 0, 3), 63, "FF 04 01 F2 FF 00"),
     ("diag", DriveDiagnostics(7, 1, 2, 3, 4, 5), 1, "07 01 02 03 04 05"),
     ("ctrl_hb", ControllerHeartbeat(9, 3, 0x77, 3, 0x30, 0x40), 1, "09 03 77 03 30 40"),
     ("control_clear", DriveControl(0xFFF, 3, 0x12345678), 1, "FF 3F 78563412"),
@@ -134,7 +135,12 @@ def test_dbc_and_codec_describe_the_same_messages() -> None:
         assert m.frame_id == frame_id(DEFAULT_NODE_ID, spec.cmd_id)
         assert m.length == 8 and not m.is_extended_frame
         assert m.senders == [spec.sender]
-        assert [s.name for s in m.signals] == ["crc"] + [_signal(f) for f in spec.type._fields]
+        # the same signals at the same bits (a field added later sits last in the tuple, so
+        # that every older positional construction still means what it meant)
+        assert sorted(f for f, *_ in LAYOUTS[spec.cmd_id]) == sorted(spec.type._fields)
+        assert sorted((s.start, s.name, s.length, s.is_signed) for s in m.signals) == [(0, "crc", 16, False)] + sorted(
+            (start, _signal(f), length, signed) for f, start, length, signed in LAYOUTS[spec.cmd_id]
+        )
         counter = "sample_count" if spec.name == "EncoderFeedback" else "counter"
         assert m.get_signal_by_name("crc").start == 0 and m.get_signal_by_name("crc").length == 16
         assert m.get_signal_by_name(counter).start == 16  # byte 2: the Profile 5 counter position
@@ -204,7 +210,8 @@ def test_scaled_voltages_match_cantools(u_r: int, u_l: int) -> None:
         (EncoderFeedback(4096, 0, 0, 0), "EncoderFeedback.sample_count"),
         (EncoderFeedback(0, 0, 1 << 16, 0), "EncoderFeedback.enc_r"),
         (EncoderFeedback(0, 0, 0, -1), "EncoderFeedback.enc_l"),
-        (DriveStatus(0, 3, 1, 0, 4096, 0), "DriveStatus.fault_flags"),
+        (DriveStatus(0, 3, 1, 0, 1024, 0), "DriveStatus.fault_flags"),
+        (DriveStatus(0, 4, 1, 0, 0, 0, 4), "DriveStatus.clear_refusal"),
         (DriveStatus(0, 3, 1, 16, 0, 0), "DriveStatus.state"),
         (DriveStatus(0, 3, 256, 0, 0, 0), "DriveStatus.session_low"),
         (DriveStatus(0, 256, 1, 0, 0, 0), "DriveStatus.protocol_version"),

@@ -310,7 +310,7 @@ def test_each_rejection_reason() -> None:
         ((FB_ID, good), {"is_remote_frame": True}, RxStatus.NOT_DATA),
         ((FB_ID, good), {"is_fd": True}, RxStatus.NOT_DATA),
         ((FB_ID, None), {}, RxStatus.NOT_DATA),
-        ((ST_ID, encode(DriveStatus(0, 4, 0, 1, 0, 0), fv=(0, S_DRIVE, S_CTRL))[1]), {}, RxStatus.WRONG_VERSION),
+        ((ST_ID, encode(DriveStatus(0, PROTOCOL_VERSION - 1, 0, 1, 0, 0), fv=(0, S_DRIVE, S_CTRL))[1]), {}, RxStatus.WRONG_VERSION),
         ((0x040, bytes(8)), {"is_error_frame": True}, RxStatus.ERROR_FRAME),
     ]
     c.counters.reset()
@@ -320,7 +320,7 @@ def test_each_rejection_reason() -> None:
     k = c.counters
     assert k.accepted == 0 and k.received == len(cases)
     assert (k.wrong_dlc, k.bad_crc, k.unknown_id, k.not_data, k.wrong_version, k.error_frames) == (2, 1, 3, 3, 1, 1)
-    assert c.peer_version == {"Drive": 4}
+    assert c.peer_version == {"Drive": PROTOCOL_VERSION - 1}
 
 
 def test_error_frame_classes_are_decoded() -> None:

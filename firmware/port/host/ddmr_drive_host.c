@@ -155,6 +155,7 @@ void ddmr_host_drive_boot(ddmr_host_drive_t *h, uint32_t now);
 void ddmr_host_drive_set_self_test(ddmr_host_drive_t *h, uint32_t on);
 void ddmr_host_drive_power_ok(ddmr_host_drive_t *h, uint32_t now);
 void ddmr_host_drive_can_status(ddmr_host_drive_t *h, uint32_t can_state, uint32_t tec, uint32_t rec, uint32_t now);
+int32_t ddmr_host_drive_board_faults(ddmr_host_drive_t *h, uint32_t causes, uint32_t now);
 void ddmr_host_drive_poll(ddmr_host_drive_t *h, uint32_t now);
 void ddmr_host_drive_period(ddmr_host_drive_t *h, uint32_t now);
 void ddmr_host_drive_words(const ddmr_host_drive_t *h, int32_t *out_p);
@@ -291,6 +292,14 @@ void ddmr_host_drive_can_status(ddmr_host_drive_t *h, uint32_t can_state, uint32
                           (uint8_t)(rec > 255u ? 255u : rec), host_tick(h, now));
 }
 
+int32_t ddmr_host_drive_board_faults(ddmr_host_drive_t *h, uint32_t causes, uint32_t now)
+{
+    if (causes > 0xffffu) {
+        return (int32_t)DDMR_DRIVE_E_ARG;
+    }
+    return (int32_t)ddmr_drive_board_faults(&h->drive, (uint16_t)causes, host_tick(h, now));
+}
+
 void ddmr_host_drive_poll(ddmr_host_drive_t *h, uint32_t now)
 {
     ddmr_drive_poll(&h->drive, host_tick(h, now));
@@ -302,7 +311,7 @@ void ddmr_host_drive_period(ddmr_host_drive_t *h, uint32_t now)
 }
 
 /* state, fault_flags, u_r_mv, u_l_mv, echo, sample_count, started, bus_off, controller_state,
- * n_advance, adv_u_r_mv, adv_u_l_mv, dropped */
+ * n_advance, adv_u_r_mv, adv_u_l_mv, dropped, can_state, fault_causes, clear_refusal */
 void ddmr_host_drive_words(const ddmr_host_drive_t *h, int32_t *out_p)
 {
     const ddmr_drive_t *d = &h->drive;
@@ -321,9 +330,11 @@ void ddmr_host_drive_words(const ddmr_host_drive_t *h, int32_t *out_p)
     out_p[11] = h->adv_u_l_mv;
     out_p[12] = (int32_t)h->dropped;
     out_p[13] = d->can_state;
+    out_p[14] = d->fault_causes;
+    out_p[15] = d->clear_refusal;
 }
 
-/* ddmr_drive_rx_counters_t then ddmr_drive_stats_t, field by field (17 + 10 words). */
+/* ddmr_drive_rx_counters_t then ddmr_drive_stats_t, field by field (17 + 12 words). */
 void ddmr_host_drive_counters(const ddmr_host_drive_t *h, uint32_t *out_p)
 {
     memcpy(out_p, &h->drive.rx, sizeof(h->drive.rx));

@@ -141,7 +141,8 @@ int ddmr_drive_status_pack(
     dst_p[4] |= pack_left_shift_u8(src_p->session_low, 0u, 0xffu);
     dst_p[5] |= pack_left_shift_u8(src_p->state, 0u, 0x0fu);
     dst_p[5] |= pack_left_shift_u16(src_p->fault_flags, 4u, 0xf0u);
-    dst_p[6] |= pack_right_shift_u16(src_p->fault_flags, 4u, 0xffu);
+    dst_p[6] |= pack_right_shift_u16(src_p->fault_flags, 4u, 0x3fu);
+    dst_p[6] |= pack_left_shift_u8(src_p->clear_refusal, 6u, 0xc0u);
     dst_p[7] |= pack_left_shift_u8(src_p->cmd_age_ms, 0u, 0xffu);
 
     return (8);
@@ -163,7 +164,8 @@ int ddmr_drive_status_unpack(
     dst_p->session_low = unpack_right_shift_u8(src_p[4], 0u, 0xffu);
     dst_p->state = unpack_right_shift_u8(src_p[5], 0u, 0x0fu);
     dst_p->fault_flags = unpack_right_shift_u16(src_p[5], 4u, 0xf0u);
-    dst_p->fault_flags |= unpack_left_shift_u16(src_p[6], 4u, 0xffu);
+    dst_p->fault_flags |= unpack_left_shift_u16(src_p[6], 4u, 0x3fu);
+    dst_p->clear_refusal = unpack_right_shift_u8(src_p[6], 6u, 0xc0u);
     dst_p->cmd_age_ms = unpack_right_shift_u8(src_p[7], 0u, 0xffu);
 
     return (0);
@@ -298,12 +300,32 @@ double ddmr_drive_status_fault_flags_decode(uint16_t value)
 
 bool ddmr_drive_status_fault_flags_is_in_range(uint16_t value)
 {
-    return (value <= 4095u);
+    return (value <= 1023u);
 }
 
 bool ddmr_drive_status_fault_flags_is_in_phys_range(double value)
 {
-    return ((value >= 0.0) && (value <= 4095.0));
+    return ((value >= 0.0) && (value <= 1023.0));
+}
+
+uint8_t ddmr_drive_status_clear_refusal_encode(double value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(round(value)));
+}
+
+double ddmr_drive_status_clear_refusal_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool ddmr_drive_status_clear_refusal_is_in_range(uint8_t value)
+{
+    return (value <= 3u);
+}
+
+bool ddmr_drive_status_clear_refusal_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 3.0));
 }
 
 uint8_t ddmr_drive_status_cmd_age_ms_encode(double value)

@@ -89,10 +89,16 @@ extern "C" {
 #define DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE (2u)
 #define DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE (3u)
 
+#define DDMR_DRIVE_STATUS_CLEAR_REFUSAL_NONE_CHOICE (0u)
+#define DDMR_DRIVE_STATUS_CLEAR_REFUSAL_BUS_OFF_CHOICE (1u)
+#define DDMR_DRIVE_STATUS_CLEAR_REFUSAL_CAUSE_PRESENT_CHOICE (2u)
+#define DDMR_DRIVE_STATUS_CLEAR_REFUSAL_OPERATOR_CLEAR_REQUIRED_CHOICE (3u)
+
 #define DDMR_DRIVE_CONTROL_REQUEST_NONE_CHOICE (0u)
 #define DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE (1u)
 #define DDMR_DRIVE_CONTROL_REQUEST_DISABLE_CHOICE (2u)
 #define DDMR_DRIVE_CONTROL_REQUEST_CLEAR_FAULT_CHOICE (3u)
+#define DDMR_DRIVE_CONTROL_REQUEST_OPERATOR_CLEAR_CHOICE (4u)
 
 #define DDMR_CONTROLLER_HEARTBEAT_STATE_INIT_CHOICE (0u)
 #define DDMR_CONTROLLER_HEARTBEAT_STATE_RUNNING_CHOICE (1u)
@@ -118,6 +124,7 @@ extern "C" {
 #define DDMR_DRIVE_STATUS_SESSION_LOW_NAME "session_low"
 #define DDMR_DRIVE_STATUS_STATE_NAME "state"
 #define DDMR_DRIVE_STATUS_FAULT_FLAGS_NAME "fault_flags"
+#define DDMR_DRIVE_STATUS_CLEAR_REFUSAL_NAME "clear_refusal"
 #define DDMR_DRIVE_STATUS_CMD_AGE_MS_NAME "cmd_age_ms"
 #define DDMR_DRIVE_CONTROL_CRC_NAME "crc"
 #define DDMR_DRIVE_CONTROL_COUNTER_NAME "counter"
@@ -209,13 +216,22 @@ struct ddmr_drive_status_t {
     uint8_t state;
 
     /**
-     * Latched until CLEAR_FAULT. Bit 0 WATCHDOG, 1 CONTROLLER_LOST, 2 OVERVOLTAGE, 3 UNDERVOLTAGE, 4 OVERCURRENT, 5 OVERTEMP, 6 ENCODER, 7 INTERNAL, 8 BUS_OFF, 9 CONTROLLER_REBOOT.
+     * Latched. Bit 0 WATCHDOG, 1 CONTROLLER_LOST, 2 OVERVOLTAGE, 3 UNDERVOLTAGE, 4 OVERCURRENT, 5 OVERTEMP, 6 ENCODER, 7 INTERNAL, 8 BUS_OFF, 9 CONTROLLER_REBOOT. Bits 0, 1, 8, 9 are communication faults (cleared by CLEAR_FAULT); bits 2-7 are hardware faults the board raises with their cause (cleared only by OPERATOR_CLEAR once the cause is gone).
      *
-     * Range: 0..4095 (0..4095 -)
+     * Range: 0..1023 (0..1023 -)
      * Scale: 1
      * Offset: 0
      */
     uint16_t fault_flags;
+
+    /**
+     * Why the drive refused the last clear request: 0 NONE (or cleared since), 1 BUS_OFF (still bus-off), 2 CAUSE_PRESENT (a hardware fault's cause still holds), 3 OPERATOR_CLEAR_REQUIRED (CLEAR_FAULT while a hardware fault is latched).
+     *
+     * Range: 0..3 (0..3 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t clear_refusal;
 
     /**
      * Drive time since the last accepted WheelVoltageCmd, saturating at 255 ms.
@@ -230,7 +246,7 @@ struct ddmr_drive_status_t {
 /**
  * Signals in message DriveControl.
  *
- * Event: state requests, bound to both nodes' current sessions by the CRC. ENABLE READY->RUNNING, DISABLE RUNNING->READY, CLEAR_FAULT FAULT->READY. The only way out of FAULT.
+ * Event: state requests, bound to both nodes' current sessions by the CRC. ENABLE READY->RUNNING, DISABLE RUNNING->READY, CLEAR_FAULT FAULT->READY for communication faults (refused while a hardware fault is latched or the bus is off), OPERATOR_CLEAR FAULT->READY for every fault (an operator's explicit request, never sent by a controller on its own; refused while a hardware fault's cause holds or the bus is off). The only ways out of FAULT; a refusal is answered by a DriveStatus naming its reason.
  *
  * All signal values are as on the CAN bus.
  */
@@ -895,6 +911,46 @@ bool ddmr_drive_status_fault_flags_is_in_range(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_status_fault_flags_is_in_phys_range(double value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t ddmr_drive_status_clear_refusal_encode(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double ddmr_drive_status_clear_refusal_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_status_clear_refusal_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_status_clear_refusal_is_in_phys_range(double value);
 
 /**
  * Encode given signal by applying scaling and offset.
