@@ -7,7 +7,8 @@ knows only the protocol: the same node drives the plant emulator or a real board
 
 - Start-up: the session handshake (ControllerSession / DriveSession, protocol.e2e: no
   frame but the session frame goes out before the drive's session is known), then wait for
-  the drive's DriveStatus; FAULT -> CLEAR_FAULT; READY -> ENABLE;
+  the drive's DriveStatus; FAULT -> CLEAR_FAULT (a communication fault: a hardware fault
+  waits for the operator); READY -> ENABLE;
   the first EncoderFeedback after the drive reports RUNNING is the controller's tick 0.
   A drive on another protocol version is refused (ProtocolVersionError names both).
 - Every received frame goes through the E2E receiver; rejected frames (bad CRC, wrong
@@ -49,8 +50,15 @@ knows only the protocol: the same node drives the plant emulator or a real board
   timeout and HOLDs (re-sends the last voltages, which keeps the drive's watchdog fed);
   once the feedback has been missing for `safe_stop_after_s` it commands 0 V
   (SAFE_STOP) until fresh feedback returns. Both show in the ControllerHeartbeat state.
-- Drive FAULT while running (e.g. its watchdog): counted; with `auto_reenable` the node
-  sends the explicit CLEAR_FAULT + ENABLE the drive requires.
+- Drive FAULT while running: counted. A communication fault (its watchdog, controller lost,
+  a controller reboot, bus-off): with `auto_reenable` the node sends the explicit
+  CLEAR_FAULT + ENABLE the drive requires, at most `max_auto_clears` times in any
+  `auto_clear_window_s` (5 in 10 s by default); past that limit the fault stays for an
+  operator (counted, `auto_clear_limit_hits`). A hardware fault (fault_flags bits 2-7:
+  the board raised it with its cause) is never cleared by the node on its own: the drive
+  stays in FAULT, braking, until an operator's OPERATOR_CLEAR (`operator_request`, or
+  `operator_clear_at_start` for a fault found at start-up), which the drive refuses while
+  the cause holds (DriveStatus.clear_refusal, counted as `clear_refusals`).
 - Latency: the drive echoes the counter of the last command it applied; the time from
   sending counter c to the first feedback echoing c is the command-to-feedback latency.
 - Deadline misses (realtime): a step whose command left more than `deadline_s` (one
@@ -70,6 +78,7 @@ import errno
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -83,9 +92,11 @@ from hil.runlog import TrajectoryLog
 from hil.timing import EchoLatencyTracker, PeriodRecorder, duration_stats
 from protocol.codec import (
     DEFAULT_NODE_ID,
+    HARDWARE_FAULTS,
     PROTOCOL_VERSION,
     SAMPLE_COUNT_MODULUS,
     SESSION_MAX,
+    ClearRefusal,
     CmdId,
     ControllerHeartbeat,
     ControllerSession,
@@ -97,6 +108,7 @@ from protocol.codec import (
     DriveState,
     DriveStatus,
     EncoderFeedback,
+    FaultFlag,
     RollingCounter,
     VoltageMode,
     WheelVoltageCmd,
@@ -180,6 +192,13 @@ class ControllerNodeConfig:
     # miss of the controller (None: one inner period)
     deadline_s: float | None = None
     auto_reenable: bool = True
+    # communication faults cleared on the node's own at most this often (then an operator's
+    # clear is needed)
+    max_auto_clears: int = 5
+    auto_clear_window_s: float = 10.0
+    # a hardware fault the drive reports at start-up is cleared by the operator who started
+    # the node (OPERATOR_CLEAR, refused by the drive while its cause holds)
+    operator_clear_at_start: bool = False
     install_filters: bool = True
     record: bool = True
     # feedback count changes above this x the no-load wheel speed at supply_v are rejected
@@ -195,6 +214,8 @@ class ControllerNodeConfig:
             raise ConfigError("controller.mode", self.mode, f"one of {', '.join(MODES)}")
         check_range("controller.plausibility_margin", self.plausibility_margin, 1, 100, optional=True)
         check_int("controller.n_steps", self.n_steps, 1, 100_000_000)
+        check_int("controller.max_auto_clears", self.max_auto_clears, 0, 1000)
+        check_range("controller.auto_clear_window_s", self.auto_clear_window_s, 0.1, 86400.0)
         for name, lo, hi in (
             ("feedback_timeout_s", 1e-4, 60.0), ("safe_stop_after_s", 1e-4, 3600.0),
             ("heartbeat_period_s", 1e-3, 60.0), ("startup_timeout_s", 0.01, 3600.0),
@@ -216,6 +237,13 @@ class ControllerStats:
     safe_stops: int = 0  # entries into SAFE_STOP
     deadline_misses: int = 0
     drive_faults: int = 0  # drive reported FAULT while we were running it
+    hardware_faults: int = 0  # ... of them with a hardware fault flag (never cleared by the node itself)
+    auto_clears: int = 0  # CLEAR_FAULT sent on the node's own for a communication fault
+    auto_clear_limit_hits: int = 0  # communication faults left for an operator (max_auto_clears reached)
+    operator_requests: int = 0  # requests sent for the operator (operator_request, operator_clear_at_start)
+    clear_refusals: int = 0  # DriveStatus frames that newly named a refused clear
+    drive_fault_flags: int = 0  # the drive's fault_flags as last reported
+    drive_clear_refusal: str = "NONE"  # its clear_refusal as last reported
     reenables: int = 0
     implausible_feedback: int = 0  # passed E2E, count jump beyond the physical bound: rejected
     long_gaps: int = 0  # outages beyond the sample count's range, sized by the watched time
@@ -313,6 +341,8 @@ class ControllerNode:
         self._idle_s = -math.inf  # the bus last seen empty with the loop waiting on it
         self._queued = False  # the frame _recv returned was already queued when the loop looked
         self._due_s = 0.0  # when the last step's feedback was due on the drive's schedule
+        self._operator_q: deque[DriveRequest] = deque()  # operator_request() from any thread
+        self._auto_clear_s: deque[float] = deque()  # when the recent automatic clears went out
 
     # --- sending -------------------------------------------------------------------
 
@@ -346,6 +376,37 @@ class ControllerNode:
             return
         msg = DriveControl(n & 0xFFF, int(req), rx.next_n(CmdId.WHEEL_VOLTAGE_CMD))
         self._send(self.id_control, encode_drive_control(msg, node_id=self.config.node_id, fv=rx.fv(n)))
+
+    def operator_request(self, req: DriveRequest) -> None:
+        """Thread-safe: an operator's request (OPERATOR_CLEAR after a hardware fault's cause
+        was removed, or any other), sent by the node at its next turn."""
+        self._operator_q.append(DriveRequest(req))
+
+    def _send_operator_requests(self) -> None:
+        while self._operator_q:
+            self.send_request(self._operator_q.popleft())
+            self.stats.operator_requests += 1
+
+    def _auto_clear(self, now_s: float) -> None:
+        """CLEAR_FAULT for a communication fault, within the retry limit."""
+        q = self._auto_clear_s
+        while q and now_s - q[0] >= self.config.auto_clear_window_s:
+            q.popleft()
+        if len(q) >= self.config.max_auto_clears:
+            self.stats.auto_clear_limit_hits += 1
+            return
+        q.append(now_s)
+        self.stats.auto_clears += 1
+        self.send_request(DriveRequest.CLEAR_FAULT)
+
+    def _note_status(self, st: DriveStatus) -> None:
+        """The drive's fault flags and clear refusal, as it reports them."""
+        s = self.stats
+        refusal = ClearRefusal(st.clear_refusal).name
+        if refusal != s.drive_clear_refusal and refusal != "NONE":
+            s.clear_refusals += 1
+        s.drive_clear_refusal = refusal
+        s.drive_fault_flags = st.fault_flags
 
     def send_session(self, *, reply: bool = False) -> None:
         """ControllerSession: at boot and renewal, with every heartbeat, once in answer."""
@@ -473,12 +534,24 @@ class ControllerNode:
                 if self.drive_state is None and self._wrong_version_frames:
                     self._refuse_version()
                 state = "no DriveStatus" if self.drive_state is None else DriveState(self.drive_state).name
+                hw = self.stats.drive_fault_flags & HARDWARE_FAULTS
+                why = ""
+                if self.drive_state == DriveState.FAULT and hw:
+                    names = ", ".join(str(f.name) for f in FaultFlag if f & hw)
+                    why = (f"; the drive reports a hardware fault ({names}), which only an operator's "
+                           f"OPERATOR_CLEAR clears once its cause is gone (last refusal: "
+                           f"{self.stats.drive_clear_refusal})")
                 raise DriveUnavailableError(
-                    f"drive did not reach RUNNING within {self.config.startup_timeout_s} s (last state: {state})"
+                    f"drive did not reach RUNNING within {self.config.startup_timeout_s} s (last state: {state}){why}"
                 )
+            self._send_operator_requests()
             if self.drive_state is not None and now >= next_req_s:
                 if self.drive_state == DriveState.FAULT:
-                    self.send_request(DriveRequest.CLEAR_FAULT)
+                    if not self.stats.drive_fault_flags & HARDWARE_FAULTS:
+                        self.send_request(DriveRequest.CLEAR_FAULT)
+                    elif self.config.operator_clear_at_start:
+                        self.send_request(DriveRequest.OPERATOR_CLEAR)
+                        self.stats.operator_requests += 1
                 elif self.drive_state == DriveState.READY:
                     self.send_request(DriveRequest.ENABLE)
                 elif self.drive_state == DriveState.RUNNING:
@@ -489,6 +562,7 @@ class ControllerNode:
             if isinstance(m, DriveStatus):
                 prev = self.drive_state
                 self.drive_state = m.state
+                self._note_status(m)
                 if m.state == DriveState.RUNNING and not first_seen:
                     return True
                 first_seen = False
@@ -529,6 +603,7 @@ class ControllerNode:
             if stop.is_set():
                 self.stats.end_reason = "stopped"
                 return
+            self._send_operator_requests()
             m, t = self._recv(self._fb_deadline_s)
             if m is None:
                 self._on_timeout(t)
@@ -720,12 +795,15 @@ class ControllerNode:
     def _on_status(self, st: DriveStatus) -> None:
         prev = self.drive_state
         self.drive_state = st.state
+        self._note_status(st)
         if st.state != DriveState.RUNNING:
             self._drive_interrupted = True
         if st.state == DriveState.FAULT and prev != DriveState.FAULT:
             self.stats.drive_faults += 1
-            if self.config.auto_reenable:
-                self.send_request(DriveRequest.CLEAR_FAULT)
+            if st.fault_flags & HARDWARE_FAULTS:
+                self.stats.hardware_faults += 1  # the operator's to clear, never the node's
+            elif self.config.auto_reenable:
+                self._auto_clear(self.clock())
         elif st.state == DriveState.READY and self.config.auto_reenable:
             self.stats.reenables += 1
             self.send_request(DriveRequest.ENABLE)

@@ -52,6 +52,7 @@ from hil.faults.stall import StallPlan
 from hil.plant_node import PLANT_COLUMNS
 from hil.runner import NodeRecords, compare_sequences, run_inprocess
 from protocol.codec import (
+    ClearRefusal,
     DriveRequest,
     DriveState,
     FaultFlag,
@@ -1105,6 +1106,99 @@ def case_bus_off(ctx: _Ctx) -> FaultResult:
     return r
 
 
+def _wait_for(cond: Callable[[], bool], timeout_s: float = 5.0) -> bool:
+    t_end = time.perf_counter() + timeout_s
+    while not cond():
+        if time.perf_counter() >= t_end:
+            return False
+        time.sleep(0.001)
+    return True
+
+
+def case_drive_overcurrent(ctx: _Ctx) -> FaultResult:
+    hold_s = 0.2
+    r = FaultResult(
+        name="drive_overcurrent", mode="realtime",
+        fault=f"the board's overcurrent comparator trips mid-run and its cause holds for {hold_s * 1000:.0f} ms "
+              "(a hardware fault: the board reports it, ddmr_drive_board_faults)",
+        detection="the board's fault monitor (its cause present)",
+        reaction="drive: FAULT with OVERCURRENT, 0 V at once; controller: counts it and sends no clear of its own",
+        recovery="the operator: a bare CLEAR_FAULT while the cause holds and once it is gone, an OPERATOR_CLEAR while "
+                 "it holds (each refused, the reason in DriveStatus.clear_refusal), then an OPERATOR_CLEAR once it is "
+                 "gone: READY, and the controller's ENABLE",
+        bound="FAULT within 2 ms of the cause; 0 V from the fault until the re-enable; no clear but the operator's; "
+              "3 refusals, CAUSE_PRESENT (twice) then OPERATOR_CLEAR_REQUIRED; RUNNING again only after "
+              "the OPERATOR_CLEAR and an ENABLE",
+    )
+    n = ctx.cfg.realtime_steps
+    with _session(ctx, "realtime", n) as s:
+        s.start_plant()
+        s.start_controller()
+        s.wait_steps(n // 3)
+        p, c = s.plant, s.ctrl
+        t_cause = time.perf_counter()
+        p.set_fault_causes(int(FaultFlag.OVERCURRENT))
+        faulted = _wait_for(lambda: p.state == DriveState.FAULT)
+        applied_before = p.stats.commands_applied  # from the fault on (the node applies the cause at its next turn)
+        t_refused: list[float] = []
+        for req in (DriveRequest.CLEAR_FAULT, DriveRequest.OPERATOR_CLEAR):  # while the cause holds
+            time.sleep(0.04)
+            t_refused.append(time.perf_counter())
+            c.operator_request(req)
+        time.sleep(max(0.0, t_cause + hold_s - time.perf_counter()))
+        p.set_fault_causes(0)
+        t_gone = time.perf_counter()
+        time.sleep(0.04)
+        c.operator_request(DriveRequest.CLEAR_FAULT)  # the cause is gone, but not latched hardware faults
+        _wait_for(lambda: p.stats.clear_refusals >= 3, 1.0)
+        time.sleep(0.04)
+        applied_in_fault = p.stats.commands_applied - applied_before
+        t_clear = time.perf_counter()
+        c.operator_request(DriveRequest.OPERATOR_CLEAR)
+        s.finish()
+        st = p.stats
+        faults = [(tt, fl) for tt, fl in st.fault_log if tt >= t_cause - 0.001]
+        reaction_ms = (faults[0][0] - t_cause) * 1000.0 if faults else math.nan
+        statuses = [(tt, decode_drive_status(d)) for tt, d in _tx_trace(s.plant_bus.trace, ID_STATUS) if tt >= t_cause]
+        refusals = []
+        for _tt, ds in statuses:
+            if ds.clear_refusal and (not refusals or refusals[-1][1] != ds.clear_refusal):
+                refusals.append((ds.state, ds.clear_refusal))
+        # the reasons in the order the drive reported them (the two CAUSE_PRESENT refusals in a
+        # row are one change on the wire; the drive's clear_refusals counts each)
+        order = [ClearRefusal(x).name for _s, x in refusals]
+        ctl = [(tt, req) for tt, req in s.plant_rx[-1].controls if tt >= t_cause]
+        clears = [req for tt, req in ctl if req in (DriveRequest.CLEAR_FAULT, DriveRequest.OPERATOR_CLEAR)
+                  and tt < t_clear]
+        zero_ok, n_out = _zero_volts_outside_running(s)
+        r.reaction_time_ms = reaction_ms
+        r.injected = 1
+        r.detected = st.hardware_faults
+        r.applied_bad = _applied_bad(s)
+        r.figures = _node_figures(s) | {
+            "fault_flags": faults[0][1] if faults else None, "cause_held_ms": (t_gone - t_cause) * 1000.0,
+            "clear_refusals": st.clear_refusals, "refusal_order": order, "controller_hardware_faults":
+            c.stats.hardware_faults, "controller_auto_clears": c.stats.auto_clears,
+            "operator_requests": c.stats.operator_requests, "commands_applied_in_fault": applied_in_fault,
+            "samples_outside_running": n_out, "fault_to_operator_clear_ms": (t_clear - t_cause) * 1000.0,
+        }
+        r.checks = {
+            "fault_at_once": faulted and bool(faults) and faults[0][1] == FaultFlag.OVERCURRENT and reaction_ms <= 2.0
+            + REACTION_SLACK_S * 1000.0,
+            "controller_sent_no_clear": clears == [DriveRequest.CLEAR_FAULT, DriveRequest.OPERATOR_CLEAR,
+                                                   DriveRequest.CLEAR_FAULT]
+            and c.stats.hardware_faults == 1,
+            "refused_with_reasons": st.clear_refusals == 3 and order == ["CAUSE_PRESENT", "OPERATOR_CLEAR_REQUIRED"]
+            and all(state == DriveState.FAULT for state, _x in refusals),
+            "nothing_applied_in_fault": applied_in_fault == 0,
+            "zero_volts_outside_running": zero_ok,
+            "runs_only_after_operator_clear": _reenabled_explicitly(s, t_clear)
+            and not any(ds.state == DriveState.RUNNING for tt, ds in statuses if tt < t_clear),
+            "completed": c.stats.end_reason == "completed",
+        }
+    return r
+
+
 # --- process faults: each node its own OS process, killed with SIGKILL -------------------
 
 
@@ -1579,6 +1673,7 @@ CASES: dict[str, Callable[[_Ctx], FaultResult]] = {
     "drive_reboot": case_drive_reboot,
     "controller_reboot": case_controller_reboot,
     "bus_off": case_bus_off,
+    "drive_overcurrent": case_drive_overcurrent,
     "drive_process_kill": case_drive_process_kill,
     "controller_process_kill": case_controller_process_kill,
     "host_stall": case_host_stall,
