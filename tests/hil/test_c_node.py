@@ -17,6 +17,7 @@ from firmware.fixed_controller import fixed_config
 from hil import c_node
 from hil.bus import vcan_is_up
 from hil.runner import HilRunConfig, run_hil
+from protocol.codec import PROTOCOL_VERSION
 from protocol.params import NodeTimeouts
 from sim.scenario import load_scenario
 
@@ -156,15 +157,15 @@ class _ScriptedDrive:
         self.session_counter = (self.session_counter + 1) & 0xFF
         self.send(CmdId.DRIVE_SESSION, encode(msg, fv=fv)[1])
 
-    def status(self, state: int) -> bytes | None:
+    def status(self, state: int, fault_flags: int = 0, clear_refusal: int = 0) -> bytes | None:
         """DriveStatus (nothing before the controller's session is known)."""
         from protocol.codec import PROTOCOL_VERSION, CmdId, DriveStatus, encode_drive_status
 
         n = self.rx.take_n(CmdId.DRIVE_STATUS)
         if n is None:
             return None
-        data = encode_drive_status(DriveStatus(n & 0xFF, PROTOCOL_VERSION, self.rx.own_s & 0xFF, state, 0, 0),
-                                   fv=self.rx.fv(n))
+        msg = DriveStatus(n & 0xFF, PROTOCOL_VERSION, self.rx.own_s & 0xFF, state, fault_flags, 0, clear_refusal)
+        data = encode_drive_status(msg, fv=self.rx.fv(n))
         self.send(CmdId.DRIVE_STATUS, data)
         return data
 
@@ -292,7 +293,7 @@ def test_c_node_v3_frames_against_scripted_drive(tmp_path: Path) -> None:
         drive.close()
     assert proc.returncode == 0, err
     hb = [m for m, _ in drive.frames if isinstance(m, ControllerHeartbeat)]
-    assert hb and all(m.protocol_version == 3 and m.session_low == SESSION for m in hb)
+    assert hb and all(m.protocol_version == PROTOCOL_VERSION and m.session_low == SESSION for m in hb)
     # what the drives refused: only frames the C node sealed for the first drive session,
     # in flight at the reboot (a heartbeat, a HOLD command)
     for arb, data, status in drive.rejected:
@@ -308,6 +309,77 @@ def test_c_node_v3_frames_against_scripted_drive(tmp_path: Path) -> None:
     assert stats["implausible_feedback"] == 0 and stats["end_reason"] == "completed"
     assert stats["session"] == SESSION and stats["drive_session"] == 9 and stats["reenables"] >= 1
     assert stats["session_renewals"] == 0
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+def test_c_node_leaves_a_hardware_fault_to_the_operator(tmp_path: Path) -> None:
+    """A drive FAULT with OVERCURRENT: the C node sends no clear of its own; SIGUSR1 (the
+    operator) sends one OPERATOR_CLEAR each; a refusal the drive reports is counted. A
+    communication fault (WATCHDOG) is cleared on the node's own, at most --max-auto-clears
+    times in the window; past that it too waits for the operator."""
+    import signal
+
+    from protocol.codec import (
+        ClearRefusal,
+        DriveControl,
+        DriveRequest,
+        DriveState,
+        FaultFlag,
+        WheelVoltageCmd,
+    )
+
+    def req(r: DriveRequest) -> Callable[[Any], bool]:
+        return lambda m: isinstance(m, DriveControl) and m.request == r
+
+    def is_clear(m: Any) -> bool:
+        return isinstance(m, DriveControl) and m.request in (DriveRequest.CLEAR_FAULT, DriveRequest.OPERATOR_CLEAR)
+
+    def no_clear_within(s: float, flags: int) -> None:
+        with pytest.raises(AssertionError, match="no matching frame"):
+            drive.wait_for(is_clear, s, every=lambda: drive.status(DriveState.FAULT, flags))
+
+    drive = _ScriptedDrive(session=7)
+    proc = _start_node(tmp_path, 3, "--startup-timeout", "60", "--max-auto-clears", "2", "--auto-clear-window", "600")
+    try:
+        drive.wait_for(req(DriveRequest.ENABLE), 60.0, every=lambda: drive.heartbeat(DriveState.READY))
+        drive.status(DriveState.RUNNING)
+        drive.feedback(0, 0, 0)
+        drive.wait_for(lambda m: isinstance(m, WheelVoltageCmd), 10.0)
+        oc = int(FaultFlag.OVERCURRENT)
+        no_clear_within(1.0, oc)
+        proc.send_signal(signal.SIGUSR1)  # the operator, the cause still present
+        drive.wait_for(req(DriveRequest.OPERATOR_CLEAR), 10.0, every=lambda: drive.status(DriveState.FAULT, oc))
+        drive.status(DriveState.FAULT, oc, ClearRefusal.CAUSE_PRESENT)
+        no_clear_within(0.5, oc)
+        proc.send_signal(signal.SIGUSR1)  # the cause is gone now
+        drive.wait_for(req(DriveRequest.OPERATOR_CLEAR), 10.0, every=lambda: drive.status(DriveState.FAULT, oc))
+        drive.wait_for(req(DriveRequest.ENABLE), 10.0, every=lambda: drive.status(DriveState.READY))
+        wd = int(FaultFlag.WATCHDOG)
+        for _ in range(2):  # within the limit: cleared and re-enabled by the node itself
+            drive.status(DriveState.RUNNING)
+            drive.wait_for(req(DriveRequest.CLEAR_FAULT), 10.0, every=lambda: drive.status(DriveState.FAULT, wd))
+            drive.wait_for(req(DriveRequest.ENABLE), 10.0, every=lambda: drive.status(DriveState.READY))
+        drive.status(DriveState.RUNNING)
+        no_clear_within(1.0, wd)  # the third: past the limit
+        proc.send_signal(signal.SIGUSR1)
+        drive.wait_for(req(DriveRequest.OPERATOR_CLEAR), 10.0, every=lambda: drive.status(DriveState.FAULT, wd))
+        drive.wait_for(req(DriveRequest.ENABLE), 10.0, every=lambda: drive.status(DriveState.READY))
+        drive.status(DriveState.RUNNING)
+        drive.feedback(1, 1, 1)
+        drive.wait_for(lambda m: isinstance(m, WheelVoltageCmd), 10.0)
+        drive.feedback(2, 2, 2)
+        drive.wait_for(req(DriveRequest.DISABLE), 10.0)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        drive.close()
+    assert proc.returncode == 0, err
+    _, stats = c_node.load_records(tmp_path)
+    assert (stats["drive_faults"], stats["hardware_faults"], stats["auto_clears"], stats["auto_clear_limit_hits"]) == (
+        4, 1, 2, 1), stats
+    assert stats["operator_requests"] == 3 and stats["clear_refusals"] == 1, stats
 
 
 @pytest.mark.vcan

@@ -423,11 +423,12 @@ class TestControllerNodeVirtual:
             th2.join(timeout=5)
             bus2.shutdown()
 
-    @pytest.mark.parametrize("version", [1, 2, 4])
+    @pytest.mark.parametrize("version", [1, 2, PROTOCOL_VERSION - 1, PROTOCOL_VERSION + 1])
     def test_refuses_a_drive_on_another_protocol_version(self, start: object, version: int) -> None:
         """Protocol 1 (CRC-8) and 2 (Profile 5 CRC, boot IDs) drives announce their version
-        in DriveStatus; a newer one in its session frame (hello, CRC right): refused after 3
-        such frames with no valid DriveStatus, naming both versions."""
+        in DriveStatus; protocol 3 (this CRC, no fault classes) and a newer one in its session
+        frame (hello, CRC right): refused after 3 such frames with no valid DriveStatus,
+        naming both versions."""
         d: FakeDrive = start(startup_timeout_s=5.0)  # type: ignore[operator]
         for k in range(3):
             if version == 1:  # a protocol-1 DriveStatus: CRC-8 in byte 0, 4-bit counter, state READY

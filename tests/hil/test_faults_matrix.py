@@ -263,19 +263,22 @@ def test_controller_restart_clears_the_fault_then_enables() -> None:
 
 @pytest.mark.realtime
 @pytest.mark.parametrize("drive", ["python", "c"])
-@pytest.mark.parametrize("name", ["drive_reboot", "controller_reboot", "bus_off"])
+@pytest.mark.parametrize("name", ["drive_reboot", "controller_reboot", "bus_off", "drive_overcurrent"])
 def test_reboot_and_bus_off_cases_hold_every_check(name: str, drive: str) -> None:
     r = CASES[name](_ctx(drive))
     print(r.as_dict())
     # bus_off_fault_at_once also bounds the wall time to the FAULT (2 ms): the host's scheduling
     # of the drive thread, a figure here (reaction_time_ms); what must hold is that the FAULT
     # came from the bus-off itself (BUS_OFF latched, not the watchdog's WATCHDOG later)
-    timed = {"bus_off_fault_at_once"}
+    timed = {"bus_off_fault_at_once", "fault_at_once"}
     assert r.checks and all(v for k, v in r.checks.items() if k not in timed), r.checks
     if name == "bus_off":
         flags = r.figures["fault_flags"]
         assert flags is not None and flags & FaultFlag.BUS_OFF and not flags & FaultFlag.WATCHDOG, flags
         print("bus-off to FAULT [ms]:", r.reaction_time_ms)
+    if name == "drive_overcurrent":  # the FAULT came from the cause itself, and only from it
+        assert r.figures["fault_flags"] == FaultFlag.OVERCURRENT, r.figures["fault_flags"]
+        print("cause to FAULT [ms]:", r.reaction_time_ms)
     assert r.applied_bad == 0
 
 

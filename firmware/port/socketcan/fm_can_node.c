@@ -1,5 +1,5 @@
 /* Linux SocketCAN controller node: the C firmware on the bus, built from the same sources
- * as every other port, speaking protocol v3 through the C that `ddmr protocol export`
+ * as every other port, speaking protocol v4 through the C that `ddmr protocol export`
  * generates (ddmr.h/.c: pack/unpack; ddmr_e2e.h/.c: the CRC-16 over the freshness value
  * (n, both sessions), the receive state per stream, the session-frame rules).
  *
@@ -9,7 +9,9 @@
  *   (the first one at start: a hello) and once in answer to a DriveSession that changed
  *   the session state; no other frame goes out before the drive's session is known; every
  *   stream counts n from 0 per pair of sessions;
- * - start-up: FAULT -> CLEAR_FAULT, READY -> ENABLE (requests repeated every 0.1 s; each
+ * - start-up: FAULT -> CLEAR_FAULT for a communication fault (a hardware fault, fault_flags
+ *   bits 2-7, waits for the operator: OPERATOR_CLEAR with --operator-clear-at-start 1, or
+ *   SIGUSR1), READY -> ENABLE (requests repeated every 0.1 s; each
  *   DriveControl names the next WheelVoltageCmd's n, cmd_next), the first RUNNING status
  *   after one seen starts the run, its first feedback is tick 0; a drive on another
  *   protocol version (its frames pass the protocol-2 CRC with another protocol_version, or a
@@ -32,6 +34,11 @@
  *   S + 1, a ControllerSession at once): every stream of both nodes restarts at n 0, the
  *   drive takes it as a controller reboot (FAULT, then CLEAR_FAULT + ENABLE), the gap to
  *   the new pair's first feedback is sized by the time;
+ * - a drive FAULT while running: a communication fault is cleared (CLEAR_FAULT, then ENABLE
+ *   on READY) at most --max-auto-clears times in any --auto-clear-window seconds (5 in
+ *   10 s), then it waits for the operator as a hardware fault always does; SIGUSR1 is the
+ *   operator's clear (one OPERATOR_CLEAR, which the drive refuses while the cause holds:
+ *   DriveStatus.clear_refusal, counted);
  * - HOLD / SAFE_STOP on missing feedback, SAFE_STOP on bus-off (error frame or ENETDOWN)
  *   until a frame gets through again; ControllerSession + ControllerHeartbeat every
  *   0.1 s; DISABLE at the end.
@@ -46,7 +53,8 @@
  *   fm_can_node --channel vcan0 --setup FILE --rows FILE --stats FILE --steps N
  *               [--node-id 1] [--mode lockstep|realtime] [--feedback-timeout S]
  *               [--safe-stop-after S] [--startup-timeout S] [--ambiguous-outage S]
- *               [--session 1..4294967295]
+ *               [--session 1..4294967295] [--max-auto-clears 0..1000]
+ *               [--auto-clear-window 0.1..86400] [--operator-clear-at-start 0|1]
  * Rows: one line per step: k enc_r enc_l (uint24) u_r_mv u_l_mv u_r u_l (Q10.21) v_p w_p
  * v_meas w_meas (Q7.24) x2hat_v x2hat_w (Q11.20) x_com y_com (Q11.20) turns th_frac saturated.
  * Exit status: 0 completed, 1 stopped early, the drive never ran or was refused, 2 bad
@@ -91,12 +99,24 @@ typedef struct {
     uint32_t steps, frames_sent, frames_received, send_errors, fb_timeouts, holds, safe_stops, deadline_misses;
     uint32_t implausible_feedback, drive_faults, reenables, long_gaps, last_long_gap_periods, max_gap_periods;
     uint32_t drive_reboots, session_renewals, bus_off_events, bus_restarts;
+    uint32_t hardware_faults, auto_clears, auto_clear_limit_hits, operator_requests, clear_refusals;
+    uint32_t drive_fault_flags, drive_clear_refusal;
 } node_stats_t;
 
 enum { CTRL_INIT = 0, CTRL_RUNNING = 1, CTRL_HOLD = 2, CTRL_SAFE_STOP = 3 }; /* ControllerState */
 
 static volatile sig_atomic_t stop_flag = 0;
 static void on_signal(int sig) { (void)sig; stop_flag = 1; }
+/* SIGUSR1: the operator asks for one OPERATOR_CLEAR (the node never sends one on its own) */
+static volatile sig_atomic_t operator_clear_flag = 0;
+static void on_operator_clear(int sig) { (void)sig; operator_clear_flag = 1; }
+#define HARDWARE_FAULTS 0x0fcu /* fault_flags bits 2-7: the board's, cleared only by an operator */
+#define AUTO_CLEAR_MAX 1000
+static long max_auto_clears = 5;
+static double auto_clear_window = 10.0;
+static int operator_clear_at_start = 0;
+static double auto_clear_s[AUTO_CLEAR_MAX]; /* when the recent automatic clears went out (a ring) */
+static long auto_clear_head = 0, auto_clear_n = 0;
 
 static int sock = -1;
 static uint8_t node_id = 1u;
@@ -484,6 +504,11 @@ static rx_t recv_until(double deadline)
             r.t = t;
             return r;
         }
+        if (operator_clear_flag) {
+            operator_clear_flag = 0;
+            send_request(DDMR_DRIVE_CONTROL_REQUEST_OPERATOR_CLEAR_CHOICE);
+            stats.operator_requests++;
+        }
         if (t >= next_hb_s) {
             send_heartbeat(t);
         }
@@ -688,13 +713,40 @@ static void on_timeout(double t)
     }
 }
 
+/* The drive's fault flags and clear refusal as it reports them (a refusal counted once per change). */
+static void note_status(const struct ddmr_drive_status_t *st)
+{
+    if (st->clear_refusal != stats.drive_clear_refusal && st->clear_refusal != 0u) stats.clear_refusals++;
+    stats.drive_clear_refusal = st->clear_refusal;
+    stats.drive_fault_flags = st->fault_flags;
+}
+
+/* CLEAR_FAULT for a communication fault, at most max_auto_clears in any auto_clear_window. */
+static void auto_clear(double t)
+{
+    while (auto_clear_n > 0 && t - auto_clear_s[auto_clear_head] >= auto_clear_window) {
+        auto_clear_head = (auto_clear_head + 1) % AUTO_CLEAR_MAX;
+        auto_clear_n--;
+    }
+    if (auto_clear_n >= max_auto_clears) {
+        stats.auto_clear_limit_hits++;
+        return;
+    }
+    auto_clear_s[(auto_clear_head + auto_clear_n) % AUTO_CLEAR_MAX] = t;
+    auto_clear_n++;
+    stats.auto_clears++;
+    send_request(DDMR_DRIVE_CONTROL_REQUEST_CLEAR_FAULT_CHOICE);
+}
+
 static void on_status(const struct ddmr_drive_status_t *st)
 {
     int prev = drive_state;
     drive_state = st->state;
+    note_status(st);
     if (drive_state == DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE && prev != DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE) {
         stats.drive_faults++;
-        send_request(DDMR_DRIVE_CONTROL_REQUEST_CLEAR_FAULT_CHOICE);
+        if ((st->fault_flags & HARDWARE_FAULTS) != 0u) stats.hardware_faults++; /* the operator's to clear */
+        else auto_clear(now_s());
     } else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE) {
         stats.reenables++;
         send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
@@ -842,13 +894,23 @@ static int startup(double startup_timeout)
         if (drive_state < 0 && wrong_version_frames >= VERSION_REFUSE_FRAMES) return -1;
         if (t >= t_end) {
             if (drive_state < 0 && wrong_version_frames > 0u) return -1;
-            fprintf(stderr, "fm_can_node: drive did not reach RUNNING within %g s (last state: %s)\n",
-                    startup_timeout, drive_state < 0 ? "no DriveStatus" : drive_state_name(drive_state));
+            fprintf(stderr, "fm_can_node: drive did not reach RUNNING within %g s (last state: %s)%s\n",
+                    startup_timeout, drive_state < 0 ? "no DriveStatus" : drive_state_name(drive_state),
+                    (drive_state == DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE && (stats.drive_fault_flags & HARDWARE_FAULTS))
+                        ? "; the drive reports a hardware fault, which only an operator's OPERATOR_CLEAR clears once "
+                          "its cause is gone (--operator-clear-at-start 1 or SIGUSR1)"
+                        : "");
             return 0;
         }
         if (drive_state >= 0 && t >= next_req) {
-            if (drive_state == DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE) send_request(DDMR_DRIVE_CONTROL_REQUEST_CLEAR_FAULT_CHOICE);
-            else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE) send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
+            if (drive_state == DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE) {
+                if ((stats.drive_fault_flags & HARDWARE_FAULTS) == 0u) {
+                    send_request(DDMR_DRIVE_CONTROL_REQUEST_CLEAR_FAULT_CHOICE);
+                } else if (operator_clear_at_start) {
+                    send_request(DDMR_DRIVE_CONTROL_REQUEST_OPERATOR_CLEAR_CHOICE);
+                    stats.operator_requests++;
+                }
+            } else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE) send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
             /* left running by someone else: restart it so that t = 0 is ours */
             else if (drive_state == DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE) send_request(DDMR_DRIVE_CONTROL_REQUEST_DISABLE_CHOICE);
             next_req = t + 0.1;
@@ -857,6 +919,7 @@ static int startup(double startup_timeout)
         if (m.kind == 1) {
             int prev = drive_state;
             drive_state = m.st.state;
+            note_status(&m.st);
             if (m.st.state == DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE && !first_seen) {
                 return 1;
             }
@@ -883,6 +946,17 @@ static uint32_t draw_session(void)
     return (uint32_t)units;
 }
 
+static const char *refusal_name(uint32_t r)
+{
+    switch (r) {
+    case 0u: return "NONE";
+    case 1u: return "BUS_OFF";
+    case 2u: return "CAUSE_PRESENT";
+    case 3u: return "OPERATOR_CLEAR_REQUIRED";
+    default: return "UNKNOWN";
+    }
+}
+
 static void write_stats(const char *path, const char *end_reason)
 {
     FILE *sf = fopen(path, "w");
@@ -903,12 +977,17 @@ static void write_stats(const char *path, const char *end_reason)
             ", \"reenables\": %" PRIu32 ", \"implausible_feedback\": %" PRIu32 ", \"long_gaps\": %" PRIu32
             ", \"last_long_gap_periods\": %" PRIu32 ", \"max_gap_periods\": %" PRIu32 ", \"drive_reboots\": %" PRIu32
             ", \"session_renewals\": %" PRIu32 ", \"bus_off_events\": %" PRIu32 ", \"bus_restarts\": %" PRIu32
+            ", \"hardware_faults\": %" PRIu32 ", \"auto_clears\": %" PRIu32 ", \"auto_clear_limit_hits\": %" PRIu32
+            ", \"operator_requests\": %" PRIu32 ", \"clear_refusals\": %" PRIu32 ", \"drive_fault_flags\": %" PRIu32
+            ", \"drive_clear_refusal\": \"%s\""
             ", \"session\": %" PRIu32 ", \"drive_session\": %" PRIu32
             ", \"protocol_version\": %u, \"peer_version\": %s, \"drive_state\": \"%s\", \"end_reason\": \"%s\"",
             stats.steps, stats.frames_sent, stats.frames_received, stats.send_errors, stats.fb_timeouts, stats.holds,
             stats.safe_stops, stats.deadline_misses, stats.drive_faults, stats.reenables, stats.implausible_feedback,
             stats.long_gaps, stats.last_long_gap_periods, stats.max_gap_periods, stats.drive_reboots,
-            stats.session_renewals, stats.bus_off_events, stats.bus_restarts, sess.own, sess.peer,
+            stats.session_renewals, stats.bus_off_events, stats.bus_restarts, stats.hardware_faults, stats.auto_clears,
+            stats.auto_clear_limit_hits, stats.operator_requests, stats.clear_refusals, stats.drive_fault_flags,
+            refusal_name(stats.drive_clear_refusal), sess.own, sess.peer,
             (unsigned)DDMR_PROTOCOL_VERSION, pv, drive_state_name(drive_state), end_reason);
     fprintf(sf,
             ", \"rx\": {\"ok\": %" PRIu32 ", \"counter_skip\": %" PRIu32 ", \"counter_repeat\": %" PRIu32
@@ -954,6 +1033,9 @@ int main(int argc, char **argv)
         else if (!strcmp(a, "--startup-timeout")) startup_timeout = strtod(v, NULL);
         else if (!strcmp(a, "--ambiguous-outage")) ambiguous_outage = strtod(v, NULL);
         else if (!strcmp(a, "--session")) session_arg = strtoll(v, NULL, 10);
+        else if (!strcmp(a, "--max-auto-clears")) max_auto_clears = strtol(v, NULL, 10);
+        else if (!strcmp(a, "--auto-clear-window")) auto_clear_window = strtod(v, NULL);
+        else if (!strcmp(a, "--operator-clear-at-start")) operator_clear_at_start = (int)strtol(v, NULL, 10);
         else {
             fprintf(stderr, "fm_can_node: unknown argument %s\n", a);
             return 2;
@@ -973,6 +1055,12 @@ int main(int argc, char **argv)
         || !(startup_timeout >= 0.01 && startup_timeout <= 3600.0)) {
         fprintf(stderr, "fm_can_node: --feedback-timeout 1e-4..60, --safe-stop-after 1e-4..3600, "
                         "--startup-timeout 0.01..3600 s\n");
+        return 2;
+    }
+    if (max_auto_clears < 0 || max_auto_clears > AUTO_CLEAR_MAX || !(auto_clear_window >= 0.1 && auto_clear_window <= 86400.0)
+        || (operator_clear_at_start != 0 && operator_clear_at_start != 1)) {
+        fprintf(stderr, "fm_can_node: --max-auto-clears 0..%d, --auto-clear-window 0.1..86400 s, "
+                        "--operator-clear-at-start 0|1\n", AUTO_CLEAR_MAX);
         return 2;
     }
     if (load_setup(setup) != 0) {
@@ -998,6 +1086,7 @@ int main(int argc, char **argv)
     ddmr_e2e_session_init(&sess, own_session);
     signal(SIGINT, on_signal);
     signal(SIGTERM, on_signal);
+    signal(SIGUSR1, on_operator_clear);
     sock = open_can(channel);
     if (sock < 0) {
         free(refs);
