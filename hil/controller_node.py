@@ -124,6 +124,8 @@ from protocol.codec import (
 from protocol.codec import ENCODER_MODULUS as WIRE_ENCODER_MODULUS
 from protocol.e2e import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, E2EReceiver, RxStatus
 from protocol.params import (
+    AUTO_CLEAR_MAX,
+    AUTO_CLEAR_WINDOW_S,
     FEEDBACK_PLAUSIBILITY_MARGIN,
     STARTUP_TIMEOUT_S,
     VERSION_REFUSE_FRAMES,
@@ -194,8 +196,8 @@ class ControllerNodeConfig:
     auto_reenable: bool = True
     # communication faults cleared on the node's own at most this often (then an operator's
     # clear is needed)
-    max_auto_clears: int = 5
-    auto_clear_window_s: float = 10.0
+    max_auto_clears: int = AUTO_CLEAR_MAX
+    auto_clear_window_s: float = AUTO_CLEAR_WINDOW_S
     # a hardware fault the drive reports at start-up is cleared by the operator who started
     # the node (OPERATOR_CLEAR, refused by the drive while its cause holds)
     operator_clear_at_start: bool = False

@@ -60,7 +60,7 @@ from hil.unixbus import HubThread, hub_listening
 from hil.unixbus import default_path as default_hub_path
 from protocol.busload import busload_table
 from protocol.codec import DEFAULT_NODE_ID, NODE_ID_MAX, mv_from_volts
-from protocol.params import NodeTimeouts
+from protocol.params import AUTO_CLEAR_MAX, AUTO_CLEAR_WINDOW_S, NodeTimeouts
 from sim.closed_loop import SimResult
 from sim.metrics import compute_metrics
 from sim.params import check_int, check_range
@@ -378,7 +378,8 @@ def _run_processes(
         ctrl_cmd = c_node.command(
             c_node.ensure_built(), channel=spec.channel or "vcan0", mode=cfg.mode, out_dir=out_dir, n_steps=n_steps,
             extra=["--feedback-timeout", repr(timeouts.feedback_timeout_s),
-                   "--safe-stop-after", repr(timeouts.safe_stop_after_s), "--startup-timeout", "120"],
+                   "--safe-stop-after", repr(timeouts.safe_stop_after_s), "--startup-timeout", "120",
+                   "--max-auto-clears", str(AUTO_CLEAR_MAX), "--auto-clear-window", repr(AUTO_CLEAR_WINDOW_S)],
         )
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     logs = [open(out_dir / f"{r}.stderr.log", "w", encoding="utf-8") for r in ("plant", "controller")]

@@ -26,9 +26,12 @@ from protocol.codec import (
     DEFAULT_NODE_ID,
     ENCODER_BITS,
     ENCODER_MODULUS,
+    FAULT_FLAG_BITS,
+    HARDWARE_FAULTS,
     NODE_ID_MAX,
     PROTOCOL_VERSION,
     SAMPLE_COUNT_MODULUS,
+    ClearRefusal,
     CmdId,
     FaultFlag,
     frame_id,
@@ -45,6 +48,8 @@ from protocol.crc16 import (
 )
 from protocol.freshness import duration_text, freshness_bound
 from protocol.params import (
+    AUTO_CLEAR_MAX,
+    AUTO_CLEAR_WINDOW_S,
     DRIVE_CMD_MARGIN_FRAC,
     FEEDBACK_PLAUSIBILITY_MARGIN,
     STARTUP_TIMEOUT_S,
@@ -360,12 +365,29 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         add("")
         L.extend(_signal_rows(msg))
         add("")
-    add("Fault flags (`DriveStatus.fault_flags`, 12 bits, latched until CLEAR_FAULT):")
+    add(f"Fault flags (`DriveStatus.fault_flags`, {FAULT_FLAG_BITS} bits, latched) and their class:")
     add("")
-    add("| bit | flag |")
-    add("|---|---|")
+    add("| bit | flag | class | cleared by |")
+    add("|---|---|---|---|")
     for flag in FaultFlag:
-        add(f"| {int(flag).bit_length() - 1} | {flag.name} |")
+        hw = bool(flag & HARDWARE_FAULTS)
+        add(f"| {int(flag).bit_length() - 1} | {flag.name} | {'hardware' if hw else 'communication'} | "
+            + ("OPERATOR_CLEAR, once the board no longer reports the cause |" if hw else
+               "CLEAR_FAULT (a controller may send it on its own) or OPERATOR_CLEAR |"))
+    add("")
+    add("Clear refusals (`DriveStatus.clear_refusal`: why the last clear request was refused; NONE "
+        "again after a clear):")
+    add("")
+    add("| value | refusal | when |")
+    add("|---|---|---|")
+    why = {
+        ClearRefusal.NONE: "no clear refused since the last accepted one",
+        ClearRefusal.BUS_OFF: "the drive's CAN controller is still bus-off",
+        ClearRefusal.CAUSE_PRESENT: "a hardware fault's cause still holds (any clear)",
+        ClearRefusal.OPERATOR_CLEAR_REQUIRED: "CLEAR_FAULT while a hardware fault is latched (its cause gone)",
+    }
+    for r in ClearRefusal:
+        add(f"| {int(r)} | {r.name} | {why[r]} |")
     add("")
     add("## E2E protection")
     add("")
@@ -680,7 +702,8 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     add("| READY | 0 V (brake) | RUNNING | DriveControl ENABLE |")
     add("| RUNNING | last accepted WheelVoltageCmd (zero-order hold), clamped to the supply | READY | DriveControl DISABLE |")
     add("| RUNNING | | FAULT | watchdog expiry, controller lost, controller reboot, bus-off, or a hardware fault |")
-    add("| FAULT | 0 V (brake) | READY | DriveControl CLEAR_FAULT, once the cause is gone (bus-off: the bus is back) |")
+    add("| READY, INIT | | FAULT | a hardware fault |")
+    add("| FAULT | 0 V (brake) | READY | DriveControl CLEAR_FAULT (communication faults only) or OPERATOR_CLEAR (every fault, once no hardware cause holds); refused while bus-off; a refusal names its reason in `clear_refusal` |")
     add("")
     wd_periods = p.watchdog_timeout_ms * p.inner_hz // 1000  # the timeout in whole period ticks
     add(
@@ -698,8 +721,21 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "implausible, ...), DriveControl and ControllerHeartbeat do not feed it."
     )
     add(
-        "- **Re-enable is explicit**: FAULT is left only by DriveControl CLEAR_FAULT (-> READY), "
-        "then ENABLE (-> RUNNING). ENABLE in FAULT is ignored. Commands received outside RUNNING "
+        "- **Fault classes**: communication faults (WATCHDOG, CONTROLLER_LOST, BUS_OFF, "
+        "CONTROLLER_REBOOT) are the link's: a controller may clear them with CLEAR_FAULT on its "
+        f"own, at most {AUTO_CLEAR_MAX} times in any {AUTO_CLEAR_WINDOW_S:g} s (the project's controllers; "
+        "then the fault waits for an operator). Hardware faults (OVERVOLTAGE, UNDERVOLTAGE, OVERCURRENT, OVERTEMP, ENCODER, "
+        "INTERNAL) are the board's: it reports the causes present every period (the C kit: "
+        "`ddmr_drive_board_faults`); a newly present cause latches its flag, 0 V and FAULT at once "
+        "from any state, and a DriveStatus goes out at once (also when the drive was already in "
+        "FAULT). Only OPERATOR_CLEAR clears them, an operator's explicit request that a controller "
+        "never sends on its own, and only once the board no longer reports the cause; CLEAR_FAULT "
+        "is refused while one is latched. Every refusal sends a DriveStatus at once with its "
+        "reason (`clear_refusal`)."
+    )
+    add(
+        "- **Re-enable is explicit**: FAULT is left only by DriveControl CLEAR_FAULT or "
+        "OPERATOR_CLEAR (-> READY), then ENABLE (-> RUNNING). ENABLE in FAULT is ignored. Commands received outside RUNNING "
         "pass the E2E checks and keep the counter in step but are not applied, and the drive "
         "echoes only commands applied while RUNNING: `cmd_counter_echo` keeps the last "
         "applied one."

@@ -49,6 +49,10 @@ FEEDBACK_PLAUSIBILITY_MARGIN = 2.0
 VERSION_REFUSE_FRAMES = 3
 # the controller gives up when the drive is not RUNNING this long after start-up [s]
 STARTUP_TIMEOUT_S = 5.0
+# A controller clears a communication fault (CLEAR_FAULT) on its own at most this often in any
+# window; past that the fault waits for an operator, as a hardware fault always does
+AUTO_CLEAR_MAX = 5
+AUTO_CLEAR_WINDOW_S = 10.0
 
 
 def timeout_ticks(timeout_s: float, tick_hz: int) -> int:

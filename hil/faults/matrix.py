@@ -1160,7 +1160,7 @@ def case_drive_overcurrent(ctx: _Ctx) -> FaultResult:
         faults = [(tt, fl) for tt, fl in st.fault_log if tt >= t_cause - 0.001]
         reaction_ms = (faults[0][0] - t_cause) * 1000.0 if faults else math.nan
         statuses = [(tt, decode_drive_status(d)) for tt, d in _tx_trace(s.plant_bus.trace, ID_STATUS) if tt >= t_cause]
-        refusals = []
+        refusals: list[tuple[int, int]] = []
         for _tt, ds in statuses:
             if ds.clear_refusal and (not refusals or refusals[-1][1] != ds.clear_refusal):
                 refusals.append((ds.state, ds.clear_refusal))

@@ -58,7 +58,7 @@ class DriveNode(Protocol):
     and session, its FAULT entries (`stats.fault_log`: node-clock time and flags, stamped
     when the drive's own clock tripped), its record, and the physics a restarted board
     inherits (`plant`, handed over by `inherit_physics`). `track_rx` hands it the harness's
-    accounting receiver."""
+    accounting receiver; `set_fault_causes` is the board's fault monitor (thread-safe)."""
 
     session: int
     state: DriveState
@@ -82,6 +82,8 @@ class DriveNode(Protocol):
     def physics_until_s(self) -> float: ...
 
     def rx_counters(self) -> RxCounters: ...
+
+    def set_fault_causes(self, causes: int) -> None: ...
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -138,9 +138,9 @@ def test_dbc_and_codec_describe_the_same_messages() -> None:
         # the same signals at the same bits (a field added later sits last in the tuple, so
         # that every older positional construction still means what it meant)
         assert sorted(f for f, *_ in LAYOUTS[spec.cmd_id]) == sorted(spec.type._fields)
-        assert sorted((s.start, s.name, s.length, s.is_signed) for s in m.signals) == [(0, "crc", 16, False)] + sorted(
-            (start, _signal(f), length, signed) for f, start, length, signed in LAYOUTS[spec.cmd_id]
-        )
+        assert sorted((s.start, s.name, s.length, s.is_signed) for s in m.signals) == [
+            (0, "crc", 16, False), *sorted((start, _signal(f), length, signed) for f, start, length, signed in LAYOUTS[spec.cmd_id])
+        ]
         counter = "sample_count" if spec.name == "EncoderFeedback" else "counter"
         assert m.get_signal_by_name("crc").start == 0 and m.get_signal_by_name("crc").length == 16
         assert m.get_signal_by_name(counter).start == 16  # byte 2: the Profile 5 counter position
