@@ -7,6 +7,10 @@
 #   make socketcan  the Linux SocketCAN controller node (needs PROTO=<dir of `ddmr protocol export`>)
 #   make drive   the drive-side protocol kit: host library (plain and UBSan), its blank port and
 #                Cortex-M4 objects (needs PROTO, as socketcan)
+#   make stm32g431  the example drive port's STM32G431 image, sizes printed (needs PROTO from
+#                `ddmr protocol export --bitrate 500000`)
+#   make conformance  the same drive app on the board link: the host build a board runs under
+#                `ddmr conformance --board-cmd` (needs PROTO)
 # `ddmr firmware build` runs all of them. Output goes to $(BUILD), never into the tree.
 BUILD ?= ../build/firmware
 CC ?= gcc
@@ -27,7 +31,7 @@ M4FLAGS := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft -O2 -ffreestanding -fno-comm
 M4LINK := -nostdlib -Wl,--gc-sections -Tport/mps2-an386/mps2_an386.ld
 M4PORT := port/mps2-an386/startup.c port/mps2-an386/semihost.c port/mps2-an386/mini_libc.c
 
-.PHONY: all host m4 blank socketcan drive clean
+.PHONY: all host m4 blank socketcan drive stm32g431 conformance clean
 all: host m4 blank
 
 host: $(HOST)/libfm.so $(HOST)/fm_replay $(HOST)/fm_replay_san
@@ -104,6 +108,47 @@ $(M4)/ddmr_drive.o: src/ddmr_drive.c $(DRIVE_HDRS)
 $(M4)/ddmr_e2e.o: $(PROTO)/ddmr_e2e.c $(DRIVE_HDRS)
 	@mkdir -p $(dir $@)
 	$(ARMCC) $(WARN) -I$(PROTO) $(M4FLAGS) -c -o $@ $(PROTO)/ddmr_e2e.c
+
+# The example drive port (port/stm32g431/): the kit, the portable drive app and the
+# register-level STM32G431 hardware layer with its own startup and linker script, hard-float
+# ABI at -Os. The sizes of the kit, the app, the hardware layer and the linked image are
+# printed (docs/FIRMWARE.md quotes them; tests/firmware/test_stm32_port.py holds it to them).
+STM32 := $(BUILD)/stm32g431
+STM32_DIR := port/stm32g431
+STM32FLAGS := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard -Os -ffreestanding -fno-common \
+	-ffunction-sections -fdata-sections -fno-tree-loop-distribute-patterns
+STM32INC := -Iinclude -I$(PROTO) -I$(STM32_DIR)
+STM32_HDRS := $(DRIVE_HDRS) $(PROTO)/ddmr_bit_timing.h $(STM32_DIR)/ddmr_board.h $(STM32_DIR)/stm32g431_regs.h
+STM32_OBJS := $(STM32)/ddmr_drive.o $(STM32)/ddmr_e2e.o $(STM32)/drive_app.o $(STM32)/board_stm32g431.o \
+	$(STM32)/startup_stm32g431.o $(STM32)/mini_libc.o
+stm32g431: $(STM32)/ddmr_drive_stm32g431.elf $(STM32)/ddmr_drive_stm32g431.bin
+	arm-none-eabi-size $(STM32_OBJS) $(STM32)/ddmr_drive_stm32g431.elf
+
+$(STM32)/ddmr_drive.o: src/ddmr_drive.c $(STM32_HDRS)
+$(STM32)/ddmr_e2e.o: $(PROTO)/ddmr_e2e.c $(STM32_HDRS)
+$(STM32)/drive_app.o $(STM32)/board_stm32g431.o $(STM32)/startup_stm32g431.o: $(STM32)/%.o: $(STM32_DIR)/%.c $(STM32_HDRS)
+$(STM32)/mini_libc.o: port/mps2-an386/mini_libc.c
+$(STM32_OBJS):
+	@mkdir -p $(dir $@)
+	$(ARMCC) $(WARN) $(STM32INC) $(STM32FLAGS) -c -o $@ $<
+
+$(STM32)/ddmr_drive_stm32g431.elf: $(STM32_OBJS) $(STM32_DIR)/stm32g431.ld
+	$(ARMCC) $(STM32FLAGS) -nostdlib -Wl,--gc-sections -T$(STM32_DIR)/stm32g431.ld \
+		-Wl,-Map=$(STM32)/ddmr_drive_stm32g431.map -o $@ $(STM32_OBJS) -lgcc
+
+$(STM32)/ddmr_drive_stm32g431.bin: $(STM32)/ddmr_drive_stm32g431.elf
+	arm-none-eabi-objcopy -O binary $< $@
+
+# The host build of the same drive app (port/conformance/): the board link's hardware layer
+# (a Unix hub for CAN, the plant link for the PWM, encoders and fault inputs, a receive thread
+# as the CAN receive interrupt).
+conformance: $(BUILD)/conformance/ddmr_board_host
+
+$(BUILD)/conformance/ddmr_board_host: $(DRIVE) $(STM32_DIR)/drive_app.c port/conformance/board_host.c \
+		$(DRIVE_HDRS) $(STM32_DIR)/ddmr_board.h
+	@mkdir -p $(dir $@)
+	$(CC) $(WARN) -Iinclude -I$(PROTO) -I$(STM32_DIR) -O2 -pthread -o $@ $(DRIVE) $(STM32_DIR)/drive_app.c \
+		port/conformance/board_host.c
 
 blank: $(BUILD)/blank/fm_blank.o
 
