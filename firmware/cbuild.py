@@ -56,6 +56,20 @@ class Artefacts:
     def socketcan_node(self) -> Path:
         return self.build_dir / "socketcan" / "fm_can_node"
 
+    @property
+    def stm32_dir(self) -> Path:
+        """The example drive port's STM32G431 objects and image (`make stm32g431`)."""
+        return self.build_dir / "stm32g431"
+
+    @property
+    def stm32_elf(self) -> Path:
+        return self.stm32_dir / "ddmr_drive_stm32g431.elf"
+
+    @property
+    def board_host(self) -> Path:
+        """The same drive app on the board link of `ddmr conformance --board-cmd`."""
+        return self.build_dir / "conformance" / "ddmr_board_host"
+
 
 def artefacts(build_dir: Path | None = None) -> Artefacts:
     return Artefacts(build_dir=(build_dir or DEFAULT_BUILD_DIR).resolve())
@@ -71,6 +85,23 @@ def build_with_protocol(target: str, *, build_dir: Path | None = None) -> Artefa
     proto = art.build_dir / "protocol"
     export_if_changed(proto)
     build((target, f"PROTO={proto}"), build_dir=build_dir)
+    return art
+
+
+# the example drive port's bus (its bit timing comes from the bundle exported at this rate)
+STM32_BITRATE_BPS = 500_000
+
+
+def build_stm32_port(*, build_dir: Path | None = None) -> Artefacts:
+    """The example drive port: export the board bundle at STM32_BITRATE_BPS next to the
+    build (only the files that changed) and make its STM32G431 image and its host build.
+    Raises OSError or FirmwareBuildError."""
+    from protocol.export import export_if_changed
+
+    art = artefacts(build_dir)
+    proto = art.build_dir / f"protocol-{STM32_BITRATE_BPS // 1000}k"
+    export_if_changed(proto, bitrate_bps=STM32_BITRATE_BPS)
+    build(("stm32g431", "conformance", f"PROTO={proto}"), build_dir=build_dir)
     return art
 
 

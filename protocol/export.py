@@ -821,7 +821,7 @@ def export(out_dir: Path, *, node_id: int = DEFAULT_NODE_ID, scenario: Any | Non
     return written
 
 
-def export_if_changed(out_dir: Path) -> Path:
+def export_if_changed(out_dir: Path, *, bitrate_bps: int | None = None) -> Path:
     """`export` into out_dir, rewriting only the files whose bytes changed, so that make
     does not rebuild C that is up to date (the firmware builds' protocol directory)."""
     import shutil
@@ -829,7 +829,7 @@ def export_if_changed(out_dir: Path) -> Path:
 
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
-        for src in export(Path(tmp)):
+        for src in export(Path(tmp), bitrate_bps=bitrate_bps):
             dst = out_dir / src.name
             if not dst.exists() or dst.read_bytes() != src.read_bytes():
                 shutil.copyfile(src, dst)
