@@ -25,6 +25,7 @@ from firmware import cbuild
 from hil.unixbus import HubThread, UnixHubBus
 from protocol.codec import (
     PROTOCOL_VERSION,
+    ClearRefusal,
     CmdId,
     ControllerHeartbeat,
     DriveControl,
@@ -33,6 +34,7 @@ from protocol.codec import (
     DriveState,
     DriveStatus,
     EncoderFeedback,
+    FaultFlag,
     WheelVoltageCmd,
     encode,
     encode_controller_heartbeat,
@@ -170,7 +172,7 @@ def test_sizes_are_printed_and_the_docs_quote_them(art: cbuild.Artefacts) -> Non
 class PlantLink:
     """The harness's side of the plant link, minimal: takes the board's 'B', answers every
     'P' at once with an 'E' whose counters advance STEP_R / STEP_L per period (power good,
-    no fault cause, error-active), and records every 'P'."""
+    error-active, the fault causes of `causes`), and records every 'P'."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -181,6 +183,7 @@ class PlantLink:
         self.hello: bytes | None = None
         self.periods: list[tuple[int, int, int]] = []  # (period_index, u_r_mv, u_l_mv)
         self.conn: socket.socket | None = None
+        self.causes = 0  # the fault causes every 'E' reports from now on (FaultFlag hardware bits)
         self._thread = threading.Thread(target=self._serve, name="plant-link", daemon=True)
         self._thread.start()
 
@@ -200,7 +203,8 @@ class PlantLink:
                 _, index, u_r, u_l = P_PACKET.unpack(pkt)
                 self.periods.append((index, u_r, u_l))
                 k += 1
-                conn.send(E_PACKET.pack(b"E", (STEP_R * k) & 0xFFFF_FFFF, (STEP_L * k) & 0xFFFF_FFFF, 0, 0, 0, 0, 1))
+                conn.send(E_PACKET.pack(b"E", (STEP_R * k) & 0xFFFF_FFFF, (STEP_L * k) & 0xFFFF_FFFF, self.causes,
+                                        0, 0, 0, 1))
         except OSError:
             return
 
@@ -307,6 +311,54 @@ def _stop(proc: subprocess.Popen[str]) -> None:
         proc.wait(timeout=10)
 
 
+class Commanding:
+    """`every` for Controller.wait_for while RUNNING: a WheelVoltageCmd per call (10 ms), the
+    session and heartbeat pair every 100 ms."""
+
+    def __init__(self, ctrl: Controller, u_r_mv: int, u_l_mv: int) -> None:
+        self.ctrl, self.u_r_mv, self.u_l_mv = ctrl, u_r_mv, u_l_mv
+        self.last_hb_s = 0.0
+
+    def __call__(self) -> None:
+        self.ctrl.command(self.u_r_mv, self.u_l_mv)
+        if time.monotonic() - self.last_hb_s >= 0.1:
+            self.ctrl.heartbeat()
+            self.last_hb_s = time.monotonic()
+
+
+def _start(art: cbuild.Artefacts, hub: HubThread, plant: PlantLink) -> subprocess.Popen[str]:
+    return subprocess.Popen([str(art.board_host)], env=_env(hub, plant), stderr=subprocess.PIPE, text=True)
+
+
+def _to_running(ctrl: Controller, plant: PlantLink, cmd: Commanding) -> None:
+    """From the boot hello to RUNNING with `cmd`'s voltage on the bridges (in a 'P')."""
+    hello = ctrl.wait_for(lambda m: isinstance(m, DriveSession), 10.0)
+    assert hello.session == DRIVE_SESSION and hello.protocol_version == PROTOCOL_VERSION
+    ready = ctrl.wait_for(lambda m: isinstance(m, DriveStatus) and m.state == DriveState.READY, 10.0,
+                          every=ctrl.heartbeat)
+    assert ready.protocol_version == PROTOCOL_VERSION and ready.session_low == DRIVE_SESSION & 0xFF
+    assert ready.fault_flags == 0
+    ctrl.wait_for(lambda m: isinstance(m, EncoderFeedback) and m.enc_r != 0, 10.0, every=ctrl.heartbeat)
+    before_enable = len(plant.periods)
+    assert before_enable > 0 and all((u_r, u_l) == (0, 0) for _, u_r, u_l in plant.periods[:before_enable])
+    ctrl.control(DriveRequest.ENABLE)
+    ctrl.wait_for(lambda m: isinstance(m, DriveStatus) and m.state == DriveState.RUNNING, 10.0,
+                  every=cmd, every_s=0.01)
+    _wait_bridges(ctrl, plant, cmd, (cmd.u_r_mv, cmd.u_l_mv))
+
+
+def _wait_bridges(ctrl: Controller, plant: PlantLink, every: Callable[[], None], u_mv: tuple[int, int]) -> int:
+    """The index of the first 'P' from now on that holds u_mv."""
+    first = len(plant.periods)
+    t_end = time.monotonic() + 10.0
+    while time.monotonic() < t_end:
+        for index, u_r, u_l in plant.periods[first:]:
+            if (u_r, u_l) == u_mv:
+                return index
+        ctrl.wait_for(lambda m: isinstance(m, EncoderFeedback), 1.0, every=every, every_s=0.01)
+    raise AssertionError(f"no period held {u_mv}; the last: {plant.periods[-3:]}")
+
+
 def test_host_build_handshake_feedback_and_the_bridge_voltage(art: cbuild.Artefacts,
                                                              link: tuple[HubThread, PlantLink]) -> None:
     """The same drive app as the image, on the board link: 'B' with link version 1 and the
@@ -316,39 +368,16 @@ def test_host_build_handshake_feedback_and_the_bridge_voltage(art: cbuild.Artefa
     from 0, 0 V until ENABLE, then the commanded voltage; exit 0 when the plant link closes."""
     hub, plant = link
     bus = UnixHubBus(channel=hub.path)
-    proc = subprocess.Popen([str(art.board_host)], env=_env(hub, plant), stderr=subprocess.PIPE, text=True)
+    proc = _start(art, hub, plant)
     try:
         ctrl = Controller(bus)
-        hello = ctrl.wait_for(lambda m: isinstance(m, DriveSession), 10.0)
-        assert hello.session == DRIVE_SESSION and hello.protocol_version == PROTOCOL_VERSION
-        ready = ctrl.wait_for(lambda m: isinstance(m, DriveStatus) and m.state == DriveState.READY, 10.0,
-                              every=ctrl.heartbeat)
-        assert ready.protocol_version == PROTOCOL_VERSION and ready.session_low == DRIVE_SESSION & 0xFF
-        assert ready.fault_flags == 0
-        ctrl.wait_for(lambda m: isinstance(m, EncoderFeedback) and m.enc_r != 0, 10.0, every=ctrl.heartbeat)
+        _to_running(ctrl, plant, Commanding(ctrl, 1500, -1200))
+        assert plant.hello == B_PACKET.pack(b"B", 1, PERIOD_US)
         inv7 = pow(STEP_R, -1, 1 << 16)
+        assert len(ctrl.feedback) >= 2
         for fb in ctrl.feedback:  # one plant step count k explains both wheels
             k = (fb.enc_r * inv7) % (1 << 16)
             assert fb.enc_l == (STEP_L * k) % (1 << 16), fb
-        assert plant.hello == B_PACKET.pack(b"B", 1, PERIOD_US)
-        before_enable = len(plant.periods)
-        assert before_enable > 0 and all((u_r, u_l) == (0, 0) for _, u_r, u_l in plant.periods[:before_enable])
-
-        ctrl.control(DriveRequest.ENABLE)
-        last_hb = [0.0]
-
-        def drive() -> None:
-            ctrl.command(1500, -1200)
-            if time.monotonic() - last_hb[0] >= 0.1:
-                ctrl.heartbeat()
-                last_hb[0] = time.monotonic()
-
-        ctrl.wait_for(lambda m: isinstance(m, DriveStatus) and m.state == DriveState.RUNNING, 10.0,
-                      every=drive, every_s=0.01)
-        t_end = time.monotonic() + 10.0
-        while not any((u_r, u_l) == (1500, -1200) for _, u_r, u_l in plant.periods) and time.monotonic() < t_end:
-            ctrl.wait_for(lambda m: isinstance(m, EncoderFeedback), 1.0, every=drive, every_s=0.01)
-        assert any((u_r, u_l) == (1500, -1200) for _, u_r, u_l in plant.periods)
         indices = [i for i, *_ in plant.periods]
         assert indices == list(range(len(indices)))
 
@@ -360,9 +389,56 @@ def test_host_build_handshake_feedback_and_the_bridge_voltage(art: cbuild.Artefa
         bus.shutdown()
 
 
+def test_host_build_latches_a_board_fault_cause(art: cbuild.Artefacts, link: tuple[HubThread, PlantLink]) -> None:
+    """The board's fault inputs reach the kit every period (ddmr_drive_board_faults): an
+    overcurrent cause on the link mid-run is FAULT with OVERCURRENT and 0 V on the bridges
+    while commands keep coming; while the cause holds CLEAR_FAULT and OPERATOR_CLEAR are
+    refused (CAUSE_PRESENT); once it is gone a bare CLEAR_FAULT is refused
+    (OPERATOR_CLEAR_REQUIRED) and OPERATOR_CLEAR accepted (READY)."""
+    hub, plant = link
+    bus = UnixHubBus(channel=hub.path)
+    proc = _start(art, hub, plant)
+    try:
+        ctrl = Controller(bus)
+        cmd = Commanding(ctrl, 2000, 2000)
+        _to_running(ctrl, plant, cmd)
+        plant.causes = int(FaultFlag.OVERCURRENT)
+        fault = ctrl.wait_for(lambda m: isinstance(m, DriveStatus) and m.state == DriveState.FAULT, 10.0,
+                              every=cmd, every_s=0.01)
+        assert fault.fault_flags == FaultFlag.OVERCURRENT
+        _wait_bridges(ctrl, plant, cmd, (0, 0))
+
+        def refused(why: ClearRefusal) -> Callable[[Any], bool]:
+            return lambda m: isinstance(m, DriveStatus) and m.clear_refusal == why
+
+        for req in (DriveRequest.CLEAR_FAULT, DriveRequest.OPERATOR_CLEAR):
+            ctrl.control(req)
+            ctrl.wait_for(refused(ClearRefusal.CAUSE_PRESENT), 10.0, every=ctrl.heartbeat)
+            for _ in range(2):  # the statuses after it: still refused, still FAULT
+                st = ctrl.wait_for(lambda m: isinstance(m, DriveStatus), 10.0, every=ctrl.heartbeat)
+                assert (st.state, st.clear_refusal) == (DriveState.FAULT, ClearRefusal.CAUSE_PRESENT), st
+        plant.causes = 0
+        n0 = len(plant.periods)
+        t_end = time.monotonic() + 10.0
+        while len(plant.periods) < n0 + 3 and time.monotonic() < t_end:  # the cause gone for a period
+            time.sleep(0.01)
+        ctrl.control(DriveRequest.CLEAR_FAULT)
+        st = ctrl.wait_for(refused(ClearRefusal.OPERATOR_CLEAR_REQUIRED), 10.0, every=ctrl.heartbeat)
+        assert st.state == DriveState.FAULT
+        ctrl.control(DriveRequest.OPERATOR_CLEAR)
+        st = ctrl.wait_for(lambda m: isinstance(m, DriveStatus) and m.state == DriveState.READY, 10.0,
+                           every=ctrl.heartbeat)
+        assert st.fault_flags == 0 and st.clear_refusal == ClearRefusal.NONE
+        plant.close()
+        assert proc.wait(timeout=10) == 0
+    finally:
+        _stop(proc)
+        bus.shutdown()
+
+
 def test_host_build_exits_0_when_the_hub_closes(art: cbuild.Artefacts, link: tuple[HubThread, PlantLink]) -> None:
     hub, plant = link
-    proc = subprocess.Popen([str(art.board_host)], env=_env(hub, plant), stderr=subprocess.PIPE, text=True)
+    proc = _start(art, hub, plant)
     try:
         t_end = time.monotonic() + 10.0
         while len(plant.periods) < 20 and time.monotonic() < t_end:

@@ -16,17 +16,7 @@
 
 #include <stdint.h>
 
-#include "ddmr_drive_port.h"
-
-/* The hardware fault causes of DriveStatus.fault_flags (protocol.codec.FaultFlag). The kit
- * names them once the fault API of protocol version 4 is in ddmr_drive.h; until then the
- * board uses the protocol's numbers under the same names. */
-#if !defined(DDMR_FAULT_OVERCURRENT)
-#define DDMR_FAULT_OVERCURRENT 0x010u
-#endif
-#if !defined(DDMR_FAULT_OVERTEMP)
-#define DDMR_FAULT_OVERTEMP 0x020u
-#endif
+#include "ddmr_drive.h"
 
 /* What board_idle() returns while the board keeps running; anything else is the process's
  * exit status (the host build; the part never stops). */
@@ -78,8 +68,9 @@ void board_read_encoders(uint32_t *enc_r_p, uint32_t *enc_l_p);
  * of the supply, clamped to it. */
 void board_set_bridges_mv(int16_t u_r_mv, int16_t u_l_mv);
 
-/* The hardware fault causes present now: DDMR_FAULT_OVERCURRENT (the current comparator
- * tripped since the last call or still trips), DDMR_FAULT_OVERTEMP. */
+/* The hardware fault causes present now, as ddmr_drive.h's DDMR_FAULT_* hardware bits
+ * (DDMR_FAULT_HARDWARE_MASK): here DDMR_FAULT_OVERCURRENT (the current comparator tripped
+ * since the last call or still trips) and DDMR_FAULT_OVERTEMP. */
 uint16_t board_fault_causes(void);
 
 /* The power stage's self-test: supply in range, gate driver ready. 1 good, 0 not (yet). */

@@ -8,8 +8,10 @@
  *   reentrant and the frame must not wait for the period to leave the controller's FIFO).
  * - drive_app_period(): the period-timer interrupt's body (lower priority). Every kit call
  *   of the instance happens here, in the kit's order: the tick once, power_ok while INIT
- *   once the power stage is good, the CAN status register, the hardware fault causes, every
- *   frame of the ring, poll, period, then the held voltage to the H-bridges.
+ *   once the power stage is good, the CAN status register, the hardware fault causes
+ *   (ddmr_drive_board_faults: a new cause faults the drive at once, 0 V, latched until an
+ *   operator's clear after the cause is gone), every frame of the ring, poll, period, then
+ *   the held voltage to the H-bridges.
  * - main(): the hardware, the session from NVM, the kit's boot, then the interrupts; the
  *   main loop calls nothing of the kit.
  *
@@ -59,8 +61,8 @@ static uint32_t app_now(void *ctx)
     return board_tick();
 }
 
-/* The kit refuses a bad config (session 0, node ID > 63): the board then stays silent with
- * its bridges braked, which is what an unconfigured drive must do. */
+/* The kit refuses a bad config (session 0, node ID > 63): main then stops with the bridges
+ * at 0 V and no interrupt enabled, silent on the bus, as an unconfigured drive must be. */
 static int drive_app_start(void)
 {
     ddmr_drive_config_t cfg;
@@ -118,11 +120,7 @@ void drive_app_period(void)
         ddmr_drive_power_ok(&drive, now);
     }
     ddmr_drive_can_status(&drive, can_state, tec, rec, now);
-#if defined(DDMR_REQ_OPERATOR_CLEAR)
     (void)ddmr_drive_board_faults(&drive, causes, now);
-#else
-    (void)causes; /* the kit takes them once its fault API (protocol version 4) is in */
-#endif
 
     while (tail != rx_head) {
         ddmr_frame_t frame;
