@@ -58,6 +58,15 @@ static uint8_t board_can_state(uint8_t *tec_p, uint8_t *rec_p)
     return (uint8_t)DDMR_CAN_ERROR_ACTIVE;
 }
 
+/* Board: the hardware fault causes present now (DDMR_FAULT_* hardware bits: the overcurrent
+ * comparator, the temperature limit, supply under/over voltage, an encoder or internal
+ * fault). Report a cause for as long as it holds: the kit latches it and refuses
+ * OPERATOR_CLEAR until it is gone. */
+static uint16_t board_fault_causes(void)
+{
+    return 0u;
+}
+
 /* Board: the 1 kHz tick counter (SysTick interrupt count, or a free-running timer). */
 static uint32_t board_now(void *ctx)
 {
@@ -128,6 +137,7 @@ void board_period_isr(void)
         ddmr_drive_power_ok(&drive, now);
     }
     ddmr_drive_can_status(&drive, can_state, tec, rec, now);
+    (void)ddmr_drive_board_faults(&drive, board_fault_causes(), now);
 
     while (tail != rx_head) {
         ddmr_frame_t frame;
