@@ -259,9 +259,9 @@ def mv_from_volts(u_v: float) -> int:
     """Volts -> int16 mV: C `round(u_v / 0.001)` (half away from zero), saturated at
     +/-32767, NaN -> 0.
 
-    Bit-identical to the cantools-generated `ddmr_wheel_voltage_cmd_u_r_encode()` inside
-    the range (that C has no saturation). Symmetric saturation (never -32768) so that
-    negating a command cannot overflow.
+    The exported C has no volts (its helper is `ddmr_wheel_voltage_cmd_u_r_from_mv()`,
+    integer mV); tests/protocol/test_export.py holds this to C99 round(). Symmetric
+    saturation (never -32768) so that negating a command cannot overflow.
     """
     if u_v != u_v:  # NaN
         return 0

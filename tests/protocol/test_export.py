@@ -41,6 +41,7 @@ GOLDEN = Path(__file__).resolve().parent / "golden" / "protocol"
 UPDATE = os.environ.get("DDMR_UPDATE_GOLDEN") == "1"
 GCC = shutil.which("gcc")
 DB = cantools.database.load_file(str(ROOT / "protocol/ddmr.dbc"), strict=True)
+SCALED = [(m, s) for m in DB.messages for s in m.signals if s.scale != 1 or s.offset != 0]
 
 
 @pytest.fixture(scope="module")
@@ -237,7 +238,18 @@ def _harness_source() -> str:
     }}"""
         )
     dispatch = "\n".join(blocks)
+    ranges = "\n".join(
+        f'    if (strcmp(name, "{_snake(m.name)}.{s.name}") == 0) {{ return (int)ddmr_{_snake(m.name)}_{s.name}_is_in_range'
+        f'(({"int" if s.is_signed else "uint"}{_ctype_bits(s.length)}_t)v); }}'
+        for m in DB.messages for s in m.signals
+    )
+    helpers = "\n".join(
+        f'    if (strcmp(name, "{_snake(m.name)}.{s.name}") == 0) {{ int32_t r = (int32_t)ddmr_{_snake(m.name)}_{s.name}'
+        f'_from_mv(v); *back = ddmr_{_snake(m.name)}_{s.name}_to_mv(ddmr_{_snake(m.name)}_{s.name}_from_mv(v)); return r; }}'
+        for m, s in SCALED
+    )
     return f"""
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -266,6 +278,19 @@ static int message(char op, const char *name, long long *v, uint8_t *buf)
 {{
 {dispatch}
     return 2;
+}}
+
+static int in_range(const char *name, long long v)
+{{
+{ranges}
+    return -1;
+}}
+
+static int32_t from_mv(const char *name, int32_t v, int32_t *back)
+{{
+{helpers}
+    *back = 0;
+    return 0;
 }}
 
 static ddmr_e2e_rx_state_t states[4];
@@ -317,8 +342,18 @@ int main(void)
             st = ddmr_e2e_check(&states[slot], &sess, id, buf, (uint8_t)dlc, DDMR_SAMPLE_COUNT_BITS, 0u, 0u, &info);
             printf("%d %u %lu\\n", (int)st, (unsigned)info.lost, ddmr_rx_accepted(st) ? (unsigned long)info.n : 0ul);
         }} else if (op == 'V') {{
+            /* C99 round() of volts / LSB: the reference mv_from_volts is held to (not the
+               exported C, which has no floating point) */
             double u = strtod(strtok(NULL, " \\n"), NULL);
-            printf("%d\\n", (int)ddmr_wheel_voltage_cmd_u_r_encode(u));
+            printf("%d\\n", (int)round(u / 0.001));
+        }} else if (op == 'R') {{
+            char *name = strtok(NULL, " \\n");
+            printf("%d\\n", in_range(name, strtoll(strtok(NULL, " \\n"), NULL, 10)));
+        }} else if (op == 'M') {{
+            char *name = strtok(NULL, " \\n");
+            int32_t back;
+            int32_t r = from_mv(name, (int32_t)strtol(strtok(NULL, " \\n"), NULL, 10), &back);
+            printf("%ld %ld\\n", (long)r, (long)back);
         }}
     }}
     return 0;
@@ -440,13 +475,105 @@ def test_c_e2e_check_classifies_like_python(harness: Path) -> None:
     assert {0, 1, 2, 3, 4, 5} <= statuses, statuses
 
 
-def test_c_voltage_encode_rounds_like_mv_from_volts(harness: Path) -> None:
+def test_mv_from_volts_rounds_like_c_round(harness: Path) -> None:
+    """The exported C has no volts (integer mV only); the controller's volts -> mV rounding
+    is still C99 round() of volts / 1 mV, compiled here in the harness."""
     rng = random.Random(11)
     values = [rng.uniform(-32.7, 32.7) for _ in range(3000)]
     values += [(k + 0.5) * 0.001 for k in range(-2000, 2000)]  # ties and near-ties
     values += [0.0, -0.0, 0.0005, -0.0005, 0.0015, 32.767, -32.767]
     out = _run(harness, [f"V {v!r}" for v in values])
     assert [int(x) for x in out] == [mv_from_volts(v) for v in values]
+
+
+def test_c_range_checks_follow_the_dbc(harness: Path) -> None:
+    """cantools' raw-range check of every signal against the DBC's [minimum, maximum] /
+    scale, at the edges of the range and of the C type."""
+    lines, expected = [], []
+    for m in DB.messages:
+        for s in m.signals:
+            lo, hi = round(s.minimum / s.scale), round(s.maximum / s.scale)
+            bits = _ctype_bits(s.length)
+            tmin, tmax = (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if s.is_signed else (0, (1 << bits) - 1)
+            for v in sorted(x for x in {tmin, tmax, lo, hi, lo - 1, hi + 1, (lo + hi) // 2} if tmin <= x <= tmax):
+                lines.append(f"R {_snake(m.name)}.{s.name} {v}")
+                expected.append(str(int(lo <= v <= hi)))
+    assert len(lines) > 100
+    assert _run(harness, lines) == expected
+    assert "0" in expected and "1" in expected
+
+
+def test_c_integer_helpers_are_mv_saturated_to_the_dbc_range(harness: Path) -> None:
+    """The physical helpers in integer mV that replace cantools' double encode/decode:
+    `_from_mv` is the raw value (1 mV per LSB) saturated to the DBC range, `_to_mv` its
+    inverse, over the int32 input range."""
+    assert [(m.name, s.name) for m, s in SCALED] == [("WheelVoltageCmd", "u_r"), ("WheelVoltageCmd", "u_l")]
+    rng = random.Random(12)
+    values = [-(1 << 31), (1 << 31) - 1, -32769, -32768, -32767, -1, 0, 1, 32766, 32767, 32768, 100_000, -100_000]
+    values += [rng.randint(-40_000, 40_000) for _ in range(2000)] + [rng.randint(-(1 << 31), (1 << 31) - 1) for _ in range(200)]
+    lines, expected = [], []
+    for m, s in SCALED:
+        lo, hi = round(s.minimum / s.scale), round(s.maximum / s.scale)
+        for v in values:
+            lines.append(f"M {_snake(m.name)}.{s.name} {v}")
+            r = max(lo, min(hi, v))
+            expected.append(f"{r} {r}")
+    assert _run(harness, lines) == expected
+    # the same raw value the Python codec packs for that many mV
+    arb, frame = encode(WheelVoltageCmd(0, True, 0, -32768, 32767))
+    got = DB.decode_message(arb, frame, decode_choices=False, scaling=False)
+    assert (got["u_r"], got["u_l"]) == (-32768, 32767)
+
+
+# the run-time ABI's floating-point helpers (RTABI 4.1.2: __aeabi_dmul, __aeabi_cdcmple, __aeabi_i2d, ...),
+# libgcc's generic names and the libm calls cantools' use_round emits
+_FLOAT_SYMBOL_RE = re.compile(r"^(__aeabi_(?:c?[df]\w*|u?[il]2[df])|__(add|sub|mul|div|neg|cmp|eq|ne|lt|le|gt|ge|unord|fix|float|extend|trunc)"
+                              r"[sdt]f\w*|round|lround|llround|floor|ceil|fabs)$")
+# the Armv7E-M FPU instructions (VFPv4-SP: vadd.f32, vmov, vldr, vcvt, vpush, vmrs, ...)
+_VFP_INSN_RE = re.compile(r"^\s*[0-9a-f]+:\s+(?:[0-9a-f]{4} ?){1,2}\s+(v[a-z]+)", re.M)
+
+
+def _float_use(obj: Path) -> tuple[list[str], list[str]]:
+    """(floating-point helper or libm symbols obj calls, FPU instructions obj contains)."""
+    nm = subprocess.run(["arm-none-eabi-nm", "-u", str(obj)], capture_output=True, text=True, check=True).stdout
+    undefined = [line.split()[-1] for line in nm.splitlines() if line.strip()]
+    dis = subprocess.run(["arm-none-eabi-objdump", "-d", str(obj)], capture_output=True, text=True, check=True).stdout
+    return [s for s in undefined if _FLOAT_SYMBOL_RE.match(s)], sorted(set(_VFP_INSN_RE.findall(dis)))
+
+
+_M4F = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard",
+        "-mfpu=fpv4-sp-d16", "-ffreestanding", "-O2"]
+# a freestanding toolchain without newlib has no <string.h>; the board's own libc has one
+_STRING_H = "#include <stddef.h>\nvoid *memset(void *s, int c, size_t n);\nvoid *memcpy(void *d, const void *s, size_t n);\n"
+
+
+@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="needs arm-none-eabi-gcc and binutils")
+def test_exported_c_uses_no_floating_point_on_a_cortex_m4f(exported: Path, tmp_path: Path) -> None:
+    """Compiled for a Cortex-M4F with the hard-float ABI, the exported protocol C calls no
+    soft-float helper (__aeabi_d*, __aeabi_f*) or libm and holds no FPU instruction; the
+    check itself finds a double and a float function (so a float left in the C fails it)."""
+    shim = tmp_path / "shim"
+    shim.mkdir()
+    (shim / "string.h").write_text(_STRING_H)
+    (tmp_path / "with_double.c").write_text("double with_double(double x) { return x * 0.001 + (double)(int)x; }\n")
+    (tmp_path / "with_float.c").write_text("float with_float(float x) { return x * 0.001f; }\n")
+    for src in ("with_double.c", "with_float.c"):
+        subprocess.run(["arm-none-eabi-gcc", *_M4F, "-c", src, "-o", src + ".o"], cwd=tmp_path, check=True)
+    calls, insns = _float_use(tmp_path / "with_double.c.o")
+    assert any(c.startswith("__aeabi_d") for c in calls) and insns, (calls, insns)
+    calls, insns = _float_use(tmp_path / "with_float.c.o")
+    assert {"vmul", "vldr"} <= set(insns) or {"vmul", "vmov"} <= set(insns), insns
+    for src in ("ddmr.c", "ddmr_e2e.c"):
+        obj = tmp_path / (src + ".o")
+        res = subprocess.run(["arm-none-eabi-gcc", *_M4F, f"-I{shim}", f"-I{exported}", "-c", str(exported / src),
+                              "-o", str(obj)], capture_output=True, text=True)
+        assert res.returncode == 0, f"{src}: {res.stderr}"
+        assert _float_use(obj) == ([], []), src
+    nm = subprocess.run(["arm-none-eabi-nm", "-u", str(tmp_path / "ddmr.c.o")], capture_output=True, text=True,
+                        check=True).stdout
+    assert [line.split()[-1] for line in nm.splitlines() if line.strip()] == ["memset"]
+    for text in ((exported / "ddmr.h").read_text(), (exported / "ddmr.c").read_text()):
+        assert not re.search(r"\b(double|float)\b|math\.h|_encode\(|_decode\(|is_in_phys_range", text)
 
 
 # --- CLI -----------------------------------------------------------------------------

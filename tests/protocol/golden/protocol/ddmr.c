@@ -29,7 +29,6 @@
  * SOFTWARE.
  */
 
-#include <math.h>
 #include <string.h>
 
 #include "ddmr.h"
@@ -114,15 +113,6 @@ static inline uint32_t unpack_right_shift_u32(
     return (uint32_t)((uint32_t)(value & mask) >> shift);
 }
 
-static uint64_t cantools_unsigned_from_double(double value)
-{
-    if (value < 0) {
-        return 0;
-    }
-
-    return (uint64_t)value;
-}
-
 int ddmr_drive_status_pack(
     uint8_t *dst_p,
     const struct ddmr_drive_status_t *src_p,
@@ -178,36 +168,11 @@ int ddmr_drive_status_init(struct ddmr_drive_status_t *msg_p)
     return 0;
 }
 
-uint16_t ddmr_drive_status_crc_encode(double value)
-{
-    return (uint16_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_status_crc_decode(uint16_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_drive_status_crc_is_in_range(uint16_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_drive_status_crc_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 65535.0));
-}
-
-uint8_t ddmr_drive_status_counter_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_status_counter_decode(uint8_t value)
-{
-    return ((double)value);
 }
 
 bool ddmr_drive_status_counter_is_in_range(uint8_t value)
@@ -217,41 +182,11 @@ bool ddmr_drive_status_counter_is_in_range(uint8_t value)
     return (true);
 }
 
-bool ddmr_drive_status_counter_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_drive_status_protocol_version_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_status_protocol_version_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_drive_status_protocol_version_is_in_range(uint8_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_drive_status_protocol_version_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_drive_status_session_low_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_status_session_low_decode(uint8_t value)
-{
-    return ((double)value);
 }
 
 bool ddmr_drive_status_session_low_is_in_range(uint8_t value)
@@ -261,39 +196,9 @@ bool ddmr_drive_status_session_low_is_in_range(uint8_t value)
     return (true);
 }
 
-bool ddmr_drive_status_session_low_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_drive_status_state_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_status_state_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_drive_status_state_is_in_range(uint8_t value)
 {
     return (value <= 15u);
-}
-
-bool ddmr_drive_status_state_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 15.0));
-}
-
-uint16_t ddmr_drive_status_fault_flags_encode(double value)
-{
-    return (uint16_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_status_fault_flags_decode(uint16_t value)
-{
-    return ((double)value);
 }
 
 bool ddmr_drive_status_fault_flags_is_in_range(uint16_t value)
@@ -301,31 +206,11 @@ bool ddmr_drive_status_fault_flags_is_in_range(uint16_t value)
     return (value <= 4095u);
 }
 
-bool ddmr_drive_status_fault_flags_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 4095.0));
-}
-
-uint8_t ddmr_drive_status_cmd_age_ms_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_status_cmd_age_ms_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_drive_status_cmd_age_ms_is_in_range(uint8_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_drive_status_cmd_age_ms_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
 }
 
 int ddmr_drive_control_pack(
@@ -383,16 +268,6 @@ int ddmr_drive_control_init(struct ddmr_drive_control_t *msg_p)
     return 0;
 }
 
-uint16_t ddmr_drive_control_crc_encode(double value)
-{
-    return (uint16_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_control_crc_decode(uint16_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_drive_control_crc_is_in_range(uint16_t value)
 {
     (void)value;
@@ -400,39 +275,9 @@ bool ddmr_drive_control_crc_is_in_range(uint16_t value)
     return (true);
 }
 
-bool ddmr_drive_control_crc_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 65535.0));
-}
-
-uint16_t ddmr_drive_control_counter_encode(double value)
-{
-    return (uint16_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_control_counter_decode(uint16_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_drive_control_counter_is_in_range(uint16_t value)
 {
     return (value <= 4095u);
-}
-
-bool ddmr_drive_control_counter_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 4095.0));
-}
-
-uint8_t ddmr_drive_control_request_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_control_request_decode(uint8_t value)
-{
-    return ((double)value);
 }
 
 bool ddmr_drive_control_request_is_in_range(uint8_t value)
@@ -440,31 +285,11 @@ bool ddmr_drive_control_request_is_in_range(uint8_t value)
     return (value <= 15u);
 }
 
-bool ddmr_drive_control_request_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 15.0));
-}
-
-uint32_t ddmr_drive_control_cmd_next_encode(double value)
-{
-    return (uint32_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_control_cmd_next_decode(uint32_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_drive_control_cmd_next_is_in_range(uint32_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_drive_control_cmd_next_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 4294967295.0));
 }
 
 int ddmr_controller_heartbeat_pack(
@@ -520,36 +345,11 @@ int ddmr_controller_heartbeat_init(struct ddmr_controller_heartbeat_t *msg_p)
     return 0;
 }
 
-uint16_t ddmr_controller_heartbeat_crc_encode(double value)
-{
-    return (uint16_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_controller_heartbeat_crc_decode(uint16_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_controller_heartbeat_crc_is_in_range(uint16_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_controller_heartbeat_crc_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 65535.0));
-}
-
-uint8_t ddmr_controller_heartbeat_counter_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_controller_heartbeat_counter_decode(uint8_t value)
-{
-    return ((double)value);
 }
 
 bool ddmr_controller_heartbeat_counter_is_in_range(uint8_t value)
@@ -559,41 +359,11 @@ bool ddmr_controller_heartbeat_counter_is_in_range(uint8_t value)
     return (true);
 }
 
-bool ddmr_controller_heartbeat_counter_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_controller_heartbeat_protocol_version_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_controller_heartbeat_protocol_version_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_controller_heartbeat_protocol_version_is_in_range(uint8_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_controller_heartbeat_protocol_version_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_controller_heartbeat_session_low_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_controller_heartbeat_session_low_decode(uint8_t value)
-{
-    return ((double)value);
 }
 
 bool ddmr_controller_heartbeat_session_low_is_in_range(uint8_t value)
@@ -603,39 +373,9 @@ bool ddmr_controller_heartbeat_session_low_is_in_range(uint8_t value)
     return (true);
 }
 
-bool ddmr_controller_heartbeat_session_low_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_controller_heartbeat_state_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_controller_heartbeat_state_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_controller_heartbeat_state_is_in_range(uint8_t value)
 {
     return (value <= 15u);
-}
-
-bool ddmr_controller_heartbeat_state_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 15.0));
-}
-
-uint8_t ddmr_controller_heartbeat_fb_timeouts_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_controller_heartbeat_fb_timeouts_decode(uint8_t value)
-{
-    return ((double)value);
 }
 
 bool ddmr_controller_heartbeat_fb_timeouts_is_in_range(uint8_t value)
@@ -645,31 +385,11 @@ bool ddmr_controller_heartbeat_fb_timeouts_is_in_range(uint8_t value)
     return (true);
 }
 
-bool ddmr_controller_heartbeat_fb_timeouts_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_controller_heartbeat_deadline_misses_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_controller_heartbeat_deadline_misses_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_controller_heartbeat_deadline_misses_is_in_range(uint8_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_controller_heartbeat_deadline_misses_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
 }
 
 int ddmr_drive_diagnostics_pack(
@@ -725,36 +445,11 @@ int ddmr_drive_diagnostics_init(struct ddmr_drive_diagnostics_t *msg_p)
     return 0;
 }
 
-uint16_t ddmr_drive_diagnostics_crc_encode(double value)
-{
-    return (uint16_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_diagnostics_crc_decode(uint16_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_drive_diagnostics_crc_is_in_range(uint16_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_drive_diagnostics_crc_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 65535.0));
-}
-
-uint8_t ddmr_drive_diagnostics_counter_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_diagnostics_counter_decode(uint8_t value)
-{
-    return ((double)value);
 }
 
 bool ddmr_drive_diagnostics_counter_is_in_range(uint8_t value)
@@ -764,41 +459,11 @@ bool ddmr_drive_diagnostics_counter_is_in_range(uint8_t value)
     return (true);
 }
 
-bool ddmr_drive_diagnostics_counter_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_drive_diagnostics_rx_crc_errors_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_diagnostics_rx_crc_errors_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_drive_diagnostics_rx_crc_errors_is_in_range(uint8_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_drive_diagnostics_rx_crc_errors_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_drive_diagnostics_rx_counter_errors_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_diagnostics_rx_counter_errors_decode(uint8_t value)
-{
-    return ((double)value);
 }
 
 bool ddmr_drive_diagnostics_rx_counter_errors_is_in_range(uint8_t value)
@@ -808,41 +473,11 @@ bool ddmr_drive_diagnostics_rx_counter_errors_is_in_range(uint8_t value)
     return (true);
 }
 
-bool ddmr_drive_diagnostics_rx_counter_errors_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_drive_diagnostics_rx_dlc_errors_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_diagnostics_rx_dlc_errors_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_drive_diagnostics_rx_dlc_errors_is_in_range(uint8_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_drive_diagnostics_rx_dlc_errors_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_drive_diagnostics_watchdog_trips_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_diagnostics_watchdog_trips_decode(uint8_t value)
-{
-    return ((double)value);
 }
 
 bool ddmr_drive_diagnostics_watchdog_trips_is_in_range(uint8_t value)
@@ -852,31 +487,11 @@ bool ddmr_drive_diagnostics_watchdog_trips_is_in_range(uint8_t value)
     return (true);
 }
 
-bool ddmr_drive_diagnostics_watchdog_trips_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_drive_diagnostics_rx_session_errors_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_diagnostics_rx_session_errors_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_drive_diagnostics_rx_session_errors_is_in_range(uint8_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_drive_diagnostics_rx_session_errors_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
 }
 
 int ddmr_drive_session_pack(
@@ -932,36 +547,11 @@ int ddmr_drive_session_init(struct ddmr_drive_session_t *msg_p)
     return 0;
 }
 
-uint16_t ddmr_drive_session_crc_encode(double value)
-{
-    return (uint16_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_session_crc_decode(uint16_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_drive_session_crc_is_in_range(uint16_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_drive_session_crc_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 65535.0));
-}
-
-uint8_t ddmr_drive_session_counter_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_session_counter_decode(uint8_t value)
-{
-    return ((double)value);
 }
 
 bool ddmr_drive_session_counter_is_in_range(uint8_t value)
@@ -971,21 +561,6 @@ bool ddmr_drive_session_counter_is_in_range(uint8_t value)
     return (true);
 }
 
-bool ddmr_drive_session_counter_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_drive_session_protocol_version_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_session_protocol_version_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_drive_session_protocol_version_is_in_range(uint8_t value)
 {
     (void)value;
@@ -993,31 +568,11 @@ bool ddmr_drive_session_protocol_version_is_in_range(uint8_t value)
     return (true);
 }
 
-bool ddmr_drive_session_protocol_version_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint32_t ddmr_drive_session_session_encode(double value)
-{
-    return (uint32_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_drive_session_session_decode(uint32_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_drive_session_session_is_in_range(uint32_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_drive_session_session_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 4294967295.0));
 }
 
 int ddmr_controller_session_pack(
@@ -1073,36 +628,11 @@ int ddmr_controller_session_init(struct ddmr_controller_session_t *msg_p)
     return 0;
 }
 
-uint16_t ddmr_controller_session_crc_encode(double value)
-{
-    return (uint16_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_controller_session_crc_decode(uint16_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_controller_session_crc_is_in_range(uint16_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_controller_session_crc_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 65535.0));
-}
-
-uint8_t ddmr_controller_session_counter_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_controller_session_counter_decode(uint8_t value)
-{
-    return ((double)value);
 }
 
 bool ddmr_controller_session_counter_is_in_range(uint8_t value)
@@ -1112,21 +642,6 @@ bool ddmr_controller_session_counter_is_in_range(uint8_t value)
     return (true);
 }
 
-bool ddmr_controller_session_counter_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint8_t ddmr_controller_session_protocol_version_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_controller_session_protocol_version_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_controller_session_protocol_version_is_in_range(uint8_t value)
 {
     (void)value;
@@ -1134,31 +649,11 @@ bool ddmr_controller_session_protocol_version_is_in_range(uint8_t value)
     return (true);
 }
 
-bool ddmr_controller_session_protocol_version_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 255.0));
-}
-
-uint32_t ddmr_controller_session_session_encode(double value)
-{
-    return (uint32_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_controller_session_session_decode(uint32_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_controller_session_session_is_in_range(uint32_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_controller_session_session_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 4294967295.0));
 }
 
 int ddmr_encoder_feedback_pack(
@@ -1216,16 +711,6 @@ int ddmr_encoder_feedback_init(struct ddmr_encoder_feedback_t *msg_p)
     return 0;
 }
 
-uint16_t ddmr_encoder_feedback_crc_encode(double value)
-{
-    return (uint16_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_encoder_feedback_crc_decode(uint16_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_encoder_feedback_crc_is_in_range(uint16_t value)
 {
     (void)value;
@@ -1233,59 +718,14 @@ bool ddmr_encoder_feedback_crc_is_in_range(uint16_t value)
     return (true);
 }
 
-bool ddmr_encoder_feedback_crc_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 65535.0));
-}
-
-uint16_t ddmr_encoder_feedback_sample_count_encode(double value)
-{
-    return (uint16_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_encoder_feedback_sample_count_decode(uint16_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_encoder_feedback_sample_count_is_in_range(uint16_t value)
 {
     return (value <= 4095u);
 }
 
-bool ddmr_encoder_feedback_sample_count_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 4095.0));
-}
-
-uint8_t ddmr_encoder_feedback_cmd_counter_echo_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_encoder_feedback_cmd_counter_echo_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_encoder_feedback_cmd_counter_echo_is_in_range(uint8_t value)
 {
     return (value <= 15u);
-}
-
-bool ddmr_encoder_feedback_cmd_counter_echo_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 15.0));
-}
-
-uint16_t ddmr_encoder_feedback_enc_r_encode(double value)
-{
-    return (uint16_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_encoder_feedback_enc_r_decode(uint16_t value)
-{
-    return ((double)value);
 }
 
 bool ddmr_encoder_feedback_enc_r_is_in_range(uint16_t value)
@@ -1295,31 +735,11 @@ bool ddmr_encoder_feedback_enc_r_is_in_range(uint16_t value)
     return (true);
 }
 
-bool ddmr_encoder_feedback_enc_r_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 65535.0));
-}
-
-uint16_t ddmr_encoder_feedback_enc_l_encode(double value)
-{
-    return (uint16_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_encoder_feedback_enc_l_decode(uint16_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_encoder_feedback_enc_l_is_in_range(uint16_t value)
 {
     (void)value;
 
     return (true);
-}
-
-bool ddmr_encoder_feedback_enc_l_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 65535.0));
 }
 
 int ddmr_wheel_voltage_cmd_pack(
@@ -1389,16 +809,6 @@ int ddmr_wheel_voltage_cmd_init(struct ddmr_wheel_voltage_cmd_t *msg_p)
     return 0;
 }
 
-uint16_t ddmr_wheel_voltage_cmd_crc_encode(double value)
-{
-    return (uint16_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_wheel_voltage_cmd_crc_decode(uint16_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_wheel_voltage_cmd_crc_is_in_range(uint16_t value)
 {
     (void)value;
@@ -1406,39 +816,9 @@ bool ddmr_wheel_voltage_cmd_crc_is_in_range(uint16_t value)
     return (true);
 }
 
-bool ddmr_wheel_voltage_cmd_crc_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 65535.0));
-}
-
-uint16_t ddmr_wheel_voltage_cmd_counter_encode(double value)
-{
-    return (uint16_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_wheel_voltage_cmd_counter_decode(uint16_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_wheel_voltage_cmd_counter_is_in_range(uint16_t value)
 {
     return (value <= 4095u);
-}
-
-bool ddmr_wheel_voltage_cmd_counter_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 4095.0));
-}
-
-uint8_t ddmr_wheel_voltage_cmd_enable_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_wheel_voltage_cmd_enable_decode(uint8_t value)
-{
-    return ((double)value);
 }
 
 bool ddmr_wheel_voltage_cmd_enable_is_in_range(uint8_t value)
@@ -1446,39 +826,9 @@ bool ddmr_wheel_voltage_cmd_enable_is_in_range(uint8_t value)
     return (value <= 1u);
 }
 
-bool ddmr_wheel_voltage_cmd_enable_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 1.0));
-}
-
-uint8_t ddmr_wheel_voltage_cmd_mode_encode(double value)
-{
-    return (uint8_t)(cantools_unsigned_from_double(round(value)));
-}
-
-double ddmr_wheel_voltage_cmd_mode_decode(uint8_t value)
-{
-    return ((double)value);
-}
-
 bool ddmr_wheel_voltage_cmd_mode_is_in_range(uint8_t value)
 {
     return (value <= 7u);
-}
-
-bool ddmr_wheel_voltage_cmd_mode_is_in_phys_range(double value)
-{
-    return ((value >= 0.0) && (value <= 7.0));
-}
-
-int16_t ddmr_wheel_voltage_cmd_u_r_encode(double value)
-{
-    return (int16_t)(round(value / 0.001));
-}
-
-double ddmr_wheel_voltage_cmd_u_r_decode(int16_t value)
-{
-    return ((double)value * 0.001);
 }
 
 bool ddmr_wheel_voltage_cmd_u_r_is_in_range(int16_t value)
@@ -1488,21 +838,6 @@ bool ddmr_wheel_voltage_cmd_u_r_is_in_range(int16_t value)
     return (true);
 }
 
-bool ddmr_wheel_voltage_cmd_u_r_is_in_phys_range(double value)
-{
-    return ((value >= -32.768) && (value <= 32.767));
-}
-
-int16_t ddmr_wheel_voltage_cmd_u_l_encode(double value)
-{
-    return (int16_t)(round(value / 0.001));
-}
-
-double ddmr_wheel_voltage_cmd_u_l_decode(int16_t value)
-{
-    return ((double)value * 0.001);
-}
-
 bool ddmr_wheel_voltage_cmd_u_l_is_in_range(int16_t value)
 {
     (void)value;
@@ -1510,7 +845,36 @@ bool ddmr_wheel_voltage_cmd_u_l_is_in_range(int16_t value)
     return (true);
 }
 
-bool ddmr_wheel_voltage_cmd_u_l_is_in_phys_range(double value)
+/* Integer physical-unit helpers (ddmr protocol export). */
+
+int16_t ddmr_wheel_voltage_cmd_u_r_from_mv(int32_t value_mv)
 {
-    return ((value >= -32.768) && (value <= 32.767));
+    if (value_mv < -32768) {
+        return (int16_t)(-32768);
+    }
+    if (value_mv > 32767) {
+        return (int16_t)32767;
+    }
+    return (int16_t)value_mv;
+}
+
+int32_t ddmr_wheel_voltage_cmd_u_r_to_mv(int16_t value)
+{
+    return (int32_t)value;
+}
+
+int16_t ddmr_wheel_voltage_cmd_u_l_from_mv(int32_t value_mv)
+{
+    if (value_mv < -32768) {
+        return (int16_t)(-32768);
+    }
+    if (value_mv > 32767) {
+        return (int16_t)32767;
+    }
+    return (int16_t)value_mv;
+}
+
+int32_t ddmr_wheel_voltage_cmd_u_l_to_mv(int16_t value)
+{
+    return (int32_t)value;
 }

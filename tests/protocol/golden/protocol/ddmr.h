@@ -657,24 +657,6 @@ int ddmr_drive_status_unpack(
 int ddmr_drive_status_init(struct ddmr_drive_status_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_drive_status_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -682,37 +664,6 @@ double ddmr_drive_status_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_status_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_counter_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_counter_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -724,37 +675,6 @@ double ddmr_drive_status_counter_decode(uint8_t value);
 bool ddmr_drive_status_counter_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_counter_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_protocol_version_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_protocol_version_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -762,37 +682,6 @@ double ddmr_drive_status_protocol_version_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_status_protocol_version_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_protocol_version_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_session_low_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_session_low_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -804,37 +693,6 @@ double ddmr_drive_status_session_low_decode(uint8_t value);
 bool ddmr_drive_status_session_low_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_session_low_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_state_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_state_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -842,37 +700,6 @@ double ddmr_drive_status_state_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_status_state_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_state_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_drive_status_fault_flags_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_fault_flags_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -884,37 +711,6 @@ double ddmr_drive_status_fault_flags_decode(uint16_t value);
 bool ddmr_drive_status_fault_flags_is_in_range(uint16_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_fault_flags_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_cmd_age_ms_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_cmd_age_ms_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -922,19 +718,6 @@ double ddmr_drive_status_cmd_age_ms_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_status_cmd_age_ms_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_cmd_age_ms_is_in_phys_range(double value);
 
 /**
  * Pack message DriveControl.
@@ -974,24 +757,6 @@ int ddmr_drive_control_unpack(
 int ddmr_drive_control_init(struct ddmr_drive_control_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_drive_control_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_control_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -999,37 +764,6 @@ double ddmr_drive_control_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_control_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_control_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_drive_control_counter_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_control_counter_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1041,37 +775,6 @@ double ddmr_drive_control_counter_decode(uint16_t value);
 bool ddmr_drive_control_counter_is_in_range(uint16_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_control_counter_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_control_request_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_control_request_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1081,37 +784,6 @@ double ddmr_drive_control_request_decode(uint8_t value);
 bool ddmr_drive_control_request_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_control_request_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint32_t ddmr_drive_control_cmd_next_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_control_cmd_next_decode(uint32_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1119,19 +791,6 @@ double ddmr_drive_control_cmd_next_decode(uint32_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_control_cmd_next_is_in_range(uint32_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_control_cmd_next_is_in_phys_range(double value);
 
 /**
  * Pack message ControllerHeartbeat.
@@ -1171,24 +830,6 @@ int ddmr_controller_heartbeat_unpack(
 int ddmr_controller_heartbeat_init(struct ddmr_controller_heartbeat_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_controller_heartbeat_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1196,37 +837,6 @@ double ddmr_controller_heartbeat_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_heartbeat_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_heartbeat_counter_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_counter_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1238,37 +848,6 @@ double ddmr_controller_heartbeat_counter_decode(uint8_t value);
 bool ddmr_controller_heartbeat_counter_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_counter_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_heartbeat_protocol_version_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_protocol_version_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1276,37 +855,6 @@ double ddmr_controller_heartbeat_protocol_version_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_heartbeat_protocol_version_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_protocol_version_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_heartbeat_session_low_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_session_low_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1318,37 +866,6 @@ double ddmr_controller_heartbeat_session_low_decode(uint8_t value);
 bool ddmr_controller_heartbeat_session_low_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_session_low_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_heartbeat_state_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_state_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1356,37 +873,6 @@ double ddmr_controller_heartbeat_state_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_heartbeat_state_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_state_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_heartbeat_fb_timeouts_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_fb_timeouts_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1398,37 +884,6 @@ double ddmr_controller_heartbeat_fb_timeouts_decode(uint8_t value);
 bool ddmr_controller_heartbeat_fb_timeouts_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_fb_timeouts_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_heartbeat_deadline_misses_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_deadline_misses_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1436,19 +891,6 @@ double ddmr_controller_heartbeat_deadline_misses_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_heartbeat_deadline_misses_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_deadline_misses_is_in_phys_range(double value);
 
 /**
  * Pack message DriveDiagnostics.
@@ -1488,24 +930,6 @@ int ddmr_drive_diagnostics_unpack(
 int ddmr_drive_diagnostics_init(struct ddmr_drive_diagnostics_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_drive_diagnostics_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_diagnostics_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1513,37 +937,6 @@ double ddmr_drive_diagnostics_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_diagnostics_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_diagnostics_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_diagnostics_counter_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_diagnostics_counter_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1555,37 +948,6 @@ double ddmr_drive_diagnostics_counter_decode(uint8_t value);
 bool ddmr_drive_diagnostics_counter_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_diagnostics_counter_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_diagnostics_rx_crc_errors_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_diagnostics_rx_crc_errors_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1593,37 +955,6 @@ double ddmr_drive_diagnostics_rx_crc_errors_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_diagnostics_rx_crc_errors_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_diagnostics_rx_crc_errors_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_diagnostics_rx_counter_errors_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_diagnostics_rx_counter_errors_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1635,37 +966,6 @@ double ddmr_drive_diagnostics_rx_counter_errors_decode(uint8_t value);
 bool ddmr_drive_diagnostics_rx_counter_errors_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_diagnostics_rx_counter_errors_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_diagnostics_rx_dlc_errors_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_diagnostics_rx_dlc_errors_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1673,37 +973,6 @@ double ddmr_drive_diagnostics_rx_dlc_errors_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_diagnostics_rx_dlc_errors_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_diagnostics_rx_dlc_errors_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_diagnostics_watchdog_trips_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_diagnostics_watchdog_trips_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1715,37 +984,6 @@ double ddmr_drive_diagnostics_watchdog_trips_decode(uint8_t value);
 bool ddmr_drive_diagnostics_watchdog_trips_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_diagnostics_watchdog_trips_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_diagnostics_rx_session_errors_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_diagnostics_rx_session_errors_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1753,19 +991,6 @@ double ddmr_drive_diagnostics_rx_session_errors_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_diagnostics_rx_session_errors_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_diagnostics_rx_session_errors_is_in_phys_range(double value);
 
 /**
  * Pack message DriveSession.
@@ -1805,24 +1030,6 @@ int ddmr_drive_session_unpack(
 int ddmr_drive_session_init(struct ddmr_drive_session_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_drive_session_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_session_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1830,37 +1037,6 @@ double ddmr_drive_session_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_session_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_session_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_session_counter_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_session_counter_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1872,37 +1048,6 @@ double ddmr_drive_session_counter_decode(uint8_t value);
 bool ddmr_drive_session_counter_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_session_counter_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_session_protocol_version_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_session_protocol_version_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1912,37 +1057,6 @@ double ddmr_drive_session_protocol_version_decode(uint8_t value);
 bool ddmr_drive_session_protocol_version_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_session_protocol_version_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint32_t ddmr_drive_session_session_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_session_session_decode(uint32_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1950,19 +1064,6 @@ double ddmr_drive_session_session_decode(uint32_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_session_session_is_in_range(uint32_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_session_session_is_in_phys_range(double value);
 
 /**
  * Pack message ControllerSession.
@@ -2002,24 +1103,6 @@ int ddmr_controller_session_unpack(
 int ddmr_controller_session_init(struct ddmr_controller_session_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_controller_session_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_session_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2027,37 +1110,6 @@ double ddmr_controller_session_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_session_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_session_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_session_counter_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_session_counter_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -2069,37 +1121,6 @@ double ddmr_controller_session_counter_decode(uint8_t value);
 bool ddmr_controller_session_counter_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_session_counter_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_session_protocol_version_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_session_protocol_version_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2109,37 +1130,6 @@ double ddmr_controller_session_protocol_version_decode(uint8_t value);
 bool ddmr_controller_session_protocol_version_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_session_protocol_version_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint32_t ddmr_controller_session_session_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_session_session_decode(uint32_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2147,19 +1137,6 @@ double ddmr_controller_session_session_decode(uint32_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_session_session_is_in_range(uint32_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_session_session_is_in_phys_range(double value);
 
 /**
  * Pack message EncoderFeedback.
@@ -2199,24 +1176,6 @@ int ddmr_encoder_feedback_unpack(
 int ddmr_encoder_feedback_init(struct ddmr_encoder_feedback_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_encoder_feedback_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_encoder_feedback_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2224,37 +1183,6 @@ double ddmr_encoder_feedback_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_encoder_feedback_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_encoder_feedback_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_encoder_feedback_sample_count_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_encoder_feedback_sample_count_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -2266,37 +1194,6 @@ double ddmr_encoder_feedback_sample_count_decode(uint16_t value);
 bool ddmr_encoder_feedback_sample_count_is_in_range(uint16_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_encoder_feedback_sample_count_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_encoder_feedback_cmd_counter_echo_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_encoder_feedback_cmd_counter_echo_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2304,37 +1201,6 @@ double ddmr_encoder_feedback_cmd_counter_echo_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_encoder_feedback_cmd_counter_echo_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_encoder_feedback_cmd_counter_echo_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_encoder_feedback_enc_r_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_encoder_feedback_enc_r_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -2346,37 +1212,6 @@ double ddmr_encoder_feedback_enc_r_decode(uint16_t value);
 bool ddmr_encoder_feedback_enc_r_is_in_range(uint16_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_encoder_feedback_enc_r_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_encoder_feedback_enc_l_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_encoder_feedback_enc_l_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2384,19 +1219,6 @@ double ddmr_encoder_feedback_enc_l_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_encoder_feedback_enc_l_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_encoder_feedback_enc_l_is_in_phys_range(double value);
 
 /**
  * Pack message WheelVoltageCmd.
@@ -2436,24 +1258,6 @@ int ddmr_wheel_voltage_cmd_unpack(
 int ddmr_wheel_voltage_cmd_init(struct ddmr_wheel_voltage_cmd_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_wheel_voltage_cmd_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_wheel_voltage_cmd_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2461,37 +1265,6 @@ double ddmr_wheel_voltage_cmd_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_wheel_voltage_cmd_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_wheel_voltage_cmd_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_wheel_voltage_cmd_counter_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_wheel_voltage_cmd_counter_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -2503,37 +1276,6 @@ double ddmr_wheel_voltage_cmd_counter_decode(uint16_t value);
 bool ddmr_wheel_voltage_cmd_counter_is_in_range(uint16_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_wheel_voltage_cmd_counter_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_wheel_voltage_cmd_enable_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_wheel_voltage_cmd_enable_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2541,37 +1283,6 @@ double ddmr_wheel_voltage_cmd_enable_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_wheel_voltage_cmd_enable_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_wheel_voltage_cmd_enable_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_wheel_voltage_cmd_mode_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_wheel_voltage_cmd_mode_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -2583,37 +1294,6 @@ double ddmr_wheel_voltage_cmd_mode_decode(uint8_t value);
 bool ddmr_wheel_voltage_cmd_mode_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_wheel_voltage_cmd_mode_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-int16_t ddmr_wheel_voltage_cmd_u_r_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_wheel_voltage_cmd_u_r_decode(int16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2621,37 +1301,6 @@ double ddmr_wheel_voltage_cmd_u_r_decode(int16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_wheel_voltage_cmd_u_r_is_in_range(int16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_wheel_voltage_cmd_u_r_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-int16_t ddmr_wheel_voltage_cmd_u_l_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_wheel_voltage_cmd_u_l_decode(int16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -2662,19 +1311,27 @@ double ddmr_wheel_voltage_cmd_u_l_decode(int16_t value);
  */
 bool ddmr_wheel_voltage_cmd_u_l_is_in_range(int16_t value);
 
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_wheel_voltage_cmd_u_l_is_in_phys_range(double value);
+/* Integer physical-unit helpers (ddmr protocol export). */
 
+/**
+ * WheelVoltageCmd.u_r from mV (1 mV per LSB), saturated to [-32768, 32767] mV: the integer encode.
+ */
+int16_t ddmr_wheel_voltage_cmd_u_r_from_mv(int32_t value_mv);
+
+/**
+ * WheelVoltageCmd.u_r in mV: the integer decode.
+ */
+int32_t ddmr_wheel_voltage_cmd_u_r_to_mv(int16_t value);
+
+/**
+ * WheelVoltageCmd.u_l from mV (1 mV per LSB), saturated to [-32768, 32767] mV: the integer encode.
+ */
+int16_t ddmr_wheel_voltage_cmd_u_l_from_mv(int32_t value_mv);
+
+/**
+ * WheelVoltageCmd.u_l in mV: the integer decode.
+ */
+int32_t ddmr_wheel_voltage_cmd_u_l_to_mv(int16_t value);
 
 #ifdef __cplusplus
 }
