@@ -624,17 +624,26 @@ def test_cli_export_and_busload(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert "--bitrate = 333333" in capsys.readouterr().err and not (tmp_path / "z").exists()
 
 
+def _bringup_section(title: str) -> str:
+    """The text of the docs/BRINGUP.md section whose heading ends with `title` (sections are
+    numbered; the number is not part of the check)."""
+    text = (ROOT / "docs" / "BRINGUP.md").read_text(encoding="utf-8")
+    m = re.search(rf"^## \d+\. {re.escape(title)}\n(.*?)(?=^## |\Z)", text, flags=re.M | re.S)
+    assert m, f"docs/BRINGUP.md has no section `{title}`"
+    return m.group(1)
+
+
 def test_bringup_counter_table_names_only_fields_that_exist() -> None:
-    """docs/BRINGUP.md section 7: every counter it places in a message is a signal of that
-    message in the DBC, and every controller stat is a field of the controller's stats."""
+    """docs/BRINGUP.md "What each counter means": every counter it places in a message is a
+    signal of that message in the DBC, and every controller stat is a field of the
+    controller's stats."""
     import dataclasses
     import re as _re
 
     from hil.controller_node import ControllerStats
     from protocol.e2e import RxCounters
 
-    text = (ROOT / "docs" / "BRINGUP.md").read_text(encoding="utf-8")
-    table = text.split("## 7. What each counter means", 1)[1].split("\n## ", 1)[0]
+    table = _bringup_section("What each counter means")
     stats = {f.name for f in dataclasses.fields(ControllerStats)}
     rx = set(RxCounters.__slots__)
     checked = 0
@@ -649,5 +658,98 @@ def test_bringup_counter_table_names_only_fields_that_exist() -> None:
                 ok = name.removeprefix("rx.") in rx if name.startswith("rx.") else name in stats
             else:
                 ok = name in {s.name for s in DB.get_message_by_name(where).signals}
-            assert ok, f"BRINGUP.md section 7: `{name}` is not in {where}"
+            assert ok, f"BRINGUP.md counter table: `{name}` is not in {where}"
     assert checked >= 15
+
+
+def test_bringup_node_id_table_is_the_dbc_moved_by_node() -> None:
+    """docs/BRINGUP.md "Node ID": one row per DBC message, its cmd_id, sender and the frame
+    IDs for the node columns it shows, as frame_id() and the exported DBC give them."""
+    section = _bringup_section("Node ID")
+    head = next(line for line in section.splitlines() if line.startswith("| message | cmd_id |"))
+    nodes = [int(re.search(r"node (\d+)", c).group(1)) for c in head.strip("|").split("|")[3:]]  # type: ignore[union-attr]
+    assert nodes == [1, 2, 5]
+    rows = {}
+    for line in section.splitlines():
+        m = re.match(r"^\| `(\w+)` \| 0x([0-9A-F]{2}) \| (\w+) \| (.*) \|$", line)
+        if m:
+            rows[m.group(1)] = (int(m.group(2), 16), m.group(3), [int(x.strip().split()[0], 16) for x in m.group(4).split("|")])
+    assert set(rows) == {msg.name for msg in DB.messages}, "one row per DBC message"
+    for msg in DB.messages:
+        cmd, sender, ids = rows[msg.name]
+        assert cmd == msg.frame_id & 0x1F and [sender.capitalize()] == msg.senders, msg.name
+        assert ids == [frame_id(n, cmd) for n in nodes], msg.name
+    assert "`0x7E0`" in section and "`node_id << 5 | cmd_id`" in section
+
+
+def test_bringup_bit_timing_table_is_what_the_export_writes(exported: Path) -> None:
+    """docs/BRINGUP.md "Bit rate and bit timing": each row is protocol.bittiming's timing for
+    that controller, clock and bit rate, and every DDMR_ macro it names is in the
+    ddmr_bit_timing.h export writes (or the kit's headers)."""
+    from firmware.cbuild import FIRMWARE_DIR
+    from protocol.bittiming import BOARD_CLOCKS, bit_timing, bit_timing_header
+
+    section = _bringup_section("Bit rate and bit timing")
+    by_name = {ctrl.name: (ctrl, hz) for ctrl, hz, _ in BOARD_CLOCKS}
+    rows = 0
+    for line in section.splitlines():
+        m = re.match(r"^\| (\d+) (k|M)bit/s \| (\w+), (\d+) MHz \| (\d+) \| (\d+) \| (\d+) \| (\d+) \| (\d+) \| "
+                     r"([\d.]+) % \| `(\w+)` 0x([0-9A-F]{8}) \|$", line)
+        if not m:
+            continue
+        rows += 1
+        bps = int(m.group(1)) * (1000 if m.group(2) == "k" else 1_000_000)
+        ctrl, hz = by_name[m.group(3)]
+        assert hz == int(m.group(4)) * 1_000_000
+        bt = bit_timing(ctrl, hz, bps)
+        assert [int(m.group(i)) for i in range(5, 10)] == [bt.prescaler, bt.tseg1, bt.tseg2, bt.sjw, bt.tq_per_bit], line
+        assert m.group(10) == f"{100 * bt.sample_point:.1f}" and m.group(11) == ctrl.register, line
+        assert int(m.group(12), 16) == bt.register_word, line
+        assert f"_{ctrl.register} 0x{bt.register_word:08X}u" in bit_timing_header(bps)
+    assert rows == 4
+    headers = "".join((exported / n).read_text() for n in ("ddmr.h", "ddmr_e2e.h", "ddmr_bit_timing.h")) + "".join(
+        (FIRMWARE_DIR / rel).read_text() for rel in ("include/ddmr_drive.h", "include/ddmr_drive_port.h"))
+    text = (ROOT / "docs" / "BRINGUP.md").read_text(encoding="utf-8")
+    macros = set(re.findall(r"`(DDMR_\w+)", text))
+    assert len(macros) >= 10
+    # a name ending in `_` is a prefix the text completes (`DDMR_BXCAN_42MHZ_`)
+    assert [m for m in sorted(macros) if not re.search(rf"\b{m}" + ("" if m.endswith("_") else r"\b"), headers)] == []
+
+
+def test_bringup_power_on_check_names_what_the_bus_carries() -> None:
+    """docs/BRINGUP.md "First power-on check": the decoded frames it quotes are what the
+    DBC decodes from the quoted bytes, the counters it places in DriveDiagnostics are that
+    message's signals, the states it names are DriveStatus.state's values, and every kit
+    call and config field it names is in ddmr_drive.h."""
+    from firmware.cbuild import FIRMWARE_DIR
+
+    section = _bringup_section("First power-on check")
+    decoded = re.findall(r"([0-9A-F]{3})#([0-9A-F]{16}) R :: (\w+)\((.*)\)", section)
+    assert len(decoded) >= 2
+    for fid, data, name, fields in decoded:
+        got = DB.decode_message(int(fid, 16), bytes.fromhex(data))
+        assert DB.get_message_by_frame_id(int(fid, 16)).name == name
+        quoted = dict(f.split(": ", 1) for f in fields.split(", "))
+        assert set(quoted) == set(got), name
+        for k, v in quoted.items():
+            sig = DB.get_message_by_name(name).get_signal_by_name(k)
+            assert v == f"{got[k]}" + (f" {sig.unit}" if sig.unit else ""), (name, k, v, got[k])
+    # the hello quoted byte by byte: the session it names is the frame's
+    hello = re.search(r"`025#([0-9A-F]{16})`.*?\(0x([0-9A-F]{8}) = (\d+)\)", section, flags=re.S)
+    assert hello
+    sess = DB.decode_message(0x025, bytes.fromhex(hello.group(1)))["session"]
+    assert sess == int(hello.group(2), 16) == int(hello.group(3))
+    diag = re.search(r"Every DriveDiagnostics of 5\.2 has (.*?) at 0", section, flags=re.S)
+    assert diag
+    names = re.findall(r"`(\w+)`", diag.group(1))
+    assert sorted(names) == sorted(s.name for s in DB.get_message_by_name("DriveDiagnostics").signals
+                                   if s.name not in ("crc", "counter"))
+    choices = {str(v): int(k) for k, v in DB.get_message_by_name("DriveStatus").get_signal_by_name("state").choices.items()}
+    for state, value in re.findall(r"(INIT|READY|RUNNING|FAULT) \((\d)\)", section):
+        assert choices[state] == int(value), state
+    kit = (FIRMWARE_DIR / "include/ddmr_drive.h").read_text()
+    for call in set(re.findall(r"`(ddmr_drive_\w+)`", section + _bringup_section("Node ID"))):
+        assert re.search(rf"\b{call}\(", kit) or call == "ddmr_drive_config_t" and call in kit, call
+    for field in set(re.findall(r"`cfg\.(\w+)", section + _bringup_section("Node ID"))):
+        assert re.search(rf"\b{field};", kit), field
+    assert "board_period_isr" in (FIRMWARE_DIR / "port/blank/ddmr_drive_port_blank.c").read_text()
