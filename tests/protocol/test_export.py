@@ -749,7 +749,7 @@ def test_bringup_power_on_check_names_what_the_bus_carries() -> None:
         assert choices[state] == int(value), state
     kit = (FIRMWARE_DIR / "include/ddmr_drive.h").read_text()
     for call in set(re.findall(r"`(ddmr_drive_\w+)`", section + _bringup_section("Node ID"))):
-        assert re.search(rf"\b{call}\(", kit) or call == "ddmr_drive_config_t" and call in kit, call
+        assert re.search(rf"\b{call}\(", kit) or (call == "ddmr_drive_config_t" and call in kit), call
     for field in set(re.findall(r"`cfg\.(\w+)", section + _bringup_section("Node ID"))):
         assert re.search(rf"\b{field};", kit), field
     assert "board_period_isr" in (FIRMWARE_DIR / "port/blank/ddmr_drive_port_blank.c").read_text()
