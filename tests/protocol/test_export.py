@@ -41,6 +41,7 @@ GOLDEN = Path(__file__).resolve().parent / "golden" / "protocol"
 UPDATE = os.environ.get("DDMR_UPDATE_GOLDEN") == "1"
 GCC = shutil.which("gcc")
 DB = cantools.database.load_file(str(ROOT / "protocol/ddmr.dbc"), strict=True)
+SCALED = [(m, s) for m in DB.messages for s in m.signals if s.scale != 1 or s.offset != 0]
 
 
 @pytest.fixture(scope="module")
@@ -237,7 +238,18 @@ def _harness_source() -> str:
     }}"""
         )
     dispatch = "\n".join(blocks)
+    ranges = "\n".join(
+        f'    if (strcmp(name, "{_snake(m.name)}.{s.name}") == 0) {{ return (int)ddmr_{_snake(m.name)}_{s.name}_is_in_range'
+        f'(({"int" if s.is_signed else "uint"}{_ctype_bits(s.length)}_t)v); }}'
+        for m in DB.messages for s in m.signals
+    )
+    helpers = "\n".join(
+        f'    if (strcmp(name, "{_snake(m.name)}.{s.name}") == 0) {{ int32_t r = (int32_t)ddmr_{_snake(m.name)}_{s.name}'
+        f'_from_mv(v); *back = ddmr_{_snake(m.name)}_{s.name}_to_mv(ddmr_{_snake(m.name)}_{s.name}_from_mv(v)); return r; }}'
+        for m, s in SCALED
+    )
     return f"""
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -266,6 +278,19 @@ static int message(char op, const char *name, long long *v, uint8_t *buf)
 {{
 {dispatch}
     return 2;
+}}
+
+static int in_range(const char *name, long long v)
+{{
+{ranges}
+    return -1;
+}}
+
+static int32_t from_mv(const char *name, int32_t v, int32_t *back)
+{{
+{helpers}
+    *back = 0;
+    return 0;
 }}
 
 static ddmr_e2e_rx_state_t states[4];
@@ -317,8 +342,18 @@ int main(void)
             st = ddmr_e2e_check(&states[slot], &sess, id, buf, (uint8_t)dlc, DDMR_SAMPLE_COUNT_BITS, 0u, 0u, &info);
             printf("%d %u %lu\\n", (int)st, (unsigned)info.lost, ddmr_rx_accepted(st) ? (unsigned long)info.n : 0ul);
         }} else if (op == 'V') {{
+            /* C99 round() of volts / LSB: the reference mv_from_volts is held to (not the
+               exported C, which has no floating point) */
             double u = strtod(strtok(NULL, " \\n"), NULL);
-            printf("%d\\n", (int)ddmr_wheel_voltage_cmd_u_r_encode(u));
+            printf("%d\\n", (int)round(u / 0.001));
+        }} else if (op == 'R') {{
+            char *name = strtok(NULL, " \\n");
+            printf("%d\\n", in_range(name, strtoll(strtok(NULL, " \\n"), NULL, 10)));
+        }} else if (op == 'M') {{
+            char *name = strtok(NULL, " \\n");
+            int32_t back;
+            int32_t r = from_mv(name, (int32_t)strtol(strtok(NULL, " \\n"), NULL, 10), &back);
+            printf("%ld %ld\\n", (long)r, (long)back);
         }}
     }}
     return 0;
@@ -440,13 +475,105 @@ def test_c_e2e_check_classifies_like_python(harness: Path) -> None:
     assert {0, 1, 2, 3, 4, 5} <= statuses, statuses
 
 
-def test_c_voltage_encode_rounds_like_mv_from_volts(harness: Path) -> None:
+def test_mv_from_volts_rounds_like_c_round(harness: Path) -> None:
+    """The exported C has no volts (integer mV only); the controller's volts -> mV rounding
+    is still C99 round() of volts / 1 mV, compiled here in the harness."""
     rng = random.Random(11)
     values = [rng.uniform(-32.7, 32.7) for _ in range(3000)]
     values += [(k + 0.5) * 0.001 for k in range(-2000, 2000)]  # ties and near-ties
     values += [0.0, -0.0, 0.0005, -0.0005, 0.0015, 32.767, -32.767]
     out = _run(harness, [f"V {v!r}" for v in values])
     assert [int(x) for x in out] == [mv_from_volts(v) for v in values]
+
+
+def test_c_range_checks_follow_the_dbc(harness: Path) -> None:
+    """cantools' raw-range check of every signal against the DBC's [minimum, maximum] /
+    scale, at the edges of the range and of the C type."""
+    lines, expected = [], []
+    for m in DB.messages:
+        for s in m.signals:
+            lo, hi = round(s.minimum / s.scale), round(s.maximum / s.scale)
+            bits = _ctype_bits(s.length)
+            tmin, tmax = (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if s.is_signed else (0, (1 << bits) - 1)
+            for v in sorted(x for x in {tmin, tmax, lo, hi, lo - 1, hi + 1, (lo + hi) // 2} if tmin <= x <= tmax):
+                lines.append(f"R {_snake(m.name)}.{s.name} {v}")
+                expected.append(str(int(lo <= v <= hi)))
+    assert len(lines) > 100
+    assert _run(harness, lines) == expected
+    assert "0" in expected and "1" in expected
+
+
+def test_c_integer_helpers_are_mv_saturated_to_the_dbc_range(harness: Path) -> None:
+    """The physical helpers in integer mV that replace cantools' double encode/decode:
+    `_from_mv` is the raw value (1 mV per LSB) saturated to the DBC range, `_to_mv` its
+    inverse, over the int32 input range."""
+    assert [(m.name, s.name) for m, s in SCALED] == [("WheelVoltageCmd", "u_r"), ("WheelVoltageCmd", "u_l")]
+    rng = random.Random(12)
+    values = [-(1 << 31), (1 << 31) - 1, -32769, -32768, -32767, -1, 0, 1, 32766, 32767, 32768, 100_000, -100_000]
+    values += [rng.randint(-40_000, 40_000) for _ in range(2000)] + [rng.randint(-(1 << 31), (1 << 31) - 1) for _ in range(200)]
+    lines, expected = [], []
+    for m, s in SCALED:
+        lo, hi = round(s.minimum / s.scale), round(s.maximum / s.scale)
+        for v in values:
+            lines.append(f"M {_snake(m.name)}.{s.name} {v}")
+            r = max(lo, min(hi, v))
+            expected.append(f"{r} {r}")
+    assert _run(harness, lines) == expected
+    # the same raw value the Python codec packs for that many mV
+    arb, frame = encode(WheelVoltageCmd(0, True, 0, -32768, 32767))
+    got = DB.decode_message(arb, frame, decode_choices=False, scaling=False)
+    assert (got["u_r"], got["u_l"]) == (-32768, 32767)
+
+
+# the run-time ABI's floating-point helpers (RTABI 4.1.2: __aeabi_dmul, __aeabi_cdcmple, __aeabi_i2d, ...),
+# libgcc's generic names and the libm calls cantools' use_round emits
+_FLOAT_SYMBOL_RE = re.compile(r"^(__aeabi_(?:c?[df]\w*|u?[il]2[df])|__(add|sub|mul|div|neg|cmp|eq|ne|lt|le|gt|ge|unord|fix|float|extend|trunc)"
+                              r"[sdt]f\w*|round|lround|llround|floor|ceil|fabs)$")
+# the Armv7E-M FPU instructions (VFPv4-SP: vadd.f32, vmov, vldr, vcvt, vpush, vmrs, ...)
+_VFP_INSN_RE = re.compile(r"^\s*[0-9a-f]+:\s+(?:[0-9a-f]{4} ?){1,2}\s+(v[a-z]+)", re.M)
+
+
+def _float_use(obj: Path) -> tuple[list[str], list[str]]:
+    """(floating-point helper or libm symbols obj calls, FPU instructions obj contains)."""
+    nm = subprocess.run(["arm-none-eabi-nm", "-u", str(obj)], capture_output=True, text=True, check=True).stdout
+    undefined = [line.split()[-1] for line in nm.splitlines() if line.strip()]
+    dis = subprocess.run(["arm-none-eabi-objdump", "-d", str(obj)], capture_output=True, text=True, check=True).stdout
+    return [s for s in undefined if _FLOAT_SYMBOL_RE.match(s)], sorted(set(_VFP_INSN_RE.findall(dis)))
+
+
+_M4F = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard",
+        "-mfpu=fpv4-sp-d16", "-ffreestanding", "-O2"]
+# a freestanding toolchain without newlib has no <string.h>; the board's own libc has one
+_STRING_H = "#include <stddef.h>\nvoid *memset(void *s, int c, size_t n);\nvoid *memcpy(void *d, const void *s, size_t n);\n"
+
+
+@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="needs arm-none-eabi-gcc and binutils")
+def test_exported_c_uses_no_floating_point_on_a_cortex_m4f(exported: Path, tmp_path: Path) -> None:
+    """Compiled for a Cortex-M4F with the hard-float ABI, the exported protocol C calls no
+    soft-float helper (__aeabi_d*, __aeabi_f*) or libm and holds no FPU instruction; the
+    check itself finds a double and a float function (so a float left in the C fails it)."""
+    shim = tmp_path / "shim"
+    shim.mkdir()
+    (shim / "string.h").write_text(_STRING_H)
+    (tmp_path / "with_double.c").write_text("double with_double(double x) { return x * 0.001 + (double)(int)x; }\n")
+    (tmp_path / "with_float.c").write_text("float with_float(float x) { return x * 0.001f; }\n")
+    for src in ("with_double.c", "with_float.c"):
+        subprocess.run(["arm-none-eabi-gcc", *_M4F, "-c", src, "-o", src + ".o"], cwd=tmp_path, check=True)
+    calls, insns = _float_use(tmp_path / "with_double.c.o")
+    assert any(c.startswith("__aeabi_d") for c in calls) and insns, (calls, insns)
+    calls, insns = _float_use(tmp_path / "with_float.c.o")
+    assert {"vmul", "vldr"} <= set(insns) or {"vmul", "vmov"} <= set(insns), insns
+    for src in ("ddmr.c", "ddmr_e2e.c"):
+        obj = tmp_path / (src + ".o")
+        res = subprocess.run(["arm-none-eabi-gcc", *_M4F, f"-I{shim}", f"-I{exported}", "-c", str(exported / src),
+                              "-o", str(obj)], capture_output=True, text=True)
+        assert res.returncode == 0, f"{src}: {res.stderr}"
+        assert _float_use(obj) == ([], []), src
+    nm = subprocess.run(["arm-none-eabi-nm", "-u", str(tmp_path / "ddmr.c.o")], capture_output=True, text=True,
+                        check=True).stdout
+    assert [line.split()[-1] for line in nm.splitlines() if line.strip()] == ["memset"]
+    for text in ((exported / "ddmr.h").read_text(), (exported / "ddmr.c").read_text()):
+        assert not re.search(r"\b(double|float)\b|math\.h|_encode\(|_decode\(|is_in_phys_range", text)
 
 
 # --- CLI -----------------------------------------------------------------------------
@@ -497,17 +624,26 @@ def test_cli_export_and_busload(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert "--bitrate = 333333" in capsys.readouterr().err and not (tmp_path / "z").exists()
 
 
+def _bringup_section(title: str) -> str:
+    """The text of the docs/BRINGUP.md section whose heading ends with `title` (sections are
+    numbered; the number is not part of the check)."""
+    text = (ROOT / "docs" / "BRINGUP.md").read_text(encoding="utf-8")
+    m = re.search(rf"^## \d+\. {re.escape(title)}\n(.*?)(?=^## |\Z)", text, flags=re.M | re.S)
+    assert m, f"docs/BRINGUP.md has no section `{title}`"
+    return m.group(1)
+
+
 def test_bringup_counter_table_names_only_fields_that_exist() -> None:
-    """docs/BRINGUP.md section 7: every counter it places in a message is a signal of that
-    message in the DBC, and every controller stat is a field of the controller's stats."""
+    """docs/BRINGUP.md "What each counter means": every counter it places in a message is a
+    signal of that message in the DBC, and every controller stat is a field of the
+    controller's stats."""
     import dataclasses
     import re as _re
 
     from hil.controller_node import ControllerStats
     from protocol.e2e import RxCounters
 
-    text = (ROOT / "docs" / "BRINGUP.md").read_text(encoding="utf-8")
-    table = text.split("## 7. What each counter means", 1)[1].split("\n## ", 1)[0]
+    table = _bringup_section("What each counter means")
     stats = {f.name for f in dataclasses.fields(ControllerStats)}
     rx = set(RxCounters.__slots__)
     checked = 0
@@ -522,5 +658,98 @@ def test_bringup_counter_table_names_only_fields_that_exist() -> None:
                 ok = name.removeprefix("rx.") in rx if name.startswith("rx.") else name in stats
             else:
                 ok = name in {s.name for s in DB.get_message_by_name(where).signals}
-            assert ok, f"BRINGUP.md section 7: `{name}` is not in {where}"
+            assert ok, f"BRINGUP.md counter table: `{name}` is not in {where}"
     assert checked >= 15
+
+
+def test_bringup_node_id_table_is_the_dbc_moved_by_node() -> None:
+    """docs/BRINGUP.md "Node ID": one row per DBC message, its cmd_id, sender and the frame
+    IDs for the node columns it shows, as frame_id() and the exported DBC give them."""
+    section = _bringup_section("Node ID")
+    head = next(line for line in section.splitlines() if line.startswith("| message | cmd_id |"))
+    nodes = [int(re.search(r"node (\d+)", c).group(1)) for c in head.strip("|").split("|")[3:]]  # type: ignore[union-attr]
+    assert nodes == [1, 2, 5]
+    rows = {}
+    for line in section.splitlines():
+        m = re.match(r"^\| `(\w+)` \| 0x([0-9A-F]{2}) \| (\w+) \| (.*) \|$", line)
+        if m:
+            rows[m.group(1)] = (int(m.group(2), 16), m.group(3), [int(x.strip().split()[0], 16) for x in m.group(4).split("|")])
+    assert set(rows) == {msg.name for msg in DB.messages}, "one row per DBC message"
+    for msg in DB.messages:
+        cmd, sender, ids = rows[msg.name]
+        assert cmd == msg.frame_id & 0x1F and [sender.capitalize()] == msg.senders, msg.name
+        assert ids == [frame_id(n, cmd) for n in nodes], msg.name
+    assert "`0x7E0`" in section and "`node_id << 5 | cmd_id`" in section
+
+
+def test_bringup_bit_timing_table_is_what_the_export_writes(exported: Path) -> None:
+    """docs/BRINGUP.md "Bit rate and bit timing": each row is protocol.bittiming's timing for
+    that controller, clock and bit rate, and every DDMR_ macro it names is in the
+    ddmr_bit_timing.h export writes (or the kit's headers)."""
+    from firmware.cbuild import FIRMWARE_DIR
+    from protocol.bittiming import BOARD_CLOCKS, bit_timing, bit_timing_header
+
+    section = _bringup_section("Bit rate and bit timing")
+    by_name = {ctrl.name: (ctrl, hz) for ctrl, hz, _ in BOARD_CLOCKS}
+    rows = 0
+    for line in section.splitlines():
+        m = re.match(r"^\| (\d+) (k|M)bit/s \| (\w+), (\d+) MHz \| (\d+) \| (\d+) \| (\d+) \| (\d+) \| (\d+) \| "
+                     r"([\d.]+) % \| `(\w+)` 0x([0-9A-F]{8}) \|$", line)
+        if not m:
+            continue
+        rows += 1
+        bps = int(m.group(1)) * (1000 if m.group(2) == "k" else 1_000_000)
+        ctrl, hz = by_name[m.group(3)]
+        assert hz == int(m.group(4)) * 1_000_000
+        bt = bit_timing(ctrl, hz, bps)
+        assert [int(m.group(i)) for i in range(5, 10)] == [bt.prescaler, bt.tseg1, bt.tseg2, bt.sjw, bt.tq_per_bit], line
+        assert m.group(10) == f"{100 * bt.sample_point:.1f}" and m.group(11) == ctrl.register, line
+        assert int(m.group(12), 16) == bt.register_word, line
+        assert f"_{ctrl.register} 0x{bt.register_word:08X}u" in bit_timing_header(bps)
+    assert rows == 4
+    headers = "".join((exported / n).read_text() for n in ("ddmr.h", "ddmr_e2e.h", "ddmr_bit_timing.h")) + "".join(
+        (FIRMWARE_DIR / rel).read_text() for rel in ("include/ddmr_drive.h", "include/ddmr_drive_port.h"))
+    text = (ROOT / "docs" / "BRINGUP.md").read_text(encoding="utf-8")
+    macros = set(re.findall(r"`(DDMR_\w+)", text))
+    assert len(macros) >= 10
+    # a name ending in `_` is a prefix the text completes (`DDMR_BXCAN_42MHZ_`)
+    assert [m for m in sorted(macros) if not re.search(rf"\b{m}" + ("" if m.endswith("_") else r"\b"), headers)] == []
+
+
+def test_bringup_power_on_check_names_what_the_bus_carries() -> None:
+    """docs/BRINGUP.md "First power-on check": the decoded frames it quotes are what the
+    DBC decodes from the quoted bytes, the counters it places in DriveDiagnostics are that
+    message's signals, the states it names are DriveStatus.state's values, and every kit
+    call and config field it names is in ddmr_drive.h."""
+    from firmware.cbuild import FIRMWARE_DIR
+
+    section = _bringup_section("First power-on check")
+    decoded = re.findall(r"([0-9A-F]{3})#([0-9A-F]{16}) R :: (\w+)\((.*)\)", section)
+    assert len(decoded) >= 2
+    for fid, data, name, fields in decoded:
+        got = DB.decode_message(int(fid, 16), bytes.fromhex(data))
+        assert DB.get_message_by_frame_id(int(fid, 16)).name == name
+        quoted = dict(f.split(": ", 1) for f in fields.split(", "))
+        assert set(quoted) == set(got), name
+        for k, v in quoted.items():
+            sig = DB.get_message_by_name(name).get_signal_by_name(k)
+            assert v == f"{got[k]}" + (f" {sig.unit}" if sig.unit else ""), (name, k, v, got[k])
+    # the hello quoted byte by byte: the session it names is the frame's
+    hello = re.search(r"`025#([0-9A-F]{16})`.*?\(0x([0-9A-F]{8}) = (\d+)\)", section, flags=re.S)
+    assert hello
+    sess = DB.decode_message(0x025, bytes.fromhex(hello.group(1)))["session"]
+    assert sess == int(hello.group(2), 16) == int(hello.group(3))
+    diag = re.search(r"Every DriveDiagnostics of 5\.2 has (.*?) at 0", section, flags=re.S)
+    assert diag
+    names = re.findall(r"`(\w+)`", diag.group(1))
+    assert sorted(names) == sorted(s.name for s in DB.get_message_by_name("DriveDiagnostics").signals
+                                   if s.name not in ("crc", "counter"))
+    choices = {str(v): int(k) for k, v in DB.get_message_by_name("DriveStatus").get_signal_by_name("state").choices.items()}
+    for state, value in re.findall(r"(INIT|READY|RUNNING|FAULT) \((\d)\)", section):
+        assert choices[state] == int(value), state
+    kit = (FIRMWARE_DIR / "include/ddmr_drive.h").read_text()
+    for call in set(re.findall(r"`(ddmr_drive_\w+)`", section + _bringup_section("Node ID"))):
+        assert re.search(rf"\b{call}\(", kit) or (call == "ddmr_drive_config_t" and call in kit), call
+    for field in set(re.findall(r"`cfg\.(\w+)", section + _bringup_section("Node ID"))):
+        assert re.search(rf"\b{field};", kit), field
+    assert "board_period_isr" in (FIRMWARE_DIR / "port/blank/ddmr_drive_port_blank.c").read_text()

@@ -673,24 +673,6 @@ int ddmr_drive_status_unpack(
 int ddmr_drive_status_init(struct ddmr_drive_status_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_drive_status_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -698,37 +680,6 @@ double ddmr_drive_status_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_status_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_counter_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_counter_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -740,37 +691,6 @@ double ddmr_drive_status_counter_decode(uint8_t value);
 bool ddmr_drive_status_counter_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_counter_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_protocol_version_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_protocol_version_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -778,37 +698,6 @@ double ddmr_drive_status_protocol_version_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_status_protocol_version_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_protocol_version_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_session_low_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_session_low_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -820,37 +709,6 @@ double ddmr_drive_status_session_low_decode(uint8_t value);
 bool ddmr_drive_status_session_low_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_session_low_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_state_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_state_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -858,37 +716,6 @@ double ddmr_drive_status_state_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_status_state_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_state_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_drive_status_fault_flags_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_fault_flags_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -900,37 +727,6 @@ double ddmr_drive_status_fault_flags_decode(uint16_t value);
 bool ddmr_drive_status_fault_flags_is_in_range(uint16_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_fault_flags_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_clear_refusal_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_clear_refusal_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -940,37 +736,6 @@ double ddmr_drive_status_clear_refusal_decode(uint8_t value);
 bool ddmr_drive_status_clear_refusal_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_clear_refusal_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_status_cmd_age_ms_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_status_cmd_age_ms_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -978,19 +743,6 @@ double ddmr_drive_status_cmd_age_ms_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_status_cmd_age_ms_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_status_cmd_age_ms_is_in_phys_range(double value);
 
 /**
  * Pack message DriveControl.
@@ -1030,24 +782,6 @@ int ddmr_drive_control_unpack(
 int ddmr_drive_control_init(struct ddmr_drive_control_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_drive_control_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_control_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1055,37 +789,6 @@ double ddmr_drive_control_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_control_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_control_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_drive_control_counter_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_control_counter_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1097,37 +800,6 @@ double ddmr_drive_control_counter_decode(uint16_t value);
 bool ddmr_drive_control_counter_is_in_range(uint16_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_control_counter_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_control_request_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_control_request_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1137,37 +809,6 @@ double ddmr_drive_control_request_decode(uint8_t value);
 bool ddmr_drive_control_request_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_control_request_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint32_t ddmr_drive_control_cmd_next_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_control_cmd_next_decode(uint32_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1175,19 +816,6 @@ double ddmr_drive_control_cmd_next_decode(uint32_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_control_cmd_next_is_in_range(uint32_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_control_cmd_next_is_in_phys_range(double value);
 
 /**
  * Pack message ControllerHeartbeat.
@@ -1227,24 +855,6 @@ int ddmr_controller_heartbeat_unpack(
 int ddmr_controller_heartbeat_init(struct ddmr_controller_heartbeat_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_controller_heartbeat_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1252,37 +862,6 @@ double ddmr_controller_heartbeat_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_heartbeat_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_heartbeat_counter_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_counter_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1294,37 +873,6 @@ double ddmr_controller_heartbeat_counter_decode(uint8_t value);
 bool ddmr_controller_heartbeat_counter_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_counter_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_heartbeat_protocol_version_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_protocol_version_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1332,37 +880,6 @@ double ddmr_controller_heartbeat_protocol_version_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_heartbeat_protocol_version_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_protocol_version_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_heartbeat_session_low_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_session_low_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1374,37 +891,6 @@ double ddmr_controller_heartbeat_session_low_decode(uint8_t value);
 bool ddmr_controller_heartbeat_session_low_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_session_low_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_heartbeat_state_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_state_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1412,37 +898,6 @@ double ddmr_controller_heartbeat_state_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_heartbeat_state_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_state_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_heartbeat_fb_timeouts_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_fb_timeouts_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1454,37 +909,6 @@ double ddmr_controller_heartbeat_fb_timeouts_decode(uint8_t value);
 bool ddmr_controller_heartbeat_fb_timeouts_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_fb_timeouts_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_heartbeat_deadline_misses_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_heartbeat_deadline_misses_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1492,19 +916,6 @@ double ddmr_controller_heartbeat_deadline_misses_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_heartbeat_deadline_misses_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_heartbeat_deadline_misses_is_in_phys_range(double value);
 
 /**
  * Pack message DriveDiagnostics.
@@ -1544,24 +955,6 @@ int ddmr_drive_diagnostics_unpack(
 int ddmr_drive_diagnostics_init(struct ddmr_drive_diagnostics_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_drive_diagnostics_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_diagnostics_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1569,37 +962,6 @@ double ddmr_drive_diagnostics_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_diagnostics_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_diagnostics_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_diagnostics_counter_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_diagnostics_counter_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1611,37 +973,6 @@ double ddmr_drive_diagnostics_counter_decode(uint8_t value);
 bool ddmr_drive_diagnostics_counter_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_diagnostics_counter_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_diagnostics_rx_crc_errors_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_diagnostics_rx_crc_errors_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1649,37 +980,6 @@ double ddmr_drive_diagnostics_rx_crc_errors_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_diagnostics_rx_crc_errors_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_diagnostics_rx_crc_errors_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_diagnostics_rx_counter_errors_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_diagnostics_rx_counter_errors_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1691,37 +991,6 @@ double ddmr_drive_diagnostics_rx_counter_errors_decode(uint8_t value);
 bool ddmr_drive_diagnostics_rx_counter_errors_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_diagnostics_rx_counter_errors_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_diagnostics_rx_dlc_errors_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_diagnostics_rx_dlc_errors_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1729,37 +998,6 @@ double ddmr_drive_diagnostics_rx_dlc_errors_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_diagnostics_rx_dlc_errors_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_diagnostics_rx_dlc_errors_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_diagnostics_watchdog_trips_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_diagnostics_watchdog_trips_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1771,37 +1009,6 @@ double ddmr_drive_diagnostics_watchdog_trips_decode(uint8_t value);
 bool ddmr_drive_diagnostics_watchdog_trips_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_diagnostics_watchdog_trips_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_diagnostics_rx_session_errors_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_diagnostics_rx_session_errors_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1809,19 +1016,6 @@ double ddmr_drive_diagnostics_rx_session_errors_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_diagnostics_rx_session_errors_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_diagnostics_rx_session_errors_is_in_phys_range(double value);
 
 /**
  * Pack message DriveSession.
@@ -1861,24 +1055,6 @@ int ddmr_drive_session_unpack(
 int ddmr_drive_session_init(struct ddmr_drive_session_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_drive_session_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_session_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1886,37 +1062,6 @@ double ddmr_drive_session_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_session_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_session_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_session_counter_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_session_counter_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -1928,37 +1073,6 @@ double ddmr_drive_session_counter_decode(uint8_t value);
 bool ddmr_drive_session_counter_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_session_counter_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_drive_session_protocol_version_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_session_protocol_version_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -1968,37 +1082,6 @@ double ddmr_drive_session_protocol_version_decode(uint8_t value);
 bool ddmr_drive_session_protocol_version_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_session_protocol_version_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint32_t ddmr_drive_session_session_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_drive_session_session_decode(uint32_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2006,19 +1089,6 @@ double ddmr_drive_session_session_decode(uint32_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_drive_session_session_is_in_range(uint32_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_drive_session_session_is_in_phys_range(double value);
 
 /**
  * Pack message ControllerSession.
@@ -2058,24 +1128,6 @@ int ddmr_controller_session_unpack(
 int ddmr_controller_session_init(struct ddmr_controller_session_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_controller_session_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_session_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2083,37 +1135,6 @@ double ddmr_controller_session_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_session_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_session_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_session_counter_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_session_counter_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -2125,37 +1146,6 @@ double ddmr_controller_session_counter_decode(uint8_t value);
 bool ddmr_controller_session_counter_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_session_counter_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_controller_session_protocol_version_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_session_protocol_version_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2165,37 +1155,6 @@ double ddmr_controller_session_protocol_version_decode(uint8_t value);
 bool ddmr_controller_session_protocol_version_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_session_protocol_version_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint32_t ddmr_controller_session_session_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_controller_session_session_decode(uint32_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2203,19 +1162,6 @@ double ddmr_controller_session_session_decode(uint32_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_session_session_is_in_range(uint32_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_controller_session_session_is_in_phys_range(double value);
 
 /**
  * Pack message EncoderFeedback.
@@ -2255,24 +1201,6 @@ int ddmr_encoder_feedback_unpack(
 int ddmr_encoder_feedback_init(struct ddmr_encoder_feedback_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_encoder_feedback_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_encoder_feedback_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2280,37 +1208,6 @@ double ddmr_encoder_feedback_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_encoder_feedback_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_encoder_feedback_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_encoder_feedback_sample_count_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_encoder_feedback_sample_count_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -2322,37 +1219,6 @@ double ddmr_encoder_feedback_sample_count_decode(uint16_t value);
 bool ddmr_encoder_feedback_sample_count_is_in_range(uint16_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_encoder_feedback_sample_count_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_encoder_feedback_cmd_counter_echo_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_encoder_feedback_cmd_counter_echo_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2360,37 +1226,6 @@ double ddmr_encoder_feedback_cmd_counter_echo_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_encoder_feedback_cmd_counter_echo_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_encoder_feedback_cmd_counter_echo_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_encoder_feedback_enc_r_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_encoder_feedback_enc_r_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -2402,37 +1237,6 @@ double ddmr_encoder_feedback_enc_r_decode(uint16_t value);
 bool ddmr_encoder_feedback_enc_r_is_in_range(uint16_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_encoder_feedback_enc_r_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_encoder_feedback_enc_l_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_encoder_feedback_enc_l_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2440,19 +1244,6 @@ double ddmr_encoder_feedback_enc_l_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_encoder_feedback_enc_l_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_encoder_feedback_enc_l_is_in_phys_range(double value);
 
 /**
  * Pack message WheelVoltageCmd.
@@ -2492,24 +1283,6 @@ int ddmr_wheel_voltage_cmd_unpack(
 int ddmr_wheel_voltage_cmd_init(struct ddmr_wheel_voltage_cmd_t *msg_p);
 
 /**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_wheel_voltage_cmd_crc_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_wheel_voltage_cmd_crc_decode(uint16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2517,37 +1290,6 @@ double ddmr_wheel_voltage_cmd_crc_decode(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_wheel_voltage_cmd_crc_is_in_range(uint16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_wheel_voltage_cmd_crc_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint16_t ddmr_wheel_voltage_cmd_counter_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_wheel_voltage_cmd_counter_decode(uint16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -2559,37 +1301,6 @@ double ddmr_wheel_voltage_cmd_counter_decode(uint16_t value);
 bool ddmr_wheel_voltage_cmd_counter_is_in_range(uint16_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_wheel_voltage_cmd_counter_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_wheel_voltage_cmd_enable_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_wheel_voltage_cmd_enable_decode(uint8_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2597,37 +1308,6 @@ double ddmr_wheel_voltage_cmd_enable_decode(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_wheel_voltage_cmd_enable_is_in_range(uint8_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_wheel_voltage_cmd_enable_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-uint8_t ddmr_wheel_voltage_cmd_mode_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_wheel_voltage_cmd_mode_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -2639,37 +1319,6 @@ double ddmr_wheel_voltage_cmd_mode_decode(uint8_t value);
 bool ddmr_wheel_voltage_cmd_mode_is_in_range(uint8_t value);
 
 /**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_wheel_voltage_cmd_mode_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-int16_t ddmr_wheel_voltage_cmd_u_r_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_wheel_voltage_cmd_u_r_decode(int16_t value);
-
-/**
  * Check that given signal is in allowed range.
  *
  * @param[in] value Signal to check.
@@ -2677,37 +1326,6 @@ double ddmr_wheel_voltage_cmd_u_r_decode(int16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_wheel_voltage_cmd_u_r_is_in_range(int16_t value);
-
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_wheel_voltage_cmd_u_r_is_in_phys_range(double value);
-
-/**
- * Encode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to encode.
- *
- * @return Encoded signal.
- */
-int16_t ddmr_wheel_voltage_cmd_u_l_encode(double value);
-
-/**
- * Decode given signal by applying scaling and offset.
- *
- * @param[in] value Signal to decode.
- *
- * @return Decoded signal.
- */
-double ddmr_wheel_voltage_cmd_u_l_decode(int16_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -2718,19 +1336,27 @@ double ddmr_wheel_voltage_cmd_u_l_decode(int16_t value);
  */
 bool ddmr_wheel_voltage_cmd_u_l_is_in_range(int16_t value);
 
-/**
- * Check that given physical value is in allowed range before encoding.
- *
- * Use this BEFORE calling _encode() to avoid silent integer overflow:
- *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
- *   is_in_phys_range(-1.0) correctly returns false.
- *
- * @param[in] value Physical signal value to check.
- *
- * @return true if in range, false otherwise.
- */
-bool ddmr_wheel_voltage_cmd_u_l_is_in_phys_range(double value);
+/* Integer physical-unit helpers (ddmr protocol export). */
 
+/**
+ * WheelVoltageCmd.u_r from mV (1 mV per LSB), saturated to [-32768, 32767] mV: the integer encode.
+ */
+int16_t ddmr_wheel_voltage_cmd_u_r_from_mv(int32_t value_mv);
+
+/**
+ * WheelVoltageCmd.u_r in mV: the integer decode.
+ */
+int32_t ddmr_wheel_voltage_cmd_u_r_to_mv(int16_t value);
+
+/**
+ * WheelVoltageCmd.u_l from mV (1 mV per LSB), saturated to [-32768, 32767] mV: the integer encode.
+ */
+int16_t ddmr_wheel_voltage_cmd_u_l_from_mv(int32_t value_mv);
+
+/**
+ * WheelVoltageCmd.u_l in mV: the integer decode.
+ */
+int32_t ddmr_wheel_voltage_cmd_u_l_to_mv(int16_t value);
 
 #ifdef __cplusplus
 }
