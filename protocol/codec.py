@@ -64,6 +64,8 @@ class CmdId(IntEnum):
     DRIVE_DIAGNOSTICS = 0x04  # the drive's receive error counters
     DRIVE_SESSION = 0x05  # the drive's session announce
     CONTROLLER_SESSION = 0x06  # the controller's session announce
+    DRIVE_IDENTITY = 0x07  # the drive's versions and watchdog
+    DRIVE_CONSTANTS = 0x08  # the robot constants the drive works with (counts/rev, supply)
     ENCODER_FEEDBACK = 0x09  # like ODrive's Get_Encoder_Estimates
     WHEEL_VOLTAGE_CMD = 0x0C  # like ODrive's Set_Input_Vel slot
 
@@ -73,6 +75,8 @@ COUNTER_BITS: dict[int, int] = {
     CmdId.DRIVE_CONTROL: 12,
     CmdId.CONTROLLER_HEARTBEAT: 8,
     CmdId.DRIVE_DIAGNOSTICS: 8,
+    CmdId.DRIVE_IDENTITY: 8,
+    CmdId.DRIVE_CONSTANTS: 8,
     CmdId.DRIVE_SESSION: 8,
     CmdId.CONTROLLER_SESSION: 8,
     CmdId.ENCODER_FEEDBACK: SAMPLE_COUNT_BITS,
@@ -201,6 +205,26 @@ class DriveDiagnostics(NamedTuple):
     rx_session_errors: int  # wrong version + wrong session
 
 
+class DriveIdentity(NamedTuple):
+    """What the drive is (1 Hz and at every handshake): checked by the controller before it
+    enables the drive."""
+
+    counter: int
+    protocol_version: int  # the protocol the board's firmware implements
+    firmware_version: int  # uint16, major << 8 | minor
+    hardware_revision: int  # uint8
+    watchdog_ms: int  # the drive's command watchdog [ms], saturated at 255
+
+
+class DriveConstants(NamedTuple):
+    """The robot constants the drive works with (1 Hz and at every handshake): a controller
+    configured for other ones refuses to enable it."""
+
+    counter: int
+    counts_per_rev: int  # uint24: encoder counts per wheel revolution (quadrature edges)
+    supply_mv: int  # uint16: the H-bridge supply voltage [mV]
+
+
 class ControllerHeartbeat(NamedTuple):
     """Controller heartbeat (10 Hz). Counters wrap mod 256."""
 
@@ -238,7 +262,7 @@ class ControllerSession(NamedTuple):
 
 Message = (
     WheelVoltageCmd | EncoderFeedback | DriveStatus | DriveDiagnostics | ControllerHeartbeat | DriveControl
-    | DriveSession | ControllerSession
+    | DriveSession | ControllerSession | DriveIdentity | DriveConstants
 )
 # (n, sender session, receiver session as the sender knows it): the freshness value
 Freshness = tuple[int, int, int]
@@ -266,6 +290,11 @@ LAYOUTS: dict[int, Layout] = {
         ("counter", 16, 8, False), ("rx_crc_errors", 24, 8, False), ("rx_counter_errors", 32, 8, False),
         ("rx_dlc_errors", 40, 8, False), ("watchdog_trips", 48, 8, False), ("rx_session_errors", 56, 8, False),
     ),
+    CmdId.DRIVE_IDENTITY: (
+        ("counter", 16, 8, False), ("protocol_version", 24, 8, False), ("firmware_version", 32, 16, False),
+        ("hardware_revision", 48, 8, False), ("watchdog_ms", 56, 8, False),
+    ),
+    CmdId.DRIVE_CONSTANTS: (("counter", 16, 8, False), ("counts_per_rev", 24, 24, False), ("supply_mv", 48, 16, False)),
     CmdId.ENCODER_FEEDBACK: (
         ("sample_count", 16, 12, False), ("cmd_counter_echo", 28, 4, False), ("enc_r", 32, 16, False),
         ("enc_l", 48, 16, False),
@@ -410,6 +439,16 @@ def encode_drive_diagnostics(
     return _pack("DriveDiagnostics", CmdId.DRIVE_DIAGNOSTICS, msg, node_id, fv)
 
 
+def encode_drive_identity(msg: DriveIdentity, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> bytes:
+    return _pack("DriveIdentity", CmdId.DRIVE_IDENTITY, msg, node_id, fv)
+
+
+def encode_drive_constants(
+    msg: DriveConstants, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None
+) -> bytes:
+    return _pack("DriveConstants", CmdId.DRIVE_CONSTANTS, msg, node_id, fv)
+
+
 def encode_controller_heartbeat(
     msg: ControllerHeartbeat, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None
 ) -> bytes:
@@ -458,6 +497,14 @@ def decode_drive_status(data: FrameData) -> DriveStatus:
 
 def decode_drive_diagnostics(data: FrameData) -> DriveDiagnostics:
     return DriveDiagnostics(*_unpack(CmdId.DRIVE_DIAGNOSTICS, data))
+
+
+def decode_drive_identity(data: FrameData) -> DriveIdentity:
+    return DriveIdentity(*_unpack(CmdId.DRIVE_IDENTITY, data))
+
+
+def decode_drive_constants(data: FrameData) -> DriveConstants:
+    return DriveConstants(*_unpack(CmdId.DRIVE_CONSTANTS, data))
 
 
 def decode_controller_heartbeat(data: FrameData) -> ControllerHeartbeat:
@@ -510,6 +557,13 @@ MESSAGE_SPECS: tuple[MessageSpec, ...] = (
     ),
     MessageSpec(
         CmdId.DRIVE_SESSION, "DriveSession", "Drive", DriveSession, encode_drive_session, decode_drive_session
+    ),
+    MessageSpec(
+        CmdId.DRIVE_IDENTITY, "DriveIdentity", "Drive", DriveIdentity, encode_drive_identity, decode_drive_identity
+    ),
+    MessageSpec(
+        CmdId.DRIVE_CONSTANTS, "DriveConstants", "Drive", DriveConstants, encode_drive_constants,
+        decode_drive_constants,
     ),
     MessageSpec(
         CmdId.CONTROLLER_SESSION,

@@ -371,9 +371,9 @@ def test_drive_control_is_bound_to_both_sessions_by_its_crc() -> None:
 
 
 def test_role_receivers_accept_their_direction_only() -> None:
-    assert E2EReceiver.for_controller().arbitration_ids == (0x021, 0x024, 0x025, 0x029)
+    assert E2EReceiver.for_controller().arbitration_ids == (0x021, 0x024, 0x025, 0x027, 0x028, 0x029)
     assert E2EReceiver.for_drive().arbitration_ids == (0x022, 0x023, 0x026, 0x02C)
-    assert E2EReceiver.for_monitor(node_id=2).arbitration_ids == (0x041, 0x042, 0x043, 0x044, 0x045, 0x046, 0x049,
+    assert E2EReceiver.for_monitor(node_id=2).arbitration_ids == (0x041, 0x042, 0x043, 0x044, 0x045, 0x046, 0x047, 0x048, 0x049,
                                                                   0x04C)
     with pytest.raises(ConfigError):
         E2EReceiver(cmd_ids=[0])

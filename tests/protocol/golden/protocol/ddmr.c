@@ -663,6 +663,180 @@ bool ddmr_controller_session_session_is_in_range(uint32_t value)
     return (true);
 }
 
+int ddmr_drive_identity_pack(
+    uint8_t *dst_p,
+    const struct ddmr_drive_identity_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_left_shift_u8(src_p->protocol_version, 0u, 0xffu);
+    dst_p[4] |= pack_left_shift_u16(src_p->firmware_version, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u16(src_p->firmware_version, 8u, 0xffu);
+    dst_p[6] |= pack_left_shift_u8(src_p->hardware_revision, 0u, 0xffu);
+    dst_p[7] |= pack_left_shift_u8(src_p->watchdog_ms, 0u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_drive_identity_unpack(
+    struct ddmr_drive_identity_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    dst_p->protocol_version = unpack_right_shift_u8(src_p[3], 0u, 0xffu);
+    dst_p->firmware_version = unpack_right_shift_u16(src_p[4], 0u, 0xffu);
+    dst_p->firmware_version |= unpack_left_shift_u16(src_p[5], 8u, 0xffu);
+    dst_p->hardware_revision = unpack_right_shift_u8(src_p[6], 0u, 0xffu);
+    dst_p->watchdog_ms = unpack_right_shift_u8(src_p[7], 0u, 0xffu);
+
+    return (0);
+}
+
+int ddmr_drive_identity_init(struct ddmr_drive_identity_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_drive_identity_t));
+
+    return 0;
+}
+
+bool ddmr_drive_identity_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_identity_counter_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_identity_protocol_version_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_identity_firmware_version_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_identity_hardware_revision_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_identity_watchdog_ms_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+int ddmr_drive_constants_pack(
+    uint8_t *dst_p,
+    const struct ddmr_drive_constants_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_left_shift_u32(src_p->counts_per_rev, 0u, 0xffu);
+    dst_p[4] |= pack_right_shift_u32(src_p->counts_per_rev, 8u, 0xffu);
+    dst_p[5] |= pack_right_shift_u32(src_p->counts_per_rev, 16u, 0xffu);
+    dst_p[6] |= pack_left_shift_u16(src_p->supply_mv, 0u, 0xffu);
+    dst_p[7] |= pack_right_shift_u16(src_p->supply_mv, 8u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_drive_constants_unpack(
+    struct ddmr_drive_constants_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    dst_p->counts_per_rev = unpack_right_shift_u32(src_p[3], 0u, 0xffu);
+    dst_p->counts_per_rev |= unpack_left_shift_u32(src_p[4], 8u, 0xffu);
+    dst_p->counts_per_rev |= unpack_left_shift_u32(src_p[5], 16u, 0xffu);
+    dst_p->supply_mv = unpack_right_shift_u16(src_p[6], 0u, 0xffu);
+    dst_p->supply_mv |= unpack_left_shift_u16(src_p[7], 8u, 0xffu);
+
+    return (0);
+}
+
+int ddmr_drive_constants_init(struct ddmr_drive_constants_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_drive_constants_t));
+
+    return 0;
+}
+
+bool ddmr_drive_constants_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_constants_counter_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_drive_constants_counts_per_rev_is_in_range(uint32_t value)
+{
+    return (value <= 16777215u);
+}
+
+bool ddmr_drive_constants_supply_mv_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
 int ddmr_encoder_feedback_pack(
     uint8_t *dst_p,
     const struct ddmr_encoder_feedback_t *src_p,

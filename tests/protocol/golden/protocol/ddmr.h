@@ -51,6 +51,8 @@ extern "C" {
 #define DDMR_DRIVE_DIAGNOSTICS_FRAME_ID (0x24u)
 #define DDMR_DRIVE_SESSION_FRAME_ID (0x25u)
 #define DDMR_CONTROLLER_SESSION_FRAME_ID (0x26u)
+#define DDMR_DRIVE_IDENTITY_FRAME_ID (0x27u)
+#define DDMR_DRIVE_CONSTANTS_FRAME_ID (0x28u)
 #define DDMR_ENCODER_FEEDBACK_FRAME_ID (0x29u)
 #define DDMR_WHEEL_VOLTAGE_CMD_FRAME_ID (0x2cu)
 
@@ -61,6 +63,8 @@ extern "C" {
 #define DDMR_DRIVE_DIAGNOSTICS_LENGTH (8u)
 #define DDMR_DRIVE_SESSION_LENGTH (8u)
 #define DDMR_CONTROLLER_SESSION_LENGTH (8u)
+#define DDMR_DRIVE_IDENTITY_LENGTH (8u)
+#define DDMR_DRIVE_CONSTANTS_LENGTH (8u)
 #define DDMR_ENCODER_FEEDBACK_LENGTH (8u)
 #define DDMR_WHEEL_VOLTAGE_CMD_LENGTH (8u)
 
@@ -71,6 +75,8 @@ extern "C" {
 #define DDMR_DRIVE_DIAGNOSTICS_IS_EXTENDED (0)
 #define DDMR_DRIVE_SESSION_IS_EXTENDED (0)
 #define DDMR_CONTROLLER_SESSION_IS_EXTENDED (0)
+#define DDMR_DRIVE_IDENTITY_IS_EXTENDED (0)
+#define DDMR_DRIVE_CONSTANTS_IS_EXTENDED (0)
 #define DDMR_ENCODER_FEEDBACK_IS_EXTENDED (0)
 #define DDMR_WHEEL_VOLTAGE_CMD_IS_EXTENDED (0)
 
@@ -80,6 +86,8 @@ extern "C" {
 #define DDMR_DRIVE_DIAGNOSTICS_CYCLE_TIME_MS (100u)
 #define DDMR_DRIVE_SESSION_CYCLE_TIME_MS (100u)
 #define DDMR_CONTROLLER_SESSION_CYCLE_TIME_MS (100u)
+#define DDMR_DRIVE_IDENTITY_CYCLE_TIME_MS (1000u)
+#define DDMR_DRIVE_CONSTANTS_CYCLE_TIME_MS (1000u)
 #define DDMR_ENCODER_FEEDBACK_CYCLE_TIME_MS (1u)
 #define DDMR_WHEEL_VOLTAGE_CMD_CYCLE_TIME_MS (1u)
 
@@ -114,6 +122,8 @@ extern "C" {
 #define DDMR_DRIVE_DIAGNOSTICS_NAME "DriveDiagnostics"
 #define DDMR_DRIVE_SESSION_NAME "DriveSession"
 #define DDMR_CONTROLLER_SESSION_NAME "ControllerSession"
+#define DDMR_DRIVE_IDENTITY_NAME "DriveIdentity"
+#define DDMR_DRIVE_CONSTANTS_NAME "DriveConstants"
 #define DDMR_ENCODER_FEEDBACK_NAME "EncoderFeedback"
 #define DDMR_WHEEL_VOLTAGE_CMD_NAME "WheelVoltageCmd"
 
@@ -152,6 +162,16 @@ extern "C" {
 #define DDMR_CONTROLLER_SESSION_COUNTER_NAME "counter"
 #define DDMR_CONTROLLER_SESSION_PROTOCOL_VERSION_NAME "protocol_version"
 #define DDMR_CONTROLLER_SESSION_SESSION_NAME "session"
+#define DDMR_DRIVE_IDENTITY_CRC_NAME "crc"
+#define DDMR_DRIVE_IDENTITY_COUNTER_NAME "counter"
+#define DDMR_DRIVE_IDENTITY_PROTOCOL_VERSION_NAME "protocol_version"
+#define DDMR_DRIVE_IDENTITY_FIRMWARE_VERSION_NAME "firmware_version"
+#define DDMR_DRIVE_IDENTITY_HARDWARE_REVISION_NAME "hardware_revision"
+#define DDMR_DRIVE_IDENTITY_WATCHDOG_MS_NAME "watchdog_ms"
+#define DDMR_DRIVE_CONSTANTS_CRC_NAME "crc"
+#define DDMR_DRIVE_CONSTANTS_COUNTER_NAME "counter"
+#define DDMR_DRIVE_CONSTANTS_COUNTS_PER_REV_NAME "counts_per_rev"
+#define DDMR_DRIVE_CONSTANTS_SUPPLY_MV_NAME "supply_mv"
 #define DDMR_ENCODER_FEEDBACK_CRC_NAME "crc"
 #define DDMR_ENCODER_FEEDBACK_SAMPLE_COUNT_NAME "sample_count"
 #define DDMR_ENCODER_FEEDBACK_CMD_COUNTER_ECHO_NAME "cmd_counter_echo"
@@ -516,6 +536,114 @@ struct ddmr_controller_session_t {
      * Offset: 0
      */
     uint32_t session;
+};
+
+/**
+ * Signals in message DriveIdentity.
+ *
+ * Drive identity, 1 Hz and once when the session handshake completes: what the board is. The controller checks it before it enables the drive.
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_drive_identity_t {
+    /**
+     * CRC-16 over bytes 2..7, n, the drive's session, the controller's session as the drive knows it (4 bytes LE each), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * n mod 256: +1 per frame sent, from 0 when the drive's session pair changes.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * The protocol version the board's firmware implements.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t protocol_version;
+
+    /**
+     * The board's firmware version, major << 8 | minor.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t firmware_version;
+
+    /**
+     * The board's hardware revision.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t hardware_revision;
+
+    /**
+     * The drive's command watchdog [ms], saturated at 255.
+     *
+     * Range: 0..255 (0..255 ms)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t watchdog_ms;
+};
+
+/**
+ * Signals in message DriveConstants.
+ *
+ * Drive constants, 1 Hz and once when the session handshake completes: the robot constants the board works with. A controller configured for other ones refuses to enable the drive.
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_drive_constants_t {
+    /**
+     * CRC-16 over bytes 2..7, n, the drive's session, the controller's session as the drive knows it (4 bytes LE each), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * n mod 256: +1 per frame sent, from 0 when the drive's session pair changes.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * Encoder counts per wheel revolution (quadrature edges) the board counts.
+     *
+     * Range: 0..16777215 (0..16777215 counts)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint32_t counts_per_rev;
+
+    /**
+     * The H-bridge supply voltage [mV] the board is built for.
+     *
+     * Range: 0..65535 (0..65535 mV)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t supply_mv;
 };
 
 /**
@@ -1162,6 +1290,170 @@ bool ddmr_controller_session_protocol_version_is_in_range(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_session_session_is_in_range(uint32_t value);
+
+/**
+ * Pack message DriveIdentity.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_drive_identity_pack(
+    uint8_t *dst_p,
+    const struct ddmr_drive_identity_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message DriveIdentity.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_drive_identity_unpack(
+    struct ddmr_drive_identity_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from DriveIdentity.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_drive_identity_init(struct ddmr_drive_identity_t *msg_p);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_identity_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_identity_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_identity_protocol_version_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_identity_firmware_version_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_identity_hardware_revision_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_identity_watchdog_ms_is_in_range(uint8_t value);
+
+/**
+ * Pack message DriveConstants.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_drive_constants_pack(
+    uint8_t *dst_p,
+    const struct ddmr_drive_constants_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message DriveConstants.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_drive_constants_unpack(
+    struct ddmr_drive_constants_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from DriveConstants.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_drive_constants_init(struct ddmr_drive_constants_t *msg_p);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_constants_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_constants_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_constants_counts_per_rev_is_in_range(uint32_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_drive_constants_supply_mv_is_in_range(uint16_t value);
 
 /**
  * Pack message EncoderFeedback.
