@@ -73,6 +73,11 @@ class DriveKitConfig:
     status_ticks: int = 100
     max_cmd_mv: int | None = 25200  # None: no plausibility check
     self_test: bool = False  # boot stays INIT until power_ok()
+    # DriveIdentity / DriveConstants
+    firmware_version: int = 0x0400
+    hardware_revision: int = 0
+    counts_per_rev: int = 65536
+    supply_mv: int = 24000
 
 
 class SentFrame(NamedTuple):
@@ -107,6 +112,8 @@ def load_library(path: Path) -> ctypes.CDLL:
     lib.ddmr_host_drive_set_send_cb.restype = None
     lib.ddmr_host_drive_set_self_test.argtypes = (vp, u32)
     lib.ddmr_host_drive_set_self_test.restype = None
+    lib.ddmr_host_drive_set_identity.argtypes = (vp, u32, u32, u32, u32)
+    lib.ddmr_host_drive_set_identity.restype = i32
     lib.ddmr_host_drive_power_ok.argtypes = (vp, u32)
     lib.ddmr_host_drive_power_ok.restype = None
     lib.ddmr_host_drive_can_status.argtypes = (vp, u32, u32, u32, u32)
@@ -177,6 +184,9 @@ class CDrive:
             raise DriveKitUnavailable(f"ddmr_drive_init refused the configuration {config} (status {rc})")
         if c.self_test:  # not among the host init's arguments: set before the boot
             lib.ddmr_host_drive_set_self_test(self._h, 1)
+        if lib.ddmr_host_drive_set_identity(self._h, c.firmware_version, c.hardware_revision, c.counts_per_rev,
+                                            c.supply_mv) != 0:
+            raise DriveKitUnavailable(f"the kit refused the identity in {config}")
         self._ids = (ctypes.c_uint32 * _QUEUE)()
         self._data = (ctypes.c_uint8 * (8 * _QUEUE))()
         self._words = (ctypes.c_int32 * len(WORD_NAMES))()
@@ -285,6 +295,7 @@ class CDrive:
 def kit_config_for(
     *, watchdog_timeout_s: float, controller_lost_timeout_s: float | None, status_period_s: float,
     max_cmd_mv: int | None, tick_hz: int, node_id: int, session: int, lockstep: bool, self_test: bool = False,
+    firmware_version: int = 0x0400, hardware_revision: int = 0, counts_per_rev: int = 65536, supply_mv: int = 24000,
 ) -> DriveKitConfig:
     """The kit configuration that behaves as a PlantNodeConfig on a `tick_hz` clock: both
     trip when the elapsed ticks exceed protocol.params.timeout_ticks(timeout, tick_hz) (the
@@ -296,4 +307,6 @@ def kit_config_for(
         node_id=node_id, session=session, lockstep=lockstep, tick_hz=tick_hz,
         watchdog_ticks=timeout_ticks(watchdog_timeout_s, tick_hz), controller_lost_ticks=lost,
         status_ticks=max(1, math.ceil(status_period_s * tick_hz)), max_cmd_mv=max_cmd_mv, self_test=self_test,
+        firmware_version=firmware_version, hardware_revision=hardware_revision, counts_per_rev=counts_per_rev,
+        supply_mv=supply_mv,
     )

@@ -86,6 +86,8 @@ class CDrivePlantNode(PlantNode):
             watchdog_timeout_s=cfg.watchdog_timeout_s, controller_lost_timeout_s=cfg.controller_lost_timeout_s,
             status_period_s=cfg.status_period_s, max_cmd_mv=self.max_cmd_mv, tick_hz=TICK_HZ,
             node_id=cfg.node_id, session=self.session, lockstep=self.lockstep, self_test=cfg.self_test,
+            firmware_version=cfg.firmware_version, hardware_revision=cfg.hardware_revision,
+            counts_per_rev=self.counts_per_rev, supply_mv=self.supply_mv,
         )
         self.kit = c_drive.CDrive(
             # through self.plant: a restarted board may be handed the robot's running physics

@@ -84,8 +84,10 @@ from protocol.codec import (
     CmdId,
     ControllerHeartbeat,
     ControllerSession,
+    DriveConstants,
     DriveControl,
     DriveDiagnostics,
+    DriveIdentity,
     DriveRequest,
     DriveSession,
     DriveState,
@@ -96,7 +98,9 @@ from protocol.codec import (
     VoltageMode,
     WheelVoltageCmd,
     check_fault_causes,
+    encode_drive_constants,
     encode_drive_diagnostics,
+    encode_drive_identity,
     encode_drive_session,
     encode_drive_status,
     encode_encoder_feedback,
@@ -144,6 +148,8 @@ def drive_voltage_from_mv(u_mv: int, supply_v: float) -> float:
 
 
 _REALTIME = NodeTimeouts.for_mode("realtime")  # the protocol's limits at 1 kHz
+EMULATOR_FIRMWARE_VERSION = 0x0400  # DriveIdentity.firmware_version of the emulator: 4.0 (protocol 4)
+IDENTITY_EVERY = 10  # DriveIdentity + DriveConstants with every 10th periodic status (1 Hz at 10 Hz)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -169,6 +175,9 @@ class PlantNodeConfig:
     # the board's boot self-test: True stays INIT after boot until power_ok() (the C kit's
     # cfg.self_test)
     self_test: bool = False
+    # DriveIdentity: what the board says it is (the emulator's own version by default)
+    firmware_version: int = EMULATOR_FIRMWARE_VERSION
+    hardware_revision: int = 0
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -180,6 +189,8 @@ class PlantNodeConfig:
         check_range("plant.controller_lost_timeout_s", self.controller_lost_timeout_s, 1e-3, 3600, optional=True)
         if self.session is not None:
             check_int("plant.session", self.session, 1, SESSION_MAX)
+        check_int("plant.firmware_version", self.firmware_version, 0, 0xFFFF)
+        check_int("plant.hardware_revision", self.hardware_revision, 0, 0xFF)
 
 
 @dataclass(kw_only=True)
@@ -248,6 +259,11 @@ class PlantNode:
         lost = self.config.controller_lost_timeout_s
         self.controller_lost_ticks = None if lost is None else timeout_ticks(lost, self.tick_hz)
         self.supply_v = scenario.drive.supply_v
+        # DriveConstants: the robot constants this board works with (its physics' own)
+        self.counts_per_rev = int(scenario.drive.encoder_cpr)
+        self.supply_mv = round(self.supply_v * 1000.0)
+        check_int("plant.counts_per_rev", self.counts_per_rev, 1, 0xFFFFFF)
+        check_int("plant.supply_mv", self.supply_mv, 1, 0xFFFF)
         m = self.config.cmd_margin_frac
         # largest plausible |u| [mV]; None: every value is clamped
         self.max_cmd_mv = None if m is None else math.floor(self.supply_v * (1.0 + m) * 1000.0)
@@ -259,6 +275,9 @@ class PlantNode:
         self.id_ctrl_hb = frame_id(nid, CmdId.CONTROLLER_HEARTBEAT)
         self.id_diag = frame_id(nid, CmdId.DRIVE_DIAGNOSTICS)
         self.id_session = frame_id(nid, CmdId.DRIVE_SESSION)
+        self.id_identity = frame_id(nid, CmdId.DRIVE_IDENTITY)
+        self.id_constants = frame_id(nid, CmdId.DRIVE_CONSTANTS)
+        self._identity_due = 0  # periodic statuses until the next DriveIdentity + DriveConstants
         self.session = self.config.session if self.config.session is not None else new_session()
         self.rx = E2EReceiver.for_drive(node_id=nid, session=self.session)
         if self.config.install_filters:
@@ -352,6 +371,30 @@ class PlantNode:
             self.stats.watchdog_trips & 0xFF, c.session_errors & 0xFF,
         )
         self._send(self.id_diag, encode_drive_diagnostics(diag, node_id=nid, fv=rx.fv(n)))
+        if periodic:
+            if self._identity_due == 0:
+                self.send_identity()
+                self._identity_due = IDENTITY_EVERY - 1
+            else:
+                self._identity_due -= 1
+
+    def send_identity(self) -> None:
+        """DriveIdentity + DriveConstants (1 Hz and when the handshake completes; like every
+        data frame, not before a controller session is known)."""
+        rx = self.rx
+        n = rx.take_n(CmdId.DRIVE_IDENTITY)
+        if n is None:
+            return
+        nid = self.config.node_id
+        # the watchdog to the nearest ms, saturated at 255, as the C kit computes it
+        wd_ms = min(255, (self.watchdog_ticks * 1000 + self.tick_hz // 2) // self.tick_hz)
+        ident = DriveIdentity(n & 0xFF, PROTOCOL_VERSION, self.config.firmware_version,
+                              self.config.hardware_revision, wd_ms)
+        self._send(self.id_identity, encode_drive_identity(ident, node_id=nid, fv=rx.fv(n)))
+        n = rx.take_n(CmdId.DRIVE_CONSTANTS)
+        assert n is not None
+        const = DriveConstants(n & 0xFF, self.counts_per_rev, self.supply_mv)
+        self._send(self.id_constants, encode_drive_constants(const, node_id=nid, fv=rx.fv(n)))
 
     def send_feedback(self) -> None:
         """Sample the counts now and send them (recording the sample after t = 0). The counts
@@ -595,9 +638,11 @@ class PlantNode:
             if res.reply:
                 self.send_session(reply=True)
             if res.pair_changed and self.rx.peer_s:
-                # the handshake is complete: the state at once, not at the next status period
-                # (the controller enables on it: a rebooted board was waiting up to 100 ms)
+                # the handshake is complete: the state and what the board is at once, not at
+                # the next status period (the controller checks both and enables on them: a
+                # rebooted board was waiting up to 100 ms)
                 self.send_status(now_s)
+                self.send_identity()
         elif isinstance(m, ControllerHeartbeat):  # it does not feed the command watchdog
             self.controller_state = m.state
             self.last_ctrl_hb_tick = self._drive_ticks(now_s)

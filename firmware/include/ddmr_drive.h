@@ -43,7 +43,8 @@
  *
  * Transmit: DriveSession at boot (the boot's first frame), every status_ticks and once in
  * answer; DriveStatus + DriveDiagnostics every status_ticks (after the DriveSession) and at
- * every state change; EncoderFeedback once per drive period (ddmr_drive_period) or, in
+ * every state change; DriveIdentity + DriveConstants with every DDMR_DRIVE_IDENTITY_EVERY-th
+ * periodic status and once when the handshake completes (after its DriveStatus); EncoderFeedback once per drive period (ddmr_drive_period) or, in
  * lockstep emulation, once per accepted command; the data frames only with a controller
  * session known.
  *
@@ -118,6 +119,10 @@ typedef enum {
 #define DDMR_REFUSAL_CAUSE_PRESENT 2u
 #define DDMR_REFUSAL_OPERATOR_CLEAR_REQUIRED 3u
 
+/* DriveIdentity + DriveConstants go out with every this many periodic statuses (1 Hz at the
+ * 10 Hz status rate) and once when the session handshake completes. */
+#define DDMR_DRIVE_IDENTITY_EVERY 10u
+
 /* DriveControl.request */
 #define DDMR_REQ_ENABLE 1u
 #define DDMR_REQ_DISABLE 2u
@@ -140,6 +145,11 @@ typedef struct {
     uint32_t status_ticks;          /* DriveStatus / DriveDiagnostics period (>= 1) */
     int32_t max_cmd_mv;             /* largest plausible |u| [mV]; negative: no check */
     uint8_t self_test;              /* 1: boot stays INIT until ddmr_drive_power_ok() */
+    /* DriveIdentity / DriveConstants: what the board is and the robot constants it works with */
+    uint16_t firmware_version;      /* major << 8 | minor */
+    uint8_t hardware_revision;
+    uint32_t counts_per_rev;        /* encoder counts per wheel revolution, 1..2^24-1 */
+    uint16_t supply_mv;             /* the H-bridge supply [mV], >= 1 */
 } ddmr_drive_config_t;
 
 /* The CAN controller's error state, as its status register reports it (FDCAN PSR.EP/BO,
@@ -201,6 +211,8 @@ typedef struct {
     ddmr_e2e_rx_state_t rx_undo;   /* WheelVoltageCmd state before the last accepted one */
     uint32_t status_n;             /* n of the next DriveStatus (since the pair began) */
     uint32_t diag_n;               /* n of the next DriveDiagnostics */
+    uint32_t identity_n;           /* n of the next DriveIdentity */
+    uint32_t constants_n;          /* n of the next DriveConstants */
     uint32_t pair_base;            /* sample_count of the pair's first feedback (its n 0) ... */
     uint32_t sample_count;         /* drive periods since boot */
     uint32_t sent_sample;          /* sample_count of the last EncoderFeedback sent */
@@ -228,6 +240,7 @@ typedef struct {
     uint8_t can_tec;               /* the CAN controller's error counters as last reported */
     uint8_t can_rec;
     uint8_t clear_refusal;         /* DDMR_REFUSAL_*: why the last clear request was refused */
+    uint8_t identity_due;          /* periodic statuses until the next DriveIdentity + DriveConstants */
 } ddmr_drive_t;
 
 /* Check cfg, store it and the port, then ddmr_drive_reset(). */

@@ -65,7 +65,47 @@ static void pair_changed(ddmr_drive_t *d)
     ddmr_e2e_rx_reset(&d->rx_hb);
     d->status_n = 0u;
     d->diag_n = 0u;
+    d->identity_n = 0u;
+    d->constants_n = 0u;
     d->pair_base_valid = 0u;
+}
+
+/* DriveIdentity + DriveConstants (1 Hz and when the handshake completes; like every data
+ * frame, not before a controller session is known). */
+static void send_identity(ddmr_drive_t *d)
+{
+    uint8_t b[8];
+    uint32_t wd_ms = 255u;
+    uint32_t cpr = d->cfg.counts_per_rev;
+
+    if (d->sess.peer == 0u) {
+        return;
+    }
+    /* watchdog_ticks * 1000 / tick_hz rounded to the nearest ms, saturated at 255; clipped
+     * first so that the product fits uint32 (tick_hz <= 1e6) */
+    if (d->cfg.watchdog_ticks <= (256u * d->cfg.tick_hz) / 1000u) {
+        wd_ms = ((d->cfg.watchdog_ticks * 1000u) + (d->cfg.tick_hz / 2u)) / d->cfg.tick_hz;
+        if (wd_ms > 255u) {
+            wd_ms = 255u;
+        }
+    }
+    b[2] = 0u;
+    b[3] = (uint8_t)DDMR_PROTOCOL_VERSION;
+    b[4] = (uint8_t)(d->cfg.firmware_version & 0xffu);
+    b[5] = (uint8_t)(d->cfg.firmware_version >> 8);
+    b[6] = d->cfg.hardware_revision;
+    b[7] = (uint8_t)wd_ms;
+    send_data(d, (uint8_t)DDMR_CMD_DRIVE_IDENTITY, b, (uint8_t)DDMR_COUNTER_BITS_DRIVE_IDENTITY, d->identity_n);
+    d->identity_n = d->identity_n + 1u;
+
+    b[2] = 0u;
+    b[3] = (uint8_t)(cpr & 0xffu);
+    b[4] = (uint8_t)((cpr >> 8) & 0xffu);
+    b[5] = (uint8_t)((cpr >> 16) & 0xffu);
+    b[6] = (uint8_t)(d->cfg.supply_mv & 0xffu);
+    b[7] = (uint8_t)(d->cfg.supply_mv >> 8);
+    send_data(d, (uint8_t)DDMR_CMD_DRIVE_CONSTANTS, b, (uint8_t)DDMR_COUNTER_BITS_DRIVE_CONSTANTS, d->constants_n);
+    d->constants_n = d->constants_n + 1u;
 }
 
 /* (now - then) > limit by unsigned difference: wrap-safe. */
@@ -121,6 +161,14 @@ static void send_status(ddmr_drive_t *d, uint32_t now, int periodic)
     b[7] = (uint8_t)(session_errors & 0xffu);
     send_data(d, (uint8_t)DDMR_CMD_DRIVE_DIAGNOSTICS, b, (uint8_t)DDMR_COUNTER_BITS_DRIVE_DIAGNOSTICS, d->diag_n);
     d->diag_n = d->diag_n + 1u;
+    if (periodic != 0) {
+        if (d->identity_due == 0u) {
+            send_identity(d);
+            d->identity_due = (uint8_t)(DDMR_DRIVE_IDENTITY_EVERY - 1u);
+        } else {
+            d->identity_due = (uint8_t)(d->identity_due - 1u);
+        }
+    }
 }
 
 static void send_feedback(ddmr_drive_t *d)
@@ -217,7 +265,8 @@ ddmr_drive_status_t ddmr_drive_init(ddmr_drive_t *drive_p, const ddmr_drive_conf
     if ((cfg_p->node_id > 0x3fu) || (cfg_p->session == 0u) || (cfg_p->tick_hz == 0u)
         || (cfg_p->tick_hz > 1000000u) || (cfg_p->status_ticks == 0u)
         || (cfg_p->watchdog_ticks >= 0x80000000u) || (cfg_p->controller_lost_ticks >= 0x80000000u)
-        || (cfg_p->status_ticks >= 0x80000000u) || (cfg_p->self_test > 1u)) {
+        || (cfg_p->status_ticks >= 0x80000000u) || (cfg_p->self_test > 1u)
+        || (cfg_p->counts_per_rev == 0u) || (cfg_p->counts_per_rev > 0xffffffu) || (cfg_p->supply_mv == 0u)) {
         return DDMR_DRIVE_E_ARG;
     }
     drive_p->cfg = *cfg_p;
@@ -461,8 +510,10 @@ static ddmr_drive_status_t on_session(ddmr_drive_t *d, const ddmr_frame_t *f, ui
         send_session(d, 1);
     }
     if (((events & DDMR_SESSION_PAIR) != 0u) && (d->sess.peer != 0u)) {
-        /* the handshake is complete: the state at once, not at the next status period */
+        /* the handshake is complete: the state and what the board is at once, not at the
+         * next status period (the controller checks both and enables on them) */
         send_status(d, now, 0);
+        send_identity(d);
     }
     return DDMR_DRIVE_OK;
 }

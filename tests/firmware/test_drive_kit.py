@@ -88,6 +88,8 @@ class Twin:
             controller_lost_timeout_s=self.pcfg.controller_lost_timeout_s,
             status_period_s=self.pcfg.status_period_s, max_cmd_mv=self.node.max_cmd_mv, tick_hz=TICK_HZ,
             node_id=NODE, session=self.pcfg.session or 0, lockstep=mode == "lockstep", self_test=self.pcfg.self_test,
+            firmware_version=self.pcfg.firmware_version, hardware_revision=self.pcfg.hardware_revision,
+            counts_per_rev=self.node.counts_per_rev, supply_mv=self.node.supply_mv,
         )
         self.kit = c_drive.CDrive(lib, self.kcfg, read_encoders=self.node.plant.encoder_counts)
         self.tick = T0
@@ -314,6 +316,43 @@ def test_nominal_handshake_and_run(twin: Twin) -> None:
     assert T0 < 1 << 32 <= twin.tick  # the kit's uint32 tick wrapped during the run
     assert twin.rx(ID_CTRL, c.control(DriveRequest.DISABLE)) == 0
     assert twin.kit.words()["state"] == DriveState.READY and twin.kit.words()["u_r_mv"] == 0
+
+
+def test_identity_and_constants_at_the_handshake_and_at_1_hz(kit_lib: Any) -> None:
+    """DriveIdentity + DriveConstants go out when the handshake completes (after its
+    DriveStatus) and with every 10th periodic status, carrying the configured versions, the
+    watchdog to the nearest ms and the robot constants; Python and C byte for byte."""
+    from protocol.codec import decode_drive_constants, decode_drive_identity
+
+    t = Twin(kit_lib, firmware_version=0x0107, hardware_revision=3)
+    try:
+        c = Controller()
+        seen: list[tuple[int, bytes]] = []
+        t.listener = c
+        orig = c.hear
+
+        def hear(arb: int, data: bytes) -> None:
+            seen.append((arb, data))
+            orig(arb, data)
+
+        c.hear = hear  # type: ignore[method-assign]
+        t.boot()
+        c.handshake(t)
+        ids = [a for a, _ in seen]
+        id_ident, id_const = frame_id(NODE, CmdId.DRIVE_IDENTITY), frame_id(NODE, CmdId.DRIVE_CONSTANTS)
+        i = ids.index(id_ident)  # right after the handshake's DriveStatus + DriveDiagnostics
+        assert ids[i - 2 : i + 2] == [ID_STATUS, frame_id(NODE, CmdId.DRIVE_DIAGNOSTICS), id_ident, id_const], ids
+        ident = decode_drive_identity(next(d for a, d in seen if a == id_ident))
+        const = decode_drive_constants(next(d for a, d in seen if a == id_const))
+        assert (ident.protocol_version, ident.firmware_version, ident.hardware_revision, ident.watchdog_ms) == (
+            PROTOCOL_VERSION, 0x0107, 3, 50)
+        assert (const.counts_per_rev, const.supply_mv) == (t.node.counts_per_rev, t.node.supply_mv)
+        seen.clear()
+        t.wait(2100)  # 21 status periods: 2 or 3 more of each
+        assert 2 <= sum(a == id_ident for a, _ in seen) <= 3 and 2 <= sum(a == id_const for a, _ in seen) <= 3
+        assert sum(a == ID_STATUS for a, _ in seen) >= 20
+    finally:
+        t.close()
 
 
 def test_boot_self_test_holds_init_until_power_ok(kit_lib: Any) -> None:

@@ -97,6 +97,10 @@ void board_drive_start(uint32_t session)
     cfg.status_ticks = 100u;
     cfg.max_cmd_mv = 25200;
     cfg.self_test = 1u; /* INIT until board_power_stage_ok() (board_period_isr asks it) */
+    cfg.firmware_version = 0x0100u; /* Board: this firmware's version (DriveIdentity), 1.0 */
+    cfg.hardware_revision = 0u;     /* Board: the board's revision */
+    cfg.counts_per_rev = 65536u;    /* Board: encoder counts per wheel revolution (DriveConstants) */
+    cfg.supply_mv = 24000u;         /* Board: the H-bridge supply [mV] */
     port.send = board_send;
     port.read_encoders = board_read_encoders;
     port.advance = NULL;

@@ -59,6 +59,9 @@ static int plant_fd = -1;
 static uint8_t node_id;
 static uint32_t session;
 static uint32_t period_us = 1000u;
+/* the robot constants of the plant behind the link (a board has them built in) */
+static uint32_t counts_per_rev = 65536u;
+static uint32_t supply_mv = HOST_SUPPLY_MV;
 static uint32_t accept_ids[4];
 
 /* The last 'E': written by the main thread; can_state is read by the receive thread too. */
@@ -158,6 +161,10 @@ int board_init(void)
     if (env_u32("DDMR_PERIOD_US", 100u, 100000u, 0, &period_us) != 0) {
         return 2;
     }
+    if ((env_u32("DDMR_COUNTS_PER_REV", 1u, 0xFFFFFFu, 0, &counts_per_rev) != 0)
+        || (env_u32("DDMR_SUPPLY_MV", 1u, 65535u, 0, &supply_mv) != 0)) {
+        return 2;
+    }
     accept_ids[0] = DDMR_FRAME_ID(node_id, DDMR_CMD_WHEEL_VOLTAGE_CMD);
     accept_ids[1] = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_CONTROL);
     accept_ids[2] = DDMR_FRAME_ID(node_id, DDMR_CMD_CONTROLLER_HEARTBEAT);
@@ -210,7 +217,12 @@ uint32_t board_tick_hz(void)
 
 int32_t board_supply_mv(void)
 {
-    return HOST_SUPPLY_MV;
+    return (int32_t)supply_mv;
+}
+
+uint32_t board_counts_per_rev(void)
+{
+    return counts_per_rev;
 }
 
 int32_t board_can_send(const ddmr_frame_t *frame_p)

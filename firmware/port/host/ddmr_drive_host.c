@@ -153,6 +153,8 @@ int32_t ddmr_host_drive_rx(ddmr_host_drive_t *h, uint32_t id, uint32_t dlc, uint
                            uint32_t now);
 void ddmr_host_drive_boot(ddmr_host_drive_t *h, uint32_t now);
 void ddmr_host_drive_set_self_test(ddmr_host_drive_t *h, uint32_t on);
+int32_t ddmr_host_drive_set_identity(ddmr_host_drive_t *h, uint32_t firmware_version, uint32_t hardware_revision,
+                                     uint32_t counts_per_rev, uint32_t supply_mv);
 void ddmr_host_drive_power_ok(ddmr_host_drive_t *h, uint32_t now);
 void ddmr_host_drive_can_status(ddmr_host_drive_t *h, uint32_t can_state, uint32_t tec, uint32_t rec, uint32_t now);
 int32_t ddmr_host_drive_board_faults(ddmr_host_drive_t *h, uint32_t causes, uint32_t now);
@@ -190,6 +192,11 @@ int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t se
     cfg.status_ticks = status_ticks;
     cfg.max_cmd_mv = max_cmd_mv;
     cfg.self_test = 0u; /* ddmr_host_drive_set_self_test() before the boot */
+    /* ddmr_host_drive_set_identity() before the boot; these pass the kit's checks */
+    cfg.firmware_version = 0x0400u;
+    cfg.hardware_revision = 0u;
+    cfg.counts_per_rev = 65536u;
+    cfg.supply_mv = 24000u;
     port.send = host_send;
     port.read_encoders = host_read;
     port.advance = host_advance;
@@ -273,6 +280,22 @@ int32_t ddmr_host_drive_rx(ddmr_host_drive_t *h, uint32_t id, uint32_t dlc, uint
 void ddmr_host_drive_boot(ddmr_host_drive_t *h, uint32_t now)
 {
     ddmr_drive_boot(&h->drive, host_tick(h, now));
+}
+
+/* DriveIdentity / DriveConstants: the config's firmware_version, hardware_revision,
+ * counts_per_rev and supply_mv (checked as ddmr_drive_init checks them). */
+int32_t ddmr_host_drive_set_identity(ddmr_host_drive_t *h, uint32_t firmware_version, uint32_t hardware_revision,
+                                     uint32_t counts_per_rev, uint32_t supply_mv)
+{
+    if ((firmware_version > 0xffffu) || (hardware_revision > 0xffu) || (counts_per_rev == 0u)
+        || (counts_per_rev > 0xffffffu) || (supply_mv == 0u) || (supply_mv > 0xffffu)) {
+        return (int32_t)DDMR_DRIVE_E_ARG;
+    }
+    h->drive.cfg.firmware_version = (uint16_t)firmware_version;
+    h->drive.cfg.hardware_revision = (uint8_t)hardware_revision;
+    h->drive.cfg.counts_per_rev = counts_per_rev;
+    h->drive.cfg.supply_mv = (uint16_t)supply_mv;
+    return 0;
 }
 
 /* Boot into the self-test (cfg.self_test): INIT until ddmr_host_drive_power_ok(). */

@@ -37,6 +37,7 @@
 #define BOARD_NODE_ID 1u /* -DBOARD_NODE_ID=n; a board with straps reads them here */
 #endif
 #define BOARD_SUPPLY_MV 24000
+#define BOARD_COUNTS_PER_REV 65536u /* 4 x a 16384-line encoder on the wheel shaft */
 #define BOARD_TICK_HZ 1000u
 #define BOARD_HSE_HZ 8000000u
 #define BOARD_PWM_ARR 4250u /* 170 MHz / (2 x 4250) = 20 kHz, centre-aligned */
@@ -354,6 +355,11 @@ uint32_t board_tick_hz(void)
 int32_t board_supply_mv(void)
 {
     return BOARD_SUPPLY_MV;
+}
+
+uint32_t board_counts_per_rev(void)
+{
+    return BOARD_COUNTS_PER_REV;
 }
 
 /* --- CAN ----------------------------------------------------------------------------- */

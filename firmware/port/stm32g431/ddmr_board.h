@@ -53,6 +53,10 @@ uint32_t board_tick_hz(void);
 /* The supply the H-bridges are fed from [mV] (the duty's full scale). */
 int32_t board_supply_mv(void);
 
+/* Encoder counts per wheel revolution (quadrature edges: 4 x the encoder's lines x the
+ * gear ratio), reported in DriveConstants. */
+uint32_t board_counts_per_rev(void);
+
 /* Queue one classic frame for transmission; never blocks. DDMR_PORT_SEND_OK,
  * DDMR_PORT_SEND_FAILED (no room) or DDMR_PORT_SEND_BUS_OFF. */
 int32_t board_can_send(const ddmr_frame_t *frame_p);

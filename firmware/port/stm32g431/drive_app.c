@@ -24,6 +24,8 @@
 #define APP_WATCHDOG_MS 50u
 #define APP_CONTROLLER_LOST_MS 500u
 #define APP_STATUS_MS 100u
+#define APP_FIRMWARE_VERSION 0x0100u /* DriveIdentity: this firmware, 1.0 */
+#define APP_HARDWARE_REVISION 1u     /* DriveIdentity: the board revision */
 /* |u| above supply x (1 + 1/20) is implausible (protocol.params.DRIVE_CMD_MARGIN_FRAC). */
 #define APP_CMD_MARGIN_DIV 20
 
@@ -80,6 +82,10 @@ static int drive_app_start(void)
     cfg.status_ticks = ms_to_ticks(APP_STATUS_MS, tick_hz);
     cfg.max_cmd_mv = supply_mv + supply_mv / APP_CMD_MARGIN_DIV;
     cfg.self_test = 1u; /* INIT until board_power_stage_ok() */
+    cfg.firmware_version = APP_FIRMWARE_VERSION;
+    cfg.hardware_revision = APP_HARDWARE_REVISION;
+    cfg.counts_per_rev = board_counts_per_rev();
+    cfg.supply_mv = (uint16_t)supply_mv;
     port.send = app_send;
     port.read_encoders = app_read_encoders;
     port.advance = NULL;
