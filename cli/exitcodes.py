@@ -57,6 +57,8 @@ CHECKS: dict[str, str | None] = {
                "than 10 % away from the float one",
     "firmware build": None,
     "faults": "a fault case failed its asserted bound (`all_passed` false)",
+    "conformance": "a case that ran failed its bound (`all_passed` false); cases not run (a real bus without the "
+                   "plant link, messages the protocol does not have yet) do not fail it",
     "firmware report": "the C is not bit-exact with the model on the host or on the Cortex-M4 "
                        "(`c_bit_exact` / `m4_bit_exact` false), with or without --json",
     "log inspect": "a frame of the node failed a check (CRC, DLC, counter) or a message had a cycle-time gap (`clean` false; `reasons` says which, one line each)",

@@ -30,6 +30,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "cli.bench",
     "cli.compare",
     "cli.faults",
+    "cli.conformance",
     "cli.firmware",
     "cli.log",
 )

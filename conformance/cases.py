@@ -261,9 +261,15 @@ def case_enable_disable(h: Harness) -> Outcome:
 
 
 def trip_watchdog(h: Harness) -> tuple[Sent, float | None, codec.DriveStatus | None]:
-    """RUNNING at LIVE, then no command: (the last command, when the FAULT status came, it)."""
+    """RUNNING at LIVE, then no new command, only the last one repeated every 10 ms (rejected:
+    it must not feed the watchdog): (the last command, when the FAULT status came, it)."""
     last = h.ctl.command(*LIVE)
-    st = h.wait_status(lambda s: s.state == DriveState.FAULT, since_s=last.t_s, timeout_s=1.0 + h.board.watchdog_s)
+    deadline = time.monotonic() + 1.0 + h.board.watchdog_s
+    st = None
+    while st is None and time.monotonic() < deadline:
+        st = h.wait_status(lambda s: s.state == DriveState.FAULT, since_s=last.t_s, timeout_s=0.01)
+        if st is None:
+            h.ctl.send_raw(last.arbitration_id, last.data)
     t = h.status_time(lambda s: s.state == DriveState.FAULT, last.t_s)
     return last, t, st
 
@@ -516,12 +522,11 @@ def case_drive_reboot(h: Harness) -> Outcome:
     new_boot = [s for s in board.probe.since(t0) if s.boot == boot]
     volts = [s for s in new_boot if s.u_r_mv or s.u_l_mv]
     ready = h.state() == DriveState.READY
-    fbs = [s.msg.sample_count for s in ctl.log.feedback if s.t_s > t0]  # type: ignore[attr-defined]
     enabled = h.request_until(DriveRequest.ENABLE, DriveState.RUNNING, cmd=LIVE)
     h.run(0.03, cmd=LIVE)
     ok = st.state == DriveState.READY and ready and not volts and enabled
     ev = (f"drive session {s_old} -> {ctl.drive_session}: {DriveState(st.state).name} after the handshake, "
-          f"first feedback sample_count {fbs[0] if fbs else '-'}, {len(volts)} of {len(new_boot)} periods of "
+          f"{len(volts)} of {len(new_boot)} periods of "
           f"the new boot with voltage before ENABLE ({len(old)} old-pair commands replayed); ENABLE "
           f"{'-> RUNNING' if enabled else 'failed'}")
     return Outcome(ok, ev, {"session_old": s_old, "session_new": ctl.drive_session,
@@ -653,7 +658,7 @@ CASES: tuple[Case, ...] = (
     Case("enable_disable", "commands in READY, ENABLE, commands, DISABLE",
          "READY applies nothing; RUNNING applies the commands (echo, voltage); 0 V after DISABLE", frozenset(),
          case_enable_disable),
-    Case("watchdog", "commands every 0.4 x watchdog, then none",
+    Case("watchdog", "commands every 0.4 x watchdog, then only the last one repeated every 10 ms",
          "no trip under commands; FAULT WATCHDOG with watchdog <= cmd_age_ms <= watchdog + 1 period, not before "
          "the watchdog after the last command; ENABLE ignored in FAULT; CLEAR_FAULT -> READY", frozenset(),
          case_watchdog),
