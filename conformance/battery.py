@@ -105,10 +105,10 @@ def run_battery(cfg: BatteryConfig, *, progress: Callable[[float], None] = lambd
         linked = True
         for i, case in enumerate(chosen):
             t0 = time.monotonic()
-            if not linked:
-                o = Outcome(False, "not reached: no handshake with the drive")
-            elif _missing(case, board):
+            if _missing(case, board):
                 o = Outcome(None, NOT_RUN_LINK)
+            elif not linked:
+                o = Outcome(False, "not reached: no handshake with the drive")
             else:
                 try:
                     o = case.run(h)

@@ -368,7 +368,10 @@ class BusBoard(Board):
         self.interface, self.channel, self.bitrate, self.options = interface, channel, bitrate, options or {}
 
     def start(self) -> None:
-        self.bus, self.detail = open_bus(self.interface, self.channel, bitrate=self.bitrate, options=self.options)
+        # python-can's virtual bus (a drive of this process, tests) names its channel separately
+        virtual = {"virtual_channel": self.channel} if self.interface == "virtual" and self.channel else {}
+        self.bus, self.detail = open_bus(self.interface, self.channel, bitrate=self.bitrate, options=self.options,
+                                         **virtual)
 
     def close(self) -> None:
         if self.bus is not None:

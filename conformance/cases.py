@@ -39,7 +39,7 @@ MARKER = (-7000, -6500)  # [mV] what an injected frame commands: seen in the pro
 BURST = (-3000, -2800)  # [mV] the counter-wrap burst before its last frames
 FINAL = (1500, 1400)  # [mV] the burst's last frames
 WATCH_S = 0.008  # commands paused this long after an injection: the echo shows what was applied
-NOT_RUN_LINK = "not run (needs --board-cmd or an in-process board)"
+NOT_RUN_LINK = "needs --board-cmd or an in-process board (the plant link, a reboot or fault injection)"
 
 
 @dataclass
@@ -394,9 +394,14 @@ def case_replayed(h: Harness) -> Outcome:
 def case_stale(h: Harness) -> Outcome:
     if (r := _running(h)) is not None:
         return r
-    ages = (2, 3, 5, 100, 1000)
-    w = inject(h, lambda n: [(h.ctl.id_cmd, _marker(h, n - a), {}) for a in ages if n - a >= 0])
-    return _judge(w, {"counter": len(ages)}, f"{len(ages)} late commands (n - 2 .. n - 1000, never sent)")
+    built: Frames = []
+
+    def build(n: int) -> Frames:  # as far back as the pair goes
+        built.extend((h.ctl.id_cmd, _marker(h, n - a), {}) for a in (2, 3, 5, 100, 1000) if n - a >= 0)
+        return built
+
+    w = inject(h, build)
+    return _judge(w, {"counter": len(built)}, f"{len(built)} late commands (n - 2 .. n - 1000, never sent)")
 
 
 def case_repeated(h: Harness) -> Outcome:
