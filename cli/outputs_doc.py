@@ -170,6 +170,10 @@ def collect(work: Path, progress: Callable[[str], None] = lambda _s: None) -> di
     add("faults-report", flatten(json.loads(out)) | flatten(_json(d / "faults.json")))
     add("faults-files", _files(d))
 
+    progress("conformance")
+    _, out = _ddmr(["conformance", "--quick", "--only", "counter_wrap", "--json"])
+    add("conformance-report", flatten(json.loads(out)))
+
     progress("bench")
     md = work / "bench.md"
     _, out = _ddmr(["bench", "--quick", "--json", "--markdown-out", str(md)])

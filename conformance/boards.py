@@ -33,11 +33,11 @@ from typing import Any
 import can
 
 from common.errors import ConfigError, DdmrError
+from conformance.plantlink import Hardware, PlantLinkServer, Probe
 from hil.bus import open_bus
 from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig
 from hil.runlog import TrajectoryLog
 from hil.unixbus import HubThread, UnixHubBus
-from conformance.plantlink import Hardware, PlantLinkServer, Probe
 from protocol.codec import SESSION_MAX, new_session
 from protocol.e2e import CanState
 from sim.plant import Plant
@@ -117,7 +117,7 @@ class GatedBus(can.BusABC):
         self.off = False
         self.channel_info = f"gated {inner.channel_info}"
         self._can_protocol = can.CanProtocol.CAN_20
-        super().__init__(channel=None)
+        super().__init__(channel="gated")
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self.on_poll()
@@ -282,7 +282,7 @@ class CommandBoard(Board):
         env = dict(os.environ)
         env.update(DDMR_CAN_HUB=self.hub_path, DDMR_PLANT_LINK=self.link_path, DDMR_NODE_ID=str(self.node_id),
                    DDMR_SESSION=str(session), DDMR_PERIOD_US=str(self.period_us))
-        log = open(self.dir / f"board-{self.boots}.log", "wb")  # noqa: SIM115  (the child keeps it)
+        log = open(self.dir / f"board-{self.boots}.log", "wb")
         try:
             self.proc = subprocess.Popen(self.argv, env=env, stdout=log, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL)
@@ -369,9 +369,10 @@ class BusBoard(Board):
 
     def start(self) -> None:
         # python-can's virtual bus (a drive of this process, tests) names its channel separately
-        virtual = {"virtual_channel": self.channel} if self.interface == "virtual" and self.channel else {}
-        self.bus, self.detail = open_bus(self.interface, self.channel, bitrate=self.bitrate, options=self.options,
-                                         **virtual)
+        if self.interface == "virtual" and self.channel:
+            self.bus, self.detail = open_bus("virtual", virtual_channel=self.channel)
+        else:
+            self.bus, self.detail = open_bus(self.interface, self.channel, bitrate=self.bitrate, options=self.options)
 
     def close(self) -> None:
         if self.bus is not None:

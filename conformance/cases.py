@@ -441,7 +441,8 @@ def case_wrong_dlc(h: Harness) -> Outcome:
         good = _marker(h, n + 1)
         disable = h.ctl.seal(DriveControl(0, int(DriveRequest.DISABLE), 0),
                              n=h.ctl.rx.next_n(CmdId.DRIVE_CONTROL)).data
-        return [(h.ctl.id_cmd, good[:k], {}) for k in (7, 4, 0)] + [(h.ctl.id_control, disable[:7], {})]
+        frames: Frames = [(h.ctl.id_cmd, good[:k], {}) for k in (7, 4, 0)]
+        return [*frames, (h.ctl.id_control, disable[:7], {})]
 
     w = inject(h, build)
     return _judge(w, {"dlc": 4}, "commands of DLC 7, 4, 0 and a DISABLE of DLC 7")

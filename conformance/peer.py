@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import can
 
@@ -131,7 +131,8 @@ class Controller:
             if taken is None:
                 raise RuntimeError("no drive session known: a controller sends no data frame")
             n = taken
-        msg = msg._replace(**{msg._fields[0]: n & ((1 << COUNTER_BITS[cmd]) - 1)})
+        counter: dict[str, Any] = {msg._fields[0]: n & ((1 << COUNTER_BITS[cmd]) - 1)}
+        msg = msg._replace(**counter)
         aid, data = encode(msg, node_id=self.node_id, fv=self.rx.fv(n))
         return Sent(n, aid, data, 0.0)
 

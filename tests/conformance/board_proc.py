@@ -20,14 +20,14 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-import can  # noqa: E402
+import can
 
-from conformance.plantlink import pack_boot, pack_period, unpack_env  # noqa: E402
-from hil.plant_node import PlantNode, PlantNodeConfig  # noqa: E402
-from hil.unixbus import UnixHubBus  # noqa: E402
-from protocol.codec import FaultFlag  # noqa: E402
-from protocol.e2e import CanState  # noqa: E402
-from sim.scenario import load_scenario  # noqa: E402
+from conformance.plantlink import pack_boot, pack_period, unpack_env
+from hil.plant_node import PlantNode, PlantNodeConfig
+from hil.unixbus import UnixHubBus
+from protocol.codec import FaultFlag
+from protocol.e2e import CanState
+from sim.scenario import load_scenario
 
 
 class LinkPlant:
