@@ -22,6 +22,7 @@ from protocol import codec
 from protocol.codec import (
     NODE_ID_MAX,
     PROTOCOL_VERSION,
+    ClearRefusal,
     CmdId,
     DriveControl,
     DriveDiagnostics,
@@ -588,22 +589,12 @@ def case_error_passive(h: Harness) -> Outcome:
     return Outcome(ok, ev, {"periods": len(window), "periods_off_command": len(off)})
 
 
-def _fault_classes_missing() -> str | None:
-    if getattr(codec, "HARDWARE_FAULTS", None) is None or "clear_refusal" not in codec.DriveStatus._fields:
-        return (f"not run: protocol {PROTOCOL_VERSION} has no fault classes (hardware faults, OPERATOR_CLEAR, "
-                "clear_refusal land with protocol 4)")
-    return None
-
-
 def case_fault_classes(h: Harness) -> Outcome:
-    missing = _fault_classes_missing()
-    if missing is not None:
-        return Outcome(None, missing)
     if (r := _running(h)) is not None:
         return r
     board, ctl = h.board, h.ctl
-    refusal = codec.ClearRefusal  # type: ignore[attr-defined]
-    op_clear = DriveRequest.OPERATOR_CLEAR  # type: ignore[attr-defined]
+    refusal = ClearRefusal
+    op_clear = DriveRequest.OPERATOR_CLEAR
     t0 = time.time()
     if not board.set_fault_causes(int(FaultFlag.OVERCURRENT)):
         return Outcome(None, "not run: this board takes no hardware fault causes")
@@ -632,15 +623,16 @@ def case_fault_classes(h: Harness) -> Outcome:
     def says(s: codec.DriveStatus | None) -> str:
         if s is None:
             return "no status"
-        return f"{DriveState(s.state).name}/{refusal(s.clear_refusal).name}"  # type: ignore[attr-defined]
+        return f"{DriveState(s.state).name}/{refusal(s.clear_refusal).name}"
 
     steps.update(bare_while_cause=says(a), operator_while_cause=says(b), bare_after=says(c), operator_after=says(d))
+    # while the cause holds a bare CLEAR_FAULT has two reasons to be refused: either may be named
     exp = [
-        (a, DriveState.FAULT, refusal.OPERATOR_CLEAR_REQUIRED), (b, DriveState.FAULT, refusal.CAUSE_PRESENT),
-        (c, DriveState.FAULT, refusal.OPERATOR_CLEAR_REQUIRED),
+        (a, {refusal.CAUSE_PRESENT, refusal.OPERATOR_CLEAR_REQUIRED}), (b, {refusal.CAUSE_PRESENT}),
+        (c, {refusal.OPERATOR_CLEAR_REQUIRED}),
     ]
     ok = bool(st.fault_flags & FaultFlag.OVERCURRENT) and not bad and all(
-        s is not None and s.state == state and s.clear_refusal == why for s, state, why in exp  # type: ignore[attr-defined]
+        s is not None and s.state == DriveState.FAULT and s.clear_refusal in why for s, why in exp
     ) and d is not None and d.state == DriveState.READY
     ev = (f"OVERCURRENT -> FAULT {_flags(st.fault_flags)}, {len(bad)} periods with voltage after it; bare "
           f"CLEAR_FAULT: {says(a)}; OPERATOR_CLEAR with the cause: {says(b)}; cause gone, bare: {says(c)}, "
@@ -654,12 +646,14 @@ def case_identity(h: Harness) -> Outcome:
         ids = ", ".join(f"0x{c:02X}" for c in unknown)
         return Outcome(False, f"the drive sends cmd ids {ids} that protocol {PROTOCOL_VERSION} has no message for "
                        "(identity messages the harness cannot check)")
-    return Outcome(None, "not run: the drive sends no identity messages (protocol 4 adds them)")
+    return Outcome(None, f"not run: the drive sends no identity messages (protocol {PROTOCOL_VERSION} has none; "
+                   "a later protocol adds them)")
 
 
 CASES: tuple[Case, ...] = (
-    Case("handshake", "boot hellos only; a protocol-2 hello and heartbeat refused; hello -> DriveStatus v3 READY",
-         "no data frame before the handshake; version 3; the other version refused and counted", frozenset(),
+    Case("handshake", "boot hellos only; a hello and a heartbeat of the previous version; the hello",
+         f"no data frame before the handshake; DriveStatus version {PROTOCOL_VERSION}, READY; the other version "
+         "refused and counted", frozenset(),
          case_handshake),
     Case("enable_disable", "commands in READY, ENABLE, commands, DISABLE",
          "READY applies nothing; RUNNING applies the commands (echo, voltage); 0 V after DISABLE", frozenset(),
@@ -698,7 +692,9 @@ CASES: tuple[Case, ...] = (
          "no FAULT, commands applied throughout (3 periods grace)", frozenset({"inject", "plant"}),
          case_error_passive),
     Case("fault_classes", "OVERCURRENT cause, bare CLEAR_FAULT, OPERATOR_CLEAR with and without the cause",
-         "FAULT 0 V; bare refused OPERATOR_CLEAR_REQUIRED; OPERATOR_CLEAR refused CAUSE_PRESENT, then -> READY",
+         "FAULT, 0 V from it; a bare CLEAR_FAULT refused with its reason (with the cause: CAUSE_PRESENT or "
+         "OPERATOR_CLEAR_REQUIRED; without: OPERATOR_CLEAR_REQUIRED); OPERATOR_CLEAR refused while the cause "
+         "holds (CAUSE_PRESENT), then -> READY",
          frozenset({"inject", "plant"}), case_fault_classes),
     Case("identity", "the drive's identity and constants (protocol, versions, counts/rev, supply, watchdog)",
          "they match what the harness was told", frozenset(), case_identity),

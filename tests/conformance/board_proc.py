@@ -94,6 +94,9 @@ class LinkedDrive(PlantNode):
             return
         env = unpack_env(packet)
         self.plant.counts = (env.enc_r, env.enc_l)  # type: ignore[attr-defined]
+        # every period, as the kit's ddmr_drive_board_faults (and the node's own loop keeps to it)
+        self.set_fault_causes(env.fault_causes)
+        self.board_faults(env.fault_causes, now_s)
         if env.can_state != self.can_state:
             off = env.can_state == CanState.BUS_OFF
             if off:

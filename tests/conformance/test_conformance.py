@@ -20,13 +20,13 @@ import pytest
 from conformance.battery import BatteryConfig, run_battery
 from conformance.cases import CASE_NAMES
 from hil.plant_node import PlantNode
-from protocol.codec import CONTROLLER_TX_CMDS, FaultFlag, decode
+from protocol.codec import CONTROLLER_TX_CMDS, DriveRequest, DriveState, FaultFlag, decode
 from protocol.e2e import E2EReceiver, RxResult, RxStatus
 
 REPO = Path(__file__).resolve().parents[2]
 BOARD_PROC = Path(__file__).resolve().parent / "board_proc.py"
-# not run on every drive of protocol 3: the fault classes and identity messages land with protocol 4
-NOT_YET = {"fault_classes", "identity"}
+# not run on every drive: the protocol has no identity messages yet
+NOT_YET = {"identity"}
 
 
 def _results(report: dict[str, Any]) -> dict[str, str]:
@@ -90,6 +90,17 @@ class WatchdogFedByAnyFrame(PlantNode):
         super().handle(msg, now_s)
 
 
+class BareClearClearsAll(PlantNode):
+    """(c) A bare CLEAR_FAULT clears every flag, hardware faults included (protocol 3's drive)."""
+
+    def _on_control(self, req: int, cmd_next: int, now_s: float) -> None:
+        if req == DriveRequest.CLEAR_FAULT and self.state == DriveState.FAULT and not self.bus_off:
+            self.fault_flags = 0
+            self._set_state(DriveState.READY, now_s)
+            return
+        super()._on_control(req, cmd_next, now_s)
+
+
 class NoRebootFault(PlantNode):
     """(d') A new controller session while RUNNING does not fault the drive."""
 
@@ -102,8 +113,9 @@ class NoRebootFault(PlantNode):
     (NoBrakeOnWatchdog, ("watchdog", "brake_on_expiry", "controller_reboot"), {"brake_on_expiry"}),
     (ReplayAccepted, ("replayed", "stale", "repeated", "corrupted"), {"replayed", "stale"}),
     (WatchdogFedByAnyFrame, ("watchdog", "brake_on_expiry", "replayed"), {"watchdog", "brake_on_expiry"}),
+    (BareClearClearsAll, ("fault_classes", "watchdog"), {"fault_classes"}),
     (NoRebootFault, ("controller_reboot", "drive_reboot"), {"controller_reboot"}),
-], ids=["no_brake", "replay_accepted", "watchdog_fed_by_rejects", "no_reboot_fault"])
+], ids=["no_brake", "replay_accepted", "watchdog_fed_by_rejects", "bare_clear_clears_hardware", "no_reboot_fault"])
 def test_a_planted_defect_fails_its_case(factory: type[PlantNode], only: tuple[str, ...], fails: set[str]) -> None:
     report = run_battery(BatteryConfig(board="python", quick=True, only=only, node_factory=factory))
     res = _results(report)
