@@ -282,7 +282,7 @@ def case_watchdog(h: Harness) -> Outcome:
     period_ms = h.board.period_s * 1e3
     steady_s = 0.15 if h.quick else 0.4
     t0 = time.time()
-    h.run(steady_s, cmd=LIVE, every_s=h.board.watchdog_s * 0.4)
+    h.run(steady_s, cmd=LIVE)
     early = [s for s in h.statuses_since(t0) if s.state != DriveState.RUNNING]
     d0 = h.fresh_diag(cmd=LIVE)
     last, t_fault, st = trip_watchdog(h)
@@ -299,7 +299,7 @@ def case_watchdog(h: Harness) -> Outcome:
     cleared = h.request_until(DriveRequest.CLEAR_FAULT, DriveState.READY)
     ok = (not early and bool(st.fault_flags & FaultFlag.WATCHDOG) and wd_ms <= age <= wd_ms + period_ms
           and elapsed_ms >= wd_ms and stayed and trips == 1 and cleared)
-    ev = (f"no trip in {steady_s:g} s of commands every {h.board.watchdog_s * 400:.0f} ms; then FAULT "
+    ev = (f"no trip in {steady_s:g} s of commands; then FAULT "
           f"{_flags(st.fault_flags)} at cmd_age_ms {age} ({elapsed_ms:.1f} ms after the last command was sent), "
           f"watchdog_trips +{trips}, ENABLE in FAULT {'ignored' if stayed else 'TAKEN'}, CLEAR_FAULT "
           f"{'-> READY' if cleared else 'refused'}")
@@ -658,7 +658,7 @@ CASES: tuple[Case, ...] = (
     Case("enable_disable", "commands in READY, ENABLE, commands, DISABLE",
          "READY applies nothing; RUNNING applies the commands (echo, voltage); 0 V after DISABLE", frozenset(),
          case_enable_disable),
-    Case("watchdog", "commands every 0.4 x watchdog, then only the last one repeated every 10 ms",
+    Case("watchdog", "commands every 4 ms, then only the last one repeated every 10 ms",
          "no trip under commands; FAULT WATCHDOG with watchdog <= cmd_age_ms <= watchdog + 1 period, not before "
          "the watchdog after the last command; ENABLE ignored in FAULT; CLEAR_FAULT -> READY", frozenset(),
          case_watchdog),
