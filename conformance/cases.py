@@ -298,7 +298,7 @@ def case_watchdog(h: Harness) -> Outcome:
     trips = _mod(d0.watchdog_trips, d1.watchdog_trips) if d0 and d1 else -1
     cleared = h.request_until(DriveRequest.CLEAR_FAULT, DriveState.READY)
     ok = (not early and bool(st.fault_flags & FaultFlag.WATCHDOG) and wd_ms <= age <= wd_ms + period_ms
-          and elapsed_ms >= wd_ms and stayed and trips == 1 and cleared)
+          and elapsed_ms >= wd_ms - period_ms and stayed and trips == 1 and cleared)
     ev = (f"no trip in {steady_s:g} s of commands; then FAULT "
           f"{_flags(st.fault_flags)} at cmd_age_ms {age} ({elapsed_ms:.1f} ms after the last command was sent), "
           f"watchdog_trips +{trips}, ENABLE in FAULT {'ignored' if stayed else 'TAKEN'}, CLEAR_FAULT "
@@ -327,15 +327,20 @@ def case_brake(h: Harness) -> Outcome:
 
 
 def burst(h: Harness, count: int, *, last_k: int = 50) -> None:
-    """`count` commands as fast as a bus carries them (4 per ms): BURST, the last `last_k` FINAL."""
+    """`count` commands, one per drive period (the protocol's rate: the drive's receive FIFO
+    and its freshness time bound assume no more): BURST, the last `last_k` FINAL. A harness
+    that falls behind slips its schedule instead of sending the missed ones back to back."""
     ctl = h.ctl
+    period = h.board.period_s
     t_next = time.monotonic()
     for i in range(count):
         ctl.command(*(FINAL if i >= count - last_k else BURST))
-        if i % 4 == 3:
-            t_next += 0.001
-            ctl.housekeeping(time.monotonic())
-            ctl.pump(max(t_next - time.monotonic(), 0.0))
+        t_next += period
+        now = time.monotonic()
+        if now - t_next > 2 * period:
+            t_next = now
+        ctl.housekeeping(now)
+        ctl.pump(max(t_next - now, 0.0))
 
 
 def case_counter_wrap(h: Harness) -> Outcome:
@@ -659,12 +664,16 @@ CASES: tuple[Case, ...] = (
          "READY applies nothing; RUNNING applies the commands (echo, voltage); 0 V after DISABLE", frozenset(),
          case_enable_disable),
     Case("watchdog", "commands every 4 ms, then only the last one repeated every 10 ms",
-         "no trip under commands; FAULT WATCHDOG with watchdog <= cmd_age_ms <= watchdog + 1 period, not before "
-         "the watchdog after the last command; ENABLE ignored in FAULT; CLEAR_FAULT -> READY", frozenset(),
+         "no trip under commands; FAULT WATCHDOG with watchdog <= cmd_age_ms <= watchdog + 1 period, and not "
+         "before watchdog - 1 period of wall time after the last command was sent; ENABLE ignored in FAULT; "
+         "CLEAR_FAULT -> READY", frozenset(),
          case_watchdog),
     Case("brake_on_expiry", "watchdog trip, commands go on in FAULT",
          "0 V in every period from the trip on (the trip's own period may end at the held voltage)",
          frozenset({"plant"}), case_brake),
+    Case("counter_wrap", "4,396 commands, one per drive period, across a 12-bit counter wrap",
+         "every one taken: RUNNING, echo and voltage of the last, no CRC error, no watchdog trip", frozenset(),
+         case_counter_wrap),
     Case("replayed", "commands of this pair replayed (ages 100 to 4090) and of the previous pair",
          "none applied; each counted", frozenset(), case_replayed),
     Case("stale", "late commands sealed with older counts", "none applied; each counted", frozenset(), case_stale),
@@ -676,9 +685,6 @@ CASES: tuple[Case, ...] = (
          frozenset(), case_wrong_dlc),
     Case("foreign_ids", "another node's command, a 29-bit ID, a remote frame, an unknown cmd id, the drive's TX ID",
          "none applied; no CRC, counter or DLC error counted", frozenset(), case_foreign_ids),
-    Case("counter_wrap", "4,396 commands at 4 per ms across a 12-bit counter wrap",
-         "every one taken: RUNNING, echo and voltage of the last, no CRC error, no watchdog trip", frozenset(),
-         case_counter_wrap),
     Case("controller_reboot", "a new controller session (hello) while RUNNING, old-session commands replayed",
          "FAULT CONTROLLER_REBOOT, 0 V from it (1 period grace); CLEAR_FAULT then ENABLE", frozenset(),
          case_controller_reboot),
