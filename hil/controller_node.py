@@ -8,7 +8,9 @@ knows only the protocol: the same node drives the plant emulator or a real board
 - Start-up: the session handshake (ControllerSession / DriveSession, protocol.e2e: no
   frame but the session frame goes out before the drive's session is known), then wait for
   the drive's DriveStatus; FAULT -> CLEAR_FAULT (a communication fault: a hardware fault
-  waits for the operator); READY -> ENABLE;
+  waits for the operator); READY -> ENABLE once the drive's DriveIdentity and DriveConstants
+  arrived and agree with this controller (protocol version, counts per revolution, supply, and
+  the watchdog if `drive_watchdog_ms` is set; a mismatch is refused: DriveMismatchError);
   the first EncoderFeedback after the drive reports RUNNING is the controller's tick 0.
   A drive on another protocol version is refused (ProtocolVersionError names both).
 - Every received frame goes through the E2E receiver; rejected frames (bad CRC, wrong
@@ -101,8 +103,10 @@ from protocol.codec import (
     ControllerHeartbeat,
     ControllerSession,
     ControllerState,
+    DriveConstants,
     DriveControl,
     DriveDiagnostics,
+    DriveIdentity,
     DriveRequest,
     DriveSession,
     DriveState,
@@ -157,6 +161,11 @@ class ProtocolVersionError(DriveUnavailableError):
     """The drive speaks another protocol version: refused, never half-understood."""
 
 
+class DriveMismatchError(DriveUnavailableError):
+    """The drive's DriveIdentity / DriveConstants disagree with this controller's protocol or
+    robot (counts per revolution, supply, watchdog): it is not enabled."""
+
+
 
 def make_node_controller(kind: str, scenario: Scenario) -> Controller:
     """"fixed": the firmware model (firmware.fixed_controller); "float": sim's eso-smc;
@@ -201,6 +210,9 @@ class ControllerNodeConfig:
     # a hardware fault the drive reports at start-up is cleared by the operator who started
     # the node (OPERATOR_CLEAR, refused by the drive while its cause holds)
     operator_clear_at_start: bool = False
+    # ENABLE only a drive whose DriveIdentity and DriveConstants agree with this controller
+    check_identity: bool = True
+    drive_watchdog_ms: int | None = None  # the drive's watchdog this controller expects (None: any)
     install_filters: bool = True
     record: bool = True
     # feedback count changes above this x the no-load wheel speed at supply_v are rejected
@@ -217,6 +229,8 @@ class ControllerNodeConfig:
         check_range("controller.plausibility_margin", self.plausibility_margin, 1, 100, optional=True)
         check_int("controller.n_steps", self.n_steps, 1, 100_000_000)
         check_int("controller.max_auto_clears", self.max_auto_clears, 0, 1000)
+        if self.drive_watchdog_ms is not None:
+            check_int("controller.drive_watchdog_ms", self.drive_watchdog_ms, 1, 255)
         check_range("controller.auto_clear_window_s", self.auto_clear_window_s, 0.1, 86400.0)
         for name, lo, hi in (
             ("feedback_timeout_s", 1e-4, 60.0), ("safe_stop_after_s", 1e-4, 3600.0),
@@ -246,6 +260,8 @@ class ControllerStats:
     clear_refusals: int = 0  # DriveStatus frames that newly named a refused clear
     drive_fault_flags: int = 0  # the drive's fault_flags as last reported
     drive_clear_refusal: str = "NONE"  # its clear_refusal as last reported
+    drive_identity: dict[str, int] | None = None  # its DriveIdentity as last received
+    drive_constants: dict[str, int] | None = None  # its DriveConstants as last received
     reenables: int = 0
     implausible_feedback: int = 0  # passed E2E, count jump beyond the physical bound: rejected
     long_gaps: int = 0  # outages beyond the sample count's range, sized by the watched time
@@ -338,6 +354,8 @@ class ControllerNode:
         self._last_raw = (0, 0)  # wire counts of the last accepted feedback
         self.bus_off = False
         self.drive_diag: DriveDiagnostics | None = None
+        self.drive_identity: DriveIdentity | None = None
+        self.drive_constants: DriveConstants | None = None
         self._wrong_version_frames = 0
         # realtime deadline misses of the loop itself (see the module docstring)
         self._idle_s = -math.inf  # the bus last seen empty with the loop waiting on it
@@ -481,6 +499,12 @@ class ControllerNode:
                     self.send_session(reply=True)
             elif isinstance(m, DriveDiagnostics):
                 self.drive_diag = m
+            elif isinstance(m, DriveIdentity):
+                self.drive_identity = m
+                self.stats.drive_identity = m._asdict()
+            elif isinstance(m, DriveConstants):
+                self.drive_constants = m
+                self.stats.drive_constants = m._asdict()
             elif isinstance(m, (DriveStatus, EncoderFeedback)):
                 return m, t
 
@@ -519,6 +543,41 @@ class ControllerNode:
         self.stats.drive_reboots += 1
         self._rebase = True
         self._drive_interrupted = True
+        # a new boot may be another board: it is checked again before its ENABLE
+        self.drive_identity = None
+        self.drive_constants = None
+
+    def identity_mismatch(self) -> str | None:
+        """Why this drive must not be enabled (its DriveIdentity / DriveConstants disagree
+        with this controller's protocol and robot), or None. A drive that sent neither yet
+        is not a mismatch: the caller waits for them."""
+        ident, const = self.drive_identity, self.drive_constants
+        why = []
+        if ident is not None:
+            if ident.protocol_version != PROTOCOL_VERSION:
+                why.append(f"protocol_version {ident.protocol_version} (this controller: {PROTOCOL_VERSION})")
+            wd = self.config.drive_watchdog_ms
+            if wd is not None and ident.watchdog_ms != wd:
+                why.append(f"watchdog_ms {ident.watchdog_ms} (this controller expects {wd})")
+        if const is not None:
+            cpr = int(self.scenario.drive.encoder_cpr)
+            if const.counts_per_rev != cpr:
+                why.append(f"counts_per_rev {const.counts_per_rev} (this controller's robot: {cpr})")
+            mv = round(self.scenario.drive.supply_v * 1000.0)
+            if const.supply_mv != mv:
+                why.append(f"supply_mv {const.supply_mv} (this controller's robot: {mv})")
+        return "; ".join(why) or None
+
+    def _may_enable(self) -> bool:
+        """ENABLE only a drive whose identity and constants arrived and agree (a mismatch
+        raises DriveMismatchError: refused, never half-understood)."""
+        if not self.config.check_identity:
+            return True
+        why = self.identity_mismatch()
+        if why is not None:
+            self.stats.end_reason = "drive_mismatch"
+            raise DriveMismatchError(f"drive refused: its {why}")
+        return self.drive_identity is not None and self.drive_constants is not None
 
     # --- start-up ------------------------------------------------------------------
 
@@ -538,6 +597,11 @@ class ControllerNode:
                 state = "no DriveStatus" if self.drive_state is None else DriveState(self.drive_state).name
                 hw = self.stats.drive_fault_flags & HARDWARE_FAULTS
                 why = ""
+                if self.drive_state == DriveState.READY and self.config.check_identity:
+                    missing = [name for name, m in (("DriveIdentity", self.drive_identity),
+                                                    ("DriveConstants", self.drive_constants)) if m is None]
+                    if missing:
+                        why = f"; it sent no {' and no '.join(missing)} (a board on an older protocol?)"
                 if self.drive_state == DriveState.FAULT and hw:
                     names = ", ".join(str(f.name) for f in FaultFlag if f & hw)
                     why = (f"; the drive reports a hardware fault ({names}), which only an operator's "
@@ -554,7 +618,7 @@ class ControllerNode:
                     elif self.config.operator_clear_at_start:
                         self.send_request(DriveRequest.OPERATOR_CLEAR)
                         self.stats.operator_requests += 1
-                elif self.drive_state == DriveState.READY:
+                elif self.drive_state == DriveState.READY and self._may_enable():
                     self.send_request(DriveRequest.ENABLE)
                 elif self.drive_state == DriveState.RUNNING:
                     # left running by someone else: restart it so that t = 0 is ours
@@ -806,7 +870,7 @@ class ControllerNode:
                 self.stats.hardware_faults += 1  # the operator's to clear, never the node's
             elif self.config.auto_reenable:
                 self._auto_clear(self.clock())
-        elif st.state == DriveState.READY and self.config.auto_reenable:
+        elif st.state == DriveState.READY and self.config.auto_reenable and self._may_enable():
             self.stats.reenables += 1
             self.send_request(DriveRequest.ENABLE)
 

@@ -57,6 +57,11 @@ DRIVE_SESSION = 11_000
 CONTROLLER_SESSION = 900_000
 
 
+def _constants(sc: Scenario) -> tuple[int, int]:
+    """The DriveConstants a drive built for this robot announces."""
+    return int(sc.drive.encoder_cpr), round(sc.drive.supply_v * 1000.0)
+
+
 class FakeClock:
     """A clock only the test moves: the node's timeouts fire exactly when it says."""
 
@@ -157,7 +162,7 @@ class TestControllerNodeVirtual:
 
             th = threading.Thread(target=body, daemon=True)
             d = FakeDrive(bus=drive_bus, node=node, thread=th, errors=errors,
-                          peer=V3Peer(drive_bus, "Drive", DRIVE_SESSION), vch=vch, stop=stop)
+                          peer=V3Peer(drive_bus, "Drive", DRIVE_SESSION, constants=_constants(sc)), vch=vch, stop=stop)
             th.start()
             made.append((d, stop, node_bus, used))
             return d
@@ -180,6 +185,50 @@ class TestControllerNodeVirtual:
         d.expect_request(DriveRequest.ENABLE)
         d.status(DriveState.RUNNING)
         return d
+
+    def test_enables_only_a_drive_whose_identity_agrees(self, start: object) -> None:
+        """A drive announcing other robot constants (counts per revolution) or another watchdog
+        than the controller expects is refused before any ENABLE, naming the field and both
+        values; one that announces nothing is never enabled (the start-up error says so)."""
+        from hil.controller_node import DriveMismatchError
+
+        d: FakeDrive = start(startup_timeout_s=5.0)  # type: ignore[operator]
+        cpr, mv = _constants(d.node.scenario)
+        d.peer.constants = (155_648, mv)  # the trial's board: another encoder
+        d.peer.handshake()
+        d.status(DriveState.READY)
+        d.thread.join(timeout=5)
+        assert [type(e) for e in d.errors] == [DriveMismatchError], d.errors
+        assert f"counts_per_rev 155648 (this controller's robot: {cpr})" in str(d.errors[0])
+        assert d.node.stats.end_reason == "drive_mismatch"
+        assert d.node.stats.drive_constants == {"counter": 0, "counts_per_rev": 155_648, "supply_mv": mv}
+
+    def test_a_watchdog_other_than_expected_is_refused(self, start: object) -> None:
+        from hil.controller_node import DriveMismatchError
+
+        d: FakeDrive = start(startup_timeout_s=5.0, drive_watchdog_ms=50)  # type: ignore[operator]
+        d.peer.constants = None
+        d.peer.handshake()
+        d.peer.send_identity(watchdog_ms=200, constants=_constants(d.node.scenario))
+        d.status(DriveState.READY)
+        d.thread.join(timeout=5)
+        assert [type(e) for e in d.errors] == [DriveMismatchError]
+        assert "watchdog_ms 200 (this controller expects 50)" in str(d.errors[0])
+
+    def test_a_drive_without_identity_is_never_enabled(self, start: object) -> None:
+        from hil.controller_node import DriveUnavailableError
+
+        d: FakeDrive = start(startup_timeout_s=0.5)  # type: ignore[operator]
+        d.peer.constants = None  # a drive on an older protocol sends no DriveIdentity
+        d.peer.handshake()
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:
+            d.status(DriveState.READY)
+            m = d.next_message(0.05)
+            assert not isinstance(m, DriveControl), m  # no ENABLE
+        d.thread.join(timeout=5)
+        assert [type(e) for e in d.errors] == [DriveUnavailableError]
+        assert "it sent no DriveIdentity and no DriveConstants" in str(d.errors[0])
 
     def test_clears_a_fault_before_enabling(self, start: object) -> None:
         d: FakeDrive = start()  # type: ignore[operator]

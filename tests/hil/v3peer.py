@@ -20,8 +20,11 @@ import can
 from protocol.codec import (
     COUNTER_BITS,
     DEFAULT_NODE_ID,
+    PROTOCOL_VERSION,
     SPEC_BY_TYPE,
     CmdId,
+    DriveConstants,
+    DriveIdentity,
     Freshness,
     Message,
     RollingCounter,
@@ -59,8 +62,14 @@ def v2_sealed(arbitration_id: int, data: bytes) -> bytes:
 class V3Peer:
     """One node ("Controller" or "Drive") on `bus` with session `session`."""
 
-    def __init__(self, bus: can.BusABC, role: str, session: int, *, node_id: int = DEFAULT_NODE_ID) -> None:
+    def __init__(
+        self, bus: can.BusABC, role: str, session: int, *, node_id: int = DEFAULT_NODE_ID,
+        constants: tuple[int, int] | None = None,
+    ) -> None:
         self.bus = bus
+        # a drive: (counts per revolution, supply [mV]) it announces, with its DriveIdentity,
+        # once the handshake completes, as a drive does (None: it announces nothing)
+        self.constants = constants
         self.role = role
         self.node_id = node_id
         make = E2EReceiver.for_controller if role == "Controller" else E2EReceiver.for_drive
@@ -158,6 +167,15 @@ class V3Peer:
             left = deadline - time.monotonic()
             assert left > 0, f"no session handshake with the peer (known: {self.rx.peer_s}, wanted: {session})"
             self.recv(min(left, 0.05))
+        if self.role == "Drive" and self.constants is not None:
+            self.send_identity()
+
+    def send_identity(self, *, protocol_version: int = PROTOCOL_VERSION, watchdog_ms: int = 50,
+                      constants: tuple[int, int] | None = None) -> None:
+        """DriveIdentity + DriveConstants (a drive's, at the handshake and at 1 Hz)."""
+        cpr, mv = constants or self.constants or (0, 0)
+        self.send(DriveIdentity(0, protocol_version, 0x0400, 0, watchdog_ms))
+        self.send(DriveConstants(0, cpr, mv))
 
 
 def make_pair(a: V3Peer, b: V3Peer, *, timeout_s: float = 2.0) -> None:
