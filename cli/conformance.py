@@ -24,8 +24,13 @@ def _cmd(args: argparse.Namespace) -> int:
     cfg = BatteryConfig(
         board=board, board_cmd=args.board_cmd, interface=args.interface, channel=args.channel, bitrate=args.bitrate,
         node_id=args.node_id, watchdog_ms=args.watchdog_ms, period_us=int(args.period_us), quick=args.quick,
-        only=tuple(args.only or ()),
+        only=tuple(args.only or ()), counts_per_rev=args.counts_per_rev, supply_mv=args.supply_mv,
     )
+    if args.interface is None:
+        for flag, value in (("--counts-per-rev", args.counts_per_rev), ("--supply-mv", args.supply_mv)):
+            if value is not None:
+                raise ConfigError(flag, value, "only with --interface (a board-cmd or in-process drive has the "
+                                  "harness's plant, whose constants it is given)")
     if args.interface is None:
         for flag, value in (("--channel", args.channel), ("--bitrate", args.bitrate)):
             if value is not None:
@@ -74,6 +79,11 @@ def register(subparsers: Any) -> None:
                    help="the drive's watchdog (default 50, the protocol's)")
     p.add_argument("--period-us", type=in_range(100, 100_000, unit="us", integer=True), default=1000, metavar="US",
                    help="the drive period (--board-cmd: DDMR_PERIOD_US; default 1000)")
+    p.add_argument("--counts-per-rev", type=in_range(1, 0xFFFFFF, unit="counts", integer=True), default=None, metavar="N",
+                   help="with --interface: the encoder counts per wheel revolution the board must announce "
+                   "(default: the paper-a robot's)")
+    p.add_argument("--supply-mv", type=in_range(1, 0xFFFF, unit="mV", integer=True), default=None, metavar="MV",
+                   help="with --interface: the supply the board must announce (default: the paper-a robot's)")
     p.add_argument("--quick", action="store_true",
                    help="shorter steady-state windows (watchdog: 0.15 s instead of 0.4 s of commands before the "
                         "trip; error-passive: 0.15 s instead of 0.3 s)")

@@ -32,6 +32,9 @@ class BatteryConfig:
     watchdog_ms: float = _WATCHDOG_S * 1e3  # the drive's watchdog [ms]
     period_us: int = 1000  # the drive period [us] (--board-cmd, --interface)
     scenario: str = "paper-a"  # the plant behind an in-process board or the plant link
+    # the robot constants a real board must announce (DriveConstants); None: the scenario's
+    counts_per_rev: int | None = None
+    supply_mv: int | None = None
     quick: bool = False
     only: tuple[str, ...] = ()
     # an in-process drive other than the project's (tests plant defects with it)
@@ -48,12 +51,26 @@ class BatteryConfig:
             raise ConfigError("--watchdog-ms", self.watchdog_ms, "a number of ms in [5, 1000]")
         if not 100 <= self.period_us <= 100_000:
             raise ConfigError("--period-us", self.period_us, "an integer in [100, 100000]")
+        if self.counts_per_rev is not None and not 1 <= self.counts_per_rev <= 0xFFFFFF:
+            raise ConfigError("--counts-per-rev", self.counts_per_rev, "an integer in [1, 16777215]")
+        if self.supply_mv is not None and not 1 <= self.supply_mv <= 0xFFFF:
+            raise ConfigError("--supply-mv", self.supply_mv, "an integer in [1, 65535]")
         for name in self.only:
             if name not in CASE_NAMES:
                 raise ConfigError("--only", name, f"one of {', '.join(CASE_NAMES)}")
 
 
 def make_board(cfg: BatteryConfig) -> Board:
+    board = _make_board(cfg)
+    sc = load_scenario(cfg.scenario)
+    board.constants = (
+        int(sc.drive.encoder_cpr) if cfg.counts_per_rev is None else cfg.counts_per_rev,
+        round(sc.drive.supply_v * 1000.0) if cfg.supply_mv is None else cfg.supply_mv,
+    )
+    return board
+
+
+def _make_board(cfg: BatteryConfig) -> Board:
     wd_s = cfg.watchdog_ms * 1e-3
     if cfg.board in BOARDS:
         sc = load_scenario(cfg.scenario)

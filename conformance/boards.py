@@ -60,10 +60,14 @@ class Board:
     can_reboot = False
     can_inject = False  # CAN status register, hardware fault causes
 
-    def __init__(self, *, node_id: int, period_s: float, watchdog_s: float) -> None:
+    def __init__(self, *, node_id: int, period_s: float, watchdog_s: float,
+                 constants: tuple[int, int] = (0, 0)) -> None:
         self.node_id = node_id
         self.period_s = period_s
         self.watchdog_s = watchdog_s
+        # the robot constants the drive must announce (counts per revolution, supply [mV]):
+        # the plant's behind an in-process board or the plant link, the robot's on a real bus
+        self.constants = constants
         self.probe = Probe()
         self.bus: can.BusABC | None = None  # the harness's side
         self.session = 0  # the drive's current session where the harness chose it (0: unknown)
@@ -281,7 +285,8 @@ class CommandBoard(Board):
         self.link.serve_one()
         env = dict(os.environ)
         env.update(DDMR_CAN_HUB=self.hub_path, DDMR_PLANT_LINK=self.link_path, DDMR_NODE_ID=str(self.node_id),
-                   DDMR_SESSION=str(session), DDMR_PERIOD_US=str(self.period_us))
+                   DDMR_SESSION=str(session), DDMR_PERIOD_US=str(self.period_us),
+                   DDMR_COUNTS_PER_REV=str(self.constants[0]), DDMR_SUPPLY_MV=str(self.constants[1]))
         log = open(self.dir / f"board-{self.boots}.log", "wb")
         try:
             self.proc = subprocess.Popen(self.argv, env=env, stdout=log, stderr=subprocess.STDOUT,

@@ -645,14 +645,47 @@ def case_fault_classes(h: Harness) -> Outcome:
     return Outcome(ok, ev, steps)
 
 
+IDENTITY_WATCH_S = 2.2  # two DriveIdentity periods (1 Hz) and margin
+HANDSHAKE_IDENTITY_S = 0.15  # the first DriveIdentity after the first DriveStatus, at the handshake
+
+
 def case_identity(h: Harness) -> Outcome:
-    unknown = sorted(h.ctl.log.unknown_cmds)
+    log = h.ctl.log
+    unknown = sorted(log.unknown_cmds)
     if unknown:
         ids = ", ".join(f"0x{c:02X}" for c in unknown)
-        return Outcome(False, f"the drive sends cmd ids {ids} that protocol {PROTOCOL_VERSION} has no message for "
-                       "(identity messages the harness cannot check)")
-    return Outcome(None, f"not run: the drive sends no identity messages (protocol {PROTOCOL_VERSION} has none; "
-                   "a later protocol adds them)")
+        return Outcome(False, f"the drive sends cmd ids {ids} that protocol {PROTOCOL_VERSION} has no message for")
+    t0 = time.time()
+    h.run(IDENTITY_WATCH_S)
+    idents = [s for s in log.identities if s.t_s > t0]
+    consts = [s for s in log.constants if s.t_s > t0]
+    if not log.identities or not log.constants:
+        return Outcome(False, f"the drive sent {len(log.identities)} DriveIdentity and {len(log.constants)} "
+                       "DriveConstants frames in the whole run")
+    first_status = log.statuses[0].t_s if log.statuses else float("nan")
+    at_handshake = log.identities[0].t_s - first_status
+    ident, const = log.identities[-1].msg, log.constants[-1].msg
+    assert isinstance(ident, codec.DriveIdentity) and isinstance(const, codec.DriveConstants)
+    wd_ms = round(h.board.watchdog_s * 1000.0)
+    cpr, mv = h.board.constants
+    wrong = []
+    if ident.protocol_version != PROTOCOL_VERSION:
+        wrong.append(f"protocol_version {ident.protocol_version} (want {PROTOCOL_VERSION})")
+    if abs(ident.watchdog_ms - wd_ms) > 1:
+        wrong.append(f"watchdog_ms {ident.watchdog_ms} (the harness was told {wd_ms})")
+    if const.counts_per_rev != cpr:
+        wrong.append(f"counts_per_rev {const.counts_per_rev} (want {cpr})")
+    if const.supply_mv != mv:
+        wrong.append(f"supply_mv {const.supply_mv} (want {mv})")
+    rate_ok = len(idents) >= 2 and len(consts) >= 2
+    ok = not wrong and rate_ok and at_handshake <= HANDSHAKE_IDENTITY_S
+    ev = (f"protocol {ident.protocol_version}, firmware {ident.firmware_version >> 8}.{ident.firmware_version & 0xFF}, "
+          f"hardware rev {ident.hardware_revision}, watchdog {ident.watchdog_ms} ms, {const.counts_per_rev} counts/rev, "
+          f"{const.supply_mv} mV; first {at_handshake * 1000.0:.1f} ms after the first DriveStatus; "
+          f"{len(idents)} + {len(consts)} in {IDENTITY_WATCH_S:g} s" + (f"; wrong: {'; '.join(wrong)}" if wrong else ""))
+    return Outcome(ok, ev, {"identity": ident._asdict(), "constants": const._asdict(),
+                            "after_first_status_ms": at_handshake * 1000.0, "identities_in_watch": len(idents),
+                            "constants_in_watch": len(consts)})
 
 
 CASES: tuple[Case, ...] = (
@@ -702,7 +735,9 @@ CASES: tuple[Case, ...] = (
          "OPERATOR_CLEAR_REQUIRED; without: OPERATOR_CLEAR_REQUIRED); OPERATOR_CLEAR refused while the cause "
          "holds (CAUSE_PRESENT), then -> READY",
          frozenset({"inject", "plant"}), case_fault_classes),
-    Case("identity", "the drive's identity and constants (protocol, versions, counts/rev, supply, watchdog)",
-         "they match what the harness was told", frozenset(), case_identity),
+    Case("identity", "the drive's DriveIdentity and DriveConstants (protocol, versions, watchdog, counts/rev, supply)",
+         f"both within {HANDSHAKE_IDENTITY_S * 1000:.0f} ms of the handshake's DriveStatus and at least twice in "
+         f"{IDENTITY_WATCH_S:g} s; protocol {PROTOCOL_VERSION}, the watchdog (+-1 ms), counts/rev and supply the "
+         "harness was told", frozenset(), case_identity),
 )
 CASE_NAMES: tuple[str, ...] = tuple(c.name for c in CASES)

@@ -24,8 +24,10 @@ from protocol.codec import (
     CmdId,
     ControllerHeartbeat,
     ControllerState,
+    DriveConstants,
     DriveControl,
     DriveDiagnostics,
+    DriveIdentity,
     DriveRequest,
     DriveState,
     DriveStatus,
@@ -60,6 +62,8 @@ class DriveLog:
 
     statuses: list[Seen] = field(default_factory=list)
     diagnostics: list[Seen] = field(default_factory=list)
+    identities: list[Seen] = field(default_factory=list)  # DriveIdentity
+    constants: list[Seen] = field(default_factory=list)  # DriveConstants
     feedback: list[Seen] = field(default_factory=list)
     sessions: list[tuple[float, bytes]] = field(default_factory=list)  # every DriveSession frame, raw
     rejected: dict[str, int] = field(default_factory=dict)  # RxStatus name -> frames of the drive refused
@@ -89,7 +93,8 @@ class Controller:
         self.id_hb = frame_id(node_id, CmdId.CONTROLLER_HEARTBEAT)
         self.id_session = frame_id(node_id, CmdId.CONTROLLER_SESSION)
         self._drive_ids = {frame_id(node_id, c): c for c in (CmdId.DRIVE_STATUS, CmdId.DRIVE_DIAGNOSTICS,
-                                                              CmdId.DRIVE_SESSION, CmdId.ENCODER_FEEDBACK)}
+                                                              CmdId.DRIVE_SESSION, CmdId.ENCODER_FEEDBACK,
+                                                              CmdId.DRIVE_IDENTITY, CmdId.DRIVE_CONSTANTS)}
         self._next_hb_s = 0.0
         self.state = ControllerState.RUNNING  # what the heartbeat reports
 
@@ -209,6 +214,10 @@ class Controller:
             self.log.statuses.append(Seen(t, m))
         elif isinstance(m, DriveDiagnostics):
             self.log.diagnostics.append(Seen(t, m))
+        elif isinstance(m, DriveIdentity):
+            self.log.identities.append(Seen(t, m))
+        elif isinstance(m, DriveConstants):
+            self.log.constants.append(Seen(t, m))
         elif isinstance(m, EncoderFeedback):
             self.log.feedback.append(Seen(t, m))
 

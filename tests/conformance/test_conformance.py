@@ -25,8 +25,6 @@ from protocol.e2e import E2EReceiver, RxResult, RxStatus
 
 REPO = Path(__file__).resolve().parents[2]
 BOARD_PROC = Path(__file__).resolve().parent / "board_proc.py"
-# not run on every drive: the protocol has no identity messages yet
-NOT_YET = {"identity"}
 
 
 def _results(report: dict[str, Any]) -> dict[str, str]:
@@ -42,8 +40,7 @@ def test_the_projects_drives_pass_every_case(board: str) -> None:
     report = run_battery(BatteryConfig(board=board, quick=True))
     res = _results(report)
     assert set(res) == set(CASE_NAMES)
-    assert {k for k, v in res.items() if v != "pass"} == NOT_YET, _evidence(report)
-    assert all(res[k] == "not run" for k in NOT_YET)
+    assert {k for k, v in res.items() if v != "pass"} == set(), _evidence(report)
     assert report["all_passed"] and report["failed"] == 0
 
 
@@ -101,6 +98,17 @@ class BareClearClearsAll(PlantNode):
         super()._on_control(req, cmd_next, now_s)
 
 
+class WrongEncoder(PlantNode):
+    """(e) A board built for another encoder: it announces 4x the robot's counts per revolution."""
+
+    def send_identity(self) -> None:
+        self.counts_per_rev *= 4
+        try:
+            super().send_identity()
+        finally:
+            self.counts_per_rev //= 4
+
+
 class NoRebootFault(PlantNode):
     """(d') A new controller session while RUNNING does not fault the drive."""
 
@@ -115,7 +123,9 @@ class NoRebootFault(PlantNode):
     (WatchdogFedByAnyFrame, ("watchdog", "brake_on_expiry", "replayed"), {"watchdog", "brake_on_expiry"}),
     (BareClearClearsAll, ("fault_classes", "watchdog"), {"fault_classes"}),
     (NoRebootFault, ("controller_reboot", "drive_reboot"), {"controller_reboot"}),
-], ids=["no_brake", "replay_accepted", "watchdog_fed_by_rejects", "bare_clear_clears_hardware", "no_reboot_fault"])
+    (WrongEncoder, ("identity", "enable_disable"), {"identity"}),
+], ids=["no_brake", "replay_accepted", "watchdog_fed_by_rejects", "bare_clear_clears_hardware", "no_reboot_fault",
+        "wrong_encoder"])
 def test_a_planted_defect_fails_its_case(factory: type[PlantNode], only: tuple[str, ...], fails: set[str]) -> None:
     report = run_battery(BatteryConfig(board="python", quick=True, only=only, node_factory=factory))
     res = _results(report)
@@ -145,7 +155,19 @@ def test_board_cmd_runs_the_battery_against_a_board_process() -> None:
     assert set(report) == REPORT_KEYS
     assert all(set(c) == CASE_KEYS for c in report["cases"])
     assert report["board"] == "board-cmd" and report["all_passed"]
-    assert {c["name"] for c in report["cases"] if c["result"] != "pass"} == NOT_YET
+    assert {c["name"] for c in report["cases"] if c["result"] != "pass"} == set()
+
+
+def test_the_example_ports_host_build_passes_every_case() -> None:
+    """The STM32G431 example port's drive app on the board link (firmware/port/conformance):
+    the same app file the image is built from passes the whole battery."""
+    from firmware import cbuild
+
+    exe = cbuild.build_stm32_port().board_host
+    res = _ddmr("--board-cmd", str(exe), "--quick", "--json")
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-2000:]
+    report = json.loads(res.stdout)
+    assert report["all_passed"] and report["failed"] == 0 and report["not_run"] == [], _evidence(report)
 
 
 def test_board_cmd_exits_1_on_a_defective_board() -> None:
