@@ -48,7 +48,9 @@ def write_setup(scenario: Scenario, n_steps: int, path: Path) -> None:
     lines = [" ".join(map(str, config_words(cfg)))]
     lines.append(
         f"{to_q32(ini.x_m, qf.FRAC_POS)} {to_q32(ini.y_m, qf.FRAC_POS)} {frac} {turns} "
-        f"{0.0 if bound is None else bound!r} {scenario.rates.inner_dt_s!r} {len(refs)}"
+        f"{0.0 if bound is None else bound!r} {scenario.rates.inner_dt_s!r} {len(refs)} "
+        # the robot the node checks the drive's DriveConstants against
+        f"{int(scenario.drive.encoder_cpr)} {round(scenario.drive.supply_v * 1000.0)}"
     )
     for r in refs:
         th = angle_to_bam(r.theta_rad)

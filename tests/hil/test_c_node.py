@@ -170,9 +170,24 @@ class _ScriptedDrive:
         return data
 
     def heartbeat(self, state: int) -> None:
-        """The status period: DriveSession, then DriveStatus."""
+        """The status period: DriveSession, DriveStatus, then (what a drive sends at 1 Hz) its
+        DriveIdentity and DriveConstants for the paper-a robot."""
         self.announce()
         self.status(state)
+        self.identity()
+
+    def identity(self, counts_per_rev: int | None = None) -> None:
+        from protocol.codec import CmdId, DriveConstants, DriveIdentity, encode
+
+        if self.rx.peer_s == 0:
+            return
+        sc = load_scenario("paper-a")
+        cpr = int(sc.drive.encoder_cpr) if counts_per_rev is None else counts_per_rev
+        for cmd, msg in ((CmdId.DRIVE_IDENTITY, DriveIdentity(0, PROTOCOL_VERSION, 0x0400, 0, 50)),
+                         (CmdId.DRIVE_CONSTANTS, DriveConstants(0, cpr, round(sc.drive.supply_v * 1000.0)))):
+            n = self.rx.take_n(cmd)
+            assert n is not None
+            self.send(cmd, encode(msg._replace(counter=n & 0xFF), fv=self.rx.fv(n))[1])
 
     def feedback(self, n: int, enc_r: int, enc_l: int) -> bytes:
         from protocol.codec import CmdId, EncoderFeedback, encode_encoder_feedback
@@ -309,6 +324,33 @@ def test_c_node_v3_frames_against_scripted_drive(tmp_path: Path) -> None:
     assert stats["implausible_feedback"] == 0 and stats["end_reason"] == "completed"
     assert stats["session"] == SESSION and stats["drive_session"] == 9 and stats["reenables"] >= 1
     assert stats["session_renewals"] == 0
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+def test_c_node_refuses_a_drive_built_for_another_robot(tmp_path: Path) -> None:
+    """A drive announcing other DriveConstants (another encoder) is never enabled: the node
+    names the field and both values and ends with drive_mismatch, exit 1."""
+    from protocol.codec import DriveControl, DriveState
+
+    drive = _ScriptedDrive(session=7)
+    proc = _start_node(tmp_path, 3, "--startup-timeout", "60")
+    try:
+        def every() -> None:
+            drive.announce()
+            drive.status(DriveState.READY)
+            drive.identity(counts_per_rev=155_648)
+
+        with pytest.raises(AssertionError, match="no matching frame"):
+            drive.wait_for(lambda m: isinstance(m, DriveControl) and m.request == 1, 3.0, every=every)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        drive.close()
+    assert proc.returncode == 1 and "drive refused: its counts_per_rev 155648" in err, err
+    _, stats = c_node.load_records(tmp_path)
+    assert stats["end_reason"] == "drive_mismatch" and stats["steps"] == 0
 
 
 @pytest.mark.vcan

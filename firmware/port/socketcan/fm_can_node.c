@@ -9,6 +9,9 @@
  *   (the first one at start: a hello) and once in answer to a DriveSession that changed
  *   the session state; no other frame goes out before the drive's session is known; every
  *   stream counts n from 0 per pair of sessions;
+ * - identity: READY -> ENABLE only once the drive's DriveIdentity and DriveConstants arrived
+ *   and agree with this node (protocol version; counts per revolution and supply from the
+ *   setup file): a mismatch is refused with its reason (end_reason drive_mismatch, exit 1);
  * - start-up: FAULT -> CLEAR_FAULT for a communication fault (a hardware fault, fault_flags
  *   bits 2-7, waits for the operator: OPERATOR_CLEAR with --operator-clear-at-start 1, or
  *   SIGUSR1), READY -> ENABLE (requests repeated every 0.1 s; each
@@ -140,7 +143,12 @@ static int rebase = 0;    /* the drive rebooted: its next feedback starts new co
 static int ambiguous = 0; /* the outage outgrew the sample count: renewed, size it by time */
 static int16_t last_mv[2] = {0, 0};
 static double next_hb_s = 0.0;
-static ddmr_e2e_rx_state_t rx_status, rx_fb, rx_diag;
+static ddmr_e2e_rx_state_t rx_status, rx_fb, rx_diag, rx_ident, rx_const;
+/* the robot this node is configured for (the setup file), and what the drive announced */
+static long long want_cpr = 0, want_supply_mv = 0;
+static int have_ident = 0, have_const = 0;
+static struct ddmr_drive_identity_t ident;
+static struct ddmr_drive_constants_t dconst;
 /* reject_implausible(): the feedback receive state before the last accepted frame */
 static ddmr_e2e_rx_state_t rx_fb_undo;
 static uint16_t rx_fb_undo_lost;
@@ -245,6 +253,8 @@ static void pair_changed(void)
     ddmr_e2e_rx_reset(&rx_status);
     ddmr_e2e_rx_reset(&rx_fb);
     ddmr_e2e_rx_reset(&rx_diag);
+    ddmr_e2e_rx_reset(&rx_ident);
+    ddmr_e2e_rx_reset(&rx_const);
     cmd_n = ctl_n = hb_n = 0u;
 }
 
@@ -348,6 +358,44 @@ static void on_drive_reboot(void)
      * caller sends it) completes the handshake */
     stats.drive_reboots++;
     rebase = 1;
+    have_ident = have_const = 0; /* a new boot may be another board: checked again before ENABLE */
+}
+
+/* Why the drive must not be enabled (its DriveIdentity / DriveConstants disagree with this
+ * node's protocol and robot) into why (empty: no mismatch known). */
+static int identity_mismatch(char *why, size_t n)
+{
+    int k = 0;
+    why[0] = '\0';
+    if (have_ident && ident.protocol_version != DDMR_PROTOCOL_VERSION) {
+        k += snprintf(why + k, n - (size_t)k, "protocol_version %u (this controller: %u); ",
+                      (unsigned)ident.protocol_version, (unsigned)DDMR_PROTOCOL_VERSION);
+    }
+    if (have_const && (long long)dconst.counts_per_rev != want_cpr && k < (int)n) {
+        k += snprintf(why + k, n - (size_t)k, "counts_per_rev %lu (this controller's robot: %lld); ",
+                      (unsigned long)dconst.counts_per_rev, want_cpr);
+    }
+    if (have_const && (long long)dconst.supply_mv != want_supply_mv && k < (int)n) {
+        k += snprintf(why + k, n - (size_t)k, "supply_mv %u (this controller's robot: %lld); ",
+                      (unsigned)dconst.supply_mv, want_supply_mv);
+    }
+    if (k >= 2 && k < (int)n) why[k - 2] = '\0';
+    return k > 0;
+}
+
+static int drive_mismatch = 0; /* set once a mismatch was found: the node refuses and ends */
+
+/* ENABLE only a drive whose identity and constants arrived and agree. */
+static int may_enable(void)
+{
+    char why[256];
+    if (identity_mismatch(why, sizeof why)) {
+        if (!drive_mismatch) fprintf(stderr, "fm_can_node: drive refused: its %s\n", why);
+        drive_mismatch = 1;
+        stop_flag = 1;
+        return 0;
+    }
+    return have_ident && have_const;
 }
 
 typedef struct {
@@ -392,6 +440,8 @@ static int classify(const struct can_frame *f, rx_t *r)
     uint16_t id_fb = DDMR_FRAME_ID(node_id, DDMR_CMD_ENCODER_FEEDBACK);
     uint16_t id_diag = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_DIAGNOSTICS);
     uint16_t id_session = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_SESSION);
+    uint16_t id_ident = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_IDENTITY);
+    uint16_t id_const = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_CONSTANTS);
     ddmr_e2e_rx_state_t *state, before;
     ddmr_e2e_rx_info_t info;
     uint8_t bits;
@@ -422,6 +472,12 @@ static int classify(const struct can_frame *f, rx_t *r)
     } else if (id == id_session) {
         state = NULL;
         bits = DDMR_COUNTER_BITS_DRIVE_SESSION;
+    } else if (id == id_ident) {
+        state = &rx_ident;
+        bits = DDMR_COUNTER_BITS_DRIVE_IDENTITY;
+    } else if (id == id_const) {
+        state = &rx_const;
+        bits = DDMR_COUNTER_BITS_DRIVE_CONSTANTS;
     } else {
         rxc.unknown_id++;
         return 0;
@@ -470,7 +526,14 @@ static int classify(const struct can_frame *f, rx_t *r)
         ddmr_encoder_feedback_unpack(&r->fb, f->data, f->can_dlc);
         return 2;
     }
-    return 0; /* DriveDiagnostics: checked and counted, not used */
+    if (id == id_ident) {
+        ddmr_drive_identity_unpack(&ident, f->data, f->can_dlc);
+        have_ident = 1;
+    } else if (id == id_const) {
+        ddmr_drive_constants_unpack(&dconst, f->data, f->can_dlc);
+        have_const = 1;
+    }
+    return 0; /* DriveDiagnostics, DriveIdentity, DriveConstants: checked, counted, kept */
 }
 
 /* The feedback just accepted failed the plausibility check: count it implausible instead
@@ -539,7 +602,7 @@ static int open_can(const char *channel)
 {
     struct ifreq ifr;
     struct sockaddr_can addr;
-    struct can_filter flt[4];
+    struct can_filter flt[6];
     can_err_mask_t err_mask = CAN_ERR_MASK; /* every error frame: counted, bus-off acted on */
     int s = socket(PF_CAN, SOCK_RAW, CAN_RAW);
     if (s < 0) {
@@ -557,7 +620,10 @@ static int open_can(const char *channel)
     flt[1].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_ENCODER_FEEDBACK);
     flt[2].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_DIAGNOSTICS);
     flt[3].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_SESSION);
+    flt[4].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_IDENTITY);
+    flt[5].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_CONSTANTS);
     flt[0].can_mask = flt[1].can_mask = flt[2].can_mask = flt[3].can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
+    flt[4].can_mask = flt[5].can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
     setsockopt(s, SOL_CAN_RAW, CAN_RAW_FILTER, flt, sizeof flt);
     setsockopt(s, SOL_CAN_RAW, CAN_RAW_ERR_FILTER, &err_mask, sizeof err_mask);
     memset(&addr, 0, sizeof addr);
@@ -609,8 +675,10 @@ static int load_setup(const char *path)
         }
         cw[i] = (int32_t)v;
     }
-    if (fscanf(f, "%lld %lld %lld %lld %lf %lf %ld", &x0, &y0v, &th_frac0, &turns0, &max_counts, &dt_s, &n_refs) != 7
-        || n_refs < 1 || n_refs > 100000000L || !(dt_s > 0.0)) {
+    if (fscanf(f, "%lld %lld %lld %lld %lf %lf %ld %lld %lld", &x0, &y0v, &th_frac0, &turns0, &max_counts, &dt_s,
+               &n_refs, &want_cpr, &want_supply_mv) != 9
+        || n_refs < 1 || n_refs > 100000000L || !(dt_s > 0.0) || want_cpr < 1 || want_cpr > 0xFFFFFF
+        || want_supply_mv < 1 || want_supply_mv > 0xFFFF) {
         goto bad;
     }
     refs = malloc((size_t)n_refs * 5u * sizeof *refs);
@@ -747,7 +815,7 @@ static void on_status(const struct ddmr_drive_status_t *st)
         stats.drive_faults++;
         if ((st->fault_flags & HARDWARE_FAULTS) != 0u) stats.hardware_faults++; /* the operator's to clear */
         else auto_clear(now_s());
-    } else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE) {
+    } else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && may_enable()) {
         stats.reenables++;
         send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
     }
@@ -899,6 +967,8 @@ static int startup(double startup_timeout)
                     (drive_state == DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE && (stats.drive_fault_flags & HARDWARE_FAULTS))
                         ? "; the drive reports a hardware fault, which only an operator's OPERATOR_CLEAR clears once "
                           "its cause is gone (--operator-clear-at-start 1 or SIGUSR1)"
+                    : (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && !(have_ident && have_const))
+                        ? "; it sent no DriveIdentity / DriveConstants (a board on an older protocol?)"
                         : "");
             return 0;
         }
@@ -910,7 +980,9 @@ static int startup(double startup_timeout)
                     send_request(DDMR_DRIVE_CONTROL_REQUEST_OPERATOR_CLEAR_CHOICE);
                     stats.operator_requests++;
                 }
-            } else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE) send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
+            } else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && may_enable()) {
+                send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
+            }
             /* left running by someone else: restart it so that t = 0 is ours */
             else if (drive_state == DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE) send_request(DDMR_DRIVE_CONTROL_REQUEST_DISABLE_CHOICE);
             next_req = t + 0.1;
@@ -1108,6 +1180,7 @@ int main(int argc, char **argv)
     } else if (up > 0 && run_loop(n_steps)) {
         end_reason = "completed";
     }
+    if (drive_mismatch) end_reason = "drive_mismatch";
     if (drive_state == DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE || stats.steps > 0u) {
         send_request(DDMR_DRIVE_CONTROL_REQUEST_DISABLE_CHOICE);
     }
