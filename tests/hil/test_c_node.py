@@ -44,7 +44,9 @@ def test_setup_file_words(tmp_path: Path) -> None:
 
     assert lines[0].split() == [str(w) for w in config_words(fixed_config(sc))]
     head = lines[1].split()
-    assert int(head[-1]) == len(lines) - 2 >= 100 + 25 + 100  # room for lost frames, as the Python node
+    assert int(head[6]) == len(lines) - 2 >= 100 + 25 + 100  # room for lost frames, as the Python node
+    # the robot the node checks the drive's DriveConstants against
+    assert (int(head[7]), int(head[8])) == (sc.drive.encoder_cpr, round(sc.drive.supply_v * 1000.0))
     assert all(len(line.split()) == 5 for line in lines[2:])
 
 
