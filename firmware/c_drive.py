@@ -43,11 +43,12 @@ RX_COUNTER_NAMES: tuple[str, ...] = (
 STAT_NAMES: tuple[str, ...] = (
     "samples", "frames_sent", "frames_received", "send_errors", "commands_applied", "implausible_cmds",
     "watchdog_trips", "controller_lost_trips", "controller_reboots", "bus_off_events", "hardware_faults",
-    "clear_refusals",
+    "clear_refusals", "node_id_stores",
 )
 WORD_NAMES: tuple[str, ...] = (
     "state", "fault_flags", "u_r_mv", "u_l_mv", "echo", "sample_count", "started", "bus_off", "controller_state",
     "n_advance", "adv_u_r_mv", "adv_u_l_mv", "dropped", "can_state", "fault_causes", "clear_refusal",
+    "stored_node_id",
 )
 _QUEUE = 64
 
@@ -120,6 +121,8 @@ def load_library(path: Path) -> ctypes.CDLL:
     lib.ddmr_host_drive_can_status.restype = None
     lib.ddmr_host_drive_board_faults.argtypes = (vp, u32, u32)
     lib.ddmr_host_drive_board_faults.restype = i32
+    lib.ddmr_host_drive_set_store_rc.argtypes = (vp, i32)
+    lib.ddmr_host_drive_set_store_rc.restype = None
     lib.ddmr_host_drive_set_stall_hold.argtypes = (vp, u32)
     lib.ddmr_host_drive_set_stall_hold.restype = None
     lib.ddmr_host_drive_holds.argtypes = (vp, ctypes.POINTER(u32), ctypes.POINTER(u32))
@@ -233,6 +236,10 @@ class CDrive:
         """The hardware fault causes present now (FaultFlag hardware bits): a new one latches
         and faults the drive; 0, or E_ARG for a bit outside protocol.codec.HARDWARE_FAULTS."""
         return int(self.lib.ddmr_host_drive_board_faults(self._h, causes & 0xFFFFFFFF, now & 0xFFFFFFFF))
+
+    def set_store_rc(self, rc: int) -> None:
+        """What the port's store_node_id returns from now on (0: stored, the default)."""
+        self.lib.ddmr_host_drive_set_store_rc(self._h, rc)
 
     def set_stall_hold(self, ticks: int) -> None:
         """Every read of the port's clock that finds more than `ticks` since the read before

@@ -49,9 +49,10 @@ from protocol.e2e import E2EReceiver, RxCounters, RxStatus
 from sim.scenario import Scenario
 
 TICK_HZ = 1_000_000  # the kit's `now`: microseconds
-_W_STATE, _W_FAULT_FLAGS, _W_U_R, _W_U_L, _W_STARTED, _W_SAMPLE_COUNT, _W_CAUSES, _W_REFUSAL = (
+_W_STATE, _W_FAULT_FLAGS, _W_U_R, _W_U_L, _W_STARTED, _W_SAMPLE_COUNT, _W_CAUSES, _W_REFUSAL, _W_STORED = (
     c_drive.WORD_NAMES.index(n)
-    for n in ("state", "fault_flags", "u_r_mv", "u_l_mv", "started", "sample_count", "fault_causes", "clear_refusal")
+    for n in ("state", "fault_flags", "u_r_mv", "u_l_mv", "started", "sample_count", "fault_causes", "clear_refusal",
+              "stored_node_id")
 )
 _N_RX = len(c_drive.RX_COUNTER_NAMES)
 _C_APPLIED = _N_RX + c_drive.STAT_NAMES.index("commands_applied")
@@ -78,8 +79,9 @@ class CDrivePlantNode(PlantNode):
         *,
         clock: Callable[[], float] = time.perf_counter,
         sink: TrajectoryLog | None = None,
+        store_node_id: Callable[[int], bool] | None = None,
     ) -> None:
-        super().__init__(scenario, bus, config, clock=clock, sink=sink)
+        super().__init__(scenario, bus, config, clock=clock, sink=sink, store_node_id=store_node_id)
         cfg = self.config
         self.lockstep = cfg.mode == "lockstep"
         self.kit_config = c_drive.kit_config_for(
@@ -95,6 +97,10 @@ class CDrivePlantNode(PlantNode):
             advance=self._kit_advance if self.lockstep else None,
         )
         self.kit.send_through(self._kit_send)
+        # the host port's NVM stores what the kit hands it; without a store of ours it refuses,
+        # as the Python drive does
+        self.kit.set_store_rc(0 if store_node_id is not None else -1)
+        self._stored_node_id = -1  # the host port's last stored ID as last seen
         if not self.lockstep:
             self.kit.use_monotonic()
             # a gap between two reads of the kit's clock longer than this is the host
@@ -143,6 +149,10 @@ class CDrivePlantNode(PlantNode):
         self.state = state
         self.fault_flags = w[_W_FAULT_FLAGS]
         self.fault_causes = w[_W_CAUSES]
+        if w[_W_STORED] != self._stored_node_id:
+            self._stored_node_id = w[_W_STORED]
+            if self.store_node_id is not None:
+                self.store_node_id(self._stored_node_id)  # the kit stored it: the board reboots on it
         self.clear_refusal = ClearRefusal(w[_W_REFUSAL])
         u = (w[_W_U_R], w[_W_U_L])
         if self.lockstep:

@@ -78,6 +78,7 @@ from hil.timing import PeriodRecorder, duration_stats
 from protocol.codec import (
     DEFAULT_NODE_ID,
     HARDWARE_FAULTS,
+    NODE_ID_MAX,
     PROTOCOL_VERSION,
     SESSION_MAX,
     ClearRefusal,
@@ -209,6 +210,7 @@ class PlantStats:
     bus_off_events: int = 0  # bus-off error frames or ENETDOWN on send
     hardware_faults: int = 0  # hardware fault causes newly reported by the board (board_faults)
     clear_refusals: int = 0  # CLEAR_FAULT / OPERATOR_CLEAR requests refused (DriveStatus.clear_refusal)
+    node_id_stores: int = 0  # SET_NODE_ID requests stored (the board reboots on the new ID)
     session: int = 0
     fault_log: list[tuple[float, int]] = field(default_factory=list)  # (node clock, fault_flags) per FAULT entry
     deadline_misses: int = 0  # realtime: periods closed with no fresh command
@@ -245,8 +247,12 @@ class PlantNode:
         *,
         clock: Callable[[], float] = time.perf_counter,
         sink: TrajectoryLog | None = None,
+        store_node_id: Callable[[int], bool] | None = None,
     ) -> None:
         self.config = config or PlantNodeConfig()
+        # the board's NVM for SET_NODE_ID (the C kit's port.store_node_id): True stored, and the
+        # board reboots on the new ID (the caller's to do); None: this board cannot
+        self.store_node_id = store_node_id
         self.config.validate()
         self.scenario = scenario
         self.bus = bus
@@ -564,6 +570,10 @@ class PlantNode:
             self._set_state(DriveState.READY, now_s)
             if self.config.exit_on_disable and self._stop is not None:
                 self._stop.set()
+        elif req == DriveRequest.SET_NODE_ID:
+            store = self.store_node_id
+            if self.state == DriveState.READY and 0 <= cmd_next <= NODE_ID_MAX and store is not None and store(cmd_next):
+                self.stats.node_id_stores += 1
         elif req in (DriveRequest.CLEAR_FAULT, DriveRequest.OPERATOR_CLEAR) and self.state == DriveState.FAULT:
             hardware = self.fault_flags & HARDWARE_FAULTS
             why = ClearRefusal.NONE

@@ -102,6 +102,7 @@ class DriveRequest(IntEnum):
     DISABLE = 2  # RUNNING -> READY
     CLEAR_FAULT = 3  # FAULT -> READY: communication faults only (refused while a hardware fault is latched)
     OPERATOR_CLEAR = 4  # FAULT -> READY, hardware faults too (refused while a cause is present); never automatic
+    SET_NODE_ID = 5  # READY only: store cmd_next (0..63) as the node ID; the drive reboots on it
 
 
 class ClearRefusal(IntEnum):

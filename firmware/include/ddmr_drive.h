@@ -39,7 +39,8 @@
  * controller never sends on its own, clears every flag: refused while bus-off or while any
  * hardware cause is present. A refusal latches its reason in DriveStatus.clear_refusal and
  * sends a DriveStatus at once; an accepted clear sets it back to NONE. Every state but
- * RUNNING outputs 0 V (brake).
+ * RUNNING outputs 0 V (brake). SET_NODE_ID (READY only, the new ID 0..63 in cmd_next) hands
+ * the ID to port.store_node_id; the board reboots on it.
  *
  * Transmit: DriveSession at boot (the boot's first frame), every status_ticks and once in
  * answer; DriveStatus + DriveDiagnostics every status_ticks (after the DriveSession) and at
@@ -128,6 +129,7 @@ typedef enum {
 #define DDMR_REQ_DISABLE 2u
 #define DDMR_REQ_CLEAR_FAULT 3u
 #define DDMR_REQ_OPERATOR_CLEAR 4u
+#define DDMR_REQ_SET_NODE_ID 5u /* cmd_next = the new node ID; READY only; port.store_node_id */
 
 /* SocketCAN error classes in an error frame's id (linux/can/error.h). */
 #define DDMR_CAN_ERR_CRTL 0x004u
@@ -196,6 +198,7 @@ typedef struct {
     uint32_t bus_off_events;
     uint32_t hardware_faults;  /* causes newly reported by ddmr_drive_board_faults */
     uint32_t clear_refusals;   /* CLEAR_FAULT / OPERATOR_CLEAR requests refused */
+    uint32_t node_id_stores;   /* SET_NODE_ID requests the port stored */
 } ddmr_drive_stats_t;
 
 /* Caller-owned instance: ddmr_drive_init() once, ddmr_drive_boot() at every power-up. */

@@ -45,6 +45,11 @@ typedef struct {
      * CLOCK_MONOTONIC on a host), wrapping at 2^32. NULL: the caller passes `now` from its
      * own clock (ddmr_drive_now() then returns the last one handed in). */
     uint32_t (*now)(void *ctx);
+    /* Store a new node ID (0..63) in the board's non-volatile memory: DriveControl
+     * SET_NODE_ID, accepted in READY only. The ID takes effect at the next boot, which the
+     * board starts itself once this returned 0 (a software reset from its main loop, after
+     * the NVM write completed). Non-zero: not stored. NULL: this board cannot. */
+    int32_t (*store_node_id)(void *ctx, uint8_t node_id);
     void *ctx; /* handed back to every call */
 } ddmr_drive_port_t;
 

@@ -379,6 +379,14 @@ void ddmr_drive_voltage(const ddmr_drive_t *drive_p, int16_t *u_r_mv_p, int16_t 
     *u_l_mv_p = drive_p->u_l_mv;
 }
 
+static void on_set_node_id(ddmr_drive_t *d, uint32_t node_id)
+{
+    if ((d->state == (uint8_t)DDMR_DRIVE_READY) && (node_id <= 0x3fu) && (d->port.store_node_id != NULL)
+        && (d->port.store_node_id(d->port.ctx, (uint8_t)node_id) == 0)) {
+        counter_bump(&d->stats.node_id_stores);
+    }
+}
+
 static void on_control(ddmr_drive_t *d, uint8_t req, uint32_t cmd_next, uint32_t now)
 {
     if ((req == DDMR_REQ_ENABLE) && (d->state == (uint8_t)DDMR_DRIVE_READY)) {
@@ -399,6 +407,8 @@ static void on_control(ddmr_drive_t *d, uint8_t req, uint32_t cmd_next, uint32_t
         }
     } else if ((req == DDMR_REQ_DISABLE) && (d->state == (uint8_t)DDMR_DRIVE_RUNNING)) {
         set_state(d, (uint8_t)DDMR_DRIVE_READY, now);
+    } else if (req == DDMR_REQ_SET_NODE_ID) {
+        on_set_node_id(d, cmd_next);
     } else if (((req == DDMR_REQ_CLEAR_FAULT) || (req == DDMR_REQ_OPERATOR_CLEAR))
                && (d->state == (uint8_t)DDMR_DRIVE_FAULT)) {
         uint8_t why = (uint8_t)DDMR_REFUSAL_NONE;

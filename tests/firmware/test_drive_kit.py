@@ -82,7 +82,8 @@ class Twin:
         if mode == "realtime":
             # a 1024 Hz drive period: the emulator's tick clock (ticks x T) is exact in binary
             sc = dataclasses.replace(sc, rates=Rates(outer_hz=128, inner_hz=TICK_HZ))
-        self.node = PlantNode(sc, self.node_bus, self.pcfg)
+        self.stored_ids: list[int] = []  # what the emulator's NVM stored (SET_NODE_ID)
+        self.node = PlantNode(sc, self.node_bus, self.pcfg, store_node_id=self._store)
         self.kcfg = c_drive.kit_config_for(
             watchdog_timeout_s=self.pcfg.watchdog_timeout_s,
             controller_lost_timeout_s=self.pcfg.controller_lost_timeout_s,
@@ -98,6 +99,10 @@ class Twin:
         # the controller that hears what the drive sends (the handshake's other half)
         self.listener: Controller | None = None
         self.last_status = b""  # the last DriveStatus both sent
+
+    def _store(self, node_id: int) -> bool:
+        self.stored_ids.append(node_id)
+        return True
 
     def close(self) -> None:
         self.node_bus.shutdown()
@@ -136,6 +141,7 @@ class Twin:
             "echo": n.echo, "sample_count": n.sample_count, "started": int(n.started), "bus_off": int(n.bus_off),
             "controller_state": n.controller_state or 0, "can_state": int(n.can_state),
             "fault_causes": n.fault_causes, "clear_refusal": int(n.clear_refusal),
+            "stored_node_id": self.stored_ids[-1] if self.stored_ids else -1,
         }
         assert {k: w[k] for k in py_words} == py_words, ctx
         rx = n.rx.counters
@@ -473,6 +479,20 @@ def test_hardware_fault_latches_until_an_operator_clear_with_the_cause_gone(twin
         if isinstance(bad, int) and not isinstance(bad, bool) and bad >= 0:
             assert twin.kit.board_faults(bad, twin.tick) == c_drive.E_ARG
     twin._compare("bad causes: nothing changed")
+
+
+def test_set_node_id_is_stored_in_ready_only(twin: Twin) -> None:
+    """SET_NODE_ID hands the ID in cmd_next to the board's NVM (port.store_node_id) in READY
+    only, and only an ID of 0..63; Python and C alike."""
+    c = Controller()
+    enable(twin, c)
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.SET_NODE_ID, cmd_next=7)) == 0  # RUNNING: refused
+    assert twin.stored_ids == [] and twin.kit.words()["stored_node_id"] == -1
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.DISABLE)) == 0
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.SET_NODE_ID, cmd_next=64)) == 0  # not an ID
+    assert twin.rx(ID_CTRL, c.control(DriveRequest.SET_NODE_ID, cmd_next=7)) == 0
+    assert twin.stored_ids == [7] and twin.kit.words()["stored_node_id"] == 7
+    assert twin.node.stats.node_id_stores == 1 and twin.node.state == DriveState.READY
 
 
 def test_a_communication_fault_clears_with_a_bare_clear_fault(twin: Twin) -> None:

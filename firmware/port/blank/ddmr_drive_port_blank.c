@@ -67,6 +67,15 @@ static uint16_t board_fault_causes(void)
     return 0u;
 }
 
+/* Board: write the new node ID to the NVM (SET_NODE_ID, READY only) and, once written, reset
+ * the MCU from the main loop: the next boot reads it into cfg.node_id. 0: stored. */
+static int32_t board_store_node_id(void *ctx, uint8_t node_id)
+{
+    (void)ctx;
+    (void)node_id;
+    return -1; /* this blank board has no NVM yet */
+}
+
 /* Board: the 1 kHz tick counter (SysTick interrupt count, or a free-running timer). */
 static uint32_t board_now(void *ctx)
 {
@@ -105,6 +114,7 @@ void board_drive_start(uint32_t session)
     port.read_encoders = board_read_encoders;
     port.advance = NULL;
     port.now = board_now;
+    port.store_node_id = board_store_node_id;
     port.ctx = NULL;
     if (ddmr_drive_init(&drive, &cfg, &port) == DDMR_DRIVE_OK) {
         ddmr_drive_boot(&drive, ddmr_drive_now(&drive));

@@ -50,7 +50,20 @@ typedef struct {
     uint32_t last_raw;    /* CLOCK_MONOTONIC ticks at the last read (stall_ticks != 0) */
     uint32_t have_raw;
     uint32_t holds;       /* reads that held the clock */
+    int32_t store_rc;     /* what store_node_id returns (0: stored) */
+    uint32_t stored_node_id; /* the last node ID stored (0xffffffff: none) */
 } ddmr_host_drive_t;
+
+/* The port's NVM: remembers the ID (a board writes its flash, then resets). */
+static int32_t host_store_node_id(void *ctx, uint8_t node_id)
+{
+    ddmr_host_drive_t *h = (ddmr_host_drive_t *)ctx;
+
+    if (h->store_rc == 0) {
+        h->stored_node_id = node_id;
+    }
+    return h->store_rc;
+}
 
 /* CLOCK_MONOTONIC in ticks of tick_hz, wrapping at 2^32 (tick_hz <= 1e6, so microseconds x
  * tick_hz fits uint64 for half a million years of uptime). */
@@ -158,6 +171,7 @@ int32_t ddmr_host_drive_set_identity(ddmr_host_drive_t *h, uint32_t firmware_ver
 void ddmr_host_drive_power_ok(ddmr_host_drive_t *h, uint32_t now);
 void ddmr_host_drive_can_status(ddmr_host_drive_t *h, uint32_t can_state, uint32_t tec, uint32_t rec, uint32_t now);
 int32_t ddmr_host_drive_board_faults(ddmr_host_drive_t *h, uint32_t causes, uint32_t now);
+void ddmr_host_drive_set_store_rc(ddmr_host_drive_t *h, int32_t rc);
 void ddmr_host_drive_poll(ddmr_host_drive_t *h, uint32_t now);
 void ddmr_host_drive_period(ddmr_host_drive_t *h, uint32_t now);
 void ddmr_host_drive_words(const ddmr_host_drive_t *h, int32_t *out_p);
@@ -177,6 +191,7 @@ int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t se
     ddmr_drive_port_t port;
 
     memset(h, 0, sizeof(*h));
+    h->stored_node_id = 0xffffffffu;
     if (node_id > 0xffu) {
         return DDMR_DRIVE_E_ARG;
     }
@@ -201,6 +216,7 @@ int32_t ddmr_host_drive_init(ddmr_host_drive_t *h, uint32_t node_id, uint32_t se
     port.read_encoders = host_read;
     port.advance = host_advance;
     port.now = host_now;
+    port.store_node_id = host_store_node_id;
     port.ctx = h;
     return (int32_t)ddmr_drive_init(&h->drive, &cfg, &port);
 }
@@ -315,6 +331,11 @@ void ddmr_host_drive_can_status(ddmr_host_drive_t *h, uint32_t can_state, uint32
                           (uint8_t)(rec > 255u ? 255u : rec), host_tick(h, now));
 }
 
+void ddmr_host_drive_set_store_rc(ddmr_host_drive_t *h, int32_t rc)
+{
+    h->store_rc = rc;
+}
+
 int32_t ddmr_host_drive_board_faults(ddmr_host_drive_t *h, uint32_t causes, uint32_t now)
 {
     if (causes > 0xffffu) {
@@ -355,9 +376,10 @@ void ddmr_host_drive_words(const ddmr_host_drive_t *h, int32_t *out_p)
     out_p[13] = d->can_state;
     out_p[14] = d->fault_causes;
     out_p[15] = d->clear_refusal;
+    out_p[16] = (int32_t)h->stored_node_id;
 }
 
-/* ddmr_drive_rx_counters_t then ddmr_drive_stats_t, field by field (17 + 12 words). */
+/* ddmr_drive_rx_counters_t then ddmr_drive_stats_t, field by field (17 + 13 words). */
 void ddmr_host_drive_counters(const ddmr_host_drive_t *h, uint32_t *out_p)
 {
     memcpy(out_p, &h->drive.rx, sizeof(h->drive.rx));

@@ -90,6 +90,7 @@ static int drive_app_start(void)
     port.read_encoders = app_read_encoders;
     port.advance = NULL;
     port.now = app_now;
+    port.store_node_id = NULL; /* the example takes its node ID from board_node_id() (straps) */
     port.ctx = NULL;
     if (ddmr_drive_init(&drive, &cfg, &port) != DDMR_DRIVE_OK) {
         return -1;
