@@ -43,6 +43,8 @@ CHECKS: dict[str, str | None] = {
     "protocol export": None,
     "protocol busload": None,
     "protocol freshness-bound": None,
+    "protocol set-node-id": "no boot of the drive on the new ID was seen (`changed` false; `reason` says why: no "
+                            "drive on the old ID, not READY, or the ID not stored)",
     "hil run": "the run did not complete, a lockstep run's `matches_inprocess` is false, or link errors "
                "were counted (CRC, counter, DLC, implausible frames, feedback timeouts, safe stops, watchdog trips)",
     "hil plant": None,

@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from cli.argtypes import in_range
+from cli.argtypes import in_range, node_id
 from common.errors import ConfigError
 from protocol.busload import busload_table
 from protocol.codec import DEFAULT_NODE_ID
@@ -113,6 +113,23 @@ def _freshness_bound(args: argparse.Namespace) -> int:
     return 0
 
 
+def _set_node_id(args: argparse.Namespace) -> int:
+    from conformance.nodeid import set_node_id
+    from hil.bus import open_bus
+
+    bus, desc = open_bus(args.interface, args.channel, bitrate=args.bitrate)
+    try:
+        res = set_node_id(bus, node_id=args.node_id, new_node_id=args.new_node_id, timeout_s=args.timeout,
+                          wait_s=args.wait)
+    finally:
+        bus.shutdown()
+    if args.json:
+        print(json.dumps(res.as_dict(), sort_keys=True))
+    else:
+        print(f"ddmr protocol set-node-id on {desc}: node {res.node_id} -> {res.new_node_id}: {res.reason}")
+    return 0 if res.changed else 1
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("protocol", help="CAN protocol: export the DBC, C code and spec; bus load; freshness bound")
     sub = parser.add_subparsers(dest="protocol_command", required=True)
@@ -143,3 +160,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                          "400000 takes about 10 s)")
     fb.add_argument("--seed", type=int, default=1, help="seed of --measure-frames (default %(default)s)")
     fb.set_defaults(func=_freshness_bound)
+    sn = sub.add_parser("set-node-id", help="give a drive on a bus a new node ID (DriveControl SET_NODE_ID, the "
+                        "drive READY); exit 0 once it booted on the new ID")
+    sn.add_argument("--interface", required=True, metavar="NAME",
+                    help="python-can interface of the bus the drive is on (socketcan, a vendor adapter, ...)")
+    sn.add_argument("--channel", default=None, help="the interface's channel (e.g. can0)")
+    sn.add_argument("--bitrate", type=in_range(10_000, 1_000_000, unit="bit/s", integer=True), default=None,
+                    metavar="BPS", help="for adapters that take one")
+    sn.add_argument("--node-id", type=node_id, required=True, help="the drive's node ID now (0..63)")
+    sn.add_argument("--new-node-id", type=node_id, required=True, help="the node ID to give it (0..63)")
+    sn.add_argument("--timeout", type=in_range(0.1, 600, unit="s"), default=5.0, metavar="S",
+                    help="wait this long for the drive's handshake and status (default %(default)s)")
+    sn.add_argument("--wait", type=in_range(0.1, 600, unit="s"), default=10.0, metavar="S",
+                    help="wait this long for its boot on the new ID after the request (default %(default)s)")
+    sn.add_argument("--json", action="store_true", help="print one JSON object")
+    sn.set_defaults(func=_set_node_id)
