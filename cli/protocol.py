@@ -10,7 +10,7 @@ from pathlib import Path
 
 from cli.argtypes import in_range, node_id
 from common.errors import ConfigError
-from protocol.busload import busload_table
+from protocol.busload import IDENTITY_EVERY, busload_table
 from protocol.codec import DEFAULT_NODE_ID
 from protocol.export import export
 from protocol.freshness import duration_text, freshness_bound
@@ -80,7 +80,8 @@ def _busload(args: argparse.Namespace) -> int:
         json.dump(out, sys.stdout)
         print()
         return 0
-    print(f"inner rate {params.inner_hz} Hz (command + feedback), status, diagnostics, heartbeat and the two session frames {params.status_hz} Hz x 5")
+    print(f"inner rate {params.inner_hz} Hz (command + feedback), status, diagnostics, heartbeat and the two session "
+          f"frames {params.status_hz} Hz x 5, identity and constants {params.status_hz / IDENTITY_EVERY:g} Hz x 2")
     for r in rows:
         print(
             f"{r.bitrate_bps // 1000:5d} kbit/s: load {100 * r.load.nominal_fraction:5.1f} % nominal, "

@@ -75,6 +75,9 @@ from common.errors import ConfigError
 from hil.bus import drive_filters
 from hil.runlog import TrajectoryLog
 from hil.timing import PeriodRecorder, duration_stats
+from protocol.busload import (
+    IDENTITY_EVERY,  # DriveIdentity + DriveConstants with every 10th periodic status
+)
 from protocol.codec import (
     DEFAULT_NODE_ID,
     HARDWARE_FAULTS,
@@ -150,7 +153,6 @@ def drive_voltage_from_mv(u_mv: int, supply_v: float) -> float:
 
 _REALTIME = NodeTimeouts.for_mode("realtime")  # the protocol's limits at 1 kHz
 EMULATOR_FIRMWARE_VERSION = 0x0400  # DriveIdentity.firmware_version of the emulator: 4.0 (protocol 4)
-IDENTITY_EVERY = 10  # DriveIdentity + DriveConstants with every 10th periodic status (1 Hz at 10 Hz)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -23,6 +23,9 @@ BITRATES_BPS: tuple[int, ...] = (500_000, 1_000_000)
 # session frames (DriveSession, ControllerSession; their few extra frames at a boot, a
 # renewal and in answer are events and left out)
 SLOW_FRAMES = 5
+# DriveIdentity and DriveConstants, with every IDENTITY_EVERY-th heartbeat (1 Hz at 10 Hz)
+IDENTITY_FRAMES = 2
+IDENTITY_EVERY = 10
 IFS_BITS = 3
 _TAIL_BITS = 1 + 2 + 7 + IFS_BITS  # CRC delimiter, ACK slot + delimiter, EOF, IFS
 
@@ -72,6 +75,8 @@ def protocol_streams(*, inner_hz: float = 1000.0, heartbeat_hz: float = 10.0) ->
         Stream(name="ControllerHeartbeat", rate_hz=heartbeat_hz),
         Stream(name="DriveSession", rate_hz=heartbeat_hz),
         Stream(name="ControllerSession", rate_hz=heartbeat_hz),
+        Stream(name="DriveIdentity", rate_hz=heartbeat_hz / IDENTITY_EVERY),
+        Stream(name="DriveConstants", rate_hz=heartbeat_hz / IDENTITY_EVERY),
     )
 
 
@@ -120,15 +125,15 @@ def max_inner_rate_hz(
 ) -> int:
     """Highest inner rate [Hz] (a multiple of `multiple_of`) whose worst-case-stuffed traffic
     (command + feedback at the inner rate, the five 10 Hz frames: DriveStatus,
-    DriveDiagnostics, ControllerHeartbeat, DriveSession, ControllerSession) fits in
-    max_load_fraction of the bus."""
+    DriveDiagnostics, ControllerHeartbeat, DriveSession, ControllerSession, and the two 1 Hz
+    ones: DriveIdentity, DriveConstants) fits in max_load_fraction of the bus."""
     _check_bitrate(bitrate_bps)
     if not 0.0 < max_load_fraction <= 1.0:
         raise ConfigError("max_load_fraction", max_load_fraction, "a number in (0, 1]")
     if isinstance(multiple_of, bool) or not isinstance(multiple_of, int) or multiple_of < 1:
         raise ConfigError("multiple_of", multiple_of, "an integer >= 1")
     bits = frame_bits().worst_bits
-    budget = bitrate_bps * max_load_fraction - SLOW_FRAMES * heartbeat_hz * bits
+    budget = bitrate_bps * max_load_fraction - (SLOW_FRAMES + IDENTITY_FRAMES / IDENTITY_EVERY) * heartbeat_hz * bits
     rate = int(budget // (2 * bits))
     return max(0, rate - rate % multiple_of)
 

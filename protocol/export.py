@@ -21,7 +21,7 @@ from cantools.database.can.c_source import generate as generate_c_source
 from common.errors import ConfigError
 from protocol import DBC_PATH
 from protocol.bittiming import BIT_TIMING_HEADER_NAME, bit_timing_header
-from protocol.busload import SLOW_FRAMES, busload_table, frame_bits
+from protocol.busload import IDENTITY_EVERY, SLOW_FRAMES, busload_table, frame_bits
 from protocol.c_e2e import E2E_HEADER_NAME, E2E_SOURCE_NAME, e2e_header, e2e_source
 from protocol.codec import (
     DEFAULT_NODE_ID,
@@ -862,6 +862,31 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "- `EncoderFeedback.cmd_counter_echo` carries the low 4 bits of the counter of the last "
         "WheelVoltageCmd applied while RUNNING before the counts were sampled, so the controller "
         "measures command-to-feedback latency without clock synchronisation."
+    )
+    add("")
+    add("## Identity, constants and node ID")
+    add("")
+    add(
+        "- **DriveIdentity** (protocol version, firmware version major << 8 | minor, hardware "
+        "revision, the command watchdog in ms rounded and saturated at 255) and **DriveConstants** "
+        "(encoder counts per wheel revolution, the H-bridge supply in mV) go out once when the "
+        f"session handshake completes, right after its DriveStatus, and with every {IDENTITY_EVERY}th "
+        "periodic status (1 Hz at the 10 Hz status rate). Like every data frame they are sealed "
+        "for the pair and not sent before a controller session is known."
+    )
+    add(
+        "- **Checked at enable**: a controller sends ENABLE only once both arrived and agree with "
+        "it: the protocol version, the counts per revolution and the supply of the robot it is "
+        "configured for, and the watchdog if it expects one. A mismatch refuses the drive with the "
+        "field and both values (the project's controllers: `DriveMismatchError`, the C node's "
+        "`drive_mismatch`); a drive that sends neither is never enabled. After a drive reboot "
+        "they are checked again."
+    )
+    add(
+        "- **Node ID**: DriveControl SET_NODE_ID with the new ID (0..63) in `cmd_next`, accepted "
+        "in READY only: the drive hands it to its non-volatile memory (the C kit: "
+        "`port.store_node_id`) and reboots on it; its DriveSession hello on the new ID is the "
+        "proof (`ddmr protocol set-node-id`). A drive that cannot store an ID ignores the request."
     )
     add("")
     add("## Plausibility (above E2E)")

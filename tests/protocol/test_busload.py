@@ -33,23 +33,24 @@ def test_frame_bits_match_davis_2007(data_bytes: int, extended: bool, nominal: i
 
 def test_bus_load_at_1khz() -> None:
     streams = protocol_streams(inner_hz=1000, heartbeat_hz=10)
-    # 2 x 1000 + 5 x 10 (status, diagnostics, heartbeat, the two session frames)
-    assert sum(s.rate_hz for s in streams) == 2050
+    # 2 x 1000 + 5 x 10 (status, diagnostics, heartbeat, the two session frames) + 2 x 1
+    assert sum(s.rate_hz for s in streams) == 2052
     assert [s.name for s in streams if s.rate_hz == 10] == [
         "DriveStatus", "DriveDiagnostics", "ControllerHeartbeat", "DriveSession", "ControllerSession"]
+    assert [s.name for s in streams if s.rate_hz == 1] == ["DriveIdentity", "DriveConstants"]
     at_1m = bus_load(streams, bitrate_bps=1_000_000)
     at_500k = bus_load(streams, bitrate_bps=500_000)
-    assert at_1m.worst_bits_per_s == 2050 * 135 and at_1m.nominal_bits_per_s == 2050 * 111
-    assert at_1m.worst_fraction == pytest.approx(0.27675)
-    assert at_500k.worst_fraction == pytest.approx(0.5535)
-    assert at_500k.nominal_fraction == pytest.approx(0.4551)
+    assert at_1m.worst_bits_per_s == 2052 * 135 and at_1m.nominal_bits_per_s == 2052 * 111
+    assert at_1m.worst_fraction == pytest.approx(0.27702)
+    assert at_500k.worst_fraction == pytest.approx(0.55404)
+    assert at_500k.nominal_fraction == pytest.approx(0.455544)
 
 
 def test_max_inner_rate() -> None:
-    assert max_inner_rate_hz(bitrate_bps=500_000) == 1826  # (500000 - 50*135) / 270
-    assert max_inner_rate_hz(bitrate_bps=1_000_000) == 3678
+    assert max_inner_rate_hz(bitrate_bps=500_000) == 1825  # (500000 - 52*135) / 270
+    assert max_inner_rate_hz(bitrate_bps=1_000_000) == 3677
     assert max_inner_rate_hz(bitrate_bps=1_000_000, multiple_of=100) == 3600
-    assert max_inner_rate_hz(bitrate_bps=500_000, max_load_fraction=0.5) == 900
+    assert max_inner_rate_hz(bitrate_bps=500_000, max_load_fraction=0.5) == 899
     # the rate it returns fits, one more step does not
     for br in (125_000, 250_000, 500_000, 1_000_000):
         r = max_inner_rate_hz(bitrate_bps=br)

@@ -87,8 +87,8 @@ def test_spec_has_every_section_and_figure(exported: Path) -> None:
         assert heading in text
     for msg in DB.messages:
         assert f"### {msg.name} (0x{msg.frame_id:03X}" in text
-    assert "| 500 kbit/s | 45.5 % | 55.4 % | 270 us | 540 us | 1826 Hz | 1800 Hz |" in text
-    assert "| 1000 kbit/s | 22.8 % | 27.7 % | 135 us | 270 us | 3678 Hz | 3600 Hz |" in text
+    assert "| 500 kbit/s | 45.6 % | 55.4 % | 270 us | 540 us | 1825 Hz | 1800 Hz |" in text
+    assert "| 1000 kbit/s | 22.8 % | 27.7 % | 135 us | 270 us | 3677 Hz | 3600 Hz |" in text
     assert "| 3 | `mode` `enable` `counter[11:8]` |" in text
     # the protocol-3 vectors, and the Profile 5 vectors of the AUTOSAR PRS for the protocol-2 CRC,
     # computed by the shipped code
@@ -616,8 +616,8 @@ def test_cli_export_and_busload(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert main(["protocol", "busload", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     by_rate = {b["bitrate_bps"]: b for b in out["bitrates"]}
-    assert by_rate[500_000]["load_worst_case"] == pytest.approx(0.5535)
-    assert by_rate[1_000_000]["max_inner_hz"] == 3678
+    assert by_rate[500_000]["load_worst_case"] == pytest.approx(0.55404)
+    assert by_rate[1_000_000]["max_inner_hz"] == 3677
     assert main(["protocol", "export", "--out", str(tmp_path / "y"), "--node-id", "64"]) == 2
     assert "node_id = 64" in capsys.readouterr().err
     assert main(["protocol", "export", "--out", str(tmp_path / "z"), "--bitrate", "333333"]) == 2

@@ -107,6 +107,7 @@ extern "C" {
 #define DDMR_DRIVE_CONTROL_REQUEST_DISABLE_CHOICE (2u)
 #define DDMR_DRIVE_CONTROL_REQUEST_CLEAR_FAULT_CHOICE (3u)
 #define DDMR_DRIVE_CONTROL_REQUEST_OPERATOR_CLEAR_CHOICE (4u)
+#define DDMR_DRIVE_CONTROL_REQUEST_SET_NODE_ID_CHOICE (5u)
 
 #define DDMR_CONTROLLER_HEARTBEAT_STATE_INIT_CHOICE (0u)
 #define DDMR_CONTROLLER_HEARTBEAT_STATE_RUNNING_CHOICE (1u)
@@ -266,7 +267,7 @@ struct ddmr_drive_status_t {
 /**
  * Signals in message DriveControl.
  *
- * Event: state requests, bound to both nodes' current sessions by the CRC. ENABLE READY->RUNNING, DISABLE RUNNING->READY, CLEAR_FAULT FAULT->READY for communication faults (refused while a hardware fault is latched or the bus is off), OPERATOR_CLEAR FAULT->READY for every fault (an operator's explicit request, never sent by a controller on its own; refused while a hardware fault's cause holds or the bus is off). The only ways out of FAULT; a refusal is answered by a DriveStatus naming its reason.
+ * Event: state requests, bound to both nodes' current sessions by the CRC. ENABLE READY->RUNNING, DISABLE RUNNING->READY, CLEAR_FAULT FAULT->READY for communication faults (refused while a hardware fault is latched or the bus is off), OPERATOR_CLEAR FAULT->READY for every fault (an operator's explicit request, never sent by a controller on its own; refused while a hardware fault's cause holds or the bus is off). The only ways out of FAULT; a refusal is answered by a DriveStatus naming its reason. SET_NODE_ID (READY only): the drive stores the node ID in cmd_next and reboots on it.
  *
  * All signal values are as on the CAN bus.
  */
@@ -297,7 +298,7 @@ struct ddmr_drive_control_t {
     uint8_t request;
 
     /**
-     * The freshness count n of the next WheelVoltageCmd; the drive resyncs its command stream to it on an accepted ENABLE, never backwards.
+     * The freshness count n of the next WheelVoltageCmd; the drive resyncs its command stream to it on an accepted ENABLE, never backwards. With SET_NODE_ID: the new node ID (0..63).
      *
      * Range: 0..4294967295 (0..4294967295 -)
      * Scale: 1
