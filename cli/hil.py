@@ -337,6 +337,7 @@ def _cmd_controller(args: argparse.Namespace) -> int:
         feedback_timeout_s=args.feedback_timeout if args.feedback_timeout is not None else dflt.feedback_timeout_s,
         safe_stop_after_s=args.safe_stop_after if args.safe_stop_after is not None else dflt.safe_stop_after_s,
         startup_timeout_s=args.startup_timeout, node_id=args.node_id,
+        operator_clear_at_start=args.operator_clear,
     )
     cfg.validate()
     ctrl = make_node_controller(args.controller, sc)
@@ -480,6 +481,9 @@ def register(subparsers: Any) -> None:
     ctl.add_argument("--feedback-timeout", type=_positive, default=None, metavar="S", help="no feedback for S -> HOLD (default: 3 inner periods realtime, 0.5 lockstep)")
     ctl.add_argument("--safe-stop-after", type=_positive, default=None, metavar="S", help="HOLD for S -> SAFE_STOP, 0 V commands (default: 0.025 realtime, 1.5 lockstep)")
     ctl.add_argument("--startup-timeout", type=_positive, default=5.0, metavar="S", help="give up when the drive is not RUNNING after S (default %(default)s)")
+    ctl.add_argument("--operator-clear", action="store_true",
+                     help="the operator clears a hardware fault the drive reports at start-up (OPERATOR_CLEAR; "
+                     "the drive refuses it while the cause holds). Without it such a drive is never enabled")
     ctl.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
     ctl.add_argument("--no-status", action="store_true",
                      help="no live status line (it is drawn on stderr only when stderr is a terminal)")
