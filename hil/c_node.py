@@ -11,6 +11,7 @@ the controller columns of hil.controller_node (telemetry converted from its Q fo
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -71,7 +72,9 @@ def command(exe: Path, *, channel: str, mode: str, out_dir: Path, n_steps: int, 
 
 def load_records(out_dir: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     try:
-        raw = np.loadtxt(out_dir / "controller_rows.txt", dtype=np.int64, ndmin=2)
+        with warnings.catch_warnings():  # a node that never ran (refused the drive) wrote no row
+            warnings.simplefilter("ignore", UserWarning)
+            raw = np.loadtxt(out_dir / "controller_rows.txt", dtype=np.int64, ndmin=2)
         stats = json.loads((out_dir / "controller_stats.json").read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise CNodeError(f"C node records in {out_dir}: {exc}") from exc

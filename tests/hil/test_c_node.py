@@ -527,7 +527,7 @@ def test_c_node_refuses_other_protocol_version(tmp_path: Path, version: int) -> 
             proc.kill()
         drive.close()
     assert proc.returncode == 1
-    assert f"speaks ddmr protocol version {version}; this controller speaks version 3: refused" in err
+    assert f"speaks ddmr protocol version {version}; this controller speaks version {PROTOCOL_VERSION}: refused" in err
     stats = json.loads((tmp_path / "controller_stats.json").read_text(encoding="utf-8"))
     assert stats["end_reason"] == "refused_version" and stats["peer_version"] == version
     assert stats["rx"]["wrong_version"] >= 3 and stats["steps"] == 0
