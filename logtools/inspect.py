@@ -23,8 +23,19 @@ suffix: .log candump, .asc, .blf, .csv, .trc), then for one node's frames:
 - command-to-feedback latency (the drive echoes the counter of the command it applied:
   hil.timing.EchoLatencyTracker) and feedback-to-command latency (the controller's
   response time);
-- drive state transitions (with fault flags: a watchdog trip is a transition to FAULT
-  with the WATCHDOG flag), controller state transitions, and every DriveControl request.
+- drive state transitions (with fault flags and their classes, hardware or communication:
+  a watchdog trip is a transition to FAULT with the WATCHDOG flag), controller state
+  transitions, and every DriveControl request;
+- every clear request (CLEAR_FAULT, OPERATOR_CLEAR) with the flags latched when it was sent
+  and what the drive answered (its next DriveStatus: left FAULT, or refused with
+  DriveStatus.clear_refusal's reason); a drive that leaves FAULT on a bare CLEAR_FAULT with a
+  hardware flag latched is a finding (a non-conforming board: hardware faults clear only with
+  OPERATOR_CLEAR), and so is a controller that sends more CLEAR_FAULTs than
+  protocol.params.AUTO_CLEAR_MAX within AUTO_CLEAR_WINDOW_S (its retry limit);
+- the drive's DriveIdentity and DriveConstants: the last of each and every change within the
+  log; a change without a drive reboot (a new drive session) between is a finding;
+- a log with no frame of the node at all (every frame another node's, or none) is not clean:
+  nothing of the node was seen.
 
 The result object (`LogInspection`) carries the figures and the decoded series;
 logtools.plots draws it. Nothing here plots or prints.
@@ -47,11 +58,15 @@ from protocol import DBC_PATH
 from protocol.codec import (
     CMD_ID_MAX,
     DEFAULT_NODE_ID,
+    HARDWARE_FAULTS,
     NODE_ID_MAX,
     SPEC_BY_CMD,
+    ClearRefusal,
     ControllerHeartbeat,
     ControllerState,
+    DriveConstants,
     DriveControl,
+    DriveIdentity,
     DriveRequest,
     DriveState,
     DriveStatus,
@@ -59,9 +74,10 @@ from protocol.codec import (
     FaultFlag,
     WheelVoltageCmd,
     frame_id,
+    split_frame_id,
 )
 from protocol.e2e import E2EReceiver, RxStatus, counter_name
-from protocol.params import ProtocolParams
+from protocol.params import AUTO_CLEAR_MAX, AUTO_CLEAR_WINDOW_S, ProtocolParams
 from sim.params import check_int, check_range
 
 READ_SUFFIXES: tuple[str, ...] = (".log", ".asc", ".blf", ".csv", ".trc")
@@ -78,11 +94,20 @@ class InspectConfig:
     gap_factor: float = 3.0  # an interval > this x the message's median cycle time is a gap
     # a gap longer than this is an outage [s] (default: the drive's watchdog, 50 ms)
     outage_s: float = ProtocolParams().watchdog_timeout_ms / 1000.0
+    # a clear request's answer is the drive's DriveStatus within this long [s] (the drive
+    # answers at once; its 10 Hz status repeats the answer)
+    clear_answer_s: float = 1.0
+    # a controller's retry limit on CLEAR_FAULT (protocol.params): more within the window is a finding
+    auto_clear_max: int = AUTO_CLEAR_MAX
+    auto_clear_window_s: float = AUTO_CLEAR_WINDOW_S
 
     def validate(self) -> None:
         check_int("--node-id", self.node_id, 0, NODE_ID_MAX)
         check_range("--gap-factor", self.gap_factor, 1.5, 1000.0)
         check_range("outage_s", self.outage_s, 1e-4, 3600.0)
+        check_range("clear_answer_s", self.clear_answer_s, 1e-3, 60.0)
+        check_int("auto_clear_max", self.auto_clear_max, 0, 1000)
+        check_range("auto_clear_window_s", self.auto_clear_window_s, 0.1, 86400.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -125,7 +150,10 @@ class LogInspection:
     sessions: dict[str, int] = field(default_factory=dict)  # the last session learnt per node (0: none)
     session_changes: list[dict[str, Any]] = field(default_factory=list)  # {t_s, node, session} per change
     duration_s: float = 0.0
-    findings: list[dict[str, Any]] = field(default_factory=list)  # each frame failing a check (first MAX_LISTED)
+    # each frame failing a check (first MAX_LISTED), and each frame that shows the drive or the
+    # controller breaking the protocol's rules (identity changed, a bare clear of a hardware
+    # fault, the retry limit; first MAX_LISTED)
+    findings: list[dict[str, Any]] = field(default_factory=list)
     gaps: list[dict[str, Any]] = field(default_factory=list)  # first MAX_LISTED
     gap_count: int = 0
     outages: int = 0
@@ -136,13 +164,24 @@ class LogInspection:
     controller_transitions: list[dict[str, Any]] = field(default_factory=list)
     requests: list[dict[str, Any]] = field(default_factory=list)
     watchdog_trips: int = 0
+    # one per CLEAR_FAULT / OPERATOR_CLEAR: {t_s, index, request, fault_flags, fault_classes,
+    # outcome, reason, answer_t_s} (first MAX_LISTED)
+    clears: list[dict[str, Any]] = field(default_factory=list)
+    clear_refusals: int = 0  # clear requests the drive refused (a reason in DriveStatus.clear_refusal)
+    bare_hardware_clears: int = 0  # a bare CLEAR_FAULT the drive obeyed with a hardware flag latched
+    auto_clear_excess: int = 0  # CLEAR_FAULTs beyond auto_clear_max within auto_clear_window_s
+    # the last DriveIdentity / DriveConstants and their changes (None: none seen)
+    drive_identity: dict[str, Any] | None = None
+    drive_constants: dict[str, Any] | None = None
+    other_node_ids: list[int] = field(default_factory=list)  # nodes whose protocol IDs the log carries
     # decoded signals of the accepted frames, per message name: {"t_s": [...], signal: [...]}
     series: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     cycle_times_s: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def clean(self) -> bool:
-        """Every frame of the node valid, no counter gap, no cycle-time gap."""
+        """Frames of the node seen, every one valid, no counter gap, no cycle-time gap, and no
+        finding on the drive's or the controller's behaviour."""
         return not self.reasons
 
     @property
@@ -150,6 +189,11 @@ class LogInspection:
         """Why the log is not clean, one line per failed check, each naming where its
         evidence is listed (`findings`, `gaps`); empty when clean."""
         out = []
+        if not self.node_frames:
+            others = (f"; the log carries node {', '.join(map(str, self.other_node_ids))}'s "
+                      f"(--node-id picks the node)") if self.other_node_ids else ""
+            out.append(f"no frame of node {self.node_id} in the log's {self.frames} frames: nothing of the node "
+                       f"was seen, so nothing of it was checked{others}")
         bad = self.node_frames - self.valid_frames
         if bad:
             out.append(f"{bad} of the node's {self.node_frames} frames failed the receive checks "
@@ -162,6 +206,18 @@ class LogInspection:
             out.append(f"{self.gap_count} cycle-time gaps (an interval over --gap-factor x its message's median "
                        f"period; {self.outages} of them outages): see gaps (a lockstep run has no fixed period: "
                        "gaps there are expected)")
+        for what, d in (("DriveIdentity", self.drive_identity), ("DriveConstants", self.drive_constants)):
+            k = d["changes_without_reboot"] if d else 0
+            if k:
+                out.append(f"{what} changed with no drive reboot between (changes: {k}; a board's identity and "
+                           "constants change only at a boot): see findings")
+        if self.bare_hardware_clears:
+            out.append(f"the drive left FAULT on a bare CLEAR_FAULT with a hardware fault latched "
+                       f"(times: {self.bare_hardware_clears}; a non-conforming board: hardware faults clear only with "
+                       "OPERATOR_CLEAR): see findings")
+        if self.auto_clear_excess:
+            out.append(f"the controller sent CLEAR_FAULTs beyond its retry limit (CLEAR_FAULTs "
+                       f"beyond it: {self.auto_clear_excess}): see findings")
         return out
 
     def as_dict(self) -> dict[str, Any]:
@@ -227,6 +283,139 @@ def _names() -> dict[int, str]:
     return {cmd: spec.name for cmd, spec in SPEC_BY_CMD.items()}
 
 
+def fault_classes(flags: int) -> list[str]:
+    """The classes of latched fault flags: "hardware" (HARDWARE_FAULTS: only OPERATOR_CLEAR
+    clears them, once the cause is gone), "communication" (the rest: CLEAR_FAULT clears them)."""
+    out = []
+    if flags & HARDWARE_FAULTS:
+        out.append("hardware")
+    if flags & ~int(HARDWARE_FAULTS):
+        out.append("communication")
+    return out
+
+
+_IDENTITY_FIELDS = ("protocol_version", "firmware_version", "hardware_revision", "watchdog_ms")
+_CONSTANTS_FIELDS = ("counts_per_rev", "supply_mv")
+
+
+class _Announced:
+    """The last DriveIdentity (or DriveConstants) and its changes. A board says what it is at
+    its boot: a change with no drive reboot (a new drive session) since the last frame is a
+    finding, one after a reboot (a new firmware, another board) is listed only."""
+
+    def __init__(self, fields: tuple[str, ...]) -> None:
+        self.fields = fields
+        self.last: dict[str, Any] | None = None
+        self.session = 0  # the drive session the last one came in
+
+    def seen(self, m: DriveIdentity | DriveConstants, t: float, session: int) -> list[str]:
+        """Take one frame; the changes without a reboot, one line each."""
+        now = {f: int(getattr(m, f)) for f in self.fields}
+        bad: list[str] = []
+        if self.last is None:
+            self.last = {**now, "frames": 0, "t_s": t, "changes": [], "changes_without_reboot": 0}
+        else:
+            reboot = session != self.session
+            changed = False
+            for f in self.fields:
+                if now[f] != self.last[f]:
+                    changed = True
+                    if len(self.last["changes"]) < MAX_LISTED:
+                        self.last["changes"].append({"t_s": t, "field": f, "from": self.last[f], "to": now[f],
+                                                     "after_reboot": reboot})
+                    if not reboot:
+                        bad.append(f"{f} {self.last[f]} -> {now[f]} with no drive reboot since the last one")
+            if changed and not reboot:
+                self.last["changes_without_reboot"] += 1
+            self.last.update(now)
+        self.last["frames"] += 1
+        self.last["t_s"] = t
+        self.session = session
+        return bad
+
+
+class _Clears:
+    """Clear requests (CLEAR_FAULT, OPERATOR_CLEAR) and the drive's answers. A request's answer
+    is the first DriveStatus after it within `clear_answer_s` (and before the next request)
+    that shows the drive out of FAULT (accepted) or a clear_refusal (refused, with its reason;
+    a later status out of FAULT in the window still makes it accepted: a status the drive sent
+    before it had read the request may repeat an earlier refusal)."""
+
+    def __init__(self, cfg: InspectConfig) -> None:
+        self.cfg = cfg
+        self.rows: list[dict[str, Any]] = []
+        self.refused = 0  # set by finish()
+        self.status: DriveStatus | None = None  # the last DriveStatus
+        self._open: dict[str, Any] | None = None
+        self._open_session = 0  # the drive session when the open request went out
+        self._clear_fault_s: list[float] = []  # when the CLEAR_FAULTs within the window went out
+
+    def request(self, req: int, t: float, index: int, session: int) -> str | None:
+        """Take one clear request; a finding's detail when it breaks the controller's retry limit."""
+        self._close()
+        st = self.status
+        flags = st.fault_flags if st is not None else 0
+        row: dict[str, Any] = {
+            "t_s": t, "index": index, "request": _enum_name(DriveRequest, req), "fault_flags": _flags(flags),
+            "fault_classes": fault_classes(flags), "outcome": None, "reason": None, "answer_t_s": None,
+        }
+        if st is not None and st.state != DriveState.FAULT:
+            row["outcome"] = "not in fault"  # the drive ignores it (it is not an error)
+        else:
+            self._open, self._open_session = row, session
+        self.rows.append(row)
+        if req != DriveRequest.CLEAR_FAULT:
+            return None
+        w = self._clear_fault_s
+        w.append(t)
+        while t - w[0] >= self.cfg.auto_clear_window_s:
+            w.pop(0)
+        if len(w) <= self.cfg.auto_clear_max:
+            return None
+        return (f"CLEAR_FAULT number {len(w)} within {self.cfg.auto_clear_window_s:g} s: a controller clears "
+                f"on its own at most {self.cfg.auto_clear_max} times in any {self.cfg.auto_clear_window_s:g} s "
+                "(protocol.params.AUTO_CLEAR_MAX / AUTO_CLEAR_WINDOW_S)")
+
+    def status_seen(self, st: DriveStatus, t: float, session: int) -> str | None:
+        """Take one DriveStatus; a finding's detail when it shows a bare CLEAR_FAULT obeyed
+        with a hardware fault latched."""
+        self.status = st
+        row = self._open
+        if row is None:
+            return None
+        if t - row["t_s"] > self.cfg.clear_answer_s:
+            self._close()
+            return None
+        if session != self._open_session:
+            row.update(outcome="drive rebooted", answer_t_s=t)
+            self._open = None
+            return None
+        if st.state != DriveState.FAULT:
+            row.update(outcome="accepted", reason=None, answer_t_s=t)
+            self._open = None
+            hw = [f for f in row["fault_flags"] if FaultFlag[f] & HARDWARE_FAULTS]
+            if row["request"] == DriveRequest.CLEAR_FAULT.name and hw:
+                return (f"the drive left FAULT ({_enum_name(DriveState, st.state)}) on the bare CLEAR_FAULT at "
+                        f"{row['t_s']:.6f} s with {', '.join(hw)} latched: a hardware fault clears only with "
+                        "OPERATOR_CLEAR (a non-conforming board)")
+        elif st.clear_refusal:
+            if row["outcome"] is None:
+                row.update(outcome="refused", answer_t_s=t)
+            row["reason"] = _enum_name(ClearRefusal, st.clear_refusal)  # the latest status says it best
+        return None
+
+    def _close(self) -> None:
+        row = self._open
+        if row is not None and row["outcome"] is None:
+            row["outcome"] = "no answer"
+        self._open = None
+
+    def finish(self) -> list[dict[str, Any]]:
+        self._close()
+        self.refused = sum(1 for r in self.rows if r["outcome"] == "refused")
+        return self.rows
+
+
 def inspect_frames(frames: Iterable[Frame], cfg: InspectConfig | None = None, *, path: str = "") -> LogInspection:
     """Run the checks and statistics of the module docstring over `frames`."""
     import cantools
@@ -248,6 +437,19 @@ def inspect_frames(frames: Iterable[Frame], cfg: InspectConfig | None = None, *,
     pending_fb: float | None = None
     drive_state: tuple[int, int] | None = None
     ctrl_state: int | None = None
+    identity = _Announced(_IDENTITY_FIELDS)
+    constants = _Announced(_CONSTANTS_FIELDS)
+    clears = _Clears(cfg)
+    others: set[int] = set()
+    listed = {"frame": 0, "behaviour": 0}
+
+    def behaviour(i: int, t: float, fr: Frame, name: str, status: str, detail: str) -> None:
+        """A frame that shows a node breaking a rule of the protocol (not a receive check)."""
+        if listed["behaviour"] < MAX_LISTED:
+            listed["behaviour"] += 1
+            res.findings.append({"index": i, "t_s": t, "id": f"0x{fr.arbitration_id:03X}", "message": name,
+                                 "status": status, "counter": "", "lost": 0, "data": fr.data.hex(), "detail": detail})
+
     for i, fr in enumerate(frames):
         res.frames += 1
         if t0 is None:
@@ -265,11 +467,15 @@ def inspect_frames(frames: Iterable[Frame], cfg: InspectConfig | None = None, *,
         if cmd is not None:
             res.node_frames += 1
             times[names[cmd]].append(t)
+        elif not fr.is_extended_id and fr.arbitration_id & CMD_ID_MAX in SPEC_BY_CMD:
+            others.add(split_frame_id(fr.arbitration_id)[0])
         if r.status not in (RxStatus.OK,):
-            if len(res.findings) < MAX_LISTED:
+            if listed["frame"] < MAX_LISTED:
+                listed["frame"] += 1
                 res.findings.append({
                     "index": i, "t_s": t, "id": f"0x{fr.arbitration_id:03X}", "message": names.get(cmd, "") if cmd is not None else "",
                     "status": r.status.name, "counter": counter_name(r.status), "lost": r.lost, "data": fr.data.hex(),
+                    "detail": "",
                 })
         m = r.message
         if m is None:
@@ -297,10 +503,19 @@ def inspect_frames(frames: Iterable[Frame], cfg: InspectConfig | None = None, *,
                 res.drive_transitions.append({
                     "t_s": t, "from": _enum_name(DriveState, drive_state[0]) if drive_state else None,
                     "to": _enum_name(DriveState, m.state), "fault_flags": _flags(m.fault_flags),
+                    "fault_classes": fault_classes(m.fault_flags),
                 })
                 if m.state == DriveState.FAULT and m.fault_flags & FaultFlag.WATCHDOG:
                     res.watchdog_trips += 1
             drive_state = now
+            detail = clears.status_seen(m, t, rx.sessions["Drive"])
+            if detail is not None:
+                res.bare_hardware_clears += 1
+                behaviour(i, t, fr, name, "HARDWARE_FAULT_BARE_CLEAR", detail)
+        elif isinstance(m, DriveIdentity | DriveConstants):
+            ident = isinstance(m, DriveIdentity)
+            for detail in (identity if ident else constants).seen(m, t, rx.sessions["Drive"]):
+                behaviour(i, t, fr, name, "IDENTITY_CHANGED" if ident else "CONSTANTS_CHANGED", detail)
         elif isinstance(m, ControllerHeartbeat):
             if ctrl_state is None or m.state != ctrl_state:
                 res.controller_transitions.append({
@@ -310,6 +525,11 @@ def inspect_frames(frames: Iterable[Frame], cfg: InspectConfig | None = None, *,
             ctrl_state = m.state
         elif isinstance(m, DriveControl):
             res.requests.append({"t_s": t, "request": _enum_name(DriveRequest, m.request)})
+            if m.request in (DriveRequest.CLEAR_FAULT, DriveRequest.OPERATOR_CLEAR):
+                detail = clears.request(m.request, t, i, rx.sessions["Drive"])
+                if detail is not None:
+                    res.auto_clear_excess += 1
+                    behaviour(i, t, fr, name, "AUTO_CLEAR_LIMIT", detail)
     c = rx.counters
     res.valid_frames = c.accepted
     res.crc_errors, res.dlc_errors = c.bad_crc, c.wrong_dlc
@@ -322,6 +542,10 @@ def inspect_frames(frames: Iterable[Frame], cfg: InspectConfig | None = None, *,
     res.unchecked_frames = c.wrong_session
     res.wrong_version_frames = c.wrong_version
     res.sessions = dict(rx.sessions)
+    res.clears = clears.finish()[:MAX_LISTED]
+    res.clear_refusals = clears.refused
+    res.drive_identity, res.drive_constants = identity.last, constants.last
+    res.other_node_ids = sorted(others)
     res.duration_s = t_last
     res.latency_cmd_to_feedback = echo.stats()
     res.latency_feedback_to_cmd = duration_stats(fb_to_cmd)
@@ -390,12 +614,45 @@ def format_report(r: LogInspection) -> str:
     a, b = r.latency_cmd_to_feedback, r.latency_feedback_to_cmd
     L.append(f"  latency command->feedback p50/p99/max {a.p50_us:.0f}/{a.p99_us:.0f}/{a.max_us:.0f} us, "
              f"feedback->command {b.p50_us:.0f}/{b.p99_us:.0f}/{b.max_us:.0f} us")
+    L += [f"  {line}" for line in (_announced_line("identity", r.drive_identity, _identity_text),
+                                     _announced_line("constants", r.drive_constants, _constants_text))]
     if r.drive_transitions:
-        L.append("  drive: " + ", ".join(f"{d['to']}@{d['t_s']:.3f}s" + (f"{d['fault_flags']}" if d["fault_flags"] else "")
-                                        for d in r.drive_transitions[:12]) + (" ..." if len(r.drive_transitions) > 12 else ""))
+        L.append("  drive: " + ", ".join(
+            f"{d['to']}@{d['t_s']:.3f}s" + (f"{d['fault_flags']}({'+'.join(d['fault_classes'])})" if d["fault_flags"] else "")
+            for d in r.drive_transitions[:12]) + (" ..." if len(r.drive_transitions) > 12 else ""))
+    if r.clears:
+        L.append(f"  clears ({r.clear_refusals} refused): " + ", ".join(
+            f"{c['request']}@{c['t_s']:.3f}s" + (f"{c['fault_flags']}" if c["fault_flags"] else "") + f" {c['outcome']}"
+            + (f" {c['reason']}" if c["reason"] else "") for c in r.clears[:12]) + (" ..." if len(r.clears) > 12 else ""))
     L += [f"  not clean: {why}" for why in r.reasons]
     for f in r.findings[:10]:
-        L.append(f"  frame {f['index']} at {f['t_s']:.6f} s id {f['id']} {f['message']}: {f['status']}")
+        L.append(f"  frame {f['index']} at {f['t_s']:.6f} s id {f['id']} {f['message']}: {f['status']}"
+                 + (f": {f['detail']}" if f["detail"] else ""))
     if len(r.findings) > 10:
         L.append(f"  ... {len(r.findings) - 10} more failing frames (--json lists up to {MAX_LISTED})")
     return "\n".join(L)
+
+
+
+def _identity_text(d: dict[str, Any]) -> str:
+    fw = d["firmware_version"]
+    return (f"protocol {d['protocol_version']}, firmware {fw >> 8}.{fw & 0xFF}, hardware revision "
+            f"{d['hardware_revision']}, watchdog {d['watchdog_ms']} ms")
+
+
+def _constants_text(d: dict[str, Any]) -> str:
+    return f"{d['counts_per_rev']} counts/rev, supply {d['supply_mv']} mV"
+
+
+def _announced_line(what: str, d: dict[str, Any] | None, text: Any) -> str:
+    """One line on the last DriveIdentity / DriveConstants and whether it changed."""
+    if d is None:
+        return f"{what}: none seen"
+    line = f"{what}: {text(d)} (last at {d['t_s']:.3f} s, {d['frames']} frames)"
+    ch = d["changes"]
+    if not ch:
+        return line + ", unchanged"
+    line += f", changed: " + ", ".join(f"{c['field']} {c['from']} -> {c['to']} at {c['t_s']:.3f} s "
+                                       + ("after a reboot" if c["after_reboot"] else "with no reboot")
+                                       for c in ch[:6]) + (" ..." if len(ch) > 6 else "")
+    return line
