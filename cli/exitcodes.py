@@ -61,5 +61,9 @@ CHECKS: dict[str, str | None] = {
                    "plant link, messages the protocol does not have yet) do not fail it",
     "firmware report": "the C is not bit-exact with the model on the host or on the Cortex-M4 "
                        "(`c_bit_exact` / `m4_bit_exact` false), with or without --json",
-    "log inspect": "a frame of the node failed a check (CRC, DLC, counter) or a message had a cycle-time gap (`clean` false; `reasons` says which, one line each)",
+    "log inspect": "the log has no frame of the node (every frame another node's, or none: nothing of it was seen), "
+                   "a frame of the node failed a check (CRC, DLC, counter), a message had a cycle-time gap, or a "
+                   "finding on the nodes' behaviour (DriveIdentity/DriveConstants changed without a reboot, a "
+                   "hardware fault left FAULT on a bare CLEAR_FAULT, CLEAR_FAULTs beyond the retry limit) "
+                   "(`clean` false; `reasons` says which, one line each, and `findings` lists the frames)",
 }

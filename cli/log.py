@@ -52,9 +52,14 @@ def register(subparsers: Any) -> None:
             "repeats, jumps, skips and the frames lost; a log that starts mid-pair cannot be CRC-checked: "
             "record from before the nodes boot), decode the accepted "
             "ones with the DBC, find gaps and outages per message, cycle-time and latency statistics, "
-            "drive and controller state transitions (watchdog trips) and DriveControl requests. "
-            "Exit 0 when every frame of the node is valid with no counter or cycle-time gap, 1 when "
-            "something was found, 2 when the file cannot be read."
+            "drive and controller state transitions (watchdog trips; each fault's class, hardware or "
+            "communication) and DriveControl requests, every clear request (CLEAR_FAULT, OPERATOR_CLEAR) with "
+            "the drive's answer (refusals with their reason), the drive's DriveIdentity and DriveConstants "
+            "(the last of each and every change). "
+            "Exit 0 when frames of the node were seen, every one valid, with no counter or cycle-time gap "
+            "and no finding (an identity or constants change without a reboot, a hardware fault left on a "
+            "bare CLEAR_FAULT, CLEAR_FAULTs beyond the controller's retry limit); 1 when something was "
+            "found or nothing of the node was seen; 2 when the file cannot be read."
         ),
     )
     ins.add_argument("file", metavar="FILE", help="the log file")

@@ -126,6 +126,12 @@ def collect(work: Path, progress: Callable[[str], None] = lambda _s: None) -> di
         add("controller-record", _csv(d / "controller.csv") | _npz(d / "controller.npz"))
         add("hil-files", _files(d))
 
+    progress("log inspect")
+    d = work / "log-inspect"
+    _, out = _ddmr(["log", "inspect", str(work / "hil-lockstep" / "bus.log"), "--json", "--out", str(d)])
+    add("log-inspect", flatten(json.loads(out)) | flatten(_json(d / "inspect.json")))
+    add("log-inspect-files", _files(d))
+
     progress("compare")
     d = work / "compare"
     _, out = _ddmr(["compare", "--scenario", "paper-a", "--duration", "0.2", "--out", str(d), "--json"])
