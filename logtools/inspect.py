@@ -652,7 +652,7 @@ def _announced_line(what: str, d: dict[str, Any] | None, text: Any) -> str:
     ch = d["changes"]
     if not ch:
         return line + ", unchanged"
-    line += f", changed: " + ", ".join(f"{c['field']} {c['from']} -> {c['to']} at {c['t_s']:.3f} s "
+    line += ", changed: " + ", ".join(f"{c['field']} {c['from']} -> {c['to']} at {c['t_s']:.3f} s "
                                        + ("after a reboot" if c["after_reboot"] else "with no reboot")
                                        for c in ch[:6]) + (" ..." if len(ch) > 6 else "")
     return line

@@ -24,7 +24,14 @@ import can
 import pytest
 
 from hil.plant_node import PlantNode, PlantNodeConfig
-from logtools.inspect import Frame, InspectConfig, LogInspection, format_report, inspect_frames, inspect_log
+from logtools.inspect import (
+    Frame,
+    InspectConfig,
+    LogInspection,
+    format_report,
+    inspect_frames,
+    inspect_log,
+)
 from protocol.codec import (
     COUNTER_BITS,
     PROTOCOL_VERSION,
