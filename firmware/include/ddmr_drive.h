@@ -2,6 +2,7 @@
  * board runs on its CAN side. Its specification is the Python plant emulator's protocol
  * behaviour (hil/plant_node.py, protocol/e2e.py); tests/firmware/test_drive_kit.py feeds
  * both the same frames and compares every accepted voltage, state, counter and sent byte.
+ * The board team's guide (what to build, contexts, faults, bus status, timing): docs/BOARD.md.
  *
  * Sessions (docs/PROTOCOL.md): cfg.session is this boot's 32-bit session, strictly greater
  * than every earlier boot's (a board: an NVM counter + 1, written before the first frame).
