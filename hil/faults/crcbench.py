@@ -25,8 +25,10 @@ from protocol.codec import (
     SESSION_CMDS,
     ControllerHeartbeat,
     ControllerSession,
+    DriveConstants,
     DriveControl,
     DriveDiagnostics,
+    DriveIdentity,
     DriveSession,
     DriveStatus,
     EncoderFeedback,
@@ -75,6 +77,12 @@ def _genuine(name: str, k: int, rng: random.Random) -> Any:
         return DriveSession(c8, PROTOCOL_VERSION, S_DRIVE)
     if name == "ControllerSession":
         return ControllerSession(c8, PROTOCOL_VERSION, S_CTRL)
+    if name == "DriveIdentity":
+        return DriveIdentity(c8, PROTOCOL_VERSION, 0x0400, 0, 50)
+    if name == "DriveConstants":
+        return DriveConstants(c8, 65536, 24000)
+    if name != "DriveControl":
+        raise ValueError(f"no genuine {name} frame: add it here")
     return DriveControl(c12, 1, k)
 
 

@@ -36,12 +36,14 @@ from hil.faults.scenario import fault_scenario
 from hil.faults.session import (
     DRIVES,
     ID_CMD,
+    ID_CONSTANTS,
     ID_CONTROL,
     ID_CTRL_HB,
     ID_CTRL_SESSION,
     ID_DIAG,
     ID_DRIVE_SESSION,
     ID_FB,
+    ID_IDENTITY,
     ID_STATUS,
     NODE_ID,
     NodeFaults,
@@ -66,7 +68,8 @@ from sim.reference import build_reference
 from sim.scenario import Scenario
 
 ProgressFn = Callable[[float], None]
-ALL_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL, ID_CTRL_HB, ID_DIAG, ID_DRIVE_SESSION, ID_CTRL_SESSION})
+ALL_IDS = frozenset({ID_CMD, ID_FB, ID_STATUS, ID_CONTROL, ID_CTRL_HB, ID_DIAG, ID_DRIVE_SESSION, ID_CTRL_SESSION,
+                     ID_IDENTITY, ID_CONSTANTS})
 CRC_RESIDUAL_P = 2.0**-16  # a random corruption passes CRC-16 with this probability
 LOSS_RMS_FACTOR = 2.0  # the bound: tracking RMS within 2x of nominal
 # Scheduling allowance on wall-clock reaction bounds: the controller checks its feedback
@@ -204,8 +207,7 @@ def _applied_bad(s: Session) -> int:
 
 
 def _applied_bad_by_name(s: Session) -> dict[str, int]:
-    names = {ID_CMD: "WheelVoltageCmd", ID_FB: "EncoderFeedback", ID_STATUS: "DriveStatus",
-             ID_CONTROL: "DriveControl", ID_CTRL_HB: "ControllerHeartbeat"}
+    names = MESSAGE_NAMES
     out: dict[str, int] = {}
     for r in s.plant_rx + s.ctrl_rx:
         for ident, n in r.applied_bad_by_id.items():
@@ -216,7 +218,8 @@ def _applied_bad_by_name(s: Session) -> dict[str, int]:
 
 
 MESSAGE_NAMES = {ID_CMD: "WheelVoltageCmd", ID_FB: "EncoderFeedback", ID_CONTROL: "DriveControl",
-                 ID_STATUS: "DriveStatus", ID_CTRL_HB: "ControllerHeartbeat", ID_DIAG: "DriveDiagnostics"}
+                 ID_STATUS: "DriveStatus", ID_CTRL_HB: "ControllerHeartbeat", ID_DIAG: "DriveDiagnostics",
+                 ID_IDENTITY: "DriveIdentity", ID_CONSTANTS: "DriveConstants"}
 # sent once per lockstep step (or at its start and end): a lockstep case's counts of these are
 # a function of the seed alone; the 10 Hz ones follow the wall clock (more on a slower host)
 INNER_RATE_IDS = frozenset({ID_CMD, ID_FB, ID_CONTROL})

@@ -9,12 +9,13 @@ import pytest
 
 from hil.faults.crcbench import S_CTRL, S_DRIVE, _crc_passes, _fv, _genuine, corruption_trials
 from protocol.codec import MESSAGE_SPECS, encode
+from protocol.crc8 import e2e_crc as v1_crc8
 from protocol.e2e import E2EReceiver, RxStatus
 
 
 @pytest.mark.parametrize("spec", MESSAGE_SPECS, ids=[s.name for s in MESSAGE_SPECS])
 def test_the_crc_layer_agrees_with_the_monitor(spec: object) -> None:
-    rng = random.Random(str(spec))
+    rng = random.Random(spec.name)  # type: ignore[attr-defined]
     name, cmd, sender = spec.name, int(spec.cmd_id), spec.sender  # type: ignore[attr-defined]
     for k in (1000, 2047, 2048, 2999):
         for ahead in (1, 2, 100, 3000, 4096):
@@ -30,12 +31,17 @@ def test_the_crc_layer_agrees_with_the_monitor(spec: object) -> None:
                 passes = _crc_passes(arb, cmd, sender, f, k - 1)
                 status = rx.classify(arb, f).status
                 # a data frame from further ahead than the window carries another n' than its own
+                if status is RxStatus.WRONG_VERSION and not passes:
+                    # caught by the CRC-16, but its byte 0 is its protocol-1 CRC-8 by chance (1 in
+                    # 256 corrupted heartbeats: counted as a wrong version, PROTOCOL.md)
+                    assert v1_crc8(arb, f) == f[0], (name, k, ahead)
+                    continue
                 assert passes == (status is not RxStatus.BAD_CRC), (name, k, ahead, status)
                 rx.reject_implausible(arb)  # back to the stream after the frame before
 
 
 def test_crc_trials_accounting_covers_every_message() -> None:
     r = corruption_trials(1600, seed=2)
-    assert len(r.per_message_passed_crc) == len(MESSAGE_SPECS) == 8
+    assert len(r.per_message_passed_crc) == len(MESSAGE_SPECS) == 10
     assert r.applied_after_plausibility <= r.accepted_by_e2e <= r.passed_crc <= 1600
     assert sum(r.per_message_accepted.values()) == r.accepted_by_e2e

@@ -68,14 +68,14 @@ class TestRunnerVirtual:
         decoded = res.stdout.splitlines()
         assert len(decoded) == len(lines)
         names = {"WheelVoltageCmd", "EncoderFeedback", "DriveStatus", "DriveDiagnostics", "DriveControl",
-                 "ControllerHeartbeat", "DriveSession", "ControllerSession"}
+                 "ControllerHeartbeat", "DriveSession", "ControllerSession", "DriveIdentity", "DriveConstants"}
         seen = set()
         for line in decoded:
             assert " :: " in line, line
             name = line.split(" :: ", 1)[1].split("(", 1)[0]
             assert name in names, line
             seen.add(name)
-        assert seen == names  # both nodes' session frames (the handshake, then 10 Hz) among them
+        assert seen == names  # both nodes' session frames (the handshake, then 10 Hz) and the identity among them
         # the decoded voltages are the ones the controller sent
         with np.load(tmp_path / "trajectory.npz") as traj:
             u_sent = traj["u_r_v"]
