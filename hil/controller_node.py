@@ -255,7 +255,7 @@ class ControllerStats:
     drive_faults: int = 0  # drive reported FAULT while we were running it
     hardware_faults: int = 0  # ... of them with a hardware fault flag (never cleared by the node itself)
     auto_clears: int = 0  # CLEAR_FAULT sent on the node's own for a communication fault
-    auto_clear_limit_hits: int = 0  # communication faults left for an operator (max_auto_clears reached)
+    auto_clear_limit_hits: int = 0  # CLEAR_FAULTs held back: max_auto_clears in the window reached (an operator's turn)
     operator_requests: int = 0  # requests sent for the operator (operator_request, operator_clear_at_start)
     clear_refusals: int = 0  # DriveStatus frames that newly named a refused clear
     drive_fault_flags: int = 0  # the drive's fault_flags as last reported
@@ -614,7 +614,7 @@ class ControllerNode:
             if self.drive_state is not None and now >= next_req_s:
                 if self.drive_state == DriveState.FAULT:
                     if not self.stats.drive_fault_flags & HARDWARE_FAULTS:
-                        self.send_request(DriveRequest.CLEAR_FAULT)
+                        self._auto_clear(now)  # repeats too count against the retry limit
                     elif self.config.operator_clear_at_start:
                         self.send_request(DriveRequest.OPERATOR_CLEAR)
                         self.stats.operator_requests += 1
@@ -624,7 +624,10 @@ class ControllerNode:
                     # left running by someone else: restart it so that t = 0 is ours
                     self.send_request(DriveRequest.DISABLE)
                 next_req_s = now + 0.1
+            known = self.drive_identity is not None and self.drive_constants is not None
             m, _t = self._recv(min(t_end, now + 0.02))
+            if not known and self.drive_identity is not None and self.drive_constants is not None:
+                next_req_s = 0.0  # the handshake's identity came after its READY: enable now, not in 0.1 s
             if isinstance(m, DriveStatus):
                 prev = self.drive_state
                 self.drive_state = m.state

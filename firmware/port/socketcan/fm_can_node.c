@@ -955,7 +955,7 @@ static int run_loop(long n_steps)
 static int startup(double startup_timeout)
 {
     double t_end = now_s() + startup_timeout, next_req = 0.0;
-    int first_seen = 1;
+    int first_seen = 1, known;
     while (!stop_flag) {
         double t = now_s();
         rx_t m;
@@ -975,7 +975,7 @@ static int startup(double startup_timeout)
         if (drive_state >= 0 && t >= next_req) {
             if (drive_state == DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE) {
                 if ((stats.drive_fault_flags & HARDWARE_FAULTS) == 0u) {
-                    send_request(DDMR_DRIVE_CONTROL_REQUEST_CLEAR_FAULT_CHOICE);
+                    auto_clear(t); /* repeats too count against the retry limit */
                 } else if (operator_clear_at_start) {
                     send_request(DDMR_DRIVE_CONTROL_REQUEST_OPERATOR_CLEAR_CHOICE);
                     stats.operator_requests++;
@@ -987,7 +987,11 @@ static int startup(double startup_timeout)
             else if (drive_state == DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE) send_request(DDMR_DRIVE_CONTROL_REQUEST_DISABLE_CHOICE);
             next_req = t + 0.1;
         }
+        known = have_ident && have_const;
         m = recv_until(t_end < t + 0.02 ? t_end : t + 0.02);
+        if (!known && have_ident && have_const) {
+            next_req = 0.0; /* the handshake's identity came after its READY: enable now, not in 0.1 s */
+        }
         if (m.kind == 1) {
             int prev = drive_state;
             drive_state = m.st.state;

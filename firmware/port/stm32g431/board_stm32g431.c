@@ -41,6 +41,7 @@
 #define BOARD_TICK_HZ 1000u
 #define BOARD_HSE_HZ 8000000u
 #define BOARD_PWM_ARR 4250u /* 170 MHz / (2 x 4250) = 20 kHz, centre-aligned */
+#define BOARD_PWM_BRAKE (BOARD_PWM_ARR + 1u) /* a compare value above ARR: the output high all period */
 #define BOARD_PRIO_CAN 1u
 #define BOARD_PRIO_PERIOD 2u
 #define BOARD_TX_RING 8u /* a power of two: one status period sends 4 frames, the FIFO has 3 */
@@ -507,10 +508,13 @@ void board_set_bridges_mv(int16_t u_r_mv, int16_t u_l_mv)
     uint32_t d_r = duty_counts(u_r_mv);
     uint32_t d_l = duty_counts(u_l_mv);
 
-    TIM_CCR1(TIM1_BASE) = (u_r_mv > 0) ? d_r : 0u;
-    TIM_CCR2(TIM1_BASE) = (u_r_mv < 0) ? d_r : 0u;
-    TIM_CCR3(TIM1_BASE) = (u_l_mv > 0) ? d_l : 0u;
-    TIM_CCR4(TIM1_BASE) = (u_l_mv < 0) ? d_l : 0u;
+    /* 0 V is brake, not coast (the protocol's 0 V: windings shorted): both inputs high, which
+     * an IN1/IN2 bridge (DRV8871 style) takes as both low-side switches on; both low would
+     * coast. CCR > ARR holds a PWM mode 1 output high for the whole period. */
+    TIM_CCR1(TIM1_BASE) = (u_r_mv > 0) ? d_r : ((u_r_mv == 0) ? BOARD_PWM_BRAKE : 0u);
+    TIM_CCR2(TIM1_BASE) = (u_r_mv < 0) ? d_r : ((u_r_mv == 0) ? BOARD_PWM_BRAKE : 0u);
+    TIM_CCR3(TIM1_BASE) = (u_l_mv > 0) ? d_l : ((u_l_mv == 0) ? BOARD_PWM_BRAKE : 0u);
+    TIM_CCR4(TIM1_BASE) = (u_l_mv < 0) ? d_l : ((u_l_mv == 0) ? BOARD_PWM_BRAKE : 0u);
     if (((TIM_BDTR(TIM1_BASE) & TIM_BDTR_MOE) == 0u) && (u_r_mv == 0) && (u_l_mv == 0) &&
         ((COMP1_CSR & COMP_CSR_VALUE) == 0u)) {
         TIM_BDTR(TIM1_BASE) |= TIM_BDTR_MOE;

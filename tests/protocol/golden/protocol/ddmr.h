@@ -212,7 +212,7 @@ struct ddmr_drive_status_t {
     uint8_t counter;
 
     /**
-     * 3. A receiver refuses any other value.
+     * 4. A receiver refuses any other value.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
@@ -334,7 +334,7 @@ struct ddmr_controller_heartbeat_t {
     uint8_t counter;
 
     /**
-     * 3. A receiver refuses any other value.
+     * 4. A receiver refuses any other value.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
@@ -476,7 +476,7 @@ struct ddmr_drive_session_t {
     uint8_t counter;
 
     /**
-     * 3. A receiver refuses any other value.
+     * 4. A receiver refuses any other value.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
@@ -521,7 +521,7 @@ struct ddmr_controller_session_t {
     uint8_t counter;
 
     /**
-     * 3. A receiver refuses any other value.
+     * 4. A receiver refuses any other value.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
