@@ -362,6 +362,7 @@ class ControllerNode:
         self._queued = False  # the frame _recv returned was already queued when the loop looked
         self._due_s = 0.0  # when the last step's feedback was due on the drive's schedule
         self._operator_q: deque[DriveRequest] = deque()  # operator_request() from any thread
+        self._running = False  # in the run loop (after the start-up)
         self._auto_clear_s: deque[float] = deque()  # when the recent automatic clears went out
 
     # --- sending -------------------------------------------------------------------
@@ -499,12 +500,20 @@ class ControllerNode:
                     self.send_session(reply=True)
             elif isinstance(m, DriveDiagnostics):
                 self.drive_diag = m
-            elif isinstance(m, DriveIdentity):
-                self.drive_identity = m
-                self.stats.drive_identity = m._asdict()
-            elif isinstance(m, DriveConstants):
-                self.drive_constants = m
-                self.stats.drive_constants = m._asdict()
+            elif isinstance(m, (DriveIdentity, DriveConstants)):
+                known = self.drive_identity is not None and self.drive_constants is not None
+                if isinstance(m, DriveIdentity):
+                    self.drive_identity = m
+                    self.stats.drive_identity = m._asdict()
+                else:
+                    self.drive_constants = m
+                    self.stats.drive_constants = m._asdict()
+                if (not known and self._running and self.drive_state == DriveState.READY
+                        and self.config.auto_reenable and self._may_enable()):
+                    # a rebooted drive's READY came before its identity: enable it now, not at
+                    # its next status
+                    self.stats.reenables += 1
+                    self.send_request(DriveRequest.ENABLE)
             elif isinstance(m, (DriveStatus, EncoderFeedback)):
                 return m, t
 
@@ -663,6 +672,7 @@ class ControllerNode:
         cfg = self.config
         clock = self.clock
         self.state = ControllerState.RUNNING
+        self._running = True
         now = clock()
         self.last_fb_s = now
         self._watch_mark_s = now

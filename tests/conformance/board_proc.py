@@ -10,7 +10,6 @@ A closed link or hub: exit 0."""
 
 from __future__ import annotations
 
-import errno
 import os
 import socket
 import sys
@@ -22,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 import can
 
+from conformance.boards import GatedBus
 from conformance.plantlink import pack_boot, pack_period, unpack_env
 from hil.plant_node import PlantNode, PlantNodeConfig
 from hil.unixbus import UnixHubBus
@@ -43,32 +43,8 @@ class LinkPlant:
         return self.counts
 
 
-class HostCan(can.BusABC):
-    """The host layer's CAN controller on the hub: off the bus, nothing goes out or in."""
-
-    def __init__(self, path: str) -> None:
-        self.inner = UnixHubBus(channel=path)
-        self.off = False
-        self.channel_info = f"host can {path}"
-        self._can_protocol = can.CanProtocol.CAN_20
-        super().__init__(channel=path)
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        msg = self.inner.recv(timeout=timeout)
-        return (None if self.off else msg), False
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if self.off:
-            raise can.CanOperationError("bus-off", error_code=errno.ENETDOWN)
-        self.inner.send(msg, timeout=timeout)
-
-    def shutdown(self) -> None:
-        super().shutdown()
-        self.inner.shutdown()
-
-
 class LinkedDrive(PlantNode):
-    def __init__(self, *args: Any, link: socket.socket, host: HostCan, defect: str, **kw: Any) -> None:
+    def __init__(self, *args: Any, link: socket.socket, host: GatedBus, defect: str, **kw: Any) -> None:
         super().__init__(*args, **kw)
         self.link = link
         self.host = host
@@ -112,7 +88,8 @@ def main() -> int:
     link.connect(env["DDMR_PLANT_LINK"])
     period_us = int(env.get("DDMR_PERIOD_US", "1000"))
     link.send(pack_boot(period_us))
-    host = HostCan(env["DDMR_CAN_HUB"])
+    # the host layer's CAN controller on the hub: off the bus, nothing goes out or in
+    host = GatedBus(UnixHubBus(channel=env["DDMR_CAN_HUB"]), lambda: None)
     cfg = PlantNodeConfig(mode="realtime", node_id=int(env["DDMR_NODE_ID"]), session=int(env["DDMR_SESSION"]),
                           record=False)
     node = LinkedDrive(load_scenario("paper-a"), host, cfg, link=link, host=host,

@@ -384,6 +384,7 @@ static int identity_mismatch(char *why, size_t n)
 }
 
 static int drive_mismatch = 0; /* set once a mismatch was found: the node refuses and ends */
+static int in_run_loop = 0;    /* after the start-up */
 
 /* ENABLE only a drive whose identity and constants arrived and agree. */
 static int may_enable(void)
@@ -526,12 +527,20 @@ static int classify(const struct can_frame *f, rx_t *r)
         ddmr_encoder_feedback_unpack(&r->fb, f->data, f->can_dlc);
         return 2;
     }
-    if (id == id_ident) {
-        ddmr_drive_identity_unpack(&ident, f->data, f->can_dlc);
-        have_ident = 1;
-    } else if (id == id_const) {
-        ddmr_drive_constants_unpack(&dconst, f->data, f->can_dlc);
-        have_const = 1;
+    if (id == id_ident || id == id_const) {
+        int known = have_ident && have_const;
+        if (id == id_ident) {
+            ddmr_drive_identity_unpack(&ident, f->data, f->can_dlc);
+            have_ident = 1;
+        } else {
+            ddmr_drive_constants_unpack(&dconst, f->data, f->can_dlc);
+            have_const = 1;
+        }
+        if (!known && in_run_loop && drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && may_enable()) {
+            /* a rebooted drive's READY came before its identity: enable it now */
+            stats.reenables++;
+            send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
+        }
     }
     return 0; /* DriveDiagnostics, DriveIdentity, DriveConstants: checked, counted, kept */
 }
@@ -930,6 +939,7 @@ static int run_loop(long n_steps)
 {
     double t = now_s(), fb_deadline;
     ctrl_state = CTRL_RUNNING;
+    in_run_loop = 1;
     last.t_rx = t;
     fb_deadline = t + (lockstep ? (fb_timeout > 0.5 ? fb_timeout : 0.5) : fb_timeout);
     while ((long)stats.steps < n_steps) {
