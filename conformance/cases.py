@@ -594,6 +594,9 @@ def case_error_passive(h: Harness) -> Outcome:
     return Outcome(ok, ev, {"periods": len(window), "periods_off_command": len(off)})
 
 
+CLEAR_SETTLE_S = 0.25  # a clear request's answer is the drive's state this long after it (10 Hz statuses between)
+
+
 def case_fault_classes(h: Harness) -> Outcome:
     if (r := _running(h)) is not None:
         return r
@@ -611,9 +614,14 @@ def case_fault_classes(h: Harness) -> Outcome:
     steps: dict[str, Any] = {"raised": _flags(st.fault_flags)}
 
     def ask(req: int) -> codec.DriveStatus | None:
+        """The drive's state once the request settled: the last DriveStatus within
+        CLEAR_SETTLE_S (the first one after the request may be a periodic status the drive
+        sent before it took the request; its answer, sent at once, follows it)."""
         t = time.time()
         ctl.send(DriveControl(0, int(req), ctl.rx.next_n(CmdId.WHEEL_VOLTAGE_CMD)))
-        return h.wait_status(lambda s: True, since_s=t, timeout_s=0.3, cmd=LIVE)
+        h.run(CLEAR_SETTLE_S, cmd=LIVE)
+        sts = h.statuses_since(t)
+        return sts[-1] if sts else None
 
     a = ask(DriveRequest.CLEAR_FAULT)
     b = ask(op_clear)
