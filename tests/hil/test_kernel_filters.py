@@ -179,7 +179,9 @@ def test_foreign_traffic_is_not_delivered_to_a_filtered_node(
     seen = drain(monitor)
     assert delivered == [_key(m) for m in own]
     assert [_key(m) for m in seen] == [_key(m) for m in seq]  # every foreign frame was on the wire
-    assert len(foreign) == 21  # 4 other direction, 8 other node, 4 protocol-free, 5 extended
+    # the other direction (6 drive messages / 4 controller ones), the 10 of another node, 4
+    # protocol-free IDs, the role's own 4 / 6 IDs as 29-bit ones and 0x1FFFFFFF
+    assert len(foreign) == 25
 
 
 @pytest.mark.parametrize("install_filters", [True, False])
