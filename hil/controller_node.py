@@ -508,12 +508,10 @@ class ControllerNode:
                 else:
                     self.drive_constants = m
                     self.stats.drive_constants = m._asdict()
-                if (not known and self._running and self.drive_state == DriveState.READY
-                        and self.config.auto_reenable and self._may_enable()):
+                if not known and self._running:
                     # a rebooted drive's READY came before its identity: enable it now, not at
                     # its next status
-                    self.stats.reenables += 1
-                    self.send_request(DriveRequest.ENABLE)
+                    self._reenable_if_ready()
             elif isinstance(m, (DriveStatus, EncoderFeedback)):
                 return m, t
 
@@ -883,7 +881,13 @@ class ControllerNode:
                 self.stats.hardware_faults += 1  # the operator's to clear, never the node's
             elif self.config.auto_reenable:
                 self._auto_clear(self.clock())
-        elif st.state == DriveState.READY and self.config.auto_reenable and self._may_enable():
+        elif st.state == DriveState.READY:
+            self._reenable_if_ready()
+
+    def _reenable_if_ready(self) -> None:
+        """The run loop's ENABLE of a READY drive (after a fault's clear or a reboot), once its
+        identity and constants agree."""
+        if self.drive_state == DriveState.READY and self.config.auto_reenable and self._may_enable():
             self.stats.reenables += 1
             self.send_request(DriveRequest.ENABLE)
 

@@ -435,6 +435,16 @@ static int count_rx(ddmr_rx_status_t res, uint16_t lost, uint8_t version)
  * 2 EncoderFeedback accepted (unpacked into r), 0 anything else (counted; a DriveSession
  * acted on). r->t is the arrival time: EncoderFeedback's freshness time bound counts in its
  * periods. */
+/* The run loop's ENABLE of a READY drive (after a fault's clear or a reboot), once its
+ * identity and constants agree. */
+static void reenable_if_ready(void)
+{
+    if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && may_enable()) {
+        stats.reenables++;
+        send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
+    }
+}
+
 static int classify(const struct can_frame *f, rx_t *r)
 {
     uint16_t id_status = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_STATUS);
@@ -536,10 +546,8 @@ static int classify(const struct can_frame *f, rx_t *r)
             ddmr_drive_constants_unpack(&dconst, f->data, f->can_dlc);
             have_const = 1;
         }
-        if (!known && in_run_loop && drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && may_enable()) {
-            /* a rebooted drive's READY came before its identity: enable it now */
-            stats.reenables++;
-            send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
+        if (!known && in_run_loop) {
+            reenable_if_ready(); /* a rebooted drive's READY came before its identity: enable it now */
         }
     }
     return 0; /* DriveDiagnostics, DriveIdentity, DriveConstants: checked, counted, kept */
@@ -824,9 +832,8 @@ static void on_status(const struct ddmr_drive_status_t *st)
         stats.drive_faults++;
         if ((st->fault_flags & HARDWARE_FAULTS) != 0u) stats.hardware_faults++; /* the operator's to clear */
         else auto_clear(now_s());
-    } else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && may_enable()) {
-        stats.reenables++;
-        send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
+    } else {
+        reenable_if_ready();
     }
 }
 
