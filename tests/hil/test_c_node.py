@@ -17,7 +17,7 @@ from firmware.fixed_controller import fixed_config
 from hil import c_node
 from hil.bus import vcan_is_up
 from hil.runner import HilRunConfig, run_hil
-from protocol.codec import PROTOCOL_VERSION
+from protocol.codec import PROTOCOL_VERSION, FaultFlag
 from protocol.params import NodeTimeouts
 from sim.scenario import load_scenario
 
@@ -88,10 +88,11 @@ def test_c_node_and_c_drive_realtime_over_vcan(tmp_path: Path) -> None:
     emulator with the C drive kit (`ddmr hil plant --drive c`, on its own monotonic
     clock), at 200 Hz (vm-200hz: a rate Python under the VM's emulation can keep; at 1 kHz
     the Python emulator misses hundreds of its own ticks there). The run completes with
-    no drive fault; the C node reports its timing statistics; the lateness is counted
-    honestly: a run whose loop never timed out tracks as the in-process run, and a
-    feedback timeout happens only where the emulator itself started a period late by more
-    than the slack the timeout leaves (2 periods)."""
+    no drive fault unless the node itself stalled past the drive's watchdog; the C node
+    reports its timing statistics; the lateness is counted honestly: a run whose loop never
+    timed out tracks as the in-process run, and a feedback timeout happens only where the
+    emulator started a period, or the node sent one, late by more than the slack the
+    timeout leaves."""
     res = run_hil(HilRunConfig(scenario=str(VM_SCENARIO), bus="socketcan", channel="vcan0", mode="realtime",
                                duration_s=0.5, controller="c-node", drive="c", out_dir=tmp_path))
     s = res.summary
@@ -100,16 +101,31 @@ def test_c_node_and_c_drive_realtime_over_vcan(tmp_path: Path) -> None:
     assert s["drive"] == "c" and s["complete"] is True and cs["end_reason"] == "completed", s.get("end_reason")
     assert cs["steps"] == 100 and cs["compute"]["count"] == 100 and cs["loop_period"]["count"] == 99
     assert cs["latency"]["count"] > 0 and s["latency_p50_us"] == cs["latency"]["p50_us"] > 0
-    assert ps["rx"]["rejected"] == 0 and ps["send_errors"] == 0 and ps["samples"] >= 100
-    # the kit's watchdog on its own clock, held only for the host's stalls of the emulator
-    assert ps["watchdog_trips"] == 0 and ps["fault_log"] == [] and ps["final_state"] == "READY", ps
+    assert ps["send_errors"] == 0 and ps["samples"] >= 100
+    # The kit's watchdog runs on its own clock, held for the host's stalls of the emulator
+    # only. A stall of the C node itself longer than the watchdog's timeout (the loaded CI VM
+    # once held it 98 ms against 50 ms) must trip it: then every fault is a WATCHDOG one, the
+    # node's auto clear brings the drive back, and what the drive rejected is a frame of the
+    # stalled stream (a stale or repeated counter), never a malformed one.
+    wd_us = NodeTimeouts.for_mode("realtime").watchdog_timeout_s * 1e6
+    node_stalled = cs["loop_period"]["max_us"] > wd_us
+    rx = ps["rx"]
+    assert ps["final_state"] == "READY", ps
+    if not node_stalled:
+        assert rx["rejected"] == 0 and ps["watchdog_trips"] == 0 and ps["fault_log"] == [], (rx, ps["fault_log"])
+    else:
+        assert ps["fault_log"] and all(flags == FaultFlag.WATCHDOG for _, flags in ps["fault_log"]), ps["fault_log"]
+        assert ps["watchdog_trips"] == len(ps["fault_log"]), ps
+        malformed = sum(rx[k] for k in ("bad_crc", "wrong_dlc", "unknown_id", "wrong_version", "not_data"))
+        assert malformed == 0 and rx["rejected"] == rx["counter_repeat"] + rx["counter_stale"] + rx["wrong_session"], rx
     print("clock holds", ps["clock_holds"], "held", ps["clock_held_s"], "s; tick lateness", ps["tick_lateness"])
     dt_us = 1e6 / 200
     if cs["fb_timeouts"] == 0:
         inproc = s["inprocess_rms_position_error_m"]
         assert abs(s["rms_position_error_m"] - inproc) < 0.1 * inproc, (s["rms_position_error_m"], inproc)
-    else:
-        assert ps["tick_lateness"]["max_us"] > 2 * dt_us, (cs["fb_timeouts"], ps["tick_lateness"])
+    else:  # a timeout is explained by a stall of either side beyond the timeout's slack
+        late = ps["tick_lateness"]["max_us"] > 2 * dt_us or cs["loop_period"]["max_us"] > 3 * dt_us
+        assert late, (cs["fb_timeouts"], ps["tick_lateness"], cs["loop_period"])
 
 
 # --- the v3 frame handling against a scripted drive over vcan0 (in the VM) -------------
