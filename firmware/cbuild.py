@@ -4,12 +4,19 @@
 paths; a missing toolchain or a failing compile raises FirmwareBuildError with the
 compiler's own message (the CLI prints it as one line, exit 2). Host artefacts are
 rebuilt only when a source is newer (make's rule), so the tests call `build` freely.
+Builds into one directory take turns (an flock on `<build>/.build.lock`): two processes
+(parallel test workers, a user's two shells) never run make or the export into the same
+tree at once.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import shutil
 import subprocess
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,6 +82,34 @@ def artefacts(build_dir: Path | None = None) -> Artefacts:
     return Artefacts(build_dir=(build_dir or DEFAULT_BUILD_DIR).resolve())
 
 
+_held: dict[Path, int] = {}  # build dir -> depth of this process's hold (the lock is reentrant here)
+_held_guard = threading.Lock()
+
+
+@contextlib.contextmanager
+def _build_lock(build_dir: Path) -> Iterator[None]:
+    """Exclusive use of `build_dir` among processes; reentrant within this one (a nested
+    call of the same process already holds it: flock on a second descriptor would wait on
+    itself)."""
+    with _held_guard:
+        depth = _held.get(build_dir, 0)
+        _held[build_dir] = depth + 1
+    try:
+        if depth:
+            yield
+            return
+        build_dir.mkdir(parents=True, exist_ok=True)
+        with open(build_dir / ".build.lock", "a+b") as fh:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+    finally:
+        with _held_guard:
+            _held[build_dir] -= 1
+
+
 def build_with_protocol(target: str, *, build_dir: Path | None = None) -> Artefacts:
     """Export the protocol C next to the build (only the files that changed, so make
     rebuilds nothing up to date) and make `target` against it (the drive kit, the C
@@ -83,8 +118,9 @@ def build_with_protocol(target: str, *, build_dir: Path | None = None) -> Artefa
 
     art = artefacts(build_dir)
     proto = art.build_dir / "protocol"
-    export_if_changed(proto)
-    build((target, f"PROTO={proto}"), build_dir=build_dir)
+    with _build_lock(art.build_dir):
+        export_if_changed(proto)
+        build((target, f"PROTO={proto}"), build_dir=build_dir)
     return art
 
 
@@ -100,8 +136,9 @@ def build_stm32_port(*, build_dir: Path | None = None) -> Artefacts:
 
     art = artefacts(build_dir)
     proto = art.build_dir / f"protocol-{STM32_BITRATE_BPS // 1000}k"
-    export_if_changed(proto, bitrate_bps=STM32_BITRATE_BPS)
-    build(("stm32g431", "conformance", f"PROTO={proto}"), build_dir=build_dir)
+    with _build_lock(art.build_dir):
+        export_if_changed(proto, bitrate_bps=STM32_BITRATE_BPS)
+        build(("stm32g431", "conformance", f"PROTO={proto}"), build_dir=build_dir)
     return art
 
 
@@ -111,7 +148,8 @@ def build(targets: tuple[str, ...] = ("host",), *, build_dir: Path | None = None
     if shutil.which("make") is None:
         raise FirmwareBuildError("make not found (apt-get install make)")
     cmd = ["make", "--no-print-directory", "-C", str(FIRMWARE_DIR), f"BUILD={art.build_dir}", *targets]
-    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    with _build_lock(art.build_dir):
+        res = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if res.returncode != 0:
         tail = (res.stderr.strip() or res.stdout.strip()).splitlines()[-12:]
         raise FirmwareBuildError(f"{' '.join(cmd)} failed: " + " | ".join(tail))
