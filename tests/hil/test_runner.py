@@ -174,3 +174,10 @@ class TestRunnerVcan(TestRunnerVirtual):
     bus = "socketcan"
     lockstep_s = 0.4
     realtime_s = 2.0
+
+    # One trajectory over vcan0: the three shapes differ only in the reference the
+    # controller is handed, which the virtual-bus class runs for all of them; this class
+    # proves the SocketCAN path (separate processes, the kernel's queues), the same for any.
+    @pytest.mark.parametrize("scenario", ["figure8"])
+    def test_lockstep_matches_inprocess(self, tmp_path: Path, scenario: str) -> None:
+        super().test_lockstep_matches_inprocess(tmp_path, scenario)

@@ -150,6 +150,11 @@ def test_a_client_that_does_not_read_never_stalls_the_others(hub: HubThread) -> 
             m = rx.recv(10.0)
             got.append(int.from_bytes(bytes(m.data), "little") if m is not None else -1)
         assert got == list(range(n))  # the reader lost nothing, in order
+        # the hub hands the last frame to the reader before it tries the sleeper's socket:
+        # its counts settle a moment after the reader has that frame
+        t_end = time.monotonic() + 10.0
+        while hub.stats.deliveries + hub.stats.dropped_full < 2 * n and time.monotonic() < t_end:
+            time.sleep(0.01)
         assert hub.stats.dropped_full > 0  # the sleeper's copies were dropped and counted
         assert hub.stats.deliveries + hub.stats.dropped_full == 2 * n
 
