@@ -436,6 +436,10 @@ def _velocity_lanes(spec: TrajectorySpec, per_case: dict[str, F64], n: int) -> C
     """sim.reference.velocity_profile with per-case trajectory values, elementwise in the
     scalar code's operation order (np.cos/np.sin/np.sqrt agree with math's here)."""
 
+    if spec.route is not None:
+        raise ConfigError("trajectory", spec.kind, "circle, line or figure8 for per-case trajectory values "
+                          "(a route's speeds come from its limits; vary those in the scenario file)")
+
     def get(name: str) -> F64:
         v = per_case.get(name)
         return np.full(n, getattr(spec, name)) if v is None else np.asarray(v, dtype=np.float64)
@@ -911,7 +915,7 @@ def _numba_loop(
            "dist_t0": plant.dist_t0, "ref_h": refs.h, "win_start": win_start}
     giv = {"n_ticks": n_ticks, "n_sub": n_sub, "ref_sub": refs.sub, "n_inner": ctl.n_inner,
            "baseline": int(ctl.kind == "baseline"), "pll": int(ctl.pll),
-           "traj": bn.TRAJ_KINDS.index(spec.kind), "record": int(record),
+           "traj": bn.traj_code(spec.kind), "record": int(record),
            "shared": int(not params.trajectory)}  # every lane the same trajectory: one reference heading
     gf = np.array([gfv[k] for k in bn.GF], dtype=np.float64)
     gi = np.array([giv[k] for k in bn.GI], dtype=np.int64)
@@ -928,9 +932,13 @@ def _numba_loop(
     block = n if progress is None else max(1, -(-n // 50))
     if progress is not None:
         progress(0.0)
+    if spec.route is not None:
+        tph, tkp = spec.route.table.arrays()
+    else:
+        tph, tkp = bn.NO_TABLE_PHASES, bn.NO_TABLE_KAPPA
     for lo in range(0, n, block):
         hi = min(n, lo + block)
-        kern(lo, hi, fp, dly, gf, gi, out_f, out_i, diverged, ring, rec_f, rec_i, rec_b)
+        kern(lo, hi, fp, dly, gf, gi, out_f, out_i, diverged, ring, rec_f, rec_i, rec_b, tph, tkp)
         if progress is not None:
             progress(hi / n)
     tr: dict[str, np.ndarray] = {}

@@ -53,7 +53,14 @@ GF: tuple[str, ...] = ("dt", "outer_dt", "h", "hh", "h6", "inv_eps", "dist_amp",
                        "ref_h", "win_start")
 # scalar ints of `gi`
 GI: tuple[str, ...] = ("n_ticks", "n_sub", "ref_sub", "n_inner", "baseline", "pll", "traj", "record", "shared")
-TRAJ_KINDS = ("circle", "line", "figure8")
+TRAJ_KINDS = ("circle", "line", "figure8", "table")  # "table": sim.route's phase table (kinds path, timed)
+NO_TABLE_PHASES = np.zeros((1, 7))  # the kernel's table arguments when the trajectory has none
+NO_TABLE_KAPPA = np.zeros((1, 3))
+
+
+def traj_code(kind: str) -> int:
+    """The kernel's trajectory code of a sim.scenario trajectory kind."""
+    return TRAJ_KINDS.index("table" if kind in ("path", "timed") else kind)
 
 _KERNEL: Any = None
 COMPILE_S: float | None = None  # seconds the first call of this process took to compile or load
@@ -146,11 +153,41 @@ def cdelta(now: int, prev: int) -> int:  # sim.batch._delta
 
 
 @_inline
-def vel(kind: int, v: float, w: float, a: float, period: float, t: float) -> tuple[float, float]:  # sim.reference.velocity_profile / batch._velocity_lanes
+def row_at(col0: Any, x: float) -> int:  # bisect.bisect_right(col0, x) - 1, at least 0
+    lo = 0
+    hi = col0.shape[0] - 1
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if col0[mid, 0] <= x:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
+
+
+@_inline
+def table_vel(tph: Any, tkp: Any, t: float) -> tuple[float, float]:  # sim.route.table_velocity
+    i = row_at(tph, t)
+    tau = t - tph[i, 0]
+    v0 = tph[i, 2]
+    a0 = tph[i, 3]
+    jk = tph[i, 4]
+    v = v0 + tau * (a0 + 0.5 * jk * tau)
+    s = tph[i, 1] + tau * (v0 + tau * (0.5 * a0 + tau * jk / 6.0))
+    j = row_at(tkp, s)
+    kap = tkp[j, 1] + tkp[j, 2] * (s - tkp[j, 0])
+    return v, kap * v + (tph[i, 5] + tph[i, 6] * tau)
+
+
+@_inline
+def vel(kind: int, v: float, w: float, a: float, period: float, tph: Any, tkp: Any,
+        t: float) -> tuple[float, float]:  # sim.reference.velocity_profile / batch._velocity_lanes
     if kind == 0:
         return v, w
     if kind == 1:
         return v, 0.0
+    if kind == 3:
+        return table_vel(tph, tkp, t)
     om = TWO_PI / period
     dx = a * om * math.cos(om * t)
     dy = a * om * math.cos(2.0 * om * t)
@@ -175,7 +212,7 @@ def accel(t: float, v: float, w: float, u_r: float, u_l: float, ir: float, b: fl
     return (tq_r + tq_l) * irm, (bm * tq_r + bp * tq_l) * irJ
 
 def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: Any, out_i: Any, diverged: Any,
-               ring: Any, rec_f: Any, rec_i: Any, rec_b: Any) -> None:
+               ring: Any, rec_f: Any, rec_i: Any, rec_b: Any, tph: Any, tkp: Any) -> None:
     """Lanes lo..hi-1 over all ticks: sim.batch.run_batch's loop, in blocks of LANE_BLOCK
     lanes stepped tick by tick (each lane's arithmetic is the same as alone: lanes only
     share the loop, so the CPU can overlap one lane's long chain of divisions and libm calls
@@ -328,7 +365,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     slot = max(k - dly, 0) % dl1
                     enc_r = ring[j, 0, slot]
                     enc_l = ring[j, 1, slot]
-                v_r, w_r = vel(traj, p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER], k * dt)
+                v_r, w_r = vel(traj, p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER], tph, tkp, k * dt)
                 rpc = p[P_RPC]
                 cr = p[P_CR]
                 cb = p[P_CB]
@@ -565,9 +602,9 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                 if shared:  # one trajectory for all lanes: one heading, its cos/sin computed once
                     p = fp[i0]
                     tv, tw, tamp, tper = p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER]
-                    v1r, w1r = vel(traj, tv, tw, tamp, tper, t)
-                    v2r, w2r = vel(traj, tv, tw, tamp, tper, t + 0.5 * rh)
-                    v4r, w4r = vel(traj, tv, tw, tamp, tper, t + rh)
+                    v1r, w1r = vel(traj, tv, tw, tamp, tper, tph, tkp, t)
+                    v2r, w2r = vel(traj, tv, tw, tamp, tper, tph, tkp, t + 0.5 * rh)
+                    v4r, w4r = vel(traj, tv, tw, tamp, tper, tph, tkp, t + rh)
                     th1 = rth[0]
                     c1 = math.cos(th1)
                     s1 = math.sin(th1)
@@ -593,9 +630,9 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     dsa = p[P_DSG]
                     dca = p[P_DCG]
                     tv, tw, tamp, tper = p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER]
-                    v1r, w1r = vel(traj, tv, tw, tamp, tper, t)
-                    v2r, w2r = vel(traj, tv, tw, tamp, tper, t + 0.5 * rh)
-                    v4r, w4r = vel(traj, tv, tw, tamp, tper, t + rh)
+                    v1r, w1r = vel(traj, tv, tw, tamp, tper, tph, tkp, t)
+                    v2r, w2r = vel(traj, tv, tw, tamp, tper, tph, tkp, t + 0.5 * rh)
+                    v4r, w4r = vel(traj, tv, tw, tamp, tper, tph, tkp, t + rh)
                     th1 = rth[j]
                     c1 = math.cos(th1)
                     s1 = math.sin(th1)
@@ -677,6 +714,6 @@ def warm_up() -> float:
         k(0, n, fp, np.zeros(n, dtype=np.int64), np.ones(len(GF)), np.ones(len(GI), dtype=np.int64),
           np.zeros((5, n)), np.zeros((2, n), dtype=np.int64), np.zeros(n, dtype=np.bool_),
           np.zeros((LANE_BLOCK, 2, 1), dtype=np.int64), np.zeros((9, 1, 1)), np.zeros((2, 1, 1), dtype=np.int64),
-          np.zeros((1, 1), dtype=np.bool_))
+          np.zeros((1, 1), dtype=np.bool_), NO_TABLE_PHASES, NO_TABLE_KAPPA)
         COMPILE_S = time.perf_counter() - t0
     return COMPILE_S

@@ -1,7 +1,8 @@
 """The reference: a reference robot with the robot's own kinematics S(q_r) (same d, alpha).
 
 Error system (14) is exact only for such a reference (and alpha = 0); a bare unicycle
-point would leave a steady error of about d. Its COM point is integrated with RK4
+point would leave a steady error of about d. User routes (kind path, timed) come as
+sim.route's table of polynomial phases, evaluated here like any other velocity profile. Its COM point is integrated with RK4
 (plant_substeps per inner period) from the trajectory's start pose under (v_r(t), w_r(t))
 and sampled once per inner tick.
 """
@@ -17,6 +18,7 @@ from numpy.typing import NDArray
 
 from sim.controller_api import RefSample
 from sim.rk4 import reference_substep, rotate
+from sim.route import table_velocity
 from sim.scenario import Scenario, TrajectorySpec
 
 VelocityFn = Callable[[float], tuple[float, float]]
@@ -43,6 +45,8 @@ def velocity_profile(spec: TrajectorySpec) -> VelocityFn:
             return math.sqrt(sp2), (dx * ddy - dy * ddx) / sp2
 
         return fig8
+    if spec.route is not None:  # path, timed: sim.route's phase table
+        return table_velocity(spec.route.table)
     raise ValueError(f"unknown trajectory kind {spec.kind!r}")  # validated at load
 
 

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from common.errors import ConfigError
+from sim.route import J_MAX_DEFAULT_MPS3, Route, RouteLimits, path_route, read_csv_rows, timed_route
 from sim.params import (
     BaselineGains,
     DriveParams,
@@ -48,7 +49,9 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
-TRAJECTORY_KINDS: tuple[str, ...] = ("circle", "line", "figure8")
+TRAJECTORY_KINDS: tuple[str, ...] = ("circle", "line", "figure8", "path", "timed")
+ROUTE_KINDS: tuple[str, ...] = ("path", "timed")  # sim.route: the start pose comes from the route
+ROUTE_POINTS: tuple[str, ...] = ("axle", "load")
 DISTURBANCE_KINDS: tuple[str, ...] = ("wheel-torque-sine",)
 
 
@@ -58,7 +61,8 @@ class TrajectorySpec:
 
     circle: constant v_mps, w_radps. line: constant v_mps, w = 0. figure8: v_r(t), w_r(t)
     of a Gerono lemniscate x = A sin(2 pi t/P), y = (A/2) sin(4 pi t/P) (its speed and
-    curvature), started with heading theta0_rad.
+    curvature), started with heading theta0_rad. path, timed: sim.route's table of
+    polynomial phases (`route`), the start pose derived from the route.
     """
 
     kind: str
@@ -69,6 +73,19 @@ class TrajectorySpec:
     w_radps: float = 0.0  # circle
     amplitude_m: float = 0.0  # figure8: A
     period_s: float = 0.0  # figure8: P
+    # path, timed (sim.route): waypoints [m] (path) or the timed file's path, the limits,
+    # the corner radius [m] and which point the waypoints are for
+    points_m: tuple[tuple[float, float], ...] = ()
+    file: str = ""
+    v_max_mps: float = 0.0
+    a_max_mps2: float = 0.0
+    j_max_mps3: float = 0.0
+    a_lat_max_mps2: float = 0.0
+    w_max_radps: float = 0.0
+    corner_radius_m: float = 0.0
+    route_point: str = "axle"
+    # derived from the fields above (and the load's d, alpha): compared through them
+    route: Route | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -221,7 +238,99 @@ _TOP_KEYS = {
 }
 
 
-def _parse(doc: dict[str, Any], src: str) -> Scenario:
+_LIMIT_KEYS = {"v_max_mps", "a_max_mps2", "a_lat_max_mps2", "w_max_radps"}
+_TRAJ_KEYS: dict[str, set[str]] = {
+    "circle": {"kind", "x0_m", "y0_m", "theta0_deg", "v_mps", "w_radps"},
+    "line": {"kind", "x0_m", "y0_m", "theta0_deg", "v_mps"},
+    "figure8": {"kind", "x0_m", "y0_m", "theta0_deg", "amplitude_m", "period_s"},
+    "path": {"kind", "points_m", "file", "corner_radius_m", "j_max_mps3", "route_point", *_LIMIT_KEYS},
+    "timed": {"kind", "file", "route_point", *_LIMIT_KEYS},
+}
+MAX_WAYPOINTS = 1000
+
+
+def _get_points(tbl: dict[str, Any], where: str) -> tuple[tuple[float, float], ...]:
+    name = _join(where, "points_m")
+    allowed = f"a list of 2 to {MAX_WAYPOINTS} [x, y] pairs of finite numbers in [-1e4, 1e4] [m]"
+    v = tbl["points_m"]
+    if not isinstance(v, list) or not 2 <= len(v) <= MAX_WAYPOINTS:
+        raise ConfigError(name, v, allowed)
+    out: list[tuple[float, float]] = []
+    for i, pt in enumerate(v):
+        ok = isinstance(pt, list) and len(pt) == 2 and all(
+            isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) and abs(c) <= 1e4 for c in pt)
+        if not ok:
+            raise ConfigError(f"{name}[{i}]", pt, allowed)
+        out.append((float(pt[0]), float(pt[1])))
+    return tuple(out)
+
+
+def _route_file(tbl: dict[str, Any], where: str, base_dir: Path | None, rows: str) -> Path:
+    text = _get_str(tbl, "file", where)
+    path = Path(text)
+    if not path.is_absolute() and base_dir is not None:
+        path = base_dir / path
+    if not path.is_file():
+        raise ConfigError(_join(where, "file"), text,
+                          f"an existing CSV file (rows {rows}), relative to the scenario file's folder")
+    return path.resolve()
+
+
+def _parse_trajectory(tt: object, w: str, load: LoadOffset, base_dir: Path | None) -> TrajectorySpec:
+    every = set().union(*_TRAJ_KEYS.values())
+    kind = _get_str(_check_keys(tt, every, w), "kind", w, TRAJECTORY_KINDS)
+    assert isinstance(tt, dict)
+    _check_keys(tt, _TRAJ_KEYS[kind], w)
+    if kind in ROUTE_KINDS:
+        lim = RouteLimits(
+            v_max_mps=_get_num(tt, "v_max_mps", w, 0.01, 5.0),
+            a_max_mps2=_get_num(tt, "a_max_mps2", w, 0.01, 20.0),
+            j_max_mps3=_get_num(tt, "j_max_mps3", w, 0.01, 1000.0) if "j_max_mps3" in tt else J_MAX_DEFAULT_MPS3,
+            a_lat_max_mps2=_get_num(tt, "a_lat_max_mps2", w, 0.01, 20.0),
+            w_max_radps=_get_num(tt, "w_max_radps", w, 0.01, 20.0),
+        )
+        rp = _get_str(tt, "route_point", w, ROUTE_POINTS) if "route_point" in tt else "axle"
+        lims = {"v_max_mps": lim.v_max_mps, "a_max_mps2": lim.a_max_mps2, "j_max_mps3": lim.j_max_mps3,
+                "a_lat_max_mps2": lim.a_lat_max_mps2, "w_max_radps": lim.w_max_radps}
+        if kind == "path":
+            if ("points_m" in tt) == ("file" in tt):
+                raise ConfigError(f"{w}.points_m", tt.get("points_m", "<missing>"),
+                                  "either points_m (inline waypoints) or file (a CSV of x_m,y_m rows), not both")
+            radius = _get_num(tt, "corner_radius_m", w, 0.01, 100.0)
+            file = ""
+            if "points_m" in tt:
+                pts = _get_points(tt, w)
+            else:
+                fp = _route_file(tt, w, base_dir, "x_m,y_m")
+                file = str(fp)
+                rows = read_csv_rows(fp, 2, "x_m,y_m")
+                if not 2 <= len(rows) <= MAX_WAYPOINTS:
+                    raise ConfigError(fp.name, f"{len(rows)} rows", f"2 to {MAX_WAYPOINTS} rows x_m,y_m")
+                pts = tuple((r[0], r[1]) for _, r in rows)
+            route = path_route(pts, lim, radius, rp, load.d_m, load.alpha_rad, w)
+            return TrajectorySpec(kind=kind, x0_m=route.x0_m, y0_m=route.y0_m, theta0_rad=route.theta0_rad,
+                                  points_m=pts if not file else (), file=file, corner_radius_m=radius,
+                                  route_point=rp, route=route, **lims)
+        fp = _route_file(tt, w, base_dir, "t_s,x_m,y_m")
+        route = timed_route(fp, lim, rp, load.d_m, load.alpha_rad, w)
+        return TrajectorySpec(kind=kind, x0_m=route.x0_m, y0_m=route.y0_m, theta0_rad=route.theta0_rad,
+                              file=str(fp), route_point=rp, route=route, **lims)
+    x0 = _get_num(tt, "x0_m", w, -1e4, 1e4)
+    y0 = _get_num(tt, "y0_m", w, -1e4, 1e4)
+    th0 = math.radians(_get_num(tt, "theta0_deg", w, -360.0, 360.0))
+    if kind == "circle":
+        return TrajectorySpec(kind=kind, x0_m=x0, y0_m=y0, theta0_rad=th0,
+                              v_mps=_get_num(tt, "v_mps", w, 0.01, 5.0),
+                              w_radps=_get_num(tt, "w_radps", w, -20.0, 20.0))
+    if kind == "line":
+        return TrajectorySpec(kind=kind, x0_m=x0, y0_m=y0, theta0_rad=th0,
+                              v_mps=_get_num(tt, "v_mps", w, 0.01, 5.0))
+    return TrajectorySpec(kind=kind, x0_m=x0, y0_m=y0, theta0_rad=th0,
+                          amplitude_m=_get_num(tt, "amplitude_m", w, 0.1, 100.0),
+                          period_s=_get_num(tt, "period_s", w, 1.0, 3600.0))
+
+
+def _parse(doc: dict[str, Any], src: str, base_dir: Path | None = None) -> Scenario:
     p = f"{src}:"
     _check_keys(doc, _TOP_KEYS, p)
     name = _get_str(doc, "name", p)
@@ -280,29 +389,7 @@ def _parse(doc: dict[str, Any], src: str) -> Scenario:
 
     if "trajectory" not in doc:
         raise ConfigError(f"{p}trajectory", "<missing>", f"required table with kind in {TRAJECTORY_KINDS}")
-    w = f"{p}trajectory"
-    tt = doc["trajectory"]
-    kind = _get_str(_check_keys(tt, {"kind", "x0_m", "y0_m", "theta0_deg", "v_mps", "w_radps", "amplitude_m", "period_s"}, w), "kind", w, TRAJECTORY_KINDS)
-    per_kind = {
-        "circle": {"kind", "x0_m", "y0_m", "theta0_deg", "v_mps", "w_radps"},
-        "line": {"kind", "x0_m", "y0_m", "theta0_deg", "v_mps"},
-        "figure8": {"kind", "x0_m", "y0_m", "theta0_deg", "amplitude_m", "period_s"},
-    }[kind]
-    _check_keys(tt, per_kind, w)
-    x0 = _get_num(tt, "x0_m", w, -1e4, 1e4)
-    y0 = _get_num(tt, "y0_m", w, -1e4, 1e4)
-    th0 = math.radians(_get_num(tt, "theta0_deg", w, -360.0, 360.0))
-    if kind == "circle":
-        traj = TrajectorySpec(kind=kind, x0_m=x0, y0_m=y0, theta0_rad=th0,
-                              v_mps=_get_num(tt, "v_mps", w, 0.01, 5.0),
-                              w_radps=_get_num(tt, "w_radps", w, -20.0, 20.0))
-    elif kind == "line":
-        traj = TrajectorySpec(kind=kind, x0_m=x0, y0_m=y0, theta0_rad=th0,
-                              v_mps=_get_num(tt, "v_mps", w, 0.01, 5.0))
-    else:
-        traj = TrajectorySpec(kind=kind, x0_m=x0, y0_m=y0, theta0_rad=th0,
-                              amplitude_m=_get_num(tt, "amplitude_m", w, 0.1, 100.0),
-                              period_s=_get_num(tt, "period_s", w, 1.0, 3600.0))
+    traj = _parse_trajectory(doc["trajectory"], f"{p}trajectory", load, base_dir)
 
     load_step_s = None
     if "load_step" in doc:
@@ -360,9 +447,10 @@ def read_toml(path: Path) -> dict[str, Any]:
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load a shipped scenario by name (e.g. "paper-a") or any TOML file by path."""
     path = scenario_path(name_or_path)
-    return _parse(read_toml(path), path.name)
+    return _parse(read_toml(path), path.name, path.resolve().parent)
 
 
-def parse_scenario(doc: dict[str, Any], source: str) -> Scenario:
-    """A scenario from an already-read TOML document (errors name `source`)."""
-    return _parse(doc, source)
+def parse_scenario(doc: dict[str, Any], source: str, *, base_dir: Path | None = None) -> Scenario:
+    """A scenario from an already-read TOML document (errors name `source`; a route file
+    is relative to base_dir, else to the working directory)."""
+    return _parse(doc, source, base_dir)

@@ -352,6 +352,10 @@ def check_derived(spec: UncertaintySpec, p: str) -> None:
     s_lo, s_hi = (min(scale.values), max(scale.values)) if scale.dist == "choice" else (scale.lo, scale.hi)
     for sc in spec.trajectories or (spec.scenario,):
         t = sc.trajectory
+        if t.route is not None:
+            raise ConfigError(f"{p}trajectory.speed_scale", f"{sc.name} is a {t.kind} route",
+                              "a circle, line or figure8 trajectory (a route's speeds come from its limits: "
+                              "vary trajectory.which over route scenarios instead)")
         if t.kind in ("circle", "line"):
             for s in (s_lo, s_hi):
                 if not 0.01 <= t.v_mps * s <= 5.0 or not -20.0 <= t.w_radps * s <= 20.0:
