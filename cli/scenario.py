@@ -39,8 +39,21 @@ def _fmt_line(f: Any, sc: Any) -> list[str]:
         f"{f.demanded_accel_mps2:.2f} m/s^2, {f.demanded_voltage_v:.2f} V (exact inverse dynamics, loaded)",
         f"  encoder: {sc.drive.encoder_cpr} counts/rev at {sc.rates.inner_hz} Hz = {f.count_step_mps * 1e3:.1f} mm/s "
         f"per count step; inner rate for this encoder: {f.recommended_inner_hz} Hz",
+    ] + _route_lines(f) + [
         f"  verdict: {verdict}",
     ] + [f"  warning: {w}" for w in f.warnings]
+
+
+def _route_lines(f: Any) -> list[str]:
+    r = f.route
+    if r is None:
+        return []
+    return [
+        f"  route ({r['waypoints']} points for the {r['route_point']}): {r['length_m']:.2f} m in {r['duration_s']:.2f} s, "
+        f"peak speed {r['peak_speed_mps']:.3f} m/s, acceleration {r['peak_accel_mps2']:.3f} m/s^2, "
+        f"curvature {r['peak_curvature_per_m']:.3f} 1/m, yaw rate {r['peak_yaw_rate_radps']:.3f} rad/s; "
+        f"needs {f.demanded_voltage_v:.2f} V of the {f.supply_v:g} V supply",
+    ]
 
 
 def _cmd_check(args: argparse.Namespace) -> int:

@@ -16,6 +16,7 @@ import numpy as np
 
 from sim.params import nominal_b0
 from sim.reference import velocity_profile
+from sim.route import route_figures
 from sim.scenario import Scenario
 
 # Candidate inner rates: those of `ddmr study rates` (studies.study.INNER_RATES_HZ) above the
@@ -48,6 +49,9 @@ class Feasibility:
     recommended_inner_hz: int
     feasible: bool
     warnings: tuple[str, ...]
+    # kind path / timed: sim.route.route_figures (length, duration, peak speed, acceleration,
+    # curvature, yaw rate); None for the other kinds
+    route: dict[str, object] | None = None
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
@@ -146,7 +150,14 @@ def analyse(sc: Scenario) -> Feasibility:
             f"{sc.gains.eso.beta1_per_s / sc.rates.inner_hz:.2f}, limit {MAX_BETA1_T}); "
             f"rates.inner_hz = {rec} suits this encoder (check with `ddmr study rates --cpr {dr.encoder_cpr}`)"
         )
+    route = None if sc.trajectory.route is None else route_figures(sc.trajectory.route)
+    if route is not None and sc.duration_s < float(route["duration_s"]):  # type: ignore[arg-type]
+        warnings.append(
+            f"the run ends before the route: duration_s = {sc.duration_s:g} s, the route takes "
+            f"{float(route['duration_s']):.2f} s (the reference is stopped mid-route)"  # type: ignore[arg-type]
+        )
     return Feasibility(
+        route=route,
         scenario=sc.name, b0=(b01, b02), supply_v=dr.supply_v,
         top_wheel_speed_radps=top_om, top_speed_mps=top_om * rb.r_m, top_accel_mps2=top_acc,
         demanded_wheel_speed_radps=dem_om, demanded_accel_mps2=dem_acc, demanded_voltage_v=dem_u,

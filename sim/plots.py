@@ -24,9 +24,17 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 def plot_xy(results: Sequence[tuple[str, SimResult]], path: Path, *, title: str) -> Path:
-    """XY paths of one or more runs, each with its reference (dashed)."""
+    """XY paths of one or more runs, each with its reference (dashed), over the route (kind
+    path / timed: its waypoints and the blended path, for the point route_point names)."""
     fig = Figure(figsize=(6.4, 6.0))
     ax = fig.add_subplot()
+    route = next((r.scenario.trajectory.route for _, r in results if r.scenario.trajectory.route is not None), None)
+    if route is not None:
+        px, py = route.drawn_path()
+        wx, wy = zip(*route.waypoints, strict=True)
+        point = "axle P_o" if route.route_point == "axle" else "tracked point"
+        ax.plot(px, py, "-", lw=5.0, color="0.85", zorder=0, label=f"route ({point})")
+        ax.plot(wx, wy, "s", ms=4, color="0.45", zorder=1, label="waypoints" if route.path is not None else "rows")
     for label, r in results:
         (line,) = ax.plot(r.x_m, r.y_m, lw=1.4, label=f"{label}: robot")
         ax.plot(r.x_ref_m, r.y_ref_m, "--", lw=1.0, color=line.get_color(), alpha=0.7, label=f"{label}: reference")

@@ -666,7 +666,8 @@ class Route:
 
     def peak_curvature_per_m(self) -> float:
         if self.path is not None:
-            return max((abs(p.k0_per_m) + abs(p.dk_per_m2) * p.length_m for p in self.path.pieces), default=0.0)
+            return max((max(abs(p.k0_per_m), abs(p.k0_per_m + p.dk_per_m2 * p.length_m)) for p in self.path.pieces),
+                       default=0.0)
         vel = table_velocity(self.table)
         best = 0.0
         for r in self.table.phases:
@@ -674,6 +675,25 @@ class Route:
             if v > 1e-3:
                 best = max(best, abs(w) / v)
         return best
+
+
+def route_figures(route: Route) -> dict[str, object]:
+    """Length, duration and peaks of a route (`ddmr scenario check`): the speed and
+    acceleration of its (v, w) table at the phase ends (extremes of a phase's linear a and
+    monotone v), the path's curvature, the yaw rate on a 1 ms sampling."""
+    ph = route.table.phases
+    v_pk = a_pk = 0.0
+    for r, nxt in zip(ph, ph[1:], strict=False):
+        dur = nxt[0] - r[0]
+        v_end = r[2] + dur * (r[3] + 0.5 * r[4] * dur)
+        v_pk = max(v_pk, abs(r[2]), abs(v_end))
+        a_pk = max(a_pk, abs(r[3]), abs(r[3] + r[4] * dur))
+    vel = table_velocity(route.table)
+    n = max(2, int(route.table.duration_s / 0.001) + 1)
+    w_pk = max(abs(vel(float(t))[1]) for t in np.linspace(0.0, route.table.duration_s, n))
+    return {"route_point": route.route_point, "length_m": route.table.length_m,
+            "duration_s": route.table.duration_s, "waypoints": len(route.waypoints), "peak_speed_mps": v_pk,
+            "peak_accel_mps2": a_pk, "peak_curvature_per_m": route.peak_curvature_per_m(), "peak_yaw_rate_radps": w_pk}
 
 
 def axle_start(x_m: float, y_m: float, th: float, d_m: float, alpha_rad: float) -> tuple[float, float, float]:

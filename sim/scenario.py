@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 from common.errors import ConfigError
-from sim.route import J_MAX_DEFAULT_MPS3, Route, RouteLimits, path_route, read_csv_rows, timed_route
 from sim.params import (
     BaselineGains,
     DriveParams,
@@ -42,6 +41,7 @@ from sim.params import (
     SmcGains,
     motor_to_m1_m2,
 )
+from sim.route import J_MAX_DEFAULT_MPS3, Route, RouteLimits, path_route, read_csv_rows, timed_route
 
 if sys.version_info >= (3, 11):
     import tomllib

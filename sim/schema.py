@@ -26,6 +26,8 @@ from sim.params import (
     RobotParams,
     SmcGains,
 )
+from sim.route import J_MAX_DEFAULT_MPS3
+from sim.scenario import ROUTE_KINDS, ROUTE_POINTS
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -43,8 +45,12 @@ class KeySpec:
     required: bool = False
     kinds: tuple[str, ...] = ()  # trajectory: the kinds that take this key (empty: all)
     meaning: str = ""
+    allowed: str = ""  # the range in words when it is not a number or a choice (lists, files)
+    default_text: str = ""  # the default when no dataclass gives it
 
     def range_text(self) -> str:
+        if self.allowed:
+            return self.allowed
         if self.choices:
             return "one of " + ", ".join(f'"{c}"' for c in self.choices)
         if self.lo is None:
@@ -78,6 +84,7 @@ def _num(x: float | None) -> str:
 
 
 K = KeySpec
+_FIXED = ("circle", "line", "figure8")  # the kinds whose start pose the file gives
 
 SECTIONS: tuple[SectionSpec, ...] = (
     SectionSpec(name="", title="Top level", required=True, keys=(
@@ -137,11 +144,13 @@ SECTIONS: tuple[SectionSpec, ...] = (
         K(key="w_radps", unit="rad/s", lo=-20.0, hi=20.0, required=True, meaning="yaw rate, counter-clockwise positive"),
     )),
     SectionSpec(name="trajectory", title="The reference trajectory", required=True, keys=(
-        K(key="kind", unit="", choices=("circle", "line", "figure8"), required=True,
-          meaning="circle: constant v, w; line: constant v; figure8: a Gerono lemniscate"),
-        K(key="x0_m", unit="m", lo=-1e4, hi=1e4, required=True, meaning="reference robot's start x (its tracked point)"),
-        K(key="y0_m", unit="m", lo=-1e4, hi=1e4, required=True, meaning="reference robot's start y"),
-        K(key="theta0_deg", unit="deg", lo=-360.0, hi=360.0, required=True,
+        K(key="kind", unit="", choices=("circle", "line", "figure8", "path", "timed"), required=True,
+          meaning="circle: constant v, w; line: constant v; figure8: a Gerono lemniscate; "
+                  "path: waypoints with blended corners, timed within the limits; timed: a t_s,x_m,y_m file"),
+        K(key="x0_m", unit="m", lo=-1e4, hi=1e4, required=True, kinds=_FIXED,
+          meaning="reference robot's start x (its tracked point)"),
+        K(key="y0_m", unit="m", lo=-1e4, hi=1e4, required=True, kinds=_FIXED, meaning="reference robot's start y"),
+        K(key="theta0_deg", unit="deg", lo=-360.0, hi=360.0, required=True, kinds=_FIXED,
           meaning="reference start heading (figure8: rotates the figure; its tangent at t = 0 is 45 deg)"),
         K(key="v_mps", unit="m/s", lo=0.01, hi=5.0, required=True, kinds=("circle", "line"),
           meaning="reference forward speed"),
@@ -151,7 +160,30 @@ SECTIONS: tuple[SectionSpec, ...] = (
           meaning="A: the figure spans 2 A by A"),
         K(key="period_s", unit="s", lo=1.0, hi=3600.0, required=True, kinds=("figure8",),
           meaning="time for one figure-eight"),
-    ), note="Each kind takes only its own keys; the reference robot has the scenario's d and alpha."),
+        K(key="points_m", unit="m", kinds=("path",),
+          allowed="2 to 1000 [x, y] pairs, each in [-1e4, 1e4]", default_text="points_m or file",
+          meaning="the waypoints, in order; the start heading is the first leg's; give this or file"),
+        K(key="file", unit="", kinds=ROUTE_KINDS, allowed="a CSV file, relative to the scenario file",
+          default_text="path: points_m or file; timed: required",
+          meaning="path: rows x_m,y_m (the waypoints); timed: rows t_s,x_m,y_m (first t_s = 0, increasing); "
+                  "an optional header line, # comments"),
+        K(key="v_max_mps", unit="m/s", lo=0.01, hi=5.0, required=True, kinds=ROUTE_KINDS,
+          meaning="top speed of the route point"),
+        K(key="a_max_mps2", unit="m/s^2", lo=0.01, hi=20.0, required=True, kinds=ROUTE_KINDS,
+          meaning="top tangential acceleration (and deceleration)"),
+        K(key="j_max_mps3", unit="m/s^3", lo=0.01, hi=1000.0, kinds=("path",), default_text=f"{J_MAX_DEFAULT_MPS3:g}",
+          meaning="top jerk of the speed profile"),
+        K(key="a_lat_max_mps2", unit="m/s^2", lo=0.01, hi=20.0, required=True, kinds=ROUTE_KINDS,
+          meaning="top lateral acceleration v^2 |kappa|"),
+        K(key="w_max_radps", unit="rad/s", lo=0.01, hi=20.0, required=True, kinds=ROUTE_KINDS,
+          meaning="top yaw rate v |kappa|"),
+        K(key="corner_radius_m", unit="m", lo=0.01, hi=100.0, required=True, kinds=("path",),
+          meaning="radius of each corner's arc (between its two clothoids); the blend may use half of each leg"),
+        K(key="route_point", unit="", choices=ROUTE_POINTS, kinds=ROUTE_KINDS, default_text='"axle"',
+          meaning="axle: the waypoints are for the axle midpoint P_o; load: for the tracked point "
+                  "(needs d cos(alpha) >= 0.02 m, the load ahead of the axle)"),
+    ), note=("Each kind takes only its own keys; the reference robot has the scenario's d and alpha. "
+             "path and timed take their start pose from the route (see \"Routes\" below).")),
     SectionSpec(name="gains.eso", title="Extended state observer (8)-(9)", required=False, params_class=EsoGains, keys=(
         K(key="beta1_per_s", unit="1/s", lo=0.0, hi=1e5, lo_open=True, meaning="observer gain on the velocity error"),
         K(key="beta2_per_s2", unit="1/s^2", lo=0.0, hi=1e7, lo_open=True, meaning="observer gain of the disturbance estimate"),
@@ -306,6 +338,8 @@ def markdown() -> str:
         out += [hdr, sep]
         for k in sec.keys:
             dflt = _fmt_default(default_of(sec, k)) if not k.required else "required"
+            if k.default_text and not k.required:
+                dflt = k.default_text
             unit = k.unit if k.unit else "-"
             cells = [f"`{k.key}`"]
             if kinds_col:

@@ -21,7 +21,12 @@ PAPER_MOTOR = MotorDatasheet(
     gear_ratio=30.0, gear_efficiency=1.0,
 )
 # Shown (commented out) for the keys of the trajectory kinds a scenario does not use.
-_OTHER_KIND_EXAMPLES: dict[str, object] = {"v_mps": 0.4, "w_radps": 0.6, "amplitude_m": 1.2, "period_s": 20.0}
+_OTHER_KIND_EXAMPLES: dict[str, object] = {
+    "x0_m": 0.0, "y0_m": 0.0, "theta0_deg": 0.0, "v_mps": 0.4, "w_radps": 0.6, "amplitude_m": 1.2, "period_s": 20.0,
+    "points_m": [[0.0, 0.0], [3.0, 0.0], [3.0, 2.0]], "file": "route.csv", "v_max_mps": 0.8, "a_max_mps2": 0.5,
+    "j_max_mps3": 1.0, "a_lat_max_mps2": 0.3, "w_max_radps": 1.0, "corner_radius_m": 0.3, "route_point": "axle",
+}
+_ROUTE_LIMITS = ("v_max_mps", "a_max_mps2", "j_max_mps3", "a_lat_max_mps2", "w_max_radps")
 
 
 def _value(v: object) -> str:
@@ -53,6 +58,17 @@ def section_values(sc: Scenario, name: str) -> dict[str, object] | None:
     if name == "initial":
         i = sc.initial
         return {"x_m": i.x_m, "y_m": i.y_m, "theta0_deg": _deg(i.theta_rad), "v_mps": i.v_mps, "w_radps": i.w_radps}
+    if name == "trajectory" and tr.route is not None:
+        # a path's waypoints go inline (the template then needs no CSV beside it)
+        out: dict[str, object] = {"kind": tr.kind}
+        if tr.kind == "path":
+            out["points_m"] = [list(p) for p in tr.route.waypoints]
+            out["corner_radius_m"] = tr.corner_radius_m
+        else:
+            out["file"] = tr.file
+        out.update({k: getattr(tr, k) for k in _ROUTE_LIMITS if tr.kind == "path" or k != "j_max_mps3"})
+        out["route_point"] = tr.route_point
+        return out
     if name == "trajectory":
         return {"kind": tr.kind, "x0_m": tr.x0_m, "y0_m": tr.y0_m, "theta0_deg": _deg(tr.theta0_rad),
                 "v_mps": tr.v_mps, "w_radps": tr.w_radps, "amplitude_m": tr.amplitude_m, "period_s": tr.period_s}
@@ -92,6 +108,8 @@ def _comment(sec: SectionSpec, k: KeySpec) -> str:
     unit = f" [{k.unit}]" if k.unit else ""
     dflt = default_of(sec, k)
     tail = "required" if k.required or dflt is None else f"default {_value(dflt)}"
+    if k.default_text and not k.required:
+        tail = f"default {k.default_text}"
     kinds = f"; {'/'.join(k.kinds)} only" if k.kinds else ""
     return f"# {k.key}{unit}: {k.meaning}. {k.range_text()}, {tail}{kinds}"
 
@@ -120,6 +138,8 @@ def scenario_toml(sc: Scenario, *, header: tuple[str, ...] = ()) -> str:
             off = not active
             if sec.name == "trajectory" and k.kinds and sc.trajectory.kind not in k.kinds:
                 off = True
+            if sec.name == "trajectory" and k.key not in vals and sc.trajectory.route is not None:
+                off = True  # path: points_m inline, file shown commented out
             if sec.name == "robot" and sc.motor is not None and k.key in ("M1_nm_per_v", "M2_nms_per_rad"):
                 off = True  # converted from [motor]; giving both is an error
             v = vals.get(k.key)
