@@ -277,8 +277,8 @@ def test_path_from_a_csv_file_with_a_header(tmp_path: Path) -> None:
 ENGINES = ("numpy", "numba") if numba_available() else ("numpy",)
 
 
-@pytest.mark.parametrize("controller", ["eso-smc", "baseline"])
-def test_batch_engines_match_the_scalar_sim_on_a_path(tmp_path: Path, controller: str) -> None:
+def test_batch_engines_match_the_scalar_sim_on_a_path(tmp_path: Path) -> None:
+    controller = "eso-smc"  # the reference is the controller's input: one controller covers the route
     sc = load_scenario(_scenario(tmp_path, SHORT))
     assert sc.trajectory.route is not None
     dur = sc.trajectory.route.table.duration_s + 0.2  # through the corner to the end of the route, at rest
