@@ -75,9 +75,14 @@ _MOTOR = {"torque_constant_nm_per_a": 0.05, "back_emf_v_per_radps": 0.05,
 
 
 def _doc_with(sec: SectionSpec, key: KeySpec, value: object) -> str:
-    """figure8 (or paper-a for circle/line keys) with one key set to value."""
+    """figure8 (or paper-a for circle/line keys, warehouse-aisle for route keys) with one key set to value."""
     base = "figure8" if not key.kinds or "figure8" in key.kinds else "paper-a"
+    if key.kinds and "path" in key.kinds:
+        base = "warehouse-aisle"
     doc: dict[str, Any] = tomllib.loads((ROOT / "sim" / "scenarios" / f"{base}.toml").read_text())
+    if base == "warehouse-aisle":
+        # legs long enough for the largest corner_radius_m (100 m: a 90-degree blend needs 142 m of each)
+        doc["trajectory"]["points_m"] = [[0.0, 0.0], [300.0, 0.0], [300.0, 300.0]]
     if sec.name == "motor":
         doc["motor"] = dict(_MOTOR)
     if sec.name == "disturbance":
