@@ -37,12 +37,15 @@ import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
 
 from common.errors import ConfigError
 
+ROUTE_KINDS: tuple[str, ...] = ("path", "timed")  # trajectory kinds whose start pose comes from the route
+ROUTE_POINTS: tuple[str, ...] = ("axle", "load")
 # Share of a corner's turn the two clothoids take (the arc takes the rest).
 CLOTHOID_SHARE = 0.5
 # A sharper corner than this has no blend that fits; a U-turn is two 90-degree corners.
@@ -112,7 +115,7 @@ class Path2D:
 
     def sample(self, step_m: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
         """(x, y) of the blended path every step_m of arc length (plots, tests)."""
-        n = max(2, int(math.ceil(self.length_m / step_m)) + 1)
+        n = max(2, math.ceil(self.length_m / step_m) + 1)
         pts = [self.point(float(s)) for s in np.linspace(0.0, self.length_m, n)]
         a = np.asarray(pts)
         return a[:, 0], a[:, 1]
@@ -179,7 +182,7 @@ def _integrate_heading(th0: float, k0: float, dk: float, u: float) -> tuple[floa
         return (math.sin(th1) - math.sin(th0)) / k0, (math.cos(th0) - math.cos(th1)) / k0
     # Fresnel-type integral: composite 16-point Gauss-Legendre, panels of at most 0.1 rad of turn
     turn = abs(k0) * u + 0.5 * abs(dk) * u * u
-    n = max(1, int(math.ceil(turn / 0.1)))
+    n = max(1, math.ceil(turn / 0.1))
     h = u / n
     sx = sy = 0.0
     for p in range(n):
@@ -427,7 +430,7 @@ def _sampled_table(vw: list[tuple[float, float]], ts: list[float], length_m: flo
 
 
 def _grid(t_end: float) -> list[float]:
-    n = max(1, int(math.ceil(t_end / SAMPLE_DT_S - 1e-9)))
+    n = max(1, math.ceil(t_end / SAMPLE_DT_S - 1e-9))
     return [min(k * SAMPLE_DT_S, t_end) for k in range(n)] + [t_end]
 
 
@@ -580,7 +583,7 @@ def build_timed(path: Path, lim: RouteLimits) -> TimedRoute:
         raise ConfigError(name, f"{len(rows)} rows", "at least 2 rows t_s,x_m,y_m")
     if rows[0][1][0] != 0.0:
         raise ConfigError(f"{name}:row {rows[0][0]}", rows[0][1][0], "t_s = 0 in the first row")
-    for (_, a), (ln, b) in zip(rows, rows[1:], strict=False):
+    for (_, a), (ln, b) in pairwise(rows):
         if not b[0] > a[0] + 1e-6:
             raise ConfigError(f"{name}:row {ln}", b[0], f"t_s increasing: more than the row before's {a[0]:g} s + 1e-6")
     if rows[-1][1][0] > MAX_SAMPLED_S:
@@ -683,7 +686,7 @@ def route_figures(route: Route) -> dict[str, object]:
     monotone v), the path's curvature, the yaw rate on a 1 ms sampling."""
     ph = route.table.phases
     v_pk = a_pk = 0.0
-    for r, nxt in zip(ph, ph[1:], strict=False):
+    for r, nxt in pairwise(ph):
         dur = nxt[0] - r[0]
         v_end = r[2] + dur * (r[3] + 0.5 * r[4] * dur)
         v_pk = max(v_pk, abs(r[2]), abs(v_end))

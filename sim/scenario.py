@@ -41,7 +41,16 @@ from sim.params import (
     SmcGains,
     motor_to_m1_m2,
 )
-from sim.route import J_MAX_DEFAULT_MPS3, Route, RouteLimits, path_route, read_csv_rows, timed_route
+from sim.route import (
+    J_MAX_DEFAULT_MPS3,
+    ROUTE_KINDS,
+    ROUTE_POINTS,
+    Route,
+    RouteLimits,
+    path_route,
+    read_csv_rows,
+    timed_route,
+)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -50,8 +59,7 @@ else:  # pragma: no cover - Python 3.10
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 TRAJECTORY_KINDS: tuple[str, ...] = ("circle", "line", "figure8", "path", "timed")
-ROUTE_KINDS: tuple[str, ...] = ("path", "timed")  # sim.route: the start pose comes from the route
-ROUTE_POINTS: tuple[str, ...] = ("axle", "load")
+
 DISTURBANCE_KINDS: tuple[str, ...] = ("wheel-torque-sine",)
 
 
@@ -290,8 +298,6 @@ def _parse_trajectory(tt: object, w: str, load: LoadOffset, base_dir: Path | Non
             w_max_radps=_get_num(tt, "w_max_radps", w, 0.01, 20.0),
         )
         rp = _get_str(tt, "route_point", w, ROUTE_POINTS) if "route_point" in tt else "axle"
-        lims = {"v_max_mps": lim.v_max_mps, "a_max_mps2": lim.a_max_mps2, "j_max_mps3": lim.j_max_mps3,
-                "a_lat_max_mps2": lim.a_lat_max_mps2, "w_max_radps": lim.w_max_radps}
         if kind == "path":
             if ("points_m" in tt) == ("file" in tt):
                 raise ConfigError(f"{w}.points_m", tt.get("points_m", "<missing>"),
@@ -310,11 +316,15 @@ def _parse_trajectory(tt: object, w: str, load: LoadOffset, base_dir: Path | Non
             route = path_route(pts, lim, radius, rp, load.d_m, load.alpha_rad, w)
             return TrajectorySpec(kind=kind, x0_m=route.x0_m, y0_m=route.y0_m, theta0_rad=route.theta0_rad,
                                   points_m=pts if not file else (), file=file, corner_radius_m=radius,
-                                  route_point=rp, route=route, **lims)
+                                  route_point=rp, route=route, v_max_mps=lim.v_max_mps, a_max_mps2=lim.a_max_mps2,
+                                  j_max_mps3=lim.j_max_mps3, a_lat_max_mps2=lim.a_lat_max_mps2,
+                                  w_max_radps=lim.w_max_radps)
         fp = _route_file(tt, w, base_dir, "t_s,x_m,y_m")
         route = timed_route(fp, lim, rp, load.d_m, load.alpha_rad, w)
         return TrajectorySpec(kind=kind, x0_m=route.x0_m, y0_m=route.y0_m, theta0_rad=route.theta0_rad,
-                              file=str(fp), route_point=rp, route=route, **lims)
+                              file=str(fp), route_point=rp, route=route, v_max_mps=lim.v_max_mps,
+                              a_max_mps2=lim.a_max_mps2, j_max_mps3=lim.j_max_mps3,
+                              a_lat_max_mps2=lim.a_lat_max_mps2, w_max_radps=lim.w_max_radps)
     x0 = _get_num(tt, "x0_m", w, -1e4, 1e4)
     y0 = _get_num(tt, "y0_m", w, -1e4, 1e4)
     th0 = math.radians(_get_num(tt, "theta0_deg", w, -360.0, 360.0))

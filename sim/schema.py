@@ -26,8 +26,7 @@ from sim.params import (
     RobotParams,
     SmcGains,
 )
-from sim.route import J_MAX_DEFAULT_MPS3
-from sim.scenario import ROUTE_KINDS, ROUTE_POINTS
+from sim.route import J_MAX_DEFAULT_MPS3, ROUTE_KINDS, ROUTE_POINTS
 
 
 @dataclass(frozen=True, kw_only=True)

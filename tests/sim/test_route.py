@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -34,8 +35,8 @@ RADIUS_M = 0.3
 
 
 def _turns(points: tuple[tuple[float, float], ...]) -> float:
-    hd = [math.atan2(b[1] - a[1], b[0] - a[0]) for a, b in zip(points, points[1:], strict=False)]
-    return sum((b - a + math.pi) % (2 * math.pi) - math.pi for a, b in zip(hd, hd[1:], strict=False))
+    hd = [math.atan2(b[1] - a[1], b[0] - a[0]) for a, b in pairwise(points)]
+    return sum((b - a + math.pi) % (2 * math.pi) - math.pi for a, b in pairwise(hd))
 
 
 def _dist_to_segment(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
@@ -47,7 +48,7 @@ def _dist_to_segment(p: tuple[float, float], a: tuple[float, float], b: tuple[fl
 def test_path_is_curvature_continuous_on_the_legs_and_turns_as_the_waypoints() -> None:
     path = build_path(AISLE, RADIUS_M, "t:trajectory")
     pcs = path.pieces
-    for a, b in zip(pcs, pcs[1:], strict=False):
+    for a, b in pairwise(pcs):
         k_end = a.k0_per_m + a.dk_per_m2 * a.length_m
         assert k_end == pytest.approx(b.k0_per_m, abs=1e-9)  # curvature continuous
         assert a.s0_m + a.length_m == pytest.approx(b.s0_m, abs=1e-12)
@@ -57,7 +58,7 @@ def test_path_is_curvature_continuous_on_the_legs_and_turns_as_the_waypoints() -
     turn = sum(p.k0_per_m * p.length_m + 0.5 * p.dk_per_m2 * p.length_m**2 for p in pcs)
     assert turn == pytest.approx(_turns(AISLE), abs=1e-9) and turn == pytest.approx(math.pi / 2, abs=1e-9)
     # every straight lies on its leg, ends exactly at the first and last waypoints
-    legs = list(zip(AISLE, AISLE[1:], strict=False))
+    legs = list(pairwise(AISLE))
     for p in pcs:
         if p.corner < 0:
             for s in (p.s0_m, p.s0_m + p.length_m):
