@@ -122,3 +122,11 @@ def test_spec_files_and_relative_scenario_paths(tmp_path: Path) -> None:
 def test_every_parameter_is_known_to_the_table() -> None:
     assert {k.split(".")[0] for k in PARAMS} == {"robot", "load", "drive", "timing", "trajectory"}
     assert all(math.isfinite(p.lo) and p.lo <= p.hi for p in PARAMS.values())
+
+
+def test_speed_scale_takes_no_route() -> None:
+    doc = {**_doc(trajectory={"speed_scale": {"dist": "uniform", "range": [0.9, 1.1]}}), "scenario": "warehouse-aisle"}
+    with pytest.raises(ConfigError) as exc:
+        parse_spec(doc, "t.toml")
+    assert exc.value.field == "t.toml:trajectory.speed_scale"
+    assert "circle, line or figure8" in exc.value.allowed and "warehouse-aisle is a path route" in str(exc.value)
