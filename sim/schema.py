@@ -26,6 +26,7 @@ from sim.params import (
     RobotParams,
     SmcGains,
 )
+from sim.route import J_MAX_DEFAULT_MPS3, ROUTE_KINDS, ROUTE_POINTS
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -43,8 +44,12 @@ class KeySpec:
     required: bool = False
     kinds: tuple[str, ...] = ()  # trajectory: the kinds that take this key (empty: all)
     meaning: str = ""
+    allowed: str = ""  # the range in words when it is not a number or a choice (lists, files)
+    default_text: str = ""  # the default when no dataclass gives it
 
     def range_text(self) -> str:
+        if self.allowed:
+            return self.allowed
         if self.choices:
             return "one of " + ", ".join(f'"{c}"' for c in self.choices)
         if self.lo is None:
@@ -78,6 +83,7 @@ def _num(x: float | None) -> str:
 
 
 K = KeySpec
+_FIXED = ("circle", "line", "figure8")  # the kinds whose start pose the file gives
 
 SECTIONS: tuple[SectionSpec, ...] = (
     SectionSpec(name="", title="Top level", required=True, keys=(
@@ -137,11 +143,13 @@ SECTIONS: tuple[SectionSpec, ...] = (
         K(key="w_radps", unit="rad/s", lo=-20.0, hi=20.0, required=True, meaning="yaw rate, counter-clockwise positive"),
     )),
     SectionSpec(name="trajectory", title="The reference trajectory", required=True, keys=(
-        K(key="kind", unit="", choices=("circle", "line", "figure8"), required=True,
-          meaning="circle: constant v, w; line: constant v; figure8: a Gerono lemniscate"),
-        K(key="x0_m", unit="m", lo=-1e4, hi=1e4, required=True, meaning="reference robot's start x (its tracked point)"),
-        K(key="y0_m", unit="m", lo=-1e4, hi=1e4, required=True, meaning="reference robot's start y"),
-        K(key="theta0_deg", unit="deg", lo=-360.0, hi=360.0, required=True,
+        K(key="kind", unit="", choices=("circle", "line", "figure8", "path", "timed"), required=True,
+          meaning="circle: constant v, w; line: constant v; figure8: a Gerono lemniscate; "
+                  "path: waypoints with blended corners, timed within the limits; timed: a t_s,x_m,y_m file"),
+        K(key="x0_m", unit="m", lo=-1e4, hi=1e4, required=True, kinds=_FIXED,
+          meaning="reference robot's start x (its tracked point)"),
+        K(key="y0_m", unit="m", lo=-1e4, hi=1e4, required=True, kinds=_FIXED, meaning="reference robot's start y"),
+        K(key="theta0_deg", unit="deg", lo=-360.0, hi=360.0, required=True, kinds=_FIXED,
           meaning="reference start heading (figure8: rotates the figure; its tangent at t = 0 is 45 deg)"),
         K(key="v_mps", unit="m/s", lo=0.01, hi=5.0, required=True, kinds=("circle", "line"),
           meaning="reference forward speed"),
@@ -151,7 +159,30 @@ SECTIONS: tuple[SectionSpec, ...] = (
           meaning="A: the figure spans 2 A by A"),
         K(key="period_s", unit="s", lo=1.0, hi=3600.0, required=True, kinds=("figure8",),
           meaning="time for one figure-eight"),
-    ), note="Each kind takes only its own keys; the reference robot has the scenario's d and alpha."),
+        K(key="points_m", unit="m", kinds=("path",),
+          allowed="2 to 1000 [x, y] pairs, each in [-1e4, 1e4]", default_text="points_m or file",
+          meaning="the waypoints, in order; the start heading is the first leg's; give this or file"),
+        K(key="file", unit="", kinds=ROUTE_KINDS, allowed="a CSV file, relative to the scenario file",
+          default_text="path: points_m or file; timed: required",
+          meaning="path: rows x_m,y_m (the waypoints); timed: rows t_s,x_m,y_m (first t_s = 0, increasing); "
+                  "an optional header line, # comments"),
+        K(key="v_max_mps", unit="m/s", lo=0.01, hi=5.0, required=True, kinds=ROUTE_KINDS,
+          meaning="top speed of the route point"),
+        K(key="a_max_mps2", unit="m/s^2", lo=0.01, hi=20.0, required=True, kinds=ROUTE_KINDS,
+          meaning="top tangential acceleration (and deceleration)"),
+        K(key="j_max_mps3", unit="m/s^3", lo=0.01, hi=1000.0, kinds=("path",), default_text=f"{J_MAX_DEFAULT_MPS3:g}",
+          meaning="top jerk of the speed profile"),
+        K(key="a_lat_max_mps2", unit="m/s^2", lo=0.01, hi=20.0, required=True, kinds=ROUTE_KINDS,
+          meaning="top lateral acceleration v^2 |kappa|"),
+        K(key="w_max_radps", unit="rad/s", lo=0.01, hi=20.0, required=True, kinds=ROUTE_KINDS,
+          meaning="top yaw rate v |kappa|"),
+        K(key="corner_radius_m", unit="m", lo=0.01, hi=100.0, required=True, kinds=("path",),
+          meaning="radius of each corner's arc (between its two clothoids); the blend may use half of each leg"),
+        K(key="route_point", unit="", choices=ROUTE_POINTS, kinds=ROUTE_KINDS, default_text='"axle"',
+          meaning="axle: the waypoints are for the axle midpoint P_o; load: for the tracked point "
+                  "(needs d cos(alpha) >= 0.02 m, the load ahead of the axle)"),
+    ), note=("Each kind takes only its own keys; the reference robot has the scenario's d and alpha. "
+             "path and timed take their start pose from the route (see \"Routes\" below).")),
     SectionSpec(name="gains.eso", title="Extended state observer (8)-(9)", required=False, params_class=EsoGains, keys=(
         K(key="beta1_per_s", unit="1/s", lo=0.0, hi=1e5, lo_open=True, meaning="observer gain on the velocity error"),
         K(key="beta2_per_s2", unit="1/s^2", lo=0.0, hi=1e7, lo_open=True, meaning="observer gain of the disturbance estimate"),
@@ -306,6 +337,8 @@ def markdown() -> str:
         out += [hdr, sep]
         for k in sec.keys:
             dflt = _fmt_default(default_of(sec, k)) if not k.required else "required"
+            if k.default_text and not k.required:
+                dflt = k.default_text
             unit = k.unit if k.unit else "-"
             cells = [f"`{k.key}`"]
             if kinds_col:
@@ -338,6 +371,97 @@ def markdown() -> str:
         "than 20 % voltage headroom, a poor encoder/rate pairing, and (runs only) more than 1 %",
         "of the metrics window at the voltage limit. `ddmr scenario check` exits 1 when the",
         "trajectory is infeasible, 2 when the file is invalid.",
+        "",
+        "## Routes: `kind = \"path\"` and `kind = \"timed\"`",
+        "",
+        "A route becomes what every other kind is: the reference robot's start pose and its inputs",
+        "(v_r(t), w_r(t)), here a table of polynomial phases built when the file loads",
+        "(sim/route.py). Every command that takes a scenario runs it (`ddmr sim`, `compare`, `hil run`",
+        "lockstep and realtime, `sweep`, `montecarlo`, `tune`, both batch engines); the firmware",
+        "receives the reference samples as for any kind (docs/ALGORITHM.md).",
+        "",
+        "- Geometry: straight legs between the waypoints; each corner a clothoid - arc - clothoid",
+        "  blend (curvature continuous, piecewise linear in arc length), the arc of radius",
+        "  `corner_radius_m`, the two clothoids taking half the turn. A blend may use at most half of",
+        "  each leg it shares: one that needs more is an error naming the waypoint, the length it",
+        "  needs and the length available. A corner sharper than 170 deg is refused; a U-turn is",
+        "  two 90-degree corners a short leg apart (at R = 0.3 m a 90-degree blend needs 0.425 m",
+        "  of each leg, so the short leg must be at least 0.85 m).",
+        "- Speed: each straight is capped at `v_max_mps`, each whole corner at its arc's",
+        "  min(v_max, sqrt(a_lat_max R), w_max R), which bounds v^2 |kappa| and v |kappa| on its",
+        "  clothoids too. Speed changes are jerk-limited S-curves (|jerk| <= `j_max_mps3`,",
+        "  |a| <= `a_max_mps2`) that start and end at a = 0, so v(t) and a(t) are continuous; a",
+        "  forward and a backward pass set the speeds at the piece boundaries (rest at both ends),",
+        "  then each piece runs at the highest speed that fits. w_r = kappa(s(t)) v_r(t). The",
+        "  profile is not time-optimal (it holds the corner cap over the whole corner).",
+        "- After the route the reference robot rests at the end pose (v_r = w_r = 0);",
+        "  `ddmr scenario check` warns when `duration_s` ends the run before the route does.",
+        "- Reverse segments (backing into a bay) are not supported: a route runs forward (v_r >= 0).",
+        "- `kind = \"timed\"`: rows `t_s,x_m,y_m` (first t_s = 0, strictly increasing; an optional",
+        "  header line). Velocities come from a natural cubic spline through the rows in time",
+        "  (v = |p'|, w = (p' x p'') / |p'|^2, heading held below 1 mm/s); speed, tangential and",
+        "  lateral acceleration and yaw rate are checked against the limits at every row and three",
+        "  points between rows, and a violation names the file's row and the limit. Between 5 ms",
+        "  samples of the spline, (v, w) is linear. The start heading is that of the first",
+        "  displacement; the reference stops at the last row (end the file at rest).",
+        "- In a batch run over other loads (`ddmr sweep`), every lane's reference robot starts from",
+        "  the scenario's start pose, as for every kind: a lane whose d, alpha differ from the",
+        "  file's drives the same route translated by the difference of the two offsets.",
+        "  `ddmr montecarlo`'s `trajectory.speed_scale` takes no route (vary the limits in the file).",
+        "",
+        "`route_point` says which point of the robot the waypoints are for:",
+        "",
+        "```",
+        "  route_point = \"axle\" (default)            route_point = \"load\"",
+        "  (warehouse-aisle: alpha = 180 deg)          (needs the load ahead: alpha = 0 here)",
+        "",
+        "            ^ route                                     ^ route",
+        "            |                                           |",
+        "            o  P_o (axle midpoint) on it                @  tracked point (load) on it",
+        "           /   heading along the route                 /   heading along the route",
+        "          @    tracked point, d behind:               o    P_o, d behind it:",
+        "   ------'     inside the turn, on the legs    ------'     inside the turn, on the legs",
+        "",
+        "   o = P_o, the axle midpoint    @ = the tracked point (the load's centroid)",
+        "```",
+        "",
+        "- `axle`: the reference robot's axle midpoint P_o drives the blended path as a unicycle;",
+        "  its tracked point (the load's centroid, the point the controller tracks) starts at",
+        "  P_o + d (cos(theta + alpha), sin(theta + alpha)), the offset of the robot's own S(q).",
+        "- `load`: the tracked point drives the path, and the reference robot's (v, w) come from",
+        "  inverting the offset point's kinematics: w = (-sin theta x' + cos theta y') / (d cos alpha),",
+        "  v = cos theta x' + sin theta y' + w d sin alpha, the heading integrated from the first",
+        "  leg's direction (RK4, then (v, w) sampled every 5 ms). The heading's zero dynamics are",
+        "  stable only with the load ahead of the axle going forward: `load` needs",
+        "  d cos(alpha) >= 0.02 m and is refused otherwise (behind the axle they diverge; near the",
+        "  axle line w has no bound).",
+        "",
+        "Why not a library: toppra parameterises a path time-optimally under velocity and",
+        "acceleration constraints, but takes no jerk limit (its authors suggest smoothing the",
+        "profile afterwards) and brings a solver stack; ruckig is jerk-limited and time-optimal",
+        "for state-to-state motion of independent axes, but knows no path curvature (a per-axis",
+        "x, y trajectory would cut corners by its own rule, not a stated radius), and its",
+        "intermediate waypoints are in its paid edition. The route needs a curvature-continuous",
+        "path of a stated radius and a speed profile whose lateral acceleration and yaw rate",
+        "follow from that curvature, evaluated exactly and identically by three engines: a",
+        "phase table of a few dozen rows does that with no dependency.",
+        "",
+        "`sim/scenarios/warehouse-aisle.toml`: the 14 kg tote robot (r 0.075 m, half-track 0.18 m,",
+        "Kt = Ke = 0.0369, Ra 0.61 ohm, 19:1, 38,912 counts/rev, 24 V, a 6 kg tote 0.08 m behind the",
+        "axle) down a 5 m aisle, a U-turn (two 90-degree corners 1 m apart), 3 m back and a right",
+        "turn into a bay; waypoints for the axle, v_max 0.8 m/s, a_max 0.5 m/s^2, j_max 1 m/s^3,",
+        "a_lat_max 0.3 m/s^2, w_max 1 rad/s, corner radius 0.3 m. `ddmr scenario check",
+        "warehouse-aisle`: 10.07 m in 21.32 s, peak 0.8 m/s, 0.5 m/s^2, curvature 3.33 1/m, yaw",
+        "rate 1.0 rad/s, 7.62 V of the 24 V supply. `ddmr sim --scenario warehouse-aisle",
+        "--controller C` (t >= 5 s, Table 1's gains):",
+        "",
+        "| controller | position RMS [mm] | max [mm] | peak [V] | mean abs du [V] | time at the limit [s] |",
+        "|---|---:|---:|---:|---:|---:|",
+        "| eso-smc | 0.237 | 0.461 | 8.5 | 0.093 | 0 |",
+        "| baseline | 1.438 | 2.674 | 7.7 | 0.021 | 0 |",
+        "",
+        "`ddmr compare --scenario warehouse-aisle` passes: fixed-point vs float max position",
+        "deviation 0.0707 mm, tracking RMS 0.2372 vs 0.2371 mm, no overflow.",
         "",
         "## Your own robot, step by step",
         "",
