@@ -37,10 +37,12 @@ def check_int(name: str, value: object, lo: int, hi: int) -> None:
         raise ConfigError(name, value, f"an integer in [{lo}, {hi}]")
 
 
-def _validate_ranges(obj: object, prefix: str, ranges: dict[str, tuple[float, float, bool]]) -> None:
+def _validate_ranges(
+    obj: object, prefix: str, ranges: dict[str, tuple[float, float, bool]], optional: frozenset[str] = frozenset()
+) -> None:
     for f in fields(obj):  # type: ignore[arg-type]
         lo, hi, lo_open = ranges[f.name]
-        check_range(f"{prefix}.{f.name}", getattr(obj, f.name), lo, hi, lo_open=lo_open)
+        check_range(f"{prefix}.{f.name}", getattr(obj, f.name), lo, hi, lo_open=lo_open, optional=f.name in optional)
 
 
 _ROBOT_RANGES: dict[str, tuple[float, float, bool]] = {
@@ -55,7 +57,9 @@ _ROBOT_RANGES: dict[str, tuple[float, float, bool]] = {
     "M2_nms_per_rad": (0.0, 100.0, False),
     "I1_kgm2": (0.0, 100.0, False),
     "I2_kgm2": (0.0, 100.0, False),
+    "traction_mu": (0.0, 5.0, True),
 }
+_ROBOT_OPTIONAL = frozenset({"traction_mu"})
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -75,10 +79,12 @@ class RobotParams:
     I1_kgm2: float = 0.08  # body moment of inertia about P_o
     # I2: a 2 kg, 0.2 m x 0.2 m load about its own centroid, ~0.013; scenarios may override.
     I2_kgm2: float = 0.015  # load moment of inertia about its centroid
-
+    # Wheel-ground friction coefficient: a wheel whose ground force would exceed this times
+    # its normal load slips (sim.plant). None: the wheels never slip (the paper's model).
+    traction_mu: float | None = None
 
     def validate(self, prefix: str = "robot") -> None:
-        _validate_ranges(self, prefix, _ROBOT_RANGES)
+        _validate_ranges(self, prefix, _ROBOT_RANGES, _ROBOT_OPTIONAL)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -227,6 +233,9 @@ class DriveParams:
     # gets at t_k were sampled at t_(k-D); before t_D, the counts at t = 0). Implemented by
     # sim.plant, so the scalar loop, the batch and the HIL plant node all see it.
     feedback_delay_ticks: int = 0
+    # The drive clamps each motor's current to +/- this, so the wheel torque saturates at
+    # eta N Kt I_max (needs the scenario's [motor] datasheet). None: no current limit.
+    current_limit_a: float | None = None
 
     def validate(self, prefix: str = "drive") -> None:
         check_range(f"{prefix}.supply_v", self.supply_v, 0.0, 1000.0, lo_open=True)
@@ -237,6 +246,7 @@ class DriveParams:
             f"{prefix}.friction_smoothing_radps", self.friction_smoothing_radps, 0.0, 10.0, lo_open=True
         )
         check_int(f"{prefix}.feedback_delay_ticks", self.feedback_delay_ticks, 0, MAX_FEEDBACK_DELAY_TICKS)
+        check_range(f"{prefix}.current_limit_a", self.current_limit_a, 0.0, 1000.0, lo_open=True, optional=True)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -262,6 +272,29 @@ class MotorDatasheet:
         check_range(f"{prefix}.winding_resistance_ohm", self.winding_resistance_ohm, 0.0, 1000.0, lo_open=True)
         check_range(f"{prefix}.gear_ratio", self.gear_ratio, 0.0, 10000.0, lo_open=True)
         check_range(f"{prefix}.gear_efficiency", self.gear_efficiency, 0.0, 1.0, lo_open=True)
+
+
+def motor_torque_limit_nm(motor: MotorDatasheet, current_limit_a: float) -> float:
+    """The wheel torque at the drive's current limit: eta N Kt I_max [N m]."""
+    return motor.gear_efficiency * motor.gear_ratio * motor.torque_constant_nm_per_a * current_limit_a
+
+
+def wheel_spin_inertia_kgm2(robot: RobotParams) -> float:
+    """A wheel's moment of inertia about its axle, a uniform disc: mw r^2 / 2 [kg m^2]. Only a
+    slipping wheel spins on it (sim.plant); the rotor's reflected inertia is not modelled."""
+    return 0.5 * robot.mw_kg * robot.r_m * robot.r_m
+
+
+def wheel_normal_loads_n(robot: RobotParams, ml_kg: float, d_m: float, alpha_rad: float) -> tuple[float, float]:
+    """(N_r, N_l) [N]: each powered wheel's static normal load, the split the paper's rolling
+    friction uses (f = mu N): m1 + ml at the load's offset, shared between the two wheels
+    and a support l_m from the axle, plus the wheel's own weight. Clipped at 0 (a wheel that
+    lifts has no traction); load transfer under acceleration is not modelled."""
+    rb = robot
+    base = (rb.m1_kg + ml_kg) * rb.g_mps2 * (rb.l_m - d_m * math.cos(alpha_rad)) / (2.0 * rb.b_m * rb.l_m)
+    n_r = base * (rb.b_m - d_m * math.sin(alpha_rad)) + rb.mw_kg * rb.g_mps2
+    n_l = base * (rb.b_m + d_m * math.sin(alpha_rad)) + rb.mw_kg * rb.g_mps2
+    return max(n_r, 0.0), max(n_l, 0.0)
 
 
 def motor_to_m1_m2(motor: MotorDatasheet) -> tuple[float, float]:

@@ -20,6 +20,22 @@ the load's mass, inertia and offset switch in. The pose, V and the wheel angles 
 continuous (the load is lowered on at the robot's velocity; the impulse is ignored). The
 *tracked point* is always the scenario's (d, alpha) point, loaded or not, so the
 reference, the controller's kinematic transform and the position error keep one meaning.
+
+Limits (both off by default; off, the arithmetic above is untouched):
+- `drive.current_limit_a` I_max: each motor's torque M1 u - M2 omega (= eta N Kt i with
+  the datasheet's i = (u - Ke N omega) / Ra) is clamped to +/- eta N Kt I_max before the
+  rolling friction is taken off.
+- `robot.traction_mu` mu_t: a rolling wheel transmits its torque net of friction, tq, to
+  the ground as the force tq / r (the wheels' spin inertia is not in eq. (3)). When |tq|
+  exceeds r mu_t N (N: that wheel's static normal load, sim.params.wheel_normal_loads_n)
+  at the start of a substep, the wheel slips: its speed becomes a state, I_w om' = tq -
+  r F with F = mu_t N in the direction tq pushed (I_w = mw r^2 / 2,
+  sim.params.wheel_spin_inertia_kgm2), the body gets F instead of tq / r, and the wheel
+  angle (the encoder) integrates the wheel's own speed. The mode and F's direction hold
+  over a substep; when the slip speed r om - (v +/- b w) has crossed zero at a substep's
+  end, the wheel rolls again at the ground's speed (the overshoot of one substep is
+  dropped) and the next substep's start decides again. Only longitudinal slip: the body
+  keeps S(q)'s no-side-slip constraint.
 """
 
 from __future__ import annotations
@@ -29,9 +45,13 @@ from collections import deque
 from typing import NamedTuple
 
 from sim.encoder import counts_from_angle
-from sim.params import nominal_b0
-from sim.rk4 import plant_substep, rotate
+from sim.params import motor_torque_limit_nm, nominal_b0, wheel_normal_loads_n, wheel_spin_inertia_kgm2
+from sim.rk4 import plant_substep, plant_substep_wheels, rotate
 from sim.scenario import Scenario
+
+
+def _pick(c: bool, a: float, b: float) -> float:
+    return a if c else b
 
 
 class PlantState(NamedTuple):
@@ -73,6 +93,14 @@ class Plant:
         self.dist_amp = dist.amplitude_nm if dist is not None else 0.0
         self.dist_om = 2.0 * math.pi * dist.frequency_hz if dist is not None else 0.0
         self.dist_t0 = dist.start_s if dist is not None else math.inf
+        ilim = scenario.drive.current_limit_a
+        # the wheel torque at the drive's current limit (the loader requires [motor] with it)
+        self.tq_max: float | None = None
+        if ilim is not None and scenario.motor is not None:
+            self.tq_max = motor_torque_limit_nm(scenario.motor, ilim)
+        self.traction_mu = rb.traction_mu
+        self.inv_iw = 1.0 / wheel_spin_inertia_kgm2(rb)
+        self.limits = self.tq_max is not None or self.traction_mu is not None
         self.reset()
 
     # --- parameters that the load changes -------------------------------------------
@@ -93,6 +121,12 @@ class Plant:
         base = rb.mu * (rb.m1_kg + ml) * rb.g_mps2 * (rb.l_m - d * math.cos(a)) / (2.0 * rb.b_m * rb.l_m)
         self.f_r = base * (rb.b_m - d * math.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
         self.f_l = base * (rb.b_m + d * math.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
+        # r mu_t N per wheel: the largest wheel torque the ground takes without slipping
+        self.rmun_r = self.rmun_l = math.inf
+        if self.traction_mu is not None:
+            n_r, n_l = wheel_normal_loads_n(rb, ml, d, a)
+            self.rmun_r = self.r * self.traction_mu * n_r
+            self.rmun_l = self.r * self.traction_mu * n_l
         self.loaded = loaded
 
     def reset(self) -> None:
@@ -108,6 +142,12 @@ class Plant:
         self.n_steps = 0
         self.u_r = 0.0
         self.u_l = 0.0
+        # limits: slipping wheels, their speeds and force directions, and time limited [s]
+        self.slip_r = self.slip_l = False
+        self.om_r = self.om_l = 0.0
+        self.sdir_r = self.sdir_l = 0.0
+        self.time_current_limited_r_s = self.time_current_limited_l_s = 0.0
+        self.time_slipping_r_s = self.time_slipping_l_s = 0.0
         self.load_step_s = self.scenario.load_step_s
         self._set_dynamics(loaded=self.load_step_s is None)
         self._hist.clear()
@@ -130,12 +170,106 @@ class Plant:
         wdot = ((self.b - self.dsa) * tq_r + (-self.b - self.dsa) * tq_l) * self.inv_rJ
         return vdot, wdot
 
+    def _torques(self, t: float, om_r: float, om_l: float, u_r: float, u_l: float) -> tuple[float, float]:
+        """Each wheel's torque net of rolling friction and disturbance at wheel speeds (om_r,
+        om_l), the motor's clamped at the current limit: _accel's expressions, in its order."""
+        r = self.r
+        tm_r = self.M1 * u_r - self.M2 * om_r
+        tm_l = self.M1 * u_l - self.M2 * om_l
+        lim = self.tq_max
+        if lim is not None:
+            tm_r = min(max(tm_r, -lim), lim)
+            tm_l = min(max(tm_l, -lim), lim)
+        tq_r = tm_r - r * self.f_r * math.tanh(om_r * self.inv_eps)
+        tq_l = tm_l - r * self.f_l * math.tanh(om_l * self.inv_eps)
+        if t >= self.dist_t0:
+            tau = self.dist_om * (t - self.dist_t0)
+            tq_r -= self.dist_amp * math.sin(tau)
+            tq_l -= self.dist_amp * math.sin(2.0 * tau)
+        return tq_r, tq_l
+
+    def _accel_wheels(self, t: float, v: float, w: float, om_r: float, om_l: float, u_r: float,
+                      u_l: float) -> tuple[float, float, float, float]:
+        """(vdot, wdot, om_r dot, om_l dot) with the limits: a rolling wheel's speed from (v, w)
+        and its torque to the ground, a slipping wheel's own speed and mu_t N to the ground."""
+        if not self.slip_r:
+            om_r = (v + self.b * w) * self.inv_r
+        if not self.slip_l:
+            om_l = (v - self.b * w) * self.inv_r
+        tq_r, tq_l = self._torques(t, om_r, om_l, u_r, u_l)
+        ar = al = 0.0
+        if self.slip_r:
+            g_r = self.rmun_r * self.sdir_r
+            ar = (tq_r - g_r) * self.inv_iw
+            tq_r = g_r
+        if self.slip_l:
+            g_l = self.rmun_l * self.sdir_l
+            al = (tq_l - g_l) * self.inv_iw
+            tq_l = g_l
+        vdot = (tq_r + tq_l) * self.inv_rm
+        wdot = ((self.b - self.dsa) * tq_r + (-self.b - self.dsa) * tq_l) * self.inv_rJ
+        return vdot, wdot, ar, al
+
+    def _enter_modes(self, t: float, u_r: float, u_l: float, h: float) -> None:
+        """At a substep's start: a rolling wheel whose torque exceeds r mu_t N starts to slip
+        (at the ground's speed, F in the direction of its torque); time limited += h."""
+        v, w = self.v, self.w
+        roll_r = (v + self.b * w) * self.inv_r
+        roll_l = (v - self.b * w) * self.inv_r
+        om_r = self.om_r if self.slip_r else roll_r
+        om_l = self.om_l if self.slip_l else roll_l
+        tq_r, tq_l = self._torques(t, om_r, om_l, u_r, u_l)
+        if not self.slip_r and abs(tq_r) > self.rmun_r:
+            self.slip_r, self.om_r, self.sdir_r = True, roll_r, math.copysign(1.0, tq_r)
+        if not self.slip_l and abs(tq_l) > self.rmun_l:
+            self.slip_l, self.om_l, self.sdir_l = True, roll_l, math.copysign(1.0, tq_l)
+        lim = self.tq_max
+        if lim is not None:
+            if abs(self.M1 * u_r - self.M2 * om_r) > lim:
+                self.time_current_limited_r_s += h
+            if abs(self.M1 * u_l - self.M2 * om_l) > lim:
+                self.time_current_limited_l_s += h
+        if self.slip_r:
+            self.time_slipping_r_s += h
+        if self.slip_l:
+            self.time_slipping_l_s += h
+
+    def _leave_modes(self) -> None:
+        """At a substep's end: a slipping wheel whose slip speed crossed zero rolls again."""
+        if self.slip_r and (self.r * self.om_r - (self.v + self.b * self.w)) * self.sdir_r <= 0.0:
+            self.slip_r = False
+        if self.slip_l and (self.r * self.om_l - (self.v - self.b * self.w)) * self.sdir_l <= 0.0:
+            self.slip_l = False
+
+    def _advance_limited(self, u_r_v: float, u_l_v: float, n: int, h: float) -> None:
+        """advance() with the current limit and/or traction (sim.rk4.plant_substep_wheels)."""
+        b, ir, dsg, dcg = self.b, self.inv_r, self.dsa_geo, self.dca_geo
+        cos, sin, rot, step = math.cos, math.sin, rotate, plant_substep_wheels
+        acc = self._accel_wheels
+        t = self.t_s
+        for _ in range(n):
+            if not self.loaded and self.load_step_s is not None and t >= self.load_step_s - 1e-9:
+                self._set_dynamics(loaded=True)
+            self._enter_modes(t, u_r_v, u_l_v, h)
+            (self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l, self.om_r, self.om_l) = step(
+                self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l, self.om_r, self.om_l, t, h, acc,
+                u_r_v, u_l_v, b, ir, dsg, dcg, self.slip_r, self.slip_l, cos, sin, rot, _pick)
+            self._leave_modes()
+            self.n_steps += 1
+            t += h
+        self.t_s = t
+        if self.delay_ticks:
+            self._hist.append((t, self._counts_now()))
+
     def advance(self, u_r_v: float, u_l_v: float, duration_s: float) -> None:
         """Hold (u_r, u_l) [V] for duration_s, RK4 in steps of at most inner_dt/plant_substeps."""
         n = max(1, math.ceil(duration_s / self.h_default - 1e-9))
         h = duration_s / n
         self.u_r = u_r_v
         self.u_l = u_l_v
+        if self.limits:
+            self._advance_limited(u_r_v, u_l_v, n, h)
+            return
         b, ir, dsg, dcg = self.b, self.inv_r, self.dsa_geo, self.dca_geo
         acc = self._accel
         cos, sin, rot, step = math.cos, math.sin, rotate, plant_substep
@@ -177,5 +311,8 @@ class Plant:
         with the voltages last applied."""
         if not self.loaded and self.load_step_s is not None and self.t_s >= self.load_step_s - 1e-9:
             self._set_dynamics(loaded=True)
-        vdot, wdot = self._accel(self.t_s, self.v, self.w, self.u_r, self.u_l)
+        if self.limits:
+            vdot, wdot, _, _ = self._accel_wheels(self.t_s, self.v, self.w, self.om_r, self.om_l, self.u_r, self.u_l)
+        else:
+            vdot, wdot = self._accel(self.t_s, self.v, self.w, self.u_r, self.u_l)
         return vdot - self.b01 * (self.u_r + self.u_l), wdot - self.b02 * (self.u_r - self.u_l)

@@ -107,3 +107,57 @@ def reference_substep(x: Any, y: Any, th: Any, v1: Any, w1: Any, v2: Any, w2: An
     return (x + h / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4),
             y + h / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4),
             th + h / 6.0 * (w1 + 4.0 * w2 + w4))
+
+
+AccelWheelsFn = Callable[[float, Any, Any, Any, Any, Any, Any], tuple[Any, Any, Any, Any]]
+
+
+def plant_substep_wheels(x: Any, y: Any, th: Any, v: Any, w: Any, pr: Any, pl: Any, om_r: Any, om_l: Any,
+                         t: float, h: float, acc: AccelWheelsFn, u_r: Any, u_l: Any, b: Any, inv_r: Any,
+                         dsa: Any, dca: Any, slip_r: Any, slip_l: Any,
+                         cos: Callable[[Any], Any], sin: Callable[[Any], Any], rot: Callable[..., tuple[Any, Any]],
+                         pick: Callable[[Any, Any, Any], Any],
+                         ) -> tuple[Any, Any, Any, Any, Any, Any, Any, Any, Any]:
+    """plant_substep with the wheel speeds (om_r, om_l) as states of the slipping wheels:
+    acc(t, v, w, om_r, om_l, u_r, u_l) -> (vdot, wdot, om_r dot, om_l dot), a rolling wheel's
+    speed taken from (v, w) inside acc. A slipping wheel's angle integrates its own speed, a
+    rolling one's (v +/- b w) / r exactly as plant_substep does; pick(c, a, b) is a if c
+    else b (np.where over lanes). Every rolling-wheel operation is plant_substep's, in its
+    order, so a run whose wheels never slip has plant_substep's bits."""
+    hh = 0.5 * h
+    h6 = h / 6.0
+    a1v, a1w, a1r, a1l = acc(t, v, w, om_r, om_l, u_r, u_l)
+    v2 = v + hh * a1v
+    w2 = w + hh * a1w
+    r2 = om_r + hh * a1r
+    l2 = om_l + hh * a1l
+    a2v, a2w, a2r, a2l = acc(t + 0.5 * h, v2, w2, r2, l2, u_r, u_l)
+    v3 = v + hh * a2v
+    w3 = w + hh * a2w
+    r3 = om_r + hh * a2r
+    l3 = om_l + hh * a2l
+    a3v, a3w, a3r, a3l = acc(t + 0.5 * h, v3, w3, r3, l3, u_r, u_l)
+    v4 = v + h * a3v
+    w4 = w + h * a3w
+    r4 = om_r + h * a3r
+    l4 = om_l + h * a3l
+    a4v, a4w, a4r, a4l = acc(t + h, v4, w4, r4, l4, u_r, u_l)
+    c1, s1 = cos(th), sin(th)
+    c2, s2 = rot(c1, s1, hh * w, th + hh * w)
+    c3, s3 = rot(c1, s1, hh * w2, th + hh * w2)
+    c4, s4 = rot(c1, s1, h * w3, th + h * w3)
+    x1, y1 = qdot(c1, s1, v, w, dsa, dca)
+    x2, y2 = qdot(c2, s2, v2, w2, dsa, dca)
+    x3, y3 = qdot(c3, s3, v3, w3, dsa, dca)
+    x4, y4 = qdot(c4, s4, v4, w4, dsa, dca)
+    kv = v + 2.0 * v2 + 2.0 * v3 + v4
+    kw = w + 2.0 * w2 + 2.0 * w3 + w4
+    return (x + h6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4),
+            y + h6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4),
+            th + h6 * kw,
+            v + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v),
+            w + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w),
+            pick(slip_r, pr + h6 * (om_r + 2.0 * r2 + 2.0 * r3 + r4), pr + h6 * (kv + b * kw) * inv_r),
+            pick(slip_l, pl + h6 * (om_l + 2.0 * l2 + 2.0 * l3 + l4), pl + h6 * (kv - b * kw) * inv_r),
+            om_r + h6 * (a1r + 2.0 * a2r + 2.0 * a3r + a4r),
+            om_l + h6 * (a1l + 2.0 * a2l + 2.0 * a3l + a4l))

@@ -205,7 +205,7 @@ def _dataclass_section(cls: type, tbl: object, where: str) -> Any:
     kwargs: dict[str, Any] = {}
     for key, v in t.items():
         default = names[key].default
-        if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
+        if (isinstance(default, float) or default is None) and isinstance(v, int) and not isinstance(v, bool):
             v = float(v)
         kwargs[key] = v
     # validate() checks every field's type, finiteness and range, and its message names
@@ -253,6 +253,10 @@ def _parse(doc: dict[str, Any], src: str) -> Scenario:
     )
     rates = _dataclass_section(Rates, doc.get("rates", {}), f"{p}rates")
     drive = _dataclass_section(DriveParams, doc.get("drive", {}), f"{p}drive")
+    if drive.current_limit_a is not None and motor is None:
+        raise ConfigError(f"{p}drive.current_limit_a", drive.current_limit_a,
+                          "no value without a [motor] section: the wheel torque at the limit is "
+                          "eta N Kt I_max, from the datasheet's torque constant, gear ratio and efficiency")
     estimator = _dataclass_section(EstimatorParams, doc.get("estimator", {}), f"{p}estimator")
     estimator.validate(f"{p}estimator", inner_hz=rates.inner_hz)
 
