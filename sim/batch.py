@@ -38,9 +38,21 @@ from common.errors import ConfigError
 from sim.controller_api import ENCODER_MODULUS
 from sim.controllers import CONTROLLER_NAMES
 from sim.metrics import SETTLE_THRESHOLD_M, TRANSIENT_S
-from sim.params import RobotParams, nominal_b0
+from sim.params import RobotParams, motor_torque_limit_nm, nominal_b0
 from sim.reference import velocity_profile
-from sim.rk4 import C2, C4, C6, ROT_MAX_RAD, S3, S5, S7, plant_substep, reference_substep, rotate
+from sim.rk4 import (
+    C2,
+    C4,
+    C6,
+    ROT_MAX_RAD,
+    S3,
+    S5,
+    S7,
+    plant_substep,
+    plant_substep_wheels,
+    reference_substep,
+    rotate,
+)
 from sim.scenario import Scenario, TrajectorySpec
 
 F64 = NDArray[np.float64]
@@ -91,7 +103,8 @@ class LoadCases:
         )
 
 
-ROBOT_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(RobotParams))
+# the numeric fields a case may vary (traction_mu, None or a number, stays the scenario's)
+ROBOT_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(RobotParams) if f.name != "traction_mu")
 TRAJECTORY_FIELDS: tuple[str, ...] = ("v_mps", "w_radps", "amplitude_m", "period_s")
 
 
@@ -195,6 +208,9 @@ class BatchResult:
     wall_time_s: float
     trace: BatchTrace | None = field(default=None)
     engine: str = "numpy"  # which engine ran: numpy or numba (run_batch's `engine`)
+    # (N, 2) [right, left]: plant time at the drive's current limit and slipping (sim.plant)
+    time_current_limited_s: F64 | None = field(default=None)
+    time_slipping_s: F64 | None = field(default=None)
 
     @property
     def n(self) -> int:
@@ -270,6 +286,8 @@ class _BatchPlant:
     inv_rJ: F64
     b_minus: F64
     b_plus: F64
+    rmun_r: F64
+    rmun_l: F64
 
     def __init__(self, sc: Scenario, cases: LoadCases, params: CaseParams) -> None:
         rb = _RobotLanes(sc.true_robot, params.plant_robot)
@@ -293,6 +311,25 @@ class _BatchPlant:
         self.dist_om = 2.0 * math.pi * dist.frequency_hz if dist is not None else 0.0
         self.dist_t0 = dist.start_s if dist is not None else math.inf
         n = cases.n
+        # limits (sim.plant): the torque at the current limit, traction, a wheel's spin inertia
+        ilim = sc.drive.current_limit_a
+        self.tq_max: float | None = None
+        if ilim is not None and sc.motor is not None:
+            self.tq_max = motor_torque_limit_nm(sc.motor, ilim)
+        self.traction_mu = sc.true_robot.traction_mu
+        self.inv_iw = 1.0 / (0.5 * rb.mw_kg * rb.r_m * rb.r_m) * np.ones(n)
+        self.limits = self.tq_max is not None or self.traction_mu is not None
+        self.slip_r = np.zeros(n, dtype=np.bool_)
+        self.slip_l = np.zeros(n, dtype=np.bool_)
+        self.om_r = np.zeros(n)
+        self.om_l = np.zeros(n)
+        self.sdir_r = np.zeros(n)
+        self.sdir_l = np.zeros(n)
+        self.n_ilim_r = np.zeros(n, dtype=np.int64)  # substeps at the current limit / slipping
+        self.n_ilim_l = np.zeros(n, dtype=np.int64)
+        self.n_slip_r = np.zeros(n, dtype=np.int64)
+        self.n_slip_l = np.zeros(n, dtype=np.int64)
+        self._zero = np.zeros(n)
         ini = sc.initial
         self.x = np.full(n, ini.x_m)
         self.y = np.full(n, ini.y_m)
@@ -333,7 +370,17 @@ class _BatchPlant:
         f_r = base * (rb.b_m - d * np.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
         f_l = base * (rb.b_m + d * np.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
         one = np.ones(n)
+        # sim.params.wheel_normal_loads_n per lane, then r mu_t N (sim.plant._set_dynamics)
+        rmun_r = rmun_l = np.full(n, math.inf)
+        if self.traction_mu is not None:
+            nb = (rb.m1_kg + ml) * rb.g_mps2 * (rb.l_m - d * np.cos(a)) / (2.0 * rb.b_m * rb.l_m)
+            n_r = np.maximum(nb * (rb.b_m - d * np.sin(a)) + rb.mw_kg * rb.g_mps2, 0.0)
+            n_l = np.maximum(nb * (rb.b_m + d * np.sin(a)) + rb.mw_kg * rb.g_mps2, 0.0)
+            rmun_r = self.r * self.traction_mu * n_r * one
+            rmun_l = self.r * self.traction_mu * n_l * one
         return {
+            "rmun_r": rmun_r,
+            "rmun_l": rmun_l,
             # r * f * tanh(.) in the scalar code: (r * f) first, as there
             "rf_r": self.r * f_r * one,
             "rf_l": self.r * f_l * one,
@@ -356,9 +403,92 @@ class _BatchPlant:
         wdot = (self.b_minus * tq_r + self.b_plus * tq_l) * self.inv_rJ
         return vdot, wdot
 
+    def _torques(self, t: float, om_r: F64, om_l: F64, u_r: F64, u_l: F64) -> tuple[F64, F64]:
+        """sim.plant.Plant._torques over lanes."""
+        tm_r = self.M1 * u_r - self.M2 * om_r
+        tm_l = self.M1 * u_l - self.M2 * om_l
+        lim = self.tq_max
+        if lim is not None:
+            tm_r = np.minimum(np.maximum(tm_r, -lim), lim)
+            tm_l = np.minimum(np.maximum(tm_l, -lim), lim)
+        tq_r = tm_r - self.rf_r * np.tanh(om_r * self.inv_eps)
+        tq_l = tm_l - self.rf_l * np.tanh(om_l * self.inv_eps)
+        if t >= self.dist_t0:
+            tau = self.dist_om * (t - self.dist_t0)
+            tq_r = tq_r - self.dist_amp * math.sin(tau)
+            tq_l = tq_l - self.dist_amp * math.sin(2.0 * tau)
+        return tq_r, tq_l
+
+    def _accel_wheels(self, t: float, v: F64, w: F64, om_r: F64, om_l: F64, u_r: F64,
+                      u_l: F64) -> tuple[F64, F64, F64, F64]:
+        """sim.plant.Plant._accel_wheels over lanes."""
+        om_r = np.where(self.slip_r, om_r, (v + self.b * w) * self.inv_r)
+        om_l = np.where(self.slip_l, om_l, (v - self.b * w) * self.inv_r)
+        tq_r, tq_l = self._torques(t, om_r, om_l, u_r, u_l)
+        ar = al = self._zero
+        if self.traction_mu is not None:
+            g_r = self.rmun_r * self.sdir_r
+            g_l = self.rmun_l * self.sdir_l
+            ar = np.where(self.slip_r, (tq_r - g_r) * self.inv_iw, 0.0)
+            al = np.where(self.slip_l, (tq_l - g_l) * self.inv_iw, 0.0)
+            tq_r = np.where(self.slip_r, g_r, tq_r)
+            tq_l = np.where(self.slip_l, g_l, tq_l)
+        vdot = (tq_r + tq_l) * self.inv_rm
+        wdot = (self.b_minus * tq_r + self.b_plus * tq_l) * self.inv_rJ
+        return vdot, wdot, ar, al
+
+    def _enter_modes(self, t: float, v: F64, w: F64, u_r: F64, u_l: F64) -> None:
+        """sim.plant.Plant._enter_modes over lanes (substep counts instead of seconds)."""
+        roll_r = (v + self.b * w) * self.inv_r
+        roll_l = (v - self.b * w) * self.inv_r
+        om_r = np.where(self.slip_r, self.om_r, roll_r)
+        om_l = np.where(self.slip_l, self.om_l, roll_l)
+        if self.traction_mu is not None:
+            tq_r, tq_l = self._torques(t, om_r, om_l, u_r, u_l)
+            new_r = ~self.slip_r & (np.abs(tq_r) > self.rmun_r)
+            new_l = ~self.slip_l & (np.abs(tq_l) > self.rmun_l)
+            self.om_r = np.where(new_r, roll_r, self.om_r)
+            self.om_l = np.where(new_l, roll_l, self.om_l)
+            self.sdir_r = np.where(new_r, np.copysign(1.0, tq_r), self.sdir_r)
+            self.sdir_l = np.where(new_l, np.copysign(1.0, tq_l), self.sdir_l)
+            self.slip_r = self.slip_r | new_r
+            self.slip_l = self.slip_l | new_l
+            self.n_slip_r += self.slip_r
+            self.n_slip_l += self.slip_l
+        lim = self.tq_max
+        if lim is not None:
+            self.n_ilim_r += np.abs(self.M1 * u_r - self.M2 * om_r) > lim
+            self.n_ilim_l += np.abs(self.M1 * u_l - self.M2 * om_l) > lim
+
+    def _advance_limited(self, u_r: F64, u_l: F64, n: int, h: float) -> None:
+        """advance() with the limits (sim.plant.Plant._advance_limited over lanes)."""
+        b, ir, dsg, dcg = self.b, self.inv_r, self.dsg, self.dcg
+        x, y, th, v, w, pr, pl = self.x, self.y, self.th, self.v, self.w, self.pr, self.pl
+        t = self.t_s
+        for _ in range(n):
+            if self.pending:
+                new = ~self.loaded_mask & (t >= self.load_step_s - 1e-9)
+                if np.any(new):
+                    self.loaded_mask = self.loaded_mask | new
+                    self.pending = not bool(np.all(self.loaded_mask))
+                    self._apply_dynamics()
+            self._enter_modes(t, v, w, u_r, u_l)
+            x, y, th, v, w, pr, pl, self.om_r, self.om_l = plant_substep_wheels(
+                x, y, th, v, w, pr, pl, self.om_r, self.om_l, t, h, self._accel_wheels, u_r, u_l, b, ir, dsg, dcg,
+                self.slip_r, self.slip_l, np.cos, np.sin, _rotate, np.where)
+            if self.traction_mu is not None:  # sim.plant.Plant._leave_modes
+                self.slip_r = self.slip_r & ~((self.r * self.om_r - (v + self.b * w)) * self.sdir_r <= 0.0)
+                self.slip_l = self.slip_l & ~((self.r * self.om_l - (v - self.b * w)) * self.sdir_l <= 0.0)
+            t += h
+        self.x, self.y, self.th, self.v, self.w, self.pr, self.pl = x, y, th, v, w, pr, pl
+        self.t_s = t
+
     def advance(self, u_r: F64, u_l: F64, duration_s: float) -> None:
         n = max(1, math.ceil(duration_s / self.h_default - 1e-9))
         h = duration_s / n
+        if self.limits:
+            self._advance_limited(u_r, u_l, n, h)
+            return
         b, ir, dsg, dcg = self.b, self.inv_r, self.dsg, self.dcg
         acc = self._accel
         cos, sin = np.cos, np.sin
@@ -775,7 +905,7 @@ def run_batch(
 
     if eng == "numba":
         acc = _numba_loop(plant, refs, ctl, scenario, params, delay, n_ticks, win_start, record, progress)
-        sum_sq, max_err, last_above, max_u, sum_du, n_sat, diverged, diverged_at, tr = acc
+        sum_sq, max_err, last_above, max_u, sum_du, n_sat, diverged, diverged_at, tr, n_lim = acc
         k_win = np.arange(n_ticks)[np.arange(n_ticks) * dt >= win_start - 1e-12]
         n_win = int(k_win.size)
         n_du = 2 * int(np.count_nonzero(k_win >= 1))
@@ -829,6 +959,9 @@ def run_batch(
         if progress is not None:
             progress(1.0)
 
+    if eng != "numba":
+        n_lim = np.stack([plant.n_ilim_r, plant.n_ilim_l, plant.n_slip_r, plant.n_slip_l])
+    h_sub = dt / max(1, math.ceil(dt / plant.h_default - 1e-9))  # the plant's substep (advance)
     rms = np.sqrt(sum_sq / max(1, n_win))
     settle = np.where(last_above < 0, 0.0, (last_above + 1) * dt)
     settle = np.where(last_above == n_ticks - 1, np.nan, settle)
@@ -852,22 +985,26 @@ def run_batch(
         diverged=diverged, diverged_at_s=diverged_at,
         wall_time_s=time.perf_counter() - t_wall,
         trace=trace, engine=eng,
+        time_current_limited_s=np.asarray(n_lim[0:2].T * h_sub, dtype=np.float64),
+        time_slipping_s=np.asarray(n_lim[2:4].T * h_sub, dtype=np.float64),
     )
 
 
 def _freeze(plant: _BatchPlant, ctl: _BatchController, lanes: B) -> None:
     """Reset diverged lanes to a finite rest state (their metrics are reported as NaN)."""
-    for name in ("x", "y", "th", "v", "w", "pr", "pl"):
+    for name in ("x", "y", "th", "v", "w", "pr", "pl", "om_r", "om_l", "sdir_r", "sdir_l"):
         arr = getattr(plant, name).copy()
         arr[lanes] = 0.0
         setattr(plant, name, arr)
+    plant.slip_r = plant.slip_r & ~lanes
+    plant.slip_l = plant.slip_l & ~lanes
     ctl.kill(lanes)
 
 
 def _numba_loop(
     plant: _BatchPlant, refs: _BatchReference, ctl: _BatchController, sc: Scenario, params: CaseParams,
     delay: I64 | None, n_ticks: int, win_start: float, record: bool, progress: ProgressFn | None,
-) -> tuple[F64, F64, I64, F64, F64, I64, B, F64, dict[str, np.ndarray]]:
+) -> tuple[F64, F64, I64, F64, F64, I64, B, F64, dict[str, np.ndarray], I64]:
     """run_batch's loop on sim.batch_numba: every per-lane value comes from the numpy
     set-up above, so both engines start from the same bits."""
     from sim import batch_numba as bn
@@ -880,12 +1017,13 @@ def _numba_loop(
     spec = sc.trajectory
     traj = params.trajectory or {}
     dl, du = plant._dyn_loaded, plant._dyn_unloaded
-    keys = ("rf_r", "rf_l", "inv_rm", "inv_rJ", "b_minus", "b_plus")
+    keys = ("rf_r", "rf_l", "inv_rm", "inv_rJ", "b_minus", "b_plus", "rmun_r", "rmun_l")
     eg, sg, kin = ctl.eso, ctl.smc, ctl.kin
     cols: dict[str, Any] = {
         "r": plant.r, "ir": plant.inv_r, "b": plant.b, "M1": plant.M1, "M2": plant.M2, "dg": plant.dg, "ag": plant.ag,
         "dsg": plant.dsg, "dcg": plant.dcg, "x0": plant.x, "y0": plant.y, "th0": plant.th, "v0": plant.v, "w0": plant.w,
-        "load_step": plant.load_step_s,
+        "load_step": plant.load_step_s, "tq_max": math.inf if plant.tq_max is None else plant.tq_max,
+        "inv_iw": plant.inv_iw,
         **{f"{a}_L": dl[k] for a, k in zip(bn.DYN, keys, strict=True)},
         **{f"{a}_U": du[k] for a, k in zip(bn.DYN, keys, strict=True)},
         "rx0": spec.x0_m, "ry0": spec.y0_m, "rth0": spec.theta0_rad,
@@ -912,13 +1050,14 @@ def _numba_loop(
     giv = {"n_ticks": n_ticks, "n_sub": n_sub, "ref_sub": refs.sub, "n_inner": ctl.n_inner,
            "baseline": int(ctl.kind == "baseline"), "pll": int(ctl.pll),
            "traj": bn.TRAJ_KINDS.index(spec.kind), "record": int(record),
-           "shared": int(not params.trajectory)}  # every lane the same trajectory: one reference heading
+           "shared": int(not params.trajectory),
+           "ilim": int(plant.tq_max is not None), "traction": int(plant.traction_mu is not None)}  # every lane the same trajectory: one reference heading
     gf = np.array([gfv[k] for k in bn.GF], dtype=np.float64)
     gi = np.array([giv[k] for k in bn.GI], dtype=np.int64)
     dly = np.zeros(n, dtype=np.int64) if delay is None else np.ascontiguousarray(delay, dtype=np.int64)
     ring = np.zeros((bn.LANE_BLOCK, 2, int(dly.max()) + 1), dtype=np.int64)  # per block lane: delayed counts
     out_f = np.zeros((5, n))
-    out_i = np.zeros((2, n), dtype=np.int64)
+    out_i = np.zeros((6, n), dtype=np.int64)  # last_above, n_sat, then substeps limited: ilim r/l, slip r/l
     diverged = np.zeros(n, dtype=np.bool_)
     shape = (n_ticks, n) if record else (1, 1)
     rec_f = np.zeros((9, *shape))
@@ -938,4 +1077,4 @@ def _numba_loop(
         for j, key in enumerate(("x", "y", "th", "v", "w", "xr", "yr", "ur", "ul")):
             tr[key] = rec_f[j]
         tr["er"], tr["el"], tr["sat"] = rec_i[0], rec_i[1], rec_b
-    return (out_f[0], out_f[1], out_i[0], out_f[2], out_f[3], out_i[1], diverged, out_f[4], tr)
+    return (out_f[0], out_f[1], out_i[0], out_f[2], out_f[3], out_i[1], diverged, out_f[4], tr, out_i[2:6])

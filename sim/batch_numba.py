@@ -38,8 +38,9 @@ AVAILABLE = numba is not None
 FP: tuple[str, ...] = (
     # plant (true robot)
     "r", "ir", "b", "M1", "M2", "dg", "ag", "dsg", "dcg", "x0", "y0", "th0", "v0", "w0", "load_step",
-    "rf_r_L", "rf_l_L", "irm_L", "irJ_L", "bm_L", "bp_L",
-    "rf_r_U", "rf_l_U", "irm_U", "irJ_U", "bm_U", "bp_U",
+    "tq_max", "inv_iw",
+    "rf_r_L", "rf_l_L", "irm_L", "irJ_L", "bm_L", "bp_L", "rmr_L", "rml_L",
+    "rf_r_U", "rf_l_U", "irm_U", "irJ_U", "bm_U", "bp_U", "rmr_U", "rml_U",
     # reference robot and trajectory
     "rx0", "ry0", "rth0", "tv", "tw", "tamp", "tperiod",
     # controller (nominal robot, gains, estimator)
@@ -47,12 +48,15 @@ FP: tuple[str, ...] = (
     "b01", "b02", "beta1", "beta2", "esig", "edel", "elin", "ssig", "sdel", "slin",
     "h1", "h2", "h3", "ilim", "kp", "ki", "k1", "k2", "k3",
 )
-DYN = ("rf_r", "rf_l", "irm", "irJ", "bm", "bp")  # the load-dependent dynamics (irm = 1/(r m), irJ = 1/(r J)), _L loaded, _U unloaded
+# the load-dependent dynamics (irm = 1/(r m), irJ = 1/(r J), rmr/rml = r mu_t N), _L loaded, _U unloaded
+DYN = ("rf_r", "rf_l", "irm", "irJ", "bm", "bp", "rmr", "rml")
+NDYN = len(DYN)
 # scalar floats of `gf`
 GF: tuple[str, ...] = ("dt", "outer_dt", "h", "hh", "h6", "inv_eps", "dist_amp", "dist_om", "dist_t0",
                        "ref_h", "win_start")
 # scalar ints of `gi`
-GI: tuple[str, ...] = ("n_ticks", "n_sub", "ref_sub", "n_inner", "baseline", "pll", "traj", "record", "shared")
+GI: tuple[str, ...] = ("n_ticks", "n_sub", "ref_sub", "n_inner", "baseline", "pll", "traj", "record", "shared",
+                       "ilim", "traction")
 TRAJ_KINDS = ("circle", "line", "figure8")
 
 _KERNEL: Any = None
@@ -73,8 +77,9 @@ ix = {name: i for i, name in enumerate(FP)}
 gx = {name: i for i, name in enumerate(GF)}
 gix = {name: i for i, name in enumerate(GI)}
 # column indices (numba freezes module globals as compile-time constants)
-(P_R, P_IR, P_B, P_M1, P_M2, P_DG, P_AG, P_DSG, P_DCG, P_X0, P_Y0, P_TH0, P_V0, P_W0, P_LS) = (
-    ix[k] for k in ("r", "ir", "b", "M1", "M2", "dg", "ag", "dsg", "dcg", "x0", "y0", "th0", "v0", "w0", "load_step"))
+(P_R, P_IR, P_B, P_M1, P_M2, P_DG, P_AG, P_DSG, P_DCG, P_X0, P_Y0, P_TH0, P_V0, P_W0, P_LS, P_TQMAX, P_IIW) = (
+    ix[k] for k in ("r", "ir", "b", "M1", "M2", "dg", "ag", "dsg", "dcg", "x0", "y0", "th0", "v0", "w0", "load_step",
+                    "tq_max", "inv_iw"))
 P_DYN_L = ix["rf_r_L"]
 P_DYN_U = ix["rf_r_U"]
 (P_RX0, P_RY0, P_RTH0, P_TV, P_TW, P_TAMP, P_TPER) = (
@@ -86,7 +91,7 @@ P_DYN_U = ix["rf_r_U"]
 (P_H1, P_H2, P_H3, P_ILIM, P_KP, P_KI, P_K1, P_K2, P_K3) = (
     ix[k] for k in ("h1", "h2", "h3", "ilim", "kp", "ki", "k1", "k2", "k3"))
 (G_DT, G_ODT, G_H, G_HH, G_H6, G_EPS, G_DAMP, G_DOM, G_DT0, G_RH, G_WIN) = (gx[k] for k in GF)
-(I_NT, I_NSUB, I_RSUB, I_NIN, I_BASE, I_PLL, I_TRAJ, I_REC, I_SHARED) = (gix[k] for k in GI)
+(I_NT, I_NSUB, I_RSUB, I_NIN, I_BASE, I_PLL, I_TRAJ, I_REC, I_SHARED, I_ILIM, I_TRAC) = (gix[k] for k in GI)
 
 
 
@@ -174,6 +179,47 @@ def accel(t: float, v: float, w: float, u_r: float, u_l: float, ir: float, b: fl
         tq_l = tq_l - damp * math.sin(2.0 * tau)
     return (tq_r + tq_l) * irm, (bm * tq_r + bp * tq_l) * irJ
 
+
+@_inline
+def torques(t: float, om_r: float, om_l: float, u_r: float, u_l: float, M1: float, M2: float, tqmax: float,
+            rf_r: float, rf_l: float, ieps: float, damp: float, dom: float, dt0: float) -> tuple[float, float]:
+    """sim.plant.Plant._torques (tqmax = inf without a current limit: the clamp is then a no-op)."""
+    tm_r = clip(M1 * u_r - M2 * om_r, -tqmax, tqmax)
+    tm_l = clip(M1 * u_l - M2 * om_l, -tqmax, tqmax)
+    tq_r = tm_r - rf_r * tanh(om_r * ieps)
+    tq_l = tm_l - rf_l * tanh(om_l * ieps)
+    if t >= dt0:
+        tau = dom * (t - dt0)
+        tq_r = tq_r - damp * math.sin(tau)
+        tq_l = tq_l - damp * math.sin(2.0 * tau)
+    return tq_r, tq_l
+
+
+@_inline
+def accel_wheels(t: float, v: float, w: float, om_r: float, om_l: float, u_r: float, u_l: float, slip_r: bool,
+                 slip_l: bool, sdir_r: float, sdir_l: float, ir: float, b: float, M1: float, M2: float,
+                 tqmax: float, rf_r: float, rf_l: float, irm: float, irJ: float, bm: float, bp: float, rmr: float,
+                 rml: float, iiw: float, ieps: float, damp: float, dom: float,
+                 dt0: float) -> tuple[float, float, float, float]:
+    """sim.plant.Plant._accel_wheels."""
+    if not slip_r:
+        om_r = (v + b * w) * ir
+    if not slip_l:
+        om_l = (v - b * w) * ir
+    tq_r, tq_l = torques(t, om_r, om_l, u_r, u_l, M1, M2, tqmax, rf_r, rf_l, ieps, damp, dom, dt0)
+    ar = 0.0
+    al = 0.0
+    if slip_r:
+        g = rmr * sdir_r
+        ar = (tq_r - g) * iiw
+        tq_r = g
+    if slip_l:
+        g = rml * sdir_l
+        al = (tq_l - g) * iiw
+        tq_l = g
+    return (tq_r + tq_l) * irm, (bm * tq_r + bp * tq_l) * irJ, ar, al
+
+
 def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: Any, out_i: Any, diverged: Any,
                ring: Any, rec_f: Any, rec_i: Any, rec_b: Any) -> None:
     """Lanes lo..hi-1 over all ticks: sim.batch.run_batch's loop, in blocks of LANE_BLOCK
@@ -200,6 +246,9 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     traj = gi[I_TRAJ]
     record = gi[I_REC] != 0
     shared = gi[I_SHARED] != 0
+    has_ilim = gi[I_ILIM] != 0
+    traction = gi[I_TRAC] != 0
+    limited = has_ilim or traction
     B = LANE_BLOCK
     # per-lane state of one block
     x = np.empty(B)
@@ -210,7 +259,17 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     pr = np.empty(B)
     pl = np.empty(B)
     loaded = np.empty(B, dtype=np.bool_)
-    dyn = np.empty((B, 6))
+    dyn = np.empty((B, NDYN))
+    slip_r = np.empty(B, dtype=np.bool_)  # limits (sim.plant): slipping wheels, their speeds, F's direction
+    slip_l = np.empty(B, dtype=np.bool_)
+    omw_r = np.empty(B)
+    omw_l = np.empty(B)
+    sdir_r = np.empty(B)
+    sdir_l = np.empty(B)
+    n_ilr = np.empty(B, dtype=np.int64)
+    n_ill = np.empty(B, dtype=np.int64)
+    n_slr = np.empty(B, dtype=np.int64)
+    n_sll = np.empty(B, dtype=np.int64)
     rx = np.empty(B)
     ry = np.empty(B)
     rth = np.empty(B)
@@ -266,8 +325,18 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             ls = p[P_LS]
             loaded[j] = ls != ls  # NaN: loaded from t = 0
             o = P_DYN_L if loaded[j] else P_DYN_U
-            for q in range(6):
+            for q in range(NDYN):
                 dyn[j, q] = p[o + q]
+            slip_r[j] = False
+            slip_l[j] = False
+            omw_r[j] = 0.0
+            omw_l[j] = 0.0
+            sdir_r[j] = 0.0
+            sdir_l[j] = 0.0
+            n_ilr[j] = 0
+            n_ill[j] = 0
+            n_slr[j] = 0
+            n_sll[j] = 0
             rx[j] = p[P_RX0]
             ry[j] = p[P_RY0]
             rth[j] = p[P_RTH0]
@@ -507,7 +576,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     p = fp[i0 + j]
                     if not loaded[j] and t_pl >= p[P_LS] - 1e-9:
                         loaded[j] = True
-                        for q in range(6):
+                        for q in range(NDYN):
                             dyn[j, q] = p[P_DYN_L + q]
                     ir = p[P_IR]
                     b = p[P_B]
@@ -526,6 +595,100 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     v1 = v[j]
                     w1 = w[j]
                     th1 = th[j]
+                    if limited:  # sim.plant.Plant._advance_limited, operation for operation
+                        tqmax = p[P_TQMAX]
+                        iiw = p[P_IIW]
+                        rmr = dyn[j, 6]
+                        rml = dyn[j, 7]
+                        roll_r = (v1 + b * w1) * ir
+                        roll_l = (v1 - b * w1) * ir
+                        o_r = omw_r[j] if slip_r[j] else roll_r
+                        o_l = omw_l[j] if slip_l[j] else roll_l
+                        if traction:
+                            tq_r, tq_l = torques(t_pl, o_r, o_l, ur, ul, M1, M2, tqmax, rf_r, rf_l, ieps, damp, dom,
+                                                 dt0)
+                            if not slip_r[j] and abs(tq_r) > rmr:
+                                slip_r[j] = True
+                                omw_r[j] = roll_r
+                                sdir_r[j] = math.copysign(1.0, tq_r)
+                            if not slip_l[j] and abs(tq_l) > rml:
+                                slip_l[j] = True
+                                omw_l[j] = roll_l
+                                sdir_l[j] = math.copysign(1.0, tq_l)
+                            if slip_r[j]:
+                                n_slr[j] += 1
+                            if slip_l[j]:
+                                n_sll[j] += 1
+                        if has_ilim:
+                            if abs(M1 * ur - M2 * o_r) > tqmax:
+                                n_ilr[j] += 1
+                            if abs(M1 * ul - M2 * o_l) > tqmax:
+                                n_ill[j] += 1
+                        sr = slip_r[j]
+                        sl = slip_l[j]
+                        dr_ = sdir_r[j]
+                        dl_ = sdir_l[j]
+                        or1 = omw_r[j]
+                        ol1 = omw_l[j]
+                        a1v, a1w, a1r, a1l = accel_wheels(t_pl, v1, w1, or1, ol1, ur, ul, sr, sl, dr_, dl_, ir, b, M1, M2,
+                                                          tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml, iiw, ieps,
+                                                          damp, dom, dt0)
+                        v2 = v1 + hh * a1v
+                        w2 = w1 + hh * a1w
+                        or2 = or1 + hh * a1r
+                        ol2 = ol1 + hh * a1l
+                        a2v, a2w, a2r, a2l = accel_wheels(t_pl + 0.5 * h, v2, w2, or2, ol2, ur, ul, sr, sl, dr_, dl_, ir,
+                                                          b, M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml,
+                                                          iiw, ieps, damp, dom, dt0)
+                        v3 = v1 + hh * a2v
+                        w3 = w1 + hh * a2w
+                        or3 = or1 + hh * a2r
+                        ol3 = ol1 + hh * a2l
+                        a3v, a3w, a3r, a3l = accel_wheels(t_pl + 0.5 * h, v3, w3, or3, ol3, ur, ul, sr, sl, dr_, dl_, ir,
+                                                          b, M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml,
+                                                          iiw, ieps, damp, dom, dt0)
+                        v4 = v1 + h * a3v
+                        w4 = w1 + h * a3w
+                        or4 = or1 + h * a3r
+                        ol4 = ol1 + h * a3l
+                        a4v, a4w, a4r, a4l = accel_wheels(t_pl + h, v4, w4, or4, ol4, ur, ul, sr, sl, dr_, dl_, ir, b,
+                                                          M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml, iiw,
+                                                          ieps, damp, dom, dt0)
+                        # sim.rk4.plant_substep_wheels's pose and wheels
+                        c1, s1 = math.cos(th1), math.sin(th1)
+                        c2, s2 = rotate(c1, s1, hh * w1, th1 + hh * w1)
+                        c3, s3 = rotate(c1, s1, hh * w2, th1 + hh * w2)
+                        c4, s4 = rotate(c1, s1, h * w3, th1 + h * w3)
+                        x1, y1 = qdot(c1, s1, v1, w1, dsg, dcg)
+                        x2, y2 = qdot(c2, s2, v2, w2, dsg, dcg)
+                        x3, y3 = qdot(c3, s3, v3, w3, dsg, dcg)
+                        x4, y4 = qdot(c4, s4, v4, w4, dsg, dcg)
+                        kv = v1 + 2.0 * v2 + 2.0 * v3 + v4
+                        kw = w1 + 2.0 * w2 + 2.0 * w3 + w4
+                        x[j] = x[j] + h6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
+                        y[j] = y[j] + h6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
+                        th[j] = th1 + h6 * kw
+                        vn = v1 + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
+                        wn = w1 + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
+                        v[j] = vn
+                        w[j] = wn
+                        if sr:
+                            pr[j] = pr[j] + h6 * (or1 + 2.0 * or2 + 2.0 * or3 + or4)
+                        else:
+                            pr[j] = pr[j] + h6 * (kv + b * kw) * ir
+                        if sl:
+                            pl[j] = pl[j] + h6 * (ol1 + 2.0 * ol2 + 2.0 * ol3 + ol4)
+                        else:
+                            pl[j] = pl[j] + h6 * (kv - b * kw) * ir
+                        omw_r[j] = or1 + h6 * (a1r + 2.0 * a2r + 2.0 * a3r + a4r)
+                        omw_l[j] = ol1 + h6 * (a1l + 2.0 * a2l + 2.0 * a3l + a4l)
+                        if traction:  # sim.plant.Plant._leave_modes
+                            rr = p[P_R]
+                            if sr and (rr * omw_r[j] - (vn + b * wn)) * dr_ <= 0.0:
+                                slip_r[j] = False
+                            if sl and (rr * omw_l[j] - (vn - b * wn)) * dl_ <= 0.0:
+                                slip_l[j] = False
+                        continue
                     a1v, a1w = accel(t_pl, v1, w1, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp, ieps, damp, dom, dt0)
                     v2 = v1 + hh * a1v
                     w2 = w1 + hh * a1w
@@ -618,6 +781,12 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     w[j] = 0.0
                     pr[j] = 0.0
                     pl[j] = 0.0
+                    slip_r[j] = False
+                    slip_l[j] = False
+                    omw_r[j] = 0.0
+                    omw_l[j] = 0.0
+                    sdir_r[j] = 0.0
+                    sdir_l[j] = 0.0
                     xo[j] = 0.0
                     yo[j] = 0.0
                     tho[j] = 0.0
@@ -648,6 +817,10 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             out_f[4, i] = div_at[j]
             out_i[0, i] = last_above[j]
             out_i[1, i] = n_sat[j]
+            out_i[2, i] = n_ilr[j]
+            out_i[3, i] = n_ill[j]
+            out_i[4, i] = n_slr[j]
+            out_i[5, i] = n_sll[j]
             diverged[i] = div[j]
 
 
@@ -675,7 +848,7 @@ def warm_up() -> float:
         n = 1
         fp = np.ones((n, len(FP)))
         k(0, n, fp, np.zeros(n, dtype=np.int64), np.ones(len(GF)), np.ones(len(GI), dtype=np.int64),
-          np.zeros((5, n)), np.zeros((2, n), dtype=np.int64), np.zeros(n, dtype=np.bool_),
+          np.zeros((5, n)), np.zeros((6, n), dtype=np.int64), np.zeros(n, dtype=np.bool_),
           np.zeros((LANE_BLOCK, 2, 1), dtype=np.int64), np.zeros((9, 1, 1)), np.zeros((2, 1, 1), dtype=np.int64),
           np.zeros((1, 1), dtype=np.bool_))
         COMPILE_S = time.perf_counter() - t0

@@ -297,6 +297,23 @@ def wheel_normal_loads_n(robot: RobotParams, ml_kg: float, d_m: float, alpha_rad
     return max(n_r, 0.0), max(n_l, 0.0)
 
 
+# RK4 on a real pole lambda is stable for h |lambda| < 2.785; kept below with a margin.
+MAX_SLIP_H_LAMBDA = 2.5
+
+
+def slip_min_substeps(robot: RobotParams, load: LoadOffset, drive: DriveParams, inner_hz: int) -> int:
+    """The fewest plant_substeps that keep RK4 stable on a slipping wheel's speed.
+
+    A slipping wheel obeys I_w om' = M1 u - M2 om - r f tanh(om / eps) - r mu_t N: its
+    stiffest pole is lambda = (M2 + r f / eps) / I_w (f the larger rolling friction, the
+    loaded or the unloaded robot's), and h lambda must stay within MAX_SLIP_H_LAMBDA."""
+    f_max = 0.0
+    for ml, d in ((load.ml_kg, load.d_m), (0.0, 0.0)):
+        f_max = max(f_max, *(robot.mu * n for n in wheel_normal_loads_n(robot, ml, d, load.alpha_rad)))
+    lam = (robot.M2_nms_per_rad + robot.r_m * f_max / drive.friction_smoothing_radps) / wheel_spin_inertia_kgm2(robot)
+    return max(1, math.ceil(lam / (inner_hz * MAX_SLIP_H_LAMBDA) - 1e-12))
+
+
 def motor_to_m1_m2(motor: MotorDatasheet) -> tuple[float, float]:
     """(M1 [N m/V], M2 [N m s/rad]) of eq. (2) from a datasheet motor (MotorDatasheet)."""
     m1 = motor.gear_efficiency * motor.gear_ratio * motor.torque_constant_nm_per_a / motor.winding_resistance_ohm

@@ -40,6 +40,7 @@ from sim.params import (
     RobotParams,
     SmcGains,
     motor_to_m1_m2,
+    slip_min_substeps,
 )
 
 if sys.version_info >= (3, 11):
@@ -307,6 +308,16 @@ def _parse(doc: dict[str, Any], src: str) -> Scenario:
         traj = TrajectorySpec(kind=kind, x0_m=x0, y0_m=y0, theta0_rad=th0,
                               amplitude_m=_get_num(tt, "amplitude_m", w, 0.1, 100.0),
                               period_s=_get_num(tt, "period_s", w, 1.0, 3600.0))
+
+    true_robot = robot if plant_robot is None else plant_robot
+    if true_robot.traction_mu is not None:
+        need = slip_min_substeps(true_robot, load, drive, rates.inner_hz)
+        if rates.plant_substeps < need:
+            key = "plant_robot" if plant_robot is not None and plant_robot.traction_mu is not None else "robot"
+            raise ConfigError(f"{p}rates.plant_substeps", rates.plant_substeps,
+                              f"an integer >= {need} with {key}.traction_mu set: a slipping wheel's speed "
+                              f"(inertia mw r^2 / 2, rolling friction smoothed by drive.friction_smoothing_radps) "
+                              f"needs that many RK4 steps per inner period to stay stable")
 
     load_step_s = None
     if "load_step" in doc:
