@@ -25,6 +25,16 @@ def _cmd_new(args: argparse.Namespace) -> int:
     return 0
 
 
+def _limits_line(f: Any, sc: Any) -> str:
+    ilim = sc.drive.current_limit_a
+    mu = sc.true_robot.traction_mu
+    amps = ("current: no [motor] to convert the torque" if f.demanded_current_a is None
+            else f"{f.demanded_current_a:.2f} A per motor")
+    return (f"  limits: the trajectory needs {amps} (drive.current_limit_a: "
+            f"{'off' if ilim is None else f'{ilim:g} A'}) and a ground force up to {f.demanded_traction_mu:.3f} x "
+            f"the wheel's normal load (traction_mu: {'off' if mu is None else f'{mu:g}'})")
+
+
 def _fmt_line(f: Any, sc: Any) -> list[str]:
     b01, b02 = f.b0
     verdict = "feasible" if f.feasible else "INFEASIBLE"
@@ -39,6 +49,7 @@ def _fmt_line(f: Any, sc: Any) -> list[str]:
         f"{f.demanded_accel_mps2:.2f} m/s^2, {f.demanded_voltage_v:.2f} V (exact inverse dynamics, loaded)",
         f"  encoder: {sc.drive.encoder_cpr} counts/rev at {sc.rates.inner_hz} Hz = {f.count_step_mps * 1e3:.1f} mm/s "
         f"per count step; inner rate for this encoder: {f.recommended_inner_hz} Hz",
+        _limits_line(f, sc),
         f"  verdict: {verdict}",
     ] + [f"  warning: {w}" for w in f.warnings]
 

@@ -42,8 +42,15 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     m = compute_metrics(res)
     from sim.feasibility import run_warnings
 
-    warnings = run_warnings(sc, t_s=res.t_s, saturated=res.saturated, window_start_s=m.window_start_s)
-    summary = jsonable({**m.to_dict(), "warnings": warnings, "scenario_params": asdict(sc)})
+    warnings = run_warnings(sc, t_s=res.t_s, saturated=res.saturated, window_start_s=m.window_start_s,
+                            time_current_limited_s=res.time_current_limited_s, time_slipping_s=res.time_slipping_s)
+    limits = {
+        "time_current_limited_r_s": res.time_current_limited_s[0],
+        "time_current_limited_l_s": res.time_current_limited_s[1],
+        "time_slipping_r_s": res.time_slipping_s[0],
+        "time_slipping_l_s": res.time_slipping_s[1],
+    }
+    summary = jsonable({**m.to_dict(), "warnings": warnings, "limits": limits, "scenario_params": asdict(sc)})
     if out is not None:
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
         np.savez_compressed(out / "timeseries.npz", allow_pickle=False, **res.arrays())

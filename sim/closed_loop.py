@@ -65,6 +65,10 @@ class SimResult:
     f0_true_v_mps2: F64
     f0_true_w_radps2: F64
     wall_time_s: float = field(default=0.0)
+    # (right, left) plant time over the whole run at the drive's current limit and slipping
+    # (sim.plant; zero with the limits off)
+    time_current_limited_s: tuple[float, float] = (0.0, 0.0)
+    time_slipping_s: tuple[float, float] = (0.0, 0.0)
 
     @property
     def position_error_m(self) -> F64:
@@ -72,7 +76,7 @@ class SimResult:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Every time series by name (for .npz / .csv)."""
-        skip = {"scenario", "controller", "wall_time_s"}
+        skip = {"scenario", "controller", "wall_time_s", "time_current_limited_s", "time_slipping_s"}
         return {k: v for k, v in self.__dict__.items() if k not in skip}
 
     def io_sequences(self) -> tuple[NDArray[np.int64], NDArray[np.int64], F64, F64]:
@@ -146,4 +150,6 @@ def simulate(
         u_r_v=a["ur"], u_l_v=a["ul"], saturated=np.asarray(sat, dtype=np.bool_),
         f0_true_v_mps2=a["f1"], f0_true_w_radps2=a["f2"],
         wall_time_s=time.perf_counter() - t_wall,
+        time_current_limited_s=(plant.time_current_limited_r_s, plant.time_current_limited_l_s),
+        time_slipping_s=(plant.time_slipping_r_s, plant.time_slipping_l_s),
     )

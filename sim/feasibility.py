@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from sim.params import nominal_b0
+from sim.params import nominal_b0, wheel_normal_loads_n
 from sim.reference import velocity_profile
 from sim.scenario import Scenario
 
@@ -44,6 +44,9 @@ class Feasibility:
     demanded_wheel_speed_radps: float  # max over the run of |v_r +/- b w_r| / r
     demanded_accel_mps2: float  # max |dv_r/dt|
     demanded_voltage_v: float  # max |u| of the exact inverse dynamics
+    # max motor current of the inverse dynamics, |M1 u - M2 om| / (eta N Kt) [A]; None without [motor]
+    demanded_current_a: float | None
+    demanded_traction_mu: float  # max over the run and both wheels of |ground force| / normal load
     count_step_mps: float  # rim speed of one count per inner period at the scenario's rate
     recommended_inner_hz: int
     feasible: bool
@@ -84,9 +87,28 @@ def recommended_inner_hz(sc: Scenario) -> int:
     return max(good) if good else min(eso)
 
 
+@dataclass(frozen=True, kw_only=True)
+class Demand:
+    """What following the reference exactly takes, per wheel, sampled at t_s (arrays)."""
+
+    t_s: np.ndarray
+    u_r_v: np.ndarray  # wheel voltages
+    u_l_v: np.ndarray
+    motor_r_nm: np.ndarray  # motor torque at the wheel, M1 u - M2 om (before rolling friction)
+    motor_l_nm: np.ndarray
+    force_r_n: np.ndarray  # ground force on the robot, torque net of friction / r
+    force_l_n: np.ndarray
+
+
 def demanded_voltages(sc: Scenario, *, dt_s: float = 0.005) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(t, u_r, u_l): wheel voltages that make the loaded plant follow the reference's
     (v_r(t), w_r(t)) exactly: sim.plant's vdot/wdot equations solved for the torques."""
+    dm = demand(sc, dt_s=dt_s)
+    return dm.t_s, dm.u_r_v, dm.u_l_v
+
+
+def demand(sc: Scenario, *, dt_s: float = 0.005) -> Demand:
+    """The inverse dynamics of demanded_voltages with the torques and ground forces kept."""
     rb, ld = sc.robot, sc.load
     vel = velocity_profile(sc.trajectory)
     n = max(3, round(sc.duration_s / dt_s) + 1)
@@ -107,9 +129,51 @@ def demanded_voltages(sc: Scenario, *, dt_s: float = 0.005) -> tuple[np.ndarray,
     f_l = base * (b + dsa) + rb.mu * rb.mw_kg * rb.g_mps2
     om_r = (v + b * w) / r
     om_l = (v - b * w) / r
-    u_r = (t_r + r * f_r * np.sign(om_r) + rb.M2_nms_per_rad * om_r) / rb.M1_nm_per_v
-    u_l = (t_l + r * f_l * np.sign(om_l) + rb.M2_nms_per_rad * om_l) / rb.M1_nm_per_v
-    return t, u_r, u_l
+    tm_r = t_r + r * f_r * np.sign(om_r)
+    tm_l = t_l + r * f_l * np.sign(om_l)
+    u_r = (tm_r + rb.M2_nms_per_rad * om_r) / rb.M1_nm_per_v
+    u_l = (tm_l + rb.M2_nms_per_rad * om_l) / rb.M1_nm_per_v
+    return Demand(t_s=t, u_r_v=u_r, u_l_v=u_l, motor_r_nm=tm_r, motor_l_nm=tm_l, force_r_n=t_r / r, force_l_n=t_l / r)
+
+
+def _first_over(t_s: np.ndarray, x: np.ndarray, limit: float) -> float | None:
+    over = np.nonzero(np.abs(x) > limit)[0]
+    return float(t_s[over[0]]) if over.size else None
+
+
+def limit_demand_warnings(sc: Scenario, dm: Demand) -> tuple[float | None, float, list[str]]:
+    """(peak current [A] or None without [motor], peak force / normal load, warnings): where
+    following the reference exactly needs more current than drive.current_limit_a or more
+    ground force than traction_mu times the wheel's static normal load, naming the wheel
+    and the first time."""
+    out: list[str] = []
+    amps: float | None = None
+    mot = sc.motor
+    if mot is not None:
+        per_a = mot.gear_efficiency * mot.gear_ratio * mot.torque_constant_nm_per_a  # wheel N m per A
+        i_r, i_l = dm.motor_r_nm / per_a, dm.motor_l_nm / per_a
+        amps = float(max(np.abs(i_r).max(), np.abs(i_l).max()))
+        ilim = sc.drive.current_limit_a
+        if ilim is not None:
+            for wheel, i in (("right", i_r), ("left", i_l)):
+                t0 = _first_over(dm.t_s, i, ilim)
+                if t0 is not None:
+                    out.append(f"over the current limit: following the reference needs {float(np.abs(i).max()):.2f} A "
+                               f"at the {wheel} wheel (first at t = {t0:.2f} s) against drive.current_limit_a = "
+                               f"{ilim:g} A; the torque will saturate there")
+    n_r, n_l = wheel_normal_loads_n(sc.robot, sc.load.ml_kg, sc.load.d_m, sc.load.alpha_rad)
+    ratios = [np.abs(f) / n if n > 0 else np.where(f != 0, np.inf, 0.0)
+              for f, n in ((dm.force_r_n, n_r), (dm.force_l_n, n_l))]
+    need_mu = float(max(ratios[0].max(), ratios[1].max()))
+    mu = sc.true_robot.traction_mu
+    if mu is not None:
+        for wheel, f, n in (("right", dm.force_r_n, n_r), ("left", dm.force_l_n, n_l)):
+            t0 = _first_over(dm.t_s, f, mu * n)
+            if t0 is not None:
+                out.append(f"over traction: following the reference needs {float(np.abs(f).max()):.1f} N of ground "
+                           f"force at the {wheel} wheel (first at t = {t0:.2f} s) against traction_mu x normal load = "
+                           f"{mu:g} x {n:.1f} N = {mu * n:.1f} N; that wheel will slip")
+    return amps, need_mu, out
 
 
 def analyse(sc: Scenario) -> Feasibility:
@@ -119,7 +183,8 @@ def analyse(sc: Scenario) -> Feasibility:
     top_om = rb.M1_nm_per_v * dr.supply_v / rb.M2_nms_per_rad if rb.M2_nms_per_rad > 0 else math.inf
     top_acc = 2.0 * rb.M1_nm_per_v * dr.supply_v / (rb.r_m * m)
     vel = velocity_profile(sc.trajectory)
-    t, u_r, u_l = demanded_voltages(sc)
+    dm = demand(sc)
+    t, u_r, u_l = dm.t_s, dm.u_r_v, dm.u_l_v
     vw = np.array([vel(float(x)) for x in t])
     om = np.maximum(np.abs(vw[:, 0] + rb.b_m * vw[:, 1]), np.abs(vw[:, 0] - rb.b_m * vw[:, 1])) / rb.r_m
     dem_om = float(om.max())
@@ -146,10 +211,13 @@ def analyse(sc: Scenario) -> Feasibility:
             f"{sc.gains.eso.beta1_per_s / sc.rates.inner_hz:.2f}, limit {MAX_BETA1_T}); "
             f"rates.inner_hz = {rec} suits this encoder (check with `ddmr study rates --cpr {dr.encoder_cpr}`)"
         )
+    amps, need_mu, lim_warn = limit_demand_warnings(sc, dm)
+    warnings += lim_warn
     return Feasibility(
         scenario=sc.name, b0=(b01, b02), supply_v=dr.supply_v,
         top_wheel_speed_radps=top_om, top_speed_mps=top_om * rb.r_m, top_accel_mps2=top_acc,
         demanded_wheel_speed_radps=dem_om, demanded_accel_mps2=dem_acc, demanded_voltage_v=dem_u,
+        demanded_current_a=amps, demanded_traction_mu=need_mu,
         count_step_mps=step, recommended_inner_hz=rec, feasible=feasible, warnings=tuple(warnings),
     )
 
@@ -170,8 +238,28 @@ def time_saturated_in_window_s(t_s: np.ndarray, saturated: np.ndarray, dt_s: flo
     return float(np.count_nonzero(np.asarray(saturated)[m]) * dt_s)
 
 
-def run_warnings(sc: Scenario, *, t_s: np.ndarray, saturated: np.ndarray, window_start_s: float) -> list[str]:
-    """The warnings a run prints: the scenario's (analyse) and time at the voltage limit."""
+def limit_warnings(sc: Scenario, time_current_limited_s: tuple[float, float],
+                   time_slipping_s: tuple[float, float]) -> list[str]:
+    """A run's warnings for any time (whole run) at the drive's current limit or slipping."""
+    out: list[str] = []
+    ilim = sc.drive.current_limit_a
+    if ilim is not None and max(time_current_limited_s) > 0.0:
+        r, lft = time_current_limited_s
+        out.append(f"at the current limit (+/-{ilim:g} A) for {r:.3f} s (right wheel) and {lft:.3f} s (left) "
+                   f"of the run: the wheel torque saturated, which the controller does not see")
+    mu = sc.true_robot.traction_mu
+    if mu is not None and max(time_slipping_s) > 0.0:
+        r, lft = time_slipping_s
+        out.append(f"wheels slipping (traction_mu {mu:g}) for {r:.3f} s (right) and {lft:.3f} s (left) of the run: "
+                   f"the encoders measured the wheels, not the ground, and odometry drifted")
+    return out
+
+
+def run_warnings(sc: Scenario, *, t_s: np.ndarray, saturated: np.ndarray, window_start_s: float,
+                 time_current_limited_s: tuple[float, float] = (0.0, 0.0),
+                 time_slipping_s: tuple[float, float] = (0.0, 0.0)) -> list[str]:
+    """The warnings a run prints: the scenario's (analyse), time at the voltage limit, and
+    time at the current limit or slipping (limit_warnings)."""
     dt = sc.rates.inner_dt_s
     window = float(np.count_nonzero(t_s >= window_start_s - 1e-12) * dt)
     out = list(analyse(sc).warnings)
@@ -179,4 +267,4 @@ def run_warnings(sc: Scenario, *, t_s: np.ndarray, saturated: np.ndarray, window
                            sc.drive.supply_v, window_start_s)
     if w is not None:
         out.append(w)
-    return out
+    return out + limit_warnings(sc, time_current_limited_s, time_slipping_s)

@@ -102,6 +102,11 @@ SECTIONS: tuple[SectionSpec, ...] = (
         K(key="I1_kgm2", unit="kg m^2", lo=0.0, hi=100.0,
           meaning="body moment of inertia about P_o (not given by the paper; a box a x c: m1 (a^2 + c^2) / 12)"),
         K(key="I2_kgm2", unit="kg m^2", lo=0.0, hi=100.0, meaning="load moment of inertia about its own centroid"),
+        K(key="traction_mu", unit="-", lo=0.0, hi=5.0, lo_open=True,
+          meaning="wheel-ground friction coefficient: a wheel whose ground force would exceed this times its static "
+                  "normal load slips, and its encoder then measures the spinning wheel (docs/ALGORITHM.md, the plant); "
+                  "left out: the wheels never slip. A file whose rates.plant_substeps are too few for a slipping "
+                  "wheel's RK4 is rejected, naming the fewest that do"),
     ), note="The controllers' nominal model uses the unloaded robot from this table (b0 below)."),
     SectionSpec(name="motor", title="Datasheet motor, instead of M1/M2", required=False,
                 params_class=MotorDatasheet, keys=(
@@ -195,6 +200,9 @@ SECTIONS: tuple[SectionSpec, ...] = (
           meaning="simulated Coulomb friction sign is tanh(omega / this)"),
         K(key="feedback_delay_ticks", unit="ticks", lo=0, hi=MAX_FEEDBACK_DELAY_TICKS, integer=True,
           meaning="simulated transport delay: the controller sees the counts sampled this many inner ticks ago"),
+        K(key="current_limit_a", unit="A", lo=0.0, hi=1000.0, lo_open=True,
+          meaning="the drive clamps each motor's current to +/- this, so the wheel torque saturates at "
+                  "eta N Kt I_max (docs/ALGORITHM.md, the plant); needs [motor]; left out: no current limit"),
     )),
     SectionSpec(name="estimator", title="Wheel-speed estimator", required=False, params_class=EstimatorParams, keys=(
         K(key="kind", unit="", choices=("pll", "count-difference"),
@@ -252,7 +260,7 @@ def default_of(sec: SectionSpec, key: KeySpec) -> object:
 
 def _fmt_default(v: object) -> str:
     if v is None:
-        return "required"
+        return "off"
     if isinstance(v, float):
         return f"{v:g}"
     return str(v)
@@ -325,6 +333,12 @@ def markdown() -> str:
         "  plant needs to follow it exactly (inverse dynamics of eq. (3) + (2) with friction).",
         "- feasibility: infeasible when that voltage exceeds the supply, or the demanded",
         "  wheel speed exceeds the top wheel speed.",
+        "- limits: the motor current of that inverse dynamics, (M1 u - M2 omega) / (eta N Kt)",
+        "  (with `[motor]`), and the ground force each wheel needs, its torque net of rolling",
+        "  friction over r, as a multiple of the wheel's static normal load. A warning names the",
+        "  wheel and the first time where the current exceeds `drive.current_limit_a` or the",
+        "  force exceeds `robot.traction_mu` times the normal load (the verdict stays feasible:",
+        "  the plant then clamps the torque or lets the wheel slip).",
         "- the inner rate the encoder calls for: the scenario's own `rates.inner_hz` if one",
         "  count per inner period is at most 30 mm/s at the rim (r 2 pi inner_hz / encoder_cpr)",
         "  and beta1 / inner_hz <= 1.5, else the highest of 200, 500, 1000, 2000 Hz that is.",
@@ -335,8 +349,9 @@ def markdown() -> str:
         "",
         "Warnings (one `warning:` line each in `ddmr scenario check`, `ddmr sim` and",
         "`ddmr hil run`, and the `warnings` list of their JSON): an infeasible trajectory, less",
-        "than 20 % voltage headroom, a poor encoder/rate pairing, and (runs only) more than 1 %",
-        "of the metrics window at the voltage limit. `ddmr scenario check` exits 1 when the",
+        "than 20 % voltage headroom, a poor encoder/rate pairing, a reference over the current",
+        "limit or the traction, and (runs only) more than 1 % of the metrics window at the",
+        "voltage limit and (`ddmr sim`) any time at the current limit or slipping. `ddmr scenario check` exits 1 when the",
         "trajectory is infeasible, 2 when the file is invalid.",
         "",
         "## Your own robot, step by step",

@@ -22,6 +22,8 @@ PAPER_MOTOR = MotorDatasheet(
 )
 # Shown (commented out) for the keys of the trajectory kinds a scenario does not use.
 _OTHER_KIND_EXAMPLES: dict[str, object] = {"v_mps": 0.4, "w_radps": 0.6, "amplitude_m": 1.2, "period_s": 20.0}
+# Shown (commented out) for the limits a scenario leaves off (sim.params: None).
+_OFF_EXAMPLES: dict[str, object] = {"traction_mu": 0.6, "current_limit_a": 10.0}
 
 
 def _value(v: object) -> str:
@@ -91,7 +93,7 @@ def _example_values(sc: Scenario, name: str) -> dict[str, object]:
 def _comment(sec: SectionSpec, k: KeySpec) -> str:
     unit = f" [{k.unit}]" if k.unit else ""
     dflt = default_of(sec, k)
-    tail = "required" if k.required or dflt is None else f"default {_value(dflt)}"
+    tail = "required" if k.required else "default off (key left out)" if dflt is None else f"default {_value(dflt)}"
     kinds = f"; {'/'.join(k.kinds)} only" if k.kinds else ""
     return f"# {k.key}{unit}: {k.meaning}. {k.range_text()}, {tail}{kinds}"
 
@@ -125,6 +127,8 @@ def scenario_toml(sc: Scenario, *, header: tuple[str, ...] = ()) -> str:
             v = vals.get(k.key)
             if sec.name == "trajectory" and off:
                 v = _OTHER_KIND_EXAMPLES.get(k.key, v)
+            if v is None and k.key in _OFF_EXAMPLES:  # an optional limit left off: shown commented out
+                off, v = True, _OFF_EXAMPLES[k.key]
             if v is None:
                 continue
             lines.append(f"{'# ' if off else ''}{k.key} = {_value(v)}")

@@ -78,7 +78,7 @@ def _doc_with(sec: SectionSpec, key: KeySpec, value: object) -> str:
     """figure8 (or paper-a for circle/line keys) with one key set to value."""
     base = "figure8" if not key.kinds or "figure8" in key.kinds else "paper-a"
     doc: dict[str, Any] = tomllib.loads((ROOT / "sim" / "scenarios" / f"{base}.toml").read_text())
-    if sec.name == "motor":
+    if sec.name == "motor" or key.key == "current_limit_a":  # the current limit needs the datasheet
         doc["motor"] = dict(_MOTOR)
     if sec.name == "disturbance":
         doc["disturbance"] = {"kind": "wheel-torque-sine", "amplitude_nm": 0.3, "frequency_hz": 0.5, "start_s": 8.0}
