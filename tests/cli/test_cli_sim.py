@@ -76,3 +76,24 @@ def test_paper(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert "| paper-a | eso-smc |" in md and "| paper-b | eso-smc |" in md
     for f in ("fig4a_xy.png", "fig4a_errors.png", "fig4b_xy.png", "fig4b_errors.png"):
         assert (tmp_path / f).stat().st_size > 0
+
+
+def test_sim_summary_reports_time_at_the_limits(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """paper-a with a 1 A current limit (the paper's motor) on a 0.05 traction floor."""
+    text = (ROOT / "sim" / "scenarios" / "paper-a.toml").read_text(encoding="utf-8")
+    text += ("\n[motor]\ntorque_constant_nm_per_a = 0.05\nback_emf_v_per_radps = 0.05\n"
+             "winding_resistance_ohm = 2.34375\ngear_ratio = 30.0\n"
+             "[drive]\ncurrent_limit_a = 1.0\n[robot]\ntraction_mu = 0.05\n")
+    path = tmp_path / "slippery.toml"
+    path.write_text(text, encoding="utf-8")
+    assert main(["sim", "--scenario", str(path), "--duration", "0.5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    lim = out["limits"]
+    assert set(lim) == {"time_current_limited_r_s", "time_current_limited_l_s", "time_slipping_r_s", "time_slipping_l_s"}
+    assert all(0.0 < v <= 0.5 for v in lim.values())
+    assert any(w.startswith("at the current limit (+/-1 A)") for w in out["warnings"])
+    assert any(w.startswith("wheels slipping (traction_mu 0.05)") for w in out["warnings"])
+    assert main(["sim", "--scenario", "paper-a", "--duration", "0.2", "--json"]) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert set(plain["limits"].values()) == {0.0}
+    assert not [w for w in plain["warnings"] if "current limit" in w or "slipping" in w]
