@@ -45,7 +45,12 @@ from collections import deque
 from typing import NamedTuple
 
 from sim.encoder import counts_from_angle
-from sim.params import motor_torque_limit_nm, nominal_b0, wheel_normal_loads_n, wheel_spin_inertia_kgm2
+from sim.params import (
+    motor_torque_limit_nm,
+    nominal_b0,
+    wheel_normal_loads_n,
+    wheel_spin_inertia_kgm2,
+)
 from sim.rk4 import plant_substep, plant_substep_wheels, rotate
 from sim.scenario import Scenario
 
