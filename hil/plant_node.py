@@ -221,6 +221,8 @@ class PlantStats:
     rx: dict[str, int] | None = None
     tick_period: dict[str, float] | None = None
     tick_lateness: dict[str, float] | None = None
+    # the plant's time at the drive's current limit and slipping, per wheel [s] (sim.plant)
+    limits: dict[str, float] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -836,6 +838,11 @@ class PlantNode:
         self.stats.final_state = self.state.name
         self.stats.rx = self.rx.counters.as_dict()
         self.stats.tick_period = self._periods.stats().as_dict()
+        p = self.plant
+        self.stats.limits = {
+            "time_current_limited_r_s": p.time_current_limited_r_s, "time_current_limited_l_s": p.time_current_limited_l_s,
+            "time_slipping_r_s": p.time_slipping_r_s, "time_slipping_l_s": p.time_slipping_l_s,
+        }
         return self.stats
 
     def record_arrays(self) -> dict[str, np.ndarray]:

@@ -618,12 +618,17 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
         plant_stats=ps, controller_stats=cs,
         end_reason=cs.get("end_reason", ""),
     )
-    from sim.feasibility import analyse, run_warnings
+    from sim.feasibility import analyse, limit_warnings, run_warnings
 
     summary["warnings"] = (
         run_warnings(scenario, t_s=result.t_s, saturated=result.saturated, window_start_s=metrics.window_start_s)
         if result is not None and metrics is not None else list(analyse(scenario).warnings)
     )
+    plim = ps.get("limits") or {}
+    if plim:  # the drive emulator's plant (hil.plant_node.PlantStats.limits)
+        summary["warnings"] += limit_warnings(
+            scenario, (plim["time_current_limited_r_s"], plim["time_current_limited_l_s"]),
+            (plim["time_slipping_r_s"], plim["time_slipping_l_s"]))
     reference: SimResult | None = None
     n_ref = min(n_steps, steps)  # a stopped run is compared over the steps it made
     if cfg.inprocess_reference and n_ref > 0:

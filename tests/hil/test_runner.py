@@ -174,3 +174,24 @@ class TestRunnerVcan(TestRunnerVirtual):
     bus = "socketcan"
     lockstep_s = 0.4
     realtime_s = 2.0
+
+
+def test_lockstep_plant_emulator_has_the_plant_limits(tmp_path: Path) -> None:
+    """The drive emulator runs sim.plant, limits included: a lockstep run with a current limit
+    and a slippery floor still matches the in-process run, and reports the time limited."""
+    text = (Path(__file__).resolve().parents[2] / "sim" / "scenarios" / "paper-a.toml").read_text(encoding="utf-8")
+    text += ("\n[motor]\ntorque_constant_nm_per_a = 0.05\nback_emf_v_per_radps = 0.05\n"
+             "winding_resistance_ohm = 2.34375\ngear_ratio = 30.0\n"
+             "[drive]\ncurrent_limit_a = 1.0\n[robot]\ntraction_mu = 0.1\n")
+    path = tmp_path / "slippery.toml"
+    path.write_text(text, encoding="utf-8")
+    s = run_hil(HilRunConfig(bus="virtual", out_dir=tmp_path / "lim", scenario=str(path), mode="lockstep",
+                             duration_s=0.6)).summary
+    assert s["matches_inprocess"] is True, {k: s.get(k) for k in ("first_mismatch_step", "end_reason")}
+    lim = s["plant_stats"]["limits"]  # type: ignore[index]
+    assert min(lim.values()) > 0.0
+    assert any(w.startswith("wheels slipping (traction_mu 0.1)") for w in s["warnings"])  # type: ignore[attr-defined]
+    plain = run_hil(HilRunConfig(bus="virtual", out_dir=tmp_path / "plain", scenario="paper-a", mode="lockstep",
+                                 duration_s=0.6)).summary
+    assert set(plain["plant_stats"]["limits"].values()) == {0.0}  # type: ignore[index]
+    assert plain["rms_position_error_m"] != s["rms_position_error_m"]
