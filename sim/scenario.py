@@ -40,6 +40,7 @@ from sim.params import (
     RobotParams,
     SmcGains,
     motor_to_m1_m2,
+    slip_min_substeps,
 )
 from sim.route import (
     J_MAX_DEFAULT_MPS3,
@@ -230,7 +231,7 @@ def _dataclass_section(cls: type, tbl: object, where: str) -> Any:
     kwargs: dict[str, Any] = {}
     for key, v in t.items():
         default = names[key].default
-        if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
+        if (isinstance(default, float) or default is None) and isinstance(v, int) and not isinstance(v, bool):
             v = float(v)
         kwargs[key] = v
     # validate() checks every field's type, finiteness and range, and its message names
@@ -372,6 +373,10 @@ def _parse(doc: dict[str, Any], src: str, base_dir: Path | None = None) -> Scena
     )
     rates = _dataclass_section(Rates, doc.get("rates", {}), f"{p}rates")
     drive = _dataclass_section(DriveParams, doc.get("drive", {}), f"{p}drive")
+    if drive.current_limit_a is not None and motor is None:
+        raise ConfigError(f"{p}drive.current_limit_a", drive.current_limit_a,
+                          "no value without a [motor] section: the wheel torque at the limit is "
+                          "eta N Kt I_max, from the datasheet's torque constant, gear ratio and efficiency")
     estimator = _dataclass_section(EstimatorParams, doc.get("estimator", {}), f"{p}estimator")
     estimator.validate(f"{p}estimator", inner_hz=rates.inner_hz)
 
@@ -400,6 +405,16 @@ def _parse(doc: dict[str, Any], src: str, base_dir: Path | None = None) -> Scena
     if "trajectory" not in doc:
         raise ConfigError(f"{p}trajectory", "<missing>", f"required table with kind in {TRAJECTORY_KINDS}")
     traj = _parse_trajectory(doc["trajectory"], f"{p}trajectory", load, base_dir)
+
+    true_robot = robot if plant_robot is None else plant_robot
+    if true_robot.traction_mu is not None:
+        need = slip_min_substeps(true_robot, load, drive, rates.inner_hz)
+        if rates.plant_substeps < need:
+            key = "plant_robot" if plant_robot is not None and plant_robot.traction_mu is not None else "robot"
+            raise ConfigError(f"{p}rates.plant_substeps", rates.plant_substeps,
+                              f"an integer >= {need} with {key}.traction_mu set: a slipping wheel's speed "
+                              f"(inertia mw r^2 / 2, rolling friction smoothed by drive.friction_smoothing_radps) "
+                              f"needs that many RK4 steps per inner period to stay stable")
 
     load_step_s = None
     if "load_step" in doc:

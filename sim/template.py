@@ -27,6 +27,8 @@ _OTHER_KIND_EXAMPLES: dict[str, object] = {
     "j_max_mps3": 1.0, "a_lat_max_mps2": 0.3, "w_max_radps": 1.0, "corner_radius_m": 0.3, "route_point": "axle",
 }
 _ROUTE_LIMITS = ("v_max_mps", "a_max_mps2", "j_max_mps3", "a_lat_max_mps2", "w_max_radps")
+# Shown (commented out) for the limits a scenario leaves off (sim.params: None).
+_OFF_EXAMPLES: dict[str, object] = {"traction_mu": 0.6, "current_limit_a": 10.0}
 
 
 def _value(v: object) -> str:
@@ -107,9 +109,14 @@ def _example_values(sc: Scenario, name: str) -> dict[str, object]:
 def _comment(sec: SectionSpec, k: KeySpec) -> str:
     unit = f" [{k.unit}]" if k.unit else ""
     dflt = default_of(sec, k)
-    tail = "required" if k.required or dflt is None else f"default {_value(dflt)}"
-    if k.default_text and not k.required:
+    if k.required:
+        tail = "required"
+    elif k.default_text:
         tail = f"default {k.default_text}"
+    elif dflt is None:
+        tail = "default off (key left out)" if k.key in _OFF_EXAMPLES else "required"
+    else:
+        tail = f"default {_value(dflt)}"
     kinds = f"; {'/'.join(k.kinds)} only" if k.kinds else ""
     return f"# {k.key}{unit}: {k.meaning}. {k.range_text()}, {tail}{kinds}"
 
@@ -145,6 +152,8 @@ def scenario_toml(sc: Scenario, *, header: tuple[str, ...] = ()) -> str:
             v = vals.get(k.key)
             if sec.name == "trajectory" and off:
                 v = _OTHER_KIND_EXAMPLES.get(k.key, v)
+            if v is None and k.key in _OFF_EXAMPLES:  # an optional limit left off: shown commented out
+                off, v = True, _OFF_EXAMPLES[k.key]
             if v is None:
                 continue
             lines.append(f"{'# ' if off else ''}{k.key} = {_value(v)}")

@@ -83,7 +83,7 @@ def _doc_with(sec: SectionSpec, key: KeySpec, value: object) -> str:
     if base == "warehouse-aisle":
         # legs long enough for the largest corner_radius_m (100 m: a 90-degree blend needs 142 m of each)
         doc["trajectory"]["points_m"] = [[0.0, 0.0], [300.0, 0.0], [300.0, 300.0]]
-    if sec.name == "motor":
+    if sec.name == "motor" or key.key == "current_limit_a":  # the current limit needs the datasheet
         doc["motor"] = dict(_MOTOR)
     if sec.name == "disturbance":
         doc["disturbance"] = {"kind": "wheel-torque-sine", "amplitude_nm": 0.3, "frequency_hz": 0.5, "start_s": 8.0}
