@@ -56,7 +56,8 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--max-position-deviation-mm", type=float, default=1.0, metavar="MM",
         help="target: fixed vs float max position deviation (default %(default)s; exit 1 above it, on an overflow, "
-        "or with the fixed tracking RMS more than 10 %% away from the float one)",
+        "or with the fixed tracking RMS more than 10 %% away from the float one and farther from it than the floor "
+        "run's max position deviation)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object with the headline figures")
     p.set_defaults(func=_cmd)

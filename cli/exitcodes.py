@@ -56,7 +56,8 @@ CHECKS: dict[str, str | None] = {
     "bench": None,
     "compare": "fixed point left its targets: an overflow event, or the max position deviation from "
                "float above `--max-position-deviation-mm` (default 1 mm), or the fixed tracking RMS more "
-               "than 10 % away from the float one",
+               "than 10 % away from the float one and farther from it than the floor run's max position deviation "
+               "(float against itself, start moved by 1 um)",
     "firmware build": None,
     "faults": "a fault case failed its asserted bound (`all_passed` false)",
     "conformance": "a case that ran failed its bound (`all_passed` false); cases not run (a real bus without the "

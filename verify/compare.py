@@ -236,6 +236,18 @@ def _window_text(r: CompareResult) -> str:
     return f"t >= {TRANSIENT_S:g} s" if TRANSIENT_S <= t_last else f"t = 0-{t_last:g} s, a run shorter than {TRANSIENT_S:g} s"
 
 
+def rms_error_floor_m(r: CompareResult) -> float:
+    """The absolute floor of the RMS target: the floor run's max position deviation.
+
+    Two runs on the same reference have tracking errors that differ, tick by tick, by at
+    most the distance between their robots, so their tracking RMS values differ by at most
+    the largest such distance (Minkowski). The floor run (float against itself, start moved
+    by 1 um) measures that distance for a perturbation no arithmetic causes: a fixed-vs-float
+    RMS difference within it is the closed loop's sensitivity, not quantisation. On a robot
+    that tracks to a few um the 10 % ratio alone would fail on that noise."""
+    return r.floor_max_position_deviation_m
+
+
 def compare_targets(r: CompareResult, *, max_position_deviation_m: float = TARGET_MAX_POSITION_DEVIATION_M
                     ) -> list[tuple[str, str, bool]]:
     """Pass/fail against the stated targets, computed from the run: (summary key, text, passed).
@@ -243,11 +255,17 @@ def compare_targets(r: CompareResult, *, max_position_deviation_m: float = TARGE
     --max-position-deviation-mm replaces the first target)."""
     f, x = r.float_rms_position_error_m, r.fixed_rms_position_error_m
     ratio = abs(x / f - 1.0) if f > 0 else math.inf
+    floor = rms_error_floor_m(r)
+    within_ratio = ratio <= TARGET_RMS_RATIO
+    within_floor = abs(x - f) <= floor
+    verdict = ("within the ratio" if within_ratio else
+               "within the floor" if within_floor else "outside both")
     return [
         ("max_position_deviation", f"max position deviation {r.max_position_deviation_m * 1e3:.4f} mm <= "
          f"{max_position_deviation_m * 1e3:g} mm", r.max_position_deviation_m <= max_position_deviation_m),
-        ("fixed_over_float_rms_error", f"fixed tracking RMS within {TARGET_RMS_RATIO:.0%} of float: {x * 1e3:.4f} vs "
-         f"{f * 1e3:.4f} mm ({ratio:.2%})", ratio <= TARGET_RMS_RATIO),
+        ("fixed_over_float_rms_error", f"fixed tracking RMS within {TARGET_RMS_RATIO:.0%} of float, or within the "
+         f"floor run's max position deviation {floor * 1e3:.4f} mm of it: {x * 1e3:.4f} vs {f * 1e3:.4f} mm "
+         f"({ratio:.2%}, difference {abs(x - f) * 1e3:.4f} mm; {verdict})", within_ratio or within_floor),
         ("overflow_events", f"no overflow events: {r.overflow_events}", r.overflow_events == 0),
     ]
 

@@ -85,3 +85,26 @@ def test_a_saturating_robot_says_so(tmp_path: Path) -> None:
     md = report_markdown(r)
     assert r.saturation_events > 0  # its transient hits the 12 V supply
     assert f"with {r.saturation_events} fixed / {r.float_saturation_ticks} float ticks at the supply" in md
+
+
+def _rms_verdict(r: CompareResult, *, float_m: float, fixed_m: float, floor_m: float) -> bool:
+    import dataclasses
+
+    from verify.compare import compare_targets
+
+    moved = dataclasses.replace(r, float_rms_position_error_m=float_m, fixed_rms_position_error_m=fixed_m,
+                                floor_max_position_deviation_m=floor_m)
+    (verdict,) = [ok for key, _text, ok in compare_targets(moved) if key == "fixed_over_float_rms_error"]
+    return verdict
+
+
+def test_rms_target_has_the_floor_run_as_absolute_floor(short_compare: CompareResult) -> None:
+    """The trial's well-tuned robot: 0.0061 vs 0.0052 mm is 17 % apart but both sit below the
+    0.0105 mm floor, so it passes; a fixed run really worse (beyond 10 % and beyond the floor)
+    fails, and so does one 20 % off when the floor is smaller than the difference."""
+    assert _rms_verdict(short_compare, float_m=0.0052e-3, fixed_m=0.0061e-3, floor_m=0.0105e-3)
+    assert not _rms_verdict(short_compare, float_m=0.0052e-3, fixed_m=0.0200e-3, floor_m=0.0105e-3)
+    assert not _rms_verdict(short_compare, float_m=0.2000e-3, fixed_m=0.2400e-3, floor_m=0.0105e-3)
+    assert _rms_verdict(short_compare, float_m=0.2000e-3, fixed_m=0.2150e-3, floor_m=0.0105e-3)  # 7.5 %
+    md = report_markdown(short_compare)
+    assert f"floor run's max position deviation {short_compare.floor_max_position_deviation_m * 1e3:.4f} mm" in md
