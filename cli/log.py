@@ -15,7 +15,7 @@ from common.jsonutil import jsonable
 def _cmd_inspect(args: argparse.Namespace) -> int:
     from logtools.inspect import InspectConfig, format_report, inspect_log
 
-    cfg = InspectConfig(node_id=args.node_id, gap_factor=args.gap_factor)
+    cfg = InspectConfig(node_id=args.node_id, gap_factor=args.gap_factor, timing=args.timing)
     cfg.validate()
     out = Path(args.out) if args.out is not None else None
     if out is not None:
@@ -56,7 +56,8 @@ def register(subparsers: Any) -> None:
             "communication) and DriveControl requests, every clear request (CLEAR_FAULT, OPERATOR_CLEAR) with "
             "the drive's answer (refusals with their reason), the drive's DriveIdentity and DriveConstants "
             "(the last of each and every change). "
-            "Exit 0 when frames of the node were seen, every one valid, with no counter or cycle-time gap "
+            "Exit 0 when frames of the node were seen, every one valid, with no counter gap, no cycle-time gap "
+            "in a realtime log (a lockstep log has no fixed period: its gaps are listed, not findings) "
             "and no finding (an identity or constants change without a reboot, a hardware fault left on a "
             "bare CLEAR_FAULT, CLEAR_FAULTs beyond the controller's retry limit); 1 when something was "
             "found or nothing of the node was seen; 2 when the file cannot be read."
@@ -69,6 +70,10 @@ def register(subparsers: Any) -> None:
     ins.add_argument("--node-id", type=int, default=1, metavar="N", help="the node whose frames are checked (default 1)")
     ins.add_argument("--gap-factor", type=float, default=3.0, metavar="F",
                      help="an interval longer than F x the message's median cycle time is a gap (default 3)")
+    ins.add_argument("--timing", choices=("auto", "lockstep", "realtime"), default="auto",
+                     help="realtime: cycle-time gaps are findings; lockstep: listed only (no fixed period); auto "
+                     "(default): lockstep when the drive's DriveIdentity announces a saturated watchdog (255 ms, "
+                     "as the lockstep emulator and C node do), else realtime")
     ins.set_defaults(func=_cmd_inspect)
 
 

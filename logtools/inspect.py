@@ -19,7 +19,10 @@ suffix: .log candump, .asc, .blf, .csv, .trc), then for one node's frames:
 - accepted frames are decoded with the DBC (cantools) into physical signals;
 - per message: count, cycle time p50/p99/max, and gaps (an interval longer than
   `gap_factor` x the message's median cycle time) with the ones longer than the drive's
-  watchdog counted as outages;
+  watchdog counted as outages; the gaps are findings only in a realtime log (a fixed
+  period): a lockstep run has none by design (each step waits for the other node), and
+  its drive says so, announcing a saturated watchdog (255 ms) in DriveIdentity;
+  `InspectConfig.timing` overrides what the log says;
 - command-to-feedback latency (the drive echoes the counter of the command it applied:
   hil.timing.EchoLatencyTracker) and feedback-to-command latency (the controller's
   response time);
@@ -82,6 +85,11 @@ from sim.params import check_int, check_range
 
 READ_SUFFIXES: tuple[str, ...] = (".log", ".asc", ".blf", ".csv", ".trc")
 MAX_LISTED = 1000  # failing frames / gaps listed one by one in the JSON (all are counted)
+TIMINGS: tuple[str, ...] = ("auto", "lockstep", "realtime")
+# DriveIdentity.watchdog_ms saturates here: a drive that announces it tolerates a quarter
+# second without a command, which no drive on the protocol's fixed period does (its
+# watchdog is 50 ms); the project's lockstep drive runs a 2 s wall-clock watchdog
+WATCHDOG_MS_SATURATED = 255
 
 
 class LogReadError(DdmrError):
@@ -100,9 +108,14 @@ class InspectConfig:
     # a controller's retry limit on CLEAR_FAULT (protocol.params): more within the window is a finding
     auto_clear_max: int = AUTO_CLEAR_MAX
     auto_clear_window_s: float = AUTO_CLEAR_WINDOW_S
+    # whether cycle-time gaps are findings: realtime (a fixed period) yes, lockstep (each
+    # step waits for the other node, no period) no; auto reads it from the drive's DriveIdentity
+    timing: str = "auto"
 
     def validate(self) -> None:
         check_int("--node-id", self.node_id, 0, NODE_ID_MAX)
+        if self.timing not in TIMINGS:
+            raise ConfigError("--timing", self.timing, f"one of {', '.join(TIMINGS)}")
         check_range("--gap-factor", self.gap_factor, 1.5, 1000.0)
         check_range("outage_s", self.outage_s, 1e-4, 3600.0)
         check_range("clear_answer_s", self.clear_answer_s, 1e-3, 60.0)
@@ -157,6 +170,9 @@ class LogInspection:
     gaps: list[dict[str, Any]] = field(default_factory=list)  # first MAX_LISTED
     gap_count: int = 0
     outages: int = 0
+    # "realtime": the gaps are findings; "lockstep": listed, not findings (no fixed period)
+    timing: str = "realtime"
+    timing_reason: str = ""
     messages: dict[str, dict[str, Any]] = field(default_factory=dict)  # per DBC message name
     latency_cmd_to_feedback: DurationStats = field(default_factory=DurationStats)
     latency_feedback_to_cmd: DurationStats = field(default_factory=DurationStats)
@@ -202,10 +218,9 @@ class LogInspection:
                        f"wrong version {self.wrong_version_frames}): see findings")
         if self.counter_skips:
             out.append(f"{self.counter_skips} counter skips with {self.lost_frames} frames lost: see findings")
-        if self.gap_count:
+        if self.gap_count and self.timing == "realtime":
             out.append(f"{self.gap_count} cycle-time gaps (an interval over --gap-factor x its message's median "
-                       f"period; {self.outages} of them outages): see gaps (a lockstep run has no fixed period: "
-                       "gaps there are expected)")
+                       f"period; {self.outages} of them outages): see gaps (timing realtime: {self.timing_reason})")
         for what, d in (("DriveIdentity", self.drive_identity), ("DriveConstants", self.drive_constants)):
             k = d["changes_without_reboot"] if d else 0
             if k:
@@ -547,6 +562,7 @@ def inspect_frames(frames: Iterable[Frame], cfg: InspectConfig | None = None, *,
     res.drive_identity, res.drive_constants = identity.last, constants.last
     res.other_node_ids = sorted(others)
     res.duration_s = t_last
+    res.timing, res.timing_reason = _timing(cfg.timing, res.drive_identity)
     res.latency_cmd_to_feedback = echo.stats()
     res.latency_feedback_to_cmd = duration_stats(fb_to_cmd)
     for name, ts in times.items():
@@ -575,6 +591,20 @@ def inspect_frames(frames: Iterable[Frame], cfg: InspectConfig | None = None, *,
     return res
 
 
+def _timing(asked: str, identity: dict[str, Any] | None) -> tuple[str, str]:
+    """Lockstep or realtime, and why: --timing when given, else what the drive announced."""
+    if asked != "auto":
+        return asked, f"--timing {asked}"
+    if identity is None:
+        return "realtime", "no DriveIdentity in the log, so a fixed period is assumed (--timing lockstep for a lockstep log)"
+    wd = int(identity["watchdog_ms"])
+    if wd >= WATCHDOG_MS_SATURATED:
+        return "lockstep", (f"the drive announces a watchdog of {wd} ms, the field's saturation: no drive on the "
+                            "protocol's fixed period tolerates that (its watchdog is 50 ms), a lockstep drive does "
+                            "(each step waits for the other node; --timing realtime to count its gaps)")
+    return "realtime", f"the drive announces a watchdog of {wd} ms: a fixed period"
+
+
 def _enum_name(enum: Any, v: int) -> str:
     try:
         return str(enum(v).name)
@@ -601,6 +631,7 @@ def format_report(r: LogInspection) -> str:
         f"{r.counter_stale}), unknown IDs {r.unknown_id_frames}, not data {r.not_data_frames}",
         f"  gaps {r.gap_count} (outages > {1000 * InspectConfig().outage_s:.0f} ms: {r.outages}), "
         f"watchdog trips {r.watchdog_trips}",
+        f"  timing {r.timing} (gaps {'are' if r.timing == 'realtime' else 'are not'} findings): {r.timing_reason}",
         f"  sessions: drive {r.sessions.get('Drive', 0)}, controller {r.sessions.get('Controller', 0)} "
         f"({len(r.session_changes)} changes), wrong version {r.wrong_version_frames}",
     ]

@@ -154,8 +154,9 @@ def test_a_gap_and_an_outage_are_found(hil_run: tuple[Path, dict[str, Any]], tmp
     # none could be CRC-checked) and the gaps, which no finding lists
     assert not r.clean and r.as_dict()["reasons"] == r.reasons
     assert len(r.reasons) == 2 and "unchecked 200" in r.reasons[0] and r.reasons[0].endswith("see findings")
-    assert r.reasons[1] == ("2 cycle-time gaps (an interval over --gap-factor x its message's median period; "
-                            "1 of them outages): see gaps (a lockstep run has no fixed period: gaps there are expected)")
+    assert r.timing == "realtime" and "no DriveIdentity" in r.timing_reason
+    assert r.reasons[1].startswith("2 cycle-time gaps (an interval over --gap-factor x its message's median period; "
+                                   "1 of them outages): see gaps (timing realtime: no DriveIdentity in the log")
 
 
 def test_candump_l_text_is_read(tmp_path: Path, hil_run: tuple[Path, dict[str, Any]]) -> None:
@@ -178,10 +179,13 @@ def test_cli_json_and_plots(hil_run: tuple[Path, dict[str, Any]], tmp_path: Path
     for name in ("voltages.png", "counts.png", "cycle_times.png", "inspect.json"):
         assert (tmp_path / "insp" / name).stat().st_size > 1000
     assert json.loads((tmp_path / "insp" / "inspect.json").read_text())["frames"] == d["frames"]
-    # lockstep has no fixed cycle time: exit 1 when it counts gaps, 0 when clean; never
-    # a bare "not clean"
-    assert p.returncode == (0 if d["clean"] else 1)
-    assert d["clean"] == (d["reasons"] == [])
+    # the tool's own clean lockstep log is clean: its drive announces the lockstep watchdog,
+    # so the gaps a run without a fixed period has are listed, not findings
+    assert d["timing"] == "lockstep" and "255 ms" in d["timing_reason"]
+    assert p.returncode == 0 and d["clean"] and d["reasons"] == [], d["reasons"]
+    # the same log taken as a realtime one counts them (when the loaded machine made any)
+    q = _ddmr("log", "inspect", str(log), "--timing", "realtime")
+    assert q.returncode == (1 if d["gap_count"] else 0) and "timing realtime (gaps are findings): --timing" in q.stdout
 
 
 @pytest.mark.parametrize("content,suffix,needle", [
@@ -213,3 +217,27 @@ def test_report_dict_is_json(hil_run: tuple[Path, dict[str, Any]]) -> None:
     d = r.as_dict()
     assert "series" not in d and d["clean"] == r.clean
     json.dumps(d)
+
+
+@pytest.mark.realtime
+def test_a_gap_in_a_realtime_log_is_still_a_finding(tmp_path: Path) -> None:
+    """A realtime run's own log with 30 ms taken out of the bus at its middle (every frame after
+    it later by that much: a gap in every periodic stream, below the 50 ms outage): the drive
+    announces the protocol's 50 ms watchdog, so the gap is a finding and the exit status 1."""
+    s = run_hil(HilRunConfig(bus="virtual", mode="realtime", duration_s=0.4, out_dir=tmp_path / "rt",
+                             inprocess_reference=False)).summary
+    assert s["complete"]
+    frames = _frames(tmp_path / "rt" / "bus.log")
+    t_mid = frames[len(frames) // 2].timestamp
+    gap_s = 0.030
+    shifted = _write([_copy(m, timestamp=m.timestamp + (gap_s if m.timestamp > t_mid else 0.0)) for m in frames],
+                     tmp_path / "gap.log")
+    r = inspect_log(shifted)
+    assert r.timing == "realtime" and "watchdog of 50 ms" in r.timing_reason
+    fb_gaps = [g for g in r.gaps if g["message"] == "EncoderFeedback" and abs(g["t_s"] - (t_mid - frames[0].timestamp)) < 0.01]
+    assert fb_gaps and fb_gaps[0]["duration_s"] >= gap_s and not fb_gaps[0]["outage"]
+    assert not r.clean and any("cycle-time gaps" in why for why in r.reasons)
+    assert _ddmr("log", "inspect", str(shifted)).returncode == 1
+    # the same frames read as lockstep: the gap listed, not a finding
+    lock = inspect_log(shifted, InspectConfig(timing="lockstep"))
+    assert lock.gap_count == r.gap_count and not any("cycle-time gaps" in why for why in lock.reasons)
