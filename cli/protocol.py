@@ -14,7 +14,7 @@ from protocol.busload import IDENTITY_EVERY, busload_table
 from protocol.codec import DEFAULT_NODE_ID
 from protocol.export import export
 from protocol.freshness import duration_text, freshness_bound
-from protocol.params import ProtocolParams
+from protocol.params import EXPORT_BITRATES_BPS, ProtocolParams, check_export_bitrate
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -24,9 +24,7 @@ def _export(args: argparse.Namespace) -> int:
 
         scenario = load_scenario(args.scenario)
     out = Path(args.out)
-    from protocol.bittiming import bit_timing_header
-
-    bit_timing_header(args.bitrate, field="--bitrate")  # a rate no board clock divides: exit 2, nothing written
+    check_export_bitrate(args.bitrate, field="--bitrate")  # before anything is written: exit 2, nothing written
     try:
         paths = export(out, node_id=args.node_id, scenario=scenario, bitrate_bps=args.bitrate)
         paths += _copy_drive_kit(out)
@@ -143,9 +141,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="drive node ID the DBC's frame IDs are written for (default %(default)s)")
     ex.add_argument("--scenario", metavar="NAME|PATH", default=None,
                     help="stamp this scenario's supply, counts/rev and rates into the spec (the DBC takes only its inner period)")
-    ex.add_argument("--bitrate", type=in_range(10_000, 1_000_000, unit="bit/s", integer=True), default=ProtocolParams().bitrate_bps, metavar="BPS",
-                    help="bit rate ddmr_bit_timing.h is written for: prescaler and segments for a "
-                         "170 MHz FDCAN and a 42 MHz bxCAN clock (default %(default)s)")
+    ex.add_argument("--bitrate", type=int, default=ProtocolParams().bitrate_bps, metavar="BPS",
+                    help="the bus's bit rate, one of " + ", ".join(map(str, EXPORT_BITRATES_BPS)) + " (CiA 301's "
+                         "rates within the DBC's Baudrate range that both board clocks divide): the DBC's Baudrate "
+                         "attribute, the spec's bus-load figures, and ddmr_bit_timing.h (prescaler and segments for "
+                         "a 170 MHz FDCAN and a 42 MHz bxCAN clock) follow it (default %(default)s)")
     ex.set_defaults(func=_export)
     bl = sub.add_parser("busload", help="bus load at 500 kbit/s and 1 Mbit/s, worst-case stuffing")
     bl.add_argument("--inner-hz", type=int, default=1000, help="command/feedback rate (default %(default)s)")

@@ -21,7 +21,7 @@ from cantools.database.can.c_source import generate as generate_c_source
 from common.errors import ConfigError
 from protocol import DBC_PATH
 from protocol.bittiming import BIT_TIMING_HEADER_NAME, bit_timing_header
-from protocol.busload import IDENTITY_EVERY, SLOW_FRAMES, busload_table, frame_bits
+from protocol.busload import BITRATES_BPS, IDENTITY_EVERY, SLOW_FRAMES, busload_table, frame_bits
 from protocol.c_e2e import E2E_HEADER_NAME, E2E_SOURCE_NAME, e2e_header, e2e_source
 from protocol.codec import (
     DEFAULT_NODE_ID,
@@ -52,11 +52,13 @@ from protocol.params import (
     AUTO_CLEAR_MAX,
     AUTO_CLEAR_WINDOW_S,
     DRIVE_CMD_MARGIN_FRAC,
+    EXPORT_BITRATES_BPS,
     FEEDBACK_PLAUSIBILITY_MARGIN,
     STARTUP_TIMEOUT_S,
     VERSION_REFUSE_FRAMES,
     NodeTimeouts,
     ProtocolParams,
+    check_export_bitrate,
     max_feedback_counts_per_period,
 )
 
@@ -88,13 +90,17 @@ def load_database(*, node_id: int = DEFAULT_NODE_ID) -> Any:
 _DBC_ID_RE = re.compile(r"\b(BO_|SG_|VAL_|BO_TX_BU_) (\d+)\b")
 
 
-def dbc_text(*, node_id: int = DEFAULT_NODE_ID, inner_hz: int | None = None) -> str:
-    """The DBC for `node_id` (and a drive period of 1 / `inner_hz`): the shipped file's own
-    text with only the frame IDs, the node-ID attribute and the two fast messages' cycle
-    time rewritten, so that line endings, order, ranges and comments stay as shipped (a
-    round trip through cantools' writer reorders signals and changes line endings)."""
+def dbc_text(*, node_id: int = DEFAULT_NODE_ID, inner_hz: int | None = None, bitrate_bps: int | None = None) -> str:
+    """The DBC for `node_id` (and a drive period of 1 / `inner_hz`, a bus at `bitrate_bps`):
+    the shipped file's own text with only the frame IDs, the node-ID attribute, the two fast
+    messages' cycle time and the Baudrate attribute rewritten, so that line endings, order,
+    ranges and comments stay as shipped (a round trip through cantools' writer reorders
+    signals and changes line endings)."""
     _check_node_id(node_id)
     text = DBC_PATH.read_text()
+    if bitrate_bps is not None:
+        check_export_bitrate(bitrate_bps)
+        text = re.sub(r'^BA_ "Baudrate" \d+;', f'BA_ "Baudrate" {bitrate_bps};', text, flags=re.M)
     if node_id != DEFAULT_NODE_ID:
         ids = {m.frame_id for m in load_database().messages}
 
@@ -356,8 +362,10 @@ def spec_figures(scenario: Any | None = None) -> SpecFigures:
 
 
 def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures: SpecFigures | None = None) -> str:
-    """The protocol specification (docs/PROTOCOL.md), generated from the DBC."""
+    """The protocol specification (docs/PROTOCOL.md), generated from the DBC (its bus speed
+    too: the Baudrate attribute, `ddmr protocol export --bitrate`)."""
     p = params or ProtocolParams()
+    bus_bps = int(db.dbc.attributes["Baudrate"].value)
     fig = figures or spec_figures()
     node_id = int(db.dbc.attributes["DdmrNodeId"].value)
     fb = frame_bits()
@@ -411,7 +419,12 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         f"(ODrive CANSimple style: 6-bit node, 5-bit command); the IDs below are for node_id "
         f"{node_id} (`ddmr protocol export --node-id N` rewrites them). All messages of one drive "
         f"use that drive's node_id, in both directions. Signals are little-endian (DBC `@1`). "
-        f"Default bit rate {p.bitrate_bps // 1000} kbit/s."
+        + (f"Default bit rate {p.bitrate_bps // 1000} kbit/s (`ddmr protocol export --bitrate BPS` writes this "
+           "spec, the DBC's Baudrate and the bit timing for " + ", ".join(
+               str(br) for br in EXPORT_BITRATES_BPS if br != p.bitrate_bps) + " bit/s instead)."
+           if bus_bps == p.bitrate_bps else
+           f"Bit rate {bus_bps // 1000} kbit/s (this export's `--bitrate`, the DBC's Baudrate; the protocol's "
+           f"default is {p.bitrate_bps // 1000} kbit/s).")
     )
     add("")
     add("| ID | cmd_id | message | sender -> receiver | rate | purpose |")
@@ -937,7 +950,8 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "| command + feedback (lockstep round trip floor) | max inner rate at 100 % load | same, multiple of 100 Hz |"
     )
     add("|---|---|---|---|---|---|---|")
-    for row in busload_table(inner_hz=fig.inner_hz, heartbeat_hz=p.status_hz):
+    rates = tuple(sorted(set(BITRATES_BPS) | {bus_bps}))
+    for row in busload_table(inner_hz=fig.inner_hz, heartbeat_hz=p.status_hz, bitrates_bps=rates):
         add(
             f"| {row.bitrate_bps // 1000} kbit/s | {100 * row.load.nominal_fraction:.1f} % "
             f"| {100 * row.load.worst_fraction:.1f} % | {row.frame_time_worst_us:.0f} us "
@@ -948,6 +962,15 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "The load is for one drive node; the 6-bit node field leaves room for more drives on one "
         "bus, each adding its own share."
     )
+    if bus_bps != p.bitrate_bps:
+        (row,) = busload_table(inner_hz=fig.inner_hz, heartbeat_hz=p.status_hz, bitrates_bps=(bus_bps,))
+        fits = row.load.worst_fraction <= 1.0
+        add("")
+        add(
+            f"This export's bus, {bus_bps // 1000} kbit/s: {100 * row.load.worst_fraction:.1f} % worst case at "
+            f"{fig.inner_hz} Hz, " + ("which fits" if fits else "which does not fit: lower the inner rate")
+            + f" (at most {row.max_inner_hz} Hz at 100 % load)."
+        )
     add("")
     return "\n".join(L)
 
@@ -955,14 +978,17 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
 def export(out_dir: Path, *, node_id: int = DEFAULT_NODE_ID, scenario: Any | None = None,
            bitrate_bps: int | None = None) -> list[Path]:
     """Write ddmr.dbc, ddmr.h, ddmr.c, ddmr_e2e.h, ddmr_e2e.c, PROTOCOL.md and
-    ddmr_bit_timing.h (for `bitrate_bps`, default the protocol's) into out_dir; with a
+    ddmr_bit_timing.h (for `bitrate_bps`, one of EXPORT_BITRATES_BPS, default the protocol's;
+    the DBC's Baudrate and the spec's bus-load figures follow it) into out_dir; with a
     scenario, its supply, counts/rev and rates are stamped into the spec, and the DBC's two
     fast messages take its inner period (nothing else of the DBC changes)."""
     _check_node_id(node_id)
     fig = spec_figures(scenario)
     # the DBC is not generated from the scenario: only the period of its fast messages
     # follows the scenario's inner rate; the figures go into the spec
-    text = dbc_text(node_id=node_id, inner_hz=None if scenario is None else fig.inner_hz)
+    bitrate_bps = ProtocolParams().bitrate_bps if bitrate_bps is None else bitrate_bps
+    check_export_bitrate(bitrate_bps, field="--bitrate")
+    text = dbc_text(node_id=node_id, inner_hz=None if scenario is None else fig.inner_hz, bitrate_bps=bitrate_bps)
     db = cantools.database.load_string(text, database_format="dbc", strict=True)
     header, source = c_sources(db)
     files = {
@@ -972,7 +998,7 @@ def export(out_dir: Path, *, node_id: int = DEFAULT_NODE_ID, scenario: Any | Non
         E2E_HEADER_NAME: e2e_header(),
         E2E_SOURCE_NAME: e2e_source(),
         SPEC_NAME: protocol_markdown(db, figures=fig),
-        BIT_TIMING_HEADER_NAME: bit_timing_header(ProtocolParams().bitrate_bps if bitrate_bps is None else bitrate_bps),
+        BIT_TIMING_HEADER_NAME: bit_timing_header(bitrate_bps),
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []

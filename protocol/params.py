@@ -41,6 +41,20 @@ class ProtocolParams:
                 raise ConfigError(f"{prefix}.{name}", v, f"an integer in [{lo}, {hi}]")
 
 
+# The bit rates `ddmr protocol export --bitrate` writes for: CiA 301's (10, 20, 50, 125, 250,
+# 500, 800, 1000 kbit/s) within the DBC's Baudrate attribute (125000..1000000; below it the
+# loop does not fit even at 500 Hz) that both board clocks of protocol.bittiming divide
+# exactly (170 MHz FDCAN, 42 MHz bxCAN: 800 kbit/s divides neither).
+EXPORT_BITRATES_BPS: tuple[int, ...] = (125_000, 250_000, 500_000, 1_000_000)
+
+
+def check_export_bitrate(bitrate_bps: int, *, field: str = "bitrate_bps") -> None:
+    if isinstance(bitrate_bps, bool) or bitrate_bps not in EXPORT_BITRATES_BPS:
+        raise ConfigError(field, bitrate_bps, "one of " + ", ".join(map(str, EXPORT_BITRATES_BPS)) + " bit/s "
+                          "(CiA 301's rates the DBC's Baudrate range and both board clocks, 170 MHz FDCAN and "
+                          "42 MHz bxCAN, take)")
+
+
 # the drive rejects |u| above supply x (1 + this) as implausible (hil.plant_node's default)
 DRIVE_CMD_MARGIN_FRAC = 0.05
 # the controller's feedback plausibility margin over the no-load speed (hil.controller_node)

@@ -624,6 +624,51 @@ def test_cli_export_and_busload(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert "--bitrate = 333333" in capsys.readouterr().err and not (tmp_path / "z").exists()
 
 
+def test_export_bitrate_sets_the_dbc_bus_speed_and_the_bus_load(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--bitrate 250000: the DBC's Baudrate attribute, the spec's bit rate and bus-load row (a
+    1 kHz loop does not fit there) and the bit timing follow it; the frame definitions do
+    not. A rate outside the allowed set is exit 2 naming the set, with nothing written."""
+    out = tmp_path / "b250"
+    assert main(["protocol", "export", "--out", str(out), "--bitrate", "250000"]) == 0
+    db = cantools.database.load_file(str(out / "ddmr.dbc"), strict=True)
+    assert db.dbc.attributes["Baudrate"].value == 250_000
+    spec = (out / "PROTOCOL.md").read_text()
+    assert "Bit rate 250 kbit/s (this export's `--bitrate`" in spec and "Default bit rate" not in spec
+    assert re.search(r"^\| 250 kbit/s \| 91\.1 % \| 110\.8 % \| 540 us \|", spec, re.M), spec
+    assert "This export's bus, 250 kbit/s: 110.8 % worst case at 1000 Hz, which does not fit" in spec
+    assert "#define DDMR_BITRATE_BPS 250000u" in (out / "ddmr_bit_timing.h").read_text()
+    default = tmp_path / "b1000"
+    assert main(["protocol", "export", "--out", str(default)]) == 0
+    assert (out / "ddmr.h").read_text() == (default / "ddmr.h").read_text()
+    assert cantools.database.load_file(str(default / "ddmr.dbc")).dbc.attributes["Baudrate"].value == 1_000_000
+    capsys.readouterr()
+    for bad in ("800000", "100000", "2000000"):
+        assert main(["protocol", "export", "--out", str(tmp_path / "bad"), "--bitrate", bad]) == 2
+        err = capsys.readouterr().err
+        assert f"--bitrate = {bad}" in err and "125000, 250000, 500000, 1000000" in err, err
+    assert not (tmp_path / "bad").exists()
+
+
+def test_export_bitrates_are_cia_rates_the_dbc_and_both_clocks_take() -> None:
+    from protocol.bittiming import BOARD_CLOCKS, bit_timing
+    from protocol.params import EXPORT_BITRATES_BPS
+
+    lo, hi = (int(v) for v in re.findall(r'^BA_DEF_ "Baudrate" INT (\d+) (\d+);', (ROOT / "protocol" / "ddmr.dbc")
+                                          .read_text(), re.M)[0])
+
+    def divides(br: int) -> bool:
+        try:
+            for ctrl, clock_hz, _ in BOARD_CLOCKS:
+                bit_timing(ctrl, clock_hz, br)
+        except ValueError:
+            return False
+        return True
+
+    cia_301 = (10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)
+    assert EXPORT_BITRATES_BPS == tuple(br for br in cia_301 if lo <= br <= hi and divides(br))
+    assert not divides(800_000)
+
+
 def _bringup_section(title: str) -> str:
     """The text of the docs/BRINGUP.md section whose heading ends with `title` (sections are
     numbered; the number is not part of the check)."""
