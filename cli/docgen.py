@@ -131,7 +131,7 @@ def check(path: Path = CLI_MD) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m cli.docgen", description=__doc__.splitlines()[0] if __doc__ else None)
+    ap = argparse.ArgumentParser(allow_abbrev=False, prog="python -m cli.docgen", description=__doc__.splitlines()[0] if __doc__ else None)
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--write", action="store_true", help="regenerate docs/CLI.md")
     g.add_argument("--check", action="store_true", help="exit 1 when docs/CLI.md is stale")

@@ -13,6 +13,7 @@ import importlib
 import re
 import sys
 from collections.abc import Sequence
+from typing import Any, NoReturn
 
 from common.errors import DdmrError
 
@@ -37,13 +38,47 @@ SUBCOMMANDS: tuple[str, ...] = (
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
+    """Every `ddmr` parser (subparsers inherit the class): no prefix matching of long options
+    (`--generation` must not be taken for another flag it starts), and one error hook that
+    adds "did you mean" for a misspelt subcommand, choice or flag."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs["allow_abbrev"] = False
+        super().__init__(*args, **kwargs)
+        self._seen_args: list[str] = []
+
+    def parse_known_args(self, args: Sequence[str] | None = None, namespace: Any = None) -> Any:  # type: ignore[override]
+        # the tokens this parser saw (a subparser is handed the rest of the line), for error()
+        self._seen_args = list(sys.argv[1:] if args is None else args)
+        return super().parse_known_args(args, namespace)
+
+    def _flag_hints(self) -> list[str]:
+        """A near-miss of one of this parser's long options for each unknown flag it saw
+        (a leaf parser only: a parent sees its subcommands' flags too)."""
+        if any(isinstance(a, argparse._SubParsersAction) for a in self._actions):
+            return []
+        flags = sorted({s for a in self._actions for s in a.option_strings if s.startswith("--")})
+        hints = []
+        for tok in self._seen_args:
+            if tok == "--":
+                break  # what follows is someone else's command line
+            name = tok.split("=", 1)[0]
+            if tok.startswith("--") and name not in flags:
+                close = difflib.get_close_matches(name, flags, n=2, cutoff=0.6)
+                if close:
+                    hints.append(f"{name}: did you mean {' or '.join(close)}?")
+        return hints
+
+    def error(self, message: str) -> NoReturn:
         m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
         if m:
             choices = [c.strip(" '") for c in m.group(2).split(",")]
             close = difflib.get_close_matches(m.group(1), choices, n=2, cutoff=0.6)
             if close:
                 message += f"; did you mean {' or '.join(close)}?"
+        hints = self._flag_hints()
+        if hints:
+            message += f" ({'; '.join(hints)})"
         self.print_usage(sys.stderr)
         self.exit(2, f"{self.prog}: error: {message}\n")
 
@@ -68,16 +103,6 @@ def _chosen_parser(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
         parser = subs[0].choices[name]
 
 
-def _unknown_args_message(parser: argparse.ArgumentParser, extras: list[str]) -> str:
-    """argparse's 'unrecognized arguments', plus a "did you mean" for near-miss flags."""
-    flags = sorted({s for a in parser._actions for s in a.option_strings if s.startswith("--")})
-    hints = []
-    for e in extras:
-        if e.startswith("-"):
-            close = difflib.get_close_matches(e.split("=", 1)[0], flags, n=2, cutoff=0.6)
-            if close:
-                hints.append(f"{e}: did you mean {' or '.join(close)}?")
-    return f"unrecognized arguments: {' '.join(extras)}" + (f" ({'; '.join(hints)})" if hints else "")
 _NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d)[0-9.eE+:-]*$")
 
 
@@ -102,7 +127,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args, extras = parser.parse_known_args(join_negative_values(sys.argv[1:] if argv is None else argv))
     if extras:
         # the subcommand's own usage, not ddmr's (argparse reports extras at the top level)
-        _chosen_parser(parser, args).error(_unknown_args_message(_chosen_parser(parser, args), extras))
+        _chosen_parser(parser, args).error(f"unrecognized arguments: {' '.join(extras)}")
     try:
         rc = args.func(args)
     except DdmrError as exc:

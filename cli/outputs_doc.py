@@ -317,7 +317,7 @@ def add_todo_rows(text: str, missing: dict[str, list[str]]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m cli.outputs_doc", description=__doc__.splitlines()[0] if __doc__ else None)
+    ap = argparse.ArgumentParser(allow_abbrev=False, prog="python -m cli.outputs_doc", description=__doc__.splitlines()[0] if __doc__ else None)
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--check", action="store_true", help="exit 1 when docs/OUTPUTS.md and the outputs differ")
     g.add_argument("--write", action="store_true", help="also add a TODO row for each undocumented key")

@@ -11,7 +11,7 @@ from sim.schema import markdown
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m cli.schema_doc", description="write docs/SCENARIOS.md")
+    ap = argparse.ArgumentParser(allow_abbrev=False, prog="python -m cli.schema_doc", description="write docs/SCENARIOS.md")
     ap.add_argument("--write", metavar="FILE", default=None, help="write here instead of stdout")
     args = ap.parse_args(argv)
     text = markdown()

@@ -10,7 +10,7 @@ from firmware_model.accuracy import accuracy_table, format_table, replace_block
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m cli.twin_accuracy", description="the fixed-point twin's Q formats and their accuracy")
+    ap = argparse.ArgumentParser(allow_abbrev=False, prog="python -m cli.twin_accuracy", description="the fixed-point twin's Q formats and their accuracy")
     ap.add_argument("--write", type=Path, help="update the tables in this markdown file")
     args = ap.parse_args(argv)
     acc = accuracy_table()

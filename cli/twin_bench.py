@@ -9,7 +9,7 @@ from firmware_model.bench import measure, table_row
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m cli.twin_bench", description="time the fixed-point twin's steps in CPython")
+    ap = argparse.ArgumentParser(allow_abbrev=False, prog="python -m cli.twin_bench", description="time the fixed-point twin's steps in CPython")
     ap.add_argument("--steps", type=int, default=20000)
     args = ap.parse_args(argv)
     typical = measure(args.steps, jerky=False)

@@ -22,6 +22,7 @@ import configparser
 import json
 import logging
 import os
+import re
 import shutil
 import socket
 import subprocess
@@ -293,6 +294,47 @@ def _one_line(exc: BaseException) -> str:
     return text if len(text) <= 300 else text[:297] + "..."
 
 
+def python_can_extra(interface: str) -> tuple[str, list[str], list[str]] | None:
+    """python-can's pip extra for `interface` (its own metadata, so that the name follows the
+    installed python-can): (extra, its packages, those of them not installed); None when
+    python-can has no extra of that name (a vendor library, or nothing to install)."""
+    import importlib.metadata as md
+
+    extra = interface.replace("_", "-").lower()
+    try:
+        requires = md.requires("python-can") or []
+    except md.PackageNotFoundError:
+        return None
+    packages = []
+    for req in requires:
+        spec, _, marker = req.partition(";")
+        name = re.match(r"[A-Za-z0-9][A-Za-z0-9._-]*", spec.strip())
+        if f'extra == "{extra}"' in marker and name:
+            packages.append(name.group(0))
+    if not packages:
+        return None
+    missing = []
+    for name in packages:
+        try:
+            md.distribution(name)
+        except md.PackageNotFoundError:
+            missing.append(name)
+    return extra, packages, missing
+
+
+def _extra_hint(interface: str) -> str:
+    """What to install for a python-can interface that would not open."""
+    found = python_can_extra(interface)
+    if found is None:
+        return ""
+    extra, packages, missing = found
+    if missing:
+        return (f"; python-can's {extra} extra is not installed ({', '.join(missing)}): pip install "
+                f"'python-can[{extra}]'; a native library the error names comes from the adapter's vendor")
+    return (f"; python-can's {extra} extra ({', '.join(packages)}) is installed: the adapter vendor's own driver "
+            "or the device is what is missing")
+
+
 def open_bus(
     kind: str = "auto",
     channel: str | None = DEFAULT_CHANNEL,
@@ -343,7 +385,7 @@ def open_bus(
             raise BusUnavailableError(f"{where}: this interface needs a channel: give --channel "
                                       "(or CAN_CHANNEL / a python-can config file)") from None
         hint = f" ({capture.lines[0]})" if capture.lines and capture.lines[0] not in str(exc) else ""
-        raise BusUnavailableError(f"{where}: cannot open the bus: {_one_line(exc)}{hint}") from None
+        raise BusUnavailableError(f"{where}: cannot open the bus: {_one_line(exc)}{hint}{_extra_hint(resolved)}") from None
     finally:
         log.removeHandler(capture)
     rate = f" at {bitrate} bit/s" if bitrate is not None else ""
