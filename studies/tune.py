@@ -44,7 +44,7 @@ from common.errors import ConfigError
 from sim.batch import LoadCases, resolve_engine, run_batch
 from sim.closed_loop import SimResult
 from sim.feasibility import analyse
-from sim.params import EsoGains, EstimatorParams, KinematicGains, SmcGains
+from sim.params import BaselineGains, EsoGains, EstimatorParams, KinematicGains, SmcGains
 from sim.reference import velocity_profile
 from sim.scenario import InitialState, Scenario, TrajectorySpec
 from sim.velocity import pll_max_bandwidth_radps
@@ -53,7 +53,11 @@ F64 = NDArray[np.float64]
 AcceptFn = Callable[[Scenario], "str | None"]  # None: accepted; else the reason
 ProgressFn = Callable[[str, float], None]
 
+CONTROLLERS: tuple[str, ...] = ("eso-smc", "baseline")
 GROUPS: tuple[str, ...] = ("eso", "smc", "kinematic", "estimator")
+# The PI baseline's gain groups: its own [gains.baseline] (kp, ki), and the two it shares with
+# eso-smc (the kinematic law and the wheel-speed estimator)
+BASELINE_GROUPS: tuple[str, ...] = ("baseline", "kinematic", "estimator")
 # All the controller's gains by default. The kinematic gains shape how fast the robot
 # converges onto a path, and that depends on the path: searched on the training path alone
 # they could overfit it, which is what the validation paths in the cost are there to guard
@@ -66,6 +70,10 @@ GROUPS: tuple[str, ...] = ("eso", "smc", "kinematic", "estimator")
 # (`--gains eso,smc,estimator`) reduced 1.6x. With the PLL (default_groups) its bandwidth
 # is searched too.
 DEFAULT_GROUPS: tuple[str, ...] = ("eso", "smc", "kinematic")
+# The baseline's own gains only by default: the kinematic gains and the estimator are shared
+# with eso-smc, so a baseline tuned on the file eso-smc was tuned on compares the two inner
+# loops on the same outer loop (`--gains baseline,kinematic` searches that too, for both).
+BASELINE_DEFAULT_GROUPS: tuple[str, ...] = ("baseline",)
 CHATTER_WEIGHT = 2.0
 SAT_WEIGHT = 2.0
 SEARCH_WINDOW_START_S = 2.5
@@ -105,11 +113,33 @@ SEARCHED: tuple[GainSpec, ...] = (
     GainSpec("smc", "delta", 1e-3, 1.0),
     GainSpec("estimator", "bandwidth_radps", 30.0, 1e5),
 )
+# The baseline's search: its PI gains (the box around BaselineGains' textbook 3 V/(rad/s)
+# and 60 V/rad, inside the schema's ranges) and the gains it shares with eso-smc, searched
+# as SEARCHED searches them. A tuple of its own (not SEARCHED extended) so that an eso-smc
+# search draws exactly the random numbers it always drew.
+BASELINE_SEARCHED: tuple[GainSpec, ...] = (
+    GainSpec("baseline", "kp_v_per_radps", 0.05, 100.0),
+    GainSpec("baseline", "ki_v_per_rad", 0.5, 5000.0),
+    *(s for s in SEARCHED if s.group in ("kinematic", "estimator")),
+)
 
 
-def default_groups(sc: Scenario) -> tuple[str, ...]:
+def searched_for(controller: str) -> tuple[GainSpec, ...]:
+    """The gains a search for `controller` can move (the groups pick among them)."""
+    if controller not in CONTROLLERS:
+        raise ConfigError("--controller", controller, f"one of {', '.join(CONTROLLERS)}")
+    return BASELINE_SEARCHED if controller == "baseline" else SEARCHED
+
+
+def groups_for(controller: str) -> tuple[str, ...]:
+    return BASELINE_GROUPS if controller == "baseline" else GROUPS
+
+
+def default_groups(sc: Scenario, controller: str = "eso-smc") -> tuple[str, ...]:
     """DEFAULT_GROUPS, plus "estimator" when sc's wheel-speed estimator is the PLL (the
-    count difference has no gain)."""
+    count difference has no gain); the baseline: BASELINE_DEFAULT_GROUPS."""
+    if controller == "baseline":
+        return BASELINE_DEFAULT_GROUPS
     return DEFAULT_GROUPS + (("estimator",) if sc.estimator.kind == "pll" else ())
 
 
@@ -148,24 +178,25 @@ class TuneResult:
     groups: tuple[str, ...] = DEFAULT_GROUPS  # the gain groups searched (default_groups(scenario) by default)
     validation: tuple[PathScores, ...] = ()  # the paths the search scored besides training (validation_scenarios)
     warm_generations: int = 0  # generations that scored the training path alone before the validation paths
+    controller: str = "eso-smc"  # whose gains were searched (the runs are that controller's)
     before_run: SimResult | None = field(default=None, repr=False)  # training path, for plots
     after_run: SimResult | None = field(default=None, repr=False)
 
 
 def field_value(sc: Scenario, spec: GainSpec) -> Any:
-    """The value of one SEARCHED gain in sc."""
+    """The value of one searched gain in sc."""
     owner = sc.estimator if spec.group == "estimator" else getattr(sc.gains, spec.group)
     return getattr(owner, spec.name)
 
 
-def search_vector(sc: Scenario) -> F64:
-    """The SEARCHED gains of sc, in SEARCHED's order."""
-    return np.array([field_value(sc, s) for s in SEARCHED], dtype=np.float64)
+def search_vector(sc: Scenario, specs: tuple[GainSpec, ...] = SEARCHED) -> F64:
+    """The gains `specs` name in sc, in their order."""
+    return np.array([field_value(sc, s) for s in specs], dtype=np.float64)
 
 
-def _with_fields(sc: Scenario, values: Sequence[Any]) -> Scenario:
-    groups: dict[str, dict[str, Any]] = {g: {} for g in GROUPS}
-    for s, v in zip(SEARCHED, values, strict=True):
+def _with_fields(sc: Scenario, values: Sequence[Any], specs: tuple[GainSpec, ...] = SEARCHED) -> Scenario:
+    groups: dict[str, dict[str, Any]] = {g: {} for g in (*GROUPS, "baseline")}
+    for s, v in zip(specs, values, strict=True):
         groups[s.group][s.name] = v
     g = sc.gains
     # rebuilt with the constructors (not dataclasses.replace) so that per-lane arrays pass
@@ -174,28 +205,29 @@ def _with_fields(sc: Scenario, values: Sequence[Any]) -> Scenario:
         eso=EsoGains(**{**vars(g.eso), **groups["eso"]}),
         kinematic=KinematicGains(**{**vars(g.kinematic), **groups["kinematic"]}),
         smc=SmcGains(**{**vars(g.smc), **groups["smc"]}),
+        baseline=BaselineGains(**{**vars(g.baseline), **groups["baseline"]}),
     )
     est = EstimatorParams(**{**vars(sc.estimator), **groups["estimator"]})
     return replace(sc, gains=gains, estimator=est)
 
 
-def with_vector(sc: Scenario, x: Sequence[float] | F64) -> Scenario:
-    """sc with the SEARCHED gains replaced by x (floats)."""
-    return _with_fields(sc, [float(v) for v in x])
+def with_vector(sc: Scenario, x: Sequence[float] | F64, specs: tuple[GainSpec, ...] = SEARCHED) -> Scenario:
+    """sc with the gains `specs` name replaced by x (floats)."""
+    return _with_fields(sc, [float(v) for v in x], specs)
 
 
-def _lane_scenario(sc: Scenario, xs: F64) -> Scenario:
+def _lane_scenario(sc: Scenario, xs: F64, specs: tuple[GainSpec, ...]) -> Scenario:
     """sc whose searched fields are arrays (one element per lane) for run_batch."""
-    return _with_fields(sc, [cast(Any, np.ascontiguousarray(xs[:, j])) for j in range(len(SEARCHED))])
+    return _with_fields(sc, [cast(Any, np.ascontiguousarray(xs[:, j])) for j in range(len(specs))], specs)
 
 
-def score_lanes(sc: Scenario, xs: F64) -> list[Score]:
-    """Run every row of xs (n x len(SEARCHED) gains) as one lane of one batch run."""
+def score_lanes(sc: Scenario, xs: F64, *, controller: str = "eso-smc", specs: tuple[GainSpec, ...] = SEARCHED) -> list[Score]:
+    """Run every row of xs (n x len(specs) gains) as one lane of one batch run of `controller`."""
     n = xs.shape[0]
     ld = sc.load
     cases = LoadCases.from_lists([ld.d_m] * n, [ld.alpha_rad] * n, [ld.ml_kg] * n)
-    lane_sc = _lane_scenario(sc, xs)
-    res = run_batch(lane_sc, cases, record=True)
+    lane_sc = _lane_scenario(sc, xs, specs)
+    res = run_batch(lane_sc, cases, controller=controller, record=True)
     tr = res.trace
     assert tr is not None
     win = tr.t_s >= res.window_start_s - 1e-12
@@ -217,12 +249,12 @@ def score_lanes(sc: Scenario, xs: F64) -> list[Score]:
     ]
 
 
-def score_scalar(sc: Scenario) -> Score:
+def score_scalar(sc: Scenario, controller: str = "eso-smc") -> Score:
     """The same figures from the scalar float simulator (sim.closed_loop)."""
-    return simulate_scored(sc)[0]
+    return simulate_scored(sc, controller)[0]
 
 
-def simulate_scored(sc: Scenario) -> tuple[Score, SimResult | None]:
+def simulate_scored(sc: Scenario, controller: str = "eso-smc") -> tuple[Score, SimResult | None]:
     """(Score, the run) from the scalar float simulator; (diverged Score, None) if it diverged."""
     from common.errors import SimulationDiverged
     from sim.closed_loop import simulate
@@ -230,7 +262,7 @@ def simulate_scored(sc: Scenario) -> tuple[Score, SimResult | None]:
     from sim.metrics import compute_metrics
 
     try:
-        res = simulate(sc, make_controller("eso-smc", sc))
+        res = simulate(sc, make_controller(controller, sc))
     except SimulationDiverged:
         return Score(rms_m=math.inf, mean_abs_du_v=math.inf, time_saturated_s=math.inf, window_s=0.0,
                      diverged=True), None
@@ -326,15 +358,17 @@ def validation_scenarios(sc: Scenario) -> list[tuple[str, Scenario]]:
             ("validation-line", _steady_path(sc, "validation-line", "line", 0.6 * v, 0.0, dur))]
 
 
-def bounds(sc: Scenario) -> tuple[F64, F64]:
-    """(lo, hi) of every SEARCHED gain for sc (the search box, with the per-scenario limits)."""
-    lo = np.array([s.lo for s in SEARCHED], dtype=np.float64)
-    hi = np.array([s.hi for s in SEARCHED], dtype=np.float64)
-    names = [(s.group, s.name) for s in SEARCHED]
-    j = names.index(("eso", "beta1_per_s"))
-    hi[j] = min(hi[j], 1.5 * sc.rates.inner_hz)
-    j = names.index(("estimator", "bandwidth_radps"))
-    hi[j] = min(hi[j], pll_max_bandwidth_radps(sc.rates.inner_hz))
+def bounds(sc: Scenario, specs: tuple[GainSpec, ...] = SEARCHED) -> tuple[F64, F64]:
+    """(lo, hi) of every gain of `specs` for sc (the search box, with the per-scenario limits)."""
+    lo = np.array([s.lo for s in specs], dtype=np.float64)
+    hi = np.array([s.hi for s in specs], dtype=np.float64)
+    names = [(s.group, s.name) for s in specs]
+    limits = {("eso", "beta1_per_s"): 1.5 * sc.rates.inner_hz,
+              ("estimator", "bandwidth_radps"): pll_max_bandwidth_radps(sc.rates.inner_hz)}
+    for name, limit in limits.items():
+        if name in names:
+            j = names.index(name)
+            hi[j] = min(hi[j], limit)
     return lo, hi
 
 
@@ -350,15 +384,19 @@ def tune(
     validation: bool = True,
     warm_generations: int | None = None,
     progress: ProgressFn | None = None,
+    controller: str = "eso-smc",
 ) -> TuneResult:
     """Search the SEARCHED gains of the given groups (default_groups(sc) if None) for sc's
     own trajectory (the others stay as given); see the module docstring. With validation,
     the first warm_generations (default: half of them, WARM_FRACTION) score the training
-    path alone and the rest add the validation paths' costs."""
-    groups = default_groups(sc) if groups is None else groups
-    bad = [g for g in groups if g not in GROUPS]
+    path alone and the rest add the validation paths' costs. `controller` "baseline" searches
+    the PI baseline's gains (BASELINE_SEARCHED) on baseline runs."""
+    specs = searched_for(controller)
+    allowed = groups_for(controller)
+    groups = default_groups(sc, controller) if groups is None else groups
+    bad = [g for g in groups if g not in allowed]
     if bad or not groups:
-        raise ConfigError("--gains", ",".join(groups), f"one or more of {', '.join(GROUPS)}")
+        raise ConfigError("--gains", ",".join(groups), f"one or more of {', '.join(allowed)} (--controller {controller})")
     if "estimator" in groups and sc.estimator.kind != "pll":
         raise ConfigError("--gains", ",".join(groups),
                           f"groups without estimator: estimator.kind = '{sc.estimator.kind}' has no gain to search")
@@ -373,11 +411,11 @@ def tune(
         raise ConfigError("warm_generations", warm_generations, f"an integer in [0, {generations - 1}] (generations - 1)")
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    x_lo, x_hi = bounds(sc)
+    x_lo, x_hi = bounds(sc, specs)
     lo, hi = np.log(x_lo), np.log(x_hi)
-    x0 = search_vector(sc)
+    x0 = search_vector(sc, specs)
     z0 = np.clip(np.log(np.maximum(x0, 1e-12)), lo, hi)
-    active = np.array([sp.group in groups for sp in SEARCHED])
+    active = np.array([sp.group in groups for sp in specs])
     mean, spread = z0.copy(), np.where(active, 0.6, 0.0)
     rejected = 0
     run = 0
@@ -393,7 +431,7 @@ def tune(
         return np.where(active, np.clip(np.exp(z), x_lo, x_hi), x0)
 
     def ok(x: F64) -> bool:
-        return accept(with_vector(sc, x)) is None
+        return accept(with_vector(sc, x, specs)) is None
 
     reason = accept(sc)
     if reason is not None:
@@ -415,7 +453,7 @@ def tune(
             else:
                 rejected += 1
         zarr, xarr = np.array(zs), np.array(xs)
-        scores = score_lanes(sc, xarr)
+        scores = score_lanes(sc, xarr, controller=controller, specs=specs)
         run += len(zs)
         if start is None:
             start = scores[0]
@@ -428,13 +466,13 @@ def tune(
             if live.size == 0:
                 break
             if val_start[j] is None:
-                s0 = score_lanes(vsc, x0[None, :])[0]  # the start gains on this path
+                s0 = score_lanes(vsc, x0[None, :], controller=controller, specs=specs)[0]  # the start gains on this path
                 if s0.diverged or not s0.rms_m > 0:
                     raise ConfigError("scenario", sc.name, f"a scenario its own gains run without diverging on {name}")
                 val_start[j] = s0
             ref = val_start[j]
             assert ref is not None
-            vscores = score_lanes(vsc, xarr[live])
+            vscores = score_lanes(vsc, xarr[live], controller=controller, specs=specs)
             costs[live] += np.array([validation_cost(v, ref) for v in vscores])
         order = np.argsort(costs)
         if costs[order[0]] < best_j:
@@ -447,12 +485,12 @@ def tune(
             spread = np.where(active, np.maximum(zarr[good].std(axis=0), 0.03), 0.0)
         if progress is not None:
             progress(f"generation {gen + 1}/{generations}: best J {best_j:.3f}", (gen + 1) / generations)
-    tuned = with_vector(sc, best_x)
-    (before, before_run), (after, after_run) = simulate_scored(sc), simulate_scored(tuned)
+    tuned = with_vector(sc, best_x, specs)
+    (before, before_run), (after, after_run) = simulate_scored(sc, controller), simulate_scored(tuned, controller)
 
     def other(name: str, h: Scenario) -> PathScores:
-        return PathScores(name=name, scenario=h, before=score_scalar(h),
-                          after=score_scalar(replace(h, gains=tuned.gains, estimator=tuned.estimator)))
+        return PathScores(name=name, scenario=h, before=score_scalar(h, controller),
+                          after=score_scalar(replace(h, gains=tuned.gains, estimator=tuned.estimator), controller))
 
     held = [other(name, h) for name, h in heldout_scenarios(sc)]
     val = [other(name, h) for name, h in val_paths]
@@ -461,5 +499,66 @@ def tune(
         best_cost_per_generation=tuple(history), candidates_run=run, rejected_by_quantizer=rejected,
         wall_time_s=time.perf_counter() - t0, engine=f"local (sim.batch.run_batch in this process, batch engine {resolve_engine('auto')})",
         before_run=before_run, after_run=after_run, groups=tuple(groups),
-        validation=tuple(val), warm_generations=warm_generations if val_paths else 0,
+        validation=tuple(val), warm_generations=warm_generations if val_paths else 0, controller=controller,
     )
+
+
+def path_geometry(sc: Scenario) -> dict[str, Any]:
+    """What a validation or held-out path is (they are circles and lines, _steady_path): its
+    kind, speed, turn rate, radius (None on a line) and turning side, and its duration."""
+    tr = sc.trajectory
+    w = float(tr.w_radps) if tr.kind == "circle" else 0.0
+    return {
+        "kind": tr.kind, "v_mps": float(tr.v_mps), "w_radps": w,
+        "radius_m": abs(float(tr.v_mps) / w) if w else None,
+        "turn": "left" if w > 0 else "right" if w < 0 else None,
+        "duration_s": float(sc.duration_s),
+    }
+
+
+def geometry_text(g: dict[str, Any]) -> str:
+    """One path's geometry in words: `circle r 0.80 m turning right at 0.30 m/s, 20 s`."""
+    if g["radius_m"] is None:
+        return f"{g['kind']} at {g['v_mps']:.3g} m/s, {g['duration_s']:g} s"
+    return f"{g['kind']} r {g['radius_m']:.2f} m turning {g['turn']} at {g['v_mps']:.3g} m/s, {g['duration_s']:g} s"
+
+
+def gain_values(tuned: Scenario, controller: str, groups: Sequence[str]) -> dict[tuple[str, str], float]:
+    """(scenario table, key) -> value of every gain a search of `groups` could move."""
+    return {("estimator" if s.group == "estimator" else f"gains.{s.group}", s.name): float(field_value(tuned, s))
+            for s in searched_for(controller) if s.group in groups}
+
+
+def all_gain_values(sc: Scenario) -> dict[tuple[str, str], Any]:
+    """(table, key) -> value of every [gains.*] entry of sc (what `ddmr tune --apply` carries)."""
+    import dataclasses
+
+    out: dict[tuple[str, str], Any] = {}
+    for group in dataclasses.fields(sc.gains):
+        owner = getattr(sc.gains, group.name)
+        for f in dataclasses.fields(owner):
+            out[(f"gains.{group.name}", f.name)] = getattr(owner, f.name)
+    return out
+
+
+# The sections that say which robot a scenario is: gains carry over between scenarios only
+# when these agree (the trajectory, load, start and rates may differ)
+ROBOT_SECTIONS: tuple[str, ...] = ("robot", "motor", "drive")
+
+
+def robot_difference(a: Scenario, b: Scenario) -> str | None:
+    """The first key of ROBOT_SECTIONS whose value differs between a and b, with both values
+    (None: the same robot)."""
+    import dataclasses
+
+    for section in ROBOT_SECTIONS:
+        va, vb = getattr(a, section), getattr(b, section)
+        if va == vb:
+            continue
+        if va is None or vb is None:
+            return f"[{section}] is given in only one of them"
+        for f in dataclasses.fields(va):
+            x, y = getattr(va, f.name), getattr(vb, f.name)
+            if x != y:
+                return f"{section}.{f.name} differs: {x!r} in the first, {y!r} in the second"
+    return None
