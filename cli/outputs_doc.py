@@ -162,6 +162,10 @@ def collect(work: Path, progress: Callable[[str], None] = lambda _s: None) -> di
     _, out = _ddmr(["tune", "--scenario", str(src), "--population", "4", "--generations", "1", "--out", str(d), "--json"])
     add("tune-summary", flatten(json.loads(out)) | flatten(_json(d / "tune.json")))
     add("tune-files", _files(d))
+    other = work / "apply-to.toml"
+    other.write_text(src.read_text(encoding="utf-8"), encoding="utf-8")
+    _, out = _ddmr(["tune", "--apply", str(d / "tune-paper-a-tuned.toml"), "--to", str(other), "--json"])
+    add("tune-apply-json", flatten(json.loads(out)))
 
     progress("protocol")
     _, out = _ddmr(["protocol", "busload", "--json"])

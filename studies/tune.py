@@ -216,7 +216,7 @@ def with_vector(sc: Scenario, x: Sequence[float] | F64, specs: tuple[GainSpec, .
     return _with_fields(sc, [float(v) for v in x], specs)
 
 
-def _lane_scenario(sc: Scenario, xs: F64, specs: tuple[GainSpec, ...]) -> Scenario:
+def _lane_scenario(sc: Scenario, xs: F64, specs: tuple[GainSpec, ...] = SEARCHED) -> Scenario:
     """sc whose searched fields are arrays (one element per lane) for run_batch."""
     return _with_fields(sc, [cast(Any, np.ascontiguousarray(xs[:, j])) for j in range(len(specs))], specs)
 

@@ -259,3 +259,84 @@ def test_bad_population_is_a_user_error(capsys: pytest.CaptureFixture[str]) -> N
 def test_bad_gain_group_is_a_user_error(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["tune", "--scenario", "paper-a", "--gains", "eso,kinematc"]) == 2
     assert "--gains = 'eso,kinematc'" in capsys.readouterr().err
+
+
+def test_baseline_lanes_are_scalar_baseline_runs_of_their_own_gains(short_box: Scenario) -> None:
+    """--controller baseline searches the PI gains as the eso-smc search searches its own:
+    lane i of one batch run of the baseline is the scalar baseline run of lane i's gains."""
+    from studies.tune import BASELINE_SEARCHED
+
+    x0 = search_vector(short_box, BASELINE_SEARCHED)
+    assert list(x0[:2]) == [short_box.gains.baseline.kp_v_per_radps, short_box.gains.baseline.ki_v_per_rad]
+    xs = np.array([x0, np.r_[x0[:2] * 1.5, x0[2:]]])
+    lanes = score_lanes(short_box, xs, controller="baseline", specs=BASELINE_SEARCHED)
+    for i in range(2):
+        ref = score_scalar(with_vector(short_box, xs[i], BASELINE_SEARCHED), "baseline")
+        assert lanes[i].rms_m == pytest.approx(ref.rms_m, rel=1e-6)
+        assert lanes[i].mean_abs_du_v == pytest.approx(ref.mean_abs_du_v, rel=1e-6)
+    assert lanes[1].rms_m != lanes[0].rms_m
+    # and not the eso-smc run of the same file
+    assert lanes[0].rms_m != pytest.approx(score_scalar(short_box).rms_m, rel=1e-3)
+    with pytest.raises(ConfigError, match="--gains"):
+        tune(short_box, accept=quantizer_accepts, population=4, generations=1, groups=("eso",), controller="baseline")
+
+
+def _commented_box(tmp_path: Path) -> Path:
+    """box-12v.toml as shipped (its comments), shortened to 6 s."""
+    import re
+
+    text = re.sub(r"^duration_s = .*$", "duration_s = 6.0", Path(BOX).read_text(encoding="utf-8"), flags=re.M)
+    src = tmp_path / "box6.toml"
+    src.write_text(text, encoding="utf-8")
+    return src
+
+
+def _comments(path: Path) -> list[str]:
+    return [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.lstrip().startswith("#")]
+
+
+def test_tune_baseline_keeps_comments_reports_paths_and_applies_to_the_same_robot(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    src = _commented_box(tmp_path)
+    out = tmp_path / "tb"
+    assert main(["tune", "--scenario", str(src), "--controller", "baseline", "--out", str(out),
+                 "--population", "4", "--generations", "1"]) == 0
+    text = capsys.readouterr().out
+    tuned_path = (out / "box-12v-tuned.toml").resolve()
+    assert f"tuned scenario: {tuned_path}\n" in text  # the full path, last
+    # the validation paths' geometry: kind and parameters, in the table and the summary
+    assert "| validation-circle | circle r 0.80 m turning right at " in text
+    assert "| heldout-line | line at " in text
+    assert "# Gain tuning: box-12v (baseline)" in text
+    # the tuned copy: every comment of the source kept, only the searched gains and the name changed
+    assert set(_comments(src)) <= set(_comments(tuned_path))
+    src_sc, tuned = load_scenario(src), load_scenario(tuned_path)
+    d = json.loads((out / "tune.json").read_text())
+    assert d["controller"] == "baseline" and d["gain_groups"] == ["baseline"] and d["comments_kept"] is True
+    assert [g["gain"] for g in d["gains"]] == ["gains.baseline.kp_v_per_radps", "gains.baseline.ki_v_per_rad"]
+    assert (tuned.gains.baseline.kp_v_per_radps, tuned.gains.baseline.ki_v_per_rad) == tuple(g["tuned"] for g in d["gains"])
+    assert (tuned.gains.eso, tuned.gains.smc, tuned.gains.kinematic) == (src_sc.gains.eso, src_sc.gains.smc,
+                                                                        src_sc.gains.kinematic)
+    assert replace(tuned, name=src_sc.name, description=src_sc.description, gains=src_sc.gains,
+                   source=src_sc.source) == src_sc
+    geo = {v["name"]: v["geometry"] for v in d["validation"] + d["heldout"]}
+    assert geo["validation-circle"]["kind"] == "circle" and geo["validation-circle"]["turn"] == "right"
+    assert geo["validation-circle"]["radius_m"] == pytest.approx(0.8)
+    assert geo["heldout-line"]["radius_m"] is None and geo["heldout-line"]["duration_s"] == 6.0
+
+    # --apply: the tuned gains into another scenario of the same robot (the shipped 20 s file)
+    other = tmp_path / "box20.toml"
+    other.write_text(Path(BOX).read_text(encoding="utf-8"), encoding="utf-8")
+    assert main(["tune", "--apply", str(tuned_path), "--to", str(other)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    applied = (tmp_path / "box20-tuned.toml").resolve()
+    assert lines[-1] == f"tuned scenario: {applied}"
+    got = load_scenario(applied)
+    assert got.gains == tuned.gains and got.duration_s == 20.0 and got.name == "box-12v-tuned"
+    assert set(_comments(other)) <= set(_comments(applied))
+    # another robot is refused, naming the key that differs; nothing written
+    assert main(["tune", "--apply", str(tuned_path), "--to", "paper-a", "--out", str(tmp_path / "no")]) == 2
+    err = capsys.readouterr().err
+    assert "robot.m1_kg differs: 6.0 in --apply, 3.6 in --to" in err and not (tmp_path / "no").exists()
+    assert main(["tune", "--to", str(other)]) == 2
+    assert "--to" in capsys.readouterr().err
