@@ -22,7 +22,7 @@ from common.progress import StderrProgress
 from hil.bus import BUS_KINDS, DEFAULT_CHANNEL, resolve_bus_kind
 
 DEMO_SCENARIO = "paper-a"
-DEMO_DURATION_S = 8.0  # past the 5 s transient the metrics skip; ~2 s of wall time on the virtual bus
+DEMO_DURATION_S = 8.0  # past the 5 s transient the metrics skip (README: what it costs in wall time)
 
 
 def _cmd(args: argparse.Namespace) -> int:

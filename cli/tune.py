@@ -141,8 +141,6 @@ def _cmd_apply(args: argparse.Namespace) -> int:
 
     if args.to is None:
         raise ConfigError("--to", None, "the scenario file the gains of --apply go into (--apply TUNED --to OTHER.toml)")
-    if args.scenario is not None:
-        raise ConfigError("--scenario", args.scenario, "not with --apply (--apply TUNED --to OTHER.toml searches nothing)")
     tuned_path, other_path = scenario_path(args.apply), scenario_path(args.to)
     tuned, other = load_scenario(tuned_path), load_scenario(other_path)
     diff = robot_difference(tuned, other)
@@ -192,8 +190,6 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         return _cmd_apply(args)
     if args.to is not None:
         raise ConfigError("--to", args.to, "only with --apply TUNED")
-    if args.scenario is None:
-        raise ConfigError("--scenario", None, "a scenario name or .toml path to tune (or --apply TUNED --to OTHER.toml)")
     from sim.scenario import load_scenario, scenario_path
     from studies.plots_tune import plot_tune
     from studies.tune import gain_values, tune
@@ -266,12 +262,13 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser("tune", help="search the controller's gains for a scenario's robot (batch simulator)")
-    p.add_argument("--scenario", default=None, metavar="NAME|PATH",
-                   help="shipped scenario name or a .toml path to tune (required unless --apply)")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--scenario", default=None, metavar="NAME|PATH",
+                      help="shipped scenario name or a .toml path to tune (this or --apply)")
     p.add_argument("--controller", choices=CONTROLLERS, default="eso-smc",
                    help="whose gains to search: eso-smc (default) or the PI baseline ([gains.baseline]; so that a "
                    "comparison with the baseline is between two tuned controllers)")
-    p.add_argument("--apply", default=None, metavar="TUNED",
+    what.add_argument("--apply", default=None, metavar="TUNED",
                    help="search nothing: carry the [gains.*] (and a PLL bandwidth) of the scenario TUNED into a "
                    "copy of --to's, refused unless both are the same robot ([motor], [robot] and [drive] equal)")
     p.add_argument("--to", default=None, metavar="OTHER.toml",

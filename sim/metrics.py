@@ -36,6 +36,8 @@ class Metrics:
     max_abs_voltage_v: float
     # chatter: mean over both wheels and the window's ticks of |u[k] - u[k-1]| [V]
     mean_abs_du_v: float
+    # time either wheel voltage sat at the supply over the whole run, not the window: a
+    # start-up that saturates is what a user must see (studies.tune counts the window's)
     time_saturated_s: float
     sim_duration_s: float
     wall_time_s: float

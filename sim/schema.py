@@ -202,11 +202,11 @@ SECTIONS: tuple[SectionSpec, ...] = (
         K(key="bandwidth_radps", unit="rad/s", lo=0.0, hi=1e5, lo_open=True,
           meaning="the PLL's bandwidth bw; at most inner_hz / 2 (forward-Euler guard kp T <= 1); unused by count-difference"),
     ), note="Both controllers take their wheel speeds from this estimator (docs/ALGORITHM.md step 1)."),
-    SectionSpec(name="load_step", title="Load placed on the moving robot (optional)", required=False, keys=(
+    SectionSpec(name="load_step", title="Load placed on the moving robot", required=False, keys=(
         K(key="t_s", unit="s", lo=0.0, hi=0.0, hi_is_duration=True, required=True,
           meaning="time the load is placed; before it the robot runs unloaded"),
     )),
-    SectionSpec(name="disturbance", title="Wheel torque disturbance (optional)", required=False, keys=(
+    SectionSpec(name="disturbance", title="Wheel torque disturbance", required=False, keys=(
         K(key="kind", unit="", choices=("wheel-torque-sine",), required=True,
           meaning="tau_r = A sin(2 pi f t'), tau_l = A sin(4 pi f t'), t' = t - start_s, opposing the motors"),
         K(key="amplitude_nm", unit="N m", lo=0.0, hi=100.0, required=True, meaning="A, at each wheel"),
@@ -217,7 +217,7 @@ SECTIONS: tuple[SectionSpec, ...] = (
 
 _ROBOT = next(s for s in SECTIONS if s.name == "robot")
 SECTIONS = (*SECTIONS, SectionSpec(
-    name="plant_robot", title="The plant's true robot, when it differs from [robot] (optional)", required=False,
+    name="plant_robot", title="The plant's true robot, when it differs from [robot]", required=False,
     params_class=RobotParams, keys=_ROBOT.keys,
     note="Keys as [robot]; a key left out keeps [robot]'s value (the defaults below are [robot]'s defaults). "
          "The plant simulates this robot while the controllers keep [robot] as their nominal model; "
@@ -284,7 +284,11 @@ def markdown() -> str:
         "- Positive wheel voltage drives that wheel forward; both wheels positive drive the robot",
         "  forward. `u_r > u_l` turns it left (counter-clockwise).",
         "- Each encoder counts up while its wheel turns forward (the direction that moves the",
-        "  robot forward), as a 24-bit wrapping counter; `encoder_cpr` counts per wheel turn.",
+        "  robot forward), as a wrapping counter; `encoder_cpr` counts per wheel turn. The counter",
+        "  is 24 bits wide in the simulators and the controller (uint24, sim.encoder); on the bus",
+        "  EncoderFeedback carries its low 16 bits (`enc_r`, `enc_l`: 16-bit fields, PROTOCOL.md),",
+        "  which the controller node unwraps by wrap-safe difference: right while a wheel turns",
+        "  less than 32768 counts between two accepted frames.",
         "- The load's `alpha_deg` is measured from the heading, counter-clockwise positive: 0 puts",
         "  the load ahead of the axle, +90 to the left, -90 to the right, +/-180 behind.",
         "- The tracked point is the load's centroid (the paper's COM point), offset d at alpha",
@@ -361,6 +365,14 @@ def markdown() -> str:
         "   held-out circle and line it never ran. It writes",
         "   `mine-tuned.toml`, `tune.md` (before/after table, PASS/FAIL against: RMS at least",
         "   2x better, no more chatter, held-out paths no worse), `tune.json` and plots.",
+        "   `mine-tuned.toml` is your file with only the searched gains' lines (and `name`,",
+        "   `description`) rewritten: its comments stay. `tune.md` names each validation and",
+        "   held-out path's geometry (circle radius and side, line, speed, duration).",
+        "   `--controller baseline` searches the PI baseline's `[gains.baseline]` the same way",
+        "   (on baseline runs), so that a comparison with the baseline is between two tuned",
+        "   controllers. `ddmr tune --apply out/tune-mine/mine-tuned.toml --to mine-aisle.toml`",
+        "   carries the tuned `[gains.*]` into another scenario of the same robot (refused, naming",
+        "   the key, when `[robot]`, `[motor]` or `[drive]` differ) as `mine-aisle-tuned.toml`.",
         "",
         "`sim/scenarios/examples/box-12v.toml` was written this way (6 kg body, 0.08 m wheels, 0.2 m",
         "half-track, 8192 counts/rev, 12 V, a 3 kg box 0.1 m off-centre at 90 deg, the",
