@@ -146,3 +146,19 @@ def test_pll_bandwidth_guard(tmp_path: Path) -> None:
     assert _loads(tmp_path, doc).estimator.bandwidth_radps == 500.0  # inner 1000 Hz: at most 500
     with pytest.raises(ConfigError, match="bandwidth_radps"):
         _loads(tmp_path, doc.replace("bandwidth_radps = 500.0", "bandwidth_radps = 501.0"))
+
+
+def test_the_counter_widths_are_the_simulators_and_the_wires() -> None:
+    """SCENARIOS.md's sign conventions name both widths: the uint24 the simulators wrap the
+    counts to and the EncoderFeedback fields' width in the codec's layout."""
+    from protocol.codec import LAYOUTS, CmdId
+    from sim.controller_api import ENCODER_MODULUS
+    from sim.schema import markdown
+
+    text = " ".join(markdown().split())
+    assert ENCODER_MODULUS == 1 << 24
+    assert "is 24 bits wide in the simulators and the controller (uint24, sim.encoder)" in text
+    widths = {name: bits for name, _start, bits, _signed in LAYOUTS[CmdId.ENCODER_FEEDBACK]}
+    assert widths["enc_r"] == widths["enc_l"] == 16
+    assert "EncoderFeedback carries its low 16 bits (`enc_r`, `enc_l`: 16-bit fields" in text
+    assert f"less than {1 << 15} counts between two accepted frames" in text

@@ -28,3 +28,14 @@ def test_template_shows_every_key() -> None:
             assert f"[{sec.name}]" in text
         for k in sec.keys:
             assert f"{k.key} = " in text, (sec.name, k.key)
+
+
+def test_no_section_title_says_optional_twice() -> None:
+    """The template adds "(optional)" to every optional section's title itself: a title that
+    carries it as well would read "(optional) (optional)"."""
+    from sim.schema import SECTIONS
+    from sim.template import scenario_toml
+
+    assert [s.name for s in SECTIONS if "(optional)" in s.title] == []
+    text = scenario_toml(load_scenario("disturbance"))
+    assert "(optional) (optional)" not in text and "# --- Wheel torque disturbance" in text
