@@ -305,20 +305,20 @@ def python_can_extra(interface: str) -> tuple[str, list[str], list[str]] | None:
         requires = md.requires("python-can") or []
     except md.PackageNotFoundError:
         return None
-    packages = []
+    packages: list[str] = []
     for req in requires:
         spec, _, marker = req.partition(";")
-        name = re.match(r"[A-Za-z0-9][A-Za-z0-9._-]*", spec.strip())
-        if f'extra == "{extra}"' in marker and name:
-            packages.append(name.group(0))
+        m = re.match(r"[A-Za-z0-9][A-Za-z0-9._-]*", spec.strip())
+        if f'extra == "{extra}"' in marker and m:
+            packages.append(m.group(0))
     if not packages:
         return None
-    missing = []
-    for name in packages:
+    missing: list[str] = []
+    for pkg in packages:
         try:
-            md.distribution(name)
+            md.distribution(pkg)
         except md.PackageNotFoundError:
-            missing.append(name)
+            missing.append(pkg)
     return extra, packages, missing
 
 

@@ -45,5 +45,5 @@ def test_a_missing_key_joins_its_table_and_a_missing_table_is_appended() -> None
 
 def test_a_layout_it_cannot_edit_is_an_error_not_a_wrong_file() -> None:
     for layout in ('name = "x"\ngains.eso.beta1_per_s = 300.0\n', '[gains]\neso = {beta1_per_s = 300.0}\n'):
-        with pytest.raises(TomlEditError, match="not TOML|did not set gains.eso.beta1_per_s"):
+        with pytest.raises(TomlEditError, match=r"not TOML|did not set gains\.eso\.beta1_per_s"):
             set_values(layout, {("gains.eso", "beta1_per_s"): 400.0})
