@@ -164,7 +164,7 @@ def collect(work: Path, progress: Callable[[str], None] = lambda _s: None) -> di
     add("tune-files", _files(d))
     other = work / "apply-to.toml"
     other.write_text(src.read_text(encoding="utf-8"), encoding="utf-8")
-    _, out = _ddmr(["tune", "--apply", str(d / "tune-paper-a-tuned.toml"), "--to", str(other), "--json"])
+    _, out = _ddmr(["tune", "--apply", json.loads(out)["tuned_scenario"], "--to", str(other), "--json"])
     add("tune-apply-json", flatten(json.loads(out)))
 
     progress("protocol")

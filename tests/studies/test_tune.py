@@ -338,5 +338,6 @@ def test_tune_baseline_keeps_comments_reports_paths_and_applies_to_the_same_robo
     assert main(["tune", "--apply", str(tuned_path), "--to", "paper-a", "--out", str(tmp_path / "no")]) == 2
     err = capsys.readouterr().err
     assert "robot.m1_kg differs: 6.0 in --apply, 3.6 in --to" in err and not (tmp_path / "no").exists()
-    assert main(["tune", "--to", str(other)]) == 2
-    assert "--to" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as ex:  # --to alone: argparse wants --scenario or --apply
+        main(["tune", "--to", str(other)])
+    assert ex.value.code == 2 and "one of the arguments --scenario --apply is required" in capsys.readouterr().err
