@@ -162,6 +162,10 @@ def collect(work: Path, progress: Callable[[str], None] = lambda _s: None) -> di
     _, out = _ddmr(["tune", "--scenario", str(src), "--population", "4", "--generations", "1", "--out", str(d), "--json"])
     add("tune-summary", flatten(json.loads(out)) | flatten(_json(d / "tune.json")))
     add("tune-files", _files(d))
+    other = work / "apply-to.toml"
+    other.write_text(src.read_text(encoding="utf-8"), encoding="utf-8")
+    _, out = _ddmr(["tune", "--apply", json.loads(out)["tuned_scenario"], "--to", str(other), "--json"])
+    add("tune-apply-json", flatten(json.loads(out)))
 
     progress("protocol")
     _, out = _ddmr(["protocol", "busload", "--json"])
@@ -317,7 +321,7 @@ def add_todo_rows(text: str, missing: dict[str, list[str]]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m cli.outputs_doc", description=__doc__.splitlines()[0] if __doc__ else None)
+    ap = argparse.ArgumentParser(allow_abbrev=False, prog="python -m cli.outputs_doc", description=__doc__.splitlines()[0] if __doc__ else None)
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--check", action="store_true", help="exit 1 when docs/OUTPUTS.md and the outputs differ")
     g.add_argument("--write", action="store_true", help="also add a TODO row for each undocumented key")
