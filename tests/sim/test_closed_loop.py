@@ -20,7 +20,9 @@ def test_eso_smc_converges_on_every_shipped_scenario(name: str) -> None:
     sc = load_scenario(name)
     res = simulate(sc, make_controller("eso-smc", sc), duration_s=min(sc.duration_s, 12.0))
     err = res.position_error_m
-    assert err[0] > 0.05 or name == "figure8"  # starts well off the reference
+    # starts well off the reference, but for the figure-eight and a route (a robot starts
+    # its route at rest on the route's first point)
+    assert err[0] > 0.05 or name == "figure8" or sc.trajectory.route is not None
     tail = res.t_s >= res.t_s[-1] - 1.0
     assert err[tail].max() < 5e-3
     assert not res.saturated.any()
