@@ -21,6 +21,18 @@ def test_closed_loop_bit_exact(scenario: str) -> None:
     assert lc.mismatched_ticks == 0, lc.first_mismatch
 
 
+UTURN = Path(__file__).resolve().parents[1] / "hil" / "data" / "uturn-short.toml"
+
+
+def test_closed_loop_bit_exact_on_a_whole_route() -> None:
+    """A route (kind path: two 90-degree corners, the U-turn, from rest to rest) reaches the
+    C as reference samples like any trajectory: every word matches the model's, the whole
+    route long."""
+    lc = lockstep_closed_loop(str(UTURN), 10.5)
+    assert lc.ticks == 10500
+    assert lc.mismatched_ticks == 0, lc.first_mismatch
+
+
 STALLED = Path(__file__).resolve().parents[1] / "data" / "stalled-drive.toml"
 
 
