@@ -460,6 +460,14 @@ class _BatchPlant:
             self.n_ilim_r += np.abs(self.M1 * u_r - self.M2 * om_r) > lim
             self.n_ilim_l += np.abs(self.M1 * u_l - self.M2 * om_l) > lim
 
+    def _load_step(self, t: float) -> None:
+        """Switch the load in on the lanes whose load_step_s has come (sim.plant's rule)."""
+        new = ~self.loaded_mask & (t >= self.load_step_s - 1e-9)
+        if np.any(new):
+            self.loaded_mask = self.loaded_mask | new
+            self.pending = not bool(np.all(self.loaded_mask))
+            self._apply_dynamics()
+
     def _advance_limited(self, u_r: F64, u_l: F64, n: int, h: float) -> None:
         """advance() with the limits (sim.plant.Plant._advance_limited over lanes)."""
         b, ir, dsg, dcg = self.b, self.inv_r, self.dsg, self.dcg
@@ -467,11 +475,7 @@ class _BatchPlant:
         t = self.t_s
         for _ in range(n):
             if self.pending:
-                new = ~self.loaded_mask & (t >= self.load_step_s - 1e-9)
-                if np.any(new):
-                    self.loaded_mask = self.loaded_mask | new
-                    self.pending = not bool(np.all(self.loaded_mask))
-                    self._apply_dynamics()
+                self._load_step(t)
             self._enter_modes(t, v, w, u_r, u_l)
             x, y, th, v, w, pr, pl, self.om_r, self.om_l = plant_substep_wheels(
                 x, y, th, v, w, pr, pl, self.om_r, self.om_l, t, h, self._accel_wheels, u_r, u_l, b, ir, dsg, dcg,
@@ -496,11 +500,7 @@ class _BatchPlant:
         t = self.t_s
         for _ in range(n):
             if self.pending:
-                new = ~self.loaded_mask & (t >= self.load_step_s - 1e-9)
-                if np.any(new):
-                    self.loaded_mask = self.loaded_mask | new
-                    self.pending = not bool(np.all(self.loaded_mask))
-                    self._apply_dynamics()
+                self._load_step(t)
             x, y, th, v, w, pr, pl = plant_substep(x, y, th, v, w, pr, pl, t, h, acc, u_r, u_l, b, ir, dsg, dcg,
                                                    cos, sin, _rotate)
             t += h

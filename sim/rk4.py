@@ -51,6 +51,29 @@ def qdot(c: Any, s: Any, v: Any, w: Any, dsa: Any, dca: Any) -> tuple[Any, Any]:
     return q * c - dca * w * s, q * s + dca * w * c
 
 
+def _pose_stages(x: Any, y: Any, th: Any, v: Any, w: Any, v2: Any, w2: Any, v3: Any, w3: Any, v4: Any, w4: Any,
+                 h: float, dsa: Any, dca: Any, cos: Callable[[Any], Any], sin: Callable[[Any], Any],
+                 rot: Callable[..., tuple[Any, Any]]) -> tuple[Any, Any, Any, Any, Any]:
+    """The pose part of one RK4 step from the four stages' body velocities: (x, y, th) after
+    h, and the stage sums kv, kw the wheel angles integrate (the one copy of this arithmetic:
+    a rolling and a slipping plant step share its bits)."""
+    hh = 0.5 * h
+    h6 = h / 6.0
+    c1, s1 = cos(th), sin(th)
+    c2, s2 = rot(c1, s1, hh * w, th + hh * w)
+    c3, s3 = rot(c1, s1, hh * w2, th + hh * w2)
+    c4, s4 = rot(c1, s1, h * w3, th + h * w3)
+    x1, y1 = qdot(c1, s1, v, w, dsa, dca)
+    x2, y2 = qdot(c2, s2, v2, w2, dsa, dca)
+    x3, y3 = qdot(c3, s3, v3, w3, dsa, dca)
+    x4, y4 = qdot(c4, s4, v4, w4, dsa, dca)
+    kv = v + 2.0 * v2 + 2.0 * v3 + v4
+    kw = w + 2.0 * w2 + 2.0 * w3 + w4
+    return (x + h6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4),
+            y + h6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4),
+            th + h6 * kw, kv, kw)
+
+
 AccelFn = Callable[[float, Any, Any, Any, Any], tuple[Any, Any]]
 
 
@@ -72,19 +95,8 @@ def plant_substep(x: Any, y: Any, th: Any, v: Any, w: Any, pr: Any, pl: Any, t: 
     v4 = v + h * a3v
     w4 = w + h * a3w
     a4v, a4w = acc(t + h, v4, w4, u_r, u_l)
-    c1, s1 = cos(th), sin(th)
-    c2, s2 = rot(c1, s1, hh * w, th + hh * w)
-    c3, s3 = rot(c1, s1, hh * w2, th + hh * w2)
-    c4, s4 = rot(c1, s1, h * w3, th + h * w3)
-    x1, y1 = qdot(c1, s1, v, w, dsa, dca)
-    x2, y2 = qdot(c2, s2, v2, w2, dsa, dca)
-    x3, y3 = qdot(c3, s3, v3, w3, dsa, dca)
-    x4, y4 = qdot(c4, s4, v4, w4, dsa, dca)
-    kv = v + 2.0 * v2 + 2.0 * v3 + v4
-    kw = w + 2.0 * w2 + 2.0 * w3 + w4
-    return (x + h6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4),
-            y + h6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4),
-            th + h6 * kw,
+    xn, yn, thn, kv, kw = _pose_stages(x, y, th, v, w, v2, w2, v3, w3, v4, w4, h, dsa, dca, cos, sin, rot)
+    return (xn, yn, thn,
             v + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v),
             w + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w),
             pr + h6 * (kv + b * kw) * inv_r,
@@ -142,19 +154,8 @@ def plant_substep_wheels(x: Any, y: Any, th: Any, v: Any, w: Any, pr: Any, pl: A
     r4 = om_r + h * a3r
     l4 = om_l + h * a3l
     a4v, a4w, a4r, a4l = acc(t + h, v4, w4, r4, l4, u_r, u_l)
-    c1, s1 = cos(th), sin(th)
-    c2, s2 = rot(c1, s1, hh * w, th + hh * w)
-    c3, s3 = rot(c1, s1, hh * w2, th + hh * w2)
-    c4, s4 = rot(c1, s1, h * w3, th + h * w3)
-    x1, y1 = qdot(c1, s1, v, w, dsa, dca)
-    x2, y2 = qdot(c2, s2, v2, w2, dsa, dca)
-    x3, y3 = qdot(c3, s3, v3, w3, dsa, dca)
-    x4, y4 = qdot(c4, s4, v4, w4, dsa, dca)
-    kv = v + 2.0 * v2 + 2.0 * v3 + v4
-    kw = w + 2.0 * w2 + 2.0 * w3 + w4
-    return (x + h6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4),
-            y + h6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4),
-            th + h6 * kw,
+    xn, yn, thn, kv, kw = _pose_stages(x, y, th, v, w, v2, w2, v3, w3, v4, w4, h, dsa, dca, cos, sin, rot)
+    return (xn, yn, thn,
             v + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v),
             w + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w),
             pick(slip_r, pr + h6 * (om_r + 2.0 * r2 + 2.0 * r3 + r4), pr + h6 * (kv + b * kw) * inv_r),
