@@ -107,6 +107,26 @@ rotate = _inline(rk4.rotate)  # a stage heading's (cos, sin) from the first's
 
 
 @_inline
+def pose_stages(x: float, y: float, th: float, v: float, w: float, v2: float, w2: float, v3: float, w3: float,
+                v4: float, w4: float, h: float, dsa: float, dca: float) -> tuple[float, float, float, float, float]:
+    """sim.rk4._pose_stages with math's cos/sin and rotate, operation for operation."""
+    hh = 0.5 * h
+    h6 = h / 6.0
+    c1, s1 = math.cos(th), math.sin(th)
+    c2, s2 = rotate(c1, s1, hh * w, th + hh * w)
+    c3, s3 = rotate(c1, s1, hh * w2, th + hh * w2)
+    c4, s4 = rotate(c1, s1, h * w3, th + h * w3)
+    x1, y1 = qdot(c1, s1, v, w, dsa, dca)
+    x2, y2 = qdot(c2, s2, v2, w2, dsa, dca)
+    x3, y3 = qdot(c3, s3, v3, w3, dsa, dca)
+    x4, y4 = qdot(c4, s4, v4, w4, dsa, dca)
+    kv = v + 2.0 * v2 + 2.0 * v3 + v4
+    kw = w + 2.0 * w2 + 2.0 * w3 + w4
+    return (x + h6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4), y + h6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4),
+            th + h6 * kw, kv, kw)
+
+
+@_inline
 def tanh(x: float) -> float:
     # libm's tanh is exactly +-1.0 for |x| >= 22 (the correctly rounded value; glibc
     # and musl return the constant there): skip the call on most friction evaluations
@@ -692,19 +712,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                                                           M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml, iiw,
                                                           ieps, damp, dom, dt0)
                         # sim.rk4.plant_substep_wheels's pose and wheels
-                        c1, s1 = math.cos(th1), math.sin(th1)
-                        c2, s2 = rotate(c1, s1, hh * w1, th1 + hh * w1)
-                        c3, s3 = rotate(c1, s1, hh * w2, th1 + hh * w2)
-                        c4, s4 = rotate(c1, s1, h * w3, th1 + h * w3)
-                        x1, y1 = qdot(c1, s1, v1, w1, dsg, dcg)
-                        x2, y2 = qdot(c2, s2, v2, w2, dsg, dcg)
-                        x3, y3 = qdot(c3, s3, v3, w3, dsg, dcg)
-                        x4, y4 = qdot(c4, s4, v4, w4, dsg, dcg)
-                        kv = v1 + 2.0 * v2 + 2.0 * v3 + v4
-                        kw = w1 + 2.0 * w2 + 2.0 * w3 + w4
-                        x[j] = x[j] + h6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
-                        y[j] = y[j] + h6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
-                        th[j] = th1 + h6 * kw
+                        x[j], y[j], th[j], kv, kw = pose_stages(x[j], y[j], th1, v1, w1, v2, w2, v3, w3, v4, w4, h,
+                                                                dsg, dcg)
                         vn = v1 + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
                         wn = w1 + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
                         v[j] = vn
@@ -740,19 +749,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     a4v, a4w = accel(t_pl + h, v4, w4, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp,
                                      ieps, damp, dom, dt0)
                     # sim.rk4.plant_substep's pose, operation for operation
-                    c1, s1 = math.cos(th1), math.sin(th1)
-                    c2, s2 = rotate(c1, s1, hh * w1, th1 + hh * w1)
-                    c3, s3 = rotate(c1, s1, hh * w2, th1 + hh * w2)
-                    c4, s4 = rotate(c1, s1, h * w3, th1 + h * w3)
-                    x1, y1 = qdot(c1, s1, v1, w1, dsg, dcg)
-                    x2, y2 = qdot(c2, s2, v2, w2, dsg, dcg)
-                    x3, y3 = qdot(c3, s3, v3, w3, dsg, dcg)
-                    x4, y4 = qdot(c4, s4, v4, w4, dsg, dcg)
-                    kv = v1 + 2.0 * v2 + 2.0 * v3 + v4
-                    kw = w1 + 2.0 * w2 + 2.0 * w3 + w4
-                    x[j] = x[j] + h6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
-                    y[j] = y[j] + h6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
-                    th[j] = th1 + h6 * kw
+                    x[j], y[j], th[j], kv, kw = pose_stages(x[j], y[j], th1, v1, w1, v2, w2, v3, w3, v4, w4, h, dsg, dcg)
                     pr[j] = pr[j] + h6 * (kv + b * kw) * ir
                     pl[j] = pl[j] + h6 * (kv - b * kw) * ir
                     v[j] = v1 + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
