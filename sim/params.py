@@ -285,15 +285,18 @@ def wheel_spin_inertia_kgm2(robot: RobotParams) -> float:
     return 0.5 * robot.mw_kg * robot.r_m * robot.r_m
 
 
-def wheel_normal_loads_n(robot: RobotParams, ml_kg: float, d_m: float, alpha_rad: float) -> tuple[float, float]:
+def wheel_normal_loads_n(robot: RobotParams, ml_kg: float, d_m: float, alpha_rad: float,
+                         g_mps2: float | None = None) -> tuple[float, float]:
     """(N_r, N_l) [N]: each powered wheel's static normal load, the split the paper's rolling
     friction uses (f = mu N): m1 + ml at the load's offset, shared between the two wheels
     and a support l_m from the axle, plus the wheel's own weight. Clipped at 0 (a wheel that
-    lifts has no traction); load transfer under acceleration is not modelled."""
+    lifts has no traction); load transfer under acceleration is not modelled. g_mps2: the
+    gravity normal to the floor (g cos(angle) on a slope; default the robot's g)."""
     rb = robot
-    base = (rb.m1_kg + ml_kg) * rb.g_mps2 * (rb.l_m - d_m * math.cos(alpha_rad)) / (2.0 * rb.b_m * rb.l_m)
-    n_r = base * (rb.b_m - d_m * math.sin(alpha_rad)) + rb.mw_kg * rb.g_mps2
-    n_l = base * (rb.b_m + d_m * math.sin(alpha_rad)) + rb.mw_kg * rb.g_mps2
+    g = rb.g_mps2 if g_mps2 is None else g_mps2
+    base = (rb.m1_kg + ml_kg) * g * (rb.l_m - d_m * math.cos(alpha_rad)) / (2.0 * rb.b_m * rb.l_m)
+    n_r = base * (rb.b_m - d_m * math.sin(alpha_rad)) + rb.mw_kg * g
+    n_l = base * (rb.b_m + d_m * math.sin(alpha_rad)) + rb.mw_kg * g
     return max(n_r, 0.0), max(n_l, 0.0)
 
 

@@ -45,6 +45,7 @@ from collections import deque
 from typing import NamedTuple
 
 from sim.encoder import counts_from_angle
+from sim.events import SEGMENT_TOL_S, external_accel, segments
 from sim.params import (
     motor_torque_limit_nm,
     nominal_b0,
@@ -103,9 +104,13 @@ class Plant:
         self.tq_max: float | None = None
         if ilim is not None and scenario.motor is not None:
             self.tq_max = motor_torque_limit_nm(scenario.motor, ilim)
+        # events (sim.events): the segments, and whether any sets a traction coefficient
+        self.segments = segments(scenario.events)
+        self.events = bool(scenario.events)
         self.traction_mu = rb.traction_mu
         self.inv_iw = 1.0 / wheel_spin_inertia_kgm2(rb)
-        self.limits = self.tq_max is not None or self.traction_mu is not None
+        self.limits = (self.tq_max is not None or self.traction_mu is not None
+                       or any(sg.traction_mu is not None for sg in self.segments))
         self.reset()
 
     # --- parameters that the load changes -------------------------------------------
@@ -113,26 +118,66 @@ class Plant:
     def _set_dynamics(self, *, loaded: bool) -> None:
         rb = self.scenario.true_robot
         ld = self.scenario.load
+        sg = self.seg
         ml = ld.ml_kg if loaded else 0.0
         d = ld.d_m if loaded else 0.0
         a = ld.alpha_rad if loaded else 0.0
         i2 = rb.I2_kgm2 if loaded else 0.0
+        if sg.load is not None:  # a load event: its load (I2 with a load on, none without)
+            ml, d, a = sg.load
+            i2 = rb.I2_kgm2 if ml > 0.0 else 0.0
+        mu = rb.mu if sg.mu is None else sg.mu
+        tmu = self.traction_mu if sg.traction_mu is None else sg.traction_mu
+        g = rb.g_mps2 * math.cos(sg.slope_rad)  # the normal loads on a slope (cos 0 = 1: g itself)
         self.m = rb.m1_kg + ml + 2.0 * rb.mw_kg
         self.J = 2.0 * rb.mw_kg * rb.b_m**2 + (rb.m1_kg + ml) * d * d + rb.I1_kgm2 + i2
         self.dsa = d * math.sin(a)
         self.inv_rm = 1.0 / (self.r * self.m)
         self.inv_rJ = 1.0 / (self.r * self.J)
         # the paper's rolling friction per wheel [N]
-        base = rb.mu * (rb.m1_kg + ml) * rb.g_mps2 * (rb.l_m - d * math.cos(a)) / (2.0 * rb.b_m * rb.l_m)
-        self.f_r = base * (rb.b_m - d * math.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
-        self.f_l = base * (rb.b_m + d * math.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
+        base = mu * (rb.m1_kg + ml) * g * (rb.l_m - d * math.cos(a)) / (2.0 * rb.b_m * rb.l_m)
+        self.f_r = base * (rb.b_m - d * math.sin(a)) + mu * rb.mw_kg * g
+        self.f_l = base * (rb.b_m + d * math.sin(a)) + mu * rb.mw_kg * g
         # r mu_t N per wheel: the largest wheel torque the ground takes without slipping
         self.rmun_r = self.rmun_l = math.inf
-        if self.traction_mu is not None:
-            n_r, n_l = wheel_normal_loads_n(rb, ml, d, a)
-            self.rmun_r = self.r * self.traction_mu * n_r
-            self.rmun_l = self.r * self.traction_mu * n_l
+        if tmu is not None:
+            n_r, n_l = wheel_normal_loads_n(rb, ml, d, a, g)
+            self.rmun_r = self.r * tmu * n_r
+            self.rmun_l = self.r * tmu * n_l
         self.loaded = loaded
+        # the external force's terms (sim.events.external_accel)
+        self.mb = rb.m1_kg + ml
+        self.dca = d * math.cos(a)
+        self.f_long, self.f_lat = sg.push_body_n
+        self.g_slope = rb.g_mps2 * math.sin(sg.slope_rad)
+
+    def _next_segments(self, t: float) -> None:
+        """Apply every segment whose time has come (sim.events), then the dynamics it sets."""
+        segs = self.segments
+        while self.seg_i + 1 < len(segs) and t >= segs[self.seg_i + 1].t_s - SEGMENT_TOL_S:
+            self.seg_i += 1
+        self.seg = segs[self.seg_i]
+        self._set_dynamics(loaded=self.loaded)
+        nxt = self.seg_i + 1
+        self.next_seg_s = segs[nxt].t_s - SEGMENT_TOL_S if nxt < len(segs) else math.inf
+
+    def _external(self, th: float) -> None:
+        """The push's and the slope's accelerations at heading th (held over a substep)."""
+        sg = self.seg
+        c, s = 1.0, 0.0
+        if sg.slope_rad != 0.0:
+            c, s = math.cos(sg.slope_dir_rad - th), math.sin(sg.slope_dir_rad - th)
+        self.av, self.aw = external_accel(self.f_long, self.f_lat, self.g_slope, c, s, self.m, self.mb, self.dsa,
+                                          self.dca, self.J)
+
+    def _accel_ev(self, t: float, v: float, w: float, u_r: float, u_l: float) -> tuple[float, float]:
+        vdot, wdot = self._accel(t, v, w, u_r, u_l)
+        return vdot + self.av, wdot + self.aw
+
+    def _accel_wheels_ev(self, t: float, v: float, w: float, om_r: float, om_l: float, u_r: float,
+                         u_l: float) -> tuple[float, float, float, float]:
+        vdot, wdot, ar, al = self._accel_wheels(t, v, w, om_r, om_l, u_r, u_l)
+        return vdot + self.av, wdot + self.aw, ar, al
 
     def reset(self) -> None:
         ini = self.scenario.initial
@@ -154,6 +199,10 @@ class Plant:
         self.time_current_limited_r_s = self.time_current_limited_l_s = 0.0
         self.time_slipping_r_s = self.time_slipping_l_s = 0.0
         self.load_step_s = self.scenario.load_step_s
+        self.seg_i = 0
+        self.seg = self.segments[0]
+        self.next_seg_s = self.segments[1].t_s - SEGMENT_TOL_S if self.events else math.inf
+        self.av = self.aw = 0.0
         self._set_dynamics(loaded=self.load_step_s is None)
         self._hist.clear()
         self._hist.append((0.0, self._counts_now()))
@@ -250,11 +299,15 @@ class Plant:
         """advance() with the current limit and/or traction (sim.rk4.plant_substep_wheels)."""
         b, ir, dsg, dcg = self.b, self.inv_r, self.dsa_geo, self.dca_geo
         cos, sin, rot, step = math.cos, math.sin, rotate, plant_substep_wheels
-        acc = self._accel_wheels
+        acc = self._accel_wheels_ev if self.events else self._accel_wheels
         t = self.t_s
         for _ in range(n):
             if not self.loaded and self.load_step_s is not None and t >= self.load_step_s - 1e-9:
                 self._set_dynamics(loaded=True)
+            if self.events:
+                if t >= self.next_seg_s:
+                    self._next_segments(t)
+                self._external(self.th)
             self._enter_modes(t, u_r_v, u_l_v, h)
             (self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l, self.om_r, self.om_l) = step(
                 self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l, self.om_r, self.om_l, t, h, acc,
@@ -275,6 +328,9 @@ class Plant:
         if self.limits:
             self._advance_limited(u_r_v, u_l_v, n, h)
             return
+        if self.events:
+            self._advance_events(u_r_v, u_l_v, n, h)
+            return
         b, ir, dsg, dcg = self.b, self.inv_r, self.dsa_geo, self.dca_geo
         acc = self._accel
         cos, sin, rot, step = math.cos, math.sin, rotate, plant_substep
@@ -283,6 +339,28 @@ class Plant:
         for _ in range(n):
             if not self.loaded and self.load_step_s is not None and t >= self.load_step_s - 1e-9:
                 self._set_dynamics(loaded=True)
+            x, y, th, v, w, pr, pl = step(x, y, th, v, w, pr, pl, t, h, acc, u_r_v, u_l_v, b, ir, dsg, dcg, cos, sin, rot)
+            self.n_steps += 1
+            t += h
+        self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l = x, y, th, v, w, pr, pl
+        self.t_s = t
+        if self.delay_ticks:
+            self._hist.append((t, self._counts_now()))
+
+    def _advance_events(self, u_r_v: float, u_l_v: float, n: int, h: float) -> None:
+        """advance() with events (no limits): advance()'s loop with the segments and the
+        external force added (a scenario without events never comes here)."""
+        b, ir, dsg, dcg = self.b, self.inv_r, self.dsa_geo, self.dca_geo
+        acc = self._accel_ev
+        cos, sin, rot, step = math.cos, math.sin, rotate, plant_substep
+        x, y, th, v, w, pr, pl = self.x, self.y, self.th, self.v, self.w, self.phi_r, self.phi_l
+        t = self.t_s
+        for _ in range(n):
+            if not self.loaded and self.load_step_s is not None and t >= self.load_step_s - 1e-9:
+                self._set_dynamics(loaded=True)
+            if t >= self.next_seg_s:
+                self._next_segments(t)
+            self._external(th)
             x, y, th, v, w, pr, pl = step(x, y, th, v, w, pr, pl, t, h, acc, u_r_v, u_l_v, b, ir, dsg, dcg, cos, sin, rot)
             self.n_steps += 1
             t += h
@@ -316,8 +394,14 @@ class Plant:
         with the voltages last applied."""
         if not self.loaded and self.load_step_s is not None and self.t_s >= self.load_step_s - 1e-9:
             self._set_dynamics(loaded=True)
+        if self.events and self.t_s >= self.next_seg_s:
+            self._next_segments(self.t_s)
+        if self.events:
+            self._external(self.th)
         if self.limits:
-            vdot, wdot, _, _ = self._accel_wheels(self.t_s, self.v, self.w, self.om_r, self.om_l, self.u_r, self.u_l)
+            acc_w = self._accel_wheels_ev if self.events else self._accel_wheels
+            vdot, wdot, _, _ = acc_w(self.t_s, self.v, self.w, self.om_r, self.om_l, self.u_r, self.u_l)
         else:
-            vdot, wdot = self._accel(self.t_s, self.v, self.w, self.u_r, self.u_l)
+            acc = self._accel_ev if self.events else self._accel
+            vdot, wdot = acc(self.t_s, self.v, self.w, self.u_r, self.u_l)
         return vdot - self.b01 * (self.u_r + self.u_l), wdot - self.b02 * (self.u_r - self.u_l)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import difflib
 import math
 import sys
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +62,8 @@ SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 TRAJECTORY_KINDS: tuple[str, ...] = ("circle", "line", "figure8", "path", "timed")
 
 DISTURBANCE_KINDS: tuple[str, ...] = ("wheel-torque-sine",)
+EVENT_KINDS: tuple[str, ...] = ("load", "push", "slope", "friction")
+MAX_EVENTS = 100
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -124,6 +126,31 @@ class Disturbance:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Event:
+    """One `[[events]]` entry: a disturbance from t_s on (sim.events says what the plant does).
+
+    load: the load becomes (ml_kg, d_m, alpha_rad) in one step. push: a force force_n at
+    direction_rad from the heading (body frame) on the COM point for duration_s. slope:
+    the floor tilts by angle_rad, downhill towards direction_rad (world frame), until the
+    next slope event (angle 0: level again). friction: the rolling friction factor becomes
+    mu, and the wheel-ground traction coefficient traction_mu when given (None: unchanged).
+    Fields other than the kind's keep their zero defaults.
+    """
+
+    t_s: float
+    kind: str
+    ml_kg: float = 0.0  # load
+    d_m: float = 0.0
+    alpha_rad: float = 0.0
+    force_n: float = 0.0  # push
+    duration_s: float = 0.0
+    direction_rad: float = 0.0  # push (from the heading), slope (world, downhill)
+    angle_rad: float = 0.0  # slope
+    mu: float = 0.0  # friction
+    traction_mu: float | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
 class Scenario:
     name: str
     description: str
@@ -146,6 +173,8 @@ class Scenario:
     source: str = ""  # file it was loaded from
     # wheel-speed estimation from the counts, shared by every controller (sim.velocity)
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    # disturbance events in time order (sim.events); () leaves the plant's arithmetic untouched
+    events: tuple[Event, ...] = ()
 
     @property
     def true_robot(self) -> RobotParams:
@@ -243,7 +272,7 @@ def _dataclass_section(cls: type, tbl: object, where: str) -> Any:
 
 _TOP_KEYS = {
     "name", "description", "duration_s", "robot", "motor", "load", "gains", "rates", "drive",
-    "trajectory", "initial", "load_step", "disturbance", "estimator", "plant_robot",
+    "trajectory", "initial", "load_step", "disturbance", "estimator", "plant_robot", "events",
 }
 
 
@@ -341,6 +370,83 @@ def _parse_trajectory(tt: object, w: str, load: LoadOffset, base_dir: Path | Non
                           period_s=_get_num(tt, "period_s", w, 1.0, 3600.0))
 
 
+_EVENT_KEYS: dict[str, set[str]] = {
+    "load": {"t_s", "kind", "ml_kg", "d_m", "alpha_deg"},
+    "push": {"t_s", "kind", "force_n", "direction_deg", "duration_s"},
+    "slope": {"t_s", "kind", "angle_deg", "direction_deg"},
+    "friction": {"t_s", "kind", "mu", "traction_mu"},
+}
+
+
+def _parse_events(raw: object, p: str, duration: float, has_load_step: bool) -> tuple[Event, ...]:
+    """[[events]]: each entry's kind and keys, times in [0, duration_s] and in order, pushes
+    that do not overlap; errors name `file:events[i].key`."""
+    if not isinstance(raw, list) or not all(isinstance(e, dict) for e in raw):
+        raise ConfigError(f"{p}events", raw, "an array of tables: one [[events]] table per event")
+    if len(raw) > MAX_EVENTS:
+        raise ConfigError(f"{p}events", f"{len(raw)} events", f"at most {MAX_EVENTS}")
+    every = set().union(*_EVENT_KEYS.values())
+    out: list[Event] = []
+    push_end_s = -math.inf
+    push_index = -1
+    for i, tbl in enumerate(raw):
+        w = f"{p}events[{i}]"
+        kind = _get_str(_check_keys(tbl, every, w), "kind", w, EVENT_KINDS)
+        _check_keys(tbl, _EVENT_KEYS[kind], w)
+        t = _get_num(tbl, "t_s", w, 0.0, duration)
+        if out and t < out[-1].t_s:
+            raise ConfigError(f"{w}.t_s", t, f"a time in [{out[-1].t_s}, {duration}]: "
+                                             f"events in time order (events[{i - 1}].t_s = {out[-1].t_s})")
+        if kind == "load":
+            if has_load_step:
+                raise ConfigError(f"{w}.kind", kind, f"one of {', '.join(k for k in EVENT_KINDS if k != 'load')}: "
+                                                     "a scenario with [load_step] takes no load event "
+                                                     "(give the pick-up as a load event instead)")
+            ev = Event(t_s=t, kind=kind, ml_kg=_get_num(tbl, "ml_kg", w, 0.0, 1000.0),
+                       d_m=_get_num(tbl, "d_m", w, 0.0, 1.0),
+                       alpha_rad=math.radians(_get_num(tbl, "alpha_deg", w, -180.0, 180.0)))
+        elif kind == "push":
+            if t < push_end_s - 1e-12:
+                raise ConfigError(f"{w}.t_s", t, f"a time in [{push_end_s:g}, {duration}]: events[{push_index}]'s "
+                                                 "push lasts until then (pushes do not overlap)")
+            ev = Event(t_s=t, kind=kind, force_n=_get_num(tbl, "force_n", w, 0.0, 10000.0),
+                       direction_rad=math.radians(_get_num(tbl, "direction_deg", w, -180.0, 180.0)),
+                       duration_s=_get_num(tbl, "duration_s", w, 0.001, 60.0))
+            push_end_s, push_index = t + ev.duration_s, i
+        elif kind == "slope":
+            ev = Event(t_s=t, kind=kind, angle_rad=math.radians(_get_num(tbl, "angle_deg", w, 0.0, 30.0)),
+                       direction_rad=math.radians(_get_num(tbl, "direction_deg", w, -180.0, 180.0)))
+        else:
+            tmu = _get_num(tbl, "traction_mu", w, 0.0, 5.0) if "traction_mu" in tbl else None
+            if tmu is not None and tmu <= 0.0:
+                raise ConfigError(f"{w}.traction_mu", tmu, "a finite number in (0.0, 5.0]")
+            ev = Event(t_s=t, kind=kind, mu=_get_num(tbl, "mu", w, 0.0, 1.0), traction_mu=tmu)
+        out.append(ev)
+    return tuple(out)
+
+
+def _check_event_substeps(events: tuple[Event, ...], robot: RobotParams, load: LoadOffset, drive: DriveParams,
+                          rates: Rates, p: str) -> None:
+    """plant_substeps against a slipping wheel's RK4 under every friction and load the events
+    set (as for robot.traction_mu at the start)."""
+    mu, tmu, ld = robot.mu, robot.traction_mu, load
+    for i, ev in enumerate(events):
+        if ev.kind == "friction":
+            mu = ev.mu
+            tmu = ev.traction_mu if ev.traction_mu is not None else tmu
+        elif ev.kind == "load":
+            ld = LoadOffset(d_m=ev.d_m, alpha_rad=ev.alpha_rad, ml_kg=ev.ml_kg)
+        else:
+            continue
+        if tmu is None:
+            continue
+        need = slip_min_substeps(replace(robot, mu=mu, traction_mu=tmu), ld, drive, rates.inner_hz)
+        if rates.plant_substeps < need:
+            raise ConfigError(f"{p}rates.plant_substeps", rates.plant_substeps,
+                              f"an integer >= {need} with events[{i}] (traction_mu {tmu:g}, mu {mu:g}): a slipping "
+                              "wheel's speed needs that many RK4 steps per inner period to stay stable")
+
+
 def _parse(doc: dict[str, Any], src: str, base_dir: Path | None = None) -> Scenario:
     p = f"{src}:"
     _check_keys(doc, _TOP_KEYS, p)
@@ -433,11 +539,14 @@ def _parse(doc: dict[str, Any], src: str, base_dir: Path | None = None) -> Scena
             start_s=_get_num(dt, "start_s", w, 0.0, duration),
         )
 
+    events = _parse_events(doc.get("events"), p, duration, load_step_s is not None) if "events" in doc else ()
+    _check_event_substeps(events, true_robot, load, drive, rates, p)
+
     return Scenario(
         name=name, description=description, robot=robot, load=load, gains=gains,
         rates=rates, drive=drive, trajectory=traj, initial=initial, duration_s=duration,
         load_step_s=load_step_s, disturbance=disturbance, motor=motor, source=src, estimator=estimator,
-        plant_robot=plant_robot,
+        plant_robot=plant_robot, events=events,
     )
 
 
