@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 from common.errors import ConfigError
 from sim.controller_api import ENCODER_MODULUS
 from sim.controllers import CONTROLLER_NAMES
+from sim.events import SEGMENT_TOL_S, Segment, external_accel, segments
 from sim.metrics import SETTLE_THRESHOLD_M, TRANSIENT_S
 from sim.params import RobotParams, motor_torque_limit_nm, nominal_b0
 from sim.reference import velocity_profile
@@ -288,6 +289,12 @@ class _BatchPlant:
     b_plus: F64
     rmun_r: F64
     rmun_l: F64
+    # with events: the external force's terms (sim.events.external_accel)
+    m_kg: F64
+    j_kgm2: F64
+    mb_kg: F64
+    dsa_m: F64
+    dca_m: F64
 
     def __init__(self, sc: Scenario, cases: LoadCases, params: CaseParams) -> None:
         rb = _RobotLanes(sc.true_robot, params.plant_robot)
@@ -318,7 +325,11 @@ class _BatchPlant:
             self.tq_max = motor_torque_limit_nm(sc.motor, ilim)
         self.traction_mu = sc.true_robot.traction_mu
         self.inv_iw = 1.0 / (0.5 * rb.mw_kg * rb.r_m * rb.r_m) * np.ones(n)
-        self.limits = self.tq_max is not None or self.traction_mu is not None
+        # events (sim.events): the same segments in every lane; a traction set by any turns the slip model on
+        self.segments = segments(sc.events)
+        self.events = bool(sc.events)
+        self.traction = self.traction_mu is not None or any(sg.traction_mu is not None for sg in self.segments)
+        self.limits = self.tq_max is not None or self.traction
         self.slip_r = np.zeros(n, dtype=np.bool_)
         self.slip_l = np.zeros(n, dtype=np.bool_)
         self.om_r = np.zeros(n)
@@ -345,40 +356,60 @@ class _BatchPlant:
             self.load_step_s = np.full(n, math.nan if sc.load_step_s is None else sc.load_step_s)
         # lanes loaded now (NaN step: from t = 0); the others switch at their step time
         self.loaded_mask = np.isnan(self.load_step_s)
-        self._dyn_loaded = self._dynamics(loaded=True)
         self.pending = not bool(np.all(self.loaded_mask))
-        self._dyn_unloaded = self._dynamics(loaded=False) if self.pending else self._dyn_loaded
+        # each segment's (loaded, unloaded) dynamics, computed once (the numba engine takes these too)
+        self.seg_dyn: list[tuple[dict[str, F64], dict[str, F64]]] = []
+        for sg in self.segments:
+            dl = self._dynamics(loaded=True, seg=sg)
+            self.seg_dyn.append((dl, self._dynamics(loaded=False, seg=sg) if self.pending else dl))
+        self.seg_i = 0
+        self.next_seg_s = self.segments[1].t_s - SEGMENT_TOL_S if self.events else math.inf
+        self._dyn_loaded, self._dyn_unloaded = self.seg_dyn[0]
         self._apply_dynamics()
+        self.av: F64 | float = 0.0
+        self.aw: F64 | float = 0.0
 
     def _apply_dynamics(self) -> None:
         mask = self.loaded_mask
         for key, val in self._dyn_loaded.items():
             setattr(self, key, val if not self.pending else np.where(mask, val, self._dyn_unloaded[key]))
 
-    def _dynamics(self, *, loaded: bool) -> dict[str, F64]:
+    def _dynamics(self, *, loaded: bool, seg: Segment) -> dict[str, F64]:
+        """sim.plant.Plant._set_dynamics over lanes, with a segment's overrides."""
         rb = self.rb
         n = self.cases.n
         zero = np.zeros(n)
-        ml = self.cases.ml_kg if loaded else zero
-        d = self.cases.d_m if loaded else zero
-        a = self.cases.alpha_rad if loaded else zero
+        ml: F64 | float = self.cases.ml_kg if loaded else zero
+        d: F64 | float = self.cases.d_m if loaded else zero
+        a: F64 | float = self.cases.alpha_rad if loaded else zero
         i2 = rb.I2_kgm2 if loaded else 0.0
+        if seg.load is not None:  # a load event: the same load in every lane
+            ml, d, a = seg.load
+            i2 = rb.I2_kgm2 if seg.load[0] > 0.0 else 0.0
+        mu = rb.mu if seg.mu is None else seg.mu
+        tmu = self.traction_mu if seg.traction_mu is None else seg.traction_mu
+        g = rb.g_mps2 * math.cos(seg.slope_rad)
         m = rb.m1_kg + ml + 2.0 * rb.mw_kg
         J = 2.0 * rb.mw_kg * rb.b_m**2 + (rb.m1_kg + ml) * d * d + rb.I1_kgm2 + i2
         dsa = d * np.sin(a)
-        base = rb.mu * (rb.m1_kg + ml) * rb.g_mps2 * (rb.l_m - d * np.cos(a)) / (2.0 * rb.b_m * rb.l_m)
-        f_r = base * (rb.b_m - d * np.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
-        f_l = base * (rb.b_m + d * np.sin(a)) + rb.mu * rb.mw_kg * rb.g_mps2
+        base = mu * (rb.m1_kg + ml) * g * (rb.l_m - d * np.cos(a)) / (2.0 * rb.b_m * rb.l_m)
+        f_r = base * (rb.b_m - d * np.sin(a)) + mu * rb.mw_kg * g
+        f_l = base * (rb.b_m + d * np.sin(a)) + mu * rb.mw_kg * g
         one = np.ones(n)
         # sim.params.wheel_normal_loads_n per lane, then r mu_t N (sim.plant._set_dynamics)
         rmun_r = rmun_l = np.full(n, math.inf)
-        if self.traction_mu is not None:
-            nb = (rb.m1_kg + ml) * rb.g_mps2 * (rb.l_m - d * np.cos(a)) / (2.0 * rb.b_m * rb.l_m)
-            n_r = np.maximum(nb * (rb.b_m - d * np.sin(a)) + rb.mw_kg * rb.g_mps2, 0.0)
-            n_l = np.maximum(nb * (rb.b_m + d * np.sin(a)) + rb.mw_kg * rb.g_mps2, 0.0)
-            rmun_r = self.r * self.traction_mu * n_r * one
-            rmun_l = self.r * self.traction_mu * n_l * one
+        if tmu is not None:
+            nb = (rb.m1_kg + ml) * g * (rb.l_m - d * np.cos(a)) / (2.0 * rb.b_m * rb.l_m)
+            n_r = np.maximum(nb * (rb.b_m - d * np.sin(a)) + rb.mw_kg * g, 0.0)
+            n_l = np.maximum(nb * (rb.b_m + d * np.sin(a)) + rb.mw_kg * g, 0.0)
+            rmun_r = self.r * tmu * n_r * one
+            rmun_l = self.r * tmu * n_l * one
+        ext: dict[str, F64] = {}
+        if self.events:  # sim.events.external_accel's per-lane terms
+            ext = {"m_kg": m * one, "j_kgm2": J * one, "mb_kg": (rb.m1_kg + ml) * one, "dsa_m": dsa * one,
+                   "dca_m": d * np.cos(a) * one}
         return {
+            **ext,
             "rmun_r": rmun_r,
             "rmun_l": rmun_l,
             # r * f * tanh(.) in the scalar code: (r * f) first, as there
@@ -426,7 +457,7 @@ class _BatchPlant:
         om_l = np.where(self.slip_l, om_l, (v - self.b * w) * self.inv_r)
         tq_r, tq_l = self._torques(t, om_r, om_l, u_r, u_l)
         ar = al = self._zero
-        if self.traction_mu is not None:
+        if self.traction:
             g_r = self.rmun_r * self.sdir_r
             g_l = self.rmun_l * self.sdir_l
             ar = np.where(self.slip_r, (tq_r - g_r) * self.inv_iw, 0.0)
@@ -443,7 +474,7 @@ class _BatchPlant:
         roll_l = (v - self.b * w) * self.inv_r
         om_r = np.where(self.slip_r, self.om_r, roll_r)
         om_l = np.where(self.slip_l, self.om_l, roll_l)
-        if self.traction_mu is not None:
+        if self.traction:
             tq_r, tq_l = self._torques(t, om_r, om_l, u_r, u_l)
             new_r = ~self.slip_r & (np.abs(tq_r) > self.rmun_r)
             new_l = ~self.slip_l & (np.abs(tq_l) > self.rmun_l)
@@ -468,19 +499,58 @@ class _BatchPlant:
             self.pending = not bool(np.all(self.loaded_mask))
             self._apply_dynamics()
 
+    def _next_segments(self, t: float) -> None:
+        """sim.plant.Plant._next_segments over lanes: the segments whose time has come."""
+        segs = self.segments
+        while self.seg_i + 1 < len(segs) and t >= segs[self.seg_i + 1].t_s - SEGMENT_TOL_S:
+            self.seg_i += 1
+        self._dyn_loaded, self._dyn_unloaded = self.seg_dyn[self.seg_i]
+        self._apply_dynamics()
+        nxt = self.seg_i + 1
+        self.next_seg_s = segs[nxt].t_s - SEGMENT_TOL_S if nxt < len(segs) else math.inf
+
+    def _external(self, th: F64) -> None:
+        """sim.plant.Plant._external over lanes."""
+        sg = self.segments[self.seg_i]
+        c: F64 | float = 1.0
+        s: F64 | float = 0.0
+        if sg.slope_rad != 0.0:
+            c, s = np.cos(sg.slope_dir_rad - th), np.sin(sg.slope_dir_rad - th)
+        f_long, f_lat = sg.push_body_n
+        g_slope = self.rb.g_mps2 * math.sin(sg.slope_rad)
+        self.av, self.aw = external_accel(f_long, f_lat, g_slope, c, s, self.m_kg, self.mb_kg, self.dsa_m,
+                                          self.dca_m, self.j_kgm2)
+
+    def _events_due(self, t: float, th: F64) -> None:
+        if t >= self.next_seg_s:
+            self._next_segments(t)
+        self._external(th)
+
+    def _accel_ev(self, t: float, v: F64, w: F64, u_r: F64, u_l: F64) -> tuple[F64, F64]:
+        vdot, wdot = self._accel(t, v, w, u_r, u_l)
+        return vdot + self.av, wdot + self.aw
+
+    def _accel_wheels_ev(self, t: float, v: F64, w: F64, om_r: F64, om_l: F64, u_r: F64,
+                         u_l: F64) -> tuple[F64, F64, F64, F64]:
+        vdot, wdot, ar, al = self._accel_wheels(t, v, w, om_r, om_l, u_r, u_l)
+        return vdot + self.av, wdot + self.aw, ar, al
+
     def _advance_limited(self, u_r: F64, u_l: F64, n: int, h: float) -> None:
         """advance() with the limits (sim.plant.Plant._advance_limited over lanes)."""
         b, ir, dsg, dcg = self.b, self.inv_r, self.dsg, self.dcg
         x, y, th, v, w, pr, pl = self.x, self.y, self.th, self.v, self.w, self.pr, self.pl
         t = self.t_s
+        acc = self._accel_wheels_ev if self.events else self._accel_wheels
         for _ in range(n):
             if self.pending:
                 self._load_step(t)
+            if self.events:
+                self._events_due(t, th)
             self._enter_modes(t, v, w, u_r, u_l)
             x, y, th, v, w, pr, pl, self.om_r, self.om_l = plant_substep_wheels(
-                x, y, th, v, w, pr, pl, self.om_r, self.om_l, t, h, self._accel_wheels, u_r, u_l, b, ir, dsg, dcg,
+                x, y, th, v, w, pr, pl, self.om_r, self.om_l, t, h, acc, u_r, u_l, b, ir, dsg, dcg,
                 self.slip_r, self.slip_l, np.cos, np.sin, _rotate, np.where)
-            if self.traction_mu is not None:  # sim.plant.Plant._leave_modes
+            if self.traction:  # sim.plant.Plant._leave_modes
                 self.slip_r = self.slip_r & ~((self.r * self.om_r - (v + self.b * w)) * self.sdir_r <= 0.0)
                 self.slip_l = self.slip_l & ~((self.r * self.om_l - (v - self.b * w)) * self.sdir_l <= 0.0)
             t += h
@@ -494,13 +564,15 @@ class _BatchPlant:
             self._advance_limited(u_r, u_l, n, h)
             return
         b, ir, dsg, dcg = self.b, self.inv_r, self.dsg, self.dcg
-        acc = self._accel
+        acc = self._accel_ev if self.events else self._accel
         cos, sin = np.cos, np.sin
         x, y, th, v, w, pr, pl = self.x, self.y, self.th, self.v, self.w, self.pr, self.pl
         t = self.t_s
         for _ in range(n):
             if self.pending:
                 self._load_step(t)
+            if self.events:
+                self._events_due(t, th)
             x, y, th, v, w, pr, pl = plant_substep(x, y, th, v, w, pr, pl, t, h, acc, u_r, u_l, b, ir, dsg, dcg,
                                                    cos, sin, _rotate)
             t += h
@@ -854,6 +926,9 @@ def run_batch(
     params.validate(cases.n)
     if controller not in CONTROLLER_NAMES:
         raise ConfigError("controller", controller, f"one of {', '.join(CONTROLLER_NAMES)}")
+    if params.load_step_s is not None and any(ev.kind == "load" for ev in scenario.events):
+        raise ConfigError("params.load_step_s", "per-case load steps",
+                          "none with the scenario's load events (a load event sets the load of every case)")
     if eng == "numba":  # compile or load the kernel once per process, outside the timed run
         from sim.batch_numba import warm_up
 
@@ -1020,16 +1095,27 @@ def _numba_loop(
 
     spec = sc.trajectory
     traj = params.trajectory or {}
-    dl, du = plant._dyn_loaded, plant._dyn_unloaded
     keys = ("rf_r", "rf_l", "inv_rm", "inv_rJ", "b_minus", "b_plus", "rmun_r", "rmun_l")
+    ext_keys = ("m_kg", "j_kgm2", "mb_kg", "dsa_m", "dca_m")
+    # per segment (sim.events) and lane: the loaded and the unloaded dynamics, then g sin(slope)
+    n_seg = len(plant.segments)
+    seg_t = np.array([sg.t_s - SEGMENT_TOL_S for sg in plant.segments])
+    seg_d = np.zeros((n_seg, n, 2 * bn.NDYN + 1))
+    seg_s = np.zeros((n_seg, 4))  # push (long, lat), slope's downhill direction, slope on
+    for si, (sg, (dl, du)) in enumerate(zip(plant.segments, plant.seg_dyn, strict=True)):
+        for half, dd in ((0, dl), (bn.NDYN, du)):
+            for q, key in enumerate(keys + ext_keys):
+                if key in dd:
+                    seg_d[si, :, half + q] = lane(dd[key])
+        seg_d[si, :, 2 * bn.NDYN] = lane(plant.rb.g_mps2 * math.sin(sg.slope_rad))
+        f_long, f_lat = sg.push_body_n
+        seg_s[si] = (f_long, f_lat, sg.slope_dir_rad, float(sg.slope_rad != 0.0))
     eg, sg, kin = ctl.eso, ctl.smc, ctl.kin
     cols: dict[str, Any] = {
         "r": plant.r, "ir": plant.inv_r, "b": plant.b, "M1": plant.M1, "M2": plant.M2, "dg": plant.dg, "ag": plant.ag,
         "dsg": plant.dsg, "dcg": plant.dcg, "x0": plant.x, "y0": plant.y, "th0": plant.th, "v0": plant.v, "w0": plant.w,
         "load_step": plant.load_step_s, "tq_max": math.inf if plant.tq_max is None else plant.tq_max,
         "inv_iw": plant.inv_iw,
-        **{f"{a}_L": dl[k] for a, k in zip(bn.DYN, keys, strict=True)},
-        **{f"{a}_U": du[k] for a, k in zip(bn.DYN, keys, strict=True)},
         "rx0": spec.x0_m, "ry0": spec.y0_m, "rth0": spec.theta0_rad,
         "tv": traj.get("v_mps", spec.v_mps), "tw": traj.get("w_radps", spec.w_radps),
         "tamp": traj.get("amplitude_m", spec.amplitude_m), "tperiod": traj.get("period_s", spec.period_s),
@@ -1055,7 +1141,7 @@ def _numba_loop(
            "baseline": int(ctl.kind == "baseline"), "pll": int(ctl.pll),
            "traj": bn.traj_code(spec.kind), "record": int(record),
            "shared": int(not params.trajectory),
-           "ilim": int(plant.tq_max is not None), "traction": int(plant.traction_mu is not None)}  # every lane the same trajectory: one reference heading
+           "ilim": int(plant.tq_max is not None), "traction": int(plant.traction), "events": int(plant.events)}  # every lane the same trajectory: one reference heading
     gf = np.array([gfv[k] for k in bn.GF], dtype=np.float64)
     gi = np.array([giv[k] for k in bn.GI], dtype=np.int64)
     dly = np.zeros(n, dtype=np.int64) if delay is None else np.ascontiguousarray(delay, dtype=np.int64)
@@ -1077,7 +1163,7 @@ def _numba_loop(
         tph, tkp = bn.NO_TABLE_PHASES, bn.NO_TABLE_KAPPA
     for lo in range(0, n, block):
         hi = min(n, lo + block)
-        kern(lo, hi, fp, dly, gf, gi, out_f, out_i, diverged, ring, rec_f, rec_i, rec_b, tph, tkp)
+        kern(lo, hi, fp, dly, gf, gi, out_f, out_i, diverged, ring, rec_f, rec_i, rec_b, tph, tkp, seg_t, seg_d, seg_s)
         if progress is not None:
             progress(hi / n)
     tr: dict[str, np.ndarray] = {}

@@ -28,7 +28,7 @@ try:  # the optional extra: pip install ddmr-hil[fast]
 except ImportError:  # pragma: no cover - exercised where numba is absent
     numba = None  # type: ignore[assignment]
 
-from sim import rk4
+from sim import events, rk4
 from sim.controller_api import ENCODER_MODULUS
 from sim.metrics import SETTLE_THRESHOLD_M
 
@@ -39,8 +39,6 @@ FP: tuple[str, ...] = (
     # plant (true robot)
     "r", "ir", "b", "M1", "M2", "dg", "ag", "dsg", "dcg", "x0", "y0", "th0", "v0", "w0", "load_step",
     "tq_max", "inv_iw",
-    "rf_r_L", "rf_l_L", "irm_L", "irJ_L", "bm_L", "bp_L", "rmr_L", "rml_L",
-    "rf_r_U", "rf_l_U", "irm_U", "irJ_U", "bm_U", "bp_U", "rmr_U", "rml_U",
     # reference robot and trajectory
     "rx0", "ry0", "rth0", "tv", "tw", "tamp", "tperiod",
     # controller (nominal robot, gains, estimator)
@@ -48,15 +46,18 @@ FP: tuple[str, ...] = (
     "b01", "b02", "beta1", "beta2", "esig", "edel", "elin", "ssig", "sdel", "slin",
     "h1", "h2", "h3", "ilim", "kp", "ki", "k1", "k2", "k3",
 )
-# the load-dependent dynamics (irm = 1/(r m), irJ = 1/(r J), rmr/rml = r mu_t N), _L loaded, _U unloaded
-DYN = ("rf_r", "rf_l", "irm", "irJ", "bm", "bp", "rmr", "rml")
+# the dynamics a load and the events change (irm = 1/(r m), irJ = 1/(r J), rmr/rml = r mu_t N; then the
+# external force's m, J, m1 + ml, d sin a, d cos a): per segment and lane, columns of `seg_d`, the
+# loaded robot's in 0..NDYN-1, the unloaded's in NDYN..2 NDYN-1, g sin(slope) in 2 NDYN
+DYN = ("rf_r", "rf_l", "irm", "irJ", "bm", "bp", "rmr", "rml", "m", "J", "mb", "dsa", "dca")
 NDYN = len(DYN)
+D_GS = 2 * NDYN
 # scalar floats of `gf`
 GF: tuple[str, ...] = ("dt", "outer_dt", "h", "hh", "h6", "inv_eps", "dist_amp", "dist_om", "dist_t0",
                        "ref_h", "win_start")
 # scalar ints of `gi`
 GI: tuple[str, ...] = ("n_ticks", "n_sub", "ref_sub", "n_inner", "baseline", "pll", "traj", "record", "shared",
-                       "ilim", "traction")
+                       "ilim", "traction", "events")
 TRAJ_KINDS = ("circle", "line", "figure8", "table")  # "table": sim.route's phase table (kinds path, timed)
 NO_TABLE_PHASES = np.zeros((1, 7))  # the kernel's table arguments when the trajectory has none
 NO_TABLE_KAPPA = np.zeros((1, 3))
@@ -87,8 +88,6 @@ gix = {name: i for i, name in enumerate(GI)}
 (P_R, P_IR, P_B, P_M1, P_M2, P_DG, P_AG, P_DSG, P_DCG, P_X0, P_Y0, P_TH0, P_V0, P_W0, P_LS, P_TQMAX, P_IIW) = (
     ix[k] for k in ("r", "ir", "b", "M1", "M2", "dg", "ag", "dsg", "dcg", "x0", "y0", "th0", "v0", "w0", "load_step",
                     "tq_max", "inv_iw"))
-P_DYN_L = ix["rf_r_L"]
-P_DYN_U = ix["rf_r_U"]
 (P_RX0, P_RY0, P_RTH0, P_TV, P_TW, P_TAMP, P_TPER) = (
     ix[k] for k in ("rx0", "ry0", "rth0", "tv", "tw", "tamp", "tperiod"))
 (P_CR, P_CB, P_CAL, P_LIM, P_CPR, P_RPC, P_MPC, P_XO0, P_YO0, P_THO0, P_PA, P_PB) = (
@@ -98,11 +97,12 @@ P_DYN_U = ix["rf_r_U"]
 (P_H1, P_H2, P_H3, P_ILIM, P_KP, P_KI, P_K1, P_K2, P_K3) = (
     ix[k] for k in ("h1", "h2", "h3", "ilim", "kp", "ki", "k1", "k2", "k3"))
 (G_DT, G_ODT, G_H, G_HH, G_H6, G_EPS, G_DAMP, G_DOM, G_DT0, G_RH, G_WIN) = (gx[k] for k in GF)
-(I_NT, I_NSUB, I_RSUB, I_NIN, I_BASE, I_PLL, I_TRAJ, I_REC, I_SHARED, I_ILIM, I_TRAC) = (gix[k] for k in GI)
+(I_NT, I_NSUB, I_RSUB, I_NIN, I_BASE, I_PLL, I_TRAJ, I_REC, I_SHARED, I_ILIM, I_TRAC, I_EV) = (gix[k] for k in GI)
 
 
 
 qdot = _inline(rk4.qdot)  # S(q) V from the heading's (cos, sin)
+external_accel = _inline(events.external_accel)  # the push's and the slope's accelerations
 rotate = _inline(rk4.rotate)  # a stage heading's (cos, sin) from the first's
 
 
@@ -278,11 +278,13 @@ def accel_wheels(t: float, v: float, w: float, om_r: float, om_l: float, u_r: fl
 
 
 def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: Any, out_i: Any, diverged: Any,
-               ring: Any, rec_f: Any, rec_i: Any, rec_b: Any, tph: Any, tkp: Any) -> None:
+               ring: Any, rec_f: Any, rec_i: Any, rec_b: Any, tph: Any, tkp: Any, seg_t: Any, seg_d: Any,
+               seg_s: Any) -> None:
     """Lanes lo..hi-1 over all ticks: sim.batch.run_batch's loop, in blocks of LANE_BLOCK
     lanes stepped tick by tick (each lane's arithmetic is the same as alone: lanes only
     share the loop, so the CPU can overlap one lane's long chain of divisions and libm calls
-    with the next lane's)."""
+    with the next lane's). seg_t: each segment's start (sim.events, less the tolerance),
+    seg_d its per-lane dynamics (DYN), seg_s its push and slope."""
     dt = gf[G_DT]
     outer_dt = gf[G_ODT]
     h = gf[G_H]
@@ -305,6 +307,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     shared = gi[I_SHARED] != 0
     has_ilim = gi[I_ILIM] != 0
     traction = gi[I_TRAC] != 0
+    has_ev = gi[I_EV] != 0
+    n_seg = seg_t.shape[0]
     limited = has_ilim or traction
     B = LANE_BLOCK
     # per-lane state of one block
@@ -317,6 +321,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     pl = np.empty(B)
     loaded = np.empty(B, dtype=np.bool_)
     dyn = np.empty((B, NDYN))
+    seg = np.empty(B, dtype=np.int64)  # each lane's segment (sim.events)
     slip_r = np.empty(B, dtype=np.bool_)  # limits (sim.plant): slipping wheels, their speeds, F's direction
     slip_l = np.empty(B, dtype=np.bool_)
     omw_r = np.empty(B)
@@ -381,9 +386,10 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             pl[j] = 0.0
             ls = p[P_LS]
             loaded[j] = ls != ls  # NaN: loaded from t = 0
-            o = P_DYN_L if loaded[j] else P_DYN_U
+            seg[j] = 0
+            o = 0 if loaded[j] else NDYN
             for q in range(NDYN):
-                dyn[j, q] = p[o + q]
+                dyn[j, q] = seg_d[0, i0 + j, o + q]
             slip_r[j] = False
             slip_l[j] = False
             omw_r[j] = 0.0
@@ -634,7 +640,25 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     if not loaded[j] and t_pl >= p[P_LS] - 1e-9:
                         loaded[j] = True
                         for q in range(NDYN):
-                            dyn[j, q] = p[P_DYN_L + q]
+                            dyn[j, q] = seg_d[seg[j], i0 + j, q]
+                    av = 0.0
+                    aw = 0.0
+                    if has_ev:  # sim.plant.Plant._next_segments and _external
+                        sj = seg[j]
+                        if sj + 1 < n_seg and t_pl >= seg_t[sj + 1]:
+                            while sj + 1 < n_seg and t_pl >= seg_t[sj + 1]:
+                                sj += 1
+                            seg[j] = sj
+                            o = 0 if loaded[j] else NDYN
+                            for q in range(NDYN):
+                                dyn[j, q] = seg_d[sj, i0 + j, o + q]
+                        c_e = 1.0
+                        s_e = 0.0
+                        if seg_s[sj, 3] != 0.0:
+                            c_e = math.cos(seg_s[sj, 2] - th[j])
+                            s_e = math.sin(seg_s[sj, 2] - th[j])
+                        av, aw = external_accel(seg_s[sj, 0], seg_s[sj, 1], seg_d[sj, i0 + j, D_GS], c_e, s_e,
+                                                dyn[j, 8], dyn[j, 10], dyn[j, 11], dyn[j, 12], dyn[j, 9])
                     ir = p[P_IR]
                     b = p[P_B]
                     M1 = p[P_M1]
@@ -690,6 +714,9 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         a1v, a1w, a1r, a1l = accel_wheels(t_pl, v1, w1, or1, ol1, ur, ul, sr, sl, dr_, dl_, ir, b, M1, M2,
                                                           tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml, iiw, ieps,
                                                           damp, dom, dt0)
+                        if has_ev:
+                            a1v = a1v + av
+                            a1w = a1w + aw
                         v2 = v1 + hh * a1v
                         w2 = w1 + hh * a1w
                         or2 = or1 + hh * a1r
@@ -697,6 +724,9 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         a2v, a2w, a2r, a2l = accel_wheels(t_pl + 0.5 * h, v2, w2, or2, ol2, ur, ul, sr, sl, dr_, dl_, ir,
                                                           b, M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml,
                                                           iiw, ieps, damp, dom, dt0)
+                        if has_ev:
+                            a2v = a2v + av
+                            a2w = a2w + aw
                         v3 = v1 + hh * a2v
                         w3 = w1 + hh * a2w
                         or3 = or1 + hh * a2r
@@ -704,6 +734,9 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         a3v, a3w, a3r, a3l = accel_wheels(t_pl + 0.5 * h, v3, w3, or3, ol3, ur, ul, sr, sl, dr_, dl_, ir,
                                                           b, M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml,
                                                           iiw, ieps, damp, dom, dt0)
+                        if has_ev:
+                            a3v = a3v + av
+                            a3w = a3w + aw
                         v4 = v1 + h * a3v
                         w4 = w1 + h * a3w
                         or4 = or1 + h * a3r
@@ -711,6 +744,9 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         a4v, a4w, a4r, a4l = accel_wheels(t_pl + h, v4, w4, or4, ol4, ur, ul, sr, sl, dr_, dl_, ir, b,
                                                           M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml, iiw,
                                                           ieps, damp, dom, dt0)
+                        if has_ev:
+                            a4v = a4v + av
+                            a4w = a4w + aw
                         # sim.rk4.plant_substep_wheels's pose and wheels
                         x[j], y[j], th[j], kv, kw = pose_stages(x[j], y[j], th1, v1, w1, v2, w2, v3, w3, v4, w4, h,
                                                                 dsg, dcg)
@@ -736,18 +772,30 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                                 slip_l[j] = False
                         continue
                     a1v, a1w = accel(t_pl, v1, w1, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp, ieps, damp, dom, dt0)
+                    if has_ev:
+                        a1v = a1v + av
+                        a1w = a1w + aw
                     v2 = v1 + hh * a1v
                     w2 = w1 + hh * a1w
                     a2v, a2w = accel(t_pl + 0.5 * h, v2, w2, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp,
                                      ieps, damp, dom, dt0)
+                    if has_ev:
+                        a2v = a2v + av
+                        a2w = a2w + aw
                     v3 = v1 + hh * a2v
                     w3 = w1 + hh * a2w
                     a3v, a3w = accel(t_pl + 0.5 * h, v3, w3, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp,
                                      ieps, damp, dom, dt0)
+                    if has_ev:
+                        a3v = a3v + av
+                        a3w = a3w + aw
                     v4 = v1 + h * a3v
                     w4 = w1 + h * a3w
                     a4v, a4w = accel(t_pl + h, v4, w4, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp,
                                      ieps, damp, dom, dt0)
+                    if has_ev:
+                        a4v = a4v + av
+                        a4w = a4w + aw
                     # sim.rk4.plant_substep's pose, operation for operation
                     x[j], y[j], th[j], kv, kw = pose_stages(x[j], y[j], th1, v1, w1, v2, w2, v3, w3, v4, w4, h, dsg, dcg)
                     pr[j] = pr[j] + h6 * (kv + b * kw) * ir
@@ -884,6 +932,7 @@ def warm_up() -> float:
         k(0, n, fp, np.zeros(n, dtype=np.int64), np.ones(len(GF)), np.ones(len(GI), dtype=np.int64),
           np.zeros((5, n)), np.zeros((6, n), dtype=np.int64), np.zeros(n, dtype=np.bool_),
           np.zeros((LANE_BLOCK, 2, 1), dtype=np.int64), np.zeros((9, 1, 1)), np.zeros((2, 1, 1), dtype=np.int64),
-          np.zeros((1, 1), dtype=np.bool_), NO_TABLE_PHASES, NO_TABLE_KAPPA)
+          np.zeros((1, 1), dtype=np.bool_), NO_TABLE_PHASES, NO_TABLE_KAPPA, np.zeros(1),
+          np.ones((1, n, 2 * NDYN + 1)), np.zeros((1, 4)))
         COMPILE_S = time.perf_counter() - t0
     return COMPILE_S
