@@ -50,7 +50,7 @@ def _fmt_line(f: Any, sc: Any) -> list[str]:
         f"  encoder: {sc.drive.encoder_cpr} counts/rev at {sc.rates.inner_hz} Hz = {f.count_step_mps * 1e3:.1f} mm/s "
         f"per count step; inner rate for this encoder: {f.recommended_inner_hz} Hz",
         _limits_line(f, sc),
-    ] + _route_lines(f) + [
+    ] + _route_lines(f) + _event_lines(sc) + [
         f"  verdict: {verdict}",
     ] + [f"  warning: {w}" for w in f.warnings]
 
@@ -67,6 +67,15 @@ def _route_lines(f: Any) -> list[str]:
     ]
 
 
+def _event_lines(sc: Any) -> list[str]:
+    from sim.events import describe
+
+    if not sc.events:
+        return []
+    return [f"  events ({len(sc.events)}; the figures above are without them):"] + [
+        f"    [{i}] t = {e.t_s:g} s: {describe(e)}" for i, e in enumerate(sc.events)]
+
+
 def _cmd_check(args: argparse.Namespace) -> int:
     from sim.feasibility import analyse
     from sim.scenario import load_scenario
@@ -74,7 +83,11 @@ def _cmd_check(args: argparse.Namespace) -> int:
     sc = load_scenario(args.file)
     f = analyse(sc)
     if args.json:
-        print(json.dumps(jsonable({**f.to_dict(), "source": sc.source, "inner_hz": sc.rates.inner_hz})))
+        from sim.events import file_values
+
+        events = [file_values(e) for e in sc.events]
+        print(json.dumps(jsonable({**f.to_dict(), "source": sc.source, "inner_hz": sc.rates.inner_hz,
+                                   "events": events})))
     else:
         print("\n".join(_fmt_line(f, sc)))
     return 0 if f.feasible else 1

@@ -30,7 +30,7 @@ def _out_dir(text: str) -> Path:
 def _cmd_sim(args: argparse.Namespace) -> int:
     from sim.closed_loop import simulate
     from sim.controllers import make_controller
-    from sim.metrics import compute_metrics
+    from sim.metrics import compute_metrics, result_event_metrics
     from sim.scenario import load_scenario
 
     if args.duration is not None and not (math.isfinite(args.duration) and 0.01 <= args.duration <= 3600.0):
@@ -50,7 +50,9 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         "time_slipping_r_s": res.time_slipping_s[0],
         "time_slipping_l_s": res.time_slipping_s[1],
     }
-    summary = jsonable({**m.to_dict(), "warnings": warnings, "limits": limits, "scenario_params": asdict(sc)})
+    events = [asdict(e) for e in result_event_metrics(res)]
+    summary = jsonable({**m.to_dict(), "warnings": warnings, "limits": limits, "events": events,
+                        "scenario_params": asdict(sc)})
     if out is not None:
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
         np.savez_compressed(out / "timeseries.npz", allow_pickle=False, **res.arrays())
@@ -67,9 +69,29 @@ def _cmd_sim(args: argparse.Namespace) -> int:
             f"peak {m.max_abs_voltage_v:.1f} V, mean |du| {m.mean_abs_du_v:.3f} V, wall {m.wall_time_s:.2f} s"
             + (f"; wrote {out}" if out is not None else "")
         )
+        for e in events:
+            print("  " + _event_line(e))
         for w in warnings:
             print(f"warning: {w}")
     return 0
+
+
+def _mm(x: float | None) -> str:
+    return "n/a" if x is None else f"{x * 1e3:.3f} mm"
+
+
+def _sec(x: float | None) -> str:
+    return "never" if x is None else f"{x:.3f} s"
+
+
+def _event_line(e: dict[str, Any]) -> str:
+    """One line per event of `ddmr sim`: its rejection figures (sim.metrics.EventMetrics)."""
+    head = f"event {e['index']} ({e['kind']} at {e['t_s']:g} s): "
+    if e["peak_position_error_m"] is None:
+        return head + "after the run's end"
+    integ = e["integral_position_error_2s_m_s"]
+    return (head + f"peak {_mm(e['peak_position_error_m'])}, within 1 cm after {_sec(e['recovery_1cm_s'])}, "
+            f"within 1 mm after {_sec(e['recovery_1mm_s'])}, integral over 2 s {integ * 1e3:.3f} mm s")
 
 
 def _cmd_paper(args: argparse.Namespace) -> int:

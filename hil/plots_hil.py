@@ -17,7 +17,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from sim.closed_loop import SimResult
-from sim.plots import _save, plot_errors, plot_xy
+from sim.plots import _save, mark_events, plot_errors, plot_xy
 
 
 def plot_voltages_hil(r: SimResult, path: Path, *, title: str) -> Path:
@@ -28,6 +28,8 @@ def plot_voltages_hil(r: SimResult, path: Path, *, title: str) -> Path:
     lim = r.scenario.drive.supply_v
     ax.axhline(lim, color="k", lw=0.6, ls=":", label=f"supply +/-{lim:g} V")
     ax.axhline(-lim, color="k", lw=0.6, ls=":")
+    if r.t_s.size:
+        mark_events(ax, r.scenario.events, float(r.t_s[-1]))
     ax.set_xlabel("t [s]")
     ax.set_ylabel("wheel voltage [V]")
     ax.grid(True, alpha=0.3)

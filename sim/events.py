@@ -99,3 +99,34 @@ def external_accel(f_long: Any, f_lat: Any, g_slope: Any, c: Any, s: Any, m: Any
     fv = f_long + m * gl
     fw = dca * (f_lat + mb * gt) - dsa * (f_long + mb * gl)
     return fv / m, fw / j
+
+
+def describe(ev: Event) -> str:
+    """One event in words and file units (`ddmr scenario check`, plots)."""
+    deg = math.degrees
+    if ev.kind == "load":
+        return f"load {ev.ml_kg:g} kg at d = {ev.d_m:g} m, alpha = {deg(ev.alpha_rad):g} deg"
+    if ev.kind == "push":
+        return f"push {ev.force_n:g} N at {deg(ev.direction_rad):g} deg from the heading for {ev.duration_s:g} s"
+    if ev.kind == "slope":
+        return f"slope {deg(ev.angle_rad):g} deg, downhill towards {deg(ev.direction_rad):g} deg (world)"
+    tmu = "" if ev.traction_mu is None else f", traction_mu {ev.traction_mu:g}"
+    return f"friction mu {ev.mu:g}{tmu}"
+
+
+def file_values(ev: Event) -> dict[str, object]:
+    """The event's keys as the scenario file gives them (degrees), kind's keys only."""
+    deg = math.degrees
+    out: dict[str, object] = {"t_s": ev.t_s, "kind": ev.kind}
+    if ev.kind == "load":
+        out.update(ml_kg=ev.ml_kg, d_m=ev.d_m, alpha_deg=round(deg(ev.alpha_rad), 9))
+    elif ev.kind == "push":
+        out.update(force_n=ev.force_n, direction_deg=round(deg(ev.direction_rad), 9), duration_s=ev.duration_s)
+    elif ev.kind == "slope":
+        out.update(angle_deg=round(deg(ev.angle_rad), 9), direction_deg=round(deg(ev.direction_rad), 9))
+    else:
+        out["mu"] = ev.mu
+        if ev.traction_mu is not None:
+            out["traction_mu"] = ev.traction_mu
+    return out
+

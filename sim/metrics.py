@@ -8,9 +8,12 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from sim.closed_loop import SimResult
+from sim.scenario import Event
 
 SETTLE_THRESHOLD_M = 0.01  # settling: position error stays below 1 cm from then on
 TRANSIENT_S = 5.0  # "after the transient" window starts here
+RECOVERY_FINE_M = 0.001  # an event's second recovery threshold (1 mm)
+EVENT_INTEGRAL_S = 2.0  # an event's integral of the position error covers this long after it
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -66,6 +69,68 @@ def mean_abs_du_v(u_r_v: np.ndarray, u_l_v: np.ndarray, in_window: np.ndarray) -
     w = in_window[1:]
     steps = np.concatenate([np.abs(np.diff(u_r_v))[w], np.abs(np.diff(u_l_v))[w]])
     return float(steps.mean()) if steps.size else 0.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class EventMetrics:
+    """Disturbance rejection after one scenario event (sim.scenario.Event).
+
+    The event's window runs from its time to the next later event's (or the run's end).
+    Recovery: the time from the event until the position error stays below the threshold
+    for the rest of the window (0 if it never reaches it; None if it is still above it at
+    the window's last tick). The integral is the sum of error x tick over the ticks in
+    [t_s, t_s + 2 s) of the run (it does not stop at the next event). Every figure is None
+    when the run ends before the event.
+    """
+
+    index: int  # position in the scenario's [[events]]
+    t_s: float
+    kind: str
+    window_end_s: float | None  # last tick of the window
+    peak_position_error_m: float | None
+    recovery_1cm_s: float | None
+    recovery_1mm_s: float | None
+    integral_position_error_2s_m_s: float | None
+
+
+def _recovery_s(t: np.ndarray, err: np.ndarray, t0: float, threshold_m: float) -> float | None:
+    above = np.nonzero(err >= threshold_m)[0]
+    if above.size == 0:
+        return 0.0
+    last = int(above[-1])
+    if last == t.size - 1:
+        return None
+    return float(t[last + 1] - t0)
+
+
+def event_metrics(t_s: np.ndarray, err_m: np.ndarray, events: tuple[Event, ...], dt_s: float) -> list[EventMetrics]:
+    """EventMetrics of each event on the position error err_m sampled at t_s (tick dt_s)."""
+    out: list[EventMetrics] = []
+    t_end = float(t_s[-1]) if t_s.size else -math.inf
+    for i, ev in enumerate(events):
+        t0 = ev.t_s
+        later = [e.t_s for e in events if e.t_s > t0]
+        nxt = min(later) if later else math.inf
+        win = (t_s >= t0 - 1e-12) & (t_s < nxt - 1e-12)
+        if t0 > t_end + 1e-12 or not np.any(win):
+            out.append(EventMetrics(index=i, t_s=t0, kind=ev.kind, window_end_s=None, peak_position_error_m=None,
+                                    recovery_1cm_s=None, recovery_1mm_s=None, integral_position_error_2s_m_s=None))
+            continue
+        tw, ew = t_s[win], err_m[win]
+        two = (t_s >= t0 - 1e-12) & (t_s < t0 + EVENT_INTEGRAL_S - 1e-12)
+        out.append(EventMetrics(
+            index=i, t_s=t0, kind=ev.kind, window_end_s=float(tw[-1]),
+            peak_position_error_m=float(ew.max()),
+            recovery_1cm_s=_recovery_s(tw, ew, t0, SETTLE_THRESHOLD_M),
+            recovery_1mm_s=_recovery_s(tw, ew, t0, RECOVERY_FINE_M),
+            integral_position_error_2s_m_s=float(err_m[two].sum() * dt_s),
+        ))
+    return out
+
+
+def result_event_metrics(result: SimResult) -> list[EventMetrics]:
+    """event_metrics of a closed-loop run."""
+    return event_metrics(result.t_s, result.position_error_m, result.scenario.events, result.scenario.rates.inner_dt_s)
 
 
 def compute_metrics(

@@ -8,19 +8,46 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 from matplotlib.figure import Figure
 
 from sim.closed_loop import SimResult
+from sim.scenario import Event
 
 
 def _save(fig: Figure, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     return path
+
+
+def mark_events(ax: Any, events: Sequence[Event], t_end_s: float, *, label: bool = True) -> None:
+    """A dotted vertical line at each event inside the run, labelled with its index and kind
+    (a push's span shaded)."""
+    for i, ev in enumerate(events):
+        if ev.t_s > t_end_s:
+            continue
+        ax.axvline(ev.t_s, color="tab:red", lw=0.8, ls=":", alpha=0.8)
+        if ev.kind == "push":
+            ax.axvspan(ev.t_s, min(ev.t_s + ev.duration_s, t_end_s), color="tab:red", alpha=0.08, lw=0)
+        if label:
+            ax.annotate(f"{i} {ev.kind}", (ev.t_s, 1.0), xycoords=("data", "axes fraction"), fontsize=7,
+                        color="tab:red", rotation=90, ha="right", va="top")
+
+
+def _mark_xy(ax: Any, r: SimResult) -> None:
+    """The robot's position at each event inside the run (a red cross)."""
+    for i, ev in enumerate(r.scenario.events):
+        k = int(np.searchsorted(r.t_s, ev.t_s - 1e-12))
+        if k < r.t_s.size:
+            ax.plot(r.x_m[k], r.y_m[k], "x", color="tab:red", ms=7, zorder=5)
+            ax.annotate(f"{i} {ev.kind}", (r.x_m[k], r.y_m[k]), fontsize=7, color="tab:red",
+                        xytext=(4, 4), textcoords="offset points")
 
 
 def plot_xy(results: Sequence[tuple[str, SimResult]], path: Path, *, title: str) -> Path:
@@ -39,6 +66,8 @@ def plot_xy(results: Sequence[tuple[str, SimResult]], path: Path, *, title: str)
         (line,) = ax.plot(r.x_m, r.y_m, lw=1.4, label=f"{label}: robot")
         ax.plot(r.x_ref_m, r.y_ref_m, "--", lw=1.0, color=line.get_color(), alpha=0.7, label=f"{label}: reference")
         ax.plot(r.x_m[0], r.y_m[0], "o", color=line.get_color())
+    if results:
+        _mark_xy(ax, results[0][1])
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
@@ -57,6 +86,10 @@ def plot_errors(results: Sequence[tuple[str, SimResult]], path: Path, *, title: 
         eth = (r.theta_ref_rad - r.theta_rad + 3.141592653589793) % 6.283185307179586 - 3.141592653589793
         ax2.plot(r.t_s, eth * 57.29577951308232, lw=1.0, label=label)
     ax1.axhline(10.0, color="k", lw=0.6, ls=":", label="1 cm (settling)")
+    if results:
+        r0 = results[0][1]
+        mark_events(ax1, r0.scenario.events, float(r0.t_s[-1]))
+        mark_events(ax2, r0.scenario.events, float(r0.t_s[-1]), label=False)
     ax1.set_ylabel("position error [mm]")
     ax2.set_ylabel("heading error [deg]")
     ax2.set_xlabel("t [s]")
@@ -83,6 +116,8 @@ def plot_velocities(r: SimResult, path: Path) -> Path:
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
+    for ax in (ax1, ax2):
+        mark_events(ax, r.scenario.events, float(r.t_s[-1]), label=ax is ax1)
     ax1.set_title(f"{r.scenario.name} / {r.controller}: velocities vs commands")
     return _save(fig, path)
 
@@ -101,6 +136,8 @@ def plot_eso(r: SimResult, path: Path) -> Path:
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
+    for ax in (ax1, ax2):
+        mark_events(ax, r.scenario.events, float(r.t_s[-1]), label=ax is ax1)
     ax1.set_title(f"{r.scenario.name} / {r.controller}: disturbance estimate")
     return _save(fig, path)
 
@@ -117,6 +154,7 @@ def plot_voltages(r: SimResult, path: Path) -> Path:
     lim = r.scenario.drive.supply_v
     ax.axhline(lim, color="k", lw=0.6, ls=":")
     ax.axhline(-lim, color="k", lw=0.6, ls=":", label=f"+/- {lim:g} V supply")
+    mark_events(ax, r.scenario.events, float(r.t_s[-1]))
     ax.set_xlabel("t [s]")
     ax.set_ylabel("voltage [V]")
     ax.grid(True, alpha=0.3)
