@@ -68,6 +68,7 @@ class SectionSpec:
     keys: tuple[KeySpec, ...]
     params_class: type | None = None  # defaults come from this dataclass
     note: str = ""
+    array: bool = False  # an array of tables ([[name]]), one table per entry
 
 
 def _num(x: float | None) -> str:
@@ -254,6 +255,40 @@ SECTIONS: tuple[SectionSpec, ...] = (
     )),
 )
 
+_EV_ALL = ("load", "push", "slope", "friction")
+SECTIONS = (*SECTIONS, SectionSpec(
+    name="events", title="Disturbance events", required=False, array=True, keys=(
+        K(key="t_s", unit="s", lo=0.0, hi=0.0, hi_is_duration=True, required=True,
+          meaning="time of the event; the events in time order (equal times allowed)"),
+        K(key="kind", unit="", choices=_EV_ALL, required=True,
+          meaning="load: the tote is picked up or dropped; push: an external force for a while; slope: the floor "
+                  "tilts (a ramp); friction: the floor's rolling friction (and traction) changes (a wet patch)"),
+        K(key="ml_kg", unit="kg", lo=0.0, hi=1000.0, required=True, kinds=("load",),
+          meaning="the load's mass from t_s on (0: dropped)"),
+        K(key="d_m", unit="m", lo=0.0, hi=1.0, required=True, kinds=("load",),
+          meaning="its centroid's distance from P_o (the COM point of the dynamics; the tracked point stays [load]'s)"),
+        K(key="alpha_deg", unit="deg", lo=-180.0, hi=180.0, required=True, kinds=("load",),
+          meaning="that offset's angle from the heading, counter-clockwise"),
+        K(key="force_n", unit="N", lo=0.0, hi=10000.0, required=True, kinds=("push",),
+          meaning="the push's force, on the COM point (P_o when unloaded)"),
+        K(key="direction_deg", unit="deg", lo=-180.0, hi=180.0, required=True, kinds=("push", "slope"),
+          meaning="push: the force's direction from the heading, body frame (0 pushes forward, +90 to the left); "
+                  "slope: the downhill direction in the world frame, counter-clockwise from +x"),
+        K(key="duration_s", unit="s", lo=0.001, hi=60.0, required=True, kinds=("push",),
+          meaning="how long the push lasts; pushes do not overlap"),
+        K(key="angle_deg", unit="deg", lo=0.0, hi=30.0, required=True, kinds=("slope",),
+          meaning="the floor's tilt from t_s on (0: level again), until the next slope event"),
+        K(key="mu", unit="-", lo=0.0, hi=1.0, required=True, kinds=("friction",),
+          meaning="the rolling friction factor (robot.mu) from t_s on"),
+        K(key="traction_mu", unit="-", lo=0.0, hi=5.0, lo_open=True, kinds=("friction",),
+          default_text="unchanged",
+          meaning="the wheel-ground traction coefficient (robot.traction_mu) from t_s on; turns the slip model on "
+                  "when the robot had none (rates.plant_substeps is checked as for robot.traction_mu)"),
+    ), note=("One `[[events]]` table per event, each taking only its kind's keys; every value is absolute (not a "
+             "change) and holds until the next event of its kind. See \"Disturbance events\" below for what the "
+             "plant does and which point is tracked."),
+),)
+
 _ROBOT = next(s for s in SECTIONS if s.name == "robot")
 SECTIONS = (*SECTIONS, SectionSpec(
     name="plant_robot", title="The plant's true robot, when it differs from [robot]", required=False,
@@ -336,6 +371,8 @@ def markdown() -> str:
     ]
     for sec in SECTIONS:
         head = "Top level keys" if not sec.name else f"`[{sec.name}]` - {sec.title}"
+        if sec.array:
+            head = f"`[[{sec.name}]]` - {sec.title}"
         req = "required" if sec.required else "optional"
         out += [f"## {head}", "", f"Section {req}." if sec.name else "All required.", ""]
         if sec.note:

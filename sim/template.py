@@ -106,6 +106,30 @@ def _example_values(sc: Scenario, name: str) -> dict[str, object]:
     return {}
 
 
+# One of each kind, shown commented out in a scenario without events (every key appears).
+_EVENT_EXAMPLES: tuple[dict[str, object], ...] = (
+    {"t_s": 8.0, "kind": "load", "ml_kg": 6.0, "d_m": 0.08, "alpha_deg": 180.0},
+    {"t_s": 10.0, "kind": "push", "force_n": 40.0, "direction_deg": 90.0, "duration_s": 0.5},
+    {"t_s": 12.0, "kind": "slope", "angle_deg": 3.0, "direction_deg": 180.0},
+    {"t_s": 14.0, "kind": "friction", "mu": 0.03, "traction_mu": 0.4},
+)
+
+
+def _event_lines(sc: Scenario, sec: SectionSpec) -> list[str]:
+    """[[events]]: the key comments, then the scenario's events (or one example per kind, commented out)."""
+    from sim.events import file_values
+
+    lines = [f"# --- {sec.title} (optional)", f"# {sec.note}"]
+    lines += [_comment(sec, k) for k in sec.keys]
+    tables = [file_values(e) for e in sc.events]
+    pre = "" if tables else "# "
+    for tbl in tables or list(_EVENT_EXAMPLES):
+        lines.append(f"{pre}[[{sec.name}]]")
+        lines += [f"{pre}{k} = {_value(v)}" for k, v in tbl.items()]
+    lines.append("")
+    return lines
+
+
 def _comment(sec: SectionSpec, k: KeySpec) -> str:
     unit = f" [{k.unit}]" if k.unit else ""
     dflt = default_of(sec, k)
@@ -130,6 +154,9 @@ def scenario_toml(sc: Scenario, *, header: tuple[str, ...] = ()) -> str:
         "",
     ]
     for sec in SECTIONS:
+        if sec.array:
+            lines += _event_lines(sc, sec)
+            continue
         vals = section_values(sc, sec.name)
         active = vals is not None
         if vals is None:

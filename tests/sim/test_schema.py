@@ -56,7 +56,7 @@ def _toml_value(v: object) -> str:
 
 def _dump(doc: dict[str, Any]) -> str:
     """A minimal TOML writer for scenario documents (top-level keys, tables, gains.* tables)."""
-    flat = [f"{k} = {_toml_value(v)}" for k, v in doc.items() if not isinstance(v, dict)]
+    flat = [f"{k} = {_toml_value(v)}" for k, v in doc.items() if not isinstance(v, (dict, list))]
     tables: list[tuple[str, dict[str, Any]]] = []
     for k, v in doc.items():
         if isinstance(v, dict):
@@ -67,7 +67,21 @@ def _dump(doc: dict[str, Any]) -> str:
     for name, tbl in tables:
         out.append(f"[{name}]")
         out += [f"{k} = {_toml_value(v)}" for k, v in tbl.items()]
+    for k, v in doc.items():  # arrays of tables ([[events]]); a list of numbers stays inline
+        if isinstance(v, list) and v and all(isinstance(e, dict) for e in v):
+            for tbl in v:
+                out.append(f"[[{k}]]")
+                out += [f"{ek} = {_toml_value(ev)}" for ek, ev in tbl.items()]
     return "\n".join(out) + "\n"
+
+
+# one valid event of each kind: the probes set one key of it
+_EVENTS = {
+    "load": {"t_s": 8.0, "kind": "load", "ml_kg": 2.0, "d_m": 0.05, "alpha_deg": 30.0},
+    "push": {"t_s": 8.0, "kind": "push", "force_n": 10.0, "direction_deg": 0.0, "duration_s": 0.5},
+    "slope": {"t_s": 8.0, "kind": "slope", "angle_deg": 2.0, "direction_deg": 0.0},
+    "friction": {"t_s": 8.0, "kind": "friction", "mu": 0.02},
+}
 
 
 _MOTOR = {"torque_constant_nm_per_a": 0.05, "back_emf_v_per_radps": 0.05,
@@ -89,6 +103,11 @@ def _doc_with(sec: SectionSpec, key: KeySpec, value: object) -> str:
         doc["disturbance"] = {"kind": "wheel-torque-sine", "amplitude_nm": 0.3, "frequency_hz": 0.5, "start_s": 8.0}
     if sec.name == "":
         doc[key.key] = value
+        return _dump(doc)
+    if sec.array:
+        ev = dict(_EVENTS[key.kinds[0] if key.kinds else "push"])
+        ev[key.key] = value
+        doc[sec.name] = [ev]
         return _dump(doc)
     tbl = doc
     for part in sec.name.split("."):
