@@ -14,6 +14,7 @@ SETTLE_THRESHOLD_M = 0.01  # settling: position error stays below 1 cm from then
 TRANSIENT_S = 5.0  # "after the transient" window starts here
 RECOVERY_FINE_M = 0.001  # an event's second recovery threshold (1 mm)
 EVENT_INTEGRAL_S = 2.0  # an event's integral of the position error covers this long after it
+EVENT_WINDOW_S = 5.0  # an event's peak and recovery look at most this long after it
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -75,7 +76,9 @@ def mean_abs_du_v(u_r_v: np.ndarray, u_l_v: np.ndarray, in_window: np.ndarray) -
 class EventMetrics:
     """Disturbance rejection after one scenario event (sim.scenario.Event).
 
-    The event's window runs from its time to the next later event's (or the run's end).
+    The event's window runs from its time to the next later event's, at most 5 s
+    (EVENT_WINDOW_S), and not past the run's end: the route's own tracking error in that
+    window counts too.
     Recovery: the time from the event until the position error stays below the threshold
     for the rest of the window (0 if it never reaches it; None if it is still above it at
     the window's last tick). The integral is the sum of error x tick over the ticks in
@@ -110,7 +113,7 @@ def event_metrics(t_s: np.ndarray, err_m: np.ndarray, events: tuple[Event, ...],
     for i, ev in enumerate(events):
         t0 = ev.t_s
         later = [e.t_s for e in events if e.t_s > t0]
-        nxt = min(later) if later else math.inf
+        nxt = min([*later, t0 + EVENT_WINDOW_S])
         win = (t_s >= t0 - 1e-12) & (t_s < nxt - 1e-12)
         if t0 > t_end + 1e-12 or not np.any(win):
             out.append(EventMetrics(index=i, t_s=t0, kind=ev.kind, window_end_s=None, peak_position_error_m=None,
