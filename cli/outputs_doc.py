@@ -95,7 +95,7 @@ def collect(work: Path, progress: Callable[[str], None] = lambda _s: None) -> di
         got.setdefault(key, set()).update(values)
 
     progress("sim")
-    for sc in ("paper-a", "disturbance", "load-step"):
+    for sc in ("paper-a", "disturbance", "load-step", "warehouse-push"):
         d = work / f"sim-{sc}"
         _, out = _ddmr(["sim", "--scenario", sc, "--duration", "0.2", "--out", str(d), "--json"])
         add("sim-summary", flatten(json.loads(out)) | flatten(_json(d / "summary.json")))
