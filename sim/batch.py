@@ -8,7 +8,8 @@ controller of docs/ALGORITHM.md (steps 1-6, multi-rate: outer loop every N_inner
 controllers keep the scenario's nominal `robot`), supply, encoder counts/rev, load
 placement time, feedback delay and trajectory speed (the fields of sim.scenario that
 `ddmr montecarlo` varies). Everything else (gains, rates, estimator, trajectory kind, initial state,
-disturbance, the plant's current limit and traction_mu) comes from one base scenario.
+disturbance, the plant's current limit and traction_mu, the events: the same in every lane,
+a load event setting every lane's load) comes from one base scenario.
 
 The arithmetic is written in the same order as the scalar code, so the two agree bit for
 bit wherever numpy's transcendental functions agree with libm. On this project's

@@ -21,6 +21,12 @@ continuous (the load is lowered on at the robot's velocity; the impulse is ignor
 *tracked point* is always the scenario's (d, alpha) point, loaded or not, so the
 reference, the controller's kinematic transform and the position error keep one meaning.
 
+Events (scenario [[events]], sim.events; none: the arithmetic above is untouched): from each
+segment's first substep the dynamics take its load, rolling friction, traction and slope
+normal loads (_set_dynamics), and the body accelerations gain the push's and the slope's
+F_v / m, M_w / J (sim.events.external_accel, heading held over the substep). The tracked
+point stays the scenario's (d, alpha) point after a load event too.
+
 Limits (both off by default; off, the arithmetic above is untouched):
 - `drive.current_limit_a` I_max: each motor's torque M1 u - M2 omega (= eta N Kt i with
   the datasheet's i = (u - Ke N omega) / Ra) is clamped to +/- eta N Kt I_max before the

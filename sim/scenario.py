@@ -4,7 +4,7 @@ A file has top-level `name`, `description`, `duration_s` and the sections
 `[load]`, `[initial]`, `[trajectory]` (required), and `[robot]`, `[motor]` (a datasheet
 motor instead of robot.M1/M2, never both), `[gains.eso]`,
 `[gains.kinematic]`, `[gains.smc]`, `[gains.baseline]`, `[rates]`, `[drive]`,
-`[estimator]`, `[load_step]`, `[disturbance]`, `[plant_robot]` (optional; a key left out keeps the sim.params default,
+`[estimator]`, `[load_step]`, `[disturbance]`, `[plant_robot]`, `[[events]]` (optional; a key left out keeps the sim.params default,
 and summary.json records every value used). Angles are in degrees in the file
 (`*_deg`) and radians in the dataclasses. Any unknown key, missing field, wrong type,
 NaN/inf or out-of-range value raises ConfigError naming `file:section.key`, the value
