@@ -1103,14 +1103,14 @@ def _numba_loop(
     seg_t = np.array([sg.t_s - SEGMENT_TOL_S for sg in plant.segments])
     seg_d = np.zeros((n_seg, n, 2 * bn.NDYN + 1))
     seg_s = np.zeros((n_seg, 4))  # push (long, lat), slope's downhill direction, slope on
-    for si, (sg, (dl, du)) in enumerate(zip(plant.segments, plant.seg_dyn, strict=True)):
+    for si, (segm, (dl, du)) in enumerate(zip(plant.segments, plant.seg_dyn, strict=True)):
         for half, dd in ((0, dl), (bn.NDYN, du)):
             for q, key in enumerate(keys + ext_keys):
                 if key in dd:
                     seg_d[si, :, half + q] = lane(dd[key])
-        seg_d[si, :, 2 * bn.NDYN] = lane(plant.rb.g_mps2 * math.sin(sg.slope_rad))
-        f_long, f_lat = sg.push_body_n
-        seg_s[si] = (f_long, f_lat, sg.slope_dir_rad, float(sg.slope_rad != 0.0))
+        seg_d[si, :, 2 * bn.NDYN] = lane(plant.rb.g_mps2 * math.sin(segm.slope_rad))
+        f_long, f_lat = segm.push_body_n
+        seg_s[si] = (f_long, f_lat, segm.slope_dir_rad, float(segm.slope_rad != 0.0))
     eg, sg, kin = ctl.eso, ctl.smc, ctl.kin
     cols: dict[str, Any] = {
         "r": plant.r, "ir": plant.inv_r, "b": plant.b, "M1": plant.M1, "M2": plant.M2, "dg": plant.dg, "ag": plant.ag,
