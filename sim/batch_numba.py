@@ -11,6 +11,10 @@ libm's by an ulp on some arguments; this engine calls libm, as the scalar simula
 does. cos, sin, sqrt, hypot, fmod, floor and the arithmetic agree bit for bit.
 tests/sim/test_batch_numba.py states what that means for encoder counts and traces.
 
+Events (sim.events): the numpy set-up gives each segment's per-lane dynamics (`seg_d`) and
+its push and slope (`seg_s`); the kernel applies them in `events_due`, compiled apart so
+that a run without events steps the same small loop as before.
+
 Compilation (~seconds) happens once per process, cached on disk (numba's cache=True:
 beside this file, or in the user's cache directory when the install is read-only).
 """
@@ -277,6 +281,33 @@ def accel_wheels(t: float, v: float, w: float, om_r: float, om_l: float, u_r: fl
     return (tq_r + tq_l) * irm, (bm * tq_r + bp * tq_l) * irJ, ar, al
 
 
+def _events_due(j: int, i: int, t: float, th: float, seg: Any, loaded: Any, dyn: Any, seg_t: Any, seg_d: Any,
+                seg_s: Any) -> tuple[float, float]:
+    """sim.plant.Plant._next_segments and _external for block lane j (lane i) at a substep's
+    start t: the segments whose time has come (their dynamics into dyn[j]), then the push's
+    and the slope's accelerations. A function of its own (not inlined): the kernel's
+    substep loop stays as small as without events."""
+    n_seg = seg_t.shape[0]
+    sj = seg[j]
+    if sj + 1 < n_seg and t >= seg_t[sj + 1]:
+        while sj + 1 < n_seg and t >= seg_t[sj + 1]:
+            sj += 1
+        seg[j] = sj
+        o = 0 if loaded[j] else NDYN
+        for q in range(NDYN):
+            dyn[j, q] = seg_d[sj, i, o + q]
+    c_e = 1.0
+    s_e = 0.0
+    if seg_s[sj, 3] != 0.0:
+        c_e = math.cos(seg_s[sj, 2] - th)
+        s_e = math.sin(seg_s[sj, 2] - th)
+    return external_accel(seg_s[sj, 0], seg_s[sj, 1], seg_d[sj, i, D_GS], c_e, s_e,
+                          dyn[j, 8], dyn[j, 10], dyn[j, 11], dyn[j, 12], dyn[j, 9])
+
+
+events_due = numba.njit(cache=True, nogil=True)(_events_due) if numba is not None else _events_due
+
+
 def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: Any, out_i: Any, diverged: Any,
                ring: Any, rec_f: Any, rec_i: Any, rec_b: Any, tph: Any, tkp: Any, seg_t: Any, seg_d: Any,
                seg_s: Any) -> None:
@@ -308,7 +339,6 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     has_ilim = gi[I_ILIM] != 0
     traction = gi[I_TRAC] != 0
     has_ev = gi[I_EV] != 0
-    n_seg = seg_t.shape[0]
     limited = has_ilim or traction
     B = LANE_BLOCK
     # per-lane state of one block
@@ -643,22 +673,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                             dyn[j, q] = seg_d[seg[j], i0 + j, q]
                     av = 0.0
                     aw = 0.0
-                    if has_ev:  # sim.plant.Plant._next_segments and _external
-                        sj = seg[j]
-                        if sj + 1 < n_seg and t_pl >= seg_t[sj + 1]:
-                            while sj + 1 < n_seg and t_pl >= seg_t[sj + 1]:
-                                sj += 1
-                            seg[j] = sj
-                            o = 0 if loaded[j] else NDYN
-                            for q in range(NDYN):
-                                dyn[j, q] = seg_d[sj, i0 + j, o + q]
-                        c_e = 1.0
-                        s_e = 0.0
-                        if seg_s[sj, 3] != 0.0:
-                            c_e = math.cos(seg_s[sj, 2] - th[j])
-                            s_e = math.sin(seg_s[sj, 2] - th[j])
-                        av, aw = external_accel(seg_s[sj, 0], seg_s[sj, 1], seg_d[sj, i0 + j, D_GS], c_e, s_e,
-                                                dyn[j, 8], dyn[j, 10], dyn[j, 11], dyn[j, 12], dyn[j, 9])
+                    if has_ev:
+                        av, aw = events_due(j, i0 + j, t_pl, th[j], seg, loaded, dyn, seg_t, seg_d, seg_s)
                     ir = p[P_IR]
                     b = p[P_B]
                     M1 = p[P_M1]
