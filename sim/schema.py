@@ -68,6 +68,7 @@ class SectionSpec:
     keys: tuple[KeySpec, ...]
     params_class: type | None = None  # defaults come from this dataclass
     note: str = ""
+    array: bool = False  # an array of tables ([[name]]), one table per entry
 
 
 def _num(x: float | None) -> str:
@@ -254,6 +255,40 @@ SECTIONS: tuple[SectionSpec, ...] = (
     )),
 )
 
+_EV_ALL = ("load", "push", "slope", "friction")
+SECTIONS = (*SECTIONS, SectionSpec(
+    name="events", title="Disturbance events", required=False, array=True, keys=(
+        K(key="t_s", unit="s", lo=0.0, hi=0.0, hi_is_duration=True, required=True,
+          meaning="time of the event; the events in time order (equal times allowed)"),
+        K(key="kind", unit="", choices=_EV_ALL, required=True,
+          meaning="load: the tote is picked up or dropped; push: an external force for a while; slope: the floor "
+                  "tilts (a ramp); friction: the floor's rolling friction (and traction) changes (a wet patch)"),
+        K(key="ml_kg", unit="kg", lo=0.0, hi=1000.0, required=True, kinds=("load",),
+          meaning="the load's mass from t_s on (0: dropped)"),
+        K(key="d_m", unit="m", lo=0.0, hi=1.0, required=True, kinds=("load",),
+          meaning="its centroid's distance from P_o (the COM point of the dynamics; the tracked point stays [load]'s)"),
+        K(key="alpha_deg", unit="deg", lo=-180.0, hi=180.0, required=True, kinds=("load",),
+          meaning="that offset's angle from the heading, counter-clockwise"),
+        K(key="force_n", unit="N", lo=0.0, hi=10000.0, required=True, kinds=("push",),
+          meaning="the push's force, on the COM point (P_o when unloaded)"),
+        K(key="direction_deg", unit="deg", lo=-180.0, hi=180.0, required=True, kinds=("push", "slope"),
+          meaning="push: the force's direction from the heading, body frame (0 pushes forward, +90 to the left); "
+                  "slope: the downhill direction in the world frame, counter-clockwise from +x"),
+        K(key="duration_s", unit="s", lo=0.001, hi=60.0, required=True, kinds=("push",),
+          meaning="how long the push lasts; pushes do not overlap"),
+        K(key="angle_deg", unit="deg", lo=0.0, hi=30.0, required=True, kinds=("slope",),
+          meaning="the floor's tilt from t_s on (0: level again), until the next slope event"),
+        K(key="mu", unit="-", lo=0.0, hi=1.0, required=True, kinds=("friction",),
+          meaning="the rolling friction factor (robot.mu) from t_s on"),
+        K(key="traction_mu", unit="-", lo=0.0, hi=5.0, lo_open=True, kinds=("friction",),
+          default_text="unchanged",
+          meaning="the wheel-ground traction coefficient (robot.traction_mu) from t_s on; turns the slip model on "
+                  "when the robot had none (rates.plant_substeps is checked as for robot.traction_mu)"),
+    ), note=("One `[[events]]` table per event, each taking only its kind's keys; every value is absolute (not a "
+             "change) and holds until the next event of its kind. See \"Disturbance events\" below for what the "
+             "plant does and which point is tracked."),
+),)
+
 _ROBOT = next(s for s in SECTIONS if s.name == "robot")
 SECTIONS = (*SECTIONS, SectionSpec(
     name="plant_robot", title="The plant's true robot, when it differs from [robot]", required=False,
@@ -336,6 +371,8 @@ def markdown() -> str:
     ]
     for sec in SECTIONS:
         head = "Top level keys" if not sec.name else f"`[{sec.name}]` - {sec.title}"
+        if sec.array:
+            head = f"`[[{sec.name}]]` - {sec.title}"
         req = "required" if sec.required else "optional"
         out += [f"## {head}", "", f"Section {req}." if sec.name else "All required.", ""]
         if sec.note:
@@ -481,6 +518,65 @@ def markdown() -> str:
         "",
         "`ddmr compare --scenario warehouse-aisle` passes: fixed-point vs float max position",
         "deviation 0.0707 mm, tracking RMS 0.2372 vs 0.2371 mm, no overflow.",
+        "",
+        "## Disturbance events: `[[events]]`",
+        "",
+        "Each `[[events]]` table is one disturbance from `t_s` on; docs/ALGORITHM.md (the plant's",
+        "events) gives the equations. In short:",
+        "",
+        "- `load`: the load becomes (`ml_kg`, `d_m`, `alpha_deg`) in one step (a tote picked up or",
+        "  dropped). The *tracked point* stays `[load]`'s (d, alpha) point: the reference and the",
+        "  controllers are unchanged, and the COM moves relative to it. Start empty with a load",
+        "  event at t = 0 with `ml_kg = 0.0, d_m = 0.0`. A file with `[load_step]` takes no load event.",
+        "- `push`: `force_n` at `direction_deg` from the heading (body frame: 0 pushes forward, +90",
+        "  to the left) for `duration_s`, through the COM point (the body and load's centre of",
+        "  mass; P_o when unloaded). A sideways push through P_o is taken by the wheels; with the",
+        "  COM off the axle it also turns the robot. Pushes do not overlap.",
+        "- `slope`: the floor tilts by `angle_deg`, downhill towards `direction_deg` in the world",
+        "  frame (counter-clockwise from +x): g sin(angle) along the floor on every mass, and the",
+        "  normal loads (rolling friction, traction) times cos(angle). `angle_deg = 0` is level again.",
+        "- `friction`: `mu` (robot.mu) from t_s on, and `traction_mu` when given (a wet patch).",
+        "",
+        "Every command that runs a scenario runs its events: `ddmr sim`, `compare`, `hil run`",
+        "(the drive emulator runs sim.plant), `sweep`, `montecarlo`, `tune` and both batch engines",
+        "(the same events in every lane). `ddmr scenario check` lists them (its feasibility",
+        "figures are for the trajectory without them), the plots mark them, and `ddmr sim`",
+        "reports per event (`events` in summary.json, docs/OUTPUTS.md): the peak position error",
+        "in the event's window (to the next event, at most 5 s), the time until the error stays",
+        "within 1 cm and within 1 mm, and the integral of the error over the 2 s after it.",
+        "",
+        "Three shipped scenarios put the warehouse-aisle tote robot (above) on short routes:",
+        "`warehouse-pickup` (sets off empty, the 6 kg tote goes on at 3 s at 0.8 m/s, a left turn",
+        "at the end of a 4 m straight), `warehouse-push` (a 6 m straight: 150 N from the left for",
+        "0.2 s at 3 s, 100 N against it for 1 s at 6 s) and `warehouse-ramp` (the same straight, a",
+        "5 deg climb from 2.5 s, level again at 6 s). Measured with Table 1's gains and the",
+        "baseline's defaults, `ddmr sim --scenario NAME --controller C --json` (`events[]`); the",
+        "\"calm\" columns are the same windows of the run without those events (the pick-up's",
+        "calm run stays empty), so the difference is the event's:",
+        "",
+        "| scenario, event | controller | peak [mm] | calm peak [mm] | within 1 mm after [s] | calm [s] | integral 2 s [mm s] | calm [mm s] |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+        "| pickup, 6 kg at 3 s | eso-smc | 0.415 | 0.422 | 0 | 0 | 0.095 | 0.098 |",
+        "| pickup, 6 kg at 3 s | baseline | 2.377 | 2.360 | never (in 5 s) | never | 0.539 | 0.486 |",
+        "| push, 150 N sideways at 3 s | eso-smc | 0.306 | 0.128 | 0 | 0 | 0.143 | 0.079 |",
+        "| push, 150 N sideways at 3 s | baseline | 1.888 | 0.519 | 0.487 | 0 | 1.057 | 0.316 |",
+        "| push, 100 N against at 6 s | eso-smc | 0.510 | 0.505 | 0 | 0 | 0.098 | 0.058 |",
+        "| push, 100 N against at 6 s | baseline | 3.403 | 2.942 | 4.183 | 4.165 | 3.860 | 0.200 |",
+        "| ramp, 5 deg climb at 2.5 s | eso-smc | 0.225 | 0.236 | 0 | 0 | 0.143 | 0.142 |",
+        "| ramp, 5 deg climb at 2.5 s | baseline | 1.520 | 1.119 | 0.416 | 0.074 | 1.132 | 0.692 |",
+        "| ramp, level at 6 s | eso-smc | 0.503 | 0.505 | 0 | 0 | 0.060 | 0.058 |",
+        "| ramp, level at 6 s | baseline | 2.948 | 2.942 | 4.166 | 4.165 | 0.637 | 0.200 |",
+        "",
+        "No error reaches 1 cm (every 1 cm recovery is 0) and no run touches the 24 V supply",
+        "(peak 8.9 / 7.6 V pickup, 13.7 / 11.2 V push, 9.1 / 8.2 V ramp, eso-smc / baseline;",
+        "position RMS over t >= 5 s 0.269 / 1.644, 0.224 / 1.908, 0.220 / 1.393 mm). For",
+        "eso-smc the pick-up and the climb stay within the route's own error and the sideways",
+        "knock adds 0.18 mm; the baseline PI loop, with no disturbance estimate, shows the climb",
+        "(+0.4 mm) and the pushes (+1.4 mm, and 19x the integral while held back). A",
+        "window that reaches the route's end (the last events) also holds the stop's own error,",
+        "which sets the baseline's 1 mm recovery there (about 4.2 s with or without the event).",
+        "The calm figures come from the same runs with `events` removed from the scenario",
+        "(`dataclasses.replace(sc, events=())`, the pick-up's keeping its t = 0 event).",
         "",
         "## Your own robot, step by step",
         "",
