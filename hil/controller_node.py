@@ -804,12 +804,14 @@ class ControllerNode:
         u_r, u_l = ctrl.step(fb.enc_r, fb.enc_l, self.refs[min(self._k_ref, len(self.refs) - 1)])
         mv = (mv_from_volts(u_r), mv_from_volts(u_l))
         t_send = self.clock()
+        # counted before the command goes out: whoever sees the command on the bus (the drive,
+        # a test on another thread) finds its step already counted
+        self.stats.steps = k + 1
         self.send_command(mv, t_send)
         self._compute_s.append(t_send - t_c)
         self._periods.mark(t_send)
         if self.config.mode == "realtime" and (late_start or t_send - t_rx > self.deadline_s):
             self.stats.deadline_misses += 1
-        self.stats.steps = k + 1
         if self.config.record or self.sink is not None:
             tel = ctrl.telemetry()
             row = (
