@@ -59,6 +59,8 @@ _CONFIG_FIELDS: tuple[tuple[str, type], ...] = (
     ("pll_b_q30", c_i32),
     ("kv_est", FmScaleT),
     ("kw_est", FmScaleT),
+    ("bl_q24", c_i32),
+    ("h3bl_q21", c_i32),
 )
 
 

@@ -38,6 +38,7 @@ def float_params(scenario: Scenario) -> FloatParams:
         h1=g.smc.h1, h2_per_s=g.smc.h2_per_s, h3=g.smc.h3, smc_sigma=g.smc.sigma,
         smc_delta=g.smc.delta, integral_limit=g.smc.integral_limit, b0_v=b01, b0_w=b02,
         estimator=scenario.estimator.kind, pll_bandwidth_radps=scenario.estimator.bandwidth_radps,
+        smc_boundary=g.smc.boundary_layer,
     )
 
 

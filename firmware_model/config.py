@@ -61,6 +61,7 @@ class FloatParams:
     b0_w: float  # nominal b02 [(rad/s^2)/V]
     estimator: str = "pll"  # estimator.kind: "pll" or "count-difference"
     pll_bandwidth_radps: float = 300.0  # estimator.bandwidth_radps
+    smc_boundary: float = 0.0  # gains.smc.boundary_layer (0: the paper's h3 sgn(s))
 
 
 
@@ -101,6 +102,7 @@ FIELD_PATH: dict[str, str] = {
     "b0_w": "nominal_b0[1] (from robot.*)",
     "estimator": "estimator.kind",
     "pll_bandwidth_radps": "estimator.bandwidth_radps",
+    "smc_boundary": "gains.smc.boundary_layer",
 }
 
 ESTIMATOR_KINDS: tuple[str, ...] = ("pll", "count-difference")
@@ -143,6 +145,10 @@ class FixedConfig:
     pll_b_q30: int  # b = ki T^2 = (bw T)^2
     kv_est: Scale  # (om_r + om_l) Q15.16 counts/tick -> v, Q7.24
     kw_est: Scale  # (om_r - om_l) Q15.16 counts/tick -> w, Q7.24
+    # switching term (docs/ALGORITHM.md step 5): bl_q24 = 0 is h3 sgn(s); otherwise
+    # (h3 / phi) clamp(s, -phi, phi) with phi = bl_q24 Q7.24 and h3 / phi = h3bl_q21 Q10.21
+    bl_q24: int
+    h3bl_q21: int
 
 
 def _reject(name: str, value: object, allowed: str) -> FixedConfigError:
@@ -240,6 +246,12 @@ def quantize_config(p: FloatParams) -> FixedConfig:
     # a = kp T, b = ki T^2 with kp = 2 bw, ki = kp^2 / 4, as sim.velocity computes them
     pll_a = 2.0 * bw * t if est_pll else 0.0
     pll_b = (2.0 * bw) * (2.0 * bw) / 4.0 * t * t if est_pll else 0.0
+    # h3 / phi from the *quantised* phi, so the clamp's edge meets h3 exactly (to the LSB)
+    bl_q24 = q_from_float("smc_boundary", p.smc_boundary, qf.FRAC_VEL, lo=0.0, hi=10.0)
+    h3bl = p.h3 / math.ldexp(bl_q24, -qf.FRAC_VEL) if bl_q24 > 0 else 0.0
+    h3bl_q21 = q_from_float(
+        "smc_boundary", h3bl, qf.FRAC_GAIN, lo=0.0, hi=1e9, what="h3 / boundary_layer", source=p.smc_boundary
+    )
     return FixedConfig(
         inner_per_outer=p.inner_hz // p.outer_hz,
         outer_hz=p.outer_hz,
@@ -292,4 +304,6 @@ def quantize_config(p: FloatParams) -> FixedConfig:
             "b_m", kw * (1 << qf.FRAC_VEL) / (1 << qf.FRAC_PLL), what="w per count/tick (r 2pi/CPR inner_hz/(2b))",
             source=p.b_m,
         ),
+        bl_q24=bl_q24,
+        h3bl_q21=h3bl_q21,
     )

@@ -199,8 +199,9 @@ def smc_update(
     xp, x1 Q7.24; vdot, x2hat Q11.20; inv_b0 Q7.24 [V/(unit/s^2)].
     eps = xp - x1; unless saturated_prev: I += T fal(eps); I clamped to +/- integral_limit
     (anti-windup, q32_clamp); s = eps + h1 I;
-    u = (vdot - x2hat + h1 fal(eps) + h2 s + h3 sgn(s)) / b0, the division being a product
-    with the precomputed 1/b0. Rounding half up; eps, s and the sum saturated (counted);
+    u = (vdot - x2hat + h1 fal(eps) + h2 s + sw) / b0, the division being a product
+    with the precomputed 1/b0; sw = h3 sgn(s), or with a boundary layer (bl_q24 > 0)
+    (h3 / phi) clamp(s, -phi, phi). Rounding half up; eps, s and the sum saturated (counted);
     u is left in int64 (clamped only as a wheel voltage). C: the integral's sum is an int64
     local before its clamp, `xp - x1` and the sum are int64 expressions.
     """
@@ -211,13 +212,11 @@ def smc_update(
         integ += q_mul_rnd(cfg.t_q31, f, 33)  # Q.31 * Q.29 -> Q.27
     integ = q32_clamp(integ, cfg.ilim_q27)
     s = q32_sat(d, SIG_S + chan, eps + q_mul_rnd(cfg.h1_q21, integ, 24))
-    acc = (
-        vdot
-        - x2hat
-        + q_mul_rnd(cfg.h1_q21, f, 30)
-        + q_mul_rnd(cfg.h2_q21, s, 25)
-        + cfg.h3_q20 * q_sgn(s)
-    )
+    if cfg.bl_q24 > 0:  # boundary layer: (h3 / phi) clamp(s, -phi, phi), Q.21 * Q.24 -> Q.20
+        sw = q_mul_rnd(cfg.h3bl_q21, q32_clamp(s, cfg.bl_q24), 25)
+    else:
+        sw = cfg.h3_q20 * q_sgn(s)
+    acc = vdot - x2hat + q_mul_rnd(cfg.h1_q21, f, 30) + q_mul_rnd(cfg.h2_q21, s, 25) + sw
     acc = q32_sat(d, SIG_SMC_ACC + chan, acc)
     ch.u = q_mul_rnd(inv_b0, acc, 23)  # Q.24 * Q.20 -> Q.21
     ch.integ = integ

@@ -204,6 +204,7 @@ class BatchResult:
     settling_time_s: F64  # NaN: never settles (error >= 1 cm at the last tick) or diverged
     max_abs_voltage_v: F64
     mean_abs_du_v: F64  # chatter: mean |u[k] - u[k-1]| over both wheels and the window's ticks
+    du_rms_v: F64  # the same steps' RMS (sim.metrics.du_spectrum's du_rms_v)
     time_saturated_s: F64
     diverged: B
     diverged_at_s: F64  # NaN where it did not diverge
@@ -855,7 +856,11 @@ class _BatchController:
             integ = np.clip(integ, -lim, lim)
             setattr(self, name, integ)
             s = eps + sg.h1 * integ
-            u.append((xdot_p - x2hat + sg.h1 * f + sg.h2_per_s * s + sg.h3 * np.sign(s)) / b0)
+            if sg.boundary_layer > 0.0:
+                sw = sg.h3_per_boundary * np.clip(s, -sg.boundary_layer, sg.boundary_layer)
+            else:
+                sw = sg.h3 * np.sign(s)
+            u.append((xdot_p - x2hat + sg.h1 * f + sg.h2_per_s * s + sw) / b0)
         u1, u2 = u
         return (u1 + u2) / 2.0, (u1 - u2) / 2.0
 
@@ -969,6 +974,7 @@ def run_batch(
     last_above = np.full(n, -1, dtype=np.int64)
     max_u = np.zeros(n)
     sum_du = np.zeros(n)
+    sum_du2 = np.zeros(n)
     n_du = 0
     u_prev_r = np.zeros(n)
     u_prev_l = np.zeros(n)
@@ -985,7 +991,7 @@ def run_batch(
 
     if eng == "numba":
         acc = _numba_loop(plant, refs, ctl, scenario, params, delay, n_ticks, win_start, record, progress)
-        sum_sq, max_err, last_above, max_u, sum_du, n_sat, diverged, diverged_at, tr, n_lim = acc
+        sum_sq, max_err, last_above, max_u, sum_du, sum_du2, n_sat, diverged, diverged_at, tr, n_lim = acc
         k_win = np.arange(n_ticks)[np.arange(n_ticks) * dt >= win_start - 1e-12]
         n_win = int(k_win.size)
         n_du = 2 * int(np.count_nonzero(k_win >= 1))
@@ -1018,7 +1024,10 @@ def run_batch(
                     n_win += 1
                     np.maximum(max_err, err, out=max_err)
                     if k >= 1:
-                        sum_du += np.abs(u_r - u_prev_r) + np.abs(u_l - u_prev_l)
+                        du_r = u_r - u_prev_r
+                        du_l = u_l - u_prev_l
+                        sum_du += np.abs(du_r) + np.abs(du_l)
+                        sum_du2 += du_r * du_r + du_l * du_l
                         n_du += 2
                 u_prev_r = u_r
                 u_prev_l = u_l
@@ -1061,6 +1070,7 @@ def run_batch(
         settling_time_s=np.where(diverged, nan, settle),
         max_abs_voltage_v=max_u,
         mean_abs_du_v=np.where(diverged, nan, sum_du / max(1, n_du)),
+        du_rms_v=np.where(diverged, nan, np.sqrt(sum_du2 / max(1, n_du))),
         time_saturated_s=np.asarray(n_sat * dt, dtype=np.float64),
         diverged=diverged, diverged_at_s=diverged_at,
         wall_time_s=time.perf_counter() - t_wall,
@@ -1084,7 +1094,7 @@ def _freeze(plant: _BatchPlant, ctl: _BatchController, lanes: B) -> None:
 def _numba_loop(
     plant: _BatchPlant, refs: _BatchReference, ctl: _BatchController, sc: Scenario, params: CaseParams,
     delay: I64 | None, n_ticks: int, win_start: float, record: bool, progress: ProgressFn | None,
-) -> tuple[F64, F64, I64, F64, F64, I64, B, F64, dict[str, np.ndarray], I64]:
+) -> tuple[F64, F64, I64, F64, F64, F64, I64, B, F64, dict[str, np.ndarray], I64]:
     """run_batch's loop on sim.batch_numba: every per-lane value comes from the numpy
     set-up above, so both engines start from the same bits."""
     from sim import batch_numba as bn
@@ -1127,6 +1137,7 @@ def _numba_loop(
         "beta1": eg.beta1_per_s, "beta2": eg.beta2_per_s2, "esig": eg.sigma, "edel": eg.delta,
         "elin": ctl.eso_lin, "ssig": sg.sigma, "sdel": sg.delta, "slin": ctl.smc_lin,
         "h1": sg.h1, "h2": sg.h2_per_s, "h3": sg.h3, "ilim": sg.integral_limit,
+        "bl": sg.boundary_layer, "h3bl": sg.h3_per_boundary,
         "kp": ctl.kp, "ki": ctl.ki, "k1": kin.k1_per_s, "k2": kin.k2_per_m2, "k3": kin.k3_per_m,
     }
     fp = np.empty((n, len(bn.FP)))
@@ -1147,8 +1158,8 @@ def _numba_loop(
     gi = np.array([giv[k] for k in bn.GI], dtype=np.int64)
     dly = np.zeros(n, dtype=np.int64) if delay is None else np.ascontiguousarray(delay, dtype=np.int64)
     ring = np.zeros((bn.LANE_BLOCK, 2, int(dly.max()) + 1), dtype=np.int64)  # per block lane: delayed counts
-    out_f = np.zeros((5, n))
-    out_i = np.zeros((6, n), dtype=np.int64)  # last_above, n_sat, then substeps limited: ilim r/l, slip r/l
+    out_f = np.zeros((bn.N_OUT_F, n))
+    out_i = np.zeros((bn.N_OUT_I, n), dtype=np.int64)
     diverged = np.zeros(n, dtype=np.bool_)
     shape = (n_ticks, n) if record else (1, 1)
     rec_f = np.zeros((9, *shape))
@@ -1172,4 +1183,4 @@ def _numba_loop(
         for j, key in enumerate(("x", "y", "th", "v", "w", "xr", "yr", "ur", "ul")):
             tr[key] = rec_f[j]
         tr["er"], tr["el"], tr["sat"] = rec_i[0], rec_i[1], rec_b
-    return (out_f[0], out_f[1], out_i[0], out_f[2], out_f[3], out_i[1], diverged, out_f[4], tr, out_i[2:6])
+    return (out_f[0], out_f[1], out_i[0], out_f[2], out_f[3], out_f[5], out_i[1], diverged, out_f[4], tr, out_i[2:6])

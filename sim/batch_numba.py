@@ -48,7 +48,7 @@ FP: tuple[str, ...] = (
     # controller (nominal robot, gains, estimator)
     "cr", "cb", "cal", "lim", "cpr", "rpc", "mpc", "xo0", "yo0", "tho0", "pll_a", "pll_b",
     "b01", "b02", "beta1", "beta2", "esig", "edel", "elin", "ssig", "sdel", "slin",
-    "h1", "h2", "h3", "ilim", "kp", "ki", "k1", "k2", "k3",
+    "h1", "h2", "h3", "ilim", "kp", "ki", "k1", "k2", "k3", "bl", "h3bl",
 )
 # the dynamics a load and the events change (irm = 1/(r m), irJ = 1/(r J), rmr/rml = r mu_t N; then the
 # external force's m, J, m1 + ml, d sin a, d cos a): per segment and lane, columns of `seg_d`, the
@@ -62,6 +62,11 @@ GF: tuple[str, ...] = ("dt", "outer_dt", "h", "hh", "h6", "inv_eps", "dist_amp",
 # scalar ints of `gi`
 GI: tuple[str, ...] = ("n_ticks", "n_sub", "ref_sub", "n_inner", "baseline", "pll", "traj", "record", "shared",
                        "ilim", "traction", "events")
+# rows of the kernel's per-lane outputs: out_f sum_sq, max_err, max_u, sum_du, div_at, sum_du2;
+# out_i last_above, n_sat, then the substeps limited (ilim r/l, slip r/l). The kernel runs
+# without bounds checks: every caller sizes them from these.
+N_OUT_F = 6
+N_OUT_I = 6
 TRAJ_KINDS = ("circle", "line", "figure8", "table")  # "table": sim.route's phase table (kinds path, timed)
 NO_TABLE_PHASES = np.zeros((1, 7))  # the kernel's table arguments when the trajectory has none
 NO_TABLE_KAPPA = np.zeros((1, 3))
@@ -98,8 +103,8 @@ gix = {name: i for i, name in enumerate(GI)}
     ix[k] for k in ("cr", "cb", "cal", "lim", "cpr", "rpc", "mpc", "xo0", "yo0", "tho0", "pll_a", "pll_b"))
 (P_B01, P_B02, P_BETA1, P_BETA2, P_ESIG, P_EDEL, P_ELIN, P_SSIG, P_SDEL, P_SLIN) = (
     ix[k] for k in ("b01", "b02", "beta1", "beta2", "esig", "edel", "elin", "ssig", "sdel", "slin"))
-(P_H1, P_H2, P_H3, P_ILIM, P_KP, P_KI, P_K1, P_K2, P_K3) = (
-    ix[k] for k in ("h1", "h2", "h3", "ilim", "kp", "ki", "k1", "k2", "k3"))
+(P_H1, P_H2, P_H3, P_ILIM, P_KP, P_KI, P_K1, P_K2, P_K3, P_BL, P_H3BL) = (
+    ix[k] for k in ("h1", "h2", "h3", "ilim", "kp", "ki", "k1", "k2", "k3", "bl", "h3bl"))
 (G_DT, G_ODT, G_H, G_HH, G_H6, G_EPS, G_DAMP, G_DOM, G_DT0, G_RH, G_WIN) = (gx[k] for k in GF)
 (I_NT, I_NSUB, I_RSUB, I_NIN, I_BASE, I_PLL, I_TRAJ, I_REC, I_SHARED, I_ILIM, I_TRAC, I_EV) = (gix[k] for k in GI)
 
@@ -165,6 +170,13 @@ def clip(x: float, lo: float, hi: float) -> float:  # np.clip (NaN stays NaN)
     if x < lo:
         return lo
     return x
+
+
+@_inline
+def switching(s: float, h3: float, bl: float, h3bl: float) -> float:  # sim.smc.SmcChannel.switching
+    if bl > 0.0:
+        return h3bl * clip(s, -bl, bl)
+    return h3 * sign(s)
 
 
 @_inline
@@ -393,6 +405,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     max_err = np.empty(B)
     max_u = np.empty(B)
     sum_du = np.empty(B)
+    sum_du2 = np.empty(B)
     u_prev_r = np.empty(B)
     u_prev_l = np.empty(B)
     last_above = np.empty(B, dtype=np.int64)
@@ -467,6 +480,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             max_err[j] = 0.0
             max_u[j] = 0.0
             sum_du[j] = 0.0
+            sum_du2[j] = 0.0
             u_prev_r[j] = 0.0
             u_prev_l[j] = 0.0
             last_above[j] = -1
@@ -591,6 +605,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         h1 = p[P_H1]
                         h2 = p[P_H2]
                         h3 = p[P_H3]
+                        bl = p[P_BL]
+                        h3bl = p[P_H3BL]
                         eps_v = v_p[j] - v_meas
                         f = fal(eps_v, ssig, sdel, slin)
                         iv = int_v[j]
@@ -599,7 +615,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         iv = clip(iv, -ilim, ilim)
                         int_v[j] = iv
                         sv = eps_v + h1 * iv
-                        u1 = (vdot_p[j] - x2v[j] + h1 * f + h2 * sv + h3 * sign(sv)) / b01
+                        u1 = (vdot_p[j] - x2v[j] + h1 * f + h2 * sv + switching(sv, h3, bl, h3bl)) / b01
                         eps_w = w_p[j] - w_meas
                         f = fal(eps_w, ssig, sdel, slin)
                         iw = int_w[j]
@@ -608,7 +624,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         iw = clip(iw, -ilim, ilim)
                         int_w[j] = iw
                         sw = eps_w + h1 * iw
-                        u2 = (wdot_p[j] - x2w[j] + h1 * f + h2 * sw + h3 * sign(sw)) / b02
+                        u2 = (wdot_p[j] - x2w[j] + h1 * f + h2 * sw + switching(sw, h3, bl, h3bl)) / b02
                         ur = (u1 + u2) / 2.0
                         ul = (u1 - u2) / 2.0
                     else:
@@ -640,7 +656,10 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     if me == me and (err != err or err > me):
                         max_err[j] = err
                     if k >= 1:
-                        sum_du[j] += abs(ujr - u_prev_r[j]) + abs(ujl - u_prev_l[j])
+                        du_r = ujr - u_prev_r[j]
+                        du_l = ujl - u_prev_l[j]
+                        sum_du[j] += abs(du_r) + abs(du_l)
+                        sum_du2[j] += du_r * du_r + du_l * du_l
                 u_prev_r[j] = ujr
                 u_prev_l[j] = ujl
                 if err >= SETTLE_M:
@@ -913,6 +932,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             out_f[2, i] = max_u[j]
             out_f[3, i] = sum_du[j]
             out_f[4, i] = div_at[j]
+            out_f[5, i] = sum_du2[j]
             out_i[0, i] = last_above[j]
             out_i[1, i] = n_sat[j]
             out_i[2, i] = n_ilr[j]
@@ -946,7 +966,7 @@ def warm_up() -> float:
         n = 1
         fp = np.ones((n, len(FP)))
         k(0, n, fp, np.zeros(n, dtype=np.int64), np.ones(len(GF)), np.ones(len(GI), dtype=np.int64),
-          np.zeros((5, n)), np.zeros((6, n), dtype=np.int64), np.zeros(n, dtype=np.bool_),
+          np.zeros((N_OUT_F, n)), np.zeros((N_OUT_I, n), dtype=np.int64), np.zeros(n, dtype=np.bool_),
           np.zeros((LANE_BLOCK, 2, 1), dtype=np.int64), np.zeros((9, 1, 1)), np.zeros((2, 1, 1), dtype=np.int64),
           np.zeros((1, 1), dtype=np.bool_), NO_TABLE_PHASES, NO_TABLE_KAPPA, np.zeros(1),
           np.ones((1, n, 2 * NDYN + 1)), np.zeros((1, 4)))

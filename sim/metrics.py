@@ -40,6 +40,11 @@ class Metrics:
     max_abs_voltage_v: float
     # chatter: mean over both wheels and the window's ticks of |u[k] - u[k-1]| [V]
     mean_abs_du_v: float
+    # the same steps' RMS, and the strongest line of their spectrum (du_spectrum): a limit
+    # cycle shows as a line well above the broadband quantisation noise
+    du_rms_v: float
+    du_peak_hz: float
+    du_peak_v: float
     # time either wheel voltage sat at the supply over the whole run, not the window: a
     # start-up that saturates is what a user must see (studies.tune counts the window's)
     time_saturated_s: float
@@ -70,6 +75,30 @@ def mean_abs_du_v(u_r_v: np.ndarray, u_l_v: np.ndarray, in_window: np.ndarray) -
     w = in_window[1:]
     steps = np.concatenate([np.abs(np.diff(u_r_v))[w], np.abs(np.diff(u_l_v))[w]])
     return float(steps.mean()) if steps.size else 0.0
+
+
+def du_spectrum(u_r_v: np.ndarray, u_l_v: np.ndarray, in_window: np.ndarray, dt_s: float) -> tuple[float, float, float]:
+    """(du_rms_v, du_peak_hz, du_peak_v) of the voltage steps du[k] = u[k] - u[k-1] over the
+    ticks k >= 1 with in_window[k], both wheels.
+
+    The line: each wheel's steps, mean removed, Hann-windowed; the amplitude of a sinusoid
+    at each DFT bin, 2 |X| / sum(window) (exact for a sinusoid on a bin), DC left out; the
+    larger of the two wheels' strongest bins. (0, 0) with fewer than 16 steps."""
+    w = in_window[1:]
+    steps = [np.diff(u_r_v)[w], np.diff(u_l_v)[w]]
+    both = np.concatenate(steps)
+    rms = float(np.sqrt(np.mean(np.square(both)))) if both.size else 0.0
+    peak_hz = peak_v = 0.0
+    for du in steps:
+        if du.size < 16:
+            continue
+        win = np.hanning(du.size)
+        amp = 2.0 * np.abs(np.fft.rfft((du - du.mean()) * win)) / win.sum()
+        amp[0] = 0.0
+        i = int(np.argmax(amp))
+        if amp[i] > peak_v:
+            peak_hz, peak_v = float(i / (du.size * dt_s)), float(amp[i])
+    return rms, peak_hz, peak_v
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -154,6 +183,7 @@ def compute_metrics(
     f1 = result.f0_true_v_mps2[m]
     f2 = result.f0_true_w_radps2[m]
     u = np.maximum(np.abs(result.u_r_v), np.abs(result.u_l_v))
+    du_rms, du_hz, du_v = du_spectrum(result.u_r_v, result.u_l_v, m, dt)
     return Metrics(
         scenario=result.scenario.name,
         controller=result.controller,
@@ -171,6 +201,7 @@ def compute_metrics(
         rms_f0_w_radps2=_rms(f2),
         max_abs_voltage_v=float(u.max()),
         mean_abs_du_v=mean_abs_du_v(result.u_r_v, result.u_l_v, m),
+        du_rms_v=du_rms, du_peak_hz=du_hz, du_peak_v=du_v,
         time_saturated_s=float(np.count_nonzero(result.saturated) * dt),
         sim_duration_s=float(t.size * dt),
         wall_time_s=result.wall_time_s,

@@ -143,6 +143,15 @@ class SmcGains:
     # Not in the paper: |integral of fal(eps)| is clamped here and not advanced while the
     # output saturates (docs/ALGORITHM.md).
     integral_limit: float = 0.5
+    # Not in the paper: the boundary layer phi of the switching term. 0 keeps the paper's
+    # h3 sgn(s); phi > 0 makes it h3 sat(s / phi), computed as (h3 / phi) clamp(s, -phi, phi),
+    # which removes the limit cycle sgn(s) keeps up with the ESO (docs/ALGORITHM.md step 5).
+    boundary_layer: float = 0.0
+
+    @property
+    def h3_per_boundary(self) -> float:
+        """h3 / phi, the switching term's slope inside the boundary layer (0 without one)."""
+        return self.h3 / self.boundary_layer if self.boundary_layer > 0.0 else 0.0
 
     def validate(self, prefix: str = "gains.smc") -> None:
         check_range(f"{prefix}.h1", self.h1, 0.0, 1e4, lo_open=True)
@@ -151,6 +160,7 @@ class SmcGains:
         check_range(f"{prefix}.sigma", self.sigma, 0.0, 1.0, lo_open=True)
         check_range(f"{prefix}.delta", self.delta, 0.0, 10.0, lo_open=True)
         check_range(f"{prefix}.integral_limit", self.integral_limit, 0.0, 100.0, lo_open=True)
+        check_range(f"{prefix}.boundary_layer", self.boundary_layer, 0.0, 10.0)
 
 
 @dataclass(frozen=True, kw_only=True)

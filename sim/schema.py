@@ -205,12 +205,16 @@ SECTIONS: tuple[SectionSpec, ...] = (
     SectionSpec(name="gains.smc", title="Integral sliding-mode controller (17)", required=False, params_class=SmcGains, keys=(
         K(key="h1", unit="-", lo=0.0, hi=1e4, lo_open=True, meaning="weight of the integral in the sliding variable"),
         K(key="h2_per_s", unit="1/s", lo=0.0, hi=1e4, lo_open=True, meaning="proportional reaching gain"),
-        K(key="h3", unit="m/s^2", lo=0.0, hi=1e3, meaning="switching gain of sgn(s)"),
+        K(key="h3", unit="m/s^2", lo=0.0, hi=1e3, meaning="switching gain of sgn(s) (of sat(s / boundary_layer) with a boundary layer)"),
         K(key="sigma", unit="-", lo=0.0, hi=1.0, lo_open=True, meaning="fal exponent (the fixed-point firmware takes only 0.25)"),
         K(key="delta", unit="m/s", lo=0.0, hi=10.0, lo_open=True,
           meaning="fal's linear zone half-width (rad/s on the w channel: one value for both)"),
         K(key="integral_limit", unit="m", lo=0.0, hi=100.0, lo_open=True,
           meaning="anti-windup clamp of the integral of fal(eps) (not in the paper)"),
+        K(key="boundary_layer", unit="m/s", lo=0.0, hi=10.0,
+          meaning="boundary layer phi of the switching term (not in the paper): 0 is the paper's h3 sgn(s), "
+                  "phi > 0 is h3 sat(s / phi), which removes sgn's limit cycle with the ESO (docs/ALGORITHM.md "
+                  "step 5); rad/s on the w channel; the fixed point needs phi >= h3 / 1024"),
     )),
     SectionSpec(name="gains.baseline", title="Baseline PI wheel-velocity loop", required=False,
                 params_class=BaselineGains, keys=(

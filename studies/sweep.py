@@ -183,6 +183,9 @@ class SweepResult:
         du = r.mean_abs_du_v[np.isfinite(r.mean_abs_du_v)]
         out["mean_abs_du_v"] = float(du.max()) if du.size else None  # worst case
         out["median_mean_abs_du_v"] = float(np.median(du)) if du.size else None
+        du2 = r.du_rms_v[np.isfinite(r.du_rms_v)]
+        out["du_rms_v"] = float(du2.max()) if du2.size else None  # worst case
+        out["median_du_rms_v"] = float(np.median(du2)) if du2.size else None
         out["robot_steps_per_s"] = r.robot_steps_per_s
         out["wall_time_s"] = r.wall_time_s
         return out
@@ -240,7 +243,7 @@ class SweepResult:
 
 _CASE_FIGURES: tuple[str, ...] = (
     "rms_position_error_m", "max_position_error_m", "settling_time_s", "max_abs_voltage_v",
-    "time_saturated_s", "diverged", "diverged_at_s", "mean_abs_du_v",
+    "time_saturated_s", "diverged", "diverged_at_s", "mean_abs_du_v", "du_rms_v",
 )
 
 
@@ -294,7 +297,7 @@ def run_sweep(
                 rms_position_error_m=a["rms_position_error_m"], max_position_error_m=a["max_position_error_m"],
                 settling_time_s=a["settling_time_s"], max_abs_voltage_v=a["max_abs_voltage_v"],
                 time_saturated_s=a["time_saturated_s"], diverged=a["diverged"], diverged_at_s=a["diverged_at_s"],
-                mean_abs_du_v=a["mean_abs_du_v"],
+                mean_abs_du_v=a["mean_abs_du_v"], du_rms_v=a["du_rms_v"],
             )
     if progress is not None:
         progress(1.0)

@@ -62,6 +62,10 @@ typedef struct {
     q1_30_t pll_b_q30;    /* b = ki T^2 = (bw T)^2 */
     fm_scale_t kv_est;    /* (om_r + om_l) Q15.16 counts/tick -> v, Q7.24 */
     fm_scale_t kw_est;    /* (om_r - om_l) Q15.16 counts/tick -> w, Q7.24 */
+    /* switching term: bl_q24 = 0 is h3 sgn(s); otherwise the boundary layer phi = bl_q24
+     * (Q7.24) and h3 / phi = h3bl_q21 (Q10.21): (h3 / phi) clamp(s, -phi, phi) */
+    q7_24_t bl_q24;
+    q10_21_t h3bl_q21;
 } fm_config_t;
 
 /* ESO state of one channel: x1hat Q7.24, x2hat Q11.20; e1 Q7.24, acc Q11.20, fal Q2.29

@@ -55,7 +55,8 @@ static void fm_eso_update(fm_eso_t *ch, const fm_config_t *cfg, fm_diag_t *d, ui
 /* Integral sliding-mode law (17), one channel; result in ch->u (int64 Q.21 volts).
  * eps = xp - x1; unless saturated_prev: I += T fal(eps) (an int64 local: the sum can leave
  * int32 before the clamp); I clamped to +/- integral_limit; s = eps + h1 I;
- * u = (vdot - x2hat + h1 fal(eps) + h2 s + h3 sgn(s)) / b0 as a product with 1/b0. */
+ * u = (vdot - x2hat + h1 fal(eps) + h2 s + sw) / b0 as a product with 1/b0, sw = h3 sgn(s) or,
+ * with a boundary layer (bl_q24 > 0), (h3 / phi) clamp(s, -phi, phi). */
 static void fm_smc_update(fm_smc_t *ch, const fm_config_t *cfg, fm_diag_t *d, uint8_t chan, int32_t xp,
                           int32_t x1, int32_t vdot, int32_t x2hat, bool saturated_prev, int32_t inv_b0)
 {
@@ -64,6 +65,7 @@ static void fm_smc_update(fm_smc_t *ch, const fm_config_t *cfg, fm_diag_t *d, ui
     int64_t integ64 = ch->integ;
     int32_t integ;
     int32_t s;
+    int64_t sw;
     int64_t acc64;
     int32_t acc;
     if (!saturated_prev) {
@@ -71,8 +73,12 @@ static void fm_smc_update(fm_smc_t *ch, const fm_config_t *cfg, fm_diag_t *d, ui
     }
     integ = q32_clamp(integ64, cfg->ilim_q27);
     s = q32_sat(d, (uint8_t)(FM_SIG_S_V + chan), eps + q_mul_rnd(cfg->h1_q21, integ, 24));
-    acc64 = (int64_t)vdot - x2hat + q_mul_rnd(cfg->h1_q21, f, 30) + q_mul_rnd(cfg->h2_q21, s, 25)
-            + (int64_t)cfg->h3_q20 * q_sgn(s);
+    if (cfg->bl_q24 > 0) { /* boundary layer: (h3 / phi) clamp(s, -phi, phi), Q.21 * Q.24 -> Q.20 */
+        sw = q_mul_rnd(cfg->h3bl_q21, q32_clamp(s, cfg->bl_q24), 25);
+    } else {
+        sw = (int64_t)cfg->h3_q20 * q_sgn(s);
+    }
+    acc64 = (int64_t)vdot - x2hat + q_mul_rnd(cfg->h1_q21, f, 30) + q_mul_rnd(cfg->h2_q21, s, 25) + sw;
     acc = q32_sat(d, (uint8_t)(FM_SIG_SMC_ACC_V + chan), acc64);
     ch->u = q_mul_rnd(inv_b0, acc, 23); /* Q.24 * Q.20 -> Q.21 */
     ch->integ = integ;

@@ -69,3 +69,33 @@ def test_closed_loop_bit_exact_with_the_integrals_at_their_clamp(w_sign: int) ->
         assert max(abs(i) for i in seq) == lim
         first = seq.index(sign * lim)
         assert all(i == sign * lim for i in seq[first:]) and len(seq) - first > 300
+
+
+def test_closed_loop_bit_exact_with_a_boundary_layer() -> None:
+    """gains.smc.boundary_layer (phi = 2 mm/s, so that s is inside the layer on some ticks
+    and outside on others): every word of the C matches the model's, both branches taken."""
+    sc = load_scenario("paper-a")
+    sc = dataclasses.replace(sc, gains=dataclasses.replace(
+        sc.gains, smc=dataclasses.replace(sc.gains.smc, boundary_layer=0.002)))
+    lc = _RecordingS(sc)
+    simulate(sc, lc, duration_s=3.0)
+    assert lc.ticks == 3000
+    assert lc.mismatched_ticks == 0, lc.first_mismatch
+    bl = lc.c.config.bl_q24
+    assert bl == round(0.002 * 2**24)
+    inside = sum(abs(s) <= bl for s in lc.c_s)
+    assert 100 < inside < len(lc.c_s) - 100
+
+
+class _RecordingS(LockstepController):
+    """The lockstep pair, recording the C's two sliding variables s (Q7.24) after every tick."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        super().__init__(scenario)
+        self.c_s: list[int] = []
+
+    def step(self, enc_r: int, enc_l: int, ref: RefSample) -> tuple[float, float]:
+        u = super().step(enc_r, enc_l, ref)
+        fm = self.c.fm
+        self.c_s += [fm.smc_v.s, fm.smc_w.s]  # type: ignore[attr-defined]
+        return u

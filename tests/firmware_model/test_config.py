@@ -52,6 +52,8 @@ def test_geometry_scales_are_accurate() -> None:
         ("h1", float("nan"), "gains.smc.h1"),
         ("inner_hz", 1, "rates.inner_hz"),
         ("outer_hz", 300, "rates.outer_hz"),
+        ("smc_boundary", 11.0, "gains.smc.boundary_layer"),
+        ("smc_boundary", 5e-5, "gains.smc.boundary_layer"),  # h3 / phi = 2000 leaves Q10.21
     ],
 )
 def test_rejects_values_outside_their_format(field: str, value: float, path: str) -> None:
@@ -87,3 +89,13 @@ def test_rejects_values_too_small_for_their_format(field: str, value: float, pat
 def test_zero_stays_representable() -> None:
     c = quantize_config(dataclasses.replace(PAPER, d_m=0.0, h3=0.0))
     assert c.d_q30 == 0 and c.h3_q20 == 0
+
+
+def test_boundary_layer_words() -> None:
+    """phi = 0 is the paper's sgn (both words 0); phi > 0 gives phi in Q7.24 and h3 / phi in
+    Q10.21 from the quantised phi."""
+    c = quantize_config(PAPER)
+    assert (c.bl_q24, c.h3bl_q21) == (0, 0)
+    c = quantize_config(dataclasses.replace(PAPER, smc_boundary=0.01))
+    assert c.bl_q24 == round(0.01 * 2**24)
+    assert c.h3bl_q21 == round(0.1 / (c.bl_q24 / 2**24) * 2**21)

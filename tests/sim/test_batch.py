@@ -78,6 +78,9 @@ def _scenario_file(tmp_path: Path, name: str, edit: tuple[str, str] | None) -> P
         # the count-difference estimator, and the PLL on a coarse encoder
         ("paper-a", 1.5, ("[load]", '[estimator]\nkind = "count-difference"\n\n[load]')),
         ("paper-a", 1.5, ("[load]", "[drive]\nencoder_cpr = 4096\n\n[load]")),
+        # the switching term with a boundary layer (sat(s / phi) in place of sgn(s)); phi
+        # 2 mm/s so that s crosses its edges in the run
+        ("paper-a", 1.5, ("[load]", "[gains.smc]\nboundary_layer = 0.002\n\n[load]")),
     ],
 )
 def test_batch_matches_scalar(
@@ -120,6 +123,7 @@ def _check_against_scalar(br, scalar, *, exact: bool) -> None:  # type: ignore[n
         assert br.max_position_error_m[i] == pytest.approx(m.max_position_error_m, rel=REL_TOL)
         assert br.max_abs_voltage_v[i] == pytest.approx(m.max_abs_voltage_v, rel=REL_TOL)
         assert br.mean_abs_du_v[i] == pytest.approx(m.mean_abs_du_v, rel=REL_TOL)
+        assert br.du_rms_v[i] == pytest.approx(m.du_rms_v, rel=REL_TOL)
         assert br.time_saturated_s[i] == pytest.approx(m.time_saturated_s, rel=REL_TOL)
         if m.settling_time_s is None:
             assert math.isnan(br.settling_time_s[i])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.metrics import mean_abs_du_v, settling_time_s
+from sim.metrics import du_spectrum, mean_abs_du_v, settling_time_s
 
 
 def test_settling_time_is_first_time_error_stays_below_1cm() -> None:
@@ -25,3 +25,25 @@ def test_mean_abs_du_is_over_both_wheels_and_the_window() -> None:
     late = np.array([False, False, False, True, True])  # window from k = 3: steps 3 and 4 only
     assert mean_abs_du_v(u_r, u_l, late) == (1 + 0 + 2 + 1) / 4
     assert mean_abs_du_v(u_r, u_l, np.zeros(5, dtype=bool)) == 0.0
+
+
+def test_du_spectrum_finds_a_limit_cycle_line_in_noise() -> None:
+    """A 27 Hz, 0.4 V oscillation of u (its steps: a 27 Hz line of amplitude
+    0.4 * 2 sin(pi 27 T) = 0.0678 V) under 1 mV of step noise, 1 kHz, 10 s: the line's
+    frequency to a bin (0.1 Hz) and its amplitude to a few per cent (the Hann window's
+    scalloping between bins is at most 15 %); the RMS is the steps' own."""
+    dt = 1e-3
+    k = np.arange(10_000)
+    rng = np.random.default_rng(1)
+    u_r = 0.4 * np.sin(2 * np.pi * 27.0 * k * dt) + np.cumsum(rng.normal(0.0, 1e-3, k.size))
+    u_l = np.zeros(k.size)
+    everything = np.ones(k.size, dtype=bool)
+    rms, hz, amp = du_spectrum(u_r, u_l, everything, dt)
+    assert abs(hz - 27.0) <= 0.1
+    assert amp == np.float64(amp) and abs(amp - 0.4 * 2 * np.sin(np.pi * 27.0 * dt)) < 0.05 * 0.0678
+    steps = np.concatenate([np.diff(u_r), np.diff(u_l)])
+    assert rms == np.sqrt(np.mean(steps**2))
+    # broadband noise alone: no line near the limit cycle's size
+    _, _, amp_noise = du_spectrum(np.cumsum(rng.normal(0.0, 1e-3, k.size)), u_l, everything, dt)
+    assert amp_noise < 1e-4
+    assert du_spectrum(u_r[:10], u_l[:10], everything[:10], dt)[1:] == (0.0, 0.0)

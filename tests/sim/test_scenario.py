@@ -59,6 +59,8 @@ def _bad(tmp_path: Path, text: str) -> ConfigError:
         ("duration_s = 20.0", "duration_s = 20.0\n[gains.eso]\nbeta1 = 3.0", "bad.toml:gains.eso.beta1", "3.0", "beta1_per_s"),
         ("duration_s = 20.0", "duration_s = 20.0\n[load_step]\nt_s = 30.0", "bad.toml:load_step.t_s", "30.0", "[0.0, 20.0]"),
         ("duration_s = 20.0", "duration_s = 20.0\ncolour = 1", "bad.toml:colour", "1", "known keys"),
+        ("duration_s = 20.0", "duration_s = 20.0\n[gains.smc]\nboundary_layer = -0.01", "bad.toml:gains.smc.boundary_layer",
+         "-0.01", "[0.0, 10.0]"),
     ],
 )
 def test_bad_file_names_field_value_and_range(

@@ -81,3 +81,16 @@ def test_stalled_drive_holds_both_integrals_at_the_clamp() -> None:
         unsaturated_at_clamp = sum(1 for row in ctl.rows[first:] if not row[2])
         assert unsaturated_at_clamp >= 100  # the clamp, not only the saturation freeze, holds it
     assert res.saturated[-1]  # and the supply does saturate later: 511 V is not enough
+
+
+@pytest.mark.parametrize(("s", "expected"), [(0.0, 0.0), (0.001, 0.05), (-0.001, -0.05), (0.002, 0.1),
+                                             (0.5, 0.1), (-0.5, -0.1)])
+def test_boundary_layer_is_h3_sat_s_over_phi(s: float, expected: float) -> None:
+    """phi = 2 mm/s: the switching term is linear inside the layer and h3 sgn(s) outside."""
+    ch = SmcChannel(SmcGains(h3=0.1, boundary_layer=0.002), b0=5.0, dt_s=DT_S)
+    assert ch.switching(s) == pytest.approx(expected, rel=1e-12)
+
+
+def test_without_a_boundary_layer_the_switching_term_is_the_papers_sgn() -> None:
+    ch = SmcChannel(SmcGains(h3=0.1), b0=5.0, dt_s=DT_S)
+    assert [ch.switching(s) for s in (-1e-9, 0.0, 1e-9)] == [-0.1 * sgn(1.0), 0.0, 0.1]

@@ -108,3 +108,19 @@ def test_rms_target_has_the_floor_run_as_absolute_floor(short_compare: CompareRe
     assert _rms_verdict(short_compare, float_m=0.2000e-3, fixed_m=0.2150e-3, floor_m=0.0105e-3)  # 7.5 %
     md = report_markdown(short_compare)
     assert f"floor run's max position deviation {short_compare.floor_max_position_deviation_m * 1e3:.4f} mm" in md
+
+
+def test_fixed_follows_float_with_a_boundary_layer() -> None:
+    """gains.smc.boundary_layer in both twins: the fixed point stays within a millimetre of the
+    float, and the layer quiets both alike (compared with the same run without it)."""
+    import dataclasses
+
+    sc = load_scenario("figure8")
+    bl = dataclasses.replace(sc, gains=dataclasses.replace(
+        sc.gains, smc=dataclasses.replace(sc.gains.smc, boundary_layer=0.01)))
+    r = compare(bl, duration_s=2.0)
+    r0 = compare(sc, duration_s=2.0)
+    assert r.max_position_deviation_m < 1e-3 and r.overflow_events == 0
+    assert r.float_mean_abs_du_v < 0.9 * r0.float_mean_abs_du_v
+    assert r.fixed_mean_abs_du_v < 0.9 * r0.fixed_mean_abs_du_v
+    assert 0.5 < r.fixed_mean_abs_du_v / r.float_mean_abs_du_v < 2.0

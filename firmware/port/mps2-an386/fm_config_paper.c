@@ -35,4 +35,6 @@ const fm_config_t FM_CONFIG_PAPER = {
     .pll_b_q30 = 96636764,
     .kv_est = { .mant = 1581215356, .lsh = 0u, .rsh = 30u },
     .kw_est = { .mant = 1190674214, .lsh = 0u, .rsh = 27u },
+    .bl_q24 = 0,
+    .h3bl_q21 = 0,
 };

@@ -44,6 +44,8 @@ void fm_config_from_words(fm_config_t *cfg, const int32_t *w)
     cfg->pll_b_q30 = w[41];
     cfg->kv_est = scale_from(&w[42]);
     cfg->kw_est = scale_from(&w[45]);
+    cfg->bl_q24 = w[48];
+    cfg->h3bl_q21 = w[49];
 }
 
 static int64_t *put_eso(int64_t *o, const fm_eso_t *e)

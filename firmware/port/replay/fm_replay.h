@@ -10,7 +10,7 @@
 
 #include "fm_controller.h"
 
-#define FM_CONFIG_WORDS 48
+#define FM_CONFIG_WORDS 50
 #define FM_STATE_CORE_WORDS 70
 #define FM_STATE_WORDS (FM_STATE_CORE_WORDS + FM_SIG_COUNT + 1)
 
