@@ -52,6 +52,7 @@ CHECKS: dict[str, str | None] = {
     "hil controller": "the controller did not complete its steps (`end_reason` is not `completed`)",
     "demo": "the HIL run did not complete or does not match the in-process run",
     "sweep": None,
+    "results": None,
     "montecarlo": "the serial re-run of a subset differs from the distributed run (`identical_to_serial` false)",
     "bench": None,
     "compare": "fixed point left its targets: an overflow event, or the max position deviation from "

@@ -30,6 +30,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "cli.montecarlo",
     "cli.bench",
     "cli.compare",
+    "cli.results",
     "cli.faults",
     "cli.conformance",
     "cli.firmware",

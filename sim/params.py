@@ -196,6 +196,19 @@ class Gains:
         self.baseline.validate(f"{prefix}.baseline")
 
 
+# A scenario's `[gains] preset`: the values of every gain the file does not give.
+# "paper" is Table 1 with sgn(s) (the dataclasses' defaults). "quiet" changes the SMC
+# only: a boundary layer phi = 0.02 (no limit cycle with the ESO) and a wider, flatter
+# fal zone (delta 0.2, h1 10: fal's slope inside the zone, h1 delta^(sigma-1), 236 -> 33
+# 1/s, so the encoder's count noise reaches the voltage 7x less). docs/RESULTS.md
+# measures both (`ddmr results`).
+GAIN_PRESETS: dict[str, Gains] = {
+    "paper": Gains(),
+    "quiet": Gains(smc=SmcGains(h1=10.0, delta=0.2, boundary_layer=0.02)),
+}
+DEFAULT_GAIN_PRESET = "paper"
+
+
 @dataclass(frozen=True, kw_only=True)
 class Rates:
     """Loop rates. The inner rate (ESO + SMC) must be an integer multiple of the outer rate."""

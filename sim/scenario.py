@@ -22,12 +22,14 @@ from __future__ import annotations
 import difflib
 import math
 import sys
-from dataclasses import MISSING, dataclass, field, fields, replace
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 from common.errors import ConfigError
 from sim.params import (
+    DEFAULT_GAIN_PRESET,
+    GAIN_PRESETS,
     BaselineGains,
     DriveParams,
     EsoGains,
@@ -175,6 +177,8 @@ class Scenario:
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
     # disturbance events in time order (sim.events); () leaves the plant's arithmetic untouched
     events: tuple[Event, ...] = ()
+    # `[gains] preset`: whose values the gains the file leaves out take (sim.params.GAIN_PRESETS)
+    gains_preset: str = DEFAULT_GAIN_PRESET
 
     @property
     def true_robot(self) -> RobotParams:
@@ -470,12 +474,18 @@ def _parse(doc: dict[str, Any], src: str, base_dir: Path | None = None) -> Scena
         base = {f.name: getattr(robot, f.name) for f in fields(RobotParams)}
         over = _check_keys(doc["plant_robot"], set(base), f"{p}plant_robot")
         plant_robot = _dataclass_section(RobotParams, {**base, **over}, f"{p}plant_robot")
-    gtbl = _check_keys(doc.get("gains", {}), {"eso", "kinematic", "smc", "baseline"}, f"{p}gains")
+    gtbl = _check_keys(doc.get("gains", {}), {"preset", "eso", "kinematic", "smc", "baseline"}, f"{p}gains")
+    preset = _get_str(gtbl, "preset", f"{p}gains", tuple(GAIN_PRESETS)) if "preset" in gtbl else DEFAULT_GAIN_PRESET
+    base = GAIN_PRESETS[preset]
+
+    def gain_table(cls: type, key: str) -> Any:
+        # the file's keys checked on their own (a misspelt one is named), then over the preset's
+        given = _check_keys(gtbl.get(key, {}), {f.name for f in fields(cls)}, f"{p}gains.{key}")
+        return _dataclass_section(cls, {**asdict(getattr(base, key)), **given}, f"{p}gains.{key}")
+
     gains = Gains(
-        eso=_dataclass_section(EsoGains, gtbl.get("eso", {}), f"{p}gains.eso"),
-        kinematic=_dataclass_section(KinematicGains, gtbl.get("kinematic", {}), f"{p}gains.kinematic"),
-        smc=_dataclass_section(SmcGains, gtbl.get("smc", {}), f"{p}gains.smc"),
-        baseline=_dataclass_section(BaselineGains, gtbl.get("baseline", {}), f"{p}gains.baseline"),
+        eso=gain_table(EsoGains, "eso"), kinematic=gain_table(KinematicGains, "kinematic"),
+        smc=gain_table(SmcGains, "smc"), baseline=gain_table(BaselineGains, "baseline"),
     )
     rates = _dataclass_section(Rates, doc.get("rates", {}), f"{p}rates")
     drive = _dataclass_section(DriveParams, doc.get("drive", {}), f"{p}drive")
@@ -546,7 +556,7 @@ def _parse(doc: dict[str, Any], src: str, base_dir: Path | None = None) -> Scena
         name=name, description=description, robot=robot, load=load, gains=gains,
         rates=rates, drive=drive, trajectory=traj, initial=initial, duration_s=duration,
         load_step_s=load_step_s, disturbance=disturbance, motor=motor, source=src, estimator=estimator,
-        plant_robot=plant_robot, events=events,
+        plant_robot=plant_robot, events=events, gains_preset=preset,
     )
 
 

@@ -15,6 +15,8 @@ import dataclasses
 from dataclasses import dataclass
 
 from sim.params import (
+    DEFAULT_GAIN_PRESET,
+    GAIN_PRESETS,
     MAX_FEEDBACK_DELAY_TICKS,
     BaselineGains,
     DriveParams,
@@ -189,6 +191,12 @@ SECTIONS: tuple[SectionSpec, ...] = (
                   "(needs d cos(alpha) >= 0.02 m, the load ahead of the axle)"),
     ), note=("Each kind takes only its own keys; the reference robot has the scenario's d and alpha. "
              "path and timed take their start pose from the route (see \"Routes\" below).")),
+    SectionSpec(name="gains", title="Gain preset", required=False, keys=(
+        K(key="preset", unit="", choices=tuple(GAIN_PRESETS), default_text=f'"{DEFAULT_GAIN_PRESET}"',
+          meaning="whose values the gains this file leaves out take: paper is Table 1 with sgn(s); quiet "
+                  "changes only gains.smc (boundary_layer 0.02, delta 0.2, h1 10: no limit cycle and less "
+                  "chatter; docs/RESULTS.md, `ddmr results`, measures both)"),
+    ), note="The gains.* tables below override the preset key by key."),
     SectionSpec(name="gains.eso", title="Extended state observer (8)-(9)", required=False, params_class=EsoGains, keys=(
         K(key="beta1_per_s", unit="1/s", lo=0.0, hi=1e5, lo_open=True, meaning="observer gain on the velocity error"),
         K(key="beta2_per_s2", unit="1/s^2", lo=0.0, hi=1e7, lo_open=True, meaning="observer gain of the disturbance estimate"),

@@ -61,6 +61,10 @@ def _bad(tmp_path: Path, text: str) -> ConfigError:
         ("duration_s = 20.0", "duration_s = 20.0\ncolour = 1", "bad.toml:colour", "1", "known keys"),
         ("duration_s = 20.0", "duration_s = 20.0\n[gains.smc]\nboundary_layer = -0.01", "bad.toml:gains.smc.boundary_layer",
          "-0.01", "[0.0, 10.0]"),
+        ("duration_s = 20.0", 'duration_s = 20.0\n[gains]\npreset = "loud"', "bad.toml:gains.preset", "'loud'",
+         "one of paper, quiet"),
+        ("duration_s = 20.0", 'duration_s = 20.0\n[gains]\npreset = "quiet"\n[gains.smc]\nh_1 = 3.0',
+         "bad.toml:gains.smc.h_1", "3.0", "h1"),
     ],
 )
 def test_bad_file_names_field_value_and_range(
@@ -86,3 +90,20 @@ def test_unknown_scenario_name_lists_the_choices() -> None:
     with pytest.raises(ConfigError) as ei:
         load_scenario("paper-z")
     assert "paper-a" in str(ei.value) and "paper-z" in str(ei.value)
+
+
+def test_gain_preset_fills_the_gains_the_file_leaves_out(tmp_path: Path) -> None:
+    """[gains] preset = "quiet": its SMC values where the file gives none, the file's own
+    where it does; the other tables keep Table 1; no preset is the paper's."""
+    from sim.params import GAIN_PRESETS, Gains
+
+    assert load_scenario("paper-a").gains == Gains() and load_scenario("paper-a").gains_preset == "paper"
+    p = tmp_path / "q.toml"
+    p.write_text(PAPER_A + '\n[gains]\npreset = "quiet"\n\n[gains.smc]\nh2_per_s = 30.0\n')
+    sc = load_scenario(p)
+    quiet = GAIN_PRESETS["quiet"]
+    assert sc.gains_preset == "quiet"
+    assert sc.gains.smc.boundary_layer == quiet.smc.boundary_layer == 0.02
+    assert (sc.gains.smc.h1, sc.gains.smc.delta) == (quiet.smc.h1, quiet.smc.delta)
+    assert sc.gains.smc.h2_per_s == 30.0
+    assert sc.gains.eso == Gains().eso and sc.gains.baseline == Gains().baseline
