@@ -74,6 +74,8 @@ def section_values(sc: Scenario, name: str) -> dict[str, object] | None:
     if name == "trajectory":
         return {"kind": tr.kind, "x0_m": tr.x0_m, "y0_m": tr.y0_m, "theta0_deg": _deg(tr.theta0_rad),
                 "v_mps": tr.v_mps, "w_radps": tr.w_radps, "amplitude_m": tr.amplitude_m, "period_s": tr.period_s}
+    if name == "gains":
+        return {"preset": sc.gains_preset}
     if name.startswith("gains."):
         return dict(vars(getattr(sc.gains, name.split(".", 1)[1])))
     if name == "rates":

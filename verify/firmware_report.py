@@ -11,12 +11,15 @@ instruction trace). `firmware_report` runs the checks and returns the figures:
 - m4 sizes and symbols of the controller image (fm_m4.elf);
 - m4 instructions (exact, from QEMU's execution log) and estimated cycles
   (firmware.m4bench: Cortex-M4 instruction timings) per tick over the bench window,
-  worst tick and mean, and the share of a 168 MHz core at the scenario's rates.
+  worst tick and mean, and the share of a 168 MHz core at the scenario's rates; the inner
+  step's cycles again with the quiet gain preset (its boundary layer is the other branch
+  of the switching term), from a bench image of its own.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +29,7 @@ from firmware.c_controller import lockstep_closed_loop, record_closed_loop
 
 SCENARIOS = ("paper-a", "paper-b", "figure8")
 REPLAY_SCENARIO = "paper-a"
+BENCH_PRESET = "quiet"  # the second bench image's `[gains] preset`
 DURATION_S = 20.0
 BENCH_TICKS = 300
 CORE_HZ = 168_000_000
@@ -58,6 +62,26 @@ def build_all(build_dir: Path | None = None, *, duration_s: float = DURATION_S) 
 
 def _mean(xs: list[int]) -> float:
     return sum(xs) / len(xs)
+
+
+def preset_bench_costs(preset: str, build_dir: Path | None = None) -> list[m4bench.TickCost]:
+    """The bench image's tick costs with REPLAY_SCENARIO under another `[gains] preset`
+    (its own build tree, BUILD/m4-<preset>, so the main images stay as they are)."""
+    from sim.scenario import load_scenario
+    from verify.results import preset_file
+
+    root = cbuild.artefacts(build_dir).build_dir / f"m4-{preset}"
+    with tempfile.TemporaryDirectory(prefix="ddmr-bench-") as tmp:
+        src = preset_file(REPLAY_SCENARIO, preset, Path(tmp))
+        tr = record_closed_loop(str(src), (BENCH_TICKS + 10) / load_scenario(REPLAY_SCENARIO).rates.inner_hz)
+    bench = dataclasses.replace(tr, enc=tr.enc[:BENCH_TICKS], refs=tr.refs[:BENCH_TICKS])
+    for name in ("trace_replay.c", "trace_bench.c"):
+        _write_if_changed(root / "m4" / name, cgen.render_trace_c(bench))
+    try:
+        art = cbuild.build(("m4",), build_dir=root)
+    except cbuild.FirmwareBuildError as exc:
+        raise FirmwareError(str(exc)) from exc
+    return m4bench.tick_costs(art.m4_bench_elf)
 
 
 def firmware_report(build_dir: Path | None = None, *, duration_s: float = DURATION_S) -> dict[str, Any]:
@@ -125,4 +149,11 @@ def firmware_report(build_dir: Path | None = None, *, duration_s: float = DURATI
     out["outer_hz"] = rates.outer_hz
     out["m4_cpu_share_168mhz"] = round((_mean(ic) * inner_per_s + _mean(oc) * rates.outer_hz) / CORE_HZ, 5)
     out["m4_cpu_share_168mhz_worst"] = round((max(ic) * inner_per_s + max(oc) * rates.outer_hz) / CORE_HZ, 5)
+    try:
+        qc = [c.cycles for c in preset_bench_costs(BENCH_PRESET, build_dir) if c.tick >= 2 and c.tick % n]
+    except m4bench.M4Error as exc:
+        raise FirmwareError(str(exc)) from exc
+    out["m4_bench_preset"] = BENCH_PRESET
+    out["m4_inner_step_cycles_est_preset"] = max(qc)
+    out["m4_inner_step_cycles_est_mean_preset"] = round(_mean(qc), 1)
     return out

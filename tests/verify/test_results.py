@@ -1,0 +1,97 @@
+"""verify.results / `ddmr results`: docs/RESULTS.md from its runs, and the repository's copy
+in step with the product (its presets, its command, a full run)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from cli.main import main
+from sim.closed_loop import simulate
+from sim.controllers import make_controller
+from sim.metrics import compute_metrics
+from sim.params import GAIN_PRESETS
+from verify.results import CONFIGS, PRESETS, Results, markdown, preset_scenario, run_results, targets
+
+DOC = Path(__file__).resolve().parents[2] / "docs" / "RESULTS.md"
+
+
+@pytest.fixture(scope="module")
+def quick() -> Results:
+    return run_results(quick=True)
+
+
+def test_preset_scenario_takes_the_presets_gains() -> None:
+    for p in PRESETS:
+        sc = preset_scenario("paper-a", p)
+        assert sc.gains_preset == p and sc.gains == GAIN_PRESETS[p]
+    assert preset_scenario("paper-a", "quiet", encoder_cpr=4096).drive.encoder_cpr == 4096
+
+
+def test_tables_hold_the_runs_figures(quick: Results) -> None:
+    """A row of the paper-a table is the same run as `ddmr sim` makes: recomputed here."""
+    row = next(r for r in quick.paper_a[65536] if r.label == "eso-smc, quiet")
+    sc = preset_scenario("paper-a", "quiet")
+    m = compute_metrics(simulate(sc, make_controller("eso-smc", sc), duration_s=6.0))
+    assert row.metrics.mean_abs_du_v == m.mean_abs_du_v and row.metrics.du_peak_v == m.du_peak_v
+    md = markdown(quick)
+    assert f"| eso-smc, quiet | {m.rms_position_error_m * 1e3:.3f} |" in md
+    for title in ("## Targets (issue 25)", "## paper-a, 65536 counts/rev", "## paper-a, 4096 counts/rev",
+                  "## Disturbance events", "## The load sweep", "## What the sweep's window measures",
+                  "## The twins, quiet preset (paper-a)"):
+        assert title in md
+    assert [label for label, _c, _p in CONFIGS] == [r.label for r in quick.paper_a[4096]]
+
+
+def test_targets_are_judged_from_the_numbers(quick: Results) -> None:
+    rows = targets(quick)
+    by = {t: (m, ok) for t, m, ok in rows}
+    # every event of every event scenario has its row, and "met" is the comparison itself
+    n_events = sum(len(r[0].events) for r in quick.events.values())
+    assert sum(1 for t in by if " better than the baseline (peak" in t) == n_events
+    for t, (m, ok) in by.items():
+        if "better than the baseline (peak" in t:
+            q, b = (float(x) for x in re.findall(r"peak ([\d.]+) vs ([\d.]+) mm", m)[0])
+            assert (not ok) or q < b
+    q = quick.sweep["eso-smc, quiet"]
+    wins_ok = by["eso-smc, quiet: better than the baseline in >= 90 % of the sweep"][1]
+    assert wins_ok == (q["wins"] >= 0.9 * quick.sweep_cases)
+    # the twins ran and agree
+    assert quick.twins["c"].get("mismatched_ticks") == 0
+    assert quick.twins["hil"]["matches_inprocess"] is True
+    assert quick.twins["compare"]["overflow_events"] == 0
+
+
+def test_cli_writes_the_document_and_its_plots(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["results", "--quick", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out.split()
+    assert out == [str(tmp_path / "RESULTS.md"), str(tmp_path / "results" / "du_spectrum.png"),
+                   str(tmp_path / "results" / "events.png")]
+    text = (tmp_path / "RESULTS.md").read_text()
+    assert "a `--quick` run" in text and "![events](results/events.png)" in text
+    for p in out[1:]:
+        assert Path(p).stat().st_size > 10_000
+
+
+def test_bad_out_is_a_named_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["results", "--quick", "--out", str(f)]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+def test_the_repositorys_copy_is_a_full_run_of_todays_presets() -> None:
+    """docs/RESULTS.md: made by the full command (not --quick), over the 125-case sweep,
+    with the presets' gains as they are now (a preset changed without `ddmr results --out
+    docs` fails here), and its plots next to it."""
+    text = DOC.read_text()
+    assert "`ddmr results --out docs`" in text and "--quick` run" not in text
+    assert "## The load sweep (125 cases" in text
+    from verify.results import _gains_text
+
+    for p in PRESETS:
+        assert f"| {p} | {_gains_text(p)} |" in text
+    for png in re.findall(r"\]\((results/[\w.]+\.png)\)", text):
+        assert (DOC.parent / png).is_file()
