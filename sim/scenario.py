@@ -476,12 +476,12 @@ def _parse(doc: dict[str, Any], src: str, base_dir: Path | None = None) -> Scena
         plant_robot = _dataclass_section(RobotParams, {**base, **over}, f"{p}plant_robot")
     gtbl = _check_keys(doc.get("gains", {}), {"preset", "eso", "kinematic", "smc", "baseline"}, f"{p}gains")
     preset = _get_str(gtbl, "preset", f"{p}gains", tuple(GAIN_PRESETS)) if "preset" in gtbl else DEFAULT_GAIN_PRESET
-    base = GAIN_PRESETS[preset]
+    preset_gains = GAIN_PRESETS[preset]
 
     def gain_table(cls: type, key: str) -> Any:
         # the file's keys checked on their own (a misspelt one is named), then over the preset's
         given = _check_keys(gtbl.get(key, {}), {f.name for f in fields(cls)}, f"{p}gains.{key}")
-        return _dataclass_section(cls, {**asdict(getattr(base, key)), **given}, f"{p}gains.{key}")
+        return _dataclass_section(cls, {**asdict(getattr(preset_gains, key)), **given}, f"{p}gains.{key}")
 
     gains = Gains(
         eso=gain_table(EsoGains, "eso"), kinematic=gain_table(KinematicGains, "kinematic"),

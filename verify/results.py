@@ -30,7 +30,6 @@ from typing import Any
 
 import numpy as np
 
-
 from sim.closed_loop import ProgressFn, SimResult, simulate
 from sim.controllers import make_controller
 from sim.metrics import Metrics, compute_metrics, result_event_metrics
@@ -145,7 +144,7 @@ def _twins(quick: bool, tmp: Path) -> dict[str, Any]:
         lc = LockstepController(sc)
         simulate(sc, lc, duration_s=dur)
         out["c"] = {"ticks": lc.ticks, "mismatched_ticks": lc.mismatched_ticks}
-    except Exception as exc:  # noqa: BLE001 - no compiler here: reported in the table, not fatal
+    except Exception as exc:
         out["c"] = {"error": f"{type(exc).__name__}: {exc}"}
     hil_dur = 1.0 if quick else 5.0
     res = run_hil(HilRunConfig(scenario=preset_file("paper-a", "quiet", tmp), bus="virtual", duration_s=hil_dur))
@@ -246,8 +245,8 @@ def targets(res: Results) -> list[tuple[str, str, bool]]:
         out.append((f"{quiet}: paper-a at 4096 counts/rev <= 0.25 mm", f"{_mm(m.rms_position_error_m)} mm",
                     m.rms_position_error_m <= TARGET_RMS_4096_M))
     for name, runs in res.events.items():
-        by = {r.label: r for r in runs}
-        q_ev, b_ev = by[quiet].events, by["baseline PI"].events
+        ev_by = {r.label: r for r in runs}
+        q_ev, b_ev = ev_by[quiet].events, ev_by["baseline PI"].events
         for e, be in zip(q_ev, b_ev, strict=True):
             if e.peak_position_error_m is None or be.peak_position_error_m is None:
                 continue

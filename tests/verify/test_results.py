@@ -13,7 +13,15 @@ from sim.closed_loop import simulate
 from sim.controllers import make_controller
 from sim.metrics import compute_metrics
 from sim.params import GAIN_PRESETS
-from verify.results import CONFIGS, PRESETS, Results, markdown, preset_scenario, run_results, targets
+from verify.results import (
+    CONFIGS,
+    PRESETS,
+    Results,
+    markdown,
+    preset_scenario,
+    run_results,
+    targets,
+)
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "RESULTS.md"
 
