@@ -8,9 +8,10 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from common.errors import ConfigError, DdmrError
+from common.errors import ConfigError
 from common.jsonutil import jsonable
 from common.progress import StderrProgress
+from firmware.fixed_controller import quantizer_accepts
 from sim.scenario import Scenario
 from studies.tune import (
     BASELINE_DEFAULT_GROUPS,
@@ -26,17 +27,6 @@ from studies.tune import (
     path_geometry,
     searched_for,
 )
-
-
-def quantizer_accepts(sc: Scenario) -> str | None:
-    """None if the fixed-point firmware's quantizer takes the scenario's gains, else why not."""
-    from firmware.fixed_controller import fixed_config
-
-    try:
-        fixed_config(sc)
-    except DdmrError as exc:
-        return str(exc)
-    return None
 
 
 def _gain_key(s: GainSpec) -> str:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from common.errors import ConfigError
+from common.errors import ConfigError, DdmrError
 from firmware_model import qformats as qf
 from firmware_model.boundary import angle_to_bam, angle_to_turns48, from_q, to_q32, turns48_to_angle
 from firmware_model.config import FixedConfig, FloatParams, quantize_config
@@ -96,3 +96,13 @@ class FixedPointController:
             x_odo_m=from_q(fm.x_com, qf.FRAC_POS), y_odo_m=from_q(fm.y_com, qf.FRAC_POS),
             theta_odo_rad=turns48_to_angle(fm.turns, fm.th_frac), saturated=fm.saturated,
         )
+
+
+def quantizer_accepts(scenario: Scenario) -> str | None:
+    """None if the fixed-point firmware's quantizer takes the scenario's gains, else why not
+    (studies.tune's `accept`: a tuned gain the firmware cannot hold is never proposed)."""
+    try:
+        fixed_config(scenario)
+    except DdmrError as exc:
+        return str(exc)
+    return None

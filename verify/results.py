@@ -13,6 +13,9 @@ and the targets of issue 25 are judged from the same numbers, met or not.
 - the start-up tail: the sweep's window (t >= 5 s) measures the shared outer loop's
   convergence from paper-a's 0.2 m start offset, which a slower inner loop shortens (the
   baseline's PI at 0.5x to 4x its gains shows it);
+- tuned against tuned: `ddmr tune`'s search for each inner loop (eso-smc's ESO and SMC
+  gains from the quiet preset; the PI's kp and ki), the kinematic law left as it is, on
+  the push scenario, then both tuned runs measured as above;
 - the twins with the quiet preset: fixed point against float (verify.compare), the C
   against the model word for word (firmware.c_controller), the HIL loop over the virtual
   bus against the in-process run (`matches_inprocess`).
@@ -47,6 +50,12 @@ CONFIGS: tuple[tuple[str, str, str], ...] = (
     ("baseline PI", "baseline", "paper"),
 )
 TAIL_SCALES: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
+TUNE_SCENARIO = "warehouse-push"
+# (label, controller, preset, groups): each inner loop's own gains, the shared kinematic law kept
+TUNE_RUNS: tuple[tuple[str, str, str, tuple[str, ...]], ...] = (
+    ("eso-smc, quiet", "eso-smc", "quiet", ("eso", "smc")),
+    ("baseline PI", "baseline", "paper", ("baseline",)),
+)
 # issue 25's targets
 TARGET_SWEEP_WINS = 0.9  # eso-smc better than the baseline in >= 90 % of the default sweep
 TARGET_DU_RATIO = 1.5  # mean |du| within 1.5x the baseline's (sweep median, paper-a)
@@ -91,6 +100,7 @@ class Results:
     sweep: dict[str, dict[str, Any]] = field(default_factory=dict)  # by config label
     sweep_cases: int = 0
     tail: list[tuple[str, float]] = field(default_factory=list)
+    tuned: list[dict[str, Any]] = field(default_factory=list)
     twins: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
 
@@ -153,6 +163,23 @@ def _twins(quick: bool, tmp: Path) -> dict[str, Any]:
     return out
 
 
+def _tuned(quick: bool) -> list[dict[str, Any]]:
+    from firmware.fixed_controller import quantizer_accepts
+    from studies.tune import gain_values, tune
+
+    out: list[dict[str, Any]] = []
+    for label, ctl, preset, groups in TUNE_RUNS:
+        sc = preset_scenario(TUNE_SCENARIO, preset)
+        tr = tune(sc, accept=quantizer_accepts, controller=ctl, groups=groups,
+                  population=8 if quick else 48, generations=2 if quick else 10, seed=1)
+        before = _run(sc, label, ctl, preset, None)
+        after = _run(tr.tuned, label, ctl, preset, None)
+        gains = {f"{g.removeprefix('gains.')}.{k}": v for (g, k), v in gain_values(tr.tuned, ctl, groups).items()}
+        out.append({"label": label, "groups": groups, "before": before, "after": after, "gains": gains,
+                    "candidates": tr.candidates_run, "wall_s": tr.wall_time_s})
+    return out
+
+
 def run_results(*, quick: bool = False, progress: ProgressFn | None = None) -> Results:
     """Every run of docs/RESULTS.md (quick: short runs and a 2x2x2 sweep, for tests)."""
     t0 = time.perf_counter()
@@ -182,6 +209,10 @@ def run_results(*, quick: bool = False, progress: ProgressFn | None = None) -> R
             m = compute_metrics(simulate(sc, make_controller("baseline", sc), duration_s=dur))
             res.tail.append((f"{k:g}x (kp {k * g.kp_v_per_radps:g}, ki {k * g.ki_v_per_rad:g})", m.rms_position_error_m))
     steps.append(("start-up tail", tail))
+
+    def tuned() -> None:
+        res.tuned = _tuned(quick)
+    steps.append(("tuned against tuned", tuned))
 
     def tw() -> None:
         with tempfile.TemporaryDirectory(prefix="ddmr-results-") as tmp:
@@ -343,6 +374,25 @@ def markdown(res: Results, *, figures: list[Path] | None = None, rel_to: Path | 
               "the shared outer loop's start-up, not how well it holds a speed or rejects a disturbance (the "
               "event table above measures that).",
               ""]
+    if res.tuned:
+        L += [f"## Tuned against tuned ({TUNE_SCENARIO})",
+              "",
+              "`ddmr tune`'s search (studies.tune: the same population, generations, seed and validation paths "
+              "for both) over each inner loop's own gains only; the kinematic gains stay Table 1's for both. "
+              "Position RMS over t >= 5 s and each event's peak, before and after:",
+              "",
+              "| controller (gains searched) | pos RMS before -> after [mm] | mean abs du before -> after [V] | "
+              "event peaks after [mm] | tuned gains | candidates, wall |",
+              "|---|---:|---:|---|---|---:|"]
+        for t in res.tuned:
+            b, a = t["before"].metrics, t["after"].metrics
+            peaks = ", ".join(f"{e.kind} {e.t_s:g} s: {_mm(e.peak_position_error_m, 2)}" for e in t["after"].events
+                              if e.peak_position_error_m is not None)
+            gains = ", ".join(f"{k} {v:.4g}" for k, v in t["gains"].items())
+            L.append(f"| {t['label']} ({', '.join(t['groups'])}) | {_mm(b.rms_position_error_m)} -> "
+                     f"{_mm(a.rms_position_error_m)} | {b.mean_abs_du_v:.4f} -> {a.mean_abs_du_v:.4f} | {peaks} | "
+                     f"{gains} | {t['candidates']}, {t['wall_s']:.0f} s |")
+        L.append("")
     if res.twins:
         t = res.twins
         c = t["compare"]

@@ -48,7 +48,7 @@ def test_tables_hold_the_runs_figures(quick: Results) -> None:
     assert f"| eso-smc, quiet | {m.rms_position_error_m * 1e3:.3f} |" in md
     for title in ("## Targets (issue 25)", "## paper-a, 65536 counts/rev", "## paper-a, 4096 counts/rev",
                   "## Disturbance events", "## The load sweep", "## What the sweep's window measures",
-                  "## The twins, quiet preset (paper-a)"):
+                  "## Tuned against tuned (warehouse-push)", "## The twins, quiet preset (paper-a)"):
         assert title in md
     assert [label for label, _c, _p in CONFIGS] == [r.label for r in quick.paper_a[4096]]
 
@@ -66,6 +66,14 @@ def test_targets_are_judged_from_the_numbers(quick: Results) -> None:
     q = quick.sweep["eso-smc, quiet"]
     wins_ok = by["eso-smc, quiet: better than the baseline in >= 90 % of the sweep"][1]
     assert wins_ok == (q["wins"] >= 0.9 * quick.sweep_cases)
+    # each side's search moved only its own inner loop's gains and kept the firmware's quantizer happy
+    from firmware.fixed_controller import quantizer_accepts
+
+    for t in quick.tuned:
+        assert all(k.split(".")[0] in t["groups"] for k in t["gains"])
+        tuned_sc = t["after"].result.scenario
+        assert tuned_sc.gains.kinematic == t["before"].result.scenario.gains.kinematic
+        assert quantizer_accepts(tuned_sc) is None
     # the twins ran and agree
     assert quick.twins["c"].get("mismatched_ticks") == 0
     assert quick.twins["hil"]["matches_inprocess"] is True
