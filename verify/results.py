@@ -254,12 +254,12 @@ def targets(res: Results) -> list[tuple[str, str, bool]]:
                         w >= TARGET_SWEEP_WINS * res.sweep_cases))
         base = res.sweep["baseline PI"]["median_du_v"]
         q = res.sweep[quiet]["median_du_v"]
-        out.append((f"{quiet}: sweep median mean |du| within 1.5x the baseline's",
+        out.append((f"{quiet}: sweep median mean abs du within 1.5x the baseline's",
                     f"{q:.4f} / {base:.4f} V = {q / base:.2f}x", q <= TARGET_DU_RATIO * base))
     pa = {r.label: r for r in res.paper_a.get(65536, [])}
     if pa:
         q, b = pa[quiet].metrics, pa["baseline PI"].metrics
-        out.append((f"{quiet}: paper-a mean |du| within 1.5x the baseline's",
+        out.append((f"{quiet}: paper-a mean abs du within 1.5x the baseline's",
                     f"{q.mean_abs_du_v:.4f} / {b.mean_abs_du_v:.4f} V = {q.mean_abs_du_v / b.mean_abs_du_v:.2f}x",
                     q.mean_abs_du_v <= TARGET_DU_RATIO * b.mean_abs_du_v))
         for cpr, runs in res.paper_a.items():

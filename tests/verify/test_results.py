@@ -111,3 +111,17 @@ def test_the_repositorys_copy_is_a_full_run_of_todays_presets() -> None:
         assert f"| {p} | {_gains_text(p)} |" in text
     for png in re.findall(r"\]\((results/[\w.]+\.png)\)", text):
         assert (DOC.parent / png).is_file()
+
+
+def test_every_table_row_has_its_headers_cells(quick: Results) -> None:
+    """A '|' inside a cell (say "mean |du|") would split it: each row has as many cells as
+    its table's header."""
+    cells = None
+    for line in markdown(quick).splitlines():
+        if not line.startswith("|"):
+            cells = None
+            continue
+        n = line.count("|")
+        if cells is None:
+            cells = n
+        assert n == cells, line
