@@ -276,3 +276,15 @@ def test_the_readme_layout_lists_every_room() -> None:
     block = text.split("## Layout", 1)[1].split("```", 2)[1]
     listed = {line.split("/", 1)[0] for line in block.splitlines() if re.match(r"^[a-z_]+/ ", line)}
     assert set(RULES) <= listed, sorted(set(RULES) - listed)
+
+
+def test_every_room_is_installed() -> None:
+    """pyproject's package list names every room: a room left out imports from a checkout's
+    root (where the tests run) but not from the installed `ddmr` (conformance/ was missing:
+    `ddmr conformance` failed with ModuleNotFoundError outside the checkout's directory)."""
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    include = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]["include"]
+    listed = {p.rstrip("*") for p in include}
+    assert top_packages(root) <= listed, sorted(top_packages(root) - listed)
