@@ -104,22 +104,34 @@ def test_c_node_and_c_drive_realtime_over_vcan(tmp_path: Path) -> None:
     assert ps["send_errors"] == 0 and ps["samples"] >= 100
     # The kit's watchdog runs on its own clock, held for the host's stalls of the emulator
     # only. A stall of the C node itself longer than the watchdog's timeout (the loaded CI VM
-    # once held it 98 ms against 50 ms) must trip it: then every fault is a WATCHDOG one, the
-    # node's auto clear brings the drive back, and what the drive rejected is a frame of the
-    # stalled stream (a stale or repeated counter), never a malformed one.
+    # once held it 98 ms against 50 ms) must trip it, unless the emulator stalled with it (the
+    # whole VM paused: the kit's clock was then held for the same gap, so less than the
+    # timeout passed on it; a CI run saw that, no fault, the node's gap over 50 ms). A trip
+    # makes every fault a WATCHDOG one, the node's auto clear brings the drive back, and
+    # what the drive rejected is a frame of the stalled stream (a stale or repeated
+    # counter), never a malformed one.
     wd_us = NodeTimeouts.for_mode("realtime").watchdog_timeout_s * 1e6
-    node_stalled = cs["loop_period"]["max_us"] > wd_us
+    dt_us = 1e6 / 200
+    gap_us = cs["loop_period"]["max_us"]
+    node_stalled = gap_us > wd_us
     rx = ps["rx"]
     assert ps["final_state"] == "READY", ps
+    print("node's longest gap", gap_us, "us; clock holds", ps["clock_holds"], "held", ps["clock_held_s"], "s")
     if not node_stalled:
         assert rx["rejected"] == 0 and ps["watchdog_trips"] == 0 and ps["fault_log"] == [], (rx, ps["fault_log"])
+    elif not ps["fault_log"]:
+        # no trip over the node's stall: the kit's clock must have stood still for all of it
+        # but the timeout, less what the drive can read a frame late without a hold (the port
+        # holds gaps over 2 periods + 1 ms) and a period of the kit's own rounding
+        slack_us = 3 * dt_us + 1000.0
+        assert ps["watchdog_trips"] == 0 and rx["rejected"] == 0, (rx, ps)
+        assert ps["clock_held_s"] * 1e6 >= gap_us - wd_us - slack_us, (gap_us, ps["clock_holds"], ps["clock_held_s"])
     else:
-        assert ps["fault_log"] and all(flags == FaultFlag.WATCHDOG for _, flags in ps["fault_log"]), ps["fault_log"]
+        assert all(flags == FaultFlag.WATCHDOG for _, flags in ps["fault_log"]), ps["fault_log"]
         assert ps["watchdog_trips"] == len(ps["fault_log"]), ps
         malformed = sum(rx[k] for k in ("bad_crc", "wrong_dlc", "unknown_id", "wrong_version", "not_data"))
         assert malformed == 0 and rx["rejected"] == rx["counter_repeat"] + rx["counter_stale"] + rx["wrong_session"], rx
-    print("clock holds", ps["clock_holds"], "held", ps["clock_held_s"], "s; tick lateness", ps["tick_lateness"])
-    dt_us = 1e6 / 200
+    print("tick lateness", ps["tick_lateness"])
     if cs["fb_timeouts"] == 0:
         inproc = s["inprocess_rms_position_error_m"]
         assert abs(s["rms_position_error_m"] - inproc) < 0.1 * inproc, (s["rms_position_error_m"], inproc)

@@ -21,6 +21,7 @@ from verify.results import (
     preset_scenario,
     run_results,
     targets,
+    write,
 )
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "RESULTS.md"
@@ -80,15 +81,16 @@ def test_targets_are_judged_from_the_numbers(quick: Results) -> None:
     assert quick.twins["compare"]["overflow_events"] == 0
 
 
-def test_cli_writes_the_document_and_its_plots(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["results", "--quick", "--out", str(tmp_path)]) == 0
-    out = capsys.readouterr().out.split()
-    assert out == [str(tmp_path / "RESULTS.md"), str(tmp_path / "results" / "du_spectrum.png"),
-                   str(tmp_path / "results" / "events.png")]
+def test_written_document_and_plots(quick: Results, tmp_path: Path) -> None:
+    """verify.results.write, as `ddmr results --out DIR` calls it after the runs: RESULTS.md
+    with its plots beside it (the CLI's own path: the bad --out test below)."""
+    paths = write(quick, tmp_path)
+    assert paths == [tmp_path / "RESULTS.md", tmp_path / "results" / "du_spectrum.png",
+                     tmp_path / "results" / "events.png"]
     text = (tmp_path / "RESULTS.md").read_text()
     assert "a `--quick` run" in text and "![events](results/events.png)" in text
-    for p in out[1:]:
-        assert Path(p).stat().st_size > 10_000
+    for p in paths[1:]:
+        assert p.stat().st_size > 10_000
 
 
 def test_bad_out_is_a_named_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
