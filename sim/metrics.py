@@ -77,13 +77,19 @@ def mean_abs_du_v(u_r_v: np.ndarray, u_l_v: np.ndarray, in_window: np.ndarray) -
     return float(steps.mean()) if steps.size else 0.0
 
 
+def line_amplitudes_v(du: np.ndarray) -> np.ndarray:
+    """Per DFT bin k (frequency k / (N T)), the amplitude of a sinusoid in the N steps du:
+    mean removed, Hann window, 2 |X_k| / sum(window) (exact for a sinusoid on a bin)."""
+    win = np.hanning(du.size)
+    return np.asarray(2.0 * np.abs(np.fft.rfft((du - du.mean()) * win)) / win.sum())
+
+
 def du_spectrum(u_r_v: np.ndarray, u_l_v: np.ndarray, in_window: np.ndarray, dt_s: float) -> tuple[float, float, float]:
     """(du_rms_v, du_peak_hz, du_peak_v) of the voltage steps du[k] = u[k] - u[k-1] over the
     ticks k >= 1 with in_window[k], both wheels.
 
-    The line: each wheel's steps, mean removed, Hann-windowed; the amplitude of a sinusoid
-    at each DFT bin, 2 |X| / sum(window) (exact for a sinusoid on a bin), DC left out; the
-    larger of the two wheels' strongest bins. (0, 0) with fewer than 16 steps."""
+    The line: the strongest bin of each wheel's line_amplitudes_v, DC left out; the larger
+    of the two wheels'. (0, 0) with fewer than 16 steps."""
     w = in_window[1:]
     steps = [np.diff(u_r_v)[w], np.diff(u_l_v)[w]]
     both = np.concatenate(steps)
@@ -92,8 +98,7 @@ def du_spectrum(u_r_v: np.ndarray, u_l_v: np.ndarray, in_window: np.ndarray, dt_
     for du in steps:
         if du.size < 16:
             continue
-        win = np.hanning(du.size)
-        amp = 2.0 * np.abs(np.fft.rfft((du - du.mean()) * win)) / win.sum()
+        amp = line_amplitudes_v(du)
         amp[0] = 0.0
         i = int(np.argmax(amp))
         if amp[i] > peak_v:

@@ -35,7 +35,7 @@ import numpy as np
 
 from sim.closed_loop import ProgressFn, SimResult, simulate
 from sim.controllers import make_controller
-from sim.metrics import Metrics, compute_metrics, result_event_metrics
+from sim.metrics import Metrics, compute_metrics, line_amplitudes_v, result_event_metrics
 from sim.params import GAIN_PRESETS
 from sim.scenario import Scenario, parse_scenario, read_toml, scenario_path
 
@@ -138,7 +138,7 @@ def _sweep(quick: bool, duration_s: float | None) -> tuple[dict[str, dict[str, A
 
 
 def _twins(quick: bool, tmp: Path) -> dict[str, Any]:
-    from firmware.c_controller import LockstepController
+    from firmware.c_controller import FirmwareUnavailable, LockstepController
     from hil.runner import HilRunConfig, run_hil
     from verify.compare import compare
 
@@ -154,7 +154,7 @@ def _twins(quick: bool, tmp: Path) -> dict[str, Any]:
         lc = LockstepController(sc)
         simulate(sc, lc, duration_s=dur)
         out["c"] = {"ticks": lc.ticks, "mismatched_ticks": lc.mismatched_ticks}
-    except Exception as exc:
+    except FirmwareUnavailable as exc:  # no compiler here: said in the table, the rest still runs
         out["c"] = {"error": f"{type(exc).__name__}: {exc}"}
     hil_dur = 1.0 if quick else 5.0
     res = run_hil(HilRunConfig(scenario=preset_file("paper-a", "quiet", tmp), bus="virtual", duration_s=hil_dur))
@@ -437,8 +437,7 @@ def plots(res: Results, out_dir: Path) -> list[Path]:
             du = np.diff(r.result.u_r_v)[m[1:]]
             if du.size < 16:
                 continue
-            w = np.hanning(du.size)
-            amp = 2.0 * np.abs(np.fft.rfft((du - du.mean()) * w)) / w.sum()
+            amp = line_amplitudes_v(du)
             f = np.fft.rfftfreq(du.size, float(t[1] - t[0]))
             ax.semilogy(f[1:], amp[1:], lw=0.6, label=r.label)
         ax.axhline(TARGET_LINE_V, color="k", ls="--", lw=0.8, label="target line 0.05 V")
