@@ -246,6 +246,8 @@ def quantize_config(p: FloatParams) -> FixedConfig:
     # a = kp T, b = ki T^2 with kp = 2 bw, ki = kp^2 / 4, as sim.velocity computes them
     pll_a = 2.0 * bw * t if est_pll else 0.0
     pll_b = (2.0 * bw) * (2.0 * bw) / 4.0 * t * t if est_pll else 0.0
+    # h3 on its own first, so an unfit h3 is named as h3 and not through h3 / phi
+    h3_q20 = q_from_float("h3", p.h3, qf.FRAC_ACC, lo=0.0, hi=1e9)
     # h3 / phi from the *quantised* phi, so the clamp's edge meets h3 exactly (to the LSB)
     bl_q24 = q_from_float("smc_boundary", p.smc_boundary, qf.FRAC_VEL, lo=0.0, hi=10.0)
     h3bl = p.h3 / math.ldexp(bl_q24, -qf.FRAC_VEL) if bl_q24 > 0 else 0.0
@@ -279,7 +281,7 @@ def quantize_config(p: FloatParams) -> FixedConfig:
         ),
         h1_q21=q_from_float("h1", p.h1, qf.FRAC_GAIN, lo=0.0, hi=1e9),
         h2_q21=q_from_float("h2_per_s", p.h2_per_s, qf.FRAC_GAIN, lo=0.0, hi=1e9),
-        h3_q20=q_from_float("h3", p.h3, qf.FRAC_ACC, lo=0.0, hi=1e9),
+        h3_q20=h3_q20,
         smc_delta_q24=smc_delta_q24,
         smc_dinv=make_scale(
             "smc_delta", smc_dinv * (1 << (qf.FRAC_FAL - qf.FRAC_VEL)), max_lsh=0, what="delta^(sigma-1)",

@@ -201,12 +201,13 @@ class Gains:
 # only: a boundary layer phi = 0.02 (no limit cycle with the ESO) and a wider, flatter
 # fal zone (delta 0.2, h1 10: fal's slope inside the zone, h1 delta^(sigma-1), 236 -> 33
 # 1/s, so the encoder's count noise reaches the voltage 7x less). docs/RESULTS.md
-# measures both (`ddmr results`).
+# measures both (`ddmr results`). quiet is the default: the paper's tracking with a fifth of
+# its voltage steps and no limit cycle; `ddmr paper` runs "paper" to reproduce Table 1.
 GAIN_PRESETS: dict[str, Gains] = {
     "paper": Gains(),
     "quiet": Gains(smc=SmcGains(h1=10.0, delta=0.2, boundary_layer=0.02)),
 }
-DEFAULT_GAIN_PRESET = "paper"
+DEFAULT_GAIN_PRESET = "quiet"
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -588,10 +588,17 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(path.name, "<binary>", "a UTF-8 TOML file") from None
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a shipped scenario by name (e.g. "paper-a") or any TOML file by path."""
+def load_scenario(name_or_path: str | Path, *, gains_preset: str | None = None) -> Scenario:
+    """Load a shipped scenario by name (e.g. "paper-a") or any TOML file by path.
+
+    gains_preset, if given, replaces the file's `[gains] preset` (its own gain tables still
+    override the preset's values): `ddmr paper` runs the paper's scenarios with "paper".
+    """
     path = scenario_path(name_or_path)
-    return _parse(read_toml(path), path.name, path.resolve().parent)
+    doc = read_toml(path)
+    if gains_preset is not None:
+        doc["gains"] = {**doc.get("gains", {}), "preset": gains_preset}
+    return _parse(doc, path.name, path.resolve().parent)
 
 
 def parse_scenario(doc: dict[str, Any], source: str, *, base_dir: Path | None = None) -> Scenario:

@@ -23,6 +23,8 @@ RUNS: tuple[tuple[str, str], ...] = (
     ("disturbance", "eso-smc"), ("disturbance", "baseline"),
     ("figure8", "eso-smc"), ("figure8", "baseline"),
 )
+# Table 1's gains with sgn(s), whatever the loader's default preset (sim.params.GAIN_PRESETS)
+PAPER_PRESET = "paper"
 LOAD_STEP_WINDOW_S = 3.0  # after the load is placed, compare over this long
 
 
@@ -67,7 +69,7 @@ def run_paper(out_dir: Path, *, progress: PaperProgress | None = None) -> PaperR
     """Run RUNS, write fig4a/fig4b (XY + errors) PNGs and paper_metrics.md into out_dir."""
     results: dict[tuple[str, str], SimResult] = {}
     for sc_name, ctl in RUNS:
-        sc = load_scenario(sc_name)
+        sc = load_scenario(sc_name, gains_preset=PAPER_PRESET)
         label = f"{sc_name} / {ctl}"
         cb = (lambda f, lab=label: progress(lab, f)) if progress is not None else None
         results[(sc_name, ctl)] = simulate(sc, make_controller(ctl, sc), progress=cb)

@@ -11,9 +11,9 @@ instruction trace). `firmware_report` runs the checks and returns the figures:
 - m4 sizes and symbols of the controller image (fm_m4.elf);
 - m4 instructions (exact, from QEMU's execution log) and estimated cycles
   (firmware.m4bench: Cortex-M4 instruction timings) per tick over the bench window,
-  worst tick and mean, and the share of a 168 MHz core at the scenario's rates; the inner
-  step's cycles again with the quiet gain preset (its boundary layer is the other branch
-  of the switching term), from a bench image of its own.
+  worst tick and mean, and the share of a 168 MHz core at the scenario's rates (the
+  default gain preset, quiet); the inner step's cycles again with the paper preset (its
+  sgn(s) is the other branch of the switching term), from a bench image of its own.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from firmware.c_controller import lockstep_closed_loop, record_closed_loop
 
 SCENARIOS = ("paper-a", "paper-b", "figure8")
 REPLAY_SCENARIO = "paper-a"
-BENCH_PRESET = "quiet"  # the second bench image's `[gains] preset`
+BENCH_PRESET = "paper"  # the second bench image's `[gains] preset`
 DURATION_S = 20.0
 BENCH_TICKS = 300
 CORE_HZ = 168_000_000

@@ -119,8 +119,8 @@ def test_report_keys(tmp_path: Path) -> None:
         assert rep[key] > 0, key
     assert rep["m4_data_bytes"] >= 0
     assert dataclasses.is_dataclass(cbuild.artefacts(tmp_path))
-    # the quiet preset's bench image (the boundary layer's branch) is another image, other costs
-    assert rep["m4_bench_preset"] == "quiet"
+    # the paper preset's bench image (sgn(s), the other branch) is another image, other costs
+    assert rep["m4_bench_preset"] == "paper"
     assert 0 < rep["m4_inner_step_cycles_est_mean_preset"] <= rep["m4_inner_step_cycles_est_preset"]
-    assert (tmp_path / "m4-quiet" / "m4" / "fm_m4_bench.elf").is_file()
+    assert (tmp_path / "m4-paper" / "m4" / "fm_m4_bench.elf").is_file()
     assert rep["m4_inner_step_cycles_est_mean_preset"] != rep["m4_inner_step_cycles_est_mean"]

@@ -44,17 +44,25 @@ def test_baseline_converges_on_the_paper_circle() -> None:
     assert m.rms_position_error_m < 2e-3 and m.rms_f0_error_v_mps2 is None
 
 
-@pytest.mark.parametrize("estimator", ["pll", "count-difference"])
-def test_eso_helps_under_a_time_varying_disturbance(estimator: str) -> None:
-    sc = dataclasses.replace(load_scenario("disturbance"), estimator=EstimatorParams(kind=estimator))
+# (preset, estimator, position ratio floor, velocity ratio floor or None): baseline / eso-smc
+# RMS over 8-20 s, the floors about half of what was measured (in the comments)
+ESO_HELPS = [
+    ("paper", "pll", 5.0, None),  # 11.3x; velocity 0.84x: sgn(s)'s ~27 Hz limit cycle, no claim
+    ("paper", "count-difference", 5.0, 2.0),  # 11.2x, 4.3x
+    ("quiet", "pll", 5.0, 5.0),  # 9.8x, 13.7x: without the limit cycle the velocity error is lower too
+    ("quiet", "count-difference", 2.5, 1.5),  # 5.0x, 2.1x
+]
+
+
+@pytest.mark.parametrize(("preset", "estimator", "pos_ratio", "vel_ratio"), ESO_HELPS)
+def test_eso_helps_under_a_time_varying_disturbance(preset: str, estimator: str, pos_ratio: float,
+                                                    vel_ratio: float | None) -> None:
+    sc = dataclasses.replace(load_scenario("disturbance", gains_preset=preset), estimator=EstimatorParams(kind=estimator))
     e = compute_metrics(simulate(sc, make_controller("eso-smc", sc)), window_s=(8.0, 20.0))
     b = compute_metrics(simulate(sc, make_controller("baseline", sc)), window_s=(8.0, 20.0))
-    assert b.rms_position_error_m > 5 * e.rms_position_error_m  # measured ~11x with either
-    if estimator == "count-difference":
-        assert b.rms_velocity_error > 2 * e.rms_velocity_error  # measured ~4x (baseline kp 3, ki 60)
-    # With the PLL at 300 rad/s the velocity error is not smaller than the baseline's
-    # (measured 3.7e-3 vs 3.2e-3 m/s): eso-smc keeps a ~27 Hz limit cycle of ~2.5 mm/s
-    # (README, velocity estimator), so no claim is made there.
+    assert b.rms_position_error_m > pos_ratio * e.rms_position_error_m
+    if vel_ratio is not None:
+        assert b.rms_velocity_error > vel_ratio * e.rms_velocity_error
 
 
 def test_eso_smc_converges_at_4096_counts_per_rev() -> None:

@@ -129,8 +129,9 @@ def test_a_wheel_slips_on_a_low_mu_floor_and_its_encoder_measures_the_wheel() ->
 
 
 def test_slipping_drifts_odometry_on_low_mu_and_not_on_high_mu() -> None:
-    lo = _limited(load_scenario("paper-a"), traction_mu=0.05)
-    hi = _limited(load_scenario("paper-a"), traction_mu=3.0)
+    # Table 1's gains (their 27 Hz limit cycle keeps both wheels slipping > 0.5 s at mu 0.05)
+    lo = _limited(load_scenario("paper-a", gains_preset="paper"), traction_mu=0.05)
+    hi = _limited(load_scenario("paper-a", gains_preset="paper"), traction_mu=3.0)
     r_lo = simulate(lo, make_controller("eso-smc", lo), duration_s=3.0)
     r_hi = simulate(hi, make_controller("eso-smc", hi), duration_s=3.0)
     assert min(r_lo.time_slipping_s) > 0.5

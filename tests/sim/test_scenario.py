@@ -94,12 +94,16 @@ def test_unknown_scenario_name_lists_the_choices() -> None:
 
 def test_gain_preset_fills_the_gains_the_file_leaves_out(tmp_path: Path) -> None:
     """[gains] preset = "quiet": its SMC values where the file gives none, the file's own
-    where it does; the other tables keep Table 1; no preset is the paper's."""
+    where it does; the other tables keep Table 1; no preset is quiet, "paper" is Table 1,
+    and load_scenario's gains_preset overrides the file's."""
     from sim.params import GAIN_PRESETS, Gains
 
-    assert load_scenario("paper-a").gains == Gains() and load_scenario("paper-a").gains_preset == "paper"
+    assert load_scenario("paper-a").gains == GAIN_PRESETS["quiet"] and load_scenario("paper-a").gains_preset == "quiet"
+    paper = load_scenario("paper-a", gains_preset="paper")
+    assert paper.gains == Gains() and paper.gains_preset == "paper"
     p = tmp_path / "q.toml"
     p.write_text(PAPER_A + '\n[gains]\npreset = "quiet"\n\n[gains.smc]\nh2_per_s = 30.0\n')
+    assert load_scenario(p, gains_preset="paper").gains.smc.h2_per_s == 30.0  # the file's own table still wins
     sc = load_scenario(p)
     quiet = GAIN_PRESETS["quiet"]
     assert sc.gains_preset == "quiet"

@@ -29,14 +29,15 @@ def test_pll_bandwidth_is_lowered_to_the_guard_at_low_rates() -> None:
 
 
 def test_small_study_picks_the_pll_and_writes_its_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """paper-a at 4096 counts, 1 kHz: the count difference chatters (~9 V per tick), the PLL
-    meets both targets, so the pick is the PLL."""
+    """paper-a at 4096 counts, 1 kHz, the default (quiet) gains: the count difference misses
+    the study's 1 V mean step (2.8 V measured; 8.8 V with the paper preset), the PLL meets
+    both targets, so the pick is the PLL."""
     rc = main(["study", "encoders", "--out", str(tmp_path), "--scenario", "paper-a", "--cpr", "4096",
                "--inner-hz", "1000", "--controller", "eso-smc", "--duration", "6", "--jobs", "1"])
     assert rc == 0
     data = json.loads((tmp_path / "encoders.json").read_text())
     rows = {r["variant"]: r for r in data["rows"]}
-    assert rows["count-difference"]["mean_abs_du_v"] > 5.0
+    assert rows["count-difference"]["mean_abs_du_v"] > 2.0
     assert rows["pll 300"]["mean_abs_du_v"] < 1.0 and rows["pll 300"]["rms_position_error_m"] < 1e-3
     assert data["chosen_estimator"] == "pll 300"
     assert pick_default(data["rows"])[0] == "pll 300"

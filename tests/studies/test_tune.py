@@ -45,8 +45,9 @@ def short_box() -> Scenario:
 
 @pytest.fixture(scope="module")
 def short_pll_box() -> Scenario:
-    """The same robot with the default estimator, the PLL (box-12v.toml runs count differences)."""
-    sc = replace(load_scenario(BOX), duration_s=6.0, estimator=EstimatorParams())
+    """The same robot with the default estimator, the PLL (box-12v.toml runs count differences),
+    and Table 1's gains (the premise below was measured with them)."""
+    sc = replace(load_scenario(BOX, gains_preset="paper"), duration_s=6.0, estimator=EstimatorParams())
     assert sc.estimator.kind == "pll"
     return sc
 

@@ -112,10 +112,11 @@ def test_rms_target_has_the_floor_run_as_absolute_floor(short_compare: CompareRe
 
 def test_fixed_follows_float_with_a_boundary_layer() -> None:
     """gains.smc.boundary_layer in both twins: the fixed point stays within a millimetre of the
-    float, and the layer quiets both alike (compared with the same run without it)."""
+    float, and the layer quiets both alike (compared with the same run without it: Table 1's
+    sgn(s), the paper preset)."""
     import dataclasses
 
-    sc = load_scenario("figure8")
+    sc = load_scenario("figure8", gains_preset="paper")
     bl = dataclasses.replace(sc, gains=dataclasses.replace(
         sc.gains, smc=dataclasses.replace(sc.gains.smc, boundary_layer=0.01)))
     r = compare(bl, duration_s=2.0)
