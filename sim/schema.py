@@ -203,7 +203,7 @@ SECTIONS: tuple[SectionSpec, ...] = (
         K(key="sigma", unit="-", lo=0.0, hi=1.0, lo_open=True, meaning="fal exponent (0 < sigma < 1; the fixed-point firmware takes only 0.25)"),
         K(key="delta", unit="m/s", lo=0.0, hi=10.0, lo_open=True,
           meaning="fal's linear zone half-width (rad/s on the w channel: one value for both)"),
-    ), note="Defaults of all gains.* tables are the paper's Table 1, tuned for the paper's robot; `ddmr tune` retunes them for yours."),
+    ), note="Defaults of all gains.* tables are the preset's: the paper's Table 1, tuned for the paper's robot, with quiet's SMC changes by default; `ddmr tune` retunes them for yours."),
     SectionSpec(name="gains.kinematic", title="Backstepping kinematic controller (15)", required=False,
                 params_class=KinematicGains, keys=(
         K(key="k1_per_s", unit="1/s", lo=0.0, hi=1e3, lo_open=True, meaning="along-track error gain"),
@@ -326,10 +326,15 @@ def sections_of_key(key: str) -> list[str]:
     return [s.name for s in SECTIONS if any(k.key == key for k in s.keys)]
 
 
-def default_of(sec: SectionSpec, key: KeySpec) -> object:
-    """The dataclass default of a key (None if the key is required or has none)."""
+def default_of(sec: SectionSpec, key: KeySpec, *, preset: str = DEFAULT_GAIN_PRESET) -> object:
+    """The default of a key (None if the key is required or has none): a gains.* key's is the
+    gain preset's (a file without `[gains] preset` takes DEFAULT_GAIN_PRESET's), any other's
+    its dataclass default."""
     if sec.params_class is None:
         return None
+    group = sec.name.removeprefix("gains.") if sec.name.startswith("gains.") else None
+    if group is not None and hasattr(GAIN_PRESETS[preset], group):
+        return getattr(getattr(GAIN_PRESETS[preset], group), key.key)
     for f in dataclasses.fields(sec.params_class):
         if f.name == key.key and f.default is not dataclasses.MISSING:
             return f.default
@@ -398,6 +403,9 @@ def markdown() -> str:
         out += [hdr, sep]
         for k in sec.keys:
             dflt = _fmt_default(default_of(sec, k)) if not k.required else "required"
+            paper = default_of(sec, k, preset="paper")
+            if sec.name.startswith("gains.") and paper != default_of(sec, k):
+                dflt += f" (paper preset: {_fmt_default(paper)})"
             if k.default_text and not k.required:
                 dflt = k.default_text
             unit = k.unit if k.unit else "-"
@@ -521,11 +529,11 @@ def markdown() -> str:
         "a_lat_max 0.3 m/s^2, w_max 1 rad/s, corner radius 0.3 m. `ddmr scenario check",
         "warehouse-aisle`: 10.07 m in 21.32 s, peak 0.8 m/s, 0.5 m/s^2, curvature 3.33 1/m, yaw",
         "rate 1.0 rad/s, 7.62 V of the 24 V supply. `ddmr sim --scenario warehouse-aisle",
-        "--controller C` (t >= 5 s, Table 1's gains):",
+        "--controller C` (t >= 5 s, the default gains: the quiet preset):",
         "",
         "| controller | position RMS [mm] | max [mm] | peak [V] | mean abs du [V] | time at the limit [s] |",
         "|---|---:|---:|---:|---:|---:|",
-        "| eso-smc | 0.237 | 0.461 | 8.5 | 0.093 | 0 |",
+        "| eso-smc | 0.240 | 0.439 | 7.7 | 0.018 | 0 |",
         "| baseline | 1.438 | 2.674 | 7.7 | 0.021 | 0 |",
         "",
         "`ddmr compare --scenario warehouse-aisle` passes: fixed-point vs float max position",
@@ -561,30 +569,31 @@ def markdown() -> str:
         "`warehouse-pickup` (sets off empty, the 6 kg tote goes on at 3 s at 0.8 m/s, a left turn",
         "at the end of a 4 m straight), `warehouse-push` (a 6 m straight: 150 N from the left for",
         "0.2 s at 3 s, 100 N against it for 1 s at 6 s) and `warehouse-ramp` (the same straight, a",
-        "5 deg climb from 2.5 s, level again at 6 s). Measured with Table 1's gains and the",
+        "5 deg climb from 2.5 s, level again at 6 s). Measured with the default gains (quiet) and the",
         "baseline's defaults, `ddmr sim --scenario NAME --controller C --json` (`events[]`); the",
         "\"calm\" columns are the same windows of the run without those events (the pick-up's",
         "calm run stays empty), so the difference is the event's:",
         "",
         "| scenario, event | controller | peak [mm] | calm peak [mm] | within 1 mm after [s] | calm [s] | integral 2 s [mm s] | calm [mm s] |",
         "|---|---|---:|---:|---:|---:|---:|---:|",
-        "| pickup, 6 kg at 3 s | eso-smc | 0.415 | 0.422 | 0 | 0 | 0.095 | 0.098 |",
+        "| pickup, 6 kg at 3 s | eso-smc | 0.394 | 0.391 | 0 | 0 | 0.090 | 0.089 |",
         "| pickup, 6 kg at 3 s | baseline | 2.377 | 2.360 | never (in 5 s) | never | 0.539 | 0.486 |",
-        "| push, 150 N sideways at 3 s | eso-smc | 0.306 | 0.128 | 0 | 0 | 0.143 | 0.079 |",
+        "| push, 150 N sideways at 3 s | eso-smc | 0.890 | 0.116 | 0 | 0 | 0.273 | 0.082 |",
         "| push, 150 N sideways at 3 s | baseline | 1.888 | 0.519 | 0.487 | 0 | 1.057 | 0.316 |",
-        "| push, 100 N against at 6 s | eso-smc | 0.510 | 0.505 | 0 | 0 | 0.098 | 0.058 |",
+        "| push, 100 N against at 6 s | eso-smc | 1.153 | 0.488 | 1.051 | 0 | 0.241 | 0.022 |",
         "| push, 100 N against at 6 s | baseline | 3.403 | 2.942 | 4.183 | 4.165 | 3.860 | 0.200 |",
-        "| ramp, 5 deg climb at 2.5 s | eso-smc | 0.225 | 0.236 | 0 | 0 | 0.143 | 0.142 |",
+        "| ramp, 5 deg climb at 2.5 s | eso-smc | 0.238 | 0.238 | 0 | 0 | 0.159 | 0.159 |",
         "| ramp, 5 deg climb at 2.5 s | baseline | 1.520 | 1.119 | 0.416 | 0.074 | 1.132 | 0.692 |",
-        "| ramp, level at 6 s | eso-smc | 0.503 | 0.505 | 0 | 0 | 0.060 | 0.058 |",
+        "| ramp, level at 6 s | eso-smc | 0.488 | 0.488 | 0 | 0 | 0.026 | 0.022 |",
         "| ramp, level at 6 s | baseline | 2.948 | 2.942 | 4.166 | 4.165 | 0.637 | 0.200 |",
         "",
         "No error reaches 1 cm (every 1 cm recovery is 0) and no run touches the 24 V supply",
-        "(peak 8.9 / 7.6 V pickup, 13.7 / 11.2 V push, 9.1 / 8.2 V ramp, eso-smc / baseline;",
-        "position RMS over t >= 5 s 0.269 / 1.644, 0.224 / 1.908, 0.220 / 1.393 mm). For",
-        "eso-smc the pick-up and the climb stay within the route's own error and the sideways",
-        "knock adds 0.18 mm; the baseline PI loop, with no disturbance estimate, shows the climb",
-        "(+0.4 mm) and the pushes (+1.4 mm, and 19x the integral while held back). A",
+        "(peak 7.7 / 7.6 V pickup, 12.7 / 11.2 V push, 8.5 / 8.2 V ramp, eso-smc / baseline;",
+        "position RMS over t >= 5 s 0.273 / 1.644, 0.263 / 1.908, 0.221 / 1.393 mm). For",
+        "eso-smc the pick-up and the climb stay within the route's own error; the pushes cost it",
+        "0.8 and 0.7 mm (the paper preset's sgn(s) holds them to 0.3 and 0.5 mm at five times the",
+        "chatter: docs/RESULTS.md). The baseline PI loop, with no disturbance estimate, shows the",
+        "climb (+0.4 mm) and the pushes (+1.4 mm, and 19x the integral while held back). A",
         "window that reaches the route's end (the last events) also holds the stop's own error,",
         "which sets the baseline's 1 mm recovery there (about 4.2 s with or without the event).",
         "The calm figures come from the same runs with `events` removed from the scenario",
@@ -599,8 +608,8 @@ def markdown() -> str:
         "   `robot.M2_nms_per_rad`, set `[drive]` (supply, counts per wheel turn), `[load]`",
         "   (alpha from the heading, counter-clockwise) and the trajectory.",
         "3. `ddmr scenario check mine.toml`: fix what it warns about (often `rates.inner_hz`).",
-        "4. `ddmr sim --scenario mine.toml --out out/mine` for a first run with Table 1's gains,",
-        "   which were tuned for the paper's robot.",
+        "4. `ddmr sim --scenario mine.toml --out out/mine` for a first run with the default gains",
+        "   (the quiet preset: Table 1's, tuned for the paper's robot, with the SMC's boundary layer),",
         "5. `ddmr tune --scenario mine.toml --out out/tune-mine`: a gain search for your robot",
         "   on the batch simulator (many candidates per generation as lanes of one batch run;",
         "   by default the ESO, SMC and kinematic gains, and the PLL's `estimator.bandwidth_radps`",

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 
-from sim.params import MotorDatasheet
+from sim.params import DEFAULT_GAIN_PRESET, MotorDatasheet
 from sim.scenario import Scenario
 from sim.schema import SECTIONS, KeySpec, SectionSpec, default_of
 
@@ -132,9 +132,9 @@ def _event_lines(sc: Scenario, sec: SectionSpec) -> list[str]:
     return lines
 
 
-def _comment(sec: SectionSpec, k: KeySpec) -> str:
+def _comment(sec: SectionSpec, k: KeySpec, preset: str = DEFAULT_GAIN_PRESET) -> str:
     unit = f" [{k.unit}]" if k.unit else ""
-    dflt = default_of(sec, k)
+    dflt = default_of(sec, k, preset=preset)  # the file's own `[gains] preset`
     if k.required:
         tail = "required"
     elif k.default_text:
@@ -170,7 +170,7 @@ def scenario_toml(sc: Scenario, *, header: tuple[str, ...] = ()) -> str:
                 lines.append(f"# {sec.note}")
             lines.append(f"{pre}[{sec.name}]")
         for k in sec.keys:
-            lines.append(_comment(sec, k))
+            lines.append(_comment(sec, k, sc.gains_preset))
             off = not active
             if sec.name == "trajectory" and k.kinds and sc.trajectory.kind not in k.kinds:
                 off = True

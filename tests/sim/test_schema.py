@@ -16,6 +16,7 @@ except ImportError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
 from common.errors import ConfigError
+from sim.params import DEFAULT_GAIN_PRESET, GAIN_PRESETS
 from sim.scenario import _TOP_KEYS, load_scenario
 from sim.schema import SECTIONS, KeySpec, SectionSpec, default_of, markdown
 
@@ -37,8 +38,11 @@ def test_every_dataclass_field_is_documented_with_its_default() -> None:
             k = next(k for k in sec.keys if k.key == f.name)
             if f.default is dataclasses.MISSING:
                 assert k.required, f"{sec.name}.{k.key}"
-            else:
-                assert default_of(sec, k) == f.default
+            else:  # the dataclasses' defaults are the paper preset's (Table 1)
+                assert default_of(sec, k, preset="paper") == f.default
+                if sec.name.startswith("gains."):
+                    group = getattr(GAIN_PRESETS[DEFAULT_GAIN_PRESET], sec.name.removeprefix("gains."))
+                    assert default_of(sec, k) == getattr(group, f.name)
 
 
 def test_top_level_tables_are_the_documented_sections() -> None:
