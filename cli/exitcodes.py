@@ -13,6 +13,7 @@ BAD_INPUT = 2
 VCAN_TIMEOUT = 124  # `ddmr vcan run`: the timeout killed CMD (or the VM)
 VCAN_VM_FAILED = 125  # `ddmr vcan run`: the VM or its tools/image could not run CMD
 INTERRUPTED = 130  # Ctrl-C outside a run that handles it
+BROKEN_PIPE = 141  # stdout closed early (`ddmr ... | head`): 128 + SIGPIPE, as a shell reports it
 
 EXIT_MEANINGS: tuple[tuple[int, str], ...] = (
     (OK, "success: the command ran and every check it makes passed"),
@@ -23,6 +24,8 @@ EXIT_MEANINGS: tuple[tuple[int, str], ...] = (
     (VCAN_TIMEOUT, "`ddmr vcan run` only: the command (or the VM) ran past `--timeout` and was killed"),
     (VCAN_VM_FAILED, "`ddmr vcan run` only: the QEMU VM, its tools or its image could not run the command"),
     (INTERRUPTED, "interrupted by Ctrl-C before the command could end cleanly"),
+    (BROKEN_PIPE, "standard output was closed before the command finished writing (e.g. piped into `head`); "
+                  "files it writes are unaffected, the rest of its printed output is dropped"),
 )
 
 # command path (as in `ddmr <path>`) -> what exit 1 means there; None: the command has no

@@ -10,11 +10,13 @@ from __future__ import annotations
 import argparse
 import difflib
 import importlib
+import os
 import re
 import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
 
+from cli.exitcodes import BROKEN_PIPE
 from common.errors import DdmrError
 
 # Order here is the order in `ddmr --help`.
@@ -137,6 +139,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"ddmr {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader went away (`| head`): no traceback, and none at exit when Python flushes
+        # stdout again (the Python docs' recipe: point stdout at devnull)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return BROKEN_PIPE
     return int(rc or 0)
 
 

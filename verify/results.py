@@ -36,7 +36,7 @@ import numpy as np
 from sim.closed_loop import ProgressFn, SimResult, simulate
 from sim.controllers import make_controller
 from sim.metrics import Metrics, compute_metrics, line_amplitudes_v, result_event_metrics
-from sim.params import GAIN_PRESETS
+from sim.params import DEFAULT_GAIN_PRESET, GAIN_PRESETS
 from sim.scenario import Scenario, parse_scenario, read_toml, scenario_path
 
 COMMAND = "ddmr results --out docs"
@@ -303,7 +303,9 @@ def markdown(res: Results, *, figures: list[Path] | None = None, rel_to: Path | 
         "",
         "| preset | eso-smc's SMC gains (ESO and kinematic gains: Table 1) |",
         "|---|---|",
-        *[f"| {p} | {_gains_text(p)} |" for p in PRESETS],
+        *[f"| {p}{' (the default)' if p == DEFAULT_GAIN_PRESET else ''} | {_gains_text(p)} |" for p in PRESETS],
+        "",
+        f"A scenario without `[gains] preset` runs {DEFAULT_GAIN_PRESET}; `ddmr paper` runs paper (Table 1).",
         "",
         "Metrics (docs/OUTPUTS.md): position RMS and max over t >= 5 s; mean |du| and du RMS over both "
         "wheels' voltage steps u[k] - u[k-1] in that window; the line is the strongest bin of their "

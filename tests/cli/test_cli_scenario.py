@@ -106,3 +106,15 @@ def test_sim_prints_and_records_the_warnings(capsys: pytest.CaptureFixture[str])
     assert text.count("\nwarning: ") == len(out["warnings"])
     assert main(["sim", "--scenario", "paper-a", "--duration", "6", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["warnings"] == []
+
+
+def test_a_reader_that_goes_away_is_exit_141_without_a_traceback() -> None:
+    """`ddmr scenario check paper-a | head -0`: the pipe's read end is closed before ddmr
+    writes, so its first print meets EPIPE."""
+    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "scenario", "check", "paper-a"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
