@@ -35,7 +35,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
     if args.duration is not None and not (math.isfinite(args.duration) and 0.01 <= args.duration <= 3600.0):
         raise ConfigError("--duration", args.duration, "seconds in [0.01, 3600]")
-    sc = load_scenario(args.scenario)
+    sc = load_scenario(args.scenario, gains_preset=args.gains_preset)
     ctl = make_controller(args.controller, sc)
     out = _out_dir(args.out) if args.out is not None else None
     res = simulate(sc, ctl, duration_s=args.duration, progress=StderrProgress(f"sim {sc.name}/{ctl.name}"))
@@ -197,11 +197,14 @@ def _cmd_study_encoders(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     from sim.controllers import CONTROLLER_NAMES
+    from sim.params import GAIN_PRESETS
 
     p = subparsers.add_parser("sim", help="simulate one scenario with one float controller")
     p.add_argument("--scenario", required=True, metavar="NAME|PATH", help="shipped scenario name (e.g. paper-a) or a .toml path")
     p.add_argument("--controller", choices=CONTROLLER_NAMES, default="eso-smc", help="eso-smc: the paper's; baseline: PI cascade")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="override the scenario's duration [s]")
+    p.add_argument("--gains-preset", choices=tuple(GAIN_PRESETS), default=None, metavar="P",
+                   help=f"override the scenario's [gains] preset ({', '.join(GAIN_PRESETS)}; its own gain tables still win)")
     p.add_argument("--out", default=None, metavar="DIR", help="write summary.json, timeseries.npz and PNGs here")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=_cmd_sim)

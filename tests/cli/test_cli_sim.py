@@ -40,6 +40,7 @@ def test_sim_json_and_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
         (["sim", "--scenario", "nope"], "scenario = 'nope'"),
         (["sim", "--scenario", "paper-a", "--duration", "-3"], "--duration = -3.0"),
         (["sim", "--scenario", "paper-a", "--controller", "pid"], "invalid choice"),
+        (["sim", "--scenario", "paper-a", "--gains-preset", "fast"], "--gains-preset: invalid choice: 'fast'"),
         (["sim"], "required"),
         (["study", "rates", "--out", "/tmp/x", "--inner-hz", "150"], "--inner-hz = 150"),
     ],
@@ -48,6 +49,15 @@ def test_bad_arguments_exit_2_without_traceback(args: list[str], needle: str) ->
     res = _ddmr(*args)
     assert res.returncode == 2
     assert needle in res.stderr and "Traceback" not in res.stderr
+
+
+@pytest.mark.parametrize(("flag", "preset", "phi"), [([], "quiet", 0.02), (["--gains-preset", "paper"], "paper", 0.0)])
+def test_gains_preset_flag_overrides_the_scenarios(capsys: pytest.CaptureFixture[str], flag: list[str], preset: str,
+                                                   phi: float) -> None:
+    """paper-a has no [gains] preset: quiet by default, Table 1 with --gains-preset paper."""
+    assert main(["sim", "--scenario", "paper-a", "--duration", "0.5", "--json", *flag]) == 0
+    sp = json.loads(capsys.readouterr().out)["scenario_params"]
+    assert sp["gains_preset"] == preset and sp["gains"]["smc"]["boundary_layer"] == phi
 
 
 def test_bad_scenario_file_exits_2(tmp_path: Path) -> None:
