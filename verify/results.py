@@ -37,7 +37,7 @@ from sim.closed_loop import ProgressFn, SimResult, simulate
 from sim.controllers import make_controller
 from sim.metrics import Metrics, compute_metrics, line_amplitudes_v, result_event_metrics
 from sim.params import DEFAULT_GAIN_PRESET, GAIN_PRESETS
-from sim.scenario import Scenario, parse_scenario, read_toml, scenario_path
+from sim.scenario import InitialState, Scenario, parse_scenario, read_toml, scenario_path
 
 COMMAND = "ddmr results --out docs"
 PRESETS: tuple[str, ...] = ("paper", "quiet")
@@ -99,6 +99,7 @@ class Results:
     events: dict[str, list[Run]] = field(default_factory=dict)
     sweep: dict[str, dict[str, Any]] = field(default_factory=dict)  # by config label
     sweep_cases: int = 0
+    sweep_on_reference: dict[str, dict[str, Any]] = field(default_factory=dict)  # the same, started on the reference
     tail: list[tuple[str, float]] = field(default_factory=list)
     tuned: list[dict[str, Any]] = field(default_factory=list)
     twins: dict[str, Any] = field(default_factory=dict)
@@ -111,7 +112,15 @@ def _run(sc: Scenario, label: str, controller: str, preset: str, duration_s: flo
                events=result_event_metrics(r), result=r)
 
 
-def _sweep(quick: bool, duration_s: float | None) -> tuple[dict[str, dict[str, Any]], int]:
+def on_reference(sc: Scenario) -> Scenario:
+    """The scenario started on its reference (pose and speeds), as the fault matrix runs it:
+    no start-up offset, so the window measures the tracking under the load alone."""
+    tr = sc.trajectory
+    ini = InitialState(x_m=tr.x0_m, y_m=tr.y0_m, theta_rad=tr.theta0_rad, v_mps=tr.v_mps, w_radps=tr.w_radps)
+    return replace(sc, initial=ini)
+
+
+def _sweep(quick: bool, duration_s: float | None, *, from_reference: bool = False) -> tuple[dict[str, dict[str, Any]], int]:
     from sim.batch import run_batch
     from studies.sweep import SweepSpec
 
@@ -120,7 +129,8 @@ def _sweep(quick: bool, duration_s: float | None) -> tuple[dict[str, dict[str, A
     out: dict[str, dict[str, Any]] = {}
     rms: dict[str, np.ndarray] = {}
     for label, ctl, preset in CONFIGS:
-        br = run_batch(preset_scenario("paper-a", preset), cases, controller=ctl, duration_s=duration_s)
+        sc = preset_scenario("paper-a", preset)
+        br = run_batch(on_reference(sc) if from_reference else sc, cases, controller=ctl, duration_s=duration_s)
         rms[label] = br.rms_position_error_m
         out[label] = {"median_rms_m": float(np.nanmedian(br.rms_position_error_m)),
                       "median_du_v": float(np.nanmedian(br.mean_abs_du_v)),
@@ -198,6 +208,7 @@ def run_results(*, quick: bool = False, progress: ProgressFn | None = None) -> R
 
     def sw() -> None:
         res.sweep, res.sweep_cases = _sweep(quick, dur)
+        res.sweep_on_reference, _n = _sweep(quick, dur, from_reference=True)
     steps.append(("sweep", sw))
 
     def tail() -> None:
@@ -289,6 +300,20 @@ def targets(res: Results) -> list[tuple[str, str, bool]]:
     return out
 
 
+def _sweep_table(sweep: dict[str, dict[str, Any]], n_cases: int) -> list[str]:
+    L = ["| controller, preset | cases better than the baseline | median RMS ratio (to the baseline) | "
+         "median RMS [mm] | median / worst mean abs du [V] | median du RMS [V] | peak V | diverged |",
+         "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for label, _c, _p in CONFIGS:
+        s = sweep[label]
+        wins = f"{s['wins']} of {n_cases}" if "wins" in s else "-"
+        ratio = f"{s['median_ratio']:.3f}" if "median_ratio" in s else "-"
+        L.append(f"| {label} | {wins} | {ratio} | {_mm(s['median_rms_m'])} | {s['median_du_v']:.4f} / "
+                 f"{s['worst_du_v']:.4f} | {s['median_du_rms_v']:.4f} | {s['peak_v']:.1f} | {s['diverged']} |")
+    L.append("")
+    return L
+
+
 def markdown(res: Results, *, figures: list[Path] | None = None, rel_to: Path | None = None) -> str:
     L = [
         "# Results: the paper's controller against a PI loop",
@@ -350,17 +375,13 @@ def markdown(res: Results, *, figures: list[Path] | None = None, rel_to: Path | 
                              f"{r.metrics.mean_abs_du_v:.4f} | {r.metrics.max_abs_voltage_v:.1f} |")
         L.append("")
     if res.sweep:
-        L += [f"## The load sweep ({res.sweep_cases} cases on paper-a: d 0-0.15 m, alpha -90..90 deg, m_l 0-5 kg)", "",
-              "| controller, preset | cases better than the baseline | median RMS ratio (to the baseline) | "
-              "median RMS [mm] | median / worst mean abs du [V] | median du RMS [V] | peak V | diverged |",
-              "|---|---:|---:|---:|---:|---:|---:|---:|"]
-        for label, _c, _p in CONFIGS:
-            s = res.sweep[label]
-            wins = f"{s['wins']} of {res.sweep_cases}" if "wins" in s else "-"
-            ratio = f"{s['median_ratio']:.3f}" if "median_ratio" in s else "-"
-            L.append(f"| {label} | {wins} | {ratio} | {_mm(s['median_rms_m'])} | {s['median_du_v']:.4f} / "
-                     f"{s['worst_du_v']:.4f} | {s['median_du_rms_v']:.4f} | {s['peak_v']:.1f} | {s['diverged']} |")
-        L.append("")
+        L += [f"## The load sweep ({res.sweep_cases} cases on paper-a: d 0-0.15 m, alpha -90..90 deg, m_l 0-5 kg)", ""]
+        L += _sweep_table(res.sweep, res.sweep_cases)
+    if res.sweep_on_reference:
+        L += ["The same sweep started on the reference (pose and speeds, as the fault matrix runs it: no "
+              "start-up offset, so the window holds the tracking under the load alone; not the target's sweep):",
+              ""]
+        L += _sweep_table(res.sweep_on_reference, res.sweep_cases)
     if res.tail:
         L += ["## What the sweep's window measures",
               "",

@@ -52,6 +52,11 @@ def test_tables_hold_the_runs_figures(quick: Results) -> None:
                   "## Tuned against tuned (warehouse-push)", "## The twins, quiet preset (paper-a)"):
         assert title in md
     assert [label for label, _c, _p in CONFIGS] == [r.label for r in quick.paper_a[4096]]
+    # the on-reference sweep is its own runs (a robot started on the path tracks closer) and its own table
+    assert set(quick.sweep_on_reference) == set(quick.sweep)
+    for label in quick.sweep:
+        assert quick.sweep_on_reference[label]["median_rms_m"] < quick.sweep[label]["median_rms_m"]
+    assert "The same sweep started on the reference" in md
 
 
 def test_targets_are_judged_from_the_numbers(quick: Results) -> None:
