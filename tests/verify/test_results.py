@@ -112,10 +112,12 @@ def test_the_repositorys_copy_is_a_full_run_of_todays_presets() -> None:
     text = DOC.read_text()
     assert "`ddmr results --out docs`" in text and "--quick` run" not in text
     assert "## The load sweep (125 cases" in text
+    from sim.params import DEFAULT_GAIN_PRESET
     from verify.results import _gains_text
 
     for p in PRESETS:
-        assert f"| {p} | {_gains_text(p)} |" in text
+        mark = " (the default)" if p == DEFAULT_GAIN_PRESET else ""
+        assert f"| {p}{mark} | {_gains_text(p)} |" in text
     for png in re.findall(r"\]\((results/[\w.]+\.png)\)", text):
         assert (DOC.parent / png).is_file()
 
