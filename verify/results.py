@@ -7,7 +7,7 @@ and the targets of issue 25 are judged from the same numbers, met or not.
 
 - paper-a, 65536 and 4096 counts/rev: tracking, peak voltage, chatter (mean |du|, du RMS)
   and the strongest line of the voltage-step spectrum (sim.metrics.du_spectrum);
-- the event scenarios (a pick-up, two pushes, a ramp): each event's peak deviation,
+- the event scenarios (a pick-up, two pushes, a ramp, a robot held back at the voltage limit): each event's peak deviation,
   recovery to 1 cm and 1 mm, and the integral of the error over the 2 s after it;
 - the default load sweep (sim.batch, 125 cases on paper-a): cases each controller wins;
 - the start-up tail: the sweep's window (t >= 5 s) measures the shared outer loop's
@@ -34,14 +34,15 @@ from typing import Any
 import numpy as np
 
 from sim.closed_loop import ProgressFn, SimResult, simulate
-from sim.controllers import make_controller
+from sim.controller_api import RefSample
+from sim.controllers import EsoSmcController, make_controller
 from sim.metrics import Metrics, compute_metrics, line_amplitudes_v, result_event_metrics
 from sim.params import DEFAULT_GAIN_PRESET, GAIN_PRESETS
 from sim.scenario import InitialState, Scenario, parse_scenario, read_toml, scenario_path
 
 COMMAND = "ddmr results --out docs"
 PRESETS: tuple[str, ...] = ("paper", "quiet")
-EVENT_SCENARIOS: tuple[str, ...] = ("warehouse-pickup", "warehouse-push", "warehouse-ramp")
+EVENT_SCENARIOS: tuple[str, ...] = ("warehouse-pickup", "warehouse-push", "warehouse-ramp", "warehouse-blocked")
 # (label, controller, preset): the rows of every comparison; the baseline takes no SMC gain,
 # so its preset changes nothing and it runs once
 CONFIGS: tuple[tuple[str, str, str], ...] = (
@@ -90,6 +91,20 @@ class Run:
     metrics: Metrics
     events: list[Any]
     result: SimResult
+    smc_integral_peak: float | None = None  # eso-smc: the larger |I| of the two channels over the run
+
+
+class _IntegralPeak(EsoSmcController):
+    """eso-smc, keeping the larger |I| of its two SMC integrals after every tick."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        super().__init__(scenario)
+        self.peak = 0.0
+
+    def step(self, enc_r: int, enc_l: int, ref: RefSample) -> tuple[float, float]:
+        u = super().step(enc_r, enc_l, ref)
+        self.peak = max(self.peak, abs(self.smc_v.integral), abs(self.smc_w.integral))
+        return u
 
 
 @dataclass(kw_only=True)
@@ -107,9 +122,11 @@ class Results:
 
 
 def _run(sc: Scenario, label: str, controller: str, preset: str, duration_s: float | None) -> Run:
-    r = simulate(sc, make_controller(controller, sc), duration_s=duration_s)
+    ctl = _IntegralPeak(sc) if controller == "eso-smc" else make_controller(controller, sc)
+    r = simulate(sc, ctl, duration_s=duration_s)
     return Run(label=label, controller=controller, preset=preset, metrics=compute_metrics(r),
-               events=result_event_metrics(r), result=r)
+               events=result_event_metrics(r), result=r,
+               smc_integral_peak=ctl.peak if isinstance(ctl, _IntegralPeak) else None)
 
 
 def on_reference(sc: Scenario) -> Scenario:
@@ -373,6 +390,16 @@ def markdown(res: Results, *, figures: list[Path] | None = None, rel_to: Path | 
                     L.append(f"| {name} | {e.kind} at {e.t_s:g} s | {r.label} | {_mm(e.peak_position_error_m, 2)} | "
                              f"{_s(e.recovery_1cm_s)} | {_s(e.recovery_1mm_s)} | {integ} | "
                              f"{r.metrics.mean_abs_du_v:.4f} | {r.metrics.max_abs_voltage_v:.1f} |")
+        L.append("")
+        L += ["Anti-windup: the SMC integral does not advance while the output saturates (docs/ALGORITHM.md "
+              "step 5). Over each whole run, eso-smc's larger |I| of its two channels against the clamp "
+              f"({GAIN_PRESETS['paper'].smc.integral_limit:g}) and the time at the supply:", "",
+              "| scenario | controller, preset | peak abs I | time at the supply [s] |", "|---|---|---:|---:|"]
+        for name, runs in res.events.items():
+            for r in runs:
+                if r.smc_integral_peak is not None:
+                    t_sat = float(np.count_nonzero(r.result.saturated)) * r.result.scenario.rates.inner_dt_s
+                    L.append(f"| {name} | {r.label} | {r.smc_integral_peak:.4f} | {t_sat:.2f} |")
         L.append("")
     if res.sweep:
         L += [f"## The load sweep ({res.sweep_cases} cases on paper-a: d 0-0.15 m, alpha -90..90 deg, m_l 0-5 kg)", ""]

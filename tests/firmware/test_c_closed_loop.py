@@ -99,3 +99,15 @@ class _RecordingS(LockstepController):
         fm = self.c.fm
         self.c_s += [fm.smc_v.s, fm.smc_w.s]  # type: ignore[attr-defined]
         return u
+
+
+def test_closed_loop_bit_exact_held_back_at_the_supply() -> None:
+    """warehouse-blocked's 500 N against the robot from 3 s to 4.5 s puts both wheels at the
+    supply (the saturation freeze of the SMC integral on every such tick): every word of
+    the C still matches the model's."""
+    sc = load_scenario("warehouse-blocked")
+    lc = LockstepController(sc)
+    res = simulate(sc, lc, duration_s=5.0)
+    assert lc.ticks == 5000
+    assert lc.mismatched_ticks == 0, lc.first_mismatch
+    assert int(res.saturated.sum()) > 1000

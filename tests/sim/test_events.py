@@ -285,3 +285,22 @@ def test_shipped_push_scenario_figures_are_reported(tmp_path: Path) -> None:
     first = result_event_metrics(r)[0]
     assert first.kind == "push" and first.t_s == 0.5
     assert first.peak_position_error_m is not None and first.peak_position_error_m > 0.0
+
+
+def test_batch_equals_scalar_held_back_at_the_supply() -> None:
+    """warehouse-blocked over its push (3-4.5 s of a 5 s run, both wheels at the supply):
+    each batch engine's voltages and counts are the scalar run's, the saturation freeze of
+    the SMC integral included."""
+    sc = load_scenario("warehouse-blocked")
+    scalar = simulate(sc, make_controller("eso-smc", sc), duration_s=5.0)
+    assert int(scalar.saturated.sum()) > 1000
+    cases = LoadCases.from_lists([sc.load.d_m], [sc.load.alpha_rad], [sc.load.ml_kg])
+    for engine in ENGINES:
+        tr = run_batch(sc, cases, controller="eso-smc", duration_s=5.0, record=True, engine=engine).trace
+        assert tr is not None
+        np.testing.assert_array_equal(tr.enc_r[:, 0], scalar.enc_r)
+        np.testing.assert_array_equal(tr.enc_l[:, 0], scalar.enc_l)
+        for name in ("u_r_v", "u_l_v"):
+            if engine == "numba":
+                np.testing.assert_array_equal(getattr(tr, name)[:, 0], getattr(scalar, name), err_msg=name)
+            np.testing.assert_allclose(getattr(tr, name)[:, 0], getattr(scalar, name), rtol=0, atol=1e-9)

@@ -125,3 +125,11 @@ def test_fixed_follows_float_with_a_boundary_layer() -> None:
     assert r.float_mean_abs_du_v < 0.9 * r0.float_mean_abs_du_v
     assert r.fixed_mean_abs_du_v < 0.9 * r0.fixed_mean_abs_du_v
     assert 0.5 < r.fixed_mean_abs_du_v / r.float_mean_abs_du_v < 2.0
+
+
+def test_fixed_follows_float_held_back_at_the_supply() -> None:
+    """warehouse-blocked (500 N against the robot for 1.5 s, both wheels at the supply):
+    the fixed point saturates as the float does and stays within a millimetre of it."""
+    r = compare(load_scenario("warehouse-blocked"), duration_s=6.0)
+    assert r.overflow_events == 0 and r.max_position_deviation_m < 1e-3
+    assert r.float_saturation_ticks > 1000

@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from cli.main import main
@@ -134,3 +135,16 @@ def test_every_table_row_has_its_headers_cells(quick: Results) -> None:
         if cells is None:
             cells = n
         assert n == cells, line
+
+
+def test_held_back_at_the_supply_the_integral_stays_off_its_clamp(quick: Results) -> None:
+    """warehouse-blocked: 500 N against the robot for 1.5 s keeps both wheels at the supply
+    for over a second (measured 1.47 s), and the SMC integral, frozen while saturated, stays
+    far from its 0.5 clamp (measured 0.030 quiet) in both presets: the anti-windup's case."""
+    runs = [r for r in quick.events["warehouse-blocked"] if r.controller == "eso-smc"]
+    assert len(runs) == 2
+    for r in runs:
+        t_sat = float(np.count_nonzero(r.result.saturated)) * r.result.scenario.rates.inner_dt_s
+        assert t_sat > 1.0
+        assert r.smc_integral_peak is not None and r.smc_integral_peak < 0.2 * r.result.scenario.gains.smc.integral_limit
+    assert "| warehouse-blocked | eso-smc, quiet |" in markdown(quick)
