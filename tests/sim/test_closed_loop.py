@@ -25,7 +25,13 @@ def test_eso_smc_converges_on_every_shipped_scenario(name: str) -> None:
     assert err[0] > 0.05 or name == "figure8" or sc.trajectory.route is not None
     tail = res.t_s >= res.t_s[-1] - 1.0
     assert err[tail].max() < 5e-3
-    assert not res.saturated.any()
+    if name == "warehouse-blocked":  # held back at the supply by its push, and only then
+        pushes = [(e.t_s, e.t_s + e.duration_s) for e in sc.events if e.kind == "push"]
+        t_sat = res.t_s[res.saturated]
+        assert t_sat.size > 1000
+        assert all(any(a <= t <= b + 0.5 for a, b in pushes) for t in t_sat)
+    else:
+        assert not res.saturated.any()
 
 
 @pytest.mark.parametrize("name", ["paper-a", "paper-b"])
