@@ -253,13 +253,16 @@ class _ScriptedDrive:
 
 
 def _sealed_for(arb: int, data: bytes, s_sender: int, s_receiver: int) -> bool:
-    """The frame's CRC verifies with some n (of its counter bits, below 2^16) and these sessions."""
-    from protocol.codec import COUNTER_BITS
+    """The frame's CRC verifies with some n (of its counter bits, below 2^16) and these sessions;
+    a session frame's freshness count is always 0 (protocol.e2e session_fv)."""
+    from protocol.codec import COUNTER_BITS, CmdId
     from protocol.crc16 import e2e_crc_v3
 
+    crc = data[0] | data[1] << 8
+    if arb & 0x1F in (CmdId.DRIVE_SESSION, CmdId.CONTROLLER_SESSION):
+        return e2e_crc_v3(arb, data, 0, s_sender, s_receiver) == crc
     bits = COUNTER_BITS[arb & 0x1F]
     c = (data[2] | data[3] << 8) & ((1 << bits) - 1)
-    crc = data[0] | data[1] << 8
     return any(e2e_crc_v3(arb, data, n, s_sender, s_receiver) == crc for n in range(c, 1 << 16, 1 << bits))
 
 
@@ -340,7 +343,7 @@ def test_c_node_v3_frames_against_scripted_drive(tmp_path: Path) -> None:
     hb = [m for m, _ in drive.frames if isinstance(m, ControllerHeartbeat)]
     assert hb and all(m.protocol_version == PROTOCOL_VERSION and m.session_low == SESSION for m in hb)
     # what the drives refused: only frames the C node sealed for the first drive session,
-    # in flight at the reboot (a heartbeat, a HOLD command)
+    # in flight at the reboot (a heartbeat, a HOLD command, a session frame)
     for arb, data, status in drive.rejected:
         assert status in (RxStatus.BAD_CRC, RxStatus.WRONG_SESSION), status
         assert _sealed_for(arb, data, SESSION, 7), (hex(arb), data.hex(), status)
