@@ -597,8 +597,21 @@ def load_scenario(name_or_path: str | Path, *, gains_preset: str | None = None) 
     path = scenario_path(name_or_path)
     doc = read_toml(path)
     if gains_preset is not None:
-        doc["gains"] = {**doc.get("gains", {}), "preset": gains_preset}
+        doc = with_gains_preset(doc, gains_preset)
     return _parse(doc, path.name, path.resolve().parent)
+
+
+def with_gains_preset(doc: dict[str, Any], preset: str) -> dict[str, Any]:
+    """A scenario document with `[gains] preset` set (its own gain tables kept)."""
+    return {**doc, "gains": {**doc.get("gains", {}), "preset": preset}}
+
+
+def started_on_reference(sc: Scenario) -> Scenario:
+    """The scenario with its robot starting on its reference (the trajectory's start pose and
+    speeds), so that a tracking figure holds no start-up offset."""
+    tr = sc.trajectory
+    ini = InitialState(x_m=tr.x0_m, y_m=tr.y0_m, theta_rad=tr.theta0_rad, v_mps=tr.v_mps, w_radps=tr.w_radps)
+    return replace(sc, initial=ini)
 
 
 def parse_scenario(doc: dict[str, Any], source: str, *, base_dir: Path | None = None) -> Scenario:

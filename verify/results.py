@@ -38,7 +38,14 @@ from sim.controller_api import RefSample
 from sim.controllers import EsoSmcController, make_controller
 from sim.metrics import Metrics, compute_metrics, line_amplitudes_v, result_event_metrics
 from sim.params import DEFAULT_GAIN_PRESET, GAIN_PRESETS
-from sim.scenario import InitialState, Scenario, parse_scenario, read_toml, scenario_path
+from sim.scenario import (
+    Scenario,
+    parse_scenario,
+    read_toml,
+    scenario_path,
+    started_on_reference,
+    with_gains_preset,
+)
 
 COMMAND = "ddmr results --out docs"
 PRESETS: tuple[str, ...] = ("paper", "quiet")
@@ -68,8 +75,7 @@ TARGET_PEAK_V = 12.0  # paper-a
 def preset_scenario(name_or_path: str | Path, preset: str, *, encoder_cpr: int | None = None) -> Scenario:
     """A scenario file loaded with `[gains] preset` set (its own gain tables still override)."""
     path = scenario_path(name_or_path)
-    doc = read_toml(path)
-    doc["gains"] = {**doc.get("gains", {}), "preset": preset}
+    doc = with_gains_preset(read_toml(path), preset)
     if encoder_cpr is not None:
         doc["drive"] = {**doc.get("drive", {}), "encoder_cpr": encoder_cpr}
     return parse_scenario(doc, path.name, base_dir=path.parent)
@@ -129,14 +135,6 @@ def _run(sc: Scenario, label: str, controller: str, preset: str, duration_s: flo
                smc_integral_peak=ctl.peak if isinstance(ctl, _IntegralPeak) else None)
 
 
-def on_reference(sc: Scenario) -> Scenario:
-    """The scenario started on its reference (pose and speeds), as the fault matrix runs it:
-    no start-up offset, so the window measures the tracking under the load alone."""
-    tr = sc.trajectory
-    ini = InitialState(x_m=tr.x0_m, y_m=tr.y0_m, theta_rad=tr.theta0_rad, v_mps=tr.v_mps, w_radps=tr.w_radps)
-    return replace(sc, initial=ini)
-
-
 def _sweep(quick: bool, duration_s: float | None, *, from_reference: bool = False) -> tuple[dict[str, dict[str, Any]], int]:
     from sim.batch import run_batch
     from studies.sweep import SweepSpec
@@ -147,7 +145,7 @@ def _sweep(quick: bool, duration_s: float | None, *, from_reference: bool = Fals
     rms: dict[str, np.ndarray] = {}
     for label, ctl, preset in CONFIGS:
         sc = preset_scenario("paper-a", preset)
-        br = run_batch(on_reference(sc) if from_reference else sc, cases, controller=ctl, duration_s=duration_s)
+        br = run_batch(started_on_reference(sc) if from_reference else sc, cases, controller=ctl, duration_s=duration_s)
         rms[label] = br.rms_position_error_m
         out[label] = {"median_rms_m": float(np.nanmedian(br.rms_position_error_m)),
                       "median_du_v": float(np.nanmedian(br.mean_abs_du_v)),
@@ -392,14 +390,16 @@ def markdown(res: Results, *, figures: list[Path] | None = None, rel_to: Path | 
                              f"{r.metrics.mean_abs_du_v:.4f} | {r.metrics.max_abs_voltage_v:.1f} |")
         L.append("")
         L += ["Anti-windup: the SMC integral does not advance while the output saturates (docs/ALGORITHM.md "
-              "step 5). Over each whole run, eso-smc's larger |I| of its two channels against the clamp "
-              f"({GAIN_PRESETS['paper'].smc.integral_limit:g}) and the time at the supply:", "",
-              "| scenario | controller, preset | peak abs I | time at the supply [s] |", "|---|---|---:|---:|"]
+              "step 5). Over each whole run, eso-smc's larger |I| of its two channels against its clamp "
+              "(`gains.smc.integral_limit`) and the time at the supply:", "",
+              "| scenario | controller, preset | peak abs I | clamp | time at the supply [s] |", "|---|---|---:|---:|---:|"]
         for name, runs in res.events.items():
             for r in runs:
                 if r.smc_integral_peak is not None:
-                    t_sat = float(np.count_nonzero(r.result.saturated)) * r.result.scenario.rates.inner_dt_s
-                    L.append(f"| {name} | {r.label} | {r.smc_integral_peak:.4f} | {t_sat:.2f} |")
+                    sc = r.result.scenario
+                    t_sat = float(np.count_nonzero(r.result.saturated)) * sc.rates.inner_dt_s
+                    L.append(f"| {name} | {r.label} | {r.smc_integral_peak:.4f} | {sc.gains.smc.integral_limit:g} | "
+                             f"{t_sat:.2f} |")
         L.append("")
     if res.sweep:
         L += [f"## The load sweep ({res.sweep_cases} cases on paper-a: d 0-0.15 m, alpha -90..90 deg, m_l 0-5 kg)", ""]
