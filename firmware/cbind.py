@@ -112,6 +112,7 @@ class FmStateT(ctypes.Structure):
         *((n, c_i32) for n in _I32_STATE),
         *((n, c_u32) for n in _U32_STATE),
         *((n, ctypes.c_bool) for n in _BOOL_STATE),
+        ("cfg_err", ctypes.c_uint8),
     )
 
 
@@ -167,6 +168,12 @@ def config_struct(cfg: FixedConfig) -> FmConfigT:
     return c
 
 
+def config_check(lib: ctypes.CDLL, cfg: FixedConfig) -> int:
+    """The C's own fm_config_check of cfg (0, or the code of the first bad field)."""
+    c = config_struct(cfg)
+    return int(lib.fm_config_check(ctypes.byref(c)))
+
+
 def model_state_words(fm: FmController) -> list[int]:
     """Every state word of the model in STATE_WORDS order, then diag counts and total."""
     out = [int(getattr(getattr(fm, st) if st else fm, slot)) for st, slot in STATE_WORDS]
@@ -189,7 +196,9 @@ def load_library(path: Path) -> ctypes.CDLL:
     lib = ctypes.CDLL(str(path))
     p_state = ctypes.POINTER(FmStateT)
     lib.fm_init.argtypes = (p_state, ctypes.POINTER(FmConfigT))
-    lib.fm_init.restype = None
+    lib.fm_init.restype = ctypes.c_int
+    lib.fm_config_check.argtypes = (ctypes.POINTER(FmConfigT),)
+    lib.fm_config_check.restype = ctypes.c_int
     lib.fm_reset.argtypes = (p_state, c_i32, c_i32, c_i64, c_i32, c_u32, c_u32)
     lib.fm_reset.restype = None
     lib.fm_set_reference.argtypes = (p_state, c_i32, c_i32, c_u32, c_i32, c_i32)
@@ -232,7 +241,7 @@ class CController:
         self.st = FmStateT()
         self._pst = ctypes.byref(self.st)
         self._words = (c_i64 * N_STATE_WORDS)()
-        lib.fm_init(self._pst, ctypes.byref(self._cfg))
+        self.init_result = int(lib.fm_init(self._pst, ctypes.byref(self._cfg)))  # fm_cfg_err_t
 
     def reset(self, *, x0_q20: int, y0_q20: int, th0_frac48: int, th0_turns: int, enc_r0: int, enc_l0: int) -> None:
         self.lib.fm_reset(self._pst, x0_q20, y0_q20, th0_frac48, th0_turns, enc_r0 & 0xFFFFFFFF, enc_l0 & 0xFFFFFFFF)

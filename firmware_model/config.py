@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass
 
 from firmware_model import qformats as qf
+from firmware_model.config_check import CONFIG_CHECK_FIELDS, check_config, describe_config_error
 from firmware_model.errors import FixedConfigError
 
 _INT32_MAX = (1 << 31) - 1
@@ -254,7 +255,9 @@ def quantize_config(p: FloatParams) -> FixedConfig:
     h3bl_q21 = q_from_float(
         "smc_boundary", h3bl, qf.FRAC_GAIN, lo=0.0, hi=1e9, what="h3 / boundary_layer", source=p.smc_boundary
     )
-    return FixedConfig(
+    if p.inner_hz // p.outer_hz > 65535:
+        raise _reject("outer_hz", p.outer_hz, f"at least inner_hz / 65535 = {p.inner_hz / 65535:.6g} (fm_config_t.inner_per_outer <= 65535)")
+    out = FixedConfig(
         inner_per_outer=p.inner_hz // p.outer_hz,
         outer_hz=p.outer_hz,
         kv=make_scale("r_m", kv * (1 << qf.FRAC_VEL), what="v per count (r 2pi/CPR inner_hz/2)", source=p.r_m),
@@ -309,3 +312,8 @@ def quantize_config(p: FloatParams) -> FixedConfig:
         bl_q24=bl_q24,
         h3bl_q21=h3bl_q21,
     )
+    # the C refuses what fm_config_check refuses: say so here, at build time, by field
+    code = check_config(out)
+    if code:
+        raise _reject(CONFIG_CHECK_FIELDS[code], getattr(out, CONFIG_CHECK_FIELDS[code]), describe_config_error(code))
+    return out

@@ -13,6 +13,7 @@ from __future__ import annotations
 from enum import IntEnum
 
 from firmware_model.config import FixedConfig
+from firmware_model.config_check import check_config
 from firmware_model.qfal import q29_fal_q24
 from firmware_model.qformats import HALF24, MASK24, MASK32, MASK48, MOD24
 from firmware_model.qmath import (
@@ -70,6 +71,7 @@ class Status(IntEnum):
     SUPPLY_LIMIT = 1  # a wheel voltage was clamped to +/- supply (designed behaviour)
     OVERFLOW = 2  # some signal left its Q format and was saturated (see Diag.counts)
     BAD_INPUT = 3  # an encoder count was not a uint24; it was masked to 24 bits
+    BAD_CONFIG = 4  # the configuration failed check_config (fm_config_check): 0 V out, no law run
 
 
 # Module-level aliases (C: the enum constants): the step returns these without an
@@ -78,6 +80,7 @@ _OK = Status.OK
 _SUPPLY_LIMIT = Status.SUPPLY_LIMIT
 _OVERFLOW = Status.OVERFLOW
 _BAD_INPUT = Status.BAD_INPUT
+_BAD_CONFIG = Status.BAD_CONFIG
 
 
 class EsoChannel:
@@ -238,6 +241,7 @@ class FmController:
 
     __slots__ = (
         "cfg",
+        "cfg_err",
         "dc_l",
         "dc_r",
         "diag",
@@ -291,6 +295,9 @@ class FmController:
 
     def __init__(self, cfg: FixedConfig) -> None:
         self.cfg = cfg
+        # C fm_init: the config's check (firmware_model.config.check_config); non-zero, and
+        # every step puts out 0 V with BAD_CONFIG
+        self.cfg_err = check_config(cfg)
         self.diag = Diag(N_SIGNALS)
         self.eso_v = EsoChannel()
         self.eso_w = EsoChannel()
@@ -460,6 +467,11 @@ class FmController:
         cfg = self.cfg
         d = self.diag
         d.tick_events = 0
+        if self.cfg_err:  # a configuration check_config refused: motors off
+            self.u_r = 0
+            self.u_l = 0
+            self.saturated = False
+            return _BAD_CONFIG
         bad = (enc_r >> 24) | (enc_l >> 24)  # non-zero for > 2^24 - 1 and for negatives
         enc_r &= MASK24
         enc_l &= MASK24

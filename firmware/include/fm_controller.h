@@ -25,7 +25,8 @@ typedef enum {
     FM_OK = 0,           /* normal tick */
     FM_SUPPLY_LIMIT = 1, /* a wheel voltage was clamped to +/- supply (designed behaviour) */
     FM_OVERFLOW = 2,     /* some signal left its Q format and was saturated (see diag.counts) */
-    FM_BAD_INPUT = 3     /* an encoder count was not a uint24; it was masked to 24 bits */
+    FM_BAD_INPUT = 3,    /* an encoder count was not a uint24; it was masked to 24 bits */
+    FM_BAD_CONFIG = 4    /* the bound configuration failed fm_config_check: 0 V out, no law run */
 } fm_status_t;
 
 /* The integer configuration (Python: firmware_model.config.FixedConfig), field by field. */
@@ -161,7 +162,53 @@ typedef struct {
     bool saturated;
     bool started;
     bool eso_started;
+    uint8_t cfg_err;   /* fm_config_check of cfg at fm_init (fm_cfg_err_t); non-zero: fm_step idles */
 } fm_state_t;
+
+/* fm_config_check's verdict: FM_CFG_OK, or the first field (in struct order) outside the
+ * range the integer code is defined for (Python: firmware_model.config.CONFIG_CHECKS, same
+ * numbers; docs/FIRMWARE.md lists each range). */
+typedef enum {
+    FM_CFG_OK = 0,
+    FM_CFG_INNER_PER_OUTER = 1, /* [1, 65535] */
+    FM_CFG_OUTER_HZ = 2,        /* >= 1 */
+    FM_CFG_KV = 3,              /* scale: mant [2^30, 2^31), lsh <= 7, rsh <= 62, not both */
+    FM_CFG_KW = 4,
+    FM_CFG_KDS = 5,
+    FM_CFG_KDTH = 6,
+    FM_CFG_D_Q30 = 7,           /* [0, 2^30] (d in [0, 1] m) */
+    FM_CFG_K1_Q21 = 8,          /* >= 0 */
+    FM_CFG_K2_Q21 = 9,
+    FM_CFG_K3_Q21 = 10,
+    FM_CFG_T_Q31 = 11,          /* round(2^31 / (inner_per_outer outer_hz)), >= 1 */
+    FM_CFG_BETA1_Q16 = 12,      /* >= 0 */
+    FM_CFG_BETA2T_Q21 = 13,
+    FM_CFG_B0V_Q24 = 14,        /* >= 1 */
+    FM_CFG_B0W_Q24 = 15,
+    FM_CFG_ESO_DELTA_Q24 = 16,  /* [1, 10 2^24] */
+    FM_CFG_ESO_DINV = 17,       /* scale with lsh = 0, rsh in [1, 62] */
+    FM_CFG_H1_Q21 = 18,         /* >= 0 */
+    FM_CFG_H2_Q21 = 19,
+    FM_CFG_H3_Q20 = 20,
+    FM_CFG_SMC_DELTA_Q24 = 21,
+    FM_CFG_SMC_DINV = 22,
+    FM_CFG_ILIM_Q27 = 23,       /* >= 0 */
+    FM_CFG_INV_B0V_Q24 = 24,    /* >= 1, b0v inv_b0v within 2^48 (1 +- 1/32) */
+    FM_CFG_INV_B0W_Q24 = 25,
+    FM_CFG_SUPPLY_Q21 = 26,     /* [0, 511 2^21] */
+    FM_CFG_PLL_A_Q30 = 27,      /* [0, 2^30], >= 1 with est_pll */
+    FM_CFG_PLL_B_Q30 = 28,
+    FM_CFG_KV_EST = 29,         /* scale, as kv */
+    FM_CFG_KW_EST = 30,
+    FM_CFG_BL_Q24 = 31,         /* [0, 10 2^24] */
+    FM_CFG_H3BL_Q21 = 32        /* >= 0 */
+} fm_cfg_err_t;
+
+/* Range-check every field of cfg (pure; no state). A configuration that fails would make
+ * an undefined shift (a scale's rsh = 0 where the code rounds by rsh - 1), stall the
+ * outer loop (inner_per_outer = 0) or run a law with a sign or a time step it was not
+ * designed for. fm_init calls it; a parameter commit must too. */
+fm_cfg_err_t fm_config_check(const fm_config_t *cfg);
 
 /* x1hat = x2hat = 0 and the intermediates (the model's EsoChannel.reset). */
 void fm_eso_reset(fm_eso_t *ch);
@@ -175,9 +222,11 @@ void fm_pll_reset(fm_pll_t *ch);
 /* Zero every saturation counter (the model's Diag.reset). */
 void fm_diag_reset(fm_diag_t *d);
 
-/* Bind a state to its configuration (kept by pointer: cfg must outlive st) and reset it
- * to the origin with zero counts. */
-void fm_init(fm_state_t *st, const fm_config_t *cfg);
+/* Bind a state to its configuration (kept by pointer: cfg must outlive st), check it
+ * (fm_config_check, kept in st->cfg_err) and reset the state to the origin with zero
+ * counts. Returns the check's verdict: with anything but FM_CFG_OK every fm_step puts out
+ * 0 V and returns FM_BAD_CONFIG (the motors stay off; the caller reports the code). */
+fm_cfg_err_t fm_init(fm_state_t *st, const fm_config_t *cfg);
 
 /* Start from the COM pose x0, y0 (Q11.20 [m]), theta0 = th0_turns + th0_frac48 2^-48 turn
  * (th0_frac48 is taken modulo 2^48) and the current counts (taken modulo 2^24). Odometry

@@ -124,10 +124,136 @@ void fm_diag_reset(fm_diag_t *d)
     d->total = 0u;
 }
 
-void fm_init(fm_state_t *st, const fm_config_t *cfg)
+/* A normalised scale: mant in [2^30, 2^31), at most one shift, lsh <= max_lsh, rsh <= 62
+ * (need_rsh: the fal's linear branch rounds by rsh - 1, so rsh >= 1 and lsh = 0). */
+static bool fm_scale_ok(fm_scale_t k, uint8_t max_lsh, bool need_rsh)
 {
+    if (k.mant < ((int32_t)1 << 30) || (k.lsh != 0u && k.rsh != 0u) || k.lsh > max_lsh || k.rsh > 62u) {
+        return false;
+    }
+    return !need_rsh || k.rsh >= 1u;
+}
+
+/* 1 / b0 is stored apart from b0: their product must be 2^48 to within 1/32. */
+static bool fm_inverse_ok(int32_t b0_q24, int32_t inv_q24)
+{
+    int64_t p = (int64_t)b0_q24 * inv_q24;
+    int64_t one = (int64_t)1 << 48;
+    return inv_q24 >= 1 && p >= one - (one >> 5) && p <= one + (one >> 5);
+}
+
+fm_cfg_err_t fm_config_check(const fm_config_t *cfg)
+{
+    const int32_t vel_hi = 10 * ((int32_t)1 << 24); /* 10 in Q7.24 */
+    uint64_t p;
+    if (cfg->inner_per_outer < 1u || cfg->inner_per_outer > 65535u) {
+        return FM_CFG_INNER_PER_OUTER;
+    }
+    if (cfg->outer_hz < 1) {
+        return FM_CFG_OUTER_HZ;
+    }
+    if (!fm_scale_ok(cfg->kv, 7u, false)) {
+        return FM_CFG_KV;
+    }
+    if (!fm_scale_ok(cfg->kw, 7u, false)) {
+        return FM_CFG_KW;
+    }
+    if (!fm_scale_ok(cfg->kds, 7u, false)) {
+        return FM_CFG_KDS;
+    }
+    if (!fm_scale_ok(cfg->kdth, 7u, false)) {
+        return FM_CFG_KDTH;
+    }
+    if (cfg->d_q30 < 0 || cfg->d_q30 > ((int32_t)1 << 30)) {
+        return FM_CFG_D_Q30;
+    }
+    if (cfg->k1_q21 < 0) {
+        return FM_CFG_K1_Q21;
+    }
+    if (cfg->k2_q21 < 0) {
+        return FM_CFG_K2_Q21;
+    }
+    if (cfg->k3_q21 < 0) {
+        return FM_CFG_K3_Q21;
+    }
+    /* T = 1 / inner_hz rounded half up in Q0.31: floor((2^32 + P) / 2P), P = N outer_hz */
+    p = (uint64_t)cfg->inner_per_outer * (uint64_t)cfg->outer_hz;
+    if (cfg->t_q31 < 1 || (uint64_t)cfg->t_q31 != (((uint64_t)1 << 32) + p) / (2u * p)) {
+        return FM_CFG_T_Q31;
+    }
+    if (cfg->beta1_q16 < 0) {
+        return FM_CFG_BETA1_Q16;
+    }
+    if (cfg->beta2t_q21 < 0) {
+        return FM_CFG_BETA2T_Q21;
+    }
+    if (cfg->b0v_q24 < 1) {
+        return FM_CFG_B0V_Q24;
+    }
+    if (cfg->b0w_q24 < 1) {
+        return FM_CFG_B0W_Q24;
+    }
+    if (cfg->eso_delta_q24 < 1 || cfg->eso_delta_q24 > vel_hi) {
+        return FM_CFG_ESO_DELTA_Q24;
+    }
+    if (!fm_scale_ok(cfg->eso_dinv, 0u, true)) {
+        return FM_CFG_ESO_DINV;
+    }
+    if (cfg->h1_q21 < 0) {
+        return FM_CFG_H1_Q21;
+    }
+    if (cfg->h2_q21 < 0) {
+        return FM_CFG_H2_Q21;
+    }
+    if (cfg->h3_q20 < 0) {
+        return FM_CFG_H3_Q20;
+    }
+    if (cfg->smc_delta_q24 < 1 || cfg->smc_delta_q24 > vel_hi) {
+        return FM_CFG_SMC_DELTA_Q24;
+    }
+    if (!fm_scale_ok(cfg->smc_dinv, 0u, true)) {
+        return FM_CFG_SMC_DINV;
+    }
+    if (cfg->ilim_q27 < 0) {
+        return FM_CFG_ILIM_Q27;
+    }
+    if (!fm_inverse_ok(cfg->b0v_q24, cfg->inv_b0v_q24)) {
+        return FM_CFG_INV_B0V_Q24;
+    }
+    if (!fm_inverse_ok(cfg->b0w_q24, cfg->inv_b0w_q24)) {
+        return FM_CFG_INV_B0W_Q24;
+    }
+    if (cfg->supply_q21 < 0 || cfg->supply_q21 > 511 * ((int32_t)1 << 21)) {
+        return FM_CFG_SUPPLY_Q21;
+    }
+    if (cfg->pll_a_q30 < (cfg->est_pll ? 1 : 0) || cfg->pll_a_q30 > ((int32_t)1 << 30)) {
+        return FM_CFG_PLL_A_Q30;
+    }
+    if (cfg->pll_b_q30 < (cfg->est_pll ? 1 : 0) || cfg->pll_b_q30 > ((int32_t)1 << 30)) {
+        return FM_CFG_PLL_B_Q30;
+    }
+    if (!fm_scale_ok(cfg->kv_est, 7u, false)) {
+        return FM_CFG_KV_EST;
+    }
+    if (!fm_scale_ok(cfg->kw_est, 7u, false)) {
+        return FM_CFG_KW_EST;
+    }
+    if (cfg->bl_q24 < 0 || cfg->bl_q24 > vel_hi) {
+        return FM_CFG_BL_Q24;
+    }
+    if (cfg->h3bl_q21 < 0) {
+        return FM_CFG_H3BL_Q21;
+    }
+    return FM_CFG_OK;
+}
+
+fm_cfg_err_t fm_init(fm_state_t *st, const fm_config_t *cfg)
+{
+    fm_cfg_err_t err = fm_config_check(cfg);
     st->cfg = cfg;
+    st->cfg_err = (uint8_t)err;
     fm_reset(st, 0, 0, 0, 0, 0u, 0u);
+    return err;
 }
 
 /* Heading rounded to BAM32: (th_frac + 2^15) >> 16, low 32 bits (th_frac may be any int64
@@ -304,6 +430,12 @@ fm_status_t fm_step(fm_state_t *st, uint32_t enc_r, uint32_t enc_l)
     bool sat;
     bool sat_prev;
     d->tick_events = 0u;
+    if (st->cfg_err != 0u) { /* a configuration fm_config_check refused: motors off */
+        st->u_r = 0;
+        st->u_l = 0;
+        st->saturated = false;
+        return FM_BAD_CONFIG;
+    }
     enc_r &= FM_MASK24;
     enc_l &= FM_MASK24;
     /* 1. wrap-safe count differences, then the wheel-speed estimate */

@@ -23,9 +23,10 @@ RUNTIME_MODULES = (
     "sin_table_q30",
     "controller",
     "instrument",
+    "config_check",
 )
 BANNED_MODULES = {"math", "cmath", "numpy", "decimal", "fractions", "statistics", "random", "sim", "hil"}
-ALLOWED_IMPORTS = {"__future__", "enum", "firmware_model"}
+ALLOWED_IMPORTS = {"__future__", "enum", "typing", "firmware_model"}
 # Functions called every tick: they must not build containers (C: no malloc, no VLAs).
 STEP_FUNCTIONS = {
     "step",
@@ -79,7 +80,7 @@ def runtime_violations(source: str) -> list[str]:
             elif node.module in {"firmware_model.config", "firmware_model.boundary"}:
                 # config types only (annotations); the quantizer itself is build time
                 names = {a.name for a in node.names}
-                if node.module == "firmware_model.boundary" or names - {"FixedConfig"}:
+                if node.module == "firmware_model.boundary" or names - {"FixedConfig", "Scale"}:
                     out.append(f"{node.lineno}: runtime imports build-time {node.module}")
     for fn in ast.walk(tree):
         if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)) and fn.name in STEP_FUNCTIONS:

@@ -32,15 +32,20 @@ static void board_apply(int32_t u_r_q21, int32_t u_l_q21, fm_status_t status)
 
 static fm_state_t fm_port_state;
 
-/* Once at start-up, with the robot's configuration and start pose. */
-void fm_port_start(const fm_config_t *cfg, int32_t x0_q20, int32_t y0_q20, int64_t th0_frac48, int32_t th0_turns);
-void fm_port_start(const fm_config_t *cfg, int32_t x0_q20, int32_t y0_q20, int64_t th0_frac48, int32_t th0_turns)
+/* Once at start-up, with the robot's configuration and start pose. Returns
+ * fm_config_check's verdict: anything but FM_CFG_OK means the controller will only put
+ * out 0 V (FM_BAD_CONFIG) until a valid configuration is bound; report the code. */
+fm_cfg_err_t fm_port_start(const fm_config_t *cfg, int32_t x0_q20, int32_t y0_q20, int64_t th0_frac48,
+                           int32_t th0_turns);
+fm_cfg_err_t fm_port_start(const fm_config_t *cfg, int32_t x0_q20, int32_t y0_q20, int64_t th0_frac48,
+                           int32_t th0_turns)
 {
     uint32_t er;
     uint32_t el;
-    fm_init(&fm_port_state, cfg);
+    fm_cfg_err_t err = fm_init(&fm_port_state, cfg);
     board_read_counts(&er, &el);
     fm_reset(&fm_port_state, x0_q20, y0_q20, th0_frac48, th0_turns, er, el);
+    return err;
 }
 
 /* Every inner tick (timer interrupt). */

@@ -28,12 +28,16 @@ int main(void)
     static int64_t words[FM_STATE_WORDS];
     int32_t cw[FM_CONFIG_WORDS];
     int64_t x0, y0, frac, turns, er0, el0, n, k;
+    fm_cfg_err_t cfg_err;
     unsigned i;
     for (i = 0u; i < FM_CONFIG_WORDS; i++) {
         cw[i] = (int32_t)read_i64();
     }
     fm_config_from_words(&cfg, cw);
-    fm_init(&st, &cfg);
+    cfg_err = fm_init(&st, &cfg);
+    if (cfg_err != FM_CFG_OK) { /* replayed as the model does it: every tick FM_BAD_CONFIG, 0 V */
+        fprintf(stderr, "fm_replay: configuration rejected (fm_config_check %d)\n", (int)cfg_err);
+    }
     x0 = read_i64();
     y0 = read_i64();
     frac = read_i64();

@@ -682,6 +682,7 @@ static int load_setup(const char *path)
     unsigned i;
     long k;
     long long v;
+    fm_cfg_err_t cfg_err;
     if (f == NULL) {
         fprintf(stderr, "fm_can_node: --setup %s: %s\n", path, strerror(errno));
         return -1;
@@ -710,7 +711,12 @@ static int load_setup(const char *path)
     }
     fclose(f);
     fm_config_from_words(&cfg, cw);
-    fm_init(&fm, &cfg);
+    cfg_err = fm_init(&fm, &cfg);
+    if (cfg_err != FM_CFG_OK) {
+        fprintf(stderr, "fm_can_node: --setup %s: configuration rejected (fm_config_check %d, docs/FIRMWARE.md)\n",
+                path, (int)cfg_err);
+        return -1;
+    }
     return 0;
 bad:
     fprintf(stderr, "fm_can_node: --setup %s: malformed (see hil.c_node.write_setup)\n", path);
