@@ -63,11 +63,16 @@ CHECKS: dict[str, str | None] = {
                "than 10 % away from the float one and farther from it than the floor run's max position deviation "
                "(float against itself, start moved by 1 um)",
     "firmware build": None,
+    "firmware cycles": "a whole-run replay in QEMU was not bit-exact with the model (`all_bit_exact` false)",
     "faults": "a fault case failed its asserted bound (`all_passed` false)",
     "conformance": "a case that ran failed its bound (`all_passed` false); cases not run (a real bus without the "
                    "plant link, messages the protocol does not have yet) do not fail it",
     "firmware report": "the C is not bit-exact with the model on the host or on the Cortex-M4 "
-                       "(`c_bit_exact` / `m4_bit_exact` false), with or without --json",
+                       "(`c_bit_exact` / `m4_bit_exact` false), at one of the optimisation levels "
+                       "(`opt_levels_bit_exact` short of `opt_levels_checked`), or under the sanitizers "
+                       "(`sanitizers_clean` false); or a MISRA finding outside the deviation record, or a "
+                       "record entry that matches nothing (`misra_findings` / `misra_stale_deviations` "
+                       "non-zero), with or without --json",
     "log inspect": "the log has no frame of the node (every frame another node's, or none: nothing of it was seen), "
                    "a frame of the node failed a check (CRC, DLC, counter), a message had a cycle-time gap, or a "
                    "finding on the nodes' behaviour (DriveIdentity/DriveConstants changed without a reboot, a "

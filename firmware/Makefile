@@ -4,6 +4,11 @@
 #                replay harnesses (need $(BUILD)/m4/trace_replay.c and trace_bench.c, written
 #                by `ddmr firmware build`)
 #   make blank   compiles the blank port (the integrator's starting point)
+#   make opt     the host trace runner at -O0, -Os and -O3 (fm_replay is -O2): the report
+#                replays the same traces through each (docs/FIRMWARE.md)
+#   make m4stack the controller's objects for the Cortex-M4 with -fstack-usage and
+#                -fcallgraph-info=su (.su/.ci beside them: firmware.stack reads the worst path)
+#   M4OPT=-Os    the Cortex-M4 images at another optimisation level (default -O2)
 #   make socketcan  the Linux SocketCAN controller node (needs PROTO=<dir of `ddmr protocol export`>)
 #   make drive   the drive-side protocol kit: host library (plain and UBSan), its blank port and
 #                Cortex-M4 objects (needs PROTO, as socketcan)
@@ -26,12 +31,13 @@ HOST := $(BUILD)/host
 M4 := $(BUILD)/m4
 # -fno-tree-loop-distribute-patterns: keeps GCC from turning mini_libc's memset loop into
 # a call to memset itself.
-M4FLAGS := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft -O2 -ffreestanding -fno-common \
+M4OPT ?= -O2
+M4FLAGS := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft $(M4OPT) -ffreestanding -fno-common \
 	-ffunction-sections -fdata-sections -fno-tree-loop-distribute-patterns
 M4LINK := -nostdlib -Wl,--gc-sections -Tport/mps2-an386/mps2_an386.ld
 M4PORT := port/mps2-an386/startup.c port/mps2-an386/semihost.c port/mps2-an386/mini_libc.c
 
-.PHONY: all host m4 blank socketcan drive stm32g431 conformance clean
+.PHONY: all host opt m4 m4stack blank socketcan drive stm32g431 conformance clean
 all: host m4 blank
 
 host: $(HOST)/libfm.so $(HOST)/fm_replay $(HOST)/fm_replay_san
@@ -49,7 +55,24 @@ $(HOST)/fm_replay_san: $(CORE) $(REPLAY) port/host/fm_replay_main.c $(HDRS)
 	$(CC) $(WARN) $(INC) -O1 -g -fsanitize=undefined,address -fno-sanitize-recover=all \
 		-fno-omit-frame-pointer -o $@ $(CORE) $(REPLAY) port/host/fm_replay_main.c
 
+# The same runner at the other optimisation levels the report checks bit-exact.
+OPT_LEVELS := O0 Os O3
+OPT_RUNNERS := $(foreach o,$(OPT_LEVELS),$(HOST)/fm_replay_$(o))
+opt: $(OPT_RUNNERS)
+
+$(OPT_RUNNERS): $(HOST)/fm_replay_%: $(CORE) $(REPLAY) port/host/fm_replay_main.c $(HDRS)
+	@mkdir -p $(dir $@)
+	$(CC) $(WARN) $(INC) -$* -o $@ $(CORE) $(REPLAY) port/host/fm_replay_main.c
+
 m4: $(M4)/fm_m4.elf $(M4)/fm_m4_replay.elf $(M4)/fm_m4_bench.elf
+
+# Per-function stack frames and the call graph of the controller on the Cortex-M4, at M4OPT.
+STACK_OBJS := $(patsubst src/%.c,$(M4)/stack/%.o,$(CORE))
+m4stack: $(STACK_OBJS)
+
+$(STACK_OBJS): $(M4)/stack/%.o: src/%.c $(HDRS)
+	@mkdir -p $(dir $@)
+	$(ARMCC) $(WARN) $(INC) $(M4FLAGS) -fstack-usage -fcallgraph-info=su -c -o $@ $<
 
 # The controller image: startup, a tick loop, the controller and its configuration.
 # Its sizes are the report's.

@@ -47,6 +47,10 @@ class Artefacts:
     def host_replay_san(self) -> Path:
         return self.build_dir / "host" / "fm_replay_san"
 
+    def host_replay_at(self, level: str) -> Path:
+        """The trace runner at -O<level> (`make opt`; O2 is host_replay itself)."""
+        return self.host_replay if level == "O2" else self.build_dir / "host" / f"fm_replay_{level}"
+
     @property
     def m4_elf(self) -> Path:
         return self.build_dir / "m4" / "fm_m4.elf"

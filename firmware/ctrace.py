@@ -10,10 +10,12 @@ library only; host side.
 
 from __future__ import annotations
 
+import dataclasses
+import random
 from dataclasses import dataclass
 
 from firmware.cbind import config_words, model_state_words, words_digest
-from firmware_model.config import FixedConfig
+from firmware_model.config import PAPER_PARAMS, FixedConfig, quantize_config
 from firmware_model.controller import FmController
 
 Ref = tuple[int, int, int, int, int]  # x_r Q11.20, y_r Q11.20, th_r BAM32, v_r Q7.24, w_r Q7.24
@@ -80,3 +82,29 @@ def parse_runner_output(text: str) -> list[TickOut]:
         a, b, c, d = line.split()
         out.append((int(a), int(b), int(c), int(d, 16)))
     return out
+
+
+def extreme_trace(seed: int = 12) -> Trace:
+    """4,000 ticks at the edges: counts that jump +/- 2^23 and that are not uint24 (every
+    97th tick), reference words at int32/uint32 extremes, the start pose at its extremes,
+    512 counts per revolution (the tests, the sanitizer and optimisation-level replays).
+    It reaches the saturating (OVERFLOW) and the BAD_INPUT branches."""
+    rnd = random.Random(seed)
+    edges = [-(1 << 31), -(1 << 31) + 1, -1, 0, 1, (1 << 31) - 1]
+    cfg = quantize_config(dataclasses.replace(PAPER_PARAMS, encoder_cpr=512))
+    enc, refs = [], []
+    er = el = 0
+    for k in range(4000):
+        if k % 97 == 0:
+            w = (rnd.getrandbits(32), rnd.getrandbits(32))  # not uint24: BAD_INPUT
+        else:
+            er = (er + rnd.choice([rnd.randint(-500, 500), -(1 << 23), (1 << 23) - 1])) & 0xFFFFFF
+            el = (el + rnd.choice([rnd.randint(-500, 500), -(1 << 23), (1 << 23) - 1])) & 0xFFFFFF
+            w = (er, el)
+        enc.append(w)
+        pick = rnd.choice(edges) if k % 3 else rnd.randint(-(1 << 31), (1 << 31) - 1)
+        refs.append((pick, rnd.choice(edges), rnd.choice([0x80000000, 0x7FFFFFFF, rnd.getrandbits(32)]),
+                     rnd.choice(edges), rnd.randint(-(1 << 31), (1 << 31) - 1)))
+    reset = Reset(x0_q20=-(1 << 31), y0_q20=(1 << 31) - 1, th0_frac48=(1 << 48) - 3,
+                  th0_turns=(1 << 31) - 1, enc_r0=0xFFFFFF, enc_l0=0)
+    return Trace(cfg=cfg, reset=reset, enc=tuple(enc), refs=tuple(refs))

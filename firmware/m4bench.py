@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import bisect
 import re
 import subprocess
 import tempfile
@@ -27,6 +28,7 @@ from pathlib import Path
 QEMU = "qemu-system-arm"
 QEMU_ARGS = ("-M", "mps2-an386", "-nographic", "-semihosting-config", "enable=on,target=native")
 PIPELINE_REFILL = 2
+TB_PAGE_BYTES = 1024  # QEMU's target page on Arm M-profile: a translation block never crosses one
 DIV_CYCLES = 12
 
 _FLOAT_RE = re.compile(r"^(__aeabi_[fd]\w*|__aeabi_\w*2[fd]|__\w*[sd]f\d?|__\w*[sd]f2\w*)$")
@@ -131,6 +133,23 @@ class TickCost:
     tick: int
     instructions: int
     cycles: int
+    # estimated cycles per function the tick executed in (by the symbol holding each pc;
+    # an inlined callee counts as its caller), the bracket's own calibration left out
+    by_function: tuple[tuple[str, int], ...] = ()
+
+
+def function_ranges(elf: Path) -> list[tuple[int, int, str]]:
+    """(start, end, name) of every sized function symbol (Thumb bit cleared), by address."""
+    res = _run(["arm-none-eabi-nm", "-S", "--defined-only", str(elf)], timeout=30)
+    if res.returncode != 0:
+        raise M4Error(res.stderr.strip())
+    out = []
+    for line in res.stdout.splitlines():
+        parts = line.split()
+        if len(parts) == 4 and parts[2] in ("T", "t", "W", "w"):
+            start = int(parts[0], 16) & ~1
+            out.append((start, start + int(parts[1], 16), parts[3]))
+    return sorted(out)
 
 
 def _symbol_address(elf: Path, name: str) -> int:
@@ -173,18 +192,157 @@ def tick_costs(elf: Path, *, timeout: float = 300.0) -> list[TickCost]:
     if len(regions) < 2:
         raise M4Error(f"{elf}: no bracketed ticks in the execution log")
 
-    def cost(a: int, b: int) -> tuple[int, int]:
+    ranges = function_ranges(elf)
+    starts = [r[0] for r in ranges]
+
+    def owner(pc: int) -> str:
+        i = bisect.bisect_right(starts, pc) - 1
+        return ranges[i][2] if i >= 0 and pc < ranges[i][1] else "?"
+
+    def cost(a: int, b: int) -> tuple[int, int, dict[str, int]]:
         cyc = 0
+        per: dict[str, int] = {}
         for k in range(a, b):
             ins = code.get(pcs[k])
             if ins is None:
                 raise M4Error(f"executed pc 0x{pcs[k]:x} not in the disassembly")
-            cyc += insn_cycles(ins, pcs[k + 1] != pcs[k] + ins.size)
-        return b - a, cyc
+            c = insn_cycles(ins, pcs[k + 1] != pcs[k] + ins.size)
+            cyc += c
+            fn = owner(pcs[k])
+            per[fn] = per.get(fn, 0) + c
+        return b - a, cyc, per
 
-    cal_i, cal_c = cost(*regions[0])
+    cal_i, cal_c, cal_f = cost(*regions[0])
     out = []
     for t, (a, b) in enumerate(regions[1:]):
-        ni, nc = cost(a, b)
-        out.append(TickCost(tick=t, instructions=ni - cal_i, cycles=nc - cal_c))
+        ni, nc, per = cost(a, b)
+        for fn, c in cal_f.items():
+            per[fn] = per.get(fn, 0) - c
+        fns = tuple(sorted(((fn, c) for fn, c in per.items() if c), key=lambda x: (-x[1], x[0])))
+        out.append(TickCost(tick=t, instructions=ni - cal_i, cycles=nc - cal_c, by_function=fns))
     return out
+
+
+_PC_WRITERS = ("pop", "ldm", "ldmia", "ldmdb", "ldr", "mov", "add")
+
+
+def _ends_block(ins: Insn) -> bool:
+    """True for an instruction after which QEMU ends a translation block: a branch or a
+    write to pc, a breakpoint (semihosting) or a supervisor call."""
+    m = _base(ins.mnemonic)
+    if m in ("b", "bl", "bx", "blx", "cbz", "cbnz", "bkpt", "svc", "tbb", "tbh") or (
+            m.startswith("b") and m[1:] in _CONDS):
+        return True
+    if m.startswith(_PC_WRITERS):
+        ops = ins.operands
+        return ("{" in ops and "pc" in ops.split("}")[0]) or ops.startswith("pc")
+    return False
+
+
+@dataclass(frozen=True)
+class _Block:
+    insns: int
+    cycles_fallthrough: int  # the last instruction not taken
+    cycles_taken: int
+    fallthrough: int  # pc after the last instruction
+    owner: str
+
+
+def tick_costs_blocks(elf: Path, *, timeout: float = 1800.0) -> list[TickCost]:
+    """tick_costs for a whole run: QEMU logs translation blocks (-d exec,nochain, no
+    -singlestep), streamed through a FIFO and never stored, and each block is expanded to its
+    instructions from the disassembly (it runs from its start to the first branch or pc
+    write). Same figures as tick_costs, far less log: every tick of a 60 s replay."""
+    import os
+    import threading
+
+    begin = _symbol_address(elf, "fm_bench_begin")
+    end = _symbol_address(elf, "fm_bench_end")
+    code = disassemble(elf)
+    ranges = function_ranges(elf)
+    starts = [r[0] for r in ranges]
+
+    def owner(pc: int) -> str:
+        i = bisect.bisect_right(starts, pc) - 1
+        return ranges[i][2] if i >= 0 and pc < ranges[i][1] else "?"
+
+    blocks: dict[int, _Block] = {}
+
+    def block(pc0: int) -> _Block:
+        pc = pc0
+        cyc = 0
+        n = 0
+        page = pc0 // TB_PAGE_BYTES
+        while True:
+            ins = code.get(pc)
+            if ins is None:
+                raise M4Error(f"executed pc 0x{pc:x} not in the disassembly")
+            n += 1
+            nxt = pc + ins.size
+            nxt_ins = code.get(nxt)
+            # QEMU ends a block at a branch, and before an instruction that starts on or
+            # reaches into the next page
+            last_byte = nxt + (nxt_ins.size if nxt_ins else 2) - 1
+            if _ends_block(ins) or last_byte // TB_PAGE_BYTES != page:
+                b = _Block(n, cyc + insn_cycles(ins, False), cyc + insn_cycles(ins, True), nxt, owner(pc0))
+                blocks[pc0] = b
+                return b
+            cyc += insn_cycles(ins, False)
+            pc = nxt
+
+    out: list[TickCost] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        fifo = Path(tmp) / "exec.fifo"
+        os.mkfifo(fifo)
+        cmd = [QEMU, *QEMU_ARGS, "-d", "exec,nochain", "-D", str(fifo), "-kernel", str(elf)]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        tail: list[str] = []
+        reader = threading.Thread(target=lambda: tail.append(proc.stdout.read() if proc.stdout else ""), daemon=True)
+        reader.start()
+        timer = threading.Timer(timeout, proc.kill)
+        timer.start()
+        try:
+            inside = False
+            prev: _Block | None = None
+            ni = nc = 0
+            per: dict[str, int] = {}
+            calib: tuple[int, int, dict[str, int]] | None = None
+            with fifo.open() as fh:
+                for line in fh:
+                    mt = _TRACE_RE.match(line)
+                    if mt is None:
+                        continue
+                    pc = int(mt.group(1), 16)
+                    if prev is not None:  # the previous block's last instruction: taken?
+                        c = prev.cycles_fallthrough if pc == prev.fallthrough else prev.cycles_taken
+                        ni += prev.insns
+                        nc += c
+                        per[prev.owner] = per.get(prev.owner, 0) + c
+                        prev = None
+                    if pc == end and inside:
+                        inside = False
+                        if calib is None:
+                            calib = (ni, nc, per)
+                        else:
+                            fn = dict(per)
+                            for k, v in calib[2].items():
+                                fn[k] = fn.get(k, 0) - v
+                            fns = tuple(sorted(((k, v) for k, v in fn.items() if v), key=lambda x: (-x[1], x[0])))
+                            out.append(TickCost(tick=len(out), instructions=ni - calib[0], cycles=nc - calib[1],
+                                                by_function=fns))
+                    if pc == begin:
+                        inside = True
+                        ni = nc = 0
+                        per = {}
+                    if inside:
+                        prev = blocks.get(pc) or block(pc)
+        finally:
+            rc = proc.wait()
+            timer.cancel()
+            reader.join(timeout=10)
+    if rc != 0:
+        raise M4Error(f"replay exited {rc}: {''.join(tail).strip()[-300:]}")
+    if not out:
+        raise M4Error(f"{elf}: no bracketed ticks in the execution log")
+    return out
+

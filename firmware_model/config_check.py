@@ -8,10 +8,7 @@ builds, so a scenario the C would refuse is refused at build time, by field.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from firmware_model.config import FixedConfig, Scale
+from firmware_model.fixed_config import FixedConfig, Scale
 
 # fm_config_check (C: fm_cfg_err_t): (code, fm_config_t field, the range it must be in),
 # checked in this order; the first field outside its range is the verdict. The ranges are
@@ -30,7 +27,7 @@ CONFIG_CHECKS: tuple[tuple[int, str, str], ...] = (
     (8, "k1_q21", ">= 0"),
     (9, "k2_q21", ">= 0"),
     (10, "k3_q21", ">= 0"),
-    (11, "t_q31", "round(2^31 / (inner_per_outer outer_hz)) (T = 1/inner_hz in Q0.31), >= 1"),
+    (11, "t_q31", "round(2^31 / P) with P = inner_per_outer outer_hz = inner_hz in [2, 2^31] (T = 1/inner_hz, Q0.31)"),
     (12, "beta1_q16", ">= 0"),
     (13, "beta2t_q21", ">= 0"),
     (14, "b0v_q24", ">= 1"),
@@ -83,7 +80,7 @@ def check_config(c: FixedConfig) -> int:
         c.k1_q21 >= 0,
         c.k2_q21 >= 0,
         c.k3_q21 >= 0,
-        p >= 1 and c.t_q31 >= 1 and c.t_q31 == ((1 << 32) + p) // (2 * p),  # p >= 1 once 1 and 2 hold
+        2 <= p <= 1 << 31 and 1 <= c.t_q31 <= 1 << 30 and c.t_q31 == ((1 << 32) + p) // (2 * p),
         c.beta1_q16 >= 0,
         c.beta2t_q21 >= 0,
         c.b0v_q24 >= 1,

@@ -13,19 +13,31 @@ instruction trace). `firmware_report` runs the checks and returns the figures:
   (firmware.m4bench: Cortex-M4 instruction timings) per tick over the bench window,
   worst tick and mean, and the share of a 168 MHz core at the scenario's rates (the
   default gain preset, quiet); the inner step's cycles again with the paper preset (its
-  sgn(s) is the other branch of the switching term), from a bench image of its own.
+  sgn(s) is the other branch of the switching term), from a bench image of its own;
+- opt_levels_bit_exact: the optimisation levels (of OPT_LEVELS) at which both the host
+  trace runner (the recorded paper-a trace and firmware.ctrace's extreme trace) and the
+  Cortex-M4 replay image in QEMU give every tick's outputs and state digest of the model;
+- sanitizers_clean: the UBSan+ASan runner over the same two traces: exit 0, bit-exact;
+- inner_tick_stack_bytes: the deepest call chain below fm_tick on the Cortex-M4 at -O2
+  (GCC's -fstack-usage frames along its -fcallgraph-info graph, firmware.stack), and at -O0;
+- the drive kit's Cortex-M4 text (`ddmr firmware build` builds the kit too);
+- misra_*: cppcheck's MISRA C:2012 addon over the core and the kit against the deviation
+  record (firmware.misra): findings outside the record, findings it covers, its entries,
+  and entries that match nothing.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import subprocess
 import tempfile
 from pathlib import Path
 from typing import Any
 
 from common.errors import DdmrError
-from firmware import cbuild, cgen, m4bench
+from firmware import cbuild, cgen, ctrace, m4bench
 from firmware.c_controller import lockstep_closed_loop, record_closed_loop
+from firmware.stack import StackError, worst_path
 
 SCENARIOS = ("paper-a", "paper-b", "figure8")
 REPLAY_SCENARIO = "paper-a"
@@ -33,6 +45,8 @@ BENCH_PRESET = "paper"  # the second bench image's `[gains] preset`
 DURATION_S = 20.0
 BENCH_TICKS = 300
 CORE_HZ = 168_000_000
+OPT_LEVELS = ("O0", "O2", "Os", "O3")  # -O levels checked bit-exact (the images are -O2)
+STACK_ROOT = "fm_tick"
 
 
 class FirmwareError(DdmrError):
@@ -46,18 +60,97 @@ def _write_if_changed(path: Path, text: str) -> None:
 
 
 def build_all(build_dir: Path | None = None, *, duration_s: float = DURATION_S) -> cbuild.Artefacts:
-    """Host library, trace runners, blank port, and the Cortex-M4 images with a fresh trace
-    (the SocketCAN node is built apart, by hil.c_node.ensure_built: it also needs the
-    exported protocol C)."""
+    """Host library, trace runners (every OPT_LEVELS level), blank port, the drive kit, and
+    the Cortex-M4 images with a fresh trace (the SocketCAN node is built apart, by
+    hil.c_node.ensure_built: it also needs the exported protocol C)."""
+    art, _ = _build_with_trace(build_dir, duration_s)
+    return art
+
+
+def _build_with_trace(build_dir: Path | None, duration_s: float) -> tuple[cbuild.Artefacts, ctrace.Trace]:
     try:
-        art = cbuild.build(("host", "blank"), build_dir=build_dir)
+        art = cbuild.build(("host", "opt", "blank"), build_dir=build_dir)
+        cbuild.build_with_protocol("drive", build_dir=build_dir)
         tr = record_closed_loop(REPLAY_SCENARIO, duration_s)
         _write_if_changed(art.build_dir / "m4" / "trace_replay.c", cgen.render_trace_c(tr))
         bench = dataclasses.replace(tr, enc=tr.enc[:BENCH_TICKS], refs=tr.refs[:BENCH_TICKS])
         _write_if_changed(art.build_dir / "m4" / "trace_bench.c", cgen.render_trace_c(bench))
-        return cbuild.build(("m4",), build_dir=build_dir)
-    except cbuild.FirmwareBuildError as exc:
+        return cbuild.build(("m4", "m4stack"), build_dir=build_dir), tr
+    except (cbuild.FirmwareBuildError, OSError) as exc:
         raise FirmwareError(str(exc)) from exc
+
+
+def _runner_matches(exe: Path, tr: ctrace.Trace, want: list[ctrace.TickOut]) -> bool:
+    """The host trace runner exe over tr: exit 0 and every tick's outputs equal to want."""
+    res = subprocess.run([str(exe)], input=ctrace.render_text(tr), capture_output=True, text=True, check=False,
+                         timeout=600)
+    return res.returncode == 0 and ctrace.parse_runner_output(res.stdout) == want
+
+
+def _m4_replay_at(level: str, tr: ctrace.Trace, build_dir: Path | None) -> bool:
+    """The replay image built at -O<level> in its own tree (BUILD/m4-<level>): QEMU says
+    every tick of tr matched."""
+    root = cbuild.artefacts(build_dir).build_dir / f"m4-{level}"
+    _write_if_changed(root / "m4" / "trace_replay.c", cgen.render_trace_c(tr))
+    elf = root / "m4" / "fm_m4_replay.elf"
+    try:
+        cbuild.build((str(elf), f"M4OPT=-{level}"), build_dir=root)
+        rc, text = m4bench.run_replay(elf)
+    except (cbuild.FirmwareBuildError, m4bench.M4Error) as exc:
+        raise FirmwareError(str(exc)) from exc
+    return rc == 0 and f"ticks {len(tr.enc)} mismatches 0" in text
+
+
+def stack_figure(build_dir: Path | None, level: str) -> tuple[int, list[str]]:
+    """Worst-case stack below (and with) fm_tick on the Cortex-M4 at -O<level>, and its chain."""
+    root = cbuild.artefacts(build_dir)
+    if level != "O2":
+        root = cbuild.artefacts(root.build_dir / f"m4-{level}")
+        try:
+            cbuild.build(("m4stack", f"M4OPT=-{level}"), build_dir=root.build_dir)
+        except cbuild.FirmwareBuildError as exc:
+            raise FirmwareError(str(exc)) from exc
+    try:
+        path = worst_path(sorted((root.build_dir / "m4" / "stack").glob("*.ci")), STACK_ROOT)
+    except StackError as exc:
+        raise FirmwareError(str(exc)) from exc
+    return path.bytes, [f"{fn} {b}" for fn, b in path.chain]
+
+
+def build_checks(tr: ctrace.Trace, art: cbuild.Artefacts, build_dir: Path | None) -> dict[str, Any]:
+    """opt_levels_bit_exact, sanitizers_clean, the stack and the drive kit's sizes."""
+    traces = [(tr, ctrace.model_outputs(tr)), (ext := ctrace.extreme_trace(), ctrace.model_outputs(ext))]
+    out: dict[str, Any] = {"opt_levels_checked": list(OPT_LEVELS)}
+    good = []
+    for level in OPT_LEVELS:
+        host = all(_runner_matches(art.host_replay_at(level), t, w) for t, w in traces)
+        if host and _m4_replay_at(level, tr, build_dir):
+            good.append(level)
+    out["opt_levels_bit_exact"] = good
+    out["sanitizers_clean"] = all(_runner_matches(art.host_replay_san, t, w) for t, w in traces)
+    out["inner_tick_stack_bytes"], out["inner_tick_stack_chain"] = stack_figure(build_dir, "O2")
+    out["inner_tick_stack_bytes_o0"], _ = stack_figure(build_dir, "O0")
+    try:
+        kit = m4bench.elf_sizes(art.build_dir / "m4" / "ddmr_drive.o")["text"]
+        e2e = m4bench.elf_sizes(art.build_dir / "m4" / "ddmr_e2e.o")["text"]
+    except m4bench.M4Error as exc:
+        raise FirmwareError(str(exc)) from exc
+    out["drive_kit_m4_text_bytes"] = kit
+    out["drive_e2e_m4_text_bytes"] = e2e
+    out.update(misra_figures())
+    return out
+
+
+def misra_figures() -> dict[str, Any]:
+    from firmware import misra
+
+    try:
+        res = misra.run_misra()
+    except misra.MisraError as exc:
+        raise FirmwareError(str(exc)) from exc
+    devs = misra.load_deviations(misra.DEVIATIONS)
+    return {"misra_findings": res.findings, "misra_deviated_findings": res.suppressed,
+            "misra_deviation_entries": len(devs), "misra_stale_deviations": len(misra.stale_deviations(res, devs))}
 
 
 def _mean(xs: list[int]) -> float:
@@ -86,7 +179,7 @@ def preset_bench_costs(preset: str, build_dir: Path | None = None) -> list[m4ben
 
 def firmware_report(build_dir: Path | None = None, *, duration_s: float = DURATION_S) -> dict[str, Any]:
     """Every figure of `ddmr firmware report` (closed loops and the replay of duration_s)."""
-    art = build_all(build_dir, duration_s=duration_s)
+    art, trace = _build_with_trace(build_dir, duration_s)
     out: dict[str, Any] = {}
     ticks = mismatched = 0
     for name in SCENARIOS:
@@ -144,6 +237,15 @@ def firmware_report(build_dir: Path | None = None, *, duration_s: float = DURATI
     out["m4_outer_tick_cycles_est"] = max(oc)
     out["m4_outer_step_instructions"] = round(_mean(oi) - _mean(ii), 1)
     out["m4_outer_step_cycles_est"] = round(_mean(oc) - _mean(ic), 1)
+    # where the cycles go: the worst inner tick and the mean inner tick, per function
+    worst = max(inner, key=lambda c: c.cycles)
+    out["m4_worst_inner_tick_cycles_by_function"] = dict(worst.by_function)
+    tot: dict[str, int] = {}
+    for c in inner:
+        for fn, cyc in c.by_function:
+            tot[fn] = tot.get(fn, 0) + cyc
+    out["m4_inner_tick_cycles_mean_by_function"] = {
+        fn: round(cyc / len(inner), 1) for fn, cyc in sorted(tot.items(), key=lambda x: (-x[1], x[0]))}
     inner_per_s = rates.inner_hz - rates.outer_hz
     out["inner_hz"] = rates.inner_hz
     out["outer_hz"] = rates.outer_hz
@@ -156,4 +258,5 @@ def firmware_report(build_dir: Path | None = None, *, duration_s: float = DURATI
     out["m4_bench_preset"] = BENCH_PRESET
     out["m4_inner_step_cycles_est_preset"] = max(qc)
     out["m4_inner_step_cycles_est_mean_preset"] = round(_mean(qc), 1)
+    out.update(build_checks(trace, art, build_dir))
     return out

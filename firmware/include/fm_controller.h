@@ -180,7 +180,7 @@ typedef enum {
     FM_CFG_K1_Q21 = 8,          /* >= 0 */
     FM_CFG_K2_Q21 = 9,
     FM_CFG_K3_Q21 = 10,
-    FM_CFG_T_Q31 = 11,          /* round(2^31 / (inner_per_outer outer_hz)), >= 1 */
+    FM_CFG_T_Q31 = 11,          /* round(2^31 / P), P = inner_per_outer outer_hz in [2, 2^31] */
     FM_CFG_BETA1_Q16 = 12,      /* >= 0 */
     FM_CFG_BETA2T_Q21 = 13,
     FM_CFG_B0V_Q24 = 14,        /* >= 1 */

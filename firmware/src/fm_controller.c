@@ -146,6 +146,7 @@ fm_cfg_err_t fm_config_check(const fm_config_t *cfg)
 {
     const int32_t vel_hi = 10 * ((int32_t)1 << 24); /* 10 in Q7.24 */
     uint64_t p;
+    uint64_t t;
     if (cfg->inner_per_outer < 1u || cfg->inner_per_outer > 65535u) {
         return FM_CFG_INNER_PER_OUTER;
     }
@@ -176,9 +177,15 @@ fm_cfg_err_t fm_config_check(const fm_config_t *cfg)
     if (cfg->k3_q21 < 0) {
         return FM_CFG_K3_Q21;
     }
-    /* T = 1 / inner_hz rounded half up in Q0.31: floor((2^32 + P) / 2P), P = N outer_hz */
+    /* T = 1 / inner_hz rounded half up in Q0.31: t = floor((2^32 + P) / 2P) with P = N
+     * outer_hz in [2, 2^31], so t in [1, 2^30]; checked by products (no 64-bit division
+     * from libgcc on the board), which the bounds keep below 2^63. */
     p = (uint64_t)cfg->inner_per_outer * (uint64_t)cfg->outer_hz;
-    if (cfg->t_q31 < 1 || (uint64_t)cfg->t_q31 != (((uint64_t)1 << 32) + p) / (2u * p)) {
+    if (p < 2u || p > ((uint64_t)1 << 31) || cfg->t_q31 < 1 || cfg->t_q31 > ((int32_t)1 << 30)) {
+        return FM_CFG_T_Q31;
+    }
+    t = (uint64_t)cfg->t_q31;
+    if (t * 2u * p > ((uint64_t)1 << 32) + p || (t + 1u) * 2u * p <= ((uint64_t)1 << 32) + p) {
         return FM_CFG_T_Q31;
     }
     if (cfg->beta1_q16 < 0) {

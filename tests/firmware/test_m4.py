@@ -124,3 +124,39 @@ def test_report_keys(tmp_path: Path) -> None:
     assert 0 < rep["m4_inner_step_cycles_est_mean_preset"] <= rep["m4_inner_step_cycles_est_preset"]
     assert (tmp_path / "m4-paper" / "m4" / "fm_m4_bench.elf").is_file()
     assert rep["m4_inner_step_cycles_est_mean_preset"] != rep["m4_inner_step_cycles_est_mean"]
+    # every -O level bit-exact on the host and in QEMU, each from an image of its own
+    assert rep["opt_levels_bit_exact"] == rep["opt_levels_checked"] == ["O0", "O2", "Os", "O3"]
+    for level in ("O0", "Os", "O3"):
+        assert (tmp_path / f"m4-{level}" / "m4" / "fm_m4_replay.elf").is_file()
+    assert rep["sanitizers_clean"] is True
+    assert rep["m4_stack_bytes"] <= rep["inner_tick_stack_bytes"] + 64 < rep["inner_tick_stack_bytes_o0"] + 64
+    assert rep["inner_tick_stack_chain"][0].startswith("fm_tick ")
+    assert rep["drive_kit_m4_text_bytes"] > 0 and rep["drive_e2e_m4_text_bytes"] > 0
+    # every key of the report is in docs/FIRMWARE.md (a key added or renamed without its doc fails)
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "FIRMWARE.md").read_text(encoding="utf-8")
+    assert [k for k in rep if f"`{k}`" not in doc] == []
+
+
+@pytest.mark.parametrize("level", ["O2", "O0"])
+def test_the_block_log_prices_every_tick_as_the_instruction_log(tmp_path: Path, level: str) -> None:
+    """tick_costs_blocks (translation blocks expanded from the disassembly, for whole runs)
+    gives tick_costs' exact instructions, cycles and per-function split on every tick, on
+    two code layouts (the blocks split at other places: page ends, branch targets)."""
+    tr = record_closed_loop("paper-a", 0.12)
+    (tmp_path / "m4").mkdir()
+    (tmp_path / "m4" / "trace_bench.c").write_text(cgen.render_trace_c(tr))
+    elf = tmp_path / "m4" / "fm_m4_bench.elf"
+    cbuild.build((str(elf), f"M4OPT=-{level}"), build_dir=tmp_path)
+    exact = m4bench.tick_costs(elf)
+    assert len(exact) == 120 and max(c.cycles for c in exact) > 1000
+    assert m4bench.tick_costs_blocks(elf) == exact
+
+
+def test_firmware_cycles_prices_a_whole_run() -> None:
+    from verify.firmware_cycles import scenario_cycles
+
+    r = scenario_cycles("warehouse-blocked", "default")
+    assert r.bit_exact and r.ticks == 11_000
+    assert 0 < r.inner_mean_cycles <= r.inner_worst_cycles < r.outer_worst_cycles
+    assert sum(r.inner_worst_by_function.values()) == r.inner_worst_cycles
+    assert "fm_step" in r.inner_worst_by_function
