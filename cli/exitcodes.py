@@ -72,7 +72,7 @@ CHECKS: dict[str, str | None] = {
                        "(`opt_levels_bit_exact` short of `opt_levels_checked`), or under the sanitizers "
                        "(`sanitizers_clean` false); or a MISRA finding outside the deviation record, or a "
                        "record entry that matches nothing (`misra_findings` / `misra_stale_deviations` "
-                       "non-zero), with or without --json",
+                       "non-zero); or an Eva alarm (`eva_alarms` non-zero), with or without --json",
     "log inspect": "the log has no frame of the node (every frame another node's, or none: nothing of it was seen), "
                    "a frame of the node failed a check (CRC, DLC, counter), a message had a cycle-time gap, or a "
                    "finding on the nodes' behaviour (DriveIdentity/DriveConstants changed without a reboot, a "

@@ -40,6 +40,8 @@ def _report(args: argparse.Namespace) -> int:
     for key in ("misra_findings", "misra_stale_deviations"):
         if rep[key]:
             failed.append(f"{key} {rep[key]} (python3 -m firmware.misra lists them)")
+    if rep["eva_alarms"]:
+        failed.append(f"eva_alarms {rep['eva_alarms']} (firmware.eva.run_eva lists them)")
     if not failed:
         return 0
     print(f"ddmr firmware report: check failed: {'; '.join(failed)}", file=sys.stderr)

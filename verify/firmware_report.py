@@ -23,7 +23,10 @@ instruction trace). `firmware_report` runs the checks and returns the figures:
 - the drive kit's Cortex-M4 text (`ddmr firmware build` builds the kit too);
 - misra_*: cppcheck's MISRA C:2012 addon over the core and the kit against the deviation
   record (firmware.misra): findings outside the record, findings it covers, its entries,
-  and entries that match nothing.
+  and entries that match nothing;
+- eva_*: Frama-C Eva over the controller from its harness (firmware.eva): alarms, the
+  statement coverage, the contract properties it assumes without proving them.
+The last two (`proofs`) take a minute; the tests run them on their own.
 """
 
 from __future__ import annotations
@@ -137,8 +140,22 @@ def build_checks(tr: ctrace.Trace, art: cbuild.Artefacts, build_dir: Path | None
         raise FirmwareError(str(exc)) from exc
     out["drive_kit_m4_text_bytes"] = kit
     out["drive_e2e_m4_text_bytes"] = e2e
-    out.update(misra_figures())
     return out
+
+
+EVA_KEYS = ("eva_alarms", "eva_unproven", "eva_coverage_pct", "eva_ticks", "eva_precision")
+MISRA_KEYS = ("misra_findings", "misra_deviated_findings", "misra_deviation_entries", "misra_stale_deviations")
+
+
+def eva_figures() -> dict[str, Any]:
+    from firmware import eva
+
+    try:
+        res = eva.run_eva()
+    except eva.EvaError as exc:
+        raise FirmwareError(str(exc)) from exc
+    return {"eva_alarms": res.alarms, "eva_unproven": len(res.unproven), "eva_coverage_pct": res.coverage_pct,
+            "eva_ticks": res.ticks, "eva_precision": res.precision}
 
 
 def misra_figures() -> dict[str, Any]:
@@ -177,8 +194,10 @@ def preset_bench_costs(preset: str, build_dir: Path | None = None) -> list[m4ben
     return m4bench.tick_costs(art.m4_bench_elf)
 
 
-def firmware_report(build_dir: Path | None = None, *, duration_s: float = DURATION_S) -> dict[str, Any]:
-    """Every figure of `ddmr firmware report` (closed loops and the replay of duration_s)."""
+def firmware_report(build_dir: Path | None = None, *, duration_s: float = DURATION_S,
+                    proofs: bool = True) -> dict[str, Any]:
+    """Every figure of `ddmr firmware report` (closed loops and the replay of duration_s;
+    with `proofs`, the MISRA record and Eva too)."""
     art, trace = _build_with_trace(build_dir, duration_s)
     out: dict[str, Any] = {}
     ticks = mismatched = 0
@@ -259,4 +278,7 @@ def firmware_report(build_dir: Path | None = None, *, duration_s: float = DURATI
     out["m4_inner_step_cycles_est_preset"] = max(qc)
     out["m4_inner_step_cycles_est_mean_preset"] = round(_mean(qc), 1)
     out.update(build_checks(trace, art, build_dir))
+    if proofs:
+        out.update(misra_figures())
+        out.update(eva_figures())
     return out

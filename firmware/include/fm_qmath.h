@@ -132,6 +132,9 @@ static inline int64_t q_scale_apply(int32_t x, fm_scale_t k)
     if (k.rsh != 0u) {
         return (p + ((int64_t)1 << (k.rsh - 1u))) >> k.rsh;
     }
+    /* (Eva: one state per shift, so that the bound INT64_MAX >> lsh and the product below
+     * use the same lsh; a comment for any compiler.) */
+    /*@ split k.lsh; */
     if (p > (INT64_MAX >> k.lsh)) {
         return INT64_MAX;
     }

@@ -17,7 +17,16 @@ uint32_t isqrt_u64(uint64_t x);
  * Normalise by 16^n so that m 16^n lies in [2^60, 2^64) (uint64), a = isqrt(m 16^n) in
  * [2^30, 2^32), b = sqrt(a 2^32) rounded to nearest (uint64: b*b and a << 32 exceed
  * 32 bits), result b >> (n - 7) round half up, n in [8, 15]. Error <= ~1 LSB of Q2.29.
- * Saturation: none needed ((2^31)^(1/4) 2^23 < 2^31). m = 0 returns 0. */
+ * Saturation: none needed ((2^31)^(1/4) 2^23 < 2^31). m = 0 returns 0.
+ * Contract (ACSL, for Frama-C Eva, firmware/eva.py): m <= INT32_MAX (q29_fal_q24 passes
+ * |e| clamped by q32_sat_abs), and the result fits an int32 (at most 1805811301 =
+ * q29_root4_q24(INT32_MAX)), so the fal can negate it. Eva proves the requires and every
+ * operation inside; the ensures is a functional bound it cannot derive through the Newton
+ * loops: it holds because isqrt is exact and monotone (docs/FIRMWARE.md, "Eva"); m = 2^32 - 1
+ * would give 2^31. */
+/*@ requires m <= 0x7FFFFFFF;
+    assigns \nothing;
+    ensures \result <= 1805811301; */
 uint32_t q29_root4_q24(uint32_t m);
 
 #endif /* FM_QSQRT_H */

@@ -2,10 +2,36 @@
 #include "fm_qsqrt.h"
 
 /* Number of leading zero bits of a non-zero uint32 (CLZ on the Cortex-M4; a plain-C loop
- * elsewhere). */
+ * elsewhere). Frama-C (which also defines __GNUC__) has no model of __builtin_clz: for it,
+ * a binary search with the same count for every x != 0 (never compiled). */
+/*@ requires x != 0;
+    assigns \nothing;
+    ensures \result <= 31; */
 static unsigned fm_clz32(uint32_t x)
 {
-#if defined(__GNUC__)
+#if defined(__FRAMAC__)
+    unsigned n = 0u;
+    if (x <= 0x0000FFFFu) {
+        n += 16u;
+        x <<= 16;
+    }
+    if (x <= 0x00FFFFFFu) {
+        n += 8u;
+        x <<= 8;
+    }
+    if (x <= 0x0FFFFFFFu) {
+        n += 4u;
+        x <<= 4;
+    }
+    if (x <= 0x3FFFFFFFu) {
+        n += 2u;
+        x <<= 2;
+    }
+    if (x <= 0x7FFFFFFFu) {
+        n += 1u;
+    }
+    return n;
+#elif defined(__GNUC__)
     return (unsigned)__builtin_clz(x);
 #else
     unsigned n = 0u;
@@ -17,6 +43,9 @@ static unsigned fm_clz32(uint32_t x)
 #endif
 }
 
+/*@ requires x != 0;
+    assigns \nothing;
+    ensures \result <= 63; */
 static unsigned fm_clz64(uint64_t x)
 {
     uint32_t hi = (uint32_t)(x >> 32);
@@ -31,7 +60,14 @@ static unsigned fm_clz64(uint64_t x)
  * 98304, at most 6 % below the root. Every floored Newton step lands at or above
  * floor(sqrt(y)) (AM-GM), the first within 0.2 % (125 units), the second within 0.25 of
  * the root, i.e. at floor(sqrt(y)) or one above; the loop then steps down to the floor
- * (g^2 in uint64: g can be 2^16). */
+ * (g^2 in uint64: g can be 2^16). Contract (ACSL, for Frama-C Eva): the result is
+ * floor(sqrt(y)), in [2^15, 2^16), so isqrt_u64_body's division by it is defined. Eva
+ * checks every operation here but cannot bound the result through the loop (it learns
+ * nothing from the unsigned g * g > y); the ensures is checked over all 3 2^30 inputs by
+ * firmware/proof/fm_contract_check.c (tests/firmware/test_eva.py). */
+/*@ requires y >= 0x40000000;
+    assigns \nothing;
+    ensures 32768 <= \result <= 65535; */
 static uint32_t isqrt_u32_hi(uint32_t y)
 {
     uint32_t g = 32768u + (uint32_t)(((uint64_t)(y - 0x40000000u) * 43691u) >> 32);
@@ -61,10 +97,27 @@ static FM_ALWAYS_INLINE uint32_t isqrt_u64_body(uint64_t x)
     if (x == 0u) {
         return 0u;
     }
+#if defined(__FRAMAC__)
+    /* Eva only (never compiled): enumerate the base-4 magnitude k of x, 4^k <= x < 4^(k+1),
+     * one state each (split on k), so that Eva sees the exact shift of each bucket and
+     * proves xn >= 2^62 below; merged again once xn is formed. */
+    unsigned fc_k = 0u;
+    /*@ slevel 40; */
+    /*@ loop unroll 32; */
+    while (fc_k < 31u && x >= ((uint64_t)1 << (2u * fc_k + 2u))) {
+        fc_k++;
+    }
+    /*@ split fc_k; */
+    /*@ slevel default; */
+#endif
     /* Normalise by an even shift to xn in [2^62, 2^64): floor(sqrt(x)) =
      * floor(sqrt(xn)) >> (sh / 2) exactly, and sqrt(xn) lies in [2^31, 2^32). */
     sh = fm_clz64(x) & ~1u;
     xn = x << sh;
+    /*@ assert normalised: xn >= 0x4000000000000000 && sh <= 62; */
+#if defined(__FRAMAC__)
+    /*@ merge fc_k; */
+#endif
     /* One Newton step from s 2^16, s = floor(sqrt(high word)): r = s 2^16 + rem / (s 2^17)
      * with rem = xn - (s 2^16)^2 < (2s + 1) 2^32, so rem >> 17 fits 32 bits for the
      * 32-bit divider. The estimate is within a few units of the root; the two loops then

@@ -6,8 +6,24 @@
 
 /* sin of a phase 0 <= ph <= 2^30 (first quadrant), Q1.30 >= 0. Products rounded half up
  * to Q.40, the sum rounded half up to Q.30; every term in int64. */
+/*@ requires ph <= FM_BAM_QUARTER;
+    assigns \nothing;
+    ensures 0 <= \result <= 0x40000000; */
 static int32_t q30_sin_quarter(uint32_t ph)
 {
+#if defined(__FRAMAC__)
+    {
+        /* Eva only (never compiled): one state per table node, ph within half an interval
+         * of node 2^20, so that Eva keeps |dl| <= 2^19 (the relation of ph and i) and
+         * proves the int64 products below; the slevel keeps the 1025 states apart. */
+        uint32_t node = 0u;
+        /*@ slevel 1100; */
+        /*@ loop unroll 1025; */
+        while (node < FM_SIN_NODES && ph >= (node << NODE_SHIFT) + (1u << (NODE_SHIFT - 1u))) {
+            node++;
+        }
+    }
+#endif
     uint32_t i = (ph + (1u << (NODE_SHIFT - 1u))) >> NODE_SHIFT; /* nearest node, 0..1024 */
     int32_t dl = (int32_t)ph - (int32_t)(i << NODE_SHIFT);      /* [-2^19, 2^19] BAM */
     int64_t s = FM_SIN_Q30[i];

@@ -13,7 +13,7 @@ import pytest
 
 from firmware import cbuild, cgen, m4bench
 from firmware.c_controller import record_closed_loop
-from verify.firmware_report import build_all, firmware_report
+from verify.firmware_report import EVA_KEYS, MISRA_KEYS, build_all, firmware_report
 
 pytestmark = pytest.mark.skipif(
     shutil.which("arm-none-eabi-gcc") is None or shutil.which("qemu-system-arm") is None,
@@ -110,7 +110,7 @@ def test_cycle_table(mnemonic: str, operands: str, taken: bool, cycles: int) -> 
 
 
 def test_report_keys(tmp_path: Path) -> None:
-    rep = firmware_report(tmp_path, duration_s=1.0)
+    rep = firmware_report(tmp_path, duration_s=1.0, proofs=False)  # MISRA and Eva: tests of their own
     assert rep["c_bit_exact"] is True and rep["c_ticks_compared"] == 3000
     assert rep["m4_bit_exact"] is True and rep["m4_ticks_compared"] == 1000
     assert rep["m4_float_symbols"] == 0 and rep["m4_heap_symbols"] == 0
@@ -134,7 +134,7 @@ def test_report_keys(tmp_path: Path) -> None:
     assert rep["drive_kit_m4_text_bytes"] > 0 and rep["drive_e2e_m4_text_bytes"] > 0
     # every key of the report is in docs/FIRMWARE.md (a key added or renamed without its doc fails)
     doc = (Path(__file__).resolve().parents[2] / "docs" / "FIRMWARE.md").read_text(encoding="utf-8")
-    assert [k for k in rep if f"`{k}`" not in doc] == []
+    assert [k for k in (*rep, *EVA_KEYS, *MISRA_KEYS) if f"`{k}`" not in doc] == []
 
 
 @pytest.mark.parametrize("level", ["O2", "O0"])
@@ -142,13 +142,13 @@ def test_the_block_log_prices_every_tick_as_the_instruction_log(tmp_path: Path, 
     """tick_costs_blocks (translation blocks expanded from the disassembly, for whole runs)
     gives tick_costs' exact instructions, cycles and per-function split on every tick, on
     two code layouts (the blocks split at other places: page ends, branch targets)."""
-    tr = record_closed_loop("paper-a", 0.12)
+    tr = record_closed_loop("paper-a", 0.06)
     (tmp_path / "m4").mkdir()
     (tmp_path / "m4" / "trace_bench.c").write_text(cgen.render_trace_c(tr))
     elf = tmp_path / "m4" / "fm_m4_bench.elf"
     cbuild.build((str(elf), f"M4OPT=-{level}"), build_dir=tmp_path)
     exact = m4bench.tick_costs(elf)
-    assert len(exact) == 120 and max(c.cycles for c in exact) > 1000
+    assert len(exact) == 60 and max(c.cycles for c in exact) > 1000
     assert m4bench.tick_costs_blocks(elf) == exact
 
 

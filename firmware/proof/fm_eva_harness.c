@@ -1,0 +1,122 @@
+/* fm_eva_harness.c: the entry point of Frama-C Eva's proof that the controller's integer
+ * code has no runtime error (firmware/eva.py runs it; docs/FIRMWARE.md, "Eva"). Never
+ * compiled by gcc: only Frama-C reads it (__fc_builtin.h is Frama-C's own header).
+ *
+ * One abstract run covers every configuration the quantizer can produce, every start pose
+ * and count, and FM_EVA_TICKS ticks with any encoder words and any reference sample:
+ *   config (firmware_model.config.quantize_config; each field independently, a superset):
+ *     inner_per_outer [1, 2^32 - 1]     outer_hz [1, INT32_MAX]
+ *     kv kw kds kdth kv_est kw_est      mant [2^30, 2^31 - 1], lsh [0, 7], rsh [0, 62]
+ *     eso_dinv smc_dinv                 mant [2^30, 2^31 - 1], lsh 0, rsh [16, 28]
+ *                                       (delta in [1e-4, 10] gives rsh 16 .. 28)
+ *     eso_delta_q24 smc_delta_q24       [1678, 167772160]  (round(2^24 [1e-4, 10]))
+ *     bl_q24                            [0, 167772160]
+ *     d_q30 pll_a_q30 pll_b_q30         [0, 2^30]
+ *     t_q31                             [1, 2^30]          (T = 1/inner_hz, inner_hz >= 2)
+ *     supply_q21                        [0, 511 2^21]
+ *     alpha_bam                         any uint32;        est_pll: both
+ *     k1 k2 k3 h1 h2 h3 h3bl beta1 beta2t ilim b0v b0w inv_b0v inv_b0w   [0, INT32_MAX]
+ *   fm_reset: x0, y0, th0_turns any int32, th0_frac48 any int64, enc_r0, enc_l0 any uint32
+ *   each tick: enc_r, enc_l any uint32 (the C masks non-uint24 words), each fm_ref_t field
+ *     over its whole int32 / uint32 range, drawn afresh every tick.
+ * The tick loop is unrolled (no widening across ticks): FM_EVA_TICKS (-D, default 24) is
+ * more than one outer period of the paper's configuration (inner_per_outer + 2 = 12), and
+ * each tick may be an outer or an inner one (outer_count is abstract after the first).
+ * Then the public primitives that the tick does not reach over their whole input range:
+ * isqrt_u64 (any uint64), q29_root4_q24 (its contract's range), q30_sin / q30_cos. */
+#include <stdbool.h>
+#include <stdint.h>
+
+#include "__fc_builtin.h"
+#include "fm_controller.h"
+#include "fm_qsqrt.h"
+#include "fm_qtrig.h"
+
+#ifndef FM_EVA_TICKS
+#define FM_EVA_TICKS 24
+#endif
+
+static int32_t eva_any_i32(int32_t lo, int32_t hi)
+{
+    return (int32_t)Frama_C_interval(lo, hi);
+}
+
+static uint32_t eva_any_u32(void)
+{
+    return (uint32_t)Frama_C_unsigned_int_interval(0u, UINT32_MAX);
+}
+
+/* A scale constant as firmware_model.config.make_scale can normalise it (lsh and rsh
+ * drawn independently: q_scale_apply ignores lsh when rsh != 0, so this is no narrower). */
+static fm_scale_t eva_any_scale(int lsh_max, int rsh_min, int rsh_max)
+{
+    fm_scale_t k;
+    k.mant = eva_any_i32(0x40000000, INT32_MAX);
+    k.lsh = (uint8_t)Frama_C_interval(0, lsh_max);
+    k.rsh = (uint8_t)Frama_C_interval(rsh_min, rsh_max);
+    return k;
+}
+
+int main(void)
+{
+    fm_config_t cfg;
+    fm_state_t st;
+    fm_ref_t ref;
+    int k;
+    cfg.inner_per_outer = (uint32_t)Frama_C_unsigned_int_interval(1u, UINT32_MAX);
+    cfg.outer_hz = eva_any_i32(1, INT32_MAX);
+    cfg.kv = eva_any_scale(7, 0, 62);
+    cfg.kw = eva_any_scale(7, 0, 62);
+    cfg.kds = eva_any_scale(7, 0, 62);
+    cfg.kdth = eva_any_scale(7, 0, 62);
+    cfg.d_q30 = eva_any_i32(0, 0x40000000);
+    cfg.alpha_bam = eva_any_u32();
+    cfg.k1_q21 = eva_any_i32(0, INT32_MAX);
+    cfg.k2_q21 = eva_any_i32(0, INT32_MAX);
+    cfg.k3_q21 = eva_any_i32(0, INT32_MAX);
+    cfg.t_q31 = eva_any_i32(1, 0x40000000);
+    cfg.beta1_q16 = eva_any_i32(0, INT32_MAX);
+    cfg.beta2t_q21 = eva_any_i32(0, INT32_MAX);
+    cfg.b0v_q24 = eva_any_i32(0, INT32_MAX);
+    cfg.b0w_q24 = eva_any_i32(0, INT32_MAX);
+    cfg.eso_delta_q24 = eva_any_i32(1678, 167772160);
+    cfg.eso_dinv = eva_any_scale(0, 16, 28);
+    cfg.h1_q21 = eva_any_i32(0, INT32_MAX);
+    cfg.h2_q21 = eva_any_i32(0, INT32_MAX);
+    cfg.h3_q20 = eva_any_i32(0, INT32_MAX);
+    cfg.smc_delta_q24 = eva_any_i32(1678, 167772160);
+    cfg.smc_dinv = eva_any_scale(0, 16, 28);
+    cfg.ilim_q27 = eva_any_i32(0, INT32_MAX);
+    cfg.inv_b0v_q24 = eva_any_i32(0, INT32_MAX);
+    cfg.inv_b0w_q24 = eva_any_i32(0, INT32_MAX);
+    cfg.supply_q21 = eva_any_i32(0, 511 * (1 << 21));
+    cfg.est_pll = Frama_C_interval(0, 1) != 0;
+    cfg.pll_a_q30 = eva_any_i32(0, 0x40000000);
+    cfg.pll_b_q30 = eva_any_i32(0, 0x40000000);
+    cfg.kv_est = eva_any_scale(7, 0, 62);
+    cfg.kw_est = eva_any_scale(7, 0, 62);
+    cfg.bl_q24 = eva_any_i32(0, 167772160);
+    cfg.h3bl_q21 = eva_any_i32(0, INT32_MAX);
+
+    (void)fm_init(&st, &cfg);
+    fm_reset(&st, eva_any_i32(INT32_MIN, INT32_MAX), eva_any_i32(INT32_MIN, INT32_MAX),
+             (int64_t)Frama_C_long_long_interval(INT64_MIN, INT64_MAX), eva_any_i32(INT32_MIN, INT32_MAX),
+             eva_any_u32(), eva_any_u32());
+    /*@ loop unroll FM_EVA_TICKS; */
+    for (k = 0; k < FM_EVA_TICKS; k++) {
+        ref.x_r = eva_any_i32(INT32_MIN, INT32_MAX);
+        ref.y_r = eva_any_i32(INT32_MIN, INT32_MAX);
+        ref.th_r = eva_any_u32();
+        ref.v_r = eva_any_i32(INT32_MIN, INT32_MAX);
+        ref.w_r = eva_any_i32(INT32_MIN, INT32_MAX);
+        (void)fm_tick(&st, eva_any_u32(), eva_any_u32(), &ref);
+    }
+
+    (void)isqrt_u64((uint64_t)Frama_C_unsigned_long_long_interval(0u, UINT64_MAX));
+    (void)q29_root4_q24((uint32_t)Frama_C_unsigned_int_interval(0u, (uint32_t)INT32_MAX));
+    (void)q30_sin(eva_any_u32());
+    (void)q30_cos(eva_any_u32());
+    (void)fm_sizeof_state();
+    (void)fm_sizeof_config();
+    return 0;
+}

@@ -1,0 +1,89 @@
+"""Frama-C Eva proves the controller's integer code free of runtime errors (firmware.eva):
+0 alarms over every quantizer configuration, start and tick input of the harness; the only
+unproven properties are the two documented contract postconditions, which the exhaustive
+checker firmware/proof/fm_contract_check.c verifies; and the check can fail (a fal without
+its |e| clamp gives alarms)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from firmware import eva
+
+pytestmark = pytest.mark.skipif(shutil.which("frama-c") is None, reason="frama-c not installed")
+
+# Measured 92.2 % (Frama-C 25, 24 ticks, precision 1); the rest is mostly fm_config_check's
+# refusals, unreachable with the harness's in-range configurations.
+COVERAGE_FLOOR_PCT = 90.0
+
+# The contract postconditions Eva uses but cannot prove (see fm_qsqrt.c / fm_qsqrt.h).
+EXPECTED_UNPROVEN = ("function isqrt_u32_hi: postcondition", "function q29_root4_q24: postcondition")
+
+
+@pytest.fixture(scope="module")
+def result() -> eva.EvaResult:
+    return eva.run_eva()
+
+
+@pytest.mark.slow
+def test_no_alarm(result: eva.EvaResult) -> None:
+    assert result.alarms == 0, "\n".join(result.alarm_lines)
+    assert result.alarm_lines == ()
+    assert result.ticks == eva.DEFAULT_TICKS and result.precision == eva.DEFAULT_PRECISION
+    assert result.frama_c_version
+
+
+@pytest.mark.slow
+def test_functions_and_coverage(result: eva.EvaResult) -> None:
+    for name in ("fm_init", "fm_reset", "fm_tick", "fm_step", "fm_outer", "fm_eso_update", "fm_smc_update",
+                 "fm_pll_update", "q29_fal_q24", "q29_root4_q24", "isqrt_u64", "isqrt_u64_body",
+                 "isqrt_u32_hi", "fm_clz32", "fm_clz64", "q30_sin", "q30_cos", "q30_sin_quarter"):
+        assert name in result.functions_analysed, name
+    assert result.coverage_pct >= COVERAGE_FLOOR_PCT
+
+
+@pytest.mark.slow
+def test_only_the_documented_hypotheses(result: eva.EvaResult) -> None:
+    """Every other ACSL property (requires, asserts, the other ensures) is proven valid."""
+    assert len(result.unproven) == len(EXPECTED_UNPROVEN), result.unproven
+    for want in EXPECTED_UNPROVEN:
+        assert any(want in line and "status unknown" in line for line in result.unproven), (want, result.unproven)
+
+
+@pytest.mark.slow
+def test_broken_fal_is_caught(tmp_path: Path) -> None:
+    """The same harness over a fal whose |e| is a plain negation (no q32_sat_abs): Eva must
+    flag -INT32_MIN (2 ticks reach the SMC's fal)."""
+    src = (eva.FIRMWARE_DIR / "src" / "fm_qfal.c").read_text(encoding="utf-8")
+    clamp = "int32_t m = q32_sat_abs(e);"
+    assert clamp in src
+    broken = tmp_path / "fm_qfal_broken.c"
+    broken.write_text(src.replace(clamp, "int32_t m = e < 0 ? -e : e;"), encoding="utf-8")
+    res = eva.run_eva(ticks=2, replace_sources={"src/fm_qfal.c": broken})
+    assert res.alarms > 0
+    assert any("fm_qfal_broken.c" in line and "signed overflow" in line for line in res.alarm_lines), res.alarm_lines
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(eva.EvaError):
+        eva.run_eva(ticks=0)
+    with pytest.raises(eva.EvaError, match="not core sources"):
+        eva.run_eva(replace_sources={"src/nope.c": Path("x.c")})
+
+
+@pytest.mark.slow
+def test_isqrt_u32_hi_contract_exhaustive(tmp_path: Path) -> None:
+    """isqrt_u32_hi's ensures (floor sqrt, in [2^15, 2^16)) over all 3 2^30 inputs (~15 s)."""
+    exe = tmp_path / "fm_contract_check"
+    build = subprocess.run(
+        ["gcc", "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Wconversion", "-Wsign-conversion", "-Wshadow",
+         "-Werror", "-O2", "-Iinclude", "-o", str(exe), "proof/fm_contract_check.c"],
+        cwd=eva.FIRMWARE_DIR, capture_output=True, text=True, check=False,
+    )
+    assert build.returncode == 0, build.stderr
+    run = subprocess.run([str(exe), "hi"], capture_output=True, text=True, check=False, timeout=240)
+    assert run.returncode == 0 and run.stdout.strip() == "ok hi max=65535", run.stdout
