@@ -13,8 +13,9 @@ import ctypes
 from pathlib import Path
 from typing import Any
 
-from firmware_model.config import FixedConfig, Scale
+from firmware_model.config import FixedConfig
 from firmware_model.controller import FmController, Status
+from firmware_model.params import PARAM_COUNT, config_to_words
 from firmware_model.signals import N_SIGNALS
 
 c_i32 = ctypes.c_int32
@@ -116,6 +117,10 @@ class FmStateT(ctypes.Structure):
     )
 
 
+class FmParamsT(ctypes.Structure):
+    _fields_ = (("staged", c_i32 * PARAM_COUNT), ("active", c_i32 * PARAM_COUNT), ("active_crc", c_u32))
+
+
 class FmRefT(ctypes.Structure):
     _fields_ = (("x_r", c_i32), ("y_r", c_i32), ("th_r", c_u32), ("v_r", c_i32), ("w_r", c_i32))
 
@@ -140,21 +145,9 @@ STATE_WORDS: tuple[tuple[str, str], ...] = (
 N_STATE_WORDS = len(STATE_WORDS) + N_SIGNALS + 1  # + diag counts + diag total
 
 
-def _scale_words(k: Scale) -> list[int]:
-    return [k.mant, k.lsh, k.rsh]
-
-
 def config_words(cfg: FixedConfig) -> list[int]:
     """The configuration as the flat word list of fm_config_from_words (uint32 as int32)."""
-    w: list[int] = []
-    for name, ctype in _CONFIG_FIELDS:
-        v = getattr(cfg, name)
-        if ctype is FmScaleT:
-            w += _scale_words(v)
-        else:
-            v = int(v)  # bools (est_pll) as 0/1
-            w.append(v - (1 << 32) if v >= 1 << 31 else v)
-    return w
+    return config_to_words(cfg)
 
 
 def config_struct(cfg: FixedConfig) -> FmConfigT:
@@ -199,6 +192,22 @@ def load_library(path: Path) -> ctypes.CDLL:
     lib.fm_init.restype = ctypes.c_int
     lib.fm_config_check.argtypes = (ctypes.POINTER(FmConfigT),)
     lib.fm_config_check.restype = ctypes.c_int
+    p_params = ctypes.POINTER(FmParamsT)
+    lib.fm_params_init.argtypes = (p_params, ctypes.POINTER(FmConfigT))
+    lib.fm_params_init.restype = None
+    lib.fm_params_read.argtypes = (p_params, c_u32, ctypes.c_bool, ctypes.POINTER(c_i32))
+    lib.fm_params_read.restype = ctypes.c_int
+    lib.fm_params_write.argtypes = (p_params, c_u32, c_i32)
+    lib.fm_params_write.restype = ctypes.c_int
+    lib.fm_params_discard.argtypes = (p_params,)
+    lib.fm_params_discard.restype = None
+    lib.fm_params_commit.argtypes = (p_params, c_u32, ctypes.c_bool, ctypes.POINTER(FmConfigT),
+                                     ctypes.POINTER(ctypes.c_int))
+    lib.fm_params_commit.restype = ctypes.c_int
+    lib.fm_params_crc.argtypes = (ctypes.POINTER(c_i32), c_u32)
+    lib.fm_params_crc.restype = c_u32
+    lib.fm_param_bounds.argtypes = (c_u32, ctypes.POINTER(c_i32), ctypes.POINTER(c_i32))
+    lib.fm_param_bounds.restype = ctypes.c_bool
     lib.fm_reset.argtypes = (p_state, c_i32, c_i32, c_i64, c_i32, c_u32, c_u32)
     lib.fm_reset.restype = None
     lib.fm_set_reference.argtypes = (p_state, c_i32, c_i32, c_u32, c_i32, c_i32)

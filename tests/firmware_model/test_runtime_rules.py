@@ -24,6 +24,7 @@ RUNTIME_MODULES = (
     "controller",
     "instrument",
     "config_check",
+    "params",
 )
 BANNED_MODULES = {"math", "cmath", "numpy", "decimal", "fractions", "statistics", "random", "sim", "hil"}
 ALLOWED_IMPORTS = {"__future__", "enum", "typing", "firmware_model"}

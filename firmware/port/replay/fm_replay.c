@@ -1,53 +1,6 @@
 /* Test harness helpers (see fm_replay.h). */
 #include "fm_replay.h"
 
-static fm_scale_t scale_from(const int32_t *w)
-{
-    fm_scale_t k;
-    k.mant = w[0];
-    k.lsh = (uint8_t)w[1];
-    k.rsh = (uint8_t)w[2];
-    return k;
-}
-
-void fm_config_from_words(fm_config_t *cfg, const int32_t *w)
-{
-    cfg->inner_per_outer = (uint32_t)w[0];
-    cfg->outer_hz = w[1];
-    cfg->kv = scale_from(&w[2]);
-    cfg->kw = scale_from(&w[5]);
-    cfg->kds = scale_from(&w[8]);
-    cfg->kdth = scale_from(&w[11]);
-    cfg->d_q30 = w[14];
-    cfg->alpha_bam = (uint32_t)w[15];
-    cfg->k1_q21 = w[16];
-    cfg->k2_q21 = w[17];
-    cfg->k3_q21 = w[18];
-    cfg->t_q31 = w[19];
-    cfg->beta1_q16 = w[20];
-    cfg->beta2t_q21 = w[21];
-    cfg->b0v_q24 = w[22];
-    cfg->b0w_q24 = w[23];
-    cfg->eso_delta_q24 = w[24];
-    cfg->eso_dinv = scale_from(&w[25]);
-    cfg->h1_q21 = w[28];
-    cfg->h2_q21 = w[29];
-    cfg->h3_q20 = w[30];
-    cfg->smc_delta_q24 = w[31];
-    cfg->smc_dinv = scale_from(&w[32]);
-    cfg->ilim_q27 = w[35];
-    cfg->inv_b0v_q24 = w[36];
-    cfg->inv_b0w_q24 = w[37];
-    cfg->supply_q21 = w[38];
-    cfg->est_pll = w[39] != 0;
-    cfg->pll_a_q30 = w[40];
-    cfg->pll_b_q30 = w[41];
-    cfg->kv_est = scale_from(&w[42]);
-    cfg->kw_est = scale_from(&w[45]);
-    cfg->bl_q24 = w[48];
-    cfg->h3bl_q21 = w[49];
-}
-
 static int64_t *put_eso(int64_t *o, const fm_eso_t *e)
 {
     *o++ = e->x1hat;
