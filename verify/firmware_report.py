@@ -143,19 +143,30 @@ def build_checks(tr: ctrace.Trace, art: cbuild.Artefacts, build_dir: Path | None
     return out
 
 
-EVA_KEYS = ("eva_alarms", "eva_unproven", "eva_coverage_pct", "eva_ticks", "eva_precision")
+EVA_KEYS = ("eva_alarms", "eva_unproven", "eva_coverage_pct", "eva_ticks", "eva_precision", "eva_alarms_by_target",
+            "eva_coverage_pct_by_target")
 MISRA_KEYS = ("misra_findings", "misra_deviated_findings", "misra_deviation_entries", "misra_stale_deviations")
 
 
 def eva_figures() -> dict[str, Any]:
+    """Eva over each target (the controller's ticks, the parameter service, the drive kit's
+    receive/transmit path), two at a time; eva_alarms is their sum, eva_unproven the
+    distinct properties assumed, eva_coverage_pct / eva_ticks / eva_precision the core's."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from firmware import eva
 
     try:
-        res = eva.run_eva()
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            res = dict(zip(eva.TARGETS, pool.map(lambda t: eva.run_eva(target=t), eva.TARGETS), strict=True))
     except eva.EvaError as exc:
         raise FirmwareError(str(exc)) from exc
-    return {"eva_alarms": res.alarms, "eva_unproven": len(res.unproven), "eva_coverage_pct": res.coverage_pct,
-            "eva_ticks": res.ticks, "eva_precision": res.precision}
+    core = res["core"]
+    return {"eva_alarms": sum(r.alarms for r in res.values()),
+            "eva_unproven": len({u.split(": ", 1)[-1] for r in res.values() for u in r.unproven}),
+            "eva_coverage_pct": core.coverage_pct, "eva_ticks": core.ticks, "eva_precision": core.precision,
+            "eva_alarms_by_target": {t: r.alarms for t, r in res.items()},
+            "eva_coverage_pct_by_target": {t: round(r.coverage_pct, 1) for t, r in res.items()}}
 
 
 def misra_figures() -> dict[str, Any]:

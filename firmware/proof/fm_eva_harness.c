@@ -23,17 +23,31 @@
  * more than one outer period of the paper's configuration (inner_per_outer + 2 = 12), and
  * each tick may be an outer or an inner one (outer_count is abstract after the first).
  * Then the public primitives that the tick does not reach over their whole input range:
- * isqrt_u64 (any uint64), q29_root4_q24 (its contract's range), q30_sin / q30_cos. */
+ * isqrt_u64 (any uint64), q29_root4_q24 (its contract's range), q30_sin / q30_cos.
+ *
+ * A second entry point, eva_params_main (firmware/eva.py target "params", frama-c -main),
+ * covers the parameter service (fm_params.c) as CAN requests drive it: fm_params_init from
+ * the configuration above, FM_EVA_PARAM_REQUESTS (default 6) requests, each any of read /
+ * write / discard / commit with every argument over its whole range, then the configuration
+ * the last successful commit returned bound with fm_init and FM_EVA_PARAM_TICKS (default 4)
+ * ticks with it (see its comment). */
 #include <stdbool.h>
 #include <stdint.h>
 
 #include "__fc_builtin.h"
 #include "fm_controller.h"
+#include "fm_params.h"
 #include "fm_qsqrt.h"
 #include "fm_qtrig.h"
 
 #ifndef FM_EVA_TICKS
 #define FM_EVA_TICKS 24
+#endif
+#ifndef FM_EVA_PARAM_REQUESTS
+#define FM_EVA_PARAM_REQUESTS 6
+#endif
+#ifndef FM_EVA_PARAM_TICKS
+#define FM_EVA_PARAM_TICKS 4
 #endif
 
 static int32_t eva_any_i32(int32_t lo, int32_t hi)
@@ -57,47 +71,128 @@ static fm_scale_t eva_any_scale(int lsh_max, int rsh_min, int rsh_max)
     return k;
 }
 
+/* Every configuration the quantizer can produce (the ranges in the header). */
+static void eva_any_config(fm_config_t *c)
+{
+    c->inner_per_outer = (uint32_t)Frama_C_unsigned_int_interval(1u, UINT32_MAX);
+    c->outer_hz = eva_any_i32(1, INT32_MAX);
+    c->kv = eva_any_scale(7, 0, 62);
+    c->kw = eva_any_scale(7, 0, 62);
+    c->kds = eva_any_scale(7, 0, 62);
+    c->kdth = eva_any_scale(7, 0, 62);
+    c->d_q30 = eva_any_i32(0, 0x40000000);
+    c->alpha_bam = eva_any_u32();
+    c->k1_q21 = eva_any_i32(0, INT32_MAX);
+    c->k2_q21 = eva_any_i32(0, INT32_MAX);
+    c->k3_q21 = eva_any_i32(0, INT32_MAX);
+    c->t_q31 = eva_any_i32(1, 0x40000000);
+    c->beta1_q16 = eva_any_i32(0, INT32_MAX);
+    c->beta2t_q21 = eva_any_i32(0, INT32_MAX);
+    c->b0v_q24 = eva_any_i32(0, INT32_MAX);
+    c->b0w_q24 = eva_any_i32(0, INT32_MAX);
+    c->eso_delta_q24 = eva_any_i32(1678, 167772160);
+    c->eso_dinv = eva_any_scale(0, 16, 28);
+    c->h1_q21 = eva_any_i32(0, INT32_MAX);
+    c->h2_q21 = eva_any_i32(0, INT32_MAX);
+    c->h3_q20 = eva_any_i32(0, INT32_MAX);
+    c->smc_delta_q24 = eva_any_i32(1678, 167772160);
+    c->smc_dinv = eva_any_scale(0, 16, 28);
+    c->ilim_q27 = eva_any_i32(0, INT32_MAX);
+    c->inv_b0v_q24 = eva_any_i32(0, INT32_MAX);
+    c->inv_b0w_q24 = eva_any_i32(0, INT32_MAX);
+    c->supply_q21 = eva_any_i32(0, 511 * (1 << 21));
+    c->est_pll = Frama_C_interval(0, 1) != 0;
+    c->pll_a_q30 = eva_any_i32(0, 0x40000000);
+    c->pll_b_q30 = eva_any_i32(0, 0x40000000);
+    c->kv_est = eva_any_scale(7, 0, 62);
+    c->kw_est = eva_any_scale(7, 0, 62);
+    c->bl_q24 = eva_any_i32(0, 167772160);
+    c->h3bl_q21 = eva_any_i32(0, INT32_MAX);
+}
+
+static void eva_any_ticks(fm_state_t *st, int n)
+{
+    fm_ref_t ref;
+    int k;
+    fm_reset(st, eva_any_i32(INT32_MIN, INT32_MAX), eva_any_i32(INT32_MIN, INT32_MAX),
+             (int64_t)Frama_C_long_long_interval(INT64_MIN, INT64_MAX), eva_any_i32(INT32_MIN, INT32_MAX),
+             eva_any_u32(), eva_any_u32());
+    /*@ loop unroll FM_EVA_TICKS; */
+    for (k = 0; k < n; k++) {
+        ref.x_r = eva_any_i32(INT32_MIN, INT32_MAX);
+        ref.y_r = eva_any_i32(INT32_MIN, INT32_MAX);
+        ref.th_r = eva_any_u32();
+        ref.v_r = eva_any_i32(INT32_MIN, INT32_MAX);
+        ref.w_r = eva_any_i32(INT32_MIN, INT32_MAX);
+        (void)fm_tick(st, eva_any_u32(), eva_any_u32(), &ref);
+    }
+}
+
+/* The parameter service (fm_params.h) as CAN requests drive it: init from cfg0, then
+ * FM_EVA_PARAM_REQUESTS requests, each any of read / write / discard / commit with every
+ * argument over its whole range (id any uint32, value any int32, staged and disabled both,
+ * set_crc any uint32); then, if a commit succeeded, its configuration bound with fm_init
+ * and FM_EVA_PARAM_TICKS ticks with it. A write's id is split by value below 50 (a
+ * partition, not a narrowing: the ids >= 50 take the other branch), so that each word
+ * keeps its own bounds. The partition on `have` keeps "nothing committed" apart from
+ * "cfg holds a committed configuration". */
+int eva_params_main(void)
+{
+    static fm_params_t p;
+    static fm_config_t committed;
+    static fm_state_t st;
+    fm_config_t cand;
+    fm_cfg_err_t err;
+    int32_t value;
+    int have = 0;
+    int k;
+    fm_config_t cfg0;
+    eva_any_config(&cfg0);
+    committed = cfg0;
+    fm_params_init(&p, &cfg0);
+    /*@ loop unroll FM_EVA_PARAM_REQUESTS; */
+    for (k = 0; k < FM_EVA_PARAM_REQUESTS; k++) {
+        int op = Frama_C_interval(0, 3);
+        uint32_t id = eva_any_u32();
+        if (op == 0) {
+            (void)fm_params_read(&p, id, Frama_C_interval(0, 1) != 0, &value);
+        } else if (op == 1) {
+            int32_t v = eva_any_i32(INT32_MIN, INT32_MAX);
+            if (id < FM_PARAM_COUNT) {
+                //@ split id;
+                (void)fm_params_write(&p, id, v);
+                //@ merge id;
+            } else {
+                (void)fm_params_write(&p, id, v);
+            }
+        } else if (op == 2) {
+            fm_params_discard(&p);
+        } else {
+            if (fm_params_commit(&p, eva_any_u32(), Frama_C_interval(0, 1) != 0, &cand, &err) == FM_PARAM_OK) {
+                committed = cand;
+                have = 1;
+            }
+        }
+        //@ split have;
+    }
+    if ((have != 0) && (fm_init(&st, &committed) == FM_CFG_OK)) {
+        eva_any_ticks(&st, FM_EVA_PARAM_TICKS);
+    }
+    {
+        int32_t lo;
+        int32_t hi;
+        (void)fm_param_bounds(eva_any_u32(), &lo, &hi);
+    }
+    return 0;
+}
+
 int main(void)
 {
     fm_config_t cfg;
     fm_state_t st;
     fm_ref_t ref;
     int k;
-    cfg.inner_per_outer = (uint32_t)Frama_C_unsigned_int_interval(1u, UINT32_MAX);
-    cfg.outer_hz = eva_any_i32(1, INT32_MAX);
-    cfg.kv = eva_any_scale(7, 0, 62);
-    cfg.kw = eva_any_scale(7, 0, 62);
-    cfg.kds = eva_any_scale(7, 0, 62);
-    cfg.kdth = eva_any_scale(7, 0, 62);
-    cfg.d_q30 = eva_any_i32(0, 0x40000000);
-    cfg.alpha_bam = eva_any_u32();
-    cfg.k1_q21 = eva_any_i32(0, INT32_MAX);
-    cfg.k2_q21 = eva_any_i32(0, INT32_MAX);
-    cfg.k3_q21 = eva_any_i32(0, INT32_MAX);
-    cfg.t_q31 = eva_any_i32(1, 0x40000000);
-    cfg.beta1_q16 = eva_any_i32(0, INT32_MAX);
-    cfg.beta2t_q21 = eva_any_i32(0, INT32_MAX);
-    cfg.b0v_q24 = eva_any_i32(0, INT32_MAX);
-    cfg.b0w_q24 = eva_any_i32(0, INT32_MAX);
-    cfg.eso_delta_q24 = eva_any_i32(1678, 167772160);
-    cfg.eso_dinv = eva_any_scale(0, 16, 28);
-    cfg.h1_q21 = eva_any_i32(0, INT32_MAX);
-    cfg.h2_q21 = eva_any_i32(0, INT32_MAX);
-    cfg.h3_q20 = eva_any_i32(0, INT32_MAX);
-    cfg.smc_delta_q24 = eva_any_i32(1678, 167772160);
-    cfg.smc_dinv = eva_any_scale(0, 16, 28);
-    cfg.ilim_q27 = eva_any_i32(0, INT32_MAX);
-    cfg.inv_b0v_q24 = eva_any_i32(0, INT32_MAX);
-    cfg.inv_b0w_q24 = eva_any_i32(0, INT32_MAX);
-    cfg.supply_q21 = eva_any_i32(0, 511 * (1 << 21));
-    cfg.est_pll = Frama_C_interval(0, 1) != 0;
-    cfg.pll_a_q30 = eva_any_i32(0, 0x40000000);
-    cfg.pll_b_q30 = eva_any_i32(0, 0x40000000);
-    cfg.kv_est = eva_any_scale(7, 0, 62);
-    cfg.kw_est = eva_any_scale(7, 0, 62);
-    cfg.bl_q24 = eva_any_i32(0, 167772160);
-    cfg.h3bl_q21 = eva_any_i32(0, INT32_MAX);
-
+    eva_any_config(&cfg);
     (void)fm_init(&st, &cfg);
     fm_reset(&st, eva_any_i32(INT32_MIN, INT32_MAX), eva_any_i32(INT32_MIN, INT32_MAX),
              (int64_t)Frama_C_long_long_interval(INT64_MIN, INT64_MAX), eva_any_i32(INT32_MIN, INT32_MAX),

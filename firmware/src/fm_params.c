@@ -144,9 +144,11 @@ uint32_t fm_params_crc(const int32_t *w, uint32_t n)
 {
     uint32_t crc = 0xFFFFFFFFu;
     uint32_t i;
+    /*@ loop unroll 0; */ /* Frama-C Eva: no unrolling, the CRC's value is never needed */
     for (i = 0u; i < n; i++) {
         uint32_t u = (uint32_t)w[i];
         uint32_t b;
+        /*@ loop unroll 0; */
         for (b = 0u; b < 32u; b++) { /* bytes low first, each bit low first: reflected */
             crc = (((crc ^ (u >> b)) & 1u) != 0u) ? ((crc >> 1) ^ 0xEDB88320u) : (crc >> 1);
         }

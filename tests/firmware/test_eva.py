@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import shutil
 import subprocess
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -24,9 +25,24 @@ COVERAGE_FLOOR_PCT = 90.0
 EXPECTED_UNPROVEN = ("function isqrt_u32_hi: postcondition", "function q29_root4_q24: postcondition")
 
 
+# Measured (Frama-C 25, 2-core machine): params 92.6 % (6 requests, 4 ticks; fm_config_check's
+# refusals and the motors-off tick of a refused configuration stay unreached, since only
+# a committed configuration is bound); drive 98.6 % (the unbounded step loop).
+PARAMS_COVERAGE_FLOOR_PCT = 90.0
+DRIVE_COVERAGE_FLOOR_PCT = 97.0
+
+
 @pytest.fixture(scope="module")
-def result() -> eva.EvaResult:
-    return eva.run_eva()
+def all_results() -> dict[str, eva.EvaResult]:
+    """The three targets at once, two at a time (each frama-c is one process, one core)."""
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = {t: pool.submit(eva.run_eva, target=t) for t in ("drive", "core", "params")}
+        return {t: f.result() for t, f in futures.items()}
+
+
+@pytest.fixture(scope="module")
+def result(all_results: dict[str, eva.EvaResult]) -> eva.EvaResult:
+    return all_results["core"]
 
 
 @pytest.mark.slow
@@ -73,6 +89,62 @@ def test_bad_arguments() -> None:
         eva.run_eva(ticks=0)
     with pytest.raises(eva.EvaError, match="not core sources"):
         eva.run_eva(replace_sources={"src/nope.c": Path("x.c")})
+    with pytest.raises(eva.EvaError, match="target"):
+        eva.run_eva(target="nope")
+    with pytest.raises(eva.EvaError):
+        eva.run_eva(target="drive", ticks=-1)
+    with pytest.raises(eva.EvaError, match="not core sources"):
+        eva.run_eva(target="drive", replace_sources={"src/fm_qfal.c": Path("x.c")})
+
+
+@pytest.mark.slow
+def test_params_no_alarm(all_results: dict[str, eva.EvaResult]) -> None:
+    """fm_params_init from any harness configuration, 6 requests of any kind with any
+    arguments, then the committed configuration bound and 4 ticks run with it: 0 alarms,
+    and the only unproven properties are among the documented contract postconditions."""
+    res = all_results["params"]
+    assert res.target == "params" and res.ticks == eva.DEFAULT_PARAM_TICKS
+    assert res.alarms == 0, "\n".join(res.alarm_lines)
+    for name in ("fm_params_init", "fm_params_read", "fm_params_write", "fm_params_discard", "fm_params_commit",
+                 "fm_params_crc", "fm_param_bounds", "fm_config_to_words", "fm_config_from_words",
+                 "fm_config_check", "fm_init", "fm_tick", "fm_smc_update", "q29_fal_q24"):
+        assert name in res.functions_analysed, name
+    assert res.coverage_pct >= PARAMS_COVERAGE_FLOOR_PCT
+    for line in res.unproven:
+        assert "status unknown" in line and any(w in line for w in EXPECTED_UNPROVEN), res.unproven
+
+
+@pytest.mark.slow
+def test_drive_no_alarm(all_results: dict[str, eva.EvaResult]) -> None:
+    """The drive kit over any config init accepts, any port results and any sequence of
+    steps (any frame, any CAN status, fault causes, poll, period): 0 alarms, nothing unproven."""
+    res = all_results["drive"]
+    assert res.target == "drive" and res.ticks == 0 and res.precision == eva.DRIVE_PRECISION
+    assert res.alarms == 0, "\n".join(res.alarm_lines)
+    assert res.unproven == ()
+    for name in ("ddmr_drive_init", "ddmr_drive_boot", "ddmr_drive_rx", "ddmr_drive_poll", "ddmr_drive_period",
+                 "ddmr_drive_can_status", "ddmr_drive_board_faults", "ddmr_drive_power_ok", "on_session",
+                 "on_control", "on_command", "on_error_frame", "send_status", "send_identity", "send_feedback",
+                 "go_bus_off", "ddmr_e2e_check", "ddmr_e2e_check_fresh", "ddmr_e2e_session_rx", "ddmr_crc16"):
+        assert name in res.functions_analysed, name
+    assert res.coverage_pct >= DRIVE_COVERAGE_FLOOR_PCT
+
+
+@pytest.mark.slow
+def test_broken_drive_is_caught(tmp_path: Path) -> None:
+    """The drive harness (one step) over a kit whose DriveIdentity watchdog-ms division uses
+    tick_hz - 1: Eva must flag the division by zero (tick_hz = 1 is a valid config, and one
+    ControllerSession frame completes the handshake that sends the DriveIdentity)."""
+    src = (eva.FIRMWARE_DIR / "src" / "ddmr_drive.c").read_text(encoding="utf-8")
+    div = "(d->cfg.tick_hz / 2u)) / d->cfg.tick_hz;"
+    assert src.count(div) == 1
+    broken = tmp_path / "ddmr_drive_broken.c"
+    broken.write_text(src.replace(div, "(d->cfg.tick_hz / 2u)) / (d->cfg.tick_hz - 1u);"), encoding="utf-8")
+    res = eva.run_eva(target="drive", ticks=1, replace_sources={"src/ddmr_drive.c": broken})
+    assert res.alarms > 0
+    assert any("ddmr_drive_broken.c" in line and "division by zero" in line for line in res.alarm_lines), (
+        res.alarm_lines
+    )
 
 
 @pytest.mark.slow
