@@ -47,18 +47,25 @@ static inline void fm_diag_count(fm_diag_t *d, uint8_t sig)
     d->total++;
 }
 
-/* Clamp an int64 to int32, counting a saturation of signal sig. Format unchanged. */
+/* The low 32 bits of an int64 as uint32 (Python: & MASK32); conversion to unsigned is
+ * modular in C, so this is defined for negative x too. */
+static inline uint32_t u32_low(int64_t x)
+{
+    return (uint32_t)((uint64_t)x & 0xFFFFFFFFu);
+}
+
+/* Clamp an int64 to int32, counting a saturation of signal sig. Format unchanged.
+ * x is in [INT32_MIN, INT32_MAX] exactly when its high word x >> 32 is the sign extension
+ * of its low word (0 with bit 31 clear, -1 with it set): one compare on the Cortex-M4
+ * (cmp hi, lo, asr #31), the same verdict as x > INT32_MAX / x < INT32_MIN; out of range,
+ * the sign of x picks the bound. */
 static inline int32_t q32_sat(fm_diag_t *d, uint8_t sig, int64_t x)
 {
-    if (x > INT32_MAX) {
-        fm_diag_count(d, sig);
-        return INT32_MAX;
+    if ((int32_t)(x >> 32) == -(int32_t)(u32_low(x) >> 31)) {
+        return (int32_t)x;
     }
-    if (x < INT32_MIN) {
-        fm_diag_count(d, sig);
-        return INT32_MIN;
-    }
-    return (int32_t)x;
+    fm_diag_count(d, sig);
+    return x < 0 ? INT32_MIN : INT32_MAX;
 }
 
 /* Clamp to [-lim, lim] (lim >= 0) for a designed limit (supply, anti-windup), not an
@@ -72,6 +79,19 @@ static inline int32_t q32_clamp(int64_t x, int32_t lim)
         return -lim;
     }
     return (int32_t)x;
+}
+
+/* q32_clamp of an int32 x: the same result with 32-bit compares (x widened to int64 gives
+ * the same comparisons; -lim is an int32 for lim >= 0). */
+static inline int32_t q32_clamp32(int32_t x, int32_t lim)
+{
+    if (x > lim) {
+        return lim;
+    }
+    if (x < -lim) {
+        return -lim;
+    }
+    return x;
 }
 
 /* (x + 2^(n-1)) >> n, n in [1, 62]: Q(a.b) -> Q(a.(b-n)), round half up.
@@ -152,13 +172,6 @@ static inline int32_t s32_from_u32(uint32_t x)
         return (int32_t)x;
     }
     return -(int32_t)(~x) - 1;
-}
-
-/* The low 32 bits of an int64 as uint32 (Python: & MASK32); conversion to unsigned is
- * modular in C, so this is defined for negative x too. */
-static inline uint32_t u32_low(int64_t x)
-{
-    return (uint32_t)((uint64_t)x & 0xFFFFFFFFu);
 }
 
 #endif /* FM_QMATH_H */

@@ -1,5 +1,6 @@
 /* fm_qsqrt.h: integer square root and the fourth root of fal(., 0.25)
- * (C twin of firmware_model/qsqrt.py). No division, no tables. */
+ * (C twin of firmware_model/qsqrt.py). No 64-bit division; the fourth root reads a
+ * 257-word table of square-root nodes (fm_qsqrt.c). */
 #ifndef FM_QSQRT_H
 #define FM_QSQRT_H
 
@@ -17,6 +18,10 @@ uint32_t isqrt_u64(uint64_t x);
  * Normalise by 16^n so that m 16^n lies in [2^60, 2^64) (uint64), a = isqrt(m 16^n) in
  * [2^30, 2^32), b = sqrt(a 2^32) rounded to nearest (uint64: b*b and a << 32 exceed
  * 32 bits), result b >> (n - 7) round half up, n in [8, 15]. Error <= ~1 LSB of Q2.29.
+ * Method (the same integers, fewer cycles): both square roots are of h 2^32 with h a
+ * uint32, each a chord of a 257-node table, one 32-bit Newton division and an exact
+ * +/-1 fix-up (fm_sqrt_q16 in fm_qsqrt.c); checked equal to the isqrt_u64 form for every
+ * m in [0, INT32_MAX].
  * Saturation: none needed ((2^31)^(1/4) 2^23 < 2^31). m = 0 returns 0.
  * Contract (ACSL, for Frama-C Eva, firmware/eva.py): m <= INT32_MAX (q29_fal_q24 passes
  * |e| clamped by q32_sat_abs), and the result fits an int32 (at most 1805811301 =

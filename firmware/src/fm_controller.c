@@ -9,6 +9,16 @@
 
 #define ONE_Q30 ((int64_t)1 << 30)
 
+/* GCC: the PLL update below runs twice per tick from fm_step; inlined there, the channel
+ * (and so every signal id) is a constant and no call saves and restores registers. The
+ * code and its results are the same as out of line. (The ESO and SMC updates stay calls:
+ * inlined, fm_step's frame grows and they save less.) */
+#if defined(__GNUC__)
+#define FM_CHANNEL_INLINE __attribute__((always_inline)) inline
+#else
+#define FM_CHANNEL_INLINE inline
+#endif
+
 /* PLL on the unwrapped wheel angle, one wheel, forward Euler (docs/ALGORITHM.md step 1).
  * dc: this tick's wrap-safe count difference (int24 range); chan 0 (r) or 1 (l) offsets the
  * signal ids. Tick 0: nothing (om = 0). Tick 1: q := 0, om := dc (seed). Later:
@@ -16,7 +26,7 @@
  * product, never a shift of a negative value); e := -q (never negates INT32_MIN);
  * q += a e; om += b e, a and b Q1.30, products rounded half up to Q.16; q and om
  * saturated (counted). */
-static void fm_pll_update(fm_pll_t *ch, const fm_config_t *cfg, fm_diag_t *d, uint8_t chan, int32_t dc)
+static FM_CHANNEL_INLINE void fm_pll_update(fm_pll_t *ch, const fm_config_t *cfg, fm_diag_t *d, uint8_t chan, int32_t dc)
 {
     int32_t q;
     int32_t e;
@@ -74,7 +84,7 @@ static void fm_smc_update(fm_smc_t *ch, const fm_config_t *cfg, fm_diag_t *d, ui
     integ = q32_clamp(integ64, cfg->ilim_q27);
     s = q32_sat(d, (uint8_t)(FM_SIG_S_V + chan), eps + q_mul_rnd(cfg->h1_q21, integ, 24));
     if (cfg->bl_q24 > 0) { /* boundary layer: (h3 / phi) clamp(s, -phi, phi), Q.21 * Q.24 -> Q.20 */
-        sw = q_mul_rnd(cfg->h3bl_q21, q32_clamp(s, cfg->bl_q24), 25);
+        sw = q_mul_rnd(cfg->h3bl_q21, q32_clamp32(s, cfg->bl_q24), 25);
     } else {
         sw = (int64_t)cfg->h3_q20 * q_sgn(s);
     }
