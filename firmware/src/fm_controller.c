@@ -9,10 +9,9 @@
 
 #define ONE_Q30 ((int64_t)1 << 30)
 
-/* GCC: the PLL update below runs twice per tick from fm_step; inlined there, the channel
- * (and so every signal id) is a constant and no call saves and restores registers. The
- * code and its results are the same as out of line. (The ESO and SMC updates stay calls:
- * inlined, fm_step's frame grows and they save less.) */
+/* GCC: the PLL, ESO and SMC updates each run twice per tick from fm_step; inlined there,
+ * the channel (and so every signal id) is a constant and no call saves and restores
+ * registers. The code and its results are the same as out of line. */
 #if defined(__GNUC__)
 #define FM_CHANNEL_INLINE __attribute__((always_inline)) inline
 #else
@@ -48,7 +47,7 @@ static FM_CHANNEL_INLINE void fm_pll_update(fm_pll_t *ch, const fm_config_t *cfg
  * (|u_prev| <= 2 supply < 2^31), b0 Q7.24; chan 0 (v) or 1 (w) offsets the signal ids.
  * e1 = x1hat - x1; x1hat += T (x2hat - beta1 e1 + b0 u_prev); x2hat += -(beta2 T) fal(e1).
  * Products rounded half up; e1, the sum, x1hat, x2hat saturated (counted). */
-static void fm_eso_update(fm_eso_t *ch, const fm_config_t *cfg, fm_diag_t *d, uint8_t chan,
+static FM_CHANNEL_INLINE void fm_eso_update(fm_eso_t *ch, const fm_config_t *cfg, fm_diag_t *d, uint8_t chan,
                           int32_t x1, int32_t u_prev, int32_t b0)
 {
     int32_t e1 = q32_sat(d, (uint8_t)(FM_SIG_E1_V + chan), (int64_t)ch->x1hat - x1);
@@ -67,7 +66,7 @@ static void fm_eso_update(fm_eso_t *ch, const fm_config_t *cfg, fm_diag_t *d, ui
  * int32 before the clamp); I clamped to +/- integral_limit; s = eps + h1 I;
  * u = (vdot - x2hat + h1 fal(eps) + h2 s + sw) / b0 as a product with 1/b0, sw = h3 sgn(s) or,
  * with a boundary layer (bl_q24 > 0), (h3 / phi) clamp(s, -phi, phi). */
-static void fm_smc_update(fm_smc_t *ch, const fm_config_t *cfg, fm_diag_t *d, uint8_t chan, int32_t xp,
+static FM_CHANNEL_INLINE void fm_smc_update(fm_smc_t *ch, const fm_config_t *cfg, fm_diag_t *d, uint8_t chan, int32_t xp,
                           int32_t x1, int32_t vdot, int32_t x2hat, bool saturated_prev, int32_t inv_b0)
 {
     int32_t eps = q32_sat(d, (uint8_t)(FM_SIG_EPS_V + chan), (int64_t)xp - x1);

@@ -31,7 +31,7 @@ def _ci(tmp_path: Path, name: str, src: str) -> Path:
 def test_the_controller_bound_covers_the_painted_stack() -> None:
     art = build_all(duration_s=1.0)
     total, chain = stack_figure(None, "O2")
-    assert chain[0].startswith("fm_tick ") and any(c.startswith("q29_root4_q24") for c in chain)
+    assert chain[0].startswith("fm_tick ") and chain[1].startswith("fm_step ")
     assert total == sum(int(c.split()[1]) for c in chain)
     rc, text = m4bench.run_replay(art.m4_replay_elf)
     fields = text.split()
