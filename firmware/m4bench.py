@@ -22,6 +22,7 @@ import bisect
 import re
 import subprocess
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -152,6 +153,43 @@ def function_ranges(elf: Path) -> list[tuple[int, int, str]]:
     return sorted(out)
 
 
+def _owner_lookup(elf: Path) -> Callable[[int], str]:
+    """pc -> the name of the function symbol holding it ("?" outside every one)."""
+    ranges = function_ranges(elf)
+    starts = [r[0] for r in ranges]
+
+    def owner(pc: int) -> str:
+        i = bisect.bisect_right(starts, pc) - 1
+        return ranges[i][2] if i >= 0 and pc < ranges[i][1] else "?"
+
+    return owner
+
+
+def _tick(t: int, ni: int, nc: int, per: dict[str, int], cal: tuple[int, int, dict[str, int]]) -> TickCost:
+    """One bracketed region's cost less the empty bracket's (cal), per function too."""
+    fn = dict(per)
+    for k, v in cal[2].items():
+        fn[k] = fn.get(k, 0) - v
+    fns = tuple(sorted(((k, v) for k, v in fn.items() if v), key=lambda x: (-x[1], x[0])))
+    return TickCost(tick=t, instructions=ni - cal[0], cycles=nc - cal[1], by_function=fns)
+
+
+def split_ticks(costs: list[TickCost], inner_per_outer: int) -> tuple[list[TickCost], list[TickCost]]:
+    """(inner, outer) ticks, ticks 0 and 1 (the start: no velocity yet, the ESO's seed) left out."""
+    inner = [c for c in costs if c.tick >= 2 and c.tick % inner_per_outer]
+    outer = [c for c in costs if c.tick >= 2 and c.tick % inner_per_outer == 0]
+    return inner, outer
+
+
+def mean_by_function(costs: list[TickCost]) -> dict[str, float]:
+    """Mean cycles per tick of each function over costs, largest first."""
+    tot: dict[str, int] = {}
+    for c in costs:
+        for fn, cyc in c.by_function:
+            tot[fn] = tot.get(fn, 0) + cyc
+    return {fn: round(cyc / len(costs), 1) for fn, cyc in sorted(tot.items(), key=lambda x: (-x[1], x[0]))}
+
+
 def _symbol_address(elf: Path, name: str) -> int:
     res = _run(["arm-none-eabi-nm", str(elf)], timeout=30)
     for line in res.stdout.splitlines():
@@ -192,12 +230,7 @@ def tick_costs(elf: Path, *, timeout: float = 300.0) -> list[TickCost]:
     if len(regions) < 2:
         raise M4Error(f"{elf}: no bracketed ticks in the execution log")
 
-    ranges = function_ranges(elf)
-    starts = [r[0] for r in ranges]
-
-    def owner(pc: int) -> str:
-        i = bisect.bisect_right(starts, pc) - 1
-        return ranges[i][2] if i >= 0 and pc < ranges[i][1] else "?"
+    owner = _owner_lookup(elf)
 
     def cost(a: int, b: int) -> tuple[int, int, dict[str, int]]:
         cyc = 0
@@ -212,15 +245,8 @@ def tick_costs(elf: Path, *, timeout: float = 300.0) -> list[TickCost]:
             per[fn] = per.get(fn, 0) + c
         return b - a, cyc, per
 
-    cal_i, cal_c, cal_f = cost(*regions[0])
-    out = []
-    for t, (a, b) in enumerate(regions[1:]):
-        ni, nc, per = cost(a, b)
-        for fn, c in cal_f.items():
-            per[fn] = per.get(fn, 0) - c
-        fns = tuple(sorted(((fn, c) for fn, c in per.items() if c), key=lambda x: (-x[1], x[0])))
-        out.append(TickCost(tick=t, instructions=ni - cal_i, cycles=nc - cal_c, by_function=fns))
-    return out
+    cal = cost(*regions[0])
+    return [_tick(t, *cost(a, b), cal) for t, (a, b) in enumerate(regions[1:])]
 
 
 _PC_WRITERS = ("pop", "ldm", "ldmia", "ldmdb", "ldr", "mov", "add")
@@ -249,23 +275,26 @@ class _Block:
 
 
 def tick_costs_blocks(elf: Path, *, timeout: float = 1800.0) -> list[TickCost]:
-    """tick_costs for a whole run: QEMU logs translation blocks (-d exec,nochain, no
-    -singlestep), streamed through a FIFO and never stored, and each block is expanded to its
-    instructions from the disassembly (it runs from its start to the first branch or pc
-    write). Same figures as tick_costs, far less log: every tick of a 60 s replay."""
+    """tick_costs for a whole run (replay_costs_blocks; M4Error unless the image exits 0)."""
+    rc, text, costs = replay_costs_blocks(elf, timeout=timeout)
+    if rc != 0:
+        raise M4Error(f"replay exited {rc}: {text.strip()[-300:]}")
+    return costs
+
+
+def replay_costs_blocks(elf: Path, *, timeout: float = 1800.0) -> tuple[int, str, list[TickCost]]:
+    """One run of a replay image: its exit status, what it printed, and every tick's cost.
+    QEMU logs translation blocks (-d exec,nochain, no -singlestep), streamed through a FIFO
+    and never stored, and each block is expanded to its instructions from the disassembly
+    (it runs from its start to the first branch or pc write, or to the end of QEMU's target
+    page). Same figures as tick_costs, far less log: every tick of a 60 s replay."""
     import os
     import threading
 
     begin = _symbol_address(elf, "fm_bench_begin")
     end = _symbol_address(elf, "fm_bench_end")
     code = disassemble(elf)
-    ranges = function_ranges(elf)
-    starts = [r[0] for r in ranges]
-
-    def owner(pc: int) -> str:
-        i = bisect.bisect_right(starts, pc) - 1
-        return ranges[i][2] if i >= 0 and pc < ranges[i][1] else "?"
-
+    owner = _owner_lookup(elf)
     blocks: dict[int, _Block] = {}
 
     def block(pc0: int) -> _Block:
@@ -324,12 +353,7 @@ def tick_costs_blocks(elf: Path, *, timeout: float = 1800.0) -> list[TickCost]:
                         if calib is None:
                             calib = (ni, nc, per)
                         else:
-                            fn = dict(per)
-                            for k, v in calib[2].items():
-                                fn[k] = fn.get(k, 0) - v
-                            fns = tuple(sorted(((k, v) for k, v in fn.items() if v), key=lambda x: (-x[1], x[0])))
-                            out.append(TickCost(tick=len(out), instructions=ni - calib[0], cycles=nc - calib[1],
-                                                by_function=fns))
+                            out.append(_tick(len(out), ni, nc, per, calib))
                     if pc == begin:
                         inside = True
                         ni = nc = 0
@@ -340,9 +364,7 @@ def tick_costs_blocks(elf: Path, *, timeout: float = 1800.0) -> list[TickCost]:
             rc = proc.wait()
             timer.cancel()
             reader.join(timeout=10)
-    if rc != 0:
-        raise M4Error(f"replay exited {rc}: {''.join(tail).strip()[-300:]}")
     if not out:
-        raise M4Error(f"{elf}: no bracketed ticks in the execution log")
-    return out
+        raise M4Error(f"{elf}: no bracketed ticks in the execution log (exit {rc}: {''.join(tail).strip()[-300:]})")
+    return rc, "".join(tail), out
 

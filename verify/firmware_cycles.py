@@ -4,7 +4,7 @@
 can come later (a push, a blocked wheel, a ramp). Here each shipped scenario's whole run
 of the firmware model is recorded as an integer trace, compiled into a replay image of
 its own (BUILD/cycles-<scenario>-<preset>), replayed in QEMU, checked bit-exact, and every
-tick priced from QEMU's translation-block log (firmware.m4bench.tick_costs_blocks, the
+tick priced from the same QEMU run's translation-block log (firmware.m4bench.replay_costs_blocks, the
 same cycle model as the report, equal to its per-instruction figures tick for tick).
 Ticks 0 and 1 (the start) are left out, as in the report.
 """
@@ -58,19 +58,12 @@ def scenario_cycles(name: str, preset: str, build_dir: Path | None = None) -> Sc
     elf = root / "m4" / "fm_m4_replay.elf"
     try:
         cbuild.build((str(elf),), build_dir=root)
-        rc, text = m4bench.run_replay(elf, timeout=600.0)
-        costs = m4bench.tick_costs_blocks(elf)
+        rc, text, costs = m4bench.replay_costs_blocks(elf)  # one QEMU run: the verdict and the costs
     except (cbuild.FirmwareBuildError, m4bench.M4Error) as exc:
         raise FirmwareError(str(exc)) from exc
-    n = sc.rates.inner_hz // sc.rates.outer_hz
-    inner = [c for c in costs if c.tick >= 2 and c.tick % n]
-    outer = [c for c in costs if c.tick >= 2 and c.tick % n == 0]
+    inner, outer = m4bench.split_ticks(costs, sc.rates.inner_hz // sc.rates.outer_hz)
     wi = max(inner, key=lambda c: c.cycles)
     wo = max(outer, key=lambda c: c.cycles)
-    tot: dict[str, int] = {}
-    for c in inner:
-        for fn, cyc in c.by_function:
-            tot[fn] = tot.get(fn, 0) + cyc
     return ScenarioCycles(
         scenario=name, preset=preset, ticks=len(costs),
         bit_exact=rc == 0 and f"ticks {len(tr.enc)} mismatches 0" in text and len(costs) == len(tr.enc),
@@ -79,8 +72,7 @@ def scenario_cycles(name: str, preset: str, build_dir: Path | None = None) -> Sc
         outer_worst_cycles=wo.cycles, outer_worst_tick=wo.tick,
         outer_mean_cycles=round(sum(c.cycles for c in outer) / len(outer), 1),
         inner_worst_by_function=dict(wi.by_function),
-        inner_mean_by_function={fn: round(cyc / len(inner), 1)
-                                for fn, cyc in sorted(tot.items(), key=lambda x: (-x[1], x[0]))},
+        inner_mean_by_function=m4bench.mean_by_function(inner),
     )
 
 

@@ -250,9 +250,7 @@ def firmware_report(build_dir: Path | None = None, *, duration_s: float = DURATI
 
     rates = load_scenario(REPLAY_SCENARIO).rates
     n = rates.inner_hz // rates.outer_hz
-    # Ticks 0 and 1 are the start (no velocity yet, ESO initialisation): left out.
-    inner = [c for c in costs if c.tick >= 2 and c.tick % n]
-    outer = [c for c in costs if c.tick >= 2 and c.tick % n == 0]
+    inner, outer = m4bench.split_ticks(costs, n)
     ii = [c.instructions for c in inner]
     ic = [c.cycles for c in inner]
     oi = [c.instructions for c in outer]
@@ -270,19 +268,14 @@ def firmware_report(build_dir: Path | None = None, *, duration_s: float = DURATI
     # where the cycles go: the worst inner tick and the mean inner tick, per function
     worst = max(inner, key=lambda c: c.cycles)
     out["m4_worst_inner_tick_cycles_by_function"] = dict(worst.by_function)
-    tot: dict[str, int] = {}
-    for c in inner:
-        for fn, cyc in c.by_function:
-            tot[fn] = tot.get(fn, 0) + cyc
-    out["m4_inner_tick_cycles_mean_by_function"] = {
-        fn: round(cyc / len(inner), 1) for fn, cyc in sorted(tot.items(), key=lambda x: (-x[1], x[0]))}
+    out["m4_inner_tick_cycles_mean_by_function"] = m4bench.mean_by_function(inner)
     inner_per_s = rates.inner_hz - rates.outer_hz
     out["inner_hz"] = rates.inner_hz
     out["outer_hz"] = rates.outer_hz
     out["m4_cpu_share_168mhz"] = round((_mean(ic) * inner_per_s + _mean(oc) * rates.outer_hz) / CORE_HZ, 5)
     out["m4_cpu_share_168mhz_worst"] = round((max(ic) * inner_per_s + max(oc) * rates.outer_hz) / CORE_HZ, 5)
     try:
-        qc = [c.cycles for c in preset_bench_costs(BENCH_PRESET, build_dir) if c.tick >= 2 and c.tick % n]
+        qc = [c.cycles for c in m4bench.split_ticks(preset_bench_costs(BENCH_PRESET, build_dir), n)[0]]
     except m4bench.M4Error as exc:
         raise FirmwareError(str(exc)) from exc
     out["m4_bench_preset"] = BENCH_PRESET

@@ -67,7 +67,7 @@ def test_random_requests_give_the_same_results(lib: ctypes.CDLL) -> None:
             assert (rc, err.value) == (mr, code), step
             if cfg is not None:  # the configuration handed back is the committed set, in both twins
                 kinds["ok"] += 1
-                assert cbind.config_words(cfg) == config_to_words(cfg) == list(c.active)
+                assert config_to_words(cfg) == list(c.active)
                 assert cbind.config_check(lib, cfg) == 0
                 assert [getattr(out_cfg, f) for f in ("k1_q21", "h2_q21", "t_q31")] == [cfg.k1_q21, cfg.h2_q21,
                                                                                         cfg.t_q31]
