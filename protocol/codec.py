@@ -22,6 +22,12 @@ from 0 when its pair began), also its E2E counter. DriveStatus, DriveDiagnostics
 ControllerHeartbeat: 8 bit. DriveSession / ControllerSession announce the sessions; their
 8-bit counter is not checked and their CRC takes n = 0 (protocol.e2e).
 
+The host link (a host tool or planner <-> the controller, same node_id, cmd_ids 0x0D-0x11;
+the drive takes none of them) has the same rules with its own pair (controller S, host S):
+HostSession / ControllerHostSession announce them, ParamRequest / ParamResponse (4-bit
+counters: one request in flight, answered before the next) are the parameter service,
+ControllerStatus (8 bit) carries the active parameter set's signature.
+
 Messages are NamedTuples of raw integers (the DBC's raw values): voltages in mV, counts
 as uint16 (wrapping). `encode_*` seals (computes the CRC with the freshness value `fv` =
 (n, sender session, receiver session), by default (counter, 0, 0)); `decode_*` only unpacks,
@@ -68,6 +74,12 @@ class CmdId(IntEnum):
     DRIVE_CONSTANTS = 0x08  # the robot constants the drive works with (counts/rev, supply)
     ENCODER_FEEDBACK = 0x09  # like ODrive's Get_Encoder_Estimates
     WHEEL_VOLTAGE_CMD = 0x0C  # like ODrive's Set_Input_Vel slot
+    # the host link (a host tool or planner <-> the controller; the drive takes none of them)
+    HOST_SESSION = 0x0D  # the host's session announce
+    CONTROLLER_HOST_SESSION = 0x0E  # the controller's session announce to the host
+    PARAM_REQUEST = 0x0F  # read / stage / commit a parameter word (like ODrive's Read/Write_Param)
+    PARAM_RESPONSE = 0x10  # the controller's answer to each request
+    CONTROLLER_STATUS = 0x11  # the controller's state and its active parameter set's signature
 
 
 COUNTER_BITS: dict[int, int] = {
@@ -81,9 +93,16 @@ COUNTER_BITS: dict[int, int] = {
     CmdId.CONTROLLER_SESSION: 8,
     CmdId.ENCODER_FEEDBACK: SAMPLE_COUNT_BITS,
     CmdId.WHEEL_VOLTAGE_CMD: 12,
+    CmdId.HOST_SESSION: 8,
+    CmdId.CONTROLLER_HOST_SESSION: 8,
+    CmdId.PARAM_REQUEST: 4,
+    CmdId.PARAM_RESPONSE: 4,
+    CmdId.CONTROLLER_STATUS: 8,
 }
 # the session announce frames (counter, protocol_version, session; CRC with n = 0)
-SESSION_CMDS: frozenset[int] = frozenset((CmdId.DRIVE_SESSION, CmdId.CONTROLLER_SESSION))
+SESSION_CMDS: frozenset[int] = frozenset(
+    (CmdId.DRIVE_SESSION, CmdId.CONTROLLER_SESSION, CmdId.HOST_SESSION, CmdId.CONTROLLER_HOST_SESSION)
+)
 # data messages that carry protocol_version in byte 3 (the heartbeats; a v1/v2 peer's
 # heartbeat is told by its old CRC)
 HEARTBEAT_CMDS: frozenset[int] = frozenset((CmdId.DRIVE_STATUS, CmdId.CONTROLLER_HEARTBEAT))
@@ -119,6 +138,32 @@ class ControllerState(IntEnum):
     RUNNING = 1
     HOLD = 2  # feedback stale: holding the last command
     SAFE_STOP = 3  # feedback lost beyond its timeout, or the bus is off: commanding 0 V
+
+
+class ParamOp(IntEnum):
+    """ParamRequest.op: what the host asks of the controller's parameter set."""
+
+    READ = 0  # the active word
+    READ_STAGED = 1  # the staged word
+    WRITE = 2  # stage value as the word (bounds checked); applies nothing
+    COMMIT = 3  # take the whole staged set: value = its CRC-32 (bit pattern); only while disabled
+    DISCARD = 4  # staged := active
+
+
+class ParamStatus(IntEnum):
+    """ParamResponse.result (0-5: firmware_model.params.ParamResult, the same numbers)."""
+
+    OK = 0
+    UNKNOWN_ID = 1  # param_id beyond the set
+    OUT_OF_RANGE = 2  # the value is outside the word's bounds: not staged
+    NOT_DISABLED = 3  # COMMIT while the controller runs the drive: nothing changes
+    CRC_MISMATCH = 4  # COMMIT with another CRC than the staged set's (value: the staged set's CRC)
+    REFUSED = 5  # the controller's config check refused the staged set (value: its code)
+    BAD_OP = 6  # a reserved op (5-7)
+    NO_PARAMS = 7  # this controller has no parameter set (a float controller)
+
+
+PARAM_ID_MAX = 0x3F  # 6 bits
 
 
 class VoltageMode(IntEnum):
@@ -261,9 +306,55 @@ class ControllerSession(NamedTuple):
     session: int
 
 
+class HostSession(NamedTuple):
+    """Host -> controller: the host's session (at its start, 10 Hz, and in answer)."""
+
+    counter: int
+    protocol_version: int
+    session: int
+
+
+class ControllerHostSession(NamedTuple):
+    """Controller -> host: the controller's session (the same S as its ControllerSession), its
+    CRC folded with the host's session."""
+
+    counter: int
+    protocol_version: int
+    session: int
+
+
+class ParamRequest(NamedTuple):
+    """Host -> controller, event: one parameter operation."""
+
+    counter: int  # 0..15
+    op: int  # ParamOp, 0..7
+    param_id: int  # 0..63
+    value: int  # int32: the word (WRITE), the set's CRC-32 as int32 (COMMIT), else 0
+
+
+class ParamResponse(NamedTuple):
+    """Controller -> host, event: the answer to one ParamRequest."""
+
+    counter: int  # 0..15
+    op: int  # the request's op
+    result: int  # ParamStatus, 0..7
+    param_id: int  # the request's param_id
+    value: int  # int32: the word (READ, WRITE), the signature (COMMIT OK, DISCARD), the staged CRC (CRC_MISMATCH), the code (REFUSED)
+
+
+class ControllerStatus(NamedTuple):
+    """Controller -> host (10 Hz): state, config check code, active parameter set signature."""
+
+    counter: int
+    state: int  # ControllerState, 0..7
+    cfg_err: int  # the config check's code of the bound set (0: accepted), 0..31
+    param_signature: int  # uint32: CRC-32 of the active parameter words (0: no parameter set)
+
+
 Message = (
     WheelVoltageCmd | EncoderFeedback | DriveStatus | DriveDiagnostics | ControllerHeartbeat | DriveControl
-    | DriveSession | ControllerSession | DriveIdentity | DriveConstants
+    | DriveSession | ControllerSession | DriveIdentity | DriveConstants | HostSession | ControllerHostSession
+    | ParamRequest | ParamResponse | ControllerStatus
 )
 # (n, sender session, receiver session as the sender knows it): the freshness value
 Freshness = tuple[int, int, int]
@@ -303,6 +394,21 @@ LAYOUTS: dict[int, Layout] = {
     CmdId.WHEEL_VOLTAGE_CMD: (
         ("counter", 16, 12, False), ("enable", 28, 1, False), ("mode", 29, 3, False), ("u_r_mv", 32, 16, True),
         ("u_l_mv", 48, 16, True),
+    ),
+    CmdId.HOST_SESSION: (("counter", 16, 8, False), ("protocol_version", 24, 8, False), ("session", 32, 32, False)),
+    CmdId.CONTROLLER_HOST_SESSION: (
+        ("counter", 16, 8, False), ("protocol_version", 24, 8, False), ("session", 32, 32, False),
+    ),
+    CmdId.PARAM_REQUEST: (
+        ("counter", 16, 4, False), ("op", 20, 3, False), ("param_id", 26, 6, False), ("value", 32, 32, True),
+    ),
+    CmdId.PARAM_RESPONSE: (
+        ("counter", 16, 4, False), ("op", 20, 3, False), ("result", 23, 3, False), ("param_id", 26, 6, False),
+        ("value", 32, 32, True),
+    ),
+    CmdId.CONTROLLER_STATUS: (
+        ("counter", 16, 8, False), ("state", 24, 3, False), ("cfg_err", 27, 5, False),
+        ("param_signature", 32, 32, False),
     ),
 }
 
@@ -471,6 +577,33 @@ def encode_controller_session(
     return _pack("ControllerSession", CmdId.CONTROLLER_SESSION, msg, node_id, (0, msg.session, 0) if fv is None else fv)
 
 
+def encode_host_session(msg: HostSession, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> bytes:
+    """`fv` = (0, the host's session, the fold); None: a hello."""
+    return _pack("HostSession", CmdId.HOST_SESSION, msg, node_id, (0, msg.session, 0) if fv is None else fv)
+
+
+def encode_controller_host_session(
+    msg: ControllerHostSession, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None
+) -> bytes:
+    return _pack(
+        "ControllerHostSession", CmdId.CONTROLLER_HOST_SESSION, msg, node_id, (0, msg.session, 0) if fv is None else fv
+    )
+
+
+def encode_param_request(msg: ParamRequest, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> bytes:
+    return _pack("ParamRequest", CmdId.PARAM_REQUEST, msg, node_id, fv)
+
+
+def encode_param_response(msg: ParamResponse, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> bytes:
+    return _pack("ParamResponse", CmdId.PARAM_RESPONSE, msg, node_id, fv)
+
+
+def encode_controller_status(
+    msg: ControllerStatus, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None
+) -> bytes:
+    return _pack("ControllerStatus", CmdId.CONTROLLER_STATUS, msg, node_id, fv)
+
+
 # --- decode (unpack only) ------------------------------------------------------------
 
 
@@ -524,77 +657,82 @@ def decode_controller_session(data: FrameData) -> ControllerSession:
     return ControllerSession(*_unpack(CmdId.CONTROLLER_SESSION, data))
 
 
+def decode_host_session(data: FrameData) -> HostSession:
+    return HostSession(*_unpack(CmdId.HOST_SESSION, data))
+
+
+def decode_controller_host_session(data: FrameData) -> ControllerHostSession:
+    return ControllerHostSession(*_unpack(CmdId.CONTROLLER_HOST_SESSION, data))
+
+
+def decode_param_request(data: FrameData) -> ParamRequest:
+    return ParamRequest(*_unpack(CmdId.PARAM_REQUEST, data))
+
+
+def decode_param_response(data: FrameData) -> ParamResponse:
+    return ParamResponse(*_unpack(CmdId.PARAM_RESPONSE, data))
+
+
+def decode_controller_status(data: FrameData) -> ControllerStatus:
+    return ControllerStatus(*_unpack(CmdId.CONTROLLER_STATUS, data))
+
+
 class MessageSpec(NamedTuple):
     """What the rest of hil needs to know about one message, keyed by cmd_id."""
 
     cmd_id: CmdId
     name: str  # the DBC message name
-    sender: str  # "Controller" or "Drive" (DBC node names)
+    sender: str  # "Controller", "Drive" or "Host" (DBC node names)
     type: type
     encode: Callable[..., bytes]
     decode: Callable[[FrameData], Message]
+    receiver: str  # the one node that takes it (the DBC's receiver of its signals)
+
+
+def _spec(cmd: CmdId, name: str, sender: str, receiver: str, typ: type, enc: Callable[..., bytes],
+          dec: Callable[[FrameData], Message]) -> MessageSpec:
+    return MessageSpec(cmd, name, sender, typ, enc, dec, receiver)
 
 
 MESSAGE_SPECS: tuple[MessageSpec, ...] = (
-    MessageSpec(CmdId.DRIVE_STATUS, "DriveStatus", "Drive", DriveStatus, encode_drive_status, decode_drive_status),
-    MessageSpec(
-        CmdId.DRIVE_CONTROL, "DriveControl", "Controller", DriveControl, encode_drive_control, decode_drive_control
-    ),
-    MessageSpec(
-        CmdId.CONTROLLER_HEARTBEAT,
-        "ControllerHeartbeat",
-        "Controller",
-        ControllerHeartbeat,
-        encode_controller_heartbeat,
-        decode_controller_heartbeat,
-    ),
-    MessageSpec(
-        CmdId.DRIVE_DIAGNOSTICS,
-        "DriveDiagnostics",
-        "Drive",
-        DriveDiagnostics,
-        encode_drive_diagnostics,
-        decode_drive_diagnostics,
-    ),
-    MessageSpec(
-        CmdId.DRIVE_SESSION, "DriveSession", "Drive", DriveSession, encode_drive_session, decode_drive_session
-    ),
-    MessageSpec(
-        CmdId.DRIVE_IDENTITY, "DriveIdentity", "Drive", DriveIdentity, encode_drive_identity, decode_drive_identity
-    ),
-    MessageSpec(
-        CmdId.DRIVE_CONSTANTS, "DriveConstants", "Drive", DriveConstants, encode_drive_constants,
-        decode_drive_constants,
-    ),
-    MessageSpec(
-        CmdId.CONTROLLER_SESSION,
-        "ControllerSession",
-        "Controller",
-        ControllerSession,
-        encode_controller_session,
-        decode_controller_session,
-    ),
-    MessageSpec(
-        CmdId.ENCODER_FEEDBACK,
-        "EncoderFeedback",
-        "Drive",
-        EncoderFeedback,
-        encode_encoder_feedback,
-        decode_encoder_feedback,
-    ),
-    MessageSpec(
-        CmdId.WHEEL_VOLTAGE_CMD,
-        "WheelVoltageCmd",
-        "Controller",
-        WheelVoltageCmd,
-        encode_wheel_voltage_cmd,
-        decode_wheel_voltage_cmd,
-    ),
+    _spec(CmdId.DRIVE_STATUS, "DriveStatus", "Drive", "Controller", DriveStatus, encode_drive_status,
+          decode_drive_status),
+    _spec(CmdId.DRIVE_CONTROL, "DriveControl", "Controller", "Drive", DriveControl, encode_drive_control,
+          decode_drive_control),
+    _spec(CmdId.CONTROLLER_HEARTBEAT, "ControllerHeartbeat", "Controller", "Drive", ControllerHeartbeat,
+          encode_controller_heartbeat, decode_controller_heartbeat),
+    _spec(CmdId.DRIVE_DIAGNOSTICS, "DriveDiagnostics", "Drive", "Controller", DriveDiagnostics,
+          encode_drive_diagnostics, decode_drive_diagnostics),
+    _spec(CmdId.DRIVE_SESSION, "DriveSession", "Drive", "Controller", DriveSession, encode_drive_session,
+          decode_drive_session),
+    _spec(CmdId.DRIVE_IDENTITY, "DriveIdentity", "Drive", "Controller", DriveIdentity, encode_drive_identity,
+          decode_drive_identity),
+    _spec(CmdId.DRIVE_CONSTANTS, "DriveConstants", "Drive", "Controller", DriveConstants, encode_drive_constants,
+          decode_drive_constants),
+    _spec(CmdId.CONTROLLER_SESSION, "ControllerSession", "Controller", "Drive", ControllerSession,
+          encode_controller_session, decode_controller_session),
+    _spec(CmdId.ENCODER_FEEDBACK, "EncoderFeedback", "Drive", "Controller", EncoderFeedback,
+          encode_encoder_feedback, decode_encoder_feedback),
+    _spec(CmdId.WHEEL_VOLTAGE_CMD, "WheelVoltageCmd", "Controller", "Drive", WheelVoltageCmd,
+          encode_wheel_voltage_cmd, decode_wheel_voltage_cmd),
+    _spec(CmdId.HOST_SESSION, "HostSession", "Host", "Controller", HostSession, encode_host_session,
+          decode_host_session),
+    _spec(CmdId.CONTROLLER_HOST_SESSION, "ControllerHostSession", "Controller", "Host", ControllerHostSession,
+          encode_controller_host_session, decode_controller_host_session),
+    _spec(CmdId.PARAM_REQUEST, "ParamRequest", "Host", "Controller", ParamRequest, encode_param_request,
+          decode_param_request),
+    _spec(CmdId.PARAM_RESPONSE, "ParamResponse", "Controller", "Host", ParamResponse, encode_param_response,
+          decode_param_response),
+    _spec(CmdId.CONTROLLER_STATUS, "ControllerStatus", "Controller", "Host", ControllerStatus,
+          encode_controller_status, decode_controller_status),
 )
 SPEC_BY_CMD: dict[int, MessageSpec] = {s.cmd_id: s for s in MESSAGE_SPECS}
 SPEC_BY_TYPE: dict[type, MessageSpec] = {s.type: s for s in MESSAGE_SPECS}
+# the drive link (controller <-> drive) and the host link (host <-> controller)
 DRIVE_TX_CMDS: frozenset[int] = frozenset(s.cmd_id for s in MESSAGE_SPECS if s.sender == "Drive")
-CONTROLLER_TX_CMDS: frozenset[int] = frozenset(s.cmd_id for s in MESSAGE_SPECS if s.sender == "Controller")
+CONTROLLER_TX_CMDS: frozenset[int] = frozenset(s.cmd_id for s in MESSAGE_SPECS if s.receiver == "Drive")
+HOST_TX_CMDS: frozenset[int] = frozenset(s.cmd_id for s in MESSAGE_SPECS if s.sender == "Host")
+CONTROLLER_HOST_TX_CMDS: frozenset[int] = frozenset(s.cmd_id for s in MESSAGE_SPECS if s.receiver == "Host")
 
 
 def encode(msg: Message, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> tuple[int, bytes]:

@@ -74,20 +74,24 @@ from typing import NamedTuple
 
 from common.errors import ConfigError
 from protocol.codec import (
+    CONTROLLER_HOST_TX_CMDS,
     CONTROLLER_TX_CMDS,
     COUNTER_BITS,
     DEFAULT_NODE_ID,
     DRIVE_TX_CMDS,
     FRAME_DLC,
     HEARTBEAT_CMDS,
+    HOST_TX_CMDS,
     PROTOCOL_VERSION,
     SESSION_CMDS,
     SESSION_MAX,
     SPEC_BY_CMD,
     CmdId,
+    ControllerHostSession,
     ControllerSession,
     DriveSession,
     FrameData,
+    HostSession,
     Freshness,
     Message,
     frame_id,
@@ -258,27 +262,42 @@ class _Route(NamedTuple):
     sender: str
     timed: bool  # the time bound applies when the node passes now_ticks
     bits: int
-    receiver: str  # the other node ("Drive" <-> "Controller")
+    receiver: str  # the node that takes it (MessageSpec.receiver)
 
 
-_OTHER = {"Drive": "Controller", "Controller": "Drive"}
+NODES = ("Drive", "Controller", "Host")
+# a node's peer on its link when it has one link (the controller has two: it names its peer)
+_PEER = {"Drive": "Controller", "Host": "Controller"}
+_SESSION_TYPE = {
+    ("Drive", "Controller"): DriveSession, ("Controller", "Drive"): ControllerSession,
+    ("Host", "Controller"): HostSession, ("Controller", "Host"): ControllerHostSession,
+}
 
 
 class E2EReceiver:
-    """One node's E2E state: its own session, the peer's as learnt, the send counts n per
-    message and one receive reference per message. `role` is the node ("Drive" or
-    "Controller"); None for a bus monitor, which learns both sessions."""
+    """One node's E2E state on one link: its own session, the peer's as learnt, the send
+    counts n per message and one receive reference per message. `role` is the node ("Drive",
+    "Controller" or "Host") and `peer` the node at the link's other end (the controller has
+    two links, drive and host: one receiver each, the same own session); role None for a
+    bus monitor, which learns every session."""
 
     __slots__ = (
-        "_last", "_routes", "_tick", "_undo", "counters", "hello_from", "node_id", "peer_floor", "peer_version",
-        "role", "sessions", "tx_n",
+        "_last", "_routes", "_tick", "_undo", "counters", "hello_from", "node_id", "peer", "peer_floor",
+        "peer_version", "role", "sessions", "tx_n",
     )
 
-    def __init__(self, *, node_id: int = DEFAULT_NODE_ID, cmd_ids: Iterable[int], role: str | None = None) -> None:
-        if role is not None and role not in _OTHER:
-            raise ConfigError("role", role, "'Drive', 'Controller' or None (a monitor)")
+    def __init__(
+        self, *, node_id: int = DEFAULT_NODE_ID, cmd_ids: Iterable[int], role: str | None = None, peer: str | None = None
+    ) -> None:
+        if role is not None and role not in NODES:
+            raise ConfigError("role", role, "'Drive', 'Controller', 'Host' or None (a monitor)")
+        if role is not None:
+            peer = peer if peer is not None else _PEER.get(role, "Drive")
+            if (role, peer) not in _SESSION_TYPE:
+                raise ConfigError("peer", peer, f"the other end of a link of {role!r}")
         self.node_id = node_id
         self.role = role
+        self.peer = peer
         self._routes: dict[int, _Route] = {}
         for cmd in cmd_ids:
             if cmd not in SPEC_BY_CMD:
@@ -286,15 +305,15 @@ class E2EReceiver:
             spec = SPEC_BY_CMD[cmd]
             self._routes[frame_id(node_id, cmd)] = _Route(
                 spec.decode, int(cmd), (1 << COUNTER_BITS[cmd]) - 1, default_window(cmd), spec.sender,
-                cmd in TIMED_CMDS, COUNTER_BITS[cmd], _OTHER[spec.sender],
+                cmd in TIMED_CMDS, COUNTER_BITS[cmd], spec.receiver,
             )
         self._last: dict[int, int] = {}  # n of the last accepted frame per ID (absent: -1)
         self._tick: dict[int, int] = {}  # receiver tick of the last accepted frame (timed IDs)
         # (ID, n and tick before the last accepted frame, its lost count)
         self._undo: tuple[int, int | None, int | None, int] | None = None
-        # session per node ("Drive", "Controller"), 0: none known. A node sets its own
-        # (`set_own_session`) and learns the peer's; a monitor learns both.
-        self.sessions: dict[str, int] = {"Drive": 0, "Controller": 0}
+        # session per node, 0: none known. A node sets its own (`set_own_session`) and learns
+        # its peer's; a monitor learns every one.
+        self.sessions: dict[str, int] = dict.fromkeys(NODES, 0)
         self.hello_from = 0  # S of a peer hello to answer with one session frame
         # the greatest peer session any accepted session frame named since this node's boot:
         # nothing older is learnt again (a peer that rebooted said so with a greater one)
@@ -322,6 +341,24 @@ class E2EReceiver:
         return rx
 
     @classmethod
+    def for_controller_host(cls, *, node_id: int = DEFAULT_NODE_ID, session: int = 0) -> E2EReceiver:
+        """The controller's host link: receives HostSession and ParamRequest (its own session
+        is the one of its drive link)."""
+        rx = cls(node_id=node_id, cmd_ids=sorted(HOST_TX_CMDS), role="Controller", peer="Host")
+        if session:
+            rx.set_own_session(session)
+        return rx
+
+    @classmethod
+    def for_host(cls, *, node_id: int = DEFAULT_NODE_ID, session: int = 0) -> E2EReceiver:
+        """A host's side of the host link: receives ControllerHostSession, ParamResponse and
+        ControllerStatus."""
+        rx = cls(node_id=node_id, cmd_ids=sorted(CONTROLLER_HOST_TX_CMDS), role="Host")
+        if session:
+            rx.set_own_session(session)
+        return rx
+
+    @classmethod
     def for_monitor(cls, *, node_id: int = DEFAULT_NODE_ID) -> E2EReceiver:
         """A bus monitor / logger: every message of the node, both directions."""
         return cls(node_id=node_id, cmd_ids=sorted(SPEC_BY_CMD))
@@ -338,12 +375,12 @@ class E2EReceiver:
 
     @property
     def peer_s(self) -> int:
-        return self.sessions[_OTHER[self.role]] if self.role else 0
+        return self.sessions[self.peer] if self.peer else 0
 
     def set_own_session(self, session: int) -> None:
         """The node's session at its boot (1..2^32 - 1); a pair change."""
         if self.role is None:
-            raise ConfigError("role", None, "a node's receiver (for_drive / for_controller)")
+            raise ConfigError("role", None, "a node's receiver (for_drive / for_controller / for_host)")
         if isinstance(session, bool) or not isinstance(session, int) or not 1 <= session <= SESSION_MAX:
             raise ConfigError("session", session, f"an integer in [1, {SESSION_MAX}]")
         self.sessions[self.role] = session
@@ -391,16 +428,18 @@ class E2EReceiver:
             self.hello_from = 0
         return (0, self.own_s, fold)
 
-    def session_message(self, counter: int, *, reply: bool = False) -> tuple[DriveSession | ControllerSession, Freshness]:
-        """This node's session frame (message and freshness value to encode it with)."""
-        cls = DriveSession if self.role == "Drive" else ControllerSession
+    def session_message(
+        self, counter: int, *, reply: bool = False
+    ) -> tuple[DriveSession | ControllerSession | HostSession | ControllerHostSession, Freshness]:
+        """This node's session frame on its link (message and freshness value to encode it with)."""
+        cls = _SESSION_TYPE[(str(self.role), str(self.peer))]
         return cls(counter & 0xFF, PROTOCOL_VERSION, self.own_s), self.session_fv(reply=reply)
 
     def reset(self) -> None:
         """Forget every session, counter and send count and zero the counters (a node
         restart; the node sets its new session after)."""
         self._pair_changed()
-        self.sessions = {"Drive": 0, "Controller": 0}
+        self.sessions = dict.fromkeys(NODES, 0)
         self.hello_from = 0
         self.peer_floor = 0
         self.peer_version.clear()

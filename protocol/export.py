@@ -902,6 +902,53 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "proof (`ddmr protocol set-node-id`). A drive that cannot store an ID ignores the request."
     )
     add("")
+    add("## Host link and parameter service")
+    add("")
+    host_bps = 3 * p.status_hz * fb.worst_bits
+    add(
+        "- **Host link**: a host on the controller's bus (a tool such as `ddmr params`, a planner) and "
+        "the controller exchange HostSession, ControllerHostSession, ParamRequest, ParamResponse and "
+        "ControllerStatus on the robot's node ID (cmd_ids 0x0D-0x11); the drive takes none of them. "
+        "Every rule of *E2E protection* and *Versions and sessions* holds on it with its own pair "
+        "(the controller's session, the host's): HostSession and ControllerHostSession are its session "
+        "frames (the controller's S is the one its ControllerSession carries, so a controller reboot or "
+        "renewal is a pair change on both links), and no data frame goes either way before both "
+        "sessions are known. The controller sends ControllerHostSession every "
+        f"{1000 // p.status_hz} ms (a hello while it knows no host) and ControllerStatus every "
+        f"{1000 // p.status_hz} ms once it knows one; a host sends HostSession every {1000 // p.status_hz} ms. "
+        "One host at a time: a host that starts later draws a greater session (the wall clock in "
+        "100 ms units), so its hello replaces the one before."
+    )
+    add(
+        "- **Parameter service** (ODrive CANSimple's Read/Write_Param and moteus' registers are the "
+        "anchors): the parameter set is the controller configuration's words, each an int32 in its "
+        "Q format with its bounds (the table in docs/FIRMWARE.md, *Parameter set*). A ParamRequest "
+        "names an op: READ (the active word), READ_STAGED, WRITE (stage the value; a value outside the "
+        "word's bounds is refused with OUT_OF_RANGE and not staged), COMMIT (value = the CRC-32 of the "
+        "whole staged set as the host computed it), DISCARD (staged := active). Staging applies "
+        "nothing. A COMMIT takes the staged set only while the controller is not running the drive "
+        "(else NOT_DISABLED), only when the CRC matches (else CRC_MISMATCH with the staged set's CRC in "
+        "`value`: a lost or stray write never goes unnoticed), and only when the controller's config "
+        "check accepts the set (else REFUSED with the check's code in `value`; the staged set stays for "
+        "the host to correct). An accepted set is bound at the next tick boundary (the estimator and "
+        "the integrals restart with it) and its CRC-32 becomes the signature ControllerStatus carries. "
+        "A controller without a parameter set (a float one) answers NO_PARAMS."
+    )
+    add(
+        "- **One request in flight**: the controller answers every accepted ParamRequest at once with "
+        "a ParamResponse naming the request's op and param_id; the host sends the next request only "
+        "after that answer. A request whose answer does not come is sent again with the next counter "
+        "(every op is idempotent: a repeated WRITE stages the same word, a repeated COMMIT of the "
+        "active set changes nothing). The 4-bit counters take up to 7 lost frames in a row (the "
+        "window); a host that lost more starts a new session (a new hello), as every `ddmr params` "
+        "run does."
+    )
+    add(
+        f"- **Load**: the host link's three {p.status_hz} Hz frames add {host_bps:,} bit/s worst case "
+        f"({100 * host_bps / 500_000:.2f} % at 500 kbit/s, {100 * host_bps / 1_000_000:.2f} % at 1000 kbit/s), "
+        "and each parameter operation two frames (*Bus load* below is the drive link's)."
+    )
+    add("")
     add("## Plausibility (above E2E)")
     add("")
     add(
@@ -930,6 +977,8 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     add(f"| feedback missing -> SAFE_STOP (0 V commands) | {t_rt.safe_stop_after_s * 1000:g} ms | controller (realtime) |")
     add(f"| outage beyond the sample count -> session renewed, gap sized by time | {amb_s * 1000:.0f} ms | controller (realtime) |")
     add(f"| session frame (DriveSession, ControllerSession) period | {1000 / p.status_hz:g} ms | both |")
+    add(f"| host link: HostSession, ControllerHostSession, ControllerStatus period | {1000 / p.status_hz:g} ms | host, controller |")
+    add("| host link: ParamResponse after its ParamRequest | at once (the next receive) | controller |")
     add("| start-up: requests repeated until the state changes | 100 ms | controller |")
     add(f"| start-up timeout (no RUNNING) | {STARTUP_TIMEOUT_S:g} s | controller |")
     add("")

@@ -23,8 +23,11 @@ from protocol.codec import (
     MESSAGE_SPECS,
     PROTOCOL_VERSION,
     SESSION_CMDS,
+    SPEC_BY_CMD,
     ControllerHeartbeat,
+    ControllerHostSession,
     ControllerSession,
+    ControllerStatus,
     DriveConstants,
     DriveControl,
     DriveDiagnostics,
@@ -32,6 +35,9 @@ from protocol.codec import (
     DriveSession,
     DriveStatus,
     EncoderFeedback,
+    HostSession,
+    ParamRequest,
+    ParamResponse,
     WheelVoltageCmd,
     encode,
     wrap_diff,
@@ -40,7 +46,8 @@ from protocol.crc16 import e2e_crc_v3
 from protocol.e2e import E2EReceiver, default_window
 
 P_CRC = 2.0**-16
-S_DRIVE, S_CTRL = 5, 7  # the pair the monitor knows
+S_DRIVE, S_CTRL, S_HOST = 5, 7, 9  # the sessions the monitor knows
+SESSIONS = {"Drive": S_DRIVE, "Controller": S_CTRL, "Host": S_HOST}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -81,15 +88,31 @@ def _genuine(name: str, k: int, rng: random.Random) -> Any:
         return DriveIdentity(c8, PROTOCOL_VERSION, 0x0400, 0, 50)
     if name == "DriveConstants":
         return DriveConstants(c8, 65536, 24000)
+    if name == "HostSession":
+        return HostSession(c8, PROTOCOL_VERSION, S_HOST)
+    if name == "ControllerHostSession":
+        return ControllerHostSession(c8, PROTOCOL_VERSION, S_CTRL)
+    if name == "ParamRequest":
+        return ParamRequest(k % 16, 0, k % 50, rng.randint(-(1 << 31), (1 << 31) - 1))
+    if name == "ParamResponse":
+        return ParamResponse(k % 16, 0, 0, k % 50, rng.randint(-(1 << 31), (1 << 31) - 1))
+    if name == "ControllerStatus":
+        return ControllerStatus(c8, 1, 0, rng.getrandbits(32))
     if name != "DriveControl":
         raise ValueError(f"no genuine {name} frame: add it here")
     return DriveControl(c12, 1, k)
 
 
+def _pair(cmd: int) -> tuple[int, int]:
+    """The sessions of the message's sender and receiver."""
+    spec = SPEC_BY_CMD[cmd]
+    return SESSIONS[spec.sender], SESSIONS[spec.receiver]
+
+
 def _fv(cmd: int, sender: str, n: int) -> tuple[int, int, int]:
     """The freshness value a genuine frame of the pair carries (session frames: n 0, folded
     with the peer's session, as after the handshake)."""
-    s_tx, s_rx = (S_DRIVE, S_CTRL) if sender == "Drive" else (S_CTRL, S_DRIVE)
+    s_tx, s_rx = _pair(cmd)
     return (0, s_tx, s_rx) if cmd in SESSION_CMDS else (n, s_tx, s_rx)
 
 
@@ -98,7 +121,7 @@ def _crc_passes(arb: int, cmd: int, sender: str, bad: bytes, last_n: int) -> boo
     with the candidate n' its counter bits give (from last_n, the default window), a session
     frame with its session field, n 0 and either fold (the other node's session, or 0)."""
     got = bad[0] | bad[1] << 8
-    s_tx, s_rx = (S_DRIVE, S_CTRL) if sender == "Drive" else (S_CTRL, S_DRIVE)
+    s_tx, s_rx = _pair(cmd)
     if cmd in SESSION_CMDS:
         s = int.from_bytes(bad[4:8], "little")
         return any(e2e_crc_v3(arb, bad, 0, s, fold) == got for fold in (s_rx, 0))
@@ -129,7 +152,7 @@ def corruption_trials(n: int, *, seed: int = 11, supply_v: float = 24.0, max_cou
         k = 1000 + rng.randrange(2000)
         expected += P_CRC * (2 if cmd in SESSION_CMDS else 1)
         rx = E2EReceiver.for_monitor()
-        rx.sessions.update({"Drive": S_DRIVE, "Controller": S_CTRL})  # as after a handshake it saw
+        rx.sessions.update(SESSIONS)  # as after a handshake it saw
         before = _genuine(name, k - 1, rng)
         prev_arb, prev = encode(before, fv=_fv(cmd, spec.sender, k - 1))
         rx.resync_to(prev_arb, k - 1)  # the stream is at n k - 2: the frame before is the next

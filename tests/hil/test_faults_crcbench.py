@@ -7,7 +7,7 @@ import random
 
 import pytest
 
-from hil.faults.crcbench import S_CTRL, S_DRIVE, _crc_passes, _fv, _genuine, corruption_trials
+from hil.faults.crcbench import SESSIONS, _crc_passes, _fv, _genuine, corruption_trials
 from protocol.codec import MESSAGE_SPECS, encode
 from protocol.crc8 import e2e_crc as v1_crc8
 from protocol.e2e import E2EReceiver, RxStatus
@@ -20,7 +20,7 @@ def test_the_crc_layer_agrees_with_the_monitor(spec: object) -> None:
     for k in (1000, 2047, 2048, 2999):
         for ahead in (1, 2, 100, 3000, 4096):
             rx = E2EReceiver.for_monitor()
-            rx.sessions.update({"Drive": S_DRIVE, "Controller": S_CTRL})
+            rx.sessions.update(SESSIONS)
             arb, prev = encode(_genuine(name, k - 1, rng), fv=_fv(cmd, sender, k - 1))
             rx.resync_to(arb, k - 1)
             assert rx.classify(arb, prev).accepted
@@ -42,6 +42,6 @@ def test_the_crc_layer_agrees_with_the_monitor(spec: object) -> None:
 
 def test_crc_trials_accounting_covers_every_message() -> None:
     r = corruption_trials(1600, seed=2)
-    assert len(r.per_message_passed_crc) == len(MESSAGE_SPECS) == 10
+    assert len(r.per_message_passed_crc) == len(MESSAGE_SPECS) == 15
     assert r.applied_after_plausibility <= r.accepted_by_e2e <= r.passed_crc <= 1600
     assert sum(r.per_message_accepted.values()) == r.accepted_by_e2e

@@ -128,7 +128,7 @@ def test_a_log_that_starts_mid_pair_cannot_be_checked(hil_run: tuple[Path, dict[
     log, _ = hil_run
     frames = _frames(log)[100:]
     r = inspect_log(_write(frames, tmp_path / "mid.log"))
-    assert r.valid_frames == 0 and r.sessions == {"Drive": 0, "Controller": 0} and r.session_changes == []
+    assert r.valid_frames == 0 and r.sessions == {"Drive": 0, "Controller": 0, "Host": 0} and r.session_changes == []
     data = sum(1 for m in frames if m.arbitration_id & 0x1F not in (CmdId.DRIVE_SESSION, CmdId.CONTROLLER_SESSION))
     assert r.unchecked_frames + r.wrong_version_frames == data and r.unchecked_frames > 0
     assert r.crc_errors == len(frames) - data  # the session frames fold a session never seen

@@ -21,10 +21,12 @@ from protocol.codec import (
     SPEC_BY_CMD,
     CmdId,
     ControllerHeartbeat,
+    ControllerHostSession,
     ControllerSession,
     DriveControl,
     DriveDiagnostics,
     DriveSession,
+    HostSession,
     DriveStatus,
     EncoderFeedback,
     Message,
@@ -73,7 +75,7 @@ CMD_OF = {WheelVoltageCmd: 0x0C, EncoderFeedback: 0x09, DriveStatus: 0x01, Drive
 
 
 def _default_fv(msg: Message) -> tuple[int, int, int]:
-    if isinstance(msg, DriveSession | ControllerSession):
+    if isinstance(msg, DriveSession | ControllerSession | HostSession | ControllerHostSession):
         return (0, msg.session, 0)
     return (int(msg[0]), 0, 0)
 

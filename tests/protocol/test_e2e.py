@@ -374,11 +374,16 @@ def test_role_receivers_accept_their_direction_only() -> None:
     assert E2EReceiver.for_controller().arbitration_ids == (0x021, 0x024, 0x025, 0x027, 0x028, 0x029)
     assert E2EReceiver.for_drive().arbitration_ids == (0x022, 0x023, 0x026, 0x02C)
     assert E2EReceiver.for_monitor(node_id=2).arbitration_ids == (0x041, 0x042, 0x043, 0x044, 0x045, 0x046, 0x047, 0x048, 0x049,
-                                                                  0x04C)
+                                                                  0x04C, 0x04D, 0x04E, 0x04F, 0x050, 0x051)
+    assert E2EReceiver.for_controller_host().arbitration_ids == (0x02D, 0x02F)
+    assert E2EReceiver.for_host().arbitration_ids == (0x02E, 0x030, 0x031)
     with pytest.raises(ConfigError):
         E2EReceiver(cmd_ids=[0])
     with pytest.raises(ConfigError):
         E2EReceiver(cmd_ids=[1], role="Plant")
+    with pytest.raises(ConfigError) as exc:
+        E2EReceiver(cmd_ids=[1], role="Drive", peer="Host")  # no drive-host link
+    assert exc.value.field == "peer"
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1 << 32, True, 1.5])
@@ -400,7 +405,7 @@ def test_counters_as_dict_totals_and_reset() -> None:
     assert k["accepted"] == 2 and k["rejected"] == 1 and k["received"] == 3
     assert c.counters.counter_errors == 2
     c.reset()
-    assert c.counters == RxCounters() and c.sessions == {"Drive": 0, "Controller": 0} and c.own_s == 0
+    assert c.counters == RxCounters() and c.sessions == {"Drive": 0, "Controller": 0, "Host": 0} and c.own_s == 0
 
 
 def test_reject_implausible_restores_the_counter_state() -> None:
@@ -585,7 +590,7 @@ def test_a_monitor_that_saw_the_handshake_checks_every_frame_across_a_reboot_and
     mon = E2EReceiver.for_monitor()
     results = [mon.classify(arb, f) for arb, f in log]
     assert all(r.accepted for r in results), Counter(r.status.name for r in results)
-    assert mon.sessions == {"Drive": 31, "Controller": 41} and mon.counters.peer_reboots == 2
+    assert mon.sessions == {"Drive": 31, "Controller": 41, "Host": 0} and mon.counters.peer_reboots == 2
     # a command the controller sent under the old pair after the drive's hello went out (it
     # had not read it yet) fails its CRC at the monitor; the new drive knows no controller yet
     d3 = E2EReceiver.for_drive(session=32)
@@ -598,7 +603,7 @@ def test_a_monitor_that_saw_the_handshake_checks_every_frame_across_a_reboot_and
     # (WRONG_SESSION; a heartbeat whose CRC-8 matches by chance, 1 in 256: WRONG_VERSION)
     mid = E2EReceiver.for_monitor()
     late = [(arb, mid.classify(arb, f).status) for arb, f in log[20:10000]]
-    assert not any(s in ACCEPTED_STATUSES for _, s in late) and mid.sessions == {"Drive": 0, "Controller": 0}
+    assert not any(s in ACCEPTED_STATUSES for _, s in late) and mid.sessions == {"Drive": 0, "Controller": 0, "Host": 0}
     assert {s for arb, s in late if arb in (DS_ID, CS_ID)} == {RxStatus.BAD_CRC}
     assert {s for arb, s in late if arb in (CMD_ID, FB_ID)} == {RxStatus.WRONG_SESSION}
     assert {s for arb, s in late if arb in (ST_ID, HB_ID)} <= {RxStatus.WRONG_SESSION, RxStatus.WRONG_VERSION}

@@ -57,6 +57,14 @@ static inline uint8_t pack_left_shift_u32(
     return (uint8_t)((uint8_t)(value << shift) & mask);
 }
 
+static inline uint8_t pack_right_shift_u8(
+    uint8_t value,
+    uint8_t shift,
+    uint8_t mask)
+{
+    return (uint8_t)((uint8_t)(value >> shift) & mask);
+}
+
 static inline uint8_t pack_right_shift_u16(
     uint16_t value,
     uint8_t shift,
@@ -71,6 +79,14 @@ static inline uint8_t pack_right_shift_u32(
     uint8_t mask)
 {
     return (uint8_t)((uint8_t)(value >> shift) & mask);
+}
+
+static inline uint8_t unpack_left_shift_u8(
+    uint8_t value,
+    uint8_t shift,
+    uint8_t mask)
+{
+    return (uint8_t)((uint8_t)(value & mask) << shift);
 }
 
 static inline uint16_t unpack_left_shift_u16(
@@ -1020,6 +1036,443 @@ bool ddmr_wheel_voltage_cmd_u_r_is_in_range(int16_t value)
 }
 
 bool ddmr_wheel_voltage_cmd_u_l_is_in_range(int16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+int ddmr_host_session_pack(
+    uint8_t *dst_p,
+    const struct ddmr_host_session_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_left_shift_u8(src_p->protocol_version, 0u, 0xffu);
+    dst_p[4] |= pack_left_shift_u32(src_p->session, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u32(src_p->session, 8u, 0xffu);
+    dst_p[6] |= pack_right_shift_u32(src_p->session, 16u, 0xffu);
+    dst_p[7] |= pack_right_shift_u32(src_p->session, 24u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_host_session_unpack(
+    struct ddmr_host_session_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    dst_p->protocol_version = unpack_right_shift_u8(src_p[3], 0u, 0xffu);
+    dst_p->session = unpack_right_shift_u32(src_p[4], 0u, 0xffu);
+    dst_p->session |= unpack_left_shift_u32(src_p[5], 8u, 0xffu);
+    dst_p->session |= unpack_left_shift_u32(src_p[6], 16u, 0xffu);
+    dst_p->session |= unpack_left_shift_u32(src_p[7], 24u, 0xffu);
+
+    return (0);
+}
+
+int ddmr_host_session_init(struct ddmr_host_session_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_host_session_t));
+
+    return 0;
+}
+
+bool ddmr_host_session_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_host_session_counter_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_host_session_protocol_version_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_host_session_session_is_in_range(uint32_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+int ddmr_controller_host_session_pack(
+    uint8_t *dst_p,
+    const struct ddmr_controller_host_session_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_left_shift_u8(src_p->protocol_version, 0u, 0xffu);
+    dst_p[4] |= pack_left_shift_u32(src_p->session, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u32(src_p->session, 8u, 0xffu);
+    dst_p[6] |= pack_right_shift_u32(src_p->session, 16u, 0xffu);
+    dst_p[7] |= pack_right_shift_u32(src_p->session, 24u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_controller_host_session_unpack(
+    struct ddmr_controller_host_session_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    dst_p->protocol_version = unpack_right_shift_u8(src_p[3], 0u, 0xffu);
+    dst_p->session = unpack_right_shift_u32(src_p[4], 0u, 0xffu);
+    dst_p->session |= unpack_left_shift_u32(src_p[5], 8u, 0xffu);
+    dst_p->session |= unpack_left_shift_u32(src_p[6], 16u, 0xffu);
+    dst_p->session |= unpack_left_shift_u32(src_p[7], 24u, 0xffu);
+
+    return (0);
+}
+
+int ddmr_controller_host_session_init(struct ddmr_controller_host_session_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_controller_host_session_t));
+
+    return 0;
+}
+
+bool ddmr_controller_host_session_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_controller_host_session_counter_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_controller_host_session_protocol_version_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_controller_host_session_session_is_in_range(uint32_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+int ddmr_param_request_pack(
+    uint8_t *dst_p,
+    const struct ddmr_param_request_t *src_p,
+    size_t size)
+{
+    uint32_t value;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0x0fu);
+    dst_p[2] |= pack_left_shift_u8(src_p->op, 4u, 0x70u);
+    dst_p[3] |= pack_left_shift_u8(src_p->param_id, 2u, 0xfcu);
+    value = (uint32_t)src_p->value;
+    dst_p[4] |= pack_left_shift_u32(value, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u32(value, 8u, 0xffu);
+    dst_p[6] |= pack_right_shift_u32(value, 16u, 0xffu);
+    dst_p[7] |= pack_right_shift_u32(value, 24u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_param_request_unpack(
+    struct ddmr_param_request_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    uint32_t value;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0x0fu);
+    dst_p->op = unpack_right_shift_u8(src_p[2], 4u, 0x70u);
+    dst_p->param_id = unpack_right_shift_u8(src_p[3], 2u, 0xfcu);
+    value = unpack_right_shift_u32(src_p[4], 0u, 0xffu);
+    value |= unpack_left_shift_u32(src_p[5], 8u, 0xffu);
+    value |= unpack_left_shift_u32(src_p[6], 16u, 0xffu);
+    value |= unpack_left_shift_u32(src_p[7], 24u, 0xffu);
+    dst_p->value = (int32_t)value;
+
+    return (0);
+}
+
+int ddmr_param_request_init(struct ddmr_param_request_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_param_request_t));
+
+    return 0;
+}
+
+bool ddmr_param_request_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_param_request_counter_is_in_range(uint8_t value)
+{
+    return (value <= 15u);
+}
+
+bool ddmr_param_request_op_is_in_range(uint8_t value)
+{
+    return (value <= 7u);
+}
+
+bool ddmr_param_request_param_id_is_in_range(uint8_t value)
+{
+    return (value <= 63u);
+}
+
+bool ddmr_param_request_value_is_in_range(int32_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+int ddmr_param_response_pack(
+    uint8_t *dst_p,
+    const struct ddmr_param_response_t *src_p,
+    size_t size)
+{
+    uint32_t value;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0x0fu);
+    dst_p[2] |= pack_left_shift_u8(src_p->op, 4u, 0x70u);
+    dst_p[2] |= pack_left_shift_u8(src_p->result, 7u, 0x80u);
+    dst_p[3] |= pack_right_shift_u8(src_p->result, 1u, 0x03u);
+    dst_p[3] |= pack_left_shift_u8(src_p->param_id, 2u, 0xfcu);
+    value = (uint32_t)src_p->value;
+    dst_p[4] |= pack_left_shift_u32(value, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u32(value, 8u, 0xffu);
+    dst_p[6] |= pack_right_shift_u32(value, 16u, 0xffu);
+    dst_p[7] |= pack_right_shift_u32(value, 24u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_param_response_unpack(
+    struct ddmr_param_response_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    uint32_t value;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0x0fu);
+    dst_p->op = unpack_right_shift_u8(src_p[2], 4u, 0x70u);
+    dst_p->result = unpack_right_shift_u8(src_p[2], 7u, 0x80u);
+    dst_p->result |= unpack_left_shift_u8(src_p[3], 1u, 0x03u);
+    dst_p->param_id = unpack_right_shift_u8(src_p[3], 2u, 0xfcu);
+    value = unpack_right_shift_u32(src_p[4], 0u, 0xffu);
+    value |= unpack_left_shift_u32(src_p[5], 8u, 0xffu);
+    value |= unpack_left_shift_u32(src_p[6], 16u, 0xffu);
+    value |= unpack_left_shift_u32(src_p[7], 24u, 0xffu);
+    dst_p->value = (int32_t)value;
+
+    return (0);
+}
+
+int ddmr_param_response_init(struct ddmr_param_response_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_param_response_t));
+
+    return 0;
+}
+
+bool ddmr_param_response_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_param_response_counter_is_in_range(uint8_t value)
+{
+    return (value <= 15u);
+}
+
+bool ddmr_param_response_op_is_in_range(uint8_t value)
+{
+    return (value <= 7u);
+}
+
+bool ddmr_param_response_result_is_in_range(uint8_t value)
+{
+    return (value <= 7u);
+}
+
+bool ddmr_param_response_param_id_is_in_range(uint8_t value)
+{
+    return (value <= 63u);
+}
+
+bool ddmr_param_response_value_is_in_range(int32_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+int ddmr_controller_status_pack(
+    uint8_t *dst_p,
+    const struct ddmr_controller_status_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_left_shift_u8(src_p->state, 0u, 0x07u);
+    dst_p[3] |= pack_left_shift_u8(src_p->cfg_err, 3u, 0xf8u);
+    dst_p[4] |= pack_left_shift_u32(src_p->param_signature, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u32(src_p->param_signature, 8u, 0xffu);
+    dst_p[6] |= pack_right_shift_u32(src_p->param_signature, 16u, 0xffu);
+    dst_p[7] |= pack_right_shift_u32(src_p->param_signature, 24u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_controller_status_unpack(
+    struct ddmr_controller_status_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    dst_p->state = unpack_right_shift_u8(src_p[3], 0u, 0x07u);
+    dst_p->cfg_err = unpack_right_shift_u8(src_p[3], 3u, 0xf8u);
+    dst_p->param_signature = unpack_right_shift_u32(src_p[4], 0u, 0xffu);
+    dst_p->param_signature |= unpack_left_shift_u32(src_p[5], 8u, 0xffu);
+    dst_p->param_signature |= unpack_left_shift_u32(src_p[6], 16u, 0xffu);
+    dst_p->param_signature |= unpack_left_shift_u32(src_p[7], 24u, 0xffu);
+
+    return (0);
+}
+
+int ddmr_controller_status_init(struct ddmr_controller_status_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_controller_status_t));
+
+    return 0;
+}
+
+bool ddmr_controller_status_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_controller_status_counter_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_controller_status_state_is_in_range(uint8_t value)
+{
+    return (value <= 7u);
+}
+
+bool ddmr_controller_status_cfg_err_is_in_range(uint8_t value)
+{
+    return (value <= 31u);
+}
+
+bool ddmr_controller_status_param_signature_is_in_range(uint32_t value)
 {
     (void)value;
 

@@ -55,6 +55,11 @@ extern "C" {
 #define DDMR_DRIVE_CONSTANTS_FRAME_ID (0x28u)
 #define DDMR_ENCODER_FEEDBACK_FRAME_ID (0x29u)
 #define DDMR_WHEEL_VOLTAGE_CMD_FRAME_ID (0x2cu)
+#define DDMR_HOST_SESSION_FRAME_ID (0x2du)
+#define DDMR_CONTROLLER_HOST_SESSION_FRAME_ID (0x2eu)
+#define DDMR_PARAM_REQUEST_FRAME_ID (0x2fu)
+#define DDMR_PARAM_RESPONSE_FRAME_ID (0x30u)
+#define DDMR_CONTROLLER_STATUS_FRAME_ID (0x31u)
 
 /* Frame lengths in bytes. */
 #define DDMR_DRIVE_STATUS_LENGTH (8u)
@@ -67,6 +72,11 @@ extern "C" {
 #define DDMR_DRIVE_CONSTANTS_LENGTH (8u)
 #define DDMR_ENCODER_FEEDBACK_LENGTH (8u)
 #define DDMR_WHEEL_VOLTAGE_CMD_LENGTH (8u)
+#define DDMR_HOST_SESSION_LENGTH (8u)
+#define DDMR_CONTROLLER_HOST_SESSION_LENGTH (8u)
+#define DDMR_PARAM_REQUEST_LENGTH (8u)
+#define DDMR_PARAM_RESPONSE_LENGTH (8u)
+#define DDMR_CONTROLLER_STATUS_LENGTH (8u)
 
 /* Extended or standard frame types. */
 #define DDMR_DRIVE_STATUS_IS_EXTENDED (0)
@@ -79,6 +89,11 @@ extern "C" {
 #define DDMR_DRIVE_CONSTANTS_IS_EXTENDED (0)
 #define DDMR_ENCODER_FEEDBACK_IS_EXTENDED (0)
 #define DDMR_WHEEL_VOLTAGE_CMD_IS_EXTENDED (0)
+#define DDMR_HOST_SESSION_IS_EXTENDED (0)
+#define DDMR_CONTROLLER_HOST_SESSION_IS_EXTENDED (0)
+#define DDMR_PARAM_REQUEST_IS_EXTENDED (0)
+#define DDMR_PARAM_RESPONSE_IS_EXTENDED (0)
+#define DDMR_CONTROLLER_STATUS_IS_EXTENDED (0)
 
 /* Frame cycle times in milliseconds. */
 #define DDMR_DRIVE_STATUS_CYCLE_TIME_MS (100u)
@@ -90,6 +105,9 @@ extern "C" {
 #define DDMR_DRIVE_CONSTANTS_CYCLE_TIME_MS (1000u)
 #define DDMR_ENCODER_FEEDBACK_CYCLE_TIME_MS (1u)
 #define DDMR_WHEEL_VOLTAGE_CMD_CYCLE_TIME_MS (1u)
+#define DDMR_HOST_SESSION_CYCLE_TIME_MS (100u)
+#define DDMR_CONTROLLER_HOST_SESSION_CYCLE_TIME_MS (100u)
+#define DDMR_CONTROLLER_STATUS_CYCLE_TIME_MS (100u)
 
 /* Signal choices. */
 #define DDMR_DRIVE_STATUS_STATE_INIT_CHOICE (0u)
@@ -116,6 +134,32 @@ extern "C" {
 
 #define DDMR_WHEEL_VOLTAGE_CMD_MODE_VOLTAGE_CHOICE (0u)
 
+#define DDMR_PARAM_REQUEST_OP_READ_CHOICE (0u)
+#define DDMR_PARAM_REQUEST_OP_READ_STAGED_CHOICE (1u)
+#define DDMR_PARAM_REQUEST_OP_WRITE_CHOICE (2u)
+#define DDMR_PARAM_REQUEST_OP_COMMIT_CHOICE (3u)
+#define DDMR_PARAM_REQUEST_OP_DISCARD_CHOICE (4u)
+
+#define DDMR_PARAM_RESPONSE_OP_READ_CHOICE (0u)
+#define DDMR_PARAM_RESPONSE_OP_READ_STAGED_CHOICE (1u)
+#define DDMR_PARAM_RESPONSE_OP_WRITE_CHOICE (2u)
+#define DDMR_PARAM_RESPONSE_OP_COMMIT_CHOICE (3u)
+#define DDMR_PARAM_RESPONSE_OP_DISCARD_CHOICE (4u)
+
+#define DDMR_PARAM_RESPONSE_RESULT_OK_CHOICE (0u)
+#define DDMR_PARAM_RESPONSE_RESULT_UNKNOWN_ID_CHOICE (1u)
+#define DDMR_PARAM_RESPONSE_RESULT_OUT_OF_RANGE_CHOICE (2u)
+#define DDMR_PARAM_RESPONSE_RESULT_NOT_DISABLED_CHOICE (3u)
+#define DDMR_PARAM_RESPONSE_RESULT_CRC_MISMATCH_CHOICE (4u)
+#define DDMR_PARAM_RESPONSE_RESULT_REFUSED_CHOICE (5u)
+#define DDMR_PARAM_RESPONSE_RESULT_BAD_OP_CHOICE (6u)
+#define DDMR_PARAM_RESPONSE_RESULT_NO_PARAMS_CHOICE (7u)
+
+#define DDMR_CONTROLLER_STATUS_STATE_INIT_CHOICE (0u)
+#define DDMR_CONTROLLER_STATUS_STATE_RUNNING_CHOICE (1u)
+#define DDMR_CONTROLLER_STATUS_STATE_HOLD_CHOICE (2u)
+#define DDMR_CONTROLLER_STATUS_STATE_SAFE_STOP_CHOICE (3u)
+
 /* Frame Names. */
 #define DDMR_DRIVE_STATUS_NAME "DriveStatus"
 #define DDMR_DRIVE_CONTROL_NAME "DriveControl"
@@ -127,6 +171,11 @@ extern "C" {
 #define DDMR_DRIVE_CONSTANTS_NAME "DriveConstants"
 #define DDMR_ENCODER_FEEDBACK_NAME "EncoderFeedback"
 #define DDMR_WHEEL_VOLTAGE_CMD_NAME "WheelVoltageCmd"
+#define DDMR_HOST_SESSION_NAME "HostSession"
+#define DDMR_CONTROLLER_HOST_SESSION_NAME "ControllerHostSession"
+#define DDMR_PARAM_REQUEST_NAME "ParamRequest"
+#define DDMR_PARAM_RESPONSE_NAME "ParamResponse"
+#define DDMR_CONTROLLER_STATUS_NAME "ControllerStatus"
 
 /* Signal Names. */
 #define DDMR_DRIVE_STATUS_CRC_NAME "crc"
@@ -184,6 +233,30 @@ extern "C" {
 #define DDMR_WHEEL_VOLTAGE_CMD_MODE_NAME "mode"
 #define DDMR_WHEEL_VOLTAGE_CMD_U_R_NAME "u_r"
 #define DDMR_WHEEL_VOLTAGE_CMD_U_L_NAME "u_l"
+#define DDMR_HOST_SESSION_CRC_NAME "crc"
+#define DDMR_HOST_SESSION_COUNTER_NAME "counter"
+#define DDMR_HOST_SESSION_PROTOCOL_VERSION_NAME "protocol_version"
+#define DDMR_HOST_SESSION_SESSION_NAME "session"
+#define DDMR_CONTROLLER_HOST_SESSION_CRC_NAME "crc"
+#define DDMR_CONTROLLER_HOST_SESSION_COUNTER_NAME "counter"
+#define DDMR_CONTROLLER_HOST_SESSION_PROTOCOL_VERSION_NAME "protocol_version"
+#define DDMR_CONTROLLER_HOST_SESSION_SESSION_NAME "session"
+#define DDMR_PARAM_REQUEST_CRC_NAME "crc"
+#define DDMR_PARAM_REQUEST_COUNTER_NAME "counter"
+#define DDMR_PARAM_REQUEST_OP_NAME "op"
+#define DDMR_PARAM_REQUEST_PARAM_ID_NAME "param_id"
+#define DDMR_PARAM_REQUEST_VALUE_NAME "value"
+#define DDMR_PARAM_RESPONSE_CRC_NAME "crc"
+#define DDMR_PARAM_RESPONSE_COUNTER_NAME "counter"
+#define DDMR_PARAM_RESPONSE_OP_NAME "op"
+#define DDMR_PARAM_RESPONSE_RESULT_NAME "result"
+#define DDMR_PARAM_RESPONSE_PARAM_ID_NAME "param_id"
+#define DDMR_PARAM_RESPONSE_VALUE_NAME "value"
+#define DDMR_CONTROLLER_STATUS_CRC_NAME "crc"
+#define DDMR_CONTROLLER_STATUS_COUNTER_NAME "counter"
+#define DDMR_CONTROLLER_STATUS_STATE_NAME "state"
+#define DDMR_CONTROLLER_STATUS_CFG_ERR_NAME "cfg_err"
+#define DDMR_CONTROLLER_STATUS_PARAM_SIGNATURE_NAME "param_signature"
 
 /**
  * Signals in message DriveStatus.
@@ -762,6 +835,267 @@ struct ddmr_wheel_voltage_cmd_t {
      * Offset: 0
      */
     int16_t u_l;
+};
+
+/**
+ * Signals in message HostSession.
+ *
+ * Host session announce (host link): at the host's start, 10 Hz, and at once in answer to a ControllerHostSession that changed the host's session state. Its CRC (n = 0) folds the controller's session as the host has learnt it, or the session of the hello it answers, or 0 (a hello).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_host_session_t {
+    /**
+     * CRC-16 over bytes 2..7, n = 0, the host's session, the fold (the controller's session as the host knows it, or 0), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * +1 mod 256 per frame sent (not checked).
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * 4. A receiver refuses any other value.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t protocol_version;
+
+    /**
+     * The host's session: strictly greater at every start (a tool: the wall clock in 100 ms units). Never 0.
+     *
+     * Range: 0..4294967295 (0..4294967295 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint32_t session;
+};
+
+/**
+ * Signals in message ControllerHostSession.
+ *
+ * Controller session announce on the host link: the same session as ControllerSession, at boot and renewal, 10 Hz once a host is known, and at once in answer to a HostSession that changed the controller's host-link state. Its CRC (n = 0) folds the host's session as the controller knows it, or the session of the hello it answers, or 0.
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_controller_host_session_t {
+    /**
+     * CRC-16 over bytes 2..7, n = 0, the controller's session, the fold (the host's session as the controller knows it, or 0), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * +1 mod 256 per frame sent (not checked).
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * 4. A receiver refuses any other value.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t protocol_version;
+
+    /**
+     * The controller's session (the one its ControllerSession carries). Never 0.
+     *
+     * Range: 0..4294967295 (0..4294967295 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint32_t session;
+};
+
+/**
+ * Signals in message ParamRequest.
+ *
+ * Parameter service, event: one operation on the controller's parameter set (the configuration's words, each with its bounds). The host sends one request and waits for its ParamResponse before the next; a request whose answer is lost is sent again with the next counter (every operation is idempotent).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_param_request_t {
+    /**
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the host's session, the controller's session as the host knows it (4 bytes LE each), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * n mod 16: +1 per frame sent, from 0 when the host's session pair changes.
+     *
+     * Range: 0..15 (0..15 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * 0 READ (active word), 1 READ_STAGED, 2 WRITE (stage value, bounds checked), 3 COMMIT (take the staged set: value = its CRC-32; only while the drive is disabled), 4 DISCARD (staged := active); 5-7 reserved (BAD_OP).
+     *
+     * Range: 0..7 (0..7 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t op;
+
+    /**
+     * The word's number in the set (docs/FIRMWARE.md, Parameter set); ignored by COMMIT and DISCARD.
+     *
+     * Range: 0..63 (0..63 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t param_id;
+
+    /**
+     * WRITE: the word (int32; a uint32 field as its bit pattern). COMMIT: the staged set's CRC-32 as the committer computed it (bit pattern). Else 0.
+     *
+     * Range: -2147483648..2147483647 (-2147483648..2147483647 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    int32_t value;
+};
+
+/**
+ * Signals in message ParamResponse.
+ *
+ * Parameter service, event: the controller's answer to each accepted ParamRequest, at once.
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_param_response_t {
+    /**
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the controller's session, the host's session as the controller knows it (4 bytes LE each), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * n mod 16: +1 per frame sent, from 0 when the controller's host-link pair changes.
+     *
+     * Range: 0..15 (0..15 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * The request's op.
+     *
+     * Range: 0..7 (0..7 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t op;
+
+    /**
+     * 0 OK, 1 UNKNOWN_ID, 2 OUT_OF_RANGE (not staged), 3 NOT_DISABLED (commit while running: nothing changes), 4 CRC_MISMATCH (nothing changes), 5 REFUSED (the config check refused the staged set), 6 BAD_OP, 7 NO_PARAMS (a controller without a parameter set).
+     *
+     * Range: 0..7 (0..7 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t result;
+
+    /**
+     * The request's param_id.
+     *
+     * Range: 0..63 (0..63 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t param_id;
+
+    /**
+     * READ, READ_STAGED, WRITE OK: the word. COMMIT OK, DISCARD: the active set's signature (bit pattern). CRC_MISMATCH: the staged set's CRC. REFUSED: the config check's code. Else 0.
+     *
+     * Range: -2147483648..2147483647 (-2147483648..2147483647 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    int32_t value;
+};
+
+/**
+ * Signals in message ControllerStatus.
+ *
+ * Controller status on the host link, 10 Hz once a host is known: state, the config check's code of the bound set, and the active parameter set's signature (its CRC-32).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_controller_status_t {
+    /**
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the controller's session, the host's session as the controller knows it (4 bytes LE each), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * n mod 256: +1 per frame sent, from 0 when the controller's host-link pair changes.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * The controller's state (ControllerHeartbeat.state).
+     *
+     * Range: 0..7 (0..7 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t state;
+
+    /**
+     * The config check's code of the bound set: 0 accepted; else the controller puts out 0 V (BAD_CONFIG).
+     *
+     * Range: 0..31 (0..31 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t cfg_err;
+
+    /**
+     * CRC-32 (zlib's) of the active parameter words, each 4 bytes LE: the set's signature. 0: no parameter set.
+     *
+     * Range: 0..4294967295 (0..4294967295 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint32_t param_signature;
 };
 
 /**
@@ -1628,6 +1962,407 @@ bool ddmr_wheel_voltage_cmd_u_r_is_in_range(int16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_wheel_voltage_cmd_u_l_is_in_range(int16_t value);
+
+/**
+ * Pack message HostSession.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_host_session_pack(
+    uint8_t *dst_p,
+    const struct ddmr_host_session_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message HostSession.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_host_session_unpack(
+    struct ddmr_host_session_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from HostSession.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_host_session_init(struct ddmr_host_session_t *msg_p);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_host_session_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_host_session_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_host_session_protocol_version_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_host_session_session_is_in_range(uint32_t value);
+
+/**
+ * Pack message ControllerHostSession.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_controller_host_session_pack(
+    uint8_t *dst_p,
+    const struct ddmr_controller_host_session_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message ControllerHostSession.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_controller_host_session_unpack(
+    struct ddmr_controller_host_session_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from ControllerHostSession.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_controller_host_session_init(struct ddmr_controller_host_session_t *msg_p);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_host_session_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_host_session_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_host_session_protocol_version_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_host_session_session_is_in_range(uint32_t value);
+
+/**
+ * Pack message ParamRequest.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_param_request_pack(
+    uint8_t *dst_p,
+    const struct ddmr_param_request_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message ParamRequest.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_param_request_unpack(
+    struct ddmr_param_request_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from ParamRequest.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_param_request_init(struct ddmr_param_request_t *msg_p);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_param_request_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_param_request_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_param_request_op_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_param_request_param_id_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_param_request_value_is_in_range(int32_t value);
+
+/**
+ * Pack message ParamResponse.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_param_response_pack(
+    uint8_t *dst_p,
+    const struct ddmr_param_response_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message ParamResponse.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_param_response_unpack(
+    struct ddmr_param_response_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from ParamResponse.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_param_response_init(struct ddmr_param_response_t *msg_p);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_param_response_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_param_response_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_param_response_op_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_param_response_result_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_param_response_param_id_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_param_response_value_is_in_range(int32_t value);
+
+/**
+ * Pack message ControllerStatus.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_controller_status_pack(
+    uint8_t *dst_p,
+    const struct ddmr_controller_status_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message ControllerStatus.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_controller_status_unpack(
+    struct ddmr_controller_status_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from ControllerStatus.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_controller_status_init(struct ddmr_controller_status_t *msg_p);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_status_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_status_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_status_state_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_status_cfg_err_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_controller_status_param_signature_is_in_range(uint32_t value);
 
 /* Integer physical-unit helpers (ddmr protocol export). */
 
