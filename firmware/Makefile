@@ -16,6 +16,9 @@
 #                `ddmr protocol export --bitrate 500000`)
 #   make conformance  the same drive app on the board link: the host build a board runs under
 #                `ddmr conformance --board-cmd` (needs PROTO)
+#   make stm32f405  the controller board's STM32F405 image (bxCAN1, TIM2 tick, IWDG) and its
+#                QEMU netduinoplus2 images (a simulated drive on a simulated bus), sizes
+#                printed (needs PROTO from `ddmr protocol export --bitrate 500000`)
 # `ddmr firmware build` runs all of them. Output goes to $(BUILD), never into the tree.
 BUILD ?= ../build/firmware
 CC ?= gcc
@@ -37,7 +40,7 @@ M4FLAGS := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft $(M4OPT) -ffreestanding -fno
 M4LINK := -nostdlib -Wl,--gc-sections -Tport/mps2-an386/mps2_an386.ld
 M4PORT := port/mps2-an386/startup.c port/mps2-an386/semihost.c port/mps2-an386/mini_libc.c
 
-.PHONY: all host opt m4 m4stack blank socketcan drive stm32g431 conformance clean
+.PHONY: all host opt m4 m4stack blank socketcan drive stm32g431 stm32f405 conformance clean
 all: host m4 blank
 
 host: $(HOST)/libfm.so $(HOST)/fm_replay $(HOST)/fm_replay_san
@@ -172,6 +175,69 @@ $(BUILD)/conformance/ddmr_board_host: $(DRIVE) $(STM32_DIR)/drive_app.c port/con
 	@mkdir -p $(dir $@)
 	$(CC) $(WARN) -Iinclude -I$(PROTO) -I$(STM32_DIR) -O2 -pthread -o $@ $(DRIVE) $(STM32_DIR)/drive_app.c \
 		port/conformance/board_host.c
+
+# The controller board's port (port/stm32f405/): the controller, its configuration, the
+# protocol C, the controller app and the register-level STM32F405 layer with its own startup
+# and linker script, at the Cortex-M4 images' flags (soft-float ABI, -O2: the fm_tick code is the
+# benchmarked one; with -mfloat-abi=hard GCC moves 64-bit constants through d-registers), every
+# object with -fstack-usage -fcallgraph-info=su (the report's worst-case stack is read from
+# the .ci files of exactly the objects of the real link). The QEMU images swap can_bxcan.c
+# for qemu_sim.c (a simulated bus with the drive kit on it; QEMU models no bxCAN) and add
+# semihosting; _busy and _hang are the overrun and watchdog-feed variants.
+F405 := $(BUILD)/stm32f405
+F405_DIR := port/stm32f405
+F405FLAGS := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft -O2 -ffreestanding -fno-common \
+	-ffunction-sections -fdata-sections -fno-tree-loop-distribute-patterns
+F405SU := -fstack-usage -fcallgraph-info=su
+F405INC := -Iinclude -I$(PROTO) -I$(F405_DIR) -I$(F405_DIR)/libc -Iport/mps2-an386
+F405_HDRS := $(HDRS) $(PROTO)/ddmr.h $(PROTO)/ddmr_e2e.h $(PROTO)/ddmr_bit_timing.h $(wildcard $(F405_DIR)/*.h)
+F405_CORE := $(patsubst src/%.c,$(F405)/%.o,$(CORE)) $(F405)/fm_config_paper.o
+F405_PROTO := $(F405)/ddmr.o $(F405)/ddmr_e2e.o
+F405_APP := $(F405)/ctrl_app.o
+F405_BOARD := $(F405)/board_stm32f405.o $(F405)/can_bxcan.o $(F405)/startup_stm32f405.o $(F405)/mini_libc.o
+F405_OBJS := $(F405_CORE) $(F405_PROTO) $(F405_APP) $(F405_BOARD)
+F405Q := $(F405)/qemu
+F405Q_COMMON := $(F405_CORE) $(F405_PROTO) $(F405)/mini_libc.o $(F405Q)/ctrl_app.o $(F405Q)/board_stm32f405.o \
+	$(F405Q)/startup_stm32f405.o $(F405Q)/ddmr_drive.o $(F405Q)/semihost.o
+F405_LINK = $(ARMCC) $(F405FLAGS) -nostdlib -Wl,--gc-sections -T$(F405_DIR)/stm32f405.ld -Wl,-Map=$(basename $@).map
+stm32f405: $(F405)/ctrl_stm32f405.elf $(F405)/ctrl_stm32f405.bin $(F405Q)/ctrl_stm32f405_qemu.elf \
+		$(F405Q)/ctrl_stm32f405_qemu_busy.elf $(F405Q)/ctrl_stm32f405_qemu_hang.elf
+	arm-none-eabi-size $(F405_OBJS) $(F405)/ctrl_stm32f405.elf $(F405Q)/ctrl_stm32f405_qemu.elf
+
+$(patsubst src/%.c,$(F405)/%.o,$(CORE)): $(F405)/%.o: src/%.c $(F405_HDRS)
+$(F405)/fm_config_paper.o: port/mps2-an386/fm_config_paper.c $(F405_HDRS)
+$(F405)/ddmr_e2e.o: $(PROTO)/ddmr_e2e.c $(F405_HDRS)
+$(F405_APP) $(F405)/board_stm32f405.o $(F405)/can_bxcan.o $(F405)/startup_stm32f405.o: $(F405)/%.o: $(F405_DIR)/%.c $(F405_HDRS)
+$(F405)/mini_libc.o: port/mps2-an386/mini_libc.c
+$(filter-out $(F405)/ddmr.o,$(F405_OBJS)):
+	@mkdir -p $(dir $@)
+	$(ARMCC) $(WARN) $(F405INC) $(F405FLAGS) $(F405SU) -c -o $@ $<
+
+# cantools' generated C, with the warnings its output passes (as the socketcan node's)
+$(F405)/ddmr.o: $(PROTO)/ddmr.c $(F405_HDRS)
+	@mkdir -p $(dir $@)
+	$(ARMCC) -std=c99 -Wall -Werror $(F405INC) $(F405FLAGS) $(F405SU) -c -o $@ $<
+
+$(F405Q)/ctrl_app.o $(F405Q)/board_stm32f405.o $(F405Q)/startup_stm32f405.o $(F405Q)/qemu_sim.o: $(F405Q)/%.o: $(F405_DIR)/%.c $(F405_HDRS)
+$(F405Q)/qemu_sim_busy.o $(F405Q)/qemu_sim_hang.o: $(F405_DIR)/qemu_sim.c $(F405_HDRS)
+$(F405Q)/ddmr_drive.o: src/ddmr_drive.c $(F405_HDRS)
+$(F405Q)/semihost.o: port/mps2-an386/semihost.c
+$(F405Q)/qemu_sim_busy.o: F405QDEF := -DF405_QEMU_BUSY_AT=700u
+$(F405Q)/qemu_sim_hang.o: F405QDEF := -DF405_QEMU_HANG_AT=700u
+$(F405Q)/%.o:
+	@mkdir -p $(dir $@)
+	$(ARMCC) $(WARN) $(F405INC) $(F405FLAGS) $(F405SU) -DF405_QEMU $(F405QDEF) -c -o $@ $<
+
+$(F405)/ctrl_stm32f405.elf: $(F405_OBJS) $(F405_DIR)/stm32f405.ld
+	$(F405_LINK) -o $@ $(F405_OBJS) -lgcc
+
+$(F405)/ctrl_stm32f405.bin: $(F405)/ctrl_stm32f405.elf
+	arm-none-eabi-objcopy -O binary $< $@
+
+$(F405Q)/ctrl_stm32f405_qemu.elf: $(F405Q)/ctrl_stm32f405_qemu%.elf: $(F405Q_COMMON) $(F405Q)/qemu_sim%.o $(F405_DIR)/stm32f405.ld
+	$(F405_LINK) -o $@ $(F405Q_COMMON) $(F405Q)/qemu_sim$*.o -lgcc
+$(F405Q)/ctrl_stm32f405_qemu_busy.elf $(F405Q)/ctrl_stm32f405_qemu_hang.elf: $(F405Q)/ctrl_stm32f405_qemu%.elf: $(F405Q_COMMON) $(F405Q)/qemu_sim%.o $(F405_DIR)/stm32f405.ld
+	$(F405_LINK) -o $@ $(F405Q_COMMON) $(F405Q)/qemu_sim$*.o -lgcc
 
 blank: $(BUILD)/blank/fm_blank.o
 

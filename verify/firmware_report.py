@@ -25,7 +25,11 @@ instruction trace). `firmware_report` runs the checks and returns the figures:
   record (firmware.misra): findings outside the record, findings it covers, its entries,
   and entries that match nothing;
 - eva_*: Frama-C Eva over the controller from its harness (firmware.eva): alarms, the
-  statement coverage, the contract properties it assumes without proving them.
+  statement coverage, the contract properties it assumes without proving them;
+- port_*: the controller board's STM32F405 port (firmware/port/stm32f405/): flash and RAM of
+  the real link, its worst-case stack (GCC's frames of the linked objects, every interrupt
+  priority level nested on the main stack), and the QEMU netduinoplus2 run of its QEMU image
+  (ticks, overruns, watchdog feeds, the painted stack).
 The last two (`proofs`) take a minute; the tests run them on their own.
 """
 
@@ -50,6 +54,16 @@ BENCH_TICKS = 300
 CORE_HZ = 168_000_000
 OPT_LEVELS = ("O0", "O2", "Os", "O3")  # -O levels checked bit-exact (the images are -O2)
 STACK_ROOT = "fm_tick"
+PORT_BOARD = "stm32f405"
+# The port's stack roots: thread mode (reset -> main), then one list of handlers per
+# pre-emption level, lowest first (ctrl_board.h's priorities; HardFault -1, NMI -2). Each
+# level adds its deepest handler and one exception frame: 8 words, no FPU context (the FPU
+# is off and the image has no FPU instruction), + 4 bytes of alignment padding.
+PORT_THREAD_ROOT = "Reset_Handler"
+PORT_LEVELS = (("TIM2_IRQHandler",), ("CAN1_RX0_IRQHandler", "CAN1_TX_IRQHandler"),
+               ("HardFault_Handler", "fault_handler"), ("NMI_Handler",))
+PORT_EXCEPTION_FRAME_BYTES = 36
+PORT_QEMU_TIMEOUT_S = 120.0
 
 
 class FirmwareError(DdmrError):
@@ -140,6 +154,91 @@ def build_checks(tr: ctrace.Trace, art: cbuild.Artefacts, build_dir: Path | None
         raise FirmwareError(str(exc)) from exc
     out["drive_kit_m4_text_bytes"] = kit
     out["drive_e2e_m4_text_bytes"] = e2e
+    return out
+
+
+def build_port(build_dir: Path | None = None) -> Path:
+    """`make stm32f405` against the board bundle at cbuild.STM32_BITRATE_BPS (the example
+    drive port's export directory, exported only where changed); the port's build dir."""
+    from protocol.export import export_if_changed
+
+    art = cbuild.artefacts(build_dir)
+    proto = art.build_dir / f"protocol-{cbuild.STM32_BITRATE_BPS // 1000}k"
+    try:
+        with cbuild._build_lock(art.build_dir):  # the export and make in one turn (reentrant)
+            export_if_changed(proto, bitrate_bps=cbuild.STM32_BITRATE_BPS)
+            cbuild.build((PORT_BOARD, f"PROTO={proto}"), build_dir=build_dir)
+    except (cbuild.FirmwareBuildError, OSError) as exc:
+        raise FirmwareError(str(exc)) from exc
+    return art.build_dir / PORT_BOARD
+
+
+def port_stack_figure(port_dir: Path) -> tuple[int, list[str]]:
+    """Worst-case stack of the port's real link: the deepest thread-mode chain plus, per
+    priority level, its deepest handler chain and an exception frame (each level can
+    pre-empt the one below once); the .ci files of exactly the linked objects."""
+    ci = sorted(port_dir.glob("*.ci"))
+    try:
+        thread = worst_path(ci, PORT_THREAD_ROOT)
+        total = thread.bytes
+        parts = [f"{PORT_THREAD_ROOT} {thread.bytes}"]
+        for level in PORT_LEVELS:
+            deepest = max((worst_path(ci, h) for h in level), key=lambda p: p.bytes)
+            total += deepest.bytes + PORT_EXCEPTION_FRAME_BYTES
+            parts.append(f"{deepest.root} {deepest.bytes} + {PORT_EXCEPTION_FRAME_BYTES}")
+    except StackError as exc:
+        raise FirmwareError(str(exc)) from exc
+    return total, parts
+
+
+def run_port_qemu(elf: Path, *, timeout: float = PORT_QEMU_TIMEOUT_S) -> tuple[int, dict[str, int], str]:
+    """The port's QEMU image on netduinoplus2 (instruction-counted virtual time):
+    exit status, the fields of its `f405 ...` line (name -> int), the whole output."""
+    cmd = ["qemu-system-arm", "-M", "netduinoplus2", "-display", "none", "-serial", "none", "-monitor", "none",
+           "-semihosting-config", "enable=on,target=native", "-icount", "shift=0,sleep=off", "-kernel", str(elf)]
+    try:
+        res = subprocess.run(cmd, capture_output=True, text=True, check=False, timeout=timeout)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        raise FirmwareError(f"{' '.join(cmd)}: {exc}") from exc
+    text = res.stdout + res.stderr
+    fields: dict[str, int] = {}
+    for line in text.splitlines():
+        words = line.split()
+        if words[:1] == ["f405"] or words[:1] == ["hang"]:
+            for name, value in zip(words[1::2], words[2::2], strict=False):
+                fields[name] = int(value, 0)
+    return res.returncode, fields, text
+
+
+def port_figures(build_dir: Path | None = None) -> dict[str, Any]:
+    """The port_* keys: sizes and symbols of the real image, its worst-case stack, the QEMU run
+    (the build and every read of it in one turn of the build lock: a concurrent rebuild of the
+    shared build dir cannot mix two builds' figures)."""
+    with cbuild._build_lock(cbuild.artefacts(build_dir).build_dir):
+        port_dir = build_port(build_dir)
+        elf = port_dir / f"ctrl_{PORT_BOARD}.elf"
+        try:
+            sizes = m4bench.elf_sizes(elf)
+            names = m4bench.symbols(elf)
+        except m4bench.M4Error as exc:
+            raise FirmwareError(str(exc)) from exc
+        stack, chain = port_stack_figure(port_dir)
+        rc, fields, text = run_port_qemu(port_dir / "qemu" / f"ctrl_{PORT_BOARD}_qemu.elf")
+    if rc != 0 or "ticks" not in fields:
+        raise FirmwareError(f"the {PORT_BOARD} QEMU image failed (exit {rc}): {text.strip()[-300:]}")
+    out: dict[str, Any] = {"port_board": PORT_BOARD, "port_text_bytes": sizes["text"],
+                           "port_data_bytes": sizes["data"], "port_bss_bytes": sizes["bss"],
+                           "port_flash_bytes": sizes["text"] + sizes["data"],
+                           "port_ram_bytes": sizes["data"] + sizes["bss"], "port_stack_bytes": stack,
+                           "port_stack_chain": chain}
+    out["port_ram_bytes_with_stack"] = out["port_ram_bytes"] + stack
+    out["port_float_symbols"] = len(m4bench.float_symbols(names))
+    out["port_heap_symbols"] = len(m4bench.heap_symbols(names))
+    out["port_qemu_ticks"] = fields["ticks"]
+    out["port_qemu_steps"] = fields["steps"]
+    out["port_qemu_overruns"] = fields["overruns"]
+    out["port_qemu_feeds"] = fields["feeds"]
+    out["port_qemu_stack_bytes"] = fields["stack"]
     return out
 
 
@@ -282,6 +381,7 @@ def firmware_report(build_dir: Path | None = None, *, duration_s: float = DURATI
     out["m4_inner_step_cycles_est_preset"] = max(qc)
     out["m4_inner_step_cycles_est_mean_preset"] = round(_mean(qc), 1)
     out.update(build_checks(trace, art, build_dir))
+    out.update(port_figures(build_dir))
     if proofs:
         out.update(misra_figures())
         out.update(eva_figures())

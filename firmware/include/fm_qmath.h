@@ -24,6 +24,28 @@
 typedef char fm_assert_asr32[((-1 >> 1) == -1) ? 1 : -1];
 typedef char fm_assert_asr64[(((int64_t)-5 >> 1) == (int64_t)-3) ? 1 : -1];
 
+/* FM_I32_REG(v): v, an int32 variable, is an int32 in a register from here on. GCC for Arm
+ * may otherwise keep the int64 it was clamped from (q32_sat) or negated from and multiply
+ * that, high word and all (mul, mla, umull: five cycles on the Cortex-M4), where the int32
+ * operand takes one smull. An empty asm with v as its in-out operand: no instruction, and
+ * the value is unchanged; every other compiler, Frama-C and cppcheck see nothing. */
+#if defined(__GNUC__) && defined(__arm__) && !defined(__FRAMAC__)
+#define FM_I32_REG(v) __asm__("" : "+r"(v))
+#else
+#define FM_I32_REG(v) ((void)0)
+#endif
+
+/* FM_LIKELY(c): c, for the compiler's block layout only (GCC: __builtin_expect). An
+ * overflow guard that holds on every normal tick then falls through, and its counting is
+ * moved out of line: a taken branch is 3 cycles on the Cortex-M4, one not taken is 1. */
+#if defined(__GNUC__) && !defined(__FRAMAC__)
+#define FM_LIKELY(c) (__builtin_expect(!!(c), 1) != 0)
+#define FM_UNLIKELY(c) (__builtin_expect(!!(c), 0) != 0)
+#else
+#define FM_LIKELY(c) (c)
+#define FM_UNLIKELY(c) (c)
+#endif
+
 /* Saturation counters, one per signal id (Python: firmware_model.qmath.Diag). The counts
  * are uint32 and wrap after 2^32 events (49 days of one event per tick at 1 kHz). */
 typedef struct {
@@ -61,7 +83,7 @@ static inline uint32_t u32_low(int64_t x)
  * the sign of x picks the bound. */
 static inline int32_t q32_sat(fm_diag_t *d, uint8_t sig, int64_t x)
 {
-    if ((int32_t)(x >> 32) == -(int32_t)(u32_low(x) >> 31)) {
+    if (FM_LIKELY((int32_t)(x >> 32) == -(int32_t)(u32_low(x) >> 31))) {
         return (int32_t)x;
     }
     fm_diag_count(d, sig);
@@ -105,6 +127,8 @@ static inline int64_t q_rshift_rnd(int64_t x, unsigned n)
  * Q.(fa+fb-n), round half up, not saturated (callers saturate with q32_sat). */
 static inline int64_t q_mul_rnd(int32_t a, int32_t b, unsigned n)
 {
+    FM_I32_REG(a);
+    FM_I32_REG(b);
     return ((int64_t)a * b + ((int64_t)1 << (n - 1u))) >> n;
 }
 
@@ -148,7 +172,9 @@ static inline int32_t q_sgn(int32_t x)
  * model's unbounded value would be. Count differences (|x| <= 2^24) never reach it. */
 static inline int64_t q_scale_apply(int32_t x, fm_scale_t k)
 {
-    int64_t p = (int64_t)x * k.mant;
+    int64_t p;
+    FM_I32_REG(x);
+    p = (int64_t)x * k.mant;
     if (k.rsh != 0u) {
         return (p + ((int64_t)1 << (k.rsh - 1u))) >> k.rsh;
     }

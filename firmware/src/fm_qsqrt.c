@@ -3,6 +3,8 @@
 
 #include <stdbool.h>
 
+#include "fm_qmath.h"
+
 /* Number of leading zero bits of a non-zero uint32 (CLZ on the Cortex-M4; a plain-C loop
  * elsewhere). Frama-C (which also defines __GNUC__) has no model of __builtin_clz: for it,
  * a binary search with the same count for every x != 0 (never compiled). */
@@ -216,17 +218,17 @@ static FM_ALWAYS_INLINE uint32_t fm_sqrt_q16(uint32_t h, bool round_half)
     uint64_t y = (uint64_t)h << 32;
     uint32_t r = g + (uint32_t)((y - (uint64_t)g * g) >> 16) / ((g >> 15) | 1u);
     if (round_half) {
-        while ((uint64_t)r * r - r >= y) {
+        while (FM_UNLIKELY((uint64_t)r * r - r >= y)) {
             r--;
         }
-        while ((uint64_t)r * r + r < y) {
+        while (FM_UNLIKELY((uint64_t)r * r + r < y)) {
             r++;
         }
     } else {
-        while ((uint64_t)r * r > y) {
+        while (FM_UNLIKELY((uint64_t)r * r > y)) {
             r--;
         }
-        while ((uint64_t)r * r + 2u * (uint64_t)r < y) {
+        while (FM_UNLIKELY((uint64_t)r * r + 2u * (uint64_t)r < y)) {
             r++;
         }
     }

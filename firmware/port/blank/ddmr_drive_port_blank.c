@@ -6,16 +6,70 @@
  * - board_period_isr() from the drive's period-timer interrupt at the inner rate, at a
  *   lower priority than the CAN receive interrupt (every kit call happens here);
  * - board_drive_start() once from main before the timer starts. The main loop calls nothing
- *   of the kit. */
+ *   of the kit; it reads the kit's figures only through board_drive_snapshot(), a copy taken
+ *   in a critical section (board_irq_save / board_irq_restore).
+ *
+ * Interrupt model (the one the kit needs; ddmr_drive.h "Contexts"): CAN receive above the
+ * period timer, the period timer never re-entered. The ring needs no lock: one producer (the
+ * CAN receive interrupt writes rx_head), one consumer (the period interrupt writes rx_tail),
+ * each index one aligned 32-bit word, so every read of it is atomic. A lock is needed only
+ * where a lower context reads several words the period interrupt writes: the main loop's
+ * snapshot. */
 #include "ddmr_drive.h"
 
 /* A compiler barrier: the ring's entry is written before its index is published, and read
- * after it is seen (on one Cortex-M core that is enough; another compiler: its barrier
- * intrinsic, e.g. CMSIS __COMPILER_BARRIER()). */
+ * after it is seen (on one Cortex-M core, whose own accesses are seen in program order, that
+ * is enough). Another compiler: give its barrier intrinsic here (CMSIS
+ * __COMPILER_BARRIER()); without one the ring is unsafe, so the build stops. */
 #if defined(__GNUC__)
 #define BOARD_BARRIER() __asm__ volatile("" ::: "memory")
 #else
-#define BOARD_BARRIER()
+#error "BOARD_BARRIER: give this compiler's compiler barrier (CMSIS __COMPILER_BARRIER())"
+#endif
+
+/* Critical sections: every interrupt masked between board_irq_save() and
+ * board_irq_restore(saved), nestable (the restore puts back the mask as it was, so a section
+ * inside another, or inside a handler that already masked, does not unmask early). Keep them
+ * to a few loads and stores: the CAN receive interrupt waits meanwhile, and the hardware FIFO
+ * (2 or 3 frames) must not overflow.
+ *
+ * Cortex-M (ARMv6-M, ARMv7-M, ARMv8-M: __ARM_ARCH_PROFILE 'M'): PRIMASK saved, then set with
+ * CPSID i (masks every configurable-priority interrupt; NMI and HardFault still run), and
+ * written back as saved. CPSID i takes effect at once on these cores, no ISB needed
+ * (ARMv7-M ARM B5.2.1; ARM's "Cortex-M programming guide to memory barriers" 4.7). The
+ * "memory" clobber keeps the compiler from moving the section's loads and stores across it.
+ * To mask only the period timer and leave the CAN lines running, use BASEPRI_MAX at the
+ * timer's priority instead (ARMv7-M and up; ../stm32f405/board_stm32f405.c board_mask_tick).
+ *
+ * A hosted build (the kit's host tests, a simulator on a PC) has no interrupts of this
+ * port: the two functions do nothing there, said once here. Any other target: the build
+ * stops until its integrator writes the two (its interrupt-mask register, or a mutex held
+ * by the period thread). */
+#if defined(__GNUC__) && defined(__ARM_ARCH) && defined(__ARM_ARCH_PROFILE) && (__ARM_ARCH_PROFILE == 'M')
+static inline uint32_t board_irq_save(void)
+{
+    uint32_t primask;
+
+    __asm__ volatile("mrs %0, primask\n\tcpsid i" : "=r"(primask)::"memory");
+    return primask;
+}
+
+static inline void board_irq_restore(uint32_t primask)
+{
+    __asm__ volatile("msr primask, %0" ::"r"(primask) : "memory");
+}
+#elif defined(__STDC_HOSTED__) && (__STDC_HOSTED__ == 1) && !defined(__ARM_ARCH)
+static inline uint32_t board_irq_save(void)
+{
+    return 0u; /* hosted: no interrupt of this port to mask */
+}
+
+static inline void board_irq_restore(uint32_t primask)
+{
+    (void)primask;
+}
+#else
+#error "board_irq_save / board_irq_restore: write this target's critical section (interrupt mask save, set, restore)"
 #endif
 
 #define BOARD_RX_RING 8u /* a power of two; room for a period's frames with margin */
@@ -83,9 +137,19 @@ static uint32_t board_now(void *ctx)
     return 0u;
 }
 
+/* What the main loop may see of the drive (a status LED, a debug console): a copy. */
+typedef struct {
+    uint8_t state;        /* ddmr_drive_state_t */
+    uint16_t fault_flags; /* DDMR_FAULT_* latched */
+    int16_t u_r_mv;       /* the voltages held now */
+    int16_t u_l_mv;
+    uint32_t rx_dropped;  /* frames the full ring could not take */
+} board_drive_view_t;
+
 void board_drive_start(uint32_t session);
 void board_can_rx_isr(const ddmr_frame_t *frame_p);
 void board_period_isr(void);
+void board_drive_snapshot(board_drive_view_t *view_p);
 
 /* session: an NVM counter + 1, written back to the NVM before this call (before the first
  * frame), so that every boot's session is strictly greater than every earlier one's
@@ -168,4 +232,20 @@ void board_period_isr(void)
     ddmr_drive_voltage(&drive, &u_r_mv, &u_l_mv);
     (void)u_r_mv; /* Board: write u_r_mv / u_l_mv to the PWM compare registers */
     (void)u_l_mv;
+}
+
+/* Main loop: a consistent copy of the drive's figures. The period interrupt writes them
+ * together (a state change and its fault flags, both voltages), so they are read with every
+ * interrupt masked: no period can run between two of the loads. The kit itself is still
+ * called from the period interrupt only. */
+void board_drive_snapshot(board_drive_view_t *view_p)
+{
+    uint32_t saved = board_irq_save();
+
+    view_p->state = drive.state;
+    view_p->fault_flags = drive.fault_flags;
+    view_p->u_r_mv = drive.u_r_mv;
+    view_p->u_l_mv = drive.u_l_mv;
+    view_p->rx_dropped = rx_dropped;
+    board_irq_restore(saved);
 }

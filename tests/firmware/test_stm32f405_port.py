@@ -1,0 +1,340 @@
+"""The controller board's port (firmware/port/stm32f405/): the real image built with
+arm-none-eabi-gcc and read back (make's flags, float and heap symbols, the vector table,
+sizes and worst-case stack against the budgets docs/FIRMWARE.md states), and its QEMU
+netduinoplus2 images run (the STM32F405 SoC: core, NVIC and timers modelled, bxCAN, RCC,
+IWDG and DWT not): ticks advance, the controller reaches RUNNING with the drive kit on the
+simulated bus, the _busy image counts its overrun, the _hang image stops feeding the
+watchdog. Also: docs/PORTING.md names every function of ctrl_board.h, and the blank drive
+port's critical section is PRIMASK save / restore on a Cortex-M and refused elsewhere."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import struct
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from firmware import cbuild, m4bench
+from firmware.stack import worst_path
+from verify import firmware_report as fr
+
+REPO = Path(__file__).resolve().parents[2]
+PORT_SRC = REPO / "firmware" / "port" / "stm32f405"
+F405_FLAGS = "-mcpu=cortex-m4 -mthumb -mfloat-abi=soft -O2 -ffreestanding"
+WARN = "-std=c99 -pedantic -Wall -Wextra -Wconversion -Wsign-conversion -Wshadow -Werror"
+# a VFP / FPU instruction in the disassembly (vmov, vadd.f32, vldr, vpush, ...)
+VFP_INSN = re.compile(r"^\s*[0-9a-f]+:\s+(?:[0-9a-f]{4}\s?){1,2}\s+v[a-z]+", re.MULTILINE)
+REAL_OBJS = ("fm_qsqrt.o", "fm_qfal.o", "fm_qtrig.o", "fm_sin_table.o", "fm_controller.o", "fm_params.o",
+             "fm_config_paper.o", "ddmr.o", "ddmr_e2e.o", "ctrl_app.o", "board_stm32f405.o", "can_bxcan.o",
+             "startup_stm32f405.o", "mini_libc.o")
+QEMU_OWN = ("ctrl_app", "board_stm32f405", "startup_stm32f405", "ddmr_drive", "semihost", "qemu_sim")
+IRQ_CAN1_TX, IRQ_CAN1_RX0, IRQ_TIM2, IRQ_TIM3, IRQ_COUNT = 19, 20, 28, 29, 82
+EXC = {2: "NMI_Handler", 3: "HardFault_Handler", 4: "fault_handler", 5: "fault_handler", 6: "fault_handler",
+       11: "fault_handler", 12: "fault_handler", 14: "fault_handler", 15: "fault_handler"}
+RESERVED_SLOTS = (7, 8, 9, 10, 13)
+DRIVE_RUNNING, CTRL_RUNNING = 2, 1  # DriveStatus / ControllerHeartbeat state values
+QEMU_TICKS, SPECIAL_TICK = 3000, 700  # qemu_sim.c's run and the Makefile's _busy / _hang tick
+
+
+@pytest.fixture(scope="module")
+def port(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The port's build, copied under the build lock: another worker's or engineer's rebuild
+    of the shared build dir cannot change the files while these tests read them."""
+    built = fr.build_port()
+    snap = tmp_path_factory.mktemp("f405")
+    proto = f"protocol-{cbuild.STM32_BITRATE_BPS // 1000}k"
+    with cbuild._build_lock(built.parent):
+        built = fr.build_port()  # up to date, and nothing rebuilds until the copy is taken
+        shutil.copytree(built, snap / built.name)
+        shutil.copytree(built.parent / proto, snap / proto)
+    return snap / built.name
+
+
+@pytest.fixture(scope="module")
+def runs(port: Path) -> dict[str, tuple[int, dict[str, int], str]]:
+    return {v: fr.run_port_qemu(port / "qemu" / f"ctrl_stm32f405_qemu{v}.elf", timeout=60.0)
+            for v in ("", "_busy", "_hang")}
+
+
+def _run(*cmd: str | Path, check: bool = True) -> str:
+    return subprocess.run([str(c) for c in cmd], capture_output=True, text=True, check=check).stdout
+
+
+def _symbols(elf: Path) -> dict[str, int]:
+    out = {}
+    for line in _run("arm-none-eabi-nm", elf).splitlines():
+        parts = line.split()
+        if len(parts) == 3:
+            out[parts[2]] = int(parts[0], 16)
+    return out
+
+
+def _float_or_heap(obj: Path) -> list[str]:
+    names = m4bench.symbols(obj)
+    bad = m4bench.float_symbols(names) + m4bench.heap_symbols(names)
+    bad += [m.group(0).split()[-1] for m in VFP_INSN.finditer(_run("arm-none-eabi-objdump", "-d", obj))]
+    return bad
+
+
+def _vectors(elf: Path, tmp: Path) -> tuple[int, ...]:
+    raw = tmp / f"{elf.stem}.vectors.bin"
+    _run("arm-none-eabi-objcopy", "-O", "binary", "-j", ".isr_vector", elf, raw)
+    data = raw.read_bytes()
+    return struct.unpack(f"<{len(data) // 4}I", data)
+
+
+def _budgets() -> dict[str, int]:
+    """The budgets docs/FIRMWARE.md states for the port (its "Budgets (checked ...)" line)."""
+    doc = (REPO / "docs" / "FIRMWARE.md").read_text(encoding="utf-8")
+    m = re.search(r"Budgets \(checked by tests/firmware/test_stm32f405_port\.py\): flash <= ([\d,]+) B, "
+                  r"RAM <= ([\d,]+) B, worst-case stack <= ([\d,]+) B", doc)
+    assert m is not None, "docs/FIRMWARE.md lost the port's budget line"
+    flash, ram, stack = (int(g.replace(",", "")) for g in m.groups())
+    return {"flash": flash, "ram": ram, "stack": stack}
+
+
+# --- the real image --------------------------------------------------------------------
+
+
+def test_every_object_is_compiled_werror_with_the_m4_soft_float_flags(port: Path) -> None:
+    """make's own command lines (a dry run of every rule): each arm-none-eabi-gcc compile has
+    -Werror, the soft-float -O2 Cortex-M4 flags and the stack records; only the QEMU objects
+    have F405_QEMU; the real link uses the port's linker script, no C library."""
+    proto = port.parent / f"protocol-{cbuild.STM32_BITRATE_BPS // 1000}k"
+    lines = _run("make", "--no-print-directory", "-n", "-B", "-C", cbuild.FIRMWARE_DIR,
+                 f"BUILD={port.parent}", f"PROTO={proto}", "stm32f405").splitlines()
+    compiles = [ln for ln in lines if ln.startswith("arm-none-eabi-gcc") and " -c " in ln]
+    real = [ln for ln in compiles if "/qemu/" not in ln]
+    assert sorted(Path(ln.split(" -o ")[1].split()[0]).name for ln in real) == sorted(REAL_OBJS)
+    for ln in compiles:
+        assert "-Werror" in ln and F405_FLAGS in ln and "-fstack-usage" in ln, ln
+        assert ("-DF405_QEMU" in ln) == ("/qemu/" in ln), ln
+        if not ln.split(" -o ")[1].split()[0].endswith("/ddmr.o"):  # cantools' C: its own warning set
+            assert WARN in ln, ln
+    links = [ln for ln in lines if ln.startswith("arm-none-eabi-gcc") and "ctrl_stm32f405.elf " in ln]
+    assert len(links) == 1 and "-nostdlib" in links[0] and "-Tport/stm32f405/stm32f405.ld" in links[0]
+    assert "qemu_sim" not in links[0] and "semihost" not in links[0] and "can_bxcan.o" in links[0]
+
+
+def test_no_floating_point_and_no_heap(port: Path, tmp_path: Path) -> None:
+    """No float or double helper, no FPU instruction and no allocator in any linked object or
+    the image; the detector finds each kind in probes (soft-float helpers, VFP instructions)."""
+    for name in (*REAL_OBJS, "ctrl_stm32f405.elf"):
+        assert _float_or_heap(port / name) == [], name
+    probe = tmp_path / "probe.c"
+    probe.write_text("void *malloc(unsigned int n);\nfloat f(float a, float b) { return a * b; }\n"
+                     "void *g(void) { return malloc(4u); }\n")
+    _run("arm-none-eabi-gcc", *F405_FLAGS.split(), "-c", probe, "-o", tmp_path / "soft.o")
+    _run("arm-none-eabi-gcc", "-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-O2", "-c",
+         probe, "-o", tmp_path / "hard.o")
+    soft, hard = _float_or_heap(tmp_path / "soft.o"), _float_or_heap(tmp_path / "hard.o")
+    assert any(s.startswith("__aeabi_f") for s in soft) and "malloc" in soft, soft
+    assert any(s.startswith("v") for s in hard), hard
+
+
+def test_vector_table_has_the_handlers_at_their_slots(port: Path, tmp_path: Path) -> None:
+    """The linked table at 0x08000000: the stack top (end of the 128 KB SRAM), Reset_Handler,
+    NMI and HardFault to their handlers, the configurable faults and system handlers to
+    fault_handler, CAN1_TX, CAN1_RX0 and TIM2 at 16 + 19, 20, 28, every other IRQ slot
+    fault_handler: also IRQ 0 (WWDG), since the IWDG is no interrupt at all (it resets the
+    part), so no watchdog handler belongs in the table. The QEMU image differs only in
+    slot 16 + 29 (TIM3: its simulated drive)."""
+    for elf, extra in ((port / "ctrl_stm32f405.elf", {}),
+                       (port / "qemu" / "ctrl_stm32f405_qemu.elf", {IRQ_TIM3: "TIM3_IRQHandler"})):
+        sym = _symbols(elf)
+        words = _vectors(elf, tmp_path)
+        assert len(words) == 16 + IRQ_COUNT, elf.name
+        assert words[0] == sym["_estack"] == 0x2002_0000
+        assert words[1] == sym["Reset_Handler"] | 1
+        for slot, name in EXC.items():
+            assert words[slot] == sym[name] | 1, (elf.name, slot)
+        assert all(words[s] == 0 for s in RESERVED_SLOTS)
+        special = {IRQ_CAN1_TX: "CAN1_TX_IRQHandler", IRQ_CAN1_RX0: "CAN1_RX0_IRQHandler",
+                   IRQ_TIM2: "TIM2_IRQHandler", **extra}
+        for irq in range(IRQ_COUNT):
+            assert words[16 + irq] == sym[special.get(irq, "fault_handler")] | 1, (elf.name, irq, hex(words[16 + irq]))
+        vma = int(_run("arm-none-eabi-objdump", "-h", elf).split(".isr_vector")[1].split()[2], 16)
+        assert vma == 0x0800_0000
+
+
+def test_image_stays_out_of_the_session_sectors_and_sizes_meet_the_budgets(port: Path) -> None:
+    """Every loaded section below flash sector 10 (0x080C0000: the session counter's two
+    sectors), RAM in the 128 KB SRAM; flash, RAM and the static worst-case stack within the
+    budgets docs/FIRMWARE.md states; the stack below the linker script's 4 KB reserve."""
+    elf = port / "ctrl_stm32f405.elf"
+    budget = _budgets()
+    sizes = m4bench.elf_sizes(elf)
+    sections = re.findall(r"^\s*\[\s*\d+\] (\S+)\s+(PROGBITS|NOBITS)\s+\S+ \S+ \S+ \S+\s+(\S*A\S*)",
+                          _run("arm-none-eabi-readelf", "-S", "-W", elf), re.M)
+    alloc = {name: kind for name, kind, _ in sections}
+    assert {".isr_vector", ".text", ".bss", ".noinit"} <= set(alloc), alloc
+    for line in _run("arm-none-eabi-objdump", "-h", elf).splitlines():
+        f = line.split()
+        if len(f) >= 7 and f[0].isdigit() and f[1] in alloc:
+            name, size, vma, lma = f[1], int(f[2], 16), int(f[3], 16), int(f[4], 16)
+            if alloc[name] == "PROGBITS" and size:  # loaded from flash (.data's image too)
+                assert 0x0800_0000 <= lma and lma + size <= 0x080C_0000, name
+            if not 0x0800_0000 <= vma < 0x0810_0000:
+                assert 0x2000_0000 <= vma and vma + size <= 0x2002_0000, name
+    stack, chain = fr.port_stack_figure(port)
+    print(sizes, stack, chain)
+    assert sizes["text"] + sizes["data"] <= budget["flash"]
+    assert sizes["data"] + sizes["bss"] <= budget["ram"]
+    assert chain[0].startswith("Reset_Handler ") and chain[1].startswith("TIM2_IRQHandler ")
+    assert stack <= budget["stack"] < 4096
+
+
+def test_dwt_hook_is_in_the_real_image(port: Path) -> None:
+    """The DWT->CYCCNT hook: ctrl_cycles (four words in RAM, named for a debugger) in the
+    real image, and the cycle counter switched on in board_init (DEMCR.TRCENA, CYCCNTENA)."""
+    nm = _run("arm-none-eabi-nm", "-S", port / "ctrl_stm32f405.elf")
+    assert re.search(r"^2000[0-9a-f]{4} 00000010 B ctrl_cycles$", nm, re.M), nm
+    src = (PORT_SRC / "board_stm32f405.c").read_text()
+    init = src.split("uint32_t board_init(void)")[1].split("\n}\n")[0]
+    assert "DEMCR_TRCENA" in init and "DWT_CTRL_CYCCNTENA" in init
+
+
+# --- the QEMU images ---------------------------------------------------------------------
+
+
+def test_qemu_run_reaches_running_with_the_drive_kit(runs: dict[str, tuple[int, dict[str, int], str]]) -> None:
+    """3,000 ticks of TIM2 at 1 kHz: every tick fed the watchdog once, no overrun; the drive
+    (the kit, on the simulated bus) enabled and RUNNING, the controller RUNNING, a step per
+    accepted feedback with every 10th an outer one, the 40-period feedback outage seen as
+    HOLD, one SAFE_STOP and catch-up steps; no frame refused or dropped; the DWT hook ran
+    around every fm_tick (its cycles read 0: QEMU models no DWT); RCC and the flash
+    interface unmodelled (HSE, PLL, FLASH bits), bxCAN replaced by the simulation."""
+    rc, f, text = runs[""]
+    assert rc == 0, text
+    assert f["ticks"] == QEMU_TICKS and f["feeds"] == QEMU_TICKS and f["overruns"] == 0
+    assert f["enabled"] == 1 and f["drive_state"] == DRIVE_RUNNING and f["ctrl_state"] == CTRL_RUNNING
+    assert f["drive_faults"] == 0 and f["rx_rejected"] == 0 and f["rx_dropped"] == 0
+    assert QEMU_TICKS * 9 // 10 < f["steps"] < QEMU_TICKS
+    assert abs(f["outer"] - f["steps"] // 10) <= 1
+    assert f["fb"] + f["catchup"] == f["steps"] and f["cmds"] >= f["fb"]
+    assert f["holds"] == 22 and f["safe_stops"] == 1 and f["fb_timeouts"] == 40 and 0 < f["catchup"] < 16
+    assert f["hook_calls"] == f["steps"] and f["hook_inner_max"] == f["hook_outer_max"] == f["cycles_max"] == 0
+    assert f["init_err"] == 0x0B
+
+
+def test_qemu_stack_is_within_the_static_bound_of_its_image(port: Path, tmp_path: Path,
+                                                            runs: dict[str, tuple[int, dict[str, int], str]]) -> None:
+    """The painted stack of the QEMU run is below the static bound of the QEMU image itself:
+    thread mode, then TIM2 (2), the CAN lines (1) and the simulated drive's TIM3 (0), each
+    with an exception frame, from the .ci files of exactly that link. The drive kit calls its
+    port through pointers (GCC's __indirect_call): here they are qemu_sim.c's three. Its one
+    recursion (send_raw -> go_bus_off -> ... -> send_raw, MISRA 17.2 in the record) starts
+    only when send returns BUS_OFF, which qemu_sim.c's drive_send never does: that edge is
+    cut, and the test checks the premise."""
+    ci = [p for p in sorted(port.glob("*.ci")) if p.stem not in QEMU_OWN and p.stem != "can_bxcan"]
+    ci += [port / "qemu" / f"{n}.ci" for n in QEMU_OWN if n != "ddmr_drive"]
+    src = (PORT_SRC / "qemu_sim.c").read_text()
+    send = src.split("static int32_t drive_send(")[1].split("\n}\n")[0]
+    assert "BUS_OFF" not in send and "return DDMR_PORT_SEND_OK;" in send
+    kit = (port / "qemu" / "ddmr_drive.ci").read_text()
+    cut = [ln for ln in kit.splitlines() if 'sourcename: "src/ddmr_drive.c:send_raw" targetname: "src/ddmr_drive.c:go_bus_off"' in ln]
+    assert len(cut) == 1, cut
+    (tmp_path / "ddmr_drive.ci").write_text(kit.replace(cut[0] + "\n", ""))
+    ci.append(tmp_path / "ddmr_drive.ci")
+    targets = re.findall(r"^    port\.\w+ = (\w+);", src, re.M)
+    assert sorted(t for t in targets if t != "NULL") == ["drive_encoders", "drive_now", "drive_send"], targets
+    edges = "".join(f'edge: {{ sourcename: "__indirect_call" targetname: "{t}" }}\n' for t in targets if t != "NULL")
+    (tmp_path / "indirect.ci").write_text('graph: { title: "indirect"\n'
+                                          'node: { title: "__indirect_call" label: "__indirect_call\\n0 bytes (static)" }\n'
+                                          f"{edges}}}\n")
+    ci.append(tmp_path / "indirect.ci")
+    total = worst_path(ci, "Reset_Handler").bytes
+    for level in (("TIM2_IRQHandler",), ("CAN1_RX0_IRQHandler", "CAN1_TX_IRQHandler"), ("TIM3_IRQHandler",)):
+        total += max(worst_path(ci, h).bytes for h in level) + fr.PORT_EXCEPTION_FRAME_BYTES
+    painted = runs[""][1]["stack"]
+    print("painted", painted, "static", total)
+    assert 0 < painted <= total
+
+
+def test_busy_tick_is_counted_as_an_overrun(runs: dict[str, tuple[int, dict[str, int], str]]) -> None:
+    """Tick 700 outlasts its period (qemu_sim.c waits for the next update flag): exactly one
+    overrun, and the run otherwise the same (every tick still completes and feeds)."""
+    rc, f, text = runs["_busy"]
+    assert rc == 0, text
+    assert f["overruns"] == 1 and f["ticks"] == QEMU_TICKS and f["feeds"] == QEMU_TICKS
+    assert f["enabled"] == 1 and f["ctrl_state"] == CTRL_RUNNING
+
+
+def test_hung_tick_stops_the_watchdog_feed(runs: dict[str, tuple[int, dict[str, int], str]]) -> None:
+    """Tick 700 never returns: the feeds stop at 699 (only a completed tick feeds) and the
+    observer in the simulated drive's TIM3, above the tick, reports it (exit 3; on the part
+    the IWDG resets it within 5 ms) instead of the end-of-run line."""
+    rc, f, text = runs["_hang"]
+    assert rc == 3, text
+    assert f["tick"] == SPECIAL_TICK and f["feeds"] == SPECIAL_TICK - 1
+    assert "f405 ticks" not in text
+
+
+def test_report_port_keys(port: Path) -> None:
+    """firmware_report's port part: the keys with the image's figures, the QEMU run's, and each
+    key documented in docs/FIRMWARE.md."""
+    rep = fr.port_figures()
+    assert rep["port_board"] == "stm32f405"
+    budget = _budgets()
+    assert 0 < rep["port_text_bytes"] == rep["port_flash_bytes"] - rep["port_data_bytes"] <= budget["flash"]
+    assert rep["port_ram_bytes"] == rep["port_data_bytes"] + rep["port_bss_bytes"] <= budget["ram"]
+    assert rep["port_qemu_stack_bytes"] > 0 and rep["port_stack_bytes"] <= budget["stack"]
+    assert rep["port_float_symbols"] == rep["port_heap_symbols"] == 0
+    assert rep["port_qemu_ticks"] == rep["port_qemu_feeds"] == QEMU_TICKS and rep["port_qemu_overruns"] == 0
+    assert rep["port_ram_bytes_with_stack"] == rep["port_ram_bytes"] + rep["port_stack_bytes"]
+    doc = (REPO / "docs" / "FIRMWARE.md").read_text(encoding="utf-8")
+    assert [k for k in rep if f"`{k}`" not in doc] == []
+
+
+# --- the documents -----------------------------------------------------------------------
+
+
+def _declared(header: Path) -> list[str]:
+    text = re.sub(r"/\*.*?\*/", "", header.read_text(), flags=re.S)
+    return re.findall(r"^(?!typedef)[a-z][\w ]*?[\s*](\w+)\([^;{()]*\);", text, re.M)
+
+
+def test_porting_doc_names_every_board_function() -> None:
+    """docs/PORTING.md names every function ctrl_board.h declares (and board_can.h's), so the
+    document cannot drift from the interface; the priorities it gives are the board's."""
+    names = _declared(PORT_SRC / "ctrl_board.h") + _declared(PORT_SRC / "board_can.h")
+    assert len(names) >= 20 and "board_watchdog_feed" in names and "ctrl_app_tick" in names, names
+    doc = (REPO / "docs" / "PORTING.md").read_text(encoding="utf-8")
+    assert [n for n in names if f"`{n}`" not in doc] == []
+    board = (PORT_SRC / "board_stm32f405.c").read_text()
+    prio = {k: int(v) for k, v in re.findall(r"#define PRIO_(\w+) (\d+)u", board)}
+    assert prio == {"CAN": 1, "TICK": 2}
+    assert f"| `TIM2_IRQHandler` | 28 | {prio['TICK']} |" in doc
+    assert f"| `CAN1_RX0_IRQHandler` | 20 | {prio['CAN']} |" in doc
+    assert f"| `CAN1_TX_IRQHandler` | 19 | {prio['CAN']} |" in doc
+
+
+# --- the blank drive port's critical section ----------------------------------------------
+
+BLANK = REPO / "firmware" / "port" / "blank" / "ddmr_drive_port_blank.c"
+
+
+def _compile_blank(proto: Path, cc: str, flags: list[str], out: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([cc, *WARN.split(), *flags, f"-I{REPO / 'firmware' / 'include'}", f"-I{proto}", "-c",
+                           str(BLANK), "-o", str(out)], capture_output=True, text=True)
+
+
+def test_blank_port_critical_section_is_primask_on_cortex_m(port: Path, tmp_path: Path) -> None:
+    """On a Cortex-M (v7-M and v6-M) the main loop's snapshot saves PRIMASK, masks (cpsid i),
+    reads, and writes PRIMASK back as it was (no bare cpsie: nesting keeps working); the host
+    build compiles with the no-op; a freestanding non-Arm target stops at the #error."""
+    proto = port.parent / f"protocol-{cbuild.STM32_BITRATE_BPS // 1000}k"
+    for cpu in ("cortex-m4", "cortex-m0"):
+        obj = tmp_path / f"{cpu}.o"
+        res = _compile_blank(proto, "arm-none-eabi-gcc", [f"-mcpu={cpu}", "-mthumb", "-ffreestanding", "-O2"], obj)
+        assert res.returncode == 0, res.stderr
+        dis = _run("arm-none-eabi-objdump", "-d", obj).split("<board_drive_snapshot>:")[1].split("\n\n")[0]
+        ops = [ln.split("\t")[2].strip() for ln in dis.splitlines() if ln.count("\t") >= 2]
+        assert ops[0] == "mrs" and ops[1] == "cpsid" and "msr" in ops and "cpsie" not in ops, (cpu, ops)
+        assert ops[ops.index("bx") - 1] == "msr", (cpu, ops)  # the restore, then the return
+    assert _compile_blank(proto, "gcc", ["-O2"], tmp_path / "host.o").returncode == 0
+    res = _compile_blank(proto, "gcc", ["-ffreestanding", "-O2"], tmp_path / "other.o")
+    assert res.returncode != 0 and "board_irq_save / board_irq_restore" in res.stderr
