@@ -50,6 +50,10 @@ CHECKS: dict[str, str | None] = {
                             "drive on the old ID, not READY, or the ID not stored)",
     "hil run": "the run did not complete, a lockstep run's `matches_inprocess` is false, or link errors "
                "were counted (CRC, counter, DLC, implausible frames, feedback timeouts, safe stops, watchdog trips)",
+    "params get": "no controller answered on the host link, or it refused a read (the reason on stderr)",
+    "params set": "no controller answered, or it refused a word or the commit (the reason on stderr: the bounds, "
+                  "NOT_DISABLED, CRC_MISMATCH, or the configuration check's code)",
+    "params push": "no controller answered, or it refused a word or the commit (the reason on stderr)",
     "hil plant": None,
     "hil hub": None,
     "hil controller": "the controller did not complete its steps (`end_reason` is not `completed`)",

@@ -188,6 +188,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         bus_options=spec.options, mode=args.mode, duration_s=args.duration, controller=args.controller, out_dir=out,
         realtime=policy_from_args(args), plots=not args.no_plots,
         inprocess_controller=args.inprocess_controller, node_id=args.node_id, drive=args.drive,
+        push_gains=args.push_gains,
     )
     kind, why = resolve_bus_kind(spec.interface, spec.channel)
     print(f"ddmr hil: bus {kind} ({why}; interface from {spec.source})", file=sys.stderr)
@@ -337,10 +338,17 @@ def _cmd_controller(args: argparse.Namespace) -> int:
         feedback_timeout_s=args.feedback_timeout if args.feedback_timeout is not None else dflt.feedback_timeout_s,
         safe_stop_after_s=args.safe_stop_after if args.safe_stop_after is not None else dflt.safe_stop_after_s,
         startup_timeout_s=args.startup_timeout, node_id=args.node_id,
-        operator_clear_at_start=args.operator_clear,
+        operator_clear_at_start=args.operator_clear, await_params=args.await_params,
     )
     cfg.validate()
     ctrl = make_node_controller(args.controller, sc)
+    if args.factory_params:
+        from hil.runner import PARAM_CONTROLLERS, factory_config
+
+        if args.controller not in PARAM_CONTROLLERS:
+            raise ConfigError("--factory-params", args.controller,
+                              f"a controller with a parameter set: {', '.join(PARAM_CONTROLLERS)}")
+        ctrl.bind_config(factory_config())  # type: ignore[attr-defined]
     stop = threading.Event()
     sink = _record_sink(args, CONTROLLER_COLUMNS)
     bus = _open_node_bus(args, "controller")
@@ -449,6 +457,12 @@ def register(subparsers: Any) -> None:
         "--drive", choices=("python", "c"), default="python",
         help="the plant emulator's protocol logic: python, or c (the C drive-side kit, hil.c_drive_node)",
     )
+    run.add_argument(
+        "--push-gains", action="store_true",
+        help="the controller boots with the board's factory parameter set (the paper's) and waits; a host on "
+        "the bus pushes the scenario's words over the host link and commits them before the drive is enabled "
+        "(fixed, c)",
+    )
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.add_argument("--no-plots", action="store_true", help="skip xy/errors/voltages/timing.png")
     run.set_defaults(func=_cmd_run)
@@ -484,6 +498,10 @@ def register(subparsers: Any) -> None:
     ctl.add_argument("--operator-clear", action="store_true",
                      help="the operator clears a hardware fault the drive reports at start-up (OPERATOR_CLEAR; "
                      "the drive refuses it while the cause holds). Without it such a drive is never enabled")
+    ctl.add_argument("--factory-params", action="store_true",
+                     help="boot with the board's factory parameter set (the paper's), not the scenario's (fixed, c)")
+    ctl.add_argument("--await-params", action="store_true",
+                     help="enable the drive only after a host committed a parameter set on the host link")
     ctl.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
     ctl.add_argument("--no-status", action="store_true",
                      help="no live status line (it is drawn on stderr only when stderr is a terminal)")

@@ -22,6 +22,7 @@ from firmware_model.controller import FmController
 from sim.controller_api import RefSample, Telemetry
 
 if TYPE_CHECKING:
+    from firmware_model.fixed_config import FixedConfig
     from sim.scenario import Scenario
 
 
@@ -46,7 +47,9 @@ class CFirmwareController(FixedPointController):
 
     def __init__(self, scenario: Scenario) -> None:
         super().__init__(scenario)
-        self.fm = cbind.CController(host_library(), self.config)  # type: ignore[assignment]
+
+    def _make_fm(self, cfg: FixedConfig) -> FmController:
+        return cbind.CController(host_library(), cfg)  # type: ignore[return-value]
 
 
 class LockstepController:

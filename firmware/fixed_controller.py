@@ -57,11 +57,19 @@ class FixedPointController:
 
     def __init__(self, scenario: Scenario, *, instrumented: bool = False) -> None:
         self.config = fixed_config(scenario)
-        self.fm: FmController = (
-            InstrumentedFmController(self.config) if instrumented else FmController(self.config)
-        )
+        self.instrumented = instrumented
+        self.fm: FmController = self._make_fm(self.config)
         self.last_status = Status.OK
         self.status_counts = [0] * len(Status)
+
+    def _make_fm(self, cfg: FixedConfig) -> FmController:
+        return InstrumentedFmController(cfg) if self.instrumented else FmController(cfg)
+
+    def bind_config(self, cfg: FixedConfig) -> None:
+        """A committed parameter set (the controller node's parameter service, while the
+        drive is disabled): the controller starts again on it; reset() follows before a step."""
+        self.config = cfg
+        self.fm = self._make_fm(cfg)
 
     def reset(self, *, pose0: tuple[float, float, float], enc_r0: int, enc_l0: int) -> None:
         x0, y0, th0 = pose0

@@ -37,9 +37,11 @@ import can.typechecking
 from common.errors import ConfigError, DdmrError
 from protocol.codec import (
     CMD_ID_MAX,
+    CONTROLLER_HOST_TX_CMDS,
     CONTROLLER_TX_CMDS,
     DEFAULT_NODE_ID,
     DRIVE_TX_CMDS,
+    HOST_TX_CMDS,
     Freshness,
     Message,
     encode,
@@ -416,8 +418,14 @@ def _exact_filters(node_id: int, cmd_ids: frozenset[int]) -> list[CanFilter]:
 
 
 def controller_filters(node_id: int = DEFAULT_NODE_ID) -> list[CanFilter]:
-    """What the controller receives: the drive's EncoderFeedback and DriveStatus, standard IDs only."""
-    return _exact_filters(node_id, DRIVE_TX_CMDS)
+    """What the controller receives: the drive's frames and the host link's (HostSession,
+    ParamRequest), standard IDs only."""
+    return _exact_filters(node_id, DRIVE_TX_CMDS | HOST_TX_CMDS)
+
+
+def host_filters(node_id: int = DEFAULT_NODE_ID) -> list[CanFilter]:
+    """What a host receives on the host link: ControllerHostSession, ParamResponse, ControllerStatus."""
+    return _exact_filters(node_id, CONTROLLER_HOST_TX_CMDS)
 
 
 def drive_filters(node_id: int = DEFAULT_NODE_ID) -> list[CanFilter]:

@@ -4,7 +4,10 @@
 writes) into the build directory and builds the node from the firmware sources with it.
 `write_setup()` writes what the node cannot compute itself without floats: the integer
 configuration, the start pose and one quantised reference sample per drive period (the
-same conversion as firmware.fixed_controller). `load_records()` turns its per-step rows into
+same conversion as firmware.fixed_controller); with factory_params the configuration words
+are the board's factory set instead, FM_CONFIG_PAPER's (hil.runner.factory_config: the
+paper's robot, what a board boots on before a host pushes its set over the host link:
+`--await-params 1` then waits for that commit). `load_records()` turns its per-step rows into
 the controller columns of hil.controller_node (telemetry converted from its Q formats).
 """
 
@@ -23,6 +26,7 @@ from firmware.cbind import config_words
 from firmware.fixed_controller import fixed_config
 from firmware_model import qformats as qf
 from firmware_model.boundary import angle_to_bam, angle_to_turns48, from_q, to_q32, turns48_to_angle
+from firmware_model.config import PAPER_PARAMS, quantize_config
 from hil.controller_node import CONTROLLER_COLUMNS
 from protocol.params import max_feedback_counts_per_period
 from sim.reference import build_reference
@@ -40,8 +44,10 @@ def ensure_built(build_dir: Path | None = None) -> Path:
         raise CNodeError(f"building the C node: {exc}") from exc
 
 
-def write_setup(scenario: Scenario, n_steps: int, path: Path) -> None:
-    cfg = fixed_config(scenario)
+def write_setup(scenario: Scenario, n_steps: int, path: Path, *, factory_params: bool = False) -> None:
+    # the factory set: FM_CONFIG_PAPER (firmware/port/mps2-an386/fm_config_paper.c, generated
+    # from the same PAPER_PARAMS); the node's parameter store boots on these words
+    cfg = quantize_config(PAPER_PARAMS) if factory_params else fixed_config(scenario)
     ini = scenario.initial
     turns, frac = angle_to_turns48(ini.theta_rad)
     bound = max_feedback_counts_per_period(scenario, 2.0)

@@ -90,19 +90,23 @@ import numpy as np
 
 from common.errors import ConfigError, DdmrError
 from hil.bus import controller_filters
+from hil.param_service import ParamService
 from hil.runlog import TrajectoryLog
 from hil.timing import EchoLatencyTracker, PeriodRecorder, duration_stats
 from protocol.codec import (
     DEFAULT_NODE_ID,
     HARDWARE_FAULTS,
+    HOST_TX_CMDS,
     PROTOCOL_VERSION,
     SAMPLE_COUNT_MODULUS,
     SESSION_MAX,
     ClearRefusal,
     CmdId,
     ControllerHeartbeat,
+    ControllerHostSession,
     ControllerSession,
     ControllerState,
+    ControllerStatus,
     DriveConstants,
     DriveControl,
     DriveDiagnostics,
@@ -113,12 +117,18 @@ from protocol.codec import (
     DriveStatus,
     EncoderFeedback,
     FaultFlag,
+    HostSession,
+    ParamRequest,
+    ParamResponse,
     RollingCounter,
     VoltageMode,
     WheelVoltageCmd,
     encode_controller_heartbeat,
+    encode_controller_host_session,
     encode_controller_session,
+    encode_controller_status,
     encode_drive_control,
+    encode_param_response,
     encode_wheel_voltage_cmd,
     frame_id,
     mv_from_volts,
@@ -222,6 +232,8 @@ class ControllerNodeConfig:
     # 12-bit sample count is exact only below 2048 periods); None: 0.9 x 2048 periods
     ambiguous_outage_s: float | None = None
     session: int | None = None  # None: drawn at boot (codec.new_session)
+    # ENABLE the drive only after a host committed a parameter set (the host link's COMMIT)
+    await_params: bool = False
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -272,6 +284,10 @@ class ControllerStats:
     bus_off_events: int = 0  # bus-off / error-passive error frames, or ENETDOWN on send
     bus_restarts: int = 0
     session: int = 0
+    host_sessions: int = 0  # host sessions learnt on the host link (a host connected or rebooted)
+    param_signature: int = 0  # CRC-32 of the bound parameter set (0: the controller has none)
+    params: dict[str, int] | None = None  # the parameter service's counts (hil.param_service)
+    host_rx: dict[str, int] | None = None  # the host link receiver's counters
     peer_version: int | None = None  # a foreign protocol version the drive announced
     drive_state: str = "UNKNOWN"
     end_reason: str = ""
@@ -316,6 +332,15 @@ class ControllerNode:
         self.id_session = frame_id(nid, CmdId.CONTROLLER_SESSION)
         self.session = self.config.session if self.config.session is not None else new_session()
         self.rx = E2EReceiver.for_controller(node_id=nid, session=self.session)
+        # the host link: its own receiver, the same own session (a renewal renews both)
+        self.rx_host = E2EReceiver.for_controller_host(node_id=nid, session=self.session)
+        self._host_ids = frozenset(frame_id(nid, c) for c in HOST_TX_CMDS)
+        self.id_host_session = frame_id(nid, CmdId.CONTROLLER_HOST_SESSION)
+        self.id_param_resp = frame_id(nid, CmdId.PARAM_RESPONSE)
+        self.id_ctrl_status = frame_id(nid, CmdId.CONTROLLER_STATUS)
+        self.host_session_counter = RollingCounter(8)
+        bind = getattr(controller, "bind_config", None)
+        self.params = ParamService(getattr(controller, "config", None) if bind is not None else None, on_commit=bind)
         cfg_amb = self.config.ambiguous_outage_s
         self.ambiguous_outage_s = cfg_amb if cfg_amb is not None else 0.9 * (SAMPLE_COUNT_MODULUS // 2) * self.dt_s
         if self.config.install_filters:
@@ -330,7 +355,7 @@ class ControllerNode:
         # feedback periods than this has counted; the host's speed does not enter it)
         self.cmds_taken = 0
         self.session_counter = RollingCounter(8)
-        self.stats = ControllerStats(session=self.session)
+        self.stats = ControllerStats(session=self.session, param_signature=self.params.stats.signature)
         self.rows: list[tuple[float, ...]] = []
         self.state = ControllerState.INIT
         self.drive_state: int | None = None
@@ -446,9 +471,57 @@ class ControllerNode:
                 s.deadline_misses & 0xFF,
             )
             self._send(self.id_hb, encode_controller_heartbeat(msg, node_id=self.config.node_id, fv=self.rx.fv(n)))
+        self.send_host_session()
+        self.send_controller_status()
         # absolute schedule (a late send does not shift the later ones), restarted after a stall
         period = self.config.heartbeat_period_s
         self._next_hb_s = self._next_hb_s + period if now_s - self._next_hb_s < period else now_s + period
+
+    def send_host_session(self, *, reply: bool = False) -> None:
+        """ControllerHostSession: once in answer to a host's hello, then with every heartbeat
+        while a host is known (the host opens the link: nothing goes out on it before)."""
+        if not reply and not self.rx_host.peer_s:
+            return
+        msg, fv = self.rx_host.session_message(self.host_session_counter.take(), reply=reply)
+        assert isinstance(msg, ControllerHostSession)
+        self._send(self.id_host_session, encode_controller_host_session(msg, node_id=self.config.node_id, fv=fv))
+
+    def send_controller_status(self) -> None:
+        """ControllerStatus (once a host is known): the state, the config code, the signature."""
+        n = self.rx_host.take_n(CmdId.CONTROLLER_STATUS)
+        if n is None:
+            return
+        ps = self.params.stats
+        msg = ControllerStatus(n & 0xFF, int(self.state), ps.cfg_err & 0x1F, ps.signature)
+        self._send(self.id_ctrl_status, encode_controller_status(msg, node_id=self.config.node_id, fv=self.rx_host.fv(n)))
+
+    def params_disabled(self) -> bool:
+        """A commit is taken only while this node does not run the drive."""
+        return not self._running and self.drive_state != DriveState.RUNNING
+
+    def _on_host_frame(self, msg: can.Message) -> None:
+        """A host link frame: a HostSession by the session rules (answered when they say so),
+        a ParamRequest answered at once with its ParamResponse."""
+        rx = self.rx_host
+        known = rx.peer_s
+        res = rx.classify(
+            msg.arbitration_id, msg.data[: msg.dlc] if msg.data is not None else None,
+            is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame, is_fd=msg.is_fd,
+        )
+        m = res.message
+        if isinstance(m, HostSession):
+            if rx.peer_s not in (known, 0):  # a host learnt: the first, or one with a new session
+                self.stats.host_sessions += 1
+            if res.reply:
+                self.send_host_session(reply=True)
+        elif isinstance(m, ParamRequest):
+            result, value = self.params.handle(m, disabled=self.params_disabled())
+            self.stats.param_signature = self.params.stats.signature
+            n = rx.take_n(CmdId.PARAM_RESPONSE)
+            if n is None:
+                return
+            resp = ParamResponse(n & 0xF, m.op, result, m.param_id, value)
+            self._send(self.id_param_resp, encode_param_response(resp, node_id=self.config.node_id, fv=rx.fv(n)))
 
     # --- receiving -----------------------------------------------------------------
 
@@ -476,6 +549,9 @@ class ControllerNode:
             t = clock()
             self._queued = queued
             self.stats.frames_received += 1
+            if msg.arbitration_id in self._host_ids and not msg.is_extended_id and not msg.is_error_frame:
+                self._on_host_frame(msg)
+                continue
             res = self.rx.classify(
                 msg.arbitration_id, msg.data[: msg.dlc] if msg.data is not None else None,
                 is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
@@ -609,6 +685,9 @@ class ControllerNode:
                                                     ("DriveConstants", self.drive_constants)) if m is None]
                     if missing:
                         why = f"; it sent no {' and no '.join(missing)} (a board on an older protocol?)"
+                if self.drive_state == DriveState.READY and not self._params_ready():
+                    why = ("; it waits for a host's parameter commit (await_params) and none came "
+                           f"({self.params.stats.requests} parameter requests seen)")
                 if self.drive_state == DriveState.FAULT and hw:
                     names = ", ".join(str(f.name) for f in FaultFlag if f & hw)
                     why = (f"; the drive reports a hardware fault ({names}), which only an operator's "
@@ -625,7 +704,7 @@ class ControllerNode:
                     elif self.config.operator_clear_at_start:
                         self.send_request(DriveRequest.OPERATOR_CLEAR)
                         self.stats.operator_requests += 1
-                elif self.drive_state == DriveState.READY and self._may_enable():
+                elif self.drive_state == DriveState.READY and self._may_enable() and self._params_ready():
                     self.send_request(DriveRequest.ENABLE)
                 elif self.drive_state == DriveState.RUNNING:
                     # left running by someone else: restart it so that t = 0 is ours
@@ -645,6 +724,10 @@ class ControllerNode:
                 if prev != m.state:
                     next_req_s = 0.0
         return False
+
+    def _params_ready(self) -> bool:
+        """await_params: a host has committed a parameter set (the drive waits READY till then)."""
+        return not self.config.await_params or self.params.stats.commits > 0
 
     def _refuse_version(self) -> None:
         v = self.rx.peer_version.get("Drive")
@@ -857,6 +940,7 @@ class ControllerNode:
             self._fb_ambiguous = True
             self.session += 1
             self.rx.renew(self.session)
+            self.rx_host.renew(self.session)
             self.stats.session_renewals += 1
             self.stats.session = self.session
             self.send_session()
@@ -903,6 +987,9 @@ class ControllerNode:
         s = self.stats
         s.drive_state = DriveState(self.drive_state).name if self.drive_state is not None else "UNKNOWN"
         s.rx = self.rx.counters.as_dict()
+        s.host_rx = self.rx_host.counters.as_dict()
+        s.params = self.params.stats.as_dict()
+        s.param_signature = self.params.stats.signature
         s.loop_period = self._periods.stats().as_dict()
         s.loop_period_error = self._periods.error_stats(self.dt_s).as_dict()
         s.latency = self._latency.stats().as_dict()

@@ -37,9 +37,11 @@ import can
 import numpy as np
 
 from common.errors import ConfigError, DdmrError
+from firmware_model.config import PAPER_PARAMS, FixedConfig, quantize_config
 from hil.bus import (
     BusSpec,
     check_bitrate,
+    host_filters,
     node_filters,
     open_bus,
     resolve_bus_kind,
@@ -52,6 +54,7 @@ from hil.controller_node import (
     ControllerNodeConfig,
     make_node_controller,
 )
+from hil.host_link import HostLink, PushResult
 from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig, drive_voltage_from_mv
 from hil.runlog import LOG_NAME, BusRecorder, TrajectoryLog, write_summary
 from hil.timing import RealtimePolicy, RealtimeReport, gc_frozen, realtime_section
@@ -95,6 +98,10 @@ class HilRunConfig:
     node_id: int = DEFAULT_NODE_ID  # the drive's CAN node ID (frame ID = node_id << 5 | cmd_id)
     plots: bool = False  # with out_dir: xy/errors/voltages/timing PNGs (hil.plots_hil); `ddmr hil run` sets it
     drive: str = "python"  # the emulator's protocol logic: python, or c (the C drive kit, hil.c_drive_node)
+    # the controller boots with the board's factory set (the paper's, FM_CONFIG_PAPER) and waits;
+    # a host on the bus pushes the scenario's parameter words over the host link and commits
+    # them before the drive is enabled (hil.host_link)
+    push_gains: bool = False
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -109,6 +116,9 @@ class HilRunConfig:
             check_bitrate("bitrate", self.bitrate)
         if self.drive not in DRIVES:
             raise ConfigError("drive", self.drive, f"one of {', '.join(DRIVES)}")
+        if self.push_gains and self.controller not in PARAM_CONTROLLERS:
+            raise ConfigError("push_gains", self.controller,
+                              f"a controller with a parameter set: {', '.join(PARAM_CONTROLLERS)}")
 
 
 # the plant emulator's protocol logic: its own Python, or the C drive-side kit (firmware/)
@@ -116,6 +126,15 @@ DRIVES: tuple[str, ...] = ("python", "c")
 
 # "c-node": the SocketCAN C controller node (hil.c_node) in place of the Python node process.
 RUN_CONTROLLERS: tuple[str, ...] = (*CONTROLLER_KINDS, "c-node")
+
+
+# the controllers with the board's parameter set (the float ones have none to push)
+PARAM_CONTROLLERS: tuple[str, ...] = ("fixed", "c", "c-node")
+
+
+def factory_config() -> FixedConfig:
+    """The parameter set a controller board boots with: the paper's robot (FM_CONFIG_PAPER)."""
+    return quantize_config(PAPER_PARAMS)
 
 
 def inprocess_kind(controller: str) -> str:
@@ -141,6 +160,7 @@ class NodeRecords:
     controller_stats: dict[str, Any]
     # command-to-feedback latencies [s] when the controller ran in this process, for plots
     latency_s: np.ndarray | None = None
+    push: PushResult | None = None  # push_gains: what the host did on the host link
 
 
 # --- the in-process reference ---------------------------------------------------------
@@ -270,16 +290,20 @@ def _run_threads(
             spin_s=cfg.realtime.spin_s if cfg.mode == "realtime" else 0.0,
             controller_lost_timeout_s=timeouts.controller_lost_timeout_s, node_id=cfg.node_id,
         ), sink=sinks[0] if sinks else None)
+        controller = make_node_controller(cfg.controller, scenario)
+        if cfg.push_gains:
+            controller.bind_config(factory_config())  # type: ignore[attr-defined]
         ctrl = ControllerNode(
-            scenario, ctrl_bus, make_node_controller(cfg.controller, scenario),
+            scenario, ctrl_bus, controller,
             ControllerNodeConfig(
                 mode=cfg.mode, n_steps=n_steps, feedback_timeout_s=timeouts.feedback_timeout_s,
-                safe_stop_after_s=timeouts.safe_stop_after_s, node_id=cfg.node_id,
+                safe_stop_after_s=timeouts.safe_stop_after_s, node_id=cfg.node_id, await_params=cfg.push_gains,
             ),
             sink=sinks[1] if sinks else None,
         )
         plant_stop = threading.Event()
         errors: list[BaseException] = []
+        pushed: list[PushResult] = []
 
         def guarded(fn: Callable[[], object]) -> Callable[[], None]:
             def body() -> None:
@@ -294,6 +318,12 @@ def _run_threads(
         t_ctrl = threading.Thread(target=guarded(lambda: ctrl.run(stop)), name="hil-controller", daemon=True)
         t_plant.start()
         t_ctrl.start()
+        t_host: threading.Thread | None = None
+        if cfg.push_gains:
+            t_host = threading.Thread(target=guarded(lambda: pushed.append(push_scenario_gains(
+                scenario, node_id=cfg.node_id, interface="virtual", virtual_channel=vchannel))),
+                name="hil-host", daemon=True)
+            t_host.start()
         try:
             while t_ctrl.is_alive():
                 t_ctrl.join(timeout=0.2)
@@ -305,6 +335,8 @@ def _run_threads(
             time.sleep(0.02)  # let the drive answer the DISABLE before it stops
             plant_stop.set()
             t_plant.join(timeout=5.0)
+            if t_host is not None:
+                t_host.join(timeout=5.0)
         if errors:
             raise errors[0]
         return NodeRecords(
@@ -312,12 +344,34 @@ def _run_threads(
             plant_stats=plant.stats.as_dict(), controller_stats=ctrl.stats.as_dict(),
             # the node keeps its raw latency samples in its EchoLatencyTracker (hil.timing)
             latency_s=np.asarray(list(ctrl._latency.latencies_s), dtype=float),
+            push=pushed[0] if pushed else None,
         )
     finally:
         for sink in sinks:
             sink.close()
         plant_bus.shutdown()
         ctrl_bus.shutdown()
+
+
+def push_scenario_gains(
+    scenario: Scenario, *, node_id: int, interface: str, channel: str | None = None, virtual_channel: str | None = None,
+    bitrate: int | None = None, options: dict[str, Any] | None = None, timeout_s: float = 60.0,
+) -> PushResult:
+    """A host on the bus: connects to the controller's host link and pushes the scenario's
+    parameter words (firmware.fixed_controller's quantisation, the words the in-process
+    reference runs on)."""
+    from firmware.fixed_controller import fixed_config
+    from firmware_model.params import config_to_words
+
+    words = config_to_words(fixed_config(scenario))
+    bus, _ = open_bus(interface, channel, bitrate=bitrate, options=options or {},
+                      virtual_channel=virtual_channel or "", can_filters=host_filters(node_id))
+    try:
+        link = HostLink(bus, node_id=node_id)
+        link.connect(timeout_s=timeout_s)
+        return link.push(words)
+    finally:
+        bus.shutdown()
 
 
 def policy_args(policy: RealtimePolicy, role: str) -> list[str]:
@@ -369,24 +423,39 @@ def _run_processes(
             "--safe-stop-after", repr(timeouts.safe_stop_after_s),
             # the drive is a process starting at the same time (Python under QEMU: seconds)
             "--startup-timeout", "120",
+            *(["--factory-params", "--await-params"] if cfg.push_gains else []),
         ],
     )
     if cfg.controller == "c-node":
         from hil import c_node
 
-        c_node.write_setup(scenario, n_steps, out_dir / "c_node_setup.txt")
+        # push_gains: the node boots on the factory set (the setup file's words) and waits
+        c_node.write_setup(scenario, n_steps, out_dir / "c_node_setup.txt", factory_params=cfg.push_gains)
         ctrl_cmd = c_node.command(
             c_node.ensure_built(), channel=spec.channel or "vcan0", mode=cfg.mode, out_dir=out_dir, n_steps=n_steps,
             extra=["--feedback-timeout", repr(timeouts.feedback_timeout_s),
                    "--safe-stop-after", repr(timeouts.safe_stop_after_s), "--startup-timeout", "120",
-                   "--max-auto-clears", str(AUTO_CLEAR_MAX), "--auto-clear-window", repr(AUTO_CLEAR_WINDOW_S)],
+                   "--max-auto-clears", str(AUTO_CLEAR_MAX), "--auto-clear-window", repr(AUTO_CLEAR_WINDOW_S),
+                   *(["--await-params", "1"] if cfg.push_gains else [])],
         )
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     logs = [open(out_dir / f"{r}.stderr.log", "w", encoding="utf-8") for r in ("plant", "controller")]
+    pushed: list[PushResult] = []
+    push_errors: list[BaseException] = []
     plant_p = subprocess.Popen(plant_cmd, stdout=subprocess.DEVNULL, stderr=logs[0], env=env)
     ctrl_p: subprocess.Popen[bytes] | None = None
     try:
         ctrl_p = subprocess.Popen(ctrl_cmd, stdout=subprocess.DEVNULL, stderr=logs[1], env=env)
+        if cfg.push_gains:
+            def host() -> None:
+                try:
+                    pushed.append(push_scenario_gains(
+                        scenario, node_id=cfg.node_id, interface=spec.interface, channel=spec.channel,
+                        bitrate=spec.bitrate, options=dict(spec.options), timeout_s=120.0))
+                except BaseException as exc:  # reported after the run: the controller times out
+                    push_errors.append(exc)
+            t_host = threading.Thread(target=host, name="hil-host", daemon=True)
+            t_host.start()
         interrupted = False
         while ctrl_p.poll() is None:
             if stop.is_set() and not interrupted:
@@ -413,6 +482,8 @@ def _run_processes(
             plant={c: np.zeros(0) for c in PLANT_COLUMNS}, controller={c: np.zeros(0) for c in CONTROLLER_COLUMNS},
             plant_stats={}, controller_stats={"steps": 0, "end_reason": "stopped"},
         )
+    if push_errors and not stop.is_set():
+        raise push_errors[0]
     if ctrl_p.returncode != 0 and not stop.is_set():  # a stopped run exits 1: incomplete, not failed
         err = (out_dir / "controller.stderr.log").read_text(encoding="utf-8", errors="replace").strip()
         raise NodeProcessError(f"controller process exited with {ctrl_p.returncode}: {err[-2000:]}")
@@ -430,7 +501,8 @@ def _run_processes(
         ca, cs = c_node.load_records(out_dir)
     else:
         ca, cs = load("controller")
-    return NodeRecords(plant=pa, controller=ca, plant_stats=ps, controller_stats=cs)
+    return NodeRecords(plant=pa, controller=ca, plant_stats=ps, controller_stats=cs,
+                       push=pushed[0] if pushed else None)
 
 
 # --- the run --------------------------------------------------------------------------
@@ -618,6 +690,10 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
         plant_stats=ps, controller_stats=cs,
         end_reason=cs.get("end_reason", ""),
     )
+    # push_gains: the set the host committed and the one the controller reports bound
+    summary["gains_pushed"] = rec.push is not None
+    summary["param_push"] = rec.push.as_dict() if rec.push is not None else None
+    summary["param_signature"] = cs.get("param_signature")
     from sim.feasibility import analyse, limit_warnings, run_warnings
 
     summary["warnings"] = (

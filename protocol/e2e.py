@@ -91,8 +91,8 @@ from protocol.codec import (
     ControllerSession,
     DriveSession,
     FrameData,
-    HostSession,
     Freshness,
+    HostSession,
     Message,
     frame_id,
 )
@@ -268,7 +268,8 @@ class _Route(NamedTuple):
 NODES = ("Drive", "Controller", "Host")
 # a node's peer on its link when it has one link (the controller has two: it names its peer)
 _PEER = {"Drive": "Controller", "Host": "Controller"}
-_SESSION_TYPE = {
+SessionMessage = DriveSession | ControllerSession | HostSession | ControllerHostSession
+_SESSION_TYPE: dict[tuple[str, str], type[SessionMessage]] = {
     ("Drive", "Controller"): DriveSession, ("Controller", "Drive"): ControllerSession,
     ("Host", "Controller"): HostSession, ("Controller", "Host"): ControllerHostSession,
 }
@@ -430,7 +431,7 @@ class E2EReceiver:
 
     def session_message(
         self, counter: int, *, reply: bool = False
-    ) -> tuple[DriveSession | ControllerSession | HostSession | ControllerHostSession, Freshness]:
+    ) -> tuple[SessionMessage, Freshness]:
         """This node's session frame on its link (message and freshness value to encode it with)."""
         cls = _SESSION_TYPE[(str(self.role), str(self.peer))]
         return cls(counter & 0xFF, PROTOCOL_VERSION, self.own_s), self.session_fv(reply=reply)

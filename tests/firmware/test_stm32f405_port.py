@@ -4,7 +4,8 @@ sizes and worst-case stack against the budgets docs/FIRMWARE.md states), and its
 netduinoplus2 images run (the STM32F405 SoC: core, NVIC and timers modelled, bxCAN, RCC,
 IWDG and DWT not): ticks advance, the controller reaches RUNNING with the drive kit on the
 simulated bus, the _busy image counts its overrun, the _hang image stops feeding the
-watchdog. Also: docs/PORTING.md names every function of ctrl_board.h, and the blank drive
+watchdog, and the host link's parameter service answers the simulated host (its results and
+the committed set's signature against firmware_model.params). Also: docs/PORTING.md names every function of ctrl_board.h, and the blank drive
 port's critical section is PRIMASK save / restore on a Cortex-M and refused elsewhere."""
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import pytest
 
 from firmware import cbuild, m4bench
 from firmware.stack import worst_path
+from firmware_model.config import PAPER_PARAMS, quantize_config
+from firmware_model.params import PARAM_IDS, PARAMS, ParamResult, config_to_words, params_crc
 from verify import firmware_report as fr
 
 REPO = Path(__file__).resolve().parents[2]
@@ -37,6 +40,9 @@ EXC = {2: "NMI_Handler", 3: "HardFault_Handler", 4: "fault_handler", 5: "fault_h
 RESERVED_SLOTS = (7, 8, 9, 10, 13)
 DRIVE_RUNNING, CTRL_RUNNING = 2, 1  # DriveStatus / ControllerHeartbeat state values
 QEMU_TICKS, SPECIAL_TICK = 3000, 700  # qemu_sim.c's run and the Makefile's _busy / _hang tick
+# qemu_sim.c's host: k1_q21 := 2.0, k2_q21 := 4.0 (Q21) staged, d_q30 := 2^30 + 1 refused
+HOST_WRITES = {"k1_q21": 2 << 21, "k2_q21": 4 << 21}
+HOST_OUT_OF_RANGE = ("d_q30", (1 << 30) + 1)
 
 
 @pytest.fixture(scope="module")
@@ -218,6 +224,48 @@ def test_qemu_run_reaches_running_with_the_drive_kit(runs: dict[str, tuple[int, 
     assert f["holds"] == 22 and f["safe_stops"] == 1 and f["fb_timeouts"] == 40 and 0 < f["catchup"] < 16
     assert f["hook_calls"] == f["steps"] and f["hook_inner_max"] == f["hook_outer_max"] == f["cycles_max"] == 0
     assert f["init_err"] == 0x0B
+
+
+def test_qemu_host_link_serves_the_parameter_set(runs: dict[str, tuple[int, dict[str, int], str]]) -> None:
+    """The simulated host on the bus (qemu_sim.c): the controller said nothing on the host
+    link before its hello, learnt one host session and answered each of its 7 requests with
+    the result and value hil.param_service gives (READ the factory k1_q21, two WRITEs OK, the
+    out-of-range WRITE refused and not staged, READ_STAGED, the COMMIT before the drive was up
+    OK with the signature, the COMMIT while RUNNING NOT_DISABLED); the committed set's
+    signature, in the controller's figures, the COMMIT answer and the last ControllerStatus,
+    is the CRC-32 firmware_model.params computes of the factory words with the host's two
+    writes (and not the factory set's); the run otherwise the one above (the drive RUNNING on
+    the committed set)."""
+    rc, f, text = runs[""]
+    assert rc == 0, text
+    words = config_to_words(quantize_config(PAPER_PARAMS))
+    factory = params_crc(words)
+    for name, value in HOST_WRITES.items():
+        assert words[PARAM_IDS[name]] != value
+        words[PARAM_IDS[name]] = value
+    signature = params_crc(words)
+    _, _, lo, hi = PARAMS[PARAM_IDS[HOST_OUT_OF_RANGE[0]]]
+    assert not lo <= HOST_OUT_OF_RANGE[1] <= hi and signature != factory
+    assert f["host_early"] == 0 and f["host_sessions"] == 1 and f["host_rx_rejected"] == 0 and f["rx_rejected"] == 0
+    assert f["host_timeouts"] == 0 and f["host_steps"] == 7 and f["host_ok"] == 7 and f["host_bad"] == 0
+    assert f["params_requests"] == 7 and f["params_writes"] == 2 and f["params_commits"] == 1 and f["params_refused"] == 2
+    ok = (f["res_read_k1"], f["res_write_k1"], f["res_write_k2"], f["res_commit"])
+    assert ok == (ParamResult.OK,) * 4
+    assert f["res_write_oor"] == ParamResult.OUT_OF_RANGE and f["res_commit_running"] == ParamResult.NOT_DISABLED
+    assert f["param_signature"] == f["commit_value"] == f["host_status_signature"] == signature
+    assert f["cfg_err"] == f["host_status_cfg_err"] == 0
+    assert f["host_status_frames"] >= (QEMU_TICKS - 100) // 100  # every 100 ms from the hello on
+    assert f["enabled"] == 1 and f["ctrl_state"] == CTRL_RUNNING
+
+
+def test_bxcan_filters_take_the_host_link(port: Path) -> None:
+    """The acceptance filter's eight list entries are the six drive link IDs and the host
+    link's HostSession and ParamRequest (each once): the real image hears a host."""
+    src = (PORT_SRC / "can_bxcan.c").read_text()
+    init = src.split("uint32_t board_can_init(uint8_t node_id)")[1].split("\n}\n")[0]
+    cmds = re.findall(r"list_entry\(node_id, DDMR_CMD_(\w+)\)", init)
+    assert sorted(cmds) == sorted(["DRIVE_STATUS", "DRIVE_DIAGNOSTICS", "DRIVE_SESSION", "DRIVE_IDENTITY",
+                                   "DRIVE_CONSTANTS", "ENCODER_FEEDBACK", "HOST_SESSION", "PARAM_REQUEST"]), cmds
 
 
 def test_qemu_stack_is_within_the_static_bound_of_its_image(port: Path, tmp_path: Path,

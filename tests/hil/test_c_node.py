@@ -117,6 +117,7 @@ def test_c_node_and_c_drive_realtime_over_vcan(tmp_path: Path) -> None:
     rx = ps["rx"]
     assert ps["final_state"] == "READY", ps
     print("node's longest gap", gap_us, "us; clock holds", ps["clock_holds"], "held", ps["clock_held_s"], "s")
+    # nothing rejected: no host on the bus, so no host-link frame either (the host opens that link)
     if not node_stalled:
         assert rx["rejected"] == 0 and ps["watchdog_trips"] == 0 and ps["fault_log"] == [], (rx, ps["fault_log"])
     elif not ps["fault_log"]:
@@ -562,3 +563,153 @@ def test_c_node_refuses_other_protocol_version(tmp_path: Path, version: int) -> 
     stats = json.loads((tmp_path / "controller_stats.json").read_text(encoding="utf-8"))
     assert stats["end_reason"] == "refused_version" and stats["peer_version"] == version
     assert stats["rx"]["wrong_version"] >= 3 and stats["steps"] == 0
+
+
+# --- the host link and the parameter service (hil.param_service's rules, in C) ----------
+
+TUNED = "sim/scenarios/examples/box-12v-tuned.toml"  # gains, supply and robot unlike paper-a's
+
+
+def test_setup_file_factory_words_and_push_gains_config(tmp_path: Path) -> None:
+    """push_gains: the node boots on the factory set (FM_CONFIG_PAPER's words) and waits."""
+    from firmware.cbind import config_words
+    from hil.runner import factory_config
+
+    path = tmp_path / "setup.txt"
+    c_node.write_setup(load_scenario(TUNED), 10, path, factory_params=True)
+    assert path.read_text().splitlines()[0].split() == [str(w) for w in config_words(factory_config())]
+    HilRunConfig(controller="c-node", bus="socketcan", push_gains=True).validate()  # no ConfigError
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+def test_c_node_host_link_answers_as_the_param_service(tmp_path: Path) -> None:
+    """No drive on the bus (the node waits in its start-up): a real HostLink on vcan0 reads the
+    set, gets every refusal with its value as hil.param_service answers it, pushes the tuned
+    scenario's set and sees its signature in ControllerStatus; a replayed request is counted,
+    not executed; the stats file carries the Python node's keys."""
+    import signal
+    import time
+
+    import can
+
+    from firmware_model.params import PARAM_COUNT, PARAM_IDS, config_to_words, params_crc
+    from hil.bus import host_filters
+    from hil.host_link import HostLink, HostLinkError
+    from protocol.codec import (
+        CmdId,
+        ControllerState,
+        ParamOp,
+        ParamRequest,
+        ParamStatus,
+        encode_param_request,
+        frame_id,
+    )
+
+    proc = _start_node(tmp_path, 3, "--startup-timeout", "60")
+    bus = can.Bus(interface="socketcan", channel="vcan0", can_filters=host_filters())
+    try:
+        link = HostLink(bus)
+        link.connect(timeout_s=20.0)
+        active = config_to_words(fixed_config(load_scenario("paper-a")))
+        assert link.read_all() == active
+        assert link.discard() == params_crc(active)
+        pid = PARAM_IDS["kv.lsh"]
+        with pytest.raises(HostLinkError, match=r"kv\.lsh = 8 refused: outside \[0, 7\]"):
+            link.write(pid, 8)
+        resp = link.request(ParamOp.WRITE, pid, 8)
+        assert (resp.result, resp.value) == (ParamStatus.OUT_OF_RANGE, active[pid])  # the staged word
+        assert (link.request(ParamOp.READ, PARAM_COUNT).result, link.request(ParamOp.READ, PARAM_COUNT).value) == (
+            ParamStatus.UNKNOWN_ID, 0)
+        assert link.request(ParamOp.WRITE, 63, 1).result == ParamStatus.UNKNOWN_ID
+        assert link.request(5).result == ParamStatus.BAD_OP  # type: ignore[arg-type]
+        link.write(pid, 3)
+        link.write(PARAM_IDS["kv.rsh"], 5)
+        staged = link.read_all(staged=True)
+        wrong = link.request(ParamOp.COMMIT, 0, params_crc(active))
+        assert wrong.result == ParamStatus.CRC_MISMATCH and wrong.value & 0xFFFFFFFF == params_crc(staged)
+        refused = link.request(ParamOp.COMMIT, 0, params_crc(staged))
+        assert (refused.result, refused.value) == (ParamStatus.REFUSED, 3)
+        assert link.read_all() == active
+        # the tuned scenario's set: pushed, committed (the drive is not running), reported
+        want = config_to_words(fixed_config(load_scenario(TUNED)))
+        res = link.push(want)
+        assert res.signature == params_crc(want) and res.written > 0
+        link.status = None
+        t_end = time.monotonic() + 10.0
+        while (link.status is None or link.status.param_signature != params_crc(want)) and time.monotonic() < t_end:
+            link._poll(0.05)
+        assert link.status is not None and link.status.param_signature == params_crc(want)
+        assert link.status.state == ControllerState.INIT and link.status.cfg_err == 0
+        # a replay of a request frame (same counter, same CRC): counted, not executed
+        n = link.rx.take_n(CmdId.PARAM_REQUEST)
+        assert n is not None
+        frame = encode_param_request(ParamRequest(n & 0xF, int(ParamOp.WRITE), PARAM_IDS["k1_q21"], 12345),
+                                     fv=link.rx.fv(n))
+        for _ in range(2):
+            bus.send(can.Message(arbitration_id=frame_id(1, CmdId.PARAM_REQUEST), data=frame, is_extended_id=False))
+        time.sleep(0.3)
+        requests = link.requests
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        bus.shutdown()
+    assert proc.returncode == 1, err
+    _, stats = c_node.load_records(tmp_path)
+    ps = stats["params"]
+    assert stats["param_signature"] == ps["signature"] == params_crc(want)
+    assert ps["commits"] == 1 and ps["cfg_err"] == 0  # the refused commit's code 3, cleared by the good one
+    assert ps["requests"] == requests + 1  # the replayed frame once
+    # 2 OUT_OF_RANGE, 2 UNKNOWN_ID (READ), 1 UNKNOWN_ID (WRITE), BAD_OP, CRC_MISMATCH, REFUSED
+    assert ps["refused"] == 8 and ps["writes"] == 2 + res.written + 1
+    hr = stats["host_rx"]
+    assert hr["counter_repeat"] == 1 and hr["ok"] >= ps["requests"] and hr["bad_crc"] == 0
+    assert set(hr) == set(stats["rx"]) and stats["host_sessions"] == 1  # one host, learnt once
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+def test_c_node_await_params_waits_for_a_commit(tmp_path: Path) -> None:
+    """--await-params 1 and no host: a READY drive with the right identity is never enabled;
+    the start-up timeout says why."""
+    from protocol.codec import DriveControl, DriveState
+
+    drive = _ScriptedDrive(session=7)
+    proc = _start_node(tmp_path, 3, "--startup-timeout", "3", "--await-params", "1")
+    try:
+        def every() -> None:
+            drive.heartbeat(DriveState.READY)
+
+        with pytest.raises(AssertionError, match="no matching frame"):
+            drive.wait_for(lambda m: isinstance(m, DriveControl) and m.request == 1, 2.5, every=every)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        drive.close()
+    assert proc.returncode == 1 and "waits for a host's parameter commit (await_params)" in err, err
+    _, stats = c_node.load_records(tmp_path)
+    assert stats["params"]["commits"] == 0 and stats["steps"] == 0
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+def test_c_node_runs_on_gains_pushed_over_can(tmp_path: Path) -> None:
+    """`--push-gains` with the C node: it boots on the factory set, the host pushes the tuned
+    scenario's words and commits them before ENABLE, and the run matches the Python model
+    on the scenario's own gains."""
+    from firmware_model.params import config_to_words, params_crc
+
+    t = NodeTimeouts(watchdog_timeout_s=10.0, controller_lost_timeout_s=20.0, feedback_timeout_s=5.0,
+                     safe_stop_after_s=8.0)
+    res = run_hil(HilRunConfig(scenario=TUNED, bus="socketcan", channel="vcan0", mode="lockstep", duration_s=0.5,
+                               controller="c-node", out_dir=tmp_path, timeouts=t, push_gains=True))
+    s = res.summary
+    assert s["complete"] is True, s.get("end_reason")
+    assert s["gains_pushed"] is True and s["param_push"]["written"] > 0
+    assert s["param_signature"] == params_crc(config_to_words(fixed_config(load_scenario(TUNED))))
+    assert s["matches_inprocess"] is True, s.get("first_mismatch_step")
+    cs = s["controller_stats"]
+    assert cs["params"]["commits"] == 1 and cs["host_rx"]["bad_crc"] == 0

@@ -502,6 +502,7 @@ class TestControllerNodeVirtual:
         d: FakeDrive = start()  # type: ignore[operator]
         seen = frames_for(d.bus, 0.35)
         assert len(seen) >= 2, seen
+        # nothing on the host link either: no host said hello
         assert {m.arbitration_id for m in seen} == {ID_CSESSION}
         for m in seen:
             assert int.from_bytes(m.data[4:8], "little") == CONTROLLER_SESSION and m.data[3] == PROTOCOL_VERSION

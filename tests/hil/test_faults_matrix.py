@@ -320,12 +320,13 @@ def test_crc_trials_count_each_layer() -> None:
     from hil.faults.crcbench import corruption_trials
 
     r = corruption_trials(3000, seed=1)
-    # 10 messages in turn: 8 data messages (one candidate n), 2 session frames (two folds)
-    assert r.frames == 3000 and r.passed_crc_expected == pytest.approx((3000 * 8 / 10 + 3000 * 2 / 10 * 2) * 2.0**-16)
+    # 15 messages in turn: 11 data messages (one candidate n), 4 session frames (two folds)
+    assert r.frames == 3000 and r.passed_crc_expected == pytest.approx((3000 * 11 / 15 + 3000 * 4 / 15 * 2) * 2.0**-16)
     assert r.applied_after_plausibility <= r.accepted_by_e2e <= r.passed_crc == sum(r.per_message_passed_crc.values())
     assert set(r.per_message_passed_crc) == {"WheelVoltageCmd", "EncoderFeedback", "DriveStatus", "DriveDiagnostics",
                                              "ControllerHeartbeat", "DriveControl", "DriveSession", "ControllerSession",
-                                             "DriveIdentity", "DriveConstants"}
+                                             "DriveIdentity", "DriveConstants", "HostSession", "ControllerHostSession",
+                                             "ParamRequest", "ParamResponse", "ControllerStatus"}
 
 
 @pytest.mark.realtime

@@ -25,9 +25,11 @@ from hil.bus import open_bus, to_can_message, vcan_is_up
 from hil.controller_node import ControllerNode, ControllerNodeConfig, make_node_controller
 from hil.plant_node import PlantNode, PlantNodeConfig
 from protocol.codec import (
+    CONTROLLER_HOST_TX_CMDS,
     CONTROLLER_TX_CMDS,
     DEFAULT_NODE_ID,
     DRIVE_TX_CMDS,
+    HOST_TX_CMDS,
     PROTOCOL_VERSION,
     CmdId,
     ControllerHeartbeat,
@@ -36,6 +38,7 @@ from protocol.codec import (
     DriveSession,
     DriveStatus,
     EncoderFeedback,
+    HostSession,
     Message,
     WheelVoltageCmd,
     frame_id,
@@ -59,7 +62,7 @@ RECV_TIMEOUT_S = 2.0  # generous: Python under QEMU TCG is ~15x slower than a ho
 
 
 def _own_ids(role: str) -> list[int]:
-    cmds = CONTROLLER_TX_CMDS if role == "drive" else DRIVE_TX_CMDS
+    cmds = CONTROLLER_TX_CMDS if role == "drive" else DRIVE_TX_CMDS | HOST_TX_CMDS
     return sorted(frame_id(NODE, c) for c in cmds)
 
 
@@ -70,13 +73,15 @@ def own_frames(role: str) -> list[can.Message]:
         "drive": [WheelVoltageCmd(1, True, 0, 100, -100), ControllerSession(1, v, 7)],
         "controller": [
             EncoderFeedback(1, 0, 10, 20), DriveStatus(1, v, 5, 1, 0, 0), DriveDiagnostics(1, 0, 0, 0, 0, 0),
-            DriveSession(1, v, 5),
+            DriveSession(1, v, 5), HostSession(1, v, 9),
         ],
     }
     frames = [to_can_message(m) for m in msgs[role]]
     if role == "drive":
         frames.append(to_can_message(ControllerHeartbeat(1, v, 7, 1, 0, 0)))
         frames.append(can.Message(arbitration_id=frame_id(NODE, CmdId.DRIVE_CONTROL), data=bytes(8), is_extended_id=False))
+    else:
+        frames.append(can.Message(arbitration_id=frame_id(NODE, CmdId.PARAM_REQUEST), data=bytes(8), is_extended_id=False))
     return sorted(frames, key=lambda m: m.arbitration_id)
 
 
@@ -86,7 +91,7 @@ def foreign_frames(role: str) -> list[can.Message]:
     bits equal its own IDs (a babbling extended-ID device)."""
     mine = set(_own_ids(role))
     out: list[can.Message] = []
-    for cmd in sorted(CONTROLLER_TX_CMDS | DRIVE_TX_CMDS):
+    for cmd in sorted(CONTROLLER_TX_CMDS | DRIVE_TX_CMDS | HOST_TX_CMDS | CONTROLLER_HOST_TX_CMDS):
         fid = frame_id(NODE, cmd)
         if fid not in mine:  # the other direction
             out.append(can.Message(arbitration_id=fid, data=bytes([cmd]) * 8, is_extended_id=False))
@@ -179,9 +184,10 @@ def test_foreign_traffic_is_not_delivered_to_a_filtered_node(
     seen = drain(monitor)
     assert delivered == [_key(m) for m in own]
     assert [_key(m) for m in seen] == [_key(m) for m in seq]  # every foreign frame was on the wire
-    # the other direction (6 drive messages / 4 controller ones), the 10 of another node, 4
-    # protocol-free IDs, the role's own 4 / 6 IDs as 29-bit ones and 0x1FFFFFFF
-    assert len(foreign) == 25
+    # the node's other 11 / 7 messages (drive: all but its 4; controller: all but its 6 drive
+    # and 2 host ones), the 15 of another node, 4 protocol-free IDs, the role's own 4 / 8 IDs
+    # as 29-bit ones and 0x1FFFFFFF
+    assert len(foreign) == 35
 
 
 @pytest.mark.parametrize("install_filters", [True, False])

@@ -75,7 +75,9 @@ class TestRunnerVirtual:
             name = line.split(" :: ", 1)[1].split("(", 1)[0]
             assert name in names, line
             seen.add(name)
-        assert seen == names  # both nodes' session frames (the handshake, then 10 Hz) and the identity among them
+        # both nodes' session frames (the handshake, then 10 Hz) and the identity among them;
+        # no host-link frame (no host on this bus: the host opens that link)
+        assert seen == names
         # the decoded voltages are the ones the controller sent
         with np.load(tmp_path / "trajectory.npz") as traj:
             u_sent = traj["u_r_v"]

@@ -45,6 +45,18 @@
  * - HOLD / SAFE_STOP on missing feedback, SAFE_STOP on bus-off (error frame or ENETDOWN)
  *   until a frame gets through again; ControllerSession + ControllerHeartbeat every
  *   0.1 s; DISABLE at the end.
+ * - the host link (hil.controller_node's, the same rules): a second session state (the own
+ *   session is the drive link's; a renewal renews both); the host opens it: nothing goes
+ *   out on it before a host's HostSession, which is answered at once when the session rules
+ *   say reply; then a ControllerHostSession with every heartbeat, a ControllerStatus (state, cfg_err, signature) with every heartbeat once a
+ *   host is known; each accepted ParamRequest is answered at once with its ParamResponse
+ *   from the fm_params store (values as hil.param_service: READ / READ_STAGED / WRITE the
+ *   word, COMMIT OK and DISCARD the active signature, CRC_MISMATCH the staged CRC, REFUSED
+ *   the check's code, else 0). A COMMIT is taken only outside the run loop with the drive
+ *   not RUNNING; on OK the committed configuration is bound (fm_init) before tick 0.
+ *   --await-params: no ENABLE until a commit succeeded. (The factory set a board boots on
+ *   is the setup file's config words: hil.c_node.write_setup(factory_params=True) writes
+ *   FM_CONFIG_PAPER's.)
  * - timing on CLOCK_MONOTONIC, under the Python node's names: `loop_period` (between the
  *   commands of two steps) and `loop_period_error` (|that - T|), `compute` (feedback
  *   received -> its command sent) and `latency` (a command sent -> the first feedback
@@ -58,6 +70,7 @@
  *               [--safe-stop-after S] [--startup-timeout S] [--ambiguous-outage S]
  *               [--session 1..4294967295] [--max-auto-clears 0..1000]
  *               [--auto-clear-window 0.1..86400] [--operator-clear-at-start 0|1]
+ *               [--await-params 0|1]
  * Rows: one line per step: k enc_r enc_l (uint24) u_r_mv u_l_mv u_r u_l (Q10.21) v_p w_p
  * v_meas w_meas (Q7.24) x2hat_v x2hat_w (Q11.20) x_com y_com (Q11.20) turns th_frac saturated.
  * Exit status: 0 completed, 1 stopped early, the drive never ran or was refused, 2 bad
@@ -83,6 +96,7 @@
 #include "ddmr.h"
 #include "ddmr_e2e.h"
 #include "fm_controller.h"
+#include "fm_params.h"
 #include "fm_replay.h"
 
 #define MAX_CATCH_UP_TICKS 250
@@ -149,6 +163,24 @@ static long long want_cpr = 0, want_supply_mv = 0;
 static int have_ident = 0, have_const = 0;
 static struct ddmr_drive_identity_t ident;
 static struct ddmr_drive_constants_t dconst;
+/* The host link: the host's session as learnt (own: sess.own, the same), its receiver's
+ * counters (protocol.e2e.RxCounters, the Python node's host_rx), the ParamRequest stream,
+ * n of the next ParamResponse / ControllerStatus, the host session frame's counter. */
+static ddmr_e2e_session_t host_sess;
+static rx_counters_t host_rxc;
+static ddmr_e2e_rx_state_t rx_param;
+static uint32_t resp_n, cstat_n, host_sessions;
+static uint8_t host_session_counter;
+/* the parameter store (fm_params.h) and the service's counts (hil.param_service.ParamStats) */
+static fm_params_t params;
+typedef struct {
+    uint32_t requests, refused, writes, commits, signature, cfg_err;
+} param_stats_t;
+static param_stats_t pstats;
+static int await_params = 0; /* no ENABLE until a commit succeeded */
+/* the bound configuration (the setup file's, or the last committed set) and the controller */
+static fm_config_t cfg;
+static fm_state_t fm;
 /* reject_implausible(): the feedback receive state before the last accepted frame */
 static ddmr_e2e_rx_state_t rx_fb_undo;
 static uint16_t rx_fb_undo_lost;
@@ -267,6 +299,48 @@ static void send_session(int reply)
     (void)send_frame(id, d);
 }
 
+/* The host link's pair changed: its streams restart at n 0. */
+static void host_pair_changed(void)
+{
+    ddmr_e2e_rx_reset(&rx_param);
+    resp_n = cstat_n = 0u;
+}
+
+/* ControllerHostSession: once in answer to a host's hello, then with every heartbeat while a
+ * host is known (the host opens the link: nothing goes out on it before). */
+static void send_host_session(int reply)
+{
+    uint8_t d[8];
+    uint16_t id = DDMR_FRAME_ID(node_id, DDMR_CMD_CONTROLLER_HOST_SESSION);
+    if (!reply && host_sess.peer == 0u) {
+        return;
+    }
+    ddmr_e2e_session_frame(&host_sess, id, host_session_counter, reply, d);
+    host_session_counter = (uint8_t)(host_session_counter + 1u);
+    (void)send_frame(id, d);
+}
+
+/* ControllerStatus (once a host is known): the state, the config check's code, the signature. */
+static void send_controller_status(void)
+{
+    struct ddmr_controller_status_t m;
+    uint8_t d[8];
+    uint16_t id = DDMR_FRAME_ID(node_id, DDMR_CMD_CONTROLLER_STATUS);
+    uint32_t n;
+    if (host_sess.peer == 0u) {
+        return;
+    }
+    n = cstat_n++;
+    memset(&m, 0, sizeof m);
+    m.counter = (uint8_t)(n & 0xFFu);
+    m.state = (uint8_t)ctrl_state;
+    m.cfg_err = (uint8_t)(pstats.cfg_err & 0x1Fu);
+    m.param_signature = pstats.signature;
+    ddmr_controller_status_pack(d, &m, sizeof d);
+    ddmr_e2e_protect(id, d, n, host_sess.own, host_sess.peer);
+    (void)send_frame(id, d);
+}
+
 static void send_command(int16_t mv_r, int16_t mv_l)
 {
     struct ddmr_wheel_voltage_cmd_t m;
@@ -331,6 +405,8 @@ static void send_heartbeat(double t)
         ddmr_e2e_protect(id, d, n, sess.own, sess.peer);
         (void)send_frame(id, d);
     }
+    send_host_session(0);
+    send_controller_status();
     /* absolute schedule (a late send does not shift the later ones), restarted after a stall */
     next_hb_s = (t - next_hb_s < 0.1) ? next_hb_s + 0.1 : t + 0.1;
 }
@@ -408,27 +484,35 @@ typedef struct {
 
 static uint32_t period_tick(double t);
 
-/* Count one E2E result (past routing); 1 when accepted. */
-static int count_rx(ddmr_rx_status_t res, uint16_t lost, uint8_t version)
+/* Count one E2E result (past routing) in c (rxc: the drive link's, host_rxc: the host
+ * link's); 1 when accepted. */
+static int count_rx_in(rx_counters_t *c, ddmr_rx_status_t res, uint16_t lost, uint8_t version)
 {
     switch (res) {
-    case DDMR_RX_OK: rxc.ok++; return 1;
-    case DDMR_RX_SKIP: rxc.counter_skip++; rxc.lost_frames += lost; return 1;
-    case DDMR_RX_REPEAT: rxc.counter_repeat++; break;
-    case DDMR_RX_STALE: rxc.counter_stale++; break;
-    case DDMR_RX_BAD_CRC: rxc.bad_crc++; break;
-    case DDMR_RX_WRONG_DLC: rxc.wrong_dlc++; break;
-    case DDMR_RX_WRONG_SESSION: rxc.wrong_session++; break;
+    case DDMR_RX_OK: c->ok++; return 1;
+    case DDMR_RX_SKIP: c->counter_skip++; c->lost_frames += lost; return 1;
+    case DDMR_RX_REPEAT: c->counter_repeat++; break;
+    case DDMR_RX_STALE: c->counter_stale++; break;
+    case DDMR_RX_BAD_CRC: c->bad_crc++; break;
+    case DDMR_RX_WRONG_DLC: c->wrong_dlc++; break;
+    case DDMR_RX_WRONG_SESSION: c->wrong_session++; break;
     case DDMR_RX_WRONG_VERSION:
         /* (1 in 256 corrupted frames pass a protocol-1 CRC-8 too: the drive is refused
-         * only when no valid DriveStatus arrives) */
-        rxc.wrong_version++;
-        peer_version = version;
-        wrong_version_frames++;
+         * only when no valid DriveStatus arrives; a host on another version is only counted) */
+        c->wrong_version++;
+        if (c == &rxc) {
+            peer_version = version;
+            wrong_version_frames++;
+        }
         break;
-    default: rxc.unknown_id++; break;
+    default: c->unknown_id++; break;
     }
     return 0;
+}
+
+static int count_rx(ddmr_rx_status_t res, uint16_t lost, uint8_t version)
+{
+    return count_rx_in(&rxc, res, lost, version);
 }
 
 /* protocol.e2e.E2EReceiver.classify for the controller's side: 1 DriveStatus or
@@ -442,6 +526,136 @@ static void reenable_if_ready(void)
     if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && may_enable()) {
         stats.reenables++;
         send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
+    }
+}
+
+/* A uint32 bit pattern as the wire's int32 (hil.param_service.s32). */
+static int32_t s32_of(uint32_t u)
+{
+    return u <= 0x7FFFFFFFu ? (int32_t)u : (int32_t)(u - 0x80000000u) - 0x7FFFFFFF - 1;
+}
+
+/* A commit is taken only while this node does not run the drive (ParamService's disabled). */
+static int params_disabled(void)
+{
+    return !in_run_loop && drive_state != DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE;
+}
+
+/* await_params: a host has committed a parameter set (the drive waits READY till then). */
+static int params_ready(void)
+{
+    return !await_params || pstats.commits > 0u;
+}
+
+/* hil.param_service.ParamService._op: one request on the store -> (result, value). */
+static uint8_t param_op(const struct ddmr_param_request_t *q, int32_t *value)
+{
+    fm_param_result_t r;
+    *value = 0;
+    switch (q->op) {
+    case DDMR_PARAM_REQUEST_OP_READ_CHOICE:
+    case DDMR_PARAM_REQUEST_OP_READ_STAGED_CHOICE:
+        r = fm_params_read(&params, q->param_id, q->op == DDMR_PARAM_REQUEST_OP_READ_STAGED_CHOICE, value);
+        return (uint8_t)r;
+    case DDMR_PARAM_REQUEST_OP_WRITE_CHOICE:
+        r = fm_params_write(&params, q->param_id, q->value);
+        if (r == FM_PARAM_OK) pstats.writes++;
+        if (q->param_id < FM_PARAM_COUNT) *value = params.staged[q->param_id]; /* the staged word after the op */
+        return (uint8_t)r;
+    case DDMR_PARAM_REQUEST_OP_COMMIT_CHOICE: {
+        fm_config_t next;
+        fm_cfg_err_t code = FM_CFG_OK;
+        r = fm_params_commit(&params, (uint32_t)q->value, params_disabled() != 0, &next, &code);
+        if (r == FM_PARAM_CRC_MISMATCH) {
+            *value = s32_of(fm_params_crc(params.staged, FM_PARAM_COUNT));
+        } else if (r == FM_PARAM_REFUSED) {
+            pstats.cfg_err = (uint32_t)code;
+            *value = (int32_t)code;
+        } else if (r == FM_PARAM_OK) {
+            pstats.commits++;
+            pstats.signature = params.active_crc;
+            pstats.cfg_err = 0u;
+            /* bound before tick 0 (commits come only outside the run loop): fm_reset on the
+             * first feedback starts the controller on it */
+            cfg = next;
+            (void)fm_init(&fm, &cfg);
+            *value = s32_of(params.active_crc);
+        }
+        return (uint8_t)r;
+    }
+    case DDMR_PARAM_REQUEST_OP_DISCARD_CHOICE:
+        fm_params_discard(&params);
+        *value = s32_of(params.active_crc);
+        return (uint8_t)FM_PARAM_OK;
+    default:
+        return (uint8_t)DDMR_PARAM_RESPONSE_RESULT_BAD_OP_CHOICE;
+    }
+}
+
+/* An accepted ParamRequest: the store's answer as a ParamResponse, at once. */
+static void on_param_request(const struct ddmr_param_request_t *q)
+{
+    struct ddmr_param_response_t m;
+    uint8_t d[8];
+    uint16_t id = DDMR_FRAME_ID(node_id, DDMR_CMD_PARAM_RESPONSE);
+    int32_t value;
+    uint8_t result;
+    uint32_t n;
+    pstats.requests++;
+    result = param_op(q, &value);
+    if (result != (uint8_t)FM_PARAM_OK) pstats.refused++;
+    if (host_sess.peer == 0u) {
+        return;
+    }
+    n = resp_n++;
+    memset(&m, 0, sizeof m);
+    m.counter = (uint8_t)(n & 0xFu);
+    m.op = q->op;
+    m.result = result;
+    m.param_id = q->param_id;
+    m.value = value;
+    ddmr_param_response_pack(d, &m, sizeof d);
+    ddmr_e2e_protect(id, d, n, host_sess.own, host_sess.peer);
+    (void)send_frame(id, d);
+}
+
+/* A frame of the host link (HostSession, ParamRequest; hil.controller_node._on_host_frame):
+ * its own receiver state and counters; a HostSession by the session rules (answered when
+ * they say so), a ParamRequest answered at once. */
+static void on_host_frame(const struct can_frame *f, uint16_t id)
+{
+    ddmr_e2e_rx_info_t info;
+    ddmr_rx_status_t res;
+    if (f->can_id & CAN_RTR_FLAG) {
+        host_rxc.not_data++;
+        return;
+    }
+    if (f->can_dlc != DDMR_FRAME_DLC) {
+        host_rxc.wrong_dlc++;
+        return;
+    }
+    if (id == DDMR_FRAME_ID(node_id, DDMR_CMD_HOST_SESSION)) {
+        uint8_t events = 0u, version = 0u;
+        uint32_t known = host_sess.peer;
+        res = ddmr_e2e_session_rx(&host_sess, id, f->data, f->can_dlc, &events, &version);
+        if (!count_rx_in(&host_rxc, res, 0u, version)) {
+            return;
+        }
+        if (events & DDMR_SESSION_NEW) {
+            host_rxc.peer_reboots++;
+        }
+        if (host_sess.peer != known && host_sess.peer != 0u) {
+            host_sessions++; /* a host learnt: the first, or one with a new session */
+        }
+        if (events & DDMR_SESSION_PAIR) host_pair_changed();
+        if (events & DDMR_SESSION_REPLY) send_host_session(1);
+        return;
+    }
+    res = ddmr_e2e_check(&rx_param, &host_sess, id, f->data, f->can_dlc, DDMR_COUNTER_BITS_PARAM_REQUEST, 0u, 0u, &info);
+    if (count_rx_in(&host_rxc, res, info.lost, info.peer_version)) {
+        struct ddmr_param_request_t q;
+        ddmr_param_request_unpack(&q, f->data, f->can_dlc);
+        on_param_request(&q);
     }
 }
 
@@ -460,6 +674,11 @@ static int classify(const struct can_frame *f, rx_t *r)
     ddmr_rx_status_t res;
     if (f->can_id & CAN_ERR_FLAG) {
         on_error_frame(f);
+        return 0;
+    }
+    if ((f->can_id & CAN_EFF_FLAG) == 0u && ((f->can_id & CAN_SFF_MASK) == DDMR_FRAME_ID(node_id, DDMR_CMD_HOST_SESSION)
+                                             || (f->can_id & CAN_SFF_MASK) == DDMR_FRAME_ID(node_id, DDMR_CMD_PARAM_REQUEST))) {
+        on_host_frame(f, (uint16_t)(f->can_id & CAN_SFF_MASK));
         return 0;
     }
     if (f->can_id & CAN_RTR_FLAG) {
@@ -619,8 +838,9 @@ static int open_can(const char *channel)
 {
     struct ifreq ifr;
     struct sockaddr_can addr;
-    struct can_filter flt[6];
+    struct can_filter flt[8];
     can_err_mask_t err_mask = CAN_ERR_MASK; /* every error frame: counted, bus-off acted on */
+    unsigned i;
     int s = socket(PF_CAN, SOCK_RAW, CAN_RAW);
     if (s < 0) {
         fprintf(stderr, "fm_can_node: socket(PF_CAN): %s\n", strerror(errno));
@@ -639,8 +859,9 @@ static int open_can(const char *channel)
     flt[3].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_SESSION);
     flt[4].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_IDENTITY);
     flt[5].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_CONSTANTS);
-    flt[0].can_mask = flt[1].can_mask = flt[2].can_mask = flt[3].can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
-    flt[4].can_mask = flt[5].can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
+    flt[6].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_HOST_SESSION); /* the host link */
+    flt[7].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_PARAM_REQUEST);
+    for (i = 0u; i < 8u; i++) flt[i].can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
     setsockopt(s, SOL_CAN_RAW, CAN_RAW_FILTER, flt, sizeof flt);
     setsockopt(s, SOL_CAN_RAW, CAN_RAW_ERR_FILTER, &err_mask, sizeof err_mask);
     memset(&addr, 0, sizeof addr);
@@ -657,8 +878,6 @@ static int open_can(const char *channel)
 /* Setup file: FM_CONFIG_WORDS config words, x0 y0 th0_frac48 th0_turns, the plausibility
  * bound in counts per drive period (0: none), inner_dt_s, n_refs, then n_refs reference
  * samples of 5 words (x_r y_r th_r v_r w_r). */
-static fm_config_t cfg;
-static fm_state_t fm;
 static int32_t *refs;
 static long n_refs;
 static long long x0, y0v, th_frac0, turns0;
@@ -788,7 +1007,9 @@ static void on_timeout(double t)
          * a shorter outage: a stale frame after an outage is rejected like any other) */
         ambiguous = 1;
         if (ddmr_e2e_session_renew(&sess) == 0) {
+            (void)ddmr_e2e_session_renew(&host_sess); /* the same own session on both links */
             pair_changed();
+            host_pair_changed();
             stats.session_renewals++;
         }
         send_session(0);
@@ -984,10 +1205,15 @@ static int startup(double startup_timeout)
         rx_t m;
         if (drive_state < 0 && wrong_version_frames >= VERSION_REFUSE_FRAMES) return -1;
         if (t >= t_end) {
+            char why[160];
             if (drive_state < 0 && wrong_version_frames > 0u) return -1;
+            snprintf(why, sizeof why, "; it waits for a host's parameter commit (await_params) and none came "
+                     "(%" PRIu32 " parameter requests seen)", pstats.requests);
             fprintf(stderr, "fm_can_node: drive did not reach RUNNING within %g s (last state: %s)%s\n",
                     startup_timeout, drive_state < 0 ? "no DriveStatus" : drive_state_name(drive_state),
-                    (drive_state == DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE && (stats.drive_fault_flags & HARDWARE_FAULTS))
+                    (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && !params_ready())
+                        ? why
+                    : (drive_state == DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE && (stats.drive_fault_flags & HARDWARE_FAULTS))
                         ? "; the drive reports a hardware fault, which only an operator's OPERATOR_CLEAR clears once "
                           "its cause is gone (--operator-clear-at-start 1 or SIGUSR1)"
                     : (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && !(have_ident && have_const))
@@ -1003,7 +1229,7 @@ static int startup(double startup_timeout)
                     send_request(DDMR_DRIVE_CONTROL_REQUEST_OPERATOR_CLEAR_CHOICE);
                     stats.operator_requests++;
                 }
-            } else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && may_enable()) {
+            } else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && may_enable() && params_ready()) {
                 send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
             }
             /* left running by someone else: restart it so that t = 0 is ours */
@@ -1056,12 +1282,28 @@ static const char *refusal_name(uint32_t r)
     }
 }
 
+/* protocol.e2e.RxCounters.as_dict: ", "name": {...}" with accepted, rejected, received. */
+static void write_rx_counters(FILE *sf, const char *name, const rx_counters_t *c)
+{
+    uint32_t accepted = c->ok + c->counter_skip;
+    uint32_t rejected = c->counter_repeat + c->counter_stale + c->bad_crc + c->wrong_dlc + c->unknown_id + c->not_data
+                        + c->wrong_version + c->wrong_session + c->error_frames + c->implausible;
+    fprintf(sf,
+            ", \"%s\": {\"ok\": %" PRIu32 ", \"counter_skip\": %" PRIu32 ", \"counter_repeat\": %" PRIu32
+            ", \"counter_stale\": %" PRIu32 ", \"bad_crc\": %" PRIu32 ", \"wrong_dlc\": %" PRIu32
+            ", \"unknown_id\": %" PRIu32 ", \"not_data\": %" PRIu32 ", \"wrong_version\": %" PRIu32
+            ", \"wrong_session\": %" PRIu32 ", \"error_frames\": %" PRIu32 ", \"lost_frames\": %" PRIu32
+            ", \"implausible\": %" PRIu32 ", \"bus_off\": %" PRIu32 ", \"error_passive\": %" PRIu32
+            ", \"bus_restarted\": %" PRIu32 ", \"peer_reboots\": %" PRIu32 ", \"accepted\": %" PRIu32
+            ", \"rejected\": %" PRIu32 ", \"received\": %" PRIu32 "}",
+            name, c->ok, c->counter_skip, c->counter_repeat, c->counter_stale, c->bad_crc, c->wrong_dlc, c->unknown_id,
+            c->not_data, c->wrong_version, c->wrong_session, c->error_frames, c->lost_frames, c->implausible,
+            c->bus_off, c->error_passive, c->bus_restarted, c->peer_reboots, accepted, rejected, accepted + rejected);
+}
+
 static void write_stats(const char *path, const char *end_reason)
 {
     FILE *sf = fopen(path, "w");
-    uint32_t accepted = rxc.ok + rxc.counter_skip;
-    uint32_t rejected = rxc.counter_repeat + rxc.counter_stale + rxc.bad_crc + rxc.wrong_dlc + rxc.unknown_id
-                        + rxc.not_data + rxc.wrong_version + rxc.wrong_session + rxc.error_frames + rxc.implausible;
     char pv[16];
     if (sf == NULL) {
         fprintf(stderr, "fm_can_node: --stats %s: %s\n", path, strerror(errno));
@@ -1088,18 +1330,14 @@ static void write_stats(const char *path, const char *end_reason)
             stats.auto_clear_limit_hits, stats.operator_requests, stats.clear_refusals, stats.drive_fault_flags,
             refusal_name(stats.drive_clear_refusal), sess.own, sess.peer,
             (unsigned)DDMR_PROTOCOL_VERSION, pv, drive_state_name(drive_state), end_reason);
+    write_rx_counters(sf, "rx", &rxc);
     fprintf(sf,
-            ", \"rx\": {\"ok\": %" PRIu32 ", \"counter_skip\": %" PRIu32 ", \"counter_repeat\": %" PRIu32
-            ", \"counter_stale\": %" PRIu32 ", \"bad_crc\": %" PRIu32 ", \"wrong_dlc\": %" PRIu32
-            ", \"unknown_id\": %" PRIu32 ", \"not_data\": %" PRIu32 ", \"wrong_version\": %" PRIu32
-            ", \"wrong_session\": %" PRIu32 ", \"error_frames\": %" PRIu32 ", \"lost_frames\": %" PRIu32
-            ", \"implausible\": %" PRIu32 ", \"bus_off\": %" PRIu32 ", \"error_passive\": %" PRIu32
-            ", \"bus_restarted\": %" PRIu32 ", \"peer_reboots\": %" PRIu32 ", \"accepted\": %" PRIu32
-            ", \"rejected\": %" PRIu32 ", \"received\": %" PRIu32 "}",
-            rxc.ok, rxc.counter_skip, rxc.counter_repeat, rxc.counter_stale, rxc.bad_crc, rxc.wrong_dlc, rxc.unknown_id,
-            rxc.not_data, rxc.wrong_version, rxc.wrong_session, rxc.error_frames, rxc.lost_frames, rxc.implausible,
-            rxc.bus_off, rxc.error_passive, rxc.bus_restarted, rxc.peer_reboots, accepted, rejected,
-            accepted + rejected);
+            ", \"host_sessions\": %" PRIu32 ", \"param_signature\": %" PRIu32 ", \"params\": {\"requests\": %" PRIu32
+            ", \"refused\": %" PRIu32 ", \"writes\": %" PRIu32 ", \"commits\": %" PRIu32 ", \"signature\": %" PRIu32
+            ", \"cfg_err\": %" PRIu32 "}",
+            host_sessions, pstats.signature, pstats.requests, pstats.refused, pstats.writes, pstats.commits,
+            pstats.signature, pstats.cfg_err);
+    write_rx_counters(sf, "host_rx", &host_rxc);
     /* the period stats first: the period error below overwrites their samples */
     write_duration_stats(sf, "loop_period", &period_samples, -1.0);
     write_duration_stats(sf, "loop_period_error", &period_samples, dt_s);
@@ -1135,6 +1373,7 @@ int main(int argc, char **argv)
         else if (!strcmp(a, "--max-auto-clears")) max_auto_clears = strtol(v, NULL, 10);
         else if (!strcmp(a, "--auto-clear-window")) auto_clear_window = strtod(v, NULL);
         else if (!strcmp(a, "--operator-clear-at-start")) operator_clear_at_start = (int)strtol(v, NULL, 10);
+        else if (!strcmp(a, "--await-params")) await_params = (int)strtol(v, NULL, 10);
         else {
             fprintf(stderr, "fm_can_node: unknown argument %s\n", a);
             return 2;
@@ -1157,14 +1396,16 @@ int main(int argc, char **argv)
         return 2;
     }
     if (max_auto_clears < 0 || max_auto_clears > AUTO_CLEAR_MAX || !(auto_clear_window >= 0.1 && auto_clear_window <= 86400.0)
-        || (operator_clear_at_start != 0 && operator_clear_at_start != 1)) {
+        || (operator_clear_at_start != 0 && operator_clear_at_start != 1) || (await_params != 0 && await_params != 1)) {
         fprintf(stderr, "fm_can_node: --max-auto-clears 0..%d, --auto-clear-window 0.1..86400 s, "
-                        "--operator-clear-at-start 0|1\n", AUTO_CLEAR_MAX);
+                        "--operator-clear-at-start 0|1, --await-params 0|1\n", AUTO_CLEAR_MAX);
         return 2;
     }
     if (load_setup(setup) != 0) {
         return 2;
     }
+    fm_params_init(&params, &cfg); /* the board's boot: its set active and staged */
+    pstats.signature = params.active_crc;
     lockstep = strcmp(mode, "lockstep") == 0;
     deadline_s = dt_s;
     for (i = 0; i < 16; i++) cmd_sent_s[i] = -1.0;
@@ -1183,6 +1424,7 @@ int main(int argc, char **argv)
         return 2;
     }
     ddmr_e2e_session_init(&sess, own_session);
+    ddmr_e2e_session_init(&host_sess, own_session);
     signal(SIGINT, on_signal);
     signal(SIGTERM, on_signal);
     signal(SIGUSR1, on_operator_clear);
@@ -1198,6 +1440,7 @@ int main(int argc, char **argv)
         return 2;
     }
     pair_changed();
+    host_pair_changed();
     up = startup(startup_timeout);
     if (up < 0) {
         fprintf(stderr, "fm_can_node: drive on node %u speaks ddmr protocol version %d; this controller speaks "

@@ -7,7 +7,8 @@
 
 #include <stdint.h>
 
-/* Pins, clock, bit timing, filters for node_id's six drive frames, interrupts enabled in the
+/* Pins, clock, bit timing, filters for node_id's eight received frames (the drive link's six,
+ * the host link's HostSession and ParamRequest), interrupts enabled in the
  * controller (not yet in the NVIC). 0, or BOARD_E_CAN. */
 uint32_t board_can_init(uint8_t node_id);
 

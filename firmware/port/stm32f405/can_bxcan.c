@@ -8,9 +8,11 @@
  *            in request order (TXFP: the three mailboxes keep the queue's order), FIFO 0
  *            not locked
  *   filters  banks 0 and 1 in 16-bit identifier-list mode, standard data frames only (RTR
- *            and IDE 0 in the list entries): the six IDs of node_id the controller receives
- *            (DriveStatus, DriveDiagnostics, DriveSession, DriveIdentity, DriveConstants,
- *            EncoderFeedback), into FIFO 0; every other frame is dropped in hardware
+ *            and IDE 0 in the list entries): the eight IDs of node_id the controller receives
+ *            (the drive link's DriveStatus, DriveDiagnostics, DriveSession, DriveIdentity,
+ *            DriveConstants, EncoderFeedback; the host link's HostSession, ParamRequest: the
+ *            two banks' eight entries, all used), into FIFO 0; every other frame is dropped
+ *            in hardware
  *   RX       CAN1_RX0 (IRQ 20, priority 1): every pending FIFO 0 message to ctrl_app_can_rx,
  *            released (RFOM0) as it is taken; an overrun (FOVR0) is counted and cleared
  *   TX       an 8-entry queue; board_can_send (the tick) is its only producer and pends
@@ -80,8 +82,8 @@ uint32_t board_can_init(uint8_t node_id)
                   ((uint32_t)list_entry(node_id, DDMR_CMD_DRIVE_IDENTITY) << 16);
     CAN_FR1(1u) = (uint32_t)list_entry(node_id, DDMR_CMD_DRIVE_CONSTANTS) |
                   ((uint32_t)list_entry(node_id, DDMR_CMD_ENCODER_FEEDBACK) << 16);
-    CAN_FR2(1u) = (uint32_t)list_entry(node_id, DDMR_CMD_ENCODER_FEEDBACK) |
-                  ((uint32_t)list_entry(node_id, DDMR_CMD_ENCODER_FEEDBACK) << 16);
+    CAN_FR2(1u) = (uint32_t)list_entry(node_id, DDMR_CMD_HOST_SESSION) |
+                  ((uint32_t)list_entry(node_id, DDMR_CMD_PARAM_REQUEST) << 16); /* the host link */
     CAN_FA1R |= 3u;
     CAN_FMR &= ~CAN_FMR_FINIT;
 

@@ -21,6 +21,19 @@
  *   for an operator), ENABLE once READY and its DriveIdentity / DriveConstants agree with
  *   this robot (requests repeated every 100 ticks until the state changes), DISABLE for a
  *   drive found RUNNING before this node enabled it; last, the IWDG feed.
+ * - the host link (docs/PROTOCOL.md "Host link and parameter service"; hil.controller_node's
+ *   and hil.param_service's rules): a second session state, the same own session (a renewal
+ *   renews both). The host opens it: nothing goes out on it until a host's HostSession hello
+ *   arrives; that hello is answered at once, and from then on ControllerHostSession and
+ *   ControllerStatus (state, the last refused commit's code, the active set's signature) go
+ *   with every ControllerHeartbeat. Each accepted ParamRequest runs one fm_params op and its
+ *   ParamResponse goes out in the same tick (value: READ / READ_STAGED / WRITE the word, the
+ *   staged one after a WRITE; COMMIT OK and DISCARD the signature; CRC_MISMATCH the staged
+ *   set's CRC; REFUSED the check's code; else 0). A COMMIT is taken only while the drive is
+ *   neither RUNNING nor asked to by this app (else NOT_DISABLED); the set it took is bound
+ *   (fm_init) at the next tick boundary, before any feedback can run the controller: the next
+ *   feedback is the controller's tick 0 (no ENABLE goes out while a bind is pending). Built
+ *   with APP_AWAIT_PARAMS=1, no ENABLE goes out before a commit succeeded.
  * - main(): the hardware, the session from flash, the configuration, the interrupts; then
  *   board_idle() for ever.
  *
@@ -35,8 +48,13 @@
 #include "ddmr.h"
 #include "ddmr_e2e.h"
 #include "fm_controller.h"
+#include "fm_params.h"
 
 extern const fm_config_t FM_CONFIG_PAPER; /* generated (firmware.cgen): the paper's robot */
+
+#ifndef APP_AWAIT_PARAMS
+#define APP_AWAIT_PARAMS 0 /* 1: no ENABLE before a host's commit succeeded */
+#endif
 
 /* Protocol timing (docs/PROTOCOL.md "Timing"), in 1 kHz ticks = inner periods. */
 #define APP_FB_HOLD_TICKS 3u
@@ -63,6 +81,19 @@ static ddmr_e2e_rx_state_t rx_status, rx_fb, rx_diag, rx_ident, rx_const;
 static uint32_t cmd_n, ctl_n, hb_n;
 static uint8_t session_counter;
 static uint8_t node_id;
+
+/* The host link: the host's session as learnt (own: the drive link's, kept equal), the
+ * ParamRequest stream, n of the next ParamResponse / ControllerStatus. */
+static ddmr_e2e_session_t host_sess;
+static ddmr_e2e_rx_state_t rx_param;
+static uint32_t resp_n, cstat_n;
+static uint8_t host_session_counter;
+/* The parameter set (factory: FM_CONFIG_PAPER) and the configuration fm is bound to; a
+ * commit writes its configuration into cfg_live and sets bind_pending: fm_init runs at the
+ * next tick boundary (bind_committed), or before the first fm_tick if one came sooner. */
+static fm_params_t params;
+static fm_config_t cfg_live;
+static uint8_t bind_pending;
 
 static board_frame_t rx_ring[APP_RX_RING];
 static volatile uint32_t rx_head;    /* the CAN receive interrupt only */
@@ -160,6 +191,51 @@ static void send_session(int reply)
     send(DDMR_CMD_CONTROLLER_SESSION, d);
 }
 
+/* The host link's pair changed: its streams restart at n 0. */
+static void host_pair_changed(void)
+{
+    ddmr_e2e_rx_reset(&rx_param);
+    resp_n = 0u;
+    cstat_n = 0u;
+}
+
+/* ControllerHostSession: once in answer to a host's hello, then with every heartbeat while a
+ * host is known (the host opens the link: nothing goes out on it before). */
+static void send_host_session(int reply)
+{
+    uint8_t d[8];
+
+    if ((reply == 0) && (host_sess.peer == 0u)) {
+        return;
+    }
+    ddmr_e2e_session_frame(&host_sess, (uint16_t)DDMR_FRAME_ID(node_id, DDMR_CMD_CONTROLLER_HOST_SESSION),
+                           host_session_counter, reply, d);
+    host_session_counter = (uint8_t)(host_session_counter + 1u);
+    send(DDMR_CMD_CONTROLLER_HOST_SESSION, d);
+}
+
+/* ControllerStatus (once a host is known): the state, the config check's code, the signature. */
+static void send_controller_status(void)
+{
+    struct ddmr_controller_status_t m;
+    uint8_t d[8];
+    uint32_t n;
+
+    if (host_sess.peer == 0u) {
+        return;
+    }
+    n = cstat_n++;
+    (void)ddmr_controller_status_init(&m);
+    m.counter = (uint8_t)(n & 0xFFu);
+    m.state = st.ctrl_state;
+    m.cfg_err = (uint8_t)(st.param_cfg_err & 0x1Fu);
+    m.param_signature = st.param_signature;
+    (void)ddmr_controller_status_pack(d, &m, sizeof d);
+    ddmr_e2e_protect((uint16_t)DDMR_FRAME_ID(node_id, DDMR_CMD_CONTROLLER_STATUS), d, n, host_sess.own,
+                     host_sess.peer);
+    send(DDMR_CMD_CONTROLLER_STATUS, d);
+}
+
 static void send_command(int16_t mv_r, int16_t mv_l)
 {
     struct ddmr_wheel_voltage_cmd_t m;
@@ -226,6 +302,15 @@ static void send_heartbeat(void)
     send(DDMR_CMD_CONTROLLER_HEARTBEAT, d);
 }
 
+/* The heartbeat's period: ControllerSession + ControllerHeartbeat, then (a host known) the
+ * host link's ControllerHostSession + ControllerStatus. */
+static void send_periodic(void)
+{
+    send_heartbeat();
+    send_host_session(0);
+    send_controller_status();
+}
+
 static void safe_stop(void)
 {
     if (st.ctrl_state != (uint8_t)DDMR_CONTROLLER_HEARTBEAT_STATE_SAFE_STOP_CHOICE) {
@@ -234,10 +319,12 @@ static void safe_stop(void)
     st.ctrl_state = (uint8_t)DDMR_CONTROLLER_HEARTBEAT_STATE_SAFE_STOP_CHOICE;
 }
 
-/* ENABLE only a drive whose identity and constants arrived and agree with this robot. */
+/* ENABLE only a drive whose identity and constants arrived and agree with this robot, with
+ * no committed set waiting for its bind (and, built with APP_AWAIT_PARAMS=1, after a commit). */
 static int may_enable(void)
 {
-    return (have_ident != 0u) && (have_const != 0u) && (ident_ok != 0u) && (st.drive_mismatch == 0u);
+    return (have_ident != 0u) && (have_const != 0u) && (ident_ok != 0u) && (st.drive_mismatch == 0u) &&
+           (bind_pending == 0u) && ((APP_AWAIT_PARAMS == 0) || (st.param_commits > 0u));
 }
 
 /* CLEAR_FAULT for a communication fault, at most APP_AUTO_CLEAR_MAX in any window. */
@@ -370,11 +457,25 @@ static void step(uint32_t enc_r, uint32_t enc_l)
     st.steps++;
 }
 
+/* A committed set (cfg_live, params.active) bound: fm_init, and the next feedback is the
+ * controller's tick 0 (fm_reset on its counts: estimator and integrals restart). */
+static void bind_committed(void)
+{
+    if (bind_pending != 0u) {
+        st.cfg_err = (uint8_t)fm_init(&fm, &cfg_live);
+        last.have = 0u;
+        k_ref = 0u;
+        bind_pending = 0u;
+    }
+}
+
 /* An EncoderFeedback the E2E checks accepted; 0 when the plausibility bound refuses it. */
 static int on_feedback(const struct ddmr_encoder_feedback_t *fb_p)
 {
     uint32_t er;
     uint32_t el;
+
+    bind_committed(); /* a commit earlier in this tick (commits come only while disabled) */
 
     if (last.have == 0u) {
         er = fb_p->enc_r;
@@ -437,6 +538,141 @@ static int on_feedback(const struct ddmr_encoder_feedback_t *fb_p)
     return 1;
 }
 
+/* A uint32 bit pattern as the wire's int32 (hil.param_service.s32), no implementation-defined
+ * conversion. */
+static int32_t s32_of(uint32_t u)
+{
+    return (u <= 0x7FFFFFFFu) ? (int32_t)u : ((int32_t)(u - 0x80000000u) - 0x7FFFFFFF - 1);
+}
+
+/* A commit is taken only while this app neither runs the drive nor asked it to (an ENABLE
+ * out since the drive was last READY): hil.controller_node.params_disabled. */
+static int params_disabled(void)
+{
+    return (requested_enable == 0u) && (st.drive_state != (int8_t)DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE);
+}
+
+/* hil.param_service.ParamService._op: one request on the store -> result, *value_p. */
+static uint8_t param_op(const struct ddmr_param_request_t *q_p, int32_t *value_p)
+{
+    fm_param_result_t r;
+    fm_cfg_err_t code = FM_CFG_OK;
+
+    *value_p = 0;
+    switch (q_p->op) {
+    case DDMR_PARAM_REQUEST_OP_READ_CHOICE:
+    case DDMR_PARAM_REQUEST_OP_READ_STAGED_CHOICE:
+        r = fm_params_read(&params, q_p->param_id, q_p->op == (uint8_t)DDMR_PARAM_REQUEST_OP_READ_STAGED_CHOICE,
+                           value_p);
+        break;
+    case DDMR_PARAM_REQUEST_OP_WRITE_CHOICE:
+        r = fm_params_write(&params, q_p->param_id, q_p->value);
+        if (r == FM_PARAM_OK) {
+            st.param_writes++;
+        }
+        if (q_p->param_id < FM_PARAM_COUNT) {
+            *value_p = params.staged[q_p->param_id]; /* the staged word after the op */
+        }
+        break;
+    case DDMR_PARAM_REQUEST_OP_COMMIT_CHOICE:
+        /* on OK the new configuration lands in cfg_live itself (no 168-byte copy on the
+         * tick's stack); fm runs on it only after bind_committed() */
+        r = fm_params_commit(&params, (uint32_t)q_p->value, params_disabled() != 0, &cfg_live, &code);
+        if (r == FM_PARAM_CRC_MISMATCH) {
+            *value_p = s32_of(fm_params_crc(params.staged, FM_PARAM_COUNT));
+        } else if (r == FM_PARAM_REFUSED) {
+            st.param_cfg_err = (uint8_t)code;
+            *value_p = (int32_t)code;
+        } else if (r == FM_PARAM_OK) {
+            st.param_commits++;
+            st.param_signature = params.active_crc;
+            st.param_cfg_err = 0u;
+            bind_pending = 1u; /* fm_init at the next tick boundary */
+            *value_p = s32_of(params.active_crc);
+        } else {
+            /* NOT_DISABLED: nothing changed, value 0 */
+        }
+        break;
+    case DDMR_PARAM_REQUEST_OP_DISCARD_CHOICE:
+        fm_params_discard(&params);
+        *value_p = s32_of(params.active_crc);
+        r = FM_PARAM_OK;
+        break;
+    default:
+        return (uint8_t)DDMR_PARAM_RESPONSE_RESULT_BAD_OP_CHOICE;
+    }
+    return (uint8_t)r;
+}
+
+/* An accepted ParamRequest: the store's answer as a ParamResponse, at once (this tick). */
+static void on_param_request(const struct ddmr_param_request_t *q_p)
+{
+    struct ddmr_param_response_t m;
+    uint8_t d[8];
+    int32_t value;
+    uint8_t result;
+    uint32_t n;
+
+    st.param_requests++;
+    result = param_op(q_p, &value);
+    if (result != (uint8_t)FM_PARAM_OK) {
+        st.param_refused++;
+    }
+    n = resp_n++; /* the host is known: its request passed the E2E check with its session */
+    (void)ddmr_param_response_init(&m);
+    m.counter = (uint8_t)(n & 0xFu);
+    m.op = q_p->op;
+    m.result = result;
+    m.param_id = q_p->param_id;
+    m.value = value;
+    (void)ddmr_param_response_pack(d, &m, sizeof d);
+    ddmr_e2e_protect((uint16_t)DDMR_FRAME_ID(node_id, DDMR_CMD_PARAM_RESPONSE), d, n, host_sess.own, host_sess.peer);
+    send(DDMR_CMD_PARAM_RESPONSE, d);
+}
+
+/* A host link frame of this node (hil.controller_node._on_host_frame): a HostSession by the
+ * session rules (answered when they say so), a ParamRequest answered at once. */
+static void on_host_frame(const board_frame_t *f_p)
+{
+    uint16_t id = f_p->id;
+    ddmr_rx_status_t res;
+
+    if ((id & 0x1Fu) == (uint16_t)DDMR_CMD_HOST_SESSION) {
+        uint8_t events = 0u;
+        uint32_t known = host_sess.peer;
+
+        res = ddmr_e2e_session_rx(&host_sess, id, f_p->data, f_p->dlc, &events, NULL);
+        if (ddmr_rx_accepted(res) == 0) {
+            st.rx_rejected++;
+            return;
+        }
+        if ((host_sess.peer != known) && (host_sess.peer != 0u)) {
+            st.host_sessions++; /* a host learnt: the first, or one with a new session */
+        }
+        if ((events & DDMR_SESSION_PAIR) != 0u) {
+            host_pair_changed();
+        }
+        if ((events & DDMR_SESSION_REPLY) != 0u) {
+            send_host_session(1);
+        }
+        st.host_session = host_sess.peer;
+    } else {
+        ddmr_e2e_rx_info_t info;
+
+        res = ddmr_e2e_check(&rx_param, &host_sess, id, f_p->data, f_p->dlc,
+                             (uint8_t)DDMR_COUNTER_BITS_PARAM_REQUEST, 0u, 0u, &info);
+        if (ddmr_rx_accepted(res) == 0) {
+            st.rx_rejected++;
+        } else {
+            struct ddmr_param_request_t q;
+
+            (void)ddmr_param_request_unpack(&q, f_p->data, f_p->dlc);
+            on_param_request(&q);
+        }
+        (void)info;
+    }
+}
+
 static void on_frame(const board_frame_t *f_p)
 {
     uint16_t id = f_p->id;
@@ -478,6 +714,10 @@ static void on_frame(const board_frame_t *f_p)
             send_session(1);
         }
         st.drive_session = sess.peer;
+        return;
+    }
+    if ((cmd == (uint8_t)DDMR_CMD_HOST_SESSION) || (cmd == (uint8_t)DDMR_CMD_PARAM_REQUEST)) {
+        on_host_frame(f_p);
         return;
     }
     switch (cmd) {
@@ -541,11 +781,14 @@ static void on_no_feedback(void)
     if ((ambiguous == 0u) && (since > APP_AMBIGUOUS_TICKS)) {
         ambiguous = 1u;
         if (ddmr_e2e_session_renew(&sess) == 0) {
+            (void)ddmr_e2e_session_renew(&host_sess); /* the same own session on both links */
             pair_changed();
+            host_pair_changed();
             st.session_renewals++;
             st.session = sess.own;
         }
         send_session(0);
+        send_host_session(0); /* a host known: it learns the new session at once */
     }
     if ((since >= APP_SAFE_STOP_TICKS) || (bus_off != 0u)) {
         safe_stop();
@@ -580,6 +823,7 @@ void ctrl_app_tick(void)
 
     now = board_tick();
     st.ticks++;
+    bind_committed(); /* the tick boundary after a commit */
     if (board_can_status(&tec, &rec) == (uint8_t)BOARD_CAN_BUS_OFF) {
         if (bus_off == 0u) {
             st.bus_off_events++;
@@ -608,7 +852,7 @@ void ctrl_app_tick(void)
         on_no_feedback();
     }
     if ((int32_t)(now - next_periodic) >= 0) {
-        send_heartbeat();
+        send_periodic();
         next_periodic = now + APP_PERIODIC_TICKS;
     }
     if ((st.drive_state >= 0) && ((int32_t)(now - next_request) >= 0)) {
@@ -625,13 +869,18 @@ void ctrl_app_tick(void)
 
 int ctrl_app_start(uint32_t session)
 {
-    st.cfg_err = (uint8_t)fm_init(&fm, &FM_CONFIG_PAPER);
+    cfg_live = FM_CONFIG_PAPER; /* the factory set */
+    st.cfg_err = (uint8_t)fm_init(&fm, &cfg_live);
     if (st.cfg_err != (uint8_t)FM_CFG_OK) {
         return -1; /* a refused configuration: silent, the drive never enabled */
     }
+    fm_params_init(&params, &cfg_live);
+    st.param_signature = params.active_crc;
     node_id = board_node_id();
     ddmr_e2e_session_init(&sess, session);
+    ddmr_e2e_session_init(&host_sess, session); /* no host until its hello */
     pair_changed();
+    host_pair_changed();
     st.session = session;
     st.drive_state = -1;
     st.ctrl_state = (uint8_t)DDMR_CONTROLLER_HEARTBEAT_STATE_INIT_CHOICE;

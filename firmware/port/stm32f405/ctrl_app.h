@@ -31,11 +31,19 @@ typedef struct {
     uint32_t tick_cycles_last;
     uint32_t session;
     uint32_t drive_session;
+    uint32_t host_session;    /* the host link's peer session as learnt (0: no host) */
+    uint32_t host_sessions;   /* host sessions learnt (a host connected, or one with a new session) */
+    uint32_t param_requests;  /* ParamRequest frames accepted and answered */
+    uint32_t param_refused;   /* of them, answered with another result than OK */
+    uint32_t param_writes;    /* words staged */
+    uint32_t param_commits;   /* sets taken (and bound at the next tick boundary) */
+    uint32_t param_signature; /* the active set's CRC-32 (ControllerStatus param_signature) */
+    uint8_t param_cfg_err;    /* the last refused commit's fm_config_check code (ControllerStatus) */
     uint8_t ctrl_state;       /* ControllerHeartbeat state: 0 INIT, 1 RUNNING, 2 HOLD, 3 SAFE_STOP */
     int8_t drive_state;       /* the drive's last DriveStatus state, -1 none yet */
     uint8_t enabled;          /* 1 once the drive was seen RUNNING after this node's ENABLE */
     uint8_t drive_mismatch;   /* 1: its DriveIdentity / DriveConstants disagree: never enabled */
-    uint8_t cfg_err;          /* fm_config_check's verdict on the compiled configuration */
+    uint8_t cfg_err;          /* fm_init's verdict on the bound configuration (factory, then each commit) */
 } ctrl_app_stats_t;
 
 /* The DWT->CYCCNT measurement hook (board_cycles) around every fm_tick call, for the real
@@ -54,7 +62,9 @@ typedef struct {
 
 extern volatile ctrl_cycles_t ctrl_cycles;
 
-/* Once from main, before board_start: the configuration bound, the session, a hello queued. */
+/* Once from main, before board_start: the factory configuration (FM_CONFIG_PAPER) bound and
+ * loaded as the parameter set, the session on both links, a hello queued (drive link only:
+ * the host link stays silent until a host's hello). */
 int ctrl_app_start(uint32_t session);
 
 /* The main loop's copy of the app's figures (the tick masked meanwhile). */

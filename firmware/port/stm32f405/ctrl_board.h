@@ -64,7 +64,7 @@ typedef struct {
 /* --- the board's side: called by the app --------------------------------------------- */
 
 /* Clocks (HSE 8 MHz -> PLL 168 MHz, APB1 42 MHz, APB2 84 MHz), DWT, pins, bxCAN1 (bit timing,
- * filters for node board_node_id()'s drive frames), TIM2; no interrupt enabled yet. */
+ * filters for node board_node_id()'s drive and host link frames), TIM2; no interrupt enabled yet. */
 uint32_t board_init(void);
 uint32_t board_init_status(void); /* board_init's result, | BOARD_E_IWDG from board_start */
 

@@ -11,11 +11,30 @@
  *   f405 ticks T steps S outer O catchup C fb F cmds M holds H safe_stops P fb_timeouts X
  *   overruns V feeds W drive_state D enabled E ctrl_state Q rx_rejected R rx_dropped Y
  *   init_err 0xB cycles_max Z stack K drive_faults G hook_calls N hook_inner_max I
- *   hook_outer_max U
+ *   hook_outer_max U host_sessions A params_requests Rq params_refused Rf params_writes Wr
+ *   params_commits Cm param_signature Sg cfg_err Ce host_status_frames Sf
+ *   host_status_signature Ss host_status_cfg_err Sc host_ok Ok host_bad Bd host_timeouts To
+ *   host_rx_rejected Hr host_early He host_steps Hs res_read_k1 r0 res_write_k1 r1 res_write_k2 r2
+ *   res_write_oor r3 res_commit r5 commit_value Cv res_commit_running r6
  * (stack: the deepest use of the painted stack, bytes; cycles_max and hook_*_max: the DWT
  * figures, 0 here as QEMU models no DWT; hook_calls: fm_tick calls the hook measured, one
  * per step). The drive drops its feedback for
  * F405_QEMU_OUTAGE periods from drive tick F405_QEMU_OUTAGE_AT (HOLD, SAFE_STOP, catch-up).
+ * The drive powers up at drive tick F405_QEMU_DRIVE_AT (60: silent before, as a drive
+ * powered after the controller). A host sits on the bus beside it (in the same TIM3
+ * interrupt: ControllerHostSession, ParamResponse and ControllerStatus go to the host, every
+ * other frame to the drive): at drive tick F405_QEMU_HOST_AT (10) it says hello (HostSession
+ * with no controller session folded), learns the controller's session from the answer, then
+ * runs its script, one request in flight (a request unanswered for 20 periods is sent again
+ * with the next counter, counted in host_timeouts): READ k1_q21 (OK, the factory word),
+ * WRITE k1_q21 := 2.0 and k2_q21 := 4.0 (Q21: OK, the word staged), WRITE d_q30 := 2^30 + 1
+ * (OUT_OF_RANGE, the staged word unchanged), READ_STAGED k1_q21, COMMIT with the CRC-32 of
+ * the set it staged (fm_config_to_words(FM_CONFIG_PAPER) with its writes: OK, that CRC), all
+ * before the drive is up; then, once a ControllerStatus says RUNNING, COMMIT again
+ * (NOT_DISABLED, 0). Each answer is checked (op, param_id, result, value: host_ok / host_bad;
+ * res_*: the results as received) and each ControllerStatus's signature kept
+ * (host_status_signature: the last one's); host_early counts the host link frames the
+ * controller put on the wire before the hello (the host opens the link: none).
  * Variants: F405_QEMU_BUSY_AT=N keeps tick N busy past its period (an overrun);
  * F405_QEMU_HANG_AT=N hangs tick N: the TIM3 observer then reports "hang tick N feeds W"
  * once 20 drive periods pass without a feed and exits 3 (an IWDG would reset the part). A
@@ -27,7 +46,9 @@
 #include "board_can.h"
 #include "ctrl_app.h"
 #include "ctrl_board.h"
+#include "ddmr.h"
 #include "ddmr_drive.h"
+#include "fm_params.h"
 #include "semihost.h"
 #include "stm32f405_regs.h"
 
@@ -46,8 +67,20 @@
 #ifndef F405_QEMU_HANG_AT
 #define F405_QEMU_HANG_AT 0u
 #endif
+#ifndef F405_QEMU_DRIVE_AT
+#define F405_QEMU_DRIVE_AT 60u
+#endif
+#ifndef F405_QEMU_HOST_AT
+#define F405_QEMU_HOST_AT 10u
+#endif
+
+extern const fm_config_t FM_CONFIG_PAPER; /* the factory set the host starts from */
 
 #define SIM_DRIVE_SESSION 0x5A000101u
+#define SIM_HOST_SESSION 0x00C0FFEEu
+#define HOST_PERIOD 100u  /* HostSession every 100 ms */
+#define HOST_RETRY 20u    /* periods without an answer: the request again, next counter */
+#define CTRL_RUNNING 1u   /* ControllerStatus state */
 #define Q 32u /* a power of two */
 #define PAINT 0xDEADBEEFu
 
@@ -74,6 +107,8 @@ static uint32_t enc_r;
 static uint32_t enc_l;
 static uint32_t last_feeds;
 static uint32_t last_feed_tick;
+static uint8_t drive_node;
+static uint8_t drive_up;
 
 static int put(queue_t *q_p, const board_frame_t *f_p)
 {
@@ -176,6 +211,235 @@ static void drive_start(uint8_t node_id)
     }
 }
 
+/* --- the host (a parameter tool on the simulated bus) ----------------------------------- */
+
+typedef struct {
+    uint8_t op;
+    uint8_t param_id;
+    int32_t value;        /* WRITE: the word; COMMIT: computed when sent */
+    uint8_t result;       /* the answer expected */
+    uint8_t when_running; /* sent only once a ControllerStatus says RUNNING */
+} host_step_t;
+
+#define P_D_Q30 14u
+#define P_K1_Q21 16u
+#define P_K2_Q21 17u
+static const host_step_t host_script[] = {
+    {DDMR_PARAM_REQUEST_OP_READ_CHOICE, P_K1_Q21, 0, FM_PARAM_OK, 0u},
+    {DDMR_PARAM_REQUEST_OP_WRITE_CHOICE, P_K1_Q21, 4194304, FM_PARAM_OK, 0u},             /* 2.0 in Q21 */
+    {DDMR_PARAM_REQUEST_OP_WRITE_CHOICE, P_K2_Q21, 8388608, FM_PARAM_OK, 0u},             /* 4.0 in Q21 */
+    {DDMR_PARAM_REQUEST_OP_WRITE_CHOICE, P_D_Q30, 1073741825, FM_PARAM_OUT_OF_RANGE, 0u}, /* 2^30 + 1 */
+    {DDMR_PARAM_REQUEST_OP_READ_STAGED_CHOICE, P_K1_Q21, 0, FM_PARAM_OK, 0u},
+    {DDMR_PARAM_REQUEST_OP_COMMIT_CHOICE, 0u, 0, FM_PARAM_OK, 0u},
+    {DDMR_PARAM_REQUEST_OP_COMMIT_CHOICE, 0u, 0, FM_PARAM_NOT_DISABLED, 1u},
+};
+#define HOST_STEPS (sizeof host_script / sizeof host_script[0])
+
+static ddmr_e2e_session_t host;
+static ddmr_e2e_rx_state_t host_rx_resp;
+static ddmr_e2e_rx_state_t host_rx_status;
+static int32_t host_words[FM_PARAM_COUNT];  /* the set as the host staged it */
+static int32_t host_active[FM_PARAM_COUNT]; /* as it was last committed */
+static uint32_t host_req_n;
+static uint8_t host_session_counter;
+static uint32_t host_step;
+static uint8_t host_inflight;
+static uint32_t host_sent_at;
+static uint32_t host_next_session;
+static uint8_t host_state = 0xFFu; /* the last ControllerStatus state (none yet) */
+static uint32_t host_ok;
+static uint32_t host_bad;
+static uint32_t host_timeouts;
+static uint32_t host_rx_rejected;
+static uint32_t host_status_frames;
+static uint32_t host_status_signature;
+static uint32_t host_status_cfg_err;
+static uint32_t host_results[HOST_STEPS]; /* 0xFF: no answer */
+static uint32_t host_commit_value;
+static uint32_t host_early; /* host link frames on the wire before the host's hello */
+
+/* A uint32 bit pattern as the wire's int32 (no implementation-defined conversion). */
+static int32_t host_s32(uint32_t u)
+{
+    return (u <= 0x7FFFFFFFu) ? (int32_t)u : ((int32_t)(u - 0x80000000u) - 0x7FFFFFFF - 1);
+}
+
+static void host_put(uint8_t cmd, const uint8_t *d_p)
+{
+    board_frame_t f;
+    uint32_t i;
+
+    f.id = (uint16_t)DDMR_FRAME_ID(drive_node, cmd);
+    f.dlc = (uint8_t)DDMR_FRAME_DLC;
+    f.flags = 0u;
+    for (i = 0u; i < 8u; i++) {
+        f.data[i] = d_p[i];
+    }
+    if (put(&d2c, &f) != 0) {
+        pend(IRQ_CAN1_RX0);
+    }
+}
+
+static void host_send_session(int reply)
+{
+    uint8_t d[8];
+
+    ddmr_e2e_session_frame(&host, (uint16_t)DDMR_FRAME_ID(drive_node, DDMR_CMD_HOST_SESSION), host_session_counter,
+                           reply, d);
+    host_session_counter = (uint8_t)(host_session_counter + 1u);
+    host_put(DDMR_CMD_HOST_SESSION, d);
+}
+
+static void host_send_request(void)
+{
+    const host_step_t *s_p = &host_script[host_step];
+    struct ddmr_param_request_t m;
+    uint8_t d[8];
+    uint32_t n = host_req_n++;
+
+    (void)ddmr_param_request_init(&m);
+    m.counter = (uint8_t)(n & 0xFu);
+    m.op = s_p->op;
+    m.param_id = s_p->param_id;
+    m.value = s_p->value;
+    if (s_p->op == (uint8_t)DDMR_PARAM_REQUEST_OP_COMMIT_CHOICE) {
+        m.value = host_s32(fm_params_crc(host_words, FM_PARAM_COUNT)); /* the staged set's CRC-32 */
+    }
+    (void)ddmr_param_request_pack(d, &m, sizeof d);
+    ddmr_e2e_protect((uint16_t)DDMR_FRAME_ID(drive_node, DDMR_CMD_PARAM_REQUEST), d, n, host.own, host.peer);
+    host_put(DDMR_CMD_PARAM_REQUEST, d);
+    host_inflight = 1u;
+    host_sent_at = drive_tick;
+}
+
+/* The answer to the request in flight against what the host's own copy of the set predicts. */
+static void host_on_response(const struct ddmr_param_response_t *r_p)
+{
+    const host_step_t *s_p = &host_script[host_step];
+    int32_t want = 0;
+    uint32_t i;
+
+    if ((host_inflight == 0u) || (r_p->op != s_p->op) || (r_p->param_id != s_p->param_id)) {
+        host_bad++;
+        return;
+    }
+    if (s_p->op == (uint8_t)DDMR_PARAM_REQUEST_OP_READ_CHOICE) {
+        want = host_active[s_p->param_id];
+    } else if (s_p->op == (uint8_t)DDMR_PARAM_REQUEST_OP_READ_STAGED_CHOICE) {
+        want = host_words[s_p->param_id];
+    } else if (s_p->op == (uint8_t)DDMR_PARAM_REQUEST_OP_WRITE_CHOICE) {
+        if (s_p->result == (uint8_t)FM_PARAM_OK) {
+            host_words[s_p->param_id] = s_p->value;
+        }
+        want = host_words[s_p->param_id]; /* the staged word after the op */
+    } else if (s_p->result == (uint8_t)FM_PARAM_OK) { /* a COMMIT taken: the signature */
+        want = host_s32(fm_params_crc(host_words, FM_PARAM_COUNT));
+        host_commit_value = (uint32_t)r_p->value;
+        for (i = 0u; i < FM_PARAM_COUNT; i++) {
+            host_active[i] = host_words[i];
+        }
+    } else {
+        want = 0; /* NOT_DISABLED */
+    }
+    if ((r_p->result == s_p->result) && (r_p->value == want)) {
+        host_ok++;
+    } else {
+        host_bad++;
+    }
+    host_results[host_step] = r_p->result;
+    host_inflight = 0u;
+    host_step++;
+}
+
+/* A frame of the controller's side of the host link. */
+static void host_rx(const board_frame_t *f_p)
+{
+    uint8_t cmd = (uint8_t)(f_p->id & 0x1Fu);
+    ddmr_rx_status_t res;
+
+    if (cmd == (uint8_t)DDMR_CMD_CONTROLLER_HOST_SESSION) {
+        uint8_t events = 0u;
+
+        res = ddmr_e2e_session_rx(&host, f_p->id, f_p->data, f_p->dlc, &events, NULL);
+        if (ddmr_rx_accepted(res) == 0) {
+            host_rx_rejected++;
+            return;
+        }
+        if ((events & DDMR_SESSION_PAIR) != 0u) {
+            ddmr_e2e_rx_reset(&host_rx_resp);
+            ddmr_e2e_rx_reset(&host_rx_status);
+            host_req_n = 0u;
+        }
+        if ((events & DDMR_SESSION_REPLY) != 0u) {
+            host_send_session(1);
+        }
+    } else if (cmd == (uint8_t)DDMR_CMD_PARAM_RESPONSE) {
+        struct ddmr_param_response_t m;
+
+        res = ddmr_e2e_check(&host_rx_resp, &host, f_p->id, f_p->data, f_p->dlc,
+                             (uint8_t)DDMR_COUNTER_BITS_PARAM_RESPONSE, 0u, 0u, NULL);
+        if (ddmr_rx_accepted(res) == 0) {
+            host_rx_rejected++;
+            return;
+        }
+        (void)ddmr_param_response_unpack(&m, f_p->data, f_p->dlc);
+        host_on_response(&m);
+    } else {
+        struct ddmr_controller_status_t m;
+
+        res = ddmr_e2e_check(&host_rx_status, &host, f_p->id, f_p->data, f_p->dlc,
+                             (uint8_t)DDMR_COUNTER_BITS_CONTROLLER_STATUS, 0u, 0u, NULL);
+        if (ddmr_rx_accepted(res) == 0) {
+            host_rx_rejected++;
+            return;
+        }
+        (void)ddmr_controller_status_unpack(&m, f_p->data, f_p->dlc);
+        host_status_frames++;
+        host_status_signature = m.param_signature;
+        host_status_cfg_err = m.cfg_err;
+        host_state = m.state;
+    }
+}
+
+/* The host's period: the hello at F405_QEMU_HOST_AT, HostSession every 100, the script. */
+static void host_period(void)
+{
+    uint32_t t = drive_tick;
+    uint32_t i;
+
+    if (t < F405_QEMU_HOST_AT) {
+        return;
+    }
+    if (t == F405_QEMU_HOST_AT) {
+        ddmr_e2e_session_init(&host, SIM_HOST_SESSION);
+        fm_config_to_words(&FM_CONFIG_PAPER, host_words);
+        for (i = 0u; i < FM_PARAM_COUNT; i++) {
+            host_active[i] = host_words[i];
+        }
+        for (i = 0u; i < HOST_STEPS; i++) {
+            host_results[i] = 0xFFu;
+        }
+        host_next_session = t;
+    }
+    if ((int32_t)(t - host_next_session) >= 0) {
+        host_send_session(0); /* the first: a hello (no controller session known) */
+        host_next_session = t + HOST_PERIOD;
+    }
+    if ((host.peer == 0u) || (host_step >= HOST_STEPS)) {
+        return;
+    }
+    if (host_inflight != 0u) {
+        if ((uint32_t)(t - host_sent_at) > HOST_RETRY) {
+            host_timeouts++;
+            host_send_request();
+        }
+        return;
+    }
+    if ((host_script[host_step].when_running == 0u) || (host_state == CTRL_RUNNING)) {
+        host_send_request();
+    }
+}
+
 /* The observer of the hang variant: 20 drive periods without a feed after the start. */
 static void observe(void)
 {
@@ -205,11 +469,31 @@ void TIM3_IRQHandler(void)
 
     TIM_SR(TIM3_BASE) = ~TIM_SR_UIF;
     drive_tick = drive_tick + 1u;
-    ddmr_drive_can_status(&drive, DDMR_CAN_ERROR_ACTIVE, 0u, 0u, drive_tick);
-    (void)ddmr_drive_board_faults(&drive, 0u, drive_tick);
+    if (drive_tick == F405_QEMU_DRIVE_AT) {
+        drive_start(drive_node);
+        drive_up = 1u;
+    }
+    if (drive_up != 0u) {
+        ddmr_drive_can_status(&drive, DDMR_CAN_ERROR_ACTIVE, 0u, 0u, drive_tick);
+        (void)ddmr_drive_board_faults(&drive, 0u, drive_tick);
+    }
     while (get(&c2d, &f) != 0) {
         ddmr_frame_t df;
         uint32_t i;
+        uint8_t cmd = (uint8_t)(f.id & 0x1Fu);
+
+        if ((cmd == (uint8_t)DDMR_CMD_CONTROLLER_HOST_SESSION) || (cmd == (uint8_t)DDMR_CMD_PARAM_RESPONSE) ||
+            (cmd == (uint8_t)DDMR_CMD_CONTROLLER_STATUS)) {
+            if (drive_tick <= F405_QEMU_HOST_AT) {
+                host_early++; /* the controller spoke on the host link before any hello */
+            } else {
+                host_rx(&f);
+            }
+            continue;
+        }
+        if (drive_up == 0u) {
+            continue; /* not powered yet: the frame is lost */
+        }
 
         df.id = f.id;
         df.dlc = f.dlc;
@@ -219,11 +503,14 @@ void TIM3_IRQHandler(void)
         }
         (void)ddmr_drive_rx(&drive, &df, drive_tick);
     }
-    ddmr_drive_poll(&drive, drive_tick);
-    ddmr_drive_period(&drive, drive_tick);
-    ddmr_drive_voltage(&drive, &u_r, &u_l);
-    enc_r = enc_r + (uint32_t)((int32_t)u_r / 256);
-    enc_l = enc_l + (uint32_t)((int32_t)u_l / 256);
+    host_period();
+    if (drive_up != 0u) {
+        ddmr_drive_poll(&drive, drive_tick);
+        ddmr_drive_period(&drive, drive_tick);
+        ddmr_drive_voltage(&drive, &u_r, &u_l);
+        enc_r = enc_r + (uint32_t)((int32_t)u_r / 256);
+        enc_l = enc_l + (uint32_t)((int32_t)u_l / 256);
+    }
     observe();
 }
 
@@ -238,7 +525,7 @@ uint32_t board_can_init(uint8_t node_id)
     for (p = &_end_ram_used; (uintptr_t)p < (uintptr_t)(sp - 64u); p++) {
         *p = PAINT;
     }
-    drive_start(node_id);
+    drive_node = node_id; /* the drive powers up at F405_QEMU_DRIVE_AT */
     RCC_APB1ENR |= RCC_APB1ENR_TIM3EN;
     TIM_PSC(TIM3_BASE) = 83u;
     TIM_ARR(TIM3_BASE) = 999u;
@@ -377,6 +664,29 @@ int sim_idle(void)
     field("hook_calls", ctrl_cycles.count);
     field("hook_inner_max", ctrl_cycles.inner_max);
     field("hook_outer_max", ctrl_cycles.outer_max);
+    field("host_sessions", s.host_sessions);
+    field("params_requests", s.param_requests);
+    field("params_refused", s.param_refused);
+    field("params_writes", s.param_writes);
+    field("params_commits", s.param_commits);
+    field("param_signature", s.param_signature);
+    field("cfg_err", s.cfg_err);
+    field("host_status_frames", host_status_frames);
+    field("host_status_signature", host_status_signature);
+    field("host_status_cfg_err", host_status_cfg_err);
+    field("host_ok", host_ok);
+    field("host_bad", host_bad);
+    field("host_timeouts", host_timeouts);
+    field("host_rx_rejected", host_rx_rejected);
+    field("host_early", host_early);
+    field("host_steps", host_step);
+    field("res_read_k1", host_results[0]);
+    field("res_write_k1", host_results[1]);
+    field("res_write_k2", host_results[2]);
+    field("res_write_oor", host_results[3]);
+    field("res_commit", host_results[5]);
+    field("commit_value", host_commit_value);
+    field("res_commit_running", host_results[6]);
     sh_write0("\n");
     sh_exit(0);
     return 0;
