@@ -592,16 +592,16 @@ def test_c_node_host_link_answers_as_the_param_service(tmp_path: Path) -> None:
     import time
 
     import can
+    from paramcases import check_refusals
 
-    from firmware_model.params import PARAM_COUNT, PARAM_IDS, config_to_words, params_crc
+    from firmware_model.params import PARAM_IDS, config_to_words, params_crc
     from hil.bus import host_filters
-    from hil.host_link import HostLink, HostLinkError
+    from hil.host_link import HostLink
     from protocol.codec import (
         CmdId,
         ControllerState,
         ParamOp,
         ParamRequest,
-        ParamStatus,
         encode_param_request,
         frame_id,
     )
@@ -614,23 +614,7 @@ def test_c_node_host_link_answers_as_the_param_service(tmp_path: Path) -> None:
         active = config_to_words(fixed_config(load_scenario("paper-a")))
         assert link.read_all() == active
         assert link.discard() == params_crc(active)
-        pid = PARAM_IDS["kv.lsh"]
-        with pytest.raises(HostLinkError, match=r"kv\.lsh = 8 refused: outside \[0, 7\]"):
-            link.write(pid, 8)
-        resp = link.request(ParamOp.WRITE, pid, 8)
-        assert (resp.result, resp.value) == (ParamStatus.OUT_OF_RANGE, active[pid])  # the staged word
-        assert (link.request(ParamOp.READ, PARAM_COUNT).result, link.request(ParamOp.READ, PARAM_COUNT).value) == (
-            ParamStatus.UNKNOWN_ID, 0)
-        assert link.request(ParamOp.WRITE, 63, 1).result == ParamStatus.UNKNOWN_ID
-        assert link.request(5).result == ParamStatus.BAD_OP  # type: ignore[arg-type]
-        link.write(pid, 3)
-        link.write(PARAM_IDS["kv.rsh"], 5)
-        staged = link.read_all(staged=True)
-        wrong = link.request(ParamOp.COMMIT, 0, params_crc(active))
-        assert wrong.result == ParamStatus.CRC_MISMATCH and wrong.value & 0xFFFFFFFF == params_crc(staged)
-        refused = link.request(ParamOp.COMMIT, 0, params_crc(staged))
-        assert (refused.result, refused.value) == (ParamStatus.REFUSED, 3)
-        assert link.read_all() == active
+        check_refusals(link, active)
         # the tuned scenario's set: pushed, committed (the drive is not running), reported
         want = config_to_words(fixed_config(load_scenario(TUNED)))
         res = link.push(want)

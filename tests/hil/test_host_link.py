@@ -11,9 +11,10 @@ from collections.abc import Iterator
 
 import can
 import pytest
+from paramcases import check_refusals
 
 from firmware.fixed_controller import fixed_config
-from firmware_model.params import PARAM_COUNT, PARAM_IDS, config_to_words, params_crc
+from firmware_model.params import PARAM_IDS, config_to_words, params_crc
 from hil.bus import host_filters, open_bus
 from hil.controller_node import ControllerNode, ControllerNodeConfig, make_node_controller
 from hil.host_link import HostLink, HostLinkError
@@ -77,22 +78,8 @@ def test_the_host_reads_the_factory_set_and_its_signature() -> None:
 def test_every_refusal_is_an_answer_with_its_reason() -> None:
     with waiting_controller() as (node, link):
         active = link.read_all()
-        pid = PARAM_IDS["kv.lsh"]
-        with pytest.raises(HostLinkError, match=r"kv\.lsh = 8 refused: outside \[0, 7\]"):
-            link.write(pid, 8)
-        assert link.read(pid, staged=True) == active[pid]  # nothing staged
-        assert link.request(ParamOp.READ, PARAM_COUNT).result == ParamStatus.UNKNOWN_ID
-        assert link.request(ParamOp.WRITE, 63, 1).result == ParamStatus.UNKNOWN_ID
-        assert link.request(5).result == ParamStatus.BAD_OP  # type: ignore[arg-type]
-        # each word in its own range, the pair not: check_config's code 3 (kv) refuses the set
-        link.write(pid, 3)
-        link.write(PARAM_IDS["kv.rsh"], 5)
-        staged = link.read_all(staged=True)
-        wrong = link.request(ParamOp.COMMIT, 0, params_crc(active))
-        assert wrong.result == ParamStatus.CRC_MISMATCH and wrong.value & 0xFFFFFFFF == params_crc(staged)
-        refused = link.request(ParamOp.COMMIT, 0, params_crc(staged))
-        assert (refused.result, refused.value) == (ParamStatus.REFUSED, 3)
-        assert link.read_all() == active and node.params.stats.commits == 0
+        check_refusals(link, active)
+        assert node.params.stats.commits == 0
         assert link.discard() == params_crc(active)
         assert link.read_all(staged=True) == active
 

@@ -259,3 +259,21 @@ def test_hil_run_on_unix_hub_runs_both_nodes_as_processes_and_matches(tmp_path: 
     assert "Unix-socket hub of this run" in s["bus_detail"]
     assert (tmp_path / "plant_stats.json").exists() and (tmp_path / "controller_stats.json").exists()
     assert not (tmp_path / "bus.sock").exists()  # the run's hub is gone with the run
+
+
+def test_hil_run_push_gains_with_node_processes(tmp_path: Path) -> None:
+    """--push-gains with both nodes as processes: the controller process boots on the factory
+    set and waits (`--factory-params --await-params`), the runner is the host on the hub."""
+    from firmware.fixed_controller import fixed_config
+    from firmware_model.params import config_to_words, params_crc
+    from sim.scenario import load_scenario
+
+    sc = "sim/scenarios/examples/box-12v-tuned.toml"
+    p = _ddmr(["hil", "run", "--interface", "unix_hub", "--scenario", sc, "--duration", "0.2", "--out",
+               str(tmp_path), "--json", "--no-plots", "--push-gains"])
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    s = __import__("json").loads(out)
+    want = params_crc(config_to_words(fixed_config(load_scenario(sc))))
+    assert s["gains_pushed"] is True and s["param_signature"] == s["param_push"]["signature"] == want
+    assert s["matches_inprocess"] is True and s["steps"] == 200
