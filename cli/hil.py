@@ -188,7 +188,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         bus_options=spec.options, mode=args.mode, duration_s=args.duration, controller=args.controller, out_dir=out,
         realtime=policy_from_args(args), plots=not args.no_plots,
         inprocess_controller=args.inprocess_controller, node_id=args.node_id, drive=args.drive,
-        push_gains=args.push_gains,
+        push_gains=args.push_gains, mcap=Path(args.mcap) if args.mcap is not None else None,
     )
     kind, why = resolve_bus_kind(spec.interface, spec.channel)
     print(f"ddmr hil: bus {kind} ({why}; interface from {spec.source})", file=sys.stderr)
@@ -462,6 +462,11 @@ def register(subparsers: Any) -> None:
         help="the controller boots with the board's factory parameter set (the paper's) and waits; a host on "
         "the bus pushes the scenario's words over the host link and commits them before the drive is enabled "
         "(fixed, c)",
+    )
+    run.add_argument(
+        "--mcap", default=None, metavar="FILE.mcap",
+        help="also write the run as MCAP with ROS 2 messages (odometry, reference, wheel states, voltages, "
+        "encoder counts, ESO estimates, diagnostics, every CAN frame): Foxglove, PlotJuggler, rosbags",
     )
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.add_argument("--no-plots", action="store_true", help="skip xy/errors/voltages/timing.png")

@@ -40,13 +40,13 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
-    p = subparsers.add_parser("log", help="inspect CAN logs (candump -L, python-can .log/.asc/.blf/.csv/.trc)",
+    p = subparsers.add_parser("log", help="inspect CAN logs (candump -L, python-can .log/.asc/.blf/.csv/.trc, a run's MCAP)",
                               description=__doc__)
     sub = p.add_subparsers(dest="log_command", required=True)
     ins = sub.add_parser(
         "inspect", help="check, decode and time every frame of a CAN log",
         description=(
-            "Read a CAN log (what `candump -L` writes, or python-can's .log/.asc/.blf/.csv/.trc; a HIL run's "
+            "Read a CAN log (what `candump -L` writes, or python-can's .log/.asc/.blf/.csv/.trc; the /can topic of an MCAP file, `ddmr hil run --mcap`; a HIL run's "
             "bus.log) and, for one node: check every frame with the protocol's E2E receiver (both sessions "
             "learnt from the session frames, CRC over the freshness value, DLC, unknown ID, rolling counter: "
             "repeats, jumps, skips and the frames lost; a log that starts mid-pair cannot be CRC-checked: "

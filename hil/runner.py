@@ -102,6 +102,9 @@ class HilRunConfig:
     # a host on the bus pushes the scenario's parameter words over the host link and commits
     # them before the drive is enabled (hil.host_link)
     push_gains: bool = False
+    # write the run as MCAP (ROS 2 messages: odometry, reference, wheels, ESO, diagnostics, the
+    # bus log's frames; hil.mcaplog) to this path after the run
+    mcap: Path | None = None
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -116,6 +119,8 @@ class HilRunConfig:
             check_bitrate("bitrate", self.bitrate)
         if self.drive not in DRIVES:
             raise ConfigError("drive", self.drive, f"one of {', '.join(DRIVES)}")
+        if self.mcap is not None and self.out_dir is None:
+            raise ConfigError("mcap", str(self.mcap), "with an output directory (the run's bus log goes into it)")
         if self.push_gains and self.controller not in PARAM_CONTROLLERS:
             raise ConfigError("push_gains", self.controller,
                               f"a controller with a parameter set: {', '.join(PARAM_CONTROLLERS)}")
@@ -353,6 +358,20 @@ def _run_threads(
         ctrl_bus.shutdown()
 
 
+def _write_mcap(path: Path, scenario: Scenario, result: SimResult, rec: NodeRecords, log: Path | None,
+                summary: dict[str, Any]) -> Path:
+    from hil.mcaplog import read_bus_log, write_run_mcap
+
+    faults = {k: summary.get(k) for k in ("crc_errors", "counter_errors", "dlc_errors", "implausible_frames",
+                                          "timeouts", "safe_stops", "watchdog_trips", "deadline_misses")}
+    counts = write_run_mcap(
+        path, result.arrays(), encoder_cpr=int(scenario.drive.encoder_cpr), drive_state=rec.plant.get("state"),
+        frames=read_bus_log(log) if log is not None and log.is_file() else None, fault_counts=faults,
+    )
+    summary["mcap_messages"] = counts
+    return path
+
+
 def push_scenario_gains(
     scenario: Scenario, *, node_id: int, interface: str, channel: str | None = None, virtual_channel: str | None = None,
     bitrate: int | None = None, options: dict[str, Any] | None = None, timeout_s: float = 60.0,
@@ -557,6 +576,12 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
             out_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ConfigError("out", str(out_dir), f"a directory that can be created ({exc.strerror})") from None
+    if cfg.mcap is not None:  # before the run: a path that cannot be written loses no run
+        try:
+            Path(cfg.mcap).parent.mkdir(parents=True, exist_ok=True)
+            Path(cfg.mcap).touch()
+        except OSError as exc:
+            raise ConfigError("--mcap", str(cfg.mcap), f"a writable file path ({exc.strerror})") from None
     hub: HubThread | None = None
     if kind == UNIX_HUB:  # both nodes are processes on the host: this one keeps their hub
         assert out_dir is not None
@@ -728,6 +753,8 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
             traj.close()
             paths["trajectory_csv"] = out_dir / "trajectory.csv"
             paths["trajectory_npz"] = out_dir / "trajectory.npz"
+        if result is not None and cfg.mcap is not None:
+            paths["mcap"] = _write_mcap(Path(cfg.mcap), scenario, result, rec, paths.get("log"), summary)
         if result is not None and cfg.plots:
             from hil.plots_hil import plot_hil_run
 

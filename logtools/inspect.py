@@ -1,7 +1,8 @@
 """`ddmr log inspect`: what a CAN log says about a run, from this project or a real board.
 
 Reads what `candump -L` writes and what python-can's loggers write (`can.LogReader` by
-suffix: .log candump, .asc, .blf, .csv, .trc), then for one node's frames:
+suffix: .log candump, .asc, .blf, .csv, .trc; .mcap: the /can topic of `ddmr hil run --mcap`,
+hil.mcaplog), then for one node's frames:
 
 - every frame goes through the protocol's own receive checks (protocol.e2e's monitor
   receiver, the same code the nodes run): CRC, DLC, unknown ID, version, and the rolling
@@ -83,7 +84,7 @@ from protocol.e2e import E2EReceiver, RxStatus, counter_name
 from protocol.params import AUTO_CLEAR_MAX, AUTO_CLEAR_WINDOW_S, ProtocolParams
 from sim.params import check_int, check_range
 
-READ_SUFFIXES: tuple[str, ...] = (".log", ".asc", ".blf", ".csv", ".trc")
+READ_SUFFIXES: tuple[str, ...] = (".log", ".asc", ".blf", ".csv", ".trc", ".mcap")
 MAX_LISTED = 1000  # failing frames / gaps listed one by one in the JSON (all are counted)
 TIMINGS: tuple[str, ...] = ("auto", "lockstep", "realtime")
 # DriveIdentity.watchdog_ms saturates here: a drive that announces it tolerates a quarter
@@ -253,12 +254,14 @@ def read_frames(path: str | Path) -> list[Frame]:
     """Every frame of a candump -L / python-can log, in file order."""
     p = Path(path)
     if not p.is_file():
-        raise ConfigError("FILE", str(path), "an existing log file (candump -L .log, .asc, .blf, .csv, .trc)")
+        raise ConfigError("FILE", str(path), "an existing log file (candump -L .log, .asc, .blf, .csv, .trc, .mcap)")
     suffix = p.suffix.lower()
     if suffix not in READ_SUFFIXES:
         raise ConfigError("FILE", str(path), f"a log file ending in one of {', '.join(READ_SUFFIXES)}")
     if suffix == ".log":
         _check_candump_l(p)
+    if suffix == ".mcap":
+        return _read_mcap(p)
     frames: list[Frame] = []
     try:
         reader = can.LogReader(str(p))
@@ -273,6 +276,22 @@ def read_frames(path: str | Path) -> list[Frame]:
     except (ValueError, IndexError, KeyError, OSError, EOFError) as exc:
         where = f" after frame {len(frames)}" if frames else ""
         raise LogReadError(f"{path}: cannot read it as a {suffix} CAN log{where}: {' '.join(str(exc).split())[:200]}") from None
+    return frames
+
+
+def _read_mcap(p: Path) -> list[Frame]:
+    """The /can topic of an MCAP file (`ddmr hil run --mcap`: can_msgs/msg/Frame, hil.mcaplog)."""
+    from hil.mcaplog import iter_can_frames
+
+    frames: list[Frame] = []
+    try:
+        for t_s, arb, data, dlc, ext, rtr, err in iter_can_frames(p):
+            frames.append(Frame(t_s=t_s, arbitration_id=arb, data=data, dlc=dlc, is_extended_id=ext,
+                                is_remote_frame=rtr, is_error_frame=err))
+    except Exception as exc:  # the mcap reader raises its own types for a damaged file
+        where = f" after frame {len(frames)}" if frames else ""
+        raise LogReadError(f"{p}: cannot read it as an MCAP file with a /can topic{where}: "
+                           f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}") from None
     return frames
 
 
