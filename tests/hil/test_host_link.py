@@ -109,6 +109,41 @@ def test_a_pushed_set_is_bound_and_a_replayed_request_is_not_taken_twice() -> No
         assert node.rx_host.counters.counter_repeat == 1
 
 
+def test_a_host_says_hello_again_to_a_rebooted_controller() -> None:
+    """The controller reboots (a new node, a new session, on the same bus): it knows no host
+    and stays silent on the host link; the host's next request finds it silent for SILENT_S,
+    says hello with a new session, and is answered."""
+    import time
+
+    from hil.host_link import SILENT_S
+
+    ch = f"hl-{uuid.uuid4().hex[:8]}"
+    sc = load_scenario("paper-a")
+    host_bus, _ = open_bus("virtual", virtual_channel=ch, can_filters=host_filters())
+    link = HostLink(host_bus)
+    try:
+        for boot in range(2):
+            bus, _ = open_bus("virtual", virtual_channel=ch)
+            node = ControllerNode(sc, bus, make_node_controller("fixed", sc),
+                                  ControllerNodeConfig(startup_timeout_s=60.0, heartbeat_period_s=0.02))
+            stop = threading.Event()
+            t = threading.Thread(target=node.run, args=(stop,), daemon=True)
+            t.start()
+            try:
+                first = link.session
+                assert link.read(PARAM_IDS["k1_q21"]) == config_to_words(factory_config())[PARAM_IDS["k1_q21"]]
+                assert link.rx.peer_s == node.session
+                if boot:
+                    assert link.session > first  # a new hello after the reboot
+            finally:
+                stop.set()
+                t.join(timeout=10.0)
+                bus.shutdown()
+            time.sleep(SILENT_S + 0.1)  # the rebooting board says nothing
+    finally:
+        host_bus.shutdown()
+
+
 def test_a_float_controller_has_no_parameter_set() -> None:
     with waiting_controller("float") as (_node, link):
         assert link.request(ParamOp.READ, 0).result == ParamStatus.NO_PARAMS
