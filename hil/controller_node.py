@@ -13,6 +13,13 @@ knows only the protocol: the same node drives the plant emulator or a real board
   the watchdog if `drive_watchdog_ms` is set; a mismatch is refused: DriveMismatchError);
   the first EncoderFeedback after the drive reports RUNNING is the controller's tick 0.
   A drive on another protocol version is refused (ProtocolVersionError names both).
+- The host link (protocol v4, docs/PROTOCOL.md "Host link and parameter service"): its own
+  E2E receiver (`rx_host`, the same own session; a renewal renews both). The host opens it:
+  nothing goes out on it before a host's HostSession; then ControllerHostSession and
+  ControllerStatus with every heartbeat. Each accepted ParamRequest is answered at once
+  (hil.param_service on the controller's parameter set: fixed and c have one, the float
+  controllers answer NO_PARAMS); a COMMIT is taken only while the drive is not running and
+  is bound before tick 0. `await_params`: no ENABLE before a commit.
 - Every received frame goes through the E2E receiver; rejected frames (bad CRC, wrong
   DLC, foreign ID, repeated or stale counter, wrong version) are counted and never used.
   EncoderFeedback more periods ahead than this node's clock has counted since the last
