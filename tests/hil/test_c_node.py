@@ -646,8 +646,9 @@ def test_c_node_host_link_answers_as_the_param_service(tmp_path: Path) -> None:
     assert stats["param_signature"] == ps["signature"] == params_crc(want)
     assert ps["commits"] == 1 and ps["cfg_err"] == 0  # the refused commit's code 3, cleared by the good one
     assert ps["requests"] == requests + 1  # the replayed frame once
-    # 2 OUT_OF_RANGE, 2 UNKNOWN_ID (READ), 1 UNKNOWN_ID (WRITE), BAD_OP, CRC_MISMATCH, REFUSED
-    assert ps["refused"] == 8 and ps["writes"] == 2 + res.written + 1
+    # paramcases.check_refusals: 2 OUT_OF_RANGE, UNKNOWN_ID (READ), UNKNOWN_ID (WRITE), BAD_OP,
+    # CRC_MISMATCH, REFUSED
+    assert ps["refused"] == 7 and ps["writes"] == 2 + res.written + 1
     hr = stats["host_rx"]
     assert hr["counter_repeat"] == 1 and hr["ok"] >= ps["requests"] and hr["bad_crc"] == 0
     assert set(hr) == set(stats["rx"]) and stats["host_sessions"] == 1  # one host, learnt once
