@@ -568,7 +568,13 @@ class TestPlantNodeVirtual:
         d.bus.send(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)))
         st = d.status_until(DriveState.FAULT)
         assert st is not None and st.fault_flags & FaultFlag.BUS_OFF
-        assert d.node.bus_off and d.node.u_mv == (0, 0)  # at once: the watchdog is 10 s here
+        # 0 V from the instant of the bus-off (realtime: the held voltage changes at the next
+        # period boundary, where the period is integrated piecewise; a slow guest can show the
+        # FAULT status first), long before the 10 s watchdog could have done it
+        deadline = time.monotonic() + 1.0
+        while d.node.u_mv != (0, 0) and time.monotonic() < deadline:
+            time.sleep(0.002)
+        assert d.node.bus_off and d.node.u_mv == (0, 0)
         d.bus.send(can.Message(arbitration_id=0x100, is_error_frame=True, data=bytes(8)))
         time.sleep(0.05)
         assert not d.node.bus_off and d.node.state == DriveState.FAULT  # back, still latched
