@@ -189,6 +189,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         realtime=policy_from_args(args), plots=not args.no_plots,
         inprocess_controller=args.inprocess_controller, node_id=args.node_id, drive=args.drive,
         push_gains=args.push_gains, mcap=Path(args.mcap) if args.mcap is not None else None,
+        reference=args.reference,
     )
     kind, why = resolve_bus_kind(spec.interface, spec.channel)
     print(f"ddmr hil: bus {kind} ({why}; interface from {spec.source})", file=sys.stderr)
@@ -339,6 +340,7 @@ def _cmd_controller(args: argparse.Namespace) -> int:
         safe_stop_after_s=args.safe_stop_after if args.safe_stop_after is not None else dflt.safe_stop_after_s,
         startup_timeout_s=args.startup_timeout, node_id=args.node_id,
         operator_clear_at_start=args.operator_clear, await_params=args.await_params,
+        reference=args.reference, await_reference=True if args.reference == "host" else None,
     )
     cfg.validate()
     ctrl = make_node_controller(args.controller, sc)
@@ -464,6 +466,11 @@ def register(subparsers: Any) -> None:
         "(fixed, c)",
     )
     run.add_argument(
+        "--reference", choices=("scenario", "host"), default="scenario",
+        help="scenario: the controller computes the scenario's reference itself; host: a third node on the bus "
+        "streams it (RefSample frames, one sample per outer tick) and hears the state stream (fixed, c)",
+    )
+    run.add_argument(
         "--mcap", default=None, metavar="FILE.mcap",
         help="also write the run as MCAP with ROS 2 messages (odometry, reference, wheel states, voltages, "
         "encoder counts, ESO estimates, diagnostics, every CAN frame): Foxglove, PlotJuggler, rosbags",
@@ -507,6 +514,9 @@ def register(subparsers: Any) -> None:
                      help="boot with the board's factory parameter set (the paper's), not the scenario's (fixed, c)")
     ctl.add_argument("--await-params", action="store_true",
                      help="enable the drive only after a host committed a parameter set on the host link")
+    ctl.add_argument("--reference", choices=("scenario", "host"), default="scenario",
+                     help="host: take the reference from a host on the bus (RefSample / VelocitySetpoint) and "
+                     "send the state stream; the drive is enabled once the host's stream began (fixed, c)")
     ctl.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
     ctl.add_argument("--no-status", action="store_true",
                      help="no live status line (it is drawn on stderr only when stderr is a terminal)")

@@ -96,6 +96,14 @@ import can
 import numpy as np
 
 from common.errors import ConfigError, DdmrError
+from firmware_model.boundary import angle_to_bam, to_q32
+from firmware_model.refstream import (
+    RefMode,
+    RefStream,
+    bam16_from_bam32,
+    mm_from_q20,
+    refstream_config,
+)
 from hil.bus import controller_filters
 from hil.param_service import ParamService
 from hil.runlog import TrajectoryLog
@@ -127,7 +135,13 @@ from protocol.codec import (
     HostSession,
     ParamRequest,
     ParamResponse,
+    RefSample,
     RollingCounter,
+    StateEso,
+    StateHeading,
+    StatePose,
+    StateWheels,
+    VelocitySetpoint,
     VoltageMode,
     WheelVoltageCmd,
     encode_controller_heartbeat,
@@ -136,6 +150,10 @@ from protocol.codec import (
     encode_controller_status,
     encode_drive_control,
     encode_param_response,
+    encode_state_eso,
+    encode_state_heading,
+    encode_state_pose,
+    encode_state_wheels,
     encode_wheel_voltage_cmd,
     frame_id,
     mv_from_volts,
@@ -154,11 +172,16 @@ from protocol.params import (
     max_feedback_counts_per_period,
 )
 from sim.controller_api import ENCODER_MODULUS, Controller
+from sim.controller_api import RefSample as RefPoint
 from sim.params import check_int, check_range
 from sim.reference import build_reference
 from sim.scenario import Scenario
 
 MODES: tuple[str, ...] = ("lockstep", "realtime")
+# where the reference comes from: the scenario (computed here, as in-process), or a host on
+# the bus (RefSample / VelocitySetpoint frames, firmware_model.refstream)
+REFERENCES: tuple[str, ...] = ("scenario", "host")
+REF_WAIT_S = 2.0  # lockstep, host reference: the longest wait for an outer tick's sample
 MAX_CATCH_UP_TICKS = 250  # longer gaps: only the last 250 ticks are re-run (bounded compute)
 CONTROLLER_KINDS: tuple[str, ...] = ("fixed", "float", "baseline", "c")
 
@@ -168,6 +191,13 @@ CONTROLLER_COLUMNS: tuple[str, ...] = (
     "v_cmd_mps", "w_cmd_radps", "v_meas_mps", "w_meas_radps", "x_odo_m", "y_odo_m",
     "theta_odo_rad", "f0hat_v_mps2", "f0hat_w_radps2", "saturated",
 )
+
+
+def _milli16(x: float) -> int:
+    """A float in milli-units, round half up, saturated to int16 (non-finite: 0)."""
+    if not math.isfinite(x):
+        return 0
+    return max(-32768, min(32767, math.floor(x * 1000.0 + 0.5)))
 
 
 class DriveUnavailableError(DdmrError):
@@ -241,6 +271,14 @@ class ControllerNodeConfig:
     session: int | None = None  # None: drawn at boot (codec.new_session)
     # ENABLE the drive only after a host committed a parameter set (the host link's COMMIT)
     await_params: bool = False
+    reference: str = "scenario"  # REFERENCES
+    # the state stream (StatePose, StateHeading, StateWheels, StateEso every outer tick once a
+    # host is known); None: on with the host reference
+    state_stream: bool | None = None
+    # host reference: ENABLE the drive only once the host's stream began (outer tick 0's sample,
+    # or a velocity setpoint), so the run's time starts with the host's; None: in lockstep only
+    # (realtime then holds the start pose, enabled, until a stream begins)
+    await_reference: bool | None = None
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -259,6 +297,8 @@ class ControllerNodeConfig:
         check_range("controller.ambiguous_outage_s", self.ambiguous_outage_s, 1e-3, 3600.0, optional=True)
         if self.session is not None:
             check_int("controller.session", self.session, 1, SESSION_MAX)
+        if self.reference not in REFERENCES:
+            raise ConfigError("controller.reference", self.reference, f"one of {', '.join(REFERENCES)}")
 
 
 @dataclass(kw_only=True)
@@ -295,6 +335,15 @@ class ControllerStats:
     param_signature: int = 0  # CRC-32 of the bound parameter set (0: the controller has none)
     params: dict[str, int] | None = None  # the parameter service's counts (hil.param_service)
     host_rx: dict[str, int] | None = None  # the host link receiver's counters
+    reference: str = "scenario"  # where the reference came from (REFERENCES)
+    ref_samples: int = 0  # host reference: outer ticks that took a complete sample
+    ref_missing: int = 0  # ... that had none in time (extrapolated)
+    ref_late: int = 0  # RefSample parts for a tick already past (dropped)
+    ref_bad_part: int = 0  # RefSample parts with a part number over 4 (dropped)
+    ref_ignored: int = 0  # reference frames while the reference is the scenario's (dropped)
+    ref_stops: int = 0  # entries into STOPPING (a stream timed out, or velocity 0 was asked for)
+    ref_mode: str = "IDLE"  # the reference mode at the end
+    state_frames: int = 0  # state stream frames sent
     peer_version: int | None = None  # a foreign protocol version the drive announced
     drive_state: str = "UNKNOWN"
     end_reason: str = ""
@@ -355,6 +404,26 @@ class ControllerNode:
         # indexed by the drive's sample clock (_fb_gap), which runs ahead of the step count
         # when feedback frames are lost: room for a quarter of them lost
         self.refs = build_reference(scenario, self.config.n_steps + self.config.n_steps // 4 + 100).samples()
+        self.n_per_outer = scenario.rates.inner_hz // scenario.rates.outer_hz
+        self.refstream: RefStream | None = None
+        if self.config.reference == "host":
+            fcfg = getattr(controller, "config", None)
+            if fcfg is None or not hasattr(fcfg, "d_q30"):
+                raise ConfigError("controller.reference", "host",
+                                  "a fixed-point controller (fixed or c): the host sends the reference in its Q formats")
+            self.refstream = RefStream(refstream_config(fcfg))
+            ini0 = scenario.initial  # IDLE holds the robot's start pose until a stream begins
+            self.refstream.reset(to_q32(ini0.x_m, 20), to_q32(ini0.y_m, 20), angle_to_bam(ini0.theta_rad))
+        ss = self.config.state_stream
+        self.state_stream = self.config.reference == "host" if ss is None else ss
+        self._ctrl_steps = 0  # controller steps since tick 0 (catch-up steps too): its outer schedule
+        self._ref_j_next = 0  # host reference: the next outer tick's index
+        self._ref_cur = self.refs[0]
+        self._sat_since_state = False
+        self._pending: deque[can.Message] = deque()  # frames read while waiting for a sample
+        nid_ = self.config.node_id
+        self.id_state = tuple(frame_id(nid_, c) for c in (CmdId.STATE_POSE, CmdId.STATE_HEADING,
+                                                           CmdId.STATE_WHEELS, CmdId.STATE_ESO))
         ini = scenario.initial
         self.pose0 = (ini.x_m, ini.y_m, ini.theta_rad)
         # WheelVoltageCmd frames taken since start: the lockstep freshness clock (a lockstep
@@ -362,7 +431,8 @@ class ControllerNode:
         # feedback periods than this has counted; the host's speed does not enter it)
         self.cmds_taken = 0
         self.session_counter = RollingCounter(8)
-        self.stats = ControllerStats(session=self.session, param_signature=self.params.stats.signature)
+        self.stats = ControllerStats(session=self.session, param_signature=self.params.stats.signature,
+                                     reference=self.config.reference)
         self.rows: list[tuple[float, ...]] = []
         self.state = ControllerState.INIT
         self.drive_state: int | None = None
@@ -529,6 +599,101 @@ class ControllerNode:
                 return
             resp = ParamResponse(n & 0xF, m.op, result, m.param_id, value)
             self._send(self.id_param_resp, encode_param_response(resp, node_id=self.config.node_id, fv=rx.fv(n)))
+        elif isinstance(m, (RefSample, VelocitySetpoint)):
+            rs = self.refstream
+            if rs is None:
+                self.stats.ref_ignored += 1
+            elif isinstance(m, RefSample):
+                rs.on_part(m.part, m.stamp, m.value, self._ref_j_next)
+            else:
+                rs.on_velocity(m.v_mmps, m.w_mradps)
+
+    # --- the reference ---------------------------------------------------------------
+
+    def _ref(self) -> RefPoint:
+        """The reference for the controller step about to run (read by it on outer ticks only):
+        the scenario's at the drive's sample clock, or the host's (firmware_model.refstream)
+        for outer tick k_ref // N."""
+        k = self._ctrl_steps
+        self._ctrl_steps = k + 1
+        rs = self.refstream
+        if rs is None:
+            return self.refs[min(self._k_ref, len(self.refs) - 1)]
+        if k % self.n_per_outer == 0:
+            j = max(self._k_ref // self.n_per_outer, self._ref_j_next)
+            if self.config.mode == "lockstep":
+                self._await_sample(j)
+            x, y, th, v, w = rs.next(j)
+            self._ref_j_next = j + 1
+            s = self.stats
+            if rs.extrapolated:
+                s.ref_missing += 1
+            elif rs.mode == RefMode.TRAJECTORY:  # a complete sample
+                s.ref_samples += 1
+            s.ref_late, s.ref_bad_part, s.ref_stops, s.ref_mode = rs.late, rs.bad_part, rs.stops, rs.mode.name
+            # the exact float of each word: FixedPointController's quantiser gives it back bit for bit
+            self._ref_cur = RefPoint(
+                x_m=math.ldexp(x, -20), y_m=math.ldexp(y, -20),
+                theta_rad=(th - (1 << 32) if th >> 31 else th) * (2.0 * math.pi / 4294967296.0),
+                v_mps=math.ldexp(v, -24), w_radps=math.ldexp(w, -24),
+            )
+        return self._ref_cur
+
+    def _await_sample(self, j: int) -> None:
+        """Lockstep: hold the tick until outer tick j's sample is complete (the host streams
+        ahead of the state it hears), at most REF_WAIT_S; then it counts as missing. Only a
+        stream in progress is waited for, and the first sample (a run whose host streams from
+        tick 0); velocity mode, stopping and idle run on. Drive frames read meanwhile are
+        kept for _recv, in order."""
+        rs = self.refstream
+        assert rs is not None
+        waits = rs.mode == RefMode.TRAJECTORY or (j == 0 and rs.mode == RefMode.IDLE)
+        if not waits or rs.has_sample(j):
+            return
+        t_end = self.clock() + REF_WAIT_S
+        while not rs.has_sample(j) and rs.mode in (RefMode.IDLE, RefMode.TRAJECTORY):
+            left = t_end - self.clock()
+            if left <= 0:
+                return
+            msg = self.bus.recv(timeout=min(left, 0.05))
+            if msg is None:
+                continue
+            if msg.arbitration_id in self._host_ids and not msg.is_extended_id and not msg.is_error_frame:
+                self.stats.frames_received += 1
+                self._on_host_frame(msg)
+            else:
+                self._pending.append(msg)
+
+    def send_state(self) -> None:
+        """The state stream after an outer tick (once a host is known): pose, heading and
+        mode, wheel counts, ESO estimates; the four frames carry the same counter."""
+        rx = self.rx_host
+        if not self.state_stream or not rx.peer_s:
+            return
+        ns = [rx.take_n(c) for c in (CmdId.STATE_POSE, CmdId.STATE_HEADING, CmdId.STATE_WHEELS, CmdId.STATE_ESO)]
+        if None in ns:
+            return
+        tel = self.controller.telemetry()
+        rs = self.refstream
+        j = self._ref_j_next - 1 if rs is not None else self._k_ref // self.n_per_outer
+        nid = self.config.node_id
+        n_pose, n_head, n_wheels, n_eso = (int(n) for n in ns if n is not None)
+        frames = (
+            encode_state_pose(StatePose(n_pose & 0xFF, mm_from_q20(to_q32(tel.x_odo_m, 20)),
+                                        mm_from_q20(to_q32(tel.y_odo_m, 20))), node_id=nid, fv=rx.fv(n_pose)),
+            encode_state_heading(StateHeading(
+                n_head & 0xFF, bam16_from_bam32(angle_to_bam(tel.theta_odo_rad)), j & 0xFFFF,
+                int(rs.mode) if rs is not None else 1, int(self._sat_since_state),
+                int(rs.extrapolated) if rs is not None else 0), node_id=nid, fv=rx.fv(n_head)),
+            encode_state_wheels(StateWheels(n_wheels & 0xFF, self._last_raw[0], self._last_raw[1],
+                                            rs.missing & 0xFF if rs is not None else 0), node_id=nid, fv=rx.fv(n_wheels)),
+            encode_state_eso(StateEso(n_eso & 0xFF, _milli16(tel.f0hat_v_mps2), _milli16(tel.f0hat_w_radps2)),
+                             node_id=nid, fv=rx.fv(n_eso)),
+        )
+        for fid, data in zip(self.id_state, frames, strict=True):
+            if self._send(fid, data):
+                self.stats.state_frames += 1
+        self._sat_since_state = False
 
     # --- receiving -----------------------------------------------------------------
 
@@ -542,7 +707,7 @@ class ControllerNode:
             wait = min(deadline_s, self._next_hb_s) - now
             # a frame already queued is taken even past the deadline: after a late
             # wake-up the feedback that did arrive in time must not count as missing
-            msg = self.bus.recv(timeout=0.0)
+            msg = self._pending.popleft() if self._pending else self.bus.recv(timeout=0.0)
             queued = msg is not None  # it waited for the loop (the deadline-miss accounting)
             if msg is None:
                 self._idle_s = now  # empty after `now`: what comes next arrived after it
@@ -692,6 +857,9 @@ class ControllerNode:
                                                     ("DriveConstants", self.drive_constants)) if m is None]
                     if missing:
                         why = f"; it sent no {' and no '.join(missing)} (a board on an older protocol?)"
+                if self.drive_state == DriveState.READY and not self._reference_ready():
+                    why = ("; it waits for the host's reference stream (await_reference) and none came "
+                           f"({self.stats.host_sessions} host sessions seen)")
                 if self.drive_state == DriveState.READY and not self._params_ready():
                     why = ("; it waits for a host's parameter commit (await_params) and none came "
                            f"({self.params.stats.requests} parameter requests seen)")
@@ -711,7 +879,8 @@ class ControllerNode:
                     elif self.config.operator_clear_at_start:
                         self.send_request(DriveRequest.OPERATOR_CLEAR)
                         self.stats.operator_requests += 1
-                elif self.drive_state == DriveState.READY and self._may_enable() and self._params_ready():
+                elif (self.drive_state == DriveState.READY and self._may_enable() and self._params_ready()
+                      and self._reference_ready()):
                     self.send_request(DriveRequest.ENABLE)
                 elif self.drive_state == DriveState.RUNNING:
                     # left running by someone else: restart it so that t = 0 is ours
@@ -731,6 +900,15 @@ class ControllerNode:
                 if prev != m.state:
                     next_req_s = 0.0
         return False
+
+    def _reference_ready(self) -> bool:
+        """await_reference: ENABLE once the host's stream began (outer tick 0's sample complete,
+        or a velocity setpoint): the run's time starts with the host's."""
+        rs = self.refstream
+        wait = self.config.await_reference
+        if wait is None:
+            wait = self.config.mode == "lockstep"
+        return rs is None or not wait or rs.has_sample(0) or rs.mode == RefMode.VELOCITY
 
     def _params_ready(self) -> bool:
         """await_params: a host has committed a parameter set (the drive waits READY till then)."""
@@ -841,12 +1019,9 @@ class ControllerNode:
         dr = ((fb.enc_r - last.enc_r + m // 2) % m) - m // 2
         dl = ((fb.enc_l - last.enc_l + m // 2) % m) - m // 2
         n = min(gap, MAX_CATCH_UP_TICKS)
-        top = len(self.refs) - 1
         for j in range(1, n):
             self._k_ref += 1
-            self.controller.step(
-                (last.enc_r + dr * j // n) % m, (last.enc_l + dl * j // n) % m, self.refs[min(self._k_ref, top)]
-            )
+            self.controller.step((last.enc_r + dr * j // n) % m, (last.enc_l + dl * j // n) % m, self._ref())
         self._k_ref += gap - n + 1
 
     def _on_feedback(self, fb_wire: EncoderFeedback, t_rx: float) -> None:
@@ -891,7 +1066,8 @@ class ControllerNode:
         self._watch_mark_s = t_rx
         self._drive_interrupted = False
         self.state = ControllerState.RUNNING
-        u_r, u_l = ctrl.step(fb.enc_r, fb.enc_l, self.refs[min(self._k_ref, len(self.refs) - 1)])
+        outer = self._ctrl_steps % self.n_per_outer == 0
+        u_r, u_l = ctrl.step(fb.enc_r, fb.enc_l, self._ref())
         mv = (mv_from_volts(u_r), mv_from_volts(u_l))
         t_send = self.clock()
         # counted before the command goes out: whoever sees the command on the bus (the drive,
@@ -900,6 +1076,10 @@ class ControllerNode:
         self.send_command(mv, t_send)
         self._compute_s.append(t_send - t_c)
         self._periods.mark(t_send)
+        if self.state_stream:
+            self._sat_since_state |= ctrl.telemetry().saturated
+            if outer:
+                self.send_state()
         if self.config.mode == "realtime" and (late_start or t_send - t_rx > self.deadline_s):
             self.stats.deadline_misses += 1
         if self.config.record or self.sink is not None:
@@ -995,6 +1175,9 @@ class ControllerNode:
         s.drive_state = DriveState(self.drive_state).name if self.drive_state is not None else "UNKNOWN"
         s.rx = self.rx.counters.as_dict()
         s.host_rx = self.rx_host.counters.as_dict()
+        if self.refstream is not None:
+            rs = self.refstream
+            s.ref_late, s.ref_bad_part, s.ref_stops, s.ref_mode = rs.late, rs.bad_part, rs.stops, rs.mode.name
         s.params = self.params.stats.as_dict()
         s.param_signature = self.params.stats.signature
         s.loop_period = self._periods.stats().as_dict()

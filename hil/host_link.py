@@ -94,6 +94,7 @@ class HostLink:
         self.retries_used = 0
         self._next_session_s = 0.0
         self._heard_s = -1e300  # when the controller's last accepted frame came
+        self.got_frame = False  # the last _poll read a frame (any)
 
     # --- frames -------------------------------------------------------------------------
 
@@ -118,6 +119,7 @@ class HostLink:
         if self.connected:
             timeout_s = min(timeout_s, self._next_session_s - now)
         msg = self.bus.recv(timeout=max(timeout_s, 0.0))
+        self.got_frame = msg is not None
         if msg is None or msg.arbitration_id not in self._ids or msg.is_extended_id:
             return None
         res = self.rx.classify(
@@ -134,7 +136,12 @@ class HostLink:
             self.status = m
         elif isinstance(m, ParamResponse):
             return m
+        elif m is not None:
+            self._on_message(m)
         return None
+
+    def _on_message(self, m: object) -> None:
+        """Another accepted host-link message (the state stream: hil.host_node)."""
 
     # --- the link -----------------------------------------------------------------------
 

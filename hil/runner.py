@@ -50,11 +50,13 @@ from hil.bus import (
 from hil.controller_node import (
     CONTROLLER_COLUMNS,
     CONTROLLER_KINDS,
+    REFERENCES,
     ControllerNode,
     ControllerNodeConfig,
     make_node_controller,
 )
 from hil.host_link import HostLink, PushResult
+from hil.host_node import HostNode
 from hil.plant_node import PLANT_COLUMNS, PlantNode, PlantNodeConfig, drive_voltage_from_mv
 from hil.runlog import LOG_NAME, BusRecorder, TrajectoryLog, write_summary
 from hil.timing import RealtimePolicy, RealtimeReport, gc_frozen, realtime_section
@@ -105,6 +107,9 @@ class HilRunConfig:
     # write the run as MCAP (ROS 2 messages: odometry, reference, wheels, ESO, diagnostics, the
     # bus log's frames; hil.mcaplog) to this path after the run
     mcap: Path | None = None
+    # where the controller's reference comes from: "scenario" (computed in the controller node,
+    # as in-process) or "host" (a third node streams it over the bus: hil.host_node)
+    reference: str = "scenario"
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -121,6 +126,12 @@ class HilRunConfig:
             raise ConfigError("drive", self.drive, f"one of {', '.join(DRIVES)}")
         if self.mcap is not None and self.out_dir is None:
             raise ConfigError("mcap", str(self.mcap), "with an output directory (the run's bus log goes into it)")
+        if self.reference not in REFERENCES:
+            raise ConfigError("reference", self.reference, f"one of {', '.join(REFERENCES)}")
+        if self.reference == "host" and self.controller not in REF_HOST_CONTROLLERS:
+            raise ConfigError("reference", self.controller,
+                              f"host with a fixed-point controller: {', '.join(REF_HOST_CONTROLLERS)} (the host sends "
+                              "the reference in its Q formats)")
         if self.push_gains and self.controller not in PARAM_CONTROLLERS:
             raise ConfigError("push_gains", self.controller,
                               f"a controller with a parameter set: {', '.join(PARAM_CONTROLLERS)}")
@@ -135,6 +146,9 @@ RUN_CONTROLLERS: tuple[str, ...] = (*CONTROLLER_KINDS, "c-node")
 
 # the controllers with the board's parameter set (the float ones have none to push)
 PARAM_CONTROLLERS: tuple[str, ...] = ("fixed", "c", "c-node")
+# the controllers that take the reference from a host (its words are the fixed-point ones;
+# the C node has no reference stream yet)
+REF_HOST_CONTROLLERS: tuple[str, ...] = ("fixed", "c")
 
 
 def factory_config() -> FixedConfig:
@@ -166,6 +180,7 @@ class NodeRecords:
     # command-to-feedback latencies [s] when the controller ran in this process, for plots
     latency_s: np.ndarray | None = None
     push: PushResult | None = None  # push_gains: what the host did on the host link
+    host: dict[str, Any] | None = None  # reference host: what the host node sent and heard
 
 
 # --- the in-process reference ---------------------------------------------------------
@@ -303,12 +318,15 @@ def _run_threads(
             ControllerNodeConfig(
                 mode=cfg.mode, n_steps=n_steps, feedback_timeout_s=timeouts.feedback_timeout_s,
                 safe_stop_after_s=timeouts.safe_stop_after_s, node_id=cfg.node_id, await_params=cfg.push_gains,
+                reference=cfg.reference, await_reference=True if cfg.reference == "host" else None,
             ),
             sink=sinks[1] if sinks else None,
         )
         plant_stop = threading.Event()
         errors: list[BaseException] = []
         pushed: list[PushResult] = []
+        hosted: list[dict[str, Any]] = []
+        host_stop = threading.Event()
 
         def guarded(fn: Callable[[], object]) -> Callable[[], None]:
             def body() -> None:
@@ -324,7 +342,12 @@ def _run_threads(
         t_plant.start()
         t_ctrl.start()
         t_host: threading.Thread | None = None
-        if cfg.push_gains:
+        if cfg.reference == "host":
+            t_host = threading.Thread(target=guarded(lambda: hosted.append(run_reference_host(
+                scenario, n_steps=n_steps, node_id=cfg.node_id, interface="virtual", virtual_channel=vchannel,
+                push=cfg.push_gains, stop=host_stop, pushed=pushed))), name="hil-host", daemon=True)
+            t_host.start()
+        elif cfg.push_gains:
             t_host = threading.Thread(target=guarded(lambda: pushed.append(push_scenario_gains(
                 scenario, node_id=cfg.node_id, interface="virtual", virtual_channel=vchannel))),
                 name="hil-host", daemon=True)
@@ -339,6 +362,7 @@ def _run_threads(
             t_ctrl.join(timeout=5.0)
             time.sleep(0.02)  # let the drive answer the DISABLE before it stops
             plant_stop.set()
+            host_stop.set()
             t_plant.join(timeout=5.0)
             if t_host is not None:
                 t_host.join(timeout=5.0)
@@ -349,7 +373,7 @@ def _run_threads(
             plant_stats=plant.stats.as_dict(), controller_stats=ctrl.stats.as_dict(),
             # the node keeps its raw latency samples in its EchoLatencyTracker (hil.timing)
             latency_s=np.asarray(list(ctrl._latency.latencies_s), dtype=float),
-            push=pushed[0] if pushed else None,
+            push=pushed[0] if pushed else None, host=hosted[0] if hosted else None,
         )
     finally:
         for sink in sinks:
@@ -389,6 +413,46 @@ def push_scenario_gains(
         link = HostLink(bus, node_id=node_id)
         link.connect(timeout_s=timeout_s)
         return link.push(words)
+    finally:
+        bus.shutdown()
+
+
+def reference_samples(scenario: Scenario, n_steps: int) -> list[Any]:
+    """The scenario's reference at every outer tick of an n_steps run (and one beyond): the
+    in-process reference's samples at k = j N, the ones its controller reads."""
+    n = scenario.rates.inner_hz // scenario.rates.outer_hz
+    n_outer = n_steps // n + 2
+    return build_reference(scenario, n_outer * n).samples()[::n]
+
+
+def run_reference_host(
+    scenario: Scenario, *, n_steps: int, node_id: int, interface: str, stop: threading.Event,
+    channel: str | None = None, virtual_channel: str | None = None, bitrate: int | None = None,
+    options: dict[str, Any] | None = None, push: bool = False, pushed: list[PushResult] | None = None,
+    timeout_s: float = 60.0,
+) -> dict[str, Any]:
+    """The third node of `--reference host`: connects to the controller's host link, pushes
+    the scenario's gains first when asked, then streams the scenario's reference (one sample
+    per outer tick, from outer tick 0) ahead of the controller until `stop`. Returns what it
+    sent and heard (the summary's `reference_host`)."""
+    bus, _ = open_bus(interface, channel, bitrate=bitrate, options=options or {},
+                      virtual_channel=virtual_channel or "", can_filters=host_filters(node_id))
+    try:
+        host = HostNode(bus, scenario, node_id=node_id)
+        host.connect(timeout_s=timeout_s)
+        if push:
+            from firmware.fixed_controller import fixed_config
+            from firmware_model.params import config_to_words
+
+            res = host.push(config_to_words(fixed_config(scenario)))
+            if pushed is not None:
+                pushed.append(res)
+        host.follow(reference_samples(scenario, n_steps), start_outer=0)
+        while not stop.is_set():
+            host.poll(0.005)
+        st = host.state
+        return {**host.diagnostics(), "last_outer_index": None if st is None else st.outer_index,
+                "stream_done": host.stream_done}
     finally:
         bus.shutdown()
 
@@ -443,6 +507,7 @@ def _run_processes(
             # the drive is a process starting at the same time (Python under QEMU: seconds)
             "--startup-timeout", "120",
             *(["--factory-params", "--await-params"] if cfg.push_gains else []),
+            *(["--reference", "host"] if cfg.reference == "host" else []),
         ],
     )
     if cfg.controller == "c-node":
@@ -460,17 +525,26 @@ def _run_processes(
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     logs = [open(out_dir / f"{r}.stderr.log", "w", encoding="utf-8") for r in ("plant", "controller")]
     pushed: list[PushResult] = []
+    hosted: list[dict[str, Any]] = []
+    host_stop = threading.Event()
+    t_host: threading.Thread | None = None
     push_errors: list[BaseException] = []
     plant_p = subprocess.Popen(plant_cmd, stdout=subprocess.DEVNULL, stderr=logs[0], env=env)
     ctrl_p: subprocess.Popen[bytes] | None = None
     try:
         ctrl_p = subprocess.Popen(ctrl_cmd, stdout=subprocess.DEVNULL, stderr=logs[1], env=env)
-        if cfg.push_gains:
+        if cfg.push_gains or cfg.reference == "host":
             def host() -> None:
                 try:
-                    pushed.append(push_scenario_gains(
-                        scenario, node_id=cfg.node_id, interface=spec.interface, channel=spec.channel,
-                        bitrate=spec.bitrate, options=dict(spec.options), timeout_s=120.0))
+                    if cfg.reference == "host":
+                        hosted.append(run_reference_host(
+                            scenario, n_steps=n_steps, node_id=cfg.node_id, interface=spec.interface,
+                            channel=spec.channel, bitrate=spec.bitrate, options=dict(spec.options),
+                            push=cfg.push_gains, stop=host_stop, pushed=pushed, timeout_s=120.0))
+                    else:
+                        pushed.append(push_scenario_gains(
+                            scenario, node_id=cfg.node_id, interface=spec.interface, channel=spec.channel,
+                            bitrate=spec.bitrate, options=dict(spec.options), timeout_s=120.0))
                 except BaseException as exc:  # reported after the run: the controller times out
                     push_errors.append(exc)
             t_host = threading.Thread(target=host, name="hil-host", daemon=True)
@@ -489,6 +563,9 @@ def _run_processes(
             plant_p.send_signal(signal.SIGTERM)
             plant_p.wait(timeout=10.0)
     finally:
+        host_stop.set()
+        if t_host is not None:
+            t_host.join(timeout=5.0)
         for p in (ctrl_p, plant_p):
             if p is not None and p.poll() is None:
                 p.kill()
@@ -521,7 +598,7 @@ def _run_processes(
     else:
         ca, cs = load("controller")
     return NodeRecords(plant=pa, controller=ca, plant_stats=ps, controller_stats=cs,
-                       push=pushed[0] if pushed else None)
+                       push=pushed[0] if pushed else None, host=hosted[0] if hosted else None)
 
 
 # --- the run --------------------------------------------------------------------------
@@ -719,6 +796,8 @@ def run_hil(cfg: HilRunConfig, *, progress: ProgressFn | None = None, stop: thre
     summary["gains_pushed"] = rec.push is not None
     summary["param_push"] = rec.push.as_dict() if rec.push is not None else None
     summary["param_signature"] = cs.get("param_signature")
+    summary["reference"] = cfg.reference
+    summary["reference_host"] = rec.host
     from sim.feasibility import analyse, limit_warnings, run_warnings
 
     summary["warnings"] = (

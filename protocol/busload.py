@@ -80,6 +80,21 @@ def protocol_streams(*, inner_hz: float = 1000.0, heartbeat_hz: float = 10.0) ->
     )
 
 
+REF_FRAMES_PER_TICK = 5  # RefSample: one frame per word of a sample, every outer tick
+STATE_FRAMES_PER_TICK = 4  # StatePose, StateHeading, StateWheels, StateEso
+HOST_SLOW_FRAMES = 3  # HostSession, ControllerHostSession, ControllerStatus at the heartbeat rate
+
+
+def host_streams(*, outer_hz: float = 100.0, heartbeat_hz: float = 10.0) -> tuple[Stream, ...]:
+    """The host link with everything on: the reference stream (trajectory mode: RefSample, the
+    larger of the two modes), the state stream, and the link's heartbeat-rate frames."""
+    return (
+        Stream(name="RefSample", rate_hz=REF_FRAMES_PER_TICK * outer_hz),
+        Stream(name="State*", rate_hz=STATE_FRAMES_PER_TICK * outer_hz),
+        Stream(name="HostSession+ControllerHostSession+ControllerStatus", rate_hz=HOST_SLOW_FRAMES * heartbeat_hz),
+    )
+
+
 @dataclass(frozen=True, kw_only=True)
 class BusLoad:
     bitrate_bps: int

@@ -22,11 +22,13 @@ from 0 when its pair began), also its E2E counter. DriveStatus, DriveDiagnostics
 ControllerHeartbeat: 8 bit. DriveSession / ControllerSession announce the sessions; their
 8-bit counter is not checked and their CRC takes n = 0 (protocol.e2e).
 
-The host link (a host tool or planner <-> the controller, same node_id, cmd_ids 0x0D-0x11;
+The host link (a host tool or planner <-> the controller, same node_id, cmd_ids 0x0D-0x17;
 the drive takes none of them) has the same rules with its own pair (controller S, host S):
 HostSession / ControllerHostSession announce them, ParamRequest / ParamResponse (4-bit
 counters: one request in flight, answered before the next) are the parameter service,
-ControllerStatus (8 bit) carries the active parameter set's signature.
+ControllerStatus (8 bit) carries the active parameter set's signature; RefSample and
+VelocitySetpoint are the reference stream, StatePose / StateHeading / StateWheels /
+StateEso the state stream (8-bit counters; firmware_model.refstream is the controller side).
 
 Messages are NamedTuples of raw integers (the DBC's raw values): voltages in mV, counts
 as uint16 (wrapping). `encode_*` seals (computes the CRC with the freshness value `fv` =
@@ -80,6 +82,13 @@ class CmdId(IntEnum):
     PARAM_REQUEST = 0x0F  # read / stage / commit a parameter word (like ODrive's Read/Write_Param)
     PARAM_RESPONSE = 0x10  # the controller's answer to each request
     CONTROLLER_STATUS = 0x11  # the controller's state and its active parameter set's signature
+    # the reference stream (host -> controller) and the state stream (controller -> host)
+    REF_SAMPLE = 0x12  # one part of an outer tick's reference sample (five parts a sample)
+    VELOCITY_SETPOINT = 0x13  # velocity mode: (v, w) as cmd_vel
+    STATE_POSE = 0x14  # the odometry pose (x, y) of the COM point
+    STATE_HEADING = 0x15  # heading, the outer tick it belongs to, mode and flags
+    STATE_WHEELS = 0x16  # both wheels' counts and the missing-sample count
+    STATE_ESO = 0x17  # the ESO's disturbance estimates
 
 
 COUNTER_BITS: dict[int, int] = {
@@ -98,6 +107,12 @@ COUNTER_BITS: dict[int, int] = {
     CmdId.PARAM_REQUEST: 4,
     CmdId.PARAM_RESPONSE: 4,
     CmdId.CONTROLLER_STATUS: 8,
+    CmdId.REF_SAMPLE: 8,
+    CmdId.VELOCITY_SETPOINT: 8,
+    CmdId.STATE_POSE: 8,
+    CmdId.STATE_HEADING: 8,
+    CmdId.STATE_WHEELS: 8,
+    CmdId.STATE_ESO: 8,
 }
 # the session announce frames (counter, protocol_version, session; CRC with n = 0)
 SESSION_CMDS: frozenset[int] = frozenset(
@@ -351,10 +366,88 @@ class ControllerStatus(NamedTuple):
     param_signature: int  # uint32: CRC-32 of the active parameter words (0: no parameter set)
 
 
+class RefPart(IntEnum):
+    """RefSample.part: which word of the sample the frame carries (the controller's Q formats)."""
+
+    X_R = 0  # Q11.20 m
+    Y_R = 1  # Q11.20 m
+    TH_R = 2  # BAM32 (one turn = 2^32), sent as the int32 of the same bits
+    V_R = 3  # Q7.24 m/s
+    W_R = 4  # Q7.24 rad/s
+
+
+REF_PARTS = len(RefPart)  # five frames a sample
+REF_STAMP_BITS = 5  # RefSample.stamp: the outer tick index mod 32
+
+
+class RefMode(IntEnum):
+    """StateHeading.mode: where the controller's reference comes from."""
+
+    IDLE = 0  # no reference yet: the robot holds its pose
+    TRAJECTORY = 1  # RefSample stream
+    VELOCITY = 2  # VelocitySetpoint stream
+    STOPPING = 3  # a stream timed out or the host asked for 0: decelerating to rest
+
+
+class RefSample(NamedTuple):
+    """Host -> controller, outer rate x 5: one word of the reference sample for outer tick
+    `stamp` (mod 32); the five parts of one stamp make the sample."""
+
+    counter: int
+    part: int  # RefPart, 0..7 (5..7 refused)
+    stamp: int  # 0..31: the outer tick index mod 32
+    value: int  # int32: the word in the part's Q format
+
+
+class VelocitySetpoint(NamedTuple):
+    """Host -> controller (>= 10 Hz while in velocity mode): body velocity setpoint."""
+
+    counter: int
+    v_mmps: int  # int16, mm/s
+    w_mradps: int  # int16, mrad/s
+
+
+class StatePose(NamedTuple):
+    """Controller -> host, every outer tick while a host is known: the odometry COM pose."""
+
+    counter: int
+    x_mm: int  # int20, mm (saturated at +/-524.287 m)
+    y_mm: int  # int20, mm
+
+
+class StateHeading(NamedTuple):
+    """Controller -> host, with StatePose (same counter)."""
+
+    counter: int
+    theta_bam16: int  # uint16: the heading, one turn = 65536
+    outer_index: int  # uint16: the controller's outer tick index mod 65536 (0 at tick 0)
+    mode: int  # RefMode
+    saturated: int  # 1: a voltage or state saturated in the last outer period
+    extrapolated: int  # 1: this outer tick's sample was missing (extrapolated)
+
+
+class StateWheels(NamedTuple):
+    """Controller -> host, with StatePose: both wheels' counts (as EncoderFeedback's)."""
+
+    counter: int
+    enc_r: int  # uint16
+    enc_l: int  # uint16
+    ref_missing: int  # uint8: missing samples since tick 0, mod 256
+
+
+class StateEso(NamedTuple):
+    """Controller -> host, with StatePose: the ESO's disturbance estimates."""
+
+    counter: int
+    f0hat_v_mmps2: int  # int16, mm/s^2 (saturated)
+    f0hat_w_mradps2: int  # int16, mrad/s^2 (saturated)
+
+
 Message = (
     WheelVoltageCmd | EncoderFeedback | DriveStatus | DriveDiagnostics | ControllerHeartbeat | DriveControl
     | DriveSession | ControllerSession | DriveIdentity | DriveConstants | HostSession | ControllerHostSession
-    | ParamRequest | ParamResponse | ControllerStatus
+    | ParamRequest | ParamResponse | ControllerStatus | RefSample | VelocitySetpoint | StatePose | StateHeading
+    | StateWheels | StateEso
 )
 # (n, sender session, receiver session as the sender knows it): the freshness value
 Freshness = tuple[int, int, int]
@@ -410,6 +503,16 @@ LAYOUTS: dict[int, Layout] = {
         ("counter", 16, 8, False), ("state", 24, 3, False), ("cfg_err", 27, 5, False),
         ("param_signature", 32, 32, False),
     ),
+    CmdId.REF_SAMPLE: (("counter", 16, 8, False), ("part", 24, 3, False), ("stamp", 27, 5, False), ("value", 32, 32, True)),
+    CmdId.VELOCITY_SETPOINT: (("counter", 16, 8, False), ("v_mmps", 32, 16, True), ("w_mradps", 48, 16, True)),
+    CmdId.STATE_POSE: (("counter", 16, 8, False), ("x_mm", 24, 20, True), ("y_mm", 44, 20, True)),
+    CmdId.STATE_HEADING: (
+        ("counter", 16, 8, False), ("theta_bam16", 24, 16, False), ("outer_index", 40, 16, False),
+        ("mode", 56, 2, False), ("saturated", 58, 1, False), ("extrapolated", 59, 1, False),
+    ),
+    CmdId.STATE_WHEELS: (("counter", 16, 8, False), ("enc_r", 24, 16, False), ("enc_l", 40, 16, False),
+                         ("ref_missing", 56, 8, False)),
+    CmdId.STATE_ESO: (("counter", 16, 8, False), ("f0hat_v_mmps2", 24, 16, True), ("f0hat_w_mradps2", 40, 16, True)),
 }
 
 
@@ -604,6 +707,30 @@ def encode_controller_status(
     return _pack("ControllerStatus", CmdId.CONTROLLER_STATUS, msg, node_id, fv)
 
 
+def encode_ref_sample(msg: RefSample, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> bytes:
+    return _pack("RefSample", CmdId.REF_SAMPLE, msg, node_id, fv)
+
+
+def encode_velocity_setpoint(msg: VelocitySetpoint, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> bytes:
+    return _pack("VelocitySetpoint", CmdId.VELOCITY_SETPOINT, msg, node_id, fv)
+
+
+def encode_state_pose(msg: StatePose, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> bytes:
+    return _pack("StatePose", CmdId.STATE_POSE, msg, node_id, fv)
+
+
+def encode_state_heading(msg: StateHeading, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> bytes:
+    return _pack("StateHeading", CmdId.STATE_HEADING, msg, node_id, fv)
+
+
+def encode_state_wheels(msg: StateWheels, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> bytes:
+    return _pack("StateWheels", CmdId.STATE_WHEELS, msg, node_id, fv)
+
+
+def encode_state_eso(msg: StateEso, *, node_id: int = DEFAULT_NODE_ID, fv: Freshness | None = None) -> bytes:
+    return _pack("StateEso", CmdId.STATE_ESO, msg, node_id, fv)
+
+
 # --- decode (unpack only) ------------------------------------------------------------
 
 
@@ -677,6 +804,30 @@ def decode_controller_status(data: FrameData) -> ControllerStatus:
     return ControllerStatus(*_unpack(CmdId.CONTROLLER_STATUS, data))
 
 
+def decode_ref_sample(data: FrameData) -> RefSample:
+    return RefSample(*_unpack(CmdId.REF_SAMPLE, data))
+
+
+def decode_velocity_setpoint(data: FrameData) -> VelocitySetpoint:
+    return VelocitySetpoint(*_unpack(CmdId.VELOCITY_SETPOINT, data))
+
+
+def decode_state_pose(data: FrameData) -> StatePose:
+    return StatePose(*_unpack(CmdId.STATE_POSE, data))
+
+
+def decode_state_heading(data: FrameData) -> StateHeading:
+    return StateHeading(*_unpack(CmdId.STATE_HEADING, data))
+
+
+def decode_state_wheels(data: FrameData) -> StateWheels:
+    return StateWheels(*_unpack(CmdId.STATE_WHEELS, data))
+
+
+def decode_state_eso(data: FrameData) -> StateEso:
+    return StateEso(*_unpack(CmdId.STATE_ESO, data))
+
+
 class MessageSpec(NamedTuple):
     """What the rest of hil needs to know about one message, keyed by cmd_id."""
 
@@ -725,6 +876,12 @@ MESSAGE_SPECS: tuple[MessageSpec, ...] = (
           decode_param_response),
     _spec(CmdId.CONTROLLER_STATUS, "ControllerStatus", "Controller", "Host", ControllerStatus,
           encode_controller_status, decode_controller_status),
+    _spec(CmdId.REF_SAMPLE, "RefSample", "Host", "Controller", RefSample, encode_ref_sample, decode_ref_sample),
+    _spec(CmdId.VELOCITY_SETPOINT, "VelocitySetpoint", "Host", "Controller", VelocitySetpoint, encode_velocity_setpoint, decode_velocity_setpoint),
+    _spec(CmdId.STATE_POSE, "StatePose", "Controller", "Host", StatePose, encode_state_pose, decode_state_pose),
+    _spec(CmdId.STATE_HEADING, "StateHeading", "Controller", "Host", StateHeading, encode_state_heading, decode_state_heading),
+    _spec(CmdId.STATE_WHEELS, "StateWheels", "Controller", "Host", StateWheels, encode_state_wheels, decode_state_wheels),
+    _spec(CmdId.STATE_ESO, "StateEso", "Controller", "Host", StateEso, encode_state_eso, decode_state_eso),
 )
 SPEC_BY_CMD: dict[int, MessageSpec] = {s.cmd_id: s for s in MESSAGE_SPECS}
 SPEC_BY_TYPE: dict[type, MessageSpec] = {s.type: s for s in MESSAGE_SPECS}

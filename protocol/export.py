@@ -21,7 +21,16 @@ from cantools.database.can.c_source import generate as generate_c_source
 from common.errors import ConfigError
 from protocol import DBC_PATH
 from protocol.bittiming import BIT_TIMING_HEADER_NAME, bit_timing_header
-from protocol.busload import BITRATES_BPS, IDENTITY_EVERY, SLOW_FRAMES, busload_table, frame_bits
+from protocol.busload import (
+    BITRATES_BPS,
+    IDENTITY_EVERY,
+    SLOW_FRAMES,
+    bus_load,
+    busload_table,
+    frame_bits,
+    host_streams,
+    protocol_streams,
+)
 from protocol.c_e2e import E2E_HEADER_NAME, E2E_SOURCE_NAME, e2e_header, e2e_source
 from protocol.codec import (
     DEFAULT_NODE_ID,
@@ -908,7 +917,8 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     add(
         "- **Host link**: a host on the controller's bus (a tool such as `ddmr params`, a planner) and "
         "the controller exchange HostSession, ControllerHostSession, ParamRequest, ParamResponse and "
-        "ControllerStatus on the robot's node ID (cmd_ids 0x0D-0x11); the drive takes none of them. "
+        "ControllerStatus, and the reference and state streams (*Reference and state streams*), on the robot's "
+        "node ID (cmd_ids 0x0D-0x17); the drive takes none of them. "
         "Every rule of *E2E protection* and *Versions and sessions* holds on it with its own pair "
         "(the controller's session, the host's): HostSession and ControllerHostSession are its session "
         "frames (the controller's S is the one its ControllerSession carries, so a controller reboot or "
@@ -952,6 +962,77 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "and each parameter operation two frames (*Bus load* below is the drive link's)."
     )
     add("")
+    add("## Reference and state streams")
+    add("")
+    add(
+        "- **Who**: a host on the host link (a planner, `ddmr ros`, `ddmr hil run --reference host`) gives the "
+        "controller its reference; the controller reports its state. Every rule of the host link holds: "
+        "nothing goes either way before both sessions are known, every frame is E2E-protected with the "
+        "host-link pair. A controller that takes its reference from the host enables the drive only once "
+        "the host's stream began (the first complete sample or velocity setpoint: the run's time starts "
+        "with the host's), or, set to, holds its start pose enabled until then; a controller running its "
+        "own reference counts and drops these frames."
+    )
+    add(
+        f"- **Trajectory mode** (RefSample, cmd 0x12): for each outer tick j ({fig.outer_hz} Hz; tick 0 is the "
+        "controller's tick 0) five frames carry the sample's words in the controller's own formats: part 0 "
+        "x_r, 1 y_r (Q11.20 m), 2 th_r (BAM32, one turn = 2^32), 3 v_r (Q7.24 m/s), 4 w_r (Q7.24 rad/s), all "
+        "with `stamp` = j mod 32. The controller files a part under the tick in [j_next - 16, j_next + 15] "
+        "its stamp names (j_next: its next outer tick); a part for a tick already past is late: dropped and "
+        "counted. At outer tick j it takes sample j as sent when all five parts are in. A host that sends "
+        "the words the in-process reference computes therefore gives the in-process run bit for bit. The "
+        "reference host streams 8 ticks ahead of the outer tick the state stream reports (at most 15)."
+    )
+    add(
+        "- **Late, early, missing**: early (up to 15 ticks ahead) is normal; a part more than 16 ticks "
+        "ahead wraps to a past stamp and is dropped as late. A sample not complete at its tick is missing: "
+        "the reference robot moves on for one outer period at its last (v_r, w_r) (forward Euler of the "
+        "reference robot's kinematics, the same d and alpha), counted (`ref_missing`, StateWheels) and "
+        "flagged (StateHeading `extrapolated`). After 10 missing in a row (100 ms at 100 Hz) the stream "
+        "has timed out: STOPPING. A lockstep controller waits up to 2 s for a sample of a stream in "
+        "progress before counting it missing."
+    )
+    add(
+        "- **Velocity mode** (VelocitySetpoint, cmd 0x13, as `cmd_vel`): v in mm/s and w in mrad/s "
+        "(int16 each). The controller integrates its own reference robot from its current reference: "
+        "each outer tick the pose moves one period at the current (v_r, w_r), then (v_r, w_r) move "
+        "towards the setpoint by at most 1.0 m/s^2 and 2.0 rad/s^2 (the controller's own limits; a host "
+        "applies its tighter ones before sending). No setpoint for 500 ms (50 outer ticks): the setpoint "
+        "becomes 0 (STOPPING); a setpoint of (0, 0) is a stop as well. A host repeats the setpoint every "
+        "50 ms. A RefSample stream and a "
+        "VelocitySetpoint stream replace each other: the last to arrive wins."
+    )
+    add(
+        "- **Controlled stop** (STOPPING): the velocity ramp towards (0, 0) along the current path, "
+        "tracked by the controller like any reference (not a brake: the drive stays enabled, the "
+        "estimator and the sliding-mode loop keep the robot on its reference while it slows); IDLE once "
+        "both are 0. IDLE holds the reference pose (at start: the robot's start pose)."
+    )
+    add(
+        "- **State stream** (cmds 0x14-0x17), every outer tick once a host is known: StatePose (x, y of the "
+        "COM point by odometry, mm, int20), StateHeading (heading BAM16, the outer tick index mod 65536, the "
+        "mode, saturation and extrapolation flags), StateWheels (both 16-bit wheel counts as EncoderFeedback "
+        "carries them, missing samples mod 256), StateEso (the ESO's disturbance estimates, mm/s^2 and "
+        "mrad/s^2). The four frames of one tick carry the same counter; a host pairs them by it and derives "
+        "wheel speeds from the count change between two states."
+    )
+    host_rows = []
+    for br in (500_000, 1_000_000):
+        drive = bus_load(protocol_streams(inner_hz=fig.inner_hz, heartbeat_hz=p.status_hz), bitrate_bps=br)
+        both = bus_load((*protocol_streams(inner_hz=fig.inner_hz, heartbeat_hz=p.status_hz),
+                         *host_streams(outer_hz=fig.outer_hz, heartbeat_hz=p.status_hz)), bitrate_bps=br)
+        host_rows.append((br, drive, both))
+    add(
+        f"- **Load with everything on** (the drive link at {fig.inner_hz} Hz, the reference stream, the state "
+        f"stream and the host link's {p.status_hz} Hz frames; `protocol.busload.host_streams`):"
+    )
+    add("")
+    add("| bit rate | drive link alone, worst case | everything on, worst case | everything on, no stuffing | frames/s |")
+    add("|---|---|---|---|---|")
+    for br, drive, both in host_rows:
+        add(f"| {br // 1000} kbit/s | {100 * drive.worst_fraction:.1f} % | {100 * both.worst_fraction:.1f} % "
+            f"| {100 * both.nominal_fraction:.1f} % | {both.frames_per_s:,.0f} |")
+    add("")
     add("## Plausibility (above E2E)")
     add("")
     add(
@@ -982,6 +1063,9 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
     add(f"| session frame (DriveSession, ControllerSession) period | {1000 / p.status_hz:g} ms | both |")
     add(f"| host link: HostSession, ControllerHostSession, ControllerStatus period | {1000 / p.status_hz:g} ms | host, controller |")
     add("| host link: ParamResponse after its ParamRequest | at once (the next receive) | controller |")
+    add(f"| reference stream: RefSample (5 frames) / state stream (4 frames) | every outer tick ({1000 / fig.outer_hz:g} ms) | host / controller |")
+    add("| reference: missing samples in a row -> STOPPING | 10 outer ticks | controller |")
+    add("| velocity mode: no VelocitySetpoint -> STOPPING | 500 ms | controller |")
     add("| start-up: requests repeated until the state changes | 100 ms | controller |")
     add(f"| start-up timeout (no RUNNING) | {STARTUP_TIMEOUT_S:g} s | controller |")
     add("")

@@ -38,6 +38,12 @@ from protocol.codec import (
     HostSession,
     ParamRequest,
     ParamResponse,
+    RefSample,
+    StateEso,
+    StateHeading,
+    StatePose,
+    StateWheels,
+    VelocitySetpoint,
     WheelVoltageCmd,
     encode,
     wrap_diff,
@@ -98,6 +104,18 @@ def _genuine(name: str, k: int, rng: random.Random) -> Any:
         return ParamResponse(k % 16, 0, 0, k % 50, rng.randint(-(1 << 31), (1 << 31) - 1))
     if name == "ControllerStatus":
         return ControllerStatus(c8, 1, 0, rng.getrandbits(32))
+    if name == "RefSample":
+        return RefSample(c8, k % 5, k % 32, rng.randint(-(1 << 31), (1 << 31) - 1))
+    if name == "VelocitySetpoint":
+        return VelocitySetpoint(c8, rng.randint(-32768, 32767), rng.randint(-32768, 32767))
+    if name == "StatePose":
+        return StatePose(c8, rng.randint(-(1 << 19), (1 << 19) - 1), rng.randint(-(1 << 19), (1 << 19) - 1))
+    if name == "StateHeading":
+        return StateHeading(c8, rng.getrandbits(16), k & 0xFFFF, k % 4, k & 1, (k >> 1) & 1)
+    if name == "StateWheels":
+        return StateWheels(c8, rng.getrandbits(16), rng.getrandbits(16), k & 0xFF)
+    if name == "StateEso":
+        return StateEso(c8, rng.randint(-32768, 32767), rng.randint(-32768, 32767))
     if name != "DriveControl":
         raise ValueError(f"no genuine {name} frame: add it here")
     return DriveControl(c12, 1, k)

@@ -42,6 +42,6 @@ def test_the_crc_layer_agrees_with_the_monitor(spec: object) -> None:
 
 def test_crc_trials_accounting_covers_every_message() -> None:
     r = corruption_trials(1600, seed=2)
-    assert len(r.per_message_passed_crc) == len(MESSAGE_SPECS) == 15
+    assert len(r.per_message_passed_crc) == len(MESSAGE_SPECS) == 21
     assert r.applied_after_plausibility <= r.accepted_by_e2e <= r.passed_crc <= 1600
     assert sum(r.per_message_accepted.values()) == r.accepted_by_e2e

@@ -319,14 +319,15 @@ def test_crc_trials_count_each_layer() -> None:
     """The benchmark's accounting on a small run (the 10^5 run is `ddmr faults --crc-trials`)."""
     from hil.faults.crcbench import corruption_trials
 
-    r = corruption_trials(3000, seed=1)
-    # 15 messages in turn: 11 data messages (one candidate n), 4 session frames (two folds)
-    assert r.frames == 3000 and r.passed_crc_expected == pytest.approx((3000 * 11 / 15 + 3000 * 4 / 15 * 2) * 2.0**-16)
+    r = corruption_trials(3150, seed=1)
+    # 21 messages in turn, 150 each: 17 data messages (one candidate n), 4 session frames (two folds)
+    assert r.frames == 3150 and r.passed_crc_expected == pytest.approx((150 * 17 + 150 * 4 * 2) * 2.0**-16)
     assert r.applied_after_plausibility <= r.accepted_by_e2e <= r.passed_crc == sum(r.per_message_passed_crc.values())
     assert set(r.per_message_passed_crc) == {"WheelVoltageCmd", "EncoderFeedback", "DriveStatus", "DriveDiagnostics",
                                              "ControllerHeartbeat", "DriveControl", "DriveSession", "ControllerSession",
                                              "DriveIdentity", "DriveConstants", "HostSession", "ControllerHostSession",
-                                             "ParamRequest", "ParamResponse", "ControllerStatus"}
+                                             "ParamRequest", "ParamResponse", "ControllerStatus", "RefSample",
+                                             "VelocitySetpoint", "StatePose", "StateHeading", "StateWheels", "StateEso"}
 
 
 @pytest.mark.realtime

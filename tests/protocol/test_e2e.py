@@ -374,9 +374,10 @@ def test_role_receivers_accept_their_direction_only() -> None:
     assert E2EReceiver.for_controller().arbitration_ids == (0x021, 0x024, 0x025, 0x027, 0x028, 0x029)
     assert E2EReceiver.for_drive().arbitration_ids == (0x022, 0x023, 0x026, 0x02C)
     assert E2EReceiver.for_monitor(node_id=2).arbitration_ids == (0x041, 0x042, 0x043, 0x044, 0x045, 0x046, 0x047, 0x048, 0x049,
-                                                                  0x04C, 0x04D, 0x04E, 0x04F, 0x050, 0x051)
-    assert E2EReceiver.for_controller_host().arbitration_ids == (0x02D, 0x02F)
-    assert E2EReceiver.for_host().arbitration_ids == (0x02E, 0x030, 0x031)
+                                                                  0x04C, 0x04D, 0x04E, 0x04F, 0x050, 0x051, 0x052,
+                                                                  0x053, 0x054, 0x055, 0x056, 0x057)
+    assert E2EReceiver.for_controller_host().arbitration_ids == (0x02D, 0x02F, 0x032, 0x033)
+    assert E2EReceiver.for_host().arbitration_ids == (0x02E, 0x030, 0x031, 0x034, 0x035, 0x036, 0x037)
     with pytest.raises(ConfigError):
         E2EReceiver(cmd_ids=[0])
     with pytest.raises(ConfigError):

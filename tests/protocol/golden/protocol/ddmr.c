@@ -1479,6 +1479,563 @@ bool ddmr_controller_status_param_signature_is_in_range(uint32_t value)
     return (true);
 }
 
+int ddmr_ref_sample_pack(
+    uint8_t *dst_p,
+    const struct ddmr_ref_sample_t *src_p,
+    size_t size)
+{
+    uint32_t value;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_left_shift_u8(src_p->part, 0u, 0x07u);
+    dst_p[3] |= pack_left_shift_u8(src_p->stamp, 3u, 0xf8u);
+    value = (uint32_t)src_p->value;
+    dst_p[4] |= pack_left_shift_u32(value, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u32(value, 8u, 0xffu);
+    dst_p[6] |= pack_right_shift_u32(value, 16u, 0xffu);
+    dst_p[7] |= pack_right_shift_u32(value, 24u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_ref_sample_unpack(
+    struct ddmr_ref_sample_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    uint32_t value;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    dst_p->part = unpack_right_shift_u8(src_p[3], 0u, 0x07u);
+    dst_p->stamp = unpack_right_shift_u8(src_p[3], 3u, 0xf8u);
+    value = unpack_right_shift_u32(src_p[4], 0u, 0xffu);
+    value |= unpack_left_shift_u32(src_p[5], 8u, 0xffu);
+    value |= unpack_left_shift_u32(src_p[6], 16u, 0xffu);
+    value |= unpack_left_shift_u32(src_p[7], 24u, 0xffu);
+    dst_p->value = (int32_t)value;
+
+    return (0);
+}
+
+int ddmr_ref_sample_init(struct ddmr_ref_sample_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_ref_sample_t));
+
+    return 0;
+}
+
+bool ddmr_ref_sample_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_ref_sample_counter_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_ref_sample_part_is_in_range(uint8_t value)
+{
+    return (value <= 7u);
+}
+
+bool ddmr_ref_sample_stamp_is_in_range(uint8_t value)
+{
+    return (value <= 31u);
+}
+
+bool ddmr_ref_sample_value_is_in_range(int32_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+int ddmr_velocity_setpoint_pack(
+    uint8_t *dst_p,
+    const struct ddmr_velocity_setpoint_t *src_p,
+    size_t size)
+{
+    uint16_t v_mmps;
+    uint16_t w_mradps;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    v_mmps = (uint16_t)src_p->v_mmps;
+    dst_p[4] |= pack_left_shift_u16(v_mmps, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u16(v_mmps, 8u, 0xffu);
+    w_mradps = (uint16_t)src_p->w_mradps;
+    dst_p[6] |= pack_left_shift_u16(w_mradps, 0u, 0xffu);
+    dst_p[7] |= pack_right_shift_u16(w_mradps, 8u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_velocity_setpoint_unpack(
+    struct ddmr_velocity_setpoint_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    uint16_t v_mmps;
+    uint16_t w_mradps;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    v_mmps = unpack_right_shift_u16(src_p[4], 0u, 0xffu);
+    v_mmps |= unpack_left_shift_u16(src_p[5], 8u, 0xffu);
+    dst_p->v_mmps = (int16_t)v_mmps;
+    w_mradps = unpack_right_shift_u16(src_p[6], 0u, 0xffu);
+    w_mradps |= unpack_left_shift_u16(src_p[7], 8u, 0xffu);
+    dst_p->w_mradps = (int16_t)w_mradps;
+
+    return (0);
+}
+
+int ddmr_velocity_setpoint_init(struct ddmr_velocity_setpoint_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_velocity_setpoint_t));
+
+    return 0;
+}
+
+bool ddmr_velocity_setpoint_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_velocity_setpoint_counter_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_velocity_setpoint_v_mmps_is_in_range(int16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_velocity_setpoint_w_mradps_is_in_range(int16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+int ddmr_state_pose_pack(
+    uint8_t *dst_p,
+    const struct ddmr_state_pose_t *src_p,
+    size_t size)
+{
+    uint32_t x_mm;
+    uint32_t y_mm;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    x_mm = (uint32_t)src_p->x_mm;
+    dst_p[3] |= pack_left_shift_u32(x_mm, 0u, 0xffu);
+    dst_p[4] |= pack_right_shift_u32(x_mm, 8u, 0xffu);
+    dst_p[5] |= pack_right_shift_u32(x_mm, 16u, 0x0fu);
+    y_mm = (uint32_t)src_p->y_mm;
+    dst_p[5] |= pack_left_shift_u32(y_mm, 4u, 0xf0u);
+    dst_p[6] |= pack_right_shift_u32(y_mm, 4u, 0xffu);
+    dst_p[7] |= pack_right_shift_u32(y_mm, 12u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_state_pose_unpack(
+    struct ddmr_state_pose_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    uint32_t x_mm;
+    uint32_t y_mm;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    x_mm = unpack_right_shift_u32(src_p[3], 0u, 0xffu);
+    x_mm |= unpack_left_shift_u32(src_p[4], 8u, 0xffu);
+    x_mm |= unpack_left_shift_u32(src_p[5], 16u, 0x0fu);
+
+    if ((x_mm & (1u << 19)) != 0u) {
+        x_mm |= 0xfff00000u;
+    }
+
+    dst_p->x_mm = (int32_t)x_mm;
+    y_mm = unpack_right_shift_u32(src_p[5], 4u, 0xf0u);
+    y_mm |= unpack_left_shift_u32(src_p[6], 4u, 0xffu);
+    y_mm |= unpack_left_shift_u32(src_p[7], 12u, 0xffu);
+
+    if ((y_mm & (1u << 19)) != 0u) {
+        y_mm |= 0xfff00000u;
+    }
+
+    dst_p->y_mm = (int32_t)y_mm;
+
+    return (0);
+}
+
+int ddmr_state_pose_init(struct ddmr_state_pose_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_state_pose_t));
+
+    return 0;
+}
+
+bool ddmr_state_pose_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_state_pose_counter_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_state_pose_x_mm_is_in_range(int32_t value)
+{
+    return ((value >= -524288) && (value <= 524287));
+}
+
+bool ddmr_state_pose_y_mm_is_in_range(int32_t value)
+{
+    return ((value >= -524288) && (value <= 524287));
+}
+
+int ddmr_state_heading_pack(
+    uint8_t *dst_p,
+    const struct ddmr_state_heading_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_left_shift_u16(src_p->theta_bam16, 0u, 0xffu);
+    dst_p[4] |= pack_right_shift_u16(src_p->theta_bam16, 8u, 0xffu);
+    dst_p[5] |= pack_left_shift_u16(src_p->outer_index, 0u, 0xffu);
+    dst_p[6] |= pack_right_shift_u16(src_p->outer_index, 8u, 0xffu);
+    dst_p[7] |= pack_left_shift_u8(src_p->mode, 0u, 0x03u);
+    dst_p[7] |= pack_left_shift_u8(src_p->saturated, 2u, 0x04u);
+    dst_p[7] |= pack_left_shift_u8(src_p->extrapolated, 3u, 0x08u);
+
+    return (8);
+}
+
+int ddmr_state_heading_unpack(
+    struct ddmr_state_heading_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    dst_p->theta_bam16 = unpack_right_shift_u16(src_p[3], 0u, 0xffu);
+    dst_p->theta_bam16 |= unpack_left_shift_u16(src_p[4], 8u, 0xffu);
+    dst_p->outer_index = unpack_right_shift_u16(src_p[5], 0u, 0xffu);
+    dst_p->outer_index |= unpack_left_shift_u16(src_p[6], 8u, 0xffu);
+    dst_p->mode = unpack_right_shift_u8(src_p[7], 0u, 0x03u);
+    dst_p->saturated = unpack_right_shift_u8(src_p[7], 2u, 0x04u);
+    dst_p->extrapolated = unpack_right_shift_u8(src_p[7], 3u, 0x08u);
+
+    return (0);
+}
+
+int ddmr_state_heading_init(struct ddmr_state_heading_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_state_heading_t));
+
+    return 0;
+}
+
+bool ddmr_state_heading_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_state_heading_counter_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_state_heading_theta_bam16_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_state_heading_outer_index_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_state_heading_mode_is_in_range(uint8_t value)
+{
+    return (value <= 3u);
+}
+
+bool ddmr_state_heading_saturated_is_in_range(uint8_t value)
+{
+    return (value <= 1u);
+}
+
+bool ddmr_state_heading_extrapolated_is_in_range(uint8_t value)
+{
+    return (value <= 1u);
+}
+
+int ddmr_state_wheels_pack(
+    uint8_t *dst_p,
+    const struct ddmr_state_wheels_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    dst_p[3] |= pack_left_shift_u16(src_p->enc_r, 0u, 0xffu);
+    dst_p[4] |= pack_right_shift_u16(src_p->enc_r, 8u, 0xffu);
+    dst_p[5] |= pack_left_shift_u16(src_p->enc_l, 0u, 0xffu);
+    dst_p[6] |= pack_right_shift_u16(src_p->enc_l, 8u, 0xffu);
+    dst_p[7] |= pack_left_shift_u8(src_p->ref_missing, 0u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_state_wheels_unpack(
+    struct ddmr_state_wheels_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    dst_p->enc_r = unpack_right_shift_u16(src_p[3], 0u, 0xffu);
+    dst_p->enc_r |= unpack_left_shift_u16(src_p[4], 8u, 0xffu);
+    dst_p->enc_l = unpack_right_shift_u16(src_p[5], 0u, 0xffu);
+    dst_p->enc_l |= unpack_left_shift_u16(src_p[6], 8u, 0xffu);
+    dst_p->ref_missing = unpack_right_shift_u8(src_p[7], 0u, 0xffu);
+
+    return (0);
+}
+
+int ddmr_state_wheels_init(struct ddmr_state_wheels_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_state_wheels_t));
+
+    return 0;
+}
+
+bool ddmr_state_wheels_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_state_wheels_counter_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_state_wheels_enc_r_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_state_wheels_enc_l_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_state_wheels_ref_missing_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+int ddmr_state_eso_pack(
+    uint8_t *dst_p,
+    const struct ddmr_state_eso_t *src_p,
+    size_t size)
+{
+    uint16_t f0hat_v_mmps2;
+    uint16_t f0hat_w_mradps2;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->crc, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->crc, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u8(src_p->counter, 0u, 0xffu);
+    f0hat_v_mmps2 = (uint16_t)src_p->f0hat_v_mmps2;
+    dst_p[3] |= pack_left_shift_u16(f0hat_v_mmps2, 0u, 0xffu);
+    dst_p[4] |= pack_right_shift_u16(f0hat_v_mmps2, 8u, 0xffu);
+    f0hat_w_mradps2 = (uint16_t)src_p->f0hat_w_mradps2;
+    dst_p[5] |= pack_left_shift_u16(f0hat_w_mradps2, 0u, 0xffu);
+    dst_p[6] |= pack_right_shift_u16(f0hat_w_mradps2, 8u, 0xffu);
+
+    return (8);
+}
+
+int ddmr_state_eso_unpack(
+    struct ddmr_state_eso_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    uint16_t f0hat_v_mmps2;
+    uint16_t f0hat_w_mradps2;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->crc = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->crc |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->counter = unpack_right_shift_u8(src_p[2], 0u, 0xffu);
+    f0hat_v_mmps2 = unpack_right_shift_u16(src_p[3], 0u, 0xffu);
+    f0hat_v_mmps2 |= unpack_left_shift_u16(src_p[4], 8u, 0xffu);
+    dst_p->f0hat_v_mmps2 = (int16_t)f0hat_v_mmps2;
+    f0hat_w_mradps2 = unpack_right_shift_u16(src_p[5], 0u, 0xffu);
+    f0hat_w_mradps2 |= unpack_left_shift_u16(src_p[6], 8u, 0xffu);
+    dst_p->f0hat_w_mradps2 = (int16_t)f0hat_w_mradps2;
+
+    return (0);
+}
+
+int ddmr_state_eso_init(struct ddmr_state_eso_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct ddmr_state_eso_t));
+
+    return 0;
+}
+
+bool ddmr_state_eso_crc_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_state_eso_counter_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_state_eso_f0hat_v_mmps2_is_in_range(int16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool ddmr_state_eso_f0hat_w_mradps2_is_in_range(int16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
 /* Integer physical-unit helpers (ddmr protocol export). */
 
 int16_t ddmr_wheel_voltage_cmd_u_r_from_mv(int32_t value_mv)

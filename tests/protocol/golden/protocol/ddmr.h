@@ -60,6 +60,12 @@ extern "C" {
 #define DDMR_PARAM_REQUEST_FRAME_ID (0x2fu)
 #define DDMR_PARAM_RESPONSE_FRAME_ID (0x30u)
 #define DDMR_CONTROLLER_STATUS_FRAME_ID (0x31u)
+#define DDMR_REF_SAMPLE_FRAME_ID (0x32u)
+#define DDMR_VELOCITY_SETPOINT_FRAME_ID (0x33u)
+#define DDMR_STATE_POSE_FRAME_ID (0x34u)
+#define DDMR_STATE_HEADING_FRAME_ID (0x35u)
+#define DDMR_STATE_WHEELS_FRAME_ID (0x36u)
+#define DDMR_STATE_ESO_FRAME_ID (0x37u)
 
 /* Frame lengths in bytes. */
 #define DDMR_DRIVE_STATUS_LENGTH (8u)
@@ -77,6 +83,12 @@ extern "C" {
 #define DDMR_PARAM_REQUEST_LENGTH (8u)
 #define DDMR_PARAM_RESPONSE_LENGTH (8u)
 #define DDMR_CONTROLLER_STATUS_LENGTH (8u)
+#define DDMR_REF_SAMPLE_LENGTH (8u)
+#define DDMR_VELOCITY_SETPOINT_LENGTH (8u)
+#define DDMR_STATE_POSE_LENGTH (8u)
+#define DDMR_STATE_HEADING_LENGTH (8u)
+#define DDMR_STATE_WHEELS_LENGTH (8u)
+#define DDMR_STATE_ESO_LENGTH (8u)
 
 /* Extended or standard frame types. */
 #define DDMR_DRIVE_STATUS_IS_EXTENDED (0)
@@ -94,6 +106,12 @@ extern "C" {
 #define DDMR_PARAM_REQUEST_IS_EXTENDED (0)
 #define DDMR_PARAM_RESPONSE_IS_EXTENDED (0)
 #define DDMR_CONTROLLER_STATUS_IS_EXTENDED (0)
+#define DDMR_REF_SAMPLE_IS_EXTENDED (0)
+#define DDMR_VELOCITY_SETPOINT_IS_EXTENDED (0)
+#define DDMR_STATE_POSE_IS_EXTENDED (0)
+#define DDMR_STATE_HEADING_IS_EXTENDED (0)
+#define DDMR_STATE_WHEELS_IS_EXTENDED (0)
+#define DDMR_STATE_ESO_IS_EXTENDED (0)
 
 /* Frame cycle times in milliseconds. */
 #define DDMR_DRIVE_STATUS_CYCLE_TIME_MS (100u)
@@ -108,6 +126,12 @@ extern "C" {
 #define DDMR_HOST_SESSION_CYCLE_TIME_MS (100u)
 #define DDMR_CONTROLLER_HOST_SESSION_CYCLE_TIME_MS (100u)
 #define DDMR_CONTROLLER_STATUS_CYCLE_TIME_MS (100u)
+#define DDMR_REF_SAMPLE_CYCLE_TIME_MS (10u)
+#define DDMR_VELOCITY_SETPOINT_CYCLE_TIME_MS (100u)
+#define DDMR_STATE_POSE_CYCLE_TIME_MS (10u)
+#define DDMR_STATE_HEADING_CYCLE_TIME_MS (10u)
+#define DDMR_STATE_WHEELS_CYCLE_TIME_MS (10u)
+#define DDMR_STATE_ESO_CYCLE_TIME_MS (10u)
 
 /* Signal choices. */
 #define DDMR_DRIVE_STATUS_STATE_INIT_CHOICE (0u)
@@ -160,6 +184,17 @@ extern "C" {
 #define DDMR_CONTROLLER_STATUS_STATE_HOLD_CHOICE (2u)
 #define DDMR_CONTROLLER_STATUS_STATE_SAFE_STOP_CHOICE (3u)
 
+#define DDMR_REF_SAMPLE_PART_X_R_CHOICE (0u)
+#define DDMR_REF_SAMPLE_PART_Y_R_CHOICE (1u)
+#define DDMR_REF_SAMPLE_PART_TH_R_CHOICE (2u)
+#define DDMR_REF_SAMPLE_PART_V_R_CHOICE (3u)
+#define DDMR_REF_SAMPLE_PART_W_R_CHOICE (4u)
+
+#define DDMR_STATE_HEADING_MODE_IDLE_CHOICE (0u)
+#define DDMR_STATE_HEADING_MODE_TRAJECTORY_CHOICE (1u)
+#define DDMR_STATE_HEADING_MODE_VELOCITY_CHOICE (2u)
+#define DDMR_STATE_HEADING_MODE_STOPPING_CHOICE (3u)
+
 /* Frame Names. */
 #define DDMR_DRIVE_STATUS_NAME "DriveStatus"
 #define DDMR_DRIVE_CONTROL_NAME "DriveControl"
@@ -176,6 +211,12 @@ extern "C" {
 #define DDMR_PARAM_REQUEST_NAME "ParamRequest"
 #define DDMR_PARAM_RESPONSE_NAME "ParamResponse"
 #define DDMR_CONTROLLER_STATUS_NAME "ControllerStatus"
+#define DDMR_REF_SAMPLE_NAME "RefSample"
+#define DDMR_VELOCITY_SETPOINT_NAME "VelocitySetpoint"
+#define DDMR_STATE_POSE_NAME "StatePose"
+#define DDMR_STATE_HEADING_NAME "StateHeading"
+#define DDMR_STATE_WHEELS_NAME "StateWheels"
+#define DDMR_STATE_ESO_NAME "StateEso"
 
 /* Signal Names. */
 #define DDMR_DRIVE_STATUS_CRC_NAME "crc"
@@ -257,6 +298,35 @@ extern "C" {
 #define DDMR_CONTROLLER_STATUS_STATE_NAME "state"
 #define DDMR_CONTROLLER_STATUS_CFG_ERR_NAME "cfg_err"
 #define DDMR_CONTROLLER_STATUS_PARAM_SIGNATURE_NAME "param_signature"
+#define DDMR_REF_SAMPLE_CRC_NAME "crc"
+#define DDMR_REF_SAMPLE_COUNTER_NAME "counter"
+#define DDMR_REF_SAMPLE_PART_NAME "part"
+#define DDMR_REF_SAMPLE_STAMP_NAME "stamp"
+#define DDMR_REF_SAMPLE_VALUE_NAME "value"
+#define DDMR_VELOCITY_SETPOINT_CRC_NAME "crc"
+#define DDMR_VELOCITY_SETPOINT_COUNTER_NAME "counter"
+#define DDMR_VELOCITY_SETPOINT_V_MMPS_NAME "v_mmps"
+#define DDMR_VELOCITY_SETPOINT_W_MRADPS_NAME "w_mradps"
+#define DDMR_STATE_POSE_CRC_NAME "crc"
+#define DDMR_STATE_POSE_COUNTER_NAME "counter"
+#define DDMR_STATE_POSE_X_MM_NAME "x_mm"
+#define DDMR_STATE_POSE_Y_MM_NAME "y_mm"
+#define DDMR_STATE_HEADING_CRC_NAME "crc"
+#define DDMR_STATE_HEADING_COUNTER_NAME "counter"
+#define DDMR_STATE_HEADING_THETA_BAM16_NAME "theta_bam16"
+#define DDMR_STATE_HEADING_OUTER_INDEX_NAME "outer_index"
+#define DDMR_STATE_HEADING_MODE_NAME "mode"
+#define DDMR_STATE_HEADING_SATURATED_NAME "saturated"
+#define DDMR_STATE_HEADING_EXTRAPOLATED_NAME "extrapolated"
+#define DDMR_STATE_WHEELS_CRC_NAME "crc"
+#define DDMR_STATE_WHEELS_COUNTER_NAME "counter"
+#define DDMR_STATE_WHEELS_ENC_R_NAME "enc_r"
+#define DDMR_STATE_WHEELS_ENC_L_NAME "enc_l"
+#define DDMR_STATE_WHEELS_REF_MISSING_NAME "ref_missing"
+#define DDMR_STATE_ESO_CRC_NAME "crc"
+#define DDMR_STATE_ESO_COUNTER_NAME "counter"
+#define DDMR_STATE_ESO_F0HAT_V_MMPS2_NAME "f0hat_v_mmps2"
+#define DDMR_STATE_ESO_F0HAT_W_MRADPS2_NAME "f0hat_w_mradps2"
 
 /**
  * Signals in message DriveStatus.
@@ -1096,6 +1166,321 @@ struct ddmr_controller_status_t {
      * Offset: 0
      */
     uint32_t param_signature;
+};
+
+/**
+ * Signals in message RefSample.
+ *
+ * Reference stream (trajectory mode), five frames an outer tick: the sample for outer tick `stamp` (mod 32), one word a frame, in the controller's own formats, so a host sends exactly what the controller computes with. The controller takes a sample whose five parts arrived before its outer tick, at most 15 outer ticks early; a late or early part is dropped and counted; a missing sample is extrapolated from the last one, and after 10 missing in a row the controller stops the robot in a controlled ramp (StateHeading.mode STOPPING).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_ref_sample_t {
+    /**
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the host's session, the controller's session as the host knows it (4 bytes LE each), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * n mod 256: +1 per frame sent, from 0 when the host's session pair changes.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * 0 X_R (Q11.20 m), 1 Y_R (Q11.20 m), 2 TH_R (BAM32: one turn = 2^32, the int32 of the same bits), 3 V_R (Q7.24 m/s), 4 W_R (Q7.24 rad/s); 5-7 refused.
+     *
+     * Range: 0..7 (0..7 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t part;
+
+    /**
+     * The outer tick the sample is for, mod 32 (outer tick 0 = the controller's tick 0).
+     *
+     * Range: 0..31 (0..31 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t stamp;
+
+    /**
+     * The word, in the part's format.
+     *
+     * Range: -2147483648..2147483647 (-2147483648..2147483647 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    int32_t value;
+};
+
+/**
+ * Signals in message VelocitySetpoint.
+ *
+ * Velocity mode (as cmd_vel): the body velocity setpoint. The controller integrates its reference robot from it at the outer rate; without a fresh setpoint for 500 ms it ramps (v, w) to 0 (STOPPING).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_velocity_setpoint_t {
+    /**
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the host's session, the controller's session as the host knows it (4 bytes LE each), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * n mod 256: +1 per frame sent, from 0 when the host's session pair changes.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * Forward speed of the reference robot.
+     *
+     * Range: -32768..32767 (-32768..32767 mm/s)
+     * Scale: 1
+     * Offset: 0
+     */
+    int16_t v_mmps;
+
+    /**
+     * Yaw rate of the reference robot.
+     *
+     * Range: -32768..32767 (-32768..32767 mrad/s)
+     * Scale: 1
+     * Offset: 0
+     */
+    int16_t w_mradps;
+};
+
+/**
+ * Signals in message StatePose.
+ *
+ * State stream, every outer tick once a host is known: the odometry pose of the COM point. StatePose, StateHeading, StateWheels and StateEso of one outer tick carry the same counter.
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_state_pose_t {
+    /**
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the controller's session, the host's session as the controller knows it (4 bytes LE each), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * n mod 256: +1 per frame sent, from 0 when the controller's host-link pair changes.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * x of the COM point by odometry, rounded to mm, saturated.
+     *
+     * Range: -524288..524287 (-524288..524287 mm)
+     * Scale: 1
+     * Offset: 0
+     */
+    int32_t x_mm;
+
+    /**
+     * y of the COM point by odometry, rounded to mm, saturated.
+     *
+     * Range: -524288..524287 (-524288..524287 mm)
+     * Scale: 1
+     * Offset: 0
+     */
+    int32_t y_mm;
+};
+
+/**
+ * Signals in message StateHeading.
+ *
+ * State stream: the heading, the outer tick index the four state frames belong to, the reference mode and flags.
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_state_heading_t {
+    /**
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the controller's session, the host's session as the controller knows it (4 bytes LE each), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * n mod 256: +1 per frame sent, from 0 when the controller's host-link pair changes.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * The odometry heading, one turn = 65536 (rounded).
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t theta_bam16;
+
+    /**
+     * The outer tick index mod 65536 (0 at the controller's tick 0).
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t outer_index;
+
+    /**
+     * 0 IDLE (no reference yet: holds its pose), 1 TRAJECTORY, 2 VELOCITY, 3 STOPPING.
+     *
+     * Range: 0..3 (0..3 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t mode;
+
+    /**
+     * 1: a voltage or a state saturated in the last outer period.
+     *
+     * Range: 0..1 (0..1 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t saturated;
+
+    /**
+     * 1: this outer tick's sample was missing and extrapolated.
+     *
+     * Range: 0..1 (0..1 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t extrapolated;
+};
+
+/**
+ * Signals in message StateWheels.
+ *
+ * State stream: both wheels' counts (as EncoderFeedback) and the count of missing reference samples.
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_state_wheels_t {
+    /**
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the controller's session, the host's session as the controller knows it (4 bytes LE each), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * n mod 256: +1 per frame sent, from 0 when the controller's host-link pair changes.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * Right wheel count at this outer tick (16 bit, wraps).
+     *
+     * Range: 0..65535 (0..65535 counts)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t enc_r;
+
+    /**
+     * Left wheel count at this outer tick (16 bit, wraps).
+     *
+     * Range: 0..65535 (0..65535 counts)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t enc_l;
+
+    /**
+     * Missing reference samples since tick 0, mod 256.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t ref_missing;
+};
+
+/**
+ * Signals in message StateEso.
+ *
+ * State stream: the ESO's disturbance estimates (x2hat of both channels).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct ddmr_state_eso_t {
+    /**
+     * CRC-16 over bytes 2..7, n (the frame's freshness count; the counter is its low bits), the controller's session, the host's session as the controller knows it (4 bytes LE each), data ID low, high; low byte first.
+     *
+     * Range: 0..65535 (0..65535 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint16_t crc;
+
+    /**
+     * n mod 256: +1 per frame sent, from 0 when the controller's host-link pair changes.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t counter;
+
+    /**
+     * The ESO's estimate of the forward channel's disturbance, saturated.
+     *
+     * Range: -32768..32767 (-32768..32767 mm/s^2)
+     * Scale: 1
+     * Offset: 0
+     */
+    int16_t f0hat_v_mmps2;
+
+    /**
+     * The ESO's estimate of the yaw channel's disturbance, saturated.
+     *
+     * Range: -32768..32767 (-32768..32767 mrad/s^2)
+     * Scale: 1
+     * Offset: 0
+     */
+    int16_t f0hat_w_mradps2;
 };
 
 /**
@@ -2363,6 +2748,489 @@ bool ddmr_controller_status_cfg_err_is_in_range(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_controller_status_param_signature_is_in_range(uint32_t value);
+
+/**
+ * Pack message RefSample.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_ref_sample_pack(
+    uint8_t *dst_p,
+    const struct ddmr_ref_sample_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message RefSample.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_ref_sample_unpack(
+    struct ddmr_ref_sample_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from RefSample.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_ref_sample_init(struct ddmr_ref_sample_t *msg_p);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_ref_sample_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_ref_sample_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_ref_sample_part_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_ref_sample_stamp_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_ref_sample_value_is_in_range(int32_t value);
+
+/**
+ * Pack message VelocitySetpoint.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_velocity_setpoint_pack(
+    uint8_t *dst_p,
+    const struct ddmr_velocity_setpoint_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message VelocitySetpoint.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_velocity_setpoint_unpack(
+    struct ddmr_velocity_setpoint_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from VelocitySetpoint.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_velocity_setpoint_init(struct ddmr_velocity_setpoint_t *msg_p);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_velocity_setpoint_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_velocity_setpoint_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_velocity_setpoint_v_mmps_is_in_range(int16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_velocity_setpoint_w_mradps_is_in_range(int16_t value);
+
+/**
+ * Pack message StatePose.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_state_pose_pack(
+    uint8_t *dst_p,
+    const struct ddmr_state_pose_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message StatePose.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_state_pose_unpack(
+    struct ddmr_state_pose_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from StatePose.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_state_pose_init(struct ddmr_state_pose_t *msg_p);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_pose_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_pose_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_pose_x_mm_is_in_range(int32_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_pose_y_mm_is_in_range(int32_t value);
+
+/**
+ * Pack message StateHeading.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_state_heading_pack(
+    uint8_t *dst_p,
+    const struct ddmr_state_heading_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message StateHeading.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_state_heading_unpack(
+    struct ddmr_state_heading_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from StateHeading.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_state_heading_init(struct ddmr_state_heading_t *msg_p);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_heading_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_heading_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_heading_theta_bam16_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_heading_outer_index_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_heading_mode_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_heading_saturated_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_heading_extrapolated_is_in_range(uint8_t value);
+
+/**
+ * Pack message StateWheels.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_state_wheels_pack(
+    uint8_t *dst_p,
+    const struct ddmr_state_wheels_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message StateWheels.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_state_wheels_unpack(
+    struct ddmr_state_wheels_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from StateWheels.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_state_wheels_init(struct ddmr_state_wheels_t *msg_p);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_wheels_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_wheels_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_wheels_enc_r_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_wheels_enc_l_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_wheels_ref_missing_is_in_range(uint8_t value);
+
+/**
+ * Pack message StateEso.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int ddmr_state_eso_pack(
+    uint8_t *dst_p,
+    const struct ddmr_state_eso_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message StateEso.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int ddmr_state_eso_unpack(
+    struct ddmr_state_eso_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from StateEso.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int ddmr_state_eso_init(struct ddmr_state_eso_t *msg_p);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_eso_crc_is_in_range(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_eso_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_eso_f0hat_v_mmps2_is_in_range(int16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_eso_f0hat_w_mradps2_is_in_range(int16_t value);
 
 /* Integer physical-unit helpers (ddmr protocol export). */
 
