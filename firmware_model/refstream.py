@@ -154,7 +154,11 @@ class RefStream:
 
     def on_velocity(self, v_mmps: int, w_mradps: int) -> None:
         """A VelocitySetpoint: velocity mode from the current reference on; (0, 0) is a stop
-        (STOPPING, then IDLE; IDLE and STOPPING stay as they are)."""
+        (STOPPING, then IDLE; IDLE and STOPPING stay as they are). Samples the trajectory
+        stream had queued are dropped: the last stream to arrive wins."""
+        for i in range(REF_SLOTS):  # the velocity stream replaces what the trajectory stream had queued
+            self._slot_j[i] = -1
+            self._slot_mask[i] = 0
         k = self.cfg.mmps_q44
         self.v_set = (v_mmps * k + (1 << 19)) >> 20
         self.w_set = (w_mradps * k + (1 << 19)) >> 20

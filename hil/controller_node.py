@@ -403,7 +403,9 @@ class ControllerNode:
             self.bus.set_filters(controller_filters(nid))
         # indexed by the drive's sample clock (_fb_gap), which runs ahead of the step count
         # when feedback frames are lost: room for a quarter of them lost
-        self.refs = build_reference(scenario, self.config.n_steps + self.config.n_steps // 4 + 100).samples()
+        # (the host's reference needs none of it: one sample, read before the first outer tick never)
+        n_ref = 1 if self.config.reference == "host" else self.config.n_steps + self.config.n_steps // 4 + 100
+        self.refs = build_reference(scenario, n_ref).samples()
         self.n_per_outer = scenario.rates.inner_hz // scenario.rates.outer_hz
         self.refstream: RefStream | None = None
         if self.config.reference == "host":

@@ -1000,7 +1000,8 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "applies its tighter ones before sending). No setpoint for 500 ms (50 outer ticks): the setpoint "
         "becomes 0 (STOPPING); a setpoint of (0, 0) is a stop as well. A host repeats the setpoint every "
         "50 ms. A RefSample stream and a "
-        "VelocitySetpoint stream replace each other: the last to arrive wins."
+        "VelocitySetpoint stream replace each other: the last to arrive wins (a setpoint drops the samples "
+        "queued before it)."
     )
     add(
         "- **Controlled stop** (STOPPING): the velocity ramp towards (0, 0) along the current path, "

@@ -157,3 +157,15 @@ def test_a_zero_setpoint_is_a_stop_and_idle_stays_idle() -> None:
         rs.next(j)
         j += 1
     assert rs.mode == RefMode.IDLE and rs.v_r == 0 and j < 10
+
+
+def test_a_setpoint_drops_the_queued_samples() -> None:
+    rs = RefStream(CFG)
+    for j in range(4):
+        _send(rs, j, _words(j), 0)
+    rs.next(0)
+    assert rs.mode == RefMode.TRAJECTORY and rs.has_sample(1)
+    rs.on_velocity(0, 0)
+    assert rs.mode == RefMode.STOPPING and not rs.has_sample(1)
+    rs.next(1)
+    assert rs.mode in (RefMode.STOPPING, RefMode.IDLE) and not rs.extrapolated

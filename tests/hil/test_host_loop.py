@@ -1,0 +1,58 @@
+"""hil.host_loop: the robot on this machine driven by a host of the caller's (what `ddmr ros`
+runs without a board): a route followed from wherever the robot stands, then a controlled
+stop on leaving."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from common.errors import ConfigError
+from hil.host_loop import HostLoop
+from hil.runner import reference_samples, run_inprocess
+from sim.scenario import load_scenario
+
+
+@pytest.mark.realtime
+def test_a_route_from_the_host_is_followed_and_leaving_stops_the_robot() -> None:
+    sc = load_scenario("figure8")
+    refs = reference_samples(sc, 4000)
+    ref_run = run_inprocess(sc, "fixed", 4000).controller  # the same route from the same start, no bus
+    inproc = [math.hypot(ref_run["x_odo_m"][10 * i] - r.x_m, ref_run["y_odo_m"][10 * i] - r.y_m)
+              for i, r in enumerate(refs[:400])]
+    with HostLoop(sc, mode="realtime", duration_s=60.0) as loop:
+        host = loop.host
+        while host.state is None or host.state.outer_index < 20:  # stands still, enabled, until a route comes
+            host.poll(0.005)
+        assert host.state.mode == "idle"
+        j0 = host.follow(refs)
+        assert j0 >= 20
+        errs: list[float] = []
+        seen = -1
+        while host.state.outer_index < j0 + 400:
+            host.poll(0.005)
+            st = host.state
+            if st.outer_index != seen and j0 <= st.outer_index < j0 + 400:
+                seen = st.outer_index
+                r = refs[st.outer_index - j0]
+                errs.append(math.hypot(st.x_m - r.x_m, st.y_m - r.y_m) - inproc[st.outer_index - j0])
+            assert loop.running
+        assert host.state.mode == "trajectory"
+        # the odometry's distance to the reference, minus the in-process run's at the same
+        # outer tick of the route: within 5 mm over the last 2 s (realtime on a loaded host:
+        # catch-up ticks and the 1 mm rounding of the state's pose)
+        assert len(errs) > 300 and max(abs(e) for e in errs[-200:]) < 0.005, errs[-200:]
+        node = loop.node
+    assert node.stats.ref_mode == "IDLE" and node.stats.ref_stops == 1  # the controlled stop on leaving
+    assert node.stats.end_reason == "stopped"
+
+
+def test_only_fixed_point_controllers_and_sane_durations() -> None:
+    sc = load_scenario("paper-a")
+    with pytest.raises(ConfigError) as exc:
+        HostLoop(sc, controller="float")
+    assert exc.value.field == "controller"
+    with pytest.raises(ConfigError) as exc:
+        HostLoop(sc, duration_s=0.0)
+    assert exc.value.field == "duration_s"
