@@ -26,7 +26,8 @@ ARMCC ?= arm-none-eabi-gcc
 
 WARN := -std=c99 -pedantic -Wall -Wextra -Wconversion -Wsign-conversion -Wshadow -Werror
 INC := -Iinclude -Iport/replay
-CORE := src/fm_qsqrt.c src/fm_qfal.c src/fm_qtrig.c src/fm_sin_table.c src/fm_controller.c src/fm_params.c
+CORE := src/fm_qsqrt.c src/fm_qfal.c src/fm_qtrig.c src/fm_sin_table.c src/fm_controller.c src/fm_params.c \
+	src/fm_refstream.c
 HDRS := $(wildcard include/*.h) port/replay/fm_replay.h
 REPLAY := port/replay/fm_replay.c
 

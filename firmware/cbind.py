@@ -125,6 +125,23 @@ class FmRefT(ctypes.Structure):
     _fields_ = (("x_r", c_i32), ("y_r", c_i32), ("th_r", c_u32), ("v_r", c_i32), ("w_r", c_i32))
 
 
+class FmRefstreamCfgT(ctypes.Structure):
+    _fields_ = (("inv16hz_q32", c_i32), ("th_step_q32", c_i64), ("dsa_q30", c_i32), ("dca_q30", c_i32),
+                ("dv_q24", c_i32), ("dw_q24", c_i32))
+
+
+class FmRefstreamT(ctypes.Structure):
+    """fm_refstream_t (fm_refstream.h): the C twin of firmware_model.refstream.RefStream."""
+
+    _fields_ = (
+        ("cfg", FmRefstreamCfgT), ("slot_j", c_u32 * 32), ("slot_mask", ctypes.c_uint8 * 32),
+        ("slot_val", (c_i32 * 5) * 32), ("mode", ctypes.c_uint8), ("extrapolated", ctypes.c_bool),
+        ("x_r", c_i32), ("y_r", c_i32), ("th_r", c_u32), ("v_r", c_i32), ("w_r", c_i32), ("v_set", c_i32),
+        ("w_set", c_i32), ("vel_age", c_u32), ("missing", c_u32), ("missing_run", c_u32), ("late", c_u32),
+        ("bad_part", c_u32), ("stops", c_u32),
+    )
+
+
 _ESO = ("x1hat", "x2hat", "e1", "acc", "fal")
 _SMC = ("integ", "eps", "fal", "s", "acc", "u")
 _PLL = ("q", "om", "ticks")
@@ -220,6 +237,21 @@ def load_library(path: Path) -> ctypes.CDLL:
     lib.fm_tick.restype = ctypes.c_int
     lib.fm_state_words.argtypes = (p_state, ctypes.POINTER(c_i64))
     lib.fm_state_words.restype = None
+    p_rs = ctypes.POINTER(FmRefstreamT)
+    p_rscfg = ctypes.POINTER(FmRefstreamCfgT)
+    lib.fm_refstream_config.argtypes = (ctypes.POINTER(FmConfigT), p_rscfg)
+    lib.fm_refstream_config.restype = ctypes.c_int
+    lib.fm_ref_reset.argtypes = (p_rs, p_rscfg, c_i32, c_i32, c_u32)
+    lib.fm_ref_reset.restype = None
+    lib.fm_ref_part.argtypes = (p_rs, c_u32, c_u32, c_i32, c_u32)
+    lib.fm_ref_part.restype = ctypes.c_bool
+    lib.fm_ref_velocity.argtypes = (p_rs, ctypes.c_int16, ctypes.c_int16)
+    lib.fm_ref_velocity.restype = None
+    lib.fm_ref_has_sample.argtypes = (p_rs, c_u32)
+    lib.fm_ref_has_sample.restype = ctypes.c_bool
+    lib.fm_ref_next.argtypes = (p_rs, c_u32, ctypes.POINTER(FmRefT))
+    lib.fm_ref_next.restype = None
+    lib.fm_sizeof_refstream.restype = c_u32
     lib.fm_sizeof_state.restype = c_u32
     lib.fm_sizeof_config.restype = c_u32
     lib.isqrt_u64.argtypes = (ctypes.c_uint64,)
@@ -232,6 +264,9 @@ def load_library(path: Path) -> ctypes.CDLL:
     lib.q30_sin.restype = c_i32
     lib.q30_cos.argtypes = (c_u32,)
     lib.q30_cos.restype = c_i32
+    if lib.fm_sizeof_refstream() != ctypes.sizeof(FmRefstreamT):
+        raise RuntimeError(f"{path}: fm_refstream_t is {lib.fm_sizeof_refstream()} bytes, firmware.cbind's "
+                           f"{ctypes.sizeof(FmRefstreamT)}")
     if lib.fm_sizeof_state() != ctypes.sizeof(FmStateT) or lib.fm_sizeof_config() != ctypes.sizeof(FmConfigT):
         raise RuntimeError(
             f"{path}: struct layout differs from firmware.cbind (state {lib.fm_sizeof_state()} vs "

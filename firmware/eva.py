@@ -15,6 +15,9 @@ Three targets (`run_eva(target=...)`):
 - "params": the parameter service (src/fm_params.c), entry point eva_params_main of the
   same harness: init, FM_EVA_PARAM_REQUESTS requests of any kind with any arguments, then
   the committed configuration bound with fm_init and `ticks` ticks run with it.
+- "refstream": the reference stream (src/fm_refstream.c), entry point eva_refstream_main of
+  the same harness: the constants of any configuration, a reset at any pose, then `ticks`
+  operations of any kind with any arguments (RefSample parts, velocity setpoints, outer ticks).
 - "drive": the drive-side protocol kit (src/ddmr_drive.c with the exported ddmr_e2e.c,
   written into the temporary directory as firmware/misra.py does), harness
   firmware/proof/drive_eva_harness.c: any config init accepts, any port results, then
@@ -52,11 +55,12 @@ CORE_SOURCES: tuple[str, ...] = (
     "src/fm_sin_table.c",
     "src/fm_controller.c",
     "src/fm_params.c",
+    "src/fm_refstream.c",
 )
 # The drive kit's own source (the exported ddmr_e2e.c is added from the temporary export).
 DRIVE_SOURCES: tuple[str, ...] = ("src/ddmr_drive.c",)
 
-TARGETS: tuple[str, ...] = ("core", "params", "drive")
+TARGETS: tuple[str, ...] = ("core", "params", "drive", "refstream")
 
 # ILP32 like the Cortex-M4 (int and long 32 bits); the code uses <stdint.h> types only.
 MACHDEP = "x86_32"
@@ -66,6 +70,7 @@ DEFAULT_TIMEOUT_S = 600.0
 DEFAULT_PARAM_TICKS = 4  # ticks run with the committed configuration (target "params")
 DEFAULT_PARAM_REQUESTS = 6  # parameter requests before the binding (the harness's default)
 DEFAULT_DRIVE_STEPS = 0  # 0: the drive harness's unbounded step loop (a fixpoint)
+DEFAULT_REF_OPS = 12  # reference stream operations (target "refstream")
 DRIVE_PRECISION = 0  # the drive kit's states stay precise enough at 0 (with the bitwise domain)
 
 # "params": fm_config_check's and fm_params_commit's return states kept apart by result, and
@@ -142,6 +147,10 @@ def eva_command(
     elif target == "params":
         cpp = f"-cpp-extra-args=-Iinclude -Iport/replay -DFM_EVA_PARAM_TICKS={ticks}"
         extra = ("-main", "eva_params_main", *_PARAMS_OPTS)
+    elif target == "refstream":
+        cpp = f"-cpp-extra-args=-Iinclude -Iport/replay -DFM_EVA_REF_OPS={ticks}"
+        # the constants' states kept apart by fm_refstream_config's result (0: every field written)
+        extra = ("-main", "eva_refstream_main", "-eva-split-return-function", "fm_refstream_config:0")
     else:
         cpp = f"-cpp-extra-args=-Iinclude -Iport/replay -DFM_EVA_TICKS={ticks}"
         extra = ()
@@ -244,7 +253,8 @@ def run_eva(
     if target not in TARGETS:
         raise EvaError(f"target {target!r}: allowed {list(TARGETS)}")
     if ticks is None:
-        ticks = {"core": DEFAULT_TICKS, "params": DEFAULT_PARAM_TICKS, "drive": DEFAULT_DRIVE_STEPS}[target]
+        ticks = {"core": DEFAULT_TICKS, "params": DEFAULT_PARAM_TICKS, "drive": DEFAULT_DRIVE_STEPS,
+                 "refstream": DEFAULT_REF_OPS}[target]
     if precision is None:
         precision = DRIVE_PRECISION if target == "drive" else DEFAULT_PRECISION
     min_ticks = 0 if target == "drive" else 1

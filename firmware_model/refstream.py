@@ -28,10 +28,10 @@ y' = (v - w d sin a) sin th + w d cos a cos th, th' = w; here forward Euler at t
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from enum import IntEnum
 
+from firmware_model.errors import FixedConfigError
 from firmware_model.fixed_config import FixedConfig
 from firmware_model.qmath import q_mul_rnd
 from firmware_model.qtrig import q30_cos, q30_sin
@@ -43,6 +43,8 @@ REF_TIMEOUT_TICKS = 10  # missing samples in a row -> STOPPING (100 ms at 100 Hz
 VEL_TIMEOUT_TICKS = 50  # no VelocitySetpoint for 50 outer ticks -> STOPPING (500 ms at 100 Hz)
 ACCEL_MPS2 = 1.0  # the controller's own ramp limits (velocity mode and stopping)
 ALPHA_RADPS2 = 2.0
+VW_MAX_Q24 = 1 << 28  # |v_r|, |w_r| taken up to 16 m/s, 16 rad/s (clamped): every product stays in int64
+OUTER_HZ_MIN, OUTER_HZ_MAX = 10, 10_000  # the stream's outer rates (the heading step's product bound)
 _I32_MAX = (1 << 31) - 1
 _I32_MIN = -(1 << 31)
 _MASK32 = 0xFFFFFFFF
@@ -69,17 +71,27 @@ class RefStreamConfig:
     mmps_q44: int  # 2^44 / 1000: mm/s (or mrad/s) times this >> 20 is Q7.24
 
 
+INV_2PI_Q48 = 44798133900177  # round(2^48 / (2 pi)): the one irrational constant, as a literal (C: the same)
+MMPS_Q44 = 17592186044  # round(2^44 / 1000)
+_ACCEL_Q24 = 1 << 24  # ACCEL_MPS2 in Q7.24
+_ALPHA_Q24 = 2 << 24  # ALPHA_RADPS2 in Q7.24
+
+
 def refstream_config(cfg: FixedConfig) -> RefStreamConfig:
-    """The constants for a controller configuration (outer_hz, d, alpha)."""
+    """The constants for a controller configuration (outer_hz, d, alpha), integer only (C:
+    `fm_refstream_config`): each a rounded integer division, exact in both."""
     hz = cfg.outer_hz
+    if not OUTER_HZ_MIN <= hz <= OUTER_HZ_MAX:
+        raise FixedConfigError("rates.outer_hz", hz, f"an integer in [{OUTER_HZ_MIN}, {OUTER_HZ_MAX}] for a reference "
+                               "over CAN (the heading step's product must fit int64)")
     return RefStreamConfig(
-        inv16hz_q32=round((1 << 32) / (16 * hz)),
-        th_step_q32=round((1 << 40) / (2.0 * math.pi * hz)),
+        inv16hz_q32=((1 << 32) + 8 * hz) // (16 * hz),
+        th_step_q32=(INV_2PI_Q48 + (hz << 7)) // (hz << 8),
         dsa_q30=q_mul_rnd(cfg.d_q30, q30_sin(cfg.alpha_bam), 30),
         dca_q30=q_mul_rnd(cfg.d_q30, q30_cos(cfg.alpha_bam), 30),
-        dv_q24=round(ACCEL_MPS2 * (1 << 24) / hz),
-        dw_q24=round(ALPHA_RADPS2 * (1 << 24) / hz),
-        mmps_q44=round((1 << 44) / 1000),
+        dv_q24=(_ACCEL_Q24 + hz // 2) // hz,
+        dw_q24=(_ALPHA_Q24 + hz // 2) // hz,
+        mmps_q44=MMPS_Q44,
     )
 
 
@@ -90,6 +102,10 @@ def _sat32(x: int) -> int:
 def _s32(x: int) -> int:
     x &= _MASK32
     return x - (1 << 32) if x >> 31 else x
+
+
+def _clamp_vw(x: int) -> int:
+    return -VW_MAX_Q24 if x < -VW_MAX_Q24 else VW_MAX_Q24 if x > VW_MAX_Q24 else x
 
 
 def _toward(x: int, target: int, step: int) -> int:
@@ -160,8 +176,8 @@ class RefStream:
             self._slot_j[i] = -1
             self._slot_mask[i] = 0
         k = self.cfg.mmps_q44
-        self.v_set = (v_mmps * k + (1 << 19)) >> 20
-        self.w_set = (w_mradps * k + (1 << 19)) >> 20
+        self.v_set = _clamp_vw((v_mmps * k + (1 << 19)) >> 20)
+        self.w_set = _clamp_vw((w_mradps * k + (1 << 19)) >> 20)
         self.vel_age = 0
         if self.v_set == 0 and self.w_set == 0:  # a stop asked for: ramp down, then IDLE
             if self.mode in (RefMode.TRAJECTORY, RefMode.VELOCITY):
@@ -204,7 +220,7 @@ class RefStream:
         if self._slot_j[i] == j and self._slot_mask[i] == _ALL:
             v = self._slot_val[i]
             self.x_r, self.y_r, self.th_r = v[0], v[1], v[2] & _MASK32
-            self.v_r, self.w_r = v[3], v[4]
+            self.v_r, self.w_r = _clamp_vw(v[3]), _clamp_vw(v[4])
             self.mode = RefMode.TRAJECTORY
             self.missing_run = 0
         elif self.mode == RefMode.TRAJECTORY:
@@ -227,9 +243,8 @@ class RefStream:
             self._ramp(0, 0)
             if self.v_r == 0 and self.w_r == 0:
                 self.mode = RefMode.IDLE
-        if self._slot_j[i] <= j:  # taken or stale: free the slot
-            self._slot_j[i] = -1
-            self._slot_mask[i] = 0
+        self._slot_j[i] = -1  # taken, incomplete or stale: free (parts are filed at j_next or later only)
+        self._slot_mask[i] = 0
         return self.x_r, self.y_r, self.th_r, self.v_r, self.w_r
 
 

@@ -97,6 +97,7 @@ import numpy as np
 
 from common.errors import ConfigError, DdmrError
 from firmware_model.boundary import angle_to_bam, to_q32
+from firmware_model.errors import FixedConfigError
 from firmware_model.refstream import (
     RefMode,
     RefStream,
@@ -413,7 +414,10 @@ class ControllerNode:
             if fcfg is None or not hasattr(fcfg, "d_q30"):
                 raise ConfigError("controller.reference", "host",
                                   "a fixed-point controller (fixed or c): the host sends the reference in its Q formats")
-            self.refstream = RefStream(refstream_config(fcfg))
+            try:
+                self.refstream = RefStream(refstream_config(fcfg))
+            except FixedConfigError as exc:
+                raise ConfigError(exc.field, exc.value, exc.allowed) from exc
             ini0 = scenario.initial  # IDLE holds the robot's start pose until a stream begins
             self.refstream.reset(to_q32(ini0.x_m, 20), to_q32(ini0.y_m, 20), angle_to_bam(ini0.theta_rad))
         ss = self.config.state_stream

@@ -146,9 +146,8 @@ RUN_CONTROLLERS: tuple[str, ...] = (*CONTROLLER_KINDS, "c-node")
 
 # the controllers with the board's parameter set (the float ones have none to push)
 PARAM_CONTROLLERS: tuple[str, ...] = ("fixed", "c", "c-node")
-# the controllers that take the reference from a host (its words are the fixed-point ones;
-# the C node has no reference stream yet)
-REF_HOST_CONTROLLERS: tuple[str, ...] = ("fixed", "c")
+# the controllers that take the reference from a host (its words are the fixed-point ones)
+REF_HOST_CONTROLLERS: tuple[str, ...] = ("fixed", "c", "c-node")
 
 
 def factory_config() -> FixedConfig:
@@ -520,7 +519,8 @@ def _run_processes(
             extra=["--feedback-timeout", repr(timeouts.feedback_timeout_s),
                    "--safe-stop-after", repr(timeouts.safe_stop_after_s), "--startup-timeout", "120",
                    "--max-auto-clears", str(AUTO_CLEAR_MAX), "--auto-clear-window", repr(AUTO_CLEAR_WINDOW_S),
-                   *(["--await-params", "1"] if cfg.push_gains else [])],
+                   *(["--await-params", "1"] if cfg.push_gains else []),
+                   *(["--reference", "host"] if cfg.reference == "host" else [])],
         )
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     logs = [open(out_dir / f"{r}.stderr.log", "w", encoding="utf-8") for r in ("plant", "controller")]

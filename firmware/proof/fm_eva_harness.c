@@ -38,6 +38,7 @@
 #include "fm_controller.h"
 #include "fm_params.h"
 #include "fm_qsqrt.h"
+#include "fm_refstream.h"
 #include "fm_qtrig.h"
 
 #ifndef FM_EVA_TICKS
@@ -213,5 +214,44 @@ int main(void)
     (void)q30_cos(eva_any_u32());
     (void)fm_sizeof_state();
     (void)fm_sizeof_config();
+    return 0;
+}
+
+/* A third entry point, eva_refstream_main (firmware/eva.py target "refstream", frama-c
+ * -main): the reference stream (fm_refstream.c) as the host link drives it: the constants
+ * of any configuration (refused outside 10..10000 Hz), a reset at any pose, then
+ * FM_EVA_REF_OPS operations, each any of a RefSample part (any part number, stamp, word and
+ * next tick), a VelocitySetpoint (any int16 pair) or an outer tick (any index). */
+#ifndef FM_EVA_REF_OPS
+#define FM_EVA_REF_OPS 12
+#endif
+
+int eva_refstream_main(void)
+{
+    static fm_refstream_t rs;
+    fm_refstream_cfg_t rc;
+    fm_config_t cfg;
+    fm_ref_t out;
+    int k;
+    eva_any_config(&cfg);
+    if (fm_refstream_config(&cfg, &rc) != 0) {
+        return 0;
+    }
+    fm_ref_reset(&rs, &rc, eva_any_i32(INT32_MIN, INT32_MAX), eva_any_i32(INT32_MIN, INT32_MAX), eva_any_u32());
+    /*@ loop unroll FM_EVA_REF_OPS; */
+    for (k = 0; k < FM_EVA_REF_OPS; k++) {
+        int op = Frama_C_interval(0, 2);
+        if (op == 0) {
+            (void)fm_ref_part(&rs, eva_any_u32(), eva_any_u32(), eva_any_i32(INT32_MIN, INT32_MAX), eva_any_u32());
+        } else if (op == 1) {
+            fm_ref_velocity(&rs, (int16_t)Frama_C_interval(INT16_MIN, INT16_MAX),
+                            (int16_t)Frama_C_interval(INT16_MIN, INT16_MAX));
+        } else {
+            uint32_t j = eva_any_u32();
+            (void)fm_ref_has_sample(&rs, j);
+            fm_ref_next(&rs, j, &out);
+        }
+    }
+    (void)fm_sizeof_refstream();
     return 0;
 }

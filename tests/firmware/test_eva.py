@@ -30,13 +30,14 @@ EXPECTED_UNPROVEN = ("function isqrt_u32_hi: postcondition", "function q29_root4
 # a committed configuration is bound); drive 98.6 % (the unbounded step loop).
 PARAMS_COVERAGE_FLOOR_PCT = 90.0
 DRIVE_COVERAGE_FLOOR_PCT = 97.0
+REFSTREAM_COVERAGE_FLOOR_PCT = 95.0  # 98.7 % measured
 
 
 @pytest.fixture(scope="module")
 def all_results() -> dict[str, eva.EvaResult]:
-    """The three targets at once, two at a time (each frama-c is one process, one core)."""
+    """Every target at once, two at a time (each frama-c is one process, one core)."""
     with ThreadPoolExecutor(max_workers=2) as pool:
-        futures = {t: pool.submit(eva.run_eva, target=t) for t in ("drive", "core", "params")}
+        futures = {t: pool.submit(eva.run_eva, target=t) for t in ("drive", "core", "params", "refstream")}
         return {t: f.result() for t, f in futures.items()}
 
 
@@ -128,6 +129,33 @@ def test_drive_no_alarm(all_results: dict[str, eva.EvaResult]) -> None:
                  "go_bus_off", "ddmr_e2e_check", "ddmr_e2e_check_fresh", "ddmr_e2e_session_rx", "ddmr_crc16"):
         assert name in res.functions_analysed, name
     assert res.coverage_pct >= DRIVE_COVERAGE_FLOOR_PCT
+
+
+@pytest.mark.slow
+def test_refstream_no_alarm(all_results: dict[str, eva.EvaResult]) -> None:
+    """The reference stream: the constants of any configuration, a reset at any pose, then 12
+    operations of any kind with any arguments: 0 alarms, nothing unproven."""
+    res = all_results["refstream"]
+    assert res.target == "refstream" and res.ticks == eva.DEFAULT_REF_OPS
+    assert res.alarms == 0, "\n".join(res.alarm_lines)
+    assert res.unproven == ()
+    for name in ("fm_refstream_config", "fm_ref_reset", "fm_ref_part", "fm_ref_velocity", "fm_ref_has_sample",
+                 "fm_ref_next", "advance", "ramp", "toward", "clamp_vw", "q30_sin", "q30_cos"):
+        assert name in res.functions_analysed, name
+    assert res.coverage_pct >= REFSTREAM_COVERAGE_FLOOR_PCT
+
+
+@pytest.mark.slow
+def test_a_refstream_without_its_speed_clamp_is_caught(tmp_path: Path) -> None:
+    """The same harness over a stream that takes a sample's yaw rate unclamped: the heading
+    step's int64 product overflows for a host's extreme word, and Eva must say so."""
+    src = (eva.FIRMWARE_DIR / "src" / "fm_refstream.c").read_text(encoding="utf-8")
+    clamp = "rs->w_r = clamp_vw(v[4]);"
+    assert src.count(clamp) == 1
+    broken = tmp_path / "fm_refstream_broken.c"
+    broken.write_text(src.replace(clamp, "rs->w_r = v[4];"), encoding="utf-8")
+    res = eva.run_eva(target="refstream", ticks=7, replace_sources={"src/fm_refstream.c": broken})  # 5 parts + a tick
+    assert any("fm_refstream_broken.c" in line and "overflow" in line for line in res.alarm_lines), res.alarm_lines
 
 
 @pytest.mark.slow

@@ -30,7 +30,7 @@ F405_FLAGS = "-mcpu=cortex-m4 -mthumb -mfloat-abi=soft -O2 -ffreestanding"
 WARN = "-std=c99 -pedantic -Wall -Wextra -Wconversion -Wsign-conversion -Wshadow -Werror"
 # a VFP / FPU instruction in the disassembly (vmov, vadd.f32, vldr, vpush, ...)
 VFP_INSN = re.compile(r"^\s*[0-9a-f]+:\s+(?:[0-9a-f]{4}\s?){1,2}\s+v[a-z]+", re.MULTILINE)
-REAL_OBJS = ("fm_qsqrt.o", "fm_qfal.o", "fm_qtrig.o", "fm_sin_table.o", "fm_controller.o", "fm_params.o",
+REAL_OBJS = ("fm_qsqrt.o", "fm_qfal.o", "fm_qtrig.o", "fm_sin_table.o", "fm_controller.o", "fm_params.o", "fm_refstream.o",
              "fm_config_paper.o", "ddmr.o", "ddmr_e2e.o", "ctrl_app.o", "board_stm32f405.o", "can_bxcan.o",
              "startup_stm32f405.o", "mini_libc.o")
 QEMU_OWN = ("ctrl_app", "board_stm32f405", "startup_stm32f405", "ddmr_drive", "semihost", "qemu_sim")

@@ -78,6 +78,27 @@ def test_c_node_over_vcan_matches_model(tmp_path: Path) -> None:
     assert s["latency_p50_us"] == cs["latency"]["p50_us"] and s["loop_period_p50_us"] == cs["loop_period"]["p50_us"]
 
 
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_is_up("vcan0"), reason="vcan0 is not up")
+def test_the_hosts_reference_over_vcan_matches_the_model(tmp_path: Path) -> None:
+    """`--reference host` across processes on real vcan0: the SocketCAN C node (fm_refstream.c),
+    the plant emulator process, and the runner's host thread streaming the reference and
+    hearing the state stream; the lockstep run is the in-process one bit for bit (the Python
+    node process: tests/hil/test_unixbus.py)."""
+    t = NodeTimeouts(watchdog_timeout_s=10.0, controller_lost_timeout_s=20.0, feedback_timeout_s=5.0,
+                     safe_stop_after_s=8.0)
+    res = run_hil(HilRunConfig(scenario="figure8", bus="socketcan", channel="vcan0", mode="lockstep",
+                               duration_s=0.5, controller="c-node", out_dir=tmp_path, timeouts=t, reference="host"))
+    s = res.summary
+    assert s["complete"] is True, s.get("end_reason")
+    assert s["matches_inprocess"] is True, s.get("first_mismatch_step")
+    cs = s["controller_stats"]
+    assert cs["reference"] == "host" and cs["ref_samples"] == 50 and cs["ref_missing"] == 0
+    assert cs["state_frames"] == 4 * 50
+    host = s["reference_host"]
+    assert host["states"] == 50 and host["last_outer_index"] == 49 and host["rx_rejected"] == 0
+
+
 VM_SCENARIO = Path(__file__).resolve().parents[1] / "hil" / "data" / "vm-200hz.toml"
 
 

@@ -277,3 +277,20 @@ def test_hil_run_push_gains_with_node_processes(tmp_path: Path) -> None:
     want = params_crc(config_to_words(fixed_config(load_scenario(sc))))
     assert s["gains_pushed"] is True and s["param_signature"] == s["param_push"]["signature"] == want
     assert s["matches_inprocess"] is True and s["steps"] == 200
+
+
+def test_hil_run_reference_host_with_node_processes_and_pushed_gains(tmp_path: Path) -> None:
+    """`ddmr hil run --reference host --push-gains` with both nodes as processes: the runner is
+    the one host on the hub, pushing the gains, then streaming the reference (the controller
+    process: `--reference host`); the lockstep run is the in-process one bit for bit."""
+    sc = "sim/scenarios/examples/box-12v-tuned.toml"
+    p = _ddmr(["hil", "run", "--interface", "unix_hub", "--scenario", sc, "--duration", "0.3", "--out",
+               str(tmp_path), "--json", "--no-plots", "--push-gains", "--reference", "host"])
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    s = __import__("json").loads(out)
+    assert s["gains_pushed"] is True and s["reference"] == "host"
+    assert s["matches_inprocess"] is True and s["steps"] == 300
+    cs = s["controller_stats"]
+    assert cs["ref_samples"] == 30 and cs["ref_missing"] == 0 and cs["state_frames"] == 120
+    assert s["reference_host"]["states"] == 30 and s["reference_host"]["rx_rejected"] == 0

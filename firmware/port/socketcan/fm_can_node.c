@@ -97,6 +97,7 @@
 #include "ddmr_e2e.h"
 #include "fm_controller.h"
 #include "fm_params.h"
+#include "fm_refstream.h"
 #include "fm_replay.h"
 
 #define MAX_CATCH_UP_TICKS 250
@@ -181,6 +182,21 @@ static int await_params = 0; /* no ENABLE until a commit succeeded */
 /* the bound configuration (the setup file's, or the last committed set) and the controller */
 static fm_config_t cfg;
 static fm_state_t fm;
+/* --reference host (hil.controller_node's reference "host"): the reference from the host's
+ * RefSample / VelocitySetpoint streams (fm_refstream.h), the state stream to the host after
+ * every outer tick, the drive enabled only once the host's stream began; lockstep waits up
+ * to REF_WAIT_S for a sample of a stream in progress. Frames read while waiting are queued
+ * for recv_until. */
+#define REF_WAIT_S 2.0
+#define PENDING_MAX 64u
+static int ref_host = 0;
+static fm_refstream_t rs;
+static fm_ref_t ref_cur;
+static ddmr_e2e_rx_state_t rx_ref, rx_vel;
+static uint32_t ref_j_next, ref_samples, ref_missing, ref_ignored, state_n, state_frames;
+static int sat_since_state = 0, outer_pending = 0;
+static struct can_frame pending[PENDING_MAX];
+static uint32_t pending_head = 0u, pending_n = 0u;
 /* reject_implausible(): the feedback receive state before the last accepted frame */
 static ddmr_e2e_rx_state_t rx_fb_undo;
 static uint16_t rx_fb_undo_lost;
@@ -303,7 +319,9 @@ static void send_session(int reply)
 static void host_pair_changed(void)
 {
     ddmr_e2e_rx_reset(&rx_param);
-    resp_n = cstat_n = 0u;
+    ddmr_e2e_rx_reset(&rx_ref);
+    ddmr_e2e_rx_reset(&rx_vel);
+    resp_n = cstat_n = state_n = 0u;
 }
 
 /* ControllerHostSession: once in answer to a host's hello, then with every heartbeat while a
@@ -542,6 +560,13 @@ static int params_disabled(void)
 }
 
 /* await_params: a host has committed a parameter set (the drive waits READY till then). */
+/* --reference host: ENABLE once the host's stream began (outer tick 0's sample, or a
+ * velocity setpoint): the run's time starts with the host's. */
+static int reference_ready(void)
+{
+    return !ref_host || fm_ref_has_sample(&rs, 0u) || rs.mode == (uint8_t)FM_REF_VELOCITY;
+}
+
 static int params_ready(void)
 {
     return !await_params || pstats.commits > 0u;
@@ -651,12 +676,42 @@ static void on_host_frame(const struct can_frame *f, uint16_t id)
         if (events & DDMR_SESSION_REPLY) send_host_session(1);
         return;
     }
+    if (id == DDMR_FRAME_ID(node_id, DDMR_CMD_REF_SAMPLE) || id == DDMR_FRAME_ID(node_id, DDMR_CMD_VELOCITY_SETPOINT)) {
+        int is_ref = id == DDMR_FRAME_ID(node_id, DDMR_CMD_REF_SAMPLE);
+        res = ddmr_e2e_check(is_ref ? &rx_ref : &rx_vel, &host_sess, id, f->data, f->can_dlc,
+                             is_ref ? DDMR_COUNTER_BITS_REF_SAMPLE : DDMR_COUNTER_BITS_VELOCITY_SETPOINT, 0u, 0u, &info);
+        if (!count_rx_in(&host_rxc, res, info.lost, info.peer_version)) {
+            return;
+        }
+        if (!ref_host) {
+            ref_ignored++;
+        } else if (is_ref) {
+            struct ddmr_ref_sample_t q;
+            ddmr_ref_sample_unpack(&q, f->data, f->can_dlc);
+            (void)fm_ref_part(&rs, q.part, q.stamp, q.value, ref_j_next);
+        } else {
+            struct ddmr_velocity_setpoint_t q;
+            ddmr_velocity_setpoint_unpack(&q, f->data, f->can_dlc);
+            fm_ref_velocity(&rs, q.v_mmps, q.w_mradps);
+        }
+        return;
+    }
     res = ddmr_e2e_check(&rx_param, &host_sess, id, f->data, f->can_dlc, DDMR_COUNTER_BITS_PARAM_REQUEST, 0u, 0u, &info);
     if (count_rx_in(&host_rxc, res, info.lost, info.peer_version)) {
         struct ddmr_param_request_t q;
         ddmr_param_request_unpack(&q, f->data, f->can_dlc);
         on_param_request(&q);
     }
+}
+
+/* A frame of the host link's host -> controller direction. */
+static int is_host_frame(const struct can_frame *f)
+{
+    uint16_t id = (uint16_t)(f->can_id & CAN_SFF_MASK);
+    return (f->can_id & (CAN_EFF_FLAG | CAN_ERR_FLAG)) == 0u
+           && (id == DDMR_FRAME_ID(node_id, DDMR_CMD_HOST_SESSION) || id == DDMR_FRAME_ID(node_id, DDMR_CMD_PARAM_REQUEST)
+               || id == DDMR_FRAME_ID(node_id, DDMR_CMD_REF_SAMPLE)
+               || id == DDMR_FRAME_ID(node_id, DDMR_CMD_VELOCITY_SETPOINT));
 }
 
 static int classify(const struct can_frame *f, rx_t *r)
@@ -676,8 +731,7 @@ static int classify(const struct can_frame *f, rx_t *r)
         on_error_frame(f);
         return 0;
     }
-    if ((f->can_id & CAN_EFF_FLAG) == 0u && ((f->can_id & CAN_SFF_MASK) == DDMR_FRAME_ID(node_id, DDMR_CMD_HOST_SESSION)
-                                             || (f->can_id & CAN_SFF_MASK) == DDMR_FRAME_ID(node_id, DDMR_CMD_PARAM_REQUEST))) {
+    if (is_host_frame(f)) {
         on_host_frame(f, (uint16_t)(f->can_id & CAN_SFF_MASK));
         return 0;
     }
@@ -811,6 +865,17 @@ static rx_t recv_until(double deadline)
         if (t >= next_hb_s) {
             send_heartbeat(t);
         }
+        if (pending_n > 0u) { /* read while waiting for a reference sample, in order */
+            f = pending[pending_head];
+            pending_head = (pending_head + 1u) % PENDING_MAX;
+            pending_n--;
+            r.t = now_s();
+            r.kind = classify(&f, &r);
+            if (r.kind != 0) {
+                return r;
+            }
+            continue;
+        }
         wait = (deadline < next_hb_s ? deadline : next_hb_s) - t;
         p.fd = sock;
         p.events = POLLIN;
@@ -838,7 +903,7 @@ static int open_can(const char *channel)
 {
     struct ifreq ifr;
     struct sockaddr_can addr;
-    struct can_filter flt[8];
+    struct can_filter flt[10];
     can_err_mask_t err_mask = CAN_ERR_MASK; /* every error frame: counted, bus-off acted on */
     unsigned i;
     int s = socket(PF_CAN, SOCK_RAW, CAN_RAW);
@@ -861,7 +926,9 @@ static int open_can(const char *channel)
     flt[5].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_DRIVE_CONSTANTS);
     flt[6].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_HOST_SESSION); /* the host link */
     flt[7].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_PARAM_REQUEST);
-    for (i = 0u; i < 8u; i++) flt[i].can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
+    flt[8].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_REF_SAMPLE); /* the reference stream */
+    flt[9].can_id = DDMR_FRAME_ID(node_id, DDMR_CMD_VELOCITY_SETPOINT);
+    for (i = 0u; i < 10u; i++) flt[i].can_mask = CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG;
     setsockopt(s, SOL_CAN_RAW, CAN_RAW_FILTER, flt, sizeof flt);
     setsockopt(s, SOL_CAN_RAW, CAN_RAW_ERR_FILTER, &err_mask, sizeof err_mask);
     memset(&addr, 0, sizeof addr);
@@ -943,9 +1010,55 @@ bad:
     return -1;
 }
 
+/* Lockstep, host reference: hold the tick until outer tick j's sample is complete, at most
+ * REF_WAIT_S (a stream in progress, or the first sample); other frames are queued. */
+static void await_sample(uint32_t j)
+{
+    double t_end = now_s() + REF_WAIT_S;
+    int waits = rs.mode == (uint8_t)FM_REF_TRAJECTORY || (j == 0u && rs.mode == (uint8_t)FM_REF_IDLE);
+    if (!waits) return;
+    while (!fm_ref_has_sample(&rs, j)
+           && (rs.mode == (uint8_t)FM_REF_TRAJECTORY || rs.mode == (uint8_t)FM_REF_IDLE)) {
+        struct pollfd p;
+        struct can_frame f;
+        double left = t_end - now_s();
+        if (left <= 0.0 || stop_flag || pending_n >= PENDING_MAX) return;
+        p.fd = sock;
+        p.events = POLLIN;
+        if (poll(&p, 1, (int)ceil((left < 0.05 ? left : 0.05) * 1000.0)) <= 0) continue;
+        if (read(sock, &f, sizeof f) != (ssize_t)sizeof f) continue;
+        if (is_host_frame(&f)) {
+            stats.frames_received++;
+            on_host_frame(&f, (uint16_t)(f.can_id & CAN_SFF_MASK));
+        } else {
+            pending[(pending_head + pending_n) % PENDING_MAX] = f;
+            pending_n++;
+        }
+    }
+}
+
+/* The reference the step about to run reads (on outer ticks): the host's for outer tick
+ * k_ref / N (hil.controller_node.ControllerNode._ref). */
+static void host_ref_for_tick(long k_ref)
+{
+    uint32_t j = (uint32_t)(k_ref / (long)cfg.inner_per_outer);
+    if (j < ref_j_next) j = ref_j_next;
+    if (lockstep) await_sample(j);
+    fm_ref_next(&rs, j, &ref_cur);
+    ref_j_next = j + 1u;
+    if (rs.extrapolated) ref_missing++;
+    else if (rs.mode == (uint8_t)FM_REF_TRAJECTORY) ref_samples++;
+    outer_pending = 1;
+}
+
 static void tick(uint32_t er, uint32_t el, long k_ref)
 {
     fm_ref_t r;
+    if (ref_host) {
+        if (fm_outer_due(&fm)) host_ref_for_tick(k_ref);
+        (void)fm_tick(&fm, er, el, &ref_cur);
+        return;
+    }
     const int32_t *w = &refs[(k_ref < n_refs ? k_ref : n_refs - 1) * 5];
     r.x_r = w[0];
     r.y_r = w[1];
@@ -1084,6 +1197,77 @@ static long fb_gap(const struct ddmr_encoder_feedback_t *fb, double t_rx)
     return gap;
 }
 
+/* milli-units of a Q.frac value, round half up, saturated to int16 */
+static int16_t milli16(int32_t x, unsigned frac)
+{
+    int64_t m = (((int64_t)x * 1000) + ((int64_t)1 << (frac - 1u))) >> frac;
+    return (int16_t)(m < -32768 ? -32768 : (m > 32767 ? 32767 : m));
+}
+
+/* The state stream after an outer tick (once a host is known): StatePose, StateHeading,
+ * StateWheels, StateEso, one counter for the four (hil.controller_node.send_state). */
+static void send_state(void)
+{
+    uint8_t d[8];
+    uint16_t id;
+    uint32_t n;
+    int64_t xmm, ymm;
+    outer_pending = 0;
+    if (host_sess.peer == 0u) return;
+    n = state_n++;
+    xmm = (((int64_t)fm.x_com * 1000) + ((int64_t)1 << 19)) >> 20;
+    ymm = (((int64_t)fm.y_com * 1000) + ((int64_t)1 << 19)) >> 20;
+    {
+        struct ddmr_state_pose_t m;
+        memset(&m, 0, sizeof m);
+        m.counter = (uint8_t)(n & 0xFFu);
+        m.x_mm = (int32_t)(xmm < -524288 ? -524288 : (xmm > 524287 ? 524287 : xmm));
+        m.y_mm = (int32_t)(ymm < -524288 ? -524288 : (ymm > 524287 ? 524287 : ymm));
+        id = DDMR_FRAME_ID(node_id, DDMR_CMD_STATE_POSE);
+        ddmr_state_pose_pack(d, &m, sizeof d);
+        ddmr_e2e_protect(id, d, n, host_sess.own, host_sess.peer);
+        if (send_frame(id, d)) state_frames++;
+    }
+    {
+        struct ddmr_state_heading_t m;
+        memset(&m, 0, sizeof m);
+        m.counter = (uint8_t)(n & 0xFFu);
+        m.theta_bam16 = (uint16_t)((fm.th_bam + 0x8000u) >> 16);
+        m.outer_index = (uint16_t)((ref_j_next - 1u) & 0xFFFFu);
+        m.mode = rs.mode;
+        m.saturated = (uint8_t)sat_since_state;
+        m.extrapolated = rs.extrapolated ? 1u : 0u;
+        id = DDMR_FRAME_ID(node_id, DDMR_CMD_STATE_HEADING);
+        ddmr_state_heading_pack(d, &m, sizeof d);
+        ddmr_e2e_protect(id, d, n, host_sess.own, host_sess.peer);
+        if (send_frame(id, d)) state_frames++;
+    }
+    {
+        struct ddmr_state_wheels_t m;
+        memset(&m, 0, sizeof m);
+        m.counter = (uint8_t)(n & 0xFFu);
+        m.enc_r = (uint16_t)(last.raw_r & 0xFFFF);
+        m.enc_l = (uint16_t)(last.raw_l & 0xFFFF);
+        m.ref_missing = (uint8_t)(rs.missing & 0xFFu);
+        id = DDMR_FRAME_ID(node_id, DDMR_CMD_STATE_WHEELS);
+        ddmr_state_wheels_pack(d, &m, sizeof d);
+        ddmr_e2e_protect(id, d, n, host_sess.own, host_sess.peer);
+        if (send_frame(id, d)) state_frames++;
+    }
+    {
+        struct ddmr_state_eso_t m;
+        memset(&m, 0, sizeof m);
+        m.counter = (uint8_t)(n & 0xFFu);
+        m.f0hat_v_mmps2 = milli16(fm.eso_v.x2hat, 20u);
+        m.f0hat_w_mradps2 = milli16(fm.eso_w.x2hat, 20u);
+        id = DDMR_FRAME_ID(node_id, DDMR_CMD_STATE_ESO);
+        ddmr_state_eso_pack(d, &m, sizeof d);
+        ddmr_e2e_protect(id, d, n, host_sess.own, host_sess.peer);
+        if (send_frame(id, d)) state_frames++;
+    }
+    sat_since_state = 0;
+}
+
 static void on_feedback(const struct ddmr_encoder_feedback_t *fbw, double t_rx)
 {
     long k = (long)stats.steps;
@@ -1161,6 +1345,10 @@ static void on_feedback(const struct ddmr_encoder_feedback_t *fbw, double t_rx)
     last_step_send_s = t_send;
     if (!lockstep && t_send - t_rx > deadline_s) stats.deadline_misses++;
     fm_update_com_pose(&fm); /* the telemetry the Python node logs, as it does */
+    if (ref_host) {
+        sat_since_state |= fm.saturated ? 1 : 0;
+        if (outer_pending) send_state();
+    }
     fprintf(rows,
             "%ld %ld %ld %d %d %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32
             " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId32 " %" PRId64 " %d\n",
@@ -1174,6 +1362,11 @@ static int run_loop(long n_steps)
     double t = now_s(), fb_deadline;
     ctrl_state = CTRL_RUNNING;
     in_run_loop = 1;
+    if (ref_host && fm_refstream_config(&cfg, &rs.cfg) != 0) { /* a committed set with another outer rate */
+        fprintf(stderr, "fm_can_node: outer_hz %" PRId32 ": the reference stream takes %d..%d Hz\n", cfg.outer_hz,
+                FM_REF_OUTER_HZ_MIN, FM_REF_OUTER_HZ_MAX);
+        return 0;
+    }
     last.t_rx = t;
     fb_deadline = t + (lockstep ? (fb_timeout > 0.5 ? fb_timeout : 0.5) : fb_timeout);
     while ((long)stats.steps < n_steps) {
@@ -1211,7 +1404,9 @@ static int startup(double startup_timeout)
                      "(%" PRIu32 " parameter requests seen)", pstats.requests);
             fprintf(stderr, "fm_can_node: drive did not reach RUNNING within %g s (last state: %s)%s\n",
                     startup_timeout, drive_state < 0 ? "no DriveStatus" : drive_state_name(drive_state),
-                    (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && !params_ready())
+                    (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && !reference_ready())
+                        ? "; it waits for the host's reference stream (--reference host) and none came"
+                    : (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && !params_ready())
                         ? why
                     : (drive_state == DDMR_DRIVE_STATUS_STATE_FAULT_CHOICE && (stats.drive_fault_flags & HARDWARE_FAULTS))
                         ? "; the drive reports a hardware fault, which only an operator's OPERATOR_CLEAR clears once "
@@ -1229,7 +1424,8 @@ static int startup(double startup_timeout)
                     send_request(DDMR_DRIVE_CONTROL_REQUEST_OPERATOR_CLEAR_CHOICE);
                     stats.operator_requests++;
                 }
-            } else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && may_enable() && params_ready()) {
+            } else if (drive_state == DDMR_DRIVE_STATUS_STATE_READY_CHOICE && may_enable() && params_ready()
+                       && reference_ready()) {
                 send_request(DDMR_DRIVE_CONTROL_REQUEST_ENABLE_CHOICE);
             }
             /* left running by someone else: restart it so that t = 0 is ours */
@@ -1338,6 +1534,15 @@ static void write_stats(const char *path, const char *end_reason)
             host_sessions, pstats.signature, pstats.requests, pstats.refused, pstats.writes, pstats.commits,
             pstats.signature, pstats.cfg_err);
     write_rx_counters(sf, "host_rx", &host_rxc);
+    {
+        static const char *const mode_names[4] = {"IDLE", "TRAJECTORY", "VELOCITY", "STOPPING"};
+        fprintf(sf,
+                ", \"reference\": \"%s\", \"ref_samples\": %" PRIu32 ", \"ref_missing\": %" PRIu32
+                ", \"ref_late\": %" PRIu32 ", \"ref_bad_part\": %" PRIu32 ", \"ref_ignored\": %" PRIu32
+                ", \"ref_stops\": %" PRIu32 ", \"ref_mode\": \"%s\", \"state_frames\": %" PRIu32,
+                ref_host ? "host" : "scenario", ref_samples, ref_missing, rs.late, rs.bad_part, ref_ignored, rs.stops,
+                mode_names[rs.mode & 3u], state_frames);
+    }
     /* the period stats first: the period error below overwrites their samples */
     write_duration_stats(sf, "loop_period", &period_samples, -1.0);
     write_duration_stats(sf, "loop_period_error", &period_samples, dt_s);
@@ -1374,6 +1579,13 @@ int main(int argc, char **argv)
         else if (!strcmp(a, "--auto-clear-window")) auto_clear_window = strtod(v, NULL);
         else if (!strcmp(a, "--operator-clear-at-start")) operator_clear_at_start = (int)strtol(v, NULL, 10);
         else if (!strcmp(a, "--await-params")) await_params = (int)strtol(v, NULL, 10);
+        else if (!strcmp(a, "--reference")) {
+            if (!strcmp(v, "host")) ref_host = 1;
+            else if (strcmp(v, "scenario") != 0) {
+                fprintf(stderr, "fm_can_node: --reference %s: allowed scenario|host\n", v);
+                return 2;
+            }
+        }
         else {
             fprintf(stderr, "fm_can_node: unknown argument %s\n", a);
             return 2;
@@ -1405,6 +1617,19 @@ int main(int argc, char **argv)
         return 2;
     }
     fm_params_init(&params, &cfg); /* the board's boot: its set active and staged */
+    {   /* the reference stream: IDLE at the start pose until the host streams */
+        fm_refstream_cfg_t rc;
+        if (fm_refstream_config(&cfg, &rc) != 0) {
+            if (ref_host) {
+                fprintf(stderr, "fm_can_node: outer_hz %" PRId32 ": the reference stream takes %d..%d Hz\n",
+                        cfg.outer_hz, FM_REF_OUTER_HZ_MIN, FM_REF_OUTER_HZ_MAX);
+                free(refs);
+                return 2;
+            }
+            memset(&rc, 0, sizeof rc);
+        }
+        fm_ref_reset(&rs, &rc, (int32_t)x0, (int32_t)y0v, (uint32_t)((th_frac0 + 0x8000) >> 16));
+    }
     pstats.signature = params.active_crc;
     lockstep = strcmp(mode, "lockstep") == 0;
     deadline_s = dt_s;
