@@ -57,6 +57,8 @@ CHECKS: dict[str, str | None] = {
     "hil plant": None,
     "hil hub": None,
     "hil controller": "the controller did not complete its steps (`end_reason` is not `completed`)",
+    "ros": "the robot was not at rest when the node closed (the controlled stop did not end within the "
+           "`stop_timeout_s` parameter)",
     "demo": "the HIL run did not complete or does not match the in-process run",
     "sweep": None,
     "results": None,

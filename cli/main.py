@@ -27,6 +27,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "cli.vcan",
     "cli.protocol",
     "cli.hil",
+    "cli.ros",
     "cli.params",
     "cli.demo",
     "cli.sweep",

@@ -210,6 +210,9 @@ def test_every_room_is_on_the_map_and_the_map_is_a_layering() -> None:
     assert RULES["firmware_model"].project == set() and RULES["firmware_model"].third_party == set()
     assert not RULES["sim"].project & {"hil", "firmware", "cli", "protocol", "verify", "studies", "logtools"}
     assert all("cli" not in r.project for n, r in RULES.items() if n != "cli")
+    # the ROS node builds on the bridge and the simulator; nothing but the CLI imports it
+    assert RULES["rosnode"].project <= {"common", "protocol", "sim", "hil"}
+    assert all("rosnode" not in r.project for n, r in RULES.items() if n != "cli")
 
 
 @pytest.fixture
