@@ -150,20 +150,24 @@ class HostNode(HostLink):
         t_end = self.clock() + timeout_s
         while True:
             now = self.clock()
-            if not self.connected:
-                if now >= self._next_hello_s:
-                    self._send_session()
-                    self._next_hello_s = now + HELLO_PERIOD_S
-            elif now - self._heard_s > SILENT_S:  # it rebooted (knows no host): hello again, new session
+            if not self.connected and now >= self._next_hello_s:
+                self._send_session()
+                self._next_hello_s = now + HELLO_PERIOD_S
+            self._poll(max(t_end - now, 0.0))
+            if self.got_frame:  # drain first: a host that was starved finds the frames it missed queued
+                self._pump()
+                continue
+            if self.connected and self.clock() - self._heard_s > SILENT_S:
+                # the queue is empty and the controller silent: it rebooted (it knows no host):
+                # hello again with a new session
                 self.session = new_session(self.session)
                 self.rx.reset()
                 self.rx.set_own_session(self.session)
                 self._j_ctrl = -1
                 self._next_hello_s = 0.0
                 continue
-            self._poll(max(t_end - now, 0.0))
             self._pump()
-            if not self.got_frame and self.clock() >= t_end:
+            if self.clock() >= t_end:
                 return
 
     def _pump(self) -> None:
