@@ -1206,10 +1206,16 @@ static int16_t milli16(int32_t x, unsigned frac)
 
 /* The state stream after an outer tick (once a host is known): StatePose, StateHeading,
  * StateWheels, StateEso, one counter for the four (hil.controller_node.send_state). */
+static void send_state_frame(uint8_t cmd, uint8_t *d, uint32_t n)
+{
+    uint16_t id = DDMR_FRAME_ID(node_id, cmd);
+    ddmr_e2e_protect(id, d, n, host_sess.own, host_sess.peer);
+    if (send_frame(id, d)) state_frames++;
+}
+
 static void send_state(void)
 {
     uint8_t d[8];
-    uint16_t id;
     uint32_t n;
     int64_t xmm, ymm;
     outer_pending = 0;
@@ -1223,10 +1229,8 @@ static void send_state(void)
         m.counter = (uint8_t)(n & 0xFFu);
         m.x_mm = (int32_t)(xmm < -524288 ? -524288 : (xmm > 524287 ? 524287 : xmm));
         m.y_mm = (int32_t)(ymm < -524288 ? -524288 : (ymm > 524287 ? 524287 : ymm));
-        id = DDMR_FRAME_ID(node_id, DDMR_CMD_STATE_POSE);
         ddmr_state_pose_pack(d, &m, sizeof d);
-        ddmr_e2e_protect(id, d, n, host_sess.own, host_sess.peer);
-        if (send_frame(id, d)) state_frames++;
+        send_state_frame(DDMR_CMD_STATE_POSE, d, n);
     }
     {
         struct ddmr_state_heading_t m;
@@ -1237,10 +1241,8 @@ static void send_state(void)
         m.mode = rs.mode;
         m.saturated = (uint8_t)sat_since_state;
         m.extrapolated = rs.extrapolated ? 1u : 0u;
-        id = DDMR_FRAME_ID(node_id, DDMR_CMD_STATE_HEADING);
         ddmr_state_heading_pack(d, &m, sizeof d);
-        ddmr_e2e_protect(id, d, n, host_sess.own, host_sess.peer);
-        if (send_frame(id, d)) state_frames++;
+        send_state_frame(DDMR_CMD_STATE_HEADING, d, n);
     }
     {
         struct ddmr_state_wheels_t m;
@@ -1249,10 +1251,8 @@ static void send_state(void)
         m.enc_r = (uint16_t)(last.raw_r & 0xFFFF);
         m.enc_l = (uint16_t)(last.raw_l & 0xFFFF);
         m.ref_missing = (uint8_t)(rs.missing & 0xFFu);
-        id = DDMR_FRAME_ID(node_id, DDMR_CMD_STATE_WHEELS);
         ddmr_state_wheels_pack(d, &m, sizeof d);
-        ddmr_e2e_protect(id, d, n, host_sess.own, host_sess.peer);
-        if (send_frame(id, d)) state_frames++;
+        send_state_frame(DDMR_CMD_STATE_WHEELS, d, n);
     }
     {
         struct ddmr_state_eso_t m;
@@ -1260,10 +1260,8 @@ static void send_state(void)
         m.counter = (uint8_t)(n & 0xFFu);
         m.f0hat_v_mmps2 = milli16(fm.eso_v.x2hat, 20u);
         m.f0hat_w_mradps2 = milli16(fm.eso_w.x2hat, 20u);
-        id = DDMR_FRAME_ID(node_id, DDMR_CMD_STATE_ESO);
         ddmr_state_eso_pack(d, &m, sizeof d);
-        ddmr_e2e_protect(id, d, n, host_sess.own, host_sess.peer);
-        if (send_frame(id, d)) state_frames++;
+        send_state_frame(DDMR_CMD_STATE_ESO, d, n);
     }
     sat_since_state = 0;
 }
