@@ -15,6 +15,7 @@ from enum import IntEnum
 
 from firmware_model.config_check import check_config
 from firmware_model.fixed_config import FixedConfig, Scale
+from firmware_model.qmath import s32_from_u32
 
 PARAM_COUNT = 50
 _MAX = (1 << 31) - 1
@@ -68,11 +69,6 @@ class ParamResult(IntEnum):
     REFUSED = 5  # check_config refused the staged set (its code beside the result)
 
 
-def _s32(u: int) -> int:
-    u &= 0xFFFFFFFF
-    return u - (1 << 32) if u >= 1 << 31 else u
-
-
 def config_to_words(c: FixedConfig) -> list[int]:
     """C: fm_config_to_words."""
     w: list[int] = []
@@ -81,7 +77,7 @@ def config_to_words(c: FixedConfig) -> list[int]:
         if isinstance(v, Scale):
             w += (v.mant, v.lsh, v.rsh)
         else:
-            w.append(_s32(int(v)))
+            w.append(s32_from_u32(int(v)))
     return w
 
 

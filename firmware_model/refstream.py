@@ -99,11 +99,6 @@ def _sat32(x: int) -> int:
     return _I32_MIN if x < _I32_MIN else _I32_MAX if x > _I32_MAX else x
 
 
-def _s32(x: int) -> int:
-    x &= _MASK32
-    return x - (1 << 32) if x >> 31 else x
-
-
 def _clamp_vw(x: int) -> int:
     return -VW_MAX_Q24 if x < -VW_MAX_Q24 else VW_MAX_Q24 if x > VW_MAX_Q24 else x
 

@@ -29,7 +29,7 @@ import can
 
 from common.errors import DdmrError
 from firmware_model.params import PARAM_COUNT, PARAMS, params_crc
-from hil.param_service import s32
+from firmware_model.qmath import s32_from_u32
 from protocol.codec import (
     CONTROLLER_HOST_TX_CMDS,
     DEFAULT_NODE_ID,
@@ -185,7 +185,7 @@ class HostLink:
                 self.connect()
                 n = self.rx.take_n(CmdId.PARAM_REQUEST)
                 assert n is not None
-            req = ParamRequest(n & 0xF, int(op), param_id, s32(value))
+            req = ParamRequest(n & 0xF, int(op), param_id, s32_from_u32(value))
             self._send(frame_id(self.node_id, CmdId.PARAM_REQUEST),
                        encode_param_request(req, node_id=self.node_id, fv=self.rx.fv(n)))
             self.requests += 1

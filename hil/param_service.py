@@ -20,13 +20,8 @@ from typing import Any
 
 from firmware_model.fixed_config import FixedConfig
 from firmware_model.params import PARAM_COUNT, ParamResult, ParamStore, params_crc
+from firmware_model.qmath import s32_from_u32
 from protocol.codec import ParamOp, ParamRequest, ParamStatus
-
-
-def s32(u: int) -> int:
-    """A uint32 bit pattern as the wire's int32."""
-    u &= 0xFFFFFFFF
-    return u - (1 << 32) if u >= 1 << 31 else u
 
 
 @dataclass(kw_only=True)
@@ -63,7 +58,7 @@ class ParamService:
         status, value = self._op(req, disabled=disabled)
         if status != ParamStatus.OK:
             s.refused += 1
-        return int(status), s32(value)
+        return int(status), s32_from_u32(value)
 
     def _op(self, req: ParamRequest, *, disabled: bool) -> tuple[int, int]:
         st = self.store
