@@ -159,3 +159,17 @@ def test_isqrt_u32_hi_contract_exhaustive(tmp_path: Path) -> None:
     assert build.returncode == 0, build.stderr
     run = subprocess.run([str(exe), "hi"], capture_output=True, text=True, check=False, timeout=240)
     assert run.returncode == 0 and run.stdout.strip() == "ok hi max=65535", run.stdout
+
+
+@pytest.mark.slow
+def test_root4_contract_and_monotone_exhaustive(tmp_path: Path) -> None:
+    """q29_root4_q24's ensures (<= 1805811301) and monotonicity over all 2^31 inputs (~10 s)."""
+    exe = tmp_path / "fm_contract_check"
+    build = subprocess.run(
+        ["gcc", "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Wconversion", "-Wsign-conversion", "-Wshadow",
+         "-Werror", "-O2", "-Iinclude", "-o", str(exe), "proof/fm_contract_check.c"],
+        cwd=eva.FIRMWARE_DIR, capture_output=True, text=True, check=False,
+    )
+    assert build.returncode == 0, build.stderr
+    run = subprocess.run([str(exe), "root4"], capture_output=True, text=True, check=False, timeout=240)
+    assert run.returncode == 0 and run.stdout.strip() == "ok root4 max=1805811301", run.stdout

@@ -1,4 +1,4 @@
-"""The generated C sources (sine table, signal ids) are what the generator writes now,
+"""The generated C sources (sine table, the fourth root's table in fm_qsqrt.c, signal ids) are what the generator writes now,
 from the same values as the Python model (golden files; regenerate with
 `python -m firmware_model.gen_tables`)."""
 
@@ -13,6 +13,12 @@ from firmware_model.sin_table_q30 import SIN_Q30
 
 def test_c_table_matches_generator() -> None:
     assert gen_tables.OUT_C_TABLE.read_text() == gen_tables.render_c_table(), "run python -m firmware_model.gen_tables"
+
+
+def test_c_root4_table_matches_generator() -> None:
+    text = gen_tables.OUT_C_ROOT4.read_text()
+    assert text.count(gen_tables.ROOT4_BEGIN) == 1 and text.count(gen_tables.ROOT4_END) == 1
+    assert text == gen_tables.render_c_qsqrt(text), "run python -m firmware_model.gen_tables"
 
 
 def test_c_signals_match_generator() -> None:

@@ -1,10 +1,11 @@
-"""The committed sine table is exactly what the generator produces (golden file)."""
+"""The committed sine and fourth-root tables are exactly what the generator produces (golden files)."""
 
 from __future__ import annotations
 
 import math
 
 from firmware_model import gen_tables
+from firmware_model.root4_table import ROOT4_C, ROOT4_Y
 from firmware_model.sin_table_q30 import SIN_Q30
 
 
@@ -17,3 +18,22 @@ def test_table_values_are_rounded_sines() -> None:
     assert SIN_Q30[0] == 0 and SIN_Q30[-1] == 1 << 30
     for i in range(0, 1025, 7):
         assert abs(SIN_Q30[i] - math.sin(i * math.pi / 2048) * 2**30) <= 0.5
+
+
+def test_committed_root4_table_matches_generator() -> None:
+    assert gen_tables.OUT_ROOT4.read_text() == gen_tables.render_root4(), "run python -m firmware_model.gen_tables"
+
+
+def test_root4_nodes_are_rounded_fourth_roots() -> None:
+    assert len(ROOT4_Y) == 257 and len(ROOT4_C) == 256
+    assert ROOT4_Y[0] == 1 << 31 and ROOT4_Y[256] == 0  # 2^32 stored modulo 2^32
+    ys = list(ROOT4_Y[:256]) + [1 << 32]
+    for i in range(257):
+        j, k = divmod(i, 64)
+        u = 16.0 if i == 256 else 2.0**j * (1 + k / 64)
+        assert abs(ys[i] - u**0.25 * 2**31) <= 0.5 + 1e-6
+    for i in range(256):
+        j, k = divmod(i, 64)
+        mid = 2.0**j * (1 + (k + 0.5) / 64)
+        assert abs(ys[i] + ys[i + 1] + ROOT4_C[i] - 2 * mid**0.25 * 2**31) <= 0.5 + 1e-6
+        assert 0 < ROOT4_C[i] < 1 << 16 and 4 * ROOT4_C[i] < ys[i + 1] - ys[i]

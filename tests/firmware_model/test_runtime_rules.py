@@ -21,6 +21,7 @@ RUNTIME_MODULES = (
     "qformats",
     "signals",
     "sin_table_q30",
+    "root4_table",
     "controller",
     "instrument",
     "config_check",
