@@ -166,23 +166,23 @@ def render_c_root4_block() -> str:
         words += [ys[i], (cs[i] << 16) | ds[i]]
     words.append(ys[-1])
     lines = [
-        ROOT4_BEGIN,
-        "/* FM_ROOT4[2 i] = Y_i = round(u_i^(1/4) 2^31) mod 2^32 at u_i = 2^j (1 + k/64), i = 64 j + k,",
-        " * u_256 = 16 (FM_ROOT4[512] = Y_256 = 2^32 wraps to 0: only its difference with Y_255 is read,",
-        " * modulo 2^32); FM_ROOT4[2 i + 1] = (C_i << 16) | D_i, interval i's quadratic and cubic terms.",
-        " * Interleaved so that one base address reaches a whole interval. The values of",
-        " * firmware_model/root4_table.py (firmware_model/gen_tables.py, root4_tables). */",
-        "static const uint32_t FM_ROOT4[513] = {",
+        "    " + ROOT4_BEGIN,
+        "    /* FM_ROOT4[2 i] = Y_i = round(u_i^(1/4) 2^31) mod 2^32 at u_i = 2^j (1 + k/64), i = 64 j + k,",
+        "     * u_256 = 16 (FM_ROOT4[512] = Y_256 = 2^32 wraps to 0: only its difference with Y_255 is",
+        "     * read, modulo 2^32); FM_ROOT4[2 i + 1] = (C_i << 16) | D_i, interval i's quadratic and",
+        "     * cubic terms. Interleaved so that one base address reaches a whole interval. The values",
+        "     * of firmware_model/root4_table.py (firmware_model/gen_tables.py, root4_tables). */",
+        "    static const uint32_t FM_ROOT4[513] = {",
     ]
     for i in range(0, len(words), 6):
-        lines.append("    " + ", ".join(f"0x{v:08X}u" for v in words[i : i + 6]) + ",")
-    lines += ["};", ROOT4_END]
+        lines.append("        " + ", ".join(f"0x{v:08X}u" for v in words[i : i + 6]) + ",")
+    lines += ["    };", "    " + ROOT4_END]
     return "\n".join(lines)
 
 
 def render_c_qsqrt(current: str) -> str:
     """firmware/src/fm_qsqrt.c with its generated block replaced by render_c_root4_block()."""
-    a = current.index(ROOT4_BEGIN)
+    a = current.rindex("\n", 0, current.index(ROOT4_BEGIN)) + 1  # the start of its (indented) line
     b = current.index(ROOT4_END) + len(ROOT4_END)
     return current[:a] + render_c_root4_block() + current[b:]
 

@@ -40,10 +40,8 @@ typedef char fm_assert_asr64[(((int64_t)-5 >> 1) == (int64_t)-3) ? 1 : -1];
  * moved out of line: a taken branch is 3 cycles on the Cortex-M4, one not taken is 1. */
 #if defined(__GNUC__) && !defined(__FRAMAC__)
 #define FM_LIKELY(c) (__builtin_expect(!!(c), 1) != 0)
-#define FM_UNLIKELY(c) (__builtin_expect(!!(c), 0) != 0)
 #else
 #define FM_LIKELY(c) (c)
-#define FM_UNLIKELY(c) (c)
 #endif
 
 /* Saturation counters, one per signal id (Python: firmware_model.qmath.Diag). The counts
