@@ -131,7 +131,7 @@ def root4_tables() -> tuple[list[int], list[int], list[int]]:
         den = 3 << extra
         ds.append((2 * num + den) // (2 * den))
     assert all(0 < c < 1 << 16 and 0 < dd < 1 << 16 and 4 * c + dd < ys[i + 1] - ys[i]
-               for i, (c, dd) in enumerate(zip(cs, ds)))
+               for i, (c, dd) in enumerate(zip(cs, ds, strict=True)))
     return [y & 0xFFFFFFFF for y in ys], cs, ds
 
 
