@@ -1,6 +1,7 @@
 /* fm_qsqrt.h: integer square root and the fourth root of fal(., 0.25)
  * (C twin of firmware_model/qsqrt.py). No 64-bit division; the fourth root reads a
- * generated table of 257 nodes and two 256-entry uint16 terms (fm_qsqrt.c, 2,052 bytes). */
+ * generated table of 257 nodes with a quadratic and a cubic term per interval, interleaved
+ * as 513 words (inside q29_root4_q24 in fm_qsqrt.c, 2,052 bytes). */
 #ifndef FM_QSQRT_H
 #define FM_QSQRT_H
 
@@ -27,8 +28,9 @@ uint32_t isqrt_u64(uint64_t x);
  * |e| clamped by q32_sat_abs), and the result fits an int32 (at most 1805811301 =
  * q29_root4_q24(INT32_MAX)), so the fal can negate it. Eva proves the requires and every
  * operation inside (the table indices included); the ensures is a functional bound it cannot
- * derive from the table's values: it holds because the result is monotone in m
- * (docs/FIRMWARE.md, "Eva"); m = 2^32 - 1 would give 2^31. */
+ * derive from the table's values: it holds because the result is monotone in m and
+ * 1805811301 at INT32_MAX, both checked over every input (docs/FIRMWARE.md, "Eva");
+ * m = 2^32 - 1 would give 2^31. */
 /*@ requires m <= 0x7FFFFFFF;
     assigns \nothing;
     ensures \result <= 1805811301; */

@@ -148,15 +148,15 @@ uint32_t isqrt_u64(uint64_t x)
  * [1, 31] (m in [1, 2^31)), xn = m << c has bit 31 set; m 16^(c >> 2) = u 2^28 with u in
  * [1, 16); i = 64 j + k with j = 3 - (c & 3) the octave of u and k the 6 bits of xn below
  * its leading one (i <= 255: FM_ROOT4[2 i .. 2 i + 2] is inside the table, the nodes Y_i,
- * Y_(i+1) and between them (C_i << 16) | D_i); t = xn << 7 the Q0.32
- * position tau in the interval. h = floor(t (2^32 - t) / 2^32) <= 2^30 (0u - t is 2^32 - t
+ * Y_(i+1) and between them (C_i << 16) | D_i); t = xn << 7 the Q0.32 position tau in the
+ * interval. h = floor(t (2^32 - t) / 2^32) <= 2^30 (0u - t is 2^32 - t
  * modulo 2^32, and 0 at t = 0, where the product is 0 anyway); s = 2^30 - (t >> 1) in
  * (-2^30, 2^30] and v = floor(h s / 2^32) are int32. The sum d t + 2 C h + D v is
  * non-negative and below d 2^32 (4 C + D < d), formed modulo 2^64 (the int64 D v converted
  * to uint64), so r = Y[i] + (sum >> 32) < Y[i] + d <= 2^32: no wrap (d, the rise to the
  * next node, is formed modulo 2^32: exact for i = 255 too, whose far node is stored as 0).
- * Products: UMULL, UMLAL, SMULL, SMLAL; one base address (node) for the three words. The result is
- * r / 2^((c >> 2) + 1) rounded half up, (q + 1) >> 1 with q = r >> (c >> 2): q + 1 cannot
+ * Products: UMULL, UMLAL, SMULL, SMLAL; one base address (node) for the three words. The
+ * result is r / 2^((c >> 2) + 1) rounded half up, (q + 1) >> 1 with q = r >> (c >> 2): q + 1 cannot
  * wrap (c >> 2 = 0 means c <= 3, u < 8 and r < 1.69 2^31; otherwise q < 2^31). */
 uint32_t q29_root4_q24(uint32_t m)
 {
