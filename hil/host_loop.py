@@ -26,6 +26,7 @@ import can
 from common.errors import ConfigError
 from hil.bus import host_filters, open_bus
 from hil.controller_node import ControllerNode, ControllerNodeConfig, make_node_controller
+from hil.host_link import HostLinkError
 from hil.host_node import HostNode
 from hil.plant_node import PlantNode, PlantNodeConfig
 from protocol.codec import DEFAULT_NODE_ID
@@ -124,7 +125,7 @@ class HostLoop:
                     st = host.state
                     if st is not None and st.mode == "idle":
                         break
-            except can.CanError:
+            except (can.CanError, HostLinkError):  # a dead bus: no stop reaches it; the nodes go down all the same
                 pass
         self._stop.set()
         if len(self._threads) > 1:

@@ -26,6 +26,7 @@ from typing import Any
 
 import can
 
+from common.errors import ConfigError
 from firmware_model.boundary import angle_to_bam, to_q32
 from hil.host_link import HELLO_PERIOD_S, SILENT_S, HostLink
 from protocol.codec import (
@@ -54,9 +55,20 @@ VELOCITY_PERIOD_S = 0.05  # VelocitySetpoint repeat while in velocity mode (the 
 _STATE_CMDS = (CmdId.STATE_POSE, CmdId.STATE_HEADING, CmdId.STATE_WHEELS, CmdId.STATE_ESO)
 
 
-def quantise_sample(ref: RefPoint) -> tuple[int, int, int, int, int]:
+REF_COORD_MAX_M = 2048.0  # x_r, y_r are Q11.20 on the wire
+REF_SPEED_MAX = 16.0  # |v_r| [m/s], |w_r| [rad/s]: what the controller takes (firmware_model.refstream)
+
+
+def quantise_sample(ref: RefPoint, where: str = "reference") -> tuple[int, int, int, int, int]:
     """A float reference sample as the controller's words (x_r, y_r Q11.20, th_r BAM32 as the
-    int32 of its bits, v_r, w_r Q7.24): the fixed-point controller's own quantiser."""
+    int32 of its bits, v_r, w_r Q7.24): the fixed-point controller's own quantiser. A value
+    the words cannot carry raises ConfigError naming it (never a silent clamp)."""
+    for name, v, lim in (("x_m", ref.x_m, REF_COORD_MAX_M), ("y_m", ref.y_m, REF_COORD_MAX_M),
+                         ("v_mps", ref.v_mps, REF_SPEED_MAX), ("w_radps", ref.w_radps, REF_SPEED_MAX)):
+        if not (math.isfinite(v) and -lim <= v < lim):
+            raise ConfigError(f"{where}.{name}", v, f"a finite number in [-{lim:g}, {lim:g})")
+    if not math.isfinite(ref.theta_rad):
+        raise ConfigError(f"{where}.theta_rad", ref.theta_rad, "a finite angle")
     th = angle_to_bam(ref.theta_rad)
     return (to_q32(ref.x_m, 20), to_q32(ref.y_m, 20), th - (1 << 32) if th >> 31 else th,
             to_q32(ref.v_mps, 24), to_q32(ref.w_radps, 24))
@@ -125,7 +137,7 @@ class HostNode(HostLink):
         `start_outer`, else 0 before the controller's first state, else its outer tick +
         LEAD_TICKS (the earliest it can take in time). Returns the start."""
         j0 = start_outer if start_outer is not None else (0 if self._j_ctrl < 0 else self._j_ctrl + LEAD_TICKS)
-        self._samples = [quantise_sample(s) for s in samples]
+        self._samples = [quantise_sample(s, f"samples[{i}]") for i, s in enumerate(samples)]
         self._j0 = j0
         self._sent_upto = j0
         self._vel = None

@@ -1,8 +1,8 @@
 """The shape of the host side the node drives (hil.host_node.HostNode), as Protocols.
 
 The node is handed a host object rather than building one, so it runs against the real
-HostNode (the plant emulator's HIL loop, or a real bus with the controller board on it)
-and, in tests, against a stand-in of the same shape.
+HostNode either way: the plant emulator's HIL loop on this machine (hil.host_loop.HostLoop,
+also what the tests run), or a real bus with the controller board on it.
 """
 
 from __future__ import annotations

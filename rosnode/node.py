@@ -26,6 +26,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from common.errors import ConfigError
 from rosnode import messages
 from rosnode.config import NodeConfig, ParamValue, config_from_params, parameter_table
 from rosnode.hostapi import HostLike, RobotStateLike
@@ -265,7 +266,11 @@ class DdmrRosNode:
             return
         if start_outer is not None and self.host.state is not None:
             start_outer = None  # time has started meanwhile (a command): the host picks the tick
-        start = self.host.follow(list(timed.samples), start_outer=start_outer)
+        try:
+            start = self.host.follow(list(timed.samples), start_outer=start_outer)
+        except ConfigError as exc:  # a sample the wire cannot carry (hil.host_node.quantise_sample)
+            self._refuse(PathRefused("out_of_range", str(exc)))
+            return
         self._path = ActivePath(start_index=start, end_index=start + len(timed.samples) - 1, timed=timed)
         self.mode = "path"
         self.limiter.reset()

@@ -37,7 +37,9 @@ from sim.route import J_MAX_DEFAULT_MPS3, ROUTE_POINTS, Route, RouteLimits, path
 from sim.scenario import MAX_WAYPOINTS, Scenario, TrajectorySpec
 
 MIN_SPACING_M = 1e-6  # the route code's own minimum leg (sim.route.build_path)
-MAX_COORD_M = 1e4  # as a scenario's points_m
+# the reference crosses the bus as Q11.20 (hil.host_node.REF_COORD_MAX_M: +/-2048 m); the
+# margin leaves room for the COM offset and a lead-in leg
+MAX_COORD_M = 2000.0
 
 
 class PathRefused(Exception):

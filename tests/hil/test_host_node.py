@@ -169,3 +169,16 @@ def test_a_stream_that_stops_ends_in_a_controlled_stop() -> None:
         assert host.state.ref_missing >= 10
         assert node.stats.safe_stops == 0  # the drive stayed enabled: a stop on the reference, not a brake
     assert LEAD_TICKS <= 15
+
+
+@pytest.mark.parametrize(("field", "ref"), [
+    ("x_m", RefSample(x_m=2048.0, y_m=0.0, theta_rad=0.0, v_mps=0.0, w_radps=0.0)),
+    ("y_m", RefSample(x_m=0.0, y_m=-2048.5, theta_rad=0.0, v_mps=0.0, w_radps=0.0)),
+    ("v_mps", RefSample(x_m=0.0, y_m=0.0, theta_rad=0.0, v_mps=float("nan"), w_radps=0.0)),
+    ("w_radps", RefSample(x_m=0.0, y_m=0.0, theta_rad=0.0, v_mps=0.0, w_radps=-16.5)),
+    ("theta_rad", RefSample(x_m=0.0, y_m=0.0, theta_rad=float("inf"), v_mps=0.0, w_radps=0.0)),
+])
+def test_a_sample_the_words_cannot_carry_is_refused_by_name(field: str, ref: RefSample) -> None:
+    with pytest.raises(ConfigError) as exc:
+        quantise_sample(ref, "samples[3]")
+    assert exc.value.field == f"samples[3].{field}"

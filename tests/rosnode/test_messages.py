@@ -5,10 +5,19 @@ from __future__ import annotations
 import math
 
 import pytest
-from fakehost import FakeState
 from rospeer import ROS_SKIP
 
+from hil.host_node import RobotState
 from rosnode.messages import axle_pose, quaternion_yaw, stamp_parts, stamp_seconds, yaw_quaternion
+
+
+def _state(**kw: object) -> RobotState:
+    """A hil.host_node.RobotState (what the real host hands the node), zero where not given."""
+    base: dict[str, object] = dict(outer_index=1, t_s=0.01, x_m=0.0, y_m=0.0, theta_rad=0.0, v_mps=0.0, w_radps=0.0,
+                                   wheel_pos_r_rad=0.0, wheel_pos_l_rad=0.0, omega_r_radps=0.0, omega_l_radps=0.0,
+                                   f0hat_v_mps2=0.0, f0hat_w_radps2=0.0, saturated=False, mode="idle",
+                                   extrapolated=False, ref_missing=0)
+    return RobotState(**{**base, **kw})  # type: ignore[arg-type]
 
 
 def test_stamps_round_trip() -> None:
@@ -25,8 +34,7 @@ def test_yaw_round_trips(th: float) -> None:
 
 def test_axle_pose_undoes_the_load_offset() -> None:
     d, al, th = 0.05, 0.4, 0.7
-    st = FakeState(outer_index=1, t_s=0.01, x_m=1.0 + d * math.cos(th + al), y_m=2.0 + d * math.sin(th + al),
-                   theta_rad=th)
+    st = _state(x_m=1.0 + d * math.cos(th + al), y_m=2.0 + d * math.sin(th + al), theta_rad=th)
     assert axle_pose(st, d, al) == pytest.approx((1.0, 2.0, th))
 
 
@@ -35,8 +43,8 @@ def test_axle_pose_undoes_the_load_offset() -> None:
 def test_messages_carry_the_state() -> None:
     from rosnode import messages
 
-    st = FakeState(outer_index=7, t_s=0.07, x_m=1.0, y_m=2.0, theta_rad=0.5, v_mps=0.3, w_radps=-0.1,
-                   wheel_pos_l_rad=1.5, wheel_pos_r_rad=2.5, omega_l_radps=3.0, omega_r_radps=4.0)
+    st = _state(outer_index=7, t_s=0.07, x_m=1.0, y_m=2.0, theta_rad=0.5, v_mps=0.3, w_radps=-0.1,
+                wheel_pos_l_rad=1.5, wheel_pos_r_rad=2.5, omega_l_radps=3.0, omega_r_radps=4.0)
     od = messages.odometry(st, 12.25, frame_id="odom", child_frame_id="base_link", d_m=0.0, alpha_rad=0.0)
     assert (od.header.stamp.sec, od.header.stamp.nanosec) == (12, 250_000_000)
     assert (od.pose.pose.position.x, od.pose.pose.position.y) == (1.0, 2.0)

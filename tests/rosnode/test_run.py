@@ -122,7 +122,7 @@ def test_a_path_over_ros_is_tracked_in_realtime_within_the_inprocess_figures(pee
     assert rms_h < rms_p + 2e-3 and h.max() < p.max() + 5e-3
     # and over ROS: odom ends on the path's last pose (axle midpoint), one per controller state
     # (the rate is the loop's: 100 Hz on an idle machine, less where the emulator, the
-    # controller and ROS share one busy process; the node's own >= 50 Hz is test_node's)
+    # controller and ROS share one busy process: 52-76 Hz measured here, docs/ROS.md)
     _, last = peer.odom[-1]
     assert math.hypot(last.pose.pose.position.x - pts[-1][0], last.pose.pose.position.y - pts[-1][1]) < 0.01
     assert summary.counters["odom_published"] >= 0.9 * summary.counters["states"]
