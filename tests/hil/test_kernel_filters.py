@@ -184,10 +184,10 @@ def test_foreign_traffic_is_not_delivered_to_a_filtered_node(
     seen = drain(monitor)
     assert delivered == [_key(m) for m in own]
     assert [_key(m) for m in seen] == [_key(m) for m in seq]  # every foreign frame was on the wire
-    # the node's other 11 / 7 messages (drive: all but its 4; controller: all but its 6 drive
-    # and 2 host ones), the 15 of another node, 4 protocol-free IDs, the role's own 4 / 8 IDs
+    # the node's other 17 / 11 messages (drive: all but its 4; controller: all but its 6 drive
+    # and 4 host ones), the 21 of another node, 4 protocol-free IDs, the role's own 4 / 10 IDs
     # as 29-bit ones and 0x1FFFFFFF
-    assert len(foreign) == 35
+    assert len(foreign) == 47
 
 
 @pytest.mark.parametrize("install_filters", [True, False])
