@@ -340,6 +340,13 @@ class TestControllerNodeVirtual:
         assert d.node.stats.steps == 5 + m  # one step and one command per queued feedback
         assert m - 2 <= d.node.stats.deadline_misses <= m - 1, d.node.stats.deadline_misses
         misses = d.node.stats.deadline_misses
+        # the node has drained the queue and waits on the empty bus (it saw it empty at this fake
+        # time); only then is the next feedback one it waits for (a slow VM once sent it while the
+        # node was still finishing its last step: queued, so counted late)
+        t_wait = time.monotonic() + 10.0
+        while d.node._idle_s < clock() and time.monotonic() < t_wait:
+            time.sleep(0.001)
+        assert d.node._idle_s == clock()
         clock.advance(0.0025)  # the drive sends 1.5 periods late while the node waits for it
         d.feedback(10 * (5 + m), 10 * (5 + m))
         d.expect_command()
