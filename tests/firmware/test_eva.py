@@ -175,9 +175,8 @@ def test_broken_drive_is_caught(tmp_path: Path) -> None:
     )
 
 
-@pytest.mark.slow
-def test_isqrt_u32_hi_contract_exhaustive(tmp_path: Path) -> None:
-    """isqrt_u32_hi's ensures (floor sqrt, in [2^15, 2^16)) over all 3 2^30 inputs (~15 s)."""
+def _contract_check(tmp_path: Path, mode: str) -> subprocess.CompletedProcess[str]:
+    """Build proof/fm_contract_check.c (gcc -Werror, -O2) and run one of its exhaustive checks."""
     exe = tmp_path / "fm_contract_check"
     build = subprocess.run(
         ["gcc", "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Wconversion", "-Wsign-conversion", "-Wshadow",
@@ -185,19 +184,18 @@ def test_isqrt_u32_hi_contract_exhaustive(tmp_path: Path) -> None:
         cwd=eva.FIRMWARE_DIR, capture_output=True, text=True, check=False,
     )
     assert build.returncode == 0, build.stderr
-    run = subprocess.run([str(exe), "hi"], capture_output=True, text=True, check=False, timeout=240)
+    return subprocess.run([str(exe), mode], capture_output=True, text=True, check=False, timeout=240)
+
+
+@pytest.mark.slow
+def test_isqrt_u32_hi_contract_exhaustive(tmp_path: Path) -> None:
+    """isqrt_u32_hi's ensures (floor sqrt, in [2^15, 2^16)) over all 3 2^30 inputs (~15 s)."""
+    run = _contract_check(tmp_path, "hi")
     assert run.returncode == 0 and run.stdout.strip() == "ok hi max=65535", run.stdout
 
 
 @pytest.mark.slow
 def test_root4_contract_and_monotone_exhaustive(tmp_path: Path) -> None:
     """q29_root4_q24's ensures (<= 1805811301) and monotonicity over all 2^31 inputs (~10 s)."""
-    exe = tmp_path / "fm_contract_check"
-    build = subprocess.run(
-        ["gcc", "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Wconversion", "-Wsign-conversion", "-Wshadow",
-         "-Werror", "-O2", "-Iinclude", "-o", str(exe), "proof/fm_contract_check.c"],
-        cwd=eva.FIRMWARE_DIR, capture_output=True, text=True, check=False,
-    )
-    assert build.returncode == 0, build.stderr
-    run = subprocess.run([str(exe), "root4"], capture_output=True, text=True, check=False, timeout=240)
+    run = _contract_check(tmp_path, "root4")
     assert run.returncode == 0 and run.stdout.strip() == "ok root4 max=1805811301", run.stdout
