@@ -102,6 +102,7 @@ from firmware_model.refstream import (
     RefMode,
     RefStream,
     bam16_from_bam32,
+    milli_sat16,
     mm_from_q20,
     refstream_config,
 )
@@ -192,13 +193,6 @@ CONTROLLER_COLUMNS: tuple[str, ...] = (
     "v_cmd_mps", "w_cmd_radps", "v_meas_mps", "w_meas_radps", "x_odo_m", "y_odo_m",
     "theta_odo_rad", "f0hat_v_mps2", "f0hat_w_radps2", "saturated",
 )
-
-
-def _milli16(x: float) -> int:
-    """A float in milli-units, round half up, saturated to int16 (non-finite: 0)."""
-    if not math.isfinite(x):
-        return 0
-    return max(-32768, min(32767, math.floor(x * 1000.0 + 0.5)))
 
 
 class DriveUnavailableError(DdmrError):
@@ -693,7 +687,8 @@ class ControllerNode:
                 int(rs.extrapolated) if rs is not None else 0), node_id=nid, fv=rx.fv(n_head)),
             encode_state_wheels(StateWheels(n_wheels & 0xFF, self._last_raw[0], self._last_raw[1],
                                             rs.missing & 0xFF if rs is not None else 0), node_id=nid, fv=rx.fv(n_wheels)),
-            encode_state_eso(StateEso(n_eso & 0xFF, _milli16(tel.f0hat_v_mps2), _milli16(tel.f0hat_w_radps2)),
+            encode_state_eso(StateEso(n_eso & 0xFF, milli_sat16(to_q32(tel.f0hat_v_mps2, 20), 20),
+                                      milli_sat16(to_q32(tel.f0hat_w_radps2, 20), 20)),
                              node_id=nid, fv=rx.fv(n_eso)),
         )
         for fid, data in zip(self.id_state, frames, strict=True):
