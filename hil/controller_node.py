@@ -13,7 +13,7 @@ knows only the protocol: the same node drives the plant emulator or a real board
   the watchdog if `drive_watchdog_ms` is set; a mismatch is refused: DriveMismatchError);
   the first EncoderFeedback after the drive reports RUNNING is the controller's tick 0.
   A drive on another protocol version is refused (ProtocolVersionError names both).
-- The host link (protocol v4, docs/PROTOCOL.md "Host link and parameter service"): its own
+- The host link (protocol v5, docs/PROTOCOL.md "Host link and parameter service"): its own
   E2E receiver (`rx_host`, the same own session; a renewal renews both). The host opens it:
   nothing goes out on it before a host's HostSession; then ControllerHostSession and
   ControllerStatus with every heartbeat. Each accepted ParamRequest is answered at once

@@ -152,7 +152,7 @@ def drive_voltage_from_mv(u_mv: int, supply_v: float) -> float:
 
 
 _REALTIME = NodeTimeouts.for_mode("realtime")  # the protocol's limits at 1 kHz
-EMULATOR_FIRMWARE_VERSION = 0x0400  # DriveIdentity.firmware_version of the emulator: 4.0 (protocol 4)
+EMULATOR_FIRMWARE_VERSION = 0x0400  # DriveIdentity.firmware_version of the emulator: 4.0 (its protocol-4 release; the version it speaks is protocol.codec.PROTOCOL_VERSION)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -1,4 +1,4 @@
-"""Fast pure-function pack/unpack of every ddmr frame, protocol v4 (hot path: int ops).
+"""Fast pure-function pack/unpack of every ddmr frame, protocol v5 (hot path: int ops).
 
 The DBC (protocol/ddmr.dbc) is the single source of truth; this module is its
 hand-written twin, checked bit for bit against cantools by tests/protocol/test_codec.py.
@@ -46,7 +46,7 @@ from typing import NamedTuple
 from common.errors import ConfigError
 from protocol.crc16 import CRC16_INIT, CRC16_TABLE, fv_bytes
 
-PROTOCOL_VERSION = 4  # byte 3 of DriveStatus, ControllerHeartbeat and the session frames; a peer on another version is refused
+PROTOCOL_VERSION = 5  # byte 3 of DriveStatus, ControllerHeartbeat and the session frames; a peer on another version is refused
 DEFAULT_NODE_ID = 1  # the node the shipped DBC's frame IDs are written for
 NODE_ID_MAX = 0x3F  # 6 bits
 CMD_ID_MAX = 0x1F  # 5 bits

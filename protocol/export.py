@@ -691,6 +691,18 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "controller's session and so checks none of its frames."
     )
     add(
+        "- **History** (a version is bumped whenever a frame is added or changes, on either link, "
+        "so a peer's version says which frames it speaks): 1, CRC-8/SAE-J1850 in byte 0; 2, the "
+        "CRC-16 of E2E Profile 5 in bytes 0-1 with the freshness value; 3, sessions (DriveSession, "
+        "ControllerSession) folded into the freshness value; 4, fault classes and the operator clear, "
+        "DriveIdentity / DriveConstants, the host link and its parameter service (cmd 0x0D-0x11); "
+        f"{PROTOCOL_VERSION}, the reference and state streams on the host link (RefSample, "
+        "VelocitySetpoint, StatePose, StateHeading, StateWheels, StateEso; cmd 0x12-0x17). The drive "
+        "link's frames are those of 4: a version-4 drive refuses a version-5 controller by the rule "
+        "above, and a host learns from ControllerHostSession whether the controller takes a "
+        "reference."
+    )
+    add(
         "- **Session**: each node has a session S in 1..2^32 - 1, strictly greater at every boot than "
         "at its previous boot: a board, an NVM counter + 1 written before the first frame; an emulator "
         "started by hand, the wall clock in 100 ms units since 2026-01-01 UTC (13.6 years of them), "

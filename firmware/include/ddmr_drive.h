@@ -1,4 +1,4 @@
-/* ddmr_drive.h - drive-side protocol kit of the ddmr CAN protocol, version 4: what the motor
+/* ddmr_drive.h - drive-side protocol kit of the ddmr CAN protocol, version 5: what the motor
  * board runs on its CAN side. Its specification is the Python plant emulator's protocol
  * behaviour (hil/plant_node.py, protocol/e2e.py); tests/firmware/test_drive_kit.py feeds
  * both the same frames and compares every accepted voltage, state, counter and sent byte.

@@ -203,7 +203,7 @@ def test_identity_and_constants_are_shown(bench: _Bench) -> None:
     assert 2.0 <= ident["t_s"] <= 2.5
     assert _statuses(r, *BEHAVIOUR) == []
     text = format_report(r)
-    assert "identity: protocol 4, firmware 4.0, hardware revision 0, watchdog 50 ms" in text
+    assert f"identity: protocol {PROTOCOL_VERSION}, firmware 4.0, hardware revision 0, watchdog 50 ms" in text
     assert f"constants: {SCENARIO.drive.encoder_cpr} counts/rev, supply 24000 mV" in text and "unchanged" in text
 
 

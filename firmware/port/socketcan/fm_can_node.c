@@ -1,5 +1,5 @@
 /* Linux SocketCAN controller node: the C firmware on the bus, built from the same sources
- * as every other port, speaking protocol v4 through the C that `ddmr protocol export`
+ * as every other port, speaking protocol v5 through the C that `ddmr protocol export`
  * generates (ddmr.h/.c: pack/unpack; ddmr_e2e.h/.c: the CRC-16 over the freshness value
  * (n, both sessions), the receive state per stream, the session-frame rules).
  *

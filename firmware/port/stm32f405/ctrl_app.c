@@ -1,5 +1,5 @@
 /* ctrl_app.c - the controller board's app: the fixed-point controller (fm_controller.h) on
- * the ddmr bus, protocol v4 through the exported C (ddmr.h pack/unpack, ddmr_e2e.h sessions,
+ * the ddmr bus, protocol v5 through the exported C (ddmr.h pack/unpack, ddmr_e2e.h sessions,
  * E2E receive state, sealing), on the hardware layer of ctrl_board.h. What it does on the
  * bus is what the SocketCAN node (../socketcan/fm_can_node.c) does in realtime mode, cut to
  * an MCU: no heap, no floating point, no C library beyond memset/memcpy, time in ticks of

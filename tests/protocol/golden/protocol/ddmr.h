@@ -355,7 +355,7 @@ struct ddmr_drive_status_t {
     uint8_t counter;
 
     /**
-     * 4. A receiver refuses any other value.
+     * 5. A receiver refuses any other value.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
@@ -477,7 +477,7 @@ struct ddmr_controller_heartbeat_t {
     uint8_t counter;
 
     /**
-     * 4. A receiver refuses any other value.
+     * 5. A receiver refuses any other value.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
@@ -619,7 +619,7 @@ struct ddmr_drive_session_t {
     uint8_t counter;
 
     /**
-     * 4. A receiver refuses any other value.
+     * 5. A receiver refuses any other value.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
@@ -664,7 +664,7 @@ struct ddmr_controller_session_t {
     uint8_t counter;
 
     /**
-     * 4. A receiver refuses any other value.
+     * 5. A receiver refuses any other value.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
@@ -934,7 +934,7 @@ struct ddmr_host_session_t {
     uint8_t counter;
 
     /**
-     * 4. A receiver refuses any other value.
+     * 5. A receiver refuses any other value.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1
@@ -979,7 +979,7 @@ struct ddmr_controller_host_session_t {
     uint8_t counter;
 
     /**
-     * 4. A receiver refuses any other value.
+     * 5. A receiver refuses any other value.
      *
      * Range: 0..255 (0..255 -)
      * Scale: 1

@@ -1,5 +1,5 @@
 /**
- * ddmr_e2e.h - E2E protection of the ddmr CAN protocol, version 4 (hand-written,
+ * ddmr_e2e.h - E2E protection of the ddmr CAN protocol, version 5 (hand-written,
  * exported by `ddmr protocol export`).
  *
  * CRC: bytes 0-1 carry CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, xorout 0,
@@ -20,7 +20,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define DDMR_PROTOCOL_VERSION 4u
+#define DDMR_PROTOCOL_VERSION 5u
 #define DDMR_FRAME_DLC 8u
 #define DDMR_DEFAULT_NODE_ID 1u
 #define DDMR_SAMPLE_COUNT_BITS 12u
