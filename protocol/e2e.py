@@ -643,7 +643,9 @@ class E2EReceiver:
         self, route: _Route, arbitration_id: int, data: FrameData, got: int, s: int, known: int, other: int
     ) -> RxResult:
         """A monitor takes a session frame it can verify (folded with the other node's known
-        session, or a hello) and restarts every stream when a session changes."""
+        session, or a hello) and restarts the streams of that node's links when its session
+        changes (a new host session leaves the drive link's streams alone: their freshness
+        values do not name the host)."""
         ok = (other != 0 and e2e_crc_v3(arbitration_id, data, 0, s, other) == got) or (
             e2e_crc_v3(arbitration_id, data, 0, s, 0) == got
         )
@@ -660,7 +662,11 @@ class E2EReceiver:
         self.sessions[route.sender] = s
         if known:
             self.counters.peer_reboots += 1
-        self._pair_changed()
+        for aid, r in self._routes.items():
+            if route.sender in (r.sender, r.receiver):
+                self._last.pop(aid, None)
+                self._tick.pop(aid, None)
+        self._undo = None
         return RxResult(RxStatus.OK, route.decoder(data), 0, new_session=known != 0, pair_changed=True)
 
 
