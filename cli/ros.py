@@ -13,7 +13,7 @@ import json
 import signal
 import sys
 import threading
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from typing import Any
 
 from cli.argtypes import in_range, node_id
@@ -39,6 +39,13 @@ def _cmd_ros(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     spec = spec_from_args(args)
     import_rclpy()
+    recorder = None
+    if args.mcap is not None:
+        from rosnode.record import RunRecorder
+
+        # opened before anything runs: an unwritable path is refused first, and the
+        # handshake is in the file
+        recorder = RunRecorder(args.mcap, node_id=args.node_id, lockstep=args.mode == "lockstep")
     stop = threading.Event()
 
     def handler(signum: int, frame: object) -> None:
@@ -47,17 +54,20 @@ def _cmd_ros(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         with open_host(scenario=sc, spec=spec, mode=args.mode, target=args.target, node_id=args.node_id,
-                       duration_s=args.duration) as (host, what):
+                       duration_s=args.duration, tap=None if recorder is None else recorder.on_frame) as (host, what):
             print(f"ddmr ros: {what}; scenario {sc.name}; SIGINT/SIGTERM stops the robot and the node",
                   file=sys.stderr)
             summary = run_node(scenario=sc, host=host,
                                overrides={"scenario": args.scenario, "bus": what, "mode": args.mode},
                                duration_s=args.duration, stop=stop, ros_args=ros_args,
                                domain_id=None if args.domain_id is None else int(args.domain_id),
-                               allow_network=args.allow_network)
+                               allow_network=args.allow_network, recorder=recorder)
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        counts = recorder.close() if recorder is not None else None  # also when the run failed
+    if counts is not None:
+        summary = replace(summary, mcap_messages=counts)
     if args.json:
         json.dump(asdict(summary), sys.stdout, sort_keys=True, default=str)
         print()
@@ -68,6 +78,8 @@ def _cmd_ros(args: argparse.Namespace) -> int:
               f"{sum(dict(c.get('paths_refused') or {}).values())}; cmd_vel {c.get('cmd_vel_received')} + "
               f"{c.get('cmd_vel_unstamped_received')} unstamped, timeouts {c.get('cmd_vel_timeouts')}; "
               f"robot {'at rest' if summary.stopped_cleanly else 'NOT at rest'} at the end")
+        if counts is not None:
+            print(f"ddmr ros: {args.mcap}: {sum(counts.values())} messages on {len(counts)} topics")
     return OK if summary.stopped_cleanly else CHECK_FAILED
 
 
@@ -93,6 +105,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--allow-network", action="store_true",
                    help="let DDS use the network: accept ROS_AUTOMATIC_DISCOVERY_RANGE other than LOCALHOST, "
                    "ROS_STATIC_PEERS and Fast DDS profile files (default: refused, exit 2)")
+    p.add_argument("--mcap", default=None, metavar="FILE.mcap",
+                   help="record the run as MCAP in ROS 2 message encoding: the node's topics, every controller "
+                   "state (/ddmr/state, /eso, /reference), the CAN frames (/can) and the wheel voltages and encoder "
+                   "counts decoded from them (docs/ROS.md)")
     p.add_argument("--json", action="store_true", help="print the run's summary as one JSON object")
     p.add_argument("ros_args", nargs=argparse.REMAINDER, metavar="-- ROS_ARGS",
                    help="after --: arguments for rclpy, e.g. --ros-args -p odom_rate_hz:=50 -r __ns:=/robot1")

@@ -18,6 +18,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from types import TracebackType
 from typing import Any
 
@@ -44,6 +45,7 @@ class HostLoop:
         bitrate: int | None = None, options: dict[str, Any] | None = None, node_id: int = DEFAULT_NODE_ID,
         controller: str = "fixed", duration_s: float = 3600.0, await_reference: bool | None = None,
         connect_timeout_s: float = 10.0, stop_timeout_s: float = 5.0,
+        tap: Callable[[can.Message], None] | None = None,
     ) -> None:
         if controller not in LOOP_CONTROLLERS:
             raise ConfigError("controller", controller, f"one of {', '.join(LOOP_CONTROLLERS)} (the host sends fixed-point words)")
@@ -61,6 +63,8 @@ class HostLoop:
         self.connect_timeout_s = connect_timeout_s
         self.stop_timeout_s = stop_timeout_s
         self._buses: list[can.BusABC] = []
+        self._tap = tap  # every frame on the loop's bus, from a Notifier thread (a recorder's)
+        self._notifier: can.Notifier | None = None
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._plant_stop = threading.Event()
@@ -88,6 +92,8 @@ class HostLoop:
         sc = self.scenario
         t = NodeTimeouts.for_mode(self.mode, inner_hz=sc.rates.inner_hz)
         try:
+            if self._tap is not None:  # before the nodes: the handshake is recorded too
+                self._notifier = can.Notifier(self._open(), [self._tap], timeout=0.05)
             self.plant = PlantNode(sc, self._open(), PlantNodeConfig(
                 mode=self.mode, node_id=self.node_id, watchdog_timeout_s=t.watchdog_timeout_s,
                 controller_lost_timeout_s=t.controller_lost_timeout_s))
@@ -134,6 +140,9 @@ class HostLoop:
         self._plant_stop.set()
         if self._threads:
             self._threads[0].join(timeout=10.0)
+        if self._notifier is not None:
+            self._notifier.stop()
+            self._notifier = None
         for bus in self._buses:
             bus.shutdown()
         self._buses = []

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import re
+import struct
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -66,7 +67,8 @@ def read_bus_log(path: str | Path) -> list[CanFrame]:
     return out
 
 
-def _typestore() -> Any:
+def typestore() -> Any:
+    """rosbags' ROS 2 Jazzy type store with can_msgs/msg/Frame registered."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     ts = get_typestore(Stores.ROS2_JAZZY)
@@ -74,7 +76,7 @@ def _typestore() -> Any:
     return ts
 
 
-def _msgdef(ts: Any, name: str) -> str:
+def msgdef(ts: Any, name: str) -> str:
     """The ros2msg schema text of `name` with its dependencies (rosbags writes the ROS 1
     builtins `time` / `duration`; ROS 2 readers want builtin_interfaces' messages)."""
     text: str = ts.generate_msgdef(name)[0]
@@ -95,14 +97,16 @@ def _stamp(ts: Any, t_ns: int) -> Any:
     return ts.types["builtin_interfaces/msg/Time"](sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
 
 
-class _Out:
-    """The MCAP writer with one channel per topic (schemas registered once)."""
+class McapOut:
+    """The MCAP writer with one channel per topic (schemas registered once). `chunk_size`:
+    the writer's chunk (a chunk reaches the file when full, so a smaller one loses less if
+    the process dies before finish())."""
 
-    def __init__(self, f: Any, ts: Any) -> None:
+    def __init__(self, f: Any, ts: Any, *, chunk_size: int = 1024 * 1024) -> None:
         from mcap.writer import Writer
 
         self.ts = ts
-        self.w = Writer(f)
+        self.w = Writer(f, chunk_size=chunk_size)
         self.w.start(profile="ros2", library="ddmr-hil")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, tuple[int, str]] = {}
@@ -111,19 +115,61 @@ class _Out:
     def channel(self, topic: str, msgtype: str) -> None:
         if msgtype not in self._schemas:
             self._schemas[msgtype] = self.w.register_schema(
-                name=msgtype, encoding="ros2msg", data=_msgdef(self.ts, msgtype).encode())
+                name=msgtype, encoding="ros2msg", data=msgdef(self.ts, msgtype).encode())
         cid = self.w.register_channel(topic=topic, message_encoding="cdr", schema_id=self._schemas[msgtype])
         self._channels[topic] = (cid, msgtype)
         self.counts[topic] = 0
 
+    def has(self, topic: str) -> bool:
+        return topic in self._channels
+
     def put(self, topic: str, t_ns: int, msg: Any) -> None:
-        cid, msgtype = self._channels[topic]
-        data = bytes(self.ts.serialize_cdr(msg, msgtype))
+        """A rosbags message, serialised here."""
+        self.put_cdr(topic, t_ns, bytes(self.ts.serialize_cdr(msg, self._channels[topic][1])))
+
+    def put_cdr(self, topic: str, t_ns: int, data: bytes) -> None:
+        """A message already in CDR (rclpy.serialization.serialize_message gives it so)."""
+        cid, _ = self._channels[topic]
         self.w.add_message(channel_id=cid, log_time=t_ns, publish_time=t_ns, data=data)
         self.counts[topic] += 1
 
     def finish(self) -> None:
         self.w.finish()
+
+
+_CDR_LE = b"\x00\x01\x00\x00"  # the CDR encapsulation header, little-endian
+_FRAME_CDR = struct.Struct("<4siII4sI???B8s")  # header, stamp, frame_id "can", id, flags, dlc, data
+_F64X2_CDR = struct.Struct("<4sIII4xdd")  # layout (no dims, offset 0), data: 2 float64 (8-aligned)
+_I32X2_CDR = struct.Struct("<4sIIIii")
+
+
+def can_frame_cdr(t_ns: int, fr: CanFrame) -> bytes:
+    """can_frame_msg's CDR, packed directly (rosbags' serialiser costs ~70 us a frame; a
+    recorder at the bus's 2-3 kHz cannot spend that). tests/hil/test_mcaplog.py checks it
+    byte for byte against rosbags."""
+    return _FRAME_CDR.pack(_CDR_LE, t_ns // 1_000_000_000, t_ns % 1_000_000_000, 4, b"can\x00", int(fr.arbitration_id) & 0xFFFFFFFF,
+                           bool(fr.is_remote_frame), bool(fr.is_extended_id), bool(fr.is_error_frame), int(fr.dlc) & 0xFF,
+                           fr.data[:8].ljust(8, b"\x00"))
+
+
+def float64x2_cdr(a: float, b: float) -> bytes:
+    """std_msgs/msg/Float64MultiArray of [a, b] with an empty layout, in CDR."""
+    return _F64X2_CDR.pack(_CDR_LE, 0, 0, 2, float(a), float(b))
+
+
+def int32x2_cdr(a: int, b: int) -> bytes:
+    """std_msgs/msg/Int32MultiArray of [a, b] with an empty layout, in CDR."""
+    return _I32X2_CDR.pack(_CDR_LE, 0, 0, 2, int(a), int(b))
+
+
+def can_frame_msg(ts: Any, t_ns: int, fr: CanFrame) -> Any:
+    """can_msgs/msg/Frame of one frame (data zero-padded to 8 bytes, as ros2_socketcan sends it)."""
+    data = np.zeros(8, dtype=np.uint8)
+    data[: len(fr.data[:8])] = np.frombuffer(fr.data[:8], dtype=np.uint8)
+    return ts.types[CAN_FRAME_MSG](
+        header=ts.types["std_msgs/msg/Header"](stamp=_stamp(ts, t_ns), frame_id="can"), id=int(fr.arbitration_id),
+        is_rtr=bool(fr.is_remote_frame), is_extended=bool(fr.is_extended_id), is_error=bool(fr.is_error_frame),
+        dlc=int(fr.dlc), data=data)
 
 
 def write_run_mcap(
@@ -132,7 +178,7 @@ def write_run_mcap(
 ) -> dict[str, int]:
     """Write the run (`SimResult.arrays()` of a HIL run) as MCAP; messages per topic."""
     p = Path(path)
-    ts = _typestore()
+    ts = typestore()
     T = ts.types
     hdr, pose_t, point, quat = (T["std_msgs/msg/Header"], T["geometry_msgs/msg/Pose"], T["geometry_msgs/msg/Point"],
                                 T["geometry_msgs/msg/Quaternion"])
@@ -169,7 +215,7 @@ def write_run_mcap(
     except OSError as exc:
         raise ConfigError("--mcap", str(path), f"a writable file path ({exc.strerror})") from None
     with f:
-        out = _Out(f, ts)
+        out = McapOut(f, ts)
         for topic, msgtype in topics:
             out.channel(topic, msgtype)
         if frames:
@@ -209,31 +255,43 @@ def write_run_mcap(
                                                "run end: fault counters", fault_counts))
         if frames:
             t0 = frames[0].t_s
-            frame_t = T[CAN_FRAME_MSG]
             for fr in frames:
                 t_ns = max(0, round((fr.t_s - t0) * 1e9))
-                data = np.zeros(8, dtype=np.uint8)
-                data[: len(fr.data[:8])] = np.frombuffer(fr.data[:8], dtype=np.uint8)
-                out.put("/can", t_ns, frame_t(
-                    header=hdr(stamp=_stamp(ts, t_ns), frame_id="can"), id=int(fr.arbitration_id),
-                    is_rtr=bool(fr.is_remote_frame), is_extended=bool(fr.is_extended_id), is_error=bool(fr.is_error_frame),
-                    dlc=int(fr.dlc), data=data))
+                out.put_cdr("/can", t_ns, can_frame_cdr(t_ns, fr))
         out.finish()
     return dict(out.counts)
 
 
 def iter_can_frames(path: str | Path) -> Iterator[tuple[float, int, bytes, int, bool, bool, bool]]:
     """(t_s, id, data, dlc, extended, remote, error) of every /can message of an MCAP file
-    (can_msgs/msg/Frame in CDR), in log-time order."""
-    from mcap.reader import make_reader
+    (can_msgs/msg/Frame in CDR), in log-time order (stable: frames of one time as written).
 
-    ts = _typestore()
+    Read as a stream, not through the file's index, so the file of a run that died before it
+    was finished (no summary, a cut last chunk) still gives every frame up to the cut."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    ts = typestore()
+    schemas: dict[int, str] = {}
+    can_channels: set[int] = set()
+    out: list[tuple[int, tuple[float, int, bytes, int, bool, bool, bool]]] = []
     with Path(path).open("rb") as f:
-        reader = make_reader(f)
-        for schema, _channel, message in reader.iter_messages(topics=["/can"], log_time_order=True):
-            if schema is None or schema.name != CAN_FRAME_MSG:
-                continue
-            m = ts.deserialize_cdr(message.data, CAN_FRAME_MSG)
-            dlc = int(m.dlc)
-            yield (message.log_time / 1e9, int(m.id), bytes(m.data[: min(dlc, 8)]), dlc, bool(m.is_extended),
-                   bool(m.is_rtr), bool(m.is_error))
+        try:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, Channel):
+                    if rec.topic == "/can" and schemas.get(rec.schema_id) == CAN_FRAME_MSG:
+                        can_channels.add(rec.id)
+                elif isinstance(rec, Message) and rec.channel_id in can_channels:
+                    m = ts.deserialize_cdr(rec.data, CAN_FRAME_MSG)
+                    dlc = int(m.dlc)
+                    out.append((rec.log_time, (rec.log_time / 1e9, int(m.id), bytes(m.data[: min(dlc, 8)]), dlc,
+                                               bool(m.is_extended), bool(m.is_rtr), bool(m.is_error))))
+        except (McapError, struct.error, EOFError):
+            if not out and not can_channels:
+                raise
+            # the file ends mid-record (a run cut short): everything before the cut is kept
+    out.sort(key=lambda item: item[0])
+    yield from (frame for _, frame in out)

@@ -32,6 +32,7 @@ from rosnode.config import NodeConfig, ParamValue, config_from_params, parameter
 from rosnode.hostapi import HostLike, RobotStateLike
 from rosnode.limits import CommandLimiter
 from rosnode.path_timing import PathRefused, RobotPose, TimedPath, check_points, time_path
+from rosnode.record import RunRecorder
 from sim.scenario import Scenario
 
 NODE_NAME = "ddmr_ros"
@@ -103,7 +104,7 @@ class DdmrRosNode:
     """The node's logic around one rclpy Node (made here, on the given context)."""
 
     def __init__(self, *, context: Any, scenario: Scenario, host: HostLike, overrides: dict[str, ParamValue],
-                 node_name: str = NODE_NAME) -> None:
+                 node_name: str = NODE_NAME, recorder: RunRecorder | None = None) -> None:
         from rclpy.node import Node
         from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -126,6 +127,7 @@ class DdmrRosNode:
         self._pending: tuple[int, concurrent.futures.Future[TimedPath], int | None] | None = None
         self._worker = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="ddmr-path")
         self.last_refusal = ""
+        self.recorder = recorder
 
         t = self.cfg.topics
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -142,9 +144,14 @@ class DdmrRosNode:
         self.pub_joints = self.node.create_publisher(JointState, t.joint_states, reliable)
         self.pub_diag = self.node.create_publisher(DiagnosticArray, t.diagnostics, reliable)
         self.pub_clock = self.node.create_publisher(Clock, t.clock, reliable) if self.cfg.publish_clock else None
-        self.node.create_subscription(Path, t.plan, self._on_plan, plan)
-        self.node.create_subscription(TwistStamped, t.cmd_vel, self._on_cmd_vel, commands)
-        self.node.create_subscription(Twist, t.cmd_vel_unstamped, self._on_cmd_vel_unstamped, commands)
+        subs = (self.node.create_subscription(Path, t.plan, self._on_plan, plan),
+                self.node.create_subscription(TwistStamped, t.cmd_vel, self._on_cmd_vel, commands),
+                self.node.create_subscription(Twist, t.cmd_vel_unstamped, self._on_cmd_vel_unstamped, commands))
+        # the names as resolved (namespace, remapping): what the recorder files them under
+        ends: tuple[Any, ...] = (self.pub_odom, self.pub_joints, self.pub_diag, *subs,
+                                 *((self.pub_clock,) if self.pub_clock is not None else ()))
+        names = ("odom", "joint_states", "diagnostics", "plan", "cmd_vel", "cmd_vel_unstamped", "clock")
+        self.resolved: dict[str, str] = {n: e.topic_name for n, e in zip(names, ends, strict=False)}
         self.node.create_timer(1.0 / self.cfg.poll_rate_hz, self.poll)
         self.node.create_timer(1.0 / self.cfg.diagnostics_rate_hz, self.publish_diagnostics)
         self.log.info(f"ddmr ros: scenario {scenario.name}, {self.cfg.mode}, bus {self.cfg.bus or '?'}; "
@@ -174,9 +181,15 @@ class DdmrRosNode:
         c.states += 1
         c.saturated_states += bool(st.saturated)
         t = self.now_s()
+        rec = self.recorder
+        if rec is not None:
+            rec.state(st, t, self._reference_at(st.outer_index))
         if self.pub_clock is not None:
-            self.pub_clock.publish(messages.clock(float(st.t_s)))
+            msg = messages.clock(float(st.t_s))
+            self.pub_clock.publish(msg)
             c.clock_published += 1
+            if rec is not None:
+                rec.ros(self.resolved["clock"], "rosgraph_msgs/msg/Clock", msg, t)
         if self._last_odom_index is None or st.outer_index - self._last_odom_index >= self._odom_every:
             self._last_odom_index = st.outer_index
             self._publish_state(st, t)
@@ -191,17 +204,28 @@ class DdmrRosNode:
 
     def _publish_state(self, st: RobotStateLike, t_s: float) -> None:
         cfg, ld = self.cfg, self.scenario.load
-        self.pub_odom.publish(messages.odometry(st, t_s, frame_id=cfg.odom_frame_id,
-                                                child_frame_id=cfg.base_frame_id, d_m=ld.d_m,
-                                                alpha_rad=ld.alpha_rad))
-        self.pub_joints.publish(messages.joint_state(st, t_s, left=cfg.left_wheel_joint,
-                                                     right=cfg.right_wheel_joint))
+        odom = messages.odometry(st, t_s, frame_id=cfg.odom_frame_id, child_frame_id=cfg.base_frame_id, d_m=ld.d_m,
+                                 alpha_rad=ld.alpha_rad)
+        joints = messages.joint_state(st, t_s, left=cfg.left_wheel_joint, right=cfg.right_wheel_joint)
+        self.pub_odom.publish(odom)
+        self.pub_joints.publish(joints)
+        if self.recorder is not None:
+            self.recorder.ros(self.resolved["odom"], "nav_msgs/msg/Odometry", odom, t_s)
+            self.recorder.ros(self.resolved["joint_states"], "sensor_msgs/msg/JointState", joints, t_s)
         self.counters.odom_published += 1
         self.counters.joint_states_published += 1
         now = time.monotonic()
         if self.counters.odom_published == 1:
             self.counters.odom_first_s = now
         self.counters.odom_last_s = now
+
+    def _reference_at(self, outer_index: int) -> tuple[float, float, float] | None:
+        """The pose the Path being followed gave this outer tick (None: no Path)."""
+        p = self._path
+        if p is None or not p.start_index <= outer_index <= p.end_index:
+            return None
+        s = p.timed.samples[outer_index - p.start_index]
+        return (s.x_m, s.y_m, s.theta_rad)
 
     def _velocity_step(self, st: RobotStateLike, t_s: float) -> None:
         prev = self._last_cmd_index
@@ -227,6 +251,8 @@ class DdmrRosNode:
 
     def _on_plan(self, msg: Any) -> None:
         self.counters.paths_received += 1
+        if self.recorder is not None:
+            self.recorder.ros(self.resolved["plan"], "nav_msgs/msg/Path", msg, self.now_s())
         pts, frame, pose_frames = messages.path_points(msg)
         start_outer: int | None = None
         try:
@@ -308,11 +334,15 @@ class DdmrRosNode:
 
     def _on_cmd_vel(self, msg: Any) -> None:
         self.counters.cmd_vel_received += 1
+        if self.recorder is not None:
+            self.recorder.ros(self.resolved["cmd_vel"], "geometry_msgs/msg/TwistStamped", msg, self.now_s())
         v, w = messages.twist_xz(msg.twist)
         self._command(v, w, messages.stamp_seconds(msg.header.stamp.sec, msg.header.stamp.nanosec))
 
     def _on_cmd_vel_unstamped(self, msg: Any) -> None:
         self.counters.cmd_vel_unstamped_received += 1
+        if self.recorder is not None:
+            self.recorder.ros(self.resolved["cmd_vel_unstamped"], "geometry_msgs/msg/Twist", msg, self.now_s())
         v, w = messages.twist_xz(msg)
         self._command(v, w, 0.0)
 
@@ -351,8 +381,11 @@ class DdmrRosNode:
         return [drive, link_status, cmds]
 
     def publish_diagnostics(self) -> None:
-        self.pub_diag.publish(messages.diagnostics(self.now_s(), self.diagnostic_statuses(),
-                                                   f"ddmr-hil {self.scenario.name}"))
+        t = self.now_s()
+        msg = messages.diagnostics(t, self.diagnostic_statuses(), f"ddmr-hil {self.scenario.name}")
+        self.pub_diag.publish(msg)
+        if self.recorder is not None:
+            self.recorder.ros(self.resolved["diagnostics"], "diagnostic_msgs/msg/DiagnosticArray", msg, t)
         self.counters.diagnostics_published += 1
 
     # --- shutdown ----------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from typing import Any
 
 from rosnode.config import ParamValue
 from rosnode.hostapi import HostLike
+from rosnode.record import RunRecorder
 from rosnode.rosenv import import_rclpy, keep_dds_local
 from sim.scenario import Scenario
 
@@ -30,6 +31,7 @@ class RunSummary:
     odom_rate_hz: float
     counters: dict[str, object] = field(default_factory=dict)
     final_state: dict[str, object] | None = None
+    mcap_messages: dict[str, int] | None = None  # --mcap: messages written per topic
 
 
 def _state_dict(st: Any) -> dict[str, object] | None:
@@ -41,7 +43,8 @@ def _state_dict(st: Any) -> dict[str, object] | None:
 
 def run_node(*, scenario: Scenario, host: HostLike, overrides: dict[str, ParamValue], duration_s: float | None,
              stop: threading.Event, ros_args: Sequence[str] = (), domain_id: int | None = None,
-             allow_network: bool = False, on_ready: Callable[[Any], None] | None = None) -> RunSummary:
+             allow_network: bool = False, on_ready: Callable[[Any], None] | None = None,
+             recorder: RunRecorder | None = None) -> RunSummary:
     """Run the node until `duration_s` (in the node's time base: wall time in realtime,
     controller time in lockstep) or `stop` is set. `on_ready(node)` is called once the node
     exists (tests use it)."""
@@ -60,7 +63,7 @@ def run_node(*, scenario: Scenario, host: HostLike, overrides: dict[str, ParamVa
     node: DdmrRosNode | None = None
     executor = None
     try:
-        node = DdmrRosNode(context=ctx, scenario=scenario, host=host, overrides=overrides)
+        node = DdmrRosNode(context=ctx, scenario=scenario, host=host, overrides=overrides, recorder=recorder)
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(node.node)
         if on_ready is not None:

@@ -10,7 +10,10 @@
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import can
 
 from common.errors import ConfigError
 from hil.bus import BusSpec, host_filters, open_spec
@@ -26,23 +29,33 @@ CONNECT_TIMEOUT_S = 10.0
 
 @contextlib.contextmanager
 def open_host(*, scenario: Scenario, spec: BusSpec, mode: str, target: str, node_id: int,
-              duration_s: float | None) -> Iterator[tuple[HostLike, str]]:
+              duration_s: float | None, tap: Callable[[Any], None] | None = None) -> Iterator[tuple[HostLike, str]]:
     """(host, a line saying what runs) for the run; everything closed on exit (the loop's
-    own controlled stop included)."""
+    own controlled stop included). `tap`: called with every frame a handle of its own on the
+    bus receives (a recorder's; on a board's bus, a second handle without filters)."""
     if target not in TARGETS:
         raise ConfigError("--target", target, f"one of {', '.join(TARGETS)}")
     if target == "board":
         bus, desc = open_spec(spec, can_filters=host_filters(node_id))
+        tap_bus: can.BusABC | None = None
+        notifier: can.Notifier | None = None
         try:
+            if tap is not None:
+                tap_bus, _ = open_spec(spec)
+                notifier = can.Notifier(tap_bus, [tap], timeout=0.05)
             host = HostNode(bus, scenario, node_id=node_id)
             host.connect(timeout_s=CONNECT_TIMEOUT_S)
             yield host, f"host side only ({desc})"
         finally:
+            if notifier is not None:
+                notifier.stop()
+            if tap_bus is not None:
+                tap_bus.shutdown()
             bus.shutdown()
         return
     # the loop's controller runs a little past the node's duration: the stop comes first
     loop_s = MAX_LOOP_S if duration_s is None else min(MAX_LOOP_S, duration_s + 30.0)
     interface = spec.interface  # auto: vcan0 when it is up, else the in-process virtual bus
     with HostLoop(scenario, mode=mode, interface=interface, channel=spec.channel, bitrate=spec.bitrate,
-                  options=dict(spec.options), node_id=node_id, duration_s=loop_s) as loop:
+                  options=dict(spec.options), node_id=node_id, duration_s=loop_s, tap=tap) as loop:
         yield loop.host, f"HIL loop on this machine ({mode}, {interface} bus)"

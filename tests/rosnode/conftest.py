@@ -15,7 +15,7 @@ import pytest
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def domain_id() -> int:
     """A ROS domain of this worker's own: workers run at once, and two nodes of one domain
     would hear each other's topics."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -78,3 +79,22 @@ def test_docs_list_every_parameter() -> None:
     m = re.search(r"<!-- params:begin -->\n(.*?)<!-- params:end -->", text, re.S)
     assert m, "docs/ROS.md has no params table markers"
     assert m.group(1).splitlines() == parameter_rows(), "docs/ROS.md's parameter table is stale: paste parameter_rows()"
+
+
+def test_ros_md_names_every_key_of_the_json_summary() -> None:
+    """`ddmr ros --json` prints rosnode.run.RunSummary: docs/ROS.md "What it prints" names
+    each of its keys and each of the node's counters."""
+    import dataclasses
+    import re
+
+    from rosnode.node import NodeCounters
+    from rosnode.run import RunSummary
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "ROS.md").read_text(encoding="utf-8")
+    m = re.search(r"^## What it prints\n(.*?)^## ", text, flags=re.M | re.S)
+    assert m, "docs/ROS.md has no section `What it prints`"
+    named = set(re.findall(r"`([a-z_0-9]+)`", m.group(1)))
+    keys = {f.name for f in dataclasses.fields(RunSummary)}
+    counters = set(NodeCounters.__slots__) | {"cmd_vel_timeouts"}
+    assert keys - named == set() and counters - named - {"odom_first_s", "odom_last_s"} == set()
+    assert "`odom_first_s`/`odom_last_s`" in m.group(1)
