@@ -106,3 +106,35 @@ def test_an_unwritable_mcap_path_is_refused_before_the_run(tmp_path: Path) -> No
     assert not (tmp_path / "run" / "bus.log").exists()  # refused before anything ran
     with pytest.raises(Exception, match="output directory"):
         HilRunConfig(mcap=tmp_path / "x.mcap").validate()
+
+
+def test_the_packed_cdr_is_rosbags_own_byte_for_byte() -> None:
+    """hil.mcaplog.can_frame_cdr / float64x2_cdr / int32x2_cdr (the recorder's fast path)
+    against rosbags' serialiser, over random frames, stamps and values."""
+    import random
+
+    from hil.mcaplog import (
+        CAN_FRAME_MSG,
+        CanFrame,
+        can_frame_cdr,
+        can_frame_msg,
+        float64x2_cdr,
+        int32x2_cdr,
+        typestore,
+    )
+
+    ts = typestore()
+    T = ts.types
+    layout = T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
+    rng = random.Random(5)
+    for _ in range(300):
+        fr = CanFrame(0.0, rng.randrange(1 << 29), bytes(rng.randrange(256) for _ in range(rng.randrange(9))),
+                      rng.randrange(16), rng.random() < 0.5, rng.random() < 0.5, rng.random() < 0.5)
+        t_ns = rng.randrange((1 << 31) * 1_000_000_000)
+        assert can_frame_cdr(t_ns, fr) == bytes(ts.serialize_cdr(can_frame_msg(ts, t_ns, fr), CAN_FRAME_MSG))
+        a, b = rng.uniform(-30, 30), rng.uniform(-30, 30)
+        assert float64x2_cdr(a, b) == bytes(ts.serialize_cdr(T["std_msgs/msg/Float64MultiArray"](
+            layout=layout, data=np.array([a, b])), "std_msgs/msg/Float64MultiArray"))
+        i, j = rng.randrange(-(1 << 31), 1 << 31), rng.randrange(65536)
+        assert int32x2_cdr(i, j) == bytes(ts.serialize_cdr(T["std_msgs/msg/Int32MultiArray"](
+            layout=layout, data=np.array([i, j], dtype=np.int32)), "std_msgs/msg/Int32MultiArray"))
