@@ -688,7 +688,9 @@ class ControllerNode:
             encode_state_wheels(StateWheels(n_wheels & 0xFF, self._last_raw[0], self._last_raw[1],
                                             rs.missing & 0xFF if rs is not None else 0), node_id=nid, fv=rx.fv(n_wheels)),
             encode_state_eso(StateEso(n_eso & 0xFF, milli_sat16(to_q32(tel.f0hat_v_mps2, 20), 20),
-                                      milli_sat16(to_q32(tel.f0hat_w_radps2, 20), 20)),
+                                      milli_sat16(to_q32(tel.f0hat_w_radps2, 20), 20), int(self.state),
+                                      int(self.drive_state) if self.drive_state is not None else 0,
+                                      int(self.stats.drive_fault_flags != 0)),
                              node_id=nid, fv=rx.fv(n_eso)),
         )
         for fid, data in zip(self.id_state, frames, strict=True):

@@ -34,6 +34,8 @@ from protocol.codec import (
     ENCODER_MODULUS,
     REF_PARTS,
     CmdId,
+    ControllerState,
+    DriveState,
     RefMode,
     RefSample,
     StateEso,
@@ -95,6 +97,9 @@ class RobotState:
     mode: str  # idle | trajectory | velocity | stopping
     extrapolated: bool  # this tick's sample was missing
     ref_missing: int  # missing samples since tick 0 (mod 256 on the wire, unwrapped here)
+    controller: str = "running"  # the controller's state: init | running | hold | safe_stop
+    drive: str = "running"  # the drive's, as the controller last heard it: init | ready | running | fault
+    drive_fault: bool = False  # the drive's last DriveStatus had fault flags set
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -256,6 +261,8 @@ class HostNode(HostLink):
             f0hat_v_mps2=eso.f0hat_v_mmps2 * 1e-3, f0hat_w_radps2=eso.f0hat_w_mradps2 * 1e-3,
             saturated=bool(head.saturated), mode=RefMode(head.mode).name.lower(),
             extrapolated=bool(head.extrapolated), ref_missing=self._missing,
+            controller=ControllerState(eso.ctrl_state).name.lower(), drive=DriveState(eso.drive_state).name.lower(),
+            drive_fault=bool(eso.drive_fault),
         )
         self.states += 1
 

@@ -436,11 +436,15 @@ class StateWheels(NamedTuple):
 
 
 class StateEso(NamedTuple):
-    """Controller -> host, with StatePose: the ESO's disturbance estimates."""
+    """Controller -> host, with StatePose: the ESO's disturbance estimates, the controller's
+    and the drive's states and the drive's fault bit."""
 
     counter: int
     f0hat_v_mmps2: int  # int16, mm/s^2 (saturated)
     f0hat_w_mradps2: int  # int16, mrad/s^2 (saturated)
+    ctrl_state: int = 0  # ControllerState at this outer tick
+    drive_state: int = 0  # DriveState as last reported (INIT while none has come)
+    drive_fault: int = 0  # 1: the drive's last DriveStatus had fault flags set
 
 
 Message = (
@@ -512,7 +516,8 @@ LAYOUTS: dict[int, Layout] = {
     ),
     CmdId.STATE_WHEELS: (("counter", 16, 8, False), ("enc_r", 24, 16, False), ("enc_l", 40, 16, False),
                          ("ref_missing", 56, 8, False)),
-    CmdId.STATE_ESO: (("counter", 16, 8, False), ("f0hat_v_mmps2", 24, 16, True), ("f0hat_w_mradps2", 40, 16, True)),
+    CmdId.STATE_ESO: (("counter", 16, 8, False), ("f0hat_v_mmps2", 24, 16, True), ("f0hat_w_mradps2", 40, 16, True),
+                      ("ctrl_state", 56, 2, False), ("drive_state", 58, 2, False), ("drive_fault", 60, 1, False)),
 }
 
 

@@ -1026,7 +1026,9 @@ def protocol_markdown(db: Any, *, params: ProtocolParams | None = None, figures:
         "COM point by odometry, mm, int20), StateHeading (heading BAM16, the outer tick index mod 65536, the "
         "mode, saturation and extrapolation flags), StateWheels (both 16-bit wheel counts as EncoderFeedback "
         "carries them, missing samples mod 256), StateEso (the ESO's disturbance estimates, mm/s^2 and "
-        "mrad/s^2). The four frames of one tick carry the same counter; a host pairs them by it and derives "
+        "mrad/s^2; the controller's state, the drive's state as last reported and a bit for the drive's "
+        "fault flags, so a host sees a HOLD, a SAFE_STOP or a drive fault at the outer rate, not only in "
+        "the 10 Hz ControllerStatus). The four frames of one tick carry the same counter; a host pairs them by it and derives "
         "wheel speeds from the count change between two states."
     )
     host_rows = []

@@ -65,6 +65,15 @@ class RobotStateLike(Protocol):
     @property
     def ref_missing(self) -> int: ...  # reference samples the controller missed
 
+    @property
+    def controller(self) -> str: ...  # init | running | hold | safe_stop
+
+    @property
+    def drive(self) -> str: ...  # init | ready | running | fault (as the controller last heard it)
+
+    @property
+    def drive_fault(self) -> bool: ...  # the drive reports fault flags
+
 
 class HostLike(Protocol):
     """hil.host_node.HostNode's API as the node uses it."""

@@ -355,9 +355,15 @@ class DdmrRosNode:
         if st is None:
             drive = (f"{NODE_NAME}: drive", messages.STALE, "no state from the controller", {})
         else:
-            drive = (f"{NODE_NAME}: drive", messages.WARN if st.saturated else messages.OK,
-                     f"controller {st.mode}, node {self.mode}" + (", saturated" if st.saturated else ""),
+            faulted = st.drive_fault or st.drive == "fault" or st.controller == "safe_stop"
+            level = messages.ERROR if faulted else (
+                messages.WARN if st.saturated or st.controller == "hold" else messages.OK)
+            drive = (f"{NODE_NAME}: drive", level,
+                     f"controller {st.mode} ({st.controller}), drive {st.drive}"
+                     + (" with fault flags" if st.drive_fault else "") + f", node {self.mode}"
+                     + (", saturated" if st.saturated else ""),
                      {"controller_mode": st.mode, "node_mode": self.mode, "outer_index": st.outer_index,
+                      "controller_state": st.controller, "drive_state": st.drive, "drive_fault": st.drive_fault,
                       "t_s": f"{st.t_s:.3f}", "saturated": st.saturated,
                       "saturated_states": c.saturated_states, "states": c.states,
                       "ref_missing": st.ref_missing, "extrapolated": getattr(st, "extrapolated", ""),

@@ -27,6 +27,7 @@ from hil.runner import (
     run_hil,
     run_inprocess,
 )
+from protocol.codec import FaultFlag
 from sim.controller_api import RefSample
 from sim.scenario import load_scenario
 
@@ -154,6 +155,22 @@ def test_velocity_mode_drives_the_robot_and_stop_brings_it_to_rest() -> None:
         _poll_until(host, lambda: host.state is not None and host.state.outer_index >= end.outer_index + 30, 10.0)
         assert abs(host.state.v_mps) < 0.05  # at rest
         assert node.stats.ref_stops >= 1
+
+
+def test_the_state_stream_reports_a_drive_fault_at_the_outer_rate() -> None:
+    """StateEso's ctrl_state / drive_state / drive_fault: running, then a hardware fault the
+    drive raises (an over-current cause on its board) reaches the host in the state stream."""
+    with robot("realtime", n_steps=8000, await_reference=False) as (host, node, plant):
+        host.set_velocity(0.1, 0.0)
+        _poll_until(host, lambda: host.state is not None and host.state.mode == "velocity"
+                    and host.state.drive == "running", 20.0)
+        st = host.state
+        assert st is not None and (st.controller, st.drive, st.drive_fault) == ("running", "running", False)
+        plant.set_fault_causes(int(FaultFlag.OVERCURRENT))
+        _poll_until(host, lambda: host.state is not None and host.state.drive_fault, 20.0)
+        st = host.state
+        assert st is not None and st.drive == "fault" and st.drive_fault
+        assert node.stats.drive_fault_flags & FaultFlag.OVERCURRENT
 
 
 @pytest.mark.realtime

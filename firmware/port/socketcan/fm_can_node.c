@@ -1260,6 +1260,9 @@ static void send_state(void)
         m.counter = (uint8_t)(n & 0xFFu);
         m.f0hat_v_mmps2 = milli16(fm.eso_v.x2hat, 20u);
         m.f0hat_w_mradps2 = milli16(fm.eso_w.x2hat, 20u);
+        m.ctrl_state = (uint8_t)ctrl_state;
+        m.drive_state = (uint8_t)(drive_state < 0 ? 0 : drive_state); /* INIT while none has come */
+        m.drive_fault = stats.drive_fault_flags != 0u ? 1u : 0u;
         ddmr_state_eso_pack(d, &m, sizeof d);
         send_state_frame(DDMR_CMD_STATE_ESO, d, n);
     }

@@ -1970,6 +1970,9 @@ int ddmr_state_eso_pack(
     f0hat_w_mradps2 = (uint16_t)src_p->f0hat_w_mradps2;
     dst_p[5] |= pack_left_shift_u16(f0hat_w_mradps2, 0u, 0xffu);
     dst_p[6] |= pack_right_shift_u16(f0hat_w_mradps2, 8u, 0xffu);
+    dst_p[7] |= pack_left_shift_u8(src_p->ctrl_state, 0u, 0x03u);
+    dst_p[7] |= pack_left_shift_u8(src_p->drive_state, 2u, 0x0cu);
+    dst_p[7] |= pack_left_shift_u8(src_p->drive_fault, 4u, 0x10u);
 
     return (8);
 }
@@ -1995,6 +1998,9 @@ int ddmr_state_eso_unpack(
     f0hat_w_mradps2 = unpack_right_shift_u16(src_p[5], 0u, 0xffu);
     f0hat_w_mradps2 |= unpack_left_shift_u16(src_p[6], 8u, 0xffu);
     dst_p->f0hat_w_mradps2 = (int16_t)f0hat_w_mradps2;
+    dst_p->ctrl_state = unpack_right_shift_u8(src_p[7], 0u, 0x03u);
+    dst_p->drive_state = unpack_right_shift_u8(src_p[7], 2u, 0x0cu);
+    dst_p->drive_fault = unpack_right_shift_u8(src_p[7], 4u, 0x10u);
 
     return (0);
 }
@@ -2034,6 +2040,21 @@ bool ddmr_state_eso_f0hat_w_mradps2_is_in_range(int16_t value)
     (void)value;
 
     return (true);
+}
+
+bool ddmr_state_eso_ctrl_state_is_in_range(uint8_t value)
+{
+    return (value <= 3u);
+}
+
+bool ddmr_state_eso_drive_state_is_in_range(uint8_t value)
+{
+    return (value <= 3u);
+}
+
+bool ddmr_state_eso_drive_fault_is_in_range(uint8_t value)
+{
+    return (value <= 1u);
 }
 
 /* Integer physical-unit helpers (ddmr protocol export). */

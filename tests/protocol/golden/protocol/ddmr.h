@@ -195,6 +195,16 @@ extern "C" {
 #define DDMR_STATE_HEADING_MODE_VELOCITY_CHOICE (2u)
 #define DDMR_STATE_HEADING_MODE_STOPPING_CHOICE (3u)
 
+#define DDMR_STATE_ESO_CTRL_STATE_INIT_CHOICE (0u)
+#define DDMR_STATE_ESO_CTRL_STATE_RUNNING_CHOICE (1u)
+#define DDMR_STATE_ESO_CTRL_STATE_HOLD_CHOICE (2u)
+#define DDMR_STATE_ESO_CTRL_STATE_SAFE_STOP_CHOICE (3u)
+
+#define DDMR_STATE_ESO_DRIVE_STATE_INIT_CHOICE (0u)
+#define DDMR_STATE_ESO_DRIVE_STATE_READY_CHOICE (1u)
+#define DDMR_STATE_ESO_DRIVE_STATE_RUNNING_CHOICE (2u)
+#define DDMR_STATE_ESO_DRIVE_STATE_FAULT_CHOICE (3u)
+
 /* Frame Names. */
 #define DDMR_DRIVE_STATUS_NAME "DriveStatus"
 #define DDMR_DRIVE_CONTROL_NAME "DriveControl"
@@ -327,6 +337,9 @@ extern "C" {
 #define DDMR_STATE_ESO_COUNTER_NAME "counter"
 #define DDMR_STATE_ESO_F0HAT_V_MMPS2_NAME "f0hat_v_mmps2"
 #define DDMR_STATE_ESO_F0HAT_W_MRADPS2_NAME "f0hat_w_mradps2"
+#define DDMR_STATE_ESO_CTRL_STATE_NAME "ctrl_state"
+#define DDMR_STATE_ESO_DRIVE_STATE_NAME "drive_state"
+#define DDMR_STATE_ESO_DRIVE_FAULT_NAME "drive_fault"
 
 /**
  * Signals in message DriveStatus.
@@ -1441,7 +1454,7 @@ struct ddmr_state_wheels_t {
 /**
  * Signals in message StateEso.
  *
- * State stream: the ESO's disturbance estimates (x2hat of both channels).
+ * State stream: the ESO's disturbance estimates (x2hat of both channels), the controller's and the drive's states and whether the drive reports a fault.
  *
  * All signal values are as on the CAN bus.
  */
@@ -1481,6 +1494,33 @@ struct ddmr_state_eso_t {
      * Offset: 0
      */
     int16_t f0hat_w_mradps2;
+
+    /**
+     * The controller's state (as ControllerHeartbeat's) at this outer tick.
+     *
+     * Range: 0..3 (0..3 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t ctrl_state;
+
+    /**
+     * The drive's state as its last DriveStatus gave it (INIT while none has come).
+     *
+     * Range: 0..3 (0..3 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t drive_state;
+
+    /**
+     * 1: the drive's last DriveStatus had fault flags set (DriveStatus.fault_flags != 0; the flags themselves: DriveStatus).
+     *
+     * Range: 0..1 (0..1 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t drive_fault;
 };
 
 /**
@@ -3231,6 +3271,33 @@ bool ddmr_state_eso_f0hat_v_mmps2_is_in_range(int16_t value);
  * @return true if in range, false otherwise.
  */
 bool ddmr_state_eso_f0hat_w_mradps2_is_in_range(int16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_eso_ctrl_state_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_eso_drive_state_is_in_range(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool ddmr_state_eso_drive_fault_is_in_range(uint8_t value);
 
 /* Integer physical-unit helpers (ddmr protocol export). */
 
