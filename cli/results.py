@@ -32,10 +32,11 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "results",
         help="run the controller comparisons of docs/RESULTS.md and write it",
-        description="eso-smc (presets paper and quiet) against the baseline PI: paper-a at 65536 and 4096 "
-        "counts/rev, the event scenarios, the default load sweep, the start-up tail, and the twins (fixed "
-        "point, C, HIL) with the quiet preset. Writes OUT/RESULTS.md and OUT/results/*.png; "
-        "`--out docs` regenerates the repository's copy. About two minutes.",
+        description="eso-smc (presets paper, quiet and gao) against the baseline PI: paper-a at 65536 and 4096 "
+        "counts/rev (and at 4096 with the PLL at 150 rad/s), the event scenarios, the default load sweep, the "
+        "start-up tail, and the twins (fixed point, C, HIL) with the quiet and gao presets. Writes "
+        "OUT/RESULTS.md and OUT/results/*.png; `--out docs` regenerates the repository's copy. Two to five "
+        "minutes.",
     )
     p.add_argument("--out", default="out/results", help="directory for RESULTS.md and results/ (default %(default)s)")
     p.add_argument("--quick", action="store_true", help="short runs and a 2x2x2 sweep (seconds; for tests)")

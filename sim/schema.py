@@ -195,7 +195,9 @@ SECTIONS: tuple[SectionSpec, ...] = (
         K(key="preset", unit="", choices=tuple(GAIN_PRESETS), default_text=f'"{DEFAULT_GAIN_PRESET}"',
           meaning="whose values the gains this file leaves out take: paper is Table 1 with sgn(s); quiet "
                   "changes only gains.smc (boundary_layer 0.02, delta 0.2, h1 10: no limit cycle and less "
-                  "chatter; docs/RESULTS.md, `ddmr results`, measures both)"),
+                  "chatter); gao is quiet with the ESO in Gao's bandwidth form at w0 150 rad/s (beta2 4001, "
+                  "delta 0.1: a large disturbance stays in fal's linear zone and is taken up faster; "
+                  "docs/RESULTS.md, `ddmr results`, measures all three)"),
     ), note="The gains.* tables below override the preset key by key."),
     SectionSpec(name="gains.eso", title="Extended state observer (8)-(9)", required=False, params_class=EsoGains, keys=(
         K(key="beta1_per_s", unit="1/s", lo=0.0, hi=1e5, lo_open=True, meaning="observer gain on the velocity error"),

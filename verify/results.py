@@ -5,8 +5,9 @@
 table names the gains it ran (the scenario's `[gains] preset`, sim.params.GAIN_PRESETS)
 and the targets of issue 25 are judged from the same numbers, met or not.
 
-- paper-a, 65536 and 4096 counts/rev: tracking, peak voltage, chatter (mean |du|, du RMS)
-  and the strongest line of the voltage-step spectrum (sim.metrics.du_spectrum);
+- paper-a, 65536 and 4096 counts/rev (the latter also with the PLL's bandwidth matched to
+  that encoder, 150 rad/s): tracking, peak voltage, chatter (mean |du|, du RMS) and the
+  strongest line of the voltage-step spectrum (sim.metrics.du_spectrum);
 - the event scenarios (a pick-up, two pushes, a ramp, a robot held back at the voltage limit): each event's peak deviation,
   recovery to 1 cm and 1 mm, and the integral of the error over the 2 s after it;
 - the default load sweep (sim.batch, 125 cases on paper-a): cases each controller wins;
@@ -16,7 +17,9 @@ and the targets of issue 25 are judged from the same numbers, met or not.
 - tuned against tuned: `ddmr tune`'s search for each inner loop (eso-smc's ESO and SMC
   gains from the quiet preset; the PI's kp and ki), the kinematic law left as it is, on
   the push scenario, then both tuned runs measured as above;
-- the twins with the quiet preset: fixed point against float (verify.compare), the C
+- the presets: paper (Table 1), quiet (the default) and gao (quiet with the ESO in Gao's
+  bandwidth form); issue 25's targets judged for quiet and gao;
+- the twins with the quiet and the gao presets: fixed point against float (verify.compare), the C
   against the model word for word (firmware.c_controller), the HIL loop over the virtual
   bus against the in-process run (`matches_inprocess`).
 """
@@ -48,14 +51,26 @@ from sim.scenario import (
 )
 
 COMMAND = "ddmr results --out docs"
-PRESETS: tuple[str, ...] = ("paper", "quiet")
+PRESETS: tuple[str, ...] = ("paper", "quiet", "gao")
 EVENT_SCENARIOS: tuple[str, ...] = ("warehouse-pickup", "warehouse-push", "warehouse-ramp", "warehouse-blocked")
 # (label, controller, preset): the rows of every comparison; the baseline takes no SMC gain,
 # so its preset changes nothing and it runs once
 CONFIGS: tuple[tuple[str, str, str], ...] = (
     ("eso-smc, paper", "eso-smc", "paper"),
     ("eso-smc, quiet", "eso-smc", "quiet"),
+    ("eso-smc, gao", "eso-smc", "gao"),
     ("baseline PI", "baseline", "paper"),
+)
+# the presets issue 25's targets are judged for (the default, and the candidate to replace it)
+JUDGED: tuple[str, ...] = ("eso-smc, quiet", "eso-smc, gao")
+TWIN_PRESETS: tuple[str, ...] = ("quiet", "gao")
+# paper-a's runs: (title, encoder counts/rev, PLL bandwidth [rad/s] or None for the scenario's)
+PAPER_A_RUNS: tuple[tuple[str, int, float | None], ...] = (
+    ("65536 counts/rev", 65536, None),
+    ("4096 counts/rev", 4096, None),
+    # the estimator matched to the coarse encoder: the count quantisation's idle tones pass the
+    # PLL with its bandwidth squared; 150 rad/s is the floor (at 125 a 13 Hz line starts)
+    ("4096 counts/rev, PLL bandwidth 150 rad/s", 4096, 150.0),
 )
 TAIL_SCALES: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
 TUNE_SCENARIO = "warehouse-push"
@@ -72,12 +87,15 @@ TARGET_RMS_4096_M = 0.25e-3  # paper-a at 4096 counts/rev
 TARGET_PEAK_V = 12.0  # paper-a
 
 
-def preset_scenario(name_or_path: str | Path, preset: str, *, encoder_cpr: int | None = None) -> Scenario:
+def preset_scenario(name_or_path: str | Path, preset: str, *, encoder_cpr: int | None = None,
+                    pll_bandwidth_radps: float | None = None) -> Scenario:
     """A scenario file loaded with `[gains] preset` set (its own gain tables still override)."""
     path = scenario_path(name_or_path)
     doc = with_gains_preset(read_toml(path), preset)
     if encoder_cpr is not None:
         doc["drive"] = {**doc.get("drive", {}), "encoder_cpr": encoder_cpr}
+    if pll_bandwidth_radps is not None:
+        doc["estimator"] = {**doc.get("estimator", {}), "bandwidth_radps": pll_bandwidth_radps}
     return parse_scenario(doc, path.name, base_dir=path.parent)
 
 
@@ -116,14 +134,14 @@ class _IntegralPeak(EsoSmcController):
 @dataclass(kw_only=True)
 class Results:
     quick: bool
-    paper_a: dict[int, list[Run]] = field(default_factory=dict)  # by encoder CPR
+    paper_a: dict[str, list[Run]] = field(default_factory=dict)  # by PAPER_A_RUNS' title
     events: dict[str, list[Run]] = field(default_factory=dict)
     sweep: dict[str, dict[str, Any]] = field(default_factory=dict)  # by config label
     sweep_cases: int = 0
     sweep_on_reference: dict[str, dict[str, Any]] = field(default_factory=dict)  # the same, started on the reference
     tail: list[tuple[str, float]] = field(default_factory=list)
     tuned: list[dict[str, Any]] = field(default_factory=list)
-    twins: dict[str, Any] = field(default_factory=dict)
+    twins: dict[str, dict[str, Any]] = field(default_factory=dict)  # by preset
     wall_s: float = 0.0
 
 
@@ -162,13 +180,13 @@ def _sweep(quick: bool, duration_s: float | None, *, from_reference: bool = Fals
     return out, cases.n
 
 
-def _twins(quick: bool, tmp: Path) -> dict[str, Any]:
+def _twins(quick: bool, tmp: Path, preset: str) -> dict[str, Any]:
     from firmware.c_controller import FirmwareUnavailable, LockstepController
     from hil.runner import HilRunConfig, run_hil
     from verify.compare import compare
 
     dur = 2.0 if quick else 20.0
-    sc = preset_scenario("paper-a", "quiet")
+    sc = preset_scenario("paper-a", preset)
     out: dict[str, Any] = {"duration_s": dur}
     cr = compare(sc, duration_s=dur)
     out["compare"] = {"max_dev_m": cr.max_position_deviation_m, "rms_dev_m": cr.rms_position_deviation_m,
@@ -182,7 +200,7 @@ def _twins(quick: bool, tmp: Path) -> dict[str, Any]:
     except FirmwareUnavailable as exc:  # no compiler here: said in the table, the rest still runs
         out["c"] = {"error": f"{type(exc).__name__}: {exc}"}
     hil_dur = 1.0 if quick else 5.0
-    res = run_hil(HilRunConfig(scenario=preset_file("paper-a", "quiet", tmp), bus="virtual", duration_s=hil_dur))
+    res = run_hil(HilRunConfig(scenario=preset_file("paper-a", preset, tmp), bus="virtual", duration_s=hil_dur))
     out["hil"] = {"duration_s": hil_dur, "matches_inprocess": bool(res.summary.get("matches_inprocess")),
                   "steps": res.summary.get("controller_stats", {}).get("steps")}
     return out
@@ -211,11 +229,11 @@ def run_results(*, quick: bool = False, progress: ProgressFn | None = None) -> R
     res = Results(quick=quick)
     dur = 6.0 if quick else None
     steps: list[tuple[str, Callable[[], None]]] = []
-    for cpr in (65536, 4096):
-        def pa(cpr: int = cpr) -> None:
-            res.paper_a[cpr] = [_run(preset_scenario("paper-a", pre, encoder_cpr=cpr), lab, ctl, pre, dur)
-                                for lab, ctl, pre in CONFIGS]
-        steps.append((f"paper-a {cpr}", pa))
+    for title, cpr, bw in PAPER_A_RUNS:
+        def pa(title: str = title, cpr: int = cpr, bw: float | None = bw) -> None:
+            res.paper_a[title] = [_run(preset_scenario("paper-a", pre, encoder_cpr=cpr, pll_bandwidth_radps=bw),
+                                       lab, ctl, pre, dur) for lab, ctl, pre in CONFIGS]
+        steps.append((f"paper-a {title}", pa))
     for name in EVENT_SCENARIOS:
         def ev(name: str = name) -> None:
             res.events[name] = [_run(preset_scenario(name, pre), lab, ctl, pre, None) for lab, ctl, pre in CONFIGS]
@@ -242,7 +260,7 @@ def run_results(*, quick: bool = False, progress: ProgressFn | None = None) -> R
 
     def tw() -> None:
         with tempfile.TemporaryDirectory(prefix="ddmr-results-") as tmp:
-            res.twins = _twins(quick, Path(tmp))
+            res.twins = {pre: _twins(quick, Path(tmp), pre) for pre in TWIN_PRESETS}
     steps.append(("twins", tw))
     for i, (_label, fn) in enumerate(steps):
         fn()
@@ -263,55 +281,61 @@ def _s(v: float | None) -> str:
 
 
 def _gains_text(preset: str) -> str:
-    s = GAIN_PRESETS[preset].smc
+    g = GAIN_PRESETS[preset]
+    s, e = g.smc, g.eso
     bl = "sgn(s)" if s.boundary_layer == 0.0 else f"boundary_layer {s.boundary_layer:g}"
-    return f"h1 {s.h1:g}, h2 {s.h2_per_s:g}, h3 {s.h3:g}, delta {s.delta:g}, {bl}"
+    eso = ("Table 1's" if e == GAIN_PRESETS["paper"].eso else
+           f"beta1 {e.beta1_per_s:g}, beta2 {e.beta2_per_s2:g}, delta {e.delta:g}")
+    return f"{eso} | h1 {s.h1:g}, h2 {s.h2_per_s:g}, h3 {s.h3:g}, delta {s.delta:g}, {bl}"
 
 
 def targets(res: Results) -> list[tuple[str, str, bool]]:
-    """(target, measured, met) of issue 25, from the tables' own numbers."""
+    """(target, measured, met) of issue 25, from the tables' own numbers, for each judged preset."""
     out: list[tuple[str, str, bool]] = []
-    quiet = "eso-smc, quiet"
     if res.sweep:
-        for label in ("eso-smc, paper", quiet):
+        for label in ("eso-smc, paper", *JUDGED):
             w = res.sweep[label]["wins"]
             out.append((f"{label}: better than the baseline in >= 90 % of the sweep",
                         f"{w} of {res.sweep_cases} ({100 * w / res.sweep_cases:.0f} %)",
                         w >= TARGET_SWEEP_WINS * res.sweep_cases))
         base = res.sweep["baseline PI"]["median_du_v"]
-        q = res.sweep[quiet]["median_du_v"]
-        out.append((f"{quiet}: sweep median mean abs du within 1.5x the baseline's",
-                    f"{q:.4f} / {base:.4f} V = {q / base:.2f}x", q <= TARGET_DU_RATIO * base))
-    pa = {r.label: r for r in res.paper_a.get(65536, [])}
-    if pa:
-        q, b = pa[quiet].metrics, pa["baseline PI"].metrics
-        out.append((f"{quiet}: paper-a mean abs du within 1.5x the baseline's",
-                    f"{q.mean_abs_du_v:.4f} / {b.mean_abs_du_v:.4f} V = {q.mean_abs_du_v / b.mean_abs_du_v:.2f}x",
-                    q.mean_abs_du_v <= TARGET_DU_RATIO * b.mean_abs_du_v))
-        for cpr, runs in res.paper_a.items():
-            by = {r.label: r.metrics for r in runs}
-            m, mb = by[quiet], by["baseline PI"]
-            out.append((f"{quiet}: no line of the voltage-step spectrum above 0.05 V (paper-a, {cpr} counts/rev)",
-                        f"strongest {m.du_peak_v:.3f} V at {m.du_peak_hz:.0f} Hz (baseline {mb.du_peak_v:.3f} V "
-                        f"at {mb.du_peak_hz:.0f} Hz)", m.du_peak_v <= TARGET_LINE_V))
-        out.append((f"{quiet}: paper-a peak voltage <= 12 V", f"{q.max_abs_voltage_v:.1f} V",
-                    q.max_abs_voltage_v <= TARGET_PEAK_V))
-    coarse = {r.label: r for r in res.paper_a.get(4096, [])}
-    if coarse:
-        m = coarse[quiet].metrics
-        out.append((f"{quiet}: paper-a at 4096 counts/rev <= 0.25 mm", f"{_mm(m.rms_position_error_m)} mm",
-                    m.rms_position_error_m <= TARGET_RMS_4096_M))
-    for name, runs in res.events.items():
-        ev_by = {r.label: r for r in runs}
-        q_ev, b_ev = ev_by[quiet].events, ev_by["baseline PI"].events
-        for e, be in zip(q_ev, b_ev, strict=True):
-            if e.peak_position_error_m is None or be.peak_position_error_m is None:
-                continue
-            rec_ok = (e.recovery_1mm_s is not None) and (be.recovery_1mm_s is None or e.recovery_1mm_s <= be.recovery_1mm_s)
-            ok = e.peak_position_error_m < be.peak_position_error_m and rec_ok
-            out.append((f"{quiet}: {name} {e.kind} at {e.t_s:g} s better than the baseline (peak and 1 mm recovery)",
-                        f"peak {_mm(e.peak_position_error_m, 2)} vs {_mm(be.peak_position_error_m, 2)} mm, "
-                        f"recovery {_s(e.recovery_1mm_s)} vs {_s(be.recovery_1mm_s)} s", ok))
+        for label in JUDGED:
+            q = res.sweep[label]["median_du_v"]
+            out.append((f"{label}: sweep median mean abs du within 1.5x the baseline's",
+                        f"{q:.4f} / {base:.4f} V = {q / base:.2f}x", q <= TARGET_DU_RATIO * base))
+    for label in JUDGED:
+        pa = {r.label: r for r in res.paper_a.get(PAPER_A_RUNS[0][0], [])}
+        if pa:
+            q, b = pa[label].metrics, pa["baseline PI"].metrics
+            out.append((f"{label}: paper-a mean abs du within 1.5x the baseline's",
+                        f"{q.mean_abs_du_v:.4f} / {b.mean_abs_du_v:.4f} V = {q.mean_abs_du_v / b.mean_abs_du_v:.2f}x",
+                        q.mean_abs_du_v <= TARGET_DU_RATIO * b.mean_abs_du_v))
+            for title, runs in res.paper_a.items():
+                by = {r.label: r.metrics for r in runs}
+                m, mb = by[label], by["baseline PI"]
+                out.append((f"{label}: no line of the voltage-step spectrum above 0.05 V (paper-a, {title})",
+                            f"strongest {m.du_peak_v:.3f} V at {m.du_peak_hz:.0f} Hz (baseline {mb.du_peak_v:.3f} V "
+                            f"at {mb.du_peak_hz:.0f} Hz)", m.du_peak_v <= TARGET_LINE_V))
+            out.append((f"{label}: paper-a peak voltage <= 12 V", f"{q.max_abs_voltage_v:.1f} V",
+                        q.max_abs_voltage_v <= TARGET_PEAK_V))
+        for title, cpr, _bw in PAPER_A_RUNS:
+            coarse = {r.label: r for r in res.paper_a.get(title, [])}
+            if cpr == 4096 and coarse:
+                m = coarse[label].metrics
+                out.append((f"{label}: paper-a at 4096 counts/rev <= 0.25 mm ({title})",
+                            f"{_mm(m.rms_position_error_m)} mm", m.rms_position_error_m <= TARGET_RMS_4096_M))
+        for name, runs in res.events.items():
+            ev_by = {r.label: r for r in runs}
+            q_ev, b_ev = ev_by[label].events, ev_by["baseline PI"].events
+            for e, be in zip(q_ev, b_ev, strict=True):
+                if e.peak_position_error_m is None or be.peak_position_error_m is None:
+                    continue
+                rec_ok = (e.recovery_1mm_s is not None) and (
+                    be.recovery_1mm_s is None or e.recovery_1mm_s <= be.recovery_1mm_s)
+                ok = e.peak_position_error_m < be.peak_position_error_m and rec_ok
+                out.append((f"{label}: {name} {e.kind} at {e.t_s:g} s better than the baseline (peak and 1 mm recovery)",
+                            f"peak {_mm(e.peak_position_error_m, 2)} vs {_mm(be.peak_position_error_m, 2)} mm, "
+                            f"recovery {_s(e.recovery_1mm_s)} vs {_s(be.recovery_1mm_s)} s", ok))
     return out
 
 
@@ -341,8 +365,8 @@ def markdown(res: Results, *, figures: list[Path] | None = None, rel_to: Path | 
         "is the PI wheel-speed loop of docs/ALGORITHM.md with its default gains (kp 3 V s/rad, ki 60 V/rad). "
         "Both controllers share the kinematic law, the velocity estimator (the PLL), the odometry and the rates.",
         "",
-        "| preset | eso-smc's SMC gains (ESO and kinematic gains: Table 1) |",
-        "|---|---|",
+        "| preset | eso-smc's ESO gains | its SMC gains (kinematic gains: Table 1) |",
+        "|---|---|---|",
         *[f"| {p}{' (the default)' if p == DEFAULT_GAIN_PRESET else ''} | {_gains_text(p)} |" for p in PRESETS],
         "",
         f"A scenario without `[gains] preset` runs {DEFAULT_GAIN_PRESET}; `ddmr paper` runs paper (Table 1).",
@@ -358,8 +382,8 @@ def markdown(res: Results, *, figures: list[Path] | None = None, rel_to: Path | 
         *[f"| {t} | {m} | {'yes' if ok else '**no**'} |" for t, m, ok in targets(res)],
         "",
     ]
-    for cpr, runs in res.paper_a.items():
-        L += [f"## paper-a, {cpr} counts/rev",
+    for title, runs in res.paper_a.items():
+        L += [f"## paper-a, {title}",
               "",
               "| controller, preset | pos RMS [mm] | pos max [mm] | peak V | mean abs du [V] | du RMS [V] | "
               "strongest du line | ESO f0_1 error RMS [m/s^2] | velocity error RMS [m/s] |",
@@ -443,21 +467,20 @@ def markdown(res: Results, *, figures: list[Path] | None = None, rel_to: Path | 
                      f"{_mm(a.rms_position_error_m)} | {b.mean_abs_du_v:.4f} -> {a.mean_abs_du_v:.4f} | {peaks} | "
                      f"{gains} | {t['candidates']}, {t['wall_s']:.0f} s |")
         L.append("")
-    if res.twins:
-        t = res.twins
-        c = t["compare"]
-        cc = t["c"]
+    for preset, tw in res.twins.items():
+        c = tw["compare"]
+        cc = tw["c"]
         c_text = (f"{cc['mismatched_ticks']} mismatched of {cc['ticks']} ticks" if "ticks" in cc else f"not run: {cc['error']}")
-        h = t["hil"]
-        L += ["## The twins, quiet preset (paper-a)",
+        h = tw["hil"]
+        L += [f"## The twins, {preset} preset (paper-a)",
               "",
               "| check | result |",
               "|---|---|",
-              f"| fixed point against float ({t['duration_s']:g} s, verify.compare) | max / RMS position deviation "
+              f"| fixed point against float ({tw['duration_s']:g} s, verify.compare) | max / RMS position deviation "
               f"{_mm(c['max_dev_m'])} / {_mm(c['rms_dev_m'])} mm; tracking RMS {_mm(c['float_rms_m'])} / "
               f"{_mm(c['fixed_rms_m'])} mm; mean abs du {c['float_du_v']:.4f} / {c['fixed_du_v']:.4f} V; "
               f"{c['overflow_events']} overflow events |",
-              f"| C firmware against the model, word for word ({t['duration_s']:g} s) | {c_text} |",
+              f"| C firmware against the model, word for word ({tw['duration_s']:g} s) | {c_text} |",
               f"| HIL lockstep over the virtual bus ({h['duration_s']:g} s) | `matches_inprocess` "
               f"{'true' if h['matches_inprocess'] else 'false'}, {h['steps']} steps |",
               ""]
@@ -478,7 +501,7 @@ def plots(res: Results, out_dir: Path) -> list[Path]:
 
     out_dir.mkdir(parents=True, exist_ok=True)
     files: list[Path] = []
-    runs = res.paper_a.get(65536)
+    runs = res.paper_a.get(PAPER_A_RUNS[0][0])
     if runs:
         fig, ax = plt.subplots(figsize=(8, 4))
         for r in runs:

@@ -4,6 +4,7 @@ in step with the product (its presets, its command, a full run)."""
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -42,17 +43,25 @@ def test_preset_scenario_takes_the_presets_gains() -> None:
 
 def test_tables_hold_the_runs_figures(quick: Results) -> None:
     """A row of the paper-a table is the same run as `ddmr sim` makes: recomputed here."""
-    row = next(r for r in quick.paper_a[65536] if r.label == "eso-smc, quiet")
+    row = next(r for r in quick.paper_a["65536 counts/rev"] if r.label == "eso-smc, quiet")
     sc = preset_scenario("paper-a", "quiet")
     m = compute_metrics(simulate(sc, make_controller("eso-smc", sc), duration_s=6.0))
     assert row.metrics.mean_abs_du_v == m.mean_abs_du_v and row.metrics.du_peak_v == m.du_peak_v
     md = markdown(quick)
     assert f"| eso-smc, quiet | {m.rms_position_error_m * 1e3:.3f} |" in md
     for title in ("## Targets (issue 25)", "## paper-a, 65536 counts/rev", "## paper-a, 4096 counts/rev",
+                  "## paper-a, 4096 counts/rev, PLL bandwidth 150 rad/s",
                   "## Disturbance events", "## The load sweep", "## What the sweep's window measures",
-                  "## Tuned against tuned (warehouse-push)", "## The twins, quiet preset (paper-a)"):
+                  "## Tuned against tuned (warehouse-push)", "## The twins, quiet preset (paper-a)",
+                  "## The twins, gao preset (paper-a)"):
         assert title in md
-    assert [label for label, _c, _p in CONFIGS] == [r.label for r in quick.paper_a[4096]]
+    assert [label for label, _c, _p in CONFIGS] == [r.label for r in quick.paper_a["4096 counts/rev"]]
+    # the matched-estimator run is the 4096-count scenario with only the PLL's bandwidth changed
+    sc150 = next(r for r in quick.paper_a["4096 counts/rev, PLL bandwidth 150 rad/s"]
+                 if r.label == "eso-smc, gao").result.scenario
+    sc300 = next(r for r in quick.paper_a["4096 counts/rev"] if r.label == "eso-smc, gao").result.scenario
+    assert sc150.estimator.bandwidth_radps == 150.0 and sc300.estimator.bandwidth_radps == 300.0
+    assert replace(sc150, estimator=sc300.estimator) == sc300
     # the on-reference sweep is its own runs (a robot started on the path tracks closer) and its own table
     assert set(quick.sweep_on_reference) == set(quick.sweep)
     for label in quick.sweep:
@@ -65,14 +74,15 @@ def test_targets_are_judged_from_the_numbers(quick: Results) -> None:
     by = {t: (m, ok) for t, m, ok in rows}
     # every event of every event scenario has its row, and "met" is the comparison itself
     n_events = sum(len(r[0].events) for r in quick.events.values())
-    assert sum(1 for t in by if " better than the baseline (peak" in t) == n_events
+    assert sum(1 for t in by if " better than the baseline (peak" in t) == 2 * n_events  # quiet and gao
     for t, (m, ok) in by.items():
         if "better than the baseline (peak" in t:
             q, b = (float(x) for x in re.findall(r"peak ([\d.]+) vs ([\d.]+) mm", m)[0])
             assert (not ok) or q < b
-    q = quick.sweep["eso-smc, quiet"]
-    wins_ok = by["eso-smc, quiet: better than the baseline in >= 90 % of the sweep"][1]
-    assert wins_ok == (q["wins"] >= 0.9 * quick.sweep_cases)
+    for label in ("eso-smc, quiet", "eso-smc, gao"):  # both judged, each from its own runs
+        q = quick.sweep[label]
+        wins_ok = by[f"{label}: better than the baseline in >= 90 % of the sweep"][1]
+        assert wins_ok == (q["wins"] >= 0.9 * quick.sweep_cases)
     # each side's search moved only its own inner loop's gains and kept the firmware's quantizer happy
     from firmware.fixed_controller import quantizer_accepts
 
@@ -81,10 +91,12 @@ def test_targets_are_judged_from_the_numbers(quick: Results) -> None:
         tuned_sc = t["after"].result.scenario
         assert tuned_sc.gains.kinematic == t["before"].result.scenario.gains.kinematic
         assert quantizer_accepts(tuned_sc) is None
-    # the twins ran and agree
-    assert quick.twins["c"].get("mismatched_ticks") == 0
-    assert quick.twins["hil"]["matches_inprocess"] is True
-    assert quick.twins["compare"]["overflow_events"] == 0
+    # the twins ran and agree, for both judged presets
+    assert set(quick.twins) == {"quiet", "gao"}
+    for tw in quick.twins.values():
+        assert tw["c"].get("mismatched_ticks") == 0
+        assert tw["hil"]["matches_inprocess"] is True
+        assert tw["compare"]["overflow_events"] == 0
 
 
 def test_written_document_and_plots(quick: Results, tmp_path: Path) -> None:
@@ -142,7 +154,7 @@ def test_held_back_at_the_supply_the_integral_stays_off_its_clamp(quick: Results
     for over a second (measured 1.47 s), and the SMC integral, frozen while saturated, stays
     far from its 0.5 clamp (measured 0.030 quiet) in both presets: the anti-windup's case."""
     runs = [r for r in quick.events["warehouse-blocked"] if r.controller == "eso-smc"]
-    assert len(runs) == 2
+    assert len(runs) == 3
     for r in runs:
         t_sat = float(np.count_nonzero(r.result.saturated)) * r.result.scenario.rates.inner_dt_s
         assert t_sat > 1.0
