@@ -19,6 +19,7 @@ protocol layer that touches python-can or sockets.
 from __future__ import annotations
 
 import configparser
+import contextlib
 import json
 import logging
 import os
@@ -26,7 +27,7 @@ import re
 import shutil
 import socket
 import subprocess
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -392,6 +393,19 @@ def open_bus(
         log.removeHandler(capture)
     rate = f" at {bitrate} bit/s" if bitrate is not None else ""
     return bus, f"{resolved} {ch}{rate} ({why})"
+
+
+@contextlib.contextmanager
+def tap_spec(spec: BusSpec, on_frame: Callable[[can.Message], None]) -> Iterator[None]:
+    """A second, unfiltered handle on the bus of `spec` whose every frame goes to `on_frame`
+    (from a python-can Notifier thread) until the block ends (a recorder's tap)."""
+    bus, _ = open_spec(spec)
+    notifier = can.Notifier(bus, [on_frame], timeout=0.05)
+    try:
+        yield
+    finally:
+        notifier.stop()
+        bus.shutdown()
 
 
 def open_spec(spec: BusSpec, **kw: Any) -> tuple[can.BusABC, str]:

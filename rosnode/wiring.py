@@ -13,10 +13,8 @@ import contextlib
 from collections.abc import Callable, Iterator
 from typing import Any
 
-import can
-
 from common.errors import ConfigError
-from hil.bus import BusSpec, host_filters, open_spec
+from hil.bus import BusSpec, host_filters, open_spec, tap_spec
 from hil.host_loop import HostLoop
 from hil.host_node import HostNode
 from rosnode.hostapi import HostLike
@@ -37,20 +35,12 @@ def open_host(*, scenario: Scenario, spec: BusSpec, mode: str, target: str, node
         raise ConfigError("--target", target, f"one of {', '.join(TARGETS)}")
     if target == "board":
         bus, desc = open_spec(spec, can_filters=host_filters(node_id))
-        tap_bus: can.BusABC | None = None
-        notifier: can.Notifier | None = None
         try:
-            if tap is not None:
-                tap_bus, _ = open_spec(spec)
-                notifier = can.Notifier(tap_bus, [tap], timeout=0.05)
-            host = HostNode(bus, scenario, node_id=node_id)
-            host.connect(timeout_s=CONNECT_TIMEOUT_S)
-            yield host, f"host side only ({desc})"
+            with tap_spec(spec, tap) if tap is not None else contextlib.nullcontext():
+                host = HostNode(bus, scenario, node_id=node_id)
+                host.connect(timeout_s=CONNECT_TIMEOUT_S)
+                yield host, f"host side only ({desc})"
         finally:
-            if notifier is not None:
-                notifier.stop()
-            if tap_bus is not None:
-                tap_bus.shutdown()
             bus.shutdown()
         return
     # the loop's controller runs a little past the node's duration: the stop comes first
