@@ -137,3 +137,37 @@ class NodeThread:
         if self.error is not None:
             raise self.error
         return self.summary
+
+
+class RecordingHost:
+    """The HostNode as the node sees it, with every state the node read kept (the node's
+    thread is the only one that calls it)."""
+
+    def __init__(self, host: Any) -> None:
+        self.host = host
+        self.states: list[Any] = []
+        self.starts: list[int] = []
+
+    def poll(self, timeout_s: float = 0.0) -> None:
+        self.host.poll(timeout_s)
+        st = self.host.state
+        if st is not None and (not self.states or st.outer_index != self.states[-1].outer_index):
+            self.states.append(st)
+
+    def follow(self, samples: Any, *, start_outer: int | None = None) -> int:
+        j0 = int(self.host.follow(samples, start_outer=start_outer))
+        self.starts.append(j0)
+        return j0
+
+    def set_velocity(self, v_mps: float, w_radps: float) -> None:
+        self.host.set_velocity(v_mps, w_radps)
+
+    def stop(self) -> None:
+        self.host.stop()
+
+    @property
+    def state(self) -> Any:
+        return self.host.state
+
+    def diagnostics(self) -> Any:
+        return self.host.diagnostics()

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from rospeer import ROS_SKIP, NodeThread, Peer
+from rospeer import ROS_SKIP, NodeThread, Peer, RecordingHost
 
 from hil.host_loop import HostLoop
 from logtools.inspect import inspect_log
@@ -28,36 +28,6 @@ SC = load_scenario("warehouse-aisle")
 NODE = 1
 
 
-class KeepStates:
-    """The HostNode as the node sees it, keeping every state the node read."""
-
-    def __init__(self, host: Any) -> None:
-        self.host = host
-        self.states: list[Any] = []
-
-    def poll(self, timeout_s: float = 0.0) -> None:
-        self.host.poll(timeout_s)
-        st = self.host.state
-        if st is not None and (not self.states or st.outer_index != self.states[-1].outer_index):
-            self.states.append(st)
-
-    def follow(self, samples: Any, *, start_outer: int | None = None) -> int:
-        return int(self.host.follow(samples, start_outer=start_outer))
-
-    def set_velocity(self, v_mps: float, w_radps: float) -> None:
-        self.host.set_velocity(v_mps, w_radps)
-
-    def stop(self) -> None:
-        self.host.stop()
-
-    @property
-    def state(self) -> Any:
-        return self.host.state
-
-    def diagnostics(self) -> Any:
-        return self.host.diagnostics()
-
-
 def _route() -> list[tuple[float, float]]:
     ini = SC.initial
     d, al = SC.load.d_m, SC.load.alpha_rad
@@ -68,14 +38,14 @@ def _route() -> list[tuple[float, float]]:
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory: pytest.TempPathFactory, domain_id: int) -> tuple[Path, Any, KeepStates, list[tuple[float, float]]]:
+def recorded(tmp_path_factory: pytest.TempPathFactory, domain_id: int) -> tuple[Path, Any, RecordingHost, list[tuple[float, float]]]:
     path = tmp_path_factory.mktemp("rosmcap") / "run.mcap"
     rec = RunRecorder(path, node_id=NODE, lockstep=True)
     peer = Peer(domain_id)
     pts = _route()
     try:
         with HostLoop(SC, mode="lockstep", duration_s=120.0, tap=rec.on_frame) as loop:
-            host = KeepStates(loop.host)
+            host = RecordingHost(loop.host)
             nt = NodeThread(scenario=SC, host=host, overrides={"scenario": SC.name, "mode": "lockstep", "bus": "virtual"},
                             duration_s=None, domain_id=domain_id, recorder=rec)
             try:

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from rospeer import ROS_SKIP, NodeThread, Peer
+from rospeer import ROS_SKIP, NodeThread, Peer, RecordingHost
 
 from hil.host_loop import HostLoop
 from hil.runner import run_inprocess
@@ -20,40 +20,6 @@ from rosnode.path_timing import PathParams, RobotPose, time_path
 from sim.scenario import InitialState, load_scenario
 
 pytestmark = [pytest.mark.ros, ROS_SKIP]
-
-
-class RecordingHost:
-    """The HostNode as the node sees it, with every state the node read kept (the node's
-    thread is the only one that calls it)."""
-
-    def __init__(self, host: Any) -> None:
-        self.host = host
-        self.states: list[Any] = []
-        self.starts: list[int] = []
-
-    def poll(self, timeout_s: float = 0.0) -> None:
-        self.host.poll(timeout_s)
-        st = self.host.state
-        if st is not None and (not self.states or st.outer_index != self.states[-1].outer_index):
-            self.states.append(st)
-
-    def follow(self, samples: Any, *, start_outer: int | None = None) -> int:
-        j0 = int(self.host.follow(samples, start_outer=start_outer))
-        self.starts.append(j0)
-        return j0
-
-    def set_velocity(self, v_mps: float, w_radps: float) -> None:
-        self.host.set_velocity(v_mps, w_radps)
-
-    def stop(self) -> None:
-        self.host.stop()
-
-    @property
-    def state(self) -> Any:
-        return self.host.state
-
-    def diagnostics(self) -> Any:
-        return self.host.diagnostics()
 
 
 def _route_from(x: float, y: float, th: float) -> list[tuple[float, float]]:
