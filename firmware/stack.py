@@ -7,7 +7,8 @@ walks down from a root: the deepest sum of frames along any call chain is the mo
 call can take below its caller's frame (the frame of the root included). A frame GCC calls
 "dynamic" (alloca, VLAs) or a recursive chain has no bound, and a callee outside the
 graphs (libgcc's helpers) has no known frame: both raise StackError naming the function,
-since a figure that silently left them out would understate the stack.
+since a figure that silently left them out would understate the stack. `helper_graph` gives
+those helpers a graph of their own, from the linked image's disassembly.
 """
 
 from __future__ import annotations
@@ -88,3 +89,66 @@ def worst_path(ci_files: list[Path], root: str) -> StackPath:
         raise StackError(f"{root} is not in the call graphs ({', '.join(str(p) for p in ci_files)})")
     total, chain = walk(root, ())
     return StackPath(root=root, bytes=total, chain=chain, functions_seen=len(memo))
+
+
+_FUNC = re.compile(r"^[0-9a-f]+ <([^>]+)>:$")
+_TARGET = re.compile(r"<([^>+]+)>$")
+_PUSH_SP = re.compile(r"\[sp, #-(\d+)\]!")
+
+
+def _reg_count(operands: str) -> int:
+    regs = operands[operands.index("{") + 1:operands.index("}")]
+    n = 0
+    for r in (x.strip() for x in regs.split(",")):
+        if "-" in r:  # a range, r4-r7
+            lo, hi = (int(x.lstrip("r")) for x in r.split("-"))
+            n += hi - lo + 1
+        elif r:
+            n += 1
+    return n
+
+
+def helper_graph(disassembly: str, prefix: str = "__", *, named: tuple[str, ...] = ()) -> str:
+    """The .ci (VCG) form of the functions of an `objdump -d` listing whose names start with
+    prefix: libgcc's helpers (`__aeabi_ldivmod`, `__udivmoddi4`, ...), which no .ci file
+    describes. Each function's frame is every stack allocation in its body added up (push /
+    stmdb sp!, sub sp, a pre-indexed store to sp; pops not subtracted: an upper bound), its
+    callees the functions it calls (bl) or branches to (a tail call: counted as a call).
+    A name of `named` (the helpers the .ci files name) that the listing does not hold is in no
+    image: GCC's graph names a call that its code generation dropped (an int64 division
+    by a constant it proved positive becomes __aeabi_ldivmod, the .ci still names
+    __aeabi_uldivmod), and the linker resolves every call that remains, so it gets a
+    0-byte node."""
+    frames: dict[str, int] = {}
+    calls: dict[str, set[str]] = {}
+    fn: str | None = None
+    for line in disassembly.splitlines():
+        m = _FUNC.match(line)
+        if m is not None:
+            fn = m[1] if m[1].startswith(prefix) else None
+            if fn is not None:
+                frames.setdefault(fn, 0)
+                calls.setdefault(fn, set())
+            continue
+        parts = line.split("\t")
+        if fn is None or len(parts) < 3:
+            continue
+        op, args = parts[2].strip(), (parts[3].strip() if len(parts) > 3 else "")
+        if op in ("push", "push.w") or (op in ("stmdb", "stmdb.w", "stmfd") and args.startswith("sp!")):
+            frames[fn] += 4 * _reg_count(args)
+        elif op in ("sub", "sub.w", "subw", "subs") and re.match(r"sp, (sp, )?#\d+$", args):
+            frames[fn] += int(args.rsplit("#", 1)[1])
+        elif op.startswith("str") and _PUSH_SP.search(args):
+            frames[fn] += int(_PUSH_SP.search(args)[1])  # type: ignore[index]
+        elif op.startswith("b"):  # bl, b, b.w, a conditional branch: to another function's start
+            t = _TARGET.search(args)
+            if t is not None and t[1] != fn:
+                calls[fn].add(t[1])
+    for name in named:
+        if name.startswith(prefix) and name not in frames:
+            frames[name] = 0
+            calls[name] = set()
+    out = ['graph: { title: "helpers"']
+    out += [f'node: {{ title: "{f}" label: "{f}\\n{b} bytes (static)" }}' for f, b in sorted(frames.items())]
+    out += [f'edge: {{ sourcename: "{f}" targetname: "{t}" }}' for f, ts in sorted(calls.items()) for t in sorted(ts)]
+    return "\n".join(out) + "\n}\n"
