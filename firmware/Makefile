@@ -184,7 +184,8 @@ $(BUILD)/conformance/ddmr_board_host: $(DRIVE) $(STM32_DIR)/drive_app.c port/con
 # object with -fstack-usage -fcallgraph-info=su (the report's worst-case stack is read from
 # the .ci files of exactly the objects of the real link). The QEMU images swap can_bxcan.c
 # for qemu_sim.c (a simulated bus with the drive kit on it; QEMU models no bxCAN) and add
-# semihosting; _busy and _hang are the overrun and watchdog-feed variants.
+# semihosting; _busy and _hang are the overrun and watchdog-feed variants, _nostream the one
+# whose simulated host streams no reference (the enable gate stays shut).
 F405 := $(BUILD)/stm32f405
 F405_DIR := port/stm32f405
 F405FLAGS := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft -O2 -ffreestanding -fno-common \
@@ -202,7 +203,8 @@ F405Q_COMMON := $(F405_CORE) $(F405_PROTO) $(F405)/mini_libc.o $(F405Q)/ctrl_app
 	$(F405Q)/startup_stm32f405.o $(F405Q)/ddmr_drive.o $(F405Q)/semihost.o
 F405_LINK = $(ARMCC) $(F405FLAGS) -nostdlib -Wl,--gc-sections -T$(F405_DIR)/stm32f405.ld -Wl,-Map=$(basename $@).map
 stm32f405: $(F405)/ctrl_stm32f405.elf $(F405)/ctrl_stm32f405.bin $(F405Q)/ctrl_stm32f405_qemu.elf \
-		$(F405Q)/ctrl_stm32f405_qemu_busy.elf $(F405Q)/ctrl_stm32f405_qemu_hang.elf
+		$(F405Q)/ctrl_stm32f405_qemu_busy.elf $(F405Q)/ctrl_stm32f405_qemu_hang.elf \
+		$(F405Q)/ctrl_stm32f405_qemu_nostream.elf
 	arm-none-eabi-size $(F405_OBJS) $(F405)/ctrl_stm32f405.elf $(F405Q)/ctrl_stm32f405_qemu.elf
 
 $(patsubst src/%.c,$(F405)/%.o,$(CORE)): $(F405)/%.o: src/%.c $(F405_HDRS)
@@ -220,11 +222,12 @@ $(F405)/ddmr.o: $(PROTO)/ddmr.c $(F405_HDRS)
 	$(ARMCC) -std=c99 -Wall -Werror $(F405INC) $(F405FLAGS) $(F405SU) -c -o $@ $<
 
 $(F405Q)/ctrl_app.o $(F405Q)/board_stm32f405.o $(F405Q)/startup_stm32f405.o $(F405Q)/qemu_sim.o: $(F405Q)/%.o: $(F405_DIR)/%.c $(F405_HDRS)
-$(F405Q)/qemu_sim_busy.o $(F405Q)/qemu_sim_hang.o: $(F405_DIR)/qemu_sim.c $(F405_HDRS)
+$(F405Q)/qemu_sim_busy.o $(F405Q)/qemu_sim_hang.o $(F405Q)/qemu_sim_nostream.o: $(F405_DIR)/qemu_sim.c $(F405_HDRS)
 $(F405Q)/ddmr_drive.o: src/ddmr_drive.c $(F405_HDRS)
 $(F405Q)/semihost.o: port/mps2-an386/semihost.c
 $(F405Q)/qemu_sim_busy.o: F405QDEF := -DF405_QEMU_BUSY_AT=700u
 $(F405Q)/qemu_sim_hang.o: F405QDEF := -DF405_QEMU_HANG_AT=700u
+$(F405Q)/qemu_sim_nostream.o: F405QDEF := -DF405_QEMU_HOST_STREAM=0u
 $(F405Q)/%.o:
 	@mkdir -p $(dir $@)
 	$(ARMCC) $(WARN) $(F405INC) $(F405FLAGS) $(F405SU) -DF405_QEMU $(F405QDEF) -c -o $@ $<
@@ -237,7 +240,7 @@ $(F405)/ctrl_stm32f405.bin: $(F405)/ctrl_stm32f405.elf
 
 $(F405Q)/ctrl_stm32f405_qemu.elf: $(F405Q)/ctrl_stm32f405_qemu%.elf: $(F405Q_COMMON) $(F405Q)/qemu_sim%.o $(F405_DIR)/stm32f405.ld
 	$(F405_LINK) -o $@ $(F405Q_COMMON) $(F405Q)/qemu_sim$*.o -lgcc
-$(F405Q)/ctrl_stm32f405_qemu_busy.elf $(F405Q)/ctrl_stm32f405_qemu_hang.elf: $(F405Q)/ctrl_stm32f405_qemu%.elf: $(F405Q_COMMON) $(F405Q)/qemu_sim%.o $(F405_DIR)/stm32f405.ld
+$(F405Q)/ctrl_stm32f405_qemu_busy.elf $(F405Q)/ctrl_stm32f405_qemu_hang.elf $(F405Q)/ctrl_stm32f405_qemu_nostream.elf: $(F405Q)/ctrl_stm32f405_qemu%.elf: $(F405Q_COMMON) $(F405Q)/qemu_sim%.o $(F405_DIR)/stm32f405.ld
 	$(F405_LINK) -o $@ $(F405Q_COMMON) $(F405Q)/qemu_sim$*.o -lgcc
 
 blank: $(BUILD)/blank/fm_blank.o

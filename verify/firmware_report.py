@@ -44,7 +44,7 @@ from typing import Any
 from common.errors import DdmrError
 from firmware import cbuild, cgen, ctrace, m4bench
 from firmware.c_controller import lockstep_closed_loop, record_closed_loop
-from firmware.stack import StackError, worst_path
+from firmware.stack import StackError, helper_graph, load_graph, worst_path
 
 SCENARIOS = ("paper-a", "paper-b", "figure8")
 REPLAY_SCENARIO = "paper-a"
@@ -173,11 +173,27 @@ def build_port(build_dir: Path | None = None) -> Path:
     return art.build_dir / PORT_BOARD
 
 
+def port_helper_graph(elf: Path, ci: list[Path]) -> Path:
+    """The libgcc helpers the image links (the reference stream's int64 divisions:
+    `__aeabi_ldivmod`, `__udivmoddi4`) as a .ci of their own beside it (firmware.stack.
+    helper_graph, from the image's disassembly): GCC's .ci files of its link (ci) name them
+    but give no frame."""
+    out = elf.with_suffix(".helpers.ci")
+    try:
+        dis = subprocess.run(["arm-none-eabi-objdump", "-d", str(elf)], capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        raise FirmwareError(f"arm-none-eabi-objdump -d {elf}: {exc}") from exc
+    frames, _ = load_graph(ci)
+    out.write_text(helper_graph(dis, named=tuple(sorted(n for n, f in frames.items() if f is None))))
+    return out
+
+
 def port_stack_figure(port_dir: Path) -> tuple[int, list[str]]:
     """Worst-case stack of the port's real link: the deepest thread-mode chain plus, per
     priority level, its deepest handler chain and an exception frame (each level can
     pre-empt the one below once); the .ci files of exactly the linked objects."""
-    ci = sorted(port_dir.glob("*.ci"))
+    ci = [p for p in sorted(port_dir.glob("*.ci")) if not p.name.endswith(".helpers.ci")]
+    ci.append(port_helper_graph(port_dir / f"ctrl_{PORT_BOARD}.elf", ci))
     try:
         thread = worst_path(ci, PORT_THREAD_ROOT)
         total = thread.bytes

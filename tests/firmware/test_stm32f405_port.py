@@ -4,12 +4,16 @@ sizes and worst-case stack against the budgets docs/FIRMWARE.md states), and its
 netduinoplus2 images run (the STM32F405 SoC: core, NVIC and timers modelled, bxCAN, RCC,
 IWDG and DWT not): ticks advance, the controller reaches RUNNING with the drive kit on the
 simulated bus, the _busy image counts its overrun, the _hang image stops feeding the
-watchdog, and the host link's parameter service answers the simulated host (its results and
-the committed set's signature against firmware_model.params). Also: docs/PORTING.md names every function of ctrl_board.h, and the blank drive
+watchdog, the host link's parameter service answers the simulated host (its results and
+the committed set's signature against firmware_model.params), and the host's reference
+stream drives the controller (samples taken, the state stream at the outer rate, the
+controlled stop after the stream went silent, every output equal to the Python twin's for the
+same feedback; no ENABLE without a stream: the _nostream image). Also: docs/PORTING.md names every function of ctrl_board.h, and the blank drive
 port's critical section is PRIMASK save / restore on a Cortex-M and refused elsewhere."""
 
 from __future__ import annotations
 
+import itertools
 import re
 import shutil
 import struct
@@ -21,7 +25,17 @@ import pytest
 from firmware import cbuild, m4bench
 from firmware.stack import worst_path
 from firmware_model.config import PAPER_PARAMS, quantize_config
-from firmware_model.params import PARAM_IDS, PARAMS, ParamResult, config_to_words, params_crc
+from firmware_model.controller import FmController
+from firmware_model.params import (
+    PARAM_IDS,
+    PARAMS,
+    ParamResult,
+    config_from_words,
+    config_to_words,
+    params_crc,
+)
+from firmware_model.qtrig import q30_cos, q30_sin
+from firmware_model.refstream import RefMode, RefStream, refstream_config
 from verify import firmware_report as fr
 
 REPO = Path(__file__).resolve().parents[2]
@@ -43,6 +57,11 @@ QEMU_TICKS, SPECIAL_TICK = 3000, 700  # qemu_sim.c's run and the Makefile's _bus
 # qemu_sim.c's host: k1_q21 := 2.0, k2_q21 := 4.0 (Q21) staged, d_q30 := 2^30 + 1 refused
 HOST_WRITES = {"k1_q21": 2 << 21, "k2_q21": 4 << 21}
 HOST_OUT_OF_RANGE = ("d_q30", (1 << 30) + 1)
+# qemu_sim.c's reference: samples for outer ticks 0 .. 119 (a straight line at 0.2 m/s, from
+# tick 60 an arc at 0.5 rad/s), then 10 VelocitySetpoints (150 mm/s, 0), then silence
+REF_J_END, REF_ARC_J, REF_V, REF_STEP_Q20, REF_W, REF_TH_STEP = 120, 60, 3355443, 2097, 8388608, 3417875
+REF_SETPOINTS, REF_SET_V = 10, 150
+VEL_TIMEOUT = 50  # outer ticks without a setpoint (firmware_model.refstream: VELOCITY -> STOPPING)
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +81,7 @@ def port(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def runs(port: Path) -> dict[str, tuple[int, dict[str, int], str]]:
     return {v: fr.run_port_qemu(port / "qemu" / f"ctrl_stm32f405_qemu{v}.elf", timeout=60.0)
-            for v in ("", "_busy", "_hang")}
+            for v in ("", "_busy", "_hang", "_nostream")}
 
 
 def _run(*cmd: str | Path, check: bool = True) -> str:
@@ -259,13 +278,19 @@ def test_qemu_host_link_serves_the_parameter_set(runs: dict[str, tuple[int, dict
 
 
 def test_bxcan_filters_take_the_host_link(port: Path) -> None:
-    """The acceptance filter's eight list entries are the six drive link IDs and the host
-    link's HostSession and ParamRequest (each once): the real image hears a host."""
+    """The acceptance filter's list entries are the six drive link IDs and the host link's
+    HostSession, ParamRequest, RefSample and VelocitySetpoint (each once; bank 2's four
+    entries are the last two twice), in three banks switched to list mode, 16-bit and active:
+    the real image hears a host and its reference."""
     src = (PORT_SRC / "can_bxcan.c").read_text()
     init = src.split("uint32_t board_can_init(uint8_t node_id)")[1].split("\n}\n")[0]
     cmds = re.findall(r"list_entry\(node_id, DDMR_CMD_(\w+)\)", init)
     assert sorted(cmds) == sorted(["DRIVE_STATUS", "DRIVE_DIAGNOSTICS", "DRIVE_SESSION", "DRIVE_IDENTITY",
-                                   "DRIVE_CONSTANTS", "ENCODER_FEEDBACK", "HOST_SESSION", "PARAM_REQUEST"]), cmds
+                                   "DRIVE_CONSTANTS", "ENCODER_FEEDBACK", "HOST_SESSION", "PARAM_REQUEST",
+                                   "REF_SAMPLE", "VELOCITY_SETPOINT"]), cmds
+    assert "CAN_FR1(2u) = ref_ids;" in init and "CAN_FR2(2u) = ref_ids;" in init
+    for reg in ("CAN_FA1R &= ~7u", "CAN_FS1R &= ~7u", "CAN_FM1R |= 7u", "CAN_FFA1R &= ~7u", "CAN_FA1R |= 7u"):
+        assert reg in init, reg
 
 
 def test_qemu_stack_is_within_the_static_bound_of_its_image(port: Path, tmp_path: Path,
@@ -277,7 +302,8 @@ def test_qemu_stack_is_within_the_static_bound_of_its_image(port: Path, tmp_path
     recursion (send_raw -> go_bus_off -> ... -> send_raw, MISRA 17.2 in the record) starts
     only when send returns BUS_OFF, which qemu_sim.c's drive_send never does: that edge is
     cut, and the test checks the premise."""
-    ci = [p for p in sorted(port.glob("*.ci")) if p.stem not in QEMU_OWN and p.stem != "can_bxcan"]
+    ci = [p for p in sorted(port.glob("*.ci"))
+          if p.stem not in QEMU_OWN and p.stem != "can_bxcan" and not p.name.endswith(".helpers.ci")]
     ci += [port / "qemu" / f"{n}.ci" for n in QEMU_OWN if n != "ddmr_drive"]
     src = (PORT_SRC / "qemu_sim.c").read_text()
     send = src.split("static int32_t drive_send(")[1].split("\n}\n")[0]
@@ -294,6 +320,7 @@ def test_qemu_stack_is_within_the_static_bound_of_its_image(port: Path, tmp_path
                                           'node: { title: "__indirect_call" label: "__indirect_call\\n0 bytes (static)" }\n'
                                           f"{edges}}}\n")
     ci.append(tmp_path / "indirect.ci")
+    ci.append(fr.port_helper_graph(port / "qemu" / "ctrl_stm32f405_qemu.elf", ci))  # libgcc's int64 division
     total = worst_path(ci, "Reset_Handler").bytes
     for level in (("TIM2_IRQHandler",), ("CAN1_RX0_IRQHandler", "CAN1_TX_IRQHandler"), ("TIM3_IRQHandler",)):
         total += max(worst_path(ci, h).bytes for h in level) + fr.PORT_EXCEPTION_FRAME_BYTES
@@ -335,6 +362,174 @@ def test_report_port_keys(port: Path) -> None:
     assert rep["port_ram_bytes_with_stack"] == rep["port_ram_bytes"] + rep["port_stack_bytes"]
     doc = (REPO / "docs" / "FIRMWARE.md").read_text(encoding="utf-8")
     assert [k for k in rep if f"`{k}`" not in doc] == []
+
+
+# --- the host's reference and the state stream (qemu_sim.c's host) ------------------------
+
+
+def _host_samples() -> list[tuple[int, int, int, int, int]]:
+    """The words qemu_sim.c's host sends for outer ticks 0 .. REF_J_END - 1 (part 2 as the
+    wire's int32), built the way it builds them."""
+    out: list[tuple[int, int, int, int, int]] = []
+    x, y, th = 0, 0, 0
+    for j in range(REF_J_END):
+        out.append((x, y, th - (1 << 32) if th >> 31 else th, REF_V, REF_W if j >= REF_ARC_J else 0))
+        x += (REF_STEP_Q20 * q30_cos(th)) >> 30
+        y += (REF_STEP_Q20 * q30_sin(th)) >> 30
+        if j >= REF_ARC_J:
+            th = (th + REF_TH_STEP) & 0xFFFF_FFFF
+    return out
+
+
+def _trace(text: str) -> list[tuple[int, ...]]:
+    """The step trace (ctrl_app.c's hook, qemu_sim.c's lines): ("s", er, el, ur, ul) or ("o",
+    j, mode, x, y, th, v, w, er, el, ur, ul), the int32 words back as signed."""
+    def s32(v: int) -> int:
+        return v - (1 << 32) if v >> 31 else v
+
+    out: list[tuple[int, ...]] = []
+    for line in text.splitlines():
+        w = line.split()
+        if w[:1] == ["s"] and len(w) == 5:
+            out.append((0, int(w[1]), int(w[2]), s32(int(w[3])), s32(int(w[4]))))
+        elif w[:1] == ["o"] and len(w) == 12:
+            j, mode, x, y, th, v, wr, er, el, ur, ul = (int(t) for t in w[1:])
+            out.append((1, j, mode, s32(x), s32(y), th, s32(v), s32(wr), er, el, s32(ur), s32(ul)))
+    return out
+
+
+def test_qemu_reference_stream_is_taken_and_the_state_stream_goes_out(
+        runs: dict[str, tuple[int, dict[str, int], str]]) -> None:
+    """The host streams its 120 samples (600 RefSample frames) 8 outer ticks ahead of the
+    state it hears, then 10 VelocitySetpoints: every frame passed the host link's E2E check
+    into the stream, each sample was complete at its tick (120 taken, none missing, late or
+    misnumbered: no state flagged extrapolated, StateWheels' ref_missing 0), tick 120 on in
+    velocity mode. The state stream: four frames (StatePose, StateHeading, StateWheels,
+    StateEso) per state tick, all through the host's E2E checks, the four with one counter and
+    each tick's the last + 1; from outer tick 0, one a feedback that ran an outer tick (the
+    outer rate: 10 periods apart, except across the 40-period feedback outage, where the
+    catch-up runs two outer ticks on one feedback and the outer index skips the lost ones)."""
+    rc, f, text = runs[""]
+    assert rc == 0, text[-2000:]
+    assert f["host_samples"] == f["ref_samples"] == REF_J_END and f["ref_parts"] == 5 * REF_J_END
+    assert f["host_setpoints"] == f["ref_setpoints"] == REF_SETPOINTS
+    assert f["ref_missing"] == f["ref_late"] == f["ref_bad_part"] == f["ref_ignored"] == f["ref_cfg_err"] == 0
+    assert f["hs_extrap"] == f["hs_missing"] == 0 and f["hs_vel_j"] == REF_J_END
+    assert f["rx_rejected"] == f["rx_dropped"] == f["host_rx_rejected"] == 0
+    ticks = f["hs_ticks"]
+    assert f["hs_pose"] == f["hs_heading"] == f["hs_wheels"] == f["hs_eso"] == ticks
+    assert f["state_frames"] == 4 * ticks and f["hs_counter_bad"] == 0
+    assert f["outer"] - 2 <= ticks <= f["outer"] and ticks > 250
+    assert f["hs_first_j"] == 0 and f["hs_last_j"] == f["ref_j_next"] - 1 and f["hs_index_back"] == 0
+    assert f["hs_index_jumps"] <= 2 and f["hs_gap_off"] <= 2 and f["hs_gap_max"] < 60
+    trace = _trace(text)
+    assert len(trace) == f["steps"] and sum(t[0] for t in trace) == f["outer"]
+    js = [t[1] for t in trace if t[0]]
+    assert js[0] == 0 and all(b > a for a, b in itertools.pairwise(js))
+    assert sum(b - a != 1 for a, b in itertools.pairwise(js)) == 1  # the outage's lost ticks
+
+
+def test_qemu_controlled_stop_after_the_stream_went_silent(runs: dict[str, tuple[int, dict[str, int], str]]) -> None:
+    """After the last VelocitySetpoint (sent after the state of outer tick host_set_last_j)
+    the stream is silent: the controller's velocity timeout (more than 50 outer ticks
+    without a setpoint) starts the controlled stop at outer tick host_set_last_j + 51 (one
+    stop), the reference ramps (v_r down by 1 m/s^2, w_r by 2 rad/s^2 per outer period) to
+    rest, then IDLE holds its pose to the end of the run; the drive stays enabled and the
+    controller RUNNING throughout (not a brake)."""
+    rc, f, text = runs[""]
+    assert rc == 0, text[-2000:]
+    assert f["ref_stops"] == 1 and f["hs_stop_j"] == f["host_set_last_j"] + VEL_TIMEOUT + 1
+    assert f["hs_stop_j"] < f["hs_idle_j"] < f["hs_last_j"] and f["ref_mode"] == f["hs_mode"] == RefMode.IDLE
+    outer = [t for t in _trace(text) if t[0]]
+    stopping = [t for t in outer if t[2] == RefMode.STOPPING]
+    assert stopping[0][1] == f["hs_stop_j"] and all(a[6] >= b[6] >= 0 for a, b in itertools.pairwise(stopping))
+    idle = [t for t in outer if t[1] >= f["hs_idle_j"]]
+    assert len(idle) > 10 and all(t[2] == RefMode.IDLE and t[3:8] == idle[0][3:8] and t[6] == t[7] == 0 for t in idle)
+    assert f["enabled"] == 1 and f["drive_state"] == DRIVE_RUNNING and f["ctrl_state"] == CTRL_RUNNING
+
+
+def test_qemu_outputs_equal_the_python_twin(runs: dict[str, tuple[int, dict[str, int], str]]) -> None:
+    """Every step of the run (catch-up steps included) against the Python twin: the
+    controller (firmware_model.controller.FmController on the committed set: the factory
+    words with the host's two writes, reset on the first feedback's counts) fed the counts the
+    image's steps took, and firmware_model.refstream.RefStream fed the host's 120 samples
+    (each before its tick: all came early, none late) and its setpoints (the first before
+    outer tick 120, the last before the first outer tick after the state it followed; the 8
+    between only restart the timeout, which they keep below 50 ticks): the same outer ticks,
+    the same reference (mode and the five words) at each, the same u_r, u_l (Q10.21) at each
+    step, bit for bit. The counts come from the run (the twin sees the same feedback, not the
+    same plant), and the outer tick index j of each outer step is the image's own (it
+    follows the drive's sample clock across the outage)."""
+    rc, f, text = runs[""]
+    assert rc == 0, text[-2000:]
+    words = config_to_words(quantize_config(PAPER_PARAMS))
+    for name, value in HOST_WRITES.items():
+        words[PARAM_IDS[name]] = value
+    cfg = config_from_words(words)
+    ctl = FmController(cfg)
+    rs = RefStream(refstream_config(cfg))
+    rs.reset(0, 0, 0)
+    samples = _host_samples()
+    trace = _trace(text)
+    assert len(trace) == f["steps"] > 2000
+    first = trace[0]
+    assert first[0] == 1 and first[1] == 0
+    ctl.reset(x0_q20=0, y0_q20=0, th0_frac48=0, th0_turns=0, enc_r0=first[8], enc_l0=first[9])
+    set_j: tuple[int, ...] = (REF_J_END, f["host_set_last_j"] + 1)
+    for i, t in enumerate(trace):
+        assert bool(t[0]) == ctl.outer_due(), i
+        if t[0]:
+            j = t[1]
+            if j < REF_J_END:
+                for part, value in enumerate(samples[j]):
+                    assert rs.on_part(part, j % 32, value, j)
+            if set_j and j >= set_j[0]:
+                rs.on_velocity(REF_SET_V, 0)
+                set_j = set_j[1:]
+            ref = rs.next(j)
+            assert (int(rs.mode), *ref) == t[2:8], (i, j)
+            ctl.set_reference(*ref)
+            er, el, ur, ul = t[8:]
+        else:
+            er, el, ur, ul = t[1:]
+        ctl.step(er, el)
+        assert (ctl.u_r, ctl.u_l) == (ur, ul), (i, t)
+    assert not set_j and rs.stops == 1 and rs.missing == 0 and rs.late == 0
+
+
+def test_qemu_drive_waits_for_the_host_stream(runs: dict[str, tuple[int, dict[str, int], str]]) -> None:
+    """The enable gate: the _nostream image's host does everything but stream a reference
+    (hello, the parameter script, its commit): the drive comes up READY and is never enabled
+    (no step ran, no command, no state frame), the stream IDLE with nothing taken; the
+    parameter service answered as in the full run (its COMMIT while RUNNING never sent)."""
+    rc, f, text = runs["_nostream"]
+    assert rc == 0, text[-2000:]
+    assert f["ticks"] == f["feeds"] == QEMU_TICKS and f["overruns"] == 0
+    assert f["drive_state"] == 1 and f["enabled"] == 0 and f["ctrl_state"] == 0  # READY, INIT
+    assert f["steps"] == f["cmds"] == f["state_frames"] == f["hs_ticks"] == 0
+    assert f["ref_parts"] == f["ref_setpoints"] == f["ref_samples"] == 0 and f["ref_mode"] == RefMode.IDLE
+    assert f["params_commits"] == 1 and f["host_steps"] == 6 and f["host_bad"] == 0
+
+
+def test_compiled_in_reference_build_has_no_stream(port: Path, tmp_path: Path) -> None:
+    """ctrl_app.c built with APP_REFERENCE_HOST=0 (the compiled-in reference) compiles at
+    the port's flags and warnings and calls no fm_ref_ / fm_refstream_ function (RefSample
+    and VelocitySetpoint are then checked, counted in ref_ignored and dropped); the default
+    build calls fm_ref_next, fm_ref_part, fm_ref_velocity."""
+    proto = port.parent / f"protocol-{cbuild.STM32_BITRATE_BPS // 1000}k"
+    fw = REPO / "firmware"
+    inc = [f"-I{fw / 'include'}", f"-I{proto}", f"-I{PORT_SRC}", f"-I{PORT_SRC / 'libc'}",
+           f"-I{fw / 'port' / 'mps2-an386'}"]
+    undef = {}
+    for host in (0, 1):
+        obj = tmp_path / f"ctrl_app_{host}.o"
+        res = subprocess.run(["arm-none-eabi-gcc", *WARN.split(), *inc, *F405_FLAGS.split(), "-fno-common",
+                              f"-DAPP_REFERENCE_HOST={host}", "-c", str(PORT_SRC / "ctrl_app.c"), "-o", str(obj)],
+                             capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr
+        undef[host] = {ln.split()[-1] for ln in _run("arm-none-eabi-nm", "-u", obj).splitlines()}
+    assert not [n for n in undef[0] if n.startswith(("fm_ref_", "fm_refstream_"))], undef[0]
+    assert {"fm_ref_next", "fm_ref_part", "fm_ref_velocity", "fm_ref_has_sample"} <= undef[1], undef[1]
 
 
 # --- the documents -----------------------------------------------------------------------

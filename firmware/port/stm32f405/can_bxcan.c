@@ -7,15 +7,15 @@
  *   mode     normal, automatic retransmission, automatic bus-off recovery (ABOM), transmit
  *            in request order (TXFP: the three mailboxes keep the queue's order), FIFO 0
  *            not locked
- *   filters  banks 0 and 1 in 16-bit identifier-list mode, standard data frames only (RTR
- *            and IDE 0 in the list entries): the eight IDs of node_id the controller receives
- *            (the drive link's DriveStatus, DriveDiagnostics, DriveSession, DriveIdentity,
- *            DriveConstants, EncoderFeedback; the host link's HostSession, ParamRequest: the
- *            two banks' eight entries, all used), into FIFO 0; every other frame is dropped
- *            in hardware
+ *   filters  banks 0, 1 and 2 in 16-bit identifier-list mode, standard data frames only
+ *            (RTR and IDE 0 in the list entries): the ten IDs of node_id the controller
+ *            receives (the drive link's DriveStatus, DriveDiagnostics, DriveSession,
+ *            DriveIdentity, DriveConstants, EncoderFeedback; the host link's HostSession,
+ *            ParamRequest, RefSample, VelocitySetpoint: bank 2's last two entries repeat its
+ *            first two), into FIFO 0; every other frame is dropped in hardware
  *   RX       CAN1_RX0 (IRQ 20, priority 1): every pending FIFO 0 message to ctrl_app_can_rx,
  *            released (RFOM0) as it is taken; an overrun (FOVR0) is counted and cleared
- *   TX       an 8-entry queue; board_can_send (the tick) is its only producer and pends
+ *   TX       a 16-entry queue; board_can_send (the tick) is its only producer and pends
  *            CAN1_TX (IRQ 19, priority 1), its only consumer, which fills every empty mailbox
  *            and runs again on each mailbox-empty interrupt (TMEIE)
  */
@@ -33,7 +33,7 @@
 
 #define CAN_RX_PIN 8u
 #define CAN_TX_PIN 9u
-#define TXQ 8u /* a power of two; a tick sends at most 4 frames */
+#define TXQ 16u /* a power of two; a tick sends at most 12 frames (command, 4 state, 4 periodic, ...) */
 
 void CAN1_TX_IRQHandler(void);
 void CAN1_RX0_IRQHandler(void);
@@ -53,6 +53,7 @@ uint32_t board_can_init(uint8_t node_id)
 {
     uint32_t err = 0u;
     uint32_t pin;
+    uint32_t ref_ids;
 
     RCC_AHB1ENR |= RCC_AHB1ENR_GPIOBEN;
     RCC_APB1ENR |= RCC_APB1ENR_CAN1EN;
@@ -72,10 +73,10 @@ uint32_t board_can_init(uint8_t node_id)
     CAN_BTR = DDMR_BXCAN_42MHZ_BTR;
 
     CAN_FMR |= CAN_FMR_FINIT;
-    CAN_FA1R &= ~3u;
-    CAN_FS1R &= ~3u; /* banks 0, 1: 16-bit scale */
-    CAN_FM1R |= 3u;  /* identifier list */
-    CAN_FFA1R &= ~3u; /* FIFO 0 */
+    CAN_FA1R &= ~7u;
+    CAN_FS1R &= ~7u; /* banks 0, 1, 2: 16-bit scale */
+    CAN_FM1R |= 7u;  /* identifier list */
+    CAN_FFA1R &= ~7u; /* FIFO 0 */
     CAN_FR1(0u) = (uint32_t)list_entry(node_id, DDMR_CMD_DRIVE_STATUS) |
                   ((uint32_t)list_entry(node_id, DDMR_CMD_DRIVE_DIAGNOSTICS) << 16);
     CAN_FR2(0u) = (uint32_t)list_entry(node_id, DDMR_CMD_DRIVE_SESSION) |
@@ -84,7 +85,11 @@ uint32_t board_can_init(uint8_t node_id)
                   ((uint32_t)list_entry(node_id, DDMR_CMD_ENCODER_FEEDBACK) << 16);
     CAN_FR2(1u) = (uint32_t)list_entry(node_id, DDMR_CMD_HOST_SESSION) |
                   ((uint32_t)list_entry(node_id, DDMR_CMD_PARAM_REQUEST) << 16); /* the host link */
-    CAN_FA1R |= 3u;
+    ref_ids = (uint32_t)list_entry(node_id, DDMR_CMD_REF_SAMPLE) |
+              ((uint32_t)list_entry(node_id, DDMR_CMD_VELOCITY_SETPOINT) << 16); /* its reference stream */
+    CAN_FR1(2u) = ref_ids;
+    CAN_FR2(2u) = ref_ids; /* a list bank has four entries: the two again */
+    CAN_FA1R |= 7u;
     CAN_FMR &= ~CAN_FMR_FINIT;
 
     CAN_IER = CAN_IER_FMPIE0 | CAN_IER_TMEIE;

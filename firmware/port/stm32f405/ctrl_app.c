@@ -34,11 +34,31 @@
  *   (fm_init) at the next tick boundary, before any feedback can run the controller: the next
  *   feedback is the controller's tick 0 (no ENABLE goes out while a bind is pending). Built
  *   with APP_AWAIT_PARAMS=1, no ENABLE goes out before a commit succeeded.
+ * - the reference and state streams (docs/PROTOCOL.md "Reference and state streams"; the
+ *   SocketCAN node's --reference host in realtime mode, hil.controller_node's reference
+ *   "host"): RefSample and VelocitySetpoint through the host link's E2E checks into an
+ *   fm_refstream_t (fm_refstream.h, the C twin of firmware_model/refstream.py), each part
+ *   filed against the next outer tick; each outer tick's reference is fm_ref_next for outer
+ *   tick k_ref / N (never one already taken; no lockstep wait: a sample not in at its tick
+ *   is missing and extrapolated, 10 in a row or 50 ticks without a setpoint the controlled
+ *   stop). The enable gate: no ENABLE, and no controller step (feedback is checked and
+ *   counted in fb_gated), before the host's stream began (outer tick 0's sample complete,
+ *   or a setpoint): the controller's tick 0 is the first feedback after it, so the run's
+ *   time starts with the host's; the gate stays open until a bind restarts the controller
+ *   (then the stream restarts at the start pose). After each feedback that ran an outer
+ *   tick, once a host is known: StatePose, StateHeading, StateWheels, StateEso, one counter
+ *   for the four. A bound set whose outer rate the stream does not take (outside 10 ..
+ *   10000 Hz): never enabled (ref_cfg_err).
  * - main(): the hardware, the session from flash, the configuration, the interrupts; then
  *   board_idle() for ever.
  *
- * The reference is compiled in (app_reference): the robot stands still at its start pose.
- * A planner or a reference over CAN replaces that one function.
+ * The reference is the host's by default: a build option, since the board has no setup
+ * file or command line to choose at run time and the parameter set (fm_params) has no word
+ * for it, and since the choice decides what the drive waits for from power-up. Built with
+ * APP_REFERENCE_HOST=0 it is compiled in (app_reference: the robot stands still at its
+ * start pose; a planner replaces that one function), the drive enables without a host,
+ * RefSample / VelocitySetpoint are checked, counted (ref_ignored) and dropped, no state
+ * stream goes out, and nothing of fm_refstream is linked.
  */
 #include <stddef.h>
 #include <stdint.h>
@@ -49,11 +69,15 @@
 #include "ddmr_e2e.h"
 #include "fm_controller.h"
 #include "fm_params.h"
+#include "fm_refstream.h"
 
 extern const fm_config_t FM_CONFIG_PAPER; /* generated (firmware.cgen): the paper's robot */
 
 #ifndef APP_AWAIT_PARAMS
 #define APP_AWAIT_PARAMS 0 /* 1: no ENABLE before a host's commit succeeded */
+#endif
+#ifndef APP_REFERENCE_HOST
+#define APP_REFERENCE_HOST 1 /* 0: the compiled-in reference (app_reference), the host's counted and dropped */
 #endif
 
 /* Protocol timing (docs/PROTOCOL.md "Timing"), in 1 kHz ticks = inner periods. */
@@ -71,7 +95,7 @@ extern const fm_config_t FM_CONFIG_PAPER; /* generated (firmware.cgen): the pape
 /* Plausibility: at most 333.8 counts per drive period elapsed (docs/PROTOCOL.md), x 10. */
 #define APP_MAX_COUNTS_X10 3338
 #define APP_HARDWARE_FAULTS 0x0FCu /* fault_flags bits 2-7: the operator's to clear */
-#define APP_RX_RING 16u            /* a power of two; a period brings at most 2 frames */
+#define APP_RX_RING 16u /* a power of two; a period brings 2 drive frames and at most a host sample (5) */
 #define ENC_MASK 0xFFFFFFu         /* the controller's uint24 counts */
 #define SAMPLE_MOD 4096            /* 2^DDMR_SAMPLE_COUNT_BITS */
 
@@ -94,6 +118,18 @@ static uint8_t host_session_counter;
 static fm_params_t params;
 static fm_config_t cfg_live;
 static uint8_t bind_pending;
+/* The host's reference (APP_REFERENCE_HOST): the stream (fm_refstream.h), its two E2E
+ * streams, the reference of the current outer tick, the next outer tick's index, n of the
+ * next state tick (one counter for its four frames), an outer tick run since the last state,
+ * saturation since the last state, the enable gate once open. */
+static fm_refstream_t rs;
+static ddmr_e2e_rx_state_t rx_ref, rx_vel;
+static fm_ref_t ref_cur;
+static uint32_t ref_j_next;
+static uint32_t state_n;
+static uint8_t outer_pending;
+static uint8_t sat_since_state;
+static uint8_t ref_began;
 
 static board_frame_t rx_ring[APP_RX_RING];
 static volatile uint32_t rx_head;    /* the CAN receive interrupt only */
@@ -195,8 +231,11 @@ static void send_session(int reply)
 static void host_pair_changed(void)
 {
     ddmr_e2e_rx_reset(&rx_param);
+    ddmr_e2e_rx_reset(&rx_ref);
+    ddmr_e2e_rx_reset(&rx_vel);
     resp_n = 0u;
     cstat_n = 0u;
+    state_n = 0u;
 }
 
 /* ControllerHostSession: once in answer to a host's hello, then with every heartbeat while a
@@ -319,12 +358,31 @@ static void safe_stop(void)
     st.ctrl_state = (uint8_t)DDMR_CONTROLLER_HEARTBEAT_STATE_SAFE_STOP_CHOICE;
 }
 
+/* The enable gate of the host's reference (the SocketCAN node's reference_ready): open
+ * once the host's stream began (outer tick 0's sample complete, or a velocity setpoint) and
+ * open from then on (a re-enable after a fault), until a bind restarts the controller;
+ * always open, built with the compiled-in reference; never with an outer rate the stream
+ * does not take. Its opening asks for the ENABLE at once. */
+static int reference_ready(void)
+{
+    if (APP_REFERENCE_HOST == 0) {
+        return 1;
+    }
+    if ((ref_began == 0u) && (st.ref_cfg_err == 0u) &&
+        (fm_ref_has_sample(&rs, 0u) || (rs.mode == (uint8_t)FM_REF_VELOCITY))) {
+        ref_began = 1u;
+        next_request = now; /* ENABLE now, not at the next repeat */
+    }
+    return ((st.ref_cfg_err == 0u) && (ref_began != 0u)) ? 1 : 0;
+}
+
 /* ENABLE only a drive whose identity and constants arrived and agree with this robot, with
- * no committed set waiting for its bind (and, built with APP_AWAIT_PARAMS=1, after a commit). */
+ * no committed set waiting for its bind (and, built with APP_AWAIT_PARAMS=1, after a commit),
+ * once the host's reference began (APP_REFERENCE_HOST). */
 static int may_enable(void)
 {
     return (have_ident != 0u) && (have_const != 0u) && (ident_ok != 0u) && (st.drive_mismatch == 0u) &&
-           (bind_pending == 0u) && ((APP_AWAIT_PARAMS == 0) || (st.param_commits > 0u));
+           (bind_pending == 0u) && ((APP_AWAIT_PARAMS == 0) || (st.param_commits > 0u)) && (reference_ready() != 0);
 }
 
 /* CLEAR_FAULT for a communication fault, at most APP_AUTO_CLEAR_MAX in any window. */
@@ -431,19 +489,50 @@ static uint32_t fb_gap(uint16_t sample_count)
 
 volatile ctrl_cycles_t ctrl_cycles; /* ctrl_app.h: the tick writes it, a debugger reads it */
 
+/* The host's reference for the outer tick about to run: outer tick k_ref / N (never one
+ * already taken), hil.controller_node.ControllerNode._ref in realtime mode (no wait). */
+static void host_reference(void)
+{
+    uint32_t j = k_ref / cfg_live.inner_per_outer;
+
+    if (j < ref_j_next) {
+        j = ref_j_next;
+    }
+    fm_ref_next(&rs, j, &ref_cur);
+    ref_j_next = j + 1u;
+    if (rs.extrapolated) {
+        st.ref_missing++;
+    } else if (rs.mode == (uint8_t)FM_REF_TRAJECTORY) {
+        st.ref_samples++;
+    } else {
+        /* velocity mode, stopping, idle: the stream's own reference */
+    }
+    outer_pending = 1u;
+}
+
+#if defined(F405_QEMU)
+/* qemu_sim.c: each step's counts, the outer tick's reference (NULL on an inner-only tick)
+ * and the outputs, for the test's comparison with the Python twin. */
+void sim_step_hook(uint32_t enc_r, uint32_t enc_l, const fm_ref_t *ref_p, uint32_t j, uint8_t mode, int32_t u_r,
+                   int32_t u_l);
+#endif
+
 static void step(uint32_t enc_r, uint32_t enc_l)
 {
-    fm_ref_t ref;
     int outer = fm_outer_due(&fm) ? 1 : 0;
     uint32_t c0;
     uint32_t dc;
 
     if (outer != 0) {
         st.outer_steps++;
+        if (APP_REFERENCE_HOST != 0) {
+            host_reference();
+        } else {
+            app_reference(k_ref, &ref_cur);
+        }
     }
-    app_reference(k_ref, &ref);
     c0 = board_cycles();
-    (void)fm_tick(&fm, enc_r, enc_l, &ref);
+    (void)fm_tick(&fm, enc_r, enc_l, &ref_cur);
     dc = board_cycles() - c0; /* unsigned difference: a CYCCNT wrap (25.6 s) is harmless */
     ctrl_cycles.last = dc;
     ctrl_cycles.count = ctrl_cycles.count + 1u;
@@ -455,6 +544,31 @@ static void step(uint32_t enc_r, uint32_t enc_l)
         /* not a new worst */
     }
     st.steps++;
+#if defined(F405_QEMU)
+    sim_step_hook(enc_r, enc_l, (outer != 0) ? &ref_cur : NULL, ref_j_next - 1u, rs.mode, fm.u_r, fm.u_l);
+#endif
+}
+
+/* The reference stream on the bound set's outer rate: before any run the queued samples are
+ * kept (a host may stream before its commit binds); after one (the controller restarts at
+ * tick 0) the stream restarts too, at the start pose, and the gate closes again. */
+static void ref_rebind(void)
+{
+    fm_refstream_cfg_t rc;
+
+    if (APP_REFERENCE_HOST == 0) {
+        /* the compiled-in reference: no stream */
+    } else if (fm_refstream_config(&cfg_live, &rc) != 0) {
+        st.ref_cfg_err = 1u; /* an outer rate outside [10, 10000] Hz: never enabled */
+    } else if (ref_j_next != 0u) {
+        st.ref_cfg_err = 0u;
+        fm_ref_reset(&rs, &rc, 0, 0, 0u);
+        ref_j_next = 0u;
+        ref_began = 0u;
+    } else {
+        st.ref_cfg_err = 0u;
+        rs.cfg = rc;
+    }
 }
 
 /* A committed set (cfg_live, params.active) bound: fm_init, and the next feedback is the
@@ -466,7 +580,85 @@ static void bind_committed(void)
         last.have = 0u;
         k_ref = 0u;
         bind_pending = 0u;
+        ref_rebind();
     }
+}
+
+/* milli-units of a Q.frac word (round half up), saturated to int16 (firmware_model.refstream.
+ * milli_sat16; frac 20 here) */
+static int16_t milli16(int32_t x, uint32_t frac)
+{
+    int64_t m = (((int64_t)x * 1000) + ((int64_t)1 << (frac - 1u))) >> frac;
+
+    return (int16_t)((m < -32768) ? -32768 : ((m > 32767) ? 32767 : m));
+}
+
+/* x, y of a Q11.20 pose word in mm (round half up), saturated to the int20 of StatePose */
+static int32_t mm20(int32_t x_q20)
+{
+    int64_t m = (((int64_t)x_q20 * 1000) + ((int64_t)1 << 19)) >> 20;
+
+    return (int32_t)((m < -524288) ? -524288 : ((m > 524287) ? 524287 : m));
+}
+
+static void send_state_frame(uint8_t cmd, uint8_t *d_p, uint32_t n)
+{
+    uint32_t errors = st.send_errors;
+
+    ddmr_e2e_protect((uint16_t)DDMR_FRAME_ID(node_id, cmd), d_p, n, host_sess.own, host_sess.peer);
+    send(cmd, d_p);
+    if (st.send_errors == errors) {
+        st.state_frames++;
+    }
+}
+
+/* The state stream after a feedback that ran an outer tick (once a host is known):
+ * StatePose, StateHeading, StateWheels, StateEso, one counter for the four
+ * (hil.controller_node.send_state; the SocketCAN node's send_state). */
+static void send_state(void)
+{
+    struct ddmr_state_pose_t mp;
+    struct ddmr_state_heading_t mh;
+    struct ddmr_state_wheels_t mw;
+    struct ddmr_state_eso_t me;
+    uint8_t d[8];
+    uint32_t n;
+
+    outer_pending = 0u;
+    if (host_sess.peer == 0u) {
+        return;
+    }
+    n = state_n++;
+    fm_update_com_pose(&fm); /* x_com, y_com, th_bam: once per state, not per step */
+    (void)ddmr_state_pose_init(&mp);
+    mp.counter = (uint8_t)(n & 0xFFu);
+    mp.x_mm = mm20(fm.x_com);
+    mp.y_mm = mm20(fm.y_com);
+    (void)ddmr_state_pose_pack(d, &mp, sizeof d);
+    send_state_frame((uint8_t)DDMR_CMD_STATE_POSE, d, n);
+    (void)ddmr_state_heading_init(&mh);
+    mh.counter = (uint8_t)(n & 0xFFu);
+    mh.theta_bam16 = (uint16_t)((fm.th_bam + 0x8000u) >> 16);
+    mh.outer_index = (uint16_t)((ref_j_next - 1u) & 0xFFFFu);
+    mh.mode = rs.mode;
+    mh.saturated = sat_since_state;
+    mh.extrapolated = rs.extrapolated ? 1u : 0u;
+    (void)ddmr_state_heading_pack(d, &mh, sizeof d);
+    send_state_frame((uint8_t)DDMR_CMD_STATE_HEADING, d, n);
+    (void)ddmr_state_wheels_init(&mw);
+    mw.counter = (uint8_t)(n & 0xFFu);
+    mw.enc_r = last.raw_r;
+    mw.enc_l = last.raw_l;
+    mw.ref_missing = (uint8_t)(rs.missing & 0xFFu);
+    (void)ddmr_state_wheels_pack(d, &mw, sizeof d);
+    send_state_frame((uint8_t)DDMR_CMD_STATE_WHEELS, d, n);
+    (void)ddmr_state_eso_init(&me);
+    me.counter = (uint8_t)(n & 0xFFu);
+    me.f0hat_v_mmps2 = milli16(fm.eso_v.x2hat, 20u);
+    me.f0hat_w_mradps2 = milli16(fm.eso_w.x2hat, 20u);
+    (void)ddmr_state_eso_pack(d, &me, sizeof d);
+    send_state_frame((uint8_t)DDMR_CMD_STATE_ESO, d, n);
+    sat_since_state = 0u;
 }
 
 /* An EncoderFeedback the E2E checks accepted; 0 when the plausibility bound refuses it. */
@@ -476,6 +668,10 @@ static int on_feedback(const struct ddmr_encoder_feedback_t *fb_p)
     uint32_t el;
 
     bind_committed(); /* a commit earlier in this tick (commits come only while disabled) */
+    if (reference_ready() == 0) {
+        st.fb_gated++; /* the host's reference not begun: its tick 0 is still to come */
+        return 1;
+    }
 
     if (last.have == 0u) {
         er = fb_p->enc_r;
@@ -535,6 +731,14 @@ static int on_feedback(const struct ddmr_encoder_feedback_t *fb_p)
     step(er, el);
     send_command(fm_volt_q21_to_mv(fm.u_r), fm_volt_q21_to_mv(fm.u_l));
     st.fb_accepted++;
+    if (APP_REFERENCE_HOST != 0) {
+        if (fm.saturated) {
+            sat_since_state = 1u;
+        }
+        if (outer_pending != 0u) {
+            send_state();
+        }
+    }
     return 1;
 }
 
@@ -630,6 +834,37 @@ static void on_param_request(const struct ddmr_param_request_t *q_p)
     send(DDMR_CMD_PARAM_RESPONSE, d);
 }
 
+/* A RefSample / VelocitySetpoint through the host link's E2E check into the stream (its
+ * outer tick filed against the next outer tick, ref_j_next); built with the compiled-in
+ * reference: checked, counted and dropped (ref_ignored). */
+static void on_ref_frame(const board_frame_t *f_p)
+{
+    uint8_t is_ref = ((f_p->id & 0x1Fu) == (uint16_t)DDMR_CMD_REF_SAMPLE) ? 1u : 0u;
+    ddmr_rx_status_t res;
+
+    res = ddmr_e2e_check((is_ref != 0u) ? &rx_ref : &rx_vel, &host_sess, f_p->id, f_p->data, f_p->dlc,
+                         (is_ref != 0u) ? (uint8_t)DDMR_COUNTER_BITS_REF_SAMPLE
+                                        : (uint8_t)DDMR_COUNTER_BITS_VELOCITY_SETPOINT,
+                         0u, 0u, NULL);
+    if (ddmr_rx_accepted(res) == 0) {
+        st.rx_rejected++;
+    } else if (APP_REFERENCE_HOST == 0) {
+        st.ref_ignored++;
+    } else if (is_ref != 0u) {
+        struct ddmr_ref_sample_t q;
+
+        (void)ddmr_ref_sample_unpack(&q, f_p->data, f_p->dlc);
+        (void)fm_ref_part(&rs, q.part, q.stamp, q.value, ref_j_next);
+        st.ref_parts++;
+    } else {
+        struct ddmr_velocity_setpoint_t q;
+
+        (void)ddmr_velocity_setpoint_unpack(&q, f_p->data, f_p->dlc);
+        fm_ref_velocity(&rs, q.v_mmps, q.w_mradps);
+        st.ref_setpoints++;
+    }
+}
+
 /* A host link frame of this node (hil.controller_node._on_host_frame): a HostSession by the
  * session rules (answered when they say so), a ParamRequest answered at once. */
 static void on_host_frame(const board_frame_t *f_p)
@@ -656,6 +891,8 @@ static void on_host_frame(const board_frame_t *f_p)
             send_host_session(1);
         }
         st.host_session = host_sess.peer;
+    } else if (((id & 0x1Fu) == (uint16_t)DDMR_CMD_REF_SAMPLE) || ((id & 0x1Fu) == (uint16_t)DDMR_CMD_VELOCITY_SETPOINT)) {
+        on_ref_frame(f_p);
     } else {
         ddmr_e2e_rx_info_t info;
 
@@ -716,7 +953,8 @@ static void on_frame(const board_frame_t *f_p)
         st.drive_session = sess.peer;
         return;
     }
-    if ((cmd == (uint8_t)DDMR_CMD_HOST_SESSION) || (cmd == (uint8_t)DDMR_CMD_PARAM_REQUEST)) {
+    if ((cmd == (uint8_t)DDMR_CMD_HOST_SESSION) || (cmd == (uint8_t)DDMR_CMD_PARAM_REQUEST) ||
+        (cmd == (uint8_t)DDMR_CMD_REF_SAMPLE) || (cmd == (uint8_t)DDMR_CMD_VELOCITY_SETPOINT)) {
         on_host_frame(f_p);
         return;
     }
@@ -851,6 +1089,7 @@ void ctrl_app_tick(void)
     if (st.fb_accepted == fb_before) {
         on_no_feedback();
     }
+    (void)reference_ready(); /* the gate opens as the host's stream begins */
     if ((int32_t)(now - next_periodic) >= 0) {
         send_periodic();
         next_periodic = now + APP_PERIODIC_TICKS;
@@ -859,6 +1098,11 @@ void ctrl_app_tick(void)
         request_for_state(drive_fault_flags);
     }
     st.rx_dropped = rx_dropped;
+    st.ref_late = rs.late;
+    st.ref_bad_part = rs.bad_part;
+    st.ref_stops = rs.stops;
+    st.ref_mode = rs.mode;
+    st.ref_j_next = ref_j_next;
     st.overruns = board_overruns();
     st.tick_cycles_last = board_cycles() - c0;
     if (st.tick_cycles_last > st.tick_cycles_max) {
@@ -876,6 +1120,14 @@ int ctrl_app_start(uint32_t session)
     }
     fm_params_init(&params, &cfg_live);
     st.param_signature = params.active_crc;
+    if (APP_REFERENCE_HOST != 0) {
+        fm_refstream_cfg_t rc;
+
+        if (fm_refstream_config(&cfg_live, &rc) != 0) {
+            return -1; /* the factory set's outer rate outside the stream's range */
+        }
+        fm_ref_reset(&rs, &rc, 0, 0, 0u); /* IDLE at the start pose */
+    }
     node_id = board_node_id();
     ddmr_e2e_session_init(&sess, session);
     ddmr_e2e_session_init(&host_sess, session); /* no host until its hello */

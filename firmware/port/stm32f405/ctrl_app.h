@@ -38,6 +38,19 @@ typedef struct {
     uint32_t param_writes;    /* words staged */
     uint32_t param_commits;   /* sets taken (and bound at the next tick boundary) */
     uint32_t param_signature; /* the active set's CRC-32 (ControllerStatus param_signature) */
+    uint32_t fb_gated;        /* feedback accepted and not run: the host's reference had not begun */
+    uint32_t ref_parts;       /* RefSample frames accepted into the stream (APP_REFERENCE_HOST) */
+    uint32_t ref_setpoints;   /* VelocitySetpoint frames accepted into it */
+    uint32_t ref_ignored;     /* either, accepted and dropped: built with the compiled-in reference */
+    uint32_t ref_samples;     /* outer ticks that took a complete sample */
+    uint32_t ref_missing;     /* outer ticks of trajectory mode whose sample was missing (extrapolated) */
+    uint32_t ref_late;        /* the stream's counts (fm_refstream_t): parts for a tick already past */
+    uint32_t ref_bad_part;    /* parts numbered past 4 */
+    uint32_t ref_stops;       /* controlled stops begun (timeout, a (0, 0) setpoint) */
+    uint32_t ref_j_next;      /* the next outer tick's index */
+    uint32_t state_frames;    /* StatePose / StateHeading / StateWheels / StateEso frames queued */
+    uint8_t ref_mode;         /* the stream's mode: 0 IDLE, 1 TRAJECTORY, 2 VELOCITY, 3 STOPPING */
+    uint8_t ref_cfg_err;      /* 1: the bound set's outer rate is outside the stream's range: never enabled */
     uint8_t param_cfg_err;    /* the last refused commit's fm_config_check code (ControllerStatus) */
     uint8_t ctrl_state;       /* ControllerHeartbeat state: 0 INIT, 1 RUNNING, 2 HOLD, 3 SAFE_STOP */
     int8_t drive_state;       /* the drive's last DriveStatus state, -1 none yet */

@@ -15,7 +15,16 @@
  *   params_commits Cm param_signature Sg cfg_err Ce host_status_frames Sf
  *   host_status_signature Ss host_status_cfg_err Sc host_ok Ok host_bad Bd host_timeouts To
  *   host_rx_rejected Hr host_early He host_steps Hs res_read_k1 r0 res_write_k1 r1 res_write_k2 r2
- *   res_write_oor r3 res_commit r5 commit_value Cv res_commit_running r6
+ *   res_write_oor r3 res_commit r5 commit_value Cv res_commit_running r6 fb_gated Fg
+ *   ref_parts/ref_setpoints/ref_ignored/ref_samples/ref_missing/ref_late/ref_bad_part/
+ *   ref_stops/ref_mode/ref_j_next/ref_cfg_err/state_frames (the app's counts) hs_pose/
+ *   hs_heading/hs_wheels/hs_eso (state frames the host took) hs_ticks hs_counter_bad
+ *   hs_index_jumps hs_index_back hs_gap_min hs_gap_max hs_gap_off hs_first_j hs_last_j
+ *   hs_vel_j hs_stop_j hs_idle_j hs_extrap hs_missing hs_mode host_samples host_setpoints
+ *   host_set_last_j (what the host saw of the state stream and what it sent)
+ * and before it, from ctrl_app.c's step hook, one line a step: "s er el ur ul" (an inner-only
+ * step) or "o j mode x y th v w er el ur ul" (an outer one: its outer tick, the stream's
+ * mode and the reference), the counts it took and its outputs (Q10.21, int32 bits).
  * (stack: the deepest use of the painted stack, bytes; cycles_max and hook_*_max: the DWT
  * figures, 0 here as QEMU models no DWT; hook_calls: fm_tick calls the hook measured, one
  * per step). The drive drops its feedback for
@@ -31,11 +40,20 @@
  * (OUT_OF_RANGE, the staged word unchanged), READ_STAGED k1_q21, COMMIT with the CRC-32 of
  * the set it staged (fm_config_to_words(FM_CONFIG_PAPER) with its writes: OK, that CRC), all
  * before the drive is up; then, once a ControllerStatus says RUNNING, COMMIT again
- * (NOT_DISABLED, 0). Each answer is checked (op, param_id, result, value: host_ok / host_bad;
+ * (NOT_DISABLED, 0). Once its first COMMIT is answered it streams a reference: the samples
+ * of outer ticks 0 .. 119 (a straight line at 0.2 m/s, from tick 60 an arc at 0.5 rad/s),
+ * one sample (five RefSample frames) a period at most and at most 8 outer ticks ahead of the
+ * last StateHeading it took; once a state reports tick 119, 10 VelocitySetpoints (150 mm/s,
+ * 0) 50 periods apart; then silence, and the controller's velocity timeout stops it. It
+ * checks every state frame (E2E, the four of a tick with one counter, each tick's the last
+ * + 1, the outer index, the periods between, the mode's changes: hs_*). Each answer is
+ * checked (op, param_id, result, value: host_ok / host_bad;
  * res_*: the results as received) and each ControllerStatus's signature kept
  * (host_status_signature: the last one's); host_early counts the host link frames the
  * controller put on the wire before the hello (the host opens the link: none).
- * Variants: F405_QEMU_BUSY_AT=N keeps tick N busy past its period (an overrun);
+ * Variants: F405_QEMU_HOST_STREAM=0 (_nostream): the host streams no reference (the
+ * controller's enable gate stays shut); F405_QEMU_BUSY_AT=N keeps tick N busy past its
+ * period (an overrun);
  * F405_QEMU_HANG_AT=N hangs tick N: the TIM3 observer then reports "hang tick N feeds W"
  * once 20 drive periods pass without a feed and exits 3 (an IWDG would reset the part). A
  * fault: "fault" and exit 4.
@@ -49,6 +67,8 @@
 #include "ddmr.h"
 #include "ddmr_drive.h"
 #include "fm_params.h"
+#include "fm_qtrig.h"
+#include "fm_refstream.h"
 #include "semihost.h"
 #include "stm32f405_regs.h"
 
@@ -73,6 +93,9 @@
 #ifndef F405_QEMU_HOST_AT
 #define F405_QEMU_HOST_AT 10u
 #endif
+#ifndef F405_QEMU_HOST_STREAM
+#define F405_QEMU_HOST_STREAM 1u /* 0: the host streams no reference (the enable gate stays shut) */
+#endif
 
 extern const fm_config_t FM_CONFIG_PAPER; /* the factory set the host starts from */
 
@@ -81,6 +104,23 @@ extern const fm_config_t FM_CONFIG_PAPER; /* the factory set the host starts fro
 #define HOST_PERIOD 100u  /* HostSession every 100 ms */
 #define HOST_RETRY 20u    /* periods without an answer: the request again, next counter */
 #define CTRL_RUNNING 1u   /* ControllerStatus state */
+/* The host's reference (the test's twin builds the same words): samples for outer ticks
+ * 0 .. REF_J_END - 1, REF_AHEAD ahead of the outer tick the state stream reports, one sample
+ * (five frames) a period at most; a straight line at REF_V (REF_STEP_Q20 a tick) along the
+ * x axis to REF_ARC_J, then an arc at REF_W (REF_TH_STEP a tick); then, once the state
+ * reports REF_J_END - 1, REF_SETPOINTS VelocitySetpoints (REF_SET_V, 0) every
+ * REF_SET_PERIOD periods; then silence (the controller's velocity timeout: the stop). */
+#define REF_J_END 120u
+#define REF_ARC_J 60u
+#define REF_AHEAD 8u
+#define REF_V 3355443          /* 0.2 m/s, Q7.24 */
+#define REF_STEP_Q20 2097      /* 0.2 m/s over 10 ms, Q11.20 m */
+#define REF_W 8388608          /* 0.5 rad/s, Q7.24 */
+#define REF_TH_STEP 3417875u   /* 0.5 rad/s over 10 ms, BAM32 */
+#define REF_SETPOINTS 10u
+#define REF_SET_PERIOD 50u
+#define REF_SET_V 150          /* mm/s */
+#define NO_J 0xFFFFFFFFu
 #define Q 32u /* a power of two */
 #define PAINT 0xDEADBEEFu
 
@@ -257,6 +297,35 @@ static uint32_t host_status_cfg_err;
 static uint32_t host_results[HOST_STEPS]; /* 0xFF: no answer */
 static uint32_t host_commit_value;
 static uint32_t host_early; /* host link frames on the wire before the host's hello */
+/* the reference the host streams and the state it reads */
+static ddmr_e2e_rx_state_t host_rx_state[4]; /* StatePose, StateHeading, StateWheels, StateEso */
+static uint32_t host_ref_n;   /* n of the next RefSample */
+static uint32_t host_vel_n;   /* n of the next VelocitySetpoint */
+static uint32_t ref_j;        /* the next sample to send */
+static int32_t ref_x;         /* its words (the host's reference robot) */
+static int32_t ref_y;
+static uint32_t ref_th;
+static uint32_t set_sent;     /* VelocitySetpoints sent */
+static uint32_t set_at;       /* the period of the last */
+static uint32_t set_last_j = NO_J; /* the state's outer tick when the last went out */
+static uint32_t state_j = NO_J;    /* the last StateHeading's outer tick (unwrapped) */
+static uint32_t state_at;     /* the period it came */
+static uint32_t hs_frames[4];
+static uint32_t hs_counter_bad; /* a state frame whose counter is not its tick's, or a tick's not the last + 1 */
+static uint32_t hs_counter;     /* the counter of the current state tick (its StatePose) */
+static uint32_t hs_ticks;       /* StatePose frames: state ticks */
+static uint32_t hs_index_jumps; /* outer_index not the last + 1 */
+static uint32_t hs_index_back;  /* outer_index not after the last */
+static uint32_t hs_gap_min = NO_J; /* periods between StateHeadings */
+static uint32_t hs_gap_max;
+static uint32_t hs_gap_off;     /* gaps other than 10 periods */
+static uint32_t hs_first_j = NO_J;
+static uint32_t hs_vel_j = NO_J;   /* the first state in VELOCITY mode */
+static uint32_t hs_stop_j = NO_J;  /* the first in STOPPING */
+static uint32_t hs_idle_j = NO_J;  /* the first IDLE after the stop */
+static uint32_t hs_extrap;      /* states flagged extrapolated */
+static uint32_t hs_missing;     /* the last StateWheels ref_missing */
+static uint32_t hs_mode = 0xFFu;
 
 /* A uint32 bit pattern as the wire's int32 (no implementation-defined conversion). */
 static int32_t host_s32(uint32_t u)
@@ -351,6 +420,135 @@ static void host_on_response(const struct ddmr_param_response_t *r_p)
     host_step++;
 }
 
+/* A state frame (k: 0 StatePose .. 3 StateEso): the four of a tick share its counter, each
+ * tick's is the last + 1; StateHeading's outer tick, its mode and the gaps between them. */
+static void host_on_state(uint32_t k, const board_frame_t *f_p)
+{
+    struct ddmr_state_pose_t mp;
+    struct ddmr_state_eso_t me;
+    struct ddmr_state_heading_t mh;
+    struct ddmr_state_wheels_t mw;
+    uint8_t counter;
+
+    (void)ddmr_state_pose_unpack(&mp, f_p->data, f_p->dlc);
+    (void)ddmr_state_heading_unpack(&mh, f_p->data, f_p->dlc);
+    (void)ddmr_state_wheels_unpack(&mw, f_p->data, f_p->dlc);
+    (void)ddmr_state_eso_unpack(&me, f_p->data, f_p->dlc);
+    counter = (k == 0u) ? mp.counter : ((k == 1u) ? mh.counter : ((k == 2u) ? mw.counter : me.counter));
+
+    hs_frames[k]++;
+    if (k == 0u) {
+        if ((hs_ticks > 0u) && (counter != (uint8_t)(hs_counter + 1u))) {
+            hs_counter_bad++;
+        }
+        hs_counter = counter;
+        hs_ticks++;
+    } else if (counter != hs_counter) {
+        hs_counter_bad++;
+    } else {
+        /* of the tick the StatePose began */
+    }
+    if (k == 1u) {
+        const struct ddmr_state_heading_t *m_p = &mh;
+        uint32_t j;
+
+        j = (state_j == NO_J) ? (uint32_t)m_p->outer_index
+                              : (state_j + (uint32_t)(uint16_t)(m_p->outer_index - (uint16_t)state_j));
+        if (state_j == NO_J) {
+            hs_first_j = j;
+        } else {
+            uint32_t gap = drive_tick - state_at;
+
+            if (j != state_j + 1u) {
+                hs_index_jumps++;
+            }
+            if ((int32_t)(j - state_j) <= 0) {
+                hs_index_back++;
+            }
+            hs_gap_min = (gap < hs_gap_min) ? gap : hs_gap_min;
+            hs_gap_max = (gap > hs_gap_max) ? gap : hs_gap_max;
+            if (gap != 10u) {
+                hs_gap_off++;
+            }
+        }
+        if ((m_p->mode == FM_REF_VELOCITY) && (hs_vel_j == NO_J)) {
+            hs_vel_j = j;
+        }
+        if ((m_p->mode == FM_REF_STOPPING) && (hs_stop_j == NO_J)) {
+            hs_stop_j = j;
+        }
+        if ((m_p->mode == FM_REF_IDLE) && (hs_stop_j != NO_J) && (hs_idle_j == NO_J)) {
+            hs_idle_j = j;
+        }
+        hs_extrap += m_p->extrapolated;
+        hs_mode = m_p->mode;
+        state_j = j;
+        state_at = drive_tick;
+    } else if (k == 2u) {
+        hs_missing = mw.ref_missing;
+    } else {
+        /* StatePose, StateEso: counted */
+    }
+}
+
+static void host_send_part(uint32_t j, uint8_t part, int32_t value)
+{
+    struct ddmr_ref_sample_t m;
+    uint8_t d[8];
+    uint32_t n = host_ref_n++;
+
+    (void)ddmr_ref_sample_init(&m);
+    m.counter = (uint8_t)(n & 0xFFu);
+    m.part = part;
+    m.stamp = (uint8_t)(j & 31u);
+    m.value = value;
+    (void)ddmr_ref_sample_pack(d, &m, sizeof d);
+    ddmr_e2e_protect((uint16_t)DDMR_FRAME_ID(drive_node, DDMR_CMD_REF_SAMPLE), d, n, host.own, host.peer);
+    host_put(DDMR_CMD_REF_SAMPLE, d);
+}
+
+/* The host's reference: the next sample when the state stream lets it (REF_AHEAD), then the
+ * setpoints, then nothing. */
+static void host_reference(void)
+{
+    uint32_t t = drive_tick;
+    uint32_t limit = ((state_j == NO_J) ? 0u : (state_j + 1u)) + REF_AHEAD - 1u;
+
+    if ((ref_j < REF_J_END) && (ref_j <= limit)) {
+        int32_t w = (ref_j >= REF_ARC_J) ? REF_W : 0;
+
+        host_send_part(ref_j, 0u, ref_x);
+        host_send_part(ref_j, 1u, ref_y);
+        host_send_part(ref_j, 2u, host_s32(ref_th));
+        host_send_part(ref_j, 3u, REF_V);
+        host_send_part(ref_j, 4u, w);
+        ref_x += (int32_t)(((int64_t)REF_STEP_Q20 * q30_cos(ref_th)) >> 30);
+        ref_y += (int32_t)(((int64_t)REF_STEP_Q20 * q30_sin(ref_th)) >> 30);
+        if (ref_j >= REF_ARC_J) {
+            ref_th += REF_TH_STEP;
+        }
+        ref_j++;
+    } else if ((ref_j == REF_J_END) && (state_j != NO_J) && (state_j >= REF_J_END - 1u) && (set_sent < REF_SETPOINTS) &&
+               ((set_sent == 0u) || ((uint32_t)(t - set_at) >= REF_SET_PERIOD))) {
+        struct ddmr_velocity_setpoint_t m;
+        uint8_t d[8];
+        uint32_t n = host_vel_n++;
+
+        (void)ddmr_velocity_setpoint_init(&m);
+        m.counter = (uint8_t)(n & 0xFFu);
+        m.v_mmps = REF_SET_V;
+        m.w_mradps = 0;
+        (void)ddmr_velocity_setpoint_pack(d, &m, sizeof d);
+        ddmr_e2e_protect((uint16_t)DDMR_FRAME_ID(drive_node, DDMR_CMD_VELOCITY_SETPOINT), d, n, host.own, host.peer);
+        host_put(DDMR_CMD_VELOCITY_SETPOINT, d);
+        set_sent++;
+        set_at = t;
+        set_last_j = state_j;
+    } else {
+        /* ahead enough, or done: silence */
+    }
+}
+
 /* A frame of the controller's side of the host link. */
 static void host_rx(const board_frame_t *f_p)
 {
@@ -366,9 +564,16 @@ static void host_rx(const board_frame_t *f_p)
             return;
         }
         if ((events & DDMR_SESSION_PAIR) != 0u) {
+            uint32_t i;
+
             ddmr_e2e_rx_reset(&host_rx_resp);
             ddmr_e2e_rx_reset(&host_rx_status);
+            for (i = 0u; i < 4u; i++) {
+                ddmr_e2e_rx_reset(&host_rx_state[i]);
+            }
             host_req_n = 0u;
+            host_ref_n = 0u;
+            host_vel_n = 0u;
         }
         if ((events & DDMR_SESSION_REPLY) != 0u) {
             host_send_session(1);
@@ -384,6 +589,15 @@ static void host_rx(const board_frame_t *f_p)
         }
         (void)ddmr_param_response_unpack(&m, f_p->data, f_p->dlc);
         host_on_response(&m);
+    } else if ((cmd >= (uint8_t)DDMR_CMD_STATE_POSE) && (cmd <= (uint8_t)DDMR_CMD_STATE_ESO)) {
+        uint32_t k = (uint32_t)cmd - (uint32_t)DDMR_CMD_STATE_POSE;
+
+        res = ddmr_e2e_check(&host_rx_state[k], &host, f_p->id, f_p->data, f_p->dlc, 8u, 0u, 0u, NULL);
+        if (ddmr_rx_accepted(res) == 0) {
+            host_rx_rejected++;
+            return;
+        }
+        host_on_state(k, f_p);
     } else {
         struct ddmr_controller_status_t m;
 
@@ -424,6 +638,9 @@ static void host_period(void)
     if ((int32_t)(t - host_next_session) >= 0) {
         host_send_session(0); /* the first: a hello (no controller session known) */
         host_next_session = t + HOST_PERIOD;
+    }
+    if ((F405_QEMU_HOST_STREAM != 0u) && (host.peer != 0u) && (host_step >= HOST_STEPS - 1u)) {
+        host_reference(); /* the parameter set committed: the reference */
     }
     if ((host.peer == 0u) || (host_step >= HOST_STEPS)) {
         return;
@@ -483,7 +700,8 @@ void TIM3_IRQHandler(void)
         uint8_t cmd = (uint8_t)(f.id & 0x1Fu);
 
         if ((cmd == (uint8_t)DDMR_CMD_CONTROLLER_HOST_SESSION) || (cmd == (uint8_t)DDMR_CMD_PARAM_RESPONSE) ||
-            (cmd == (uint8_t)DDMR_CMD_CONTROLLER_STATUS)) {
+            (cmd == (uint8_t)DDMR_CMD_CONTROLLER_STATUS) ||
+            ((cmd >= (uint8_t)DDMR_CMD_STATE_POSE) && (cmd <= (uint8_t)DDMR_CMD_STATE_ESO))) {
             if (drive_tick <= F405_QEMU_HOST_AT) {
                 host_early++; /* the controller spoke on the host link before any hello */
             } else {
@@ -592,6 +810,50 @@ void board_can_stop(void)
 
 /* --- the run --------------------------------------------------------------------------- */
 
+/* One line of the step trace in buf at *at: " " and v in decimal (the bits of an int32 as
+ * uint32: the test reads them back signed). */
+static void put_u32(char *buf_p, uint32_t *at_p, uint32_t v)
+{
+    char tmp[10];
+    uint32_t n = 0u;
+
+    buf_p[(*at_p)++] = ' ';
+    do {
+        tmp[n++] = (char)('0' + (char)(v % 10u));
+        v /= 10u;
+    } while (v != 0u);
+    while (n > 0u) {
+        buf_p[(*at_p)++] = tmp[--n];
+    }
+}
+
+/* ctrl_app.c's step hook: "s er el ur ul" for an inner-only step, "o j mode x y th v w er el
+ * ur ul" for an outer one (its reference), one semihosting write a line. */
+void sim_step_hook(uint32_t er, uint32_t el, const fm_ref_t *ref_p, uint32_t j, uint8_t mode, int32_t u_r,
+                   int32_t u_l)
+{
+    char buf[12u * 11u + 4u];
+    uint32_t at = 0u;
+
+    buf[at++] = (ref_p != NULL) ? 'o' : 's';
+    if (ref_p != NULL) {
+        put_u32(buf, &at, j);
+        put_u32(buf, &at, mode);
+        put_u32(buf, &at, (uint32_t)ref_p->x_r);
+        put_u32(buf, &at, (uint32_t)ref_p->y_r);
+        put_u32(buf, &at, ref_p->th_r);
+        put_u32(buf, &at, (uint32_t)ref_p->v_r);
+        put_u32(buf, &at, (uint32_t)ref_p->w_r);
+    }
+    put_u32(buf, &at, er);
+    put_u32(buf, &at, el);
+    put_u32(buf, &at, (uint32_t)u_r);
+    put_u32(buf, &at, (uint32_t)u_l);
+    buf[at++] = '\n';
+    buf[at] = '\0';
+    sh_write0(buf);
+}
+
 void sim_tick_hook(uint32_t tick)
 {
     if ((F405_QEMU_HANG_AT != 0u) && (tick == F405_QEMU_HANG_AT)) {
@@ -687,6 +949,41 @@ int sim_idle(void)
     field("res_commit", host_results[5]);
     field("commit_value", host_commit_value);
     field("res_commit_running", host_results[6]);
+    field("fb_gated", s.fb_gated);
+    field("ref_parts", s.ref_parts);
+    field("ref_setpoints", s.ref_setpoints);
+    field("ref_ignored", s.ref_ignored);
+    field("ref_samples", s.ref_samples);
+    field("ref_missing", s.ref_missing);
+    field("ref_late", s.ref_late);
+    field("ref_bad_part", s.ref_bad_part);
+    field("ref_stops", s.ref_stops);
+    field("ref_mode", s.ref_mode);
+    field("ref_j_next", s.ref_j_next);
+    field("ref_cfg_err", s.ref_cfg_err);
+    field("state_frames", s.state_frames);
+    field("hs_pose", hs_frames[0]);
+    field("hs_heading", hs_frames[1]);
+    field("hs_wheels", hs_frames[2]);
+    field("hs_eso", hs_frames[3]);
+    field("hs_ticks", hs_ticks);
+    field("hs_counter_bad", hs_counter_bad);
+    field("hs_index_jumps", hs_index_jumps);
+    field("hs_index_back", hs_index_back);
+    field("hs_gap_min", hs_gap_min);
+    field("hs_gap_max", hs_gap_max);
+    field("hs_gap_off", hs_gap_off);
+    field("hs_first_j", hs_first_j);
+    field("hs_last_j", state_j);
+    field("hs_vel_j", hs_vel_j);
+    field("hs_stop_j", hs_stop_j);
+    field("hs_idle_j", hs_idle_j);
+    field("hs_extrap", hs_extrap);
+    field("hs_missing", hs_missing);
+    field("hs_mode", hs_mode);
+    field("host_samples", ref_j);
+    field("host_setpoints", set_sent);
+    field("host_set_last_j", set_last_j);
     sh_write0("\n");
     sh_exit(0);
     return 0;
