@@ -448,6 +448,46 @@ def test_qemu_controlled_stop_after_the_stream_went_silent(runs: dict[str, tuple
     assert f["enabled"] == 1 and f["drive_state"] == DRIVE_RUNNING and f["ctrl_state"] == CTRL_RUNNING
 
 
+def _twin(trace: list[tuple[int, ...]], words: list[int], set_last_j: int) -> str | None:
+    """The trace replayed through the Python twin on the set `words`: None when every step
+    agrees, else where and how the first one differs."""
+    cfg = config_from_words(words)
+    ctl = FmController(cfg)
+    rs = RefStream(refstream_config(cfg))
+    rs.reset(0, 0, 0)
+    samples = _host_samples()
+    first = trace[0]
+    if first[0] != 1 or first[1] != 0:
+        return f"the first step is not outer tick 0: {first}"
+    ctl.reset(x0_q20=0, y0_q20=0, th0_frac48=0, th0_turns=0, enc_r0=first[8], enc_l0=first[9])
+    set_j: tuple[int, ...] = (REF_J_END, set_last_j + 1)
+    for i, t in enumerate(trace):
+        if bool(t[0]) != ctl.outer_due():
+            return f"step {i}: outer {t[0]}, the twin's {ctl.outer_due()}"
+        if t[0]:
+            j = t[1]
+            if j < REF_J_END:
+                for part, value in enumerate(samples[j]):
+                    if not rs.on_part(part, j % 32, value, j):
+                        return f"step {i}: part {part} of tick {j} refused"
+            if set_j and j >= set_j[0]:
+                rs.on_velocity(REF_SET_V, 0)
+                set_j = set_j[1:]
+            ref = rs.next(j)
+            if (int(rs.mode), *ref) != t[2:8]:
+                return f"step {i}, outer tick {j}: reference {t[2:8]}, the twin's {(int(rs.mode), *ref)}"
+            ctl.set_reference(*ref)
+            er, el, ur, ul = t[8:]
+        else:
+            er, el, ur, ul = t[1:]
+        ctl.step(er, el)
+        if (ctl.u_r, ctl.u_l) != (ur, ul):
+            return f"step {i}: u {(ur, ul)}, the twin's {(ctl.u_r, ctl.u_l)}"
+    if set_j or rs.stops != 1 or rs.missing or rs.late:
+        return f"the twin's stream: setpoints left {set_j}, stops {rs.stops}, missing {rs.missing}, late {rs.late}"
+    return None
+
+
 def test_qemu_outputs_equal_the_python_twin(runs: dict[str, tuple[int, dict[str, int], str]]) -> None:
     """Every step of the run (catch-up steps included) against the Python twin: the
     controller (firmware_model.controller.FmController on the committed set: the factory
@@ -459,42 +499,19 @@ def test_qemu_outputs_equal_the_python_twin(runs: dict[str, tuple[int, dict[str,
     the same reference (mode and the five words) at each, the same u_r, u_l (Q10.21) at each
     step, bit for bit. The counts come from the run (the twin sees the same feedback, not the
     same plant), and the outer tick index j of each outer step is the image's own (it
-    follows the drive's sample clock across the outage)."""
+    follows the drive's sample clock across the outage). The comparison can fail: on the
+    factory set (the gains the host did not push) the outputs differ."""
     rc, f, text = runs[""]
     assert rc == 0, text[-2000:]
-    words = config_to_words(quantize_config(PAPER_PARAMS))
-    for name, value in HOST_WRITES.items():
-        words[PARAM_IDS[name]] = value
-    cfg = config_from_words(words)
-    ctl = FmController(cfg)
-    rs = RefStream(refstream_config(cfg))
-    rs.reset(0, 0, 0)
-    samples = _host_samples()
     trace = _trace(text)
     assert len(trace) == f["steps"] > 2000
-    first = trace[0]
-    assert first[0] == 1 and first[1] == 0
-    ctl.reset(x0_q20=0, y0_q20=0, th0_frac48=0, th0_turns=0, enc_r0=first[8], enc_l0=first[9])
-    set_j: tuple[int, ...] = (REF_J_END, f["host_set_last_j"] + 1)
-    for i, t in enumerate(trace):
-        assert bool(t[0]) == ctl.outer_due(), i
-        if t[0]:
-            j = t[1]
-            if j < REF_J_END:
-                for part, value in enumerate(samples[j]):
-                    assert rs.on_part(part, j % 32, value, j)
-            if set_j and j >= set_j[0]:
-                rs.on_velocity(REF_SET_V, 0)
-                set_j = set_j[1:]
-            ref = rs.next(j)
-            assert (int(rs.mode), *ref) == t[2:8], (i, j)
-            ctl.set_reference(*ref)
-            er, el, ur, ul = t[8:]
-        else:
-            er, el, ur, ul = t[1:]
-        ctl.step(er, el)
-        assert (ctl.u_r, ctl.u_l) == (ur, ul), (i, t)
-    assert not set_j and rs.stops == 1 and rs.missing == 0 and rs.late == 0
+    factory = config_to_words(quantize_config(PAPER_PARAMS))
+    words = list(factory)
+    for name, value in HOST_WRITES.items():
+        words[PARAM_IDS[name]] = value
+    assert _twin(trace, words, f["host_set_last_j"]) is None
+    miss = _twin(trace, factory, f["host_set_last_j"])
+    assert miss is not None and ": u " in miss, miss
 
 
 def test_qemu_drive_waits_for_the_host_stream(runs: dict[str, tuple[int, dict[str, int], str]]) -> None:
