@@ -419,6 +419,9 @@ def test_qemu_reference_stream_is_taken_and_the_state_stream_goes_out(
     ticks = f["hs_ticks"]
     assert f["hs_pose"] == f["hs_heading"] == f["hs_wheels"] == f["hs_eso"] == ticks
     assert f["state_frames"] == 4 * ticks and f["hs_counter_bad"] == 0
+    # StateEso's states: the controller and the drive RUNNING on (nearly) every state tick (the
+    # first may come before the drive's RUNNING status), never a drive fault
+    assert ticks - 2 <= f["hs_eso_running"] <= ticks and f["hs_eso_fault"] == 0
     assert f["outer"] - 2 <= ticks <= f["outer"] and ticks > 250
     assert f["hs_first_j"] == 0 and f["hs_last_j"] == f["ref_j_next"] - 1 and f["hs_index_back"] == 0
     assert f["hs_index_jumps"] <= 2 and f["hs_gap_off"] <= 2 and f["hs_gap_max"] < 60

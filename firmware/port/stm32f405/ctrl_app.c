@@ -656,6 +656,9 @@ static void send_state(void)
     me.counter = (uint8_t)(n & 0xFFu);
     me.f0hat_v_mmps2 = milli16(fm.eso_v.x2hat, 20u);
     me.f0hat_w_mradps2 = milli16(fm.eso_w.x2hat, 20u);
+    me.ctrl_state = st.ctrl_state;
+    me.drive_state = (st.drive_state < 0) ? 0u : (uint8_t)st.drive_state; /* INIT while none has come */
+    me.drive_fault = (drive_fault_flags != 0u) ? 1u : 0u;
     (void)ddmr_state_eso_pack(d, &me, sizeof d);
     send_state_frame((uint8_t)DDMR_CMD_STATE_ESO, d, n);
     sat_since_state = 0u;

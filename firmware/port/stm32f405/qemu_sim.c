@@ -20,7 +20,8 @@
  *   ref_stops/ref_mode/ref_j_next/ref_cfg_err/state_frames (the app's counts) hs_pose/
  *   hs_heading/hs_wheels/hs_eso (state frames the host took) hs_ticks hs_counter_bad
  *   hs_index_jumps hs_index_back hs_gap_min hs_gap_max hs_gap_off hs_first_j hs_last_j
- *   hs_vel_j hs_stop_j hs_idle_j hs_extrap hs_missing hs_mode host_samples host_setpoints
+ *   hs_vel_j hs_stop_j hs_idle_j hs_extrap hs_missing hs_eso_running hs_eso_fault hs_mode
+ *   host_samples host_setpoints
  *   host_set_last_j (what the host saw of the state stream and what it sent)
  * and before it, from ctrl_app.c's step hook, one line a step: "s er el ur ul" (an inner-only
  * step) or "o j mode x y th v w er el ur ul" (an outer one: its outer tick, the stream's
@@ -325,6 +326,8 @@ static uint32_t hs_stop_j = NO_J;  /* the first in STOPPING */
 static uint32_t hs_idle_j = NO_J;  /* the first IDLE after the stop */
 static uint32_t hs_extrap;      /* states flagged extrapolated */
 static uint32_t hs_missing;     /* the last StateWheels ref_missing */
+static uint32_t hs_eso_running; /* StateEso ticks with controller and drive RUNNING, no drive fault */
+static uint32_t hs_eso_fault;   /* StateEso ticks with the drive-fault bit */
 static uint32_t hs_mode = 0xFFu;
 
 /* A uint32 bit pattern as the wire's int32 (no implementation-defined conversion). */
@@ -486,8 +489,14 @@ static void host_on_state(uint32_t k, const board_frame_t *f_p)
         state_at = drive_tick;
     } else if (k == 2u) {
         hs_missing = mw.ref_missing;
+    } else if (k == 3u) {
+        if ((me.ctrl_state == (uint8_t)DDMR_CONTROLLER_HEARTBEAT_STATE_RUNNING_CHOICE)
+            && (me.drive_state == (uint8_t)DDMR_DRIVE_STATUS_STATE_RUNNING_CHOICE) && (me.drive_fault == 0u)) {
+            hs_eso_running++;
+        }
+        hs_eso_fault += me.drive_fault;
     } else {
-        /* StatePose, StateEso: counted */
+        /* StatePose: counted */
     }
 }
 
@@ -980,6 +989,8 @@ int sim_idle(void)
     field("hs_idle_j", hs_idle_j);
     field("hs_extrap", hs_extrap);
     field("hs_missing", hs_missing);
+    field("hs_eso_running", hs_eso_running);
+    field("hs_eso_fault", hs_eso_fault);
     field("hs_mode", hs_mode);
     field("host_samples", ref_j);
     field("host_setpoints", set_sent);
