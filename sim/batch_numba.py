@@ -419,15 +419,15 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     for i0 in range(lo, hi, B):
         m = min(B, hi - i0)
         for j in range(m):
-            p = fp[i0 + j]
-            x[j] = p[P_X0]
-            y[j] = p[P_Y0]
-            th[j] = p[P_TH0]
-            v[j] = p[P_V0]
-            w[j] = p[P_W0]
+            i = i0 + j
+            x[j] = fp[i, P_X0]
+            y[j] = fp[i, P_Y0]
+            th[j] = fp[i, P_TH0]
+            v[j] = fp[i, P_V0]
+            w[j] = fp[i, P_W0]
             pr[j] = 0.0
             pl[j] = 0.0
-            ls = p[P_LS]
+            ls = fp[i, P_LS]
             loaded[j] = ls != ls  # NaN: loaded from t = 0
             seg[j] = 0
             o = 0 if loaded[j] else NDYN
@@ -443,12 +443,12 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             n_ill[j] = 0
             n_slr[j] = 0
             n_sll[j] = 0
-            rx[j] = p[P_RX0]
-            ry[j] = p[P_RY0]
-            rth[j] = p[P_RTH0]
-            xo[j] = p[P_XO0]
-            yo[j] = p[P_YO0]
-            tho[j] = p[P_THO0]
+            rx[j] = fp[i, P_RX0]
+            ry[j] = fp[i, P_RY0]
+            rth[j] = fp[i, P_RTH0]
+            xo[j] = fp[i, P_XO0]
+            yo[j] = fp[i, P_YO0]
+            tho[j] = fp[i, P_THO0]
             v_p[j] = 0.0
             w_p[j] = 0.0
             vdot_p[j] = 0.0
@@ -468,7 +468,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             int_w[j] = 0.0
             int_r[j] = 0.0
             int_l[j] = 0.0
-            cpr = p[P_CPR]
+            cpr = fp[i, P_CPR]
             enc_r = counts(0.0, cpr)
             enc_l = counts(0.0, cpr)
             prev_r[j] = enc_r
@@ -492,8 +492,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             # ---- counts, controller step (sim.batch._BatchController.step), metrics
             for j in range(m):
                 i = i0 + j
-                p = fp[i]
-                cpr = p[P_CPR]
+                cpr = fp[i, P_CPR]
                 enc_r = counts(pr[j], cpr)
                 enc_l = counts(pl[j], cpr)
                 dly = delay[i]
@@ -504,11 +503,11 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     slot = max(k - dly, 0) % dl1
                     enc_r = ring[j, 0, slot]
                     enc_l = ring[j, 1, slot]
-                v_r, w_r = vel(traj, p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER], tph, tkp, k * dt)
-                rpc = p[P_RPC]
-                cr = p[P_CR]
-                cb = p[P_CB]
-                cd = p[P_DG]
+                v_r, w_r = vel(traj, fp[i, P_TV], fp[i, P_TW], fp[i, P_TAMP], fp[i, P_TPER], tph, tkp, k * dt)
+                rpc = fp[i, P_RPC]
+                cr = fp[i, P_CR]
+                cb = fp[i, P_CB]
+                cd = fp[i, P_DG]
                 if k == 0:
                     dc_r = 0
                     dc_l = 0
@@ -524,8 +523,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         omc_r[j] = float(dc_r)
                         omc_l[j] = float(dc_l)
                     elif k >= 2:
-                        pll_a = p[P_PA]
-                        pll_b = p[P_PB]
+                        pll_a = fp[i, P_PA]
+                        pll_b = fp[i, P_PB]
                         q = q_r[j] - dc_r + omc_r[j]
                         e = -q
                         q_r[j] = q + pll_a * e
@@ -541,7 +540,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     om_l = dc_l * rpc / dt
                 v_meas = cr * (om_r + om_l) / 2.0
                 w_meas = cr * (om_r - om_l) / (2.0 * cb)
-                mpc = p[P_MPC]
+                mpc = fp[i, P_MPC]
                 ds = mpc * (dc_r + dc_l) / 2.0
                 dth = mpc * (dc_r - dc_l) / (2.0 * cb)
                 mid = tho[j] + dth / 2.0
@@ -550,7 +549,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                 tho[j] = tho[j] + dth
                 if k % n_inner == 0:
                     cth = tho[j]
-                    ph = cth + p[P_CAL]
+                    ph = cth + fp[i, P_CAL]
                     cx = xo[j] + cd * math.cos(ph)
                     cy = yo[j] + cd * math.sin(ph)
                     c = math.cos(cth)
@@ -565,8 +564,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     e_th = wr - math.pi
                     ex = e_x + cd * (1.0 - math.cos(e_th))
                     ey = e_y - cd * math.sin(e_th)
-                    v_new = p[P_K1] * ex + v_r * math.cos(e_th)
-                    w_new = w_r + p[P_K2] * v_r * ey + p[P_K3] * v_r * math.sin(e_th)
+                    v_new = fp[i, P_K1] * ex + v_r * math.cos(e_th)
+                    w_new = w_r + fp[i, P_K2] * v_r * ey + fp[i, P_K3] * v_r * math.sin(e_th)
                     if k == 0:
                         vdot_p[j] = 0.0
                         wdot_p[j] = 0.0
@@ -580,33 +579,33 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     cu_l[j] = 0.0
                     sat_prev[j] = False
                 else:
-                    lim = p[P_LIM]
+                    lim = fp[i, P_LIM]
                     if not baseline:
-                        b01 = p[P_B01]
-                        b02 = p[P_B02]
+                        b01 = fp[i, P_B01]
+                        b02 = fp[i, P_B02]
                         if k == 1:  # the ESO starts on the first measurement
                             x1v[j] = v_meas
                             x1w[j] = w_meas
                             x2v[j] = 0.0
                             x2w[j] = 0.0
                         else:
-                            beta1 = p[P_BETA1]
-                            beta2 = p[P_BETA2]
+                            beta1 = fp[i, P_BETA1]
+                            beta2 = fp[i, P_BETA2]
                             e1 = x1v[j] - v_meas
                             x1v[j] = x1v[j] + dt * (x2v[j] - beta1 * e1 + b01 * (cu_r[j] + cu_l[j]))
-                            x2v[j] = x2v[j] + dt * (-beta2 * fal(e1, p[P_ESIG], p[P_EDEL], p[P_ELIN]))
+                            x2v[j] = x2v[j] + dt * (-beta2 * fal(e1, fp[i, P_ESIG], fp[i, P_EDEL], fp[i, P_ELIN]))
                             e1 = x1w[j] - w_meas
                             x1w[j] = x1w[j] + dt * (x2w[j] - beta1 * e1 + b02 * (cu_r[j] - cu_l[j]))
-                            x2w[j] = x2w[j] + dt * (-beta2 * fal(e1, p[P_ESIG], p[P_EDEL], p[P_ELIN]))
-                        ssig = p[P_SSIG]
-                        sdel = p[P_SDEL]
-                        slin = p[P_SLIN]
-                        ilim = p[P_ILIM]
-                        h1 = p[P_H1]
-                        h2 = p[P_H2]
-                        h3 = p[P_H3]
-                        bl = p[P_BL]
-                        h3bl = p[P_H3BL]
+                            x2w[j] = x2w[j] + dt * (-beta2 * fal(e1, fp[i, P_ESIG], fp[i, P_EDEL], fp[i, P_ELIN]))
+                        ssig = fp[i, P_SSIG]
+                        sdel = fp[i, P_SDEL]
+                        slin = fp[i, P_SLIN]
+                        ilim = fp[i, P_ILIM]
+                        h1 = fp[i, P_H1]
+                        h2 = fp[i, P_H2]
+                        h3 = fp[i, P_H3]
+                        bl = fp[i, P_BL]
+                        h3bl = fp[i, P_H3BL]
                         eps_v = v_p[j] - v_meas
                         f = fal(eps_v, ssig, sdel, slin)
                         iv = int_v[j]
@@ -633,8 +632,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         if not sat_prev[j]:
                             int_r[j] = int_r[j] + dt * e_r
                             int_l[j] = int_l[j] + dt * e_l
-                        ur = p[P_KP] * e_r + p[P_KI] * int_r[j]
-                        ul = p[P_KP] * e_l + p[P_KI] * int_l[j]
+                        ur = fp[i, P_KP] * e_r + fp[i, P_KI] * int_r[j]
+                        ul = fp[i, P_KP] * e_l + fp[i, P_KI] * int_l[j]
                     sat_prev[j] = (ur > lim) | (ur < -lim) | (ul > lim) | (ul < -lim)
                     cu_r[j] = clip(ur, -lim, lim)
                     cu_l[j] = clip(ul, -lim, lim)
@@ -685,8 +684,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             # ---- plant over [t_k, t_k + T) (sim.batch._BatchPlant.advance)
             for _ in range(n_sub):
                 for j in range(m):
-                    p = fp[i0 + j]
-                    if not loaded[j] and t_pl >= p[P_LS] - 1e-9:
+                    i = i0 + j
+                    if not loaded[j] and t_pl >= fp[i, P_LS] - 1e-9:
                         loaded[j] = True
                         for q in range(NDYN):
                             dyn[j, q] = seg_d[seg[j], i0 + j, q]
@@ -694,12 +693,12 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     aw = 0.0
                     if has_ev:
                         av, aw = events_due(j, i0 + j, t_pl, th[j], seg, loaded, dyn, seg_t, seg_d, seg_s)
-                    ir = p[P_IR]
-                    b = p[P_B]
-                    M1 = p[P_M1]
-                    M2 = p[P_M2]
-                    dsg = p[P_DSG]
-                    dcg = p[P_DCG]
+                    ir = fp[i, P_IR]
+                    b = fp[i, P_B]
+                    M1 = fp[i, P_M1]
+                    M2 = fp[i, P_M2]
+                    dsg = fp[i, P_DSG]
+                    dcg = fp[i, P_DCG]
                     rf_r = dyn[j, 0]
                     rf_l = dyn[j, 1]
                     irm = dyn[j, 2]
@@ -712,8 +711,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     w1 = w[j]
                     th1 = th[j]
                     if limited:  # sim.plant.Plant._advance_limited, operation for operation
-                        tqmax = p[P_TQMAX]
-                        iiw = p[P_IIW]
+                        tqmax = fp[i, P_TQMAX]
+                        iiw = fp[i, P_IIW]
                         rmr = dyn[j, 6]
                         rml = dyn[j, 7]
                         roll_r = (v1 + b * w1) * ir
@@ -800,7 +799,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         omw_r[j] = or1 + h6 * (a1r + 2.0 * a2r + 2.0 * a3r + a4r)
                         omw_l[j] = ol1 + h6 * (a1l + 2.0 * a2l + 2.0 * a3l + a4l)
                         if traction:  # sim.plant.Plant._leave_modes
-                            rr = p[P_R]
+                            rr = fp[i, P_R]
                             if sr and (rr * omw_r[j] - (vn + b * wn)) * dr_ <= 0.0:
                                 slip_r[j] = False
                             if sl and (rr * omw_l[j] - (vn - b * wn)) * dl_ <= 0.0:
@@ -843,8 +842,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             for jj in range(ref_sub):
                 t = t0 + jj * rh
                 if shared:  # one trajectory for all lanes: one heading, its cos/sin computed once
-                    p = fp[i0]
-                    tv, tw, tamp, tper = p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER]
+                    i = i0
+                    tv, tw, tamp, tper = fp[i, P_TV], fp[i, P_TW], fp[i, P_TAMP], fp[i, P_TPER]
                     v1r, w1r = vel(traj, tv, tw, tamp, tper, tph, tkp, t)
                     v2r, w2r = vel(traj, tv, tw, tamp, tper, tph, tkp, t + 0.5 * rh)
                     v4r, w4r = vel(traj, tv, tw, tamp, tper, tph, tkp, t + rh)
@@ -857,9 +856,9 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     scs[2, 0], scs[2, 1] = rotate(c1, s1, 0.5 * rh * w2r, th1 + 0.5 * rh * w2r)
                     scs[3, 0], scs[3, 1] = rotate(c1, s1, rh * w2r, th1 + rh * w2r)
                     for j in range(m):
-                        p = fp[i0 + j]
-                        dsa = p[P_DSG]
-                        dca = p[P_DCG]
+                        i = i0 + j
+                        dsa = fp[i, P_DSG]
+                        dca = fp[i, P_DCG]
                         x1, y1 = qdot(scs[0, 0], scs[0, 1], v1r, w1r, dsa, dca)
                         x2, y2 = qdot(scs[1, 0], scs[1, 1], v2r, w2r, dsa, dca)
                         x3, y3 = qdot(scs[2, 0], scs[2, 1], v2r, w2r, dsa, dca)
@@ -869,10 +868,10 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         rth[j] = rth[j] + rh / 6.0 * (w1r + 4.0 * w2r + w4r)
                     continue
                 for j in range(m):
-                    p = fp[i0 + j]
-                    dsa = p[P_DSG]
-                    dca = p[P_DCG]
-                    tv, tw, tamp, tper = p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER]
+                    i = i0 + j
+                    dsa = fp[i, P_DSG]
+                    dca = fp[i, P_DCG]
+                    tv, tw, tamp, tper = fp[i, P_TV], fp[i, P_TW], fp[i, P_TAMP], fp[i, P_TPER]
                     v1r, w1r = vel(traj, tv, tw, tamp, tper, tph, tkp, t)
                     v2r, w2r = vel(traj, tv, tw, tamp, tper, tph, tkp, t + 0.5 * rh)
                     v4r, w4r = vel(traj, tv, tw, tamp, tper, tph, tkp, t + rh)
