@@ -293,10 +293,94 @@ def accel_wheels(t: float, v: float, w: float, om_r: float, om_l: float, u_r: fl
     return (tq_r + tq_l) * irm, (bm * tq_r + bp * tq_l) * irJ, ar, al
 
 
+ROT_MAX_RAD = rk4.ROT_MAX_RAD
+(RC2, RC4, RC6, RS3, RS5, RS7) = (rk4.C2, rk4.C4, rk4.C6, rk4.S3, rk4.S5, rk4.S7)
+
+
+@_inline
+def rot_small(c: float, s: float, a: float) -> tuple[float, float]:
+    """sim.rk4.rotate's small-angle branch (|a| <= ROT_MAX_RAD), operation for operation."""
+    a2 = a * a
+    ca = 1.0 - a2 * (RC2 - a2 * (RC4 - a2 * RC6))
+    sa = a * (1.0 - a2 * (RS3 - a2 * (RS5 - a2 * RS7)))
+    return c * ca - s * sa, s * ca + c * sa
+
+
+@_inline
+def disturbance(t: float, damp: float, dom: float, dt0: float) -> tuple[bool, float, float]:
+    """accel's disturbance torques at t (the same for every lane: computed once per stage)."""
+    if t >= dt0:
+        tau = dom * (t - dt0)
+        return True, damp * math.sin(tau), damp * math.sin(2.0 * tau)
+    return False, 0.0, 0.0
+
+
+@_inline
+def stage_args(m: int, vs: Any, ws: Any, u_r: Any, u_l: Any, pb: Any, ieps: float, tm_r: Any, tm_l: Any, ta_r: Any,
+               ta_l: Any, tn_r: Any, tn_l: Any) -> int:
+    """accel's first half for lanes 0..m-1 at the stage velocities (vs, ws), one vector loop:
+    the motor torques M1 u - M2 om, friction's tanh arguments om / eps and tanh's value where
+    it is +-1 (|x| >= 22, as `tanh`); returns how many arguments need libm's tanh (tanh_fix)."""
+    slow = 0
+    for j in range(m):
+        b = pb[P_B, j]
+        ir = pb[P_IR, j]
+        M1 = pb[P_M1, j]
+        M2 = pb[P_M2, j]
+        om_r = (vs[j] + b * ws[j]) * ir
+        om_l = (vs[j] - b * ws[j]) * ir
+        tm_r[j] = M1 * u_r[j] - M2 * om_r
+        tm_l[j] = M1 * u_l[j] - M2 * om_l
+        xr = om_r * ieps
+        xl = om_l * ieps
+        ta_r[j] = xr
+        ta_l[j] = xl
+        tn_r[j] = math.copysign(1.0, xr)
+        tn_l[j] = math.copysign(1.0, xl)
+        if not abs(xr) >= 22.0:
+            slow += 1
+        if not abs(xl) >= 22.0:
+            slow += 1
+    return slow
+
+
+@_inline
+def tanh_fix(m: int, ta_r: Any, ta_l: Any, tn_r: Any, tn_l: Any) -> None:
+    """`tanh`'s libm branch for the arguments stage_args left (|x| < 22 or NaN)."""
+    for j in range(m):
+        if not abs(ta_r[j]) >= 22.0:
+            tn_r[j] = math.tanh(ta_r[j])
+        if not abs(ta_l[j]) >= 22.0:
+            tn_l[j] = math.tanh(ta_l[j])
+
+
+@_inline
+def stage_accel(m: int, dyn: Any, tm_r: Any, tm_l: Any, tn_r: Any, tn_l: Any, dist: bool, d_r: float, d_l: float,
+                has_ev: bool, ev_v: Any, ev_w: Any, av: Any, aw: Any, v1: Any, w1: Any, c: float, vn: Any,
+                wn: Any) -> None:
+    """accel's second half (plus the events' accelerations) into (av, aw), and the next
+    stage's velocities v1 + c a, one vector loop over lanes 0..m-1."""
+    for j in range(m):
+        tq_r = tm_r[j] - dyn[0, j] * tn_r[j]
+        tq_l = tm_l[j] - dyn[1, j] * tn_l[j]
+        if dist:
+            tq_r = tq_r - d_r
+            tq_l = tq_l - d_l
+        a_v = (tq_r + tq_l) * dyn[2, j]
+        a_w = (dyn[4, j] * tq_r + dyn[5, j] * tq_l) * dyn[3, j]
+        if has_ev:
+            a_v = a_v + ev_v[j]
+            a_w = a_w + ev_w[j]
+        av[j] = a_v
+        aw[j] = a_w
+        vn[j] = v1[j] + c * a_v
+        wn[j] = w1[j] + c * a_w
+
+
 def _events_due(j: int, i: int, t: float, th: float, seg: Any, loaded: Any, dyn: Any, seg_t: Any, seg_d: Any,
                 seg_s: Any) -> tuple[float, float]:
     """sim.plant.Plant._next_segments and _external for block lane j (lane i) at a substep's
-    start t: the segments whose time has come (their dynamics into dyn[j]), then the push's
+    start t: the segments whose time has come (their dynamics into dyn[:, j]), then the push's
     and the slope's accelerations. A function of its own (not inlined): the kernel's
     substep loop stays as small as without events."""
     n_seg = seg_t.shape[0]
@@ -307,14 +391,14 @@ def _events_due(j: int, i: int, t: float, th: float, seg: Any, loaded: Any, dyn:
         seg[j] = sj
         o = 0 if loaded[j] else NDYN
         for q in range(NDYN):
-            dyn[j, q] = seg_d[sj, i, o + q]
+            dyn[q, j] = seg_d[sj, i, o + q]
     c_e = 1.0
     s_e = 0.0
     if seg_s[sj, 3] != 0.0:
         c_e = math.cos(seg_s[sj, 2] - th)
         s_e = math.sin(seg_s[sj, 2] - th)
     return external_accel(seg_s[sj, 0], seg_s[sj, 1], seg_d[sj, i, D_GS], c_e, s_e,
-                          dyn[j, 8], dyn[j, 10], dyn[j, 11], dyn[j, 12], dyn[j, 9])
+                          dyn[8, j], dyn[10, j], dyn[11, j], dyn[12, j], dyn[9, j])
 
 
 events_due = numba.njit(cache=True, nogil=True)(_events_due) if numba is not None else _events_due
@@ -362,7 +446,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     pr = np.empty(B)
     pl = np.empty(B)
     loaded = np.empty(B, dtype=np.bool_)
-    dyn = np.empty((B, NDYN))
+    dyn = np.empty((NDYN, B))  # quantities in rows, lanes contiguous (vector loops)
     seg = np.empty(B, dtype=np.int64)  # each lane's segment (sim.events)
     slip_r = np.empty(B, dtype=np.bool_)  # limits (sim.plant): slipping wheels, their speeds, F's direction
     slip_l = np.empty(B, dtype=np.bool_)
@@ -414,10 +498,46 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     div_at = np.empty(B)
     u_r = np.empty(B)
     u_l = np.empty(B)
-    scs = np.empty((4, 2))  # shared trajectory: (cos, sin) of the reference's four stage headings
+    pb = np.empty((len(FP), B))  # the block's per-lane parameters, lanes contiguous (vector loops)
+    ev_v = np.zeros(B)  # the push's and the slope's accelerations of the substep (events)
+    ev_w = np.zeros(B)
+    # the vector substep's stage values (plant_stage_*), one row per quantity
+    v2a = np.empty(B)
+    w2a = np.empty(B)
+    v3a = np.empty(B)
+    w3a = np.empty(B)
+    v4a = np.empty(B)
+    w4a = np.empty(B)
+    acc1v = np.empty(B)
+    acc1w = np.empty(B)
+    acc2v = np.empty(B)
+    acc2w = np.empty(B)
+    acc3v = np.empty(B)
+    acc3w = np.empty(B)
+    acc4v = np.empty(B)
+    acc4w = np.empty(B)
+    tm_r = np.empty(B)
+    tm_l = np.empty(B)
+    ta_r = np.empty(B)
+    ta_l = np.empty(B)
+    tn_r = np.empty(B)
+    tn_l = np.empty(B)
+    c1a = np.empty(B)
+    s1a = np.empty(B)
+    c2a = np.empty(B)
+    s2a = np.empty(B)
+    c3a = np.empty(B)
+    s3a = np.empty(B)
+    c4a = np.empty(B)
+    s4a = np.empty(B)
+    junk_v = np.empty(B)
+    junk_w = np.empty(B)
     rlen = ring.shape[2]
     for i0 in range(lo, hi, B):
         m = min(B, hi - i0)
+        for col in range(len(FP)):
+            for j in range(m):
+                pb[col, j] = fp[i0 + j, col]
         for j in range(m):
             i = i0 + j
             x[j] = fp[i, P_X0]
@@ -432,7 +552,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             seg[j] = 0
             o = 0 if loaded[j] else NDYN
             for q in range(NDYN):
-                dyn[j, q] = seg_d[0, i0 + j, o + q]
+                dyn[q, j] = seg_d[0, i0 + j, o + q]
             slip_r[j] = False
             slip_l[j] = False
             omw_r[j] = 0.0
@@ -683,159 +803,205 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     rec_b[k, i] = sat_prev[j]
             # ---- plant over [t_k, t_k + T) (sim.batch._BatchPlant.advance)
             for _ in range(n_sub):
-                for j in range(m):
+                for j in range(m):  # each lane's dynamics at the substep's start: its load step, the events
                     i = i0 + j
                     if not loaded[j] and t_pl >= fp[i, P_LS] - 1e-9:
                         loaded[j] = True
                         for q in range(NDYN):
-                            dyn[j, q] = seg_d[seg[j], i0 + j, q]
-                    av = 0.0
-                    aw = 0.0
+                            dyn[q, j] = seg_d[seg[j], i0 + j, q]
                     if has_ev:
-                        av, aw = events_due(j, i0 + j, t_pl, th[j], seg, loaded, dyn, seg_t, seg_d, seg_s)
+                        ev_v[j], ev_w[j] = events_due(j, i0 + j, t_pl, th[j], seg, loaded, dyn, seg_t, seg_d, seg_s)
+                if not limited:
+                    # sim.rk4.plant_substep with accel over the block, each stage a few loops over the lanes
+                    # (vector loops; libm's tanh, cos and sin in scalar loops of their own)
+                    t2 = t_pl + 0.5 * h
+                    t4 = t_pl + h
+                    if stage_args(m, v, w, u_r, u_l, pb, ieps, tm_r, tm_l, ta_r, ta_l, tn_r, tn_l):
+                        tanh_fix(m, ta_r, ta_l, tn_r, tn_l)
+                    dist, d_r, d_l = disturbance(t_pl, damp, dom, dt0)
+                    stage_accel(m, dyn, tm_r, tm_l, tn_r, tn_l, dist, d_r, d_l, has_ev, ev_v, ev_w, acc1v, acc1w,
+                                v, w, hh, v2a, w2a)
+                    if stage_args(m, v2a, w2a, u_r, u_l, pb, ieps, tm_r, tm_l, ta_r, ta_l, tn_r, tn_l):
+                        tanh_fix(m, ta_r, ta_l, tn_r, tn_l)
+                    dist, d_r, d_l = disturbance(t2, damp, dom, dt0)
+                    stage_accel(m, dyn, tm_r, tm_l, tn_r, tn_l, dist, d_r, d_l, has_ev, ev_v, ev_w, acc2v, acc2w,
+                                v, w, hh, v3a, w3a)
+                    if stage_args(m, v3a, w3a, u_r, u_l, pb, ieps, tm_r, tm_l, ta_r, ta_l, tn_r, tn_l):
+                        tanh_fix(m, ta_r, ta_l, tn_r, tn_l)
+                    stage_accel(m, dyn, tm_r, tm_l, tn_r, tn_l, dist, d_r, d_l, has_ev, ev_v, ev_w, acc3v, acc3w,
+                                v, w, h, v4a, w4a)
+                    if stage_args(m, v4a, w4a, u_r, u_l, pb, ieps, tm_r, tm_l, ta_r, ta_l, tn_r, tn_l):
+                        tanh_fix(m, ta_r, ta_l, tn_r, tn_l)
+                    dist, d_r, d_l = disturbance(t4, damp, dom, dt0)
+                    stage_accel(m, dyn, tm_r, tm_l, tn_r, tn_l, dist, d_r, d_l, has_ev, ev_v, ev_w, acc4v, acc4w,
+                                v, w, h, junk_v, junk_w)
+                    # the pose (sim.rk4._pose_stages, operation for operation): the stage headings' (cos, sin)
+                    for j in range(m):
+                        c1a[j] = math.cos(th[j])
+                        s1a[j] = math.sin(th[j])
+                    nrot = 0
+                    for j in range(m):
+                        c = c1a[j]
+                        s = s1a[j]
+                        a = hh * w[j]
+                        c2a[j], s2a[j] = rot_small(c, s, a)
+                        if not abs(a) <= ROT_MAX_RAD:
+                            nrot += 1
+                        a = hh * w2a[j]
+                        c3a[j], s3a[j] = rot_small(c, s, a)
+                        if not abs(a) <= ROT_MAX_RAD:
+                            nrot += 1
+                        a = h * w3a[j]
+                        c4a[j], s4a[j] = rot_small(c, s, a)
+                        if not abs(a) <= ROT_MAX_RAD:
+                            nrot += 1
+                    if nrot:  # rk4.rotate's libm branch
+                        for j in range(m):
+                            c2a[j], s2a[j] = rotate(c1a[j], s1a[j], hh * w[j], th[j] + hh * w[j])
+                            c3a[j], s3a[j] = rotate(c1a[j], s1a[j], hh * w2a[j], th[j] + hh * w2a[j])
+                            c4a[j], s4a[j] = rotate(c1a[j], s1a[j], h * w3a[j], th[j] + h * w3a[j])
+                    for j in range(m):
+                        v1 = v[j]
+                        w1 = w[j]
+                        v2 = v2a[j]
+                        w2 = w2a[j]
+                        v3 = v3a[j]
+                        w3 = w3a[j]
+                        v4 = v4a[j]
+                        w4 = w4a[j]
+                        dsg = pb[P_DSG, j]
+                        dcg = pb[P_DCG, j]
+                        x1, y1 = qdot(c1a[j], s1a[j], v1, w1, dsg, dcg)
+                        x2, y2 = qdot(c2a[j], s2a[j], v2, w2, dsg, dcg)
+                        x3, y3 = qdot(c3a[j], s3a[j], v3, w3, dsg, dcg)
+                        x4, y4 = qdot(c4a[j], s4a[j], v4, w4, dsg, dcg)
+                        kv = v1 + 2.0 * v2 + 2.0 * v3 + v4
+                        kw = w1 + 2.0 * w2 + 2.0 * w3 + w4
+                        x[j] = x[j] + h6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
+                        y[j] = y[j] + h6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
+                        th[j] = th[j] + h6 * kw
+                        b = pb[P_B, j]
+                        ir = pb[P_IR, j]
+                        pr[j] = pr[j] + h6 * (kv + b * kw) * ir
+                        pl[j] = pl[j] + h6 * (kv - b * kw) * ir
+                        v[j] = v1 + h6 * (acc1v[j] + 2.0 * acc2v[j] + 2.0 * acc3v[j] + acc4v[j])
+                        w[j] = w1 + h6 * (acc1w[j] + 2.0 * acc2w[j] + 2.0 * acc3w[j] + acc4w[j])
+                    t_pl += h
+                    continue
+                for j in range(m):  # sim.plant.Plant._advance_limited, operation for operation
+                    i = i0 + j
+                    av = ev_v[j]
+                    aw = ev_w[j]
                     ir = fp[i, P_IR]
                     b = fp[i, P_B]
                     M1 = fp[i, P_M1]
                     M2 = fp[i, P_M2]
                     dsg = fp[i, P_DSG]
                     dcg = fp[i, P_DCG]
-                    rf_r = dyn[j, 0]
-                    rf_l = dyn[j, 1]
-                    irm = dyn[j, 2]
-                    irJ = dyn[j, 3]
-                    bm = dyn[j, 4]
-                    bp = dyn[j, 5]
+                    rf_r = dyn[0, j]
+                    rf_l = dyn[1, j]
+                    irm = dyn[2, j]
+                    irJ = dyn[3, j]
+                    bm = dyn[4, j]
+                    bp = dyn[5, j]
                     ur = u_r[j]
                     ul = u_l[j]
                     v1 = v[j]
                     w1 = w[j]
                     th1 = th[j]
-                    if limited:  # sim.plant.Plant._advance_limited, operation for operation
-                        tqmax = fp[i, P_TQMAX]
-                        iiw = fp[i, P_IIW]
-                        rmr = dyn[j, 6]
-                        rml = dyn[j, 7]
-                        roll_r = (v1 + b * w1) * ir
-                        roll_l = (v1 - b * w1) * ir
-                        o_r = omw_r[j] if slip_r[j] else roll_r
-                        o_l = omw_l[j] if slip_l[j] else roll_l
-                        if traction:
-                            tq_r, tq_l = torques(t_pl, o_r, o_l, ur, ul, M1, M2, tqmax, rf_r, rf_l, ieps, damp, dom,
-                                                 dt0)
-                            if not slip_r[j] and abs(tq_r) > rmr:
-                                slip_r[j] = True
-                                omw_r[j] = roll_r
-                                sdir_r[j] = math.copysign(1.0, tq_r)
-                            if not slip_l[j] and abs(tq_l) > rml:
-                                slip_l[j] = True
-                                omw_l[j] = roll_l
-                                sdir_l[j] = math.copysign(1.0, tq_l)
-                            if slip_r[j]:
-                                n_slr[j] += 1
-                            if slip_l[j]:
-                                n_sll[j] += 1
-                        if has_ilim:
-                            if abs(M1 * ur - M2 * o_r) > tqmax:
-                                n_ilr[j] += 1
-                            if abs(M1 * ul - M2 * o_l) > tqmax:
-                                n_ill[j] += 1
-                        sr = slip_r[j]
-                        sl = slip_l[j]
-                        dr_ = sdir_r[j]
-                        dl_ = sdir_l[j]
-                        or1 = omw_r[j]
-                        ol1 = omw_l[j]
-                        a1v, a1w, a1r, a1l = accel_wheels(t_pl, v1, w1, or1, ol1, ur, ul, sr, sl, dr_, dl_, ir, b, M1, M2,
-                                                          tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml, iiw, ieps,
-                                                          damp, dom, dt0)
-                        if has_ev:
-                            a1v = a1v + av
-                            a1w = a1w + aw
-                        v2 = v1 + hh * a1v
-                        w2 = w1 + hh * a1w
-                        or2 = or1 + hh * a1r
-                        ol2 = ol1 + hh * a1l
-                        a2v, a2w, a2r, a2l = accel_wheels(t_pl + 0.5 * h, v2, w2, or2, ol2, ur, ul, sr, sl, dr_, dl_, ir,
-                                                          b, M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml,
-                                                          iiw, ieps, damp, dom, dt0)
-                        if has_ev:
-                            a2v = a2v + av
-                            a2w = a2w + aw
-                        v3 = v1 + hh * a2v
-                        w3 = w1 + hh * a2w
-                        or3 = or1 + hh * a2r
-                        ol3 = ol1 + hh * a2l
-                        a3v, a3w, a3r, a3l = accel_wheels(t_pl + 0.5 * h, v3, w3, or3, ol3, ur, ul, sr, sl, dr_, dl_, ir,
-                                                          b, M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml,
-                                                          iiw, ieps, damp, dom, dt0)
-                        if has_ev:
-                            a3v = a3v + av
-                            a3w = a3w + aw
-                        v4 = v1 + h * a3v
-                        w4 = w1 + h * a3w
-                        or4 = or1 + h * a3r
-                        ol4 = ol1 + h * a3l
-                        a4v, a4w, a4r, a4l = accel_wheels(t_pl + h, v4, w4, or4, ol4, ur, ul, sr, sl, dr_, dl_, ir, b,
-                                                          M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml, iiw,
-                                                          ieps, damp, dom, dt0)
-                        if has_ev:
-                            a4v = a4v + av
-                            a4w = a4w + aw
-                        # sim.rk4.plant_substep_wheels's pose and wheels
-                        x[j], y[j], th[j], kv, kw = pose_stages(x[j], y[j], th1, v1, w1, v2, w2, v3, w3, v4, w4, h,
-                                                                dsg, dcg)
-                        vn = v1 + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
-                        wn = w1 + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
-                        v[j] = vn
-                        w[j] = wn
-                        if sr:
-                            pr[j] = pr[j] + h6 * (or1 + 2.0 * or2 + 2.0 * or3 + or4)
-                        else:
-                            pr[j] = pr[j] + h6 * (kv + b * kw) * ir
-                        if sl:
-                            pl[j] = pl[j] + h6 * (ol1 + 2.0 * ol2 + 2.0 * ol3 + ol4)
-                        else:
-                            pl[j] = pl[j] + h6 * (kv - b * kw) * ir
-                        omw_r[j] = or1 + h6 * (a1r + 2.0 * a2r + 2.0 * a3r + a4r)
-                        omw_l[j] = ol1 + h6 * (a1l + 2.0 * a2l + 2.0 * a3l + a4l)
-                        if traction:  # sim.plant.Plant._leave_modes
-                            rr = fp[i, P_R]
-                            if sr and (rr * omw_r[j] - (vn + b * wn)) * dr_ <= 0.0:
-                                slip_r[j] = False
-                            if sl and (rr * omw_l[j] - (vn - b * wn)) * dl_ <= 0.0:
-                                slip_l[j] = False
-                        continue
-                    a1v, a1w = accel(t_pl, v1, w1, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp, ieps, damp, dom, dt0)
+                    tqmax = fp[i, P_TQMAX]
+                    iiw = fp[i, P_IIW]
+                    rmr = dyn[6, j]
+                    rml = dyn[7, j]
+                    roll_r = (v1 + b * w1) * ir
+                    roll_l = (v1 - b * w1) * ir
+                    o_r = omw_r[j] if slip_r[j] else roll_r
+                    o_l = omw_l[j] if slip_l[j] else roll_l
+                    if traction:
+                        tq_r, tq_l = torques(t_pl, o_r, o_l, ur, ul, M1, M2, tqmax, rf_r, rf_l, ieps, damp, dom,
+                                             dt0)
+                        if not slip_r[j] and abs(tq_r) > rmr:
+                            slip_r[j] = True
+                            omw_r[j] = roll_r
+                            sdir_r[j] = math.copysign(1.0, tq_r)
+                        if not slip_l[j] and abs(tq_l) > rml:
+                            slip_l[j] = True
+                            omw_l[j] = roll_l
+                            sdir_l[j] = math.copysign(1.0, tq_l)
+                        if slip_r[j]:
+                            n_slr[j] += 1
+                        if slip_l[j]:
+                            n_sll[j] += 1
+                    if has_ilim:
+                        if abs(M1 * ur - M2 * o_r) > tqmax:
+                            n_ilr[j] += 1
+                        if abs(M1 * ul - M2 * o_l) > tqmax:
+                            n_ill[j] += 1
+                    sr = slip_r[j]
+                    sl = slip_l[j]
+                    dr_ = sdir_r[j]
+                    dl_ = sdir_l[j]
+                    or1 = omw_r[j]
+                    ol1 = omw_l[j]
+                    a1v, a1w, a1r, a1l = accel_wheels(t_pl, v1, w1, or1, ol1, ur, ul, sr, sl, dr_, dl_, ir, b, M1, M2,
+                                                      tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml, iiw, ieps,
+                                                      damp, dom, dt0)
                     if has_ev:
                         a1v = a1v + av
                         a1w = a1w + aw
                     v2 = v1 + hh * a1v
                     w2 = w1 + hh * a1w
-                    a2v, a2w = accel(t_pl + 0.5 * h, v2, w2, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp,
-                                     ieps, damp, dom, dt0)
+                    or2 = or1 + hh * a1r
+                    ol2 = ol1 + hh * a1l
+                    a2v, a2w, a2r, a2l = accel_wheels(t_pl + 0.5 * h, v2, w2, or2, ol2, ur, ul, sr, sl, dr_, dl_, ir,
+                                                      b, M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml,
+                                                      iiw, ieps, damp, dom, dt0)
                     if has_ev:
                         a2v = a2v + av
                         a2w = a2w + aw
                     v3 = v1 + hh * a2v
                     w3 = w1 + hh * a2w
-                    a3v, a3w = accel(t_pl + 0.5 * h, v3, w3, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp,
-                                     ieps, damp, dom, dt0)
+                    or3 = or1 + hh * a2r
+                    ol3 = ol1 + hh * a2l
+                    a3v, a3w, a3r, a3l = accel_wheels(t_pl + 0.5 * h, v3, w3, or3, ol3, ur, ul, sr, sl, dr_, dl_, ir,
+                                                      b, M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml,
+                                                      iiw, ieps, damp, dom, dt0)
                     if has_ev:
                         a3v = a3v + av
                         a3w = a3w + aw
                     v4 = v1 + h * a3v
                     w4 = w1 + h * a3w
-                    a4v, a4w = accel(t_pl + h, v4, w4, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp,
-                                     ieps, damp, dom, dt0)
+                    or4 = or1 + h * a3r
+                    ol4 = ol1 + h * a3l
+                    a4v, a4w, a4r, a4l = accel_wheels(t_pl + h, v4, w4, or4, ol4, ur, ul, sr, sl, dr_, dl_, ir, b,
+                                                      M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml, iiw,
+                                                      ieps, damp, dom, dt0)
                     if has_ev:
                         a4v = a4v + av
                         a4w = a4w + aw
-                    # sim.rk4.plant_substep's pose, operation for operation
-                    x[j], y[j], th[j], kv, kw = pose_stages(x[j], y[j], th1, v1, w1, v2, w2, v3, w3, v4, w4, h, dsg, dcg)
-                    pr[j] = pr[j] + h6 * (kv + b * kw) * ir
-                    pl[j] = pl[j] + h6 * (kv - b * kw) * ir
-                    v[j] = v1 + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
-                    w[j] = w1 + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
+                    # sim.rk4.plant_substep_wheels's pose and wheels
+                    x[j], y[j], th[j], kv, kw = pose_stages(x[j], y[j], th1, v1, w1, v2, w2, v3, w3, v4, w4, h,
+                                                            dsg, dcg)
+                    vn = v1 + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
+                    wn = w1 + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
+                    v[j] = vn
+                    w[j] = wn
+                    if sr:
+                        pr[j] = pr[j] + h6 * (or1 + 2.0 * or2 + 2.0 * or3 + or4)
+                    else:
+                        pr[j] = pr[j] + h6 * (kv + b * kw) * ir
+                    if sl:
+                        pl[j] = pl[j] + h6 * (ol1 + 2.0 * ol2 + 2.0 * ol3 + ol4)
+                    else:
+                        pl[j] = pl[j] + h6 * (kv - b * kw) * ir
+                    omw_r[j] = or1 + h6 * (a1r + 2.0 * a2r + 2.0 * a3r + a4r)
+                    omw_l[j] = ol1 + h6 * (a1l + 2.0 * a2l + 2.0 * a3l + a4l)
+                    if traction:  # sim.plant.Plant._leave_modes
+                        rr = fp[i, P_R]
+                        if sr and (rr * omw_r[j] - (vn + b * wn)) * dr_ <= 0.0:
+                            slip_r[j] = False
+                        if sl and (rr * omw_l[j] - (vn - b * wn)) * dl_ <= 0.0:
+                            slip_l[j] = False
                 t_pl += h
             # ---- reference over [t_k, t_k + T) (sim.batch._BatchReference.advance)
             t0 = k * dt
@@ -850,22 +1016,20 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     th1 = rth[0]
                     c1 = math.cos(th1)
                     s1 = math.sin(th1)
-                    scs[0, 0] = c1
-                    scs[0, 1] = s1
-                    scs[1, 0], scs[1, 1] = rotate(c1, s1, 0.5 * rh * w1r, th1 + 0.5 * rh * w1r)
-                    scs[2, 0], scs[2, 1] = rotate(c1, s1, 0.5 * rh * w2r, th1 + 0.5 * rh * w2r)
-                    scs[3, 0], scs[3, 1] = rotate(c1, s1, rh * w2r, th1 + rh * w2r)
-                    for j in range(m):
-                        i = i0 + j
-                        dsa = fp[i, P_DSG]
-                        dca = fp[i, P_DCG]
-                        x1, y1 = qdot(scs[0, 0], scs[0, 1], v1r, w1r, dsa, dca)
-                        x2, y2 = qdot(scs[1, 0], scs[1, 1], v2r, w2r, dsa, dca)
-                        x3, y3 = qdot(scs[2, 0], scs[2, 1], v2r, w2r, dsa, dca)
-                        x4, y4 = qdot(scs[3, 0], scs[3, 1], v4r, w4r, dsa, dca)
-                        rx[j] = rx[j] + rh / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
-                        ry[j] = ry[j] + rh / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
-                        rth[j] = rth[j] + rh / 6.0 * (w1r + 4.0 * w2r + w4r)
+                    c2, s2 = rotate(c1, s1, 0.5 * rh * w1r, th1 + 0.5 * rh * w1r)
+                    c3, s3 = rotate(c1, s1, 0.5 * rh * w2r, th1 + 0.5 * rh * w2r)
+                    c4, s4 = rotate(c1, s1, rh * w2r, th1 + rh * w2r)
+                    rh6 = rh / 6.0
+                    for j in range(m):  # a vector loop over the lanes
+                        dsa = pb[P_DSG, j]
+                        dca = pb[P_DCG, j]
+                        x1, y1 = qdot(c1, s1, v1r, w1r, dsa, dca)
+                        x2, y2 = qdot(c2, s2, v2r, w2r, dsa, dca)
+                        x3, y3 = qdot(c3, s3, v2r, w2r, dsa, dca)
+                        x4, y4 = qdot(c4, s4, v4r, w4r, dsa, dca)
+                        rx[j] = rx[j] + rh6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
+                        ry[j] = ry[j] + rh6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
+                        rth[j] = rth[j] + rh6 * (w1r + 4.0 * w2r + w4r)
                     continue
                 for j in range(m):
                     i = i0 + j
