@@ -79,7 +79,7 @@ def traj_code(kind: str) -> int:
 _KERNEL: Any = None
 COMPILE_S: float | None = None  # seconds the first call of this process took to compile or load
 SETTLE_M = SETTLE_THRESHOLD_M
-LANE_BLOCK = 16  # lanes stepped together, tick by tick: independent dependency chains the CPU overlaps
+LANE_BLOCK = 128  # lanes stepped together, tick by tick: the vector loops' length (16 left them mostly scalar)
 
 
 def _inline(fn: Any) -> Any:
