@@ -84,7 +84,7 @@ LANE_BLOCK = 128  # lanes stepped together, tick by tick: the vector loops' leng
 
 def _inline(fn: Any) -> Any:
     """numba.njit(inline="always") for the kernel's helpers (plain functions without numba)."""
-    return numba.njit(inline="always")(fn) if numba is not None else fn
+    return numba.njit(inline="always", error_model="numpy")(fn) if numba is not None else fn
 
 
 MOD = ENCODER_MODULUS
@@ -401,7 +401,7 @@ def _events_due(j: int, i: int, t: float, th: float, seg: Any, loaded: Any, dyn:
                           dyn[8, j], dyn[10, j], dyn[11, j], dyn[12, j], dyn[9, j])
 
 
-events_due = numba.njit(cache=True, nogil=True)(_events_due) if numba is not None else _events_due
+events_due = numba.njit(cache=True, nogil=True, error_model="numpy")(_events_due) if numba is not None else _events_due
 
 
 def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: Any, out_i: Any, diverged: Any,
@@ -1113,9 +1113,9 @@ def kernel() -> Any:
             raise ImportError("numba is not installed (pip install ddmr-hil[fast])")
         src = _run_lanes
         try:
-            _KERNEL = numba.njit(cache=True, nogil=True)(src)
+            _KERNEL = numba.njit(cache=True, nogil=True, error_model="numpy")(src)
         except RuntimeError:  # no writable cache location at all: compile per process
-            _KERNEL = numba.njit(nogil=True)(src)
+            _KERNEL = numba.njit(nogil=True, error_model="numpy")(src)
     return _KERNEL
 
 
