@@ -530,6 +530,25 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     s3a = np.empty(B)
     c4a = np.empty(B)
     s4a = np.empty(B)
+    # the controller step's per-lane values between its vector and its libm loops
+    enc_ra = np.empty(B, dtype=np.int64)
+    enc_la = np.empty(B, dtype=np.int64)
+    vm_a = np.empty(B)
+    wm_a = np.empty(B)
+    omr_a = np.empty(B)
+    oml_a = np.empty(B)
+    ds_a = np.empty(B)
+    dth_a = np.empty(B)
+    mid_a = np.empty(B)
+    err_a = np.empty(B)
+    e1v_a = np.empty(B)
+    e1w_a = np.empty(B)
+    epv_a = np.empty(B)
+    epw_a = np.empty(B)
+    fe1v = np.empty(B)
+    fe1w = np.empty(B)
+    fv_a = np.empty(B)
+    fw_a = np.empty(B)
     junk_v = np.empty(B)
     junk_w = np.empty(B)
     rlen = ring.shape[2]
@@ -607,27 +626,35 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             n_sat[j] = 0
             div[j] = False
             div_at[j] = math.nan
+        blk_dly = False  # a lane of the block with a feedback delay
+        for j in range(m):
+            if delay[i0 + j] > 0:
+                blk_dly = True
         t_pl = 0.0
         for k in range(n_ticks):
-            # ---- counts, controller step (sim.batch._BatchController.step), metrics
+            # ---- counts, controller step (sim.batch._BatchController.step), metrics: the
+            # lanes' arithmetic in vector loops, libm's calls (cos, sin, hypot, pow) in scalar ones
+            kdt = k * dt
             for j in range(m):
-                i = i0 + j
-                cpr = fp[i, P_CPR]
-                enc_r = counts(pr[j], cpr)
-                enc_l = counts(pl[j], cpr)
-                dly = delay[i]
-                if dly > 0:
-                    dl1 = dly + 1
-                    ring[j, 0, k % dl1] = enc_r
-                    ring[j, 1, k % dl1] = enc_l
-                    slot = max(k - dly, 0) % dl1
-                    enc_r = ring[j, 0, slot]
-                    enc_l = ring[j, 1, slot]
-                v_r, w_r = vel(traj, fp[i, P_TV], fp[i, P_TW], fp[i, P_TAMP], fp[i, P_TPER], tph, tkp, k * dt)
-                rpc = fp[i, P_RPC]
-                cr = fp[i, P_CR]
-                cb = fp[i, P_CB]
-                cd = fp[i, P_DG]
+                cpr = pb[P_CPR, j]
+                enc_ra[j] = counts(pr[j], cpr)
+                enc_la[j] = counts(pl[j], cpr)
+            if blk_dly:
+                for j in range(m):
+                    dly = delay[i0 + j]
+                    if dly > 0:
+                        dl1 = dly + 1
+                        ring[j, 0, k % dl1] = enc_ra[j]
+                        ring[j, 1, k % dl1] = enc_la[j]
+                        slot = max(k - dly, 0) % dl1
+                        enc_ra[j] = ring[j, 0, slot]
+                        enc_la[j] = ring[j, 1, slot]
+            for j in range(m):
+                enc_r = enc_ra[j]
+                enc_l = enc_la[j]
+                rpc = pb[P_RPC, j]
+                cr = pb[P_CR, j]
+                cb = pb[P_CB, j]
                 if k == 0:
                     dc_r = 0
                     dc_l = 0
@@ -643,8 +670,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         omc_r[j] = float(dc_r)
                         omc_l[j] = float(dc_l)
                     elif k >= 2:
-                        pll_a = fp[i, P_PA]
-                        pll_b = fp[i, P_PB]
+                        pll_a = pb[P_PA, j]
+                        pll_b = pb[P_PB, j]
                         q = q_r[j] - dc_r + omc_r[j]
                         e = -q
                         q_r[j] = q + pll_a * e
@@ -658,18 +685,33 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                 else:
                     om_r = dc_r * rpc / dt
                     om_l = dc_l * rpc / dt
-                v_meas = cr * (om_r + om_l) / 2.0
-                w_meas = cr * (om_r - om_l) / (2.0 * cb)
-                mpc = fp[i, P_MPC]
-                ds = mpc * (dc_r + dc_l) / 2.0
+                omr_a[j] = om_r
+                oml_a[j] = om_l
+                vm_a[j] = cr * (om_r + om_l) / 2.0
+                wm_a[j] = cr * (om_r - om_l) / (2.0 * cb)
+                mpc = pb[P_MPC, j]
+                ds_a[j] = mpc * (dc_r + dc_l) / 2.0
                 dth = mpc * (dc_r - dc_l) / (2.0 * cb)
-                mid = tho[j] + dth / 2.0
+                dth_a[j] = dth
+                mid_a[j] = tho[j] + dth / 2.0
+            for j in range(m):  # odometry's and the error's libm calls
+                ds = ds_a[j]
+                mid = mid_a[j]
                 xo[j] = xo[j] + ds * math.cos(mid)
                 yo[j] = yo[j] + ds * math.sin(mid)
-                tho[j] = tho[j] + dth
-                if k % n_inner == 0:
+                tho[j] = tho[j] + dth_a[j]
+                err_a[j] = math.hypot(x[j] - rx[j], y[j] - ry[j])
+            if k % n_inner == 0:  # the kinematic law (outer tick)
+                v_r = 0.0
+                w_r = 0.0
+                if shared:  # one trajectory: its velocity computed once
+                    v_r, w_r = vel(traj, pb[P_TV, 0], pb[P_TW, 0], pb[P_TAMP, 0], pb[P_TPER, 0], tph, tkp, kdt)
+                for j in range(m):
+                    if not shared:
+                        v_r, w_r = vel(traj, pb[P_TV, j], pb[P_TW, j], pb[P_TAMP, j], pb[P_TPER, j], tph, tkp, kdt)
+                    cd = pb[P_DG, j]
                     cth = tho[j]
-                    ph = cth + fp[i, P_CAL]
+                    ph = cth + pb[P_CAL, j]
                     cx = xo[j] + cd * math.cos(ph)
                     cy = yo[j] + cd * math.sin(ph)
                     c = math.cos(cth)
@@ -684,8 +726,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     e_th = wr - math.pi
                     ex = e_x + cd * (1.0 - math.cos(e_th))
                     ey = e_y - cd * math.sin(e_th)
-                    v_new = fp[i, P_K1] * ex + v_r * math.cos(e_th)
-                    w_new = w_r + fp[i, P_K2] * v_r * ey + fp[i, P_K3] * v_r * math.sin(e_th)
+                    v_new = pb[P_K1, j] * ex + v_r * math.cos(e_th)
+                    w_new = w_r + pb[P_K2, j] * v_r * ey + pb[P_K3, j] * v_r * math.sin(e_th)
                     if k == 0:
                         vdot_p[j] = 0.0
                         wdot_p[j] = 0.0
@@ -694,82 +736,110 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         wdot_p[j] = (w_new - w_p[j]) / outer_dt
                     v_p[j] = v_new
                     w_p[j] = w_new
-                if k == 0:
+            if k == 0:
+                for j in range(m):
                     cu_r[j] = 0.0
                     cu_l[j] = 0.0
                     sat_prev[j] = False
-                else:
-                    lim = fp[i, P_LIM]
-                    if not baseline:
-                        b01 = fp[i, P_B01]
-                        b02 = fp[i, P_B02]
-                        if k == 1:  # the ESO starts on the first measurement
-                            x1v[j] = v_meas
-                            x1w[j] = w_meas
-                            x2v[j] = 0.0
-                            x2w[j] = 0.0
-                        else:
-                            beta1 = fp[i, P_BETA1]
-                            beta2 = fp[i, P_BETA2]
-                            e1 = x1v[j] - v_meas
-                            x1v[j] = x1v[j] + dt * (x2v[j] - beta1 * e1 + b01 * (cu_r[j] + cu_l[j]))
-                            x2v[j] = x2v[j] + dt * (-beta2 * fal(e1, fp[i, P_ESIG], fp[i, P_EDEL], fp[i, P_ELIN]))
-                            e1 = x1w[j] - w_meas
-                            x1w[j] = x1w[j] + dt * (x2w[j] - beta1 * e1 + b02 * (cu_r[j] - cu_l[j]))
-                            x2w[j] = x2w[j] + dt * (-beta2 * fal(e1, fp[i, P_ESIG], fp[i, P_EDEL], fp[i, P_ELIN]))
-                        ssig = fp[i, P_SSIG]
-                        sdel = fp[i, P_SDEL]
-                        slin = fp[i, P_SLIN]
-                        ilim = fp[i, P_ILIM]
-                        h1 = fp[i, P_H1]
-                        h2 = fp[i, P_H2]
-                        h3 = fp[i, P_H3]
-                        bl = fp[i, P_BL]
-                        h3bl = fp[i, P_H3BL]
-                        eps_v = v_p[j] - v_meas
-                        f = fal(eps_v, ssig, sdel, slin)
-                        iv = int_v[j]
-                        if not sat_prev[j]:
-                            iv = iv + dt * f
-                        iv = clip(iv, -ilim, ilim)
-                        int_v[j] = iv
-                        sv = eps_v + h1 * iv
-                        u1 = (vdot_p[j] - x2v[j] + h1 * f + h2 * sv + switching(sv, h3, bl, h3bl)) / b01
-                        eps_w = w_p[j] - w_meas
-                        f = fal(eps_w, ssig, sdel, slin)
-                        iw = int_w[j]
-                        if not sat_prev[j]:
-                            iw = iw + dt * f
-                        iw = clip(iw, -ilim, ilim)
-                        int_w[j] = iw
-                        sw = eps_w + h1 * iw
-                        u2 = (wdot_p[j] - x2w[j] + h1 * f + h2 * sw + switching(sw, h3, bl, h3bl)) / b02
-                        ur = (u1 + u2) / 2.0
-                        ul = (u1 - u2) / 2.0
+            elif not baseline:
+                for j in range(m):  # the ESO's first half, the SMC's errors
+                    v_meas = vm_a[j]
+                    w_meas = wm_a[j]
+                    if k == 1:  # the ESO starts on the first measurement
+                        x1v[j] = v_meas
+                        x1w[j] = w_meas
+                        x2v[j] = 0.0
+                        x2w[j] = 0.0
                     else:
-                        e_r = (v_p[j] + cb * w_p[j]) / cr - om_r
-                        e_l = (v_p[j] - cb * w_p[j]) / cr - om_l
-                        if not sat_prev[j]:
-                            int_r[j] = int_r[j] + dt * e_r
-                            int_l[j] = int_l[j] + dt * e_l
-                        ur = fp[i, P_KP] * e_r + fp[i, P_KI] * int_r[j]
-                        ul = fp[i, P_KP] * e_l + fp[i, P_KI] * int_l[j]
+                        beta1 = pb[P_BETA1, j]
+                        e1 = x1v[j] - v_meas
+                        e1v_a[j] = e1
+                        x1v[j] = x1v[j] + dt * (x2v[j] - beta1 * e1 + pb[P_B01, j] * (cu_r[j] + cu_l[j]))
+                        e1 = x1w[j] - w_meas
+                        e1w_a[j] = e1
+                        x1w[j] = x1w[j] + dt * (x2w[j] - beta1 * e1 + pb[P_B02, j] * (cu_r[j] - cu_l[j]))
+                    epv_a[j] = v_p[j] - v_meas
+                    epw_a[j] = w_p[j] - w_meas
+                for j in range(m):  # fal (libm's pow past delta)
+                    if k >= 2:
+                        esig = pb[P_ESIG, j]
+                        edel = pb[P_EDEL, j]
+                        elin = pb[P_ELIN, j]
+                        fe1v[j] = fal(e1v_a[j], esig, edel, elin)
+                        fe1w[j] = fal(e1w_a[j], esig, edel, elin)
+                    ssig = pb[P_SSIG, j]
+                    sdel = pb[P_SDEL, j]
+                    slin = pb[P_SLIN, j]
+                    fv_a[j] = fal(epv_a[j], ssig, sdel, slin)
+                    fw_a[j] = fal(epw_a[j], ssig, sdel, slin)
+                for j in range(m):  # the ESO's second half, the SMC, the saturation
+                    b01 = pb[P_B01, j]
+                    b02 = pb[P_B02, j]
+                    if k >= 2:
+                        beta2 = pb[P_BETA2, j]
+                        x2v[j] = x2v[j] + dt * (-beta2 * fe1v[j])
+                        x2w[j] = x2w[j] + dt * (-beta2 * fe1w[j])
+                    ilim = pb[P_ILIM, j]
+                    h1 = pb[P_H1, j]
+                    h2 = pb[P_H2, j]
+                    h3 = pb[P_H3, j]
+                    bl = pb[P_BL, j]
+                    h3bl = pb[P_H3BL, j]
+                    sp = sat_prev[j]
+                    eps_v = epv_a[j]
+                    f = fv_a[j]
+                    iv = int_v[j]
+                    if not sp:
+                        iv = iv + dt * f
+                    iv = clip(iv, -ilim, ilim)
+                    int_v[j] = iv
+                    sv = eps_v + h1 * iv
+                    u1 = (vdot_p[j] - x2v[j] + h1 * f + h2 * sv + switching(sv, h3, bl, h3bl)) / b01
+                    eps_w = epw_a[j]
+                    f = fw_a[j]
+                    iw = int_w[j]
+                    if not sp:
+                        iw = iw + dt * f
+                    iw = clip(iw, -ilim, ilim)
+                    int_w[j] = iw
+                    sw = eps_w + h1 * iw
+                    u2 = (wdot_p[j] - x2w[j] + h1 * f + h2 * sw + switching(sw, h3, bl, h3bl)) / b02
+                    ur = (u1 + u2) / 2.0
+                    ul = (u1 - u2) / 2.0
+                    lim = pb[P_LIM, j]
                     sat_prev[j] = (ur > lim) | (ur < -lim) | (ul > lim) | (ul < -lim)
                     cu_r[j] = clip(ur, -lim, lim)
                     cu_l[j] = clip(ul, -lim, lim)
+            else:
+                for j in range(m):
+                    cr = pb[P_CR, j]
+                    cb = pb[P_CB, j]
+                    e_r = (v_p[j] + cb * w_p[j]) / cr - omr_a[j]
+                    e_l = (v_p[j] - cb * w_p[j]) / cr - oml_a[j]
+                    if not sat_prev[j]:
+                        int_r[j] = int_r[j] + dt * e_r
+                        int_l[j] = int_l[j] + dt * e_l
+                    ur = pb[P_KP, j] * e_r + pb[P_KI, j] * int_r[j]
+                    ul = pb[P_KP, j] * e_l + pb[P_KI, j] * int_l[j]
+                    lim = pb[P_LIM, j]
+                    sat_prev[j] = (ur > lim) | (ur < -lim) | (ul > lim) | (ul < -lim)
+                    cu_r[j] = clip(ur, -lim, lim)
+                    cu_l[j] = clip(ul, -lim, lim)
+            # ---- divergence, metrics (sim.batch.run_batch)
+            in_win = kdt >= win_start - 1e-12
+            for j in range(m):
                 ujr = cu_r[j]
                 ujl = cu_l[j]
-                # ---- divergence, metrics (sim.batch.run_batch)
                 if not math.isfinite(ujr + ujl + v[j] + w[j]):
                     if not div[j]:
                         div[j] = True
-                        div_at[j] = k * dt
+                        div_at[j] = kdt
                     ujr = 0.0
                     ujl = 0.0
                 u_r[j] = ujr
                 u_l[j] = ujl
-                err = math.hypot(x[j] - rx[j], y[j] - ry[j])
-                if k * dt >= win_start - 1e-12:
+                err = err_a[j]
+                if in_win:
                     sum_sq[j] += err * err
                     me = max_err[j]
                     if me == me and (err != err or err > me):
@@ -788,7 +858,9 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     max_u[j] = au
                 if sat_prev[j]:
                     n_sat[j] += 1
-                if record:
+            if record:
+                for j in range(m):
+                    i = i0 + j
                     rec_f[0, k, i] = x[j]
                     rec_f[1, k, i] = y[j]
                     rec_f[2, k, i] = th[j]
@@ -796,10 +868,10 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     rec_f[4, k, i] = w[j]
                     rec_f[5, k, i] = rx[j]
                     rec_f[6, k, i] = ry[j]
-                    rec_f[7, k, i] = ujr
-                    rec_f[8, k, i] = ujl
-                    rec_i[0, k, i] = enc_r
-                    rec_i[1, k, i] = enc_l
+                    rec_f[7, k, i] = u_r[j]
+                    rec_f[8, k, i] = u_l[j]
+                    rec_i[0, k, i] = enc_ra[j]
+                    rec_i[1, k, i] = enc_la[j]
                     rec_b[k, i] = sat_prev[j]
             # ---- plant over [t_k, t_k + T) (sim.batch._BatchPlant.advance)
             for _ in range(n_sub):
