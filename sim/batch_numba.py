@@ -932,32 +932,26 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                             c2a[j], s2a[j] = rotate(c1a[j], s1a[j], hh * w[j], th[j] + hh * w[j])
                             c3a[j], s3a[j] = rotate(c1a[j], s1a[j], hh * w2a[j], th[j] + hh * w2a[j])
                             c4a[j], s4a[j] = rotate(c1a[j], s1a[j], h * w3a[j], th[j] + h * w3a[j])
-                    for j in range(m):
-                        v1 = v[j]
-                        w1 = w[j]
-                        v2 = v2a[j]
-                        w2 = w2a[j]
-                        v3 = v3a[j]
-                        w3 = w3a[j]
-                        v4 = v4a[j]
-                        w4 = w4a[j]
+                    for j in range(m):  # (a few arrays a loop: past that LLVM does not vectorise it)
                         dsg = pb[P_DSG, j]
                         dcg = pb[P_DCG, j]
-                        x1, y1 = qdot(c1a[j], s1a[j], v1, w1, dsg, dcg)
-                        x2, y2 = qdot(c2a[j], s2a[j], v2, w2, dsg, dcg)
-                        x3, y3 = qdot(c3a[j], s3a[j], v3, w3, dsg, dcg)
-                        x4, y4 = qdot(c4a[j], s4a[j], v4, w4, dsg, dcg)
-                        kv = v1 + 2.0 * v2 + 2.0 * v3 + v4
-                        kw = w1 + 2.0 * w2 + 2.0 * w3 + w4
+                        x1, y1 = qdot(c1a[j], s1a[j], v[j], w[j], dsg, dcg)
+                        x2, y2 = qdot(c2a[j], s2a[j], v2a[j], w2a[j], dsg, dcg)
+                        x3, y3 = qdot(c3a[j], s3a[j], v3a[j], w3a[j], dsg, dcg)
+                        x4, y4 = qdot(c4a[j], s4a[j], v4a[j], w4a[j], dsg, dcg)
                         x[j] = x[j] + h6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
                         y[j] = y[j] + h6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
+                    for j in range(m):
+                        kv = v[j] + 2.0 * v2a[j] + 2.0 * v3a[j] + v4a[j]
+                        kw = w[j] + 2.0 * w2a[j] + 2.0 * w3a[j] + w4a[j]
                         th[j] = th[j] + h6 * kw
                         b = pb[P_B, j]
                         ir = pb[P_IR, j]
                         pr[j] = pr[j] + h6 * (kv + b * kw) * ir
                         pl[j] = pl[j] + h6 * (kv - b * kw) * ir
-                        v[j] = v1 + h6 * (acc1v[j] + 2.0 * acc2v[j] + 2.0 * acc3v[j] + acc4v[j])
-                        w[j] = w1 + h6 * (acc1w[j] + 2.0 * acc2w[j] + 2.0 * acc3w[j] + acc4w[j])
+                    for j in range(m):
+                        v[j] = v[j] + h6 * (acc1v[j] + 2.0 * acc2v[j] + 2.0 * acc3v[j] + acc4v[j])
+                        w[j] = w[j] + h6 * (acc1w[j] + 2.0 * acc2w[j] + 2.0 * acc3w[j] + acc4w[j])
                     t_pl += h
                     continue
                 for j in range(m):  # sim.plant.Plant._advance_limited, operation for operation
