@@ -533,6 +533,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     # the controller step's per-lane values between its vector and its libm loops
     enc_ra = np.empty(B, dtype=np.int64)
     enc_la = np.empty(B, dtype=np.int64)
+    dcr_a = np.empty(B, dtype=np.int64)
+    dcl_a = np.empty(B, dtype=np.int64)
     vm_a = np.empty(B)
     wm_a = np.empty(B)
     omr_a = np.empty(B)
@@ -549,6 +551,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     fe1w = np.empty(B)
     fv_a = np.empty(B)
     fw_a = np.empty(B)
+    u1_a = np.empty(B)
+    u2_a = np.empty(B)
     junk_v = np.empty(B)
     junk_w = np.empty(B)
     rlen = ring.shape[2]
@@ -649,21 +653,21 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         slot = max(k - dly, 0) % dl1
                         enc_ra[j] = ring[j, 0, slot]
                         enc_la[j] = ring[j, 1, slot]
-            for j in range(m):
-                enc_r = enc_ra[j]
+            for j in range(m):  # the count deltas (sim.encoder.count_delta); a few arrays a loop, so
+                enc_r = enc_ra[j]  # that LLVM vectorises each (past ~10 its alias checks give up)
                 enc_l = enc_la[j]
-                rpc = pb[P_RPC, j]
-                cr = pb[P_CR, j]
-                cb = pb[P_CB, j]
                 if k == 0:
-                    dc_r = 0
-                    dc_l = 0
+                    dcr_a[j] = 0
+                    dcl_a[j] = 0
                 else:
-                    dc_r = cdelta(enc_r, prev_r[j])
-                    dc_l = cdelta(enc_l, prev_l[j])
+                    dcr_a[j] = cdelta(enc_r, prev_r[j])
+                    dcl_a[j] = cdelta(enc_l, prev_l[j])
                 prev_r[j] = enc_r
                 prev_l[j] = enc_l
-                if pll:
+            if pll:
+                for j in range(m):
+                    dc_r = dcr_a[j]
+                    dc_l = dcl_a[j]
                     if k == 1:
                         q_r[j] = 0.0
                         q_l[j] = 0.0
@@ -680,16 +684,27 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         e = -q
                         q_l[j] = q + pll_a * e
                         omc_l[j] = omc_l[j] + pll_b * e
-                    om_r = omc_r[j] * rpc / dt
-                    om_l = omc_l[j] * rpc / dt
-                else:
-                    om_r = dc_r * rpc / dt
-                    om_l = dc_l * rpc / dt
-                omr_a[j] = om_r
-                oml_a[j] = om_l
+                for j in range(m):
+                    rpc = pb[P_RPC, j]
+                    omr_a[j] = omc_r[j] * rpc / dt
+                    oml_a[j] = omc_l[j] * rpc / dt
+            else:
+                for j in range(m):
+                    rpc = pb[P_RPC, j]
+                    omr_a[j] = dcr_a[j] * rpc / dt
+                    oml_a[j] = dcl_a[j] * rpc / dt
+            for j in range(m):
+                cr = pb[P_CR, j]
+                cb = pb[P_CB, j]
+                om_r = omr_a[j]
+                om_l = oml_a[j]
                 vm_a[j] = cr * (om_r + om_l) / 2.0
                 wm_a[j] = cr * (om_r - om_l) / (2.0 * cb)
+            for j in range(m):
+                cb = pb[P_CB, j]
                 mpc = pb[P_MPC, j]
+                dc_r = dcr_a[j]
+                dc_l = dcl_a[j]
                 ds_a[j] = mpc * (dc_r + dc_l) / 2.0
                 dth = mpc * (dc_r - dc_l) / (2.0 * cb)
                 dth_a[j] = dth
@@ -772,38 +787,40 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     slin = pb[P_SLIN, j]
                     fv_a[j] = fal(epv_a[j], ssig, sdel, slin)
                     fw_a[j] = fal(epw_a[j], ssig, sdel, slin)
-                for j in range(m):  # the ESO's second half, the SMC, the saturation
-                    b01 = pb[P_B01, j]
-                    b02 = pb[P_B02, j]
-                    if k >= 2:
+                if k >= 2:
+                    for j in range(m):  # the ESO's second half
                         beta2 = pb[P_BETA2, j]
                         x2v[j] = x2v[j] + dt * (-beta2 * fe1v[j])
                         x2w[j] = x2w[j] + dt * (-beta2 * fe1w[j])
+                for j in range(m):  # the SMC, channel v
                     ilim = pb[P_ILIM, j]
                     h1 = pb[P_H1, j]
-                    h2 = pb[P_H2, j]
-                    h3 = pb[P_H3, j]
-                    bl = pb[P_BL, j]
-                    h3bl = pb[P_H3BL, j]
-                    sp = sat_prev[j]
                     eps_v = epv_a[j]
                     f = fv_a[j]
                     iv = int_v[j]
-                    if not sp:
+                    if not sat_prev[j]:
                         iv = iv + dt * f
                     iv = clip(iv, -ilim, ilim)
                     int_v[j] = iv
                     sv = eps_v + h1 * iv
-                    u1 = (vdot_p[j] - x2v[j] + h1 * f + h2 * sv + switching(sv, h3, bl, h3bl)) / b01
+                    sw_v = switching(sv, pb[P_H3, j], pb[P_BL, j], pb[P_H3BL, j])
+                    u1_a[j] = (vdot_p[j] - x2v[j] + h1 * f + pb[P_H2, j] * sv + sw_v) / pb[P_B01, j]
+                for j in range(m):  # channel w
+                    ilim = pb[P_ILIM, j]
+                    h1 = pb[P_H1, j]
                     eps_w = epw_a[j]
                     f = fw_a[j]
                     iw = int_w[j]
-                    if not sp:
+                    if not sat_prev[j]:
                         iw = iw + dt * f
                     iw = clip(iw, -ilim, ilim)
                     int_w[j] = iw
                     sw = eps_w + h1 * iw
-                    u2 = (wdot_p[j] - x2w[j] + h1 * f + h2 * sw + switching(sw, h3, bl, h3bl)) / b02
+                    sw_w = switching(sw, pb[P_H3, j], pb[P_BL, j], pb[P_H3BL, j])
+                    u2_a[j] = (wdot_p[j] - x2w[j] + h1 * f + pb[P_H2, j] * sw + sw_w) / pb[P_B02, j]
+                for j in range(m):  # the wheels' voltages, the saturation
+                    u1 = u1_a[j]
+                    u2 = u2_a[j]
                     ur = (u1 + u2) / 2.0
                     ul = (u1 - u2) / 2.0
                     lim = pb[P_LIM, j]
@@ -827,7 +844,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     cu_l[j] = clip(ul, -lim, lim)
             # ---- divergence, metrics (sim.batch.run_batch)
             in_win = kdt >= win_start - 1e-12
-            for j in range(m):
+            for j in range(m):  # divergence: non-finite voltages or velocities stop the lane
                 ujr = cu_r[j]
                 ujl = cu_l[j]
                 if not math.isfinite(ujr + ujl + v[j] + w[j]):
@@ -838,24 +855,30 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     ujl = 0.0
                 u_r[j] = ujr
                 u_l[j] = ujl
-                err = err_a[j]
-                if in_win:
+            if in_win:
+                for j in range(m):
+                    err = err_a[j]
                     sum_sq[j] += err * err
                     me = max_err[j]
                     if me == me and (err != err or err > me):
                         max_err[j] = err
-                    if k >= 1:
-                        du_r = ujr - u_prev_r[j]
-                        du_l = ujl - u_prev_l[j]
+                if k >= 1:
+                    for j in range(m):
+                        du_r = u_r[j] - u_prev_r[j]
+                        du_l = u_l[j] - u_prev_l[j]
                         sum_du[j] += abs(du_r) + abs(du_l)
                         sum_du2[j] += du_r * du_r + du_l * du_l
+            for j in range(m):
+                ujr = u_r[j]
+                ujl = u_l[j]
                 u_prev_r[j] = ujr
                 u_prev_l[j] = ujl
-                if err >= SETTLE_M:
-                    last_above[j] = k
                 au = max(abs(ujr), abs(ujl))
                 if au > max_u[j]:
                     max_u[j] = au
+            for j in range(m):
+                if err_a[j] >= SETTLE_M:
+                    last_above[j] = k
                 if sat_prev[j]:
                     n_sat[j] += 1
             if record:
