@@ -6,6 +6,19 @@ the per-lane values to `_run_lanes`, which steps blocks of LANE_BLOCK lanes tick
 every operation in the numpy path's order (no fastmath: no reassociation, no fused
 multiply-add). Lanes are independent, so how they are grouped changes no bit.
 
+Speed (docs/PERFORMANCE.md): each phase of a tick (counts, PLL, odometry, the ESO, the SMC,
+the metrics; each RK4 stage of each plant substep) is a loop over the block's lanes, so
+that LLVM vectorises the arithmetic (SIMD lanes compute exactly what scalar code does: the
+same IEEE operations, no contraction). libm's calls (cos, sin, tanh, pow, hypot) cannot be
+vectorised without changing bits, so they run in scalar loops of their own, and the
+branches that avoid them (tanh = +-1 past |x| >= 22, rk4.rotate's small angle) are taken
+per lane: a vector loop counts the lanes that need libm and a scalar loop calls it for
+those only. Keep each vector loop to a few arrays: past ~10 LLVM gives up on the alias
+checks and leaves the loop scalar. The SIMD only ever covers +, -, *, /, compares and
+selects. numba's SVML (icc_rt with an SVML-patched llvmlite) would vectorise the libm loops
+with its own cos and sin, other bits: it is off in the pip wheels this project installs,
+and tests/sim's bit-equality tests would catch it where it is on.
+
 Where the two engines differ: numpy's tanh and power (SIMD implementations) differ from
 libm's by an ulp on some arguments; this engine calls libm, as the scalar simulator
 does. cos, sin, sqrt, hypot, fmod, floor and the arithmetic agree bit for bit.
@@ -409,9 +422,11 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                seg_s: Any) -> None:
     """Lanes lo..hi-1 over all ticks: sim.batch.run_batch's loop, in blocks of LANE_BLOCK
     lanes stepped tick by tick (each lane's arithmetic is the same as alone: lanes only
-    share the loop, so the CPU can overlap one lane's long chain of divisions and libm calls
-    with the next lane's). seg_t: each segment's start (sim.events, less the tolerance),
-    seg_d its per-lane dynamics (DYN), seg_s its push and slope."""
+    share the loops, each phase of a tick one or a few loops over the block's lanes, vector
+    loops for the arithmetic and scalar ones for libm; see the module's docstring). The
+    limited plant (current limit, traction) steps lane by lane. seg_t: each segment's start
+    (sim.events, less the tolerance), seg_d its per-lane dynamics (DYN), seg_s its push and
+    slope."""
     dt = gf[G_DT]
     outer_dt = gf[G_ODT]
     h = gf[G_H]
