@@ -168,6 +168,25 @@ def fal(e: float, sigma: float, delta: float, lin: float) -> float:  # sim.batch
 
 
 @_inline
+def fal_lanes(m: int, e_a: Any, out: Any, pb: Any, c_sig: int, c_del: int, c_lin: int) -> None:
+    """out[j] = fal(e_a[j], ...) for lanes 0..m-1 with the block's parameter rows c_sig,
+    c_del, c_lin: e / lin in a vector loop, then the lanes past delta through pow."""
+    slow = 0
+    for j in range(m):
+        e = e_a[j]
+        delta = pb[c_del, j]
+        out[j] = e / pb[c_lin, j]
+        if not (e >= -delta and e <= delta):
+            slow += 1
+    if slow:
+        for j in range(m):
+            e = e_a[j]
+            delta = pb[c_del, j]
+            if not (e >= -delta and e <= delta):
+                out[j] = fal(e, pb[c_sig, j], delta, pb[c_lin, j])
+
+
+@_inline
 def sign(x: float) -> float:  # np.sign
     if x > 0.0:
         return 1.0
@@ -645,6 +664,10 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             n_sat[j] = 0
             div[j] = False
             div_at[j] = math.nan
+        n_unl = 0  # the block's lanes not loaded yet (a load step to come)
+        for j in range(m):
+            if not loaded[j]:
+                n_unl += 1
         blk_dly = False  # a lane of the block with a feedback delay
         for j in range(m):
             if delay[i0 + j] > 0:
@@ -790,18 +813,11 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         x1w[j] = x1w[j] + dt * (x2w[j] - beta1 * e1 + pb[P_B02, j] * (cu_r[j] - cu_l[j]))
                     epv_a[j] = v_p[j] - v_meas
                     epw_a[j] = w_p[j] - w_meas
-                for j in range(m):  # fal (libm's pow past delta)
-                    if k >= 2:
-                        esig = pb[P_ESIG, j]
-                        edel = pb[P_EDEL, j]
-                        elin = pb[P_ELIN, j]
-                        fe1v[j] = fal(e1v_a[j], esig, edel, elin)
-                        fe1w[j] = fal(e1w_a[j], esig, edel, elin)
-                    ssig = pb[P_SSIG, j]
-                    sdel = pb[P_SDEL, j]
-                    slin = pb[P_SLIN, j]
-                    fv_a[j] = fal(epv_a[j], ssig, sdel, slin)
-                    fw_a[j] = fal(epw_a[j], ssig, sdel, slin)
+                if k >= 2:  # fal: the linear part a vector loop, libm's pow past delta a scalar one
+                    fal_lanes(m, e1v_a, fe1v, pb, P_ESIG, P_EDEL, P_ELIN)
+                    fal_lanes(m, e1w_a, fe1w, pb, P_ESIG, P_EDEL, P_ELIN)
+                fal_lanes(m, epv_a, fv_a, pb, P_SSIG, P_SDEL, P_SLIN)
+                fal_lanes(m, epw_a, fw_a, pb, P_SSIG, P_SDEL, P_SLIN)
                 if k >= 2:
                     for j in range(m):  # the ESO's second half
                         beta2 = pb[P_BETA2, j]
@@ -913,14 +929,17 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     rec_b[k, i] = sat_prev[j]
             # ---- plant over [t_k, t_k + T) (sim.batch._BatchPlant.advance)
             for _ in range(n_sub):
-                for j in range(m):  # each lane's dynamics at the substep's start: its load step, the events
-                    i = i0 + j
-                    if not loaded[j] and t_pl >= fp[i, P_LS] - 1e-9:
-                        loaded[j] = True
-                        for q in range(NDYN):
-                            dyn[q, j] = seg_d[seg[j], i0 + j, q]
-                    if has_ev:
-                        ev_v[j], ev_w[j] = events_due(j, i0 + j, t_pl, th[j], seg, loaded, dyn, seg_t, seg_d, seg_s)
+                if n_unl > 0 or has_ev:  # each lane's dynamics at the substep's start: load step, events
+                    for j in range(m):
+                        i = i0 + j
+                        if not loaded[j] and t_pl >= fp[i, P_LS] - 1e-9:
+                            loaded[j] = True
+                            n_unl -= 1
+                            for q in range(NDYN):
+                                dyn[q, j] = seg_d[seg[j], i0 + j, q]
+                        if has_ev:
+                            ev_v[j], ev_w[j] = events_due(j, i0 + j, t_pl, th[j], seg, loaded, dyn, seg_t, seg_d,
+                                                          seg_s)
                 if not limited:
                     # sim.rk4.plant_substep with accel over the block, each stage a few loops over the lanes
                     # (vector loops; libm's tanh, cos and sin in scalar loops of their own)
@@ -1156,7 +1175,11 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     rx[j] = rx[j] + rh / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
                     ry[j] = ry[j] + rh / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
                     rth[j] = rth[j] + rh / 6.0 * (w1r + 4.0 * w2r + w4r)
+            n_div = 0
             for j in range(m):
+                if div[j]:
+                    n_div += 1
+            for j in range(m if n_div > 0 else 0):
                 if div[j]:  # sim.batch._freeze: a diverged lane rests at zero
                     x[j] = 0.0
                     y[j] = 0.0
