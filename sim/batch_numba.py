@@ -6,6 +6,19 @@ the per-lane values to `_run_lanes`, which steps blocks of LANE_BLOCK lanes tick
 every operation in the numpy path's order (no fastmath: no reassociation, no fused
 multiply-add). Lanes are independent, so how they are grouped changes no bit.
 
+Speed (docs/PERFORMANCE.md): each phase of a tick (counts, PLL, odometry, the ESO, the SMC,
+the metrics; each RK4 stage of each plant substep) is a loop over the block's lanes, so
+that LLVM vectorises the arithmetic (SIMD lanes compute exactly what scalar code does: the
+same IEEE operations, no contraction). libm's calls (cos, sin, tanh, pow, hypot) cannot be
+vectorised without changing bits, so they run in scalar loops of their own, and the
+branches that avoid them (tanh = +-1 past |x| >= 22, rk4.rotate's small angle) are taken
+per lane: a vector loop counts the lanes that need libm and a scalar loop calls it for
+those only. Keep each vector loop to a few arrays: past ~10 LLVM gives up on the alias
+checks and leaves the loop scalar. The SIMD only ever covers +, -, *, /, compares and
+selects. numba's SVML (icc_rt with an SVML-patched llvmlite) would vectorise the libm loops
+with its own cos and sin, other bits: it is off in the pip wheels this project installs,
+and tests/sim's bit-equality tests would catch it where it is on.
+
 Where the two engines differ: numpy's tanh and power (SIMD implementations) differ from
 libm's by an ulp on some arguments; this engine calls libm, as the scalar simulator
 does. cos, sin, sqrt, hypot, fmod, floor and the arithmetic agree bit for bit.
@@ -79,12 +92,12 @@ def traj_code(kind: str) -> int:
 _KERNEL: Any = None
 COMPILE_S: float | None = None  # seconds the first call of this process took to compile or load
 SETTLE_M = SETTLE_THRESHOLD_M
-LANE_BLOCK = 16  # lanes stepped together, tick by tick: independent dependency chains the CPU overlaps
+LANE_BLOCK = 128  # lanes stepped together, tick by tick: the vector loops' length (16 left them mostly scalar)
 
 
 def _inline(fn: Any) -> Any:
     """numba.njit(inline="always") for the kernel's helpers (plain functions without numba)."""
-    return numba.njit(inline="always")(fn) if numba is not None else fn
+    return numba.njit(inline="always", error_model="numpy")(fn) if numba is not None else fn
 
 
 MOD = ENCODER_MODULUS
@@ -152,6 +165,25 @@ def fal(e: float, sigma: float, delta: float, lin: float) -> float:  # sim.batch
     if e < 0.0:
         out = -out
     return out
+
+
+@_inline
+def fal_lanes(m: int, e_a: Any, out: Any, pb: Any, c_sig: int, c_del: int, c_lin: int) -> None:
+    """out[j] = fal(e_a[j], ...) for lanes 0..m-1 with the block's parameter rows c_sig,
+    c_del, c_lin: e / lin in a vector loop, then the lanes past delta through pow."""
+    slow = 0
+    for j in range(m):
+        e = e_a[j]
+        delta = pb[c_del, j]
+        out[j] = e / pb[c_lin, j]
+        if not (e >= -delta and e <= delta):
+            slow += 1
+    if slow:
+        for j in range(m):
+            e = e_a[j]
+            delta = pb[c_del, j]
+            if not (e >= -delta and e <= delta):
+                out[j] = fal(e, pb[c_sig, j], delta, pb[c_lin, j])
 
 
 @_inline
@@ -293,10 +325,94 @@ def accel_wheels(t: float, v: float, w: float, om_r: float, om_l: float, u_r: fl
     return (tq_r + tq_l) * irm, (bm * tq_r + bp * tq_l) * irJ, ar, al
 
 
+ROT_MAX_RAD = rk4.ROT_MAX_RAD
+(RC2, RC4, RC6, RS3, RS5, RS7) = (rk4.C2, rk4.C4, rk4.C6, rk4.S3, rk4.S5, rk4.S7)
+
+
+@_inline
+def rot_small(c: float, s: float, a: float) -> tuple[float, float]:
+    """sim.rk4.rotate's small-angle branch (|a| <= ROT_MAX_RAD), operation for operation."""
+    a2 = a * a
+    ca = 1.0 - a2 * (RC2 - a2 * (RC4 - a2 * RC6))
+    sa = a * (1.0 - a2 * (RS3 - a2 * (RS5 - a2 * RS7)))
+    return c * ca - s * sa, s * ca + c * sa
+
+
+@_inline
+def disturbance(t: float, damp: float, dom: float, dt0: float) -> tuple[bool, float, float]:
+    """accel's disturbance torques at t (the same for every lane: computed once per stage)."""
+    if t >= dt0:
+        tau = dom * (t - dt0)
+        return True, damp * math.sin(tau), damp * math.sin(2.0 * tau)
+    return False, 0.0, 0.0
+
+
+@_inline
+def stage_args(m: int, vs: Any, ws: Any, u_r: Any, u_l: Any, pb: Any, ieps: float, tm_r: Any, tm_l: Any, ta_r: Any,
+               ta_l: Any, tn_r: Any, tn_l: Any) -> int:
+    """accel's first half for lanes 0..m-1 at the stage velocities (vs, ws), one vector loop:
+    the motor torques M1 u - M2 om, friction's tanh arguments om / eps and tanh's value where
+    it is +-1 (|x| >= 22, as `tanh`); returns how many arguments need libm's tanh (tanh_fix)."""
+    slow = 0
+    for j in range(m):
+        b = pb[P_B, j]
+        ir = pb[P_IR, j]
+        M1 = pb[P_M1, j]
+        M2 = pb[P_M2, j]
+        om_r = (vs[j] + b * ws[j]) * ir
+        om_l = (vs[j] - b * ws[j]) * ir
+        tm_r[j] = M1 * u_r[j] - M2 * om_r
+        tm_l[j] = M1 * u_l[j] - M2 * om_l
+        xr = om_r * ieps
+        xl = om_l * ieps
+        ta_r[j] = xr
+        ta_l[j] = xl
+        tn_r[j] = math.copysign(1.0, xr)
+        tn_l[j] = math.copysign(1.0, xl)
+        if not abs(xr) >= 22.0:
+            slow += 1
+        if not abs(xl) >= 22.0:
+            slow += 1
+    return slow
+
+
+@_inline
+def tanh_fix(m: int, ta_r: Any, ta_l: Any, tn_r: Any, tn_l: Any) -> None:
+    """`tanh`'s libm branch for the arguments stage_args left (|x| < 22 or NaN)."""
+    for j in range(m):
+        if not abs(ta_r[j]) >= 22.0:
+            tn_r[j] = math.tanh(ta_r[j])
+        if not abs(ta_l[j]) >= 22.0:
+            tn_l[j] = math.tanh(ta_l[j])
+
+
+@_inline
+def stage_accel(m: int, dyn: Any, tm_r: Any, tm_l: Any, tn_r: Any, tn_l: Any, dist: bool, d_r: float, d_l: float,
+                has_ev: bool, ev_v: Any, ev_w: Any, av: Any, aw: Any, v1: Any, w1: Any, c: float, vn: Any,
+                wn: Any) -> None:
+    """accel's second half (plus the events' accelerations) into (av, aw), and the next
+    stage's velocities v1 + c a, one vector loop over lanes 0..m-1."""
+    for j in range(m):
+        tq_r = tm_r[j] - dyn[0, j] * tn_r[j]
+        tq_l = tm_l[j] - dyn[1, j] * tn_l[j]
+        if dist:
+            tq_r = tq_r - d_r
+            tq_l = tq_l - d_l
+        a_v = (tq_r + tq_l) * dyn[2, j]
+        a_w = (dyn[4, j] * tq_r + dyn[5, j] * tq_l) * dyn[3, j]
+        if has_ev:
+            a_v = a_v + ev_v[j]
+            a_w = a_w + ev_w[j]
+        av[j] = a_v
+        aw[j] = a_w
+        vn[j] = v1[j] + c * a_v
+        wn[j] = w1[j] + c * a_w
+
+
 def _events_due(j: int, i: int, t: float, th: float, seg: Any, loaded: Any, dyn: Any, seg_t: Any, seg_d: Any,
                 seg_s: Any) -> tuple[float, float]:
     """sim.plant.Plant._next_segments and _external for block lane j (lane i) at a substep's
-    start t: the segments whose time has come (their dynamics into dyn[j]), then the push's
+    start t: the segments whose time has come (their dynamics into dyn[:, j]), then the push's
     and the slope's accelerations. A function of its own (not inlined): the kernel's
     substep loop stays as small as without events."""
     n_seg = seg_t.shape[0]
@@ -307,17 +423,17 @@ def _events_due(j: int, i: int, t: float, th: float, seg: Any, loaded: Any, dyn:
         seg[j] = sj
         o = 0 if loaded[j] else NDYN
         for q in range(NDYN):
-            dyn[j, q] = seg_d[sj, i, o + q]
+            dyn[q, j] = seg_d[sj, i, o + q]
     c_e = 1.0
     s_e = 0.0
     if seg_s[sj, 3] != 0.0:
         c_e = math.cos(seg_s[sj, 2] - th)
         s_e = math.sin(seg_s[sj, 2] - th)
     return external_accel(seg_s[sj, 0], seg_s[sj, 1], seg_d[sj, i, D_GS], c_e, s_e,
-                          dyn[j, 8], dyn[j, 10], dyn[j, 11], dyn[j, 12], dyn[j, 9])
+                          dyn[8, j], dyn[10, j], dyn[11, j], dyn[12, j], dyn[9, j])
 
 
-events_due = numba.njit(cache=True, nogil=True)(_events_due) if numba is not None else _events_due
+events_due = numba.njit(cache=True, nogil=True, error_model="numpy")(_events_due) if numba is not None else _events_due
 
 
 def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: Any, out_i: Any, diverged: Any,
@@ -325,9 +441,11 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                seg_s: Any) -> None:
     """Lanes lo..hi-1 over all ticks: sim.batch.run_batch's loop, in blocks of LANE_BLOCK
     lanes stepped tick by tick (each lane's arithmetic is the same as alone: lanes only
-    share the loop, so the CPU can overlap one lane's long chain of divisions and libm calls
-    with the next lane's). seg_t: each segment's start (sim.events, less the tolerance),
-    seg_d its per-lane dynamics (DYN), seg_s its push and slope."""
+    share the loops, each phase of a tick one or a few loops over the block's lanes, vector
+    loops for the arithmetic and scalar ones for libm; see the module's docstring). The
+    limited plant (current limit, traction) steps lane by lane. seg_t: each segment's start
+    (sim.events, less the tolerance), seg_d its per-lane dynamics (DYN), seg_s its push and
+    slope."""
     dt = gf[G_DT]
     outer_dt = gf[G_ODT]
     h = gf[G_H]
@@ -362,7 +480,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     pr = np.empty(B)
     pl = np.empty(B)
     loaded = np.empty(B, dtype=np.bool_)
-    dyn = np.empty((B, NDYN))
+    dyn = np.empty((NDYN, B))  # quantities in rows, lanes contiguous (vector loops)
     seg = np.empty(B, dtype=np.int64)  # each lane's segment (sim.events)
     slip_r = np.empty(B, dtype=np.bool_)  # limits (sim.plant): slipping wheels, their speeds, F's direction
     slip_l = np.empty(B, dtype=np.bool_)
@@ -414,25 +532,84 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
     div_at = np.empty(B)
     u_r = np.empty(B)
     u_l = np.empty(B)
-    scs = np.empty((4, 2))  # shared trajectory: (cos, sin) of the reference's four stage headings
+    pb = np.empty((len(FP), B))  # the block's per-lane parameters, lanes contiguous (vector loops)
+    ev_v = np.zeros(B)  # the push's and the slope's accelerations of the substep (events)
+    ev_w = np.zeros(B)
+    # the vector substep's stage values (plant_stage_*), one row per quantity
+    v2a = np.empty(B)
+    w2a = np.empty(B)
+    v3a = np.empty(B)
+    w3a = np.empty(B)
+    v4a = np.empty(B)
+    w4a = np.empty(B)
+    acc1v = np.empty(B)
+    acc1w = np.empty(B)
+    acc2v = np.empty(B)
+    acc2w = np.empty(B)
+    acc3v = np.empty(B)
+    acc3w = np.empty(B)
+    acc4v = np.empty(B)
+    acc4w = np.empty(B)
+    tm_r = np.empty(B)
+    tm_l = np.empty(B)
+    ta_r = np.empty(B)
+    ta_l = np.empty(B)
+    tn_r = np.empty(B)
+    tn_l = np.empty(B)
+    c1a = np.empty(B)
+    s1a = np.empty(B)
+    c2a = np.empty(B)
+    s2a = np.empty(B)
+    c3a = np.empty(B)
+    s3a = np.empty(B)
+    c4a = np.empty(B)
+    s4a = np.empty(B)
+    # the controller step's per-lane values between its vector and its libm loops
+    enc_ra = np.empty(B, dtype=np.int64)
+    enc_la = np.empty(B, dtype=np.int64)
+    dcr_a = np.empty(B, dtype=np.int64)
+    dcl_a = np.empty(B, dtype=np.int64)
+    vm_a = np.empty(B)
+    wm_a = np.empty(B)
+    omr_a = np.empty(B)
+    oml_a = np.empty(B)
+    ds_a = np.empty(B)
+    dth_a = np.empty(B)
+    mid_a = np.empty(B)
+    err_a = np.empty(B)
+    e1v_a = np.empty(B)
+    e1w_a = np.empty(B)
+    epv_a = np.empty(B)
+    epw_a = np.empty(B)
+    fe1v = np.empty(B)
+    fe1w = np.empty(B)
+    fv_a = np.empty(B)
+    fw_a = np.empty(B)
+    u1_a = np.empty(B)
+    u2_a = np.empty(B)
+    junk_v = np.empty(B)
+    junk_w = np.empty(B)
     rlen = ring.shape[2]
     for i0 in range(lo, hi, B):
         m = min(B, hi - i0)
+        for col in range(len(FP)):
+            for j in range(m):
+                pb[col, j] = fp[i0 + j, col]
         for j in range(m):
-            p = fp[i0 + j]
-            x[j] = p[P_X0]
-            y[j] = p[P_Y0]
-            th[j] = p[P_TH0]
-            v[j] = p[P_V0]
-            w[j] = p[P_W0]
+            i = i0 + j
+            x[j] = fp[i, P_X0]
+            y[j] = fp[i, P_Y0]
+            th[j] = fp[i, P_TH0]
+            v[j] = fp[i, P_V0]
+            w[j] = fp[i, P_W0]
             pr[j] = 0.0
             pl[j] = 0.0
-            ls = p[P_LS]
+            ls = fp[i, P_LS]
             loaded[j] = ls != ls  # NaN: loaded from t = 0
             seg[j] = 0
             o = 0 if loaded[j] else NDYN
             for q in range(NDYN):
-                dyn[j, q] = seg_d[0, i0 + j, o + q]
+                dyn[q, j] = seg_d[0, i0 + j, o + q]
             slip_r[j] = False
             slip_l[j] = False
             omw_r[j] = 0.0
@@ -443,12 +620,12 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             n_ill[j] = 0
             n_slr[j] = 0
             n_sll[j] = 0
-            rx[j] = p[P_RX0]
-            ry[j] = p[P_RY0]
-            rth[j] = p[P_RTH0]
-            xo[j] = p[P_XO0]
-            yo[j] = p[P_YO0]
-            tho[j] = p[P_THO0]
+            rx[j] = fp[i, P_RX0]
+            ry[j] = fp[i, P_RY0]
+            rth[j] = fp[i, P_RTH0]
+            xo[j] = fp[i, P_XO0]
+            yo[j] = fp[i, P_YO0]
+            tho[j] = fp[i, P_THO0]
             v_p[j] = 0.0
             w_p[j] = 0.0
             vdot_p[j] = 0.0
@@ -468,7 +645,7 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             int_w[j] = 0.0
             int_r[j] = 0.0
             int_l[j] = 0.0
-            cpr = p[P_CPR]
+            cpr = fp[i, P_CPR]
             enc_r = counts(0.0, cpr)
             enc_l = counts(0.0, cpr)
             prev_r[j] = enc_r
@@ -487,45 +664,56 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
             n_sat[j] = 0
             div[j] = False
             div_at[j] = math.nan
+        n_unl = 0  # the block's lanes not loaded yet (a load step to come)
+        for j in range(m):
+            if not loaded[j]:
+                n_unl += 1
+        blk_dly = False  # a lane of the block with a feedback delay
+        for j in range(m):
+            if delay[i0 + j] > 0:
+                blk_dly = True
         t_pl = 0.0
         for k in range(n_ticks):
-            # ---- counts, controller step (sim.batch._BatchController.step), metrics
+            # ---- counts, controller step (sim.batch._BatchController.step), metrics: the
+            # lanes' arithmetic in vector loops, libm's calls (cos, sin, hypot, pow) in scalar ones
+            kdt = k * dt
             for j in range(m):
-                i = i0 + j
-                p = fp[i]
-                cpr = p[P_CPR]
-                enc_r = counts(pr[j], cpr)
-                enc_l = counts(pl[j], cpr)
-                dly = delay[i]
-                if dly > 0:
-                    dl1 = dly + 1
-                    ring[j, 0, k % dl1] = enc_r
-                    ring[j, 1, k % dl1] = enc_l
-                    slot = max(k - dly, 0) % dl1
-                    enc_r = ring[j, 0, slot]
-                    enc_l = ring[j, 1, slot]
-                v_r, w_r = vel(traj, p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER], tph, tkp, k * dt)
-                rpc = p[P_RPC]
-                cr = p[P_CR]
-                cb = p[P_CB]
-                cd = p[P_DG]
+                cpr = pb[P_CPR, j]
+                enc_ra[j] = counts(pr[j], cpr)
+                enc_la[j] = counts(pl[j], cpr)
+            if blk_dly:
+                for j in range(m):
+                    dly = delay[i0 + j]
+                    if dly > 0:
+                        dl1 = dly + 1
+                        ring[j, 0, k % dl1] = enc_ra[j]
+                        ring[j, 1, k % dl1] = enc_la[j]
+                        slot = max(k - dly, 0) % dl1
+                        enc_ra[j] = ring[j, 0, slot]
+                        enc_la[j] = ring[j, 1, slot]
+            for j in range(m):  # the count deltas (sim.encoder.count_delta); a few arrays a loop, so
+                enc_r = enc_ra[j]  # that LLVM vectorises each (past ~10 its alias checks give up)
+                enc_l = enc_la[j]
                 if k == 0:
-                    dc_r = 0
-                    dc_l = 0
+                    dcr_a[j] = 0
+                    dcl_a[j] = 0
                 else:
-                    dc_r = cdelta(enc_r, prev_r[j])
-                    dc_l = cdelta(enc_l, prev_l[j])
+                    dcr_a[j] = cdelta(enc_r, prev_r[j])
+                    dcl_a[j] = cdelta(enc_l, prev_l[j])
                 prev_r[j] = enc_r
                 prev_l[j] = enc_l
-                if pll:
+            if pll:
+                for j in range(m):
+                    dc_r = dcr_a[j]
+                    dc_l = dcl_a[j]
                     if k == 1:
                         q_r[j] = 0.0
                         q_l[j] = 0.0
                         omc_r[j] = float(dc_r)
                         omc_l[j] = float(dc_l)
                     elif k >= 2:
-                        pll_a = p[P_PA]
-                        pll_b = p[P_PB]
+                        pll_a = pb[P_PA, j]
+                        pll_b = pb[P_PB, j]
                         q = q_r[j] - dc_r + omc_r[j]
                         e = -q
                         q_r[j] = q + pll_a * e
@@ -534,23 +722,49 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         e = -q
                         q_l[j] = q + pll_a * e
                         omc_l[j] = omc_l[j] + pll_b * e
-                    om_r = omc_r[j] * rpc / dt
-                    om_l = omc_l[j] * rpc / dt
-                else:
-                    om_r = dc_r * rpc / dt
-                    om_l = dc_l * rpc / dt
-                v_meas = cr * (om_r + om_l) / 2.0
-                w_meas = cr * (om_r - om_l) / (2.0 * cb)
-                mpc = p[P_MPC]
-                ds = mpc * (dc_r + dc_l) / 2.0
+                for j in range(m):
+                    rpc = pb[P_RPC, j]
+                    omr_a[j] = omc_r[j] * rpc / dt
+                    oml_a[j] = omc_l[j] * rpc / dt
+            else:
+                for j in range(m):
+                    rpc = pb[P_RPC, j]
+                    omr_a[j] = dcr_a[j] * rpc / dt
+                    oml_a[j] = dcl_a[j] * rpc / dt
+            for j in range(m):
+                cr = pb[P_CR, j]
+                cb = pb[P_CB, j]
+                om_r = omr_a[j]
+                om_l = oml_a[j]
+                vm_a[j] = cr * (om_r + om_l) / 2.0
+                wm_a[j] = cr * (om_r - om_l) / (2.0 * cb)
+            for j in range(m):
+                cb = pb[P_CB, j]
+                mpc = pb[P_MPC, j]
+                dc_r = dcr_a[j]
+                dc_l = dcl_a[j]
+                ds_a[j] = mpc * (dc_r + dc_l) / 2.0
                 dth = mpc * (dc_r - dc_l) / (2.0 * cb)
-                mid = tho[j] + dth / 2.0
+                dth_a[j] = dth
+                mid_a[j] = tho[j] + dth / 2.0
+            for j in range(m):  # odometry's and the error's libm calls
+                ds = ds_a[j]
+                mid = mid_a[j]
                 xo[j] = xo[j] + ds * math.cos(mid)
                 yo[j] = yo[j] + ds * math.sin(mid)
-                tho[j] = tho[j] + dth
-                if k % n_inner == 0:
+                tho[j] = tho[j] + dth_a[j]
+                err_a[j] = math.hypot(x[j] - rx[j], y[j] - ry[j])
+            if k % n_inner == 0:  # the kinematic law (outer tick)
+                v_r = 0.0
+                w_r = 0.0
+                if shared:  # one trajectory: its velocity computed once
+                    v_r, w_r = vel(traj, pb[P_TV, 0], pb[P_TW, 0], pb[P_TAMP, 0], pb[P_TPER, 0], tph, tkp, kdt)
+                for j in range(m):
+                    if not shared:
+                        v_r, w_r = vel(traj, pb[P_TV, j], pb[P_TW, j], pb[P_TAMP, j], pb[P_TPER, j], tph, tkp, kdt)
+                    cd = pb[P_DG, j]
                     cth = tho[j]
-                    ph = cth + p[P_CAL]
+                    ph = cth + pb[P_CAL, j]
                     cx = xo[j] + cd * math.cos(ph)
                     cy = yo[j] + cd * math.sin(ph)
                     c = math.cos(cth)
@@ -565,8 +779,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     e_th = wr - math.pi
                     ex = e_x + cd * (1.0 - math.cos(e_th))
                     ey = e_y - cd * math.sin(e_th)
-                    v_new = p[P_K1] * ex + v_r * math.cos(e_th)
-                    w_new = w_r + p[P_K2] * v_r * ey + p[P_K3] * v_r * math.sin(e_th)
+                    v_new = pb[P_K1, j] * ex + v_r * math.cos(e_th)
+                    w_new = w_r + pb[P_K2, j] * v_r * ey + pb[P_K3, j] * v_r * math.sin(e_th)
                     if k == 0:
                         vdot_p[j] = 0.0
                         wdot_p[j] = 0.0
@@ -575,101 +789,132 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         wdot_p[j] = (w_new - w_p[j]) / outer_dt
                     v_p[j] = v_new
                     w_p[j] = w_new
-                if k == 0:
+            if k == 0:
+                for j in range(m):
                     cu_r[j] = 0.0
                     cu_l[j] = 0.0
                     sat_prev[j] = False
-                else:
-                    lim = p[P_LIM]
-                    if not baseline:
-                        b01 = p[P_B01]
-                        b02 = p[P_B02]
-                        if k == 1:  # the ESO starts on the first measurement
-                            x1v[j] = v_meas
-                            x1w[j] = w_meas
-                            x2v[j] = 0.0
-                            x2w[j] = 0.0
-                        else:
-                            beta1 = p[P_BETA1]
-                            beta2 = p[P_BETA2]
-                            e1 = x1v[j] - v_meas
-                            x1v[j] = x1v[j] + dt * (x2v[j] - beta1 * e1 + b01 * (cu_r[j] + cu_l[j]))
-                            x2v[j] = x2v[j] + dt * (-beta2 * fal(e1, p[P_ESIG], p[P_EDEL], p[P_ELIN]))
-                            e1 = x1w[j] - w_meas
-                            x1w[j] = x1w[j] + dt * (x2w[j] - beta1 * e1 + b02 * (cu_r[j] - cu_l[j]))
-                            x2w[j] = x2w[j] + dt * (-beta2 * fal(e1, p[P_ESIG], p[P_EDEL], p[P_ELIN]))
-                        ssig = p[P_SSIG]
-                        sdel = p[P_SDEL]
-                        slin = p[P_SLIN]
-                        ilim = p[P_ILIM]
-                        h1 = p[P_H1]
-                        h2 = p[P_H2]
-                        h3 = p[P_H3]
-                        bl = p[P_BL]
-                        h3bl = p[P_H3BL]
-                        eps_v = v_p[j] - v_meas
-                        f = fal(eps_v, ssig, sdel, slin)
-                        iv = int_v[j]
-                        if not sat_prev[j]:
-                            iv = iv + dt * f
-                        iv = clip(iv, -ilim, ilim)
-                        int_v[j] = iv
-                        sv = eps_v + h1 * iv
-                        u1 = (vdot_p[j] - x2v[j] + h1 * f + h2 * sv + switching(sv, h3, bl, h3bl)) / b01
-                        eps_w = w_p[j] - w_meas
-                        f = fal(eps_w, ssig, sdel, slin)
-                        iw = int_w[j]
-                        if not sat_prev[j]:
-                            iw = iw + dt * f
-                        iw = clip(iw, -ilim, ilim)
-                        int_w[j] = iw
-                        sw = eps_w + h1 * iw
-                        u2 = (wdot_p[j] - x2w[j] + h1 * f + h2 * sw + switching(sw, h3, bl, h3bl)) / b02
-                        ur = (u1 + u2) / 2.0
-                        ul = (u1 - u2) / 2.0
+            elif not baseline:
+                for j in range(m):  # the ESO's first half, the SMC's errors
+                    v_meas = vm_a[j]
+                    w_meas = wm_a[j]
+                    if k == 1:  # the ESO starts on the first measurement
+                        x1v[j] = v_meas
+                        x1w[j] = w_meas
+                        x2v[j] = 0.0
+                        x2w[j] = 0.0
                     else:
-                        e_r = (v_p[j] + cb * w_p[j]) / cr - om_r
-                        e_l = (v_p[j] - cb * w_p[j]) / cr - om_l
-                        if not sat_prev[j]:
-                            int_r[j] = int_r[j] + dt * e_r
-                            int_l[j] = int_l[j] + dt * e_l
-                        ur = p[P_KP] * e_r + p[P_KI] * int_r[j]
-                        ul = p[P_KP] * e_l + p[P_KI] * int_l[j]
+                        beta1 = pb[P_BETA1, j]
+                        e1 = x1v[j] - v_meas
+                        e1v_a[j] = e1
+                        x1v[j] = x1v[j] + dt * (x2v[j] - beta1 * e1 + pb[P_B01, j] * (cu_r[j] + cu_l[j]))
+                        e1 = x1w[j] - w_meas
+                        e1w_a[j] = e1
+                        x1w[j] = x1w[j] + dt * (x2w[j] - beta1 * e1 + pb[P_B02, j] * (cu_r[j] - cu_l[j]))
+                    epv_a[j] = v_p[j] - v_meas
+                    epw_a[j] = w_p[j] - w_meas
+                if k >= 2:  # fal: the linear part a vector loop, libm's pow past delta a scalar one
+                    fal_lanes(m, e1v_a, fe1v, pb, P_ESIG, P_EDEL, P_ELIN)
+                    fal_lanes(m, e1w_a, fe1w, pb, P_ESIG, P_EDEL, P_ELIN)
+                fal_lanes(m, epv_a, fv_a, pb, P_SSIG, P_SDEL, P_SLIN)
+                fal_lanes(m, epw_a, fw_a, pb, P_SSIG, P_SDEL, P_SLIN)
+                if k >= 2:
+                    for j in range(m):  # the ESO's second half
+                        beta2 = pb[P_BETA2, j]
+                        x2v[j] = x2v[j] + dt * (-beta2 * fe1v[j])
+                        x2w[j] = x2w[j] + dt * (-beta2 * fe1w[j])
+                for j in range(m):  # the SMC, channel v
+                    ilim = pb[P_ILIM, j]
+                    h1 = pb[P_H1, j]
+                    eps_v = epv_a[j]
+                    f = fv_a[j]
+                    iv = int_v[j]
+                    if not sat_prev[j]:
+                        iv = iv + dt * f
+                    iv = clip(iv, -ilim, ilim)
+                    int_v[j] = iv
+                    sv = eps_v + h1 * iv
+                    sw_v = switching(sv, pb[P_H3, j], pb[P_BL, j], pb[P_H3BL, j])
+                    u1_a[j] = (vdot_p[j] - x2v[j] + h1 * f + pb[P_H2, j] * sv + sw_v) / pb[P_B01, j]
+                for j in range(m):  # channel w
+                    ilim = pb[P_ILIM, j]
+                    h1 = pb[P_H1, j]
+                    eps_w = epw_a[j]
+                    f = fw_a[j]
+                    iw = int_w[j]
+                    if not sat_prev[j]:
+                        iw = iw + dt * f
+                    iw = clip(iw, -ilim, ilim)
+                    int_w[j] = iw
+                    sw = eps_w + h1 * iw
+                    sw_w = switching(sw, pb[P_H3, j], pb[P_BL, j], pb[P_H3BL, j])
+                    u2_a[j] = (wdot_p[j] - x2w[j] + h1 * f + pb[P_H2, j] * sw + sw_w) / pb[P_B02, j]
+                for j in range(m):  # the wheels' voltages, the saturation
+                    u1 = u1_a[j]
+                    u2 = u2_a[j]
+                    ur = (u1 + u2) / 2.0
+                    ul = (u1 - u2) / 2.0
+                    lim = pb[P_LIM, j]
                     sat_prev[j] = (ur > lim) | (ur < -lim) | (ul > lim) | (ul < -lim)
                     cu_r[j] = clip(ur, -lim, lim)
                     cu_l[j] = clip(ul, -lim, lim)
+            else:
+                for j in range(m):
+                    cr = pb[P_CR, j]
+                    cb = pb[P_CB, j]
+                    e_r = (v_p[j] + cb * w_p[j]) / cr - omr_a[j]
+                    e_l = (v_p[j] - cb * w_p[j]) / cr - oml_a[j]
+                    if not sat_prev[j]:
+                        int_r[j] = int_r[j] + dt * e_r
+                        int_l[j] = int_l[j] + dt * e_l
+                    ur = pb[P_KP, j] * e_r + pb[P_KI, j] * int_r[j]
+                    ul = pb[P_KP, j] * e_l + pb[P_KI, j] * int_l[j]
+                    lim = pb[P_LIM, j]
+                    sat_prev[j] = (ur > lim) | (ur < -lim) | (ul > lim) | (ul < -lim)
+                    cu_r[j] = clip(ur, -lim, lim)
+                    cu_l[j] = clip(ul, -lim, lim)
+            # ---- divergence, metrics (sim.batch.run_batch)
+            in_win = kdt >= win_start - 1e-12
+            for j in range(m):  # divergence: non-finite voltages or velocities stop the lane
                 ujr = cu_r[j]
                 ujl = cu_l[j]
-                # ---- divergence, metrics (sim.batch.run_batch)
                 if not math.isfinite(ujr + ujl + v[j] + w[j]):
                     if not div[j]:
                         div[j] = True
-                        div_at[j] = k * dt
+                        div_at[j] = kdt
                     ujr = 0.0
                     ujl = 0.0
                 u_r[j] = ujr
                 u_l[j] = ujl
-                err = math.hypot(x[j] - rx[j], y[j] - ry[j])
-                if k * dt >= win_start - 1e-12:
+            if in_win:
+                for j in range(m):
+                    err = err_a[j]
                     sum_sq[j] += err * err
                     me = max_err[j]
                     if me == me and (err != err or err > me):
                         max_err[j] = err
-                    if k >= 1:
-                        du_r = ujr - u_prev_r[j]
-                        du_l = ujl - u_prev_l[j]
+                if k >= 1:
+                    for j in range(m):
+                        du_r = u_r[j] - u_prev_r[j]
+                        du_l = u_l[j] - u_prev_l[j]
                         sum_du[j] += abs(du_r) + abs(du_l)
                         sum_du2[j] += du_r * du_r + du_l * du_l
+            for j in range(m):
+                ujr = u_r[j]
+                ujl = u_l[j]
                 u_prev_r[j] = ujr
                 u_prev_l[j] = ujl
-                if err >= SETTLE_M:
-                    last_above[j] = k
                 au = max(abs(ujr), abs(ujl))
                 if au > max_u[j]:
                     max_u[j] = au
+            for j in range(m):
+                if err_a[j] >= SETTLE_M:
+                    last_above[j] = k
                 if sat_prev[j]:
                     n_sat[j] += 1
-                if record:
+            if record:
+                for j in range(m):
+                    i = i0 + j
                     rec_f[0, k, i] = x[j]
                     rec_f[1, k, i] = y[j]
                     rec_f[2, k, i] = th[j]
@@ -677,202 +922,243 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     rec_f[4, k, i] = w[j]
                     rec_f[5, k, i] = rx[j]
                     rec_f[6, k, i] = ry[j]
-                    rec_f[7, k, i] = ujr
-                    rec_f[8, k, i] = ujl
-                    rec_i[0, k, i] = enc_r
-                    rec_i[1, k, i] = enc_l
+                    rec_f[7, k, i] = u_r[j]
+                    rec_f[8, k, i] = u_l[j]
+                    rec_i[0, k, i] = enc_ra[j]
+                    rec_i[1, k, i] = enc_la[j]
                     rec_b[k, i] = sat_prev[j]
             # ---- plant over [t_k, t_k + T) (sim.batch._BatchPlant.advance)
             for _ in range(n_sub):
-                for j in range(m):
-                    p = fp[i0 + j]
-                    if not loaded[j] and t_pl >= p[P_LS] - 1e-9:
-                        loaded[j] = True
-                        for q in range(NDYN):
-                            dyn[j, q] = seg_d[seg[j], i0 + j, q]
-                    av = 0.0
-                    aw = 0.0
-                    if has_ev:
-                        av, aw = events_due(j, i0 + j, t_pl, th[j], seg, loaded, dyn, seg_t, seg_d, seg_s)
-                    ir = p[P_IR]
-                    b = p[P_B]
-                    M1 = p[P_M1]
-                    M2 = p[P_M2]
-                    dsg = p[P_DSG]
-                    dcg = p[P_DCG]
-                    rf_r = dyn[j, 0]
-                    rf_l = dyn[j, 1]
-                    irm = dyn[j, 2]
-                    irJ = dyn[j, 3]
-                    bm = dyn[j, 4]
-                    bp = dyn[j, 5]
+                if n_unl > 0 or has_ev:  # each lane's dynamics at the substep's start: load step, events
+                    for j in range(m):
+                        i = i0 + j
+                        if not loaded[j] and t_pl >= fp[i, P_LS] - 1e-9:
+                            loaded[j] = True
+                            n_unl -= 1
+                            for q in range(NDYN):
+                                dyn[q, j] = seg_d[seg[j], i0 + j, q]
+                        if has_ev:
+                            ev_v[j], ev_w[j] = events_due(j, i0 + j, t_pl, th[j], seg, loaded, dyn, seg_t, seg_d,
+                                                          seg_s)
+                if not limited:
+                    # sim.rk4.plant_substep with accel over the block, each stage a few loops over the lanes
+                    # (vector loops; libm's tanh, cos and sin in scalar loops of their own)
+                    t2 = t_pl + 0.5 * h
+                    t4 = t_pl + h
+                    if stage_args(m, v, w, u_r, u_l, pb, ieps, tm_r, tm_l, ta_r, ta_l, tn_r, tn_l):
+                        tanh_fix(m, ta_r, ta_l, tn_r, tn_l)
+                    dist, d_r, d_l = disturbance(t_pl, damp, dom, dt0)
+                    stage_accel(m, dyn, tm_r, tm_l, tn_r, tn_l, dist, d_r, d_l, has_ev, ev_v, ev_w, acc1v, acc1w,
+                                v, w, hh, v2a, w2a)
+                    if stage_args(m, v2a, w2a, u_r, u_l, pb, ieps, tm_r, tm_l, ta_r, ta_l, tn_r, tn_l):
+                        tanh_fix(m, ta_r, ta_l, tn_r, tn_l)
+                    dist, d_r, d_l = disturbance(t2, damp, dom, dt0)
+                    stage_accel(m, dyn, tm_r, tm_l, tn_r, tn_l, dist, d_r, d_l, has_ev, ev_v, ev_w, acc2v, acc2w,
+                                v, w, hh, v3a, w3a)
+                    if stage_args(m, v3a, w3a, u_r, u_l, pb, ieps, tm_r, tm_l, ta_r, ta_l, tn_r, tn_l):
+                        tanh_fix(m, ta_r, ta_l, tn_r, tn_l)
+                    stage_accel(m, dyn, tm_r, tm_l, tn_r, tn_l, dist, d_r, d_l, has_ev, ev_v, ev_w, acc3v, acc3w,
+                                v, w, h, v4a, w4a)
+                    if stage_args(m, v4a, w4a, u_r, u_l, pb, ieps, tm_r, tm_l, ta_r, ta_l, tn_r, tn_l):
+                        tanh_fix(m, ta_r, ta_l, tn_r, tn_l)
+                    dist, d_r, d_l = disturbance(t4, damp, dom, dt0)
+                    stage_accel(m, dyn, tm_r, tm_l, tn_r, tn_l, dist, d_r, d_l, has_ev, ev_v, ev_w, acc4v, acc4w,
+                                v, w, h, junk_v, junk_w)
+                    # the pose (sim.rk4._pose_stages, operation for operation): the stage headings' (cos, sin)
+                    for j in range(m):
+                        c1a[j] = math.cos(th[j])
+                        s1a[j] = math.sin(th[j])
+                    nrot = 0
+                    for j in range(m):
+                        c = c1a[j]
+                        s = s1a[j]
+                        a = hh * w[j]
+                        c2a[j], s2a[j] = rot_small(c, s, a)
+                        if not abs(a) <= ROT_MAX_RAD:
+                            nrot += 1
+                        a = hh * w2a[j]
+                        c3a[j], s3a[j] = rot_small(c, s, a)
+                        if not abs(a) <= ROT_MAX_RAD:
+                            nrot += 1
+                        a = h * w3a[j]
+                        c4a[j], s4a[j] = rot_small(c, s, a)
+                        if not abs(a) <= ROT_MAX_RAD:
+                            nrot += 1
+                    if nrot:  # rk4.rotate's libm branch
+                        for j in range(m):
+                            c2a[j], s2a[j] = rotate(c1a[j], s1a[j], hh * w[j], th[j] + hh * w[j])
+                            c3a[j], s3a[j] = rotate(c1a[j], s1a[j], hh * w2a[j], th[j] + hh * w2a[j])
+                            c4a[j], s4a[j] = rotate(c1a[j], s1a[j], h * w3a[j], th[j] + h * w3a[j])
+                    for j in range(m):  # (a few arrays a loop: past that LLVM does not vectorise it)
+                        dsg = pb[P_DSG, j]
+                        dcg = pb[P_DCG, j]
+                        x1, y1 = qdot(c1a[j], s1a[j], v[j], w[j], dsg, dcg)
+                        x2, y2 = qdot(c2a[j], s2a[j], v2a[j], w2a[j], dsg, dcg)
+                        x3, y3 = qdot(c3a[j], s3a[j], v3a[j], w3a[j], dsg, dcg)
+                        x4, y4 = qdot(c4a[j], s4a[j], v4a[j], w4a[j], dsg, dcg)
+                        x[j] = x[j] + h6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
+                        y[j] = y[j] + h6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
+                    for j in range(m):
+                        kv = v[j] + 2.0 * v2a[j] + 2.0 * v3a[j] + v4a[j]
+                        kw = w[j] + 2.0 * w2a[j] + 2.0 * w3a[j] + w4a[j]
+                        th[j] = th[j] + h6 * kw
+                        b = pb[P_B, j]
+                        ir = pb[P_IR, j]
+                        pr[j] = pr[j] + h6 * (kv + b * kw) * ir
+                        pl[j] = pl[j] + h6 * (kv - b * kw) * ir
+                    for j in range(m):
+                        v[j] = v[j] + h6 * (acc1v[j] + 2.0 * acc2v[j] + 2.0 * acc3v[j] + acc4v[j])
+                        w[j] = w[j] + h6 * (acc1w[j] + 2.0 * acc2w[j] + 2.0 * acc3w[j] + acc4w[j])
+                    t_pl += h
+                    continue
+                for j in range(m):  # sim.plant.Plant._advance_limited, operation for operation
+                    i = i0 + j
+                    av = ev_v[j]
+                    aw = ev_w[j]
+                    ir = fp[i, P_IR]
+                    b = fp[i, P_B]
+                    M1 = fp[i, P_M1]
+                    M2 = fp[i, P_M2]
+                    dsg = fp[i, P_DSG]
+                    dcg = fp[i, P_DCG]
+                    rf_r = dyn[0, j]
+                    rf_l = dyn[1, j]
+                    irm = dyn[2, j]
+                    irJ = dyn[3, j]
+                    bm = dyn[4, j]
+                    bp = dyn[5, j]
                     ur = u_r[j]
                     ul = u_l[j]
                     v1 = v[j]
                     w1 = w[j]
                     th1 = th[j]
-                    if limited:  # sim.plant.Plant._advance_limited, operation for operation
-                        tqmax = p[P_TQMAX]
-                        iiw = p[P_IIW]
-                        rmr = dyn[j, 6]
-                        rml = dyn[j, 7]
-                        roll_r = (v1 + b * w1) * ir
-                        roll_l = (v1 - b * w1) * ir
-                        o_r = omw_r[j] if slip_r[j] else roll_r
-                        o_l = omw_l[j] if slip_l[j] else roll_l
-                        if traction:
-                            tq_r, tq_l = torques(t_pl, o_r, o_l, ur, ul, M1, M2, tqmax, rf_r, rf_l, ieps, damp, dom,
-                                                 dt0)
-                            if not slip_r[j] and abs(tq_r) > rmr:
-                                slip_r[j] = True
-                                omw_r[j] = roll_r
-                                sdir_r[j] = math.copysign(1.0, tq_r)
-                            if not slip_l[j] and abs(tq_l) > rml:
-                                slip_l[j] = True
-                                omw_l[j] = roll_l
-                                sdir_l[j] = math.copysign(1.0, tq_l)
-                            if slip_r[j]:
-                                n_slr[j] += 1
-                            if slip_l[j]:
-                                n_sll[j] += 1
-                        if has_ilim:
-                            if abs(M1 * ur - M2 * o_r) > tqmax:
-                                n_ilr[j] += 1
-                            if abs(M1 * ul - M2 * o_l) > tqmax:
-                                n_ill[j] += 1
-                        sr = slip_r[j]
-                        sl = slip_l[j]
-                        dr_ = sdir_r[j]
-                        dl_ = sdir_l[j]
-                        or1 = omw_r[j]
-                        ol1 = omw_l[j]
-                        a1v, a1w, a1r, a1l = accel_wheels(t_pl, v1, w1, or1, ol1, ur, ul, sr, sl, dr_, dl_, ir, b, M1, M2,
-                                                          tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml, iiw, ieps,
-                                                          damp, dom, dt0)
-                        if has_ev:
-                            a1v = a1v + av
-                            a1w = a1w + aw
-                        v2 = v1 + hh * a1v
-                        w2 = w1 + hh * a1w
-                        or2 = or1 + hh * a1r
-                        ol2 = ol1 + hh * a1l
-                        a2v, a2w, a2r, a2l = accel_wheels(t_pl + 0.5 * h, v2, w2, or2, ol2, ur, ul, sr, sl, dr_, dl_, ir,
-                                                          b, M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml,
-                                                          iiw, ieps, damp, dom, dt0)
-                        if has_ev:
-                            a2v = a2v + av
-                            a2w = a2w + aw
-                        v3 = v1 + hh * a2v
-                        w3 = w1 + hh * a2w
-                        or3 = or1 + hh * a2r
-                        ol3 = ol1 + hh * a2l
-                        a3v, a3w, a3r, a3l = accel_wheels(t_pl + 0.5 * h, v3, w3, or3, ol3, ur, ul, sr, sl, dr_, dl_, ir,
-                                                          b, M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml,
-                                                          iiw, ieps, damp, dom, dt0)
-                        if has_ev:
-                            a3v = a3v + av
-                            a3w = a3w + aw
-                        v4 = v1 + h * a3v
-                        w4 = w1 + h * a3w
-                        or4 = or1 + h * a3r
-                        ol4 = ol1 + h * a3l
-                        a4v, a4w, a4r, a4l = accel_wheels(t_pl + h, v4, w4, or4, ol4, ur, ul, sr, sl, dr_, dl_, ir, b,
-                                                          M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml, iiw,
-                                                          ieps, damp, dom, dt0)
-                        if has_ev:
-                            a4v = a4v + av
-                            a4w = a4w + aw
-                        # sim.rk4.plant_substep_wheels's pose and wheels
-                        x[j], y[j], th[j], kv, kw = pose_stages(x[j], y[j], th1, v1, w1, v2, w2, v3, w3, v4, w4, h,
-                                                                dsg, dcg)
-                        vn = v1 + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
-                        wn = w1 + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
-                        v[j] = vn
-                        w[j] = wn
-                        if sr:
-                            pr[j] = pr[j] + h6 * (or1 + 2.0 * or2 + 2.0 * or3 + or4)
-                        else:
-                            pr[j] = pr[j] + h6 * (kv + b * kw) * ir
-                        if sl:
-                            pl[j] = pl[j] + h6 * (ol1 + 2.0 * ol2 + 2.0 * ol3 + ol4)
-                        else:
-                            pl[j] = pl[j] + h6 * (kv - b * kw) * ir
-                        omw_r[j] = or1 + h6 * (a1r + 2.0 * a2r + 2.0 * a3r + a4r)
-                        omw_l[j] = ol1 + h6 * (a1l + 2.0 * a2l + 2.0 * a3l + a4l)
-                        if traction:  # sim.plant.Plant._leave_modes
-                            rr = p[P_R]
-                            if sr and (rr * omw_r[j] - (vn + b * wn)) * dr_ <= 0.0:
-                                slip_r[j] = False
-                            if sl and (rr * omw_l[j] - (vn - b * wn)) * dl_ <= 0.0:
-                                slip_l[j] = False
-                        continue
-                    a1v, a1w = accel(t_pl, v1, w1, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp, ieps, damp, dom, dt0)
+                    tqmax = fp[i, P_TQMAX]
+                    iiw = fp[i, P_IIW]
+                    rmr = dyn[6, j]
+                    rml = dyn[7, j]
+                    roll_r = (v1 + b * w1) * ir
+                    roll_l = (v1 - b * w1) * ir
+                    o_r = omw_r[j] if slip_r[j] else roll_r
+                    o_l = omw_l[j] if slip_l[j] else roll_l
+                    if traction:
+                        tq_r, tq_l = torques(t_pl, o_r, o_l, ur, ul, M1, M2, tqmax, rf_r, rf_l, ieps, damp, dom,
+                                             dt0)
+                        if not slip_r[j] and abs(tq_r) > rmr:
+                            slip_r[j] = True
+                            omw_r[j] = roll_r
+                            sdir_r[j] = math.copysign(1.0, tq_r)
+                        if not slip_l[j] and abs(tq_l) > rml:
+                            slip_l[j] = True
+                            omw_l[j] = roll_l
+                            sdir_l[j] = math.copysign(1.0, tq_l)
+                        if slip_r[j]:
+                            n_slr[j] += 1
+                        if slip_l[j]:
+                            n_sll[j] += 1
+                    if has_ilim:
+                        if abs(M1 * ur - M2 * o_r) > tqmax:
+                            n_ilr[j] += 1
+                        if abs(M1 * ul - M2 * o_l) > tqmax:
+                            n_ill[j] += 1
+                    sr = slip_r[j]
+                    sl = slip_l[j]
+                    dr_ = sdir_r[j]
+                    dl_ = sdir_l[j]
+                    or1 = omw_r[j]
+                    ol1 = omw_l[j]
+                    a1v, a1w, a1r, a1l = accel_wheels(t_pl, v1, w1, or1, ol1, ur, ul, sr, sl, dr_, dl_, ir, b, M1, M2,
+                                                      tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml, iiw, ieps,
+                                                      damp, dom, dt0)
                     if has_ev:
                         a1v = a1v + av
                         a1w = a1w + aw
                     v2 = v1 + hh * a1v
                     w2 = w1 + hh * a1w
-                    a2v, a2w = accel(t_pl + 0.5 * h, v2, w2, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp,
-                                     ieps, damp, dom, dt0)
+                    or2 = or1 + hh * a1r
+                    ol2 = ol1 + hh * a1l
+                    a2v, a2w, a2r, a2l = accel_wheels(t_pl + 0.5 * h, v2, w2, or2, ol2, ur, ul, sr, sl, dr_, dl_, ir,
+                                                      b, M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml,
+                                                      iiw, ieps, damp, dom, dt0)
                     if has_ev:
                         a2v = a2v + av
                         a2w = a2w + aw
                     v3 = v1 + hh * a2v
                     w3 = w1 + hh * a2w
-                    a3v, a3w = accel(t_pl + 0.5 * h, v3, w3, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp,
-                                     ieps, damp, dom, dt0)
+                    or3 = or1 + hh * a2r
+                    ol3 = ol1 + hh * a2l
+                    a3v, a3w, a3r, a3l = accel_wheels(t_pl + 0.5 * h, v3, w3, or3, ol3, ur, ul, sr, sl, dr_, dl_, ir,
+                                                      b, M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml,
+                                                      iiw, ieps, damp, dom, dt0)
                     if has_ev:
                         a3v = a3v + av
                         a3w = a3w + aw
                     v4 = v1 + h * a3v
                     w4 = w1 + h * a3w
-                    a4v, a4w = accel(t_pl + h, v4, w4, ur, ul, ir, b, M1, M2, rf_r, rf_l, irm, irJ, bm, bp,
-                                     ieps, damp, dom, dt0)
+                    or4 = or1 + h * a3r
+                    ol4 = ol1 + h * a3l
+                    a4v, a4w, a4r, a4l = accel_wheels(t_pl + h, v4, w4, or4, ol4, ur, ul, sr, sl, dr_, dl_, ir, b,
+                                                      M1, M2, tqmax, rf_r, rf_l, irm, irJ, bm, bp, rmr, rml, iiw,
+                                                      ieps, damp, dom, dt0)
                     if has_ev:
                         a4v = a4v + av
                         a4w = a4w + aw
-                    # sim.rk4.plant_substep's pose, operation for operation
-                    x[j], y[j], th[j], kv, kw = pose_stages(x[j], y[j], th1, v1, w1, v2, w2, v3, w3, v4, w4, h, dsg, dcg)
-                    pr[j] = pr[j] + h6 * (kv + b * kw) * ir
-                    pl[j] = pl[j] + h6 * (kv - b * kw) * ir
-                    v[j] = v1 + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
-                    w[j] = w1 + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
+                    # sim.rk4.plant_substep_wheels's pose and wheels
+                    x[j], y[j], th[j], kv, kw = pose_stages(x[j], y[j], th1, v1, w1, v2, w2, v3, w3, v4, w4, h,
+                                                            dsg, dcg)
+                    vn = v1 + h6 * (a1v + 2.0 * a2v + 2.0 * a3v + a4v)
+                    wn = w1 + h6 * (a1w + 2.0 * a2w + 2.0 * a3w + a4w)
+                    v[j] = vn
+                    w[j] = wn
+                    if sr:
+                        pr[j] = pr[j] + h6 * (or1 + 2.0 * or2 + 2.0 * or3 + or4)
+                    else:
+                        pr[j] = pr[j] + h6 * (kv + b * kw) * ir
+                    if sl:
+                        pl[j] = pl[j] + h6 * (ol1 + 2.0 * ol2 + 2.0 * ol3 + ol4)
+                    else:
+                        pl[j] = pl[j] + h6 * (kv - b * kw) * ir
+                    omw_r[j] = or1 + h6 * (a1r + 2.0 * a2r + 2.0 * a3r + a4r)
+                    omw_l[j] = ol1 + h6 * (a1l + 2.0 * a2l + 2.0 * a3l + a4l)
+                    if traction:  # sim.plant.Plant._leave_modes
+                        rr = fp[i, P_R]
+                        if sr and (rr * omw_r[j] - (vn + b * wn)) * dr_ <= 0.0:
+                            slip_r[j] = False
+                        if sl and (rr * omw_l[j] - (vn - b * wn)) * dl_ <= 0.0:
+                            slip_l[j] = False
                 t_pl += h
             # ---- reference over [t_k, t_k + T) (sim.batch._BatchReference.advance)
             t0 = k * dt
             for jj in range(ref_sub):
                 t = t0 + jj * rh
                 if shared:  # one trajectory for all lanes: one heading, its cos/sin computed once
-                    p = fp[i0]
-                    tv, tw, tamp, tper = p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER]
+                    i = i0
+                    tv, tw, tamp, tper = fp[i, P_TV], fp[i, P_TW], fp[i, P_TAMP], fp[i, P_TPER]
                     v1r, w1r = vel(traj, tv, tw, tamp, tper, tph, tkp, t)
                     v2r, w2r = vel(traj, tv, tw, tamp, tper, tph, tkp, t + 0.5 * rh)
                     v4r, w4r = vel(traj, tv, tw, tamp, tper, tph, tkp, t + rh)
                     th1 = rth[0]
                     c1 = math.cos(th1)
                     s1 = math.sin(th1)
-                    scs[0, 0] = c1
-                    scs[0, 1] = s1
-                    scs[1, 0], scs[1, 1] = rotate(c1, s1, 0.5 * rh * w1r, th1 + 0.5 * rh * w1r)
-                    scs[2, 0], scs[2, 1] = rotate(c1, s1, 0.5 * rh * w2r, th1 + 0.5 * rh * w2r)
-                    scs[3, 0], scs[3, 1] = rotate(c1, s1, rh * w2r, th1 + rh * w2r)
-                    for j in range(m):
-                        p = fp[i0 + j]
-                        dsa = p[P_DSG]
-                        dca = p[P_DCG]
-                        x1, y1 = qdot(scs[0, 0], scs[0, 1], v1r, w1r, dsa, dca)
-                        x2, y2 = qdot(scs[1, 0], scs[1, 1], v2r, w2r, dsa, dca)
-                        x3, y3 = qdot(scs[2, 0], scs[2, 1], v2r, w2r, dsa, dca)
-                        x4, y4 = qdot(scs[3, 0], scs[3, 1], v4r, w4r, dsa, dca)
-                        rx[j] = rx[j] + rh / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
-                        ry[j] = ry[j] + rh / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
-                        rth[j] = rth[j] + rh / 6.0 * (w1r + 4.0 * w2r + w4r)
+                    c2, s2 = rotate(c1, s1, 0.5 * rh * w1r, th1 + 0.5 * rh * w1r)
+                    c3, s3 = rotate(c1, s1, 0.5 * rh * w2r, th1 + 0.5 * rh * w2r)
+                    c4, s4 = rotate(c1, s1, rh * w2r, th1 + rh * w2r)
+                    rh6 = rh / 6.0
+                    for j in range(m):  # a vector loop over the lanes
+                        dsa = pb[P_DSG, j]
+                        dca = pb[P_DCG, j]
+                        x1, y1 = qdot(c1, s1, v1r, w1r, dsa, dca)
+                        x2, y2 = qdot(c2, s2, v2r, w2r, dsa, dca)
+                        x3, y3 = qdot(c3, s3, v2r, w2r, dsa, dca)
+                        x4, y4 = qdot(c4, s4, v4r, w4r, dsa, dca)
+                        rx[j] = rx[j] + rh6 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
+                        ry[j] = ry[j] + rh6 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
+                        rth[j] = rth[j] + rh6 * (w1r + 4.0 * w2r + w4r)
                     continue
                 for j in range(m):
-                    p = fp[i0 + j]
-                    dsa = p[P_DSG]
-                    dca = p[P_DCG]
-                    tv, tw, tamp, tper = p[P_TV], p[P_TW], p[P_TAMP], p[P_TPER]
+                    i = i0 + j
+                    dsa = fp[i, P_DSG]
+                    dca = fp[i, P_DCG]
+                    tv, tw, tamp, tper = fp[i, P_TV], fp[i, P_TW], fp[i, P_TAMP], fp[i, P_TPER]
                     v1r, w1r = vel(traj, tv, tw, tamp, tper, tph, tkp, t)
                     v2r, w2r = vel(traj, tv, tw, tamp, tper, tph, tkp, t + 0.5 * rh)
                     v4r, w4r = vel(traj, tv, tw, tamp, tper, tph, tkp, t + rh)
@@ -889,7 +1175,11 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                     rx[j] = rx[j] + rh / 6.0 * (x1 + 2.0 * x2 + 2.0 * x3 + x4)
                     ry[j] = ry[j] + rh / 6.0 * (y1 + 2.0 * y2 + 2.0 * y3 + y4)
                     rth[j] = rth[j] + rh / 6.0 * (w1r + 4.0 * w2r + w4r)
+            n_div = 0
             for j in range(m):
+                if div[j]:
+                    n_div += 1
+            for j in range(m if n_div > 0 else 0):
                 if div[j]:  # sim.batch._freeze: a diverged lane rests at zero
                     x[j] = 0.0
                     y[j] = 0.0
@@ -950,9 +1240,9 @@ def kernel() -> Any:
             raise ImportError("numba is not installed (pip install ddmr-hil[fast])")
         src = _run_lanes
         try:
-            _KERNEL = numba.njit(cache=True, nogil=True)(src)
+            _KERNEL = numba.njit(cache=True, nogil=True, error_model="numpy")(src)
         except RuntimeError:  # no writable cache location at all: compile per process
-            _KERNEL = numba.njit(nogil=True)(src)
+            _KERNEL = numba.njit(nogil=True, error_model="numpy")(src)
     return _KERNEL
 
 
