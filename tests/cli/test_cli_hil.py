@@ -105,11 +105,13 @@ def test_plant_and_controller_commands_talk_to_each_other(tmp_path: Path, capsys
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["steps"] == 200 and out["end_reason"] == "completed"
     stats = json.loads((tmp_path / "plant.json").read_text())
-    assert stats["commands_applied"] == 200
+    # every command sent is applied: the 200 steps' and, where a stall on a loaded host
+    # outlasted the lockstep feedback timeout (0.5 s), the HOLD re-sends of the last one
+    assert stats["commands_applied"] == 200 + out["holds"]
     with np.load(tmp_path / "controller.npz") as z:
         assert z["k"].size == 200
     with np.load(tmp_path / "plant.npz") as z:
-        assert z["t_s"].size == 201  # t = 0 .. t = 200 T
+        assert z["t_s"].size == stats["commands_applied"] + 1  # t = 0 .. one period per command
 
 
 @pytest.mark.vcan

@@ -132,6 +132,7 @@ def test_replay_verdict_does_not_depend_on_host_speed(drive: str, monkeypatch: p
     8-bit counter within the run. An end-to-end check: the single causes are pinned by
     test_controller_node (lockstep freshness on commands, not time) and test_faults_bus
     (the 8-bit residual rejected; the replay log's genuine repeats)."""
+    import dataclasses
     import time
 
     from hil.controller_node import ControllerNode
@@ -142,6 +143,12 @@ def test_replay_verdict_does_not_depend_on_host_speed(drive: str, monkeypatch: p
     def fast_clock_init(self: ControllerNode, *a: object, **k: object) -> None:
         init(self, *a, **k)  # type: ignore[arg-type]
         self.clock = lambda: t0 + (time.perf_counter() - t0) * 8.0
+        # the lockstep feedback wait (at least 0.5 s of the node's clock) stays 0.5 s of real
+        # time: 8 x shorter it was 62 ms, which a loaded 2-core host's stalls outlast (a HOLD,
+        # and the run no longer the in-process one); heartbeats and schedules still run 8 x
+        cfg = self.config
+        self.config = dataclasses.replace(cfg, feedback_timeout_s=8.0 * max(cfg.feedback_timeout_s, 0.5),
+                                          safe_stop_after_s=8.0 * cfg.safe_stop_after_s)
 
     monkeypatch.setattr(ControllerNode, "__init__", fast_clock_init)
     r = CASES["replay_old_frames"](_ctx(drive))
