@@ -13,7 +13,9 @@ and the targets of issue 25 are judged from the same numbers, met or not.
 - the default load sweep (sim.batch, 125 cases on paper-a): cases each controller wins;
 - the start-up tail: the sweep's window (t >= 5 s) measures the shared outer loop's
   convergence from paper-a's 0.2 m start offset, which a slower inner loop shortens (the
-  baseline's PI at 0.5x to 4x its gains shows it);
+  baseline's PI at 0.5x to 4x its gains shows it), and the outer loop alone
+  (verify.outer_loop) with a perfect inner loop and with lagged ones, over paper-a and the
+  sweep;
 - tuned against tuned: `ddmr tune`'s search for each inner loop (eso-smc's ESO and SMC
   gains from the quiet preset; the PI's kp and ki), the kinematic law left as it is, on
   the push scenario, then both tuned runs measured as above;
@@ -73,6 +75,10 @@ PAPER_A_RUNS: tuple[tuple[str, int, float | None], ...] = (
     ("4096 counts/rev, PLL bandwidth 150 rad/s", 4096, 150.0),
 )
 TAIL_SCALES: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
+# the outer loop alone (verify.outer_loop): V = V_p, and V_p through the lag the baseline PI
+# shows over paper-a's 1-5 s (18.8 ms: its velocity error against dV_p/dt) and a longer one
+OUTER_LOOP_LAGS: tuple[tuple[str, float], ...] = (
+    ("perfect inner loop (V = V_p)", 0.0), ("V_p through a 19 ms lag", 0.0188), ("V_p through a 60 ms lag", 0.06))
 TUNE_SCENARIO = "warehouse-push"
 # (label, controller, preset, groups): each inner loop's own gains, the shared kinematic law kept
 TUNE_RUNS: tuple[tuple[str, str, str, tuple[str, ...]], ...] = (
@@ -140,6 +146,11 @@ class Results:
     sweep_cases: int = 0
     sweep_on_reference: dict[str, dict[str, Any]] = field(default_factory=dict)  # the same, started on the reference
     tail: list[tuple[str, float]] = field(default_factory=list)
+    # the outer loop alone (verify.outer_loop): paper-a's window RMS by inner-loop model, and
+    # the perfect inner loop over the sweep against the baseline PI's runs
+    outer_loop: list[tuple[str, float]] = field(default_factory=list)
+    outer_loop_sweep: dict[str, Any] = field(default_factory=dict)
+    sweep_baseline_rms: Any = None  # the baseline PI's window RMS per sweep case (the ideal's yardstick)
     tuned: list[dict[str, Any]] = field(default_factory=list)
     twins: dict[str, dict[str, Any]] = field(default_factory=dict)  # by preset
     wall_s: float = 0.0
@@ -172,6 +183,7 @@ def _sweep(quick: bool, duration_s: float | None, *, from_reference: bool = Fals
                       "peak_v": float(np.max(br.max_abs_voltage_v)),
                       "diverged": int(np.count_nonzero(br.diverged))}
     base = rms["baseline PI"]
+    out["baseline PI"]["rms_m"] = base
     for label, ctl, _ in CONFIGS:
         if ctl == "eso-smc":
             r = rms[label]
@@ -241,8 +253,24 @@ def run_results(*, quick: bool = False, progress: ProgressFn | None = None) -> R
 
     def sw() -> None:
         res.sweep, res.sweep_cases = _sweep(quick, dur)
+        res.sweep_baseline_rms = res.sweep["baseline PI"].pop("rms_m")
         res.sweep_on_reference, _n = _sweep(quick, dur, from_reference=True)
+        res.sweep_on_reference["baseline PI"].pop("rms_m")
     steps.append(("sweep", sw))
+
+    def outer() -> None:
+        from studies.sweep import SweepSpec
+        from verify.outer_loop import sweep_rms_m, window_rms_m
+
+        base = preset_scenario("paper-a", "paper")
+        for label, lag in OUTER_LOOP_LAGS:
+            res.outer_loop.append((label, window_rms_m(base, lag_s=lag, duration_s=dur)))
+        cases = SweepSpec(n_per_axis=2 if quick else 5).cases()
+        ideal = sweep_rms_m(base, cases.d_m, cases.alpha_rad, duration_s=dur)
+        b = np.asarray(res.sweep_baseline_rms)
+        res.outer_loop_sweep = {"wins": int(np.count_nonzero(ideal < b)), "cases": int(ideal.size),
+                                "median_ratio": float(np.nanmedian(ideal / b)), "median_rms_m": float(np.median(ideal))}
+    steps.append(("the outer loop alone", outer))
 
     def tail() -> None:
         base = preset_scenario("paper-a", "paper")
@@ -448,6 +476,23 @@ def markdown(res: Results, *, figures: list[Path] | None = None, rel_to: Path | 
               "the shared outer loop's start-up, not how well it holds a speed or rejects a disturbance (the "
               "event table above measures that).",
               ""]
+    if res.outer_loop:
+        L += ["The outer loop alone (verify.outer_loop: the tracked point's kinematics, the same reference "
+              "and law (15), the robot's v, w set by a model of the inner loop instead of a plant; paper-a's "
+              "window RMS):",
+              "",
+              "| inner loop | pos RMS [mm] |",
+              "|---|---:|",
+              *[f"| {lab} | {_mm(v)} |" for lab, v in res.outer_loop],
+              ""]
+        if res.outer_loop_sweep:
+            o = res.outer_loop_sweep
+            L += [f"Over the sweep the perfect inner loop has the lower RMS than the baseline PI's runs in "
+                  f"{o['wins']} of {o['cases']} cases (median ratio {o['median_ratio']:.3f}): a velocity loop "
+                  "that tracks V_p exactly does not win the sweep's window either. The target of >= 90 % "
+                  "there cannot be met by the inner loop; a lag in the command helps the figure, and the "
+                  "baseline has one.",
+                  ""]
     if res.tuned:
         L += [f"## Tuned against tuned ({TUNE_SCENARIO})",
               "",

@@ -67,6 +67,11 @@ def test_tables_hold_the_runs_figures(quick: Results) -> None:
     for label in quick.sweep:
         assert quick.sweep_on_reference[label]["median_rms_m"] < quick.sweep[label]["median_rms_m"]
     assert "The same sweep started on the reference" in md
+    # the outer loop alone: paper-a by inner-loop model, and the perfect one over the sweep
+    assert quick.outer_loop[0][0] == "perfect inner loop (V = V_p)" and len(quick.outer_loop) == 3
+    o = quick.outer_loop_sweep
+    assert o["cases"] == quick.sweep_cases and 0 <= o["wins"] <= o["cases"]
+    assert f"in {o['wins']} of {o['cases']} cases" in md and "The outer loop alone" in md
 
 
 def test_targets_are_judged_from_the_numbers(quick: Results) -> None:
