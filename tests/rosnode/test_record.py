@@ -100,8 +100,12 @@ def test_the_reference_is_the_timed_path_sample_of_each_tick(recorded: Any) -> N
     timed = time_path(pts, pose=RobotPose(x_m=ini.x_m, y_m=ini.y_m, theta_rad=ini.theta_rad), scenario=SC,
                       params=PathParams())
     dt = SC.rates.outer_dt_s
-    refs = [(lt, m) for t, lt, m in _decoded(path) if t == "/reference"]
-    assert len(refs) > 0.9 * len(timed.samples)
+    msgs = _decoded(path)
+    refs = [(lt, m) for t, lt, m in msgs if t == "/reference"]
+    # one per state the node read on the path's ticks (it reads fewer than every tick when
+    # its polls fall behind on a loaded host: each then takes the newest state)
+    on_path = [lt for t, lt, _ in msgs if t == STATE_TOPIC and round(lt * 1e-9 / dt) < len(timed.samples)]
+    assert len(refs) == len(on_path) > 50 and [lt for lt, _ in refs] == on_path
     for lt, m in refs:
         s = timed.samples[round(lt * 1e-9 / dt)]  # the path started at outer tick 0
         q = m.pose.orientation
