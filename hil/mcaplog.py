@@ -128,7 +128,7 @@ class McapOut:
         self.put_cdr(topic, t_ns, bytes(self.ts.serialize_cdr(msg, self._channels[topic][1])))
 
     def put_cdr(self, topic: str, t_ns: int, data: bytes) -> None:
-        """A message already in CDR (rclpy.serialization.serialize_message gives it so)."""
+        """A message already in CDR with its encapsulation header (can_frame_cdr's)."""
         cid, _ = self._channels[topic]
         self.w.add_message(channel_id=cid, log_time=t_ns, publish_time=t_ns, data=data)
         self.counts[topic] += 1
@@ -144,9 +144,10 @@ _I32X2_CDR = struct.Struct("<4sIIIii")
 
 
 def can_frame_cdr(t_ns: int, fr: CanFrame) -> bytes:
-    """can_frame_msg's CDR, packed directly (rosbags' serialiser costs ~70 us a frame; a
-    recorder at the bus's 2-3 kHz cannot spend that). tests/hil/test_mcaplog.py checks it
-    byte for byte against rosbags."""
+    """can_msgs/msg/Frame of one frame in CDR (data zero-padded to 8 bytes, as ros2_socketcan
+    sends it; frame_id "can"), packed directly: rosbags' serialiser costs ~70 us a frame, which
+    a recorder at the bus's 2-3 kHz cannot spend. tests/hil/test_mcaplog.py checks it byte for
+    byte against rosbags."""
     return _FRAME_CDR.pack(_CDR_LE, t_ns // 1_000_000_000, t_ns % 1_000_000_000, 4, b"can\x00", int(fr.arbitration_id) & 0xFFFFFFFF,
                            bool(fr.is_remote_frame), bool(fr.is_extended_id), bool(fr.is_error_frame), int(fr.dlc) & 0xFF,
                            fr.data[:8].ljust(8, b"\x00"))
@@ -160,16 +161,6 @@ def float64x2_cdr(a: float, b: float) -> bytes:
 def int32x2_cdr(a: int, b: int) -> bytes:
     """std_msgs/msg/Int32MultiArray of [a, b] with an empty layout, in CDR."""
     return _I32X2_CDR.pack(_CDR_LE, 0, 0, 2, int(a), int(b))
-
-
-def can_frame_msg(ts: Any, t_ns: int, fr: CanFrame) -> Any:
-    """can_msgs/msg/Frame of one frame (data zero-padded to 8 bytes, as ros2_socketcan sends it)."""
-    data = np.zeros(8, dtype=np.uint8)
-    data[: len(fr.data[:8])] = np.frombuffer(fr.data[:8], dtype=np.uint8)
-    return ts.types[CAN_FRAME_MSG](
-        header=ts.types["std_msgs/msg/Header"](stamp=_stamp(ts, t_ns), frame_id="can"), id=int(fr.arbitration_id),
-        is_rtr=bool(fr.is_remote_frame), is_extended=bool(fr.is_extended_id), is_error=bool(fr.is_error_frame),
-        dlc=int(fr.dlc), data=data)
 
 
 def write_run_mcap(

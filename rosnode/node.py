@@ -189,7 +189,7 @@ class DdmrRosNode:
             self.pub_clock.publish(msg)
             c.clock_published += 1
             if rec is not None:
-                rec.ros(self.resolved["clock"], "rosgraph_msgs/msg/Clock", msg, t)
+                rec.ros(self.resolved["clock"], msg, t)
         if self._last_odom_index is None or st.outer_index - self._last_odom_index >= self._odom_every:
             self._last_odom_index = st.outer_index
             self._publish_state(st, t)
@@ -210,8 +210,8 @@ class DdmrRosNode:
         self.pub_odom.publish(odom)
         self.pub_joints.publish(joints)
         if self.recorder is not None:
-            self.recorder.ros(self.resolved["odom"], "nav_msgs/msg/Odometry", odom, t_s)
-            self.recorder.ros(self.resolved["joint_states"], "sensor_msgs/msg/JointState", joints, t_s)
+            self.recorder.ros(self.resolved["odom"], odom, t_s)
+            self.recorder.ros(self.resolved["joint_states"], joints, t_s)
         self.counters.odom_published += 1
         self.counters.joint_states_published += 1
         now = time.monotonic()
@@ -252,7 +252,7 @@ class DdmrRosNode:
     def _on_plan(self, msg: Any) -> None:
         self.counters.paths_received += 1
         if self.recorder is not None:
-            self.recorder.ros(self.resolved["plan"], "nav_msgs/msg/Path", msg, self.now_s())
+            self.recorder.ros(self.resolved["plan"], msg, self.now_s())
         pts, frame, pose_frames = messages.path_points(msg)
         start_outer: int | None = None
         try:
@@ -335,14 +335,14 @@ class DdmrRosNode:
     def _on_cmd_vel(self, msg: Any) -> None:
         self.counters.cmd_vel_received += 1
         if self.recorder is not None:
-            self.recorder.ros(self.resolved["cmd_vel"], "geometry_msgs/msg/TwistStamped", msg, self.now_s())
+            self.recorder.ros(self.resolved["cmd_vel"], msg, self.now_s())
         v, w = messages.twist_xz(msg.twist)
         self._command(v, w, messages.stamp_seconds(msg.header.stamp.sec, msg.header.stamp.nanosec))
 
     def _on_cmd_vel_unstamped(self, msg: Any) -> None:
         self.counters.cmd_vel_unstamped_received += 1
         if self.recorder is not None:
-            self.recorder.ros(self.resolved["cmd_vel_unstamped"], "geometry_msgs/msg/Twist", msg, self.now_s())
+            self.recorder.ros(self.resolved["cmd_vel_unstamped"], msg, self.now_s())
         v, w = messages.twist_xz(msg)
         self._command(v, w, 0.0)
 
@@ -391,7 +391,7 @@ class DdmrRosNode:
         msg = messages.diagnostics(t, self.diagnostic_statuses(), f"ddmr-hil {self.scenario.name}")
         self.pub_diag.publish(msg)
         if self.recorder is not None:
-            self.recorder.ros(self.resolved["diagnostics"], "diagnostic_msgs/msg/DiagnosticArray", msg, t)
+            self.recorder.ros(self.resolved["diagnostics"], msg, t)
         self.counters.diagnostics_published += 1
 
     # --- shutdown ----------------------------------------------------------------------------

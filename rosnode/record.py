@@ -60,12 +60,16 @@ NS_PER_S = 1_000_000_000
 STATE_TOPIC = "/ddmr/state"
 
 
+def ros_type_name(msg: Any) -> str:
+    """The ROS 2 type name of an rclpy message ("nav_msgs/msg/Odometry")."""
+    cls = type(msg)
+    return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
+
+
 def from_rclpy(ts: Any, msg: Any) -> Any:
     """The rosbags message (type store `ts`) equal to an rclpy message, field by field: nested
     messages recursively, primitive sequences as numpy arrays of their own dtype (rclpy's
     array.array / numpy arrays keep it), strings and lists of strings as they are."""
-    cls = type(msg)
-    name = f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
     kw: dict[str, Any] = {}
     for field in msg.get_fields_and_field_types():
         v = getattr(msg, field)
@@ -79,7 +83,7 @@ def from_rclpy(ts: Any, msg: Any) -> Any:
             kw[field] = v
         else:  # array.array or numpy.ndarray of a primitive type
             kw[field] = np.asarray(v)
-    return ts.types[name](**kw)
+    return ts.types[ros_type_name(msg)](**kw)
 
 
 class RunRecorder:
@@ -123,13 +127,13 @@ class RunRecorder:
                 self._last_flush_s = now
                 self._f.flush()
 
-    def ros(self, topic: str, msgtype: str, msg: Any, t_s: float) -> None:
+    def ros(self, topic: str, msg: Any, t_s: float) -> None:
         """A message the node published or took (an rclpy message object), serialised by
         rosbags: rclpy's own CDR (Fast CDR) carries uninitialised padding and 4 bytes past the
         message's end, which rosbags refuses as a size mismatch."""
         with self._lock:
             if not self.out.has(topic):
-                self.out.channel(topic, msgtype)
+                self.out.channel(topic, ros_type_name(msg))
         self._put(topic, max(0, round(t_s * NS_PER_S)), from_rclpy(self.ts, msg))
 
     def state(self, st: RobotStateLike, t_s: float, ref: tuple[float, float, float] | None) -> None:

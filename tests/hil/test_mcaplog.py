@@ -117,7 +117,6 @@ def test_the_packed_cdr_is_rosbags_own_byte_for_byte() -> None:
         CAN_FRAME_MSG,
         CanFrame,
         can_frame_cdr,
-        can_frame_msg,
         float64x2_cdr,
         int32x2_cdr,
         typestore,
@@ -131,7 +130,14 @@ def test_the_packed_cdr_is_rosbags_own_byte_for_byte() -> None:
         fr = CanFrame(0.0, rng.randrange(1 << 29), bytes(rng.randrange(256) for _ in range(rng.randrange(9))),
                       rng.randrange(16), rng.random() < 0.5, rng.random() < 0.5, rng.random() < 0.5)
         t_ns = rng.randrange((1 << 31) * 1_000_000_000)
-        assert can_frame_cdr(t_ns, fr) == bytes(ts.serialize_cdr(can_frame_msg(ts, t_ns, fr), CAN_FRAME_MSG))
+        data = np.zeros(8, dtype=np.uint8)
+        data[: len(fr.data)] = np.frombuffer(fr.data, dtype=np.uint8)
+        msg = T[CAN_FRAME_MSG](
+            header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](
+                sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000), frame_id="can"),
+            id=fr.arbitration_id, is_rtr=fr.is_remote_frame, is_extended=fr.is_extended_id,
+            is_error=fr.is_error_frame, dlc=fr.dlc, data=data)
+        assert can_frame_cdr(t_ns, fr) == bytes(ts.serialize_cdr(msg, CAN_FRAME_MSG))
         a, b = rng.uniform(-30, 30), rng.uniform(-30, 30)
         assert float64x2_cdr(a, b) == bytes(ts.serialize_cdr(T["std_msgs/msg/Float64MultiArray"](
             layout=layout, data=np.array([a, b])), "std_msgs/msg/Float64MultiArray"))

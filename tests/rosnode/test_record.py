@@ -176,7 +176,7 @@ def test_rclpy_messages_are_recorded_field_for_field() -> None:
     from sensor_msgs.msg import JointState
 
     from hil.mcaplog import typestore
-    from rosnode.record import from_rclpy
+    from rosnode.record import from_rclpy, ros_type_name
 
     ts = typestore()
     js = JointState(name=["l", "r"], position=[1.5, 2.5], velocity=[3.0, -4.0])
@@ -190,6 +190,5 @@ def test_rclpy_messages_are_recorded_field_for_field() -> None:
     tw = TwistStamped()
     tw.twist.linear.x = 0.3
     for msg in (js, od, path, diag, clock, tw):
-        cls = type(msg)
-        raw = bytes(ts.serialize_cdr(from_rclpy(ts, msg), f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"))
-        assert deserialize_message(raw, cls) == msg, cls.__name__
+        raw = bytes(ts.serialize_cdr(from_rclpy(ts, msg), ros_type_name(msg)))
+        assert deserialize_message(raw, type(msg)) == msg, ros_type_name(msg)
