@@ -97,9 +97,9 @@ class RobotState:
     mode: str  # idle | trajectory | velocity | stopping
     extrapolated: bool  # this tick's sample was missing
     ref_missing: int  # missing samples since tick 0 (mod 256 on the wire, unwrapped here)
-    controller: str = "running"  # the controller's state: init | running | hold | safe_stop
-    drive: str = "running"  # the drive's, as the controller last heard it: init | ready | running | fault
-    drive_fault: bool = False  # the drive's last DriveStatus had fault flags set
+    controller: str  # the controller's state: init | running | hold | safe_stop
+    drive: str  # the drive's, as the controller last heard it: init | ready | running | fault
+    drive_fault: bool  # the drive's last DriveStatus had fault flags set
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)

@@ -16,7 +16,8 @@ def _state(**kw: object) -> RobotState:
     base: dict[str, object] = dict(outer_index=1, t_s=0.01, x_m=0.0, y_m=0.0, theta_rad=0.0, v_mps=0.0, w_radps=0.0,
                                    wheel_pos_r_rad=0.0, wheel_pos_l_rad=0.0, omega_r_radps=0.0, omega_l_radps=0.0,
                                    f0hat_v_mps2=0.0, f0hat_w_radps2=0.0, saturated=False, mode="idle",
-                                   extrapolated=False, ref_missing=0)
+                                   extrapolated=False, ref_missing=0, controller="running", drive="running",
+                                   drive_fault=False)
     return RobotState(**{**base, **kw})  # type: ignore[arg-type]
 
 
