@@ -664,9 +664,7 @@ class E2EReceiver:
             self.counters.peer_reboots += 1
         for aid, r in self._routes.items():
             if route.sender in (r.sender, r.receiver):
-                self._last.pop(aid, None)
-                self._tick.pop(aid, None)
-        self._undo = None
+                self.forget(aid)
         return RxResult(RxStatus.OK, route.decoder(data), 0, new_session=known != 0, pair_changed=True)
 
 
