@@ -34,7 +34,7 @@ def register(subparsers: Any) -> None:
         help="run the controller comparisons of docs/RESULTS.md and write it",
         description="eso-smc (presets paper, quiet and gao) against the baseline PI: paper-a at 65536 and 4096 "
         "counts/rev (and at 4096 with the PLL at 150 rad/s), the event scenarios, the default load sweep, the "
-        "start-up tail, and the twins (fixed point, C, HIL) with the quiet and gao presets. Writes "
+        "start-up tail, and the twins (fixed point, C, HIL) with the gao and quiet presets. Writes "
         "OUT/RESULTS.md and OUT/results/*.png; `--out docs` regenerates the repository's copy. Two to five "
         "minutes.",
     )

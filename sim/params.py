@@ -201,22 +201,22 @@ class Gains:
 # only: a boundary layer phi = 0.02 (no limit cycle with the ESO) and a wider, flatter
 # fal zone (delta 0.2, h1 10: fal's slope inside the zone, h1 delta^(sigma-1), 236 -> 33
 # 1/s, so the encoder's count noise reaches the voltage 7x less). docs/RESULTS.md
-# measures both (`ddmr results`). quiet is the default: the paper's tracking with a fifth of
-# its voltage steps and no limit cycle; `ddmr paper` runs "paper" to reproduce Table 1.
-# "gao" is quiet with the ESO in Gao's bandwidth parameterisation at w0 = 150 rad/s (w0 T =
+# measures both (`ddmr results`): the paper's tracking with a fifth of its voltage steps and
+# no limit cycle; `ddmr paper` runs "paper" to reproduce Table 1.
+# "gao", the default, is quiet with the ESO in Gao's bandwidth parameterisation at w0 = 150 rad/s (w0 T =
 # 0.15 at 1 kHz): beta1 = 2 w0 = 300 and a linear-zone beta2 of w0^2 = 22500, the zone
 # widened to delta 0.1 so that a 500 N push keeps e1 inside it (beta2 = w0^2 delta^(1 - sigma)
 # = 4001). Table 1's ESO has the same small-signal bandwidth but delta 0.01: a large error
 # leaves the zone, fal compresses it and x2hat builds up 4.4x slower, so the loop reaches
-# the supply later than the PI does (warehouse-blocked). Gain words only: the same code in
-# every twin (docs/RESULTS.md measures it beside quiet).
+# the supply later than the PI does (warehouse-blocked: quiet falls behind as far as the PI,
+# gao 0.74x). Gain words only: the same code in every twin (docs/RESULTS.md measures all three).
 GAIN_PRESETS: dict[str, Gains] = {
     "paper": Gains(),
     "quiet": Gains(smc=SmcGains(h1=10.0, delta=0.2, boundary_layer=0.02)),
     "gao": Gains(eso=EsoGains(beta1_per_s=300.0, beta2_per_s2=4001.0, delta=0.1),
                  smc=SmcGains(h1=10.0, delta=0.2, boundary_layer=0.02)),
 }
-DEFAULT_GAIN_PRESET = "quiet"
+DEFAULT_GAIN_PRESET = "gao"
 
 
 @dataclass(frozen=True, kw_only=True)

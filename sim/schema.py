@@ -205,7 +205,7 @@ SECTIONS: tuple[SectionSpec, ...] = (
         K(key="sigma", unit="-", lo=0.0, hi=1.0, lo_open=True, meaning="fal exponent (0 < sigma < 1; the fixed-point firmware takes only 0.25)"),
         K(key="delta", unit="m/s", lo=0.0, hi=10.0, lo_open=True,
           meaning="fal's linear zone half-width (rad/s on the w channel: one value for both)"),
-    ), note="Defaults of all gains.* tables are the preset's: the paper's Table 1, tuned for the paper's robot, with quiet's SMC changes by default; `ddmr tune` retunes them for yours."),
+    ), note="Defaults of all gains.* tables are the preset's: the paper's Table 1, tuned for the paper's robot, with gao's ESO and SMC changes by default; `ddmr tune` retunes them for yours."),
     SectionSpec(name="gains.kinematic", title="Backstepping kinematic controller (15)", required=False,
                 params_class=KinematicGains, keys=(
         K(key="k1_per_s", unit="1/s", lo=0.0, hi=1e3, lo_open=True, meaning="along-track error gain"),

@@ -17,11 +17,12 @@ and the targets of issue 25 are judged from the same numbers, met or not.
   (verify.outer_loop) with a perfect inner loop and with lagged ones, over paper-a and the
   sweep;
 - tuned against tuned: `ddmr tune`'s search for each inner loop (eso-smc's ESO and SMC
-  gains from the quiet preset; the PI's kp and ki), the kinematic law left as it is, on
+  gains from the default, the gao preset; the PI's kp and ki), the kinematic law left as it is, on
   the push scenario, then both tuned runs measured as above;
-- the presets: paper (Table 1), quiet (the default) and gao (quiet with the ESO in Gao's
-  bandwidth form); issue 25's targets judged for quiet and gao;
-- the twins with the quiet and the gao presets: fixed point against float (verify.compare), the C
+- the presets: paper (Table 1), quiet (the SMC's boundary layer and wider fal zone) and
+  gao (the default: quiet with the ESO in Gao's bandwidth form); issue 25's targets judged
+  for gao and quiet;
+- the twins with the gao and the quiet presets: fixed point against float (verify.compare), the C
   against the model word for word (firmware.c_controller), the HIL loop over the virtual
   bus against the in-process run (`matches_inprocess`).
 """
@@ -63,9 +64,9 @@ CONFIGS: tuple[tuple[str, str, str], ...] = (
     ("eso-smc, gao", "eso-smc", "gao"),
     ("baseline PI", "baseline", "paper"),
 )
-# the presets issue 25's targets are judged for (the default, and the candidate to replace it)
-JUDGED: tuple[str, ...] = ("eso-smc, quiet", "eso-smc, gao")
-TWIN_PRESETS: tuple[str, ...] = ("quiet", "gao")
+# the presets issue 25's targets are judged for (the default, and the one it replaced)
+JUDGED: tuple[str, ...] = ("eso-smc, gao", "eso-smc, quiet")
+TWIN_PRESETS: tuple[str, ...] = ("gao", "quiet")
 # paper-a's runs: (title, encoder counts/rev, PLL bandwidth [rad/s] or None for the scenario's)
 PAPER_A_RUNS: tuple[tuple[str, int, float | None], ...] = (
     ("65536 counts/rev", 65536, None),
@@ -82,7 +83,7 @@ OUTER_LOOP_LAGS: tuple[tuple[str, float], ...] = (
 TUNE_SCENARIO = "warehouse-push"
 # (label, controller, preset, groups): each inner loop's own gains, the shared kinematic law kept
 TUNE_RUNS: tuple[tuple[str, str, str, tuple[str, ...]], ...] = (
-    ("eso-smc, quiet", "eso-smc", "quiet", ("eso", "smc")),
+    ("eso-smc, gao", "eso-smc", "gao", ("eso", "smc")),
     ("baseline PI", "baseline", "paper", ("baseline",)),
 )
 # issue 25's targets

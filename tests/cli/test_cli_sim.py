@@ -51,10 +51,10 @@ def test_bad_arguments_exit_2_without_traceback(args: list[str], needle: str) ->
     assert needle in res.stderr and "Traceback" not in res.stderr
 
 
-@pytest.mark.parametrize(("flag", "preset", "phi"), [([], "quiet", 0.02), (["--gains-preset", "paper"], "paper", 0.0)])
+@pytest.mark.parametrize(("flag", "preset", "phi"), [([], "gao", 0.02), (["--gains-preset", "paper"], "paper", 0.0)])
 def test_gains_preset_flag_overrides_the_scenarios(capsys: pytest.CaptureFixture[str], flag: list[str], preset: str,
                                                    phi: float) -> None:
-    """paper-a has no [gains] preset: quiet by default, Table 1 with --gains-preset paper."""
+    """paper-a has no [gains] preset: gao by default, Table 1 with --gains-preset paper."""
     assert main(["sim", "--scenario", "paper-a", "--duration", "0.5", "--json", *flag]) == 0
     sp = json.loads(capsys.readouterr().out)["scenario_params"]
     assert sp["gains_preset"] == preset and sp["gains"]["smc"]["boundary_layer"] == phi

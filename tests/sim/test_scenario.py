@@ -94,11 +94,11 @@ def test_unknown_scenario_name_lists_the_choices() -> None:
 
 def test_gain_preset_fills_the_gains_the_file_leaves_out(tmp_path: Path) -> None:
     """[gains] preset = "quiet": its SMC values where the file gives none, the file's own
-    where it does; the other tables keep Table 1; no preset is quiet, "paper" is Table 1,
+    where it does; the other tables keep Table 1; no preset is gao, "paper" is Table 1,
     and load_scenario's gains_preset overrides the file's."""
     from sim.params import GAIN_PRESETS, Gains
 
-    assert load_scenario("paper-a").gains == GAIN_PRESETS["quiet"] and load_scenario("paper-a").gains_preset == "quiet"
+    assert load_scenario("paper-a").gains == GAIN_PRESETS["gao"] and load_scenario("paper-a").gains_preset == "gao"
     paper = load_scenario("paper-a", gains_preset="paper")
     assert paper.gains == Gains() and paper.gains_preset == "paper"
     p = tmp_path / "q.toml"
