@@ -128,6 +128,8 @@ class DdmrRosNode:
         self._worker = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="ddmr-path")
         self.last_refusal = ""
         self.recorder = recorder
+        if recorder is not None:
+            recorder.use_frames(self.cfg.odom_frame_id, self.cfg.base_frame_id)
 
         t = self.cfg.topics
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)

@@ -89,8 +89,7 @@ def from_rclpy(ts: Any, msg: Any) -> Any:
 class RunRecorder:
     """An open MCAP file the node and a CAN listener write into; close() finishes it."""
 
-    def __init__(self, path: str | Path, *, node_id: int, lockstep: bool, odom_frame_id: str = "odom",
-                 base_frame_id: str = "base_link") -> None:
+    def __init__(self, path: str | Path, *, node_id: int, lockstep: bool) -> None:
         self.path = Path(path)
         try:
             self._f = self.path.open("wb")
@@ -99,7 +98,9 @@ class RunRecorder:
         self.ts = typestore()
         self.out = McapOut(self._f, self.ts, chunk_size=CHUNK_BYTES)
         self.lockstep = lockstep
-        self.odom_frame_id, self.base_frame_id = odom_frame_id, base_frame_id
+        # the node's odom_frame_id / base_frame_id parameters (use_frames): the file is opened
+        # before the node has read them, and no state is written before it has
+        self.odom_frame_id, self.base_frame_id = "odom", "base_link"
         self._lock = threading.Lock()
         self._closed = False
         self._last_flush_s = time.monotonic()
@@ -111,6 +112,10 @@ class RunRecorder:
                                ("/wheel_voltages", "std_msgs/msg/Float64MultiArray"),
                                ("/encoder_counts", "std_msgs/msg/Int32MultiArray")):
             self.out.channel(topic, msgtype)
+
+    def use_frames(self, odom_frame_id: str, base_frame_id: str) -> None:
+        """The frames the node stamps its odometry with, for the full-rate state too."""
+        self.odom_frame_id, self.base_frame_id = odom_frame_id, base_frame_id
 
     # --- writing ------------------------------------------------------------------------
 

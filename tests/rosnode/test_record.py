@@ -26,6 +26,7 @@ pytestmark = [pytest.mark.ros, ROS_SKIP]
 REPO = Path(__file__).resolve().parents[2]
 SC = load_scenario("warehouse-aisle")
 NODE = 1
+ODOM_FRAME, BASE_FRAME = "world", "chassis"  # not the defaults: the recorder must take the node's
 
 
 def _route() -> list[tuple[float, float]]:
@@ -46,11 +47,12 @@ def recorded(tmp_path_factory: pytest.TempPathFactory, domain_id: int) -> tuple[
     try:
         with HostLoop(SC, mode="lockstep", duration_s=120.0, tap=rec.on_frame) as loop:
             host = RecordingHost(loop.host)
-            nt = NodeThread(scenario=SC, host=host, overrides={"scenario": SC.name, "mode": "lockstep", "bus": "virtual"},
+            nt = NodeThread(scenario=SC, host=host, overrides={"scenario": SC.name, "mode": "lockstep", "bus": "virtual",
+                                                               "odom_frame_id": ODOM_FRAME, "base_frame_id": BASE_FRAME},
                             duration_s=None, domain_id=domain_id, recorder=rec)
             try:
                 peer.wait_matched()
-                peer.pub_path.publish(peer.path(pts))
+                peer.pub_path.publish(peer.path(pts, frame_id=ODOM_FRAME))
                 peer.spin_until(lambda: nt.node.counters.paths_completed == 1, 120.0, "the path to end")
             finally:
                 summary = nt.join()
@@ -90,6 +92,10 @@ def test_every_topic_decodes_as_ros2_with_the_counts_the_node_made(recorded: Any
     states = [(m.pose.pose.position.x, m.pose.pose.position.y, m.twist.twist.linear.x)
               for t, _, m in msgs if t == STATE_TOPIC]
     assert states == [(st.x_m, st.y_m, st.v_mps) for st in host.states]
+    # the node's frame parameters, not the recorder's defaults, on the state as on /odom
+    assert {(m.header.frame_id, m.child_frame_id) for t, _, m in msgs if t in (STATE_TOPIC, "/odom")} == {
+        (ODOM_FRAME, BASE_FRAME)}
+    assert {m.header.frame_id for t, _, m in msgs if t in ("/eso", "/reference")} == {ODOM_FRAME}
     stamps = [lt for t, lt, _ in msgs if t == STATE_TOPIC]
     assert stamps == [round(st.t_s * 1e9) for st in host.states]  # controller time in lockstep
 
