@@ -29,8 +29,8 @@ def test_pll_bandwidth_is_lowered_to_the_guard_at_low_rates() -> None:
 
 
 def test_small_study_picks_the_pll_and_writes_its_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """paper-a at 4096 counts, 1 kHz, the default (quiet) gains: the count difference misses
-    the study's 1 V mean step (2.8 V measured; 8.8 V with the paper preset), the PLL meets
+    """paper-a at 4096 counts, 1 kHz, the default (gao) gains: the count difference misses
+    the study's 1 V mean step (3.1 V measured over 20 s; 8.8 V with the paper preset), the PLL meets
     both targets, so the pick is the PLL."""
     rc = main(["study", "encoders", "--out", str(tmp_path), "--scenario", "paper-a", "--cpr", "4096",
                "--inner-hz", "1000", "--controller", "eso-smc", "--duration", "6", "--jobs", "1"])
