@@ -28,13 +28,14 @@ def _cmd_ros(args: argparse.Namespace) -> int:
     from common.errors import ConfigError
     from rosnode.rosenv import import_rclpy, keep_dds_local
     from rosnode.run import run_node
-    from rosnode.wiring import open_host
+    from rosnode.wiring import check_pace, open_host
     from sim.scenario import load_scenario
 
     ros_args = list(args.ros_args or [])
     if ros_args and ros_args[0] != "--":
         raise ConfigError("arguments", " ".join(ros_args), "ROS arguments after a bare --")
     ros_args = ros_args[1:]
+    check_pace(mode=args.mode, target=args.target, real_time_factor=args.real_time_factor)
     keep_dds_local(allow_network=args.allow_network)  # refused before anything is opened
     sc = load_scenario(args.scenario)
     spec = spec_from_args(args)
@@ -54,7 +55,8 @@ def _cmd_ros(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         with open_host(scenario=sc, spec=spec, mode=args.mode, target=args.target, node_id=args.node_id,
-                       duration_s=args.duration, tap=None if recorder is None else recorder.on_frame) as (host, what):
+                       duration_s=args.duration, tap=None if recorder is None else recorder.on_frame,
+                       real_time_factor=args.real_time_factor) as (host, what):
             print(f"ddmr ros: {what}; scenario {sc.name}; SIGINT/SIGTERM stops the robot and the node",
                   file=sys.stderr)
             summary = run_node(scenario=sc, host=host,
@@ -83,6 +85,20 @@ def _cmd_ros(args: argparse.Namespace) -> int:
     return OK if summary.stopped_cleanly else CHECK_FAILED
 
 
+def real_time_factor(text: str) -> float:
+    """--real-time-factor: 0, or a factor in hil.plant_node's allowed range."""
+    from common.errors import ConfigError
+    from hil.plant_node import check_real_time_factor
+
+    try:
+        v = float(text)
+        check_real_time_factor("--real-time-factor", v)
+    except (ValueError, ConfigError) as exc:
+        allowed = exc.allowed if isinstance(exc, ConfigError) else "a number"
+        raise argparse.ArgumentTypeError(f"{text!r} must be {allowed}") from None
+    return v
+
+
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser("ros", help="the robot as a ROS 2 node: Path and cmd_vel in, odom out (rclpy)",
                               description=__doc__)
@@ -94,6 +110,10 @@ def register(subparsers: Any) -> None:
                    "until SIGINT/SIGTERM")
     p.add_argument("--mode", choices=MODES, default="realtime",
                    help="realtime: the loop on the wall clock; lockstep: simulated time, published on /clock")
+    p.add_argument("--real-time-factor", type=real_time_factor, default=None, metavar="R",
+                   help="lockstep on the emulator: at most R seconds of controller time per wall-clock second "
+                   "(default 1: a simulator's real time for nodes on timers, such as teleop or Nav2; 0: as fast as "
+                   "the CPU goes)")
     p.add_argument("--target", choices=("emulator", "board"), default="emulator",
                    help="emulator (default): the whole HIL loop on this machine (plant emulator + controller "
                    "node); board: the controller board is on the bus, run only the host side")

@@ -29,7 +29,7 @@ from hil.bus import host_filters, open_bus
 from hil.controller_node import ControllerNode, ControllerNodeConfig, make_node_controller
 from hil.host_link import HostLinkError
 from hil.host_node import HostNode
-from hil.plant_node import PlantNode, PlantNodeConfig
+from hil.plant_node import PlantNode, PlantNodeConfig, check_real_time_factor
 from protocol.codec import DEFAULT_NODE_ID
 from protocol.params import NodeTimeouts
 from sim.scenario import Scenario
@@ -45,14 +45,16 @@ class HostLoop:
         bitrate: int | None = None, options: dict[str, Any] | None = None, node_id: int = DEFAULT_NODE_ID,
         controller: str = "fixed", duration_s: float = 3600.0, await_reference: bool | None = None,
         connect_timeout_s: float = 10.0, stop_timeout_s: float = 5.0,
-        tap: Callable[[can.Message], None] | None = None,
+        tap: Callable[[can.Message], None] | None = None, real_time_factor: float = 0.0,
     ) -> None:
         if controller not in LOOP_CONTROLLERS:
             raise ConfigError("controller", controller, f"one of {', '.join(LOOP_CONTROLLERS)} (the host sends fixed-point words)")
         if not 0.0 < duration_s <= 86400.0:
             raise ConfigError("duration_s", duration_s, "a number of seconds in (0, 86400]")
+        check_real_time_factor("real_time_factor", real_time_factor)
         self.scenario = scenario
         self.mode = mode
+        self.real_time_factor = real_time_factor  # lockstep pacing (PlantNodeConfig)
         self._interface, self._channel, self._bitrate = interface, channel, bitrate
         self._options = dict(options or {})
         self._vchannel = f"hostloop-{uuid.uuid4().hex[:8]}"
@@ -96,7 +98,7 @@ class HostLoop:
                 self._notifier = can.Notifier(self._open(), [self._tap], timeout=0.05)
             self.plant = PlantNode(sc, self._open(), PlantNodeConfig(
                 mode=self.mode, node_id=self.node_id, watchdog_timeout_s=t.watchdog_timeout_s,
-                controller_lost_timeout_s=t.controller_lost_timeout_s))
+                controller_lost_timeout_s=t.controller_lost_timeout_s, real_time_factor=self.real_time_factor))
             self.node = ControllerNode(sc, self._open(), make_node_controller(self.controller_kind, sc), ControllerNodeConfig(
                 mode=self.mode, node_id=self.node_id, n_steps=self.n_steps, reference="host",
                 await_reference=self.await_reference, feedback_timeout_s=t.feedback_timeout_s,

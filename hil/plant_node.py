@@ -126,6 +126,17 @@ from sim.plant import Plant
 from sim.scenario import Scenario
 
 MODES: tuple[str, ...] = ("lockstep", "realtime")
+REAL_TIME_FACTOR_MIN, REAL_TIME_FACTOR_MAX = 0.01, 100.0  # PlantNodeConfig.real_time_factor (or 0)
+PACE_CATCH_UP_S = 0.1  # a paced lockstep plant behind the wall clock by more re-anchors
+
+
+def check_real_time_factor(name: str, v: object) -> None:
+    """0 (unpaced) or a factor in [REAL_TIME_FACTOR_MIN, REAL_TIME_FACTOR_MAX]."""
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and (
+        v == 0 or REAL_TIME_FACTOR_MIN <= v <= REAL_TIME_FACTOR_MAX)
+    if not ok:
+        raise ConfigError(name, v, f"0 (as fast as the loop goes) or a number in [{REAL_TIME_FACTOR_MIN:g}, "
+                                   f"{REAL_TIME_FACTOR_MAX:g}]")
 # lockstep: the drive clock counts microseconds of the node clock (the C node's kit `now` too)
 LOCKSTEP_TICK_HZ = 1_000_000
 
@@ -181,10 +192,15 @@ class PlantNodeConfig:
     # DriveIdentity: what the board says it is (the emulator's own version by default)
     firmware_version: int = EMULATOR_FIRMWARE_VERSION
     hardware_revision: int = 0
+    # lockstep: at most this many seconds of plant time per second of wall clock (1: a
+    # simulator's real time, for nodes that send commands on a timer); 0: as fast as the loop
+    # goes. Never caught up by more than PACE_CATCH_UP_S after a stall. Realtime ignores it.
+    real_time_factor: float = 0.0
 
     def validate(self) -> None:
         if self.mode not in MODES:
             raise ConfigError("plant.mode", self.mode, f"one of {', '.join(MODES)}")
+        check_real_time_factor("plant.real_time_factor", self.real_time_factor)
         check_range("plant.cmd_margin_frac", self.cmd_margin_frac, 0, 10, optional=True)
         check_range("plant.spin_s", self.spin_s, 0, 0.01)
         for name, lo, hi in (("watchdog_timeout_s", 1e-3, 3600.0), ("status_period_s", 1e-3, 60.0)):
@@ -315,6 +331,8 @@ class PlantNode:
         self.fault_causes_request = 0
         self.clear_refusal = ClearRefusal.NONE  # why the last clear request was refused
         self.started = False  # physics runs from the first ENABLE on
+        self._pace_t0_s: float | None = None  # lockstep pacing: the wall time of sample _pace_n0
+        self._pace_n0 = 0
         # realtime, a board booted on a robot that already moves (inherit_physics): its
         # physics runs from the boot on (0 V until RUNNING), not from its first ENABLE
         self._physics_on = False
@@ -563,6 +581,7 @@ class PlantNode:
             self._set_state(DriveState.RUNNING, now_s)
             if self.config.mode == "lockstep":
                 self.started = True
+                self._pace_t0_s = None  # paced from this enable on
                 # the t = 0 feedback opens the loop (after a re-enable, only a sample not sent yet)
                 if self._sent_sample != self.sample_count:
                     self.send_feedback()
@@ -595,6 +614,22 @@ class PlantNode:
                 self.fault_flags = 0
                 self.clear_refusal = ClearRefusal.NONE
                 self._set_state(DriveState.INIT if self._power_pending else DriveState.READY, now_s)
+
+    def _pace(self) -> None:
+        """Lockstep at real_time_factor: hold this sample's feedback until the wall clock has
+        caught up with the plant's time (the controller waits for it, so the loop is paced)."""
+        rtf = self.config.real_time_factor
+        if rtf <= 0:
+            return
+        now = time.monotonic()
+        if self._pace_t0_s is None:
+            self._pace_t0_s, self._pace_n0 = now, self.sample_count
+            return
+        due = self._pace_t0_s + (self.sample_count - self._pace_n0) * self.dt_s / rtf
+        if due > now:
+            time.sleep(due - now)
+        elif now - due > PACE_CATCH_UP_S:  # far behind (a stall): go on from here, no burst
+            self._pace_t0_s, self._pace_n0 = now, self.sample_count
 
     def _command_voltage(self, cmd: WheelVoltageCmd) -> tuple[int, int]:
         if not cmd.enable or cmd.mode != VoltageMode.VOLTAGE:
@@ -635,6 +670,7 @@ class PlantNode:
                     self.u_mv = u
                     self._advance_held(self.dt_s)
                     self.sample_count += 1
+                    self._pace()
                     self.send_feedback()
             elif running:
                 self._close_segment(now_s, u)

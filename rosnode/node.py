@@ -120,6 +120,7 @@ class DdmrRosNode:
         self._last_index: int | None = None
         self._last_odom_index: int | None = None
         self._last_cmd_index: int | None = None
+        self._first_setpoint_sent = False  # lockstep: the setpoint that started the controller's time
         self._odom_every = max(1, round(scenario.rates.outer_hz / self.cfg.odom_rate_hz))
         self._cmd_every = max(1, round(scenario.rates.outer_hz / self.cfg.cmd_rate_hz))
         self._path: ActivePath | None = None
@@ -329,10 +330,14 @@ class DdmrRosNode:
             self._last_cmd_index = None
             self.mode = "velocity"
         self.limiter.command(v, w, stamp_s)
-        if self.host.state is None:
-            # no state yet (lockstep before time starts): a zero setpoint enables the drive, and
-            # the limiter is stepped on the states that follow
-            self.host.set_velocity(0.0, 0.0)
+        if self.host.state is None and not self._first_setpoint_sent:
+            # no state yet (lockstep before time starts): the limiter's first step starts the
+            # controller's time (a zero setpoint is a stop, which starts nothing: a command
+            # at rest waits for one that moves); the limiter is stepped on the states that follow
+            v0, w0 = self.limiter.step(self.now_s(), self._cmd_every / self.scenario.rates.outer_hz)
+            if v0 != 0.0 or w0 != 0.0:
+                self.host.set_velocity(v0, w0)
+                self._first_setpoint_sent = True
 
     def _on_cmd_vel(self, msg: Any) -> None:
         self.counters.cmd_vel_received += 1

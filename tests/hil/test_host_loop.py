@@ -5,6 +5,8 @@ stop on leaving."""
 from __future__ import annotations
 
 import math
+import time
+from typing import Any
 
 import pytest
 
@@ -56,3 +58,34 @@ def test_only_fixed_point_controllers_and_sane_durations() -> None:
     with pytest.raises(ConfigError) as exc:
         HostLoop(sc, duration_s=0.0)
     assert exc.value.field == "duration_s"
+
+
+def _controller_time_against_wall(loop: HostLoop, sc: Any, span_s: float) -> tuple[float, float]:
+    """(controller seconds, wall seconds) over `span_s` of controller time of a followed route."""
+    host = loop.host
+    host.follow(reference_samples(sc, 4000))
+    while host.state is None:
+        host.poll(0.002)
+    t0_ctl, t0_wall = host.state.t_s, time.monotonic()
+    while host.state.t_s < t0_ctl + span_s:
+        host.poll(0.002)
+        assert loop.running
+    return host.state.t_s - t0_ctl, time.monotonic() - t0_wall
+
+
+def test_a_paced_lockstep_loop_never_runs_ahead_of_its_real_time_factor() -> None:
+    """HostLoop(real_time_factor=0.5): the plant holds each sample's feedback until the wall
+    clock has caught up, so 0.4 s of controller time takes at least 0.8 s (a loaded host
+    only makes it longer; unpaced it took 0.12 s here)."""
+    sc = load_scenario("paper-a")
+    with HostLoop(sc, mode="lockstep", duration_s=60.0, real_time_factor=0.5) as loop:
+        ctl_s, wall_s = _controller_time_against_wall(loop, sc, 0.4)
+    assert ctl_s >= 0.4 and wall_s >= ctl_s / 0.5 - 0.011, (ctl_s, wall_s)  # 0.011: one state's poll and a tick
+
+
+def test_real_time_factors_out_of_range_are_refused() -> None:
+    sc = load_scenario("paper-a")
+    for bad in (-1.0, 0.001, 1000.0, float("nan")):
+        with pytest.raises(ConfigError) as exc:
+            HostLoop(sc, mode="lockstep", real_time_factor=bad)
+        assert exc.value.field == "real_time_factor" and "0 (as fast as the loop goes)" in exc.value.allowed

@@ -30,6 +30,11 @@ def _ddmr(*args: str, env: dict[str, str] | None = None, pythonpath: str = "") -
     (["--duration", "1"], "--scenario"),
     (["--scenario", "paper-a", "stray"], "after a bare --"),
     (["--scenario", "no-such-scenario"], "scenario"),
+    (["--scenario", "paper-a", "--mode", "lockstep", "--real-time-factor", "500"], "--real-time-factor"),
+    (["--scenario", "paper-a", "--mode", "lockstep", "--real-time-factor", "nan"], "--real-time-factor"),
+    (["--scenario", "paper-a", "--real-time-factor", "1"], "only with --mode lockstep"),  # realtime keeps the wall clock
+    (["--scenario", "paper-a", "--mode", "lockstep", "--target", "board", "--real-time-factor", "1"],
+     "only with --mode lockstep"),
 ])
 def test_bad_arguments_exit_2_naming_the_flag(args: list[str], needle: str) -> None:
     res = _ddmr(*args)

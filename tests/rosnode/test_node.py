@@ -398,6 +398,35 @@ def test_lockstep_publishes_controller_time_on_clock(peer: Peer, domain_id: int)
 
 
 @pytest.mark.realtime
+def test_lockstep_velocity_mode_is_paced_at_the_real_time_factor(peer: Peer, domain_id: int) -> None:
+    """A teleop tool at 20 Hz against the lockstep loop paced at 1x real time (`ddmr ros
+    --mode lockstep`'s default): its first command starts the controller's time, the
+    controller's clock never runs ahead of the wall clock (unpaced it ran 4.06 s in 2.88 s
+    wall here), and the robot moves at the command."""
+    with HostLoop(SC, mode="lockstep", duration_s=300.0, real_time_factor=1.0) as lp:
+        nt = _start(domain_id, lp, mode="lockstep")
+        w = Watch(peer, lp, nt)
+        try:
+            peer.wait_matched()
+            first: tuple[float, float] | None = None
+            t_end = time.monotonic() + 3.0
+            while time.monotonic() < t_end:
+                peer.send_cmd(0.2, 0.0, stamped=False)
+                w.spin_for(0.05)
+                if first is None and w.states:
+                    first = (w.states[-1].t_s, time.monotonic())
+            assert first is not None and w.states  # the command started the controller's time
+            last = (w.states[-1].t_s, time.monotonic())
+        finally:
+            nt.join()
+    d_ctl, d_wall = last[0] - first[0], last[1] - first[1]
+    assert 0.0 < d_ctl <= d_wall + 0.02, (d_ctl, d_wall)  # 0.02: a state's poll and a tick
+    assert max(st.v_mps for st in w.states) > 0.15
+    print(f"\nlockstep at 1x: {d_ctl:.2f} s of controller time in {d_wall:.2f} s wall, "
+          f"cmd_vel timeouts {nt.node.limiter.timeouts}")
+
+
+@pytest.mark.realtime
 def test_ros_args_set_parameters_and_rate(peer: Peer, loop: HostLoop, domain_id: int) -> None:
     nt = _start(domain_id, loop, ros_args=("--ros-args", "-p", "odom_rate_hz:=50", "-p", "odom_topic:=odom"))
     w = Watch(peer, loop, nt)

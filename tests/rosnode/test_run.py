@@ -98,7 +98,8 @@ def test_a_path_over_ros_in_lockstep_matches_the_inprocess_run_exactly(peer: Pee
     sc = load_scenario("warehouse-aisle")
     ini = sc.initial
     pts = _route_from(*_axle(sc, ini.x_m, ini.y_m, ini.theta_rad), ini.theta_rad)
-    with HostLoop(sc, mode="lockstep", duration_s=120.0) as loop:
+    # paced as `ddmr ros --mode lockstep` runs it (1x real time): pacing only delays the feedback
+    with HostLoop(sc, mode="lockstep", duration_s=120.0, real_time_factor=1.0) as loop:
         rec = RecordingHost(loop.host)
         nt = _start(domain_id, sc, rec, "lockstep")
         try:
