@@ -51,7 +51,7 @@ class HostLoop:
             raise ConfigError("controller", controller, f"one of {', '.join(LOOP_CONTROLLERS)} (the host sends fixed-point words)")
         if not 0.0 < duration_s <= 86400.0:
             raise ConfigError("duration_s", duration_s, "a number of seconds in (0, 86400]")
-        check_real_time_factor("real_time_factor", real_time_factor)
+        check_real_time_factor("real_time_factor", real_time_factor, inner_dt_s=scenario.rates.inner_dt_s)
         self.scenario = scenario
         self.mode = mode
         self.real_time_factor = real_time_factor  # lockstep pacing (PlantNodeConfig)

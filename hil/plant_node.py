@@ -66,7 +66,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import can
 import numpy as np
@@ -126,19 +126,28 @@ from sim.plant import Plant
 from sim.scenario import Scenario
 
 MODES: tuple[str, ...] = ("lockstep", "realtime")
+# lockstep: the drive clock counts microseconds of the node clock (the C node's kit `now` too)
+LOCKSTEP_TICK_HZ = 1_000_000
 REAL_TIME_FACTOR_MIN, REAL_TIME_FACTOR_MAX = 0.01, 100.0  # PlantNodeConfig.real_time_factor (or 0)
 PACE_CATCH_UP_S = 0.1  # a paced lockstep plant behind the wall clock by more re-anchors
+# the longest a paced sample's feedback is held: well inside the lockstep controller's feedback
+# timeout (protocol.params.NodeTimeouts: 0.5 s), past which it would HOLD as for a stalled drive
+PACE_MAX_HOLD_S = 0.1
 
 
-def check_real_time_factor(name: str, v: object) -> None:
-    """0 (unpaced) or a factor in [REAL_TIME_FACTOR_MIN, REAL_TIME_FACTOR_MAX]."""
+def check_real_time_factor(name: str, v: object, *, inner_dt_s: float | None = None) -> None:
+    """0 (unpaced) or a factor in [REAL_TIME_FACTOR_MIN, REAL_TIME_FACTOR_MAX]; with the
+    scenario's inner period, also one that holds no sample longer than PACE_MAX_HOLD_S."""
     ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and (
         v == 0 or REAL_TIME_FACTOR_MIN <= v <= REAL_TIME_FACTOR_MAX)
     if not ok:
         raise ConfigError(name, v, f"0 (as fast as the loop goes) or a number in [{REAL_TIME_FACTOR_MIN:g}, "
                                    f"{REAL_TIME_FACTOR_MAX:g}]")
-# lockstep: the drive clock counts microseconds of the node clock (the C node's kit `now` too)
-LOCKSTEP_TICK_HZ = 1_000_000
+    rtf = cast(float, v)
+    if inner_dt_s is not None and rtf != 0 and inner_dt_s / rtf > PACE_MAX_HOLD_S:
+        raise ConfigError(name, v, f"0 or at least {inner_dt_s / PACE_MAX_HOLD_S:g} at this scenario's inner period "
+                                   f"of {inner_dt_s * 1e3:g} ms (a sample held over {PACE_MAX_HOLD_S:g} s of wall time "
+                                   "looks like a stalled drive to the controller)")
 
 # Columns of the plant's record, one row per sample t_k (sent as EncoderFeedback).
 PLANT_COLUMNS: tuple[str, ...] = (
@@ -279,6 +288,7 @@ class PlantNode:
         self.clock = clock
         self.sink = sink  # streams each record row to disk as it is made (flushed)
         self.dt_s = scenario.rates.inner_dt_s
+        check_real_time_factor("plant.real_time_factor", self.config.real_time_factor, inner_dt_s=self.dt_s)
         # the drive's own clock in whole ticks (see _drive_ticks) and its timeouts in them
         self.tick_hz = LOCKSTEP_TICK_HZ if self.config.mode == "lockstep" else scenario.rates.inner_hz
         self.watchdog_ticks = timeout_ticks(self.config.watchdog_timeout_s, self.tick_hz)

@@ -4,6 +4,7 @@ stop on leaving."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Any
@@ -89,3 +90,10 @@ def test_real_time_factors_out_of_range_are_refused() -> None:
         with pytest.raises(ConfigError) as exc:
             HostLoop(sc, mode="lockstep", real_time_factor=bad)
         assert exc.value.field == "real_time_factor" and "0 (as fast as the loop goes)" in exc.value.allowed
+    # 0.05 at a 100 Hz inner rate would hold each sample 0.2 s: past what a lockstep controller
+    # takes for a stalled drive
+    slow = dataclasses.replace(sc, rates=dataclasses.replace(sc.rates, inner_hz=100, outer_hz=100))
+    with pytest.raises(ConfigError) as exc:
+        HostLoop(slow, mode="lockstep", real_time_factor=0.05)
+    assert exc.value.field == "real_time_factor" and "at least 0.1" in exc.value.allowed
+    HostLoop(slow, mode="lockstep", real_time_factor=0.1)  # 0.1 s a sample: taken (not started)
