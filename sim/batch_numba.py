@@ -212,6 +212,27 @@ def switching(s: float, h3: float, bl: float, h3bl: float) -> float:  # sim.smc.
 
 
 @_inline
+def smc_lanes(m: int, eps_a: Any, f_a: Any, int_a: Any, dot_p: Any, x2: Any, sat_prev: Any, pb: Any, c_b0: int,
+              dt: float, out: Any) -> None:
+    """One SMC channel (sim.smc.SmcChannel.update) for lanes 0..m-1: eps_a the velocity error,
+    f_a its fal, int_a the integral (frozen on lanes that saturated last tick, then clamped),
+    dot_p the reference acceleration, x2 the ESO's disturbance estimate, c_b0 the row of the
+    channel's b0; out the channel's voltage."""
+    for j in range(m):
+        ilim = pb[P_ILIM, j]
+        h1 = pb[P_H1, j]
+        f = f_a[j]
+        i = int_a[j]
+        if not sat_prev[j]:
+            i = i + dt * f
+        i = clip(i, -ilim, ilim)
+        int_a[j] = i
+        s = eps_a[j] + h1 * i
+        sw = switching(s, pb[P_H3, j], pb[P_BL, j], pb[P_H3BL, j])
+        out[j] = (dot_p[j] - x2[j] + h1 * f + pb[P_H2, j] * s + sw) / pb[c_b0, j]
+
+
+@_inline
 def counts(phi: float, cpr: float) -> int:  # sim.batch._counts
     c = np.int64(np.floor(phi * cpr / TWO_PI)) % MOD
     return c + MOD if c < 0 else c
@@ -823,32 +844,8 @@ def _run_lanes(lo: int, hi: int, fp: Any, delay: Any, gf: Any, gi: Any, out_f: A
                         beta2 = pb[P_BETA2, j]
                         x2v[j] = x2v[j] + dt * (-beta2 * fe1v[j])
                         x2w[j] = x2w[j] + dt * (-beta2 * fe1w[j])
-                for j in range(m):  # the SMC, channel v
-                    ilim = pb[P_ILIM, j]
-                    h1 = pb[P_H1, j]
-                    eps_v = epv_a[j]
-                    f = fv_a[j]
-                    iv = int_v[j]
-                    if not sat_prev[j]:
-                        iv = iv + dt * f
-                    iv = clip(iv, -ilim, ilim)
-                    int_v[j] = iv
-                    sv = eps_v + h1 * iv
-                    sw_v = switching(sv, pb[P_H3, j], pb[P_BL, j], pb[P_H3BL, j])
-                    u1_a[j] = (vdot_p[j] - x2v[j] + h1 * f + pb[P_H2, j] * sv + sw_v) / pb[P_B01, j]
-                for j in range(m):  # channel w
-                    ilim = pb[P_ILIM, j]
-                    h1 = pb[P_H1, j]
-                    eps_w = epw_a[j]
-                    f = fw_a[j]
-                    iw = int_w[j]
-                    if not sat_prev[j]:
-                        iw = iw + dt * f
-                    iw = clip(iw, -ilim, ilim)
-                    int_w[j] = iw
-                    sw = eps_w + h1 * iw
-                    sw_w = switching(sw, pb[P_H3, j], pb[P_BL, j], pb[P_H3BL, j])
-                    u2_a[j] = (wdot_p[j] - x2w[j] + h1 * f + pb[P_H2, j] * sw + sw_w) / pb[P_B02, j]
+                smc_lanes(m, epv_a, fv_a, int_v, vdot_p, x2v, sat_prev, pb, P_B01, dt, u1_a)  # the SMC, channel v
+                smc_lanes(m, epw_a, fw_a, int_w, wdot_p, x2w, sat_prev, pb, P_B02, dt, u2_a)  # channel w
                 for j in range(m):  # the wheels' voltages, the saturation
                     u1 = u1_a[j]
                     u2 = u2_a[j]
