@@ -352,6 +352,13 @@ static void host_put(uint8_t cmd, const uint8_t *d_p)
     }
 }
 
+/* A data frame of the host link: its E2E seal over the frame's count n, then out. */
+static void host_seal_put(uint8_t cmd, uint8_t *d_p, uint32_t n)
+{
+    ddmr_e2e_protect((uint16_t)DDMR_FRAME_ID(drive_node, cmd), d_p, n, host.own, host.peer);
+    host_put(cmd, d_p);
+}
+
 static void host_send_session(int reply)
 {
     uint8_t d[8];
@@ -378,8 +385,7 @@ static void host_send_request(void)
         m.value = host_s32(fm_params_crc(host_words, FM_PARAM_COUNT)); /* the staged set's CRC-32 */
     }
     (void)ddmr_param_request_pack(d, &m, sizeof d);
-    ddmr_e2e_protect((uint16_t)DDMR_FRAME_ID(drive_node, DDMR_CMD_PARAM_REQUEST), d, n, host.own, host.peer);
-    host_put(DDMR_CMD_PARAM_REQUEST, d);
+    host_seal_put(DDMR_CMD_PARAM_REQUEST, d, n);
     host_inflight = 1u;
     host_sent_at = drive_tick;
 }
@@ -512,8 +518,7 @@ static void host_send_part(uint32_t j, uint8_t part, int32_t value)
     m.stamp = (uint8_t)(j & 31u);
     m.value = value;
     (void)ddmr_ref_sample_pack(d, &m, sizeof d);
-    ddmr_e2e_protect((uint16_t)DDMR_FRAME_ID(drive_node, DDMR_CMD_REF_SAMPLE), d, n, host.own, host.peer);
-    host_put(DDMR_CMD_REF_SAMPLE, d);
+    host_seal_put(DDMR_CMD_REF_SAMPLE, d, n);
 }
 
 /* The host's reference: the next sample when the state stream lets it (REF_AHEAD), then the
@@ -548,8 +553,7 @@ static void host_reference(void)
         m.v_mmps = REF_SET_V;
         m.w_mradps = 0;
         (void)ddmr_velocity_setpoint_pack(d, &m, sizeof d);
-        ddmr_e2e_protect((uint16_t)DDMR_FRAME_ID(drive_node, DDMR_CMD_VELOCITY_SETPOINT), d, n, host.own, host.peer);
-        host_put(DDMR_CMD_VELOCITY_SETPOINT, d);
+        host_seal_put(DDMR_CMD_VELOCITY_SETPOINT, d, n);
         set_sent++;
         set_at = t;
         set_last_j = state_j;
