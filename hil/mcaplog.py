@@ -93,7 +93,8 @@ def _with_type(full: str) -> Callable[[re.Match[str]], str]:
     return sub
 
 
-def _stamp(ts: Any, t_ns: int) -> Any:
+def ros_stamp(ts: Any, t_ns: int) -> Any:
+    """builtin_interfaces/msg/Time of t_ns nanoseconds (a message header's stamp)."""
     return ts.types["builtin_interfaces/msg/Time"](sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
 
 
@@ -215,7 +216,7 @@ def write_run_mcap(
         last_state = None
         for k in range(t_s.size):
             t_ns = round(float(t_s[k] - t_s[0]) * 1e9)
-            h = hdr(stamp=_stamp(ts, t_ns), frame_id=FRAME_ID_ODOM)
+            h = hdr(stamp=ros_stamp(ts, t_ns), frame_id=FRAME_ID_ODOM)
             out.put("/odom", t_ns, odom(h, a["x_odo_m"][k], a["y_odo_m"][k], a["theta_odo_rad"][k],
                                         a["v_meas_mps"][k], a["w_meas_radps"][k]))
             out.put("/ground_truth", t_ns, odom(h, a["x_m"][k], a["y_m"][k], a["theta_rad"][k], a["v_mps"][k],
@@ -225,7 +226,7 @@ def write_run_mcap(
             enc = (int(a["enc_r"][k]), int(a["enc_l"][k]))
             u = (float(a["u_r_v"][k]), float(a["u_l_v"][k]))
             out.put("/joint_states", t_ns, T["sensor_msgs/msg/JointState"](
-                header=hdr(stamp=_stamp(ts, t_ns), frame_id=CHILD_FRAME), name=list(WHEEL_JOINTS),
+                header=hdr(stamp=ros_stamp(ts, t_ns), frame_id=CHILD_FRAME), name=list(WHEEL_JOINTS),
                 position=np.array([enc[0] * rad_per_count, enc[1] * rad_per_count]), velocity=np.zeros(0),
                 effort=np.array(u)))
             out.put("/encoder_counts", t_ns, T["std_msgs/msg/Int32MultiArray"](
@@ -242,7 +243,7 @@ def write_run_mcap(
         if fault_counts is not None and t_s.size:
             t_ns = round(float(t_s[-1] - t_s[0]) * 1e9)
             bad = any(bool(v) for v in fault_counts.values())
-            out.put("/diagnostics", t_ns, diag(hdr(stamp=_stamp(ts, t_ns), frame_id=FRAME_ID_ODOM), 1 if bad else 0,
+            out.put("/diagnostics", t_ns, diag(hdr(stamp=ros_stamp(ts, t_ns), frame_id=FRAME_ID_ODOM), 1 if bad else 0,
                                                "run end: fault counters", fault_counts))
         if frames:
             t0 = frames[0].t_s

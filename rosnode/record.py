@@ -43,6 +43,7 @@ from hil.mcaplog import (
     can_frame_cdr,
     float64x2_cdr,
     int32x2_cdr,
+    ros_stamp,
     typestore,
 )
 from protocol.codec import (
@@ -147,8 +148,7 @@ class RunRecorder:
         t_ns = max(0, round(t_s * NS_PER_S))
         if self.lockstep:
             self.sim_t_ns = t_ns
-        stamp = T["builtin_interfaces/msg/Time"](sec=t_ns // NS_PER_S, nanosec=t_ns % NS_PER_S)
-        hdr = T["std_msgs/msg/Header"](stamp=stamp, frame_id=self.odom_frame_id)
+        hdr = T["std_msgs/msg/Header"](stamp=ros_stamp(self.ts, t_ns), frame_id=self.odom_frame_id)
         vec3 = T["geometry_msgs/msg/Vector3"]
         zeros36 = np.zeros(36, dtype=np.float64)
         odom = T["nav_msgs/msg/Odometry"](
