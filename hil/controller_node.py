@@ -321,6 +321,7 @@ class ControllerStats:
     long_gaps: int = 0  # outages beyond the sample count's range, sized by the watched time
     last_long_gap_periods: int = 0
     max_gap_periods: int = 0  # longest gap between two accepted feedback frames [drive periods]
+    command_gap_max_us: float = 0.0  # longest clock time between two commands sent (steps, HOLDs, SAFE_STOPs)
     drive_reboots: int = 0  # new drive sessions seen (a drive reboot)
     session_renewals: int = 0  # own session renewed after a feedback outage the counters cannot size
     bus_off_events: int = 0  # bus-off / error-passive error frames, or ENETDOWN on send
@@ -371,6 +372,7 @@ class ControllerNode:
         self.bus = bus
         self.controller = controller
         self.clock = clock
+        self._last_cmd_sent_s: float | None = None
         self.sink = sink  # streams each record row to disk as it is made (flushed)
         self.dt_s = scenario.rates.inner_dt_s
         self.deadline_s = self.config.deadline_s if self.config.deadline_s is not None else self.dt_s
@@ -491,6 +493,12 @@ class ControllerNode:
         msg = WheelVoltageCmd(c, True, int(VoltageMode.VOLTAGE), mv[0], mv[1])
         if self._send(self.id_cmd, encode_wheel_voltage_cmd(msg, node_id=self.config.node_id, fv=self.rx.fv(n))):
             self._latency.sent(c & 0xF, now_s)  # the drive echoes the low 4 bits
+            # what the drive's command watchdog saw of this node: a HOLD re-sent inside a long
+            # step period feeds it too, so the step period alone does not tell a stall
+            t = self.clock()
+            if self._last_cmd_sent_s is not None:
+                self.stats.command_gap_max_us = max(self.stats.command_gap_max_us, (t - self._last_cmd_sent_s) * 1e6)
+            self._last_cmd_sent_s = t
 
     def send_request(self, req: DriveRequest) -> None:
         rx = self.rx

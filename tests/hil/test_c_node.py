@@ -133,11 +133,16 @@ def test_c_node_and_c_drive_realtime_over_vcan(tmp_path: Path) -> None:
     # counter), never a malformed one.
     wd_us = NodeTimeouts.for_mode("realtime").watchdog_timeout_s * 1e6
     dt_us = 1e6 / 200
-    gap_us = cs["loop_period"]["max_us"]
+    # The node's silence as the drive's watchdog saw it is the gap between any two of its
+    # commands: the HOLDs and SAFE_STOPs it sends on feedback timeouts feed the watchdog
+    # inside a long step period (a CI run: a 91 ms step period, 15 timeouts, no trip, and
+    # the kit's clock held 20 ms of it; judged by the step period it had to be 25 ms).
+    gap_us = cs["command_gap_max_us"]
+    assert gap_us > 0, cs
     node_stalled = gap_us > wd_us
     rx = ps["rx"]
     assert ps["final_state"] == "READY", ps
-    print("node's longest gap", gap_us, "us; clock holds", ps["clock_holds"], "held", ps["clock_held_s"], "s")
+    print("node's longest command gap", gap_us, "us, step period", cs["loop_period"]["max_us"], "us; clock holds", ps["clock_holds"], "held", ps["clock_held_s"], "s")
     # nothing rejected: no host on the bus, so no host-link frame either (the host opens that link)
     if not node_stalled:
         assert rx["rejected"] == 0 and ps["watchdog_trips"] == 0 and ps["fault_log"] == [], (rx, ps["fault_log"])

@@ -293,6 +293,8 @@ class TestControllerNodeVirtual:
         assert d.node.stats.fb_timeouts == 16 and d.node.stats.holds == 15
         assert d.node.stats.safe_stops == 1
         assert d.node.stats.steps == 3  # no controller step without fresh feedback
+        # the drive's watchdog was fed every 25 ms by the HOLDs, though no step came
+        assert d.node.stats.command_gap_max_us == pytest.approx(25_000.0)
         # the heartbeat says so
         clock.advance(0.1)
         deadline = time.monotonic() + 1.0

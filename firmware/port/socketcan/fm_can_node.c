@@ -60,7 +60,8 @@
  * - timing on CLOCK_MONOTONIC, under the Python node's names: `loop_period` (between the
  *   commands of two steps) and `loop_period_error` (|that - T|), `compute` (feedback
  *   received -> its command sent) and `latency` (a command sent -> the first feedback
- *   echoing its counter), each count/mean/p50/p99/max in microseconds.
+ *   echoing its counter), each count/mean/p50/p99/max in microseconds; and
+ *   `command_gap_max_us`, the longest time between any two commands sent.
  *
  * The integer configuration, start pose and one reference sample per drive period come
  * from a setup file (hil.c_node.write_setup): the node has no planner and no floats in its
@@ -150,6 +151,10 @@ static uint8_t session_counter;
 /* WheelVoltageCmd frames taken since start: the lockstep freshness clock (the drive
  * advances one period per accepted command there; Python: ControllerNode.cmds_taken) */
 static uint32_t cmds_taken;
+/* The longest wall time between two WheelVoltageCmd frames sent (a step's, a HOLD's or a
+ * SAFE_STOP's alike): what the drive's command watchdog saw of this node, which the step
+ * period (`loop_period`) does not show when timeouts re-sent commands inside it. */
+static double last_cmd_sent_s = -1.0, cmd_gap_max_s = 0.0;
 static int lockstep;
 static int ctrl_state = CTRL_INIT;
 static int drive_state = -1;
@@ -381,7 +386,10 @@ static void send_command(int16_t mv_r, int16_t mv_l)
     ddmr_wheel_voltage_cmd_pack(d, &m, sizeof d);
     ddmr_e2e_protect(id, d, n, sess.own, sess.peer);
     if (send_frame(id, d)) {
-        cmd_sent_s[m.counter & 0xFu] = now_s(); /* the drive echoes the low 4 bits */
+        double t = now_s();
+        cmd_sent_s[m.counter & 0xFu] = t; /* the drive echoes the low 4 bits */
+        if (last_cmd_sent_s >= 0.0 && t - last_cmd_sent_s > cmd_gap_max_s) cmd_gap_max_s = t - last_cmd_sent_s;
+        last_cmd_sent_s = t;
     }
 }
 
@@ -1517,7 +1525,7 @@ static void write_stats(const char *path, const char *end_reason)
             ", \"session_renewals\": %" PRIu32 ", \"bus_off_events\": %" PRIu32 ", \"bus_restarts\": %" PRIu32
             ", \"hardware_faults\": %" PRIu32 ", \"auto_clears\": %" PRIu32 ", \"auto_clear_limit_hits\": %" PRIu32
             ", \"operator_requests\": %" PRIu32 ", \"clear_refusals\": %" PRIu32 ", \"drive_fault_flags\": %" PRIu32
-            ", \"drive_clear_refusal\": \"%s\""
+            ", \"drive_clear_refusal\": \"%s\", \"command_gap_max_us\": %.3f"
             ", \"session\": %" PRIu32 ", \"drive_session\": %" PRIu32
             ", \"protocol_version\": %u, \"peer_version\": %s, \"drive_state\": \"%s\", \"end_reason\": \"%s\"",
             stats.steps, stats.frames_sent, stats.frames_received, stats.send_errors, stats.fb_timeouts, stats.holds,
@@ -1525,7 +1533,7 @@ static void write_stats(const char *path, const char *end_reason)
             stats.long_gaps, stats.last_long_gap_periods, stats.max_gap_periods, stats.drive_reboots,
             stats.session_renewals, stats.bus_off_events, stats.bus_restarts, stats.hardware_faults, stats.auto_clears,
             stats.auto_clear_limit_hits, stats.operator_requests, stats.clear_refusals, stats.drive_fault_flags,
-            refusal_name(stats.drive_clear_refusal), sess.own, sess.peer,
+            refusal_name(stats.drive_clear_refusal), cmd_gap_max_s * 1e6, sess.own, sess.peer,
             (unsigned)DDMR_PROTOCOL_VERSION, pv, drive_state_name(drive_state), end_reason);
     write_rx_counters(sf, "rx", &rxc);
     fprintf(sf,
