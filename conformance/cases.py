@@ -10,6 +10,8 @@ bits of the last command applied). Counters are DriveDiagnostics' (mod 256).
 
 from __future__ import annotations
 
+import itertools
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -130,17 +132,46 @@ class Watch:
 Frames = list[tuple[int, bytes, dict[str, Any]]]
 
 
+INJECT_PER_PERIOD = 2  # injected frames per drive period (a 500 kbit/s bus carries about 4 a ms)
+
+
+def send_paced(h: Harness, frames: Frames) -> None:
+    """The frames, at most INJECT_PER_PERIOD per drive period: a bus spreads a batch over
+    periods, which the drive's receive ring (8 frames; the protocol brings at most 4 a
+    period) is sized for. A board the harness sees (its probe) is paced by the periods it
+    ran, which a loaded host delays, others by the clock."""
+    probe = h.board.probe if h.board.has_plant else None
+    period = h.board.period_s
+    for k, (aid, data, kw) in enumerate(frames):
+        if k and k % INJECT_PER_PERIOD == 0:
+            if probe is not None:
+                c0, end = probe.count(), time.monotonic() + 0.1
+                while probe.count() <= c0 and time.monotonic() < end:
+                    h.ctl.pump(min(period, 0.001))
+            else:
+                h.run(period)
+        h.ctl.send_raw(aid, data, **kw)
+
+
+ECHO_WAIT_S = 0.5  # longest wait for the drive to echo the last live command before an injection
+
+
 def inject(h: Harness, build: Callable[[int], Frames]) -> Watch:
     """With the drive RUNNING at LIVE: a last live command (n), the frames build(n) makes,
-    WATCH_S without commands (the feedback echo must stay the live command's), then LIVE."""
+    WATCH_S without commands (the feedback echo must stay the live command's), then LIVE.
+    The frames go out once a feedback echoes that last command (or after ECHO_WAIT_S): a
+    drive some periods behind on a loaded host still echoes older live commands, whose
+    counters an injected frame may share."""
     ctl = h.ctl
     before = h.fresh_diag(cmd=LIVE)
     last = ctl.command(*LIVE)
     frames = build(last.n)
     h.run(0.002)
+    h.run(ECHO_WAIT_S, until=lambda: any(
+        f.t_s >= last.t_s and f.msg.cmd_counter_echo == last.n & 0xF  # type: ignore[attr-defined]
+        for f in ctl.log.feedback[-8:]))
     t0 = time.time()
-    for aid, data, kw in frames:
-        ctl.send_raw(aid, data, **kw)
+    send_paced(h, frames)
     h.run(WATCH_S)
     t1 = time.time()
     h.run(0.03, cmd=LIVE)
@@ -275,6 +306,19 @@ def trip_watchdog(h: Harness) -> tuple[Sent, float | None, codec.DriveStatus | N
     return last, t, st
 
 
+def _period_lateness_ms(h: Harness, t0_s: float, t1_s: float) -> float:
+    """How much later than a period the board's periods between t0_s and t1_s came, at most
+    (whole ms, rounded up), from the probe's record of them; 0 for a board the harness does
+    not see. A board on a loaded host checks its watchdog at a period that came late by
+    that, which a part's period timer never is: the bound allows it, no more."""
+    if not h.board.has_plant:
+        return 0.0
+    period = h.board.period_s
+    ts = [s.t_s for s in h.board.probe.since(t0_s - 2 * period) if s.t_s <= t1_s + period]
+    late = max((b - a for a, b in itertools.pairwise(ts)), default=period) - period
+    return float(math.ceil(max(late, 0.0) * 1e3 - 1e-9))
+
+
 def case_watchdog(h: Harness) -> Outcome:
     if (r := _running(h)) is not None:
         return r
@@ -290,6 +334,7 @@ def case_watchdog(h: Harness) -> Outcome:
         return Outcome(False, f"no FAULT {1.0 + h.board.watchdog_s:g} s after the last command")
     age = st.cmd_age_ms
     elapsed_ms = (t_fault - last.t_s) * 1e3
+    late_ms = _period_lateness_ms(h, last.t_s, t_fault)
     t_en = time.time()
     h.ctl.request(DriveRequest.ENABLE)  # ignored in FAULT
     h.run(0.15)
@@ -297,15 +342,17 @@ def case_watchdog(h: Harness) -> Outcome:
     d1 = h.fresh_diag()
     trips = _mod(d0.watchdog_trips, d1.watchdog_trips) if d0 and d1 else -1
     cleared = h.request_until(DriveRequest.CLEAR_FAULT, DriveState.READY)
-    ok = (not early and bool(st.fault_flags & FaultFlag.WATCHDOG) and wd_ms <= age <= wd_ms + period_ms
+    ok = (not early and bool(st.fault_flags & FaultFlag.WATCHDOG) and wd_ms <= age <= wd_ms + period_ms + late_ms
           and elapsed_ms >= wd_ms - period_ms and stayed and trips == 1 and cleared)
     ev = (f"no trip in {steady_s:g} s of commands; then FAULT "
-          f"{_flags(st.fault_flags)} at cmd_age_ms {age} ({elapsed_ms:.1f} ms after the last command was sent), "
+          f"{_flags(st.fault_flags)} at cmd_age_ms {age} ({elapsed_ms:.1f} ms after the last command was sent"
+          + (f"; the board's periods up to {late_ms:g} ms late" if late_ms else "") + "), "
           f"watchdog_trips +{trips}, ENABLE in FAULT {'ignored' if stayed else 'TAKEN'}, CLEAR_FAULT "
           f"{'-> READY' if cleared else 'refused'}")
     if early:
         ev += f"; {len(early)} statuses left RUNNING under steady commands"
-    return Outcome(ok, ev, {"cmd_age_ms": age, "elapsed_ms": elapsed_ms, "watchdog_trips": trips})
+    return Outcome(ok, ev, {"cmd_age_ms": age, "elapsed_ms": elapsed_ms, "period_late_ms": late_ms,
+                            "watchdog_trips": trips})
 
 
 def case_brake(h: Harness) -> Outcome:
@@ -326,14 +373,43 @@ def case_brake(h: Harness) -> Outcome:
                             "periods_with_voltage": len(bad)})
 
 
+BURST_LEAD_FRAMES = 3  # commands a burst may have out that the drive's feedback has not echoed (its ring holds 8)
+BURST_STALL_S = 1.0  # no echo for this long: the rest of the burst on the clock alone (the case judges the drive)
+
+
+def _unechoed(h: Harness) -> int:
+    """Commands sent since the one the drive's last feedback echoes (its low 4 bits: exact
+    while fewer than 16 are out)."""
+    ctl = h.ctl
+    if not ctl.commands or not ctl.log.feedback:
+        return 0
+    n = ctl.commands[-1].n
+    echo = ctl.log.feedback[-1].msg.cmd_counter_echo  # type: ignore[attr-defined]
+    return (n - echo) & 0xF
+
+
 def burst(h: Harness, count: int, *, last_k: int = 50) -> None:
     """`count` commands, one per drive period (the protocol's rate: the drive's receive FIFO
     and its freshness time bound assume no more): BURST, the last `last_k` FINAL. A harness
-    that falls behind slips its schedule instead of sending the missed ones back to back."""
+    that falls behind slips its schedule instead of sending the missed ones back to back.
+    Nor does it run more than BURST_LEAD_FRAMES commands ahead of the drive's echo: on a
+    loaded host the drive's periods, or the frames' way to it, lag the harness's clock, and
+    a stream on that clock would reach the drive as a backlog its receive ring drops, whose
+    counter skip its period count then refuses as too far ahead for the rest of the burst,
+    though a board on a bus at this rate never sees more than a frame a period."""
     ctl = h.ctl
     period = h.board.period_s
     t_next = time.monotonic()
+    gated = True  # until the drive's echo stands still for BURST_STALL_S (then on the clock alone)
     for i in range(count):
+        stall_end = time.monotonic() + BURST_STALL_S
+        while gated and _unechoed(h) >= BURST_LEAD_FRAMES:
+            now = time.monotonic()
+            if now >= stall_end:
+                gated = False
+                break
+            ctl.housekeeping(now)
+            ctl.pump(min(period, 0.001))
         ctl.command(*(FINAL if i >= count - last_k else BURST))
         t_next += period
         now = time.monotonic()

@@ -167,14 +167,14 @@ $(STM32)/ddmr_drive_stm32g431.bin: $(STM32)/ddmr_drive_stm32g431.elf
 	arm-none-eabi-objcopy -O binary $< $@
 
 # The host build of the same drive app (port/conformance/): the board link's hardware layer
-# (a Unix hub for CAN, the plant link for the PWM, encoders and fault inputs, a receive thread
-# as the CAN receive interrupt).
+# (a Unix hub for CAN, the plant link for the PWM, encoders and fault inputs, the hub's frames
+# taken at each period boundary as the CAN receive interrupt).
 conformance: $(BUILD)/conformance/ddmr_board_host
 
 $(BUILD)/conformance/ddmr_board_host: $(DRIVE) $(STM32_DIR)/drive_app.c port/conformance/board_host.c \
 		$(DRIVE_HDRS) $(STM32_DIR)/ddmr_board.h
 	@mkdir -p $(dir $@)
-	$(CC) $(WARN) -Iinclude -I$(PROTO) -I$(STM32_DIR) -O2 -pthread -o $@ $(DRIVE) $(STM32_DIR)/drive_app.c \
+	$(CC) $(WARN) -Iinclude -I$(PROTO) -I$(STM32_DIR) -O2 -o $@ $(DRIVE) $(STM32_DIR)/drive_app.c \
 		port/conformance/board_host.c
 
 # The controller board's port (port/stm32f405/): the controller, its configuration, the

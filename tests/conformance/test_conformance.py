@@ -142,6 +142,17 @@ def _ddmr(*argv: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess[s
                           text=True, timeout=timeout_s)
 
 
+def _why(res: subprocess.CompletedProcess[str]) -> str:
+    """A failed run's cases that did not pass, with their evidence (the report's tail alone
+    can miss them), else the output's tail."""
+    try:
+        report = json.loads(res.stdout)
+    except ValueError:
+        return res.stdout[-3000:] + res.stderr[-2000:]
+    return "\n".join(f"{r['name']}: {r['result']}: {r['bound']} | {r['evidence']} | {r['figures']}"
+                     for r in report["cases"] if r["result"] != "pass") + "\n" + res.stderr[-2000:]
+
+
 REPORT_KEYS = {"board", "board_detail", "node_id", "watchdog_ms", "period_us", "protocol_version", "quick", "cases",
                "passed", "failed", "not_run", "all_passed", "wall_s"}
 CASE_KEYS = {"name", "result", "evidence", "bound", "sends", "figures", "wall_s"}
@@ -150,7 +161,7 @@ CASE_KEYS = {"name", "result", "evidence", "bound", "sends", "figures", "wall_s"
 def test_board_cmd_runs_the_battery_against_a_board_process() -> None:
     """The Python drive behind the board link, as a process: every case that can run passes."""
     res = _ddmr("--board-cmd", f"{sys.executable} {BOARD_PROC}", "--quick", "--json")
-    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-2000:]
+    assert res.returncode == 0, _why(res)
     report = json.loads(res.stdout)
     assert set(report) == REPORT_KEYS
     assert all(set(c) == CASE_KEYS for c in report["cases"])
@@ -165,7 +176,7 @@ def test_the_example_ports_host_build_passes_every_case() -> None:
 
     exe = cbuild.build_stm32_port().board_host
     res = _ddmr("--board-cmd", str(exe), "--quick", "--json")
-    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-2000:]
+    assert res.returncode == 0, _why(res)
     report = json.loads(res.stdout)
     assert report["all_passed"] and report["failed"] == 0 and report["not_run"] == [], _evidence(report)
 

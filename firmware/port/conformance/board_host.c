@@ -16,10 +16,13 @@
  *   register, power good). The tick is that period count in microseconds (tick_hz 1e6),
  *   as the part's tick is its period interrupt count: a host that stalls the loop delays
  *   periods, it does not age commands the kit has not yet had a period to see.
- * - the CAN receive interrupt (FDCAN1_IT0): a thread reading the hub, with the part's
- *   acceptance filter (this node's four controller IDs, standard data frames only; no error
- *   frames: FDCAN reports its state in PSR, here the 'E' can_state), calling
- *   drive_app_can_rx() per frame.
+ * - the CAN receive interrupt (FDCAN1_IT0): at every period boundary, before the period's
+ *   body, every frame the hub delivered since the last one, with the part's acceptance
+ *   filter (this node's four controller IDs, standard data frames only; no error frames:
+ *   FDCAN reports its state in PSR, here the 'E' can_state), calling drive_app_can_rx() per
+ *   frame: a frame that came before a boundary is in the ring when that period runs, as the
+ *   interrupt, above the timer's in priority, would have put it there, whatever the host's
+ *   load.
  * - bus-off (can_state 2 in the last 'E'): every frame sent returns DDMR_PORT_SEND_BUS_OFF
  *   and is dropped, every frame received is dropped, as a controller off the bus.
  * A closed hub or plant link ends the process with exit status 0; a bad environment
@@ -29,7 +32,6 @@
 #define _DEFAULT_SOURCE
 
 #include <errno.h>
-#include <pthread.h>
 #include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -64,7 +66,7 @@ static uint32_t counts_per_rev = 65536u;
 static uint32_t supply_mv = HOST_SUPPLY_MV;
 static uint32_t accept_ids[4];
 
-/* The last 'E': written by the main thread; can_state is read by the receive thread too. */
+/* The last 'E' (one thread: the period loop, which also takes the received frames). */
 static uint32_t enc_r;
 static uint32_t enc_l;
 static uint16_t fault_causes;
@@ -296,24 +298,31 @@ static int accepted(uint32_t id, uint8_t flags)
     return 0;
 }
 
-/* The CAN receive interrupt: one hub packet at a time, filtered as the part's FDCAN
- * filters, each accepted frame to the app's ring. The hub closing ends the run: the plant
- * link is shut down so that the period loop's wait returns. */
-static void *rx_thread(void *arg)
+/* The CAN receive interrupt: every hub packet pending, filtered as the part's FDCAN filters,
+ * each accepted frame to the app's ring. Called at each period boundary before the period's
+ * body, so that every frame that came before the boundary is in the ring when the period
+ * runs, as the part's receive interrupt (above the timer's in priority) would have put it
+ * there. (A reader thread of its own, which a loaded host can hold while the period loop
+ * runs, would hand the ring a backlog of frames at once, which it would drop as a real ring
+ * never had to.) The hub closing ends the run. */
+static void take_frames(void)
 {
     uint8_t pkt[HUB_HEADER_BYTES + 64u];
 
-    (void)arg;
     for (;;) {
-        ssize_t n = recv(hub_fd, pkt, sizeof(pkt), 0);
+        ssize_t n = recv(hub_fd, pkt, sizeof(pkt), MSG_DONTWAIT);
         ddmr_frame_t frame;
         uint32_t len;
 
         if ((n < 0) && (errno == EINTR)) {
             continue;
         }
+        if ((n < 0) && ((errno == EAGAIN) || (errno == EWOULDBLOCK))) {
+            return;
+        }
         if (n <= 0) {
-            break;
+            link_closed = 1;
+            return;
         }
         if ((pkt[0] != (uint8_t)'F') || ((size_t)n < HUB_HEADER_BYTES)) {
             continue;
@@ -332,20 +341,10 @@ static void *rx_thread(void *arg)
         memcpy(frame.data, &pkt[HUB_HEADER_BYTES], len);
         drive_app_can_rx(&frame);
     }
-    link_closed = 1;
-    (void)shutdown(plant_fd, SHUT_RDWR);
-    return NULL;
 }
 
 void board_start(void)
 {
-    pthread_t th;
-
-    if (!link_closed && (pthread_create(&th, NULL, rx_thread, NULL) == 0)) {
-        (void)pthread_detach(th);
-    } else {
-        link_closed = 1;
-    }
 }
 
 static void add_us(struct timespec *t_p, uint32_t us)
@@ -369,8 +368,8 @@ static int closed_exit(void)
     return 0;
 }
 
-/* One period: wait for its boundary, the period interrupt's body, then the plant link's
- * 'P' / 'E' exchange. */
+/* One period: wait for its boundary, the receive interrupts of the frames that came
+ * before it, the period interrupt's body, then the plant link's 'P' / 'E' exchange. */
 int board_idle(void)
 {
     static struct timespec deadline;
@@ -387,6 +386,7 @@ int board_idle(void)
     }
     while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &deadline, NULL) == EINTR) {
     }
+    take_frames();
     if (link_closed) {
         return closed_exit();
     }

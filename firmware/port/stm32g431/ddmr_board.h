@@ -23,8 +23,8 @@
 #define BOARD_RUN (-1)
 
 /* Publishes the ring entry the CAN receive context wrote before its index, and reads it
- * after the index (one Cortex-M core: a DMB, harmless; the host's receive thread runs on
- * another core: a full fence). */
+ * after the index (one Cortex-M core: a DMB, harmless; a host build that ran the receive
+ * context on a thread of its own would need it as a full fence). */
 #if defined(__GNUC__)
 #define BOARD_BARRIER() __atomic_thread_fence(__ATOMIC_SEQ_CST)
 #else
