@@ -24,7 +24,8 @@ CAN semantics kept:
   outruns a reader by more than a socket buffer overflows it the same way, as on vcan.
 
 Packets (one per SOCK_SEQPACKET datagram, little-endian): kind (1 byte: 'F' a frame,
-'H' the hello a client sends first), then for 'F' the hub's timestamp [s] (float64,
+'H' the hello a client sends first, 'A' the hub's first packet to a client it has taken:
+every frame the hub reads after it reaches that client, so a bus opened is a bus joined), then for 'F' the hub's timestamp [s] (float64,
 0 from a client), the arbitration ID (uint32), the data length (uint8), flags (uint8:
 1 extended, 2 remote, 4 error frame, 8 FD, 16 BRS, 32 ESI) and the data; for 'H' one
 flags byte (1: receive own messages). Pure packing: `pack_frame` / `unpack_frame`.
@@ -58,6 +59,8 @@ _STAMP = struct.Struct("<d")  # the timestamp field, after the kind byte
 _HELLO = struct.Struct("<cB")
 _F_EXT, _F_RTR, _F_ERR, _F_FD, _F_BRS, _F_ESI = 1, 2, 4, 8, 16, 32
 _H_OWN = 1
+_ACK = b"A"  # the hub's first packet to a client it took: every frame after it reaches that client
+JOIN_TIMEOUT_S = 5.0  # a client waits this long for the hub to take it
 _MAX_PACKET = _HDR.size + 64
 SUN_PATH_MAX = 107  # bytes of sockaddr_un.sun_path, less the terminating NUL (Linux)
 
@@ -189,6 +192,8 @@ class UnixHub:
             sock.setblocking(False)
             self._clients[sock.fileno()] = _Client(sock)
             self._sel.register(sock, selectors.EVENT_READ, None)
+            with contextlib.suppress(OSError):  # on the bus from here: the first packet it gets
+                sock.send(_ACK, socket.MSG_DONTWAIT)
             self.stats.clients_seen += 1
             self.stats.clients_now = len(self._clients)
 
@@ -280,11 +285,20 @@ class UnixHubBus(can.BusABC):
         try:
             self._sock.connect(path)
             self._sock.send(_HELLO.pack(b"H", _H_OWN if receive_own_messages else 0))
+            # on the bus only once the hub has taken the connection (a loaded hub can be
+            # late to accept it): frames sent before that would not reach this client
+            ready, _, _ = select.select([self._sock], [], [], JOIN_TIMEOUT_S)
+            first = self._sock.recv(_MAX_PACKET, socket.MSG_DONTWAIT) if ready else None
         except OSError as exc:
             self._sock.close()
             why = "no hub listens there" if exc.errno in (errno.ENOENT, errno.ECONNREFUSED) else exc.strerror
             raise HubError(f"--interface unix_hub --channel {path}: {why} "
                            f"(start one with `ddmr hil hub --channel {path}`)") from None
+        if first != _ACK:
+            self._sock.close()
+            why = (f"the hub did not take the connection within {JOIN_TIMEOUT_S:g} s" if first is None
+                   else f"not a ddmr hub (its first packet {first[:8]!r}, expected {_ACK!r})")
+            raise HubError(f"--interface unix_hub --channel {path}: {why}")
         self.channel_info = f"unix_hub {path}"
         self._path = path
         self._can_protocol = can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20
