@@ -294,3 +294,20 @@ def test_hil_run_reference_host_with_node_processes_and_pushed_gains(tmp_path: P
     cs = s["controller_stats"]
     assert cs["ref_samples"] == 30 and cs["ref_missing"] == 0 and cs["state_frames"] == 120
     assert s["reference_host"]["states"] == 30 and s["reference_host"]["rx_rejected"] == 0
+
+
+def test_a_socket_that_never_takes_the_client_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A listener that is no hub (it never sends the hub's 'A'): the bus does not open, and
+    the error says why, instead of a bus that silently misses frames."""
+    from hil import unixbus
+
+    monkeypatch.setattr(unixbus, "JOIN_TIMEOUT_S", 0.2)
+    path = tmp_path / "not-a-hub.sock"
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    try:
+        srv.bind(str(path))
+        srv.listen(4)
+        with pytest.raises(HubError, match=r"did not take the connection within 0\.2 s"):
+            UnixHubBus(str(path))
+    finally:
+        srv.close()
