@@ -144,7 +144,11 @@ class CDrivePlantNode(PlantNode):
         w, counts = self.kit.snapshot()  # raw arrays: this runs on every poll of the loop
         state = DriveState(w[_W_STATE])
         if state == DriveState.FAULT and self.state != DriveState.FAULT:
-            self.stats.fault_log.append((now_s, w[_W_FAULT_FLAGS]))
+            # stamped now, after the kit call that faulted it, not at now_s (taken before the
+            # call): a call may send a frame before it faults (a poll sends its due RUNNING
+            # status, then trips the watchdog), and a FAULT stamped before that frame went out
+            # would put a RUNNING status after the FAULT (a matrix run under load saw it)
+            self.stats.fault_log.append((self.clock(), w[_W_FAULT_FLAGS]))
         was_running = self.state == DriveState.RUNNING
         self.state = state
         self.fault_flags = w[_W_FAULT_FLAGS]

@@ -239,7 +239,7 @@ class PlantStats:
     clear_refusals: int = 0  # CLEAR_FAULT / OPERATOR_CLEAR requests refused (DriveStatus.clear_refusal)
     node_id_stores: int = 0  # SET_NODE_ID requests stored (the board reboots on the new ID)
     session: int = 0
-    fault_log: list[tuple[float, int]] = field(default_factory=list)  # (node clock, fault_flags) per FAULT entry
+    fault_log: list[tuple[float, int]] = field(default_factory=list)  # (node clock once in FAULT, fault_flags) per FAULT entry
     deadline_misses: int = 0  # realtime: periods closed with no fresh command
     overruns: int = 0  # realtime: ticks started more than one period late
     final_state: str = "INIT"
@@ -527,7 +527,9 @@ class PlantNode:
         if self.config.mode == "realtime" and self.state == DriveState.RUNNING:
             self._close_segment(now_s, (0, 0))  # 0 V from this instant of the period
         if self.state != DriveState.FAULT:
-            self.stats.fault_log.append((now_s, self.fault_flags))
+            # the clock now, not now_s (the poll's, taken before its due status went out): a
+            # RUNNING status sent before the trip then stands before the FAULT, as it was sent
+            self.stats.fault_log.append((self.clock(), self.fault_flags))
         self._set_state(DriveState.FAULT, now_s)
 
     def board_faults(self, causes: int, now_s: float) -> None:

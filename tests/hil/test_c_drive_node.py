@@ -1,18 +1,36 @@
 """`ddmr hil run --drive c`: the plant emulator with the C drive kit as its protocol logic
 (hil.c_drive_node) closes the loop with the controller node over a real python-can bus and
-gives the same run as the emulator's own Python protocol logic and the in-process run."""
+gives the same run as the emulator's own Python protocol logic and the in-process run; both
+drives stamp a fault as the fault harness reads it (hil.faults.session.DriveNode)."""
 
 from __future__ import annotations
 
 import json
+import threading
+import time
+import uuid
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
+from v3peer import V3Peer
 
 from cli.main import main
 from common.errors import ConfigError
+from hil.c_drive_node import CDrivePlantNode
+from hil.plant_node import PlantNode, PlantNodeConfig
 from hil.runner import HilRunConfig, run_hil
+from protocol.codec import (
+    CmdId,
+    ControllerHeartbeat,
+    DriveControl,
+    DriveRequest,
+    DriveState,
+    decode_drive_status,
+    frame_id,
+)
+from sim.scenario import load_scenario
 
 
 def test_hil_run_drive_c_matches_inprocess_and_the_python_drive() -> None:
@@ -63,3 +81,60 @@ def test_cli_drive_c(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     s = json.loads(capsys.readouterr().out)
     assert s["drive"] == "c" and s["matches_inprocess"] is True
 
+
+
+@pytest.mark.parametrize("kind", ["python", "c"])
+def test_a_fault_is_stamped_after_every_frame_the_drive_sent_before_it(kind: str) -> None:
+    """`stats.fault_log` (what the fault matrix anchors "RUNNING only after ENABLE" on)
+    stands after every frame the drive sent before it faulted. One call may send first and
+    fault after: a poll whose status is due sends it (RUNNING) and then trips the watchdog.
+    A stamp taken before that call put the RUNNING status after the FAULT (the matrix's
+    controller_reboot failed so under a CPU hog, about 1 run in 9). Driven in one thread
+    with the stale time a loop passes (its `now`, read before the call), which the drive
+    must not take for the fault's."""
+    ch = f"ddmr-stamp-{uuid.uuid4().hex[:10]}"
+    node_bus = can.Bus(interface="virtual", channel=ch)
+    test_bus = can.Bus(interface="virtual", channel=ch)
+    sent: list[tuple[float, int, bytes]] = []
+    inner_send = node_bus.send
+
+    def send(msg: can.Message, timeout: float | None = None) -> None:
+        inner_send(msg, timeout)
+        sent.append((time.perf_counter(), msg.arbitration_id, bytes(msg.data)))  # once it went out
+
+    node_bus.send = send  # type: ignore[method-assign]
+    kinds = {"python": PlantNode, "c": CDrivePlantNode}
+    cfg = PlantNodeConfig(mode="lockstep", session=0x1234, record=False, watchdog_timeout_s=0.05,
+                          controller_lost_timeout_s=None)
+    node = kinds[kind](load_scenario("paper-a"), node_bus, cfg)
+    peer = V3Peer(test_bus, "Controller", 0x5678)
+    try:
+        node.boot(time.perf_counter())
+
+        def exchange() -> None:
+            for _ in range(4):
+                while (m := node_bus.recv(timeout=0.0)) is not None:
+                    node.handle(m, time.perf_counter())
+                peer.pump()
+
+        peer.send_session()
+        exchange()
+        assert peer.rx.peer_s == node.session, "no handshake"
+        peer.send(ControllerHeartbeat(0, 5, peer.session & 0xFF, 1, 0, 0))
+        peer.send(DriveControl(0, int(DriveRequest.ENABLE), peer.rx.next_n(CmdId.WHEEL_VOLTAGE_CMD)))
+        exchange()
+        assert node.state == DriveState.RUNNING
+        # one turn of the drive's own loop past the watchdog's timeout and the status period:
+        # it sends the status that is due (RUNNING), then trips the watchdog
+        time.sleep(0.25)
+        node._poll(time.perf_counter(), threading.Event())
+        assert node.state == DriveState.FAULT and len(node.stats.fault_log) == 1, node.stats.fault_log
+        t_fault = node.stats.fault_log[0][0]
+        id_status = frame_id(1, CmdId.DRIVE_STATUS)
+        states = [(t, decode_drive_status(data).state) for t, aid, data in sent if aid == id_status]
+        t_running = [t for t, st in states if st == DriveState.RUNNING]
+        assert t_running and states[-1][1] == DriveState.FAULT, states
+        assert max(t_running) <= t_fault, (max(t_running), t_fault)
+    finally:
+        node_bus.shutdown()
+        test_bus.shutdown()
