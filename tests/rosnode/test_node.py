@@ -243,7 +243,12 @@ def test_cmd_vel_is_limited_and_times_out_into_a_controlled_stop(
         w.spin_until(lambda: nt.node.mode == "idle", 5.0, "the node's stop after the timeout")
         stopped_at = time.monotonic()
         w.spin_until(lambda: w.states[-1].mode == "idle", 5.0, "the controller idle")
-        w.spin_for(0.3)
+        k_idle = len(w.states) - 1
+        # IDLE holds the pose the reference stopped at: the robot, a little behind it at the
+        # stop, closes that gap under the kinematic law (k1 1.5 1/s: about 1 mm over ~1 s at
+        # 1-3 counts a tick, measured), then stands still, in the states and in odom alike
+        w.spin_until(lambda: _settled(w) and abs(_odom_v(peer)[-1]) <= REST_V, 5.0,
+                     "the robot at rest after the stop")
     finally:
         nt.join()
     # the node's side, exactly: its commands never above the limit, ramped at the acceleration
@@ -280,6 +285,8 @@ def test_cmd_vel_is_limited_and_times_out_into_a_controlled_stop(
     assert fall >= 0.42 - 0.1, fall  # a controlled stop, not a cut
     end = w.states[-1]
     assert end.mode == "idle" and abs(end.v_mps) <= REST_V and abs(v[-1]) <= REST_V
+    crept_m = max(math.hypot(s.x_m - w.states[k_idle].x_m, s.y_m - w.states[k_idle].y_m) for s in w.states[k_idle:])
+    assert crept_m <= 3e-3, crept_m  # the hold's last gap, not a drift
     print(f"\ncmd_vel limited: robot 0.02->0.23 m/s in {rise:.3f} s, back in {fall:.3f} s (controller time), "
           f"max odom v {v.max():.4f} m/s; node idle {stopped_at - last_cmd:.2f} s after the last command")
 
