@@ -58,9 +58,10 @@ class DriveNode(Protocol):
     """What the matrix reads of a drive node (hil.plant_node.PlantNode and
     hil.c_drive_node.CDrivePlantNode): its counters (`stats`, `rx_counters()`), its state
     and session, its FAULT entries (`stats.fault_log`: node-clock time and flags, stamped
-    once the drive is in FAULT: after every frame it sent before), its record, and the physics a restarted board
-    inherits (`plant`, handed over by `inherit_physics`). `track_rx` hands it the harness's
-    accounting receiver; `set_fault_causes` is the board's fault monitor (thread-safe)."""
+    once the drive is in FAULT: after every frame it sent before), its record, and the
+    physics a restarted board inherits (`plant`, handed over by `inherit_physics`).
+    `track_rx` hands it the harness's accounting receiver; `set_fault_causes` is the board's
+    fault monitor (thread-safe)."""
 
     session: int
     state: DriveState

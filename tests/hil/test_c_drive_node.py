@@ -22,6 +22,7 @@ from hil.c_drive_node import CDrivePlantNode
 from hil.plant_node import PlantNode, PlantNodeConfig
 from hil.runner import HilRunConfig, run_hil
 from protocol.codec import (
+    PROTOCOL_VERSION,
     CmdId,
     ControllerHeartbeat,
     DriveControl,
@@ -82,16 +83,15 @@ def test_cli_drive_c(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     assert s["drive"] == "c" and s["matches_inprocess"] is True
 
 
-
 @pytest.mark.parametrize("kind", ["python", "c"])
 def test_a_fault_is_stamped_after_every_frame_the_drive_sent_before_it(kind: str) -> None:
     """`stats.fault_log` (what the fault matrix anchors "RUNNING only after ENABLE" on)
     stands after every frame the drive sent before it faulted. One call may send first and
     fault after: a poll whose status is due sends it (RUNNING) and then trips the watchdog.
     A stamp taken before that call put the RUNNING status after the FAULT (the matrix's
-    controller_reboot failed so under a CPU hog, about 1 run in 9). Driven in one thread
-    with the stale time a loop passes (its `now`, read before the call), which the drive
-    must not take for the fault's."""
+    controller_reboot failed so under a CPU hog, about 1 run in 9). Driven in one thread:
+    one turn of the drive's own loop (`_poll`), whose `now` is read before that turn's
+    status goes out."""
     ch = f"ddmr-stamp-{uuid.uuid4().hex[:10]}"
     node_bus = can.Bus(interface="virtual", channel=ch)
     test_bus = can.Bus(interface="virtual", channel=ch)
@@ -120,7 +120,7 @@ def test_a_fault_is_stamped_after_every_frame_the_drive_sent_before_it(kind: str
         peer.send_session()
         exchange()
         assert peer.rx.peer_s == node.session, "no handshake"
-        peer.send(ControllerHeartbeat(0, 5, peer.session & 0xFF, 1, 0, 0))
+        peer.send(ControllerHeartbeat(0, PROTOCOL_VERSION, peer.session & 0xFF, 1, 0, 0))
         peer.send(DriveControl(0, int(DriveRequest.ENABLE), peer.rx.next_n(CmdId.WHEEL_VOLTAGE_CMD)))
         exchange()
         assert node.state == DriveState.RUNNING
