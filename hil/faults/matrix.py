@@ -653,8 +653,12 @@ def _watchdog_checks(
     zero_ok, n_window = False, 0
     if len(s.plants) == 1 and len(s.plant.row_times) == n > 0:
         t_rows = np.asarray(s.plant.row_times)
-        # the sample at the fault tick still shows the period before it: start one later
-        w = (t_rows > t_fault + 0.0015) & (t_rows < window_end_s)
+        # a sample holds the period it closes: the periods that began after the FAULT went
+        # out (the sample before was recorded after it), however long a loaded host made the
+        # period the fault fell in (a fixed 1.5 ms after it once read that period's voltage
+        # before the fault, 2.8 ms long under a CPU hog)
+        began = np.concatenate(([-np.inf], t_rows[:-1]))
+        w = (began > t_fault) & (t_rows < window_end_s)
         n_window = int(np.count_nonzero(w))
         zero_ok = n_window > 0 and bool(np.all(rows["u_r_held_mv"][w] == 0) and np.all(rows["u_l_held_mv"][w] == 0))
     checks = {

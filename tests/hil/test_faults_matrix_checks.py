@@ -5,6 +5,9 @@ them passing runs, so a weakened check would go unnoticed there).
 `_reenabled_explicitly(s, after_t)`: after a fault at `after_t`, the drive's first RUNNING
 DriveStatus (its transmitted frames on the plant bus) comes after an accepted ENABLE
 DriveControl (the drive-side receiver's `controls`, recorded on acceptance).
+
+`_watchdog_checks(s, t_stop, ...)`'s `zero_volts_while_no_command`: every drive period that
+began after the first FAULT DriveStatus, until the commands come back, held 0 V.
 """
 
 from __future__ import annotations
@@ -12,10 +15,11 @@ from __future__ import annotations
 from types import SimpleNamespace
 from typing import Any
 
+import numpy as np
 import pytest
 
 from hil.faults.bus import RX, TX
-from hil.faults.matrix import _reenabled_explicitly
+from hil.faults.matrix import _reenabled_explicitly, _watchdog_checks
 from hil.faults.session import ID_STATUS
 from protocol.codec import (
     PROTOCOL_VERSION,
@@ -83,3 +87,38 @@ def test_reads_the_named_drive_instance() -> None:
     old_had_it = _session([(1.2, ENABLE)], statuses, other_drive_controls=[(1.1, CLEAR)])
     assert _reenabled_explicitly(old_had_it, T_FAULT) is False
     assert _reenabled_explicitly(old_had_it, T_FAULT, plant_index=0) is True
+
+
+def _drive_rows(rows: list[tuple[float, int]]) -> Any:
+    """A Session whose one drive recorded samples (time, held voltage on both wheels [mV]) and
+    sent FAULTED's statuses; what `_watchdog_checks` reads of it."""
+    plant = SimpleNamespace(row_times=[t for t, _ in rows])
+    held = np.array([float(u) for _, u in rows])
+
+    def plant_rows() -> dict[str, np.ndarray]:
+        return {"t_s": np.array(plant.row_times), "u_r_held_mv": held, "u_l_held_mv": held}
+
+    return SimpleNamespace(plant=plant, plants=[plant], plant_rows=plant_rows, plant_bus=SimpleNamespace(trace=FAULTED))
+
+
+def _zero_volts(rows: list[tuple[float, int]]) -> bool:
+    checks, _figures, _age = _watchdog_checks(_drive_rows(rows), 0.9, 50.0, 1.5)
+    return checks["zero_volts_while_no_command"]
+
+
+AFTER = [(1.0 + 0.001 * k, 0) for k in range(4, 40)]  # 1 ms periods at 0 V, from 3 ms after the FAULT
+
+
+def test_the_period_the_fault_fell_in_may_hold_its_voltage_however_long() -> None:
+    """A loaded host stretched the period the fault fell in to 2.8 ms (a CI run under a CPU
+    hog): its sample, 2.8 ms after the FAULT, still holds the voltage from before it."""
+    assert _zero_volts([(0.999, 6301), (1.0028, 6301), *AFTER]) is True
+
+
+@pytest.mark.parametrize(("why", "rows"), [
+    ("a period that began after the FAULT held a voltage", [(0.999, 6301), (1.0028, 0), (1.0035, 12), *AFTER]),
+    ("voltage later in the window", [(0.999, 6301), (1.0028, 0), *AFTER[:12], (AFTER[12][0], 500), *AFTER[13:]]),
+    ("no sample of a whole period after the FAULT", [(0.999, 6301), (1.0028, 6301)]),
+])
+def test_voltage_after_the_fault_fails(why: str, rows: list[tuple[float, int]]) -> None:
+    assert _zero_volts(rows) is False, why
