@@ -491,11 +491,13 @@ class ControllerNode:
             return  # no drive session known (a drive rebooting): nothing it could check
         c = n & 0xFFF
         msg = WheelVoltageCmd(c, True, int(VoltageMode.VOLTAGE), mv[0], mv[1])
+        # the clock as the frame goes out: read before the send, as a peer that answers the
+        # frame (a test's fake clock, advanced once it saw the command) can move it after
+        t = self.clock()
         if self._send(self.id_cmd, encode_wheel_voltage_cmd(msg, node_id=self.config.node_id, fv=self.rx.fv(n))):
             self._latency.sent(c & 0xF, now_s)  # the drive echoes the low 4 bits
             # what the drive's command watchdog saw of this node: a HOLD re-sent inside a long
             # step period feeds it too, so the step period alone does not tell a stall
-            t = self.clock()
             if self._last_cmd_sent_s is not None:
                 self.stats.command_gap_max_us = max(self.stats.command_gap_max_us, (t - self._last_cmd_sent_s) * 1e6)
             self._last_cmd_sent_s = t
