@@ -345,6 +345,8 @@ static void take_frames(void)
 
 void board_start(void)
 {
+    /* nothing to start: the receive interrupt is take_frames() at each period boundary
+     * (board_idle), not a context of its own */
 }
 
 static void add_us(struct timespec *t_p, uint32_t us)
